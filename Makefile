@@ -1,0 +1,39 @@
+# blendrig: `make demo` and `make test` work on a fresh clone; both bootstrap .venv.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
+NODE_STAMP := tools/node/node_modules/.installed
+
+.PHONY: demo test test-fast bench venv clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	rm -f $(VENV)/.installed-*; touch $@
+
+venv: $(STAMP)
+
+# The Khronos glTF validator (npm package, runs offline once installed).
+$(NODE_STAMP): tools/node/package.json
+	@if command -v npm >/dev/null 2>&1; then \
+	  (cd tools/node && npm install --no-audit --no-fund --silent) && touch $@; \
+	else echo "npm not found: glTF validator tests will be skipped"; fi
+
+demo: $(STAMP)
+	$(VENV)/bin/blendrig demo
+
+test: $(STAMP) $(NODE_STAMP)
+	$(PY) -m pytest -q
+
+# Skips the slow real-data tests (CI runs everything through `make test`).
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not slow"
+
+bench: $(STAMP)
+	mkdir -p bench-results
+	for b in benchmarks/bench_*.py; do $(PY) $$b || exit 1; done
+
+clean:
+	rm -rf $(VENV) bench-results tools/node/node_modules

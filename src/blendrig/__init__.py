@@ -1,0 +1,20 @@
+"""blendrig: a toolkit for blendshape facial animation.
+
+>>> import blendrig                                   # doctest: +SKIP
+>>> rig = blendrig.load("face.glb")                   # doctest: +SKIP
+>>> frames = blendrig.evaluate(rig, weights)          # (T, V, 3)  doctest: +SKIP
+"""
+
+from .animation import Animation
+from .errors import BlendrigError, FormatError, ShapeError, UnsupportedError
+from .evaluate import evaluate
+from .io import load, load_weights, save, save_weights
+from .rig import Combination, Inbetween, Part, Rig
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Rig", "Part", "Inbetween", "Combination", "Animation",
+    "load", "save", "load_weights", "save_weights", "evaluate",
+    "BlendrigError", "FormatError", "ShapeError", "UnsupportedError",
+]

@@ -1,0 +1,48 @@
+"""The exceptions blendrig raises.
+
+Every error a user can cause is a :class:`BlendrigError` (a ``ValueError``), so callers can
+catch one type; the CLI turns it into one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "BlendrigError",
+    "ShapeError",
+    "FormatError",
+    "UnsupportedError",
+    "MissingDependencyError",
+]
+
+
+class BlendrigError(ValueError):
+    """Base class of every error caused by bad input or a bad option."""
+
+
+class ShapeError(BlendrigError):
+    """An array has the wrong shape, dtype or non-finite values."""
+
+
+class FormatError(BlendrigError):
+    """A file cannot be read: truncated, corrupted, or not what its suffix says.
+
+    The message names the file and the field.
+    """
+
+    def __init__(self, path, message: str):
+        self.path = str(path) if path is not None else None
+        super().__init__(f"{self.path}: {message}" if self.path else message)
+
+
+class UnsupportedError(FormatError):
+    """A file needs a feature (say, a required glTF extension) blendrig does not support."""
+
+
+class MissingDependencyError(BlendrigError, ImportError):
+    """An optional dependency is not installed; the message names the extra to install."""
+
+    def __init__(self, package: str, extra: str):
+        super().__init__(
+            f"this feature needs the package {package!r}; install it with "
+            f"`pip install 'blendrig[{extra}]'`"
+        )

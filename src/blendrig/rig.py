@@ -1,0 +1,414 @@
+"""The blendshape rig: a neutral mesh plus K named targets in delta form.
+
+A face is ``f = b0 + sum_k w_k d_k`` (paper 001 eq. 2, the delta form), extended by
+
+* in-betweens: extra shapes at intermediate weights of one target, interpolated piecewise
+  linearly between the neutral, the in-betweens and the full target (paper 001 §3.2);
+* combination (corrective) shapes, added with weight ``w_i * w_j * ...`` or ``min(w_i, w_j, ...)``
+  (paper 001 §3.3);
+* per-target slider limits, mute flags and optional per-vertex masks.
+
+The rig is immutable: arrays are read-only and every edit returns a new rig. Derived matrices
+(the stacked basis used by :func:`blendrig.evaluate`, solver factorizations) are cached on the
+instance on first use.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from ._validate import as_array, check_choice, readonly
+from .errors import BlendrigError, ShapeError
+
+__all__ = ["Rig", "Part", "Inbetween", "Combination", "COMBINATION_METHODS"]
+
+COMBINATION_METHODS = ("product", "min")
+
+
+@dataclass(frozen=True)
+class Part:
+    """One mesh of a multi-mesh rig: its vertex range and face range in the shared arrays."""
+
+    name: str
+    vertex_start: int
+    vertex_stop: int
+    face_start: int
+    face_stop: int
+
+    @property
+    def vertices(self) -> slice:
+        return slice(self.vertex_start, self.vertex_stop)
+
+    @property
+    def faces(self) -> slice:
+        return slice(self.face_start, self.face_stop)
+
+
+@dataclass(frozen=True, eq=False)
+class Inbetween:
+    """The shape of ``target`` at slider value ``weight``, as a delta from the neutral (V,3)."""
+
+    target: str
+    weight: float
+    delta: np.ndarray
+
+    @property
+    def name(self) -> str:
+        return f"{self.target}@{self.weight:.2f}"
+
+
+@dataclass(frozen=True, eq=False)
+class Combination:
+    """A corrective delta (V,3) added with weight prod(w_members) or min(w_members)."""
+
+    members: tuple[str, ...]
+    delta: np.ndarray
+    method: str = "product"
+
+    @property
+    def name(self) -> str:
+        return "*".join(self.members)
+
+
+@dataclass(frozen=True, eq=False)
+class Rig:
+    """A blendshape rig.
+
+    Parameters
+    ----------
+    neutral : (V, 3) array
+        The rest face b0.
+    deltas : (K, V, 3) array
+        Target deltas d_k = b_k - b0.
+    names : tuple of K str
+        Unique target names.
+    faces : (M, 3) int array
+        Triangles, indices into the one vertex array over all parts.
+    uvs : (M, 3, 2) array, optional
+        Texture coordinates per face corner.
+    parts : tuple of Part, optional
+        The meshes that share the weights; default one part covering everything.
+    limits : (K, 2) array, optional
+        Slider minimum and maximum per target; default [0, 1].
+    muted : (K,) bool array, optional
+        A muted target contributes nothing.
+    masks : tuple of K (V,) arrays or None, optional
+        Per-vertex multipliers of each target's delta (like a Blender vertex group).
+    inbetweens, combinations : tuples of Inbetween / Combination
+    default_weights : (K,) array, optional
+        The weights a viewer shows by default (glTF mesh weights).
+    units : str, optional
+        "cm", "m", ... when known.
+    polygon_ids : (M,) int array, optional
+        The source polygon of each triangle, so writers can restore quads.
+    metadata : mapping, optional
+        JSON-serializable facts about the rig (e.g. {"flags": {"aug_1": ["augmented"]}}).
+    """
+
+    neutral: np.ndarray
+    deltas: np.ndarray
+    names: tuple[str, ...]
+    faces: np.ndarray
+    uvs: np.ndarray | None = None
+    parts: tuple[Part, ...] = ()
+    limits: np.ndarray | None = None
+    muted: np.ndarray | None = None
+    masks: tuple[np.ndarray | None, ...] | None = None
+    inbetweens: tuple[Inbetween, ...] = ()
+    combinations: tuple[Combination, ...] = ()
+    default_weights: np.ndarray | None = None
+    units: str | None = None
+    polygon_ids: np.ndarray | None = None
+    metadata: Mapping[str, Any] = field(default_factory=dict)
+
+    # ------------------------------------------------------------------ validation
+    def __post_init__(self) -> None:
+        s = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 - frozen dataclass setter
+        neutral = as_array(self.neutral, "neutral", (None, 3), copy=True)
+        V = neutral.shape[0]
+        if V == 0:
+            raise ShapeError("neutral must have at least one vertex; got shape (0, 3)")
+        names = tuple(str(n) for n in self.names)
+        K = len(names)
+        deltas = np.asarray(self.deltas, dtype=np.float64) if K else np.zeros((0, V, 3))
+        if deltas.ndim != 3 or deltas.shape[1:] != (V, 3) or deltas.shape[0] != K:
+            raise ShapeError(
+                f"deltas must have shape (K, V, 3) with K={K} from names and V={V} from neutral; "
+                f"got {deltas.shape}"
+            )
+        deltas = as_array(deltas, "deltas", (K, V, 3), copy=True)
+        if len(set(names)) != K:
+            dup = sorted({n for n in names if names.count(n) > 1})
+            raise BlendrigError(f"names must be unique; repeated: {', '.join(dup)}")
+        faces = np.array(self.faces, dtype=np.int64, copy=True)
+        if faces.ndim != 2 or faces.shape[1] != 3:
+            raise ShapeError(f"faces must have shape (M, 3); got {faces.shape}")
+        if faces.size and (faces.min() < 0 or faces.max() >= V):
+            raise ShapeError(
+                f"faces must index vertices 0..{V - 1}; got values {faces.min()}..{faces.max()}"
+            )
+        M = faces.shape[0]
+        uvs = None if self.uvs is None else as_array(self.uvs, "uvs", (M, 3, 2), copy=True)
+        parts = tuple(self.parts) or (Part("mesh", 0, V, 0, M),)
+        self._check_parts(parts, V, M)
+        limits = (
+            np.tile([0.0, 1.0], (K, 1))
+            if self.limits is None
+            else as_array(self.limits, "limits", (K, 2), copy=True)
+        )
+        if K and np.any(limits[:, 0] > limits[:, 1]):
+            bad = [names[i] for i in np.flatnonzero(limits[:, 0] > limits[:, 1])]
+            raise BlendrigError(f"limits must have min <= max; not so for {', '.join(bad[:5])}")
+        muted = np.zeros(K, bool) if self.muted is None else np.array(self.muted, dtype=bool)
+        if muted.shape != (K,):
+            raise ShapeError(f"muted must have shape ({K},); got {muted.shape}")
+        masks = self._check_masks(self.masks, K, V)
+        dw = (
+            np.zeros(K)
+            if self.default_weights is None
+            else as_array(self.default_weights, "default_weights", (K,), copy=True)
+        )
+        known = set(names)
+        inb = tuple(self._check_inbetween(b, known, V) for b in self.inbetweens)
+        keys = [(b.target, round(b.weight, 6)) for b in inb]
+        if len(set(keys)) != len(keys):
+            raise BlendrigError("inbetweens must not repeat a (target, weight) pair")
+        comb = tuple(self._check_combination(c, known, V) for c in self.combinations)
+        if len({c.members for c in comb}) != len(comb):
+            raise BlendrigError("combinations must not repeat a member set")
+        poly = None
+        if self.polygon_ids is not None:
+            poly = np.array(self.polygon_ids, dtype=np.int64)
+            if poly.shape != (M,):
+                raise ShapeError(f"polygon_ids must have shape ({M},); got {poly.shape}")
+        for key, value in [
+            ("neutral", neutral), ("deltas", deltas), ("faces", faces), ("uvs", uvs),
+            ("limits", limits), ("muted", muted), ("default_weights", dw), ("polygon_ids", poly),
+        ]:
+            s(key, None if value is None else readonly(value))
+        s("names", names)
+        s("parts", parts)
+        s("masks", masks)
+        s("inbetweens", inb)
+        s("combinations", comb)
+        s("metadata", MappingProxyType(dict(self.metadata)))
+        s("_cache", {})
+
+    @staticmethod
+    def _check_parts(parts, V, M) -> None:
+        vstop = fstop = 0
+        for p in parts:
+            if not isinstance(p, Part):
+                raise BlendrigError(f"parts must be Part objects; got {type(p).__name__}")
+            if p.vertex_start != vstop or p.face_start != fstop or p.vertex_stop < p.vertex_start:
+                raise BlendrigError(
+                    f"parts must tile the vertex and face arrays in order; part {p.name!r} has "
+                    f"vertices {p.vertex_start}:{p.vertex_stop}, faces {p.face_start}:{p.face_stop}"
+                )
+            vstop, fstop = p.vertex_stop, p.face_stop
+        if vstop != V or fstop != M:
+            raise BlendrigError(f"parts cover {vstop} vertices and {fstop} faces; the rig has {V} and {M}")
+
+    @staticmethod
+    def _check_masks(masks, K, V):
+        if masks is None:
+            return (None,) * K
+        masks = tuple(masks)
+        if len(masks) != K:
+            raise ShapeError(f"masks must have one entry per target ({K}); got {len(masks)}")
+        return tuple(
+            None if m is None else readonly(as_array(m, f"masks[{i}]", (V,), copy=True))
+            for i, m in enumerate(masks)
+        )
+
+    @staticmethod
+    def _check_inbetween(b, known, V) -> Inbetween:
+        if b.target not in known:
+            raise BlendrigError(f"in-between refers to unknown target {b.target!r}")
+        w = float(b.weight)
+        if not np.isfinite(w) or w in (0.0, 1.0):
+            raise BlendrigError(f"in-between weight of {b.target!r} must be finite, not 0 or 1; got {w}")
+        delta = readonly(as_array(b.delta, f"in-between {b.target}@{w:g} delta", (V, 3), copy=True))
+        return Inbetween(b.target, w, delta)
+
+    @staticmethod
+    def _check_combination(c, known, V) -> Combination:
+        members = tuple(str(m) for m in c.members)
+        if len(members) < 2 or len(set(members)) != len(members):
+            raise BlendrigError(f"a combination needs two or more distinct members; got {members}")
+        unknown = [m for m in members if m not in known]
+        if unknown:
+            raise BlendrigError(f"combination {'*'.join(members)} refers to unknown targets {unknown}")
+        check_choice(c.method, "combination method", COMBINATION_METHODS)
+        delta = readonly(as_array(c.delta, f"combination {'*'.join(members)} delta", (V, 3), copy=True))
+        return Combination(members, delta, c.method)
+
+    # ------------------------------------------------------------------ sizes and views
+    @property
+    def K(self) -> int:
+        return len(self.names)
+
+    @property
+    def V(self) -> int:
+        return self.neutral.shape[0]
+
+    @property
+    def M(self) -> int:
+        return self.faces.shape[0]
+
+    @property
+    def cache(self) -> dict:
+        """Per-instance cache of derived matrices (shared by evaluate and the solvers)."""
+        return self._cache  # type: ignore[attr-defined]
+
+    def index(self, name: str) -> int:
+        """Position of target ``name``; a BlendrigError lists close names when it is unknown."""
+        try:
+            return self.names.index(name)
+        except ValueError:
+            import difflib
+
+            close = difflib.get_close_matches(name, self.names, n=3)
+            hint = f"; did you mean {', '.join(close)}?" if close else ""
+            raise BlendrigError(f"unknown target {name!r} (the rig has {self.K} targets){hint}") from None
+
+    def part(self, name: str) -> "Rig":
+        """The part ``name`` as a rig of its own (its vertices, faces and target deltas)."""
+        for p in self.parts:
+            if p.name == name:
+                return self._subset(p)
+        raise BlendrigError(f"unknown part {name!r}; parts are {', '.join(p.name for p in self.parts)}")
+
+    def _subset(self, p: Part) -> "Rig":
+        vs, fs = p.vertices, p.faces
+        return Rig(
+            self.neutral[vs], self.deltas[:, vs], self.names, self.faces[fs] - p.vertex_start,
+            uvs=None if self.uvs is None else self.uvs[fs], parts=(Part(p.name, 0, vs.stop - vs.start, 0, fs.stop - fs.start),),
+            limits=self.limits, muted=self.muted,
+            masks=tuple(None if m is None else m[vs] for m in self.masks),
+            inbetweens=tuple(Inbetween(b.target, b.weight, b.delta[vs]) for b in self.inbetweens),
+            combinations=tuple(Combination(c.members, c.delta[vs], c.method) for c in self.combinations),
+            default_weights=self.default_weights, units=self.units,
+            polygon_ids=None if self.polygon_ids is None else self.polygon_ids[fs], metadata=self.metadata,
+        )
+
+    # ------------------------------------------------------------------ whole-face form
+    @classmethod
+    def from_shapes(cls, neutral, shapes, names: Sequence[str], faces, **kwargs) -> "Rig":
+        """Build a rig from whole-face targets b_k (K,V,3): d_k = b_k - b0 (paper 001 eq. 6)."""
+        neutral = as_array(neutral, "neutral", (None, 3))
+        shapes = as_array(shapes, "shapes", (len(names), neutral.shape[0], 3))
+        return cls(neutral, shapes - neutral[None], tuple(names), faces, **kwargs)
+
+    @property
+    def shapes(self) -> np.ndarray:
+        """The whole-face targets b_k = b0 + d_k, (K,V,3)."""
+        return self.deltas + self.neutral[None]
+
+    # ------------------------------------------------------------------ edits (new rigs)
+    def replace(self, **changes) -> "Rig":
+        """A copy with fields replaced (``dataclasses.replace``)."""
+        return dataclasses.replace(self, **changes)
+
+    def with_target(self, name: str, delta, *, limits=(0.0, 1.0), mask=None, index: int | None = None) -> "Rig":
+        """Add target ``name`` (or replace its delta when it exists) and return the new rig."""
+        delta = as_array(delta, f"delta of {name!r}", (self.V, 3))
+        if name in self.names:
+            i = self.index(name)
+            deltas = np.array(self.deltas)
+            deltas[i] = delta
+            masks = list(self.masks)
+            if mask is not None:
+                masks[i] = mask
+            return self.replace(deltas=deltas, masks=tuple(masks))
+        at = self.K if index is None else int(index)
+        if not 0 <= at <= self.K:
+            raise BlendrigError(f"index must be in 0..{self.K}; got {index}")
+        ins = lambda arr, v: np.insert(np.asarray(arr), at, v, axis=0)  # noqa: E731
+        masks = list(self.masks)
+        masks.insert(at, mask)
+        return self.replace(
+            deltas=ins(self.deltas, delta), names=self.names[:at] + (name,) + self.names[at:],
+            limits=ins(self.limits, limits), muted=ins(self.muted, False),
+            default_weights=ins(self.default_weights, 0.0), masks=tuple(masks),
+        )
+
+    def without_targets(self, names: Iterable[str]) -> "Rig":
+        """Remove targets (with their in-betweens and the combinations that use them)."""
+        drop = {self.names[self.index(n)] for n in names}
+        keep = [i for i, n in enumerate(self.names) if n not in drop]
+        return self._take(keep).replace(
+            inbetweens=tuple(b for b in self.inbetweens if b.target not in drop),
+            combinations=tuple(c for c in self.combinations if not drop.intersection(c.members)),
+        ) if keep != list(range(self.K)) else self
+
+    def reordered(self, names: Sequence[str]) -> "Rig":
+        """The same targets in a new order; ``names`` must be a permutation of the rig's names."""
+        if sorted(names) != sorted(self.names):
+            raise BlendrigError("reordered() needs a permutation of the rig's target names")
+        return self._take([self.index(n) for n in names])
+
+    def _take(self, idx: list[int]) -> "Rig":
+        idx_arr = np.asarray(idx, dtype=np.int64)
+        return self.replace(
+            deltas=self.deltas[idx_arr] if idx else np.zeros((0, self.V, 3)),
+            names=tuple(self.names[i] for i in idx), limits=self.limits[idx_arr].reshape(-1, 2),
+            muted=self.muted[idx_arr], default_weights=self.default_weights[idx_arr],
+            masks=tuple(self.masks[i] for i in idx),
+        )
+
+    def renamed(self, mapping: Mapping[str, str]) -> "Rig":
+        """Rename targets (and the in-betweens and combinations that refer to them)."""
+        for old in mapping:
+            self.index(old)
+        new = lambda n: mapping.get(n, n)  # noqa: E731
+        return self.replace(
+            names=tuple(new(n) for n in self.names),
+            inbetweens=tuple(Inbetween(new(b.target), b.weight, b.delta) for b in self.inbetweens),
+            combinations=tuple(Combination(tuple(map(new, c.members)), c.delta, c.method) for c in self.combinations),
+        )
+
+    def with_limits(self, name: str, low: float, high: float) -> "Rig":
+        limits = np.array(self.limits)
+        limits[self.index(name)] = (low, high)
+        return self.replace(limits=limits)
+
+    def with_muted(self, name: str, muted: bool = True) -> "Rig":
+        flags = np.array(self.muted)
+        flags[self.index(name)] = muted
+        return self.replace(muted=flags)
+
+    def with_mask(self, name: str, mask) -> "Rig":
+        masks = list(self.masks)
+        masks[self.index(name)] = None if mask is None else as_array(mask, "mask", (self.V,))
+        return self.replace(masks=tuple(masks))
+
+    def with_inbetween(self, target: str, weight: float, delta) -> "Rig":
+        """Add (or replace) the in-between of ``target`` at ``weight``; ``delta`` is shape − neutral."""
+        self.index(target)
+        kept = tuple(b for b in self.inbetweens if not (b.target == target and np.isclose(b.weight, weight)))
+        return self.replace(inbetweens=kept + (Inbetween(target, float(weight), delta),))
+
+    def with_combination(self, members: Sequence[str], delta, method: str = "product") -> "Rig":
+        """Add (or replace) the corrective shape of ``members``."""
+        members = tuple(members)
+        kept = tuple(c for c in self.combinations if set(c.members) != set(members))
+        return self.replace(combinations=kept + (Combination(members, delta, method),))
+
+    def with_metadata(self, **items) -> "Rig":
+        return self.replace(metadata={**self.metadata, **items})
+
+    def flags(self, name: str) -> tuple[str, ...]:
+        """Flags recorded for target ``name`` (e.g. ("augmented",))."""
+        return tuple(self.metadata.get("flags", {}).get(name, ()))
+
+    def with_flags(self, name: str, *flags: str) -> "Rig":
+        self.index(name)
+        table = {k: list(v) for k, v in self.metadata.get("flags", {}).items()}
+        table[name] = sorted(set(table.get(name, [])) | set(flags))
+        return self.with_metadata(flags=table)
