@@ -66,7 +66,7 @@ def save(rig, path, **options) -> Path:
     p = Path(path)
     kind = "obj" if (p.suffix == "" or p.is_dir()) else _kind(p)
     if kind == "gltf":
-        from .gltf import write_gltf
+        from .gltf_write import write_gltf
 
         write_gltf(rig, p, **options)
     elif kind == "npz":
