@@ -76,3 +76,9 @@ def make_grid_rig(nx: int = 6, ny: int = 5, K: int = 4, seed: int = 0, **kw) -> 
 @pytest.fixture
 def grid_rig() -> Rig:
     return make_grid_rig()
+
+
+@pytest.fixture
+def make_rig():
+    """Factory of planted grid rigs: ``make_rig(nx=6, ny=5, K=4, seed=0, **Rig kwargs)``."""
+    return make_grid_rig
