@@ -1,0 +1,101 @@
+"""The ``blendrig`` command line: ``blendrig COMMAND ...``.
+
+Thin by design: parse, call the library, print. No algorithm lives here.
+
+Adding a command
+----------------
+Write ``blendrig/cli/<module>.py`` with ``register(subparsers)``, which adds one sub-parser per
+command (use :func:`blendrig.cli._common.add_command`) and sets ``func`` to the function that
+runs it. Then list each command it adds in :data:`COMMANDS` below (command -> module, one-line
+summary). Modules are imported only when their command runs (or for ``COMMAND --help``), so
+``blendrig --help`` stays fast.
+
+Contract (ARCHITECTURE.md): every command has ``--help`` and ``--json`` (one JSON object as the
+last line of stdout); exit status 0 on success, 2 on a user error (one line on stderr, no
+traceback), 1 on an internal failure.
+"""
+
+from __future__ import annotations
+
+import sys
+from importlib import import_module
+from typing import Sequence
+
+__all__ = ["main", "COMMANDS", "build_parser"]
+
+# command name -> (module in blendrig.cli, one-line summary shown by `blendrig --help`).
+# The order here is the order in the help text.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "info": ("info", "describe a rig: sizes, parts, targets, how much each moves, its animation"),
+    "convert": ("convert", "convert a rig between glb/gltf, an OBJ folder and .npz; rename targets"),
+    "eval": ("eval", "bake weight curves (CSV or glb animation) into a glb, .npz frames or OBJs"),
+    "render": ("render", "render a still or a contact sheet of frames to PNG"),
+    "demo": ("demo", "run the main job on the embedded sample rig and performance"),
+}
+
+EPILOG = """\
+examples:
+  blendrig demo                                  # embedded sample -> ./demo-output
+  blendrig info face.glb
+  blendrig convert ict/generic_neutral_mesh.obj face.glb --names arkit
+  blendrig eval face.glb take.csv -o take.glb
+  blendrig render face.glb --weights take.csv --frames 0,100,200 -o sheet.png
+
+Run `blendrig COMMAND --help` for each command's options; add --json for a machine-readable
+last line."""
+
+
+def build_parser(command: str | None = None):
+    """The top-level parser; only ``command``'s module is imported (None: none of them)."""
+    from ._common import Parser
+
+    parser = Parser(
+        prog="blendrig",
+        description="blendrig: build, evaluate, convert and render blendshape facial rigs.",
+        epilog=EPILOG,
+    )
+    from .. import __version__
+
+    parser.add_argument("--version", action="version", version=f"blendrig {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+    loaded: set[str] = set()
+    for name, (module, summary) in COMMANDS.items():
+        if name == command and module not in loaded:
+            import_module(f"{__name__}.{module}").register(sub)
+            loaded.add(module)
+        elif name not in sub.choices:
+            # A placeholder: enough for the command list in `blendrig --help`.
+            sub.add_parser(name, help=summary, add_help=False)
+    return parser
+
+
+def _command_of(argv: Sequence[str]) -> str | None:
+    """The command named in ``argv`` (the first non-option word), if it is a known one."""
+    for word in argv:
+        if not word.startswith("-"):
+            return word if word in COMMANDS else None
+        if word in ("-h", "--help", "--version"):
+            return None
+    return None
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``blendrig`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
+    from ._common import run_command
+
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    command = _command_of(args_list)
+    try:
+        parser = build_parser(command)
+        args = parser.parse_args(args_list)
+    except SystemExit as exc:  # --help, --version, and argparse usage errors (status 2)
+        code = exc.code
+        return code if isinstance(code, int) else (0 if code is None else 2)
+    if getattr(args, "func", None) is None:
+        parser.print_help()
+        return 2 if args_list else 0
+    return run_command(args)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

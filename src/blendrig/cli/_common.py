@@ -1,0 +1,206 @@
+"""Shared pieces of the command modules: the parser class, common options, output and errors."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import textwrap
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+__all__ = [
+    "Parser", "UserError", "add_command", "run_command", "emit", "note", "progress",
+    "parse_frames", "existing_path", "output_path", "to_jsonable", "weights_for_rig",
+]
+
+
+class UserError(Exception):
+    """A problem with the command line that argparse cannot see (exit status 2)."""
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line on stderr (exit status 2)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the description's paragraphs and the examples as written."""
+
+
+def add_command(subparsers, name: str, func: Callable[[argparse.Namespace], dict],
+                summary: str, description: str, examples: Sequence[str]) -> argparse.ArgumentParser:
+    """Add command ``name`` with ``--json`` and ``--quiet``; ``func(args)`` returns the JSON dict.
+
+    ``description`` says what the command does; ``examples`` are shown under it in ``--help``.
+    """
+    epilog = "examples:\n" + "\n".join(f"  {e}" for e in examples)
+    p = subparsers.add_parser(
+        name, help=summary, description=textwrap.dedent(description).strip(), epilog=epilog,
+        formatter_class=_Formatter,
+    )
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object with the results as the last line of stdout")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars or notes")
+    p.set_defaults(func=func, command=name)
+    return p
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """Run ``args.func`` and map failures to exit statuses: 2 user error, 1 internal failure."""
+    from ..errors import BlendrigError
+
+    prog = f"blendrig {args.command}"
+    try:
+        result = args.func(args)
+    except (BlendrigError, UserError) as exc:
+        _fail(prog, str(exc))
+        return 2
+    except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as exc:
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        _fail(prog, f"{where}{exc.strerror or exc}")
+        return 2
+    except KeyboardInterrupt:
+        _fail(prog, "interrupted")
+        return 130
+    except Exception as exc:  # a bug in blendrig: say so, keep the traceback on request
+        if os.environ.get("BLENDRIG_DEBUG"):
+            import traceback
+
+            traceback.print_exc()
+        _fail(prog, f"internal error: {type(exc).__name__}: {exc} "
+                    "(set BLENDRIG_DEBUG=1 for the traceback; please report it)")
+        return 1
+    if getattr(args, "json", False):
+        print(json.dumps(to_jsonable(result or {})), flush=True)
+    return 0
+
+
+def _fail(prog: str, message: str) -> None:
+    one_line = " ".join(str(message).split()) or "failed"
+    print(f"{prog}: error: {one_line}", file=sys.stderr, flush=True)
+
+
+def emit(args: argparse.Namespace, text: str) -> None:
+    """Print human-readable ``text`` unless ``--json`` was given (then only the JSON prints)."""
+    if not getattr(args, "json", False):
+        print(text, flush=True)
+
+
+def note(args: argparse.Namespace, text: str) -> None:
+    """One line on stderr (unless ``--quiet``): facts worth knowing that are not errors."""
+    if not getattr(args, "quiet", False):
+        print(" ".join(text.split()), file=sys.stderr, flush=True)
+
+
+def progress(args: argparse.Namespace, iterable: Iterable, total: int, desc: str, min_total: int = 2):
+    """A tqdm bar on stderr for long jobs; plain iteration when quiet, not a tty, or short."""
+    show = (not getattr(args, "quiet", False) and total >= min_total
+            and hasattr(sys.stderr, "isatty") and sys.stderr.isatty())
+    if not show:
+        return iterable
+    from tqdm import tqdm
+
+    return tqdm(iterable, total=total, desc=desc, unit="chunk", leave=False, file=sys.stderr)
+
+
+def existing_path(text: str) -> Path:
+    """argparse type: a path that must exist (a missing one is a one-line usage error)."""
+    p = Path(text)
+    if not p.exists():
+        raise argparse.ArgumentTypeError(f"{text}: no such file or folder")
+    return p
+
+
+def output_path(text: str) -> Path:
+    """argparse type: an output path whose folder must exist."""
+    p = Path(text)
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: folder {parent} does not exist")
+    return p
+
+
+def parse_frames(text: str) -> list[int]:
+    """argparse type: ``0,100,200`` or ranges ``0:300:50`` (start:stop:step, stop excluded)."""
+    out: list[int] = []
+    try:
+        for item in filter(None, (s.strip() for s in text.split(","))):
+            if ":" in item:
+                parts = [int(x) if x else None for x in item.split(":")]
+                start, stop = parts[0] or 0, parts[1]
+                step = parts[2] if len(parts) > 2 and parts[2] else 1
+                if stop is None or step <= 0:
+                    raise ValueError(item)
+                out.extend(range(start, stop, step))
+            else:
+                out.append(int(item))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"frames must be integers separated by commas (e.g. 0,100,200) or start:stop:step; got {text!r}"
+        ) from None
+    if not out:
+        raise argparse.ArgumentTypeError("frames: give at least one frame index")
+    if min(out) < 0:
+        raise argparse.ArgumentTypeError(f"frames must be >= 0; got {min(out)}")
+    return out
+
+
+def to_jsonable(value: Any) -> Any:
+    """Convert numpy scalars/arrays, paths and tuples to plain JSON; NaN/inf become null."""
+    import numpy as np
+
+    if isinstance(value, dict):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return to_jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def weights_for_rig(args: argparse.Namespace, rig, animation, *, fps: float | None = None,
+                    clip: bool = False):
+    """Map an Animation's curves onto ``rig``'s targets; returns ``(times (T,), weights (T,K))``.
+
+    Names are matched with :func:`blendrig.names.map_names` (ARKit, Live Link, ``_L/_R`` and
+    MediaPipe spellings all meet); what stayed unmatched is reported as one line on stderr.
+    ``fps`` resamples first; ``clip`` clamps to the rig's slider limits.
+    """
+    import numpy as np
+
+    from ..errors import BlendrigError
+    from ..names import map_names
+
+    if fps is not None:
+        animation = animation.resample(fps)
+    mapping = map_names(animation.names, rig.names)
+    weights = np.asarray(mapping.apply(animation.weights), dtype=np.float64)
+    used_targets = rig.K - len(mapping.unmatched_target)
+    if rig.K and used_targets == 0:
+        raise BlendrigError(
+            f"none of the {animation.K} weight curves matches a target of the rig "
+            f"(curves: {', '.join(animation.names[:5])}...; targets: {', '.join(rig.names[:5])}...)"
+        )
+    parts = []
+    if mapping.unmatched_source:
+        parts.append(f"{len(mapping.unmatched_source)} curve(s) match no target: "
+                     + ", ".join(mapping.unmatched_source))
+    if mapping.unmatched_target:
+        parts.append(f"{len(mapping.unmatched_target)} target(s) not driven (kept at 0): "
+                     + ", ".join(mapping.unmatched_target))
+    if parts:
+        note(args, "note: " + "; ".join(parts))
+    if clip:
+        weights = np.clip(weights, rig.limits[:, 0], rig.limits[:, 1])
+    return np.asarray(animation.times, dtype=np.float64), weights

@@ -1,0 +1,81 @@
+"""``blendrig convert IN OUT``: glb/gltf <-> OBJ folder <-> rig .npz, optionally renaming targets
+to a naming convention and changing units."""
+
+from __future__ import annotations
+
+import argparse
+
+from ._common import add_command, emit, existing_path, note
+
+NAME_STYLES = ("arkit", "livelink", "suffix", "mediapipe")
+# Length of one unit in metres.
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+
+
+def register(subparsers) -> None:
+    p = add_command(
+        subparsers, "convert", run,
+        summary="convert a rig between glb/gltf, an OBJ folder and .npz; rename targets",
+        description="""
+            Read a rig and write it in another format; the format follows each path's suffix:
+            .glb/.gltf, .npz (rig), or a folder of OBJs (a path without suffix; the neutral is
+            written as neutral.obj beside the target OBJs). Vertex order and count are kept.
+
+            --names renames the targets to a naming convention: arkit (eyeBlinkLeft),
+            livelink (EyeBlinkLeft), suffix (eyeBlink_L, as ICT and facecap) or mediapipe.
+            --units scales positions to cm, m or mm (the input's units must be known, or given
+            with --from-units).
+        """,
+        examples=[
+            "blendrig convert ../shared/data/ict-facekit/generic_neutral_mesh.obj ict.glb",
+            "blendrig convert face.glb face.npz --names arkit",
+            "blendrig convert face.glb face-obj/ --units cm",
+        ],
+    )
+    p.add_argument("input", metavar="IN", type=existing_path, help="the rig to read")
+    p.add_argument("output", metavar="OUT", help="the file or folder to write")
+    p.add_argument("--names", choices=NAME_STYLES, help="rename the targets to this convention")
+    p.add_argument("--units", choices=tuple(UNITS), help="scale positions to these units")
+    p.add_argument("--from-units", choices=tuple(UNITS),
+                   help="the input's units, when the file does not say (overrides the file)")
+
+
+def scale_rig(rig, factor: float, units: str):
+    """``rig`` with every position and delta multiplied by ``factor`` and ``units`` recorded."""
+    from ..rig import Combination, Inbetween
+
+    return rig.replace(
+        neutral=rig.neutral * factor, deltas=rig.deltas * factor,
+        inbetweens=tuple(Inbetween(b.target, b.weight, b.delta * factor) for b in rig.inbetweens),
+        combinations=tuple(Combination(c.members, c.delta * factor, c.method) for c in rig.combinations),
+        units=units,
+    )
+
+
+def run(args: argparse.Namespace) -> dict:
+    from ..errors import BlendrigError
+    from ..io import load, save
+    from ..names import convert_names
+
+    rig = load(args.input)
+    if args.from_units:
+        rig = rig.replace(units=args.from_units)
+    if args.names:
+        new = convert_names(rig.names, args.names)
+        changed = {a: b for a, b in zip(rig.names, new) if a != b}
+        if changed:
+            rig = rig.renamed(changed)
+        note(args, f"renamed {len(changed)} of {rig.K} targets to the {args.names} convention")
+    if args.units and args.units != rig.units:
+        if rig.units not in UNITS:
+            raise BlendrigError(
+                f"{args.input}: its units are {rig.units or 'unknown'}; give them with "
+                f"--from-units {{{','.join(UNITS)}}} to convert to {args.units}"
+            )
+        rig = scale_rig(rig, UNITS[rig.units] / UNITS[args.units], args.units)
+    out = save(rig, args.output)
+    result = {"output": str(out), "vertices": rig.V, "triangles": rig.M, "targets": rig.K,
+              "names": list(rig.names), "units": rig.units}
+    emit(args, f"wrote {out}: {rig.V} vertices, {rig.M} triangles, {rig.K} targets"
+               + (f", units {rig.units}" if rig.units else ""))
+    return result

@@ -1,0 +1,115 @@
+"""``blendrig render RIG -o OUT.png``: a still of a rig, or a contact sheet of frames."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from ._common import UserError, add_command, emit, existing_path, output_path, parse_frames, weights_for_rig
+
+VIEWS = ("front", "three-quarter", "side")
+# Frames on a contact sheet when --weights is given without --frames.
+DEFAULT_SHEET = 6
+
+
+def register(subparsers) -> None:
+    p = add_command(
+        subparsers, "render", run,
+        summary="render a still or a contact sheet of frames to PNG",
+        description="""
+            Render RIG to a PNG with a fixed camera (no display or GPU needed). Without
+            --weights: a still of the rig at its default weights, posed further with --set.
+            With --weights (a CSV, animation .npz or glb animation; names matched as in `eval`):
+            one frame is a still, several frames a contact sheet with each frame's index and
+            time as its title. --weights without --frames shows six evenly spaced frames.
+            All frames share one framing.
+        """,
+        examples=[
+            "blendrig render face.glb -o face.png",
+            "blendrig render face.glb --set jawOpen=0.8 --set eyeBlink_L=1 -o pose.png",
+            "blendrig render face.glb --weights take.csv --frames 0,100,200 --view three-quarter -o sheet.png",
+        ],
+    )
+    p.add_argument("rig", metavar="RIG", type=existing_path, help="the rig file or folder")
+    p.add_argument("-o", "--output", metavar="OUT.png", required=True, type=output_path, help="the PNG to write")
+    p.add_argument("--weights", metavar="W", type=existing_path, help="weight curves to take frames from")
+    p.add_argument("--frames", type=parse_frames,
+                   help="frame indices into --weights: 0,100,200 or start:stop:step")
+    p.add_argument("--set", dest="pose", action="append", default=[], metavar="NAME=WEIGHT",
+                   help="set a target's weight for the still (repeatable)")
+    p.add_argument("--view", choices=VIEWS, default="front", help="camera direction (default: front)")
+    p.add_argument("--size", type=_size, default=512, help="pixels per frame, width and height (default: 512)")
+    p.add_argument("--shading", choices=("smooth", "flat"), default="smooth", help="default: smooth")
+    p.add_argument("--columns", type=_size, help="frames per row of a contact sheet (default: automatic)")
+
+
+def _size(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if not 1 <= value <= 8192:
+        raise argparse.ArgumentTypeError(f"must be an integer in 1..8192; got {text!r}")
+    return value
+
+
+def _pose(rig, items: list[str]) -> np.ndarray:
+    weights = np.array(rig.default_weights, dtype=np.float64)
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            w = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not name:
+            raise UserError(f"--set takes NAME=WEIGHT (e.g. jawOpen=0.5); got {item!r}")
+        weights[rig.index(name.strip())] = w
+    return weights
+
+
+def render_frames(rig, weights: np.ndarray, titles: list[str] | None, path: Path, *, view: str = "front",
+                  size: int = 512, shading: str = "smooth", columns: int | None = None) -> Path:
+    """Render weights (K,) as a still or (N,K) as a contact sheet with ``titles``; write PNG."""
+    from .. import render
+    from ..evaluate import evaluate
+
+    frames = evaluate(rig, np.atleast_2d(weights), dtype=np.float32)
+    camera = render.Camera.fit(frames, view)
+    if frames.shape[0] == 1 and not titles:
+        image = render.render_image(frames[0], rig.faces, camera=camera, size=(size, size), shading=shading)
+    else:
+        image = render.render_grid(frames, rig.faces, titles=titles, camera=camera, size=(size, size),
+                                   shading=shading, columns=columns)
+    return render.save_png(image, path)
+
+
+def run(args: argparse.Namespace) -> dict:
+    from ..errors import BlendrigError
+    from ..io import load, load_weights
+
+    rig = load(args.rig)
+    if args.weights is None:
+        if args.frames:
+            raise UserError("--frames needs --weights (the curves to take the frames from)")
+        weights, titles, indices = _pose(rig, args.pose), None, []
+    else:
+        if args.pose:
+            raise UserError("--set poses a still; it cannot be combined with --weights")
+        times, all_weights = weights_for_rig(args, rig, load_weights(args.weights))
+        T = len(times)
+        indices = args.frames or sorted(set(np.linspace(0, T - 1, min(DEFAULT_SHEET, T)).round().astype(int).tolist()))
+        bad = [i for i in indices if i >= T]
+        if bad:
+            raise BlendrigError(f"{args.weights}: frame {bad[0]} is out of range; it has {T} frames (0..{T - 1})")
+        weights = all_weights[indices]
+        titles = [f"frame {i}  ({times[i] - times[0]:.2f} s)" for i in indices]
+        if len(indices) == 1:
+            weights, titles = weights[0], None
+    out = render_frames(rig, weights, titles, args.output, view=args.view, size=args.size,
+                        shading=args.shading, columns=args.columns)
+    kind = "contact sheet" if titles else "still"
+    emit(args, f"wrote {out} ({kind}" + (f" of frames {', '.join(map(str, indices))}" if titles else "") + ")")
+    return {"output": str(out), "frames": [int(i) for i in indices], "kind": kind,
+            "view": args.view, "size": args.size}
