@@ -1,0 +1,224 @@
+"""Mesh-folder rigs shared by OBJ and PLY (private): which file is the neutral, which are the
+targets (ARCHITECTURE.md "OBJ folder"), and the ``blendrig.json`` sidecar that lets a folder
+carry what plain mesh files cannot (target order, in-betweens, combinations, limits, masks).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..errors import BlendrigError, FormatError
+from ..rig import Combination, Inbetween, Part, Rig
+
+TARGET_DIRS = ("expressions", "targets", "shapes", "blendshapes")
+SIDECAR = "blendrig.json"
+SIDECAR_FORMAT = "blendrig-mesh-folder"
+SIDECAR_VERSION = 1
+
+
+@dataclass
+class RigFiles:
+    folder: Path
+    neutral: Path
+    targets: list[tuple[str, Path]]
+    sidecar: dict | None = None
+    extras: dict = field(default_factory=dict)
+
+
+def _files(folder: Path, suffix: str) -> list[Path]:
+    return sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() == suffix), key=lambda p: p.name)
+
+
+def find_rig_files(path, suffix: str, *, neutral=None, targets=None) -> RigFiles:
+    """Apply the folder rule. ``suffix`` is ".obj" or ".ply"."""
+    p = Path(path)
+    kind = suffix[1:].upper()
+    if not p.exists():
+        raise FormatError(p, "no such file or folder")
+    if p.is_file():
+        folder = p.parent
+        neutral_path = p if neutral is None else _resolve(folder, neutral)
+    else:
+        folder = p
+        sidecar = _load_sidecar(folder)
+        if neutral is not None:
+            neutral_path = _resolve(folder, neutral)
+        elif sidecar is not None and isinstance(sidecar.get("neutral"), str):
+            neutral_path = folder / sidecar["neutral"]
+        else:
+            found = _files(folder, suffix)
+            if not found:
+                raise FormatError(folder, f"no {suffix} files in the folder; expected a neutral {kind} and targets")
+            cands = [f for f in found if "neutral" in f.name.lower()]
+            if not cands:
+                raise FormatError(
+                    folder, f"no neutral {kind}: none of the {len(found)} {suffix} files has 'neutral' in its name; "
+                    f"name the neutral with neutral=... (CLI: --neutral)"
+                )
+            if len(cands) > 1:
+                raise FormatError(
+                    folder, f"several {suffix} files could be the neutral ({', '.join(c.name for c in cands[:5])}); "
+                    f"choose one with neutral=... (CLI: --neutral)"
+                )
+            neutral_path = cands[0]
+    if not neutral_path.is_file():
+        raise FormatError(neutral_path, f"the neutral {kind} file does not exist")
+    folder = neutral_path.parent
+    if targets is not None:
+        return RigFiles(folder, neutral_path, _explicit_targets(targets, suffix, neutral_path))
+    sidecar = _load_sidecar(folder)
+    if sidecar is not None and sidecar.get("neutral") == neutral_path.name:
+        listed = [(str(t["name"]), folder / t["file"]) for t in sidecar.get("targets", [])]
+        return RigFiles(folder, neutral_path, listed, sidecar)
+    subs = [d for d in folder.iterdir() if d.is_dir() and d.name.lower() in TARGET_DIRS]
+    subs.sort(key=lambda d: TARGET_DIRS.index(d.name.lower()))
+    found = _files(subs[0], suffix) if subs else [f for f in _files(folder, suffix) if f != neutral_path]
+    return RigFiles(folder, neutral_path, [(f.stem, f) for f in found])
+
+
+def _resolve(folder: Path, name) -> Path:
+    q = Path(name)
+    return q if q.is_absolute() or q.exists() else folder / q
+
+
+def _explicit_targets(targets, suffix: str, neutral_path: Path) -> list[tuple[str, Path]]:
+    if isinstance(targets, (str, Path)):
+        t = Path(targets)
+        if not t.is_dir():
+            raise BlendrigError(f"targets must be a folder of {suffix} files or a list of files; {t} is not a folder")
+        return [(f.stem, f) for f in _files(t, suffix) if f != neutral_path]
+    out = []
+    for t in targets:
+        t = Path(t)
+        if not t.is_file():
+            raise FormatError(t, "target file does not exist")
+        out.append((t.stem, t))
+    return out
+
+
+def _load_sidecar(folder: Path) -> dict | None:
+    f = folder / SIDECAR
+    if not f.is_file():
+        return None
+    try:
+        doc = json.loads(f.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise FormatError(f, f"cannot read the sidecar JSON ({exc})") from None
+    if not isinstance(doc, dict) or doc.get("format") != SIDECAR_FORMAT:
+        return None  # someone else's file of that name: ignore it
+    if int(doc.get("format_version", 0)) > SIDECAR_VERSION:
+        raise FormatError(f, f"sidecar format_version {doc.get('format_version')} is newer than this blendrig reads ({SIDECAR_VERSION})")
+    return doc
+
+
+def read_sidecar_rig(files: RigFiles, neutral, faces, uvs, polygon_ids, load_target: Callable[[Path], np.ndarray], units) -> Rig:
+    """Assemble the rig from parsed files: targets (and, with a sidecar, everything else)."""
+    K = len(files.targets)
+    deltas = np.empty((K, neutral.shape[0], 3))
+    for k, (_, f) in enumerate(files.targets):
+        if not f.is_file():
+            raise FormatError(f, "target file listed in the sidecar does not exist")
+        np.subtract(load_target(f), neutral, out=deltas[k])
+    names = tuple(n for n, _ in files.targets)
+    sc = files.sidecar
+    if sc is None:
+        return Rig(neutral, deltas, names, faces, uvs=uvs, units=units, polygon_ids=polygon_ids)
+    where = files.folder / SIDECAR
+    try:
+        inb = tuple(
+            Inbetween(str(b["target"]), float(b["weight"]), load_target(files.folder / b["file"]) - neutral)
+            for b in sc.get("inbetweens", [])
+        )
+        comb = tuple(
+            Combination(tuple(c["members"]), load_target(files.folder / c["file"]) - neutral, c.get("method", "product"))
+            for c in sc.get("combinations", [])
+        )
+        masks = None
+        if sc.get("masks"):
+            masks = read_masks(files.folder / sc["masks"], K)
+        parts = tuple(Part(str(p["name"]), *(int(p[k]) for k in ("vertex_start", "vertex_stop", "face_start", "face_stop"))) for p in sc.get("parts", []))
+        return Rig(
+            neutral, deltas, names, faces,
+            uvs=uvs if sc.get("uvs", True) else None, parts=parts,
+            limits=sc.get("limits"), muted=sc.get("muted"), masks=masks,
+            inbetweens=inb, combinations=comb, default_weights=sc.get("default_weights"),
+            units=units if units is not None else sc.get("units"),
+            polygon_ids=polygon_ids if sc.get("polygons", True) else None,
+            metadata=sc.get("metadata") or {},
+        )
+    except FormatError:
+        raise
+    except (KeyError, TypeError, ValueError) as exc:
+        if isinstance(exc, BlendrigError):
+            raise FormatError(where, f"the sidecar does not match the mesh files: {exc}") from None
+        raise FormatError(where, f"malformed sidecar entry ({type(exc).__name__}: {exc})") from None
+
+
+# ---------------------------------------------------------------------- writing
+_UNSAFE = re.compile(r'[^A-Za-z0-9._+~=,()\[\]-]')
+
+
+def safe_names(names, taken: set[str] | None = None) -> list[str]:
+    """File stems for target names: ``*`` -> ``+``, ``@`` -> ``~``, other unsafe characters ->
+    ``_``; unique without regard to case (case-insensitive file systems)."""
+    taken = set() if taken is None else taken
+    out = []
+    for n in names:
+        s = _UNSAFE.sub("_", str(n).replace("*", "+").replace("@", "~")).strip(". ") or "target"
+        base, i = s, 2
+        while s.lower() in taken:
+            s, i = f"{base}_{i}", i + 1
+        taken.add(s.lower())
+        out.append(s)
+    return out
+
+
+def sidecar_doc(rig: Rig, neutral_name: str, target_files, inb_files, comb_files, masks_file, polygons: bool) -> dict:
+    """The JSON sidecar of a written folder (file names relative to the folder)."""
+    return {
+        "format": SIDECAR_FORMAT,
+        "format_version": SIDECAR_VERSION,
+        "neutral": neutral_name,
+        "targets": [{"name": n, "file": f} for n, f in zip(rig.names, target_files)],
+        "inbetweens": [{"target": b.target, "weight": b.weight, "file": f} for b, f in zip(rig.inbetweens, inb_files)],
+        "combinations": [{"members": list(c.members), "method": c.method, "file": f} for c, f in zip(rig.combinations, comb_files)],
+        "limits": rig.limits.tolist(),
+        "muted": rig.muted.tolist(),
+        "default_weights": rig.default_weights.tolist(),
+        "masks": masks_file,
+        "units": rig.units,
+        "uvs": rig.uvs is not None,
+        "polygons": polygons,
+        "parts": [
+            {"name": p.name, "vertex_start": p.vertex_start, "vertex_stop": p.vertex_stop, "face_start": p.face_start, "face_stop": p.face_stop}
+            for p in rig.parts
+        ],
+        "metadata": dict(rig.metadata),
+    }
+
+
+def read_masks(path: Path, K: int) -> tuple:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            table, present = np.asarray(z["masks"], dtype=np.float64), np.asarray(z["present"], dtype=bool)
+    except (OSError, KeyError, ValueError) as exc:
+        raise FormatError(path, f"cannot read the masks table ({exc})") from None
+    if table.ndim != 2 or table.shape[0] != K or present.shape != (K,):
+        raise FormatError(path, f"masks must be (K, V) with K={K} and present (K,); got {table.shape} and {present.shape}")
+    return tuple(m if p else None for m, p in zip(table, present))
+
+
+def write_masks(rig: Rig, path: Path) -> bool:
+    """Write the masks table to ``path`` (.npz); False when the rig has no masks."""
+    if all(m is None for m in rig.masks):
+        return False
+    present = np.array([m is not None for m in rig.masks])
+    table = np.stack([np.ones(rig.V) if m is None else m for m in rig.masks])
+    np.savez_compressed(path, masks=table, present=present)
+    return True

@@ -1,0 +1,266 @@
+"""Wavefront OBJ meshes and OBJ-folder rigs.
+
+A rig is a neutral OBJ plus target OBJs of the same topology (ARCHITECTURE.md "OBJ folder").
+Vertex order and count are kept exactly: OBJ indexes positions and texture coordinates
+separately (ICT: 26,719 positions, 28,911 UVs), so UVs are kept per face corner (M,3,2) and
+vertices are never split at UV seams here. Polygons are fan-split as
+:func:`blendrig.geometry.triangulate` does, with ``polygon_ids`` so writers restore them.
+
+Parsing is vectorised: the lines of one kind (``v``, ``vt``, ``f``) are joined and parsed by numpy
+in one call; target files parse only their ``v`` lines and compare their face lines byte-wise
+with the neutral's (a full face parse happens only when the bytes differ).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import BlendrigError, FormatError
+from ..rig import Rig
+from ._text import _WS, check_finite, parse_numbers, token_counts
+
+__all__ = ["read_obj", "read_obj_rig"]
+
+
+@dataclass
+class _Obj:
+    positions: np.ndarray  # (V,3)
+    sizes: np.ndarray | None  # (P,) corners per polygon
+    vidx: np.ndarray | None  # (C,) 0-based position index per corner
+    tidx: np.ndarray | None  # (C,) 0-based texcoord index per corner, or None
+    texcoords: np.ndarray | None  # (N,2)
+    face_bytes: bytes = b""
+
+    def triangles(self) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """Fan triangles (M,3), per-corner UVs (M,3,2) or None, polygon_ids (M,)."""
+        return _fan(self.sizes, self.vidx, self.tidx, self.texcoords)
+
+
+def _fan(sizes, vidx, tidx, texcoords):
+    # (a,b,c,d) -> (a,b,c),(a,c,d): the same split as blendrig.geometry.triangulate
+    P = sizes.shape[0]
+    ntri = sizes - 2
+    offsets = np.cumsum(sizes) - sizes
+    poly = np.repeat(np.arange(P, dtype=np.int64), ntri)
+    j = np.arange(poly.shape[0], dtype=np.int64) - np.repeat(np.cumsum(ntri) - ntri, ntri) + 1
+    c0 = offsets[poly]
+    corners = np.stack([c0, c0 + j, c0 + j + 1], axis=1)
+    faces = vidx[corners]
+    uvs = None if tidx is None else texcoords[tidx[corners]]
+    return faces, uvs, poly
+
+
+class _Lines:
+    """The lines of a text file, classified by keyword with numpy (no per-line Python loop).
+
+    The data gets a leading newline so every line (the first too) starts after a ``\\n``; the
+    payload of selected lines keeps those newlines as separators.
+    """
+
+    def __init__(self, data: bytes):
+        if data[:1] in (b" ", b"\t") or b"\n " in data or b"\n\t" in data:
+            data = b"\n".join(ln.lstrip() for ln in data.split(b"\n"))
+        a = np.frombuffer(b"\n" + data, dtype=np.uint8).copy()
+        nl = np.flatnonzero(a == 10)
+        self.a, self.nl = a, nl
+        self.lengths = np.diff(np.append(nl, a.shape[0]))
+        if 35 in a:  # '#': blank inline comments (whole comment lines are never selected)
+            hashes = np.flatnonzero(a == 35)
+            line = np.searchsorted(nl, hashes, side="right") - 1
+            inline = np.unique(line[a[np.minimum(nl[line] + 1, a.shape[0] - 1)] != 35])
+            for i in inline.tolist():
+                lo, hi = nl[i], nl[i] + self.lengths[i]
+                cut = lo + int(np.flatnonzero(a[lo:hi] == 35)[0])
+                a[cut:hi] = 32
+
+    def select(self, key: bytes) -> tuple[np.ndarray, bytes]:
+        """0-based line numbers and the joined payload (keyword blanked) of lines ``key ...``."""
+        a, nl, n = self.a, self.nl, len(key)
+        last = a.shape[0] - 1
+        sel = np.ones(nl.shape[0], dtype=bool)
+        for j, ch in enumerate(key):
+            sel &= a[np.minimum(nl + 1 + j, last)] == ch
+        sel &= _WS[a[np.minimum(nl + 1 + n, last)]] & (nl + 1 + n <= last)
+        idx = np.flatnonzero(sel)
+        if idx.size == 0:
+            return idx, b""
+        for j in range(n):  # blank the keyword in place: no other key matches these lines
+            a[nl[idx] + 1 + j] = 32
+        return idx, a[np.repeat(sel, self.lengths)].tobytes()
+
+
+def _rows(path, idx, payload, what, min_tokens, take, dtype=np.float64):
+    """Parse the selected lines into (N, take) values; lines with fewer than ``take`` tokens
+    (but at least ``min_tokens``) are padded with 0, extra tokens (vertex colours) dropped."""
+    n = idx.shape[0]
+    if n == 0:
+        return np.zeros((0, take), dtype=dtype)
+    counts = token_counts(payload, n)
+    if counts.min() < min_tokens:
+        bad = int(np.flatnonzero(counts < min_tokens)[0])
+        raise FormatError(path, f"line {idx[bad] + 1}: a {what} needs at least {min_tokens} numbers; got {counts[bad]}")
+    vals = parse_numbers(payload, int(counts.sum()), dtype, path, what, idx + 1)
+    if (counts == take).all():
+        return vals.reshape(n, take)
+    off = np.cumsum(counts) - counts
+    out = np.zeros((n, take), dtype=dtype)
+    for c in range(take):
+        has = counts > c
+        out[has, c] = vals[off[has] + c]
+    return out
+
+
+def _read(path: Path) -> bytes:
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise FormatError(path, f"cannot read the file ({exc.strerror or exc})") from None
+    if b"\0" in data[:4096]:
+        raise FormatError(path, "not a text OBJ file (binary data)")
+    return data
+
+
+def _parse(path: Path, *, faces: bool = True) -> _Obj:
+    lines = _Lines(_read(path))
+    vi, vp = lines.select(b"v")
+    positions = _rows(path, vi, vp, "vertex", 3, 3)
+    check_finite(positions, path, "vertex", vi + 1)
+    fi, fp = lines.select(b"f")
+    obj = _Obj(positions, None, None, None, None, fp)
+    if not faces:
+        return obj
+    ti, tp = lines.select(b"vt")
+    texcoords = _rows(path, ti, tp, "texture coordinate", 1, 2)
+    check_finite(texcoords, path, "texture coordinate", ti + 1)
+    obj.texcoords = texcoords
+    _parse_faces(path, obj, fi, vi, ti)
+    return obj
+
+
+def _parse_faces(path, obj: _Obj, fi, vi, ti) -> None:
+    P = fi.shape[0]
+    joined = obj.face_bytes
+    sizes = token_counts(joined, P)
+    if P and sizes.min() < 3:
+        bad = int(np.flatnonzero(sizes < 3)[0])
+        raise FormatError(path, f"line {fi[bad] + 1}: a face needs at least 3 corners; got {sizes[bad]}")
+    C = int(sizes.sum())
+    fields = 1
+    if b"/" in joined:
+        # 'v//vn' has no texture index: write 0 there (never a valid OBJ index)
+        norm = joined.replace(b"//", b"/0/")
+        for ws in (b" ", b"\n", b"\t", b"\r"):
+            norm = norm.replace(b"/" + ws, b"/0" + ws)
+        if norm.endswith(b"/"):
+            norm += b"0"
+        a = np.frombuffer(norm, dtype=np.uint8)
+        ws = _WS[a]
+        starts = ~ws
+        starts[1:] &= ws[:-1]
+        tok = np.cumsum(starts) - 1
+        slashes = np.bincount(tok[a == 47], minlength=C)[:C]
+        fields = int(slashes[0]) + 1 if C else 1
+        if (slashes != fields - 1).any() or fields > 3:
+            odd = int(np.flatnonzero(slashes != slashes[0])[0]) if (slashes != slashes[0]).any() else 0
+            line = int(np.searchsorted(np.cumsum(sizes), odd, side="right"))
+            raise FormatError(path, f"line {fi[line] + 1}: face corners mix the formats v, v/vt, v/vt/vn and v//vn")
+        joined = norm.replace(b"/", b" ")
+    ints = parse_numbers(joined, C * fields, np.int64, path, "face", fi + 1).reshape(C, fields)
+    line_of_corner = np.repeat(np.arange(P), sizes)
+    obj.sizes = sizes
+    obj.vidx = _resolve(path, ints[:, 0], vi, fi, line_of_corner, obj.positions.shape[0], "vertex")
+    if fields >= 2 and C and (ints[:, 1] != 0).all():
+        obj.tidx = _resolve(path, ints[:, 1], ti, fi, line_of_corner, obj.texcoords.shape[0], "texture coordinate")
+
+
+def _resolve(path, raw, decl_lines, face_lines, line_of_corner, n, what) -> np.ndarray:
+    """1-based and negative (relative) OBJ indices -> 0-based, checked against ``n`` items."""
+    raw = raw.astype(np.int64)
+    idx = raw - 1
+    neg = raw < 0
+    if neg.any():
+        # a negative index counts back from the items declared before that face line
+        before = np.searchsorted(decl_lines, face_lines, side="left")
+        idx[neg] = raw[neg] + before[line_of_corner[neg]]
+    bad = (raw == 0) | (idx < 0) | (idx >= n)
+    if bad.any():
+        c = int(np.flatnonzero(bad)[0])
+        raise FormatError(
+            path, f"line {face_lines[line_of_corner[c]] + 1}: {what} index {raw[c]} is out of range (the file has {n})"
+        )
+    return idx
+
+
+# ---------------------------------------------------------------------- single meshes
+def read_obj(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+    """Read one OBJ mesh.
+
+    Returns
+    -------
+    positions : (V, 3) float64
+    faces : (M, 3) int64
+        Fan-split polygons.
+    uvs : (M, 3, 2) float64 or None
+        Texture coordinates per face corner, when every corner has one.
+    polygon_ids : (M,) int64
+        The source polygon of each triangle.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FormatError(p, "no such OBJ file")
+    obj = _parse(p)
+    faces, uvs, poly = obj.triangles()
+    return obj.positions, faces, uvs, poly
+
+
+# ---------------------------------------------------------------------- rigs
+def read_obj_rig(path, *, neutral=None, targets=None, units: str | None = None) -> Rig:
+    """Read a rig from an OBJ folder (or its neutral OBJ).
+
+    Parameters
+    ----------
+    path : path
+        The neutral .obj, or the folder holding it.
+    neutral : path or str, optional
+        The neutral file (a name inside the folder, or a path) when no file name says "neutral".
+    targets : path or sequence of paths, optional
+        A folder of target OBJs or the target files; default the folder rule of ARCHITECTURE.md
+        (a subfolder ``expressions``/``targets``/``shapes``/``blendshapes`` beside the neutral,
+        else the other OBJs beside it), sorted by file name.
+    units : str, optional
+        OBJ has no units; "cm" for ICT.
+
+    A ``blendrig.json`` sidecar beside the neutral (written by :func:`write_obj_rig`) restores
+    the target order, in-betweens, combinations, limits, masks and metadata.
+    """
+    from ._folder import find_rig_files, read_sidecar_rig
+
+    files = find_rig_files(path, ".obj", neutral=neutral, targets=targets)
+    base = _parse(files.neutral)
+    faces, uvs, poly = base.triangles()
+
+    def load_target(f: Path) -> np.ndarray:
+        t = _parse(f, faces=False)
+        if t.positions.shape[0] != base.positions.shape[0]:
+            raise FormatError(
+                f, f"target has {t.positions.shape[0]} vertices; the neutral {files.neutral.name} has {base.positions.shape[0]}"
+            )
+        if t.face_bytes != base.face_bytes:
+            _same_faces(f, files.neutral, base)
+        return t.positions
+
+    return read_sidecar_rig(files, base.positions, faces, uvs, poly, load_target, units)
+
+
+def _same_faces(f: Path, neutral: Path, base: _Obj) -> None:
+    full = _parse(f)
+    if full.sizes.shape != base.sizes.shape:
+        raise FormatError(f, f"target has {full.sizes.shape[0]} faces; the neutral {neutral.name} has {base.sizes.shape[0]}")
+    if not (np.array_equal(full.sizes, base.sizes) and np.array_equal(full.vidx, base.vidx)):
+        cf = np.repeat(np.arange(full.sizes.shape[0]), full.sizes)
+        diff = np.flatnonzero(full.vidx != base.vidx) if np.array_equal(full.sizes, base.sizes) else np.flatnonzero(full.sizes != base.sizes)
+        k = int(cf[diff[0]]) if np.array_equal(full.sizes, base.sizes) else int(diff[0])
+        raise FormatError(f, f"target faces differ from the neutral {neutral.name}'s (first at face {k}): a target must have the same topology")
