@@ -20,9 +20,9 @@ import numpy as np
 
 from ..errors import BlendrigError, FormatError
 from ..rig import Rig
-from ._text import _WS, check_finite, parse_numbers, token_counts
+from ._text import _WS, check_finite, format_rows, parse_numbers, token_counts
 
-__all__ = ["read_obj", "read_obj_rig"]
+__all__ = ["read_obj", "write_obj", "read_obj_rig", "write_obj_rig"]
 
 
 @dataclass
@@ -264,3 +264,163 @@ def _same_faces(f: Path, neutral: Path, base: _Obj) -> None:
         diff = np.flatnonzero(full.vidx != base.vidx) if np.array_equal(full.sizes, base.sizes) else np.flatnonzero(full.sizes != base.sizes)
         k = int(cf[diff[0]]) if np.array_equal(full.sizes, base.sizes) else int(diff[0])
         raise FormatError(f, f"target faces differ from the neutral {neutral.name}'s (first at face {k}): a target must have the same topology")
+
+
+# ---------------------------------------------------------------------- writing
+def _polygons(faces: np.ndarray, uvs: np.ndarray | None, polygon_ids: np.ndarray | None):
+    """Merge fan triangles back into polygons.
+
+    A triangle joins the previous one when it has the same polygon id and continues its fan
+    ((a,b,c) then (a,c,d), UVs alike). Returns the selected corners (C,2) as (triangle, corner)
+    pairs in polygon order and the polygon sizes (P,).
+    """
+    M = faces.shape[0]
+    merge = np.zeros(M, dtype=bool)
+    if polygon_ids is not None and M > 1:
+        f0, f1 = faces[:-1], faces[1:]
+        m = (polygon_ids[1:] == polygon_ids[:-1]) & (f1[:, 0] == f0[:, 0]) & (f1[:, 1] == f0[:, 2])
+        if uvs is not None:
+            m &= (uvs[1:, 0] == uvs[:-1, 0]).all(-1) & (uvs[1:, 1] == uvs[:-1, 2]).all(-1)
+        merge[1:] = m
+    take = np.zeros((M, 3), dtype=bool)
+    take[~merge] = True
+    take[merge, 2] = True
+    tri, corner = np.nonzero(take)  # row-major: each polygon's corners in fan order
+    starts = np.flatnonzero(~merge)
+    sizes = np.diff(np.append(starts, M)) + 2
+    return tri, corner, sizes
+
+
+class _FaceBlock:
+    """The ``vt`` and ``f`` lines of a mesh, formatted once and shared by all targets."""
+
+    def __init__(self, faces, uvs=None, polygon_ids=None):
+        tri, corner, sizes = _polygons(faces, uvs, polygon_ids)
+        vidx = faces[tri, corner] + 1
+        text = []
+        if uvs is not None:
+            cu = uvs[tri, corner]
+            uniq, first, inv = np.unique(cu, axis=0, return_index=True, return_inverse=True)
+            order = np.argsort(first, kind="stable")  # vt in order of first use
+            rank = np.empty_like(order)
+            rank[order] = np.arange(order.shape[0])
+            text.append(format_rows("vt %r %r\n", uniq[order]))
+            ints = np.stack([vidx, rank[inv.ravel()] + 1], axis=1).ravel()
+            corner_fmt = " %d/%d"
+        else:
+            ints = vidx
+            corner_fmt = " %d"
+        template = "".join("f" + corner_fmt * s + "\n" for s in sizes.tolist())
+        text.append(template % tuple(ints.tolist()))
+        self.text = "".join(text)
+
+
+def _validate_mesh(positions, faces, uvs, polygon_ids):
+    from .._validate import as_array
+    from ..errors import ShapeError
+
+    pos = as_array(positions, "positions", (None, 3))
+    f = np.asarray(faces)
+    if f.ndim != 2 or f.shape[1] != 3 or (f.size and f.dtype.kind not in "iu"):
+        raise ShapeError(f"faces must be an (M, 3) integer array; got shape {f.shape}, dtype {f.dtype}")
+    f = f.astype(np.int64)
+    if f.size and (f.min() < 0 or f.max() >= pos.shape[0]):
+        raise ShapeError(f"faces must index vertices 0..{pos.shape[0] - 1}; got {f.min()}..{f.max()}")
+    uv = None if uvs is None else as_array(uvs, "uvs", (f.shape[0], 3, 2))
+    pid = None if polygon_ids is None else as_array(polygon_ids, "polygon_ids", (f.shape[0],), dtype=np.int64)
+    return pos, f, uv, pid
+
+
+def _write_text(path: Path, header: str, positions: np.ndarray, block: _FaceBlock) -> None:
+    with open(path, "w", encoding="ascii", newline="\n") as fh:
+        fh.write(header)
+        fh.write(format_rows("v %r %r %r\n", positions))
+        fh.write(block.text)
+
+
+def write_obj(path, positions, faces, uvs=None, polygon_ids=None) -> Path:
+    """Write one OBJ mesh (atomically).
+
+    Parameters
+    ----------
+    positions : (V, 3) array
+    faces : (M, 3) int array
+    uvs : (M, 3, 2) array, optional
+        Per-corner texture coordinates, written as deduplicated ``vt`` lines.
+    polygon_ids : (M,) int array, optional
+        Fans of one polygon are merged back into that polygon.
+
+    Coordinates are written with Python's shortest round-trip repr, so reading gives the same
+    float64 values.
+    """
+    from .atomic import atomic_path
+
+    pos, f, uv, pid = _validate_mesh(positions, faces, uvs, polygon_ids)
+    block = _FaceBlock(f, uv, pid)
+    p = Path(path)
+    with atomic_path(p) as tmp:
+        _write_text(tmp, "# written by blendrig\n", pos, block)
+    return p
+
+
+def write_obj_rig(rig: Rig, folder, *, overwrite: bool = False) -> Path:
+    """Write ``rig`` as an OBJ folder (atomically).
+
+    Layout: ``neutral.obj``; ``expressions/<name>.obj`` per target (whole shapes b0 + d_k);
+    ``inbetweens/<target>~<weight>.obj`` and ``combinations/<a>+<b>.obj`` (b0 + the corrective
+    delta); ``blendrig.json`` (target order, file-name map, in-between and combination rules,
+    limits, muted, default weights, units, parts, metadata) and ``masks.npz`` when the rig has
+    masks. :func:`read_obj_rig` restores the rig from it.
+
+    An existing folder is replaced only when it holds a blendrig sidecar or ``overwrite`` is True.
+    """
+    from ._folder import SIDECAR, safe_names, sidecar_doc, write_masks
+    from .atomic import atomic_dir
+
+    if not isinstance(rig, Rig):
+        raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+    out = Path(folder)
+    _check_overwrite(out, overwrite)
+    block = _FaceBlock(rig.faces, rig.uvs, rig.polygon_ids)
+    header = "# written by blendrig\n"
+    taken: set[str] = set()
+    tfiles = [f"expressions/{s}.obj" for s in safe_names(rig.names, taken)]
+    ifiles = [f"inbetweens/{s}.obj" for s in safe_names([b.name for b in rig.inbetweens], set())]
+    cfiles = [f"combinations/{s}.obj" for s in safe_names([c.name for c in rig.combinations], set())]
+    with atomic_dir(out) as tmp:
+        _write_text(tmp / "neutral.obj", header, rig.neutral, block)
+        jobs = [(f, d) for f, d in zip(tfiles, rig.deltas)]
+        jobs += [(f, b.delta) for f, b in zip(ifiles, rig.inbetweens)]
+        jobs += [(f, c.delta) for f, c in zip(cfiles, rig.combinations)]
+        for sub in {j[0].split("/")[0] for j in jobs}:
+            (tmp / sub).mkdir()
+        for rel, delta in _progress(jobs, "writing OBJ targets"):
+            _write_text(tmp / rel, header, rig.neutral + delta, block)
+        masks = "masks.npz" if write_masks(rig, tmp / "masks.npz") else None
+        doc = sidecar_doc(rig, "neutral.obj", tfiles, ifiles, cfiles, masks, rig.polygon_ids is not None)
+        import json
+
+        (tmp / SIDECAR).write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    return out
+
+
+def _check_overwrite(out: Path, overwrite: bool) -> None:
+    from ._folder import SIDECAR
+
+    if out.exists() and not out.is_dir():
+        raise BlendrigError(f"cannot write an OBJ folder to {out}: a file of that name exists")
+    if out.is_dir() and any(out.iterdir()) and not (out / SIDECAR).is_file() and not overwrite:
+        raise BlendrigError(
+            f"{out} is a folder that blendrig did not write (no {SIDECAR}); writing would replace it. "
+            f"Choose a new folder or pass overwrite=True"
+        )
+
+
+def _progress(items, desc: str):
+    if len(items) < 50:
+        return items
+    try:
+        from tqdm import tqdm
+    except ImportError:  # tqdm is optional here
+        return items
+    return tqdm(items, desc=desc, unit="file", leave=False)
