@@ -1,0 +1,395 @@
+"""Edit an existing .glb/.gltf in place: replace or add morph targets and the weight animation.
+
+The JSON document is edited as plain dicts and new data is appended to buffer 0, so everything
+blendrig does not touch — materials, textures, images, samplers, skins, nodes, other meshes,
+other animations and channels, extensions, extras, unknown fields — survives unchanged, and
+compressed (EXT_meshopt_compression) bufferViews stay compressed. Accessors and bufferViews that
+nothing references any more are left in place: dropping them would renumber every later index.
+
+What is written:
+
+* the targets of the rig whose deltas differ from the file's (beyond float32 round-off) and the
+  rig's new targets, as plain float32 accessors with NORMAL deltas recomputed from the shapes;
+  unchanged targets keep their accessors (their bytes stay identical);
+* ``extras.targetNames``, ``extras.blendrig``, ``mesh.weights`` and the ``weights`` of the nodes
+  that show the mesh;
+* with ``animation=``, the "weights" channels of those nodes (in the first animation that has
+  one; otherwise a new animation); every other weights channel on those nodes is remapped to the
+  new target order (targets it did not know get weight 0).
+
+Targets the file has and the rig lacks are kept, as base targets after the rig's. The neutral,
+faces and uvs are the file's: update_gltf never rewrites base geometry.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..animation.curves import Animation
+from ..errors import BlendrigError, FormatError, UnsupportedError
+from ..evaluate import basis, expand_weights, expanded_names
+from ..rig import Rig
+from .glb import read_container, write_glb, write_gltf_json
+from .gltf_write import FORMAT_VERSION, ARRAY_BUFFER, _Builder, animation_samples, json_safe, target_normals
+
+__all__ = ["update_gltf"]
+
+
+# --------------------------------------------------------------------------- scene graph
+def _local_matrix(node: dict) -> np.ndarray:
+    if "matrix" in node:
+        return np.asarray(node["matrix"], dtype=np.float64).reshape(4, 4).T  # glTF is column-major
+    x, y, z, w = node.get("rotation", (0.0, 0.0, 0.0, 1.0))
+    R = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+    M = np.eye(4)
+    M[:3, :3] = R * np.asarray(node.get("scale", (1.0, 1.0, 1.0)), dtype=np.float64)[None, :]
+    M[:3, 3] = node.get("translation", (0.0, 0.0, 0.0))
+    return M
+
+
+def _world_matrices(doc: dict) -> dict[int, np.ndarray]:
+    nodes = doc.get("nodes", []) or []
+    parent = {c: i for i, n in enumerate(nodes) for c in n.get("children", []) or []}
+    out: dict[int, np.ndarray] = {}
+
+    def world(i: int, depth: int = 0) -> np.ndarray:
+        if i not in out:
+            if depth > len(nodes):
+                raise FormatError(None, "the node hierarchy has a cycle")
+            M = _local_matrix(nodes[i])
+            out[i] = world(parent[i], depth + 1) @ M if i in parent else M
+        return out[i]
+
+    for i in range(len(nodes)):
+        world(i)
+    return out
+
+
+def _mesh_nodes(doc: dict, mi: int) -> list[int]:
+    return [i for i, n in enumerate(doc.get("nodes", []) or []) if n.get("mesh") == mi]
+
+
+def _mesh_labels(doc: dict, mi: int) -> set[str]:
+    """The names a part read from mesh ``mi`` may carry (mesh name, node names, extras part)."""
+    m = doc["meshes"][mi]
+    labels = {str(mi), f"mesh{mi}", f"mesh_{mi}"}
+    if m.get("name"):
+        labels.add(str(m["name"]))
+    ex = m.get("extras") if isinstance(m.get("extras"), dict) else {}
+    if isinstance(ex.get("blendrig"), dict) and ex["blendrig"].get("part"):
+        labels.add(str(ex["blendrig"]["part"]))
+    for ni in _mesh_nodes(doc, mi):
+        if doc["nodes"][ni].get("name"):
+            labels.add(str(doc["nodes"][ni]["name"]))
+    return labels
+
+
+def _match_parts(doc: dict, rig: Rig, mesh) -> list[tuple[int, int]]:
+    """(part index, mesh index) pairs: which file mesh receives which rig part."""
+    meshes = doc.get("meshes", []) or []
+    if mesh is not None:
+        wanted = [mesh] if isinstance(mesh, (str, int)) else list(mesh)
+        picked = []
+        for w in wanted:
+            hits = [mi for mi in range(len(meshes)) if (isinstance(w, int) and w == mi) or str(w) in _mesh_labels(doc, mi)]
+            if not hits:
+                raise BlendrigError(f"mesh {w!r} not found; the file has {len(meshes)} meshes")
+            picked.append(hits[0])
+        if len(rig.parts) == 1 and len(picked) == 1:
+            return [(0, picked[0])]
+    else:
+        picked = list(range(len(meshes)))
+    pairs = []
+    for pi, part in enumerate(rig.parts):
+        hits = [mi for mi in picked if part.name in _mesh_labels(doc, mi)]
+        if hits:
+            pairs.append((pi, hits[0]))
+        elif mesh is None and len(rig.parts) == 1:
+            with_targets = [mi for mi in picked if any(p.get("targets") for p in meshes[mi].get("primitives", []))]
+            if len(with_targets) == 1:
+                pairs.append((pi, with_targets[0]))
+    if not pairs:
+        raise BlendrigError(f"no mesh of the file matches the rig's parts {[p.name for p in rig.parts]}; pass mesh=")
+    return pairs
+
+
+# --------------------------------------------------------------------------- targets
+def _target_names(mesh: dict, n: int) -> list[str]:
+    ex = mesh.get("extras") if isinstance(mesh.get("extras"), dict) else {}
+    names = ex.get("targetNames")
+    if isinstance(names, list) and len(names) == n:
+        return [str(x) for x in names]
+    return [f"target_{i}" for i in range(n)]
+
+
+class _MeshEdit:
+    """The new target list of one mesh and how the old target indices map onto it."""
+
+    def __init__(self, names: list[str], old_names: list[str], base: list[str]):
+        self.names = names
+        self.base = base
+        pos = {n: i for i, n in enumerate(names)}
+        self.old_to_new = np.array([pos[n] for n in old_names], dtype=np.int64)
+        self.changed = self.old_to_new.tolist() != list(range(len(old_names))) or len(names) != len(old_names)
+
+
+def _update_mesh(doc, buffers, b: _Builder, prig: Rig, mi: int, linear: np.ndarray, sparse) -> _MeshEdit:
+    from .gltf import read_accessor
+
+    mesh = doc["meshes"][mi]
+    prims = mesh.get("primitives") or []
+    if not prims:
+        raise FormatError(None, f"meshes[{mi}] has no primitives")
+    acc = doc.get("accessors", [])
+    counts = [int(acc[p["attributes"]["POSITION"]]["count"]) for p in prims]
+    extras = mesh.get("extras", {})
+    if not isinstance(extras, dict):
+        raise UnsupportedError(None, f"meshes[{mi}].extras is not an object; cannot record targetNames in it")
+    old_ex = extras.get("blendrig") if isinstance(extras.get("blendrig"), dict) else {}
+    if len(prims) == 1 and "vertex_map" in old_ex and prig.V == old_ex.get("source_vertices"):
+        vmap = np.asarray(read_accessor(doc, buffers, old_ex["vertex_map"]), dtype=np.int64).reshape(-1)
+    elif prig.V == sum(counts):
+        vmap = np.arange(prig.V)
+    else:
+        raise BlendrigError(
+            f"part {prig.parts[0].name!r} has {prig.V} vertices but meshes[{mi}] has {sum(counts)} "
+            f"(primitive vertex counts {counts}); update_gltf writes targets onto the file's own vertices"
+        )
+    n_old = len(prims[0].get("targets") or [])
+    old_names = _target_names(mesh, n_old)
+    rig_terms = list(expanded_names(prig))
+    file_only = [n for n in old_names if n not in set(rig_terms)]
+    K, nb = prig.K, len(prig.inbetweens)
+    base = list(prig.names) + file_only
+    names = base + rig_terms[K:]
+    edit = _MeshEdit(names, old_names, base)
+    # world-space deltas -> the node's local space (undo the linear part of its world matrix)
+    Ainv_T = np.linalg.inv(linear).T
+    D = basis(prig)[1:].reshape(len(rig_terms), prig.V, 3) @ Ainv_T
+    term_of = {n: i for i, n in enumerate(rig_terms)}
+    old_of = {n: i for i, n in enumerate(old_names)}
+    start = 0
+    for p, count in zip(prims, counts):
+        sl = vmap[start:start + count]
+        start += count
+        p_old = p.get("targets") or []
+        p0 = np.asarray(read_accessor(doc, buffers, p["attributes"]["POSITION"]), dtype=np.float64)
+        scale = max(float(np.abs(p0).max(initial=0.0)), 1e-30)
+        write = []
+        for n in names:
+            if n not in term_of:
+                continue
+            d = D[term_of[n]][sl]
+            if n in old_of:
+                old = np.asarray(read_accessor(doc, buffers, p_old[old_of[n]]["POSITION"]), dtype=np.float64)
+                if old.shape == d.shape and np.allclose(old, d, rtol=0, atol=2e-7 * scale):
+                    continue
+            write.append(n)
+        normals = {}
+        if write and "NORMAL" in p["attributes"] and p.get("mode", 4) == 4:
+            faces = (np.asarray(read_accessor(doc, buffers, p["indices"]), dtype=np.int64).reshape(-1, 3)
+                     if "indices" in p else np.arange(count - count % 3).reshape(-1, 3))
+            _, nd = target_normals(p0, np.stack([D[term_of[n]][sl] for n in write]), faces)
+            normals = {n: nd[i] for i, n in enumerate(write)}
+        others = {k: acc[v]["type"] for k, v in (p_old[0] if p_old else {}).items() if k not in ("POSITION", "NORMAL")}
+        new_targets = []
+        for n in names:
+            t = dict(p_old[old_of[n]]) if n in old_of else {}
+            if n in write:
+                t["POSITION"] = b.morph(D[term_of[n]][sl], sparse=sparse, bounds=True)
+                if "NORMAL" in p["attributes"]:
+                    t["NORMAL"] = (b.morph(normals[n], sparse=sparse, bounds=False) if n in normals
+                                   else b.zeros(count, "VEC3"))
+                for k, typ in others.items():
+                    t.setdefault(k, b.zeros(count, typ))
+            new_targets.append(t)
+        p["targets"] = new_targets
+    # weights: the rig's defaults for its terms, the file's old values for the rest
+    dw = dict(zip(rig_terms, expand_weights(prig, prig.default_weights)))
+    old_w = mesh.get("weights") if isinstance(mesh.get("weights"), list) and len(mesh["weights"]) == n_old else [0.0] * n_old
+    mesh["weights"] = [float(dw[n]) if n in dw else float(old_w[old_of[n]]) for n in names]
+    for ni in _mesh_nodes(doc, mi):
+        node = doc["nodes"][ni]
+        if isinstance(node.get("weights"), list) and len(node["weights"]) == n_old:
+            node["weights"] = [float(dw[n]) if n in dw else float(node["weights"][old_of[n]]) for n in names]
+    extras["targetNames"] = names
+    extras["blendrig"] = _extras(prig, b, names, base, vmap, old_ex, counts)
+    mesh["extras"] = extras
+    return edit
+
+
+def _extras(prig: Rig, b: _Builder, names, base, vmap, old_ex: dict, counts) -> dict:
+    at = {n: i for i, n in enumerate(names)}
+    default = (prig.limits[:, 0] == 0) & (prig.limits[:, 1] == 1)
+    ex: dict[str, Any] = {
+        "format_version": FORMAT_VERSION,
+        "part": prig.parts[0].name,
+        "targets": base,
+        "inbetweens": [{"target": x.target, "weight": float(x.weight), "index": at[x.name]} for x in prig.inbetweens],
+        "combinations": [{"members": list(c.members), "method": c.method, "index": at[c.name]} for c in prig.combinations],
+        "limits": {n: [float(lo), float(hi)] for n, (lo, hi), d in zip(prig.names, prig.limits, default) if not d},
+        "muted": [n for n, m in zip(prig.names, prig.muted) if m],
+        "masks": {n: b.accessor(m[vmap].astype(np.float32)) for n, m in zip(prig.names, prig.masks) if m is not None},
+        "units": prig.units,
+        "source_vertices": prig.V,
+        "metadata": json_safe(dict(prig.metadata), "rig.metadata"),
+    }
+    if len(counts) == 1:
+        ex["vertex_map"] = old_ex["vertex_map"] if "vertex_map" in old_ex and len(vmap) == counts[0] and prig.V == old_ex.get("source_vertices") else b.accessor(vmap.astype(np.uint32))
+    if "polygon_ids" in old_ex:
+        ex["polygon_ids"] = old_ex["polygon_ids"]
+    return ex
+
+
+# --------------------------------------------------------------------------- animation
+def _remap_channels(doc, buffers, b: _Builder, edits: dict[int, _MeshEdit], skip: set) -> None:
+    """Rewrite the outputs of weights channels on edited meshes' nodes for the new target order."""
+    from .gltf import read_accessor
+
+    node_edit = {ni: e for mi, e in edits.items() if e.changed for ni in _mesh_nodes(doc, mi)}
+    for ai, anim in enumerate(doc.get("animations", []) or []):
+        for ci, ch in enumerate(anim.get("channels", [])):
+            tgt = ch.get("target", {})
+            if (ai, ci) in skip or tgt.get("path") != "weights" or tgt.get("node") not in node_edit:
+                continue
+            e = node_edit[tgt["node"]]
+            s = anim["samplers"][ch["sampler"]]
+            old = np.asarray(read_accessor(doc, buffers, s["output"]), dtype=np.float64).reshape(-1)
+            n_old = len(e.old_to_new)
+            rows = old.reshape(-1, n_old) if n_old else np.zeros((old.size, 0))
+            new = np.zeros((rows.shape[0], len(e.names)))
+            new[:, e.old_to_new] = rows
+            _point(anim, ci, {**s, "output": b.accessor(new.reshape(-1).astype(np.float32))})
+
+
+def _point(anim: dict, ci: int, sampler: dict) -> None:
+    """Give channel ``ci`` the sampler: edit its own in place, or add one when it is shared."""
+    ch = anim["channels"][ci]
+    si = ch["sampler"]
+    if sum(c.get("sampler") == si for c in anim["channels"]) == 1:
+        anim["samplers"][si] = sampler
+    else:
+        anim["samplers"].append(sampler)
+        ch["sampler"] = len(anim["samplers"]) - 1
+
+
+def _write_animation(doc, b: _Builder, rig: Rig, edits: dict[int, _MeshEdit], animation: Animation) -> set:
+    times, out, interp = animation_samples(rig, animation)
+    terms = list(expanded_names(rig))
+    T = times.shape[0]
+    values = out.reshape(T, -1, len(terms))  # (T, 1 or 3, K_all)
+    t_acc = b.accessor(times, bounds=True)
+    by_order: dict[tuple, int] = {}
+    anims = doc.setdefault("animations", [])
+    node_edit = {ni: e for mi, e in edits.items() for ni in _mesh_nodes(doc, mi)}
+    home = next((ai for ai, a in enumerate(anims) for c in a.get("channels", [])
+                 if c.get("target", {}).get("path") == "weights" and c.get("target", {}).get("node") in node_edit), None)
+    if home is None:
+        anims.append({"name": "blendrig weights", "samplers": [], "channels": []})
+        home = len(anims) - 1
+    anim = anims[home]
+    done, replaced = set(), set()
+    for ni, e in node_edit.items():
+        key = tuple(e.names)
+        if key not in by_order:
+            col = {n: i for i, n in enumerate(terms)}
+            cols = np.zeros((T, values.shape[1], len(e.names)))
+            for j, n in enumerate(e.names):
+                if n in col:
+                    cols[:, :, j] = values[:, :, col[n]]
+            by_order[key] = b.accessor(cols.reshape(-1).astype(np.float32))
+        sampler = {"input": t_acc, "output": by_order[key], "interpolation": interp}
+        hit = [ci for ci, c in enumerate(anim["channels"]) if c.get("target", {}).get("path") == "weights" and c.get("target", {}).get("node") == ni]
+        if hit:
+            old = anim["samplers"][anim["channels"][hit[0]]["sampler"]]
+            _point(anim, hit[0], {**{k: v for k, v in old.items() if k not in ("input", "output", "interpolation")}, **sampler})
+            replaced.add((home, hit[0]))
+        else:
+            anim["samplers"].append(sampler)
+            anim["channels"].append({"sampler": len(anim["samplers"]) - 1, "target": {"node": ni, "path": "weights"}})
+            replaced.add((home, len(anim["channels"]) - 1))
+        done.add(ni)
+    return replaced
+
+
+# --------------------------------------------------------------------------- entry point
+def update_gltf(src, dst, *, rig: Rig | None = None, animation: Animation | None = None,
+                mesh: str | int | Sequence[str | int] | None = None, sparse="auto") -> Path:
+    """Write ``src`` to ``dst`` with the rig's morph targets and/or a new weight animation.
+
+    Parameters
+    ----------
+    src, dst : str or Path
+        .glb or .gltf files; ``dst`` may equal ``src`` (the write is atomic: a failure leaves an
+        existing ``dst`` as it was). The format of ``dst`` follows its suffix.
+    rig : Rig, optional
+        Targets in model space (as :func:`blendrig.io.gltf.read_gltf` returns them: node world
+        transform applied); each part goes to the mesh of the same name (mesh, node or
+        ``extras.blendrig.part`` name). The part's vertex count must equal the mesh's (or its
+        ``source_vertices`` when the file has a blendrig vertex map).
+    animation : Animation, optional
+        Replaces the "weights" channels of the edited meshes' nodes (derived weights over all
+        morph targets, as :func:`blendrig.io.gltf_write.write_gltf` writes them). Without
+        ``rig``, the rig (its parts and rules) is read from ``src``.
+    mesh : str, int or sequence, optional
+        The file mesh(es) to edit, by name or index; with a one-part rig, that part goes there.
+    sparse : "auto", True or False
+        As in :func:`~blendrig.io.gltf_write.write_gltf`, for the accessors written.
+
+    Returns
+    -------
+    Path
+        ``dst``.
+    """
+    src, dst = Path(src), Path(dst)
+    if dst.suffix.lower() not in (".glb", ".gltf"):
+        raise BlendrigError(f"{dst}: update_gltf writes .glb or .gltf; got suffix {dst.suffix or '(none)'!r}")
+    if rig is None and animation is None:
+        raise BlendrigError("update_gltf needs rig= and/or animation=; nothing to update")
+    if rig is not None and not isinstance(rig, Rig):
+        raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+    if sparse not in ("auto", True, False):
+        raise BlendrigError(f"sparse must be 'auto', True or False; got {sparse!r}")
+    doc, buffers = read_container(src)
+    if not doc.get("meshes"):
+        raise FormatError(src, "the file has no meshes to edit")
+    full = rig
+    if full is None:
+        from .gltf import read_gltf
+
+        full = read_gltf(src)
+    buffers = list(buffers) or [b""]
+    doc.setdefault("buffers", [{"byteLength": 0}])
+    buf0 = doc["buffers"][0]
+    blob = bytearray(buffers[0])
+    b = _Builder(doc, blob)
+    pairs = _match_parts(doc, full, mesh)
+    world = _world_matrices(doc)
+    edits: dict[int, _MeshEdit] = {}
+    for pi, mi in pairs:
+        prig = full._subset(full.parts[pi])
+        if rig is None:
+            names = _target_names(doc["meshes"][mi], len(doc["meshes"][mi]["primitives"][0].get("targets") or []))
+            edits[mi] = _MeshEdit(names, names, names)
+            continue
+        nodes = _mesh_nodes(doc, mi)
+        linear = world[nodes[0]][:3, :3] if nodes else np.eye(3)
+        if abs(np.linalg.det(linear)) < 1e-300:
+            raise UnsupportedError(src, f"the node of meshes[{mi}] has a singular transform; its targets cannot be written back")
+        edits[mi] = _update_mesh(doc, buffers, b, prig, mi, linear, sparse)
+    replaced = _write_animation(doc, b, full, edits, animation) if animation is not None else set()
+    _remap_channels(doc, buffers, b, edits, replaced)
+    buf0["byteLength"] = len(blob)
+    if dst.suffix.lower() == ".glb":
+        buf0.pop("uri", None)
+        write_glb(dst, doc, bytes(blob))
+    else:
+        write_gltf_json(dst, doc, bytes(blob))
+    return dst

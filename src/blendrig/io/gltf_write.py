@@ -1,0 +1,361 @@
+"""Write a rig (and optionally its weight animation) as glTF 2.0: .glb, or .gltf with the buffer
+embedded as a data URI.
+
+Layout (ARCHITECTURE.md, "glTF extras"): one mesh and one node per :class:`~blendrig.rig.Part`,
+one triangle primitive each, with POSITION, NORMAL (vertex normals of the neutral), TEXCOORD_0
+(when the rig has uvs) and indices. The morph targets are the K base targets, then the
+in-betweens (``<target>@<weight:.2f>``), then the combination shapes (``a*b[*c]``), in the order
+of :func:`blendrig.evaluate.expanded_names`, each with POSITION and NORMAL deltas. Stored deltas
+are the masked ones (what :func:`blendrig.evaluate.basis` uses), so a plain player shows what
+:func:`blendrig.evaluate` computes; ``mesh.extras.blendrig`` records the rules so that the
+blendrig reader restores the rig:
+
+``{"format_version": 1, "part", "targets", "inbetweens": [{"target", "weight", "index"}],
+"combinations": [{"members", "method", "index"}], "limits" (non-default only), "muted",
+"masks": {name: accessor}, "units", "vertex_map": accessor, "source_vertices",
+"polygon_ids": accessor, "metadata"}``
+
+Vertex identity: a glTF vertex carries one position and one uv, so when the rig has uvs per face
+corner the vertices are split at uv seams (one glTF vertex per distinct (vertex, uv) pair) and
+``vertex_map`` (SCALAR UNSIGNED_INT, one per glTF vertex) gives each glTF vertex's original
+vertex within the part. The masks, vertex-map and polygon-id accessors are referenced only from
+``extras``; the Khronos validator reports them as "unused" (a warning, not an error).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..animation.curves import Animation
+from ..errors import BlendrigError, ShapeError
+from ..evaluate import basis, expand_weights, expanded_names
+from ..geometry import vertex_normals
+from ..rig import Rig
+from .glb import write_glb, write_gltf_json
+
+__all__ = ["write_gltf", "FORMAT_VERSION"]
+
+FORMAT_VERSION = 1
+FLOAT, UINT, USHORT = 5126, 5125, 5123
+ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
+_COMPONENT = {np.dtype(np.float32): FLOAT, np.dtype(np.uint32): UINT, np.dtype(np.uint16): USHORT}
+_TYPE = {1: "SCALAR", 2: "VEC2", 3: "VEC3", 4: "VEC4"}
+SPARSE_CHOICES = ("auto", True, False)
+
+
+class _Builder:
+    """Appends arrays to one binary buffer and records their bufferViews and accessors in ``doc``.
+
+    Existing entries are never touched: new views and accessors are appended, so the indices of
+    everything already in the document stay valid (what in-place editing needs).
+    """
+
+    def __init__(self, doc: dict, blob: bytearray, buffer: int = 0):
+        self.doc, self.blob, self.buffer = doc, blob, buffer
+        doc.setdefault("bufferViews", [])
+        doc.setdefault("accessors", [])
+
+    def view(self, data: np.ndarray, target: int | None = None) -> int:
+        raw = np.ascontiguousarray(data).tobytes()
+        self.blob.extend(b"\0" * (-len(self.blob) % 4))  # 4-byte alignment covers every component type
+        bv: dict[str, Any] = {"buffer": self.buffer, "byteOffset": len(self.blob), "byteLength": len(raw)}
+        if target is not None:
+            bv["target"] = target
+        self.blob.extend(raw)
+        self.doc["bufferViews"].append(bv)
+        return len(self.doc["bufferViews"]) - 1
+
+    def _add(self, acc: dict) -> int:
+        self.doc["accessors"].append(acc)
+        return len(self.doc["accessors"]) - 1
+
+    def accessor(self, arr: np.ndarray, *, target: int | None = None, bounds: bool = False) -> int:
+        """A dense accessor of ``arr`` (float32, uint32 or uint16; shape (n,) or (n, c))."""
+        arr = np.ascontiguousarray(arr)
+        acc: dict[str, Any] = {
+            "bufferView": self.view(arr, target), "componentType": _COMPONENT[arr.dtype],
+            "count": int(arr.shape[0]), "type": _TYPE[1 if arr.ndim == 1 else arr.shape[1]],
+        }
+        if bounds:
+            acc["min"], acc["max"] = _bounds(arr)
+        return self._add(acc)
+
+    def morph(self, d: np.ndarray, *, sparse, bounds: bool) -> int:
+        """A morph-target accessor (V, c) float32, sparse when that is smaller (or forced).
+
+        A sparse accessor without a bufferView starts as zeros and stores only the rows that
+        move (glTF 2.0 §3.6.2.3); its indices are ascending UNSIGNED_SHORT or UNSIGNED_INT.
+        """
+        d = np.ascontiguousarray(d, dtype=np.float32)
+        V, c = d.shape
+        rows = np.flatnonzero(np.any(d != 0, axis=1))
+        itype = np.uint16 if V <= 65536 else np.uint32
+        sparse_bytes = rows.size * (np.dtype(itype).itemsize + 4 * c) + 8
+        use_sparse = sparse is True or (sparse == "auto" and sparse_bytes < d.nbytes)
+        if not use_sparse:
+            return self.accessor(d, target=ARRAY_BUFFER, bounds=bounds)
+        acc: dict[str, Any] = {"componentType": FLOAT, "count": V, "type": _TYPE[c]}
+        if rows.size:
+            acc["sparse"] = {
+                "count": int(rows.size),
+                "indices": {"bufferView": self.view(rows.astype(itype)), "componentType": _COMPONENT[np.dtype(itype)]},
+                "values": {"bufferView": self.view(d[rows])},
+            }
+        if bounds:
+            acc["min"], acc["max"] = _bounds(d)  # over all V rows, the implicit zeros included
+        return self._add(acc)
+
+    def zeros(self, count: int, type_: str) -> int:
+        """An all-zero FLOAT accessor with no data (allowed: no bufferView means zeros)."""
+        return self._add({"componentType": FLOAT, "count": int(count), "type": type_})
+
+
+def _bounds(arr: np.ndarray) -> tuple[list, list]:
+    a = arr.reshape(arr.shape[0], -1)
+    cast = float if a.dtype.kind == "f" else int
+    return [cast(v) for v in a.min(axis=0)], [cast(v) for v in a.max(axis=0)]
+
+
+def json_safe(value: Any, what: str) -> Any:
+    """``value`` as plain JSON types (numpy scalars and arrays, tuples, mappings converted)."""
+    def conv(v):
+        if isinstance(v, Mapping):
+            return {str(k): conv(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [conv(x) for x in v]
+        if isinstance(v, np.ndarray):
+            return conv(v.tolist())
+        if isinstance(v, np.generic):
+            return v.item()
+        if v is None or isinstance(v, (bool, int, float, str)):
+            return v
+        raise BlendrigError(f"{what} must be JSON-serializable; got a {type(v).__name__} ({v!r:.60})")
+    out = conv(value)
+    try:
+        json.dumps(out, allow_nan=False)
+    except ValueError:
+        raise BlendrigError(f"{what} must not contain NaN or infinite numbers (glTF JSON cannot hold them)") from None
+    return out
+
+
+# --------------------------------------------------------------------------- geometry helpers
+def split_at_seams(faces: np.ndarray, uvs: np.ndarray | None, V: int):
+    """One output vertex per distinct (vertex, uv) pair of the face corners.
+
+    Returns ``vertex_map (V_out,)`` (original vertex of each output vertex, ascending),
+    ``out_faces (M, 3)`` and ``out_uvs (V_out, 2) | None``. Vertices on no face are kept (with uv
+    (0, 0)) so that the map covers every original vertex. Without uvs nothing is split.
+    """
+    if uvs is None:
+        return np.arange(V, dtype=np.int64), faces, None
+    vid = faces.reshape(-1)
+    uv = uvs.reshape(-1, 2) + 0.0  # + 0.0 turns -0.0 into 0.0, so the bit patterns compare equal
+    lonely = np.setdiff1d(np.arange(V), vid)
+    vid = np.concatenate([vid, lonely])
+    uv = np.concatenate([uv, np.zeros((lonely.size, 2))])
+    key = np.column_stack([vid, uv.view(np.int64)])
+    uniq, inverse = np.unique(key, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    vertex_map = uniq[:, 0]
+    out_uvs = np.ascontiguousarray(uniq[:, 1:]).view(np.float64)
+    return vertex_map, inverse[: faces.size].reshape(-1, 3), out_uvs
+
+
+def target_normals(neutral: np.ndarray, deltas: np.ndarray, faces: np.ndarray, *, chunk: int = 32):
+    """Unit vertex normals of the neutral (V,3) and NORMAL deltas (n,V,3) of the shapes b0 + d.
+
+    Vertices that coincide in the neutral *and* in every delta (copies made at uv seams) are
+    welded first, so the normals are smooth across seams. A vertex on no face (or on degenerate
+    faces only) gets the neutral normal (0, 0, 1) and a zero delta, which keeps the base NORMAL
+    accessor unit length as the glTF spec requires.
+    """
+    V = neutral.shape[0]
+    key = np.concatenate([neutral, deltas.transpose(1, 0, 2).reshape(V, -1)], axis=1) + 0.0
+    key = np.ascontiguousarray(key).view(np.dtype((np.void, key.dtype.itemsize * key.shape[1]))).ravel()
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    wf = inverse[faces]
+    p0 = neutral[first]
+    n0 = vertex_normals(p0, wf)
+    empty0 = ~np.any(n0 != 0, axis=1)
+    n0[empty0] = (0.0, 0.0, 1.0)
+    nd = np.empty((deltas.shape[0], first.size, 3))
+    for s in range(0, deltas.shape[0], chunk):
+        nk = vertex_normals(p0[None] + deltas[s:s + chunk][:, first], wf)
+        nk = np.where(np.any(nk != 0, axis=2, keepdims=True), nk, n0[None])
+        nd[s:s + chunk] = nk - n0[None]
+    return n0[inverse], nd[:, inverse]
+
+
+# --------------------------------------------------------------------------- animation
+def animation_samples(rig: Rig, animation: Animation):
+    """glTF sampler data for a weights channel over all morph targets of ``rig``.
+
+    Returns ``(times (T,) float32, outputs (T*K_all,) or (3*T*K_all,) float32, interpolation)``.
+    The outputs are the derived weights (:func:`blendrig.evaluate.expand_weights`), so a plain
+    player shows in-betweens and combinations correctly. CUBICSPLINE is kept (tangents muted
+    like the weights) when the rig has no in-betweens or combinations; otherwise the derived
+    weights are not a cubic of the sliders, so the curve is written LINEAR at the key times.
+    Extra channels of the animation are not written.
+    """
+    if not isinstance(animation, Animation):
+        raise BlendrigError(f"animation must be an Animation; got {type(animation).__name__}")
+    unknown = [n for n in animation.names if n not in rig.names]
+    if unknown:
+        raise BlendrigError(f"animation names {unknown[:5]} are not targets of the rig ({rig.K} targets)")
+    t = animation.times
+    if t.size > 1 and np.any(np.diff(t) <= 0):
+        bad = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 1
+        raise BlendrigError(f"glTF needs strictly increasing key times; times[{bad}]={t[bad]} repeats the key before it (resample the animation first)")
+    if t[0] < 0:
+        raise BlendrigError(f"glTF key times must be >= 0; animation starts at {t[0]}")
+    sel = animation.select(rig.names)
+    interp = animation.interpolation
+    extra = bool(rig.inbetweens or rig.combinations)
+    if interp == "cubicspline" and (extra or animation.T < 2):
+        interp = "linear"
+    values = expand_weights(rig, sel.weights)
+    if interp == "cubicspline":
+        keep = ~rig.muted
+        parts = np.stack([sel.in_tangents * keep, values, sel.out_tangents * keep], axis=1)  # (T, 3, K)
+        out = parts.reshape(-1)
+    else:
+        out = values.reshape(-1)
+    return t.astype(np.float32), out.astype(np.float32), interp.upper()
+
+
+# --------------------------------------------------------------------------- the writer
+def _extras(part_rig: Rig, part_name: str, b: _Builder, vertex_map) -> dict:
+    K = part_rig.K
+    nb = len(part_rig.inbetweens)
+    default = (part_rig.limits[:, 0] == 0) & (part_rig.limits[:, 1] == 1)
+    masks = {}
+    for name, m in zip(part_rig.names, part_rig.masks):
+        if m is not None:
+            masks[name] = b.accessor(m[vertex_map].astype(np.float32))
+    ex = {
+        "format_version": FORMAT_VERSION,
+        "part": part_name,
+        "targets": list(part_rig.names),
+        "inbetweens": [{"target": x.target, "weight": float(x.weight), "index": K + j} for j, x in enumerate(part_rig.inbetweens)],
+        "combinations": [{"members": list(c.members), "method": c.method, "index": K + nb + j} for j, c in enumerate(part_rig.combinations)],
+        "limits": {n: [float(lo), float(hi)] for n, (lo, hi), d in zip(part_rig.names, part_rig.limits, default) if not d},
+        "muted": [n for n, m in zip(part_rig.names, part_rig.muted) if m],
+        "masks": masks,
+        "units": part_rig.units,
+        "vertex_map": b.accessor(vertex_map.astype(np.uint32)),
+        "source_vertices": part_rig.V,
+        "metadata": json_safe(dict(part_rig.metadata), "rig.metadata"),
+    }
+    if part_rig.polygon_ids is not None and part_rig.M:
+        ex["polygon_ids"] = b.accessor(part_rig.polygon_ids.astype(np.uint32))
+    return ex
+
+
+def _write_part(part_rig: Rig, b: _Builder, *, sparse, normals: bool) -> dict:
+    """Append one part's mesh (one primitive) to the builder's document; return the mesh."""
+    V = part_rig.V
+    vmap, faces, uvs = split_at_seams(part_rig.faces, part_rig.uvs, V)
+    names = expanded_names(part_rig)
+    D = basis(part_rig)[1:].reshape(len(names), V, 3)  # masked deltas, as evaluate uses them
+    attrs = {"POSITION": b.accessor(part_rig.neutral[vmap].astype(np.float32), target=ARRAY_BUFFER, bounds=True)}
+    if normals:
+        n0, nd = target_normals(part_rig.neutral, D, part_rig.faces)
+        attrs["NORMAL"] = b.accessor(n0[vmap].astype(np.float32), target=ARRAY_BUFFER)
+    if uvs is not None:
+        # glTF's uv origin is the top-left corner; blendrig keeps OBJ's bottom-left (v up).
+        attrs["TEXCOORD_0"] = b.accessor(np.column_stack([uvs[:, 0], 1.0 - uvs[:, 1]]).astype(np.float32), target=ARRAY_BUFFER)
+    prim: dict[str, Any] = {"attributes": attrs, "mode": 4}
+    if part_rig.M:
+        itype = np.uint16 if vmap.size < 65535 else np.uint32  # 65535 is the USHORT restart value
+        prim["indices"] = b.accessor(faces.reshape(-1).astype(itype), target=ELEMENT_ARRAY_BUFFER)
+    else:
+        prim["mode"] = 0  # a part without faces is a point cloud
+    if names:
+        targets = []
+        for i in range(len(names)):
+            t = {"POSITION": b.morph(D[i][vmap], sparse=sparse, bounds=True)}
+            if normals:
+                t["NORMAL"] = b.morph(nd[i][vmap], sparse=sparse, bounds=False)
+            targets.append(t)
+        prim["targets"] = targets
+    mesh: dict[str, Any] = {"name": part_rig.parts[0].name, "primitives": [prim]}
+    if names:
+        mesh["weights"] = [float(w) for w in expand_weights(part_rig, part_rig.default_weights)]
+    mesh["extras"] = {"targetNames": list(names), "blendrig": _extras(part_rig, part_rig.parts[0].name, b, vmap)}
+    return mesh
+
+
+def write_gltf(rig: Rig, path, *, animation: Animation | None = None, sparse="auto",
+               normals: bool = True, name: str | None = None) -> Path:
+    """Write ``rig`` as a .glb (binary) or .gltf (JSON with an embedded data-URI buffer).
+
+    Parameters
+    ----------
+    rig : Rig
+        Any rig; each part becomes one mesh and one node (positions in the rig's units, no node
+        transform).
+    path : str or Path
+        Ends in ``.glb`` or ``.gltf``. Written atomically: a failed write leaves an existing
+        file as it was.
+    animation : Animation, optional
+        Weight curves whose names are (a subset of) the rig's targets; written as one glTF
+        animation with a "weights" channel per part node. The outputs are the derived weights
+        over all morph targets (in-betweens and combinations included). STEP and LINEAR are
+        written as given; CUBICSPLINE is kept when the rig has no in-betweens or combinations,
+        else written LINEAR at the key times. Extra channels (head/eye rotations) are not
+        written.
+    sparse : "auto", True or False
+        Morph-target accessors are sparse when that takes fewer bytes ("auto"), always, or never.
+    normals : bool
+        Write NORMAL (vertex normals of the neutral) and NORMAL deltas recomputed from the target
+        shapes (normals of b0 + d minus normals of b0).
+    name : str, optional
+        Scene name (default "blendrig").
+
+    Returns
+    -------
+    Path
+        The path written.
+
+    Examples
+    --------
+    >>> write_gltf(rig, "face.glb", animation=anim)   # doctest: +SKIP
+    """
+    if not isinstance(rig, Rig):
+        raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in (".glb", ".gltf"):
+        raise BlendrigError(f"{p}: write_gltf needs a .glb or .gltf path; got suffix {p.suffix or '(none)'!r}")
+    if sparse not in SPARSE_CHOICES:
+        raise BlendrigError(f"sparse must be 'auto', True or False; got {sparse!r}")
+    if name is not None and not isinstance(name, str):
+        raise BlendrigError(f"name must be a str; got {type(name).__name__}")
+    doc: dict[str, Any] = {"asset": {"version": "2.0", "generator": "blendrig"}}
+    blob = bytearray()
+    b = _Builder(doc, blob)
+    meshes, nodes = [], []
+    for i, part in enumerate(rig.parts):
+        meshes.append(_write_part(rig._subset(part), b, sparse=sparse, normals=bool(normals)))
+        nodes.append({"name": part.name, "mesh": i})
+    doc["meshes"], doc["nodes"] = meshes, nodes
+    doc["scenes"] = [{"name": name or "blendrig", "nodes": list(range(len(nodes)))}]
+    doc["scene"] = 0
+    if animation is not None and rig.K:
+        times, out, interp = animation_samples(rig, animation)
+        t_acc = b.accessor(times, bounds=True)
+        o_acc = b.accessor(out)
+        doc["animations"] = [{
+            "name": "blendrig weights",
+            "samplers": [{"input": t_acc, "output": o_acc, "interpolation": interp} for _ in nodes],
+            "channels": [{"sampler": i, "target": {"node": i, "path": "weights"}} for i in range(len(nodes))],
+        }]
+    if blob:
+        doc["buffers"] = [{"byteLength": len(blob)}]
+    (write_glb if suffix == ".glb" else write_gltf_json)(p, doc, bytes(blob))
+    return p
