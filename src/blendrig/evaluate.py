@@ -13,8 +13,13 @@ value w is the linear interpolation between the two knots around w (extrapolated
 beyond the first and last knot). That is a hat-function weight per knot shape, which is what a
 plain glTF player needs to play the extra morph targets correctly.
 
-Targets whose deltas are mostly exact zeros may be kept in sparse (CSR) form; the sparse part is
-used for single frames and short batches, where reading fewer bytes wins over BLAS efficiency.
+Speed. A batch is one BLAS matrix product writing straight into the output, so it runs at the
+larger of the machine's arithmetic and output-write limits (see benchmarks/bench_evaluate.py).
+A single frame is memory bound: the whole basis is read once. Terms whose deltas are mostly
+exact zeros (a localized target) may be kept in sparse (CSR) form for single frames and short
+batches, where reading fewer bytes wins over BLAS efficiency; CSR pays an index per value and
+runs on one thread, so a term goes sparse only when it is far sparser than the break-even
+density (``SPARSE_DENSITY``, measured on the benchmark machine).
 """
 
 from __future__ import annotations
@@ -27,9 +32,13 @@ from .rig import Rig
 
 __all__ = ["evaluate", "expand_weights", "expanded_names", "basis", "Evaluator"]
 
-# A target is stored sparse when at most this fraction of its entries is non-zero.
-SPARSE_DENSITY = 0.35
-# Batches of at most this many frames use the sparse part (memory-bound regime).
+# With sparse="auto" a term is used in sparse form when at most this fraction of its entries is
+# non-zero. CSR reads value + int32 index per entry on one thread, the dense product reads one
+# value per entry on all threads, so the break-even is near 1/3 (float32) and 1/6 (float64) on
+# two cores; the thresholds keep a margin below it.
+SPARSE_DENSITY = {np.dtype(np.float64).str: 0.10, np.dtype(np.float32).str: 0.20}
+# Batches of at most this many frames use the sparse part (the memory-bound regime); longer
+# batches are arithmetic- or output-bound and take the one dense product.
 SPARSE_MAX_FRAMES = 16
 
 
@@ -48,80 +57,99 @@ def _knot_table(rig: Rig):
             by_target.setdefault(b.target, []).append((b.weight, rig.K + j))
         for target, items in by_target.items():
             k = rig.index(target)
-            items = sorted(items + [(1.0, k)])
-            knots = np.array([0.0] + [w for w, _ in items])
+            # knot 0 is the neutral (term -1, a zero shape); knot 1 is the full target k
+            knots = np.array([0.0, 1.0] + [w for w, _ in items])
+            terms = np.array([-1, k] + [t for _, t in items])
             order = np.argsort(knots, kind="stable")
-            knots = knots[order]
-            terms = np.array([-1] + [t for _, t in items])[order]  # -1: the neutral knot (zero shape)
-            table.append((k, knots, terms))
-        rig.cache[key] = table
+            table.append((k, knots[order], terms[order]))
+        combos = [(np.array([rig.index(m) for m in c.members]), c.method == "product") for c in rig.combinations]
+        rig.cache[key] = (table, combos)
     return rig.cache[key]
 
 
 def _prepare_weights(rig: Rig, weights) -> tuple[np.ndarray, bool]:
     w = as_array(weights, "weights", (None,) * np.ndim(weights))
-    single = w.ndim == 1
     if w.ndim not in (1, 2) or w.shape[-1] != rig.K:
         raise ShapeError(f"weights must have shape (K,) or (T, K) with K={rig.K}; got {w.shape}")
+    single = w.ndim == 1
     return (w[None] if single else w), single
 
 
 def expand_weights(rig: Rig, weights) -> np.ndarray:
     """Derived weights (T, K_all) (or (K_all,)) for every linear term of the rig.
 
-    Mute flags zero a target (and its in-betweens and combinations).
+    Parameters
+    ----------
+    rig : Rig
+    weights : (K,) or (T, K) array
+        Slider values.
+
+    Returns
+    -------
+    (K_all,) or (T, K_all) float64 array
+        Base targets, then in-betweens, then combinations (the order of :func:`expanded_names`).
+        Mute flags zero a target (and its in-betweens and combinations).
     """
     w, single = _prepare_weights(rig, weights)
-    out = _expand(rig, w)
+    n_all = rig.K + len(rig.inbetweens) + len(rig.combinations)
+    out = np.empty((w.shape[0], n_all))
+    _expand_into(rig, w, out)
     return out[0] if single else out
 
 
-def _expand(rig: Rig, w: np.ndarray) -> np.ndarray:
-    T, K = w.shape
+def _expand_into(rig: Rig, w: np.ndarray, out: np.ndarray) -> None:
+    """Write the derived weights of ``w`` (T,K) into ``out`` (T,K_all), any float dtype."""
+    K = rig.K
     if rig.muted.any():
         w = w * ~rig.muted
-    n_all = K + len(rig.inbetweens) + len(rig.combinations)
-    if n_all == K:
-        return w
-    out = np.zeros((T, n_all))
     out[:, :K] = w
-    for k, knots, terms in _knot_table(rig):
+    if out.shape[1] == K:
+        return
+    out[:, K:] = 0.0
+    table, combos = _knot_table(rig)
+    rows = np.arange(w.shape[0])
+    for k, knots, terms in table:
         x = w[:, k]
+        # the segment [knots[seg-1], knots[seg]] around x; outside the knots the first or last
+        # segment is extended, which extrapolates linearly (paper 001 §3.2)
         seg = np.clip(np.searchsorted(knots, x, side="right"), 1, len(knots) - 1)
         lo, hi = knots[seg - 1], knots[seg]
         t = (x - lo) / (hi - lo)
         out[:, k] = 0.0
-        rows = np.arange(T)
         for side, coef in ((seg - 1, 1.0 - t), (seg, t)):
             term = terms[side]
             ok = term >= 0
-            np.add.at(out, (rows[ok], term[ok]), coef[ok])
+            out[rows[ok], term[ok]] += coef[ok]  # one knot per row and side: no repeated index
     base = K + len(rig.inbetweens)
-    for j, c in enumerate(rig.combinations):
-        idx = [rig.index(m) for m in c.members]
-        out[:, base + j] = np.prod(w[:, idx], axis=1) if c.method == "product" else np.min(w[:, idx], axis=1)
-    return out
+    for j, (idx, product) in enumerate(combos):
+        # paper 001 §3.3: a corrective's weight is the product (or the minimum) of its members'
+        out[:, base + j] = np.prod(w[:, idx], axis=1) if product else np.min(w[:, idx], axis=1)
 
 
 def basis(rig: Rig, dtype=np.float64) -> np.ndarray:
-    """The stacked basis (1 + K_all, 3V): row 0 the neutral, then every term's masked delta."""
+    """The stacked basis (1 + K_all, 3V): row 0 the neutral, then every term's masked delta.
+
+    Cached on the rig per dtype; read-only.
+    """
     dtype = np.dtype(dtype)
     key = ("basis", dtype.str)
     if key not in rig.cache:
-        rows = [rig.neutral.reshape(1, -1)]
-        d = rig.deltas
-        if any(m is not None for m in rig.masks):
-            d = np.array(d)
-            for i, m in enumerate(rig.masks):
-                if m is not None:
-                    d[i] *= m[:, None]
-        rows.append(d.reshape(rig.K, -1))
+        V3 = 3 * rig.V
+        n_all = rig.K + len(rig.inbetweens) + len(rig.combinations)
+        B = np.empty((1 + n_all, V3), dtype)
+        B[0] = rig.neutral.reshape(-1)
+        B[1 : 1 + rig.K] = rig.deltas.reshape(rig.K, V3)
+        for i, m in enumerate(rig.masks):
+            if m is not None:
+                B[1 + i].reshape(rig.V, 3)[:] = rig.deltas[i] * m[:, None]
+        row = 1 + rig.K
         for b in rig.inbetweens:
             m = rig.masks[rig.index(b.target)]
-            rows.append((b.delta if m is None else b.delta * m[:, None]).reshape(1, -1))
+            B[row] = (b.delta if m is None else b.delta * m[:, None]).reshape(-1)
+            row += 1
         for c in rig.combinations:
-            rows.append(c.delta.reshape(1, -1))
-        B = np.ascontiguousarray(np.concatenate(rows, axis=0), dtype=dtype)
+            B[row] = c.delta.reshape(-1)
+            row += 1
         B.flags.writeable = False
         rig.cache[key] = B
     return rig.cache[key]
@@ -135,78 +163,114 @@ class Evaluator:
     rig : Rig
     dtype : float32 or float64
     sparse : "auto", True or False
-        "auto" stores a term sparse when at most ``SPARSE_DENSITY`` of its entries exceed
-        ``tol`` in magnitude and uses the sparse part for short batches.
+        "auto" keeps a term sparse when at most ``SPARSE_DENSITY[dtype]`` of its entries exceed
+        ``tol`` in magnitude; True keeps every term sparse; False never. The sparse part is used
+        for single frames and batches of up to ``SPARSE_MAX_FRAMES`` frames.
     tol : float
-        Entries with ``|value| <= tol`` are dropped from sparse terms. 0 (the default) drops only
-        exact zeros and is lossless; a positive value trades accuracy for speed explicitly.
+        Entries with ``|value| <= tol`` are dropped from the sparse terms. 0 (the default) drops
+        only exact zeros and is lossless; a positive value trades accuracy for speed explicitly
+        (it only affects terms kept sparse, so it needs ``sparse`` True or "auto").
+
+    Examples
+    --------
+    >>> ev = Evaluator(rig, np.float32)            # doctest: +SKIP
+    >>> frame = ev(weights[0], out=buffer)         # doctest: +SKIP
     """
 
     def __init__(self, rig: Rig, dtype=np.float64, *, sparse="auto", tol: float = 0.0):
         if not isinstance(rig, Rig):
             raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
         self.rig = rig
-        self.dtype = np.dtype(dtype)
+        try:
+            self.dtype = np.dtype(dtype)
+        except TypeError:
+            raise BlendrigError(f"dtype must be float32 or float64; got {dtype!r}") from None
         if self.dtype not in (np.float32, np.float64):
             raise BlendrigError(f"dtype must be float32 or float64; got {self.dtype}")
-        if sparse not in ("auto", True, False):
+        if not (sparse == "auto" or sparse is True or sparse is False):
             raise BlendrigError(f"sparse must be 'auto', True or False; got {sparse!r}")
-        if not tol >= 0:
-            raise BlendrigError(f"tol must be >= 0; got {tol}")
+        try:
+            tol = float(tol)
+        except (TypeError, ValueError):
+            raise BlendrigError(f"tol must be a number >= 0; got {tol!r}") from None
+        if not tol >= 0 or not np.isfinite(tol):
+            raise BlendrigError(f"tol must be a finite number >= 0; got {tol}")
+        self.sparse = sparse
+        self.tol = tol
         self.B = basis(rig, self.dtype)
-        self._split = None
-        if sparse is not False:
-            self._split = self._build_sparse(sparse is True, float(tol))
+        self.n_terms = self.B.shape[0] - 1
+        self._split = None  # built on the first short call (it costs a pass over the basis)
 
-    def _build_sparse(self, force: bool, tol: float):
+    @property
+    def sparse_terms(self) -> np.ndarray:
+        """Indices (into :func:`expanded_names`) of the terms used in sparse form."""
+        split = self._get_split()
+        return np.zeros(0, np.int64) if split is None else split[1]
+
+    def _get_split(self):
+        if self.sparse is False:
+            return None
+        if self._split is None:
+            self._split = self._build_sparse() or ()
+        return self._split or None
+
+    def _build_sparse(self):
         import scipy.sparse as sp
 
         terms = self.B[1:]
-        keep = np.abs(terms) > tol
-        density = keep.mean(axis=1) if terms.size else np.zeros(0)
-        sparse_rows = np.flatnonzero(density <= (1.0 if force else SPARSE_DENSITY))
+        if terms.size == 0:
+            return None
+        keep = np.abs(terms) > self.tol
+        density = keep.mean(axis=1)
+        limit = 1.0 if self.sparse is True else SPARSE_DENSITY[self.dtype.str]
+        sparse_rows = np.flatnonzero(density <= limit)
         if sparse_rows.size == 0:
             return None
         dense_rows = np.setdiff1d(np.arange(terms.shape[0]), sparse_rows)
         sub = np.where(keep[sparse_rows], terms[sparse_rows], 0)
-        S = sp.csr_matrix(sub.astype(self.dtype))
-        # Transposed (3V, n_sparse) CSR: y = S^T w walks rows of the output once.
-        ST = sp.csr_matrix(S.T)
+        # transposed (3V, n_sparse) CSR: y = S^T w walks the output once, in order
+        ST = sp.csr_matrix(np.ascontiguousarray(sub.T))
         Bd = np.ascontiguousarray(np.concatenate([self.B[:1], terms[dense_rows]]))
+        Bd.flags.writeable = False
         return dense_rows, sparse_rows, Bd, ST
 
+    def _check_out(self, out, shape, single):
+        want = shape[1:] if single else shape
+        if not isinstance(out, np.ndarray):
+            raise ShapeError(f"out must be a numpy array of shape {want}; got {type(out).__name__}")
+        if out.shape != want or out.dtype != self.dtype or not out.flags.c_contiguous:
+            layout = "" if out.flags.c_contiguous else " non-contiguous"
+            raise ShapeError(
+                f"out must be a C-contiguous {self.dtype} array of shape {want}; "
+                f"got {out.dtype} {out.shape}{layout}"
+            )
+        if not out.flags.writeable:
+            raise ShapeError("out must be writeable")
+
     def __call__(self, weights, out: np.ndarray | None = None) -> np.ndarray:
-        """Frames (T,V,3) for weights (T,K), or (V,3) for (K,)."""
+        """Frames (T,V,3) for weights (T,K), or (V,3) for (K,); written into ``out`` if given."""
         rig = self.rig
         w, single = _prepare_weights(rig, weights)
         T = w.shape[0]
-        W = _expand(rig, w)
         shape = (T, rig.V, 3)
         if out is None:
-            out = np.empty(shape, self.dtype)
+            out = np.empty(shape[1:] if single else shape, self.dtype)
         else:
-            want = shape[1:] if single else shape
-            if not isinstance(out, np.ndarray) or out.shape != want or out.dtype != self.dtype or not out.flags.c_contiguous:
-                got = f"{out.dtype} {out.shape}" if isinstance(out, np.ndarray) else type(out).__name__
-                raise ShapeError(f"out must be a C-contiguous {self.dtype} array of shape {want}; got {got}")
-            if not out.flags.writeable:
-                raise ShapeError("out must be writeable")
+            self._check_out(out, shape, single)
         flat = out.reshape(T, 3 * rig.V)
-        if self._split is not None and T <= SPARSE_MAX_FRAMES:
-            dense_rows, sparse_rows, Bd, ST = self._split
-            W1 = np.empty((T, 1 + dense_rows.size), self.dtype)
-            W1[:, 0] = 1.0
-            W1[:, 1:] = W[:, dense_rows]
-            np.matmul(W1, Bd, out=flat)
-            ws = W[:, sparse_rows].astype(self.dtype)
-            for t in range(T):
-                flat[t] += ST @ ws[t]
-        else:
-            W1 = np.empty((T, 1 + W.shape[1]), self.dtype)
-            W1[:, 0] = 1.0
-            W1[:, 1:] = W
+        # [1 | W_all] built directly in the output dtype: the neutral is folded into the product
+        W1 = np.empty((T, 1 + self.n_terms), self.dtype)
+        W1[:, 0] = 1.0
+        _expand_into(rig, w, W1[:, 1:])
+        split = self._get_split() if T <= SPARSE_MAX_FRAMES else None
+        if split is None:
             np.matmul(W1, self.B, out=flat)
-        return out[0] if single and out.ndim == 3 else out
+        else:
+            dense_rows, sparse_rows, Bd, ST = split
+            np.matmul(W1[:, np.concatenate([[0], 1 + dense_rows])], Bd, out=flat)
+            ws = W1[:, 1 + sparse_rows]
+            flat += (ST @ ws.T).T
+        return out
 
 
 def evaluate(rig: Rig, weights, out: np.ndarray | None = None, *, dtype=None) -> np.ndarray:
@@ -216,25 +280,30 @@ def evaluate(rig: Rig, weights, out: np.ndarray | None = None, *, dtype=None) ->
     ----------
     rig : Rig
     weights : (K,) or (T, K) array
-        Slider values in the rig's target order.
+        Slider values in the rig's target order (not clamped to the limits).
     out : (V, 3) or (T, V, 3) array, optional
-        Reused output (C-contiguous, float32 or float64); its dtype sets the precision.
+        Reused output (C-contiguous, float32 or float64, writeable); its dtype sets the precision.
+        Reusing it across calls saves the page faults of a fresh allocation.
     dtype : float32 or float64, optional
         Output precision when ``out`` is not given (default float64).
 
     Returns
     -------
     (V, 3) or (T, V, 3) array
+        ``out`` itself when given.
 
     Examples
     --------
     >>> frames = evaluate(rig, np.zeros((10, rig.K)))   # doctest: +SKIP
     """
-    if dtype is None:
-        dtype = out.dtype if isinstance(out, np.ndarray) else np.float64
-    key = ("evaluator", np.dtype(dtype).str)
     if not isinstance(rig, Rig):
         raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+    if dtype is None:
+        dtype = out.dtype if isinstance(out, np.ndarray) else np.float64
+    try:
+        key = ("evaluator", np.dtype(dtype).str)
+    except TypeError:
+        raise BlendrigError(f"dtype must be float32 or float64; got {dtype!r}") from None
     if key not in rig.cache:
         rig.cache[key] = Evaluator(rig, dtype)
     return rig.cache[key](weights, out=out)
