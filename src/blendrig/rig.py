@@ -22,12 +22,23 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from ._validate import as_array, check_choice, readonly
+from ._validate import as_array, check_choice
 from .errors import BlendrigError, ShapeError
 
 __all__ = ["Rig", "Part", "Inbetween", "Combination", "COMBINATION_METHODS"]
 
 COMBINATION_METHODS = ("product", "min")
+
+
+def _freeze(arr: np.ndarray) -> np.ndarray:
+    """A read-only view of the rig's own copy ``arr``, frozen too: numpy lets ``flags`` make an
+    array writeable again when it owns its data or its base is writeable, not otherwise."""
+    if arr.base is not None:  # e.g. np.tile's result is a view of a writeable array
+        arr = arr.copy()
+    arr.flags.writeable = False
+    view = arr.view()
+    view.flags.writeable = False
+    return view
 
 
 @dataclass(frozen=True)
@@ -190,7 +201,7 @@ class Rig:
             ("neutral", neutral), ("deltas", deltas), ("faces", faces), ("uvs", uvs),
             ("limits", limits), ("muted", muted), ("default_weights", dw), ("polygon_ids", poly),
         ]:
-            s(key, None if value is None else readonly(value))
+            s(key, None if value is None else _freeze(value))
         s("names", names)
         s("parts", parts)
         s("masks", masks)
@@ -222,7 +233,7 @@ class Rig:
         if len(masks) != K:
             raise ShapeError(f"masks must have one entry per target ({K}); got {len(masks)}")
         return tuple(
-            None if m is None else readonly(as_array(m, f"masks[{i}]", (V,), copy=True))
+            None if m is None else _freeze(as_array(m, f"masks[{i}]", (V,), copy=True))
             for i, m in enumerate(masks)
         )
 
@@ -233,7 +244,7 @@ class Rig:
         w = float(b.weight)
         if not np.isfinite(w) or w in (0.0, 1.0):
             raise BlendrigError(f"in-between weight of {b.target!r} must be finite, not 0 or 1; got {w}")
-        delta = readonly(as_array(b.delta, f"in-between {b.target}@{w:g} delta", (V, 3), copy=True))
+        delta = _freeze(as_array(b.delta, f"in-between {b.target}@{w:g} delta", (V, 3), copy=True))
         return Inbetween(b.target, w, delta)
 
     @staticmethod
@@ -245,7 +256,7 @@ class Rig:
         if unknown:
             raise BlendrigError(f"combination {'*'.join(members)} refers to unknown targets {unknown}")
         check_choice(c.method, "combination method", COMBINATION_METHODS)
-        delta = readonly(as_array(c.delta, f"combination {'*'.join(members)} delta", (V, 3), copy=True))
+        delta = _freeze(as_array(c.delta, f"combination {'*'.join(members)} delta", (V, 3), copy=True))
         return Combination(members, delta, c.method)
 
     # ------------------------------------------------------------------ sizes and views
@@ -342,10 +353,15 @@ class Rig:
         """Remove targets (with their in-betweens and the combinations that use them)."""
         drop = {self.names[self.index(n)] for n in names}
         keep = [i for i, n in enumerate(self.names) if n not in drop]
-        return self._take(keep).replace(
+        if keep == list(range(self.K)):
+            return self
+        # one replace(): the in-betweens and combinations of dropped targets must go together
+        # with the targets, or validation sees references to unknown names
+        return self._take(
+            keep,
             inbetweens=tuple(b for b in self.inbetweens if b.target not in drop),
             combinations=tuple(c for c in self.combinations if not drop.intersection(c.members)),
-        ) if keep != list(range(self.K)) else self
+        )
 
     def reordered(self, names: Sequence[str]) -> "Rig":
         """The same targets in a new order; ``names`` must be a permutation of the rig's names."""
@@ -353,13 +369,13 @@ class Rig:
             raise BlendrigError("reordered() needs a permutation of the rig's target names")
         return self._take([self.index(n) for n in names])
 
-    def _take(self, idx: list[int]) -> "Rig":
+    def _take(self, idx: list[int], **changes) -> "Rig":
         idx_arr = np.asarray(idx, dtype=np.int64)
         return self.replace(
             deltas=self.deltas[idx_arr] if idx else np.zeros((0, self.V, 3)),
             names=tuple(self.names[i] for i in idx), limits=self.limits[idx_arr].reshape(-1, 2),
             muted=self.muted[idx_arr], default_weights=self.default_weights[idx_arr],
-            masks=tuple(self.masks[i] for i in idx),
+            masks=tuple(self.masks[i] for i in idx), **changes,
         )
 
     def renamed(self, mapping: Mapping[str, str]) -> "Rig":
