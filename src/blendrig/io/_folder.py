@@ -222,3 +222,53 @@ def write_masks(rig: Rig, path: Path) -> bool:
     table = np.stack([np.ones(rig.V) if m is None else m for m in rig.masks])
     np.savez_compressed(path, masks=table, present=present)
     return True
+
+
+def write_rig_folder(rig: Rig, folder, suffix: str, write_mesh, *, polygons: bool, uvs: bool, overwrite: bool) -> Path:
+    """Write the folder layout shared by OBJ and PLY; ``write_mesh(path, positions)`` writes one
+    mesh file with the rig's faces."""
+    import json
+
+    from .atomic import atomic_dir
+
+    out = Path(folder)
+    check_overwrite(out, overwrite)
+    tfiles = [f"expressions/{s}{suffix}" for s in safe_names(rig.names)]
+    ifiles = [f"inbetweens/{s}{suffix}" for s in safe_names([b.name for b in rig.inbetweens])]
+    cfiles = [f"combinations/{s}{suffix}" for s in safe_names([c.name for c in rig.combinations])]
+    jobs = list(zip(tfiles, rig.deltas))
+    jobs += [(f, b.delta) for f, b in zip(ifiles, rig.inbetweens)]
+    jobs += [(f, c.delta) for f, c in zip(cfiles, rig.combinations)]
+    with atomic_dir(out) as tmp:
+        write_mesh(tmp / f"neutral{suffix}", rig.neutral)
+        for sub in sorted({j[0].split("/")[0] for j in jobs}):
+            (tmp / sub).mkdir()
+        for rel, delta in progress(jobs, f"writing {suffix[1:].upper()} targets"):
+            write_mesh(tmp / rel, rig.neutral + delta)
+        masks = "masks.npz" if write_masks(rig, tmp / "masks.npz") else None
+        doc = sidecar_doc(rig, f"neutral{suffix}", tfiles, ifiles, cfiles, masks, polygons)
+        doc["uvs"] = uvs
+        (tmp / SIDECAR).write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    return out
+
+
+def check_overwrite(out: Path, overwrite: bool) -> None:
+    """Refuse to replace a folder blendrig did not write (atomic_dir replaces it as a whole)."""
+    if out.exists() and not out.is_dir():
+        raise BlendrigError(f"cannot write a rig folder to {out}: a file of that name exists")
+    if out.is_dir() and any(out.iterdir()) and not (out / SIDECAR).is_file() and not overwrite:
+        raise BlendrigError(
+            f"{out} is a folder that blendrig did not write (no {SIDECAR}); writing would replace it. "
+            f"Choose a new folder or pass overwrite=True"
+        )
+
+
+def progress(items, desc: str, threshold: int = 50):
+    """A tqdm bar over ``items`` when there are many of them (tqdm is optional)."""
+    if len(items) < threshold:
+        return items
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return items
+    return tqdm(items, desc=desc, unit="file", leave=False)

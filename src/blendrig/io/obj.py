@@ -370,57 +370,18 @@ def write_obj_rig(rig: Rig, folder, *, overwrite: bool = False) -> Path:
     ``inbetweens/<target>~<weight>.obj`` and ``combinations/<a>+<b>.obj`` (b0 + the corrective
     delta); ``blendrig.json`` (target order, file-name map, in-between and combination rules,
     limits, muted, default weights, units, parts, metadata) and ``masks.npz`` when the rig has
-    masks. :func:`read_obj_rig` restores the rig from it.
+    masks. :func:`read_obj_rig` restores the rig from it. Names are made file-safe (``*`` ->
+    ``+``, ``@`` -> ``~``); the sidecar maps files back to names.
 
     An existing folder is replaced only when it holds a blendrig sidecar or ``overwrite`` is True.
     """
-    from ._folder import SIDECAR, safe_names, sidecar_doc, write_masks
-    from .atomic import atomic_dir
+    from ._folder import write_rig_folder
 
     if not isinstance(rig, Rig):
         raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
-    out = Path(folder)
-    _check_overwrite(out, overwrite)
     block = _FaceBlock(rig.faces, rig.uvs, rig.polygon_ids)
     header = "# written by blendrig\n"
-    taken: set[str] = set()
-    tfiles = [f"expressions/{s}.obj" for s in safe_names(rig.names, taken)]
-    ifiles = [f"inbetweens/{s}.obj" for s in safe_names([b.name for b in rig.inbetweens], set())]
-    cfiles = [f"combinations/{s}.obj" for s in safe_names([c.name for c in rig.combinations], set())]
-    with atomic_dir(out) as tmp:
-        _write_text(tmp / "neutral.obj", header, rig.neutral, block)
-        jobs = [(f, d) for f, d in zip(tfiles, rig.deltas)]
-        jobs += [(f, b.delta) for f, b in zip(ifiles, rig.inbetweens)]
-        jobs += [(f, c.delta) for f, c in zip(cfiles, rig.combinations)]
-        for sub in {j[0].split("/")[0] for j in jobs}:
-            (tmp / sub).mkdir()
-        for rel, delta in _progress(jobs, "writing OBJ targets"):
-            _write_text(tmp / rel, header, rig.neutral + delta, block)
-        masks = "masks.npz" if write_masks(rig, tmp / "masks.npz") else None
-        doc = sidecar_doc(rig, "neutral.obj", tfiles, ifiles, cfiles, masks, rig.polygon_ids is not None)
-        import json
-
-        (tmp / SIDECAR).write_text(json.dumps(doc, indent=1), encoding="utf-8")
-    return out
-
-
-def _check_overwrite(out: Path, overwrite: bool) -> None:
-    from ._folder import SIDECAR
-
-    if out.exists() and not out.is_dir():
-        raise BlendrigError(f"cannot write an OBJ folder to {out}: a file of that name exists")
-    if out.is_dir() and any(out.iterdir()) and not (out / SIDECAR).is_file() and not overwrite:
-        raise BlendrigError(
-            f"{out} is a folder that blendrig did not write (no {SIDECAR}); writing would replace it. "
-            f"Choose a new folder or pass overwrite=True"
-        )
-
-
-def _progress(items, desc: str):
-    if len(items) < 50:
-        return items
-    try:
-        from tqdm import tqdm
-    except ImportError:  # tqdm is optional here
-        return items
-    return tqdm(items, desc=desc, unit="file", leave=False)
+    return write_rig_folder(
+        rig, folder, ".obj", lambda path, positions: _write_text(path, header, positions, block),
+        polygons=rig.polygon_ids is not None, uvs=rig.uvs is not None, overwrite=overwrite,
+    )
