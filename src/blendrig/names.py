@@ -243,9 +243,8 @@ class NameMap:
     def apply(self, weights) -> np.ndarray:
         """Source weights (T, K_source) or (K_source,) → target weights (T, K_target) or
         (K_target,). Unmatched targets get 0."""
-        w = np.asarray(weights, dtype=np.float64) if not isinstance(weights, np.ndarray) else weights
-        shape = (len(self.source),) if np.ndim(w) == 1 else (None, len(self.source))
-        w = as_array(w, "weights", shape)
+        shape = (len(self.source),) if np.ndim(weights) == 1 else (None, len(self.source))
+        w = as_array(weights, "weights", shape)
         return w @ self._matrix.T
 
     def report(self) -> str:

@@ -125,6 +125,16 @@ def test_plain_round_trip_planted(tmp_path):
     np.testing.assert_allclose(c.times, t - t[0], atol=0.5 / 60_000 + 1e-12)   # half a 1/1000 frame at 60 fps
 
 
+def test_plain_names_style(tmp_path):
+    p = _write(tmp_path, "time,eyeBlink_L,browInnerUp_R,cheekRaiser_L,channel:HeadYaw\n0,0.1,0.2,0.3,0.4\n")
+    assert read_weights_csv(p).names == ("eyeBlink_L", "browInnerUp_R", "cheekRaiser_L")
+    a = read_weights_csv(p, names_style="arkit")
+    assert a.names == ("eyeBlinkLeft", "browInnerUpRight", "cheekRaiser_L")
+    assert a.channels["HeadYaw"][0] == 0.4
+    with pytest.raises(FormatError, match="both become 'eyeBlinkLeft'"):
+        read_weights_csv(_write(tmp_path, "time,eyeBlink_L,EyeBlinkLeft\n0,1,1\n", "d.csv"), names_style="arkit")
+
+
 def test_single_key_and_no_weights(tmp_path):
     a = Animation([0.5], [[1.0]], ("jawOpen",))
     b = read_weights_csv(write_weights_csv(a, tmp_path / "one.csv"))
