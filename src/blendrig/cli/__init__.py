@@ -47,10 +47,10 @@ last line."""
 
 def build_parser(command: str | None = None):
     """The top-level parser; only ``command``'s module is imported (None: none of them)."""
-    from ._common import Parser
+    from ._common import Formatter, Parser
 
     parser = Parser(
-        prog="blendrig",
+        prog="blendrig", formatter_class=Formatter,
         description="blendrig: build, evaluate, convert and render blendshape facial rigs.",
         epilog=EPILOG,
     )

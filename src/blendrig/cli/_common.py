@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 __all__ = [
-    "Parser", "UserError", "add_command", "run_command", "emit", "note", "progress",
+    "Parser", "Formatter", "UserError", "add_command", "run_command", "emit", "note", "progress",
     "parse_frames", "existing_path", "output_path", "to_jsonable", "weights_for_rig",
 ]
 
@@ -28,7 +28,7 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
 
 
-class _Formatter(argparse.RawDescriptionHelpFormatter):
+class Formatter(argparse.RawDescriptionHelpFormatter):
     """Keeps the description's paragraphs and the examples as written."""
 
 
@@ -41,7 +41,7 @@ def add_command(subparsers, name: str, func: Callable[[argparse.Namespace], dict
     epilog = "examples:\n" + "\n".join(f"  {e}" for e in examples)
     p = subparsers.add_parser(
         name, help=summary, description=textwrap.dedent(description).strip(), epilog=epilog,
-        formatter_class=_Formatter,
+        formatter_class=Formatter,
     )
     p.add_argument("--json", action="store_true",
                    help="print one JSON object with the results as the last line of stdout")

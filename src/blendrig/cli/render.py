@@ -75,13 +75,14 @@ def render_frames(rig, weights: np.ndarray, titles: list[str] | None, path: Path
     from .. import render
     from ..evaluate import evaluate
 
-    frames = evaluate(rig, np.atleast_2d(weights), dtype=np.float32)
+    frames = evaluate(rig, np.atleast_2d(weights))
+    # one camera fitted to every frame shown, so motion reads as motion across the sheet
     camera = render.Camera.fit(frames, view)
     if frames.shape[0] == 1 and not titles:
         image = render.render_image(frames[0], rig.faces, camera=camera, size=(size, size), shading=shading)
     else:
-        image = render.render_grid(frames, rig.faces, titles=titles, camera=camera, size=(size, size),
-                                   shading=shading, columns=columns)
+        image = render.render_grid(frames, rig.faces, titles=titles, camera=camera, ncols=columns,
+                                   tile_size=(size, size), shading=shading)
     return render.save_png(image, path)
 
 
