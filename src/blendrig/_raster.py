@@ -6,13 +6,12 @@ Two stages:
    screen-space barycentric coordinates of each pixel centre it covers where it is nearer than
    what the depth buffer holds. Depth is interpolated linearly in screen space, which is exact
    for ``-1/d`` under perspective (and for ``d`` itself under an orthographic camera).
-2. :func:`shade` (numpy): for covered pixels, perspective-correct barycentrics interpolate the
+2. :func:`shade` (numba): for covered pixels, perspective-correct barycentrics interpolate the
    surface point, the normal (per-vertex for smooth/Phong shading, the face normal for flat) and
    the per-vertex colour or scalar; a light near the eye gives Lambert + ambient + a mild
    Blinn-Phong highlight.
 
-Keeping the per-pixel work in numpy on the small set of covered pixels keeps the numba kernel
-tiny (it compiles once and is cached on disk with ``cache=True``).
+Both kernels are compiled once and cached on disk (``cache=True``); later runs skip compilation.
 """
 
 from __future__ import annotations
@@ -93,6 +92,80 @@ def rasterize(sx, sy, zkey, ok, faces, height: int, width: int):
     return face_id, bary
 
 
+@njit(cache=True)
+def _shade_kernel(face_id, bary, positions, faces, w, smooth, normals, eye, light, ortho, view_dir,
+                  mode, albedo, vertex_rgb, scalars, lut, lo, hi, ambient, specular, shininess,
+                  out):  # pragma: no cover - numba
+    H, W = face_id.shape
+    nlut = lut.shape[0]
+    for py in range(H):
+        for px in range(W):
+            f = face_id[py, px]
+            if f < 0:
+                continue
+            i0 = faces[f, 0]
+            i1 = faces[f, 1]
+            i2 = faces[f, 2]
+            # perspective-correct barycentrics: screen ones divided by view depth, renormalized
+            b0 = bary[py, px, 0] / w[i0]
+            b1 = bary[py, px, 1] / w[i1]
+            b2 = bary[py, px, 2] / w[i2]
+            s = b0 + b1 + b2
+            b0 /= s
+            b1 /= s
+            b2 /= s
+            if smooth:
+                nx = b0 * normals[i0, 0] + b1 * normals[i1, 0] + b2 * normals[i2, 0]
+                ny = b0 * normals[i0, 1] + b1 * normals[i1, 1] + b2 * normals[i2, 1]
+                nz = b0 * normals[i0, 2] + b1 * normals[i1, 2] + b2 * normals[i2, 2]
+            else:
+                nx = normals[f, 0]
+                ny = normals[f, 1]
+                nz = normals[f, 2]
+            nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+            if nn > 0.0:
+                nx /= nn
+                ny /= nn
+                nz /= nn
+            if ortho:
+                vx = view_dir[0]
+                vy = view_dir[1]
+                vz = view_dir[2]
+            else:
+                vx = eye[0] - (b0 * positions[i0, 0] + b1 * positions[i1, 0] + b2 * positions[i2, 0])
+                vy = eye[1] - (b0 * positions[i0, 1] + b1 * positions[i1, 1] + b2 * positions[i2, 1])
+                vz = eye[2] - (b0 * positions[i0, 2] + b1 * positions[i1, 2] + b2 * positions[i2, 2])
+                vn = np.sqrt(vx * vx + vy * vy + vz * vz)
+                if vn > 0.0:
+                    vx /= vn
+                    vy /= vn
+                    vz /= vn
+            # two-sided lighting: a normal facing away from the viewer is flipped
+            if nx * vx + ny * vy + nz * vz < 0.0:
+                nx = -nx
+                ny = -ny
+                nz = -nz
+            lam = max(nx * light[0] + ny * light[1] + nz * light[2], 0.0)
+            hx = light[0] + vx
+            hy = light[1] + vy
+            hz = light[2] + vz
+            hn = np.sqrt(hx * hx + hy * hy + hz * hz)
+            spec = 0.0
+            if hn > 0.0:
+                spec = specular * max((nx * hx + ny * hy + nz * hz) / hn, 0.0) ** shininess
+            k = ambient + (1.0 - ambient) * lam
+            for ch in range(3):
+                if mode == 2:
+                    v = b0 * scalars[i0] + b1 * scalars[i1] + b2 * scalars[i2]
+                    t = min(max((v - lo) / (hi - lo), 0.0), 1.0)
+                    base = lut[int(t * (nlut - 1) + 0.5), ch]
+                elif mode == 1:
+                    base = b0 * vertex_rgb[i0, ch] + b1 * vertex_rgb[i1, ch] + b2 * vertex_rgb[i2, ch]
+                else:
+                    base = albedo[ch]
+                out[py, px, ch] = min(max(base * k + spec, 0.0), 1.0)
+
+
 def shade(
     face_id: np.ndarray,
     bary: np.ndarray,
@@ -116,64 +189,38 @@ def shade(
     """Colour every pixel: background where empty, shaded surface elsewhere; float (H,W,3) in [0,1].
 
     ``w`` (V,) is each vertex's view depth (ones for an orthographic camera), used to make the
-    barycentrics perspective-correct. ``normals`` (V,3) gives smooth shading; None means flat
-    (face normals). ``albedo`` is (3,) or per-vertex (V,3); ``scalars`` (V,) with a ``lut``
-    (n,3) colour map and ``vrange`` replaces the albedo. ``light`` is a unit vector toward the
-    light. ``orthographic_dir`` (unit, toward the eye) replaces the per-point view vector.
+    barycentrics perspective-correct. ``normals`` (V,3) gives smooth (Phong) shading; None
+    means flat (face normals). ``albedo`` is (3,) or per-vertex (V,3); ``scalars`` (V,) with a
+    ``lut`` (n,3) colour map over ``vrange`` replaces the albedo (the scalar is interpolated,
+    then mapped). ``light`` is a unit vector toward the light (Lambert + ``ambient`` + a
+    Blinn-Phong highlight). ``orthographic_dir`` (unit, toward the eye) replaces the per-point
+    view vector of a perspective camera.
     """
     H, W = face_id.shape
-    image = np.empty((H, W, 3), dtype=np.float64)
-    image[:] = background
-    covered = face_id >= 0
-    if not covered.any():
-        return image
-    fid = face_id[covered]
-    tri = faces[fid]  # (N,3) vertex indices
-    lam = bary[covered]
-    # perspective-correct interpolation: screen barycentrics divided by depth, renormalized
-    b = lam / w[tri]
-    b /= b.sum(axis=1, keepdims=True)
-
-    def interp(values):
-        return np.einsum("nk,nkc->nc", b, values[tri])
-
-    point = interp(positions)
-    if normals is None:
-        p0, p1, p2 = positions[tri[:, 0]], positions[tri[:, 1]], positions[tri[:, 2]]
-        n = np.cross(p1 - p0, p2 - p0)
-    else:
-        n = interp(normals)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-    if orthographic_dir is None:
-        v = eye - point
-        v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-300)
-    else:
-        v = np.broadcast_to(orthographic_dir, n.shape)
-    # two-sided lighting: a normal facing away from the viewer is flipped (open meshes, either winding)
-    flip = np.einsum("nc,nc->n", n, v) < 0
-    n[flip] *= -1.0
-    lambert = np.clip(n @ light, 0.0, None)
-    half = light + v
-    half = half / np.maximum(np.linalg.norm(half, axis=1, keepdims=True), 1e-300)
-    spec = specular * np.clip(np.einsum("nc,nc->n", n, half), 0.0, None) ** shininess
-
-    if scalars is not None:
-        lo, hi = vrange
-        s = np.einsum("nk,nk->n", b, scalars[tri])
-        t = np.clip((s - lo) / (hi - lo), 0.0, 1.0)
-        base = lut[np.rint(t * (len(lut) - 1)).astype(np.int64)]
-    elif albedo.ndim == 2:
-        base = interp(albedo)
-    else:
-        base = np.broadcast_to(albedo, n.shape)
-    color = base * (ambient + (1.0 - ambient) * lambert)[:, None] + spec[:, None]
-    image[covered] = np.clip(color, 0.0, 1.0)
-    return image
+    out = np.empty((H, W, 3), dtype=np.float64)
+    out[:] = background
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+    smooth = normals is not None
+    if not smooth:
+        p0, p1, p2 = (positions[faces[:, i]] for i in range(3))
+        normals = np.cross(p1 - p0, p2 - p0)
+    mode = 2 if scalars is not None else (1 if albedo.ndim == 2 else 0)
+    dummy3, dummy1 = np.zeros((1, 3)), np.zeros(1)
+    _shade_kernel(
+        face_id, bary, f64(positions), np.ascontiguousarray(faces, dtype=np.int64), f64(w),
+        smooth, f64(normals), f64(eye), f64(light), orthographic_dir is not None,
+        f64(orthographic_dir if orthographic_dir is not None else np.zeros(3)),
+        mode, f64(albedo if mode == 0 else np.zeros(3)), f64(albedo if mode == 1 else dummy3),
+        f64(scalars if mode == 2 else dummy1), f64(lut if mode == 2 else dummy3),
+        float(vrange[0]), float(vrange[1]), float(ambient), float(specular), float(shininess), out,
+    )
+    return out
 
 
 def downsample(image: np.ndarray, factor: int) -> np.ndarray:
     """Box-filter an (H*f, W*f, C) image down to (H, W, C): the supersampling anti-alias."""
     if factor == 1:
         return image
-    H, W, C = image.shape
-    return image.reshape(H // factor, factor, W // factor, factor, C).mean(axis=(1, 3))
+    # summing strided views is several times faster than mean over reshaped axes
+    acc = sum(image[i::factor, j::factor] for i in range(factor) for j in range(factor))
+    return acc / (factor * factor)
