@@ -1,0 +1,289 @@
+"""The command line: exit codes, one-line errors, --json keys, outputs that read back."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import blendrig
+from blendrig import Animation
+from blendrig.cli import COMMANDS, main
+
+INFO_KEYS = {"vertices", "triangles", "parts", "targets", "moved_fraction", "inbetweens",
+             "combinations", "units", "animation"}
+
+
+def run(capsys, *argv):
+    """main(argv) in-process: (exit status, stdout, stderr)."""
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def last_json(out: str) -> dict:
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def assert_one_line_error(err: str):
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "error" in lines[0] and "Traceback" not in err
+
+
+@pytest.fixture
+def face(make_rig):
+    """A planted rig with ARKit-style names in suffix spelling, in cm: t0 moves only 6 vertices."""
+    rig = make_rig(nx=6, ny=5, K=3, seed=1, units="cm")
+    rig = rig.renamed({"t0": "jawOpen", "t1": "eyeBlink_L", "t2": "eyeBlink_R"})
+    d = np.array(rig.deltas)
+    d[0, 6:] = 0.0
+    return rig.replace(deltas=d)
+
+
+@pytest.fixture
+def face_npz(face, tmp_path) -> Path:
+    return blendrig.save(face, tmp_path / "face.npz")
+
+
+@pytest.fixture
+def take_csv(tmp_path) -> Path:
+    """Live Link-style curves: JawOpen, EyeBlinkLeft, and one that matches nothing."""
+    t = np.arange(40) / 30.0
+    w = np.stack([0.5 + 0.5 * np.sin(t * 3), np.linspace(0, 1, 40), np.full(40, 0.3)], axis=1)
+    anim = Animation(t, w, ("jawOpen", "eyeBlinkLeft", "tongueOut"))
+    return blendrig.save_weights(anim, tmp_path / "take.csv")
+
+
+# ------------------------------------------------------------------ parser and help
+def test_top_help_lists_every_command(capsys):
+    code, out, _ = run(capsys, "--help")
+    assert code == 0
+    for name in COMMANDS:
+        assert name in out
+    assert "examples:" in out
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_each_command_help_teaches(capsys, command):
+    code, out, _ = run(capsys, command, "--help")
+    assert code == 0
+    assert "examples:" in out and f"blendrig {command}" in out and "--json" in out
+
+
+def test_usage_errors_exit_2_with_one_line(capsys, face_npz):
+    for argv in (["frob"], ["info"], ["info", face_npz, "--bogus"], ["render", face_npz],
+                 ["eval", face_npz, face_npz, "-o", "x.glb", "--fps", "-3"]):
+        code, out, err = run(capsys, *argv)
+        assert code == 2, argv
+        assert_one_line_error(err)
+
+
+def test_missing_file_exit_2(capsys, tmp_path):
+    code, _, err = run(capsys, "info", tmp_path / "nope.glb")
+    assert code == 2
+    assert_one_line_error(err)
+    assert "nope.glb" in err
+
+
+def test_bad_glb_exit_2(capsys, tmp_path):
+    bad = tmp_path / "bad.glb"
+    bad.write_bytes(b"glTF\x02\x00\x00\x00" + b"\x00" * 7)
+    code, _, err = run(capsys, "info", bad, "--json")
+    assert code == 2
+    assert_one_line_error(err)
+    assert "bad.glb" in err
+
+
+def test_internal_failure_exit_1(capsys, face_npz, monkeypatch):
+    import blendrig.cli.info as info
+
+    def boom(rig):
+        raise RuntimeError("planted bug")
+
+    monkeypatch.setattr(info, "describe", boom)
+    code, _, err = run(capsys, "info", face_npz)
+    assert code == 1
+    assert_one_line_error(err)
+    assert "internal error" in err and "planted bug" in err
+
+
+# ------------------------------------------------------------------ info
+def test_info_json_keys_and_values(capsys, face, face_npz):
+    code, out, err = run(capsys, "info", face_npz, "--json")
+    assert code == 0, err
+    r = last_json(out)
+    assert INFO_KEYS <= set(r)
+    assert r["vertices"] == face.V and r["triangles"] == face.M
+    assert r["targets"] == list(face.names)
+    assert r["units"] == "cm" and r["animation"] is None
+    assert r["parts"] == [{"name": "mesh", "vertices": face.V, "triangles": face.M}]
+    # planted: jawOpen moves exactly its first 6 vertices (random deltas, far above 1e-4 of the diagonal)
+    assert r["moved_fraction"]["jawOpen"] == pytest.approx(6 / face.V, abs=1e-6)
+    assert r["moved_fraction"]["eyeBlink_L"] == pytest.approx(1.0)
+
+
+def test_info_table_without_json(capsys, face_npz):
+    code, out, _ = run(capsys, "info", face_npz)
+    assert code == 0
+    assert "vertices" in out and "jawOpen" in out and "20.0%" in out  # 6 of 30 vertices
+    with pytest.raises(json.JSONDecodeError):
+        json.loads(out.strip().splitlines()[-1])
+
+
+def test_info_reports_glb_animation(capsys, face, tmp_path):
+    from blendrig.io.gltf_write import write_gltf
+
+    t = np.linspace(0, 2, 21)
+    w = np.stack([np.linspace(0, 0.9, 21), np.full(21, 0.2), np.linspace(-0.1, 0.5, 21)], axis=1)
+    path = tmp_path / "anim.glb"
+    write_gltf(face, path, animation=Animation(t, w, face.names))
+    code, out, err = run(capsys, "info", path, "--json")
+    assert code == 0, err
+    a = last_json(out)["animation"]
+    assert a["frames"] == 21 and a["duration"] == pytest.approx(2.0)
+    assert a["weight_min"] == pytest.approx(-0.1, abs=1e-6) and a["weight_max"] == pytest.approx(0.9, abs=1e-6)
+
+
+# ------------------------------------------------------------------ convert
+def test_convert_npz_glb_obj_round_trip(capsys, face, face_npz, tmp_path):
+    code, out, err = run(capsys, "convert", face_npz, tmp_path / "face.glb", "--json")
+    assert code == 0, err
+    r = last_json(out)
+    assert {"output", "vertices", "targets"} <= set(r) and r["vertices"] == face.V
+    code, _, err = run(capsys, "convert", tmp_path / "face.glb", tmp_path / "objs", "--quiet")
+    assert code == 0, err
+    back = blendrig.load(tmp_path / "objs")
+    assert back.names == face.names
+    np.testing.assert_allclose(back.neutral, face.neutral, atol=1e-5)
+    np.testing.assert_allclose(back.deltas, face.deltas, atol=1e-5)
+
+
+def test_convert_names_and_units(capsys, face, face_npz, tmp_path):
+    out_path = tmp_path / "m.npz"
+    code, out, err = run(capsys, "convert", face_npz, out_path, "--names", "livelink", "--units", "m", "--json")
+    assert code == 0, err
+    back = blendrig.load(out_path)
+    assert back.names == ("JawOpen", "EyeBlinkLeft", "EyeBlinkRight")
+    assert back.units == "m"
+    np.testing.assert_allclose(back.neutral, face.neutral / 100)
+    np.testing.assert_allclose(back.deltas, face.deltas / 100)
+
+
+def test_convert_units_unknown_is_user_error(capsys, make_rig, tmp_path):
+    src = blendrig.save(make_rig(), tmp_path / "nounits.npz")
+    code, _, err = run(capsys, "convert", src, tmp_path / "o.npz", "--units", "cm")
+    assert code == 2
+    assert_one_line_error(err)
+    assert "--from-units" in err
+
+
+# ------------------------------------------------------------------ eval
+def test_eval_csv_to_npz_frames_match_evaluate(capsys, face, face_npz, take_csv, tmp_path):
+    out_path = tmp_path / "frames.npz"
+    code, out, err = run(capsys, "eval", face_npz, take_csv, "-o", out_path, "--json")
+    assert code == 0, err
+    r = last_json(out)
+    assert r["output"] == str(out_path) and r["frames"] == 40
+    # unmatched names: one line on stderr
+    assert len(err.strip().splitlines()) == 1 and "tongueOut" in err and "eyeBlink_R" in err
+    from blendrig.io.sequence import load_sequence
+
+    seq = load_sequence(out_path)
+    anim = blendrig.load_weights(take_csv)
+    w = np.zeros((40, 3))
+    w[:, 0], w[:, 1] = anim.weights[:, 0], anim.weights[:, 1]
+    frames = seq.frames if hasattr(seq, "frames") else seq["frames"]
+    np.testing.assert_allclose(frames, blendrig.evaluate(face, w), atol=1e-5)
+
+
+def test_eval_to_glb_animation_reads_back(capsys, face, face_npz, take_csv, tmp_path):
+    out_path = tmp_path / "take.glb"
+    code, out, err = run(capsys, "eval", face_npz, take_csv, "-o", out_path, "--json", "--quiet", "--fps", "10")
+    assert code == 0, err
+    assert err == ""  # --quiet silences the unmatched-names note
+    assert last_json(out)["frames"] == 14  # 1.3 s at 10 fps
+    anim = blendrig.load_weights(out_path)
+    jaw = anim.weights[:, list(anim.names).index("jawOpen")]
+    src = blendrig.load_weights(take_csv).resample(10)
+    np.testing.assert_allclose(jaw, src.weights[:, 0], atol=1e-5)
+
+
+def test_eval_no_matching_names_is_user_error(capsys, face_npz, tmp_path):
+    csv = blendrig.save_weights(Animation(np.arange(3) / 30, np.zeros((3, 1)), ("foo",)), tmp_path / "w.csv")
+    code, _, err = run(capsys, "eval", face_npz, csv, "-o", tmp_path / "o.npz")
+    assert code == 2
+    assert_one_line_error(err)
+
+
+# ------------------------------------------------------------------ render
+def test_render_still_and_sheet(capsys, face_npz, take_csv, tmp_path):
+    from PIL import Image
+
+    code, out, err = run(capsys, "render", face_npz, "--set", "jawOpen=1", "--size", "64", "-o", tmp_path / "s.png", "--json")
+    assert code == 0, err
+    assert last_json(out)["kind"] == "still"
+    assert Image.open(tmp_path / "s.png").size == (64, 64)
+    code, out, err = run(capsys, "render", face_npz, "--weights", take_csv, "--frames", "0,10,20",
+                         "--size", "48", "--view", "three-quarter", "-o", tmp_path / "g.png", "--json", "-q")
+    assert code == 0, err
+    r = last_json(out)
+    assert r["frames"] == [0, 10, 20] and r["kind"] == "contact sheet"
+    w, h = Image.open(tmp_path / "g.png").size
+    assert w >= 2 * 48 and h >= 2 * 48  # three tiles: two columns, two rows by default
+
+
+def test_render_bad_frame_and_bad_set(capsys, face_npz, take_csv, tmp_path):
+    code, _, err = run(capsys, "render", face_npz, "--weights", take_csv, "--frames", "0,400", "-o", tmp_path / "g.png", "-q")
+    assert code == 2 and "400" in err
+    assert_one_line_error(err)
+    code, _, err = run(capsys, "render", face_npz, "--set", "nosuch=1", "-o", tmp_path / "g.png")
+    assert code == 2 and "nosuch" in err
+    assert not (tmp_path / "g.png").exists()
+
+
+# ------------------------------------------------------------------ demo
+def test_demo_writes_glb_and_sheet(capsys, tmp_path):
+    out_dir = tmp_path / "demo"
+    code, out, err = run(capsys, "demo", "--output", out_dir, "--size", "64", "--json")
+    assert code == 0, err
+    r = last_json(out)
+    assert r["output_dir"] == str(out_dir.resolve())
+    glb, sheet = Path(r["glb"]), Path(r["contact_sheet"])
+    assert glb.parent == out_dir.resolve() and sheet.exists()
+    anim = blendrig.load_weights(glb)
+    assert anim.T == 300
+
+
+def test_demo_human_output_ends_with_the_folder(capsys, tmp_path):
+    code, out, _ = run(capsys, "demo", "-o", tmp_path / "d", "--size", "32")
+    assert code == 0
+    assert out.strip().splitlines()[-1].endswith(str((tmp_path / "d").resolve()))
+
+
+# ------------------------------------------------------------------ the installed script
+def _script() -> Path:
+    exe = Path(sys.executable).parent / "blendrig"
+    if not exe.exists():
+        pytest.skip(f"console script not installed at {exe}")
+    return exe
+
+
+def test_console_script_help_and_error(tmp_path):
+    exe = _script()
+    ok = subprocess.run([exe, "--help"], capture_output=True, text=True, timeout=60)
+    assert ok.returncode == 0 and "demo" in ok.stdout
+    bad = subprocess.run([exe, "info", tmp_path / "missing.glb", "--json"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2
+    assert len(bad.stderr.strip().splitlines()) == 1 and "Traceback" not in bad.stderr
+
+
+def test_console_script_info_json(face_npz):
+    exe = _script()
+    res = subprocess.run([exe, "info", face_npz, "--json"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert INFO_KEYS <= set(json.loads(res.stdout.strip().splitlines()[-1]))
