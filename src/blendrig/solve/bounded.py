@@ -1,0 +1,360 @@
+"""Exact box-constrained (and L1-regularized) weight solves, batched over frames.
+
+Every frame poses the convex problem (paper 001 §5.2: "a constrained linear problem that can be
+solved with quadratic programming"; the L1 term is the sparsity prior of §7.6)
+
+    minimize  q(w) = ½ wᵀ G w − gᵀ w + λ Σ_k |w_k|    subject to  lo ≤ w ≤ hi,
+
+on the K×K normal equations: G = DᵀCD (+ l2 I) is formed once, each frame brings only its
+g = DᵀC(f − b0) (+ l2 w0). The solver is a primal active-set method in the spirit of BVLS
+(Stark & Parker) working on G instead of on D: a variable is either *bound* (at lo, at hi, or —
+when λ > 0 and lo < 0 < hi — at the kink 0) or *free* inside one *segment* of its range on which
+|w_k| is linear ([lo, 0] with sign −1 or [0, hi] with sign +1). On a fixed set of bound variables
+and segments the problem is an equality-free quadratic whose minimizer solves a small Cholesky
+system; a ratio test keeps the iterate feasible; a bound variable whose one-sided derivative
+shows descent is freed. The method stops at a point that satisfies the KKT conditions, so the
+result is the exact optimum up to round-off, not a clip of the unconstrained solution.
+
+The per-frame loop is compiled with numba (``njit(cache=True, parallel=True)``); frames are cut
+into contiguous blocks, one block per task, and inside a block each frame starts from the better
+of the caller's initial point and the previous frame's solution (performances are smooth, so the
+active set rarely changes between neighbouring frames).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from .._validate import as_array
+from ..errors import BlendrigError, ShapeError
+
+__all__ = ["solve_box_qp", "box_qp_objective", "kkt_violation"]
+
+# Relative tolerance of the KKT test: a one-sided derivative counts as descent when it is below
+# -TOL * (max|g| + λ + max diag(G) · max|w|).
+TOL = 1e-12
+# Frames per parallel task (small enough to balance two cores, large enough to warm-start).
+BLOCK = 32
+
+
+# ---------------------------------------------------------------------------- numba kernels
+@njit(cache=True, nogil=True)
+def _cholesky_solve(A, n, rhs, L, z):
+    """Solve A[:n,:n] z = rhs[:n] for symmetric positive definite A (lower Cholesky in L)."""
+    for j in range(n):
+        d = A[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        floor = 1e-13 * A[j, j] + 1e-300  # a pivot lost to round-off: keep it positive
+        if d < floor:
+            d = floor
+        ljj = np.sqrt(d)
+        L[j, j] = ljj
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / ljj
+    for i in range(n):  # forward: L y = rhs
+        s = rhs[i]
+        for k in range(i):
+            s -= L[i, k] * z[k]
+        z[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):  # backward: Lᵀ z = y
+        s = z[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * z[k]
+        z[i] = s / L[i, i]
+
+
+@njit(cache=True, nogil=True)
+def _segment(lo, hi, lam, p, up):
+    """The segment (a, b, sign) a variable at ``p`` enters when it moves up (or down)."""
+    if lam > 0.0 and lo < 0.0 < hi:
+        if up:
+            if p < 0.0:
+                return lo, 0.0, -1.0
+            return 0.0, hi, 1.0
+        if p > 0.0:
+            return 0.0, hi, 1.0
+        return lo, 0.0, -1.0
+    if lam > 0.0:
+        return lo, hi, (1.0 if lo >= 0.0 else -1.0)
+    return lo, hi, 0.0
+
+
+@njit(cache=True, nogil=True)
+def _objective(G, g, lam, w):
+    K = w.shape[0]
+    q = 0.0
+    for i in range(K):
+        s = 0.0
+        for j in range(K):
+            s += G[i, j] * w[j]
+        q += w[i] * (0.5 * s - g[i]) + lam * abs(w[i])
+    return q
+
+
+@njit(cache=True, nogil=True)
+def _frame(G, g, lo, hi, lam, w, max_iter, free, a, b, sg, idx, A, L, rhs, z, blocked):
+    """Solve one frame in place on ``w`` (a feasible start). Returns (iterations, converged)."""
+    K = w.shape[0]
+    gmax = 0.0
+    dmax = 0.0
+    wmax = 0.0
+    for k in range(K):
+        gmax = max(gmax, abs(g[k]))
+        dmax = max(dmax, G[k, k])
+        wmax = max(wmax, abs(w[k]))
+        blocked[k] = False
+        p = w[k]
+        mixed = lam > 0.0 and lo[k] < 0.0 < hi[k]
+        if lo[k] == hi[k] or p <= lo[k] or p >= hi[k] or (mixed and p == 0.0):
+            free[k] = False
+            if p <= lo[k]:
+                w[k] = lo[k]
+            elif p >= hi[k]:
+                w[k] = hi[k]
+        else:
+            free[k] = True
+            a[k], b[k], sg[k] = _segment(lo[k], hi[k], lam, p, p > 0.0 or not mixed)
+    for k in range(K):
+        if np.isfinite(lo[k]):
+            wmax = max(wmax, abs(lo[k]))
+        if np.isfinite(hi[k]):
+            wmax = max(wmax, abs(hi[k]))
+    tol = TOL * (gmax + lam + dmax * wmax) + 1e-300
+    last = -1
+    it = 0
+    while it < max_iter:
+        it += 1
+        # 1. minimizer z of q over the free variables, the bound ones held where they are
+        n = 0
+        for k in range(K):
+            if free[k]:
+                idx[n] = k
+                n += 1
+        for i in range(n):
+            ki = idx[i]
+            s = g[ki] - lam * sg[ki]
+            for k in range(K):
+                if not free[k]:
+                    s -= G[ki, k] * w[k]
+            rhs[i] = s
+            for j in range(i + 1):
+                A[i, j] = G[ki, idx[j]]
+                A[j, i] = A[i, j]
+        if n > 0:
+            _cholesky_solve(A, n, rhs, L, z)
+        # 2. ratio test: the longest step toward z that stays inside every free segment
+        alpha = 1.0
+        for i in range(n):
+            ki = idx[i]
+            if z[i] < a[ki]:
+                t = (w[ki] - a[ki]) / (w[ki] - z[i])
+                alpha = min(alpha, t)
+            elif z[i] > b[ki]:
+                t = (b[ki] - w[ki]) / (z[i] - w[ki])
+                alpha = min(alpha, t)
+        if alpha < 1.0:
+            alpha = max(alpha, 0.0)
+            hit_last = False
+            for i in range(n):
+                ki = idx[i]
+                if z[i] < a[ki] and (w[ki] - a[ki]) <= alpha * (w[ki] - z[i]) * (1.0 + 1e-12):
+                    w[ki] = a[ki]
+                    free[ki] = False
+                    hit_last = hit_last or ki == last
+                elif z[i] > b[ki] and (b[ki] - w[ki]) <= alpha * (z[i] - w[ki]) * (1.0 + 1e-12):
+                    w[ki] = b[ki]
+                    free[ki] = False
+                    hit_last = hit_last or ki == last
+                else:
+                    w[ki] += alpha * (z[i] - w[ki])
+            if alpha == 0.0 and hit_last:
+                # the variable just freed went straight back: round-off, not descent
+                blocked[last] = True
+            elif alpha > 0.0:
+                for k in range(K):
+                    blocked[k] = False
+            continue
+        moved = False
+        for i in range(n):
+            moved = moved or w[idx[i]] != z[i]
+            w[idx[i]] = z[i]
+        if moved:  # the objective went down: earlier round-off failures may now succeed
+            for k in range(K):
+                blocked[k] = False
+        # 3. KKT test on the bound variables: free the one with the steepest one-sided descent
+        best = -tol
+        j = -1
+        up = True
+        for k in range(K):
+            if free[k] or blocked[k]:
+                continue
+            r = -g[k]
+            for m in range(K):
+                r += G[k, m] * w[m]
+            p = w[k]
+            if p < hi[k]:
+                d = r + (lam if p >= 0.0 else -lam)
+                if d < best:
+                    best, j, up = d, k, True
+            if p > lo[k]:
+                d = -r + (lam if p <= 0.0 else -lam)
+                if d < best:
+                    best, j, up = d, k, False
+        if j < 0:
+            return it, True
+        free[j] = True
+        a[j], b[j], sg[j] = _segment(lo[j], hi[j], lam, w[j], up)
+        last = j
+    return it, False
+
+
+@njit(cache=True, parallel=True)
+def _batch(G, g, lo, hi, lam, w0, warm, max_iter, block):
+    T, K = g.shape
+    w = np.empty((T, K))
+    iters = np.zeros(T, np.int32)
+    ok = np.zeros(T, np.bool_)
+    nblocks = (T + block - 1) // block
+    for bi in prange(nblocks):
+        free = np.zeros(K, np.bool_)
+        blocked = np.zeros(K, np.bool_)
+        a = np.empty(K)
+        b = np.empty(K)
+        sg = np.empty(K)
+        idx = np.empty(K, np.int64)
+        A = np.empty((K, K))
+        L = np.empty((K, K))
+        rhs = np.empty(K)
+        z = np.empty(K)
+        cand = np.empty(K)
+        start = bi * block
+        stop = min(T, start + block)
+        for t in range(start, stop):
+            Gt = G[t if G.shape[0] > 1 else 0]
+            lt = lo[t if lo.shape[0] > 1 else 0]
+            ht = hi[t if hi.shape[0] > 1 else 0]
+            lamt = lam[t if lam.shape[0] > 1 else 0]
+            for k in range(K):
+                w[t, k] = min(max(w0[t, k], lt[k]), ht[k])
+            if warm and t > start:
+                for k in range(K):
+                    cand[k] = min(max(w[t - 1, k], lt[k]), ht[k])
+                if _objective(Gt, g[t], lamt, cand) < _objective(Gt, g[t], lamt, w[t]):
+                    for k in range(K):
+                        w[t, k] = cand[k]
+            n_it, conv = _frame(Gt, g[t], lt, ht, lamt, w[t], max_iter, free, a, b, sg, idx,
+                                A, L, rhs, z, blocked)
+            iters[t] = n_it
+            ok[t] = conv
+    return w, iters, ok
+
+
+@njit(cache=True, parallel=True)
+def _objectives(G, g, lam, w):
+    T = w.shape[0]
+    out = np.empty(T)
+    for t in prange(T):
+        out[t] = _objective(G[t if G.shape[0] > 1 else 0], g[t], lam[t if lam.shape[0] > 1 else 0], w[t])
+    return out
+
+
+# ---------------------------------------------------------------------------- public wrappers
+def _per_frame(value, name: str, T: int, K: int, ndim_one: int) -> np.ndarray:
+    """Broadcast a shared (…) or per-frame (T, …) input to a C-contiguous (1 or T, …) array."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == ndim_one:
+        arr = arr[None]
+    if arr.ndim != ndim_one + 1 or arr.shape[0] not in (1, T) or arr.shape[1:] != (K,) * ndim_one:
+        shape = "(K, K) or (T, K, K)" if ndim_one == 2 else "(K,) or (T, K)"
+        raise ShapeError(f"{name} must have shape {shape} with T={T}, K={K}; got {np.shape(value)}")
+    return np.ascontiguousarray(arr)
+
+
+def solve_box_qp(G, g, lo, hi, *, l1=0.0, w0=None, warm: bool = True,
+                 max_iter: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact minimizers of ``½ wᵀGw − gᵀw + l1·|w|₁`` subject to ``lo ≤ w ≤ hi``, per frame.
+
+    Parameters
+    ----------
+    G : (K, K) or (T, K, K) array
+        Symmetric positive definite Hessian, shared by all frames or one per frame.
+    g : (T, K) array
+        Linear terms, one row per frame.
+    lo, hi : (K,) or (T, K) arrays
+        Bounds (may be -inf / inf); ``lo <= hi``.
+    l1 : float or (T,) array
+        Weight λ of the L1 term (>= 0).
+    w0 : (T, K) array, optional
+        Starting points (clipped into the box); default the clipped unconstrained minimizer
+        when G is shared, else the clipped zero.
+    warm : bool
+        Let each frame also try the previous frame's solution as its start.
+    max_iter : int, optional
+        Active-set iterations per frame (default 10 K + 50).
+
+    Returns
+    -------
+    w : (T, K) array
+    iterations : (T,) int array
+    converged : (T,) bool array
+    """
+    g = as_array(g, "g", (None, None))
+    T, K = g.shape
+    G = _per_frame(G, "G", T, K, 2)
+    lo = _per_frame(lo, "lo", T, K, 1)
+    hi = _per_frame(hi, "hi", T, K, 1)
+    if np.isnan(lo).any() or np.isnan(hi).any():
+        raise ShapeError("lo and hi must not contain NaN (use -inf / inf for no bound)")
+    if np.any(lo > hi):
+        raise BlendrigError("bounds must have lo <= hi for every target")
+    lam = np.ascontiguousarray(np.broadcast_to(np.asarray(l1, dtype=np.float64).reshape(-1), (1,))
+                               if np.ndim(l1) == 0 else as_array(l1, "l1", (T,)))
+    if np.any(lam < 0) or not np.isfinite(lam).all():
+        raise BlendrigError(f"l1 must be finite and >= 0; got {l1}")
+    if w0 is None:
+        if G.shape[0] == 1 and T:
+            w0 = np.linalg.solve(G[0], g.T).T
+        else:
+            w0 = np.zeros((T, K))
+    w0 = np.ascontiguousarray(as_array(w0, "w0", (T, K)))
+    if max_iter is None:
+        max_iter = 10 * K + 50
+    if T == 0:
+        return np.zeros((0, K)), np.zeros(0, np.int32), np.zeros(0, bool)
+    return _batch(G, np.ascontiguousarray(g), lo, hi, lam, w0, bool(warm), int(max_iter), BLOCK)
+
+
+def box_qp_objective(G, g, w, l1=0.0) -> np.ndarray:
+    """``½ wᵀGw − gᵀw + l1·|w|₁`` per frame, (T,)."""
+    w = as_array(w, "w", (None, None))
+    T, K = w.shape
+    G = _per_frame(G, "G", T, K, 2)
+    g = np.ascontiguousarray(as_array(g, "g", (T, K)))
+    lam = np.full(1, float(l1)) if np.ndim(l1) == 0 else as_array(l1, "l1", (T,))
+    return _objectives(G, g, np.ascontiguousarray(lam), np.ascontiguousarray(w))
+
+
+def kkt_violation(G, g, lo, hi, w, l1=0.0) -> np.ndarray:
+    """Largest violation of the optimality conditions per frame (0 at an exact optimum), (T,).
+
+    A bound or kink variable violates by how much a one-sided derivative is negative; a free one
+    by the size of its (sub)gradient. Handy to check any solver's output.
+    """
+    w = as_array(w, "w", (None, None))
+    T, K = w.shape
+    G = _per_frame(G, "G", T, K, 2)
+    lo = _per_frame(lo, "lo", T, K, 1)
+    hi = _per_frame(hi, "hi", T, K, 1)
+    r = np.einsum("tij,tj->ti", np.broadcast_to(G, (T, K, K)), w) - g
+    lam = np.asarray(l1, dtype=np.float64).reshape(-1, 1)
+    up = r + np.where(w >= 0, lam, -lam)   # derivative when w_k moves up
+    down = -r + np.where(w <= 0, lam, -lam)  # ... when it moves down
+    viol_up = np.where(w < hi, np.maximum(-up, 0), 0)
+    viol_down = np.where(w > lo, np.maximum(-down, 0), 0)
+    infeasible = np.maximum(lo - w, 0) + np.maximum(w - hi, 0)
+    return np.max(np.maximum(np.maximum(viol_up, viol_down), infeasible), axis=1, initial=0.0)

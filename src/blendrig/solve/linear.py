@@ -1,0 +1,205 @@
+"""The linear least-squares machinery shared by every weight solver.
+
+For observed vertex coordinates x = f − b0 (the delta form, paper 001 eq. 2) and the stacked
+target deltas D (3L, n), the weighted data term is ``Σ_v c_v |D_v w − x_v|²``. Its normal
+equations ``G w = h`` with ``G = DᵀCD`` and ``h = DᵀCx`` are what every solver here works on:
+G (n×n) is built once per rig / vertex subset / confidence vector and cached in ``rig.cache``
+together with its Cholesky factor (per L2 weight), so a frame costs one projection ``Dᵀ C x``
+(a BLAS matrix product over all frames at once) and an n×n solve. This is the pseudo-inverse
+weight update of paper 000 §3.2.3 (eq. 12), computed without ever forming the pseudo-inverse.
+
+Frames are processed in chunks so a long take never needs a second copy of itself, and the
+neutral is subtracted before the product so float32 frames keep their precision.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import warnings
+
+import numpy as np
+import scipy.linalg
+
+from ..evaluate import basis, expanded_names
+from ..rig import Rig
+from .result import SolveWarning
+
+__all__ = ["LinearSystem", "linear_system", "solve_unconstrained"]
+
+# Bytes of frame data handled per chunk.
+CHUNK_BYTES = 32 << 20
+# G counts as rank-deficient when its smallest eigenvalue is below this fraction of the largest.
+RANK_RTOL = 1e-12
+# The ridge then added, as a fraction of the largest eigenvalue.
+RIDGE = 1e-10
+
+
+def _digest(arr) -> str | None:
+    if arr is None:
+        return None
+    arr = np.ascontiguousarray(arr)
+    return hashlib.sha1(arr.view(np.uint8)).hexdigest() + str(arr.dtype) + str(arr.shape)
+
+
+class LinearSystem:
+    """Normal equations of one rig over a set of terms, observed vertices and confidences.
+
+    Parameters
+    ----------
+    rig : Rig
+    terms : (n,) int array
+        Rows of ``basis(rig)`` minus one: base targets are 0..K-1, then in-betweens and
+        combinations in :func:`blendrig.evaluate.expanded_names` order.
+    vertices : (L,) int array or None
+        Observed vertices (None: all V).
+    confidences : (L,) array or None
+        Per observed vertex weight c_v >= 0.
+    dtype : float32 or float64
+        Precision of the per-frame products (G itself is always float64).
+
+    Attributes
+    ----------
+    G : (n, n) array        DᵀCD, plus ``ridge`` on the diagonal
+    ridge : float           0 unless the rig was rank-deficient on these vertices
+    """
+
+    def __init__(self, rig: Rig, terms: np.ndarray, vertices, confidences, dtype):
+        self.rig = rig
+        self.terms = np.asarray(terms, dtype=np.int64)
+        self.vertices = vertices
+        self.dtype = np.dtype(dtype)
+        self.L = rig.V if vertices is None else len(vertices)
+        B64 = basis(rig, np.float64)
+        B = basis(rig, self.dtype)
+        n = len(self.terms)
+        contiguous = n > 0 and np.array_equal(self.terms, np.arange(self.terms[0], self.terms[0] + n))
+        rows = slice(1 + self.terms[0], 1 + self.terms[0] + n) if contiguous else 1 + self.terms
+        if vertices is None:
+            self.Dt = B[rows]  # (n, 3L), a view when the terms are contiguous
+            self.offset = B[0]
+            Dt64 = B64[rows]
+        else:
+            coords = (np.asarray(vertices)[:, None] * 3 + np.arange(3)).ravel()
+            self.Dt = np.ascontiguousarray(B[rows][:, coords])
+            self.offset = np.ascontiguousarray(B[0, coords])
+            Dt64 = B64[rows][:, coords]
+        self.cw = None if confidences is None else np.repeat(np.asarray(confidences, np.float64), 3)
+        if self.cw is None:
+            self.DCt = self.Dt
+            G = Dt64 @ Dt64.T
+        else:
+            self.DCt = np.ascontiguousarray(self.Dt * self.cw.astype(self.dtype))
+            G = (Dt64 * self.cw) @ Dt64.T
+        G = 0.5 * (G + G.T)
+        self.ridge = self._check_rank(G)
+        if self.ridge:
+            G = G + self.ridge * np.eye(n)
+        self.G = G
+        self.G.flags.writeable = False
+        self._chol: dict[float, tuple] = {}
+
+    def _check_rank(self, G: np.ndarray) -> float:
+        n = G.shape[0]
+        if n == 0:
+            return 0.0
+        eig = np.linalg.eigvalsh(G)
+        top = float(eig[-1])
+        if top > 0 and eig[0] > RANK_RTOL * top:
+            return 0.0
+        names = expanded_names(self.rig)
+        label = [names[t] for t in self.terms]
+        diag = np.diag(G)
+        zero = [label[i] for i in np.flatnonzero(diag <= RANK_RTOL * max(top, 1e-300))]
+        scale = np.sqrt(np.where(diag > 0, diag, 1.0))
+        corr = G / scale[:, None] / scale[None, :]
+        dup = [f"{label[i]}={label[j]}" for i, j in zip(*np.nonzero(np.triu(corr, 1) > 1 - 1e-9))]
+        why = []
+        if zero:
+            why.append(f"targets with zero deltas on the observed vertices: {', '.join(zero[:8])}")
+        if dup:
+            why.append(f"duplicate targets: {', '.join(dup[:8])}")
+        if 3 * self.L < n:
+            why.append(f"only {3 * self.L} observed coordinates for {n} weights")
+        if not why:
+            why.append(f"condition number {top / max(eig[0], 1e-300):.3g}")
+        ridge = RIDGE * top if top > 0 else 1.0
+        warnings.warn(
+            f"the rig is rank-deficient ({'; '.join(why)}); adding a ridge of {ridge:.3g} "
+            f"to the normal equations (pass l2= to choose your own regularization)",
+            SolveWarning, stacklevel=4,
+        )
+        return ridge
+
+    # ------------------------------------------------------------------ per-frame products
+    def _chunks(self, frames):
+        """Yield (start, stop, X (n, 3L) in self.dtype with the neutral subtracted)."""
+        T = frames.shape[0]
+        per = max(1, CHUNK_BYTES // max(1, 3 * self.L * self.dtype.itemsize))
+        full = self.vertices is not None and frames.shape[1] != self.L
+        for start in range(0, T, per):
+            stop = min(T, start + per)
+            block = frames[start:stop]
+            if full:
+                block = block[:, self.vertices]
+            X = np.asarray(block, dtype=self.dtype).reshape(stop - start, 3 * self.L)
+            yield start, stop, X - self.offset
+
+    def project(self, frames) -> tuple[np.ndarray, np.ndarray]:
+        """``h = DᵀC(f − b0)`` per frame (T, n) and the mask of frames with NaN/inf (T,)."""
+        T = frames.shape[0]
+        h = np.zeros((T, len(self.terms)))
+        bad = np.zeros(T, bool)
+        for start, stop, X in self._chunks(frames):
+            nonfinite = ~np.isfinite(X).all(axis=1)
+            if nonfinite.any():
+                bad[start:stop] = nonfinite
+                X[nonfinite] = 0.0
+            h[start:stop] = X @ self.DCt.T
+        return h, bad
+
+    def residuals(self, frames, W: np.ndarray, skip: np.ndarray):
+        """Per frame (rmse, max vertex error, weighted squared error) of the faces ``W`` (T, n)."""
+        T = frames.shape[0]
+        rmse = np.full(T, np.nan)
+        worst = np.full(T, np.nan)
+        wsse = np.full(T, np.nan)
+        cv = None if self.cw is None else self.cw[::3]
+        for start, stop, X in self._chunks(frames):
+            ok = ~skip[start:stop]
+            if not ok.any():
+                continue
+            R = X[ok] - np.asarray(W[start:stop][ok], self.dtype) @ self.Dt
+            d2 = np.einsum("tvc,tvc->tv", R.reshape(-1, self.L, 3), R.reshape(-1, self.L, 3),
+                           dtype=np.float64)
+            rmse[start:stop][ok] = np.sqrt(d2.mean(axis=1))
+            worst[start:stop][ok] = np.sqrt(d2.max(axis=1))
+            wsse[start:stop][ok] = d2.sum(axis=1) if cv is None else d2 @ cv
+        return rmse, worst, wsse
+
+    def cholesky(self, l2: float):
+        """Cached Cholesky factor of ``G + l2 I``."""
+        key = float(l2)
+        if key not in self._chol:
+            n = self.G.shape[0]
+            self._chol[key] = scipy.linalg.cho_factor(self.G + key * np.eye(n), lower=True)
+        return self._chol[key]
+
+
+def linear_system(rig: Rig, terms, vertices=None, confidences=None, dtype=np.float64) -> LinearSystem:
+    """The cached :class:`LinearSystem` of ``rig`` (one per terms / vertices / confidences / dtype)."""
+    terms = np.asarray(terms, dtype=np.int64)
+    key = ("solve.system", _digest(terms), _digest(vertices), _digest(confidences), np.dtype(dtype).str)
+    if key not in rig.cache:
+        rig.cache[key] = LinearSystem(rig, terms, vertices, confidences, dtype)
+    return rig.cache[key]
+
+
+def solve_unconstrained(system: LinearSystem, h: np.ndarray, l2: float = 0.0, target=None) -> np.ndarray:
+    """Closed-form minimizers of ``Σ c|Dw − x|² + l2 |w − target|²`` for every row of ``h`` (T, n).
+
+    Uses the cached factor of ``G + l2 I``: ``w = (G + l2 I)⁻¹ (h + l2 target)``.
+    """
+    rhs = h if not l2 or target is None else h + l2 * target
+    if rhs.shape[0] == 0 or rhs.shape[1] == 0:
+        return np.zeros_like(rhs)
+    return scipy.linalg.cho_solve(system.cholesky(l2), rhs.T).T

@@ -1,0 +1,286 @@
+"""``solve_weights``: blendshape weights from captured 3D geometry (dense frames or markers).
+
+Performance-driven animation from 3D capture (paper 001 §5.2) fits, per frame, the weights whose
+face is closest to the captured one; with slider limits this is the convex QP solved exactly by
+:mod:`blendrig.solve.bounded`; rigs with in-betweens or combination shapes are not linear in the
+weights and go through :mod:`blendrig.solve.nonlinear`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .._validate import as_array, check_choice
+from ..errors import BlendrigError, ShapeError
+from ..rig import Rig
+from .bounded import solve_box_qp
+from .linear import linear_system, solve_unconstrained
+from .result import SolveResult
+
+__all__ = ["solve_weights"]
+
+NAN_MODES = ("skip", "error")
+
+
+def _vertices(vertices, V: int) -> np.ndarray | None:
+    if vertices is None:
+        return None
+    arr = np.asarray(vertices)
+    if arr.ndim != 1 or arr.size == 0 or (arr.dtype.kind not in "iu" and not (
+            arr.dtype.kind == "f" and np.all(np.isfinite(arr)) and np.all(arr == np.round(arr)))):
+        raise ShapeError(f"vertices must be a non-empty (L,) array of vertex ids; got shape "
+                         f"{arr.shape} of {arr.dtype}")
+    arr = arr.astype(np.int64)
+    bad = arr[(arr < 0) | (arr >= V)]
+    if bad.size:
+        raise BlendrigError(f"vertices contains ids outside 0..{V - 1} (the rig has {V} vertices): "
+                            f"{', '.join(map(str, bad[:8]))}")
+    if len(np.unique(arr)) != len(arr):
+        raise BlendrigError("vertices must not repeat a vertex id (give a repeated marker a "
+                            "larger confidence instead)")
+    return arr
+
+
+def _confidences(confidences, V: int, vertices) -> np.ndarray | None:
+    if confidences is None:
+        return None
+    L = V if vertices is None else len(vertices)
+    c = as_array(confidences, "confidences", (None,))
+    if c.shape[0] == V and vertices is not None and L != V:
+        c = c[vertices]
+    if c.shape != (L,):
+        expect = f"({V},)" if vertices is None else f"({L},) (one per marker) or ({V},)"
+        raise ShapeError(f"confidences must have shape {expect}; got {np.shape(confidences)}")
+    if np.any(c < 0) or not np.any(c > 0):
+        raise BlendrigError("confidences must be >= 0 and not all zero")
+    return c
+
+
+def _bounds(bounds, rig: Rig) -> tuple[np.ndarray, np.ndarray]:
+    K = rig.K
+    if bounds is True:
+        return np.array(rig.limits[:, 0]), np.array(rig.limits[:, 1])
+    if bounds is False or bounds is None:
+        return np.full(K, -np.inf), np.full(K, np.inf)
+    b = as_array(bounds, "bounds", (K, 2), finite=False)
+    if np.isnan(b).any():
+        raise ShapeError("bounds must not contain NaN (use -inf / inf for no bound)")
+    if np.any(b[:, 0] > b[:, 1]):
+        bad = [rig.names[i] for i in np.flatnonzero(b[:, 0] > b[:, 1])]
+        raise BlendrigError(f"bounds must have min <= max; not so for {', '.join(bad[:8])}")
+    return np.array(b[:, 0]), np.array(b[:, 1])
+
+
+def _scalar(value, name: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise BlendrigError(f"{name} must be a number >= 0; got {value!r}") from None
+    if not np.isfinite(v) or v < 0:
+        raise BlendrigError(f"{name} must be a finite number >= 0; got {value!r}")
+    return v
+
+
+def _align(rig, frames, vertices, rigid):
+    """Remove head motion with blendrig.solve.rigid.align_frames (its one home)."""
+    try:
+        from .rigid import align_frames
+    except ImportError:
+        raise BlendrigError("rigid alignment needs blendrig.solve.rigid.align_frames, which this "
+                            "installation does not have yet; solve with rigid=False") from None
+    options = dict(rigid) if isinstance(rigid, dict) else {}
+    out = align_frames(rig, frames, vertices=vertices, **options)
+    if isinstance(out, tuple):
+        aligned, transforms = out[0], out[1]
+    else:
+        aligned, transforms = out.frames, out.transforms
+    return np.asarray(aligned), np.asarray(transforms)
+
+
+def solve_weights(
+    rig: Rig,
+    frames,
+    *,
+    bounds=True,
+    l2: float = 0.0,
+    l2_target=None,
+    l1: float = 0.0,
+    vertices=None,
+    confidences=None,
+    rigid=False,
+    nan: str = "skip",
+    dtype=np.float64,
+    max_iter: int | None = None,
+) -> SolveResult:
+    """Weights that reproduce captured frames, one independent fit per frame.
+
+    Each frame minimizes (paper 001 §5.2; L1 as the sparsity prior of §7.6)::
+
+        Σ_v c_v |f_v − b0_v − Σ_k w_k d_kv|²  +  l2 |w − w0|²  +  l1 Σ_k |w_k|
+        subject to  lo_k ≤ w_k ≤ hi_k
+
+    over the observed vertices v. With no bounds and no L1 this is the closed-form least-squares
+    solve (factorization cached per rig); otherwise the exact optimum of the convex QP; rigs
+    with in-betweens or combination shapes are solved by projected Gauss–Newton from the
+    linear solution. Muted targets get weight 0.
+
+    Parameters
+    ----------
+    rig : Rig
+    frames : (T, V, 3) or (V, 3) array
+        Captured meshes in the rig's space and units; with ``vertices`` also (T, L, 3) marker
+        positions. float32 input stays float32 until the per-chunk product.
+    bounds : True, False or (K, 2) array
+        True: the rig's slider limits; False: unconstrained; an array: (min, max) per target
+        (may hold -inf / inf).
+    l2 : float
+        Weight of the Tikhonov term toward ``l2_target`` (default toward zero).
+    l2_target : (K,) or (T, K) array, optional
+        The pose w0 the L2 term pulls toward (e.g. the previous solve, or a neutral pose).
+    l1 : float
+        Weight of the L1 term; larger values give sparser weights.
+    vertices : (L,) int array, optional
+        Marker vertex ids: fit only these vertices (partial observation).
+    confidences : (V,) or (L,) array, optional
+        Per-vertex weights c_v >= 0 (default 1).
+    rigid : bool or dict
+        Remove head motion first with ``blendrig.solve.rigid.align_frames`` (a dict holds its
+        options); the result's ``transforms`` are the per-frame alignments.
+    nan : "skip" or "error"
+        What to do with frames holding NaN or inf: skip them (NaN rows, listed in
+        ``result.skipped``) or raise.
+    dtype : float64 or float32
+        Precision of the per-frame products over vertices (solves are always float64).
+    max_iter : int, optional
+        Iteration cap of the iterative solvers.
+
+    Returns
+    -------
+    SolveResult
+        ``weights (T, K)``, per-frame ``rmse``, ``max_error``, ``objective``, ``iterations``,
+        ``skipped``, ``transforms``; single-frame input drops the leading T.
+
+    Examples
+    --------
+    >>> res = solve_weights(rig, evaluate(rig, w))      # doctest: +SKIP
+    >>> np.allclose(res.weights, w)                     # doctest: +SKIP
+    True
+    """
+    if not isinstance(rig, Rig):
+        raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+    check_choice(nan, "nan", NAN_MODES)
+    dtype = np.dtype(dtype)
+    if dtype not in (np.float32, np.float64):
+        raise BlendrigError(f"dtype must be float32 or float64; got {dtype}")
+    if rigid not in (False, True) and not isinstance(rigid, dict):
+        raise BlendrigError(f"rigid must be True, False or a dict of align_frames options; got {rigid!r}")
+    V, K = rig.V, rig.K
+    verts = _vertices(vertices, V)
+    arr = np.asarray(frames)
+    if arr.dtype.kind not in "fiu":
+        raise ShapeError(f"frames must be a numeric array; got {arr.dtype}")
+    single = arr.ndim == 2
+    if single:
+        arr = arr[None]
+    L = V if verts is None else len(verts)
+    allowed = (V,) if verts is None else (L, V)
+    if arr.ndim != 3 or arr.shape[2] != 3 or arr.shape[1] not in allowed:
+        expect = f"(T, {V}, 3) or ({V}, 3)" if verts is None else f"(T, {L}, 3) (the markers) or (T, {V}, 3)"
+        raise ShapeError(f"frames must have shape {expect} to match the rig; got {np.shape(frames)}")
+    if arr.dtype.kind != "f":
+        arr = arr.astype(np.float64)
+    T = arr.shape[0]
+    conf = _confidences(confidences, V, verts)
+    lo, hi = _bounds(bounds, rig)
+    l2 = _scalar(l2, "l2")
+    l1 = _scalar(l1, "l1")
+    target = None
+    if l2_target is not None:
+        target = as_array(l2_target, "l2_target", (None,) * np.ndim(l2_target))
+        if target.shape == (K,):
+            target = np.broadcast_to(target, (T, K))
+        elif single and target.shape == (1, K):
+            pass
+        elif target.shape != (T, K):
+            raise ShapeError(f"l2_target must have shape ({K},) or ({T}, {K}); got {target.shape}")
+    if max_iter is not None and (int(max_iter) != max_iter or max_iter < 1):
+        raise BlendrigError(f"max_iter must be a positive integer; got {max_iter!r}")
+
+    transforms = None
+    if rigid is not False:
+        arr, transforms = _align(rig, arr, verts, rigid)
+
+    active = np.flatnonzero(~rig.muted)
+    if rig.inbetweens or rig.combinations:
+        from .nonlinear import solve_nonlinear
+
+        out = solve_nonlinear(rig, arr, active=active, lo=lo, hi=hi, l2=l2, target=target, l1=l1,
+                              vertices=verts, confidences=conf, dtype=dtype, nan=nan,
+                              max_iter=max_iter)
+    else:
+        out = _solve_linear_rig(rig, arr, active, lo, hi, l2, target, l1, verts, conf, dtype, nan,
+                                max_iter)
+    weights, rmse, worst, objective, iterations, converged, skipped, method = out
+    if transforms is not None and single:
+        transforms = transforms[0]
+    if single:
+        pick = lambda a: None if a is None else a[0]  # noqa: E731
+        weights, rmse, worst, objective = weights[0], rmse[0], worst[0], objective[0]
+        iterations, converged = pick(iterations), pick(converged)
+    return SolveResult(weights=weights, rmse=rmse, max_error=worst, iterations=iterations,
+                       transforms=transforms, skipped=skipped, objective=objective,
+                       names=rig.names, method=method, converged=converged)
+
+
+def _check_nan(bad: np.ndarray, nan: str) -> np.ndarray:
+    skipped = np.flatnonzero(bad)
+    if skipped.size and nan == "error":
+        raise BlendrigError(
+            f"frames contain NaN or inf in {skipped.size} frame(s) (first: "
+            f"{', '.join(map(str, skipped[:8]))}); pass nan='skip' to skip them")
+    return skipped
+
+
+def penalty(w, l2, target, l1) -> np.ndarray:
+    """``l2 |w − target|² + l1 |w|₁`` per row of w (T, n)."""
+    out = np.zeros(w.shape[0])
+    if l2:
+        out += l2 * np.sum((w if target is None else w - target) ** 2, axis=1)
+    if l1:
+        out += l1 * np.sum(np.abs(w), axis=1)
+    return out
+
+
+def _solve_linear_rig(rig, frames, active, lo, hi, l2, target, l1, verts, conf, dtype, nan, max_iter):
+    T, K = frames.shape[0], rig.K
+    system = linear_system(rig, active, verts, conf, dtype)
+    h, bad = system.project(frames)
+    skipped = _check_nan(bad, nan)
+    ok = ~bad
+    t_act = None if target is None else np.asarray(target)[:, active]
+    h_ok = h[ok]
+    t_ok = None if t_act is None else t_act[ok]
+    w_ok = solve_unconstrained(system, h_ok, l2, t_ok)
+    lo_a, hi_a = lo[active], hi[active]
+    constrained = bool(l1) or np.isfinite(lo_a).any() or np.isfinite(hi_a).any()
+    iterations = converged = None
+    if constrained:
+        n = len(active)
+        G = system.G + l2 * np.eye(n)
+        g = h_ok if not l2 or t_ok is None else h_ok + l2 * t_ok
+        # objective ×½: ½wᵀGw − gᵀw + (l1/2)|w|₁ has the same minimizer
+        w_ok, it_ok, conv_ok = solve_box_qp(G, g, lo_a, hi_a, l1=0.5 * l1, w0=w_ok, max_iter=max_iter)
+        iterations = np.zeros(T, np.int64)
+        iterations[ok] = it_ok
+        converged = np.ones(T, bool)
+        converged[ok] = conv_ok
+    Wa = np.full((T, len(active)), np.nan)
+    Wa[ok] = w_ok
+    weights = np.zeros((T, K))
+    weights[:, active] = Wa
+    weights[bad] = np.nan
+    rmse, worst, wsse = system.residuals(frames, Wa, bad)
+    objective = np.full(T, np.nan)
+    objective[ok] = wsse[ok] + penalty(w_ok, l2, t_ok, l1)
+    return (weights, rmse, worst, objective, iterations, converged, skipped,
+            "bounded" if constrained else "linear")
