@@ -1,0 +1,273 @@
+"""Frame sequences: meshes of one topology over time, (T,V,3).
+
+Sources: a sequence .npz (``frames``; optional ``times``, ``weights``, ``names``), a folder of
+OBJ or PLY frames in natural order (``frame2`` before ``frame10``), a single OBJ/PLY (one
+frame), or a glb/gltf whose "weights" animation is evaluated through its rig at the key times.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .._validate import as_array, readonly
+from ..errors import BlendrigError, FormatError, ShapeError
+
+__all__ = ["Sequence", "load_sequence", "save_sequence", "natural_key"]
+
+
+@dataclass(frozen=True, eq=False)
+class Sequence:
+    """Frames over time.
+
+    Parameters
+    ----------
+    frames : (T, V, 3) array
+    times : (T,) array, optional
+        Seconds, non-decreasing.
+    weights : (T, K) array, optional
+        The weights that made the frames (a capture session or an evaluated animation).
+    names : tuple of K str, optional
+        Target names of ``weights``; given exactly when ``weights`` is.
+    """
+
+    frames: np.ndarray
+    times: np.ndarray | None = None
+    weights: np.ndarray | None = None
+    names: tuple[str, ...] | None = None
+
+    def __post_init__(self) -> None:
+        frames = as_array(self.frames, "frames", (None, None, 3), copy=True)
+        T = frames.shape[0]
+        if T == 0 or frames.shape[1] == 0:
+            raise ShapeError(f"frames must have at least one frame and one vertex; got shape {frames.shape}")
+        times = None
+        if self.times is not None:
+            times = as_array(self.times, "times", (T,), copy=True)
+            if np.any(np.diff(times) < 0):
+                i = int(np.flatnonzero(np.diff(times) < 0)[0]) + 1
+                raise BlendrigError(f"times must be non-decreasing; times[{i}]={times[i]} < times[{i - 1}]={times[i - 1]}")
+        if (self.weights is None) != (self.names is None):
+            raise BlendrigError("weights and names go together: give both or neither")
+        weights = names = None
+        if self.weights is not None:
+            names = tuple(str(n) for n in self.names)
+            weights = as_array(self.weights, "weights", (T, len(names)), copy=True)
+            if len(set(names)) != len(names):
+                raise BlendrigError("names must be unique")
+        s = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 - frozen dataclass setter
+        s("frames", readonly(frames))
+        s("times", None if times is None else readonly(times))
+        s("weights", None if weights is None else readonly(weights))
+        s("names", names)
+
+    @property
+    def T(self) -> int:
+        return self.frames.shape[0]
+
+    @property
+    def V(self) -> int:
+        return self.frames.shape[1]
+
+
+def natural_key(name: str) -> list:
+    """Sort key putting ``frame2`` before ``frame10``."""
+    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", name)]
+
+
+def load_sequence(path, *, rig=None) -> Sequence:
+    """Read frames from a sequence .npz, a folder of OBJ/PLY frames, one OBJ/PLY, or a glb/gltf.
+
+    Parameters
+    ----------
+    path : path
+    rig : Rig, optional
+        Checks the vertex count; for a glb it is the rig the animation drives (default the
+        file's own rig).
+    """
+    p = Path(path)
+    if not p.exists():
+        raise FormatError(p, "no such file or folder")
+    suffix = p.suffix.lower()
+    if p.is_dir():
+        seq = _load_folder(p)
+    elif suffix == ".npz":
+        seq = _load_npz(p)
+    elif suffix in (".glb", ".gltf"):
+        seq = _load_gltf(p, rig)
+    elif suffix in (".obj", ".ply"):
+        seq = Sequence(_mesh_reader(suffix)(p)[0][None])
+    else:
+        raise FormatError(p, f"cannot read frames from {suffix or 'this file'}; use .npz, .glb/.gltf, .obj/.ply or a folder of OBJ/PLY frames")
+    if rig is not None and seq.V != rig.V:
+        raise ShapeError(f"frames in {p} have {seq.V} vertices; the rig has {rig.V}")
+    return seq
+
+
+def _mesh_reader(suffix: str):
+    if suffix == ".obj":
+        from .obj import read_obj
+
+        return read_obj
+    from .ply import read_ply
+
+    return read_ply
+
+
+def _load_npz(p: Path) -> Sequence:
+    from .npz import _get, _strings, expect_kind, load_npz
+
+    d = load_npz(p)
+    expect_kind(p, d, "sequence")
+    frames = _get(p, d, "frames", (None, None, 3))
+    T = frames.shape[0]
+    names = _strings(p, d, "names", optional=True)
+    weights = None if names is None else _get(p, d, "weights", (T, len(names)))
+    try:
+        return Sequence(frames, _get(p, d, "times", (T,), optional=True), weights, names)
+    except BlendrigError as exc:
+        raise FormatError(p, f"inconsistent sequence: {exc}") from None
+
+
+def _load_folder(folder: Path) -> Sequence:
+    files = [f for f in folder.iterdir() if f.is_file() and f.suffix.lower() in (".obj", ".ply")]
+    kinds = {f.suffix.lower() for f in files}
+    if not files:
+        raise FormatError(folder, "no .obj or .ply frames in the folder")
+    if len(kinds) > 1:
+        raise FormatError(folder, "the folder mixes .obj and .ply frames; keep one format per sequence")
+    files.sort(key=lambda f: natural_key(f.name))
+    frames = _read_frames(files, kinds.pop())
+    extra = folder / "sequence.npz"
+    if extra.is_file():
+        from .npz import _get, _strings, load_npz
+
+        d = load_npz(extra)
+        T = frames.shape[0]
+        names = _strings(extra, d, "names", optional=True)
+        weights = None if names is None else _get(extra, d, "weights", (T, len(names)))
+        return Sequence(frames, _get(extra, d, "times", (T,), optional=True), weights, names)
+    return Sequence(frames)
+
+
+def _read_frames(files: list[Path], suffix: str) -> np.ndarray:
+    from ._folder import progress
+
+    if suffix == ".obj":
+        from .obj import _parse
+
+        first = _parse(files[0], faces=False)
+        out = np.empty((len(files),) + first.positions.shape)
+        out[0] = first.positions
+        for i, f in enumerate(progress(files[1:], "reading OBJ frames"), start=1):
+            obj = _parse(f, faces=False)
+            _check_frame(f, files[0], obj.positions.shape[0], out.shape[1])
+            if obj.face_bytes != first.face_bytes:
+                a, b = _parse(f), _parse(files[0])
+                if not (np.array_equal(a.sizes, b.sizes) and np.array_equal(a.vidx, b.vidx)):
+                    raise FormatError(f, f"frame faces differ from {files[0].name}'s: frames must share one topology")
+            out[i] = obj.positions
+        return out
+    from .ply import read_ply
+
+    pos0, faces0, _, _ = read_ply(files[0])
+    out = np.empty((len(files),) + pos0.shape)
+    out[0] = pos0
+    for i, f in enumerate(progress(files[1:], "reading PLY frames"), start=1):
+        pos, faces, _, _ = read_ply(f)
+        _check_frame(f, files[0], pos.shape[0], out.shape[1])
+        if not np.array_equal(faces, faces0):
+            raise FormatError(f, f"frame faces differ from {files[0].name}'s: frames must share one topology")
+        out[i] = pos
+    return out
+
+
+def _check_frame(f: Path, first: Path, n: int, want: int) -> None:
+    if n != want:
+        raise FormatError(f, f"frame has {n} vertices; {first.name} has {want}")
+
+
+def _load_gltf(p: Path, rig) -> Sequence:
+    from ..evaluate import evaluate
+    from .gltf import read_animation, read_gltf
+
+    rig = read_gltf(p) if rig is None else rig
+    anim = read_animation(p)
+    if not set(anim.names) & set(rig.names):
+        raise FormatError(p, "the animation drives none of the rig's targets")
+    weights = anim.select(rig.names).sample(anim.times)
+    return Sequence(evaluate(rig, weights), anim.times, weights, rig.names)
+
+
+def save_sequence(seq: Sequence, path, *, rig=None, faces=None, overwrite: bool = False) -> Path:
+    """Write a sequence as a .npz or as a folder of OBJ frames (atomically).
+
+    Parameters
+    ----------
+    seq : Sequence
+    path : path
+        ``*.npz``, or a folder (no suffix) of ``frame_000000.obj``, ... ; times and weights,
+        when present, go to ``sequence.npz`` beside the frames.
+    rig : Rig, optional
+        Faces, UVs and polygons of the OBJ frames.
+    faces : (M, 3) int array, optional
+        Faces when no rig is given; without either the OBJs hold vertices only.
+    overwrite : bool
+        Replace an existing folder that holds other files.
+    """
+    if not isinstance(seq, Sequence):
+        raise BlendrigError(f"seq must be a Sequence; got {type(seq).__name__}")
+    p = Path(path)
+    if p.suffix.lower() == ".npz":
+        return _save_npz(seq, p)
+    if p.suffix and not p.is_dir():
+        raise BlendrigError(f"cannot write a sequence as {p.suffix}; use .npz or a folder")
+    return _save_folder(seq, p, rig, faces, overwrite)
+
+
+def _extras(seq: Sequence) -> dict:
+    from .npz import _str_array
+
+    a = {}
+    if seq.times is not None:
+        a["times"] = seq.times
+    if seq.weights is not None:
+        a["weights"] = seq.weights
+        a["names"] = _str_array(seq.names)
+    return a
+
+
+def _save_npz(seq: Sequence, p: Path) -> Path:
+    from .npz import FORMAT_VERSION, save_npz
+
+    return save_npz(p, {"kind": np.array("sequence"), "format_version": np.array(FORMAT_VERSION), "frames": seq.frames, **_extras(seq)})
+
+
+def _save_folder(seq: Sequence, p: Path, rig, faces, overwrite: bool) -> Path:
+    from ._folder import progress
+    from .atomic import atomic_dir
+    from .obj import _FaceBlock, _validate_mesh, _write_text
+
+    if rig is not None:
+        if rig.V != seq.V:
+            raise ShapeError(f"the rig has {rig.V} vertices; the frames have {seq.V}")
+        block = _FaceBlock(rig.faces, rig.uvs, rig.polygon_ids)
+    else:
+        f = np.zeros((0, 3), np.int64) if faces is None else faces
+        block = _FaceBlock(_validate_mesh(seq.frames[0], f, None, None)[1])
+    if p.is_dir() and any(p.iterdir()) and not overwrite and not all(
+        q.suffix.lower() == ".obj" or q.name == "sequence.npz" for q in p.iterdir()
+    ):
+        raise BlendrigError(f"{p} holds files other than OBJ frames; writing would replace it. Choose a new folder or pass overwrite=True")
+    width = max(6, len(str(seq.T - 1)))
+    with atomic_dir(p) as tmp:
+        for i in progress(range(seq.T), "writing OBJ frames"):
+            _write_text(tmp / f"frame_{i:0{width}d}.obj", "# written by blendrig\n", seq.frames[i], block)
+        extra = _extras(seq)
+        if extra:
+            with open(tmp / "sequence.npz", "wb") as fh:
+                np.savez(fh, kind=np.array("sequence-extras"), **extra)
+    return p
