@@ -181,7 +181,7 @@ def test_render_rig_still_and_sheet(grid_rig):
     still = render_rig(grid_rig, size=(80, 80))
     assert still.shape == (80, 80, 3) and (still != 255).any()
     w = np.linspace(0, 1, 20)[:, None] * np.ones(grid_rig.K)
-    sheet = render_rig(grid_rig, w, frames_idx=[0, 19], tile_size=(50, 50), pad=0)
+    sheet = render_rig(grid_rig, w, frames_idx=[0, 19], size=(50, 50), pad=0)
     assert sheet.shape[1] == 100 and sheet.shape[0] > 50  # one row of two, titled "frame i"
     with pytest.raises(BlendrigError, match=r"frames_idx must lie in 0..19"):
         render_rig(grid_rig, w, frames_idx=[25])

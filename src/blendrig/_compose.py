@@ -82,12 +82,11 @@ def compose(
     pad: int = 4,
 ) -> np.ndarray:
     """Tiles (all the same (h, w, 3) uint8 size; None leaves a blank cell) -> (H, W, 3) uint8."""
+    import matplotlib
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import Normalize
     from matplotlib.figure import Figure
-
-    import matplotlib
 
     shape = next(t.shape for t in tiles if t is not None)
     th, tw = shape[:2]
@@ -232,10 +231,12 @@ def render_grid(
         camera = _r().Camera.fit(np.concatenate(fl), view, aspect=tw / th)
     tiles = [
         _r().render_image(fr, faces, camera=camera, colors=c, cmap=cmap, vmin=lo, vmax=hi,
-                     size=(tw, th), background=background, **render_options)
+                          size=(tw, th), background=background, **render_options)
         for fr, c in zip(fl, cols)
     ]
     show_bar = bool(scalar) if colorbar is None else bool(colorbar)
+    if show_bar:
+        _r()._lut(cmap)  # a clear error for an unknown colour map
     bars = [ColorBar((0, -(-T // ncols)), lo, hi, cmap, colorbar_label)] if show_bar else []
     image = compose(tiles, ncols, titles=titles, colorbars=bars, background=_r()._rgb(background, "background"), pad=pad)
     return _finish(image, path)
@@ -341,6 +342,7 @@ def render_rig(
     *,
     max_frames: int = 12,
     titles: Sequence[str] | None = None,
+    size: Sequence[int] | None = None,
     path=None,
     **options,
 ) -> np.ndarray:
@@ -355,7 +357,10 @@ def render_rig(
     frames_idx : ints, optional
         Which of the T frames to show; default all when T <= ``max_frames``, else
         ``max_frames`` evenly spaced from first to last. Titles default to "frame i".
-    options : passed on (camera, view, colors, shading, tile_size / size, ...).
+    size : (width, height), optional
+        Of the still (default 512 x 512) or of each sheet tile (default 256 x 256).
+    options : passed on to :func:`render_frame` / :func:`render_grid` (camera, view, colors,
+        shading, ncols, ...).
     """
     from .evaluate import evaluate
     from .rig import Rig
@@ -369,7 +374,7 @@ def render_rig(
         if frames_idx is not None:
             raise BlendrigError("frames_idx needs weights of shape (T, K); got a single frame (K,)")
         title = titles[0] if titles else None
-        return render_frame(evaluate(rig, w), rig.faces, title=title, path=path, **options)
+        return render_frame(evaluate(rig, w), rig.faces, title=title, path=path, size=size or (512, 512), **options)
     if w.ndim != 2 or w.shape[1] != rig.K:
         raise ShapeError(f"weights must have shape (K,) or (T, K) with K={rig.K}; got {w.shape}")
     T = w.shape[0]
@@ -387,4 +392,4 @@ def render_rig(
     frames = evaluate(rig, w[idx])
     if titles is None:
         titles = [f"frame {int(i)}" for i in idx]
-    return render_grid(frames, rig.faces, titles=titles, path=path, **options)
+    return render_grid(frames, rig.faces, titles=titles, path=path, tile_size=size or (256, 256), **options)

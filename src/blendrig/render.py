@@ -257,6 +257,7 @@ def render_image(
     faces,
     *,
     camera: Camera | None = None,
+    view: str = "front",
     colors=None,
     cmap: str = "magma",
     vmin: float | None = None,
@@ -275,7 +276,9 @@ def render_image(
     positions : (V, 3) float
     faces : (M, 3) int
     camera : Camera, optional
-        Default: ``Camera.fit(positions, "front", aspect=width/height)``.
+        Default: ``Camera.fit(positions, view, aspect=width/height)``.
+    view : str
+        The preset used when no camera is given: "front", "three-quarter" or "side".
     colors : (V,) or (V, 3), optional
         Scalars mapped through ``cmap`` over [vmin, vmax] (default their min and max), or RGB
         in [0, 1] (uint8 accepted). Interpolated across triangles before colour mapping.
@@ -297,7 +300,7 @@ def render_image(
     width, height = _check_size(size)
     c = _check_colors(colors, len(p))
     if camera is None:
-        camera = Camera.fit(p, "front", aspect=width / height)
+        camera = Camera.fit(p, view, aspect=width / height)
     elif not isinstance(camera, Camera):
         raise BlendrigError(f"camera must be a blendrig.render.Camera; got {type(camera).__name__}")
     bg, base = _rgb(background, "background"), _rgb(base_color, "base_color")
