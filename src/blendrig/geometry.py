@@ -54,6 +54,8 @@ def vertex_normals(positions, faces) -> np.ndarray:
     f = np.asarray(faces, dtype=np.int64)
     if f.ndim != 2 or f.shape[1] != 3:
         raise ShapeError(f"faces must have shape (M, 3); got {f.shape}")
+    if f.size and (f.min() < 0 or f.max() >= p.shape[-2]):
+        raise ShapeError(f"faces must index vertices 0..{p.shape[-2] - 1}; got values {f.min()}..{f.max()}")
     batch = p if p.ndim == 3 else p[None]
     fn = face_normals(batch, f)
     V, M, T = batch.shape[1], f.shape[0], batch.shape[0]
