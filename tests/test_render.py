@@ -253,18 +253,35 @@ def _region_mean(img, rows, cols):
     return block.mean(axis=0)
 
 
-@pytest.mark.slow
-def test_ict_front_view_upright_and_subject_left_on_image_right(ict_rig):
-    p, f = ict_rig.neutral, ict_rig.faces
+def _check_front_view(p, f):
+    """Front view of a face model: +x (the subject's left) on the right, +y at the top, framed."""
     lut = np.array([matplotlib.colormaps["coolwarm"](t)[:3] for t in (0.0, 1.0)]) * 255
+    near = lambda c, k: np.abs(c - lut[k]).sum() < np.abs(c - lut[1 - k]).sum()  # noqa: E731
     by_x = render_image(p, f, colors=p[:, 0], cmap="coolwarm", size=(128, 128), **UNLIT)
     by_y = render_image(p, f, colors=p[:, 1], cmap="coolwarm", size=(128, 128), **UNLIT)
-    right = _region_mean(by_x, slice(0, 128), slice(96, 128))
-    left = _region_mean(by_x, slice(0, 128), slice(0, 32))
-    assert np.abs(right - lut[1]).sum() < np.abs(right - lut[0]).sum()  # +x on the right
-    assert np.abs(left - lut[0]).sum() < np.abs(left - lut[1]).sum()
-    top = _region_mean(by_y, slice(0, 24), slice(0, 128))
-    assert np.abs(top - lut[1]).sum() < np.abs(top - lut[0]).sum()  # +y at the top
+    assert near(_region_mean(by_x, slice(0, 128), slice(96, 128)), 1)  # +x on the right
+    assert near(_region_mean(by_x, slice(0, 128), slice(0, 32)), 0)
+    assert near(_region_mean(by_y, slice(0, 24), slice(0, 128)), 1)  # +y at the top
+    assert near(_region_mean(by_y, slice(104, 128), slice(0, 128)), 0)
     shaded = render_image(p, f, size=(128, 128))
     assert 0.2 < (shaded != 255).any(axis=2).mean() < 0.9  # framed with a margin, not cropped
     assert (shaded[0] == 255).all() and (shaded[-1] == 255).all()
+    assert (shaded[:, 0] == 255).all() and (shaded[:, -1] == 255).all()
+
+
+@pytest.mark.slow
+def test_ict_front_view_upright_and_subject_left_on_image_right(ict_rig):
+    _check_front_view(ict_rig.neutral, ict_rig.faces)
+
+
+@pytest.mark.slow
+def test_facecap_front_view_upright_and_subject_left_on_image_right(facecap_glb):
+    pytest.importorskip("blendrig.io.gltf", reason="the glTF reader is not available")
+    import warnings
+
+    from blendrig import load
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # its basisu textures are skipped with a warning
+        rig = load(facecap_glb)
+    _check_front_view(rig.neutral, rig.faces)
