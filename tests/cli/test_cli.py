@@ -213,6 +213,39 @@ def test_eval_to_glb_animation_reads_back(capsys, face, face_npz, take_csv, tmp_
     np.testing.assert_allclose(jaw, src.weights[:, 0], atol=1e-5)
 
 
+def test_eval_to_obj_folder(capsys, face, face_npz, take_csv, tmp_path):
+    from blendrig.io.sequence import load_sequence
+
+    out_path = tmp_path / "frames"
+    code, out, err = run(capsys, "eval", face_npz, take_csv, "-o", out_path, "--json", "-q")
+    assert code == 0, err
+    assert last_json(out)["frames"] == 40
+    assert len(list(out_path.glob("*.obj"))) == 40
+    seq = load_sequence(out_path)
+    anim = blendrig.load_weights(take_csv)
+    w = np.zeros(3)
+    w[:2] = anim.weights[7, :2]
+    np.testing.assert_allclose(seq.frames[7], blendrig.evaluate(face, w), atol=1e-5)
+
+
+def test_eval_real_livelink_take_on_the_sample(capsys, livelink_csv, tmp_path):
+    with __import__("blendrig.data", fromlist=["sample_path"]).sample_path("rig") as rig_path:
+        code, out, err = run(capsys, "eval", rig_path, livelink_csv, "-o", tmp_path / "t.glb", "--fps", "5", "--json")
+    assert code == 0, err
+    assert last_json(out)["frames"] == 672  # 134.38 s at 5 fps
+    assert err.count("\n") == 1 and "tongueOut" in err  # one note line: what stayed unmatched
+
+
+def test_info_real_facecap_warns_in_one_line(capsys, facecap_glb):
+    code, out, err = run(capsys, "info", facecap_glb, "--json")
+    assert code == 0, err
+    r = last_json(out)
+    assert r["vertices"] == 2694 and len(r["targets"]) == 52 and r["units"] == "m"
+    assert r["animation"]["frames"] == 335 and r["animation"]["duration"] == pytest.approx(11.1, abs=0.1)
+    for line in err.strip().splitlines():  # the undecodable textures: a warning, not a failure
+        assert line.startswith("blendrig info: warning:")
+
+
 def test_eval_no_matching_names_is_user_error(capsys, face_npz, tmp_path):
     csv = blendrig.save_weights(Animation(np.arange(3) / 30, np.zeros((3, 1)), ("foo",)), tmp_path / "w.csv")
     code, _, err = run(capsys, "eval", face_npz, csv, "-o", tmp_path / "o.npz")

@@ -54,9 +54,23 @@ def run_command(args: argparse.Namespace) -> int:
     """Run ``args.func`` and map failures to exit statuses: 2 user error, 1 internal failure."""
     from ..errors import BlendrigError
 
+    import warnings
+
     prog = f"blendrig {args.command}"
+
+    shown: set[str] = set()
+
+    def one_line_warning(message, category, filename, lineno, file=None, line=None):
+        # library warnings (say, a texture that cannot be decoded) as one line, each once
+        text = " ".join(str(message).split())
+        if text not in shown:
+            shown.add(text)
+            print(f"{prog}: warning: {text}", file=sys.stderr, flush=True)
+
     try:
-        result = args.func(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = one_line_warning
+            result = args.func(args)
     except (BlendrigError, UserError) as exc:
         _fail(prog, str(exc))
         return 2

@@ -41,7 +41,6 @@ def register(subparsers) -> None:
                    help="the .glb/.gltf, .npz or folder to write")
     p.add_argument("--fps", type=_positive, help="resample the curves to this rate first")
     p.add_argument("--clip", action="store_true", help="clamp weights to the rig's slider limits")
-    p.add_argument("--float64", action="store_true", help="write .npz frames in float64 (default float32)")
 
 
 def _positive(text: str) -> float:
@@ -54,7 +53,7 @@ def _positive(text: str) -> float:
     return value
 
 
-def evaluate_frames(args, rig, weights: np.ndarray, dtype=np.float32) -> np.ndarray:
+def evaluate_frames(args, rig, weights: np.ndarray, dtype=np.float64) -> np.ndarray:
     """Frames (T,V,3) for weights (T,K), in chunks with a progress bar on long jobs."""
     from ..evaluate import evaluate
 
@@ -86,15 +85,13 @@ def run(args: argparse.Namespace) -> dict:
         write_animated_glb(rig, out, times, weights)
         kind = "animated glb"
     elif suffix == ".npz" or suffix == "" or out.is_dir():
-        from ..io.sequence import save_sequence
+        from ..io.sequence import Sequence, save_sequence
 
-        frames = evaluate_frames(args, rig, weights, np.float64 if args.float64 else np.float32)
-        if suffix == ".npz":
-            save_sequence(out, frames, times=times, weights=weights, names=rig.names)
-            kind = "frame sequence"
-        else:
-            save_sequence(out, frames, times=times, weights=weights, names=rig.names, faces=rig.faces)
-            kind = "OBJ folder"
+        frames = evaluate_frames(args, rig, weights)
+        seq = Sequence(frames, times=times, weights=weights, names=rig.names)
+        del frames  # Sequence keeps its own copy
+        save_sequence(seq, out, rig=rig)
+        kind = "frame sequence" if suffix == ".npz" else "OBJ folder"
     else:
         from ..errors import BlendrigError
 
