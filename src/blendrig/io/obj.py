@@ -148,7 +148,7 @@ def _parse_faces(path, obj: _Obj, fi, vi, ti) -> None:
         bad = int(np.flatnonzero(sizes < 3)[0])
         raise FormatError(path, f"line {fi[bad] + 1}: a face needs at least 3 corners; got {sizes[bad]}")
     C = int(sizes.sum())
-    fields = 1
+    fields = np.ones(C, dtype=np.int64)  # numbers per corner: v, v/vt, v/vt/vn (v//vn -> v/0/vn)
     if b"/" in joined:
         # 'v//vn' has no texture index: write 0 there (never a valid OBJ index)
         norm = joined.replace(b"//", b"/0/")
@@ -161,19 +161,20 @@ def _parse_faces(path, obj: _Obj, fi, vi, ti) -> None:
         starts = ~ws
         starts[1:] &= ws[:-1]
         tok = np.cumsum(starts) - 1
-        slashes = np.bincount(tok[a == 47], minlength=C)[:C]
-        fields = int(slashes[0]) + 1 if C else 1
-        if (slashes != fields - 1).any() or fields > 3:
-            odd = int(np.flatnonzero(slashes != slashes[0])[0]) if (slashes != slashes[0]).any() else 0
-            line = int(np.searchsorted(np.cumsum(sizes), odd, side="right"))
-            raise FormatError(path, f"line {fi[line] + 1}: face corners mix the formats v, v/vt, v/vt/vn and v//vn")
+        fields += np.bincount(tok[a == 47], minlength=C)[:C]
+        if (fields > 3).any():
+            line = int(np.searchsorted(np.cumsum(sizes), int(np.flatnonzero(fields > 3)[0]), side="right"))
+            raise FormatError(path, f"line {fi[line] + 1}: a face corner has more than v/vt/vn")
         joined = norm.replace(b"/", b" ")
-    ints = parse_numbers(joined, C * fields, np.int64, path, "face", fi + 1).reshape(C, fields)
+    ints = parse_numbers(joined, int(fields.sum()), np.int64, path, "face", fi + 1)
+    off = np.cumsum(fields) - fields
     line_of_corner = np.repeat(np.arange(P), sizes)
     obj.sizes = sizes
-    obj.vidx = _resolve(path, ints[:, 0], vi, fi, line_of_corner, obj.positions.shape[0], "vertex")
-    if fields >= 2 and C and (ints[:, 1] != 0).all():
-        obj.tidx = _resolve(path, ints[:, 1], ti, fi, line_of_corner, obj.texcoords.shape[0], "texture coordinate")
+    obj.vidx = _resolve(path, ints[off], vi, fi, line_of_corner, obj.positions.shape[0], "vertex")
+    if C and (fields >= 2).all():
+        t = ints[off + 1]
+        if (t != 0).all():
+            obj.tidx = _resolve(path, t, ti, fi, line_of_corner, obj.texcoords.shape[0], "texture coordinate")
 
 
 def _resolve(path, raw, decl_lines, face_lines, line_of_corner, n, what) -> np.ndarray:
