@@ -32,92 +32,70 @@ from ..animation.curves import Animation
 from ..errors import BlendrigError, FormatError, UnsupportedError
 from ..evaluate import basis, expand_weights, expanded_names
 from ..rig import Rig
-from .glb import read_container, write_glb, write_gltf_json
-from .gltf_write import FORMAT_VERSION, ARRAY_BUFFER, _Builder, animation_samples, json_safe, target_normals
+from .glb import read_accessor, read_container, write_glb, write_gltf_json
+from .gltf_nodes import node_parents, world_matrices
+from .gltf_write import FORMAT_VERSION, _Builder, animation_samples, json_safe, target_normals
 
 __all__ = ["update_gltf"]
 
 
 # --------------------------------------------------------------------------- scene graph
-def _local_matrix(node: dict) -> np.ndarray:
-    if "matrix" in node:
-        return np.asarray(node["matrix"], dtype=np.float64).reshape(4, 4).T  # glTF is column-major
-    x, y, z, w = node.get("rotation", (0.0, 0.0, 0.0, 1.0))
-    R = np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-    M = np.eye(4)
-    M[:3, :3] = R * np.asarray(node.get("scale", (1.0, 1.0, 1.0)), dtype=np.float64)[None, :]
-    M[:3, 3] = node.get("translation", (0.0, 0.0, 0.0))
-    return M
-
-
-def _world_matrices(doc: dict) -> dict[int, np.ndarray]:
-    nodes = doc.get("nodes", []) or []
-    parent = {c: i for i, n in enumerate(nodes) for c in n.get("children", []) or []}
-    out: dict[int, np.ndarray] = {}
-
-    def world(i: int, depth: int = 0) -> np.ndarray:
-        if i not in out:
-            if depth > len(nodes):
-                raise FormatError(None, "the node hierarchy has a cycle")
-            M = _local_matrix(nodes[i])
-            out[i] = world(parent[i], depth + 1) @ M if i in parent else M
-        return out[i]
-
-    for i in range(len(nodes)):
-        world(i)
-    return out
-
-
 def _mesh_nodes(doc: dict, mi: int) -> list[int]:
     return [i for i, n in enumerate(doc.get("nodes", []) or []) if n.get("mesh") == mi]
 
 
-def _mesh_labels(doc: dict, mi: int) -> set[str]:
-    """The names a part read from mesh ``mi`` may carry (mesh name, node names, extras part)."""
-    m = doc["meshes"][mi]
-    labels = {str(mi), f"mesh{mi}", f"mesh_{mi}"}
-    if m.get("name"):
-        labels.add(str(m["name"]))
-    ex = m.get("extras") if isinstance(m.get("extras"), dict) else {}
-    if isinstance(ex.get("blendrig"), dict) and ex["blendrig"].get("part"):
-        labels.add(str(ex["blendrig"]["part"]))
-    for ni in _mesh_nodes(doc, mi):
-        if doc["nodes"][ni].get("name"):
-            labels.add(str(doc["nodes"][ni]["name"]))
-    return labels
+def _display_names(doc: dict, mesh_node: dict[int, int]) -> list[str]:
+    """The part name the reader gives each mesh (blendrig part, mesh, node or ancestor name)."""
+    nodes = doc.get("nodes", []) or []
+    parents = node_parents(nodes)
+    out = []
+    for mi, m in enumerate(doc["meshes"]):
+        ex = m.get("extras") if isinstance(m.get("extras"), dict) else {}
+        br = ex.get("blendrig") if isinstance(ex.get("blendrig"), dict) else {}
+        name = br.get("part") if isinstance(br.get("part"), str) else m.get("name")
+        ni = mesh_node.get(mi)
+        while not isinstance(name, str) and ni is not None:
+            name = nodes[ni].get("name")
+            ni = parents.get(ni)
+        out.append(name if isinstance(name, str) and name else f"mesh_{mi}")
+    return out
 
 
-def _match_parts(doc: dict, rig: Rig, mesh) -> list[tuple[int, int]]:
-    """(part index, mesh index) pairs: which file mesh receives which rig part."""
-    meshes = doc.get("meshes", []) or []
+def _match_parts(doc: dict, rig: Rig, mesh, display: list[str]) -> dict[int, dict]:
+    """{mesh index: {primitive index or None (the whole mesh): part index}}.
+
+    A part named like a mesh covers the whole mesh; ``<mesh>/<i>`` is primitive i of a mesh with
+    several (the reader's names). With ``mesh=`` and a one-part rig, the part goes to that mesh.
+    """
+    meshes = doc["meshes"]
     if mesh is not None:
-        wanted = [mesh] if isinstance(mesh, (str, int)) else list(mesh)
         picked = []
-        for w in wanted:
-            hits = [mi for mi in range(len(meshes)) if (isinstance(w, int) and w == mi) or str(w) in _mesh_labels(doc, mi)]
+        for w in [mesh] if isinstance(mesh, (str, int)) else list(mesh):
+            hits = [mi for mi in range(len(meshes)) if (isinstance(w, int) and not isinstance(w, bool) and w == mi)
+                    or w in (display[mi], meshes[mi].get("name"))]
             if not hits:
-                raise BlendrigError(f"mesh {w!r} not found; the file has {len(meshes)} meshes")
-            picked.append(hits[0])
+                raise BlendrigError(f"mesh {w!r} not found; meshes are {', '.join(map(repr, display))}")
+            picked += [h for h in hits if h not in picked]
         if len(rig.parts) == 1 and len(picked) == 1:
-            return [(0, picked[0])]
+            return {picked[0]: {None: 0}}
     else:
         picked = list(range(len(meshes)))
-    pairs = []
+    out: dict[int, dict] = {}
     for pi, part in enumerate(rig.parts):
-        hits = [mi for mi in picked if part.name in _mesh_labels(doc, mi)]
-        if hits:
-            pairs.append((pi, hits[0]))
-        elif mesh is None and len(rig.parts) == 1:
-            with_targets = [mi for mi in picked if any(p.get("targets") for p in meshes[mi].get("primitives", []))]
-            if len(with_targets) == 1:
-                pairs.append((pi, with_targets[0]))
-    if not pairs:
-        raise BlendrigError(f"no mesh of the file matches the rig's parts {[p.name for p in rig.parts]}; pass mesh=")
-    return pairs
+        for mi in picked:
+            n_prims = len(meshes[mi].get("primitives") or [])
+            if part.name == display[mi]:
+                out.setdefault(mi, {})[None] = pi
+                break
+            if "/" in part.name and part.name.rsplit("/", 1)[0] == display[mi]:
+                tail = part.name.rsplit("/", 1)[1]
+                if tail.isdigit() and int(tail) < n_prims:
+                    out.setdefault(mi, {})[int(tail)] = pi
+                    break
+    if not out:
+        raise BlendrigError(f"no mesh of the file matches the rig's parts {[p.name for p in rig.parts]} "
+                            f"(meshes are {', '.join(map(repr, display))}); pass mesh=")
+    return out
 
 
 # --------------------------------------------------------------------------- targets
@@ -140,75 +118,91 @@ class _MeshEdit:
         self.changed = self.old_to_new.tolist() != list(range(len(old_names))) or len(names) != len(old_names)
 
 
-def _update_mesh(doc, buffers, b: _Builder, prig: Rig, mi: int, linear: np.ndarray, sparse) -> _MeshEdit:
-    from .gltf import read_accessor
-
+def _pieces(doc, acc, mi: int, assign: dict, full: Rig) -> list:
+    """Per primitive: (part rig, vertex index into it (count,)) or None when not edited."""
     mesh = doc["meshes"][mi]
-    prims = mesh.get("primitives") or []
-    if not prims:
-        raise FormatError(None, f"meshes[{mi}] has no primitives")
-    acc = doc.get("accessors", [])
-    counts = [int(acc[p["attributes"]["POSITION"]]["count"]) for p in prims]
+    prims = mesh["primitives"]
+    accs = doc.get("accessors", [])
+    counts = [int(accs[p["attributes"]["POSITION"]]["count"]) for p in prims]
+    ex = mesh.get("extras") if isinstance(mesh.get("extras"), dict) else {}
+    old_ex = ex.get("blendrig") if isinstance(ex.get("blendrig"), dict) else {}
+    out: list = [None] * len(prims)
+    for key, pi in assign.items():
+        prig = full._subset(full.parts[pi])
+        sizes = counts if key is None else [counts[key]]
+        if key is None and len(prims) == 1 and old_ex.get("vertex_map") is not None and prig.V == old_ex.get("source_vertices"):
+            out[0] = (prig, np.asarray(acc(old_ex["vertex_map"]), dtype=np.int64).reshape(-1))
+            continue
+        if prig.V != sum(sizes):
+            raise BlendrigError(
+                f"part {prig.parts[0].name!r} has {prig.V} vertices but meshes[{mi}]"
+                f"{'' if key is None else f'.primitives[{key}]'} has {sum(sizes)} (primitive vertex counts {sizes}); "
+                "update_gltf writes targets onto the file's own vertices")
+        starts = np.cumsum([0] + sizes)
+        for j, pj in enumerate(range(len(prims)) if key is None else [key]):
+            out[pj] = (prig, np.arange(starts[j], starts[j + 1]))
+    return out
+
+
+def _update_mesh(doc, acc, b: _Builder, mi: int, pieces: list, linear: np.ndarray, sparse) -> _MeshEdit:
+    mesh = doc["meshes"][mi]
+    prims = mesh["primitives"]
+    accs = doc["accessors"]
     extras = mesh.get("extras", {})
     if not isinstance(extras, dict):
         raise UnsupportedError(None, f"meshes[{mi}].extras is not an object; cannot record targetNames in it")
     old_ex = extras.get("blendrig") if isinstance(extras.get("blendrig"), dict) else {}
-    if len(prims) == 1 and "vertex_map" in old_ex and prig.V == old_ex.get("source_vertices"):
-        vmap = np.asarray(read_accessor(doc, buffers, old_ex["vertex_map"]), dtype=np.int64).reshape(-1)
-    elif prig.V == sum(counts):
-        vmap = np.arange(prig.V)
-    else:
-        raise BlendrigError(
-            f"part {prig.parts[0].name!r} has {prig.V} vertices but meshes[{mi}] has {sum(counts)} "
-            f"(primitive vertex counts {counts}); update_gltf writes targets onto the file's own vertices"
-        )
+    prig = next(pc[0] for pc in pieces if pc is not None)  # every part has the same targets and rules
     n_old = len(prims[0].get("targets") or [])
     old_names = _target_names(mesh, n_old)
     rig_terms = list(expanded_names(prig))
     file_only = [n for n in old_names if n not in set(rig_terms)]
-    K, nb = prig.K, len(prig.inbetweens)
     base = list(prig.names) + file_only
-    names = base + rig_terms[K:]
+    names = base + rig_terms[prig.K:]
     edit = _MeshEdit(names, old_names, base)
-    # world-space deltas -> the node's local space (undo the linear part of its world matrix)
-    Ainv_T = np.linalg.inv(linear).T
-    D = basis(prig)[1:].reshape(len(rig_terms), prig.V, 3) @ Ainv_T
+    Ainv_T = np.linalg.inv(linear).T  # world-space deltas -> the node's local space
     term_of = {n: i for i, n in enumerate(rig_terms)}
     old_of = {n: i for i, n in enumerate(old_names)}
-    start = 0
-    for p, count in zip(prims, counts):
-        sl = vmap[start:start + count]
-        start += count
+    for p, pc in zip(prims, pieces):
+        count = int(accs[p["attributes"]["POSITION"]]["count"])
         p_old = p.get("targets") or []
-        p0 = np.asarray(read_accessor(doc, buffers, p["attributes"]["POSITION"]), dtype=np.float64)
-        scale = max(float(np.abs(p0).max(initial=0.0)), 1e-30)
+        others = {k: accs[v]["type"] for k, v in (p_old[0] if p_old else {}).items() if k != "POSITION"}
+        if "NORMAL" in p["attributes"]:
+            others.setdefault("NORMAL", "VEC3")
+        if pc is None:  # a primitive no part covers: zeros for the new targets
+            p["targets"] = [dict(p_old[old_of[n]]) if n in old_of else
+                            {"POSITION": b.zeros(count, "VEC3"), **{k: b.zeros(count, t) for k, t in others.items()}}
+                            for n in names]
+            continue
+        part, sl = pc
+        D = basis(part)[1:].reshape(len(rig_terms), part.V, 3)[:, sl] @ Ainv_T
+        p0 = np.asarray(acc(p["attributes"]["POSITION"]), dtype=np.float64)
+        tol = 2e-7 * max(float(np.abs(p0).max(initial=0.0)), 1e-30)
         write = []
         for n in names:
             if n not in term_of:
                 continue
-            d = D[term_of[n]][sl]
-            if n in old_of:
-                old = np.asarray(read_accessor(doc, buffers, p_old[old_of[n]]["POSITION"]), dtype=np.float64)
-                if old.shape == d.shape and np.allclose(old, d, rtol=0, atol=2e-7 * scale):
-                    continue
+            if n in old_of and p_old[old_of[n]].get("POSITION") is not None:
+                old = np.asarray(acc(p_old[old_of[n]]["POSITION"]), dtype=np.float64)
+                if old.shape == D[term_of[n]].shape and np.allclose(old, D[term_of[n]], rtol=0, atol=tol):
+                    continue  # unchanged: keep the file's accessor and its bytes
             write.append(n)
         normals = {}
         if write and "NORMAL" in p["attributes"] and p.get("mode", 4) == 4:
-            faces = (np.asarray(read_accessor(doc, buffers, p["indices"]), dtype=np.int64).reshape(-1, 3)
-                     if "indices" in p else np.arange(count - count % 3).reshape(-1, 3))
-            _, nd = target_normals(p0, np.stack([D[term_of[n]][sl] for n in write]), faces)
-            normals = {n: nd[i] for i, n in enumerate(write)}
-        others = {k: acc[v]["type"] for k, v in (p_old[0] if p_old else {}).items() if k not in ("POSITION", "NORMAL")}
+            faces = (np.asarray(acc(p["indices"]), dtype=np.int64).reshape(-1, 3)
+                     if p.get("indices") is not None else np.arange(count - count % 3).reshape(-1, 3))
+            _, nd = target_normals(p0, np.stack([D[term_of[n]] for n in write]), faces)
+            normals = dict(zip(write, nd))
         new_targets = []
         for n in names:
             t = dict(p_old[old_of[n]]) if n in old_of else {}
             if n in write:
-                t["POSITION"] = b.morph(D[term_of[n]][sl], sparse=sparse, bounds=True)
-                if "NORMAL" in p["attributes"]:
-                    t["NORMAL"] = (b.morph(normals[n], sparse=sparse, bounds=False) if n in normals
-                                   else b.zeros(count, "VEC3"))
+                t["POSITION"] = b.morph(D[term_of[n]], sparse=sparse, bounds=True)
+                if n in normals:
+                    t["NORMAL"] = b.morph(normals[n], sparse=sparse, bounds=False)
                 for k, typ in others.items():
-                    t.setdefault(k, b.zeros(count, typ))
+                    if k not in t or (k == "NORMAL" and n not in normals):
+                        t[k] = b.zeros(count, typ)
             new_targets.append(t)
         p["targets"] = new_targets
     # weights: the rig's defaults for its terms, the file's old values for the rest
@@ -220,12 +214,14 @@ def _update_mesh(doc, buffers, b: _Builder, prig: Rig, mi: int, linear: np.ndarr
         if isinstance(node.get("weights"), list) and len(node["weights"]) == n_old:
             node["weights"] = [float(dw[n]) if n in dw else float(node["weights"][old_of[n]]) for n in names]
     extras["targetNames"] = names
-    extras["blendrig"] = _extras(prig, b, names, base, vmap, old_ex, counts)
+    if len(prims) == 1 and pieces[0] is not None:
+        # the blendrig description covers one primitive (the reader merges primitives otherwise)
+        extras["blendrig"] = _extras(prig, b, names, base, pieces[0][1], old_ex, count)
     mesh["extras"] = extras
     return edit
 
 
-def _extras(prig: Rig, b: _Builder, names, base, vmap, old_ex: dict, counts) -> dict:
+def _extras(prig: Rig, b: _Builder, names, base, vmap, old_ex: dict, count: int) -> dict:
     at = {n: i for i, n in enumerate(names)}
     default = (prig.limits[:, 0] == 0) & (prig.limits[:, 1] == 1)
     ex: dict[str, Any] = {
@@ -241,18 +237,16 @@ def _extras(prig: Rig, b: _Builder, names, base, vmap, old_ex: dict, counts) -> 
         "source_vertices": prig.V,
         "metadata": json_safe(dict(prig.metadata), "rig.metadata"),
     }
-    if len(counts) == 1:
-        ex["vertex_map"] = old_ex["vertex_map"] if "vertex_map" in old_ex and len(vmap) == counts[0] and prig.V == old_ex.get("source_vertices") else b.accessor(vmap.astype(np.uint32))
+    same = old_ex.get("vertex_map") is not None and prig.V == old_ex.get("source_vertices")
+    ex["vertex_map"] = old_ex["vertex_map"] if same else b.accessor(vmap.astype(np.uint32))
     if "polygon_ids" in old_ex:
         ex["polygon_ids"] = old_ex["polygon_ids"]
     return ex
 
 
 # --------------------------------------------------------------------------- animation
-def _remap_channels(doc, buffers, b: _Builder, edits: dict[int, _MeshEdit], skip: set) -> None:
+def _remap_channels(doc, acc, b: _Builder, edits: dict[int, _MeshEdit], skip: set) -> None:
     """Rewrite the outputs of weights channels on edited meshes' nodes for the new target order."""
-    from .gltf import read_accessor
-
     node_edit = {ni: e for mi, e in edits.items() if e.changed for ni in _mesh_nodes(doc, mi)}
     for ai, anim in enumerate(doc.get("animations", []) or []):
         for ci, ch in enumerate(anim.get("channels", [])):
@@ -261,7 +255,7 @@ def _remap_channels(doc, buffers, b: _Builder, edits: dict[int, _MeshEdit], skip
                 continue
             e = node_edit[tgt["node"]]
             s = anim["samplers"][ch["sampler"]]
-            old = np.asarray(read_accessor(doc, buffers, s["output"]), dtype=np.float64).reshape(-1)
+            old = np.asarray(acc(s["output"]), dtype=np.float64).reshape(-1)
             n_old = len(e.old_to_new)
             rows = old.reshape(-1, n_old) if n_old else np.zeros((old.size, 0))
             new = np.zeros((rows.shape[0], len(e.names)))
@@ -369,23 +363,23 @@ def update_gltf(src, dst, *, rig: Rig | None = None, animation: Animation | None
     doc.setdefault("buffers", [{"byteLength": 0}])
     buf0 = doc["buffers"][0]
     blob = bytearray(buffers[0])
+    cache: dict = {}
+    acc = lambda i: read_accessor(doc, buffers, i, path=src, cache=cache)  # noqa: E731 - decoded views shared
     b = _Builder(doc, blob)
-    pairs = _match_parts(doc, full, mesh)
-    world = _world_matrices(doc)
+    world, mesh_node = world_matrices(doc.get("nodes", []) or [], doc, src)
+    assign = _match_parts(doc, full, mesh, _display_names(doc, mesh_node))
     edits: dict[int, _MeshEdit] = {}
-    for pi, mi in pairs:
-        prig = full._subset(full.parts[pi])
-        if rig is None:
+    for mi, parts in assign.items():
+        if rig is None:  # animation only: the targets stay as they are
             names = _target_names(doc["meshes"][mi], len(doc["meshes"][mi]["primitives"][0].get("targets") or []))
             edits[mi] = _MeshEdit(names, names, names)
             continue
-        nodes = _mesh_nodes(doc, mi)
-        linear = world[nodes[0]][:3, :3] if nodes else np.eye(3)
+        linear = world[mesh_node[mi]][:3, :3] if mi in mesh_node else np.eye(3)
         if abs(np.linalg.det(linear)) < 1e-300:
             raise UnsupportedError(src, f"the node of meshes[{mi}] has a singular transform; its targets cannot be written back")
-        edits[mi] = _update_mesh(doc, buffers, b, prig, mi, linear, sparse)
+        edits[mi] = _update_mesh(doc, acc, b, mi, _pieces(doc, acc, mi, parts, full), linear, sparse)
     replaced = _write_animation(doc, b, full, edits, animation) if animation is not None else set()
-    _remap_channels(doc, buffers, b, edits, replaced)
+    _remap_channels(doc, acc, b, edits, replaced)
     buf0["byteLength"] = len(blob)
     if dst.suffix.lower() == ".glb":
         buf0.pop("uri", None)
