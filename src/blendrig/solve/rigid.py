@@ -1,0 +1,465 @@
+"""Similarity alignment (Procrustes): the one home of rigid / similarity fits in blendrig.
+
+Head motion is removed before solving for expression weights by aligning each captured frame to
+the rig's neutral on vertices that move only with the skull (paper 001 §5.3, "the rigid
+coordinate frame of the skull"; ICT-FaceKit lists 1,487 such vertices). The base-expression
+selection of paper 003 measures shape differences with the same machinery (the Procrustes
+disparity and the aligned RMS distance below).
+
+Convention: a :class:`Similarity` maps points ``x`` to ``s R x + t``. ``procrustes(source,
+target)`` returns the similarity that carries ``source`` onto ``target`` in the least-squares
+sense (Umeyama 1991: weighted centroids, SVD of the cross-covariance, the sign of the smallest
+singular direction flipped when that is needed for det R = +1, then the scale in closed form).
+Everything is batched: a leading (T,) axis on the inputs gives T independent fits computed at
+once (one batched 3×3 SVD).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._validate import as_array, check_choice, readonly
+from ..errors import BlendrigError, ShapeError
+
+__all__ = ["Similarity", "procrustes", "align_frames", "procrustes_disparity", "aligned_rms",
+           "rotation_angle", "ROBUST"]
+
+ROBUST = ("trimmed", "irls", None)
+LOSSES = ("huber", "tukey")
+# Tuning constants at 95% efficiency under Gaussian noise, in units of the robust scale.
+_HUBER_C = 1.345
+_TUKEY_C = 4.685
+
+
+@dataclass(frozen=True, eq=False)
+class Similarity:
+    """``x -> scale * rotation @ x + translation``, one transform or a batch of T.
+
+    Attributes
+    ----------
+    rotation : (3, 3) or (T, 3, 3) array
+        Proper rotations (det +1).
+    translation : (3,) or (T, 3) array
+    scale : float array, () or (T,)
+
+    ``np.asarray(sim)`` gives the homogeneous (4, 4) / (T, 4, 4) matrices.
+    """
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    scale: np.ndarray
+
+    def __post_init__(self) -> None:
+        R = np.array(self.rotation, dtype=np.float64)
+        if R.ndim not in (2, 3) or R.shape[-2:] != (3, 3):
+            raise ShapeError(f"rotation must have shape (3, 3) or (T, 3, 3); got {R.shape}")
+        lead = R.shape[:-2]
+        t = np.array(self.translation, dtype=np.float64)
+        if t.shape != lead + (3,):
+            raise ShapeError(f"translation must have shape {lead + (3,)} to match rotation; got {t.shape}")
+        s = np.array(np.broadcast_to(np.asarray(self.scale, dtype=np.float64), lead))
+        for name, arr in (("rotation", R), ("translation", t), ("scale", s)):
+            object.__setattr__(self, name, readonly(arr))
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def identity(cls, T: int | None = None) -> "Similarity":
+        """The identity (one, or a batch of ``T``)."""
+        lead = () if T is None else (T,)
+        return cls(np.broadcast_to(np.eye(3), lead + (3, 3)), np.zeros(lead + (3,)), np.ones(lead))
+
+    @classmethod
+    def from_matrix(cls, matrix) -> "Similarity":
+        """From homogeneous (4, 4) or (T, 4, 4) matrices ``[[sR, t], [0, 1]]``."""
+        M = np.asarray(matrix, dtype=np.float64)
+        if M.ndim not in (2, 3) or M.shape[-2:] != (4, 4):
+            raise ShapeError(f"matrix must have shape (4, 4) or (T, 4, 4); got {M.shape}")
+        A = M[..., :3, :3]
+        s = np.cbrt(np.linalg.det(A))
+        if np.any(s <= 0):
+            raise BlendrigError("matrix must hold a positive scale times a proper rotation")
+        return cls(A / s[..., None, None], M[..., :3, 3], s)
+
+    # ------------------------------------------------------------------ use
+    @property
+    def batched(self) -> bool:
+        return self.rotation.ndim == 3
+
+    def __len__(self) -> int:
+        if not self.batched:
+            raise TypeError("a single Similarity has no len()")
+        return self.rotation.shape[0]
+
+    def __getitem__(self, index) -> "Similarity":
+        if not self.batched:
+            raise TypeError("a single Similarity cannot be indexed")
+        return Similarity(self.rotation[index], self.translation[index], self.scale[index])
+
+    def apply(self, points) -> np.ndarray:
+        """Transform points: (N, 3) by one transform, (T, N, 3) by a batch (or one)."""
+        p = as_array(points, "points", (None,) * np.ndim(points))
+        if p.ndim < 2 or p.shape[-1] != 3:
+            raise ShapeError(f"points must have shape (N, 3) or (T, N, 3); got {p.shape}")
+        if self.batched:
+            T = self.rotation.shape[0]
+            if p.ndim == 2:
+                p = np.broadcast_to(p, (T,) + p.shape)
+            if p.ndim != 3 or p.shape[0] != T:
+                raise ShapeError(f"points must have shape (N, 3) or ({T}, N, 3) for {T} transforms; "
+                                 f"got {p.shape}")
+            return (self.scale[:, None, None] * np.matmul(p, self.rotation.transpose(0, 2, 1))
+                    + self.translation[:, None, :])
+        return self.scale * (p @ self.rotation.T) + self.translation
+
+    __call__ = apply
+
+    def inverse(self) -> "Similarity":
+        """``x -> R^T (x - t) / s``."""
+        Rt = np.swapaxes(self.rotation, -1, -2)
+        inv_s = 1.0 / self.scale
+        t = -inv_s[..., None] * np.einsum("...ij,...j->...i", Rt, self.translation)
+        return Similarity(Rt, t, inv_s)
+
+    def compose(self, other: "Similarity") -> "Similarity":
+        """``self ∘ other``: apply ``other`` first, then ``self``."""
+        R = np.matmul(self.rotation, other.rotation)
+        s = self.scale * other.scale
+        t = self.scale[..., None] * np.einsum("...ij,...j->...i", self.rotation, other.translation) \
+            + self.translation
+        return Similarity(R, t, s)
+
+    def matrix(self) -> np.ndarray:
+        """Homogeneous matrices (4, 4) or (T, 4, 4)."""
+        lead = self.rotation.shape[:-2]
+        M = np.zeros(lead + (4, 4))
+        M[..., :3, :3] = self.scale[..., None, None] * self.rotation
+        M[..., :3, 3] = self.translation
+        M[..., 3, 3] = 1.0
+        return M
+
+    def __array__(self, dtype=None, copy=None):
+        M = self.matrix()
+        return M if dtype is None else M.astype(dtype)
+
+    def __repr__(self) -> str:
+        what = f"{len(self)} transforms" if self.batched else f"scale={float(self.scale):.6g}"
+        return f"Similarity({what})"
+
+
+def rotation_angle(R) -> np.ndarray:
+    """Rotation angle in degrees of (…, 3, 3) rotation matrices (e.g. ``R_est @ R_true.T``)."""
+    R = np.asarray(R, dtype=np.float64)
+    # atan2(sin, cos) stays accurate near 0 where arccos of the trace loses half the digits
+    c = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
+    v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
+                  R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    return np.degrees(np.arctan2(np.linalg.norm(v, axis=-1) / 2.0, c))
+
+
+# ---------------------------------------------------------------------------- the closed form
+def _points(value, name: str) -> np.ndarray:
+    arr = as_array(value, name, (None,) * np.ndim(value))
+    if arr.ndim not in (2, 3) or arr.shape[-1] != 3:
+        raise ShapeError(f"{name} must have shape (N, 3) or (T, N, 3); got {arr.shape}")
+    return arr
+
+
+def procrustes(source, target, *, scale: bool = True, weights=None) -> Similarity:
+    """The similarity ``x -> s R x + t`` that best carries ``source`` onto ``target``.
+
+    Minimizes ``Σ_i w_i |s R source_i + t − target_i|²`` over proper rotations R (det +1; a
+    reflection is never returned), translations t and, when ``scale`` is True, scales s > 0
+    (Umeyama's closed form).
+
+    Parameters
+    ----------
+    source, target : (N, 3) or (T, N, 3) arrays
+        Corresponding points; either may carry the batch axis (the other is shared).
+    scale : bool
+        Fit the scale (similarity) or hold it at 1 (rigid).
+    weights : (N,) or (T, N) array, optional
+        Non-negative point weights (default all 1); each fit needs a positive total.
+
+    Returns
+    -------
+    Similarity
+        One transform, or a batch of T when either input has a leading T.
+    """
+    X = _points(source, "source")
+    Y = _points(target, "target")
+    if X.shape[-2] != Y.shape[-2]:
+        raise ShapeError(f"source and target must have the same number of points; got "
+                         f"{X.shape} and {Y.shape}")
+    if X.ndim == 3 and Y.ndim == 3 and X.shape[0] != Y.shape[0]:
+        raise ShapeError(f"source and target must have the same number of frames; got "
+                         f"{X.shape[0]} and {Y.shape[0]}")
+    single = X.ndim == 2 and Y.ndim == 2
+    N = X.shape[-2]
+    if N == 0:
+        raise ShapeError("procrustes needs at least one point; got 0")
+    if weights is None:
+        w = np.ones(N)
+    else:
+        w = as_array(weights, "weights", (None,) * np.ndim(weights))
+        if w.shape[-1:] != (N,) or w.ndim not in (1, 2):
+            raise ShapeError(f"weights must have shape ({N},) or (T, {N}); got {w.shape}")
+        if np.any(w < 0):
+            raise BlendrigError("weights must be >= 0")
+        single = single and w.ndim == 1
+    X3 = X if X.ndim == 3 else X[None]
+    Y3 = Y if Y.ndim == 3 else Y[None]
+    W = w if w.ndim == 2 else w[None]
+    total = W.sum(axis=-1)
+    if np.any(total <= 0):
+        raise BlendrigError("weights must have a positive sum in every frame")
+    Wn = W / total[:, None]
+    mx = np.einsum("tn,tnj->tj", Wn, X3)
+    my = np.einsum("tn,tnj->tj", Wn, Y3)
+    Xc = X3 - mx[:, None]
+    Yc = Y3 - my[:, None]
+    # cross-covariance Σ = Σ_i w_i (y_i − ȳ)(x_i − x̄)ᵀ (Umeyama eq. 38)
+    S = np.einsum("tn,tni,tnj->tij", Wn, Yc, Xc)
+    U, D, Vt = np.linalg.svd(S)
+    d = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
+    d[d == 0] = 1.0
+    E = np.ones(U.shape[:-1])
+    E[:, 2] = d  # flip the weakest direction when U Vᵀ would be a reflection (eq. 39)
+    R = np.matmul(U * E[:, None, :], Vt)
+    if scale:
+        var_x = np.einsum("tn,tni,tni->t", Wn, Xc, Xc)
+        if np.any(var_x <= 0):
+            raise BlendrigError("source points must not all coincide when fitting a scale")
+        s = np.sum(D * E, axis=-1) / var_x  # eq. 42
+    else:
+        s = np.ones(R.shape[0])
+    t = my - s[:, None] * np.einsum("tij,tj->ti", R, mx)
+    if single:
+        return Similarity(R[0], t[0], s[0])
+    return Similarity(R, t, s)
+
+
+# ---------------------------------------------------------------------------- disparities
+def procrustes_disparity(a, b, *, scale: bool = True) -> np.ndarray:
+    """Normalized Procrustes disparity between shapes ``a`` and ``b``, in [0, 1].
+
+    Both shapes are centred and scaled to unit Frobenius norm, ``b`` is rotated (proper
+    rotations only; and scaled when ``scale``) onto ``a``, and the sum of squared differences is
+    returned — the standard Procrustes distance between shapes, independent of pose and size.
+
+    Parameters
+    ----------
+    a, b : (N, 3) or (T, N, 3) arrays
+
+    Returns
+    -------
+    float array, () or (T,)
+    """
+    A = _points(a, "a")
+    B = _points(b, "b")
+    if A.shape[-2] != B.shape[-2]:
+        raise ShapeError(f"a and b must have the same number of points; got {A.shape} and {B.shape}")
+    single = A.ndim == 2 and B.ndim == 2
+    A3 = A if A.ndim == 3 else A[None]
+    B3 = B if B.ndim == 3 else B[None]
+    A3 = A3 - A3.mean(axis=-2, keepdims=True)
+    B3 = B3 - B3.mean(axis=-2, keepdims=True)
+    na = np.sqrt(np.einsum("tni,tni->t", A3, A3))
+    nb = np.sqrt(np.einsum("tni,tni->t", B3, B3))
+    if np.any(na == 0) or np.any(nb == 0):
+        raise BlendrigError("a shape whose points all coincide has no Procrustes disparity")
+    shape = np.broadcast_shapes(A3.shape, B3.shape)
+    A3 = np.broadcast_to(A3 / na[:, None, None], shape)
+    B3 = np.broadcast_to(B3 / nb[:, None, None], shape)
+    diff = procrustes(B3, A3, scale=scale).apply(B3) - A3
+    out = np.einsum("tni,tni->t", diff, diff)
+    return out[0] if single else out
+
+
+def aligned_rms(source, target, *, scale: bool = True, weights=None) -> np.ndarray:
+    """RMS vertex distance, in ``target``'s units, after the best similarity (or rigid
+    motion, ``scale=False``) carries ``source`` onto ``target``.
+
+    ``sqrt(mean_i |T(source_i) − target_i|²)`` with T from :func:`procrustes` (weighted mean
+    when ``weights`` are given). Shapes as in :func:`procrustes`; returns () or (T,).
+    """
+    sim = procrustes(source, target, scale=scale, weights=weights)
+    diff = sim.apply(_points(source, "source")) - _points(target, "target")
+    d2 = np.sum(diff * diff, axis=-1)
+    if weights is None:
+        return np.sqrt(d2.mean(axis=-1))
+    w = np.broadcast_to(np.asarray(weights, dtype=np.float64), d2.shape)
+    return np.sqrt(np.sum(w * d2, axis=-1) / np.sum(w, axis=-1))
+
+
+# ---------------------------------------------------------------------------- robust alignment
+def _robust_weights(r: np.ndarray, loss: str, c: float) -> np.ndarray:
+    """IRLS weights from residual norms r (T, N): scale by the per-frame MAD (1.4826 MAD is the
+    Gaussian sigma), then Huber's min(1, c/u) or Tukey's biweight (1 − (u/c)²)²."""
+    med = np.median(r, axis=1, keepdims=True)
+    sigma = 1.4826 * np.median(np.abs(r - med), axis=1, keepdims=True)
+    # residual norms are ≥ 0 and skewed: fall back on the median itself when the MAD vanishes
+    sigma = np.maximum(sigma, 1e-3 * np.maximum(med, 1e-300)) + 1e-300
+    u = r / sigma
+    if loss == "huber":
+        return np.minimum(1.0, c / np.maximum(u, 1e-300))
+    return np.where(u < c, (1.0 - (u / c) ** 2) ** 2, 0.0)
+
+
+def align_frames(frames, reference, *, vertices=None, robust: str | None = "trimmed",
+                 scale: bool = True, trim: float = 0.25, loss: str = "tukey",
+                 tuning: float | None = None, max_iter: int = 20, tol: float = 1e-10):
+    """Remove per-frame head motion: align every frame to ``reference`` on rigid vertices.
+
+    Each frame t is modelled as ``frames[t] ≈ H_t(reference + expression_t)`` with H_t a
+    similarity (the head pose and, when ``scale``, a size change). H_t is fitted on the rigid
+    vertices (paper 001 §5.3: expressions are solved in "the rigid coordinate frame of the
+    skull"), then ``aligned[t] = H_t⁻¹(frames[t])`` is returned with the transforms.
+
+    Expression motion that leaks into the rigid set (a vertex list that reaches the jaw, a
+    forehead vertex moving with the brows) would bias a plain least-squares fit; two robust
+    variants suppress it:
+
+    * ``"trimmed"`` — trimmed Procrustes: fit, drop the ``trim`` fraction of vertices with the
+      largest residuals, refit on the rest; repeat until the kept set stops changing.
+    * ``"irls"`` — iteratively reweighted Procrustes with Huber or Tukey weights on residuals
+      scaled by the per-frame median absolute deviation.
+    * ``None`` — one weighted least-squares fit.
+
+    Parameters
+    ----------
+    frames : (T, V, 3) or (V, 3) array, or (T, L, 3) / (L, 3) with ``vertices`` of length L
+        Captured meshes, or just the rigid vertices' positions.
+    reference : (V, 3) array or Rig
+        The pose-free shape (a Rig means its neutral).
+    vertices : (L,) int array, optional
+        Rigid vertex ids into ``reference`` (ICT: ``idx_to_rigid_verts`` of
+        ``vertex_indices.json``); default every vertex, or the rig's ``metadata["rigid_vertices"]``
+        when ``reference`` is a Rig that has one.
+    robust : "trimmed", "irls" or None
+    scale : bool
+        Fit a scale per frame (similarity) or not (rigid motion).
+    trim : float in [0, 0.9]
+        Fraction of rigid vertices dropped by ``"trimmed"``.
+    loss : "huber" or "tukey"
+        Weight function of ``"irls"``.
+    tuning : float, optional
+        Its constant in robust-sigma units (default 1.345 Huber, 4.685 Tukey).
+    max_iter : int
+        Robust iterations at most.
+    tol : float
+        ``"irls"`` stops when no transform parameter moves by more than this (relative).
+
+    Returns
+    -------
+    aligned : (T, V, 3) array (or the input's shape)
+        Frames with the head motion removed: ``H_t⁻¹(frames[t])``.
+    transforms : Similarity
+        The batch of H_t (reference space → frame space); a single one for (V, 3) input.
+        ``np.asarray(transforms)`` gives (T, 4, 4) matrices.
+
+    Examples
+    --------
+    >>> aligned, H = align_frames(frames, rig.neutral, vertices=rigid_ids)   # doctest: +SKIP
+    >>> np.degrees(...)                                                      # doctest: +SKIP
+    """
+    from ..rig import Rig
+
+    if isinstance(frames, Rig) and not isinstance(reference, Rig):
+        frames, reference = reference, frames  # accept (rig, frames) too
+    check_choice(robust, "robust", ROBUST)
+    check_choice(loss, "loss", LOSSES)
+    if not (0.0 <= float(trim) <= 0.9):
+        raise BlendrigError(f"trim must be a fraction in [0, 0.9]; got {trim!r}")
+    if int(max_iter) != max_iter or max_iter < 1:
+        raise BlendrigError(f"max_iter must be a positive integer; got {max_iter!r}")
+    if isinstance(reference, Rig):
+        if vertices is None and "rigid_vertices" in reference.metadata:
+            vertices = reference.metadata["rigid_vertices"]
+        ref = np.asarray(reference.neutral, dtype=np.float64)
+    else:
+        ref = as_array(reference, "reference", (None, 3))
+    V = ref.shape[0]
+    ids = _rigid_ids(vertices, V)
+    F = np.asarray(frames)
+    if F.dtype.kind not in "fiu":
+        raise ShapeError(f"frames must be a numeric array; got {F.dtype}")
+    single = F.ndim == 2
+    F = np.asarray(F[None] if single else F, dtype=np.float64)
+    L = V if ids is None else len(ids)
+    if F.ndim != 3 or F.shape[2] != 3 or F.shape[1] not in (V, L):
+        raise ShapeError(f"frames must have shape (T, {V}, 3)" + (f" or (T, {L}, 3)" if L != V else "")
+                         + f" to match the reference; got {np.shape(frames)}")
+    if not np.isfinite(F).all():
+        bad = np.flatnonzero(~np.isfinite(F).all(axis=(1, 2)))
+        raise BlendrigError(f"frames contain NaN or inf in {bad.size} frame(s) (first: "
+                            f"{', '.join(map(str, bad[:8]))}); drop or fill them before aligning")
+    src = ref if ids is None else ref[ids]            # (L, 3) in reference space
+    obs = F if (ids is None or F.shape[1] == L) else F[:, ids]  # (T, L, 3) in frame space
+    H = _fit(src, obs, robust=robust, scale=scale, trim=float(trim), loss=loss,
+             tuning=tuning, max_iter=int(max_iter), tol=tol)
+    aligned = H.inverse().apply(F)
+    if single:
+        return aligned[0], H[0]
+    return aligned, H
+
+
+def _rigid_ids(vertices, V: int) -> np.ndarray | None:
+    if vertices is None:
+        return None
+    arr = np.asarray(vertices)
+    if arr.ndim != 1 or arr.size < 3 or arr.dtype.kind not in "iu":
+        if not (arr.ndim == 1 and arr.size >= 3 and arr.dtype.kind == "f"
+                and np.all(arr == np.round(arr))):
+            raise ShapeError(f"vertices must be an (L,) array of at least 3 integer vertex ids; "
+                             f"got shape {arr.shape} of {arr.dtype}")
+    arr = arr.astype(np.int64)
+    bad = arr[(arr < 0) | (arr >= V)]
+    if bad.size:
+        raise BlendrigError(f"vertices contains ids outside 0..{V - 1} (the reference has {V} "
+                            f"vertices): {', '.join(map(str, bad[:8]))}")
+    return arr
+
+
+def _fit(src, obs, *, robust, scale, trim, loss, tuning, max_iter, tol) -> Similarity:
+    """Batched robust fit of H_t with H_t(src) ≈ obs[t]; src (L, 3), obs (T, L, 3)."""
+    T, L = obs.shape[:2]
+    H = procrustes(src, obs, scale=scale)
+    if robust is None or T == 0:
+        return H
+    if robust == "trimmed":
+        keep = L - int(np.floor(trim * L))
+        if keep < 3:
+            raise BlendrigError(f"trim={trim} leaves {keep} of {L} rigid vertices; at least 3 are needed")
+        if keep == L:
+            return H
+        prev = None
+        for _ in range(max_iter):
+            r = np.sum((H.apply(src) - obs) ** 2, axis=-1)  # (T, L)
+            idx = np.argpartition(r, keep - 1, axis=1)[:, :keep]
+            W = np.zeros((T, L))
+            np.put_along_axis(W, idx, 1.0, axis=1)
+            if prev is not None and np.array_equal(W, prev):
+                break
+            prev = W
+            H = procrustes(src, obs, scale=scale, weights=W)
+        return H
+    c = tuning if tuning is not None else (_HUBER_C if loss == "huber" else _TUKEY_C)
+    if c <= 0:
+        raise BlendrigError(f"tuning must be > 0; got {tuning!r}")
+    for _ in range(max_iter):
+        r = np.sqrt(np.sum((H.apply(src) - obs) ** 2, axis=-1))
+        W = _robust_weights(r, loss, c)
+        # a frame whose weights all vanished (Tukey on a wild frame) keeps plain weights
+        dead = W.sum(axis=1) <= 0
+        W[dead] = 1.0
+        new = procrustes(src, obs, scale=scale, weights=W)
+        step = max(np.max(np.abs(new.rotation - H.rotation)),
+                   np.max(np.abs(new.scale - H.scale) / H.scale),
+                   np.max(np.abs(new.translation - H.translation))
+                   / (np.max(np.abs(obs)) + 1e-300))
+        H = new
+        if step <= tol:
+            break
+    return H
