@@ -61,6 +61,8 @@ def _header(p: Path, data: bytes):
                     elements[-1][2].append((words[2], _TYPES[words[1]], None))
             else:
                 raise FormatError(p, f"header line {n}: unknown keyword {words[0]!r}")
+        except FormatError:
+            raise
         except (IndexError, KeyError, ValueError):
             raise FormatError(p, f"header line {n}: cannot read {raw[:60].decode('ascii', 'replace')!r}") from None
     if fmt is None:
