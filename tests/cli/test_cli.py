@@ -228,6 +228,7 @@ def test_eval_to_obj_folder(capsys, face, face_npz, take_csv, tmp_path):
     np.testing.assert_allclose(seq.frames[7], blendrig.evaluate(face, w), atol=1e-5)
 
 
+@pytest.mark.slow
 def test_eval_real_livelink_take_on_the_sample(capsys, livelink_csv, tmp_path):
     with __import__("blendrig.data", fromlist=["sample_path"]).sample_path("rig") as rig_path:
         code, out, err = run(capsys, "eval", rig_path, livelink_csv, "-o", tmp_path / "t.glb", "--fps", "5", "--json")
@@ -292,7 +293,10 @@ def test_demo_writes_glb_and_sheet(capsys, tmp_path):
     assert anim.T == 300
 
 
-def test_demo_human_output_ends_with_the_folder(capsys, tmp_path):
+def test_demo_human_output_ends_with_the_folder(capsys, tmp_path, monkeypatch):
+    import blendrig.cli.demo as demo
+
+    monkeypatch.setattr(demo, "STEPS", demo.STEPS[:1])  # the loading step only: the output contract
     code, out, _ = run(capsys, "demo", "-o", tmp_path / "d", "--size", "32")
     assert code == 0
     assert out.strip().splitlines()[-1].endswith(str((tmp_path / "d").resolve()))
@@ -320,3 +324,23 @@ def test_console_script_info_json(face_npz):
     res = subprocess.run([exe, "info", face_npz, "--json"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
     assert INFO_KEYS <= set(json.loads(res.stdout.strip().splitlines()[-1]))
+
+
+@pytest.mark.node
+def test_demo_glb_passes_the_khronos_validator(capsys, tmp_path):
+    import shutil
+
+    root = Path(__file__).resolve().parents[2]
+    script = root / "tools" / "node" / "validate.mjs"
+    if shutil.which("node") is None or not (root / "tools" / "node" / "node_modules" / "gltf-validator").exists():
+        pytest.skip("Node.js or the gltf-validator npm package is not installed (make test installs it)")
+    code, out, err = run(capsys, "demo", "-o", tmp_path, "--size", "32", "--json")
+    assert code == 0, err
+    res = subprocess.run(["node", script, last_json(out)["glb"]], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr
+    assert json.loads(res.stdout)["issues"]["numErrors"] == 0
+
+
+def test_version(capsys):
+    code, out, _ = run(capsys, "--version")
+    assert code == 0 and out.strip() == f"blendrig {blendrig.__version__}"
