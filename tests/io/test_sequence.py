@@ -1,0 +1,101 @@
+"""Frame sequences: the dataclass, .npz, OBJ/PLY folders (natural order), glb animations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from blendrig.errors import BlendrigError, FormatError, ShapeError
+from blendrig.evaluate import evaluate
+from blendrig.io.ply import write_ply
+from blendrig.io.sequence import Sequence, load_sequence, natural_key, save_sequence
+
+
+def _seq(T=4, V=30, K=2, seed=0):
+    rng = np.random.default_rng(seed)
+    return Sequence(rng.random((T, V, 3)), np.arange(T) / 30, rng.random((T, K)), tuple(f"w{k}" for k in range(K)))
+
+
+def test_validation():
+    with pytest.raises(ShapeError, match=r"frames must have shape \(\?, \?, 3\); got \(2, 3\)"):
+        Sequence(np.zeros((2, 3)))
+    with pytest.raises(ShapeError, match=r"times must have shape \(2,\); got \(3,\)"):
+        Sequence(np.zeros((2, 3, 3)), times=np.arange(3))
+    with pytest.raises(BlendrigError, match="non-decreasing"):
+        Sequence(np.zeros((2, 3, 3)), times=[1, 0])
+    with pytest.raises(BlendrigError, match="give both or neither"):
+        Sequence(np.zeros((2, 3, 3)), weights=np.zeros((2, 1)))
+    with pytest.raises(ShapeError, match="NaN"):
+        Sequence(np.full((1, 3, 3), np.nan))
+    s = Sequence(np.zeros((2, 3, 3)))
+    assert (s.T, s.V) == (2, 3) and not s.frames.flags.writeable
+
+
+def test_npz_round_trip(tmp_path):
+    s = _seq()
+    b = load_sequence(save_sequence(s, tmp_path / "s.npz"))
+    np.testing.assert_array_equal(b.frames, s.frames)
+    np.testing.assert_array_equal(b.times, s.times)
+    np.testing.assert_array_equal(b.weights, s.weights)
+    assert b.names == s.names
+    only = load_sequence(save_sequence(Sequence(s.frames), tmp_path / "o.npz"))
+    assert only.times is None and only.weights is None
+
+
+def test_obj_folder_round_trip_with_rig_faces(tmp_path, make_rig):
+    rig = make_rig()
+    s = _seq(T=3)
+    out = save_sequence(s, tmp_path / "frames", rig=rig)
+    assert sorted(p.name for p in out.iterdir())[:2] == ["frame_000000.obj", "frame_000001.obj"]
+    assert (out / "frame_000000.obj").read_text().count("\nf ") == 20  # quads restored
+    b = load_sequence(out, rig=rig)
+    np.testing.assert_array_equal(b.frames, s.frames)
+    np.testing.assert_array_equal(b.weights, s.weights)
+    with pytest.raises(ShapeError, match="have 30 vertices; the rig has 12"):
+        load_sequence(out, rig=make_rig(nx=4, ny=3))
+
+
+def test_natural_order_and_topology(tmp_path, make_rig):
+    rig = make_rig()
+    for i in (10, 2, 1):
+        write_ply(tmp_path / f"frame{i}.ply", rig.neutral + i, rig.faces)
+    assert sorted(["frame10", "frame2"], key=natural_key) == ["frame2", "frame10"]
+    s = load_sequence(tmp_path)
+    np.testing.assert_allclose(s.frames[:, 0, 0] - rig.neutral[0, 0], [1, 2, 10])
+    write_ply(tmp_path / "frame11.ply", rig.neutral, rig.faces[::-1])
+    with pytest.raises(FormatError, match=r"frame11\.ply: frame faces differ"):
+        load_sequence(tmp_path)
+
+
+def test_obj_folder_frames_of_other_size(tmp_path, make_rig):
+    save_sequence(Sequence(np.zeros((2, 5, 3))), tmp_path / "a")
+    (tmp_path / "a" / "frame_000001.obj").write_text("v 0 0 0\n")
+    with pytest.raises(FormatError, match=r"frame_000001\.obj: frame has 1 vertices; frame_000000\.obj has 5"):
+        load_sequence(tmp_path / "a")
+
+
+def test_bad_inputs(tmp_path, make_rig):
+    with pytest.raises(FormatError, match="no .obj or .ply frames"):
+        load_sequence(tmp_path)
+    with pytest.raises(FormatError, match="no such file"):
+        load_sequence(tmp_path / "nope.npz")
+    np.savez(tmp_path / "r.npz", neutral=np.zeros((3, 3)), deltas=np.zeros((0, 3, 3)))
+    with pytest.raises(FormatError, match=r"holds a rig.*expected a frame sequence"):
+        load_sequence(tmp_path / "r.npz")
+    with pytest.raises(BlendrigError, match="use .npz or a folder"):
+        save_sequence(_seq(), tmp_path / "x.csv")
+    (tmp_path / "keep").mkdir()
+    (tmp_path / "keep" / "notes.txt").write_text("x")
+    with pytest.raises(BlendrigError, match="other than OBJ frames"):
+        save_sequence(_seq(), tmp_path / "keep")
+
+
+def test_glb_animation_is_evaluated(facecap_decoded_glb):
+    pytest.importorskip("blendrig.io.gltf_anim", reason="the glTF animation reader is not written yet")
+    from blendrig.io.gltf import read_animation, read_gltf
+
+    rig = read_gltf(facecap_decoded_glb)
+    s = load_sequence(facecap_decoded_glb, rig=rig)
+    anim = read_animation(facecap_decoded_glb)
+    assert s.T == anim.T and s.names == rig.names
+    np.testing.assert_allclose(s.frames[5], evaluate(rig, anim.select(rig.names).weights[5]), atol=1e-9)
