@@ -559,3 +559,52 @@ def test_save_dispatches_to_the_writer(tmp_path):
     rig = planted_rig()
     doc, _ = read_container(save(rig, tmp_path / "r.glb", sparse=False))
     assert doc["asset"]["generator"] == "blendrig" and not any("sparse" in a for a in doc["accessors"])
+
+
+def _foreign_two_primitives(tmp_path) -> Path:
+    """A foreign-looking file: one mesh "face" with two primitives, a node transform, no blendrig extras."""
+    rig = planted_rig(uvs=False)
+    plain = Rig(rig.neutral, rig.deltas, rig.names, rig.faces, parts=rig.parts)
+    doc, bufs = read_container(write_gltf(plain, tmp_path / "w.glb"))
+    m0, m1 = doc["meshes"]
+    for m in (m0, m1):
+        del m["extras"]["blendrig"]
+    doc["meshes"] = [{"name": "face", "primitives": m0["primitives"] + m1["primitives"], "weights": m0["weights"],
+                      "extras": {"targetNames": m0["extras"]["targetNames"], "note": "keep me"}}, {"name": "static", "primitives": [
+                          {"attributes": {"POSITION": m1["primitives"][0]["attributes"]["POSITION"]}, "indices": m1["primitives"][0]["indices"]}]}]
+    doc["nodes"] = [{"name": "root", "scale": [2.0, 2.0, 2.0], "rotation": [0, 0, 0.6, 0.8], "children": [1, 2]},
+                    {"mesh": 0, "translation": [1.0, 0, 0]}, {"mesh": 1, "name": "static"}]
+    doc["scenes"] = [{"nodes": [0]}]
+    from blendrig.io.glb import write_glb
+
+    path = tmp_path / "foreign.glb"
+    write_glb(path, doc, bufs[0])
+    return path
+
+
+def test_update_foreign_mesh_with_two_primitives(tmp_path):
+    gltf = reader()
+    path = _foreign_two_primitives(tmp_path)
+    rig = gltf.read_gltf(path)
+    assert [p.name for p in rig.parts] == ["face/0", "face/1"]
+    new = np.random.default_rng(2).normal(size=(rig.V, 3)) * 0.01
+    edited = rig.with_target("pucker", new).with_target("t0" if "t0" in rig.names else rig.names[0], rig.deltas[0] * 2)
+    out = update_gltf(path, tmp_path / "out.glb", rig=edited)
+    doc, _ = read_container(out)
+    again = gltf.read_gltf(out)
+    assert again.names == edited.names
+    np.testing.assert_allclose(again.deltas, edited.deltas, atol=1e-6)  # node transform undone and re-applied
+    assert doc["meshes"][0]["extras"]["note"] == "keep me" and "blendrig" not in doc["meshes"][0]["extras"]
+    assert doc["meshes"][1] == read_container(path)[0]["meshes"][1]
+    validate(out)
+    # mesh= sends a one-part rig to a mesh; the other primitive gets zero targets
+    one = edited.part("face/0")
+    out2 = update_gltf(path, tmp_path / "out2.glb", rig=one.with_target("wide", np.ones((one.V, 3))), mesh="face")
+    with pytest.raises(BlendrigError, match="has .* vertices but meshes"):
+        small = edited.part("face/1")
+        update_gltf(path, tmp_path / "out3.glb", rig=small.replace(parts=(Part("eyes", 0, small.V, 0, small.M),)), mesh=0)
+    back = gltf.read_gltf(out2)
+    w = back.deltas[back.index("wide")]
+    np.testing.assert_allclose(w[back.parts[0].vertices], 1.0, atol=1e-6)
+    assert np.all(w[back.parts[1].vertices] == 0)
+    validate(out2)

@@ -65,7 +65,8 @@ def _match_parts(doc: dict, rig: Rig, mesh, display: list[str]) -> dict[int, dic
     """{mesh index: {primitive index or None (the whole mesh): part index}}.
 
     A part named like a mesh covers the whole mesh; ``<mesh>/<i>`` is primitive i of a mesh with
-    several (the reader's names). With ``mesh=`` and a one-part rig, the part goes to that mesh.
+    several (the reader's names). ``mesh=`` restricts the search to the meshes it names; a one-part
+    rig whose name matches none of them goes to the one mesh named.
     """
     meshes = doc["meshes"]
     if mesh is not None:
@@ -76,8 +77,6 @@ def _match_parts(doc: dict, rig: Rig, mesh, display: list[str]) -> dict[int, dic
             if not hits:
                 raise BlendrigError(f"mesh {w!r} not found; meshes are {', '.join(map(repr, display))}")
             picked += [h for h in hits if h not in picked]
-        if len(rig.parts) == 1 and len(picked) == 1:
-            return {picked[0]: {None: 0}}
     else:
         picked = list(range(len(meshes)))
     out: dict[int, dict] = {}
@@ -92,6 +91,8 @@ def _match_parts(doc: dict, rig: Rig, mesh, display: list[str]) -> dict[int, dic
                 if tail.isdigit() and int(tail) < n_prims:
                     out.setdefault(mi, {})[int(tail)] = pi
                     break
+    if not out and mesh is not None and len(rig.parts) == 1 and len(picked) == 1:
+        out = {picked[0]: {None: 0}}  # a one-part rig sent to the mesh named by mesh=
     if not out:
         raise BlendrigError(f"no mesh of the file matches the rig's parts {[p.name for p in rig.parts]} "
                             f"(meshes are {', '.join(map(repr, display))}); pass mesh=")
@@ -171,7 +172,7 @@ def _update_mesh(doc, acc, b: _Builder, mi: int, pieces: list, linear: np.ndarra
             others.setdefault("NORMAL", "VEC3")
         if pc is None:  # a primitive no part covers: zeros for the new targets
             p["targets"] = [dict(p_old[old_of[n]]) if n in old_of else
-                            {"POSITION": b.zeros(count, "VEC3"), **{k: b.zeros(count, t) for k, t in others.items()}}
+                            {"POSITION": b.zeros(count, "VEC3", bounds=True), **{k: b.zeros(count, t) for k, t in others.items()}}
                             for n in names]
             continue
         part, sl = pc
@@ -283,13 +284,15 @@ def _write_animation(doc, b: _Builder, rig: Rig, edits: dict[int, _MeshEdit], an
     by_order: dict[tuple, int] = {}
     anims = doc.setdefault("animations", [])
     node_edit = {ni: e for mi, e in edits.items() for ni in _mesh_nodes(doc, mi)}
+    if not node_edit:
+        raise BlendrigError(f"no node shows the edited meshes {sorted(edits)}; a weights animation needs one")
     home = next((ai for ai, a in enumerate(anims) for c in a.get("channels", [])
                  if c.get("target", {}).get("path") == "weights" and c.get("target", {}).get("node") in node_edit), None)
     if home is None:
         anims.append({"name": "blendrig weights", "samplers": [], "channels": []})
         home = len(anims) - 1
     anim = anims[home]
-    done, replaced = set(), set()
+    replaced = set()
     for ni, e in node_edit.items():
         key = tuple(e.names)
         if key not in by_order:
@@ -309,7 +312,6 @@ def _write_animation(doc, b: _Builder, rig: Rig, edits: dict[int, _MeshEdit], an
             anim["samplers"].append(sampler)
             anim["channels"].append({"sampler": len(anim["samplers"]) - 1, "target": {"node": ni, "path": "weights"}})
             replaced.add((home, len(anim["channels"]) - 1))
-        done.add(ni)
     return replaced
 
 

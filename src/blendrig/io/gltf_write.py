@@ -56,6 +56,7 @@ class _Builder:
 
     def __init__(self, doc: dict, blob: bytearray, buffer: int = 0):
         self.doc, self.blob, self.buffer = doc, blob, buffer
+        self._zeros: dict[tuple, int] = {}
         doc.setdefault("bufferViews", [])
         doc.setdefault("accessors", [])
 
@@ -109,9 +110,16 @@ class _Builder:
             acc["min"], acc["max"] = _bounds(d)  # over all V rows, the implicit zeros included
         return self._add(acc)
 
-    def zeros(self, count: int, type_: str) -> int:
-        """An all-zero FLOAT accessor with no data (allowed: no bufferView means zeros)."""
-        return self._add({"componentType": FLOAT, "count": int(count), "type": type_})
+    def zeros(self, count: int, type_: str, *, bounds: bool = False) -> int:
+        """An all-zero FLOAT accessor with no data (allowed: no bufferView means zeros); shared."""
+        key = (int(count), type_, bounds)
+        if key in self._zeros:
+            return self._zeros[key]
+        acc: dict[str, Any] = {"componentType": FLOAT, "count": int(count), "type": type_}
+        if bounds:  # POSITION accessors need min/max, zeros or not
+            acc["min"] = acc["max"] = [0.0] * {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[type_]
+        self._zeros[key] = self._add(acc)
+        return self._zeros[key]
 
 
 def _bounds(arr: np.ndarray) -> tuple[list, list]:
@@ -200,7 +208,8 @@ def animation_samples(rig: Rig, animation: Animation):
     player shows in-betweens and combinations correctly. CUBICSPLINE is kept (tangents muted
     like the weights) when the rig has no in-betweens or combinations; otherwise the derived
     weights are not a cubic of the sliders, so the curve is written LINEAR at the key times.
-    Extra channels of the animation are not written.
+    Muted targets get weight 0 (a plain player must not show them). Extra channels of the
+    animation are not written.
     """
     if not isinstance(animation, Animation):
         raise BlendrigError(f"animation must be an Animation; got {type(animation).__name__}")
@@ -307,8 +316,8 @@ def write_gltf(rig: Rig, path, *, animation: Animation | None = None, sparse="au
         animation with a "weights" channel per part node. The outputs are the derived weights
         over all morph targets (in-betweens and combinations included). STEP and LINEAR are
         written as given; CUBICSPLINE is kept when the rig has no in-betweens or combinations,
-        else written LINEAR at the key times. Extra channels (head/eye rotations) are not
-        written.
+        else written LINEAR at the key times. Muted targets are written with weight 0. Extra
+        channels (head/eye rotations) are not written.
     sparse : "auto", True or False
         Morph-target accessors are sparse when that takes fewer bytes ("auto"), always, or never.
     normals : bool
