@@ -344,3 +344,42 @@ def test_demo_glb_passes_the_khronos_validator(capsys, tmp_path):
 def test_version(capsys):
     code, out, _ = run(capsys, "--version")
     assert code == 0 and out.strip() == f"blendrig {blendrig.__version__}"
+
+
+def test_a_module_may_register_several_commands(capsys, monkeypatch):
+    """How later issues add commands: a module with register(subparsers), listed in COMMANDS."""
+    import types
+
+    import blendrig.cli as cli
+    from blendrig.cli._common import add_command
+
+    mod = types.ModuleType("blendrig.cli._planted")
+
+    def register(sub):
+        for name in ("plant", "plant-more"):
+            add_command(sub, name, lambda args, name=name: {"ran": name}, summary=name,
+                        description=f"{name} things", examples=[f"blendrig {name}"])
+
+    mod.register = register
+    monkeypatch.setitem(sys.modules, "blendrig.cli._planted", mod)
+    monkeypatch.setitem(cli.COMMANDS, "plant", ("_planted", "plant things"))
+    monkeypatch.setitem(cli.COMMANDS, "plant-more", ("_planted", "more"))
+    for name in ("plant-more", "plant"):
+        code, out, _ = run(capsys, name, "--json")
+        assert code == 0 and last_json(out) == {"ran": name}
+    code, out, _ = run(capsys, "--help")
+    assert "plant-more" in out
+
+
+def test_eval_weights_from_a_glb_animation(capsys, face, face_npz, tmp_path):
+    from blendrig.io.gltf_write import write_gltf
+    from blendrig.io.sequence import load_sequence
+
+    t = np.linspace(0, 1, 11)
+    w = np.stack([np.linspace(0, 1, 11), np.zeros(11), np.linspace(1, 0, 11)], axis=1)
+    src = tmp_path / "anim.glb"
+    write_gltf(face, src, animation=Animation(t, w, face.names))
+    code, out, err = run(capsys, "eval", face_npz, src, "-o", tmp_path / "f.npz", "--json")
+    assert code == 0, err
+    assert last_json(out)["frames"] == 11 and err == ""  # every name matched: no note
+    np.testing.assert_allclose(load_sequence(tmp_path / "f.npz").frames, blendrig.evaluate(face, w), atol=1e-5)

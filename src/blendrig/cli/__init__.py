@@ -58,12 +58,11 @@ def build_parser(command: str | None = None):
 
     parser.add_argument("--version", action="version", version=f"blendrig {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
-    loaded: set[str] = set()
-    for name, (module, summary) in COMMANDS.items():
-        if name == command and module not in loaded:
-            import_module(f"{__name__}.{module}").register(sub)
-            loaded.add(module)
-        elif name not in sub.choices:
+    if command is not None:
+        # the command's module registers every command it holds (solve + solve-landmarks, ...)
+        import_module(f"{__name__}.{COMMANDS[command][0]}").register(sub)
+    for name, (_, summary) in COMMANDS.items():
+        if name not in sub.choices:
             # A placeholder: enough for the command list in `blendrig --help`.
             sub.add_parser(name, help=summary, add_help=False)
     return parser
