@@ -127,10 +127,17 @@ def rig_extras(f, chosen, parts_data, names, order_ref, deltas, dw) -> dict:
     if not isinstance(meta, dict) or not (units is None or isinstance(units, str)):
         raise FormatError(f.path, f"{where}.metadata must be an object and units a string")
     poly = [pd.get("polygon_ids") for _, pd in parts_data]
+    if dw is not None:
+        # mesh.weights are derived weights: a target with in-betweens has its slider value spread
+        # over its knots as hat weights, and w = sum_j x_j c_j recovers it (as for animations)
+        slider = np.array(dw[:K], dtype=np.float64)
+        for target, w, k in inb:
+            slider[names.index(target)] += w * dw[k]
+        dw = slider
     return {
         "deltas": deltas[:K], "inbetweens": tuple(inbetweens), "combinations": tuple(combinations),
         "limits": limits, "muted": np.array([n in set(muted_names) for n in names], dtype=bool),
         "masks": tuple(masks), "units": units, "metadata": meta,
         "polygon_ids": np.concatenate(poly) if poly and all(p is not None for p in poly) else None,
-        "default_weights": None if dw is None else dw[:K],
+        "default_weights": dw,
     }
