@@ -50,7 +50,7 @@ def ict_rig(ict_dir):
     """The ICT-FaceKit rig: generic neutral + the 57 expression OBJs (cached per session)."""
     from blendrig import load
 
-    return load(ict_dir / "generic_neutral_mesh.obj")
+    return load(ict_dir / "generic_neutral_mesh.obj", units="cm")
 
 
 def make_grid_rig(nx: int = 6, ny: int = 5, K: int = 4, seed: int = 0, **kw) -> Rig:
