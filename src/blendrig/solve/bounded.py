@@ -272,7 +272,12 @@ def _per_frame(value, name: str, T: int, K: int, ndim_one: int) -> np.ndarray:
     if arr.ndim != ndim_one + 1 or arr.shape[0] not in (1, T) or arr.shape[1:] != (K,) * ndim_one:
         shape = "(K, K) or (T, K, K)" if ndim_one == 2 else "(K,) or (T, K)"
         raise ShapeError(f"{name} must have shape {shape} with T={T}, K={K}; got {np.shape(value)}")
-    return np.ascontiguousarray(arr)
+    return _plain(arr)
+
+
+def _plain(arr) -> np.ndarray:
+    # C-contiguous and writeable: numba compiles a separate specialization for read-only arrays
+    return np.require(arr, np.float64, ["C", "W"])
 
 
 def solve_box_qp(G, g, lo, hi, *, l1=0.0, w0=None, warm: bool = True,
@@ -312,8 +317,7 @@ def solve_box_qp(G, g, lo, hi, *, l1=0.0, w0=None, warm: bool = True,
         raise ShapeError("lo and hi must not contain NaN (use -inf / inf for no bound)")
     if np.any(lo > hi):
         raise BlendrigError("bounds must have lo <= hi for every target")
-    lam = np.ascontiguousarray(np.broadcast_to(np.asarray(l1, dtype=np.float64).reshape(-1), (1,))
-                               if np.ndim(l1) == 0 else as_array(l1, "l1", (T,)))
+    lam = np.full(1, float(l1)) if np.ndim(l1) == 0 else as_array(l1, "l1", (T,), finite=False)
     if np.any(lam < 0) or not np.isfinite(lam).all():
         raise BlendrigError(f"l1 must be finite and >= 0; got {l1}")
     if w0 is None:
@@ -321,12 +325,12 @@ def solve_box_qp(G, g, lo, hi, *, l1=0.0, w0=None, warm: bool = True,
             w0 = np.linalg.solve(G[0], g.T).T
         else:
             w0 = np.zeros((T, K))
-    w0 = np.ascontiguousarray(as_array(w0, "w0", (T, K)))
+    w0 = _plain(as_array(w0, "w0", (T, K)))
     if max_iter is None:
         max_iter = 10 * K + 50
     if T == 0:
         return np.zeros((0, K)), np.zeros(0, np.int32), np.zeros(0, bool)
-    return _batch(G, np.ascontiguousarray(g), lo, hi, lam, w0, bool(warm), int(max_iter), BLOCK)
+    return _batch(G, _plain(g), lo, hi, _plain(lam), w0, bool(warm), int(max_iter), BLOCK)
 
 
 def box_qp_objective(G, g, w, l1=0.0) -> np.ndarray:
@@ -334,9 +338,9 @@ def box_qp_objective(G, g, w, l1=0.0) -> np.ndarray:
     w = as_array(w, "w", (None, None))
     T, K = w.shape
     G = _per_frame(G, "G", T, K, 2)
-    g = np.ascontiguousarray(as_array(g, "g", (T, K)))
+    g = _plain(as_array(g, "g", (T, K)))
     lam = np.full(1, float(l1)) if np.ndim(l1) == 0 else as_array(l1, "l1", (T,))
-    return _objectives(G, g, np.ascontiguousarray(lam), np.ascontiguousarray(w))
+    return _objectives(G, g, _plain(lam), _plain(w))
 
 
 def kkt_violation(G, g, lo, hi, w, l1=0.0) -> np.ndarray:

@@ -32,14 +32,23 @@ STEP_TOL = 1e-10
 # A trial may raise the objective by this fraction of |phi| (its round-off) and still count.
 ROUNDOFF = 1e-15
 HALVINGS = 30
+# A frame within this fraction of a segment of a knot is restarted RESTART_DEPTH into the
+# segment across the knot.
+RESTART_WINDOW = 0.25
+RESTART_DEPTH = 0.5
+# Relative offset at which a kink's one-sided derivative is read.
+KINK_PROBE = 1e-9
 
 
-def weights_jacobian(rig: Rig, weights) -> np.ndarray:
+def weights_jacobian(rig: Rig, weights, direction=None) -> np.ndarray:
     """∂W/∂w of :func:`blendrig.evaluate.expand_weights`, (T, n_all, K) (or (n_all, K)).
 
     In-betweens are piecewise linear (the segment is the one expand_weights picks); a product
     combination's derivative is the product of the other members, a min combination's is 1 on
     the smallest member. Muted targets have zero columns.
+
+    ``direction`` (same shape as ``weights``), when given, picks the one-sided derivative at a
+    kink (a knot, or tied members of a min): the side the weights are moving to.
     """
     w = np.asarray(weights, dtype=np.float64)
     single = w.ndim == 1
@@ -47,6 +56,9 @@ def weights_jacobian(rig: Rig, weights) -> np.ndarray:
     T, K = w.shape
     live = (~rig.muted).astype(np.float64)
     w = w * live
+    # where the segment / argmin is read: a hair along the direction of travel
+    probe = w if direction is None else w + KINK_PROBE * (1.0 + np.abs(w)) * np.sign(
+        np.atleast_2d(direction))
     n_all = K + len(rig.inbetweens) + len(rig.combinations)
     E = np.zeros((T, n_all, K))
     E[:, np.arange(K), np.arange(K)] = live
@@ -55,8 +67,7 @@ def weights_jacobian(rig: Rig, weights) -> np.ndarray:
         E[:, k, k] = 0.0
         if not live[k]:
             continue
-        x = w[:, k]
-        seg = np.clip(np.searchsorted(knots, x, side="right"), 1, len(knots) - 1)
+        seg = np.clip(np.searchsorted(knots, probe[:, k], side="right"), 1, len(knots) - 1)
         inv = 1.0 / (knots[seg] - knots[seg - 1])
         for side, coef in ((seg - 1, -inv), (seg, inv)):
             term = terms[side]
@@ -71,7 +82,7 @@ def weights_jacobian(rig: Rig, weights) -> np.ndarray:
                 others = np.delete(vals, m, axis=1)
                 E[:, base + j, i] = np.prod(others, axis=1) * live[i]
         else:
-            pick = idx[np.argmin(vals, axis=1)]
+            pick = idx[np.argmin(probe[:, idx], axis=1)]
             E[rows, base + j, pick] = live[pick]
     return E[0] if single else E
 
@@ -97,6 +108,31 @@ def _knots(rig: Rig):
     return rig.cache[key]
 
 
+def _kink_alpha(rig: Rig, w, step) -> np.ndarray:
+    """Per frame, the first step length in (0, 1) at which ``w + α step`` crosses a kink of
+    the derived weights (an interior knot of an in-between schedule, or a tie of a min
+    combination); 1 when there is none. Up to there the Gauss-Newton model of the in-betweens is
+    exact, so a descent direction always descends that far."""
+    alpha = np.ones(w.shape[0])
+
+    def take(a):
+        a = np.where(np.isfinite(a) & (a > 1e-12) & (a < 1.0), a, 1.0)
+        np.minimum(alpha, a, out=alpha)
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for k, knots, _ in _knots(rig):
+            for knot in knots[1:-1]:
+                take((knot - w[:, k]) / step[:, k])
+        for c in rig.combinations:
+            if c.method == "min":
+                idx = [rig.index(m) for m in c.members]
+                for a_ in range(len(idx)):
+                    for b_ in range(a_ + 1, len(idx)):
+                        i, j = idx[a_], idx[b_]
+                        take((w[:, j] - w[:, i]) / (step[:, i] - step[:, j]))
+    return alpha
+
+
 def _phi(G, h, W, w, l2, target, l1):
     """Objective up to the constant |x|²: −2hᵀW + WᵀGW + l2|w − w0|² + l1|w|₁, per frame."""
     out = np.einsum("ti,ti->t", W @ G, W) - 2.0 * np.einsum("ti,ti->t", h, W)
@@ -105,6 +141,76 @@ def _phi(G, h, W, w, l2, target, l1):
     if l1:
         out += l1 * np.sum(np.abs(w), axis=1)
     return out
+
+
+def _gauss_newton(rig, G, h, wa, active, lo_a, hi_a, l2, t_act, l1, limit):
+    """Projected Gauss-Newton from ``wa`` (n, na) for the frames of ``h``; returns
+    (weights, derived weights W, phi, iterations, converged)."""
+    K, na = rig.K, len(active)
+    n_all = G.shape[0]
+    wa = np.array(wa)
+    n_ok = h.shape[0]
+    W = expand_weights(rig, _embed(wa, active, K)) if n_ok else np.zeros((0, n_all))
+    phi = _phi(G, h, W, wa, l2, t_act, l1)
+    iterations = np.zeros(n_ok, np.int64)
+    converged = np.zeros(n_ok, bool)
+    todo = np.arange(n_ok)
+    heading = np.zeros((n_ok, na))  # sign of each frame's last step: the side of a kink it is on
+    for _ in range(limit):
+        if todo.size == 0:
+            break
+        iterations[todo] += 1
+        w = wa[todo]
+        full_t = np.zeros((todo.size, K))
+        full_t[:, active] = w
+        E = weights_jacobian(rig, full_t, _embed(heading[todo], active, K))[:, :, active]
+        q = h[todo] - W[todo] @ G                                   # BᵀC residual in term space
+        GE = np.einsum("ab,tbk->tak", G, E)
+        JtJ = np.einsum("tak,tal->tkl", E, GE)
+        H = JtJ + l2 * np.eye(na)
+        rhs = np.einsum("tkl,tl->tk", JtJ, w) + np.einsum("tak,ta->tk", E, q)
+        if l2 and t_act is not None:
+            rhs += l2 * t_act[todo]
+        w_qp, _, _ = solve_box_qp(H, rhs, lo_a, hi_a, l1=0.5 * l1, w0=w, warm=False)
+        step = w_qp - w
+        alpha = np.ones(todo.size)
+        # a frame whose subproblem keeps it in place is at a (projected) stationary point
+        # (the tiny last step is taken as it is: no line search can see it through round-off)
+        accepted = np.max(np.abs(step) / (1.0 + np.abs(w)), axis=1, initial=0.0) < STEP_TOL
+        if accepted.any():
+            sel = todo[accepted]
+            wa[sel] = w_qp[accepted]
+            W[sel] = expand_weights(rig, _embed(w_qp[accepted], active, K))
+            phi[sel] = _phi(G, h[sel], W[sel], wa[sel], l2, None if t_act is None else t_act[sel], l1)
+            converged[sel] = True
+        tt = None if t_act is None else t_act[todo]
+        kink = _kink_alpha(rig, _embed(w, active, K), _embed(step, active, K))
+        for _h in range(HALVINGS):
+            trial = w + alpha[:, None] * step
+            Wt_all = expand_weights(rig, _embed(trial, active, K))
+            phi_t = _phi(G, h[todo], Wt_all, trial, l2, tt, l1)
+            # phi carries the constant −|x|², so its round-off is relative to |phi|: a step
+            # within that noise still counts, and the step size decides convergence
+            good = phi_t <= phi[todo] + ROUNDOFF * np.abs(phi[todo])
+            newly = good & ~accepted
+            if newly.any():
+                sel = todo[newly]
+                wa[sel] = trial[newly]
+                W[sel] = Wt_all[newly]
+                phi[sel] = phi_t[newly]
+                heading[sel] = np.sign(step[newly])
+                small = np.max(np.abs(alpha[newly, None] * step[newly]) /
+                               (1.0 + np.abs(trial[newly])), axis=1) < STEP_TOL
+                converged[sel[small]] = True
+                accepted |= newly
+            if accepted.all():
+                break
+            # a failed full step first retreats to the nearest kink, then halves
+            alpha = np.where(accepted, alpha, np.where((alpha == 1.0) & (kink < 1.0), kink, 0.5 * alpha))
+        converged[todo[~accepted]] = True  # no descent along the GN direction: a stationary point
+        todo = todo[~converged[todo]]
+
+    return wa, W, phi, iterations, converged
 
 
 def solve_nonlinear(rig: Rig, frames, *, active, lo, hi, l2, target, l1, vertices, confidences,
@@ -130,62 +236,39 @@ def solve_nonlinear(rig: Rig, frames, *, active, lo, hi, l2, target, l1, vertice
     wa, _, _ = solve_box_qp(Gb, gb, lo_a, hi_a, l1=0.5 * l1, w0=np.linalg.solve(Gb, gb.T).T
                             if len(gb) else np.zeros((0, na)), max_iter=None)
     limit = MAX_ITER if max_iter is None else int(max_iter)
-    n_ok = h.shape[0]
-    W = expand_weights(rig, _embed(wa, active, K)) if n_ok else np.zeros((0, n_all))
-    phi = _phi(G, h, W, wa, l2, t_act, l1)
-    iterations = np.zeros(n_ok, np.int64)
-    converged = np.zeros(n_ok, bool)
-    todo = np.arange(n_ok)
-    for _ in range(limit):
-        if todo.size == 0:
-            break
-        iterations[todo] += 1
-        w = wa[todo]
-        full_t = np.zeros((todo.size, K))
-        full_t[:, active] = w
-        E = weights_jacobian(rig, full_t)[:, :, active]            # (t, n_all, na)
-        q = h[todo] - W[todo] @ G                                   # BᵀC residual in term space
-        GE = np.einsum("ab,tbk->tak", G, E)
-        JtJ = np.einsum("tak,tal->tkl", E, GE)
-        H = JtJ + l2 * np.eye(na)
-        rhs = np.einsum("tkl,tl->tk", JtJ, w) + np.einsum("tak,ta->tk", E, q)
-        if l2 and t_act is not None:
-            rhs += l2 * t_act[todo]
-        w_qp, _, _ = solve_box_qp(H, rhs, lo_a, hi_a, l1=0.5 * l1, w0=w, warm=False)
-        step = w_qp - w
-        alpha = np.ones(todo.size)
-        # a frame whose subproblem keeps it in place is at a (projected) stationary point
-        # (the tiny last step is taken as it is: no line search can see it through round-off)
-        accepted = np.max(np.abs(step) / (1.0 + np.abs(w)), axis=1, initial=0.0) < STEP_TOL
-        if accepted.any():
-            sel = todo[accepted]
-            wa[sel] = w_qp[accepted]
-            W[sel] = expand_weights(rig, _embed(w_qp[accepted], active, K))
-            phi[sel] = _phi(G, h[sel], W[sel], wa[sel], l2, None if t_act is None else t_act[sel], l1)
-            converged[sel] = True
-        tt = None if t_act is None else t_act[todo]
-        for _h in range(HALVINGS):
-            trial = w + alpha[:, None] * step
-            Wt_all = expand_weights(rig, _embed(trial, active, K))
-            phi_t = _phi(G, h[todo], Wt_all, trial, l2, tt, l1)
-            # phi carries the constant −|x|², so its round-off is relative to |phi|: a step
-            # within that noise still counts, and the step size decides convergence
-            good = phi_t <= phi[todo] + ROUNDOFF * np.abs(phi[todo])
-            newly = good & ~accepted
-            if newly.any():
-                sel = todo[newly]
-                wa[sel] = trial[newly]
-                W[sel] = Wt_all[newly]
-                phi[sel] = phi_t[newly]
-                small = np.max(np.abs(alpha[newly, None] * step[newly]) /
-                               (1.0 + np.abs(trial[newly])), axis=1) < STEP_TOL
-                converged[sel[small]] = True
-                accepted |= newly
-            if accepted.all():
-                break
-            alpha = np.where(accepted, alpha, 0.5 * alpha)
-        converged[todo[~accepted]] = True  # no descent along the GN direction: a stationary point
-        todo = todo[~converged[todo]]
+    wa, W, phi, iterations, converged = _gauss_newton(rig, G, h, wa, active, lo_a, hi_a, l2,
+                                                      t_act, l1, limit)
+    # The objective is only piecewise smooth along an in-between schedule and can hold a
+    # local minimum on each side of a knot: a frame that settled near a knot is restarted
+    # inside the segment across it, and keeps whichever end is lower.
+    pos = {int(k): i for i, k in enumerate(active)}
+    for k, knots, _ in _knots(rig):
+        if k not in pos:
+            continue
+        ka = pos[k]
+        x = wa[:, ka]
+        inner = knots[1:-1]
+        if inner.size == 0 or x.size == 0:
+            continue
+        near = np.argmin(np.abs(x[:, None] - inner[None]), axis=1)
+        kappa = inner[near]
+        left, right = knots[near], knots[near + 2]  # the knots on either side of kappa
+        width = np.where(x >= kappa, right - kappa, kappa - left)
+        close = np.abs(x - kappa) < RESTART_WINDOW * width
+        if not close.any():
+            continue
+        sel = np.flatnonzero(close)
+        start = wa[sel].copy()
+        across = np.where(x[sel] >= kappa[sel], kappa[sel] - RESTART_DEPTH * (kappa[sel] - left[sel]),
+                          kappa[sel] + RESTART_DEPTH * (right[sel] - kappa[sel]))
+        start[:, ka] = np.clip(across, lo_a[ka], hi_a[ka])
+        tt = None if t_act is None else t_act[sel]
+        w2, W2, phi2, it2, conv2 = _gauss_newton(rig, G, h[sel], start, active, lo_a, hi_a, l2,
+                                                 tt, l1, limit)
+        better = phi2 < phi[sel]
+        b = sel[better]
+        wa[b], W[b], phi[b], converged[b] = w2[better], W2[better], phi2[better], conv2[better]
+        iterations[sel] += it2
 
     weights = np.full((T, K), np.nan)
     weights[ok] = 0.0

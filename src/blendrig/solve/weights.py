@@ -81,20 +81,42 @@ def _scalar(value, name: str) -> float:
     return v
 
 
-def _align(rig, frames, vertices, rigid):
-    """Remove head motion with blendrig.solve.rigid.align_frames (its one home)."""
+def _align(rig, frames, markers, rigid):
+    """Remove head motion with blendrig.solve.rigid.align_frames (its one home).
+
+    ``rigid`` options go to align_frames; their ``vertices`` are rig vertex ids (default the
+    rig's ``metadata["rigid_vertices"]``, else every observed vertex). For marker frames the
+    reference is the neutral at the markers and the rigid ids must be markers. Frames with
+    NaN/inf are left as they are (the solve skips or rejects them) with NaN transforms.
+    """
     try:
         from .rigid import align_frames
     except ImportError:
         raise BlendrigError("rigid alignment needs blendrig.solve.rigid.align_frames, which this "
-                            "installation does not have yet; solve with rigid=False") from None
+                            "installation does not have; solve with rigid=False") from None
     options = dict(rigid) if isinstance(rigid, dict) else {}
-    out = align_frames(rig, frames, vertices=vertices, **options)
-    if isinstance(out, tuple):
-        aligned, transforms = out[0], out[1]
-    else:
-        aligned, transforms = out.frames, out.transforms
-    return np.asarray(aligned), np.asarray(transforms)
+    rigid_ids = options.pop("vertices", rig.metadata.get("rigid_vertices"))
+    reference = rig.neutral
+    if markers is not None and frames.shape[1] == len(markers):
+        reference = rig.neutral[markers]
+        if rigid_ids is not None:
+            pos = {int(v): i for i, v in enumerate(markers)}
+            ids = np.asarray(rigid_ids, dtype=np.int64).ravel()
+            missing = [int(v) for v in ids if int(v) not in pos]
+            if missing and "vertices" in (rigid if isinstance(rigid, dict) else {}):
+                raise BlendrigError(f"rigid vertices must be among the markers; not so for "
+                                    f"{', '.join(map(str, missing[:8]))}")
+            kept = [pos[int(v)] for v in ids if int(v) in pos]
+            rigid_ids = kept if len(kept) >= 3 else None
+    finite = np.isfinite(frames).all(axis=(1, 2))
+    T = frames.shape[0]
+    transforms = np.full((T, 4, 4), np.nan)
+    aligned = np.array(frames, dtype=np.float64)
+    if finite.any():
+        moved, H = align_frames(frames[finite], reference, vertices=rigid_ids, **options)
+        aligned[finite] = moved
+        transforms[finite] = np.asarray(H)
+    return aligned, transforms
 
 
 def solve_weights(
@@ -144,8 +166,10 @@ def solve_weights(
     confidences : (V,) or (L,) array, optional
         Per-vertex weights c_v >= 0 (default 1).
     rigid : bool or dict
-        Remove head motion first with ``blendrig.solve.rigid.align_frames`` (a dict holds its
-        options); the result's ``transforms`` are the per-frame alignments.
+        Remove head motion first (paper 001 §5.3) with ``blendrig.solve.rigid.align_frames``
+        on the rig's rigid vertices (``metadata["rigid_vertices"]``; a dict holds align_frames
+        options, e.g. ``{"vertices": ids, "robust": "trimmed"}``); the result's ``transforms``
+        (T, 4, 4) map rig space to each frame (NaN for skipped frames).
     nan : "skip" or "error"
         What to do with frames holding NaN or inf: skip them (NaN rows, listed in
         ``result.skipped``) or raise.

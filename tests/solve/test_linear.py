@@ -1,0 +1,265 @@
+"""solve_weights: unconstrained and regularized least squares, markers, confidences, bad input."""
+
+from __future__ import annotations
+
+import importlib.util
+import warnings
+
+import numpy as np
+import pytest
+
+from blendrig import BlendrigError, ShapeError, evaluate
+from blendrig.solve import SolveResult, SolveWarning, solve_weights
+from blendrig.solve.linear import linear_system
+
+
+def _design(rig):
+    """(3V, K) delta matrix and the flattened neutral, the naive way."""
+    return rig.deltas.reshape(rig.K, -1).T, rig.neutral.ravel()
+
+
+def test_planted_weights_recovered_exactly(make_rig):
+    rig = make_rig(K=6, seed=3)
+    w = np.random.default_rng(0).normal(size=(30, 6))
+    res = solve_weights(rig, evaluate(rig, w), bounds=False)
+    assert isinstance(res, SolveResult) and res.method == "linear"
+    np.testing.assert_allclose(res.weights, w, atol=1e-12)
+    assert res.weights.shape == (30, 6) and res.rmse.shape == (30,) and res.iterations is None
+    assert res.transforms is None and res.skipped.size == 0
+    assert np.all(res.rmse < 1e-12) and np.all(res.max_error >= res.rmse)
+    assert res.names == rig.names
+
+
+def test_matches_naive_lstsq_with_noise(make_rig):
+    rig = make_rig(K=5, seed=4)
+    rng = np.random.default_rng(1)
+    frames = evaluate(rig, rng.normal(size=(12, 5))) + rng.normal(scale=0.01, size=(12, rig.V, 3))
+    res = solve_weights(rig, frames, bounds=False)
+    D, b0 = _design(rig)
+    for t in range(12):
+        ref = np.linalg.lstsq(D, frames[t].ravel() - b0, rcond=None)[0]
+        np.testing.assert_allclose(res.weights[t], ref, atol=1e-10)
+        r = (D @ ref + b0 - frames[t].ravel()).reshape(-1, 3)
+        d = np.linalg.norm(r, axis=1)
+        assert res.rmse[t] == pytest.approx(np.sqrt(np.mean(d**2)), rel=1e-9)
+        assert res.max_error[t] == pytest.approx(d.max(), rel=1e-9)
+        assert res.objective[t] == pytest.approx(np.sum(d**2), rel=1e-9)
+
+
+def test_single_frame_drops_leading_axis(make_rig):
+    rig = make_rig(K=4)
+    w = np.array([0.1, 0.5, 0.3, 0.9])
+    res = solve_weights(rig, evaluate(rig, w))
+    assert res.weights.shape == (4,) and np.ndim(res.rmse) == 0
+    np.testing.assert_allclose(res.weights, w, atol=1e-12)
+
+
+def test_factorization_cached_per_rig(make_rig):
+    rig = make_rig(K=4)
+    frames = evaluate(rig, np.full((3, 4), 0.25))
+    solve_weights(rig, frames, bounds=False, l2=0.1)
+    system = linear_system(rig, np.arange(4))
+    factor = system.cholesky(0.1)
+    solve_weights(rig, frames, bounds=False, l2=0.1)
+    assert linear_system(rig, np.arange(4)) is system and system.cholesky(0.1) is factor
+
+
+def test_float32_close_to_float64(make_rig):
+    rig = make_rig(K=5, seed=2)
+    w = np.random.default_rng(2).uniform(size=(8, 5))
+    frames = evaluate(rig, w).astype(np.float32)
+    res = solve_weights(rig, frames, bounds=False, dtype=np.float32)
+    np.testing.assert_allclose(res.weights, w, atol=1e-4)
+
+
+def test_l2_toward_zero_and_toward_target_match_augmented_lstsq(make_rig):
+    rig = make_rig(K=5, seed=5)
+    rng = np.random.default_rng(3)
+    frames = evaluate(rig, rng.normal(size=(6, 5))) + rng.normal(scale=0.05, size=(6, rig.V, 3))
+    D, b0 = _design(rig)
+    target = rng.normal(size=(6, 5))
+    lam = 0.7
+    for tgt in (None, target):
+        res = solve_weights(rig, frames, bounds=False, l2=lam, l2_target=tgt)
+        for t in range(6):
+            t0 = np.zeros(5) if tgt is None else tgt[t]
+            A = np.vstack([D, np.sqrt(lam) * np.eye(5)])
+            b = np.concatenate([frames[t].ravel() - b0, np.sqrt(lam) * t0])
+            np.testing.assert_allclose(res.weights[t], np.linalg.lstsq(A, b, rcond=None)[0], atol=1e-10)
+    # a huge weight pins the solution to the target pose
+    res = solve_weights(rig, frames, bounds=False, l2=1e9, l2_target=target[0])
+    np.testing.assert_allclose(res.weights, np.broadcast_to(target[0], (6, 5)), atol=1e-6)
+
+
+def test_markers_subset_recovers_weights(make_rig):
+    rig = make_rig(nx=8, ny=7, K=6, seed=6)
+    w = np.random.default_rng(4).uniform(size=(10, 6))
+    frames = evaluate(rig, w)
+    ids = np.array([3, 9, 14, 20, 27, 33, 41, 50])
+    res = solve_weights(rig, frames[:, ids], vertices=ids, bounds=False)
+    np.testing.assert_allclose(res.weights, w, atol=1e-10)
+    # full frames with vertices= use only those vertices: corrupting the others changes nothing
+    spoiled = frames.copy()
+    spoiled[:, np.setdiff1d(np.arange(rig.V), ids)] += 5.0
+    res2 = solve_weights(rig, spoiled, vertices=ids, bounds=False)
+    np.testing.assert_allclose(res2.weights, w, atol=1e-10)
+    assert res2.rmse.max() < 1e-10  # errors are over the markers only
+
+
+def test_confidences_weight_the_fit(make_rig):
+    rig = make_rig(K=4, seed=7)
+    w = np.random.default_rng(5).uniform(size=(5, 4))
+    frames = evaluate(rig, w)
+    bad = np.arange(0, rig.V, 4)
+    spoiled = frames.copy()
+    spoiled[:, bad] += np.random.default_rng(6).normal(scale=0.3, size=(5, bad.size, 3))
+    conf = np.ones(rig.V)
+    conf[bad] = 0.0
+    np.testing.assert_allclose(solve_weights(rig, spoiled, confidences=conf, bounds=False).weights, w, atol=1e-10)
+    assert np.abs(solve_weights(rig, spoiled, bounds=False).weights - w).max() > 1e-3
+    # general confidences: the weighted least-squares solution
+    c = np.random.default_rng(7).uniform(0.1, 3.0, size=rig.V)
+    res = solve_weights(rig, spoiled, confidences=c, bounds=False)
+    D, b0 = _design(rig)
+    s = np.sqrt(np.repeat(c, 3))
+    for t in range(5):
+        ref = np.linalg.lstsq(D * s[:, None], (spoiled[t].ravel() - b0) * s, rcond=None)[0]
+        np.testing.assert_allclose(res.weights[t], ref, atol=1e-10)
+    # markers with per-marker confidences, given as (L,) or as (V,)
+    ids = np.arange(0, rig.V, 2)
+    r1 = solve_weights(rig, spoiled[:, ids], vertices=ids, confidences=c[ids], bounds=False)
+    r2 = solve_weights(rig, spoiled[:, ids], vertices=ids, confidences=c, bounds=False)
+    np.testing.assert_allclose(r1.weights, r2.weights, atol=1e-12)
+
+
+def test_muted_target_gets_zero(make_rig):
+    rig = make_rig(K=4, seed=8)
+    w = np.array([[0.2, 0.4, 0.6, 0.8]])
+    frames = evaluate(rig, w)  # t2 live here
+    muted = rig.with_muted("t2")
+    res = solve_weights(muted, evaluate(muted, w), bounds=False)
+    assert res.weights[0, 2] == 0.0
+    np.testing.assert_allclose(res.weights[0, [0, 1, 3]], w[0, [0, 1, 3]], atol=1e-12)
+    assert solve_weights(muted, frames, bounds=False).rmse[0] > 1e-3
+
+
+def test_nan_frames_skipped_or_error(make_rig):
+    rig = make_rig(K=3)
+    w = np.random.default_rng(8).uniform(size=(6, 3))
+    frames = evaluate(rig, w)
+    frames[2, 5, 0] = np.nan
+    frames[4, 0, 2] = np.inf
+    res = solve_weights(rig, frames)
+    assert list(res.skipped) == [2, 4]
+    assert np.isnan(res.weights[[2, 4]]).all() and np.isnan(res.rmse[[2, 4]]).all()
+    ok = [0, 1, 3, 5]
+    np.testing.assert_allclose(res.weights[ok], w[ok], atol=1e-12)
+    assert np.isfinite(res.rmse[ok]).all()
+    with pytest.raises(BlendrigError, match=r"NaN or inf in 2 frame\(s\).*nan='skip'"):
+        solve_weights(rig, frames, nan="error")
+    with pytest.raises(BlendrigError, match="nan must be one of"):
+        solve_weights(rig, frames, nan="drop")
+
+
+def test_rank_deficient_rig_warns_and_stays_finite(make_rig):
+    rig = make_rig(K=3, seed=9)
+    dup = rig.with_target("copy", rig.deltas[1]).with_target("zero", np.zeros((rig.V, 3)))
+    w = np.array([[0.3, 0.6, 0.2, 0.0, 0.0]])
+    frames = evaluate(dup, w)
+    for bounds in (False, True):
+        with pytest.warns(SolveWarning, match=r"rank-deficient.*zero deltas.*zero.*duplicate targets: t1=copy"):
+            res = solve_weights(dup.replace(), frames, bounds=bounds)
+        assert np.isfinite(res.weights).all()
+        assert res.weights[0, 1] + res.weights[0, 3] == pytest.approx(0.6, abs=1e-6)
+        assert res.weights[0, 4] == pytest.approx(0.0, abs=1e-9)
+        np.testing.assert_allclose(res.weights[0, [0, 2]], [0.3, 0.2], atol=1e-6)
+
+
+def test_too_few_markers_warn(make_rig):
+    rig = make_rig(K=6)
+    with pytest.warns(SolveWarning, match="only 3 observed coordinates for 6 weights"):
+        res = solve_weights(rig, rig.neutral[[4]][None], vertices=[4])
+    assert np.isfinite(res.weights).all()
+
+
+def test_bad_input_messages(make_rig):
+    rig = make_rig(K=3)  # 30 vertices
+    good = np.zeros((2, rig.V, 3)) + rig.neutral
+    with pytest.raises(ShapeError, match=r"frames must have shape \(T, 30, 3\) or \(30, 3\).*got \(2, 29, 3\)"):
+        solve_weights(rig, good[:, :29])
+    with pytest.raises(ShapeError, match=r"\(T, 2, 3\) \(the markers\) or \(T, 30, 3\) to match the rig; got \(2, 5, 3\)"):
+        solve_weights(rig, good[:, :5], vertices=[1, 2])
+    with pytest.raises(BlendrigError, match=r"ids outside 0..29.*: 30, -1"):
+        solve_weights(rig, good[:, :3], vertices=[0, 30, -1])
+    with pytest.raises(BlendrigError, match="must not repeat"):
+        solve_weights(rig, good[:, :2], vertices=[4, 4])
+    with pytest.raises(BlendrigError, match="bounds must have min <= max; not so for t1"):
+        solve_weights(rig, good, bounds=[[0, 1], [1, 0], [0, 1]])
+    with pytest.raises(ShapeError, match=r"bounds must have shape \(3, 2\)"):
+        solve_weights(rig, good, bounds=[[0, 1]])
+    with pytest.raises(BlendrigError, match="l2 must be a finite number >= 0"):
+        solve_weights(rig, good, l2=-1)
+    with pytest.raises(BlendrigError, match="l1 must be a finite number >= 0"):
+        solve_weights(rig, good, l1=np.nan)
+    with pytest.raises(ShapeError, match=r"l2_target must have shape \(3,\) or \(2, 3\)"):
+        solve_weights(rig, good, l2=1.0, l2_target=np.zeros(4))
+    with pytest.raises(ShapeError, match=r"confidences must have shape \(30,\)"):
+        solve_weights(rig, good, confidences=np.ones(7))
+    with pytest.raises(BlendrigError, match="confidences must be >= 0 and not all zero"):
+        solve_weights(rig, good, confidences=np.zeros(rig.V))
+    with pytest.raises(BlendrigError, match="dtype must be float32 or float64"):
+        solve_weights(rig, good, dtype=np.int32)
+    with pytest.raises(BlendrigError, match="rig must be a Rig"):
+        solve_weights("rig.glb", good)
+    with pytest.raises(BlendrigError, match="rigid must be True, False or a dict"):
+        solve_weights(rig, good, rigid="yes")
+
+
+HAVE_RIGID = importlib.util.find_spec("blendrig.solve.rigid") is not None
+
+
+@pytest.mark.skipif(HAVE_RIGID, reason="rigid alignment exists; see the next test")
+def test_rigid_without_module_is_a_clear_error(make_rig):
+    rig = make_rig(K=3)
+    with pytest.raises(BlendrigError, match="rigid alignment needs blendrig.solve.rigid.align_frames"):
+        solve_weights(rig, rig.neutral, rigid=True)
+
+
+@pytest.mark.skipif(not HAVE_RIGID, reason="blendrig.solve.rigid not available")
+def test_rigid_removes_planted_head_motion(make_rig):
+    from blendrig.solve.rigid import Similarity
+
+    rig = make_rig(nx=8, ny=7, K=4, seed=10)
+    rigid_ids = np.arange(0, rig.V, 5)
+    deltas = np.array(rig.deltas)
+    deltas[:, rigid_ids] = 0.0  # these vertices never move with the expression
+    rig = rig.replace(deltas=deltas, metadata={"rigid_vertices": rigid_ids.tolist()})
+    rng = np.random.default_rng(11)
+    w = rng.uniform(size=(6, 4))
+    c, s = np.cos(0.3), np.sin(0.3)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    H = Similarity(np.broadcast_to(R, (6, 3, 3)), rng.normal(size=(6, 3)), np.full(6, 1.1))
+    frames = H.apply(evaluate(rig, w))
+    frames[3, 0, 0] = np.nan
+    res = solve_weights(rig, frames, rigid=True)
+    ok = [0, 1, 2, 4, 5]
+    assert list(res.skipped) == [3] and res.transforms.shape == (6, 4, 4)
+    np.testing.assert_allclose(res.weights[ok], w[ok], atol=1e-9)
+    np.testing.assert_allclose(res.transforms[ok], np.asarray(H)[ok], atol=1e-9)
+    assert np.isnan(res.transforms[3]).all()
+    # markers: the rigid ids that are markers carry the alignment
+    ids = np.arange(0, rig.V, 2)
+    res = solve_weights(rig, frames[:, ids], vertices=ids, rigid={"vertices": rigid_ids[::2]})
+    np.testing.assert_allclose(res.weights[ok], w[ok], atol=1e-9)
+
+
+def test_caller_arrays_untouched(make_rig):
+    rig = make_rig(K=3)
+    frames = evaluate(rig, np.full((2, 3), 0.5))
+    frames[1, 0, 0] = np.nan
+    before = frames.copy()
+    target = np.zeros(3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        solve_weights(rig, frames, l2=0.1, l2_target=target)
+    np.testing.assert_array_equal(frames, before)
