@@ -608,3 +608,21 @@ def test_update_foreign_mesh_with_two_primitives(tmp_path):
     np.testing.assert_allclose(w[back.parts[0].vertices], 1.0, atol=1e-6)
     assert np.all(w[back.parts[1].vertices] == 0)
     validate(out2)
+
+
+def test_update_rejects_malformed_and_unsupported_files(tmp_path):
+    from blendrig.errors import FormatError, UnsupportedError
+    from blendrig.io.glb import write_glb
+
+    rig = planted_rig()
+    doc, bufs = read_container(write_gltf(rig, tmp_path / "r.glb"))
+    bad = json.loads(json.dumps(doc))
+    bad["meshes"][0]["primitives"][0]["targets"] = "oops"
+    write_glb(tmp_path / "bad.glb", bad, bufs[0])
+    with pytest.raises(FormatError, match="bad.glb"):
+        update_gltf(tmp_path / "bad.glb", tmp_path / "out.glb", rig=rig)
+    draco = dict(doc, extensionsUsed=["KHR_draco_mesh_compression"], extensionsRequired=["KHR_draco_mesh_compression"])
+    write_glb(tmp_path / "draco.glb", draco, bufs[0])
+    with pytest.raises(UnsupportedError, match="KHR_draco_mesh_compression"):
+        update_gltf(tmp_path / "draco.glb", tmp_path / "out.glb", rig=rig)
+    assert not (tmp_path / "out.glb").exists()

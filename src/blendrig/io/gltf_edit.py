@@ -23,6 +23,7 @@ faces and uvs are the file's: update_gltf never rewrites base geometry.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -32,7 +33,8 @@ from ..animation.curves import Animation
 from ..errors import BlendrigError, FormatError, UnsupportedError
 from ..evaluate import basis, expand_weights, expanded_names
 from ..rig import Rig
-from .glb import read_accessor, read_container, write_glb, write_gltf_json
+from .glb import check_extensions, read_accessor, read_container, write_glb, write_gltf_json
+from .gltf import _guard
 from .gltf_nodes import node_parents, world_matrices
 from .gltf_write import FORMAT_VERSION, _Builder, animation_samples, json_safe, target_normals
 
@@ -354,6 +356,9 @@ def update_gltf(src, dst, *, rig: Rig | None = None, animation: Animation | None
     if sparse not in ("auto", True, False):
         raise BlendrigError(f"sparse must be 'auto', True or False; got {sparse!r}")
     doc, buffers = read_container(src)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # textures blendrig cannot decode are passed through untouched
+        check_extensions(doc, src)
     if not doc.get("meshes"):
         raise FormatError(src, "the file has no meshes to edit")
     full = rig
@@ -361,9 +366,20 @@ def update_gltf(src, dst, *, rig: Rig | None = None, animation: Animation | None
         from .gltf import read_gltf
 
         full = read_gltf(src)
-    buffers = list(buffers) or [b""]
-    doc.setdefault("buffers", [{"byteLength": 0}])
-    buf0 = doc["buffers"][0]
+    with _guard(src):  # a malformed document gives a FormatError naming the file
+        blob = _edit(src, doc, list(buffers) or [b""], rig, full, animation, mesh, sparse)
+    if dst.suffix.lower() == ".glb":
+        doc["buffers"][0].pop("uri", None)
+        write_glb(dst, doc, bytes(blob))
+    else:
+        write_gltf_json(dst, doc, bytes(blob))
+    return dst
+
+
+def _edit(src: Path, doc: dict, buffers: list, rig, full: Rig, animation, mesh, sparse) -> bytearray:
+    """Apply the edits to ``doc`` (in place); return the new buffer 0."""
+    if not doc.get("buffers"):
+        doc["buffers"] = [{"byteLength": 0}]
     blob = bytearray(buffers[0])
     cache: dict = {}
     acc = lambda i: read_accessor(doc, buffers, i, path=src, cache=cache)  # noqa: E731 - decoded views shared
@@ -382,10 +398,5 @@ def update_gltf(src, dst, *, rig: Rig | None = None, animation: Animation | None
         edits[mi] = _update_mesh(doc, acc, b, mi, _pieces(doc, acc, mi, parts, full), linear, sparse)
     replaced = _write_animation(doc, b, full, edits, animation) if animation is not None else set()
     _remap_channels(doc, acc, b, edits, replaced)
-    buf0["byteLength"] = len(blob)
-    if dst.suffix.lower() == ".glb":
-        buf0.pop("uri", None)
-        write_glb(dst, doc, bytes(blob))
-    else:
-        write_gltf_json(dst, doc, bytes(blob))
-    return dst
+    doc["buffers"][0]["byteLength"] = len(blob)
+    return blob

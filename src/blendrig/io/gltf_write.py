@@ -19,7 +19,7 @@ Vertex identity: a glTF vertex carries one position and one uv, so when the rig 
 corner the vertices are split at uv seams (one glTF vertex per distinct (vertex, uv) pair) and
 ``vertex_map`` (SCALAR UNSIGNED_INT, one per glTF vertex) gives each glTF vertex's original
 vertex within the part. The masks, vertex-map and polygon-id accessors are referenced only from
-``extras``; the Khronos validator reports them as "unused" (a warning, not an error).
+``extras``; the Khronos validator lists them as "may be unused" (an info, not an error).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..animation.curves import Animation
-from ..errors import BlendrigError, ShapeError
+from ..errors import BlendrigError
 from ..evaluate import basis, expand_weights, expanded_names
 from ..geometry import vertex_normals
 from ..rig import Rig
