@@ -1,0 +1,202 @@
+"""Direct manipulation: pose a face by dragging points on it (Lewis & Anjyo 2010).
+
+The artist pins vertices and drags them; the software finds the slider values whose face best
+meets the pins (paper 001 §5.5, paper 002 "Direct Manipulation"). With far fewer pinned
+coordinates than sliders the inverse problem is under-determined, so it is regularized by the
+"least surprise" principle of [LA10]: the blendshape sliders are a semantic parameterization,
+so the change of expression is measured by the change of the weights, and the solve is
+
+    minimize  Σ_p |b0_p + D_p w − y_p|²  +  α |w − w0|²     subject to  lo ≤ w ≤ hi,
+
+with y_p the wanted pin positions, w0 the weights when the drag started, and [lo, hi] the
+slider limits. On the normal equations that is the K×K box-constrained QP
+
+    ½ wᵀ G w − gᵀ w,   G = D_Pᵀ D_P + α I,   g = D_Pᵀ (y − b0_P) + α w0,
+
+solved exactly by :func:`blendrig.solve.bounded.solve_box_qp`. :class:`Manipulator` keeps the
+deltas in a vertex-major layout so pinning gathers 3·P rows at once, builds G once per pin set
+and, per drag update, forms only g (3P·K flops) and solves the QP from the previous update's
+solution — well under a millisecond on the 57-target ICT rig (benchmarks/bench_manipulate.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .._validate import as_array
+from ..errors import BlendrigError, ShapeError
+from ..evaluate import basis
+from ..rig import Rig
+from .bounded import solve_box_qp
+
+__all__ = ["Manipulator", "manipulate", "default_alpha"]
+
+# Default α as a fraction of the mean over targets of the largest squared vertex displacement:
+# then a pin error of 10% of a typical target's reach costs as much as a unit weight change.
+ALPHA_FRACTION = 1e-2
+
+
+def default_alpha(rig: Rig) -> float:
+    """The default least-surprise weight α for ``rig`` (in the rig's units² per weight²)."""
+    key = ("manipulate_alpha",)
+    if key not in rig.cache:
+        reach = np.sqrt(np.max(np.sum(rig.deltas.astype(np.float64) ** 2, axis=2), axis=1))
+        rig.cache[key] = float(ALPHA_FRACTION * np.mean(reach ** 2)) if rig.K else 1.0
+    return rig.cache[key]
+
+
+def _bounds(rig: Rig, bounds) -> tuple[np.ndarray, np.ndarray]:
+    K = rig.K
+    if bounds is True:
+        lo, hi = np.array(rig.limits[:, 0], dtype=np.float64), np.array(rig.limits[:, 1], dtype=np.float64)
+    elif bounds is False or bounds is None:
+        lo, hi = np.full(K, -np.inf), np.full(K, np.inf)
+    else:
+        b = as_array(bounds, "bounds", (K, 2), finite=False)
+        if np.isnan(b).any():
+            raise ShapeError("bounds must not contain NaN (use -inf / inf for no bound)")
+        lo, hi = np.array(b[:, 0]), np.array(b[:, 1])
+    if np.any(lo > hi):
+        bad = [rig.names[i] for i in np.flatnonzero(lo > hi)]
+        raise BlendrigError(f"bounds must have min <= max; not so for {', '.join(bad[:8])}")
+    muted = np.asarray(rig.muted, bool)
+    lo[muted] = hi[muted] = 0.0  # a muted slider does nothing: keep it where it contributes 0
+    return lo, hi
+
+
+class Manipulator:
+    """Incremental direct-manipulation solver for one rig.
+
+    Parameters
+    ----------
+    rig : Rig
+        A linear rig (no in-betweens or combination shapes).
+    alpha : float, optional
+        Weight α of the least-surprise term ``α |w − w0|²``, in the rig's units² per weight²
+        (default :func:`default_alpha`). Smaller follows the pins more, larger changes less.
+    bounds : True, False or (K, 2) array
+        True: the rig's slider limits; False: none; an array: (min, max) per target.
+    weights : (K,) array, optional
+        The current pose w0 (default ``rig.default_weights``, else zeros).
+
+    Examples
+    --------
+    >>> m = Manipulator(rig)                                     # doctest: +SKIP
+    >>> m.pin([1225, 3661])             # pins hold their current positions
+    >>> w = m.drag([[0, -1.2, 10.5], m.targets_[1]])   # move the first pin
+    >>> m.commit()                      # the dragged pose becomes the new w0
+    """
+
+    def __init__(self, rig: Rig, *, alpha: float | None = None, bounds=True, weights=None):
+        if not isinstance(rig, Rig):
+            raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+        if rig.inbetweens or rig.combinations:
+            raise BlendrigError("direct manipulation needs a linear rig; this one has in-betweens "
+                                "or combination shapes (drop them with rig.replace(inbetweens=(), "
+                                "combinations=()) to manipulate the base targets)")
+        self.rig = rig
+        self.K = rig.K
+        a = default_alpha(rig) if alpha is None else alpha
+        try:
+            a = float(a)
+        except (TypeError, ValueError):
+            raise BlendrigError(f"alpha must be a number > 0; got {alpha!r}") from None
+        if not np.isfinite(a) or a <= 0:
+            raise BlendrigError(f"alpha must be a finite number > 0; got {alpha!r}")
+        self.alpha = a
+        self.lo, self.hi = _bounds(rig, bounds)
+        B = basis(rig, np.float64)
+        # vertex-major deltas (V, 3, K): the pins' rows are one contiguous gather
+        self._D = np.ascontiguousarray(B[1:1 + rig.K].reshape(rig.K, rig.V, 3).transpose(1, 2, 0))
+        self._b0 = np.asarray(rig.neutral, dtype=np.float64)
+        w0 = rig.default_weights if weights is None else weights
+        self.set_weights(np.zeros(rig.K) if w0 is None else w0)
+        self.pin([])
+
+    # ------------------------------------------------------------------ state
+    def set_weights(self, weights) -> "Manipulator":
+        """Set the current pose w0 (clipped into the bounds); the next drag starts from it."""
+        w = as_array(weights, "weights", (self.K,), copy=True)
+        self.weights0_ = np.clip(w, self.lo, self.hi)
+        self.weights_ = self.weights0_.copy()
+        self._g0 = self.alpha * self.weights0_
+        return self
+
+    def pin(self, vertex_ids, positions=None) -> "Manipulator":
+        """Choose the pinned vertices (and precompute G for them).
+
+        Parameters
+        ----------
+        vertex_ids : (P,) int array
+        positions : (P, 3) array, optional
+            Where the pins want their vertices; default where the current face has them, so
+            pins that are not dragged hold the face in place.
+        """
+        ids = np.asarray(vertex_ids)
+        if ids.ndim != 1 or (ids.size and ids.dtype.kind not in "iu"):
+            raise ShapeError(f"vertex_ids must be a (P,) array of integer vertex ids; got shape "
+                             f"{ids.shape} of {ids.dtype}")
+        ids = ids.astype(np.int64)
+        bad = ids[(ids < 0) | (ids >= self.rig.V)]
+        if bad.size:
+            raise BlendrigError(f"vertex_ids contains ids outside 0..{self.rig.V - 1} (the rig has "
+                                f"{self.rig.V} vertices): {', '.join(map(str, bad[:8]))}")
+        self.vertex_ids_ = ids
+        P = len(ids)
+        self._A = self._D[ids].reshape(3 * P, self.K)  # (3P, K)
+        self._base = self._b0[ids].reshape(-1)
+        self._G = self._A.T @ self._A + self.alpha * np.eye(self.K)
+        self.targets_ = self.current_positions() if positions is None else self._targets(positions)
+        return self
+
+    def _targets(self, positions) -> np.ndarray:
+        P = len(self.vertex_ids_)
+        return as_array(positions, "positions", (P, 3), copy=True)
+
+    def current_positions(self) -> np.ndarray:
+        """The pinned vertices on the current face, (P, 3)."""
+        P = len(self.vertex_ids_)
+        return (self._base + self._A @ self.weights_).reshape(P, 3)
+
+    # ------------------------------------------------------------------ solving
+    def drag(self, positions) -> np.ndarray:
+        """One drag update: the weights whose face best meets the pins at ``positions``.
+
+        Parameters
+        ----------
+        positions : (P, 3) array
+            Wanted positions of the pinned vertices, in the order given to :meth:`pin`.
+
+        Returns
+        -------
+        (K,) array
+            The new weights (also kept in ``weights_``); w0 stays the pose the drag started
+            from until :meth:`commit`.
+        """
+        y = self._targets(positions)
+        self.targets_ = y
+        g = self._A.T @ (y.reshape(-1) - self._base) + self._g0
+        w, _, ok = solve_box_qp(self._G, g[None], self.lo, self.hi, w0=self.weights_[None],
+                                warm=False)
+        self.weights_ = w[0]
+        self.converged_ = bool(ok[0])
+        return self.weights_.copy()
+
+    def commit(self) -> np.ndarray:
+        """End the drag: the current weights become w0 for the next one. Returns them."""
+        self.set_weights(self.weights_)
+        return self.weights_.copy()
+
+    def pin_error(self) -> np.ndarray:
+        """Distance of each pinned vertex from its wanted position, (P,)."""
+        return np.linalg.norm(self.current_positions() - self.targets_, axis=1)
+
+
+def manipulate(rig: Rig, vertex_ids, positions, weights=None, *, alpha: float | None = None,
+               bounds=True) -> np.ndarray:
+    """One-shot direct manipulation: the weights (K,) whose face best meets pins
+    ``vertex_ids`` (P,) at ``positions`` (P, 3), starting from ``weights`` (K,) (least
+    surprise, see :class:`Manipulator` for the parameters)."""
+    m = Manipulator(rig, alpha=alpha, bounds=bounds, weights=weights)
+    m.pin(vertex_ids)
+    return m.drag(positions)
