@@ -1,0 +1,190 @@
+"""Chunked linear least squares over a capture session (private).
+
+Every learner here fits faces of the form ``F_j ≈ B0 + Σ_k w_jk D_k`` to captured frames. With
+the design row ``a_j = [1 | w_j]`` (K+1) and the unknowns ``Θ = [B0 − n0 ; D]`` (K+1, 3V) the
+problem is linear least squares, whose normal equations need only ``AᵀA`` (K+1, K+1) and
+``AᵀX`` (K+1, 3V), ``X_j = F_j − n0``. Both are sums over frames, so they are accumulated chunk by
+chunk: a long float32 capture never gets a float64 copy of itself, only one chunk at a time
+(``CHUNK_BYTES``). ``n0`` (a reference neutral, the template's) is subtracted first so the sums
+work on small numbers and keep their precision.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from ..errors import BlendrigError
+
+# float64 bytes of frame data per chunk (the only float64 copy of the capture that exists).
+CHUNK_BYTES = 32 << 20
+# Eigenvalues of a singular AᵀA below this fraction of the largest count as zero (plain LR).
+PINV_RTOL = 1e-11
+
+
+def chunks(T: int, V: int):
+    """Slices of at most CHUNK_BYTES of float64 (T, V, 3) data."""
+    step = max(1, CHUNK_BYTES // (24 * max(V, 1)))
+    for s in range(0, T, step):
+        yield slice(s, min(T, s + step))
+
+
+def design(weights: np.ndarray) -> np.ndarray:
+    """``A = [1 | W]`` (T, K+1) float64."""
+    return np.hstack([np.ones((weights.shape[0], 1)), np.asarray(weights, np.float64)])
+
+
+@dataclass
+class Normal:
+    """Normal-equation sums of a set of frames: AᵀA (n, n), AᵀX (n, 3V), Σ|X_j|², frame count."""
+
+    AtA: np.ndarray
+    AtX: np.ndarray
+    sq: float
+    count: int
+
+    def __add__(self, other: "Normal") -> "Normal":
+        return Normal(self.AtA + other.AtA, self.AtX + other.AtX, self.sq + other.sq,
+                      self.count + other.count)
+
+    def __sub__(self, other: "Normal") -> "Normal":
+        return Normal(self.AtA - other.AtA, self.AtX - other.AtX, self.sq - other.sq,
+                      self.count - other.count)
+
+
+def accumulate(frames, A: np.ndarray, offset: np.ndarray, groups: np.ndarray, n_groups: int) -> list[Normal]:
+    """Normal sums per group of frames in one pass over the capture.
+
+    Parameters
+    ----------
+    frames : (T, V, 3) array, any float dtype
+    A : (T, n) design rows
+    offset : (V, 3) reference subtracted from every frame
+    groups : (T,) int, the group of each frame (-1: frame not used)
+    """
+    T, V = frames.shape[0], frames.shape[1]
+    n = A.shape[1]
+    out = [Normal(np.zeros((n, n)), np.zeros((n, 3 * V)), 0.0, 0) for _ in range(n_groups)]
+    off = np.asarray(offset, np.float64).reshape(-1)
+    for sl in chunks(T, V):
+        g = groups[sl]
+        if not np.any(g >= 0):
+            continue
+        X = np.asarray(frames[sl], np.float64).reshape(sl.stop - sl.start, -1)
+        X -= off
+        Ac = A[sl]
+        for k in np.unique(g[g >= 0]):
+            rows = g == k
+            Xk, Ak = X[rows], Ac[rows]
+            o = out[int(k)]
+            o.AtA += Ak.T @ Ak
+            o.AtX += Ak.T @ Xk
+            o.sq += float(np.einsum("ij,ij->", Xk, Xk))
+            o.count += int(rows.sum())
+    return out
+
+
+def solve(normal: Normal, ridge: float, prior: np.ndarray, fixed: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+    """Θ minimizing ``Σ_j |X_j − a_j Θ|² + ridge Σ_{k≥1} |Θ_k − prior_k|²``.
+
+    Row 0 (the neutral) is never regularized. ``fixed`` (bool over rows) holds rows at ``prior``
+    (targets the session never uses). With ``ridge == 0`` a rank-deficient system gets the
+    minimum-norm solution (the pseudo-inverse: what plain LR converges to from zero).
+
+    Returns (Θ (n, 3V), rank of the system).
+    """
+    n = normal.AtA.shape[0]
+    free = np.ones(n, bool) if fixed is None else ~np.asarray(fixed, bool)
+    theta = np.array(prior, dtype=np.float64, copy=True)
+    f = np.flatnonzero(free)
+    G = normal.AtA[np.ix_(f, f)].copy()
+    rhs = normal.AtX[f].copy()
+    if fixed is not None and np.any(fixed):
+        rhs -= normal.AtA[np.ix_(f, np.flatnonzero(~free))] @ prior[~free]
+    if ridge > 0:
+        reg = np.where(f == 0, 0.0, ridge)
+        G[np.diag_indices_from(G)] += reg
+        rhs += reg[:, None] * prior[f]
+        try:
+            theta[f] = scipy.linalg.solve(G, rhs, assume_a="pos", check_finite=False)
+            return theta, len(f)
+        except np.linalg.LinAlgError:
+            pass
+    evals, evecs = np.linalg.eigh(G)
+    keep = evals > PINV_RTOL * max(evals.max(), 1e-300)
+    inv = evecs[:, keep] / evals[keep]
+    theta[f] = inv @ (evecs[:, keep].T @ rhs)
+    return theta, int(keep.sum())
+
+
+def heldout_sse(theta: np.ndarray, normal: Normal) -> float:
+    """``Σ_j |X_j − a_j Θ|²`` over the frames of ``normal`` from its sums alone."""
+    cross = float(np.einsum("ij,ij->", theta, normal.AtX))
+    quad = float(np.einsum("ij,ij->", theta, normal.AtA @ theta))
+    return max(normal.sq - 2.0 * cross + quad, 0.0)
+
+
+def frame_mse(frames, A: np.ndarray, theta: np.ndarray, offset: np.ndarray, rows=None) -> np.ndarray:
+    """Per-frame MSE (mean over vertices of the squared distance) of ``a_j Θ + n0`` against
+    frame j, chunk by chunk. ``rows`` limits the work to some frames (others get NaN)."""
+    T, V = frames.shape[0], frames.shape[1]
+    out = np.full(T, np.nan)
+    off = np.asarray(offset, np.float64).reshape(-1)
+    mask = np.ones(T, bool) if rows is None else np.zeros(T, bool)
+    if rows is not None:
+        mask[np.asarray(rows, np.int64)] = True
+    for sl in chunks(T, V):
+        m = mask[sl]
+        if not m.any():
+            continue
+        idx = np.arange(sl.start, sl.stop)[m]
+        R = np.asarray(frames[idx], np.float64).reshape(len(idx), -1)
+        R -= off
+        R -= A[idx] @ theta
+        out[idx] = np.einsum("ij,ij->i", R, R) / V
+    return out
+
+
+def residuals(frames, A: np.ndarray, theta: np.ndarray, offset: np.ndarray, idx, dtype=np.float32) -> np.ndarray:
+    """Residuals ``F_j − (a_j Θ + n0)`` of the frames ``idx``, (len(idx), 3V) in ``dtype``."""
+    idx = np.asarray(idx, np.int64)
+    V = frames.shape[1]
+    out = np.empty((len(idx), 3 * V), dtype)
+    off = np.asarray(offset, np.float64).reshape(-1)
+    step = max(1, CHUNK_BYTES // (24 * V))
+    for s in range(0, len(idx), step):
+        sel = idx[s:s + step]
+        R = np.asarray(frames[sel], np.float64).reshape(len(sel), -1) - off
+        R -= A[sel] @ theta
+        out[s:s + len(sel)] = R
+    return out
+
+
+def project(frames, offset: np.ndarray, basis: np.ndarray, rows=None) -> np.ndarray:
+    """``(F_j − n0) · basis_i`` for every frame: (T, n) with basis (n, 3V)."""
+    T, V = frames.shape[0], frames.shape[1]
+    out = np.zeros((T, basis.shape[0]))
+    off = np.asarray(offset, np.float64).reshape(-1)
+    for sl in chunks(T, V):
+        X = np.asarray(frames[sl], np.float64).reshape(sl.stop - sl.start, -1) - off
+        out[sl] = X @ basis.T
+    return out
+
+
+def check_frames(frames, V: int) -> np.ndarray:
+    """The capture as a (T, V, 3) float array (float32 stays float32; no copy when possible)."""
+    arr = np.asarray(frames)
+    if arr.dtype.kind not in "fiu":
+        raise BlendrigError(f"frames must be a numeric array; got dtype {arr.dtype}")
+    if arr.dtype.kind != "f":
+        arr = arr.astype(np.float64)
+    if arr.ndim != 3 or arr.shape[2] != 3:
+        raise BlendrigError(f"frames must have shape (T, V, 3); got {arr.shape}")
+    if arr.shape[1] != V:
+        raise BlendrigError(
+            f"capture frames have {arr.shape[1]} vertices but the template has {V}: the capture's "
+            "topology differs from the template's (carrying a template onto another topology is "
+            "not supported here; remesh the capture or the template first)")
+    return arr

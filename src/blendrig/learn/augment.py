@@ -1,0 +1,221 @@
+"""Blendshape augmentation: add targets for what the personalized rig cannot express
+(paper 000 §3.2, eqs. 7–12).
+
+One step:
+
+1. the worst frame ``k = argmax_j MSE(F_j, F_l)`` outside the excluded frames (eq. 7);
+2. a temporary target, the residual at k: ``tmpB = F_k − F_l,k`` (eq. 8);
+3. temporary weights for every frame, the least-squares scale of tmpB in each frame's residual
+   (eq. 9; exactly 1 at frame k);
+4. refit all targets by linear regression with K+1 columns (§3.1.1 again, the new column's
+   ridge prior being tmpB);
+5. recompute the weights (eqs. 10–12): the new target's weight by the pseudo-inverse of its
+   delta applied to what the old targets leave (``w' = B'⁺ F'``), then every weight by the exact
+   box-constrained solve of :func:`blendrig.solve_weights` from the device's slider ranges.
+
+Steps repeat until the Table-3 error (the sum of the ten largest frame MSEs) has fallen by
+``target_fraction`` of its value before augmentation (the paper: 80%) or ``max_targets`` targets
+were added. Each added target is named ``aug_<n>`` and flagged ``"augmented"`` in the rig.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .._validate import as_array
+from ..errors import BlendrigError
+from ..rig import Rig
+from . import _lsq
+
+__all__ = ["AugmentStep", "Augmentation", "augment", "top_frames", "RESOLVE_MODES"]
+
+RESOLVE_MODES = ("bounded", "pinv")
+
+
+def top_frames(mse: np.ndarray, usable: np.ndarray, n: int = 10) -> list[dict]:
+    """The ``n`` largest-MSE usable frames as [{frame, mse}], largest first (Table 3)."""
+    idx = np.flatnonzero(usable)
+    order = idx[np.argsort(-mse[idx], kind="stable")][:n]
+    return [{"frame": int(j), "mse": float(mse[j])} for j in order]
+
+
+@dataclass(frozen=True)
+class AugmentStep:
+    """One added target: its name, the frame it came from and Table 3 before and after."""
+
+    name: str
+    frame: int
+    top10_before: list
+    top10_after: list
+    error_before: float
+    error_after: float
+    seconds: float
+
+    def as_dict(self) -> dict:
+        return {"name": self.name, "frame": self.frame, "top10_before": self.top10_before,
+                "top10_after": self.top10_after, "error_before": self.error_before,
+                "error_after": self.error_after, "seconds": self.seconds}
+
+
+@dataclass(frozen=True, eq=False)
+class Augmentation:
+    """The result of :func:`augment`.
+
+    Attributes
+    ----------
+    rig : Rig                 the rig with the added targets (flagged "augmented")
+    weights : (T, K+n)        the recomputed weights
+    steps : list of AugmentStep
+    mse_before, mse_after : (T,) per-frame MSE before and after augmentation
+    reduction : float         1 − (Table-3 error after) / (before)
+    stopped_by : "fraction", "count" or "none" (nothing left to add)
+    """
+
+    rig: Rig
+    weights: np.ndarray
+    steps: list = field(default_factory=list)
+    mse_before: np.ndarray | None = None
+    mse_after: np.ndarray | None = None
+    reduction: float = 0.0
+    stopped_by: str = "count"
+
+    @property
+    def added(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.steps)
+
+
+def _theta(rig: Rig, offset) -> np.ndarray:
+    th = np.empty((rig.K + 1, 3 * rig.V))
+    th[0] = (rig.neutral - offset).reshape(-1)
+    th[1:] = rig.deltas.reshape(rig.K, -1)
+    return th
+
+
+def augment(
+    rig: Rig,
+    frames,
+    weights,
+    *,
+    exclude=(),
+    train=None,
+    target_fraction: float = 0.8,
+    max_targets: int = 5,
+    ridge: float = 1.0,
+    resolve: str = "bounded",
+    prefix: str = "aug_",
+    top: int = 10,
+) -> Augmentation:
+    """Add targets one at a time until the worst frames are reproduced (paper 000 §3.2).
+
+    Parameters
+    ----------
+    rig : Rig
+        The personalized rig (e.g. ``personalize(...).rig``), linear.
+    frames : (T, V, 3) array
+        The captured meshes.
+    weights : (T, K) array
+        Their coefficients on ``rig``'s targets.
+    exclude : frame indices
+        Broken frames: never chosen as the worst frame, never fitted.
+    train : frame indices, optional
+        Frames used for fitting and for choosing the worst frame (default all).
+    target_fraction : float in (0, 1]
+        Stop when the sum of the ``top`` largest MSEs has fallen by this fraction.
+    max_targets : int
+        Stop after this many added targets.
+    ridge : float
+        Ridge of each refit toward the current deltas (the new column toward its residual).
+    resolve : "bounded" or "pinv"
+        Weights after each refit: the pseudo-inverse of eq. 12 followed by the exact bounded
+        solve of all weights, or the pseudo-inverse alone (the old weights kept).
+    """
+    if not isinstance(rig, Rig):
+        raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+    if rig.inbetweens or rig.combinations:
+        raise BlendrigError("augment needs a linear rig (no in-betweens or combination shapes)")
+    if resolve not in RESOLVE_MODES:
+        raise BlendrigError(f"resolve must be one of {', '.join(map(repr, RESOLVE_MODES))}; got {resolve!r}")
+    if not 0 < float(target_fraction) <= 1:
+        raise BlendrigError(f"target_fraction must be in (0, 1]; got {target_fraction}")
+    if int(max_targets) != max_targets or max_targets < 0:
+        raise BlendrigError(f"max_targets must be an integer >= 0; got {max_targets!r}")
+    frames = _lsq.check_frames(frames, rig.V)
+    T = frames.shape[0]
+    W = as_array(weights, "weights", (T, rig.K), copy=True)
+    usable = np.zeros(T, bool)
+    usable[np.arange(T) if train is None else np.asarray(train, np.int64)] = True
+    usable[np.asarray(exclude, np.int64)] = False
+    if not usable.any():
+        raise BlendrigError("no frames left to augment from (all excluded)")
+    offset = np.asarray(rig.neutral, np.float64)
+    theta = _theta(rig, offset)
+    A = _lsq.design(W)
+    mse = _lsq.frame_mse(frames, A, theta, offset)
+    mse0 = mse.copy()
+    base = sum(t["mse"] for t in top_frames(mse, usable, top))
+    steps: list[AugmentStep] = []
+    stopped = "count"
+    existing = set(rig.names)
+    lo_dev = np.minimum(rig.limits[:, 0], W.min(axis=0))
+    hi_dev = np.maximum(rig.limits[:, 1], W.max(axis=0))
+    n = 0
+    while n < max_targets:
+        if base <= 0 or 1 - sum(t["mse"] for t in top_frames(mse, usable, top)) / base >= target_fraction:
+            stopped = "fraction"
+            break
+        t0 = time.perf_counter()
+        before = top_frames(mse, usable, top)
+        k = before[0]["frame"]  # eq. 7
+        tmp = _lsq.residuals(frames, A, theta, offset, [k], np.float64)[0]  # eq. 8
+        nrm = float(tmp @ tmp)
+        if nrm <= 0:
+            stopped = "none"
+            break
+        # eq. 9: each frame's residual projected on tmpB: (X_j − a_j Θ)·tmpB / |tmpB|²
+        tw = (_lsq.project(frames, offset, tmp[None])[:, 0] - A @ (theta @ tmp)) / nrm
+        tw[k] = 1.0
+        A1 = np.hstack([A, tw[:, None]])
+        groups = np.where(usable, 0, -1)
+        normal = _lsq.accumulate(frames, A1, offset, groups, 1)[0]
+        prior = np.vstack([theta, tmp[None]])
+        theta1, _ = _lsq.solve(normal, float(ridge), prior)
+        # eqs. 10–12: F' = F_j − (B0 + Σ_i B_i w_i), then w' = B'⁺ F'
+        d_new = theta1[-1]
+        dn = float(d_new @ d_new)
+        w_new = (_lsq.project(frames, offset, d_new[None])[:, 0] - A @ (theta1[:-1] @ d_new)) / max(dn, 1e-300)
+        n += 1
+        name = f"{prefix}{n}"
+        while name in existing:
+            name += "_"
+        existing.add(name)
+        ws = w_new[usable]
+        lim = (float(min(0.0, ws.min())), float(max(1.0, ws.max())))
+        new_rig = rig.with_target(name, d_new.reshape(-1, 3), limits=lim).replace(
+            neutral=offset + theta1[0].reshape(-1, 3),
+            deltas=theta1[1:].reshape(-1, rig.V, 3)).with_flags(name, "augmented")
+        W = np.hstack([W, w_new[:, None]])
+        lo_dev = np.append(lo_dev, lim[0])
+        hi_dev = np.append(hi_dev, lim[1])
+        if resolve == "bounded":
+            from ..solve import solve_weights
+
+            res = solve_weights(new_rig, frames, bounds=np.stack([lo_dev, hi_dev], axis=1),
+                                dtype=frames.dtype if frames.dtype == np.float32 else np.float64)
+            ok = np.isfinite(res.weights).all(axis=1)
+            W[ok] = res.weights[ok]
+        rig = new_rig
+        theta = theta1
+        A = _lsq.design(W)
+        mse = _lsq.frame_mse(frames, A, theta, offset)
+        after = top_frames(mse, usable, top)
+        steps.append(AugmentStep(name, int(k), before, after, sum(t["mse"] for t in before),
+                                 sum(t["mse"] for t in after), time.perf_counter() - t0))
+    else:
+        if base > 0 and 1 - sum(t["mse"] for t in top_frames(mse, usable, top)) / base >= target_fraction:
+            stopped = "fraction"
+    final = sum(t["mse"] for t in top_frames(mse, usable, top))
+    reduction = 1.0 - final / base if base > 0 else 0.0
+    return Augmentation(rig, W, steps, mse0, mse, float(reduction), stopped)

@@ -1,0 +1,406 @@
+"""Personalized blendshapes by linear regression from a capture session (paper 000 §3.1.1).
+
+A capture session gives, per frame j, a face mesh F_j (V,3) and the device's coefficients W_j
+(K,). The person's own rig — neutral B0 and deltas D — minimizes ``Σ_j MSE(F_j, F_l)`` with the
+LR face ``F_l = B0 + Σ_k w_jk D_k`` (eq. 4). That is linear least squares in (B0, D), solved here
+exactly from its normal equations (accumulated over the frames in chunks), not by epochs of
+gradient descent.
+
+Real coefficients make the problem ill-posed: a device channel that feeds two rig targets
+(Live Link's browInnerUp drives ICT's browInnerUp_L and _R alike) gives two identical columns,
+and left/right channels correlate above 0.99. The default therefore adds a ridge term pulling
+each delta toward the template's, ``ridge · Σ_k |D_k − D_k^template|²`` — ``ridge`` counts
+"virtual frames" showing the template's target at weight 1 — with its strength picked by
+cross-validation over contiguous blocks of frames. ``ridge=0`` is the paper's plain LR (the
+minimum-norm solution where the columns are degenerate). Targets the session never uses keep
+the template's delta.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .._validate import as_array
+from ..errors import BlendrigError, ShapeError
+from ..rig import Rig
+from . import _lsq
+from .broken import BrokenReport, detect_broken, paper_rule
+
+__all__ = ["RIDGE_GRID", "ColumnReport", "LRFit", "Personalization", "column_report",
+           "capture_weights", "fit_lr", "personalize", "EXCLUDE_MODES"]
+
+# Candidate ridge strengths (virtual frames per target) tried by ridge="auto".
+RIDGE_GRID = (0.01, 0.1, 1.0, 10.0, 100.0, 1000.0)
+# Ridge of the detection passes (before the strength is chosen on clean frames).
+DETECT_RIDGE = 1.0
+EXCLUDE_MODES = ("auto", "paper", "none")
+# A column whose |w| never exceeds this is "never used".
+USED_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class ColumnReport:
+    """Degenerate columns of the weights: identical pairs, near-collinear pairs, unused ones."""
+
+    duplicates: tuple[tuple[str, str], ...]
+    collinear: tuple[tuple[str, str, float], ...]
+    unused: tuple[str, ...]
+
+    def as_dict(self) -> dict:
+        return {"duplicates": [list(p) for p in self.duplicates],
+                "collinear": [{"a": a, "b": b, "r": r} for a, b, r in self.collinear],
+                "unused": list(self.unused)}
+
+
+def column_report(weights, names, *, threshold: float = 0.99) -> ColumnReport:
+    """Report identical, near-collinear (|corr| > ``threshold``) and never-used weight columns.
+
+    Parameters
+    ----------
+    weights : (T, K) array
+    names : K str
+    """
+    W = as_array(weights, "weights", (None, len(names)))
+    used = np.abs(W).max(axis=0) > USED_TOL if len(W) else np.zeros(len(names), bool)
+    unused = tuple(n for n, u in zip(names, used) if not u)
+    idx = np.flatnonzero(used)
+    dup, col = [], []
+    if len(idx) > 1:
+        Wu = W[:, idx]
+        Z = Wu - Wu.mean(axis=0)
+        sd = np.sqrt(np.einsum("ij,ij->j", Z, Z))
+        C = (Z.T @ Z) / np.maximum(np.outer(sd, sd), 1e-300)
+        for a, b in zip(*np.triu_indices(len(idx), 1)):
+            na, nb = names[idx[a]], names[idx[b]]
+            if np.allclose(Wu[:, a], Wu[:, b], rtol=0, atol=1e-9):
+                dup.append((na, nb))
+            elif abs(C[a, b]) > threshold and sd[a] > 0 and sd[b] > 0:
+                col.append((na, nb, round(float(C[a, b]), 6)))
+    return ColumnReport(tuple(dup), tuple(col), unused)
+
+
+def capture_weights(template: Rig, weights, names=None) -> np.ndarray:
+    """The capture's coefficients as (T, K) columns of ``template``.
+
+    With ``names`` (the capture's channel names, any convention) the channels are matched with
+    :func:`blendrig.names.map_names` (a whole channel feeds both halves of a split target);
+    a channel that matches no target is an error. Without names the columns must be the
+    template's targets, in order.
+    """
+    W = np.asarray(weights, dtype=np.float64)
+    if W.ndim != 2:
+        raise ShapeError(f"weights must have shape (T, K); got {W.shape}")
+    if names is None:
+        if W.shape[1] != template.K:
+            raise ShapeError(f"weights must have shape (T, {template.K}) (one column per template "
+                             f"target) or come with their names; got {W.shape}")
+        out = W
+    else:
+        names = tuple(str(n) for n in names)
+        if len(names) != W.shape[1]:
+            raise ShapeError(f"weights have {W.shape[1]} columns but {len(names)} names")
+        from ..names import map_names
+
+        mapping = map_names(names, template.names)
+        if mapping.unmatched_source:
+            raise BlendrigError(
+                f"capture weights have {len(mapping.unmatched_source)} channel(s) that match no "
+                f"template target: {', '.join(mapping.unmatched_source[:10])} (the template's "
+                f"targets: {', '.join(template.names[:6])}, ...)")
+        out = mapping.apply(W)
+    if not np.isfinite(out).all():
+        raise ShapeError("weights contain NaN or inf values; all values must be finite")
+    return np.ascontiguousarray(out)
+
+
+@dataclass(frozen=True, eq=False)
+class LRFit:
+    """A fitted linear model ``F = offset + [1 | W] Θ``.
+
+    Attributes
+    ----------
+    theta : (K+1, 3V)     row 0 the neutral minus ``offset``, then the deltas
+    offset : (V, 3)       the reference neutral subtracted from the frames (the template's)
+    ridge : float         the strength used
+    ridge_table : list of (ridge, held-out RMSE) from the cross-validation (empty when fixed)
+    rank : int            rank of the solved system (K+1 minus fixed rows when full)
+    fixed : tuple of str  targets held at the template's delta (never used in the session)
+    seconds : float       wall time of the fit
+    """
+
+    theta: np.ndarray
+    offset: np.ndarray
+    ridge: float
+    ridge_table: list = field(default_factory=list)
+    rank: int = 0
+    fixed: tuple[str, ...] = ()
+    seconds: float = 0.0
+
+    @property
+    def neutral(self) -> np.ndarray:
+        return self.offset + self.theta[0].reshape(-1, 3)
+
+    @property
+    def deltas(self) -> np.ndarray:
+        return self.theta[1:].reshape(self.theta.shape[0] - 1, -1, 3)
+
+    def rig(self, template: Rig, names=None) -> Rig:
+        """The template with this fit's neutral and deltas (and names, when more targets)."""
+        names = template.names if names is None else tuple(names)
+        if len(names) == template.K:
+            return template.replace(neutral=self.neutral, deltas=self.deltas,
+                                    masks=None, names=names)
+        raise BlendrigError("rig(): names must match the template's targets")
+
+
+def _theta_of(rig: Rig, offset) -> np.ndarray:
+    th = np.empty((rig.K + 1, 3 * rig.V))
+    th[0] = (rig.neutral - offset).reshape(-1)
+    th[1:] = rig.deltas.reshape(rig.K, -1)
+    return th
+
+
+def _folds(rows: np.ndarray, n: int) -> np.ndarray:
+    """Group id per frame: ``n`` contiguous blocks of ``rows`` (neighbouring frames are alike,
+    so random folds would leak), -1 elsewhere."""
+    return np.array_split(rows, n)
+
+
+def fit_lr(
+    template: Rig,
+    frames,
+    weights,
+    *,
+    ridge="auto",
+    rows=None,
+    prior=None,
+    folds: int = 5,
+    grid=RIDGE_GRID,
+    normals: list | None = None,
+) -> LRFit:
+    """Fit the person's neutral and deltas to captured frames (paper 000 eq. 4), exactly.
+
+    Parameters
+    ----------
+    template : Rig
+        Gives the vertex count, the reference neutral and the ridge prior (its deltas).
+    frames : (T, V, 3) array (float32 is fine; never copied whole)
+    weights : (T, K) array, the template's columns (see :func:`capture_weights`)
+    ridge : "auto" or float >= 0
+        "auto": cross-validate over ``grid``; 0: the paper's plain LR.
+    rows : (n,) int, optional
+        Frames used for the fit (default all).
+    prior : (K, V, 3), optional
+        What the ridge pulls toward (default the template's deltas).
+    folds : int
+        Contiguous blocks of the cross-validation.
+    """
+    t0 = time.perf_counter()
+    frames = _lsq.check_frames(frames, template.V)
+    W = as_array(weights, "weights", (frames.shape[0], None))
+    T, K = W.shape
+    rows = np.arange(T) if rows is None else np.asarray(rows, np.int64)
+    offset = np.asarray(template.neutral, np.float64)
+    pri = np.zeros((K + 1, 3 * template.V))
+    pri[1:] = (template.deltas if prior is None else as_array(prior, "prior", (K, template.V, 3))).reshape(K, -1)
+    used = np.abs(W[rows]).max(axis=0) > USED_TOL if len(rows) else np.zeros(K, bool)
+    fixed = np.concatenate([[False], ~used])
+    auto = isinstance(ridge, str)
+    if auto and ridge != "auto":
+        raise BlendrigError(f"ridge must be 'auto' or a number >= 0; got {ridge!r}")
+    if not auto:
+        ridge = float(ridge)
+        if not np.isfinite(ridge) or ridge < 0:
+            raise BlendrigError(f"ridge must be 'auto' or a finite number >= 0; got {ridge}")
+    n_free = int((~fixed).sum())
+    if (not auto and ridge == 0) and len(rows) < n_free:
+        raise BlendrigError(
+            f"{len(rows)} frames cannot determine a neutral and {n_free - 1} deltas "
+            f"(fewer frames than unknowns: underdetermined); regularization is required: use "
+            f"ridge > 0 or ridge='auto' (--ridge auto)")
+    if len(rows) == 0:
+        raise BlendrigError("no frames left to fit (all were excluded)")
+    A = _lsq.design(W)
+    table: list = []
+    if auto:
+        nf = max(2, min(folds, len(rows) // 2)) if len(rows) >= 4 else 0
+        if nf:
+            groups = np.full(T, -1)
+            for g, blk in enumerate(_folds(rows, nf)):
+                groups[blk] = g
+            parts = _lsq.accumulate(frames, A, offset, groups, nf) if normals is None else normals
+            total = parts[0]
+            for p in parts[1:]:
+                total = total + p
+            best = None
+            for lam in grid:
+                sse = sum(_lsq.heldout_sse(_lsq.solve(total - p, lam, pri, fixed)[0], p) for p in parts)
+                rmse = float(np.sqrt(sse / (len(rows) * template.V)))
+                table.append((float(lam), rmse))
+                if best is None or rmse < best[1]:
+                    best = (float(lam), rmse)
+            ridge = best[0]
+        else:
+            ridge = DETECT_RIDGE
+            groups = np.full(T, -1)
+            groups[rows] = 0
+            total = _lsq.accumulate(frames, A, offset, groups, 1)[0]
+    else:
+        groups = np.full(T, -1)
+        groups[rows] = 0
+        total = _lsq.accumulate(frames, A, offset, groups, 1)[0]
+    theta, rank = _lsq.solve(total, ridge, pri, fixed)
+    names = tuple(template.names[k] for k in np.flatnonzero(~used))
+    return LRFit(theta, offset, float(ridge), table, rank, names, time.perf_counter() - t0)
+
+
+@dataclass(frozen=True, eq=False)
+class Personalization:
+    """The result of :func:`personalize`.
+
+    Attributes
+    ----------
+    rig : Rig                 the person's rig (the template's names, faces, limits)
+    fit : LRFit
+    weights : (T, K)          the capture's coefficients on the template's targets
+    excluded : (n,) int       frames kept out of the fit (broken, by the rule chosen, or given)
+    broken : BrokenReport | None
+    columns : ColumnReport
+    train : (m,) int          frames the fit used
+    mse_template, mse_lr : (T,) per-frame MSE of the template as it is and of the LR face
+    """
+
+    rig: Rig
+    fit: LRFit
+    weights: np.ndarray
+    excluded: np.ndarray
+    broken: BrokenReport | None
+    columns: ColumnReport
+    train: np.ndarray
+    mse_template: np.ndarray
+    mse_lr: np.ndarray
+
+
+def _check_template(template: Rig) -> None:
+    if not isinstance(template, Rig):
+        raise BlendrigError(f"template must be a Rig; got {type(template).__name__}")
+    if template.inbetweens or template.combinations:
+        raise BlendrigError("personalize needs a linear template (no in-betweens or combination "
+                            "shapes); remove them from the template first")
+
+
+def _same_triangles(a: np.ndarray, b: np.ndarray) -> bool:
+    """The same set of triangles, whatever their order and starting corner."""
+    if a.shape != b.shape:
+        return False
+    key = lambda f: np.unique(np.sort(np.asarray(f, np.int64), axis=1), axis=0)  # noqa: E731
+    return np.array_equal(key(a), key(b))
+
+
+def check_capture(template: Rig, frames, faces=None) -> np.ndarray:
+    """Validate a capture against the template: same vertex count and, when the capture brings
+    its triangles, the same topology."""
+    arr = _lsq.check_frames(frames, template.V)
+    if faces is not None:
+        f = np.asarray(faces)
+        if f.ndim != 2 or f.shape[1] != 3 or not _same_triangles(f, template.faces):
+            raise BlendrigError(
+                f"the capture's topology differs from the template's (capture: {len(f)} "
+                f"triangles, template: {template.M}, or the same count on other vertices); "
+                "carrying a template onto another topology is not supported here")
+    return arr
+
+
+def personalize(
+    template: Rig,
+    frames,
+    weights,
+    *,
+    names=None,
+    faces=None,
+    ridge="auto",
+    exclude="auto",
+    train=None,
+    detect_options: dict | None = None,
+) -> Personalization:
+    """Build the person's rig from a capture session (paper 000 §3.1.1, with broken frames
+    removed and a cross-validated ridge toward the template).
+
+    Parameters
+    ----------
+    template : Rig
+        Same topology as the capture (a linear rig: no in-betweens or combinations).
+    frames : (T, V, 3) array
+        The captured meshes (float32 is enough; never copied whole).
+    weights : (T, K_c) array
+        The device's coefficients per frame; ``names`` gives their channel names (any
+        convention), else the columns must be the template's targets.
+    faces : (M, 3) int, optional
+        The capture's triangles, when known: must match the template's.
+    ridge : "auto" or float >= 0
+        See :func:`fit_lr`; 0 is the paper's plain LR.
+    exclude : "auto", "paper", "none" or frame indices
+        Broken frames: detected ("auto", see :mod:`blendrig.learn.broken`), the paper's
+        multiples of 300 ± 5 ("paper"), none, or the given frames.
+    train : frame indices, optional
+        The frames to learn from (default all); the others are only scored (held out).
+    """
+    _check_template(template)
+    frames = check_capture(template, frames, faces)
+    W = capture_weights(template, weights, names)
+    T = frames.shape[0]
+    if W.shape[0] != T:
+        raise ShapeError(f"weights must have one row per frame ({T}); got {W.shape[0]} rows")
+    train = np.arange(T) if train is None else np.unique(np.asarray(train, np.int64))
+    if train.size and (train.min() < 0 or train.max() >= T):
+        raise BlendrigError(f"train must hold frame indices in 0..{T - 1}")
+    cols = column_report(W[train], template.names)
+    A = _lsq.design(W)
+    offset = np.asarray(template.neutral, np.float64)
+    report = None
+    if isinstance(exclude, str):
+        if exclude not in EXCLUDE_MODES:
+            raise BlendrigError(f"exclude must be one of {', '.join(map(repr, EXCLUDE_MODES))} "
+                                f"or frame indices; got {exclude!r}")
+        if exclude == "paper":
+            excluded = paper_rule(T)
+        elif exclude == "none":
+            excluded = np.zeros(0, np.int64)
+        else:
+            excluded, report = _detect(template, frames, W, A, offset, train, detect_options or {})
+    else:
+        excluded = np.unique(np.asarray(exclude, np.int64))
+        if excluded.size and (excluded.min() < 0 or excluded.max() >= T):
+            raise BlendrigError(f"exclude must hold frame indices in 0..{T - 1}")
+    rows = np.setdiff1d(train, excluded)
+    fit = fit_lr(template, frames, W, ridge=ridge, rows=rows)
+    rig = fit.rig(template).with_metadata(personalized={
+        "ridge": fit.ridge, "excluded_frames": [int(i) for i in excluded],
+        "unused_targets": list(fit.fixed)})
+    mse_lr = _lsq.frame_mse(frames, A, fit.theta, offset)
+    mse_t = _lsq.frame_mse(frames, A, _theta_of(template, offset), offset)
+    return Personalization(rig, fit, W, excluded, report, cols, rows, mse_t, mse_lr)
+
+
+def _detect(template, frames, W, A, offset, train, options) -> tuple[np.ndarray, BrokenReport]:
+    """Two passes: fit on everything, flag broken frames, refit without them, flag again."""
+    excluded = np.zeros(0, np.int64)
+    report = None
+    for _ in range(2):
+        rows = np.setdiff1d(train, excluded)
+        fit = fit_lr(template, frames, W, ridge=DETECT_RIDGE, rows=rows)
+        mse = _lsq.frame_mse(frames, A, fit.theta, offset)
+        usable = np.zeros(len(mse), bool)
+        usable[train] = True
+        report = detect_broken(mse, lambda idx: _lsq.residuals(frames, A, fit.theta, offset, idx),
+                               usable, **options)
+        new = np.union1d(excluded, report.broken)
+        if len(new) == len(excluded):
+            break
+        excluded = new
+    if report is not None:
+        report = BrokenReport(excluded, np.setdiff1d(report.kept, excluded), report.support, report.threshold)
+    return excluded, report
