@@ -99,7 +99,9 @@ def validate(path) -> dict:
 
 
 def reader():
-    return pytest.importorskip("blendrig.io.gltf", reason="the glTF reader (blendrig.io.gltf) is not there yet")
+    import blendrig.io.gltf as gltf
+
+    return gltf
 
 
 # --------------------------------------------------------------------------- layout
