@@ -108,7 +108,8 @@ def solve(normal: Normal, ridge: float, prior: np.ndarray, fixed: np.ndarray | N
         G[np.diag_indices_from(G)] += reg
         rhs += reg[:, None] * prior[f]
         try:
-            theta[f] = scipy.linalg.solve(G, rhs, assume_a="pos", check_finite=False)
+            c = scipy.linalg.cho_factor(G, check_finite=False)
+            theta[f] = scipy.linalg.cho_solve(c, rhs, check_finite=False)
             return theta, len(f)
         except np.linalg.LinAlgError:
             pass

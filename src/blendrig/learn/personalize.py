@@ -30,7 +30,7 @@ from . import _lsq
 from .broken import BrokenReport, detect_broken, paper_rule
 
 __all__ = ["RIDGE_GRID", "ColumnReport", "LRFit", "Personalization", "column_report",
-           "capture_weights", "fit_lr", "personalize", "EXCLUDE_MODES"]
+           "capture_weights", "map_capture", "fit_lr", "personalize", "EXCLUDE_MODES"]
 
 # Candidate ridge strengths (virtual frames per target) tried by ridge="auto".
 RIDGE_GRID = (0.01, 0.1, 1.0, 10.0, 100.0, 1000.0)
@@ -83,16 +83,23 @@ def column_report(weights, names, *, threshold: float = 0.99) -> ColumnReport:
 
 
 def capture_weights(template: Rig, weights, names=None) -> np.ndarray:
-    """The capture's coefficients as (T, K) columns of ``template``.
+    """The capture's coefficients as (T, K) columns of ``template`` (see :func:`map_capture`)."""
+    return map_capture(template, weights, names)[0]
+
+
+def map_capture(template: Rig, weights, names=None) -> tuple[np.ndarray, tuple[str, ...]]:
+    """The capture's coefficients as (T, K) columns of ``template``, and the dropped channels.
 
     With ``names`` (the capture's channel names, any convention) the channels are matched with
-    :func:`blendrig.names.map_names` (a whole channel feeds both halves of a split target);
-    a channel that matches no target is an error. Without names the columns must be the
-    template's targets, in order.
+    :func:`blendrig.names.map_names` (a whole channel feeds both halves of a split target). A
+    known ARKit channel the template lacks (ICT has no ``tongueOut``) is dropped and returned;
+    a name that is neither a template target nor an ARKit channel is an error. Without names
+    the columns must be the template's targets, in order.
     """
     W = np.asarray(weights, dtype=np.float64)
     if W.ndim != 2:
         raise ShapeError(f"weights must have shape (T, K); got {W.shape}")
+    dropped: tuple[str, ...] = ()
     if names is None:
         if W.shape[1] != template.K:
             raise ShapeError(f"weights must have shape (T, {template.K}) (one column per template "
@@ -102,18 +109,20 @@ def capture_weights(template: Rig, weights, names=None) -> np.ndarray:
         names = tuple(str(n) for n in names)
         if len(names) != W.shape[1]:
             raise ShapeError(f"weights have {W.shape[1]} columns but {len(names)} names")
-        from ..names import map_names
+        from ..names import canonical, map_names, split_half
 
         mapping = map_names(names, template.names)
-        if mapping.unmatched_source:
+        unknown = [n for n in mapping.unmatched_source if canonical(n) is None and split_half(n) is None]
+        if unknown:
             raise BlendrigError(
-                f"capture weights have {len(mapping.unmatched_source)} channel(s) that match no "
-                f"template target: {', '.join(mapping.unmatched_source[:10])} (the template's "
-                f"targets: {', '.join(template.names[:6])}, ...)")
+                f"capture weights have {len(unknown)} channel(s) with unknown names that match no "
+                f"template target: {', '.join(unknown[:10])} (the template's targets: "
+                f"{', '.join(template.names[:6])}, ...)")
+        dropped = tuple(mapping.unmatched_source)
         out = mapping.apply(W)
     if not np.isfinite(out).all():
         raise ShapeError("weights contain NaN or inf values; all values must be finite")
-    return np.ascontiguousarray(out)
+    return np.ascontiguousarray(out), dropped
 
 
 @dataclass(frozen=True, eq=False)

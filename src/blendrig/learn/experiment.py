@@ -1,0 +1,311 @@
+"""The personalization experiment with planted truth, built from real parts (issue 4).
+
+No public capture session has both meshes and coefficients, so one is made whose truth is known:
+
+* W: a real Live Link take (ARKit coefficients), mapped onto the template's targets; the first
+  ``train_fraction`` of the frames train, the rest are held out;
+* the "person": an ICT-FaceKit identity as the neutral, the template's deltas changed region by
+  region (a smooth partition of the face into ``regions`` soft regions, each with its own
+  per-axis scale per target), plus one mouth shape the template lacks — peak displacement equal
+  to jawOpen's, active with ``w_jawOpen · w_mouthFunnel`` — and Gaussian capture noise with σ at
+  ``noise`` (1%) of that peak; broken frames (noise at ``broken_sigma`` of the peak) in runs of
+  ``broken_run`` at every multiple of ``broken_every`` frames;
+* the template: the generic rig, compared twice — as it is (the paper's comparison) and with its
+  deltas on the person's own neutral (fairer: only the expressions differ).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import BlendrigError
+from ..rig import Part, Rig
+from . import _lsq
+from .augment import augment, top_frames
+from .personalize import capture_weights, personalize
+from .retarget import retarget_weights
+
+__all__ = ["Person", "make_person", "make_capture", "face_region", "run_experiment",
+           "ExperimentResult", "ASYMMETRIC_POSES", "ICT_FACE_VERTICES"]
+
+ICT_FACE_VERTICES = 9409  # ICT-FaceKit README: geometry #0 "Face" is vertices [0:9408]
+# One-sided poses for the retargeting check (ICT/_L _R names; missing ones are skipped).
+ASYMMETRIC_POSES = (
+    {"eyeBlink_L": 1.0}, {"eyeBlink_R": 1.0}, {"mouthSmile_L": 1.0}, {"mouthSmile_R": 1.0},
+    {"mouthSmile_L": 1.0, "eyeSquint_L": 0.6}, {"browOuterUp_R": 1.0}, {"mouthFrown_L": 1.0},
+    {"eyeBlink_L": 1.0, "mouthSmile_L": 0.7},
+)
+
+
+def face_region(rig: Rig, n: int = ICT_FACE_VERTICES) -> Rig:
+    """The first ``n`` vertices of a rig and the triangles among them (ICT's face region)."""
+    if not 0 < n <= rig.V:
+        raise BlendrigError(f"n must be in 1..{rig.V}; got {n}")
+    keep = np.all(rig.faces < n, axis=1)
+    faces = rig.faces[keep]
+    return Rig(rig.neutral[:n], rig.deltas[:, :n], rig.names, faces,
+               parts=(Part("face", 0, n, 0, len(faces)),), limits=rig.limits, units=rig.units)
+
+
+@dataclass(frozen=True, eq=False)
+class Person:
+    """The planted truth: neutral (V,3), deltas (K,V,3) on the template's names, the planted
+    shape (V,3) and the two targets whose product drives it."""
+
+    neutral: np.ndarray
+    deltas: np.ndarray
+    planted: np.ndarray
+    drivers: tuple[str, str]
+    peak: float
+
+    def faces(self, weights: np.ndarray, names, dtype=np.float32, planted: bool = True) -> np.ndarray:
+        """Noise-free faces (T, V, 3) for weights on ``names`` (the template's targets)."""
+        W = np.asarray(weights, np.float64)
+        a, b = (list(names).index(d) for d in self.drivers)
+        T, V = W.shape[0], self.neutral.shape[0]
+        out = np.empty((T, V, 3), dtype)
+        basis = np.vstack([self.neutral.reshape(1, -1), self.deltas.reshape(len(self.deltas), -1),
+                           self.planted.reshape(1, -1)])
+        for sl in _lsq.chunks(T, V):
+            A = np.hstack([np.ones((sl.stop - sl.start, 1)), W[sl],
+                           (W[sl, a] * W[sl, b] * planted)[:, None]])
+            out[sl] = (A @ basis).reshape(-1, V, 3)
+        return out
+
+
+def _centers(points: np.ndarray, n: int, rng) -> np.ndarray:
+    """``n`` well-spread points (farthest-point sampling from a random start)."""
+    idx = [int(rng.integers(len(points)))]
+    d = np.linalg.norm(points - points[idx[0]], axis=1)
+    for _ in range(n - 1):
+        idx.append(int(np.argmax(d)))
+        d = np.minimum(d, np.linalg.norm(points - points[idx[-1]], axis=1))
+    return points[idx]
+
+
+def make_person(template: Rig, neutral, *, regions: int = 6, strength: float = 0.3, seed: int = 0,
+                drivers=("jawOpen", "mouthFunnel")) -> Person:
+    """A planted person on ``template``'s topology (see the module text).
+
+    Parameters
+    ----------
+    template : Rig
+    neutral : (V, 3) the person's neutral (an ICT identity)
+    regions : number of soft regions the face is split into
+    strength : each region scales each target's delta per axis by 1 ± up to ``strength``
+    drivers : the two targets whose weight product drives the planted mouth shape
+    """
+    rng = np.random.default_rng(seed)
+    neutral = np.asarray(neutral, np.float64)
+    if neutral.shape != template.neutral.shape:
+        raise BlendrigError(f"neutral must have shape {template.neutral.shape}; got {neutral.shape}")
+    for d in drivers:
+        template.index(d)
+    pts = template.neutral
+    diag = float(np.linalg.norm(pts.max(0) - pts.min(0)))
+    c = _centers(pts, regions, rng)
+    rho = 0.25 * diag
+    s = np.exp(-np.sum((pts[:, None] - c[None]) ** 2, axis=2) / (2 * rho**2))
+    s /= s.sum(axis=1, keepdims=True)  # a partition of unity: (V, R)
+    scale = 1 + strength * rng.uniform(-1, 1, size=(template.K, regions, 3))
+    field_ = np.einsum("vr,krc->kvc", s, scale)
+    deltas = template.deltas * field_
+    # the planted mouth shape: a smooth bump around the mouth (where mouthFunnel moves most)
+    fun = np.linalg.norm(template.deltas[template.index(drivers[1])], axis=1)
+    top = fun >= np.quantile(fun, 0.98)
+    center = np.average(pts[top], axis=0, weights=fun[top])
+    width = max(float(np.sqrt(np.mean(np.sum((pts[top] - center) ** 2, axis=1)))), 1e-6)
+    g = np.exp(-np.sum((pts - center) ** 2, axis=1) / (2 * (1.2 * width) ** 2))
+    u = (pts[:, 0] - center[0]) / width
+    planted = g[:, None] * np.stack([0.8 * np.tanh(u), -0.4 + 0.3 * u**2, 0.7 * np.ones_like(u)], axis=1)
+    jaw = float(np.linalg.norm(template.deltas[template.index(drivers[0])], axis=1).max())
+    planted *= jaw / max(float(np.linalg.norm(planted, axis=1).max()), 1e-30)
+    return Person(neutral, deltas, planted, tuple(drivers), jaw)
+
+
+def make_capture(person: Person, weights, names, *, noise: float = 0.01, broken_every: int = 300,
+                 broken_run: int = 3, broken_sigma: float = 0.1, seed: int = 1):
+    """Captured frames (T, V, 3) float32, the broken frame indices and the planted weights."""
+    rng = np.random.default_rng(seed)
+    W = np.asarray(weights, np.float64)
+    F = person.faces(W, names)
+    T = len(F)
+    sigma = noise * person.peak
+    for sl in _lsq.chunks(T, F.shape[1]):
+        F[sl] += rng.normal(scale=sigma, size=F[sl].shape).astype(np.float32)
+    starts = np.arange(broken_every, T, broken_every) if broken_every else np.zeros(0, int)
+    broken = np.unique(np.concatenate([starts + i for i in range(broken_run)] or [np.zeros(0, int)]))
+    broken = broken[broken < T].astype(np.int64)
+    for j in broken:
+        F[j] += rng.normal(scale=broken_sigma * person.peak, size=F[j].shape).astype(np.float32)
+    a, b = (list(names).index(d) for d in person.drivers)
+    return F, broken, W[:, a] * W[:, b]
+
+
+@dataclass(eq=False)
+class ExperimentResult:
+    """Everything the tests, the report and the demo need (per-frame arrays are (T,))."""
+
+    template: Rig
+    person: Person
+    weights: np.ndarray
+    train: np.ndarray
+    heldout: np.ndarray
+    broken_true: np.ndarray
+    planted_weight: np.ndarray
+    personalization: object
+    augmentation: object
+    mse: dict = field(default_factory=dict)
+    table2: list = field(default_factory=list)
+    retarget: dict = field(default_factory=dict)
+    correlation: float = float("nan")
+    seconds: dict = field(default_factory=dict)
+    autoencoder: object = None
+    frames: np.ndarray | None = None
+
+    @property
+    def excluded(self) -> np.ndarray:
+        return self.personalization.excluded
+
+    def rmse(self, key: str, rows) -> float:
+        e = self.mse[key][rows]
+        return float(np.sqrt(np.nanmean(e)))
+
+
+def _mse_of(frames, rig_neutral, deltas, W) -> np.ndarray:
+    th = np.vstack([np.zeros((1, deltas[0].size)), np.asarray(deltas).reshape(len(deltas), -1)])
+    return _lsq.frame_mse(frames, _lsq.design(W), th, rig_neutral)
+
+
+def run_experiment(
+    template: Rig,
+    identity,
+    weights,
+    names,
+    *,
+    train_fraction: float = 0.8,
+    ridge="auto",
+    exclude="auto",
+    max_targets: int = 3,
+    target_fraction: float = 0.8,
+    ae_epochs: int = 0,
+    broken_every: int = 300,
+    seed: int = 0,
+    keep_frames: bool = False,
+) -> ExperimentResult:
+    """Run the whole experiment: build the capture, personalize, augment, retarget, compare.
+
+    Parameters
+    ----------
+    template : Rig (linear; e.g. :func:`face_region` of the ICT rig)
+    identity : (V, 3) the person's neutral
+    weights, names : the real take's coefficients (T, K_c) and channel names
+    ae_epochs : train the autoencoder this many epochs too (0: skip; needs torch)
+    """
+    t0 = time.perf_counter()
+    W = capture_weights(template, weights, names)
+    T = len(W)
+    n_train = int(round(train_fraction * T))
+    if not 0 < n_train < T:
+        raise BlendrigError(f"train_fraction must leave frames on both sides; got {train_fraction}")
+    train, held = np.arange(n_train), np.arange(n_train, T)
+    person = make_person(template, identity, seed=seed)
+    F, broken, wp = make_capture(person, W, template.names, broken_every=broken_every, seed=seed + 1)
+    secs = {"build": time.perf_counter() - t0}
+    t = time.perf_counter()
+    pers = personalize(template, F, W, ridge=ridge, exclude=exclude, train=train)
+    secs["personalize"] = time.perf_counter() - t
+    secs["generation"] = pers.fit.seconds
+    mse = {"template": pers.mse_template, "lr": pers.mse_lr,
+           "template_own_neutral": _mse_of(F, person.neutral, template.deltas, W)}
+    t = time.perf_counter()
+    aug = augment(pers.rig, F, W, exclude=pers.excluded, train=train, max_targets=max_targets,
+                  target_fraction=target_fraction, ridge=max(pers.fit.ridge, 1e-6))
+    secs["augment"] = time.perf_counter() - t
+    # step 5 (weights of new captures by the bounded solver) is augment's last weight solve,
+    # which covers the held-out frames too; they took no part in any fit
+    mse["augmented"] = aug.mse_after
+    corr = float("nan")
+    if aug.steps:
+        d = aug.rig.deltas[aug.rig.index(aug.steps[0].name)].ravel()
+        corr = float(np.corrcoef(d, person.planted.ravel())[0, 1])
+    result = ExperimentResult(template, person, W, train, held, broken, wp, pers, aug, mse,
+                              correlation=corr, seconds=secs, frames=F if keep_frames else None)
+    usable_train = np.setdiff1d(train, pers.excluded)
+    result.table2 = [{"method": "template", "seconds": 0.0,
+                      "rmse": result.rmse("template", usable_train),
+                      "rmse_heldout": result.rmse("template", np.setdiff1d(held, broken))},
+                     {"method": "linear regression", "seconds": pers.fit.seconds,
+                      "rmse": result.rmse("lr", usable_train),
+                      "rmse_heldout": result.rmse("lr", np.setdiff1d(held, broken))}]
+    if ae_epochs:
+        from .autoencoder import Autoencoder
+
+        t = time.perf_counter()
+        ae = Autoencoder(epochs=ae_epochs, seed=seed).fit(F, W, rows=usable_train, template=template)
+        secs["autoencoder"] = time.perf_counter() - t
+        mse["ae"] = ae.frame_mse(F, W)
+        result.autoencoder = ae
+        result.table2.append({"method": "autoencoder", "seconds": secs["autoencoder"],
+                              "rmse": result.rmse("ae", usable_train),
+                              "rmse_heldout": result.rmse("ae", np.setdiff1d(held, broken))})
+    result.retarget = _retarget_checks(result, W[held])
+    secs["total"] = time.perf_counter() - t0
+    return result
+
+
+def _retarget_checks(res: ExperimentResult, W_held: np.ndarray) -> dict:
+    """Parallel parameterization through the personalized rig vs the template, scored against
+    the person's noise-free faces: the held-out coefficients and one-sided poses."""
+    tpl, person, rig = res.template, res.person, res.personalization.rig
+    names = tpl.names
+    poses = []
+    for pose in ASYMMETRIC_POSES:
+        if all(n in names for n in pose):
+            w = np.zeros(len(names))
+            for n, v in pose.items():
+                w[names.index(n)] = v
+            poses.append((" + ".join(f"{n} {v:g}" for n, v in pose.items()), w))
+    out = {}
+    for label, W in (("heldout", W_held), ("poses", np.array([w for _, w in poses]).reshape(-1, len(names)))):
+        truth = person.faces(W, names, np.float64)
+        wr = retarget_weights(rig, W)
+        err = {
+            "personalized": _mse_of(truth, rig.neutral, rig.deltas, wr),
+            "template": _mse_of(truth, tpl.neutral, tpl.deltas, W),
+            "template_own_neutral": _mse_of(truth, person.neutral, tpl.deltas, W),
+        }
+        out[label] = err
+    out["pose_names"] = [p for p, _ in poses]
+    return out
+
+
+def summary(res: ExperimentResult) -> dict:
+    """The headline numbers (JSON-ready)."""
+    usable = np.setdiff1d(res.train, res.excluded)
+    held = np.setdiff1d(res.heldout, res.broken_true)
+    aug = res.augmentation
+    out = {
+        "rmse_template": res.rmse("template", usable),
+        "rmse_template_own_neutral": res.rmse("template_own_neutral", usable),
+        "rmse_lr": res.rmse("lr", usable),
+        "rmse_ae": res.rmse("ae", usable) if "ae" in res.mse else None,
+        "rmse_final": res.rmse("augmented", usable),
+        "rmse_heldout": {k: res.rmse(k, held) for k in res.mse},
+        "ridge": res.personalization.fit.ridge,
+        "excluded_frames": [int(i) for i in res.excluded],
+        "broken_true": [int(i) for i in res.broken_true],
+        "added_targets": list(aug.added),
+        "table3_reduction": aug.reduction,
+        "correlation_first_added_vs_planted": res.correlation,
+        "top10_before": top_frames(aug.mse_before, np.isin(np.arange(len(aug.mse_before)), usable)),
+        "top10_after": top_frames(aug.mse_after, np.isin(np.arange(len(aug.mse_after)), usable)),
+        "table2": res.table2,
+        "retarget_rmse": {k: {m: float(np.sqrt(np.mean(v))) for m, v in d.items()}
+                          for k, d in res.retarget.items() if isinstance(d, dict)},
+        "seconds": res.seconds,
+    }
+    return out

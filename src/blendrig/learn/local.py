@@ -1,0 +1,465 @@
+"""The local (patch) blendshape model of paper 003 §5 and its reconstruction from a 3D mesh (§6.1).
+
+The face is split into P overlapping patches. Patch i is its own blendshape model (paper 003
+eq. 1, lost from the stored text)::
+
+    X_i = U_i + Σ_n α_i^n D_i^n,        D_i^n = S_i^n − U_i
+
+with U_i the neutral's vertices of patch i, S_i^n those of the n-th base expression and α_i^n
+the patch's own weights. Patches overlap (about 20% of a patch's vertices are shared with its
+neighbours, "by adjusting the patch size"), and the fused face puts each vertex at the average
+of the patches holding it, weighted by a weight that falls off with the vertex's distance from
+each patch's centre, so patch borders leave no seams::
+
+    x_v = Σ_{i ∋ v} w_i(v) X_i(v) / Σ_{i ∋ v} w_i(v),   w_i(v) = (1 − d(v, c_i) / r_i)² + ε
+
+(c_i the centroid of patch i on the neutral, r_i slightly more than its largest distance).
+
+Reconstruction from a 3D target (:meth:`LocalModel.fit_mesh`): one similarity alignment of the
+whole target onto the neutral (:func:`blendrig.solve.rigid.procrustes`), then the α of every
+patch from ONE sparse linear least-squares problem::
+
+    E(α) = Σ_i ‖U_i + D_i α_i − Y_i‖²  +  λ_O Σ_{i~j} Σ_{v ∈ i∩j} ‖X_i(v) − X_j(v)‖²  +  λ_R ‖α‖²
+
+The overlap residual is ``G_v (α_i − α_j)`` with ``G_v`` (3, N) the deltas of vertex v, so the
+normal equations are block-sparse: (N, N) Gram blocks on the diagonal and one coupling block per
+neighbouring pair. They are factored once per model and reused for every target.
+
+Reconstruction from 2D feature points is in :mod:`blendrig.learn._local_points`
+(:meth:`LocalModel.fit_points`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from .._validate import as_array
+from ..errors import BlendrigError, ShapeError
+from ..solve.rigid import Similarity, procrustes
+
+__all__ = ["Patches", "make_patches", "LocalModel", "GlobalModel", "MeshFit", "vertex_uvs"]
+
+# fusion weight floor: a vertex at a patch's rim still counts a little (no division by zero)
+_FUSE_EPS = 1e-3
+
+
+# ---------------------------------------------------------------------------- patches
+@dataclass(frozen=True, eq=False)
+class Patches:
+    """P overlapping vertex sets over V vertices.
+
+    Attributes
+    ----------
+    index : (S,) int      the patches' vertex ids, concatenated (S = Σ_i n_i)
+    ptr : (P+1,) int      patch i is ``index[ptr[i]:ptr[i+1]]``
+    V : int               vertices of the mesh
+    fuse : scipy.sparse (V, S)  fusion matrix: fused = fuse @ stacked patch positions
+    pairs : (Q, 2) int    neighbouring patches (i < j) that share vertices
+    shared : list of Q (m,) int  the shared vertex ids of each pair
+    """
+
+    index: np.ndarray
+    ptr: np.ndarray
+    V: int
+    fuse: sp.csr_matrix
+    pairs: np.ndarray
+    shared: tuple
+
+    @property
+    def P(self) -> int:
+        return len(self.ptr) - 1
+
+    def members(self, i: int) -> np.ndarray:
+        return self.index[self.ptr[i]:self.ptr[i + 1]]
+
+    @property
+    def sizes(self) -> np.ndarray:
+        return np.diff(self.ptr)
+
+    @property
+    def shared_fraction(self) -> np.ndarray:
+        """(P,) fraction of each patch's vertices that some other patch also holds."""
+        count = np.bincount(self.index, minlength=self.V)
+        return np.add.reduceat((count[self.index] > 1).astype(float), self.ptr[:-1]) / self.sizes
+
+    @classmethod
+    def from_members(cls, members, neutral) -> "Patches":
+        """Patches from explicit vertex lists over ``neutral`` (V, 3).
+
+        Raises when a patch is empty, an id is out of range, or a vertex is in no patch.
+        """
+        X = as_array(neutral, "neutral", (None, 3))
+        V = X.shape[0]
+        lists = [np.unique(np.asarray(m, dtype=np.int64).ravel()) for m in members]
+        if not lists:
+            raise BlendrigError("patches must hold at least one patch; got none")
+        for i, m in enumerate(lists):
+            if m.size == 0:
+                raise BlendrigError(f"patch {i} is empty; every patch needs at least one vertex")
+            if m[0] < 0 or m[-1] >= V:
+                raise BlendrigError(f"patch {i} holds vertex ids outside 0..{V - 1}")
+        index = np.concatenate(lists)
+        ptr = np.concatenate([[0], np.cumsum([m.size for m in lists])])
+        missing = np.flatnonzero(np.bincount(index, minlength=V) == 0)
+        if missing.size:
+            raise BlendrigError(f"{missing.size} vertices are in no patch (first: "
+                                f"{', '.join(map(str, missing[:8]))}); every vertex needs one")
+        return cls(index, ptr, V, _fusion(X, index, ptr), *_neighbours(index, ptr, V))
+
+
+def vertex_uvs(faces, uvs, V: int) -> np.ndarray:
+    """(V, 2) one UV per vertex: a vertex with several UVs takes its first face corner's.
+
+    Vertices on no face get NaN.
+    """
+    F = np.asarray(faces, dtype=np.int64)
+    UV = as_array(uvs, "uvs", (F.shape[0], 3, 2))
+    flat = F.ravel()
+    order = np.arange(flat.size)[::-1]  # assign in reverse so the first corner is written last
+    out = np.full((V, 2), np.nan)
+    out[flat[order]] = UV.reshape(-1, 2)[order]
+    return out
+
+
+def make_patches(neutral, *, faces=None, uvs=None, n_patches: int = 100, overlap: float = 0.2,
+                 min_vertices: int = 4) -> Patches:
+    """Split a face into about ``n_patches`` overlapping grid patches (paper 003 §5).
+
+    The grid is laid over the UV square when ``uvs`` (M, 3, 2) with ``faces`` (M, 3) are given
+    (paper 003 / Wu et al.: the face area of the UV map cut horizontally and vertically),
+    else over the neutral's two principal axes (a spatial grid). Cells are then grown by the
+    same margin on every side until on average ``overlap`` of each patch's vertices are shared
+    with its neighbours (bisection on the margin). Cells with fewer than ``min_vertices`` own
+    vertices are dropped and their vertices given to the nearest kept patch.
+
+    Parameters
+    ----------
+    neutral : (V, 3) array
+    faces, uvs : optional, (M, 3) int and (M, 3, 2) per-corner UVs
+    n_patches : int >= 1
+    overlap : float in [0, 0.9)
+    min_vertices : int >= 1
+
+    Returns
+    -------
+    Patches
+    """
+    X = as_array(neutral, "neutral", (None, 3))
+    V = X.shape[0]
+    if int(n_patches) != n_patches or n_patches < 1:
+        raise BlendrigError(f"n_patches must be a positive integer; got {n_patches!r}")
+    if not 0.0 <= float(overlap) < 0.9:
+        raise BlendrigError(f"overlap must be a fraction in [0, 0.9); got {overlap!r}")
+    if V < 3:
+        raise ShapeError(f"neutral must have at least 3 vertices; got {V}")
+    if uvs is not None:
+        if faces is None:
+            raise BlendrigError("uvs need faces (which vertex each UV corner belongs to)")
+        Q = vertex_uvs(faces, uvs, V)
+        if np.isnan(Q).any():  # vertices on no face: fall back on their spatial position
+            Q = _spatial(X) if np.isnan(Q).all() else _fill_nan(Q, X)
+    else:
+        Q = _spatial(X)
+    lo, hi = Q.min(axis=0), Q.max(axis=0)
+    ext = np.maximum(hi - lo, 1e-12)
+    # grid shape close to the aspect ratio of the occupied rectangle
+    gx = max(1, int(round(np.sqrt(n_patches * ext[0] / ext[1]))))
+    gy = max(1, int(round(n_patches / gx)))
+    G = (Q - lo) / ext * [gx, gy]
+    G = np.minimum(G, [gx - 1e-9, gy - 1e-9])
+    cell = np.floor(G).astype(np.int64)
+    own = cell[:, 0] * gy + cell[:, 1]
+    counts = np.bincount(own, minlength=gx * gy)
+    keep = np.flatnonzero(counts >= min_vertices)
+    if keep.size == 0:
+        raise BlendrigError(f"no grid cell holds {min_vertices} vertices; use fewer patches")
+    centre2 = np.stack([(keep // gy) + 0.5, (keep % gy) + 0.5], axis=1)
+    lost = counts[own] < min_vertices
+    if lost.any():  # give the vertices of dropped cells to the nearest kept cell
+        d = np.linalg.norm(G[lost, None, :] - centre2[None], axis=2)
+        nearest = keep[np.argmin(d, axis=1)]
+        own = own.copy()
+        own[lost] = nearest
+
+    def build(margin: float):
+        lists = []
+        for c in keep:
+            cx, cy = divmod(int(c), gy)
+            inside = ((G[:, 0] >= cx - margin) & (G[:, 0] <= cx + 1 + margin)
+                      & (G[:, 1] >= cy - margin) & (G[:, 1] <= cy + 1 + margin)) | (own == c)
+            lists.append(np.flatnonzero(inside))
+        return lists
+
+    def frac(lists) -> float:
+        index = np.concatenate(lists)
+        cnt = np.bincount(index, minlength=V)
+        return float(np.mean([np.mean(cnt[m] > 1) for m in lists]))
+
+    lists = build(0.0)
+    if overlap > 0 and len(keep) > 1:
+        a, b = 0.0, 0.5
+        for _ in range(20):
+            m = 0.5 * (a + b)
+            if frac(build(m)) < overlap:
+                a = m
+            else:
+                b = m
+        lists = build(b)
+    return Patches.from_members(lists, X)
+
+
+def _spatial(X: np.ndarray) -> np.ndarray:
+    """The neutral's coordinates along its two principal axes (largest spread first)."""
+    C = X - X.mean(axis=0)
+    _, _, Vt = np.linalg.svd(C, full_matrices=False)
+    return C @ Vt[:2].T
+
+
+def _fill_nan(Q: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Give UV-less vertices the UV of their nearest UV'd vertex (in 3D)."""
+    from scipy.spatial import cKDTree
+
+    ok = ~np.isnan(Q).any(axis=1)
+    _, j = cKDTree(X[ok]).query(X[~ok])
+    Q = Q.copy()
+    Q[~ok] = Q[ok][j]
+    return Q
+
+
+def _fusion(X: np.ndarray, index: np.ndarray, ptr: np.ndarray) -> sp.csr_matrix:
+    """(V, S) row-normalized distance-to-centre weights (the paper's seamless fusion)."""
+    P = len(ptr) - 1
+    sizes = np.diff(ptr)
+    pid = np.repeat(np.arange(P), sizes)
+    sums = np.add.reduceat(X[index], ptr[:-1], axis=0)
+    centres = sums / sizes[:, None]
+    d = np.linalg.norm(X[index] - centres[pid], axis=1)
+    r = np.maximum.reduceat(d, ptr[:-1]) * 1.05 + 1e-12
+    w = (1.0 - d / r[pid]) ** 2 + _FUSE_EPS
+    V = X.shape[0]
+    W = sp.csr_matrix((w, (index, np.arange(index.size))), shape=(V, index.size))
+    total = np.asarray(W.sum(axis=1)).ravel()
+    return sp.diags(1.0 / total) @ W
+
+
+def _neighbours(index: np.ndarray, ptr: np.ndarray, V: int):
+    """Pairs of patches that share vertices and the shared vertex ids of each pair."""
+    P = len(ptr) - 1
+    pid = np.repeat(np.arange(P), np.diff(ptr))
+    M = sp.csr_matrix((np.ones(index.size, dtype=np.int32), (pid, index)), shape=(P, V))
+    C = sp.triu(M @ M.T, k=1).tocoo()
+    pairs = np.stack([C.row, C.col], axis=1).astype(np.int64)
+    order = np.lexsort((pairs[:, 1], pairs[:, 0])) if len(pairs) else np.arange(0)
+    pairs = pairs[order]
+    Mc = M.tocsr()
+    shared = tuple(np.intersect1d(Mc[i].indices, Mc[j].indices) for i, j in pairs)
+    return pairs.reshape(-1, 2), shared
+
+
+# ---------------------------------------------------------------------------- models
+@dataclass(frozen=True, eq=False)
+class MeshFit:
+    """A reconstruction of targets.
+
+    Attributes
+    ----------
+    mesh : (T, V, 3)       the fused reconstruction, in the target's own frame
+    alpha : (T, P, N) or (T, N)  patch weights (local) or whole-face weights (global)
+    transform : Similarity  batch of T: neutral frame -> target frame (identity without align)
+    """
+
+    mesh: np.ndarray
+    alpha: np.ndarray
+    transform: Similarity
+
+
+def _check_bases(neutral, bases):
+    X = as_array(neutral, "neutral", (None, 3))
+    B = as_array(bases, "bases", (None, X.shape[0], 3))
+    return X, B - X
+
+
+def _targets(targets, V: int):
+    Y = np.asarray(targets, dtype=np.float64)
+    single = Y.ndim == 2
+    Y = as_array(Y[None] if single else Y, "targets", (None, V, 3))
+    return Y, single
+
+
+def _align(Y: np.ndarray, X: np.ndarray, align: bool) -> tuple[np.ndarray, Similarity]:
+    """Targets carried onto the neutral by one whole-face similarity each (and that similarity)."""
+    if not align:
+        return Y, Similarity.identity(Y.shape[0])
+    H = procrustes(Y, X)  # target frame -> neutral frame
+    return H.apply(Y), H.inverse()
+
+
+class LocalModel:
+    """Local blendshape model: per-patch weights over N base expressions (paper 003 eq. 1).
+
+    Parameters
+    ----------
+    neutral : (V, 3) array          U (all patches' U_i at once)
+    bases : (N, V, 3) array         the base expressions S^n (whole meshes; N may be 0)
+    patches : Patches
+    lambda_o : float                overlap weight λ_O of the 3D fit (paper: 7)
+    ridge : float                   λ_R, relative to the mean Gram diagonal; keeps patches whose
+                                    bases do not move solvable (their α stays 0)
+    """
+
+    def __init__(self, neutral, bases, patches: Patches, *, lambda_o: float = 7.0,
+                 ridge: float = 1e-6):
+        self.neutral, self.deltas = _check_bases(neutral, bases)
+        if not isinstance(patches, Patches):
+            raise BlendrigError(f"patches must be a Patches (see make_patches); got {type(patches).__name__}")
+        if patches.V != self.neutral.shape[0]:
+            raise ShapeError(f"patches cover {patches.V} vertices; the neutral has {self.neutral.shape[0]}")
+        if lambda_o < 0 or ridge < 0:
+            raise BlendrigError(f"lambda_o and ridge must be >= 0; got {lambda_o}, {ridge}")
+        self.patches = patches
+        self.lambda_o = float(lambda_o)
+        self.ridge = float(ridge)
+        self._solver = None
+
+    @property
+    def N(self) -> int:
+        return self.deltas.shape[0]
+
+    def evaluate(self, alpha) -> np.ndarray:
+        """Fused face (V, 3) or (T, V, 3) from patch weights (P, N) or (T, P, N)."""
+        P, N = self.patches.P, self.N
+        A = as_array(alpha, "alpha", (None,) * np.ndim(alpha))
+        single = A.ndim == 2
+        A = A[None] if single else A
+        if A.shape[1:] != (P, N):
+            raise ShapeError(f"alpha must have shape ({P}, {N}) or (T, {P}, {N}); got {np.shape(alpha)}")
+        out = self._fuse_alpha(A)
+        return out[0] if single else out
+
+    def _fuse_alpha(self, A: np.ndarray) -> np.ndarray:
+        p = self.patches
+        pid = np.repeat(np.arange(p.P), p.sizes)
+        G = self.deltas[:, p.index]                      # (N, S, 3)
+        stacked = np.einsum("tsn,nsc->tsc", A[:, pid], G) + self.neutral[p.index]
+        return np.stack([p.fuse @ s for s in stacked])
+
+    # ---- the one sparse system of the 3D fit
+    def _factor(self):
+        if self._solver is not None:
+            return self._solver
+        p, N = self.patches, self.N
+        D = self.deltas.transpose(1, 2, 0)               # (V, 3, N): G_v per vertex
+        blocks_r, blocks_c, blocks = [], [], []
+        diag = [np.zeros((N, N)) for _ in range(p.P)]
+        for i in range(p.P):
+            Gi = D[p.members(i)].reshape(-1, N)
+            diag[i] += Gi.T @ Gi
+        lo = self.lambda_o
+        for (i, j), s in zip(p.pairs, p.shared):
+            Gs = D[s].reshape(-1, N)
+            C = lo * (Gs.T @ Gs)
+            diag[i] += C
+            diag[j] += C
+            blocks_r += [i, j]
+            blocks_c += [j, i]
+            blocks += [-C, -C]
+        scale = np.mean([np.trace(b) for b in diag]) / max(N, 1) if N else 1.0
+        lam = self.ridge * (scale if scale > 0 else 1.0) + 1e-300
+        for i in range(p.P):
+            diag[i] += lam * np.eye(N)
+        rows = list(range(p.P)) + blocks_r
+        cols = list(range(p.P)) + blocks_c
+        data = diag + blocks
+        H = _assemble(rows, cols, data, p.P, N)
+        self._H = H
+        self._solver = spla.splu(H.tocsc()) if N else None
+        return self._solver
+
+    def solve_alpha(self, aligned) -> np.ndarray:
+        """Patch weights (T, P, N) for targets already in the neutral's frame (T, V, 3)."""
+        p, N = self.patches, self.N
+        Y, _ = _targets(aligned, p.V)
+        if N == 0:
+            return np.zeros((Y.shape[0], p.P, 0))
+        R = (Y - self.neutral)[:, p.index]               # (T, S, 3)
+        G = self.deltas[:, p.index]                      # (N, S, 3)
+        contrib = np.einsum("nsc,tsc->tsn", G, R)
+        b = np.add.reduceat(contrib, p.ptr[:-1], axis=1)  # (T, P, N) = D_iᵀ (Y_i − U_i)
+        lu = self._factor()
+        sol = lu.solve(b.reshape(Y.shape[0], -1).T)
+        return sol.T.reshape(Y.shape[0], p.P, N)
+
+    def fit_mesh(self, targets, *, align: bool = True) -> MeshFit:
+        """Reconstruct target meshes (V, 3) or (T, V, 3) (paper 003 §6.1, 3D input).
+
+        One similarity aligns each whole target onto the neutral; the α of all patches then
+        come from the one sparse system of the module docstring; the fused face is carried back
+        into the target's frame.
+        """
+        Y, _ = _targets(targets, self.neutral.shape[0])
+        Ya, H = _align(Y, self.neutral, align)
+        A = self.solve_alpha(Ya)
+        mesh = H.apply(self._fuse_alpha(A))
+        return MeshFit(mesh, A, H)
+
+    def fit_points(self, points, vertex_ids, camera, **options):
+        """Reconstruct from 2D feature points; see :func:`blendrig.learn._local_points.fit_points`."""
+        from ._local_points import fit_points
+
+        return fit_points(self, points, vertex_ids, camera, **options)
+
+
+def _assemble(rows, cols, data, P: int, N: int) -> sp.csr_matrix:
+    """Block-sparse (P·N, P·N) matrix from (N, N) blocks at block positions (rows, cols)."""
+    r = np.asarray(rows)[:, None, None] * N + np.arange(N)[None, :, None]
+    c = np.asarray(cols)[:, None, None] * N + np.arange(N)[None, None, :]
+    vals = np.asarray(data)
+    r, c = np.broadcast_arrays(r, c)
+    return sp.csr_matrix((vals.ravel(), (r.ravel(), c.ravel())), shape=(P * N, P * N))
+
+
+class GlobalModel:
+    """Ordinary whole-face blendshape model ``x = U + Σ_n α^n D^n`` (for comparison).
+
+    Fitted by one linear least-squares problem per target after the same whole-face
+    similarity alignment as :class:`LocalModel`.
+    """
+
+    def __init__(self, neutral, bases, *, ridge: float = 1e-9):
+        self.neutral, self.deltas = _check_bases(neutral, bases)
+        self.ridge = float(ridge)
+        self._pinv = None
+
+    @property
+    def N(self) -> int:
+        return self.deltas.shape[0]
+
+    def evaluate(self, alpha) -> np.ndarray:
+        A = np.atleast_2d(as_array(alpha, "alpha", (None,) * np.ndim(alpha)))
+        if A.shape[-1] != self.N:
+            raise ShapeError(f"alpha must have shape ({self.N},) or (T, {self.N}); got {np.shape(alpha)}")
+        out = self.neutral + np.einsum("tn,nvc->tvc", A, self.deltas)
+        return out[0] if np.ndim(alpha) == 1 else out
+
+    def solve_alpha(self, aligned) -> np.ndarray:
+        Y, _ = _targets(aligned, self.neutral.shape[0])
+        N = self.N
+        if N == 0:
+            return np.zeros((Y.shape[0], 0))
+        D = self.deltas.reshape(N, -1)
+        if self._pinv is None:
+            Gm = D @ D.T
+            lam = self.ridge * np.trace(Gm) / N
+            self._pinv = np.linalg.solve(Gm + lam * np.eye(N), D)   # (N, 3V)
+        return (Y - self.neutral).reshape(Y.shape[0], -1) @ self._pinv.T
+
+    def fit_mesh(self, targets, *, align: bool = True) -> MeshFit:
+        Y, _ = _targets(targets, self.neutral.shape[0])
+        Ya, H = _align(Y, self.neutral, align)
+        A = self.solve_alpha(Ya)
+        mesh = H.apply(self.neutral + np.einsum("tn,nvc->tvc", A, self.deltas))
+        return MeshFit(mesh, A, H)

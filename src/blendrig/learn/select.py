@@ -1,0 +1,203 @@
+"""Automatic base-expression selection (paper 003 §6.2).
+
+Given a neutral and E "random expressions" of one topology, pick the few that reconstruct all
+the others:
+
+1. start from the neutral alone (a model with no base);
+2. reconstruct every unselected expression with the current model (:meth:`LocalModel.fit_mesh`
+   or, for comparison, a whole-face :class:`GlobalModel`) and measure each reconstruction
+   against its target with the normalized Procrustes disparity (scale-free, as in the paper;
+   :func:`blendrig.solve.rigid.procrustes_disparity`) — and, for people, the aligned RMS vertex
+   distance in mesh units (:func:`blendrig.solve.rigid.aligned_rms`);
+3. add the expression with the largest disparity to the bases (with no base yet, this is the
+   expression farthest from the neutral) and go to 2.
+
+The maximum disparity over the unselected after the k-th addition is e_k (e_0: the neutral
+alone). Selection stops after addition k when the change rate of the maximum error
+
+    (e_{k−1} − e_k) / e_{k−1}
+
+falls below ``rate`` (default 0.1; the paper stopped at 10 bases of 66, neutral included, at a
+rate of 0.0878) — the base that gave the small rate is kept — or when ``max_bases`` are chosen,
+or when every expression is a base (both "count").
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._validate import as_array, check_choice
+from ..errors import BlendrigError, ShapeError
+from ..solve.rigid import procrustes, procrustes_disparity
+from .local import GlobalModel, LocalModel, Patches, make_patches
+
+__all__ = ["Selection", "select_bases", "reconstruction_errors", "MODELS"]
+
+MODELS = ("local", "global")
+
+
+@dataclass(frozen=True, eq=False)
+class Selection:
+    """The outcome of :func:`select_bases`.
+
+    Attributes
+    ----------
+    order : (k,) int             indices into the expressions, in the order they were added
+    names : tuple of k str       their names
+    errors : (k,) float          max normalized Procrustes disparity over the unselected after
+                                 each addition (Fig. 2's curve)
+    errors_units : (k,) float    max aligned RMS distance (mesh units) over the unselected
+    initial_error, initial_error_units : float   the same for the neutral alone (e_0)
+    rates : (k,) float           (e_{k−1} − e_k) / e_{k−1} after each addition
+    stopped_by : "rate" or "count"
+    final_errors, final_errors_units : (E,) float  every expression's error under the final
+                                 model (the selected ones are ≈ 0)
+    model : "local" or "global"
+    seconds : (k,) float         wall time of each iteration (fit + measure)
+    """
+
+    order: np.ndarray
+    names: tuple
+    errors: np.ndarray
+    errors_units: np.ndarray
+    initial_error: float
+    initial_error_units: float
+    rates: np.ndarray
+    stopped_by: str
+    final_errors: np.ndarray
+    final_errors_units: np.ndarray
+    model: str
+    seconds: np.ndarray
+
+    def bases_to_reach(self, threshold: float, *, units: bool = False) -> int | None:
+        """Fewest bases (neutral not counted) whose max error is <= ``threshold``; None if never."""
+        curve = np.concatenate([[self.initial_error_units if units else self.initial_error],
+                                self.errors_units if units else self.errors])
+        hit = np.flatnonzero(curve <= threshold)
+        return int(hit[0]) if hit.size else None
+
+
+def reconstruction_errors(model, targets, *, align: bool = True):
+    """Reconstruct ``targets`` (T, V, 3) with ``model`` and measure each reconstruction.
+
+    Returns
+    -------
+    disparity : (T,)   normalized Procrustes disparity (reconstruction vs target)
+    rms : (T,)         aligned RMS distance in mesh units
+    per_vertex : (T, V) per-vertex distance after the similarity alignment (heat maps)
+    mesh : (T, V, 3)   the reconstructions (in the targets' frames)
+    """
+    Y = np.asarray(targets, dtype=np.float64)
+    fit = model.fit_mesh(Y, align=align)
+    disp = np.atleast_1d(procrustes_disparity(Y, fit.mesh))
+    # per-vertex map: the reconstruction carried onto the target by its best similarity
+    H = procrustes(fit.mesh, Y)
+    d = np.linalg.norm(H.apply(fit.mesh) - Y, axis=-1)
+    rms = np.sqrt(np.mean(d * d, axis=-1))
+    return disp, rms, d, fit.mesh
+
+
+def _build(kind: str, neutral, bases, patches, lambda_o: float):
+    if kind == "local":
+        return LocalModel(neutral, bases, patches, lambda_o=lambda_o)
+    return GlobalModel(neutral, bases)
+
+
+def select_bases(neutral, expressions, *, names=None, model: str = "local",
+                 patches: Patches | None = None, faces=None, uvs=None, n_patches: int = 100,
+                 overlap: float = 0.2, rate: float = 0.1, max_bases: int | None = None,
+                 min_bases: int = 1, lambda_o: float = 7.0, align: bool = True,
+                 callback=None) -> Selection:
+    """Greedy base-expression selection (paper 003 §6.2; see the module docstring).
+
+    Parameters
+    ----------
+    neutral : (V, 3) array
+    expressions : (E, V, 3) array      the random expressions (the neutral not among them), E >= 2
+    names : sequence of E str, optional  (default ``"expr<i>"``)
+    model : "local" or "global"        patch model (§5) or an ordinary whole-face model
+    patches : Patches, optional         for "local"; default :func:`make_patches` with
+                                        ``faces``/``uvs`` (UV grid) or a spatial grid,
+                                        ``n_patches`` and ``overlap``
+    rate : float >= 0                  stop when the change rate falls below it
+    max_bases : int, optional          at most this many bases (neutral not counted)
+    min_bases : int                    never stop by rate before this many
+    lambda_o : float                   overlap weight λ_O of the local fit
+    align : bool                       one whole-face similarity alignment before each fit
+    callback : callable, optional      ``callback(k, name, error)`` after each addition
+
+    Returns
+    -------
+    Selection
+    """
+    check_choice(model, "model", MODELS)
+    X = as_array(neutral, "neutral", (None, 3))
+    V = X.shape[0]
+    E_arr = np.asarray(expressions, dtype=np.float64)
+    if E_arr.ndim != 3 or E_arr.shape[1:] != (V, 3):
+        raise ShapeError(f"expressions must have shape (E, {V}, 3) to match the neutral "
+                         f"(one topology); got {E_arr.shape}")
+    Y = as_array(E_arr, "expressions", (None, V, 3))
+    E = Y.shape[0]
+    if E < 2:
+        raise BlendrigError(f"base selection needs at least two expressions besides the neutral; got {E}")
+    names = tuple(f"expr{i}" for i in range(E)) if names is None else tuple(map(str, names))
+    if len(names) != E:
+        raise BlendrigError(f"names must have one entry per expression ({E}); got {len(names)}")
+    if rate < 0:
+        raise BlendrigError(f"rate must be >= 0; got {rate!r}")
+    cap = E if max_bases is None else int(max_bases)
+    if cap < 1:
+        raise BlendrigError(f"max_bases must be >= 1; got {max_bases!r}")
+    cap = min(cap, E)
+    scale = np.linalg.norm(X - X.mean(axis=0))
+    moved = np.abs(Y - X).max(axis=(1, 2))
+    if np.all(moved <= 1e-12 * max(scale, 1e-300)):
+        raise BlendrigError("all expressions are identical to the neutral; there is nothing to select")
+    if model == "local" and patches is None:
+        patches = make_patches(X, faces=faces, uvs=uvs, n_patches=n_patches, overlap=overlap)
+
+    chosen: list[int] = []
+    errs, errs_u, rates, secs = [], [], [], []
+    e_prev = e0 = e0_u = None
+    stopped = "count"
+    free = np.ones(E, dtype=bool)
+    while True:
+        t0 = time.perf_counter()
+        m = _build(model, X, Y[chosen], patches, lambda_o)
+        idx = np.flatnonzero(free)
+        d, rms, _, _ = reconstruction_errors(m, Y[idx], align=align)
+        e, e_u = float(d.max()), float(rms.max())
+        if e_prev is None:
+            e0, e0_u = e, e_u
+        else:
+            errs.append(e)
+            errs_u.append(e_u)
+            r = (e_prev - e) / e_prev if e_prev > 0 else 0.0
+            rates.append(r)
+            secs.append(time.perf_counter() - t0)
+            if callback is not None:
+                callback(len(chosen), names[chosen[-1]], e)
+            if len(chosen) >= min_bases and (r < rate or e <= 0):
+                stopped = "rate"
+                break
+            if len(chosen) >= cap:
+                break
+        e_prev = e
+        pick = int(idx[np.argmax(d)])
+        chosen.append(pick)
+        free[pick] = False
+        if not free.any():  # everything is a base: the error over the (empty) rest is 0
+            errs.append(0.0)
+            errs_u.append(0.0)
+            rates.append(1.0)
+            secs.append(0.0)
+            break
+    final = _build(model, X, Y[chosen], patches, lambda_o)
+    fd, fr, _, _ = reconstruction_errors(final, Y, align=align)
+    return Selection(np.array(chosen, dtype=np.int64), tuple(names[i] for i in chosen),
+                     np.array(errs), np.array(errs_u), float(e0), float(e0_u), np.array(rates),
+                     stopped, fd, fr, model, np.array(secs))
