@@ -1,0 +1,451 @@
+"""Weights and head pose from 2D landmarks: model-based tracking of video (paper 001 §5.2).
+
+A landmark l sits on rig vertex v_l. For weights w and head pose (R, t) its camera-space point is
+``P_l = R (b0_l + Σ_k w_k d_kl) + t`` and its pixel is
+
+* perspective (pinhole, camera looking down +z, image y down, OpenCV-style):
+  ``u = fx P_x / P_z + cx``,  ``v = fy P_y / P_z + cy``;
+* weak perspective (scaled orthographic): ``[u, v] = s [P_x, P_y]`` with t = (t_x, t_y, 0) in
+  pixels — linear in w for a fixed pose, as the paper notes.
+
+"The perspective nonlinearity requires the use of nonlinear optimization" (§5.2): each frame
+minimizes ``Σ_l |proj_l − p_l|² + l2 |w − w_prior|²`` (pixels²) subject to the slider limits
+with Levenberg–Marquardt. Every step linearizes the projection (rotation updated by an
+axis-angle increment, R ← exp([δ]×) R) and solves the damped, box-constrained linear problem
+exactly with the batched QP solver of :mod:`blendrig.solve.bounded` (so the weights stay inside
+their limits at every iterate). Frame t starts from frame t−1's solution; the first frame's pose
+comes from a closed-form scaled-orthographic fit of the landmarks.
+
+With 68 landmarks and ~50 targets the weights are not all determined by the points; the L2 term
+(toward zero or a given pose) picks the smallest-change solution, and it is the face — not each
+weight — that is recovered.
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._validate import as_array, check_choice
+from ..errors import BlendrigError, ShapeError
+from ..evaluate import basis
+from ..rig import Rig
+from .bounded import solve_box_qp
+
+__all__ = ["solve_landmarks", "project_landmarks", "LandmarkResult", "DEFAULT_L2"]
+
+# Default L2 weight (pixels² per weight²): a unit weight change costs as much as a 1-pixel
+# misfit of one landmark, small next to what a target moves a landmark at video scale.
+DEFAULT_L2 = 1.0
+MIN_POINTS = 4
+
+
+@dataclass(frozen=True, eq=False)
+class LandmarkResult:
+    """What :func:`solve_landmarks` returns (rows of skipped frames are NaN).
+
+    Attributes
+    ----------
+    weights : (T, K) array
+    rotations : (T, 3, 3) array
+        Head rotation R (model → camera).
+    translations : (T, 3) array
+        t in the rig's units (perspective) or (t_x, t_y, 0) in pixels (weak perspective).
+    scales : (T,) array or None
+        s of weak perspective (pixels per rig unit); None for perspective.
+    rmse_px : (T,) array
+        Root mean square reprojection error over the frame's valid landmarks, in pixels.
+    iterations : (T,) int array
+    converged : (T,) bool array
+    skipped : (S,) int array
+        Frames with fewer than 4 valid landmarks.
+    names : tuple of str
+    model : "perspective" or "weak_perspective"
+    """
+
+    weights: np.ndarray
+    rotations: np.ndarray
+    translations: np.ndarray
+    scales: np.ndarray | None
+    rmse_px: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    skipped: np.ndarray
+    names: tuple[str, ...]
+    model: str
+
+
+@contextmanager
+def _serial():
+    """One thread for numba and BLAS while frames are fitted one after another: each step's
+    problem is tiny (K+6 unknowns), and thread start-up / oversubscription would dominate."""
+    import numba
+
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        try:
+            from threadpoolctl import threadpool_limits
+        except ImportError:  # optional: without it BLAS keeps its own setting
+            yield
+        else:
+            with threadpool_limits(1):
+                yield
+    finally:
+        numba.set_num_threads(before)
+
+
+def _camera(camera, weak: bool):
+    if weak:
+        if camera is not None:
+            raise BlendrigError("give camera (perspective) or weak_perspective=True, not both")
+        return None
+    if camera is None:
+        raise BlendrigError("perspective fitting needs camera=(fx, fy, cx, cy) in pixels; or pass "
+                            "weak_perspective=True")
+    cam = np.asarray(camera, dtype=np.float64).reshape(-1)
+    if cam.shape != (4,) or not np.isfinite(cam).all() or cam[0] <= 0 or cam[1] <= 0:
+        raise BlendrigError(f"camera must be four finite numbers (fx, fy, cx, cy) with fx, fy > 0; "
+                            f"got {camera!r}")
+    return cam
+
+
+def _ids(vertex_ids, V: int) -> np.ndarray:
+    ids = np.asarray(vertex_ids)
+    if ids.ndim != 1 or ids.size == 0 or ids.dtype.kind not in "iu":
+        if not (ids.ndim == 1 and ids.size and ids.dtype.kind == "f" and np.all(ids == np.round(ids))):
+            raise ShapeError(f"vertex_ids must be a non-empty (L,) array of integer vertex ids; got "
+                             f"shape {ids.shape} of {ids.dtype}")
+    ids = ids.astype(np.int64)
+    bad = np.flatnonzero((ids < 0) | (ids >= V))
+    if bad.size:
+        raise BlendrigError(f"vertex_ids: landmark(s) {', '.join(map(str, bad[:8]))} name vertex "
+                            f"id(s) {', '.join(map(str, ids[bad][:8]))}, unknown to this rig of {V} "
+                            f"vertices (ids must be in 0..{V - 1})")
+    return ids
+
+
+def _bounds(rig: Rig, bounds):
+    K = rig.K
+    if bounds is True:
+        lo, hi = np.array(rig.limits[:, 0], dtype=float), np.array(rig.limits[:, 1], dtype=float)
+    elif bounds is False or bounds is None:
+        lo, hi = np.full(K, -np.inf), np.full(K, np.inf)
+    else:
+        b = as_array(bounds, "bounds", (K, 2), finite=False)
+        lo, hi = np.array(b[:, 0]), np.array(b[:, 1])
+    if np.isnan(lo).any() or np.isnan(hi).any() or np.any(lo > hi):
+        raise BlendrigError("bounds must have min <= max for every target (no NaN)")
+    muted = np.asarray(rig.muted, bool)
+    lo[muted] = hi[muted] = 0.0
+    return lo, hi
+
+
+def _rodrigues(d: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(d))
+    Kx = np.array([[0.0, -d[2], d[1]], [d[2], 0.0, -d[0]], [-d[1], d[0], 0.0]])
+    if th < 1e-12:
+        return np.eye(3) + Kx
+    Kx /= th
+    return np.eye(3) + np.sin(th) * Kx + (1.0 - np.cos(th)) * (Kx @ Kx)
+
+
+def _skew_rows(Y: np.ndarray) -> np.ndarray:
+    """−[Y_l]× for every row, (L, 3, 3): d(exp([δ]×) Y)/dδ at δ = 0."""
+    S = np.zeros(Y.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2] = Y[..., 2], -Y[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = -Y[..., 2], Y[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = Y[..., 1], -Y[..., 0]
+    return S
+
+
+class _Model:
+    """Residuals and Jacobians of one frame's landmarks; θ = [w (K), pose (6)]."""
+
+    def __init__(self, b0, D, cam):
+        self.b0, self.D, self.cam = b0, D, cam  # (L, 3), (L, 3, K), (4,) or None
+        self.K = D.shape[2]
+
+    def project(self, w, R, t, s):
+        Y = (self.b0 + self.D @ w) @ R.T
+        if self.cam is None:
+            return s * Y[:, :2] + t[:2], Y
+        P = Y + t
+        fx, fy, cx, cy = self.cam
+        z = P[:, 2]
+        return np.stack([fx * P[:, 0] / z + cx, fy * P[:, 1] / z + cy], axis=1), Y
+
+    def jacobian(self, w, R, t, s, Y):
+        L, K = self.b0.shape[0], self.K
+        RD = np.einsum("ij,ljk->lik", R, self.D)  # (L, 3, K)
+        Sk = _skew_rows(Y)
+        if self.cam is None:
+            J = np.empty((L, 2, K + 6))
+            J[:, :, :K] = s * RD[:, :2]
+            J[:, :, K:K + 3] = s * Sk[:, :2]
+            J[:, :, K + 3] = s * Y[:, :2]  # d/d log s
+            J[:, :, K + 4:] = np.eye(2)
+            return J.reshape(2 * L, K + 6)
+        P = Y + t
+        fx, fy = self.cam[0], self.cam[1]
+        z = P[:, 2]
+        Jp = np.zeros((L, 2, 3))
+        Jp[:, 0, 0] = fx / z
+        Jp[:, 0, 2] = -fx * P[:, 0] / z ** 2
+        Jp[:, 1, 1] = fy / z
+        Jp[:, 1, 2] = -fy * P[:, 1] / z ** 2
+        M = np.concatenate([RD, Sk, np.broadcast_to(np.eye(3), (L, 3, 3))], axis=2)
+        return np.matmul(Jp, M).reshape(2 * L, K + 6)
+
+    def step(self, w, R, t, s, dx):
+        K = self.K
+        w2 = w + dx[:K]
+        R2 = _rodrigues(dx[K:K + 3]) @ R
+        if self.cam is None:
+            s2 = s * np.exp(dx[K + 3])
+            t2 = t + np.array([dx[K + 4], dx[K + 5], 0.0])
+            return w2, R2, t2, s2
+        return w2, R2, t + dx[K + 3:K + 6], s
+
+
+def _initial_pose(model: _Model, w, pts, cam):
+    """Closed-form scaled-orthographic pose of the model landmarks at weights w."""
+    X = model.b0 + model.D @ w
+    q = pts if cam is None else (pts - cam[2:]) / cam[:2]  # normalized image coordinates
+    Xm, qm = X.mean(axis=0), q.mean(axis=0)
+    Xc, qc = X - Xm, q - qm
+    M = np.linalg.lstsq(Xc, qc, rcond=None)[0].T  # (2, 3): q ≈ M X + c
+    n1, n2 = np.linalg.norm(M[0]), np.linalg.norm(M[1])
+    if n1 == 0 or n2 == 0:
+        raise BlendrigError("the landmarks are degenerate (all at one point); cannot estimate a pose")
+    r1, r2 = M[0] / n1, M[1] / n2
+    A = np.stack([r1, r2, np.cross(r1, r2)])
+    U, _, Vt = np.linalg.svd(A)
+    R = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    s = 0.5 * (n1 + n2)
+    RXm = R @ Xm
+    if cam is None:
+        return R, np.array([qm[0] - s * RXm[0], qm[1] - s * RXm[1], 0.0]), s
+    tz = 1.0 / s  # q ≈ P_xy / P_z and s ≈ 1 / z̄
+    centre = np.array([qm[0] * tz, qm[1] * tz, tz])
+    return R, centre - RXm, 1.0
+
+
+def _fit_frame(model, pts, w, R, t, s, lo, hi, l2, prior, max_iter, tol):
+    K = model.K
+    n = K + 6
+
+    def cost_of(w_, R_, t_, s_):
+        proj, Y = model.project(w_, R_, t_, s_)
+        if model.cam is not None and np.any(Y[:, 2] + t_[2] <= 0):
+            return np.inf, None, None
+        r = (proj - pts).reshape(-1)
+        return float(r @ r + l2 * np.sum((w_ - prior) ** 2)), r, Y
+
+    cost, r, Y = cost_of(w, R, t, s)
+    if not np.isfinite(cost):
+        raise BlendrigError("the starting pose puts landmarks behind the camera; give init with a "
+                            "translation in front of it (positive z)")
+    mu = 1e-3
+    lo_d = np.full(n, -np.inf)
+    hi_d = np.full(n, np.inf)
+    Ew = np.zeros(n)
+    Ew[:K] = l2
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):
+        J = model.jacobian(w, R, t, s, Y)
+        JtJ = J.T @ J
+        grad = J.T @ r
+        grad[:K] += l2 * (w - prior)
+        diag = np.diag(JtJ).copy() + Ew
+        diag = np.maximum(diag, 1e-9 * max(diag.max(), 1e-300))
+        lo_d[:K], hi_d[:K] = lo - w, hi - w
+        improved = False
+        for _ in range(12):
+            G = JtJ + np.diag(Ew + mu * diag)
+            dx = solve_box_qp(G, -grad[None], lo_d, hi_d, w0=np.zeros((1, n)), warm=False)[0][0]
+            cand = model.step(w, R, t, s, dx)
+            cost2, r2, Y2 = cost_of(*cand)
+            if cost2 < cost:
+                improved = True
+                break
+            mu *= 4.0
+        if not improved:
+            converged = True  # no descent direction left at this damping: a (local) optimum
+            break
+        drop = cost - cost2
+        w, R, t, s = cand
+        w = np.clip(w, lo, hi)
+        cost, r, Y = cost2, r2, Y2
+        mu = max(mu / 3.0, 1e-12)
+        if drop <= tol * max(cost, 1e-12) or np.max(np.abs(dx)) < 1e-12:
+            converged = True
+            break
+    return w, R, t, s, it, converged, r
+
+
+def project_landmarks(rig: Rig, weights, vertex_ids, rotations, translations, *, camera=None,
+                      scales=None) -> np.ndarray:
+    """Pixels of the landmarks for given weights and poses: (T, L, 2) (or (L, 2) for one frame).
+
+    ``camera=(fx, fy, cx, cy)`` projects in perspective; without it, weak perspective with
+    ``scales`` (T,) and pixel translations. See the module docstring for the formulas.
+    """
+    if not isinstance(rig, Rig):
+        raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+    ids = _ids(vertex_ids, rig.V)
+    W = np.asarray(weights, dtype=np.float64)
+    single = W.ndim == 1
+    W = as_array(W[None] if single else W, "weights", (None, rig.K))
+    T = W.shape[0]
+    R = np.broadcast_to(as_array(rotations, "rotations", (None,) * np.ndim(rotations)), (T, 3, 3))
+    t = np.broadcast_to(as_array(translations, "translations", (None,) * np.ndim(translations)), (T, 3))
+    weak = camera is None
+    cam = _camera(camera, weak)
+    if weak:
+        if scales is None:
+            raise BlendrigError("weak perspective needs scales (or give camera for perspective)")
+        s = np.broadcast_to(np.asarray(scales, dtype=np.float64), (T,))
+    X = evaluate_points(rig, W, ids)
+    Y = np.einsum("tij,tlj->tli", R, X)
+    if weak:
+        out = s[:, None, None] * Y[..., :2] + t[:, None, :2]
+    else:
+        P = Y + t[:, None]
+        out = np.stack([cam[0] * P[..., 0] / P[..., 2] + cam[2],
+                        cam[1] * P[..., 1] / P[..., 2] + cam[3]], axis=-1)
+    return out[0] if single else out
+
+
+def evaluate_points(rig: Rig, W: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """Model positions of vertices ``ids`` for weights W (T, K) of a linear rig: (T, L, 3)."""
+    b0, D = _landmark_basis(rig, ids)
+    return b0 + np.einsum("ljk,tk->tlj", D, W)
+
+
+def _landmark_basis(rig: Rig, ids: np.ndarray):
+    if rig.inbetweens or rig.combinations:
+        raise BlendrigError("landmark fitting needs a linear rig; this one has in-betweens or "
+                            "combination shapes (drop them with rig.replace(inbetweens=(), "
+                            "combinations=()) to fit the base targets)")
+    B = basis(rig, np.float64)
+    D = B[1:1 + rig.K].reshape(rig.K, rig.V, 3)[:, ids].transpose(1, 2, 0)  # (L, 3, K)
+    muted = np.asarray(rig.muted, bool)
+    if muted.any():
+        D = D.copy()
+        D[:, :, muted] = 0.0
+    return np.asarray(rig.neutral, dtype=np.float64)[ids], np.ascontiguousarray(D)
+
+
+def solve_landmarks(rig: Rig, points, vertex_ids, *, camera=None, weak_perspective: bool = False,
+                    bounds=True, l2: float = DEFAULT_L2, l2_target=None, init=None,
+                    max_iter: int = 50, tol: float = 1e-10) -> LandmarkResult:
+    """Fit weights and head pose to 2D landmarks, frame by frame (warm-started).
+
+    Parameters
+    ----------
+    rig : Rig
+        A linear rig.
+    points : (T, L, 2) or (L, 2) array
+        Landmark pixels; NaN marks a landmark not seen in that frame.
+    vertex_ids : (L,) int array
+        The rig vertex of each landmark (ICT: ``idx_to_landmark_verts``, 68 points).
+    camera : (fx, fy, cx, cy), optional
+        Pinhole intrinsics in pixels (perspective, camera looking down +z, image y down).
+    weak_perspective : bool
+        Fit a scaled orthographic projection instead (no camera).
+    bounds : True, False or (K, 2) array
+        Slider limits (True: the rig's).
+    l2 : float
+        Weight of ``|w − l2_target|²`` in pixels² per weight² (> 0 keeps under-determined
+        targets at the target pose).
+    l2_target : (K,) array, optional
+        The prior pose (default zeros).
+    init : dict, optional
+        Start of the first frame: any of ``weights`` (K,), ``rotation`` (3, 3), ``translation``
+        (3,), ``scale``. Without a rotation the pose is estimated in closed form.
+    max_iter : int
+        Levenberg–Marquardt iterations per frame at most.
+    tol : float
+        Stop when a step lowers the cost by less than this fraction.
+
+    Returns
+    -------
+    LandmarkResult
+    """
+    if not isinstance(rig, Rig):
+        raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+    cam = _camera(camera, bool(weak_perspective))
+    ids = _ids(vertex_ids, rig.V)
+    L, K = len(ids), rig.K
+    pts = as_array(points, "points", (None,) * np.ndim(points), finite=False)
+    single = pts.ndim == 2
+    if single:
+        pts = pts[None]
+    if pts.ndim != 3 or pts.shape[1:] != (L, 2):
+        raise ShapeError(f"points must have shape (T, {L}, 2) to match the {L} vertex_ids; got "
+                         f"{np.shape(points)}")
+    if np.isinf(pts).any():
+        raise BlendrigError("points contain inf; use NaN for a landmark not seen")
+    lo, hi = _bounds(rig, bounds)
+    try:
+        l2 = float(l2)
+    except (TypeError, ValueError):
+        raise BlendrigError(f"l2 must be a number >= 0; got {l2!r}") from None
+    if not np.isfinite(l2) or l2 < 0:
+        raise BlendrigError(f"l2 must be a finite number >= 0; got {l2!r}")
+    prior = np.zeros(K) if l2_target is None else as_array(l2_target, "l2_target", (K,))
+    if int(max_iter) != max_iter or max_iter < 1:
+        raise BlendrigError(f"max_iter must be a positive integer; got {max_iter!r}")
+    init = {} if init is None else dict(init)
+    unknown = set(init) - {"weights", "rotation", "translation", "scale"}
+    if unknown:
+        raise BlendrigError(f"init has unknown key(s) {sorted(unknown)}; allowed: weights, rotation, "
+                            "translation, scale")
+    b0, D = _landmark_basis(rig, ids)
+
+    T = pts.shape[0]
+    out_w = np.full((T, K), np.nan)
+    out_R = np.full((T, 3, 3), np.nan)
+    out_t = np.full((T, 3), np.nan)
+    out_s = np.full(T, np.nan)
+    rmse = np.full(T, np.nan)
+    iters = np.zeros(T, np.int64)
+    conv = np.zeros(T, bool)
+    skipped = []
+    w = np.clip(as_array(init.get("weights", np.clip(prior, lo, hi)), "init weights", (K,)), lo, hi)
+    state = None
+    if "rotation" in init:
+        R0 = as_array(init["rotation"], "init rotation", (3, 3))
+        t0 = as_array(init.get("translation", np.zeros(3)), "init translation", (3,))
+        state = (w, R0, t0, float(init.get("scale", 1.0)))
+    with _serial():
+        for f in range(T):
+            valid = np.isfinite(pts[f]).all(axis=1)
+            if valid.sum() < MIN_POINTS:
+                skipped.append(f)
+                continue
+            model = _Model(b0[valid], D[valid], cam)
+            p = pts[f][valid]
+            if state is None:
+                state = (w,) + _initial_pose(model, w, p, cam)
+            try:
+                w, R, t, s, it, ok, r = _fit_frame(model, p, *state, lo, hi, l2, prior,
+                                                   int(max_iter), tol)
+            except BlendrigError:  # lost track (landmarks behind the camera): restart the pose
+                restart = (state[0],) + _initial_pose(model, state[0], p, cam)
+                w, R, t, s, it, ok, r = _fit_frame(model, p, *restart, lo, hi, l2, prior,
+                                                   int(max_iter), tol)
+            state = (w, R, t, s)
+            out_w[f], out_R[f], out_t[f], out_s[f] = w, R, t, s
+            rmse[f] = np.sqrt(np.mean(np.sum(r.reshape(-1, 2) ** 2, axis=1)))
+            iters[f], conv[f] = it, ok
+    pick = (lambda a: a[0]) if single else (lambda a: a)  # noqa: E731
+    return LandmarkResult(
+        weights=pick(out_w), rotations=pick(out_R), translations=pick(out_t),
+        scales=pick(out_s) if cam is None else None, rmse_px=pick(rmse), iterations=pick(iters),
+        converged=pick(conv), skipped=np.asarray(skipped, np.int64), names=rig.names,
+        model="weak_perspective" if cam is None else "perspective")
