@@ -340,12 +340,24 @@ class LocalModel:
         out = self._fuse_alpha(A)
         return out[0] if single else out
 
+    def _patch_deltas(self) -> list:
+        """Per patch i its (3 n_i, N) delta matrix D_i (rows: vertex-major x, y, z)."""
+        if getattr(self, "_Gi", None) is None:
+            p, N = self.patches, self.N
+            D = self.deltas.transpose(1, 2, 0)           # (V, 3, N): G_v per vertex
+            self._Gi = [np.ascontiguousarray(D[p.members(i)].reshape(-1, N)) for i in range(p.P)]
+        return self._Gi
+
     def _fuse_alpha(self, A: np.ndarray) -> np.ndarray:
         p = self.patches
-        pid = np.repeat(np.arange(p.P), p.sizes)
-        G = self.deltas[:, p.index]                      # (N, S, 3)
-        stacked = np.einsum("tsn,nsc->tsc", A[:, pid], G) + self.neutral[p.index]
-        return np.stack([p.fuse @ s for s in stacked])
+        T = A.shape[0]
+        stacked = np.empty((T, p.index.size, 3))
+        for i, Gi in enumerate(self._patch_deltas()):   # X_i = U_i + D_i α_i (eq. 1)
+            stacked[:, p.ptr[i]:p.ptr[i + 1]] = (A[:, i] @ Gi.T).reshape(T, -1, 3)
+        stacked += self.neutral[p.index]
+        # fusion is linear: fused (V, 3T) = F (V, S) @ stacked (S, 3T)
+        flat = stacked.transpose(1, 0, 2).reshape(p.index.size, -1)
+        return (p.fuse @ flat).reshape(p.V, T, 3).transpose(1, 0, 2)
 
     # ---- the one sparse system of the 3D fit
     def _factor(self):
@@ -354,10 +366,7 @@ class LocalModel:
         p, N = self.patches, self.N
         D = self.deltas.transpose(1, 2, 0)               # (V, 3, N): G_v per vertex
         blocks_r, blocks_c, blocks = [], [], []
-        diag = [np.zeros((N, N)) for _ in range(p.P)]
-        for i in range(p.P):
-            Gi = D[p.members(i)].reshape(-1, N)
-            diag[i] += Gi.T @ Gi
+        diag = [Gi.T @ Gi for Gi in self._patch_deltas()]
         lo = self.lambda_o
         for (i, j), s in zip(p.pairs, p.shared):
             Gs = D[s].reshape(-1, N)
@@ -375,8 +384,10 @@ class LocalModel:
         cols = list(range(p.P)) + blocks_c
         data = diag + blocks
         H = _assemble(rows, cols, data, p.P, N)
-        self._H = H
-        self._solver = spla.splu(H.tocsc()) if N else None
+        # measured on ICT (100 patches): the natural block order fills in no worse than COLAMD
+        # here and its triangular solves are twice as fast
+        self._solver = spla.splu(H.tocsc(), permc_spec="NATURAL",
+                                 options=dict(SymmetricMode=True)) if N else None
         return self._solver
 
     def solve_alpha(self, aligned) -> np.ndarray:
@@ -385,12 +396,13 @@ class LocalModel:
         Y, _ = _targets(aligned, p.V)
         if N == 0:
             return np.zeros((Y.shape[0], p.P, 0))
-        R = (Y - self.neutral)[:, p.index]               # (T, S, 3)
-        G = self.deltas[:, p.index]                      # (N, S, 3)
-        contrib = np.einsum("nsc,tsc->tsn", G, R)
-        b = np.add.reduceat(contrib, p.ptr[:-1], axis=1)  # (T, P, N) = D_iᵀ (Y_i − U_i)
+        T = Y.shape[0]
+        R = (Y - self.neutral)[:, p.index].reshape(T, -1)  # (T, 3S)
+        b = np.empty((T, p.P, N))
+        for i, Gi in enumerate(self._patch_deltas()):   # D_iᵀ (Y_i − U_i)
+            b[:, i] = R[:, 3 * p.ptr[i]:3 * p.ptr[i + 1]] @ Gi
         lu = self._factor()
-        sol = lu.solve(b.reshape(Y.shape[0], -1).T)
+        sol = lu.solve(np.asfortranarray(b.reshape(T, -1).T))
         return sol.T.reshape(Y.shape[0], p.P, N)
 
     def fit_mesh(self, targets, *, align: bool = True) -> MeshFit:
