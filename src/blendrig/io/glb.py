@@ -182,10 +182,10 @@ def view_bytes(doc: dict, buffers: list[bytes], index: int, *, path=None, cache:
     fallback buffer); pass the same ``cache`` dict to every call on one file so each view is
     decoded once.
     """
+    view = _item(doc, "bufferViews", index, path)
     key = ("view", index)
     if cache is not None and key in cache:
         return cache[key]
-    view = _item(doc, "bufferViews", index, path)
     where = f"bufferViews[{index}]"
     length = _int(view, "byteLength", where, path, low=1)
     ext = view.get("extensions")
@@ -260,10 +260,10 @@ def read_accessor(doc: dict, buffers: list[bytes], index: int, *, path=None, cac
     acc = _item(doc, "accessors", index, path)
     where = f"accessors[{index}]"
     ctype = acc.get("componentType")
-    if ctype not in COMPONENT_DTYPES or isinstance(ctype, bool):
+    if not isinstance(ctype, int) or isinstance(ctype, bool) or ctype not in COMPONENT_DTYPES:
         raise FormatError(path, f"{where}.componentType must be one of {sorted(COMPONENT_DTYPES)}; got {ctype!r}")
     atype = acc.get("type")
-    if atype not in TYPE_SHAPES:
+    if not isinstance(atype, str) or atype not in TYPE_SHAPES:
         raise FormatError(path, f"{where}.type must be one of {', '.join(TYPE_SHAPES)}; got {atype!r}")
     count = _int(acc, "count", where, path)
     normalized = acc.get("normalized", False)
@@ -321,7 +321,7 @@ def _apply_sparse(doc, buffers, sparse, arr, dt, elem, picks, where, path, cache
     if not isinstance(idx, dict) or not isinstance(vals, dict):
         raise FormatError(path, f"{where} needs 'indices' and 'values' objects")
     itype = idx.get("componentType")
-    if itype not in (5121, 5123, 5125) or isinstance(itype, bool):
+    if not isinstance(itype, int) or isinstance(itype, bool) or itype not in (5121, 5123, 5125):
         raise FormatError(path, f"{where}.indices.componentType must be 5121, 5123 or 5125; got {itype!r}")
     idt = np.dtype(COMPONENT_DTYPES[itype])
     parts = []

@@ -26,7 +26,7 @@ from ..animation.curves import Animation
 from ..errors import BlendrigError, FormatError, UnsupportedError
 from ..rig import Part, Rig
 from .glb import check_extensions, read_accessor, read_container
-from .gltf_nodes import node_parents, world_matrices
+from .gltf_nodes import node_parents, numbers, world_matrices
 
 __all__ = ["read_gltf", "read_animation", "read_animation_or_none", "read_accessor"]
 
@@ -81,7 +81,10 @@ class _File:
         return prims
 
     def n_targets(self, mi: int) -> int:
-        counts = {len(p.get("targets") or []) for p in self.prims(mi)}
+        prims = self.prims(mi)
+        if not all(isinstance(p.get("targets", []), list) for p in prims):
+            raise FormatError(self.path, f"meshes[{mi}]: primitive targets must be lists")
+        counts = {len(p.get("targets") or []) for p in prims}
         if len(counts) != 1:
             raise FormatError(self.path, f"meshes[{mi}]: every primitive must have the same number of morph targets; got {sorted(counts)}")
         return counts.pop()
@@ -193,9 +196,10 @@ def _uv_transform(f: _File, prim: dict, uv: np.ndarray) -> np.ndarray:
         return uv
     if not isinstance(tt, dict) or tt.get("texCoord", info.get("texCoord", 0)) != 0:
         return uv
-    off = np.asarray(tt.get("offset", [0, 0]), dtype=np.float64).reshape(2)
-    s = np.asarray(tt.get("scale", [1, 1]), dtype=np.float64).reshape(2)
-    r = float(tt.get("rotation", 0.0))
+    where = "KHR_texture_transform"
+    off = numbers(tt.get("offset", [0, 0]), 2, f"{where}.offset", f.path)
+    s = numbers(tt.get("scale", [1, 1]), 2, f"{where}.scale", f.path)
+    r = numbers([tt.get("rotation", 0.0)], 1, f"{where}.rotation", f.path)[0]
     R = np.array([[np.cos(r), np.sin(r)], [-np.sin(r), np.cos(r)]])
     return (uv * s) @ R.T + off
 
@@ -309,7 +313,7 @@ def _build_rig(f: _File, mesh, apply_transforms: bool) -> Rig:
     weights = node.get("weights", f.meshes[ref].get("weights"))
     dw = None
     if weights is not None:
-        dw = np.asarray(weights, dtype=np.float64).reshape(-1)
+        dw = numbers(weights, None, f"meshes[{ref}].weights (or its node's)", f.path)
         if dw.size != len(order_ref):
             raise FormatError(f.path, f"meshes[{ref}].weights has {dw.size} values; the mesh has {len(order_ref)} morph targets")
     kw = rig_extras(f, chosen, parts_data, names, order_ref, deltas, dw) if f.extras(ref) is not None else {

@@ -27,7 +27,7 @@ def _sampler(f, ai: int, anim: dict, si) -> tuple[np.ndarray, np.ndarray, str]:
         raise FormatError(f.path, f"{where} does not exist")
     s = samplers[si]
     interp = s.get("interpolation", "LINEAR")
-    if interp not in _INTERP:
+    if not isinstance(interp, str) or interp not in _INTERP:
         raise FormatError(f.path, f"{where}.interpolation must be one of {', '.join(_INTERP)}; got {interp!r}")
     t = np.asarray(f.acc(s.get("input")), dtype=np.float64)
     if t.ndim != 1 or not np.isfinite(t).all():
@@ -62,7 +62,8 @@ def _weight_channel(f, ai: int, anim: dict, chosen: list[int]):
 
 
 def _same_times(f, anim: dict, ai: int, times: np.ndarray) -> bool:
-    for si in range(len(anim.get("samplers") or [])):
+    samplers = anim.get("samplers") or []
+    for si in range(len(samplers) if isinstance(samplers, list) else 0):
         try:
             t, _, _ = _sampler(f, ai, anim, si)
         except FormatError:
@@ -83,10 +84,11 @@ def _resample(t: np.ndarray, v: np.ndarray, interp: str, at: np.ndarray) -> np.n
 def _node_channels(f, times: np.ndarray, takes: list[tuple[int, dict]]) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {}
     for ai, anim in takes:
-        for ci, ch in enumerate(anim.get("channels") or []):
+        channels = anim.get("channels") or []
+        for ci, ch in enumerate(channels if isinstance(channels, list) else []):
             tgt = ch.get("target") if isinstance(ch, dict) else None
             path = tgt.get("path") if isinstance(tgt, dict) else None
-            if path not in _COMPONENTS:
+            if not isinstance(path, str) or path not in _COMPONENTS:
                 continue
             ni = tgt.get("node")
             if isinstance(ni, bool) or not isinstance(ni, int) or not 0 <= ni < len(f.nodes):

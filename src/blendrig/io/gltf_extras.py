@@ -12,6 +12,7 @@ import numpy as np
 
 from ..errors import FormatError
 from ..rig import COMBINATION_METHODS, Combination, Inbetween
+from .gltf_nodes import numbers
 
 __all__ = ["restore_part", "rig_extras"]
 
@@ -60,6 +61,9 @@ def _rules(f, br: dict, names: list[str], n_all: int):
     where = "extras.blendrig"
     K = len(names)
     inb, comb, used = [], [], set(range(K))
+    for key in ("inbetweens", "combinations"):
+        if not isinstance(br.get(key) or [], list):
+            raise FormatError(f.path, f"{where}.{key} must be a list")
     for j, e in enumerate(br.get("inbetweens") or []):
         if not isinstance(e, dict) or e.get("target") not in names:
             raise FormatError(f.path, f"{where}.inbetweens[{j}] must name one of the targets; got {e!r}")
@@ -118,9 +122,9 @@ def rig_extras(f, chosen, parts_data, names, order_ref, deltas, dw) -> dict:
     for name, v in lim.items():
         if name not in names:
             raise FormatError(f.path, f"{where}.limits names unknown target {name!r}")
-        limits[names.index(name)] = np.asarray(v, dtype=np.float64).reshape(2)
+        limits[names.index(name)] = numbers(v, 2, f"{where}.limits[{name!r}]", f.path)
     muted_names = br.get("muted") or []
-    if not isinstance(muted_names, list) or not all(n in names for n in muted_names):
+    if not isinstance(muted_names, list) or not all(isinstance(n, str) and n in names for n in muted_names):
         raise FormatError(f.path, f"{where}.muted must list target names; got {muted_names!r}")
     units = br.get("units")
     meta = br.get("metadata") or {}

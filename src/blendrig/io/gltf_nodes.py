@@ -6,7 +6,7 @@ import numpy as np
 
 from ..errors import FormatError
 
-__all__ = ["node_parents", "world_matrices", "local_matrix", "quaternion_matrix"]
+__all__ = ["node_parents", "world_matrices", "local_matrix", "quaternion_matrix", "numbers"]
 
 
 def _children(nodes: list, i: int, path) -> list[int]:
@@ -37,15 +37,17 @@ def quaternion_matrix(q) -> np.ndarray:
     ])
 
 
-def _vec(node: dict, key: str, n: int, default, where: str, path) -> np.ndarray:
-    v = node.get(key, default)
-    try:
-        a = np.asarray(v, dtype=np.float64)
-    except (TypeError, ValueError):
-        a = np.zeros(0)
-    if a.shape != (n,) or not np.isfinite(a).all():
-        raise FormatError(path, f"{where}.{key} must be {n} finite numbers; got {v!r}")
+def numbers(v, n: int | None, where: str, path) -> np.ndarray:
+    """``v`` as a (n,) float array of finite numbers (any length when n is None), else FormatError."""
+    ok = isinstance(v, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+    a = np.asarray(v, dtype=np.float64) if ok else np.zeros(0)
+    if not ok or (n is not None and a.shape != (n,)) or not np.isfinite(a).all():
+        raise FormatError(path, f"{where} must be {n if n is not None else 'a list of'} finite numbers; got {str(v)[:80]}")
     return a
+
+
+def _vec(node: dict, key: str, n: int, default, where: str, path) -> np.ndarray:
+    return numbers(node.get(key, default), n, f"{where}.{key}", path)
 
 
 def local_matrix(node: dict, where: str = "node", path=None) -> np.ndarray:
