@@ -13,7 +13,10 @@ from .broken import BrokenReport, detect_broken, paper_rule
 from .personalize import (ColumnReport, LRFit, Personalization, capture_weights, column_report,
                           fit_lr, personalize)
 from .retarget import retarget
+from .local import GlobalModel, LocalModel, Patches, make_patches
+from .select import Selection, select_bases
 
 __all__ = ["personalize", "fit_lr", "capture_weights", "column_report", "ColumnReport", "LRFit",
            "Personalization", "detect_broken", "paper_rule", "BrokenReport", "augment",
-           "Augmentation", "AugmentStep", "retarget"]
+           "Augmentation", "AugmentStep", "retarget",
+           "LocalModel", "GlobalModel", "Patches", "make_patches", "Selection", "select_bases"]

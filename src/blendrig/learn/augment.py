@@ -21,6 +21,7 @@ were added. Each added target is named ``aug_<n>`` and flagged ``"augmented"`` i
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,6 +29,7 @@ import numpy as np
 from .._validate import as_array
 from ..errors import BlendrigError
 from ..rig import Rig
+from ..solve.result import SolveWarning
 from . import _lsq
 
 __all__ = ["AugmentStep", "Augmentation", "augment", "top_frames", "RESOLVE_MODES"]
@@ -144,7 +146,7 @@ def augment(
         raise BlendrigError(f"max_targets must be an integer >= 0; got {max_targets!r}")
     frames = _lsq.check_frames(frames, rig.V)
     T = frames.shape[0]
-    W = as_array(weights, "weights", (T, rig.K), copy=True)
+    W_dev = as_array(weights, "weights", (T, rig.K), copy=True)
     usable = np.zeros(T, bool)
     usable[np.arange(T) if train is None else np.asarray(train, np.int64)] = True
     usable[np.asarray(exclude, np.int64)] = False
@@ -152,6 +154,8 @@ def augment(
         raise BlendrigError("no frames left to augment from (all excluded)")
     offset = np.asarray(rig.neutral, np.float64)
     theta = _theta(rig, offset)
+    W = W_dev.copy()               # the weights that reconstruct each frame (Table 3)
+    W_aug = np.zeros((T, 0))       # the added targets' weights
     A = _lsq.design(W)
     mse = _lsq.frame_mse(frames, A, theta, offset)
     mse0 = mse.copy()
@@ -161,6 +165,7 @@ def augment(
     existing = set(rig.names)
     lo_dev = np.minimum(rig.limits[:, 0], W.min(axis=0))
     hi_dev = np.maximum(rig.limits[:, 1], W.max(axis=0))
+    groups = np.where(usable, 0, -1)
     n = 0
     while n < max_targets:
         if base <= 0 or 1 - sum(t["mse"] for t in top_frames(mse, usable, top)) / base >= target_fraction:
@@ -177,15 +182,17 @@ def augment(
         # eq. 9: each frame's residual projected on tmpB: (X_j − a_j Θ)·tmpB / |tmpB|²
         tw = (_lsq.project(frames, offset, tmp[None])[:, 0] - A @ (theta @ tmp)) / nrm
         tw[k] = 1.0
-        A1 = np.hstack([A, tw[:, None]])
-        groups = np.where(usable, 0, -1)
+        # refit by LR with one more column. The device's targets keep the device's
+        # coefficients as their column (so the rig keeps their meaning for retargeting);
+        # the added targets bring the weights solved for them.
+        A1 = np.hstack([_lsq.design(W_dev), W_aug, tw[:, None]])
         normal = _lsq.accumulate(frames, A1, offset, groups, 1)[0]
         prior = np.vstack([theta, tmp[None]])
         theta1, _ = _lsq.solve(normal, float(ridge), prior)
         # eqs. 10–12: F' = F_j − (B0 + Σ_i B_i w_i), then w' = B'⁺ F'
         d_new = theta1[-1]
         dn = float(d_new @ d_new)
-        w_new = (_lsq.project(frames, offset, d_new[None])[:, 0] - A @ (theta1[:-1] @ d_new)) / max(dn, 1e-300)
+        w_new = (_lsq.project(frames, offset, d_new[None])[:, 0] - A1[:, :-1] @ (theta1[:-1] @ d_new)) / max(dn, 1e-300)
         n += 1
         name = f"{prefix}{n}"
         while name in existing:
@@ -196,16 +203,21 @@ def augment(
         new_rig = rig.with_target(name, d_new.reshape(-1, 3), limits=lim).replace(
             neutral=offset + theta1[0].reshape(-1, 3),
             deltas=theta1[1:].reshape(-1, rig.V, 3)).with_flags(name, "augmented")
-        W = np.hstack([W, w_new[:, None]])
+        W_aug = np.hstack([W_aug, w_new[:, None]])
+        W = np.hstack([W_dev, W_aug])
         lo_dev = np.append(lo_dev, lim[0])
         hi_dev = np.append(hi_dev, lim[1])
         if resolve == "bounded":
             from ..solve import solve_weights
 
-            res = solve_weights(new_rig, frames, bounds=np.stack([lo_dev, hi_dev], axis=1),
-                                dtype=frames.dtype if frames.dtype == np.float32 else np.float64)
+            with warnings.catch_warnings():
+                # unused targets have zero deltas on purpose; the solver's ridge is what we want
+                warnings.simplefilter("ignore", SolveWarning)
+                res = solve_weights(new_rig, frames, bounds=np.stack([lo_dev, hi_dev], axis=1),
+                                    dtype=np.float32 if frames.dtype == np.float32 else np.float64)
             ok = np.isfinite(res.weights).all(axis=1)
             W[ok] = res.weights[ok]
+            W_aug = W[:, W_dev.shape[1]:].copy()
         rig = new_rig
         theta = theta1
         A = _lsq.design(W)

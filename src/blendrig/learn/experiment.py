@@ -26,7 +26,7 @@ from ..rig import Part, Rig
 from . import _lsq
 from .augment import augment, top_frames
 from .personalize import capture_weights, personalize
-from .retarget import retarget_weights
+from .retarget import fit_drivers, retarget_weights
 
 __all__ = ["Person", "make_person", "make_capture", "face_region", "run_experiment",
            "ExperimentResult", "ASYMMETRIC_POSES", "ICT_FACE_VERTICES"]
@@ -118,7 +118,7 @@ def make_person(template: Rig, neutral, *, regions: int = 6, strength: float = 0
     top = fun >= np.quantile(fun, 0.98)
     center = np.average(pts[top], axis=0, weights=fun[top])
     width = max(float(np.sqrt(np.mean(np.sum((pts[top] - center) ** 2, axis=1)))), 1e-6)
-    g = np.exp(-np.sum((pts - center) ** 2, axis=1) / (2 * (1.2 * width) ** 2))
+    g = np.exp(-np.sum((pts - center) ** 2, axis=1) / (2 * (3.0 * width) ** 2))
     u = (pts[:, 0] - center[0]) / width
     planted = g[:, None] * np.stack([0.8 * np.tanh(u), -0.4 + 0.3 * u**2, 0.7 * np.ones_like(u)], axis=1)
     jaw = float(np.linalg.norm(template.deltas[template.index(drivers[0])], axis=1).max())
@@ -260,7 +260,14 @@ def run_experiment(
 def _retarget_checks(res: ExperimentResult, W_held: np.ndarray) -> dict:
     """Parallel parameterization through the personalized rig vs the template, scored against
     the person's noise-free faces: the held-out coefficients and one-sided poses."""
-    tpl, person, rig = res.template, res.person, res.personalization.rig
+    tpl, person = res.template, res.person
+    aug = res.augmentation
+    K = tpl.K
+    dev = np.array(aug.weights)
+    dev[:, :K] = res.weights
+    rig = fit_drivers(aug.rig, dev, np.setdiff1d(res.train, res.excluded)) if aug.steps else aug.rig
+    res.augmentation = type(aug)(rig, aug.weights, aug.steps, aug.mse_before, aug.mse_after,
+                                 aug.reduction, aug.stopped_by)
     names = tpl.names
     poses = []
     for pose in ASYMMETRIC_POSES:

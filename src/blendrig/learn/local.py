@@ -345,7 +345,8 @@ class LocalModel:
         if getattr(self, "_Gi", None) is None:
             p, N = self.patches, self.N
             D = self.deltas.transpose(1, 2, 0)           # (V, 3, N): G_v per vertex
-            self._Gi = [np.ascontiguousarray(D[p.members(i)].reshape(-1, N)) for i in range(p.P)]
+            self._Gi = [np.ascontiguousarray(D[p.members(i)].reshape(3 * p.sizes[i], N))
+                        for i in range(p.P)]
         return self._Gi
 
     def _fuse_alpha(self, A: np.ndarray) -> np.ndarray:

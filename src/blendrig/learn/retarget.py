@@ -3,8 +3,11 @@
 Source and target rigs share the meaning of their coefficients, so another performer's
 coefficients W_b drive the personalized rig directly: ``F = B0 + Σ_k w_bk D_k``. Channels are
 matched by name across conventions (:func:`blendrig.names.map_names`). Targets added by
-augmentation (flagged ``"augmented"``) have no device channel; they stay at 0 unless the caller
-gives their weights.
+augmentation (flagged ``"augmented"``) have no device channel: :func:`fit_drivers` learns each
+one's weight as a function of the device's coefficients on the capture session (linear terms
+plus products of the channels that correlate with it most — a shape the template lacks often
+appears only in combination, like a mouth shape active with jawOpen·mouthFunnel) and records it
+in the rig's metadata; without a driver an added target stays at 0.
 """
 
 from __future__ import annotations
@@ -15,7 +18,10 @@ from ..errors import BlendrigError
 from ..evaluate import evaluate
 from ..rig import Rig
 
-__all__ = ["retarget", "retarget_weights"]
+__all__ = ["retarget", "retarget_weights", "fit_drivers", "driver_weights"]
+
+# Channels whose pairwise products a driver may use (those most correlated with the target).
+DRIVER_TOP = 8
 
 
 def retarget_weights(rig: Rig, weights, names=None) -> np.ndarray:
@@ -37,6 +43,7 @@ def retarget_weights(rig: Rig, weights, names=None) -> np.ndarray:
     if names is None:
         if W.shape[1] == rig.K:
             out[:] = W
+            return out[0] if single else out
         elif W.shape[1] == len(base):
             out[:, base] = W
         else:
@@ -53,7 +60,61 @@ def retarget_weights(rig: Rig, weights, names=None) -> np.ndarray:
             raise BlendrigError(f"source channels match no target of the rig: "
                                 f"{', '.join(mapping.unmatched_source[:10])}")
         out = mapping.apply(W)
+    out = driver_weights(rig, out)
     return out[0] if single else out
+
+
+def fit_drivers(rig: Rig, device_weights, rows=None, *, top: int = DRIVER_TOP, ridge: float = 1e-6) -> Rig:
+    """Learn a driver for every augmented target of ``rig`` from the capture session.
+
+    ``device_weights`` (T, rig.K) holds the device's coefficients in the base columns and the
+    solved weights of the augmented targets in theirs (``augment(...).weights`` with the base
+    columns replaced by the device's). Each driver is a ridge regression of the added target's
+    weight on ``[1, w, w_a w_b]`` over ``rows``. Returns the rig with ``metadata["drivers"]``.
+    """
+    W = np.asarray(device_weights, np.float64)
+    if W.shape[-1] != rig.K or W.ndim != 2:
+        raise BlendrigError(f"device_weights must have shape (T, {rig.K}); got {W.shape}")
+    rows = np.arange(len(W)) if rows is None else np.asarray(rows, np.int64)
+    aug = [i for i, n in enumerate(rig.names) if "augmented" in rig.flags(n)]
+    base = [i for i in range(rig.K) if i not in aug]
+    drivers = dict(rig.metadata.get("drivers", {}))
+    Wb = W[rows][:, base]
+    Z = Wb - Wb.mean(0)
+    for i in aug:
+        y = W[rows, i]
+        yz = y - y.mean()
+        corr = np.abs(Z.T @ yz) / np.maximum(np.sqrt((Z**2).sum(0) * (yz @ yz)), 1e-300)
+        pick = np.argsort(-corr)[:top]
+        pairs = [(a, b) for ai, a in enumerate(pick) for b in pick[ai:]]
+        X = np.hstack([np.ones((len(rows), 1)), Wb] + [(Wb[:, a] * Wb[:, b])[:, None] for a, b in pairs])
+        G = X.T @ X
+        G[np.diag_indices_from(G)] += ridge * max(float(np.trace(G)) / len(G), 1e-12)
+        c = np.linalg.solve(G, X.T @ y)
+        drivers[rig.names[i]] = {
+            "bias": float(c[0]),
+            "linear": {rig.names[base[j]]: float(c[1 + j]) for j in range(len(base)) if c[1 + j] != 0},
+            "pairs": [[rig.names[base[a]], rig.names[base[b]], float(v)]
+                      for (a, b), v in zip(pairs, c[1 + len(base):])],
+        }
+    return rig.with_metadata(drivers=drivers)
+
+
+def driver_weights(rig: Rig, weights) -> np.ndarray:
+    """Fill the augmented targets' columns of ``weights`` (T, K) from the rig's drivers (clipped
+    to their limits); columns without a driver are left as they are."""
+    W = np.array(weights, np.float64, copy=True)
+    for name, d in rig.metadata.get("drivers", {}).items():
+        if name not in rig.names:
+            continue
+        i = rig.index(name)
+        w = np.full(len(W), float(d["bias"]))
+        for n, c in d["linear"].items():
+            w += c * W[:, rig.index(n)]
+        for a, b, c in d["pairs"]:
+            w += c * W[:, rig.index(a)] * W[:, rig.index(b)]
+        W[:, i] = np.clip(w, rig.limits[i, 0], rig.limits[i, 1])
+    return W
 
 
 def retarget(rig: Rig, weights, names=None, *, dtype=None) -> np.ndarray:

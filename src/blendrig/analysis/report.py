@@ -1,0 +1,138 @@
+"""The HTML report of a personalization (paper 000's tables and figures for one session)."""
+
+from __future__ import annotations
+
+import html
+from pathlib import Path
+
+import numpy as np
+
+from ..io.atomic import atomic_path
+
+__all__ = ["personalization_report"]
+
+# Worst frames rendered side by side.
+RENDER_FRAMES = 3
+
+
+def _table(rows, columns) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for _, h, _ in columns)
+    body = []
+    for r in rows:
+        cells = []
+        for k, _, fmt in columns:
+            v = r.get(k)
+            cells.append(f"<td>{'' if v is None else html.escape(format(v, fmt))}</td>")
+        body.append("<tr>" + "".join(cells) + "</tr>")
+    return f"<table><tr>{head}</tr>{''.join(body)}</table>"
+
+
+def _faces_at(rig, weights, idx) -> np.ndarray:
+    from ..evaluate import evaluate
+
+    return evaluate(rig, np.asarray(weights)[idx])
+
+
+def personalization_report(out_dir, *, template, frames, weights, personalization, augmentation,
+                           table2, mse_generation=None, extra: dict | None = None,
+                           render: bool = True, size: int = 220) -> Path:
+    """Write ``index.html`` and its PNGs into ``out_dir``; returns the HTML path.
+
+    Parameters
+    ----------
+    template : Rig
+    frames : (T, V, 3) the capture
+    weights : (T, K) the device's coefficients on the template's targets
+    personalization : :class:`blendrig.learn.Personalization`
+    augmentation : :class:`blendrig.learn.Augmentation`
+    table2 : list of {method, seconds, rmse[, rmse_heldout]}
+    extra : more facts to list (name -> value)
+    """
+    from .plots import plot_frame_curves
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    pers, aug = personalization, augmentation
+    T = len(weights)
+    mse_gen = pers.mse_lr if mse_generation is None else mse_generation
+    excl = np.asarray(pers.excluded, np.int64)
+    shown = lambda e: np.where(np.isin(np.arange(T), excl), np.nan, e)  # noqa: E731
+    units = template.units or "model units"
+    plot_frame_curves({"MSE(F_j, F_t) template": shown(pers.mse_template),
+                       "MSE(F_j, F_l) LR": shown(mse_gen)}, out / "fig12_template_vs_lr.png",
+                      title="Fig. 12: per-frame MSE, captured vs template and vs LR",
+                      ylabel=f"MSE ({units}²)", marks=excl)
+    plot_frame_curves({"before augmentation": shown(aug.mse_before),
+                       f"after ({len(aug.added)} added)": shown(aug.mse_after)},
+                      out / "fig15_augmentation.png",
+                      title="Fig. 15: per-frame MSE before and after augmentation",
+                      ylabel=f"MSE ({units}²)", marks=excl)
+    parts = [f"<h1>Personalization report</h1><p>{T} frames, {template.V} vertices, "
+             f"{template.K} template targets; MSE is the mean over vertices of the squared "
+             f"distance, in {html.escape(units)}² (RMSE in {html.escape(units)}).</p>"]
+    parts.append("<h2>Table 2: generation methods</h2>" + _table(
+        [{"method": "template", "seconds": 0.0, "rmse": float(np.sqrt(np.nanmean(np.delete(pers.mse_template, excl))))}]
+        + list(table2),
+        [("method", "method", "s"), ("seconds", "train time (s)", ".3f"), ("rmse", "RMSE", ".6g"),
+         ("rmse_heldout", "RMSE held out", ".6g")]))
+    parts.append(f"<p>ridge toward the template: {pers.fit.ridge:g} virtual frames "
+                 + ("(chosen on held-out blocks: " + ", ".join(f"{a:g} → {b:.4g}" for a, b in pers.fit.ridge_table) + ")"
+                    if pers.fit.ridge_table else "(fixed)") + "</p>")
+    cols = pers.columns
+    parts.append("<h2>Weight columns</h2><ul>"
+                 f"<li>duplicate columns: {html.escape(', '.join(f'{a} = {b}' for a, b in cols.duplicates) or 'none')}</li>"
+                 f"<li>near-collinear pairs (|r| &gt; 0.99): {len(cols.collinear)} "
+                 f"{html.escape(', '.join(f'{a}~{b}' for a, b, _ in cols.collinear[:12]))}</li>"
+                 f"<li>never used (template delta kept): {html.escape(', '.join(pers.fit.fixed) or 'none')}</li></ul>")
+    parts.append('<h2>Fig. 12</h2><img src="fig12_template_vs_lr.png">')
+    parts.append('<h2>Fig. 15</h2><img src="fig15_augmentation.png">')
+    parts.append(f"<h2>Table 3: the ten largest MSEs per added target</h2><p>Table-3 error reduction "
+                 f"(sum of the ten largest MSEs, after vs before): {100 * aug.reduction:.1f}% "
+                 f"(stopped by {aug.stopped_by}).</p>")
+    for s in aug.steps:
+        rows = [{"b_frame": b["frame"], "b_mse": b["mse"], "a_frame": a["frame"], "a_mse": a["mse"]}
+                for b, a in zip(s.top10_before, s.top10_after)]
+        parts.append(f"<h3>{html.escape(s.name)} (from frame {s.frame}, {s.seconds:.2f} s)</h3>" + _table(
+            rows, [("b_mse", "MSE before", ".6g"), ("b_frame", "frame", "d"),
+                   ("a_mse", "MSE after", ".6g"), ("a_frame", "frame", "d")]))
+    br = pers.broken
+    parts.append(f"<h2>Excluded frames ({len(excl)})</h2><p>{', '.join(map(str, excl)) or 'none'}</p>")
+    if br is not None and len(br.kept):
+        parts.append(f"<p>High-error frames kept because their residual recurs across the session "
+                     f"({len(br.kept)}): {', '.join(map(str, br.kept[:60]))}</p>")
+    if extra:
+        parts.append("<h2>Experiment</h2><ul>" + "".join(
+            f"<li>{html.escape(str(k))}: {html.escape(str(v))}</li>" for k, v in extra.items()) + "</ul>")
+    if render and aug.steps is not None:
+        parts.append(_render_worst(out, template, frames, weights, pers, aug, size))
+    page = ("<!doctype html><html><head><meta charset='utf-8'><title>blendrig personalization</title>"
+            "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:"
+            "collapse}td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}img{max-width:100%}"
+            "</style></head><body>" + "\n".join(parts) + "</body></html>")
+    path = out / "index.html"
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(page, encoding="utf-8")
+    return path
+
+
+def _render_worst(out, template, frames, weights, pers, aug, size) -> str:
+    from ..render import render_comparison
+
+    usable = np.ones(len(weights), bool)
+    usable[pers.excluded] = False
+    idx = np.flatnonzero(usable)
+    worst = idx[np.argsort(-aug.mse_before[idx])][:RENDER_FRAMES]
+    html_parts = ["<h2>Worst frames: captured, template, LR, LR + augmented</h2>"]
+    for k in worst:
+        cap = np.asarray(frames[k], np.float64)
+        tpl = _faces_at(template, weights, [k])[0]
+        lr = _faces_at(pers.rig, weights, [k])[0]
+        au = _faces_at(aug.rig, aug.weights, [k])[0]
+        errs = [None] + [np.linalg.norm(f - cap, axis=1) for f in (tpl, lr, au)]
+        name = f"frame_{int(k)}.png"
+        render_comparison([cap, tpl, lr, au], template.faces,
+                          ["captured", "template", "LR", f"LR + {len(aug.added)} added"],
+                          errors=errs, units=template.units, error_label="distance",
+                          tile_size=(size, size), path=out / name)
+        html_parts.append(f'<h3>frame {int(k)}</h3><img src="{name}">')
+    return "\n".join(html_parts)

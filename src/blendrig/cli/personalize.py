@@ -1,0 +1,202 @@
+"""``blendrig personalize``: the person's own rig from a capture session (paper 000)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ._common import add_command, emit, existing_path, note, output_path
+
+
+def register(subparsers) -> None:
+    p = add_command(
+        subparsers, "personalize", run,
+        summary="learn a person's own rig from a capture session (frames + coefficients)",
+        description="""
+            Build a personalized rig from a capture session: per frame a face mesh and the
+            capture device's coefficients (paper 000). The neutral and deltas are learned by
+            exact linear regression (ridge toward the template's deltas, its strength chosen
+            on held-out frames; --ridge 0 is the paper's plain LR), broken frames are detected
+            and excluded, and targets are added for what the rig cannot express (aug_1, ...)
+            until the ten worst frames' error falls by --target-fraction. Writes the rig and,
+            with --report, an HTML report (Table 2, Fig. 12 and 15 curves, Table 3, the
+            excluded frames, the worst frames rendered side by side with heat maps).
+
+            CAPTURE is a sequence .npz with frames, weights and names; or give --capture
+            FRAMES (an .npz, an OBJ/PLY folder) and --capture-weights WEIGHTS.csv.
+        """,
+        examples=[
+            "blendrig personalize --template ict.glb --capture session.npz -o me.glb --report report",
+            "blendrig personalize --template ict.glb --capture frames/ --capture-weights take.csv -o me.glb",
+            "blendrig personalize --template ict.glb --capture session.npz -o me.glb --ridge 0 --exclude paper",
+        ],
+    )
+    p.add_argument("--template", required=True, type=existing_path, metavar="RIG",
+                   help="the template rig (same topology as the capture)")
+    p.add_argument("--capture", required=True, type=existing_path, metavar="CAPTURE",
+                   help="sequence .npz (frames, weights, names) or frames (.npz, OBJ/PLY folder)")
+    p.add_argument("--capture-weights", type=existing_path, metavar="WEIGHTS",
+                   help="the device's coefficients per frame (CSV, Live Link or plain)")
+    p.add_argument("-o", "--output", required=True, type=output_path, metavar="PERSONAL",
+                   help="the personalized rig to write (.glb, .gltf, .npz or an OBJ folder)")
+    p.add_argument("--report", type=Path, metavar="DIR", help="write an HTML report into DIR")
+    p.add_argument("--ridge", default="auto",
+                   help="ridge strength toward the template's deltas in virtual frames, or 'auto' "
+                        "(cross-validated; default); 0 = the paper's plain LR")
+    p.add_argument("--exclude", default="auto",
+                   help="broken frames: 'auto' (detected; default), 'paper' (multiples of 300 ± 5), "
+                        "'none', or frame indices like 10,300:306")
+    p.add_argument("--max-targets", type=int, default=5, help="most targets to add (default 5; 0: none)")
+    p.add_argument("--target-fraction", type=float, default=0.8,
+                   help="stop adding when the ten worst frames' error fell by this fraction (default 0.8)")
+    p.add_argument("--heldout", type=float, default=0.0,
+                   help="fraction of the last frames kept out of the fit and only scored (default 0)")
+    p.add_argument("--autoencoder", type=int, default=0, metavar="EPOCHS",
+                   help="also train the autoencoder of §3.1.2 for EPOCHS and keep the better (needs torch)")
+
+
+def _ridge(text: str):
+    from ..errors import BlendrigError
+
+    if text == "auto":
+        return "auto"
+    try:
+        v = float(text)
+    except ValueError:
+        raise BlendrigError(f"--ridge must be 'auto' or a number >= 0; got {text!r}") from None
+    if not np.isfinite(v) or v < 0:
+        raise BlendrigError(f"--ridge must be 'auto' or a number >= 0; got {text!r}")
+    return v
+
+
+def _exclude(text: str):
+    if text in ("auto", "paper", "none"):
+        return text
+    from ._common import parse_frames
+
+    try:
+        return np.array(parse_frames(text), np.int64)
+    except argparse.ArgumentTypeError as exc:
+        from ..errors import BlendrigError
+
+        raise BlendrigError(f"--exclude: {exc}") from None
+
+
+def load_capture(template, capture: Path, weights_path: Path | None):
+    """(frames (T,V,3), weights (T,Kc), names, faces or None) from the command's inputs."""
+    from ..errors import BlendrigError
+    from ..io import load_weights
+    from ..io.sequence import load_sequence
+
+    faces = None
+    seq = load_sequence(capture)
+    if capture.is_dir():
+        from ..io.sequence import natural_key
+
+        first = sorted((p for p in capture.iterdir() if p.suffix.lower() in (".obj", ".ply")),
+                       key=lambda p: natural_key(p.name))
+        if first and first[0].suffix.lower() == ".obj":
+            from ..io.obj import read_obj
+
+            faces = read_obj(first[0])[1]
+    elif capture.suffix.lower() == ".npz":
+        with np.load(capture, allow_pickle=False) as z:
+            if "faces" in z.files:
+                faces = np.array(z["faces"])
+    if weights_path is not None:
+        anim = load_weights(weights_path)
+        weights, names = np.asarray(anim.weights), anim.names
+    elif seq.weights is not None:
+        weights, names = np.asarray(seq.weights), seq.names
+    else:
+        raise BlendrigError(f"{capture} has no weights; give the coefficients with --capture-weights")
+    if len(weights) != seq.T:
+        raise BlendrigError(f"the capture has {seq.T} frames but the weights have {len(weights)} rows")
+    return seq.frames, weights, names, faces
+
+
+def run(args: argparse.Namespace) -> dict:
+    from ..errors import BlendrigError
+    from ..io import load, save
+    from ..learn.augment import augment, top_frames
+    from ..learn.personalize import map_capture, personalize
+    from ..learn.retarget import fit_drivers
+
+    if args.max_targets < 0:
+        raise BlendrigError(f"--max-targets must be >= 0; got {args.max_targets}")
+    if not 0 < args.target_fraction <= 1:
+        raise BlendrigError(f"--target-fraction must be in (0, 1]; got {args.target_fraction}")
+    if not 0 <= args.heldout < 1:
+        raise BlendrigError(f"--heldout must be in [0, 1); got {args.heldout}")
+    ridge, exclude = _ridge(args.ridge), _exclude(args.exclude)
+    template = load(args.template)
+    frames, weights, names, faces = load_capture(template, args.capture, args.capture_weights)
+    W, dropped = map_capture(template, weights, names)
+    if dropped:
+        note(args, f"note: {len(dropped)} capture channel(s) the template lacks were dropped: {', '.join(dropped)}")
+    T = len(frames)
+    n_train = T - int(round(args.heldout * T))
+    train = np.arange(n_train)
+    pers = personalize(template, frames, W, faces=faces, ridge=ridge, exclude=exclude, train=train)
+    if pers.fit.fixed:
+        note(args, f"note: {len(pers.fit.fixed)} target(s) never used in the session keep the "
+                   f"template's delta: {', '.join(pers.fit.fixed)}")
+    if pers.columns.duplicates:
+        note(args, "note: duplicate weight columns (split channels fed by one device channel): "
+             + ", ".join(f"{a}={b}" for a, b in pers.columns.duplicates))
+    usable = np.zeros(T, bool)
+    usable[np.setdiff1d(train, pers.excluded)] = True
+    rmse = lambda e: float(np.sqrt(np.nanmean(e[usable])))  # noqa: E731
+    table2 = [{"method": "linear regression", "seconds": pers.fit.seconds, "rmse": rmse(pers.mse_lr)}]
+    rmse_ae = None
+    method = "linear regression"
+    rig = pers.rig
+    mse_gen = pers.mse_lr
+    if args.autoencoder:
+        from ..learn.autoencoder import Autoencoder
+
+        t0 = time.perf_counter()
+        ae = Autoencoder(epochs=args.autoencoder).fit(frames, W, rows=np.flatnonzero(usable), template=template)
+        mse_ae = ae.frame_mse(frames, W)
+        rmse_ae = rmse(mse_ae)
+        table2.append({"method": "autoencoder", "seconds": time.perf_counter() - t0, "rmse": rmse_ae})
+        if rmse_ae < table2[0]["rmse"]:
+            method, rig, mse_gen = "autoencoder", ae.rig(template), mse_ae
+    aug = augment(rig, frames, W, exclude=pers.excluded, train=train, max_targets=args.max_targets,
+                  target_fraction=args.target_fraction, ridge=max(pers.fit.ridge, 1e-6))
+    final = aug.rig
+    if aug.steps:
+        dev = np.array(aug.weights)
+        dev[:, :template.K] = W
+        final = fit_drivers(final, dev, np.flatnonzero(usable))
+    save(final, args.output)
+    report = None
+    if args.report is not None:
+        from ..analysis.report import personalization_report
+
+        report = personalization_report(args.report, template=template, frames=frames, weights=W,
+                                        personalization=pers, augmentation=aug, table2=table2,
+                                        mse_generation=mse_gen)
+    result = {
+        "output": str(args.output), "method": method,
+        "rmse_template": rmse(pers.mse_template), "rmse_lr": table2[0]["rmse"], "rmse_ae": rmse_ae,
+        "rmse_final": rmse(aug.mse_after), "added_targets": list(aug.added),
+        "top10_before": top_frames(aug.mse_before, usable), "top10_after": top_frames(aug.mse_after, usable),
+        "augmentation": [{"name": s.name, "top10_before": s.top10_before, "top10_after": s.top10_after}
+                         for s in aug.steps],
+        "table2": table2, "excluded_frames": [int(i) for i in pers.excluded],
+        "seconds_generation": pers.fit.seconds, "ridge": pers.fit.ridge,
+        "unused_targets": list(pers.fit.fixed), "dropped_channels": list(dropped),
+        "duplicate_columns": [list(p) for p in pers.columns.duplicates],
+        "collinear_columns": len(pers.columns.collinear), "report": None if report is None else str(report),
+    }
+    emit(args, f"personalized rig: {args.output} ({final.K} targets, {len(aug.added)} added)")
+    emit(args, f"RMSE template {result['rmse_template']:.4g}, LR {result['rmse_lr']:.4g}, "
+               f"final {result['rmse_final']:.4g} ({template.units or 'model units'}); "
+               f"ridge {pers.fit.ridge:g}; {len(pers.excluded)} frame(s) excluded")
+    if report is not None:
+        emit(args, f"report: {report}")
+    return result
