@@ -30,6 +30,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "convert": ("convert", "convert a rig between glb/gltf, an OBJ folder and .npz; rename targets"),
     "eval": ("eval", "bake weight curves (CSV or glb animation) into a glb, .npz frames or OBJs"),
     "render": ("render", "render a still or a contact sheet of frames to PNG"),
+    "solve": ("solve", "solve for the weights that reproduce captured meshes (3D frames or markers)"),
+    "solve-landmarks": ("solve", "solve weights and head pose from 2D landmarks through a camera"),
     "demo": ("demo", "run the main job on the embedded sample rig and performance"),
 }
 

@@ -1,0 +1,199 @@
+"""`blendrig solve` and `blendrig solve-landmarks`: outputs read back, --json keys, errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import blendrig
+from blendrig import evaluate, load_weights
+from blendrig.cli import main
+from blendrig.solve.landmarks import project_landmarks
+from blendrig.solve.rigid import Similarity
+
+SOLVE_KEYS = {"output", "frames", "rmse", "max_error", "worst_frame", "seconds"}
+LANDMARK_KEYS = {"output", "frames", "rmse_px", "seconds"}
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def last_json(out: str) -> dict:
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def one_line_error(err: str, match: str):
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in err, err
+    assert match in lines[0], lines[0]
+
+
+@pytest.fixture
+def planted(make_rig, tmp_path):
+    """A 5-target rig file, weights inside the limits, and their frames as a sequence .npz."""
+    rig = make_rig(nx=7, ny=6, K=5, seed=2, units="cm")
+    rng = np.random.default_rng(0)
+    T = 12
+    W = np.clip(0.5 + 0.4 * np.sin(np.arange(T)[:, None] * 0.4 + np.arange(5)), 0, 1)
+    frames = evaluate(rig, W)
+    times = np.arange(T) / 24.0
+    rig_path = blendrig.save(rig, tmp_path / "rig.npz")
+    seq = tmp_path / "seq.npz"
+    np.savez(seq, frames=frames, times=times)
+    return {"rig": rig, "rig_path": rig_path, "W": W, "frames": frames, "times": times,
+            "seq": seq, "rng": rng, "dir": tmp_path}
+
+
+def test_solve_to_csv_json_and_per_frame(capsys, planted):
+    out = planted["dir"] / "w.csv"
+    per = planted["dir"] / "errors.csv"
+    code, stdout, err = run(capsys, "solve", planted["rig_path"], planted["seq"], "-o", out,
+                            "--json", "--per-frame", per)
+    assert code == 0, err
+    info = last_json(stdout)
+    assert SOLVE_KEYS <= set(info)
+    assert info["frames"] == 12 and info["output"] == str(out) and info["rmse"] < 1e-9
+    assert 0 <= info["worst_frame"] < 12 and info["max_error"] < 1e-8
+    anim = load_weights(out)
+    np.testing.assert_allclose(anim.times, planted["times"], atol=1e-9)
+    np.testing.assert_allclose(anim.select(planted["rig"].names).weights, planted["W"], atol=1e-7)
+    rows = per.read_text().strip().splitlines()
+    assert rows[0].split(",") == ["frame", "time", "rmse", "max_error", "skipped"]
+    assert len(rows) == 13
+
+
+def test_solve_rigid_markers_glb_and_npz(capsys, planted):
+    rig, W = planted["rig"], planted["W"]
+    rng = planted["rng"]
+    R = Rotation.from_rotvec(np.radians(rng.uniform(-10, 10, (12, 3)))).as_matrix()
+    H = Similarity(R, rng.uniform(-0.5, 0.5, (12, 3)), np.ones(12))
+    # make vertices 0..9 rigid (no target moves them) so they carry the head motion only
+    d = np.array(rig.deltas)
+    d[:, :10] = 0
+    rig = rig.replace(deltas=d)
+    rig_path = blendrig.save(rig, planted["dir"] / "rigid_rig.npz")
+    seq = planted["dir"] / "moved.npz"
+    np.savez(seq, frames=H.apply(evaluate(rig, W)))
+    ids = planted["dir"] / "rigid.txt"
+    ids.write_text("# rigid vertices\n" + "\n".join(map(str, range(10))) + "\n")
+    out = planted["dir"] / "w.glb"
+    code, stdout, err = run(capsys, "solve", rig_path, seq, "-o", out, "--rigid",
+                            "--rigid-vertices", ids, "--json", "--fps", "30")
+    assert code == 0, err
+    info = last_json(stdout)
+    assert info["rmse"] < 1e-6 and info["rigid"] is True
+    anim = load_weights(out)
+    np.testing.assert_allclose(anim.select(rig.names).weights, W, atol=1e-5)
+    np.testing.assert_allclose(anim.times, np.arange(12) / 30, atol=1e-6)
+    # markers from a .npy, written as an animation .npz
+    markers = planted["dir"] / "markers.npy"
+    np.save(markers, np.arange(10, rig.V, 2))
+    out = planted["dir"] / "w.npz"
+    code, stdout, err = run(capsys, "solve", planted["rig_path"], planted["seq"], "-o", out,
+                            "--markers", markers, "--json", "--smooth", "--process-noise", "1e4")
+    assert code == 0, err
+    assert last_json(stdout)["smooth"] == "rts"
+    np.testing.assert_allclose(load_weights(out).select(planted["rig"].names).weights,
+                               planted["W"], atol=0.05)
+
+
+def test_solve_nan_frames_skip_or_error(capsys, planted):
+    frames = planted["frames"].copy()
+    frames[3, 5, 1] = np.nan
+    seq = planted["dir"] / "nan.npz"
+    np.savez(seq, frames=frames)
+    out = planted["dir"] / "w.csv"
+    code, stdout, err = run(capsys, "solve", planted["rig_path"], seq, "-o", out, "--json")
+    assert code == 0, err
+    info = last_json(stdout)
+    assert info["skipped"] == [3] and "skipped 1 frame" in err
+    assert load_weights(out).T == 11
+    code, _, err = run(capsys, "solve", planted["rig_path"], seq, "-o", out, "--nan", "error")
+    assert code == 2
+    one_line_error(err, "NaN")
+
+
+def test_solve_user_errors(capsys, planted, make_rig):
+    other = np.zeros((2, 5, 3))
+    bad = planted["dir"] / "bad.npz"
+    np.savez(bad, frames=other)
+    code, _, err = run(capsys, "solve", planted["rig_path"], bad, "-o", planted["dir"] / "w.csv")
+    assert code == 2
+    one_line_error(err, "vertices")
+    code, _, err = run(capsys, "solve", planted["rig_path"], planted["seq"], "-o",
+                       planted["dir"] / "w.txt")
+    assert code == 2
+    one_line_error(err, "cannot write weights")
+    ids = planted["dir"] / "ids.txt"
+    ids.write_text("1\n2\n9999\n")
+    code, _, err = run(capsys, "solve", planted["rig_path"], planted["seq"], "-o",
+                       planted["dir"] / "w.csv", "--markers", ids)
+    assert code == 2
+    one_line_error(err, "9999")
+    code, _, err = run(capsys, "solve", planted["rig_path"], planted["seq"], "-o",
+                       planted["dir"] / "w.csv", "--rigid-vertices", ids)
+    assert code == 2
+    one_line_error(err, "--rigid-vertices needs --rigid")
+    code, _, err = run(capsys, "solve", planted["rig_path"], planted["seq"], "-o",
+                       planted["dir"] / "w.csv", "--l2", "-1")
+    assert code == 2
+    one_line_error(err, "--l2")
+
+
+@pytest.fixture
+def landmark_scene(make_rig, tmp_path):
+    rig = make_rig(nx=8, ny=8, K=3, seed=4)
+    rng = np.random.default_rng(5)
+    W = rng.uniform(0.1, 0.9, (6, 3))
+    R = Rotation.from_euler("xyz", rng.uniform(-8, 8, (6, 3)), degrees=True).as_matrix()
+    t = np.array([[0.1, -0.1, 8.0]] * 6)
+    ids = np.arange(0, rig.V, 2)
+    cam = (800.0, 800.0, 320.0, 240.0)
+    pts = project_landmarks(rig, W, ids, R, t, camera=cam)
+    path = tmp_path / "points.npz"
+    np.savez(path, points=pts, vertex_ids=ids, times=np.arange(6) / 30)
+    return {"rig_path": blendrig.save(rig, tmp_path / "rig.npz"), "rig": rig, "W": W,
+            "points": path, "cam": cam, "dir": tmp_path, "ids": ids, "pts": pts}
+
+
+def test_solve_landmarks(capsys, landmark_scene):
+    s = landmark_scene
+    out = s["dir"] / "w.csv"
+    code, stdout, err = run(capsys, "solve-landmarks", s["rig_path"], s["points"], "-o", out,
+                            "--camera", ",".join(map(str, s["cam"])), "--l2", "1e-8", "--json")
+    assert code == 0, err
+    info = last_json(stdout)
+    assert LANDMARK_KEYS <= set(info) and info["frames"] == 6 and info["rmse_px"] < 1e-3
+    np.testing.assert_allclose(load_weights(out).select(s["rig"].names).weights, s["W"], atol=1e-4)
+    code, stdout, err = run(capsys, "solve-landmarks", s["rig_path"], s["points"], "-o",
+                            s["dir"] / "w.glb", "--weak-perspective", "--json")
+    assert code == 0, err
+    assert last_json(stdout)["rmse_px"] < 5.0  # a perspective scene seen as weak perspective
+
+
+def test_solve_landmarks_errors(capsys, landmark_scene):
+    s = landmark_scene
+    out = s["dir"] / "w.csv"
+    code, _, err = run(capsys, "solve-landmarks", s["rig_path"], s["points"], "-o", out)
+    assert code == 2
+    one_line_error(err, "--camera")
+    bad = s["dir"] / "bad.npz"
+    np.savez(bad, points=s["pts"], vertex_ids=s["ids"] + 1000)
+    code, _, err = run(capsys, "solve-landmarks", s["rig_path"], bad, "-o", out, "--camera", "800,800,320,240")
+    assert code == 2
+    one_line_error(err, "unknown to this rig")
+    np.savez(bad, points=s["pts"])
+    code, _, err = run(capsys, "solve-landmarks", s["rig_path"], bad, "-o", out, "--weak-perspective")
+    assert code == 2
+    one_line_error(err, "vertex_ids")
+    code, _, err = run(capsys, "solve-landmarks", s["rig_path"], s["points"], "-o", out,
+                       "--camera", "800,800,320")
+    assert code == 2
+    one_line_error(err, "fx,fy,cx,cy")
