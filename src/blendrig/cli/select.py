@@ -1,0 +1,140 @@
+"""``blendrig select EXPRESSIONS -o BASES.glb``: pick the base expressions that rebuild the rest."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from ._common import UserError, add_command, emit, existing_path, note, output_path
+
+# reconstructions shown as heat maps in the report (the worst unselected ones)
+REPORT_HEATMAPS = 4
+
+
+def register(subparsers) -> None:
+    p = add_command(
+        subparsers, "select", run,
+        summary="select the few base expressions that reconstruct all the others (paper 003)",
+        description="""
+            EXPRESSIONS is a folder of OBJ or PLY meshes of one topology with the neutral among
+            them (the file whose name contains "neutral", or --neutral NAME), or a sequence .npz
+            (frame 0 is the neutral unless --neutral INDEX). Starting from the neutral, the
+            expression worst reconstructed by the current model (normalized Procrustes
+            disparity) is added to the bases until the max error's change rate
+            (e[k-1] - e[k]) / e[k-1] falls below --rate, or --max-bases are chosen. --local uses
+            the patch model of paper 003 (--patches, --overlap); without it an ordinary
+            whole-face model. The selected bases are written as a rig (glb, npz or an OBJ
+            folder); --report DIR writes an HTML report with the error curves of the local and
+            the global model and heat maps of reconstructions.
+        """,
+        examples=[
+            "blendrig select scans/ --local -o bases.glb --report select-report",
+            "blendrig select ict/generic_neutral_mesh.obj --local --vertices 0:9409 --max-bases 12 -o bases.npz",
+        ],
+    )
+    p.add_argument("expressions", metavar="EXPRESSIONS", type=existing_path,
+                   help="folder of OBJ/PLY meshes (or its neutral file), or a sequence .npz")
+    p.add_argument("-o", "--output", metavar="BASES.glb", required=True, type=output_path,
+                   help="rig of the selected bases to write (.glb, .gltf, .npz, or a folder)")
+    p.add_argument("--report", metavar="DIR", type=Path, help="write an HTML report into DIR")
+    p.add_argument("--local", action="store_true", help="use the local (patch) model")
+    p.add_argument("--patches", type=int, default=100, help="patches of the local model (default 100)")
+    p.add_argument("--overlap", type=float, default=0.2, help="shared fraction per patch (default 0.2)")
+    p.add_argument("--max-bases", type=int, help="select at most N bases (neutral not counted)")
+    p.add_argument("--rate", type=float, default=0.1, help="change-rate threshold (default 0.1)")
+    p.add_argument("--neutral", help="the neutral's file name (folder) or frame index (.npz)")
+    p.add_argument("--vertices", metavar="START:STOP",
+                   help="measure and fit on this vertex range only (ICT's face region: 0:9409)")
+
+
+def _load(args):
+    """(names, neutral (V,3), expressions (E,V,3), faces, uvs, units) from the input."""
+    from ..errors import BlendrigError
+    from ..io import load
+
+    path: Path = args.expressions
+    if path.suffix.lower() == ".npz":
+        with np.load(path, allow_pickle=False) as z:
+            is_seq = "frames" in z.files
+        if is_seq:
+            from ..io.sequence import load_sequence
+
+            frames = load_sequence(path).frames
+            try:
+                k = 0 if args.neutral is None else int(args.neutral)
+            except ValueError:
+                raise UserError(f"--neutral must be a frame index for a sequence .npz; got {args.neutral!r}")
+            if not 0 <= k < len(frames):
+                raise BlendrigError(f"--neutral {k} is out of range; the sequence has {len(frames)} frames")
+            rest = [i for i in range(len(frames)) if i != k]
+            return ([f"frame{i}" for i in rest], frames[k], frames[rest], None, None, None)
+    opts = {} if args.neutral is None else {"neutral": args.neutral}
+    rig = load(path, **opts)
+    return (list(rig.names), np.asarray(rig.neutral), np.asarray(rig.neutral) + np.asarray(rig.deltas),
+            rig.faces, rig.uvs, rig.units)
+
+
+def _restrict(text: str | None, neutral, expressions, faces, uvs):
+    """The vertex range ``START:STOP`` and the faces wholly inside it (re-indexed)."""
+    from ..errors import BlendrigError
+
+    V = neutral.shape[0]
+    if text is None:
+        return slice(0, V), faces, uvs
+    try:
+        a, b = (int(x) for x in text.split(":"))
+    except ValueError:
+        raise UserError(f"--vertices takes START:STOP (e.g. 0:9409); got {text!r}")
+    if not 0 <= a < b <= V:
+        raise BlendrigError(f"--vertices {text} is outside 0:{V} (the meshes have {V} vertices)")
+    sub_f = sub_uv = None
+    if faces is not None:
+        keep = np.all((faces >= a) & (faces < b), axis=1)
+        sub_f = faces[keep] - a
+        sub_uv = None if uvs is None else uvs[keep]
+    return slice(a, b), sub_f, sub_uv
+
+
+def run(args: argparse.Namespace) -> dict:
+    from ..io import save
+    from ..learn.select import select_bases
+    from ..rig import Rig
+
+    if args.patches < 1:
+        raise UserError(f"--patches must be >= 1; got {args.patches}")
+    names, neutral, expr, faces, uvs, units = _load(args)
+    sl, sub_faces, sub_uvs = _restrict(args.vertices, neutral, expr, faces, uvs)
+    X, Y = neutral[sl], expr[:, sl]
+    common = dict(names=names, faces=sub_faces, uvs=sub_uvs, n_patches=args.patches,
+                  overlap=args.overlap, rate=args.rate, max_bases=args.max_bases)
+    model = "local" if args.local else "global"
+    result = select_bases(X, Y, model=model, **common,
+                          callback=lambda k, n, e: note(args, f"base {k}: {n} (max error {e:.4g})"))
+    order = result.order
+    bases = Rig(neutral, expr[order] - neutral, tuple(result.names), faces if faces is not None
+                else np.zeros((0, 3), dtype=np.int64), uvs=uvs, units=units)
+    out = save(bases, args.output)
+    report = None
+    if args.report is not None and sub_faces is None:
+        note(args, "the input has no faces: the report shows the curves but no heat maps")
+    if args.report is not None:
+        from ._select_report import write_report
+
+        other = "global" if model == "local" else "local"
+        # the other model over as many bases, for the comparison curve
+        common2 = dict(common, rate=0.0, max_bases=max(len(order), 1))
+        cmp = select_bases(X, Y, model=other, **common2)
+        report = write_report(args.report, result, cmp, X, Y, sub_faces, units,
+                              REPORT_HEATMAPS, common)
+    emit(args, f"selected {len(order)} bases ({model} model, stopped by {result.stopped_by}): "
+               + ", ".join(result.names) + f"\nwrote {out}" + (f" and {report}" if report else ""))
+    return {"selected": list(result.names), "errors": result.errors.tolist(),
+            "errors_units": result.errors_units.tolist(), "model": model,
+            "stopped_by": result.stopped_by, "initial_error": result.initial_error,
+            "initial_error_units": result.initial_error_units, "rates": result.rates.tolist(),
+            "units": units, "output": str(out), "report": None if report is None else str(report)}
+
+
+__all__ = ["register", "run"]
