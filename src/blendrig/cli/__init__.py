@@ -32,6 +32,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "render": ("render", "render a still or a contact sheet of frames to PNG"),
     "solve": ("solve", "solve for the weights that reproduce captured meshes (3D frames or markers)"),
     "solve-landmarks": ("solve", "solve weights and head pose from 2D landmarks through a camera"),
+    "select": ("select", "select the few base expressions that reconstruct all the others (paper 003)"),
     "demo": ("demo", "run the main job on the embedded sample rig and performance"),
 }
 
