@@ -72,8 +72,8 @@ def accumulate(frames, A: np.ndarray, offset: np.ndarray, groups: np.ndarray, n_
         g = groups[sl]
         if not np.any(g >= 0):
             continue
-        X = np.asarray(frames[sl], np.float64).reshape(sl.stop - sl.start, -1)
-        X -= off
+        # out of place: frames[sl] is a view of the caller's array when it is float64
+        X = np.asarray(frames[sl], np.float64).reshape(sl.stop - sl.start, -1) - off
         Ac = A[sl]
         for k in np.unique(g[g >= 0]):
             rows = g == k

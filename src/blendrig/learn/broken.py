@@ -9,7 +9,7 @@ residual of a glitch is its own. So a frame is called broken when
 
 1. its MSE is an outlier: above ``median + z · 1.4826 · MAD`` of all frames' MSEs and above
    ``ratio × median``; and
-2. fewer than ``min_support`` other high-error frames, more than ``gap`` frames away (so a burst of
+2. fewer than ``min_support`` other high-error frames (above a threshold a third as strict), more than ``gap`` frames away (so a burst of
    one glitch does not vouch for itself), have a residual with ``|cos| ≥ cos_min`` to it.
 
 The paper's own rule (its capture restarted every 300 frames: drop frames at multiples of
@@ -98,8 +98,12 @@ def detect_broken(
     cand, thr = candidates(mse, usable, z, ratio)
     if cand.size == 0:
         return BrokenReport(np.zeros(0, np.int64), np.zeros(0, np.int64), {}, thr)
-    order = np.flatnonzero(usable)[np.argsort(-mse[usable], kind="stable")]
-    worst = np.union1d(order[: max(pool, 1)], cand[np.argsort(-mse[cand])][:pool])
+    # the frames that may vouch for a candidate: high-error ones themselves (a recurring shape
+    # leaves a clear residual wherever it is active; a low-error frame's residual is mostly the
+    # fit's own error, which the candidates' noise has itself bent toward them)
+    wide, _ = candidates(mse, usable, z / 3.0, max(ratio / 2.0, 1.0))
+    wide = wide[np.argsort(-mse[wide], kind="stable")][:pool]
+    worst = np.union1d(wide, cand[np.argsort(-mse[cand])][:pool])
     R = np.asarray(residual_of(worst), np.float32)
     norms = np.linalg.norm(R, axis=1)
     R /= np.maximum(norms, 1e-30)[:, None]

@@ -402,8 +402,7 @@ def _detect(template, frames, W, A, offset, train, options) -> tuple[np.ndarray,
         rows = np.setdiff1d(train, excluded)
         fit = fit_lr(template, frames, W, ridge=DETECT_RIDGE, rows=rows)
         mse = _lsq.frame_mse(frames, A, fit.theta, offset)
-        usable = np.zeros(len(mse), bool)
-        usable[train] = True
+        usable = np.ones(len(mse), bool)  # held-out frames are judged too (by the train fit)
         report = detect_broken(mse, lambda idx: _lsq.residuals(frames, A, fit.theta, offset, idx),
                                usable, **options)
         new = np.union1d(excluded, report.broken)

@@ -1,0 +1,1 @@
+"""Analysis of rigs and fits: metrics, plots, reports."""

@@ -1,0 +1,54 @@
+"""Augmentation (paper 000 §3.2) recovers a planted missing shape."""
+
+import numpy as np
+import pytest
+
+from blendrig.errors import BlendrigError
+from blendrig.learn import augment, personalize
+
+
+def _planted(make_rig, T=700, seed=2):
+    rng = np.random.default_rng(seed)
+    tpl = make_rig(nx=14, ny=12, K=5, seed=0)
+    W = rng.random((T, tpl.K)) ** 2
+    shape = np.zeros((tpl.V, 3))
+    shape[:, 2] = 0.4 * np.exp(-np.sum((tpl.neutral[:, :2] - 0.2) ** 2, axis=1) / 0.08)
+    F = tpl.neutral + np.einsum("tk,kvc->tvc", W, tpl.deltas) + (W[:, 0] * W[:, 1])[:, None, None] * shape
+    F += rng.normal(scale=0.001, size=F.shape)
+    return tpl, W, F.astype(np.float32), shape
+
+
+def test_augment_finds_planted_shape(make_rig):
+    tpl, W, F, shape = _planted(make_rig)
+    pers = personalize(tpl, F, W, exclude="none")
+    aug = augment(pers.rig, F, W, max_targets=3)
+    assert aug.added[0] == "aug_1"
+    assert aug.rig.flags("aug_1") == ("augmented",)
+    assert aug.reduction >= 0.8 and aug.stopped_by == "fraction"
+    r = np.corrcoef(aug.rig.deltas[aug.rig.index("aug_1")].ravel(), shape.ravel())[0, 1]
+    assert abs(r) > 0.9
+    step = aug.steps[0]
+    assert len(step.top10_before) == 10 and step.top10_before[0]["frame"] == step.frame
+    assert step.error_after < 0.2 * step.error_before
+    assert np.all(aug.mse_after <= aug.mse_before + 1e-9)
+
+
+def test_excluded_frame_is_never_the_worst(make_rig):
+    tpl, W, F, shape = _planted(make_rig)
+    pers = personalize(tpl, F, W, exclude="none")
+    worst = int(np.argmax(pers.mse_lr))
+    aug = augment(pers.rig, F, W, exclude=[worst], max_targets=1)
+    assert aug.steps[0].frame != worst
+
+
+def test_pinv_mode_and_zero_targets(make_rig):
+    tpl, W, F, shape = _planted(make_rig, T=300)
+    pers = personalize(tpl, F, W, exclude="none")
+    aug = augment(pers.rig, F, W, max_targets=1, resolve="pinv")
+    assert aug.rig.K == tpl.K + 1 and aug.reduction > 0.5
+    none = augment(pers.rig, F, W, max_targets=0)
+    assert none.rig.K == tpl.K and none.added == ()
+    with pytest.raises(BlendrigError, match="resolve must be"):
+        augment(pers.rig, F, W, resolve="magic")
+    with pytest.raises(BlendrigError, match="no frames left"):
+        augment(pers.rig, F, W, exclude=np.arange(len(W)))

@@ -1,0 +1,134 @@
+"""Personalization by exact (ridge) linear regression on planted capture sessions."""
+
+import numpy as np
+import pytest
+
+from blendrig.errors import BlendrigError
+from blendrig.learn import column_report, fit_lr, paper_rule, personalize
+from blendrig.learn.personalize import capture_weights
+
+
+def _session(make_rig, T=600, noise=0.002, seed=1, broken=()):
+    rng = np.random.default_rng(seed)
+    tpl = make_rig(nx=12, ny=10, K=6, seed=0)
+    n = tpl.neutral + rng.normal(scale=0.05, size=tpl.neutral.shape)
+    d = tpl.deltas * 1.3 + rng.normal(scale=0.02, size=tpl.deltas.shape)
+    W = rng.random((T, tpl.K)) ** 2
+    F = n + np.einsum("tk,kvc->tvc", W, d) + rng.normal(scale=noise, size=(T, tpl.V, 3))
+    for j in broken:
+        F[j] += rng.normal(scale=0.1, size=F[j].shape)
+    return tpl, n, d, W, F.astype(np.float32)
+
+
+def test_plain_lr_recovers_planted_rig(make_rig):
+    tpl, n, d, W, F = _session(make_rig, noise=0.0)
+    fit = fit_lr(tpl, F, W, ridge=0)
+    assert np.allclose(fit.neutral, n, atol=1e-4)
+    assert np.allclose(fit.deltas, d, atol=1e-4)
+
+
+def test_matches_numpy_lstsq(make_rig):
+    tpl, n, d, W, F = _session(make_rig, noise=0.01)
+    fit = fit_lr(tpl, F, W, ridge=0)
+    A = np.hstack([np.ones((len(W), 1)), W])
+    X, *_ = np.linalg.lstsq(A, F.reshape(len(F), -1).astype(np.float64), rcond=None)
+    assert np.allclose(fit.neutral.ravel(), X[0], atol=1e-6)
+    assert np.allclose(fit.deltas.reshape(len(d), -1), X[1:], atol=1e-6)
+
+
+def test_ridge_pulls_toward_template(make_rig):
+    tpl, n, d, W, F = _session(make_rig, T=100)
+    strong = fit_lr(tpl, F, W, ridge=1e7)
+    assert np.allclose(strong.deltas, tpl.deltas, atol=1e-3)
+
+
+def test_auto_ridge_is_chosen_on_heldout_blocks(make_rig):
+    tpl, n, d, W, F = _session(make_rig)
+    fit = fit_lr(tpl, F, W, ridge="auto")
+    assert fit.ridge in [r for r, _ in fit.ridge_table]
+    assert fit.ridge == min(fit.ridge_table, key=lambda t: t[1])[0]
+
+
+def test_broken_frames_excluded_and_lr_beats_template(make_rig):
+    broken = [100, 101, 400]
+    tpl, n, d, W, F = _session(make_rig, broken=broken)
+    res = personalize(tpl, F, W)
+    assert set(broken) <= set(res.excluded.tolist())
+    ok = np.setdiff1d(np.arange(len(W)), broken)
+    assert np.all(res.mse_lr[ok] < res.mse_template[ok])
+    assert np.allclose(res.rig.neutral, n, atol=0.01)
+
+
+def test_recurring_shape_frames_are_kept(make_rig):
+    tpl, n, d, W, F = _session(make_rig, T=800, noise=0.001)
+    F = F.astype(np.float64)
+    rng = np.random.default_rng(5)
+    shape = np.zeros((tpl.V, 3))
+    shape[:, 2] = 0.3 * np.exp(-np.sum(tpl.neutral[:, :2] ** 2, axis=1) / 0.1)
+    wp = W[:, 0] * W[:, 1]
+    F += wp[:, None, None] * shape
+    broken = [250, 550]
+    for j in broken:
+        F[j] += rng.normal(scale=0.1, size=F[j].shape)
+    res = personalize(tpl, F, W)
+    assert set(res.excluded.tolist()) == set(broken)
+    assert len(res.broken.kept) > 0
+
+
+def test_paper_rule():
+    idx = paper_rule(700)
+    assert set(idx.tolist()) == set(range(0, 6)) | set(range(295, 306)) | set(range(595, 606))
+    assert personalize is not None
+
+
+def test_column_report_finds_duplicates_collinear_unused():
+    rng = np.random.default_rng(0)
+    a = rng.random(200)
+    W = np.stack([a, a, a + 1e-4 * rng.random(200), rng.random(200), np.zeros(200)], axis=1)
+    rep = column_report(W, ["x_L", "x_R", "y", "z", "never"])
+    assert ("x_L", "x_R") in rep.duplicates
+    assert any({p[0], p[1]} == {"x_L", "y"} for p in rep.collinear)
+    assert rep.unused == ("never",)
+
+
+def test_unused_target_keeps_template_delta(make_rig):
+    tpl, n, d, W, F = _session(make_rig)
+    W[:, 2] = 0
+    res = personalize(tpl, F, W, ridge=0, exclude="none")
+    assert tpl.names[2] in res.fit.fixed
+    assert np.array_equal(res.rig.deltas[2], tpl.deltas[2])
+
+
+def test_bad_inputs(make_rig):
+    tpl, n, d, W, F = _session(make_rig, T=60)
+    with pytest.raises(BlendrigError, match="topology differs"):
+        personalize(tpl, F[:, :-1], W)
+    with pytest.raises(BlendrigError, match=r"shape \(T, 6\)"):
+        personalize(tpl, F, W[:, :5])
+    with pytest.raises(BlendrigError, match="unknown names"):
+        personalize(tpl, F, W, names=["t0", "t1", "t2", "t3", "t4", "nonsense"])
+    with pytest.raises(BlendrigError, match="regularization is required"):
+        personalize(tpl, F[:4], W[:4], ridge=0, exclude="none")
+    with pytest.raises(BlendrigError, match="topology differs"):
+        personalize(tpl, F, W, faces=tpl.faces[:, ::-1][:-1])
+    res = personalize(tpl, F[:4], W[:4], ridge=5.0, exclude="none")  # regularized: fine
+    assert res.rig.K == tpl.K
+
+
+def test_capture_weights_by_name_drops_known_channels(make_rig):
+    from blendrig import Rig
+
+    tpl = make_rig(K=3)
+    tpl = tpl.renamed({"t0": "browInnerUp_L", "t1": "browInnerUp_R", "t2": "jawOpen"})
+    W = np.array([[0.5, 0.2, 0.9]])
+    out = capture_weights(tpl, W, ["BrowInnerUp", "JawOpen", "TongueOut"])
+    assert np.allclose(out, [[0.5, 0.5, 0.2]])
+    assert isinstance(tpl, Rig)
+
+
+def test_caller_frames_untouched(make_rig):
+    tpl, n, d, W, F = _session(make_rig, T=80)
+    F64 = F.astype(np.float64)
+    keep = F64.copy()
+    personalize(tpl, F64, W)
+    assert np.array_equal(F64, keep)

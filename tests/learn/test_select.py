@@ -1,0 +1,94 @@
+"""Greedy base-expression selection (paper 003 §6.2)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from blendrig.errors import BlendrigError, ShapeError
+from blendrig.learn.local import make_patches
+from blendrig.learn.select import select_bases
+
+FACE = 9409
+
+
+def _planted(seed=0, n=14, K=3, E=10):
+    """E expressions that are sparse combinations of K true shapes (the shapes among them)."""
+    rng = np.random.default_rng(seed)
+    xs = np.linspace(-1, 1, n)
+    gx, gy = np.meshgrid(xs, xs)
+    X = np.stack([gx.ravel(), gy.ravel(), 0.2 * gx.ravel() ** 2], axis=1)
+    D = rng.normal(scale=0.05, size=(K, len(X), 3))
+    W = np.vstack([np.eye(K), rng.uniform(0.2, 1, (E - K, K)) * (rng.random((E - K, K)) < 0.7)])
+    W[K:, 0] += 0.1
+    return X, X + np.einsum("ek,kvc->evc", W, D)
+
+
+@pytest.mark.parametrize("model", ["local", "global"])
+def test_planted_span_is_found_and_stops_by_rate(model):
+    X, Y = _planted()
+    s = select_bases(X, Y, model=model, n_patches=4, rate=0.1, align=False)
+    assert s.stopped_by == "rate"
+    assert s.errors[2] < 1e-6 * s.initial_error     # three bases span everything
+    assert len(s.order) <= 4 and len(set(s.order)) == len(s.order)
+    assert s.final_errors.max() < 1e-6 * s.initial_error
+    # the first pick is the expression farthest from the neutral
+    from blendrig.solve.rigid import procrustes_disparity
+    assert s.order[0] == np.argmax(procrustes_disparity(np.broadcast_to(X, Y.shape), Y))
+    assert s.errors_units.shape == s.errors.shape == s.rates.shape
+
+
+def test_max_bases_and_rate_zero():
+    X, Y = _planted(E=8)
+    s = select_bases(X, Y, model="global", rate=0.0, max_bases=2)
+    assert s.stopped_by == "count" and len(s.order) == 2
+    s = select_bases(X, Y, model="local", n_patches=4, rate=0.0, max_bases=2, names=list("abcdefgh"))
+    assert s.names == tuple("abcdefgh"[i] for i in s.order)
+    assert s.bases_to_reach(s.initial_error) == 0
+
+
+def test_bad_input():
+    X, Y = _planted(E=4)
+    with pytest.raises(BlendrigError, match="at least two expressions"):
+        select_bases(X, Y[:1])
+    with pytest.raises(BlendrigError, match="identical to the neutral"):
+        select_bases(X, np.stack([X, X, X]))
+    with pytest.raises(ShapeError, match="one topology"):
+        select_bases(X, Y[:, :-1])
+    with pytest.raises(BlendrigError, match="model must be one of"):
+        select_bases(X, Y, model="pca")
+    with pytest.raises(BlendrigError, match="names"):
+        select_bases(X, Y, names=["a"])
+
+
+def random_expressions(ict_rig, ict_dir, seed=0, extra=13):
+    """ICT's 53 listed expressions + ``extra`` random sparse combinations (face region)."""
+    listed = json.loads((ict_dir / "vertex_indices.json").read_text())["expressions"]
+    X = np.asarray(ict_rig.neutral[:FACE])
+    D = np.asarray(ict_rig.deltas[[ict_rig.index(n) for n in listed], :FACE])
+    rng = np.random.default_rng(seed)
+    mixes = []
+    for _ in range(extra):
+        k = rng.choice(len(listed), size=3, replace=False)
+        mixes.append(np.einsum("k,kvc->vc", rng.uniform(0.3, 1.0, 3), D[k]))
+    Y = X + np.concatenate([D, np.array(mixes)])
+    return X, Y, list(listed) + [f"mix{i}" for i in range(extra)]
+
+
+@pytest.mark.slow
+def test_ict_local_needs_fewer_bases_than_global(ict_rig, ict_dir):
+    """Paper 003's claim on ICT's 66 random expressions, measured in cm (see the report)."""
+    X, Y, names = random_expressions(ict_rig, ict_dir)
+    keep = np.all(ict_rig.faces < FACE, axis=1)
+    patches = make_patches(X, faces=ict_rig.faces[keep], uvs=ict_rig.uvs[keep], n_patches=100)
+    loc = select_bases(X, Y, names=names, patches=patches, rate=0.0, max_bases=12)
+    glo = select_bases(X, Y, names=names, model="global", rate=0.0, max_bases=12)
+    lm = json.loads((ict_dir / "vertex_indices.json").read_text())["idx_to_landmark_verts"]
+    eyes = float(np.linalg.norm(X[lm[39]] - X[lm[42]]))     # points 40 and 43, 1-based
+    assert 2.5 < eyes < 4.5                                    # cm
+    threshold = 0.2  # cm, max aligned RMS over the unselected
+    nl, ng = loc.bases_to_reach(threshold, units=True), glo.bases_to_reach(threshold, units=True)
+    assert nl is not None and (ng is None or nl < ng)
+    assert np.all(loc.errors_units[3:] < glo.errors_units[3:])
