@@ -188,3 +188,8 @@ def test_ict_head_motion_is_recovered_and_removed(ict_rig, ict_take):
     face_err = np.sqrt(np.mean(np.sum((evaluate(ict_rig, res.weights) - faces) ** 2, axis=-1), axis=1))
     assert face_err.max() < 0.01
     np.testing.assert_allclose(res.weights, W, atol=0.03)
+
+    # the same through solve_weights' rigid option (it calls align_frames)
+    res2 = solve_weights(ict_rig, captured, bounds=True, rigid={"vertices": rigid})
+    np.testing.assert_allclose(res2.weights, res.weights, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(res2.transforms), He.matrix(), atol=1e-9)
