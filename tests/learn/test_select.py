@@ -29,11 +29,15 @@ def _planted(seed=0, n=14, K=3, E=10):
 @pytest.mark.parametrize("model", ["local", "global"])
 def test_planted_span_is_found_and_stops_by_rate(model):
     X, Y = _planted()
-    s = select_bases(X, Y, model=model, n_patches=4, rate=0.1, align=False)
-    assert s.stopped_by == "rate"
+    s = select_bases(X, Y, model=model, n_patches=4, rate=0.0, max_bases=3, align=False)
     assert s.errors[2] < 1e-6 * s.initial_error     # three bases span everything
-    assert len(s.order) <= 4 and len(set(s.order)) == len(s.order)
+    assert len(set(s.order)) == 3
     assert s.final_errors.max() < 1e-6 * s.initial_error
+    r = select_bases(X, Y, model=model, n_patches=4, align=False)  # default rate 0.1
+    assert r.stopped_by == "rate" and len(r.order) < len(Y)
+    np.testing.assert_allclose(r.rates, (np.r_[r.initial_error, r.errors[:-1]] - r.errors)
+                               / np.r_[r.initial_error, r.errors[:-1]])
+    assert r.rates[-1] < 0.1 and np.all(r.rates[:-1] >= 0.1)
     # the first pick is the expression farthest from the neutral
     from blendrig.solve.rigid import procrustes_disparity
     assert s.order[0] == np.argmax(procrustes_disparity(np.broadcast_to(X, Y.shape), Y))
