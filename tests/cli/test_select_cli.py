@@ -1,0 +1,81 @@
+"""``blendrig select``: OBJ folder and sequence .npz in, bases rig + report out, errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from blendrig import load
+from blendrig.cli import main
+from blendrig.io.obj import write_obj
+
+
+def _folder(tmp_path, n=10, E=6, seed=0):
+    rng = np.random.default_rng(seed)
+    xs = np.linspace(-1, 1, n)
+    gx, gy = np.meshgrid(xs, xs)
+    X = np.stack([gx.ravel(), gy.ravel(), 0.2 * gx.ravel() ** 2], axis=1)
+    faces = []
+    for j in range(n - 1):
+        for i in range(n - 1):
+            a = j * n + i
+            faces += [(a, a + 1, a + n + 1), (a, a + n + 1, a + n)]
+    faces = np.array(faces)
+    D = rng.normal(scale=0.05, size=(3, len(X), 3))
+    W = np.vstack([np.eye(3), rng.uniform(0.2, 1, (max(E - 3, 0), 3))])[:E]
+    Y = X + np.einsum("ek,kvc->evc", W, D)
+    d = tmp_path / "scans"
+    d.mkdir()
+    write_obj(d / "neutral.obj", X, faces)
+    for e in range(E):
+        write_obj(d / f"expr{e}.obj", Y[e], faces)
+    return d, X, Y, faces
+
+
+def _json(capsys):
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def test_select_obj_folder_local_with_report(tmp_path, capsys):
+    d, X, Y, faces = _folder(tmp_path)
+    out = tmp_path / "bases.glb"
+    code = main(["select", str(d), "--local", "--patches", "4", "-o", str(out), "--report",
+                 str(tmp_path / "rep"), "--json", "-q"])
+    assert code == 0
+    res = _json(capsys)
+    assert res["model"] == "local" and res["stopped_by"] in ("rate", "count")
+    assert len(res["selected"]) == len(res["errors"]) == len(res["errors_units"]) >= 3
+    rig = load(out)
+    assert list(rig.names) == res["selected"]
+    k = rig.names.index(res["selected"][0])
+    np.testing.assert_allclose(np.asarray(rig.neutral) + rig.deltas[k],
+                               Y[int(res["selected"][0][4:])], atol=1e-5)
+    html = (tmp_path / "rep" / "index.html").read_text()
+    assert "errors.png" in html and (tmp_path / "rep" / "errors.png").stat().st_size > 1000
+
+
+def test_select_sequence_npz_global(tmp_path, capsys):
+    d, X, Y, faces = _folder(tmp_path)
+    np.savez(tmp_path / "seq.npz", frames=np.concatenate([X[None], Y]))
+    code = main(["select", str(tmp_path / "seq.npz"), "--max-bases", "2", "--rate", "0",
+                 "-o", str(tmp_path / "b.npz"), "--json", "-q"])
+    assert code == 0
+    res = _json(capsys)
+    assert res["model"] == "global" and res["stopped_by"] == "count" and len(res["selected"]) == 2
+    assert all(n.startswith("frame") and n != "frame0" for n in res["selected"])
+
+
+def test_select_errors(tmp_path, capsys):
+    d, X, Y, faces = _folder(tmp_path, E=2)
+    write_obj(d / "odd.obj", X[:-3], faces[:10])
+    assert main(["select", str(d), "-o", str(tmp_path / "b.glb")]) == 2
+    assert "vertices" in capsys.readouterr().err
+    (d / "odd.obj").unlink()
+    (d / "expr1.obj").unlink()
+    assert main(["select", str(d), "-o", str(tmp_path / "b.glb")]) == 2
+    assert "at least two expressions" in capsys.readouterr().err
+    np.savez(tmp_path / "same.npz", frames=np.stack([X, X, X]))
+    assert main(["select", str(tmp_path / "same.npz"), "-o", str(tmp_path / "b.npz")]) == 2
+    assert "identical" in capsys.readouterr().err
