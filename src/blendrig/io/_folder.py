@@ -271,4 +271,5 @@ def progress(items, desc: str, threshold: int = 50):
         from tqdm import tqdm
     except ImportError:
         return items
-    return tqdm(items, desc=desc, unit="file", leave=False)
+    # disable=None: no bar when stderr is not a terminal (CI logs, pipes)
+    return tqdm(items, desc=desc, unit="file", leave=False, disable=None)
