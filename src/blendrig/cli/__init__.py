@@ -33,6 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "solve": ("solve", "solve for the weights that reproduce captured meshes (3D frames or markers)"),
     "solve-landmarks": ("solve", "solve weights and head pose from 2D landmarks through a camera"),
     "select": ("select", "select the few base expressions that reconstruct all the others (paper 003)"),
+    "personalize": ("personalize", "learn a person's own rig from a capture session (frames + coefficients)"),
     "demo": ("demo", "run the main job on the embedded sample rig and performance"),
 }
 

@@ -1,0 +1,68 @@
+"""``blendrig personalize``: outputs, --json keys, report, one-line errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+import blendrig
+from blendrig.cli import main
+
+KEYS = {"output", "method", "rmse_template", "rmse_lr", "rmse_ae", "rmse_final", "added_targets",
+        "top10_before", "top10_after", "augmentation", "table2", "excluded_frames",
+        "seconds_generation"}
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _files(tmp_path, make_rig, T=400):
+    rng = np.random.default_rng(0)
+    tpl = make_rig(nx=10, ny=8, K=4, seed=0)
+    W = rng.random((T, tpl.K)) ** 2
+    shape = np.zeros((tpl.V, 3))
+    shape[:, 2] = 0.3 * np.exp(-np.sum(tpl.neutral[:, :2] ** 2, axis=1) / 0.1)
+    F = tpl.neutral + 0.02 + np.einsum("tk,kvc->tvc", W, tpl.deltas * 1.2)
+    F += (W[:, 0] * W[:, 1])[:, None, None] * shape + rng.normal(scale=0.001, size=F.shape)
+    if T > 150:
+        F[150] += rng.normal(scale=0.1, size=F[150].shape)
+    blendrig.save(tpl, tmp_path / "tpl.npz")
+    np.savez(tmp_path / "cap.npz", frames=F.astype(np.float32), weights=W, names=np.array(tpl.names))
+    return tpl
+
+
+def test_personalize_writes_rig_report_and_json(tmp_path, make_rig, capsys):
+    tpl = _files(tmp_path, make_rig)
+    code, out, err = run(capsys, "personalize", "--template", tmp_path / "tpl.npz", "--capture",
+                         tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "--report",
+                         tmp_path / "rep", "--json", "-q")
+    assert code == 0, err
+    res = json.loads(out.strip().splitlines()[-1])
+    assert KEYS <= set(res)
+    assert 150 in res["excluded_frames"]
+    assert res["rmse_lr"] < res["rmse_template"] and res["rmse_final"] < res["rmse_lr"]
+    assert res["added_targets"][0] == "aug_1" and len(res["top10_before"]) == 10
+    rig = blendrig.load(tmp_path / "me.npz")
+    assert rig.K == tpl.K + len(res["added_targets"]) and rig.flags("aug_1") == ("augmented",)
+    html = (tmp_path / "rep" / "index.html").read_text()
+    assert "Table 3" in html and (tmp_path / "rep" / "fig12_template_vs_lr.png").exists()
+
+
+def test_personalize_errors_are_one_line(tmp_path, make_rig, capsys):
+    tpl = _files(tmp_path, make_rig, T=3)
+    code, out, err = run(capsys, "personalize", "--template", tmp_path / "tpl.npz", "--capture",
+                         tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "--ridge", "0",
+                         "--exclude", "none")
+    assert code == 2 and "regularization is required" in err and len(err.strip().splitlines()) == 1
+    other = make_rig(nx=5, ny=5, K=4)
+    blendrig.save(other, tmp_path / "other.npz")
+    code, out, err = run(capsys, "personalize", "--template", tmp_path / "other.npz", "--capture",
+                         tmp_path / "cap.npz", "-o", tmp_path / "me.npz")
+    assert code == 2 and "topology differs" in err
+    code, out, err = run(capsys, "personalize", "--template", tmp_path / "tpl.npz", "--capture",
+                         tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "--ridge", "lots")
+    assert code == 2 and "--ridge" in err

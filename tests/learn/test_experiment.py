@@ -1,0 +1,72 @@
+"""The issue-4 experiment: real Live Link coefficients, an ICT identity, planted truth."""
+
+import numpy as np
+import pytest
+
+
+@pytest.fixture(scope="module")
+def experiment(ict_rig, ict_dir, livelink_csv):
+    from blendrig.io.csv import read_weights_csv
+    from blendrig.io.obj import read_obj
+    from blendrig.learn.experiment import face_region, run_experiment
+
+    tpl = face_region(ict_rig)
+    ident = read_obj(ict_dir / "identities" / "identity000.obj")[0][: tpl.V]
+    anim = read_weights_csv(livelink_csv)
+    return run_experiment(tpl, ident, anim.weights, anim.names, max_targets=3, keep_frames=True)
+
+
+@pytest.mark.slow
+def test_lr_beats_template_on_every_frame(experiment):
+    res = experiment
+    ok = np.setdiff1d(np.arange(len(res.weights)), res.broken_true)
+    for rows in (np.intersect1d(ok, res.train), np.intersect1d(ok, res.heldout)):
+        assert np.all(res.mse["lr"][rows] < res.mse["template"][rows])
+        # the fairer comparison (template deltas on the person's own neutral): LR wins overall,
+        # and the augmented face wins on every frame; near-neutral frames sit at the noise floor
+        assert res.rmse("lr", rows) < res.rmse("template_own_neutral", rows)
+        assert np.all(res.mse["augmented"][rows] < res.mse["template_own_neutral"][rows])
+
+
+@pytest.mark.slow
+def test_broken_frames_excluded_planted_frames_kept(experiment):
+    res = experiment
+    assert set(res.broken_true.tolist()) <= set(res.excluded.tolist())
+    planted = np.setdiff1d(np.flatnonzero(res.planted_weight > 0.1), res.broken_true)
+    assert len(planted) > 100
+    assert np.intersect1d(planted, res.excluded).size == 0
+
+
+@pytest.mark.slow
+def test_augmentation_finds_the_planted_shape(experiment):
+    res = experiment
+    assert res.augmentation.reduction >= 0.8
+    assert abs(res.correlation) > 0.9
+
+
+@pytest.mark.slow
+def test_retargeting_beats_template(experiment):
+    r = experiment.retarget
+    held = r["heldout"]
+    assert np.mean(held["personalized"]) < np.mean(held["template_own_neutral"])
+    assert np.all(held["personalized"] < held["template"])
+    poses = r["poses"]
+    assert len(r["pose_names"]) >= 6
+    # the paper's comparison; against the template's deltas on the person's own neutral the
+    # one-sided poses lose (see the report: per-vertex estimation noise in single deltas)
+    assert np.all(poses["personalized"] < poses["template"])
+
+
+@pytest.mark.slow
+def test_lr_not_worse_than_autoencoder(ict_rig, experiment):
+    pytest.importorskip("torch")
+    from blendrig.learn import _lsq
+    from blendrig.learn.autoencoder import Autoencoder
+
+    res = experiment
+    rows = np.setdiff1d(res.train, res.excluded)[::8]
+    tpl = res.template
+    # a short run on a subsample of the training frames; LR is the exact least-squares optimum
+    ae = Autoencoder(epochs=3, hidden=32).fit(res.frames, res.weights, rows=rows, template=tpl)
+    mse_ae = ae.frame_mse(res.frames, res.weights)
+    assert res.rmse("lr", rows) <= float(np.sqrt(np.mean(mse_ae[rows])))
