@@ -15,7 +15,6 @@ def naive_kalman(z, dt, q, r):
     F = lambda h: np.array([[1.0, h], [0.0, 1.0]])  # noqa: E731
     Q = lambda h: q * np.array([[h ** 3 / 3, h ** 2 / 2], [h ** 2 / 2, h]])  # noqa: E731
     H = np.array([[1.0, 0.0]])
-    xs = [np.array([z[0], 0.0])]
     h = dt
     Pq = Q(h)
     x = np.array([z[1], (z[1] - z[0]) / h])

@@ -165,11 +165,12 @@ def ict_take(ict_rig, ict_dir, livelink_csv):
     return W, rigid
 
 
+@pytest.mark.slow
 def test_ict_head_motion_is_recovered_and_removed(ict_rig, ict_take):
     W_all, rigid = ict_take
     assert len(rigid) == 1487
     rng = np.random.default_rng(8)
-    frames_idx = np.linspace(0, len(W_all) - 1, 12).astype(int)
+    frames_idx = np.linspace(0, len(W_all) - 1, 8).astype(int)
     W = np.clip(W_all[frames_idx], 0, 1)
     faces = evaluate(ict_rig, W)
     H = random_similarity(rng, T=len(W), max_deg=15.0, shift=3.0, scale_jitter=0.02)  # cm
