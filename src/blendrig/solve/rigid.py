@@ -236,7 +236,7 @@ def align_frames(frames, reference, *, vertices=None, robust: str | None = "trim
     Examples
     --------
     >>> aligned, H = align_frames(frames, rig.neutral, vertices=rigid_ids)   # doctest: +SKIP
-    >>> np.degrees(...)                                                      # doctest: +SKIP
+    >>> rotation_angle(H.rotation)          # head rotation per frame, degrees  # doctest: +SKIP
     """
     from ..rig import Rig
 
