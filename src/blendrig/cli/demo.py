@@ -79,6 +79,15 @@ def step_contact_sheet(demo: Demo) -> tuple[dict, str]:
 STEPS: list[Callable[[Demo], tuple[dict, str]]] = [step_load, step_animated_glb, step_contact_sheet]
 
 
+def step_personalize(demo: Demo) -> tuple[dict, str]:
+    from .personalize import demo_step
+
+    return demo_step(demo)
+
+
+STEPS.append(step_personalize)
+
+
 def register(subparsers) -> None:
     p = add_command(
         subparsers, "demo", run,

@@ -200,3 +200,40 @@ def run(args: argparse.Namespace) -> dict:
     if report is not None:
         emit(args, f"report: {report}")
     return result
+
+
+def demo_step(demo) -> tuple[dict, str]:
+    """``blendrig demo`` step: the issue-4 experiment on the embedded sample, with its report."""
+    from ..analysis.report import personalization_report
+    from ..data import sample_identity, sample_performance, sample_rig
+    from ..learn.experiment import run_experiment, summary
+
+    rig = sample_rig()
+    face = rig.part("face")
+    ident = np.asarray(sample_identity())[rig.parts[0].vertices]
+    anim = sample_performance()
+    try:
+        import torch  # noqa: F401
+
+        epochs = 30
+    except ImportError:
+        epochs = 0
+    res = run_experiment(face, ident, anim.weights, anim.names, broken_every=100, ae_epochs=epochs,
+                         keep_frames=True)
+    facts = summary(res)
+    out = demo.output_dir / "personalization"
+    report = personalization_report(
+        out, template=face, frames=res.frames, weights=res.weights,
+        personalization=res.personalization, augmentation=res.augmentation, table2=res.table2,
+        extra={k: facts[k] for k in ("rmse_template", "rmse_template_own_neutral", "rmse_lr", "rmse_ae",
+                                     "rmse_final", "table3_reduction",
+                                     "correlation_first_added_vs_planted", "broken_true",
+                                     "retarget_rmse")})
+    demo.files.append(str(report))
+    ae = "" if facts["rmse_ae"] is None else f", AE {facts['rmse_ae']:.4f}"
+    return ({"personalization": {k: facts[k] for k in ("rmse_template", "rmse_lr", "rmse_ae", "rmse_final",
+                                                       "table3_reduction", "added_targets",
+                                                       "excluded_frames")}, "personalization_report": str(report)},
+            f"personalization (planted truth): RMSE template {facts['rmse_template']:.4f}, "
+            f"LR {facts['rmse_lr']:.4f}{ae}, final {facts['rmse_final']:.4f} cm; Table 3 error "
+            f"-{100 * facts['table3_reduction']:.0f}%; report: {report}")

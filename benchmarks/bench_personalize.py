@@ -1,0 +1,102 @@
+#!/usr/bin/env python
+"""Personalization speed (issue 4): LR generation, one augmentation step, peak memory, AE epoch.
+
+Sizes: the paper's session (4,500 frames x 1,220 vertices x 52 targets; LR 575 s, AE 888 s for
+5,000 epochs on a GPU) and the ICT face region (4,030 frames x 9,409 vertices x 57 targets,
+float32 capture). Synthetic planted sessions of those sizes (the algorithm's cost depends only
+on the sizes). Goals on two CPU cores: LR < 0.1 s / < 1 s, one augmentation step < 0.5 s / < 3 s,
+peak memory growth < 2 GB beyond the loaded capture at 9.4k vertices.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import machine_info, median_time, print_table, write_json  # noqa: E402
+
+from blendrig import Rig  # noqa: E402
+from blendrig.learn import augment, fit_lr  # noqa: E402
+
+PAPER_LR_S, PAPER_AE_S, PAPER_EPOCHS = 575.2768, 888.3696, 5000
+
+
+def session(T, V, K, seed=0):
+    rng = np.random.default_rng(seed)
+    neutral = rng.normal(size=(V, 3))
+    deltas = rng.normal(scale=0.1, size=(K, V, 3))
+    faces = np.stack([np.arange(V - 2), np.arange(1, V - 1), np.arange(2, V)], axis=1)
+    tpl = Rig(neutral, deltas, tuple(f"t{k}" for k in range(K)), faces)
+    W = rng.random((T, K)) ** 3
+    F = np.empty((T, V, 3), np.float32)
+    B = np.vstack([neutral.reshape(1, -1), (deltas * 1.1).reshape(K, -1)])
+    for s in range(0, T, 256):
+        w = W[s:s + 256]
+        F[s:s + 256] = (np.hstack([np.ones((len(w), 1)), w]) @ B).reshape(-1, V, 3)
+        F[s:s + 256] += (w[:, 0] * w[:, 1])[:, None, None] * 0.2 * np.sin(neutral)
+    return tpl, W, F
+
+
+def measure(label, T, V, K, runs):
+    tpl, W, F = session(T, V, K)
+    row = {"size": label, "frames": T, "vertices": V, "targets": K}
+    row["lr_fixed_s"] = median_time(lambda: fit_lr(tpl, F, W, ridge=1.0), runs=runs)["median"]
+    row["lr_auto_s"] = median_time(lambda: fit_lr(tpl, F, W, ridge="auto"), runs=runs)["median"]
+    fit = fit_lr(tpl, F, W, ridge=1.0)
+    rig = fit.rig(tpl)
+    augment(rig, F[:64], W[:64], max_targets=1)  # compile the bounded solver
+    row["augment_step_s"] = median_time(lambda: augment(rig, F, W, max_targets=1, target_fraction=1.0),
+                                        runs=max(1, runs // 2), warmup=0)["median"]
+    row["augment_step_pinv_s"] = median_time(
+        lambda: augment(rig, F, W, max_targets=1, target_fraction=1.0, resolve="pinv"),
+        runs=max(1, runs // 2), warmup=0)["median"]
+    tracemalloc.start()
+    base = tracemalloc.get_traced_memory()[0]
+    fit_lr(tpl, F, W, ridge="auto")
+    augment(rig, F, W, max_targets=1, target_fraction=1.0)
+    peak = tracemalloc.get_traced_memory()[1] - base
+    tracemalloc.stop()
+    row["capture_mb"] = F.nbytes / 2**20
+    row["peak_growth_mb"] = peak / 2**20
+    return row, (tpl, W, F)
+
+
+def ae_epoch(tpl, W, F):
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        return None
+    from blendrig.learn.autoencoder import Autoencoder
+
+    ae = Autoencoder(epochs=2).fit(F, W, template=tpl)
+    return ae.seconds_per_epoch_
+
+
+def main() -> None:
+    paper, data = measure("paper (4500x1220x52)", 4500, 1220, 52, runs=5)
+    paper["ratio_to_paper_lr"] = PAPER_LR_S / paper["lr_auto_s"]
+    ict, _ = measure("ICT face (4030x9409x57)", 4030, 9409, 57, runs=3)
+    rows = [paper, ict]
+    sec_epoch = ae_epoch(*data)
+    print_table(rows, [("size", "size", "s"), ("lr_fixed_s", "LR fixed ridge s", ".3f"),
+                       ("lr_auto_s", "LR auto ridge s", ".3f"), ("augment_step_s", "aug step s", ".3f"),
+                       ("augment_step_pinv_s", "aug step (pinv) s", ".3f"),
+                       ("capture_mb", "capture MB", ".0f"), ("peak_growth_mb", "peak growth MB", ".0f")],
+                title="personalization (median wall seconds)")
+    print(f"LR vs the paper's 575 s: {paper['ratio_to_paper_lr']:.0f}x faster")
+    if sec_epoch is not None:
+        print(f"autoencoder: {sec_epoch:.3f} s/epoch at 4500x1220 (paper: {PAPER_AE_S / PAPER_EPOCHS:.3f} s/epoch on a GPU)")
+    goals = {"lr_paper_s": 0.1, "lr_ict_s": 1.0, "augment_paper_s": 0.5, "augment_ict_s": 3.0, "peak_growth_gb": 2.0}
+    path = write_json("personalize", {"machine": machine_info(), "rows": rows, "goals": goals,
+                                      "ae_seconds_per_epoch": sec_epoch,
+                                      "paper": {"lr_s": PAPER_LR_S, "ae_s": PAPER_AE_S, "epochs": PAPER_EPOCHS}})
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
