@@ -219,23 +219,30 @@ def _kernels():
 
 
 def time_write(buf: np.ndarray) -> float:
-    """Seconds to write every byte of ``buf`` once (an all-core fill; the buffer is reused, so
-    no page faults), the output-write limit of a batch."""
+    """Seconds to write every byte of ``buf`` once: the faster of an all-core numba fill and
+    numpy's fill (on a shared machine a parallel loop may wait for a descheduled thread). The
+    buffer is reused, so no page faults: the output-write limit of a batch."""
     _, write = _kernels()
     flat = buf.reshape(-1)
     write(flat[:16], 0.0)
     t0 = time.perf_counter()
     write(flat, 0.0)
-    return time.perf_counter() - t0
+    t1 = time.perf_counter()
+    flat.fill(0.0)
+    return min(t1 - t0, time.perf_counter() - t1)
 
 
 def time_read(arr: np.ndarray, before: Callable[[], object] | None = None) -> float:
-    """Seconds to read every byte of ``arr`` once (an all-core sum), after ``before()``."""
+    """Seconds to read every byte of ``arr`` once, each time after ``before()`` (a cache
+    flush): the faster of an all-core numba sum and numpy's sum."""
     read, _ = _kernels()
     flat = np.ascontiguousarray(arr).reshape(-1)
     read(flat[:16])
-    if before is not None:
-        before()
-    t0 = time.perf_counter()
-    read(flat)
-    return time.perf_counter() - t0
+    best = np.inf
+    for fn in (read, np.sum):
+        if before is not None:
+            before()
+        t0 = time.perf_counter()
+        fn(flat)
+        best = min(best, time.perf_counter() - t0)
+    return best
