@@ -15,15 +15,16 @@ system; a ratio test keeps the iterate feasible; a bound variable whose one-side
 shows descent is freed. The method stops at a point that satisfies the KKT conditions, so the
 result is the exact optimum up to round-off, not a clip of the unconstrained solution.
 
-The per-frame loop is compiled with numba (``njit(cache=True, parallel=True)``); frames are cut
-into contiguous blocks, one block per task, and inside a block each frame starts from the better
-of the caller's initial point and the previous frame's solution (performances are smooth, so the
-active set rarely changes between neighbouring frames).
+The per-frame loop is compiled with numba (``njit(cache=True, parallel=True)``), frames in
+contiguous blocks over the cores. Each frame starts from the caller's point clipped into the box
+(by default the unconstrained minimizer), which on a real take needs about four active-set
+changes; the Cholesky factor of the free block is updated, not recomputed, at each change.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
 from numba import njit, prange
 
 from .._validate import as_array
@@ -34,28 +35,79 @@ __all__ = ["solve_box_qp", "box_qp_objective", "kkt_violation"]
 # Relative tolerance of the KKT test: a one-sided derivative counts as descent when it is below
 # -TOL * (max|g| + λ + max diag(G) · max|w|).
 TOL = 1e-12
+# Reassociation lets numba vectorize the inner products of the small dense solves (the data
+# there is finite: infinite bounds never reach them).
+FAST = {"reassoc", "contract", "nsz"}
 # Frames per parallel task (small enough to balance two cores, large enough to warm-start).
 BLOCK = 32
 
 
 # ---------------------------------------------------------------------------- numba kernels
-@njit(cache=True, nogil=True)
-def _cholesky_solve(A, n, rhs, L, z):
-    """Solve A[:n,:n] z = rhs[:n] for symmetric positive definite A (lower Cholesky in L)."""
+# The free variables are kept as an ordered list idx[0:n] with the lower Cholesky factor L of
+# G[idx, idx]; freeing a variable appends a row to L, binding one deletes its row and restores
+# the triangle with Givens rotations, so an iteration costs O(n²) rather than O(n³).
+@njit(cache=True, nogil=True, fastmath=FAST)
+def _pivot(d, diag):
+    floor = 1e-13 * diag + 1e-300  # a pivot lost to round-off: keep it positive
+    return np.sqrt(d if d > floor else floor)
+
+
+@njit(cache=True, nogil=True, fastmath=FAST)
+def _chol_factor(G, idx, n, L):
     for j in range(n):
-        d = A[j, j]
+        gj = idx[j]
+        d = G[gj, gj]
         for k in range(j):
             d -= L[j, k] * L[j, k]
-        floor = 1e-13 * A[j, j] + 1e-300  # a pivot lost to round-off: keep it positive
-        if d < floor:
-            d = floor
-        ljj = np.sqrt(d)
+        ljj = _pivot(d, G[gj, gj])
         L[j, j] = ljj
         for i in range(j + 1, n):
-            s = A[i, j]
+            s = G[idx[i], gj]
             for k in range(j):
                 s -= L[i, k] * L[j, k]
             L[i, j] = s / ljj
+
+
+@njit(cache=True, nogil=True, fastmath=FAST)
+def _chol_append(G, idx, n, j, L):
+    """Append variable j as position n (row n of L)."""
+    for i in range(n):
+        s = G[idx[i], j]
+        for k in range(i):
+            s -= L[i, k] * L[n, k]
+        L[n, i] = s / L[i, i]
+    d = G[j, j]
+    for k in range(n):
+        d -= L[n, k] * L[n, k]
+    L[n, n] = _pivot(d, G[j, j])
+    idx[n] = j
+
+
+@njit(cache=True, nogil=True, fastmath=FAST)
+def _chol_delete(idx, n, p, L):
+    """Remove position p from the list and its row from L (Givens on column pairs)."""
+    for i in range(p, n - 1):
+        idx[i] = idx[i + 1]
+        for k in range(i + 2):
+            L[i, k] = L[i + 1, k]
+    for i in range(p, n - 1):
+        a = L[i, i]
+        b = L[i, i + 1]
+        r = np.sqrt(a * a + b * b)
+        if r == 0.0:
+            continue
+        c = a / r
+        s = b / r
+        for k in range(i, n - 1):
+            x = L[k, i]
+            y = L[k, i + 1]
+            L[k, i] = c * x + s * y
+            L[k, i + 1] = c * y - s * x
+        L[i, i + 1] = 0.0
+
+
+@njit(cache=True, nogil=True, fastmath=FAST)
+def _chol_solve(L, n, rhs, z):
     for i in range(n):  # forward: L y = rhs
         s = rhs[i]
         for k in range(i):
@@ -96,13 +148,21 @@ def _objective(G, g, lam, w):
     return q
 
 
+# With a shared G and at least this many frames, factor G once and start each frame by deleting.
+ORDER_MIN_FRAMES = 8
+# Refactor L from scratch after this many updates (bounds the drift of the updates).
+REFACTOR = 32
+
+
 @njit(cache=True, nogil=True)
-def _frame(G, g, lo, hi, lam, w, max_iter, free, a, b, sg, idx, A, L, rhs, z, blocked):
+def _frame(G, g, lo, hi, lam, w, max_iter, free, a, b, sg, idx, bidx, L, rhs, z, blocked, Lfull,
+           order):
     """Solve one frame in place on ``w`` (a feasible start). Returns (iterations, converged)."""
     K = w.shape[0]
     gmax = 0.0
     dmax = 0.0
     wmax = 0.0
+    n = 0
     for k in range(K):
         gmax = max(gmax, abs(g[k]))
         dmax = max(dmax, G[k, k])
@@ -119,59 +179,78 @@ def _frame(G, g, lo, hi, lam, w, max_iter, free, a, b, sg, idx, A, L, rhs, z, bl
         else:
             free[k] = True
             a[k], b[k], sg[k] = _segment(lo[k], hi[k], lam, p, p > 0.0 or not mixed)
+            n += 1
     for k in range(K):
         if np.isfinite(lo[k]):
             wmax = max(wmax, abs(lo[k]))
         if np.isfinite(hi[k]):
             wmax = max(wmax, abs(hi[k]))
     tol = TOL * (gmax + lam + dmax * wmax) + 1e-300
+    if order.shape[0] == K:
+        # start from the factor of all of G (variables ordered most-often-free first) and
+        # delete the bound ones, from the end: cheap when they sit near the end
+        for i in range(K):
+            idx[i] = order[i]
+            for k in range(i + 1):
+                L[i, k] = Lfull[i, k]
+        m = K
+        for i in range(K - 1, -1, -1):
+            if not free[idx[i]]:
+                _chol_delete(idx, m, i, L)
+                m -= 1
+    else:
+        m = 0
+        for k in range(K):
+            if free[k]:
+                idx[m] = k
+                m += 1
+        _chol_factor(G, idx, n, L)
+    updates = 0
     last = -1
     it = 0
     while it < max_iter:
         it += 1
+        if updates >= REFACTOR:
+            _chol_factor(G, idx, n, L)
+            updates = 0
         # 1. minimizer z of q over the free variables, the bound ones held where they are
-        n = 0
+        nb = 0
         for k in range(K):
-            if free[k]:
-                idx[n] = k
-                n += 1
+            if not free[k]:
+                bidx[nb] = k
+                nb += 1
         for i in range(n):
             ki = idx[i]
             s = g[ki] - lam * sg[ki]
-            for k in range(K):
-                if not free[k]:
-                    s -= G[ki, k] * w[k]
+            for p in range(nb):
+                s -= G[ki, bidx[p]] * w[bidx[p]]
             rhs[i] = s
-            for j in range(i + 1):
-                A[i, j] = G[ki, idx[j]]
-                A[j, i] = A[i, j]
-        if n > 0:
-            _cholesky_solve(A, n, rhs, L, z)
+        _chol_solve(L, n, rhs, z)
         # 2. ratio test: the longest step toward z that stays inside every free segment
         alpha = 1.0
         for i in range(n):
             ki = idx[i]
             if z[i] < a[ki]:
-                t = (w[ki] - a[ki]) / (w[ki] - z[i])
-                alpha = min(alpha, t)
+                alpha = min(alpha, (w[ki] - a[ki]) / (w[ki] - z[i]))
             elif z[i] > b[ki]:
-                t = (b[ki] - w[ki]) / (z[i] - w[ki])
-                alpha = min(alpha, t)
+                alpha = min(alpha, (b[ki] - w[ki]) / (z[i] - w[ki]))
         if alpha < 1.0:
             alpha = max(alpha, 0.0)
             hit_last = False
-            for i in range(n):
+            for i in range(n - 1, -1, -1):  # from the end, so deletions keep positions valid
                 ki = idx[i]
                 if z[i] < a[ki] and (w[ki] - a[ki]) <= alpha * (w[ki] - z[i]) * (1.0 + 1e-12):
                     w[ki] = a[ki]
-                    free[ki] = False
-                    hit_last = hit_last or ki == last
                 elif z[i] > b[ki] and (b[ki] - w[ki]) <= alpha * (z[i] - w[ki]) * (1.0 + 1e-12):
                     w[ki] = b[ki]
-                    free[ki] = False
-                    hit_last = hit_last or ki == last
                 else:
                     w[ki] += alpha * (z[i] - w[ki])
+                    continue
+                free[ki] = False
+                hit_last = hit_last or ki == last
+                _chol_delete(idx, n, i, L)
+                n -= 1
+                updates += 1
             if alpha == 0.0 and hit_last:
                 # the variable just freed went straight back: round-off, not descent
                 blocked[last] = True
@@ -209,12 +288,15 @@ def _frame(G, g, lo, hi, lam, w, max_iter, free, a, b, sg, idx, A, L, rhs, z, bl
             return it, True
         free[j] = True
         a[j], b[j], sg[j] = _segment(lo[j], hi[j], lam, w[j], up)
+        _chol_append(G, idx, n, j, L)
+        n += 1
+        updates += 1
         last = j
     return it, False
 
 
 @njit(cache=True, parallel=True)
-def _batch(G, g, lo, hi, lam, w0, warm, max_iter, block):
+def _batch(G, g, lo, hi, lam, w0, warm, max_iter, block, Lfull, order):
     T, K = g.shape
     w = np.empty((T, K))
     iters = np.zeros(T, np.int32)
@@ -227,8 +309,8 @@ def _batch(G, g, lo, hi, lam, w0, warm, max_iter, block):
         b = np.empty(K)
         sg = np.empty(K)
         idx = np.empty(K, np.int64)
-        A = np.empty((K, K))
-        L = np.empty((K, K))
+        bidx = np.empty(K, np.int64)
+        L = np.zeros((K, K))
         rhs = np.empty(K)
         z = np.empty(K)
         cand = np.empty(K)
@@ -248,7 +330,7 @@ def _batch(G, g, lo, hi, lam, w0, warm, max_iter, block):
                     for k in range(K):
                         w[t, k] = cand[k]
             n_it, conv = _frame(Gt, g[t], lt, ht, lamt, w[t], max_iter, free, a, b, sg, idx,
-                                A, L, rhs, z, blocked)
+                                bidx, L, rhs, z, blocked, Lfull, order)
             iters[t] = n_it
             ok[t] = conv
     return w, iters, ok
@@ -280,7 +362,7 @@ def _plain(arr) -> np.ndarray:
     return np.require(arr, np.float64, ["C", "W"])
 
 
-def solve_box_qp(G, g, lo, hi, *, l1=0.0, w0=None, warm: bool = True,
+def solve_box_qp(G, g, lo, hi, *, l1=0.0, w0=None, warm: bool = False,
                  max_iter: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Exact minimizers of ``½ wᵀGw − gᵀw + l1·|w|₁`` subject to ``lo ≤ w ≤ hi``, per frame.
 
@@ -298,7 +380,9 @@ def solve_box_qp(G, g, lo, hi, *, l1=0.0, w0=None, warm: bool = True,
         Starting points (clipped into the box); default the clipped unconstrained minimizer
         when G is shared, else the clipped zero.
     warm : bool
-        Let each frame also try the previous frame's solution as its start.
+        Let each frame also try the previous frame's solution as its start when its objective
+        is lower. Off by default: on real takes the clipped unconstrained minimizer is the
+        better start (fewer active-set changes) even though neighbouring frames are close.
     max_iter : int, optional
         Active-set iterations per frame (default 10 K + 50).
 
@@ -322,7 +406,11 @@ def solve_box_qp(G, g, lo, hi, *, l1=0.0, w0=None, warm: bool = True,
         raise BlendrigError(f"l1 must be finite and >= 0; got {l1}")
     if w0 is None:
         if G.shape[0] == 1 and T:
-            w0 = np.linalg.solve(G[0], g.T).T
+            try:
+                w0 = scipy.linalg.solve(G[0], g.T, assume_a="pos").T
+            except np.linalg.LinAlgError:
+                raise BlendrigError("G must be symmetric positive definite (add a ridge to a "
+                                    "rank-deficient G)") from None
         else:
             w0 = np.zeros((T, K))
     w0 = _plain(as_array(w0, "w0", (T, K)))
@@ -330,7 +418,17 @@ def solve_box_qp(G, g, lo, hi, *, l1=0.0, w0=None, warm: bool = True,
         max_iter = 10 * K + 50
     if T == 0:
         return np.zeros((0, K)), np.zeros(0, np.int32), np.zeros(0, bool)
-    return _batch(G, _plain(g), lo, hi, _plain(lam), w0, bool(warm), int(max_iter), BLOCK)
+    Lfull, order = np.zeros((0, 0)), np.zeros(0, np.int64)
+    if G.shape[0] == 1 and T >= ORDER_MIN_FRAMES:
+        # shared G: order the variables by how often the start leaves them free, factor once
+        inside = (w0 > lo) & (w0 < hi)
+        order = np.argsort(-inside.mean(axis=0), kind="stable").astype(np.int64)
+        try:
+            Lfull = _plain(np.linalg.cholesky(G[0][np.ix_(order, order)]))
+        except np.linalg.LinAlgError:
+            Lfull, order = np.zeros((0, 0)), np.zeros(0, np.int64)
+    return _batch(G, _plain(g), lo, hi, _plain(lam), w0, bool(warm), int(max_iter), BLOCK,
+                  Lfull, order)
 
 
 def box_qp_objective(G, g, w, l1=0.0) -> np.ndarray:

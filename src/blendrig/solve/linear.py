@@ -19,6 +19,7 @@ import warnings
 
 import numpy as np
 import scipy.linalg
+from numba import njit, prange
 
 from ..evaluate import basis, expanded_names
 from ..rig import Rig
@@ -26,8 +27,9 @@ from .result import SolveWarning
 
 __all__ = ["LinearSystem", "linear_system", "solve_unconstrained"]
 
-# Bytes of frame data handled per chunk.
-CHUNK_BYTES = 32 << 20
+# Bytes of frame data handled per chunk (small enough to stay in cache between the products).
+CHUNK_BYTES = 16 << 20
+FAST = {"reassoc", "contract", "nsz"}
 # G counts as rank-deficient when its smallest eigenvalue is below this fraction of the largest.
 RANK_RTOL = 1e-12
 # The ridge then added, as a fraction of the largest eigenvalue.
@@ -83,7 +85,10 @@ class LinearSystem:
             self.Dt = np.ascontiguousarray(B[rows][:, coords])
             self.offset = np.ascontiguousarray(B[0, coords])
             Dt64 = B64[rows][:, coords]
+        self.offset64 = np.asarray(self.offset, dtype=np.float64)
+        self._zero = np.zeros_like(self.offset)
         self.cw = None if confidences is None else np.repeat(np.asarray(confidences, np.float64), 3)
+        self._cv = np.ones(self.L) if confidences is None else np.asarray(confidences, np.float64)
         if self.cw is None:
             self.DCt = self.Dt
             G = Dt64 @ Dt64.T
@@ -91,6 +96,8 @@ class LinearSystem:
             self.DCt = np.ascontiguousarray(self.Dt * self.cw.astype(self.dtype))
             G = (Dt64 * self.cw) @ Dt64.T
         G = 0.5 * (G + G.T)
+        # Dᵀ C b0, so the products can run on raw float64 frames
+        self.h0 = np.asarray(self.offset64 @ np.asarray(self.DCt, np.float64).T, dtype=np.float64)
         self.ridge = self._check_rank(G)
         if self.ridge:
             G = G + self.ridge * np.eye(n)
@@ -132,49 +139,93 @@ class LinearSystem:
 
     # ------------------------------------------------------------------ per-frame products
     def _chunks(self, frames):
-        """Yield (start, stop, X (n, 3L) in self.dtype with the neutral subtracted)."""
+        """Yield (start, stop, X (t, 3L) in self.dtype, raw).
+
+        float64: X is the frames themselves (a view when it can be) and ``raw`` is True — the
+        neutral is folded into the products (``Dᵀ(f − b0) = Dᵀf − Dᵀb0``, exact enough in
+        float64), so no copy of the take is made. float32: X = (f − b0) rounded once to float32,
+        which keeps small deltas on a large neutral precise.
+        """
         T = frames.shape[0]
         per = max(1, CHUNK_BYTES // max(1, 3 * self.L * self.dtype.itemsize))
         full = self.vertices is not None and frames.shape[1] != self.L
+        raw = self.dtype == np.float64
         for start in range(0, T, per):
             stop = min(T, start + per)
             block = frames[start:stop]
             if full:
                 block = block[:, self.vertices]
-            X = np.asarray(block, dtype=self.dtype).reshape(stop - start, 3 * self.L)
-            yield start, stop, X - self.offset
+            X = block.reshape(stop - start, 3 * self.L)
+            if raw:
+                yield start, stop, np.asarray(X, dtype=np.float64), True
+            else:
+                yield start, stop, (X - self.offset64).astype(self.dtype), False
+
+    def _project(self, X, raw):
+        h = np.asarray(X @ self.DCt.T, dtype=np.float64)
+        if raw:
+            h -= self.h0
+        # NaN/inf anywhere in a frame's observed coordinates reaches its row of h
+        return h, np.isfinite(h).all(axis=1)
 
     def project(self, frames) -> tuple[np.ndarray, np.ndarray]:
         """``h = DᵀC(f − b0)`` per frame (T, n) and the mask of frames with NaN/inf (T,)."""
         T = frames.shape[0]
         h = np.zeros((T, len(self.terms)))
         bad = np.zeros(T, bool)
-        for start, stop, X in self._chunks(frames):
-            nonfinite = ~np.isfinite(X).all(axis=1)
-            if nonfinite.any():
-                bad[start:stop] = nonfinite
-                X[nonfinite] = 0.0
-            h[start:stop] = X @ self.DCt.T
+        for start, stop, X, raw in self._chunks(frames):
+            hc, fin = self._project(X, raw)
+            hc[~fin] = 0.0
+            h[start:stop] = hc
+            bad[start:stop] = ~fin
         return h, bad
+
+    def _stats(self, X, raw, Wc, rows):
+        """(rmse, max error, weighted squared error) of chunk rows X[rows] against faces Wc."""
+        P = np.asarray(Wc, dtype=self.dtype) @ self.Dt
+        out = np.empty((3, len(rows)))
+        offset = self.offset if raw else self._zero
+        _frame_stats(X, rows, offset, P, self._cv, out)
+        return out
 
     def residuals(self, frames, W: np.ndarray, skip: np.ndarray):
         """Per frame (rmse, max vertex error, weighted squared error) of the faces ``W`` (T, n)."""
         T = frames.shape[0]
-        rmse = np.full(T, np.nan)
-        worst = np.full(T, np.nan)
-        wsse = np.full(T, np.nan)
-        cv = None if self.cw is None else self.cw[::3]
-        for start, stop, X in self._chunks(frames):
-            ok = ~skip[start:stop]
-            if not ok.any():
+        out = np.full((3, T), np.nan)
+        for start, stop, X, raw in self._chunks(frames):
+            rows = np.flatnonzero(~skip[start:stop])
+            if rows.size:
+                out[:, start + rows] = self._stats(X, raw, W[start + rows], rows)
+        return out[0], out[1], out[2]
+
+    def stream(self, frames, solve_chunk, on_bad):
+        """Project, solve and measure chunk by chunk while each chunk is hot in cache.
+
+        ``solve_chunk(h, frame_ids)`` maps the projections (t, n) of a chunk's finite frames to
+        their weights (t, n); ``on_bad(start)`` is called at the first chunk holding NaN/inf
+        (it may raise). Returns (W (T, n) with NaN rows for skipped frames, bad (T,), rmse,
+        max error, weighted squared error).
+        """
+        T = frames.shape[0]
+        W = np.full((T, len(self.terms)), np.nan)
+        bad = np.zeros(T, bool)
+        out = np.full((3, T), np.nan)
+        warned = False
+        for start, stop, X, raw in self._chunks(frames):
+            h, fin = self._project(X, raw)
+            rows = np.flatnonzero(fin)
+            if rows.size < stop - start:
+                bad[start:stop] = ~fin
+                if not warned:
+                    on_bad(start)
+                    warned = True
+                h = h[rows]
+            if rows.size == 0:
                 continue
-            R = X[ok] - np.asarray(W[start:stop][ok], self.dtype) @ self.Dt
-            d2 = np.einsum("tvc,tvc->tv", R.reshape(-1, self.L, 3), R.reshape(-1, self.L, 3),
-                           dtype=np.float64)
-            rmse[start:stop][ok] = np.sqrt(d2.mean(axis=1))
-            worst[start:stop][ok] = np.sqrt(d2.max(axis=1))
-            wsse[start:stop][ok] = d2.sum(axis=1) if cv is None else d2 @ cv
-        return rmse, worst, wsse
+            Wc = solve_chunk(h, start + rows)
+            W[start + rows] = Wc
+            out[:, start + rows] = self._stats(X, raw, Wc, rows)
+        return W, bad, out[0], out[1], out[2]
 
     def cholesky(self, l2: float):
         """Cached Cholesky factor of ``G + l2 I``."""
@@ -183,6 +234,29 @@ class LinearSystem:
             n = self.G.shape[0]
             self._chol[key] = scipy.linalg.cho_factor(self.G + key * np.eye(n), lower=True)
         return self._chol[key]
+
+
+@njit(cache=True, parallel=True, fastmath=FAST)
+def _frame_stats(X, rows, offset, P, cv, out):
+    """Per row r of P: squared vertex errors of X[rows[r]] − offset − P[r], reduced to
+    rmse, max error and the confidence-weighted sum (one pass, no temporaries)."""
+    L = cv.shape[0]
+    for r in prange(rows.shape[0]):
+        t = rows[r]
+        total = 0.0
+        worst = 0.0
+        weighted = 0.0
+        for v in range(L):
+            d2 = 0.0
+            for c in range(3):
+                e = np.float64(X[t, 3 * v + c]) - np.float64(offset[3 * v + c]) - np.float64(P[r, 3 * v + c])
+                d2 += e * e
+            total += d2
+            worst = max(worst, d2)
+            weighted += cv[v] * d2
+        out[0, r] = np.sqrt(total / L)
+        out[1, r] = np.sqrt(worst)
+        out[2, r] = weighted
 
 
 def linear_system(rig: Rig, terms, vertices=None, confidences=None, dtype=np.float64) -> LinearSystem:

@@ -277,34 +277,41 @@ def penalty(w, l2, target, l1) -> np.ndarray:
 
 def _solve_linear_rig(rig, frames, active, lo, hi, l2, target, l1, verts, conf, dtype, nan, max_iter):
     T, K = frames.shape[0], rig.K
+    n = len(active)
     system = linear_system(rig, active, verts, conf, dtype)
-    h, bad = system.project(frames)
-    skipped = _check_nan(bad, nan)
-    ok = ~bad
     t_act = None if target is None else np.asarray(target)[:, active]
-    h_ok = h[ok]
-    t_ok = None if t_act is None else t_act[ok]
-    w_ok = solve_unconstrained(system, h_ok, l2, t_ok)
     lo_a, hi_a = lo[active], hi[active]
     constrained = bool(l1) or np.isfinite(lo_a).any() or np.isfinite(hi_a).any()
-    iterations = converged = None
-    if constrained:
-        n = len(active)
-        G = system.G + l2 * np.eye(n)
-        g = h_ok if not l2 or t_ok is None else h_ok + l2 * t_ok
-        # objective ×½: ½wᵀGw − gᵀw + (l1/2)|w|₁ has the same minimizer
-        w_ok, it_ok, conv_ok = solve_box_qp(G, g, lo_a, hi_a, l1=0.5 * l1, w0=w_ok, max_iter=max_iter)
-        iterations = np.zeros(T, np.int64)
-        iterations[ok] = it_ok
-        converged = np.ones(T, bool)
-        converged[ok] = conv_ok
-    Wa = np.full((T, len(active)), np.nan)
-    Wa[ok] = w_ok
+    G = system.G + l2 * np.eye(n)
+    iters = np.zeros(T, np.int64)
+    conv = np.ones(T, bool)
+
+    def solve_chunk(h, idx):
+        tgt = None if t_act is None else t_act[idx]
+        w = solve_unconstrained(system, h, l2, tgt)
+        if constrained:
+            g = h if not l2 or tgt is None else h + l2 * tgt
+            # objective ×½: ½wᵀGw − gᵀw + (l1/2)|w|₁ has the same minimizer
+            w, it, ok = solve_box_qp(G, g, lo_a, hi_a, l1=0.5 * l1, w0=w, max_iter=max_iter)
+            iters[idx] = it
+            conv[idx] = ok
+        return w
+
+    def on_bad(start):
+        if nan == "error":
+            # count every bad frame for the message (only on this error path)
+            seen = frames if verts is None or frames.shape[1] == len(verts) else frames[:, verts]
+            _check_nan(~np.isfinite(seen.reshape(T, -1)).all(axis=1), nan)
+
+    Wa, bad, rmse, worst, wsse = system.stream(frames, solve_chunk, on_bad)
+    skipped = np.flatnonzero(bad)
+    ok = ~bad
     weights = np.zeros((T, K))
     weights[:, active] = Wa
     weights[bad] = np.nan
-    rmse, worst, wsse = system.residuals(frames, Wa, bad)
     objective = np.full(T, np.nan)
-    objective[ok] = wsse[ok] + penalty(w_ok, l2, t_ok, l1)
-    return (weights, rmse, worst, objective, iterations, converged, skipped,
-            "bounded" if constrained else "linear")
+    objective[ok] = wsse[ok] + penalty(Wa[ok], l2, None if t_act is None else t_act[ok], l1)
+    if not constrained:
+        return weights, rmse, worst, objective, None, None, skipped, "linear"
+    iters[bad] = 0
+    return weights, rmse, worst, objective, iters, conv, skipped, "bounded"
