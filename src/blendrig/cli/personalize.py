@@ -166,7 +166,7 @@ def run(args: argparse.Namespace) -> dict:
         if rmse_ae < table2[0]["rmse"]:
             method, rig, mse_gen = "autoencoder", ae.rig(template), mse_ae
     aug = augment(rig, frames, W, exclude=pers.excluded, train=train, max_targets=args.max_targets,
-                  target_fraction=args.target_fraction, ridge=max(pers.fit.ridge, 1e-6))
+                  target_fraction=args.target_fraction, ridge=max(pers.fit.ridge, 1e-6), mse=mse_gen)
     final = aug.rig
     if aug.steps:
         dev = np.array(aug.weights)

@@ -38,24 +38,49 @@ def design(weights: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Normal:
-    """Normal-equation sums of a set of frames: AᵀA (n, n), AᵀX (n, 3V), Σ|X_j|², frame count."""
+    """Normal-equation sums of a set of frames: AᵀA (n, n), AᵀX (n, 3V), Σ_j X_j² per
+    coordinate (3V,) and the frame count."""
 
     AtA: np.ndarray
     AtX: np.ndarray
-    sq: float
+    sq_cols: np.ndarray
     count: int
 
+    @property
+    def sq(self) -> float:
+        return float(self.sq_cols.sum())
+
     def __add__(self, other: "Normal") -> "Normal":
-        return Normal(self.AtA + other.AtA, self.AtX + other.AtX, self.sq + other.sq,
+        return Normal(self.AtA + other.AtA, self.AtX + other.AtX, self.sq_cols + other.sq_cols,
                       self.count + other.count)
 
     def __sub__(self, other: "Normal") -> "Normal":
-        return Normal(self.AtA - other.AtA, self.AtX - other.AtX, self.sq - other.sq,
+        return Normal(self.AtA - other.AtA, self.AtX - other.AtX, self.sq_cols - other.sq_cols,
                       self.count - other.count)
+
+    def columns(self, cols: np.ndarray) -> "Normal":
+        """The same sums on a subset of the coordinates (the columns are independent problems)."""
+        return Normal(self.AtA, self.AtX[:, cols], self.sq_cols[cols], self.count)
+
+
+def _runs(groups: np.ndarray):
+    """(start, stop, group) of the maximal runs of equal group id >= 0."""
+    g = np.asarray(groups)
+    if g.size == 0:
+        return
+    edges = np.flatnonzero(np.diff(g)) + 1
+    starts = np.concatenate([[0], edges])
+    stops = np.concatenate([edges, [g.size]])
+    for s, e in zip(starts, stops):
+        if g[s] >= 0:
+            yield int(s), int(e), int(g[s])
 
 
 def accumulate(frames, A: np.ndarray, offset: np.ndarray, groups: np.ndarray, n_groups: int) -> list[Normal]:
     """Normal sums per group of frames in one pass over the capture.
+
+    Frames are read in contiguous runs of one group (no gathered copies), at most
+    CHUNK_BYTES of float64 at a time.
 
     Parameters
     ----------
@@ -66,23 +91,21 @@ def accumulate(frames, A: np.ndarray, offset: np.ndarray, groups: np.ndarray, n_
     """
     T, V = frames.shape[0], frames.shape[1]
     n = A.shape[1]
-    out = [Normal(np.zeros((n, n)), np.zeros((n, 3 * V)), 0.0, 0) for _ in range(n_groups)]
+    out = [Normal(np.zeros((n, n)), np.zeros((n, 3 * V)), np.zeros(3 * V), 0) for _ in range(n_groups)]
     off = np.asarray(offset, np.float64).reshape(-1)
-    for sl in chunks(T, V):
-        g = groups[sl]
-        if not np.any(g >= 0):
-            continue
-        # out of place: frames[sl] is a view of the caller's array when it is float64
-        X = np.asarray(frames[sl], np.float64).reshape(sl.stop - sl.start, -1) - off
-        Ac = A[sl]
-        for k in np.unique(g[g >= 0]):
-            rows = g == k
-            Xk, Ak = X[rows], Ac[rows]
-            o = out[int(k)]
-            o.AtA += Ak.T @ Ak
-            o.AtX += Ak.T @ Xk
-            o.sq += float(np.einsum("ij,ij->", Xk, Xk))
-            o.count += int(rows.sum())
+    flat = frames.reshape(T, -1)
+    step = max(1, CHUNK_BYTES // (24 * max(V, 1)))
+    for start, stop, k in _runs(groups):
+        o = out[k]
+        Ak = A[start:stop]
+        o.AtA += Ak.T @ Ak
+        o.count += stop - start
+        for s in range(start, stop, step):
+            e = min(stop, s + step)
+            # one pass, out of place (flat[s:e] is a view of the caller's array)
+            X = np.subtract(flat[s:e], off, dtype=np.float64)
+            o.AtX += A[s:e].T @ X
+            o.sq_cols += np.einsum("ij,ij->j", X, X)
     return out
 
 
@@ -123,6 +146,7 @@ def solve(normal: Normal, ridge: float, prior: np.ndarray, fixed: np.ndarray | N
 def heldout_sse(theta: np.ndarray, normal: Normal) -> float:
     """``Σ_j |X_j − a_j Θ|²`` over the frames of ``normal`` from its sums alone."""
     cross = float(np.einsum("ij,ij->", theta, normal.AtX))
+    # Σ|X|² − 2⟨Θ, AᵀX⟩ + ⟨Θ, AᵀAΘ⟩
     quad = float(np.einsum("ij,ij->", theta, normal.AtA @ theta))
     return max(normal.sq - 2.0 * cross + quad, 0.0)
 
@@ -136,13 +160,18 @@ def frame_mse(frames, A: np.ndarray, theta: np.ndarray, offset: np.ndarray, rows
     mask = np.ones(T, bool) if rows is None else np.zeros(T, bool)
     if rows is not None:
         mask[np.asarray(rows, np.int64)] = True
+    flat = frames.reshape(T, -1)
     for sl in chunks(T, V):
         m = mask[sl]
         if not m.any():
             continue
+        if m.all():
+            R = np.subtract(flat[sl], off, dtype=np.float64)
+            R -= A[sl] @ theta
+            out[sl] = np.einsum("ij,ij->i", R, R) / V
+            continue
         idx = np.arange(sl.start, sl.stop)[m]
-        R = np.asarray(frames[idx], np.float64).reshape(len(idx), -1)
-        R -= off
+        R = np.subtract(flat[idx], off, dtype=np.float64)
         R -= A[idx] @ theta
         out[idx] = np.einsum("ij,ij->i", R, R) / V
     return out
@@ -168,9 +197,9 @@ def project(frames, offset: np.ndarray, basis: np.ndarray, rows=None) -> np.ndar
     T, V = frames.shape[0], frames.shape[1]
     out = np.zeros((T, basis.shape[0]))
     off = np.asarray(offset, np.float64).reshape(-1)
+    flat = frames.reshape(T, -1)
     for sl in chunks(T, V):
-        X = np.asarray(frames[sl], np.float64).reshape(sl.stop - sl.start, -1) - off
-        out[sl] = X @ basis.T
+        out[sl] = np.subtract(flat[sl], off, dtype=np.float64) @ basis.T
     return out
 
 

@@ -96,6 +96,19 @@ def _theta(rig: Rig, offset) -> np.ndarray:
     return th
 
 
+def _project_weights(frames, offset, E: np.ndarray) -> np.ndarray:
+    """``Eᵀ X`` (n, 3V) for frame weights E (T, n), chunk by chunk."""
+    T, V = frames.shape[0], frames.shape[1]
+    out = np.zeros((E.shape[1], 3 * V))
+    off = np.asarray(offset, np.float64).reshape(-1)
+    flat = frames.reshape(T, -1)
+    for sl in _lsq.chunks(T, V):
+        Ec = E[sl]
+        if np.any(Ec):
+            out += Ec.T @ np.subtract(flat[sl], off, dtype=np.float64)
+    return out
+
+
 def augment(
     rig: Rig,
     frames,
@@ -109,6 +122,7 @@ def augment(
     resolve: str = "bounded",
     prefix: str = "aug_",
     top: int = 10,
+    mse=None,
 ) -> Augmentation:
     """Add targets one at a time until the worst frames are reproduced (paper 000 §3.2).
 
@@ -133,6 +147,8 @@ def augment(
     resolve : "bounded" or "pinv"
         Weights after each refit: the pseudo-inverse of eq. 12 followed by the exact bounded
         solve of all weights, or the pseudo-inverse alone (the old weights kept).
+    mse : (T,) array, optional
+        The per-frame MSE of ``rig`` with ``weights`` when the caller has it (saves a pass).
     """
     if not isinstance(rig, Rig):
         raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
@@ -157,7 +173,10 @@ def augment(
     W = W_dev.copy()               # the weights that reconstruct each frame (Table 3)
     W_aug = np.zeros((T, 0))       # the added targets' weights
     A = _lsq.design(W)
-    mse = _lsq.frame_mse(frames, A, theta, offset)
+    if mse is None:
+        mse = _lsq.frame_mse(frames, A, theta, offset)
+    else:
+        mse = as_array(mse, "mse", (T,), finite=False, copy=True)
     mse0 = mse.copy()
     base = sum(t["mse"] for t in top_frames(mse, usable, top))
     steps: list[AugmentStep] = []
@@ -166,6 +185,9 @@ def augment(
     lo_dev = np.minimum(rig.limits[:, 0], W.min(axis=0))
     hi_dev = np.maximum(rig.limits[:, 1], W.max(axis=0))
     groups = np.where(usable, 0, -1)
+    # the device columns [1 | W] never change: their normal sums are formed once, and each step
+    # adds only the rows of the added targets' weights
+    dev = _lsq.accumulate(frames, _lsq.design(W_dev), offset, groups, 1)[0] if max_targets else None
     n = 0
     while n < max_targets:
         if base <= 0 or 1 - sum(t["mse"] for t in top_frames(mse, usable, top)) / base >= target_fraction:
@@ -186,7 +208,10 @@ def augment(
         # coefficients as their column (so the rig keeps their meaning for retargeting);
         # the added targets bring the weights solved for them.
         A1 = np.hstack([_lsq.design(W_dev), W_aug, tw[:, None]])
-        normal = _lsq.accumulate(frames, A1, offset, groups, 1)[0]
+        extra = np.hstack([W_aug, tw[:, None]]) * usable[:, None]
+        Au = A1[usable]
+        XtE = _project_weights(frames, offset, extra)
+        normal = _lsq.Normal(Au.T @ Au, np.vstack([dev.AtX, XtE]), dev.sq_cols, dev.count)
         prior = np.vstack([theta, tmp[None]])
         theta1, _ = _lsq.solve(normal, float(ridge), prior)
         # eqs. 10–12: F' = F_j − (B0 + Σ_i B_i w_i), then w' = B'⁺ F'
@@ -221,7 +246,10 @@ def augment(
         rig = new_rig
         theta = theta1
         A = _lsq.design(W)
-        mse = _lsq.frame_mse(frames, A, theta, offset)
+        if resolve == "bounded" and ok.all():
+            mse = np.asarray(res.rmse, np.float64) ** 2  # the solver measured every frame already
+        else:
+            mse = _lsq.frame_mse(frames, A, theta, offset)
         after = top_frames(mse, usable, top)
         steps.append(AugmentStep(name, int(k), before, after, sum(t["mse"] for t in before),
                                  sum(t["mse"] for t in after), time.perf_counter() - t0))

@@ -223,7 +223,7 @@ def run_experiment(
            "template_own_neutral": _mse_of(F, person.neutral, template.deltas, W)}
     t = time.perf_counter()
     aug = augment(pers.rig, F, W, exclude=pers.excluded, train=train, max_targets=max_targets,
-                  target_fraction=target_fraction, ridge=max(pers.fit.ridge, 1e-6))
+                  target_fraction=target_fraction, ridge=max(pers.fit.ridge, 1e-6), mse=pers.mse_lr)
     secs["augment"] = time.perf_counter() - t
     # step 5 (weights of new captures by the bounded solver) is augment's last weight solve,
     # which covers the held-out frames too; they took no part in any fit

@@ -37,6 +37,8 @@ RIDGE_GRID = (0.01, 0.1, 1.0, 10.0, 100.0, 1000.0)
 # Ridge of the detection passes (before the strength is chosen on clean frames).
 DETECT_RIDGE = 1.0
 EXCLUDE_MODES = ("auto", "paper", "none")
+# Coordinates used to choose the ridge strength (see fit_lr).
+CV_COLUMNS = 6000
 # A column whose |w| never exceeds this is "never used".
 USED_TOL = 1e-6
 
@@ -172,6 +174,13 @@ def _theta_of(rig: Rig, offset) -> np.ndarray:
     return th
 
 
+def _cv_columns(n: int) -> np.ndarray:
+    """A fixed random subset of at most CV_COLUMNS of the n coordinates (all when fewer)."""
+    if n <= CV_COLUMNS:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(0).choice(n, CV_COLUMNS, replace=False))
+
+
 def _folds(rows: np.ndarray, n: int) -> np.ndarray:
     """Group id per frame: ``n`` contiguous blocks of ``rows`` (neighbouring frames are alike,
     so random folds would leak), -1 elsewhere."""
@@ -206,6 +215,8 @@ def fit_lr(
         What the ridge pulls toward (default the template's deltas).
     folds : int
         Contiguous blocks of the cross-validation.
+    normals : list of normal sums, optional
+        Precomputed sums of ``rows`` per cross-validation block (saves the pass over frames).
     """
     t0 = time.perf_counter()
     frames = _lsq.check_frames(frames, template.V)
@@ -244,10 +255,17 @@ def fit_lr(
             total = parts[0]
             for p in parts[1:]:
                 total = total + p
+            # the coordinates are independent least-squares problems sharing A and the ridge, so
+            # the held-out error per coordinate is estimated exactly enough on a fixed random
+            # subset of them (CV_COLUMNS): the grid search costs no more than one small solve
+            cols = _cv_columns(3 * template.V)
+            sub = [p.columns(cols) for p in parts]
+            tsub = total.columns(cols)
+            psub = pri[:, cols]
             best = None
             for lam in grid:
-                sse = sum(_lsq.heldout_sse(_lsq.solve(total - p, lam, pri, fixed)[0], p) for p in parts)
-                rmse = float(np.sqrt(sse / (len(rows) * template.V)))
+                sse = sum(_lsq.heldout_sse(_lsq.solve(tsub - p, lam, psub, fixed)[0], p) for p in sub)
+                rmse = float(np.sqrt(sse / (len(rows) * len(cols) / 3)))
                 table.append((float(lam), rmse))
                 if best is None or rmse < best[1]:
                     best = (float(lam), rmse)
@@ -257,6 +275,10 @@ def fit_lr(
             groups = np.full(T, -1)
             groups[rows] = 0
             total = _lsq.accumulate(frames, A, offset, groups, 1)[0]
+    elif normals is not None:
+        total = normals[0]
+        for p in normals[1:]:
+            total = total + p
     else:
         groups = np.full(T, -1)
         groups[rows] = 0
@@ -370,6 +392,7 @@ def personalize(
     A = _lsq.design(W)
     offset = np.asarray(template.neutral, np.float64)
     report = None
+    fold_sums = _FoldSums(frames, A, offset, train)
     if isinstance(exclude, str):
         if exclude not in EXCLUDE_MODES:
             raise BlendrigError(f"exclude must be one of {', '.join(map(repr, EXCLUDE_MODES))} "
@@ -379,13 +402,14 @@ def personalize(
         elif exclude == "none":
             excluded = np.zeros(0, np.int64)
         else:
-            excluded, report = _detect(template, frames, W, A, offset, train, detect_options or {})
+            excluded, report = _detect(template, frames, W, A, offset, train, detect_options or {},
+                                       fold_sums)
     else:
         excluded = np.unique(np.asarray(exclude, np.int64))
         if excluded.size and (excluded.min() < 0 or excluded.max() >= T):
             raise BlendrigError(f"exclude must hold frame indices in 0..{T - 1}")
     rows = np.setdiff1d(train, excluded)
-    fit = fit_lr(template, frames, W, ridge=ridge, rows=rows)
+    fit = fit_lr(template, frames, W, ridge=ridge, rows=rows, normals=fold_sums.without(excluded))
     rig = fit.rig(template).with_metadata(personalized={
         "ridge": fit.ridge, "excluded_frames": [int(i) for i in excluded],
         "unused_targets": list(fit.fixed)})
@@ -394,13 +418,36 @@ def personalize(
     return Personalization(rig, fit, W, excluded, report, cols, rows, mse_t, mse_lr)
 
 
-def _detect(template, frames, W, A, offset, train, options) -> tuple[np.ndarray, BrokenReport]:
+class _FoldSums:
+    """Normal sums of the training frames per cross-validation block, formed in one pass; the
+    sums without some frames are these minus those frames' own (a cheap pass over few frames)."""
+
+    def __init__(self, frames, A, offset, train, folds: int = 5):
+        self.frames, self.A, self.offset = frames, A, offset
+        T = len(A)
+        self.n = max(2, min(folds, len(train) // 2)) if len(train) >= 4 else 1
+        self.groups = np.full(T, -1)
+        for g, blk in enumerate(np.array_split(train, self.n)):
+            self.groups[blk] = g
+        self.parts = _lsq.accumulate(frames, A, offset, self.groups, self.n)
+
+    def without(self, frames_out) -> list:
+        out = np.asarray(frames_out, np.int64)
+        if out.size == 0:
+            return self.parts
+        g = np.full(len(self.groups), -1)
+        g[out] = self.groups[out]
+        minus = _lsq.accumulate(self.frames, self.A, self.offset, g, self.n)
+        return [p - m for p, m in zip(self.parts, minus)]
+
+
+def _detect(template, frames, W, A, offset, train, options, sums) -> tuple[np.ndarray, BrokenReport]:
     """Two passes: fit on everything, flag broken frames, refit without them, flag again."""
     excluded = np.zeros(0, np.int64)
     report = None
     for _ in range(2):
         rows = np.setdiff1d(train, excluded)
-        fit = fit_lr(template, frames, W, ridge=DETECT_RIDGE, rows=rows)
+        fit = fit_lr(template, frames, W, ridge=DETECT_RIDGE, rows=rows, normals=sums.without(excluded))
         mse = _lsq.frame_mse(frames, A, fit.theta, offset)
         usable = np.ones(len(mse), bool)  # held-out frames are judged too (by the train fit)
         report = detect_broken(mse, lambda idx: _lsq.residuals(frames, A, fit.theta, offset, idx),
