@@ -221,12 +221,16 @@ def test_sparse_and_dense_paths_agree(make_rig, T):
     assert Evaluator(rig, sparse=True).sparse_terms.tolist() == list(range(rig.K))
 
 
-def test_auto_keeps_only_the_sparsest_terms_sparse(make_rig):
+def test_auto_goes_sparse_only_when_the_csr_form_is_much_smaller(make_rig):
     rig = make_rig(K=3)
+    assert Evaluator(rig, sparse="auto").sparse_terms.size == 0       # random deltas: dense
     d = np.array(rig.deltas)
-    d[0, 1:] = 0.0                     # one vertex of 30 moves: density 1/30
-    rig = rig.replace(deltas=d)
-    assert Evaluator(rig, sparse="auto").sparse_terms.tolist() == [0]
+    d[:, 3:] = 0.0                     # three vertices of 30 move: a tenth of the bytes
+    assert Evaluator(rig.replace(deltas=d), sparse="auto").sparse_terms.tolist() == [0, 1, 2]
+    # a tolerance counts too: tiny values do not make a target dense
+    noisy = d + 1e-9 * np.random.default_rng(0).normal(size=d.shape)
+    assert Evaluator(rig.replace(deltas=noisy), sparse="auto").sparse_terms.size == 0
+    assert Evaluator(rig.replace(deltas=noisy), sparse="auto", tol=1e-6).sparse_terms.size == 3
 
 
 def test_tolerance_drops_tiny_values_from_sparse_terms_only(make_rig):

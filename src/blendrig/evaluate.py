@@ -13,13 +13,11 @@ value w is the linear interpolation between the two knots around w (extrapolated
 beyond the first and last knot). That is a hat-function weight per knot shape, which is what a
 plain glTF player needs to play the extra morph targets correctly.
 
-Speed. A batch is one BLAS matrix product writing straight into the output, so it runs at the
-larger of the machine's arithmetic and output-write limits (see benchmarks/bench_evaluate.py).
-A single frame is memory bound: the whole basis is read once. Terms whose deltas are mostly
-exact zeros (a localized target) may be kept in sparse (CSR) form for single frames and short
-batches, where reading fewer bytes wins over BLAS efficiency; CSR pays an index per value and
-runs on one thread, so a term goes sparse only when it is far sparser than the break-even
-density (``SPARSE_DENSITY``, measured on the benchmark machine).
+Speed. A batch is one BLAS matrix product writing straight into the output (see
+benchmarks/bench_evaluate.py for its limits). A single frame is memory bound: the basis is read
+once. When the targets are mostly exact zeros (localized targets) their CSR form is smaller than
+the dense basis and is used for single frames and short batches, where reading fewer bytes wins
+over BLAS efficiency (``SPARSE_BYTES_RATIO``, measured on the benchmark machine).
 """
 
 from __future__ import annotations
@@ -32,14 +30,19 @@ from .rig import Rig
 
 __all__ = ["evaluate", "expand_weights", "expanded_names", "basis", "Evaluator"]
 
-# With sparse="auto" a term is used in sparse form when at most this fraction of its entries is
-# non-zero. CSR reads value + int32 index per entry on one thread, the dense product reads one
-# value per entry on all threads, so the break-even is near 1/3 (float32) and 1/6 (float64) on
-# two cores; the thresholds keep a margin below it.
-SPARSE_DENSITY = {np.dtype(np.float64).str: 0.10, np.dtype(np.float32).str: 0.20}
+# With sparse="auto" the terms are used in sparse (CSR) form when the CSR arrays (a value and an
+# int32 column index per kept entry) take at most this fraction of the dense basis' bytes. All
+# or none: on the benchmark machine (2 cores, shared) a split into a dense part and a sparse
+# part was slower than either, since it pays for two passes and for the dense product's thread
+# hand-off. CSR runs on one thread, which also makes it robust when other jobs hold the cores;
+# measured there (bench_evaluate.py, ICT and a 946-target rig), CSR beat the dense product
+# below about 0.6 (float64) and 0.8 (float32) of the bytes; sgemv of this shape is slow in
+# OpenBLAS 0.3.31, hence the higher float32 threshold.
+SPARSE_BYTES_RATIO = {np.dtype(np.float64).str: 0.55, np.dtype(np.float32).str: 0.75}
 # Batches of at most this many frames use the sparse part (the memory-bound regime); longer
 # batches are arithmetic- or output-bound and take the one dense product.
 SPARSE_MAX_FRAMES = 16
+_DENSE = object()  # the evaluator decided against the sparse form
 
 
 def expanded_names(rig: Rig) -> tuple[str, ...]:
@@ -163,9 +166,10 @@ class Evaluator:
     rig : Rig
     dtype : float32 or float64
     sparse : "auto", True or False
-        "auto" keeps a term sparse when at most ``SPARSE_DENSITY[dtype]`` of its entries exceed
-        ``tol`` in magnitude; True keeps every term sparse; False never. The sparse part is used
-        for single frames and batches of up to ``SPARSE_MAX_FRAMES`` frames.
+        "auto" uses the terms in sparse form when their CSR form (the entries above ``tol`` in
+        magnitude) takes at most ``SPARSE_BYTES_RATIO[dtype]`` of the dense bytes; True always;
+        False never. The sparse form is used for single frames and batches of up to
+        ``SPARSE_MAX_FRAMES`` frames; longer batches take the dense product.
     tol : float
         Entries with ``|value| <= tol`` are dropped from the sparse terms. 0 (the default) drops
         only exact zeros and is lossless; a positive value trades accuracy for speed explicitly
@@ -199,20 +203,20 @@ class Evaluator:
         self.tol = tol
         self.B = basis(rig, self.dtype)
         self.n_terms = self.B.shape[0] - 1
-        self._split = None  # built on the first short call (it costs a pass over the basis)
+        self._split = None  # the CSR form, built on the first short call (a pass over the basis)
 
     @property
     def sparse_terms(self) -> np.ndarray:
         """Indices (into :func:`expanded_names`) of the terms used in sparse form."""
-        split = self._get_split()
-        return np.zeros(0, np.int64) if split is None else split[1]
+        return np.arange(self.n_terms) if self._get_split() is not None else np.zeros(0, np.int64)
 
     def _get_split(self):
         if self.sparse is False:
             return None
         if self._split is None:
-            self._split = self._build_sparse() or ()
-        return self._split or None
+            built = self._build_sparse()
+            self._split = _DENSE if built is None else built
+        return None if self._split is _DENSE else self._split
 
     def _build_sparse(self):
         import scipy.sparse as sp
@@ -221,18 +225,13 @@ class Evaluator:
         if terms.size == 0:
             return None
         keep = np.abs(terms) > self.tol
-        density = keep.mean(axis=1)
-        limit = 1.0 if self.sparse is True else SPARSE_DENSITY[self.dtype.str]
-        sparse_rows = np.flatnonzero(density <= limit)
-        if sparse_rows.size == 0:
-            return None
-        dense_rows = np.setdiff1d(np.arange(terms.shape[0]), sparse_rows)
-        sub = np.where(keep[sparse_rows], terms[sparse_rows], 0)
-        # transposed (3V, n_sparse) CSR: y = S^T w walks the output once, in order
-        ST = sp.csr_matrix(np.ascontiguousarray(sub.T))
-        Bd = np.ascontiguousarray(np.concatenate([self.B[:1], terms[dense_rows]]))
-        Bd.flags.writeable = False
-        return dense_rows, sparse_rows, Bd, ST
+        if self.sparse == "auto":
+            csr_bytes = np.count_nonzero(keep) * (self.dtype.itemsize + 4) + 4 * (terms.shape[1] + 1)
+            if csr_bytes > SPARSE_BYTES_RATIO[self.dtype.str] * terms.nbytes:
+                return None
+        # transposed (3V, n_terms) CSR: y = S^T w walks the output once, in order
+        ST = sp.csr_matrix(np.ascontiguousarray(np.where(keep, terms, 0).T))
+        return ST
 
     def _check_out(self, out, shape, single):
         want = shape[1:] if single else shape
@@ -262,14 +261,12 @@ class Evaluator:
         W1 = np.empty((T, 1 + self.n_terms), self.dtype)
         W1[:, 0] = 1.0
         _expand_into(rig, w, W1[:, 1:])
-        split = self._get_split() if T <= SPARSE_MAX_FRAMES else None
-        if split is None:
+        ST = self._get_split() if T <= SPARSE_MAX_FRAMES else None
+        if ST is None:
             np.matmul(W1, self.B, out=flat)
         else:
-            dense_rows, sparse_rows, Bd, ST = split
-            np.matmul(W1[:, np.concatenate([[0], 1 + dense_rows])], Bd, out=flat)
-            ws = W1[:, 1 + sparse_rows]
-            flat += (ST @ ws.T).T
+            flat[:] = self.B[0]
+            flat += (ST @ W1[:, 1:].T).T
         return out
 
 
