@@ -20,6 +20,8 @@ Same objective on both sides: min |D w − (f − b0)|² subject to the rig's li
 * scipy: ``scipy.optimize.lsq_linear(D, b, bounds=(0, 1), method="bvls")`` per frame, timed on
   an evenly spaced subset of frames (``--scipy-frames``) and extrapolated linearly to all frames
   (the frames are independent, so the per-frame cost is what scales).
+* the two sides alternate in ``--rounds`` rounds (our whole batch, then scipy's share of the
+  subset), so a busy machine slows both alike; the ratio is the median of the per-round ratios.
 * wall time and CPU time (over all threads) for both: on a machine shared with other jobs the
   CPU-time ratio is the steadier one; the goal is judged on wall time.
 * agreement: on that subset, our objective against scipy's (relative difference; ours is never
@@ -131,7 +133,8 @@ def cold_compile_seconds() -> float:
     return float(out.stdout.strip().splitlines()[-1])
 
 
-def bench_rig(label: str, rig: Rig, T: int, scipy_frames: int, noise: float, frames_dtype) -> dict:
+def bench_rig(label: str, rig: Rig, T: int, scipy_frames: int, noise: float, frames_dtype,
+              rounds: int) -> dict:
     from scipy.optimize import lsq_linear
 
     w, source = take_weights(rig, T)
@@ -141,13 +144,8 @@ def bench_rig(label: str, rig: Rig, T: int, scipy_frames: int, noise: float, fra
     print(f"[{label}] V={rig.V} K={rig.K} T={T} frames {frames.dtype} ({frames.nbytes / 1e9:.2f} GB); {source}")
 
     t0 = time.perf_counter()
-    first = solve_weights(rig, frames)  # includes building and caching the normal equations
+    res = solve_weights(rig, frames)  # builds and caches the normal equations (first use)
     first_s = time.perf_counter() - t0
-    steady = C.median_time(lambda: solve_weights(rig, frames), runs=3, warmup=0)
-    c0 = time.process_time()
-    solve_weights(rig, frames)
-    ours_cpu = time.process_time() - c0  # CPU seconds over all threads: robust to other load
-    res = solve_weights(rig, frames)
     system = linear_system(rig, np.arange(rig.K))
     h, _ = system.project(frames)
     w0 = np.linalg.solve(system.G, h.T).T
@@ -155,45 +153,54 @@ def bench_rig(label: str, rig: Rig, T: int, scipy_frames: int, noise: float, fra
     kernel = C.median_time(lambda: solve_box_qp(system.G, h, lo, hi, w0=w0), runs=5, warmup=1)
     project = C.median_time(lambda: system.project(frames), runs=3, warmup=0)
 
-    # scipy BVLS, frame by frame, on an evenly spaced subset
+    # The two sides take turns, round by round, so both see the same machine load: each round
+    # times our whole batch once and scipy on its share of the evenly spaced subset.
     idx = np.linspace(0, T - 1, scipy_frames).astype(int)
     D = np.ascontiguousarray(rig.deltas.reshape(rig.K, -1).T)
     b0 = rig.neutral.ravel()
-    ours_obj, their_obj, x_scipy = [], [], []
     bs = [frames[t].reshape(-1).astype(np.float64) - b0 for t in idx]
-    t0, c0 = time.perf_counter(), time.process_time()
-    for b in bs:
-        x_scipy.append(lsq_linear(D, b, bounds=(lo, hi), method="bvls").x)
-    scipy_per_frame = (time.perf_counter() - t0) / len(idx)
-    scipy_cpu_per_frame = (time.process_time() - c0) / len(idx)
-    for t, x in zip(idx, x_scipy):
-        b = frames[t].reshape(-1).astype(np.float64) - b0
-        ours_obj.append(float(np.sum((D @ res.weights[t] - b) ** 2)))
-        their_obj.append(float(np.sum((D @ x - b) ** 2)))
-    ours_obj, their_obj = np.array(ours_obj), np.array(their_obj)
+    x_scipy = [None] * len(idx)
+    ours_wall, ours_cpu, sp_wall, sp_cpu = [], [], [], []
+    for part in np.array_split(np.arange(len(idx)), rounds):
+        t0, c0 = time.perf_counter(), time.process_time()
+        res = solve_weights(rig, frames)
+        ours_wall.append(time.perf_counter() - t0)
+        ours_cpu.append(time.process_time() - c0)
+        t0, c0 = time.perf_counter(), time.process_time()
+        for i in part:
+            x_scipy[i] = lsq_linear(D, bs[i], bounds=(lo, hi), method="bvls").x
+        sp_wall.append((time.perf_counter() - t0) / max(1, len(part)))
+        sp_cpu.append((time.process_time() - c0) / max(1, len(part)))
+    ours_wall, ours_cpu = np.array(ours_wall), np.array(ours_cpu)
+    sp_wall, sp_cpu = np.array(sp_wall), np.array(sp_cpu)
+    ours_obj = np.array([np.sum((D @ res.weights[t] - b) ** 2) for t, b in zip(idx, bs)])
+    their_obj = np.array([np.sum((D @ x - b) ** 2) for x, b in zip(x_scipy, bs)])
     rel = (ours_obj - their_obj) / their_obj
-    scipy_total = scipy_per_frame * T
     at_bounds = float(np.mean((res.weights <= lo) | (res.weights >= hi)))
-    row = {
+    scipy_per_frame = float(np.mean(sp_wall))
+    return {
         "rig": label, "V": rig.V, "K": rig.K, "T": T, "frames_dtype": str(frames.dtype),
-        "weights_source": source, "noise": noise,
-        "ours_steady_s": steady["median"], "ours_steady_runs_s": steady["runs"],
-        "ours_per_frame_us": steady["median"] / T * 1e6,
+        "weights_source": source, "noise": noise, "rounds": rounds,
+        "ours_steady_s": float(np.median(ours_wall)), "ours_runs_s": ours_wall,
+        "ours_per_frame_us": float(np.median(ours_wall)) / T * 1e6,
+        "ours_cpu_s": float(np.median(ours_cpu)),
         "ours_first_call_s": first_s,
         "qp_kernel_s": kernel["median"], "qp_kernel_per_frame_us": kernel["median"] / T * 1e6,
         "projection_s": project["median"],
         "mean_active_set_iterations": float(res.iterations.mean()),
         "fraction_weights_at_bounds": at_bounds,
         "scipy_frames_timed": int(len(idx)), "scipy_per_frame_ms": scipy_per_frame * 1e3,
-        "scipy_total_extrapolated_s": scipy_total,
-        "ratio": scipy_total / steady["median"], "ratio_kernel_only": scipy_total / kernel["median"],
-        "ours_cpu_s": ours_cpu, "scipy_cpu_per_frame_ms": scipy_cpu_per_frame * 1e3,
-        "ratio_cpu_time": scipy_cpu_per_frame * T / ours_cpu,
-        "objective_rel_diff_max": float(np.max(np.abs(rel))), "objective_rel_diff_ours_minus_scipy_max": float(rel.max()),
+        "scipy_per_frame_ms_by_round": sp_wall * 1e3,
+        "scipy_cpu_per_frame_ms": float(np.mean(sp_cpu)) * 1e3,
+        "scipy_total_extrapolated_s": scipy_per_frame * T,
+        "ratio": float(np.median(sp_wall * T / ours_wall)),
+        "ratio_by_round": sp_wall * T / ours_wall,
+        "ratio_kernel_only": scipy_per_frame * T / kernel["median"],
+        "ratio_cpu_time": float(np.median(sp_cpu * T / ours_cpu)),
+        "objective_rel_diff_max": float(np.max(np.abs(rel))),
+        "objective_rel_diff_ours_minus_scipy_max": float(rel.max()),
         "mean_rmse": float(np.nanmean(res.rmse)), "units": rig.units,
-        "first_call_rmse_equal": bool(np.allclose(first.rmse, res.rmse)),
     }
-    return row
 
 
 def main(argv=None) -> int:
@@ -201,6 +208,7 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=4000)
     ap.add_argument("--scipy-frames", type=int, default=200)
     ap.add_argument("--ict-scipy-frames", type=int, default=40, help="scipy is slow on 26,719 vertices")
+    ap.add_argument("--rounds", type=int, default=5, help="alternating timing rounds")
     ap.add_argument("--no-ict", action="store_true")
     args = ap.parse_args(argv)
 
@@ -220,12 +228,12 @@ def main(argv=None) -> int:
           "(both excluded from the steady-state times)")
 
     rows = [bench_rig("arkit-size synthetic", arkit_sized_rig(), args.frames, args.scipy_frames,
-                      noise=2e-4, frames_dtype=np.float64)]
+                      noise=2e-4, frames_dtype=np.float64, rounds=args.rounds)]
     if not args.no_ict and ICT.exists():
         ict = load(ICT)
         # float32 frames keep 4,000 ICT frames at 1.3 GB; the solve converts per chunk
         rows.append(bench_rig("ICT-FaceKit", ict, args.frames, args.ict_scipy_frames,
-                              noise=0.02, frames_dtype=np.float32))
+                              noise=0.02, frames_dtype=np.float32, rounds=args.rounds))
     elif not args.no_ict:
         print(f"ICT rig not found at {ICT}; skipped")
 

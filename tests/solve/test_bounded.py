@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
-from blendrig import BlendrigError, Rig, evaluate
+from blendrig import BlendrigError, evaluate
 from blendrig.solve import kkt_violation, solve_box_qp, solve_weights
 
 

@@ -18,7 +18,10 @@ result is the exact optimum up to round-off, not a clip of the unconstrained sol
 The per-frame loop is compiled with numba (``njit(cache=True, parallel=True)``), frames in
 contiguous blocks over the cores. Each frame starts from the caller's point clipped into the box
 (by default the unconstrained minimizer), which on a real take needs about four active-set
-changes; the Cholesky factor of the free block is updated, not recomputed, at each change.
+changes; the Cholesky factor of the free block is updated, not recomputed, at each change
+(:mod:`blendrig.solve._cholesky`). With a shared G the first factor of a frame comes from one
+factorization of all of G, its variables ordered most-often-free first, by deleting the bound
+ones (cheap: they sit near the end).
 """
 
 from __future__ import annotations
@@ -29,97 +32,18 @@ from numba import njit, prange
 
 from .._validate import as_array
 from ..errors import BlendrigError, ShapeError
+from ._cholesky import chol_append, chol_delete, chol_factor, chol_solve
 
 __all__ = ["solve_box_qp", "box_qp_objective", "kkt_violation"]
 
 # Relative tolerance of the KKT test: a one-sided derivative counts as descent when it is below
 # -TOL * (max|g| + λ + max diag(G) · max|w|).
 TOL = 1e-12
-# Reassociation lets numba vectorize the inner products of the small dense solves (the data
-# there is finite: infinite bounds never reach them).
-FAST = {"reassoc", "contract", "nsz"}
 # Frames per parallel task (small enough to balance two cores, large enough to warm-start).
 BLOCK = 32
 
 
 # ---------------------------------------------------------------------------- numba kernels
-# The free variables are kept as an ordered list idx[0:n] with the lower Cholesky factor L of
-# G[idx, idx]; freeing a variable appends a row to L, binding one deletes its row and restores
-# the triangle with Givens rotations, so an iteration costs O(n²) rather than O(n³).
-@njit(cache=True, nogil=True, fastmath=FAST)
-def _pivot(d, diag):
-    floor = 1e-13 * diag + 1e-300  # a pivot lost to round-off: keep it positive
-    return np.sqrt(d if d > floor else floor)
-
-
-@njit(cache=True, nogil=True, fastmath=FAST)
-def _chol_factor(G, idx, n, L):
-    for j in range(n):
-        gj = idx[j]
-        d = G[gj, gj]
-        for k in range(j):
-            d -= L[j, k] * L[j, k]
-        ljj = _pivot(d, G[gj, gj])
-        L[j, j] = ljj
-        for i in range(j + 1, n):
-            s = G[idx[i], gj]
-            for k in range(j):
-                s -= L[i, k] * L[j, k]
-            L[i, j] = s / ljj
-
-
-@njit(cache=True, nogil=True, fastmath=FAST)
-def _chol_append(G, idx, n, j, L):
-    """Append variable j as position n (row n of L)."""
-    for i in range(n):
-        s = G[idx[i], j]
-        for k in range(i):
-            s -= L[i, k] * L[n, k]
-        L[n, i] = s / L[i, i]
-    d = G[j, j]
-    for k in range(n):
-        d -= L[n, k] * L[n, k]
-    L[n, n] = _pivot(d, G[j, j])
-    idx[n] = j
-
-
-@njit(cache=True, nogil=True, fastmath=FAST)
-def _chol_delete(idx, n, p, L):
-    """Remove position p from the list and its row from L (Givens on column pairs)."""
-    for i in range(p, n - 1):
-        idx[i] = idx[i + 1]
-        for k in range(i + 2):
-            L[i, k] = L[i + 1, k]
-    for i in range(p, n - 1):
-        a = L[i, i]
-        b = L[i, i + 1]
-        r = np.sqrt(a * a + b * b)
-        if r == 0.0:
-            continue
-        c = a / r
-        s = b / r
-        for k in range(i, n - 1):
-            x = L[k, i]
-            y = L[k, i + 1]
-            L[k, i] = c * x + s * y
-            L[k, i + 1] = c * y - s * x
-        L[i, i + 1] = 0.0
-
-
-@njit(cache=True, nogil=True, fastmath=FAST)
-def _chol_solve(L, n, rhs, z):
-    for i in range(n):  # forward: L y = rhs
-        s = rhs[i]
-        for k in range(i):
-            s -= L[i, k] * z[k]
-        z[i] = s / L[i, i]
-    for i in range(n - 1, -1, -1):  # backward: Lᵀ z = y
-        s = z[i]
-        for k in range(i + 1, n):
-            s -= L[k, i] * z[k]
-        z[i] = s / L[i, i]
-
-
 @njit(cache=True, nogil=True)
 def _segment(lo, hi, lam, p, up):
     """The segment (a, b, sign) a variable at ``p`` enters when it moves up (or down)."""
@@ -196,7 +120,7 @@ def _frame(G, g, lo, hi, lam, w, max_iter, free, a, b, sg, idx, bidx, L, rhs, z,
         m = K
         for i in range(K - 1, -1, -1):
             if not free[idx[i]]:
-                _chol_delete(idx, m, i, L)
+                chol_delete(idx, m, i, L)
                 m -= 1
     else:
         m = 0
@@ -204,14 +128,14 @@ def _frame(G, g, lo, hi, lam, w, max_iter, free, a, b, sg, idx, bidx, L, rhs, z,
             if free[k]:
                 idx[m] = k
                 m += 1
-        _chol_factor(G, idx, n, L)
+        chol_factor(G, idx, n, L)
     updates = 0
     last = -1
     it = 0
     while it < max_iter:
         it += 1
         if updates >= REFACTOR:
-            _chol_factor(G, idx, n, L)
+            chol_factor(G, idx, n, L)
             updates = 0
         # 1. minimizer z of q over the free variables, the bound ones held where they are
         nb = 0
@@ -225,7 +149,7 @@ def _frame(G, g, lo, hi, lam, w, max_iter, free, a, b, sg, idx, bidx, L, rhs, z,
             for p in range(nb):
                 s -= G[ki, bidx[p]] * w[bidx[p]]
             rhs[i] = s
-        _chol_solve(L, n, rhs, z)
+        chol_solve(L, n, rhs, z)
         # 2. ratio test: the longest step toward z that stays inside every free segment
         alpha = 1.0
         for i in range(n):
@@ -248,7 +172,7 @@ def _frame(G, g, lo, hi, lam, w, max_iter, free, a, b, sg, idx, bidx, L, rhs, z,
                     continue
                 free[ki] = False
                 hit_last = hit_last or ki == last
-                _chol_delete(idx, n, i, L)
+                chol_delete(idx, n, i, L)
                 n -= 1
                 updates += 1
             if alpha == 0.0 and hit_last:
@@ -288,7 +212,7 @@ def _frame(G, g, lo, hi, lam, w, max_iter, free, a, b, sg, idx, bidx, L, rhs, z,
             return it, True
         free[j] = True
         a[j], b[j], sg[j] = _segment(lo[j], hi[j], lam, w[j], up)
-        _chol_append(G, idx, n, j, L)
+        chol_append(G, idx, n, j, L)
         n += 1
         updates += 1
         last = j
