@@ -263,3 +263,22 @@ def test_caller_arrays_untouched(make_rig):
         warnings.simplefilter("error")
         solve_weights(rig, frames, l2=0.1, l2_target=target)
     np.testing.assert_array_equal(frames, before)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_chunked_stream_equals_one_chunk(make_rig, monkeypatch, dtype):
+    import blendrig.solve.linear as linear
+
+    rig = make_rig(K=5, seed=12)
+    rng = np.random.default_rng(12)
+    frames = evaluate(rig, rng.uniform(-0.2, 1.2, size=(23, 5))) + rng.normal(scale=0.01, size=(23, rig.V, 3))
+    frames[[3, 11, 19]] = np.nan
+    whole = solve_weights(rig, frames, dtype=dtype, l2=0.01, l2_target=np.full((23, 5), 0.5))
+    monkeypatch.setattr(linear, "CHUNK_BYTES", 3 * rig.V * 8 * 4)  # four frames per chunk
+    chunked = solve_weights(rig.replace(), frames, dtype=dtype, l2=0.01, l2_target=np.full(5, 0.5))
+    assert list(chunked.skipped) == [3, 11, 19] == list(whole.skipped)
+    np.testing.assert_allclose(chunked.weights, whole.weights, atol=1e-12, equal_nan=True)
+    np.testing.assert_allclose(chunked.rmse, whole.rmse, rtol=1e-6, equal_nan=True)
+    np.testing.assert_array_equal(chunked.iterations, whole.iterations)
+    with pytest.raises(BlendrigError, match=r"NaN or inf in 3 frame\(s\) \(first: 3, 11, 19\)"):
+        solve_weights(rig, frames, nan="error")
