@@ -132,7 +132,10 @@ def solve(normal: Normal, ridge: float, prior: np.ndarray, fixed: np.ndarray | N
         rhs += reg[:, None] * prior[f]
         try:
             c = scipy.linalg.cho_factor(G, check_finite=False)
-            theta[f] = scipy.linalg.cho_solve(c, rhs, check_finite=False)
+            # the (n, n) inverse once, then one matrix product over the 3V columns: a BLAS-3
+            # product on all cores instead of triangular solves with thousands of right sides
+            inv = scipy.linalg.cho_solve(c, np.eye(len(f)), check_finite=False)
+            theta[f] = inv @ rhs
             return theta, len(f)
         except np.linalg.LinAlgError:
             pass

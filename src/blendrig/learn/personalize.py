@@ -18,6 +18,7 @@ the template's delta.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field
 
@@ -38,7 +39,7 @@ RIDGE_GRID = (0.01, 0.1, 1.0, 10.0, 100.0, 1000.0)
 DETECT_RIDGE = 1.0
 EXCLUDE_MODES = ("auto", "paper", "none")
 # Coordinates used to choose the ridge strength (see fit_lr).
-CV_COLUMNS = 6000
+CV_COLUMNS = 2000
 # A column whose |w| never exceeds this is "never used".
 USED_TOL = 1e-6
 
@@ -174,6 +175,19 @@ def _theta_of(rig: Rig, offset) -> np.ndarray:
     return th
 
 
+@contextlib.contextmanager
+def _one_thread():
+    """BLAS on one thread for the many tiny products of the grid search: on a busy machine a
+    multi-threaded BLAS call of this size waits for its threads longer than it computes."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # optional: without it BLAS keeps its own setting
+        yield
+        return
+    with threadpool_limits(1):
+        yield
+
+
 def _cv_columns(n: int) -> np.ndarray:
     """A fixed random subset of at most CV_COLUMNS of the n coordinates (all when fewer)."""
     if n <= CV_COLUMNS:
@@ -263,12 +277,13 @@ def fit_lr(
             tsub = total.columns(cols)
             psub = pri[:, cols]
             best = None
-            for lam in grid:
-                sse = sum(_lsq.heldout_sse(_lsq.solve(tsub - p, lam, psub, fixed)[0], p) for p in sub)
-                rmse = float(np.sqrt(sse / (len(rows) * len(cols) / 3)))
-                table.append((float(lam), rmse))
-                if best is None or rmse < best[1]:
-                    best = (float(lam), rmse)
+            with _one_thread():
+                for lam in grid:
+                    sse = sum(_lsq.heldout_sse(_lsq.solve(tsub - p, lam, psub, fixed)[0], p) for p in sub)
+                    rmse = float(np.sqrt(sse / (len(rows) * len(cols) / 3)))
+                    table.append((float(lam), rmse))
+                    if best is None or rmse < best[1]:
+                        best = (float(lam), rmse)
             ridge = best[0]
         else:
             ridge = DETECT_RIDGE
