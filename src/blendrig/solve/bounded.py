@@ -219,6 +219,39 @@ def _frame(G, g, lo, hi, lam, w, max_iter, free, a, b, sg, idx, bidx, L, rhs, z,
     return it, False
 
 
+@njit(cache=True, nogil=True)
+def _run_block(G, g, lo, hi, lam, w0, warm, max_iter, Lfull, order, start, stop, w, iters, ok):
+    K = g.shape[1]
+    free = np.zeros(K, np.bool_)
+    blocked = np.zeros(K, np.bool_)
+    a = np.empty(K)
+    b = np.empty(K)
+    sg = np.empty(K)
+    idx = np.empty(K, np.int64)
+    bidx = np.empty(K, np.int64)
+    L = np.zeros((K, K))
+    rhs = np.empty(K)
+    z = np.empty(K)
+    cand = np.empty(K)
+    for t in range(start, stop):
+        Gt = G[t if G.shape[0] > 1 else 0]
+        lt = lo[t if lo.shape[0] > 1 else 0]
+        ht = hi[t if hi.shape[0] > 1 else 0]
+        lamt = lam[t if lam.shape[0] > 1 else 0]
+        for k in range(K):
+            w[t, k] = min(max(w0[t, k], lt[k]), ht[k])
+        if warm and t > start:
+            for k in range(K):
+                cand[k] = min(max(w[t - 1, k], lt[k]), ht[k])
+            if _objective(Gt, g[t], lamt, cand) < _objective(Gt, g[t], lamt, w[t]):
+                for k in range(K):
+                    w[t, k] = cand[k]
+        n_it, conv = _frame(Gt, g[t], lt, ht, lamt, w[t], max_iter, free, a, b, sg, idx,
+                            bidx, L, rhs, z, blocked, Lfull, order)
+        iters[t] = n_it
+        ok[t] = conv
+
+
 @njit(cache=True, parallel=True)
 def _batch(G, g, lo, hi, lam, w0, warm, max_iter, block, Lfull, order):
     T, K = g.shape
@@ -227,36 +260,19 @@ def _batch(G, g, lo, hi, lam, w0, warm, max_iter, block, Lfull, order):
     ok = np.zeros(T, np.bool_)
     nblocks = (T + block - 1) // block
     for bi in prange(nblocks):
-        free = np.zeros(K, np.bool_)
-        blocked = np.zeros(K, np.bool_)
-        a = np.empty(K)
-        b = np.empty(K)
-        sg = np.empty(K)
-        idx = np.empty(K, np.int64)
-        bidx = np.empty(K, np.int64)
-        L = np.zeros((K, K))
-        rhs = np.empty(K)
-        z = np.empty(K)
-        cand = np.empty(K)
-        start = bi * block
-        stop = min(T, start + block)
-        for t in range(start, stop):
-            Gt = G[t if G.shape[0] > 1 else 0]
-            lt = lo[t if lo.shape[0] > 1 else 0]
-            ht = hi[t if hi.shape[0] > 1 else 0]
-            lamt = lam[t if lam.shape[0] > 1 else 0]
-            for k in range(K):
-                w[t, k] = min(max(w0[t, k], lt[k]), ht[k])
-            if warm and t > start:
-                for k in range(K):
-                    cand[k] = min(max(w[t - 1, k], lt[k]), ht[k])
-                if _objective(Gt, g[t], lamt, cand) < _objective(Gt, g[t], lamt, w[t]):
-                    for k in range(K):
-                        w[t, k] = cand[k]
-            n_it, conv = _frame(Gt, g[t], lt, ht, lamt, w[t], max_iter, free, a, b, sg, idx,
-                                bidx, L, rhs, z, blocked, Lfull, order)
-            iters[t] = n_it
-            ok[t] = conv
+        _run_block(G, g, lo, hi, lam, w0, warm, max_iter, Lfull, order, bi * block,
+                   min(T, (bi + 1) * block), w, iters, ok)
+    return w, iters, ok
+
+
+@njit(cache=True, nogil=True)
+def _batch_serial(G, g, lo, hi, lam, w0, warm, max_iter, Lfull, order):
+    # one block on the calling thread: a parallel region costs more than a few frames' solves
+    T, K = g.shape
+    w = np.empty((T, K))
+    iters = np.zeros(T, np.int32)
+    ok = np.zeros(T, np.bool_)
+    _run_block(G, g, lo, hi, lam, w0, warm, max_iter, Lfull, order, 0, T, w, iters, ok)
     return w, iters, ok
 
 
@@ -351,6 +367,9 @@ def solve_box_qp(G, g, lo, hi, *, l1=0.0, w0=None, warm: bool = False,
             Lfull = _plain(np.linalg.cholesky(G[0][np.ix_(order, order)]))
         except np.linalg.LinAlgError:
             Lfull, order = np.zeros((0, 0)), np.zeros(0, np.int64)
+    if T <= BLOCK:
+        return _batch_serial(G, _plain(g), lo, hi, _plain(lam), w0, bool(warm), int(max_iter),
+                             Lfull, order)
     return _batch(G, _plain(g), lo, hi, _plain(lam), w0, bool(warm), int(max_iter), BLOCK,
                   Lfull, order)
 

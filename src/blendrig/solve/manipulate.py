@@ -21,7 +21,6 @@ solution — well under a millisecond on the 57-target ICT rig (benchmarks/bench
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
 from .._validate import as_array
@@ -177,15 +176,9 @@ class Manipulator:
         y = self._targets(positions)
         self.targets_ = y
         g = self._A.T @ (y.reshape(-1) - self._base) + self._g0
-        # one frame: run the QP kernel on this thread only (a parallel launch costs more than
-        # the solve, and on a busy machine far more)
-        threads = numba.get_num_threads()
-        numba.set_num_threads(1)
-        try:
-            w, _, ok = solve_box_qp(self._G, g[None], self.lo, self.hi, w0=self.weights_[None],
-                                    warm=False)
-        finally:
-            numba.set_num_threads(threads)
+        # one frame: solve_box_qp runs short batches serially on this thread
+        w, _, ok = solve_box_qp(self._G, g[None], self.lo, self.hi, w0=self.weights_[None],
+                                warm=False)
         self.weights_ = w[0]
         self.converged_ = bool(ok[0])
         return self.weights_.copy()
