@@ -11,10 +11,20 @@ from .evaluate import evaluate
 from .io import load, load_weights, save, save_weights
 from .rig import Combination, Inbetween, Part, Rig
 
+
+def solve_weights(rig, frames, **options):
+    """Weights (T, K) that reproduce ``frames``; see :func:`blendrig.solve.solve_weights`.
+
+    Imported lazily so ``import blendrig`` does not load the numba solvers.
+    """
+    from .solve import solve_weights as _solve
+
+    return _solve(rig, frames, **options)
+
 __version__ = "0.1.0"
 
 __all__ = [
     "Rig", "Part", "Inbetween", "Combination", "Animation",
-    "load", "save", "load_weights", "save_weights", "evaluate",
+    "load", "save", "load_weights", "save_weights", "evaluate", "solve_weights",
     "BlendrigError", "FormatError", "ShapeError", "UnsupportedError",
 ]
