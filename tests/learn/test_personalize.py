@@ -132,3 +132,13 @@ def test_caller_frames_untouched(make_rig):
     keep = F64.copy()
     personalize(tpl, F64, W)
     assert np.array_equal(F64, keep)
+
+
+def test_localized_ridge_holds_deltas_outside_support(make_rig):
+    tpl, n, d, W, F = _session(make_rig)
+    deltas = np.array(tpl.deltas)
+    deltas[0, :20] = 0.0  # target 0 does not move the first 20 vertices in the template
+    tpl = tpl.replace(deltas=deltas)
+    local = np.abs(fit_lr(tpl, F, W, ridge=1.0, localize=0.02).deltas[0, :20]).max()
+    plain = np.abs(fit_lr(tpl, F, W, ridge=1.0).deltas[0, :20]).max()
+    assert local < 0.05 * plain

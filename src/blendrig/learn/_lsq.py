@@ -146,6 +146,36 @@ def solve(normal: Normal, ridge: float, prior: np.ndarray, fixed: np.ndarray | N
     return theta, int(keep.sum())
 
 
+def solve_local(normal: Normal, ridge: float, prior: np.ndarray, extra: np.ndarray,
+                fixed: np.ndarray | None = None, block: int = 256) -> np.ndarray:
+    """Like :func:`solve` with an extra ridge per row and vertex, ``extra`` (n, V) >= 0: vertex
+    v's three coordinates solve ``(AᵀA + diag(ridge + extra[:, v])) θ_v = …`` (row 0 never
+    regularized). Batched small solves, ``block`` vertices at a time."""
+    n = normal.AtA.shape[0]
+    V = normal.AtX.shape[1] // 3
+    free = np.ones(n, bool) if fixed is None else ~np.asarray(fixed, bool)
+    f = np.flatnonzero(free)
+    theta = np.array(prior, dtype=np.float64, copy=True)
+    G = normal.AtA[np.ix_(f, f)]
+    R = normal.AtX[f].copy()
+    if fixed is not None and np.any(fixed):
+        R -= normal.AtA[np.ix_(f, np.flatnonzero(~free))] @ prior[~free]
+    base = np.where(f == 0, 0.0, float(ridge))
+    P = prior[f]
+    diag = np.arange(len(f))
+    for v0 in range(0, V, block):
+        v1 = min(V, v0 + block)
+        b = v1 - v0
+        lam = base[None, :] + extra[f][:, v0:v1].T                      # (b, nf)
+        Gs = np.repeat(G[None], b, axis=0)
+        Gs[:, diag, diag] += lam
+        cols = slice(3 * v0, 3 * v1)
+        rhs = (R[:, cols] + np.repeat(lam.T, 3, axis=1) * P[:, cols]).reshape(len(f), b, 3).transpose(1, 0, 2)
+        sol = np.linalg.solve(Gs, rhs)                                  # (b, nf, 3)
+        theta[np.ix_(f, np.arange(3 * v0, 3 * v1))] = sol.transpose(1, 0, 2).reshape(len(f), 3 * b)
+    return theta
+
+
 def heldout_sse(theta: np.ndarray, normal: Normal) -> float:
     """``Σ_j |X_j − a_j Θ|²`` over the frames of ``normal`` from its sums alone."""
     cross = float(np.einsum("ij,ij->", theta, normal.AtX))

@@ -40,6 +40,11 @@ DETECT_RIDGE = 1.0
 EXCLUDE_MODES = ("auto", "paper", "none")
 # Coordinates used to choose the ridge strength (see fit_lr).
 CV_COLUMNS = 2000
+# Ridge (virtual frames) holding a delta at the template's outside the template target's support.
+LOCAL_RIDGE = 1e4
+# Default support threshold of personalize (fraction of a target's largest displacement);
+# e.g. 0.02. Off by default: on the planted ICT experiment it raised the LR error.
+LOCALIZE = None
 # A column whose |w| never exceeds this is "never used".
 USED_TOL = 1e-6
 
@@ -175,6 +180,13 @@ def _theta_of(rig: Rig, offset) -> np.ndarray:
     return th
 
 
+def support_penalty(deltas, fraction: float, strength: float | None = None) -> np.ndarray:
+    """Extra ridge (K, V): ``strength`` where ``|d_k(v)| < fraction · max_v |d_k(v)|``, else 0."""
+    d = np.linalg.norm(np.asarray(deltas, np.float64), axis=2)
+    peak = d.max(axis=1, keepdims=True)
+    return np.where(d < float(fraction) * np.maximum(peak, 1e-300), LOCAL_RIDGE if strength is None else strength, 0.0)
+
+
 @contextlib.contextmanager
 def _one_thread():
     """BLAS on one thread for the many tiny products of the grid search: on a busy machine a
@@ -212,6 +224,7 @@ def fit_lr(
     folds: int = 5,
     grid=RIDGE_GRID,
     normals: list | None = None,
+    localize: float | None = None,
 ) -> LRFit:
     """Fit the person's neutral and deltas to captured frames (paper 000 eq. 4), exactly.
 
@@ -231,6 +244,11 @@ def fit_lr(
         Contiguous blocks of the cross-validation.
     normals : list of normal sums, optional
         Precomputed sums of ``rows`` per cross-validation block (saves the pass over frames).
+    localize : float, optional
+        With a ridge, also hold each delta at the template's (``LOCAL_RIDGE`` virtual frames)
+        on the vertices where the template's target moves less than this fraction of its
+        largest displacement: a target moves where the template's does, so capture noise is
+        not learned into it across the whole face (see :func:`support_penalty`).
     """
     t0 = time.perf_counter()
     frames = _lsq.check_frames(frames, template.V)
@@ -299,6 +317,10 @@ def fit_lr(
         groups[rows] = 0
         total = _lsq.accumulate(frames, A, offset, groups, 1)[0]
     theta, rank = _lsq.solve(total, ridge, pri, fixed)
+    if localize is not None and ridge > 0:
+        extra = np.zeros((K + 1, template.V))
+        extra[1:] = support_penalty(template.deltas if prior is None else prior, localize)
+        theta = _lsq.solve_local(total, ridge, pri, extra, fixed)
     names = tuple(template.names[k] for k in np.flatnonzero(~used))
     return LRFit(theta, offset, float(ridge), table, rank, names, time.perf_counter() - t0)
 
@@ -371,6 +393,7 @@ def personalize(
     exclude="auto",
     train=None,
     detect_options: dict | None = None,
+    localize: float | None = LOCALIZE,
 ) -> Personalization:
     """Build the person's rig from a capture session (paper 000 §3.1.1, with broken frames
     removed and a cross-validated ridge toward the template).
@@ -393,6 +416,8 @@ def personalize(
         multiples of 300 ± 5 ("paper"), none, or the given frames.
     train : frame indices, optional
         The frames to learn from (default all); the others are only scored (held out).
+    localize : float or None
+        See :func:`fit_lr` (default ``LOCALIZE``; None: a plain ridge; no effect with ridge 0).
     """
     _check_template(template)
     frames = check_capture(template, frames, faces)
@@ -424,7 +449,8 @@ def personalize(
         if excluded.size and (excluded.min() < 0 or excluded.max() >= T):
             raise BlendrigError(f"exclude must hold frame indices in 0..{T - 1}")
     rows = np.setdiff1d(train, excluded)
-    fit = fit_lr(template, frames, W, ridge=ridge, rows=rows, normals=fold_sums.without(excluded))
+    fit = fit_lr(template, frames, W, ridge=ridge, rows=rows, normals=fold_sums.without(excluded),
+                 localize=localize)
     rig = fit.rig(template).with_metadata(personalized={
         "ridge": fit.ridge, "excluded_frames": [int(i) for i in excluded],
         "unused_targets": list(fit.fixed)})
