@@ -50,8 +50,14 @@ def measure(label, T, V, K, runs):
     fit = fit_lr(tpl, F, W, ridge=1.0)
     rig = fit.rig(tpl)
     augment(rig, F[:64], W[:64], max_targets=1)  # compile the bounded solver
-    row["augment_step_s"] = median_time(lambda: augment(rig, F, W, max_targets=1, target_fraction=1.0),
-                                        runs=max(1, runs // 2), warmup=0)["median"]
+    from blendrig.learn import _lsq
+
+    mse = _lsq.frame_mse(F, _lsq.design(W), fit.theta, fit.offset)
+    steps = []
+    row["augment_call_s"] = median_time(
+        lambda: steps.append(augment(rig, F, W, max_targets=1, target_fraction=1.0, mse=mse).steps[0].seconds),
+        runs=max(1, runs // 2), warmup=0)["median"]
+    row["augment_step_s"] = float(np.median(steps))
     row["augment_step_pinv_s"] = median_time(
         lambda: augment(rig, F, W, max_targets=1, target_fraction=1.0, resolve="pinv"),
         runs=max(1, runs // 2), warmup=0)["median"]
@@ -84,7 +90,7 @@ def main() -> None:
     rows = [paper, ict]
     sec_epoch = ae_epoch(*data)
     print_table(rows, [("size", "size", "s"), ("lr_fixed_s", "LR fixed ridge s", ".3f"),
-                       ("lr_auto_s", "LR auto ridge s", ".3f"), ("augment_step_s", "aug step s", ".3f"),
+                       ("lr_auto_s", "LR auto ridge s", ".3f"), ("augment_step_s", "aug step s", ".3f"), ("augment_call_s", "augment() s", ".3f"),
                        ("augment_step_pinv_s", "aug step (pinv) s", ".3f"),
                        ("capture_mb", "capture MB", ".0f"), ("peak_growth_mb", "peak growth MB", ".0f")],
                 title="personalization (median wall seconds)")

@@ -226,13 +226,18 @@ def residuals(frames, A: np.ndarray, theta: np.ndarray, offset: np.ndarray, idx,
 
 
 def project(frames, offset: np.ndarray, basis: np.ndarray, rows=None) -> np.ndarray:
-    """``(F_j − n0) · basis_i`` for every frame: (T, n) with basis (n, 3V)."""
+    """``(F_j − n0) · basis_i`` for every frame: (T, n) with basis (n, 3V).
+
+    A float32 capture is projected in float32 (the sums run over one frame's coordinates, whose
+    rounding is far below capture noise), which halves the bytes read per frame."""
     T, V = frames.shape[0], frames.shape[1]
     out = np.zeros((T, basis.shape[0]))
-    off = np.asarray(offset, np.float64).reshape(-1)
+    dt = np.float32 if frames.dtype == np.float32 else np.float64
+    off = np.asarray(offset, dt).reshape(-1)
+    B = np.ascontiguousarray(np.asarray(basis, dt).T)
     flat = frames.reshape(T, -1)
     for sl in chunks(T, V):
-        out[sl] = np.subtract(flat[sl], off, dtype=np.float64) @ basis.T
+        out[sl] = np.subtract(flat[sl], off, dtype=dt) @ B
     return out
 
 
