@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import warnings
 
 import numpy as np
@@ -215,17 +214,6 @@ def test_bad_input_messages(make_rig):
         solve_weights(rig, good, rigid="yes")
 
 
-HAVE_RIGID = importlib.util.find_spec("blendrig.solve.rigid") is not None
-
-
-@pytest.mark.skipif(HAVE_RIGID, reason="rigid alignment exists; see the next test")
-def test_rigid_without_module_is_a_clear_error(make_rig):
-    rig = make_rig(K=3)
-    with pytest.raises(BlendrigError, match="rigid alignment needs blendrig.solve.rigid.align_frames"):
-        solve_weights(rig, rig.neutral, rigid=True)
-
-
-@pytest.mark.skipif(not HAVE_RIGID, reason="blendrig.solve.rigid not available")
 def test_rigid_removes_planted_head_motion(make_rig):
     from blendrig.solve.rigid import Similarity
 

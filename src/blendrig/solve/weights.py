@@ -89,11 +89,8 @@ def _align(rig, frames, markers, rigid):
     reference is the neutral at the markers and the rigid ids must be markers. Frames with
     NaN/inf are left as they are (the solve skips or rejects them) with NaN transforms.
     """
-    try:
-        from .rigid import align_frames
-    except ImportError:
-        raise BlendrigError("rigid alignment needs blendrig.solve.rigid.align_frames, which this "
-                            "installation does not have; solve with rigid=False") from None
+    from .rigid import align_frames
+
     options = dict(rigid) if isinstance(rigid, dict) else {}
     rigid_ids = options.pop("vertices", rig.metadata.get("rigid_vertices"))
     reference = rig.neutral
