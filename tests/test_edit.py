@@ -163,3 +163,31 @@ def test_split_then_mirror_on_ict(ict_rig):
     x = ict_rig.neutral[:, 0]
     e = np.sum(out.deltas[i] ** 2, axis=1)
     assert e[x > 0].sum() / e.sum() > 0.9
+
+
+def test_split_and_mirror_keep_masks_inbetweens_and_limits(make_rig):
+    import numpy as np
+
+    from blendrig.edit import mirror_target, split_target
+    from blendrig.evaluate import evaluate
+
+    rig = make_rig(K=2, seed=3)
+    mask = np.linspace(0, 1, rig.V)
+    rig = rig.with_mask("t0", mask).with_limits("t0", -1.0, 2.0)
+    rig = rig.with_inbetween("t0", 0.5, 0.3 * rig.deltas[0])
+    halves = split_target(rig, "t0")
+    assert halves.limits[halves.index("t0_L")].tolist() == [-1.0, 2.0]
+    assert len(halves.inbetweens) == 2
+    # the halves at any slider value sum to the original target's face
+    for w in (0.25, 0.5, 0.8, 1.5):
+        whole = evaluate(rig, [w, 0.0]) - rig.neutral
+        wsplit = np.zeros(halves.K)
+        wsplit[halves.index("t0_L")] = wsplit[halves.index("t0_R")] = w
+        np.testing.assert_allclose(evaluate(halves, wsplit) - halves.neutral, whole, atol=1e-12)
+    mirrored = mirror_target(rig.renamed({"t0": "t0_L"}), "t0_L")
+    j = mirrored.index("t0_R")
+    assert mirrored.masks[j] is not None and mirrored.limits[j].tolist() == [-1.0, 2.0]
+    assert [b.target for b in mirrored.inbetweens] == ["t0_L", "t0_R"]
+    # with_target on an existing name keeps its limits unless told otherwise
+    kept = rig.with_target("t0", rig.deltas[0] * 2)
+    assert kept.limits[0].tolist() == [-1.0, 2.0]

@@ -112,17 +112,30 @@ def mirror_target(rig: Rig, source: str, new_name: str | None = None, *, symmetr
     name = new_name or mirror_name(source)
     if name is None:
         raise BlendrigError(f"cannot derive a mirrored name from {source!r}; pass new_name")
-    d = rig.deltas[rig.index(source)]
+    i = rig.index(source)
     ok = sym.mirror >= 0
-    out = np.zeros_like(d)
-    out[ok] = d[sym.mirror[ok]]
-    out[:, sym.axis] *= -1
+
+    def flip(d):
+        out = np.zeros_like(d)
+        out[ok] = d[sym.mirror[ok]]
+        out[:, sym.axis] *= -1
+        return out
+
+    d = rig.deltas[i]
     lost = np.count_nonzero(np.abs(d[~ok]).max(axis=1) > 0) if (~ok).any() else 0
     if sym.unmatched.size:
         warnings.warn(f"mirror of {source!r}: {sym.unmatched.size} vertices have no mirror partner "
                       f"within {sym.tolerance:g} ({lost} of them move in the source); their delta is zero",
                       stacklevel=2)
-    return rig.with_target(name, out)
+    mask = rig.masks[i]
+    if mask is not None:
+        mask = np.where(ok, mask[np.maximum(sym.mirror, 0)], 0.0)
+    out = rig.with_target(name, flip(d), limits=rig.limits[i], mask=mask)
+    # the source's in-betweens are mirrored onto the new target too
+    for b in rig.inbetweens:
+        if b.target == source:
+            out = out.with_inbetween(name, b.weight, flip(b.delta))
+    return out
 
 
 def split_target(rig: Rig, name: str, *, falloff: float | None = None, axis: int = 0,
@@ -146,6 +159,16 @@ def split_target(rig: Rig, name: str, *, falloff: float | None = None, axis: int
     wl = t * t * (3 - 2 * t)  # smoothstep: 1 on the subject's left (+x), 0 on the right
     lname, rname = left or f"{name}_L", right or f"{name}_R"
     lo, hi = rig.limits[i]
-    out = rig.with_target(lname, d * wl[:, None], limits=(lo, hi), index=i)
-    out = out.with_target(rname, d * (1 - wl)[:, None], limits=(lo, hi), index=i + 1)
+    mask = rig.masks[i]
+    out = rig.with_target(lname, d * wl[:, None], limits=(lo, hi), mask=mask, index=i)
+    out = out.with_target(rname, d * (1 - wl)[:, None], limits=(lo, hi), mask=mask, index=i + 1)
+    # in-betweens are split with the same falloff, so each half keeps the target's profile
+    for b in rig.inbetweens:
+        if b.target == name:
+            out = out.with_inbetween(lname, b.weight, b.delta * wl[:, None])
+            out = out.with_inbetween(rname, b.weight, b.delta * (1 - wl)[:, None])
+    lost = [c.name for c in rig.combinations if name in c.members]
+    if lost:
+        warnings.warn(f"split of {name!r} drops the combinations that use it: {', '.join(lost)}",
+                      stacklevel=2)
     return out.without_targets([name])

@@ -326,8 +326,12 @@ class Rig:
         """A copy with fields replaced (``dataclasses.replace``)."""
         return dataclasses.replace(self, **changes)
 
-    def with_target(self, name: str, delta, *, limits=(0.0, 1.0), mask=None, index: int | None = None) -> "Rig":
-        """Add target ``name`` (or replace its delta when it exists) and return the new rig."""
+    def with_target(self, name: str, delta, *, limits=None, mask=None, index: int | None = None) -> "Rig":
+        """Add target ``name`` (or replace its delta when it exists) and return the new rig.
+
+        ``limits`` default to [0, 1] for a new target and stay as they were for a replaced one;
+        likewise ``mask`` (None keeps an existing target's mask).
+        """
         delta = as_array(delta, f"delta of {name!r}", (self.V, 3))
         if name in self.names:
             i = self.index(name)
@@ -336,7 +340,11 @@ class Rig:
             masks = list(self.masks)
             if mask is not None:
                 masks[i] = mask
-            return self.replace(deltas=deltas, masks=tuple(masks))
+            lims = np.array(self.limits)
+            if limits is not None:
+                lims[i] = as_array(limits, "limits", (2,))
+            return self.replace(deltas=deltas, masks=tuple(masks), limits=lims)
+        limits = (0.0, 1.0) if limits is None else as_array(limits, "limits", (2,))
         at = self.K if index is None else int(index)
         if not 0 <= at <= self.K:
             raise BlendrigError(f"index must be in 0..{self.K}; got {index}")
