@@ -11,6 +11,9 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[dev]'
+	@# the [learn] extra (torch==2.13.0, a CPU build) runs the autoencoder; without it those
+	@# parts and their tests are skipped, so a failed install is not fatal
+	$(PY) -m pip install -q -e '.[dev,learn]' || echo "torch==2.13.0 could not be installed: the autoencoder is skipped"
 	rm -f $(VENV)/.installed-*; touch $@
 
 venv: $(STAMP)

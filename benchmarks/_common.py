@@ -76,18 +76,12 @@ def machine_info() -> dict:
         "env": {k: os.environ[k] for k in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "OPENBLAS_NUM_THREADS",
                                             "OMP_NUM_THREADS", "NUMBA_NUM_THREADS") if k in os.environ},
     }
-    try:
-        import threadpoolctl
+    import threadpoolctl
 
-        info["blas"] = [
-            {k: d.get(k) for k in ("internal_api", "version", "architecture", "num_threads", "threading_layer")}
-            for d in threadpoolctl.threadpool_info() if d.get("user_api") == "blas"
-        ]
-    except ImportError:
-        cfg = np.show_config(mode="dicts") if "mode" in np.show_config.__code__.co_varnames else {}
-        blas = cfg.get("Build Dependencies", {}).get("blas", {}) if isinstance(cfg, dict) else {}
-        info["blas"] = [{"internal_api": blas.get("name"), "version": blas.get("version"),
-                         "note": "install threadpoolctl to see the kernel and thread count"}]
+    info["blas"] = [
+        {k: d.get(k) for k in ("internal_api", "version", "architecture", "num_threads", "threading_layer")}
+        for d in threadpoolctl.threadpool_info() if d.get("user_api") == "blas"
+    ]
     return info
 
 

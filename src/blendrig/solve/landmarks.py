@@ -85,14 +85,11 @@ def _serial():
 
     before = numba.get_num_threads()
     numba.set_num_threads(1)
+    from threadpoolctl import threadpool_limits
+
     try:
-        try:
-            from threadpoolctl import threadpool_limits
-        except ImportError:  # optional: without it BLAS keeps its own setting
+        with threadpool_limits(1):
             yield
-        else:
-            with threadpool_limits(1):
-                yield
     finally:
         numba.set_num_threads(before)
 
