@@ -58,3 +58,39 @@ def readonly(arr: np.ndarray) -> np.ndarray:
     view = arr.view()
     view.flags.writeable = False
     return view
+
+
+def vertex_ids(value, name: str, V: int, *, min_count: int = 1, unique: bool = False,
+               what: str = "the rig") -> np.ndarray:
+    """Validate an (L,) array of vertex ids into 0..V-1 (integers, or floats holding integers).
+
+    The message names the argument, the offending positions and ids, and the valid range.
+    """
+    arr = np.asarray(value)
+    integral = arr.dtype.kind in "iu" or (
+        arr.dtype.kind == "f" and bool(np.all(np.isfinite(arr))) and bool(np.all(arr == np.round(arr))))
+    if arr.ndim != 1 or arr.size < min_count or not (integral or arr.size == 0):
+        need = ("a non-empty (L,) array of" if min_count == 1 else
+                f"an (L,) array of at least {min_count}" if min_count > 1 else "an (L,) array of")
+        raise ShapeError(f"{name} must be {need} integer vertex ids; got shape {arr.shape} of "
+                         f"{arr.dtype}")
+    ids = arr.astype(np.int64)
+    bad = np.flatnonzero((ids < 0) | (ids >= V))
+    if bad.size:
+        raise BlendrigError(
+            f"{name}: entries {', '.join(map(str, bad[:8]))} hold vertex ids "
+            f"{', '.join(map(str, ids[bad][:8]))}, outside 0..{V - 1} ({what} has {V} vertices)")
+    if unique and len(np.unique(ids)) != len(ids):
+        raise BlendrigError(f"{name} must not repeat a vertex id")
+    return ids
+
+
+def nonnegative(value, name: str) -> float:
+    """A finite float >= 0, or a BlendrigError naming ``name`` and the value."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise BlendrigError(f"{name} must be a number >= 0; got {value!r}") from None
+    if not np.isfinite(v) or v < 0:
+        raise BlendrigError(f"{name} must be a finite number >= 0; got {value!r}")
+    return v

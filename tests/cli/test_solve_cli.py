@@ -187,7 +187,7 @@ def test_solve_landmarks_errors(capsys, landmark_scene):
     np.savez(bad, points=s["pts"], vertex_ids=s["ids"] + 1000)
     code, _, err = run(capsys, "solve-landmarks", s["rig_path"], bad, "-o", out, "--camera", "800,800,320,240")
     assert code == 2
-    one_line_error(err, "unknown to this rig")
+    one_line_error(err, "outside 0..63 (the rig has 64 vertices)")
     np.savez(bad, points=s["pts"])
     code, _, err = run(capsys, "solve-landmarks", s["rig_path"], bad, "-o", out, "--weak-perspective")
     assert code == 2

@@ -126,7 +126,7 @@ def test_planted_grid_rig_missing_landmarks_and_init(make_rig):
 def test_errors(make_rig):
     rig = make_rig()
     pts = np.zeros((2, 3, 2))
-    with pytest.raises(BlendrigError, match=r"landmark\(s\) 2 name vertex id\(s\) 99, unknown"):
+    with pytest.raises(BlendrigError, match=r"vertex_ids: entries 2 hold vertex ids 99, outside 0\.\."):
         solve_landmarks(rig, pts, [0, 1, 99], camera=CAMERA)
     with pytest.raises(ShapeError, match=r"points must have shape \(T, 4, 2\)"):
         solve_landmarks(rig, pts, [0, 1, 2, 3], camera=CAMERA)

@@ -188,7 +188,7 @@ def test_bad_input_messages(make_rig):
         solve_weights(rig, good[:, :29])
     with pytest.raises(ShapeError, match=r"\(T, 2, 3\) \(the markers\) or \(T, 30, 3\) to match the rig; got \(2, 5, 3\)"):
         solve_weights(rig, good[:, :5], vertices=[1, 2])
-    with pytest.raises(BlendrigError, match=r"ids outside 0..29.*: 30, -1"):
+    with pytest.raises(BlendrigError, match=r"vertex ids 30, -1, outside 0\.\.29"):
         solve_weights(rig, good[:, :3], vertices=[0, 30, -1])
     with pytest.raises(BlendrigError, match="must not repeat"):
         solve_weights(rig, good[:, :2], vertices=[4, 4])

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validate import as_array
+from .._validate import as_array, nonnegative, vertex_ids
 from ..errors import BlendrigError, ShapeError
 from ..evaluate import basis
 from ..rig import Rig
@@ -109,19 +109,8 @@ def _camera(camera, weak: bool):
     return cam
 
 
-def _ids(vertex_ids, V: int) -> np.ndarray:
-    ids = np.asarray(vertex_ids)
-    if ids.ndim != 1 or ids.size == 0 or ids.dtype.kind not in "iu":
-        if not (ids.ndim == 1 and ids.size and ids.dtype.kind == "f" and np.all(ids == np.round(ids))):
-            raise ShapeError(f"vertex_ids must be a non-empty (L,) array of integer vertex ids; got "
-                             f"shape {ids.shape} of {ids.dtype}")
-    ids = ids.astype(np.int64)
-    bad = np.flatnonzero((ids < 0) | (ids >= V))
-    if bad.size:
-        raise BlendrigError(f"vertex_ids: landmark(s) {', '.join(map(str, bad[:8]))} name vertex "
-                            f"id(s) {', '.join(map(str, ids[bad][:8]))}, unknown to this rig of {V} "
-                            f"vertices (ids must be in 0..{V - 1})")
-    return ids
+def _ids(vertex_ids_, V: int) -> np.ndarray:
+    return vertex_ids(vertex_ids_, "vertex_ids", V)
 
 
 def _bounds(rig: Rig, bounds):
@@ -244,12 +233,7 @@ def solve_landmarks(rig: Rig, points, vertex_ids, *, camera=None, weak_perspecti
     if np.isinf(pts).any():
         raise BlendrigError("points contain inf; use NaN for a landmark not seen")
     lo, hi = _bounds(rig, bounds)
-    try:
-        l2 = float(l2)
-    except (TypeError, ValueError):
-        raise BlendrigError(f"l2 must be a number >= 0; got {l2!r}") from None
-    if not np.isfinite(l2) or l2 < 0:
-        raise BlendrigError(f"l2 must be a finite number >= 0; got {l2!r}")
+    l2 = nonnegative(l2, "l2")
     prior = np.zeros(K) if l2_target is None else as_array(l2_target, "l2_target", (K,))
     if int(max_iter) != max_iter or max_iter < 1:
         raise BlendrigError(f"max_iter must be a positive integer; got {max_iter!r}")

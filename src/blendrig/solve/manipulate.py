@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validate import as_array
+from .._validate import as_array, vertex_ids as vertex_ids_check
 from ..errors import BlendrigError, ShapeError
 from ..evaluate import basis
 from ..rig import Rig
@@ -132,15 +132,7 @@ class Manipulator:
             Where the pins want their vertices; default where the current face has them, so
             pins that are not dragged hold the face in place.
         """
-        ids = np.asarray(vertex_ids)
-        if ids.ndim != 1 or (ids.size and ids.dtype.kind not in "iu"):
-            raise ShapeError(f"vertex_ids must be a (P,) array of integer vertex ids; got shape "
-                             f"{ids.shape} of {ids.dtype}")
-        ids = ids.astype(np.int64)
-        bad = ids[(ids < 0) | (ids >= self.rig.V)]
-        if bad.size:
-            raise BlendrigError(f"vertex_ids contains ids outside 0..{self.rig.V - 1} (the rig has "
-                                f"{self.rig.V} vertices): {', '.join(map(str, bad[:8]))}")
+        ids = vertex_ids_check(vertex_ids, "vertex_ids", self.rig.V, min_count=0)
         self.vertex_ids_ = ids
         P = len(ids)
         self._A = self._D[ids].reshape(3 * P, self.K)  # (3P, K)

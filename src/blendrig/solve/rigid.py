@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validate import as_array, check_choice
+from .._validate import as_array, check_choice, vertex_ids
 from ..errors import BlendrigError, ShapeError
 from ._similarity import Similarity, rotation_angle
 
@@ -282,18 +282,7 @@ def align_frames(frames, reference, *, vertices=None, robust: str | None = "trim
 def _rigid_ids(vertices, V: int) -> np.ndarray | None:
     if vertices is None:
         return None
-    arr = np.asarray(vertices)
-    if arr.ndim != 1 or arr.size < 3 or arr.dtype.kind not in "iu":
-        if not (arr.ndim == 1 and arr.size >= 3 and arr.dtype.kind == "f"
-                and np.all(arr == np.round(arr))):
-            raise ShapeError(f"vertices must be an (L,) array of at least 3 integer vertex ids; "
-                             f"got shape {arr.shape} of {arr.dtype}")
-    arr = arr.astype(np.int64)
-    bad = arr[(arr < 0) | (arr >= V)]
-    if bad.size:
-        raise BlendrigError(f"vertices contains ids outside 0..{V - 1} (the reference has {V} "
-                            f"vertices): {', '.join(map(str, bad[:8]))}")
-    return arr
+    return vertex_ids(vertices, "vertices", V, min_count=3, what="the reference")
 
 
 def _fit(src, obs, *, robust, scale, trim, loss, tuning, max_iter, tol) -> Similarity:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validate import as_array, check_choice
+from .._validate import as_array, check_choice, nonnegative, vertex_ids
 from ..errors import BlendrigError, ShapeError
 from ..rig import Rig
 from .bounded import solve_box_qp
@@ -25,20 +25,7 @@ NAN_MODES = ("skip", "error")
 def _vertices(vertices, V: int) -> np.ndarray | None:
     if vertices is None:
         return None
-    arr = np.asarray(vertices)
-    if arr.ndim != 1 or arr.size == 0 or (arr.dtype.kind not in "iu" and not (
-            arr.dtype.kind == "f" and np.all(np.isfinite(arr)) and np.all(arr == np.round(arr)))):
-        raise ShapeError(f"vertices must be a non-empty (L,) array of vertex ids; got shape "
-                         f"{arr.shape} of {arr.dtype}")
-    arr = arr.astype(np.int64)
-    bad = arr[(arr < 0) | (arr >= V)]
-    if bad.size:
-        raise BlendrigError(f"vertices contains ids outside 0..{V - 1} (the rig has {V} vertices): "
-                            f"{', '.join(map(str, bad[:8]))}")
-    if len(np.unique(arr)) != len(arr):
-        raise BlendrigError("vertices must not repeat a vertex id (give a repeated marker a "
-                            "larger confidence instead)")
-    return arr
+    return vertex_ids(vertices, "vertices", V, unique=True)
 
 
 def _confidences(confidences, V: int, vertices) -> np.ndarray | None:
@@ -69,16 +56,6 @@ def _bounds(bounds, rig: Rig) -> tuple[np.ndarray, np.ndarray]:
         bad = [rig.names[i] for i in np.flatnonzero(b[:, 0] > b[:, 1])]
         raise BlendrigError(f"bounds must have min <= max; not so for {', '.join(bad[:8])}")
     return np.array(b[:, 0]), np.array(b[:, 1])
-
-
-def _scalar(value, name: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise BlendrigError(f"{name} must be a number >= 0; got {value!r}") from None
-    if not np.isfinite(v) or v < 0:
-        raise BlendrigError(f"{name} must be a finite number >= 0; got {value!r}")
-    return v
 
 
 def _align(rig, frames, markers, rigid):
@@ -213,8 +190,8 @@ def solve_weights(
     T = arr.shape[0]
     conf = _confidences(confidences, V, verts)
     lo, hi = _bounds(bounds, rig)
-    l2 = _scalar(l2, "l2")
-    l1 = _scalar(l1, "l1")
+    l2 = nonnegative(l2, "l2")
+    l1 = nonnegative(l1, "l1")
     target = None
     if l2_target is not None:
         target = as_array(l2_target, "l2_target", (None,) * np.ndim(l2_target))
