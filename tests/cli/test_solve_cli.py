@@ -196,3 +196,69 @@ def test_solve_landmarks_errors(capsys, landmark_scene):
                        "--camera", "800,800,320")
     assert code == 2
     one_line_error(err, "fx,fy,cx,cy")
+
+
+# ---------------------------------------------------------------- progress bars of long commands
+class _Terminal:
+    """A stand-in stderr that says it is a terminal (a bar is drawn only on one)."""
+
+    def __init__(self):
+        import io
+
+        self.buffer = io.StringIO()
+
+    def write(self, text):
+        return self.buffer.write(text)
+
+    def flush(self):
+        pass
+
+    def isatty(self):
+        return True
+
+
+def _select_input(tmp_path):
+    rng = np.random.default_rng(3)
+    xs = np.linspace(-1, 1, 6)
+    gx, gy = np.meshgrid(xs, xs)
+    X = np.stack([gx.ravel(), gy.ravel(), 0.2 * gx.ravel() ** 2], axis=1)
+    Y = X + rng.normal(scale=0.05, size=(5, len(X), 3))
+    path = tmp_path / "expr.npz"
+    np.savez(path, frames=np.concatenate([X[None], Y]))
+    return path
+
+
+@pytest.mark.parametrize("command", ["solve", "solve-landmarks", "select"])
+def test_no_bar_unless_stderr_is_a_terminal(capsys, monkeypatch, request, command):
+    import re
+
+    if command == "solve-landmarks":
+        s = request.getfixturevalue("landmark_scene")
+        argv = ["solve-landmarks", s["rig_path"], s["points"], "-o", s["dir"] / "l.csv",
+                "--camera", ",".join(map(str, s["cam"])), "--l2", "1e-8"]
+        total, desc = 6, "solving"
+    else:
+        p = request.getfixturevalue("planted")
+        argv = (["solve", p["rig_path"], p["seq"], "-o", p["dir"] / "w.csv"] if command == "solve"
+                else ["select", _select_input(p["dir"]), "-o", p["dir"] / "bases.npz",
+                      "--max-bases", "3", "--rate", "0"])
+        total, desc = (12, "solving") if command == "solve" else (3, "selecting")
+    untimed = lambda text: re.sub(r"[0-9.]+ s\b", "", text)  # noqa: E731
+    # capsys: stderr is not a terminal, so no bar (only notes, if any)
+    code, plain_out, err = run(capsys, *argv)
+    assert code == 0, err
+    assert desc not in err and "%|" not in err and "\r" not in err
+    # on a terminal the bar is drawn on stderr; stdout says the same as before
+    term = _Terminal()
+    monkeypatch.setattr("sys.stderr", term)
+    assert main([str(a) for a in argv]) == 0
+    drawn = term.buffer.getvalue()
+    assert desc in drawn and f"/{total}" in drawn
+    assert untimed(capsys.readouterr().out) == untimed(plain_out)
+    if command == "select":  # the per-base notes still show, above the bar
+        assert "base 3:" in drawn and "base 3:" in err
+    # --quiet: no bar even on a terminal
+    term = _Terminal()
+    monkeypatch.setattr("sys.stderr", term)
+    assert main([str(a) for a in argv] + ["--quiet"]) == 0
+    assert term.buffer.getvalue() == ""

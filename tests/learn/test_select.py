@@ -96,3 +96,22 @@ def test_ict_local_needs_fewer_bases_than_global(ict_rig, ict_dir):
     nl, ng = loc.bases_to_reach(threshold, units=True), glo.bases_to_reach(threshold, units=True)
     assert nl is not None and (ng is None or nl < ng)
     assert np.all(loc.errors_units[3:] < glo.errors_units[3:])
+
+
+@pytest.mark.parametrize("opts", [dict(rate=0.0, max_bases=3), dict(), dict(rate=0.0)],
+                         ids=["count", "rate", "everything"])
+def test_callback_once_per_base_and_result_unchanged(opts):
+    X, Y = _planted(E=6)
+    calls = []
+    loud = select_bases(X, Y, model="global", align=False, **opts,
+                        callback=lambda k, name, e: calls.append((k, name, e)))
+    quiet = select_bases(X, Y, model="global", align=False, **opts)
+    # k = 1, 2, ..., len(order), each with the base just added, also when all are chosen
+    assert [k for k, _, _ in calls] == list(range(1, len(loud.order) + 1))
+    assert [n for _, n, _ in calls] == list(loud.names)
+    np.testing.assert_array_equal([e for _, _, e in calls], loud.errors)
+    np.testing.assert_array_equal(loud.order, quiet.order)
+    np.testing.assert_array_equal(loud.errors, quiet.errors)
+    np.testing.assert_array_equal(loud.final_errors, quiet.final_errors)
+    if opts == dict(rate=0.0):
+        assert len(loud.order) == len(Y)

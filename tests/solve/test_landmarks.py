@@ -140,3 +140,27 @@ def test_errors(make_rig):
         solve_landmarks(rig, pts, [0, 1, 2], camera=CAMERA, init={"pose": 1})
     with pytest.raises(ShapeError, match="vertex_ids must be a non-empty"):
         solve_landmarks(rig, pts, [], camera=CAMERA)
+
+
+def test_progress_counts_every_frame_and_keeps_the_result(make_rig):
+    rig = make_rig(nx=8, ny=8, K=3, seed=2)
+    rng = np.random.default_rng(2)
+    T = 5
+    W = rng.uniform(0.1, 0.9, (T, 3))
+    R = Rotation.from_euler("xyz", rng.uniform(-10, 10, (T, 3)), degrees=True).as_matrix()
+    t = np.array([[0.0, 0.0, 8.0]] * T)
+    ids = np.arange(0, rig.V, 2)
+    pts = project_landmarks(rig, W, ids, R, t, camera=CAMERA)
+    pts[3, 2:] = np.nan  # a skipped frame is counted too
+    calls: list[int] = []
+    loud = solve_landmarks(rig, pts, ids, camera=CAMERA, l2=1e-6, progress=calls.append)
+    assert calls == [1, 2, 3, 4, 5]
+    quiet = solve_landmarks(rig, pts, ids, camera=CAMERA, l2=1e-6)
+    for name in ("weights", "rotations", "translations", "rmse_px", "iterations", "converged", "skipped"):
+        np.testing.assert_array_equal(getattr(loud, name), getattr(quiet, name))
+    np.testing.assert_array_equal(loud.skipped, [3])
+    calls.clear()
+    solve_landmarks(rig, pts[0], ids, weak_perspective=True, progress=calls.append)
+    assert calls == [1]
+    with pytest.raises(BlendrigError, match="progress must be a callable or None; got str"):
+        solve_landmarks(rig, pts, ids, camera=CAMERA, progress="yes")

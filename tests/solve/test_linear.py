@@ -270,3 +270,76 @@ def test_chunked_stream_equals_one_chunk(make_rig, monkeypatch, dtype):
     np.testing.assert_array_equal(chunked.iterations, whole.iterations)
     with pytest.raises(BlendrigError, match=r"NaN or inf in 3 frame\(s\) \(first: 3, 11, 19\)"):
         solve_weights(rig, frames, nan="error")
+
+
+def _counter():
+    calls: list[int] = []
+    return calls, calls.append
+
+
+@pytest.mark.parametrize("bounded", [False, True])
+def test_progress_reports_every_chunk_and_keeps_the_result(make_rig, monkeypatch, bounded):
+    import blendrig.solve.linear as linear
+
+    rig = make_rig(K=5, seed=13)
+    rng = np.random.default_rng(13)
+    T = 23
+    frames = evaluate(rig, rng.uniform(-0.2, 1.2, size=(T, 5))) + rng.normal(scale=0.01, size=(T, rig.V, 3))
+    frames[[5, 6, 17]] = np.nan
+    opts = dict(bounds=bounded, l1=0.01 if bounded else 0.0, l2=0.02, l2_target=np.full((T, 5), 0.3))
+    # default chunk: the whole take in one chunk, one call with T
+    calls, cb = _counter()
+    silent = solve_weights(rig, frames, **opts)
+    loud = solve_weights(rig, frames, **opts, progress=cb)
+    assert calls == [T]
+    np.testing.assert_array_equal(loud.weights, silent.weights)
+    # four frames per chunk: one call per chunk, increasing, ending at T; bit-identical result
+    monkeypatch.setattr(linear, "CHUNK_BYTES", 3 * rig.V * 8 * 4)
+    calls, cb = _counter()
+    loud = solve_weights(rig, frames, **opts, progress=cb)
+    assert calls == [4, 8, 12, 16, 20, 23]
+    quiet = solve_weights(rig, frames, **opts)
+    for name in ("weights", "rmse", "max_error", "objective"):
+        np.testing.assert_array_equal(getattr(loud, name), getattr(quiet, name))
+        # other chunks than the default one: the box QP orders its variables per chunk
+        np.testing.assert_allclose(getattr(loud, name), getattr(silent, name), rtol=1e-12,
+                                   atol=1e-13, equal_nan=True)
+    assert list(loud.skipped) == [5, 6, 17] == list(quiet.skipped)
+    assert loud.method == quiet.method == ("bounded" if bounded else "linear")
+    if bounded:
+        np.testing.assert_array_equal(loud.iterations, quiet.iterations)
+        np.testing.assert_array_equal(loud.converged, quiet.converged)
+    else:
+        assert loud.iterations is None and loud.converged is None
+    # NaN as an error still counts the bad frames of the whole take, not of one chunk
+    with pytest.raises(BlendrigError, match=r"NaN or inf in 3 frame\(s\) \(first: 5, 6, 17\)"):
+        solve_weights(rig, frames, nan="error", progress=lambda done: None)
+
+
+def test_progress_with_markers_and_a_nonlinear_rig(make_rig, monkeypatch):
+    import blendrig.solve.linear as linear
+
+    base = make_rig(nx=8, ny=7, K=4, seed=14)
+    rng = np.random.default_rng(1014)  # not the rig's own stream: no duplicate shapes
+    rig = (base.with_inbetween("t0", 0.5, 0.5 * base.deltas[0] + rng.normal(scale=0.05, size=(base.V, 3)))
+               .with_combination(("t1", "t2"), rng.normal(scale=0.1, size=(base.V, 3))))
+    W = rng.uniform(0.05, 0.95, size=(10, 4))
+    frames = evaluate(rig, W)
+    monkeypatch.setattr(linear, "CHUNK_BYTES", 3 * rig.V * 8 * 3)  # three frames per chunk
+    calls, cb = _counter()
+    loud = solve_weights(rig, frames, progress=cb)
+    assert calls == [3, 6, 9, 10] and loud.method == "nonlinear"
+    quiet = solve_weights(rig, frames)
+    # Gauss–Newton runs per chunk here: the same optimum, to rounding
+    np.testing.assert_allclose(loud.weights, quiet.weights, atol=1e-10)
+    np.testing.assert_allclose(loud.weights, W, atol=1e-6)
+    # markers: chunks count marker frames (L vertices), the result stays the same
+    ids = np.arange(0, base.V, 3)
+    calls, cb = _counter()
+    loud = solve_weights(base, evaluate(base, W)[:, ids], vertices=ids, progress=cb)
+    per = linear.CHUNK_BYTES // (3 * len(ids) * 8)
+    assert 1 < per < 10 and calls == [per, 10]
+    np.testing.assert_array_equal(loud.weights, solve_weights(base, evaluate(base, W)[:, ids],
+                                                              vertices=ids).weights)
+    with pytest.raises(BlendrigError, match="progress must be a callable or None; got int"):
+        solve_weights(base, frames, progress=3)

@@ -8,11 +8,13 @@ import math
 import os
 import sys
 import textwrap
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 __all__ = [
     "Parser", "Formatter", "UserError", "add_command", "run_command", "emit", "note", "progress",
+    "progress_bar", "Bar",
     "parse_frames", "existing_path", "output_path", "to_jsonable", "weights_for_rig",
 ]
 
@@ -111,15 +113,52 @@ def note(args: argparse.Namespace, text: str) -> None:
         print(" ".join(text.split()), file=sys.stderr, flush=True)
 
 
+def _show_bar(args: argparse.Namespace, total: int, min_total: int) -> bool:
+    return (not getattr(args, "quiet", False) and total >= min_total
+            and hasattr(sys.stderr, "isatty") and sys.stderr.isatty())
+
+
 def progress(args: argparse.Namespace, iterable: Iterable, total: int, desc: str, min_total: int = 2):
     """A tqdm bar on stderr for long jobs; plain iteration when quiet, not a tty, or short."""
-    show = (not getattr(args, "quiet", False) and total >= min_total
-            and hasattr(sys.stderr, "isatty") and sys.stderr.isatty())
-    if not show:
+    if not _show_bar(args, total, min_total):
         return iterable
     from tqdm import tqdm
 
     return tqdm(iterable, total=total, desc=desc, unit="chunk", leave=False, file=sys.stderr)
+
+
+class Bar:
+    """A tqdm bar advanced by hand: ``bar(done)`` sets the count (the ``progress=`` callables
+    of the solvers); ``bar.write(text)`` prints a line above it without breaking it."""
+
+    def __init__(self, tqdm_bar):
+        self._bar = tqdm_bar
+
+    def __call__(self, done: int) -> None:
+        step = int(done) - self._bar.n
+        if step > 0:
+            self._bar.update(step)
+
+    def write(self, text: str) -> None:
+        self._bar.write(" ".join(text.split()), file=sys.stderr)
+
+
+@contextmanager
+def progress_bar(args: argparse.Namespace, total: int, desc: str, unit: str = "frame",
+                 min_total: int = 2):
+    """``with progress_bar(args, T, "solving") as bar:`` gives a :class:`Bar` on stderr, or None
+    when quiet, stderr is not a tty, or the job is short — pass it on as ``progress=bar`` so
+    the library runs its silent path. The bar is gone when the block ends (also on Ctrl-C)."""
+    if not _show_bar(args, total, min_total):
+        yield None
+        return
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=desc, unit=unit, leave=False, file=sys.stderr)
+    try:
+        yield Bar(bar)
+    finally:
+        bar.close()
 
 
 def existing_path(text: str) -> Path:

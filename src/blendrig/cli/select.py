@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import UserError, add_command, emit, existing_path, note, output_path
+from ._common import UserError, add_command, emit, existing_path, note, output_path, progress_bar
 
 # reconstructions shown as heat maps in the report (the worst unselected ones)
 REPORT_HEATMAPS = 4
@@ -97,6 +97,22 @@ def _restrict(text: str | None, neutral, expressions, faces, uvs):
     return slice(a, b), sub_f, sub_uv
 
 
+def _on_base(args, bar, notes: bool = True):
+    """select_bases' callback: advance the bar (if any) and note each base chosen."""
+    def on_base(k: int, name: str, error: float) -> None:
+        if bar is not None:
+            bar(k)
+        if not notes:
+            return
+        text = f"base {k}: {name} (max error {error:.4g})"
+        if bar is not None:
+            bar.write(text)  # above the bar, not through it
+        else:
+            note(args, text)
+
+    return on_base
+
+
 def run(args: argparse.Namespace) -> dict:
     from ..io import save
     from ..learn.select import select_bases
@@ -110,8 +126,9 @@ def run(args: argparse.Namespace) -> dict:
     common = dict(names=names, faces=sub_faces, uvs=sub_uvs, n_patches=args.patches,
                   overlap=args.overlap, rate=args.rate, max_bases=args.max_bases)
     model = "local" if args.local else "global"
-    result = select_bases(X, Y, model=model, **common,
-                          callback=lambda k, n, e: note(args, f"base {k}: {n} (max error {e:.4g})"))
+    cap = len(names) if args.max_bases is None else max(1, min(args.max_bases, len(names)))
+    with progress_bar(args, cap, f"selecting ({model})", unit="base") as bar:
+        result = select_bases(X, Y, model=model, **common, callback=_on_base(args, bar))
     order = result.order
     bases = Rig(neutral, expr[order] - neutral, tuple(result.names), faces if faces is not None
                 else np.zeros((0, 3), dtype=np.int64), uvs=uvs, units=units)
@@ -125,7 +142,9 @@ def run(args: argparse.Namespace) -> dict:
         other = "global" if model == "local" else "local"
         # the other model over as many bases, for the comparison curve
         common2 = dict(common, rate=0.0, max_bases=max(len(order), 1))
-        cmp = select_bases(X, Y, model=other, **common2)
+        with progress_bar(args, common2["max_bases"], f"comparing ({other})", unit="base") as bar:
+            cmp = select_bases(X, Y, model=other, **common2,
+                               callback=None if bar is None else _on_base(args, bar, notes=False))
         report = write_report(args.report, result, cmp, X, Y, sub_faces, units,
                               REPORT_HEATMAPS, common)
     emit(args, f"selected {len(order)} bases ({model} model, stopped by {result.stopped_by}): "

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import UserError, add_command, emit, existing_path, note, output_path
+from ._common import UserError, add_command, emit, existing_path, note, output_path, progress_bar
 
 # Rigid-vertex lists that may sit beside a rig (ICT-FaceKit ships vertex_indices.json).
 RIGID_KEYS = ("rigid_vertices", "idx_to_rigid_verts")
@@ -333,8 +333,9 @@ def run_solve(args: argparse.Namespace) -> dict:
             rotation_deg = np.full(T, np.nan)
             rotation_deg[finite] = rotation_angle(H.rotation)
     bounded = not args.no_bounds
-    res = solve_weights(rig, frames, bounds=bounded, l2=args.l2, l1=args.l1, vertices=markers,
-                        nan=args.nan)
+    with progress_bar(args, T, "solving") as bar:
+        res = solve_weights(rig, frames, bounds=bounded, l2=args.l2, l1=args.l1,
+                            vertices=markers, nan=args.nan, progress=bar)
     W = np.array(res.weights, dtype=np.float64)
     rmse, worst = np.asarray(res.rmse, dtype=float), np.asarray(res.max_error, dtype=float)
     if args.smooth:
@@ -386,8 +387,10 @@ def run_landmarks(args: argparse.Namespace) -> dict:
     if points.ndim == 2:
         points = points[None]
     bounded = not args.no_bounds
-    res = solve_landmarks(rig, points, vertex_ids, camera=args.camera,
-                          weak_perspective=args.weak_perspective, bounds=bounded, l2=args.l2)
+    with progress_bar(args, len(points), "solving") as bar:
+        res = solve_landmarks(rig, points, vertex_ids, camera=args.camera,
+                              weak_perspective=args.weak_perspective, bounds=bounded, l2=args.l2,
+                              progress=bar)
     T = len(points)
     times = _times(T, times, args.fps)
     W = np.array(res.weights)

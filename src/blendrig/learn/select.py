@@ -128,6 +128,7 @@ def select_bases(neutral, expressions, *, names=None, model: str = "local",
     lambda_o : float                   overlap weight λ_O of the local fit
     align : bool                       one whole-face similarity alignment before each fit
     callback : callable, optional      ``callback(k, name, error)`` after each addition
+                                       (k = 1, 2, ..., len(order): one call per base)
 
     Returns
     -------
@@ -195,6 +196,8 @@ def select_bases(neutral, expressions, *, names=None, model: str = "local",
             errs_u.append(0.0)
             rates.append(1.0)
             secs.append(0.0)
+            if callback is not None:
+                callback(len(chosen), names[chosen[-1]], 0.0)
             break
     final = _build(model, X, Y[chosen], patches, lambda_o)
     fd, fr, _, _ = reconstruction_errors(final, Y, align=align)

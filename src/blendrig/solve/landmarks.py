@@ -184,7 +184,7 @@ def _landmark_basis(rig: Rig, ids: np.ndarray):
 
 def solve_landmarks(rig: Rig, points, vertex_ids, *, camera=None, weak_perspective: bool = False,
                     bounds=True, l2: float = DEFAULT_L2, l2_target=None, init=None,
-                    max_iter: int = 50, tol: float = 1e-10) -> LandmarkResult:
+                    max_iter: int = 50, tol: float = 1e-10, progress=None) -> LandmarkResult:
     """Fit weights and head pose to 2D landmarks, frame by frame (warm-started).
 
     Parameters
@@ -213,6 +213,9 @@ def solve_landmarks(rig: Rig, points, vertex_ids, *, camera=None, weak_perspecti
         Levenberg–Marquardt iterations per frame at most.
     tol : float
         Stop when a step lowers the cost by less than this fraction.
+    progress : callable, optional
+        ``progress(done)`` after each frame (skipped ones included) with the number of frames
+        done so far (1, 2, ..., T). It does not change the result. Default: silent.
 
     Returns
     -------
@@ -237,6 +240,8 @@ def solve_landmarks(rig: Rig, points, vertex_ids, *, camera=None, weak_perspecti
     prior = np.zeros(K) if l2_target is None else as_array(l2_target, "l2_target", (K,))
     if int(max_iter) != max_iter or max_iter < 1:
         raise BlendrigError(f"max_iter must be a positive integer; got {max_iter!r}")
+    if progress is not None and not callable(progress):
+        raise BlendrigError(f"progress must be a callable or None; got {type(progress).__name__}")
     init = {} if init is None else dict(init)
     unknown = set(init) - {"weights", "rotation", "translation", "scale"}
     if unknown:
@@ -261,6 +266,8 @@ def solve_landmarks(rig: Rig, points, vertex_ids, *, camera=None, weak_perspecti
         state = (w, R0, t0, float(init.get("scale", 1.0)))
     with _serial():
         for f in range(T):
+            if progress is not None and f:
+                progress(f)
             valid = np.isfinite(pts[f]).all(axis=1)
             if valid.sum() < MIN_POINTS:
                 skipped.append(f)
@@ -280,6 +287,8 @@ def solve_landmarks(rig: Rig, points, vertex_ids, *, camera=None, weak_perspecti
             out_w[f], out_R[f], out_t[f], out_s[f] = w, R, t, s
             rmse[f] = np.sqrt(np.mean(np.sum(r.reshape(-1, 2) ** 2, axis=1)))
             iters[f], conv[f] = it, ok
+        if progress is not None and T:
+            progress(T)
     pick = (lambda a: a[0]) if single else (lambda a: a)  # noqa: E731
     return LandmarkResult(
         weights=pick(out_w), rotations=pick(out_R), translations=pick(out_t),

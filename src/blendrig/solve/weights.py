@@ -107,6 +107,7 @@ def solve_weights(
     nan: str = "skip",
     dtype=np.float64,
     max_iter: int | None = None,
+    progress=None,
 ) -> SolveResult:
     """Weights that reproduce captured frames, one independent fit per frame.
 
@@ -151,6 +152,10 @@ def solve_weights(
         Precision of the per-frame products over vertices (solves are always float64).
     max_iter : int, optional
         Iteration cap of the iterative solvers.
+    progress : callable, optional
+        ``progress(done)`` after each chunk of frames, with the number of frames solved so far
+        (increasing, the last call gets T). The chunks are those the solver streams anyway,
+        so the result is the same as without it. Default: silent.
 
     Returns
     -------
@@ -212,12 +217,20 @@ def solve_weights(
     if rig.inbetweens or rig.combinations:
         from .nonlinear import solve_nonlinear
 
-        out = solve_nonlinear(rig, arr, active=active, lo=lo, hi=hi, l2=l2, target=target, l1=l1,
-                              vertices=verts, confidences=conf, dtype=dtype, nan=nan,
-                              max_iter=max_iter)
+        def run(frames_, target_):
+            return solve_nonlinear(rig, frames_, active=active, lo=lo, hi=hi, l2=l2,
+                                   target=target_, l1=l1, vertices=verts, confidences=conf,
+                                   dtype=dtype, nan=nan, max_iter=max_iter)
     else:
-        out = _solve_linear_rig(rig, arr, active, lo, hi, l2, target, l1, verts, conf, dtype, nan,
-                                max_iter)
+        def run(frames_, target_):
+            return _solve_linear_rig(rig, frames_, active, lo, hi, l2, target_, l1, verts, conf,
+                                     dtype, nan, max_iter)
+    if progress is None:
+        out = run(arr, target)
+    else:
+        if not callable(progress):
+            raise BlendrigError(f"progress must be a callable or None; got {type(progress).__name__}")
+        out = _in_chunks(run, arr, target, _frames_per_chunk(L, dtype), progress, nan, verts)
     weights, rmse, worst, objective, iterations, converged, skipped, method = out
     if transforms is not None and single:
         transforms = transforms[0]
@@ -228,6 +241,40 @@ def solve_weights(
     return SolveResult(weights=weights, rmse=rmse, max_error=worst, iterations=iterations,
                        transforms=transforms, skipped=skipped, objective=objective,
                        names=rig.names, method=method, converged=converged)
+
+
+def _frames_per_chunk(L: int, dtype) -> int:
+    """Frames per chunk of :meth:`LinearSystem.stream` for L observed vertices (read at call
+    time, so the chunks reported to ``progress`` are the very chunks the stream solves)."""
+    from . import linear
+
+    return max(1, linear.CHUNK_BYTES // max(1, 3 * L * np.dtype(dtype).itemsize))
+
+
+def _in_chunks(run, frames, target, per, progress, nan, verts):
+    """``run`` over consecutive chunks of ``per`` frames, ``progress(done)`` after each; the
+    per-chunk outputs are joined into what one ``run`` over all frames returns."""
+    T = frames.shape[0]
+    if T <= per:
+        out = run(frames, target)
+        progress(T)
+        return out
+    parts, starts = [], range(0, T, per)
+    for start in starts:
+        stop = min(T, start + per)
+        try:
+            parts.append(run(frames[start:stop], None if target is None else target[start:stop]))
+        except BlendrigError:
+            if nan == "error":
+                # the chunk's message counts its own frames only: count them over the whole take
+                seen = frames if verts is None or frames.shape[1] == len(verts) else frames[:, verts]
+                _check_nan(~np.isfinite(seen.reshape(T, -1)).all(axis=1), nan)
+            raise
+        progress(stop)
+    cols = list(zip(*parts))
+    join = lambda k: None if cols[k][0] is None else np.concatenate(cols[k])  # noqa: E731
+    skipped = np.concatenate([s + start for s, start in zip(cols[6], starts)]).astype(np.int64)
+    return (join(0), join(1), join(2), join(3), join(4), join(5), skipped, cols[7][0])
 
 
 def _check_nan(bad: np.ndarray, nan: str) -> np.ndarray:
