@@ -22,10 +22,18 @@ def test_lr_beats_template_on_every_frame(experiment):
     ok = np.setdiff1d(np.arange(len(res.weights)), res.broken_true)
     for rows in (np.intersect1d(ok, res.train), np.intersect1d(ok, res.heldout)):
         assert np.all(res.mse["lr"][rows] < res.mse["template"][rows])
-        # the fairer comparison (template deltas on the person's own neutral): LR wins overall,
-        # and the augmented face wins on every frame; near-neutral frames sit at the noise floor
-        assert res.rmse("lr", rows) < res.rmse("template_own_neutral", rows)
-        assert np.all(res.mse["augmented"][rows] < res.mse["template_own_neutral"][rows])
+        # the fairer comparisons: the template's deltas on the neutral the session gives
+        # (least squares with the deltas held) and on the person's exact neutral (an oracle).
+        # LR wins overall; per frame only the personalized rig (LR + augmentation) wins
+        # everywhere: the LR face alone smears the planted shape (which it cannot express)
+        # over the neutral and the jawOpen/mouthFunnel deltas, and frames with a small planted
+        # weight pay for it (counts in the report)
+        for other in ("template_own_neutral", "template_true_neutral"):
+            assert res.rmse("lr", rows) < res.rmse(other, rows)
+            for clean in (False, True):  # against the capture and against the noise-free truth
+                d = res.clean if clean else res.mse
+                assert np.all(d["augmented"][rows] < d[other][rows])
+                assert np.all(d["augmented"][rows] < d["template"][rows])
 
 
 @pytest.mark.slow
@@ -48,13 +56,17 @@ def test_augmentation_finds_the_planted_shape(experiment):
 def test_retargeting_beats_template(experiment):
     r = experiment.retarget
     held = r["heldout"]
-    assert np.mean(held["personalized"]) < np.mean(held["template_own_neutral"])
     assert np.all(held["personalized"] < held["template"])
+    assert np.mean(held["personalized"]) < np.mean(held["template_own_neutral"])
+    assert np.mean(held["personalized"]) < np.mean(held["template_true_neutral"])
     poses = r["poses"]
     assert len(r["pose_names"]) >= 6
-    # the paper's comparison; against the template's deltas on the person's own neutral the
-    # one-sided poses lose (see the report: per-vertex estimation noise in single deltas)
+    # one-sided poses beat the template as it is and the template's deltas on the session's
+    # neutral, pose by pose. Against the oracle neutral they do not: no frame of the take has
+    # mouthFunnel < 0.08 or mouthStretch < 0.1, so the neutral at all-zero weights is an
+    # extrapolation whose error alone is about the oracle comparison's whole pose error
     assert np.all(poses["personalized"] < poses["template"])
+    assert np.all(poses["personalized"] < poses["template_own_neutral"])
 
 
 @pytest.mark.slow

@@ -142,3 +142,51 @@ def test_localized_ridge_holds_deltas_outside_support(make_rig):
     local = np.abs(fit_lr(tpl, F, W, ridge=1.0, localize=0.02).deltas[0, :20]).max()
     plain = np.abs(fit_lr(tpl, F, W, ridge=1.0).deltas[0, :20]).max()
     assert local < 0.05 * plain
+
+
+
+def _pair_session(make_rig, T=300, seed=3):
+    """A template whose pair blink_L/_R are mirror images; the person's pair is scaled 1.5x
+    (still mirror images, so its asymmetry is the template's); the session drives the two
+    halves almost alike (w_L − w_R tiny, as Live Link's left/right channels) and is noisy."""
+    from blendrig.edit import symmetry_map
+
+    rng = np.random.default_rng(seed)
+    base = make_rig(nx=12, ny=10, K=3, seed=0)
+    left = base.neutral[:, 0] < -1e-9
+    dL = base.deltas[0] * left[:, None]
+    mirror = symmetry_map(base.neutral).mirror
+    dR = dL[mirror] * np.array([-1.0, 1.0, 1.0])
+    tpl = base.replace(deltas=np.stack([dL, dR, base.deltas[2]]), names=("blink_L", "blink_R", "jaw"))
+    person = np.stack([1.5 * dL, 1.5 * dR, 1.2 * base.deltas[2]])
+    w = rng.random(T)
+    W = np.stack([w, w + rng.normal(scale=0.005, size=T), rng.random(T)], axis=1)
+    F = tpl.neutral + np.einsum("tk,kvc->tvc", W, person) + rng.normal(scale=0.02, size=(T, tpl.V, 3))
+    return tpl, person, W, F, mirror
+
+
+def test_left_right_tie_pulls_the_pair_asymmetry_toward_the_template(make_rig):
+    tpl, person, W, F, mirror = _pair_session(make_rig)
+    flip = np.array([-1.0, 1.0, 1.0])
+    asym = lambda d: d[0] - d[1][mirror] * flip  # noqa: E731  (d_L − M d_R)
+    tied = fit_lr(tpl, F, W, ridge=1.0, tie=1e4)
+    plain = fit_lr(tpl, F, W, ridge=1.0, tie=None)
+    # the person's asymmetry is the template's (zero); the data barely see w_L − w_R, so the
+    # plain ridge learns noise into it and the tie does not
+    e_plain = float(np.abs(asym(plain.deltas) - asym(person)).max())
+    e_tied = float(np.abs(asym(tied.deltas) - asym(person)).max())
+    assert e_tied < 0.1 * e_plain
+    # what the data pin down (the pair's sum) is learned either way
+    s = lambda d: d[0] + d[1]  # noqa: E731
+    assert np.abs(s(tied.deltas) - s(person)).max() < 2 * np.abs(s(plain.deltas) - s(person)).max()
+    auto = fit_lr(tpl, F, W, ridge="auto")
+    assert auto.tie == min(auto.tie_table, key=lambda t: t[1])[0]
+    assert fit_lr(tpl, F, W, ridge=0).tie == 0.0  # the paper's plain LR has no tie
+
+
+def test_tie_bad_value(make_rig):
+    tpl, person, W, F, _ = _pair_session(make_rig, T=40)
+    with pytest.raises(BlendrigError, match="tie must be"):
+        fit_lr(tpl, F, W, ridge=1.0, tie="sometimes")
+    with pytest.raises(BlendrigError, match="tie must be"):
+        fit_lr(tpl, F, W, ridge=1.0, tie=-1.0)

@@ -89,6 +89,24 @@ def accumulate(frames, A: np.ndarray, offset: np.ndarray, groups: np.ndarray, n_
     offset : (V, 3) reference subtracted from every frame
     groups : (T,) int, the group of each frame (-1: frame not used)
     """
+    with _one_blas_thread():
+        return _accumulate(frames, A, offset, groups, n_groups)
+
+
+def _one_blas_thread():
+    """One BLAS thread for the tall, skinny products of the sums: OpenBLAS splits an
+    (n, chunk) x (chunk, 3V) product across threads badly, and on a busy 2-core machine the
+    threaded call measured 3x slower than one thread (0.10 s vs 0.036 s at 4,500 x 3,660)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # optional: without it BLAS keeps its own setting
+        import contextlib
+
+        return contextlib.nullcontext()
+    return threadpool_limits(1, user_api="blas")
+
+
+def _accumulate(frames, A, offset, groups, n_groups) -> list[Normal]:
     T, V = frames.shape[0], frames.shape[1]
     n = A.shape[1]
     out = [Normal(np.zeros((n, n)), np.zeros((n, 3 * V)), np.zeros(3 * V), 0) for _ in range(n_groups)]
@@ -109,8 +127,10 @@ def accumulate(frames, A: np.ndarray, offset: np.ndarray, groups: np.ndarray, n_
     return out
 
 
-def solve(normal: Normal, ridge: float, prior: np.ndarray, fixed: np.ndarray | None = None) -> tuple[np.ndarray, int]:
-    """Θ minimizing ``Σ_j |X_j − a_j Θ|² + ridge Σ_{k≥1} |Θ_k − prior_k|²``.
+def solve(normal: Normal, ridge: float, prior: np.ndarray, fixed: np.ndarray | None = None,
+          tie=None) -> tuple[np.ndarray, int]:
+    """Θ minimizing ``Σ_j |X_j − a_j Θ|² + ridge Σ_{k≥1} |Θ_k − prior_k|²`` (+ the left/right
+    tie of :mod:`blendrig.learn._tie` when ``tie`` has a strength).
 
     Row 0 (the neutral) is never regularized. ``fixed`` (bool over rows) holds rows at ``prior``
     (targets the session never uses). With ``ridge == 0`` a rank-deficient system gets the
@@ -118,6 +138,8 @@ def solve(normal: Normal, ridge: float, prior: np.ndarray, fixed: np.ndarray | N
 
     Returns (Θ (n, 3V), rank of the system).
     """
+    if tie is not None and tie.strength > 0:
+        return _solve_tied(normal, ridge, prior, fixed, tie)
     n = normal.AtA.shape[0]
     free = np.ones(n, bool) if fixed is None else ~np.asarray(fixed, bool)
     theta = np.array(prior, dtype=np.float64, copy=True)
@@ -144,6 +166,36 @@ def solve(normal: Normal, ridge: float, prior: np.ndarray, fixed: np.ndarray | N
     inv = evecs[:, keep] / evals[keep]
     theta[f] = inv @ (evecs[:, keep].T @ rhs)
     return theta, int(keep.sum())
+
+
+def _inv(G: np.ndarray) -> np.ndarray:
+    """Inverse of a symmetric positive (semi)definite matrix (pseudo-inverse when singular)."""
+    try:
+        c = scipy.linalg.cho_factor(G, check_finite=False)
+        return scipy.linalg.cho_solve(c, np.eye(len(G)), check_finite=False)
+    except np.linalg.LinAlgError:
+        evals, evecs = np.linalg.eigh(G)
+        keep = evals > PINV_RTOL * max(evals.max(), 1e-300)
+        return (evecs[:, keep] / evals[keep]) @ evecs[:, keep].T
+
+
+def _solve_tied(normal: Normal, ridge: float, prior: np.ndarray, fixed, tie) -> tuple[np.ndarray, int]:
+    """:func:`solve` with the left/right tie: the unknowns are the deviations from ``prior``."""
+    from ._tie import apply_tied, tied_inverses
+
+    n = normal.AtA.shape[0]
+    free = np.ones(n, bool) if fixed is None else ~np.asarray(fixed, bool)
+    f = np.flatnonzero(free)
+    theta = np.array(prior, dtype=np.float64, copy=True)
+    # right side of the deviation E = Θ − prior (fixed rows have E = 0)
+    rhs = normal.AtX[f] - normal.AtA[f] @ prior
+    H = normal.AtA[np.ix_(f, f)].copy()
+    H[np.diag_indices_from(H)] += np.where(f == 0, 0.0, float(ridge))
+    plus, minus = tied_inverses(H, tie, f)
+    plus, minus = _inv(plus), _inv(minus)
+    plain = _inv(H) if np.any(tie.partner < 0) else None
+    theta[f] += apply_tied(plus, minus, plain, rhs, tie)
+    return theta, len(f)
 
 
 def solve_local(normal: Normal, ridge: float, prior: np.ndarray, extra: np.ndarray,

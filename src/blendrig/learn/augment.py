@@ -123,6 +123,7 @@ def augment(
     prefix: str = "aug_",
     top: int = 10,
     mse=None,
+    tie=None,
 ) -> Augmentation:
     """Add targets one at a time until the worst frames are reproduced (paper 000 §3.2).
 
@@ -149,6 +150,8 @@ def augment(
         solve of all weights, or the pseudo-inverse alone (the old weights kept).
     mse : (T,) array, optional
         The per-frame MSE of ``rig`` with ``weights`` when the caller has it (saves a pass).
+    tie : the left/right tie of the generation (``personalize(...).fit.tie_map``), optional
+        Kept in every refit, so the pairs' asymmetry stays where the generation put it.
     """
     if not isinstance(rig, Rig):
         raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
@@ -213,7 +216,7 @@ def augment(
         XtE = _project_weights(frames, offset, extra)
         normal = _lsq.Normal(Au.T @ Au, np.vstack([dev.AtX, XtE]), dev.sq_cols, dev.count)
         prior = np.vstack([theta, tmp[None]])
-        theta1, _ = _lsq.solve(normal, float(ridge), prior)
+        theta1, _ = _lsq.solve(normal, float(ridge), prior, tie=tie)
         # eqs. 10–12: F' = F_j − (B0 + Σ_i B_i w_i), then w' = B'⁺ F'
         d_new = theta1[-1]
         dn = float(d_new @ d_new)

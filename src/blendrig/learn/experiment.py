@@ -165,14 +165,48 @@ class ExperimentResult:
     seconds: dict = field(default_factory=dict)
     autoencoder: object = None
     frames: np.ndarray | None = None
+    clean: dict = field(default_factory=dict)
+    own_neutral: np.ndarray | None = None
 
     @property
     def excluded(self) -> np.ndarray:
         return self.personalization.excluded
 
-    def rmse(self, key: str, rows) -> float:
-        e = self.mse[key][rows]
+    def rmse(self, key: str, rows, clean: bool = False) -> float:
+        e = (self.clean if clean else self.mse)[key][rows]
         return float(np.sqrt(np.nanmean(e)))
+
+
+def fitted_neutral(template: Rig, frames, weights, rows) -> np.ndarray:
+    """The neutral a user gets for the template's deltas from the session itself: the
+    least-squares neutral with the deltas held at the template's, ``mean_j (F_j − W_j·D_t)``
+    over ``rows`` (no neutral scan needed; the session need not contain a neutral frame)."""
+    rows = np.asarray(rows, np.int64)
+    V = template.V
+    acc = np.zeros(3 * V)
+    flat = frames.reshape(len(frames), -1)
+    for s in range(0, len(rows), 512):
+        r = rows[s:s + 512]
+        acc += np.asarray(flat[r], np.float64).sum(axis=0)
+    acc -= np.asarray(weights, np.float64)[rows].sum(axis=0) @ template.deltas.reshape(template.K, -1)
+    return (acc / max(len(rows), 1)).reshape(V, 3)
+
+
+def clean_mse(person: Person, W_true, names, neutral, deltas, W_model) -> np.ndarray:
+    """Per-frame MSE of the model face ``neutral + W_model·deltas`` against the person's
+    noise-free face for ``W_true`` (the planted truth the experiment knows), chunk by chunk."""
+    W_true = np.asarray(W_true, np.float64)
+    W_model = np.asarray(W_model, np.float64)
+    D = np.asarray(deltas, np.float64).reshape(len(deltas), -1)
+    n0 = np.asarray(neutral, np.float64).reshape(-1)
+    out = np.empty(len(W_true))
+    V = person.neutral.shape[0]
+    for s in range(0, len(W_true), 256):
+        sl = slice(s, min(len(W_true), s + 256))
+        truth = person.faces(W_true[sl], names, np.float64).reshape(sl.stop - sl.start, -1)
+        R = truth - n0 - W_model[sl] @ D
+        out[sl] = np.einsum("ij,ij->i", R, R) / V
+    return out
 
 
 def _mse_of(frames, rig_neutral, deltas, W) -> np.ndarray:
@@ -195,6 +229,7 @@ def run_experiment(
     broken_every: int = 300,
     seed: int = 0,
     keep_frames: bool = False,
+    tie="auto",
 ) -> ExperimentResult:
     """Run the whole experiment: build the capture, personalize, augment, retarget, compare.
 
@@ -216,14 +251,17 @@ def run_experiment(
     F, broken, wp = make_capture(person, W, template.names, broken_every=broken_every, seed=seed + 1)
     secs = {"build": time.perf_counter() - t0}
     t = time.perf_counter()
-    pers = personalize(template, F, W, ridge=ridge, exclude=exclude, train=train)
+    pers = personalize(template, F, W, ridge=ridge, exclude=exclude, train=train, tie=tie)
     secs["personalize"] = time.perf_counter() - t
     secs["generation"] = pers.fit.seconds
+    own = fitted_neutral(template, F, W, pers.train)
     mse = {"template": pers.mse_template, "lr": pers.mse_lr,
-           "template_own_neutral": _mse_of(F, person.neutral, template.deltas, W)}
+           "template_own_neutral": _mse_of(F, own, template.deltas, W),
+           "template_true_neutral": _mse_of(F, person.neutral, template.deltas, W)}
     t = time.perf_counter()
     aug = augment(pers.rig, F, W, exclude=pers.excluded, train=train, max_targets=max_targets,
-                  target_fraction=target_fraction, ridge=max(pers.fit.ridge, 1e-6), mse=pers.mse_lr)
+                  target_fraction=target_fraction, ridge=max(pers.fit.ridge, 1e-6), mse=pers.mse_lr,
+                  tie=pers.fit.tie_map)
     secs["augment"] = time.perf_counter() - t
     # step 5 (weights of new captures by the bounded solver) is augment's last weight solve,
     # which covers the held-out frames too; they took no part in any fit
@@ -232,7 +270,15 @@ def run_experiment(
     if aug.steps:
         d = aug.rig.deltas[aug.rig.index(aug.steps[0].name)].ravel()
         corr = float(np.corrcoef(d, person.planted.ravel())[0, 1])
+    tn = template.names
+    lr = pers.fit
+    clean = {"template": clean_mse(person, W, tn, template.neutral, template.deltas, W),
+             "lr": clean_mse(person, W, tn, lr.neutral, lr.deltas, W),
+             "augmented": clean_mse(person, W, tn, aug.rig.neutral, aug.rig.deltas, aug.weights),
+             "template_own_neutral": clean_mse(person, W, tn, own, template.deltas, W),
+             "template_true_neutral": clean_mse(person, W, tn, person.neutral, template.deltas, W)}
     result = ExperimentResult(template, person, W, train, held, broken, wp, pers, aug, mse,
+                              clean=clean, own_neutral=own,
                               correlation=corr, seconds=secs, frames=F if keep_frames else None)
     usable_train = np.setdiff1d(train, pers.excluded)
     result.table2 = [{"method": "template", "seconds": 0.0,
@@ -283,7 +329,8 @@ def _retarget_checks(res: ExperimentResult, W_held: np.ndarray) -> dict:
         err = {
             "personalized": _mse_of(truth, rig.neutral, rig.deltas, wr),
             "template": _mse_of(truth, tpl.neutral, tpl.deltas, W),
-            "template_own_neutral": _mse_of(truth, person.neutral, tpl.deltas, W),
+            "template_own_neutral": _mse_of(truth, res.own_neutral, tpl.deltas, W),
+            "template_true_neutral": _mse_of(truth, person.neutral, tpl.deltas, W),
         }
         out[label] = err
     out["pose_names"] = [p for p, _ in poses]

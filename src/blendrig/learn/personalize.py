@@ -35,6 +35,10 @@ __all__ = ["RIDGE_GRID", "ColumnReport", "LRFit", "Personalization", "column_rep
 
 # Candidate ridge strengths (virtual frames per target) tried by ridge="auto".
 RIDGE_GRID = (0.01, 0.1, 1.0, 10.0, 100.0, 1000.0)
+# Candidate strengths of the left/right tie (virtual frames), tried by tie="auto".
+TIE_GRID = (0.0, 10.0, 100.0, 1e3, 1e4, 1e5)
+# Tie strength when "auto" has no held-out blocks to choose on.
+DEFAULT_TIE = 1e3
 # Ridge of the detection passes (before the strength is chosen on clean frames).
 DETECT_RIDGE = 1.0
 EXCLUDE_MODES = ("auto", "paper", "none")
@@ -146,6 +150,9 @@ class LRFit:
     rank : int            rank of the solved system (K+1 minus fixed rows when full)
     fixed : tuple of str  targets held at the template's delta (never used in the session)
     seconds : float       wall time of the fit
+    tie : float           strength of the left/right tie (0: none; see :mod:`._tie`)
+    tie_table : list of (strength, held-out RMSE) from the cross-validation
+    tie_map : the tie used (``blendrig.learn._tie.Tie``, for refits such as augmentation) or None
     """
 
     theta: np.ndarray
@@ -155,6 +162,9 @@ class LRFit:
     rank: int = 0
     fixed: tuple[str, ...] = ()
     seconds: float = 0.0
+    tie: float = 0.0
+    tie_table: list = field(default_factory=list)
+    tie_map: object = None
 
     @property
     def neutral(self) -> np.ndarray:
@@ -225,6 +235,7 @@ def fit_lr(
     grid=RIDGE_GRID,
     normals: list | None = None,
     localize: float | None = None,
+    tie="auto",
 ) -> LRFit:
     """Fit the person's neutral and deltas to captured frames (paper 000 eq. 4), exactly.
 
@@ -249,6 +260,13 @@ def fit_lr(
         on the vertices where the template's target moves less than this fraction of its
         largest displacement: a target moves where the template's does, so capture noise is
         not learned into it across the whole face (see :func:`support_penalty`).
+    tie : "auto", float >= 0 or None
+        Strength (virtual frames) of the left/right tie of every _L/_R pair of targets: their
+        asymmetry ``(d_L − M d_R)`` is pulled toward the template's while their symmetric part
+        is learned from the data (see :mod:`blendrig.learn._tie`; capture coefficients drive
+        the two halves almost alike, so the data cannot tell the asymmetry). "auto": chosen on
+        the held-out blocks from ``TIE_GRID`` (with the ridge), off with ``ridge=0``; None or
+        0: off.
     """
     t0 = time.perf_counter()
     frames = _lsq.check_frames(frames, template.V)
@@ -277,6 +295,20 @@ def fit_lr(
         raise BlendrigError("no frames left to fit (all were excluded)")
     A = _lsq.design(W)
     table: list = []
+    tie_auto = isinstance(tie, str)
+    if tie_auto and tie != "auto":
+        raise BlendrigError(f"tie must be 'auto', a number >= 0 or None; got {tie!r}")
+    tie_obj = None
+    if tie is not None and not (tie_auto and not auto and ridge == 0):
+        if not tie_auto and (not np.isfinite(float(tie)) or float(tie) < 0):
+            raise BlendrigError(f"tie must be 'auto', a finite number >= 0 or None; got {tie}")
+        from ._tie import make_tie
+
+        tie_obj = make_tie(template.names, template.neutral, free=used,
+                           strength=0.0 if tie_auto else float(tie))
+        if tie_obj is not None and not tie_auto and tie_obj.strength == 0:
+            tie_obj = None
+    tie_table: list = []
     if auto:
         nf = max(2, min(folds, len(rows) // 2)) if len(rows) >= 4 else 0
         if nf:
@@ -291,18 +323,26 @@ def fit_lr(
             # the held-out error per coordinate is estimated exactly enough on a fixed random
             # subset of them (CV_COLUMNS): the grid search costs no more than one small solve
             cols = _cv_columns(3 * template.V)
+            if tie_obj is not None:
+                cols = tie_obj.closed_columns(cols)
+                tsub_tie = tie_obj.columns(cols)
             sub = [p.columns(cols) for p in parts]
             tsub = total.columns(cols)
             psub = pri[:, cols]
-            best = None
+
+            def cv(lam, t=None):
+                sse = sum(_lsq.heldout_sse(_lsq.solve(tsub - p, lam, psub, fixed, t)[0], p) for p in sub)
+                return float(np.sqrt(sse / (len(rows) * len(cols) / 3)))
+
             with _one_thread():
+                start = None if tie_obj is None or tie_auto else tsub_tie
                 for lam in grid:
-                    sse = sum(_lsq.heldout_sse(_lsq.solve(tsub - p, lam, psub, fixed)[0], p) for p in sub)
-                    rmse = float(np.sqrt(sse / (len(rows) * len(cols) / 3)))
-                    table.append((float(lam), rmse))
-                    if best is None or rmse < best[1]:
-                        best = (float(lam), rmse)
-            ridge = best[0]
+                    table.append((float(lam), cv(lam, start)))
+                ridge = min(table, key=lambda t: t[1])[0]
+                if tie_obj is not None and tie_auto:
+                    for s in TIE_GRID:
+                        tie_table.append((float(s), cv(ridge, tsub_tie.with_strength(s))))
+                    tie_obj = tie_obj.with_strength(min(tie_table, key=lambda t: t[1])[0])
         else:
             ridge = DETECT_RIDGE
             groups = np.full(T, -1)
@@ -316,13 +356,16 @@ def fit_lr(
         groups = np.full(T, -1)
         groups[rows] = 0
         total = _lsq.accumulate(frames, A, offset, groups, 1)[0]
-    theta, rank = _lsq.solve(total, ridge, pri, fixed)
+    if tie_obj is not None and tie_auto and not tie_table:
+        tie_obj = tie_obj.with_strength(DEFAULT_TIE)
+    theta, rank = _lsq.solve(total, ridge, pri, fixed, tie_obj)
     if localize is not None and ridge > 0:
         extra = np.zeros((K + 1, template.V))
         extra[1:] = support_penalty(template.deltas if prior is None else prior, localize)
         theta = _lsq.solve_local(total, ridge, pri, extra, fixed)
     names = tuple(template.names[k] for k in np.flatnonzero(~used))
-    return LRFit(theta, offset, float(ridge), table, rank, names, time.perf_counter() - t0)
+    return LRFit(theta, offset, float(ridge), table, rank, names, time.perf_counter() - t0,
+                 0.0 if tie_obj is None else tie_obj.strength, tie_table, tie_obj)
 
 
 @dataclass(frozen=True, eq=False)
@@ -394,6 +437,7 @@ def personalize(
     train=None,
     detect_options: dict | None = None,
     localize: float | None = LOCALIZE,
+    tie="auto",
 ) -> Personalization:
     """Build the person's rig from a capture session (paper 000 §3.1.1, with broken frames
     removed and a cross-validated ridge toward the template).
@@ -418,6 +462,8 @@ def personalize(
         The frames to learn from (default all); the others are only scored (held out).
     localize : float or None
         See :func:`fit_lr` (default ``LOCALIZE``; None: a plain ridge; no effect with ridge 0).
+    tie : "auto", float or None
+        The left/right tie of :func:`fit_lr` (default "auto": chosen on held-out blocks).
     """
     _check_template(template)
     frames = check_capture(template, frames, faces)
@@ -450,9 +496,9 @@ def personalize(
             raise BlendrigError(f"exclude must hold frame indices in 0..{T - 1}")
     rows = np.setdiff1d(train, excluded)
     fit = fit_lr(template, frames, W, ridge=ridge, rows=rows, normals=fold_sums.without(excluded),
-                 localize=localize)
+                 localize=localize, tie=tie)
     rig = fit.rig(template).with_metadata(personalized={
-        "ridge": fit.ridge, "excluded_frames": [int(i) for i in excluded],
+        "ridge": fit.ridge, "tie": fit.tie, "excluded_frames": [int(i) for i in excluded],
         "unused_targets": list(fit.fixed)})
     mse_lr = _lsq.frame_mse(frames, A, fit.theta, offset)
     mse_t = _lsq.frame_mse(frames, A, _theta_of(template, offset), offset)
@@ -488,7 +534,8 @@ def _detect(template, frames, W, A, offset, train, options, sums) -> tuple[np.nd
     report = None
     for _ in range(2):
         rows = np.setdiff1d(train, excluded)
-        fit = fit_lr(template, frames, W, ridge=DETECT_RIDGE, rows=rows, normals=sums.without(excluded))
+        fit = fit_lr(template, frames, W, ridge=DETECT_RIDGE, rows=rows, normals=sums.without(excluded),
+                     tie=None)
         mse = _lsq.frame_mse(frames, A, fit.theta, offset)
         usable = np.ones(len(mse), bool)  # held-out frames are judged too (by the train fit)
         report = detect_broken(mse, lambda idx: _lsq.residuals(frames, A, fit.theta, offset, idx),
