@@ -327,13 +327,17 @@ def test_console_script_info_json(face_npz):
 
 
 @pytest.mark.node
-def test_demo_glb_passes_the_khronos_validator(capsys, tmp_path):
+def test_demo_glb_passes_the_khronos_validator(capsys, tmp_path, monkeypatch):
     import shutil
+
+    import blendrig.cli.demo as demo
 
     root = Path(__file__).resolve().parents[2]
     script = root / "tools" / "node" / "validate.mjs"
     if shutil.which("node") is None or not (root / "tools" / "node" / "node_modules" / "gltf-validator").exists():
         pytest.skip("Node.js or the gltf-validator npm package is not installed (make test installs it)")
+    # the steps up to the animated glb (the full demo runs in test_demo_writes_glb_and_sheet)
+    monkeypatch.setattr(demo, "STEPS", [demo.step_load, demo.step_animated_glb])
     code, out, err = run(capsys, "demo", "-o", tmp_path, "--size", "32", "--json")
     assert code == 0, err
     res = subprocess.run(["node", script, last_json(out)["glb"]], capture_output=True, text=True, timeout=120)
