@@ -20,6 +20,9 @@ What it writes (deterministic: the same inputs give the same arrays):
   vertices.
 * ``sample_performance.csv`` — the most active 10 s of the Live Link take, resampled to 30 fps
   (the phone dropped a few frames), times from 0, the 52 ARKit names, the head/eye channels.
+* ``sample_session.csv`` — a longer window (``SESSION_SECONDS`` at 30 fps) of the same take for the
+  personalization demo: the one with the most ``jawOpen · mouthFunnel`` activity (the demo plants
+  a mouth shape driven by that product, so the session must exercise it).
 * ``LICENSE-ICT-FaceKit``, ``LICENSE-LiveLinkFace``, ``CREDITS.md``.
 
 Usage: ``python tools/make_sample.py [--shared ../shared/data] [--out src/blendrig/data]``
@@ -61,6 +64,8 @@ ZERO_TOL = 1e-5         # of the bounding-box diagonal: shorter displacements be
 QUANT_BITS = 16         # deltas rounded to multiples of 2**-16 cm (7.6e-6 cm)
 PERFORMANCE_SECONDS = 10.0
 PERFORMANCE_FPS = 30.0
+SESSION_SECONDS = 60.0
+SESSION_DRIVERS = ("jawOpen", "mouthFunnel")
 WEIGHT_DECIMALS = 6     # the take's own values carry 10 decimals; 6 is far below what shows
 
 CREDITS = """\
@@ -92,7 +97,8 @@ licence: see `LICENSE-LiveLinkFace`. Copyright (c) 2021 Alexandre Donciu-Julin.
 
 Changes: a {seconds:g} s window starting at {start:.3f} s of the take (the most active one),
 resampled to {fps:g} fps, times shifted to start at 0, curve names in ARKit spelling, values
-rounded to {decimals} decimals.
+rounded to {decimals} decimals. `sample_session.csv`: likewise, a {session_seconds:g} s window
+starting at {session_start:.3f} s (the one with the most jawOpen x mouthFunnel activity).
 """
 
 
@@ -151,20 +157,25 @@ def build_identity(ict: Path, keep_v: np.ndarray) -> np.ndarray:
     return positions[keep_v].astype(np.float32)
 
 
-def build_performance(csv: Path):
-    """The most active window of the take (largest summed per-curve standard deviation)."""
+def build_performance(csv: Path, seconds: float = PERFORMANCE_SECONDS, drivers=None):
+    """The most active window of the take: largest summed per-curve standard deviation, or with
+    ``drivers`` (two curve names) the largest sum of their product."""
     from blendrig import Animation
     from blendrig.io.csv import read_weights_csv
 
     take = read_weights_csv(csv)
     grid = take.times[0] + np.arange(0.0, take.duration + 1e-9, 1.0 / PERFORMANCE_FPS)
     w = take.sample(grid)
-    n = int(round(PERFORMANCE_SECONDS * PERFORMANCE_FPS))
+    n = int(round(seconds * PERFORMANCE_FPS))
     if len(grid) < n:
-        raise SystemExit(f"{csv}: the take is shorter than {PERFORMANCE_SECONDS} s")
+        raise SystemExit(f"{csv}: the take is shorter than {seconds} s")
     step = int(PERFORMANCE_FPS)  # candidate windows start on whole seconds
     starts = range(0, len(grid) - n + 1, step)
-    best = max(starts, key=lambda s: float(w[s:s + n].std(axis=0).sum()))
+    if drivers is None:
+        best = max(starts, key=lambda s: float(w[s:s + n].std(axis=0).sum()))
+    else:
+        prod = w[:, take.names.index(drivers[0])] * w[:, take.names.index(drivers[1])]
+        best = max(starts, key=lambda s: float(prod[s:s + n].sum()))
     t = grid[best:best + n]
     weights = np.round(w[best:best + n], WEIGHT_DECIMALS)
     chans = {k: np.round(v, WEIGHT_DECIMALS) for k, v in take.sample_channels(t).items()}
@@ -199,12 +210,15 @@ def main(argv=None) -> int:
                                 source=np.array("ICT-FaceKit identities/identity000.obj (MIT)"))
     anim, start = build_performance(live / "alex_rom_3.csv")
     write_weights_csv(anim, args.out / "sample_performance.csv")
+    session, session_start = build_performance(live / "alex_rom_3.csv", SESSION_SECONDS, SESSION_DRIVERS)
+    write_weights_csv(session, args.out / "sample_session.csv")
 
     shutil.copyfile(ict / "LICENSE", args.out / "LICENSE-ICT-FaceKit")
     shutil.copyfile(live / "LICENSE", args.out / "LICENSE-LiveLinkFace")
     (args.out / "CREDITS.md").write_text(CREDITS.format(
-        seconds=PERFORMANCE_SECONDS, start=start, fps=PERFORMANCE_FPS, decimals=WEIGHT_DECIMALS))
-    for name in ("sample_rig.npz", "sample_identity.npz", "sample_performance.csv"):
+        seconds=PERFORMANCE_SECONDS, start=start, fps=PERFORMANCE_FPS, decimals=WEIGHT_DECIMALS,
+        session_seconds=SESSION_SECONDS, session_start=session_start))
+    for name in ("sample_rig.npz", "sample_identity.npz", "sample_performance.csv", "sample_session.csv"):
         size = (args.out / name).stat().st_size
         print(f"wrote {args.out / name} ({size / 1e6:.2f} MB)")
     print(f"sample rig: {rig.V} vertices, {rig.M} triangles, {rig.K} targets, {len(rig.parts)} parts; "

@@ -205,20 +205,21 @@ def run(args: argparse.Namespace) -> dict:
 def demo_step(demo) -> tuple[dict, str]:
     """``blendrig demo`` step: the issue-4 experiment on the embedded sample, with its report."""
     from ..analysis.report import personalization_report
-    from ..data import sample_identity, sample_performance, sample_rig
-    from ..learn.experiment import run_experiment, summary
+    from ..data import sample_identity, sample_rig, sample_session
+    from ..learn.experiment import face_region, run_experiment, summary
 
     rig = sample_rig()
-    face = rig.part("face")
-    ident = np.asarray(sample_identity())[rig.parts[0].vertices]
-    anim = sample_performance()
+    # ICT's face skin only (the sockets are hidden and dilute the per-frame means)
+    face = face_region(rig.part("face"))
+    ident = np.asarray(sample_identity())[rig.parts[0].vertices][:face.V]
+    anim = sample_session()  # 60 s with much jawOpen·mouthFunnel (the planted shape's driver)
     try:
         import torch  # noqa: F401
 
-        epochs = 30
+        epochs = 10
     except ImportError:
         epochs = 0
-    res = run_experiment(face, ident, anim.weights, anim.names, broken_every=100, ae_epochs=epochs,
+    res = run_experiment(face, ident, anim.weights, anim.names, broken_every=300, ae_epochs=epochs,
                          keep_frames=True)
     facts = summary(res)
     out = demo.output_dir / "personalization"

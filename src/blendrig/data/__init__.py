@@ -13,6 +13,8 @@ Derived from MIT-licensed sources by ``tools/make_sample.py`` (see ``CREDITS.md`
   for personalization demos.
 * :func:`sample_performance` — 10 s (300 frames at 30 fps) of a real Live Link Face take, with
   the 52 ARKit names.
+* :func:`sample_session` — 60 s (1,800 frames at 30 fps) of the same take, the window with the
+  most jawOpen·mouthFunnel activity: the coefficients of the personalization demo's session.
 
 The sample works without ``../shared/data``: it ships inside the package. Loaded objects are
 immutable and cached, so repeated calls are cheap.
@@ -31,19 +33,21 @@ from typing import Iterator
 
 import numpy as np
 
-__all__ = ["sample_rig", "sample_identity", "sample_performance", "sample_path", "SAMPLE_FILES"]
+__all__ = ["sample_rig", "sample_identity", "sample_performance", "sample_session", "sample_path",
+           "SAMPLE_FILES"]
 
 # name -> file inside this package
 SAMPLE_FILES = {
     "rig": "sample_rig.npz",
     "identity": "sample_identity.npz",
     "performance": "sample_performance.csv",
+    "session": "sample_session.csv",
 }
 
 
 @contextlib.contextmanager
 def sample_path(name: str) -> Iterator[Path]:
-    """A real file path of sample file ``name`` ("rig", "identity" or "performance") for the
+    """A real file path of sample file ``name`` ("rig", "identity", "performance" or "session") for the
     duration of the ``with`` block (works from a zipped install too)."""
     from .._validate import check_choice
 
@@ -93,4 +97,14 @@ def sample_performance():
     from ..io import load_weights
 
     with sample_path("performance") as path:
+        return load_weights(path)
+
+
+@functools.lru_cache(maxsize=None)
+def sample_session():
+    """A longer window of the take (:class:`blendrig.Animation`, 1,800 frames at 30 fps, the 52
+    ARKit names) with much jawOpen·mouthFunnel activity: the personalization demo's session."""
+    from ..io import load_weights
+
+    with sample_path("session") as path:
         return load_weights(path)
