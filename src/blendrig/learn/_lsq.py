@@ -15,11 +15,15 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+from numba import njit
 
 from ..errors import BlendrigError
 
 # float64 bytes of frame data per chunk (the only float64 copy of the capture that exists).
 CHUNK_BYTES = 32 << 20
+# Frames per chunk of the normal sums at most (a cache-sized chunk; measured: 512 frames of
+# 3,660 coordinates ran 15 % faster than 1,146).
+SUM_FRAMES = 512
 # Eigenvalues of a singular AᵀA below this fraction of the largest count as zero (plain LR).
 PINV_RTOL = 1e-11
 
@@ -93,26 +97,47 @@ def accumulate(frames, A: np.ndarray, offset: np.ndarray, groups: np.ndarray, n_
         return _accumulate(frames, A, offset, groups, n_groups)
 
 
+_CONTROLLER: list = []
+
+
 def _one_blas_thread():
     """One BLAS thread for the tall, skinny products of the sums: OpenBLAS splits an
     (n, chunk) x (chunk, 3V) product across threads badly, and on a busy 2-core machine the
-    threaded call measured 3x slower than one thread (0.10 s vs 0.036 s at 4,500 x 3,660)."""
+    threaded call measured 3x slower than one thread (0.10 s vs 0.036 s at 4,500 x 3,660).
+
+    The thread-pool controller is built once: building one scans the loaded libraries
+    (reads /proc/self/maps), a millisecond or two per call."""
     try:
-        from threadpoolctl import threadpool_limits
+        from threadpoolctl import ThreadpoolController
     except ImportError:  # optional: without it BLAS keeps its own setting
         import contextlib
 
         return contextlib.nullcontext()
-    return threadpool_limits(1, user_api="blas")
+    if not _CONTROLLER:
+        _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0].limit(limits=1, user_api="blas")
+
+
+@njit(cache=True)
+def _center_chunk(src, off, out, sq):  # pragma: no cover - numba
+    """``out = src − off`` in float64 and ``sq += Σ_rows out²`` in one pass over the chunk."""
+    n, m = src.shape
+    for i in range(n):
+        for j in range(m):
+            x = np.float64(src[i, j]) - off[j]
+            out[i, j] = x
+            sq[j] += x * x
 
 
 def _accumulate(frames, A, offset, groups, n_groups) -> list[Normal]:
     T, V = frames.shape[0], frames.shape[1]
     n = A.shape[1]
     out = [Normal(np.zeros((n, n)), np.zeros((n, 3 * V)), np.zeros(3 * V), 0) for _ in range(n_groups)]
-    off = np.asarray(offset, np.float64).reshape(-1)
+    off = np.ascontiguousarray(offset, np.float64).reshape(-1)
     flat = frames.reshape(T, -1)
-    step = max(1, CHUNK_BYTES // (24 * max(V, 1)))
+    step = max(1, min(SUM_FRAMES, CHUNK_BYTES // (24 * max(V, 1))))
+    # one float64 buffer reused for every chunk (a fresh chunk per step costs page faults)
+    buf = np.empty((min(step, T), 3 * V))
     for start, stop, k in _runs(groups):
         o = out[k]
         Ak = A[start:stop]
@@ -120,10 +145,15 @@ def _accumulate(frames, A, offset, groups, n_groups) -> list[Normal]:
         o.count += stop - start
         for s in range(start, stop, step):
             e = min(stop, s + step)
-            # one pass, out of place (flat[s:e] is a view of the caller's array)
-            X = np.subtract(flat[s:e], off, dtype=np.float64)
+            X = buf[:e - s]
+            src = flat[s:e]
+            if src.flags.c_contiguous and src.dtype in (np.float32, np.float64):
+                # fused centring and Σ X² (flat[s:e] is a view of the caller's array)
+                _center_chunk(src, off, X, o.sq_cols)
+            else:
+                np.subtract(src, off, out=X, dtype=np.float64)
+                o.sq_cols += np.einsum("ij,ij->j", X, X)
             o.AtX += A[s:e].T @ X
-            o.sq_cols += np.einsum("ij,ij->j", X, X)
     return out
 
 
