@@ -18,7 +18,6 @@ the template's delta.
 
 from __future__ import annotations
 
-import contextlib
 import time
 from dataclasses import dataclass, field
 
@@ -27,7 +26,8 @@ import numpy as np
 from .._validate import as_array
 from ..errors import BlendrigError, ShapeError
 from ..rig import Rig
-from . import _lsq
+from . import _lsq, _ridge
+from ._capture import USED_TOL, ColumnReport, capture_weights, column_report, map_capture
 from .broken import BrokenReport, detect_broken, paper_rule
 
 __all__ = ["RIDGE_GRID", "ColumnReport", "LRFit", "Personalization", "column_report",
@@ -42,99 +42,11 @@ DEFAULT_TIE = 1e3
 # Ridge of the detection passes (before the strength is chosen on clean frames).
 DETECT_RIDGE = 1.0
 EXCLUDE_MODES = ("auto", "paper", "none")
-# Coordinates used to choose the ridge strength (see fit_lr).
-CV_COLUMNS = 2000
 # Ridge (virtual frames) holding a delta at the template's outside the template target's support.
 LOCAL_RIDGE = 1e4
 # Default support threshold of personalize (fraction of a target's largest displacement);
 # e.g. 0.02. Off by default: on the planted ICT experiment it raised the LR error.
 LOCALIZE = None
-# A column whose |w| never exceeds this is "never used".
-USED_TOL = 1e-6
-
-
-@dataclass(frozen=True)
-class ColumnReport:
-    """Degenerate columns of the weights: identical pairs, near-collinear pairs, unused ones."""
-
-    duplicates: tuple[tuple[str, str], ...]
-    collinear: tuple[tuple[str, str, float], ...]
-    unused: tuple[str, ...]
-
-    def as_dict(self) -> dict:
-        return {"duplicates": [list(p) for p in self.duplicates],
-                "collinear": [{"a": a, "b": b, "r": r} for a, b, r in self.collinear],
-                "unused": list(self.unused)}
-
-
-def column_report(weights, names, *, threshold: float = 0.99) -> ColumnReport:
-    """Report identical, near-collinear (|corr| > ``threshold``) and never-used weight columns.
-
-    Parameters
-    ----------
-    weights : (T, K) array
-    names : K str
-    """
-    W = as_array(weights, "weights", (None, len(names)))
-    used = np.abs(W).max(axis=0) > USED_TOL if len(W) else np.zeros(len(names), bool)
-    unused = tuple(n for n, u in zip(names, used) if not u)
-    idx = np.flatnonzero(used)
-    dup, col = [], []
-    if len(idx) > 1:
-        Wu = W[:, idx]
-        Z = Wu - Wu.mean(axis=0)
-        sd = np.sqrt(np.einsum("ij,ij->j", Z, Z))
-        C = (Z.T @ Z) / np.maximum(np.outer(sd, sd), 1e-300)
-        for a, b in zip(*np.triu_indices(len(idx), 1)):
-            na, nb = names[idx[a]], names[idx[b]]
-            if np.allclose(Wu[:, a], Wu[:, b], rtol=0, atol=1e-9):
-                dup.append((na, nb))
-            elif abs(C[a, b]) > threshold and sd[a] > 0 and sd[b] > 0:
-                col.append((na, nb, round(float(C[a, b]), 6)))
-    return ColumnReport(tuple(dup), tuple(col), unused)
-
-
-def capture_weights(template: Rig, weights, names=None) -> np.ndarray:
-    """The capture's coefficients as (T, K) columns of ``template`` (see :func:`map_capture`)."""
-    return map_capture(template, weights, names)[0]
-
-
-def map_capture(template: Rig, weights, names=None) -> tuple[np.ndarray, tuple[str, ...]]:
-    """The capture's coefficients as (T, K) columns of ``template``, and the dropped channels.
-
-    With ``names`` (the capture's channel names, any convention) the channels are matched with
-    :func:`blendrig.names.map_names` (a whole channel feeds both halves of a split target). A
-    known ARKit channel the template lacks (ICT has no ``tongueOut``) is dropped and returned;
-    a name that is neither a template target nor an ARKit channel is an error. Without names
-    the columns must be the template's targets, in order.
-    """
-    W = np.asarray(weights, dtype=np.float64)
-    if W.ndim != 2:
-        raise ShapeError(f"weights must have shape (T, K); got {W.shape}")
-    dropped: tuple[str, ...] = ()
-    if names is None:
-        if W.shape[1] != template.K:
-            raise ShapeError(f"weights must have shape (T, {template.K}) (one column per template "
-                             f"target) or come with their names; got {W.shape}")
-        out = W
-    else:
-        names = tuple(str(n) for n in names)
-        if len(names) != W.shape[1]:
-            raise ShapeError(f"weights have {W.shape[1]} columns but {len(names)} names")
-        from ..names import canonical, map_names, split_half
-
-        mapping = map_names(names, template.names)
-        unknown = [n for n in mapping.unmatched_source if canonical(n) is None and split_half(n) is None]
-        if unknown:
-            raise BlendrigError(
-                f"capture weights have {len(unknown)} channel(s) with unknown names that match no "
-                f"template target: {', '.join(unknown[:10])} (the template's targets: "
-                f"{', '.join(template.names[:6])}, ...)")
-        dropped = tuple(mapping.unmatched_source)
-        out = mapping.apply(W)
-    if not np.isfinite(out).all():
-        raise ShapeError("weights contain NaN or inf values; all values must be finite")
-    return np.ascontiguousarray(out), dropped
 
 
 @dataclass(frozen=True, eq=False)
@@ -195,32 +107,6 @@ def support_penalty(deltas, fraction: float, strength: float | None = None) -> n
     d = np.linalg.norm(np.asarray(deltas, np.float64), axis=2)
     peak = d.max(axis=1, keepdims=True)
     return np.where(d < float(fraction) * np.maximum(peak, 1e-300), LOCAL_RIDGE if strength is None else strength, 0.0)
-
-
-@contextlib.contextmanager
-def _one_thread():
-    """BLAS on one thread for the many tiny products of the grid search: on a busy machine a
-    multi-threaded BLAS call of this size waits for its threads longer than it computes."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # optional: without it BLAS keeps its own setting
-        yield
-        return
-    with threadpool_limits(1):
-        yield
-
-
-def _cv_columns(n: int) -> np.ndarray:
-    """A fixed random subset of at most CV_COLUMNS of the n coordinates (all when fewer)."""
-    if n <= CV_COLUMNS:
-        return np.arange(n)
-    return np.sort(np.random.default_rng(0).choice(n, CV_COLUMNS, replace=False))
-
-
-def _folds(rows: np.ndarray, n: int) -> np.ndarray:
-    """Group id per frame: ``n`` contiguous blocks of ``rows`` (neighbouring frames are alike,
-    so random folds would leak), -1 elsewhere."""
-    return np.array_split(rows, n)
 
 
 def fit_lr(
@@ -312,37 +198,13 @@ def fit_lr(
     if auto:
         nf = max(2, min(folds, len(rows) // 2)) if len(rows) >= 4 else 0
         if nf:
-            groups = np.full(T, -1)
-            for g, blk in enumerate(_folds(rows, nf)):
-                groups[blk] = g
+            groups = _ridge.fold_groups(rows, nf, T)
             parts = _lsq.accumulate(frames, A, offset, groups, nf) if normals is None else normals
+            ridge, table, tie_obj, tie_table = _ridge.choose(
+                parts, pri, fixed, grid, len(rows), tie_obj, tie_auto, TIE_GRID)
             total = parts[0]
             for p in parts[1:]:
                 total = total + p
-            # the coordinates are independent least-squares problems sharing A and the ridge, so
-            # the held-out error per coordinate is estimated exactly enough on a fixed random
-            # subset of them (CV_COLUMNS): the grid search costs no more than one small solve
-            cols = _cv_columns(3 * template.V)
-            if tie_obj is not None:
-                cols = tie_obj.closed_columns(cols)
-                tsub_tie = tie_obj.columns(cols)
-            sub = [p.columns(cols) for p in parts]
-            tsub = total.columns(cols)
-            psub = pri[:, cols]
-
-            def cv(lam, t=None):
-                sse = sum(_lsq.heldout_sse(_lsq.solve(tsub - p, lam, psub, fixed, t)[0], p) for p in sub)
-                return float(np.sqrt(sse / (len(rows) * len(cols) / 3)))
-
-            with _one_thread():
-                start = None if tie_obj is None or tie_auto else tsub_tie
-                for lam in grid:
-                    table.append((float(lam), cv(lam, start)))
-                ridge = min(table, key=lambda t: t[1])[0]
-                if tie_obj is not None and tie_auto:
-                    for s in TIE_GRID:
-                        tie_table.append((float(s), cv(ridge, tsub_tie.with_strength(s))))
-                    tie_obj = tie_obj.with_strength(min(tie_table, key=lambda t: t[1])[0])
         else:
             ridge = DETECT_RIDGE
             groups = np.full(T, -1)

@@ -1,0 +1,138 @@
+"""Choosing the ridge (and the left/right tie) on held-out blocks of frames (private).
+
+The coordinates of Θ are independent least-squares problems sharing AᵀA and the ridge, so the
+held-out error per coordinate is estimated on a fixed random subset of them (``CV_COLUMNS``),
+and each fold's error follows from its normal sums alone (:func:`._lsq.heldout_sse`), with no
+pass over the frames.
+
+Every ridge on the grid is solved from ONE eigendecomposition per fold. The neutral (row 0) is
+not regularized, so it is eliminated first: with ``G = [[g00, gᵀ], [g, G_r]]`` and right side
+``[r0; r_r]``, the targets solve ``(S + λI) x_r = r_r − g r0/g00 + λ p_r`` with the Schur
+complement ``S = G_r − g gᵀ/g00``, and ``x0 = (r0 − gᵀ x_r)/g00``. In S's eigenbasis
+``S = U diag(e) Uᵀ`` that system is diagonal: ``x_r = U (c + λ q)/(e + λ)`` with ``c = Uᵀ(…)``
+and ``q = Uᵀ p_r`` formed once, so a grid point costs one (K, K) x (K, n_cols) product.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import numpy as np
+
+from . import _lsq
+
+# Coordinates used to choose the ridge strength.
+CV_COLUMNS = 2000
+
+
+@contextlib.contextmanager
+def one_thread():
+    """BLAS on one thread for the many tiny products of the grid search: on a busy machine a
+    multi-threaded BLAS call of this size waits for its threads longer than it computes."""
+    with _lsq._one_blas_thread():
+        yield
+
+
+def cv_columns(n: int) -> np.ndarray:
+    """A fixed random subset of at most CV_COLUMNS of the n coordinates (all when fewer)."""
+    if n <= CV_COLUMNS:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(0).choice(n, CV_COLUMNS, replace=False))
+
+
+def fold_groups(rows: np.ndarray, n: int, T: int) -> np.ndarray:
+    """Group id per frame: ``n`` contiguous blocks of ``rows`` (neighbouring frames are alike,
+    so random folds would leak), -1 elsewhere."""
+    groups = np.full(T, -1)
+    for g, blk in enumerate(np.array_split(rows, n)):
+        groups[blk] = g
+    return groups
+
+
+class _FoldPath:
+    """The ridge path of one fold: Θ(λ) on the CV columns for any λ > 0 (see module doc)."""
+
+    def __init__(self, train: _lsq.Normal, prior: np.ndarray, fixed: np.ndarray):
+        free = ~np.asarray(fixed, bool)
+        f = np.flatnonzero(free)
+        G = train.AtA[np.ix_(f, f)]
+        rhs = train.AtX[f].copy()
+        if np.any(~free):
+            rhs -= train.AtA[np.ix_(f, np.flatnonzero(~free))] @ prior[~free]
+        g00, g = G[0, 0], G[1:, 0]
+        self.g00, self.g, self.r0 = g00, g, rhs[0]
+        S = G[1:, 1:] - np.outer(g, g) / g00
+        self.e, self.U = np.linalg.eigh(S)
+        self.c = self.U.T @ (rhs[1:] - np.outer(g / g00, rhs[0]))
+        self.q = self.U.T @ prior[f[1:]]
+        self.f, self.base = f, np.array(prior, dtype=np.float64, copy=True)
+
+    def usable(self, lam: float) -> bool:
+        """Whether ``S + λI`` is safely positive definite (else the caller uses a plain solve)."""
+        e = self.e + lam
+        return lam > 0 and e.min() > _lsq.PINV_RTOL * max(e.max(), 1e-300)
+
+    def theta(self, lam: float) -> np.ndarray:
+        z = (self.c + lam * self.q) / (self.e + lam)[:, None]
+        xr = self.U @ z
+        th = self.base.copy()
+        th[self.f[1:]] = xr
+        th[0] = (self.r0 - self.g @ xr) / self.g00
+        return th
+
+
+def choose(parts: list, pri: np.ndarray, fixed: np.ndarray, grid, n_rows: int, tie=None,
+           tie_auto: bool = False, tie_grid=()) -> tuple[float, list, object, list]:
+    """Cross-validate the ridge over ``grid`` (then the tie over ``tie_grid`` when ``tie_auto``).
+
+    Parameters
+    ----------
+    parts : list of Normal, the normal sums of each held-out block (all coordinates)
+    pri : (K+1, C) the ridge prior; fixed : (K+1,) bool rows held at the prior
+    n_rows : frames in all blocks together
+    tie : ``._tie.Tie`` or None (a fixed strength unless ``tie_auto``)
+
+    Returns (ridge, [(ridge, RMSE)], tie (with its chosen strength) or None, [(tie, RMSE)]).
+    """
+    total = parts[0]
+    for p in parts[1:]:
+        total = total + p
+    cols = cv_columns(pri.shape[1])
+    tsub_tie = None
+    if tie is not None:
+        cols = tie.closed_columns(cols)
+        tsub_tie = tie.columns(cols)
+    sub = [p.columns(cols) for p in parts]
+    trains = [total.columns(cols) - p for p in sub]
+    psub = pri[:, cols]
+    scale = n_rows * len(cols) / 3
+
+    def rmse(sse: float) -> float:
+        return float(np.sqrt(sse / scale))
+
+    def cv(lam, t=None):
+        return rmse(sum(_lsq.heldout_sse(_lsq.solve(tr, lam, psub, fixed, t)[0], p)
+                        for tr, p in zip(trains, sub)))
+
+    table: list = []
+    tie_table: list = []
+    with one_thread():
+        if tie is None or tie_auto:
+            # the ridge grid is searched without the tie: one eigendecomposition per fold
+            paths = [_FoldPath(tr, psub, fixed) for tr in trains] if not fixed[0] else None
+            for lam in grid:
+                lam = float(lam)
+                if paths is not None and all(pa.usable(lam) for pa in paths):
+                    sse = sum(_lsq.heldout_sse(pa.theta(lam), p) for pa, p in zip(paths, sub))
+                    table.append((lam, rmse(sse)))
+                else:
+                    table.append((lam, cv(lam)))
+        else:
+            for lam in grid:
+                table.append((float(lam), cv(lam, tsub_tie)))
+        ridge = min(table, key=lambda t: t[1])[0]
+        if tie is not None and tie_auto:
+            for s in tie_grid:
+                tie_table.append((float(s), cv(ridge, tsub_tie.with_strength(s))))
+            tie = tie.with_strength(min(tie_table, key=lambda t: t[1])[0])
+    return ridge, table, tie, tie_table
