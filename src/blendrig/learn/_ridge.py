@@ -50,9 +50,14 @@ def fold_groups(rows: np.ndarray, n: int, T: int) -> np.ndarray:
 
 
 class _FoldPath:
-    """The ridge path of one fold: Θ(λ) on the CV columns for any λ > 0 (see module doc)."""
+    """The ridge path of one fold on the CV columns: Θ(λ) and its held-out SSE for any λ > 0.
 
-    def __init__(self, train: _lsq.Normal, prior: np.ndarray, fixed: np.ndarray):
+    ``Θ(λ) = base + M z(λ)`` with ``z = (c + λ q)/(e + λ)`` (see the module doc; M (K+1, K)
+    maps the eigen-coordinates to the rows, base holds the fixed rows and ``r0/g00``), so the
+    held-out ``Σ|X − AΘ|² = a0 + 2⟨z, L⟩ + ⟨z, Q z⟩`` with ``L = Mᵀ(G_h base − B_h)`` and
+    ``Q = Mᵀ G_h M`` formed once per fold."""
+
+    def __init__(self, train: _lsq.Normal, held: _lsq.Normal, prior: np.ndarray, fixed: np.ndarray):
         free = ~np.asarray(fixed, bool)
         f = np.flatnonzero(free)
         G = train.AtA[np.ix_(f, f)]
@@ -60,43 +65,59 @@ class _FoldPath:
         if np.any(~free):
             rhs -= train.AtA[np.ix_(f, np.flatnonzero(~free))] @ prior[~free]
         g00, g = G[0, 0], G[1:, 0]
-        self.g00, self.g, self.r0 = g00, g, rhs[0]
         S = G[1:, 1:] - np.outer(g, g) / g00
-        self.e, self.U = np.linalg.eigh(S)
-        self.c = self.U.T @ (rhs[1:] - np.outer(g / g00, rhs[0]))
-        self.q = self.U.T @ prior[f[1:]]
-        self.f, self.base = f, np.array(prior, dtype=np.float64, copy=True)
+        self.e, U = np.linalg.eigh(S)
+        self.c = U.T @ (rhs[1:] - np.outer(g / g00, rhs[0]))
+        self.q = U.T @ prior[f[1:]]
+        M = np.zeros((len(prior), len(f) - 1))
+        M[f[1:]] = U
+        M[0] = -(g @ U) / g00
+        base = np.array(prior, dtype=np.float64, copy=True)
+        base[f[1:]] = 0.0
+        base[0] = rhs[0] / g00
+        Gb = held.AtA @ base
+        self.a0 = held.sq - 2.0 * float(np.einsum("ij,ij->", base, held.AtX)) + float(np.einsum("ij,ij->", base, Gb))
+        L = M.T @ (Gb - held.AtX)
+        self.Q = M.T @ held.AtA @ M
+        self.M, self.base = M, base
+        # with u = c + λq (rows u_i): ⟨z, Qz⟩ = Σ_ij w_i w_j Q_ij ⟨u_i, u_j⟩ and ⟨z, L⟩ =
+        # Σ_i w_i ⟨u_i, L_i⟩, w = 1/(e + λ): the Gram matrices below make a grid point O(K²)
+        c, q = self.c, self.q
+        self.cc, self.cq, self.qq = c @ c.T, c @ q.T, q @ q.T
+        self.lc, self.lq = np.einsum("ij,ij->i", c, L), np.einsum("ij,ij->i", q, L)
 
     def usable(self, lam: float) -> bool:
         """Whether ``S + λI`` is safely positive definite (else the caller uses a plain solve)."""
         e = self.e + lam
         return lam > 0 and e.min() > _lsq.PINV_RTOL * max(e.max(), 1e-300)
 
+    def z(self, lam: float) -> np.ndarray:
+        return (self.c + lam * self.q) / (self.e + lam)[:, None]
+
     def theta(self, lam: float) -> np.ndarray:
-        z = (self.c + lam * self.q) / (self.e + lam)[:, None]
-        xr = self.U @ z
-        th = self.base.copy()
-        th[self.f[1:]] = xr
-        th[0] = (self.r0 - self.g @ xr) / self.g00
-        return th
+        return self.base + self.M @ self.z(lam)
+
+    def sse(self, lam: float) -> float:
+        w = 1.0 / (self.e + lam)
+        uu = self.cc + lam * (self.cq + self.cq.T) + lam * lam * self.qq
+        quad = float(w @ (self.Q * uu) @ w)
+        return max(self.a0 + 2.0 * float(w @ (self.lc + lam * self.lq)) + quad, 0.0)
 
 
-def choose(parts: list, pri: np.ndarray, fixed: np.ndarray, grid, n_rows: int, tie=None,
+def choose(parts: list, total: _lsq.Normal, pri: np.ndarray, fixed: np.ndarray, grid, n_rows: int, tie=None,
            tie_auto: bool = False, tie_grid=()) -> tuple[float, list, object, list]:
     """Cross-validate the ridge over ``grid`` (then the tie over ``tie_grid`` when ``tie_auto``).
 
     Parameters
     ----------
     parts : list of Normal, the normal sums of each held-out block (all coordinates)
+    total : Normal, their sum
     pri : (K+1, C) the ridge prior; fixed : (K+1,) bool rows held at the prior
     n_rows : frames in all blocks together
     tie : ``._tie.Tie`` or None (a fixed strength unless ``tie_auto``)
 
     Returns (ridge, [(ridge, RMSE)], tie (with its chosen strength) or None, [(tie, RMSE)]).
     """
-    total = parts[0]
-    for p in parts[1:]:
-        total = total + p
     cols = cv_columns(pri.shape[1])
     tsub_tie = None
     if tie is not None:
@@ -119,11 +140,11 @@ def choose(parts: list, pri: np.ndarray, fixed: np.ndarray, grid, n_rows: int, t
     with one_thread():
         if tie is None or tie_auto:
             # the ridge grid is searched without the tie: one eigendecomposition per fold
-            paths = [_FoldPath(tr, psub, fixed) for tr in trains] if not fixed[0] else None
+            paths = [_FoldPath(tr, p, psub, fixed) for tr, p in zip(trains, sub)] if not fixed[0] else None
             for lam in grid:
                 lam = float(lam)
                 if paths is not None and all(pa.usable(lam) for pa in paths):
-                    sse = sum(_lsq.heldout_sse(pa.theta(lam), p) for pa, p in zip(paths, sub))
+                    sse = sum(pa.sse(lam) for pa in paths)
                     table.append((lam, rmse(sse)))
                 else:
                     table.append((lam, cv(lam)))

@@ -200,11 +200,11 @@ def fit_lr(
         if nf:
             groups = _ridge.fold_groups(rows, nf, T)
             parts = _lsq.accumulate(frames, A, offset, groups, nf) if normals is None else normals
-            ridge, table, tie_obj, tie_table = _ridge.choose(
-                parts, pri, fixed, grid, len(rows), tie_obj, tie_auto, TIE_GRID)
             total = parts[0]
             for p in parts[1:]:
                 total = total + p
+            ridge, table, tie_obj, tie_table = _ridge.choose(
+                parts, total, pri, fixed, grid, len(rows), tie_obj, tie_auto, TIE_GRID)
         else:
             ridge = DETECT_RIDGE
             groups = np.full(T, -1)
