@@ -10,7 +10,11 @@ not regularized, so it is eliminated first: with ``G = [[g00, gᵀ], [g, G_r]]``
 ``[r0; r_r]``, the targets solve ``(S + λI) x_r = r_r − g r0/g00 + λ p_r`` with the Schur
 complement ``S = G_r − g gᵀ/g00``, and ``x0 = (r0 − gᵀ x_r)/g00``. In S's eigenbasis
 ``S = U diag(e) Uᵀ`` that system is diagonal: ``x_r = U (c + λ q)/(e + λ)`` with ``c = Uᵀ(…)``
-and ``q = Uᵀ p_r`` formed once, so a grid point costs one (K, K) x (K, n_cols) product.
+and ``q = Uᵀ p_r`` formed once; with Gram matrices of c, q and the held-out sums (formed once
+per fold, O(K²·n_cols)) a grid point costs O(K²), with no Θ built and no pass over frames.
+
+:class:`FoldSums` holds the per-block sums of a session (one pass over the capture), from which
+any set of excluded frames is removed by subtracting those frames' own sums.
 """
 
 from __future__ import annotations
@@ -47,6 +51,27 @@ def fold_groups(rows: np.ndarray, n: int, T: int) -> np.ndarray:
     for g, blk in enumerate(np.array_split(rows, n)):
         groups[blk] = g
     return groups
+
+
+class FoldSums:
+    """Normal sums of the training frames per cross-validation block, formed in one pass; the
+    sums without some frames are these minus those frames' own (a cheap pass over few frames)."""
+
+    def __init__(self, frames, A, offset, train, folds: int = 5):
+        self.frames, self.A, self.offset = frames, A, offset
+        T = len(A)
+        self.n = max(2, min(folds, len(train) // 2)) if len(train) >= 4 else 1
+        self.groups = fold_groups(train, self.n, T)
+        self.parts = _lsq.accumulate(frames, A, offset, self.groups, self.n)
+
+    def without(self, frames_out) -> list:
+        out = np.asarray(frames_out, np.int64)
+        if out.size == 0:
+            return self.parts
+        g = np.full(len(self.groups), -1)
+        g[out] = self.groups[out]
+        minus = _lsq.accumulate(self.frames, self.A, self.offset, g, self.n)
+        return [p - m for p, m in zip(self.parts, minus)]
 
 
 class _FoldPath:

@@ -340,7 +340,7 @@ def personalize(
     A = _lsq.design(W)
     offset = np.asarray(template.neutral, np.float64)
     report = None
-    fold_sums = _FoldSums(frames, A, offset, train)
+    fold_sums = _ridge.FoldSums(frames, A, offset, train)
     if isinstance(exclude, str):
         if exclude not in EXCLUDE_MODES:
             raise BlendrigError(f"exclude must be one of {', '.join(map(repr, EXCLUDE_MODES))} "
@@ -365,29 +365,6 @@ def personalize(
     mse_lr = _lsq.frame_mse(frames, A, fit.theta, offset)
     mse_t = _lsq.frame_mse(frames, A, _theta_of(template, offset), offset)
     return Personalization(rig, fit, W, excluded, report, cols, rows, mse_t, mse_lr)
-
-
-class _FoldSums:
-    """Normal sums of the training frames per cross-validation block, formed in one pass; the
-    sums without some frames are these minus those frames' own (a cheap pass over few frames)."""
-
-    def __init__(self, frames, A, offset, train, folds: int = 5):
-        self.frames, self.A, self.offset = frames, A, offset
-        T = len(A)
-        self.n = max(2, min(folds, len(train) // 2)) if len(train) >= 4 else 1
-        self.groups = np.full(T, -1)
-        for g, blk in enumerate(np.array_split(train, self.n)):
-            self.groups[blk] = g
-        self.parts = _lsq.accumulate(frames, A, offset, self.groups, self.n)
-
-    def without(self, frames_out) -> list:
-        out = np.asarray(frames_out, np.int64)
-        if out.size == 0:
-            return self.parts
-        g = np.full(len(self.groups), -1)
-        g[out] = self.groups[out]
-        minus = _lsq.accumulate(self.frames, self.A, self.offset, g, self.n)
-        return [p - m for p, m in zip(self.parts, minus)]
 
 
 def _detect(template, frames, W, A, offset, train, options, sums) -> tuple[np.ndarray, BrokenReport]:
