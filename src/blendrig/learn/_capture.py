@@ -47,9 +47,14 @@ def column_report(weights, names, *, threshold: float = 0.99) -> ColumnReport:
         Z = Wu - Wu.mean(axis=0)
         sd = np.sqrt(np.einsum("ij,ij->j", Z, Z))
         C = (Z.T @ Z) / np.maximum(np.outer(sd, sd), 1e-300)
+        # identical within 1e-9 everywhere (what np.allclose(rtol=0, atol=1e-9) tests), one
+        # vectorized column comparison per column instead of one call per pair
+        same = np.zeros((len(idx), len(idx)), bool)
+        for a in range(len(idx) - 1):
+            same[a, a + 1:] = np.abs(Wu[:, a + 1:] - Wu[:, a:a + 1]).max(axis=0) <= 1e-9
         for a, b in zip(*np.triu_indices(len(idx), 1)):
             na, nb = names[idx[a]], names[idx[b]]
-            if np.allclose(Wu[:, a], Wu[:, b], rtol=0, atol=1e-9):
+            if same[a, b]:
                 dup.append((na, nb))
             elif abs(C[a, b]) > threshold and sd[a] > 0 and sd[b] > 0:
                 col.append((na, nb, round(float(C[a, b]), 6)))

@@ -269,8 +269,14 @@ def heldout_sse(theta: np.ndarray, normal: Normal) -> float:
 def frame_mse(frames, A: np.ndarray, theta: np.ndarray, offset: np.ndarray, rows=None) -> np.ndarray:
     """Per-frame MSE (mean over vertices of the squared distance) of ``a_j Θ + n0`` against
     frame j, chunk by chunk. ``rows`` limits the work to some frames (others get NaN)."""
+    return frame_mses(frames, A, [theta], offset, rows)[0]
+
+
+def frame_mses(frames, A: np.ndarray, thetas, offset: np.ndarray, rows=None) -> list[np.ndarray]:
+    """:func:`frame_mse` of several models in one pass over the frames (each chunk is centred
+    in float64 once)."""
     T, V = frames.shape[0], frames.shape[1]
-    out = np.full(T, np.nan)
+    outs = [np.full(T, np.nan) for _ in thetas]
     off = np.asarray(offset, np.float64).reshape(-1)
     mask = np.ones(T, bool) if rows is None else np.zeros(T, bool)
     if rows is not None:
@@ -280,16 +286,13 @@ def frame_mse(frames, A: np.ndarray, theta: np.ndarray, offset: np.ndarray, rows
         m = mask[sl]
         if not m.any():
             continue
-        if m.all():
-            R = np.subtract(flat[sl], off, dtype=np.float64)
-            R -= A[sl] @ theta
-            out[sl] = np.einsum("ij,ij->i", R, R) / V
-            continue
-        idx = np.arange(sl.start, sl.stop)[m]
-        R = np.subtract(flat[idx], off, dtype=np.float64)
-        R -= A[idx] @ theta
-        out[idx] = np.einsum("ij,ij->i", R, R) / V
-    return out
+        idx = sl if m.all() else np.arange(sl.start, sl.stop)[m]
+        X = np.subtract(flat[idx], off, dtype=np.float64)
+        for out, theta in zip(outs, thetas):
+            R = A[idx] @ theta
+            np.subtract(X, R, out=R)
+            out[idx] = np.einsum("ij,ij->i", R, R) / V
+    return outs
 
 
 def residuals(frames, A: np.ndarray, theta: np.ndarray, offset: np.ndarray, idx, dtype=np.float32) -> np.ndarray:

@@ -362,8 +362,7 @@ def personalize(
     rig = fit.rig(template).with_metadata(personalized={
         "ridge": fit.ridge, "tie": fit.tie, "excluded_frames": [int(i) for i in excluded],
         "unused_targets": list(fit.fixed)})
-    mse_lr = _lsq.frame_mse(frames, A, fit.theta, offset)
-    mse_t = _lsq.frame_mse(frames, A, _theta_of(template, offset), offset)
+    mse_lr, mse_t = _lsq.frame_mses(frames, A, [fit.theta, _theta_of(template, offset)], offset)
     return Personalization(rig, fit, W, excluded, report, cols, rows, mse_t, mse_lr)
 
 
