@@ -3,10 +3,18 @@ planted rigs."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
+
+# CI replays the same fuzz examples every run (a failure there must be reproducible, and a rare
+# new mutation must not decide whether a submission lands); developers get fresh random ones.
+settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 from blendrig import Rig
 
