@@ -55,16 +55,16 @@ def measure(label, T, V, K, runs):
     mse = _lsq.frame_mse(F, _lsq.design(W), fit.theta, fit.offset)
     steps = []
     row["augment_call_s"] = median_time(
-        lambda: steps.append(augment(rig, F, W, max_targets=1, target_fraction=1.0, mse=mse).steps[0].seconds),
+        lambda: steps.append(augment(rig, F, W, max_targets=1, target_fraction=1.0, min_gain=0.0, mse=mse).steps[0].seconds),
         runs=max(1, runs // 2), warmup=0)["median"]
     row["augment_step_s"] = float(np.median(steps))
     row["augment_step_pinv_s"] = median_time(
-        lambda: augment(rig, F, W, max_targets=1, target_fraction=1.0, resolve="pinv"),
+        lambda: augment(rig, F, W, max_targets=1, target_fraction=1.0, min_gain=0.0, resolve="pinv"),
         runs=max(1, runs // 2), warmup=0)["median"]
     tracemalloc.start()
     base = tracemalloc.get_traced_memory()[0]
     fit_lr(tpl, F, W, ridge="auto")
-    augment(rig, F, W, max_targets=1, target_fraction=1.0)
+    augment(rig, F, W, max_targets=1, target_fraction=1.0, min_gain=0.0)
     peak = tracemalloc.get_traced_memory()[1] - base
     tracemalloc.stop()
     row["capture_mb"] = F.nbytes / 2**20

@@ -52,3 +52,20 @@ def test_pinv_mode_and_zero_targets(make_rig):
         augment(pers.rig, F, W, resolve="magic")
     with pytest.raises(BlendrigError, match="no frames left"):
         augment(pers.rig, F, W, exclude=np.arange(len(W)))
+
+
+def test_no_gain_stops_and_drops_the_candidate(make_rig):
+    # a rig that already holds the product shape: what is left is noise, so a new target
+    # cannot cut the worst frames' error and the min_gain rule stops before keeping one
+    tpl, W, F, shape = _planted(make_rig)
+    pers = personalize(tpl, F, W, exclude="none")
+    first = augment(pers.rig, F, W, max_targets=1)
+    again = augment(first.rig, F, first.weights, max_targets=3, target_fraction=1.0, min_gain=0.05)
+    assert again.stopped_by == "gain" and again.added == ()
+    assert again.rig.K == first.rig.K
+    np.testing.assert_allclose(again.mse_after, again.mse_before)
+    # with the rule off the same call keeps adding targets that fit single noisy frames
+    forced = augment(first.rig, F, first.weights, max_targets=2, target_fraction=1.0, min_gain=0.0)
+    assert len(forced.added) == 2
+    with pytest.raises(BlendrigError, match="min_gain must be in"):
+        augment(pers.rig, F, W, min_gain=1.5)

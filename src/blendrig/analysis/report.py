@@ -70,9 +70,12 @@ def personalization_report(out_dir, *, template, frames, weights, personalizatio
     parts = [f"<h1>Personalization report</h1><p>{T} frames, {template.V} vertices, "
              f"{template.K} template targets; MSE is the mean over vertices of the squared "
              f"distance, in {html.escape(units)}² (RMSE in {html.escape(units)}).</p>"]
+    rows = list(table2)
+    if not any(r.get("method") == "template" for r in rows):  # the experiment brings its own
+        rows.insert(0, {"method": "template", "seconds": 0.0,
+                        "rmse": float(np.sqrt(np.nanmean(np.delete(pers.mse_template, excl))))})
     parts.append("<h2>Table 2: generation methods</h2>" + _table(
-        [{"method": "template", "seconds": 0.0, "rmse": float(np.sqrt(np.nanmean(np.delete(pers.mse_template, excl))))}]
-        + list(table2),
+        rows,
         [("method", "method", "s"), ("seconds", "train time (s)", ".3f"), ("rmse", "RMSE", ".6g"),
          ("rmse_heldout", "RMSE held out", ".6g")]))
     parts.append(f"<p>ridge toward the template: {pers.fit.ridge:g} virtual frames "

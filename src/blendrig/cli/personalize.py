@@ -216,7 +216,7 @@ def demo_step(demo) -> tuple[dict, str]:
     try:
         import torch  # noqa: F401
 
-        epochs = 10
+        epochs = 5  # enough for Table 2's comparison; the demo should stay well under a minute
     except ImportError:
         epochs = 0
     res = run_experiment(face, ident, anim.weights, anim.names, broken_every=300, ae_epochs=epochs,

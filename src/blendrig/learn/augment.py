@@ -73,7 +73,9 @@ class Augmentation:
     steps : list of AugmentStep
     mse_before, mse_after : (T,) per-frame MSE before and after augmentation
     reduction : float         1 − (Table-3 error after) / (before)
-    stopped_by : "fraction", "count" or "none" (nothing left to add)
+    stopped_by : "fraction", "count", "gain" (the last candidate cut the Table-3 error by less
+                 than ``min_gain`` of its starting value, and was not kept) or "none" (nothing
+                 left to add)
     """
 
     rig: Rig
@@ -118,6 +120,7 @@ def augment(
     train=None,
     target_fraction: float = 0.8,
     max_targets: int = 5,
+    min_gain: float = 0.02,
     ridge: float = 1.0,
     resolve: str = "bounded",
     prefix: str = "aug_",
@@ -143,6 +146,10 @@ def augment(
         Stop when the sum of the ``top`` largest MSEs has fallen by this fraction.
     max_targets : int
         Stop after this many added targets.
+    min_gain : float in [0, 1)
+        Stop when a candidate target cuts the Table-3 error by less than this fraction of its
+        value before augmentation; the candidate is dropped. Once the worst frames sit at the
+        capture's noise floor, a new target would only fit one noisy frame. 0 disables the rule.
     ridge : float
         Ridge of each refit toward the current deltas (the new column toward its residual).
     resolve : "bounded" or "pinv"
@@ -163,6 +170,8 @@ def augment(
         raise BlendrigError(f"target_fraction must be in (0, 1]; got {target_fraction}")
     if int(max_targets) != max_targets or max_targets < 0:
         raise BlendrigError(f"max_targets must be an integer >= 0; got {max_targets!r}")
+    if not 0 <= float(min_gain) < 1:
+        raise BlendrigError(f"min_gain must be in [0, 1); got {min_gain}")
     frames = _lsq.check_frames(frames, rig.V)
     T = frames.shape[0]
     W_dev = as_array(weights, "weights", (T, rig.K), copy=True)
@@ -197,6 +206,7 @@ def augment(
             stopped = "fraction"
             break
         t0 = time.perf_counter()
+        kept = (rig, theta, W, W_aug, A, mse, lo_dev, hi_dev)
         before = top_frames(mse, usable, top)
         k = before[0]["frame"]  # eq. 7
         tmp = _lsq.residuals(frames, A, theta, offset, [k], np.float64)[0]  # eq. 8
@@ -254,6 +264,11 @@ def augment(
         else:
             mse = _lsq.frame_mse(frames, A, theta, offset)
         after = top_frames(mse, usable, top)
+        gain = (sum(t["mse"] for t in before) - sum(t["mse"] for t in after)) / base
+        if gain < float(min_gain):
+            rig, theta, W, W_aug, A, mse, lo_dev, hi_dev = kept
+            stopped = "gain"
+            break
         steps.append(AugmentStep(name, int(k), before, after, sum(t["mse"] for t in before),
                                  sum(t["mse"] for t in after), time.perf_counter() - t0))
     else:
