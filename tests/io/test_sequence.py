@@ -99,3 +99,21 @@ def test_glb_animation_is_evaluated(facecap_decoded_glb):
     anim = read_animation(facecap_decoded_glb)
     assert s.T == anim.T and s.names == rig.names
     np.testing.assert_allclose(s.frames[5], evaluate(rig, anim.select(rig.names).weights[5]), atol=1e-9)
+
+
+def test_float32_frames_stay_float32_and_owned_arrays_are_not_copied(tmp_path):
+    import numpy as np
+
+    from blendrig.io.sequence import Sequence, load_sequence, save_sequence
+
+    frames = np.random.default_rng(0).normal(size=(4, 5, 3)).astype(np.float32)
+    kept = Sequence(frames)
+    assert kept.frames.dtype == np.float32 and not np.shares_memory(kept.frames, frames)
+    handed = Sequence(frames, copy=False)
+    assert np.shares_memory(handed.frames, frames) and not handed.frames.flags.writeable
+    assert frames.flags.writeable  # the caller's own array is never frozen
+    save_sequence(kept, tmp_path / "s.npz")
+    back = load_sequence(tmp_path / "s.npz")
+    assert back.frames.dtype == np.float32
+    np.testing.assert_array_equal(back.frames, frames)
+    assert Sequence(frames.astype(np.float16)).frames.dtype == np.float64

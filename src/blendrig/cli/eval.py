@@ -88,8 +88,8 @@ def run(args: argparse.Namespace) -> dict:
         from ..io.sequence import Sequence, save_sequence
 
         frames = evaluate_frames(args, rig, weights)
-        seq = Sequence(frames, times=times, weights=weights, names=rig.names)
-        del frames  # Sequence keeps its own copy
+        seq = Sequence(frames, times=times, weights=weights, names=rig.names, copy=False)
+        del frames  # the sequence holds the only reference (no second copy of the frames)
         save_sequence(seq, out, rig=rig)
         kind = "frame sequence" if suffix == ".npz" else "OBJ folder"
     else:

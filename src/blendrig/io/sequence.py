@@ -8,7 +8,7 @@ frame), or a glb/gltf whose "weights" animation is evaluated through its rig at 
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import InitVar, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +26,8 @@ class Sequence:
     Parameters
     ----------
     frames : (T, V, 3) array
+        float32 frames stay float32 (a capture in float32 is half the memory); others become
+        float64.
     times : (T,) array, optional
         Seconds, non-decreasing.
     weights : (T, K) array, optional
@@ -38,9 +40,13 @@ class Sequence:
     times: np.ndarray | None = None
     weights: np.ndarray | None = None
     names: tuple[str, ...] | None = None
+    #: False when the caller hands over an array nobody else holds (a loader's or an
+    #: evaluation's output): no defensive copy of what may be gigabytes of frames.
+    copy: InitVar[bool] = True
 
-    def __post_init__(self) -> None:
-        frames = as_array(self.frames, "frames", (None, None, 3), copy=True)
+    def __post_init__(self, copy: bool = True) -> None:
+        dtype = np.float32 if np.asarray(self.frames).dtype == np.float32 else np.float64
+        frames = as_array(self.frames, "frames", (None, None, 3), dtype=dtype, copy=copy)
         T = frames.shape[0]
         if T == 0 or frames.shape[1] == 0:
             raise ShapeError(f"frames must have at least one frame and one vertex; got shape {frames.shape}")
@@ -99,7 +105,7 @@ def load_sequence(path, *, rig=None) -> Sequence:
     elif suffix in (".glb", ".gltf"):
         seq = _load_gltf(p, rig)
     elif suffix in (".obj", ".ply"):
-        seq = Sequence(_mesh_reader(suffix)(p)[0][None])
+        seq = Sequence(_mesh_reader(suffix)(p)[0][None], copy=False)
     else:
         raise FormatError(p, f"cannot read frames from {suffix or 'this file'}; use .npz, .glb/.gltf, .obj/.ply or a folder of OBJ/PLY frames")
     if rig is not None and seq.V != rig.V:
@@ -122,12 +128,12 @@ def _load_npz(p: Path) -> Sequence:
 
     d = load_npz(p)
     expect_kind(p, d, "sequence")
-    frames = _get(p, d, "frames", (None, None, 3))
+    frames = _get(p, d, "frames", (None, None, 3), dtype=None)  # float32 stays float32
     T = frames.shape[0]
     names = _strings(p, d, "names", optional=True)
     weights = None if names is None else _get(p, d, "weights", (T, len(names)))
     try:
-        return Sequence(frames, _get(p, d, "times", (T,), optional=True), weights, names)
+        return Sequence(frames, _get(p, d, "times", (T,), optional=True), weights, names, copy=False)
     except BlendrigError as exc:
         raise FormatError(p, f"inconsistent sequence: {exc}") from None
 
@@ -149,8 +155,8 @@ def _load_folder(folder: Path) -> Sequence:
         T = frames.shape[0]
         names = _strings(extra, d, "names", optional=True)
         weights = None if names is None else _get(extra, d, "weights", (T, len(names)))
-        return Sequence(frames, _get(extra, d, "times", (T,), optional=True), weights, names)
-    return Sequence(frames)
+        return Sequence(frames, _get(extra, d, "times", (T,), optional=True), weights, names, copy=False)
+    return Sequence(frames, copy=False)
 
 
 def _read_frames(files: list[Path], suffix: str) -> np.ndarray:
@@ -199,7 +205,7 @@ def _load_gltf(p: Path, rig) -> Sequence:
     if not set(anim.names) & set(rig.names):
         raise FormatError(p, "the animation drives none of the rig's targets")
     weights = anim.select(rig.names).sample(anim.times)
-    return Sequence(evaluate(rig, weights), anim.times, weights, rig.names)
+    return Sequence(evaluate(rig, weights), anim.times, weights, rig.names, copy=False)
 
 
 def save_sequence(seq: Sequence, path, *, rig=None, faces=None, overwrite: bool = False) -> Path:
