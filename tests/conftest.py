@@ -82,6 +82,19 @@ def make_grid_rig(nx: int = 6, ny: int = 5, K: int = 4, seed: int = 0, **kw) -> 
 
 
 @pytest.fixture
+def cli(capsys):
+    """Run ``blendrig ARGS`` in-process: ``cli(*args) -> (exit status, stdout, stderr)``."""
+    from blendrig.cli import main
+
+    def run(*argv):
+        code = main([str(a) for a in argv])
+        out, err = capsys.readouterr()
+        return code, out, err
+
+    return run
+
+
+@pytest.fixture
 def grid_rig() -> Rig:
     return make_grid_rig()
 

@@ -18,11 +18,6 @@ INFO_KEYS = {"vertices", "triangles", "parts", "targets", "moved_fraction", "inb
              "combinations", "units", "animation"}
 
 
-def run(capsys, *argv):
-    """main(argv) in-process: (exit status, stdout, stderr)."""
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def last_json(out: str) -> dict:
@@ -60,8 +55,8 @@ def take_csv(tmp_path) -> Path:
 
 
 # ------------------------------------------------------------------ parser and help
-def test_top_help_lists_every_command(capsys):
-    code, out, _ = run(capsys, "--help")
+def test_top_help_lists_every_command(cli):
+    code, out, _ = cli("--help")
     assert code == 0
     for name in COMMANDS:
         assert name in out
@@ -69,52 +64,52 @@ def test_top_help_lists_every_command(capsys):
 
 
 @pytest.mark.parametrize("command", sorted(COMMANDS))
-def test_each_command_help_teaches(capsys, command):
-    code, out, _ = run(capsys, command, "--help")
+def test_each_command_help_teaches(cli, command):
+    code, out, _ = cli(command, "--help")
     assert code == 0
     assert "examples:" in out and f"blendrig {command}" in out and "--json" in out
 
 
-def test_usage_errors_exit_2_with_one_line(capsys, face_npz):
+def test_usage_errors_exit_2_with_one_line(cli, face_npz):
     for argv in (["frob"], ["info"], ["info", face_npz, "--bogus"], ["render", face_npz],
                  ["eval", face_npz, face_npz, "-o", "x.glb", "--fps", "-3"]):
-        code, out, err = run(capsys, *argv)
+        code, out, err = cli(*argv)
         assert code == 2, argv
         assert_one_line_error(err)
 
 
-def test_missing_file_exit_2(capsys, tmp_path):
-    code, _, err = run(capsys, "info", tmp_path / "nope.glb")
+def test_missing_file_exit_2(cli, tmp_path):
+    code, _, err = cli("info", tmp_path / "nope.glb")
     assert code == 2
     assert_one_line_error(err)
     assert "nope.glb" in err
 
 
-def test_bad_glb_exit_2(capsys, tmp_path):
+def test_bad_glb_exit_2(cli, tmp_path):
     bad = tmp_path / "bad.glb"
     bad.write_bytes(b"glTF\x02\x00\x00\x00" + b"\x00" * 7)
-    code, _, err = run(capsys, "info", bad, "--json")
+    code, _, err = cli("info", bad, "--json")
     assert code == 2
     assert_one_line_error(err)
     assert "bad.glb" in err
 
 
-def test_internal_failure_exit_1(capsys, face_npz, monkeypatch):
+def test_internal_failure_exit_1(cli, face_npz, monkeypatch):
     import blendrig.cli.info as info
 
     def boom(rig):
         raise RuntimeError("planted bug")
 
     monkeypatch.setattr(info, "describe", boom)
-    code, _, err = run(capsys, "info", face_npz)
+    code, _, err = cli("info", face_npz)
     assert code == 1
     assert_one_line_error(err)
     assert "internal error" in err and "planted bug" in err
 
 
 # ------------------------------------------------------------------ info
-def test_info_json_keys_and_values(capsys, face, face_npz):
-    code, out, err = run(capsys, "info", face_npz, "--json")
+def test_info_json_keys_and_values(cli, face, face_npz):
+    code, out, err = cli("info", face_npz, "--json")
     assert code == 0, err
     r = last_json(out)
     assert INFO_KEYS <= set(r)
@@ -127,22 +122,22 @@ def test_info_json_keys_and_values(capsys, face, face_npz):
     assert r["moved_fraction"]["eyeBlink_L"] == pytest.approx(1.0)
 
 
-def test_info_table_without_json(capsys, face_npz):
-    code, out, _ = run(capsys, "info", face_npz)
+def test_info_table_without_json(cli, face_npz):
+    code, out, _ = cli("info", face_npz)
     assert code == 0
     assert "vertices" in out and "jawOpen" in out and "20.0%" in out  # 6 of 30 vertices
     with pytest.raises(json.JSONDecodeError):
         json.loads(out.strip().splitlines()[-1])
 
 
-def test_info_reports_glb_animation(capsys, face, tmp_path):
+def test_info_reports_glb_animation(cli, face, tmp_path):
     from blendrig.io.gltf_write import write_gltf
 
     t = np.linspace(0, 2, 21)
     w = np.stack([np.linspace(0, 0.9, 21), np.full(21, 0.2), np.linspace(-0.1, 0.5, 21)], axis=1)
     path = tmp_path / "anim.glb"
     write_gltf(face, path, animation=Animation(t, w, face.names))
-    code, out, err = run(capsys, "info", path, "--json")
+    code, out, err = cli("info", path, "--json")
     assert code == 0, err
     a = last_json(out)["animation"]
     assert a["frames"] == 21 and a["duration"] == pytest.approx(2.0)
@@ -150,12 +145,12 @@ def test_info_reports_glb_animation(capsys, face, tmp_path):
 
 
 # ------------------------------------------------------------------ convert
-def test_convert_npz_glb_obj_round_trip(capsys, face, face_npz, tmp_path):
-    code, out, err = run(capsys, "convert", face_npz, tmp_path / "face.glb", "--json")
+def test_convert_npz_glb_obj_round_trip(cli, face, face_npz, tmp_path):
+    code, out, err = cli("convert", face_npz, tmp_path / "face.glb", "--json")
     assert code == 0, err
     r = last_json(out)
     assert {"output", "vertices", "targets"} <= set(r) and r["vertices"] == face.V
-    code, _, err = run(capsys, "convert", tmp_path / "face.glb", tmp_path / "objs", "--quiet")
+    code, _, err = cli("convert", tmp_path / "face.glb", tmp_path / "objs", "--quiet")
     assert code == 0, err
     back = blendrig.load(tmp_path / "objs")
     assert back.names == face.names
@@ -163,9 +158,9 @@ def test_convert_npz_glb_obj_round_trip(capsys, face, face_npz, tmp_path):
     np.testing.assert_allclose(back.deltas, face.deltas, atol=1e-5)
 
 
-def test_convert_names_and_units(capsys, face, face_npz, tmp_path):
+def test_convert_names_and_units(cli, face, face_npz, tmp_path):
     out_path = tmp_path / "m.npz"
-    code, out, err = run(capsys, "convert", face_npz, out_path, "--names", "livelink", "--units", "m", "--json")
+    code, out, err = cli("convert", face_npz, out_path, "--names", "livelink", "--units", "m", "--json")
     assert code == 0, err
     back = blendrig.load(out_path)
     assert back.names == ("JawOpen", "EyeBlinkLeft", "EyeBlinkRight")
@@ -174,18 +169,18 @@ def test_convert_names_and_units(capsys, face, face_npz, tmp_path):
     np.testing.assert_allclose(back.deltas, face.deltas / 100)
 
 
-def test_convert_units_unknown_is_user_error(capsys, make_rig, tmp_path):
+def test_convert_units_unknown_is_user_error(cli, make_rig, tmp_path):
     src = blendrig.save(make_rig(), tmp_path / "nounits.npz")
-    code, _, err = run(capsys, "convert", src, tmp_path / "o.npz", "--units", "cm")
+    code, _, err = cli("convert", src, tmp_path / "o.npz", "--units", "cm")
     assert code == 2
     assert_one_line_error(err)
     assert "--from-units" in err
 
 
 # ------------------------------------------------------------------ eval
-def test_eval_csv_to_npz_frames_match_evaluate(capsys, face, face_npz, take_csv, tmp_path):
+def test_eval_csv_to_npz_frames_match_evaluate(cli, face, face_npz, take_csv, tmp_path):
     out_path = tmp_path / "frames.npz"
-    code, out, err = run(capsys, "eval", face_npz, take_csv, "-o", out_path, "--json")
+    code, out, err = cli("eval", face_npz, take_csv, "-o", out_path, "--json")
     assert code == 0, err
     r = last_json(out)
     assert r["output"] == str(out_path) and r["frames"] == 40
@@ -201,9 +196,9 @@ def test_eval_csv_to_npz_frames_match_evaluate(capsys, face, face_npz, take_csv,
     np.testing.assert_allclose(frames, blendrig.evaluate(face, w), atol=1e-5)
 
 
-def test_eval_to_glb_animation_reads_back(capsys, face, face_npz, take_csv, tmp_path):
+def test_eval_to_glb_animation_reads_back(cli, face, face_npz, take_csv, tmp_path):
     out_path = tmp_path / "take.glb"
-    code, out, err = run(capsys, "eval", face_npz, take_csv, "-o", out_path, "--json", "--quiet", "--fps", "10")
+    code, out, err = cli("eval", face_npz, take_csv, "-o", out_path, "--json", "--quiet", "--fps", "10")
     assert code == 0, err
     assert err == ""  # --quiet silences the unmatched-names note
     assert last_json(out)["frames"] == 14  # 1.3 s at 10 fps
@@ -213,11 +208,11 @@ def test_eval_to_glb_animation_reads_back(capsys, face, face_npz, take_csv, tmp_
     np.testing.assert_allclose(jaw, src.weights[:, 0], atol=1e-5)
 
 
-def test_eval_to_obj_folder(capsys, face, face_npz, take_csv, tmp_path):
+def test_eval_to_obj_folder(cli, face, face_npz, take_csv, tmp_path):
     from blendrig.io.sequence import load_sequence
 
     out_path = tmp_path / "frames"
-    code, out, err = run(capsys, "eval", face_npz, take_csv, "-o", out_path, "--json", "-q")
+    code, out, err = cli("eval", face_npz, take_csv, "-o", out_path, "--json", "-q")
     assert code == 0, err
     assert last_json(out)["frames"] == 40
     assert len(list(out_path.glob("*.obj"))) == 40
@@ -229,16 +224,16 @@ def test_eval_to_obj_folder(capsys, face, face_npz, take_csv, tmp_path):
 
 
 @pytest.mark.slow
-def test_eval_real_livelink_take_on_the_sample(capsys, livelink_csv, tmp_path):
+def test_eval_real_livelink_take_on_the_sample(cli, livelink_csv, tmp_path):
     with __import__("blendrig.data", fromlist=["sample_path"]).sample_path("rig") as rig_path:
-        code, out, err = run(capsys, "eval", rig_path, livelink_csv, "-o", tmp_path / "t.glb", "--fps", "5", "--json")
+        code, out, err = cli("eval", rig_path, livelink_csv, "-o", tmp_path / "t.glb", "--fps", "5", "--json")
     assert code == 0, err
     assert last_json(out)["frames"] == 672  # 134.38 s at 5 fps
     assert err.count("\n") == 1 and "tongueOut" in err  # one note line: what stayed unmatched
 
 
-def test_info_real_facecap_warns_in_one_line(capsys, facecap_glb):
-    code, out, err = run(capsys, "info", facecap_glb, "--json")
+def test_info_real_facecap_warns_in_one_line(cli, facecap_glb):
+    code, out, err = cli("info", facecap_glb, "--json")
     assert code == 0, err
     r = last_json(out)
     assert r["vertices"] == 2694 and len(r["targets"]) == 52 and r["units"] == "m"
@@ -247,22 +242,22 @@ def test_info_real_facecap_warns_in_one_line(capsys, facecap_glb):
         assert line.startswith("blendrig info: warning:")
 
 
-def test_eval_no_matching_names_is_user_error(capsys, face_npz, tmp_path):
+def test_eval_no_matching_names_is_user_error(cli, face_npz, tmp_path):
     csv = blendrig.save_weights(Animation(np.arange(3) / 30, np.zeros((3, 1)), ("foo",)), tmp_path / "w.csv")
-    code, _, err = run(capsys, "eval", face_npz, csv, "-o", tmp_path / "o.npz")
+    code, _, err = cli("eval", face_npz, csv, "-o", tmp_path / "o.npz")
     assert code == 2
     assert_one_line_error(err)
 
 
 # ------------------------------------------------------------------ render
-def test_render_still_and_sheet(capsys, face_npz, take_csv, tmp_path):
+def test_render_still_and_sheet(cli, face_npz, take_csv, tmp_path):
     from PIL import Image
 
-    code, out, err = run(capsys, "render", face_npz, "--set", "jawOpen=1", "--size", "64", "-o", tmp_path / "s.png", "--json")
+    code, out, err = cli("render", face_npz, "--set", "jawOpen=1", "--size", "64", "-o", tmp_path / "s.png", "--json")
     assert code == 0, err
     assert last_json(out)["kind"] == "still"
     assert Image.open(tmp_path / "s.png").size == (64, 64)
-    code, out, err = run(capsys, "render", face_npz, "--weights", take_csv, "--frames", "0,10,20",
+    code, out, err = cli("render", face_npz, "--weights", take_csv, "--frames", "0,10,20",
                          "--size", "48", "--view", "three-quarter", "-o", tmp_path / "g.png", "--json", "-q")
     assert code == 0, err
     r = last_json(out)
@@ -271,19 +266,19 @@ def test_render_still_and_sheet(capsys, face_npz, take_csv, tmp_path):
     assert w >= 2 * 48 and h >= 2 * 48  # three tiles: two columns, two rows by default
 
 
-def test_render_bad_frame_and_bad_set(capsys, face_npz, take_csv, tmp_path):
-    code, _, err = run(capsys, "render", face_npz, "--weights", take_csv, "--frames", "0,400", "-o", tmp_path / "g.png", "-q")
+def test_render_bad_frame_and_bad_set(cli, face_npz, take_csv, tmp_path):
+    code, _, err = cli("render", face_npz, "--weights", take_csv, "--frames", "0,400", "-o", tmp_path / "g.png", "-q")
     assert code == 2 and "400" in err
     assert_one_line_error(err)
-    code, _, err = run(capsys, "render", face_npz, "--set", "nosuch=1", "-o", tmp_path / "g.png")
+    code, _, err = cli("render", face_npz, "--set", "nosuch=1", "-o", tmp_path / "g.png")
     assert code == 2 and "nosuch" in err
     assert not (tmp_path / "g.png").exists()
 
 
 # ------------------------------------------------------------------ demo
-def test_demo_writes_glb_and_sheet(capsys, tmp_path):
+def test_demo_writes_glb_and_sheet(cli, tmp_path):
     out_dir = tmp_path / "demo"
-    code, out, err = run(capsys, "demo", "--output", out_dir, "--size", "64", "--json")
+    code, out, err = cli("demo", "--output", out_dir, "--size", "64", "--json")
     assert code == 0, err
     r = last_json(out)
     assert r["output_dir"] == str(out_dir.resolve())
@@ -293,11 +288,11 @@ def test_demo_writes_glb_and_sheet(capsys, tmp_path):
     assert anim.T == 300
 
 
-def test_demo_human_output_ends_with_the_folder(capsys, tmp_path, monkeypatch):
+def test_demo_human_output_ends_with_the_folder(cli, tmp_path, monkeypatch):
     import blendrig.cli.demo as demo
 
     monkeypatch.setattr(demo, "STEPS", demo.STEPS[:1])  # the loading step only: the output contract
-    code, out, _ = run(capsys, "demo", "-o", tmp_path / "d", "--size", "32")
+    code, out, _ = cli("demo", "-o", tmp_path / "d", "--size", "32")
     assert code == 0
     assert out.strip().splitlines()[-1].endswith(str((tmp_path / "d").resolve()))
 
@@ -327,7 +322,7 @@ def test_console_script_info_json(face_npz):
 
 
 @pytest.mark.node
-def test_demo_glb_passes_the_khronos_validator(capsys, tmp_path, monkeypatch):
+def test_demo_glb_passes_the_khronos_validator(cli, tmp_path, monkeypatch):
     import shutil
 
     import blendrig.cli.demo as demo
@@ -338,23 +333,23 @@ def test_demo_glb_passes_the_khronos_validator(capsys, tmp_path, monkeypatch):
         pytest.skip("Node.js or the gltf-validator npm package is not installed (make test installs it)")
     # the steps up to the animated glb (the full demo runs in test_demo_writes_glb_and_sheet)
     monkeypatch.setattr(demo, "STEPS", [demo.step_load, demo.step_animated_glb])
-    code, out, err = run(capsys, "demo", "-o", tmp_path, "--size", "32", "--json")
+    code, out, err = cli("demo", "-o", tmp_path, "--size", "32", "--json")
     assert code == 0, err
     res = subprocess.run(["node", script, last_json(out)["glb"]], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr
     assert json.loads(res.stdout)["issues"]["numErrors"] == 0
 
 
-def test_version(capsys):
-    code, out, _ = run(capsys, "--version")
+def test_version(cli):
+    code, out, _ = cli("--version")
     assert code == 0 and out.strip() == f"blendrig {blendrig.__version__}"
 
 
-def test_a_module_may_register_several_commands(capsys, monkeypatch):
+def test_a_module_may_register_several_commands(cli, monkeypatch):
     """How later issues add commands: a module with register(subparsers), listed in COMMANDS."""
     import types
 
-    import blendrig.cli as cli
+    import blendrig.cli as cli_package
     from blendrig.cli._common import add_command
 
     mod = types.ModuleType("blendrig.cli._planted")
@@ -366,16 +361,16 @@ def test_a_module_may_register_several_commands(capsys, monkeypatch):
 
     mod.register = register
     monkeypatch.setitem(sys.modules, "blendrig.cli._planted", mod)
-    monkeypatch.setitem(cli.COMMANDS, "plant", ("_planted", "plant things"))
-    monkeypatch.setitem(cli.COMMANDS, "plant-more", ("_planted", "more"))
+    monkeypatch.setitem(cli_package.COMMANDS, "plant", ("_planted", "plant things"))
+    monkeypatch.setitem(cli_package.COMMANDS, "plant-more", ("_planted", "more"))
     for name in ("plant-more", "plant"):
-        code, out, _ = run(capsys, name, "--json")
+        code, out, _ = cli(name, "--json")
         assert code == 0 and last_json(out) == {"ran": name}
-    code, out, _ = run(capsys, "--help")
+    code, out, _ = cli("--help")
     assert "plant-more" in out
 
 
-def test_eval_weights_from_a_glb_animation(capsys, face, face_npz, tmp_path):
+def test_eval_weights_from_a_glb_animation(cli, face, face_npz, tmp_path):
     from blendrig.io.gltf_write import write_gltf
     from blendrig.io.sequence import load_sequence
 
@@ -383,7 +378,7 @@ def test_eval_weights_from_a_glb_animation(capsys, face, face_npz, tmp_path):
     w = np.stack([np.linspace(0, 1, 11), np.zeros(11), np.linspace(1, 0, 11)], axis=1)
     src = tmp_path / "anim.glb"
     write_gltf(face, src, animation=Animation(t, w, face.names))
-    code, out, err = run(capsys, "eval", face_npz, src, "-o", tmp_path / "f.npz", "--json")
+    code, out, err = cli("eval", face_npz, src, "-o", tmp_path / "f.npz", "--json")
     assert code == 0, err
     assert last_json(out)["frames"] == 11 and err == ""  # every name matched: no note
     np.testing.assert_allclose(load_sequence(tmp_path / "f.npz").frames, blendrig.evaluate(face, w), atol=1e-5)

@@ -14,10 +14,6 @@ KEYS = {"output", "method", "rmse_template", "rmse_lr", "rmse_ae", "rmse_final",
         "seconds_generation"}
 
 
-def run(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def _files(tmp_path, make_rig, T=400):
@@ -35,9 +31,9 @@ def _files(tmp_path, make_rig, T=400):
     return tpl
 
 
-def test_personalize_writes_rig_report_and_json(tmp_path, make_rig, capsys):
+def test_personalize_writes_rig_report_and_json(cli, tmp_path, make_rig):
     tpl = _files(tmp_path, make_rig)
-    code, out, err = run(capsys, "personalize", "--template", tmp_path / "tpl.npz", "--capture",
+    code, out, err = cli("personalize", "--template", tmp_path / "tpl.npz", "--capture",
                          tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "--report",
                          tmp_path / "rep", "--json", "-q")
     assert code == 0, err
@@ -52,17 +48,17 @@ def test_personalize_writes_rig_report_and_json(tmp_path, make_rig, capsys):
     assert "Table 3" in html and (tmp_path / "rep" / "fig12_template_vs_lr.png").exists()
 
 
-def test_personalize_errors_are_one_line(tmp_path, make_rig, capsys):
+def test_personalize_errors_are_one_line(cli, tmp_path, make_rig):
     tpl = _files(tmp_path, make_rig, T=3)
-    code, out, err = run(capsys, "personalize", "--template", tmp_path / "tpl.npz", "--capture",
+    code, out, err = cli("personalize", "--template", tmp_path / "tpl.npz", "--capture",
                          tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "--ridge", "0",
                          "--exclude", "none")
     assert code == 2 and "regularization is required" in err and len(err.strip().splitlines()) == 1
     other = make_rig(nx=5, ny=5, K=4)
     blendrig.save(other, tmp_path / "other.npz")
-    code, out, err = run(capsys, "personalize", "--template", tmp_path / "other.npz", "--capture",
+    code, out, err = cli("personalize", "--template", tmp_path / "other.npz", "--capture",
                          tmp_path / "cap.npz", "-o", tmp_path / "me.npz")
     assert code == 2 and "topology differs" in err
-    code, out, err = run(capsys, "personalize", "--template", tmp_path / "tpl.npz", "--capture",
+    code, out, err = cli("personalize", "--template", tmp_path / "tpl.npz", "--capture",
                          tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "--ridge", "lots")
     assert code == 2 and "--ridge" in err

@@ -18,10 +18,6 @@ SOLVE_KEYS = {"output", "frames", "rmse", "max_error", "worst_frame", "seconds"}
 LANDMARK_KEYS = {"output", "frames", "rmse_px", "seconds"}
 
 
-def run(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def last_json(out: str) -> dict:
@@ -50,10 +46,10 @@ def planted(make_rig, tmp_path):
             "seq": seq, "rng": rng, "dir": tmp_path}
 
 
-def test_solve_to_csv_json_and_per_frame(capsys, planted):
+def test_solve_to_csv_json_and_per_frame(cli, planted):
     out = planted["dir"] / "w.csv"
     per = planted["dir"] / "errors.csv"
-    code, stdout, err = run(capsys, "solve", planted["rig_path"], planted["seq"], "-o", out,
+    code, stdout, err = cli("solve", planted["rig_path"], planted["seq"], "-o", out,
                             "--json", "--per-frame", per)
     assert code == 0, err
     info = last_json(stdout)
@@ -68,7 +64,7 @@ def test_solve_to_csv_json_and_per_frame(capsys, planted):
     assert len(rows) == 13
 
 
-def test_solve_rigid_markers_glb_and_npz(capsys, planted):
+def test_solve_rigid_markers_glb_and_npz(cli, planted):
     rig, W = planted["rig"], planted["W"]
     rng = planted["rng"]
     R = Rotation.from_rotvec(np.radians(rng.uniform(-10, 10, (12, 3)))).as_matrix()
@@ -83,7 +79,7 @@ def test_solve_rigid_markers_glb_and_npz(capsys, planted):
     ids = planted["dir"] / "rigid.txt"
     ids.write_text("# rigid vertices\n" + "\n".join(map(str, range(10))) + "\n")
     out = planted["dir"] / "w.glb"
-    code, stdout, err = run(capsys, "solve", rig_path, seq, "-o", out, "--rigid",
+    code, stdout, err = cli("solve", rig_path, seq, "-o", out, "--rigid",
                             "--rigid-vertices", ids, "--json", "--fps", "30")
     assert code == 0, err
     info = last_json(stdout)
@@ -95,7 +91,7 @@ def test_solve_rigid_markers_glb_and_npz(capsys, planted):
     markers = planted["dir"] / "markers.npy"
     np.save(markers, np.arange(10, rig.V, 2))
     out = planted["dir"] / "w.npz"
-    code, stdout, err = run(capsys, "solve", planted["rig_path"], planted["seq"], "-o", out,
+    code, stdout, err = cli("solve", planted["rig_path"], planted["seq"], "-o", out,
                             "--markers", markers, "--json", "--smooth", "--process-noise", "1e4")
     assert code == 0, err
     assert last_json(stdout)["smooth"] == "rts"
@@ -103,44 +99,44 @@ def test_solve_rigid_markers_glb_and_npz(capsys, planted):
                                planted["W"], atol=0.05)
 
 
-def test_solve_nan_frames_skip_or_error(capsys, planted):
+def test_solve_nan_frames_skip_or_error(cli, planted):
     frames = planted["frames"].copy()
     frames[3, 5, 1] = np.nan
     seq = planted["dir"] / "nan.npz"
     np.savez(seq, frames=frames)
     out = planted["dir"] / "w.csv"
-    code, stdout, err = run(capsys, "solve", planted["rig_path"], seq, "-o", out, "--json")
+    code, stdout, err = cli("solve", planted["rig_path"], seq, "-o", out, "--json")
     assert code == 0, err
     info = last_json(stdout)
     assert info["skipped"] == [3] and "skipped 1 frame" in err
     assert load_weights(out).T == 11
-    code, _, err = run(capsys, "solve", planted["rig_path"], seq, "-o", out, "--nan", "error")
+    code, _, err = cli("solve", planted["rig_path"], seq, "-o", out, "--nan", "error")
     assert code == 2
     one_line_error(err, "NaN")
 
 
-def test_solve_user_errors(capsys, planted, make_rig):
+def test_solve_user_errors(cli, planted, make_rig):
     other = np.zeros((2, 5, 3))
     bad = planted["dir"] / "bad.npz"
     np.savez(bad, frames=other)
-    code, _, err = run(capsys, "solve", planted["rig_path"], bad, "-o", planted["dir"] / "w.csv")
+    code, _, err = cli("solve", planted["rig_path"], bad, "-o", planted["dir"] / "w.csv")
     assert code == 2
     one_line_error(err, "vertices")
-    code, _, err = run(capsys, "solve", planted["rig_path"], planted["seq"], "-o",
+    code, _, err = cli("solve", planted["rig_path"], planted["seq"], "-o",
                        planted["dir"] / "w.txt")
     assert code == 2
     one_line_error(err, "cannot write weights")
     ids = planted["dir"] / "ids.txt"
     ids.write_text("1\n2\n9999\n")
-    code, _, err = run(capsys, "solve", planted["rig_path"], planted["seq"], "-o",
+    code, _, err = cli("solve", planted["rig_path"], planted["seq"], "-o",
                        planted["dir"] / "w.csv", "--markers", ids)
     assert code == 2
     one_line_error(err, "9999")
-    code, _, err = run(capsys, "solve", planted["rig_path"], planted["seq"], "-o",
+    code, _, err = cli("solve", planted["rig_path"], planted["seq"], "-o",
                        planted["dir"] / "w.csv", "--rigid-vertices", ids)
     assert code == 2
     one_line_error(err, "--rigid-vertices needs --rigid")
-    code, _, err = run(capsys, "solve", planted["rig_path"], planted["seq"], "-o",
+    code, _, err = cli("solve", planted["rig_path"], planted["seq"], "-o",
                        planted["dir"] / "w.csv", "--l2", "-1")
     assert code == 2
     one_line_error(err, "--l2")
@@ -162,37 +158,37 @@ def landmark_scene(make_rig, tmp_path):
             "points": path, "cam": cam, "dir": tmp_path, "ids": ids, "pts": pts}
 
 
-def test_solve_landmarks(capsys, landmark_scene):
+def test_solve_landmarks(cli, landmark_scene):
     s = landmark_scene
     out = s["dir"] / "w.csv"
-    code, stdout, err = run(capsys, "solve-landmarks", s["rig_path"], s["points"], "-o", out,
+    code, stdout, err = cli("solve-landmarks", s["rig_path"], s["points"], "-o", out,
                             "--camera", ",".join(map(str, s["cam"])), "--l2", "1e-8", "--json")
     assert code == 0, err
     info = last_json(stdout)
     assert LANDMARK_KEYS <= set(info) and info["frames"] == 6 and info["rmse_px"] < 1e-3
     np.testing.assert_allclose(load_weights(out).select(s["rig"].names).weights, s["W"], atol=1e-4)
-    code, stdout, err = run(capsys, "solve-landmarks", s["rig_path"], s["points"], "-o",
+    code, stdout, err = cli("solve-landmarks", s["rig_path"], s["points"], "-o",
                             s["dir"] / "w.glb", "--weak-perspective", "--json")
     assert code == 0, err
     assert last_json(stdout)["rmse_px"] < 5.0  # a perspective scene seen as weak perspective
 
 
-def test_solve_landmarks_errors(capsys, landmark_scene):
+def test_solve_landmarks_errors(cli, landmark_scene):
     s = landmark_scene
     out = s["dir"] / "w.csv"
-    code, _, err = run(capsys, "solve-landmarks", s["rig_path"], s["points"], "-o", out)
+    code, _, err = cli("solve-landmarks", s["rig_path"], s["points"], "-o", out)
     assert code == 2
     one_line_error(err, "--camera")
     bad = s["dir"] / "bad.npz"
     np.savez(bad, points=s["pts"], vertex_ids=s["ids"] + 1000)
-    code, _, err = run(capsys, "solve-landmarks", s["rig_path"], bad, "-o", out, "--camera", "800,800,320,240")
+    code, _, err = cli("solve-landmarks", s["rig_path"], bad, "-o", out, "--camera", "800,800,320,240")
     assert code == 2
     one_line_error(err, "outside 0..63 (the rig has 64 vertices)")
     np.savez(bad, points=s["pts"])
-    code, _, err = run(capsys, "solve-landmarks", s["rig_path"], bad, "-o", out, "--weak-perspective")
+    code, _, err = cli("solve-landmarks", s["rig_path"], bad, "-o", out, "--weak-perspective")
     assert code == 2
     one_line_error(err, "vertex_ids")
-    code, _, err = run(capsys, "solve-landmarks", s["rig_path"], s["points"], "-o", out,
+    code, _, err = cli("solve-landmarks", s["rig_path"], s["points"], "-o", out,
                        "--camera", "800,800,320")
     assert code == 2
     one_line_error(err, "fx,fy,cx,cy")
@@ -229,7 +225,7 @@ def _select_input(tmp_path):
 
 
 @pytest.mark.parametrize("command", ["solve", "solve-landmarks", "select"])
-def test_no_bar_unless_stderr_is_a_terminal(capsys, monkeypatch, request, command):
+def test_no_bar_unless_stderr_is_a_terminal(cli, capsys, monkeypatch, request, command):
     import re
 
     if command == "solve-landmarks":
@@ -245,7 +241,7 @@ def test_no_bar_unless_stderr_is_a_terminal(capsys, monkeypatch, request, comman
         total, desc = (12, "solving") if command == "solve" else (3, "selecting")
     untimed = lambda text: re.sub(r"[0-9.]+ s\b", "", text)  # noqa: E731
     # capsys: stderr is not a terminal, so no bar (only notes, if any)
-    code, plain_out, err = run(capsys, *argv)
+    code, plain_out, err = cli(*argv)
     assert code == 0, err
     assert desc not in err and "%|" not in err and "\r" not in err
     # on a terminal the bar is drawn on stderr; stdout says the same as before
