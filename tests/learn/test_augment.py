@@ -69,3 +69,25 @@ def test_no_gain_stops_and_drops_the_candidate(make_rig):
     assert len(forced.added) == 2
     with pytest.raises(BlendrigError, match="min_gain must be in"):
         augment(pers.rig, F, W, min_gain=1.5)
+
+
+def test_reparameterize_moves_the_linear_part_out_of_the_new_target(make_rig):
+    # the planted shape is driven by w0*w1 alone; eq. 9's weights are that product minus its
+    # linear fit, which leaves a share of the shape in the neutral and the deltas. The
+    # reparameterized step gives it back: neutral and deltas near the planted ones, and the new
+    # weight near a multiple of w0*w1 (zero where either channel is)
+    tpl, W, F, shape = _planted(make_rig)
+    pers = personalize(tpl, F, W, exclude="none")
+    err = {}
+    for flag in (False, True):
+        aug = augment(pers.rig, F, W, max_targets=1, reparameterize=flag)
+        err[flag] = (np.sqrt(np.mean((aug.rig.neutral - tpl.neutral) ** 2)),
+                     np.sqrt(np.mean((aug.rig.deltas[:tpl.K] - tpl.deltas) ** 2)))
+        if flag:
+            w = aug.weights[:, -1]
+            prod = W[:, 0] * W[:, 1]
+            scale = (w @ prod) / (prod @ prod)
+            assert np.sqrt(np.mean((w - scale * prod) ** 2)) < 0.05 * np.abs(scale * prod).max()
+            assert aug.reduction >= 0.8
+    assert err[True][0] < 0.2 * err[False][0]
+    assert err[True][1] < 0.5 * err[False][1]

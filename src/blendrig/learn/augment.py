@@ -31,6 +31,7 @@ from ..errors import BlendrigError
 from ..rig import Rig
 from ..solve.result import SolveWarning
 from . import _lsq
+from ._driver import fit_driver
 
 __all__ = ["AugmentStep", "Augmentation", "augment", "top_frames", "RESOLVE_MODES"]
 
@@ -111,6 +112,26 @@ def _project_weights(frames, offset, E: np.ndarray) -> np.ndarray:
     return out
 
 
+def _reparameterize(theta: np.ndarray, w_new: np.ndarray, W_dev: np.ndarray, usable: np.ndarray) -> np.ndarray:
+    """Give the new target the part of its weight that the device's targets cannot express.
+
+    The refit has a gauge freedom: the weights ``w`` of the new delta ``d`` and
+    ``w − (b + W·l)`` give the same face on every frame once ``b·d`` joins the neutral and
+    ``l_k·d`` joins delta k. Eq. 9's weights sit in the gauge where they are orthogonal to
+    ``[1 | W]`` — for a shape active with ``w_a·w_b`` that is ``w_a·w_b`` minus its linear
+    fit, so the neutral carries a share of the new shape and the weight is negative on part of
+    the session (and clipped by the bounded solve). The driver fit on the session
+    (:func:`._driver.fit_driver`: linear terms plus channel products) tells which affine part
+    belongs to the device's targets; it is moved there, in place in ``theta`` (rows: neutral,
+    the device's deltas, the added deltas, the new one last). Returns the new weights.
+    """
+    drv = fit_driver(W_dev[usable], w_new[usable])
+    d_new = theta[-1]
+    theta[0] += drv.bias * d_new
+    theta[1:1 + W_dev.shape[1]] += np.outer(drv.linear, d_new)
+    return w_new - drv.affine(W_dev)
+
+
 def augment(
     rig: Rig,
     frames,
@@ -127,6 +148,7 @@ def augment(
     top: int = 10,
     mse=None,
     tie=None,
+    reparameterize: bool = True,
 ) -> Augmentation:
     """Add targets one at a time until the worst frames are reproduced (paper 000 §3.2).
 
@@ -159,6 +181,10 @@ def augment(
         The per-frame MSE of ``rig`` with ``weights`` when the caller has it (saves a pass).
     tie : the left/right tie of the generation (``personalize(...).fit.tie_map``), optional
         Kept in every refit, so the pairs' asymmetry stays where the generation put it.
+    reparameterize : bool
+        Move the part of each new target's weight that the device's coefficients explain
+        linearly into the neutral and the device targets' deltas (every frame's face is
+        unchanged; see :func:`_reparameterize`). False keeps the paper's weights as they come.
     """
     if not isinstance(rig, Rig):
         raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
@@ -231,6 +257,8 @@ def augment(
         d_new = theta1[-1]
         dn = float(d_new @ d_new)
         w_new = (_lsq.project(frames, offset, d_new[None])[:, 0] - A1[:, :-1] @ (theta1[:-1] @ d_new)) / max(dn, 1e-300)
+        if reparameterize:
+            w_new = _reparameterize(theta1, w_new, W_dev, usable)
         n += 1
         name = f"{prefix}{n}"
         while name in existing:

@@ -5,9 +5,9 @@ coefficients W_b drive the personalized rig directly: ``F = B0 + Σ_k w_bk D_k``
 matched by name across conventions (:func:`blendrig.names.map_names`). Targets added by
 augmentation (flagged ``"augmented"``) have no device channel: :func:`fit_drivers` learns each
 one's weight as a function of the device's coefficients on the capture session (linear terms
-plus products of the channels that correlate with it most — a shape the template lacks often
-appears only in combination, like a mouth shape active with jawOpen·mouthFunnel) and records it
-in the rig's metadata; without a driver an added target stays at 0.
+plus the few channel products that explain the rest — a shape the template lacks often appears
+only in combination, like a mouth shape active with jawOpen·mouthFunnel) and records it in the
+rig's metadata; without a driver an added target stays at 0.
 """
 
 from __future__ import annotations
@@ -17,11 +17,10 @@ import numpy as np
 from ..errors import BlendrigError
 from ..evaluate import evaluate
 from ..rig import Rig
+from ._driver import MAX_PAIRS, fit_driver
 
 __all__ = ["retarget", "retarget_weights", "fit_drivers", "driver_weights"]
 
-# Channels whose pairwise products a driver may use (those most correlated with the target).
-DRIVER_TOP = 8
 
 
 def retarget_weights(rig: Rig, weights, names=None) -> np.ndarray:
@@ -64,13 +63,14 @@ def retarget_weights(rig: Rig, weights, names=None) -> np.ndarray:
     return out[0] if single else out
 
 
-def fit_drivers(rig: Rig, device_weights, rows=None, *, top: int = DRIVER_TOP, ridge: float = 1e-6) -> Rig:
+def fit_drivers(rig: Rig, device_weights, rows=None, *, max_pairs: int = MAX_PAIRS) -> Rig:
     """Learn a driver for every augmented target of ``rig`` from the capture session.
 
     ``device_weights`` (T, rig.K) holds the device's coefficients in the base columns and the
     solved weights of the augmented targets in theirs (``augment(...).weights`` with the base
-    columns replaced by the device's). Each driver is a ridge regression of the added target's
-    weight on ``[1, w, w_a w_b]`` over ``rows``. Returns the rig with ``metadata["drivers"]``.
+    columns replaced by the device's). Each driver regresses the added target's weight over
+    ``rows`` on ``[1 | w]`` and the few channel products that explain what that leaves
+    (:func:`blendrig.learn._driver.fit_driver`). Returns the rig with ``metadata["drivers"]``.
     """
     W = np.asarray(device_weights, np.float64)
     if W.shape[-1] != rig.K or W.ndim != 2:
@@ -80,22 +80,12 @@ def fit_drivers(rig: Rig, device_weights, rows=None, *, top: int = DRIVER_TOP, r
     base = [i for i in range(rig.K) if i not in aug]
     drivers = dict(rig.metadata.get("drivers", {}))
     Wb = W[rows][:, base]
-    Z = Wb - Wb.mean(0)
     for i in aug:
-        y = W[rows, i]
-        yz = y - y.mean()
-        corr = np.abs(Z.T @ yz) / np.maximum(np.sqrt((Z**2).sum(0) * (yz @ yz)), 1e-300)
-        pick = np.argsort(-corr)[:top]
-        pairs = [(a, b) for ai, a in enumerate(pick) for b in pick[ai:]]
-        X = np.hstack([np.ones((len(rows), 1)), Wb] + [(Wb[:, a] * Wb[:, b])[:, None] for a, b in pairs])
-        G = X.T @ X
-        G[np.diag_indices_from(G)] += ridge * max(float(np.trace(G)) / len(G), 1e-12)
-        c = np.linalg.solve(G, X.T @ y)
+        d = fit_driver(Wb, W[rows, i], max_pairs=max_pairs)
         drivers[rig.names[i]] = {
-            "bias": float(c[0]),
-            "linear": {rig.names[base[j]]: float(c[1 + j]) for j in range(len(base)) if c[1 + j] != 0},
-            "pairs": [[rig.names[base[a]], rig.names[base[b]], float(v)]
-                      for (a, b), v in zip(pairs, c[1 + len(base):])],
+            "bias": d.bias,
+            "linear": {rig.names[base[j]]: float(v) for j, v in enumerate(d.linear) if v != 0},
+            "pairs": [[rig.names[base[a]], rig.names[base[b]], v] for a, b, v in d.pairs],
         }
     return rig.with_metadata(drivers=drivers)
 

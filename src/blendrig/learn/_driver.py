@@ -1,0 +1,119 @@
+"""A driver for an added target: its weight as a function of the device's coefficients.
+
+A shape the template lacks usually shows up in combination (the planted mouth shape of the
+experiment is active with ``w_jawOpen · w_mouthFunnel``; FACS correctives are products of two
+weights), so a driver is ``y ≈ b + Σ_k l_k w_k + Σ_(a,b) c_ab w_a w_b``: every linear term, and
+the few channel products that explain what the linear terms leave. The products are chosen by
+orthogonal matching pursuit over all pairs of used channels (squares included): each round
+takes the product whose part outside the span of ``[1 | W]`` and of the products already taken
+correlates most with what is left of ``y``, until one explains less than ``min_gain`` of it.
+
+Augmentation uses the linear part ``b + l·w`` to move what the device's targets can express
+into the neutral and their deltas (see :func:`blendrig.learn.augment`); retargeting uses the
+whole driver to set an added target's weight from another performer's coefficients.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import BlendrigError
+
+__all__ = ["Driver", "fit_driver", "MAX_PAIRS", "MIN_GAIN"]
+
+# Products a driver may take, and the least share of the remaining variance one must explain.
+MAX_PAIRS = 6
+MIN_GAIN = 0.01
+# Ridge on the linear terms, in virtual frames (see fit_driver).
+RIDGE = 1.0
+
+
+@dataclass(frozen=True)
+class Driver:
+    """``y ≈ bias + W @ linear + Σ c · W[:, a] · W[:, b]`` over ``pairs = ((a, b, c), ...)``."""
+
+    bias: float
+    linear: np.ndarray
+    pairs: tuple
+
+    def __call__(self, W: np.ndarray) -> np.ndarray:
+        y = self.bias + W @ self.linear
+        for a, b, c in self.pairs:
+            y = y + c * W[:, a] * W[:, b]
+        return y
+
+    def affine(self, W: np.ndarray) -> np.ndarray:
+        """The bias and linear terms alone (what the device's targets can express)."""
+        return self.bias + W @ self.linear
+
+
+def _span(X: np.ndarray) -> np.ndarray:
+    """An orthonormal basis (n, r) of the columns of X (rank by singular values)."""
+    U, s, _ = np.linalg.svd(X, full_matrices=False)
+    if not s.size:
+        return U
+    return U[:, s > s[0] * max(X.shape) * np.finfo(float).eps]
+
+
+def fit_driver(W, y, *, max_pairs: int = MAX_PAIRS, min_gain: float = MIN_GAIN,
+               ridge: float = RIDGE) -> Driver:
+    """Fit ``y`` (n,) on the device coefficients ``W`` (n, K) and chosen channel products.
+
+    Parameters
+    ----------
+    W : (n, K) array   the device's coefficients on the fitting frames
+    y : (n,) array     the added target's weights on the same frames
+    max_pairs : most products taken
+    min_gain : stop when the best product explains less than this share of the variance the
+               linear terms leave
+    ridge : ridge on the linear terms (centred), in virtual frames; the bias and the products
+            are free. A channel that moves over the session costs next to nothing, but what the
+            session cannot tell apart — the difference of two channels that always move
+            together, like Live Link's eyeLookUp_L and _R — stays near 0 instead of taking two
+            large opposite coefficients
+    """
+    W = np.asarray(W, np.float64)
+    y = np.asarray(y, np.float64)
+    if W.ndim != 2:
+        raise BlendrigError(f"W must have shape (n, K); got {W.shape}")
+    if y.shape != (W.shape[0],):
+        raise BlendrigError(f"y must have shape ({W.shape[0]},); got {y.shape}")
+    if not (np.isfinite(W).all() and np.isfinite(y).all()):
+        raise BlendrigError("W and y must be finite")
+    if int(max_pairs) != max_pairs or max_pairs < 0:
+        raise BlendrigError(f"max_pairs must be an integer >= 0; got {max_pairs!r}")
+    n, K = W.shape
+    X0 = np.hstack([np.ones((n, 1)), W])
+    Q = _span(X0)
+    r = y - Q @ (Q.T @ y)
+    left = float(r @ r)
+    used = np.flatnonzero(W.std(axis=0) > 0)
+    cand = [(int(a), int(b)) for i, a in enumerate(used) for b in used[i:]]
+    chosen: list[tuple[int, int]] = []
+    if cand and max_pairs and left > 0:
+        ia = np.array([a for a, _ in cand])
+        ib = np.array([b for _, b in cand])
+        P = W[:, ia] * W[:, ib]
+        P -= Q @ (Q.T @ P)
+        for _ in range(int(max_pairs)):
+            nrm = np.einsum("ij,ij->j", P, P)
+            score = np.where(nrm > 1e-12 * max(float(nrm.max()), 1e-300), (P.T @ r) ** 2 / np.maximum(nrm, 1e-300), 0.0)
+            j = int(np.argmax(score))
+            if score[j] < min_gain * left:
+                break
+            chosen.append(cand[j])
+            q = P[:, j] / np.sqrt(nrm[j])
+            r = r - q * (q @ r)
+            P -= np.outer(q, q @ P)
+    X = np.hstack([W] + [(W[:, a] * W[:, b])[:, None] for a, b in chosen])
+    mean = X.mean(axis=0)
+    Xc = X - mean
+    G = Xc.T @ Xc
+    reg = np.zeros(len(G))
+    reg[:K] = ridge
+    G[np.diag_indices_from(G)] += np.maximum(reg, 1e-12 * max(float(np.trace(G)) / len(G), 1e-300))
+    c = np.linalg.solve(G, Xc.T @ (y - y.mean()))
+    c = np.concatenate([[y.mean() - mean @ c], c])
+    return Driver(float(c[0]), c[1:K + 1].copy(), tuple((a, b, float(v)) for (a, b), v in zip(chosen, c[K + 1:])))
