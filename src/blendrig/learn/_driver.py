@@ -50,11 +50,14 @@ class Driver:
 
 
 def _span(X: np.ndarray) -> np.ndarray:
-    """An orthonormal basis (n, r) of the columns of X (rank by singular values)."""
-    U, s, _ = np.linalg.svd(X, full_matrices=False)
-    if not s.size:
-        return U
-    return U[:, s > s[0] * max(X.shape) * np.finfo(float).eps]
+    """An orthonormal basis (n, r) of the columns of X (rank by the eigenvalues of XᵀX; X is
+    tall and skinny, so this costs two thin products instead of an SVD of X)."""
+    e, V = np.linalg.eigh(X.T @ X)
+    keep = e > max(float(e.max()), 1e-300) * 1e-12
+    U = X @ (V[:, keep] / np.sqrt(e[keep]))
+    # one re-orthonormalization pass restores what squaring the condition number cost
+    e2, V2 = np.linalg.eigh(U.T @ U)
+    return U @ (V2 / np.sqrt(np.maximum(e2, 1e-300)))
 
 
 def fit_driver(W, y, *, max_pairs: int = MAX_PAIRS, min_gain: float = MIN_GAIN,
@@ -85,28 +88,43 @@ def fit_driver(W, y, *, max_pairs: int = MAX_PAIRS, min_gain: float = MIN_GAIN,
     if int(max_pairs) != max_pairs or max_pairs < 0:
         raise BlendrigError(f"max_pairs must be an integer >= 0; got {max_pairs!r}")
     n, K = W.shape
-    X0 = np.hstack([np.ones((n, 1)), W])
-    Q = _span(X0)
+    Q = _span(np.hstack([np.ones((n, 1)), W]))
     r = y - Q @ (Q.T @ y)
     left = float(r @ r)
     used = np.flatnonzero(W.std(axis=0) > 0)
     cand = [(int(a), int(b)) for i, a in enumerate(used) for b in used[i:]]
     chosen: list[tuple[int, int]] = []
-    if cand and max_pairs and left > 0:
-        ia = np.array([a for a, _ in cand])
-        ib = np.array([b for _, b in cand])
-        P = W[:, ia] * W[:, ib]
-        P -= Q @ (Q.T @ P)
+    yc = y - y.mean()
+    if cand and max_pairs and left > 1e-12 * float(yc @ yc):
+        # P (pairs, n), never changed: with every q orthogonal to [1 | W] and to the earlier q,
+        # p's part outside the span has q·p⊥ = q·p, so each round is two products with P and
+        # the squared norms of those parts drop by (q·p)²
+        # float32: P only ranks the candidates (its rounding, ~1e-7 of a column, stays far
+        # below the thresholds); the fit below uses the exact products
+        Wt = np.ascontiguousarray(W.T, np.float32)
+        P = Wt[[a for a, _ in cand]] * Wt[[b for _, b in cand]]
+        full = np.einsum("ij,ij->i", P, P, dtype=np.float64)
+        QP = (P @ Q.astype(np.float32)).astype(np.float64)
+        nrm = full - np.einsum("ij,ij->i", QP, QP)
+        basis: list[np.ndarray] = []
         for _ in range(int(max_pairs)):
-            nrm = np.einsum("ij,ij->j", P, P)
-            score = np.where(nrm > 1e-12 * max(float(nrm.max()), 1e-300), (P.T @ r) ** 2 / np.maximum(nrm, 1e-300), 0.0)
+            ok = nrm > 1e-5 * full
+            if not ok.any():
+                break
+            score = np.where(ok, (P @ r.astype(np.float32)).astype(np.float64) ** 2 / np.where(ok, nrm, 1.0), 0.0)
             j = int(np.argmax(score))
             if score[j] < min_gain * left:
                 break
             chosen.append(cand[j])
-            q = P[:, j] / np.sqrt(nrm[j])
+            q = W[:, cand[j][0]] * W[:, cand[j][1]]
+            q -= Q @ (Q.T @ q)
+            for b_ in basis:
+                q -= b_ * (b_ @ q)
+            q /= np.linalg.norm(q)
+            basis.append(q)
             r = r - q * (q @ r)
-            P -= np.outer(q, q @ P)
+            nrm = nrm - (P @ q.astype(np.float32)).astype(np.float64) ** 2
+            nrm[j] = 0.0
     X = np.hstack([W] + [(W[:, a] * W[:, b])[:, None] for a, b in chosen])
     mean = X.mean(axis=0)
     Xc = X - mean

@@ -24,6 +24,8 @@ CHUNK_BYTES = 32 << 20
 # Frames per chunk of the normal sums at most (a cache-sized chunk; measured: 512 frames of
 # 3,660 coordinates ran 15 % faster than 1,146).
 SUM_FRAMES = 512
+# Threads forming the normal sums at most (one per core; each runs one-thread BLAS).
+SUM_THREADS = 2
 # Eigenvalues of a singular AᵀA below this fraction of the largest count as zero (plain LR).
 PINV_RTOL = 1e-11
 
@@ -118,7 +120,7 @@ def _one_blas_thread():
     return _CONTROLLER[0].limit(limits=1, user_api="blas")
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _center_chunk(src, off, out, sq):  # pragma: no cover - numba
     """``out = src − off`` in float64 and ``sq += Σ_rows out²`` in one pass over the chunk."""
     n, m = src.shape
@@ -129,22 +131,29 @@ def _center_chunk(src, off, out, sq):  # pragma: no cover - numba
             sq[j] += x * x
 
 
+def _tasks(groups: np.ndarray, step: int) -> list[tuple[int, int, int]]:
+    """(start, stop, group) chunks of at most ``step`` frames inside the runs of one group."""
+    return [(s, min(e, s + step), k) for s0, e, k in _runs(groups) for s in range(s0, e, step)]
+
+
 def _accumulate(frames, A, offset, groups, n_groups) -> list[Normal]:
     T, V = frames.shape[0], frames.shape[1]
     n = A.shape[1]
-    out = [Normal(np.zeros((n, n)), np.zeros((n, 3 * V)), np.zeros(3 * V), 0) for _ in range(n_groups)]
     off = np.ascontiguousarray(offset, np.float64).reshape(-1)
     flat = frames.reshape(T, -1)
     step = max(1, min(SUM_FRAMES, CHUNK_BYTES // (24 * max(V, 1))))
-    # one float64 buffer reused for every chunk (a fresh chunk per step costs page faults)
-    buf = np.empty((min(step, T), 3 * V))
-    for start, stop, k in _runs(groups):
-        o = out[k]
-        Ak = A[start:stop]
-        o.AtA += Ak.T @ Ak
-        o.count += stop - start
-        for s in range(start, stop, step):
-            e = min(stop, s + step)
+    tasks = _tasks(groups, step)
+    workers = min(_workers(), len(tasks) // 2) if len(tasks) >= 4 else 1
+
+    def run(mine) -> list[Normal]:
+        out = [Normal(np.zeros((n, n)), np.zeros((n, 3 * V)), np.zeros(3 * V), 0) for _ in range(n_groups)]
+        # one float64 buffer reused for every chunk (a fresh chunk per step costs page faults)
+        buf = np.empty((min(step, T), 3 * V))
+        for s, e, k in mine:
+            o = out[k]
+            Ak = A[s:e]
+            o.AtA += Ak.T @ Ak
+            o.count += e - s
             X = buf[:e - s]
             src = flat[s:e]
             if src.flags.c_contiguous and src.dtype in (np.float32, np.float64):
@@ -153,8 +162,49 @@ def _accumulate(frames, A, offset, groups, n_groups) -> list[Normal]:
             else:
                 np.subtract(src, off, out=X, dtype=np.float64)
                 o.sq_cols += np.einsum("ij,ij->j", X, X)
-            o.AtX += A[s:e].T @ X
+            o.AtX += Ak.T @ X
+        return out
+
+    if workers <= 1:
+        return run(tasks)
+    # the chunks dealt round-robin to one thread per core (numba and BLAS release the GIL),
+    # each with its own buffer and sums, added in a fixed order: the result does not depend
+    # on the timing
+    results = parallel_map(run, [tasks[i::workers] for i in range(workers)])
+    out = results[0]
+    for more in results[1:]:
+        out = [a + b for a, b in zip(out, more)]
     return out
+
+
+_POOL: list = []
+
+
+def parallel_map(fn, items: list) -> list:
+    """``[fn(x) for x in items]`` on the shared pool of ``_workers()`` threads (in order).
+
+    For work that releases the GIL (BLAS, numba ``nogil``) and runs one-thread BLAS inside.
+    Called from one of the pool's own threads it runs serially (no nested waits)."""
+    import threading
+
+    if len(items) <= 1 or _workers() <= 1 or threading.current_thread().name.startswith("blendrig-sum"):
+        return [fn(x) for x in items]
+    if not _POOL:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _POOL.append(ThreadPoolExecutor(_workers(), thread_name_prefix="blendrig-sum"))
+    return list(_POOL[0].map(fn, items))
+
+
+def _workers() -> int:
+    """Threads for the normal sums: the cores this process may use (at most ``SUM_THREADS``)."""
+    import os
+
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(SUM_THREADS, cores))
 
 
 def solve(normal: Normal, ridge: float, prior: np.ndarray, fixed: np.ndarray | None = None,

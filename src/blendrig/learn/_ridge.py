@@ -165,7 +165,9 @@ def choose(parts: list, total: _lsq.Normal, pri: np.ndarray, fixed: np.ndarray, 
     with one_thread():
         if tie is None or tie_auto:
             # the ridge grid is searched without the tie: one eigendecomposition per fold
-            paths = [_FoldPath(tr, p, psub, fixed) for tr, p in zip(trains, sub)] if not fixed[0] else None
+            # one eigendecomposition per fold, the folds on the cores (BLAS stays one-thread)
+            paths = (_lsq.parallel_map(lambda tp: _FoldPath(tp[0], tp[1], psub, fixed), list(zip(trains, sub)))
+                     if not fixed[0] else None)
             for lam in grid:
                 lam = float(lam)
                 if paths is not None and all(pa.usable(lam) for pa in paths):

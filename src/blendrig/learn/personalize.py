@@ -220,7 +220,8 @@ def fit_lr(
         total = _lsq.accumulate(frames, A, offset, groups, 1)[0]
     if tie_obj is not None and tie_auto and not tie_table:
         tie_obj = tie_obj.with_strength(DEFAULT_TIE)
-    theta, rank = _lsq.solve(total, ridge, pri, fixed, tie_obj)
+    with _ridge.one_thread():
+        theta, rank = _lsq.solve(total, ridge, pri, fixed, tie_obj)
     if localize is not None and ridge > 0:
         extra = np.zeros((K + 1, template.V))
         extra[1:] = support_penalty(template.deltas if prior is None else prior, localize)
