@@ -20,20 +20,25 @@ def experiment(ict_rig, ict_dir, livelink_csv):
 def test_lr_beats_template_on_every_frame(experiment):
     res = experiment
     ok = np.setdiff1d(np.arange(len(res.weights)), res.broken_true)
+    active = res.planted_weight > 0.05
     for rows in (np.intersect1d(ok, res.train), np.intersect1d(ok, res.heldout)):
         assert np.all(res.mse["lr"][rows] < res.mse["template"][rows])
-        # the fairer comparisons: the template's deltas on the neutral the session gives
-        # (least squares with the deltas held) and on the person's exact neutral (an oracle).
-        # LR wins overall; per frame only the personalized rig (LR + augmentation) wins
-        # everywhere: the LR face alone smears the planted shape (which it cannot express)
-        # over the neutral and the jawOpen/mouthFunnel deltas, and frames with a small planted
-        # weight pay for it (counts in the report)
-        for other in ("template_own_neutral", "template_true_neutral"):
-            assert res.rmse("lr", rows) < res.rmse(other, rows)
-            for clean in (False, True):  # against the capture and against the noise-free truth
-                d = res.clean if clean else res.mse
+        # the fairer comparisons: the template's deltas on the person's exact neutral (an
+        # oracle) and on the neutral the session gives (least squares with the deltas held).
+        # The LR face cannot express the planted product shape; its linear share leaks into
+        # the neutral and the jawOpen/mouthFunnel deltas, which costs frames where the shape
+        # is off (mostly the jaw closed). So per frame LR wins where the shape is active and on
+        # most frames, and the personalized rig (LR refit with the added target) everywhere
+        for clean in (False, True):  # against the capture and against the noise-free truth
+            d = res.clean if clean else res.mse
+            lr = d["lr"][rows]
+            oracle = d["template_true_neutral"][rows]
+            assert np.all(lr[active[rows]] < oracle[active[rows]])
+            assert np.mean(lr < oracle) > 0.9
+            assert np.mean(lr < d["template_own_neutral"][rows]) > 0.85
+            for other in ("template", "template_own_neutral", "template_true_neutral"):
+                assert res.rmse("lr", rows, clean) < res.rmse(other, rows, clean)
                 assert np.all(d["augmented"][rows] < d[other][rows])
-                assert np.all(d["augmented"][rows] < d["template"][rows])
 
 
 @pytest.mark.slow
@@ -64,9 +69,24 @@ def test_retargeting_beats_template(experiment):
     # one-sided poses beat the template as it is and the template's deltas on the session's
     # neutral, pose by pose. Against the oracle neutral they do not: no frame of the take has
     # mouthFunnel < 0.08 or mouthStretch < 0.1, so the neutral at all-zero weights is an
-    # extrapolation whose error alone is about the oracle comparison's whole pose error
+    # extrapolation, and the session's left/right channels move together (their asymmetry
+    # stays the template's)
     assert np.all(poses["personalized"] < poses["template"])
     assert np.all(poses["personalized"] < poses["template_own_neutral"])
+
+
+@pytest.mark.slow
+def test_augmentation_gives_the_planted_share_back_to_the_neutral(experiment):
+    # the LR neutral holds the linear share of the planted product shape; once augmentation
+    # has added it, the affine part of its weight goes back into the neutral and the deltas
+    res = experiment
+
+    def err(neutral):
+        return float(np.sqrt(np.mean(np.sum((neutral - res.person.neutral) ** 2, axis=1))))
+
+    assert err(res.augmentation.rig.neutral) < 0.35 * err(res.personalization.fit.neutral)
+    drv = res.augmentation.rig.metadata["drivers"][res.augmentation.added[0]]
+    assert [p[:2] for p in drv["pairs"]][0] in (["jawOpen", "mouthFunnel"], ["mouthFunnel", "jawOpen"])
 
 
 @pytest.mark.slow
