@@ -46,6 +46,10 @@ def test_personalize_writes_rig_report_and_json(cli, tmp_path, make_rig):
     assert rig.K == tpl.K + len(res["added_targets"]) and rig.flags("aug_1") == ("augmented",)
     html = (tmp_path / "rep" / "index.html").read_text()
     assert "Table 3" in html and (tmp_path / "rep" / "fig12_template_vs_lr.png").exists()
+    # the ten worst frames after augmentation are at least the median frame, so the noise
+    # bound (ten frames at the median) is never below the reduction reached
+    assert 0 < res["table3_reduction"] <= res["table3_noise_bound"] < 1
+    assert "the most any number of added targets can reach" in html
 
 
 def test_personalize_errors_are_one_line(cli, tmp_path, make_rig):

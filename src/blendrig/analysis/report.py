@@ -91,7 +91,7 @@ def personalization_report(out_dir, *, template, frames, weights, personalizatio
     parts.append('<h2>Fig. 15</h2><img src="fig15_augmentation.png">')
     parts.append(f"<h2>Table 3: the ten largest MSEs per added target</h2><p>Table-3 error reduction "
                  f"(sum of the ten largest MSEs, after vs before): {100 * aug.reduction:.1f}% "
-                 f"(stopped by {aug.stopped_by}).</p>")
+                 f"(stopped by {aug.stopped_by}).{_floor_note(aug, excl)}</p>")
     for s in aug.steps:
         rows = [{"b_frame": b["frame"], "b_mse": b["mse"], "a_frame": a["frame"], "a_mse": a["mse"]}
                 for b, a in zip(s.top10_before, s.top10_after)]
@@ -116,6 +116,40 @@ def personalization_report(out_dir, *, template, frames, weights, personalizatio
     with atomic_path(path) as tmp:
         Path(tmp).write_text(page, encoding="utf-8")
     return path
+
+
+def table3_bound(aug, excluded) -> tuple[float, float] | None:
+    """(median frame MSE after augmentation, the largest Table-3 reduction that median allows).
+
+    Most frames end at the capture's noise, so the median after is the noise floor's estimate;
+    ten frames at that floor are the best Table 3 can reach: ``1 − 10·median / (error before)``.
+    """
+    if aug.mse_after is None or aug.mse_before is None:
+        return None
+    keep = ~np.isin(np.arange(len(aug.mse_after)), np.asarray(excluded, np.int64))
+    if not keep.any():
+        return None
+    from ..learn.augment import top_frames
+
+    before = sum(t["mse"] for t in top_frames(aug.mse_before, keep))
+    med = float(np.median(aug.mse_after[keep]))
+    n = min(10, int(keep.sum()))
+    return med, (1.0 - n * med / before) if before > 0 else 0.0
+
+
+def table3_noise_bound(aug, excluded) -> float | None:
+    """The reduction bound of :func:`table3_bound` alone (None when there is nothing to bound)."""
+    b = table3_bound(aug, excluded)
+    return None if b is None else b[1]
+
+
+def _floor_note(aug, excluded) -> str:
+    b = table3_bound(aug, excluded)
+    if b is None:
+        return ""
+    return (f" The median frame's MSE after augmentation is {b[0]:.4g} (the capture's noise, for "
+            f"most frames): ten frames at that floor would be a reduction of {100 * b[1]:.1f}%, the "
+            f"most any number of added targets can reach.")
 
 
 def _render_worst(out, template, frames, weights, pers, aug, size) -> str:

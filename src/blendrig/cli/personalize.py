@@ -124,6 +124,7 @@ def run(args: argparse.Namespace) -> dict:
     from ..learn.augment import augment, top_frames
     from ..learn.personalize import map_capture, personalize
     from ..learn.retarget import fit_drivers
+    from ..analysis.report import personalization_report, table3_noise_bound
 
     if args.max_targets < 0:
         raise BlendrigError(f"--max-targets must be >= 0; got {args.max_targets}")
@@ -166,7 +167,8 @@ def run(args: argparse.Namespace) -> dict:
         if rmse_ae < table2[0]["rmse"]:
             method, rig, mse_gen = "autoencoder", ae.rig(template), mse_ae
     aug = augment(rig, frames, W, exclude=pers.excluded, train=train, max_targets=args.max_targets,
-                  target_fraction=args.target_fraction, ridge=max(pers.fit.ridge, 1e-6), mse=mse_gen)
+                  target_fraction=args.target_fraction, ridge=max(pers.fit.ridge, 1e-6), mse=mse_gen,
+                  tie=pers.fit.tie_map)
     final = aug.rig
     if aug.steps:
         dev = np.array(aug.weights)
@@ -175,8 +177,6 @@ def run(args: argparse.Namespace) -> dict:
     save(final, args.output)
     report = None
     if args.report is not None:
-        from ..analysis.report import personalization_report
-
         report = personalization_report(args.report, template=template, frames=frames, weights=W,
                                         personalization=pers, augmentation=aug, table2=table2,
                                         mse_generation=mse_gen)
@@ -184,6 +184,7 @@ def run(args: argparse.Namespace) -> dict:
         "output": str(args.output), "method": method,
         "rmse_template": rmse(pers.mse_template), "rmse_lr": table2[0]["rmse"], "rmse_ae": rmse_ae,
         "rmse_final": rmse(aug.mse_after), "added_targets": list(aug.added),
+        "table3_reduction": aug.reduction, "table3_noise_bound": table3_noise_bound(aug, pers.excluded),
         "top10_before": top_frames(aug.mse_before, usable), "top10_after": top_frames(aug.mse_after, usable),
         "augmentation": [{"name": s.name, "top10_before": s.top10_before, "top10_after": s.top10_after}
                          for s in aug.steps],
@@ -227,7 +228,7 @@ def demo_step(demo) -> tuple[dict, str]:
         out, template=face, frames=res.frames, weights=res.weights,
         personalization=res.personalization, augmentation=res.augmentation, table2=res.table2,
         extra={k: facts[k] for k in ("rmse_template", "rmse_template_own_neutral", "rmse_lr", "rmse_ae",
-                                     "rmse_final", "table3_reduction",
+                                     "rmse_final", "table3_reduction", "table3_noise_bound",
                                      "correlation_first_added_vs_planted", "broken_true",
                                      "retarget_rmse")})
     demo.files.append(str(report))
@@ -237,4 +238,5 @@ def demo_step(demo) -> tuple[dict, str]:
                                                        "excluded_frames")}, "personalization_report": str(report)},
             f"personalization (planted truth): RMSE template {facts['rmse_template']:.4f}, "
             f"LR {facts['rmse_lr']:.4f}{ae}, final {facts['rmse_final']:.4f} cm; Table 3 error "
-            f"-{100 * facts['table3_reduction']:.0f}%; report: {report}")
+            f"-{100 * facts['table3_reduction']:.0f}% (the capture noise allows at most "
+            f"-{100 * (facts['table3_noise_bound'] or 0):.0f}%); report: {report}")

@@ -339,6 +339,8 @@ def _retarget_checks(res: ExperimentResult, W_held: np.ndarray) -> dict:
 
 def summary(res: ExperimentResult) -> dict:
     """The headline numbers (JSON-ready)."""
+    from ..analysis.report import table3_noise_bound
+
     usable = np.setdiff1d(res.train, res.excluded)
     held = np.setdiff1d(res.heldout, res.broken_true)
     aug = res.augmentation
@@ -354,6 +356,7 @@ def summary(res: ExperimentResult) -> dict:
         "broken_true": [int(i) for i in res.broken_true],
         "added_targets": list(aug.added),
         "table3_reduction": aug.reduction,
+        "table3_noise_bound": table3_noise_bound(aug, res.excluded),
         "correlation_first_added_vs_planted": res.correlation,
         "top10_before": top_frames(aug.mse_before, np.isin(np.arange(len(aug.mse_before)), usable)),
         "top10_after": top_frames(aug.mse_after, np.isin(np.arange(len(aug.mse_after)), usable)),
