@@ -89,5 +89,13 @@ def test_reparameterize_moves_the_linear_part_out_of_the_new_target(make_rig):
             scale = (w @ prod) / (prod @ prod)
             assert np.sqrt(np.mean((w - scale * prod) ** 2)) < 0.05 * np.abs(scale * prod).max()
             assert aug.reduction >= 0.8
+            # the returned rig carries the new target's driver: retargeting the session's
+            # coefficients sets its weight close to the solved one
+            from blendrig.learn.retarget import retarget_weights
+
+            drv = aug.rig.metadata["drivers"]["aug_1"]
+            assert drv["pairs"][0][:2] == [tpl.names[0], tpl.names[1]]
+            wr = retarget_weights(aug.rig, W)[:, -1]
+            assert np.corrcoef(wr, w)[0, 1] > 0.98
     assert err[True][0] < 0.2 * err[False][0]
     assert err[True][1] < 0.5 * err[False][1]

@@ -123,7 +123,6 @@ def run(args: argparse.Namespace) -> dict:
     from ..io import load, save
     from ..learn.augment import augment, top_frames
     from ..learn.personalize import map_capture, personalize
-    from ..learn.retarget import fit_drivers
     from ..analysis.report import personalization_report, table3_noise_bound
 
     if args.max_targets < 0:
@@ -169,11 +168,7 @@ def run(args: argparse.Namespace) -> dict:
     aug = augment(rig, frames, W, exclude=pers.excluded, train=train, max_targets=args.max_targets,
                   target_fraction=args.target_fraction, ridge=max(pers.fit.ridge, 1e-6), mse=mse_gen,
                   tie=pers.fit.tie_map)
-    final = aug.rig
-    if aug.steps:
-        dev = np.array(aug.weights)
-        dev[:, :template.K] = W
-        final = fit_drivers(final, dev, np.flatnonzero(usable))
+    final = aug.rig  # with a driver per added target, for retargeting
     save(final, args.output)
     report = None
     if args.report is not None:

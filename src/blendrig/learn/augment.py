@@ -13,6 +13,12 @@ One step:
    delta applied to what the old targets leave (``w' = B'⁺ F'``), then every weight by the exact
    box-constrained solve of :func:`blendrig.solve_weights` from the device's slider ranges.
 
+Each step also moves the part of the new weight that the device's coefficients explain
+linearly into the neutral and the deltas (:func:`_reparameterize`; no face changes), and the
+returned rig carries a driver per added target (``metadata["drivers"]``, see
+:func:`blendrig.learn.retarget.fit_drivers`), so :func:`blendrig.learn.retarget` can set it from
+another performer's coefficients.
+
 Steps repeat until the Table-3 error (the sum of the ten largest frame MSEs) has fallen by
 ``target_fraction`` of its value before augmentation (the paper: 80%) or ``max_targets`` targets
 were added. Each added target is named ``aug_<n>`` and flagged ``"augmented"`` in the rig.
@@ -69,7 +75,8 @@ class Augmentation:
 
     Attributes
     ----------
-    rig : Rig                 the rig with the added targets (flagged "augmented")
+    rig : Rig                 the rig with the added targets (flagged "augmented") and their
+                              drivers (``metadata["drivers"]``)
     weights : (T, K+n)        the recomputed weights
     steps : list of AugmentStep
     mse_before, mse_after : (T,) per-frame MSE before and after augmentation
@@ -304,4 +311,10 @@ def augment(
             stopped = "fraction"
     final = sum(t["mse"] for t in top_frames(mse, usable, top))
     reduction = 1.0 - final / base if base > 0 else 0.0
+    if steps:
+        # each added target's driver, for retargeting: its solved weight as a function of the
+        # device's coefficients over the fitting frames
+        from .retarget import fit_drivers
+
+        rig = fit_drivers(rig, np.hstack([W_dev, W[:, W_dev.shape[1]:]]), np.flatnonzero(usable))
     return Augmentation(rig, W, steps, mse0, mse, float(reduction), stopped)

@@ -26,7 +26,7 @@ from ..rig import Part, Rig
 from . import _lsq
 from .augment import augment, top_frames
 from .personalize import capture_weights, personalize
-from .retarget import fit_drivers, retarget_weights
+from .retarget import retarget_weights
 
 __all__ = ["Person", "make_person", "make_capture", "face_region", "run_experiment",
            "ExperimentResult", "ASYMMETRIC_POSES", "ICT_FACE_VERTICES"]
@@ -307,13 +307,7 @@ def _retarget_checks(res: ExperimentResult, W_held: np.ndarray) -> dict:
     """Parallel parameterization through the personalized rig vs the template, scored against
     the person's noise-free faces: the held-out coefficients and one-sided poses."""
     tpl, person = res.template, res.person
-    aug = res.augmentation
-    K = tpl.K
-    dev = np.array(aug.weights)
-    dev[:, :K] = res.weights
-    rig = fit_drivers(aug.rig, dev, np.setdiff1d(res.train, res.excluded)) if aug.steps else aug.rig
-    res.augmentation = type(aug)(rig, aug.weights, aug.steps, aug.mse_before, aug.mse_after,
-                                 aug.reduction, aug.stopped_by)
+    rig = res.augmentation.rig  # with a driver per added target
     names = tpl.names
     poses = []
     for pose in ASYMMETRIC_POSES:

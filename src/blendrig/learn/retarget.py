@@ -7,7 +7,8 @@ augmentation (flagged ``"augmented"``) have no device channel: :func:`fit_driver
 one's weight as a function of the device's coefficients on the capture session (linear terms
 plus the few channel products that explain the rest — a shape the template lacks often appears
 only in combination, like a mouth shape active with jawOpen·mouthFunnel) and records it in the
-rig's metadata; without a driver an added target stays at 0.
+rig's metadata (:func:`blendrig.learn.augment` does this for the targets it adds); without a
+driver an added target stays at 0.
 """
 
 from __future__ import annotations
