@@ -286,6 +286,11 @@ def test_demo_writes_glb_and_sheet(cli, tmp_path):
     assert glb.parent == out_dir.resolve() and sheet.exists()
     anim = blendrig.load_weights(glb)
     assert anim.T == 300
+    report = Path(r["personalization_report"])
+    page = report.read_text()
+    assert "Table 3" in page and "Retargeting (Figs. 18–20)" in page
+    # three held-out frames and three one-sided poses, each next to the person's own face
+    assert len(list(report.parent.glob("retarget_*.png"))) == 6 and "eyeBlink_L 1" in page
 
 
 def test_demo_human_output_ends_with_the_folder(cli, tmp_path, monkeypatch):

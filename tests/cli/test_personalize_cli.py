@@ -66,3 +66,20 @@ def test_personalize_errors_are_one_line(cli, tmp_path, make_rig):
     code, out, err = cli("personalize", "--template", tmp_path / "tpl.npz", "--capture",
                          tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "--ridge", "lots")
     assert code == 2 and "--ridge" in err
+
+
+def test_personalize_retarget_pictures(cli, tmp_path, make_rig):
+    tpl = _files(tmp_path, make_rig, T=300)
+    rng = np.random.default_rng(5)
+    blendrig.save_weights(blendrig.Animation(np.arange(12) / 30.0, rng.random((12, tpl.K)), tpl.names),
+                          tmp_path / "other.csv")
+    code, out, err = cli("personalize", "--template", tmp_path / "tpl.npz", "--capture",
+                         tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "--report", tmp_path / "rep",
+                         "--retarget", tmp_path / "other.csv", "--retarget-frames", "3", "-q")
+    assert code == 0, err
+    html = (tmp_path / "rep" / "index.html").read_text()
+    assert "Retargeting (Figs. 18–20)" in html and "other.csv frame 11" in html
+    assert sorted(p.name for p in (tmp_path / "rep").glob("retarget_*.png")) == [f"retarget_{i}.png" for i in range(3)]
+    code, out, err = cli("personalize", "--template", tmp_path / "tpl.npz", "--capture",
+                         tmp_path / "cap.npz", "-o", tmp_path / "me2.npz", "--retarget", tmp_path / "other.csv")
+    assert code == 2 and "--retarget needs --report" in err and not (tmp_path / "me2.npz").exists()

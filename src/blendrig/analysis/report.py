@@ -3,16 +3,48 @@
 from __future__ import annotations
 
 import html
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ..errors import BlendrigError
 from ..io.atomic import atomic_path
 
-__all__ = ["personalization_report"]
+__all__ = ["personalization_report", "Retargeting", "table3_bound", "table3_noise_bound"]
 
 # Worst frames rendered side by side.
 RENDER_FRAMES = 3
+
+
+@dataclass(frozen=True, eq=False)
+class Retargeting:
+    """Another performer's coefficients shown on the personalized rig and on the template, side
+    by side (paper 000 Figs. 18–20).
+
+    Attributes
+    ----------
+    weights : (n, K) the source's coefficients on the template's targets, one row per picture
+    labels : n str, a caption per row (e.g. "held-out frame 3500", "eyeBlink_L 1")
+    source : (n, V, 3) the source's own faces when known (the planted experiment), else None:
+             with it, both faces get heat maps of their distance to it; without, the heat maps
+             show the two faces' distance to each other
+    """
+
+    weights: np.ndarray
+    labels: tuple
+    source: np.ndarray | None = None
+
+    def check(self, template) -> None:
+        """Fail early (before anything is written) when the shapes do not fit ``template``."""
+        W = np.asarray(self.weights)
+        if W.ndim != 2 or W.shape[1] != template.K:
+            raise BlendrigError(f"retargeting weights must have shape (n, {template.K}); got {W.shape}")
+        if len(self.labels) != len(W):
+            raise BlendrigError(f"retargeting labels must have {len(W)} entries; got {len(self.labels)}")
+        if self.source is not None and np.shape(self.source) != (len(W), template.V, 3):
+            raise BlendrigError(f"retargeting source must have shape ({len(W)}, {template.V}, 3); "
+                                f"got {np.shape(self.source)}")
 
 
 def _table(rows, columns) -> str:
@@ -35,7 +67,8 @@ def _faces_at(rig, weights, idx) -> np.ndarray:
 
 def personalization_report(out_dir, *, template, frames, weights, personalization, augmentation,
                            table2, mse_generation=None, extra: dict | None = None,
-                           render: bool = True, size: int = 220) -> Path:
+                           render: bool = True, size: int = 220,
+                           retargeting: Retargeting | None = None) -> Path:
     """Write ``index.html`` and its PNGs into ``out_dir``; returns the HTML path.
 
     Parameters
@@ -47,9 +80,13 @@ def personalization_report(out_dir, *, template, frames, weights, personalizatio
     augmentation : :class:`blendrig.learn.Augmentation`
     table2 : list of {method, seconds, rmse[, rmse_heldout]}
     extra : more facts to list (name -> value)
+    retargeting : another performer's coefficients to show on the personalized rig
+        (``augmentation.rig``, its added targets set by their drivers) next to the template
     """
     from .plots import plot_frame_curves
 
+    if retargeting is not None:
+        retargeting.check(template)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     pers, aug = personalization, augmentation
@@ -108,6 +145,8 @@ def personalization_report(out_dir, *, template, frames, weights, personalizatio
             f"<li>{html.escape(str(k))}: {html.escape(str(v))}</li>" for k, v in extra.items()) + "</ul>")
     if render and aug.steps is not None:
         parts.append(_render_worst(out, template, frames, weights, pers, aug, size))
+    if render and retargeting is not None:
+        parts.append(_render_retargeting(out, template, aug.rig, retargeting, size))
     page = ("<!doctype html><html><head><meta charset='utf-8'><title>blendrig personalization</title>"
             "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:"
             "collapse}td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}img{max-width:100%}"
@@ -173,3 +212,32 @@ def _render_worst(out, template, frames, weights, pers, aug, size) -> str:
                           tile_size=(size, size), path=out / name)
         html_parts.append(f'<h3>frame {int(k)}</h3><img src="{name}">')
     return "\n".join(html_parts)
+
+
+def _render_retargeting(out, template, rig, rt: Retargeting, size) -> str:
+    from ..learn.retarget import retarget
+    from ..render import render_comparison
+
+    W = np.asarray(rt.weights, np.float64)
+    ours = retarget(rig, W, template.names)
+    theirs = _faces_at(template, W, slice(None))
+    src = None if rt.source is None else np.asarray(rt.source, np.float64)
+    what = "source, personalized rig, template" if src is not None else "personalized rig, template"
+    parts = [f"<h2>Retargeting (Figs. 18–20): {what}, same coefficients</h2>"]
+    if src is None:
+        parts.append("<p>Heat maps: each face's distance to the other one.</p>")
+    for i, label in enumerate(rt.labels):
+        if src is not None:
+            tiles = [src[i], ours[i], theirs[i]]
+            titles = ["source", "personalized", "template"]
+            errs = [None, np.linalg.norm(ours[i] - src[i], axis=1), np.linalg.norm(theirs[i] - src[i], axis=1)]
+        else:
+            tiles = [ours[i], theirs[i]]
+            titles = ["personalized", "template"]
+            d = np.linalg.norm(ours[i] - theirs[i], axis=1)
+            errs = [d, d]
+        name = f"retarget_{i}.png"
+        render_comparison(tiles, template.faces, titles, errors=errs, units=template.units,
+                          error_label="distance", tile_size=(size, size), path=out / name)
+        parts.append(f'<h3>{html.escape(str(label))}</h3><img src="{name}">')
+    return "\n".join(parts)

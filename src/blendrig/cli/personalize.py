@@ -32,6 +32,7 @@ def register(subparsers) -> None:
             "blendrig personalize --template ict.glb --capture session.npz -o me.glb --report report",
             "blendrig personalize --template ict.glb --capture frames/ --capture-weights take.csv -o me.glb",
             "blendrig personalize --template ict.glb --capture session.npz -o me.glb --ridge 0 --exclude paper",
+            "blendrig personalize --template ict.glb --capture session.npz -o me.glb --report report --retarget other.csv",
         ],
     )
     p.add_argument("--template", required=True, type=existing_path, metavar="RIG",
@@ -54,6 +55,11 @@ def register(subparsers) -> None:
                    help="stop adding when the ten worst frames' error fell by this fraction (default 0.8)")
     p.add_argument("--heldout", type=float, default=0.0,
                    help="fraction of the last frames kept out of the fit and only scored (default 0)")
+    p.add_argument("--retarget", type=existing_path, metavar="WEIGHTS",
+                   help="another performer's coefficients (CSV, Live Link or plain): the report "
+                        "shows frames of it on the personalized rig next to the template (Figs. 18-20)")
+    p.add_argument("--retarget-frames", type=int, default=4, metavar="N",
+                   help="frames of --retarget shown, evenly spread (default 4)")
     p.add_argument("--autoencoder", type=int, default=0, metavar="EPOCHS",
                    help="also train the autoencoder of §3.1.2 for EPOCHS and keep the better (needs torch)")
 
@@ -127,6 +133,10 @@ def run(args: argparse.Namespace) -> dict:
 
     if args.max_targets < 0:
         raise BlendrigError(f"--max-targets must be >= 0; got {args.max_targets}")
+    if args.retarget is not None and args.report is None:
+        raise BlendrigError("--retarget needs --report DIR (the side-by-side pictures go into the report)")
+    if args.retarget_frames < 1:
+        raise BlendrigError(f"--retarget-frames must be >= 1; got {args.retarget_frames}")
     if not 0 < args.target_fraction <= 1:
         raise BlendrigError(f"--target-fraction must be in (0, 1]; got {args.target_fraction}")
     if not 0 <= args.heldout < 1:
@@ -137,6 +147,16 @@ def run(args: argparse.Namespace) -> dict:
     W, dropped = map_capture(template, weights, names)
     if dropped:
         note(args, f"note: {len(dropped)} capture channel(s) the template lacks were dropped: {', '.join(dropped)}")
+    retargeting = None
+    if args.retarget is not None:  # read before the long work: a bad file fails at once
+        from ..analysis.report import Retargeting
+        from ..io import load_weights
+
+        other = load_weights(args.retarget)
+        Wb, _ = map_capture(template, np.asarray(other.weights), other.names)
+        n = min(args.retarget_frames, len(Wb))
+        pick = np.linspace(0, len(Wb) - 1, n).round().astype(int)
+        retargeting = Retargeting(Wb[pick], tuple(f"{args.retarget.name} frame {int(j)}" for j in pick))
     T = len(frames)
     n_train = T - int(round(args.heldout * T))
     train = np.arange(n_train)
@@ -174,7 +194,7 @@ def run(args: argparse.Namespace) -> dict:
     if args.report is not None:
         report = personalization_report(args.report, template=template, frames=frames, weights=W,
                                         personalization=pers, augmentation=aug, table2=table2,
-                                        mse_generation=mse_gen)
+                                        mse_generation=mse_gen, retargeting=retargeting)
     result = {
         "output": str(args.output), "method": method,
         "rmse_template": rmse(pers.mse_template), "rmse_lr": table2[0]["rmse"], "rmse_ae": rmse_ae,
@@ -202,7 +222,7 @@ def demo_step(demo) -> tuple[dict, str]:
     """``blendrig demo`` step: the issue-4 experiment on the embedded sample, with its report."""
     from ..analysis.report import personalization_report
     from ..data import sample_identity, sample_rig, sample_session
-    from ..learn.experiment import face_region, run_experiment, summary
+    from ..learn.experiment import face_region, retargeting_examples, run_experiment, summary
 
     rig = sample_rig()
     # ICT's face skin only (the sockets are hidden and dilute the per-frame means)
@@ -222,6 +242,7 @@ def demo_step(demo) -> tuple[dict, str]:
     report = personalization_report(
         out, template=face, frames=res.frames, weights=res.weights,
         personalization=res.personalization, augmentation=res.augmentation, table2=res.table2,
+        retargeting=retargeting_examples(res),
         extra={k: facts[k] for k in ("rmse_template", "rmse_template_own_neutral", "rmse_lr", "rmse_ae",
                                      "rmse_final", "table3_reduction", "table3_noise_bound",
                                      "correlation_first_added_vs_planted", "broken_true",

@@ -29,7 +29,7 @@ from .personalize import capture_weights, personalize
 from .retarget import retarget_weights
 
 __all__ = ["Person", "make_person", "make_capture", "face_region", "run_experiment",
-           "ExperimentResult", "ASYMMETRIC_POSES", "ICT_FACE_VERTICES"]
+           "ExperimentResult", "ASYMMETRIC_POSES", "ICT_FACE_VERTICES", "retargeting_examples"]
 
 ICT_FACE_VERTICES = 9409  # ICT-FaceKit README: geometry #0 "Face" is vertices [0:9408]
 # One-sided poses for the retargeting check (ICT/_L _R names; missing ones are skipped).
@@ -360,3 +360,26 @@ def summary(res: ExperimentResult) -> dict:
         "seconds": res.seconds,
     }
     return out
+
+
+def retargeting_examples(res: ExperimentResult, frames: int = 3, poses=(0, 3, 4)):
+    """Figs. 18–20 of the experiment: ``frames`` held-out frames (evenly spread, broken ones
+    skipped) and the one-sided poses ``poses`` (indices into the usable ASYMMETRIC_POSES), each
+    with the person's own noise-free face as the source (a ``report.Retargeting``)."""
+    from ..analysis.report import Retargeting
+
+    names = res.template.names
+    held = np.setdiff1d(res.heldout, res.broken_true)
+    pick = held[np.linspace(0, len(held) - 1, min(frames, len(held))).round().astype(int)] if len(held) else held
+    rows = [res.weights[j] for j in pick]
+    labels = [f"held-out frame {int(j)}" for j in pick]
+    usable = [p for p in ASYMMETRIC_POSES if all(n in names for n in p)]
+    for i in poses:
+        if i < len(usable):
+            w = np.zeros(len(names))
+            for n, v in usable[i].items():
+                w[names.index(n)] = v
+            rows.append(w)
+            labels.append(" + ".join(f"{n} {v:g}" for n, v in usable[i].items()))
+    W = np.array(rows).reshape(-1, len(names))
+    return Retargeting(W, tuple(labels), res.person.faces(W, names, np.float64))
