@@ -83,3 +83,25 @@ def test_personalize_retarget_pictures(cli, tmp_path, make_rig):
     code, out, err = cli("personalize", "--template", tmp_path / "tpl.npz", "--capture",
                          tmp_path / "cap.npz", "-o", tmp_path / "me2.npz", "--retarget", tmp_path / "other.csv")
     assert code == 2 and "--retarget needs --report" in err and not (tmp_path / "me2.npz").exists()
+
+
+def test_eval_sets_added_targets_by_their_drivers(cli, tmp_path, make_rig):
+    # retargeting from the command line: another performer's curves name only the template's
+    # targets; `eval` fills the added target from its driver (the planted shape follows w0*w1)
+    tpl = _files(tmp_path, make_rig)
+    code, _, err = cli("personalize", "--template", tmp_path / "tpl.npz", "--capture",
+                       tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "-q")
+    assert code == 0, err
+    me = blendrig.load(tmp_path / "me.npz")
+    assert "aug_1" in me.metadata["drivers"]
+    rng = np.random.default_rng(9)
+    Wb = rng.random((20, tpl.K))
+    blendrig.save_weights(blendrig.Animation(np.arange(20) / 30.0, Wb, tpl.names), tmp_path / "other.csv")
+    code, out, err = cli("eval", tmp_path / "me.npz", tmp_path / "other.csv", "-o", tmp_path / "out.npz")
+    assert code == 0, err
+    assert "set by their drivers: aug_1" in err and "not driven" not in err
+    from blendrig.io.sequence import load_sequence
+
+    seq = load_sequence(tmp_path / "out.npz")
+    w_aug = np.asarray(seq.weights)[:, list(seq.names).index("aug_1")]
+    assert np.corrcoef(w_aug, Wb[:, 0] * Wb[:, 1])[0, 1] > 0.9

@@ -246,12 +246,24 @@ def weights_for_rig(args: argparse.Namespace, rig, animation, *, fps: float | No
             f"(curves: {', '.join(animation.names[:5])}...; targets: {', '.join(rig.names[:5])}...)"
         )
     parts = []
+    unmatched = list(mapping.unmatched_target)
+    drivers = rig.metadata.get("drivers", {}) if hasattr(rig, "metadata") else {}
+    driven = [n for n in unmatched if n in drivers]
+    if driven:
+        # targets added by augmentation have no device channel: their drivers set them from the
+        # curves that are there (retargeting a performance onto a personalized rig)
+        from ..learn.retarget import driver_weights
+
+        filled = driver_weights(rig, weights)
+        for n in driven:
+            weights[:, rig.index(n)] = filled[:, rig.index(n)]
+        unmatched = [n for n in unmatched if n not in driven]
+        parts.append(f"{len(driven)} added target(s) set by their drivers: {', '.join(driven)}")
     if mapping.unmatched_source:
         parts.append(f"{len(mapping.unmatched_source)} curve(s) match no target: "
                      + ", ".join(mapping.unmatched_source))
-    if mapping.unmatched_target:
-        parts.append(f"{len(mapping.unmatched_target)} target(s) not driven (kept at 0): "
-                     + ", ".join(mapping.unmatched_target))
+    if unmatched:
+        parts.append(f"{len(unmatched)} target(s) not driven (kept at 0): " + ", ".join(unmatched))
     if parts:
         note(args, "note: " + "; ".join(parts))
     if clip:

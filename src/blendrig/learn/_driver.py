@@ -61,7 +61,7 @@ def _span(X: np.ndarray) -> np.ndarray:
 
 
 def fit_driver(W, y, *, max_pairs: int = MAX_PAIRS, min_gain: float = MIN_GAIN,
-               ridge: float = RIDGE) -> Driver:
+               ridge: float = RIDGE, pairs=None) -> Driver:
     """Fit ``y`` (n,) on the device coefficients ``W`` (n, K) and chosen channel products.
 
     Parameters
@@ -76,6 +76,8 @@ def fit_driver(W, y, *, max_pairs: int = MAX_PAIRS, min_gain: float = MIN_GAIN,
             session cannot tell apart — the difference of two channels that always move
             together, like Live Link's eyeLookUp_L and _R — stays near 0 instead of taking two
             large opposite coefficients
+    pairs : the products to use, as (a, b) column pairs (no selection), e.g. a driver's own
+            ``pairs`` refitted to new weights
     """
     W = np.asarray(W, np.float64)
     y = np.asarray(y, np.float64)
@@ -88,6 +90,11 @@ def fit_driver(W, y, *, max_pairs: int = MAX_PAIRS, min_gain: float = MIN_GAIN,
     if int(max_pairs) != max_pairs or max_pairs < 0:
         raise BlendrigError(f"max_pairs must be an integer >= 0; got {max_pairs!r}")
     n, K = W.shape
+    if pairs is not None:
+        chosen = [(int(a), int(b)) for a, b, *_ in pairs]
+        if any(not (0 <= a < K and 0 <= b < K) for a, b in chosen):
+            raise BlendrigError(f"pairs must index the {K} columns of W; got {chosen}")
+        return _solve(W, y, chosen, ridge)
     Q = _span(np.hstack([np.ones((n, 1)), W]))
     r = y - Q @ (Q.T @ y)
     left = float(r @ r)
@@ -125,6 +132,12 @@ def fit_driver(W, y, *, max_pairs: int = MAX_PAIRS, min_gain: float = MIN_GAIN,
             r = r - q * (q @ r)
             nrm = nrm - (P @ q.astype(np.float32)).astype(np.float64) ** 2
             nrm[j] = 0.0
+    return _solve(W, y, chosen, ridge)
+
+
+def _solve(W: np.ndarray, y: np.ndarray, chosen: list, ridge: float) -> Driver:
+    """The driver's coefficients for the products ``chosen`` (ridge on the linear terms)."""
+    K = W.shape[1]
     X = np.hstack([W] + [(W[:, a] * W[:, b])[:, None] for a, b in chosen])
     mean = X.mean(axis=0)
     Xc = X - mean

@@ -130,13 +130,14 @@ def _reparameterize(theta: np.ndarray, w_new: np.ndarray, W_dev: np.ndarray, usa
     the session (and clipped by the bounded solve). The driver fit on the session
     (:func:`._driver.fit_driver`: linear terms plus channel products) tells which affine part
     belongs to the device's targets; it is moved there, in place in ``theta`` (rows: neutral,
-    the device's deltas, the added deltas, the new one last). Returns the new weights.
+    the device's deltas, the added deltas, the new one last). Returns the new weights and the
+    driver's channel products (column pairs of ``W_dev``).
     """
     drv = fit_driver(W_dev[usable], w_new[usable])
     d_new = theta[-1]
     theta[0] += drv.bias * d_new
     theta[1:1 + W_dev.shape[1]] += np.outer(drv.linear, d_new)
-    return w_new - drv.affine(W_dev)
+    return w_new - drv.affine(W_dev), [(a, b) for a, b, _ in drv.pairs]
 
 
 def augment(
@@ -225,6 +226,7 @@ def augment(
     mse0 = mse.copy()
     base = sum(t["mse"] for t in top_frames(mse, usable, top))
     steps: list[AugmentStep] = []
+    chosen: dict = {}  # name -> channel products of its driver (from the reparameterization)
     stopped = "count"
     existing = set(rig.names)
     lo_dev = np.minimum(rig.limits[:, 0], W.min(axis=0))
@@ -259,13 +261,16 @@ def augment(
         XtE = _project_weights(frames, offset, extra)
         normal = _lsq.Normal(Au.T @ Au, np.vstack([dev.AtX, XtE]), dev.sq_cols, dev.count)
         prior = np.vstack([theta, tmp[None]])
-        theta1, _ = _lsq.solve(normal, float(ridge), prior, tie=tie)
+        with _lsq._one_blas_thread():  # small; threaded BLAS would leave spinning workers
+            theta1, _ = _lsq.solve(normal, float(ridge), prior, tie=tie)
         # eqs. 10–12: F' = F_j − (B0 + Σ_i B_i w_i), then w' = B'⁺ F'
         d_new = theta1[-1]
         dn = float(d_new @ d_new)
         w_new = (_lsq.project(frames, offset, d_new[None])[:, 0] - A1[:, :-1] @ (theta1[:-1] @ d_new)) / max(dn, 1e-300)
         if reparameterize:
-            w_new = _reparameterize(theta1, w_new, W_dev, usable)
+            w_new, products = _reparameterize(theta1, w_new, W_dev, usable)
+        else:
+            products = None
         n += 1
         name = f"{prefix}{n}"
         while name in existing:
@@ -304,6 +309,8 @@ def augment(
             rig, theta, W, W_aug, A, mse, lo_dev, hi_dev = kept
             stopped = "gain"
             break
+        if products is not None:
+            chosen[name] = products
         steps.append(AugmentStep(name, int(k), before, after, sum(t["mse"] for t in before),
                                  sum(t["mse"] for t in after), time.perf_counter() - t0))
     else:
@@ -316,5 +323,7 @@ def augment(
         # device's coefficients over the fitting frames
         from .retarget import fit_drivers
 
-        rig = fit_drivers(rig, np.hstack([W_dev, W[:, W_dev.shape[1]:]]), np.flatnonzero(usable))
+        # (the products the reparameterization chose, refitted to the final weights)
+        rig = fit_drivers(rig, np.hstack([W_dev, W[:, W_dev.shape[1]:]]), np.flatnonzero(usable),
+                          pairs=chosen or None)
     return Augmentation(rig, W, steps, mse0, mse, float(reduction), stopped)

@@ -64,14 +64,16 @@ def retarget_weights(rig: Rig, weights, names=None) -> np.ndarray:
     return out[0] if single else out
 
 
-def fit_drivers(rig: Rig, device_weights, rows=None, *, max_pairs: int = MAX_PAIRS) -> Rig:
+def fit_drivers(rig: Rig, device_weights, rows=None, *, max_pairs: int = MAX_PAIRS, pairs=None) -> Rig:
     """Learn a driver for every augmented target of ``rig`` from the capture session.
 
     ``device_weights`` (T, rig.K) holds the device's coefficients in the base columns and the
     solved weights of the augmented targets in theirs (``augment(...).weights`` with the base
     columns replaced by the device's). Each driver regresses the added target's weight over
     ``rows`` on ``[1 | w]`` and the few channel products that explain what that leaves
-    (:func:`blendrig.learn._driver.fit_driver`). Returns the rig with ``metadata["drivers"]``.
+    (:func:`blendrig.learn._driver.fit_driver`). ``pairs`` ({target: [(a, b), ...]}, indices
+    into the non-augmented targets) fixes a target's products instead of choosing them.
+    Returns the rig with ``metadata["drivers"]``.
     """
     W = np.asarray(device_weights, np.float64)
     if W.shape[-1] != rig.K or W.ndim != 2:
@@ -82,7 +84,8 @@ def fit_drivers(rig: Rig, device_weights, rows=None, *, max_pairs: int = MAX_PAI
     drivers = dict(rig.metadata.get("drivers", {}))
     Wb = W[rows][:, base]
     for i in aug:
-        d = fit_driver(Wb, W[rows, i], max_pairs=max_pairs)
+        fixed = None if pairs is None else pairs.get(rig.names[i])
+        d = fit_driver(Wb, W[rows, i], max_pairs=max_pairs, pairs=fixed)
         drivers[rig.names[i]] = {
             "bias": d.bias,
             "linear": {rig.names[base[j]]: float(v) for j, v in enumerate(d.linear) if v != 0},
