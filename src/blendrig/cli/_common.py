@@ -247,7 +247,7 @@ def weights_for_rig(args: argparse.Namespace, rig, animation, *, fps: float | No
         )
     parts = []
     unmatched = list(mapping.unmatched_target)
-    drivers = rig.metadata.get("drivers", {}) if hasattr(rig, "metadata") else {}
+    drivers = rig.metadata.get("drivers", {})
     driven = [n for n in unmatched if n in drivers]
     if driven:
         # targets added by augmentation have no device channel: their drivers set them from the

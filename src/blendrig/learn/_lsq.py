@@ -95,17 +95,20 @@ def accumulate(frames, A: np.ndarray, offset: np.ndarray, groups: np.ndarray, n_
     offset : (V, 3) reference subtracted from every frame
     groups : (T,) int, the group of each frame (-1: frame not used)
     """
-    with _one_blas_thread():
+    with one_blas_thread():
         return _accumulate(frames, A, offset, groups, n_groups)
 
 
 _CONTROLLER: list = []
 
 
-def _one_blas_thread():
-    """One BLAS thread for the tall, skinny products of the sums: OpenBLAS splits an
-    (n, chunk) x (chunk, 3V) product across threads badly, and on a busy 2-core machine the
-    threaded call measured 3x slower than one thread (0.10 s vs 0.036 s at 4,500 x 3,660).
+def one_blas_thread():
+    """A context with BLAS on one thread, for the learners' small and skinny products.
+
+    OpenBLAS splits an (n, chunk) x (chunk, 3V) product across threads badly (on a busy 2-core
+    machine the threaded call measured 3x slower: 0.10 s vs 0.036 s at 4,500 x 3,660), and after
+    a threaded call its workers spin for a while, taking the cores from whatever runs next (the
+    paper-size LR went from 0.10 s to 0.06 s once its final solve ran on one thread).
 
     The thread-pool controller is built once: building one scans the loaded libraries
     (reads /proc/self/maps), a millisecond or two per call."""
@@ -235,7 +238,7 @@ def solve(normal: Normal, ridge: float, prior: np.ndarray, fixed: np.ndarray | N
         try:
             c = scipy.linalg.cho_factor(G, check_finite=False)
             # the (n, n) inverse once, then one matrix product over the 3V columns: a BLAS-3
-            # product on all cores instead of triangular solves with thousands of right sides
+            # product instead of triangular solves with thousands of right sides
             inv = scipy.linalg.cho_solve(c, np.eye(len(f)), check_finite=False)
             theta[f] = inv @ rhs
             return theta, len(f)

@@ -19,22 +19,12 @@ any set of excluded frames is removed by subtracting those frames' own sums.
 
 from __future__ import annotations
 
-import contextlib
-
 import numpy as np
 
 from . import _lsq
 
 # Coordinates used to choose the ridge strength.
 CV_COLUMNS = 2000
-
-
-@contextlib.contextmanager
-def one_thread():
-    """BLAS on one thread for the many tiny products of the grid search: on a busy machine a
-    multi-threaded BLAS call of this size waits for its threads longer than it computes."""
-    with _lsq._one_blas_thread():
-        yield
 
 
 def cv_columns(n: int) -> np.ndarray:
@@ -162,10 +152,10 @@ def choose(parts: list, total: _lsq.Normal, pri: np.ndarray, fixed: np.ndarray, 
 
     table: list = []
     tie_table: list = []
-    with one_thread():
+    with _lsq.one_blas_thread():  # many tiny products: threads would wait longer than compute
         if tie is None or tie_auto:
-            # the ridge grid is searched without the tie: one eigendecomposition per fold
-            # one eigendecomposition per fold, the folds on the cores (BLAS stays one-thread)
+            # the ridge grid is searched without the tie: one eigendecomposition per fold, the
+            # folds on the cores
             paths = (_lsq.parallel_map(lambda tp: _FoldPath(tp[0], tp[1], psub, fixed), list(zip(trains, sub)))
                      if not fixed[0] else None)
             for lam in grid:

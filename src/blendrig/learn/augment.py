@@ -119,7 +119,8 @@ def _project_weights(frames, offset, E: np.ndarray) -> np.ndarray:
     return out
 
 
-def _reparameterize(theta: np.ndarray, w_new: np.ndarray, W_dev: np.ndarray, usable: np.ndarray) -> np.ndarray:
+def _reparameterize(theta: np.ndarray, w_new: np.ndarray, W_dev: np.ndarray,
+                    usable: np.ndarray) -> tuple[np.ndarray, list]:
     """Give the new target the part of its weight that the device's targets cannot express.
 
     The refit has a gauge freedom: the weights ``w`` of the new delta ``d`` and
@@ -261,7 +262,7 @@ def augment(
         XtE = _project_weights(frames, offset, extra)
         normal = _lsq.Normal(Au.T @ Au, np.vstack([dev.AtX, XtE]), dev.sq_cols, dev.count)
         prior = np.vstack([theta, tmp[None]])
-        with _lsq._one_blas_thread():  # small; threaded BLAS would leave spinning workers
+        with _lsq.one_blas_thread():
             theta1, _ = _lsq.solve(normal, float(ridge), prior, tie=tie)
         # eqs. 10–12: F' = F_j − (B0 + Σ_i B_i w_i), then w' = B'⁺ F'
         d_new = theta1[-1]

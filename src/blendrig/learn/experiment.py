@@ -29,7 +29,8 @@ from .personalize import capture_weights, personalize
 from .retarget import retarget_weights
 
 __all__ = ["Person", "make_person", "make_capture", "face_region", "run_experiment",
-           "ExperimentResult", "ASYMMETRIC_POSES", "ICT_FACE_VERTICES", "retargeting_examples"]
+           "ExperimentResult", "ASYMMETRIC_POSES", "ICT_FACE_VERTICES", "retargeting_examples",
+           "pose_weights"]
 
 ICT_FACE_VERTICES = 9409  # ICT-FaceKit README: geometry #0 "Face" is vertices [0:9408]
 # One-sided poses for the retargeting check (ICT/_L _R names; missing ones are skipped).
@@ -303,19 +304,26 @@ def run_experiment(
     return result
 
 
+def pose_weights(names) -> list[tuple[str, np.ndarray]]:
+    """(caption, weights on ``names``) of each ASYMMETRIC_POSES entry whose targets all exist."""
+    names = list(names)
+    out = []
+    for pose in ASYMMETRIC_POSES:
+        if all(n in names for n in pose):
+            w = np.zeros(len(names))
+            for n, v in pose.items():
+                w[names.index(n)] = v
+            out.append((" + ".join(f"{n} {v:g}" for n, v in pose.items()), w))
+    return out
+
+
 def _retarget_checks(res: ExperimentResult, W_held: np.ndarray) -> dict:
     """Parallel parameterization through the personalized rig vs the template, scored against
     the person's noise-free faces: the held-out coefficients and one-sided poses."""
     tpl, person = res.template, res.person
     rig = res.augmentation.rig  # with a driver per added target
     names = tpl.names
-    poses = []
-    for pose in ASYMMETRIC_POSES:
-        if all(n in names for n in pose):
-            w = np.zeros(len(names))
-            for n, v in pose.items():
-                w[names.index(n)] = v
-            poses.append((" + ".join(f"{n} {v:g}" for n, v in pose.items()), w))
+    poses = pose_weights(names)
     out = {}
     for label, W in (("heldout", W_held), ("poses", np.array([w for _, w in poses]).reshape(-1, len(names)))):
         truth = person.faces(W, names, np.float64)
@@ -373,13 +381,10 @@ def retargeting_examples(res: ExperimentResult, frames: int = 3, poses=(0, 3, 4)
     pick = held[np.linspace(0, len(held) - 1, min(frames, len(held))).round().astype(int)] if len(held) else held
     rows = [res.weights[j] for j in pick]
     labels = [f"held-out frame {int(j)}" for j in pick]
-    usable = [p for p in ASYMMETRIC_POSES if all(n in names for n in p)]
+    usable = pose_weights(names)
     for i in poses:
         if i < len(usable):
-            w = np.zeros(len(names))
-            for n, v in usable[i].items():
-                w[names.index(n)] = v
-            rows.append(w)
-            labels.append(" + ".join(f"{n} {v:g}" for n, v in usable[i].items()))
+            labels.append(usable[i][0])
+            rows.append(usable[i][1])
     W = np.array(rows).reshape(-1, len(names))
     return Retargeting(W, tuple(labels), res.person.faces(W, names, np.float64))

@@ -220,7 +220,7 @@ def fit_lr(
         total = _lsq.accumulate(frames, A, offset, groups, 1)[0]
     if tie_obj is not None and tie_auto and not tie_table:
         tie_obj = tie_obj.with_strength(DEFAULT_TIE)
-    with _ridge.one_thread():
+    with _lsq.one_blas_thread():
         theta, rank = _lsq.solve(total, ridge, pri, fixed, tie_obj)
     if localize is not None and ridge > 0:
         extra = np.zeros((K + 1, template.V))
