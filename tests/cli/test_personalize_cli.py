@@ -49,7 +49,7 @@ def test_personalize_writes_rig_report_and_json(cli, tmp_path, make_rig):
     # the ten worst frames after augmentation are at least the median frame, so the noise
     # bound (ten frames at the median) is never below the reduction reached
     assert 0 < res["table3_reduction"] <= res["table3_noise_bound"] < 1
-    assert "the most any number of added targets can reach" in html
+    assert "the reduction can reach at most" in html
 
 
 def test_personalize_errors_are_one_line(cli, tmp_path, make_rig):

@@ -186,9 +186,9 @@ def _floor_note(aug, excluded) -> str:
     b = table3_bound(aug, excluded)
     if b is None:
         return ""
-    return (f" The median frame's MSE after augmentation is {b[0]:.4g} (the capture's noise, for "
-            f"most frames): ten frames at that floor would be a reduction of {100 * b[1]:.1f}%, the "
-            f"most any number of added targets can reach.")
+    return (f" The median frame's MSE after augmentation is {b[0]:.4g} (for most frames, the "
+            f"capture's noise). The ten worst frames cannot get below the typical one, so with "
+            f"this median the reduction can reach at most {100 * b[1]:.1f}%.")
 
 
 def _render_worst(out, template, frames, weights, pers, aug, size) -> str:
