@@ -102,3 +102,27 @@ def test_lr_not_worse_than_autoencoder(ict_rig, experiment):
     ae = Autoencoder(epochs=3, hidden=32).fit(res.frames, res.weights, rows=rows, template=tpl)
     mse_ae = ae.frame_mse(res.frames, res.weights)
     assert res.rmse("lr", rows) <= float(np.sqrt(np.mean(mse_ae[rows])))
+
+
+@pytest.mark.slow
+def test_without_the_planted_shape_lr_wins_on_every_frame(ict_rig, ict_dir, livelink_csv):
+    # the control: the same person, noise, broken frames and coefficients, but no expression
+    # the template lacks. Then nothing leaks into the LR face: against the capture it beats the
+    # template as it is and on the exact neutral on every non-broken frame, training and held
+    # out; only a few frames where the person's expression is nearly the template's are ties
+    # that the fit's own noise decides (against the noise-free faces, or the fitted neutral)
+    from blendrig.io.csv import read_weights_csv
+    from blendrig.io.obj import read_obj
+    from blendrig.learn.experiment import face_region, run_experiment
+
+    tpl = face_region(ict_rig)
+    ident = read_obj(ict_dir / "identities" / "identity000.obj")[0][: tpl.V]
+    anim = read_weights_csv(livelink_csv)
+    res = run_experiment(tpl, ident, anim.weights, anim.names, max_targets=0, planted=0.0)
+    ok = np.setdiff1d(np.arange(len(res.weights)), res.broken_true)
+    assert set(res.broken_true.tolist()) <= set(res.excluded.tolist())
+    for other in ("template", "template_true_neutral"):
+        assert np.all(res.mse["lr"][ok] < res.mse[other][ok])
+    for d in (res.mse, res.clean):
+        for other in ("template", "template_true_neutral", "template_own_neutral"):
+            assert np.mean(d["lr"][ok] < d[other][ok]) > 0.995

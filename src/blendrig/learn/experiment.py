@@ -88,7 +88,7 @@ def _centers(points: np.ndarray, n: int, rng) -> np.ndarray:
 
 
 def make_person(template: Rig, neutral, *, regions: int = 6, strength: float = 0.3, seed: int = 0,
-                drivers=("jawOpen", "mouthFunnel")) -> Person:
+                drivers=("jawOpen", "mouthFunnel"), planted: float = 1.0) -> Person:
     """A planted person on ``template``'s topology (see the module text).
 
     Parameters
@@ -98,6 +98,8 @@ def make_person(template: Rig, neutral, *, regions: int = 6, strength: float = 0
     regions : number of soft regions the face is split into
     strength : each region scales each target's delta per axis by 1 ± up to ``strength``
     drivers : the two targets whose weight product drives the planted mouth shape
+    planted : scale of the planted shape's peak (1: jawOpen's peak; 0: the person has no
+              expression the template lacks — a control for what the planted shape costs)
     """
     rng = np.random.default_rng(seed)
     neutral = np.asarray(neutral, np.float64)
@@ -121,10 +123,12 @@ def make_person(template: Rig, neutral, *, regions: int = 6, strength: float = 0
     width = max(float(np.sqrt(np.mean(np.sum((pts[top] - center) ** 2, axis=1)))), 1e-6)
     g = np.exp(-np.sum((pts - center) ** 2, axis=1) / (2 * (3.0 * width) ** 2))
     u = (pts[:, 0] - center[0]) / width
-    planted = g[:, None] * np.stack([0.8 * np.tanh(u), -0.4 + 0.3 * u**2, 0.7 * np.ones_like(u)], axis=1)
+    shape = g[:, None] * np.stack([0.8 * np.tanh(u), -0.4 + 0.3 * u**2, 0.7 * np.ones_like(u)], axis=1)
     jaw = float(np.linalg.norm(template.deltas[template.index(drivers[0])], axis=1).max())
-    planted *= jaw / max(float(np.linalg.norm(planted, axis=1).max()), 1e-30)
-    return Person(neutral, deltas, planted, tuple(drivers), jaw)
+    if not np.isfinite(planted) or planted < 0:
+        raise BlendrigError(f"planted must be a finite number >= 0; got {planted}")
+    shape *= planted * jaw / max(float(np.linalg.norm(shape, axis=1).max()), 1e-30)
+    return Person(neutral, deltas, shape, tuple(drivers), jaw)
 
 
 def make_capture(person: Person, weights, names, *, noise: float = 0.01, broken_every: int = 300,
@@ -231,6 +235,7 @@ def run_experiment(
     seed: int = 0,
     keep_frames: bool = False,
     tie="auto",
+    planted: float = 1.0,
 ) -> ExperimentResult:
     """Run the whole experiment: build the capture, personalize, augment, retarget, compare.
 
@@ -240,6 +245,7 @@ def run_experiment(
     identity : (V, 3) the person's neutral
     weights, names : the real take's coefficients (T, K_c) and channel names
     ae_epochs : train the autoencoder this many epochs too (0: skip; needs torch)
+    planted : scale of the planted shape (see :func:`make_person`; 0: a control without it)
     """
     t0 = time.perf_counter()
     W = capture_weights(template, weights, names)
@@ -248,7 +254,7 @@ def run_experiment(
     if not 0 < n_train < T:
         raise BlendrigError(f"train_fraction must leave frames on both sides; got {train_fraction}")
     train, held = np.arange(n_train), np.arange(n_train, T)
-    person = make_person(template, identity, seed=seed)
+    person = make_person(template, identity, seed=seed, planted=planted)
     F, broken, wp = make_capture(person, W, template.names, broken_every=broken_every, seed=seed + 1)
     secs = {"build": time.perf_counter() - t0}
     t = time.perf_counter()
