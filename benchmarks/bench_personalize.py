@@ -98,7 +98,13 @@ def main() -> None:
     if sec_epoch is not None:
         print(f"autoencoder: {sec_epoch:.3f} s/epoch at 4500x1220 (paper: {PAPER_AE_S / PAPER_EPOCHS:.3f} s/epoch on a GPU)")
     goals = {"lr_paper_s": 0.1, "lr_ict_s": 1.0, "augment_paper_s": 0.5, "augment_ict_s": 3.0, "peak_growth_gb": 2.0}
-    path = write_json("personalize", {"machine": machine_info(), "rows": rows, "goals": goals,
+    measured = {"lr_paper_s": paper["lr_auto_s"], "lr_ict_s": ict["lr_auto_s"],
+                "augment_paper_s": paper["augment_step_s"], "augment_ict_s": ict["augment_step_s"],
+                "peak_growth_gb": max(paper["peak_growth_mb"], ict["peak_growth_mb"]) / 1024}
+    met = {k: bool(measured[k] < goals[k]) for k in goals}
+    print("goals: " + "; ".join(f"{k} {measured[k]:.3g} < {goals[k]:g} ({'met' if met[k] else 'NOT met'}, "
+                                f"x{measured[k] / goals[k]:.2f} of the goal)" for k in goals))
+    path = write_json("personalize", {"machine": machine_info(), "rows": rows, "goals": goals, "goals_met": met,
                                       "ae_seconds_per_epoch": sec_epoch,
                                       "paper": {"lr_s": PAPER_LR_S, "ae_s": PAPER_AE_S, "epochs": PAPER_EPOCHS}})
     print(f"wrote {path}")
