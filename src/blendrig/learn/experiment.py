@@ -62,7 +62,7 @@ class Person:
     drivers: tuple[str, str]
     peak: float
 
-    def faces(self, weights: np.ndarray, names, dtype=np.float32, planted: bool = True) -> np.ndarray:
+    def faces(self, weights: np.ndarray, names, dtype=np.float32) -> np.ndarray:
         """Noise-free faces (T, V, 3) for weights on ``names`` (the template's targets)."""
         W = np.asarray(weights, np.float64)
         a, b = (list(names).index(d) for d in self.drivers)
@@ -72,7 +72,7 @@ class Person:
                            self.planted.reshape(1, -1)])
         for sl in _lsq.chunks(T, V):
             A = np.hstack([np.ones((sl.stop - sl.start, 1)), W[sl],
-                           (W[sl, a] * W[sl, b] * planted)[:, None]])
+                           (W[sl, a] * W[sl, b])[:, None]])
             out[sl] = (A @ basis).reshape(-1, V, 3)
         return out
 
