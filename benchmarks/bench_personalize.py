@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine_info, median_time, print_table, write_json  # noqa: E402
 
 from blendrig import Rig  # noqa: E402
-from blendrig.learn import augment, fit_lr  # noqa: E402
+from blendrig.personalize import augment, fit_lr  # noqa: E402
 
 PAPER_LR_S, PAPER_AE_S, PAPER_EPOCHS = 575.2768, 888.3696, 5000
 
@@ -50,7 +50,7 @@ def measure(label, T, V, K, runs):
     fit = fit_lr(tpl, F, W, ridge=1.0)
     rig = fit.rig(tpl)
     augment(rig, F[:64], W[:64], max_targets=1)  # compile the bounded solver
-    from blendrig.learn import _lsq
+    from blendrig.personalize import lsq as _lsq
 
     mse = _lsq.frame_mse(F, _lsq.design(W), fit.theta, fit.offset)
     steps = []
@@ -77,7 +77,7 @@ def ae_epoch(tpl, W, F):
         import torch  # noqa: F401
     except ImportError:
         return None
-    from blendrig.learn.autoencoder import Autoencoder
+    from blendrig.personalize.autoencoder import Autoencoder
 
     ae = Autoencoder(epochs=2).fit(F, W, template=tpl)
     return ae.seconds_per_epoch_

@@ -23,8 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common as C  # noqa: E402
 
 from blendrig import load  # noqa: E402
-from blendrig.learn.local import make_patches  # noqa: E402
-from blendrig.learn.select import select_bases  # noqa: E402
+from blendrig.select.local import make_patches  # noqa: E402
+from blendrig.select.greedy import select_bases  # noqa: E402
 
 FACE = 9409
 GOAL_S = 60.0

@@ -5,11 +5,11 @@
 >>> frames = blendrig.evaluate(rig, weights)          # (T, V, 3)  doctest: +SKIP
 """
 
-from .animation import Animation
+from .animation import Animation, RigCurves, map_to_rig
 from .errors import BlendrigError, FormatError, ShapeError, UnsupportedError
 from .evaluate import evaluate
 from .io import load, load_weights, save, save_weights
-from .rig import Combination, Inbetween, Part, Rig
+from .rig import Combination, Driver, Inbetween, Part, Rig
 
 
 def solve_weights(rig, frames, **options):
@@ -21,10 +21,11 @@ def solve_weights(rig, frames, **options):
 
     return _solve(rig, frames, **options)
 
+
 __version__ = "0.1.0"
 
 __all__ = [
-    "Rig", "Part", "Inbetween", "Combination", "Animation",
-    "load", "save", "load_weights", "save_weights", "evaluate", "solve_weights",
+    "Rig", "Part", "Inbetween", "Combination", "Driver", "Animation", "RigCurves",
+    "load", "save", "load_weights", "save_weights", "evaluate", "solve_weights", "map_to_rig",
     "BlendrigError", "FormatError", "ShapeError", "UnsupportedError",
 ]

@@ -8,15 +8,15 @@ y up, that is the +x side.
 
 from __future__ import annotations
 
-import re
 import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
-from ._validate import as_array, check_choice
+from .validate import as_array, check_choice
 from .errors import BlendrigError
 from .evaluate import evaluate
+from .names import mirror_name
 from .rig import COMBINATION_METHODS, Rig
 
 __all__ = ["SymmetryMap", "symmetry_map", "mirror_name", "target_from_mix", "extract_corrective",
@@ -77,18 +77,6 @@ def symmetry_map(neutral, *, axis: int = 0, tolerance: float | None = None) -> S
     dist, idx = cKDTree(p).query(q, distance_upper_bound=tolerance)
     mirror = np.where(np.isfinite(dist), idx, -1).astype(np.int64)
     return SymmetryMap(mirror, np.flatnonzero(mirror < 0), axis, float(tolerance))
-
-
-_SIDE = [(r"_L$", "_R"), (r"_R$", "_L"), (r"Left$", "Right"), (r"Right$", "Left"),
-         (r"_l$", "_r"), (r"_r$", "_l"), (r"\.L$", ".R"), (r"\.R$", ".L")]
-
-
-def mirror_name(name: str) -> str | None:
-    """``eyeBlink_L`` -> ``eyeBlink_R``, ``eyeBlinkLeft`` -> ``eyeBlinkRight``; None if unsided."""
-    for pat, rep in _SIDE:
-        if re.search(pat, name):
-            return re.sub(pat, rep, name)
-    return None
 
 
 def _sym(rig: Rig, symmetry: SymmetryMap | None) -> SymmetryMap:

@@ -24,11 +24,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._validate import as_array
+from .validate import as_array
 from .errors import BlendrigError, ShapeError
 from .rig import Rig
 
-__all__ = ["evaluate", "expand_weights", "expanded_names", "basis", "Evaluator"]
+__all__ = ["evaluate", "expand_weights", "expanded_names", "basis", "Evaluator", "inbetween_knots"]
 
 # With sparse="auto" the terms are used in sparse (CSR) form when the CSR arrays (a value and an
 # int32 column index per kept entry) take at most this fraction of the dense basis' bytes. All
@@ -50,23 +50,37 @@ def expanded_names(rig: Rig) -> tuple[str, ...]:
     return rig.names + tuple(b.name for b in rig.inbetweens) + tuple(c.name for c in rig.combinations)
 
 
-def _knot_table(rig: Rig):
-    """Per target with in-betweens: (target index, knots (n,), term index of each knot shape)."""
+def inbetween_knots(rig: Rig) -> tuple:
+    """The piecewise-linear in-between schedule of every target that has in-betweens.
+
+    One entry per such target: ``(k, knots, terms)`` with ``k`` the target's index, ``knots``
+    the sorted slider values (0 for the neutral, each in-between's weight, 1 for the full
+    target) and ``terms`` the linear term shown at each knot (-1: the neutral, a zero shape;
+    ``k``: the full target; ``K + j``: in-between j in :func:`expanded_names` order). The one
+    table behind :func:`expand_weights`, the solvers' derivatives and the glTF writer's keys.
+    Cached on the rig.
+    """
     key = "knots"
     if key not in rig.cache:
-        table = []
         by_target: dict[str, list[tuple[float, int]]] = {}
         for j, b in enumerate(rig.inbetweens):
             by_target.setdefault(b.target, []).append((b.weight, rig.K + j))
+        table = []
         for target, items in by_target.items():
             k = rig.index(target)
-            # knot 0 is the neutral (term -1, a zero shape); knot 1 is the full target k
             knots = np.array([0.0, 1.0] + [w for w, _ in items])
             terms = np.array([-1, k] + [t for _, t in items])
             order = np.argsort(knots, kind="stable")
             table.append((k, knots[order], terms[order]))
-        combos = [(np.array([rig.index(m) for m in c.members]), c.method == "product") for c in rig.combinations]
-        rig.cache[key] = (table, combos)
+        rig.cache[key] = tuple(table)
+    return rig.cache[key]
+
+
+def _combination_table(rig: Rig):
+    key = "combination_members"
+    if key not in rig.cache:
+        rig.cache[key] = [(np.array([rig.index(m) for m in c.members]), c.method == "product")
+                          for c in rig.combinations]
     return rig.cache[key]
 
 
@@ -109,7 +123,7 @@ def _expand_into(rig: Rig, w: np.ndarray, out: np.ndarray) -> None:
     if out.shape[1] == K:
         return
     out[:, K:] = 0.0
-    table, combos = _knot_table(rig)
+    table, combos = inbetween_knots(rig), _combination_table(rig)
     rows = np.arange(w.shape[0])
     for k, knots, terms in table:
         x = w[:, k]

@@ -6,10 +6,31 @@ from typing import Sequence
 
 import numpy as np
 
-from ._validate import as_array
+from .validate import as_array
 from .errors import ShapeError
 
-__all__ = ["triangulate", "vertex_normals", "face_normals"]
+__all__ = ["triangulate", "fan_corners", "vertex_normals", "face_normals"]
+
+
+def fan_corners(sizes) -> tuple[np.ndarray, np.ndarray]:
+    """The fan split of polygons stored flat: ``sizes`` (P,) corners per polygon, corners of
+    polygon p at ``offset_p .. offset_p + sizes[p] - 1`` of one corner array.
+
+    Returns ``corners (M, 3)`` (positions in the flat corner array: (a,b,c,d) -> (a,b,c),
+    (a,c,d)) and ``polygon_ids (M,)``. The one fan split of blendrig: :func:`triangulate`, the
+    OBJ and PLY readers use it, so every reader splits a polygon the same way and writers can
+    merge the fans back.
+    """
+    sizes = np.asarray(sizes, dtype=np.int64)
+    if sizes.size and sizes.min() < 3:
+        bad = int(np.flatnonzero(sizes < 3)[0])
+        raise ShapeError(f"polygon {bad} has {sizes[bad]} corners; faces need at least 3")
+    ntri = sizes - 2
+    offsets = np.cumsum(sizes) - sizes
+    poly = np.repeat(np.arange(sizes.shape[0], dtype=np.int64), ntri)
+    j = np.arange(poly.shape[0], dtype=np.int64) - np.repeat(np.cumsum(ntri) - ntri, ntri) + 1
+    c0 = offsets[poly]
+    return np.stack([c0, c0 + j, c0 + j + 1], axis=1), poly
 
 
 def triangulate(polygons: Sequence[Sequence[int]]) -> tuple[np.ndarray, np.ndarray]:
@@ -19,20 +40,9 @@ def triangulate(polygons: Sequence[Sequence[int]]) -> tuple[np.ndarray, np.ndarr
     writer can merge the fans back into the original polygons.
     """
     sizes = np.fromiter((len(p) for p in polygons), dtype=np.int64, count=len(polygons))
-    if sizes.size and sizes.min() < 3:
-        bad = int(np.flatnonzero(sizes < 3)[0])
-        raise ShapeError(f"polygon {bad} has {sizes[bad]} corners; faces need at least 3")
-    if sizes.size and (sizes == sizes[0]).all():
-        P = np.asarray(polygons, dtype=np.int64)
-        n = sizes[0]
-        fans = np.stack([np.repeat(P[:, :1], n - 2, 1), P[:, 1:-1], P[:, 2:]], axis=-1)
-        return fans.reshape(-1, 3), np.repeat(np.arange(len(P)), n - 2)
-    faces, ids = [], []
-    for i, p in enumerate(polygons):
-        for j in range(1, len(p) - 1):
-            faces.append((p[0], p[j], p[j + 1]))
-            ids.append(i)
-    return np.asarray(faces, dtype=np.int64).reshape(-1, 3), np.asarray(ids, dtype=np.int64)
+    flat = np.fromiter((v for p in polygons for v in p), dtype=np.int64, count=int(sizes.sum()))
+    corners, poly = fan_corners(sizes)
+    return flat[corners].reshape(-1, 3), poly
 
 
 def face_normals(positions, faces) -> np.ndarray:

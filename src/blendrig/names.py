@@ -27,7 +27,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from ._validate import as_array, check_choice
+from .validate import as_array, check_choice
 from .errors import BlendrigError
 
 __all__ = [
@@ -41,6 +41,8 @@ __all__ = [
     "convert_names",
     "map_names",
     "NameMap",
+    "side_of",
+    "mirror_name",
 ]
 
 # Apple's documented order (ARFaceAnchor.BlendShapeLocation, grouped Left Eye, Right Eye, Mouth
@@ -117,16 +119,46 @@ _CENTRE_BY_NORM = {_norm(n): n for n in _CENTRE}
 _SIDE_RE = re.compile(r"^(?P<stem>.+?)(?:[_.\- ]+(?P<letter>[lr])|[_.\- ]*(?P<word>left|right))$", re.IGNORECASE)
 
 
+def side_of(name: str) -> tuple[str, str] | None:
+    """``(stem, "L" | "R")`` when ``name`` ends in a side word (``_L``, ``.r``, ``Left``,
+    ``_right`` ...; a bare letter needs a separator), else None. The one parser of side
+    suffixes: :func:`mirror_name`, the ARKit matching here and the left/right ties use it."""
+    m = _SIDE_RE.match(_check_name(name).strip())
+    if m is None:
+        return None
+    return m.group("stem"), (m.group("letter") or m.group("word"))[0].upper()
+
+
+def mirror_name(name: str) -> str | None:
+    """The other side's spelling of ``name`` in the same style (``eyeBlink_L`` → ``eyeBlink_R``,
+    ``eyeBlinkLeft`` → ``eyeBlinkRight``, ``brow.l`` → ``brow.r``); None when it has no side."""
+    m = _SIDE_RE.match(_check_name(name))
+    if m is None:
+        return None
+    if m.group("letter"):
+        a, b = m.span("letter")
+        letter = name[a:b]
+        other = {"l": "r", "r": "l", "L": "R", "R": "L"}[letter]
+    else:
+        a, b = m.span("word")
+        word = name[a:b]
+        other = "right" if word.lower() == "left" else "left"
+        if word.isupper():
+            other = other.upper()
+        elif word[:1].isupper():
+            other = other.capitalize()
+    return name[:a] + other + name[b:]
+
+
 def _parse(name: str) -> tuple[str, str | None] | None:
     """(ARKit name, None) for a whole channel, (centre ARKit name, "L"/"R") for a half of one."""
     key = _norm(name)
     if key in _BY_FULL:
         return _BY_FULL[key], None
-    m = _SIDE_RE.match(name.strip())
-    if m is None:
+    sided = side_of(name)
+    if sided is None:
         return None
-    side = (m.group("letter") or m.group("word"))[0].upper()
-    stem = _norm(m.group("stem"))
+    stem, side = _norm(sided[0]), sided[1]
     if (stem, side) in _BY_STEM:
         return _BY_STEM[(stem, side)], None
     if stem in _CENTRE_BY_NORM:

@@ -22,12 +22,17 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from ._validate import as_array, check_choice
+from .validate import as_array, check_choice
 from .errors import BlendrigError, ShapeError
 
-__all__ = ["Rig", "Part", "Inbetween", "Combination", "COMBINATION_METHODS"]
+__all__ = ["Rig", "Part", "Inbetween", "Combination", "Driver", "COMBINATION_METHODS", "UNITS"]
 
 COMBINATION_METHODS = ("product", "min")
+#: Length of one unit in metres, for the units a rig may declare.
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+# Derived matrices of one kind (the first item of a cache key) kept per rig at most: a solver
+# called with many distinct confidence vectors or vertex sets keeps only the latest ones.
+CACHE_PER_KIND = 8
 
 
 def _freeze(arr: np.ndarray) -> np.ndarray:
@@ -86,6 +91,97 @@ class Combination:
         return "*".join(self.members)
 
 
+@dataclass(frozen=True)
+class Driver:
+    """How an added target's slider follows the others (targets that no device channel drives,
+    e.g. those added by personalization's augmentation)::
+
+        w = bias + Σ_k linear_k w_k + Σ_(a, b) c_ab w_a w_b
+
+    clipped to the driven target's slider limits.
+
+    Attributes
+    ----------
+    bias : float
+    linear : tuple of (target name, coefficient)
+    products : tuple of (target a, target b, coefficient)
+    """
+
+    bias: float = 0.0
+    linear: tuple[tuple[str, float], ...] = ()
+    products: tuple[tuple[str, str, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "bias", float(self.bias))
+            object.__setattr__(self, "linear", tuple((str(n), float(c)) for n, c in self.linear))
+            object.__setattr__(self, "products",
+                               tuple((str(a), str(b), float(c)) for a, b, c in self.products))
+        except (TypeError, ValueError) as exc:
+            raise BlendrigError(f"a Driver needs a number bias, (name, coefficient) linear terms and "
+                                f"(name, name, coefficient) products; got {exc}") from None
+        values = [self.bias] + [c for _, c in self.linear] + [c for *_, c in self.products]
+        if not np.isfinite(values).all():
+            raise BlendrigError("driver coefficients must be finite")
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        """The targets this driver reads, in first-use order."""
+        seen: dict[str, None] = {}
+        for n, _ in self.linear:
+            seen.setdefault(n)
+        for a, b, _ in self.products:
+            seen.setdefault(a)
+            seen.setdefault(b)
+        return tuple(seen)
+
+    def renamed(self, new) -> "Driver":
+        return Driver(self.bias, tuple((new(n), c) for n, c in self.linear),
+                      tuple((new(a), new(b), c) for a, b, c in self.products))
+
+    def without(self, names) -> "Driver":
+        """The driver with the terms reading ``names`` removed (those targets read as 0)."""
+        gone = set(names)
+        return Driver(self.bias, tuple((n, c) for n, c in self.linear if n not in gone),
+                      tuple(t for t in self.products if not gone.intersection(t[:2])))
+
+    def as_dict(self) -> dict:
+        """The JSON form written into rig files: {bias, linear: {name: c}, pairs: [[a, b, c]]}."""
+        return {"bias": self.bias, "linear": dict(self.linear),
+                "pairs": [[a, b, c] for a, b, c in self.products]}
+
+    @classmethod
+    def from_dict(cls, d) -> "Driver":
+        if isinstance(d, Driver):
+            return d
+        if not isinstance(d, Mapping):
+            raise BlendrigError(f"a driver must be a mapping with bias, linear and pairs; got {type(d).__name__}")
+        linear = d.get("linear") or {}
+        items = linear.items() if isinstance(linear, Mapping) else linear
+        return cls(d.get("bias", 0.0), tuple(items), tuple(tuple(t) for t in d.get("pairs") or ()))
+
+
+class _Cache(dict):
+    """The rig's cache of derived matrices: a dict that keeps at most ``CACHE_PER_KIND`` entries
+    per kind (the first item of a tuple key), dropping the least recently stored or read."""
+
+    def __getitem__(self, key):
+        value = super().__getitem__(key)
+        if isinstance(key, tuple):  # most recently used goes last
+            super().__delitem__(key)
+            super().__setitem__(key, value)
+        return value
+
+    def __setitem__(self, key, value) -> None:
+        if key in self:
+            super().__delitem__(key)
+        super().__setitem__(key, value)
+        if isinstance(key, tuple):
+            same = [k for k in self if isinstance(k, tuple) and k[0] == key[0]]
+            for old in same[:-CACHE_PER_KIND]:
+                super().__delitem__(old)
+
+
 @dataclass(frozen=True, eq=False)
 class Rig:
     """A blendshape rig.
@@ -117,8 +213,13 @@ class Rig:
         "cm", "m", ... when known.
     polygon_ids : (M,) int array, optional
         The source polygon of each triangle, so writers can restore quads.
+    drivers : mapping of target name to Driver, optional
+        Targets whose slider follows the others (added targets; see :class:`Driver` and
+        :meth:`drive`). Kept consistent by every edit (renaming, removing, reordering).
+    flags : mapping of target name to tuple of str, optional
+        Facts about targets, e.g. {"aug_1": ("augmented",)}.
     metadata : mapping, optional
-        JSON-serializable facts about the rig (e.g. {"flags": {"aug_1": ["augmented"]}}).
+        Other JSON-serializable facts about the rig (e.g. ``rigid_vertices``).
     """
 
     neutral: np.ndarray
@@ -136,6 +237,8 @@ class Rig:
     units: str | None = None
     polygon_ids: np.ndarray | None = None
     metadata: Mapping[str, Any] = field(default_factory=dict)
+    drivers: Mapping[str, Driver] = field(default_factory=dict)
+    flags: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
 
     # ------------------------------------------------------------------ validation
     def __post_init__(self) -> None:
@@ -207,8 +310,14 @@ class Rig:
         s("masks", masks)
         s("inbetweens", inb)
         s("combinations", comb)
-        s("metadata", MappingProxyType(dict(self.metadata)))
-        s("_cache", {})
+        meta = dict(self.metadata)
+        # files written before drivers and flags were fields kept them in the metadata
+        drivers = {**dict(meta.pop("drivers", None) or {}), **dict(self.drivers)}
+        flags = {**dict(meta.pop("flags", None) or {}), **dict(self.flags)}
+        s("metadata", MappingProxyType(meta))
+        s("drivers", MappingProxyType(self._check_drivers(drivers, known)))
+        s("flags", MappingProxyType(self._check_flags(flags, known)))
+        s("_cache", _Cache())
 
     @staticmethod
     def _check_parts(parts, V, M) -> None:
@@ -224,6 +333,36 @@ class Rig:
             vstop, fstop = p.vertex_stop, p.face_stop
         if vstop != V or fstop != M:
             raise BlendrigError(f"parts cover {vstop} vertices and {fstop} faces; the rig has {V} and {M}")
+
+    @staticmethod
+    def _check_drivers(drivers: dict, known: set) -> dict:
+        out = {}
+        for name, d in drivers.items():
+            name = str(name)
+            if name not in known:
+                raise BlendrigError(f"drivers: {name!r} is not a target of the rig")
+            d = Driver.from_dict(d)
+            unknown = [n for n in d.inputs if n not in known]
+            if unknown:
+                raise BlendrigError(f"the driver of {name!r} reads unknown targets {unknown[:5]}")
+            if name in d.inputs:
+                raise BlendrigError(f"the driver of {name!r} must not read {name!r} itself")
+            out[name] = d
+        return out
+
+    @staticmethod
+    def _check_flags(flags: dict, known: set) -> dict:
+        out = {}
+        for name, f in flags.items():
+            name = str(name)
+            if name not in known:
+                raise BlendrigError(f"flags: {name!r} is not a target of the rig")
+            if isinstance(f, str):
+                raise BlendrigError(f"flags of {name!r} must be a sequence of str, not one str")
+            tags = tuple(sorted({str(x) for x in f}))
+            if tags:
+                out[name] = tags
+        return out
 
     @staticmethod
     def _check_masks(masks, K, V):
@@ -289,24 +428,69 @@ class Rig:
             raise BlendrigError(f"unknown target {name!r} (the rig has {self.K} targets){hint}") from None
 
     def part(self, name: str) -> "Rig":
-        """The part ``name`` as a rig of its own (its vertices, faces and target deltas)."""
+        """The part ``name`` as a rig of its own (its vertices, faces and everything per target)."""
         for p in self.parts:
             if p.name == name:
-                return self._subset(p)
+                return self.subset(np.arange(p.vertex_start, p.vertex_stop))
         raise BlendrigError(f"unknown part {name!r}; parts are {', '.join(p.name for p in self.parts)}")
 
-    def _subset(self, p: Part) -> "Rig":
-        vs, fs = p.vertices, p.faces
-        return Rig(
-            self.neutral[vs], self.deltas[:, vs], self.names, self.faces[fs] - p.vertex_start,
-            uvs=None if self.uvs is None else self.uvs[fs], parts=(Part(p.name, 0, vs.stop - vs.start, 0, fs.stop - fs.start),),
-            limits=self.limits, muted=self.muted,
-            masks=tuple(None if m is None else m[vs] for m in self.masks),
-            inbetweens=tuple(Inbetween(b.target, b.weight, b.delta[vs]) for b in self.inbetweens),
-            combinations=tuple(Combination(c.members, c.delta[vs], c.method) for c in self.combinations),
-            default_weights=self.default_weights, units=self.units,
-            polygon_ids=None if self.polygon_ids is None else self.polygon_ids[fs], metadata=self.metadata,
+    def subset(self, vertex_ids) -> "Rig":
+        """The rig restricted to some vertices: the faces among them, and every per-vertex array
+        (deltas, masks, in-betweens, combinations, UVs of kept faces) cut to match.
+
+        ``vertex_ids`` are sorted and deduplicated (the new vertex order is the old one). Parts
+        keep the vertices they had (parts left empty are dropped); ``metadata["rigid_vertices"]``
+        is renumbered (ids outside the subset dropped). Names, limits, mutes, drivers and flags
+        stay as they are.
+        """
+        from .validate import vertex_ids as check_ids
+
+        ids = np.unique(check_ids(vertex_ids, "vertex_ids", self.V))
+        new = np.full(self.V, -1, np.int64)
+        new[ids] = np.arange(len(ids))
+        keep = np.all(new[self.faces] >= 0, axis=1)
+        faces = new[self.faces[keep]]
+        parts, v0, f0 = [], 0, 0
+        for p in self.parts:
+            nv = int(np.count_nonzero(new[p.vertices] >= 0))
+            nf = int(np.count_nonzero(keep[p.faces]))
+            if nv:
+                parts.append(Part(p.name, v0, v0 + nv, f0, f0 + nf))
+            v0, f0 = v0 + nv, f0 + nf
+        meta = dict(self.metadata)
+        if "rigid_vertices" in meta:
+            rv = new[np.asarray(meta["rigid_vertices"], np.int64)]
+            meta["rigid_vertices"] = [int(v) for v in rv[rv >= 0]]
+        return self.replace(
+            neutral=self.neutral[ids], deltas=self.deltas[:, ids], faces=faces,
+            uvs=None if self.uvs is None else self.uvs[keep], parts=tuple(parts),
+            masks=tuple(None if m is None else m[ids] for m in self.masks),
+            inbetweens=tuple(Inbetween(b.target, b.weight, b.delta[ids]) for b in self.inbetweens),
+            combinations=tuple(Combination(c.members, c.delta[ids], c.method) for c in self.combinations),
+            polygon_ids=None if self.polygon_ids is None else self.polygon_ids[keep], metadata=meta,
         )
+
+    def scaled(self, factor: float, *, units: str | None = None) -> "Rig":
+        """Every position and delta multiplied by ``factor`` (``units`` records the new units)."""
+        f = float(factor)
+        if not np.isfinite(f) or f <= 0:
+            raise BlendrigError(f"factor must be a finite number > 0; got {factor!r}")
+        return self.replace(
+            neutral=self.neutral * f, deltas=self.deltas * f,
+            inbetweens=tuple(Inbetween(b.target, b.weight, b.delta * f) for b in self.inbetweens),
+            combinations=tuple(Combination(c.members, c.delta * f, c.method) for c in self.combinations),
+            units=self.units if units is None else units,
+        )
+
+    def in_units(self, units: str) -> "Rig":
+        """The rig converted to ``units`` ("m", "cm" or "mm"); its own units must be known."""
+        check_choice(units, "units", tuple(UNITS))
+        if self.units == units:
+            return self
+        if self.units not in UNITS:
+            raise BlendrigError(f"the rig's units are {self.units or 'unknown'}; set them first "
+                                f"(rig.replace(units=...)) to convert to {units}")
+        return self.scaled(UNITS[self.units] / UNITS[units], units=units)
 
     # ------------------------------------------------------------------ whole-face form
     @classmethod
@@ -369,6 +553,8 @@ class Rig:
             keep,
             inbetweens=tuple(b for b in self.inbetweens if b.target not in drop),
             combinations=tuple(c for c in self.combinations if not drop.intersection(c.members)),
+            drivers={n: d.without(drop) for n, d in self.drivers.items() if n not in drop},
+            flags={n: f for n, f in self.flags.items() if n not in drop},
         )
 
     def reordered(self, names: Sequence[str]) -> "Rig":
@@ -395,6 +581,8 @@ class Rig:
             names=tuple(new(n) for n in self.names),
             inbetweens=tuple(Inbetween(new(b.target), b.weight, b.delta) for b in self.inbetweens),
             combinations=tuple(Combination(tuple(map(new, c.members)), c.delta, c.method) for c in self.combinations),
+            drivers={new(n): d.renamed(new) for n, d in self.drivers.items()},
+            flags={new(n): f for n, f in self.flags.items()},
         )
 
     def with_limits(self, name: str, low: float, high: float) -> "Rig":
@@ -427,12 +615,51 @@ class Rig:
     def with_metadata(self, **items) -> "Rig":
         return self.replace(metadata={**self.metadata, **items})
 
-    def flags(self, name: str) -> tuple[str, ...]:
+    def target_flags(self, name: str) -> tuple[str, ...]:
         """Flags recorded for target ``name`` (e.g. ("augmented",))."""
-        return tuple(self.metadata.get("flags", {}).get(name, ()))
+        self.index(name)
+        return tuple(self.flags.get(name, ()))
 
     def with_flags(self, name: str, *flags: str) -> "Rig":
         self.index(name)
-        table = {k: list(v) for k, v in self.metadata.get("flags", {}).items()}
-        table[name] = sorted(set(table.get(name, [])) | set(flags))
-        return self.with_metadata(flags=table)
+        return self.replace(flags={**self.flags, name: tuple(self.flags.get(name, ())) + flags})
+
+    def with_driver(self, name: str, driver: "Driver | Mapping | None") -> "Rig":
+        """Set (or with None remove) the driver of target ``name``."""
+        self.index(name)
+        drivers = dict(self.drivers)
+        if driver is None:
+            drivers.pop(name, None)
+        else:
+            drivers[name] = Driver.from_dict(driver)
+        return self.replace(drivers=drivers)
+
+    def drive(self, weights, *, only=None) -> np.ndarray:
+        """``weights`` (T, K) or (K,) with the driven targets' columns set by their drivers
+        (clipped to their limits); ``only`` limits that to some driven targets (names)."""
+        w = np.array(as_array(weights, "weights", (None,) * np.ndim(weights)), dtype=np.float64)
+        if w.ndim not in (1, 2) or w.shape[-1] != self.K:
+            raise ShapeError(f"weights must have shape (K,) or (T, K) with K={self.K}; got {w.shape}")
+        single = w.ndim == 1
+        W = w[None] if single else w
+        todo = self.drivers if only is None else {n: self.drivers[n] for n in only if n in self.drivers}
+        inputs = W.copy()  # drivers read the given weights, never each other's output
+        for name, d in todo.items():
+            col = np.full(len(W), d.bias)
+            for n, c in d.linear:
+                col += c * inputs[:, self.index(n)]
+            for a, b, c in d.products:
+                col += c * inputs[:, self.index(a)] * inputs[:, self.index(b)]
+            i = self.index(name)
+            W[:, i] = np.clip(col, self.limits[i, 0], self.limits[i, 1])
+        return W[0] if single else W
+
+    def metadata_document(self) -> dict:
+        """The rig's metadata with its drivers and flags, as the JSON object rig files store
+        (readers hand it back to ``Rig(metadata=...)``, which restores the typed fields)."""
+        out = dict(self.metadata)
+        if self.drivers:
+            out["drivers"] = {n: d.as_dict() for n, d in self.drivers.items()}
+        if self.flags:
+            out["flags"] = {n: list(f) for n, f in self.flags.items()}
+        return out

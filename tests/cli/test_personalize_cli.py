@@ -43,7 +43,7 @@ def test_personalize_writes_rig_report_and_json(cli, tmp_path, make_rig):
     assert res["rmse_lr"] < res["rmse_template"] and res["rmse_final"] < res["rmse_lr"]
     assert res["added_targets"][0] == "aug_1" and len(res["top10_before"]) == 10
     rig = blendrig.load(tmp_path / "me.npz")
-    assert rig.K == tpl.K + len(res["added_targets"]) and rig.flags("aug_1") == ("augmented",)
+    assert rig.K == tpl.K + len(res["added_targets"]) and rig.flags.get("aug_1") == ("augmented",)
     html = (tmp_path / "rep" / "index.html").read_text()
     assert "Table 3" in html and (tmp_path / "rep" / "fig12_template_vs_lr.png").exists()
     # the ten worst frames after augmentation are at least the median frame, so the noise

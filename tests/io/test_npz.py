@@ -30,7 +30,7 @@ def test_rig_round_trip_everything(make_rig, tmp_path):
     assert [(b.target, b.weight) for b in back.inbetweens] == [("t0", 0.4)]
     assert [(c.members, c.method) for c in back.combinations] == [(("t0", "t1", "t2"), "min"), (("t1", "t2"), "product")]
     np.testing.assert_array_equal(back.combinations[1].delta, rig.combinations[1].delta)
-    assert back.flags("t1") == ("augmented",)
+    assert back.flags.get("t1") == ("augmented",)
 
 
 def test_float32_option_and_dispatch(make_rig, tmp_path):

@@ -152,7 +152,7 @@ def test_planted_rig_round_trip_with_sidecar(make_rig, tmp_path):
     np.testing.assert_allclose(b.delta, rig.inbetweens[0].delta, atol=1e-12)
     (c,) = back.combinations
     assert c.members == ("jaw@open", "smile*L") and c.method == "min"
-    assert back.flags("t2") == ("augmented",)
+    assert back.flags.get("t2") == ("augmented",)
     np.testing.assert_array_equal(back.polygon_ids, rig.polygon_ids)
     # read through the neutral file too, and without the sidecar: the plain folder rule
     assert read_obj_rig(out / "neutral.obj").names == rig.names

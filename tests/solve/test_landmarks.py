@@ -152,15 +152,17 @@ def test_progress_counts_every_frame_and_keeps_the_result(make_rig):
     ids = np.arange(0, rig.V, 2)
     pts = project_landmarks(rig, W, ids, R, t, camera=CAMERA)
     pts[3, 2:] = np.nan  # a skipped frame is counted too
-    calls: list[int] = []
-    loud = solve_landmarks(rig, pts, ids, camera=CAMERA, l2=1e-6, progress=calls.append)
-    assert calls == [1, 2, 3, 4, 5]
+    calls: list = []
+    loud = solve_landmarks(rig, pts, ids, camera=CAMERA, l2=1e-6,
+                           progress=lambda done, total, message=None: calls.append((done, total)))
+    assert calls == [(1, 5), (2, 5), (3, 5), (4, 5), (5, 5)]
     quiet = solve_landmarks(rig, pts, ids, camera=CAMERA, l2=1e-6)
     for name in ("weights", "rotations", "translations", "rmse_px", "iterations", "converged", "skipped"):
         np.testing.assert_array_equal(getattr(loud, name), getattr(quiet, name))
     np.testing.assert_array_equal(loud.skipped, [3])
     calls.clear()
-    solve_landmarks(rig, pts[0], ids, weak_perspective=True, progress=calls.append)
-    assert calls == [1]
-    with pytest.raises(BlendrigError, match="progress must be a callable or None; got str"):
+    solve_landmarks(rig, pts[0], ids, weak_perspective=True,
+                    progress=lambda done, total, message=None: calls.append((done, total)))
+    assert calls == [(1, 1)]
+    with pytest.raises(BlendrigError, match=r"progress must be a callable .* or None; got str"):
         solve_landmarks(rig, pts, ids, camera=CAMERA, progress="yes")

@@ -273,8 +273,16 @@ def test_chunked_stream_equals_one_chunk(make_rig, monkeypatch, dtype):
 
 
 def _counter():
+    """A progress callback recording ``done``; every call must carry the take's frame count."""
     calls: list[int] = []
-    return calls, calls.append
+    totals: set[int] = set()
+
+    def cb(done, total, message=None):
+        calls.append(done)
+        totals.add(total)
+        assert len(totals) == 1 and total >= done
+
+    return calls, cb
 
 
 @pytest.mark.parametrize("bounded", [False, True])
@@ -313,7 +321,7 @@ def test_progress_reports_every_chunk_and_keeps_the_result(make_rig, monkeypatch
         assert loud.iterations is None and loud.converged is None
     # NaN as an error still counts the bad frames of the whole take, not of one chunk
     with pytest.raises(BlendrigError, match=r"NaN or inf in 3 frame\(s\) \(first: 5, 6, 17\)"):
-        solve_weights(rig, frames, nan="error", progress=lambda done: None)
+        solve_weights(rig, frames, nan="error", progress=lambda done, total, message=None: None)
 
 
 def test_progress_with_markers_and_a_nonlinear_rig(make_rig, monkeypatch):
@@ -341,5 +349,5 @@ def test_progress_with_markers_and_a_nonlinear_rig(make_rig, monkeypatch):
     assert 1 < per < 10 and calls == [per, 10]
     np.testing.assert_array_equal(loud.weights, solve_weights(base, evaluate(base, W)[:, ids],
                                                               vertices=ids).weights)
-    with pytest.raises(BlendrigError, match="progress must be a callable or None; got int"):
+    with pytest.raises(BlendrigError, match=r"progress must be a callable .* or None; got int"):
         solve_weights(base, frames, progress=3)

@@ -10,8 +10,9 @@ import numpy as np
 
 from ..errors import BlendrigError
 from ..io.atomic import atomic_path
+from .metrics import table3_bound
 
-__all__ = ["personalization_report", "Retargeting", "table3_bound", "table3_noise_bound"]
+__all__ = ["personalization_report", "Retargeting"]
 
 # Worst frames rendered side by side.
 RENDER_FRAMES = 3
@@ -157,31 +158,6 @@ def personalization_report(out_dir, *, template, frames, weights, personalizatio
     return path
 
 
-def table3_bound(aug, excluded) -> tuple[float, float] | None:
-    """(median frame MSE after augmentation, the largest Table-3 reduction that median allows).
-
-    Most frames end at the capture's noise, so the median after is the noise floor's estimate;
-    ten frames at that floor are the best Table 3 can reach: ``1 − 10·median / (error before)``.
-    """
-    if aug.mse_after is None or aug.mse_before is None:
-        return None
-    keep = ~np.isin(np.arange(len(aug.mse_after)), np.asarray(excluded, np.int64))
-    if not keep.any():
-        return None
-    from ..learn.augment import top_frames
-
-    before = sum(t["mse"] for t in top_frames(aug.mse_before, keep))
-    med = float(np.median(aug.mse_after[keep]))
-    n = min(10, int(keep.sum()))
-    return med, (1.0 - n * med / before) if before > 0 else 0.0
-
-
-def table3_noise_bound(aug, excluded) -> float | None:
-    """The reduction bound of :func:`table3_bound` alone (None when there is nothing to bound)."""
-    b = table3_bound(aug, excluded)
-    return None if b is None else b[1]
-
-
 def _floor_note(aug, excluded) -> str:
     b = table3_bound(aug, excluded)
     if b is None:
@@ -215,7 +191,7 @@ def _render_worst(out, template, frames, weights, pers, aug, size) -> str:
 
 
 def _render_retargeting(out, template, rig, rt: Retargeting, size) -> str:
-    from ..learn.retarget import retarget
+    from ..personalize.retarget import retarget
     from ..render import render_comparison
 
     W = np.asarray(rt.weights, np.float64)

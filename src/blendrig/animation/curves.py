@@ -14,7 +14,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from .._validate import as_array, check_choice, readonly
+from ..validate import as_array, check_choice, readonly
 from ..errors import BlendrigError
 
 __all__ = ["Animation", "INTERPOLATIONS"]

@@ -128,16 +128,22 @@ def progress(args: argparse.Namespace, iterable: Iterable, total: int, desc: str
 
 
 class Bar:
-    """A tqdm bar advanced by hand: ``bar(done)`` sets the count (the ``progress=`` callables
-    of the solvers); ``bar.write(text)`` prints a line above it without breaking it."""
+    """A tqdm bar advanced by hand, in the library's progress protocol
+    (:func:`blendrig.validate.progress_callback`): ``bar(done, total, message=None)`` sets the
+    count and prints the message above the bar; ``bar.write(text)`` prints a line above it."""
 
     def __init__(self, tqdm_bar):
         self._bar = tqdm_bar
 
-    def __call__(self, done: int) -> None:
+    def __call__(self, done: int, total: int | None = None, message: str | None = None) -> None:
+        if total is not None and total != self._bar.total:
+            self._bar.total = int(total)
+            self._bar.refresh()
         step = int(done) - self._bar.n
         if step > 0:
             self._bar.update(step)
+        if message:
+            self.write(message)
 
     def write(self, text: str) -> None:
         self._bar.write(" ".join(text.split()), file=sys.stderr)
@@ -224,48 +230,11 @@ def to_jsonable(value: Any) -> Any:
 
 def weights_for_rig(args: argparse.Namespace, rig, animation, *, fps: float | None = None,
                     clip: bool = False):
-    """Map an Animation's curves onto ``rig``'s targets; returns ``(times (T,), weights (T,K))``.
+    """:func:`blendrig.map_to_rig` with its report as one note on stderr; returns
+    ``(times (T,), weights (T, K))``."""
+    from ..animation import map_to_rig
 
-    Names are matched with :func:`blendrig.names.map_names` (ARKit, Live Link, ``_L/_R`` and
-    MediaPipe spellings all meet); what stayed unmatched is reported as one line on stderr.
-    ``fps`` resamples first; ``clip`` clamps to the rig's slider limits.
-    """
-    import numpy as np
-
-    from ..errors import BlendrigError
-    from ..names import map_names
-
-    if fps is not None:
-        animation = animation.resample(fps)
-    mapping = map_names(animation.names, rig.names)
-    weights = np.asarray(mapping.apply(animation.weights), dtype=np.float64)
-    used_targets = rig.K - len(mapping.unmatched_target)
-    if rig.K and used_targets == 0:
-        raise BlendrigError(
-            f"none of the {animation.K} weight curves matches a target of the rig "
-            f"(curves: {', '.join(animation.names[:5])}...; targets: {', '.join(rig.names[:5])}...)"
-        )
-    parts = []
-    unmatched = list(mapping.unmatched_target)
-    drivers = rig.metadata.get("drivers", {})
-    driven = [n for n in unmatched if n in drivers]
-    if driven:
-        # targets added by augmentation have no device channel: their drivers set them from the
-        # curves that are there (retargeting a performance onto a personalized rig)
-        from ..learn.retarget import driver_weights
-
-        filled = driver_weights(rig, weights)
-        for n in driven:
-            weights[:, rig.index(n)] = filled[:, rig.index(n)]
-        unmatched = [n for n in unmatched if n not in driven]
-        parts.append(f"{len(driven)} added target(s) set by their drivers: {', '.join(driven)}")
-    if mapping.unmatched_source:
-        parts.append(f"{len(mapping.unmatched_source)} curve(s) match no target: "
-                     + ", ".join(mapping.unmatched_source))
-    if unmatched:
-        parts.append(f"{len(unmatched)} target(s) not driven (kept at 0): " + ", ".join(unmatched))
-    if parts:
-        note(args, "note: " + "; ".join(parts))
-    if clip:
-        weights = np.clip(weights, rig.limits[:, 0], rig.limits[:, 1])
-    return np.asarray(animation.times, dtype=np.float64), weights
+    curves = map_to_rig(animation, rig, fps=fps, clip=clip)
+    if curves.report():
+        note(args, "note: " + curves.report())
+    return curves.times, curves.weights

@@ -127,9 +127,10 @@ def load_capture(template, capture: Path, weights_path: Path | None):
 def run(args: argparse.Namespace) -> dict:
     from ..errors import BlendrigError
     from ..io import load, save
-    from ..learn.augment import augment, top_frames
-    from ..learn.personalize import map_capture, personalize
-    from ..analysis.report import personalization_report, table3_noise_bound
+    from ..analysis.metrics import table3_noise_bound, top_frames
+    from ..personalize.augment import augment
+    from ..personalize.regression import map_capture, personalize
+    from ..analysis.report import personalization_report
 
     if args.max_targets < 0:
         raise BlendrigError(f"--max-targets must be >= 0; got {args.max_targets}")
@@ -176,7 +177,7 @@ def run(args: argparse.Namespace) -> dict:
     rig = pers.rig
     mse_gen = pers.mse_lr
     if args.autoencoder:
-        from ..learn.autoencoder import Autoencoder
+        from ..personalize.autoencoder import Autoencoder
 
         t0 = time.perf_counter()
         ae = Autoencoder(epochs=args.autoencoder).fit(frames, W, rows=np.flatnonzero(usable), template=template)
@@ -222,7 +223,7 @@ def demo_step(demo) -> tuple[dict, str]:
     """``blendrig demo`` step: the issue-4 experiment on the embedded sample, with its report."""
     from ..analysis.report import personalization_report
     from ..data import sample_identity, sample_rig, sample_session
-    from ..learn.experiment import face_region, retargeting_examples, run_experiment, summary
+    from ..experiments.personalization import face_region, retargeting_examples, run_experiment, summary
 
     rig = sample_rig()
     # ICT's face skin only (the sockets are hidden and dilute the per-frame means)

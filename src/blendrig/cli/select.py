@@ -50,9 +50,13 @@ def register(subparsers) -> None:
 
 
 def _load(args):
-    """(names, neutral (V,3), expressions (E,V,3), faces, uvs, units) from the input."""
+    """The expressions as a rig: the neutral and one target per other expression.
+
+    A sequence .npz becomes a rig on the spot (frame ``--neutral`` as the neutral, the other
+    frames named ``frame<i>``, no faces)."""
     from ..errors import BlendrigError
     from ..io import load
+    from ..rig import Rig
 
     path: Path = args.expressions
     if path.suffix.lower() == ".npz":
@@ -69,91 +73,85 @@ def _load(args):
             if not 0 <= k < len(frames):
                 raise BlendrigError(f"--neutral {k} is out of range; the sequence has {len(frames)} frames")
             rest = [i for i in range(len(frames)) if i != k]
-            return ([f"frame{i}" for i in rest], frames[k], frames[rest], None, None, None)
+            return Rig.from_shapes(frames[k], frames[rest], [f"frame{i}" for i in rest],
+                                   np.zeros((0, 3), np.int64))
     opts = {} if args.neutral is None else {"neutral": args.neutral}
-    rig = load(path, **opts)
-    return (list(rig.names), np.asarray(rig.neutral), np.asarray(rig.neutral) + np.asarray(rig.deltas),
-            rig.faces, rig.uvs, rig.units)
+    return load(path, **opts)
 
 
-def _restrict(text: str | None, neutral, expressions, faces, uvs):
-    """The vertex range ``START:STOP`` and the faces wholly inside it (re-indexed)."""
+def _restrict(text: str | None, rig):
+    """The rig on the vertex range ``START:STOP`` (:meth:`blendrig.Rig.subset`)."""
     from ..errors import BlendrigError
 
-    V = neutral.shape[0]
     if text is None:
-        return slice(0, V), faces, uvs
+        return rig
     try:
         a, b = (int(x) for x in text.split(":"))
     except ValueError:
         raise UserError(f"--vertices takes START:STOP (e.g. 0:9409); got {text!r}")
-    if not 0 <= a < b <= V:
-        raise BlendrigError(f"--vertices {text} is outside 0:{V} (the meshes have {V} vertices)")
-    sub_f = sub_uv = None
-    if faces is not None:
-        keep = np.all((faces >= a) & (faces < b), axis=1)
-        sub_f = faces[keep] - a
-        sub_uv = None if uvs is None else uvs[keep]
-    return slice(a, b), sub_f, sub_uv
+    if not 0 <= a < b <= rig.V:
+        raise BlendrigError(f"--vertices {text} is outside 0:{rig.V} (the meshes have {rig.V} vertices)")
+    return rig.subset(np.arange(a, b))
 
 
 def _on_base(args, bar, notes: bool = True):
-    """select_bases' callback: advance the bar (if any) and note each base chosen."""
-    def on_base(k: int, name: str, error: float) -> None:
+    """select_bases' progress: advance the bar (if any) and note each base chosen."""
+    def on_base(k: int, total: int, message: str | None = None) -> None:
         if bar is not None:
-            bar(k)
-        if not notes:
+            bar(k, total)
+        if not notes or not message:
             return
-        text = f"base {k}: {name} (max error {error:.4g})"
         if bar is not None:
-            bar.write(text)  # above the bar, not through it
+            bar.write(message)  # above the bar, not through it
         else:
-            note(args, text)
+            note(args, message)
 
     return on_base
 
 
 def run(args: argparse.Namespace) -> dict:
     from ..io import save
-    from ..learn.select import select_bases
-    from ..rig import Rig
+    from ..select.greedy import select_bases
 
     if args.patches < 1:
         raise UserError(f"--patches must be >= 1; got {args.patches}")
-    names, neutral, expr, faces, uvs, units = _load(args)
-    sl, sub_faces, sub_uvs = _restrict(args.vertices, neutral, expr, faces, uvs)
-    X, Y = neutral[sl], expr[:, sl]
-    common = dict(names=names, faces=sub_faces, uvs=sub_uvs, n_patches=args.patches,
-                  overlap=args.overlap, rate=args.rate, max_bases=args.max_bases)
+    full = _load(args)
+    sub = _restrict(args.vertices, full)
+    faces = sub.faces if sub.M else None
+    X, Y = np.asarray(sub.neutral), np.asarray(sub.shapes)
+    common = dict(names=sub.names, faces=faces, uvs=sub.uvs if faces is not None else None,
+                  n_patches=args.patches, overlap=args.overlap, rate=args.rate,
+                  max_bases=args.max_bases)
     model = "local" if args.local else "global"
-    cap = len(names) if args.max_bases is None else max(1, min(args.max_bases, len(names)))
+    cap = sub.K if args.max_bases is None else max(1, min(args.max_bases, sub.K))
     with progress_bar(args, cap, f"selecting ({model})", unit="base") as bar:
-        result = select_bases(X, Y, model=model, **common, callback=_on_base(args, bar))
+        result = select_bases(X, Y, model=model, **common, progress=_on_base(args, bar))
     order = result.order
-    bases = Rig(neutral, expr[order] - neutral, tuple(result.names), faces if faces is not None
-                else np.zeros((0, 3), dtype=np.int64), uvs=uvs, units=units)
+    chosen = set(result.names)
+    # the bases as a rig on the whole meshes, in the order they were chosen
+    bases = full.without_targets([n for n in full.names if n not in chosen]).reordered(result.names)
     out = save(bases, args.output)
     report = None
-    if args.report is not None and sub_faces is None:
+    if args.report is not None and faces is None:
         note(args, "the input has no faces: the report shows the curves but no heat maps")
     if args.report is not None:
-        from ._select_report import write_report
+        from ..analysis.select_report import write_report
 
         other = "global" if model == "local" else "local"
         # the other model over as many bases, for the comparison curve
         common2 = dict(common, rate=0.0, max_bases=max(len(order), 1))
         with progress_bar(args, common2["max_bases"], f"comparing ({other})", unit="base") as bar:
             cmp = select_bases(X, Y, model=other, **common2,
-                               callback=None if bar is None else _on_base(args, bar, notes=False))
-        report = write_report(args.report, result, cmp, X, Y, sub_faces, units,
-                              REPORT_HEATMAPS, common)
+                               progress=None if bar is None else _on_base(args, bar, notes=False))
+        report = write_report(args.report, result, cmp, Y, faces, sub.units, REPORT_HEATMAPS,
+                              sub.names)
     emit(args, f"selected {len(order)} bases ({model} model, stopped by {result.stopped_by}): "
                + ", ".join(result.names) + f"\nwrote {out}" + (f" and {report}" if report else ""))
     return {"selected": list(result.names), "errors": result.errors.tolist(),
             "errors_units": result.errors_units.tolist(), "model": model,
             "stopped_by": result.stopped_by, "initial_error": result.initial_error,
             "initial_error_units": result.initial_error_units, "rates": result.rates.tolist(),
-            "units": units, "output": str(out), "report": None if report is None else str(report)}
+            "units": sub.units, "output": str(out), "report": None if report is None else str(report)}
 
 
 __all__ = ["register", "run"]

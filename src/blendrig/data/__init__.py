@@ -49,7 +49,7 @@ SAMPLE_FILES = {
 def sample_path(name: str) -> Iterator[Path]:
     """A real file path of sample file ``name`` ("rig", "identity", "performance" or "session") for the
     duration of the ``with`` block (works from a zipped install too)."""
-    from .._validate import check_choice
+    from ..validate import check_choice
 
     check_choice(name, "sample name", tuple(SAMPLE_FILES))
     ref = resources.files(__name__).joinpath(SAMPLE_FILES[name])

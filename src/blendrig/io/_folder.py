@@ -199,7 +199,7 @@ def sidecar_doc(rig: Rig, neutral_name: str, target_files, inb_files, comb_files
             {"name": p.name, "vertex_start": p.vertex_start, "vertex_stop": p.vertex_stop, "face_start": p.face_start, "face_stop": p.face_stop}
             for p in rig.parts
         ],
-        "metadata": dict(rig.metadata),
+        "metadata": rig.metadata_document(),
     }
 
 

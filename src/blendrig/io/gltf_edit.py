@@ -131,7 +131,7 @@ def _pieces(doc, acc, mi: int, assign: dict, full: Rig) -> list:
     old_ex = ex.get("blendrig") if isinstance(ex.get("blendrig"), dict) else {}
     out: list = [None] * len(prims)
     for key, pi in assign.items():
-        prig = full._subset(full.parts[pi])
+        prig = full.part(full.parts[pi].name)
         sizes = counts if key is None else [counts[key]]
         if key is None and len(prims) == 1 and old_ex.get("vertex_map") is not None and prig.V == old_ex.get("source_vertices"):
             out[0] = (prig, np.asarray(acc(old_ex["vertex_map"]), dtype=np.int64).reshape(-1))
@@ -238,7 +238,7 @@ def _extras(prig: Rig, b: _Builder, names, base, vmap, old_ex: dict, count: int)
         "masks": {n: b.accessor(m[vmap].astype(np.float32)) for n, m in zip(prig.names, prig.masks) if m is not None},
         "units": prig.units,
         "source_vertices": prig.V,
-        "metadata": json_safe(dict(prig.metadata), "rig.metadata"),
+        "metadata": json_safe(prig.metadata_document(), "rig.metadata"),
     }
     same = old_ex.get("vertex_map") is not None and prig.V == old_ex.get("source_vertices")
     ex["vertex_map"] = old_ex["vertex_map"] if same else b.accessor(vmap.astype(np.uint32))

@@ -258,7 +258,7 @@ def _extras(part_rig: Rig, part_name: str, b: _Builder, vertex_map) -> dict:
         "units": part_rig.units,
         "vertex_map": b.accessor(vertex_map.astype(np.uint32)),
         "source_vertices": part_rig.V,
-        "metadata": json_safe(dict(part_rig.metadata), "rig.metadata"),
+        "metadata": json_safe(part_rig.metadata_document(), "rig.metadata"),
     }
     if part_rig.polygon_ids is not None and part_rig.M:
         ex["polygon_ids"] = b.accessor(part_rig.polygon_ids.astype(np.uint32))
@@ -350,7 +350,7 @@ def write_gltf(rig: Rig, path, *, animation: Animation | None = None, sparse="au
     b = _Builder(doc, blob)
     meshes, nodes = [], []
     for i, part in enumerate(rig.parts):
-        meshes.append(_write_part(rig._subset(part), b, sparse=sparse, normals=bool(normals)))
+        meshes.append(_write_part(rig.part(part.name), b, sparse=sparse, normals=bool(normals)))
         nodes.append({"name": part.name, "mesh": i})
     doc["meshes"], doc["nodes"] = meshes, nodes
     doc["scenes"] = [{"name": name or "blendrig", "nodes": list(range(len(nodes)))}]

@@ -214,7 +214,7 @@ def write_rig(rig: Rig, path, *, compressed: bool = True, dtype=None) -> Path:
         "limits": rig.limits, "muted": rig.muted, "default_weights": rig.default_weights,
         "part_names": _str_array(p.name for p in rig.parts),
         "part_ranges": np.array([[p.vertex_start, p.vertex_stop, p.face_start, p.face_stop] for p in rig.parts], dtype=np.int64),
-        "metadata": np.array(json.dumps(dict(rig.metadata))),
+        "metadata": np.array(json.dumps(rig.metadata_document())),
     }
     if rig.uvs is not None:
         a["uvs"] = rig.uvs.astype(fdt)

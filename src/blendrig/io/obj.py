@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import BlendrigError, FormatError
+from ..geometry import fan_corners
 from ..rig import Rig
 from ._text import _WS, check_finite, format_rows, parse_numbers, token_counts
 
@@ -40,14 +41,8 @@ class _Obj:
 
 
 def _fan(sizes, vidx, tidx, texcoords):
-    # (a,b,c,d) -> (a,b,c),(a,c,d): the same split as blendrig.geometry.triangulate
-    P = sizes.shape[0]
-    ntri = sizes - 2
-    offsets = np.cumsum(sizes) - sizes
-    poly = np.repeat(np.arange(P, dtype=np.int64), ntri)
-    j = np.arange(poly.shape[0], dtype=np.int64) - np.repeat(np.cumsum(ntri) - ntri, ntri) + 1
-    c0 = offsets[poly]
-    corners = np.stack([c0, c0 + j, c0 + j + 1], axis=1)
+    """Fan triangles of flat corner arrays (:func:`blendrig.geometry.fan_corners`)."""
+    corners, poly = fan_corners(sizes)
     faces = vidx[corners]
     uvs = None if tidx is None else texcoords[tidx[corners]]
     return faces, uvs, poly
@@ -317,7 +312,7 @@ class _FaceBlock:
 
 
 def _validate_mesh(positions, faces, uvs, polygon_ids):
-    from .._validate import as_array
+    from ..validate import as_array
     from ..errors import ShapeError
 
     pos = as_array(positions, "positions", (None, 3))

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._validate import as_array, readonly
+from ..validate import as_array, readonly
 from ..errors import BlendrigError, FormatError, ShapeError
 
 __all__ = ["Sequence", "load_sequence", "save_sequence", "natural_key"]

@@ -1,22 +1,50 @@
-"""Learning rigs from data: personalized blendshapes from a capture session (paper 000).
+"""Deprecated: ``blendrig.learn`` held two papers in one room. Use :mod:`blendrig.personalize`
+(paper 000), :mod:`blendrig.select` (paper 003) and :mod:`blendrig.experiments`.
 
-* :func:`personalize` — the person's neutral and deltas by exact (ridge) linear regression,
-  broken frames detected and excluded;
-* :func:`augment` — add targets for what the rig cannot express (paper 000 §3.2);
-* :class:`Autoencoder` — the autoencoder generation of §3.1.2 (needs PyTorch, extra ``[learn]``);
-* :func:`retarget` — drive a rig with another performer's coefficients (§5);
-* :mod:`blendrig.learn.experiment` — the real-data experiment with planted truth.
+The old names still resolve (with a DeprecationWarning): ``blendrig.learn.personalize`` and
+friends are the new modules under their old names.
 """
 
-from .augment import Augmentation, AugmentStep, augment
-from .broken import BrokenReport, detect_broken, paper_rule
-from .personalize import (ColumnReport, LRFit, Personalization, capture_weights, column_report,
-                          fit_lr, personalize)
-from .retarget import retarget
-from .local import GlobalModel, LocalModel, Patches, make_patches
-from .select import Selection, select_bases
+from __future__ import annotations
 
-__all__ = ["personalize", "fit_lr", "capture_weights", "column_report", "ColumnReport", "LRFit",
-           "Personalization", "detect_broken", "paper_rule", "BrokenReport", "augment",
-           "Augmentation", "AugmentStep", "retarget",
-           "LocalModel", "GlobalModel", "Patches", "make_patches", "Selection", "select_bases"]
+import importlib
+import sys
+import warnings
+
+warnings.warn("blendrig.learn is deprecated: use blendrig.personalize, blendrig.select and "
+              "blendrig.experiments", DeprecationWarning, stacklevel=2)
+
+# old submodule -> new module
+_MOVED = {
+    "personalize": "blendrig.personalize.regression",
+    "augment": "blendrig.personalize.augment",
+    "broken": "blendrig.personalize.broken",
+    "retarget": "blendrig.personalize.retarget",
+    "autoencoder": "blendrig.personalize.autoencoder",
+    "select": "blendrig.select.greedy",
+    "local": "blendrig.select.local",
+    "experiment": "blendrig.experiments.personalization",
+}
+# old package-level name -> the package that now holds it
+_NAMES = {name: "blendrig.personalize" for name in (
+    "personalize", "fit_lr", "capture_weights", "column_report", "ColumnReport", "LRFit",
+    "Personalization", "detect_broken", "paper_rule", "BrokenReport", "augment", "Augmentation",
+    "AugmentStep", "retarget")}
+_NAMES.update({name: "blendrig.select" for name in (
+    "LocalModel", "GlobalModel", "Patches", "make_patches", "Selection", "select_bases")})
+
+
+def _install() -> None:
+    for old, new in _MOVED.items():
+        full = f"{__name__}.{old}"
+        if full not in sys.modules:
+            sys.modules[full] = importlib.import_module(new)
+
+
+def __getattr__(name):
+    if name in _NAMES:
+        return getattr(importlib.import_module(_NAMES[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+_install()

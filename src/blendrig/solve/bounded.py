@@ -30,7 +30,7 @@ import numpy as np
 import scipy.linalg
 from numba import njit, prange
 
-from .._validate import as_array
+from ..validate import as_array
 from ..errors import BlendrigError, ShapeError
 from ._cholesky import chol_append, chol_delete, chol_factor, chol_solve
 

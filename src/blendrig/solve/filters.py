@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .._validate import as_array, check_choice
+from ..validate import as_array, check_choice
 from ..errors import BlendrigError, ShapeError
 
 __all__ = ["kalman_filter", "rts_smoother", "smooth_weights", "smooth_animation", "METHODS"]

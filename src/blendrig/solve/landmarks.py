@@ -23,15 +23,16 @@ weight — that is recovered.
 
 from __future__ import annotations
 
-from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
 
-from .._validate import as_array, nonnegative, vertex_ids
+from ..validate import as_array, nonnegative, progress_callback, vertex_ids
 from ..errors import BlendrigError, ShapeError
 from ..evaluate import basis
 from ..rig import Rig
+from .bounds import resolve_bounds
+from ..threads import serial
 from ._lmfit import _fit_frame, _initial_pose, _Model
 
 __all__ = ["solve_landmarks", "project_landmarks", "LandmarkResult", "DEFAULT_L2"]
@@ -77,23 +78,6 @@ class LandmarkResult:
     model: str
 
 
-@contextmanager
-def _serial():
-    """One thread for numba and BLAS while frames are fitted one after another: each step's
-    problem is tiny (K+6 unknowns), and thread start-up / oversubscription would dominate."""
-    import numba
-
-    before = numba.get_num_threads()
-    numba.set_num_threads(1)
-    from threadpoolctl import threadpool_limits
-
-    try:
-        with threadpool_limits(1):
-            yield
-    finally:
-        numba.set_num_threads(before)
-
-
 def _camera(camera, weak: bool):
     if weak:
         if camera is not None:
@@ -111,22 +95,6 @@ def _camera(camera, weak: bool):
 
 def _ids(vertex_ids_, V: int) -> np.ndarray:
     return vertex_ids(vertex_ids_, "vertex_ids", V)
-
-
-def _bounds(rig: Rig, bounds):
-    K = rig.K
-    if bounds is True:
-        lo, hi = np.array(rig.limits[:, 0], dtype=float), np.array(rig.limits[:, 1], dtype=float)
-    elif bounds is False or bounds is None:
-        lo, hi = np.full(K, -np.inf), np.full(K, np.inf)
-    else:
-        b = as_array(bounds, "bounds", (K, 2), finite=False)
-        lo, hi = np.array(b[:, 0]), np.array(b[:, 1])
-    if np.isnan(lo).any() or np.isnan(hi).any() or np.any(lo > hi):
-        raise BlendrigError("bounds must have min <= max for every target (no NaN)")
-    muted = np.asarray(rig.muted, bool)
-    lo[muted] = hi[muted] = 0.0
-    return lo, hi
 
 
 def project_landmarks(rig: Rig, weights, vertex_ids, rotations, translations, *, camera=None,
@@ -214,7 +182,7 @@ def solve_landmarks(rig: Rig, points, vertex_ids, *, camera=None, weak_perspecti
     tol : float
         Stop when a step lowers the cost by less than this fraction.
     progress : callable, optional
-        ``progress(done)`` after each frame (skipped ones included) with the number of frames
+        ``progress(done, T)`` after each frame (skipped ones included) with the number of frames
         done so far (1, 2, ..., T). It does not change the result. Default: silent.
 
     Returns
@@ -235,13 +203,12 @@ def solve_landmarks(rig: Rig, points, vertex_ids, *, camera=None, weak_perspecti
                          f"{np.shape(points)}")
     if np.isinf(pts).any():
         raise BlendrigError("points contain inf; use NaN for a landmark not seen")
-    lo, hi = _bounds(rig, bounds)
+    lo, hi = resolve_bounds(rig, bounds)
     l2 = nonnegative(l2, "l2")
     prior = np.zeros(K) if l2_target is None else as_array(l2_target, "l2_target", (K,))
     if int(max_iter) != max_iter or max_iter < 1:
         raise BlendrigError(f"max_iter must be a positive integer; got {max_iter!r}")
-    if progress is not None and not callable(progress):
-        raise BlendrigError(f"progress must be a callable or None; got {type(progress).__name__}")
+    progress_callback(progress)
     init = {} if init is None else dict(init)
     unknown = set(init) - {"weights", "rotation", "translation", "scale"}
     if unknown:
@@ -264,10 +231,10 @@ def solve_landmarks(rig: Rig, points, vertex_ids, *, camera=None, weak_perspecti
         R0 = as_array(init["rotation"], "init rotation", (3, 3))
         t0 = as_array(init.get("translation", np.zeros(3)), "init translation", (3,))
         state = (w, R0, t0, float(init.get("scale", 1.0)))
-    with _serial():
+    with serial():
         for f in range(T):
             if progress is not None and f:
-                progress(f)
+                progress(f, T)
             valid = np.isfinite(pts[f]).all(axis=1)
             if valid.sum() < MIN_POINTS:
                 skipped.append(f)
@@ -288,7 +255,7 @@ def solve_landmarks(rig: Rig, points, vertex_ids, *, camera=None, weak_perspecti
             rmse[f] = np.sqrt(np.mean(np.sum(r.reshape(-1, 2) ** 2, axis=1)))
             iters[f], conv[f] = it, ok
         if progress is not None and T:
-            progress(T)
+            progress(T, T)
     pick = (lambda a: a[0]) if single else (lambda a: a)  # noqa: E731
     return LandmarkResult(
         weights=pick(out_w), rotations=pick(out_R), translations=pick(out_t),

@@ -21,11 +21,12 @@ import numpy as np
 import scipy.linalg
 from numba import njit, prange
 
+from ..errors import BlendrigError
 from ..evaluate import basis, expanded_names
 from ..rig import Rig
 from .result import SolveWarning
 
-__all__ = ["LinearSystem", "linear_system", "solve_unconstrained"]
+__all__ = ["LinearSystem", "linear_system", "solve_unconstrained", "check_nan", "penalty"]
 
 # Bytes of frame data handled per chunk (small enough to stay in cache between the products).
 CHUNK_BYTES = 16 << 20
@@ -277,3 +278,22 @@ def solve_unconstrained(system: LinearSystem, h: np.ndarray, l2: float = 0.0, ta
     if rhs.shape[0] == 0 or rhs.shape[1] == 0:
         return np.zeros_like(rhs)
     return scipy.linalg.cho_solve(system.cholesky(l2), rhs.T).T
+
+
+def check_nan(bad: np.ndarray, nan: str) -> np.ndarray:
+    skipped = np.flatnonzero(bad)
+    if skipped.size and nan == "error":
+        raise BlendrigError(
+            f"frames contain NaN or inf in {skipped.size} frame(s) (first: "
+            f"{', '.join(map(str, skipped[:8]))}); pass nan='skip' to skip them")
+    return skipped
+
+
+def penalty(w, l2, target, l1) -> np.ndarray:
+    """``l2 |w − target|² + l1 |w|₁`` per row of w (T, n)."""
+    out = np.zeros(w.shape[0])
+    if l2:
+        out += l2 * np.sum((w if target is None else w - target) ** 2, axis=1)
+    if l1:
+        out += l1 * np.sum(np.abs(w), axis=1)
+    return out

@@ -23,10 +23,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validate import as_array, vertex_ids as vertex_ids_check
+from ..validate import as_array, vertex_ids as vertex_ids_check
 from ..errors import BlendrigError, ShapeError
 from ..evaluate import basis
 from ..rig import Rig
+from .bounds import resolve_bounds
 from .bounded import solve_box_qp
 
 __all__ = ["Manipulator", "manipulate", "default_alpha"]
@@ -43,25 +44,6 @@ def default_alpha(rig: Rig) -> float:
         reach = np.sqrt(np.max(np.sum(rig.deltas.astype(np.float64) ** 2, axis=2), axis=1))
         rig.cache[key] = float(ALPHA_FRACTION * np.mean(reach ** 2)) if rig.K else 1.0
     return rig.cache[key]
-
-
-def _bounds(rig: Rig, bounds) -> tuple[np.ndarray, np.ndarray]:
-    K = rig.K
-    if bounds is True:
-        lo, hi = np.array(rig.limits[:, 0], dtype=np.float64), np.array(rig.limits[:, 1], dtype=np.float64)
-    elif bounds is False or bounds is None:
-        lo, hi = np.full(K, -np.inf), np.full(K, np.inf)
-    else:
-        b = as_array(bounds, "bounds", (K, 2), finite=False)
-        if np.isnan(b).any():
-            raise ShapeError("bounds must not contain NaN (use -inf / inf for no bound)")
-        lo, hi = np.array(b[:, 0]), np.array(b[:, 1])
-    if np.any(lo > hi):
-        bad = [rig.names[i] for i in np.flatnonzero(lo > hi)]
-        raise BlendrigError(f"bounds must have min <= max; not so for {', '.join(bad[:8])}")
-    muted = np.asarray(rig.muted, bool)
-    lo[muted] = hi[muted] = 0.0  # a muted slider does nothing: keep it where it contributes 0
-    return lo, hi
 
 
 class Manipulator:
@@ -104,7 +86,7 @@ class Manipulator:
         if not np.isfinite(a) or a <= 0:
             raise BlendrigError(f"alpha must be a finite number > 0; got {alpha!r}")
         self.alpha = a
-        self.lo, self.hi = _bounds(rig, bounds)
+        self.lo, self.hi = resolve_bounds(rig, bounds)
         B = basis(rig, np.float64)
         # vertex-major deltas (V, 3, K): the pins' rows are one contiguous gather
         self._D = np.ascontiguousarray(B[1:1 + rig.K].reshape(rig.K, rig.V, 3).transpose(1, 2, 0))

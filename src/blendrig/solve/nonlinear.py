@@ -19,10 +19,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..evaluate import expand_weights
+from ..evaluate import expand_weights, inbetween_knots
 from ..rig import Rig
 from .bounded import solve_box_qp
-from .linear import linear_system
+from .linear import check_nan, linear_system, penalty
 
 __all__ = ["solve_nonlinear", "weights_jacobian"]
 
@@ -63,7 +63,7 @@ def weights_jacobian(rig: Rig, weights, direction=None) -> np.ndarray:
     E = np.zeros((T, n_all, K))
     E[:, np.arange(K), np.arange(K)] = live
     rows = np.arange(T)
-    for k, knots, terms in _knots(rig):
+    for k, knots, terms in inbetween_knots(rig):
         E[:, k, k] = 0.0
         if not live[k]:
             continue
@@ -87,27 +87,6 @@ def weights_jacobian(rig: Rig, weights, direction=None) -> np.ndarray:
     return E[0] if single else E
 
 
-def _knots(rig: Rig):
-    """Per target with in-betweens: (k, sorted knots, term of each knot; -1 the neutral).
-
-    The same piecewise-linear schedule expand_weights evaluates (neutral at 0, the in-betweens,
-    the full target at 1); built here so the derivative never drifts from a private table.
-    """
-    key = "solve.knots"
-    if key not in rig.cache:
-        by_target: dict[int, list[tuple[float, int]]] = {}
-        for j, b in enumerate(rig.inbetweens):
-            by_target.setdefault(rig.index(b.target), []).append((b.weight, rig.K + j))
-        table = []
-        for k, items in by_target.items():
-            knots = np.array([0.0, 1.0] + [w for w, _ in items])
-            terms = np.array([-1, k] + [t for _, t in items])
-            order = np.argsort(knots, kind="stable")
-            table.append((k, knots[order], terms[order]))
-        rig.cache[key] = table
-    return rig.cache[key]
-
-
 def _kink_alpha(rig: Rig, w, step) -> np.ndarray:
     """Per frame, the first step length in (0, 1) at which ``w + α step`` crosses a kink of
     the derived weights (an interior knot of an in-between schedule, or a tie of a min
@@ -120,7 +99,7 @@ def _kink_alpha(rig: Rig, w, step) -> np.ndarray:
         np.minimum(alpha, a, out=alpha)
 
     with np.errstate(divide="ignore", invalid="ignore"):
-        for k, knots, _ in _knots(rig):
+        for k, knots, _ in inbetween_knots(rig):
             for knot in knots[1:-1]:
                 take((knot - w[:, k]) / step[:, k])
         for c in rig.combinations:
@@ -216,13 +195,11 @@ def _gauss_newton(rig, G, h, wa, active, lo_a, hi_a, l2, t_act, l1, limit):
 def solve_nonlinear(rig: Rig, frames, *, active, lo, hi, l2, target, l1, vertices, confidences,
                     dtype, nan, max_iter):
     """Projected Gauss–Newton over all frames; returns the tuple solve_weights unpacks."""
-    from .weights import _check_nan, penalty
-
     T, K = frames.shape[0], rig.K
     n_all = K + len(rig.inbetweens) + len(rig.combinations)
     system = linear_system(rig, np.arange(n_all), vertices, confidences, dtype)
     h_all, bad = system.project(frames)
-    skipped = _check_nan(bad, nan)
+    skipped = check_nan(bad, nan)
     ok = ~bad
     h = h_all[ok]
     G = system.G
@@ -242,7 +219,7 @@ def solve_nonlinear(rig: Rig, frames, *, active, lo, hi, l2, target, l1, vertice
     # local minimum on each side of a knot: a frame that settled near a knot is restarted
     # inside the segment across it, and keeps whichever end is lower.
     pos = {int(k): i for i, k in enumerate(active)}
-    for k, knots, _ in _knots(rig):
+    for k, knots, _ in inbetween_knots(rig):
         if k not in pos:
             continue
         ka = pos[k]

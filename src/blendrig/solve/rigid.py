@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validate import as_array, check_choice, vertex_ids
+from ..validate import as_array, check_choice, vertex_ids
 from ..errors import BlendrigError, ShapeError
-from ._similarity import Similarity, rotation_angle
+from ..transform import Similarity, rotation_angle
 
 __all__ = ["Similarity", "procrustes", "align_frames", "procrustes_disparity", "aligned_rms",
            "rotation_angle", "ROBUST"]

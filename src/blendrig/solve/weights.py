@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validate import as_array, check_choice, nonnegative, vertex_ids
+from ..validate import as_array, check_choice, nonnegative, progress_callback, vertex_ids
 from ..errors import BlendrigError, ShapeError
 from ..rig import Rig
+from .bounds import resolve_bounds
 from .bounded import solve_box_qp
-from .linear import linear_system, solve_unconstrained
+from .linear import check_nan, linear_system, penalty, solve_unconstrained
 from .result import SolveResult
 
 __all__ = ["solve_weights"]
@@ -41,21 +42,6 @@ def _confidences(confidences, V: int, vertices) -> np.ndarray | None:
     if np.any(c < 0) or not np.any(c > 0):
         raise BlendrigError("confidences must be >= 0 and not all zero")
     return c
-
-
-def _bounds(bounds, rig: Rig) -> tuple[np.ndarray, np.ndarray]:
-    K = rig.K
-    if bounds is True:
-        return np.array(rig.limits[:, 0]), np.array(rig.limits[:, 1])
-    if bounds is False or bounds is None:
-        return np.full(K, -np.inf), np.full(K, np.inf)
-    b = as_array(bounds, "bounds", (K, 2), finite=False)
-    if np.isnan(b).any():
-        raise ShapeError("bounds must not contain NaN (use -inf / inf for no bound)")
-    if np.any(b[:, 0] > b[:, 1]):
-        bad = [rig.names[i] for i in np.flatnonzero(b[:, 0] > b[:, 1])]
-        raise BlendrigError(f"bounds must have min <= max; not so for {', '.join(bad[:8])}")
-    return np.array(b[:, 0]), np.array(b[:, 1])
 
 
 def _align(rig, frames, markers, rigid):
@@ -153,8 +139,8 @@ def solve_weights(
     max_iter : int, optional
         Iteration cap of the iterative solvers.
     progress : callable, optional
-        ``progress(done)`` after each chunk of frames, with the number of frames solved so far
-        (increasing, the last call gets T). The chunks are those the solver streams anyway,
+        ``progress(done, T)`` after each chunk of frames, with the number of frames solved so
+        far (increasing, the last call gets T; see :func:`blendrig.validate.progress_callback`). The chunks are those the solver streams anyway,
         so the result is the same as without it. Default: silent.
 
     Returns
@@ -194,7 +180,7 @@ def solve_weights(
         arr = arr.astype(np.float64)
     T = arr.shape[0]
     conf = _confidences(confidences, V, verts)
-    lo, hi = _bounds(bounds, rig)
+    lo, hi = resolve_bounds(rig, bounds)
     l2 = nonnegative(l2, "l2")
     l1 = nonnegative(l1, "l1")
     target = None
@@ -225,11 +211,9 @@ def solve_weights(
         def run(frames_, target_):
             return _solve_linear_rig(rig, frames_, active, lo, hi, l2, target_, l1, verts, conf,
                                      dtype, nan, max_iter)
-    if progress is None:
+    if progress_callback(progress) is None:
         out = run(arr, target)
     else:
-        if not callable(progress):
-            raise BlendrigError(f"progress must be a callable or None; got {type(progress).__name__}")
         out = _in_chunks(run, arr, target, _frames_per_chunk(L, dtype), progress, nan, verts)
     weights, rmse, worst, objective, iterations, converged, skipped, method = out
     if transforms is not None and single:
@@ -252,12 +236,12 @@ def _frames_per_chunk(L: int, dtype) -> int:
 
 
 def _in_chunks(run, frames, target, per, progress, nan, verts):
-    """``run`` over consecutive chunks of ``per`` frames, ``progress(done)`` after each; the
+    """``run`` over consecutive chunks of ``per`` frames, ``progress(done, T)`` after each; the
     per-chunk outputs are joined into what one ``run`` over all frames returns."""
     T = frames.shape[0]
     if T <= per:
         out = run(frames, target)
-        progress(T)
+        progress(T, T)
         return out
     parts, starts = [], range(0, T, per)
     for start in starts:
@@ -268,32 +252,13 @@ def _in_chunks(run, frames, target, per, progress, nan, verts):
             if nan == "error":
                 # the chunk's message counts its own frames only: count them over the whole take
                 seen = frames if verts is None or frames.shape[1] == len(verts) else frames[:, verts]
-                _check_nan(~np.isfinite(seen.reshape(T, -1)).all(axis=1), nan)
+                check_nan(~np.isfinite(seen.reshape(T, -1)).all(axis=1), nan)
             raise
-        progress(stop)
+        progress(stop, T)
     cols = list(zip(*parts))
     join = lambda k: None if cols[k][0] is None else np.concatenate(cols[k])  # noqa: E731
     skipped = np.concatenate([s + start for s, start in zip(cols[6], starts)]).astype(np.int64)
     return (join(0), join(1), join(2), join(3), join(4), join(5), skipped, cols[7][0])
-
-
-def _check_nan(bad: np.ndarray, nan: str) -> np.ndarray:
-    skipped = np.flatnonzero(bad)
-    if skipped.size and nan == "error":
-        raise BlendrigError(
-            f"frames contain NaN or inf in {skipped.size} frame(s) (first: "
-            f"{', '.join(map(str, skipped[:8]))}); pass nan='skip' to skip them")
-    return skipped
-
-
-def penalty(w, l2, target, l1) -> np.ndarray:
-    """``l2 |w − target|² + l1 |w|₁`` per row of w (T, n)."""
-    out = np.zeros(w.shape[0])
-    if l2:
-        out += l2 * np.sum((w if target is None else w - target) ** 2, axis=1)
-    if l1:
-        out += l1 * np.sum(np.abs(w), axis=1)
-    return out
 
 
 def _solve_linear_rig(rig, frames, active, lo, hi, l2, target, l1, verts, conf, dtype, nan, max_iter):
@@ -322,7 +287,7 @@ def _solve_linear_rig(rig, frames, active, lo, hi, l2, target, l1, verts, conf, 
         if nan == "error":
             # count every bad frame for the message (only on this error path)
             seen = frames if verts is None or frames.shape[1] == len(verts) else frames[:, verts]
-            _check_nan(~np.isfinite(seen.reshape(T, -1)).all(axis=1), nan)
+            check_nan(~np.isfinite(seen.reshape(T, -1)).all(axis=1), nan)
 
     Wa, bad, rmse, worst, wsse = system.stream(frames, solve_chunk, on_bad)
     skipped = np.flatnonzero(bad)

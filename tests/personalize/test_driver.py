@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from blendrig.errors import BlendrigError
-from blendrig.learn._driver import fit_driver
+from blendrig.personalize._driver import fit_driver
 
 
 def _session(n=2000, K=8, seed=0):

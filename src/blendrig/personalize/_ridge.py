@@ -2,7 +2,7 @@
 
 The coordinates of Θ are independent least-squares problems sharing AᵀA and the ridge, so the
 held-out error per coordinate is estimated on a fixed random subset of them (``CV_COLUMNS``),
-and each fold's error follows from its normal sums alone (:func:`._lsq.heldout_sse`), with no
+and each fold's error follows from its normal sums alone (:func:`.lsq.heldout_sse`), with no
 pass over the frames.
 
 Every ridge on the grid is solved from ONE eigendecomposition per fold. The neutral (row 0) is
@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _lsq
+from . import lsq
 
 # Coordinates used to choose the ridge strength.
 CV_COLUMNS = 2000
@@ -52,7 +52,7 @@ class FoldSums:
         T = len(A)
         self.n = max(2, min(folds, len(train) // 2)) if len(train) >= 4 else 1
         self.groups = fold_groups(train, self.n, T)
-        self.parts = _lsq.accumulate(frames, A, offset, self.groups, self.n)
+        self.parts = lsq.accumulate(frames, A, offset, self.groups, self.n)
 
     def without(self, frames_out) -> list:
         out = np.asarray(frames_out, np.int64)
@@ -60,7 +60,7 @@ class FoldSums:
             return self.parts
         g = np.full(len(self.groups), -1)
         g[out] = self.groups[out]
-        minus = _lsq.accumulate(self.frames, self.A, self.offset, g, self.n)
+        minus = lsq.accumulate(self.frames, self.A, self.offset, g, self.n)
         return [p - m for p, m in zip(self.parts, minus)]
 
 
@@ -72,7 +72,7 @@ class _FoldPath:
     held-out ``Σ|X − AΘ|² = a0 + 2⟨z, L⟩ + ⟨z, Q z⟩`` with ``L = Mᵀ(G_h base − B_h)`` and
     ``Q = Mᵀ G_h M`` formed once per fold."""
 
-    def __init__(self, train: _lsq.Normal, held: _lsq.Normal, prior: np.ndarray, fixed: np.ndarray):
+    def __init__(self, train: lsq.Normal, held: lsq.Normal, prior: np.ndarray, fixed: np.ndarray):
         free = ~np.asarray(fixed, bool)
         f = np.flatnonzero(free)
         G = train.AtA[np.ix_(f, f)]
@@ -104,7 +104,7 @@ class _FoldPath:
     def usable(self, lam: float) -> bool:
         """Whether ``S + λI`` is safely positive definite (else the caller uses a plain solve)."""
         e = self.e + lam
-        return lam > 0 and e.min() > _lsq.PINV_RTOL * max(e.max(), 1e-300)
+        return lam > 0 and e.min() > lsq.PINV_RTOL * max(e.max(), 1e-300)
 
     def z(self, lam: float) -> np.ndarray:
         return (self.c + lam * self.q) / (self.e + lam)[:, None]
@@ -119,7 +119,7 @@ class _FoldPath:
         return max(self.a0 + 2.0 * float(w @ (self.lc + lam * self.lq)) + quad, 0.0)
 
 
-def choose(parts: list, total: _lsq.Normal, pri: np.ndarray, fixed: np.ndarray, grid, n_rows: int, tie=None,
+def choose(parts: list, total: lsq.Normal, pri: np.ndarray, fixed: np.ndarray, grid, n_rows: int, tie=None,
            tie_auto: bool = False, tie_grid=()) -> tuple[float, list, object, list]:
     """Cross-validate the ridge over ``grid`` (then the tie over ``tie_grid`` when ``tie_auto``).
 
@@ -147,16 +147,16 @@ def choose(parts: list, total: _lsq.Normal, pri: np.ndarray, fixed: np.ndarray, 
         return float(np.sqrt(sse / scale))
 
     def cv(lam, t=None):
-        return rmse(sum(_lsq.heldout_sse(_lsq.solve(tr, lam, psub, fixed, t)[0], p)
+        return rmse(sum(lsq.heldout_sse(lsq.solve(tr, lam, psub, fixed, t)[0], p)
                         for tr, p in zip(trains, sub)))
 
     table: list = []
     tie_table: list = []
-    with _lsq.one_blas_thread():  # many tiny products: threads would wait longer than compute
+    with lsq.one_blas_thread():  # many tiny products: threads would wait longer than compute
         if tie is None or tie_auto:
             # the ridge grid is searched without the tie: one eigendecomposition per fold, the
             # folds on the cores
-            paths = (_lsq.parallel_map(lambda tp: _FoldPath(tp[0], tp[1], psub, fixed), list(zip(trains, sub)))
+            paths = (lsq.parallel_map(lambda tp: _FoldPath(tp[0], tp[1], psub, fixed), list(zip(trains, sub)))
                      if not fixed[0] else None)
             for lam in grid:
                 lam = float(lam)

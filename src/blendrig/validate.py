@@ -94,3 +94,17 @@ def nonnegative(value, name: str) -> float:
     if not np.isfinite(v) or v < 0:
         raise BlendrigError(f"{name} must be a finite number >= 0; got {value!r}")
     return v
+
+
+def progress_callback(progress, name: str = "progress"):
+    """Validate a progress callback: None (silent) or a callable.
+
+    The one protocol of blendrig's long-running functions: ``progress(done, total)`` after each
+    step (``done`` counts up to ``total``, both ints), and ``progress(done, total, message=...)``
+    when the step has something to say (say, which base expression was chosen). Write callbacks
+    as ``def progress(done, total, message=None)``. Calling it never changes a result.
+    """
+    if progress is not None and not callable(progress):
+        raise BlendrigError(f"{name} must be a callable progress(done, total, message=None) or None; "
+                            f"got {type(progress).__name__}")
+    return progress

@@ -7,7 +7,7 @@ augmentation (flagged ``"augmented"``) have no device channel: :func:`fit_driver
 one's weight as a function of the device's coefficients on the capture session (linear terms
 plus the few channel products that explain the rest — a shape the template lacks often appears
 only in combination, like a mouth shape active with jawOpen·mouthFunnel) and records it in the
-rig's metadata (:func:`blendrig.learn.augment` does this for the targets it adds); without a
+rig (``rig.drivers``; :func:`blendrig.personalize.augment` does this for the targets it adds); without a
 driver an added target stays at 0.
 """
 
@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import BlendrigError
 from ..evaluate import evaluate
-from ..rig import Rig
+from ..rig import Driver, Rig
 from ._driver import MAX_PAIRS, fit_driver
 
 __all__ = ["retarget", "retarget_weights", "fit_drivers", "driver_weights"]
@@ -38,7 +38,7 @@ def retarget_weights(rig: Rig, weights, names=None) -> np.ndarray:
     W = W[None] if single else W
     if W.ndim != 2:
         raise BlendrigError(f"weights must have shape (T, K) or (K,); got {np.shape(weights)}")
-    base = [i for i, n in enumerate(rig.names) if "augmented" not in rig.flags(n)]
+    base = [i for i, n in enumerate(rig.names) if "augmented" not in rig.flags.get(n, ())]
     out = np.zeros((W.shape[0], rig.K))
     if names is None:
         if W.shape[1] == rig.K:
@@ -60,55 +60,55 @@ def retarget_weights(rig: Rig, weights, names=None) -> np.ndarray:
             raise BlendrigError(f"source channels match no target of the rig: "
                                 f"{', '.join(mapping.unmatched_source[:10])}")
         out = mapping.apply(W)
-    out = driver_weights(rig, out)
+    out = rig.drive(out)
     return out[0] if single else out
 
 
-def fit_drivers(rig: Rig, device_weights, rows=None, *, max_pairs: int = MAX_PAIRS, pairs=None) -> Rig:
+def fit_drivers(rig: Rig, device_weights, train=None, *, max_pairs: int = MAX_PAIRS, pairs=None,
+                rows=None) -> Rig:
     """Learn a driver for every augmented target of ``rig`` from the capture session.
 
     ``device_weights`` (T, rig.K) holds the device's coefficients in the base columns and the
     solved weights of the augmented targets in theirs (``augment(...).weights`` with the base
     columns replaced by the device's). Each driver regresses the added target's weight over
-    ``rows`` on ``[1 | w]`` and the few channel products that explain what that leaves
-    (:func:`blendrig.learn._driver.fit_driver`). ``pairs`` ({target: [(a, b), ...]}, indices
-    into the non-augmented targets) fixes a target's products instead of choosing them.
-    Returns the rig with ``metadata["drivers"]``.
+    the ``train`` frames on ``[1 | w]`` and the few channel products that explain what that
+    leaves (:func:`blendrig.personalize._driver.fit_driver`). ``pairs`` ({target: [(a, b), ...]},
+    indices into the non-augmented targets) fixes a target's products instead of choosing them.
+    Returns the rig with a :class:`blendrig.rig.Driver` per augmented target (``rig.drivers``).
+    ``rows`` is the deprecated name of ``train``.
     """
+    train = _deprecated_rows(train, rows)
     W = np.asarray(device_weights, np.float64)
     if W.shape[-1] != rig.K or W.ndim != 2:
         raise BlendrigError(f"device_weights must have shape (T, {rig.K}); got {W.shape}")
-    rows = np.arange(len(W)) if rows is None else np.asarray(rows, np.int64)
-    aug = [i for i, n in enumerate(rig.names) if "augmented" in rig.flags(n)]
+    train = np.arange(len(W)) if train is None else np.asarray(train, np.int64)
+    aug = [i for i, n in enumerate(rig.names) if "augmented" in rig.flags.get(n, ())]
     base = [i for i in range(rig.K) if i not in aug]
-    drivers = dict(rig.metadata.get("drivers", {}))
-    Wb = W[rows][:, base]
+    Wb = W[train][:, base]
     for i in aug:
         fixed = None if pairs is None else pairs.get(rig.names[i])
-        d = fit_driver(Wb, W[rows, i], max_pairs=max_pairs, pairs=fixed)
-        drivers[rig.names[i]] = {
-            "bias": d.bias,
-            "linear": {rig.names[base[j]]: float(v) for j, v in enumerate(d.linear) if v != 0},
-            "pairs": [[rig.names[base[a]], rig.names[base[b]], v] for a, b, v in d.pairs],
-        }
-    return rig.with_metadata(drivers=drivers)
+        d = fit_driver(Wb, W[train, i], max_pairs=max_pairs, pairs=fixed)
+        rig = rig.with_driver(rig.names[i], Driver(
+            d.bias, tuple((rig.names[base[j]], float(v)) for j, v in enumerate(d.linear) if v != 0),
+            tuple((rig.names[base[a]], rig.names[base[b]], v) for a, b, v in d.pairs)))
+    return rig
+
+
+def _deprecated_rows(train, rows):
+    if rows is None:
+        return train
+    import warnings
+
+    warnings.warn("rows= is deprecated; use train= (the frames to fit on)", DeprecationWarning,
+                  stacklevel=3)
+    if train is not None:
+        raise BlendrigError("give train= or the deprecated rows=, not both")
+    return rows
 
 
 def driver_weights(rig: Rig, weights) -> np.ndarray:
-    """Fill the augmented targets' columns of ``weights`` (T, K) from the rig's drivers (clipped
-    to their limits); columns without a driver are left as they are."""
-    W = np.array(weights, np.float64, copy=True)
-    for name, d in rig.metadata.get("drivers", {}).items():
-        if name not in rig.names:
-            continue
-        i = rig.index(name)
-        w = np.full(len(W), float(d["bias"]))
-        for n, c in d["linear"].items():
-            w += c * W[:, rig.index(n)]
-        for a, b, c in d["pairs"]:
-            w += c * W[:, rig.index(a)] * W[:, rig.index(b)]
-        W[:, i] = np.clip(w, rig.limits[i, 0], rig.limits[i, 1])
-    return W
+    """Deprecated: ``rig.drive(weights)`` (the driven targets' columns set by their drivers)."""
+    return rig.drive(weights)
 
 
 def retarget(rig: Rig, weights, names=None, *, dtype=None) -> np.ndarray:

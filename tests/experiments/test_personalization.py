@@ -8,7 +8,7 @@ import pytest
 def experiment(ict_rig, ict_dir, livelink_csv):
     from blendrig.io.csv import read_weights_csv
     from blendrig.io.obj import read_obj
-    from blendrig.learn.experiment import face_region, run_experiment
+    from blendrig.experiments.personalization import face_region, run_experiment
 
     tpl = face_region(ict_rig)
     ident = read_obj(ict_dir / "identities" / "identity000.obj")[0][: tpl.V]
@@ -92,8 +92,8 @@ def test_augmentation_gives_the_planted_share_back_to_the_neutral(experiment):
 @pytest.mark.slow
 def test_lr_not_worse_than_autoencoder(ict_rig, experiment):
     pytest.importorskip("torch")
-    from blendrig.learn import _lsq
-    from blendrig.learn.autoencoder import Autoencoder
+    from blendrig.personalize import lsq as _lsq
+    from blendrig.personalize.autoencoder import Autoencoder
 
     res = experiment
     rows = np.setdiff1d(res.train, res.excluded)[::8]
@@ -113,7 +113,7 @@ def test_without_the_planted_shape_lr_wins_on_every_frame(ict_rig, ict_dir, live
     # that the fit's own noise decides (against the noise-free faces, or the fitted neutral)
     from blendrig.io.csv import read_weights_csv
     from blendrig.io.obj import read_obj
-    from blendrig.learn.experiment import face_region, run_experiment
+    from blendrig.experiments.personalization import face_region, run_experiment
 
     tpl = face_region(ict_rig)
     ident = read_obj(ict_dir / "identities" / "identity000.obj")[0][: tpl.V]

@@ -23,10 +23,11 @@ import numpy as np
 
 from ..errors import BlendrigError
 from ..rig import Part, Rig
-from . import _lsq
-from .augment import augment, top_frames
-from .personalize import capture_weights, personalize
-from .retarget import retarget_weights
+from ..personalize import lsq
+from ..analysis.metrics import top_frames
+from ..personalize.augment import augment
+from ..personalize.regression import capture_weights, personalize
+from ..personalize.retarget import retarget_weights
 
 __all__ = ["Person", "make_person", "make_capture", "face_region", "run_experiment",
            "ExperimentResult", "ASYMMETRIC_POSES", "ICT_FACE_VERTICES", "retargeting_examples",
@@ -70,7 +71,7 @@ class Person:
         out = np.empty((T, V, 3), dtype)
         basis = np.vstack([self.neutral.reshape(1, -1), self.deltas.reshape(len(self.deltas), -1),
                            self.planted.reshape(1, -1)])
-        for sl in _lsq.chunks(T, V):
+        for sl in lsq.chunks(T, V):
             A = np.hstack([np.ones((sl.stop - sl.start, 1)), W[sl],
                            (W[sl, a] * W[sl, b])[:, None]])
             out[sl] = (A @ basis).reshape(-1, V, 3)
@@ -139,7 +140,7 @@ def make_capture(person: Person, weights, names, *, noise: float = 0.01, broken_
     F = person.faces(W, names)
     T = len(F)
     sigma = noise * person.peak
-    for sl in _lsq.chunks(T, F.shape[1]):
+    for sl in lsq.chunks(T, F.shape[1]):
         F[sl] += rng.normal(scale=sigma, size=F[sl].shape).astype(np.float32)
     starts = np.arange(broken_every, T, broken_every) if broken_every else np.zeros(0, int)
     broken = np.unique(np.concatenate([starts + i for i in range(broken_run)] or [np.zeros(0, int)]))
@@ -216,7 +217,7 @@ def clean_mse(person: Person, W_true, names, neutral, deltas, W_model) -> np.nda
 
 def _mse_of(frames, rig_neutral, deltas, W) -> np.ndarray:
     th = np.vstack([np.zeros((1, deltas[0].size)), np.asarray(deltas).reshape(len(deltas), -1)])
-    return _lsq.frame_mse(frames, _lsq.design(W), th, rig_neutral)
+    return lsq.frame_mse(frames, lsq.design(W), th, rig_neutral)
 
 
 def run_experiment(
@@ -295,7 +296,7 @@ def run_experiment(
                       "rmse": result.rmse("lr", usable_train),
                       "rmse_heldout": result.rmse("lr", np.setdiff1d(held, broken))}]
     if ae_epochs:
-        from .autoencoder import Autoencoder
+        from ..personalize.autoencoder import Autoencoder
 
         t = time.perf_counter()
         ae = Autoencoder(epochs=ae_epochs, seed=seed).fit(F, W, rows=usable_train, template=template)
@@ -347,7 +348,7 @@ def _retarget_checks(res: ExperimentResult, W_held: np.ndarray) -> dict:
 
 def summary(res: ExperimentResult) -> dict:
     """The headline numbers (JSON-ready)."""
-    from ..analysis.report import table3_noise_bound
+    from ..analysis.metrics import table3_noise_bound
 
     usable = np.setdiff1d(res.train, res.excluded)
     held = np.setdiff1d(res.heldout, res.broken_true)

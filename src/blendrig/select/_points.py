@@ -32,7 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .._validate import as_array
+from ..validate import as_array
 from ..errors import BlendrigError, ShapeError
 
 __all__ = ["PointsFit", "fit_points", "project"]

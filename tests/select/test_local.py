@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from blendrig.errors import BlendrigError, ShapeError
-from blendrig.learn.local import GlobalModel, LocalModel, Patches, make_patches, vertex_uvs
-from blendrig.learn._local_points import _exp, project
+from blendrig.select.local import GlobalModel, LocalModel, Patches, make_patches, vertex_uvs
+from blendrig.select._points import _exp, project
 from blendrig.solve.rigid import aligned_rms
 
 FACE = 9409  # ICT face region (README: vertices [0:9408])

@@ -23,10 +23,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._validate import as_array
+from ..validate import as_array
 from ..errors import BlendrigError, ShapeError
 from ..rig import Rig
-from . import _lsq, _ridge
+from ..threads import one_blas_thread
+from . import _ridge, lsq
+
 from ._capture import USED_TOL, ColumnReport, capture_weights, column_report, map_capture
 from .broken import BrokenReport, detect_broken, paper_rule
 
@@ -155,7 +157,7 @@ def fit_lr(
         0: off.
     """
     t0 = time.perf_counter()
-    frames = _lsq.check_frames(frames, template.V)
+    frames = lsq.check_frames(frames, template.V)
     W = as_array(weights, "weights", (frames.shape[0], None))
     T, K = W.shape
     rows = np.arange(T) if rows is None else np.asarray(rows, np.int64)
@@ -179,7 +181,7 @@ def fit_lr(
             f"ridge > 0 or ridge='auto' (--ridge auto)")
     if len(rows) == 0:
         raise BlendrigError("no frames left to fit (all were excluded)")
-    A = _lsq.design(W)
+    A = lsq.design(W)
     table: list = []
     tie_auto = isinstance(tie, str)
     if tie_auto and tie != "auto":
@@ -199,7 +201,7 @@ def fit_lr(
         nf = max(2, min(folds, len(rows) // 2)) if len(rows) >= 4 else 0
         if nf:
             groups = _ridge.fold_groups(rows, nf, T)
-            parts = _lsq.accumulate(frames, A, offset, groups, nf) if normals is None else normals
+            parts = lsq.accumulate(frames, A, offset, groups, nf) if normals is None else normals
             total = parts[0]
             for p in parts[1:]:
                 total = total + p
@@ -209,7 +211,7 @@ def fit_lr(
             ridge = DETECT_RIDGE
             groups = np.full(T, -1)
             groups[rows] = 0
-            total = _lsq.accumulate(frames, A, offset, groups, 1)[0]
+            total = lsq.accumulate(frames, A, offset, groups, 1)[0]
     elif normals is not None:
         total = normals[0]
         for p in normals[1:]:
@@ -217,15 +219,15 @@ def fit_lr(
     else:
         groups = np.full(T, -1)
         groups[rows] = 0
-        total = _lsq.accumulate(frames, A, offset, groups, 1)[0]
+        total = lsq.accumulate(frames, A, offset, groups, 1)[0]
     if tie_obj is not None and tie_auto and not tie_table:
         tie_obj = tie_obj.with_strength(DEFAULT_TIE)
-    with _lsq.one_blas_thread():
-        theta, rank = _lsq.solve(total, ridge, pri, fixed, tie_obj)
+    with one_blas_thread():
+        theta, rank = lsq.solve(total, ridge, pri, fixed, tie_obj)
     if localize is not None and ridge > 0:
         extra = np.zeros((K + 1, template.V))
         extra[1:] = support_penalty(template.deltas if prior is None else prior, localize)
-        theta = _lsq.solve_local(total, ridge, pri, extra, fixed)
+        theta = lsq.solve_local(total, ridge, pri, extra, fixed)
     names = tuple(template.names[k] for k in np.flatnonzero(~used))
     return LRFit(theta, offset, float(ridge), table, rank, names, time.perf_counter() - t0,
                  0.0 if tie_obj is None else tie_obj.strength, tie_table, tie_obj)
@@ -277,7 +279,7 @@ def _same_triangles(a: np.ndarray, b: np.ndarray) -> bool:
 def check_capture(template: Rig, frames, faces=None) -> np.ndarray:
     """Validate a capture against the template: same vertex count and, when the capture brings
     its triangles, the same topology."""
-    arr = _lsq.check_frames(frames, template.V)
+    arr = lsq.check_frames(frames, template.V)
     if faces is not None:
         f = np.asarray(faces)
         if f.ndim != 2 or f.shape[1] != 3 or not _same_triangles(f, template.faces):
@@ -338,7 +340,7 @@ def personalize(
     if train.size and (train.min() < 0 or train.max() >= T):
         raise BlendrigError(f"train must hold frame indices in 0..{T - 1}")
     cols = column_report(W[train], template.names)
-    A = _lsq.design(W)
+    A = lsq.design(W)
     offset = np.asarray(template.neutral, np.float64)
     report = None
     fold_sums = _ridge.FoldSums(frames, A, offset, train)
@@ -363,7 +365,7 @@ def personalize(
     rig = fit.rig(template).with_metadata(personalized={
         "ridge": fit.ridge, "tie": fit.tie, "excluded_frames": [int(i) for i in excluded],
         "unused_targets": list(fit.fixed)})
-    mse_lr, mse_t = _lsq.frame_mses(frames, A, [fit.theta, _theta_of(template, offset)], offset)
+    mse_lr, mse_t = lsq.frame_mses(frames, A, [fit.theta, _theta_of(template, offset)], offset)
     return Personalization(rig, fit, W, excluded, report, cols, rows, mse_t, mse_lr)
 
 
@@ -375,9 +377,9 @@ def _detect(template, frames, W, A, offset, train, options, sums) -> tuple[np.nd
         rows = np.setdiff1d(train, excluded)
         fit = fit_lr(template, frames, W, ridge=DETECT_RIDGE, rows=rows, normals=sums.without(excluded),
                      tie=None)
-        mse = _lsq.frame_mse(frames, A, fit.theta, offset)
+        mse = lsq.frame_mse(frames, A, fit.theta, offset)
         usable = np.ones(len(mse), bool)  # held-out frames are judged too (by the train fit)
-        report = detect_broken(mse, lambda idx: _lsq.residuals(frames, A, fit.theta, offset, idx),
+        report = detect_broken(mse, lambda idx: lsq.residuals(frames, A, fit.theta, offset, idx),
                                usable, **options)
         new = np.union1d(excluded, report.broken)
         if len(new) == len(excluded):

@@ -8,9 +8,9 @@ from blendrig.errors import BlendrigError
 
 def test_autoencoder_fits_and_lr_is_not_worse(make_rig):
     pytest.importorskip("torch")
-    from blendrig.learn import fit_lr
-    from blendrig.learn.autoencoder import Autoencoder
-    from blendrig.learn import _lsq
+    from blendrig.personalize import fit_lr
+    from blendrig.personalize.autoencoder import Autoencoder
+    from blendrig.personalize import lsq as _lsq
 
     rng = np.random.default_rng(0)
     tpl = make_rig(nx=8, ny=6, K=4, seed=0)

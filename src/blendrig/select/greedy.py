@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validate import as_array, check_choice
+from ..validate import as_array, check_choice, progress_callback
 from ..errors import BlendrigError, ShapeError
 from ..solve.rigid import procrustes, procrustes_disparity
 from .local import GlobalModel, LocalModel, Patches, make_patches
@@ -57,6 +57,9 @@ class Selection:
                                  model (the selected ones are ≈ 0)
     model : "local" or "global"
     seconds : (k,) float         wall time of each iteration (fit + measure)
+    final_model : LocalModel or GlobalModel
+                                 the model on the selected bases (what ``final_errors`` measured;
+                                 :func:`reconstruction_errors` with it gives heat maps)
     """
 
     order: np.ndarray
@@ -71,6 +74,7 @@ class Selection:
     final_errors_units: np.ndarray
     model: str
     seconds: np.ndarray
+    final_model: object = None
 
     def bases_to_reach(self, threshold: float, *, units: bool = False) -> int | None:
         """Fewest bases (neutral not counted) whose max error is <= ``threshold``; None if never."""
@@ -110,7 +114,7 @@ def select_bases(neutral, expressions, *, names=None, model: str = "local",
                  patches: Patches | None = None, faces=None, uvs=None, n_patches: int = 100,
                  overlap: float = 0.2, rate: float = 0.1, max_bases: int | None = None,
                  min_bases: int = 1, lambda_o: float = 7.0, align: bool = True,
-                 callback=None) -> Selection:
+                 progress=None, callback=None) -> Selection:
     """Greedy base-expression selection (paper 003 §6.2; see the module docstring).
 
     Parameters
@@ -127,14 +131,24 @@ def select_bases(neutral, expressions, *, names=None, model: str = "local",
     min_bases : int                    never stop by rate before this many
     lambda_o : float                   overlap weight λ_O of the local fit
     align : bool                       one whole-face similarity alignment before each fit
-    callback : callable, optional      ``callback(k, name, error)`` after each addition
-                                       (k = 1, 2, ..., len(order): one call per base)
+    progress : callable, optional      ``progress(k, cap, message="base k: NAME (max error E)")``
+                                       after each addition (k = 1, 2, ..., len(order); ``cap``
+                                       the most bases the run may select; see
+                                       :func:`blendrig.validate.progress_callback`)
+    callback : deprecated              ``callback(k, name, error)``; use ``progress``
 
     Returns
     -------
     Selection
     """
     check_choice(model, "model", MODELS)
+    progress_callback(progress)
+    if callback is not None:
+        import warnings
+
+        warnings.warn("select_bases(callback=) is deprecated; use progress=(done, total, message)",
+                      DeprecationWarning, stacklevel=2)
+        progress_callback(callback, "callback")
     X = as_array(neutral, "neutral", (None, 3))
     V = X.shape[0]
     E_arr = np.asarray(expressions, dtype=np.float64)
@@ -180,8 +194,7 @@ def select_bases(neutral, expressions, *, names=None, model: str = "local",
             r = (e_prev - e) / e_prev if e_prev > 0 else 0.0
             rates.append(r)
             secs.append(time.perf_counter() - t0)
-            if callback is not None:
-                callback(len(chosen), names[chosen[-1]], e)
+            _report(progress, callback, len(chosen), cap, names[chosen[-1]], e)
             if len(chosen) >= min_bases and (r < rate or e <= 0):
                 stopped = "rate"
                 break
@@ -196,11 +209,17 @@ def select_bases(neutral, expressions, *, names=None, model: str = "local",
             errs_u.append(0.0)
             rates.append(1.0)
             secs.append(0.0)
-            if callback is not None:
-                callback(len(chosen), names[chosen[-1]], 0.0)
+            _report(progress, callback, len(chosen), cap, names[chosen[-1]], 0.0)
             break
     final = _build(model, X, Y[chosen], patches, lambda_o)
     fd, fr, _, _ = reconstruction_errors(final, Y, align=align)
     return Selection(np.array(chosen, dtype=np.int64), tuple(names[i] for i in chosen),
                      np.array(errs), np.array(errs_u), float(e0), float(e0_u), np.array(rates),
-                     stopped, fd, fr, model, np.array(secs))
+                     stopped, fd, fr, model, np.array(secs), final)
+
+
+def _report(progress, callback, k: int, cap: int, name: str, error: float) -> None:
+    if progress is not None:
+        progress(k, cap, message=f"base {k}: {name} (max error {error:.4g})")
+    if callback is not None:
+        callback(k, name, error)

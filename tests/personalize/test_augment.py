@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from blendrig.errors import BlendrigError
-from blendrig.learn import augment, personalize
+from blendrig.personalize import augment, personalize
 
 
 def _planted(make_rig, T=700, seed=2):
@@ -23,7 +23,7 @@ def test_augment_finds_planted_shape(make_rig):
     pers = personalize(tpl, F, W, exclude="none")
     aug = augment(pers.rig, F, W, max_targets=3)
     assert aug.added[0] == "aug_1"
-    assert aug.rig.flags("aug_1") == ("augmented",)
+    assert aug.rig.flags.get("aug_1") == ("augmented",)
     assert aug.reduction >= 0.8 and aug.stopped_by == "fraction"
     r = np.corrcoef(aug.rig.deltas[aug.rig.index("aug_1")].ravel(), shape.ravel())[0, 1]
     assert abs(r) > 0.9
@@ -91,7 +91,7 @@ def test_reparameterize_moves_the_linear_part_out_of_the_new_target(make_rig):
             assert aug.reduction >= 0.8
             # the returned rig carries the new target's driver: retargeting the session's
             # coefficients sets its weight close to the solved one
-            from blendrig.learn.retarget import retarget_weights
+            from blendrig.personalize.retarget import retarget_weights
 
             drv = aug.rig.metadata["drivers"]["aug_1"]
             assert drv["pairs"][0][:2] == [tpl.names[0], tpl.names[1]]

@@ -1,5 +1,5 @@
-"""Annotated images for :mod:`blendrig.render`: grids, comparisons, rig sheets (private; import
-them from ``blendrig.render``).
+"""Annotated images for :mod:`blendrig.render`: grids, comparisons, rig sheets (import them
+from ``blendrig.render``).
 
 Tiles with titles and colour bars are laid out with matplotlib's ``Figure`` on an Agg canvas, never pyplot: nothing global is touched, so calls do
 not leak state into each other or into a user's own plots. Tiles are pasted pixel-exactly with
@@ -10,26 +10,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Sequence
+from typing import Sequence
 
 import numpy as np
 
-from ._validate import as_array
-from .errors import BlendrigError, ShapeError
-
-if TYPE_CHECKING:
-    from .render import Camera
+from ..errors import BlendrigError, ShapeError
+from ..validate import as_array
+from .camera import Camera
+from .image import _check_colors, _check_size, _lut, _rgb, _value_range, render_image, save_png
 
 __all__ = ["ColorBar", "compose", "layout", "render_grid", "render_frame", "render_comparison", "render_rig"]
-
-
-
-def _r():
-    """blendrig.render, imported late (it imports this module at its end)."""
-    from . import render
-
-    return render
-
 
 DPI = 100
 FONT_PX = 13
@@ -148,19 +138,19 @@ def _per_frame_colors(colors, T: int, V: int, name: str = "colors") -> list:
     if isinstance(colors, (list, tuple)):
         if len(colors) != T:
             raise ShapeError(f"{name} must have one entry per frame ({T}); got {len(colors)}")
-        return [_r()._check_colors(c, V, f"{name}[{i}]") for i, c in enumerate(colors)]
+        return [_check_colors(c, V, f"{name}[{i}]") for i, c in enumerate(colors)]
     a = np.asarray(colors)
     if a.shape in ((T, V), (T, V, 3)):
-        return [_r()._check_colors(c, V, f"{name}[{i}]") for i, c in enumerate(a)]
+        return [_check_colors(c, V, f"{name}[{i}]") for i, c in enumerate(a)]
     if a.shape in ((V,), (V, 3)):
-        shared = _r()._check_colors(a, V, name)
+        shared = _check_colors(a, V, name)
         return [shared] * T
     raise ShapeError(f"{name} must have shape ({V},), ({V}, 3), ({T}, {V}) or ({T}, {V}, 3); got {a.shape}")
 
 
 def _finish(image: np.ndarray, path) -> np.ndarray:
     if path is not None:
-        _r().save_png(image, path)
+        save_png(image, path)
     return image
 
 
@@ -223,22 +213,22 @@ def render_grid(
     ncols = min(int(ncols), T)
     if not isinstance(pad, (int, np.integer)) or pad < 0:
         raise BlendrigError(f"pad must be a non-negative integer; got {pad!r}")
-    tw, th = _r()._check_size(tile_size)
+    tw, th = _check_size(tile_size)
     cols = _per_frame_colors(colors, T, V)
     scalar = [c for c in cols if c is not None and c.ndim == 1]
-    lo, hi = _r()._value_range(scalar, vmin, vmax)
+    lo, hi = _value_range(scalar, vmin, vmax)
     if camera is None:
-        camera = _r().Camera.fit(np.concatenate(fl), view, aspect=tw / th)
+        camera = Camera.fit(np.concatenate(fl), view, aspect=tw / th)
     tiles = [
-        _r().render_image(fr, faces, camera=camera, colors=c, cmap=cmap, vmin=lo, vmax=hi,
+        render_image(fr, faces, camera=camera, colors=c, cmap=cmap, vmin=lo, vmax=hi,
                           size=(tw, th), background=background, **render_options)
         for fr, c in zip(fl, cols)
     ]
     show_bar = bool(scalar) if colorbar is None else bool(colorbar)
     if show_bar:
-        _r()._lut(cmap)  # a clear error for an unknown colour map
+        _lut(cmap)  # a clear error for an unknown colour map
     bars = [ColorBar((0, -(-T // ncols)), lo, hi, cmap, colorbar_label)] if show_bar else []
-    image = compose(tiles, ncols, titles=titles, colorbars=bars, background=_r()._rgb(background, "background"), pad=pad)
+    image = compose(tiles, ncols, titles=titles, colorbars=bars, background=_rgb(background, "background"), pad=pad)
     return _finish(image, path)
 
 
@@ -263,7 +253,7 @@ def render_frame(
     scalar = colors is not None and np.ndim(colors) == 1
     show_bar = scalar if colorbar is None else bool(colorbar)
     if not title and not show_bar:
-        return _finish(_r().render_image(positions, faces, size=size, **options), path)
+        return _finish(render_image(positions, faces, size=size, **options), path)
     return render_grid(
         [positions], faces, titles=[title] if title else None, ncols=1,
         colors=None if colors is None else [colors], colorbar=show_bar, colorbar_label=colorbar_label,
@@ -303,11 +293,11 @@ def render_comparison(
     T, V = len(fl), len(fl[0])
     if titles is not None and len(titles) != T:
         raise BlendrigError(f"titles must have one entry per frame ({T}); got {len(titles)}")
-    tw, th = _r()._check_size(tile_size)
+    tw, th = _check_size(tile_size)
     if camera is None:
-        camera = _r().Camera.fit(np.concatenate(fl), view, aspect=tw / th)
+        camera = Camera.fit(np.concatenate(fl), view, aspect=tw / th)
     opts = dict(camera=camera, size=(tw, th), background=background, **render_options)
-    tiles = [_r().render_image(fr, faces, **opts) for fr in fl]
+    tiles = [render_image(fr, faces, **opts) for fr in fl]
     labels = list(titles) if titles is not None else [None] * T
     bars = []
     if errors is not None:
@@ -318,20 +308,20 @@ def render_comparison(
         if not present:
             raise BlendrigError("errors must hold at least one (V,) array; all entries are None")
         lo = min(0.0, min(float(e.min()) for e in present))
-        lo, hi = _r()._value_range(present, lo, vmax)
+        lo, hi = _value_range(present, lo, vmax)
         suffix = f" {units}" if units else ""
         for fr, e in zip(fl, errs):
             if e is None:
                 tiles.append(None)
                 labels.append(None)
                 continue
-            tiles.append(_r().render_image(fr, faces, colors=e, cmap=cmap, vmin=lo, vmax=hi, **opts))
+            tiles.append(render_image(fr, faces, colors=e, cmap=cmap, vmin=lo, vmax=hi, **opts))
             rmse = float(np.sqrt(np.mean(e**2)))
             labels.append(f"rmse {rmse:.3g}, max {float(np.abs(e).max()):.3g}{suffix}")
         bars = [ColorBar((1, 2), lo, hi, cmap, f"{error_label} ({units})" if units else error_label)]
     has_titles = any(labels)
     image = compose(tiles, T, titles=labels if has_titles else None, colorbars=bars,
-                    background=_r()._rgb(background, "background"), pad=pad)
+                    background=_rgb(background, "background"), pad=pad)
     return _finish(image, path)
 
 
@@ -362,8 +352,8 @@ def render_rig(
     options : passed on to :func:`render_frame` / :func:`render_grid` (camera, view, colors,
         shading, ncols, ...).
     """
-    from .evaluate import evaluate
-    from .rig import Rig
+    from ..evaluate import evaluate
+    from ..rig import Rig
 
     if not isinstance(rig, Rig):
         raise BlendrigError(f"rig must be a blendrig.Rig; got {type(rig).__name__}")

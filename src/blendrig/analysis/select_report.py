@@ -11,12 +11,9 @@ from ..io.atomic import atomic_path
 
 
 def _curve_png(path: Path, results, attr: str, initial: str, ylabel: str) -> None:
-    import matplotlib
+    from .plots import figure, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.6), dpi=110)
+    fig, ax = figure((6, 3.6))
     for res in results:
         y = np.concatenate([[getattr(res, initial)], getattr(res, attr)])
         ax.plot(np.arange(1, y.size + 1), y, marker="o", ms=3, label=f"{res.model} model")
@@ -24,17 +21,18 @@ def _curve_png(path: Path, results, attr: str, initial: str, ylabel: str) -> Non
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save_figure(fig, path)
 
 
-def write_report(folder, result, other, X, Y, faces, units, n_maps: int, common: dict) -> Path:
-    """Write ``folder/index.html`` (+ PNGs); returns the HTML path."""
-    from ..learn.select import _build, reconstruction_errors
-    from ..learn.local import make_patches
+def write_report(folder, result, other, Y, faces, units, n_maps: int, names) -> Path:
+    """Write ``folder/index.html`` (+ PNGs) for a :class:`blendrig.select.Selection` ``result``
+    (its ``final_model`` rebuilds the heat maps) next to ``other`` (the other model's run over
+    as many bases, for the comparison curve); returns the HTML path.
+
+    Y : (E, V, 3) the expressions; faces : (M, 3) or None (no heat maps); names : E str.
+    """
     from .. import render
+    from ..select.greedy import reconstruction_errors
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -45,20 +43,15 @@ def write_report(folder, result, other, X, Y, faces, units, n_maps: int, common:
                f"max aligned RMS ({u})")
     maps = []
     if faces is not None and len(faces):
-        patches = None
-        if result.model == "local":
-            patches = make_patches(X, faces=common["faces"], uvs=common["uvs"],
-                                   n_patches=common["n_patches"], overlap=common["overlap"])
-        model = _build(result.model, X, Y[result.order], patches, 7.0)
         free = np.setdiff1d(np.arange(len(Y)), result.order)
         if free.size:
-            disp, rms, per_v, mesh = reconstruction_errors(model, Y[free])
-            worst = np.argsort(disp)[::-1][:n_maps]
-            vmax = float(per_v[worst].max())
-            for w in worst:
-                name = common["names"][free[w]]
+            worst = free[np.argsort(result.final_errors[free])[::-1][:n_maps]]
+            disp, rms, per_v, mesh = reconstruction_errors(result.final_model, Y[worst])
+            vmax = float(per_v.max())
+            for w in range(len(worst)):
+                name = names[worst[w]]
                 img = folder / f"heatmap_{len(maps)}.png"
-                render.render_comparison([Y[free[w]], mesh[w]], faces, titles=[f"{name} (target)", "reconstruction"],
+                render.render_comparison([Y[worst[w]], mesh[w]], faces, titles=[f"{name} (target)", "reconstruction"],
                                          errors=[None, per_v[w]], units=units, vmax=vmax,
                                          error_label="distance", path=img)
                 maps.append((img.name, name, float(disp[w]), float(rms[w])))

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from blendrig.errors import BlendrigError, ShapeError
-from blendrig.learn.local import make_patches
-from blendrig.learn.select import select_bases
+from blendrig.select.local import make_patches
+from blendrig.select.greedy import select_bases
 
 FACE = 9409
 
@@ -100,18 +100,27 @@ def test_ict_local_needs_fewer_bases_than_global(ict_rig, ict_dir):
 
 @pytest.mark.parametrize("opts", [dict(rate=0.0, max_bases=3), dict(), dict(rate=0.0)],
                          ids=["count", "rate", "everything"])
-def test_callback_once_per_base_and_result_unchanged(opts):
+def test_progress_once_per_base_and_result_unchanged(opts):
     X, Y = _planted(E=6)
     calls = []
     loud = select_bases(X, Y, model="global", align=False, **opts,
-                        callback=lambda k, name, e: calls.append((k, name, e)))
+                        progress=lambda k, total, message=None: calls.append((k, total, message)))
     quiet = select_bases(X, Y, model="global", align=False, **opts)
-    # k = 1, 2, ..., len(order), each with the base just added, also when all are chosen
+    # k = 1, 2, ..., len(order), each naming the base just added and its error, also when all
+    # are chosen; total is the most bases the run may choose
     assert [k for k, _, _ in calls] == list(range(1, len(loud.order) + 1))
-    assert [n for _, n, _ in calls] == list(loud.names)
-    np.testing.assert_array_equal([e for _, _, e in calls], loud.errors)
+    assert {t for _, t, _ in calls} == {opts.get("max_bases", len(Y))}
+    for (k, _, msg), name, e in zip(calls, loud.names, loud.errors):
+        assert msg == f"base {k}: {name} (max error {e:.4g})"
     np.testing.assert_array_equal(loud.order, quiet.order)
     np.testing.assert_array_equal(loud.errors, quiet.errors)
     np.testing.assert_array_equal(loud.final_errors, quiet.final_errors)
     if opts == dict(rate=0.0):
         assert len(loud.order) == len(Y)
+    # the deprecated callback(k, name, error) still gets the same calls, with a warning
+    old = []
+    with pytest.warns(DeprecationWarning, match="callback"):
+        select_bases(X, Y, model="global", align=False, **opts,
+                     callback=lambda k, name, e: old.append((k, name, e)))
+    assert [n for _, n, _ in old] == list(loud.names)
+    np.testing.assert_array_equal([e for _, _, e in old], loud.errors)

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from blendrig.errors import BlendrigError
-from blendrig.learn import column_report, fit_lr, paper_rule, personalize
-from blendrig.learn.personalize import capture_weights
+from blendrig.personalize import column_report, fit_lr, paper_rule, personalize
+from blendrig.personalize.regression import capture_weights
 
 
 def _session(make_rig, T=600, noise=0.002, seed=1, broken=()):

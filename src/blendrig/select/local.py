@@ -25,7 +25,7 @@ The overlap residual is ``G_v (α_i − α_j)`` with ``G_v`` (3, N) the deltas o
 normal equations are block-sparse: (N, N) Gram blocks on the diagonal and one coupling block per
 neighbouring pair. They are factored once per model and reused for every target.
 
-Reconstruction from 2D feature points is in :mod:`blendrig.learn._local_points`
+Reconstruction from 2D feature points is in :mod:`blendrig.select._points`
 (:meth:`LocalModel.fit_points`).
 """
 
@@ -37,7 +37,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .._validate import as_array
+from ..validate import as_array
 from ..errors import BlendrigError, ShapeError
 from ..solve.rigid import Similarity, procrustes
 
@@ -420,8 +420,8 @@ class LocalModel:
         return MeshFit(mesh, A, H)
 
     def fit_points(self, points, vertex_ids, camera, **options):
-        """Reconstruct from 2D feature points; see :func:`blendrig.learn._local_points.fit_points`."""
-        from ._local_points import fit_points
+        """Reconstruct from 2D feature points; see :func:`blendrig.select._points.fit_points`."""
+        from ._points import fit_points
 
         return fit_points(self, points, vertex_ids, camera, **options)
 

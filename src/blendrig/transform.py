@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validate import as_array, readonly
-from ..errors import BlendrigError, ShapeError
+from .validate import as_array, readonly
+from .errors import BlendrigError, ShapeError
 
 __all__ = ["Similarity", "rotation_angle"]
 

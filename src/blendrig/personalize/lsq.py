@@ -18,6 +18,7 @@ import scipy.linalg
 from numba import njit
 
 from ..errors import BlendrigError
+from ..threads import cores, one_blas_thread
 
 # float64 bytes of frame data per chunk (the only float64 copy of the capture that exists).
 CHUNK_BYTES = 32 << 20
@@ -99,30 +100,6 @@ def accumulate(frames, A: np.ndarray, offset: np.ndarray, groups: np.ndarray, n_
         return _accumulate(frames, A, offset, groups, n_groups)
 
 
-_CONTROLLER: list = []
-
-
-def one_blas_thread():
-    """A context with BLAS on one thread, for the learners' small and skinny products.
-
-    OpenBLAS splits an (n, chunk) x (chunk, 3V) product across threads badly (on a busy 2-core
-    machine the threaded call measured 3x slower: 0.10 s vs 0.036 s at 4,500 x 3,660), and after
-    a threaded call its workers spin for a while, taking the cores from whatever runs next (the
-    paper-size LR went from 0.10 s to 0.06 s once its final solve ran on one thread).
-
-    The thread-pool controller is built once: building one scans the loaded libraries
-    (reads /proc/self/maps), a millisecond or two per call."""
-    try:
-        from threadpoolctl import ThreadpoolController
-    except ImportError:  # optional: without it BLAS keeps its own setting
-        import contextlib
-
-        return contextlib.nullcontext()
-    if not _CONTROLLER:
-        _CONTROLLER.append(ThreadpoolController())
-    return _CONTROLLER[0].limit(limits=1, user_api="blas")
-
-
 @njit(cache=True, nogil=True)
 def _center_chunk(src, off, out, sq):  # pragma: no cover - numba
     """``out = src − off`` in float64 and ``sq += Σ_rows out²`` in one pass over the chunk."""
@@ -201,13 +178,7 @@ def parallel_map(fn, items: list) -> list:
 
 def _workers() -> int:
     """Threads for the normal sums: the cores this process may use (at most ``SUM_THREADS``)."""
-    import os
-
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(SUM_THREADS, cores))
+    return min(SUM_THREADS, cores())
 
 
 def solve(normal: Normal, ridge: float, prior: np.ndarray, fixed: np.ndarray | None = None,

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validate import as_array
+from ..validate import as_array
 from ..errors import BlendrigError, ShapeError
 from ..rig import Rig
 

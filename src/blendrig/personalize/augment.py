@@ -15,8 +15,9 @@ One step:
 
 Each step also moves the part of the new weight that the device's coefficients explain
 linearly into the neutral and the deltas (:func:`_reparameterize`; no face changes), and the
-returned rig carries a driver per added target (``metadata["drivers"]``, see
-:func:`blendrig.learn.retarget.fit_drivers`), so :func:`blendrig.learn.retarget` can set it from
+returned rig carries a driver per added target (``rig.drivers``, see
+:func:`blendrig.personalize.retarget.fit_drivers`), so :func:`blendrig.personalize.retarget` and
+:func:`blendrig.map_to_rig` can set it from
 another performer's coefficients.
 
 Steps repeat until the Table-3 error (the sum of the ten largest frame MSEs) has fallen by
@@ -32,23 +33,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._validate import as_array
+from ..validate import as_array
+from ..analysis.metrics import top_frames
 from ..errors import BlendrigError
 from ..rig import Rig
 from ..solve.result import SolveWarning
-from . import _lsq
+from ..threads import one_blas_thread
+from . import lsq
 from ._driver import fit_driver
 
 __all__ = ["AugmentStep", "Augmentation", "augment", "top_frames", "RESOLVE_MODES"]
 
 RESOLVE_MODES = ("bounded", "pinv")
-
-
-def top_frames(mse: np.ndarray, usable: np.ndarray, n: int = 10) -> list[dict]:
-    """The ``n`` largest-MSE usable frames as [{frame, mse}], largest first (Table 3)."""
-    idx = np.flatnonzero(usable)
-    order = idx[np.argsort(-mse[idx], kind="stable")][:n]
-    return [{"frame": int(j), "mse": float(mse[j])} for j in order]
 
 
 @dataclass(frozen=True)
@@ -76,7 +72,7 @@ class Augmentation:
     Attributes
     ----------
     rig : Rig                 the rig with the added targets (flagged "augmented") and their
-                              drivers (``metadata["drivers"]``)
+                              drivers (``rig.drivers``)
     weights : (T, K+n)        the recomputed weights
     steps : list of AugmentStep
     mse_before, mse_after : (T,) per-frame MSE before and after augmentation
@@ -112,7 +108,7 @@ def _project_weights(frames, offset, E: np.ndarray) -> np.ndarray:
     out = np.zeros((E.shape[1], 3 * V))
     off = np.asarray(offset, np.float64).reshape(-1)
     flat = frames.reshape(T, -1)
-    for sl in _lsq.chunks(T, V):
+    for sl in lsq.chunks(T, V):
         Ec = E[sl]
         if np.any(Ec):
             out += Ec.T @ np.subtract(flat[sl], off, dtype=np.float64)
@@ -207,7 +203,7 @@ def augment(
         raise BlendrigError(f"max_targets must be an integer >= 0; got {max_targets!r}")
     if not 0 <= float(min_gain) < 1:
         raise BlendrigError(f"min_gain must be in [0, 1); got {min_gain}")
-    frames = _lsq.check_frames(frames, rig.V)
+    frames = lsq.check_frames(frames, rig.V)
     T = frames.shape[0]
     W_dev = as_array(weights, "weights", (T, rig.K), copy=True)
     usable = np.zeros(T, bool)
@@ -219,9 +215,9 @@ def augment(
     theta = _theta(rig, offset)
     W = W_dev.copy()               # the weights that reconstruct each frame (Table 3)
     W_aug = np.zeros((T, 0))       # the added targets' weights
-    A = _lsq.design(W)
+    A = lsq.design(W)
     if mse is None:
-        mse = _lsq.frame_mse(frames, A, theta, offset)
+        mse = lsq.frame_mse(frames, A, theta, offset)
     else:
         mse = as_array(mse, "mse", (T,), finite=False, copy=True)
     mse0 = mse.copy()
@@ -235,7 +231,7 @@ def augment(
     groups = np.where(usable, 0, -1)
     # the device columns [1 | W] never change: their normal sums are formed once, and each step
     # adds only the rows of the added targets' weights
-    dev = _lsq.accumulate(frames, _lsq.design(W_dev), offset, groups, 1)[0] if max_targets else None
+    dev = lsq.accumulate(frames, lsq.design(W_dev), offset, groups, 1)[0] if max_targets else None
     n = 0
     while n < max_targets:
         if base <= 0 or 1 - sum(t["mse"] for t in top_frames(mse, usable, top)) / base >= target_fraction:
@@ -245,29 +241,29 @@ def augment(
         kept = (rig, theta, W, W_aug, A, mse, lo_dev, hi_dev)
         before = top_frames(mse, usable, top)
         k = before[0]["frame"]  # eq. 7
-        tmp = _lsq.residuals(frames, A, theta, offset, [k], np.float64)[0]  # eq. 8
+        tmp = lsq.residuals(frames, A, theta, offset, [k], np.float64)[0]  # eq. 8
         nrm = float(tmp @ tmp)
         if nrm <= 0:
             stopped = "none"
             break
         # eq. 9: each frame's residual projected on tmpB: (X_j − a_j Θ)·tmpB / |tmpB|²
-        tw = (_lsq.project(frames, offset, tmp[None])[:, 0] - A @ (theta @ tmp)) / nrm
+        tw = (lsq.project(frames, offset, tmp[None])[:, 0] - A @ (theta @ tmp)) / nrm
         tw[k] = 1.0
         # refit by LR with one more column. The device's targets keep the device's
         # coefficients as their column (so the rig keeps their meaning for retargeting);
         # the added targets bring the weights solved for them.
-        A1 = np.hstack([_lsq.design(W_dev), W_aug, tw[:, None]])
+        A1 = np.hstack([lsq.design(W_dev), W_aug, tw[:, None]])
         extra = np.hstack([W_aug, tw[:, None]]) * usable[:, None]
         Au = A1[usable]
         XtE = _project_weights(frames, offset, extra)
-        normal = _lsq.Normal(Au.T @ Au, np.vstack([dev.AtX, XtE]), dev.sq_cols, dev.count)
+        normal = lsq.Normal(Au.T @ Au, np.vstack([dev.AtX, XtE]), dev.sq_cols, dev.count)
         prior = np.vstack([theta, tmp[None]])
-        with _lsq.one_blas_thread():
-            theta1, _ = _lsq.solve(normal, float(ridge), prior, tie=tie)
+        with one_blas_thread():
+            theta1, _ = lsq.solve(normal, float(ridge), prior, tie=tie)
         # eqs. 10–12: F' = F_j − (B0 + Σ_i B_i w_i), then w' = B'⁺ F'
         d_new = theta1[-1]
         dn = float(d_new @ d_new)
-        w_new = (_lsq.project(frames, offset, d_new[None])[:, 0] - A1[:, :-1] @ (theta1[:-1] @ d_new)) / max(dn, 1e-300)
+        w_new = (lsq.project(frames, offset, d_new[None])[:, 0] - A1[:, :-1] @ (theta1[:-1] @ d_new)) / max(dn, 1e-300)
         if reparameterize:
             w_new, products = _reparameterize(theta1, w_new, W_dev, usable)
         else:
@@ -299,11 +295,11 @@ def augment(
             W_aug = W[:, W_dev.shape[1]:].copy()
         rig = new_rig
         theta = theta1
-        A = _lsq.design(W)
+        A = lsq.design(W)
         if resolve == "bounded" and ok.all():
             mse = np.asarray(res.rmse, np.float64) ** 2  # the solver measured every frame already
         else:
-            mse = _lsq.frame_mse(frames, A, theta, offset)
+            mse = lsq.frame_mse(frames, A, theta, offset)
         after = top_frames(mse, usable, top)
         gain = (sum(t["mse"] for t in before) - sum(t["mse"] for t in after)) / base
         if gain < float(min_gain):

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import BlendrigError, MissingDependencyError
 from ..rig import Rig
-from . import _lsq
+from . import lsq
 
 __all__ = ["Autoencoder"]
 
@@ -48,7 +48,7 @@ class Autoencoder:
 
     def fit(self, frames, weights, *, template: Rig, rows=None) -> "Autoencoder":
         torch = _torch()
-        frames = _lsq.check_frames(frames, template.V)
+        frames = lsq.check_frames(frames, template.V)
         W = np.asarray(weights, np.float32)
         if W.shape != (len(frames), template.K):
             raise BlendrigError(f"weights must have shape ({len(frames)}, {template.K}); got {W.shape}")
@@ -101,4 +101,4 @@ class Autoencoder:
             raise BlendrigError("fit the autoencoder first")
         K = self.deltas_.shape[0]
         th = np.vstack([(self.neutral_ - self._offset).reshape(1, -1), self.deltas_.reshape(K, -1)])
-        return _lsq.frame_mse(frames, _lsq.design(np.asarray(weights, np.float64)), th, self._offset)
+        return lsq.frame_mse(frames, lsq.design(np.asarray(weights, np.float64)), th, self._offset)

@@ -71,12 +71,13 @@ class Tie:
 
 
 def make_tie(names, neutral, *, strength: float = 0.0, free=None, axis: int = 0) -> Tie | None:
-    """The tie of a rig's _L/_R target pairs (:func:`blendrig.edit.mirror_name`), mirrored
+    """The tie of a rig's _L/_R target pairs (:func:`blendrig.names.mirror_name`), mirrored
     through the plane ``x[axis] = 0`` of ``neutral`` (:func:`blendrig.edit.symmetry_map`).
 
     ``free`` (bool per target) leaves out pairs with a target held fixed. None when the rig
     has no pair."""
-    from ..edit import mirror_name, symmetry_map
+    from ..edit import symmetry_map
+    from ..names import mirror_name
 
     names = list(names)
     index = {n: i for i, n in enumerate(names)}
