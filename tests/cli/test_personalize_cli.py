@@ -93,7 +93,7 @@ def test_eval_sets_added_targets_by_their_drivers(cli, tmp_path, make_rig):
                        tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "-q")
     assert code == 0, err
     me = blendrig.load(tmp_path / "me.npz")
-    assert "aug_1" in me.metadata["drivers"]
+    assert "aug_1" in me.drivers and "drivers" not in me.metadata
     rng = np.random.default_rng(9)
     Wb = rng.random((20, tpl.K))
     blendrig.save_weights(blendrig.Animation(np.arange(20) / 30.0, Wb, tpl.names), tmp_path / "other.csv")

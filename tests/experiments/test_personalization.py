@@ -85,8 +85,8 @@ def test_augmentation_gives_the_planted_share_back_to_the_neutral(experiment):
         return float(np.sqrt(np.mean(np.sum((neutral - res.person.neutral) ** 2, axis=1))))
 
     assert err(res.augmentation.rig.neutral) < 0.35 * err(res.personalization.fit.neutral)
-    drv = res.augmentation.rig.metadata["drivers"][res.augmentation.added[0]]
-    assert [p[:2] for p in drv["pairs"]][0] in (["jawOpen", "mouthFunnel"], ["mouthFunnel", "jawOpen"])
+    drv = res.augmentation.rig.drivers[res.augmentation.added[0]]
+    assert drv.products[0][:2] in (("jawOpen", "mouthFunnel"), ("mouthFunnel", "jawOpen"))
 
 
 @pytest.mark.slow

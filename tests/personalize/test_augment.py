@@ -93,8 +93,8 @@ def test_reparameterize_moves_the_linear_part_out_of_the_new_target(make_rig):
             # coefficients sets its weight close to the solved one
             from blendrig.personalize.retarget import retarget_weights
 
-            drv = aug.rig.metadata["drivers"]["aug_1"]
-            assert drv["pairs"][0][:2] == [tpl.names[0], tpl.names[1]]
+            drv = aug.rig.drivers["aug_1"]
+            assert drv.products[0][:2] == (tpl.names[0], tpl.names[1])
             wr = retarget_weights(aug.rig, W)[:, -1]
             assert np.corrcoef(wr, w)[0, 1] > 0.98
     assert err[True][0] < 0.2 * err[False][0]
