@@ -323,3 +323,140 @@ def test_a_rig_with_no_targets_evaluates_to_its_neutral(make_rig):
     assert rig.K == 0 and rig.deltas.shape == (0, rig.V, 3)
     np.testing.assert_array_equal(evaluate(rig, np.zeros(0)), rig.neutral)
     np.testing.assert_array_equal(evaluate(rig, np.zeros((3, 0))), np.broadcast_to(rig.neutral, (3, rig.V, 3)))
+
+
+# ---------------------------------------------------------------- drivers, flags, subsets
+def _driven(make_rig):
+    from blendrig import Driver
+
+    rig = make_rig(K=4, seed=3)
+    return (rig.with_driver("t3", Driver(0.1, (("t0", 0.5),), (("t1", "t2", 2.0),)))
+               .with_flags("t3", "augmented"))
+
+
+def test_drive_sets_driven_targets_from_the_others_and_clips_to_limits(make_rig):
+    rig = _driven(make_rig).with_limits("t3", 0.0, 1.0)
+    W = np.array([[0.2, 0.5, 0.4, 0.9], [1.0, 1.0, 1.0, 0.0]])
+    out = rig.drive(W)
+    assert out[0, 3] == pytest.approx(0.1 + 0.5 * 0.2 + 2.0 * 0.5 * 0.4)
+    assert out[1, 3] == 1.0  # 2.6 clipped to the slider's limit
+    np.testing.assert_array_equal(out[:, :3], W[:, :3])
+    np.testing.assert_array_equal(rig.drive(W[0]), out[0])
+    with pytest.raises(ShapeError, match=r"weights must have shape \(K,\) or \(T, K\) with K=4"):
+        rig.drive(np.zeros((2, 3)))
+
+
+def test_edits_keep_drivers_and_flags_consistent(make_rig):
+    rig = _driven(make_rig)
+    W = np.random.default_rng(0).random((5, 4))
+    ren = rig.renamed({"t1": "jawOpen", "t3": "aug_1"})
+    assert set(ren.drivers) == {"aug_1"} and ren.flags == {"aug_1": ("augmented",)}
+    assert ren.drivers["aug_1"].products == (("jawOpen", "t2", 2.0),)
+    np.testing.assert_allclose(ren.drive(W), rig.drive(W))
+    back = ren.reordered(("aug_1", "t2", "jawOpen", "t0"))
+    np.testing.assert_allclose(back.drive(W[:, [3, 2, 1, 0]]), rig.drive(W)[:, [3, 2, 1, 0]])
+    # removing an input: its terms go (the target is gone, so it reads as 0)
+    cut = rig.without_targets(["t2"])
+    assert cut.drivers["t3"].products == () and cut.drivers["t3"].linear == (("t0", 0.5),)
+    Wc = np.delete(W, 2, axis=1)
+    Wz = W.copy()
+    Wz[:, 2] = 0.0
+    np.testing.assert_allclose(cut.drive(Wc)[:, 2], rig.drive(Wz)[:, 3])
+    # removing the driven target drops its driver and flags
+    gone = rig.without_targets(["t3"])
+    assert not gone.drivers and not gone.flags
+    with pytest.raises(BlendrigError, match="reads unknown targets"):
+        rig.replace(drivers={"t3": {"bias": 0, "linear": {"nope": 1.0}, "pairs": []}})
+    with pytest.raises(BlendrigError, match="must not read 't3' itself"):
+        rig.replace(drivers={"t3": {"bias": 0, "linear": {"t3": 1.0}}})
+    with pytest.raises(BlendrigError, match="drivers: 'x' is not a target"):
+        rig.replace(drivers={"x": {"bias": 0}})
+
+
+def test_old_files_with_drivers_in_metadata_get_typed_fields(make_rig):
+    rig = make_rig(K=3)
+    old = rig.replace(metadata={"drivers": {"t2": {"bias": 0.5, "linear": {"t0": 1.0}, "pairs": []}},
+                                "flags": {"t2": ["augmented"]}, "source": "x"})
+    assert dict(old.metadata) == {"source": "x"}
+    assert old.drivers["t2"].bias == 0.5 and old.flags["t2"] == ("augmented",)
+    assert old.metadata_document()["drivers"]["t2"] == {"bias": 0.5, "linear": {"t0": 1.0}, "pairs": []}
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".glb", ""])
+def test_drivers_and_flags_survive_rename_save_load(make_rig, tmp_path, suffix):
+    import blendrig
+
+    rig = _driven(make_rig).renamed({"t3": "aug_1"})
+    path = tmp_path / f"rig{suffix}"
+    blendrig.save(rig, path)
+    back = blendrig.load(path)
+    assert back.flags == {"aug_1": ("augmented",)}
+    assert back.drivers["aug_1"] == rig.drivers["aug_1"]
+    W = np.random.default_rng(1).random((4, 4))
+    np.testing.assert_allclose(back.drive(W), rig.drive(W))
+
+
+def test_subset_keeps_masks_inbetweens_combinations_and_parts(make_rig):
+    from blendrig import Part
+
+    base = make_rig(nx=6, ny=5, K=3, seed=4)
+    rng = np.random.default_rng(4)
+    V = base.V
+    half = V // 2
+    faces_a = base.faces[np.all(base.faces < half, axis=1)]
+    faces_b = base.faces[np.all(base.faces >= half, axis=1)]
+    rig = base.replace(
+        faces=np.vstack([faces_a, faces_b]), polygon_ids=None,
+        parts=(Part("a", 0, half, 0, len(faces_a)), Part("b", half, V, len(faces_a), len(faces_a) + len(faces_b))),
+        masks=(rng.random(V), None, None), metadata={"rigid_vertices": [0, 1, half + 2]},
+    ).with_inbetween("t0", 0.5, rng.normal(size=(V, 3))).with_combination(("t1", "t2"), rng.normal(size=(V, 3)))
+    ids = np.array([half + 3, 1, 0, half + 2, 2] + list(range(half + 4, V)))
+    sub = rig.subset(ids)
+    keep = np.unique(ids)
+    W = rng.random((3, 3))
+    # the subset evaluates exactly the kept vertices of the whole rig
+    np.testing.assert_allclose(blendrig_eval(sub, W), blendrig_eval(rig, W)[:, keep])
+    assert [p.name for p in sub.parts] == ["a", "b"]
+    assert sub.parts[0].vertex_stop == 3 and sub.V == len(keep)
+    assert sub.metadata["rigid_vertices"] == [0, 1, 3]
+    np.testing.assert_array_equal(sub.masks[0], rig.masks[0][keep])
+    # the faces kept are those whose three vertices are kept, renumbered
+    new = {int(v): i for i, v in enumerate(keep)}
+    want = {tuple(new[int(v)] for v in f) for f in rig.faces if all(int(v) in new for v in f)}
+    assert {tuple(map(int, f)) for f in sub.faces} == want
+    part = rig.part("b")
+    assert part.V == V - half and part.parts == (Part("b", 0, V - half, 0, len(faces_b)),)
+    with pytest.raises(BlendrigError, match="vertex_ids"):
+        rig.subset([V])
+
+
+def blendrig_eval(rig, W):
+    from blendrig import evaluate
+
+    return evaluate(rig, W)
+
+
+def test_cache_keeps_a_bounded_number_per_kind(make_rig):
+    from blendrig.rig import CACHE_PER_KIND
+    from blendrig.solve import solve_weights
+
+    rig = make_rig(K=3)
+    frames = np.repeat(rig.neutral[None], 2, axis=0)
+    rng = np.random.default_rng(0)
+    for _ in range(CACHE_PER_KIND + 5):  # a new confidence vector each time
+        solve_weights(rig, frames, confidences=rng.random(rig.V) + 0.1)
+    systems = [k for k in rig.cache if isinstance(k, tuple) and k[0] == "solve.system"]
+    assert len(systems) == CACHE_PER_KIND
+
+
+def test_scaled_and_in_units(make_rig):
+    rig = make_rig(K=2).replace(units="m").with_inbetween("t0", 0.5, np.ones((30, 3)))
+    cm = rig.in_units("cm")
+    assert cm.units == "cm"
+    np.testing.assert_allclose(cm.neutral, 100 * rig.neutral)
+    np.testing.assert_allclose(cm.inbetweens[0].delta, 100.0)
+    np.testing.assert_allclose(blendrig_eval(cm, [[0.3, 0.7]]), 100 * blendrig_eval(rig, [[0.3, 0.7]]))
+    with pytest.raises(BlendrigError, match="units are unknown"):
+        rig.replace(units=None).in_units("cm")
+    with pytest.raises(BlendrigError, match="factor must be a finite number > 0"):
+        rig.scaled(0)

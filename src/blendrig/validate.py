@@ -108,3 +108,16 @@ def progress_callback(progress, name: str = "progress"):
         raise BlendrigError(f"{name} must be a callable progress(done, total, message=None) or None; "
                             f"got {type(progress).__name__}")
     return progress
+
+
+def renamed_keyword(new_value, old_value, new: str, old: str, *, stacklevel: int = 3):
+    """The value of a keyword that was renamed: ``new_value``, or the deprecated ``old_value``
+    with a DeprecationWarning naming the new keyword. Giving both is an error."""
+    if old_value is None:
+        return new_value
+    import warnings
+
+    warnings.warn(f"{old}= is deprecated; use {new}=", DeprecationWarning, stacklevel=stacklevel)
+    if new_value is not None:
+        raise BlendrigError(f"give {new}= or the deprecated {old}=, not both")
+    return old_value

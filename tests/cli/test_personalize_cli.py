@@ -105,3 +105,39 @@ def test_eval_sets_added_targets_by_their_drivers(cli, tmp_path, make_rig):
     seq = load_sequence(tmp_path / "out.npz")
     w_aug = np.asarray(seq.weights)[:, list(seq.names).index("aug_1")]
     assert np.corrcoef(w_aug, Wb[:, 0] * Wb[:, 1])[0, 1] > 0.9
+
+
+def test_renamed_personalized_rig_still_drives_its_added_target(cli, tmp_path, make_rig):
+    # issue 9 §3: `convert me --names arkit` then `eval` on a personalized rig: the drivers
+    # follow the renamed inputs through a glb, and the result equals eval on the original
+    names = {"t0": "jawOpen", "t1": "mouthFunnel", "t2": "eyeBlink_L", "t3": "eyeBlink_R"}
+    tpl = _files(tmp_path, make_rig)
+    blendrig.save(tpl.renamed(names), tmp_path / "tpl.npz")
+    with np.load(tmp_path / "cap.npz") as z:
+        cap = dict(z)
+    cap["names"] = np.array([names[n] for n in tpl.names])
+    np.savez(tmp_path / "cap.npz", **cap)
+    code, _, err = cli("personalize", "--template", tmp_path / "tpl.npz", "--capture",
+                       tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "-q")
+    assert code == 0, err
+    code, _, err = cli("convert", tmp_path / "me.npz", tmp_path / "me_arkit.glb", "--names", "arkit")
+    assert code == 0, err
+    me = blendrig.load(tmp_path / "me_arkit.glb")
+    assert "eyeBlinkLeft" in me.names and "aug_1" in me.drivers
+    assert set(me.drivers["aug_1"].inputs) <= set(me.names)
+    rng = np.random.default_rng(3)
+    Wb = rng.random((15, tpl.K))
+    # Live Link spellings of the template's channels
+    ll = ("JawOpen", "MouthFunnel", "EyeBlinkLeft", "EyeBlinkRight")
+    blendrig.save_weights(blendrig.Animation(np.arange(15) / 30.0, Wb, ll), tmp_path / "take.csv")
+    for rig in ("me.npz", "me_arkit.glb"):
+        code, _, err = cli("eval", tmp_path / rig, tmp_path / "take.csv", "-o", tmp_path / f"{rig}.out.npz")
+        assert code == 0, err
+        assert "set by their drivers: aug_1" in err
+    from blendrig.io.sequence import load_sequence
+
+    a = load_sequence(tmp_path / "me.npz.out.npz")
+    b = load_sequence(tmp_path / "me_arkit.glb.out.npz")
+    np.testing.assert_allclose(b.frames, a.frames, atol=1e-5)  # the glb stores float32
+    w = np.asarray(b.weights)[:, list(b.names).index("aug_1")]
+    assert np.ptp(w) > 0.1  # the added target moves with the take

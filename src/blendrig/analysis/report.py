@@ -12,7 +12,7 @@ from ..errors import BlendrigError
 from ..io.atomic import atomic_path
 from .metrics import table3_bound
 
-__all__ = ["personalization_report", "Retargeting"]
+__all__ = ["personalization_report", "session_report", "Retargeting"]
 
 # Worst frames rendered side by side.
 RENDER_FRAMES = 3
@@ -77,8 +77,8 @@ def personalization_report(out_dir, *, template, frames, weights, personalizatio
     template : Rig
     frames : (T, V, 3) the capture
     weights : (T, K) the device's coefficients on the template's targets
-    personalization : :class:`blendrig.learn.Personalization`
-    augmentation : :class:`blendrig.learn.Augmentation`
+    personalization : :class:`blendrig.personalize.Personalization`
+    augmentation : :class:`blendrig.personalize.Augmentation`
     table2 : list of {method, seconds, rmse[, rmse_heldout]}
     extra : more facts to list (name -> value)
     retargeting : another performer's coefficients to show on the personalized rig
@@ -158,6 +158,17 @@ def personalization_report(out_dir, *, template, frames, weights, personalizatio
     return path
 
 
+def session_report(out_dir, session, *, template, frames, retargeting: Retargeting | None = None,
+                   extra: dict | None = None, **options) -> Path:
+    """:func:`personalization_report` of a :class:`blendrig.personalize.SessionResult` (what
+    ``blendrig personalize --report`` writes); ``options`` go to it (render, size)."""
+    return personalization_report(
+        out_dir, template=template, frames=frames, weights=session.personalization.weights,
+        personalization=session.personalization, augmentation=session.augmentation,
+        table2=session.table2, mse_generation=session.mse_generation, extra=extra,
+        retargeting=retargeting, **options)
+
+
 def _floor_note(aug, excluded) -> str:
     b = table3_bound(aug, excluded)
     if b is None:
@@ -191,11 +202,13 @@ def _render_worst(out, template, frames, weights, pers, aug, size) -> str:
 
 
 def _render_retargeting(out, template, rig, rt: Retargeting, size) -> str:
-    from ..personalize.retarget import retarget
+    from ..animation import Animation, map_to_rig
+    from ..evaluate import evaluate
     from ..render import render_comparison
 
     W = np.asarray(rt.weights, np.float64)
-    ours = retarget(rig, W, template.names)
+    # the same coefficients on the personalized rig, its added targets set by their drivers
+    ours = evaluate(rig, map_to_rig(Animation.from_frames(W, template.names), rig).weights)
     theirs = _faces_at(template, W, slice(None))
     src = None if rt.source is None else np.asarray(rt.source, np.float64)
     what = "source, personalized rig, template" if src is not None else "personalized rig, template"

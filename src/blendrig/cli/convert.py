@@ -5,11 +5,9 @@ from __future__ import annotations
 
 import argparse
 
+from ..names import STYLES
+from ..rig import UNITS
 from ._common import add_command, emit, existing_path, note
-
-NAME_STYLES = ("arkit", "livelink", "suffix", "mediapipe")
-# Length of one unit in metres.
-UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 
 
 def register(subparsers) -> None:
@@ -34,22 +32,10 @@ def register(subparsers) -> None:
     )
     p.add_argument("input", metavar="IN", type=existing_path, help="the rig to read")
     p.add_argument("output", metavar="OUT", help="the file or folder to write")
-    p.add_argument("--names", choices=NAME_STYLES, help="rename the targets to this convention")
+    p.add_argument("--names", choices=STYLES, help="rename the targets to this convention")
     p.add_argument("--units", choices=tuple(UNITS), help="scale positions to these units")
     p.add_argument("--from-units", choices=tuple(UNITS),
                    help="the input's units, when the file does not say (overrides the file)")
-
-
-def scale_rig(rig, factor: float, units: str):
-    """``rig`` with every position and delta multiplied by ``factor`` and ``units`` recorded."""
-    from ..rig import Combination, Inbetween
-
-    return rig.replace(
-        neutral=rig.neutral * factor, deltas=rig.deltas * factor,
-        inbetweens=tuple(Inbetween(b.target, b.weight, b.delta * factor) for b in rig.inbetweens),
-        combinations=tuple(Combination(c.members, c.delta * factor, c.method) for c in rig.combinations),
-        units=units,
-    )
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -72,7 +58,7 @@ def run(args: argparse.Namespace) -> dict:
                 f"{args.input}: its units are {rig.units or 'unknown'}; give them with "
                 f"--from-units {{{','.join(UNITS)}}} to convert to {args.units}"
             )
-        rig = scale_rig(rig, UNITS[rig.units] / UNITS[args.units], args.units)
+        rig = rig.in_units(args.units)
     out = save(rig, args.output)
     result = {"output": str(out), "vertices": rig.V, "triangles": rig.M, "targets": rig.K,
               "names": list(rig.names), "units": rig.units}

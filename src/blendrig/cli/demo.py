@@ -14,7 +14,7 @@ from typing import Callable
 
 import numpy as np
 
-from ._common import add_command, emit, weights_for_rig
+from ._common import add_command, emit
 
 # Frames on the demo's contact sheet (evenly spaced over the performance).
 SHEET_FRAMES = 6
@@ -39,14 +39,13 @@ class Demo:
 
 
 def step_load(demo: Demo) -> tuple[dict, str]:
+    from ..animation import map_to_rig
     from ..data import sample_performance, sample_rig
 
     demo.rig, demo.animation = sample_rig(), sample_performance()
-    quiet = argparse.Namespace(quiet=True)  # the summary line says what matched instead
-    demo.times, demo.weights = weights_for_rig(quiet, demo.rig, demo.animation)
-    from ..names import map_names
-
-    mapping = map_names(demo.animation.names, demo.rig.names)
+    curves = map_to_rig(demo.animation, demo.rig)  # the summary line says what matched
+    demo.times, demo.weights = curves.times, curves.weights
+    mapping = curves.mapping
     rig = demo.rig
     return (
         {"vertices": rig.V, "targets": rig.K, "frames": int(len(demo.times)),

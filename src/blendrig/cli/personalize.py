@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 import numpy as np
@@ -127,96 +126,60 @@ def load_capture(template, capture: Path, weights_path: Path | None):
 def run(args: argparse.Namespace) -> dict:
     from ..errors import BlendrigError
     from ..io import load, save
-    from ..analysis.metrics import table3_noise_bound, top_frames
-    from ..personalize.augment import augment
-    from ..personalize.regression import map_capture, personalize
-    from ..analysis.report import personalization_report
+    from ..personalize import personalize_session
 
-    if args.max_targets < 0:
-        raise BlendrigError(f"--max-targets must be >= 0; got {args.max_targets}")
     if args.retarget is not None and args.report is None:
         raise BlendrigError("--retarget needs --report DIR (the side-by-side pictures go into the report)")
     if args.retarget_frames < 1:
         raise BlendrigError(f"--retarget-frames must be >= 1; got {args.retarget_frames}")
-    if not 0 < args.target_fraction <= 1:
-        raise BlendrigError(f"--target-fraction must be in (0, 1]; got {args.target_fraction}")
-    if not 0 <= args.heldout < 1:
-        raise BlendrigError(f"--heldout must be in [0, 1); got {args.heldout}")
     ridge, exclude = _ridge(args.ridge), _exclude(args.exclude)
     template = load(args.template)
     frames, weights, names, faces = load_capture(template, args.capture, args.capture_weights)
-    W, dropped = map_capture(template, weights, names)
-    if dropped:
-        note(args, f"note: {len(dropped)} capture channel(s) the template lacks were dropped: {', '.join(dropped)}")
     retargeting = None
     if args.retarget is not None:  # read before the long work: a bad file fails at once
-        from ..analysis.report import Retargeting
-        from ..io import load_weights
-
-        other = load_weights(args.retarget)
-        Wb, _ = map_capture(template, np.asarray(other.weights), other.names)
-        n = min(args.retarget_frames, len(Wb))
-        pick = np.linspace(0, len(Wb) - 1, n).round().astype(int)
-        retargeting = Retargeting(Wb[pick], tuple(f"{args.retarget.name} frame {int(j)}" for j in pick))
-    T = len(frames)
-    n_train = T - int(round(args.heldout * T))
-    train = np.arange(n_train)
-    pers = personalize(template, frames, W, faces=faces, ridge=ridge, exclude=exclude, train=train)
+        retargeting = _retargeting(template, args.retarget, args.retarget_frames)
+    session = personalize_session(
+        template, frames, weights, names=names, faces=faces, ridge=ridge, exclude=exclude,
+        heldout=args.heldout, max_targets=args.max_targets, target_fraction=args.target_fraction,
+        autoencoder_epochs=args.autoencoder)
+    pers, aug = session.personalization, session.augmentation
+    if session.dropped_channels:
+        note(args, f"note: {len(session.dropped_channels)} capture channel(s) the template lacks were "
+                   f"dropped: {', '.join(session.dropped_channels)}")
     if pers.fit.fixed:
         note(args, f"note: {len(pers.fit.fixed)} target(s) never used in the session keep the "
                    f"template's delta: {', '.join(pers.fit.fixed)}")
     if pers.columns.duplicates:
         note(args, "note: duplicate weight columns (split channels fed by one device channel): "
              + ", ".join(f"{a}={b}" for a, b in pers.columns.duplicates))
-    usable = np.zeros(T, bool)
-    usable[np.setdiff1d(train, pers.excluded)] = True
-    rmse = lambda e: float(np.sqrt(np.nanmean(e[usable])))  # noqa: E731
-    table2 = [{"method": "linear regression", "seconds": pers.fit.seconds, "rmse": rmse(pers.mse_lr)}]
-    rmse_ae = None
-    method = "linear regression"
-    rig = pers.rig
-    mse_gen = pers.mse_lr
-    if args.autoencoder:
-        from ..personalize.autoencoder import Autoencoder
-
-        t0 = time.perf_counter()
-        ae = Autoencoder(epochs=args.autoencoder).fit(frames, W, rows=np.flatnonzero(usable), template=template)
-        mse_ae = ae.frame_mse(frames, W)
-        rmse_ae = rmse(mse_ae)
-        table2.append({"method": "autoencoder", "seconds": time.perf_counter() - t0, "rmse": rmse_ae})
-        if rmse_ae < table2[0]["rmse"]:
-            method, rig, mse_gen = "autoencoder", ae.rig(template), mse_ae
-    aug = augment(rig, frames, W, exclude=pers.excluded, train=train, max_targets=args.max_targets,
-                  target_fraction=args.target_fraction, ridge=max(pers.fit.ridge, 1e-6), mse=mse_gen,
-                  tie=pers.fit.tie_map)
-    final = aug.rig  # with a driver per added target, for retargeting
-    save(final, args.output)
+    save(session.rig, args.output)
     report = None
     if args.report is not None:
-        report = personalization_report(args.report, template=template, frames=frames, weights=W,
-                                        personalization=pers, augmentation=aug, table2=table2,
-                                        mse_generation=mse_gen, retargeting=retargeting)
-    result = {
-        "output": str(args.output), "method": method,
-        "rmse_template": rmse(pers.mse_template), "rmse_lr": table2[0]["rmse"], "rmse_ae": rmse_ae,
-        "rmse_final": rmse(aug.mse_after), "added_targets": list(aug.added),
-        "table3_reduction": aug.reduction, "table3_noise_bound": table3_noise_bound(aug, pers.excluded),
-        "top10_before": top_frames(aug.mse_before, usable), "top10_after": top_frames(aug.mse_after, usable),
-        "augmentation": [{"name": s.name, "top10_before": s.top10_before, "top10_after": s.top10_after}
-                         for s in aug.steps],
-        "table2": table2, "excluded_frames": [int(i) for i in pers.excluded],
-        "seconds_generation": pers.fit.seconds, "ridge": pers.fit.ridge,
-        "unused_targets": list(pers.fit.fixed), "dropped_channels": list(dropped),
-        "duplicate_columns": [list(p) for p in pers.columns.duplicates],
-        "collinear_columns": len(pers.columns.collinear), "report": None if report is None else str(report),
-    }
-    emit(args, f"personalized rig: {args.output} ({final.K} targets, {len(aug.added)} added)")
+        from ..analysis.report import session_report
+
+        report = session_report(args.report, session, template=template, frames=frames,
+                                retargeting=retargeting)
+    result = {"output": str(args.output), **session.summary(),
+              "report": None if report is None else str(report)}
+    emit(args, f"personalized rig: {args.output} ({session.rig.K} targets, {len(aug.added)} added)")
     emit(args, f"RMSE template {result['rmse_template']:.4g}, LR {result['rmse_lr']:.4g}, "
                f"final {result['rmse_final']:.4g} ({template.units or 'model units'}); "
                f"ridge {pers.fit.ridge:g}; {len(pers.excluded)} frame(s) excluded")
     if report is not None:
         emit(args, f"report: {report}")
     return result
+
+
+def _retargeting(template, path: Path, n: int):
+    """Evenly spread frames of another performer's coefficients, for the report's pictures."""
+    from ..analysis.report import Retargeting
+    from ..io import load_weights
+    from ..personalize import capture_weights
+
+    other = load_weights(path)
+    Wb = capture_weights(template, np.asarray(other.weights), other.names)
+    pick = np.linspace(0, len(Wb) - 1, min(n, len(Wb))).round().astype(int)
+    return Retargeting(Wb[pick], tuple(f"{path.name} frame {int(j)}" for j in pick))
 
 
 def demo_step(demo) -> tuple[dict, str]:

@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import BlendrigError
-from ..rig import Part, Rig
+from ..rig import Rig
+from .ict import ASYMMETRIC_POSES, ICT_FACE_VERTICES, face_region
 from ..personalize import lsq
 from ..analysis.metrics import top_frames
 from ..personalize.augment import augment
@@ -32,25 +33,6 @@ from ..personalize.retarget import retarget_weights
 __all__ = ["Person", "make_person", "make_capture", "face_region", "run_experiment",
            "ExperimentResult", "ASYMMETRIC_POSES", "ICT_FACE_VERTICES", "retargeting_examples",
            "pose_weights"]
-
-ICT_FACE_VERTICES = 9409  # ICT-FaceKit README: geometry #0 "Face" is vertices [0:9408]
-# One-sided poses for the retargeting check (ICT/_L _R names; missing ones are skipped).
-ASYMMETRIC_POSES = (
-    {"eyeBlink_L": 1.0}, {"eyeBlink_R": 1.0}, {"mouthSmile_L": 1.0}, {"mouthSmile_R": 1.0},
-    {"mouthSmile_L": 1.0, "eyeSquint_L": 0.6}, {"browOuterUp_R": 1.0}, {"mouthFrown_L": 1.0},
-    {"eyeBlink_L": 1.0, "mouthSmile_L": 0.7},
-)
-
-
-def face_region(rig: Rig, n: int = ICT_FACE_VERTICES) -> Rig:
-    """The first ``n`` vertices of a rig and the triangles among them (ICT's face region)."""
-    if not 0 < n <= rig.V:
-        raise BlendrigError(f"n must be in 1..{rig.V}; got {n}")
-    keep = np.all(rig.faces < n, axis=1)
-    faces = rig.faces[keep]
-    return Rig(rig.neutral[:n], rig.deltas[:, :n], rig.names, faces,
-               parts=(Part("face", 0, n, 0, len(faces)),), limits=rig.limits, units=rig.units)
-
 
 @dataclass(frozen=True, eq=False)
 class Person:
@@ -299,7 +281,7 @@ def run_experiment(
         from ..personalize.autoencoder import Autoencoder
 
         t = time.perf_counter()
-        ae = Autoencoder(epochs=ae_epochs, seed=seed).fit(F, W, rows=usable_train, template=template)
+        ae = Autoencoder(epochs=ae_epochs, seed=seed).fit(F, W, train=usable_train, template=template)
         secs["autoencoder"] = time.perf_counter() - t
         mse["ae"] = ae.frame_mse(F, W)
         result.autoencoder = ae

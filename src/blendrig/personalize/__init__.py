@@ -1,5 +1,7 @@
 """Personalized blendshapes from a capture session (paper 000).
 
+* :func:`personalize_session` — the whole pipeline (generation, broken frames, augmentation),
+  what ``blendrig personalize`` runs;
 * :func:`personalize` — the person's neutral and deltas by exact (ridge) linear regression,
   broken frames detected and excluded (:mod:`.regression`, :mod:`.broken`);
 * :func:`augment` — add targets for what the rig cannot express (§3.2, :mod:`.augment`);
@@ -16,8 +18,9 @@ from .broken import BrokenReport, detect_broken, paper_rule
 from .regression import (ColumnReport, LRFit, Personalization, capture_weights, column_report,
                          fit_lr, map_capture, personalize)
 from .retarget import fit_drivers, retarget, retarget_weights
+from .session import SessionResult, personalize_session
 
-__all__ = ["personalize", "fit_lr", "capture_weights", "map_capture", "column_report",
+__all__ = ["personalize_session", "SessionResult", "personalize", "fit_lr", "capture_weights", "map_capture", "column_report",
            "ColumnReport", "LRFit", "Personalization", "detect_broken", "paper_rule",
            "BrokenReport", "augment", "Augmentation", "AugmentStep", "retarget",
            "retarget_weights", "fit_drivers", "Autoencoder"]

@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 from ..errors import BlendrigError, MissingDependencyError
+from ..validate import renamed_keyword
 from ..rig import Rig
 from . import lsq
 
@@ -46,7 +47,9 @@ class Autoencoder:
         self.epochs, self.lr, self.batch, self.decay = int(epochs), float(lr), int(batch), float(decay)
         self.hidden, self.seed = int(hidden), int(seed)
 
-    def fit(self, frames, weights, *, template: Rig, rows=None) -> "Autoencoder":
+    def fit(self, frames, weights, *, template: Rig, train=None, rows=None) -> "Autoencoder":
+        """Train on the ``train`` frames (default all; ``rows`` is the deprecated name)."""
+        rows = renamed_keyword(train, rows, "train", "rows")
         torch = _torch()
         frames = lsq.check_frames(frames, template.V)
         W = np.asarray(weights, np.float32)

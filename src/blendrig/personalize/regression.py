@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..validate import as_array
+from ..validate import as_array, renamed_keyword
 from ..errors import BlendrigError, ShapeError
 from ..rig import Rig
 from ..threads import one_blas_thread
@@ -89,12 +89,14 @@ class LRFit:
         return self.theta[1:].reshape(self.theta.shape[0] - 1, -1, 3)
 
     def rig(self, template: Rig, names=None) -> Rig:
-        """The template with this fit's neutral and deltas (and names, when more targets)."""
+        """The template with this fit's neutral and deltas (its masks dropped: the fit learned
+        the masked deltas). ``names`` renames the targets; it must have one name per template
+        target (the fit has exactly the template's targets)."""
         names = template.names if names is None else tuple(names)
-        if len(names) == template.K:
-            return template.replace(neutral=self.neutral, deltas=self.deltas,
-                                    masks=None, names=names)
-        raise BlendrigError("rig(): names must match the template's targets")
+        if len(names) != template.K or self.theta.shape[0] != template.K + 1:
+            raise BlendrigError(f"rig(): names must give one name per template target "
+                                f"({template.K}); got {len(names)}")
+        return template.replace(neutral=self.neutral, deltas=self.deltas, masks=None, names=names)
 
 
 def _theta_of(rig: Rig, offset) -> np.ndarray:
@@ -117,13 +119,14 @@ def fit_lr(
     weights,
     *,
     ridge="auto",
-    rows=None,
+    train=None,
     prior=None,
     folds: int = 5,
     grid=RIDGE_GRID,
     normals: list | None = None,
     localize: float | None = None,
     tie="auto",
+    rows=None,
 ) -> LRFit:
     """Fit the person's neutral and deltas to captured frames (paper 000 eq. 4), exactly.
 
@@ -135,8 +138,8 @@ def fit_lr(
     weights : (T, K) array, the template's columns (see :func:`capture_weights`)
     ridge : "auto" or float >= 0
         "auto": cross-validate over ``grid``; 0: the paper's plain LR.
-    rows : (n,) int, optional
-        Frames used for the fit (default all).
+    train : (n,) int, optional
+        Frames used for the fit (default all; ``rows`` is the deprecated name).
     prior : (K, V, 3), optional
         What the ridge pulls toward (default the template's deltas).
     folds : int
@@ -147,7 +150,9 @@ def fit_lr(
         With a ridge, also hold each delta at the template's (``LOCAL_RIDGE`` virtual frames)
         on the vertices where the template's target moves less than this fraction of its
         largest displacement: a target moves where the template's does, so capture noise is
-        not learned into it across the whole face (see :func:`support_penalty`).
+        not learned into it across the whole face (see :func:`support_penalty`). The local
+        solve has no left/right tie: with ``localize``, "auto" turns the tie off (the result
+        reports 0) and an explicit tie strength is an error.
     tie : "auto", float >= 0 or None
         Strength (virtual frames) of the left/right tie of every _L/_R pair of targets: their
         asymmetry ``(d_L − M d_R)`` is pulled toward the template's while their symmetric part
@@ -157,6 +162,7 @@ def fit_lr(
         0: off.
     """
     t0 = time.perf_counter()
+    rows = renamed_keyword(train, rows, "train", "rows")
     frames = lsq.check_frames(frames, template.V)
     W = as_array(weights, "weights", (frames.shape[0], None))
     T, K = W.shape
@@ -225,6 +231,12 @@ def fit_lr(
     with one_blas_thread():
         theta, rank = lsq.solve(total, ridge, pri, fixed, tie_obj)
     if localize is not None and ridge > 0:
+        # the support penalty is per vertex, the tie couples each vertex with its mirror: the
+        # local solve has no tie, so the fit reports none (asked for explicitly, it is an error)
+        if tie_obj is not None and not tie_auto:
+            raise BlendrigError("localize and a left/right tie cannot be combined; pass tie=None "
+                                "(or tie='auto', which localize turns off)")
+        tie_obj, tie_table = None, []
         extra = np.zeros((K + 1, template.V))
         extra[1:] = support_penalty(template.deltas if prior is None else prior, localize)
         theta = lsq.solve_local(total, ridge, pri, extra, fixed)
@@ -360,7 +372,7 @@ def personalize(
         if excluded.size and (excluded.min() < 0 or excluded.max() >= T):
             raise BlendrigError(f"exclude must hold frame indices in 0..{T - 1}")
     rows = np.setdiff1d(train, excluded)
-    fit = fit_lr(template, frames, W, ridge=ridge, rows=rows, normals=fold_sums.without(excluded),
+    fit = fit_lr(template, frames, W, ridge=ridge, train=rows, normals=fold_sums.without(excluded),
                  localize=localize, tie=tie)
     rig = fit.rig(template).with_metadata(personalized={
         "ridge": fit.ridge, "tie": fit.tie, "excluded_frames": [int(i) for i in excluded],
@@ -375,7 +387,7 @@ def _detect(template, frames, W, A, offset, train, options, sums) -> tuple[np.nd
     report = None
     for _ in range(2):
         rows = np.setdiff1d(train, excluded)
-        fit = fit_lr(template, frames, W, ridge=DETECT_RIDGE, rows=rows, normals=sums.without(excluded),
+        fit = fit_lr(template, frames, W, ridge=DETECT_RIDGE, train=rows, normals=sums.without(excluded),
                      tie=None)
         mse = lsq.frame_mse(frames, A, fit.theta, offset)
         usable = np.ones(len(mse), bool)  # held-out frames are judged too (by the train fit)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import BlendrigError
+from ..validate import renamed_keyword
 from ..evaluate import evaluate
 from ..rig import Driver, Rig
 from ._driver import MAX_PAIRS, fit_driver
@@ -77,7 +78,7 @@ def fit_drivers(rig: Rig, device_weights, train=None, *, max_pairs: int = MAX_PA
     Returns the rig with a :class:`blendrig.rig.Driver` per augmented target (``rig.drivers``).
     ``rows`` is the deprecated name of ``train``.
     """
-    train = _deprecated_rows(train, rows)
+    train = renamed_keyword(train, rows, "train", "rows")
     W = np.asarray(device_weights, np.float64)
     if W.shape[-1] != rig.K or W.ndim != 2:
         raise BlendrigError(f"device_weights must have shape (T, {rig.K}); got {W.shape}")
@@ -92,18 +93,6 @@ def fit_drivers(rig: Rig, device_weights, train=None, *, max_pairs: int = MAX_PA
             d.bias, tuple((rig.names[base[j]], float(v)) for j, v in enumerate(d.linear) if v != 0),
             tuple((rig.names[base[a]], rig.names[base[b]], v) for a, b, v in d.pairs)))
     return rig
-
-
-def _deprecated_rows(train, rows):
-    if rows is None:
-        return train
-    import warnings
-
-    warnings.warn("rows= is deprecated; use train= (the frames to fit on)", DeprecationWarning,
-                  stacklevel=3)
-    if train is not None:
-        raise BlendrigError("give train= or the deprecated rows=, not both")
-    return rows
 
 
 def driver_weights(rig: Rig, weights) -> np.ndarray:
