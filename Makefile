@@ -10,10 +10,9 @@ NODE_STAMP := tools/node/node_modules/.installed
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[dev]'
-	@# the [learn] extra (torch==2.13.0, a CPU build) runs the autoencoder; without it those
-	@# parts and their tests are skipped, so a failed install is not fatal
-	$(PY) -m pip install -q -e '.[dev,learn]' || echo "torch==2.13.0 could not be installed: the autoencoder is skipped"
+	@# [learn] is torch==2.13.0 (a CPU build): the autoencoder and its tests need it, so a
+	@# failed install stops here rather than leaving tests to skip
+	$(PY) -m pip install -q -e '.[dev,learn]'
 	rm -f $(VENV)/.installed-*; touch $@
 
 venv: $(STAMP)
@@ -22,7 +21,7 @@ venv: $(STAMP)
 $(NODE_STAMP): tools/node/package.json
 	@if command -v npm >/dev/null 2>&1; then \
 	  (cd tools/node && npm install --no-audit --no-fund --silent) && touch $@; \
-	else echo "npm not found: glTF validator tests will be skipped"; fi
+	else echo "npm not found: the glTF validator tests skip (and fail under CI=true)"; fi
 
 demo: $(STAMP)
 	$(VENV)/bin/blendrig demo
@@ -30,7 +29,7 @@ demo: $(STAMP)
 test: $(STAMP) $(NODE_STAMP)
 	$(PY) -m pytest -q
 
-# Skips the slow real-data tests (CI runs everything through `make test`).
+# Leaves out the slow tests (marked `slow`; CI runs everything through `make test`).
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
 

@@ -1,54 +1,51 @@
-"""Benchmark: box-constrained batch weight solve vs scipy's BVLS called frame by frame.
+"""Benchmark: the bounded weight solve as users call it, vs scipy's BVLS called frame by frame.
 
-Rigs: (a) a synthetic ARKit-face-mesh-sized rig (1,220 vertices, 52 targets named after the
-ARKit channels, smooth localized deltas on a curved face patch, left/right pairs mirrored and
-overlapping neighbours, so the columns are correlated as in a real face rig); (b) the ICT-FaceKit
-rig (26,719 vertices, 57 targets; skipped when ../shared/data is absent).
+The case (issue 9 §4): a real Live Link take (the first 3,809 frames of alex_rom_3.csv, names
+mapped onto the rig, values slightly above 1 left as captured so the limits bind) evaluated on
+an ARKit-face-mesh-sized synthetic rig (1,220 vertices; 51 targets named after the ARKit
+channels, tongueOut left out; smooth localized deltas on a curved face patch, left/right pairs
+mirrored and overlapping neighbours, so the columns are correlated as in a real face rig), plus
+Gaussian capture noise. Random sparse weights when the take is absent. ``--ict`` adds the
+ICT-FaceKit rig (26,719 vertices, 57 targets; float32 frames).
 
-Frames: the real Live Link take (4,030 frames of ARKit weights; the first 4,000, names mapped
-onto the rig, values slightly above 1 left as captured so the limits bind) evaluated on the rig,
-plus Gaussian capture noise; random sparse weights when the take is absent.
+Same objective on both sides: min |D w − (f − b0)|² subject to the rig's limits.
 
-Same objective on both sides: min |D w − (f − b0)|² subject to the rig's limits [0, 1].
+Both sides run as users run them: each in a fresh Python process with the default environment
+(the thread variables OPENBLAS_NUM_THREADS, OMP_NUM_THREADS, MKL_NUM_THREADS and
+NUMBA_NUM_THREADS are removed from the children's environment, whatever the caller set; the
+library picks its own BLAS threads):
 
-* ours: ``solve_weights(rig, frames)`` on all 4,000 frames (projection Dᵀ(f − b0), the numba
-  active-set QP per frame, per-frame RMSE / max error), steady state = median of repeated runs
-  after a warm-up call; also the QP kernel alone (``solve_box_qp`` on the normal equations).
-* numba compilation: the first call in a fresh process with an empty numba cache (cold compile),
-  and the first call in this process (with the on-disk cache: a load), reported separately and
-  excluded from the steady-state figure.
-* scipy: ``scipy.optimize.lsq_linear(D, b, bounds=(0, 1), method="bvls")`` per frame, timed on
-  an evenly spaced subset of frames (``--scipy-frames``) and extrapolated linearly to all frames
-  (the frames are independent, so the per-frame cost is what scales).
-* the two sides alternate in ``--rounds`` rounds (our whole batch, then scipy's share of the
-  subset), so a busy machine slows both alike; the ratio is the median of the per-round ratios.
-* wall time and CPU time (over all threads) for both: on a machine shared with other jobs the
-  CPU-time ratio is the steadier one; the goal is judged on wall time.
-* agreement: on that subset, our objective against scipy's (relative difference; ours is never
-  worse beyond round-off).
+* ours, first call: a fresh process times ``import numpy``, ``import blendrig`` +
+  ``from blendrig.solve import solve_weights``, then the first ``solve_weights(rig, frames)``
+  (loading the case is not timed). "first call" = import blendrig + first solve; repeated in
+  ``--first-runs`` fresh processes, median.
+* ours, steady state: one more fresh process keeps solving on request, one solve per round.
+* scipy: ``scipy.optimize.lsq_linear(D, b, bounds=(lo, hi), method="bvls")`` per frame in a
+  fresh process, timed on an evenly spaced subset of frames (``--scipy-frames``), a share per
+  round, and extrapolated linearly to all frames (the frames are independent). Twice: as a
+  user runs it (default environment: OpenBLAS's own threads) and at its best here (BLAS on one
+  thread, set with threadpoolctl inside that process); the goals are judged against the
+  faster of the two.
+* the sides alternate round by round (``--rounds``), so a busy machine slows both alike; the
+  ratios are medians. Wall time decides the goals; CPU time is reported beside it.
+* agreement: on the subset, our objective against scipy's (ours is never worse beyond
+  round-off).
 
-Threads: BLAS single-threaded on both sides (``OPENBLAS_NUM_THREADS=1`` unless already set),
-numba on every core; the JSON records both and the load average.
+Goals: first call >= 100x bvls, steady state >= 250x, and import + first call at most 0.25 s
+beyond the steady state.
 
-Usage: ``python benchmarks/bench_solve.py [--frames 4000] [--scipy-frames 200]
-[--ict-scipy-frames 40] [--no-ict]``; prints a table and writes bench-results/solve.json.
+Usage: ``python benchmarks/bench_solve.py [--frames 3809] [--scipy-frames 120] [--rounds 5]
+[--first-runs 5] [--ict]``; prints the figures and writes bench-results/solve.json.
 """
 
 from __future__ import annotations
 
-import os
-
-# Both sides run single-threaded BLAS (set before numpy loads): on a shared 2-core machine
-# OpenBLAS's own threads stall on descheduled partners (4-10x slower here on these skinny
-# products), and per-frame BVLS gains nothing from them. numba uses every core for the frames.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("MKL_NUM_THREADS", "1")
-
 import argparse
+import json
+import os
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -56,12 +53,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common as C  # noqa: E402
 
-from blendrig import Rig, evaluate, load, load_weights  # noqa: E402
-from blendrig.names import map_names  # noqa: E402
-from blendrig.solve import solve_box_qp, solve_weights  # noqa: E402
-from blendrig.solve.linear import linear_system  # noqa: E402
-
-GOAL = 200.0
+GOAL_FIRST = 100.0
+GOAL_STEADY = 250.0
+GOAL_OVERHEAD_S = 0.25
+THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
+               "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
 ARKIT = (
     "eyeBlinkLeft eyeLookDownLeft eyeLookInLeft eyeLookOutLeft eyeLookUpLeft eyeSquintLeft "
     "eyeWideLeft eyeBlinkRight eyeLookDownRight eyeLookInRight eyeLookOutRight eyeLookUpRight "
@@ -77,8 +73,11 @@ LIVELINK = C.SHARED / "livelinkface" / "alex_rom_3.csv"
 ICT = C.SHARED / "ict-facekit" / "generic_neutral_mesh.obj"
 
 
-def arkit_sized_rig(V: int = 1220, seed: int = 0) -> Rig:
-    """A face-sized rig: a curved 2D patch, 52 targets of smooth localized motion."""
+def arkit_sized_rig(V: int = 1220, seed: int = 0, drop=("tongueOut",)):
+    """A face-sized rig: a curved 2D patch, one target of smooth localized motion per ARKit
+    channel (51: tongueOut dropped, by default)."""
+    from blendrig import Rig
+
     rng = np.random.default_rng(seed)
     side = int(np.ceil(np.sqrt(V)))
     u, v = np.meshgrid(np.linspace(-1, 1, side), np.linspace(-1.2, 1.2, side))
@@ -97,19 +96,21 @@ def arkit_sized_rig(V: int = 1220, seed: int = 0) -> Rig:
         direction /= np.linalg.norm(direction)
         wobble = 1 + 0.3 * np.sin(3 * u + rng.uniform(0, 6)) * np.cos(2 * v)
         deltas[k] = 0.01 * fall[:, None] * wobble[:, None] * direction  # up to ~1 cm
-    side_faces = []
+    faces = []
     for j in range(side - 1):
         for i in range(side - 1):
             a = j * side + i
             if a + side + 1 < V:
-                side_faces += [(a, a + 1, a + side + 1), (a, a + side + 1, a + side)]
-    return Rig(neutral, deltas, tuple(ARKIT), np.array(side_faces), units="m")
+                faces += [(a, a + 1, a + side + 1), (a, a + side + 1, a + side)]
+    keep = [k for k, n in enumerate(ARKIT) if n not in drop]
+    return Rig(neutral, deltas[keep], tuple(ARKIT[k] for k in keep), np.array(faces), units="m")
 
 
-def take_weights(rig: Rig, T: int, seed: int = 1) -> tuple[np.ndarray, str]:
+def take_weights(rig, T: int, seed: int = 1) -> tuple[np.ndarray, str]:
+    from blendrig import load_weights, map_to_rig
+
     if LIVELINK.exists():
-        anim = load_weights(LIVELINK)
-        w = map_names(anim.names, rig.names).apply(anim.weights)
+        w = map_to_rig(load_weights(LIVELINK), rig).weights
         reps = int(np.ceil(T / len(w)))
         return np.tile(w, (reps, 1))[:T], f"Live Link take {LIVELINK.name} (first {T} frames)"
     rng = np.random.default_rng(seed)
@@ -117,142 +118,239 @@ def take_weights(rig: Rig, T: int, seed: int = 1) -> tuple[np.ndarray, str]:
     return w, "random sparse weights (Live Link take not found)"
 
 
-def cold_compile_seconds() -> float:
-    """First solve_weights call (bounded: the QP kernel and the residual kernel) in a fresh
-    interpreter with an empty numba cache: the compilation a new installation pays once."""
-    code = (
-        "import time, numpy as np\n"
-        "from blendrig import Rig\n"
-        "from blendrig.solve import solve_weights\n"
-        "rig = Rig(np.zeros((4, 3)), np.random.default_rng(0).normal(size=(3, 4, 3)), ('a', 'b', 'c'), np.zeros((0, 3), int))\n"
-        "t = time.perf_counter(); solve_weights(rig, np.ones((5, 4, 3))); print(time.perf_counter() - t)\n"
-    )
-    with tempfile.TemporaryDirectory() as tmp:
-        env = dict(os.environ, NUMBA_CACHE_DIR=tmp)
-        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
-    return float(out.stdout.strip().splitlines()[-1])
+def child_env() -> tuple[dict, dict]:
+    """The default environment for a child: the caller's, without thread variables."""
+    env = dict(os.environ)
+    removed = {k: env.pop(k) for k in THREAD_VARS if k in env}
+    return env, removed
 
 
-def bench_rig(label: str, rig: Rig, T: int, scipy_frames: int, noise: float, frames_dtype,
-              rounds: int) -> dict:
-    from scipy.optimize import lsq_linear
+# ---------------------------------------------------------------------------- the children
+OURS = r'''
+import json, sys, time
+t0 = time.perf_counter(); c0 = time.process_time()
+import numpy as np
+t_numpy = time.perf_counter() - t0
+import blendrig
+from blendrig.solve import solve_weights
+t_import = time.perf_counter() - t0
+c_import = time.process_time() - c0
+d = np.load(sys.argv[1])
+rig = blendrig.Rig(d["neutral"], d["deltas"], tuple(str(n) for n in d["names"]), d["faces"],
+                   limits=d["limits"], units=str(d["units"]))
+frames = d["frames"]
+t1 = time.perf_counter(); c1 = time.process_time()
+res = solve_weights(rig, frames)
+t_first = time.perf_counter() - t1
+c_first = time.process_time() - c1
+loaded = sorted(m for m in ("numba", "scipy", "scipy.linalg", "threadpoolctl") if m in sys.modules)
+print(json.dumps({"numpy_import_s": t_numpy, "import_s": t_import, "import_cpu_s": c_import,
+                  "first_solve_s": t_first, "first_solve_cpu_s": c_first, "loaded": loaded}), flush=True)
+if sys.argv[2] == "serve":
+    np.save(sys.argv[3], res.weights)
+    for line in sys.stdin:
+        t = time.perf_counter(); c = time.process_time()
+        solve_weights(rig, frames)
+        print(json.dumps({"s": time.perf_counter() - t, "cpu_s": time.process_time() - c}), flush=True)
+'''
+
+BVLS = r'''
+import sys, time, json
+import numpy as np
+from scipy.optimize import lsq_linear
+if sys.argv[3] == "1":  # bvls at its best here: its BLAS on one thread (set in-process, kept)
+    from threadpoolctl import threadpool_limits
+    threadpool_limits(1, "blas")
+d = np.load(sys.argv[1])
+D = np.ascontiguousarray(d["deltas"].reshape(len(d["names"]), -1).T)
+b0 = d["neutral"].ravel()
+lo, hi = d["limits"][:, 0], d["limits"][:, 1]
+frames = d["frames"]
+out = {}
+print(json.dumps({"ready": True}), flush=True)
+for line in sys.stdin:
+    ids = json.loads(line)
+    t = time.perf_counter(); c = time.process_time()
+    for i in ids:
+        out[i] = lsq_linear(D, frames[i].reshape(-1).astype(np.float64) - b0, bounds=(lo, hi),
+                            method="bvls").x
+    n = max(1, len(ids))
+    print(json.dumps({"per_frame_s": (time.perf_counter() - t) / n,
+                      "per_frame_cpu_s": (time.process_time() - c) / n}), flush=True)
+np.save(sys.argv[2], np.array([out[i] for i in sorted(out)]))
+'''
+
+
+def _spawn(code: str, args: list[str], env: dict) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", code, *args], env=env, stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+
+
+def _ask(proc: subprocess.Popen, line: str | None = None) -> dict:
+    if line is not None:
+        proc.stdin.write(line + "\n")
+        proc.stdin.flush()
+    reply = proc.stdout.readline()
+    if not reply:
+        raise RuntimeError(f"benchmark child exited with status {proc.wait()}")
+    return json.loads(reply)
+
+
+def _first_call(case: Path, env: dict) -> dict:
+    out = subprocess.run([sys.executable, "-c", OURS, str(case), "once"], env=env,
+                         capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def bench_case(label: str, rig, T: int, scipy_frames: int, noise: float, frames_dtype,
+               rounds: int, first_runs: int, env: dict, tmp: Path) -> dict:
+    from blendrig import evaluate
 
     w, source = take_weights(rig, T)
     rng = np.random.default_rng(2)
     frames = evaluate(rig, w, dtype=frames_dtype)
     frames += rng.normal(scale=noise, size=frames.shape).astype(frames_dtype)
-    print(f"[{label}] V={rig.V} K={rig.K} T={T} frames {frames.dtype} ({frames.nbytes / 1e9:.2f} GB); {source}")
-
-    t0 = time.perf_counter()
-    res = solve_weights(rig, frames)  # builds and caches the normal equations (first use)
-    first_s = time.perf_counter() - t0
-    system = linear_system(rig, np.arange(rig.K))
-    h, _ = system.project(frames)
-    w0 = np.linalg.solve(system.G, h.T).T
-    lo, hi = rig.limits[:, 0], rig.limits[:, 1]
-    kernel = C.median_time(lambda: solve_box_qp(system.G, h, lo, hi, w0=w0), runs=5, warmup=1)
-    project = C.median_time(lambda: system.project(frames), runs=3, warmup=0)
-
-    # The two sides take turns, round by round, so both see the same machine load: each round
-    # times our whole batch once and scipy on its share of the evenly spaced subset.
+    print(f"[{label}] V={rig.V} K={rig.K} T={T} frames {frames.dtype} "
+          f"({frames.nbytes / 1e9:.2f} GB); {source}", flush=True)
+    case = tmp / f"{label.split()[0]}.npz"
+    np.savez(case, neutral=rig.neutral, deltas=rig.deltas, names=np.array(rig.names),
+             faces=rig.faces, limits=rig.limits, units=np.array(rig.units or ""), frames=frames)
     idx = np.linspace(0, T - 1, scipy_frames).astype(int)
-    D = np.ascontiguousarray(rig.deltas.reshape(rig.K, -1).T)
+    shares = [part.tolist() for part in np.array_split(idx, rounds)]
+
+    ours_w_path, theirs_w_path = tmp / "ours.npy", tmp / "theirs.npy"
+    server = _spawn(OURS, [str(case), "serve", str(ours_w_path)], env)
+    firsts = [_ask(server)]  # before the bvls processes start, which would compete with it
+    # bvls as a user runs it (default environment) and at its best (BLAS on one thread)
+    bvls = {mode: _spawn(BVLS, [str(case), str(tmp / f"theirs-{mode}.npy"), mode], env)
+            for mode in ("default", "1")}
+    try:
+        for proc in bvls.values():
+            _ask(proc)
+        steady, steady_cpu = [], []
+        per = {mode: ([], []) for mode in bvls}
+        for r in range(rounds):
+            if r < first_runs - 1:  # more fresh-process first calls, interleaved with the rest
+                firsts.append(_first_call(case, env))
+            reply = _ask(server, "solve")
+            steady.append(reply["s"])
+            steady_cpu.append(reply["cpu_s"])
+            for mode, proc in bvls.items():
+                reply = _ask(proc, json.dumps(shares[r]))
+                per[mode][0].append(reply["per_frame_s"])
+                per[mode][1].append(reply["per_frame_cpu_s"])
+        for _ in range(rounds, first_runs - 1):
+            firsts.append(_first_call(case, env))
+    finally:
+        for proc in (server, *bvls.values()):
+            proc.stdin.close()
+            proc.wait()
+    ours_w = np.load(ours_w_path)
+    theirs_w = np.load(tmp / "theirs-1.npy")
+
+    steady, steady_cpu = np.array(steady), np.array(steady_cpu)
+    # the goals are judged against the faster bvls
+    pf = {mode: np.array(v[0]) for mode, v in per.items()}
+    best_mode = min(pf, key=lambda m: float(np.median(pf[m])))
+    per_frame, per_frame_cpu = pf[best_mode], np.array(per[best_mode][1])
+    first = np.array([f["import_s"] + f["first_solve_s"] for f in firsts])
+    first_cpu = np.array([f["import_cpu_s"] + f["first_solve_cpu_s"] for f in firsts])
+    numpy_import = np.array([f["numpy_import_s"] for f in firsts])
+    bvls_total = per_frame * T
+    D = rig.deltas.reshape(rig.K, -1).T.astype(np.float64)
     b0 = rig.neutral.ravel()
     bs = [frames[t].reshape(-1).astype(np.float64) - b0 for t in idx]
-    x_scipy = [None] * len(idx)
-    ours_wall, ours_cpu, sp_wall, sp_cpu = [], [], [], []
-    for part in np.array_split(np.arange(len(idx)), rounds):
-        t0, c0 = time.perf_counter(), time.process_time()
-        res = solve_weights(rig, frames)
-        ours_wall.append(time.perf_counter() - t0)
-        ours_cpu.append(time.process_time() - c0)
-        t0, c0 = time.perf_counter(), time.process_time()
-        for i in part:
-            x_scipy[i] = lsq_linear(D, bs[i], bounds=(lo, hi), method="bvls").x
-        sp_wall.append((time.perf_counter() - t0) / max(1, len(part)))
-        sp_cpu.append((time.process_time() - c0) / max(1, len(part)))
-    ours_wall, ours_cpu = np.array(ours_wall), np.array(ours_cpu)
-    sp_wall, sp_cpu = np.array(sp_wall), np.array(sp_cpu)
-    ours_obj = np.array([np.sum((D @ res.weights[t] - b) ** 2) for t, b in zip(idx, bs)])
-    their_obj = np.array([np.sum((D @ x - b) ** 2) for x, b in zip(x_scipy, bs)])
+    ours_obj = np.array([np.sum((D @ ours_w[t] - b) ** 2) for t, b in zip(idx, bs)])
+    their_obj = np.array([np.sum((D @ x - b) ** 2) for x, b in zip(theirs_w, bs)])
     rel = (ours_obj - their_obj) / their_obj
-    at_bounds = float(np.mean((res.weights <= lo) | (res.weights >= hi)))
-    scipy_per_frame = float(np.mean(sp_wall))
+    bvls_s = float(np.median(bvls_total))
     return {
         "rig": label, "V": rig.V, "K": rig.K, "T": T, "frames_dtype": str(frames.dtype),
         "weights_source": source, "noise": noise, "rounds": rounds,
-        "ours_steady_s": float(np.median(ours_wall)), "ours_runs_s": ours_wall,
-        "ours_per_frame_us": float(np.median(ours_wall)) / T * 1e6,
-        "ours_cpu_s": float(np.median(ours_cpu)),
-        "ours_first_call_s": first_s,
-        "qp_kernel_s": kernel["median"], "qp_kernel_per_frame_us": kernel["median"] / T * 1e6,
-        "projection_s": project["median"],
-        "mean_active_set_iterations": float(res.iterations.mean()),
-        "fraction_weights_at_bounds": at_bounds,
-        "scipy_frames_timed": int(len(idx)), "scipy_per_frame_ms": scipy_per_frame * 1e3,
-        "scipy_per_frame_ms_by_round": sp_wall * 1e3,
-        "scipy_cpu_per_frame_ms": float(np.mean(sp_cpu)) * 1e3,
-        "scipy_total_extrapolated_s": scipy_per_frame * T,
-        "ratio": float(np.median(sp_wall * T / ours_wall)),
-        "ratio_by_round": sp_wall * T / ours_wall,
-        "ratio_kernel_only": scipy_per_frame * T / kernel["median"],
-        "ratio_cpu_time": float(np.median(sp_cpu * T / ours_cpu)),
+        "ours_first_call_s": float(np.median(first)), "ours_first_call_runs_s": first,
+        "ours_first_call_cpu_s": float(np.median(first_cpu)),
+        "ours_import_s": float(np.median([f["import_s"] for f in firsts])),
+        "numpy_import_s": float(np.median(numpy_import)),
+        "ours_first_solve_s": float(np.median([f["first_solve_s"] for f in firsts])),
+        "modules_loaded_by_first_call": firsts[0]["loaded"],
+        "ours_steady_s": float(np.median(steady)), "ours_steady_runs_s": steady,
+        "ours_steady_cpu_s": float(np.median(steady_cpu)),
+        "first_call_overhead_s": float(np.median(first) - np.median(steady)),
+        "first_call_overhead_without_numpy_import_s":
+            float(np.median(first - numpy_import) - np.median(steady)),
+        "scipy_frames_timed": int(len(idx)), "scipy_per_frame_ms": float(np.median(per_frame)) * 1e3,
+        "scipy_blas_threads": "one (set in-process)" if best_mode == "1" else "default",
+        "scipy_per_frame_ms_default_threads": float(np.median(pf["default"])) * 1e3,
+        "scipy_per_frame_ms_one_thread": float(np.median(pf["1"])) * 1e3,
+        "scipy_per_frame_ms_by_round": per_frame * 1e3,
+        "scipy_cpu_per_frame_ms": float(np.median(per_frame_cpu)) * 1e3,
+        "scipy_total_extrapolated_s": bvls_s,
+        "ratio_first_call": bvls_s / float(np.median(first)),
+        "ratio_steady": float(np.median(bvls_total / steady)),
+        "ratio_steady_by_round": bvls_total / steady,
+        "ratio_steady_cpu_time": float(np.median(per_frame_cpu * T / steady_cpu)),
         "objective_rel_diff_max": float(np.max(np.abs(rel))),
         "objective_rel_diff_ours_minus_scipy_max": float(rel.max()),
-        "mean_rmse": float(np.nanmean(res.rmse)), "units": rig.units,
     }
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=4000)
-    ap.add_argument("--scipy-frames", type=int, default=200)
-    ap.add_argument("--ict-scipy-frames", type=int, default=40, help="scipy is slow on 26,719 vertices")
+    ap.add_argument("--frames", type=int, default=3809)
+    ap.add_argument("--scipy-frames", type=int, default=120)
+    ap.add_argument("--ict-scipy-frames", type=int, default=20, help="bvls is slow on 26,719 vertices")
     ap.add_argument("--rounds", type=int, default=5, help="alternating timing rounds")
-    ap.add_argument("--no-ict", action="store_true")
+    ap.add_argument("--first-runs", type=int, default=5, help="fresh processes timing the first call")
+    ap.add_argument("--ict", action="store_true", help="also the ICT-FaceKit rig (1.2 GB of frames)")
     args = ap.parse_args(argv)
 
+    env, removed = child_env()
     machine = C.machine_info()
-    import numba
-
-    machine["numba_threads"] = numba.get_num_threads()
-    machine["blas_threads_env"] = os.environ.get("OPENBLAS_NUM_THREADS")
+    machine["thread_variables_removed_for_children"] = removed
     machine["load_average_start"] = os.getloadavg()
-    compile_cold = cold_compile_seconds()
-    t0 = time.perf_counter()
-    tiny = Rig(np.zeros((4, 3)), np.random.default_rng(0).normal(size=(3, 4, 3)), ("a", "b", "c"),
-               np.zeros((0, 3), int))
-    solve_weights(tiny, np.ones((5, 4, 3)))
-    compile_cached = time.perf_counter() - t0
-    print(f"numba first call: cold compile {compile_cold:.2f} s, from the on-disk cache {compile_cached:.3f} s "
-          "(both excluded from the steady-state times)")
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        rows.append(bench_case("arkit-size synthetic", arkit_sized_rig(), args.frames,
+                               args.scipy_frames, 2e-4, np.float64, args.rounds, args.first_runs,
+                               env, Path(tmp)))
+        if args.ict:
+            if ICT.exists():
+                from blendrig import load
 
-    rows = [bench_rig("arkit-size synthetic", arkit_sized_rig(), args.frames, args.scipy_frames,
-                      noise=2e-4, frames_dtype=np.float64, rounds=args.rounds)]
-    if not args.no_ict and ICT.exists():
-        ict = load(ICT)
-        # float32 frames keep 4,000 ICT frames at 1.3 GB; the solve converts per chunk
-        rows.append(bench_rig("ICT-FaceKit", ict, args.frames, args.ict_scipy_frames,
-                              noise=0.02, frames_dtype=np.float32, rounds=args.rounds))
-    elif not args.no_ict:
-        print(f"ICT rig not found at {ICT}; skipped")
+                rows.append(bench_case("ICT-FaceKit", load(ICT), args.frames, args.ict_scipy_frames,
+                                       0.02, np.float32, args.rounds, args.first_runs, env, Path(tmp)))
+            else:
+                print(f"ICT rig not found at {ICT}; skipped")
 
     C.print_table(rows, [
         ("rig", "rig", "s"), ("V", "V", "d"), ("K", "K", "d"), ("T", "frames", "d"),
-        ("ours_steady_s", "ours s", ".3f"), ("ours_per_frame_us", "ours us/frame", ".1f"),
-        ("qp_kernel_per_frame_us", "QP us/frame", ".1f"),
-        ("scipy_per_frame_ms", "bvls ms/frame", ".2f"), ("scipy_frames_timed", "bvls frames timed", "d"),
-        ("scipy_total_extrapolated_s", "bvls s (extrap.)", ".1f"), ("ratio", "ratio", ".0f"),
-        ("ratio_kernel_only", "ratio (QP only)", ".0f"), ("ratio_cpu_time", "ratio (CPU time)", ".0f"), ("objective_rel_diff_max", "max rel obj diff", ".1e"),
-    ], title=f"\nbox-constrained solve vs scipy lsq_linear(method='bvls') per frame (goal: {GOAL:.0f}x)")
+        ("ours_first_call_s", "first call s", ".3f"), ("ours_steady_s", "steady s", ".3f"),
+        ("first_call_overhead_s", "overhead s", ".3f"),
+        ("scipy_per_frame_ms_default_threads", "bvls ms/frame (default)", ".2f"),
+        ("scipy_per_frame_ms_one_thread", "bvls ms/frame (1 thread)", ".2f"),
+        ("scipy_total_extrapolated_s", "bvls s (faster, extrap.)", ".1f"),
+        ("ratio_first_call", "ratio first", ".0f"), ("ratio_steady", "ratio steady", ".0f"),
+        ("ratio_steady_cpu_time", "ratio steady (CPU)", ".0f"), ("objective_rel_diff_max", "max rel obj diff", ".1e"),
+    ], title="\nbounded solve (fresh processes, default environment) vs scipy lsq_linear(method='bvls') per frame")
+    goals = {}
     for r in rows:
-        verdict = "meets" if r["ratio"] >= GOAL else "misses"
-        print(f"{r['rig']}: {r['ratio']:.0f}x faster in wall time ({verdict} the {GOAL:.0f}x goal), "
-              f"{r['ratio_cpu_time']:.0f}x in CPU time; objectives agree to "
-              f"{r['objective_rel_diff_max']:.1e} relative; ours - scipy <= {r['objective_rel_diff_ours_minus_scipy_max']:.1e}")
+        met = {"first_call": r["ratio_first_call"] >= GOAL_FIRST,
+               "steady": r["ratio_steady"] >= GOAL_STEADY,
+               "overhead": r["first_call_overhead_s"] <= GOAL_OVERHEAD_S}
+        goals[r["rig"]] = met
+        say = lambda ok: "meets" if ok else "misses"  # noqa: E731
+        print(f"{r['rig']}: first call (import + first solve) {r['ours_first_call_s']:.3f} s = "
+              f"{r['ratio_first_call']:.0f}x bvls ({say(met['first_call'])} {GOAL_FIRST:.0f}x); steady "
+              f"{r['ours_steady_s']:.3f} s = {r['ratio_steady']:.0f}x ({say(met['steady'])} {GOAL_STEADY:.0f}x; "
+              f"{r['ratio_steady_cpu_time']:.0f}x in CPU time); import + first call cost "
+              f"{r['first_call_overhead_s']:.3f} s beyond the steady state ({say(met['overhead'])} "
+              f"{GOAL_OVERHEAD_S} s; {r['numpy_import_s']:.3f} s of it importing numpy); first call "
+              f"loaded {', '.join(r['modules_loaded_by_first_call']) or 'none'} of numba/scipy/threadpoolctl; "
+              f"objectives agree to {r['objective_rel_diff_max']:.1e}")
     path = C.write_json("solve", {
-        "benchmark": "solve", "goal_ratio": GOAL, "machine": machine,
-        "numba_compile_cold_s": compile_cold, "numba_first_call_cached_s": compile_cached,
+        "benchmark": "solve", "goals": {"ratio_first_call": GOAL_FIRST, "ratio_steady": GOAL_STEADY,
+                                        "first_call_overhead_s": GOAL_OVERHEAD_S},
+        "goals_met": goals, "machine": machine,
         "scipy_timing": "lsq_linear(method='bvls') per frame on an evenly spaced subset, extrapolated linearly",
         "load_average_end": os.getloadavg(), "rows": rows,
     })

@@ -1,30 +1,98 @@
-"""Shared fixtures: real data from ../shared/data (skipped with a reason when absent) and small
-planted rigs."""
+"""Shared fixtures: what a test needs from outside the repository, and small planted rigs.
+
+What lies outside the repository (``../shared/data``, Node.js with the Khronos glTF validator,
+torch from the ``[learn]`` extra, the installed ``blendrig`` script) comes through
+:func:`require` and the fixtures built on it. Locally a missing one skips the test with the
+reason; under ``CI=true`` it fails with the same reason, because CI must not pass by skipping
+(``make test`` installs all of it, and ``../shared`` lies beside the clone there). Under CI a
+skip that bypasses :func:`require` fails too (:func:`pytest_runtest_makereport`).
+"""
 
 from __future__ import annotations
 
+import importlib
+import json
 import os
+import shutil
+import subprocess
+import sys
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import pytest
 from hypothesis import settings
 
+#: ``CI=true`` (also ``1``/``yes``): what CI sets; ``.ci/run`` sets it too.
+IN_CI = os.environ.get("CI", "").strip().lower() in ("true", "1", "yes")
+
 # CI replays the same fuzz examples every run (a failure there must be reproducible, and a rare
 # new mutation must not decide whether a submission lands); developers get fresh random ones.
 settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
-if os.environ.get("CI"):
+if IN_CI:
     settings.load_profile("ci")
 
 from blendrig import Rig
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
+NODE_TOOLS = ROOT / "tools" / "node"
 
 
+# --------------------------------------------------------------------------- require
+def require(condition: bool | Callable[[], object], reason: str) -> None:
+    """Go on when ``condition`` (or ``condition()``) is true; else skip locally, fail under CI.
+
+    ``reason`` says what is missing and how to get it; it is the skip or failure message.
+    """
+    ok = condition() if callable(condition) else condition
+    if ok:
+        return
+    if IN_CI:
+        pytest.fail(f"CI=true, so this does not skip: {reason}", pytrace=False)
+    pytest.skip(reason)
+
+
+def require_module(name: str, reason: str):
+    """``import name`` through :func:`require` (the CI-aware importorskip) for optional
+    dependencies. Never for blendrig's own modules: a broken import of ours must fail."""
+    if name == "blendrig" or name.startswith("blendrig."):
+        raise ValueError(f"require_module({name!r}): import blendrig's own modules directly")
+    try:
+        module = importlib.import_module(name)
+    except ImportError as exc:
+        require(False, f"{reason} ({type(exc).__name__}: {exc})")
+    return module
+
+
+@pytest.fixture(name="require", scope="session")
+def require_fixture():
+    """:func:`require` for test modules (they cannot import conftest)."""
+    return require
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item, call):
+    # Under CI a skip from anywhere else (a bare pytest.skip, importorskip, a skip mark) fails.
+    rep = yield
+    if IN_CI and rep.skipped and not hasattr(rep, "wasxfail"):
+        reason = rep.longrepr[2] if isinstance(rep.longrepr, tuple) else str(rep.longrepr)
+        rep.outcome = "failed"
+        rep.longrepr = (f"CI=true, so this does not skip: {reason} "
+                        "(tests/conftest.py: use require() for what a test needs from outside)")
+    return rep
+
+
+def pytest_collection_modifyitems(config, items):
+    # a test that calls the glTF validator is a `node` test, marked or not
+    for item in items:
+        if "gltf_validator" in getattr(item, "fixturenames", ()) and item.get_closest_marker("node") is None:
+            item.add_marker(pytest.mark.node)
+
+
+# --------------------------------------------------------------------------- real data
 def _need(path: Path) -> Path:
-    if not path.exists():
-        pytest.skip(f"real data not found at {path} (the repository expects ../shared/data beside it)")
+    require(path.exists, f"real data not found at {path} (the repository expects ../shared/data beside it)")
     return path
 
 
@@ -61,6 +129,44 @@ def ict_rig(ict_dir):
     return load(ict_dir / "generic_neutral_mesh.obj", units="cm")
 
 
+# --------------------------------------------------------------------------- tools and extras
+@pytest.fixture(scope="session")
+def torch():
+    """PyTorch from the ``[learn]`` extra (``make test`` installs it)."""
+    return require_module("torch", "torch is not installed: the [learn] extra "
+                          "(pip install -e '.[learn]', which `make test` runs) is needed")
+
+
+@pytest.fixture(scope="session")
+def console_script() -> Path:
+    """The installed ``blendrig`` script beside this interpreter (``pip install -e .``)."""
+    exe = Path(sys.executable).parent / "blendrig"
+    require(exe.exists, f"console script not installed at {exe} (pip install -e ., which `make test` runs)")
+    return exe
+
+
+@pytest.fixture(scope="session")
+def gltf_validator() -> Callable[[Path], dict]:
+    """``validate(path) -> report``: the Khronos glTF validator (tools/node/validate.mjs) on a
+    .glb/.gltf; fails the test when the report has errors (the first ten are shown). Tests using
+    it are ``node`` tests."""
+    require(shutil.which("node") is not None, "Node.js (`node`) is not on PATH: the glTF validator cannot run")
+    require((NODE_TOOLS / "node_modules" / "gltf-validator").is_dir,
+            "the gltf-validator npm package is not installed (`make test` runs `npm install` in tools/node)")
+
+    def validate(path) -> dict:
+        res = subprocess.run(["node", str(NODE_TOOLS / "validate.mjs"), str(path)],
+                             capture_output=True, text=True, timeout=120)
+        assert res.returncode in (0, 1), res.stderr  # 2: the file or the validator could not run
+        report = json.loads(res.stdout)
+        errors = [m for m in report["issues"]["messages"] if m["severity"] == 0]
+        assert report["issues"]["numErrors"] == 0, errors[:10]
+        return report
+
+    return validate
+
+
+# --------------------------------------------------------------------------- planted rigs
 def make_grid_rig(nx: int = 6, ny: int = 5, K: int = 4, seed: int = 0, **kw) -> Rig:
     """A small planted rig: a bumpy grid in the x/y plane, symmetric about x=0, random deltas."""
     rng = np.random.default_rng(seed)

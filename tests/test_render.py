@@ -276,7 +276,6 @@ def test_ict_front_view_upright_and_subject_left_on_image_right(ict_rig):
 
 @pytest.mark.slow
 def test_facecap_front_view_upright_and_subject_left_on_image_right(facecap_glb):
-    pytest.importorskip("blendrig.io.gltf", reason="the glTF reader is not available")
     import warnings
 
     from blendrig import load

@@ -17,7 +17,7 @@ from __future__ import annotations
 import contextlib
 import os
 
-__all__ = ["one_blas_thread", "serial", "cores"]
+__all__ = ["one_blas_thread", "serial", "cores", "blas_threads", "POLICY"]
 
 _CONTROLLER: list = []
 
@@ -28,6 +28,24 @@ def _controller():
 
         _CONTROLLER.append(ThreadpoolController())
     return _CONTROLLER[0]
+
+
+# The BLAS threads each hot path runs with, by kind of work: None leaves the library's own
+# setting. "solve": solve_weights on 3,809 frames of a 1,220-vertex, 51-target rig, on this
+# shared 2-core machine, took 0.45 s with one BLAS thread and 0.96 s with OpenBLAS's own
+# (medians of 3 alternating rounds in one process: its skinny (frames × 3V) · (3V × K) products
+# split badly); benchmarks/bench_solve.py measures the result as users call it.
+POLICY: dict[str, int | None] = {"solve": 1}
+
+
+def blas_threads(kind: str, size: int = 0):
+    """The context a hot path of ``kind`` runs its BLAS calls in (see ``POLICY``); the caller's
+    setting is restored on exit. ``size`` (frames) is the work's size: a call too small to
+    matter skips the switch (and the thread-pool scan of its first use)."""
+    limit = POLICY.get(kind)
+    if limit is None or size < 64:
+        return contextlib.nullcontext()
+    return _controller().limit(limits=limit, user_api="blas")
 
 
 def one_blas_thread():

@@ -1,5 +1,7 @@
-"""The :class:`Similarity` transform type (private module; import it from
-:mod:`blendrig.solve.rigid`, the home of similarity alignment)."""
+"""Rigid and similarity transforms: the :class:`Similarity` type (the one head-pose type of every
+result), rotation vectors (through :mod:`scipy.spatial.transform`) and the cross-product matrix
+the pose fitters differentiate with. :mod:`blendrig.solve.rigid` fits similarities;
+:mod:`blendrig.camera` projects what they produce."""
 
 from __future__ import annotations
 
@@ -10,7 +12,7 @@ import numpy as np
 from .validate import as_array, readonly
 from .errors import BlendrigError, ShapeError
 
-__all__ = ["Similarity", "rotation_angle"]
+__all__ = ["Similarity", "rotation_angle", "rotation_from_vector", "rotation_vector", "skew"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -136,3 +138,43 @@ def rotation_angle(R) -> np.ndarray:
     v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
                   R[..., 1, 0] - R[..., 0, 1]], axis=-1)
     return np.degrees(np.arctan2(np.linalg.norm(v, axis=-1) / 2.0, c))
+
+
+def rotation_from_vector(rotvec) -> np.ndarray:
+    """Rotation matrices (…, 3, 3) of rotation vectors (…, 3) (axis times angle in radians).
+
+    The one conversion in the package, through :class:`scipy.spatial.transform.Rotation`.
+    """
+    from scipy.spatial.transform import Rotation  # lazily: scipy.spatial is slow to import
+
+    v = np.asarray(rotvec, dtype=np.float64)
+    if v.ndim < 1 or v.shape[-1] != 3:
+        raise ShapeError(f"rotvec must have shape (..., 3); got {v.shape}")
+    return Rotation.from_rotvec(v.reshape(-1, 3)).as_matrix().reshape(v.shape[:-1] + (3, 3))
+
+
+def rotation_vector(R) -> np.ndarray:
+    """Rotation vectors (…, 3) of proper rotation matrices (…, 3, 3) (the inverse of
+    :func:`rotation_from_vector`, angles in [0, π])."""
+    from scipy.spatial.transform import Rotation
+
+    M = np.asarray(R, dtype=np.float64)
+    if M.ndim < 2 or M.shape[-2:] != (3, 3):
+        raise ShapeError(f"R must have shape (..., 3, 3); got {M.shape}")
+    return Rotation.from_matrix(M.reshape(-1, 3, 3)).as_rotvec().reshape(M.shape[:-2] + (3,))
+
+
+def skew(v) -> np.ndarray:
+    """Cross-product matrices ``[v]×`` (…, 3, 3) of vectors (…, 3): ``[v]× y = v × y``.
+
+    The derivative the pose fitters need: a left increment ``R ← exp([δ]×) R`` moves a rotated
+    point ``y = R x`` by ``δ × y = −[y]× δ`` to first order, so ``dy/dδ = −skew(y)``.
+    """
+    a = np.asarray(v, dtype=np.float64)
+    if a.ndim < 1 or a.shape[-1] != 3:
+        raise ShapeError(f"v must have shape (..., 3); got {a.shape}")
+    S = np.zeros(a.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2] = -a[..., 2], a[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = a[..., 2], -a[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = -a[..., 1], a[..., 0]
+    return S

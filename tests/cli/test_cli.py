@@ -276,6 +276,7 @@ def test_render_bad_frame_and_bad_set(cli, face_npz, take_csv, tmp_path):
 
 
 # ------------------------------------------------------------------ demo
+@pytest.mark.slow
 def test_demo_writes_glb_and_sheet(cli, tmp_path):
     out_dir = tmp_path / "demo"
     code, out, err = cli("demo", "--output", out_dir, "--size", "64", "--json")
@@ -303,15 +304,8 @@ def test_demo_human_output_ends_with_the_folder(cli, tmp_path, monkeypatch):
 
 
 # ------------------------------------------------------------------ the installed script
-def _script() -> Path:
-    exe = Path(sys.executable).parent / "blendrig"
-    if not exe.exists():
-        pytest.skip(f"console script not installed at {exe}")
-    return exe
-
-
-def test_console_script_help_and_error(tmp_path):
-    exe = _script()
+def test_console_script_help_and_error(tmp_path, console_script):
+    exe = console_script
     ok = subprocess.run([exe, "--help"], capture_output=True, text=True, timeout=60)
     assert ok.returncode == 0 and "demo" in ok.stdout
     bad = subprocess.run([exe, "info", tmp_path / "missing.glb", "--json"], capture_output=True, text=True, timeout=60)
@@ -319,30 +313,23 @@ def test_console_script_help_and_error(tmp_path):
     assert len(bad.stderr.strip().splitlines()) == 1 and "Traceback" not in bad.stderr
 
 
-def test_console_script_info_json(face_npz):
-    exe = _script()
+def test_console_script_info_json(face_npz, console_script):
+    exe = console_script
     res = subprocess.run([exe, "info", face_npz, "--json"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
     assert INFO_KEYS <= set(json.loads(res.stdout.strip().splitlines()[-1]))
 
 
+@pytest.mark.slow
 @pytest.mark.node
-def test_demo_glb_passes_the_khronos_validator(cli, tmp_path, monkeypatch):
-    import shutil
-
+def test_demo_glb_passes_the_khronos_validator(cli, tmp_path, monkeypatch, gltf_validator):
     import blendrig.cli.demo as demo
 
-    root = Path(__file__).resolve().parents[2]
-    script = root / "tools" / "node" / "validate.mjs"
-    if shutil.which("node") is None or not (root / "tools" / "node" / "node_modules" / "gltf-validator").exists():
-        pytest.skip("Node.js or the gltf-validator npm package is not installed (make test installs it)")
     # the steps up to the animated glb (the full demo runs in test_demo_writes_glb_and_sheet)
     monkeypatch.setattr(demo, "STEPS", [demo.step_load, demo.step_animated_glb])
     code, out, err = cli("demo", "-o", tmp_path, "--size", "32", "--json")
     assert code == 0, err
-    res = subprocess.run(["node", script, last_json(out)["glb"]], capture_output=True, text=True, timeout=120)
-    assert res.returncode == 0, res.stdout[-2000:] + res.stderr
-    assert json.loads(res.stdout)["issues"]["numErrors"] == 0
+    assert gltf_validator(last_json(out)["glb"])["issues"]["numErrors"] == 0
 
 
 def test_version(cli):
@@ -387,3 +374,138 @@ def test_eval_weights_from_a_glb_animation(cli, face, face_npz, tmp_path):
     assert code == 0, err
     assert last_json(out)["frames"] == 11 and err == ""  # every name matched: no note
     np.testing.assert_allclose(load_sequence(tmp_path / "f.npz").frames, blendrig.evaluate(face, w), atol=1e-5)
+
+
+# ------------------------------------------------------------------ render --set: names and limits
+def test_render_set_maps_names_across_conventions(cli, face, face_npz, tmp_path):
+    def still(rig_path, *sets, name):
+        argv = ["render", rig_path, "--size", "48", "-o", tmp_path / name, "--json"]
+        for s in sets:
+            argv += ["--set", s]
+        code, out, err = cli(*argv)
+        assert code == 0, err
+        return (tmp_path / name).read_bytes(), last_json(out)["set"]
+
+    plain, chosen = still(face_npz, "jawOpen=1", "eyeBlink_L=0.5", name="a.png")
+    assert chosen == {"jawOpen": 1.0, "eyeBlink_L": 0.5}
+    # Live Link / ARKit spellings find the same targets and render the same picture
+    mapped, chosen = still(face_npz, "JawOpen=1", "EyeBlinkLeft=0.5", name="b.png")
+    assert chosen == {"jawOpen": 1.0, "eyeBlink_L": 0.5} and mapped == plain
+    assert still(face_npz, name="c.png")[0] != plain  # --set does change the still
+    # a whole channel feeds both halves
+    halves = blendrig.save(face.renamed({"eyeBlink_L": "browInnerUp_L", "eyeBlink_R": "browInnerUp_R"}),
+                           tmp_path / "halves.npz")
+    whole, chosen = still(halves, "browInnerUp=0.7", name="d.png")
+    assert chosen == {"browInnerUp_L": 0.7, "browInnerUp_R": 0.7}
+    assert whole == still(halves, "browInnerUp_L=0.7", "browInnerUp_R=0.7", name="e.png")[0]
+    # an unknown name: one line, with the close names
+    code, _, err = cli("render", face_npz, "--set", "jawOpn=1", "-o", tmp_path / "x.png")
+    assert code == 2 and not (tmp_path / "x.png").exists()
+    assert_one_line_error(err)
+    assert "jawOpn" in err and "close: jawOpen" in err
+
+
+def test_render_set_outside_the_limits_says_so(cli, face, face_npz, tmp_path):
+    assert tuple(face.limits[face.index("jawOpen")]) == (0.0, 1.0)
+    code, _, err = cli("render", face_npz, "--set", "jawOpen=1.5", "--size", "48", "-o", tmp_path / "a.png")
+    assert code == 0, err
+    notes = [line for line in err.splitlines() if "limits" in line]
+    assert notes == ["note: --set jawOpen=1.5: jawOpen = 1.5 is outside its limits [0, 1]; evaluated as given"]
+    code, _, err = cli("render", face_npz, "--set", "jawOpen=1", "--size", "48", "-o", tmp_path / "b.png")
+    assert code == 0 and "limits" not in err
+    # evaluated as given, not clipped to 1
+    assert (tmp_path / "a.png").read_bytes() != (tmp_path / "b.png").read_bytes()
+    code, _, err = cli("render", face_npz, "--set", "jawOpen=1.5", "-q", "--size", "48", "-o", tmp_path / "c.png")
+    assert code == 0 and err == ""
+    code, _, err = cli("render", face_npz, "--set", "jawOpen=nan", "-o", tmp_path / "d.png")
+    assert code == 2 and "finite weight" in err
+
+
+# ------------------------------------------------------------------ --neutral for info and render
+def test_info_and_render_take_the_neutral_their_advice_names(cli, face, tmp_path):
+    folder = blendrig.save(face, tmp_path / "scan")
+    (folder / "neutral.obj").rename(folder / "base.obj")
+    (folder / "blendrig.json").unlink()  # a plain folder: nothing says which mesh is the neutral
+    code, _, err = cli("info", folder)
+    assert code == 2
+    assert_one_line_error(err)
+    assert "--neutral" in err
+    code, out, err = cli("info", folder, "--neutral", "base.obj", "--json")
+    assert code == 0, err
+    r = last_json(out)
+    assert r["vertices"] == face.V and sorted(r["targets"]) == sorted(face.names)
+    code, out, err = cli("render", folder, "--neutral", "base.obj", "--set", "jawOpen=1", "--size", "32",
+                         "-o", tmp_path / "s.png", "--json")
+    assert code == 0, err
+    assert (tmp_path / "s.png").is_file()
+    code, _, err = cli("info", blendrig.save(face, tmp_path / "f.npz"), "--neutral", "base.obj")
+    assert code == 2 and "--neutral names the neutral mesh of an OBJ or PLY folder" in err
+
+
+# ------------------------------------------------------------------ closed pipes end quietly
+def _blendrig(*argv) -> list[str]:
+    """The command line of ``blendrig ARGV`` as the console script runs it, in a fresh process."""
+    entry = "import sys; from blendrig.cli import main; sys.exit(main())"
+    return [sys.executable, "-c", entry, *map(str, argv)]
+
+
+def test_closed_pipe_in_process_is_no_internal_error(cli, face_npz, monkeypatch):
+    import blendrig.cli.info as info
+
+    def closed(*args, **kw):
+        raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr(info, "emit", closed)
+    code, out, err = cli("info", face_npz)
+    assert code == 2 and out == "" and err == ""
+
+
+def test_info_into_head_ends_quietly(tmp_path, make_rig, require):
+    """``blendrig info RIG | head -1`` with a table far longer than the pipe holds: head leaves
+    after one line, the rest of the table meets a closed pipe."""
+    import shutil
+
+    require(shutil.which("head") is not None, "no `head` on PATH")
+    base = make_rig(nx=3, ny=3, K=1)
+    K = 6000
+    deltas = np.random.default_rng(0).normal(size=(K, base.V, 3))
+    names = tuple(f"a_rather_long_target_name_{k:05d}" for k in range(K))
+    rig = blendrig.save(blendrig.Rig(base.neutral, deltas, names, base.faces), tmp_path / "many.npz")
+    producer = subprocess.Popen(_blendrig("info", rig), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    head = subprocess.Popen(["head", "-1"], stdin=producer.stdout, stdout=subprocess.PIPE)
+    producer.stdout.close()  # head holds the only read end now
+    first, _ = head.communicate(timeout=120)
+    err = producer.stderr.read().decode()
+    code = producer.wait(timeout=120)
+    producer.stderr.close()
+    assert first.decode().startswith("rig ")
+    assert err == "" and code == 2, (code, err)
+
+
+@pytest.mark.parametrize("argv", [("info", "{rig}"), ("info", "{rig}", "--json"),
+                                  ("render", "{rig}", "--size", "16", "-o", "{out}")])
+def test_closed_stdout_ends_quietly(face_npz, tmp_path, argv):
+    import os
+
+    read, write = os.pipe()
+    os.close(read)  # nobody will ever read: the first write meets a closed pipe
+    try:
+        res = subprocess.run(_blendrig(*(a.format(rig=face_npz, out=tmp_path / "s.png") for a in argv)),
+                             stdout=write, stderr=subprocess.PIPE, timeout=120)
+    finally:
+        os.close(write)
+    assert res.stderr.decode() == "" and res.returncode == 2
+
+
+def test_closed_stderr_ends_quietly(tmp_path):
+    import os
+
+    read, write = os.pipe()
+    os.close(read)
+    bad = tmp_path / "bad.glb"
+    bad.write_bytes(b"glTF\x02\x00\x00\x00" + b"\x00" * 7)
+    try:  # a user error whose one-line message meets a closed stderr
+        res = subprocess.run(_blendrig("info", bad), stdout=subprocess.PIPE, stderr=write, timeout=120)
+    finally:
+        os.close(write)
+    assert res.returncode == 2 and res.stdout == b""

@@ -64,39 +64,152 @@ def test_solve_to_csv_json_and_per_frame(cli, planted):
     assert len(rows) == 13
 
 
-def test_solve_rigid_markers_glb_and_npz(cli, planted):
+@pytest.fixture
+def moving(planted):
+    """The planted take seen through random head motion, on a rig whose vertices 0..9 no target
+    moves (so they carry the head motion only)."""
     rig, W = planted["rig"], planted["W"]
     rng = planted["rng"]
     R = Rotation.from_rotvec(np.radians(rng.uniform(-10, 10, (12, 3)))).as_matrix()
     H = Similarity(R, rng.uniform(-0.5, 0.5, (12, 3)), np.ones(12))
-    # make vertices 0..9 rigid (no target moves them) so they carry the head motion only
     d = np.array(rig.deltas)
     d[:, :10] = 0
     rig = rig.replace(deltas=d)
     rig_path = blendrig.save(rig, planted["dir"] / "rigid_rig.npz")
+    frames = H.apply(evaluate(rig, W))
     seq = planted["dir"] / "moved.npz"
-    np.savez(seq, frames=H.apply(evaluate(rig, W)))
+    np.savez(seq, frames=frames)
     ids = planted["dir"] / "rigid.txt"
     ids.write_text("# rigid vertices\n" + "\n".join(map(str, range(10))) + "\n")
-    out = planted["dir"] / "w.glb"
-    code, stdout, err = cli("solve", rig_path, seq, "-o", out, "--rigid",
-                            "--rigid-vertices", ids, "--json", "--fps", "30")
+    return {"rig": rig, "rig_path": rig_path, "H": H, "frames": frames, "seq": seq, "ids": ids,
+            "W": W, "dir": planted["dir"]}
+
+
+def test_solve_rigid_glb_and_head_pose_channels(cli, moving):
+    m = moving
+    out = m["dir"] / "w.glb"
+    code, stdout, err = cli("solve", m["rig_path"], m["seq"], "-o", out, "--rigid",
+                            "--rigid-vertices", m["ids"], "--json", "--fps", "30")
     assert code == 0, err
     info = last_json(stdout)
-    assert info["rmse"] < 1e-6 and info["rigid"] is True
+    assert info["rmse"] < 1e-6 and info["rigid"] is True and info["scale"] is False
+    assert info["rigid_vertices"] == {"count": 10, "source": str(m["ids"])}
+    assert "aligned on 10 rigid vertices from" in err
     anim = load_weights(out)
-    np.testing.assert_allclose(anim.select(rig.names).weights, W, atol=1e-5)
+    np.testing.assert_allclose(anim.select(m["rig"].names).weights, m["W"], atol=1e-5)
     np.testing.assert_allclose(anim.times, np.arange(12) / 30, atol=1e-6)
-    # markers from a .npy, written as an animation .npz
+    # a CSV carries the head pose as channels, the per-frame table too
+    out = m["dir"] / "w.csv"
+    per = m["dir"] / "per.csv"
+    code, stdout, err = cli("solve", m["rig_path"], m["seq"], "-o", out, "--rigid",
+                            "--rigid-vertices", m["ids"], "--per-frame", per, "--json")
+    assert code == 0, err
+    anim = load_weights(out)
+    want = Rotation.from_matrix(m["H"].rotation).as_euler("YXZ")
+    got = np.stack([anim.channels[c] for c in ("HeadYaw", "HeadPitch", "HeadRoll")], axis=1)
+    np.testing.assert_allclose(got, want, atol=1e-7)
+    got_t = np.stack([anim.channels[c] for c in ("HeadX", "HeadY", "HeadZ")], axis=1)
+    np.testing.assert_allclose(got_t, m["H"].translation, atol=1e-7)
+    header = per.read_text().splitlines()[0].split(",")
+    assert header[:5] == ["frame", "time", "rmse", "max_error", "skipped"]
+    assert {"head_rotation_deg", "HeadYaw", "HeadPitch", "HeadRoll", "HeadX", "HeadY", "HeadZ"} <= set(header)
+    rows = np.genfromtxt(per, delimiter=",", skip_header=1)
+    np.testing.assert_allclose(rows[:, header.index("HeadYaw")], want[:, 0], atol=1e-7)
+
+
+def test_solve_rigid_with_markers(cli, moving):
+    """--rigid and --markers together: marker frames are aligned on the rigid markers."""
+    m = moving
+    markers = np.concatenate([np.arange(0, 10), np.arange(10, m["rig"].V, 2)])
+    path = m["dir"] / "markers.npy"
+    np.save(path, markers)
+    seq = m["dir"] / "moved_markers.npz"
+    np.savez(seq, frames=m["frames"][:, markers])
+    out = m["dir"] / "w.csv"
+    for extra in ([], ["--rigid-vertices", m["ids"]]):
+        code, stdout, err = cli("solve", m["rig_path"], seq, "-o", out, "--rigid", "--markers", path,
+                                "--json", *extra)
+        assert code == 0, err
+        info = last_json(stdout)
+        assert info["rmse"] < 1e-6, extra
+        np.testing.assert_allclose(load_weights(out).select(m["rig"].names).weights, m["W"], atol=1e-6)
+        np.testing.assert_allclose(load_weights(out).channels["HeadZ"], m["H"].translation[:, 2], atol=1e-6)
+    # derived from the rig among the markers (vertices 0..9 never move): the still ones
+    assert info["rigid_vertices"]["count"] == 10
+    code, stdout, err = cli("solve", m["rig_path"], seq, "-o", out, "--rigid", "--markers", path, "--json")
+    assert "move least (among the markers)" in last_json(stdout)["rigid_vertices"]["source"]
+    # without --rigid the head motion spoils the fit
+    code, stdout, err = cli("solve", m["rig_path"], seq, "-o", out, "--markers", path, "--json")
+    assert code == 0 and last_json(stdout)["rmse"] > 1e-3
+    # rigid ids that are not markers
+    bad = m["dir"] / "bad_rigid.txt"
+    bad.write_text("1\n3\n11\n")
+    code, _, err = cli("solve", m["rig_path"], seq, "-o", out, "--rigid", "--markers", path,
+                       "--rigid-vertices", bad)
+    assert code == 2
+    one_line_error(err, "must be among the markers; not so for 11")
+
+
+def test_solve_scale_and_markers_npz_smooth(cli, moving, planted):
+    m = moving
+    H = m["H"]
+    scaled = Similarity(H.rotation, H.translation, np.full(12, 1.05)).apply(evaluate(m["rig"], m["W"]))
+    seq = m["dir"] / "scaled.npz"
+    np.savez(seq, frames=scaled)
+    out = m["dir"] / "w.csv"
+    code, stdout, err = cli("solve", m["rig_path"], seq, "-o", out, "--rigid", "--scale",
+                            "--rigid-vertices", m["ids"], "--json")
+    assert code == 0, err
+    assert last_json(stdout)["scale"] is True and last_json(stdout)["rmse"] < 1e-6
+    code, stdout, err = cli("solve", m["rig_path"], seq, "-o", out, "--rigid",
+                            "--rigid-vertices", m["ids"], "--json")
+    assert last_json(stdout)["rmse"] > 1e-4  # a rigid fit cannot follow a size change
+    code, _, err = cli("solve", m["rig_path"], seq, "-o", out, "--scale")
+    assert code == 2
+    one_line_error(err, "--scale needs --rigid")
+    # markers from a .npy, written as an animation .npz, smoothed; errors re-measured after
     markers = planted["dir"] / "markers.npy"
-    np.save(markers, np.arange(10, rig.V, 2))
+    np.save(markers, np.arange(10, planted["rig"].V, 2))
     out = planted["dir"] / "w.npz"
+    per = planted["dir"] / "per.csv"
     code, stdout, err = cli("solve", planted["rig_path"], planted["seq"], "-o", out,
-                            "--markers", markers, "--json", "--smooth", "--process-noise", "1e4")
+                            "--markers", markers, "--json", "--smooth", "--process-noise", "1e4",
+                            "--per-frame", per)
     assert code == 0, err
     assert last_json(stdout)["smooth"] == "rts"
-    np.testing.assert_allclose(load_weights(out).select(planted["rig"].names).weights,
-                               planted["W"], atol=0.05)
+    smoothed = load_weights(out).select(planted["rig"].names).weights
+    np.testing.assert_allclose(smoothed, planted["W"], atol=0.05)
+    rows = np.genfromtxt(per, delimiter=",", skip_header=1)
+    ids = np.arange(10, planted["rig"].V, 2)
+    d = np.linalg.norm(evaluate(planted["rig"], smoothed)[:, ids] - planted["frames"][:, ids], axis=2)
+    np.testing.assert_allclose(rows[:, 2], np.sqrt(np.mean(d ** 2, axis=1)), rtol=1e-7)
+    np.testing.assert_allclose(rows[:, 3], d.max(axis=1), rtol=1e-7)
+
+
+def test_solve_worst_frame_and_worst_vertex_frame_each_their_own(cli, planted):
+    """One frame with one far-off vertex (largest vertex error), another with every vertex a
+    little off (largest RMSE): each is reported with its own frame."""
+    frames = planted["frames"].copy()
+    rng = np.random.default_rng(4)
+    frames[7] += rng.normal(scale=0.15, size=frames[7].shape)  # broad: the worst RMSE
+    frames[2, 11] += [1.2, 0.0, 0.0]                             # one vertex: the worst vertex
+    seq = planted["dir"] / "spoiled.npz"
+    np.savez(seq, frames=frames)
+    out = planted["dir"] / "w.csv"
+    code, stdout, err = cli("solve", planted["rig_path"], seq, "-o", out, "--json")
+    assert code == 0, err
+    info = last_json(stdout)
+    assert info["worst_frame"] == 7 and info["worst_vertex_frame"] == 2
+    code, stdout, err = cli("solve", planted["rig_path"], seq, "-o", out)
+    assert "(worst frame 7:" in stdout and "at frame 2," in stdout
+
+
+def test_solve_help_says_where_the_head_pose_goes(cli):
+    code, stdout, _ = cli("solve", "--help")
+    assert code == 0
+    text = " ".join(stdout.split())
+    assert "HeadYaw, HeadPitch, HeadRoll (radians" in text and "HeadX, HeadY, HeadZ (rig units)" in text
+    assert "--scale" in text and "move least" in text
 
 
 def test_solve_nan_frames_skip_or_error(cli, planted):

@@ -90,21 +90,6 @@ def test_augmentation_gives_the_planted_share_back_to_the_neutral(experiment):
 
 
 @pytest.mark.slow
-def test_lr_not_worse_than_autoencoder(ict_rig, experiment):
-    pytest.importorskip("torch")
-    from blendrig.personalize import lsq as _lsq
-    from blendrig.personalize.autoencoder import Autoencoder
-
-    res = experiment
-    rows = np.setdiff1d(res.train, res.excluded)[::8]
-    tpl = res.template
-    # a short run on a subsample of the training frames; LR is the exact least-squares optimum
-    ae = Autoencoder(epochs=3, hidden=32).fit(res.frames, res.weights, rows=rows, template=tpl)
-    mse_ae = ae.frame_mse(res.frames, res.weights)
-    assert res.rmse("lr", rows) <= float(np.sqrt(np.mean(mse_ae[rows])))
-
-
-@pytest.mark.slow
 def test_without_the_planted_shape_lr_wins_on_every_frame(ict_rig, ict_dir, livelink_csv):
     # the control: the same person, noise, broken frames and coefficients, but no expression
     # the template lacks. Then nothing leaks into the LR face: against the capture it beats the

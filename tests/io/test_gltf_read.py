@@ -419,7 +419,9 @@ def test_blendrig_extras_restore_the_rig(tmp_path, make_rig, suffix):
     assert np.allclose(evaluate(got, w), evaluate(rig, w), atol=1e-5)
     back = read_animation(path)  # in-between hat weights fold back into the slider weight
     assert back.names == rig.names
-    assert np.allclose(back.weights[:, [0, 2]], anim.weights[:, [0, 2]], atol=1e-6)
+    keys = np.isin(back.times.astype(np.float32), anim.times.astype(np.float32))
+    assert keys.sum() == anim.T  # the writer adds keys between them (knot and member crossings)
+    assert np.allclose(back.weights[keys][:, [0, 2]], anim.weights[:, [0, 2]], atol=1e-6)
 
 
 def test_blendrig_extras_inconsistent_is_a_format_error(tmp_path):
@@ -551,6 +553,7 @@ def _read_quietly(p):
 FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
+@pytest.mark.slow
 @FUZZ
 @given(st.lists(st.tuples(st.integers(0, 2**31), st.integers(0, 255)), min_size=1, max_size=8))
 def test_fuzz_binary_bytes(tmp_path_factory, facecap_decoded_glb, flips):
@@ -562,6 +565,7 @@ def test_fuzz_binary_bytes(tmp_path_factory, facecap_decoded_glb, flips):
     _read_quietly(p)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(st.lists(st.tuples(st.integers(0, 2**31), st.sampled_from(b'0123456789-.,:[]{}"e ')), min_size=1, max_size=4))
 def test_fuzz_json_chunk(tmp_path_factory, facecap_decoded_glb, flips):
@@ -575,14 +579,44 @@ def test_fuzz_json_chunk(tmp_path_factory, facecap_decoded_glb, flips):
     _read_quietly(p)
 
 
+def _meshopt_streams(raw: bytes) -> list[tuple[range, dict]]:
+    """Each EXT_meshopt_compression stream in the glb's BIN chunk (buffer 0): its file offsets,
+    read from the view's extension entry, and that entry."""
+    js, end = _glb_parts(raw)
+    n, kind = struct.unpack_from("<I4s", raw, end)
+    assert kind == b"BIN\0"
+    streams = []
+    for view in json.loads(js)["bufferViews"]:
+        ext = view.get("extensions", {}).get("EXT_meshopt_compression")
+        if ext is not None and ext["buffer"] == 0:
+            first = end + 8 + ext.get("byteOffset", 0)
+            streams.append((range(first, first + ext["byteLength"]), ext))
+    assert streams and all(span.stop <= end + 8 + n for span, _ in streams)
+    return streams
+
+
+def test_meshopt_streams_are_where_the_file_says(facecap_glb):
+    # the fuzz below flips bytes of these spans only: each must decode, as it lies, to its view
+    raw = facecap_glb.read_bytes()
+    streams = _meshopt_streams(raw)
+    assert len(streams) == 9
+    for span, ext in streams:
+        out = decode_view(raw[span.start:span.stop], ext["count"], ext["byteStride"], ext["mode"],
+                          ext.get("filter", "NONE"))
+        assert out.size == ext["count"] * ext["byteStride"]
+
+
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.lists(st.tuples(st.integers(0, 2**31), st.integers(0, 255)), min_size=1, max_size=8))
 def test_fuzz_meshopt_streams(tmp_path_factory, facecap_glb, flips):
     raw = bytearray(facecap_glb.read_bytes())
-    js, end = _glb_parts(bytes(raw))
-    start = end + 8 + 73536  # the compressed streams follow the 73,534-byte image in the BIN chunk
+    # flip bytes of the compressed streams only (the offsets come from the file's JSON); each
+    # stream is as likely to be hit as any other, the 205-byte one as the 123,794-byte one
+    spans = [span for span, _ in _meshopt_streams(bytes(raw))]
     for pos, val in flips:
-        raw[start + pos % (len(raw) - start)] = val
+        span = spans[pos % len(spans)]
+        raw[span[(pos // len(spans)) % len(span)]] = val
     p = tmp_path_factory.mktemp("fz") / "m.glb"
     p.write_bytes(bytes(raw))
     _read_quietly(p)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -21,8 +20,6 @@ from blendrig.io.gltf_edit import update_gltf
 from blendrig.io.gltf_write import split_at_seams, write_gltf
 from blendrig.rig import Combination, Inbetween, Part
 
-ROOT = Path(__file__).resolve().parents[2]
-VALIDATE = ROOT / "tools" / "node" / "validate.mjs"
 COMP = {5126: np.float32, 5125: np.uint32, 5123: np.uint16, 5121: np.uint8}
 NCOMP = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
 
@@ -83,19 +80,6 @@ def accessor(doc, bufs, i) -> np.ndarray:
         assert np.all(np.diff(idx.astype(np.int64)) > 0), "sparse indices must ascend"
         out[idx] = np.frombuffer(bufs[vv["buffer"]], dt, s["count"] * c, vv.get("byteOffset", 0)).reshape(-1, c)
     return out[:, 0] if c == 1 else out
-
-
-def validate(path) -> dict:
-    if shutil.which("node") is None:
-        pytest.skip("node is not installed: cannot run the glTF validator")
-    if not (ROOT / "tools" / "node" / "node_modules" / "gltf-validator").is_dir():
-        pytest.skip("gltf-validator is not installed (make test runs `cd tools/node && npm install`)")
-    res = subprocess.run(["node", str(VALIDATE), str(path)], capture_output=True, text=True, timeout=120)
-    assert res.returncode in (0, 1), res.stderr
-    report = json.loads(res.stdout)
-    errors = [m for m in report["issues"]["messages"] if m["severity"] == 0]
-    assert report["issues"]["numErrors"] == 0, errors[:10]
-    return report
 
 
 def reader():
@@ -233,10 +217,12 @@ def test_animation_outputs_are_derived_weights(tmp_path):
     assert [c["target"] for c in a["channels"]] == [{"node": 0, "path": "weights"}, {"node": 1, "path": "weights"}]
     s = a["samplers"][0]
     assert s["interpolation"] == "LINEAR"
-    np.testing.assert_allclose(accessor(doc, bufs, s["input"]), anim.times, rtol=1e-7)
-    out = accessor(doc, bufs, s["output"]).reshape(12, -1)
+    times = accessor(doc, bufs, s["input"])
+    keys = np.isin(times, anim.times.astype(np.float32))
+    assert keys.sum() == 12  # the animation's own keys, all kept (keys are added between them)
+    out = accessor(doc, bufs, s["output"]).reshape(len(times), -1)
     want = expand_weights(rig, anim.select(rig.names).weights)
-    np.testing.assert_allclose(out, want, atol=1e-7)
+    np.testing.assert_allclose(out[keys], want, atol=1e-7)
     assert np.all(out[:, 3] == 0)  # blink is muted
 
 
@@ -257,7 +243,11 @@ def test_cubicspline_kept_without_extras_else_linear(tmp_path):
     doc, bufs = read_container(write_gltf(rig, tmp_path / "l.glb", animation=anim))
     s = doc["animations"][0]["samplers"][0]
     assert s["interpolation"] == "LINEAR"
-    np.testing.assert_allclose(accessor(doc, bufs, s["output"]).reshape(T, -1), expand_weights(rig, anim.weights), atol=1e-7)
+    times = accessor(doc, bufs, s["input"])
+    keys = np.isin(times, anim.times.astype(np.float32))
+    assert keys.sum() == T and len(times) > T  # the cubic is linearized between the keys
+    out = accessor(doc, bufs, s["output"]).reshape(len(times), -1)
+    np.testing.assert_allclose(out[keys], expand_weights(rig, anim.weights), atol=1e-7)
 
 
 def test_animation_round_trip_with_inbetweens(tmp_path):
@@ -268,7 +258,11 @@ def test_animation_round_trip_with_inbetweens(tmp_path):
     w = np.random.default_rng(7).uniform(-0.2, 1.3, (T, 3))
     anim = Animation(np.arange(T) / 24, w, ("jawOpen", "smile_L", "smile_R"))
     back = gltf.read_animation(write_gltf(rig, tmp_path / "a.glb", animation=anim))
-    np.testing.assert_allclose(back.select(anim.names).weights, w, atol=1e-6)
+    keys = np.isin(back.times.astype(np.float32), anim.times.astype(np.float32))
+    assert keys.sum() == T  # the animation's keys, plus keys where a slider crosses a knot
+    np.testing.assert_allclose(back.select(anim.names).weights[keys], w, atol=1e-6)
+    tau = np.linspace(0, anim.times[-1], 200)  # the added keys lie on the sliders' own lines
+    np.testing.assert_allclose(back.select(anim.names).sample(tau), anim.sample(tau), atol=1e-5)
     assert np.all(back.select(["blink"]).weights == 0)  # muted: a plain player must not show it
 
 
@@ -386,22 +380,23 @@ def test_ict_round_trip(ict_glb):
 
 @pytest.mark.slow
 @pytest.mark.node
-def test_validator_ict(ict_glb):
-    validate(ict_glb[1])
+def test_validator_ict(ict_glb, gltf_validator):
+    gltf_validator(ict_glb[1])
 
 
 # --------------------------------------------------------------------------- validator
 @pytest.mark.node
-def test_validator_planted(tmp_path):
+def test_validator_planted(tmp_path, gltf_validator):
     rig = planted_rig()
     anim = Animation(np.arange(6) / 30, np.random.default_rng(0).uniform(size=(6, 4)), rig.names, interpolation="step")
     for suffix in (".glb", ".gltf"):
-        report = validate(write_gltf(rig, tmp_path / f"r{suffix}", animation=anim))
+        report = gltf_validator(write_gltf(rig, tmp_path / f"r{suffix}", animation=anim))
         assert report["issues"]["numWarnings"] == 0
 
 
 # --------------------------------------------------------------------------- in-place editing
-def test_update_own_file_in_place(tmp_path):
+@pytest.mark.node
+def test_update_own_file_in_place(tmp_path, gltf_validator):
     gltf = reader()
     rig = planted_rig()
     path = write_gltf(rig, tmp_path / "r.glb")
@@ -422,7 +417,7 @@ def test_update_own_file_in_place(tmp_path):
     t0, t1 = doc0["meshes"][0]["primitives"][0]["targets"], doc1["meshes"][0]["primitives"][0]["targets"]
     assert t1[1] == t0[1] and t1[0] != t0[0]
     assert doc1["meshes"][0]["extras"]["targetNames"][:5] == list(rig.names) + ["pucker"]
-    validate(path)
+    gltf_validator(path)
 
 
 def test_update_errors(tmp_path):
@@ -503,7 +498,9 @@ def test_update_facecap(edited_facecap):
     assert m1["primitives"][0]["material"] == doc0["meshes"][hm]["primitives"][0]["material"]
 
 
-def test_update_facecap_keeps_the_old_animation(edited_facecap, tmp_path):
+@pytest.mark.slow
+@pytest.mark.node
+def test_update_facecap_keeps_the_old_animation(edited_facecap, tmp_path, gltf_validator):
     """Adding a target without animation= pads the file's own weight channel with a zero column."""
     gltf = reader()
     src, _, rig, edited, _ = edited_facecap
@@ -513,17 +510,19 @@ def test_update_facecap_keeps_the_old_animation(edited_facecap, tmp_path):
     assert a1.names == a0.names + ("blendrigTest",) and a1.interpolation == a0.interpolation
     np.testing.assert_allclose(a1.weights[:, :-1], a0.weights, atol=1e-7)
     assert np.all(a1.weights[:, -1] == 0)
-    validate(dst)
+    gltf_validator(dst)
 
 
+@pytest.mark.slow
 @pytest.mark.node
-def test_validator_edited_facecap(edited_facecap):
-    report = validate(edited_facecap[1])
-    original = validate(edited_facecap[0])
+def test_validator_edited_facecap(edited_facecap, gltf_validator):
+    report = gltf_validator(edited_facecap[1])
+    original = gltf_validator(edited_facecap[0])
     assert report["issues"]["numWarnings"] == original["issues"]["numWarnings"]  # the ktx2 image only
 
 
-def test_update_animation_only(tmp_path):
+@pytest.mark.node
+def test_update_animation_only(tmp_path, gltf_validator):
     gltf = reader()
     rig = planted_rig()
     path = write_gltf(rig, tmp_path / "r.glb", animation=Animation([0.0, 1.0], [[0.0], [1.0]], ("jawOpen",)))
@@ -537,7 +536,7 @@ def test_update_animation_only(tmp_path):
     back = gltf.read_animation(path)
     assert back.interpolation == "step"
     np.testing.assert_allclose(back.select(anim.names).weights, w, atol=1e-6)  # in-betweens inverted by the reader
-    validate(path)
+    gltf_validator(path)
 
 
 def test_failed_update_keeps_the_file(tmp_path, monkeypatch):
@@ -584,7 +583,8 @@ def _foreign_two_primitives(tmp_path) -> Path:
     return path
 
 
-def test_update_foreign_mesh_with_two_primitives(tmp_path):
+@pytest.mark.node
+def test_update_foreign_mesh_with_two_primitives(tmp_path, gltf_validator):
     gltf = reader()
     path = _foreign_two_primitives(tmp_path)
     rig = gltf.read_gltf(path)
@@ -598,7 +598,7 @@ def test_update_foreign_mesh_with_two_primitives(tmp_path):
     np.testing.assert_allclose(again.deltas, edited.deltas, atol=1e-6)  # node transform undone and re-applied
     assert doc["meshes"][0]["extras"]["note"] == "keep me" and "blendrig" not in doc["meshes"][0]["extras"]
     assert doc["meshes"][1] == read_container(path)[0]["meshes"][1]
-    validate(out)
+    gltf_validator(out)
     # mesh= sends a one-part rig to a mesh; the other primitive gets zero targets
     one = edited.part("face/0")
     out2 = update_gltf(path, tmp_path / "out2.glb", rig=one.with_target("wide", np.ones((one.V, 3))), mesh="face")
@@ -609,7 +609,7 @@ def test_update_foreign_mesh_with_two_primitives(tmp_path):
     w = back.deltas[back.index("wide")]
     np.testing.assert_allclose(w[back.parts[0].vertices], 1.0, atol=1e-6)
     assert np.all(w[back.parts[1].vertices] == 0)
-    validate(out2)
+    gltf_validator(out2)
 
 
 def test_update_rejects_malformed_and_unsupported_files(tmp_path):
@@ -628,3 +628,97 @@ def test_update_rejects_malformed_and_unsupported_files(tmp_path):
     with pytest.raises(UnsupportedError, match="KHR_draco_mesh_compression"):
         update_gltf(tmp_path / "draco.glb", tmp_path / "out.glb", rig=rig)
     assert not (tmp_path / "out.glb").exists()
+
+
+# --------------------------------------------------------------------------- baked keys as a player plays them
+def _played(doc, bufs, sampler, tau):
+    """What a plain player shows at times ``tau``: each morph-target weight interpolated
+    linearly between the keys (glTF LINEAR), held beyond the ends."""
+    assert sampler["interpolation"] == "LINEAR"
+    times = accessor(doc, bufs, sampler["input"]).astype(np.float64)
+    out = accessor(doc, bufs, sampler["output"]).reshape(len(times), -1).astype(np.float64)
+    return np.stack([np.interp(tau, times, col) for col in out.T], axis=1), times
+
+
+def _between(times, n=9):
+    """``n`` times strictly inside every key interval, and a dense even grid."""
+    f = np.arange(1, n + 1) / (n + 1)
+    inner = (times[:-1, None] + np.diff(times)[:, None] * f).ravel()
+    return np.concatenate([inner, np.linspace(times[0], times[-1], 2001)])
+
+
+def _swinging(T=15, seed=11):
+    rng = np.random.default_rng(seed)
+    w = np.column_stack([rng.uniform(-0.2, 1.2, T), rng.uniform(-1, 1, T), rng.uniform(0, 1, T)])
+    return Animation(np.arange(T) / 10, w, ("jawOpen", "smile_L", "smile_R"))
+
+
+def test_player_interpolation_equals_evaluate_between_keys(tmp_path):
+    from blendrig.io.gltf_write import KEY_TOL
+
+    rig = planted_rig()
+    anim = _swinging()
+    doc, bufs = read_container(write_gltf(rig, tmp_path / "p.glb", animation=anim))
+    tau = _between(anim.times)
+    got, times = _played(doc, bufs, doc["animations"][0]["samplers"][0], tau)
+    want = expand_weights(rig, anim.select(rig.names).sample(tau))
+    assert np.isin(anim.times.astype(np.float32), times.astype(np.float32)).all()  # every key kept
+    assert len(times) > anim.T
+    names = expanded_names(rig)
+    product = names.index("jawOpen*smile_L")
+    exact = [i for i in range(len(names)) if i != product]
+    # base targets, in-betweens (keys at knot crossings) and the min combination (keys where
+    # members cross): exact up to float32 storage
+    np.testing.assert_allclose(got[:, exact], want[:, exact], atol=2e-5)
+    # the product: within the documented bound
+    assert np.abs(got[:, product] - want[:, product]).max() <= KEY_TOL + 1e-6
+    # what keys at the animation's own times alone leave between them
+    at_keys = expand_weights(rig, anim.select(rig.names).weights)
+    old = np.stack([np.interp(tau, anim.times, col) for col in at_keys.T], axis=1)
+    assert np.abs(old[:, exact] - want[:, exact]).max() > 0.05
+    assert np.abs(old[:, product] - want[:, product]).max() > 10 * KEY_TOL
+
+
+def test_key_tolerance_bounds_the_product_error_and_cubic_curves(tmp_path):
+    from blendrig.io.gltf_write import animation_samples
+
+    rig = planted_rig(uvs=False)
+    anim = _swinging(seed=12)
+    tau = _between(anim.times)
+    want = expand_weights(rig, anim.select(rig.names).sample(tau))
+    product = expanded_names(rig).index("jawOpen*smile_L")
+    counts = []
+    for tol in (1e-2, 1e-3, 1e-4):
+        times, out, interp = animation_samples(rig, anim, tol=tol)
+        vals = out.reshape(len(times), -1).astype(np.float64)
+        got = np.interp(tau, times.astype(np.float64), vals[:, product])
+        assert np.abs(got - want[:, product]).max() <= tol + 1e-6
+        counts.append(len(times))
+    assert counts[0] < counts[1] < counts[2]
+    # cubic curves on a rig with in-betweens: written LINEAR, within the tolerance of the cubic
+    rng = np.random.default_rng(3)
+    T = 6
+    cubic = Animation(np.arange(T) * 0.2, rng.uniform(0, 1, (T, 4)), rig.names, interpolation="cubicspline",
+                      in_tangents=rng.normal(size=(T, 4)), out_tangents=rng.normal(size=(T, 4)))
+    times, out, interp = animation_samples(rig, cubic, tol=1e-4)
+    assert interp == "LINEAR" and len(times) > 3 * T
+    vals = out.reshape(len(times), -1).astype(np.float64)
+    tau = _between(cubic.times)
+    got = np.stack([np.interp(tau, times.astype(np.float64), col) for col in vals.T], axis=1)
+    want = expand_weights(rig, cubic.sample(tau))
+    # sliders within 1e-4; an in-between weight within 1e-4 times its schedule's steepest slope
+    assert np.abs(got - want).max() < 1e-4 / 0.3 + 1e-5
+    with pytest.raises(BlendrigError, match=r"tol must be a positive number \(weight units\); got 0"):
+        animation_samples(rig, anim, tol=0)
+
+
+def test_linear_rig_keeps_its_keys_and_min_crossings_alone(tmp_path):
+    """No in-betweens or combinations: nothing is added (the player is already exact)."""
+    from blendrig.io.gltf_write import animation_samples
+
+    rig = planted_rig(uvs=False)
+    plain = Rig(rig.neutral, rig.deltas, rig.names, rig.faces, parts=rig.parts)
+    anim = _swinging()
+    times, out, interp = animation_samples(plain, anim)
+    np.testing.assert_array_equal(times, anim.times.astype(np.float32))
+    assert interp == "LINEAR"

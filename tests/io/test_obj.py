@@ -312,3 +312,28 @@ def test_fuzz_obj_reader(obj_sample, tmp_path, data):
         return
     assert np.isfinite(pos).all() and (faces.size == 0 or faces.max() < pos.shape[0])
     assert poly.shape == (faces.shape[0],)
+
+
+# ---------------------------------------------------------------------- save(rig, "face.obj")
+def test_save_to_an_obj_file_writes_one_mesh_or_says_why_not(tmp_path, make_rig):
+    from blendrig import load, save
+
+    rig = make_rig(nx=5, ny=4, K=3, seed=2)
+    bare = Rig(rig.neutral, np.zeros((0, rig.V, 3)), (), rig.faces, polygon_ids=rig.polygon_ids)
+    out = save(bare, tmp_path / "face.obj")
+    assert out.is_file()  # one OBJ file, not a folder named face.obj
+    positions, faces, _, poly = read_obj(out)
+    np.testing.assert_array_equal(positions, rig.neutral)
+    np.testing.assert_array_equal(faces, rig.faces)
+    back = load(out)
+    assert back.K == 0 and np.array_equal(back.neutral, rig.neutral)
+    # a rig with targets: refused, with the folder path that would hold it; nothing written
+    with pytest.raises(BlendrigError, match=r"rig\.obj: a \.obj file holds one mesh, and this rig has 3 target\(s\); "
+                                            r"give a folder path \(e\.g\. .*rig/\) to write neutral\.obj and one OBJ per target"):
+        save(rig, tmp_path / "rig.obj")
+    assert not (tmp_path / "rig.obj").exists()
+    with pytest.raises(BlendrigError, match="holds one mesh"):
+        write_obj_rig(rig, tmp_path / "RIG.OBJ")
+    # the advice works
+    folder = save(rig, tmp_path / "rig")
+    assert (folder / "neutral.obj").is_file() and load(folder).names == rig.names

@@ -145,3 +145,21 @@ def test_fuzz_ply_reader(ply_samples, tmp_path, data):
     except BlendrigError:
         return
     assert np.isfinite(pos).all() and (faces.size == 0 or faces.max() < pos.shape[0])
+
+
+def test_save_to_a_ply_file_writes_one_mesh_or_says_why_not(tmp_path, make_rig):
+    from blendrig import Inbetween, Rig, load, save
+
+    rig = make_rig(nx=5, ny=4, K=2, seed=3)
+    bare = Rig(rig.neutral, np.zeros((0, rig.V, 3)), (), rig.faces, polygon_ids=rig.polygon_ids)
+    out = save(bare, tmp_path / "face.ply")
+    assert out.is_file()
+    positions, faces, _, _ = read_ply(out)
+    np.testing.assert_array_equal(positions, rig.neutral)
+    np.testing.assert_array_equal(faces, rig.faces)
+    assert load(out).K == 0
+    shaped = rig.replace(inbetweens=(Inbetween("t0", 0.5, np.zeros((rig.V, 3))),))
+    with pytest.raises(BlendrigError, match=r"rig\.ply: a \.ply file holds one mesh, and this rig has 2 target\(s\) "
+                                            r"and 1 in-between/combination shape\(s\); give a folder path"):
+        save(shaped, tmp_path / "rig.ply")
+    assert not (tmp_path / "rig.ply").exists()

@@ -25,8 +25,10 @@ def test_validation():
         Sequence(np.zeros((2, 3, 3)), times=[1, 0])
     with pytest.raises(BlendrigError, match="give both or neither"):
         Sequence(np.zeros((2, 3, 3)), weights=np.zeros((2, 1)))
-    with pytest.raises(ShapeError, match="NaN"):
-        Sequence(np.full((1, 3, 3), np.nan))
+    frames = np.zeros((3, 4, 3))
+    frames[1, 2, 0] = np.inf
+    with pytest.raises(ShapeError, match=r"frames contain inf in 1 frame\(s\) \(first: 1\)"):
+        Sequence(frames)
     s = Sequence(np.zeros((2, 3, 3)))
     assert (s.T, s.V) == (2, 3) and not s.frames.flags.writeable
 
@@ -91,7 +93,6 @@ def test_bad_inputs(tmp_path, make_rig):
 
 
 def test_glb_animation_is_evaluated(facecap_decoded_glb):
-    pytest.importorskip("blendrig.io.gltf_anim", reason="the glTF animation reader is not written yet")
     from blendrig.io.gltf import read_animation, read_gltf
 
     rig = read_gltf(facecap_decoded_glb)
@@ -117,3 +118,52 @@ def test_float32_frames_stay_float32_and_owned_arrays_are_not_copied(tmp_path):
     assert back.frames.dtype == np.float32
     np.testing.assert_array_equal(back.frames, frames)
     assert Sequence(frames.astype(np.float16)).frames.dtype == np.float64
+
+
+def test_nan_marks_missing_end_to_end(tmp_path, make_rig):
+    """Missing markers / dropped frames are NaN: kept by the Sequence, through .npz both ways,
+    refused by OBJ frames (which cannot say it), skipped by the solver."""
+    from blendrig.solve import solve_weights
+
+    rig = make_rig(K=3)
+    w = np.random.default_rng(3).uniform(size=(5, 3))
+    frames = evaluate(rig, w)
+    frames[1, 4] = np.nan    # one marker not seen
+    frames[3] = np.nan       # a dropped frame
+    s = Sequence(frames, np.arange(5) / 30)
+    np.testing.assert_array_equal(s.missing, [False, True, False, True, False])
+    back = load_sequence(save_sequence(s, tmp_path / "gaps.npz"), rig=rig)
+    np.testing.assert_array_equal(back.frames, frames)  # NaN where it was, nowhere else
+    np.testing.assert_array_equal(np.isnan(back.frames), np.isnan(frames))
+    again = load_sequence(save_sequence(back, tmp_path / "again.npz"))
+    np.testing.assert_array_equal(again.frames, frames)
+    res = solve_weights(rig, back.frames)
+    assert list(res.skipped) == [1, 3]
+    np.testing.assert_allclose(res.weights[[0, 2, 4]], w[[0, 2, 4]], atol=1e-9)
+    with pytest.raises(BlendrigError, match="frames 1, 3 hold NaN.*save the sequence as .npz"):
+        save_sequence(s, tmp_path / "frames", rig=rig)
+    # inf in a file is not a position
+    bad = frames.copy()
+    bad[2, 0, 0] = np.inf
+    np.savez(tmp_path / "inf.npz", frames=bad)
+    with pytest.raises(FormatError, match="1 inf values"):
+        load_sequence(tmp_path / "inf.npz")
+
+
+def test_large_uncompressed_frames_read_directly_equal_numpy(tmp_path):
+    """A take written by np.savez (members stored, not compressed) above the direct-read size:
+    the same arrays as numpy reads, NaN included; a compressed one the same."""
+    rng = np.random.default_rng(4)
+    frames = rng.normal(size=(40, 3000, 3))  # 2.9 MB
+    frames[5, 17] = np.nan
+    times = np.arange(40) / 30
+    for save in (np.savez, np.savez_compressed):
+        path = tmp_path / f"{save.__name__}.npz"
+        save(path, frames=frames, times=times)
+        seq = load_sequence(path)
+        np.testing.assert_array_equal(seq.frames, frames)
+        np.testing.assert_array_equal(seq.times, times)
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes((tmp_path / "savez.npz").read_bytes()[:2_000_000])
+    with pytest.raises(FormatError, match="not a readable .npz"):
+        load_sequence(cut)

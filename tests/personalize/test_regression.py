@@ -5,7 +5,7 @@ import pytest
 
 from blendrig.errors import BlendrigError
 from blendrig.personalize import column_report, fit_lr, paper_rule, personalize
-from blendrig.personalize.regression import capture_weights
+from blendrig.personalize.regression import RIDGE_GRID, capture_weights
 
 
 def _session(make_rig, T=600, noise=0.002, seed=1, broken=()):
@@ -42,11 +42,44 @@ def test_ridge_pulls_toward_template(make_rig):
     assert np.allclose(strong.deltas, tpl.deltas, atol=1e-3)
 
 
-def test_auto_ridge_is_chosen_on_heldout_blocks(make_rig):
-    tpl, n, d, W, F = _session(make_rig)
+def _heldout_rmse(tpl, F, W, ridge, folds=5):
+    """The cross-validation error of a ridge, computed directly: 5 contiguous blocks of frames,
+    each predicted by the ridge fit (row 0, the neutral, unpenalized; the deltas pulled toward
+    the template's) to the other four, solved as an augmented least-squares problem."""
+    T, K = W.shape
+    X = F.reshape(T, -1).astype(np.float64) - tpl.neutral.reshape(1, -1)
+    A = np.hstack([np.ones((T, 1)), W])
+    prior = np.vstack([np.zeros((1, X.shape[1])), tpl.deltas.reshape(K, -1)])
+    E = np.sqrt(ridge) * np.eye(K + 1)[1:]
+    sse = 0.0
+    for held in np.array_split(np.arange(T), folds):
+        tr = np.setdiff1d(np.arange(T), held)
+        theta = np.linalg.lstsq(np.vstack([A[tr], E]), np.vstack([X[tr], E @ prior]), rcond=None)[0]
+        sse += np.sum((X[held] - A[held] @ theta) ** 2)
+    return np.sqrt(sse / (T * tpl.V))
+
+
+def test_auto_ridge_heldout_errors_match_a_direct_computation(make_rig):
+    tpl, n, d, W, F = _session(make_rig, T=40, noise=0.1)
     fit = fit_lr(tpl, F, W, ridge="auto")
-    assert fit.ridge in [r for r, _ in fit.ridge_table]
-    assert fit.ridge == min(fit.ridge_table, key=lambda t: t[1])[0]
+    assert [r for r, _ in fit.ridge_table] == list(RIDGE_GRID)
+    direct = [_heldout_rmse(tpl, F, W, r) for r in RIDGE_GRID]
+    np.testing.assert_allclose([e for _, e in fit.ridge_table], direct, rtol=1e-6)
+    assert fit.ridge == RIDGE_GRID[int(np.argmin(direct))]
+
+
+@pytest.mark.parametrize("noise, expect", [(0.05, 1.0), (0.1, 10.0)])
+def test_auto_ridge_recovers_planted_deltas_better_than_extreme_ridges(make_rig, noise, expect):
+    # 40 noisy frames of a person whose deltas differ from the template's: a weak ridge learns
+    # the noise, a strong one keeps the template's deltas; the held-out choice lies between,
+    # grows with the noise, and recovers the planted deltas best of the grid
+    tpl, n, d, W, F = _session(make_rig, T=40, noise=noise)
+    fit = fit_lr(tpl, F, W, ridge="auto")
+    err = {r: float(np.sqrt(np.mean((fit_lr(tpl, F, W, ridge=r).deltas - d) ** 2))) for r in RIDGE_GRID}
+    chosen = float(np.sqrt(np.mean((fit.deltas - d) ** 2)))
+    assert fit.ridge == expect
+    assert chosen == pytest.approx(min(err.values()), rel=1e-9)
+    assert chosen < 0.85 * min(err[RIDGE_GRID[0]], err[RIDGE_GRID[-1]])
 
 
 def test_broken_frames_excluded_and_lr_beats_template(make_rig):
@@ -78,7 +111,6 @@ def test_recurring_shape_frames_are_kept(make_rig):
 def test_paper_rule():
     idx = paper_rule(700)
     assert set(idx.tolist()) == set(range(0, 6)) | set(range(295, 306)) | set(range(595, 606))
-    assert personalize is not None
 
 
 def test_column_report_finds_duplicates_collinear_unused():
@@ -116,14 +148,11 @@ def test_bad_inputs(make_rig):
 
 
 def test_capture_weights_by_name_drops_known_channels(make_rig):
-    from blendrig import Rig
-
     tpl = make_rig(K=3)
     tpl = tpl.renamed({"t0": "browInnerUp_L", "t1": "browInnerUp_R", "t2": "jawOpen"})
     W = np.array([[0.5, 0.2, 0.9]])
     out = capture_weights(tpl, W, ["BrowInnerUp", "JawOpen", "TongueOut"])
     assert np.allclose(out, [[0.5, 0.5, 0.2]])
-    assert isinstance(tpl, Rig)
 
 
 def test_caller_frames_untouched(make_rig):
@@ -179,8 +208,11 @@ def test_left_right_tie_pulls_the_pair_asymmetry_toward_the_template(make_rig):
     # what the data pin down (the pair's sum) is learned either way
     s = lambda d: d[0] + d[1]  # noqa: E731
     assert np.abs(s(tied.deltas) - s(person)).max() < 2 * np.abs(s(plain.deltas) - s(person)).max()
+    # the held-out choice of the tie finds it too (not the argmin of its own table: the
+    # planted asymmetry)
     auto = fit_lr(tpl, F, W, ridge="auto")
-    assert auto.tie == min(auto.tie_table, key=lambda t: t[1])[0]
+    assert auto.tie > 0
+    assert float(np.abs(asym(auto.deltas) - asym(person)).max()) < 0.1 * e_plain
     assert fit_lr(tpl, F, W, ridge=0).tie == 0.0  # the paper's plain LR has no tie
 
 

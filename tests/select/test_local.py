@@ -9,7 +9,8 @@ import pytest
 
 from blendrig.errors import BlendrigError, ShapeError
 from blendrig.select.local import GlobalModel, LocalModel, Patches, make_patches, vertex_uvs
-from blendrig.select._points import _exp, project
+from blendrig.select._points import project
+from blendrig.transform import rotation_from_vector as _exp
 from blendrig.solve.rigid import aligned_rms
 
 FACE = 9409  # ICT face region (README: vertices [0:9408])
@@ -149,3 +150,75 @@ def test_ict_2d_fit_well_posed_and_landmarks(face, ict_dir):
     assert err68 < 0.5 * neutral_err  # regularized: much better than the neutral, not exact
     with pytest.raises(ShapeError, match="vertex_ids"):
         m.fit_points(project(cam[lm], K), lm[:10], K)
+
+
+# ------------------------------------------------------------------ 2D fit: parameters and camera
+def _points_scene(lambda_o=7.0):
+    """A curved grid seen by a camera: 40 of its vertices as feature points."""
+    X = _grid(12)
+    X = np.column_stack([X[:, :2], 0.4 * X[:, 0] ** 2 + 0.3 * X[:, 1] ** 2])
+    rng = np.random.default_rng(4)
+    B = X + rng.normal(scale=0.08, size=(3, len(X), 3))
+    m = LocalModel(X, B, make_patches(X, n_patches=9), lambda_o=lambda_o)
+    # patches that disagree (each its own weights) and few points: the overlap term matters
+    target = m.evaluate(rng.uniform(-0.5, 1.0, (m.patches.P, 3)))
+    K = np.array([[800.0, 0, 320], [0, 800, 240], [0, 0, 1]])
+    R = _exp(np.array([0.1, -0.15, 0.05])) @ np.diag([1.0, -1, -1])
+    cam = target @ R.T + [0.1, -0.2, 10.0]
+    v = rng.choice(len(X), 40, replace=False)
+    return m, project(cam[v], K), v, K, R
+
+
+def test_fit_points_uses_the_models_own_overlap_weight():
+    m, pts, v, K, _ = _points_scene(lambda_o=0.05)
+    own = m.fit_points(pts, v, K)
+    given = m.fit_points(pts, v, K, lambda_o=0.05)
+    paper = m.fit_points(pts, v, K, lambda_o=7.0)
+    np.testing.assert_array_equal(own.alpha, given.alpha)
+    assert np.abs(own.alpha - paper.alpha).max() > 0.05  # λ_O = 7 is another fit
+
+
+def test_fit_points_camera_forms_and_head_pose():
+    from blendrig.camera import Intrinsics
+    from blendrig.transform import Similarity
+
+    m, pts, v, K, R = _points_scene()
+    a = m.fit_points(pts, v, K)
+    for cam in ((800.0, 800.0, 320.0, 240.0), Intrinsics(800, 800, 320, 240)):
+        b = m.fit_points(pts, v, cam)
+        np.testing.assert_array_equal(a.alpha, b.alpha)
+        np.testing.assert_array_equal(a.mesh, b.mesh)
+    # the rigid pose fitted first: a Similarity close to the camera's view of the face
+    assert isinstance(a.head_pose, Similarity) and float(a.head_pose.scale) == 1.0
+    assert np.degrees(np.arccos(np.clip((np.trace(a.head_pose.rotation @ R.T) - 1) / 2, -1, 1))) < 5
+    # a start given as a Similarity is the same as the (R, t) pair
+    c = m.fit_points(pts, v, K, initial_pose=a.head_pose)
+    d = m.fit_points(pts, v, K, initial_pose=(a.head_pose.rotation, a.head_pose.translation))
+    np.testing.assert_array_equal(c.alpha, d.alpha)
+    with pytest.raises(BlendrigError, match=r"camera must be \(fx, fy, cx, cy\), a 3x3 intrinsic matrix K"):
+        m.fit_points(pts, v, "K")
+    with pytest.raises(BlendrigError, match=r"lambda_o must be a finite number >= 0; got -1"):
+        m.fit_points(pts, v, K, lambda_o=-1)
+
+
+def test_old_regularization_names_warn_and_still_work():
+    m, pts, v, K, _ = _points_scene()
+    new = m.fit_points(pts, v, K, l2=3.0)
+    with pytest.warns(DeprecationWarning, match=r"lambda_r=\.\.\.\) is deprecated; use l2="):
+        old = m.fit_points(pts, v, K, lambda_r=3.0)
+    np.testing.assert_array_equal(new.alpha, old.alpha)
+    assert np.abs(new.alpha - m.fit_points(pts, v, K).alpha).max() > 1e-4  # l2 does act
+
+    X, B, P = m.neutral, m.neutral + m.deltas, m.patches
+    with pytest.warns(DeprecationWarning, match=r"LocalModel\(ridge=\.\.\.\) is deprecated; use l2="):
+        lm_old = LocalModel(X, B, P, ridge=1e-2)
+    lm_new = LocalModel(X, B, P, l2=1e-2)
+    target = X + 0.4 * m.deltas[0]
+    np.testing.assert_array_equal(lm_old.fit_mesh(target).alpha, lm_new.fit_mesh(target).alpha)
+    with pytest.warns(DeprecationWarning, match="LocalModel.ridge is deprecated; use LocalModel.l2"):
+        assert lm_old.ridge == 1e-2
+    with pytest.warns(DeprecationWarning, match=r"GlobalModel\(ridge=\.\.\.\) is deprecated; use l2="):
+        g_old = GlobalModel(X, B, ridge=0.5)
+    np.testing.assert_array_equal(g_old.fit_mesh(target).alpha, GlobalModel(X, B, l2=0.5).fit_mesh(target).alpha)
+    with pytest.raises(BlendrigError, match=r"l2 must be a finite number >= 0; got -1"):
+        LocalModel(X, B, P, l2=-1)

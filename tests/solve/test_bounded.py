@@ -134,17 +134,117 @@ def test_kkt_holds_on_a_large_batch_with_l1_and_mixed_limits():
     M = rng.normal(size=(400, 10)) @ rng.normal(size=(10, K)) + 0.3 * rng.normal(size=(400, K))
     G = M.T @ M
     g = rng.normal(scale=30.0, size=(T, K))
+    # smooth rows, as a take's frames are, so the previous frame is a real candidate start
+    g = np.cumsum(g, axis=0) / np.sqrt(np.arange(1, T + 1))[:, None]
     lo = rng.uniform(-1.0, 0.2, size=K)
     hi = lo + rng.uniform(0.0, 1.5, size=K)
+    scale = np.abs(g).max()
     for lam in (0.0, 5.0):
         w, it, ok = solve_box_qp(G, g, lo, hi, l1=lam)
         assert ok.all()
-        scale = np.abs(g).max()
         assert kkt_violation(G, g, lo, hi, w, lam).max() < 1e-9 * scale
         assert np.all(w >= lo) and np.all(w <= hi)
-        # warm starts change the path, never the optimum
-        w2, _, _ = solve_box_qp(G, g, lo, hi, l1=lam, warm=False)
-        np.testing.assert_allclose(w, w2, atol=1e-8)
+        # warm starts (each frame may start from the previous frame's optimum) change the
+        # path, never the optimum
+        cold, it_cold, _ = solve_box_qp(G, g, lo, hi, l1=lam, method="active-set")
+        warm, it_warm, ok_warm = solve_box_qp(G, g, lo, hi, l1=lam, warm=True)
+        assert ok_warm.all()
+        assert not np.array_equal(it_warm, it_cold)  # the warm path really differs
+        np.testing.assert_allclose(warm, cold, atol=1e-8)
+        np.testing.assert_allclose(warm, w, atol=1e-8)
+
+
+@pytest.mark.parametrize("method", ["pivoting", "active-set"])
+def test_both_methods_reach_the_enumerated_optimum_on_a_batch(method):
+    """Every frame of a batch, by either method, equals the brute-force optimum (L1 only
+    where pivoting takes it: ranges of one sign)."""
+    rng = np.random.default_rng(11)
+    K, T = 5, 3
+    lo = np.array([0.0, 0.2, -np.inf, -0.5, 0.3])
+    hi = np.array([1.0, 0.9, np.inf, -0.1, 0.3])
+    M = rng.normal(size=(20, K)) + 0.8 * rng.normal(size=(20, 1))
+    G = M.T @ M
+    g = rng.normal(scale=4.0, size=(T, K))
+    for lam in (0.0, 0.7):
+        bounded_l1 = np.where(np.isfinite(lo) & np.isfinite(hi), 1.0, 0.0)  # no L1 on the free one
+        lo_l, hi_l = (lo, hi) if lam == 0 else (np.where(bounded_l1 > 0, lo, 0.0), hi)
+        w, it, ok = solve_box_qp(G, g, lo_l, hi_l, l1=lam, method=method)
+        assert ok.all() and it.min() >= 1
+        for t in range(T):
+            best, ref = _enumerate(G, g[t], lo_l, hi_l, lam)
+            np.testing.assert_allclose(w[t], ref, atol=1e-8)
+        assert kkt_violation(G, g, lo_l, hi_l, w, lam).max() < 1e-10 * np.abs(g).max()
+
+
+def test_pivoting_on_ill_conditioned_and_per_frame_hessians():
+    rng = np.random.default_rng(12)
+    K, T = 20, 60
+    # condition number ~1e10: the held multipliers come through G⁻¹, refinement restores them
+    Q, _ = np.linalg.qr(rng.normal(size=(K, K)))
+    G = Q @ np.diag(np.logspace(0, 10, K)) @ Q.T
+    G = 0.5 * (G + G.T)
+    g = rng.normal(scale=1e3, size=(T, K))
+    lo, hi = np.zeros(K), np.ones(K)
+    w, _, ok = solve_box_qp(G, g, lo, hi, method="pivoting")
+    ref, _, _ = solve_box_qp(G, g, lo, hi, method="active-set")
+    assert ok.all()
+    q = lambda x: 0.5 * np.einsum("ti,ij,tj->t", x, G, x) - np.einsum("ti,ti->t", g, x)  # noqa: E731
+    assert np.all(q(w) <= q(ref) + 1e-9 * np.abs(q(ref)))
+    # one Hessian per frame (the nonlinear solver's subproblems)
+    Ms = rng.normal(size=(T, 30, K))
+    Gs = np.einsum("tik,til->tkl", Ms, Ms)
+    w, _, ok = solve_box_qp(Gs, g, lo, hi, method="pivoting")
+    ref, _, _ = solve_box_qp(Gs, g, lo, hi, method="active-set")
+    assert ok.all()
+    np.testing.assert_allclose(w, ref, atol=1e-8)
+    assert kkt_violation(Gs, g, lo, hi, w).max() < 1e-9 * np.abs(g).max()
+
+
+def test_pivoting_step_cap_primal_finish_and_auto_fallback(monkeypatch):
+    """Pivoting's steps: a frame that reaches max_iter reports converged False; frames that do
+    not settle by pivoting finish by primal steps; under 'auto' the active-set kernel finishes
+    what pivoting could not within its cap."""
+    import blendrig.solve._pivoting as pivoting
+
+    rng = np.random.default_rng(13)
+    K, T = 12, 40
+    M = rng.normal(size=(30, K)) + rng.normal(size=(30, 1))
+    G = M.T @ M
+    g = rng.normal(scale=20.0, size=(T, K))
+    lo, hi = np.zeros(K), np.ones(K)
+    exact, steps, ok = solve_box_qp(G, g, lo, hi, method="active-set")
+    assert ok.all()
+    w, steps, ok = solve_box_qp(G, g, lo, hi, method="pivoting")
+    assert ok.all() and steps.max() >= 2
+    np.testing.assert_allclose(w, exact, atol=1e-10)
+    capped, steps1, ok1 = solve_box_qp(G, g, lo, hi, method="pivoting", max_iter=1)
+    assert (steps1 == 1).all() and not ok1.all()
+    np.testing.assert_allclose(capped[ok1], exact[ok1], atol=1e-10)
+    # one pivoting step, then primal active-set steps: still the optimum
+    monkeypatch.setattr(pivoting, "PIVOT_STEPS", 1)
+    w, steps, ok = solve_box_qp(G, g, lo, hi, method="pivoting")
+    assert ok.all() and steps.max() > 2
+    np.testing.assert_allclose(w, exact, atol=1e-10)
+    # 'auto' hands what pivoting left over to the active-set kernel
+    solve = pivoting.solve_pivoting
+    monkeypatch.setattr(pivoting, "solve_pivoting",
+                        lambda G, g, lo, hi, st, cap, H=None: solve(G, g, lo, hi, st, 1, H=H))
+    w, _, ok = solve_box_qp(G, g, lo, hi)
+    assert ok.all()
+    np.testing.assert_allclose(w, exact, atol=1e-8)
+
+
+def test_method_choice_errors():
+    G = np.eye(3)
+    g = np.ones((20, 3))
+    with pytest.raises(BlendrigError, match="method must be one of"):
+        solve_box_qp(G, g, np.zeros(3), np.ones(3), method="bvls")
+    with pytest.raises(BlendrigError, match="L1 term only where it is linear"):
+        solve_box_qp(G, g, -np.ones(3), np.ones(3), l1=0.5, method="pivoting")
+    with pytest.raises(BlendrigError, match="warm=True needs method='active-set'"):
+        solve_box_qp(G, g, np.zeros(3), np.ones(3), warm=True, method="pivoting")
+    with pytest.raises(BlendrigError, match="symmetric positive definite"):
+        solve_box_qp(np.zeros((3, 3)), g, np.zeros(3), np.ones(3), method="pivoting")
 
 
 def test_per_frame_hessians_equal_frame_by_frame():
@@ -186,7 +286,7 @@ def test_bounded_markers_and_nan(make_rig):
     ids = np.arange(0, rig.V, 3)
     markers = frames[:, ids].copy()
     markers[1, 0, 0] = np.nan
-    res = solve_weights(rig, markers, vertices=ids)
+    res = solve_weights(rig, markers, vertex_ids=ids)
     assert list(res.skipped) == [1]
     np.testing.assert_allclose(res.weights[[0, 2, 3, 4]], w[[0, 2, 3, 4]], atol=1e-10)
 
@@ -240,10 +340,37 @@ def test_ict_markers_equal_lsq_linear(ict_rig, livelink_csv):
     ids = np.random.default_rng(9).choice(rig.V, size=600, replace=False)
     rng = np.random.default_rng(10)
     markers = evaluate(rig, w)[:, ids] + rng.normal(scale=0.05, size=(len(w), 600, 3))
-    res = solve_weights(rig, markers, vertices=ids)
+    res = solve_weights(rig, markers, vertex_ids=ids)
     D = rig.deltas[:, ids].reshape(rig.K, -1).T
     for t in range(len(w)):
         b = markers[t].ravel() - rig.neutral[ids].ravel()
         ref = lsq_linear(D, b, bounds=(0, 1), method="bvls", tol=1e-14)
         ours, theirs = _objective(D, b, res.weights[t]), _objective(D, b, ref.x)
         assert abs(ours - theirs) <= 1e-9 * theirs
+
+
+def test_import_and_a_long_bounded_solve_load_no_compiled_code():
+    """`import blendrig.solve` loads neither numba nor scipy, and a bounded solve of a take
+    (pivoting) does not either; a few-frame solve loads the active-set kernel on demand."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np\n"
+        "import blendrig.solve\n"
+        "heavy = lambda: sorted(m for m in ('numba', 'scipy') if m in sys.modules)\n"
+        "print(heavy())\n"
+        "from blendrig import Rig\n"
+        "rng = np.random.default_rng(0)\n"
+        "rig = Rig(rng.normal(size=(30, 3)), rng.normal(size=(6, 30, 3)), tuple('abcdef'), np.zeros((0, 3), int))\n"
+        "w = rng.uniform(-0.3, 1.3, size=(200, 6))\n"
+        "frames = rig.neutral + np.einsum('tk,kvc->tvc', w, rig.deltas)\n"
+        "res = blendrig.solve.solve_weights(rig, frames)\n"
+        "print(heavy(), res.converged.all())\n"
+        "blendrig.solve.solve_weights(rig, frames[:2])\n"
+        "print(heavy())\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    lines = out.stdout.strip().splitlines()
+    assert lines[:2] == ["[]", "[] True"], out.stdout
+    assert "'numba'" in lines[2]  # (numba itself brings scipy along)

@@ -52,10 +52,10 @@ def test_68_landmarks_perspective_recover_pose_and_face(ict_rig, scene):
 
     # noiseless: a weak prior, landmarks reproduced exactly, pose and face essentially exact
     res = solve_landmarks(ict_rig, pts, lm, camera=CAMERA, l2=1e-2)
-    assert res.model == "perspective" and res.scales is None
+    assert res.model == "perspective" and np.all(res.head_pose.scale == 1)
     assert res.rmse_px.max() < 0.01 and res.converged.all()
-    assert rotation_angle(res.rotations @ R.transpose(0, 2, 1)).max() < 0.02
-    np.testing.assert_allclose(res.translations, t, atol=0.01)  # cm
+    assert rotation_angle(res.head_pose.rotation @ R.transpose(0, 2, 1)).max() < 0.02
+    np.testing.assert_allclose(res.head_pose.translation, t, atol=0.01)  # cm
     assert face_error(ict_rig, res.weights, W).max() < 0.05
 
     # 0.2 px of detector noise, default prior: sub-pixel fit (the noise itself is 0.28 px RMS),
@@ -64,8 +64,8 @@ def test_68_landmarks_perspective_recover_pose_and_face(ict_rig, scene):
     noisy = pts + scene["rng"].normal(scale=0.2, size=pts.shape)
     res = solve_landmarks(ict_rig, noisy, lm, camera=CAMERA)
     assert res.rmse_px.max() < 0.35
-    assert rotation_angle(res.rotations @ R.transpose(0, 2, 1)).max() < 0.25
-    np.testing.assert_allclose(res.translations, t, atol=0.15)
+    assert rotation_angle(res.head_pose.rotation @ R.transpose(0, 2, 1)).max() < 0.25
+    np.testing.assert_allclose(res.head_pose.translation, t, atol=0.15)
     assert face_error(ict_rig, res.weights, W).max() < 0.35
     lo, hi = ict_rig.limits[:, 0], ict_rig.limits[:, 1]
     assert np.all(res.weights >= lo) and np.all(res.weights <= hi)
@@ -79,9 +79,9 @@ def test_weak_perspective(ict_rig, scene):
     res = solve_landmarks(ict_rig, pts, lm, weak_perspective=True, l2=1e-2)
     assert res.model == "weak_perspective"
     assert res.rmse_px.max() < 0.01
-    np.testing.assert_allclose(res.scales, s, rtol=1e-3)
-    np.testing.assert_allclose(res.translations, t, atol=0.2)  # pixels
-    assert rotation_angle(res.rotations @ R.transpose(0, 2, 1)).max() < 0.02
+    np.testing.assert_allclose(res.head_pose.scale, s, rtol=1e-3)
+    np.testing.assert_allclose(res.head_pose.translation, t, atol=0.2)  # pixels
+    assert rotation_angle(res.head_pose.rotation @ R.transpose(0, 2, 1)).max() < 0.02
     assert face_error(ict_rig, res.weights, W).max() < 0.05
 
 
@@ -99,7 +99,7 @@ def test_well_posed_dense_projection_recovers_the_weights(ict_rig, scene):
     res = solve_landmarks(ict_rig, pts + rng.normal(scale=0.05, size=pts.shape), ids,
                           camera=CAMERA, l2=1e-3)
     np.testing.assert_allclose(res.weights, W, atol=0.06)
-    assert rotation_angle(res.rotations @ R.transpose(0, 2, 1)).max() < 0.05
+    assert rotation_angle(res.head_pose.rotation @ R.transpose(0, 2, 1)).max() < 0.05
 
 
 def test_planted_grid_rig_missing_landmarks_and_init(make_rig):
@@ -118,9 +118,10 @@ def test_planted_grid_rig_missing_landmarks_and_init(make_rig):
     assert np.isnan(res.weights[2]).all() and np.isnan(res.rmse_px[2])
     ok = [0, 1, 3]
     np.testing.assert_allclose(res.weights[ok], W[ok], atol=1e-5)
-    np.testing.assert_allclose(res.rotations[ok], R[ok], atol=1e-6)
+    np.testing.assert_allclose(res.head_pose.rotation[ok], R[ok], atol=1e-6)
     single = solve_landmarks(rig, pts[0], ids, camera=CAMERA, l2=1e-6)
-    assert single.weights.shape == (3,) and single.rotations.shape == (3, 3)
+    assert single.weights.shape == (3,) and single.head_pose.rotation.shape == (3, 3)
+    assert not single.head_pose.batched
 
 
 def test_errors(make_rig):
@@ -134,8 +135,10 @@ def test_errors(make_rig):
         solve_landmarks(rig, pts, [0, 1, 2])
     with pytest.raises(BlendrigError, match="not both"):
         solve_landmarks(rig, pts, [0, 1, 2], camera=CAMERA, weak_perspective=True)
-    with pytest.raises(BlendrigError, match="camera must be four finite numbers"):
+    with pytest.raises(BlendrigError, match=r"camera: the focal lengths fx, fy must be > 0 \(pixels\); got fx=1000, fy=0"):
         solve_landmarks(rig, pts, [0, 1, 2], camera=(1000, 0, 1, 1))
+    with pytest.raises(ShapeError, match=r"camera must be \(fx, fy, cx, cy\) \(shape \(4,\)\) or a 3x3 .*got shape \(3,\)"):
+        solve_landmarks(rig, pts, [0, 1, 2], camera=(1000, 1000, 1))
     with pytest.raises(BlendrigError, match="init has unknown key"):
         solve_landmarks(rig, pts, [0, 1, 2], camera=CAMERA, init={"pose": 1})
     with pytest.raises(ShapeError, match="vertex_ids must be a non-empty"):
@@ -157,8 +160,9 @@ def test_progress_counts_every_frame_and_keeps_the_result(make_rig):
                            progress=lambda done, total, message=None: calls.append((done, total)))
     assert calls == [(1, 5), (2, 5), (3, 5), (4, 5), (5, 5)]
     quiet = solve_landmarks(rig, pts, ids, camera=CAMERA, l2=1e-6)
-    for name in ("weights", "rotations", "translations", "rmse_px", "iterations", "converged", "skipped"):
+    for name in ("weights", "rmse_px", "iterations", "converged", "skipped"):
         np.testing.assert_array_equal(getattr(loud, name), getattr(quiet, name))
+    np.testing.assert_array_equal(loud.head_pose.matrix(), quiet.head_pose.matrix())
     np.testing.assert_array_equal(loud.skipped, [3])
     calls.clear()
     solve_landmarks(rig, pts[0], ids, weak_perspective=True,
@@ -166,3 +170,82 @@ def test_progress_counts_every_frame_and_keeps_the_result(make_rig):
     assert calls == [(1, 1)]
     with pytest.raises(BlendrigError, match=r"progress must be a callable .* or None; got str"):
         solve_landmarks(rig, pts, ids, camera=CAMERA, progress="yes")
+
+
+# ------------------------------------------------------------------ one camera, one head-pose type
+def _grid_scene(make_rig, T=3, seed=6):
+    rig = make_rig(nx=8, ny=8, K=3, seed=seed)
+    rng = np.random.default_rng(seed)
+    W = rng.uniform(0.1, 0.9, (T, 3))
+    R = Rotation.from_euler("xyz", rng.uniform(-10, 10, (T, 3)), degrees=True).as_matrix()
+    t = np.column_stack([rng.uniform(-0.3, 0.3, (T, 2)), np.full(T, 8.0)])
+    ids = np.arange(0, rig.V, 2)
+    return rig, W, R, t, ids
+
+
+def test_camera_as_tuple_matrix_or_intrinsics_gives_one_fit(make_rig):
+    from blendrig.camera import Intrinsics
+
+    rig, W, R, t, ids = _grid_scene(make_rig)
+    K = np.array([[1000.0, 0, 640], [0, 1000, 360], [0, 0, 1]])
+    pts = project_landmarks(rig, W, ids, R, t, camera=K)
+    np.testing.assert_array_equal(pts, project_landmarks(rig, W, ids, R, t, camera=CAMERA))
+    fits = [solve_landmarks(rig, pts, ids, camera=c, l2=1e-6)
+            for c in (CAMERA, K, Intrinsics(*CAMERA), list(CAMERA))]
+    for f in fits[1:]:
+        np.testing.assert_array_equal(f.weights, fits[0].weights)
+        np.testing.assert_array_equal(f.head_pose.matrix(), fits[0].head_pose.matrix())
+    np.testing.assert_allclose(fits[0].weights, W, atol=1e-5)
+    skewed = K.copy()
+    skewed[0, 1] = 2.0
+    with pytest.raises(BlendrigError, match=r"camera: K has skew K\[0, 1\] = 2"):
+        solve_landmarks(rig, pts, ids, camera=skewed)
+    with pytest.raises(BlendrigError, match=r"camera: fx, fy, cx, cy must be finite"):
+        solve_landmarks(rig, pts, ids, camera=(1000, 1000, np.nan, 360))
+
+
+def test_head_pose_is_a_similarity_and_reprojects(make_rig):
+    from blendrig.transform import Similarity
+
+    rig, W, R, t, ids = _grid_scene(make_rig)
+    pts = project_landmarks(rig, W, ids, R, t, camera=CAMERA)
+    res = solve_landmarks(rig, pts, ids, camera=CAMERA, l2=1e-6)
+    hp = res.head_pose
+    assert isinstance(hp, Similarity) and len(hp) == 3
+    np.testing.assert_array_equal(hp.scale, 1.0)
+    np.testing.assert_allclose(hp.rotation, R, atol=1e-6)
+    np.testing.assert_allclose(hp.translation, t, atol=1e-5)
+    # the pose goes straight back into the projection
+    np.testing.assert_allclose(project_landmarks(rig, res.weights, ids, hp, camera=CAMERA), pts, atol=1e-6)
+    np.testing.assert_allclose(project_landmarks(rig, res.weights, ids, head_pose=hp, camera=CAMERA),
+                               pts, atol=1e-6)
+    # and starts a fit: from the true pose of frame 0 the first frame needs no closed-form start
+    start = solve_landmarks(rig, pts[:1], ids, camera=CAMERA, l2=1e-6, init={"head_pose": hp[0]})
+    np.testing.assert_allclose(start.head_pose.rotation, R[:1], atol=1e-6)
+    with pytest.raises(BlendrigError, match="not both"):
+        project_landmarks(rig, W, ids, hp, t, camera=CAMERA)
+    with pytest.raises(BlendrigError, match="perspective head_pose has scale 1"):
+        project_landmarks(rig, W, ids, Similarity(R, t, np.full(3, 2.0)), camera=CAMERA)
+    with pytest.raises(BlendrigError, match=r"init\['head_pose'\] must be one Similarity"):
+        solve_landmarks(rig, pts, ids, camera=CAMERA, init={"head_pose": hp})
+
+    # weak perspective: [u, v] = head_pose(X)[:2], scale in pixels per unit
+    s = np.array([100.0, 120.0, 90.0])
+    tw = np.column_stack([[300.0, 320, 310], [200.0, 190, 210], np.zeros(3)])
+    weak_pts = project_landmarks(rig, W, ids, R, tw, scales=s)
+    weak = solve_landmarks(rig, weak_pts, ids, weak_perspective=True, l2=1e-6)
+    np.testing.assert_allclose(weak.head_pose.scale, s, rtol=1e-6)
+    X = evaluate(rig, weak.weights)[:, ids]
+    np.testing.assert_allclose(weak.head_pose.apply(X)[..., :2], weak_pts, atol=1e-5)
+
+
+def test_old_pose_fields_warn_and_alias_head_pose(make_rig):
+    rig, W, R, t, ids = _grid_scene(make_rig)
+    res = solve_landmarks(rig, project_landmarks(rig, W, ids, R, t, camera=CAMERA), ids,
+                          camera=CAMERA, l2=1e-6)
+    with pytest.warns(DeprecationWarning, match=r"LandmarkResult.rotations is deprecated; use LandmarkResult.head_pose.rotation"):
+        np.testing.assert_array_equal(res.rotations, res.head_pose.rotation)
+    with pytest.warns(DeprecationWarning, match=r"use LandmarkResult.head_pose.translation"):
+        np.testing.assert_array_equal(res.translations, res.head_pose.translation)
+    with pytest.warns(DeprecationWarning, match=r"use LandmarkResult.head_pose.scale"):
+        assert res.scales is None  # perspective: as before

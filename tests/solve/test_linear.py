@@ -53,14 +53,16 @@ def test_single_frame_drops_leading_axis(make_rig):
     np.testing.assert_allclose(res.weights, w, atol=1e-12)
 
 
-def test_factorization_cached_per_rig(make_rig):
+def test_normal_equations_cached_per_rig(make_rig):
     rig = make_rig(K=4)
-    frames = evaluate(rig, np.full((3, 4), 0.25))
-    solve_weights(rig, frames, bounds=False, l2=0.1)
+    frames = evaluate(rig, np.random.default_rng(0).uniform(-0.2, 1.2, (40, 4)))
+    first = solve_weights(rig, frames, l2=0.1)  # bounded, 40 frames: pivoting on (G + l2 I)⁻¹
     system = linear_system(rig, np.arange(4))
-    factor = system.cholesky(0.1)
-    solve_weights(rig, frames, bounds=False, l2=0.1)
-    assert linear_system(rig, np.arange(4)) is system and system.cholesky(0.1) is factor
+    H = system.inverse(0.1)
+    np.testing.assert_allclose(H @ (system.G + 0.1 * np.eye(4)), np.eye(4), atol=1e-12)
+    again = solve_weights(rig, frames, l2=0.1)
+    assert linear_system(rig, np.arange(4)) is system and system.inverse(0.1) is H
+    np.testing.assert_array_equal(again.weights, first.weights)
 
 
 def test_float32_close_to_float64(make_rig):
@@ -95,12 +97,12 @@ def test_markers_subset_recovers_weights(make_rig):
     w = np.random.default_rng(4).uniform(size=(10, 6))
     frames = evaluate(rig, w)
     ids = np.array([3, 9, 14, 20, 27, 33, 41, 50])
-    res = solve_weights(rig, frames[:, ids], vertices=ids, bounds=False)
+    res = solve_weights(rig, frames[:, ids], vertex_ids=ids, bounds=False)
     np.testing.assert_allclose(res.weights, w, atol=1e-10)
-    # full frames with vertices= use only those vertices: corrupting the others changes nothing
+    # full frames with vertex_ids= use only those vertices: corrupting the others changes nothing
     spoiled = frames.copy()
     spoiled[:, np.setdiff1d(np.arange(rig.V), ids)] += 5.0
-    res2 = solve_weights(rig, spoiled, vertices=ids, bounds=False)
+    res2 = solve_weights(rig, spoiled, vertex_ids=ids, bounds=False)
     np.testing.assert_allclose(res2.weights, w, atol=1e-10)
     assert res2.rmse.max() < 1e-10  # errors are over the markers only
 
@@ -126,8 +128,8 @@ def test_confidences_weight_the_fit(make_rig):
         np.testing.assert_allclose(res.weights[t], ref, atol=1e-10)
     # markers with per-marker confidences, given as (L,) or as (V,)
     ids = np.arange(0, rig.V, 2)
-    r1 = solve_weights(rig, spoiled[:, ids], vertices=ids, confidences=c[ids], bounds=False)
-    r2 = solve_weights(rig, spoiled[:, ids], vertices=ids, confidences=c, bounds=False)
+    r1 = solve_weights(rig, spoiled[:, ids], vertex_ids=ids, confidences=c[ids], bounds=False)
+    r2 = solve_weights(rig, spoiled[:, ids], vertex_ids=ids, confidences=c, bounds=False)
     np.testing.assert_allclose(r1.weights, r2.weights, atol=1e-12)
 
 
@@ -177,7 +179,7 @@ def test_rank_deficient_rig_warns_and_stays_finite(make_rig):
 def test_too_few_markers_warn(make_rig):
     rig = make_rig(K=6)
     with pytest.warns(SolveWarning, match="only 3 observed coordinates for 6 weights"):
-        res = solve_weights(rig, rig.neutral[[4]][None], vertices=[4])
+        res = solve_weights(rig, rig.neutral[[4]][None], vertex_ids=[4])
     assert np.isfinite(res.weights).all()
 
 
@@ -187,11 +189,11 @@ def test_bad_input_messages(make_rig):
     with pytest.raises(ShapeError, match=r"frames must have shape \(T, 30, 3\) or \(30, 3\).*got \(2, 29, 3\)"):
         solve_weights(rig, good[:, :29])
     with pytest.raises(ShapeError, match=r"\(T, 2, 3\) \(the markers\) or \(T, 30, 3\) to match the rig; got \(2, 5, 3\)"):
-        solve_weights(rig, good[:, :5], vertices=[1, 2])
+        solve_weights(rig, good[:, :5], vertex_ids=[1, 2])
     with pytest.raises(BlendrigError, match=r"vertex ids 30, -1, outside 0\.\.29"):
-        solve_weights(rig, good[:, :3], vertices=[0, 30, -1])
+        solve_weights(rig, good[:, :3], vertex_ids=[0, 30, -1])
     with pytest.raises(BlendrigError, match="must not repeat"):
-        solve_weights(rig, good[:, :2], vertices=[4, 4])
+        solve_weights(rig, good[:, :2], vertex_ids=[4, 4])
     with pytest.raises(BlendrigError, match="bounds must have min <= max; not so for t1"):
         solve_weights(rig, good, bounds=[[0, 1], [1, 0], [0, 1]])
     with pytest.raises(ShapeError, match=r"bounds must have shape \(3, 2\)"):
@@ -226,19 +228,103 @@ def test_rigid_removes_planted_head_motion(make_rig):
     w = rng.uniform(size=(6, 4))
     c, s = np.cos(0.3), np.sin(0.3)
     R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-    H = Similarity(np.broadcast_to(R, (6, 3, 3)), rng.normal(size=(6, 3)), np.full(6, 1.1))
+    ok = [0, 1, 2, 4, 5]
+    # default: a rigid motion on the rig's rigid vertices
+    H = Similarity(np.broadcast_to(R, (6, 3, 3)), rng.normal(size=(6, 3)), np.ones(6))
     frames = H.apply(evaluate(rig, w))
     frames[3, 0, 0] = np.nan
     res = solve_weights(rig, frames, rigid=True)
-    ok = [0, 1, 2, 4, 5]
     assert list(res.skipped) == [3] and res.transforms.shape == (6, 4, 4)
     np.testing.assert_allclose(res.weights[ok], w[ok], atol=1e-9)
+    assert isinstance(res.head_pose, Similarity) and len(res.head_pose) == 6
+    np.testing.assert_allclose(res.head_pose.rotation[ok], H.rotation[ok], atol=1e-9)
+    np.testing.assert_allclose(res.head_pose.translation[ok], H.translation[ok], atol=1e-9)
+    np.testing.assert_array_equal(res.head_pose.scale[ok], 1.0)  # no scale unless asked
     np.testing.assert_allclose(res.transforms[ok], np.asarray(H)[ok], atol=1e-9)
-    assert np.isnan(res.transforms[3]).all()
+    assert np.isnan(res.transforms[3]).all() and np.isnan(res.head_pose.rotation[3]).all()
+    # a size change too: only with scale asked for
+    Hs = Similarity(H.rotation, H.translation, np.full(6, 1.1))
+    scaled = Hs.apply(evaluate(rig, w))
+    res = solve_weights(rig, scaled, rigid={"scale": True})
+    np.testing.assert_allclose(res.weights, w, atol=1e-9)
+    np.testing.assert_allclose(res.head_pose.scale, 1.1, atol=1e-9)
+    assert np.abs(solve_weights(rig, scaled, rigid=True).weights - w).max() > 1e-3
     # markers: the rigid ids that are markers carry the alignment
     ids = np.arange(0, rig.V, 2)
-    res = solve_weights(rig, frames[:, ids], vertices=ids, rigid={"vertices": rigid_ids[::2]})
+    res = solve_weights(rig, frames[:, ids], vertex_ids=ids, rigid={"vertex_ids": rigid_ids[::2]})
     np.testing.assert_allclose(res.weights[ok], w[ok], atol=1e-9)
+    with pytest.warns(DeprecationWarning, match='"vertices" is deprecated; use "vertex_ids"'):
+        old = solve_weights(rig, frames[:, ids], vertex_ids=ids, rigid={"vertices": rigid_ids[::2]})
+    np.testing.assert_array_equal(old.weights, res.weights)
+    with pytest.raises(BlendrigError, match="rigid vertex_ids must be among the markers; not so for 5"):
+        solve_weights(rig, frames[:, ids], vertex_ids=ids, rigid={"vertex_ids": [0, 5, 10, 20]})
+    with pytest.raises(BlendrigError, match="rigid options must be among vertex_ids.*got 'scales'"):
+        solve_weights(rig, frames, rigid={"scales": True})
+
+
+def test_rigid_without_a_list_uses_the_vertices_the_rig_moves_least(make_rig):
+    from blendrig.solve import rigid_vertices
+    from blendrig.solve.rigid import Similarity
+
+    rig = make_rig(nx=8, ny=7, K=4, seed=15)
+    still = np.array([0, 7, 48, 55, 3, 51])  # corners and edges: spread out
+    deltas = np.array(rig.deltas)
+    deltas[:, still] *= 1e-4
+    rig = rig.replace(deltas=deltas)
+    ids = rigid_vertices(rig)
+    assert set(still) <= set(ids.tolist())  # the still ones first; the rest the least-moving
+    motion = np.linalg.norm(rig.deltas, axis=2).max(axis=0)
+    assert motion[ids].max() <= np.sort(motion)[len(ids) - 1] + 1e-15
+    rng = np.random.default_rng(16)
+    w = rng.uniform(size=(5, 4))
+    R = Similarity(np.broadcast_to(np.eye(3), (5, 3, 3)), rng.normal(size=(5, 3)), np.ones(5))
+    res = solve_weights(rig, R.apply(evaluate(rig, w)), rigid=True)
+    np.testing.assert_allclose(res.head_pose.translation, R.translation, atol=1e-3)
+    with pytest.raises(BlendrigError, match="still must be a fraction"):
+        rigid_vertices(rig, still=2)
+
+
+def test_vertices_keyword_is_deprecated(make_rig):
+    rig = make_rig(K=3)
+    frames = evaluate(rig, np.full((2, 3), 0.5))
+    ids = np.arange(0, rig.V, 2)
+    with pytest.warns(DeprecationWarning, match="vertices= is deprecated; use vertex_ids="):
+        old = solve_weights(rig, frames[:, ids], vertices=ids)
+    np.testing.assert_array_equal(old.weights, solve_weights(rig, frames[:, ids], vertex_ids=ids).weights)
+    with pytest.raises(BlendrigError, match="give vertex_ids= or the deprecated vertices=, not both"):
+        with pytest.warns(DeprecationWarning):
+            solve_weights(rig, frames[:, ids], vertices=ids, vertex_ids=ids)
+
+
+def test_frame_errors_match_the_solver_and_measure_other_weights(make_rig):
+    from blendrig.solve import frame_errors
+
+    rig = make_rig(K=4, seed=17)
+    rng = np.random.default_rng(17)
+    frames = evaluate(rig, rng.uniform(size=(9, 4))) + rng.normal(scale=0.01, size=(9, rig.V, 3))
+    frames[4, 2, 1] = np.nan
+    res = solve_weights(rig, frames)
+    rmse, worst = frame_errors(rig, frames, res.weights)
+    np.testing.assert_array_equal(np.isnan(rmse), np.isnan(res.rmse))
+    np.testing.assert_allclose(rmse, res.rmse, rtol=1e-12, equal_nan=True)
+    np.testing.assert_allclose(worst, res.max_error, rtol=1e-12, equal_nan=True)
+    # any weights, measured the naive way; NaN rows give NaN
+    other = rng.uniform(size=(9, 4))
+    other[6] = np.nan
+    rmse, worst = frame_errors(rig, frames, other)
+    d = np.linalg.norm(evaluate(rig, np.nan_to_num(other)) - frames, axis=2)
+    keep = [0, 1, 2, 3, 5, 7, 8]
+    np.testing.assert_allclose(rmse[keep], np.sqrt(np.mean(d[keep] ** 2, axis=1)), rtol=1e-10)
+    np.testing.assert_allclose(worst[keep], d[keep].max(axis=1), rtol=1e-10)
+    assert np.isnan(rmse[[4, 6]]).all() and np.isnan(worst[[4, 6]]).all()
+    # markers, and a single frame
+    ids = np.arange(0, rig.V, 3)
+    r_m, w_m = frame_errors(rig, frames[:, ids], other, vertex_ids=ids)
+    np.testing.assert_allclose(r_m[keep], np.sqrt(np.mean(d[keep][:, ids] ** 2, axis=1)), rtol=1e-10)
+    r1, w1 = frame_errors(rig, frames[0], other[0])
+    assert np.ndim(r1) == 0 and r1 == pytest.approx(rmse[0], rel=1e-12)
+    with pytest.raises(ShapeError, match=r"weights must have shape \(9, 4\)"):
+        frame_errors(rig, frames, other[:, :3])
 
 
 def test_caller_arrays_untouched(make_rig):
@@ -344,10 +430,10 @@ def test_progress_with_markers_and_a_nonlinear_rig(make_rig, monkeypatch):
     # markers: chunks count marker frames (L vertices), the result stays the same
     ids = np.arange(0, base.V, 3)
     calls, cb = _counter()
-    loud = solve_weights(base, evaluate(base, W)[:, ids], vertices=ids, progress=cb)
+    loud = solve_weights(base, evaluate(base, W)[:, ids], vertex_ids=ids, progress=cb)
     per = linear.CHUNK_BYTES // (3 * len(ids) * 8)
     assert 1 < per < 10 and calls == [per, 10]
     np.testing.assert_array_equal(loud.weights, solve_weights(base, evaluate(base, W)[:, ids],
-                                                              vertices=ids).weights)
+                                                              vertex_ids=ids).weights)
     with pytest.raises(BlendrigError, match=r"progress must be a callable .* or None; got int"):
         solve_weights(base, frames, progress=3)

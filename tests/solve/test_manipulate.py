@@ -8,19 +8,19 @@ from scipy.optimize import lsq_linear
 
 from blendrig import evaluate
 from blendrig.errors import BlendrigError, ShapeError
-from blendrig.solve.manipulate import Manipulator, default_alpha, manipulate
+from blendrig.solve.manipulate import Manipulator, default_alpha, default_l2, manipulate
 
 
-def objective(rig, ids, y, w, w0, alpha):
+def objective(rig, ids, y, w, w0, l2):
     face = evaluate(rig, w)
-    return np.sum((face[ids] - y) ** 2) + alpha * np.sum((w - w0) ** 2)
+    return np.sum((face[ids] - y) ** 2) + l2 * np.sum((w - w0) ** 2)
 
 
-def reference(rig, ids, y, w0, alpha, lo, hi):
+def reference(rig, ids, y, w0, l2, lo, hi):
     """scipy's bounded least squares on the stacked system [D_P; √α I] w ≈ [y − b0_P; √α w0]."""
     A = rig.deltas[:, ids].reshape(rig.K, -1).T
-    M = np.vstack([A, np.sqrt(alpha) * np.eye(rig.K)])
-    b = np.concatenate([(y - rig.neutral[ids]).ravel(), np.sqrt(alpha) * w0])
+    M = np.vstack([A, np.sqrt(l2) * np.eye(rig.K)])
+    b = np.concatenate([(y - rig.neutral[ids]).ravel(), np.sqrt(l2) * w0])
     return lsq_linear(M, b, bounds=(lo, hi), method="bvls", tol=1e-14).x
 
 
@@ -28,7 +28,7 @@ def test_drag_is_the_exact_bounded_optimum(make_rig):
     rig = make_rig(K=12, seed=3)
     rng = np.random.default_rng(0)
     w0 = rng.uniform(0, 1, rig.K)
-    m = Manipulator(rig, alpha=0.05, weights=w0)
+    m = Manipulator(rig, l2=0.05, weights=w0)
     for P in (1, 3, 5):
         ids = rng.choice(rig.V, P, replace=False)
         m.pin(ids)
@@ -67,22 +67,22 @@ def test_fully_pinned_face_recovers_planted_weights(make_rig):
     rig = make_rig(K=5, seed=2)
     w = np.array([0.1, 0.9, 0.0, 0.5, 1.0])
     ids = np.arange(rig.V)
-    out = manipulate(rig, ids, evaluate(rig, w)[ids], np.zeros(rig.K), alpha=1e-9)
+    out = manipulate(rig, ids, evaluate(rig, w)[ids], np.zeros(rig.K), l2=1e-9)
     np.testing.assert_allclose(out, w, atol=1e-6)
 
 
-def test_bounds_hold_and_alpha_trades_pin_error_for_surprise(make_rig):
+def test_bounds_hold_and_l2_trades_pin_error_for_surprise(make_rig):
     rig = make_rig(K=8, seed=4)
-    m = Manipulator(rig, alpha=1e-3)
+    m = Manipulator(rig, l2=1e-3)
     m.pin([5])
     far = m.targets_ + 10.0
     w = m.drag(far)
     assert np.all(w >= 0) and np.all(w <= 1) and (np.any(w == 1) or np.any(w == 0))
-    free = Manipulator(rig, alpha=1e-3, bounds=False).pin([5])
+    free = Manipulator(rig, l2=1e-3, bounds=False).pin([5])
     assert np.abs(free.drag(far)).max() > 1.0
     errs, moves = [], []
-    for alpha in (1e-4, 1e-2, 1.0):
-        mm = Manipulator(rig, alpha=alpha).pin([5])
+    for l2 in (1e-4, 1e-2, 1.0):
+        mm = Manipulator(rig, l2=l2).pin([5])
         wa = mm.drag(mm.targets_ + 0.05)
         errs.append(mm.pin_error()[0])
         moves.append(np.linalg.norm(wa))
@@ -91,10 +91,11 @@ def test_bounds_hold_and_alpha_trades_pin_error_for_surprise(make_rig):
 
 def test_muted_targets_stay_at_zero(make_rig):
     rig = make_rig(K=4, seed=5).with_muted("t1")
-    m = Manipulator(rig, alpha=1e-4).pin([3, 9])
+    m = Manipulator(rig, l2=1e-4).pin([3, 9])
     assert m.drag(m.targets_ + 0.1)[1] == 0.0
 
 
+@pytest.mark.slow
 def test_ict_drag_mouth_corner(ict_rig, ict_dir):
     import json
 
@@ -102,7 +103,7 @@ def test_ict_drag_mouth_corner(ict_rig, ict_dir):
     # the 68-point scheme: 48 and 54 are the mouth corners, 8 the chin
     ids = lm[[48, 54, 8]]
     m = Manipulator(ict_rig)
-    assert default_alpha(ict_rig) > 0
+    assert default_l2(ict_rig) > 0 and m.l2 == default_l2(ict_rig)
     m.pin(ids)
     y = m.targets_.copy()
     y[0] += [0.0, 1.0, 0.0]  # pull one mouth corner up by 1 cm (ICT units)
@@ -111,9 +112,9 @@ def test_ict_drag_mouth_corner(ict_rig, ict_dir):
     assert np.all(m.pin_error()[1:] < 0.3)  # the other pins hold
     lo, hi = ict_rig.limits[:, 0], ict_rig.limits[:, 1]
     assert np.all(w >= lo) and np.all(w <= hi)
-    ref = reference(ict_rig, ids, y, np.zeros(ict_rig.K), m.alpha, lo, hi)
-    f = objective(ict_rig, ids, y, w, np.zeros(ict_rig.K), m.alpha)
-    assert f <= objective(ict_rig, ids, y, ref, np.zeros(ict_rig.K), m.alpha) * (1 + 1e-9)
+    ref = reference(ict_rig, ids, y, np.zeros(ict_rig.K), m.l2, lo, hi)
+    f = objective(ict_rig, ids, y, w, np.zeros(ict_rig.K), m.l2)
+    assert f <= objective(ict_rig, ids, y, ref, np.zeros(ict_rig.K), m.l2) * (1 + 1e-9)
     # the target that raises that corner is the one that moves most (a smile on that side)
     top = ict_rig.names[int(np.argmax(w))]
     assert "mouthSmile" in top or "cheekRaiser" in top or "mouthUpperUp" in top, top
@@ -121,8 +122,8 @@ def test_ict_drag_mouth_corner(ict_rig, ict_dir):
 
 def test_errors(make_rig):
     rig = make_rig()
-    with pytest.raises(BlendrigError, match="alpha must be a finite number > 0"):
-        Manipulator(rig, alpha=0)
+    with pytest.raises(BlendrigError, match="l2 must be a finite number > 0"):
+        Manipulator(rig, l2=0)
     m = Manipulator(rig)
     with pytest.raises(BlendrigError, match="outside 0..29"):
         m.pin([1, 30])
@@ -133,3 +134,22 @@ def test_errors(make_rig):
         Manipulator(rig, bounds=[[0, 1], [1, 0], [0, 1], [0, 1]])
     with pytest.raises(ShapeError, match=r"weights must have shape \(4,\)"):
         Manipulator(rig, weights=np.zeros(3))
+
+
+def test_alpha_is_a_deprecated_name_of_l2(make_rig):
+    rig = make_rig(K=4, seed=6)
+    ids = [2, 11]
+    y = rig.neutral[ids] + 0.05
+    new = manipulate(rig, ids, y, l2=0.02)
+    with pytest.warns(DeprecationWarning, match="alpha= is deprecated; use l2="):
+        old = manipulate(rig, ids, y, alpha=0.02)
+    np.testing.assert_array_equal(old, new)
+    with pytest.warns(DeprecationWarning, match="alpha= is deprecated; use l2="):
+        m = Manipulator(rig, alpha=0.02)
+    with pytest.warns(DeprecationWarning, match="Manipulator.alpha is deprecated; use Manipulator.l2"):
+        assert m.alpha == m.l2 == 0.02
+    with pytest.warns(DeprecationWarning, match="default_alpha is deprecated; use default_l2"):
+        assert default_alpha(rig) == default_l2(rig)
+    with pytest.raises(BlendrigError, match="give l2= or the deprecated alpha=, not both"):
+        with pytest.warns(DeprecationWarning):
+            Manipulator(rig, l2=0.1, alpha=0.1)

@@ -92,7 +92,7 @@ def test_bounds_regularization_markers_and_nan(make_rig):
     w_in = rng.uniform(0.1, 0.9, size=(6, rig.K))
     ids = np.arange(0, rig.V, 2)
     markers = evaluate(rig, w_in)[:, ids]
-    res = solve_weights(rig, markers, vertices=ids, confidences=rng.uniform(0.5, 2, ids.size))
+    res = solve_weights(rig, markers, vertex_ids=ids, confidences=rng.uniform(0.5, 2, ids.size))
     np.testing.assert_allclose(res.weights, w_in, atol=1e-8)
 
 
@@ -106,3 +106,21 @@ def test_muted_target_and_l1(make_rig):
     sparse = solve_weights(rig, frames, l1=0.5)
     assert np.all(sparse.weights <= res.weights + 1e-9)
     assert np.count_nonzero(sparse.weights) <= np.count_nonzero(res.weights)
+
+
+def test_failed_line_search_is_not_converged(make_rig, monkeypatch):
+    """A frame whose line search finds no lower objective stops there, and says so."""
+    import blendrig.solve.nonlinear as nonlinear
+
+    rig = _nonlinear_rig(make_rig, seed=5)
+    rng = np.random.default_rng(5)
+    w = rng.uniform(0.05, 0.95, size=(30, rig.K))
+    frames = evaluate(rig, w)
+    full = solve_weights(rig, frames)
+    assert full.converged.all()
+    # a line search that may try no step at all fails wherever the start is not the optimum
+    monkeypatch.setattr(nonlinear, "HALVINGS", 0)
+    res = solve_weights(rig, frames)
+    assert not res.converged.any()
+    assert np.all(res.objective > full.objective + 1e-12)  # stopped short of the optimum
+    assert np.all(res.iterations >= 1)

@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from blendrig import evaluate
 from blendrig.errors import BlendrigError, ShapeError
 from blendrig.solve.rigid import (Similarity, align_frames, aligned_rms, procrustes,
-                                  procrustes_disparity, rotation_angle)
+                                  procrustes_disparity, rigid_vertices, rotation_angle)
 
 
 def random_similarity(rng, T=None, max_deg=15.0, shift=3.0, scale_jitter=0.03) -> Similarity:
@@ -44,18 +44,31 @@ def test_procrustes_recovers_planted_similarity_single_and_batched():
     assert np.all(procrustes(X, Y, scale=False).scale == 1.0)
 
 
+def _best_for_rotation(R, X, Y):
+    """Residual of the best scale and translation for a fixed rotation R (closed form)."""
+    Xc, Yc = X - X.mean(axis=0), Y - Y.mean(axis=0)
+    RX = Xc @ R.T
+    s = max(np.sum(Yc * RX) / np.sum(Xc * Xc), 0.0)  # s < 0 would make s R a reflection
+    return np.sum((s * RX - Yc) ** 2)
+
+
 def test_procrustes_never_returns_a_reflection():
     rng = np.random.default_rng(2)
     X = rng.normal(size=(30, 3))
     mirrored = X * np.array([-1.0, 1.0, 1.0])
     est = procrustes(X, mirrored)
     np.testing.assert_allclose(np.linalg.det(est.rotation), 1.0, atol=1e-12)
-    # it is the best proper rotation: no random rotation does better
+    # it is the best proper rotation: no random rotation does better, nor one near the optimum
     best = np.sum((est.apply(X) - mirrored) ** 2)
-    for _ in range(200):
-        R = Rotation.random(random_state=rng.integers(1 << 30)).as_matrix()
-        sim = procrustes(X @ R.T, mirrored, scale=True)  # any start gives the same optimum value
-        assert np.sum((sim.apply(X @ R.T) - mirrored) ** 2) >= best - 1e-9
+    assert best == pytest.approx(_best_for_rotation(est.rotation, X, mirrored), rel=1e-9)
+    assert best > 1.0  # a reflection cannot be matched by a rotation: the test has teeth
+    scores = [_best_for_rotation(R, X, mirrored)
+              for R in Rotation.random(500, random_state=rng.integers(1 << 30)).as_matrix()]
+    near = Rotation.from_rotvec(rng.normal(scale=0.05, size=(200, 3))).as_matrix() @ est.rotation
+    scores += [_best_for_rotation(R, X, mirrored) for R in near]
+    assert min(scores) >= best - 1e-9
+    # the proper reflection-free optimum of a mirrored set keeps det +1 and its best score
+    assert np.all(np.linalg.det(near) > 0)
 
 
 def test_weighted_procrustes_ignores_zero_weight_points():
@@ -114,11 +127,11 @@ def test_align_frames_trimmed_and_irls_resist_leaking_expression():
     frames[:, :30] += rng.normal(scale=1.5, size=(T, 30, 3))  # expression leaking into the set
     moved = H.apply(frames)
     ids = np.arange(200)
-    plain, Hp = align_frames(moved, ref, vertices=ids, robust=None)
+    plain, Hp = align_frames(moved, ref, vertex_ids=ids, robust=None)
     err_plain = rotation_angle(np.matmul(Hp.rotation, H.rotation.transpose(0, 2, 1)))
     assert err_plain.max() > 0.2  # the leak biases the least-squares fit
     for robust in ("trimmed", "irls"):
-        aligned, He = align_frames(moved, ref, vertices=ids, robust=robust, trim=0.2)
+        aligned, He = align_frames(moved, ref, vertex_ids=ids, robust=robust, trim=0.2)
         err = rotation_angle(np.matmul(He.rotation, H.rotation.transpose(0, 2, 1)))
         assert err.max() < 1e-6, robust
         np.testing.assert_allclose(aligned[:, 30:], frames[:, 30:], atol=1e-6)
@@ -130,7 +143,7 @@ def test_align_frames_accepts_rigid_only_frames_and_single_frame():
     ref = rng.normal(size=(50, 3))
     H = random_similarity(rng)
     ids = np.arange(10, 40)
-    aligned, He = align_frames(H.apply(ref)[ids], ref, vertices=ids)
+    aligned, He = align_frames(H.apply(ref)[ids], ref, vertex_ids=ids)
     assert aligned.shape == (30, 3) and not He.batched
     np.testing.assert_allclose(He.matrix(), H.matrix(), atol=1e-10)
 
@@ -141,8 +154,10 @@ def test_align_frames_errors():
         align_frames(np.zeros((2, 9, 3)), ref)
     with pytest.raises(BlendrigError, match="robust must be one of"):
         align_frames(np.zeros((2, 10, 3)), ref, robust="ransac")
-    with pytest.raises(BlendrigError, match="outside 0..9"):
-        align_frames(np.zeros((2, 10, 3)), ref, vertices=[0, 1, 12])
+    with pytest.raises(BlendrigError, match="vertex_ids: .*outside 0..9"):
+        align_frames(np.zeros((2, 10, 3)), ref, vertex_ids=[0, 1, 12])
+    with pytest.warns(DeprecationWarning, match="vertices= is deprecated; use vertex_ids="):
+        align_frames(np.ones((2, 10, 3)) + np.arange(10)[:, None] ** 2 * [1, 0.5, 0.1], ref + np.arange(10)[:, None] ** 2 * [1, 0.5, 0.1], vertices=[0, 1, 2, 5])
     frames = np.ones((2, 10, 3))
     frames[1, 3, 0] = np.nan
     with pytest.raises(BlendrigError, match="NaN or inf in 1 frame"):
@@ -175,7 +190,7 @@ def test_ict_head_motion_is_recovered_and_removed(ict_rig, ict_take):
     faces = evaluate(ict_rig, W)
     H = random_similarity(rng, T=len(W), max_deg=15.0, shift=3.0, scale_jitter=0.02)  # cm
     captured = H.apply(faces) + rng.normal(scale=0.005, size=faces.shape)  # 50 µm noise
-    aligned, He = align_frames(captured, ict_rig.neutral, vertices=rigid, robust="trimmed")
+    aligned, He = align_frames(captured, ict_rig.neutral, vertex_ids=rigid, robust="trimmed")
     err = rotation_angle(np.matmul(He.rotation, H.rotation.transpose(0, 2, 1)))
     assert err.max() < 0.1, err
     np.testing.assert_allclose(He.scale, H.scale, atol=1e-3)
@@ -191,6 +206,98 @@ def test_ict_head_motion_is_recovered_and_removed(ict_rig, ict_take):
     np.testing.assert_allclose(res.weights, W, atol=0.03)
 
     # the same through solve_weights' rigid option (it calls align_frames)
-    res2 = solve_weights(ict_rig, captured, bounds=True, rigid={"vertices": rigid})
+    res2 = solve_weights(ict_rig, captured, bounds=True, rigid={"vertex_ids": rigid, "scale": True})
     np.testing.assert_allclose(res2.weights, res.weights, atol=1e-6)
     np.testing.assert_allclose(np.asarray(res2.transforms), He.matrix(), atol=1e-9)
+    np.testing.assert_allclose(res2.head_pose.rotation, He.rotation, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------- the rigid set
+def test_rigid_vertices_takes_the_still_ones_spread_and_among_markers(make_rig):
+    rig = make_rig(nx=12, ny=10, K=5, seed=20)
+    rng = np.random.default_rng(20)
+    still = rng.choice(rig.V, size=40, replace=False)
+    deltas = np.array(rig.deltas)
+    deltas[:, still] *= 1e-5  # a skull: 40 vertices no target moves
+    rig = rig.replace(deltas=deltas)
+    ids = rigid_vertices(rig)
+    np.testing.assert_array_equal(ids, np.sort(still))
+    assert rigid_vertices(rig) is ids and not ids.flags.writeable  # cached, read-only
+    # more still vertices than asked for: a spread subset of them
+    few = rigid_vertices(rig, max_count=6)
+    assert len(few) == 6 and set(few) <= set(still)
+    P = rig.neutral[few]
+    spread = np.min([np.linalg.norm(P[i] - P[j]) for i in range(6) for j in range(i)])
+    crowd = rig.neutral[np.sort(still)[:6]]
+    assert spread > np.min([np.linalg.norm(crowd[i] - crowd[j]) for i in range(6) for j in range(i)])
+    # only among the markers
+    markers = np.sort(np.concatenate([still[:5], np.setdiff1d(np.arange(rig.V), still)[::3]]))
+    among = rigid_vertices(rig, among=markers)
+    assert set(still[:5]) <= set(among) and set(among) <= set(markers)
+    # no still vertex at all (a face mask): the least-moving 8%, at least 8
+    mask = make_rig(nx=12, ny=10, K=5, seed=21)
+    least = rigid_vertices(mask)
+    motion = np.linalg.norm(mask.deltas, axis=2).max(axis=0)
+    assert len(least) == 10 and motion[least].max() <= np.sort(motion)[9]
+    with pytest.raises(BlendrigError, match="max_count must be an integer >= 3"):
+        rigid_vertices(rig, max_count=2)
+    with pytest.raises(BlendrigError, match="rig must be a Rig"):
+        rigid_vertices(rig.neutral)
+
+
+def test_head_channels_and_remove_head_motion():
+    from blendrig.solve import head_channels, remove_head_motion
+
+    rng = np.random.default_rng(22)
+    angles = rng.uniform(-0.4, 0.4, (5, 3))  # yaw, pitch, roll (radians)
+    R = Rotation.from_euler("YXZ", angles).as_matrix()
+    H = Similarity(R, rng.normal(size=(5, 3)), np.ones(5))
+    ch = head_channels(H)
+    assert list(ch) == ["HeadYaw", "HeadPitch", "HeadRoll", "HeadX", "HeadY", "HeadZ"]
+    np.testing.assert_allclose(np.stack([ch["HeadYaw"], ch["HeadPitch"], ch["HeadRoll"]], 1), angles,
+                               atol=1e-12)
+    np.testing.assert_allclose(ch["HeadZ"], H.translation[:, 2])
+    # yaw alone turns about the up axis (y)
+    turn = Rotation.from_euler("y", [[0.3], [-0.2]]).as_matrix()
+    yaw = head_channels(Similarity(turn, np.zeros((2, 3)), np.ones(2)))
+    np.testing.assert_allclose(yaw["HeadYaw"], [0.3, -0.2])
+    np.testing.assert_allclose(np.abs([yaw["HeadPitch"], yaw["HeadRoll"]]), 0, atol=1e-12)
+    X = rng.normal(size=(5, 8, 3))
+    moved = H.apply(X)
+    moved[2, 3] = np.nan  # a marker not seen stays not seen
+    back = remove_head_motion(moved, H)
+    ok = ~np.isnan(moved)
+    np.testing.assert_allclose(back[ok], X[ok], atol=1e-12)
+    assert np.isnan(back[2, 3]).all() and np.isfinite(back[2, :3]).all()
+    lost = Similarity(np.where(np.arange(5)[:, None, None] == 1, np.nan, R), H.translation, H.scale)
+    assert np.isnan(head_channels(lost)["HeadYaw"][1]) and np.isnan(remove_head_motion(moved, lost)[1]).all()
+    with pytest.raises(BlendrigError, match="head_pose must be a batched Similarity"):
+        head_channels(H[0])
+
+
+@pytest.mark.slow
+def test_ict_solve_with_head_motion_is_close_to_the_solve_without(ict_rig, livelink_csv):
+    """The default rigid solve on the ICT rig (its own still vertices, no scale, trimmed):
+    random head motion of ±15° and ±5 cm plus 0.2 mm noise costs little accuracy."""
+    from blendrig import load_weights, map_to_rig
+    from blendrig.solve import solve_weights
+
+    T = 30
+    w = map_to_rig(load_weights(livelink_csv), ict_rig, clip=True).weights
+    w = w[np.linspace(0, len(w) - 1, T).astype(int)]
+    rng = np.random.default_rng(23)
+    noisy = evaluate(ict_rig, w) + rng.normal(scale=0.02, size=(T, ict_rig.V, 3))
+    R = Rotation.from_euler("xyz", rng.uniform(-15, 15, (T, 3)), degrees=True).as_matrix()
+    H = Similarity(R, rng.uniform(-5, 5, (T, 3)), np.ones(T))  # cm
+    still = solve_weights(ict_rig, noisy)
+    res = solve_weights(ict_rig, H.apply(noisy), rigid=True)
+    err = rotation_angle(np.matmul(res.head_pose.rotation, H.rotation.transpose(0, 2, 1)))
+    assert err.max() < 0.1  # degrees
+    np.testing.assert_allclose(res.head_pose.translation, H.translation, atol=0.02)  # cm
+    np.testing.assert_array_equal(res.head_pose.scale, 1.0)
+    base, moved = np.abs(still.weights - w).mean(), np.abs(res.weights - w).mean()
+    assert moved < 1.5 * base + 1e-3 and np.abs(res.weights - w).max() < 0.1
+    # the former default (every vertex, with scale) is biased by the expression
+    old = solve_weights(ict_rig, H.apply(noisy), rigid={"vertex_ids": np.arange(ict_rig.V), "scale": True})
+    old_err = rotation_angle(np.matmul(old.head_pose.rotation, H.rotation.transpose(0, 2, 1)))
+    assert old_err.max() > 5 * err.max() and np.abs(old.weights - w).mean() > 2 * moved

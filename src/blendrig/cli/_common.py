@@ -13,7 +13,8 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 __all__ = [
-    "Parser", "Formatter", "UserError", "add_command", "run_command", "emit", "note", "progress",
+    "Parser", "Formatter", "UserError", "add_command", "run_command", "EXIT_CLOSED_PIPE", "emit",
+    "note", "progress",
     "progress_bar", "Bar",
     "parse_frames", "existing_path", "output_path", "to_jsonable", "weights_for_rig",
 ]
@@ -52,8 +53,26 @@ def add_command(subparsers, name: str, func: Callable[[argparse.Namespace], dict
     return p
 
 
+#: Exit status when stdout or stderr is a pipe that closed early (``blendrig info face.glb | head
+#: -1``): the environment ended the output, which is no failure of blendrig, so it gets the user
+#: error status and nothing more is printed.
+EXIT_CLOSED_PIPE = 2
+
+
 def run_command(args: argparse.Namespace) -> int:
-    """Run ``args.func`` and map failures to exit statuses: 2 user error, 1 internal failure."""
+    """Run ``args.func`` and map failures to exit statuses: 2 user error, 1 internal failure.
+
+    A closed stdout or stderr (the reader of a pipe went away) ends the command quietly with
+    :data:`EXIT_CLOSED_PIPE`: no traceback, no "internal error", nothing left to flush at exit.
+    """
+    try:
+        return _run(args)
+    except BrokenPipeError:
+        _quiet_closed_pipes()
+        return EXIT_CLOSED_PIPE
+
+
+def _run(args: argparse.Namespace) -> int:
     from ..errors import BlendrigError
 
     import warnings
@@ -73,6 +92,8 @@ def run_command(args: argparse.Namespace) -> int:
         with warnings.catch_warnings():
             warnings.showwarning = one_line_warning
             result = args.func(args)
+    except BrokenPipeError:
+        raise  # run_command ends quietly
     except (BlendrigError, UserError) as exc:
         _fail(prog, str(exc))
         return 2
@@ -94,6 +115,26 @@ def run_command(args: argparse.Namespace) -> int:
     if getattr(args, "json", False):
         print(json.dumps(to_jsonable(result or {})), flush=True)
     return 0
+
+
+def _quiet_closed_pipes() -> None:
+    """Point a closed stdout/stderr at /dev/null, so that what is still buffered for it cannot
+    fail again when the interpreter flushes at exit ("Exception ignored ... BrokenPipeError")."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+            continue  # nothing pending, or the stream still works
+        except (BrokenPipeError, OSError, ValueError):
+            pass
+        try:
+            fd = stream.fileno()
+        except (AttributeError, OSError, ValueError):
+            continue  # not a file descriptor (an in-memory stream): nothing flushes it at exit
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, fd)
+        finally:
+            os.close(devnull)
 
 
 def _fail(prog: str, message: str) -> None:
@@ -238,3 +279,22 @@ def weights_for_rig(args: argparse.Namespace, rig, animation, *, fps: float | No
     if curves.report():
         note(args, "note: " + curves.report())
     return curves.times, curves.weights
+
+
+def add_neutral_option(p) -> None:
+    """``--neutral NAME``: the neutral of an OBJ/PLY folder (see :func:`load_rig`)."""
+    p.add_argument("--neutral", metavar="NAME",
+                   help="the neutral mesh of an OBJ or PLY folder whose file names do not say "
+                        "which one it is (a file name in the folder, or a path)")
+
+
+def load_rig(path, neutral: str | None = None):
+    """``blendrig.load(path)``, with ``neutral=`` for an OBJ/PLY folder when ``--neutral`` is given."""
+    from ..io import load
+
+    if neutral is None:
+        return load(path)
+    if path.suffix.lower() in (".glb", ".gltf", ".npz"):
+        raise UserError(f"--neutral names the neutral mesh of an OBJ or PLY folder; {path} is a "
+                        f"{path.suffix} file, which holds its own neutral")
+    return load(path, neutral=neutral)

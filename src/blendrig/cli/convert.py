@@ -7,7 +7,7 @@ import argparse
 
 from ..names import STYLES
 from ..rig import UNITS
-from ._common import add_command, emit, existing_path, note
+from ._common import add_command, add_neutral_option, emit, existing_path, load_rig, note
 
 
 def register(subparsers) -> None:
@@ -31,6 +31,7 @@ def register(subparsers) -> None:
         ],
     )
     p.add_argument("input", metavar="IN", type=existing_path, help="the rig to read")
+    add_neutral_option(p)
     p.add_argument("output", metavar="OUT", help="the file or folder to write")
     p.add_argument("--names", choices=STYLES, help="rename the targets to this convention")
     p.add_argument("--units", choices=tuple(UNITS), help="scale positions to these units")
@@ -40,10 +41,10 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> dict:
     from ..errors import BlendrigError
-    from ..io import load, save
+    from ..io import save
     from ..names import convert_names
 
-    rig = load(args.input)
+    rig = load_rig(args.input, args.neutral)
     if args.from_units:
         rig = rig.replace(units=args.from_units)
     if args.names:

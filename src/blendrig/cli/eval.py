@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import add_command, emit, existing_path, output_path, progress, weights_for_rig
+from ._common import (add_command, add_neutral_option, emit, existing_path, load_rig, output_path,
+                      progress, weights_for_rig)
 
 # Frames evaluated per step of the progress bar (large enough to keep the matrix product fast).
 CHUNK = 128
@@ -36,6 +37,7 @@ def register(subparsers) -> None:
         ],
     )
     p.add_argument("rig", metavar="RIG", type=existing_path, help="the rig file or folder")
+    add_neutral_option(p)
     p.add_argument("weights", metavar="WEIGHTS", type=existing_path, help="the weight curves")
     p.add_argument("-o", "--output", metavar="OUT", required=True, type=output_path,
                    help="the .glb/.gltf, .npz or folder to write")
@@ -74,9 +76,9 @@ def write_animated_glb(rig, path: Path, times: np.ndarray, weights: np.ndarray) 
 
 
 def run(args: argparse.Namespace) -> dict:
-    from ..io import load, load_weights
+    from ..io import load_weights
 
-    rig = load(args.rig)
+    rig = load_rig(args.rig, args.neutral)
     animation = load_weights(args.weights)
     times, weights = weights_for_rig(args, rig, animation, fps=args.fps, clip=args.clip)
     out: Path = args.output

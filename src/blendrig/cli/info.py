@@ -6,7 +6,7 @@ import argparse
 
 import numpy as np
 
-from ._common import add_command, emit, existing_path
+from ._common import add_command, add_neutral_option, emit, existing_path, load_rig
 
 # A target "moves" a vertex when it displaces it by more than this fraction of the neutral's
 # bounding-box diagonal (the issue's definition).
@@ -23,15 +23,18 @@ def register(subparsers) -> None:
             bounding-box diagonal), in-betweens, combination shapes and units. For a glb/gltf
             with a "weights" animation it also gives the animation's length and weight range.
 
-            RIG is a .glb/.gltf, a rig .npz, an OBJ folder (or its neutral OBJ) or a PLY folder.
+            RIG is a .glb/.gltf, a rig .npz, an OBJ folder (or its neutral OBJ) or a PLY folder;
+            --neutral names the neutral of a folder where no file name says "neutral".
         """,
         examples=[
             "blendrig info face.glb",
             "blendrig info ../shared/data/ict-facekit/generic_neutral_mesh.obj",
+            "blendrig info scans/ --neutral base.obj",
             "blendrig info face.npz --json | tail -1 | python -m json.tool",
         ],
     )
     p.add_argument("rig", metavar="RIG", type=existing_path, help="the rig file or folder")
+    add_neutral_option(p)
 
 
 def describe(rig) -> dict:
@@ -88,9 +91,7 @@ def describe_animation(path) -> dict | None:
 
 
 def run(args: argparse.Namespace) -> dict:
-    from ..io import load
-
-    rig = load(args.rig)
+    rig = load_rig(args.rig, args.neutral)
     result = {"rig": str(args.rig), **describe(rig), "animation": describe_animation(args.rig)}
     emit(args, format_table(result))
     return result

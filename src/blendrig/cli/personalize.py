@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import add_command, emit, existing_path, note, output_path
+from ._common import add_command, add_neutral_option, emit, existing_path, load_rig, note, output_path
 
 
 def register(subparsers) -> None:
@@ -36,6 +36,7 @@ def register(subparsers) -> None:
     )
     p.add_argument("--template", required=True, type=existing_path, metavar="RIG",
                    help="the template rig (same topology as the capture)")
+    add_neutral_option(p)
     p.add_argument("--capture", required=True, type=existing_path, metavar="CAPTURE",
                    help="sequence .npz (frames, weights, names) or frames (.npz, OBJ/PLY folder)")
     p.add_argument("--capture-weights", type=existing_path, metavar="WEIGHTS",
@@ -125,7 +126,7 @@ def load_capture(template, capture: Path, weights_path: Path | None):
 
 def run(args: argparse.Namespace) -> dict:
     from ..errors import BlendrigError
-    from ..io import load, save
+    from ..io import save
     from ..personalize import personalize_session
 
     if args.retarget is not None and args.report is None:
@@ -133,7 +134,7 @@ def run(args: argparse.Namespace) -> dict:
     if args.retarget_frames < 1:
         raise BlendrigError(f"--retarget-frames must be >= 1; got {args.retarget_frames}")
     ridge, exclude = _ridge(args.ridge), _exclude(args.exclude)
-    template = load(args.template)
+    template = load_rig(args.template, args.neutral)
     frames, weights, names, faces = load_capture(template, args.capture, args.capture_weights)
     retargeting = None
     if args.retarget is not None:  # read before the long work: a bad file fails at once

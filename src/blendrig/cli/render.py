@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import UserError, add_command, emit, existing_path, output_path, parse_frames, weights_for_rig
+from ._common import (UserError, add_command, add_neutral_option, emit, existing_path, load_rig, note,
+                      output_path, parse_frames, weights_for_rig)
 
 VIEWS = ("front", "three-quarter", "side")
 # Frames on a contact sheet when --weights is given without --frames.
@@ -20,7 +21,11 @@ def register(subparsers) -> None:
         summary="render a still or a contact sheet of frames to PNG",
         description="""
             Render RIG to a PNG with a fixed camera (no display or GPU needed). Without
-            --weights: a still of the rig at its default weights, posed further with --set.
+            --weights: a still of the rig at its default weights, posed further with --set
+            (names matched across conventions as in `eval`: JawOpen, jawOpen and EyeBlinkLeft
+            find jawOpen and eyeBlink_L; a whole channel such as browInnerUp sets both halves
+            browInnerUp_L and browInnerUp_R; a weight outside a target's limits is rendered as
+            given, with a note).
             With --weights (a CSV, animation .npz or glb animation; names matched as in `eval`):
             one frame is a still, several frames a contact sheet with each frame's index and
             time as its title. --weights without --frames shows six evenly spaced frames.
@@ -29,16 +34,19 @@ def register(subparsers) -> None:
         examples=[
             "blendrig render face.glb -o face.png",
             "blendrig render face.glb --set jawOpen=0.8 --set eyeBlink_L=1 -o pose.png",
+            "blendrig render face.glb --set JawOpen=0.8 --set EyeBlinkLeft=1 --set browInnerUp=0.5 -o pose.png",
             "blendrig render face.glb --weights take.csv --frames 0,100,200 --view three-quarter -o sheet.png",
         ],
     )
     p.add_argument("rig", metavar="RIG", type=existing_path, help="the rig file or folder")
+    add_neutral_option(p)
     p.add_argument("-o", "--output", metavar="OUT.png", required=True, type=output_path, help="the PNG to write")
     p.add_argument("--weights", metavar="W", type=existing_path, help="weight curves to take frames from")
     p.add_argument("--frames", type=parse_frames,
                    help="frame indices into --weights: 0,100,200 or start:stop:step")
     p.add_argument("--set", dest="pose", action="append", default=[], metavar="NAME=WEIGHT",
-                   help="set a target's weight for the still (repeatable)")
+                   help="set a target's weight for the still (repeatable; ARKit, Live Link and "
+                        "_L/_R spellings)")
     p.add_argument("--view", choices=VIEWS, default="front", help="camera direction (default: front)")
     p.add_argument("--size", type=_size, default=512, help="pixels per frame, width and height (default: 512)")
     p.add_argument("--shading", choices=("smooth", "flat"), default="smooth", help="default: smooth")
@@ -55,18 +63,55 @@ def _size(text: str) -> int:
     return value
 
 
-def _pose(rig, items: list[str]) -> np.ndarray:
+def _pose(args, rig, items: list[str]) -> tuple[np.ndarray, dict[str, float]]:
+    """The still's weights (K,): the rig's defaults with each ``NAME=WEIGHT`` applied to the
+    targets NAME means (:func:`blendrig.names.map_names`); and what was set, by target."""
     weights = np.array(rig.default_weights, dtype=np.float64)
+    chosen: dict[str, float] = {}
     for item in items:
         name, sep, value = item.partition("=")
+        name = name.strip()
         try:
             w = float(value)
         except ValueError:
-            sep = ""
-        if not sep or not name:
-            raise UserError(f"--set takes NAME=WEIGHT (e.g. jawOpen=0.5); got {item!r}")
-        weights[rig.index(name.strip())] = w
-    return weights
+            w = float("nan")
+        if not sep or not name or not np.isfinite(w):
+            raise UserError(f"--set takes NAME=WEIGHT with a finite weight (e.g. jawOpen=0.5); got {item!r}")
+        for target in _targets_named(rig, name):
+            k = rig.index(target)
+            weights[k] = w
+            chosen[target] = w
+            lo, hi = (float(x) for x in rig.limits[k])
+            if not lo <= w <= hi:
+                note(args, f"note: --set {item}: {target} = {w:g} is outside its limits "
+                           f"[{lo:g}, {hi:g}]; evaluated as given")
+            if rig.muted[k]:
+                note(args, f"note: --set {item}: {target} is muted in this rig, so it does not show")
+    return weights, chosen
+
+
+def _targets_named(rig, name: str) -> list[str]:
+    """The rig's targets that ``name`` means: itself, or its spelling in the rig's convention
+    (ARKit ``jawOpen`` / Live Link ``JawOpen``, ``EyeBlinkLeft`` / ``_L``, ``_R``), or both halves
+    of a whole channel (``browInnerUp`` -> ``browInnerUp_L``, ``browInnerUp_R``)."""
+    import difflib
+
+    from ..errors import BlendrigError
+    from ..names import map_names
+
+    if name in rig.names:
+        return [name]
+    try:
+        pairs = map_names([name], rig.names).pairs
+    except BlendrigError:
+        pairs = ()
+    if pairs:
+        return [t for _, t in pairs]
+    lower = {n.lower(): n for n in rig.names}
+    close = [lower[c] for c in difflib.get_close_matches(name.lower(), list(lower), n=3, cutoff=0.6)]
+    hint = f"; close: {', '.join(close)}" if close else f" (`blendrig info` lists its {rig.K} targets)"
+    raise BlendrigError(f"--set {name}: the rig has no target of that name in any naming convention "
+                        f"(ARKit, Live Link, _L/_R){hint}")
 
 
 def render_frames(rig, weights: np.ndarray, titles: list[str] | None, path: Path, *, view: str = "front",
@@ -88,13 +133,14 @@ def render_frames(rig, weights: np.ndarray, titles: list[str] | None, path: Path
 
 def run(args: argparse.Namespace) -> dict:
     from ..errors import BlendrigError
-    from ..io import load, load_weights
+    from ..io import load_weights
 
-    rig = load(args.rig)
+    rig = load_rig(args.rig, args.neutral)
+    chosen: dict[str, float] = {}
     if args.weights is None:
         if args.frames:
             raise UserError("--frames needs --weights (the curves to take the frames from)")
-        weights, titles, indices = _pose(rig, args.pose), None, []
+        (weights, chosen), titles, indices = _pose(args, rig, args.pose), None, []
     else:
         if args.pose:
             raise UserError("--set poses a still; it cannot be combined with --weights")
@@ -113,4 +159,4 @@ def run(args: argparse.Namespace) -> dict:
     kind = "contact sheet" if titles else "still"
     emit(args, f"wrote {out} ({kind}" + (f" of frames {', '.join(map(str, indices))}" if titles else "") + ")")
     return {"output": str(out), "frames": [int(i) for i in indices], "kind": kind,
-            "view": args.view, "size": args.size}
+            "view": args.view, "size": args.size, "set": chosen}

@@ -30,11 +30,17 @@ def register(subparsers) -> None:
             inside the rig's slider limits (--no-bounds: unconstrained), with optional L2
             (--l2) and L1 (--l1, sparse weights) terms.
 
-            --markers fits only the listed vertex ids. --rigid removes head motion first with a
-            robust similarity alignment on the rigid vertices (--rigid-vertices, else the
-            rig's metadata, else a vertex_indices.json beside the rig, else all vertices).
-            --smooth runs the Kalman/RTS smoother over the solved curves. Frames with NaN are
-            skipped and reported (--nan error to stop instead).
+            --markers fits only the listed vertex ids (FRAMES then holds those markers, or whole
+            meshes). --rigid removes head motion first: a robust (trimmed) rigid alignment on
+            the rigid vertices — --rigid-vertices, else the rig's metadata, else a
+            vertex_indices.json beside the rig, else the vertices the rig's targets move least
+            (how many, and from where, is reported); --scale fits a scale per frame too. With
+            --rigid the head pose is written out: as channels HeadYaw, HeadPitch, HeadRoll
+            (radians; R = Ry(yaw) Rx(pitch) Rz(roll) about the rig's axes) and HeadX, HeadY,
+            HeadZ (rig units) of a CSV or .npz OUT, and as columns of --per-frame (a glb holds
+            the weights only). --smooth runs the Kalman/RTS smoother over the solved curves.
+            Frames with NaN (missing markers, dropouts) are skipped and reported (--nan error
+            to stop instead).
         """,
         examples=[
             "blendrig solve face.glb capture.npz -o weights.csv --json",
@@ -52,13 +58,16 @@ def register(subparsers) -> None:
     p.add_argument("--l1", type=_nonneg, default=0.0, help="L1 weight: larger gives sparser weights (default 0)")
     p.add_argument("--markers", metavar="FILE", type=existing_path,
                    help="fit only these vertex ids (one per line, .npy or .json)")
-    p.add_argument("--rigid", action="store_true", help="remove head motion first (robust Procrustes)")
+    p.add_argument("--rigid", action="store_true",
+                   help="remove head motion first (robust rigid alignment); writes the head pose")
     p.add_argument("--rigid-vertices", metavar="FILE", type=existing_path,
                    help="rigid vertex ids for --rigid (one per line, .npy or .json)")
+    p.add_argument("--scale", action="store_true",
+                   help="with --rigid: fit a scale per frame too (default: rigid motion only)")
     p.add_argument("--nan", choices=("skip", "error"), default="skip",
                    help="frames holding NaN: skip and report them (default) or stop")
     p.add_argument("--per-frame", metavar="FILE", type=output_path,
-                   help="write every frame's errors to this CSV")
+                   help="write every frame's errors (and, with --rigid, head pose) to this CSV")
     p.add_argument("--fps", type=_positive, help="frame rate when FRAMES carries no times (default 30)")
     _smoothing(p)
 
@@ -173,20 +182,25 @@ def read_ids(path: Path, what: str, keys: tuple[str, ...] = ()) -> np.ndarray:
     return ids.astype(np.int64)
 
 
-def _default_rigid(args, rig) -> np.ndarray | None:
+def _rigid_ids(args, rig, markers) -> tuple[np.ndarray, str]:
+    """The rigid vertex ids for --rigid and where they came from."""
+    from ..solve.rigid import rigid_vertices
+
     if args.rigid_vertices is not None:
-        return read_ids(args.rigid_vertices, "rigid", RIGID_KEYS)
+        return read_ids(args.rigid_vertices, "rigid", RIGID_KEYS), str(args.rigid_vertices)
+    usable = (lambda ids: markers is None or np.isin(ids, markers).sum() >= 3)  # noqa: E731
     if "rigid_vertices" in rig.metadata:
-        return np.asarray(rig.metadata["rigid_vertices"], dtype=np.int64)
+        ids = np.asarray(rig.metadata["rigid_vertices"], dtype=np.int64)
+        if usable(ids):
+            return ids, "the rig's metadata"
     base = args.rig if args.rig.is_dir() else args.rig.parent
     beside = base / "vertex_indices.json"
     if beside.is_file():
         ids = read_ids(beside, "rigid", RIGID_KEYS)
-        if ids.max() < rig.V:
-            note(args, f"note: --rigid uses the {len(ids)} rigid vertices of {beside}")
-            return ids
-    note(args, "note: --rigid without a rigid vertex list aligns on all vertices (trimmed)")
-    return None
+        if ids.max() < rig.V and usable(ids):
+            return ids, str(beside)
+    ids = rigid_vertices(rig, among=markers)
+    return ids, "the vertices the rig's targets move least" + (" (among the markers)" if markers is not None else "")
 
 
 def _times(T: int, times, fps) -> np.ndarray:
@@ -204,8 +218,9 @@ def _smooth(args, W: np.ndarray, times: np.ndarray, rig, bounded: bool) -> np.nd
                           limits=rig.limits if bounded else None)
 
 
-def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray) -> str:
-    """Write the solved curves (finite rows only) by OUT's suffix; returns what was written."""
+def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=None) -> str:
+    """Write the solved curves (finite rows only) by OUT's suffix, with extra ``channels``
+    ((T,) arrays, e.g. the head pose) where the format holds them; returns what was written."""
     from ..animation import Animation
     from ..errors import BlendrigError
 
@@ -216,7 +231,8 @@ def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray) -> str:
     ok = np.isfinite(W).all(axis=1)
     if not ok.any():
         raise BlendrigError("no frame could be solved; nothing to write")
-    anim = Animation(times[ok], W[ok], rig.names)
+    anim = Animation(times[ok], W[ok], rig.names,
+                     channels={k: np.asarray(v)[ok] for k, v in (channels or {}).items()})
     if suffix in (".glb", ".gltf"):
         from ..io.gltf_write import write_gltf
 
@@ -226,30 +242,6 @@ def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray) -> str:
 
     save_weights(anim, out)
     return "weights CSV" if suffix == ".csv" else "animation .npz"
-
-
-def _errors(rig, frames: np.ndarray, W: np.ndarray, ids) -> tuple[np.ndarray, np.ndarray]:
-    """Per-frame RMSE and worst vertex distance of weights W against frames (observed ids)."""
-    from ..evaluate import evaluate
-
-    T = len(W)
-    rmse = np.full(T, np.nan)
-    worst = np.full(T, np.nan)
-    for i in range(0, T, 64):
-        w = W[i:i + 64]
-        ok = np.isfinite(w).all(axis=1)
-        if not ok.any():
-            continue
-        face = evaluate(rig, w[ok])
-        f = frames[i:i + 64][ok]
-        if ids is not None:
-            face = face[:, ids]
-            f = f if f.shape[1] == len(ids) else f[:, ids]
-        d = np.linalg.norm(face - f, axis=-1)
-        idx = np.arange(i, i + len(w))[ok]
-        rmse[idx] = np.sqrt(np.mean(d * d, axis=1))
-        worst[idx] = d.max(axis=1)
-    return rmse, worst
 
 
 def write_per_frame(path: Path, columns: dict[str, np.ndarray]) -> None:
@@ -271,78 +263,60 @@ def write_per_frame(path: Path, columns: dict[str, np.ndarray]) -> None:
 
 
 def _summary(rmse: np.ndarray) -> tuple[float | None, int | None]:
+    """(RMSE over the solved frames, the frame of the largest per-frame value)."""
     ok = np.isfinite(rmse)
     if not ok.any():
         return None, None
     return float(np.sqrt(np.mean(rmse[ok] ** 2))), int(np.nanargmax(rmse))
 
 
-def _npz_with_gaps(path: Path, rig):
-    """A sequence .npz whose frames hold NaN (capture dropouts), read directly so --nan can
-    skip them (a Sequence holds finite frames only); (None, None) for anything else."""
-    from ..errors import FormatError, ShapeError
-
-    if path.suffix.lower() != ".npz" or not path.is_file():
-        return None, None
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            if "frames" not in data.files:
-                return None, None
-            frames = np.asarray(data["frames"])
-            if frames.dtype.kind != "f" or np.isfinite(frames).all():
-                return None, None
-            times = np.asarray(data["times"], dtype=np.float64) if "times" in data.files else None
-    except (OSError, ValueError) as exc:
-        raise FormatError(path, f"not a readable .npz ({exc})") from None
-    if frames.ndim != 3 or frames.shape[1:] != (rig.V, 3):
-        raise ShapeError(f"frames in {path} must have shape (T, {rig.V}, 3) to match the rig; got {frames.shape}")
-    return np.array(frames, dtype=np.float64), times
-
-
 # ---------------------------------------------------------------------------- commands
 def run_solve(args: argparse.Namespace) -> dict:
     from ..io import load
     from ..io.sequence import load_sequence
-    from ..solve import solve_weights
+    from ..solve import frame_errors, solve_weights
+    from ..solve.head import remove_head_motion
 
     start = time.perf_counter()
-    rig = load(args.rig)
-    frames, seq_times = _npz_with_gaps(args.frames, rig)
-    if frames is None:
-        seq = load_sequence(args.frames, rig=rig)
-        frames = np.array(seq.frames, dtype=np.float64)  # a writable copy: --rigid aligns in place
-        seq_times = seq.times
-    T = len(frames)
-    times = _times(T, seq_times, args.fps)
-    markers = read_ids(args.markers, "marker", MARKER_KEYS) if args.markers else None
     if args.rigid_vertices is not None and not args.rigid:
         raise UserError("--rigid-vertices needs --rigid")
-    rotation_deg = None
+    if args.scale and not args.rigid:
+        raise UserError("--scale needs --rigid")
+    rig = load(args.rig)
+    markers = read_ids(args.markers, "marker", MARKER_KEYS) if args.markers else None
+    # NaN (not captured) stays NaN: the solve skips those frames. Marker frames hold L
+    # vertices, not the rig's V: solve_weights checks their shape
+    evaluated = args.frames.suffix.lower() in (".glb", ".gltf")
+    seq = load_sequence(args.frames, rig=rig if markers is None or evaluated else None)
+    frames = seq.frames
+    T = len(frames)
+    times = _times(T, seq.times, args.fps)
+    rigid, rigid_info = False, None
     if args.rigid:
-        from ..solve.rigid import align_frames, rotation_angle
-
-        ids = _default_rigid(args, rig)
-        finite = np.isfinite(frames).all(axis=(1, 2))
-        if not finite.all() and args.nan == "error":
-            bad = np.flatnonzero(~finite)
-            raise UserError(f"frames contain NaN or inf in {bad.size} frame(s) (first: "
-                            f"{', '.join(map(str, bad[:8]))}); use --nan skip to skip them")
-        if finite.any():
-            aligned, H = align_frames(frames[finite], rig.neutral, vertices=ids)
-            frames[finite] = aligned
-            rotation_deg = np.full(T, np.nan)
-            rotation_deg[finite] = rotation_angle(H.rotation)
+        ids, source = _rigid_ids(args, rig, markers)
+        rigid = {"vertex_ids": ids, "scale": bool(args.scale)}
+        rigid_info = {"count": int(len(ids)), "source": source}
     bounded = not args.no_bounds
     with progress_bar(args, T, "solving") as bar:
         res = solve_weights(rig, frames, bounds=bounded, l2=args.l2, l1=args.l1,
-                            vertices=markers, nan=args.nan, progress=bar)
+                            vertex_ids=markers, rigid=rigid, nan=args.nan, progress=bar)
+    if rigid_info is not None:
+        note(args, f"note: --rigid aligned on {rigid_info['count']} rigid vertices from "
+                   f"{rigid_info['source']} ({'with' if args.scale else 'no'} scale)")
     W = np.array(res.weights, dtype=np.float64)
     rmse, worst = np.asarray(res.rmse, dtype=float), np.asarray(res.max_error, dtype=float)
+    channels = {}
+    if res.head_pose is not None:
+        from ..solve import head_channels
+        from ..solve.rigid import rotation_angle
+
+        channels = head_channels(res.head_pose)
     if args.smooth:
         W = _smooth(args, W, times, rig, bounded)
         W[np.asarray(res.skipped, dtype=np.int64)] = np.nan  # keep skipped frames out
-        rmse, worst = _errors(rig, frames, W, markers)
-    kind = write_weights(rig, args.output, times, W)
+        seen = frames if res.head_pose is None else remove_head_motion(frames, res.head_pose)
+        rmse, worst = frame_errors(rig, seen, W, vertex_ids=markers)
+    kind = write_weights(rig, args.output, times, W, channels)
     skipped = [int(i) for i in res.skipped]
     if skipped:
         note(args, f"note: skipped {len(skipped)} frame(s) with NaN (first: "
@@ -350,18 +324,24 @@ def run_solve(args: argparse.Namespace) -> dict:
     if args.per_frame:
         cols = {"frame": np.arange(T), "time": times, "rmse": rmse, "max_error": worst,
                 "skipped": np.isin(np.arange(T), skipped).astype(int)}
-        if rotation_deg is not None:
-            cols["head_rotation_deg"] = rotation_deg
+        if res.head_pose is not None:
+            cols["head_rotation_deg"] = rotation_angle(res.head_pose.rotation)
+            cols.update(channels)
         write_per_frame(args.per_frame, cols)
     total, worst_frame = _summary(rmse)
+    _, worst_vertex_frame = _summary(worst)
     max_error = float(np.nanmax(worst)) if np.isfinite(worst).any() else None
     seconds = time.perf_counter() - start
-    emit(args, f"wrote {args.output} ({kind}): {T} frames, RMSE {total if total is not None else float('nan'):.4g}"
-               f" {rig.units or 'units'}, worst vertex {max_error if max_error is not None else float('nan'):.4g}"
-               f" at frame {worst_frame}, {seconds:.2f} s")
+    units = rig.units or "units"
+    fmt = lambda v: f"{v:.4g}" if v is not None else "nan"  # noqa: E731
+    emit(args, f"wrote {args.output} ({kind}): {T} frames, RMSE {fmt(total)} {units} "
+               f"(worst frame {worst_frame}: {fmt(None if worst_frame is None else float(rmse[worst_frame]))}), "
+               f"worst vertex {fmt(max_error)} at frame {worst_vertex_frame}, {seconds:.2f} s")
     return {"output": str(args.output), "frames": T, "rmse": total, "max_error": max_error,
-            "worst_frame": worst_frame, "seconds": seconds, "skipped": skipped,
-            "method": res.method, "rigid": bool(args.rigid),
+            "worst_frame": worst_frame, "worst_vertex_frame": worst_vertex_frame,
+            "seconds": seconds, "skipped": skipped, "method": res.method, "rigid": bool(args.rigid),
+            "rigid_vertices": rigid_info, "scale": bool(args.scale),
+            "head_pose_channels": sorted(channels) if channels else None,
             "smooth": args.smoother if args.smooth else None, "units": rig.units}
 
 

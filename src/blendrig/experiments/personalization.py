@@ -26,8 +26,7 @@ from ..rig import Rig
 from .ict import ASYMMETRIC_POSES, ICT_FACE_VERTICES, face_region
 from ..personalize import lsq
 from ..analysis.metrics import top_frames
-from ..personalize.augment import augment
-from ..personalize.regression import capture_weights, personalize
+from ..personalize.regression import capture_weights
 from ..personalize.retarget import retarget_weights
 
 __all__ = ["Person", "make_person", "make_capture", "face_region", "run_experiment",
@@ -230,32 +229,38 @@ def run_experiment(
     ae_epochs : train the autoencoder this many epochs too (0: skip; needs torch)
     planted : scale of the planted shape (see :func:`make_person`; 0: a control without it)
     """
+    from ..personalize import personalize_session
+
     t0 = time.perf_counter()
     W = capture_weights(template, weights, names)
     T = len(W)
     n_train = int(round(train_fraction * T))
     if not 0 < n_train < T:
         raise BlendrigError(f"train_fraction must leave frames on both sides; got {train_fraction}")
-    train, held = np.arange(n_train), np.arange(n_train, T)
     person = make_person(template, identity, seed=seed, planted=planted)
     F, broken, wp = make_capture(person, W, template.names, broken_every=broken_every, seed=seed + 1)
     secs = {"build": time.perf_counter() - t0}
     t = time.perf_counter()
-    pers = personalize(template, F, W, ridge=ridge, exclude=exclude, train=train, tie=tie)
-    secs["personalize"] = time.perf_counter() - t
+    # the pipeline a user runs (blendrig personalize): generation, broken frames, augmentation
+    session = personalize_session(template, F, W, ridge=ridge, exclude=exclude,
+                                  heldout=(T - n_train) / T, max_targets=max_targets,
+                                  target_fraction=target_fraction, autoencoder_epochs=ae_epochs,
+                                  seed=seed, tie=tie)
+    secs.update(session.seconds)
+    secs["session"] = time.perf_counter() - t
+    pers, aug = session.personalization, session.augmentation
+    held = session.heldout
+    train = np.arange(held[0] if len(held) else T)
     secs["generation"] = pers.fit.seconds
     own = fitted_neutral(template, F, W, pers.train)
     mse = {"template": pers.mse_template, "lr": pers.mse_lr,
            "template_own_neutral": _mse_of(F, own, template.deltas, W),
-           "template_true_neutral": _mse_of(F, person.neutral, template.deltas, W)}
-    t = time.perf_counter()
-    aug = augment(pers.rig, F, W, exclude=pers.excluded, train=train, max_targets=max_targets,
-                  target_fraction=target_fraction, ridge=max(pers.fit.ridge, 1e-6), mse=pers.mse_lr,
-                  tie=pers.fit.tie_map)
-    secs["augment"] = time.perf_counter() - t
-    # step 5 (weights of new captures by the bounded solver) is augment's last weight solve,
-    # which covers the held-out frames too; they took no part in any fit
-    mse["augmented"] = aug.mse_after
+           "template_true_neutral": _mse_of(F, person.neutral, template.deltas, W),
+           # step 5 (weights of new captures by the bounded solver) is augment's last weight
+           # solve, which covers the held-out frames too; they took no part in any fit
+           "augmented": aug.mse_after}
+    if session.autoencoder is not None:
+        mse["ae"] = session.autoencoder.frame_mse(F, W)
     corr = float("nan")
     if aug.steps:
         d = aug.rig.deltas[aug.rig.index(aug.steps[0].name)].ravel()
@@ -268,26 +273,15 @@ def run_experiment(
              "template_own_neutral": clean_mse(person, W, tn, own, template.deltas, W),
              "template_true_neutral": clean_mse(person, W, tn, person.neutral, template.deltas, W)}
     result = ExperimentResult(template, person, W, train, held, broken, wp, pers, aug, mse,
-                              clean=clean, own_neutral=own,
+                              clean=clean, own_neutral=own, autoencoder=session.autoencoder,
                               correlation=corr, seconds=secs, frames=F if keep_frames else None)
     usable_train = np.setdiff1d(train, pers.excluded)
-    result.table2 = [{"method": "template", "seconds": 0.0,
-                      "rmse": result.rmse("template", usable_train),
-                      "rmse_heldout": result.rmse("template", np.setdiff1d(held, broken))},
-                     {"method": "linear regression", "seconds": pers.fit.seconds,
-                      "rmse": result.rmse("lr", usable_train),
-                      "rmse_heldout": result.rmse("lr", np.setdiff1d(held, broken))}]
-    if ae_epochs:
-        from ..personalize.autoencoder import Autoencoder
-
-        t = time.perf_counter()
-        ae = Autoencoder(epochs=ae_epochs, seed=seed).fit(F, W, train=usable_train, template=template)
-        secs["autoencoder"] = time.perf_counter() - t
-        mse["ae"] = ae.frame_mse(F, W)
-        result.autoencoder = ae
-        result.table2.append({"method": "autoencoder", "seconds": secs["autoencoder"],
-                              "rmse": result.rmse("ae", usable_train),
-                              "rmse_heldout": result.rmse("ae", np.setdiff1d(held, broken))})
+    clean_held = np.setdiff1d(held, broken)
+    result.table2 = [{"method": "template", "seconds": 0.0, "rmse": result.rmse("template", usable_train),
+                      "rmse_heldout": result.rmse("template", clean_held)}]
+    for row in session.table2:
+        key = "lr" if row["method"] == "linear regression" else "ae"
+        result.table2.append({**row, "rmse_heldout": result.rmse(key, clean_held)})
     result.retarget = _retarget_checks(result, W[held])
     secs["total"] = time.perf_counter() - t0
     return result

@@ -3,8 +3,8 @@
 | suffix | rig | weights (Animation) | frames (Sequence) |
 |---|---|---|---|
 | ``.glb`` / ``.gltf`` | morph targets | "weights" animation channels | the animation evaluated |
-| OBJ folder / ``.obj`` | neutral + target OBJs | — | a folder of OBJs |
-| PLY folder / ``.ply`` | neutral + target PLYs | — | — |
+| OBJ folder / ``.obj`` | neutral + target OBJs (one ``.obj`` file: a rig without targets) | — | a folder of OBJs |
+| PLY folder / ``.ply`` | neutral + target PLYs (one ``.ply`` file: a rig without targets) | — | — |
 | ``.npz`` | rig .npz | animation .npz | sequence .npz |
 | ``.csv`` | — | plain or Live Link Face CSV | — |
 """
@@ -62,7 +62,13 @@ def load(path, **options):
 
 def save(rig, path, **options) -> Path:
     """Write ``rig`` to a glb/gltf file, a rig .npz, or an OBJ/PLY folder (a path without suffix
-    or ending in ``/`` is an OBJ folder). Atomic: a failed write leaves an existing file intact."""
+    or ending in ``/`` is an OBJ folder). Atomic: a failed write leaves an existing file intact.
+
+    ``face.obj`` / ``face.ply`` name one mesh file, which holds one mesh: a rig without targets
+    is written there; a rig with targets is a BlendrigError that asks for a folder path (such
+    as ``face/``, which gets ``neutral.obj`` and one OBJ per target). A path that is already a
+    folder is written as a folder whatever its name.
+    """
     p = Path(path)
     kind = "obj" if (p.suffix == "" or p.is_dir()) else _kind(p)
     if kind == "gltf":

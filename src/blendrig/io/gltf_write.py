@@ -36,8 +36,9 @@ from ..evaluate import basis, expand_weights, expanded_names
 from ..geometry import vertex_normals
 from ..rig import Rig
 from .glb import write_glb, write_gltf_json
+from .gltf_keys import KEY_TOL, MAX_SPLIT, linear_keys
 
-__all__ = ["write_gltf", "FORMAT_VERSION"]
+__all__ = ["write_gltf", "animation_samples", "FORMAT_VERSION", "KEY_TOL"]
 
 FORMAT_VERSION = 1
 FLOAT, UINT, USHORT = 5126, 5125, 5123
@@ -200,19 +201,54 @@ def target_normals(neutral: np.ndarray, deltas: np.ndarray, faces: np.ndarray, *
 
 
 # --------------------------------------------------------------------------- animation
-def animation_samples(rig: Rig, animation: Animation):
+def animation_samples(rig: Rig, animation: Animation, *, tol: float = KEY_TOL):
     """glTF sampler data for a weights channel over all morph targets of ``rig``.
 
-    Returns ``(times (T,) float32, outputs (T*K_all,) or (3*T*K_all,) float32, interpolation)``.
-    The outputs are the derived weights (:func:`blendrig.evaluate.expand_weights`), so a plain
-    player shows in-betweens and combinations correctly. CUBICSPLINE is kept (tangents muted
-    like the weights) when the rig has no in-betweens or combinations; otherwise the derived
-    weights are not a cubic of the sliders, so the curve is written LINEAR at the key times.
-    Muted targets get weight 0 (a plain player must not show them). Extra channels of the
-    animation are not written.
+    Returns ``(times (T',) float32, outputs (T'*K_all,) or (3*T'*K_all,) float32,
+    interpolation)``. The outputs are the derived weights (:func:`blendrig.evaluate.
+    expand_weights`), so a plain player shows in-betweens and combinations; muted targets get
+    weight 0 (a plain player must not show them); extra channels are not written.
+
+    A player interpolates every morph-target weight linearly between keys, but a derived weight
+    is not linear in time between two slider keys. So when the rig has in-betweens or
+    combination shapes, keys are added (T' ≥ T; the animation's own keys are all kept):
+
+    * **in-betweens** — a key wherever a slider crosses an interior knot of its in-between
+      schedule (:func:`blendrig.evaluate.inbetween_knots`): between keys every in-between
+      weight is then linear, and the player's interpolation is **exact**;
+    * **min combinations** — a key wherever two members cross: **exact** likewise;
+    * **product combinations** — a product of k linear slider segments is a polynomial of
+      degree k, never exactly linear. Each key interval is split into n equal parts with
+      ``max|f''| / 8 / n² ≤ tol``, where ``|f''| ≤ Σ_{i≠j} |Δ_i| |Δ_j| Π_{m≠i,j} max|w_m|``
+      (Δ the members' changes over the interval; for two members the error is exactly
+      ``|Δ_a Δ_b| / 4 / n²``). The interpolated product is then within ``tol`` of the true one
+      at every time (exact at the keys), up to ``MAX_SPLIT`` parts per interval;
+    * **cubic-spline curves** on such a rig are written LINEAR (glTF cannot apply a cubic to the
+      sliders and then derive): each interval is first split until the linear interpolation of
+      every slider's Hermite cubic is within ``tol`` (``max|p''| / 8 / n²``), then the rules
+      above apply to that piecewise-linear curve (in-between weights then within ``tol`` times
+      the steepest slope of their schedule).
+
+    STEP curves are exact at any key count; CUBICSPLINE is kept (tangents muted like the
+    weights) when the rig has no in-betweens or combinations; LINEAR curves of such a rig are
+    written at their own keys.
+
+    Parameters
+    ----------
+    rig : Rig
+    animation : Animation
+        Curves named after (some of) the rig's targets.
+    tol : float
+        The interpolation error allowed where exactness is impossible (weight units, > 0).
     """
     if not isinstance(animation, Animation):
         raise BlendrigError(f"animation must be an Animation; got {type(animation).__name__}")
+    try:
+        tol = float(tol)
+    except (TypeError, ValueError):
+        tol = float("nan")
+    if not (tol > 0 and np.isfinite(tol)):
+        raise BlendrigError(f"tol must be a positive number (weight units); got {tol!r}")
     unknown = [n for n in animation.names if n not in rig.names]
     if unknown:
         raise BlendrigError(f"animation names {unknown[:5]} are not targets of the rig ({rig.K} targets)")
@@ -227,7 +263,10 @@ def animation_samples(rig: Rig, animation: Animation):
     extra = bool(rig.inbetweens or rig.combinations)
     if interp == "cubicspline" and (extra or animation.T < 2):
         interp = "linear"
-    values = expand_weights(rig, sel.weights)
+    weights = sel.weights
+    if interp == "linear" and extra and animation.T >= 2:
+        t, weights = linear_keys(rig, sel, tol)
+    values = expand_weights(rig, weights)
     if interp == "cubicspline":
         keep = ~rig.muted
         parts = np.stack([sel.in_tangents * keep, values, sel.out_tangents * keep], axis=1)  # (T, 3, K)
@@ -300,7 +339,7 @@ def _write_part(part_rig: Rig, b: _Builder, *, sparse, normals: bool) -> dict:
 
 
 def write_gltf(rig: Rig, path, *, animation: Animation | None = None, sparse="auto",
-               normals: bool = True, name: str | None = None) -> Path:
+               normals: bool = True, name: str | None = None, key_tol: float = KEY_TOL) -> Path:
     """Write ``rig`` as a .glb (binary) or .gltf (JSON with an embedded data-URI buffer).
 
     Parameters
@@ -314,10 +353,11 @@ def write_gltf(rig: Rig, path, *, animation: Animation | None = None, sparse="au
     animation : Animation, optional
         Weight curves whose names are (a subset of) the rig's targets; written as one glTF
         animation with a "weights" channel per part node. The outputs are the derived weights
-        over all morph targets (in-betweens and combinations included). STEP and LINEAR are
-        written as given; CUBICSPLINE is kept when the rig has no in-betweens or combinations,
-        else written LINEAR at the key times. Muted targets are written with weight 0. Extra
-        channels (head/eye rotations) are not written.
+        over all morph targets (in-betweens and combinations included), with keys added so a
+        player's linear interpolation shows what :func:`blendrig.evaluate` computes between
+        keys (:func:`animation_samples`). STEP is written as given; CUBICSPLINE is kept when
+        the rig has no in-betweens or combinations, else written LINEAR. Muted targets are
+        written with weight 0. Extra channels (head/eye rotations) are not written.
     sparse : "auto", True or False
         Morph-target accessors are sparse when that takes fewer bytes ("auto"), always, or never.
     normals : bool
@@ -325,6 +365,9 @@ def write_gltf(rig: Rig, path, *, animation: Animation | None = None, sparse="au
         shapes (normals of b0 + d minus normals of b0).
     name : str, optional
         Scene name (default "blendrig").
+    key_tol : float
+        Where linear keys cannot be exact (product combinations, cubic curves on a rig with
+        in-betweens or combinations), the error they may leave between keys (weight units).
 
     Returns
     -------
@@ -356,7 +399,7 @@ def write_gltf(rig: Rig, path, *, animation: Animation | None = None, sparse="au
     doc["scenes"] = [{"name": name or "blendrig", "nodes": list(range(len(nodes)))}]
     doc["scene"] = 0
     if animation is not None and rig.K:
-        times, out, interp = animation_samples(rig, animation)
+        times, out, interp = animation_samples(rig, animation, tol=key_tol)
         t_acc = b.accessor(times, bounds=True)
         o_acc = b.accessor(out)
         doc["animations"] = [{

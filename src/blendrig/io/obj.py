@@ -359,6 +359,27 @@ def write_obj(path, positions, faces, uvs=None, polygon_ids=None) -> Path:
     return p
 
 
+def single_mesh_path(rig: Rig, path, suffix: str) -> Path | None:
+    """The file to write ``rig`` to as one mesh when ``path`` names a mesh file (it ends in
+    ``suffix`` and is not an existing folder), else None (write a rig folder).
+
+    A mesh file holds one mesh, so a rig with targets cannot go there: that is a BlendrigError
+    naming the folder path that would hold it.
+    """
+    p = Path(path)
+    if p.suffix.lower() != suffix or p.is_dir():
+        return None
+    n = rig.K + len(rig.inbetweens) + len(rig.combinations)
+    if n:
+        kind = suffix[1:].upper()
+        raise BlendrigError(
+            f"{p}: a {suffix} file holds one mesh, and this rig has {rig.K} target(s)"
+            + (f" and {n - rig.K} in-between/combination shape(s)" if n > rig.K else "")
+            + f"; give a folder path (e.g. {p.with_suffix('')}/) to write neutral{suffix} and one "
+            f"{kind} per target there")
+    return p
+
+
 def write_obj_rig(rig: Rig, folder, *, overwrite: bool = False) -> Path:
     """Write ``rig`` as an OBJ folder (atomically).
 
@@ -370,11 +391,18 @@ def write_obj_rig(rig: Rig, folder, *, overwrite: bool = False) -> Path:
     ``+``, ``@`` -> ``~``); the sidecar maps files back to names.
 
     An existing folder is replaced only when it holds a blendrig sidecar or ``overwrite`` is True.
+
+    A path ending in ``.obj`` that is not an existing folder names one OBJ file, which holds one
+    mesh: a rig without targets is written as that mesh (its neutral, with uvs and polygons);
+    a rig with targets raises a BlendrigError that asks for a folder path instead.
     """
     from ._folder import write_rig_folder
 
     if not isinstance(rig, Rig):
         raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+    single = single_mesh_path(rig, folder, ".obj")
+    if single is not None:
+        return write_obj(single, rig.neutral, rig.faces, rig.uvs, rig.polygon_ids)
     block = _FaceBlock(rig.faces, rig.uvs, rig.polygon_ids)
     header = "# written by blendrig\n"
     return write_rig_folder(

@@ -299,11 +299,20 @@ def read_ply_rig(path, *, neutral=None, targets=None, units: str | None = None) 
 
 def write_ply_rig(rig: Rig, folder, *, overwrite: bool = False, dtype=np.float64) -> Path:
     """Write ``rig`` as a PLY folder (the layout of :func:`blendrig.io.obj.write_obj_rig`;
-    UVs are not written)."""
+    UVs are not written).
+
+    A path ending in ``.ply`` that is not an existing folder names one PLY file, which holds one
+    mesh: a rig without targets is written as that mesh; a rig with targets raises a
+    BlendrigError that asks for a folder path instead.
+    """
     from ._folder import write_rig_folder
+    from .obj import single_mesh_path
 
     if not isinstance(rig, Rig):
         raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+    single = single_mesh_path(rig, folder, ".ply")
+    if single is not None:
+        return write_ply(single, rig.neutral, rig.faces, polygon_ids=rig.polygon_ids, dtype=dtype)
     cache = _face_bytes(rig.faces, rig.polygon_ids)
 
     def one(path: Path, positions) -> None:

@@ -27,7 +27,9 @@ class Sequence:
     ----------
     frames : (T, V, 3) array
         float32 frames stay float32 (a capture in float32 is half the memory); others become
-        float64.
+        float64. NaN marks what the capture did not see (a missing marker, a dropped frame):
+        it is kept through loading and saving, and the solvers skip such frames; inf is an
+        error.
     times : (T,) array, optional
         Seconds, non-decreasing.
     weights : (T, K) array, optional
@@ -46,7 +48,11 @@ class Sequence:
 
     def __post_init__(self, copy: bool = True) -> None:
         dtype = np.float32 if np.asarray(self.frames).dtype == np.float32 else np.float64
-        frames = as_array(self.frames, "frames", (None, None, 3), dtype=dtype, copy=copy)
+        frames = as_array(self.frames, "frames", (None, None, 3), dtype=dtype, copy=copy, finite=False)
+        if np.isinf(frames).any():
+            bad = np.flatnonzero(np.isinf(frames).any(axis=(1, 2)))
+            raise ShapeError(f"frames contain inf in {bad.size} frame(s) (first: "
+                             f"{', '.join(map(str, bad[:8]))}); mark what was not captured with NaN")
         T = frames.shape[0]
         if T == 0 or frames.shape[1] == 0:
             raise ShapeError(f"frames must have at least one frame and one vertex; got shape {frames.shape}")
@@ -77,6 +83,11 @@ class Sequence:
     @property
     def V(self) -> int:
         return self.frames.shape[1]
+
+    @property
+    def missing(self) -> np.ndarray:
+        """(T,) bool: frames holding NaN (a vertex or marker the capture did not see)."""
+        return ~np.isfinite(self.frames).all(axis=(1, 2))
 
 
 def natural_key(name: str) -> list:
@@ -123,12 +134,54 @@ def _mesh_reader(suffix: str):
     return read_ply
 
 
-def _load_npz(p: Path) -> Sequence:
-    from .npz import _get, _strings, expect_kind, load_npz
+def _read_npz(p: Path) -> dict:
+    """:func:`blendrig.io.npz.load_npz`, reading large uncompressed members (a take's frames,
+    written by ``np.savez``) straight from the file: zipfile's checked stream reads a 100 MB
+    member at a third of the disk's speed."""
+    import zipfile
 
-    d = load_npz(p)
+    from .npz import load_npz
+
+    try:
+        with zipfile.ZipFile(p) as zf:
+            infos = zf.infolist()
+    except (OSError, zipfile.BadZipFile):
+        return load_npz(p)  # its message
+    big = [i for i in infos if i.filename.endswith(".npy") and i.compress_type == zipfile.ZIP_STORED
+           and i.file_size >= _DIRECT_BYTES]
+    if not big:
+        return load_npz(p)
+    d = {}
+    with np.load(p, allow_pickle=False) as z:
+        small = [k for k in z.files if k + ".npy" not in {i.filename for i in big}]
+        for k in small:
+            d[k] = z[k]
+    with open(p, "rb") as fh:
+        for info in big:
+            fh.seek(info.header_offset)
+            local = fh.read(30)
+            if len(local) < 30 or local[:4] != b"PK\x03\x04":
+                raise FormatError(p, f"not a readable .npz file (member {info.filename})")
+            skip = int.from_bytes(local[26:28], "little") + int.from_bytes(local[28:30], "little")
+            fh.seek(info.header_offset + 30 + skip)
+            try:
+                arr = np.lib.format.read_array(fh, allow_pickle=False)
+            except (ValueError, OSError) as exc:
+                raise FormatError(p, f"not a readable .npz file ({info.filename}: {exc})") from None
+            d[info.filename[:-4]] = arr
+    return d
+
+
+# Uncompressed members at least this large are read directly (see _read_npz).
+_DIRECT_BYTES = 1 << 20
+
+
+def _load_npz(p: Path) -> Sequence:
+    from .npz import _get, _strings, expect_kind
+
+    d = _read_npz(p)
     expect_kind(p, d, "sequence")
-    frames = _get(p, d, "frames", (None, None, 3), dtype=None)  # float32 stays float32
+    frames = _frames_array(p, d)
     T = frames.shape[0]
     names = _strings(p, d, "names", optional=True)
     weights = None if names is None else _get(p, d, "weights", (T, len(names)))
@@ -136,6 +189,22 @@ def _load_npz(p: Path) -> Sequence:
         return Sequence(frames, _get(p, d, "times", (T,), optional=True), weights, names, copy=False)
     except BlendrigError as exc:
         raise FormatError(p, f"inconsistent sequence: {exc}") from None
+
+
+def _frames_array(p: Path, d: dict) -> np.ndarray:
+    """The ``frames`` array of a sequence .npz: (T, V, 3) floats, NaN allowed (not captured),
+    inf not; float32 stays float32."""
+    if "frames" not in d:
+        raise FormatError(p, "missing array 'frames'")
+    frames = d["frames"]
+    if frames.dtype.kind not in "fiu":
+        raise FormatError(p, f"array 'frames' has dtype {frames.dtype}; expected floats")
+    if frames.ndim != 3 or frames.shape[2] != 3:
+        raise FormatError(p, f"array 'frames' must have shape (?, ?, 3); got {frames.shape}")
+    if frames.dtype.kind == "f" and np.isinf(frames).any():
+        raise FormatError(p, f"array 'frames' has {int(np.count_nonzero(np.isinf(frames)))} inf values "
+                             "(NaN marks what was not captured; inf is not a position)")
+    return frames if frames.dtype.kind == "f" else frames.astype(np.float64)
 
 
 def _load_folder(folder: Path) -> Sequence:
@@ -215,8 +284,9 @@ def save_sequence(seq: Sequence, path, *, rig=None, faces=None, overwrite: bool 
     ----------
     seq : Sequence
     path : path
-        ``*.npz``, or a folder (no suffix) of ``frame_000000.obj``, ... ; times and weights,
-        when present, go to ``sequence.npz`` beside the frames.
+        ``*.npz`` (keeps NaN), or a folder (no suffix) of ``frame_000000.obj``, ... ; times and
+        weights, when present, go to ``sequence.npz`` beside the frames. OBJ frames cannot
+        hold NaN: a sequence with missing vertices is refused there.
     rig : Rig, optional
         Faces, UVs and polygons of the OBJ frames.
     faces : (M, 3) int array, optional
@@ -229,6 +299,10 @@ def save_sequence(seq: Sequence, path, *, rig=None, faces=None, overwrite: bool 
     p = Path(path)
     if p.suffix.lower() == ".npz":
         return _save_npz(seq, p)
+    if seq.missing.any():
+        first = np.flatnonzero(seq.missing)[:8]
+        raise BlendrigError(f"frames {', '.join(map(str, first))} hold NaN (not captured), which an "
+                            "OBJ frame cannot say; save the sequence as .npz")
     if p.suffix and not p.is_dir():
         raise BlendrigError(f"cannot write a sequence as {p.suffix}; use .npz or a folder")
     return _save_folder(seq, p, rig, faces, overwrite)

@@ -116,6 +116,7 @@ def personalize_session(
     target_fraction: float = 0.8,
     autoencoder_epochs: int = 0,
     seed: int = 0,
+    tie="auto",
 ) -> SessionResult:
     """The person's rig from a capture session (see the module docstring).
 
@@ -139,6 +140,8 @@ def personalize_session(
         extra) and keep whichever generation has the lower error on the usable training frames.
     seed : int
         The autoencoder's seed.
+    tie : "auto", float or None
+        The left/right tie of the generation (see :func:`blendrig.personalize.fit_lr`).
 
     Returns
     -------
@@ -164,7 +167,8 @@ def personalize_session(
     train = np.arange(n_train)
     secs: dict = {}
     t0 = time.perf_counter()
-    pers = personalize(template, frames, W, faces=faces, ridge=ridge, exclude=exclude, train=train)
+    pers = personalize(template, frames, W, faces=faces, ridge=ridge, exclude=exclude, train=train,
+                       tie=tie)
     secs["personalize"] = time.perf_counter() - t0
     usable = np.zeros(T, bool)
     usable[np.setdiff1d(train, pers.excluded)] = True

@@ -3,8 +3,13 @@
 Conventions: models look down +z with y up (ICT in cm, facecap in m), so the default "front"
 camera sits on +z looking along -z, and the subject's left (+x) is on the image's right.
 :meth:`Camera.intrinsics` and :meth:`Camera.pose` give the same camera in the computer-vision
-convention of :mod:`blendrig.camera` (pixels, x right, y down, z forward), so a landmark fit can
-use the camera a picture was rendered with.
+convention of :mod:`blendrig.camera` (pixels, x right, y down, z forward, pixel centres at
+integers), so a landmark fit can use the camera a picture was rendered with::
+
+    K, pose = camera.intrinsics(W, H), camera.pose()
+    K.project(pose(X))  ==  Camera.project(X, W, H)[:2] - 0.5     # the rasterizer's pixels
+
+(:meth:`Camera.project` keeps the rasterizer's own coordinates, pixel centres at +0.5.)
 """
 
 from __future__ import annotations
@@ -15,7 +20,9 @@ from typing import Sequence
 
 import numpy as np
 
+from ..camera import Intrinsics
 from ..errors import BlendrigError, ShapeError
+from ..transform import Similarity
 from ..validate import as_array, check_choice
 
 __all__ = ["Camera", "VIEWS", "PROJECTIONS"]
@@ -135,6 +142,28 @@ class Camera:
     def axes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Unit (right, up, back) vectors of the image plane; ``back`` points toward the eye."""
         return _basis(np.subtract(self.eye, self.target), np.asarray(self.up))
+
+    def intrinsics(self, width: int, height: int) -> Intrinsics:
+        """The pinhole intrinsics of this camera over a ``width`` × ``height`` picture, in the
+        convention of :mod:`blendrig.camera` (square pixels, principal point at the centre).
+
+        An orthographic camera has none: its pixels are ``s * pose(X)[:2] + (cx, cy)`` with
+        ``s = height / (2 * Camera.height)`` and ``(cx, cy) = (width / 2 - 0.5, height / 2 - 0.5)``
+        (weak perspective: fit with ``solve_landmarks(..., weak_perspective=True)``).
+        """
+        if self.projection == "orthographic":
+            raise BlendrigError(
+                "an orthographic Camera has no pinhole intrinsics: its pixels are s * pose(X)[:2] + "
+                "(cx, cy) with s = height / (2 * Camera.height) pixels per unit; fit its pictures "
+                "with weak_perspective=True")
+        return Intrinsics.from_fov(self.fov, width, height)
+
+    def pose(self) -> Similarity:
+        """Model → camera space in the convention of :mod:`blendrig.camera` (x right, y down,
+        z forward): rotation rows (right, −up, −back), translation ``−R @ eye``, scale 1."""
+        right, upv, back = self.axes()
+        R = np.stack([right, -upv, -back])
+        return Similarity(R, -R @ np.asarray(self.eye), 1.0)
 
     def project(self, positions: np.ndarray, width: int, height: int):
         """Pixel coordinates ``sx, sy`` (V,), a depth key (smaller is nearer, affine in screen

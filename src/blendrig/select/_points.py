@@ -11,10 +11,13 @@ Every patch i has its own weights α_i (N) and pose [R_i | T_i]; its vertices in
                                                                     agree on shared vertices)
     E_R = λ_R Σ_i ‖α_i‖²                                            (toward the neutral)
 
-with π(u) = (u_x / u_z, u_y / u_z), K the 3×3 intrinsics, λ_M = 1 and λ_O = 7 (the paper's
-values). It is minimized by Levenberg–Marquardt over all patches at once (a sparse Jacobian,
-rotations updated multiplicatively ``R ← exp([δω]×) R``), starting from the neutral under one
-rigid pose found first from all points.
+with π(u) = (u_x / u_z, u_y / u_z), K the intrinsics (:class:`blendrig.camera.Intrinsics`, the
+package's one camera convention: x right, y down, z forward, pixel centres at integers),
+λ_M = 1 and λ_O = 7 (the paper's values; by default the model's own ``lambda_o``). It is
+minimized by Levenberg–Marquardt over all patches at once (a sparse Jacobian, rotations updated
+multiplicatively ``R ← exp([δω]×) R`` through :func:`blendrig.transform.rotation_from_vector`),
+starting from the neutral under one rigid pose found first from all points
+(:attr:`PointsFit.head_pose`).
 
 Well-posed and ill-posed inputs. With a few hundred tracked vertices spread over the face
 every patch sees points and the fit recovers the mesh closely. With only the 68 landmarks most
@@ -26,14 +29,17 @@ how far an unseen patch may move.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from ..camera import Intrinsics
 from ..validate import as_array
 from ..errors import BlendrigError, ShapeError
+from ..transform import Similarity, rotation_from_vector, skew
 
 __all__ = ["PointsFit", "fit_points", "project"]
 
@@ -44,10 +50,14 @@ class PointsFit:
 
     mesh : (V, 3)       fused face in camera space
     alpha : (P, N)      patch weights
-    rotations : (P, 3, 3), translations : (P, 3)   patch poses (model -> camera)
+    rotations : (P, 3, 3), translations : (P, 3)   the patch poses (model -> camera), one per
+                        patch: the local model gives every patch its own rigid pose, so these
+                        are not a head pose and keep their names
     rmse_px : float     RMS reprojection error of the feature points on the fused face
     cost : float        final E
     iterations : int
+    head_pose : Similarity  the whole face's rigid pose (model -> camera, scale 1) fitted to all
+                        points on the neutral before the patches move (the patch fit's start)
     """
 
     mesh: np.ndarray
@@ -57,44 +67,21 @@ class PointsFit:
     rmse_px: float
     cost: float
     iterations: int
+    head_pose: Similarity | None = None
 
 
 def project(points3d, camera) -> np.ndarray:
-    """Pinhole projection π(K y) of (…, 3) camera-space points; returns (…, 2) pixels."""
-    u = np.asarray(points3d, dtype=np.float64) @ np.asarray(camera, dtype=np.float64).T
-    return u[..., :2] / u[..., 2:3]
+    """Pinhole projection π(K y) of (…, 3) camera-space points; returns (…, 2) pixels.
+
+    ``camera`` is anything :meth:`blendrig.camera.Intrinsics.of` accepts (a 3x3 K, ``(fx, fy,
+    cx, cy)`` or an Intrinsics).
+    """
+    return Intrinsics.of(camera, "camera").project(points3d)
 
 
-def _skew(a: np.ndarray) -> np.ndarray:
-    z = np.zeros(a.shape[:-1])
-    return np.stack([np.stack([z, -a[..., 2], a[..., 1]], -1),
-                     np.stack([a[..., 2], z, -a[..., 0]], -1),
-                     np.stack([-a[..., 1], a[..., 0], z], -1)], -2)
-
-
-def _exp(w: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotation matrices (…, 3, 3) of rotation vectors (…, 3)."""
-    th = np.linalg.norm(w, axis=-1)[..., None, None]
-    K = _skew(w)
-    small = th < 1e-12
-    s = np.where(small, 1.0, np.sin(th) / np.where(small, 1.0, th))
-    c = np.where(small, 0.5, (1 - np.cos(th)) / np.where(small, 1.0, th * th))
-    return np.eye(3) + s * K + c * (K @ K)
-
-
-def _dproj(u: np.ndarray, Kc: np.ndarray) -> np.ndarray:
-    """d π(K y) / d y (…, 2, 3) given u = K y (…, 3)."""
-    z = u[..., 2]
-    J = np.zeros(u.shape[:-1] + (2, 3))
-    J[..., 0, 0] = J[..., 1, 1] = 1.0 / z
-    J[..., 0, 2] = -u[..., 0] / z**2
-    J[..., 1, 2] = -u[..., 1] / z**2
-    return J @ Kc
-
-
-def fit_points(model, points, vertex_ids, camera, *, lambda_m: float = 1.0, lambda_o: float = 7.0,
-               lambda_r: float = 1.0, initial_pose=None, max_iter: int = 50,
-               tol: float = 1e-9) -> PointsFit:
+def fit_points(model, points, vertex_ids, camera, *, lambda_m: float = 1.0,
+               lambda_o: float | None = None, l2: float = 1.0, initial_pose=None,
+               max_iter: int = 50, tol: float = 1e-9, lambda_r: float | None = None) -> PointsFit:
     """Fit the local model's α_i and [R_i | T_i] to 2D feature points (see the module docstring).
 
     Parameters
@@ -102,10 +89,15 @@ def fit_points(model, points, vertex_ids, camera, *, lambda_m: float = 1.0, lamb
     model : LocalModel
     points : (L, 2) array          observed pixels p_l
     vertex_ids : (L,) int          the model vertex of each point
-    camera : (3, 3) array          intrinsics K (calibrated; OpenCV convention, +z forward)
-    lambda_m, lambda_o, lambda_r : float   weights of E_M, E_O (paper: 1 and 7) and E_R
-    initial_pose : (R (3, 3), t (3,)), optional   model -> camera start (default: found from
-                                   the points with the face looking at the camera)
+    camera : 3x3 K, (fx, fy, cx, cy) or Intrinsics   calibrated intrinsics (the convention of
+                                   :mod:`blendrig.camera`: x right, y down, +z forward)
+    lambda_m : float               weight of E_M (paper: 1)
+    lambda_o : float, optional     weight of E_O; default the model's own ``lambda_o`` (paper: 7)
+    l2 : float                     weight λ_R of E_R (absolute, in pixels² per weight²; not the
+                                   model's relative ``l2`` of the 3D fit). ``lambda_r`` is its
+                                   deprecated old name
+    initial_pose : Similarity or (R (3, 3), t (3,)), optional   model -> camera start (default:
+                                   found from the points with the face looking at the camera)
     max_iter : int                 Levenberg–Marquardt iterations at most
     tol : float                    stop when E falls by less than this fraction
 
@@ -125,14 +117,28 @@ def fit_points(model, points, vertex_ids, camera, *, lambda_m: float = 1.0, lamb
         raise BlendrigError(f"fit_points needs at least 4 points; got {L}")
     if ids.min() < 0 or ids.max() >= V:
         raise BlendrigError(f"vertex_ids must lie in 0..{V - 1}")
-    Kc = as_array(camera, "camera", (3, 3))
-    if min(lambda_m, lambda_o, lambda_r) < 0:
-        raise BlendrigError("lambda_m, lambda_o and lambda_r must be >= 0")
+    cam = Intrinsics.of(camera, "camera")
+    if lambda_r is not None:
+        warnings.warn("fit_points(lambda_r=...) is deprecated; use l2=...", DeprecationWarning,
+                      stacklevel=2)
+        l2 = lambda_r
+    if lambda_o is None:
+        lambda_o = model.lambda_o
+    for name, value in (("lambda_m", lambda_m), ("lambda_o", lambda_o), ("l2", l2)):
+        if not (np.isfinite(value) and value >= 0):
+            raise BlendrigError(f"{name} must be a finite number >= 0; got {value!r}")
     U = model.neutral
     G = model.deltas.transpose(1, 2, 0)              # (V, 3, N)
-    R0, t0 = _initial_pose(U[ids], pts, Kc) if initial_pose is None else (
-        as_array(initial_pose[0], "initial_pose[0]", (3, 3)), as_array(initial_pose[1], "initial_pose[1]", (3,)))
-    R0, t0 = _pnp(U[ids], pts, Kc, R0, t0)
+    if initial_pose is None:
+        R0, t0 = _initial_pose(U[ids], pts, cam)
+    elif isinstance(initial_pose, Similarity):
+        if initial_pose.batched or not np.isclose(float(initial_pose.scale), 1.0):
+            raise BlendrigError("initial_pose must be one rigid Similarity (scale 1)")
+        R0, t0 = np.array(initial_pose.rotation), np.array(initial_pose.translation)
+    else:
+        R0 = as_array(initial_pose[0], "initial_pose[0]", (3, 3))
+        t0 = as_array(initial_pose[1], "initial_pose[1]", (3,))
+    R0, t0 = _pnp(U[ids], pts, cam, R0, t0)
     # residual layout: points (l, i) for every patch i holding v_l; overlaps (pair, v)
     pid = np.repeat(np.arange(P), p.sizes)
     M = sp.csr_matrix((np.arange(1, p.index.size + 1), (p.index, pid)), shape=(V, P))
@@ -141,7 +147,7 @@ def fit_points(model, points, vertex_ids, camera, *, lambda_m: float = 1.0, lamb
     ov_i = np.concatenate([np.full(s.size, i) for (i, _), s in zip(p.pairs, p.shared)]) if len(p.pairs) else np.zeros(0, int)
     ov_j = np.concatenate([np.full(s.size, j) for (_, j), s in zip(p.pairs, p.shared)]) if len(p.pairs) else np.zeros(0, int)
     ov_v = np.concatenate(p.shared) if len(p.pairs) else np.zeros(0, int)
-    sm, so, sr = np.sqrt(lambda_m), np.sqrt(lambda_o), np.sqrt(lambda_r)
+    sm, so, sr = np.sqrt(lambda_m), np.sqrt(lambda_o), np.sqrt(l2)
     nb = N + 6
 
     alpha = np.zeros((P, N))
@@ -155,7 +161,7 @@ def fit_points(model, points, vertex_ids, camera, *, lambda_m: float = 1.0, lamb
 
     def residuals(A, Rr, Tt):
         _, _, yo = posed(obs_i, ids[obs_l], A, Rr, Tt)
-        r1 = sm * (project(yo, Kc) - pts[obs_l]).ravel()
+        r1 = sm * (cam._project(yo) - pts[obs_l]).ravel()
         _, _, yi = posed(ov_i, ov_v, A, Rr, Tt)
         _, _, yj = posed(ov_j, ov_v, A, Rr, Tt)
         r2 = so * (yi - yj).ravel()
@@ -167,7 +173,7 @@ def fit_points(model, points, vertex_ids, camera, *, lambda_m: float = 1.0, lamb
         def block(row0, i_arr, v_arr, D, sign):
             # D (k, m, 3): d residual / d y; y's own Jacobian [R G | −[R x]× | I]
             x, Rx, _ = posed(i_arr, v_arr, A, Rr, Tt)
-            Jy = np.concatenate([np.einsum("kab,kbn->kan", Rr[i_arr], G[v_arr]), -_skew(Rx),
+            Jy = np.concatenate([np.einsum("kab,kbn->kan", Rr[i_arr], G[v_arr]), -skew(Rx),
                                  np.broadcast_to(np.eye(3), (len(i_arr), 3, 3))], axis=2)
             Jb = sign * (D @ Jy)                     # (k, m, nb)
             k, m = Jb.shape[:2]
@@ -177,7 +183,7 @@ def fit_points(model, points, vertex_ids, camera, *, lambda_m: float = 1.0, lamb
             rows.append(r.ravel()); cols.append(c.ravel()); vals.append(Jb.ravel())
 
         _, _, yo = posed(obs_i, ids[obs_l], A, Rr, Tt)
-        block(0, obs_i, ids[obs_l], sm * _dproj(yo @ Kc.T, Kc), 1.0)
+        block(0, obs_i, ids[obs_l], sm * cam._jacobian(yo), 1.0)
         n1 = 2 * len(obs_i)
         eye = np.broadcast_to(so * np.eye(3), (len(ov_v), 3, 3))
         block(n1, ov_i, ov_v, eye, 1.0)
@@ -203,7 +209,7 @@ def fit_points(model, points, vertex_ids, camera, *, lambda_m: float = 1.0, lamb
             Hd = JtJ + sp.diags(mu * np.maximum(d, 1e-9 * max(d.max(), 1e-300)))
             step = -spla.splu(Hd.tocsc()).solve(g).reshape(P, nb)
             A2 = alpha + step[:, :N]
-            R2 = _exp(step[:, N:N + 3]) @ Rs
+            R2 = rotation_from_vector(step[:, N:N + 3]) @ Rs
             T2 = Ts + step[:, N + 3:]
             r2 = residuals(A2, R2, T2)
             c2 = float(r2 @ r2)
@@ -220,35 +226,35 @@ def fit_points(model, points, vertex_ids, camera, *, lambda_m: float = 1.0, lamb
             break
     stacked = np.einsum("sab,sb->sa", Rs[pid], U[p.index] + np.einsum("scn,sn->sc", G[p.index], alpha[pid])) + Ts[pid]
     mesh = p.fuse @ stacked
-    rmse = float(np.sqrt(np.mean(np.sum((project(mesh[ids], Kc) - pts) ** 2, axis=1))))
-    return PointsFit(mesh, alpha, Rs, Ts, rmse, cost, it)
+    rmse = float(np.sqrt(np.mean(np.sum((cam._project(mesh[ids]) - pts) ** 2, axis=1))))
+    return PointsFit(mesh, alpha, Rs, Ts, rmse, cost, it, Similarity(R0, t0, 1.0))
 
 
-def _initial_pose(X: np.ndarray, pts: np.ndarray, Kc: np.ndarray):
+def _initial_pose(X: np.ndarray, pts: np.ndarray, cam: Intrinsics):
     """Face looking at the camera (model +z toward it, y up), centred on the points, at the depth
     where its spread matches theirs."""
     R = np.diag([1.0, -1.0, -1.0])
     Xc = X - X.mean(axis=0)
-    f = 0.5 * (Kc[0, 0] + Kc[1, 1])
+    f = 0.5 * (cam.fx + cam.fy)
     spread3 = np.sqrt(np.mean(np.sum(Xc[:, :2] ** 2, axis=1)))
     spread2 = np.sqrt(np.mean(np.sum((pts - pts.mean(axis=0)) ** 2, axis=1)))
     z = f * spread3 / max(spread2, 1e-12)
-    c = np.linalg.solve(Kc, np.append(pts.mean(axis=0), 1.0)) * z
+    c = np.append(cam.normalized(pts.mean(axis=0)), 1.0) * z
     return R, c - R @ X.mean(axis=0)
 
 
-def _pnp(X: np.ndarray, pts: np.ndarray, Kc: np.ndarray, R: np.ndarray, t: np.ndarray,
+def _pnp(X: np.ndarray, pts: np.ndarray, cam: Intrinsics, R: np.ndarray, t: np.ndarray,
          iters: int = 30):
     """Rigid pose of the points X (L, 3) by Gauss–Newton on the reprojection error."""
     R, t = R.copy(), t.copy()
     for _ in range(iters):
         Rx = X @ R.T
-        u = (Rx + t) @ Kc.T
-        res = (u[:, :2] / u[:, 2:3] - pts).ravel()
-        D = _dproj(u, Kc)                              # (L, 2, 3)
-        J = np.concatenate([D @ -_skew(Rx), D], axis=2).reshape(-1, 6)
+        y = Rx + t
+        res = (cam._project(y) - pts).ravel()
+        D = cam._jacobian(y)                           # (L, 2, 3)
+        J = np.concatenate([D @ -skew(Rx), D], axis=2).reshape(-1, 6)
         step = np.linalg.lstsq(J, -res, rcond=None)[0]
-        R = _exp(step[:3]) @ R
+        R = rotation_from_vector(step[:3]) @ R
         t = t + step[3:]
         if np.linalg.norm(step) < 1e-12:
             break

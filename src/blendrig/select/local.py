@@ -33,6 +33,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import warnings
+
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -306,24 +308,34 @@ class LocalModel:
     neutral : (V, 3) array          U (all patches' U_i at once)
     bases : (N, V, 3) array         the base expressions S^n (whole meshes; N may be 0)
     patches : Patches
-    lambda_o : float                overlap weight λ_O of the 3D fit (paper: 7)
-    ridge : float                   λ_R, relative to the mean Gram diagonal; keeps patches whose
-                                    bases do not move solvable (their α stays 0)
+    lambda_o : float                overlap weight λ_O of the 3D fit (paper: 7), and the default
+                                    of :meth:`fit_points`
+    l2 : float                      λ_R, relative to the mean Gram diagonal; keeps patches whose
+                                    bases do not move solvable (their α stays 0). ``ridge`` is
+                                    its deprecated old name (the glossary keeps ``ridge`` for
+                                    learning a rig's deltas)
     """
 
     def __init__(self, neutral, bases, patches: Patches, *, lambda_o: float = 7.0,
-                 ridge: float = 1e-6):
+                 l2: float = 1e-6, ridge: float | None = None):
         self.neutral, self.deltas = _check_bases(neutral, bases)
         if not isinstance(patches, Patches):
             raise BlendrigError(f"patches must be a Patches (see make_patches); got {type(patches).__name__}")
         if patches.V != self.neutral.shape[0]:
             raise ShapeError(f"patches cover {patches.V} vertices; the neutral has {self.neutral.shape[0]}")
-        if lambda_o < 0 or ridge < 0:
-            raise BlendrigError(f"lambda_o and ridge must be >= 0; got {lambda_o}, {ridge}")
+        l2 = _renamed_l2("LocalModel", l2, ridge)
+        if not (np.isfinite(lambda_o) and lambda_o >= 0):
+            raise BlendrigError(f"lambda_o must be a finite number >= 0; got {lambda_o!r}")
         self.patches = patches
         self.lambda_o = float(lambda_o)
-        self.ridge = float(ridge)
+        self.l2 = l2
         self._solver = None
+
+    @property
+    def ridge(self) -> float:
+        """Deprecated: :attr:`l2`."""
+        warnings.warn("LocalModel.ridge is deprecated; use LocalModel.l2", DeprecationWarning, stacklevel=2)
+        return self.l2
 
     @property
     def N(self) -> int:
@@ -378,7 +390,7 @@ class LocalModel:
             blocks_c += [j, i]
             blocks += [-C, -C]
         scale = np.mean([np.trace(b) for b in diag]) / max(N, 1) if N else 1.0
-        lam = self.ridge * (scale if scale > 0 else 1.0) + 1e-300
+        lam = self.l2 * (scale if scale > 0 else 1.0) + 1e-300
         for i in range(p.P):
             diag[i] += lam * np.eye(N)
         rows = list(range(p.P)) + blocks_r
@@ -419,11 +431,38 @@ class LocalModel:
         mesh = H.apply(self._fuse_alpha(A))
         return MeshFit(mesh, A, H)
 
-    def fit_points(self, points, vertex_ids, camera, **options):
-        """Reconstruct from 2D feature points; see :func:`blendrig.select._points.fit_points`."""
+    def fit_points(self, points, vertex_ids, camera, *, lambda_m: float = 1.0,
+                   lambda_o: float | None = None, l2: float = 1.0, initial_pose=None,
+                   max_iter: int = 50, tol: float = 1e-9, lambda_r: float | None = None):
+        """Reconstruct from 2D feature points (paper 003 §6.1); see
+        :func:`blendrig.select._points.fit_points`.
+
+        ``camera`` is a 3x3 K, ``(fx, fy, cx, cy)`` or a :class:`blendrig.camera.Intrinsics`;
+        ``lambda_o`` defaults to this model's :attr:`lambda_o`; ``l2`` weighs ‖α‖²
+        (``lambda_r`` is its deprecated old name).
+        """
         from ._points import fit_points
 
-        return fit_points(self, points, vertex_ids, camera, **options)
+        if lambda_r is not None:
+            warnings.warn("fit_points(lambda_r=...) is deprecated; use l2=...", DeprecationWarning,
+                          stacklevel=2)
+            l2 = lambda_r
+        return fit_points(self, points, vertex_ids, camera, lambda_m=lambda_m, lambda_o=lambda_o,
+                          l2=l2, initial_pose=initial_pose, max_iter=max_iter, tol=tol)
+
+
+def _renamed_l2(model: str, l2, ridge) -> float:
+    """``l2``, or the deprecated ``ridge`` when it is given (with a DeprecationWarning)."""
+    if ridge is not None:
+        warnings.warn(f"{model}(ridge=...) is deprecated; use l2=...", DeprecationWarning, stacklevel=3)
+        l2 = ridge
+    try:
+        value = float(l2)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if not (np.isfinite(value) and value >= 0):
+        raise BlendrigError(f"l2 must be a finite number >= 0; got {l2!r}")
+    return value
 
 
 def _assemble(rows, cols, data, P: int, N: int) -> sp.csr_matrix:
@@ -440,12 +479,26 @@ class GlobalModel:
 
     Fitted by one linear least-squares problem per target after the same whole-face
     similarity alignment as :class:`LocalModel`.
+
+    Parameters
+    ----------
+    neutral : (V, 3) array
+    bases : (N, V, 3) array
+    l2 : float
+        Regularization of α relative to the mean Gram diagonal (``ridge`` is its deprecated
+        old name).
     """
 
-    def __init__(self, neutral, bases, *, ridge: float = 1e-9):
+    def __init__(self, neutral, bases, *, l2: float = 1e-9, ridge: float | None = None):
         self.neutral, self.deltas = _check_bases(neutral, bases)
-        self.ridge = float(ridge)
+        self.l2 = _renamed_l2("GlobalModel", l2, ridge)
         self._pinv = None
+
+    @property
+    def ridge(self) -> float:
+        """Deprecated: :attr:`l2`."""
+        warnings.warn("GlobalModel.ridge is deprecated; use GlobalModel.l2", DeprecationWarning, stacklevel=2)
+        return self.l2
 
     @property
     def N(self) -> int:
@@ -466,7 +519,7 @@ class GlobalModel:
         D = self.deltas.reshape(N, -1)
         if self._pinv is None:
             Gm = D @ D.T
-            lam = self.ridge * np.trace(Gm) / N
+            lam = self.l2 * np.trace(Gm) / N
             self._pinv = np.linalg.solve(Gm + lam * np.eye(N), D)   # (N, 3V)
         return (Y - self.neutral).reshape(Y.shape[0], -1) @ self._pinv.T
 

@@ -1,53 +1,37 @@
 """The per-frame model of :mod:`blendrig.solve.landmarks` (private): landmark projection, its
 Jacobian in the weights and an axis-angle pose increment, the closed-form starting pose, and
-the bounded Levenberg–Marquardt loop whose every step is an exact box-constrained QP."""
+the bounded Levenberg–Marquardt loop whose every step is an exact box-constrained QP.
+
+Cameras are :class:`blendrig.camera.Intrinsics` (perspective) or None (weak perspective);
+rotation increments go through :func:`blendrig.transform.rotation_from_vector`.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
 from ..errors import BlendrigError
+from ..transform import rotation_from_vector, skew
 from .bounded import solve_box_qp
-
-
-def _rodrigues(d: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(d))
-    Kx = np.array([[0.0, -d[2], d[1]], [d[2], 0.0, -d[0]], [-d[1], d[0], 0.0]])
-    if th < 1e-12:
-        return np.eye(3) + Kx
-    Kx /= th
-    return np.eye(3) + np.sin(th) * Kx + (1.0 - np.cos(th)) * (Kx @ Kx)
-
-
-def _skew_rows(Y: np.ndarray) -> np.ndarray:
-    """−[Y_l]× for every row, (L, 3, 3): d(exp([δ]×) Y)/dδ at δ = 0."""
-    S = np.zeros(Y.shape[:-1] + (3, 3))
-    S[..., 0, 1], S[..., 0, 2] = Y[..., 2], -Y[..., 1]
-    S[..., 1, 0], S[..., 1, 2] = -Y[..., 2], Y[..., 0]
-    S[..., 2, 0], S[..., 2, 1] = Y[..., 1], -Y[..., 0]
-    return S
 
 
 class _Model:
     """Residuals and Jacobians of one frame's landmarks; θ = [w (K), pose (6)]."""
 
     def __init__(self, b0, D, cam):
-        self.b0, self.D, self.cam = b0, D, cam  # (L, 3), (L, 3, K), (4,) or None
+        self.b0, self.D, self.cam = b0, D, cam  # (L, 3), (L, 3, K), Intrinsics or None
         self.K = D.shape[2]
 
     def project(self, w, R, t, s):
         Y = (self.b0 + self.D @ w) @ R.T
         if self.cam is None:
             return s * Y[:, :2] + t[:2], Y
-        P = Y + t
-        fx, fy, cx, cy = self.cam
-        z = P[:, 2]
-        return np.stack([fx * P[:, 0] / z + cx, fy * P[:, 1] / z + cy], axis=1), Y
+        return self.cam._project(Y + t), Y
 
     def jacobian(self, w, R, t, s, Y):
         L, K = self.b0.shape[0], self.K
         RD = np.einsum("ij,ljk->lik", R, self.D)  # (L, 3, K)
-        Sk = _skew_rows(Y)
+        Sk = -skew(Y)  # d(exp([δ]×) Y)/dδ at δ = 0
         if self.cam is None:
             J = np.empty((L, 2, K + 6))
             J[:, :, :K] = s * RD[:, :2]
@@ -55,21 +39,14 @@ class _Model:
             J[:, :, K + 3] = s * Y[:, :2]  # d/d log s
             J[:, :, K + 4:] = np.eye(2)
             return J.reshape(2 * L, K + 6)
-        P = Y + t
-        fx, fy = self.cam[0], self.cam[1]
-        z = P[:, 2]
-        Jp = np.zeros((L, 2, 3))
-        Jp[:, 0, 0] = fx / z
-        Jp[:, 0, 2] = -fx * P[:, 0] / z ** 2
-        Jp[:, 1, 1] = fy / z
-        Jp[:, 1, 2] = -fy * P[:, 1] / z ** 2
+        Jp = self.cam._jacobian(Y + t)
         M = np.concatenate([RD, Sk, np.broadcast_to(np.eye(3), (L, 3, 3))], axis=2)
         return np.matmul(Jp, M).reshape(2 * L, K + 6)
 
     def step(self, w, R, t, s, dx):
         K = self.K
         w2 = w + dx[:K]
-        R2 = _rodrigues(dx[K:K + 3]) @ R
+        R2 = rotation_from_vector(dx[K:K + 3]) @ R
         if self.cam is None:
             s2 = s * np.exp(dx[K + 3])
             t2 = t + np.array([dx[K + 4], dx[K + 5], 0.0])
@@ -80,7 +57,7 @@ class _Model:
 def _initial_pose(model: _Model, w, pts, cam):
     """Closed-form scaled-orthographic pose of the model landmarks at weights w."""
     X = model.b0 + model.D @ w
-    q = pts if cam is None else (pts - cam[2:]) / cam[:2]  # normalized image coordinates
+    q = pts if cam is None else cam.normalized(pts)
     Xm, qm = X.mean(axis=0), q.mean(axis=0)
     Xc, qc = X - Xm, q - qm
     M = np.linalg.lstsq(Xc, qc, rcond=None)[0].T  # (2, 3): q ≈ M X + c

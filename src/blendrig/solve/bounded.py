@@ -6,286 +6,41 @@ solved with quadratic programming"; the L1 term is the sparsity prior of §7.6)
     minimize  q(w) = ½ wᵀ G w − gᵀ w + λ Σ_k |w_k|    subject to  lo ≤ w ≤ hi,
 
 on the K×K normal equations: G = DᵀCD (+ l2 I) is formed once, each frame brings only its
-g = DᵀC(f − b0) (+ l2 w0). The solver is a primal active-set method in the spirit of BVLS
-(Stark & Parker) working on G instead of on D: a variable is either *bound* (at lo, at hi, or —
-when λ > 0 and lo < 0 < hi — at the kink 0) or *free* inside one *segment* of its range on which
-|w_k| is linear ([lo, 0] with sign −1 or [0, hi] with sign +1). On a fixed set of bound variables
-and segments the problem is an equality-free quadratic whose minimizer solves a small Cholesky
-system; a ratio test keeps the iterate feasible; a bound variable whose one-sided derivative
-shows descent is freed. The method stops at a point that satisfies the KKT conditions, so the
-result is the exact optimum up to round-off, not a clip of the unconstrained solution.
+g = DᵀC(f − b0) (+ l2 w0). Two exact methods, both ending at a point that satisfies the KKT
+conditions (the optimum up to round-off, not a clip of the unconstrained solution):
 
-The per-frame loop is compiled with numba (``njit(cache=True, parallel=True)``), frames in
-contiguous blocks over the cores. Each frame starts from the caller's point clipped into the box
-(by default the unconstrained minimizer), which on a real take needs about four active-set
-changes; the Cholesky factor of the free block is updated, not recomputed, at each change
-(:mod:`blendrig.solve._cholesky`). With a shared G the first factor of a frame comes from one
-factorization of all of G, its variables ordered most-often-free first, by deleting the bound
-ones (cheap: they sit near the end).
+* ``"pivoting"`` — block principal pivoting on all frames at once in numpy
+  (:mod:`blendrig.solve._pivoting`): no compiled code, so nothing to load, and as fast as a
+  compiled loop on a long take. It takes an L1 term where it is linear (a variable whose range
+  has one sign).
+* ``"active-set"`` — a primal active-set method per frame compiled with numba
+  (:mod:`blendrig.solve._active_set`, loaded on first use): any L1 term, warm starts from the
+  previous frame, and microseconds per call on a few frames.
+
+``method="auto"`` takes pivoting for batches of at least ``PIVOT_MIN_FRAMES`` frames whose L1
+term is linear and the active-set kernel otherwise; a frame pivoting could not finish in its
+step cap (degenerate cycling, in principle) is finished by the active-set kernel.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
-from numba import njit, prange
 
-from ..validate import as_array
+from ..validate import as_array, check_choice
 from ..errors import BlendrigError, ShapeError
-from ._cholesky import chol_append, chol_delete, chol_factor, chol_solve
+from . import _pivoting
 
-__all__ = ["solve_box_qp", "box_qp_objective", "kkt_violation"]
+__all__ = ["solve_box_qp", "box_qp_objective", "kkt_violation", "METHODS"]
 
-# Relative tolerance of the KKT test: a one-sided derivative counts as descent when it is below
-# -TOL * (max|g| + λ + max diag(G) · max|w|).
-TOL = 1e-12
-# Frames per parallel task (small enough to balance two cores, large enough to warm-start).
-BLOCK = 32
-
-
-# ---------------------------------------------------------------------------- numba kernels
-@njit(cache=True, nogil=True)
-def _segment(lo, hi, lam, p, up):
-    """The segment (a, b, sign) a variable at ``p`` enters when it moves up (or down)."""
-    if lam > 0.0 and lo < 0.0 < hi:
-        if up:
-            if p < 0.0:
-                return lo, 0.0, -1.0
-            return 0.0, hi, 1.0
-        if p > 0.0:
-            return 0.0, hi, 1.0
-        return lo, 0.0, -1.0
-    if lam > 0.0:
-        return lo, hi, (1.0 if lo >= 0.0 else -1.0)
-    return lo, hi, 0.0
-
-
-@njit(cache=True, nogil=True)
-def _objective(G, g, lam, w):
-    K = w.shape[0]
-    q = 0.0
-    for i in range(K):
-        s = 0.0
-        for j in range(K):
-            s += G[i, j] * w[j]
-        q += w[i] * (0.5 * s - g[i]) + lam * abs(w[i])
-    return q
-
-
-# With a shared G and at least this many frames, factor G once and start each frame by deleting.
+METHODS = ("auto", "pivoting", "active-set")
+# From this many frames on, 'auto' pivots. Once loaded, the compiled kernel is faster on short
+# batches (K = 51, measured here: 64 frames 3 ms against 10 ms; 1,024 frames 49 ms against 41;
+# 3,809 frames 0.14 s each), but loading numba costs a first call 0.3 s or more.
+PIVOT_MIN_FRAMES = 16
+# With a shared G and at least this many frames, the active-set kernel factors G once.
 ORDER_MIN_FRAMES = 8
-# Refactor L from scratch after this many updates (bounds the drift of the updates).
-REFACTOR = 32
 
 
-@njit(cache=True, nogil=True)
-def _frame(G, g, lo, hi, lam, w, max_iter, free, a, b, sg, idx, bidx, L, rhs, z, blocked, Lfull,
-           order):
-    """Solve one frame in place on ``w`` (a feasible start). Returns (iterations, converged)."""
-    K = w.shape[0]
-    gmax = 0.0
-    dmax = 0.0
-    wmax = 0.0
-    n = 0
-    for k in range(K):
-        gmax = max(gmax, abs(g[k]))
-        dmax = max(dmax, G[k, k])
-        wmax = max(wmax, abs(w[k]))
-        blocked[k] = False
-        p = w[k]
-        mixed = lam > 0.0 and lo[k] < 0.0 < hi[k]
-        if lo[k] == hi[k] or p <= lo[k] or p >= hi[k] or (mixed and p == 0.0):
-            free[k] = False
-            if p <= lo[k]:
-                w[k] = lo[k]
-            elif p >= hi[k]:
-                w[k] = hi[k]
-        else:
-            free[k] = True
-            a[k], b[k], sg[k] = _segment(lo[k], hi[k], lam, p, p > 0.0 or not mixed)
-            n += 1
-    for k in range(K):
-        if np.isfinite(lo[k]):
-            wmax = max(wmax, abs(lo[k]))
-        if np.isfinite(hi[k]):
-            wmax = max(wmax, abs(hi[k]))
-    tol = TOL * (gmax + lam + dmax * wmax) + 1e-300
-    if order.shape[0] == K:
-        # start from the factor of all of G (variables ordered most-often-free first) and
-        # delete the bound ones, from the end: cheap when they sit near the end
-        for i in range(K):
-            idx[i] = order[i]
-            for k in range(i + 1):
-                L[i, k] = Lfull[i, k]
-        m = K
-        for i in range(K - 1, -1, -1):
-            if not free[idx[i]]:
-                chol_delete(idx, m, i, L)
-                m -= 1
-    else:
-        m = 0
-        for k in range(K):
-            if free[k]:
-                idx[m] = k
-                m += 1
-        chol_factor(G, idx, n, L)
-    updates = 0
-    last = -1
-    it = 0
-    while it < max_iter:
-        it += 1
-        if updates >= REFACTOR:
-            chol_factor(G, idx, n, L)
-            updates = 0
-        # 1. minimizer z of q over the free variables, the bound ones held where they are
-        nb = 0
-        for k in range(K):
-            if not free[k]:
-                bidx[nb] = k
-                nb += 1
-        for i in range(n):
-            ki = idx[i]
-            s = g[ki] - lam * sg[ki]
-            for p in range(nb):
-                s -= G[ki, bidx[p]] * w[bidx[p]]
-            rhs[i] = s
-        chol_solve(L, n, rhs, z)
-        # 2. ratio test: the longest step toward z that stays inside every free segment
-        alpha = 1.0
-        for i in range(n):
-            ki = idx[i]
-            if z[i] < a[ki]:
-                alpha = min(alpha, (w[ki] - a[ki]) / (w[ki] - z[i]))
-            elif z[i] > b[ki]:
-                alpha = min(alpha, (b[ki] - w[ki]) / (z[i] - w[ki]))
-        if alpha < 1.0:
-            alpha = max(alpha, 0.0)
-            hit_last = False
-            for i in range(n - 1, -1, -1):  # from the end, so deletions keep positions valid
-                ki = idx[i]
-                if z[i] < a[ki] and (w[ki] - a[ki]) <= alpha * (w[ki] - z[i]) * (1.0 + 1e-12):
-                    w[ki] = a[ki]
-                elif z[i] > b[ki] and (b[ki] - w[ki]) <= alpha * (z[i] - w[ki]) * (1.0 + 1e-12):
-                    w[ki] = b[ki]
-                else:
-                    w[ki] += alpha * (z[i] - w[ki])
-                    continue
-                free[ki] = False
-                hit_last = hit_last or ki == last
-                chol_delete(idx, n, i, L)
-                n -= 1
-                updates += 1
-            if alpha == 0.0 and hit_last:
-                # the variable just freed went straight back: round-off, not descent
-                blocked[last] = True
-            elif alpha > 0.0:
-                for k in range(K):
-                    blocked[k] = False
-            continue
-        moved = False
-        for i in range(n):
-            moved = moved or w[idx[i]] != z[i]
-            w[idx[i]] = z[i]
-        if moved:  # the objective went down: earlier round-off failures may now succeed
-            for k in range(K):
-                blocked[k] = False
-        # 3. KKT test on the bound variables: free the one with the steepest one-sided descent
-        best = -tol
-        j = -1
-        up = True
-        for k in range(K):
-            if free[k] or blocked[k]:
-                continue
-            r = -g[k]
-            for m in range(K):
-                r += G[k, m] * w[m]
-            p = w[k]
-            if p < hi[k]:
-                d = r + (lam if p >= 0.0 else -lam)
-                if d < best:
-                    best, j, up = d, k, True
-            if p > lo[k]:
-                d = -r + (lam if p <= 0.0 else -lam)
-                if d < best:
-                    best, j, up = d, k, False
-        if j < 0:
-            return it, True
-        free[j] = True
-        a[j], b[j], sg[j] = _segment(lo[j], hi[j], lam, w[j], up)
-        chol_append(G, idx, n, j, L)
-        n += 1
-        updates += 1
-        last = j
-    return it, False
-
-
-@njit(cache=True, nogil=True)
-def _run_block(G, g, lo, hi, lam, w0, warm, max_iter, Lfull, order, start, stop, w, iters, ok):
-    K = g.shape[1]
-    free = np.zeros(K, np.bool_)
-    blocked = np.zeros(K, np.bool_)
-    a = np.empty(K)
-    b = np.empty(K)
-    sg = np.empty(K)
-    idx = np.empty(K, np.int64)
-    bidx = np.empty(K, np.int64)
-    L = np.zeros((K, K))
-    rhs = np.empty(K)
-    z = np.empty(K)
-    cand = np.empty(K)
-    for t in range(start, stop):
-        Gt = G[t if G.shape[0] > 1 else 0]
-        lt = lo[t if lo.shape[0] > 1 else 0]
-        ht = hi[t if hi.shape[0] > 1 else 0]
-        lamt = lam[t if lam.shape[0] > 1 else 0]
-        for k in range(K):
-            w[t, k] = min(max(w0[t, k], lt[k]), ht[k])
-        if warm and t > start:
-            for k in range(K):
-                cand[k] = min(max(w[t - 1, k], lt[k]), ht[k])
-            if _objective(Gt, g[t], lamt, cand) < _objective(Gt, g[t], lamt, w[t]):
-                for k in range(K):
-                    w[t, k] = cand[k]
-        n_it, conv = _frame(Gt, g[t], lt, ht, lamt, w[t], max_iter, free, a, b, sg, idx,
-                            bidx, L, rhs, z, blocked, Lfull, order)
-        iters[t] = n_it
-        ok[t] = conv
-
-
-@njit(cache=True, parallel=True)
-def _batch(G, g, lo, hi, lam, w0, warm, max_iter, block, Lfull, order):
-    T, K = g.shape
-    w = np.empty((T, K))
-    iters = np.zeros(T, np.int32)
-    ok = np.zeros(T, np.bool_)
-    nblocks = (T + block - 1) // block
-    for bi in prange(nblocks):
-        _run_block(G, g, lo, hi, lam, w0, warm, max_iter, Lfull, order, bi * block,
-                   min(T, (bi + 1) * block), w, iters, ok)
-    return w, iters, ok
-
-
-@njit(cache=True, nogil=True)
-def _batch_serial(G, g, lo, hi, lam, w0, warm, max_iter, Lfull, order):
-    # one block on the calling thread: a parallel region costs more than a few frames' solves
-    T, K = g.shape
-    w = np.empty((T, K))
-    iters = np.zeros(T, np.int32)
-    ok = np.zeros(T, np.bool_)
-    _run_block(G, g, lo, hi, lam, w0, warm, max_iter, Lfull, order, 0, T, w, iters, ok)
-    return w, iters, ok
-
-
-@njit(cache=True, parallel=True)
-def _objectives(G, g, lam, w):
-    T = w.shape[0]
-    out = np.empty(T)
-    for t in prange(T):
-        out[t] = _objective(G[t if G.shape[0] > 1 else 0], g[t], lam[t if lam.shape[0] > 1 else 0], w[t])
-    return out
-
-
-# ---------------------------------------------------------------------------- public wrappers
 def _per_frame(value, name: str, T: int, K: int, ndim_one: int) -> np.ndarray:
     """Broadcast a shared (…) or per-frame (T, …) input to a C-contiguous (1 or T, …) array."""
     arr = np.asarray(value, dtype=np.float64)
@@ -303,7 +58,8 @@ def _plain(arr) -> np.ndarray:
 
 
 def solve_box_qp(G, g, lo, hi, *, l1=0.0, w0=None, warm: bool = False,
-                 max_iter: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 max_iter: int | None = None, method: str = "auto",
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Exact minimizers of ``½ wᵀGw − gᵀw + l1·|w|₁`` subject to ``lo ≤ w ≤ hi``, per frame.
 
     Parameters
@@ -318,13 +74,18 @@ def solve_box_qp(G, g, lo, hi, *, l1=0.0, w0=None, warm: bool = False,
         Weight λ of the L1 term (>= 0).
     w0 : (T, K) array, optional
         Starting points (clipped into the box); default the clipped unconstrained minimizer
-        when G is shared, else the clipped zero.
+        when G is shared, else the clipped zero. Pivoting starts from the split it implies
+        (which variables sit on a bound).
     warm : bool
-        Let each frame also try the previous frame's solution as its start when its objective
-        is lower. Off by default: on real takes the clipped unconstrained minimizer is the
-        better start (fewer active-set changes) even though neighbouring frames are close.
+        Active-set only: let each frame also try the previous frame's solution as its start
+        when its objective is lower. Off by default: on real takes the clipped unconstrained
+        minimizer is the better start even though neighbouring frames are close.
     max_iter : int, optional
-        Active-set iterations per frame (default 10 K + 50).
+        Iterations per frame (default 10 K + 50): active-set changes, or pivoting steps. Under
+        ``"pivoting"`` a frame that reaches it reports ``converged`` False; under ``"auto"``
+        it goes on with the active-set kernel (with ``max_iter`` of its own).
+    method : "auto", "pivoting" or "active-set"
+        See the module docstring; every method returns the optimum.
 
     Returns
     -------
@@ -332,6 +93,7 @@ def solve_box_qp(G, g, lo, hi, *, l1=0.0, w0=None, warm: bool = False,
     iterations : (T,) int array
     converged : (T,) bool array
     """
+    check_choice(method, "method", METHODS)
     g = as_array(g, "g", (None, None))
     T, K = g.shape
     G = _per_frame(G, "G", T, K, 2)
@@ -344,20 +106,91 @@ def solve_box_qp(G, g, lo, hi, *, l1=0.0, w0=None, warm: bool = False,
     lam = np.full(1, float(l1)) if np.ndim(l1) == 0 else as_array(l1, "l1", (T,), finite=False)
     if np.any(lam < 0) or not np.isfinite(lam).all():
         raise BlendrigError(f"l1 must be finite and >= 0; got {l1}")
-    if w0 is None:
-        if G.shape[0] == 1 and T:
-            try:
-                w0 = scipy.linalg.solve(G[0], g.T, assume_a="pos").T
-            except np.linalg.LinAlgError:
-                raise BlendrigError("G must be symmetric positive definite (add a ridge to a "
-                                    "rank-deficient G)") from None
-        else:
-            w0 = np.zeros((T, K))
-    w0 = _plain(as_array(w0, "w0", (T, K)))
-    if max_iter is None:
-        max_iter = 10 * K + 50
+    if max_iter is not None and (int(max_iter) != max_iter or max_iter < 1):
+        raise BlendrigError(f"max_iter must be a positive integer; got {max_iter!r}")
+    if warm and method == "pivoting":
+        raise BlendrigError("warm=True needs method='active-set' (or 'auto')")
     if T == 0:
         return np.zeros((0, K)), np.zeros(0, np.int32), np.zeros(0, bool)
+    if w0 is not None:
+        w0 = _plain(as_array(w0, "w0", (T, K)))
+    return solve_prepared(G, g, lo, hi, lam, w0, bool(warm), max_iter, method)
+
+
+def solve_prepared(G, g, lo, hi, lam, w0, warm: bool, max_iter, method: str, H=None):
+    """:func:`solve_box_qp` on validated arrays (G (1|T, K, K), lo/hi (1|T, K), lam (1|T,),
+    w0 (T, K) or None, all C-contiguous float64); ``H`` the inverse of a shared G if known.
+    ``method`` may also be ``"pivoting+"``: what ``"auto"`` takes for a long batch, whatever
+    the size of this one (a caller solving a take in chunks keeps one method)."""
+    T, K = g.shape
+    linear_l1 = not np.any((lam[:, None] > 0) & (lo < 0) & (hi > 0))
+    auto = method in ("auto", "pivoting+")
+    if method == "auto":
+        method = "pivoting" if T >= PIVOT_MIN_FRAMES and linear_l1 and not warm else "active-set"
+    elif method == "pivoting+":  # 'auto' decided by the caller for a whole take, chunk by chunk
+        method = "pivoting" if linear_l1 and not warm else "active-set"
+    if method == "pivoting" and not linear_l1:
+        raise BlendrigError("method='pivoting' takes an L1 term only where it is linear (each "
+                            "range with one sign); use method='active-set' for ranges across 0")
+    if method == "active-set":
+        if w0 is None:
+            w0 = _start(G, g)
+        return _active_set(G, g, lo, hi, lam, w0, warm, max_iter)
+    cap = 10 * K + 50
+    if auto:
+        return _pivot(G, g, lo, hi, lam, w0, cap, True, max_iter, H)
+    return _pivot(G, g, lo, hi, lam, w0, max_iter or cap, False, None, H)
+
+
+def _start(G, g) -> np.ndarray:
+    """The default start: the unconstrained minimizer for a shared G, else zero."""
+    if G.shape[0] > 1:
+        return np.zeros(g.shape)
+    try:
+        return np.linalg.solve(G[0], g.T).T
+    except np.linalg.LinAlgError:
+        raise BlendrigError("G must be symmetric positive definite (add a ridge to a "
+                            "rank-deficient G)") from None
+
+
+def _pivot(G, g, lo, hi, lam, w0, steps_cap: int, finish: bool, max_iter, H):
+    """Block principal pivoting (L1 folded into g) of at most ``steps_cap`` steps, started from
+    the split of ``w0`` (None: of the unconstrained minimizer); frames it leaves unfinished go
+    on with the active-set kernel (``max_iter``) when ``finish``."""
+    if lo.shape != hi.shape:
+        lo, hi = (np.ascontiguousarray(a) for a in np.broadcast_arrays(lo, hi))
+    if np.any(lam):
+        # on a one-signed range λ|w| = λ·sign·w: a linear term
+        sign = np.where(lo >= 0, 1.0, -1.0)
+        g_lin = g - lam[:, None] * sign
+    else:
+        g_lin = g
+    state = None
+    if w0 is not None:
+        state = np.zeros(w0.shape, np.int8)
+        state[w0 >= hi] = 2
+        state[w0 <= lo] = 1
+    try:
+        w, steps, ok = _pivoting.solve_pivoting(G, g_lin, lo, hi, state, int(steps_cap), H=H)
+    except np.linalg.LinAlgError:
+        raise BlendrigError("G must be symmetric positive definite (add a ridge to a "
+                            "rank-deficient G)") from None
+    if finish and not ok.all():
+        rest = np.flatnonzero(~ok)
+        pick = lambda a: a if a.shape[0] == 1 else a[rest]  # noqa: E731
+        w2, it2, ok2 = _active_set(pick(G), g[rest], pick(lo), pick(hi), pick(lam), _plain(w[rest]),
+                                   False, max_iter)
+        w[rest], ok[rest] = w2, ok2
+        steps[rest] += it2
+    return w, steps, ok
+
+
+def _active_set(G, g, lo, hi, lam, w0, warm, max_iter):
+    from ._active_set import run_active_set
+
+    T, K = g.shape
+    if max_iter is None:
+        max_iter = 10 * K + 50
     Lfull, order = np.zeros((0, 0)), np.zeros(0, np.int64)
     if G.shape[0] == 1 and T >= ORDER_MIN_FRAMES:
         # shared G: order the variables by how often the start leaves them free, factor once
@@ -367,11 +200,7 @@ def solve_box_qp(G, g, lo, hi, *, l1=0.0, w0=None, warm: bool = False,
             Lfull = _plain(np.linalg.cholesky(G[0][np.ix_(order, order)]))
         except np.linalg.LinAlgError:
             Lfull, order = np.zeros((0, 0)), np.zeros(0, np.int64)
-    if T <= BLOCK:
-        return _batch_serial(G, _plain(g), lo, hi, _plain(lam), w0, bool(warm), int(max_iter),
-                             Lfull, order)
-    return _batch(G, _plain(g), lo, hi, _plain(lam), w0, bool(warm), int(max_iter), BLOCK,
-                  Lfull, order)
+    return run_active_set(G, _plain(g), lo, hi, _plain(lam), w0, warm, int(max_iter), Lfull, order)
 
 
 def box_qp_objective(G, g, w, l1=0.0) -> np.ndarray:
@@ -379,9 +208,10 @@ def box_qp_objective(G, g, w, l1=0.0) -> np.ndarray:
     w = as_array(w, "w", (None, None))
     T, K = w.shape
     G = _per_frame(G, "G", T, K, 2)
-    g = _plain(as_array(g, "g", (T, K)))
+    g = as_array(g, "g", (T, K))
     lam = np.full(1, float(l1)) if np.ndim(l1) == 0 else as_array(l1, "l1", (T,))
-    return _objectives(G, g, _plain(lam), _plain(w))
+    Gw = w @ G[0] if G.shape[0] == 1 else np.einsum("tij,tj->ti", G, w)
+    return np.einsum("ti,ti->t", w, 0.5 * Gw - g) + lam * np.abs(w).sum(axis=1)
 
 
 def kkt_violation(G, g, lo, hi, w, l1=0.0) -> np.ndarray:

@@ -1,12 +1,17 @@
 """Weights and head pose from 2D landmarks: model-based tracking of video (paper 001 §5.2).
 
-A landmark l sits on rig vertex v_l. For weights w and head pose (R, t) its camera-space point is
-``P_l = R (b0_l + Σ_k w_k d_kl) + t`` and its pixel is
+A landmark l sits on rig vertex v_l. For weights w and head pose (R, t, s) its camera-space
+point is ``P_l = s R (b0_l + Σ_k w_k d_kl) + t`` and its pixel is
 
-* perspective (pinhole, camera looking down +z, image y down, OpenCV-style):
-  ``u = fx P_x / P_z + cx``,  ``v = fy P_y / P_z + cy``;
-* weak perspective (scaled orthographic): ``[u, v] = s [P_x, P_y]`` with t = (t_x, t_y, 0) in
-  pixels — linear in w for a fixed pose, as the paper notes.
+* perspective (s = 1; the pinhole camera of :mod:`blendrig.camera`: x right, y down, z forward,
+  pixel centres at integers): ``u = fx P_x / P_z + cx``,  ``v = fy P_y / P_z + cy``;
+* weak perspective (scaled orthographic): ``[u, v] = [P_x, P_y]`` with s in pixels per rig unit
+  and t = (t_x, t_y, 0) in pixels — linear in w for a fixed pose, as the paper notes.
+
+The head pose of every frame is a :class:`blendrig.transform.Similarity` (``LandmarkResult.
+head_pose``), the one head-pose type of blendrig's results; a picture rendered with
+:class:`blendrig.render.Camera` is fitted with ``camera=cam.intrinsics(W, H)`` and its head
+pose comes out as ``cam.pose()`` composed with the head's motion in the model frame.
 
 "The perspective nonlinearity requires the use of nonlinear optimization" (§5.2): each frame
 minimizes ``Σ_l |proj_l − p_l|² + l2 |w − w_prior|²`` (pixels²) subject to the slider limits
@@ -23,12 +28,15 @@ weight — that is recovered.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..camera import Intrinsics
 from ..validate import as_array, nonnegative, progress_callback, vertex_ids
 from ..errors import BlendrigError, ShapeError
+from ..transform import Similarity
 from ..evaluate import basis
 from ..rig import Rig
 from .bounds import resolve_bounds
@@ -50,12 +58,11 @@ class LandmarkResult:
     Attributes
     ----------
     weights : (T, K) array
-    rotations : (T, 3, 3) array
-        Head rotation R (model → camera).
-    translations : (T, 3) array
-        t in the rig's units (perspective) or (t_x, t_y, 0) in pixels (weak perspective).
-    scales : (T,) array or None
-        s of weak perspective (pixels per rig unit); None for perspective.
+    head_pose : Similarity
+        A batch of T (one for a single frame's points): model → camera. Perspective: rotation
+        R, translation t in the rig's units, scale 1 (camera space of :mod:`blendrig.camera`).
+        Weak perspective: ``[u, v] = head_pose(X)[:2]``, i.e. scale s in pixels per rig unit and
+        translation (t_x, t_y, 0) in pixels.
     rmse_px : (T,) array
         Root mean square reprojection error over the frame's valid landmarks, in pixels.
     iterations : (T,) int array
@@ -64,12 +71,14 @@ class LandmarkResult:
         Frames with fewer than 4 valid landmarks.
     names : tuple of str
     model : "perspective" or "weak_perspective"
+
+    Deprecated (DeprecationWarning, removed in a later release): ``rotations``
+    (``head_pose.rotation``), ``translations`` (``head_pose.translation``) and ``scales``
+    (``head_pose.scale`` for weak perspective, None for perspective).
     """
 
     weights: np.ndarray
-    rotations: np.ndarray
-    translations: np.ndarray
-    scales: np.ndarray | None
+    head_pose: Similarity
     rmse_px: np.ndarray
     iterations: np.ndarray
     converged: np.ndarray
@@ -77,32 +86,66 @@ class LandmarkResult:
     names: tuple[str, ...]
     model: str
 
+    def _old(self, name: str, new: str):
+        warnings.warn(f"LandmarkResult.{name} is deprecated; use LandmarkResult.{new}",
+                      DeprecationWarning, stacklevel=3)
 
-def _camera(camera, weak: bool):
+    @property
+    def rotations(self) -> np.ndarray:
+        """Deprecated: ``head_pose.rotation``."""
+        self._old("rotations", "head_pose.rotation")
+        return self.head_pose.rotation
+
+    @property
+    def translations(self) -> np.ndarray:
+        """Deprecated: ``head_pose.translation``."""
+        self._old("translations", "head_pose.translation")
+        return self.head_pose.translation
+
+    @property
+    def scales(self) -> np.ndarray | None:
+        """Deprecated: ``head_pose.scale`` (weak perspective), None for perspective."""
+        self._old("scales", "head_pose.scale")
+        return self.head_pose.scale if self.model == "weak_perspective" else None
+
+
+def _camera(camera, weak: bool) -> Intrinsics | None:
     if weak:
         if camera is not None:
             raise BlendrigError("give camera (perspective) or weak_perspective=True, not both")
         return None
     if camera is None:
-        raise BlendrigError("perspective fitting needs camera=(fx, fy, cx, cy) in pixels; or pass "
-                            "weak_perspective=True")
-    cam = np.asarray(camera, dtype=np.float64).reshape(-1)
-    if cam.shape != (4,) or not np.isfinite(cam).all() or cam[0] <= 0 or cam[1] <= 0:
-        raise BlendrigError(f"camera must be four finite numbers (fx, fy, cx, cy) with fx, fy > 0; "
-                            f"got {camera!r}")
-    return cam
+        raise BlendrigError("perspective fitting needs camera=(fx, fy, cx, cy) in pixels (or a 3x3 K, "
+                            "or an Intrinsics); or pass weak_perspective=True")
+    return Intrinsics.of(camera, "camera")
 
 
 def _ids(vertex_ids_, V: int) -> np.ndarray:
     return vertex_ids(vertex_ids_, "vertex_ids", V)
 
 
-def project_landmarks(rig: Rig, weights, vertex_ids, rotations, translations, *, camera=None,
-                      scales=None) -> np.ndarray:
+def project_landmarks(rig: Rig, weights, vertex_ids, rotations=None, translations=None, *,
+                      camera=None, scales=None, head_pose=None) -> np.ndarray:
     """Pixels of the landmarks for given weights and poses: (T, L, 2) (or (L, 2) for one frame).
 
-    ``camera=(fx, fy, cx, cy)`` projects in perspective; without it, weak perspective with
-    ``scales`` (T,) and pixel translations. See the module docstring for the formulas.
+    Parameters
+    ----------
+    rig : Rig
+        A linear rig.
+    weights : (T, K) or (K,) array
+    vertex_ids : (L,) int array
+    rotations, translations : (T, 3, 3) / (3, 3) and (T, 3) / (3,) arrays
+        The head pose (model → camera), or give ``head_pose`` instead.
+    camera : (fx, fy, cx, cy), 3x3 K or Intrinsics, optional
+        Perspective projection; without it, weak perspective with ``scales`` (T,) and pixel
+        translations.
+    scales : (T,) array, optional
+        Weak perspective only (pixels per rig unit).
+    head_pose : Similarity, optional
+        The pose as :attr:`LandmarkResult.head_pose` gives it (one or T transforms), in place
+        of rotations, translations and scales. Perspective needs its scale to be 1.
+
+    See the module docstring for the formulas.
     """
     if not isinstance(rig, Rig):
         raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
@@ -111,10 +154,23 @@ def project_landmarks(rig: Rig, weights, vertex_ids, rotations, translations, *,
     single = W.ndim == 1
     W = as_array(W[None] if single else W, "weights", (None, rig.K))
     T = W.shape[0]
-    R = np.broadcast_to(as_array(rotations, "rotations", (None,) * np.ndim(rotations)), (T, 3, 3))
-    t = np.broadcast_to(as_array(translations, "translations", (None,) * np.ndim(translations)), (T, 3))
     weak = camera is None
     cam = _camera(camera, weak)
+    if isinstance(rotations, Similarity) and head_pose is None:
+        rotations, head_pose = None, rotations
+    if head_pose is not None:
+        if not isinstance(head_pose, Similarity):
+            raise BlendrigError(f"head_pose must be a Similarity; got {type(head_pose).__name__}")
+        if rotations is not None or translations is not None or scales is not None:
+            raise BlendrigError("give head_pose or rotations/translations/scales, not both")
+        rotations, translations = head_pose.rotation, head_pose.translation
+        scales = head_pose.scale
+        if not weak and not np.allclose(scales, 1.0):
+            raise BlendrigError(f"a perspective head_pose has scale 1; got scale {np.ravel(scales)[:3]}")
+    if rotations is None or translations is None:
+        raise BlendrigError("project_landmarks needs rotations and translations (or head_pose)")
+    R = np.broadcast_to(as_array(rotations, "rotations", (None,) * np.ndim(rotations)), (T, 3, 3))
+    t = np.broadcast_to(as_array(translations, "translations", (None,) * np.ndim(translations)), (T, 3))
     if weak:
         if scales is None:
             raise BlendrigError("weak perspective needs scales (or give camera for perspective)")
@@ -124,9 +180,7 @@ def project_landmarks(rig: Rig, weights, vertex_ids, rotations, translations, *,
     if weak:
         out = s[:, None, None] * Y[..., :2] + t[:, None, :2]
     else:
-        P = Y + t[:, None]
-        out = np.stack([cam[0] * P[..., 0] / P[..., 2] + cam[2],
-                        cam[1] * P[..., 1] / P[..., 2] + cam[3]], axis=-1)
+        out = cam._project(Y + t[:, None])
     return out[0] if single else out
 
 
@@ -163,8 +217,10 @@ def solve_landmarks(rig: Rig, points, vertex_ids, *, camera=None, weak_perspecti
         Landmark pixels; NaN marks a landmark not seen in that frame.
     vertex_ids : (L,) int array
         The rig vertex of each landmark (ICT: ``idx_to_landmark_verts``, 68 points).
-    camera : (fx, fy, cx, cy), optional
-        Pinhole intrinsics in pixels (perspective, camera looking down +z, image y down).
+    camera : (fx, fy, cx, cy), 3x3 K or Intrinsics, optional
+        Pinhole intrinsics in pixels (perspective; the convention of :mod:`blendrig.camera`:
+        x right, y down, z forward, pixel centres at integers). For a picture rendered with a
+        :class:`blendrig.render.Camera` ``cam`` of W × H pixels: ``cam.intrinsics(W, H)``.
     weak_perspective : bool
         Fit a scaled orthographic projection instead (no camera).
     bounds : True, False or (K, 2) array
@@ -176,7 +232,8 @@ def solve_landmarks(rig: Rig, points, vertex_ids, *, camera=None, weak_perspecti
         The prior pose (default zeros).
     init : dict, optional
         Start of the first frame: any of ``weights`` (K,), ``rotation`` (3, 3), ``translation``
-        (3,), ``scale``. Without a rotation the pose is estimated in closed form.
+        (3,), ``scale``, or ``head_pose`` (one Similarity) in place of the last three. Without a
+        rotation the pose is estimated in closed form.
     max_iter : int
         Levenberg–Marquardt iterations per frame at most.
     tol : float
@@ -210,10 +267,17 @@ def solve_landmarks(rig: Rig, points, vertex_ids, *, camera=None, weak_perspecti
         raise BlendrigError(f"max_iter must be a positive integer; got {max_iter!r}")
     progress_callback(progress)
     init = {} if init is None else dict(init)
-    unknown = set(init) - {"weights", "rotation", "translation", "scale"}
+    unknown = set(init) - {"weights", "rotation", "translation", "scale", "head_pose"}
     if unknown:
         raise BlendrigError(f"init has unknown key(s) {sorted(unknown)}; allowed: weights, rotation, "
-                            "translation, scale")
+                            "translation, scale, head_pose")
+    if "head_pose" in init:
+        hp = init.pop("head_pose")
+        if not isinstance(hp, Similarity) or hp.batched:
+            raise BlendrigError(f"init['head_pose'] must be one Similarity; got {hp!r:.60}")
+        if {"rotation", "translation", "scale"} & set(init):
+            raise BlendrigError("init: give head_pose or rotation/translation/scale, not both")
+        init.update(rotation=hp.rotation, translation=hp.translation, scale=float(hp.scale))
     b0, D = _landmark_basis(rig, ids)
 
     T = pts.shape[0]
@@ -257,8 +321,10 @@ def solve_landmarks(rig: Rig, points, vertex_ids, *, camera=None, weak_perspecti
         if progress is not None and T:
             progress(T, T)
     pick = (lambda a: a[0]) if single else (lambda a: a)  # noqa: E731
+    if cam is not None:
+        out_s[np.isfinite(out_s)] = 1.0  # perspective: a rigid pose
     return LandmarkResult(
-        weights=pick(out_w), rotations=pick(out_R), translations=pick(out_t),
-        scales=pick(out_s) if cam is None else None, rmse_px=pick(rmse), iterations=pick(iters),
-        converged=pick(conv), skipped=np.asarray(skipped, np.int64), names=rig.names,
+        weights=pick(out_w), head_pose=Similarity(pick(out_R), pick(out_t), pick(out_s)),
+        rmse_px=pick(rmse), iterations=pick(iters), converged=pick(conv),
+        skipped=np.asarray(skipped, np.int64), names=rig.names,
         model="weak_perspective" if cam is None else "perspective")

@@ -4,12 +4,15 @@ For observed vertex coordinates x = f − b0 (the delta form, paper 001 eq. 2) a
 target deltas D (3L, n), the weighted data term is ``Σ_v c_v |D_v w − x_v|²``. Its normal
 equations ``G w = h`` with ``G = DᵀCD`` and ``h = DᵀCx`` are what every solver here works on:
 G (n×n) is built once per rig / vertex subset / confidence vector and cached in ``rig.cache``
-together with its Cholesky factor (per L2 weight), so a frame costs one projection ``Dᵀ C x``
-(a BLAS matrix product over all frames at once) and an n×n solve. This is the pseudo-inverse
-weight update of paper 000 §3.2.3 (eq. 12), computed without ever forming the pseudo-inverse.
+together with its inverse (per L2 weight), so a frame costs one projection ``Dᵀ C x`` (a BLAS
+matrix product over all frames at once) and an n×n solve. This is the pseudo-inverse weight
+update of paper 000 §3.2.3 (eq. 12), computed without ever forming the pseudo-inverse.
 
 Frames are processed in chunks so a long take never needs a second copy of itself, and the
 neutral is subtracted before the product so float32 frames keep their precision.
+
+Only numpy runs here (no scipy, no compiled kernels): importing the solver and the first solve
+cost what numpy's own calls cost, nothing is loaded or compiled on the way.
 """
 
 from __future__ import annotations
@@ -18,8 +21,6 @@ import hashlib
 import warnings
 
 import numpy as np
-import scipy.linalg
-from numba import njit, prange
 
 from ..errors import BlendrigError
 from ..evaluate import basis, expanded_names
@@ -30,7 +31,9 @@ __all__ = ["LinearSystem", "linear_system", "solve_unconstrained", "check_nan", 
 
 # Bytes of frame data handled per chunk (small enough to stay in cache between the products).
 CHUNK_BYTES = 16 << 20
-FAST = {"reassoc", "contract", "nsz"}
+# Bytes of faces rebuilt at a time to measure the fit (its scratch is fresh memory on a first
+# call, and every fresh page costs a fault).
+STATS_BYTES = 4 << 20
 # G counts as rank-deficient when its smallest eigenvalue is below this fraction of the largest.
 RANK_RTOL = 1e-12
 # The ridge then added, as a fraction of the largest eigenvalue.
@@ -87,6 +90,7 @@ class LinearSystem:
             self.offset = np.ascontiguousarray(B[0, coords])
             Dt64 = B64[rows][:, coords]
         self.offset64 = np.asarray(self.offset, dtype=np.float64)
+        self._Dt_offset = np.vstack([self.Dt, self.offset[None]])  # faces + neutral in one product
         self._zero = np.zeros_like(self.offset)
         self.cw = None if confidences is None else np.repeat(np.asarray(confidences, np.float64), 3)
         self._cv = np.ones(self.L) if confidences is None else np.asarray(confidences, np.float64)
@@ -104,7 +108,7 @@ class LinearSystem:
             G = G + self.ridge * np.eye(n)
         self.G = G
         self.G.flags.writeable = False
-        self._chol: dict[float, tuple] = {}
+        self._inv: dict[float, np.ndarray] = {}
 
     def _check_rank(self, G: np.ndarray) -> float:
         n = G.shape[0]
@@ -181,83 +185,79 @@ class LinearSystem:
             bad[start:stop] = ~fin
         return h, bad
 
-    def _stats(self, X, raw, Wc, rows):
-        """(rmse, max error, weighted squared error) of chunk rows X[rows] against faces Wc."""
-        P = np.asarray(Wc, dtype=self.dtype) @ self.Dt
-        out = np.empty((3, len(rows)))
-        offset = self.offset if raw else self._zero
-        _frame_stats(X, rows, offset, P, self._cv, out)
+    def _stats(self, X, raw, Wc, rows, buf, sq):
+        """(rmse, max error, weighted squared error) of chunk rows X[rows] against faces Wc;
+        ``buf`` (≥t, 3L) and ``sq`` (≥t, L) are scratch reused across chunks (fresh pages
+        cost a fault each, so one set of them per take)."""
+        t = len(rows)
+        contiguous = rows[-1] - rows[0] + 1 == t
+        Xr = X[rows[0]:rows[-1] + 1] if contiguous else X[rows]  # a view unless frames skip
+        P = buf[:t]
+        if raw:  # the neutral rides along in the product: one pass less over the chunk
+            np.matmul(np.hstack([np.asarray(Wc, self.dtype), np.ones((t, 1), self.dtype)]),
+                      self._Dt_offset, out=P)
+        else:
+            np.matmul(np.asarray(Wc, dtype=self.dtype), self.Dt, out=P)
+        np.subtract(Xr, P, out=P)
+        np.square(P, out=P)
+        d2 = sq[:t]  # squared vertex distances (t, L)
+        np.add(P[:, 0::3], P[:, 1::3], out=d2)
+        d2 += P[:, 2::3]
+        out = np.empty((3, t))
+        np.sqrt(d2.sum(axis=1) / self.L, out=out[0])
+        np.sqrt(d2.max(axis=1), out=out[1])
+        out[2] = d2 @ self._cv
         return out
 
-    def residuals(self, frames, W: np.ndarray, skip: np.ndarray):
-        """Per frame (rmse, max vertex error, weighted squared error) of the faces ``W`` (T, n)."""
+    def residuals(self, frames, W: np.ndarray, skip: np.ndarray, progress=None):
+        """Per frame (rmse, max vertex error, weighted squared error) of the faces ``W`` (T, n);
+        ``progress(done, T)`` after each chunk."""
         T = frames.shape[0]
         out = np.full((3, T), np.nan)
+        per = min(T, max(1, CHUNK_BYTES // max(1, 3 * self.L * self.dtype.itemsize)))
+        sub = min(per, max(1, STATS_BYTES // max(1, 3 * self.L * self.dtype.itemsize)))
+        buf = np.empty((sub, 3 * self.L), self.dtype)
+        sq = np.empty((sub, self.L))
         for start, stop, X, raw in self._chunks(frames):
-            rows = np.flatnonzero(~skip[start:stop])
-            if rows.size:
-                out[:, start + rows] = self._stats(X, raw, W[start + rows], rows)
+            for a in range(0, stop - start, sub):
+                b = min(stop - start, a + sub)
+                rows = a + np.flatnonzero(~skip[start + a:start + b])
+                if rows.size:
+                    out[:, start + rows] = self._stats(X, raw, W[start + rows], rows, buf, sq)
+            if progress is not None:
+                progress(stop, T)
         return out[0], out[1], out[2]
 
-    def stream(self, frames, solve_chunk, on_bad):
-        """Project, solve and measure chunk by chunk while each chunk is hot in cache.
+    def stream(self, frames, solve, on_bad, progress=None):
+        """Project every frame, solve them all at once, then measure them chunk by chunk.
 
-        ``solve_chunk(h, frame_ids)`` maps the projections (t, n) of a chunk's finite frames to
-        their weights (t, n); ``on_bad(start)`` is called at the first chunk holding NaN/inf
-        (it may raise). Returns (W (T, n) with NaN rows for skipped frames, bad (T,), rmse,
-        max error, weighted squared error).
+        ``solve(h, frame_ids)`` maps the projections (t, n) of the finite frames to their
+        weights (t, n): one call, so a batched solver pays its per-call cost once per take;
+        ``on_bad()`` is called when a frame holds NaN/inf (it may raise); ``progress(done, T)``
+        after each chunk measured (the result does not depend on it). Returns (W (T, n) with
+        NaN rows for skipped frames, bad (T,), rmse, max error, weighted squared error).
         """
         T = frames.shape[0]
         W = np.full((T, len(self.terms)), np.nan)
-        bad = np.zeros(T, bool)
-        out = np.full((3, T), np.nan)
-        warned = False
-        for start, stop, X, raw in self._chunks(frames):
-            h, fin = self._project(X, raw)
-            rows = np.flatnonzero(fin)
-            if rows.size < stop - start:
-                bad[start:stop] = ~fin
-                if not warned:
-                    on_bad(start)
-                    warned = True
-                h = h[rows]
-            if rows.size == 0:
-                continue
-            Wc = solve_chunk(h, start + rows)
-            W[start + rows] = Wc
-            out[:, start + rows] = self._stats(X, raw, Wc, rows)
-        return W, bad, out[0], out[1], out[2]
+        h, bad = self.project(frames)
+        if bad.any():
+            on_bad()
+        rows = np.flatnonzero(~bad)
+        if rows.size:
+            W[rows] = solve(h[rows] if rows.size < T else h, rows)
+        rmse, worst, wsse = self.residuals(frames, W, bad, progress)
+        return W, bad, rmse, worst, wsse
 
-    def cholesky(self, l2: float):
-        """Cached Cholesky factor of ``G + l2 I``."""
+    def inverse(self, l2: float) -> np.ndarray:
+        """Cached ``(G + l2 I)⁻¹`` (symmetric, read-only)."""
         key = float(l2)
-        if key not in self._chol:
+        if key not in self._inv:
             n = self.G.shape[0]
-            self._chol[key] = scipy.linalg.cho_factor(self.G + key * np.eye(n), lower=True)
-        return self._chol[key]
-
-
-@njit(cache=True, parallel=True, fastmath=FAST)
-def _frame_stats(X, rows, offset, P, cv, out):
-    """Per row r of P: squared vertex errors of X[rows[r]] − offset − P[r], reduced to
-    rmse, max error and the confidence-weighted sum (one pass, no temporaries)."""
-    L = cv.shape[0]
-    for r in prange(rows.shape[0]):
-        t = rows[r]
-        total = 0.0
-        worst = 0.0
-        weighted = 0.0
-        for v in range(L):
-            d2 = 0.0
-            for c in range(3):
-                e = np.float64(X[t, 3 * v + c]) - np.float64(offset[3 * v + c]) - np.float64(P[r, 3 * v + c])
-                d2 += e * e
-            total += d2
-            worst = max(worst, d2)
-            weighted += cv[v] * d2
-        out[0, r] = np.sqrt(total / L)
-        out[1, r] = np.sqrt(worst)
-        out[2, r] = weighted
+            H = np.linalg.inv(self.G + key * np.eye(n))
+            H = 0.5 * (H + H.T)
+            H.flags.writeable = False
+            self._inv[key] = H
+        return self._inv[key]
 
 
 def linear_system(rig: Rig, terms, vertices=None, confidences=None, dtype=np.float64) -> LinearSystem:
@@ -272,12 +272,14 @@ def linear_system(rig: Rig, terms, vertices=None, confidences=None, dtype=np.flo
 def solve_unconstrained(system: LinearSystem, h: np.ndarray, l2: float = 0.0, target=None) -> np.ndarray:
     """Closed-form minimizers of ``Σ c|Dw − x|² + l2 |w − target|²`` for every row of ``h`` (T, n).
 
-    Uses the cached factor of ``G + l2 I``: ``w = (G + l2 I)⁻¹ (h + l2 target)``.
+    ``w = (G + l2 I)⁻¹ (h + l2 target)``, by a solve (LU), which stays accurate where the rig is
+    ill-conditioned.
     """
     rhs = h if not l2 or target is None else h + l2 * target
     if rhs.shape[0] == 0 or rhs.shape[1] == 0:
         return np.zeros_like(rhs)
-    return scipy.linalg.cho_solve(system.cholesky(l2), rhs.T).T
+    n = system.G.shape[0]
+    return np.linalg.solve(system.G + float(l2) * np.eye(n), rhs.T).T
 
 
 def check_nan(bad: np.ndarray, nan: str) -> np.ndarray:

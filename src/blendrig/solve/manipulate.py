@@ -6,12 +6,12 @@ coordinates than sliders the inverse problem is under-determined, so it is regul
 "least surprise" principle of [LA10]: the blendshape sliders are a semantic parameterization,
 so the change of expression is measured by the change of the weights, and the solve is
 
-    minimize  Σ_p |b0_p + D_p w − y_p|²  +  α |w − w0|²     subject to  lo ≤ w ≤ hi,
+    minimize  Σ_p |b0_p + D_p w − y_p|²  +  l2 |w − w0|²     subject to  lo ≤ w ≤ hi,
 
 with y_p the wanted pin positions, w0 the weights when the drag started, and [lo, hi] the
 slider limits. On the normal equations that is the K×K box-constrained QP
 
-    ½ wᵀ G w − gᵀ w,   G = D_Pᵀ D_P + α I,   g = D_Pᵀ (y − b0_P) + α w0,
+    ½ wᵀ G w − gᵀ w,   G = D_Pᵀ D_P + l2 I,   g = D_Pᵀ (y − b0_P) + l2 w0,
 
 solved exactly by :func:`blendrig.solve.bounded.solve_box_qp`. :class:`Manipulator` keeps the
 deltas in a vertex-major layout so pinning gathers 3·P rows at once, builds G once per pin set
@@ -23,27 +23,35 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..validate import as_array, vertex_ids as vertex_ids_check
-from ..errors import BlendrigError, ShapeError
+import warnings
+
+from ..validate import as_array, renamed_keyword, vertex_ids as vertex_ids_check
+from ..errors import BlendrigError
 from ..evaluate import basis
 from ..rig import Rig
 from .bounds import resolve_bounds
 from .bounded import solve_box_qp
 
-__all__ = ["Manipulator", "manipulate", "default_alpha"]
+__all__ = ["Manipulator", "manipulate", "default_l2", "default_alpha"]
 
-# Default α as a fraction of the mean over targets of the largest squared vertex displacement:
+# Default l2 as a fraction of the mean over targets of the largest squared vertex displacement:
 # then a pin error of 10% of a typical target's reach costs as much as a unit weight change.
-ALPHA_FRACTION = 1e-2
+L2_FRACTION = 1e-2
+
+
+def default_l2(rig: Rig) -> float:
+    """The default least-surprise weight ``l2`` for ``rig`` (in the rig's units² per weight²)."""
+    key = ("manipulate_l2",)
+    if key not in rig.cache:
+        reach = np.sqrt(np.max(np.sum(rig.deltas.astype(np.float64) ** 2, axis=2), axis=1))
+        rig.cache[key] = float(L2_FRACTION * np.mean(reach ** 2)) if rig.K else 1.0
+    return rig.cache[key]
 
 
 def default_alpha(rig: Rig) -> float:
-    """The default least-surprise weight α for ``rig`` (in the rig's units² per weight²)."""
-    key = ("manipulate_alpha",)
-    if key not in rig.cache:
-        reach = np.sqrt(np.max(np.sum(rig.deltas.astype(np.float64) ** 2, axis=2), axis=1))
-        rig.cache[key] = float(ALPHA_FRACTION * np.mean(reach ** 2)) if rig.K else 1.0
-    return rig.cache[key]
+    """Deprecated: :func:`default_l2`."""
+    warnings.warn("default_alpha is deprecated; use default_l2", DeprecationWarning, stacklevel=2)
+    return default_l2(rig)
 
 
 class Manipulator:
@@ -53,13 +61,15 @@ class Manipulator:
     ----------
     rig : Rig
         A linear rig (no in-betweens or combination shapes).
-    alpha : float, optional
-        Weight α of the least-surprise term ``α |w − w0|²``, in the rig's units² per weight²
-        (default :func:`default_alpha`). Smaller follows the pins more, larger changes less.
+    l2 : float, optional
+        Weight of the least-surprise term ``l2 |w − w0|²``, in the rig's units² per weight²
+        (default :func:`default_l2`). Smaller follows the pins more, larger changes less.
     bounds : True, False or (K, 2) array
         True: the rig's slider limits; False: none; an array: (min, max) per target.
     weights : (K,) array, optional
         The current pose w0 (default ``rig.default_weights``, else zeros).
+    alpha : deprecated
+        The old name of ``l2``.
 
     Examples
     --------
@@ -69,7 +79,9 @@ class Manipulator:
     >>> m.commit()                      # the dragged pose becomes the new w0
     """
 
-    def __init__(self, rig: Rig, *, alpha: float | None = None, bounds=True, weights=None):
+    def __init__(self, rig: Rig, *, l2: float | None = None, bounds=True, weights=None,
+                 alpha: float | None = None):
+        l2 = renamed_keyword(l2, alpha, "l2", "alpha")
         if not isinstance(rig, Rig):
             raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
         if rig.inbetweens or rig.combinations:
@@ -78,14 +90,14 @@ class Manipulator:
                                 "combinations=()) to manipulate the base targets)")
         self.rig = rig
         self.K = rig.K
-        a = default_alpha(rig) if alpha is None else alpha
+        a = default_l2(rig) if l2 is None else l2
         try:
             a = float(a)
         except (TypeError, ValueError):
-            raise BlendrigError(f"alpha must be a number > 0; got {alpha!r}") from None
+            raise BlendrigError(f"l2 must be a number > 0; got {l2!r}") from None
         if not np.isfinite(a) or a <= 0:
-            raise BlendrigError(f"alpha must be a finite number > 0; got {alpha!r}")
-        self.alpha = a
+            raise BlendrigError(f"l2 must be a finite number > 0; got {l2!r}")
+        self.l2 = a
         self.lo, self.hi = resolve_bounds(rig, bounds)
         B = basis(rig, np.float64)
         # vertex-major deltas (V, 3, K): the pins' rows are one contiguous gather
@@ -95,13 +107,20 @@ class Manipulator:
         self.set_weights(np.zeros(rig.K) if w0 is None else w0)
         self.pin([])
 
+    @property
+    def alpha(self) -> float:
+        """Deprecated: :attr:`l2`."""
+        warnings.warn("Manipulator.alpha is deprecated; use Manipulator.l2", DeprecationWarning,
+                      stacklevel=2)
+        return self.l2
+
     # ------------------------------------------------------------------ state
     def set_weights(self, weights) -> "Manipulator":
         """Set the current pose w0 (clipped into the bounds); the next drag starts from it."""
         w = as_array(weights, "weights", (self.K,), copy=True)
         self.weights0_ = np.clip(w, self.lo, self.hi)
         self.weights_ = self.weights0_.copy()
-        self._g0 = self.alpha * self.weights0_
+        self._g0 = self.l2 * self.weights0_
         return self
 
     def pin(self, vertex_ids, positions=None) -> "Manipulator":
@@ -119,7 +138,7 @@ class Manipulator:
         P = len(ids)
         self._A = self._D[ids].reshape(3 * P, self.K)  # (3P, K)
         self._base = self._b0[ids].reshape(-1)
-        self._G = self._A.T @ self._A + self.alpha * np.eye(self.K)
+        self._G = self._A.T @ self._A + self.l2 * np.eye(self.K)
         self.targets_ = self.current_positions() if positions is None else self._targets(positions)
         return self
 
@@ -167,11 +186,13 @@ class Manipulator:
         return np.linalg.norm(self.current_positions() - self.targets_, axis=1)
 
 
-def manipulate(rig: Rig, vertex_ids, positions, weights=None, *, alpha: float | None = None,
-               bounds=True) -> np.ndarray:
+def manipulate(rig: Rig, vertex_ids, positions, weights=None, *, l2: float | None = None,
+               bounds=True, alpha: float | None = None) -> np.ndarray:
     """One-shot direct manipulation: the weights (K,) whose face best meets pins
     ``vertex_ids`` (P,) at ``positions`` (P, 3), starting from ``weights`` (K,) (least
-    surprise, see :class:`Manipulator` for the parameters)."""
-    m = Manipulator(rig, alpha=alpha, bounds=bounds, weights=weights)
+    surprise, see :class:`Manipulator` for the parameters; ``alpha`` is the deprecated name
+    of ``l2``)."""
+    l2 = renamed_keyword(l2, alpha, "l2", "alpha")
+    m = Manipulator(rig, l2=l2, bounds=bounds, weights=weights)
     m.pin(vertex_ids)
     return m.drag(positions)

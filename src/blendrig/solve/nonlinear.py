@@ -133,6 +133,7 @@ def _gauss_newton(rig, G, h, wa, active, lo_a, hi_a, l2, t_act, l1, limit):
     phi = _phi(G, h, W, wa, l2, t_act, l1)
     iterations = np.zeros(n_ok, np.int64)
     converged = np.zeros(n_ok, bool)
+    stalled = np.zeros(n_ok, bool)
     todo = np.arange(n_ok)
     heading = np.zeros((n_ok, na))  # sign of each frame's last step: the side of a kink it is on
     for _ in range(limit):
@@ -186,8 +187,10 @@ def _gauss_newton(rig, G, h, wa, active, lo_a, hi_a, l2, t_act, l1, limit):
                 break
             # a failed full step first retreats to the nearest kink, then halves
             alpha = np.where(accepted, alpha, np.where((alpha == 1.0) & (kink < 1.0), kink, 0.5 * alpha))
-        converged[todo[~accepted]] = True  # no descent along the GN direction: a stationary point
-        todo = todo[~converged[todo]]
+        # no step along the Gauss-Newton direction lowered the objective: the line search
+        # failed, so the frame stops where it is, not known to be at an optimum
+        stalled[todo[~accepted]] = True
+        todo = todo[~(converged[todo] | stalled[todo])]
 
     return wa, W, phi, iterations, converged
 

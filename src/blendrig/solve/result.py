@@ -32,10 +32,9 @@ class SolveResult:
     iterations : (T,) int array or None
         Active-set iterations (bounded or L1 solves) or Gauss-Newton iterations (nonlinear
         rigs); None for the closed-form unconstrained solve.
-    transforms : array or None
-        The per-frame similarity transforms that rigid alignment removed, as
-        ``blendrig.solve.rigid.align_frames`` returns them, or None when ``rigid`` was not asked
-        for.
+    transforms : (T, 4, 4) array or None
+        The head poses as homogeneous matrices ``[[sR, t], [0, 1]]`` (rig space → frame space;
+        ``head_pose.matrix()``); NaN for frames the alignment skipped; None without ``rigid``.
     skipped : (S,) int array
         Indices of frames skipped because they contain NaN (their rows are NaN).
     objective : (T,) array
@@ -46,7 +45,12 @@ class SolveResult:
     method : str
         "linear", "bounded" or "nonlinear".
     converged : (T,) bool array or None
-        False where an iterative solver stopped at its iteration cap.
+        False where an iterative solver stopped short of the optimum (its iteration cap, or a
+        line search that found no descent).
+    head_pose : blendrig.transform.Similarity or None
+        The head motion rigid alignment removed, batched over frames (rig space → frame
+        space: ``frame ≈ head_pose.apply(face)``); NaN for frames it skipped; None without
+        ``rigid``.
     """
 
     weights: np.ndarray
@@ -59,6 +63,7 @@ class SolveResult:
     names: tuple[str, ...]
     method: str
     converged: np.ndarray | None = None
+    head_pose: object | None = None
 
     def __post_init__(self) -> None:
         for key in ("weights", "rmse", "max_error", "iterations", "transforms", "skipped",
@@ -72,14 +77,24 @@ class SolveResult:
     @property
     def worst_frame(self) -> int | None:
         """Index of the frame with the largest RMSE (None when every frame was skipped)."""
-        rmse = np.atleast_1d(self.rmse)
-        if rmse.size == 0 or np.all(np.isnan(rmse)):
-            return None
-        return int(np.nanargmax(rmse))
+        return _nanargmax(self.rmse)
+
+    @property
+    def worst_vertex_frame(self) -> int | None:
+        """Index of the frame holding the largest vertex error (None when every frame was
+        skipped); not always :attr:`worst_frame`: one bad vertex need not make a bad RMSE."""
+        return _nanargmax(self.max_error)
 
     def __repr__(self) -> str:
         shape = self.weights.shape
         rmse = np.atleast_1d(self.rmse)
         mean = float(np.nanmean(rmse)) if rmse.size and not np.all(np.isnan(rmse)) else float("nan")
         return (f"SolveResult(method={self.method!r}, weights={shape}, mean rmse={mean:.4g}, "
-                f"skipped={len(self.skipped)}, transforms={'yes' if self.transforms is not None else 'no'})")
+                f"skipped={len(self.skipped)}, head_pose={'yes' if self.head_pose is not None else 'no'})")
+
+
+def _nanargmax(values) -> int | None:
+    v = np.atleast_1d(values)
+    if v.size == 0 or np.all(np.isnan(v)):
+        return None
+    return int(np.nanargmax(v))

@@ -18,12 +18,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..validate import as_array, check_choice, vertex_ids
+from ..validate import as_array, check_choice, renamed_keyword, vertex_ids as check_ids
 from ..errors import BlendrigError, ShapeError
 from ..transform import Similarity, rotation_angle
 
 __all__ = ["Similarity", "procrustes", "align_frames", "procrustes_disparity", "aligned_rms",
-           "rotation_angle", "ROBUST"]
+           "rotation_angle", "rigid_vertices", "ROBUST"]
 
 ROBUST = ("trimmed", "irls", None)
 LOSSES = ("huber", "tukey")
@@ -88,13 +88,13 @@ def procrustes(source, target, *, scale: bool = True, weights=None) -> Similarit
     total = W.sum(axis=-1)
     if np.any(total <= 0):
         raise BlendrigError("weights must have a positive sum in every frame")
-    Wn = W / total[:, None]
-    mx = np.einsum("tn,tnj->tj", Wn, X3)
-    my = np.einsum("tn,tnj->tj", Wn, Y3)
+    Wn = (W / total[:, None])[:, None, :]  # (T or 1, 1, N): weighted sums as batched products
+    mx = np.matmul(Wn, X3)[:, 0]
+    my = np.matmul(Wn, Y3)[:, 0]
     Xc = X3 - mx[:, None]
     Yc = Y3 - my[:, None]
     # cross-covariance Σ = Σ_i w_i (y_i − ȳ)(x_i − x̄)ᵀ (Umeyama eq. 38)
-    S = np.einsum("tn,tni,tnj->tij", Wn, Yc, Xc)
+    S = np.matmul(np.swapaxes(Yc * np.swapaxes(Wn, 1, 2), 1, 2), Xc)
     U, D, Vt = np.linalg.svd(S)
     d = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
     d[d == 0] = 1.0
@@ -102,7 +102,7 @@ def procrustes(source, target, *, scale: bool = True, weights=None) -> Similarit
     E[:, 2] = d  # flip the weakest direction when U Vᵀ would be a reflection (eq. 39)
     R = np.matmul(U * E[:, None, :], Vt)
     if scale:
-        var_x = np.einsum("tn,tni,tni->t", Wn, Xc, Xc)
+        var_x = np.matmul(Wn, np.sum(Xc * Xc, axis=-1)[..., None])[:, 0, 0]
         if np.any(var_x <= 0):
             raise BlendrigError("source points must not all coincide when fitting a scale")
         s = np.sum(D * E, axis=-1) / var_x  # eq. 42
@@ -167,6 +167,84 @@ def aligned_rms(source, target, *, scale: bool = True, weights=None) -> np.ndarr
     return np.sqrt(np.sum(w * d2, axis=-1) / np.sum(w, axis=-1))
 
 
+# ---------------------------------------------------------------------------- the rigid set
+# A vertex counts as still when no term moves it by more than this fraction of the rig's largest
+# vertex motion; a rig with fewer than MIN_STILL such vertices (a face mask without a skull)
+# falls back on its LEAST_FRACTION least-moving vertices (at least MIN_STILL).
+STILL_FRACTION = 0.01
+MIN_STILL = 8
+LEAST_FRACTION = 0.08
+# More than this many rigid vertices add time, not accuracy: a spread subset is kept.
+MAX_RIGID = 1000
+
+
+def rigid_vertices(rig, *, still: float = STILL_FRACTION, max_count: int = MAX_RIGID,
+                   among=None) -> np.ndarray:
+    """The vertices a rig's targets move least: the set head motion is fitted on.
+
+    A vertex's motion is the largest displacement any term gives it (targets, in-betweens,
+    combination shapes). Vertices moving at most ``still`` times the rig's largest motion are
+    taken; when fewer than 8 are that still (a face mask has no skull), the least-moving 8%
+    (at least 8); the robust alignment then discounts what they still move.
+    More than ``max_count`` are thinned to a spatially spread subset (farthest-point order on
+    the neutral), which keeps the rotation well determined at a fraction of the cost.
+
+    Parameters
+    ----------
+    rig : Rig
+    still : float in [0, 1]
+    max_count : int >= 3
+    among : (L,) int array, optional
+        Choose only among these vertex ids (the markers of a marker solve).
+
+    Returns
+    -------
+    (N,) int64 array, sorted, N >= 3
+        Vertex ids (read-only; cached on the rig).
+    """
+    from ..evaluate import basis
+    from ..rig import Rig
+
+    if not isinstance(rig, Rig):
+        raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+    if not (0.0 <= float(still) <= 1.0):
+        raise BlendrigError(f"still must be a fraction in [0, 1]; got {still!r}")
+    if int(max_count) != max_count or max_count < 3:
+        raise BlendrigError(f"max_count must be an integer >= 3; got {max_count!r}")
+    pool = np.arange(rig.V) if among is None else check_ids(among, "among", rig.V, min_count=3)
+    key = ("solve.rigid_vertices", float(still), int(max_count), pool.tobytes())
+    if key in rig.cache:
+        return rig.cache[key]
+    B = basis(rig, np.float64)[1:].reshape(-1, rig.V, 3)
+    motion = np.sqrt(np.max(np.sum(B * B, axis=2), axis=0, initial=0.0))[pool]
+    top = float(motion.max(initial=0.0))
+    picked = pool[motion <= still * top]
+    if len(picked) < min(MIN_STILL, len(pool)):
+        n = min(len(pool), max(MIN_STILL, int(np.ceil(LEAST_FRACTION * len(pool)))))
+        picked = pool[np.argsort(motion, kind="stable")[:n]]
+    if len(picked) > max_count:
+        picked = _spread(np.asarray(rig.neutral, np.float64), picked, int(max_count))
+    ids = np.sort(picked).astype(np.int64)
+    if len(ids) < 3:
+        raise BlendrigError(f"need at least 3 vertices to fit head motion; found {len(ids)}")
+    ids.flags.writeable = False
+    rig.cache[key] = ids
+    return ids
+
+
+def _spread(points: np.ndarray, ids: np.ndarray, n: int) -> np.ndarray:
+    """``n`` of ``ids`` in farthest-point order (each next one farthest from those taken)."""
+    P = points[ids]
+    d = np.sum((P - P.mean(axis=0)) ** 2, axis=1)
+    take = [int(np.argmax(d))]
+    d = np.sum((P - P[take[0]]) ** 2, axis=1)
+    for _ in range(n - 1):
+        j = int(np.argmax(d))
+        take.append(j)
+        np.minimum(d, np.sum((P - P[j]) ** 2, axis=1), out=d)
+    return ids[np.array(take)]
+
+
 # ---------------------------------------------------------------------------- robust alignment
 def _robust_weights(r: np.ndarray, loss: str, c: float) -> np.ndarray:
     """IRLS weights from residual norms r (T, N): scale by the per-frame MAD (1.4826 MAD is the
@@ -181,9 +259,10 @@ def _robust_weights(r: np.ndarray, loss: str, c: float) -> np.ndarray:
     return np.where(u < c, (1.0 - (u / c) ** 2) ** 2, 0.0)
 
 
-def align_frames(frames, reference, *, vertices=None, robust: str | None = "trimmed",
+def align_frames(frames, reference, *, vertex_ids=None, robust: str | None = "trimmed",
                  scale: bool = True, trim: float = 0.25, loss: str = "tukey",
-                 tuning: float | None = None, max_iter: int = 20, tol: float = 1e-10):
+                 tuning: float | None = None, max_iter: int = 20, tol: float = 1e-10,
+                 vertices=None):
     """Remove per-frame head motion: align every frame to ``reference`` on rigid vertices.
 
     Each frame t is modelled as ``frames[t] ≈ H_t(reference + expression_t)`` with H_t a
@@ -203,14 +282,14 @@ def align_frames(frames, reference, *, vertices=None, robust: str | None = "trim
 
     Parameters
     ----------
-    frames : (T, V, 3) or (V, 3) array, or (T, L, 3) / (L, 3) with ``vertices`` of length L
+    frames : (T, V, 3) or (V, 3) array, or (T, L, 3) / (L, 3) with ``vertex_ids`` of length L
         Captured meshes, or just the rigid vertices' positions.
     reference : (V, 3) array or Rig
         The pose-free shape (a Rig means its neutral).
-    vertices : (L,) int array, optional
+    vertex_ids : (L,) int array, optional
         Rigid vertex ids into ``reference`` (ICT: ``idx_to_rigid_verts`` of
-        ``vertex_indices.json``); default every vertex, or the rig's ``metadata["rigid_vertices"]``
-        when ``reference`` is a Rig that has one.
+        ``vertex_indices.json``; or :func:`rigid_vertices`); default every vertex, or the rig's
+        ``metadata["rigid_vertices"]`` when ``reference`` is a Rig that has one.
     robust : "trimmed", "irls" or None
     scale : bool
         Fit a scale per frame (similarity) or not (rigid motion).
@@ -224,6 +303,8 @@ def align_frames(frames, reference, *, vertices=None, robust: str | None = "trim
         Robust iterations at most.
     tol : float
         ``"irls"`` stops when no transform parameter moves by more than this (relative).
+    vertices : deprecated
+        The old name of ``vertex_ids``.
 
     Returns
     -------
@@ -235,11 +316,12 @@ def align_frames(frames, reference, *, vertices=None, robust: str | None = "trim
 
     Examples
     --------
-    >>> aligned, H = align_frames(frames, rig.neutral, vertices=rigid_ids)   # doctest: +SKIP
+    >>> aligned, H = align_frames(frames, rig.neutral, vertex_ids=rigid_ids)  # doctest: +SKIP
     >>> rotation_angle(H.rotation)          # head rotation per frame, degrees  # doctest: +SKIP
     """
     from ..rig import Rig
 
+    vertices = renamed_keyword(vertex_ids, vertices, "vertex_ids", "vertices")
     if isinstance(frames, Rig) and not isinstance(reference, Rig):
         frames, reference = reference, frames  # accept (rig, frames) too
     check_choice(robust, "robust", ROBUST)
@@ -282,7 +364,15 @@ def align_frames(frames, reference, *, vertices=None, robust: str | None = "trim
 def _rigid_ids(vertices, V: int) -> np.ndarray | None:
     if vertices is None:
         return None
-    return vertex_ids(vertices, "vertices", V, min_count=3, what="the reference")
+    return check_ids(vertices, "vertex_ids", V, min_count=3, what="the reference")
+
+
+def _predict(H: Similarity, src: np.ndarray) -> np.ndarray:
+    """``H_t(src)`` for every t, (T, L, 3): one (3T × 3)·(3 × L) product rather than T small
+    ones."""
+    T = H.rotation.shape[0]
+    sR = (H.scale[:, None, None] * H.rotation).reshape(3 * T, 3)
+    return (sR @ src.T).reshape(T, 3, -1).transpose(0, 2, 1) + H.translation[:, None, :]
 
 
 def _fit(src, obs, *, robust, scale, trim, loss, tuning, max_iter, tol) -> Similarity:
@@ -297,22 +387,29 @@ def _fit(src, obs, *, robust, scale, trim, loss, tuning, max_iter, tol) -> Simil
             raise BlendrigError(f"trim={trim} leaves {keep} of {L} rigid vertices; at least 3 are needed")
         if keep == L:
             return H
-        prev = None
+        R, t, s = np.array(H.rotation), np.array(H.translation), np.array(H.scale)
+        kept = np.zeros((T, L), bool)
+        act = np.arange(T)
         for _ in range(max_iter):
-            r = np.sum((H.apply(src) - obs) ** 2, axis=-1)  # (T, L)
+            # refit only the frames whose kept set changed: the others are settled
+            Ha = Similarity(R[act], t[act], s[act])
+            r = np.sum((_predict(Ha, src) - obs[act]) ** 2, axis=-1)  # (n, L)
             idx = np.argpartition(r, keep - 1, axis=1)[:, :keep]
-            W = np.zeros((T, L))
-            np.put_along_axis(W, idx, 1.0, axis=1)
-            if prev is not None and np.array_equal(W, prev):
+            W = np.zeros((act.size, L), bool)
+            np.put_along_axis(W, idx, True, axis=1)
+            moved = np.any(W != kept[act], axis=1)
+            kept[act] = W
+            act = act[moved]
+            if act.size == 0:
                 break
-            prev = W
-            H = procrustes(src, obs, scale=scale, weights=W)
-        return H
+            Hn = procrustes(src, obs[act], scale=scale, weights=kept[act].astype(np.float64))
+            R[act], t[act], s[act] = Hn.rotation, Hn.translation, Hn.scale
+        return Similarity(R, t, s)
     c = tuning if tuning is not None else (_HUBER_C if loss == "huber" else _TUKEY_C)
     if c <= 0:
         raise BlendrigError(f"tuning must be > 0; got {tuning!r}")
     for _ in range(max_iter):
-        r = np.sqrt(np.sum((H.apply(src) - obs) ** 2, axis=-1))
+        r = np.sqrt(np.sum((_predict(H, src) - obs) ** 2, axis=-1))
         W = _robust_weights(r, loss, c)
         # a frame whose weights all vanished (Tukey on a wild frame) keeps plain weights
         dead = W.sum(axis=1) <= 0

@@ -3,30 +3,27 @@
 Performance-driven animation from 3D capture (paper 001 §5.2) fits, per frame, the weights whose
 face is closest to the captured one; with slider limits this is the convex QP solved exactly by
 :mod:`blendrig.solve.bounded`; rigs with in-betweens or combination shapes are not linear in the
-weights and go through :mod:`blendrig.solve.nonlinear`.
+weights and go through :mod:`blendrig.solve.nonlinear`. Head motion is removed first when asked
+(:mod:`blendrig.solve.rigid`), and :func:`frame_errors` measures any weights against frames the
+way the solver does.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..validate import as_array, check_choice, nonnegative, progress_callback, vertex_ids
+from ..validate import (as_array, check_choice, nonnegative, progress_callback, renamed_keyword,
+                        vertex_ids as check_ids)
 from ..errors import BlendrigError, ShapeError
 from ..rig import Rig
+from ..threads import blas_threads
 from .bounds import resolve_bounds
-from .bounded import solve_box_qp
 from .linear import check_nan, linear_system, penalty, solve_unconstrained
 from .result import SolveResult
 
-__all__ = ["solve_weights"]
+__all__ = ["solve_weights", "frame_errors"]
 
 NAN_MODES = ("skip", "error")
-
-
-def _vertices(vertices, V: int) -> np.ndarray | None:
-    if vertices is None:
-        return None
-    return vertex_ids(vertices, "vertices", V, unique=True)
 
 
 def _confidences(confidences, V: int, vertices) -> np.ndarray | None:
@@ -44,39 +41,24 @@ def _confidences(confidences, V: int, vertices) -> np.ndarray | None:
     return c
 
 
-def _align(rig, frames, markers, rigid):
-    """Remove head motion with blendrig.solve.rigid.align_frames (its one home).
-
-    ``rigid`` options go to align_frames; their ``vertices`` are rig vertex ids (default the
-    rig's ``metadata["rigid_vertices"]``, else every observed vertex). For marker frames the
-    reference is the neutral at the markers and the rigid ids must be markers. Frames with
-    NaN/inf are left as they are (the solve skips or rejects them) with NaN transforms.
-    """
-    from .rigid import align_frames
-
-    options = dict(rigid) if isinstance(rigid, dict) else {}
-    rigid_ids = options.pop("vertices", rig.metadata.get("rigid_vertices"))
-    reference = rig.neutral
-    if markers is not None and frames.shape[1] == len(markers):
-        reference = rig.neutral[markers]
-        if rigid_ids is not None:
-            pos = {int(v): i for i, v in enumerate(markers)}
-            ids = np.asarray(rigid_ids, dtype=np.int64).ravel()
-            missing = [int(v) for v in ids if int(v) not in pos]
-            if missing and "vertices" in (rigid if isinstance(rigid, dict) else {}):
-                raise BlendrigError(f"rigid vertices must be among the markers; not so for "
-                                    f"{', '.join(map(str, missing[:8]))}")
-            kept = [pos[int(v)] for v in ids if int(v) in pos]
-            rigid_ids = kept if len(kept) >= 3 else None
-    finite = np.isfinite(frames).all(axis=(1, 2))
-    T = frames.shape[0]
-    transforms = np.full((T, 4, 4), np.nan)
-    aligned = np.array(frames, dtype=np.float64)
-    if finite.any():
-        moved, H = align_frames(frames[finite], reference, vertices=rigid_ids, **options)
-        aligned[finite] = moved
-        transforms[finite] = np.asarray(H)
-    return aligned, transforms
+def _frames(rig: Rig, frames, verts):
+    """(T, V or L, 3) float array and whether the input was a single frame."""
+    V = rig.V
+    arr = np.asarray(frames)
+    if arr.dtype.kind not in "fiu":
+        raise ShapeError(f"frames must be a numeric array; got {arr.dtype}")
+    single = arr.ndim == 2
+    if single:
+        arr = arr[None]
+    L = V if verts is None else len(verts)
+    allowed = (V,) if verts is None else (L, V)
+    if arr.ndim != 3 or arr.shape[2] != 3 or arr.shape[1] not in allowed:
+        expect = (f"(T, {V}, 3) or ({V}, 3)" if verts is None
+                  else f"(T, {L}, 3) (the markers) or (T, {V}, 3)")
+        raise ShapeError(f"frames must have shape {expect} to match the rig; got {np.shape(frames)}")
+    if arr.dtype.kind != "f":
+        arr = arr.astype(np.float64)
+    return arr, single
 
 
 def solve_weights(
@@ -87,13 +69,14 @@ def solve_weights(
     l2: float = 0.0,
     l2_target=None,
     l1: float = 0.0,
-    vertices=None,
+    vertex_ids=None,
     confidences=None,
     rigid=False,
     nan: str = "skip",
     dtype=np.float64,
     max_iter: int | None = None,
     progress=None,
+    vertices=None,
 ) -> SolveResult:
     """Weights that reproduce captured frames, one independent fit per frame.
 
@@ -103,7 +86,7 @@ def solve_weights(
         subject to  lo_k ≤ w_k ≤ hi_k
 
     over the observed vertices v. With no bounds and no L1 this is the closed-form least-squares
-    solve (factorization cached per rig); otherwise the exact optimum of the convex QP; rigs
+    solve (normal equations cached per rig); otherwise the exact optimum of the convex QP; rigs
     with in-betweens or combination shapes are solved by projected Gauss–Newton from the
     linear solution. Muted targets get weight 0.
 
@@ -111,8 +94,9 @@ def solve_weights(
     ----------
     rig : Rig
     frames : (T, V, 3) or (V, 3) array
-        Captured meshes in the rig's space and units; with ``vertices`` also (T, L, 3) marker
-        positions. float32 input stays float32 until the per-chunk product.
+        Captured meshes in the rig's space and units; with ``vertex_ids`` also (T, L, 3) marker
+        positions. NaN marks a missing marker or a dropped frame (see ``nan``). float32 input
+        stays float32 until the per-chunk product.
     bounds : True, False or (K, 2) array
         True: the rig's slider limits; False: unconstrained; an array: (min, max) per target
         (may hold -inf / inf).
@@ -122,32 +106,39 @@ def solve_weights(
         The pose w0 the L2 term pulls toward (e.g. the previous solve, or a neutral pose).
     l1 : float
         Weight of the L1 term; larger values give sparser weights.
-    vertices : (L,) int array, optional
+    vertex_ids : (L,) int array, optional
         Marker vertex ids: fit only these vertices (partial observation).
     confidences : (V,) or (L,) array, optional
         Per-vertex weights c_v >= 0 (default 1).
     rigid : bool or dict
-        Remove head motion first (paper 001 §5.3) with ``blendrig.solve.rigid.align_frames``
-        on the rig's rigid vertices (``metadata["rigid_vertices"]``; a dict holds align_frames
-        options, e.g. ``{"vertices": ids, "robust": "trimmed"}``); the result's ``transforms``
-        (T, 4, 4) map rig space to each frame (NaN for skipped frames).
+        Remove head motion first (paper 001 §5.3) with :func:`blendrig.solve.rigid.align_frames`.
+        True: a rigid motion (no scale), robust (trimmed), on the rig's rigid vertices —
+        ``metadata["rigid_vertices"]`` when the rig has them, else the vertices its targets
+        move least (:func:`blendrig.solve.rigid.rigid_vertices`). A dict holds align_frames
+        options that replace those defaults, e.g. ``{"vertex_ids": ids, "scale": True,
+        "robust": "irls"}``. With markers, the rigid ids that are markers carry the
+        alignment. The result's ``head_pose`` holds the fitted poses.
     nan : "skip" or "error"
-        What to do with frames holding NaN or inf: skip them (NaN rows, listed in
-        ``result.skipped``) or raise.
+        What to do with frames holding NaN or inf in an observed vertex: skip them (NaN rows,
+        listed in ``result.skipped``) or raise.
     dtype : float64 or float32
         Precision of the per-frame products over vertices (solves are always float64).
     max_iter : int, optional
         Iteration cap of the iterative solvers.
     progress : callable, optional
-        ``progress(done, T)`` after each chunk of frames, with the number of frames solved so
-        far (increasing, the last call gets T; see :func:`blendrig.validate.progress_callback`). The chunks are those the solver streams anyway,
-        so the result is the same as without it. Default: silent.
+        ``progress(done, T)`` after each chunk of frames, with the number of frames finished so
+        far (increasing, the last call gets T; see :func:`blendrig.validate.progress_callback`).
+        The chunks are those the solver streams anyway, so the result is the same as without
+        it (rigs with in-betweens or combinations: the same optimum, to rounding). Default:
+        silent.
+    vertices : deprecated
+        The old name of ``vertex_ids``.
 
     Returns
     -------
     SolveResult
         ``weights (T, K)``, per-frame ``rmse``, ``max_error``, ``objective``, ``iterations``,
-        ``skipped``, ``transforms``; single-frame input drops the leading T.
+        ``skipped``, ``head_pose`` / ``transforms``; single-frame input drops the leading T.
 
     Examples
     --------
@@ -155,6 +146,7 @@ def solve_weights(
     >>> np.allclose(res.weights, w)                     # doctest: +SKIP
     True
     """
+    vertex_ids = renamed_keyword(vertex_ids, vertices, "vertex_ids", "vertices")
     if not isinstance(rig, Rig):
         raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
     check_choice(nan, "nan", NAN_MODES)
@@ -163,23 +155,12 @@ def solve_weights(
         raise BlendrigError(f"dtype must be float32 or float64; got {dtype}")
     if rigid not in (False, True) and not isinstance(rigid, dict):
         raise BlendrigError(f"rigid must be True, False or a dict of align_frames options; got {rigid!r}")
-    V, K = rig.V, rig.K
-    verts = _vertices(vertices, V)
-    arr = np.asarray(frames)
-    if arr.dtype.kind not in "fiu":
-        raise ShapeError(f"frames must be a numeric array; got {arr.dtype}")
-    single = arr.ndim == 2
-    if single:
-        arr = arr[None]
-    L = V if verts is None else len(verts)
-    allowed = (V,) if verts is None else (L, V)
-    if arr.ndim != 3 or arr.shape[2] != 3 or arr.shape[1] not in allowed:
-        expect = f"(T, {V}, 3) or ({V}, 3)" if verts is None else f"(T, {L}, 3) (the markers) or (T, {V}, 3)"
-        raise ShapeError(f"frames must have shape {expect} to match the rig; got {np.shape(frames)}")
-    if arr.dtype.kind != "f":
-        arr = arr.astype(np.float64)
+    K = rig.K
+    verts = None if vertex_ids is None else check_ids(vertex_ids, "vertex_ids", rig.V, unique=True)
+    arr, single = _frames(rig, frames, verts)
     T = arr.shape[0]
-    conf = _confidences(confidences, V, verts)
+    L = rig.V if verts is None else len(verts)
+    conf = _confidences(confidences, rig.V, verts)
     lo, hi = resolve_bounds(rig, bounds)
     l2 = nonnegative(l2, "l2")
     l1 = nonnegative(l1, "l1")
@@ -194,37 +175,104 @@ def solve_weights(
             raise ShapeError(f"l2_target must have shape ({K},) or ({T}, {K}); got {target.shape}")
     if max_iter is not None and (int(max_iter) != max_iter or max_iter < 1):
         raise BlendrigError(f"max_iter must be a positive integer; got {max_iter!r}")
+    progress = progress_callback(progress)
 
-    transforms = None
-    if rigid is not False:
-        arr, transforms = _align(rig, arr, verts, rigid)
+    with blas_threads("solve", T):
+        head_pose = None
+        if rigid is not False:
+            from .head import align_observed
 
-    active = np.flatnonzero(~rig.muted)
-    if rig.inbetweens or rig.combinations:
-        from .nonlinear import solve_nonlinear
+            arr, head_pose = align_observed(rig, arr, verts, rigid)
 
-        def run(frames_, target_):
-            return solve_nonlinear(rig, frames_, active=active, lo=lo, hi=hi, l2=l2,
-                                   target=target_, l1=l1, vertices=verts, confidences=conf,
-                                   dtype=dtype, nan=nan, max_iter=max_iter)
-    else:
-        def run(frames_, target_):
-            return _solve_linear_rig(rig, frames_, active, lo, hi, l2, target_, l1, verts, conf,
-                                     dtype, nan, max_iter)
-    if progress_callback(progress) is None:
-        out = run(arr, target)
-    else:
-        out = _in_chunks(run, arr, target, _frames_per_chunk(L, dtype), progress, nan, verts)
+        active = np.flatnonzero(~rig.muted)
+        if rig.inbetweens or rig.combinations:
+            from .nonlinear import solve_nonlinear
+
+            def run(frames_, target_):
+                return solve_nonlinear(rig, frames_, active=active, lo=lo, hi=hi, l2=l2,
+                                       target=target_, l1=l1, vertices=verts, confidences=conf,
+                                       dtype=dtype, nan=nan, max_iter=max_iter)
+        else:
+            from .bounded import PIVOT_MIN_FRAMES
+
+            # one method for the whole take, so chunking never changes which one runs
+            method = "pivoting+" if T >= PIVOT_MIN_FRAMES else "active-set"
+
+            def run(frames_, target_):
+                return _solve_linear_rig(rig, frames_, active, lo, hi, l2, target_, l1, verts,
+                                         conf, dtype, nan, max_iter, method, progress)
+        if progress is None or not (rig.inbetweens or rig.combinations):
+            out = run(arr, target)  # the linear solve reports its chunks itself
+        else:
+            out = _in_chunks(run, arr, target, _frames_per_chunk(L, dtype), progress, nan, verts)
     weights, rmse, worst, objective, iterations, converged, skipped, method = out
-    if transforms is not None and single:
-        transforms = transforms[0]
+    if head_pose is not None and single:
+        head_pose = head_pose[0]
     if single:
         pick = lambda a: None if a is None else a[0]  # noqa: E731
         weights, rmse, worst, objective = weights[0], rmse[0], worst[0], objective[0]
         iterations, converged = pick(iterations), pick(converged)
+    transforms = None
+    if head_pose is not None:
+        transforms = head_pose.matrix()
+        transforms[~np.isfinite(head_pose.rotation).all(axis=(-2, -1))] = np.nan
     return SolveResult(weights=weights, rmse=rmse, max_error=worst, iterations=iterations,
-                       transforms=transforms, skipped=skipped, objective=objective,
-                       names=rig.names, method=method, converged=converged)
+                       transforms=transforms,
+                       skipped=skipped, objective=objective, names=rig.names, method=method,
+                       converged=converged, head_pose=head_pose)
+
+
+def frame_errors(rig: Rig, frames, weights, vertex_ids=None, *, dtype=np.float64):
+    """Per-frame RMSE and largest vertex distance of ``weights`` against ``frames``.
+
+    The measure :class:`SolveResult` reports (``rmse``, ``max_error``), for any weights — say,
+    after smoothing a solve — computed by the solver's own residual pass.
+
+    Parameters
+    ----------
+    rig : Rig
+    frames : (T, V, 3) or (T, L, 3) array (or one frame without the T)
+        Captured meshes, or marker positions when ``vertex_ids`` has length L.
+    weights : (T, K) array (or (K,))
+        Slider values; rows holding NaN give NaN errors.
+    vertex_ids : (L,) int array, optional
+        Measure only these vertices (markers).
+    dtype : float64 or float32
+        Precision of the products over vertices.
+
+    Returns
+    -------
+    rmse, max_error : (T,) arrays (0-d for one frame), in the rig's units
+    """
+    if not isinstance(rig, Rig):
+        raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+    verts = None if vertex_ids is None else check_ids(vertex_ids, "vertex_ids", rig.V, unique=True)
+    arr, single = _frames(rig, frames, verts)
+    T = arr.shape[0]
+    W = as_array(weights, "weights", (None,) * np.ndim(weights), finite=False)
+    if single and W.shape == (rig.K,):
+        W = W[None]
+    if W.shape != (T, rig.K):
+        raise ShapeError(f"weights must have shape ({T}, {rig.K}) to match the frames and the rig; "
+                         f"got {np.shape(weights)}")
+    if np.isinf(W).any():
+        raise ShapeError("weights must not contain inf")
+    from ..evaluate import expand_weights
+
+    nonlinear = bool(rig.inbetweens or rig.combinations)
+    n_all = rig.K + len(rig.inbetweens) + len(rig.combinations)
+    system = linear_system(rig, np.arange(n_all if nonlinear else rig.K), verts, None, dtype)
+    seen = arr if verts is None or arr.shape[1] == len(verts) else arr[:, verts]
+    skip = ~np.isfinite(W).all(axis=1) | ~np.isfinite(seen.reshape(T, -1)).all(axis=1)
+    terms = np.zeros((T, n_all if nonlinear else rig.K))
+    ok = ~skip
+    if ok.any():
+        terms[ok] = expand_weights(rig, W[ok]) if nonlinear else W[ok]
+    with blas_threads("solve", T):
+        rmse, worst, _ = system.residuals(arr, terms, skip)
+    if single:
+        return rmse[0], worst[0]
+    return rmse, worst
 
 
 def _frames_per_chunk(L: int, dtype) -> int:
@@ -261,35 +309,41 @@ def _in_chunks(run, frames, target, per, progress, nan, verts):
     return (join(0), join(1), join(2), join(3), join(4), join(5), skipped, cols[7][0])
 
 
-def _solve_linear_rig(rig, frames, active, lo, hi, l2, target, l1, verts, conf, dtype, nan, max_iter):
+def _solve_linear_rig(rig, frames, active, lo, hi, l2, target, l1, verts, conf, dtype, nan,
+                      max_iter, method, progress=None):
+    from .bounded import solve_prepared
+
     T, K = frames.shape[0], rig.K
     n = len(active)
     system = linear_system(rig, active, verts, conf, dtype)
     t_act = None if target is None else np.asarray(target)[:, active]
     lo_a, hi_a = lo[active], hi[active]
     constrained = bool(l1) or np.isfinite(lo_a).any() or np.isfinite(hi_a).any()
-    G = system.G + l2 * np.eye(n)
+    G = (system.G + l2 * np.eye(n))[None]
+    H = system.inverse(l2) if constrained and method != "active-set" else None
+    lo2, hi2, lam = lo_a[None], hi_a[None], np.full(1, 0.5 * l1)
     iters = np.zeros(T, np.int64)
     conv = np.ones(T, bool)
 
     def solve_chunk(h, idx):
         tgt = None if t_act is None else t_act[idx]
-        w = solve_unconstrained(system, h, l2, tgt)
-        if constrained:
-            g = h if not l2 or tgt is None else h + l2 * tgt
-            # objective ×½: ½wᵀGw − gᵀw + (l1/2)|w|₁ has the same minimizer
-            w, it, ok = solve_box_qp(G, g, lo_a, hi_a, l1=0.5 * l1, w0=w, max_iter=max_iter)
-            iters[idx] = it
-            conv[idx] = ok
+        g = h if not l2 or tgt is None else h + l2 * tgt
+        if not constrained:
+            return solve_unconstrained(system, h, l2, tgt)
+        # objective ×½: ½wᵀGw − gᵀw + (l1/2)|w|₁ has the same minimizer
+        w, it, ok = solve_prepared(G, np.ascontiguousarray(g), lo2, hi2, lam, None, False,
+                                   max_iter, method, H=H)
+        iters[idx] = it
+        conv[idx] = ok
         return w
 
-    def on_bad(start):
+    def on_bad():
         if nan == "error":
             # count every bad frame for the message (only on this error path)
             seen = frames if verts is None or frames.shape[1] == len(verts) else frames[:, verts]
             check_nan(~np.isfinite(seen.reshape(T, -1)).all(axis=1), nan)
 
-    Wa, bad, rmse, worst, wsse = system.stream(frames, solve_chunk, on_bad)
+    Wa, bad, rmse, worst, wsse = system.stream(frames, solve_chunk, on_bad, progress)
     skipped = np.flatnonzero(bad)
     ok = ~bad
     weights = np.zeros((T, K))

@@ -1,0 +1,323 @@
+"""Block principal pivoting for the batched box QP, in numpy (private; used by bounded.py).
+
+Each frame solves ``min ½ wᵀGw − gᵀw  s.t.  lo ≤ w ≤ hi`` (an L1 term on a variable whose range
+has one sign is linear there, so it is folded into g). The variables are split into free ones
+and ones held at a bound; for that split the optimum has a closed form in H = G⁻¹ and the
+unconstrained minimizer u = H g: with B the held variables at values c_B,
+
+    μ = (H_BB)⁻¹ (c_B − u_B),     w = u + H[:, B] μ,     ∇q(w) = G w − g = μ on B, 0 elsewhere,
+
+so a frame costs one |B|×|B| solve per step, and on a face take |B| is small (a few sliders at 0
+or 1, most in between). A split is optimal when every free variable lies in its box and every
+held one has a multiplier of the right sign (μ ≥ 0 at lo, ≤ 0 at hi). Block principal pivoting
+(Júdice & Pires 1994, for box-constrained LCPs; the backup rule of Kim & Park 2011, "Fast
+nonnegative matrix factorization", §3) moves every violating variable across at once and falls
+back to moving only the last one when the number of violations stops falling, which makes it
+finite for a positive definite G in theory; in floating point an ill-conditioned frame can still
+cycle, so a frame not settled after a dozen steps goes on with primal active-set steps (one
+change per step, the objective never rising). Started from the clipped unconstrained
+minimizer, a real take needs two or three steps, all frames at once: the work is a handful of
+vectorized passes over (T, K) arrays and one batched small solve per step, no compiled code.
+
+Frames are grouped by |B| so a frame pays for its own system size, not the largest.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["solve_pivoting"]
+
+# Relative tolerance of the optimality tests (as the active-set kernel's).
+TOL = 1e-12
+# Steps of full exchange allowed without fewer violations before single exchange (Kim & Park).
+BACKUP = 3
+# Pivoting steps before a frame that has not settled goes on with primal active-set steps.
+PIVOT_STEPS = 12
+# cond(G) above which every pivoting step is refined.
+CAREFUL_COND = 1e7
+# Group edges on |B|: a group's systems are padded to its largest |B|.
+_EDGES = (0, 4, 8, 12, 16, 24, 32, 48, 64, 96, 128)
+
+
+def solve_pivoting(G, g, lo, hi, state0, max_steps: int, H=None):
+    """Block principal pivoting from the split ``state0``.
+
+    Parameters
+    ----------
+    G : (1, K, K) or (T, K, K) float64
+        Symmetric positive definite.
+    g : (T, K) float64
+        Linear terms (an L1 term already folded in).
+    lo, hi : (1, K) or (T, K) float64
+    state0 : (T, K) int8 or None
+        Start: 0 free, 1 held at lo, 2 held at hi; None: the split of the unconstrained
+        minimizer clipped into the box.
+    max_steps : int
+    H : (K, K) array, optional
+        The inverse of a shared G, when the caller has it.
+
+    Returns
+    -------
+    w : (T, K), steps : (T,) int32, converged : (T,) bool
+    """
+    T, K = g.shape
+    shared = G.shape[0] == 1
+    if H is None:
+        H = np.linalg.inv(G)
+        H = 0.5 * (H + np.swapaxes(H, -1, -2))
+    elif H.ndim == 2:
+        H = H[None]
+    if shared:
+        u = g @ H[0]
+        # padded with an identity block: the dummy variables that fill short systems
+        Hx = np.eye(2 * K)
+        Hx[:K, :K] = H[0]
+        H = Hx
+    else:
+        u = np.einsum("tk,tkj->tj", g, H)
+    # through H = G⁻¹ the multipliers lose digits with cond(G); past this the signs they are
+    # tested on need every step refined (a rank-deficient rig with its ridge is ~1e10)
+    if shared:
+        eig = np.linalg.eigvalsh(G[0])  # G is symmetric positive definite
+        careful = bool(eig[0] <= 0 or eig[-1] > CAREFUL_COND * eig[0])
+    else:
+        careful = False
+    fixed = lo == hi
+    size = _bound_size(lo, hi)
+    dmax = np.max(np.diagonal(G, axis1=1, axis2=2), axis=1)
+    tol_g = TOL * (np.abs(g).max(axis=1) + dmax * np.maximum(np.abs(u).max(axis=1), size)) + 1e-300
+    tol_w = TOL * (1.0 + size)
+    lo_t = np.broadcast_to(lo, (T, K))
+    hi_t = np.broadcast_to(hi, (T, K))
+    per_frame = lo.shape[0] > 1
+
+    if state0 is None:
+        state = np.zeros((T, K), np.int8)
+        state[u >= hi] = 2
+        state[u <= lo] = 1
+    else:
+        state = np.array(state0, dtype=np.int8)
+    state[np.broadcast_to(fixed, (T, K))] = 1
+    w = np.empty((T, K))
+    steps = np.zeros(T, np.int32)
+    done = np.zeros(T, bool)
+    best = np.full(T, K + 1)
+    tries = np.full(T, BACKUP)
+    act = np.arange(T)
+    for _ in range(min(max_steps, PIVOT_STEPS)):
+        if act.size == 0:
+            break
+        st = state[act]
+        wa, za = _split_solution(H, shared, u, act, st, lo_t, hi_t)
+        if careful:
+            wa, za = _refine(G, H, True, g[act], wa, st, lo_t[act], hi_t[act])
+        lo_a, hi_a = (lo[act], hi[act]) if per_frame else (lo, hi)
+        tw = tol_w[act, None] if per_frame else tol_w[0]
+        tg = tol_g[act, None]
+        free = st == 0
+        below = free & (wa < lo_a - tw)
+        above = free & (wa > hi_a + tw)
+        wrong = (st == 1) & (za < -tg) | (st == 2) & (za > tg)
+        bad = below | above | wrong
+        nbad = bad.sum(axis=1)
+        steps[act] += 1
+        w[act] = wa
+        ok = nbad == 0
+        done[act[ok]] = True
+        # Kim & Park's backup rule: full exchange while the violations fall (or a few steps
+        # more), then move only the last violating variable until they fall again
+        fewer = nbad < best[act]
+        full = fewer | (tries[act] > 0)
+        best[act] = np.where(fewer, nbad, best[act])
+        tries[act] = np.where(fewer, BACKUP, np.where(full, tries[act] - 1, tries[act]))
+        single = np.flatnonzero(~full)
+        move = bad & full[:, None]
+        if single.size:
+            move[single, K - 1 - np.argmax(bad[single, ::-1], axis=1)] = True
+        st[move & ~free] = 0
+        st[move & below] = 1
+        st[move & above] = 2
+        state[act] = st
+        act = act[~ok]
+    rest = np.flatnonzero(~done)
+    if rest.size and max_steps > steps[rest].max():
+        # frames pivoting did not settle (it can cycle on hard, ill-conditioned frames): a
+        # primal active-set method from the clipped last iterate, one change per step and the
+        # objective never rising, so it cannot cycle
+        _primal(G, H, shared, u, g, w, state, lo_t, hi_t, tol_g, tol_w, rest, steps, done,
+                max_steps, careful)
+    # the held multipliers came through H = G⁻¹: one step of iterative refinement on the free
+    # variables where the gradient shows that round-off grew with cond(G)
+    fin = np.flatnonzero(done)
+    if fin.size and not careful:
+        w[fin], _ = _refine(G if shared else G[fin], H if shared else H[fin], shared, g[fin],
+                            w[fin], state[fin], lo_t[fin], hi_t[fin], tol_g[fin])
+    np.clip(w, lo_t, hi_t, out=w)
+    return w, steps, done
+
+
+def _primal(G, H, shared, u, g, w, state, lo_t, hi_t, tol_g, tol_w, rest, steps, done,
+            max_steps, careful) -> None:
+    """Primal active-set steps for the frames ``rest`` (in place on w, state, steps, done).
+
+    From a feasible point with the split {held at a bound, free inside}: move toward the split
+    solution z until a free variable meets a bound (it is held there), or reach z and free the
+    held variable whose multiplier shows the steepest descent; stop when none does."""
+    K = w.shape[1]
+    per_frame = tol_w.shape[0] > 1
+    w[rest] = np.clip(w[rest], lo_t[rest], hi_t[rest])
+    fixed = lo_t == hi_t
+    st = state[rest]
+    wr = w[rest]
+    st[:] = 0
+    st[wr <= lo_t[rest]] = 1
+    st[(wr >= hi_t[rest]) & (st == 0)] = 2
+    st[fixed[rest]] = 1
+    state[rest] = st
+    act = rest
+    while act.size and steps[act].max() < max_steps:
+        st = state[act]
+        wa = w[act]
+        z, mu = _split_solution(H, shared, u, act, st, lo_t, hi_t)
+        if careful:
+            z, mu = _refine(G, H, True, g[act], z, st, lo_t[act], hi_t[act])
+        lo_a, hi_a = lo_t[act], hi_t[act]
+        tw = tol_w[act, None] if per_frame else tol_w[0]
+        free = st == 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            to_lo = np.where(free & (z < lo_a - tw), (wa - lo_a) / (wa - z), np.inf)
+            to_hi = np.where(free & (z > hi_a + tw), (hi_a - wa) / (z - wa), np.inf)
+        ratio = np.minimum(to_lo, to_hi)
+        alpha = np.clip(ratio.min(axis=1), 0.0, 1.0)
+        steps[act] += 1
+        blocked = alpha < 1.0
+        step = np.where(free, z - wa, 0.0)
+        wa = wa + alpha[:, None] * step
+        hit = blocked[:, None] & (ratio <= alpha[:, None] * (1.0 + 1e-12) + 1e-300)
+        lo_hit = hit & (to_lo <= to_hi)
+        hi_hit = hit & ~lo_hit
+        wa[lo_hit] = lo_a[lo_hit]
+        wa[hi_hit] = hi_a[hi_hit]
+        st[lo_hit] = 1
+        st[hi_hit] = 2
+        # frames at their split solution: free the held variable with the steepest descent
+        tg = tol_g[act, None]
+        descent = np.where((st == 1) & ~fixed[act], -mu, np.where(st == 2, mu, 0.0))
+        descent[blocked] = 0.0
+        best = descent.argmax(axis=1)
+        gain = descent[np.arange(act.size), best]
+        release = ~blocked & (gain > tg[:, 0])
+        st[release, best[release]] = 0
+        finished = ~blocked & ~release
+        w[act] = wa
+        state[act] = st
+        done[act[finished]] = True
+        act = act[~finished]
+
+
+def _refine(G, H, shared, g, w, st, lo_t, hi_t, tol=None):
+    """One step of iterative refinement of split solutions: ``w − G_FF⁻¹ ∇_F q(w)`` on the free
+    variables (through the same Schur solve), and the multipliers ``∇_B q`` from the refined w.
+    With ``tol`` (n,) only frames whose free gradient exceeds it are refined."""
+    K = w.shape[1]
+    grad = w @ G[0] - g if shared else np.einsum("tij,tj->ti", G, w) - g
+    held = st != 0
+    grad[held] = 0.0
+    sel = np.arange(len(w)) if tol is None else np.flatnonzero(np.abs(grad).max(axis=1) > tol)
+    if sel.size == 0:
+        return w, None
+    Hs = H if shared else H[sel]
+    step = grad[sel] @ H[:K, :K] if shared else np.einsum("tk,tkj->tj", grad[sel], Hs)
+    w = np.array(w)
+    w[sel], _ = _split_solution(Hs, shared, w[sel] - step, np.arange(sel.size), st[sel],
+                                lo_t[sel], hi_t[sel], index=False)
+    z = w @ G[0] - g if shared else np.einsum("tij,tj->ti", G, w) - g
+    z[~held] = 0.0
+    return w, z
+
+
+def _bound_size(lo, hi) -> np.ndarray:
+    """Per row, the largest finite bound magnitude (the scale of the weights)."""
+    a = np.where(np.isfinite(lo), np.abs(lo), 0.0)
+    b = np.where(np.isfinite(hi), np.abs(hi), 0.0)
+    return np.maximum(a, b).max(axis=1)
+
+
+# Systems up to this size are solved by elimination vectorized over frames (frames on the last
+# axis, so every operation is one contiguous pass); larger ones by LAPACK, frame by frame.
+ELIMINATE_MAX = 14
+
+
+def _solve_small(M: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve M[:, :, t] x[:, t] = b[:, t] for SPD M (m, m, n), b (m, n), in place on M and b.
+
+    Gaussian elimination without pivoting, which is stable on positive definite matrices."""
+    m = M.shape[0]
+    for j in range(m - 1):
+        f = M[j + 1:, j] / M[j, j]
+        M[j + 1:, j + 1:] -= f[:, None] * M[j, None, j + 1:]
+        b[j + 1:] -= f * b[j]
+    x = b
+    for j in range(m - 1, -1, -1):
+        if j + 1 < m:
+            x[j] -= np.einsum("kn,kn->n", M[j, j + 1:], x[j + 1:])
+        x[j] /= M[j, j]
+    return x
+
+
+def _split_solution(H, shared, u, act, st, lo_t, hi_t, index: bool = True):
+    """Optimum of the frames ``act`` for their splits ``st``: (w, multipliers), (n, K) each.
+
+    ``u`` holds the unconstrained minimizers of all frames (``index``) or of ``act`` alone."""
+    n, K = st.shape
+    held = st != 0
+    size = held.sum(axis=1)
+    w = u[act] if index else np.array(u)
+    z = np.zeros((n, K))
+    order = np.argsort(size, kind="stable")
+    sizes = size[order]
+    start = int(np.searchsorted(sizes, 0, side="right"))  # frames holding nothing: w = u
+    cuts = sorted(set(np.searchsorted(sizes, _EDGES[1:], side="right").tolist()) | {n})
+    for stop in cuts:
+        if stop <= start:
+            continue
+        rows = order[start:stop]
+        m = int(sizes[stop - 1])
+        start = stop
+        k = len(rows)
+        r, c = np.nonzero(held[rows])
+        counts = size[rows]
+        first = np.cumsum(counts) - counts
+        pos = np.arange(len(r)) - first[r]
+        frames = act[rows]
+        target = np.where(st[rows[r], c] == 1, lo_t[frames[r], c], hi_t[frames[r], c])
+        gap = target - w[rows[r], c]
+        # padding slots point at distinct dummy variables K, K+1, ... with an identity block
+        idx = np.empty((m, k), np.int64)
+        idx[:] = (K + np.arange(m))[:, None]
+        idx[pos, r] = c
+        rhs = np.zeros((m, k))
+        rhs[pos, r] = gap
+        if shared:
+            M = H[idx[:, None, :], idx[None, :, :]]
+        else:
+            real = np.minimum(idx, K - 1)
+            M = H[frames[None, None, :], real[:, None, :], real[None, :, :]]
+            dummy = idx >= K
+            M[dummy[:, None, :] | dummy[None, :, :]] = 0.0
+            dr, dc = np.nonzero(dummy)
+            M[dr, dr, dc] = 1.0
+        if m <= ELIMINATE_MAX:
+            mu = _solve_small(M, rhs)
+        else:
+            mu = np.linalg.solve(M.transpose(2, 0, 1), rhs.T[:, :, None])[:, :, 0].T
+        zg = np.zeros((k, K))
+        zg[r, c] = mu[pos, r]
+        if shared:
+            w[rows] += zg @ H[:K, :K]
+        else:
+            w[rows] += np.einsum("tk,tkj->tj", zg, H[frames])
+        w[rows[r], c] = target  # held variables sit exactly on their bounds
+        z[rows] = zg
+    return w, z
