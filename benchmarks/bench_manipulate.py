@@ -53,7 +53,7 @@ def main(argv=None) -> int:
         m.drag(start)  # compile / warm
         ours, base, gap = [], [], []
         A = rig.deltas[:, ids].reshape(rig.K, -1).T
-        M = np.vstack([A, np.sqrt(m.alpha) * np.eye(rig.K)])
+        M = np.vstack([A, np.sqrt(m.l2) * np.eye(rig.K)])
         w0 = m.weights0_.copy()
         for step in path:
             y = start.copy()
@@ -61,7 +61,7 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             w = m.drag(y)
             ours.append(time.perf_counter() - t0)
-            b = np.concatenate([(y - rig.neutral[ids]).ravel(), np.sqrt(m.alpha) * w0])
+            b = np.concatenate([(y - rig.neutral[ids]).ravel(), np.sqrt(m.l2) * w0])
             t0 = time.perf_counter()
             ref = lsq_linear(M, b, bounds=(lo, hi), method="bvls", tol=1e-12).x
             base.append(time.perf_counter() - t0)

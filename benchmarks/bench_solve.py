@@ -119,10 +119,22 @@ def take_weights(rig, T: int, seed: int = 1) -> tuple[np.ndarray, str]:
 
 
 def child_env() -> tuple[dict, dict]:
-    """The default environment for a child: the caller's, without thread variables."""
+    """The default environment for a child: the caller's, without thread variables and with
+    Python's bytecode cache on (PYTHONDONTWRITEBYTECODE, which this sandbox sets, would make
+    every import compile its source again: no installed package runs like that). The package's
+    bytecode is compiled once before any timing (:func:`compile_bytecode`)."""
     env = dict(os.environ)
-    removed = {k: env.pop(k) for k in THREAD_VARS if k in env}
+    removed = {k: env.pop(k) for k in THREAD_VARS + ("PYTHONDONTWRITEBYTECODE",) if k in env}
     return env, removed
+
+
+def compile_bytecode() -> None:
+    """Write blendrig's .pyc files, as ``pip install`` does for an installed package."""
+    import compileall
+
+    import blendrig
+
+    compileall.compile_dir(str(Path(blendrig.__file__).parent), quiet=1)
 
 
 # ---------------------------------------------------------------------------- the children
@@ -305,6 +317,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     env, removed = child_env()
+    compile_bytecode()
     machine = C.machine_info()
     machine["thread_variables_removed_for_children"] = removed
     machine["load_average_start"] = os.getloadavg()

@@ -83,11 +83,20 @@ def pytest_runtest_makereport(item, call):
     return rep
 
 
+# fixtures that cost seconds to set up: a test using one is `slow` (loading the ICT rig's 58 OBJ
+# files takes about 5 s here), so `make test-fast` never pays for them. A module fixture that
+# asks for ict_rig through request.getfixturevalue goes in this set under its own name.
+SLOW_FIXTURES = {"ict_rig", "ict_face"}
+
+
 def pytest_collection_modifyitems(config, items):
-    # a test that calls the glTF validator is a `node` test, marked or not
     for item in items:
-        if "gltf_validator" in getattr(item, "fixturenames", ()) and item.get_closest_marker("node") is None:
+        names = getattr(item, "fixturenames", ())
+        # a test that calls the glTF validator is a `node` test, marked or not
+        if "gltf_validator" in names and item.get_closest_marker("node") is None:
             item.add_marker(pytest.mark.node)
+        if SLOW_FIXTURES.intersection(names) and item.get_closest_marker("slow") is None:
+            item.add_marker(pytest.mark.slow)
 
 
 # --------------------------------------------------------------------------- real data

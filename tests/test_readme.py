@@ -63,6 +63,25 @@ def _capture(path: Path) -> None:
     save_sequence(Sequence(evaluate(rig, w), times=curves.times[:30], weights=w, names=rig.names), path)
 
 
+def _session(path: Path) -> None:
+    """A capture session on the sample rig: 240 frames of the sample session's coefficients on
+    a slightly different person (deltas scaled by 1.1, a shifted neutral), with capture noise,
+    stored with the device's channel names (ARKit spellings)."""
+    import numpy as np
+
+    from blendrig import evaluate
+    from blendrig.data import sample_rig, sample_session
+    from blendrig.io.sequence import Sequence, save_sequence
+    from blendrig.personalize import capture_weights
+
+    rig, anim = sample_rig(), sample_session()
+    W = capture_weights(rig, anim.weights[:240], anim.names)
+    person = rig.replace(neutral=rig.neutral + 0.05, deltas=1.1 * rig.deltas)
+    frames = evaluate(person, W, dtype=np.float32)
+    frames += np.random.default_rng(0).normal(scale=0.01, size=frames.shape).astype(np.float32)
+    save_sequence(Sequence(frames, times=anim.times[:240], weights=anim.weights[:240], names=anim.names), path)
+
+
 #: file name a recipe reads -> builder writing it from the embedded sample
 FILES = {
     "face.glb": _rig,              # the sample rig
@@ -72,6 +91,7 @@ FILES = {
     "other_take.csv": _take,
     "anim.glb": _animated_rig,     # the sample rig with the performance as its animation
     "capture.npz": _capture,       # captured frames (a Sequence)
+    "session.npz": _session,       # a capture session: frames, the device's weights and names
 }
 
 #: suffixes that make a string literal in a recipe a file name (a trailing "/" makes a folder)
@@ -148,6 +168,7 @@ def made_files(tmp_path_factory):
     return get
 
 
+@pytest.mark.slow  # a fresh interpreter per recipe, on the full sample rig: seconds each
 @pytest.mark.parametrize("line, code", PYTHON_BLOCKS, ids=[f"line{n}" for n, _ in PYTHON_BLOCKS])
 def test_python_recipe_runs_as_written(line, code, made_files, tmp_path):
     where = f"README.md's python block at line {line}"

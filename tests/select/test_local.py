@@ -17,7 +17,7 @@ FACE = 9409  # ICT face region (README: vertices [0:9408])
 
 
 @pytest.fixture(scope="module")
-def face(request):
+def ict_face(request):
     ict_rig = request.getfixturevalue("ict_rig")
     keep = np.all(ict_rig.faces < FACE, axis=1)
     return dict(X=np.asarray(ict_rig.neutral[:FACE]), D=np.asarray(ict_rig.deltas[:, :FACE]),
@@ -112,7 +112,8 @@ def test_bad_inputs():
         LocalModel(X, X[None] + 0.1, p).fit_mesh(np.zeros((3, 3)))
 
 
-def test_ict_uv_patches_and_3d_fit(face):
+def test_ict_uv_patches_and_3d_fit(ict_face):
+    face = ict_face
     X, D = face["X"], face["D"]
     p = make_patches(X, faces=face["faces"], uvs=face["uvs"], n_patches=25)
     assert 20 <= p.P <= 25
@@ -130,7 +131,8 @@ def _camera_view(target):
     return K, target @ R.T + [1.0, 2.0, 60.0]
 
 
-def test_ict_2d_fit_well_posed_and_landmarks(face, ict_dir):
+def test_ict_2d_fit_well_posed_and_landmarks(ict_face, ict_dir):
+    face = ict_face
     X, D = face["X"], face["D"]
     p = make_patches(X, faces=face["faces"], uvs=face["uvs"], n_patches=25)
     names = ("jawOpen", "mouthSmile_L", "mouthSmile_R", "browInnerUp_L", "eyeBlink_L", "mouthPucker")

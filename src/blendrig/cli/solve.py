@@ -10,7 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import UserError, add_command, emit, existing_path, note, output_path, progress_bar
+from ._common import (UserError, add_command, add_neutral_option, emit, existing_path, load_rig, note,
+                      output_path, progress_bar)
 
 # Rigid-vertex lists that may sit beside a rig (ICT-FaceKit ships vertex_indices.json).
 RIGID_KEYS = ("rigid_vertices", "idx_to_rigid_verts")
@@ -49,6 +50,7 @@ def register(subparsers) -> None:
         ],
     )
     p.add_argument("rig", metavar="RIG", type=existing_path, help="the rig file or folder")
+    add_neutral_option(p)
     p.add_argument("frames", metavar="FRAMES", type=existing_path,
                    help="sequence .npz, folder of OBJ/PLY frames, or glb/gltf animation")
     p.add_argument("-o", "--output", metavar="OUT", required=True, type=output_path,
@@ -88,6 +90,7 @@ def register(subparsers) -> None:
         ],
     )
     q.add_argument("rig", metavar="RIG", type=existing_path, help="the rig file or folder")
+    add_neutral_option(q)
     q.add_argument("points", metavar="POINTS.npz", type=existing_path,
                    help=".npz with points (T,L,2) and vertex_ids (L,)")
     q.add_argument("-o", "--output", metavar="OUT", required=True, type=output_path,
@@ -272,7 +275,6 @@ def _summary(rmse: np.ndarray) -> tuple[float | None, int | None]:
 
 # ---------------------------------------------------------------------------- commands
 def run_solve(args: argparse.Namespace) -> dict:
-    from ..io import load
     from ..io.sequence import load_sequence
     from ..solve import frame_errors, solve_weights
     from ..solve.head import remove_head_motion
@@ -282,7 +284,7 @@ def run_solve(args: argparse.Namespace) -> dict:
         raise UserError("--rigid-vertices needs --rigid")
     if args.scale and not args.rigid:
         raise UserError("--scale needs --rigid")
-    rig = load(args.rig)
+    rig = load_rig(args.rig, args.neutral)
     markers = read_ids(args.markers, "marker", MARKER_KEYS) if args.markers else None
     # NaN (not captured) stays NaN: the solve skips those frames. Marker frames hold L
     # vertices, not the rig's V: solve_weights checks their shape
@@ -347,11 +349,10 @@ def run_solve(args: argparse.Namespace) -> dict:
 
 def run_landmarks(args: argparse.Namespace) -> dict:
     from ..errors import FormatError
-    from ..io import load
     from ..solve.landmarks import solve_landmarks
 
     start = time.perf_counter()
-    rig = load(args.rig)
+    rig = load_rig(args.rig, args.neutral)
     try:
         with np.load(args.points, allow_pickle=False) as data:
             files = set(data.files)
