@@ -128,6 +128,17 @@ def child_env() -> tuple[dict, dict]:
     return env, removed
 
 
+def prepare_children() -> tuple[dict, dict]:
+    """The children's environment (:func:`child_env`) with the bytecode compiled, and the
+    machine facts that record it."""
+    env, removed = child_env()
+    compile_bytecode()
+    machine = C.machine_info()
+    machine["thread_variables_removed_for_children"] = removed
+    machine["load_average_start"] = os.getloadavg()
+    return env, machine
+
+
 def compile_bytecode() -> None:
     """Write blendrig's .pyc files, as ``pip install`` does for an installed package."""
     import compileall
@@ -316,11 +327,7 @@ def main(argv=None) -> int:
     ap.add_argument("--ict", action="store_true", help="also the ICT-FaceKit rig (1.2 GB of frames)")
     args = ap.parse_args(argv)
 
-    env, removed = child_env()
-    compile_bytecode()
-    machine = C.machine_info()
-    machine["thread_variables_removed_for_children"] = removed
-    machine["load_average_start"] = os.getloadavg()
+    env, machine = prepare_children()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         rows.append(bench_case("arkit-size synthetic", arkit_sized_rig(), args.frames,

@@ -35,7 +35,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common as C  # noqa: E402
-from bench_solve import arkit_sized_rig, child_env, compile_bytecode, take_weights  # noqa: E402
+from bench_solve import arkit_sized_rig, prepare_children, take_weights  # noqa: E402
 
 GOAL = 100.0
 
@@ -83,11 +83,7 @@ def main(argv=None) -> int:
     import blendrig
     from blendrig import evaluate, load_weights
 
-    env, removed = child_env()
-    compile_bytecode()
-    machine = C.machine_info()
-    machine["thread_variables_removed_for_children"] = removed
-    machine["load_average_start"] = os.getloadavg()
+    env, machine = prepare_children()
     rig = arkit_sized_rig()
     T = args.frames
     w, source = take_weights(rig, T)

@@ -121,3 +121,40 @@ def renamed_keyword(new_value, old_value, new: str, old: str, *, stacklevel: int
     if new_value is not None:
         raise BlendrigError(f"give {new}= or the deprecated {old}=, not both")
     return old_value
+
+
+def json_values(value, what: str = "value", *, nonfinite: str = "error"):
+    """``value`` in plain JSON types: mappings (keys as str), lists and tuples, numpy arrays and
+    scalars, paths (as str), None, bool, int, float and str. The one converter of blendrig's
+    JSON (rig files' metadata, the CLI's ``--json`` line).
+
+    ``nonfinite``: "error" raises on NaN / inf (glTF JSON and rig files cannot hold them),
+    "null" writes them as null (a command's summary where a figure does not exist). Anything
+    else raises a BlendrigError naming ``what`` and the type.
+    """
+    import math
+    from pathlib import PurePath
+    from typing import Mapping
+
+    check_choice(nonfinite, "nonfinite", ("error", "null"))
+
+    def conv(v):
+        if isinstance(v, Mapping):
+            return {str(k): conv(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [conv(x) for x in v]
+        if isinstance(v, np.ndarray):
+            return conv(v.tolist())
+        if isinstance(v, np.generic):
+            v = v.item()
+        if isinstance(v, PurePath):
+            return str(v)
+        if isinstance(v, float) and not math.isfinite(v):
+            if nonfinite == "null":
+                return None
+            raise BlendrigError(f"{what} must not contain NaN or infinite numbers (JSON cannot hold them)")
+        if v is None or isinstance(v, (bool, int, float, str)):
+            return v
+        raise BlendrigError(f"{what} must be JSON-serializable; got a {type(v).__name__} ({v!r:.60})")
+
+    return conv(value)

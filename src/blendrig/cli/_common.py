@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import textwrap
@@ -251,22 +250,11 @@ def parse_frames(text: str) -> list[int]:
 
 
 def to_jsonable(value: Any) -> Any:
-    """Convert numpy scalars/arrays, paths and tuples to plain JSON; NaN/inf become null."""
-    import numpy as np
+    """A command's result as plain JSON (:func:`blendrig.validate.json_values`); NaN/inf become
+    null."""
+    from ..validate import json_values
 
-    if isinstance(value, dict):
-        return {str(k): to_jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [to_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return to_jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, Path):
-        return str(value)
-    return value
+    return json_values(value, "the command's result", nonfinite="null")
 
 
 def weights_for_rig(args: argparse.Namespace, rig, animation, *, fps: float | None = None,

@@ -24,9 +24,8 @@ vertex within the part. The masks, vertex-map and polygon-id accessors are refer
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -35,6 +34,7 @@ from ..errors import BlendrigError
 from ..evaluate import basis, expand_weights, expanded_names
 from ..geometry import vertex_normals
 from ..rig import Rig
+from ..validate import json_values
 from .glb import write_glb, write_gltf_json
 from .gltf_keys import KEY_TOL, MAX_SPLIT, linear_keys
 
@@ -130,25 +130,9 @@ def _bounds(arr: np.ndarray) -> tuple[list, list]:
 
 
 def json_safe(value: Any, what: str) -> Any:
-    """``value`` as plain JSON types (numpy scalars and arrays, tuples, mappings converted)."""
-    def conv(v):
-        if isinstance(v, Mapping):
-            return {str(k): conv(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [conv(x) for x in v]
-        if isinstance(v, np.ndarray):
-            return conv(v.tolist())
-        if isinstance(v, np.generic):
-            return v.item()
-        if v is None or isinstance(v, (bool, int, float, str)):
-            return v
-        raise BlendrigError(f"{what} must be JSON-serializable; got a {type(v).__name__} ({v!r:.60})")
-    out = conv(value)
-    try:
-        json.dumps(out, allow_nan=False)
-    except ValueError:
-        raise BlendrigError(f"{what} must not contain NaN or infinite numbers (glTF JSON cannot hold them)") from None
-    return out
+    """``value`` as plain JSON for the file (:func:`blendrig.validate.json_values`; NaN/inf
+    refused: glTF JSON cannot hold them)."""
+    return json_values(value, what)
 
 
 # --------------------------------------------------------------------------- geometry helpers

@@ -1,5 +1,5 @@
 """The capture's coefficients on the template's targets, and a report of their degenerate
-columns (private; re-exported by :mod:`blendrig.learn.personalize`)."""
+columns (private; re-exported by :mod:`blendrig.personalize`)."""
 
 from __future__ import annotations
 

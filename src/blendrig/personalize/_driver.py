@@ -9,7 +9,7 @@ takes the product whose part outside the span of ``[1 | W]`` and of the products
 correlates most with what is left of ``y``, until one explains less than ``min_gain`` of it.
 
 Augmentation uses the linear part ``b + l·w`` to move what the device's targets can express
-into the neutral and their deltas (see :func:`blendrig.learn.augment`); retargeting uses the
+into the neutral and their deltas (see :func:`blendrig.personalize.augment`); retargeting uses the
 whole driver to set an added target's weight from another performer's coefficients.
 """
 

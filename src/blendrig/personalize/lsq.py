@@ -184,7 +184,7 @@ def _workers() -> int:
 def solve(normal: Normal, ridge: float, prior: np.ndarray, fixed: np.ndarray | None = None,
           tie=None) -> tuple[np.ndarray, int]:
     """Θ minimizing ``Σ_j |X_j − a_j Θ|² + ridge Σ_{k≥1} |Θ_k − prior_k|²`` (+ the left/right
-    tie of :mod:`blendrig.learn._tie` when ``tie`` has a strength).
+    tie of :mod:`blendrig.personalize._tie` when ``tie`` has a strength).
 
     Row 0 (the neutral) is never regularized. ``fixed`` (bool over rows) holds rows at ``prior``
     (targets the session never uses). With ``ridge == 0`` a rank-deficient system gets the

@@ -66,7 +66,7 @@ class LRFit:
     seconds : float       wall time of the fit
     tie : float           strength of the left/right tie (0: none; see :mod:`._tie`)
     tie_table : list of (strength, held-out RMSE) from the cross-validation
-    tie_map : the tie used (``blendrig.learn._tie.Tie``, for refits such as augmentation) or None
+    tie_map : the tie used (``blendrig.personalize._tie.Tie``, for refits such as augmentation) or None
     """
 
     theta: np.ndarray
@@ -156,7 +156,7 @@ def fit_lr(
     tie : "auto", float >= 0 or None
         Strength (virtual frames) of the left/right tie of every _L/_R pair of targets: their
         asymmetry ``(d_L − M d_R)`` is pulled toward the template's while their symmetric part
-        is learned from the data (see :mod:`blendrig.learn._tie`; capture coefficients drive
+        is learned from the data (see :mod:`blendrig.personalize._tie`; capture coefficients drive
         the two halves almost alike, so the data cannot tell the asymmetry). "auto": chosen on
         the held-out blocks from ``TIE_GRID`` (with the ridge), off with ``ridge=0``; None or
         0: off.
@@ -333,7 +333,7 @@ def personalize(
     ridge : "auto" or float >= 0
         See :func:`fit_lr`; 0 is the paper's plain LR.
     exclude : "auto", "paper", "none" or frame indices
-        Broken frames: detected ("auto", see :mod:`blendrig.learn.broken`), the paper's
+        Broken frames: detected ("auto", see :mod:`blendrig.personalize.broken`), the paper's
         multiples of 300 ± 5 ("paper"), none, or the given frames.
     train : frame indices, optional
         The frames to learn from (default all); the others are only scored (held out).
