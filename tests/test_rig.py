@@ -460,3 +460,11 @@ def test_scaled_and_in_units(make_rig):
         rig.replace(units=None).in_units("cm")
     with pytest.raises(BlendrigError, match="factor must be a finite number > 0"):
         rig.scaled(0)
+
+
+def test_names_must_not_be_one_string_and_weights_must_be_real(make_rig):
+    rig = make_rig(K=3)
+    with pytest.raises(BlendrigError, match="names must be a sequence of target names, not one str"):
+        Rig(rig.neutral, rig.deltas, "abc", rig.faces)
+    with pytest.raises(ShapeError, match="weights must be real numbers; got a complex array"):
+        evaluate(rig, np.array([1j, 0, 0]))

@@ -85,6 +85,8 @@ def _combination_table(rig: Rig):
 
 
 def _prepare_weights(rig: Rig, weights) -> tuple[np.ndarray, bool]:
+    if np.iscomplexobj(weights):
+        raise ShapeError("weights must be real numbers; got a complex array")
     w = as_array(weights, "weights", (None,) * np.ndim(weights))
     if w.ndim not in (1, 2) or w.shape[-1] != rig.K:
         raise ShapeError(f"weights must have shape (K,) or (T, K) with K={rig.K}; got {w.shape}")

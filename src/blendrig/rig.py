@@ -247,6 +247,9 @@ class Rig:
         V = neutral.shape[0]
         if V == 0:
             raise ShapeError("neutral must have at least one vertex; got shape (0, 3)")
+        if isinstance(self.names, str):
+            raise BlendrigError(f"names must be a sequence of target names, not one str ({self.names!r}); "
+                                "wrap it in a list")
         names = tuple(str(n) for n in self.names)
         K = len(names)
         deltas = np.asarray(self.deltas, dtype=np.float64) if K else np.zeros((0, V, 3))

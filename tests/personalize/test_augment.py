@@ -99,3 +99,16 @@ def test_reparameterize_moves_the_linear_part_out_of_the_new_target(make_rig):
             assert np.corrcoef(wr, w)[0, 1] > 0.98
     assert err[True][0] < 0.2 * err[False][0]
     assert err[True][1] < 0.5 * err[False][1]
+
+
+def test_personalize_names_the_frames_holding_nan(make_rig):
+    from blendrig import evaluate
+    from blendrig.errors import ShapeError
+
+    rig = make_rig(K=3)
+    W = np.random.default_rng(0).random((60, 3))
+    F = evaluate(rig, W)
+    F[7, 3, 1] = np.nan
+    F[41] = np.inf
+    with pytest.raises(ShapeError, match=r"NaN or inf in 2 frame\(s\) \(first: 7, 41\)"):
+        personalize(rig, F, W)

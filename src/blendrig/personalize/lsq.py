@@ -97,7 +97,26 @@ def accumulate(frames, A: np.ndarray, offset: np.ndarray, groups: np.ndarray, n_
     groups : (T,) int, the group of each frame (-1: frame not used)
     """
     with one_blas_thread():
-        return _accumulate(frames, A, offset, groups, n_groups)
+        out = _accumulate(frames, A, offset, groups, n_groups)
+    if not all(np.isfinite(o.sq_cols).all() for o in out):
+        _raise_nonfinite(frames, groups)
+    return out
+
+
+def _raise_nonfinite(frames, groups) -> None:
+    """Name the frames holding NaN or inf (only on this error path: the sums found them free)."""
+    T, V = frames.shape[0], frames.shape[1]
+    flat = frames.reshape(T, -1)
+    bad = []
+    for sl in chunks(T, V):
+        ok = np.isfinite(flat[sl]).all(axis=1)
+        bad.extend((np.flatnonzero(~ok) + sl.start).tolist())
+    bad = [j for j in bad if groups[j] >= 0] or bad
+    from ..errors import ShapeError
+
+    raise ShapeError(f"frames contain NaN or inf in {len(bad)} frame(s) (first: "
+                     f"{', '.join(map(str, bad[:8]))}); every frame of a capture session must be "
+                     "finite: drop those frames (and their weights' rows) first")
 
 
 @njit(cache=True, nogil=True)
