@@ -96,7 +96,8 @@ def accumulate(frames, A: np.ndarray, offset: np.ndarray, groups: np.ndarray, n_
     offset : (V, 3) reference subtracted from every frame
     groups : (T,) int, the group of each frame (-1: frame not used)
     """
-    with one_blas_thread():
+    # a NaN frame is reported below, by name, not as numpy's warning
+    with one_blas_thread(), np.errstate(invalid="ignore", over="ignore"):
         out = _accumulate(frames, A, offset, groups, n_groups)
     if not all(np.isfinite(o.sq_cols).all() for o in out):
         _raise_nonfinite(frames, groups)
