@@ -96,8 +96,7 @@ def accumulate(frames, A: np.ndarray, offset: np.ndarray, groups: np.ndarray, n_
     offset : (V, 3) reference subtracted from every frame
     groups : (T,) int, the group of each frame (-1: frame not used)
     """
-    # a NaN frame is reported below, by name, not as numpy's warning
-    with one_blas_thread(), np.errstate(invalid="ignore", over="ignore"):
+    with one_blas_thread():
         out = _accumulate(frames, A, offset, groups, n_groups)
     if not all(np.isfinite(o.sq_cols).all() for o in out):
         _raise_nonfinite(frames, groups)
@@ -146,6 +145,12 @@ def _accumulate(frames, A, offset, groups, n_groups) -> list[Normal]:
     workers = min(_workers(), len(tasks) // 2) if len(tasks) >= 4 else 1
 
     def run(mine) -> list[Normal]:
+        # (on the worker's own thread: numpy's error state is per thread) a NaN frame is
+        # reported by name after the sums, not as numpy's warning
+        with np.errstate(invalid="ignore", over="ignore"):
+            return _run(mine)
+
+    def _run(mine) -> list[Normal]:
         out = [Normal(np.zeros((n, n)), np.zeros((n, 3 * V)), np.zeros(3 * V), 0) for _ in range(n_groups)]
         # one float64 buffer reused for every chunk (a fresh chunk per step costs page faults)
         buf = np.empty((min(step, T), 3 * V))
