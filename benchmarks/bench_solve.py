@@ -58,52 +58,15 @@ GOAL_STEADY = 250.0
 GOAL_OVERHEAD_S = 0.25
 THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
-ARKIT = (
-    "eyeBlinkLeft eyeLookDownLeft eyeLookInLeft eyeLookOutLeft eyeLookUpLeft eyeSquintLeft "
-    "eyeWideLeft eyeBlinkRight eyeLookDownRight eyeLookInRight eyeLookOutRight eyeLookUpRight "
-    "eyeSquintRight eyeWideRight jawForward jawLeft jawRight jawOpen mouthClose mouthFunnel "
-    "mouthPucker mouthLeft mouthRight mouthSmileLeft mouthSmileRight mouthFrownLeft "
-    "mouthFrownRight mouthDimpleLeft mouthDimpleRight mouthStretchLeft mouthStretchRight "
-    "mouthRollLower mouthRollUpper mouthShrugLower mouthShrugUpper mouthPressLeft "
-    "mouthPressRight mouthLowerDownLeft mouthLowerDownRight mouthUpperUpLeft mouthUpperUpRight "
-    "browDownLeft browDownRight browInnerUp browOuterUpLeft browOuterUpRight cheekPuff "
-    "cheekSquintLeft cheekSquintRight noseSneerLeft noseSneerRight tongueOut"
-).split()
 LIVELINK = C.SHARED / "livelinkface" / "alex_rom_3.csv"
 ICT = C.SHARED / "ict-facekit" / "generic_neutral_mesh.obj"
 
 
 def arkit_sized_rig(V: int = 1220, seed: int = 0, drop=("tongueOut",)):
-    """A face-sized rig: a curved 2D patch, one target of smooth localized motion per ARKit
-    channel (51: tongueOut dropped, by default)."""
-    from blendrig import Rig
+    """The ARKit-sized synthetic face (:func:`blendrig.experiments.synthetic.arkit_face`)."""
+    from blendrig.experiments.synthetic import arkit_face
 
-    rng = np.random.default_rng(seed)
-    side = int(np.ceil(np.sqrt(V)))
-    u, v = np.meshgrid(np.linspace(-1, 1, side), np.linspace(-1.2, 1.2, side))
-    u, v = u.ravel()[:V], v.ravel()[:V]
-    neutral = np.stack([0.08 * u, 0.1 * v, 0.05 * (1 - 0.6 * u**2 - 0.3 * v**2)], axis=1)  # metres
-    deltas = np.zeros((len(ARKIT), V, 3))
-    centres: dict[str, tuple[float, float, float]] = {}
-    for k, name in enumerate(ARKIT):
-        base = name.replace("Left", "").replace("Right", "")
-        if base not in centres:  # one region per base channel, shared by its two halves
-            centres[base] = (rng.uniform(0.1, 0.7), rng.uniform(-0.9, 0.9), rng.uniform(0.2, 0.5))
-        cu, cv, radius = centres[base]
-        cu = -cu if name.endswith("Right") else cu if name.endswith("Left") else 0.0
-        fall = np.exp(-((u - cu) ** 2 + (v - cv) ** 2) / (2 * radius**2))
-        direction = rng.normal(size=3)
-        direction /= np.linalg.norm(direction)
-        wobble = 1 + 0.3 * np.sin(3 * u + rng.uniform(0, 6)) * np.cos(2 * v)
-        deltas[k] = 0.01 * fall[:, None] * wobble[:, None] * direction  # up to ~1 cm
-    faces = []
-    for j in range(side - 1):
-        for i in range(side - 1):
-            a = j * side + i
-            if a + side + 1 < V:
-                faces += [(a, a + 1, a + side + 1), (a, a + side + 1, a + side)]
-    keep = [k for k, n in enumerate(ARKIT) if n not in drop]
-    return Rig(neutral, deltas[keep], tuple(ARKIT[k] for k in keep), np.array(faces), units="m")
+    return arkit_face(V, seed, drop)
 
 
 def take_weights(rig, T: int, seed: int = 1) -> tuple[np.ndarray, str]:

@@ -105,11 +105,15 @@ class Driver:
     bias : float
     linear : tuple of (target name, coefficient)
     products : tuple of (target a, target b, coefficient)
+    score : float or None
+        How well it predicts where that was measured (R² of the driven weight against the
+        solved one on frames it was not fitted on); None when unknown.
     """
 
     bias: float = 0.0
     linear: tuple[tuple[str, float], ...] = ()
     products: tuple[tuple[str, str, float], ...] = ()
+    score: float | None = None
 
     def __post_init__(self) -> None:
         try:
@@ -117,6 +121,8 @@ class Driver:
             object.__setattr__(self, "linear", tuple((str(n), float(c)) for n, c in self.linear))
             object.__setattr__(self, "products",
                                tuple((str(a), str(b), float(c)) for a, b, c in self.products))
+            if self.score is not None:
+                object.__setattr__(self, "score", float(self.score))
         except (TypeError, ValueError) as exc:
             raise BlendrigError(f"a Driver needs a number bias, (name, coefficient) linear terms and "
                                 f"(name, name, coefficient) products; got {exc}") from None
@@ -137,18 +143,25 @@ class Driver:
 
     def renamed(self, new) -> "Driver":
         return Driver(self.bias, tuple((new(n), c) for n, c in self.linear),
-                      tuple((new(a), new(b), c) for a, b, c in self.products))
+                      tuple((new(a), new(b), c) for a, b, c in self.products), self.score)
 
     def without(self, names) -> "Driver":
-        """The driver with the terms reading ``names`` removed (those targets read as 0)."""
+        """The driver with the terms reading ``names`` removed (those targets read as 0; its
+        score no longer applies)."""
         gone = set(names)
+        if not gone.intersection(self.inputs):
+            return self
         return Driver(self.bias, tuple((n, c) for n, c in self.linear if n not in gone),
                       tuple(t for t in self.products if not gone.intersection(t[:2])))
 
     def as_dict(self) -> dict:
-        """The JSON form written into rig files: {bias, linear: {name: c}, pairs: [[a, b, c]]}."""
-        return {"bias": self.bias, "linear": dict(self.linear),
-                "pairs": [[a, b, c] for a, b, c in self.products]}
+        """The JSON form written into rig files: {bias, linear: {name: c}, pairs: [[a, b, c]]}
+        (and r2: the score, when known)."""
+        out = {"bias": self.bias, "linear": dict(self.linear),
+               "pairs": [[a, b, c] for a, b, c in self.products]}
+        if self.score is not None:
+            out["r2"] = self.score
+        return out
 
     @classmethod
     def from_dict(cls, d) -> "Driver":
@@ -158,7 +171,8 @@ class Driver:
             raise BlendrigError(f"a driver must be a mapping with bias, linear and pairs; got {type(d).__name__}")
         linear = d.get("linear") or {}
         items = linear.items() if isinstance(linear, Mapping) else linear
-        return cls(d.get("bias", 0.0), tuple(items), tuple(tuple(t) for t in d.get("pairs") or ()))
+        return cls(d.get("bias", 0.0), tuple(items), tuple(tuple(t) for t in d.get("pairs") or ()),
+                   d.get("r2"))
 
 
 class _Cache(dict):

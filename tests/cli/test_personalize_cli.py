@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 import blendrig
 from blendrig.cli import main
@@ -141,3 +142,28 @@ def test_renamed_personalized_rig_still_drives_its_added_target(cli, tmp_path, m
     np.testing.assert_allclose(b.frames, a.frames, atol=1e-5)  # the glb stores float32
     w = np.asarray(b.weights)[:, list(b.names).index("aug_1")]
     assert np.ptp(w) > 0.1  # the added target moves with the take
+
+
+def test_heldout_frames_are_scored_in_the_json_and_the_report(cli, tmp_path, make_rig, torch):
+    tpl = _files(tmp_path, make_rig)
+    code, out, err = cli("personalize", "--template", tmp_path / "tpl.npz", "--capture",
+                         tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "--heldout", "0.25",
+                         "--autoencoder", "40", "--report", tmp_path / "rep", "--json", "-q")
+    assert code == 0, err
+    res = json.loads(out.strip().splitlines()[-1])
+    held = res["rmse_heldout"]
+    assert set(held) == {"template", "lr", "ae", "final"} and all(v is not None for v in held.values())
+    assert held["lr"] < held["template"]
+    rows = {r["method"]: r for r in res["table2"]}
+    assert set(rows) == {"template", "linear regression", "autoencoder"}
+    assert rows["linear regression"]["rmse_heldout"] == pytest.approx(held["lr"])
+    # the generation kept is the one with the lower held-out error
+    best = min(("linear regression", "autoencoder"), key=lambda m: rows[m]["rmse_heldout"])
+    assert res["method"] == best
+    html = (tmp_path / "rep" / "index.html").read_text()
+    assert "RMSE, held-out frames" in html and "compute time (s)" in html
+    assert f"On the held-out frames (neither generation was fitted on them), <b>{best}</b>" in html
+    assert "Autoencoder training" in html and (tmp_path / "rep" / "autoencoder_loss.png").exists()
+    # each added target on its own, with its driver's held-out score and the frame it came from
+    assert "<h2>Added targets</h2>" in html and (tmp_path / "rep" / "added_aug_1.png").exists()
+    assert "held-out R²" in html and "Built from frame" in html

@@ -111,7 +111,7 @@ def test_layout_targets_extras_and_vertex_map(tmp_path):
         # one glb vertex per distinct (vertex, uv) pair; positions come from the mapped vertex
         pairs = {(int(v), tuple(uv)) for v, uv in zip(sub.faces.ravel(), sub.uvs.reshape(-1, 2))}
         assert len(vmap) == len(pairs) > sub.V if part.name == "head" else len(vmap) == sub.V
-        np.testing.assert_array_equal(pos, sub.neutral[vmap].astype(np.float32))
+        np.testing.assert_array_equal(pos, sub.in_units("m").neutral[vmap].astype(np.float32))
         tri = accessor(doc, bufs, prim["indices"]).reshape(-1, 3)
         np.testing.assert_array_equal(vmap[tri], sub.faces)
         uv = accessor(doc, bufs, prim["attributes"]["TEXCOORD_0"])
@@ -120,7 +120,7 @@ def test_layout_targets_extras_and_vertex_map(tmp_path):
         np.testing.assert_allclose(accessor(doc, bufs, ex["masks"]["smile_L"]), sub.masks[1][vmap], atol=1e-7)
         assert set(ex["masks"]) == {"smile_L"}
         # stored deltas are the masked ones (evaluate's basis), POSITION min/max exact
-        D = basis(sub)[1:].reshape(-1, sub.V, 3)
+        D = basis(sub.in_units("m"))[1:].reshape(-1, sub.V, 3)
         for k, t in enumerate(prim["targets"]):
             d = accessor(doc, bufs, t["POSITION"])
             np.testing.assert_array_equal(d, D[k][vmap].astype(np.float32))
@@ -188,7 +188,7 @@ def test_sparse_modes(tmp_path, mode, expect):
         assert "bufferView" not in z and "sparse" not in z and z["min"] == [0, 0, 0]  # all zeros: no data
     sub = zero.part("head")
     vmap = accessor(doc, bufs, doc["meshes"][0]["extras"]["blendrig"]["vertex_map"]).astype(int)
-    D = basis(sub)[1:].reshape(-1, sub.V, 3)
+    D = basis(sub.in_units("m"))[1:].reshape(-1, sub.V, 3)
     moving = np.array([np.any(D[k][vmap] != 0, axis=1).sum() for k in range(len(D))])
     if expect == "all":
         assert n_sparse == len(accs) - 1
@@ -372,7 +372,7 @@ def test_ict_round_trip(ict_glb):
     assert doc["accessors"][prim["attributes"]["POSITION"]]["count"] == len(pairs) > ict_rig.V
     back = gltf.read_gltf(path)
     assert back.V == ict_rig.V == 26719 and back.names == ict_rig.names
-    np.testing.assert_array_equal(back.neutral, ict_rig.neutral.astype(np.float32))
+    np.testing.assert_allclose(back.neutral, ict_rig.neutral, rtol=1e-6, atol=1e-6)  # cm → m → cm
     np.testing.assert_array_equal(back.faces, ict_rig.faces)
     np.testing.assert_allclose(back.uvs, ict_rig.uvs, atol=1e-7)
     np.testing.assert_allclose(back.deltas, ict_rig.deltas.astype(np.float32), rtol=0, atol=1e-6)
@@ -722,3 +722,39 @@ def test_linear_rig_keeps_its_keys_and_min_crossings_alone(tmp_path):
     times, out, interp = animation_samples(plain, anim)
     np.testing.assert_array_equal(times, anim.times.astype(np.float32))
     assert interp == "LINEAR"
+
+
+# --------------------------------------------------------------------------- issue 11: metres, float32
+def test_gltf_holds_metres_and_the_extras_the_rigs_units(tmp_path):
+    from blendrig.io.glb import write_glb
+
+    gltf = reader()
+    rig = planted_rig()  # cm
+    doc, bufs = read_container(write_gltf(rig, tmp_path / "r.glb"))
+    ex = doc["meshes"][0]["extras"]["blendrig"]
+    assert ex["units"] == "cm" and ex["file_units"] == "m"
+    vmap = accessor(doc, bufs, ex["vertex_map"]).astype(np.int64)
+    pos = accessor(doc, bufs, doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"])
+    np.testing.assert_array_equal(pos, rig.part("head").in_units("m").neutral[vmap].astype(np.float32))
+    back = gltf.read_gltf(tmp_path / "r.glb")
+    assert back.units == "cm"
+    np.testing.assert_allclose(back.neutral, rig.neutral, rtol=1e-6)
+    # a file written before glTF was scaled (no file_units) still reads as it was written
+    doc["meshes"][0]["extras"]["blendrig"].pop("file_units")
+    doc["meshes"][1]["extras"]["blendrig"].pop("file_units")
+    write_glb(tmp_path / "old.glb", doc, bufs[0])
+    old = gltf.read_gltf(tmp_path / "old.glb")
+    assert old.units == "cm"
+    np.testing.assert_allclose(old.neutral, rig.neutral / 100, rtol=1e-6)
+
+
+def test_update_refuses_float32_overflow_before_writing(tmp_path):
+    rig = planted_rig()
+    path = write_gltf(rig, tmp_path / "r.glb")
+    d = np.array(rig.deltas)
+    d[1, 2, 0] = 1e308
+    with pytest.raises(BlendrigError, match=r"rig.deltas\[1, 2, 0\] is 1e\+306, beyond the largest float32"):
+        update_gltf(path, tmp_path / "e.glb", rig=rig.replace(deltas=d))  # 1e308 cm = 1e306 m
+    assert not (tmp_path / "e.glb").exists()
+    with pytest.raises(BlendrigError, match=r"animation channel 'LeftEyeYaw'\[0\] is 1e\+39"):
+        update_gltf(path, tmp_path / "e.glb", animation=Animation([0.0], [[0.0]], ("jawOpen",), channels={"LeftEyeYaw": [1e39]}))

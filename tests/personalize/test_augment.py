@@ -112,3 +112,58 @@ def test_personalize_names_the_frames_holding_nan(make_rig):
     F[41] = np.inf
     with pytest.raises(ShapeError, match=r"NaN or inf in 2 frame\(s\) \(first: 7, 41\)"):
         personalize(rig, F, W)
+
+
+def _with_hidden_shape(make_rig, activation, T=700, seed=3):
+    """A capture whose missing shape follows ``activation(W, rng)`` (T,)."""
+    rng = np.random.default_rng(seed)
+    tpl = make_rig(nx=14, ny=12, K=5, seed=0)
+    W = rng.random((T, tpl.K)) ** 2
+    shape = np.zeros((tpl.V, 3))
+    shape[:, 2] = 0.4 * np.exp(-np.sum((tpl.neutral[:, :2] - 0.2) ** 2, axis=1) / 0.08)
+    a = activation(W, rng)
+    F = tpl.neutral + np.einsum("tk,kvc->tvc", W, tpl.deltas) + a[:, None, None] * shape
+    F += rng.normal(scale=0.001, size=F.shape)
+    return tpl, W, F.astype(np.float32), a
+
+
+def test_an_added_target_keeps_its_driver_only_when_it_predicts(make_rig):
+    from blendrig import map_to_rig
+    from blendrig.animation import Animation
+    from blendrig.personalize.retarget import MIN_R2
+
+    # driven by the device's channels: the driver predicts held-out frames and is kept
+    tpl, W, F, a = _with_hidden_shape(make_rig, lambda W, rng: W[:, 0] * W[:, 1])
+    pers = personalize(tpl, F, W, exclude="none")
+    train = np.arange(500)
+    aug = augment(pers.rig, F, W, train=train, max_targets=1)
+    fit = aug.drivers
+    assert fit.scored_on == "held-out frames" and fit.kept == ("aug_1",)
+    assert fit.scores["aug_1"] > 0.9 and aug.rig.drivers["aug_1"].score == fit.scores["aug_1"]
+    # the score is the R² of the driven weight against the solved one on the held-out frames
+    held = np.arange(500, len(W))
+    pred = aug.rig.drive(np.hstack([W, np.zeros((len(W), 1))]))[held, -1]
+    solved = aug.weights[held, -1]
+    r2 = 1 - np.sum((pred - solved) ** 2) / np.sum((solved - solved.mean()) ** 2)
+    assert r2 == pytest.approx(fit.scores["aug_1"], abs=0.02)  # (the driver's weights are clipped)
+    # active whenever the operator pressed a key the device never saw: nothing predicts it,
+    # so the target gets no driver, is flagged, and a retargeted take leaves it at 0
+    tpl, W, F, a = _with_hidden_shape(make_rig, lambda W, rng: (rng.random(len(W)) < 0.3) * rng.random(len(W)))
+    pers = personalize(tpl, F, W, exclude="none")
+    aug = augment(pers.rig, F, W, max_targets=1)
+    fit = aug.drivers
+    assert fit.scored_on.startswith("5-fold") and fit.dropped == ("aug_1",)
+    assert fit.scores["aug_1"] < MIN_R2 and "aug_1" not in aug.rig.drivers
+    assert "undriven" in aug.rig.flags["aug_1"]
+    curves = map_to_rig(Animation.from_frames(W[:20], tpl.names), aug.rig)
+    assert np.all(curves.weights[:, aug.rig.index("aug_1")] == 0) and "aug_1" in curves.undriven
+
+
+def test_takes_are_told_from_unordered_frames():
+    from blendrig.data import sample_session
+    from blendrig.personalize.regression import is_take
+
+    W = sample_session().weights
+    assert is_take(W)
+    assert not is_take(np.random.default_rng(0).permutation(W))
+    assert not is_take(W[:5]) and not is_take(np.zeros((100, 3)))

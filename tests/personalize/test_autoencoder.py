@@ -32,9 +32,10 @@ def _rms(a, b) -> float:
 
 def test_trained_autoencoder_recovers_the_planted_rig_on_held_out_frames(make_rig, torch):
     tpl, neutral, deltas, W, F = _person(make_rig)
-    ae = Autoencoder(epochs=60, hidden=64, seed=0).fit(F, W, template=tpl, train=TRAIN)
-    # the loss falls by two orders of magnitude
-    assert ae.loss_[-1] < 0.01 * ae.loss_[0] and len(ae.loss_) == 60
+    ae = Autoencoder(epochs=60, hidden=64, seed=0, tol=0).fit(F, W, template=tpl, train=TRAIN)
+    # the loss falls by two orders of magnitude (tol=0: every epoch is trained)
+    assert ae.loss_[-1] < 0.01 * ae.loss_[0] and len(ae.loss_) == ae.epochs_ == 60
+    assert not ae.converged_
     # its decoder, used as blendshapes, reproduces frames it never saw to within 1% of how much
     # the faces vary (the template's deltas miss them by ~85%)
     rig = ae.rig(tpl)
@@ -93,3 +94,14 @@ def test_without_torch_fit_names_the_extra(make_rig, monkeypatch):
     tpl, neutral, deltas, W, F = _person(make_rig)
     with pytest.raises(MissingDependencyError, match=r"needs the package 'torch'.*blendrig\[learn\]"):
         Autoencoder(epochs=1).fit(F, W, template=tpl)
+
+
+def test_training_stops_once_the_loss_stops_falling(make_rig, torch):
+    tpl, neutral, deltas, W, F = _person(make_rig)
+    ae = Autoencoder(epochs=400, hidden=64, seed=0, tol=1e-2, patience=3).fit(F, W, template=tpl, train=TRAIN)
+    assert ae.converged_ and ae.epochs_ == len(ae.loss_) < 400
+    # stopped because the last `patience` epochs did not beat the best before them by tol
+    assert min(ae.loss_[-3:]) > (1 - 1e-2) * min(ae.loss_[:-3])
+    assert all(min(ae.loss_[i - 3:i]) <= (1 - 1e-2) * min(ae.loss_[:i - 3]) for i in range(4, ae.epochs_))
+    with pytest.raises(BlendrigError, match="tol must be a number >= 0 and patience a positive integer"):
+        Autoencoder(patience=0)

@@ -246,22 +246,26 @@ def test_rigid_vertices_takes_the_still_ones_spread_and_among_markers(make_rig):
 
 
 def test_head_channels_and_remove_head_motion():
+    from blendrig.animation.rotations import rotation_matrices
     from blendrig.solve import head_channels, remove_head_motion
 
     rng = np.random.default_rng(22)
-    angles = rng.uniform(-0.4, 0.4, (5, 3))  # yaw, pitch, roll (radians)
-    R = Rotation.from_euler("YXZ", angles).as_matrix()
+    angles = rng.uniform(-0.4, 0.4, (5, 3))  # yaw, pitch, roll (radians, Live Link's convention)
+    R = rotation_matrices(angles[:, 0], angles[:, 1], angles[:, 2])
     H = Similarity(R, rng.normal(size=(5, 3)), np.ones(5))
     ch = head_channels(H)
     assert list(ch) == ["HeadYaw", "HeadPitch", "HeadRoll", "HeadX", "HeadY", "HeadZ"]
     np.testing.assert_allclose(np.stack([ch["HeadYaw"], ch["HeadPitch"], ch["HeadRoll"]], 1), angles,
                                atol=1e-12)
     np.testing.assert_allclose(ch["HeadZ"], H.translation[:, 2])
-    # yaw alone turns about the up axis (y)
-    turn = Rotation.from_euler("y", [[0.3], [-0.2]]).as_matrix()
+    # a turn about the up axis (y) toward the subject's right (-x, the face looks down +z) is
+    # a positive yaw, as in a Live Link take; nodding the nose down is a positive pitch
+    turn = Rotation.from_euler("y", [[-0.3], [0.2]]).as_matrix()
     yaw = head_channels(Similarity(turn, np.zeros((2, 3)), np.ones(2)))
     np.testing.assert_allclose(yaw["HeadYaw"], [0.3, -0.2])
     np.testing.assert_allclose(np.abs([yaw["HeadPitch"], yaw["HeadRoll"]]), 0, atol=1e-12)
+    nod = head_channels(Similarity(Rotation.from_euler("x", [[0.25]]).as_matrix(), np.zeros((1, 3)), np.ones(1)))
+    assert nod["HeadPitch"][0] == pytest.approx(0.25) and Rotation.from_euler("x", 0.25).apply([0, 0, 1])[1] < 0
     X = rng.normal(size=(5, 8, 3))
     moved = H.apply(X)
     moved[2, 3] = np.nan  # a marker not seen stays not seen

@@ -14,8 +14,6 @@ from .metrics import table3_bound
 
 __all__ = ["personalization_report", "session_report", "Retargeting"]
 
-# Worst frames rendered side by side.
-RENDER_FRAMES = 3
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,16 +58,11 @@ def _table(rows, columns) -> str:
     return f"<table><tr>{head}</tr>{''.join(body)}</table>"
 
 
-def _faces_at(rig, weights, idx) -> np.ndarray:
-    from ..evaluate import evaluate
-
-    return evaluate(rig, np.asarray(weights)[idx])
-
-
 def personalization_report(out_dir, *, template, frames, weights, personalization, augmentation,
                            table2, mse_generation=None, extra: dict | None = None,
                            render: bool = True, size: int = 220,
-                           retargeting: Retargeting | None = None) -> Path:
+                           retargeting: Retargeting | None = None, times=None,
+                           autoencoder=None) -> Path:
     """Write ``index.html`` and its PNGs into ``out_dir``; returns the HTML path.
 
     Parameters
@@ -83,7 +76,12 @@ def personalization_report(out_dir, *, template, frames, weights, personalizatio
     extra : more facts to list (name -> value)
     retargeting : another performer's coefficients to show on the personalized rig
         (``augmentation.rig``, its added targets set by their drivers) next to the template
+    times : (T,) seconds, optional
+        The capture's times: every frame the report names comes with its time.
+    autoencoder : the fitted :class:`blendrig.personalize.Autoencoder`, optional
+        Its loss curve is drawn.
     """
+    from . import _report_parts as rp
     from .plots import plot_frame_curves
 
     if retargeting is not None:
@@ -92,6 +90,7 @@ def personalization_report(out_dir, *, template, frames, weights, personalizatio
     out.mkdir(parents=True, exist_ok=True)
     pers, aug = personalization, augmentation
     T = len(weights)
+    when = rp.frame_label(times, T)
     mse_gen = pers.mse_lr if mse_generation is None else mse_generation
     excl = np.asarray(pers.excluded, np.int64)
     shown = lambda e: np.where(np.isin(np.arange(T), excl), np.nan, e)  # noqa: E731
@@ -114,8 +113,11 @@ def personalization_report(out_dir, *, template, frames, weights, personalizatio
                         "rmse": float(np.sqrt(np.nanmean(np.delete(pers.mse_template, excl))))})
     parts.append("<h2>Table 2: generation methods</h2>" + _table(
         rows,
-        [("method", "method", "s"), ("seconds", "train time (s)", ".3f"), ("rmse", "RMSE", ".6g"),
-         ("rmse_heldout", "RMSE held out", ".6g")]))
+        [("method", "method", "s"), ("seconds", "compute time (s)", ".3f"),
+         ("rmse", "RMSE, training frames", ".6g"), ("rmse_heldout", "RMSE, held-out frames", ".6g")])
+        + rp.verdict(rows, units))
+    if autoencoder is not None:
+        parts.append(rp.loss_curve(out, autoencoder))
     parts.append(f"<p>ridge toward the template: {pers.fit.ridge:g} virtual frames "
                  + ("(chosen on held-out blocks: " + ", ".join(f"{a:g} → {b:.4g}" for a, b in pers.fit.ridge_table) + ")"
                     if pers.fit.ridge_table else "(fixed)") + "</p>")
@@ -131,23 +133,28 @@ def personalization_report(out_dir, *, template, frames, weights, personalizatio
                  f"(sum of the ten largest MSEs, after vs before): {100 * aug.reduction:.1f}% "
                  f"(stopped by {aug.stopped_by}).{_floor_note(aug, excl)}</p>")
     for s in aug.steps:
-        rows = [{"b_frame": b["frame"], "b_mse": b["mse"], "a_frame": a["frame"], "a_mse": a["mse"]}
+        rows = [{"b_frame": when(b["frame"]), "b_mse": b["mse"], "a_frame": when(a["frame"]), "a_mse": a["mse"]}
                 for b, a in zip(s.top10_before, s.top10_after)]
-        parts.append(f"<h3>{html.escape(s.name)} (from frame {s.frame}, {s.seconds:.2f} s)</h3>" + _table(
-            rows, [("b_mse", "MSE before", ".6g"), ("b_frame", "frame", "d"),
-                   ("a_mse", "MSE after", ".6g"), ("a_frame", "frame", "d")]))
+        parts.append(f"<h3>{html.escape(s.name)} (from {when(s.frame)}; compute time "
+                     f"{s.seconds:.2f} s)</h3>" + _table(
+            rows, [("b_mse", "MSE before", ".6g"), ("b_frame", "frame", "s"),
+                   ("a_mse", "MSE after", ".6g"), ("a_frame", "frame", "s")]))
+    if render and aug.steps:
+        parts.append(rp.added_targets(out, template, aug, when, size))
     br = pers.broken
-    parts.append(f"<h2>Excluded frames ({len(excl)})</h2><p>{', '.join(map(str, excl)) or 'none'}</p>")
+    parts.append(f"<h2>Excluded frames ({len(excl)})</h2><p>"
+                 f"{html.escape(', '.join(when(int(j)) for j in excl)) or 'none'}</p>")
     if br is not None and len(br.kept):
-        parts.append(f"<p>High-error frames kept because their residual recurs across the session "
-                     f"({len(br.kept)}): {', '.join(map(str, br.kept[:60]))}</p>")
+        parts.append(f"<p>High-error frames kept: they move smoothly with their neighbours (or, for "
+                     f"frames that are not a take, their residual recurs) ({len(br.kept)}): "
+                     f"{html.escape(', '.join(map(str, br.kept[:60])))}</p>")
     if extra:
         parts.append("<h2>Experiment</h2><ul>" + "".join(
             f"<li>{html.escape(str(k))}: {html.escape(str(v))}</li>" for k, v in extra.items()) + "</ul>")
     if render and aug.steps is not None:
-        parts.append(_render_worst(out, template, frames, weights, pers, aug, size))
+        parts.append(rp.worst_frames(out, template, frames, weights, pers, aug, size, when))
     if render and retargeting is not None:
-        parts.append(_render_retargeting(out, template, aug.rig, retargeting, size))
+        parts.append(rp.retargeting(out, template, aug.rig, retargeting, size))
     page = ("<!doctype html><html><head><meta charset='utf-8'><title>blendrig personalization</title>"
             "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:"
             "collapse}td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}img{max-width:100%}"
@@ -166,7 +173,7 @@ def session_report(out_dir, session, *, template, frames, retargeting: Retargeti
         out_dir, template=template, frames=frames, weights=session.personalization.weights,
         personalization=session.personalization, augmentation=session.augmentation,
         table2=session.table2, mse_generation=session.mse_generation, extra=extra,
-        retargeting=retargeting, **options)
+        retargeting=retargeting, autoencoder=session.autoencoder, **options)
 
 
 def _floor_note(aug, excluded) -> str:
@@ -176,57 +183,3 @@ def _floor_note(aug, excluded) -> str:
     return (f" The median frame's MSE after augmentation is {b[0]:.4g} (for most frames, the "
             f"capture's noise). The ten worst frames cannot get below the typical one, so with "
             f"this median the reduction can reach at most {100 * b[1]:.1f}%.")
-
-
-def _render_worst(out, template, frames, weights, pers, aug, size) -> str:
-    from ..render import render_comparison
-
-    usable = np.ones(len(weights), bool)
-    usable[pers.excluded] = False
-    idx = np.flatnonzero(usable)
-    worst = idx[np.argsort(-aug.mse_before[idx])][:RENDER_FRAMES]
-    html_parts = ["<h2>Worst frames: captured, template, LR, LR + augmented</h2>"]
-    for k in worst:
-        cap = np.asarray(frames[k], np.float64)
-        tpl = _faces_at(template, weights, [k])[0]
-        lr = _faces_at(pers.rig, weights, [k])[0]
-        au = _faces_at(aug.rig, aug.weights, [k])[0]
-        errs = [None] + [np.linalg.norm(f - cap, axis=1) for f in (tpl, lr, au)]
-        name = f"frame_{int(k)}.png"
-        render_comparison([cap, tpl, lr, au], template.faces,
-                          ["captured", "template", "LR", f"LR + {len(aug.added)} added"],
-                          errors=errs, units=template.units, error_label="distance",
-                          tile_size=(size, size), path=out / name)
-        html_parts.append(f'<h3>frame {int(k)}</h3><img src="{name}">')
-    return "\n".join(html_parts)
-
-
-def _render_retargeting(out, template, rig, rt: Retargeting, size) -> str:
-    from ..animation import Animation, map_to_rig
-    from ..evaluate import evaluate
-    from ..render import render_comparison
-
-    W = np.asarray(rt.weights, np.float64)
-    # the same coefficients on the personalized rig, its added targets set by their drivers
-    ours = evaluate(rig, map_to_rig(Animation.from_frames(W, template.names), rig).weights)
-    theirs = _faces_at(template, W, slice(None))
-    src = None if rt.source is None else np.asarray(rt.source, np.float64)
-    what = "source, personalized rig, template" if src is not None else "personalized rig, template"
-    parts = [f"<h2>Retargeting (Figs. 18–20): {what}, same coefficients</h2>"]
-    if src is None:
-        parts.append("<p>Heat maps: each face's distance to the other one.</p>")
-    for i, label in enumerate(rt.labels):
-        if src is not None:
-            tiles = [src[i], ours[i], theirs[i]]
-            titles = ["source", "personalized", "template"]
-            errs = [None, np.linalg.norm(ours[i] - src[i], axis=1), np.linalg.norm(theirs[i] - src[i], axis=1)]
-        else:
-            tiles = [ours[i], theirs[i]]
-            titles = ["personalized", "template"]
-            d = np.linalg.norm(ours[i] - theirs[i], axis=1)
-            errs = [d, d]
-        name = f"retarget_{i}.png"
-        render_comparison(tiles, template.faces, titles, errors=errs, units=template.units,
-                          error_label="distance", tile_size=(size, size), path=out / name)
-        parts.append(f'<h3>{html.escape(str(label))}</h3><img src="{name}">')
-    return "\n".join(parts)

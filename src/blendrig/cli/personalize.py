@@ -60,8 +60,12 @@ def register(subparsers) -> None:
                         "shows frames of it on the personalized rig next to the template (Figs. 18-20)")
     p.add_argument("--retarget-frames", type=int, default=4, metavar="N",
                    help="frames of --retarget shown, evenly spread (default 4)")
+    p.add_argument("--rebuild", action="store_true",
+                   help="write a new glb/gltf from the rig alone instead of editing the template's "
+                        "file (which keeps its materials, textures, skins and other meshes)")
     p.add_argument("--autoencoder", type=int, default=0, metavar="EPOCHS",
-                   help="also train the autoencoder of §3.1.2 for EPOCHS and keep the better (needs torch)")
+                   help="also train the autoencoder of §3.1.2 (at most EPOCHS; it stops once its loss "
+                        "stops falling) and keep the generation with the lower held-out error (needs torch)")
 
 
 def _ridge(text: str):
@@ -92,7 +96,8 @@ def _exclude(text: str):
 
 
 def load_capture(template, capture: Path, weights_path: Path | None):
-    """(frames (T,V,3), weights (T,Kc), names, faces or None) from the command's inputs."""
+    """(frames (T,V,3), weights (T,Kc), names, faces or None, times or None) from the command's
+    inputs."""
     from ..errors import BlendrigError
     from ..io import load_weights
     from ..io.sequence import load_sequence
@@ -121,7 +126,8 @@ def load_capture(template, capture: Path, weights_path: Path | None):
         raise BlendrigError(f"{capture} has no weights; give the coefficients with --capture-weights")
     if len(weights) != seq.T:
         raise BlendrigError(f"the capture has {seq.T} frames but the weights have {len(weights)} rows")
-    return seq.frames, weights, names, faces
+    times = seq.times if seq.times is not None else (anim.times if weights_path is not None else None)
+    return seq.frames, weights, names, faces, times
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -135,7 +141,7 @@ def run(args: argparse.Namespace) -> dict:
         raise BlendrigError(f"--retarget-frames must be >= 1; got {args.retarget_frames}")
     ridge, exclude = _ridge(args.ridge), _exclude(args.exclude)
     template = load_rig(args.template, args.neutral)
-    frames, weights, names, faces = load_capture(template, args.capture, args.capture_weights)
+    frames, weights, names, faces, times = load_capture(template, args.capture, args.capture_weights)
     retargeting = None
     if args.retarget is not None:  # read before the long work: a bad file fails at once
         retargeting = _retargeting(template, args.retarget, args.retarget_frames)
@@ -153,13 +159,20 @@ def run(args: argparse.Namespace) -> dict:
     if pers.columns.duplicates:
         note(args, "note: duplicate weight columns (split channels fed by one device channel): "
              + ", ".join(f"{a}={b}" for a, b in pers.columns.duplicates))
-    save(session.rig, args.output)
+    gltf = (".glb", ".gltf")
+    if args.template.suffix.lower() in gltf and args.output.suffix.lower() in gltf and not args.rebuild:
+        from ..io.gltf_edit import write_rig_onto
+
+        # the template's file, edited: its materials, textures, skins and other meshes stay
+        write_rig_onto(args.template, session.rig, args.output)
+    else:
+        save(session.rig, args.output)
     report = None
     if args.report is not None:
         from ..analysis.report import session_report
 
         report = session_report(args.report, session, template=template, frames=frames,
-                                retargeting=retargeting)
+                                retargeting=retargeting, times=times)
     result = {"output": str(args.output), **session.summary(),
               "report": None if report is None else str(report)}
     emit(args, f"personalized rig: {args.output} ({session.rig.K} targets, {len(aug.added)} added)")

@@ -36,25 +36,35 @@ __all__ = ["Person", "make_person", "make_capture", "face_region", "run_experime
 @dataclass(frozen=True, eq=False)
 class Person:
     """The planted truth: neutral (V,3), deltas (K,V,3) on the template's names, the planted
-    shape (V,3) and the two targets whose product drives it."""
+    shape (V,3) and what activates it: the sum of the weight products ``terms`` (pairs of
+    target names; ``(a, a)`` is a square)."""
 
     neutral: np.ndarray
     deltas: np.ndarray
     planted: np.ndarray
     drivers: tuple[str, str]
     peak: float
+    terms: tuple = ()
+
+    def activation(self, weights: np.ndarray, names) -> np.ndarray:
+        """The planted shape's weight per frame, (T,)."""
+        W = np.asarray(weights, np.float64)
+        names = list(names)
+        out = np.zeros(len(W))
+        for a, b in self.terms or (self.drivers,):
+            out += W[:, names.index(a)] * W[:, names.index(b)]
+        return out
 
     def faces(self, weights: np.ndarray, names, dtype=np.float32) -> np.ndarray:
         """Noise-free faces (T, V, 3) for weights on ``names`` (the template's targets)."""
         W = np.asarray(weights, np.float64)
-        a, b = (list(names).index(d) for d in self.drivers)
+        act = self.activation(W, names)
         T, V = W.shape[0], self.neutral.shape[0]
         out = np.empty((T, V, 3), dtype)
         basis = np.vstack([self.neutral.reshape(1, -1), self.deltas.reshape(len(self.deltas), -1),
                            self.planted.reshape(1, -1)])
         for sl in lsq.chunks(T, V):
-            A = np.hstack([np.ones((sl.stop - sl.start, 1)), W[sl],
-                           (W[sl, a] * W[sl, b])[:, None]])
+            A = np.hstack([np.ones((sl.stop - sl.start, 1)), W[sl], act[sl, None]])
             out[sl] = (A @ basis).reshape(-1, V, 3)
         return out
 
@@ -70,7 +80,7 @@ def _centers(points: np.ndarray, n: int, rng) -> np.ndarray:
 
 
 def make_person(template: Rig, neutral, *, regions: int = 6, strength: float = 0.3, seed: int = 0,
-                drivers=("jawOpen", "mouthFunnel"), planted: float = 1.0) -> Person:
+                drivers=("jawOpen", "mouthFunnel"), planted: float = 1.0, terms=None) -> Person:
     """A planted person on ``template``'s topology (see the module text).
 
     Parameters
@@ -79,7 +89,10 @@ def make_person(template: Rig, neutral, *, regions: int = 6, strength: float = 0
     neutral : (V, 3) the person's neutral (an ICT identity)
     regions : number of soft regions the face is split into
     strength : each region scales each target's delta per axis by 1 ± up to ``strength``
-    drivers : the two targets whose weight product drives the planted mouth shape
+    drivers : the two targets whose weight product drives the planted mouth shape (the
+              shape sits where the second moves most)
+    terms : pairs of targets whose weight products, summed, drive it instead (default
+            ``(drivers,)``; e.g. ``(("jawOpen", "mouthFunnel"), ("mouthPucker", "mouthPucker"))``)
     planted : scale of the planted shape's peak (1: jawOpen's peak; 0: the person has no
               expression the template lacks — a control for what the planted shape costs)
     """
@@ -87,7 +100,8 @@ def make_person(template: Rig, neutral, *, regions: int = 6, strength: float = 0
     neutral = np.asarray(neutral, np.float64)
     if neutral.shape != template.neutral.shape:
         raise BlendrigError(f"neutral must have shape {template.neutral.shape}; got {neutral.shape}")
-    for d in drivers:
+    terms = (tuple(drivers),) if terms is None else tuple(tuple(t) for t in terms)
+    for d in tuple(drivers) + tuple(n for t in terms for n in t):
         template.index(d)
     pts = template.neutral
     diag = float(np.linalg.norm(pts.max(0) - pts.min(0)))
@@ -110,7 +124,7 @@ def make_person(template: Rig, neutral, *, regions: int = 6, strength: float = 0
     if not np.isfinite(planted) or planted < 0:
         raise BlendrigError(f"planted must be a finite number >= 0; got {planted}")
     shape *= planted * jaw / max(float(np.linalg.norm(shape, axis=1).max()), 1e-30)
-    return Person(neutral, deltas, shape, tuple(drivers), jaw)
+    return Person(neutral, deltas, shape, tuple(drivers), jaw, terms)
 
 
 def make_capture(person: Person, weights, names, *, noise: float = 0.01, broken_every: int = 300,
@@ -128,8 +142,7 @@ def make_capture(person: Person, weights, names, *, noise: float = 0.01, broken_
     broken = broken[broken < T].astype(np.int64)
     for j in broken:
         F[j] += rng.normal(scale=broken_sigma * person.peak, size=F[j].shape).astype(np.float32)
-    a, b = (list(names).index(d) for d in person.drivers)
-    return F, broken, W[:, a] * W[:, b]
+    return F, broken, person.activation(W, names)
 
 
 @dataclass(eq=False)
@@ -275,13 +288,12 @@ def run_experiment(
     result = ExperimentResult(template, person, W, train, held, broken, wp, pers, aug, mse,
                               clean=clean, own_neutral=own, autoencoder=session.autoencoder,
                               correlation=corr, seconds=secs, frames=F if keep_frames else None)
-    usable_train = np.setdiff1d(train, pers.excluded)
     clean_held = np.setdiff1d(held, broken)
-    result.table2 = [{"method": "template", "seconds": 0.0, "rmse": result.rmse("template", usable_train),
-                      "rmse_heldout": result.rmse("template", clean_held)}]
-    for row in session.table2:
-        key = "lr" if row["method"] == "linear regression" else "ae"
-        result.table2.append({**row, "rmse_heldout": result.rmse(key, clean_held)})
+    # the session's Table 2 holds out its excluded frames; the experiment knows the truth, so it
+    # scores the held-out frames that are not planted glitches
+    keys = {"template": "template", "linear regression": "lr", "autoencoder": "ae"}
+    result.table2 = [{**row, "rmse_heldout": result.rmse(keys[row["method"]], clean_held)}
+                     for row in session.table2]
     result.retarget = _retarget_checks(result, W[held])
     secs["total"] = time.perf_counter() - t0
     return result

@@ -80,6 +80,8 @@ class Augmentation:
     stopped_by : "fraction", "count", "gain" (the last candidate cut the Table-3 error by less
                  than ``min_gain`` of its starting value, and was not kept) or "none" (nothing
                  left to add)
+    drivers : :class:`blendrig.personalize.retarget.DriverFit` or None
+                 each added target's driver score (held-out R²) and whether it was kept
     """
 
     rig: Rig
@@ -89,6 +91,7 @@ class Augmentation:
     mse_after: np.ndarray | None = None
     reduction: float = 0.0
     stopped_by: str = "count"
+    drivers: object = None
 
     @property
     def added(self) -> tuple[str, ...]:
@@ -154,6 +157,7 @@ def augment(
     mse=None,
     tie=None,
     reparameterize: bool = True,
+    min_r2: float | None = None,
 ) -> Augmentation:
     """Add targets one at a time until the worst frames are reproduced (paper 000 §3.2).
 
@@ -190,6 +194,11 @@ def augment(
         Move the part of each new target's weight that the device's coefficients explain
         linearly into the neutral and the device targets' deltas (every frame's face is
         unchanged; see :func:`_reparameterize`). False keeps the paper's weights as they come.
+    min_r2 : float, optional
+        Keep an added target's driver only when it predicts the solved weight this well (R²)
+        on frames it was not fitted on (default
+        :data:`blendrig.personalize.retarget.MIN_R2`); see
+        :func:`blendrig.personalize.retarget.learn_drivers`.
     """
     if not isinstance(rig, Rig):
         raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
@@ -203,6 +212,8 @@ def augment(
         raise BlendrigError(f"max_targets must be an integer >= 0; got {max_targets!r}")
     if not 0 <= float(min_gain) < 1:
         raise BlendrigError(f"min_gain must be in [0, 1); got {min_gain}")
+    if min_r2 is None:
+        from .retarget import MIN_R2 as min_r2
     frames = lsq.check_frames(frames, rig.V)
     T = frames.shape[0]
     W_dev = as_array(weights, "weights", (T, rig.K), copy=True)
@@ -315,12 +326,18 @@ def augment(
             stopped = "fraction"
     final = sum(t["mse"] for t in top_frames(mse, usable, top))
     reduction = 1.0 - final / base if base > 0 else 0.0
+    drivers = None
     if steps:
         # each added target's driver, for retargeting: its solved weight as a function of the
-        # device's coefficients over the fitting frames
-        from .retarget import fit_drivers
+        # device's coefficients over the fitting frames (the products the reparameterization
+        # chose, refitted to the final weights), kept when it predicts frames it was not fitted
+        # on (the held-out frames, else blocks of the training frames)
+        from .retarget import learn_drivers
 
-        # (the products the reparameterization chose, refitted to the final weights)
-        rig = fit_drivers(rig, np.hstack([W_dev, W[:, W_dev.shape[1]:]]), np.flatnonzero(usable),
-                          pairs=chosen or None)
-    return Augmentation(rig, W, steps, mse0, mse, float(reduction), stopped)
+        held = np.ones(T, bool)
+        held[np.arange(T) if train is None else np.asarray(train, np.int64)] = False
+        held[np.asarray(exclude, np.int64)] = False
+        drivers = learn_drivers(rig, np.hstack([W_dev, W[:, W_dev.shape[1]:]]), np.flatnonzero(usable),
+                                pairs=chosen or None, score=np.flatnonzero(held), min_r2=min_r2)
+        rig = drivers.rig
+    return Augmentation(rig, W, steps, mse0, mse, float(reduction), stopped, drivers)

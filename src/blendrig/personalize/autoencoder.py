@@ -34,18 +34,26 @@ def _torch():
 class Autoencoder:
     """scikit-learn style: hyper-parameters here, :meth:`fit` returns self.
 
+    Training stops at ``epochs``, or earlier once it has converged: when the epoch loss has
+    not fallen by ``tol`` (relative) over the last ``patience`` epochs. ``tol=0`` trains every
+    epoch.
+
     Attributes after fit: ``neutral_`` (V,3), ``deltas_`` (K,V,3), ``loss_`` (per epoch),
+    ``converged_`` (stopped by the tolerance, not the epoch cap), ``epochs_`` (trained),
     ``seconds_per_epoch_``.
     """
 
     def __init__(self, epochs: int = 50, lr: float = 0.01, batch: int = 52, decay: float = 0.99,
-                 hidden: int = 256, seed: int = 0):
+                 hidden: int = 256, seed: int = 0, tol: float = 1e-3, patience: int = 5):
         if int(epochs) != epochs or epochs < 1:
             raise BlendrigError(f"epochs must be a positive integer; got {epochs!r}")
         if batch < 1 or lr <= 0 or not 0 < decay <= 1:
             raise BlendrigError("batch must be >= 1, lr > 0 and decay in (0, 1]")
+        if not (np.isfinite(tol) and tol >= 0) or int(patience) != patience or patience < 1:
+            raise BlendrigError(f"tol must be a number >= 0 and patience a positive integer; got {tol!r}, {patience!r}")
         self.epochs, self.lr, self.batch, self.decay = int(epochs), float(lr), int(batch), float(decay)
         self.hidden, self.seed = int(hidden), int(seed)
+        self.tol, self.patience = float(tol), int(patience)
 
     def fit(self, frames, weights, *, template: Rig, train=None, rows=None) -> "Autoencoder":
         """Train on the ``train`` frames (default all; ``rows`` is the deprecated name)."""
@@ -88,7 +96,14 @@ class Autoencoder:
                 total += loss.item() * len(idx)
             sched.step()
             self.loss_.append(total / len(rows))
-        self.seconds_per_epoch_ = (time.perf_counter() - t0) / self.epochs
+            p = self.patience
+            if self.tol and len(self.loss_) > p and min(self.loss_[-p:]) > (1 - self.tol) * min(self.loss_[:-p]):
+                self.converged_ = True  # no epoch of the last `patience` beat the best before them
+                break
+        else:
+            self.converged_ = False
+        self.epochs_ = len(self.loss_)
+        self.seconds_per_epoch_ = (time.perf_counter() - t0) / self.epochs_
         self.neutral_ = template.neutral + b0.detach().numpy().astype(np.float64).reshape(-1, 3)
         self.deltas_ = Ba.detach().numpy().astype(np.float64).reshape(K, -1, 3)
         self._offset = np.asarray(template.neutral, np.float64)

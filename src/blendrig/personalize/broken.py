@@ -1,16 +1,40 @@
-"""Broken capture frames: detect them, and keep the frames that show a real, recurring shape.
+"""Broken capture frames: detect them, and keep the frames that show a real expression.
 
-A capture glitch (the tracker losing the face, a restart) gives a frame whose mesh is far from
-every rig face: its residual after a fit is large. But a large residual can also be a shape the
-rig lacks (paper 000 §3.2: "the lack of a blendshape"), which is exactly what augmentation has to
-find. The two differ in one way that can be measured: a missing shape *recurs*. Its residual
-points the same way (up to scale and sign) in many frames spread over the session, while the
-residual of a glitch is its own. So a frame is called broken when
+A capture glitch (the tracker losing the face, a restart, a frame from elsewhere in the take, a
+flattened reconstruction) gives a frame far from every rig face: its residual after a fit is
+large. But a large residual can also be a shape the rig lacks (paper 000 §3.2: "the lack of a
+blendshape"), which is exactly what augmentation has to find. Two things tell them apart:
 
-1. its MSE is an outlier: above ``median + z · 1.4826 · MAD`` of all frames' MSEs and above
-   ``ratio × median``; and
-2. fewer than ``min_support`` other high-error frames (above a threshold a third as strict), more than ``gap`` frames away (so a burst of
-   one glitch does not vouch for itself), have a residual with ``|cos| ≥ cos_min`` to it.
+1. **The judge must not have seen the candidates.** A least-squares fit bends toward every
+   frame it is given: with a glitch in the fit, the frames around it get residuals pointing
+   along the glitch, and the glitch looks like a shape that recurs. So the residuals are those
+   of a fit *without any candidate frame* (:func:`blendrig.personalize.regression.personalize`
+   refits without them, and repeats until the candidate set settles). Of the options (deleted
+   residuals from the hat matrix of ``[1 | W]``, a robust fit, a refit without the candidates)
+   the refit is the one whose judge has seen none of the candidates at once, and it costs one
+   subtraction of their normal sums.
+2. **A face moves smoothly, a glitch jumps.** A capture session is a take at video rate. A real
+   expression — the missing shape included — rises and falls over several frames, so a frame's
+   residual continues its neighbours' trajectory: the linear extrapolation from the two frames
+   before it, ``p = 2 r_{j−1} − r_{j−2}``, lands close, and so does the one from the two
+   after it. The *surprise* ``|r_j − p| / max(|r_j|, |p|)`` (in [0, 2]) stays small for real
+   frames (measured on the planted sessions of both templates: at most 0.82, where the
+   residual's size doubles from one frame to the next at the edges of the missing shape's
+   bursts) and is about 1 for a glitch (at least 0.986 there: noise, another moment of the
+   take and a flattened face are all far from any extrapolation, even inside a burst, where
+   a swapped frame shares part of its neighbours' direction). So the candidate frames are cut
+   into *segments* wherever a frame surprises its predecessors or they surprise it from the
+   other side; a segment of at most ``max_run`` frames that surprises from both sides (the
+   take's end counts as a surprise) is broken, any other is kept. A glitch inside a burst is a
+   segment of its own; a run of three glitches is one segment (consecutive swapped or
+   flattened frames continue each other); a burst enters and leaves smoothly.
+
+For frames that are not a take (unordered scans), ``temporal=False`` falls back to the
+recurrence test: a candidate is kept when at least ``min_support`` high-error frames more than
+``gap`` frames away have residuals with ``|cos| >= cos_min`` to its own.
+
+Candidates are the frames whose MSE is an outlier: above ``median + z · 1.4826 · MAD`` of all
+frames' MSEs and above ``ratio × median``.
 
 The paper's own rule (its capture restarted every 300 frames: drop frames at multiples of
 300 ± 5) is :func:`paper_rule`.
@@ -24,7 +48,12 @@ import numpy as np
 
 from ..errors import BlendrigError
 
-__all__ = ["BrokenReport", "detect_broken", "paper_rule"]
+__all__ = ["BrokenReport", "detect_broken", "paper_rule", "candidates"]
+
+# Surprise (see the module text) above which a frame does not continue its neighbours.
+JUMP = 0.92
+# Longest run of consecutive frames a glitch may span (the paper's restarts: 300 ± 5 frames).
+MAX_RUN = 11
 
 
 @dataclass(frozen=True)
@@ -34,8 +63,12 @@ class BrokenReport:
     Attributes
     ----------
     broken : (n,) int          frames excluded as broken
-    kept : (m,) int            high-error frames kept because their residual recurs
-    support : dict             frame -> number of distant frames sharing its residual's direction
+    kept : (m,) int            high-error frames kept (they move smoothly with their neighbours,
+                               or their residual recurs)
+    support : dict             frame -> the evidence: with ``temporal``, the surprise of its
+                               segment's first frame from the frames before it and of its last
+                               frame from the frames after it ``(in, out)``; else the number of
+                               distant frames sharing its residual's direction
     threshold : float          the MSE above which a frame was a candidate
     """
 
@@ -54,9 +87,14 @@ def paper_rule(T: int, period: int = 300, window: int = 5) -> np.ndarray:
     return np.flatnonzero(np.minimum(r, period - r) <= window)
 
 
-def candidates(mse: np.ndarray, usable: np.ndarray, z: float, ratio: float) -> tuple[np.ndarray, float]:
-    """Outlier frames by a robust threshold on the per-frame MSE."""
+def candidates(mse: np.ndarray, usable: np.ndarray, z: float = 10.0,
+               ratio: float = 4.0) -> tuple[np.ndarray, float]:
+    """Outlier frames by a robust threshold on the per-frame MSE: (frames, threshold)."""
+    mse = np.asarray(mse, np.float64)
+    usable = np.asarray(usable, bool) & np.isfinite(mse)
     e = mse[usable]
+    if e.size == 0:
+        return np.zeros(0, np.int64), float("nan")
     med = float(np.median(e))
     mad = float(np.median(np.abs(e - med))) * 1.4826
     thr = max(med + z * mad, ratio * med)
@@ -70,37 +108,104 @@ def detect_broken(
     *,
     z: float = 10.0,
     ratio: float = 4.0,
+    temporal: bool = True,
+    jump: float = JUMP,
+    max_run: int = MAX_RUN,
     cos_min: float = 0.5,
     min_support: int = 3,
     gap: int = 10,
     pool: int = 400,
 ) -> BrokenReport:
-    """Split the high-error frames into broken ones and ones whose residual recurs.
+    """Split the high-error frames into broken ones and ones that show a real expression.
 
     Parameters
     ----------
-    mse : (T,) per-frame MSE of a fit
+    mse : (T,) per-frame MSE of a fit that has not seen the candidates (see the module text)
     residual_of : callable
-        ``residual_of(idx) -> (len(idx), 3V)`` residuals of those frames (the caller computes
-        them chunk by chunk; only the ``pool`` worst frames are ever asked for).
+        ``residual_of(idx) -> (len(idx), 3V)`` residuals of those frames under that fit (the
+        caller computes them chunk by chunk; only candidates and their neighbours, or the
+        ``pool`` worst frames, are asked for).
     usable : (T,) bool, optional
         Frames that may be judged (default all).
     z, ratio : float
         The outlier threshold (see the module text).
-    cos_min, min_support, gap : the recurrence test.
-    pool : int
-        How many of the worst frames are compared with each other.
+    temporal : bool
+        The frames are a take in time order (the jump test); False: unordered frames (the
+        recurrence test with ``cos_min``, ``min_support``, ``gap``, ``pool``).
+    jump : float in (0, 2)
+        The surprise above which a frame does not continue its neighbours' trajectory.
+    max_run : int
+        Longest segment that can be a glitch.
     """
     mse = np.asarray(mse, np.float64)
     T = mse.shape[0]
     usable = np.ones(T, bool) if usable is None else np.asarray(usable, bool)
+    if usable.shape != (T,):
+        raise BlendrigError(f"usable must have shape ({T},); got {usable.shape}")
+    if not 0 < float(jump) < 2:
+        raise BlendrigError(f"jump must be in (0, 2); got {jump}")
+    if int(max_run) != max_run or max_run < 1:
+        raise BlendrigError(f"max_run must be a positive integer; got {max_run!r}")
     usable = usable & np.isfinite(mse)
     cand, thr = candidates(mse, usable, z, ratio)
     if cand.size == 0:
         return BrokenReport(np.zeros(0, np.int64), np.zeros(0, np.int64), {}, thr)
+    if temporal:
+        return _by_jumps(cand, thr, residual_of, T, float(jump), int(max_run))
+    return _by_recurrence(mse, cand, thr, residual_of, usable, z, ratio, cos_min, min_support, gap, pool)
+
+
+def _by_jumps(cand: np.ndarray, thr: float, residual_of, T: int, jump: float, max_run: int) -> BrokenReport:
+    """The segment test of the module text."""
+    is_cand = np.zeros(T, bool)
+    is_cand[cand] = True
+    # the candidates and the two frames on each side of them
+    look = np.unique(np.concatenate([cand + k for k in (-2, -1, 0, 1, 2)]))
+    look = look[(look >= 0) & (look < T)]
+    R = np.asarray(residual_of(look), np.float64)
+    pos = {int(f): i for i, f in enumerate(look)}
+
+    def surprise(f: int, side: int) -> float:
+        """How far r_f lies from the extrapolation of the two frames on ``side`` (-1: before,
+        +1: after); 2 (the most) beyond the take's ends."""
+        a, b = f + side, f + 2 * side
+        if a < 0 or a >= T:
+            return 2.0
+        pred = R[pos[a]] if (b < 0 or b >= T) else 2.0 * R[pos[a]] - R[pos[b]]
+        r = R[pos[f]]
+        return float(np.linalg.norm(r - pred) / max(np.linalg.norm(r), np.linalg.norm(pred), 1e-300))
+
+    broken, kept, support = [], [], {}
+    run_starts = np.flatnonzero(np.diff(np.concatenate([[0], is_cand.astype(np.int8)])) == 1)
+    for s in run_starts:
+        e = s
+        while e + 1 < T and is_cand[e + 1]:
+            e += 1
+        seg = [int(s)]
+        for f in range(int(s) + 1, int(e) + 1):
+            if surprise(f, -1) > jump or surprise(f - 1, +1) > jump:  # the take breaks here
+                _judge(seg, surprise, jump, max_run, broken, kept, support)
+                seg = []
+            seg.append(f)
+        _judge(seg, surprise, jump, max_run, broken, kept, support)
+    return BrokenReport(np.array(sorted(broken), np.int64), np.array(sorted(kept), np.int64),
+                        support, thr)
+
+
+def _judge(seg: list, surprise, jump: float, max_run: int, broken: list, kept: list, support: dict) -> None:
+    """A segment that surprises from both sides and has at most ``max_run`` frames is broken;
+    any other is kept."""
+    s_in, s_out = surprise(seg[0], -1), surprise(seg[-1], +1)
+    glitch = len(seg) <= max_run and s_in > jump and s_out > jump
+    for f in seg:
+        support[f] = (s_in, s_out)
+    (broken if glitch else kept).extend(seg)
+
+
+def _by_recurrence(mse, cand, thr, residual_of, usable, z, ratio, cos_min, min_support, gap, pool) -> BrokenReport:
+    """The recurrence test for frames that are not a take (see the module text)."""
     # the frames that may vouch for a candidate: high-error ones themselves (a recurring shape
-    # leaves a clear residual wherever it is active; a low-error frame's residual is mostly the
-    # fit's own error, which the candidates' noise has itself bent toward them)
+    # leaves a clear residual wherever it is active)
     wide, _ = candidates(mse, usable, z / 3.0, max(ratio / 2.0, 1.0))
     wide = wide[np.argsort(-mse[wide], kind="stable")][:pool]
     worst = np.union1d(wide, cand[np.argsort(-mse[cand])][:pool])

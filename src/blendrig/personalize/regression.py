@@ -30,7 +30,7 @@ from ..threads import one_blas_thread
 from . import _ridge, lsq
 
 from ._capture import USED_TOL, ColumnReport, capture_weights, column_report, map_capture
-from .broken import BrokenReport, detect_broken, paper_rule
+from .broken import BrokenReport, candidates, detect_broken, paper_rule
 
 __all__ = ["RIDGE_GRID", "ColumnReport", "LRFit", "Personalization", "column_report",
            "capture_weights", "map_capture", "fit_lr", "personalize", "EXCLUDE_MODES"]
@@ -43,6 +43,12 @@ TIE_GRID = (0.0, 10.0, 100.0, 1e3, 1e4, 1e5)
 DEFAULT_TIE = 1e3
 # Ridge of the detection passes (before the strength is chosen on clean frames).
 DETECT_RIDGE = 1.0
+# Refits of the broken-frame judge at most (each without every candidate so far).
+DETECT_PASSES = 4
+# Coordinates the judge's frame errors and residuals are measured on at most (a fixed random
+# subset: a glitch and a missing shape both move many vertices, and the judge only ranks and
+# compares frames; the fits themselves use every coordinate).
+DETECT_COORDS = 8000
 EXCLUDE_MODES = ("auto", "paper", "none")
 # Ridge (virtual frames) holding a delta at the template's outside the template target's support.
 LOCAL_RIDGE = 1e4
@@ -333,7 +339,9 @@ def personalize(
     ridge : "auto" or float >= 0
         See :func:`fit_lr`; 0 is the paper's plain LR.
     exclude : "auto", "paper", "none" or frame indices
-        Broken frames: detected ("auto", see :mod:`blendrig.personalize.broken`), the paper's
+        Broken frames: detected ("auto", see :mod:`blendrig.personalize.broken`; the take's
+        continuity decides when the coefficients follow each other in time, see
+        :func:`is_take`, else the recurrence test), the paper's
         multiples of 300 ± 5 ("paper"), none, or the given frames.
     train : frame indices, optional
         The frames to learn from (default all); the others are only scored (held out).
@@ -381,22 +389,51 @@ def personalize(
     return Personalization(rig, fit, W, excluded, report, cols, rows, mse_t, mse_lr)
 
 
+# A session is a take (frames in time order at video rate) when the device's coefficients
+# follow themselves from frame to frame: the median lag-1 correlation of the channels that move
+# is above this (a real 30 fps take: above 0.9; shuffled frames or separate scans: about 0).
+TAKE_CORRELATION = 0.5
+
+
+def is_take(weights) -> bool:
+    """Whether the coefficients (T, K) look like a take in time order (see ``TAKE_CORRELATION``);
+    the broken-frame test then uses the take's continuity."""
+    W = np.asarray(weights, np.float64)
+    if len(W) < 8:
+        return False
+    a, b = W[:-1], W[1:]
+    sa, sb = a.std(axis=0), b.std(axis=0)
+    moving = (sa > 1e-9) & (sb > 1e-9)
+    if not moving.any():
+        return False
+    c = ((a - a.mean(0)) * (b - b.mean(0))).mean(0)[moving] / (sa[moving] * sb[moving])
+    return bool(np.median(c) > TAKE_CORRELATION)
+
+
 def _detect(template, frames, W, A, offset, train, options, sums) -> tuple[np.ndarray, BrokenReport]:
-    """Two passes: fit on everything, flag broken frames, refit without them, flag again."""
-    excluded = np.zeros(0, np.int64)
-    report = None
-    for _ in range(2):
-        rows = np.setdiff1d(train, excluded)
-        fit = fit_lr(template, frames, W, ridge=DETECT_RIDGE, train=rows, normals=sums.without(excluded),
-                     tie=None)
-        mse = lsq.frame_mse(frames, A, fit.theta, offset)
-        usable = np.ones(len(mse), bool)  # held-out frames are judged too (by the train fit)
-        report = detect_broken(mse, lambda idx: lsq.residuals(frames, A, fit.theta, offset, idx),
-                               usable, **options)
-        new = np.union1d(excluded, report.broken)
-        if len(new) == len(excluded):
+    """Broken frames judged by a fit that has seen none of the candidates (see
+    :mod:`blendrig.personalize.broken`): fit, take the outlier frames as candidates, refit
+    without every candidate, take the candidates of that fit, and repeat until they settle
+    (at most ``DETECT_PASSES`` refits); the last fit's residuals decide which are broken."""
+    opts = dict(options)
+    if opts.get("temporal", "auto") == "auto":
+        opts["temporal"] = is_take(W)
+    z, ratio = opts.get("z", 10.0), opts.get("ratio", 4.0)
+    usable = np.ones(len(W), bool)  # held-out frames are judged too (by the train fit)
+    n = 3 * template.V
+    cols = None if n <= DETECT_COORDS else np.sort(np.random.default_rng(0).choice(n, DETECT_COORDS, replace=False))
+    out = np.zeros(0, np.int64)
+    for _ in range(DETECT_PASSES):
+        rows = np.setdiff1d(train, out)
+        fit = fit_lr(template, frames, W, ridge=DETECT_RIDGE, train=rows,
+                     normals=sums.without(out), tie=None)
+        mse = lsq.frame_mse(frames, A, fit.theta, offset, cols=cols)
+        cand, _ = candidates(mse, usable, z, ratio)
+        # a frame once a candidate stays out of the judge: otherwise the fit bends back to it
+        new = np.union1d(out, cand)
+        if len(new) == len(out):
             break
-        excluded = new
-    if report is not None:
-        report = BrokenReport(excluded, np.setdiff1d(report.kept, excluded), report.support, report.threshold)
-    return excluded, report
+        out = new
+    report = detect_broken(mse, lambda idx: lsq.residuals(frames, A, fit.theta, offset, idx, cols=cols),
+                           usable, **opts)
+    return report.broken, report

@@ -41,7 +41,9 @@ class SessionResult:
     personalization : Personalization   the LR generation and the broken-frame detection
     augmentation : Augmentation
     method : str                  the generation kept: "linear regression" or "autoencoder"
-    table2 : list of dict         {method, seconds, rmse} per generation tried (paper 000 Table 2)
+    table2 : list of dict         {method, seconds (compute time), rmse (usable training frames),
+                                  rmse_heldout (or None)}: the template, then each generation
+                                  tried (paper 000 Table 2)
     mse_generation : (T,)         per-frame MSE of the kept generation (before augmentation)
     usable : (T,) bool            training frames that were not excluded (what RMSEs average)
     heldout : (H,) int            frames kept out of every fit and only scored
@@ -70,11 +72,11 @@ class SessionResult:
     def summary(self) -> dict:
         """The facts as JSON-ready values (the keys of ``blendrig personalize --json``)."""
         pers, aug = self.personalization, self.augmentation
-        ae = next((r["rmse"] for r in self.table2 if r["method"] == "autoencoder"), None)
+        ae = next((r for r in self.table2 if r["method"] == "autoencoder"), None)
         out = {
             "method": self.method,
             "rmse_template": self.rmse(pers.mse_template), "rmse_lr": self.rmse(pers.mse_lr),
-            "rmse_ae": ae, "rmse_final": self.rmse(aug.mse_after),
+            "rmse_ae": None if ae is None else ae["rmse"], "rmse_final": self.rmse(aug.mse_after),
             "added_targets": list(aug.added),
             "table3_reduction": aug.reduction,
             "table3_noise_bound": table3_noise_bound(aug, pers.excluded),
@@ -97,7 +99,7 @@ class SessionResult:
             if held.any():
                 out["rmse_heldout"] = {
                     "template": self.rmse(pers.mse_template, held), "lr": self.rmse(pers.mse_lr, held),
-                    "generation": self.rmse(self.mse_generation, held),
+                    "ae": None if ae is None else ae["rmse_heldout"],
                     "final": self.rmse(aug.mse_after, held)}
         return out
 
@@ -172,8 +174,16 @@ def personalize_session(
     secs["personalize"] = time.perf_counter() - t0
     usable = np.zeros(T, bool)
     usable[np.setdiff1d(train, pers.excluded)] = True
-    rmse = lambda e: float(np.sqrt(np.nanmean(e[usable])))  # noqa: E731
-    table2 = [{"method": GENERATIONS[0], "seconds": pers.fit.seconds, "rmse": rmse(pers.mse_lr)}]
+    held = np.zeros(T, bool)
+    held[n_train:] = True
+    held[pers.excluded] = False
+
+    def row(method: str, seconds: float, mse: np.ndarray) -> dict:
+        out = {"method": method, "seconds": seconds, "rmse": float(np.sqrt(np.nanmean(mse[usable])))}
+        out["rmse_heldout"] = float(np.sqrt(np.nanmean(mse[held]))) if held.any() else None
+        return out
+
+    table2 = [row("template", 0.0, pers.mse_template), row(GENERATIONS[0], pers.fit.seconds, pers.mse_lr)]
     method, rig, mse_gen, ae = GENERATIONS[0], pers.rig, pers.mse_lr, None
     if autoencoder_epochs:
         from .autoencoder import Autoencoder
@@ -183,8 +193,11 @@ def personalize_session(
             frames, W, train=np.flatnonzero(usable), template=template)
         mse_ae = ae.frame_mse(frames, W)
         secs["autoencoder"] = time.perf_counter() - t0
-        table2.append({"method": GENERATIONS[1], "seconds": secs["autoencoder"], "rmse": rmse(mse_ae)})
-        if table2[1]["rmse"] < table2[0]["rmse"]:
+        table2.append(row(GENERATIONS[1], secs["autoencoder"], mse_ae))
+        # the generation kept is the one with the lower error on frames neither was fitted on
+        # (the held-out frames) when there are any, else on the training frames
+        key = "rmse_heldout" if held.any() else "rmse"
+        if table2[2][key] < table2[1][key]:
             method, rig, mse_gen = GENERATIONS[1], ae.rig(template), mse_ae
     t0 = time.perf_counter()
     aug = augment(rig, frames, W, exclude=pers.excluded, train=train, max_targets=int(max_targets),

@@ -108,19 +108,16 @@ def head_channels(head_pose: Similarity) -> dict[str, np.ndarray]:
     """A batched head pose as curves: ``HeadYaw``, ``HeadPitch``, ``HeadRoll`` (radians) and
     ``HeadX``, ``HeadY``, ``HeadZ`` (rig units), each (T,), NaN where the pose is NaN.
 
-    The rotation is ``R = R_y(yaw) · R_x(pitch) · R_z(roll)`` about the rig's axes (y up:
-    yaw turns the head left/right, pitch nods, roll tilts), the translation is the pose's ``t``;
-    a fitted scale is not a channel (``head_pose.scale``).
+    The angles follow Live Link's head channels (:mod:`blendrig.animation.rotations`: yaw
+    positive to the subject's right, pitch positive looking down, about the rig's axes with y
+    up), so a solved pose plays where a Live Link take's would; the translation is the pose's
+    ``t``; a fitted scale is not a channel (``head_pose.scale``).
     """
     if not isinstance(head_pose, Similarity) or not head_pose.batched:
         raise BlendrigError(f"head_pose must be a batched Similarity; got {head_pose!r}")
     R, t = head_pose.rotation, head_pose.translation
-    T = R.shape[0]
-    angles = np.full((T, 3), np.nan)
-    ok = np.isfinite(R).all(axis=(1, 2))
-    if ok.any():
-        from scipy.spatial.transform import Rotation
+    from ..animation.rotations import angles_from_matrices
 
-        angles[ok] = Rotation.from_matrix(R[ok]).as_euler("YXZ")
-    values = (angles[:, 0], angles[:, 1], angles[:, 2], t[:, 0], t[:, 1], t[:, 2])
+    yaw, pitch, roll = angles_from_matrices(R)  # NaN where the pose is NaN
+    values = (yaw, pitch, roll, t[:, 0], t[:, 1], t[:, 2])
     return {name: np.array(v) for name, v in zip(HEAD_CHANNELS, values)}
