@@ -284,3 +284,64 @@ def test_facecap_front_view_upright_and_subject_left_on_image_right(facecap_glb)
         warnings.simplefilter("ignore")  # its basisu textures are skipped with a warning
         rig = load(facecap_glb)
     _check_front_view(rig.neutral, rig.faces)
+
+
+# --------------------------------------------------------------------------- textures, alpha, JPEG (issue 11)
+def _textured_quad(z, texture, alpha_mode="OPAQUE", color=(1.0, 1.0, 1.0, 1.0)):
+    from blendrig.io.gltf_scene import Material
+
+    pos = np.array([[-1, -1, z], [1, -1, z], [1, 1, z], [-1, 1, z]], float)
+    uv = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], float)  # glTF: v = 0 at the image's top
+    return pos, uv, Material("m", np.asarray(color, float), texture, alpha_mode, 0.5, False)
+
+
+def test_textured_quad_shows_its_texture_the_right_way_up():
+    from blendrig.render.camera import Camera
+    from blendrig.render.scene import render_assembled
+    from blendrig.render.textured import pack_textures
+
+    tex = np.zeros((2, 2, 4), np.uint8)
+    tex[..., 3] = 255
+    tex[0, 0, :3], tex[0, 1, :3], tex[1, 0, :3], tex[1, 1, :3] = (255, 0, 0), (0, 255, 0), (0, 0, 255), (255, 255, 0)
+    pos, uv, mat = _textured_quad(0.0, 0)
+    flat, table = pack_textures([np.repeat(np.repeat(tex, 8, 0), 8, 1)])
+    a = {"positions": pos, "normals": np.tile([0, 0, 1.0], (4, 1)), "uvs": uv, "faces": np.array([[0, 1, 2], [0, 2, 3]]),
+         "face_mat": np.zeros(2, np.int64), "colors": mat.color[None], "tex": np.array([0]), "cut": np.array([0.0]),
+         "flat": flat, "table": table}
+    cam = Camera((0, 0, 5), (0, 0, 0), projection="orthographic", height=1.0)
+    img = render_assembled(a, cam, size=(64, 64), ambient=1.0, specular=0.0)
+    assert tuple(img[16, 16]) == (255, 0, 0) and tuple(img[16, 48]) == (0, 255, 0)   # top row of the image
+    assert tuple(img[48, 16]) == (0, 0, 255) and tuple(img[48, 48]) == (255, 255, 0)
+
+
+def test_alpha_masked_texels_let_what_is_behind_show():
+    from blendrig.render.camera import Camera
+    from blendrig.render.scene import render_assembled
+    from blendrig.render.textured import pack_textures
+
+    hole = np.full((4, 4, 4), 255, np.uint8)
+    hole[:, :2, 3] = 0  # the left half of the front quad is transparent
+    front, uv, _ = _textured_quad(1.0, 0)
+    back, _, _ = _textured_quad(0.0, -1)
+    flat, table = pack_textures([hole])
+    a = {"positions": np.concatenate([front, back]), "normals": np.tile([0, 0, 1.0], (8, 1)), "uvs": np.concatenate([uv, uv]),
+         "faces": np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]]), "face_mat": np.array([0, 0, 1, 1]),
+         "colors": np.array([[1.0, 1, 1, 1], [0.0, 0, 1, 1]]), "tex": np.array([0, -1]), "cut": np.array([0.5, 0.0]),
+         "flat": flat, "table": table}
+    cam = Camera((0, 0, 5), (0, 0, 0), projection="orthographic", height=1.2)
+    img = render_assembled(a, cam, size=(60, 60), ambient=1.0, specular=0.0)
+    assert tuple(img[30, 15]) == (0, 0, 255) and tuple(img[30, 45]) == (255, 255, 255)
+
+
+def test_save_image_by_suffix(tmp_path, grid_rig):
+    from PIL import Image
+
+    from blendrig.render.image import save_image
+
+    img = render_image(grid_rig.neutral, grid_rig.faces, size=(32, 24))
+    for name, fmt in (("a.png", "PNG"), ("a.jpg", "JPEG"), ("a.JPEG", "JPEG")):
+        with Image.open(save_image(img, tmp_path / name)) as im:
+            assert im.format == fmt and im.size == (32, 24)
+    with pytest.raises(BlendrigError, match=r"images are written as \.png, \.jpg, \.jpeg; got suffix '\.bmp'"):
+        save_image(img, tmp_path / "a.bmp")
+    assert not (tmp_path / "a.bmp").exists()

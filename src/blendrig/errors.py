@@ -12,6 +12,7 @@ __all__ = [
     "FormatError",
     "UnsupportedError",
     "MissingDependencyError",
+    "WriteError",
 ]
 
 
@@ -46,3 +47,16 @@ class MissingDependencyError(BlendrigError, ImportError):
             f"this feature needs the package {package!r}; install it with "
             f"`pip install 'blendrig[{extra}]'`"
         )
+
+
+class WriteError(BlendrigError):
+    """A write failed because of the file system (read-only, permissions, disk full).
+
+    ``path`` is the target, ``errno`` the operating system's error number (None when blendrig
+    refused before trying). The old content of the target, if any, is unchanged.
+    """
+
+    def __init__(self, path, reason: str, errno: int | None = None):
+        self.path = str(path)
+        self.errno = errno
+        super().__init__(f"cannot write {path}: {reason}")

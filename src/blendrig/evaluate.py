@@ -269,6 +269,9 @@ class Evaluator:
         T = w.shape[0]
         shape = (T, rig.V, 3)
         if out is None:
+            from .validate import check_memory
+
+            check_memory(T * rig.V * 3 * self.dtype.itemsize, f"evaluating {T} frames of {rig.V} vertices")
             out = np.empty(shape[1:] if single else shape, self.dtype)
         else:
             self._check_out(out, shape, single)

@@ -1,8 +1,10 @@
-"""Input validation shared by the public functions (private)."""
+"""Input validation shared by the public functions (private), and the memory limit."""
 
 from __future__ import annotations
 
-from typing import Sequence
+import contextlib
+import os
+from typing import Iterator, Sequence
 
 import numpy as np
 
@@ -66,7 +68,11 @@ def vertex_ids(value, name: str, V: int, *, min_count: int = 1, unique: bool = F
 
     The message names the argument, the offending positions and ids, and the valid range.
     """
-    arr = np.asarray(value)
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError) as exc:
+        raise ShapeError(f"{name} must be an (L,) array of integer vertex ids; got "
+                         f"{type(value).__name__} ({exc})") from None
     integral = arr.dtype.kind in "iu" or (
         arr.dtype.kind == "f" and bool(np.all(np.isfinite(arr))) and bool(np.all(arr == np.round(arr))))
     if arr.ndim != 1 or arr.size < min_count or not (integral or arr.size == 0):
@@ -74,12 +80,15 @@ def vertex_ids(value, name: str, V: int, *, min_count: int = 1, unique: bool = F
                 f"an (L,) array of at least {min_count}" if min_count > 1 else "an (L,) array of")
         raise ShapeError(f"{name} must be {need} integer vertex ids; got shape {arr.shape} of "
                          f"{arr.dtype}")
-    ids = arr.astype(np.int64)
-    bad = np.flatnonzero((ids < 0) | (ids >= V))
+    # range check before the cast: a float id of 1e300 must be reported as 1e300, not as what
+    # it wraps to in int64
+    bad = np.flatnonzero((arr < 0) | (arr >= V))
     if bad.size:
+        shown = [f"{v:g}" if arr.dtype.kind == "f" else str(v) for v in arr[bad][:8].tolist()]
         raise BlendrigError(
             f"{name}: entries {', '.join(map(str, bad[:8]))} hold vertex ids "
-            f"{', '.join(map(str, ids[bad][:8]))}, outside 0..{V - 1} ({what} has {V} vertices)")
+            f"{', '.join(shown)}, outside 0..{V - 1} ({what} has {V} vertices)")
+    ids = arr.astype(np.int64)
     if unique and len(np.unique(ids)) != len(ids):
         raise BlendrigError(f"{name} must not repeat a vertex id")
     return ids
@@ -158,3 +167,92 @@ def json_values(value, what: str = "value", *, nonfinite: str = "error"):
         raise BlendrigError(f"{what} must be JSON-serializable; got a {type(v).__name__} ({v!r:.60})")
 
     return conv(value)
+
+
+# ---------------------------------------------------------------------------- memory limit
+#: Environment variable that sets :data:`MAX_MEMORY` at import (``8G``, ``512M``, bytes).
+MEMORY_ENV = "BLENDRIG_MAX_MEMORY"
+_UNITS = {"": 1, "b": 1, "k": 1 << 10, "kb": 1 << 10, "kib": 1 << 10, "m": 1 << 20, "mb": 1 << 20,
+          "mib": 1 << 20, "g": 1 << 30, "gb": 1 << 30, "gib": 1 << 30, "t": 1 << 40, "tb": 1 << 40,
+          "tib": 1 << 40}
+
+
+def parse_size(text, name: str = "size") -> int:
+    """Bytes from ``"8G"``, ``"512M"``, ``"1.5GiB"``, ``"100000"`` (powers of 1024)."""
+    import re
+
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+(?:[eE][+-]?[0-9]+)?)\s*([A-Za-z]*)\s*", str(text))
+    unit = m.group(2).lower() if m else None
+    if m is None or unit not in _UNITS:
+        raise BlendrigError(f"{name} must be a size such as 8G, 512M or a number of bytes; got {text!r}")
+    value = float(m.group(1)) * _UNITS[unit]
+    if not np.isfinite(value) or value < 1:
+        raise BlendrigError(f"{name} must be a positive size; got {text!r}")
+    return int(value)
+
+
+def _physical_memory() -> int | None:
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+_ENV_ERROR: str | None = None  # a bad $BLENDRIG_MAX_MEMORY, said by check_memory
+
+
+def _default_limit() -> int:
+    global _ENV_ERROR
+    text = os.environ.get(MEMORY_ENV, "").strip()
+    if text:
+        try:
+            return parse_size(text, MEMORY_ENV)
+        except BlendrigError as exc:
+            _ENV_ERROR = str(exc)  # a bad value must not break `import blendrig`
+    phys = _physical_memory()
+    return phys // 2 if phys else 4 << 30
+
+
+#: The most memory one request may imply (bytes): half the machine's physical memory by
+#: default (4 GiB where it cannot be read), or ``$BLENDRIG_MAX_MEMORY``; the CLI's
+#: ``--max-memory`` sets it for one command. Requests are sized before anything is allocated
+#: (:func:`check_memory`), so a small input cannot ask for more (say, ``--fps 1e9``).
+MAX_MEMORY: int = _default_limit()
+
+
+def format_bytes(n: float) -> str:
+    if not np.isfinite(n):
+        return "an unbounded amount"
+    for unit, size in (("TiB", 1 << 40), ("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{int(n)} bytes"
+
+
+def check_memory(nbytes: float, what: str) -> None:
+    """Refuse a request that implies more than :data:`MAX_MEMORY` bytes, before allocating.
+
+    ``what`` says what would be allocated ("resampling 1 s at 1e9 fps: 1,000,000,001 keys of
+    52 curves"). The message names the limit and how to raise it.
+    """
+    if _ENV_ERROR is not None:
+        raise BlendrigError(_ENV_ERROR)
+    limit = MAX_MEMORY
+    n = float(nbytes)
+    if not (n <= limit):  # NaN and inf too
+        raise BlendrigError(
+            f"{what} would need {format_bytes(n)}, above blendrig's memory limit of "
+            f"{format_bytes(limit)}; if that is intended and the machine has the memory, raise "
+            f"the limit with {MEMORY_ENV}=SIZE (CLI: --max-memory SIZE)")
+
+
+@contextlib.contextmanager
+def memory_limit(nbytes: int) -> Iterator[int]:
+    """Set :data:`MAX_MEMORY` to ``nbytes`` inside the block (the CLI's ``--max-memory``)."""
+    global MAX_MEMORY
+    old = MAX_MEMORY
+    MAX_MEMORY = int(nbytes)
+    try:
+        yield MAX_MEMORY
+    finally:
+        MAX_MEMORY = old

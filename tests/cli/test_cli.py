@@ -509,3 +509,84 @@ def test_closed_stderr_ends_quietly(tmp_path):
     finally:
         os.close(write)
     assert res.returncode == 2 and res.stdout == b""
+
+
+# ------------------------------------------------------------------ issue 11 / 12: info, render, eval
+def test_info_lists_every_mesh_material_texture_skin_and_animation(cli, tmp_path):
+    from blendrig.io.gltf_avatar import AVATAR_JOINTS, AVATAR_MESHES, build_avatar
+
+    avatar = build_avatar(tmp_path / "a.glb")
+    code, out, err = cli("info", avatar, "--json")
+    assert code == 0, err
+    s = last_json(out)["scene"]
+    assert [m["name"] for m in s["meshes"]] == list(AVATAR_MESHES)
+    assert [(m["name"], m["targets"], m["skinned"], m["in_rig"]) for m in s["meshes"]][:2] == [
+        ("Head", 5, True, True), ("Teeth", 1, True, False)]
+    assert [m["skinned"] for m in s["meshes"]][4:] == [True, False]  # Body skinned, Hair not
+    assert [m["name"] for m in s["materials"]] == ["Skin", "Teeth", "Eye", "Outfit", "Hair"]
+    assert [(i["mime"], i["width"], i["decodable"]) for i in s["images"]] == [("image/png", 64, True), ("image/jpeg", 64, True)]
+    assert s["skins"][0]["joint_names"] == list(AVATAR_JOINTS) and s["units"] == "m"
+    assert [(a["name"], a["paths"]) for a in s["animations"]] == [("Idle", {"rotation": 1}), ("Talk", {"weights": 1})]
+    code, out, _ = cli("info", avatar)
+    assert code == 0
+    for line in ("  Hair           93 v", "no targets, skinned  [Outfit]", "skeleton      Armature: 6 joints",
+                 "textures      2: iris (image/png, 64x64)", "animation     Idle: 1.000 s"):
+        assert line in out, out
+
+
+def test_info_reports_a_broken_animation_as_an_error(cli, face, tmp_path):
+    from blendrig.io.glb import read_container, write_glb
+    from blendrig.io.gltf_write import write_gltf
+
+    path = write_gltf(face, tmp_path / "a.glb", animation=Animation([0.0, 1.0], np.zeros((2, face.K)), face.names))
+    doc, bufs = read_container(path)
+    doc["animations"][0]["samplers"][0]["output"] = 999
+    write_glb(tmp_path / "broken.glb", doc, bufs[0])
+    for argv in (("info", tmp_path / "broken.glb"), ("eval", tmp_path / "broken.glb", tmp_path / "broken.glb", "-o", tmp_path / "f.npz")):
+        code, out, err = cli(*argv)
+        assert code == 2, (argv, out, err)
+        assert_one_line_error(err)
+        assert "broken.glb: accessors index" in err or "refers to accessors[999]" in err, err
+
+
+def test_render_writes_jpeg_for_jpg_and_refuses_other_suffixes(cli, face_npz, tmp_path):
+    from PIL import Image
+
+    for name in ("still.jpg", "still.jpeg"):
+        code, _, err = cli("render", face_npz, "-o", tmp_path / name, "--size", "48")
+        assert code == 0, err
+        with Image.open(tmp_path / name) as im:
+            assert im.format == "JPEG" and im.size == (48, 48)
+    code, _, err = cli("render", face_npz, "-o", tmp_path / "still.webp")
+    assert code == 2 and not (tmp_path / "still.webp").exists()
+    assert_one_line_error(err)
+    assert ".png, .jpg, .jpeg" in err
+
+
+def test_eval_fps_beyond_memory_is_a_user_error(cli, face_npz, take_csv, tmp_path):
+    """A 1.3 s take at 1e9 fps asks for tens of GB: refused before allocating (Animation.resample's
+    documented memory limit), one line that says how to raise it."""
+    code, _, err = cli("eval", face_npz, take_csv, "-o", tmp_path / "f.npz", "--fps", "1e9")
+    assert code == 2, err
+    assert_one_line_error(err)
+    assert "memory limit" in err and "--max-memory" in err and not (tmp_path / "f.npz").exists()
+
+
+def test_eval_and_convert_glb_keep_the_source(cli, face, take_csv, tmp_path):
+    """glb in, glb out: the source's extra node and material survive eval and convert."""
+    from blendrig.io.glb import read_container, write_glb
+    from blendrig.io.gltf_write import write_gltf
+
+    path = write_gltf(face, tmp_path / "f.glb")
+    doc, bufs = read_container(path)
+    doc["materials"] = [{"name": "skin", "pbrMetallicRoughness": {"baseColorFactor": [1, 0.8, 0.7, 1]}}]
+    doc["meshes"][0]["primitives"][0]["material"] = 0
+    doc["nodes"].append({"name": "prop", "translation": [0, 1, 0], "extras": {"keep": True}})
+    doc["scenes"][0]["nodes"].append(len(doc["nodes"]) - 1)
+    write_glb(path, doc, bufs[0])
+    for argv in (("eval", path, take_csv, "-o", tmp_path / "e.glb"), ("convert", path, tmp_path / "e.glb", "--names", "livelink")):
+        code, _, err = cli(*argv)
+        assert code == 0, err
+        d1, _ = read_container(tmp_path / "e.glb")
+        assert d1["materials"] == doc["materials"] and d1["nodes"] == doc["nodes"]
+    assert blendrig.load(tmp_path / "e.glb").names == ("JawOpen", "EyeBlinkLeft", "EyeBlinkRight")

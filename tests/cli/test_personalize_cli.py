@@ -167,3 +167,30 @@ def test_heldout_frames_are_scored_in_the_json_and_the_report(cli, tmp_path, mak
     # each added target on its own, with its driver's held-out score and the frame it came from
     assert "<h2>Added targets</h2>" in html and (tmp_path / "rep" / "added_aug_1.png").exists()
     assert "held-out R²" in html and "Built from frame" in html
+
+
+def test_personalize_onto_a_glb_template_keeps_its_file(cli, tmp_path):
+    # issue 11: the personalized rig is written onto the template's own glb: materials, images,
+    # the skin and the meshes without targets survive, and the added target is there
+    import json as _json
+
+    from blendrig.io.glb import read_container
+    from blendrig.io.gltf_avatar import build_avatar
+
+    src = build_avatar(tmp_path / "avatar.glb")
+    tpl = blendrig.load(src)
+    rng = np.random.default_rng(2)
+    W = rng.random((200, tpl.K)) ** 2
+    person = tpl.replace(deltas=1.15 * tpl.deltas)
+    F = blendrig.evaluate(person, W) + rng.normal(scale=1e-5, size=(200, tpl.V, 3))
+    np.savez(tmp_path / "cap.npz", frames=F.astype(np.float32), weights=W, names=np.array(tpl.names))
+    code, out, err = cli("personalize", "--template", src, "--capture", tmp_path / "cap.npz",
+                         "-o", tmp_path / "me.glb", "--max-targets", "1", "-q")
+    assert code == 0, err
+    a, _ = read_container(src)
+    b, _ = read_container(tmp_path / "me.glb")
+    for key in ("materials", "images", "textures", "skins", "nodes"):
+        assert _json.dumps(a.get(key), sort_keys=True) == _json.dumps(b.get(key), sort_keys=True), key
+    assert len(a["meshes"]) == len(b["meshes"])
+    me = blendrig.load(tmp_path / "me.glb")
+    np.testing.assert_allclose(me.deltas[:tpl.K], 1.15 * tpl.deltas, atol=2e-3 * np.abs(tpl.deltas).max())

@@ -79,3 +79,23 @@ def test_select_errors(tmp_path, capsys):
     np.savez(tmp_path / "same.npz", frames=np.stack([X, X, X]))
     assert main(["select", str(tmp_path / "same.npz"), "-o", str(tmp_path / "b.npz")]) == 2
     assert "identical" in capsys.readouterr().err
+
+
+def test_select_option_values_and_broken_input(tmp_path, capsys):
+    """--rate nan used to select everything (NaN never stops); a report path that is a file, a
+    corrupted sequence .npz: each one line, nothing written."""
+    d, X, Y, faces = _folder(tmp_path)
+    np.savez(tmp_path / "seq.npz", frames=np.concatenate([X[None], Y]))
+    for argv, match in ((["--rate", "nan"], "--rate: must be a finite number >= 0"),
+                        (["--overlap", "1"], "--overlap: must be a number in [0, 1)"),
+                        (["--max-bases", "0"], "--max-bases: must be an integer >= 1"),
+                        (["--report", str(tmp_path / "seq.npz")], "a file of that name exists; give a folder")):
+        assert main(["select", str(tmp_path / "seq.npz"), "-o", str(tmp_path / "b.npz"), *argv]) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and match in err, err
+    data = (tmp_path / "seq.npz").read_bytes()
+    (tmp_path / "cut.npz").write_bytes(data[: len(data) // 2])
+    assert main(["select", str(tmp_path / "cut.npz"), "-o", str(tmp_path / "b.npz")]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "cut.npz: not a readable .npz file" in err, err
+    assert not (tmp_path / "b.npz").exists()

@@ -105,7 +105,8 @@ def test_solve_rigid_glb_and_head_pose_channels(cli, moving):
                             "--rigid-vertices", m["ids"], "--per-frame", per, "--json")
     assert code == 0, err
     anim = load_weights(out)
-    want = Rotation.from_matrix(m["H"].rotation).as_euler("YXZ")
+    # Live Link's convention (blendrig.animation.rotations): R = R_y(-yaw) R_x(pitch) R_z(-roll)
+    want = Rotation.from_matrix(m["H"].rotation).as_euler("YXZ") * [-1, 1, -1]
     got = np.stack([anim.channels[c] for c in ("HeadYaw", "HeadPitch", "HeadRoll")], axis=1)
     np.testing.assert_allclose(got, want, atol=1e-7)
     got_t = np.stack([anim.channels[c] for c in ("HeadX", "HeadY", "HeadZ")], axis=1)
@@ -371,3 +372,23 @@ def test_no_bar_unless_stderr_is_a_terminal(cli, capsys, monkeypatch, request, c
     monkeypatch.setattr("sys.stderr", term)
     assert main([str(a) for a in argv] + ["--quiet"]) == 0
     assert term.buffer.getvalue() == ""
+
+
+def test_marker_and_point_files_that_cannot_be_read_are_one_line(cli, planted):
+    """A marker id of 1e300 is named as written (it used to wrap to -9223372036854775808); a
+    points file that is one .npy renamed .npz, or truncated, names the file; an output that is
+    the frames file is refused and the frames are kept."""
+    d = planted["dir"]
+    (d / "m.json").write_text("[0, 1, 1e300]")
+    code, _, err = cli("solve", planted["rig_path"], planted["seq"], "-o", d / "w.csv", "--markers", d / "m.json")
+    assert code == 2
+    one_line_error(err, "marker vertex id 1e+300 is not a vertex id")
+    np.save(d / "p.npy", np.zeros((2, 4, 2)))
+    (d / "p.npz").write_bytes((d / "p.npy").read_bytes())
+    code, _, err = cli("solve-landmarks", planted["rig_path"], d / "p.npz", "-o", d / "w.csv", "--weak-perspective")
+    assert code == 2
+    one_line_error(err, "p.npz: is a single .npy array (renamed .npz?), not an .npz archive")
+    before = planted["seq"].read_bytes()
+    code, _, err = cli("solve", planted["rig_path"], planted["seq"], "-o", planted["seq"])
+    assert code == 2 and planted["seq"].read_bytes() == before
+    one_line_error(err, "is the same file as the input FRAMES")

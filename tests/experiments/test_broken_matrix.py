@@ -14,57 +14,24 @@ glitches given by hand.
 
 from __future__ import annotations
 
-import functools
+import os
 
 import numpy as np
 import pytest
 
-from blendrig.experiments.glitches import KINDS, PLACEMENTS, make_session, score
-from blendrig.personalize import capture_weights, personalize, personalize_session
+from blendrig.experiments.glitches import all_cases, covering_cases, run_case
 
-HELDOUT = (0.0, 0.2, 0.3)
-
-
-@functools.lru_cache(maxsize=None)
-def _template(name: str):
-    """(template, the person's neutral, the session's weights on the template's targets)."""
-    from blendrig.data import sample_identity, sample_rig, sample_session
-    from blendrig.experiments.ict import face_region
-    from blendrig.experiments.synthetic import arkit_face
-
-    anim = sample_session()
-    if name == "ict":
-        rig = sample_rig()
-        tpl = face_region(rig.part("face"))
-        ident = np.asarray(sample_identity())[rig.parts[0].vertices][:tpl.V]
-    else:
-        tpl = arkit_face()
-        x = tpl.neutral
-        # a different person: a smooth few-millimetre change of the face's shape
-        ident = x + 0.004 * np.stack([np.sin(20 * x[:, 1]), np.cos(15 * x[:, 0]),
-                                      np.sin(10 * x[:, 0] + 5 * x[:, 1])], axis=1)
-    return tpl, ident, capture_weights(tpl, anim.weights, anim.names)
-
-
-@functools.lru_cache(maxsize=4)
-def _session(name: str, kind: str, placement: str):
-    tpl, ident, W = _template(name)
-    return make_session(tpl, ident, W, kind=kind, placement=placement, seed=1)
+# CI runs the covering third of the matrix (every pair of factors meets); the full 72 cases run
+# with BLENDRIG_FULL_MATRIX=1 or as `python benchmarks/glitch_matrix.py` (which writes the table)
+CASES = all_cases() if os.environ.get("BLENDRIG_FULL_MATRIX") == "1" else covering_cases()
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("heldout", HELDOUT, ids=lambda h: f"heldout{h:g}")
-@pytest.mark.parametrize("placement", PLACEMENTS)
-@pytest.mark.parametrize("kind", KINDS)
-@pytest.mark.parametrize("template", ["arkit", "ict"])
+@pytest.mark.parametrize("template, kind, placement, heldout", CASES,
+                         ids=["-".join(map(str, c)) for c in CASES])
 def test_glitches_excluded_missing_shape_kept(template, kind, placement, heldout):
-    tpl = _template(template)[0]
-    sess = _session(template, kind, placement)
-    assert len(sess.glitches) >= 5
-    res = personalize_session(tpl, sess.frames, sess.weights, heldout=heldout, max_targets=1)
-    n_train = len(sess.weights) - len(res.heldout)
-    hand = personalize(tpl, sess.frames, sess.weights, exclude=sess.glitches, train=np.arange(n_train))
-    s = score(sess, res, hand.mse_lr)
+    s = run_case(template, kind, placement, heldout)
+    assert s["glitches"] >= 5
     assert s["glitches_kept"] == [], s
     assert s["active_lost_fraction"] <= 0.01, s
     assert s["cos"] >= 0.95, s

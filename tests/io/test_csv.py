@@ -226,8 +226,10 @@ def test_bad_bytes_and_paths(tmp_path):
     p.write_bytes(b"time,a\n0,\xff\xfe\n")
     with pytest.raises(FormatError, match="not UTF-8"):
         read_weights_csv(p)
-    with pytest.raises(FormatError, match="cannot read"):
+    with pytest.raises(FormatError, match="missing.csv: no such file"):
         read_weights_csv(tmp_path / "missing.csv")
+    with pytest.raises(FormatError, match="is a folder, not a CSV file"):
+        read_weights_csv(tmp_path)
     with pytest.raises(FormatError, match="frame 45 is not below the timecode rate 30"):
         read_weights_csv(_write(tmp_path, "Timecode,BlendShapeCount,JawOpen\n00:00:00:45.0,1,0\n"), timecode_fps=30)
 

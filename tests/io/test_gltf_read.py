@@ -620,3 +620,48 @@ def test_fuzz_meshopt_streams(tmp_path_factory, facecap_glb, flips):
     p = tmp_path_factory.mktemp("fz") / "m.glb"
     p.write_bytes(bytes(raw))
     _read_quietly(p)
+
+
+# --------------------------------------------------------------------------- issue 12: refused files
+def _quad_glb(path, positions, *, used=None, extra_node=None):
+    g = Glb()
+    prim = {"attributes": {"POSITION": g.acc(positions)}, "indices": g.acc(np.asarray(TRI, np.uint16).reshape(-1)), "mode": 4}
+    g.doc["meshes"].append({"primitives": [prim]})
+    g.doc["nodes"].append({"mesh": 0})
+    if extra_node is not None:
+        g.doc["nodes"].append(extra_node)
+    if used:
+        g.doc["extensionsUsed"] = list(used)
+    return g.write(path)
+
+
+def test_integer_positions_need_khr_mesh_quantization(tmp_path):
+    q = QUAD.astype(np.uint8)
+    with pytest.raises(FormatError, match=r"u8\.glb: meshes\[0\]\.primitives\[0\]\.attributes\.POSITION \(accessors\[0\]\) "
+                                          r"is UNSIGNED_BYTE; glTF allows FLOAT positions unless the file uses KHR_mesh_quantization"):
+        read_gltf(_quad_glb(tmp_path / "u8.glb", q))
+    rig = read_gltf(_quad_glb(tmp_path / "q.glb", q, used=["KHR_mesh_quantization"]))
+    np.testing.assert_array_equal(rig.neutral, QUAD)  # the extension makes the same bytes valid
+
+
+def test_a_node_pointing_at_a_missing_mesh_is_refused(tmp_path):
+    path = _quad_glb(tmp_path / "n.glb", QUAD.astype(np.float32), extra_node={"mesh": 7})
+    for call in (read_gltf, lambda p: __import__("blendrig.io.gltf_scene", fromlist=["x"]).load_scene(p)):
+        with pytest.raises(FormatError, match=r"n\.glb: nodes\[1\]\.mesh is 7, but the file has 1 meshes") as exc:
+            call(path)
+        assert "\n" not in str(exc.value)
+
+
+@pytest.mark.slow
+def test_an_unknown_meshopt_filter_is_refused(tmp_path, facecap_glb):
+    doc, bufs = read_container(facecap_glb)
+    view = next(i for i, v in enumerate(doc["bufferViews"])
+                if (v.get("extensions") or {}).get("EXT_meshopt_compression", {}).get("mode") == "ATTRIBUTES")
+    doc["bufferViews"][view]["extensions"]["EXT_meshopt_compression"]["filter"] = "WAVELET"
+    doc["buffers"][0].pop("uri", None)
+    write_glb(tmp_path / "f.glb", doc, bufs[0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(FormatError, match=rf"f\.glb: bufferViews\[{view}\]\.extensions\.EXT_meshopt_compression: "
+                                              r"filter must be one of NONE, OCTAHEDRAL, QUATERNION, EXPONENTIAL; got 'WAVELET'"):
+            read_gltf(tmp_path / "f.glb")

@@ -105,3 +105,39 @@ def test_bad_contents(make_rig, tmp_path):
     (tmp_path / "e.npz").write_bytes(b"")
     with pytest.raises(FormatError):
         read_rig(tmp_path / "e.npz")
+
+
+@pytest.mark.parametrize("compressed", [False, True])
+@pytest.mark.parametrize("direct", [False, True])
+def test_load_npz_reads_what_numpy_reads(tmp_path, compressed, direct, monkeypatch):
+    """Our member reader (sized from each header before allocating) against np.load: dtypes,
+    byte orders, Fortran order, 0-d, empty and string arrays, small and direct-read members."""
+    import blendrig.io.npz as npz
+
+    monkeypatch.setattr(npz, "DIRECT_BYTES", 64)  # every member past the header is "large"
+    rng = np.random.default_rng(0)
+    arrays = {"f8": rng.normal(size=(7, 5)), "be": rng.normal(size=(4, 3)).astype(">f4"),
+              "fortran": np.asfortranarray(rng.normal(size=(6, 4))), "i": np.arange(10, dtype=np.int32),
+              "scalar": np.array(3.5), "empty": np.zeros((0, 3)), "s": np.array(["a", "bcd"]),
+              "b": np.array([True, False]), "u": np.array("hello")}
+    path = tmp_path / "a.npz"
+    (np.savez_compressed if compressed else np.savez)(path, **arrays)
+    got = npz.load_npz(path, direct=direct)
+    with np.load(path) as z:
+        assert sorted(got) == sorted(z.files)
+        for k in z.files:
+            assert got[k].dtype == z[k].dtype and got[k].shape == z[k].shape, k
+            np.testing.assert_array_equal(got[k], z[k])
+
+
+def test_a_member_header_claiming_more_than_it_holds(tmp_path):
+    from blendrig.io.npz import load_npz
+
+    np.savez(tmp_path / "a.npz", frames=np.zeros((2, 500, 3)))  # more than zipfile reads ahead
+    raw = (tmp_path / "a.npz").read_bytes()
+    bad = raw.replace(b"'shape': (2, 500, 3), }   ", b"'shape': (2000, 500, 3), }")  # same length
+    assert bad != raw
+    (tmp_path / "b.npz").write_bytes(bad)
+    with pytest.raises(FormatError, match=r"array 'frames': its header says shape \(2000, 500, 3\) of float64 "
+                                          r"\(24000000 bytes\), but the member holds \d+ bytes"):
+        load_npz(tmp_path / "b.npz")

@@ -250,7 +250,7 @@ def test_truncated_target(ict_dir, tmp_path):
     (tmp_path / "expressions").mkdir()
     for name, cut in [("a", data.index(b"\nv ", 500_000) + 6), ("b", data.index(b"\nf ") + 40)]:
         (tmp_path / "expressions" / f"{name}.obj").write_bytes(data[:cut])
-        with pytest.raises(FormatError, match=rf"{name}\.obj: (line \d+: a vertex needs|target has \d+ (vertices|faces))"):
+        with pytest.raises(FormatError, match=rf"{name}\.obj: (line \d+: (a vertex needs|the file ends inside a '[vf]' record)|target has \d+ (vertices|faces))"):
             read_obj_rig(tmp_path)
         (tmp_path / "expressions" / f"{name}.obj").unlink()
 

@@ -167,3 +167,28 @@ def test_large_uncompressed_frames_read_directly_equal_numpy(tmp_path):
     cut.write_bytes((tmp_path / "savez.npz").read_bytes()[:2_000_000])
     with pytest.raises(FormatError, match="not a readable .npz"):
         load_sequence(cut)
+
+
+def test_a_frame_folder_skips_what_is_no_file_with_a_note(tmp_path):
+    """A FIFO named like a frame (reading it would block forever), a folder named x.obj and a
+    broken link are skipped with one warning naming them; a folder named like a file is called
+    a folder."""
+    import os
+
+    from blendrig.io.obj import write_obj
+
+    d = tmp_path / "frames"
+    d.mkdir()
+    pos = np.random.default_rng(0).normal(size=(4, 3))
+    for i in range(3):
+        write_obj(d / f"f{i}.obj", pos + i, np.array([[0, 1, 2]]))
+    os.mkfifo(d / "f9.obj")
+    (d / "f8.obj").mkdir()
+    os.symlink(tmp_path / "gone.obj", d / "f7.obj")
+    with pytest.warns(UserWarning, match=r"skipped 3 entries .*f7.obj \(a broken symbolic link\), "
+                                         r"f8.obj \(a folder\), f9.obj \(not a regular file\)"):
+        seq = load_sequence(d)
+    assert seq.T == 3 and np.allclose(seq.frames[2], pos + 2)
+    (tmp_path / "s.npz").mkdir()
+    with pytest.raises(FormatError, match="s.npz: is a folder, not a .npz file"):
+        load_sequence(tmp_path / "s.npz")

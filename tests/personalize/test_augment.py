@@ -157,6 +157,8 @@ def test_an_added_target_keeps_its_driver_only_when_it_predicts(make_rig):
     assert "undriven" in aug.rig.flags["aug_1"]
     curves = map_to_rig(Animation.from_frames(W[:20], tpl.names), aug.rig)
     assert np.all(curves.weights[:, aug.rig.index("aug_1")] == 0) and "aug_1" in curves.undriven
+    assert curves.unpredicted == ("aug_1",)
+    assert "1 added target(s) have no driver that predicts them (kept at 0" in curves.report()
 
 
 def test_takes_are_told_from_unordered_frames():

@@ -14,7 +14,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..validate import as_array, check_choice, readonly
+from ..validate import as_array, check_choice, check_memory, readonly
 from ..errors import BlendrigError
 
 __all__ = ["Animation", "INTERPOLATIONS"]
@@ -104,6 +104,7 @@ class Animation:
     def sample(self, times) -> np.ndarray:
         """Weights (N,K) at ``times`` (clamped to the key range) under the interpolation."""
         t = as_array(times, "times", (None,))
+        check_memory(_sample_bytes(t.shape[0], self.K), f"sampling {self.K} curves at {t.shape[0]} times")
         return _sample(self.times, self.weights, t, self.interpolation, self.in_tangents, self.out_tangents)
 
     def sample_channels(self, times) -> dict[str, np.ndarray]:
@@ -113,9 +114,15 @@ class Animation:
 
     def resample(self, fps: float) -> "Animation":
         """Evenly spaced keys at ``fps`` over the same span, linear interpolation."""
-        if not fps > 0:
-            raise BlendrigError(f"fps must be > 0; got {fps}")
-        n = int(np.floor(self.duration * fps + 1e-9)) + 1
+        if not (isinstance(fps, (int, float, np.number)) and np.isfinite(fps) and fps > 0):
+            raise BlendrigError(f"fps must be > 0 and finite; got {fps!r}")
+        # size the request before allocating it: 1 s at 1e9 fps, or a time of 1e300, is a
+        # small file asking for unbounded memory
+        keys = np.floor(self.duration * float(fps) + 1e-9) + 1
+        check_memory(_sample_bytes(keys, self.K + len(self.channels)),
+                     f"resampling {self.duration:.6g} s at {float(fps):g} fps ({keys:.4g} keys of "
+                     f"{self.K + len(self.channels)} curves)")
+        n = int(keys)
         t = self.times[0] + np.arange(n) / fps
         return Animation(t, self.sample(t), self.names, self.sample_channels(t), "linear")
 
@@ -130,6 +137,12 @@ class Animation:
                 arr = getattr(self, label)
                 tang[label] = np.stack([arr[:, idx[n]] if n in idx else np.zeros(self.T) for n in names], axis=1) if names else np.zeros((self.T, 0))
         return replace(self, weights=w, names=tuple(names), **tang)
+
+
+def _sample_bytes(n: float, K: int) -> float:
+    """Peak bytes of sampling K curves at n times: the (n, K) result and the interpolation's
+    (n, K) temporaries (four of them for the cubic spline), plus the (n,) index arrays."""
+    return float(n) * (6.0 * max(K, 1) + 6.0) * 8.0
 
 
 def _sample(times, values, t, kind, a, b) -> np.ndarray:

@@ -37,6 +37,8 @@ class RigCurves:
     driven : tuple of str         targets without a curve, set by their drivers
     undriven : tuple of str       targets without a curve or a driver (kept at 0)
     unmatched_curves : tuple of str   curves that match no target
+    unpredicted : tuple of str    the undriven targets that personalization added but whose
+                                  driver did not predict them (flagged "undriven")
     channels : mapping            the animation's extra channels (head and eye rotations), at
                                   ``times``
     """
@@ -49,6 +51,7 @@ class RigCurves:
     undriven: tuple[str, ...]
     unmatched_curves: tuple[str, ...]
     channels: dict
+    unpredicted: tuple[str, ...] = ()
 
     def report(self) -> str:
         """One line for a person: what was set by drivers, what matched nothing ('' if all
@@ -59,8 +62,12 @@ class RigCurves:
         if self.unmatched_curves:
             parts.append(f"{len(self.unmatched_curves)} curve(s) match no target: "
                          + ", ".join(self.unmatched_curves))
-        if self.undriven:
-            parts.append(f"{len(self.undriven)} target(s) not driven (kept at 0): " + ", ".join(self.undriven))
+        plain = [n for n in self.undriven if n not in self.unpredicted]
+        if self.unpredicted:
+            parts.append(f"{len(self.unpredicted)} added target(s) have no driver that predicts them "
+                         f"(kept at 0; set them by a solve or by hand): " + ", ".join(self.unpredicted))
+        if plain:
+            parts.append(f"{len(plain)} target(s) not driven (kept at 0): " + ", ".join(plain))
         return "; ".join(parts)
 
     def animation(self) -> Animation:
@@ -115,7 +122,9 @@ def map_to_rig(animation: Animation, rig: Rig, *, fps: float | None = None,
         weights = rig.drive(weights, only=driven)
     if clip:
         weights = np.clip(weights, rig.limits[:, 0], rig.limits[:, 1])
+    undriven = tuple(n for n in unmatched if n not in rig.drivers)
     return RigCurves(
         times=np.asarray(animation.times, dtype=np.float64), weights=weights, names=rig.names,
-        mapping=mapping, driven=driven, undriven=tuple(n for n in unmatched if n not in rig.drivers),
-        unmatched_curves=tuple(mapping.unmatched_source), channels=dict(animation.channels))
+        mapping=mapping, driven=driven, undriven=undriven,
+        unmatched_curves=tuple(mapping.unmatched_source), channels=dict(animation.channels),
+        unpredicted=tuple(n for n in undriven if "undriven" in rig.flags.get(n, ())))

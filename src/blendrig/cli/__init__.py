@@ -10,9 +10,15 @@ runs it. Then list each command it adds in :data:`COMMANDS` below (command -> mo
 summary). Modules are imported only when their command runs (or for ``COMMAND --help``), so
 ``blendrig --help`` stays fast.
 
-Contract (ARCHITECTURE.md): every command has ``--help`` and ``--json`` (one JSON object as the
-last line of stdout); exit status 0 on success, 2 on a user error (one line on stderr, no
-traceback), 1 on an internal failure.
+Mark the command's paths by their argparse type (``existing_path`` for inputs, ``output_path``
+/ ``output_dir`` for outputs, from :mod:`blendrig.cli._common`): an output that would overwrite
+an input is then refused before the command runs (``--force`` writes anyway), and the table of
+``tests/fault/test_out_equals_in.py`` must list the new command's paths.
+
+Contract (ARCHITECTURE.md, README "What blendrig promises"): every command has ``--help`` and
+``--json`` (one JSON object as the last line of stdout); exit status 0 on success, 2 on a user
+or environment error (exactly one line on stderr, no traceback; notes and warnings of a failed
+run are held back, ``-v`` shows them), 1 on an internal failure, 130 on Ctrl-C, 143 on SIGTERM.
 """
 
 from __future__ import annotations

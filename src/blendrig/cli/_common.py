@@ -1,26 +1,30 @@
-"""Shared pieces of the command modules: the parser class, common options, output and errors."""
+"""Shared pieces of the command modules: the parser class, common options, output and errors.
+
+How a command runs (exit statuses, the one error line, held notes) is in :mod:`._run`; which
+paths are inputs and outputs, and the check that an output never overwrites an input, in
+:mod:`._paths`.
+"""
 
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 import textwrap
 from contextlib import contextmanager
-from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Callable, Iterable, Sequence
+
+from . import _run
+from ._paths import existing_path, output_dir, output_path
+from ._run import (EXIT_CLOSED_PIPE, EXIT_TERMINATED, Terminated, UserError, run_command,
+                   to_jsonable)
 
 __all__ = [
     "Parser", "Formatter", "UserError", "add_command", "run_command", "EXIT_CLOSED_PIPE", "emit",
     "note", "progress",
     "progress_bar", "Bar",
-    "parse_frames", "existing_path", "output_path", "to_jsonable", "weights_for_rig",
+    "parse_frames", "existing_path", "output_path", "output_dir", "to_jsonable", "weights_for_rig",
+    "Terminated", "EXIT_TERMINATED", "MAX_FRAME_INDICES",
 ]
-
-
-class UserError(Exception):
-    """A problem with the command line that argparse cannot see (exit status 2)."""
 
 
 class Parser(argparse.ArgumentParser):
@@ -34,11 +38,27 @@ class Formatter(argparse.RawDescriptionHelpFormatter):
     """Keeps the description's paragraphs and the examples as written."""
 
 
+def _size(text: str) -> int:
+    from ..errors import BlendrigError
+    from ..validate import parse_size
+
+    try:
+        return parse_size(text, "--max-memory")
+    except BlendrigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def add_command(subparsers, name: str, func: Callable[[argparse.Namespace], dict],
                 summary: str, description: str, examples: Sequence[str]) -> argparse.ArgumentParser:
-    """Add command ``name`` with ``--json`` and ``--quiet``; ``func(args)`` returns the JSON dict.
+    """Add command ``name`` with the options every command has; ``func(args)`` returns the JSON
+    dict.
 
-    ``description`` says what the command does; ``examples`` are shown under it in ``--help``.
+    Every command gets ``--json``, ``-q/--quiet``, ``-v/--verbose`` (notes and warnings as they
+    happen, also before an error), ``--force`` (write even where an output is an input) and
+    ``--max-memory SIZE``. Mark paths by their type (:func:`existing_path` for inputs,
+    :func:`output_path` / :func:`output_dir` for outputs): :func:`run_command` refuses an output
+    that would overwrite an input before the command runs. ``description`` says what the
+    command does; ``examples`` are shown under it in ``--help``.
     """
     epilog = "examples:\n" + "\n".join(f"  {e}" for e in examples)
     p = subparsers.add_parser(
@@ -48,109 +68,33 @@ def add_command(subparsers, name: str, func: Callable[[argparse.Namespace], dict
     p.add_argument("--json", action="store_true",
                    help="print one JSON object with the results as the last line of stdout")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars or notes")
-    p.set_defaults(func=func, command=name)
+    p.add_argument("-v", "--verbose", action="store_true",
+                   help="print notes and warnings as they happen; without it they are held back "
+                        "when the command fails, so an error is one line")
+    p.add_argument("--force", action="store_true",
+                   help="write an output even where it is (or is inside) an input; without it "
+                        "that is refused, because the input would be lost")
+    p.add_argument("--max-memory", type=_size, metavar="SIZE",
+                   help="refuse requests that need more memory than SIZE (8G, 512M; default: "
+                        "$BLENDRIG_MAX_MEMORY, else half the machine's memory)")
+    p.set_defaults(func=func, command=name, _parser=p)
     return p
-
-
-#: Exit status when stdout or stderr is a pipe that closed early (``blendrig info face.glb | head
-#: -1``): the environment ended the output, which is no failure of blendrig, so it gets the user
-#: error status and nothing more is printed.
-EXIT_CLOSED_PIPE = 2
-
-
-def run_command(args: argparse.Namespace) -> int:
-    """Run ``args.func`` and map failures to exit statuses: 2 user error, 1 internal failure.
-
-    A closed stdout or stderr (the reader of a pipe went away) ends the command quietly with
-    :data:`EXIT_CLOSED_PIPE`: no traceback, no "internal error", nothing left to flush at exit.
-    """
-    try:
-        return _run(args)
-    except BrokenPipeError:
-        _quiet_closed_pipes()
-        return EXIT_CLOSED_PIPE
-
-
-def _run(args: argparse.Namespace) -> int:
-    from ..errors import BlendrigError
-
-    import warnings
-
-    prog = f"blendrig {args.command}"
-
-    shown: set[str] = set()
-
-    def one_line_warning(message, category, filename, lineno, file=None, line=None):
-        # library warnings (say, a texture that cannot be decoded) as one line, each once
-        text = " ".join(str(message).split())
-        if text not in shown:
-            shown.add(text)
-            print(f"{prog}: warning: {text}", file=sys.stderr, flush=True)
-
-    try:
-        with warnings.catch_warnings():
-            warnings.showwarning = one_line_warning
-            result = args.func(args)
-    except BrokenPipeError:
-        raise  # run_command ends quietly
-    except (BlendrigError, UserError) as exc:
-        _fail(prog, str(exc))
-        return 2
-    except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as exc:
-        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
-        _fail(prog, f"{where}{exc.strerror or exc}")
-        return 2
-    except KeyboardInterrupt:
-        _fail(prog, "interrupted")
-        return 130
-    except Exception as exc:  # a bug in blendrig: say so, keep the traceback on request
-        if os.environ.get("BLENDRIG_DEBUG"):
-            import traceback
-
-            traceback.print_exc()
-        _fail(prog, f"internal error: {type(exc).__name__}: {exc} "
-                    "(set BLENDRIG_DEBUG=1 for the traceback; please report it)")
-        return 1
-    if getattr(args, "json", False):
-        print(json.dumps(to_jsonable(result or {})), flush=True)
-    return 0
-
-
-def _quiet_closed_pipes() -> None:
-    """Point a closed stdout/stderr at /dev/null, so that what is still buffered for it cannot
-    fail again when the interpreter flushes at exit ("Exception ignored ... BrokenPipeError")."""
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-            continue  # nothing pending, or the stream still works
-        except (BrokenPipeError, OSError, ValueError):
-            pass
-        try:
-            fd = stream.fileno()
-        except (AttributeError, OSError, ValueError):
-            continue  # not a file descriptor (an in-memory stream): nothing flushes it at exit
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        try:
-            os.dup2(devnull, fd)
-        finally:
-            os.close(devnull)
-
-
-def _fail(prog: str, message: str) -> None:
-    one_line = " ".join(str(message).split()) or "failed"
-    print(f"{prog}: error: {one_line}", file=sys.stderr, flush=True)
 
 
 def emit(args: argparse.Namespace, text: str) -> None:
     """Print human-readable ``text`` unless ``--json`` was given (then only the JSON prints)."""
     if not getattr(args, "json", False):
-        print(text, flush=True)
+        _run.print_stdout(text)
 
 
 def note(args: argparse.Namespace, text: str) -> None:
-    """One line on stderr (unless ``--quiet``): facts worth knowing that are not errors."""
-    if not getattr(args, "quiet", False):
-        print(" ".join(text.split()), file=sys.stderr, flush=True)
+    """One line on stderr (unless ``--quiet``): facts worth knowing that are not errors.
+
+    While a command runs the line is held and printed when the command succeeds, so that a
+    failed command prints its error line only; ``--verbose`` prints it at once."""
+    if getattr(args, "quiet", False):
+        return
+    _run.say(" ".join(text.split()))
 
 
 def _show_bar(args: argparse.Namespace, total: int, min_total: int) -> bool:
@@ -207,54 +151,42 @@ def progress_bar(args: argparse.Namespace, total: int, desc: str, unit: str = "f
         bar.close()
 
 
-def existing_path(text: str) -> Path:
-    """argparse type: a path that must exist (a missing one is a one-line usage error)."""
-    p = Path(text)
-    if not p.exists():
-        raise argparse.ArgumentTypeError(f"{text}: no such file or folder")
-    return p
-
-
-def output_path(text: str) -> Path:
-    """argparse type: an output path whose folder must exist."""
-    p = Path(text)
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise argparse.ArgumentTypeError(f"{text}: folder {parent} does not exist")
-    return p
+#: The most frame indices one ``--frames`` may list (ranges are counted before they are made).
+MAX_FRAME_INDICES = 1_000_000
 
 
 def parse_frames(text: str) -> list[int]:
-    """argparse type: ``0,100,200`` or ranges ``0:300:50`` (start:stop:step, stop excluded)."""
+    """argparse type: ``0,100,200`` or ranges ``0:300:50`` (start:stop:step, stop excluded,
+    step >= 1), at most :data:`MAX_FRAME_INDICES` indices in all."""
+    usage = (f"frames must be integers separated by commas (e.g. 0,100,200) or start:stop:step "
+             f"with step >= 1; got {text!r}")
     out: list[int] = []
     try:
         for item in filter(None, (s.strip() for s in text.split(","))):
-            if ":" in item:
-                parts = [int(x) if x else None for x in item.split(":")]
-                start, stop = parts[0] or 0, parts[1]
-                step = parts[2] if len(parts) > 2 and parts[2] else 1
-                if stop is None or step <= 0:
-                    raise ValueError(item)
-                out.extend(range(start, stop, step))
-            else:
+            if ":" not in item:
                 out.append(int(item))
+                continue
+            parts = item.split(":")
+            if len(parts) > 3 or not parts[1].strip():
+                raise ValueError(item)
+            start = int(parts[0]) if parts[0].strip() else 0
+            stop = int(parts[1])
+            step = int(parts[2]) if len(parts) == 3 and parts[2].strip() else 1
+            if step < 1:
+                raise argparse.ArgumentTypeError(f"frames: the step of {item!r} must be >= 1")
+            span = range(start, stop, step)
+            if len(out) + len(span) > MAX_FRAME_INDICES:  # counted, not built
+                raise argparse.ArgumentTypeError(
+                    f"frames: {text!r} lists {len(out) + len(span):,} indices; at most "
+                    f"{MAX_FRAME_INDICES:,}")
+            out.extend(span)
     except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"frames must be integers separated by commas (e.g. 0,100,200) or start:stop:step; got {text!r}"
-        ) from None
+        raise argparse.ArgumentTypeError(usage) from None
     if not out:
         raise argparse.ArgumentTypeError("frames: give at least one frame index")
     if min(out) < 0:
         raise argparse.ArgumentTypeError(f"frames must be >= 0; got {min(out)}")
     return out
-
-
-def to_jsonable(value: Any) -> Any:
-    """A command's result as plain JSON (:func:`blendrig.validate.json_values`); NaN/inf become
-    null."""
-    from ..validate import json_values
-
-    return json_values(value, "the command's result", nonfinite="null")
 
 
 def weights_for_rig(args: argparse.Namespace, rig, animation, *, fps: float | None = None,

@@ -7,7 +7,9 @@ import argparse
 
 from ..names import STYLES
 from ..rig import UNITS
-from ._common import add_command, add_neutral_option, emit, existing_path, load_rig, note
+from ._common import add_command, add_neutral_option, emit, existing_path, load_rig, note, output_path
+
+GLTF = (".glb", ".gltf")
 
 
 def register(subparsers) -> None:
@@ -21,32 +23,50 @@ def register(subparsers) -> None:
 
             --names renames the targets to a naming convention: arkit (eyeBlinkLeft),
             livelink (EyeBlinkLeft), suffix (eyeBlink_L, as ICT and facecap) or mediapipe.
-            --units scales positions to cm, m or mm (the input's units must be known, or given
-            with --from-units).
+            --units sets the units OBJ, PLY and .npz carry: cm, m or mm (the input's units must
+            be known, or given with --from-units). glTF is always in metres: a rig in cm or mm
+            is scaled to metres when written as glb/gltf (its units are recorded, so blendrig
+            reads it back in them), and a rig of unknown units is written as if metres.
+
+            glb/gltf IN to glb/gltf OUT keeps the file: every node, mesh, material, texture,
+            skin, camera, animation and extension survives; only the target names (--names) and
+            the recorded units change. --rebuild writes a new file of the rig's meshes instead.
         """,
         examples=[
-            "blendrig convert ../shared/data/ict-facekit/generic_neutral_mesh.obj ict.glb",
+            "blendrig convert ../shared/data/ict-facekit/generic_neutral_mesh.obj ict.glb --from-units cm",
+            "blendrig convert avatar.glb avatar-arkit.glb --names arkit",
             "blendrig convert face.glb face.npz --names arkit",
             "blendrig convert face.glb face-obj/ --units cm",
         ],
     )
     p.add_argument("input", metavar="IN", type=existing_path, help="the rig to read")
     add_neutral_option(p)
-    p.add_argument("output", metavar="OUT", help="the file or folder to write")
+    p.add_argument("output", metavar="OUT", type=output_path, help="the file or folder to write")
     p.add_argument("--names", choices=STYLES, help="rename the targets to this convention")
-    p.add_argument("--units", choices=tuple(UNITS), help="scale positions to these units")
+    p.add_argument("--units", choices=tuple(UNITS), help="scale positions to these units (OBJ, PLY, .npz)")
     p.add_argument("--from-units", choices=tuple(UNITS),
                    help="the input's units, when the file does not say (overrides the file)")
+    p.add_argument("--rebuild", action="store_true",
+                   help="glb/gltf to glb/gltf: write a new file of the rig's meshes instead of keeping IN")
 
 
 def run(args: argparse.Namespace) -> dict:
+    from pathlib import Path
+
     from ..errors import BlendrigError
     from ..io import save
     from ..names import convert_names
 
     rig = load_rig(args.input, args.neutral)
+    out_path = Path(args.output)
+    to_gltf = out_path.suffix.lower() in GLTF
+    in_place = to_gltf and args.input.suffix.lower() in GLTF and not args.rebuild
     if args.from_units:
+        if in_place:
+            raise BlendrigError(f"{args.input}: a glTF file is in metres by definition; --from-units "
+                                "cannot change that (it is for OBJ, PLY and .npz inputs)")
         rig = rig.replace(units=args.from_units)
+    changed: dict[str, str] = {}
     if args.names:
         new = convert_names(rig.names, args.names)
         changed = {a: b for a, b in zip(rig.names, new) if a != b}
@@ -60,9 +80,30 @@ def run(args: argparse.Namespace) -> dict:
                 f"--from-units {{{','.join(UNITS)}}} to convert to {args.units}"
             )
         rig = rig.in_units(args.units)
-    out = save(rig, args.output)
+    if to_gltf:
+        if rig.units in ("cm", "mm"):
+            note(args, f"note: glTF is in metres: positions scaled from {rig.units} to m "
+                       f"(the file records {rig.units}, so blendrig reads it back in {rig.units})")
+        elif rig.units not in UNITS:
+            note(args, "note: the rig's units are unknown; glTF is in metres, so its values are written "
+                       "as metres (give --from-units cm if they are centimetres)")
+    if in_place:
+        from ..io.gltf_edit import copy_gltf, edit_gltf
+
+        if changed or args.units:
+            edit = edit_gltf(args.input, out_path, rig=rig, renames=changed)
+        else:
+            edit = copy_gltf(args.input, out_path)
+        if edit.embedded:
+            note(args, f"note: embedded {len(edit.embedded)} external file(s): {', '.join(edit.embedded)}")
+        out = edit.path
+    else:
+        out = save(rig, out_path)
     result = {"output": str(out), "vertices": rig.V, "triangles": rig.M, "targets": rig.K,
-              "names": list(rig.names), "units": rig.units}
+              "names": list(rig.names), "units": rig.units, "source_kept": in_place,
+              "file_units": "m" if to_gltf else rig.units}
     emit(args, f"wrote {out}: {rig.V} vertices, {rig.M} triangles, {rig.K} targets"
-               + (f", units {rig.units}" if rig.units else ""))
+               + (f", units {rig.units}" if rig.units else "")
+               + (" (glTF in metres)" if to_gltf else "")
+               + (f", everything else of {args.input.name} kept" if in_place else ""))
     return result

@@ -14,7 +14,7 @@ from typing import Callable
 
 import numpy as np
 
-from ._common import add_command, emit
+from ._common import add_command, emit, output_dir
 
 # Frames on the demo's contact sheet (evenly spaced over the performance).
 SHEET_FRAMES = 6
@@ -95,12 +95,14 @@ def register(subparsers) -> None:
             Run blendrig's main job on the embedded sample (a face rig from ICT-FaceKit and a
             10 s Live Link Face performance, both MIT; no ../shared data needed): load the rig,
             map the performance's ARKit curves onto its targets, write the animated glb and a
-            contact sheet of a few frames into OUTPUT (created if missing), and print where.
+            contact sheet of a few frames into OUTPUT (created if missing; its parent must exist),
+            and print where.
         """,
         examples=["blendrig demo", "blendrig demo --output /tmp/demo --json"],
     )
-    p.add_argument("-o", "--output", metavar="DIR", type=Path, default=Path("demo-output"),
-                   help="the folder to write into (default: ./demo-output)")
+    p.add_argument("-o", "--output", metavar="DIR", type=output_dir, default=Path("demo-output"),
+                   help="the folder to write into, created if missing; its parent must exist "
+                        "(default: ./demo-output)")
     p.add_argument("--size", type=int, default=320, help="pixels per frame on the contact sheet (default: 320)")
 
 
@@ -112,7 +114,8 @@ def run(args: argparse.Namespace) -> dict:
         raise BlendrigError(f"{out}: exists and is not a folder; give another --output")
     if not 16 <= args.size <= 4096:
         raise BlendrigError(f"--size must be in 16..4096; got {args.size}")
-    out.mkdir(parents=True, exist_ok=True)
+    out.mkdir(exist_ok=True)  # the parent exists (checked with the option); an OSError here
+    # (a read-only or full disk) is the environment's: the command line says so in one line
     demo = Demo(args, out)
     result: dict = {}
     for step in STEPS:

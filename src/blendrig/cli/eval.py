@@ -1,5 +1,5 @@
-"""``blendrig eval RIG WEIGHTS -o OUT``: bake weight curves into an animated glb, an .npz frame
-sequence or a folder of OBJs."""
+"""``blendrig eval RIG WEIGHTS -o OUT``: bake weight curves (and head and eye motion) into an
+animated glb, an .npz frame sequence or a folder of OBJs."""
 
 from __future__ import annotations
 
@@ -8,11 +8,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import (add_command, add_neutral_option, emit, existing_path, load_rig, output_path,
-                      progress, weights_for_rig)
+from ._common import (UserError, add_command, add_neutral_option, emit, existing_path, load_rig, note,
+                      output_path, progress)
 
 # Frames evaluated per step of the progress bar (large enough to keep the matrix product fast).
 CHUNK = 128
+GLTF = (".glb", ".gltf")
 
 
 def register(subparsers) -> None:
@@ -29,9 +30,21 @@ def register(subparsers) -> None:
             OUT by suffix: .glb/.gltf (the rig with the weights animation; players evaluate it),
             .npz (a frame sequence: frames, times, weights, names), or a folder (one OBJ per
             frame). --fps resamples the curves first.
+
+            A glb/gltf RIG written to a glb/gltf OUT is edited in place: every node, mesh,
+            material, texture, skin, camera, animation and extension of RIG is kept, and the take
+            becomes the weights channels of its morph meshes (those outside the rig too, by
+            target name: a teeth mesh with jawOpen). Head and eye rotations of the take (Live
+            Link's HeadYaw.., LeftEyeYaw.., radians; a solve's HeadX/Y/Z) become rotation and
+            translation channels of the nodes they bind to: eye nodes or joints and the head
+            joint (else the root of the face), found by name; --bind PART=NODE names the node
+            (PART is Head, LeftEye or RightEye, or one of their channels; an empty NODE leaves
+            it out). What cannot bind is reported. --rebuild writes a new file with the rig's
+            meshes only (the old behaviour). glTF is in metres: a rig in cm or mm is scaled.
         """,
         examples=[
-            "blendrig eval face.glb take.csv -o take.glb",
+            "blendrig eval avatar.glb take.csv -o take.glb",
+            "blendrig eval facecap.glb take.csv -o take.glb --bind Head=grp_transform",
             "blendrig eval face.npz ../shared/data/livelinkface/alex_rom_3.csv -o frames.npz --fps 30",
             "blendrig eval face.glb anim.glb -o frames/ --quiet",
         ],
@@ -43,6 +56,11 @@ def register(subparsers) -> None:
                    help="the .glb/.gltf, .npz or folder to write")
     p.add_argument("--fps", type=_positive, help="resample the curves to this rate first")
     p.add_argument("--clip", action="store_true", help="clamp weights to the rig's slider limits")
+    p.add_argument("--bind", action="append", default=[], metavar="PART=NODE",
+                   help="drive node NODE with the head or eye channels of PART (Head, LeftEye, "
+                        "RightEye or a channel such as LeftEyeYaw; repeatable)")
+    p.add_argument("--rebuild", action="store_true",
+                   help="write a new glb/gltf holding only the rig's meshes instead of editing RIG")
 
 
 def _positive(text: str) -> float:
@@ -55,11 +73,25 @@ def _positive(text: str) -> float:
     return value
 
 
+def parse_bind(items: list[str]) -> dict[str, str | None]:
+    """``--bind PART=NODE`` items as {part: node name or None}."""
+    out: dict[str, str | None] = {}
+    for item in items:
+        part, sep, node = item.partition("=")
+        if not sep or not part.strip():
+            raise UserError(f"--bind takes PART=NODE (e.g. LeftEye=eyeLeft, or Head= to leave it out); got {item!r}")
+        out[part.strip()] = node.strip() or None
+    return out
+
+
 def evaluate_frames(args, rig, weights: np.ndarray, dtype=np.float64) -> np.ndarray:
     """Frames (T,V,3) for weights (T,K), in chunks with a progress bar on long jobs."""
     from ..evaluate import evaluate
 
+    from ..validate import check_memory
+
     T = weights.shape[0]
+    check_memory(T * rig.V * 3 * np.dtype(dtype).itemsize, f"evaluating {T} frames of {rig.V} vertices")
     frames = np.empty((T, rig.V, 3), dtype)
     starts = range(0, T, CHUNK)
     for i in progress(args, starts, total=len(starts), desc="evaluating"):
@@ -68,6 +100,7 @@ def evaluate_frames(args, rig, weights: np.ndarray, dtype=np.float64) -> np.ndar
 
 
 def write_animated_glb(rig, path: Path, times: np.ndarray, weights: np.ndarray) -> Path:
+    """A new glb/gltf of the rig's meshes with the weights animation (``--rebuild``)."""
     from ..animation import Animation
     from ..io.gltf_write import write_gltf
 
@@ -75,30 +108,77 @@ def write_animated_glb(rig, path: Path, times: np.ndarray, weights: np.ndarray) 
     return path
 
 
+def report_motion(notes: list, motion) -> dict:
+    """Notes on what the head and eye channels drive (appended to ``notes``); the same as a JSON
+    dict."""
+    for g, (node, how) in motion.bound.items():
+        notes.append(f"{g} motion drives node {node!r} ({how})")
+    for g, why in motion.unbound.items():
+        notes.append(f"{g} motion not written: {why} (name the node with --bind {g}=NODE)")
+    if motion.followers:
+        notes.append(f"also animated by target name: {', '.join(motion.followers)}")
+    for anim, node, path in motion.also_animated:
+        notes.append(f"the file's animation {anim!r} also moves {node} ({path}); kept (a player "
+                     "that plays both mixes them)")
+    return {"bound": {g: node for g, (node, _) in motion.bound.items()}, "unbound": dict(motion.unbound),
+            "followers": list(motion.followers)}
+
+
 def run(args: argparse.Namespace) -> dict:
+    from ..animation import Animation, map_to_rig
+    from ..animation.rotations import motion_groups
+    from ..errors import BlendrigError
     from ..io import load_weights
 
     rig = load_rig(args.rig, args.neutral)
-    animation = load_weights(args.weights)
-    times, weights = weights_for_rig(args, rig, animation, fps=args.fps, clip=args.clip)
+    bind = parse_bind(args.bind)
+    curves = map_to_rig(load_weights(args.weights), rig, fps=args.fps, clip=args.clip)
+    notes = [curves.report()] if curves.report() else []  # one note line for the whole run
+    times, weights = curves.times, curves.weights
     out: Path = args.output
     suffix = out.suffix.lower()
-    if suffix in (".glb", ".gltf"):
-        write_animated_glb(rig, out, times, weights)
-        kind = "animated glb"
+    result: dict = {}
+    moving = sorted(motion_groups(curves.channels))
+    if suffix in GLTF:
+        in_place = args.rig.suffix.lower() in GLTF and not args.rebuild
+        if in_place:
+            from ..io.gltf_edit import edit_gltf
+
+            anim = Animation(times, weights, rig.names, channels=curves.channels)
+            edit = edit_gltf(args.rig, out, animation=anim, bind=bind)
+            result["motion"] = report_motion(notes, edit.motion)
+            if edit.embedded:
+                notes.append(f"embedded {len(edit.embedded)} external file(s) of {args.rig.name}: {', '.join(edit.embedded)}")
+            kind = f"{args.rig.name} with the take"
+        else:
+            if bind:
+                raise UserError("--bind needs a glb/gltf RIG edited in place (a rebuilt file has no head or eye nodes)")
+            if moving:
+                notes.append(f"{', '.join(moving)} motion not written: a rebuilt file holds only the rig's "
+                             "meshes (no head or eye nodes); edit a glb/gltf RIG without --rebuild to keep it")
+            if rig.units in ("cm", "mm"):
+                notes.append(f"glTF is in metres: the rig's {rig.units} are scaled on write")
+            write_animated_glb(rig, out, times, weights)
+            kind = "animated glb"
+        result["source_kept"] = in_place
     elif suffix == ".npz" or suffix == "" or out.is_dir():
+        if bind:
+            raise UserError("--bind drives glTF nodes; it needs a .glb/.gltf OUT")
         from ..io.sequence import Sequence, save_sequence
 
+        if moving:
+            notes.append(f"{', '.join(moving)} motion not applied: frames hold the rig's vertices "
+                         "(write a .glb/.gltf to keep it)")
         frames = evaluate_frames(args, rig, weights)
         seq = Sequence(frames, times=times, weights=weights, names=rig.names, copy=False)
         del frames  # the sequence holds the only reference (no second copy of the frames)
         save_sequence(seq, out, rig=rig)
         kind = "frame sequence" if suffix == ".npz" else "OBJ folder"
     else:
-        from ..errors import BlendrigError
-
         raise BlendrigError(f"{out}: cannot write frames as {out.suffix!r}; use .glb, .gltf, .npz or a folder")
+    if notes:
+        note(args, "note: " + "; ".join(notes))
     duration = float(times[-1] - times[0]) if len(times) else 0.0
     emit(args, f"wrote {out} ({kind}): {len(times)} frames over {duration:.2f} s")
     return {"output": str(out), "frames": int(len(times)), "duration": duration,
-            "targets": rig.K, "format": kind}
+            "targets": rig.K, "format": kind, **result}

@@ -21,7 +21,11 @@ def register(subparsers) -> None:
             Describe a rig file: vertices and triangles (all parts together), the parts, the
             target names with the fraction of vertices each one moves (by more than 1e-4 of the
             bounding-box diagonal), in-betweens, combination shapes and units. For a glb/gltf
-            with a "weights" animation it also gives the animation's length and weight range.
+            it also lists every mesh of the file (with and without morph targets, skinned or
+            not, and which the rig was read from), the materials and textures, the skeleton,
+            every animation and the extensions (the file is in metres, glTF's unit), and the
+            "weights" animation's length and weight range; an animation that cannot be read is
+            an error (exit 2), as it is for `eval`.
 
             RIG is a .glb/.gltf, a rig .npz, an OBJ folder (or its neutral OBJ) or a PLY folder;
             --neutral names the neutral of a folder where no file name says "neutral".
@@ -67,16 +71,18 @@ def describe(rig) -> dict:
 
 
 def describe_animation(path) -> dict | None:
-    """Length and weight range of the file's "weights" animation, or None when it has none."""
-    from ..errors import BlendrigError
-    from ..io import load_weights
+    """Length and weight range of the file's "weights" animation, or None when it has none; a
+    broken one raises (FormatError naming the file and field), as it does for ``eval``."""
+    import warnings
+
+    from ..io.gltf import read_animation_or_none
 
     if path.suffix.lower() not in (".glb", ".gltf"):
         return None
-    try:
-        anim = load_weights(path)
-    except BlendrigError:
-        # A rig file without a weights animation is not an error for `info`.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # load_rig already warned about the file's extensions
+        anim = read_animation_or_none(path)
+    if anim is None:  # a rig without a weights animation is no error for `info`
         return None
     w = anim.weights
     return {
@@ -93,6 +99,10 @@ def describe_animation(path) -> dict | None:
 def run(args: argparse.Namespace) -> dict:
     rig = load_rig(args.rig, args.neutral)
     result = {"rig": str(args.rig), **describe(rig), "animation": describe_animation(args.rig)}
+    if args.rig.suffix.lower() in (".glb", ".gltf"):
+        from ..io.gltf_info import describe_gltf
+
+        result["scene"] = describe_gltf(args.rig, [p.name for p in rig.parts])
     emit(args, format_table(result))
     return result
 
@@ -110,12 +120,16 @@ def format_table(r: dict) -> str:
         f"in-betweens   {', '.join(r['inbetweens']) or 'none'}",
         "combinations  " + (", ".join(f"{c['name']} ({c['method']})" for c in r["combinations"]) or "none"),
     ]
+    if r.get("scene"):
+        from ..io.gltf_info import format_scene
+
+        lines.extend(format_scene(r["scene"]))
     a = r["animation"]
     if a is None:
-        lines.append("animation     none")
+        lines.append("weights anim  none")
     else:
         fps = f", {a['fps']:.2f} fps" if a["fps"] else ""
-        lines.append(f"animation     {a['frames']} keys over {a['duration']:.3f} s{fps}, {a['curves']} curves, "
+        lines.append(f"weights anim  {a['frames']} keys over {a['duration']:.3f} s{fps}, {a['curves']} curves, "
                      f"{a['interpolation']}, weights {a['weight_min']:.3f} .. {a['weight_max']:.3f}")
     lines.append(f"targets       {len(r['targets'])}" + ("" if r["targets"] else " (none)"))
     if r["targets"]:

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import add_command, add_neutral_option, emit, existing_path, load_rig, note, output_path
+from ._common import (add_command, add_neutral_option, emit, existing_path, load_rig, note, output_dir,
+                      output_path)
 
 
 def register(subparsers) -> None:
@@ -43,7 +44,7 @@ def register(subparsers) -> None:
                    help="the device's coefficients per frame (CSV, Live Link or plain)")
     p.add_argument("-o", "--output", required=True, type=output_path, metavar="PERSONAL",
                    help="the personalized rig to write (.glb, .gltf, .npz or an OBJ folder)")
-    p.add_argument("--report", type=Path, metavar="DIR", help="write an HTML report into DIR")
+    p.add_argument("--report", type=output_dir, metavar="DIR", help="write an HTML report into DIR")
     p.add_argument("--ridge", default="auto",
                    help="ridge strength toward the template's deltas in virtual frames, or 'auto' "
                         "(cross-validated; default); 0 = the paper's plain LR")
@@ -114,9 +115,9 @@ def load_capture(template, capture: Path, weights_path: Path | None):
 
             faces = read_obj(first[0])[1]
     elif capture.suffix.lower() == ".npz":
-        with np.load(capture, allow_pickle=False) as z:
-            if "faces" in z.files:
-                faces = np.array(z["faces"])
+        from ..io.npz import _get, load_npz
+
+        faces = _get(capture, load_npz(capture), "faces", (None, 3), np.int64, optional=True)
     if weights_path is not None:
         anim = load_weights(weights_path)
         weights, names = np.asarray(anim.weights), anim.names
@@ -159,14 +160,9 @@ def run(args: argparse.Namespace) -> dict:
     if pers.columns.duplicates:
         note(args, "note: duplicate weight columns (split channels fed by one device channel): "
              + ", ".join(f"{a}={b}" for a, b in pers.columns.duplicates))
-    gltf = (".glb", ".gltf")
-    if args.template.suffix.lower() in gltf and args.output.suffix.lower() in gltf and not args.rebuild:
-        from ..io.gltf_edit import write_rig_onto
-
-        # the template's file, edited: its materials, textures, skins and other meshes stay
-        write_rig_onto(args.template, session.rig, args.output)
-    else:
-        save(session.rig, args.output)
+    # a glb template's own file, edited: its materials, textures, skins and other meshes stay
+    onto = args.template.suffix.lower() in (".glb", ".gltf") and not args.rebuild
+    save(session.rig, args.output, source=args.template if onto else None)
     report = None
     if args.report is not None:
         from ..analysis.report import session_report

@@ -1,4 +1,6 @@
-"""``blendrig render RIG -o OUT.png``: a still of a rig, or a contact sheet of frames."""
+"""``blendrig render RIG -o OUT.png``: a still of a rig, or a contact sheet of frames. A glb/gltf
+RIG is drawn whole: every mesh, its textures and colours, the skeleton's rest pose, and the
+take's head and eye motion."""
 
 from __future__ import annotations
 
@@ -11,6 +13,8 @@ from ._common import (UserError, add_command, add_neutral_option, emit, existing
                       output_path, parse_frames, weights_for_rig)
 
 VIEWS = ("front", "three-quarter", "side")
+UP_CHOICES = ("+y", "-y", "+z", "-z", "+x", "-x", "x", "y", "z")
+GLTF = (".glb", ".gltf")
 # Frames on a contact sheet when --weights is given without --frames.
 DEFAULT_SHEET = 6
 
@@ -18,9 +22,18 @@ DEFAULT_SHEET = 6
 def register(subparsers) -> None:
     p = add_command(
         subparsers, "render", run,
-        summary="render a still or a contact sheet of frames to PNG",
+        summary="render a still or a contact sheet of frames to PNG or JPEG",
         description="""
-            Render RIG to a PNG with a fixed camera (no display or GPU needed). Without
+            Render RIG to a PNG or JPEG (by the suffix of OUT: .png, .jpg, .jpeg) with a fixed
+            camera (no display or GPU needed). A glb/gltf RIG is drawn as a player shows it:
+            every mesh (those without morph targets too; skinned ones posed by the skeleton's
+            rest transforms), base-colour textures (PNG, JPEG; a KTX2/basisu texture cannot be
+            decoded here and its material colour is drawn, with one warning) and material
+            colours, and the take's head and eye rotations on the nodes they bind to (see
+            `blendrig eval --help`). The camera frames the face (the meshes with morph targets)
+            from the front; the up axis is the file's (+y for glTF and by default; a rig's
+            metadata "up" where it has one) or --up: +z for a Z-up export, -y for a scan in a
+            camera's y-down frame (its front is then -z). Without
             --weights: a still of the rig at its default weights, posed further with --set
             (names matched across conventions as in `eval`: JawOpen, jawOpen and EyeBlinkLeft
             find jawOpen and eyeBlink_L; a whole channel such as browInnerUp sets both halves
@@ -36,11 +49,13 @@ def register(subparsers) -> None:
             "blendrig render face.glb --set jawOpen=0.8 --set eyeBlink_L=1 -o pose.png",
             "blendrig render face.glb --set JawOpen=0.8 --set EyeBlinkLeft=1 --set browInnerUp=0.5 -o pose.png",
             "blendrig render face.glb --weights take.csv --frames 0,100,200 --view three-quarter -o sheet.png",
+            "blendrig render scan.obj --up -y -o scan.jpg",
         ],
     )
     p.add_argument("rig", metavar="RIG", type=existing_path, help="the rig file or folder")
     add_neutral_option(p)
-    p.add_argument("-o", "--output", metavar="OUT.png", required=True, type=output_path, help="the PNG to write")
+    p.add_argument("-o", "--output", metavar="OUT.png", required=True, type=output_path,
+                   help="the image to write: .png, .jpg or .jpeg")
     p.add_argument("--weights", metavar="W", type=existing_path, help="weight curves to take frames from")
     p.add_argument("--frames", type=parse_frames,
                    help="frame indices into --weights: 0,100,200 or start:stop:step")
@@ -51,6 +66,9 @@ def register(subparsers) -> None:
     p.add_argument("--size", type=_size, default=512, help="pixels per frame, width and height (default: 512)")
     p.add_argument("--shading", choices=("smooth", "flat"), default="smooth", help="default: smooth")
     p.add_argument("--columns", type=_size, help="frames per row of a contact sheet (default: automatic)")
+    p.add_argument("--up", choices=UP_CHOICES, help="the model's up axis (default: the file's, else +y)")
+    p.add_argument("--bind", action="append", default=[], metavar="PART=NODE",
+                   help="glb/gltf: the node a head or eye part of --weights turns (as in eval)")
 
 
 def _size(text: str) -> int:
@@ -115,12 +133,15 @@ def _targets_named(rig, name: str) -> list[str]:
 
 
 def render_frames(rig, weights: np.ndarray, titles: list[str] | None, path: Path, *, view: str = "front",
-                  size: int = 512, shading: str = "smooth", columns: int | None = None) -> Path:
-    """Render weights (K,) as a still or (N,K) as a contact sheet with ``titles``; write PNG."""
+                  size: int = 512, shading: str = "smooth", columns: int | None = None, up: str = "+y") -> Path:
+    """Render weights (K,) as a still or (N,K) as a contact sheet with ``titles``; write the image
+    (.png, .jpg, .jpeg)."""
     from .. import render
     from ..evaluate import evaluate
+    from ..render.image import save_image
+    from ..render.scene import up_rotation
 
-    frames = evaluate(rig, np.atleast_2d(weights))
+    frames = evaluate(rig, np.atleast_2d(weights)) @ up_rotation(up).T
     # one camera fitted to every frame shown, so motion reads as motion across the sheet
     camera = render.Camera.fit(frames, view)
     if frames.shape[0] == 1 and not titles:
@@ -128,15 +149,67 @@ def render_frames(rig, weights: np.ndarray, titles: list[str] | None, path: Path
     else:
         image = render.render_grid(frames, rig.faces, titles=titles, camera=camera, ncols=columns,
                                    tile_size=(size, size), shading=shading)
-    return render.save_png(image, path)
+    return save_image(image, path)
+
+
+def render_gltf(args, rig, weights: np.ndarray, titles, channels: dict | None, frames: list[int], up: str) -> Path:
+    """Render the whole glTF scene of ``args.rig`` under rig weights (N, K) or (K,)."""
+    import warnings
+
+    from ..evaluate import expand_weights, expanded_names
+    from ..io.gltf_scene import load_scene, warn_undecoded
+    from ..render.image import save_image
+    from ..render.scene import render_scene
+
+    scene = load_scene(args.rig)
+    warn_undecoded(scene)
+    W = np.atleast_2d(weights)
+    names = expanded_names(rig)
+    derived = expand_weights(rig, W)
+    per_frame = [dict(zip(names, row)) for row in derived]
+    nodes = None
+    if channels:
+        from ..animation.rotations import motion_groups
+        from ..io.gltf_motion import bind_parts, node_tracks, posed_nodes
+        from .eval import parse_bind
+
+        picked = {k: np.asarray(v)[frames] for k, v in channels.items()}
+        groups = motion_groups(picked)
+        if groups:
+            bound, unbound = bind_parts(scene.doc, list(groups), parse_bind(args.bind), args.rig)
+            for g, why in unbound.items():
+                note(args, f"note: {g} motion not shown: {why}")
+            tracks = node_tracks(scene.doc, bound, picked)
+            nodes = [posed_nodes(scene.doc, tracks, i) for i in range(len(frames))]
+    elif args.bind:
+        raise UserError("--bind needs --weights with head or eye channels to show")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        image = render_scene(scene, per_frame, nodes, view=args.view, up=up, size=(args.size, args.size),
+                             titles=titles, columns=args.columns)
+    return save_image(image, args.output)
+
+
+def _up(args, rig) -> str:
+    if args.up:
+        return args.up if args.up.startswith(("+", "-")) else "+" + args.up
+    meta = rig.metadata.get("up") if hasattr(rig, "metadata") else None
+    return meta if meta in UP_CHOICES[:6] else "+y"
 
 
 def run(args: argparse.Namespace) -> dict:
+    from ..animation import map_to_rig
     from ..errors import BlendrigError
     from ..io import load_weights
+    from ..render.image import IMAGE_SUFFIXES
 
+    if args.output.suffix.lower() not in IMAGE_SUFFIXES:
+        raise UserError(f"{args.output}: render writes {', '.join(IMAGE_SUFFIXES)} images; got suffix "
+                        f"{args.output.suffix or '(none)'!r}")
     rig = load_rig(args.rig, args.neutral)
+    up = _up(args, rig)
     chosen: dict[str, float] = {}
+    channels = None
     if args.weights is None:
         if args.frames:
             raise UserError("--frames needs --weights (the curves to take the frames from)")
@@ -144,19 +217,28 @@ def run(args: argparse.Namespace) -> dict:
     else:
         if args.pose:
             raise UserError("--set poses a still; it cannot be combined with --weights")
-        times, all_weights = weights_for_rig(args, rig, load_weights(args.weights))
+        curves = map_to_rig(load_weights(args.weights), rig)
+        if curves.report():
+            note(args, "note: " + curves.report())
+        times, all_weights = curves.times, curves.weights
         T = len(times)
         indices = args.frames or sorted(set(np.linspace(0, T - 1, min(DEFAULT_SHEET, T)).round().astype(int).tolist()))
         bad = [i for i in indices if i >= T]
         if bad:
             raise BlendrigError(f"{args.weights}: frame {bad[0]} is out of range; it has {T} frames (0..{T - 1})")
         weights = all_weights[indices]
+        channels = dict(curves.channels)
         titles = [f"frame {i}  ({times[i] - times[0]:.2f} s)" for i in indices]
         if len(indices) == 1:
             weights, titles = weights[0], None
-    out = render_frames(rig, weights, titles, args.output, view=args.view, size=args.size,
-                        shading=args.shading, columns=args.columns)
+    if args.rig.suffix.lower() in GLTF:
+        out = render_gltf(args, rig, weights, titles, channels, indices or [0], up)
+    else:
+        if args.bind:
+            raise UserError("--bind turns glTF nodes; RIG is not a glb/gltf")
+        out = render_frames(rig, weights, titles, args.output, view=args.view, size=args.size,
+                            shading=args.shading, columns=args.columns, up=up)
     kind = "contact sheet" if titles else "still"
     emit(args, f"wrote {out} ({kind}" + (f" of frames {', '.join(map(str, indices))}" if titles else "") + ")")
     return {"output": str(out), "frames": [int(i) for i in indices], "kind": kind,
-            "view": args.view, "size": args.size, "set": chosen}
+            "view": args.view, "size": args.size, "set": chosen, "up": up}

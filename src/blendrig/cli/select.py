@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import UserError, add_command, emit, existing_path, note, output_path, progress_bar
+from ._common import (UserError, add_command, emit, existing_path, note, output_dir, output_path,
+                      progress_bar)
 
 # reconstructions shown as heat maps in the report (the worst unselected ones)
 REPORT_HEATMAPS = 4
@@ -38,15 +39,49 @@ def register(subparsers) -> None:
                    help="folder of OBJ/PLY meshes (or its neutral file), or a sequence .npz")
     p.add_argument("-o", "--output", metavar="BASES.glb", required=True, type=output_path,
                    help="rig of the selected bases to write (.glb, .gltf, .npz, or a folder)")
-    p.add_argument("--report", metavar="DIR", type=Path, help="write an HTML report into DIR")
+    p.add_argument("--report", metavar="DIR", type=output_dir, help="write an HTML report into DIR")
     p.add_argument("--local", action="store_true", help="use the local (patch) model")
-    p.add_argument("--patches", type=int, default=100, help="patches of the local model (default 100)")
-    p.add_argument("--overlap", type=float, default=0.2, help="shared fraction per patch (default 0.2)")
-    p.add_argument("--max-bases", type=int, help="select at most N bases (neutral not counted)")
-    p.add_argument("--rate", type=float, default=0.1, help="change-rate threshold (default 0.1)")
+    p.add_argument("--patches", type=_count, default=100, help="patches of the local model (default 100)")
+    p.add_argument("--overlap", type=_fraction, default=0.2,
+                   help="shared fraction per patch, in [0, 1) (default 0.2)")
+    p.add_argument("--max-bases", type=_count, help="select at most N bases (neutral not counted)")
+    p.add_argument("--rate", type=_rate, default=0.1,
+                   help="change-rate threshold, a number >= 0 (default 0.1; 0: stop by count only)")
     p.add_argument("--neutral", help="the neutral's file name (folder) or frame index (.npz)")
     p.add_argument("--vertices", metavar="START:STOP",
                    help="measure and fit on this vertex range only (ICT's face region: 0:9409)")
+
+
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        return float("nan")
+
+
+def _rate(text: str) -> float:
+    # NaN compares false with every error change, so it would never stop: refuse it
+    v = _number(text)
+    if not (np.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0; got {text!r}")
+    return v
+
+
+def _fraction(text: str) -> float:
+    v = _number(text)
+    if not (np.isfinite(v) and 0 <= v < 1):
+        raise argparse.ArgumentTypeError(f"must be a number in [0, 1); got {text!r}")
+    return v
+
+
+def _count(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1; got {text!r}")
+    return v
 
 
 def _load(args):
@@ -60,9 +95,9 @@ def _load(args):
 
     path: Path = args.expressions
     if path.suffix.lower() == ".npz":
-        with np.load(path, allow_pickle=False) as z:
-            is_seq = "frames" in z.files
-        if is_seq:
+        from ..io.npz import load_npz, npz_kind
+
+        if npz_kind(load_npz(path)) == "sequence":
             from ..io.sequence import load_sequence
 
             frames = load_sequence(path).frames
@@ -113,8 +148,6 @@ def run(args: argparse.Namespace) -> dict:
     from ..io import save
     from ..select.greedy import select_bases
 
-    if args.patches < 1:
-        raise UserError(f"--patches must be >= 1; got {args.patches}")
     full = _load(args)
     sub = _restrict(args.vertices, full)
     faces = sub.faces if sub.M else None

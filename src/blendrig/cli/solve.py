@@ -71,6 +71,7 @@ def register(subparsers) -> None:
     p.add_argument("--per-frame", metavar="FILE", type=output_path,
                    help="write every frame's errors (and, with --rigid, head pose) to this CSV")
     p.add_argument("--fps", type=_positive, help="frame rate when FRAMES carries no times (default 30)")
+    _rebuild(p)
     _smoothing(p)
 
     q = add_command(
@@ -105,7 +106,14 @@ def register(subparsers) -> None:
     q.add_argument("--l2", type=_nonneg, default=DEFAULT_L2,
                    help=f"L2 weight toward zero, pixels² per weight² (default {DEFAULT_L2:g})")
     q.add_argument("--fps", type=_positive, help="frame rate when POINTS.npz has no times (default 30)")
+    _rebuild(q)
     _smoothing(q)
+
+
+def _rebuild(p) -> None:
+    p.add_argument("--rebuild", action="store_true",
+                   help="for a glb/gltf OUT from a glb/gltf RIG: write a new file from the rig alone "
+                        "instead of editing RIG's file (which keeps its materials, skins, other meshes)")
 
 
 def _smoothing(p) -> None:
@@ -158,6 +166,9 @@ def read_ids(path: Path, what: str, keys: tuple[str, ...] = ()) -> np.ndarray:
     try:
         if suffix == ".npy":
             ids = np.load(path, allow_pickle=False)
+            if not isinstance(ids, np.ndarray):
+                ids.close()
+                raise UserError(f"{path}: an .npz archive, not one .npy array of {what} vertex ids")
         elif suffix == ".json":
             data = json.loads(path.read_text())
             if isinstance(data, dict):
@@ -176,12 +187,21 @@ def read_ids(path: Path, what: str, keys: tuple[str, ...] = ()) -> np.ndarray:
             for line in path.read_text().splitlines():
                 words += line.split("#", 1)[0].replace(",", " ").split()
             ids = np.asarray([int(w) for w in words])
-    except (ValueError, json.JSONDecodeError) as exc:
-        raise UserError(f"{path}: cannot read {what} vertex ids ({exc})") from None
-    ids = np.asarray(ids).reshape(-1)
+    except (ValueError, OSError, EOFError, RecursionError, TypeError) as exc:
+        raise UserError(f"{path}: cannot read {what} vertex ids ({type(exc).__name__}: {exc})") from None
+    try:
+        ids = np.asarray(ids).reshape(-1)
+    except ValueError as exc:  # a ragged JSON list
+        raise UserError(f"{path}: {what} vertex ids must be a flat list of integers ({exc})") from None
     if ids.size == 0 or ids.dtype.kind not in "iu" and not (
-            ids.dtype.kind == "f" and np.all(ids == np.round(ids))):
+            ids.dtype.kind == "f" and np.isfinite(ids).all() and np.all(ids == np.round(ids))):
         raise UserError(f"{path}: {what} vertex ids must be a non-empty list of integers")
+    if ids.dtype.kind == "f" and np.abs(ids).max() >= 2**53:
+        # no mesh has such an id; converting would wrap it into some other number
+        big = ids[np.abs(ids) >= 2**53][0]
+        raise UserError(f"{path}: {what} vertex id {big:g} is not a vertex id (too large)")
+    if ids.dtype.kind == "u" and ids.max() >= 2**63:
+        raise UserError(f"{path}: {what} vertex id {ids.max()} is not a vertex id (too large)")
     return ids.astype(np.int64)
 
 
@@ -193,7 +213,10 @@ def _rigid_ids(args, rig, markers) -> tuple[np.ndarray, str]:
         return read_ids(args.rigid_vertices, "rigid", RIGID_KEYS), str(args.rigid_vertices)
     usable = (lambda ids: markers is None or np.isin(ids, markers).sum() >= 3)  # noqa: E731
     if "rigid_vertices" in rig.metadata:
-        ids = np.asarray(rig.metadata["rigid_vertices"], dtype=np.int64)
+        from ..validate import vertex_ids
+
+        ids = vertex_ids(rig.metadata["rigid_vertices"], f"{args.rig}: metadata rigid_vertices",
+                         rig.V, min_count=3)
         if usable(ids):
             return ids, "the rig's metadata"
     base = args.rig if args.rig.is_dir() else args.rig.parent
@@ -221,9 +244,12 @@ def _smooth(args, W: np.ndarray, times: np.ndarray, rig, bounded: bool) -> np.nd
                           limits=rig.limits if bounded else None)
 
 
-def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=None) -> str:
+def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=None, source=None) -> str:
     """Write the solved curves (finite rows only) by OUT's suffix, with extra ``channels``
-    ((T,) arrays, e.g. the head pose) where the format holds them; returns what was written."""
+    ((T,) arrays, e.g. the head pose) where the format holds them; returns what was written.
+
+    A .glb/.gltf ``source`` (the rig's own file) is edited in place for a glTF output: its
+    materials, skins and other meshes stay, and the head pose drives its head node."""
     from ..animation import Animation
     from ..errors import BlendrigError
 
@@ -237,6 +263,11 @@ def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=Non
     anim = Animation(times[ok], W[ok], rig.names,
                      channels={k: np.asarray(v)[ok] for k, v in (channels or {}).items()})
     if suffix in (".glb", ".gltf"):
+        if source is not None and Path(source).suffix.lower() in (".glb", ".gltf"):
+            from ..io.gltf_edit import edit_gltf
+
+            edit_gltf(source, out, animation=anim)
+            return "animated glb (the rig's file, edited)"
         from ..io.gltf_write import write_gltf
 
         write_gltf(rig, out, animation=anim)
@@ -318,7 +349,7 @@ def run_solve(args: argparse.Namespace) -> dict:
         W[np.asarray(res.skipped, dtype=np.int64)] = np.nan  # keep skipped frames out
         seen = frames if res.head_pose is None else remove_head_motion(frames, res.head_pose)
         rmse, worst = frame_errors(rig, seen, W, vertex_ids=markers)
-    kind = write_weights(rig, args.output, times, W, channels)
+    kind = write_weights(rig, args.output, times, W, channels, source=None if args.rebuild else args.rig)
     skipped = [int(i) for i in res.skipped]
     if skipped:
         note(args, f"note: skipped {len(skipped)} frame(s) with NaN (first: "
@@ -353,18 +384,19 @@ def run_landmarks(args: argparse.Namespace) -> dict:
 
     start = time.perf_counter()
     rig = load_rig(args.rig, args.neutral)
+    from ..io.npz import load_npz
+
+    data = load_npz(args.points)  # a FormatError naming the file when it is no readable .npz
+    missing = {"points", "vertex_ids"} - set(data)
+    if missing:
+        raise FormatError(args.points, f"missing {', '.join(sorted(missing))}; the file needs "
+                                       "points (T,L,2) and vertex_ids (L,)")
     try:
-        with np.load(args.points, allow_pickle=False) as data:
-            files = set(data.files)
-            missing = {"points", "vertex_ids"} - files
-            if missing:
-                raise FormatError(args.points, f"missing {', '.join(sorted(missing))}; the file needs "
-                                               "points (T,L,2) and vertex_ids (L,)")
-            points = np.asarray(data["points"], dtype=np.float64)
-            vertex_ids = np.asarray(data["vertex_ids"])
-            times = np.asarray(data["times"], dtype=np.float64) if "times" in files else None
-    except (OSError, ValueError) as exc:
-        raise FormatError(args.points, f"not a readable .npz ({exc})") from None
+        points = np.asarray(data["points"], dtype=np.float64)
+        times = np.asarray(data["times"], dtype=np.float64) if "times" in data else None
+    except (TypeError, ValueError) as exc:
+        raise FormatError(args.points, f"points and times must be numbers ({exc})") from None
+    vertex_ids = np.asarray(data["vertex_ids"])
     if points.ndim == 2:
         points = points[None]
     bounded = not args.no_bounds
@@ -378,7 +410,7 @@ def run_landmarks(args: argparse.Namespace) -> dict:
     if args.smooth:
         W = _smooth(args, W, times, rig, bounded)
         W[res.skipped] = np.nan
-    kind = write_weights(rig, args.output, times, W)
+    kind = write_weights(rig, args.output, times, W, source=None if args.rebuild else args.rig)
     skipped = [int(i) for i in res.skipped]
     if skipped:
         note(args, f"note: skipped {len(skipped)} frame(s) with fewer than 4 visible landmarks")

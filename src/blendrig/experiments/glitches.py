@@ -32,12 +32,15 @@ from ..errors import BlendrigError
 from ..rig import Rig
 from .personalization import Person, make_person
 
-__all__ = ["KINDS", "PLACEMENTS", "Session", "make_session", "glitch_frames", "score", "TERMS"]
+__all__ = ["KINDS", "PLACEMENTS", "HELDOUT", "TEMPLATES", "Session", "make_session", "glitch_frames",
+           "score", "TERMS", "matrix_template", "run_case", "covering_cases", "all_cases"]
 
 KINDS = ("noise", "swap", "flatten")
 PLACEMENTS = ("random", "busy", "grid", "bursts")
 # What activates the planted shape: jawOpen·mouthFunnel + mouthPucker² (issue 10's person).
 TERMS = (("jawOpen", "mouthFunnel"), ("mouthPucker", "mouthPucker"))
+HELDOUT = (0.0, 0.2, 0.3)
+TEMPLATES = ("arkit", "ict")
 SWAP_GAP = 100
 FLATTEN = 0.5
 # A frame "shows" the missing shape when its activation is above this fraction of the peak.
@@ -165,3 +168,71 @@ def score(session: Session, result, reference_lr_mse: np.ndarray) -> dict:
             "glitches_kept": [j for j in g if j not in excluded],
             "active_lost_fraction": lost, "active_frames": int(len(active)), "cos": cos,
             "lr_rmse_ratio": ratio, "excluded": sorted(excluded)}
+
+
+_TEMPLATES: dict = {}
+
+
+def matrix_template(name: str):
+    """(template, the person's neutral, the embedded session's weights on the template's targets)
+    for the matrix's two templates: ``"ict"`` (the embedded sample's face) and ``"arkit"`` (an
+    ARKit-sized synthetic face whose person is a smooth few-millimetre change of its shape)."""
+    if name not in TEMPLATES:
+        raise BlendrigError(f"name must be one of {', '.join(TEMPLATES)}; got {name!r}")
+    if name not in _TEMPLATES:
+        from ..data import sample_identity, sample_rig, sample_session
+        from ..personalize import capture_weights
+        from .ict import face_region
+        from .synthetic import arkit_face
+
+        anim = sample_session()
+        if name == "ict":
+            rig = sample_rig()
+            tpl = face_region(rig.part("face"))
+            ident = np.asarray(sample_identity())[rig.parts[0].vertices][:tpl.V]
+        else:
+            tpl = arkit_face()
+            x = tpl.neutral
+            ident = x + 0.004 * np.stack([np.sin(20 * x[:, 1]), np.cos(15 * x[:, 0]),
+                                          np.sin(10 * x[:, 0] + 5 * x[:, 1])], axis=1)
+        _TEMPLATES[name] = (tpl, ident, capture_weights(tpl, anim.weights, anim.names))
+    return _TEMPLATES[name]
+
+
+def run_case(template: str, kind: str, placement: str, heldout: float, *, seed: int = 1,
+             session: Session | None = None) -> dict:
+    """One case of the matrix: plant, personalize (one added target) and :func:`score` against
+    the run with the glitches given by hand (the same LR generation, told which frames are broken).
+    Adds ``template``, ``kind``, ``placement``, ``heldout`` and ``glitches`` to the score."""
+    from ..personalize import personalize, personalize_session
+
+    tpl, ident, W = matrix_template(template)
+    sess = session if session is not None else make_session(tpl, ident, W, kind=kind,
+                                                             placement=placement, seed=seed)
+    res = personalize_session(tpl, sess.frames, sess.weights, heldout=heldout, max_targets=1)
+    # the same generation (same training frames, folds, ridge grid) with the glitches given
+    n_train = len(sess.weights) - len(res.heldout)
+    hand = personalize(tpl, sess.frames, sess.weights, exclude=sess.glitches,
+                       train=np.arange(n_train))
+    hand_mse = hand.mse_lr
+    out = score(sess, res, hand_mse)
+    out.update(template=template, kind=kind, placement=placement, heldout=float(heldout),
+               glitches=int(len(sess.glitches)))
+    return out
+
+
+def all_cases() -> list[tuple[str, str, str, float]]:
+    """The full matrix: templates × kinds × placements × held-out fractions (72 cases)."""
+    return [(t, k, p, h) for t in TEMPLATES for k in KINDS for p in PLACEMENTS for h in HELDOUT]
+
+
+def covering_cases() -> list[tuple[str, str, str, float]]:
+    """A third of the matrix that still meets every pair of template, kind, placement and
+    held-out fraction: every (template, kind, placement) once, the held-out fraction turning
+    so that each template × kind and each template × placement sees all three (24 cases)."""
+    out = []
+    for t in TEMPLATES:
+        for i, k in enumerate(KINDS):
+            for j, p in enumerate(PLACEMENTS):
+                out.append((t, k, p, HELDOUT[(i + j) % len(HELDOUT)]))
+    return out

@@ -11,15 +11,71 @@
 
 from __future__ import annotations
 
+import inspect
+import os
+import stat
 from pathlib import Path
 
-from ..errors import BlendrigError
+from ..errors import BlendrigError, FormatError
 
 __all__ = ["load", "save", "load_weights", "save_weights"]
 
 
+def _as_path(value, name: str) -> Path:
+    """``value`` as a Path, or a BlendrigError naming the argument ``name``."""
+    if isinstance(value, (str, os.PathLike)) and not isinstance(value, bytes):
+        p = Path(value)
+        if str(value).strip():
+            return p
+    raise BlendrigError(f"{name} must be a file or folder path (str or os.PathLike); got "
+                        f"{type(value).__name__} {value!r:.60}")
+
+
+def check_readable(p: Path) -> None:
+    """A FormatError unless ``p`` is a regular file or a folder: missing, a broken symbolic
+    link, or a FIFO (which would block a read forever) or device."""
+    if not p.exists():
+        if p.is_symlink():
+            raise FormatError(p, f"a broken symbolic link (it points to {os.readlink(p)}, which does not exist)")
+        raise FormatError(p, "no such file or folder")
+    if not (p.is_file() or p.is_dir()):
+        mode = p.stat().st_mode
+        kind = "named pipe (FIFO)" if stat.S_ISFIFO(mode) else "device or socket"
+        raise FormatError(p, f"is a {kind}, not a regular file or folder")
+
+
+def check_file(p: Path, what: str) -> None:
+    """:func:`check_readable`, and a FormatError for a folder where a ``what`` file is read."""
+    check_readable(p)
+    if p.is_dir():
+        raise FormatError(p, f"is a folder, not {what} file")
+
+
+def _check_options(func, options: dict, what: str) -> None:
+    """One behaviour for every reader and writer: an option the function does not take is a
+    BlendrigError naming it and the allowed ones (never the function's own TypeError)."""
+    params = list(inspect.signature(func).parameters.values())
+    if any(q.kind is q.VAR_KEYWORD for q in params):
+        return  # the function checks its own options (read_gltf)
+    allowed = [q.name for q in params[1:] if q.kind in (q.KEYWORD_ONLY, q.POSITIONAL_OR_KEYWORD)]
+    if what.startswith("writing"):
+        allowed = allowed[1:] if allowed and allowed[0] in ("path", "folder") else allowed
+    bad = sorted(set(options) - set(allowed))
+    if bad:
+        raise BlendrigError(f"unknown option(s) {', '.join(map(repr, bad))} for {what}; allowed: "
+                            f"{', '.join(allowed) or '(none)'}")
+
+
+def _call(func, first, path, options: dict, what: str):
+    _check_options(func, options, what)
+    return func(first, path, **options) if path is not None else func(first, **options)
+
+
 def _kind(path: Path) -> str:
     suffix = path.suffix.lower()
+    if path.is_dir() and suffix in (".npz", ".csv", ".glb", ".gltf") and not any(path.glob("*.obj")) \
+            and not any(path.glob("*.ply")):
+        raise FormatError(path, f"is a folder, not a {suffix} file")
     if suffix in (".glb", ".gltf"):
         return "gltf"
     if suffix == ".npz":
@@ -37,56 +93,68 @@ def _kind(path: Path) -> str:
 
 def load(path, **options):
     """Read a rig from a glb/gltf file, an OBJ or PLY folder (or its neutral file), or a rig .npz."""
-    p = Path(path)
-    if not p.exists():
-        raise BlendrigError(f"{p}: no such file or folder")
+    p = _as_path(path, "path")
+    check_readable(p)
     kind = _kind(p)
     if kind == "gltf":
         from .gltf import read_gltf
 
-        return read_gltf(p, **options)
+        return _call(read_gltf, p, None, options, "reading glTF")
     if kind == "npz":
         from .npz import read_rig
 
-        return read_rig(p, **options)
+        return _call(read_rig, p, None, options, "reading a rig .npz")
     if kind == "obj":
         from .obj import read_obj_rig
 
-        return read_obj_rig(p, **options)
+        return _call(read_obj_rig, p, None, options, "reading an OBJ rig")
     if kind == "ply":
         from .ply import read_ply_rig
 
-        return read_ply_rig(p, **options)
+        return _call(read_ply_rig, p, None, options, "reading a PLY rig")
     raise BlendrigError(f"{p}: cannot read a rig from a {kind} file")
 
 
-def save(rig, path, **options) -> Path:
+def save(rig, path, *, source=None, **options) -> Path:
     """Write ``rig`` to a glb/gltf file, a rig .npz, or an OBJ/PLY folder (a path without suffix
     or ending in ``/`` is an OBJ folder). Atomic: a failed write leaves an existing file intact.
+
+    ``source``: the .glb/.gltf the rig was read from. A glTF ``path`` is then that file,
+    edited (:func:`blendrig.io.gltf_edit.write_rig_onto`): everything the rig does not hold —
+    materials, textures, skins, other meshes, animations, extensions — is kept.
 
     ``face.obj`` / ``face.ply`` name one mesh file, which holds one mesh: a rig without targets
     is written there; a rig with targets is a BlendrigError that asks for a folder path (such
     as ``face/``, which gets ``neutral.obj`` and one OBJ per target). A path that is already a
     folder is written as a folder whatever its name.
     """
-    p = Path(path)
+    p = _as_path(path, "path")
     kind = "obj" if (p.suffix == "" or p.is_dir()) else _kind(p)
-    if kind == "gltf":
+    if source is not None:
+        source = _as_path(source, "source")
+        if source.suffix.lower() not in (".glb", ".gltf"):
+            raise BlendrigError(f"source must be the .glb/.gltf the rig came from; got {source}")
+    if kind == "gltf" and source is not None:
+        from .gltf_edit import write_rig_onto
+
+        _check_options(write_rig_onto, options, "writing glTF onto its source")
+        write_rig_onto(source, rig, p, **options)
+    elif kind == "gltf":
         from .gltf_write import write_gltf
 
-        write_gltf(rig, p, **options)
+        _call(write_gltf, rig, p, options, "writing glTF")
     elif kind == "npz":
         from .npz import write_rig
 
-        write_rig(rig, p, **options)
+        _call(write_rig, rig, p, options, "writing a rig .npz")
     elif kind in ("obj", "dir"):
         from .obj import write_obj_rig
 
-        write_obj_rig(rig, p, **options)
+        _call(write_obj_rig, rig, p, options, "writing an OBJ rig")
     elif kind == "ply":
         from .ply import write_ply_rig
 
-        write_ply_rig(rig, p, **options)
+        _call(write_ply_rig, rig, p, options, "writing a PLY rig")
     else:
         raise BlendrigError(f"{p}: cannot write a rig as {kind}; use .glb, .gltf, .npz or a folder")
     return p
@@ -94,37 +162,36 @@ def save(rig, path, **options) -> Path:
 
 def load_weights(path, **options):
     """Read weight curves (an :class:`~blendrig.animation.Animation`) from CSV, .npz or glb."""
-    p = Path(path)
-    if not p.exists():
-        raise BlendrigError(f"{p}: no such file")
+    p = _as_path(path, "path")
+    check_readable(p)
     kind = _kind(p)
     if kind == "csv":
         from .csv import read_weights_csv
 
-        return read_weights_csv(p, **options)
+        return _call(read_weights_csv, p, None, options, "reading a weights CSV")
     if kind == "npz":
         from .npz import read_animation
 
-        return read_animation(p, **options)
+        return _call(read_animation, p, None, options, "reading an animation .npz")
     if kind == "gltf":
         from .gltf import read_animation
 
-        return read_animation(p, **options)
+        return _call(read_animation, p, None, options, "reading a glTF animation")
     raise BlendrigError(f"{p}: cannot read weights from a {kind} file; use .csv, .npz or .glb")
 
 
 def save_weights(animation, path, **options) -> Path:
     """Write weight curves as a plain CSV (``time,<names>``) or an animation .npz."""
-    p = Path(path)
+    p = _as_path(path, "path")
     kind = _kind(p) if p.suffix else "none"
     if kind == "csv":
         from .csv import write_weights_csv
 
-        write_weights_csv(animation, p, **options)
+        _call(write_weights_csv, animation, p, options, "writing a weights CSV")
     elif kind == "npz":
         from .npz import write_animation
 
-        write_animation(animation, p, **options)
+        _call(write_animation, animation, p, options, "writing an animation .npz")
     else:
         raise BlendrigError(f"{p}: cannot write weights as {p.suffix or 'no suffix'}; use .csv or .npz")
     return p

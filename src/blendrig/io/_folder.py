@@ -14,6 +14,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import BlendrigError, FormatError
+from . import _as_path
 from ..rig import Combination, Inbetween, Part, Rig
 
 TARGET_DIRS = ("expressions", "targets", "shapes", "blendshapes")
@@ -31,16 +32,44 @@ class RigFiles:
     extras: dict = field(default_factory=dict)
 
 
+def mesh_files(folder: Path, suffixes) -> list[Path]:
+    """The regular files in ``folder`` with one of ``suffixes``, sorted by name. Entries of such
+    a name that are not regular files (a folder named ``x.obj``, a broken symbolic link, a
+    FIFO, which would block the read) are skipped with one warning naming them."""
+    import warnings
+
+    keep, skipped = [], []
+    try:
+        entries = sorted(folder.iterdir(), key=lambda p: p.name)
+    except OSError as exc:
+        raise FormatError(folder, f"cannot list the folder ({exc.strerror or exc})") from None
+    for p in entries:
+        if p.suffix.lower() not in suffixes:
+            continue
+        if p.is_file():
+            keep.append(p)
+        else:
+            what = ("a broken symbolic link" if p.is_symlink() and not p.exists() else
+                    "a folder" if p.is_dir() else "not a regular file")
+            skipped.append(f"{p.name} ({what})")
+    if skipped:
+        warnings.warn(f"{folder}: skipped {len(skipped)} entr{'y' if len(skipped) == 1 else 'ies'} "
+                      f"that {'is' if len(skipped) == 1 else 'are'} not a readable file: "
+                      f"{', '.join(skipped[:5])}{' ...' if len(skipped) > 5 else ''}", stacklevel=3)
+    return keep
+
+
 def _files(folder: Path, suffix: str) -> list[Path]:
-    return sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() == suffix), key=lambda p: p.name)
+    return mesh_files(folder, (suffix,))
 
 
 def find_rig_files(path, suffix: str, *, neutral=None, targets=None) -> RigFiles:
     """Apply the folder rule. ``suffix`` is ".obj" or ".ply"."""
-    p = Path(path)
+    p = _as_path(path, "path")
     kind = suffix[1:].upper()
-    if not p.exists():
-        raise FormatError(p, "no such file or folder")
+    from . import check_readable
+
+    check_readable(p)
     if p.is_file():
         folder = p.parent
         neutral_path = p if neutral is None else _resolve(folder, neutral)
@@ -68,13 +97,21 @@ def find_rig_files(path, suffix: str, *, neutral=None, targets=None) -> RigFiles
                 )
             neutral_path = cands[0]
     if not neutral_path.is_file():
+        if neutral_path.exists() or neutral_path.is_symlink():
+            from . import check_readable
+
+            check_readable(neutral_path)
+            raise FormatError(neutral_path, f"the neutral {kind} is a folder, not a file")
         raise FormatError(neutral_path, f"the neutral {kind} file does not exist")
     folder = neutral_path.parent
     if targets is not None:
         return RigFiles(folder, neutral_path, _explicit_targets(targets, suffix, neutral_path))
     sidecar = _load_sidecar(folder)
     if sidecar is not None and sidecar.get("neutral") == neutral_path.name:
-        listed = [(str(t["name"]), folder / t["file"]) for t in sidecar.get("targets", [])]
+        try:
+            listed = [(str(t["name"]), folder / t["file"]) for t in sidecar.get("targets", [])]
+        except (KeyError, TypeError) as exc:
+            raise FormatError(folder / SIDECAR, f"malformed sidecar 'targets' entry ({type(exc).__name__}: {exc})") from None
         return RigFiles(folder, neutral_path, listed, sidecar)
     subs = [d for d in folder.iterdir() if d.is_dir() and d.name.lower() in TARGET_DIRS]
     subs.sort(key=lambda d: TARGET_DIRS.index(d.name.lower()))
@@ -108,11 +145,14 @@ def _load_sidecar(folder: Path) -> dict | None:
         return None
     try:
         doc = json.loads(f.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         raise FormatError(f, f"cannot read the sidecar JSON ({exc})") from None
     if not isinstance(doc, dict) or doc.get("format") != SIDECAR_FORMAT:
         return None  # someone else's file of that name: ignore it
-    if int(doc.get("format_version", 0)) > SIDECAR_VERSION:
+    version = doc.get("format_version", 0)
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise FormatError(f, f"sidecar format_version must be an integer; got {version!r:.40}")
+    if version > SIDECAR_VERSION:
         raise FormatError(f, f"sidecar format_version {doc.get('format_version')} is newer than this blendrig reads ({SIDECAR_VERSION})")
     return doc
 
@@ -126,10 +166,22 @@ def read_sidecar_rig(files: RigFiles, neutral, faces, uvs, polygon_ids, load_tar
             raise FormatError(f, "target file listed in the sidecar does not exist")
         np.subtract(load_target(f), neutral, out=deltas[k])
     names = tuple(n for n, _ in files.targets)
+    from .npz import check_units
+
     sc = files.sidecar
     if sc is None:
-        return Rig(neutral, deltas, names, faces, uvs=uvs, units=units, polygon_ids=polygon_ids)
+        try:
+            return Rig(neutral, deltas, names, faces, uvs=uvs, units=units, polygon_ids=polygon_ids)
+        except FormatError:
+            raise
+        except BlendrigError as exc:  # say which file: "no vertices" means this neutral has none
+            raise FormatError(files.neutral, f"cannot make a rig from it: {exc}") from None
     where = files.folder / SIDECAR
+    if units is None and sc.get("units") is not None:
+        try:
+            check_units(sc.get("units"))
+        except BlendrigError:
+            raise FormatError(where, f"units {sc.get('units')!r:.40} unknown; expected m, cm or mm") from None
     try:
         inb = tuple(
             Inbetween(str(b["target"]), float(b["weight"]), load_target(files.folder / b["file"]) - neutral)
@@ -154,7 +206,7 @@ def read_sidecar_rig(files: RigFiles, neutral, faces, uvs, polygon_ids, load_tar
         )
     except FormatError:
         raise
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
         if isinstance(exc, BlendrigError):
             raise FormatError(where, f"the sidecar does not match the mesh files: {exc}") from None
         raise FormatError(where, f"malformed sidecar entry ({type(exc).__name__}: {exc})") from None

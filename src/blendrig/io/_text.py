@@ -76,3 +76,22 @@ def format_rows(fmt_row: str, values: np.ndarray) -> str:
     if values.shape[0] == 0:
         return ""
     return (fmt_row * values.shape[0]) % tuple(values.ravel().tolist())
+
+
+# Records whose last line, cut short, still parses (``v 0.1 0.2 0.`` is three numbers).
+_RECORDS = (b"v", b"vt", b"vn", b"vp", b"f", b"l", b"p")
+
+
+def check_complete(path, data: bytes) -> None:
+    """Refuse an OBJ that ends inside a record: every OBJ writer ends its lines, so a last data
+    line without a newline is a file cut short (a copy or download that stopped), which would
+    otherwise load as fewer vertices, or as vertices without faces."""
+    if not data or data.endswith((b"\n", b"\r")):
+        return
+    cut = data.rfind(b"\n") + 1
+    words = data[cut:].split()
+    if words and words[0] in _RECORDS:
+        line = data.count(b"\n") + 1
+        raise FormatError(path, f"line {line}: the file ends inside a {words[0].decode()!r} record "
+                                "(no newline after it): it looks truncated. If it is complete, end "
+                                "it with a newline")

@@ -27,6 +27,7 @@ import numpy as np
 
 from ..animation import Animation
 from ..errors import BlendrigError, FormatError
+from . import _as_path
 from ..names import STYLES, convert_names
 from ._text import format_rows
 from .atomic import atomic_path
@@ -74,7 +75,10 @@ def read_weights_csv(path, *, names_style: str | None = None, timecode_fps: floa
         Naming the file, line and column: a wrong header, duplicate names, non-numeric or
         non-finite cells, ragged rows, no data rows, decreasing times.
     """
-    p = Path(path)
+    from . import check_file
+
+    p = _as_path(path, "path")
+    check_file(p, "a CSV")
     if names_style is not None and names_style not in STYLES:
         raise BlendrigError(f"names_style must be None or one of {', '.join(map(repr, STYLES))}; got {names_style!r}")
     if timecode_fps is not None and not (isinstance(timecode_fps, (int, float)) and timecode_fps > 0 and math.isfinite(timecode_fps)):
@@ -279,7 +283,7 @@ def write_weights_csv(animation: Animation, path, *, style: str = "plain", timec
         raise BlendrigError(f"style must be one of 'plain', 'livelink'; got {style!r}")
     if not (isinstance(timecode_fps, (int, float)) and timecode_fps > 0 and math.isfinite(timecode_fps)):
         raise BlendrigError(f"timecode_fps must be a positive number; got {timecode_fps!r}")
-    p = Path(path)
+    p = _as_path(path, "path")
     chans = list(animation.channels)
     if style == "plain":
         wnames = list(animation.names)

@@ -24,13 +24,14 @@ import numpy as np
 
 from ..animation.curves import Animation
 from ..errors import BlendrigError, FormatError, UnsupportedError
-from ..rig import Part, Rig
+from ..rig import UNITS, Part, Rig
 from .glb import check_extensions, read_accessor, read_container
 from .gltf_nodes import node_parents, numbers, world_matrices
 
 __all__ = ["read_gltf", "read_animation", "read_animation_or_none", "read_accessor"]
 
 _OPTIONS = ("apply_transforms",)
+_INT_NAMES = {5120: "BYTE", 5121: "UNSIGNED_BYTE", 5122: "SHORT", 5123: "UNSIGNED_SHORT", 5125: "UNSIGNED_INT"}
 
 
 @contextlib.contextmanager
@@ -72,6 +73,17 @@ class _File:
         if not np.isfinite(a).all():
             raise FormatError(self.path, f"{where} (accessors[{index}]) holds NaN or infinite values")
         return a
+
+    def check_quantized(self, index, where: str) -> None:
+        """Integer positions are KHR_mesh_quantization's; without it glTF allows FLOAT only."""
+        accs = self.doc.get("accessors")
+        a = accs[index] if isinstance(accs, list) and isinstance(index, int) and 0 <= index < len(accs) else None
+        ctype = a.get("componentType") if isinstance(a, dict) else None
+        used = self.doc.get("extensionsUsed") or []
+        if ctype in _INT_NAMES and "KHR_mesh_quantization" not in (used if isinstance(used, list) else []):
+            raise FormatError(self.path, f"{where} (accessors[{index}]) is {_INT_NAMES[ctype]}"
+                                         f"{' normalized' if a.get('normalized') else ''}; glTF allows FLOAT positions "
+                                         "unless the file uses KHR_mesh_quantization (extensionsUsed does not list it)")
 
     # -- meshes
     def prims(self, mi: int) -> list:
@@ -213,6 +225,7 @@ def _read_mesh(f: _File, mi: int, matrix: np.ndarray, merge: bool) -> list[dict]
         attrs = prim.get("attributes")
         if not isinstance(attrs, dict) or "POSITION" not in attrs:
             raise FormatError(f.path, f"{where}.attributes must have a POSITION accessor")
+        f.check_quantized(attrs["POSITION"], f"{where}.attributes.POSITION")
         pos = f.floats(attrs["POSITION"], 3, f"{where}.attributes.POSITION")
         faces = _triangles(f, prim, pos.shape[0], where, merge)
         if faces is None:
@@ -224,6 +237,7 @@ def _read_mesh(f: _File, mi: int, matrix: np.ndarray, merge: bool) -> list[dict]
             if not isinstance(tg, dict):
                 raise FormatError(f.path, f"{where}.targets[{k}] must be an object")
             if tg.get("POSITION") is not None:
+                f.check_quantized(tg["POSITION"], f"{where}.targets[{k}].POSITION")
                 d = f.floats(tg["POSITION"], 3, f"{where}.targets[{k}].POSITION")
                 if d.shape[0] != pos.shape[0]:
                     raise FormatError(f.path, f"{where}.targets[{k}].POSITION has {d.shape[0]} elements; POSITION has {pos.shape[0]}")
@@ -318,7 +332,12 @@ def _build_rig(f: _File, mesh, apply_transforms: bool) -> Rig:
             raise FormatError(f.path, f"meshes[{ref}].weights has {dw.size} values; the mesh has {len(order_ref)} morph targets")
     kw = rig_extras(f, chosen, parts_data, names, order_ref, deltas, dw) if f.extras(ref) is not None else {
         "deltas": deltas, "default_weights": dw, "units": "m"}
-    return Rig(cat("positions"), names=tuple(names), faces=faces, uvs=uvs, parts=parts, **kw)
+    rig = Rig(cat("positions"), names=tuple(names), faces=faces, uvs=uvs, parts=parts, **kw)
+    br = f.extras(ref)
+    if br is not None and br.get("file_units") == "m" and rig.units in UNITS and rig.units != "m":
+        # the file holds metres (glTF's unit); the rig it was written from was in these units
+        rig = rig.replace(units="m").in_units(rig.units)
+    return rig
 
 
 # --------------------------------------------------------------------------- animations

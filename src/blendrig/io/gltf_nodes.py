@@ -67,6 +67,12 @@ def world_matrices(nodes: list, doc: dict, path=None) -> tuple[dict[int, np.ndar
     a mesh shown by the scene gets the scene's node.
     """
     parents = node_parents(nodes, path)
+    n_meshes = len(doc.get("meshes") or []) if isinstance(doc.get("meshes"), list) else 0
+    for i, node in enumerate(nodes):
+        mi = node.get("mesh")
+        if mi is not None and (isinstance(mi, bool) or not isinstance(mi, int) or not 0 <= mi < n_meshes):
+            raise FormatError(path, f"nodes[{i}].mesh is {mi!r}, but the file has {n_meshes} meshes "
+                                    f"(meshes[0..{n_meshes - 1}])" if n_meshes else f"nodes[{i}].mesh is {mi!r}, but the file has no meshes")
     roots: list[int] = []
     scenes = doc.get("scenes")
     if isinstance(scenes, list) and scenes:

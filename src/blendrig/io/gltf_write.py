@@ -33,12 +33,13 @@ from ..animation.curves import Animation
 from ..errors import BlendrigError
 from ..evaluate import basis, expand_weights, expanded_names
 from ..geometry import vertex_normals
-from ..rig import Rig
+from ..rig import UNITS, Rig
 from ..validate import json_values
 from .glb import write_glb, write_gltf_json
+from .gltf_checks import FLOAT32_MAX, check_float32
 from .gltf_keys import KEY_TOL, MAX_SPLIT, linear_keys
 
-__all__ = ["write_gltf", "animation_samples", "FORMAT_VERSION", "KEY_TOL"]
+__all__ = ["write_gltf", "animation_samples", "check_float32", "FORMAT_VERSION", "KEY_TOL", "FLOAT32_MAX"]
 
 FORMAT_VERSION = 1
 FLOAT, UINT, USHORT = 5126, 5125, 5123
@@ -46,8 +47,6 @@ ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
 _COMPONENT = {np.dtype(np.float32): FLOAT, np.dtype(np.uint32): UINT, np.dtype(np.uint16): USHORT}
 _TYPE = {1: "SCALAR", 2: "VEC2", 3: "VEC3", 4: "VEC4"}
 SPARSE_CHOICES = ("auto", True, False)
-
-
 class _Builder:
     """Appends arrays to one binary buffer and records their bufferViews and accessors in ``doc``.
 
@@ -261,7 +260,7 @@ def animation_samples(rig: Rig, animation: Animation, *, tol: float = KEY_TOL):
 
 
 # --------------------------------------------------------------------------- the writer
-def _extras(part_rig: Rig, part_name: str, b: _Builder, vertex_map) -> dict:
+def _extras(part_rig: Rig, part_name: str, b: _Builder, vertex_map, units) -> dict:
     K = part_rig.K
     nb = len(part_rig.inbetweens)
     default = (part_rig.limits[:, 0] == 0) & (part_rig.limits[:, 1] == 1)
@@ -278,7 +277,8 @@ def _extras(part_rig: Rig, part_name: str, b: _Builder, vertex_map) -> dict:
         "limits": {n: [float(lo), float(hi)] for n, (lo, hi), d in zip(part_rig.names, part_rig.limits, default) if not d},
         "muted": [n for n, m in zip(part_rig.names, part_rig.muted) if m],
         "masks": masks,
-        "units": part_rig.units,
+        "units": units,
+        "file_units": "m",
         "vertex_map": b.accessor(vertex_map.astype(np.uint32)),
         "source_vertices": part_rig.V,
         "metadata": json_safe(part_rig.metadata_document(), "rig.metadata"),
@@ -288,7 +288,7 @@ def _extras(part_rig: Rig, part_name: str, b: _Builder, vertex_map) -> dict:
     return ex
 
 
-def _write_part(part_rig: Rig, b: _Builder, *, sparse, normals: bool) -> dict:
+def _write_part(part_rig: Rig, b: _Builder, *, sparse, normals: bool, units) -> dict:
     """Append one part's mesh (one primitive) to the builder's document; return the mesh."""
     V = part_rig.V
     vmap, faces, uvs = split_at_seams(part_rig.faces, part_rig.uvs, V)
@@ -318,7 +318,7 @@ def _write_part(part_rig: Rig, b: _Builder, *, sparse, normals: bool) -> dict:
     mesh: dict[str, Any] = {"name": part_rig.parts[0].name, "primitives": [prim]}
     if names:
         mesh["weights"] = [float(w) for w in expand_weights(part_rig, part_rig.default_weights)]
-    mesh["extras"] = {"targetNames": list(names), "blendrig": _extras(part_rig, part_rig.parts[0].name, b, vmap)}
+    mesh["extras"] = {"targetNames": list(names), "blendrig": _extras(part_rig, part_rig.parts[0].name, b, vmap, units)}
     return mesh
 
 
@@ -329,8 +329,11 @@ def write_gltf(rig: Rig, path, *, animation: Animation | None = None, sparse="au
     Parameters
     ----------
     rig : Rig
-        Any rig; each part becomes one mesh and one node (positions in the rig's units, no node
-        transform).
+        Any rig; each part becomes one mesh and one node (no node transform). glTF is defined in
+        metres: a rig in cm or mm is scaled to metres on write (its units are recorded in the
+        extras, and :func:`blendrig.io.gltf.read_gltf` gives the rig back in them); a rig of
+        unknown units is written as it is, as metres. A finite value beyond float32 is refused
+        (:func:`check_float32`) before anything is written.
     path : str or Path
         Ends in ``.glb`` or ``.gltf``. Written atomically: a failed write leaves an existing
         file as it was.
@@ -372,12 +375,18 @@ def write_gltf(rig: Rig, path, *, animation: Animation | None = None, sparse="au
         raise BlendrigError(f"sparse must be 'auto', True or False; got {sparse!r}")
     if name is not None and not isinstance(name, str):
         raise BlendrigError(f"name must be a str; got {type(name).__name__}")
+    units = rig.units
+    if units in UNITS and units != "m":
+        rig = rig.in_units("m")  # glTF is in metres
+    check_float32(rig)
+    if animation is not None:
+        check_float32(animation)
     doc: dict[str, Any] = {"asset": {"version": "2.0", "generator": "blendrig"}}
     blob = bytearray()
     b = _Builder(doc, blob)
     meshes, nodes = [], []
     for i, part in enumerate(rig.parts):
-        meshes.append(_write_part(rig.part(part.name), b, sparse=sparse, normals=bool(normals)))
+        meshes.append(_write_part(rig.part(part.name), b, sparse=sparse, normals=bool(normals), units=units))
         nodes.append({"name": part.name, "mesh": i})
     doc["meshes"], doc["nodes"] = meshes, nodes
     doc["scenes"] = [{"name": name or "blendrig", "nodes": list(range(len(nodes)))}]

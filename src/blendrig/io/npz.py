@@ -18,14 +18,17 @@ combinations (``combination_members (C,n)`` padded with "", ``combination_method
 from __future__ import annotations
 
 import json
+import struct
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 from ..animation.curves import Animation
 from ..errors import BlendrigError, FormatError
-from ..rig import Combination, Inbetween, Part, Rig
+from . import _as_path
+from ..rig import UNITS, Combination, Inbetween, Part, Rig
 from .atomic import atomic_path
 
 __all__ = ["read_rig", "write_rig", "read_animation", "write_animation", "npz_kind"]
@@ -39,30 +42,105 @@ _HOLDS = {
 _USE = {"rig": "blendrig.load / read_rig", "animation": "blendrig.load_weights / read_animation", "sequence": "blendrig.io.sequence.load_sequence"}
 
 
-def load_npz(path) -> dict[str, np.ndarray]:
-    """All arrays of an .npz (never unpickling); a FormatError when it is not a readable npz."""
-    p = Path(path)
+#: Members stored uncompressed and at least this large are read straight from the file by
+#: ``load_npz(..., direct=True)`` (a take's frames, written by ``np.savez``): zipfile's checked
+#: stream reads a 100 MB member at a third of the disk's speed.
+DIRECT_BYTES = 1 << 20
+# What reading a broken archive or member can raise (zlib.error: a corrupted deflate stream;
+# BadZipFile: a bad CRC, a truncated directory; NotImplementedError: an unknown compression;
+# RuntimeError: an encrypted member).
+_BROKEN = (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error, KeyError, TypeError,
+           NotImplementedError, RuntimeError, OverflowError, UnicodeDecodeError, struct.error)
+
+
+def load_npz(path, *, direct: bool = False) -> dict[str, np.ndarray]:
+    """All arrays of an .npz (never unpickling); a FormatError naming the file (and the member)
+    when it is not a readable npz: not a zip archive, a single .npy renamed, a corrupted or
+    truncated member, a bad CRC, a header that claims more data than the member holds.
+
+    The arrays' total size is checked against :data:`blendrig.validate.MAX_MEMORY` before any is
+    read. ``direct``: read large uncompressed members straight from the file (no CRC check).
+    """
+    from ..validate import check_memory
+
+    p = _as_path(path, "path")
+    if p.is_dir():
+        raise FormatError(p, "is a folder, not a .npz file")
     if not p.is_file():
-        raise FormatError(p, "no such file")
+        from . import check_readable
+
+        check_readable(p)
     try:
-        with np.load(p, allow_pickle=False) as z:
-            if not isinstance(z, np.lib.npyio.NpzFile):
-                raise FormatError(p, "is a single .npy array, not an .npz archive")
-            return {k: z[k] for k in z.files}
+        zf = zipfile.ZipFile(p)
+    except _BROKEN:
+        try:
+            with open(p, "rb") as fh:
+                head = fh.read(6)
+        except OSError as exc:
+            raise FormatError(p, f"cannot read the file ({exc.strerror or exc})") from None
+        if head == b"\x93NUMPY":
+            raise FormatError(p, "is a single .npy array (renamed .npz?), not an .npz archive") from None
+        raise FormatError(p, "not a readable .npz file (not a zip archive, or a truncated one)") from None
+    out: dict[str, np.ndarray] = {}
+    name = None
+    try:
+        with zf, open(p, "rb") as raw:
+            members = [i for i in zf.infolist() if i.filename.endswith(".npy")]
+            check_memory(sum(i.file_size for i in members), f"reading the arrays of {p}")
+            for info in members:
+                name = info.filename
+                if direct and info.compress_type == zipfile.ZIP_STORED and info.file_size >= DIRECT_BYTES:
+                    out[name[:-4]] = _read_stored(p, raw, info)
+                else:
+                    with zf.open(info) as fh:
+                        out[name[:-4]] = _read_member(p, fh, info.file_size, name)
     except FormatError:
         raise
-    except ValueError as exc:
-        if "pickle" in str(exc).lower():
-            raise FormatError(p, "holds Python objects (pickled arrays); blendrig never unpickles files") from None
-        raise FormatError(p, f"not a readable .npz file ({exc})") from None
-    except (OSError, EOFError, zipfile.BadZipFile, KeyError) as exc:
-        raise FormatError(p, f"not a readable .npz file ({type(exc).__name__}: {exc})") from None
+    except BlendrigError:
+        raise
+    except _BROKEN as exc:
+        what = f" (member {name})" if name else ""
+        raise FormatError(p, f"not a readable .npz file{what}: {type(exc).__name__}: {exc}") from None
+    return out
+
+
+def _read_member(p: Path, fh, size: int, name: str) -> np.ndarray:
+    """One .npy member from the file object ``fh`` of ``size`` bytes, sized from its header
+    before anything is allocated."""
+    version = np.lib.format.read_magic(fh)
+    read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+    shape, fortran, dtype = read_header(fh)
+    if dtype.hasobject:
+        raise FormatError(p, f"array {name[:-4]!r} holds Python objects (pickled); blendrig never unpickles files")
+    count = int(np.prod(shape, dtype=object)) if shape else 1
+    need = count * dtype.itemsize
+    if need > size:  # size includes the header: a header claiming more is surely broken
+        raise FormatError(p, f"array {name[:-4]!r}: its header says shape {shape} of {dtype} ({need} bytes), "
+                             f"but the member holds {size} bytes; the file is truncated or corrupted")
+    arr = np.empty(count, dtype=dtype)
+    if need:
+        got = fh.readinto(memoryview(arr).cast("B"))
+        if got != need:
+            raise FormatError(p, f"array {name[:-4]!r} is truncated ({got} of {need} bytes)")
+    fh.read()  # to the end: zipfile checks the CRC there
+    return arr.reshape(shape[::-1]).T if fortran else arr.reshape(shape)
+
+
+def _read_stored(p: Path, raw, info) -> np.ndarray:
+    """An uncompressed member read from the file itself (past its local header)."""
+    raw.seek(info.header_offset)
+    local = raw.read(30)
+    if len(local) < 30 or local[:4] != b"PK\x03\x04":
+        raise FormatError(p, f"not a readable .npz file (member {info.filename}: bad local header)")
+    skip = int.from_bytes(local[26:28], "little") + int.from_bytes(local[28:30], "little")
+    raw.seek(info.header_offset + 30 + skip)
+    return _read_member(p, raw, info.file_size, info.filename)
 
 
 def save_npz(path, arrays: dict, *, compressed: bool = True) -> Path:
     """Write ``arrays`` to ``path`` atomically (the temporary file is passed as a file object
     so numpy does not append a second ``.npz``)."""
-    p = Path(path)
+    p = _as_path(path, "path")
     with atomic_path(p) as tmp, open(tmp, "wb") as fh:
         (np.savez_compressed if compressed else np.savez)(fh, **arrays)
     return p
@@ -71,7 +149,8 @@ def save_npz(path, arrays: dict, *, compressed: bool = True) -> Path:
 def npz_kind(data: dict) -> str | None:
     """"rig", "animation", "sequence" or None, from the ``kind`` key or else the keys present."""
     if "kind" in data:
-        return str(data["kind"])
+        k = np.asarray(data["kind"])
+        return str(k) if k.ndim == 0 and k.dtype.kind in "US" else f"(kind of shape {k.shape} {k.dtype})"
     if "neutral" in data and "deltas" in data:
         return "rig"
     if "frames" in data:
@@ -84,7 +163,12 @@ def npz_kind(data: dict) -> str | None:
 def expect_kind(path, data: dict, kind: str) -> None:
     got = npz_kind(data)
     if got == kind:
-        version = int(data.get("format_version", FORMAT_VERSION))
+        version = data.get("format_version", FORMAT_VERSION)
+        if not isinstance(version, int):
+            v = np.asarray(version)
+            if v.ndim != 0 or v.dtype.kind not in "iu":
+                raise FormatError(path, f"format_version must be an integer scalar; got {v.shape} {v.dtype}")
+            version = int(v)
         if version > FORMAT_VERSION:
             raise FormatError(path, f"format_version {version} is newer than this blendrig reads ({FORMAT_VERSION})")
         return
@@ -99,9 +183,15 @@ def _get(path, data: dict, key: str, shape=None, dtype=np.float64, optional: boo
             return None
         raise FormatError(path, f"missing array {key!r}")
     arr = data[key]
+    if dtype is not None and np.dtype(dtype).kind in "iu" and arr.dtype.kind not in "iub":
+        # an index array stored as floats: only whole numbers convert (1.5 is no vertex)
+        if arr.dtype.kind != "f" or (arr.size and not (np.isfinite(arr).all() and (arr == np.round(arr)).all()
+                                                       and np.abs(arr).max() < 2**62)):
+            raise FormatError(path, f"array {key!r} must hold integers; got {arr.dtype}"
+                                    + (" with fractions or non-finite values" if arr.dtype.kind == "f" else ""))
     try:
         arr = np.asarray(arr, dtype=dtype) if dtype is not None else arr
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise FormatError(path, f"array {key!r} has dtype {arr.dtype}; expected {np.dtype(dtype)}") from None
     if shape is not None and (arr.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, arr.shape))):
         want = "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
@@ -137,7 +227,7 @@ def _str_array(items) -> np.ndarray:
 # ---------------------------------------------------------------------- rigs
 def read_rig(path, *, units: str | None = None) -> Rig:
     """Read a rig .npz (``units`` overrides the stored units)."""
-    p = Path(path)
+    p = _as_path(path, "path")
     d = load_npz(p)
     expect_kind(p, d, "rig")
     neutral = _get(p, d, "neutral", (None, 3))
@@ -176,8 +266,14 @@ def read_rig(path, *, units: str | None = None) -> Rig:
     meta = _scalar_str(p, d, "metadata")
     try:
         metadata = json.loads(meta) if meta else {}
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, RecursionError) as exc:
         raise FormatError(p, f"metadata is not valid JSON ({exc})") from None
+    if not isinstance(metadata, dict):
+        raise FormatError(p, f"metadata must be a JSON object; got a JSON {type(metadata).__name__}")
+    stored_units = _scalar_str(p, d, "units")
+    check_units(units, "units")
+    if units is None and stored_units is not None and stored_units not in UNITS:
+        raise FormatError(p, f"units {stored_units!r} unknown; expected one of {', '.join(UNITS)}")
     try:
         return Rig(
             neutral, deltas, names, faces,
@@ -186,14 +282,32 @@ def read_rig(path, *, units: str | None = None) -> Rig:
             muted=_get(p, d, "muted", (K,), bool, optional=True), masks=masks,
             inbetweens=inb, combinations=comb,
             default_weights=_get(p, d, "default_weights", (K,), optional=True),
-            units=units if units is not None else _scalar_str(p, d, "units"),
+            units=units if units is not None else stored_units,
             polygon_ids=_get(p, d, "polygon_ids", (M,), np.int64, optional=True),
             metadata=metadata,
         )
     except FormatError:
         raise
-    except BlendrigError as exc:
+    except (BlendrigError, TypeError, ValueError, KeyError) as exc:
         raise FormatError(p, f"inconsistent rig: {exc}") from None
+
+
+def check_units(units, name: str = "units") -> None:
+    """None or one of the units blendrig knows (:data:`blendrig.rig.UNITS`)."""
+    if units is not None and units not in UNITS:
+        raise BlendrigError(f"{name} must be None or one of {', '.join(map(repr, UNITS))}; got {units!r}")
+
+
+def check_fits_float32(rig: Rig, what: str) -> None:
+    """A BlendrigError when a position or delta of ``rig`` is beyond float32's range (it would
+    be written as inf, which no reader accepts)."""
+    limit = float(np.finfo(np.float32).max)
+    for label, arr in (("neutral", rig.neutral), ("deltas", rig.deltas),
+                       *((f"in-between {b.name}", b.delta) for b in rig.inbetweens),
+                       *((f"combination {c.name}", c.delta) for c in rig.combinations)):
+        if arr.size and np.abs(arr).max() > limit:
+            raise BlendrigError(f"{what} {label} holds {np.abs(arr).max():.3g}, beyond float32's range "
+                                f"(±{limit:.3g}); write it in float64")
 
 
 def write_rig(rig: Rig, path, *, compressed: bool = True, dtype=None) -> Path:
@@ -207,6 +321,8 @@ def write_rig(rig: Rig, path, *, compressed: bool = True, dtype=None) -> Path:
     fdt = np.dtype(np.float64 if dtype is None else dtype)
     if fdt not in (np.dtype(np.float32), np.dtype(np.float64)):
         raise BlendrigError(f"dtype must be float32 or float64; got {fdt}")
+    if fdt == np.float32:
+        check_fits_float32(rig, "rig")
     a = {
         "kind": np.array("rig"), "format_version": np.array(FORMAT_VERSION),
         "neutral": rig.neutral.astype(fdt), "deltas": rig.deltas.astype(fdt), "names": _str_array(rig.names),
@@ -245,7 +361,7 @@ def read_animation(path) -> Animation:
     """Read an animation .npz: ``times (T,)``, ``weights (T,K)``, ``names (K,)``,
     ``interpolation``, optional ``in_tangents``/``out_tangents (T,K)`` and channels
     (``channel_names (C,)``, ``channel_values (C,T)``)."""
-    p = Path(path)
+    p = _as_path(path, "path")
     d = load_npz(p)
     expect_kind(p, d, "animation")
     times = _get(p, d, "times", (None,))

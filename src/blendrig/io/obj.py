@@ -9,6 +9,13 @@ vertices are never split at UV seams here. Polygons are fan-split as
 Parsing is vectorised: the lines of one kind (``v``, ``vt``, ``f``) are joined and parsed by numpy
 in one call; target files parse only their ``v`` lines and compare their face lines byte-wise
 with the neutral's (a full face parse happens only when the bytes differ).
+
+A file cut short is refused as truncated when its last data line (``v``, ``vt``, ``vn``, ``f``
+...) has no newline — every writer ends its lines (ICT's, MediaPipe's and blendrig's files do),
+and a cut at a random byte lands mid-line in all but one case in ~30 — or when it has texture
+coordinates or normals but no faces (writers put faces last). A cut exactly at a line end inside
+the vertices cannot be told from a point cloud (a valid OBJ) and reads as one. Texture and
+normal indices are checked against the ``vt``/``vn`` lines wherever a corner gives one.
 """
 
 from __future__ import annotations
@@ -19,9 +26,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import BlendrigError, FormatError
+from . import _as_path
 from ..geometry import fan_corners
 from ..rig import Rig
-from ._text import _WS, check_finite, format_rows, parse_numbers, token_counts
+from ._text import _WS, check_complete as _check_complete, check_finite, format_rows, parse_numbers, token_counts
 
 __all__ = ["read_obj", "write_obj", "read_obj_rig", "write_obj_rig"]
 
@@ -115,6 +123,7 @@ def _read(path: Path) -> bytes:
         raise FormatError(path, f"cannot read the file ({exc.strerror or exc})") from None
     if b"\0" in data[:4096]:
         raise FormatError(path, "not a text OBJ file (binary data)")
+    _check_complete(path, data)
     return data
 
 
@@ -131,11 +140,16 @@ def _parse(path: Path, *, faces: bool = True) -> _Obj:
     texcoords = _rows(path, ti, tp, "texture coordinate", 1, 2)
     check_finite(texcoords, path, "texture coordinate", ti + 1)
     obj.texcoords = texcoords
-    _parse_faces(path, obj, fi, vi, ti)
+    ni, _ = lines.select(b"vn")
+    if fi.size == 0 and (ti.size or ni.size):
+        # texture coordinates and normals exist for faces, which every writer puts after them
+        raise FormatError(path, f"the file has {ti.size} texture coordinates and {ni.size} normals but no "
+                                "faces: it looks truncated (faces come last in an OBJ)")
+    _parse_faces(path, obj, fi, vi, ti, ni)
     return obj
 
 
-def _parse_faces(path, obj: _Obj, fi, vi, ti) -> None:
+def _parse_faces(path, obj: _Obj, fi, vi, ti, ni) -> None:
     P = fi.shape[0]
     joined = obj.face_bytes
     sizes = token_counts(joined, P)
@@ -166,10 +180,18 @@ def _parse_faces(path, obj: _Obj, fi, vi, ti) -> None:
     line_of_corner = np.repeat(np.arange(P), sizes)
     obj.sizes = sizes
     obj.vidx = _resolve(path, ints[off], vi, fi, line_of_corner, obj.positions.shape[0], "vertex")
-    if C and (fields >= 2).all():
-        t = ints[off + 1]
-        if (t != 0).all():
-            obj.tidx = _resolve(path, t, ti, fi, line_of_corner, obj.texcoords.shape[0], "texture coordinate")
+    # texture and normal indices are checked wherever they are given (a corner without one
+    # is 0 here), so 'f 1/99 2 3' is an error even though these faces keep no UVs
+    has_t = fields >= 2
+    t = np.where(has_t, ints[np.minimum(off + 1, ints.shape[0] - 1)], 0) if C else np.zeros(0, np.int64)
+    given = t != 0
+    if given.any():
+        tidx = _resolve(path, t[given], ti, fi, line_of_corner[given], obj.texcoords.shape[0], "texture coordinate")
+        if given.all():
+            obj.tidx = tidx
+    n = np.where(fields >= 3, ints[np.minimum(off + 2, ints.shape[0] - 1)], 0) if C else np.zeros(0, np.int64)
+    if (n != 0).any():
+        _resolve(path, n[n != 0], ni, fi, line_of_corner[n != 0], ni.shape[0], "normal")
 
 
 def _resolve(path, raw, decl_lines, face_lines, line_of_corner, n, what) -> np.ndarray:
@@ -204,9 +226,10 @@ def read_obj(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarra
     polygon_ids : (M,) int64
         The source polygon of each triangle.
     """
-    p = Path(path)
-    if not p.is_file():
-        raise FormatError(p, "no such OBJ file")
+    from . import check_file
+
+    p = _as_path(path, "path")
+    check_file(p, "an OBJ")
     obj = _parse(p)
     faces, uvs, poly = obj.triangles()
     return obj.positions, faces, uvs, poly
@@ -233,7 +256,9 @@ def read_obj_rig(path, *, neutral=None, targets=None, units: str | None = None) 
     the target order, in-betweens, combinations, limits, masks and metadata.
     """
     from ._folder import find_rig_files, read_sidecar_rig
+    from .npz import check_units
 
+    check_units(units)
     files = find_rig_files(path, ".obj", neutral=neutral, targets=targets)
     base = _parse(files.neutral)
     faces, uvs, poly = base.triangles()
@@ -353,7 +378,7 @@ def write_obj(path, positions, faces, uvs=None, polygon_ids=None) -> Path:
 
     pos, f, uv, pid = _validate_mesh(positions, faces, uvs, polygon_ids)
     block = _FaceBlock(f, uv, pid)
-    p = Path(path)
+    p = _as_path(path, "path")
     with atomic_path(p) as tmp:
         _write_text(tmp, "# written by blendrig\n", pos, block)
     return p
@@ -366,7 +391,7 @@ def single_mesh_path(rig: Rig, path, suffix: str) -> Path | None:
     A mesh file holds one mesh, so a rig with targets cannot go there: that is a BlendrigError
     naming the folder path that would hold it.
     """
-    p = Path(path)
+    p = _as_path(path, "path")
     if p.suffix.lower() != suffix or p.is_dir():
         return None
     n = rig.K + len(rig.inbetweens) + len(rig.combinations)

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import BlendrigError, FormatError
+from . import _as_path
 from ..rig import Rig
 from ._text import check_finite, parse_numbers, token_counts
 
@@ -56,7 +57,12 @@ def _header(p: Path, data: bytes):
                 if not elements:
                     raise FormatError(p, f"header line {n}: property before any element")
                 if words[1] == "list":
-                    elements[-1][2].append((words[4], _TYPES[words[2]], _TYPES[words[3]]))
+                    count_t, item_t = _TYPES[words[2]], _TYPES[words[3]]
+                    if count_t[0] == "f" or (words[4] in ("vertex_indices", "vertex_index") and item_t[0] == "f"):
+                        # a float index would be truncated to some vertex: never a valid face
+                        raise FormatError(p, f"header line {n}: list {words[4]!r} has {'count' if count_t[0] == 'f' else 'index'} "
+                                             f"type {words[2] if count_t[0] == 'f' else words[3]}; it must be an integer type")
+                    elements[-1][2].append((words[4], count_t, item_t))
                 else:
                     elements[-1][2].append((words[2], _TYPES[words[1]], None))
             else:
@@ -82,7 +88,10 @@ def read_ply(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarra
         Per-corner texture coordinates from per-vertex u/v properties, when present.
     polygon_ids : (M,) int64
     """
-    p = Path(path)
+    from . import check_file
+
+    p = _as_path(path, "path")
+    check_file(p, "a PLY")
     try:
         data = p.read_bytes()
     except OSError as exc:
@@ -210,6 +219,9 @@ def _read_ascii(p, body: bytes, elements):
         if len(props) != 1 or _face_list(props) is None:
             out[name] = {}  # lists mixed with other properties: not needed, skipped
             continue
+        if count and counts.min() < 1:
+            bad = int(np.flatnonzero(counts < 1)[0])
+            raise FormatError(p, f"{name} {bad}: an empty line where a list was expected (truncated?)")
         off = np.cumsum(counts) - counts
         sizes = vals[off] if count else np.zeros(0)
         if count and ((sizes != np.round(sizes)) | (sizes + 1 != counts)).any():
@@ -240,7 +252,7 @@ def write_ply(path, positions, faces, *, polygon_ids=None, dtype=np.float64) -> 
 
     pos, f, _, pid = _validate_mesh(positions, faces, None, polygon_ids)
     data = _ply_bytes(pos, f, pid, dtype)
-    p = Path(path)
+    p = _as_path(path, "path")
     with atomic_path(p) as tmp:
         tmp.write_bytes(data)
     return p
@@ -267,6 +279,8 @@ def _ply_bytes(pos, faces, polygon_ids, dtype, face_cache=None) -> bytes:
     dt = np.dtype(dtype)
     if dt not in (np.dtype(np.float32), np.dtype(np.float64)):
         raise BlendrigError(f"dtype must be float32 or float64; got {dt}")
+    if dt == np.float32 and pos.size and np.abs(pos).max() > np.finfo(np.float32).max:
+        raise BlendrigError(f"a position holds {np.abs(pos).max():.3g}, beyond float32's range; write it in float64")
     P, fbytes = face_cache if face_cache is not None else _face_bytes(faces, polygon_ids)
     kind = "double" if dt == np.float64 else "float"
     head = (
@@ -282,7 +296,9 @@ def read_ply_rig(path, *, neutral=None, targets=None, units: str | None = None) 
     :func:`blendrig.io.obj.read_obj_rig` with .ply files. Targets must have the neutral's
     vertex count and faces."""
     from ._folder import find_rig_files, read_sidecar_rig
+    from .npz import check_units
 
+    check_units(units)
     files = find_rig_files(path, ".ply", neutral=neutral, targets=targets)
     base, faces, uvs, poly = read_ply(files.neutral)
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..validate import as_array, readonly
 from ..errors import BlendrigError, FormatError, ShapeError
+from . import _as_path
 
 __all__ = ["Sequence", "load_sequence", "save_sequence", "natural_key"]
 
@@ -105,10 +106,14 @@ def load_sequence(path, *, rig=None) -> Sequence:
         Checks the vertex count; for a glb it is the rig the animation drives (default the
         file's own rig).
     """
-    p = Path(path)
-    if not p.exists():
-        raise FormatError(p, "no such file or folder")
+    from . import check_readable
+
+    p = _as_path(path, "path")
+    check_readable(p)
     suffix = p.suffix.lower()
+    if p.is_dir() and suffix in (".npz", ".glb", ".gltf", ".csv") and not any(
+            q.suffix.lower() in (".obj", ".ply") for q in p.iterdir()):
+        raise FormatError(p, f"is a folder, not a {suffix} file")
     if p.is_dir():
         seq = _load_folder(p)
     elif suffix == ".npz":
@@ -136,44 +141,10 @@ def _mesh_reader(suffix: str):
 
 def _read_npz(p: Path) -> dict:
     """:func:`blendrig.io.npz.load_npz`, reading large uncompressed members (a take's frames,
-    written by ``np.savez``) straight from the file: zipfile's checked stream reads a 100 MB
-    member at a third of the disk's speed."""
-    import zipfile
-
+    written by ``np.savez``) straight from the file."""
     from .npz import load_npz
 
-    try:
-        with zipfile.ZipFile(p) as zf:
-            infos = zf.infolist()
-    except (OSError, zipfile.BadZipFile):
-        return load_npz(p)  # its message
-    big = [i for i in infos if i.filename.endswith(".npy") and i.compress_type == zipfile.ZIP_STORED
-           and i.file_size >= _DIRECT_BYTES]
-    if not big:
-        return load_npz(p)
-    d = {}
-    with np.load(p, allow_pickle=False) as z:
-        small = [k for k in z.files if k + ".npy" not in {i.filename for i in big}]
-        for k in small:
-            d[k] = z[k]
-    with open(p, "rb") as fh:
-        for info in big:
-            fh.seek(info.header_offset)
-            local = fh.read(30)
-            if len(local) < 30 or local[:4] != b"PK\x03\x04":
-                raise FormatError(p, f"not a readable .npz file (member {info.filename})")
-            skip = int.from_bytes(local[26:28], "little") + int.from_bytes(local[28:30], "little")
-            fh.seek(info.header_offset + 30 + skip)
-            try:
-                arr = np.lib.format.read_array(fh, allow_pickle=False)
-            except (ValueError, OSError) as exc:
-                raise FormatError(p, f"not a readable .npz file ({info.filename}: {exc})") from None
-            d[info.filename[:-4]] = arr
-    return d
-
-
-# Uncompressed members at least this large are read directly (see _read_npz).
-_DIRECT_BYTES = 1 << 20
+    return load_npz(p, direct=True)
 
 
 def _load_npz(p: Path) -> Sequence:
@@ -208,7 +179,9 @@ def _frames_array(p: Path, d: dict) -> np.ndarray:
 
 
 def _load_folder(folder: Path) -> Sequence:
-    files = [f for f in folder.iterdir() if f.is_file() and f.suffix.lower() in (".obj", ".ply")]
+    from ._folder import mesh_files
+
+    files = mesh_files(folder, (".obj", ".ply"))
     kinds = {f.suffix.lower() for f in files}
     if not files:
         raise FormatError(folder, "no .obj or .ply frames in the folder")
@@ -296,7 +269,7 @@ def save_sequence(seq: Sequence, path, *, rig=None, faces=None, overwrite: bool 
     """
     if not isinstance(seq, Sequence):
         raise BlendrigError(f"seq must be a Sequence; got {type(seq).__name__}")
-    p = Path(path)
+    p = _as_path(path, "path")
     if p.suffix.lower() == ".npz":
         return _save_npz(seq, p)
     if seq.missing.any():

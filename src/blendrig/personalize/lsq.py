@@ -317,16 +317,13 @@ def heldout_sse(theta: np.ndarray, normal: Normal) -> float:
     return max(normal.sq - 2.0 * cross + quad, 0.0)
 
 
-def frame_mse(frames, A: np.ndarray, theta: np.ndarray, offset: np.ndarray, rows=None,
-              cols=None) -> np.ndarray:
+def frame_mse(frames, A: np.ndarray, theta: np.ndarray, offset: np.ndarray, rows=None) -> np.ndarray:
     """Per-frame MSE (mean over vertices of the squared distance) of ``a_j Θ + n0`` against
-    frame j, chunk by chunk. ``rows`` limits the work to some frames (others get NaN);
-    ``cols`` (indices into the 3V coordinates) estimates it from those coordinates alone
-    (scaled to the whole face: the mean over them, times 3)."""
-    return frame_mses(frames, A, [theta], offset, rows, cols)[0]
+    frame j, chunk by chunk. ``rows`` limits the work to some frames (others get NaN)."""
+    return frame_mses(frames, A, [theta], offset, rows)[0]
 
 
-def frame_mses(frames, A: np.ndarray, thetas, offset: np.ndarray, rows=None, cols=None) -> list[np.ndarray]:
+def frame_mses(frames, A: np.ndarray, thetas, offset: np.ndarray, rows=None) -> list[np.ndarray]:
     """:func:`frame_mse` of several models in one pass over the frames (each chunk is centred
     in float64 once). The chunks are shared out to one thread per core, each on one-thread
     BLAS (as the normal sums are): every chunk writes its own rows, so the result does not
@@ -338,20 +335,15 @@ def frame_mses(frames, A: np.ndarray, thetas, offset: np.ndarray, rows=None, col
     if rows is not None:
         mask[np.asarray(rows, np.int64)] = True
     flat = frames.reshape(T, -1)
-    scale = V
-    if cols is not None:
-        cols = np.asarray(cols, np.int64)
-        off, thetas, scale = off[cols], [th[:, cols] for th in thetas], len(cols) / 3.0
 
     def work(sl) -> None:
         m = mask[sl]
         idx = sl if m.all() else np.arange(sl.start, sl.stop)[m]
-        src = flat[idx] if cols is None else flat[idx][:, cols]
-        X = np.subtract(src, off, dtype=np.float64)
+        X = np.subtract(flat[idx], off, dtype=np.float64)
         for out, theta in zip(outs, thetas):
             R = A[idx] @ theta
             np.subtract(X, R, out=R)
-            out[idx] = np.einsum("ij,ij->i", R, R) / scale
+            out[idx] = np.einsum("ij,ij->i", R, R) / V
 
     todo = [sl for sl in chunks(T, V, frames=SUM_FRAMES) if mask[sl].any()]
     with one_blas_thread():
@@ -359,24 +351,18 @@ def frame_mses(frames, A: np.ndarray, thetas, offset: np.ndarray, rows=None, col
     return outs
 
 
-def residuals(frames, A: np.ndarray, theta: np.ndarray, offset: np.ndarray, idx, dtype=np.float32,
-              cols=None) -> np.ndarray:
+def residuals(frames, A: np.ndarray, theta: np.ndarray, offset: np.ndarray, idx, dtype=np.float32) -> np.ndarray:
     """Residuals ``F_j − (a_j Θ + n0)`` of the frames ``idx``, (len(idx), 3V) in ``dtype``
-    (chunks shared out to the cores as in :func:`frame_mses`); ``cols`` keeps only those
-    coordinates, (len(idx), len(cols))."""
+    (chunks shared out to the cores as in :func:`frame_mses`)."""
     idx = np.asarray(idx, np.int64)
     V = frames.shape[1]
     off = np.asarray(offset, np.float64).reshape(-1)
-    if cols is not None:
-        cols = np.asarray(cols, np.int64)
-        off, theta = off[cols], theta[:, cols]
-    out = np.empty((len(idx), len(off)), dtype)
+    out = np.empty((len(idx), 3 * V), dtype)
     step = max(1, min(SUM_FRAMES, CHUNK_BYTES // (24 * V)))
 
     def work(s: int) -> None:
         sel = idx[s:s + step]
-        src = np.asarray(frames[sel]).reshape(len(sel), -1)
-        R = np.asarray(src if cols is None else src[:, cols], np.float64) - off
+        R = np.asarray(frames[sel], np.float64).reshape(len(sel), -1) - off
         R -= A[sel] @ theta
         out[s:s + len(sel)] = R
 

@@ -45,9 +45,9 @@ DEFAULT_TIE = 1e3
 DETECT_RIDGE = 1.0
 # Refits of the broken-frame judge at most (each without every candidate so far).
 DETECT_PASSES = 4
-# Coordinates the judge's frame errors and residuals are measured on at most (a fixed random
-# subset: a glitch and a missing shape both move many vertices, and the judge only ranks and
-# compares frames; the fits themselves use every coordinate).
+# Coordinates the judge's frame errors and residuals are measured on at most (the vertices of
+# a fixed random subset: a glitch and a missing shape both move many vertices, and the judge
+# only ranks and compares frames; the fits themselves use every coordinate).
 DETECT_COORDS = 8000
 EXCLUDE_MODES = ("auto", "paper", "none")
 # Ridge (virtual frames) holding a delta at the template's outside the template target's support.
@@ -420,20 +420,26 @@ def _detect(template, frames, W, A, offset, train, options, sums) -> tuple[np.nd
         opts["temporal"] = is_take(W)
     z, ratio = opts.get("z", 10.0), opts.get("ratio", 4.0)
     usable = np.ones(len(W), bool)  # held-out frames are judged too (by the train fit)
-    n = 3 * template.V
-    cols = None if n <= DETECT_COORDS else np.sort(np.random.default_rng(0).choice(n, DETECT_COORDS, replace=False))
+    # the judge looks at a fixed random subset of the vertices, copied out once
+    V = template.V
+    if 3 * V > DETECT_COORDS:
+        verts = np.sort(np.random.default_rng(0).choice(V, DETECT_COORDS // 3, replace=False))
+        seen, seen_off = np.ascontiguousarray(frames[:, verts]), offset[verts]
+        coords = (verts[:, None] * 3 + np.arange(3)).ravel()
+    else:
+        seen, seen_off, coords = frames, offset, slice(None)
     out = np.zeros(0, np.int64)
     for _ in range(DETECT_PASSES):
         rows = np.setdiff1d(train, out)
         fit = fit_lr(template, frames, W, ridge=DETECT_RIDGE, train=rows,
                      normals=sums.without(out), tie=None)
-        mse = lsq.frame_mse(frames, A, fit.theta, offset, cols=cols)
+        theta = fit.theta[:, coords]
+        mse = lsq.frame_mse(seen, A, theta, seen_off)
         cand, _ = candidates(mse, usable, z, ratio)
         # a frame once a candidate stays out of the judge: otherwise the fit bends back to it
         new = np.union1d(out, cand)
         if len(new) == len(out):
             break
         out = new
-    report = detect_broken(mse, lambda idx: lsq.residuals(frames, A, fit.theta, offset, idx, cols=cols),
-                           usable, **opts)
+    report = detect_broken(mse, lambda idx: lsq.residuals(seen, A, theta, seen_off, idx), usable, **opts)
     return report.broken, report

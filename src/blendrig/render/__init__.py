@@ -4,7 +4,9 @@ No display and no GPU: a z-buffer triangle rasterizer written with numba (:mod:`
 each frame at 2x the requested size and box-filters it down (anti-aliasing). :mod:`.camera`
 frames a mesh; :mod:`.image` renders one mesh (:func:`render_image`) and writes PNGs;
 :mod:`.compose` lays out annotated sheets (grids, comparisons with heat maps and colour bars,
-a rig's targets). The modules import one way: camera ← image ← compose.
+a rig's targets); :mod:`.scene` draws a whole glTF scene (every mesh, textures, skeleton) with
+the textured rasterizer of :mod:`.textured`. The modules import one way: camera ← image ←
+compose ← scene.
 
 >>> from blendrig.render import Camera, render_image, save_png      # doctest: +SKIP
 >>> cam = Camera.fit(frames, view="front")           # one framing for a whole performance
@@ -13,7 +15,8 @@ a rig's targets). The modules import one way: camera ← image ← compose.
 
 from .camera import PROJECTIONS, VIEWS, Camera
 from .compose import render_comparison, render_frame, render_grid, render_rig
-from .image import render_image, save_png
+from .image import render_image, save_image, save_png
+from .scene import render_scene
 
 __all__ = ["Camera", "render_image", "render_frame", "render_grid", "render_comparison",
-           "render_rig", "save_png", "VIEWS", "PROJECTIONS"]
+           "render_rig", "render_scene", "save_png", "save_image", "VIEWS", "PROJECTIONS"]

@@ -18,7 +18,7 @@ from ..validate import as_array, check_choice
 from .camera import Camera
 from .raster import downsample, rasterize, shade
 
-__all__ = ["render_image", "save_png", "SHADINGS"]
+__all__ = ["render_image", "save_png", "save_image", "IMAGE_SUFFIXES", "SHADINGS"]
 
 SHADINGS = ("smooth", "flat")
 BASE_COLOR = (0.78, 0.76, 0.74)
@@ -194,3 +194,30 @@ def save_png(image, path) -> "Path":
     with atomic_path(path, suffix=".png.tmp") as tmp:
         Image.fromarray(a).save(tmp, format="PNG")
     return Path(path)
+
+
+#: What :func:`save_image` writes, by suffix.
+IMAGE_SUFFIXES = {".png": "PNG", ".jpg": "JPEG", ".jpeg": "JPEG"}
+
+
+def save_image(image, path, *, quality: int = 92) -> "Path":
+    """Write an (H, W, 3) uint8 image as PNG or JPEG by the path's suffix (.png, .jpg, .jpeg),
+    atomically; any other suffix is a BlendrigError listing these."""
+    from pathlib import Path
+
+    from PIL import Image
+
+    from ..io.atomic import atomic_path
+
+    p = Path(path)
+    fmt = IMAGE_SUFFIXES.get(p.suffix.lower())
+    if fmt is None:
+        raise BlendrigError(f"{p}: images are written as {', '.join(IMAGE_SUFFIXES)}; got suffix {p.suffix or '(none)'!r}")
+    if fmt == "PNG":
+        return save_png(image, p)
+    a = np.asarray(image)
+    if a.ndim != 3 or a.shape[2] not in (3, 4) or a.dtype != np.uint8:
+        raise ShapeError(f"image must be a (H, W, 3) or (H, W, 4) uint8 array; got shape {a.shape}, dtype {a.dtype}")
+    with atomic_path(p, suffix=p.suffix + ".tmp") as tmp:
+        Image.fromarray(a[..., :3]).save(tmp, format="JPEG", quality=int(quality))
+    return p

@@ -26,6 +26,43 @@ __all__ = ["solve_weights", "frame_errors"]
 NAN_MODES = ("skip", "error")
 
 
+# The rigid options solve_weights checks itself, with what each must be (align_frames' own
+# checks cover robust and loss, and unknown names).
+_RIGID_NUMBERS = {"trim": (0.0, 0.9, True), "tuning": (0.0, np.inf, False), "tol": (0.0, np.inf, False)}
+
+
+def _rigid_options(rigid: dict, rig: Rig) -> dict:
+    """``rigid={...}`` with each value checked, so a wrong type is a BlendrigError naming the
+    option (never a TypeError from inside the alignment)."""
+    out = {}
+    for key, value in rigid.items():
+        label = f"rigid[{key!r}]"
+        if key in ("vertex_ids", "vertices"):
+            out[key] = check_ids(value, label, rig.V, min_count=3)
+        elif key == "scale":
+            if not isinstance(value, (bool, np.bool_)):
+                raise BlendrigError(f"{label} must be True or False; got {value!r:.40}")
+            out[key] = bool(value)
+        elif key == "max_iter":
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise BlendrigError(f"{label} must be a positive integer; got {value!r:.40}")
+            out[key] = int(value)
+        elif key in _RIGID_NUMBERS:
+            lo, hi, closed = _RIGID_NUMBERS[key]
+            if key == "tuning" and value is None:
+                out[key] = None
+                continue
+            ok = isinstance(value, (int, float, np.number)) and not isinstance(value, bool)
+            v = float(value) if ok else float("nan")
+            if not (np.isfinite(v) and (lo <= v if closed else lo < v) and v <= hi):
+                rng = f"in [{lo:g}, {hi:g}]" if closed else "a finite number > 0"
+                raise BlendrigError(f"{label} must be {rng}; got {value!r:.40}")
+            out[key] = v
+        else:
+            out[key] = value  # names and the remaining options: align_observed checks them
+    return out
+
+
 def _confidences(confidences, V: int, vertices) -> np.ndarray | None:
     if confidences is None:
         return None
@@ -153,8 +190,10 @@ def solve_weights(
     dtype = np.dtype(dtype)
     if dtype not in (np.float32, np.float64):
         raise BlendrigError(f"dtype must be float32 or float64; got {dtype}")
-    if rigid not in (False, True) and not isinstance(rigid, dict):
-        raise BlendrigError(f"rigid must be True, False or a dict of align_frames options; got {rigid!r}")
+    if rigid is not False and rigid is not True and not isinstance(rigid, dict):
+        raise BlendrigError(f"rigid must be True, False or a dict of align_frames options; got {rigid!r:.60}")
+    if isinstance(rigid, dict):
+        rigid = _rigid_options(rigid, rig)
     K = rig.K
     verts = None if vertex_ids is None else check_ids(vertex_ids, "vertex_ids", rig.V, unique=True)
     arr, single = _frames(rig, frames, verts)

@@ -1,0 +1,304 @@
+"""Head and eye motion on glTF nodes: which node each moving part drives, and its channels.
+
+The parts (:mod:`blendrig.animation.rotations`): ``Head``, ``LeftEye``, ``RightEye``. Each is
+bound to one node of the file, found by name unless ``bind`` names it:
+
+* an eye: a node whose name says eye and left/right (``LeftEye``, ``eyeLeft``, ``eye_L``,
+  ``Eye.L``, ``grp_eyeLeft``, ``mixamorig:LeftEye``; not eyelids, lashes, brows or ``*_end``),
+  a joint first, then a node the file already rotates, then the outermost of a chain;
+* the head: a joint named head (``Head``, ``mixamorig:Head``; not ``HeadTop_End``); else a node
+  named head above every face mesh and both eyes; else the lowest common ancestor of the face
+  meshes and eye nodes (the root of the face: facecap's ``grp_transform``).
+
+Nodes holding a skinned mesh never bind (glTF ignores their transform). The front of a glTF
+asset faces +z (glTF 2.0 §3.4), so the subject's left is +x: when both eyes are found by name and
+the "left" one lies at the subject's right (facecap names its eyes from the viewer's side), the
+two are swapped. A part binds to nothing when no node fits; the caller reports it.
+
+The rotation ``R(t)`` of a part is in the model axes (x to the subject's left, y up, z out of the
+face). A node turns about its own origin: its local rotation becomes ``Rp^T R Rp · R_rest``
+(``Rp`` its parent's world rotation at rest). With the head translation (HeadX/Y/Z: a solve's head
+pose ``x -> R x + t`` about the model origin) the head node's world transform becomes
+``H · W_rest`` with ``H(x) = R x + t``.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+
+from ..animation.rotations import GROUPS, group_of, motion_groups
+from ..errors import BlendrigError
+from .gltf_nodes import local_matrix, node_parents, world_matrices
+
+__all__ = ["Binding", "bind_parts", "node_tracks", "write_tracks", "posed_nodes", "face_nodes"]
+
+_EXCLUDE = {"lid", "lids", "lash", "lashes", "brow", "brows", "socket", "end", "target", "look", "top",
+            "tear", "shadow", "occlusion", "highlight", "spec"}
+_LEFT, _RIGHT = {"l", "left", "lft"}, {"r", "right", "rgt"}
+
+
+@dataclass(frozen=True)
+class Binding:
+    """Part ``group`` drives ``nodes[node]`` (named ``name``); ``how`` says why that node."""
+
+    group: str
+    node: int
+    name: str
+    how: str
+
+
+def _tokens(name: str) -> list[str]:
+    base = re.split(r"[:|]", name)[-1]
+    base = re.sub(r"([a-z0-9])([A-Z])", r"\1 \2", base)
+    return [t for t in re.split(r"[^a-z0-9]+", base.lower()) if t]
+
+
+def _label(doc: dict, i: int) -> str:
+    n = doc["nodes"][i].get("name")
+    return n if isinstance(n, str) and n else f"nodes[{i}]"
+
+
+def _is_eye(tokens: list[str], side: set) -> bool:
+    eye = any(t in ("eye", "eyeball", "eyes") for t in tokens)
+    glued = any(re.fullmatch(r"(eye|eyeball)(l|r|left|right)", t) for t in tokens)
+    sided = any(t in side for t in tokens) or any(re.fullmatch(r"(eye|eyeball)" + s, t) for t in tokens for s in side)
+    return (eye or glued) and sided and not _EXCLUDE.intersection(tokens)
+
+
+def _is_head(tokens: list[str]) -> bool:
+    return "head" in tokens and not _EXCLUDE.intersection(tokens) and "mesh" not in tokens
+
+
+def _context(doc: dict):
+    nodes = doc.get("nodes", []) or []
+    joints = {j for s in doc.get("skins", []) or [] for j in (s.get("joints") or []) if isinstance(j, int)}
+    skinned = {i for i, n in enumerate(nodes) if "skin" in n and "mesh" in n}
+    rotated = {c.get("target", {}).get("node") for a in doc.get("animations", []) or []
+               for c in a.get("channels", []) or [] if c.get("target", {}).get("path") == "rotation"}
+    return nodes, node_parents(nodes), joints, skinned, rotated
+
+
+def _ancestors(parents: dict, i: int) -> list[int]:
+    out = [i]
+    while out[-1] in parents:
+        out.append(parents[out[-1]])
+    return out
+
+
+def face_nodes(doc: dict) -> list[int]:
+    """Nodes that show a mesh with morph targets (the face and what moves with it)."""
+    meshes = doc.get("meshes", []) or []
+    morph = {mi for mi, m in enumerate(meshes) if any(p.get("targets") for p in m.get("primitives", []) or [])}
+    return [i for i, n in enumerate(doc.get("nodes", []) or []) if n.get("mesh") in morph]
+
+
+def _pick(cands: list[int], joints, rotated, parents) -> tuple[int, str] | None:
+    if not cands:
+        return None
+    for pool, how in (([c for c in cands if c in joints], "a joint found by name"),
+                      ([c for c in cands if c in rotated], "a node found by name, already rotated by the file")):
+        if pool:
+            return min(pool, key=lambda c: len(_ancestors(parents, c))), how
+    return min(cands, key=lambda c: len(_ancestors(parents, c))), "a node found by name"
+
+
+def _find(doc: dict, group: str, found: dict[str, int]) -> tuple[int, str] | str:
+    nodes, parents, joints, skinned, rotated = _context(doc)
+    names = [_tokens(n.get("name")) if isinstance(n.get("name"), str) else [] for n in nodes]
+    ok = [i for i in range(len(nodes)) if i not in skinned]
+    if group in ("LeftEye", "RightEye"):
+        side = _LEFT if group == "LeftEye" else _RIGHT
+        hit = _pick([i for i in ok if _is_eye(names[i], side)], joints, rotated, parents)
+        return hit if hit else f"no node named like an eye ({'left' if side is _LEFT else 'right'})"
+    heads = [i for i in ok if _is_head(names[i])]
+    hit = _pick([i for i in heads if i in joints], joints, rotated, parents)
+    if hit:
+        return hit
+    below = face_nodes(doc) + [found[g] for g in ("LeftEye", "RightEye") if g in found]
+    if not below:
+        return "no head joint, and no face mesh to find the root of the face from"
+    chains = [_ancestors(parents, i) for i in below]
+    common = [a for a in chains[0] if all(a in c for c in chains[1:])]
+    named = [i for i in heads if i in common]
+    if named:
+        return named[0], "a node found by name, above the face meshes and eyes"
+    if common:
+        return common[0], "the root of the face meshes and eyes"
+    return "no head joint, and the face meshes and eyes have no common parent node"
+
+
+def bind_parts(doc: dict, groups, bind: Mapping[str, str | int | None] | None = None, path=None):
+    """Bind the parts ``groups`` to nodes: ``(bindings {group: Binding}, unbound {group: reason})``.
+
+    ``bind`` maps a part or one of its channels (``LeftEye`` or ``LeftEyeYaw``) to a node name or
+    index (None or "" leaves the part unbound). A name that is no node is a BlendrigError listing
+    what was meant.
+    """
+    nodes = doc.get("nodes", []) or []
+    forced: dict[str, int | None] = {}
+    for key, value in dict(bind or {}).items():
+        g = group_of(str(key))
+        if g is None:
+            raise BlendrigError(f"--bind {key}=...: {key!r} is no head or eye channel; bind one of "
+                                f"{', '.join(GROUPS)} (or a channel such as LeftEyeYaw)")
+        if value is None or value == "":
+            forced[g] = None
+            continue
+        if isinstance(value, int) and not isinstance(value, bool) and 0 <= value < len(nodes):
+            forced[g] = value
+            continue
+        hits = [i for i, n in enumerate(nodes) if n.get("name") == value or str(i) == str(value)]
+        if not hits:
+            named = [n.get("name") for n in nodes if isinstance(n.get("name"), str)]
+            raise BlendrigError(f"--bind {key}={value}: {path or 'the file'} has no node named {value!r}; "
+                                f"nodes: {', '.join(named[:40]) or '(none named)'}")
+        forced[g] = hits[0]
+    bound: dict[str, Binding] = {}
+    unbound: dict[str, str] = {}
+    order = [g for g in ("LeftEye", "RightEye", "Head") if g in set(groups)]
+    for g in order:
+        if g in forced:
+            if forced[g] is None:
+                unbound[g] = "left unbound by --bind"
+            else:
+                bound[g] = Binding(g, forced[g], _label(doc, forced[g]), "--bind")
+            continue
+        hit = _find(doc, g, {k: b.node for k, b in bound.items()})
+        if isinstance(hit, str):
+            unbound[g] = hit
+        else:
+            bound[g] = Binding(g, hit[0], _label(doc, hit[0]), hit[1])
+    _by_side(doc, bound)
+    for g, b in list(bound.items()):
+        n = nodes[b.node]
+        if "skin" in n and "mesh" in n:
+            unbound[g] = f"node {b.name!r} holds a skinned mesh (glTF ignores its transform)"
+            del bound[g]
+        elif "matrix" in n and _trs(n) is None:
+            unbound[g] = f"node {b.name!r} has a sheared matrix transform, which glTF cannot animate"
+            del bound[g]
+    return bound, unbound
+
+
+def _by_side(doc: dict, bound: dict[str, Binding]) -> None:
+    """Swap eyes found by name when the "left" one lies at the subject's right (-x)."""
+    left, right = bound.get("LeftEye"), bound.get("RightEye")
+    if left is None or right is None or "--bind" in (left.how, right.how):
+        return
+    world, _ = world_matrices(doc.get("nodes", []) or [], doc)
+    if world[left.node][0, 3] < world[right.node][0, 3]:
+        note = "; it lies at the subject's {} (+x in glTF): the file names its eyes from the viewer's side"
+        bound["LeftEye"] = Binding("LeftEye", right.node, right.name, right.how + note.format("left"))
+        bound["RightEye"] = Binding("RightEye", left.node, left.name, left.how + note.format("right"))
+
+
+def _trs(node: dict):
+    """(t, R, s) of a node's local transform, or None when a matrix holds shear."""
+    m = local_matrix(node)
+    L = m[:3, :3]
+    s = np.linalg.norm(L, axis=0)
+    if np.any(s == 0):
+        return None
+    R = L / s
+    if np.linalg.det(R) < 0:
+        R[:, 0], s[0] = -R[:, 0], -s[0]
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6):
+        return None
+    return m[:3, 3].copy(), R, s
+
+
+def _rotation_part(M: np.ndarray) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(M)
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        R = U @ np.diag([1, 1, -1]) @ Vt
+    return R
+
+
+def _quats(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(R).as_quat()  # (x, y, z, w): glTF's order
+    # consecutive keys on one hemisphere, so a player's slerp takes the short way
+    flip = np.cumsum(np.concatenate([[0], (np.sum(q[1:] * q[:-1], axis=1) < 0).astype(int)])) % 2 == 1
+    q[flip] *= -1
+    return q
+
+
+def node_tracks(doc: dict, bound: dict[str, Binding], channels: Mapping[str, np.ndarray]) -> dict[int, dict]:
+    """Local ``{"rotation": (T,4) xyzw, "translation": (T,3) or None}`` of each bound node."""
+    nodes = doc.get("nodes", []) or []
+    world, _ = world_matrices(nodes, doc)
+    parents = node_parents(nodes)
+    out: dict[int, dict] = {}
+    for g, data in motion_groups(channels).items():
+        if g not in bound:
+            continue
+        ni = bound[g].node
+        t0, R0, _ = _trs(nodes[ni])
+        P = world[parents[ni]] if ni in parents else np.eye(4)
+        Rp = _rotation_part(P[:3, :3])
+        Rw = data["rotation"]  # (T,3,3) in model axes
+        local = np.einsum("ji,tjk,kl,lm->tim", Rp, Rw, Rp, R0)
+        track = {"rotation": _quats(local), "translation": None}
+        if data["translation"] is not None:
+            o = world[ni][:3, 3]
+            moved = np.einsum("tij,j->ti", Rw, o) + data["translation"]
+            Pinv = np.linalg.inv(P)
+            track["translation"] = moved @ Pinv[:3, :3].T + Pinv[:3, 3]
+        out[ni] = track
+    return out
+
+
+def posed_nodes(doc: dict, tracks: dict[int, dict], frame: int) -> list[dict]:
+    """A copy of ``doc["nodes"]`` with each tracked node at key ``frame`` (for rendering)."""
+    nodes = [dict(n) for n in doc.get("nodes", []) or []]
+    for ni, tr in tracks.items():
+        t0, _, s = _trs(nodes[ni])
+        n = {k: v for k, v in nodes[ni].items() if k not in ("matrix", "translation", "rotation", "scale")}
+        n["translation"] = [float(x) for x in (tr["translation"][frame] if tr["translation"] is not None else t0)]
+        n["rotation"] = [float(x) for x in tr["rotation"][frame]]
+        n["scale"] = [float(x) for x in s]
+        nodes[ni] = n
+    return nodes
+
+
+def write_tracks(doc: dict, b, anim: dict, times: np.ndarray, tracks: dict[int, dict]) -> list[tuple[int, str]]:
+    """Write the tracks as LINEAR rotation (and translation) channels of ``anim``; a channel of
+    ``anim`` on the same node and path is replaced. A node with a matrix gets the same transform
+    as translation/rotation/scale (glTF animates only those). Returns the (node, path) written."""
+    from .gltf_edit_anim import point as _point
+
+    t = np.asarray(times, dtype=np.float32)
+    if t.size > 1 and np.any(np.diff(t) <= 0):
+        bad = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 1
+        raise BlendrigError(f"glTF needs strictly increasing key times; times[{bad}]={t[bad]} repeats the key before it")
+    if not tracks:
+        return []
+    t_acc = b.accessor(t, bounds=True)
+    written = []
+    for ni, tr in tracks.items():
+        node = doc["nodes"][ni]
+        if "matrix" in node:
+            t0, R, s = _trs(node)
+            from scipy.spatial.transform import Rotation
+
+            del node["matrix"]
+            node.update(translation=[float(x) for x in t0], rotation=[float(x) for x in Rotation.from_matrix(R).as_quat()],
+                        scale=[float(x) for x in s])
+        for path in ("rotation", "translation"):
+            if tr[path] is None:
+                continue
+            sampler = {"input": t_acc, "output": b.accessor(np.asarray(tr[path], np.float32)), "interpolation": "LINEAR"}
+            hit = [ci for ci, c in enumerate(anim["channels"]) if c.get("target", {}).get("node") == ni and c.get("target", {}).get("path") == path]
+            if hit:
+                _point(anim, hit[0], sampler)
+            else:
+                anim["samplers"].append(sampler)
+                anim["channels"].append({"sampler": len(anim["samplers"]) - 1, "target": {"node": ni, "path": path}})
+            written.append((ni, path))
+    return written
