@@ -398,6 +398,10 @@ def test_render_set_maps_names_across_conventions(cli, face, face_npz, tmp_path)
     whole, chosen = still(halves, "browInnerUp=0.7", name="d.png")
     assert chosen == {"browInnerUp_L": 0.7, "browInnerUp_R": 0.7}
     assert whole == still(halves, "browInnerUp_L=0.7", "browInnerUp_R=0.7", name="e.png")[0]
+    # a left/right pair by its stem
+    pair, chosen = still(face_npz, "eyeBlink=0.5", name="f.png")
+    assert chosen == {"eyeBlink_L": 0.5, "eyeBlink_R": 0.5}
+    assert pair == still(face_npz, "eyeBlink_L=0.5", "eyeBlink_R=0.5", name="g.png")[0]
     # an unknown name: one line, with the close names
     code, _, err = cli("render", face_npz, "--set", "jawOpn=1", "-o", tmp_path / "x.png")
     assert code == 2 and not (tmp_path / "x.png").exists()

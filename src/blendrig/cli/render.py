@@ -37,7 +37,8 @@ def register(subparsers) -> None:
             --weights: a still of the rig at its default weights, posed further with --set
             (names matched across conventions as in `eval`: JawOpen, jawOpen and EyeBlinkLeft
             find jawOpen and eyeBlink_L; a whole channel such as browInnerUp sets both halves
-            browInnerUp_L and browInnerUp_R; a weight outside a target's limits is rendered as
+            browInnerUp_L and browInnerUp_R, and a pair's stem such as mouthSmile sets
+            mouthSmile_L and mouthSmile_R; a weight outside a target's limits is rendered as
             given, with a note).
             With --weights (a CSV, animation .npz or glb animation; names matched as in `eval`):
             one frame is a still, several frames a contact sheet with each frame's index and
@@ -111,7 +112,8 @@ def _pose(args, rig, items: list[str]) -> tuple[np.ndarray, dict[str, float]]:
 def _targets_named(rig, name: str) -> list[str]:
     """The rig's targets that ``name`` means: itself, or its spelling in the rig's convention
     (ARKit ``jawOpen`` / Live Link ``JawOpen``, ``EyeBlinkLeft`` / ``_L``, ``_R``), or both halves
-    of a whole channel (``browInnerUp`` -> ``browInnerUp_L``, ``browInnerUp_R``)."""
+    of a whole channel (``browInnerUp`` -> ``browInnerUp_L``, ``browInnerUp_R``) or of a
+    left/right pair named by its stem (``mouthSmile`` -> ``mouthSmile_L``, ``mouthSmile_R``)."""
     import difflib
 
     from ..errors import BlendrigError
@@ -125,6 +127,16 @@ def _targets_named(rig, name: str) -> list[str]:
         pairs = ()
     if pairs:
         return [t for _, t in pairs]
+    # a pair of halves named by their stem (mouthSmile -> mouthSmile_L, mouthSmile_R; also the
+    # ARKit spellings mouthSmileLeft / mouthSmileRight through map_names)
+    halves = []
+    for side in ("_L", "_R"):
+        try:
+            halves += [t for _, t in map_names([name + side], rig.names).pairs]
+        except BlendrigError:
+            pass
+    if len(halves) == 2:
+        return halves
     lower = {n.lower(): n for n in rig.names}
     close = [lower[c] for c in difflib.get_close_matches(name.lower(), list(lower), n=3, cutoff=0.6)]
     hint = f"; close: {', '.join(close)}" if close else f" (`blendrig info` lists its {rig.K} targets)"
