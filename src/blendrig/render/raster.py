@@ -2,7 +2,7 @@
 
 Two stages:
 
-1. :func:`rasterize` (numba): every triangle, in screen space, writes its index and the
+1. :func:`rasterize` (numba, the kernel of :mod:`.textured` with one plain material): every triangle, in screen space, writes its index and the
    screen-space barycentric coordinates of each pixel centre it covers where it is nearer than
    what the depth buffer holds. Depth is interpolated linearly in screen space, which is exact
    for ``-1/d`` under perspective (and for ``d`` itself under an orthographic camera).
@@ -19,56 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["rasterize", "shade", "downsample"]
-
-
-@njit(cache=True)
-def _raster_kernel(sx, sy, zkey, ok, faces, face_id, bary, zbuf):  # pragma: no cover - numba
-    H, W = zbuf.shape
-    for f in range(faces.shape[0]):
-        i0 = faces[f, 0]
-        i1 = faces[f, 1]
-        i2 = faces[f, 2]
-        if not (ok[i0] and ok[i1] and ok[i2]):
-            continue
-        x0 = sx[i0]
-        y0 = sy[i0]
-        x1 = sx[i1]
-        y1 = sy[i1]
-        x2 = sx[i2]
-        y2 = sy[i2]
-        area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-        if area == 0.0 or not np.isfinite(area):
-            continue
-        inv = 1.0 / area
-        xmin = max(int(np.floor(min(x0, min(x1, x2)))), 0)
-        xmax = min(int(np.ceil(max(x0, max(x1, x2)))), W - 1)
-        ymin = max(int(np.floor(min(y0, min(y1, y2)))), 0)
-        ymax = min(int(np.ceil(max(y0, max(y1, y2)))), H - 1)
-        z0 = zkey[i0]
-        z1 = zkey[i1]
-        z2 = zkey[i2]
-        for py in range(ymin, ymax + 1):
-            cy = py + 0.5
-            for px in range(xmin, xmax + 1):
-                cx = px + 0.5
-                # edge functions divided by the signed area: works for either winding
-                l0 = ((x1 - cx) * (y2 - cy) - (x2 - cx) * (y1 - cy)) * inv
-                if l0 < 0.0:
-                    continue
-                l1 = ((x2 - cx) * (y0 - cy) - (x0 - cx) * (y2 - cy)) * inv
-                if l1 < 0.0:
-                    continue
-                l2 = 1.0 - l0 - l1
-                if l2 < 0.0:
-                    continue
-                z = l0 * z0 + l1 * z1 + l2 * z2
-                if z < zbuf[py, px]:
-                    zbuf[py, px] = z
-                    face_id[py, px] = f
-                    bary[py, px, 0] = l0
-                    bary[py, px, 1] = l1
-                    bary[py, px, 2] = l2
+__all__ = ["rasterize", "shade", "downsample", "lighting"]
 
 
 def rasterize(sx, sy, zkey, ok, faces, height: int, width: int):
@@ -78,18 +29,56 @@ def rasterize(sx, sy, zkey, ok, faces, height: int, width: int):
     key affine in screen space (smaller is nearer), ``ok`` marks vertices in front of the eye;
     a triangle with any vertex not ``ok`` is skipped.
     """
-    face_id = np.full((height, width), -1, dtype=np.int64)
-    bary = np.zeros((height, width, 3), dtype=np.float64)
-    zbuf = np.full((height, width), np.inf, dtype=np.float64)
-    _raster_kernel(
-        np.ascontiguousarray(sx, dtype=np.float64),
-        np.ascontiguousarray(sy, dtype=np.float64),
-        np.ascontiguousarray(zkey, dtype=np.float64),
-        np.ascontiguousarray(ok, dtype=np.bool_),
-        np.ascontiguousarray(faces, dtype=np.int64),
-        face_id, bary, zbuf,
-    )
-    return face_id, bary
+    # one rasterizer for every renderer: the textured one's kernel with one opaque, untextured,
+    # double-sided material (its alpha test and culling then never run)
+    from .textured import rasterize_alpha
+
+    V = len(sx)
+    no_image = (np.zeros((1, 4), np.float32), np.zeros((1, 3), np.int64))
+    return rasterize_alpha(sx, sy, zkey, ok, np.ones(V), faces, np.zeros(len(faces), np.int64),
+                           np.zeros((V, 2)), np.array([-1]), np.ones((1, 4)), np.zeros(1),
+                           *no_image, height, width)
+
+
+@njit(cache=True, inline="always")
+def lighting(nx, ny, nz, b0, b1, b2, i0, i1, i2, positions, eye, light, ortho, view_dir, ambient,
+             specular, shininess):  # pragma: no cover - numba
+    """(diffuse factor, specular term) at a surface point: the normal (nx, ny, nz), the point
+    at barycentrics b of triangle (i0, i1, i2); a light near the eye, Lambert + ambient + a
+    Blinn-Phong highlight, two-sided (a normal facing away from the viewer is flipped)."""
+    nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+    if nn > 0.0:
+        nx /= nn
+        ny /= nn
+        nz /= nn
+    if ortho:
+        vx = view_dir[0]
+        vy = view_dir[1]
+        vz = view_dir[2]
+    else:
+        vx = eye[0] - (b0 * positions[i0, 0] + b1 * positions[i1, 0] + b2 * positions[i2, 0])
+        vy = eye[1] - (b0 * positions[i0, 1] + b1 * positions[i1, 1] + b2 * positions[i2, 1])
+        vz = eye[2] - (b0 * positions[i0, 2] + b1 * positions[i1, 2] + b2 * positions[i2, 2])
+        vn = np.sqrt(vx * vx + vy * vy + vz * vz)
+        if vn > 0.0:
+            vx /= vn
+            vy /= vn
+            vz /= vn
+    if nx * vx + ny * vy + nz * vz < 0.0:
+        nx = -nx
+        ny = -ny
+        nz = -nz
+    lam = max(nx * light[0] + ny * light[1] + nz * light[2], 0.0)
+    hx = light[0] + vx
+    hy = light[1] + vy
+    hz = light[2] + vz
+    hn = np.sqrt(hx * hx + hy * hy + hz * hz)
+    spec = 0.0
+    if hn > 0.0:
+        c = (nx * hx + ny * hy + nz * hz) / hn
+        if c > 0.0:
+            spec = specular * c ** shininess
+    return ambient + (1.0 - ambient) * lam, spec
 
 
 @njit(cache=True)
@@ -122,38 +111,8 @@ def _shade_kernel(face_id, bary, positions, faces, w, smooth, normals, eye, ligh
                 nx = normals[f, 0]
                 ny = normals[f, 1]
                 nz = normals[f, 2]
-            nn = np.sqrt(nx * nx + ny * ny + nz * nz)
-            if nn > 0.0:
-                nx /= nn
-                ny /= nn
-                nz /= nn
-            if ortho:
-                vx = view_dir[0]
-                vy = view_dir[1]
-                vz = view_dir[2]
-            else:
-                vx = eye[0] - (b0 * positions[i0, 0] + b1 * positions[i1, 0] + b2 * positions[i2, 0])
-                vy = eye[1] - (b0 * positions[i0, 1] + b1 * positions[i1, 1] + b2 * positions[i2, 1])
-                vz = eye[2] - (b0 * positions[i0, 2] + b1 * positions[i1, 2] + b2 * positions[i2, 2])
-                vn = np.sqrt(vx * vx + vy * vy + vz * vz)
-                if vn > 0.0:
-                    vx /= vn
-                    vy /= vn
-                    vz /= vn
-            # two-sided lighting: a normal facing away from the viewer is flipped
-            if nx * vx + ny * vy + nz * vz < 0.0:
-                nx = -nx
-                ny = -ny
-                nz = -nz
-            lam = max(nx * light[0] + ny * light[1] + nz * light[2], 0.0)
-            hx = light[0] + vx
-            hy = light[1] + vy
-            hz = light[2] + vz
-            hn = np.sqrt(hx * hx + hy * hy + hz * hz)
-            spec = 0.0
-            if hn > 0.0:
-                spec = specular * max((nx * hx + ny * hy + nz * hz) / hn, 0.0) ** shininess
-            k = ambient + (1.0 - ambient) * lam
+            k, spec = lighting(nx, ny, nz, b0, b1, b2, i0, i1, i2, positions, eye, light, ortho,
+                               view_dir, ambient, specular, shininess)
             for ch in range(3):
                 if mode == 2:
                     v = b0 * scalars[i0] + b1 * scalars[i1] + b2 * scalars[i2]

@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .raster import lighting
+
 __all__ = ["pack_textures", "rasterize_alpha", "shade_textured", "downsample_u8"]
 
 
@@ -172,39 +174,8 @@ def _shade(face_id, bary, positions, faces, w, normals, uvs, face_mat, mat_tex, 
             nx = b0 * normals[i0, 0] + b1 * normals[i1, 0] + b2 * normals[i2, 0]
             ny = b0 * normals[i0, 1] + b1 * normals[i1, 1] + b2 * normals[i2, 1]
             nz = b0 * normals[i0, 2] + b1 * normals[i1, 2] + b2 * normals[i2, 2]
-            nn = np.sqrt(nx * nx + ny * ny + nz * nz)
-            if nn > 0.0:
-                nx /= nn
-                ny /= nn
-                nz /= nn
-            if ortho:
-                vx = view_dir[0]
-                vy = view_dir[1]
-                vz = view_dir[2]
-            else:
-                vx = eye[0] - (b0 * positions[i0, 0] + b1 * positions[i1, 0] + b2 * positions[i2, 0])
-                vy = eye[1] - (b0 * positions[i0, 1] + b1 * positions[i1, 1] + b2 * positions[i2, 1])
-                vz = eye[2] - (b0 * positions[i0, 2] + b1 * positions[i1, 2] + b2 * positions[i2, 2])
-                vn = np.sqrt(vx * vx + vy * vy + vz * vz)
-                if vn > 0.0:
-                    vx /= vn
-                    vy /= vn
-                    vz /= vn
-            if nx * vx + ny * vy + nz * vz < 0.0:  # two-sided
-                nx = -nx
-                ny = -ny
-                nz = -nz
-            lam = max(nx * light[0] + ny * light[1] + nz * light[2], 0.0)
-            hx = light[0] + vx
-            hy = light[1] + vy
-            hz = light[2] + vz
-            hn = np.sqrt(hx * hx + hy * hy + hz * hz)
-            spec = 0.0
-            if hn > 0.0:
-                c = (nx * hx + ny * hy + nz * hz) / hn
-                if c > 0.0:
-                    spec = specular * c ** shininess  # an integer power: repeated products
-            k = ambient + (1.0 - ambient) * lam
+            k, spec = lighting(nx, ny, nz, b0, b1, b2, i0, i1, i2, positions, eye, light, ortho,
+                               view_dir, ambient, specular, shininess)
             m = face_mat[f]
             t = mat_tex[m]
             if t >= 0:
