@@ -141,9 +141,28 @@ def readme_commands() -> dict[str, list[str]]:
             words = shlex.split(line, comments=True)
             if len(words) < 2 or words[0] != "blendrig" or words[1].startswith("-"):
                 continue
-            opts = commands.setdefault(words[1], [])
-            opts += [w.split("=")[0] for w in words[2:] if w.startswith("--") and w.split("=")[0] not in opts]
+            # a subcommand (`blendrig capture train ...`) has its own --help and options
+            n = 3 if len(words) > 2 and words[2] in _subcommands(words[1]) else 2
+            opts = commands.setdefault(" ".join(words[1:n]), [])
+            opts += [w.split("=")[0] for w in words[n:] if w.startswith("--") and w.split("=")[0] not in opts]
     return commands
+
+
+def _subcommands(command: str) -> set[str]:
+    """The subcommands of ``blendrig COMMAND`` (empty when it has none or is not a command)."""
+    import argparse
+
+    from blendrig.cli import COMMANDS, build_parser
+
+    if command not in COMMANDS:
+        return set()
+    top = build_parser(command)
+    for act in top._actions:
+        if isinstance(act, argparse._SubParsersAction) and command in act.choices:
+            sub = act.choices[command]
+            return {name for a in sub._actions if isinstance(a, argparse._SubParsersAction)
+                    for name in a.choices}
+    return set()
 
 
 # ---------------------------------------------------------------------- the tests
@@ -199,8 +218,8 @@ def test_python_recipe_runs_as_written(line, code, made_files, tmp_path):
 def test_readme_command_has_help_with_its_options(command, cli):
     from blendrig.cli import COMMANDS
 
-    assert command in COMMANDS, f"README.md runs `blendrig {command}`, which is not a command"
-    code, out, err = cli(command, "--help")
+    assert command.split()[0] in COMMANDS, f"README.md runs `blendrig {command}`, which is not a command"
+    code, out, err = cli(*command.split(), "--help")
     assert code == 0 and f"usage: blendrig {command}" in out, err
     missing = [o for o in readme_commands()[command] if not re.search(rf"{re.escape(o)}(?![\w-])", out)]
     assert not missing, f"README.md uses `blendrig {command}` with {missing}, which its --help does not list"

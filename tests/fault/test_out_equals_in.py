@@ -41,6 +41,19 @@ PATHS = {
                     {"output": "me.npz", "report": "prep"},
                     "personalize --template {template} --capture {capture} --capture-weights "
                     "{capture_weights} --retarget {retarget} -o {output} --report {report}"),
+    "capture": ({"video": "frames.npz", "images": "markers.txt", "rig": "face.npz", "model": "points.npz",
+                 "map": "rigid.txt", "tracker": "take2.csv"},
+                {"output": "w.csv", "livelink": "ll.csv", "preview": "prev"},
+                "capture --video {video} --images {images} --rig {rig} --model {model} --map {map} "
+                "--tracker {tracker} -o {output} --livelink {livelink} --preview {preview}"),
+    "transfer": ({"source": "face.npz", "target_neutral": "face.npz", "markers": "markers.txt"},
+                 {"output": "out.npz", "report": "trep"},
+                 "transfer --source {source} --target-neutral {target_neutral} --markers {markers} "
+                 "-o {output} --report {report}"),
+    "retarget": ({"weights": "take.csv", "rig": "face.npz", "map": "take2.csv", "cloning_poses": "take.csv"},
+                 {"output": "w.csv", "report": "rrep"},
+                 "retarget {weights} --to {rig} --map {map} --cloning-poses {cloning_poses} {map} "
+                 "-o {output} --report {report}"),
     "demo": ({}, {"output": "demo-out"}, "demo -o {output}"),
 }
 

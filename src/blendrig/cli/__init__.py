@@ -40,6 +40,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "solve-landmarks": ("solve", "solve weights and head pose from 2D landmarks through a camera"),
     "select": ("select", "select the few base expressions that reconstruct all the others (paper 003)"),
     "personalize": ("personalize", "learn a person's own rig from a capture session (frames + coefficients)"),
+    "capture": ("capture", "drive a rig from a webcam, a video or images (landmarks -> weights, paper 004)"),
+    "transfer": ("transfer", "transfer a rig's deformations onto a new character's neutral (any topology)"),
+    "retarget": ("retarget", "retarget weight curves onto another rig: by name, a learned map, under its limits"),
     "demo": ("demo", "run the main job on the embedded sample rig and performance"),
 }
 

@@ -189,6 +189,20 @@ def parse_frames(text: str) -> list[int]:
     return out
 
 
+def curves_from_file(path, rig, *, animation=None, **options):
+    """:func:`blendrig.map_to_rig` of the weights file ``path`` (or its already loaded
+    ``animation``) onto ``rig``; an error names the file (a user has several in one command)."""
+    from ..animation import map_to_rig
+    from ..errors import BlendrigError
+    from ..io import load_weights
+
+    anim = load_weights(path) if animation is None else animation
+    try:
+        return map_to_rig(anim, rig, **options)
+    except BlendrigError as exc:
+        raise type(exc)(f"{getattr(path, 'name', path)}: {exc}") from None
+
+
 def weights_for_rig(args: argparse.Namespace, rig, animation, *, fps: float | None = None,
                     clip: bool = False):
     """:func:`blendrig.map_to_rig` with its report as one note on stderr; returns

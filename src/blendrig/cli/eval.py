@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import (UserError, add_command, add_neutral_option, emit, existing_path, load_rig, note,
-                      output_path, progress)
+from ._common import (UserError, add_command, add_neutral_option, curves_from_file, emit, existing_path,
+                      load_rig, note, output_path, progress)
 
 # Frames evaluated per step of the progress bar (large enough to keep the matrix product fast).
 CHUNK = 128
@@ -125,14 +125,13 @@ def report_motion(notes: list, motion) -> dict:
 
 
 def run(args: argparse.Namespace) -> dict:
-    from ..animation import Animation, map_to_rig
+    from ..animation import Animation
     from ..animation.rotations import motion_groups
     from ..errors import BlendrigError
-    from ..io import load_weights
 
     rig = load_rig(args.rig, args.neutral)
     bind = parse_bind(args.bind)
-    curves = map_to_rig(load_weights(args.weights), rig, fps=args.fps, clip=args.clip)
+    curves = curves_from_file(args.weights, rig, fps=args.fps, clip=args.clip)
     notes = [curves.report()] if curves.report() else []  # one note line for the whole run
     times, weights = curves.times, curves.weights
     out: Path = args.output

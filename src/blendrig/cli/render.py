@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import (UserError, add_command, add_neutral_option, emit, existing_path, load_rig, note,
-                      output_path, parse_frames, weights_for_rig)
+from ._common import (UserError, add_command, add_neutral_option, curves_from_file, emit, existing_path,
+                      load_rig, note, output_path, parse_frames, weights_for_rig)
 
 VIEWS = ("front", "three-quarter", "side")
 UP_CHOICES = ("+y", "-y", "+z", "-z", "+x", "-x", "x", "y", "z")
@@ -210,9 +210,7 @@ def _up(args, rig) -> str:
 
 
 def run(args: argparse.Namespace) -> dict:
-    from ..animation import map_to_rig
     from ..errors import BlendrigError
-    from ..io import load_weights
     from ..render.image import IMAGE_SUFFIXES
 
     if args.output.suffix.lower() not in IMAGE_SUFFIXES:
@@ -229,7 +227,7 @@ def run(args: argparse.Namespace) -> dict:
     else:
         if args.pose:
             raise UserError("--set poses a still; it cannot be combined with --weights")
-        curves = map_to_rig(load_weights(args.weights), rig)
+        curves = curves_from_file(args.weights, rig)
         if curves.report():
             note(args, "note: " + curves.report())
         times, all_weights = curves.times, curves.weights

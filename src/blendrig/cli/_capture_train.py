@@ -1,0 +1,148 @@
+"""``blendrig capture train`` (the paper's expression model, from a guided camera session or
+labelled video/images) and ``blendrig capture train-landmarks`` (the paper's regression-tree
+tracker, taught by MediaPipe): registered by :mod:`blendrig.cli.capture`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ._common import UserError, emit
+
+
+def _open(args):
+    from .capture import _open as open_
+
+    return open_(args)
+
+
+def _read_labels(path: Path) -> dict[str, str]:
+    import csv
+
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = [r for r in csv.reader(fh) if r and not r[0].startswith("#")]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{path}: cannot read the labels ({exc})") from None
+    if rows and rows[0][:2] == ["frame", "label"]:
+        rows = rows[1:]
+    if not rows or any(len(r) < 2 for r in rows):
+        raise UserError(f"{path}: labels must be rows of frame,label (a frame number or an image name)")
+    return {r[0].strip(): r[1].strip() for r in rows}
+
+
+def _teacher_points(source, keep=None):
+    """MediaPipe's 68 iBUG points (13b's layout68) of every frame it finds a face in."""
+    from ..capture.detect import FaceTracker
+    from ..capture.landmarks import MediaPipeLandmarker
+    from ..capture.layout68 import from_mediapipe
+
+    tracker = FaceTracker()
+    frames, shapes, boxes = [], [], []
+    with MediaPipeLandmarker() as lm:
+        for fr in source:
+            if keep is not None and not keep(fr):
+                continue
+            obs = lm.detect(fr.image, tracker.box(fr.image))
+            tracker.follow(None if obs is None else obs.points)
+            if obs is None:
+                continue
+            frames.append(fr)
+            shapes.append(np.asarray(from_mediapipe(obs.points), np.float64))
+            boxes.append(obs.box)
+    return frames, shapes, boxes
+
+
+def run_train(args: argparse.Namespace) -> dict:
+    from ..capture.emotion import train_emotion
+
+    if args.camera is not None:
+        if args.labels is not None:
+            raise UserError("--labels is for --video or --images; a camera session is guided")
+        return _train_guided(args)
+    if args.labels is None:
+        raise UserError("training from --video or --images needs --labels CSV (frame,label rows)")
+    labels = _read_labels(args.labels)
+    source = _open(args)
+    names = getattr(source, "files", None)
+
+    def key(fr):
+        return names[fr.index].name if names is not None else str(fr.index)
+
+    with source:
+        frames, shapes, _ = _teacher_points(source, keep=lambda fr: key(fr) in labels)
+    if not frames:
+        raise UserError(f"no labelled frame had a face the landmarker found ({len(labels)} labels)")
+    y = np.array([labels[key(fr)] for fr in frames])
+    model = train_emotion(np.stack(shapes), y)
+    model.save(args.output)
+    emit(args, f"wrote {args.output}: {len(y)} frames, expressions {', '.join(model.labels)}")
+    return {"output": str(args.output), "frames": int(len(y)), "labels": list(model.labels)}
+
+
+def _train_guided(args) -> dict:
+    from ..capture.emotion import train_emotion
+    from ..capture.sources import open_source
+
+    expressions = ("neutral", "happiness", "sadness", "surprise", "anger", "disgust")
+    shapes, y = [], []
+    with open_source(camera=args.camera) as source:
+        frames = iter(source)
+        for label in expressions:
+            for n in (3, 2, 1):
+                sys.stderr.write(f"\rmake the {label} face: {n} ")
+                sys.stderr.flush()
+                time.sleep(1.0)
+            sys.stderr.write(f"\rcapturing {label} for {args.seconds:g} s...\n")
+            _, pts, _ = _teacher_points(_Until(frames, time.monotonic() + args.seconds))
+            shapes += pts
+            y += [label] * len(pts)
+    if not shapes:
+        raise UserError("the landmarker found no face in the camera's frames")
+    model = train_emotion(np.stack(shapes), np.array(y))
+    model.save(args.output)
+    emit(args, f"wrote {args.output}: {len(y)} frames over {len(expressions)} expressions")
+    return {"output": str(args.output), "frames": len(y), "labels": list(model.labels)}
+
+
+class _Until:
+    def __init__(self, frames, end):
+        self.frames, self.end = frames, end
+
+    def __iter__(self):
+        for fr in self.frames:
+            yield fr
+            if time.monotonic() >= self.end:
+                return
+
+
+def run_train_landmarks(args: argparse.Namespace) -> dict:
+    from ..capture.ert import LandmarkTracker
+    from ..capture.sources import cv2_module
+
+    source = _open(args)
+    with source:
+        frames, shapes, boxes = _teacher_points(source)
+    if len(frames) < 10:
+        raise UserError(f"the teacher found a face in {len(frames)} frame(s); training needs at least 10")
+    cv2 = cv2_module()
+    grays = [cv2.cvtColor(fr.image, cv2.COLOR_RGB2GRAY) for fr in frames]
+    test = np.arange(len(frames)) % 5 == 4
+    tr = np.flatnonzero(~test)
+    tracker = LandmarkTracker.train([grays[i] for i in tr], np.stack([shapes[i] for i in tr]),
+                                    np.stack([boxes[i] for i in tr]))
+    errs = []
+    for i in np.flatnonzero(test):
+        pred = np.asarray(tracker.predict(grays[i], boxes[i]))
+        iod = np.linalg.norm(shapes[i][36] - shapes[i][45])
+        errs.append(np.mean(np.linalg.norm(pred - shapes[i], axis=1)) / iod)
+    tracker.save(args.output)
+    err = float(np.mean(errs)) if errs else None
+    emit(args, f"wrote {args.output}: trained on {len(tr)} frames; held-out error "
+               f"{err if err is not None else float('nan'):.3f} of the inter-ocular distance")
+    return {"output": str(args.output), "train_frames": int(len(tr)), "test_frames": int(test.sum()),
+            "heldout_error_iod": err}

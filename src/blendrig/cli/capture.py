@@ -1,0 +1,397 @@
+"""``blendrig capture``: drive a rig from a webcam, a video or images (paper 004); and its
+helpers ``capture map`` (a rig's landmark map), ``capture train`` (the emotion model) and
+``capture train-landmarks`` (the paper's regression-tree tracker)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ._common import UserError, add_command, emit, existing_path, note, output_dir, output_path
+
+DRIVERS = ("arkit", "fit", "emotion")
+
+
+def _count(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1; got {text!r}")
+    return v
+
+
+def _device(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be a camera number >= 0; got {text!r}")
+    return v
+
+
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not (np.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"must be a number of seconds >= 0; got {text!r}")
+    return v
+
+
+def _fov(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not (np.isfinite(v) and 1 <= v <= 170):
+        raise argparse.ArgumentTypeError(f"must be a field of view in degrees in 1..170; got {text!r}")
+    return v
+
+
+def _sources(p) -> None:
+    # one of the three, checked when the command runs (after the output-is-an-input check)
+    p.add_argument("--camera", type=_device, metavar="N", help="webcam number N (OpenCV)")
+    p.add_argument("--video", type=existing_path, metavar="FILE", help="a video file")
+    p.add_argument("--images", type=existing_path, metavar="DIR", help="a folder of images (name order)")
+    p.add_argument("--fps", type=float, default=30.0, help="frame rate of --images (default 30)")
+
+
+def _rig_options(p) -> None:
+    p.add_argument("--rig", type=existing_path, metavar="RIG", help="the rig file or folder")
+    p.add_argument("--sample", action="store_true", help="use the embedded sample rig instead of --rig")
+
+
+def register(subparsers) -> None:
+    p = add_command(
+        subparsers, "capture", run_capture,
+        summary="drive a rig from a webcam, a video or images (landmarks -> weights, paper 004)",
+        description="""
+            Track the face in every frame of --camera, --video or --images (Viola-Jones face
+            detection every --detect-every frames, MediaPipe's Face Landmarker on the face) and
+            turn it into RIG's weights with --driver:
+
+              arkit    MediaPipe's 52 ARKit-style scores, matched to RIG's targets by name
+              fit      RIG itself fitted to the landmarks (weights + head pose) through its
+                       landmark map (`blendrig capture map`; built and stored beside RIG on
+                       first use; shipped for the sample rig)
+              emotion  the paper's Gaussian mixture (--model from `blendrig capture train`):
+                       posteriors become the weights of six expression targets
+
+            Frames without a face hold the last pose (--hold s), then ease to the neutral
+            (--ease s). --smooth runs the Kalman filter (causal, for a camera) or the RTS
+            smoother (video, images). OUT: plain CSV, .npz, or .glb with the animation on RIG;
+            --livelink adds a Live Link CSV, --preview PNG frames. Every frame is also written
+            to OUT.partial.csv as it comes, so Ctrl-C or a camera that stops loses nothing.
+
+            Subcommands: `capture map RIG`, `capture train`, `capture train-landmarks`.
+        """,
+        examples=[
+            "blendrig capture --video take.mp4 --sample --driver arkit -o take.csv --json",
+            "blendrig capture --camera 0 --rig face.glb --driver fit -o live.glb --smooth",
+            "blendrig capture --images frames/ --rig face.glb --driver emotion --model me.npz -o e.csv",
+            "blendrig capture map face.glb",
+        ],
+    )
+    _sources(p)
+    _rig_options(p)
+    p.add_argument("--driver", choices=DRIVERS, default="arkit", help="how landmarks become weights (default arkit)")
+    p.add_argument("--model", type=existing_path, metavar="MODEL.npz", help="emotion model (--driver emotion)")
+    p.add_argument("--map", type=existing_path, metavar="MAP.npz", help="landmark map of RIG (--driver fit)")
+    p.add_argument("--tracker", type=existing_path, metavar="TRACKER.npz",
+                   help="the paper's 68-point tracker (`capture train-landmarks`) in place of MediaPipe "
+                        "(drivers fit and emotion)")
+    p.add_argument("-o", "--output", type=output_path, action="append", metavar="OUT",
+                   help="weights .csv / .npz, or .glb with the animation on RIG (repeat for several)")
+    p.add_argument("--livelink", type=output_path, metavar="FILE", help="also write a Live Link Face CSV")
+    p.add_argument("--preview", type=output_dir, metavar="DIR", help="write preview PNG frames here")
+    p.add_argument("--preview-every", type=_count, default=1, metavar="N", help="preview every N-th frame")
+    p.add_argument("--smooth", action="store_true", help="Kalman (camera) or RTS (files) smoothing")
+    p.add_argument("--detect-every", type=_count, default=10, metavar="N",
+                   help="run the face detector every N frames (default 10)")
+    p.add_argument("--fit-prior", choices=("scores", "none"), default="scores",
+                   help="--driver fit: pull toward MediaPipe's scores mapped by name (default) or "
+                        "toward the neutral (geometry only)")
+    p.add_argument("--camera-fov", type=_fov, metavar="DEG",
+                   help="--driver fit: vertical field of view of the camera (default: weak perspective)")
+    p.add_argument("--hold", type=_seconds, default=0.5, help="seconds a lost face holds its pose (default 0.5)")
+    p.add_argument("--ease", type=_seconds, default=0.5, help="seconds to ease to neutral after that (default 0.5)")
+    p.add_argument("--max-frames", type=_count, metavar="N", help="stop after N frames")
+    sub = p.add_subparsers(dest="capture_command", metavar="SUBCOMMAND")
+
+    m = add_command(
+        sub, "map", run_map, summary="find where the landmarks sit on a rig",
+        description="""
+            Render RIG's neutral from a few views, run the landmarker on the renders and
+            back-project each landmark through the z-buffer onto the mesh; keep the landmarks
+            the views agree on. Writes RIG.landmarks.npz beside RIG (or -o) and reports the
+            map's reprojection error.
+        """,
+        examples=["blendrig capture map face.glb", "blendrig capture map face.glb -o face_map.npz --json"])
+    m.add_argument("rig", metavar="RIG", type=existing_path, nargs="?", help="the rig file or folder")
+    m.add_argument("--sample", action="store_true", help="map the embedded sample rig")
+    m.add_argument("-o", "--output", type=output_path, metavar="MAP.npz", help="default: beside RIG")
+    m.add_argument("--size", type=_count, default=384, help="render size in pixels (default 384)")
+    m.set_defaults(command="capture map")
+
+    from ._capture_train import run_train, run_train_landmarks
+
+    t = add_command(
+        sub, "train", run_train, summary="train the emotion model (paper 004's Gaussian mixture)",
+        description="""
+            Train the per-user expression classifier: from --camera (guided: each expression
+            is prompted, counted down and captured for --seconds), or from --video/--images
+            with --labels CSV (columns frame,label; frame is the frame number of the video or
+            the image's file name; labels neutral, happiness, sadness, surprise, anger,
+            disgust).
+        """,
+        examples=["blendrig capture train --camera 0 -o me.npz",
+                  "blendrig capture train --video calib.mp4 --labels calib.csv -o me.npz"])
+    _sources(t)
+    t.add_argument("--labels", type=existing_path, metavar="CSV", help="frame,label rows (with --video/--images)")
+    t.add_argument("--seconds", type=_seconds, default=3.0, help="guided capture per expression (default 3)")
+    t.add_argument("-o", "--output", type=output_path, required=True, metavar="MODEL.npz")
+    t.set_defaults(command="capture train")
+
+    r = add_command(
+        sub, "train-landmarks", run_train_landmarks, summary="train the paper's regression-tree tracker",
+        description="""
+            Train the 68-point regression-tree tracker on frames that MediaPipe labels (the
+            teacher): --video or --images (your calibration video). Every fifth frame is held
+            out and the error there reported (mean distance over the inter-ocular distance).
+        """,
+        examples=["blendrig capture train-landmarks --video calib.mp4 -o tracker.npz"])
+    _sources(r)
+    r.add_argument("-o", "--output", type=output_path, required=True, metavar="TRACKER.npz")
+    r.set_defaults(command="capture train-landmarks")
+
+
+# ---------------------------------------------------------------------------- helpers
+def _open(args):
+    from ..capture.sources import open_source
+
+    given = [f"--{k}" for k in ("camera", "video", "images") if getattr(args, k) is not None]
+    if not given:
+        raise UserError("give a source: --camera N, --video FILE or --images DIR")
+    if len(given) > 1:
+        raise UserError(f"give one source, not {' and '.join(given)}")
+    return open_source(camera=args.camera, video=args.video, images=args.images, fps=args.fps)
+
+
+def _rig(args):
+    from ._common import load_rig
+
+    if args.sample and args.rig is not None:
+        raise UserError("give --rig RIG or --sample, not both")
+    if args.sample:
+        from ..data import sample_rig
+
+        return sample_rig(), None
+    if args.rig is None:
+        raise UserError("give the rig: --rig RIG (or --sample for the embedded sample rig)")
+    return load_rig(args.rig), args.rig
+
+
+def _map_for(args, rig, rig_file):
+    """--map, else the map beside RIG, else the shipped one, else build it now and keep it."""
+    from ..capture.surface_map import SurfaceMap, build_surface_map, map_path_beside, shipped_map
+
+    if args.map is not None:
+        m = SurfaceMap.load(args.map)
+        m.check(rig)
+        return m
+    for name in ("sample", "canonical"):
+        try:
+            m = shipped_map(name)
+        except Exception:  # noqa: BLE001 - a missing shipped map only means building one
+            continue
+        if m.matches(rig):
+            return m
+    beside = map_path_beside(rig_file) if rig_file is not None else None
+    if beside is not None and beside.is_file():
+        m = SurfaceMap.load(beside)
+        if m.matches(rig):
+            return m
+    note(args, "note: the rig has no landmark map yet; building one (`blendrig capture map`)")
+    m = build_surface_map(rig)
+    if beside is not None:
+        try:
+            m.save(beside)
+            note(args, f"note: stored the landmark map in {beside}")
+        except Exception as exc:  # noqa: BLE001 - a read-only folder: use the map, say so
+            note(args, f"note: could not store the landmark map beside the rig ({exc})")
+    return m
+
+
+class _FpsLine:
+    """The live line: frames, fps end to end and per stage, once a second, on a terminal."""
+
+    def __init__(self, args):
+        self.on = not args.quiet and not args.json and hasattr(sys.stderr, "isatty") and sys.stderr.isatty()
+        self.last = 0.0
+
+    def __call__(self, res) -> None:
+        now = time.perf_counter()
+        if not self.on or now - self.last < 1.0:
+            return
+        self.last = now
+        stages = " ".join(f"{k} {v:.0f}" for k, v in res.fps_by_stage.items() if v)
+        sys.stderr.write(f"\r{res.frames} frames, {res.fps:.1f} fps ({stages}) ")
+        sys.stderr.flush()
+
+    def end(self) -> None:
+        if self.on and self.last:
+            sys.stderr.write("\n")
+
+
+# ---------------------------------------------------------------------------- commands
+def run_capture(args: argparse.Namespace) -> dict:
+    from ..capture.detect import FaceTracker
+    from ..capture.drivers import make_driver
+    from ..capture.landmarks import MediaPipeLandmarker
+    from ..capture.pipeline import Recorder, run_capture as capture
+    from ..capture.sources import CameraStopped
+
+    if not args.output:
+        raise UserError("give at least one output: -o OUT.csv | OUT.npz | OUT.glb")
+    outs = [Path(o) for o in args.output] + ([args.livelink] if args.livelink else [])
+    if len({o.resolve() for o in outs}) < len(outs):
+        raise UserError("two outputs are the same file; give each output its own path")
+    if args.driver == "emotion" and args.model is None:
+        raise UserError("--driver emotion needs --model MODEL.npz (from `blendrig capture train`)")
+    if args.model is not None and args.driver != "emotion":
+        raise UserError("--model is for --driver emotion")
+    if args.map is not None and args.driver != "fit":
+        raise UserError("--map is for --driver fit")
+    rig, rig_file = _rig(args)
+    source = _open(args)
+    with source:
+        camera = None
+        kw = {}
+        if args.tracker is not None and args.driver == "arkit":
+            raise UserError("--driver arkit needs MediaPipe's scores; with --tracker use --driver fit or emotion")
+        if args.driver == "fit":
+            kw["surface_map"] = _map_for(args, rig, rig_file)
+            if args.tracker is not None:
+                kw["surface_map"] = kw["surface_map"].to_ibug68()
+            kw["prior"] = None if args.fit_prior == "none" else "scores"
+        if args.driver == "emotion":
+            from ..capture.emotion import EmotionModel
+
+            kw["model"] = EmotionModel.load(args.model)
+        if args.camera_fov is not None:
+            camera = "fov"
+        if args.tracker is not None:
+            from ..capture.ert import LandmarkTracker
+            from ..capture.landmarks import TrackerLandmarker
+
+            landmarker = TrackerLandmarker(LandmarkTracker.load(args.tracker))
+        else:
+            landmarker = MediaPipeLandmarker()
+        try:
+            first = _Deferred(source)
+            if camera == "fov":
+                from ..camera import Intrinsics
+
+                h, w = first.peek().image.shape[:2]
+                kw["camera"] = Intrinsics.from_fov(args.camera_fov, w, h)
+            driver = make_driver(args.driver, rig, **kw)
+            # a glb output edits the rig's own file, unless the driver added targets to the rig
+            rec = Recorder(driver.rig, args.output, livelink=args.livelink, preview=args.preview,
+                           preview_every=args.preview_every,
+                           rig_file=rig_file if driver.rig is rig else None)
+            smooth = (("kalman" if source.live else "rts") if args.smooth else None)
+            line = _FpsLine(args)
+            try:
+                res = capture(first, driver, landmarker, tracker=FaceTracker(every=args.detect_every),
+                              recorder=rec, smooth=smooth, hold=args.hold, ease=args.ease,
+                              max_frames=args.max_frames, on_frame=line)
+            finally:
+                line.end()
+        finally:
+            landmarker.close()
+    if res.frames == 0:
+        raise UserError(f"{source.name}: no frame could be read ({source.failed} failed to decode); "
+                        "nothing was written")
+    if source.failed:
+        note(args, f"note: {source.failed} frame(s) failed to decode and were skipped")
+    if res.no_face:
+        note(args, f"note: {res.no_face} of {res.frames} frame(s) had no face ({res.held} held the last "
+                   f"pose, {res.eased} eased to neutral)")
+    if res.several:
+        note(args, f"note: several faces in {res.several} detection(s); the largest was followed")
+    if res.stopped:
+        raise CameraStopped(f"{source.name} stopped after {res.frames} frames; wrote "
+                            f"{', '.join(map(str, res.outputs))}")
+    stages = ", ".join(f"{k} {v:.0f}" for k, v in res.fps_by_stage.items() if v)
+    emit(args, f"wrote {', '.join(map(str, res.outputs))}: {res.frames} frames, face in "
+               f"{res.faces_found}, {res.fps:.1f} fps ({stages} fps by stage), driver {driver.name}")
+    out = res.summary()
+    out.update(output=[str(p) for p in res.outputs], driver=driver.name, rig_targets=driver.rig.K,
+               smooth=smooth)
+    return out
+
+
+class _Deferred:
+    """A source whose first frame can be looked at before the take starts (the picture size
+    sets the camera of --camera-fov)."""
+
+    def __init__(self, source):
+        self.source = source
+        self._it = iter(source)
+        self._head = []
+        self.live = source.live
+
+    def peek(self):
+        if not self._head:
+            try:
+                self._head.append(next(self._it))
+            except StopIteration:
+                raise UserError(f"{self.source.name}: no frame could be read; nothing was written") from None
+        return self._head[0]
+
+    def __iter__(self):
+        yield from self._head
+        self._head = []
+        yield from self._it
+
+    def __getattr__(self, name):
+        return getattr(self.source, name)
+
+
+def run_map(args: argparse.Namespace) -> dict:
+    from ..capture.surface_map import build_surface_map, map_path_beside, shipped_map
+
+    if args.sample and args.rig is not None:
+        raise UserError("give RIG or --sample, not both")
+    if args.sample:
+        from ..data import sample_rig
+
+        rig, rig_file = sample_rig(), None
+    elif args.rig is None:
+        raise UserError("give the rig: blendrig capture map RIG (or --sample)")
+    else:
+        from ._common import load_rig
+
+        rig, rig_file = load_rig(args.rig), args.rig
+    out = args.output or (map_path_beside(rig_file) if rig_file is not None else None)
+    if out is None:
+        raise UserError("--sample has no file to store the map beside; give -o MAP.npz")
+    m = build_surface_map(rig, size=args.size)
+    m.save(out)
+    s = m.summary()
+    check = None
+    if args.sample:
+        from ..capture.surface_map import compare_maps
+
+        check = compare_maps(rig, m, shipped_map("sample"))
+    emit(args, f"wrote {out}: {s['mapped']} of {s['landmarks']} landmarks on the mesh, reprojection "
+               f"error {s['reprojection_px_mean']:.2f} px mean ({s['reprojection_px_median']:.2f} median)")
+    return {"output": str(out), **s, "check_against_shipped": check}
