@@ -95,19 +95,42 @@ def run_command(args: argparse.Namespace) -> int:
 
     global _held
     previous = None
+    termed: list[int] = []
     if threading.current_thread() is threading.main_thread():
         def on_term(signum, frame):
+            termed.append(signum)
             raise Terminated()
 
         previous = signal.signal(signal.SIGTERM, on_term)
+    hook = sys.unraisablehook
+
+    def unraisable(info):
+        # Terminated raised inside a __del__ or a finalizer is swallowed there; `termed` ends
+        # the command below, so it needs no traceback on stderr
+        # (and after SIGTERM, a finalizer's complaint about the half-closed file it interrupted)
+        if not termed and not (isinstance(info.exc_type, type) and issubclass(info.exc_type, Terminated)):
+            hook(info)
+
+    sys.unraisablehook = unraisable
     _held = _Held(bool(getattr(args, "verbose", False)))
     try:
-        return _run(args)
+        code = _run(args)
+        if termed and code == 0:
+            # the handler's exception was swallowed where Python ignores exceptions (a __del__
+            # or a finalizer run by the garbage collector mid-command): the command finished
+            # (its writes are whole), and SIGTERM still ends it as SIGTERM does
+            _fail(f"blendrig {args.command}", "terminated")
+            return EXIT_TERMINATED
+        return code
     except BrokenPipeError:
         _quiet_closed_pipes()
         return EXIT_CLOSED_PIPE
+    except Terminated:  # arrived while _run was already handling another exception
+        _fail(f"blendrig {args.command}", "terminated")
+        return EXIT_TERMINATED
     finally:
         _held = None
+        sys.unraisablehook = hook
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
 
@@ -157,8 +180,23 @@ def _run(args: argparse.Namespace) -> int:
         _fail(prog, "terminated")
         return EXIT_TERMINATED
     except Exception as exc:  # a bug in blendrig: say so, keep the traceback on request
+        if _caused_by_term(exc):
+            # SIGTERM interrupted a library's cleanup (zipfile closing a half-written member),
+            # which then raised its own error over ours: still a termination
+            _fail(prog, "terminated")
+            return EXIT_TERMINATED
         return _internal(prog, exc)
     return 0
+
+
+def _caused_by_term(exc: BaseException) -> bool:
+    """Whether ``exc`` was raised while a :class:`Terminated` was being handled."""
+    seen = 0
+    while exc is not None and seen < 32:
+        if isinstance(exc, Terminated):
+            return True
+        exc, seen = exc.__context__, seen + 1
+    return False
 
 
 def _call(args: argparse.Namespace):
