@@ -270,22 +270,9 @@ class EmotionModel:
     def load(cls, path) -> "EmotionModel":
         """Read a model written by :meth:`save`; a model for another landmark layout is refused."""
         path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except FileNotFoundError:
-            raise FormatError(path, "no such file") from None
-        except (OSError, ValueError, EOFError, AttributeError, TypeError) as exc:
-            raise FormatError(path, f"not a blendrig emotion model (.npz): {exc}") from None
-        layout = str(data.get("layout", layout68.LAYOUT))
-        if layout != layout68.LAYOUT:
-            raise FormatError(path, f"the model was trained on landmark layout {layout!r}; this blendrig "
-                                    f"reads {layout68.LAYOUT!r}: retrain it with `blendrig capture train`")
-        if str(data.get("kind", "")) != "blendrig-emotion":
-            raise FormatError(path, "not a blendrig emotion model (no kind='blendrig-emotion')")
-        if int(data.get("version", -1)) > FORMAT_VERSION:
-            raise FormatError(path, f"model format {int(data['version'])} is newer than this blendrig reads "
-                                    f"({FORMAT_VERSION})")
+        data = layout68.read_model(path, "blendrig-emotion", "emotion model", "blendrig capture train",
+                                   FORMAT_VERSION)
+        layout = layout68.LAYOUT
         missing = [k for k in ("labels", "weights", "means", "variances", "reference") if k not in data]
         if missing:
             raise FormatError(path, f"missing fields: {', '.join(missing)}")

@@ -352,26 +352,13 @@ class LandmarkTracker:
     def load(cls, path) -> "LandmarkTracker":
         """Read a tracker written by :meth:`save`; one for another landmark layout is refused."""
         path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except FileNotFoundError:
-            raise FormatError(path, "no such file") from None
-        except (OSError, ValueError, EOFError, AttributeError, TypeError) as exc:
-            raise FormatError(path, f"not a blendrig landmark tracker (.npz): {exc}") from None
-        layout = str(data.get("layout", layout68.LAYOUT))
-        if layout != layout68.LAYOUT:
-            raise FormatError(path, f"the tracker was trained on landmark layout {layout!r}; this blendrig "
-                                    f"reads {layout68.LAYOUT!r}: retrain it with `blendrig capture train-landmarks`")
-        if str(data.get("kind", "")) != "blendrig-landmark-tracker":
-            raise FormatError(path, "not a blendrig landmark tracker (no kind='blendrig-landmark-tracker')")
-        if int(data.get("version", -1)) > FORMAT_VERSION:
-            raise FormatError(path, f"tracker format {int(data['version'])} is newer than this blendrig reads")
+        data = layout68.read_model(path, "blendrig-landmark-tracker", "landmark tracker",
+                                   "blendrig capture train-landmarks", FORMAT_VERSION)
         try:
             params = json.loads(str(data["params"])) if "params" in data else {}
             return cls(data["mean"], data["anchors"], data["offsets"], data["feat_m"], data["feat_n"],
                        data["thresholds"], data["leaves"], crop=int(data["crop"]), margin=float(data["margin"]),
-                       params=params, layout=layout)
+                       params=params, layout=layout68.LAYOUT)
         except (KeyError, ShapeError, ValueError) as exc:
             raise FormatError(path, f"damaged tracker file ({exc})") from None
 

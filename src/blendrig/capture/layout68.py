@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import ShapeError
 
-__all__ = ["MEDIAPIPE_68", "MIRROR_68", "GROUPS", "LAYOUT", "N_POINTS", "from_mediapipe",
+__all__ = ["read_model", "MEDIAPIPE_68", "MIRROR_68", "GROUPS", "LAYOUT", "N_POINTS", "from_mediapipe",
            "interocular", "mirror_points"]
 
 #: Name of this layout, stored in model files so a file made for another layout is refused.
@@ -125,3 +125,32 @@ def mirror_points(lm68) -> np.ndarray:
     out = a[..., list(MIRROR_68), :].copy()
     out[..., 0] = -out[..., 0]
     return out
+
+
+def read_model(path, kind: str, what: str, command: str, version: int) -> dict:
+    """The arrays of a model file of this layout (an emotion model, a tracker): ``kind`` is the
+    file's ``kind`` field, ``what`` its name in messages, ``command`` the one that retrains it.
+    Refuses (FormatError) a missing or unreadable file, another kind, another landmark layout
+    and a format newer than ``version``."""
+    from pathlib import Path
+
+    from ..errors import FormatError
+
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise FormatError(path, "no such file") from None
+    except (OSError, ValueError, EOFError, AttributeError, TypeError) as exc:
+        raise FormatError(path, f"not a blendrig {what} (.npz): {exc}") from None
+    layout = str(data.get("layout", LAYOUT))
+    if layout != LAYOUT:
+        raise FormatError(path, f"the {what.split()[-1]} was trained on landmark layout {layout!r}; this "
+                                f"blendrig reads {LAYOUT!r}: retrain it with `{command}`")
+    if str(data.get("kind", "")) != kind:
+        raise FormatError(path, f"not a blendrig {what} (no kind={kind!r})")
+    if int(data.get("version", -1)) > version:
+        raise FormatError(path, f"{what.split()[-1]} format {int(data['version'])} is newer than this "
+                                f"blendrig reads ({version})")
+    return data
