@@ -28,7 +28,6 @@ were added. Each added target is named ``aug_<n>`` and flagged ``"augmented"`` i
 from __future__ import annotations
 
 import time
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,7 +36,6 @@ from ..validate import as_array
 from ..analysis.metrics import top_frames
 from ..errors import BlendrigError
 from ..rig import Rig
-from ..solve.result import SolveWarning
 from ..threads import one_blas_thread
 from . import lsq
 from ._driver import fit_driver
@@ -131,13 +129,42 @@ def _reparameterize(theta: np.ndarray, w_new: np.ndarray, W_dev: np.ndarray,
     (:func:`._driver.fit_driver`: linear terms plus channel products) tells which affine part
     belongs to the device's targets; it is moved there, in place in ``theta`` (rows: neutral,
     the device's deltas, the added deltas, the new one last). Returns the new weights and the
-    driver's channel products (column pairs of ``W_dev``).
+    driver's channel products (column pairs of ``W_dev``) and the coefficients ``c`` (one per
+    row of ``theta``) of the move ``theta += c[:, None] * d_new``, so that projections of the
+    frames on ``theta`` follow it without another pass over the capture.
     """
     drv = fit_driver(W_dev[usable], w_new[usable])
     d_new = theta[-1]
-    theta[0] += drv.bias * d_new
-    theta[1:1 + W_dev.shape[1]] += np.outer(drv.linear, d_new)
-    return w_new - drv.affine(W_dev), [(a, b) for a, b, _ in drv.pairs]
+    coef = np.zeros(theta.shape[0])
+    coef[0] = drv.bias
+    coef[1:1 + W_dev.shape[1]] = drv.linear
+    theta += coef[:, None] * d_new
+    return w_new - drv.affine(W_dev), [(a, b) for a, b, _ in drv.pairs], coef
+
+
+def _bounded_weights(P: np.ndarray, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """The exact box-constrained weights of every frame (what :func:`blendrig.solve_weights`
+    returns for the rig ``theta``), from the frames' projections ``P = (F − n0)·Θᵀ`` (T, K+1)
+    that the step has already formed: ``Dᵀ(f − b0) = P[:, 1:] − Θ[1:]·θ0``, so the re-solve
+    costs no pass over the capture. Returns (T, K) weights, NaN on frames whose projections are
+    not finite (NaN in the capture). A rank-deficient rig (unused targets keep zero deltas) gets
+    the solver's own ridge."""
+    from ..solve.bounded import solve_box_qp
+    from ..solve.linear import RANK_RTOL, RIDGE
+
+    D = theta[1:]
+    G = D @ D.T
+    G = 0.5 * (G + G.T)
+    eig = np.linalg.eigvalsh(G)
+    top = float(eig[-1]) if eig.size else 0.0
+    if eig.size and not (top > 0 and eig[0] > RANK_RTOL * top):
+        G = G + (RIDGE * top if top > 0 else 1.0) * np.eye(G.shape[0])
+    g = P[:, 1:] - D @ theta[0]
+    good = np.isfinite(g).all(axis=1)
+    W = np.full(g.shape, np.nan)
+    if good.any():
+        W[good] = solve_box_qp(G, np.ascontiguousarray(g[good]), lo, hi)[0]
+    return W
 
 
 def augment(
@@ -271,12 +298,16 @@ def augment(
         prior = np.vstack([theta, tmp[None]])
         with one_blas_thread():
             theta1, _ = lsq.solve(normal, float(ridge), prior, tie=tie)
-        # eqs. 10–12: F' = F_j − (B0 + Σ_i B_i w_i), then w' = B'⁺ F'
+        # eqs. 10–12: F' = F_j − (B0 + Σ_i B_i w_i), then w' = B'⁺ F'. One pass projects every
+        # frame on all of Θ' (the new delta last): its last column gives w', and the bounded
+        # re-solve below needs the rest.
         d_new = theta1[-1]
         dn = float(d_new @ d_new)
-        w_new = (lsq.project(frames, offset, d_new[None])[:, 0] - A1[:, :-1] @ (theta1[:-1] @ d_new)) / max(dn, 1e-300)
+        P = lsq.project(frames, offset, theta1)
+        w_new = (P[:, -1] - A1[:, :-1] @ (theta1[:-1] @ d_new)) / max(dn, 1e-300)
         if reparameterize:
-            w_new, products = _reparameterize(theta1, w_new, W_dev, usable)
+            w_new, products, coef = _reparameterize(theta1, w_new, W_dev, usable)
+            P += P[:, -1:] * coef[None]
         else:
             products = None
         n += 1
@@ -294,23 +325,14 @@ def augment(
         lo_dev = np.append(lo_dev, lim[0])
         hi_dev = np.append(hi_dev, lim[1])
         if resolve == "bounded":
-            from ..solve import solve_weights
-
-            with warnings.catch_warnings():
-                # unused targets have zero deltas on purpose; the solver's ridge is what we want
-                warnings.simplefilter("ignore", SolveWarning)
-                res = solve_weights(new_rig, frames, bounds=np.stack([lo_dev, hi_dev], axis=1),
-                                    dtype=np.float32 if frames.dtype == np.float32 else np.float64)
-            ok = np.isfinite(res.weights).all(axis=1)
-            W[ok] = res.weights[ok]
+            Wb = _bounded_weights(P, theta1, lo_dev, hi_dev)
+            ok = np.isfinite(Wb).all(axis=1)
+            W[ok] = Wb[ok]
             W_aug = W[:, W_dev.shape[1]:].copy()
         rig = new_rig
         theta = theta1
         A = lsq.design(W)
-        if resolve == "bounded" and ok.all():
-            mse = np.asarray(res.rmse, np.float64) ** 2  # the solver measured every frame already
-        else:
-            mse = lsq.frame_mse(frames, A, theta, offset)
+        mse = lsq.frame_mse(frames, A, theta, offset)
         after = top_frames(mse, usable, top)
         gain = (sum(t["mse"] for t in before) - sum(t["mse"] for t in after)) / base
         if gain < float(min_gain):
