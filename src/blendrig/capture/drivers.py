@@ -79,20 +79,27 @@ class ArkitDriver:
         self._matrix = self.mapping.matrix()
         unmatched = set(self.mapping.unmatched_target)
         self._driven = tuple(n for n in rig.names if n in unmatched and n in rig.drivers)
+        self._lo, self._hi = (np.ascontiguousarray(rig.limits[:, i], np.float64) for i in (0, 1))
 
-    def step(self, obs, image_size=None):
+    def weights(self, obs) -> np.ndarray:
+        """The rig's weights (K,) from the observation's scores, inside the rig's limits."""
         if obs.scores is None:
             raise BlendrigError(f"the arkit driver needs MediaPipe's scores; the {obs.layout} landmarker "
                                 "gives none (use --driver fit or emotion)")
-        w = self._matrix @ np.nan_to_num(obs.scores)
+        sc = obs.scores
+        w = self._matrix @ np.where(np.isfinite(sc), sc, 0.0)
         if self._driven:
             w = self.rig.drive(w[None], only=self._driven)[0]
+        return np.clip(w, self._lo, self._hi)
+
+    def step(self, obs, image_size=None):
+        w = self.weights(obs)
         head = None
         if obs.head_matrix is not None:
             M = obs.head_matrix
             # MediaPipe's metric camera looks down -z with y up: the rig's own axes
             head = Similarity(M[:3, :3], M[:3, 3], 1.0)
-        return np.clip(w, self.rig.limits[:, 0], self.rig.limits[:, 1]), head
+        return w, head
 
     def reset(self) -> None:
         pass
@@ -158,31 +165,30 @@ class FitDriver:
         self.l2 = float(l2) if l2 is not None else (300.0 if self._prior is not None else 10.0)
         self.max_iter = int(max_iter)
         self.tol = float(tol)
+        from ..solve.landmarks import FrameFitter
+
+        # set up once: the rig's landmark basis, bounds and camera; each frame is one fit
+        self._fitter = FrameFitter(self.lrig, self._local, camera=camera, weak_perspective=camera is None,
+                                   l2=self.l2, max_iter=self.max_iter, tol=self.tol)
+        self._zeros = np.zeros(rig.K)
         self._state = None
 
     def step(self, obs, image_size=None):
-        from ..solve.landmarks import solve_landmarks
-
         if obs.layout != self.map.layout:
             raise BlendrigError(f"the landmark map is for {self.map.layout} points; the landmarker gives "
                                 f"{obs.layout}")
         pts = obs.points[self.ids]
-        kw = {"camera": self.camera} if self.camera is not None else {"weak_perspective": True}
-        target = None
+        prior = self._zeros
         if self._prior is not None and obs.scores is not None:
-            target = self._prior.step(obs)[0]
-        res = solve_landmarks(self.lrig, pts, self._local, l2=self.l2, l2_target=target,
-                              init=self._state, max_iter=self.max_iter, tol=self.tol, **kw)
-        w = np.asarray(res.weights)
-        if not np.isfinite(w).all():
+            prior = self._prior.weights(obs)
+        got = self._fitter.fit(pts, prior, self._state)
+        if got is None or not np.isfinite(got[0][0]).all():
             self._state = None
             return None, None
-        pose = res.head_pose
-        self._state = {"weights": w, "head_pose": pose}
+        self._state = got[0]
+        w, R, t, s = got[0]
         # the head in the rig's frame: the camera's axes flipped back to y up, z toward the viewer
-        R = FLIP @ pose.rotation
-        t = FLIP @ pose.translation
-        return w, Similarity(R, t, 1.0 if self.camera is not None else float(pose.scale))
+        return w.copy(), Similarity(FLIP @ R, FLIP @ t, 1.0 if self.camera is not None else float(s))
 
     def reset(self) -> None:
         self._state = None

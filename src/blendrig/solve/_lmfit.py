@@ -1,9 +1,9 @@
-"""The per-frame model of :mod:`blendrig.solve.landmarks` (private): landmark projection, its
-Jacobian in the weights and an axis-angle pose increment, the closed-form starting pose, and
-the bounded Levenberg–Marquardt loop whose every step is an exact box-constrained QP.
+"""The per-frame model of :mod:`blendrig.solve.landmarks` (private): the closed-form starting
+pose, and the bounded Levenberg–Marquardt loop whose every step is an exact box-constrained QP
+(compiled in :mod:`._lmfit_kernel`: projection, its Jacobian in the weights and an axis-angle
+pose increment).
 
-Cameras are :class:`blendrig.camera.Intrinsics` (perspective) or None (weak perspective);
-rotation increments go through :func:`blendrig.transform.rotation_from_vector`.
+Cameras are :class:`blendrig.camera.Intrinsics` (perspective) or None (weak perspective).
 """
 
 from __future__ import annotations
@@ -11,47 +11,15 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import BlendrigError
-from ..transform import rotation_from_vector, skew
-from .bounded import solve_box_qp
 
 
 class _Model:
-    """Residuals and Jacobians of one frame's landmarks; θ = [w (K), pose (6)]."""
+    """One frame's landmark model: the neutral b0 (L, 3) and deltas D (L, 3, K) of the observed
+    points and the camera (Intrinsics, or None for weak perspective)."""
 
     def __init__(self, b0, D, cam):
-        self.b0, self.D, self.cam = b0, D, cam  # (L, 3), (L, 3, K), Intrinsics or None
+        self.b0, self.D, self.cam = b0, D, cam
         self.K = D.shape[2]
-
-    def project(self, w, R, t, s):
-        Y = (self.b0 + self.D @ w) @ R.T
-        if self.cam is None:
-            return s * Y[:, :2] + t[:2], Y
-        return self.cam._project(Y + t), Y
-
-    def jacobian(self, w, R, t, s, Y):
-        L, K = self.b0.shape[0], self.K
-        RD = np.einsum("ij,ljk->lik", R, self.D)  # (L, 3, K)
-        Sk = -skew(Y)  # d(exp([δ]×) Y)/dδ at δ = 0
-        if self.cam is None:
-            J = np.empty((L, 2, K + 6))
-            J[:, :, :K] = s * RD[:, :2]
-            J[:, :, K:K + 3] = s * Sk[:, :2]
-            J[:, :, K + 3] = s * Y[:, :2]  # d/d log s
-            J[:, :, K + 4:] = np.eye(2)
-            return J.reshape(2 * L, K + 6)
-        Jp = self.cam._jacobian(Y + t)
-        M = np.concatenate([RD, Sk, np.broadcast_to(np.eye(3), (L, 3, 3))], axis=2)
-        return np.matmul(Jp, M).reshape(2 * L, K + 6)
-
-    def step(self, w, R, t, s, dx):
-        K = self.K
-        w2 = w + dx[:K]
-        R2 = rotation_from_vector(dx[K:K + 3]) @ R
-        if self.cam is None:
-            s2 = s * np.exp(dx[K + 3])
-            t2 = t + np.array([dx[K + 4], dx[K + 5], 0.0])
-            return w2, R2, t2, s2
-        return w2, R2, t + dx[K + 3:K + 6], s
 
 
 def _initial_pose(model: _Model, w, pts, cam):
@@ -78,54 +46,23 @@ def _initial_pose(model: _Model, w, pts, cam):
 
 
 def _fit_frame(model, pts, w, R, t, s, lo, hi, l2, prior, max_iter, tol):
-    K = model.K
-    n = K + 6
+    """Levenberg–Marquardt on one frame from (w, R, t, s); every step is the exact
+    box-constrained QP of the damped linearization (compiled: :mod:`._lmfit_kernel`).
+    Returns (w, R, t, s, iterations, converged, residuals (2L,))."""
+    from ._lmfit_kernel import BEHIND, lm_frame
 
-    def cost_of(w_, R_, t_, s_):
-        proj, Y = model.project(w_, R_, t_, s_)
-        if model.cam is not None and np.any(Y[:, 2] + t_[2] <= 0):
-            return np.inf, None, None
-        r = (proj - pts).reshape(-1)
-        return float(r @ r + l2 * np.sum((w_ - prior) ** 2)), r, Y
-
-    cost, r, Y = cost_of(w, R, t, s)
-    if not np.isfinite(cost):
+    cam = model.cam
+    camv = np.zeros(4) if cam is None else np.array([cam.fx, cam.fy, cam.cx, cam.cy], np.float64)
+    w = np.array(w, np.float64)
+    R = np.array(R, np.float64)
+    t = np.array(t, np.float64)
+    r = np.empty(2 * model.b0.shape[0])
+    status, s, it, converged = lm_frame(
+        np.ascontiguousarray(model.b0, np.float64), np.ascontiguousarray(model.D, np.float64),
+        np.ascontiguousarray(pts, np.float64), w, R, t, float(s),
+        np.ascontiguousarray(lo, np.float64), np.ascontiguousarray(hi, np.float64), float(l2),
+        np.ascontiguousarray(prior, np.float64), int(max_iter), float(tol), camv, r)
+    if status == BEHIND:
         raise BlendrigError("the starting pose puts landmarks behind the camera; give init with a "
                             "translation in front of it (positive z)")
-    mu = 1e-3
-    lo_d = np.full(n, -np.inf)
-    hi_d = np.full(n, np.inf)
-    Ew = np.zeros(n)
-    Ew[:K] = l2
-    converged = False
-    it = 0
-    for it in range(1, max_iter + 1):
-        J = model.jacobian(w, R, t, s, Y)
-        JtJ = J.T @ J
-        grad = J.T @ r
-        grad[:K] += l2 * (w - prior)
-        diag = np.diag(JtJ).copy() + Ew
-        diag = np.maximum(diag, 1e-9 * max(diag.max(), 1e-300))
-        lo_d[:K], hi_d[:K] = lo - w, hi - w
-        improved = False
-        for _ in range(12):
-            G = JtJ + np.diag(Ew + mu * diag)
-            dx = solve_box_qp(G, -grad[None], lo_d, hi_d, w0=np.zeros((1, n)), warm=False)[0][0]
-            cand = model.step(w, R, t, s, dx)
-            cost2, r2, Y2 = cost_of(*cand)
-            if cost2 < cost:
-                improved = True
-                break
-            mu *= 4.0
-        if not improved:
-            converged = True  # no descent direction left at this damping: a (local) optimum
-            break
-        drop = cost - cost2
-        w, R, t, s = cand
-        w = np.clip(w, lo, hi)
-        cost, r, Y = cost2, r2, Y2
-        mu = max(mu / 3.0, 1e-12)
-        if drop <= tol * max(cost, 1e-12) or np.max(np.abs(dx)) < 1e-12:
-            converged = True
-            break
-    return w, R, t, s, it, converged, r
+    return w, R, t, s, int(it), bool(converged), r

@@ -43,7 +43,7 @@ from .bounds import resolve_bounds
 from ..threads import serial
 from ._lmfit import _fit_frame, _initial_pose, _Model
 
-__all__ = ["solve_landmarks", "project_landmarks", "LandmarkResult", "DEFAULT_L2"]
+__all__ = ["solve_landmarks", "project_landmarks", "LandmarkResult", "FrameFitter", "DEFAULT_L2"]
 
 # Default L2 weight (pixels² per weight²): a unit weight change costs as much as a 1-pixel
 # misfit of one landmark, small next to what a target moves a landmark at video scale.
@@ -204,6 +204,61 @@ def _landmark_basis(rig: Rig, ids: np.ndarray):
     return np.asarray(rig.neutral, dtype=np.float64)[ids], np.ascontiguousarray(D)
 
 
+class FrameFitter:
+    """:func:`solve_landmarks` one frame at a time, set up once: the live path (a capture driver
+    calls :meth:`fit` per video frame with that frame's prior, and no per-call set-up or
+    validation of the rig is repeated). The parameters are those of :func:`solve_landmarks`;
+    ``bounds`` may also be a (lo, hi) pair of (K,) arrays.
+    """
+
+    def __init__(self, rig: Rig, vertex_ids, *, camera=None, weak_perspective: bool = False,
+                 bounds=True, l2: float = DEFAULT_L2, max_iter: int = 50, tol: float = 1e-10):
+        if not isinstance(rig, Rig):
+            raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+        self.cam = _camera(camera, bool(weak_perspective))
+        self.ids = _ids(vertex_ids, rig.V)
+        if isinstance(bounds, tuple) and len(bounds) == 2:
+            lo = as_array(bounds[0], "bounds lo", (rig.K,))
+            hi = as_array(bounds[1], "bounds hi", (rig.K,))
+        else:
+            lo, hi = resolve_bounds(rig, bounds)
+        self.lo, self.hi = np.ascontiguousarray(lo, np.float64), np.ascontiguousarray(hi, np.float64)
+        self.l2 = nonnegative(l2, "l2")
+        if int(max_iter) != max_iter or max_iter < 1:
+            raise BlendrigError(f"max_iter must be a positive integer; got {max_iter!r}")
+        self.max_iter, self.tol = int(max_iter), float(tol)
+        self.K = rig.K
+        self.b0, self.D = _landmark_basis(rig, self.ids)
+        self._model = _Model(self.b0, self.D, self.cam)
+
+    def fit(self, points: np.ndarray, prior: np.ndarray, state=None, start=None):
+        """Fit one frame's points (L, 2) (NaN: not seen) toward ``prior`` (K,) from ``state``
+        (w, R, t, s) — the previous frame's — or, without one, from the weights ``start``
+        (default the clipped prior) and a closed-form pose. Returns ((w, R, t, s), iterations,
+        converged, rmse in pixels), or None when fewer than 4 points are seen. Inputs are
+        trusted (the caller validated them once)."""
+        valid = np.isfinite(points).all(axis=1)
+        n_valid = int(valid.sum())
+        if n_valid < MIN_POINTS:
+            return None
+        if n_valid == len(valid):
+            model, p = self._model, points
+        else:
+            model, p = _Model(self.b0[valid], self.D[valid], self.cam), points[valid]
+        if state is None:
+            w = np.clip(prior if start is None else start, self.lo, self.hi)
+            state = (w,) + _initial_pose(model, w, p, self.cam)
+        try:
+            w, R, t, s, it, ok, r = _fit_frame(model, p, *state, self.lo, self.hi, self.l2, prior,
+                                               self.max_iter, self.tol)
+        except BlendrigError:  # lost track (landmarks behind the camera): restart the pose
+            restart = (state[0],) + _initial_pose(model, state[0], p, self.cam)
+            w, R, t, s, it, ok, r = _fit_frame(model, p, *restart, self.lo, self.hi, self.l2, prior,
+                                               self.max_iter, self.tol)
+        rmse = float(np.sqrt(np.mean(r[0::2] ** 2 + r[1::2] ** 2)))
+        return (w, R, t, s), it, ok, rmse
+
+
 def solve_landmarks(rig: Rig, points, vertex_ids, *, camera=None, weak_perspective: bool = False,
                     bounds=True, l2: float = DEFAULT_L2, l2_target=None, init=None,
                     max_iter: int = 50, tol: float = 1e-10, progress=None) -> LandmarkResult:
@@ -278,8 +333,8 @@ def solve_landmarks(rig: Rig, points, vertex_ids, *, camera=None, weak_perspecti
         if {"rotation", "translation", "scale"} & set(init):
             raise BlendrigError("init: give head_pose or rotation/translation/scale, not both")
         init.update(rotation=hp.rotation, translation=hp.translation, scale=float(hp.scale))
-    b0, D = _landmark_basis(rig, ids)
-
+    fitter = FrameFitter(rig, ids, camera=cam, weak_perspective=cam is None, bounds=(lo, hi),
+                         l2=l2, max_iter=max_iter, tol=tol)
     T = pts.shape[0]
     out_w = np.full((T, K), np.nan)
     out_R = np.full((T, 3, 3), np.nan)
@@ -299,25 +354,12 @@ def solve_landmarks(rig: Rig, points, vertex_ids, *, camera=None, weak_perspecti
         for f in range(T):
             if progress is not None and f:
                 progress(f, T)
-            valid = np.isfinite(pts[f]).all(axis=1)
-            if valid.sum() < MIN_POINTS:
+            got = fitter.fit(pts[f], prior, state, w)
+            if got is None:
                 skipped.append(f)
                 continue
-            model = _Model(b0[valid], D[valid], cam)
-            p = pts[f][valid]
-            if state is None:
-                state = (w,) + _initial_pose(model, w, p, cam)
-            try:
-                w, R, t, s, it, ok, r = _fit_frame(model, p, *state, lo, hi, l2, prior,
-                                                   int(max_iter), tol)
-            except BlendrigError:  # lost track (landmarks behind the camera): restart the pose
-                restart = (state[0],) + _initial_pose(model, state[0], p, cam)
-                w, R, t, s, it, ok, r = _fit_frame(model, p, *restart, lo, hi, l2, prior,
-                                                   int(max_iter), tol)
-            state = (w, R, t, s)
-            out_w[f], out_R[f], out_t[f], out_s[f] = w, R, t, s
-            rmse[f] = np.sqrt(np.mean(np.sum(r.reshape(-1, 2) ** 2, axis=1)))
-            iters[f], conv[f] = it, ok
+            state, iters[f], conv[f], rmse[f] = got
+            out_w[f], out_R[f], out_t[f], out_s[f] = state
         if progress is not None and T:
             progress(T, T)
     pick = (lambda a: a[0]) if single else (lambda a: a)  # noqa: E731
