@@ -33,7 +33,7 @@ __all__ = ["main", "COMMANDS", "build_parser"]
 # The order here is the order in the help text.
 COMMANDS: dict[str, tuple[str, str]] = {
     "info": ("info", "describe a rig: sizes, parts, targets, how much each moves, its animation"),
-    "convert": ("convert", "convert a rig between glb/gltf, an OBJ folder and .npz; rename targets"),
+    "convert": ("convert", "convert a rig between glb/gltf, USD, an OBJ folder and .npz; rename targets"),
     "eval": ("eval", "bake weight curves (CSV or glb animation) into a glb, .npz frames or OBJs"),
     "render": ("render", "render a still or a contact sheet of frames to PNG"),
     "solve": ("solve", "solve for the weights that reproduce captured meshes (3D frames or markers)"),

@@ -228,7 +228,7 @@ def load_rig(path, neutral: str | None = None):
 
     if neutral is None:
         return load(path)
-    if path.suffix.lower() in (".glb", ".gltf", ".npz"):
+    if path.suffix.lower() in (".glb", ".gltf", ".npz", ".usd", ".usda", ".usdc", ".usdz"):
         raise UserError(f"--neutral names the neutral mesh of an OBJ or PLY folder; {path} is a "
                         f"{path.suffix} file, which holds its own neutral")
     return load(path, neutral=neutral)

@@ -15,15 +15,16 @@ GLTF = (".glb", ".gltf")
 def register(subparsers) -> None:
     p = add_command(
         subparsers, "convert", run,
-        summary="convert a rig between glb/gltf, an OBJ folder and .npz; rename targets",
+        summary="convert a rig between glb/gltf, USD, an OBJ folder and .npz; rename targets",
         description="""
             Read a rig and write it in another format; the format follows each path's suffix:
-            .glb/.gltf, .npz (rig), or a folder of OBJs (a path without suffix; the neutral is
-            written as neutral.obj beside the target OBJs). Vertex order and count are kept.
+            .glb/.gltf, .npz (rig), .usd/.usda/.usdc/.usdz (UsdSkel blend shapes, the [usd]
+            extra), or a folder of OBJs (a path without suffix; the neutral is written as
+            neutral.obj beside the target OBJs). Vertex order and count are kept.
 
             --names renames the targets to a naming convention: arkit (eyeBlinkLeft),
             livelink (EyeBlinkLeft), suffix (eyeBlink_L, as ICT and facecap) or mediapipe.
-            --units sets the units OBJ, PLY and .npz carry: cm, m or mm (the input's units must
+            --units sets the units OBJ, PLY, .npz and USD carry: cm, m or mm (the input's units must
             be known, or given with --from-units). glTF is always in metres: a rig in cm or mm
             is scaled to metres when written as glb/gltf (its units are recorded, so blendrig
             reads it back in them), and a rig of unknown units is written as if metres.
@@ -37,13 +38,14 @@ def register(subparsers) -> None:
             "blendrig convert avatar.glb avatar-arkit.glb --names arkit",
             "blendrig convert face.glb face.npz --names arkit",
             "blendrig convert face.glb face-obj/ --units cm",
+            "blendrig convert face.npz face.usdc",
         ],
     )
     p.add_argument("input", metavar="IN", type=existing_path, help="the rig to read")
     add_neutral_option(p)
     p.add_argument("output", metavar="OUT", type=output_path, help="the file or folder to write")
     p.add_argument("--names", choices=STYLES, help="rename the targets to this convention")
-    p.add_argument("--units", choices=tuple(UNITS), help="scale positions to these units (OBJ, PLY, .npz)")
+    p.add_argument("--units", choices=tuple(UNITS), help="scale positions to these units (OBJ, PLY, .npz, USD)")
     p.add_argument("--from-units", choices=tuple(UNITS),
                    help="the input's units, when the file does not say (overrides the file)")
     p.add_argument("--rebuild", action="store_true",

@@ -7,6 +7,7 @@
 | PLY folder / ``.ply`` | neutral + target PLYs (one ``.ply`` file: a rig without targets) | — | — |
 | ``.npz`` | rig .npz | animation .npz | sequence .npz |
 | ``.csv`` | — | plain or Live Link Face CSV | — |
+| ``.usd`` / ``.usda`` / ``.usdc`` / ``.usdz`` | UsdSkel blend shapes (the ``[usd]`` extra) | SkelAnimation blendShapeWeights | — |
 """
 
 from __future__ import annotations
@@ -19,6 +20,9 @@ from pathlib import Path
 from ..errors import BlendrigError, FormatError
 
 __all__ = ["load", "save", "load_weights", "save_weights"]
+
+#: USD suffixes (blendrig.io.usd; kept here so dispatching never imports usd-core).
+USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
 
 
 def _as_path(value, name: str) -> Path:
@@ -73,7 +77,7 @@ def _call(func, first, path, options: dict, what: str):
 
 def _kind(path: Path) -> str:
     suffix = path.suffix.lower()
-    if path.is_dir() and suffix in (".npz", ".csv", ".glb", ".gltf") and not any(path.glob("*.obj")) \
+    if path.is_dir() and suffix in (".npz", ".csv", ".glb", ".gltf") + USD_SUFFIXES and not any(path.glob("*.obj")) \
             and not any(path.glob("*.ply")):
         raise FormatError(path, f"is a folder, not a {suffix} file")
     if suffix in (".glb", ".gltf"):
@@ -82,13 +86,15 @@ def _kind(path: Path) -> str:
         return "npz"
     if suffix == ".csv":
         return "csv"
+    if suffix in USD_SUFFIXES:
+        return "usd"
     if suffix == ".obj" or (path.is_dir() and any(path.glob("*.obj"))):
         return "obj"
     if suffix == ".ply" or (path.is_dir() and any(path.glob("*.ply"))):
         return "ply"
     if suffix == "" and not path.exists():
         return "dir"
-    raise BlendrigError(f"{path}: unknown format {suffix or '(folder)'!r}; expected .glb, .gltf, .npz, .obj, .ply, or a folder of OBJ/PLY files")
+    raise BlendrigError(f"{path}: unknown format {suffix or '(folder)'!r}; expected .glb, .gltf, .npz, .obj, .ply, .usd/.usda/.usdc/.usdz, or a folder of OBJ/PLY files")
 
 
 def load(path, **options):
@@ -112,6 +118,10 @@ def load(path, **options):
         from .ply import read_ply_rig
 
         return _call(read_ply_rig, p, None, options, "reading a PLY rig")
+    if kind == "usd":
+        from .usd import read_usd
+
+        return _call(read_usd, p, None, options, "reading USD")
     raise BlendrigError(f"{p}: cannot read a rig from a {kind} file")
 
 
@@ -155,8 +165,12 @@ def save(rig, path, *, source=None, **options) -> Path:
         from .ply import write_ply_rig
 
         _call(write_ply_rig, rig, p, options, "writing a PLY rig")
+    elif kind == "usd":
+        from .usd import write_usd
+
+        _call(write_usd, rig, p, options, "writing USD")
     else:
-        raise BlendrigError(f"{p}: cannot write a rig as {kind}; use .glb, .gltf, .npz or a folder")
+        raise BlendrigError(f"{p}: cannot write a rig as {kind}; use .glb, .gltf, .npz, .usd/.usda/.usdc/.usdz or a folder")
     return p
 
 
@@ -177,7 +191,11 @@ def load_weights(path, **options):
         from .gltf import read_animation
 
         return _call(read_animation, p, None, options, "reading a glTF animation")
-    raise BlendrigError(f"{p}: cannot read weights from a {kind} file; use .csv, .npz or .glb")
+    if kind == "usd":
+        from .usd import read_usd_animation
+
+        return _call(read_usd_animation, p, None, options, "reading a USD animation")
+    raise BlendrigError(f"{p}: cannot read weights from a {kind} file; use .csv, .npz, .glb or .usd*")
 
 
 def save_weights(animation, path, **options) -> Path:
@@ -192,6 +210,10 @@ def save_weights(animation, path, **options) -> Path:
         from .npz import write_animation
 
         _call(write_animation, animation, p, options, "writing an animation .npz")
+    elif kind == "usd":
+        from .usd import write_usd_animation
+
+        _call(write_usd_animation, animation, p, options, "writing a USD animation")
     else:
-        raise BlendrigError(f"{p}: cannot write weights as {p.suffix or 'no suffix'}; use .csv or .npz")
+        raise BlendrigError(f"{p}: cannot write weights as {p.suffix or 'no suffix'}; use .csv, .npz or .usd*")
     return p
