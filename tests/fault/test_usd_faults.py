@@ -27,13 +27,6 @@ def usd_core(require):
     require(NO_PXR is None, f"the USD fault tests need usd-core, the [usd] extra: pip install -e '.[usd]' ({NO_PXR})")
 
 
-def dispatch_ready() -> bool:
-    from blendrig.io import _kind
-
-    try:
-        return _kind(Path("x.usdc")) == "usd"
-    except BlendrigError:
-        return False
 
 
 def good(d: Path, make_rig) -> Path:
@@ -178,11 +171,8 @@ def test_usd_warnings_become_python_warnings(tmp_path, make_rig, capfd):
 
 
 # --------------------------------------------------------------------------- the CLI
-needs_dispatch = pytest.mark.xfail(not dispatch_ready(), strict=True,
-                                   reason="blendrig.io does not dispatch .usd* to blendrig.io.usd yet")
 
 
-@needs_dispatch
 @pytest.mark.parametrize("change,match", RIG_CASES[:4], ids=[c[0].__name__ for c in RIG_CASES[:4]])
 def test_convert_bad_stage_is_one_line(change, match, tmp_path, make_rig, cli_run, contract):
     bad = edit(good(tmp_path, make_rig), tmp_path / "bad.usda", change)
@@ -192,7 +182,6 @@ def test_convert_bad_stage_is_one_line(change, match, tmp_path, make_rig, cli_ru
     assert not (tmp_path / "out.npz").exists()
 
 
-@needs_dispatch
 def test_convert_subprocess_keeps_usd_noise_off_stderr(tmp_path, console_script):
     """The real process: USD's C++ warning (a missing reference) and error (no mesh) give exactly
     one stderr line, exit 2."""

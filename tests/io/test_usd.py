@@ -31,18 +31,8 @@ def usd_core(require):
     require(NO_PXR is None, f"the USD tests need usd-core, the [usd] extra: pip install -e '.[usd]' ({NO_PXR})")
 
 
-def dispatch_ready() -> bool:
-    """Whether blendrig.io's load/save know the USD suffixes yet (the lead wires them in)."""
-    from blendrig.io import _kind
-
-    try:
-        return _kind(Path("x.usdc")) == "usd"
-    except BlendrigError:
-        return False
 
 
-needs_dispatch = pytest.mark.xfail(not dispatch_ready(), strict=True,
-                                   reason="blendrig.io does not dispatch .usd* to blendrig.io.usd yet")
 
 
 # --------------------------------------------------------------------------- planted rigs
@@ -368,7 +358,6 @@ def test_checker_finds_errors(tmp_path):
 
 
 # --------------------------------------------------------------------------- dispatch and CLI
-@needs_dispatch
 def test_load_save_dispatch(tmp_path):
     import blendrig
 
@@ -382,7 +371,6 @@ def test_load_save_dispatch(tmp_path):
         blendrig.save(rig, tmp_path / "r.usda", bogus=1)
 
 
-@needs_dispatch
 def test_convert_npz_to_usd_and_back(tmp_path, cli):
     import blendrig
 
