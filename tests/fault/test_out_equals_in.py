@@ -54,6 +54,7 @@ PATHS = {
                  {"output": "w.csv", "report": "rrep"},
                  "retarget {weights} --to {rig} --map {map} --cloning-poses {cloning_poses} {map} "
                  "-o {output} --report {report}"),
+    "batch": ({"manifest": "take.csv"}, {"state": "brep"}, "batch solve {manifest} --state {state}"),
     "demo": ({}, {"output": "demo-out"}, "demo -o {output}"),
 }
 

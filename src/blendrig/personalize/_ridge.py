@@ -35,6 +35,12 @@ def cv_columns(n: int) -> np.ndarray:
     return np.sort(np.random.default_rng(0).choice(n, CV_COLUMNS, replace=False))
 
 
+def fold_count(n_train: int, folds: int = 5) -> int:
+    """Cross-validation blocks for ``n_train`` training frames: ``folds``, at least 2 and at
+    most one per 2 frames; 1 (no cross-validation) under 4 frames."""
+    return max(2, min(int(folds), n_train // 2)) if n_train >= 4 else 1
+
+
 def fold_groups(rows: np.ndarray, n: int, T: int) -> np.ndarray:
     """Group id per frame: ``n`` contiguous blocks of ``rows`` (neighbouring frames are alike,
     so random folds would leak), -1 elsewhere."""
@@ -51,7 +57,7 @@ class FoldSums:
     def __init__(self, frames, A, offset, train, folds: int = 5):
         self.frames, self.A, self.offset = frames, A, offset
         T = len(A)
-        self.n = max(2, min(folds, len(train) // 2)) if len(train) >= 4 else 1
+        self.n = fold_count(len(train), folds)
         self.groups = fold_groups(train, self.n, T)
         self.parts = lsq.accumulate(frames, A, offset, self.groups, self.n)
 

@@ -210,8 +210,8 @@ def fit_lr(
             tie_obj = None
     tie_table: list = []
     if auto:
-        nf = max(2, min(folds, len(rows) // 2)) if len(rows) >= 4 else 0
-        if nf:
+        nf = _ridge.fold_count(len(rows), folds)
+        if nf > 1:
             groups = _ridge.fold_groups(rows, nf, T)
             parts = lsq.accumulate(frames, A, offset, groups, nf) if normals is None else normals
             total = parts[0]

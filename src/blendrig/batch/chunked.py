@@ -1,0 +1,166 @@
+"""A long take solved frame-parallel: its frames cut into chunks, one task per chunk.
+
+Every frame of ``blendrig solve`` is an independent fit (paper 001 §5.2; the rigid alignment of
+``--rigid`` is per frame too), so a take's chunks can be solved on different workers and put
+back together; what needs the whole take (``--smooth``, the per-frame CSV, the summary) runs in
+one last task, as ``blendrig solve`` runs it. The frames come from a memory-mapped ``.npy`` or
+``.npz`` (:mod:`blendrig.batch.frames`): each chunk task reads only its own frames.
+
+:func:`chunk_bounds` says where the cuts are; :func:`solve_part` solves one chunk;
+:func:`finish_solve` assembles and writes the take (it gives the same output as the take solved
+in one piece).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..errors import BlendrigError
+from .jobs import Take, _where, failure, parse
+
+__all__ = ["chunk_bounds", "solve_part", "finish_solve", "DEFAULT_CHUNK_FRAMES"]
+
+#: Frames per chunk of a long solve take (a take longer than this is split). About 2 s of
+#: work per chunk on the ICT face: long enough that Dask's per-task cost (milliseconds) is noise.
+DEFAULT_CHUNK_FRAMES = 2000
+_RIG: dict = {}
+
+
+def chunk_bounds(T: int, chunk: int) -> list[tuple[int, int]]:
+    """(start, stop) of the chunks of a take of ``T`` frames, at most ``chunk`` frames each
+    (the frames shared out evenly)."""
+    if int(chunk) < 1:
+        raise BlendrigError(f"chunk must be >= 1 frame; got {chunk}")
+    n = max(1, -(-int(T) // int(chunk)))
+    edges = np.linspace(0, T, n + 1).round().astype(int)
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
+
+
+def _rig(args):
+    """The take's rig, loaded once per worker process (chunks of one take share it)."""
+    from ..cli._common import load_rig
+
+    st = args.rig.stat()
+    key = (str(args.rig.resolve()), st.st_mtime_ns, st.st_size, args.neutral)
+    if key not in _RIG:
+        _RIG.clear()
+        _RIG[key] = load_rig(args.rig, args.neutral)
+    return _RIG[key]
+
+
+def _setup(args):
+    from ..cli.solve import MARKER_KEYS, UserError, _rigid_ids, read_ids
+    from .frames import open_frames
+
+    if args.rigid_vertices is not None and not args.rigid:
+        raise UserError("--rigid-vertices needs --rigid")
+    if args.scale and not args.rigid:
+        raise UserError("--scale needs --rigid")
+    rig = _rig(args)
+    markers = read_ids(args.markers, "marker", MARKER_KEYS) if args.markers else None
+    src = open_frames(args.frames)
+    if markers is None and src.V != rig.V:
+        from ..errors import ShapeError
+
+        raise ShapeError(f"frames in {args.frames} have {src.V} vertices; the rig has {rig.V}")
+    rigid, info = False, None
+    if args.rigid:
+        ids, source = _rigid_ids(args, rig, markers)
+        rigid = {"vertex_ids": ids, "scale": bool(args.scale)}
+        info = {"count": int(len(ids)), "source": source}
+    return rig, markers, src, rigid, info
+
+
+def solve_part(take: Take, start: int, stop: int) -> dict:
+    """Solve frames ``start:stop`` of a solve take (on a worker): the per-frame arrays, or
+    ``{"error": reason}``."""
+    from ..solve import solve_weights
+
+    t0 = time.perf_counter()
+    try:
+        args = parse("solve", take.argv)
+        rig, markers, src, rigid, _ = _setup(args)
+        frames = src.read(start, stop)
+        res = solve_weights(rig, frames, bounds=not args.no_bounds, l2=args.l2, l1=args.l1,
+                            vertex_ids=markers, rigid=rigid, nan=args.nan)
+    except Exception as exc:  # reported by finish_solve as the take's failure
+        return {"error": failure(exc), "start": start, "stop": stop}
+    hp = res.head_pose
+    return {"start": start, "stop": stop, "weights": np.asarray(res.weights, np.float64),
+            "rmse": np.asarray(res.rmse, float), "max_error": np.asarray(res.max_error, float),
+            "skipped": np.asarray(res.skipped, np.int64) + start, "method": res.method,
+            "head": None if hp is None else (np.asarray(hp.rotation), np.asarray(hp.translation),
+                                             np.asarray(hp.scale)),
+            "seconds": time.perf_counter() - t0, "worker": _where()}
+
+
+def finish_solve(take: Take, *parts: dict) -> dict:
+    """Put a take's solved chunks together and write its outputs as ``blendrig solve`` does;
+    the outcome dict of :func:`blendrig.batch.jobs.run_take`."""
+    t0 = time.perf_counter()
+    errors = [p["error"] for p in parts if "error" in p]
+    if errors:
+        return {"status": "failed", "reason": errors[0], "seconds": time.perf_counter() - t0,
+                "warnings": [], "worker": _where()}
+    caught: list = []
+    from .jobs import execute
+
+    try:
+        result = execute("solve", take.argv, caught, func=lambda args: _write(args, parts))
+    except Exception as exc:
+        return {"status": "failed", "reason": failure(exc), "seconds": time.perf_counter() - t0,
+                "warnings": caught, "worker": _where()}
+    seconds = time.perf_counter() - t0 + sum(p["seconds"] for p in parts)
+    return {"status": "done", "result": result, "seconds": seconds, "warnings": caught,
+            "worker": _where(), "chunks": len(parts)}
+
+
+def _write(args, parts) -> dict:
+    """The rest of ``blendrig solve`` (cli/solve.py run_solve) on the assembled chunks."""
+    from ..cli.solve import _smooth, _summary, _times, write_per_frame, write_weights
+    from ..solve import frame_errors, head_channels
+    from ..solve.head import remove_head_motion
+    from ..transform import Similarity, rotation_angle
+    from .frames import read_npz_member
+
+    start = time.perf_counter()
+    rig, markers, src, _, rigid_info = _setup(args)
+    parts = sorted(parts, key=lambda p: p["start"])
+    W = np.concatenate([p["weights"] for p in parts])
+    rmse = np.concatenate([p["rmse"] for p in parts])
+    worst = np.concatenate([p["max_error"] for p in parts])
+    skipped = [int(i) for p in parts for i in p["skipped"]]
+    T = len(W)
+    times_arr = read_npz_member(args.frames, "times") if src.kind == "npz" else None
+    times = _times(T, times_arr, args.fps)
+    head = None
+    channels = {}
+    if parts[0]["head"] is not None:
+        head = Similarity(*(np.concatenate([p["head"][i] for p in parts]) for i in range(3)))
+        channels = head_channels(head)
+    if args.smooth:
+        bounded = not args.no_bounds
+        W = _smooth(args, W, times, rig, bounded)
+        W[np.asarray(skipped, np.int64)] = np.nan
+        frames = src.read()
+        seen = frames if head is None else remove_head_motion(frames, head)
+        rmse, worst = frame_errors(rig, seen, W, vertex_ids=markers)
+    kind = write_weights(rig, args.output, times, W, channels, source=None if args.rebuild else args.rig)
+    if args.per_frame:
+        cols = {"frame": np.arange(T), "time": times, "rmse": rmse, "max_error": worst,
+                "skipped": np.isin(np.arange(T), skipped).astype(int)}
+        if head is not None:
+            cols["head_rotation_deg"] = rotation_angle(head.rotation)
+            cols.update(channels)
+        write_per_frame(args.per_frame, cols)
+    total, worst_frame = _summary(rmse)
+    _, worst_vertex_frame = _summary(worst)
+    max_error = float(np.nanmax(worst)) if np.isfinite(worst).any() else None
+    return {"output": str(args.output), "frames": T, "rmse": total, "max_error": max_error,
+            "worst_frame": worst_frame, "worst_vertex_frame": worst_vertex_frame,
+            "seconds": time.perf_counter() - start, "skipped": skipped, "method": parts[0]["method"],
+            "rigid": bool(args.rigid), "rigid_vertices": rigid_info, "scale": bool(args.scale),
+            "head_pose_channels": sorted(channels) if channels else None,
+            "smooth": args.smoother if args.smooth else None, "units": rig.units, "kind": kind}

@@ -1,0 +1,51 @@
+"""The batch report: every take's outcome as JSON and as an HTML page (failures first)."""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+__all__ = ["write_report"]
+
+
+def write_report(state: Path, summary: dict, rows: list[dict]) -> tuple[Path, Path]:
+    """Write ``report.json`` and ``report.html`` into ``state`` (atomically); returns both paths.
+
+    ``summary`` holds the batch's facts (manifest, command, counts, seconds, workers); ``rows``
+    one dict per take: take, where, output, status ("done", "skipped", "failed"), reason,
+    seconds, worker, warnings."""
+    from ..cli._run import to_jsonable
+    from ..io.atomic import atomic_path
+
+    state = Path(state)
+    state.mkdir(parents=True, exist_ok=True)
+    js, page = state / "report.json", state / "report.html"
+    with atomic_path(js) as tmp:
+        Path(tmp).write_text(json.dumps(to_jsonable({**summary, "takes": rows}), indent=1) + "\n")
+    order = {"failed": 0, "done": 1, "skipped": 2}
+    body = []
+    for r in sorted(rows, key=lambda r: (order.get(r["status"], 3), r.get("index", 0))):
+        sec = r.get("seconds")
+        body.append("<tr class='{0}'><td>{1}</td><td>{2}</td><td>{0}</td><td>{3}</td><td>{4}</td>"
+                    "<td>{5}</td><td>{6}</td></tr>".format(
+                        html.escape(r["status"]), html.escape(str(r.get("take", ""))),
+                        html.escape(str(r.get("where", ""))), html.escape(str(r.get("output", ""))),
+                        "" if sec is None else f"{sec:.2f}", html.escape(str(r.get("worker") or "")),
+                        html.escape(r.get("reason") or "; ".join(r.get("warnings") or []))))
+    facts = "".join(f"<li>{html.escape(k)}: {html.escape(str(v))}</li>" for k, v in summary.items())
+    text = f"""<!doctype html>
+<html><head><meta charset="utf-8"><title>blendrig batch {html.escape(str(summary.get('command')))}</title>
+<style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse}}
+td,th{{border:1px solid #ccc;padding:3px 8px;font-size:13px}}tr.failed td{{background:#fdd}}
+tr.skipped td{{color:#777}}</style></head><body>
+<h1>blendrig batch {html.escape(str(summary.get('command')))}</h1>
+<ul>{facts}</ul>
+<table><tr><th>take</th><th>manifest</th><th>status</th><th>output</th><th>seconds</th><th>worker</th>
+<th>reason / warnings</th></tr>
+{chr(10).join(body)}
+</table></body></html>
+"""
+    with atomic_path(page) as tmp:
+        Path(tmp).write_text(text)
+    return js, page

@@ -1,0 +1,103 @@
+"""`blendrig batch` with bad input: one line on stderr, exit 2, naming what is wrong — a manifest
+with missing columns, duplicate outputs, an output inside an input folder, a bad option of a take,
+an unknown command, and an unreachable scheduler (said within 10 s, not a hang)."""
+
+from __future__ import annotations
+
+import io
+import re
+import time
+from contextlib import redirect_stderr, redirect_stdout
+
+import numpy as np
+import pytest
+
+import blendrig
+
+
+def batch(*argv) -> tuple[int, str, str]:
+    """``blendrig batch ARGV`` in this process (the command's own entry point, so the test does
+    not depend on its registration in blendrig.cli.COMMANDS)."""
+    from blendrig.cli.batch import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with redirect_stdout(out), redirect_stderr(err):
+        code = main([str(a) for a in argv])
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def distributed(require):
+    """Dask's distributed (the [batch] extra): skips locally without it, fails under CI=true."""
+    import importlib.util
+
+    require(importlib.util.find_spec("distributed") is not None,
+            "the batch tests need Dask's distributed (the [batch] extra)")
+
+
+@pytest.fixture
+def d(tmp_path, make_rig):
+    from blendrig.io.sequence import Sequence, save_sequence
+
+    rig = make_rig(K=3)
+    blendrig.save(rig, tmp_path / "face.npz")
+    save_sequence(Sequence(np.repeat(rig.neutral[None], 3, axis=0)), tmp_path / "t0.npz")
+    (tmp_path / "frames").mkdir()
+    (tmp_path / "out").mkdir()
+    return tmp_path
+
+
+CASES = [
+    ("rig,output\nface.npz,out/a.csv\n", [], r"m\.csv: missing column\(s\) frames; a solve manifest needs columns rig, frames, output"),
+    ("rig,frames,output\nface.npz,t0.npz,out/a.csv\nface.npz,t0.npz,out/a.csv\n", [],
+     r"m\.csv line 3: duplicate output out/a\.csv \(also the output of m\.csv line 2\)"),
+    ("rig,frames,output\nface.npz,frames,out/a.csv\nface.npz,t0.npz,frames/b.csv\n", [],
+     r"m\.csv line 3: output .*frames/b\.csv is inside the input folder"),
+    ("rig,frames,output,options\nface.npz,t0.npz,out/a.csv,--l1 lots\n", [], r"m\.csv line 2: argument --l1: must be a number >= 0; got 'lots'"),
+    ("rig,frames,output\nface.npz,t0.npz,out/a.csv\n", ["--scheduler", "localhost:8786"],
+     r"--scheduler must be an address like tcp://HOST:PORT; got 'localhost:8786'"),
+    ("rig,frames,output\n", [], r"m\.csv: no takes in the manifest"),
+]
+
+
+@pytest.mark.parametrize("text,extra,match", CASES, ids=[c[2][:40] for c in CASES])
+def test_bad_manifest_is_one_line(d, text, extra, match, contract):
+    (d / "m.csv").write_text(text)
+    code, out, err = batch("solve", d / "m.csv", "--workers", "1", *extra)
+    assert contract("batch bad input", code, out, err) == 2
+    assert re.search(match, err), err
+    assert not list((d / "out").iterdir())
+
+
+def test_usage_errors(d, contract):
+    (d / "m.csv").write_text("rig,frames,output\nface.npz,t0.npz,out/a.csv\n")
+    for argv, match in ((["render", d / "m.csv"], r"invalid choice: 'render'"),
+                        (["solve", d / "m.csv", "--workers", "0"], r"--workers: must be an integer >= 1"),
+                        (["solve", d / "gone.csv"], r"gone\.csv: no such file or folder")):
+        code, out, err = batch(*argv)
+        assert contract("batch bad input", code, out, err) == 2
+        assert re.search(match, err), err
+
+
+def test_unreachable_scheduler_is_one_line_within_10_s(d, contract, distributed):
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    (d / "m.csv").write_text("rig,frames,output\nface.npz,t0.npz,out/a.csv\n")
+    t0 = time.monotonic()
+    code, out, err = batch("solve", d / "m.csv", "--scheduler", f"tcp://127.0.0.1:{port}", "--connect-timeout", "3")
+    elapsed = time.monotonic() - t0
+    assert contract("batch bad input", code, out, err) == 2
+    assert re.search(rf"cannot reach the Dask scheduler at tcp://127\.0\.0\.1:{port} within 3 s", err), err
+    assert elapsed < 10, elapsed  # the issue's bound: a clear message, not a hang
+    assert not (d / "out" / "a.csv").exists()
+
+
+def test_strict_makes_a_failed_take_an_error(d, contract, distributed):
+    (d / "bad.npz").write_bytes(b"not a zip")
+    (d / "m.csv").write_text("rig,frames,output\nface.npz,bad.npz,out/a.csv\n")
+    code, out, err = batch("solve", d / "m.csv", "--workers", "1", "--strict")
+    assert contract("batch bad input", code, out, err) == 2
+    assert re.search(r"1 of 1 take\(s\) failed \(first: m\.csv line 2: .*bad\.npz.*\); see .*report\.html", err), err
