@@ -101,11 +101,14 @@ class Recorder:
         ``frame_000000.png`` ... rendered with the head pose applied.
     rig_file : path, optional
         The rig's own .glb/.gltf: a glb output edits it (its materials and nodes kept).
+    stream : :class:`blendrig.capture.stream.LiveStream`, optional
+        Every recorded frame is also published to it (the caller opens and closes it).
     """
 
     def __init__(self, rig: Rig, outputs=(), *, livelink=None, preview=None, preview_every: int = 1,
-                 preview_size: int = 256, rig_file=None):
+                 preview_size: int = 256, rig_file=None, stream=None):
         self.rig = rig
+        self.stream = stream
         self.outputs = [Path(p) for p in outputs]
         for p in self.outputs:
             if p.suffix.lower() not in OUTPUT_SUFFIXES:
@@ -136,6 +139,8 @@ class Recorder:
         for _, fh in self._partials:
             fh.write(row)
             fh.flush()
+        if self.stream is not None:
+            self.stream.publish(index, t, w, angles, found)
         if self.preview is not None and index % self.preview_every == 0:
             self._render(index, w, angles)
 

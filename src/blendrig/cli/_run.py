@@ -264,6 +264,11 @@ def _fail(prog: str, message: str) -> None:
     _to_stderr(f"{prog}: error: {one_line}")
 
 
+def say_now(line: str) -> None:
+    """A line printed at once, also while a command runs (an address the user needs now)."""
+    _to_stderr(line)
+
+
 def say(line: str) -> None:
     """A note line: held while a command runs (printed when it succeeds), else printed."""
     if _held is not None:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import _run
 from ._common import UserError, add_command, emit, existing_path, note, output_dir, output_path
 
 DRIVERS = ("arkit", "fit", "emotion")
@@ -124,6 +125,12 @@ def register(subparsers) -> None:
     p.add_argument("--hold", type=_seconds, default=0.5, help="seconds a lost face holds its pose (default 0.5)")
     p.add_argument("--ease", type=_seconds, default=0.5, help="seconds to ease to neutral after that (default 0.5)")
     p.add_argument("--max-frames", type=_count, metavar="N", help="stop after N frames")
+    p.add_argument("--stream", type=_port, metavar="PORT",
+                   help="also publish every frame live as Server-Sent Events on "
+                        "http://127.0.0.1:PORT/stream (0: any free port; printed on stderr)")
+    p.add_argument("--stream-host", default="127.0.0.1", metavar="HOST",
+                   help="address the stream binds (default 127.0.0.1; another one is reachable "
+                        "from the network and warns)")
     sub = p.add_subparsers(dest="capture_command", metavar="SUBCOMMAND")
 
     m = add_command(
@@ -303,10 +310,11 @@ def run_capture(args: argparse.Namespace) -> dict:
                 h, w = first.peek().image.shape[:2]
                 kw["camera"] = Intrinsics.from_fov(args.camera_fov, w, h)
             driver = make_driver(args.driver, rig, **kw)
+            stream = _stream(args, driver.rig, source)
             # a glb output edits the rig's own file, unless the driver added targets to the rig
             rec = Recorder(driver.rig, args.output, livelink=args.livelink, preview=args.preview,
                            preview_every=args.preview_every,
-                           rig_file=rig_file if driver.rig is rig else None)
+                           rig_file=rig_file if driver.rig is rig else None, stream=stream)
             smooth = (("kalman" if source.live else "rts") if args.smooth else None)
             line = _FpsLine(args)
             try:
@@ -315,6 +323,8 @@ def run_capture(args: argparse.Namespace) -> dict:
                               max_frames=args.max_frames, on_frame=line)
             finally:
                 line.end()
+                if stream is not None:
+                    stream.close()
         finally:
             landmarker.close()
     if res.frames == 0:
@@ -337,6 +347,34 @@ def run_capture(args: argparse.Namespace) -> dict:
     out.update(output=[str(p) for p in res.outputs], driver=driver.name, rig_targets=driver.rig.K,
                smooth=smooth)
     return out
+
+
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is an integer in [0, 65535] (0: any free port); got {text!r}")
+    return port
+
+
+def _stream(args, rig, source):
+    """The live stream of --stream, started before the first frame (None without it)."""
+    if args.stream is None:
+        return None
+    from ..capture.pipeline import HEAD_ANGLES
+    from ..capture.stream import LiveStream
+
+    host = args.stream_host
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        note(args, f"warning: the live stream binds {host}: anyone who can reach this machine "
+                   "there can read the capture")
+    stream = LiveStream(rig.names, HEAD_ANGLES, port=args.stream, host=host,
+                        fps=getattr(source, "fps", None))
+    if not args.quiet:  # now, not held to the end: a viewer needs the address during the take
+        _run.say_now(f"streaming on {stream.url}")
+    return stream
 
 
 class _Deferred:
