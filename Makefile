@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
 NODE_STAMP := tools/node/node_modules/.installed
 
-.PHONY: demo test test-fast bench venv clean blender
+.PHONY: demo test test-fast bench venv clean blender xvfb
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -36,10 +36,18 @@ blender:
 	  || echo "apt-get could not install blender python3-numpy: the Blender tests skip (and fail under CI=true)"; \
 	else echo "no apt-get (or not root): the Blender tests skip (and fail under CI=true)"; fi
 
+# Xvfb, the virtual display the capture preview window's tests open their window on.
+xvfb:
+	@if command -v Xvfb >/dev/null 2>&1; then :; \
+	elif command -v apt-get >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -q xvfb >/dev/null) \
+	  || echo "apt-get could not install xvfb: the preview window tests skip (and fail under CI=true)"; \
+	else echo "no apt-get (or not root): the preview window tests skip (and fail under CI=true)"; fi
+
 demo: $(STAMP)
 	$(VENV)/bin/blendrig demo
 
-test: $(STAMP) $(NODE_STAMP) blender
+test: $(STAMP) $(NODE_STAMP) blender xvfb
 	$(PY) -m pytest -q
 
 # Leaves out the slow tests (marked `slow`; CI runs everything through `make test`).

@@ -43,7 +43,7 @@ class CaptureResult:
     times : (T,) seconds;  weights : (T, K) in ``names`` order;  channels : head angles (T,) each
     found : (T,) bool — a face was found in the frame
     frames, faces_found, no_face, held, eased, several, failed : counts
-    stopped : a live source stopped before the end
+    stopped : a live source stopped before the end;  closed : the preview window was closed
     seconds : wall time;  stage_seconds : seconds per stage (:data:`STAGES`)
     outputs : paths written
     """
@@ -62,6 +62,7 @@ class CaptureResult:
     failed: int = 0
     stopped: bool = False
     interrupted: bool = False
+    closed: bool = False
     seconds: float = 0.0
     stage_seconds: dict = field(default_factory=dict)
     outputs: list = field(default_factory=list)
@@ -82,7 +83,7 @@ class CaptureResult:
         return {"frames": self.frames, "faces_found": self.faces_found, "no_face": self.no_face,
                 "held": self.held, "eased": self.eased, "several_faces": self.several,
                 "failed_frames": self.failed, "stopped": self.stopped,
-                "interrupted": self.interrupted, "seconds": self.seconds, "fps": self.fps,
+                "interrupted": self.interrupted, "window_closed": self.closed, "seconds": self.seconds, "fps": self.fps,
                 "fps_by_stage": self.fps_by_stage, "seconds_by_stage": dict(self.stage_seconds),
                 "outputs": [str(p) for p in self.outputs]}
 
@@ -145,19 +146,12 @@ class Recorder:
             self._render(index, w, angles)
 
     def _render(self, index: int, w, angles) -> None:
-        from ..animation.rotations import rotation_matrices
-        from ..evaluate import evaluate
-        from ..render import Camera, render_image, save_png
+        from ..render import Camera, save_png
 
-        rig = self.rig
         if self._camera is None:
-            self._camera = Camera.fit(rig.neutral, "front", margin=0.15)
-        P = evaluate(rig, np.asarray(w)[None])[0]
-        R = rotation_matrices(*(np.array([a]) for a in angles))[0]
-        c = rig.neutral.mean(axis=0)
-        P = (P - c) @ R.T + c
-        img = render_image(P, rig.faces, camera=self._camera, size=(self.preview_size,) * 2)
-        save_png(img, self.preview / f"frame_{index:06d}.png")
+            self._camera = Camera.fit(self.rig.neutral, "front", margin=0.15)
+        save_png(render_pose(self.rig, w, angles, self._camera, self.preview_size),
+                 self.preview / f"frame_{index:06d}.png")
 
     def finish(self, times, W, channels) -> list:
         """Write every output from the whole take, atomically; remove the partial files."""
@@ -198,6 +192,19 @@ class Recorder:
             fh.close()
 
 
+def render_pose(rig: Rig, w, angles, camera, size: int) -> np.ndarray:
+    """The rig posed by weights ``w`` (K,) with the head turned by ``angles`` (yaw, pitch, roll)
+    about its centre, rendered (size, size, 3) uint8 through ``camera`` (the preview's picture)."""
+    from ..animation.rotations import rotation_matrices
+    from ..evaluate import evaluate
+    from ..render import render_image
+
+    P = evaluate(rig, np.asarray(w)[None])[0]
+    R = rotation_matrices(*(np.array([a]) for a in angles))[0]
+    c = rig.neutral.mean(axis=0)
+    return render_image((P - c) @ R.T + c, rig.faces, camera=camera, size=(int(size),) * 2)
+
+
 def _angles(head) -> np.ndarray:
     from ..animation.rotations import angles_from_matrices
 
@@ -209,7 +216,7 @@ def _angles(head) -> np.ndarray:
 
 def run_capture(source, driver, landmarker, *, tracker=None, recorder: Recorder | None = None,
                 smooth: str | None = None, hold: float = 0.5, ease: float = 0.5,
-                max_frames: int | None = None, on_frame=None) -> CaptureResult:
+                max_frames: int | None = None, on_frame=None, window=None) -> CaptureResult:
     """Run a take through the stages (see the module docstring).
 
     Parameters
@@ -228,6 +235,9 @@ def run_capture(source, driver, landmarker, *, tracker=None, recorder: Recorder 
         Stop after this many frames.
     on_frame : callable, optional
         ``on_frame(result_so_far)`` after every frame (a live fps line).
+    window : :class:`blendrig.capture.window.PreviewWindow`, optional
+        Shown every frame (the picture, its landmarks and the rig's pose); closing it ends the
+        take as the end of the source would.
 
     Returns
     -------
@@ -290,6 +300,9 @@ def run_capture(source, driver, landmarker, *, tracker=None, recorder: Recorder 
             res.frames += 1
             if recorder is not None:
                 recorder.add(frame.index, frame.time, cur_w, cur_a, w is not None)
+            if window is not None and not window.show(frame.index, frame.image, obs, cur_w, cur_a):
+                res.closed = True
+                max_frames = res.frames  # the user closed the window: the take ends here
             t5 = clock()
             for k_, a, b in zip(("decode", "detect", "landmarks", "driver", "write"), (t0, t1, t2, t3, t4),
                                 (t1, t2, t3, t4, t5)):

@@ -114,6 +114,10 @@ def register(subparsers) -> None:
     p.add_argument("--livelink", type=output_path, metavar="FILE", help="also write a Live Link Face CSV")
     p.add_argument("--preview", type=output_dir, metavar="DIR", help="write preview PNG frames here")
     p.add_argument("--preview-every", type=_count, default=1, metavar="N", help="preview every N-th frame")
+    p.add_argument("--window", action="store_true",
+                   help="show a live preview window (the picture, its landmarks, the rig's pose); "
+                        "closing it ends the take, keeping every frame. Needs a display; without one "
+                        "use --preview DIR")
     p.add_argument("--smooth", action="store_true", help="Kalman (camera) or RTS (files) smoothing")
     p.add_argument("--detect-every", type=_count, default=10, metavar="N",
                    help="run the face detector every N frames (default 10)")
@@ -311,6 +315,11 @@ def run_capture(args: argparse.Namespace) -> dict:
                 kw["camera"] = Intrinsics.from_fov(args.camera_fov, w, h)
             driver = make_driver(args.driver, rig, **kw)
             stream = _stream(args, driver.rig, source)
+            window = None
+            if args.window:
+                from ..capture.window import PreviewWindow
+
+                window = PreviewWindow(driver.rig, every=args.preview_every)
             # a glb output edits the rig's own file, unless the driver added targets to the rig
             rec = Recorder(driver.rig, args.output, livelink=args.livelink, preview=args.preview,
                            preview_every=args.preview_every,
@@ -320,11 +329,13 @@ def run_capture(args: argparse.Namespace) -> dict:
             try:
                 res = capture(first, driver, landmarker, tracker=FaceTracker(every=args.detect_every),
                               recorder=rec, smooth=smooth, hold=args.hold, ease=args.ease,
-                              max_frames=args.max_frames, on_frame=line)
+                              max_frames=args.max_frames, on_frame=line, window=window)
             finally:
                 line.end()
                 if stream is not None:
                     stream.close()
+                if window is not None:
+                    window.close()
         finally:
             landmarker.close()
     if res.frames == 0:
@@ -335,6 +346,8 @@ def run_capture(args: argparse.Namespace) -> dict:
     if res.no_face:
         note(args, f"note: {res.no_face} of {res.frames} frame(s) had no face ({res.held} held the last "
                    f"pose, {res.eased} eased to neutral)")
+    if res.closed:
+        note(args, f"note: the preview window was closed after {res.frames} frames; the take ends there")
     if res.several:
         note(args, f"note: several faces in {res.several} detection(s); the largest was followed")
     if res.stopped:
