@@ -54,6 +54,10 @@ PATHS = {
                  {"output": "w.csv", "report": "rrep"},
                  "retarget {weights} --to {rig} --map {map} --cloning-poses {cloning_poses} {map} "
                  "-o {output} --report {report}"),
+    "view": ({"rig": "face.npz", "animation": "take.csv", "compare": "face.npz", "compare_frames": "frames.npz"},
+             {"save": "out.npz"},
+             "view {rig} --animation {animation} --compare {compare} --compare-frames {compare_frames} "
+             "--save {save} --no-open"),
     "batch": ({"manifest": "take.csv"}, {"state": "brep"}, "batch solve {manifest} --state {state}"),
     "demo": ({}, {"output": "demo-out"}, "demo -o {output}"),
 }

@@ -43,6 +43,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "capture": ("capture", "drive a rig from a webcam, a video or images (landmarks -> weights, paper 004)"),
     "transfer": ("transfer", "transfer a rig's deformations onto a new character's neutral (any topology)"),
     "retarget": ("retarget", "retarget weight curves onto another rig: by name, a learned map, under its limits"),
+    "view": ("view", "pose, pin, play and compare rigs in the browser (a local web server)"),
     "batch": ("batch", "run solve, personalize, eval or transfer over many takes on Dask (a manifest)"),
     "demo": ("demo", "run the main job on the embedded sample rig and performance"),
 }

@@ -1,0 +1,155 @@
+"""``blendrig view RIG [--animation W] [--compare RIG2 ...]``: pose, pin, play and compare rigs in
+the browser (issue 15)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ._common import UserError, add_command, add_neutral_option, emit, existing_path, load_rig, note, output_path
+
+#: The port without --port: fixed, so the page can be bookmarked (--port 0 takes a free one).
+DEFAULT_PORT = 8765
+LOOPBACK = ("127.0.0.1", "::1", "localhost")
+
+
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--port must be an integer 0..65535; got {text!r}") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"--port must be 0..65535 (0: a free port); got {port}")
+    return port
+
+
+def register(subparsers) -> None:
+    p = add_command(
+        subparsers, "view", run,
+        summary="pose, pin, play and compare rigs in the browser (a local web server)",
+        description="""
+            Starts a web server on this machine, prints `serving on http://127.0.0.1:PORT/`
+            and opens the page: the rig drawn with three.js (orbit, wireframe, flat shading,
+            every part), a slider per target grouped by region with the rig's limits
+            (in-betweens and combination shapes evaluated as blendrig.evaluate does),
+            pin-and-drag posing solved by blendrig's Manipulator (paper 001 §5.5) with a
+            least-surprise control and undo, playback of --animation with a timeline and
+            curves, --compare rigs and --compare-frames captures side by side or overlaid with
+            a per-vertex error heat map, "new target from the current mix", and export of the
+            pose or the session as glb or CSV. The server answers only on 127.0.0.1 unless
+            --host says otherwise, and reads only the files named here. Ctrl-C stops it.
+        """,
+        examples=[
+            "blendrig view face.glb",
+            "blendrig view face.glb --animation take.csv",
+            "blendrig view template.glb --compare personalized.glb --port 0 --no-open",
+            "blendrig view me.glb --animation session.csv --compare-frames capture.npz",
+        ],
+    )
+    p.add_argument("rig", type=existing_path, help="the rig (.glb, .gltf, .npz, OBJ folder or its neutral)")
+    p.add_argument("--animation", metavar="WEIGHTS", type=existing_path,
+                   help="weight curves to play (.csv, .npz or a glb's animation)")
+    p.add_argument("--compare", metavar="RIG", type=existing_path, action="append", default=[],
+                   help="a rig drawn beside it, posed by the same sliders (repeatable)")
+    p.add_argument("--compare-frames", metavar="FRAMES", type=existing_path, action="append", default=[],
+                   help="captured frames of the rig's vertices (a sequence .npz, an OBJ/PLY folder, "
+                        "a glb) drawn beside it, frame by frame with the timeline (repeatable)")
+    p.add_argument("--save", metavar="RIG", type=output_path,
+                   help="where 'save rig' writes the rig with the targets added in the page "
+                        "(without it the page downloads the file)")
+    p.add_argument("--port", type=_port, default=DEFAULT_PORT,
+                   help=f"the port (default {DEFAULT_PORT}; 0: a free one)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="the address to listen on (default 127.0.0.1, this machine only; anything "
+                        "else lets others on the network see the rig, with a warning)")
+    p.add_argument("--no-open", action="store_true", help="do not open a browser")
+    add_neutral_option(p)
+
+
+def _session(args):
+    from ..errors import BlendrigError
+    from ..io import load
+    from ..viewer.session import Session
+    from ._common import curves_from_file
+
+    rig = load_rig(args.rig, args.neutral)
+    curves = None
+    if args.animation is not None:
+        curves = curves_from_file(args.animation, rig)
+        if curves.report():
+            note(args, "note: " + curves.report())
+    compare = []
+    for path in args.compare:
+        try:
+            compare.append((path.name, load(path)))
+        except BlendrigError as exc:  # shown in the page; the main rig still opens
+            compare.append((path.name, exc))
+    sequences = []
+    for path in args.compare_frames:
+        from ..io.sequence import load_sequence
+
+        try:
+            sequences.append((path.name, load_sequence(path)))
+        except BlendrigError as exc:
+            sequences.append((path.name, exc))
+    session = Session(rig, args.rig.name, path=args.rig, animation=curves, compare=compare,
+                      sequences=sequences, save_path=args.save)
+    session.prepare()
+    for line in session.errors:
+        print(f"blendrig view: warning: {line}", file=sys.stderr, flush=True)
+    return session
+
+
+def run(args: argparse.Namespace) -> dict:
+    import asyncio
+    import signal
+
+    try:
+        import aiohttp  # noqa: F401
+    except ImportError:
+        raise UserError("blendrig view needs aiohttp: pip install 'blendrig[view]'") from None
+    from ..viewer.server import ViewerServer, vendor_missing
+    from ._run import print_stdout
+
+    if vendor_missing():
+        raise UserError("three.js is not installed beside the viewer: run `make viewer` in the "
+                        "blendrig checkout (npm install in tools/viewer, then its build step)")
+    session = _session(args)
+    if args.host not in LOOPBACK:
+        print(f"blendrig view: warning: listening on {args.host}: anyone who can reach this "
+              "machine can see and edit the rig; use the default 127.0.0.1 unless you mean it",
+              file=sys.stderr, flush=True)
+    loop = asyncio.new_event_loop()
+    server = ViewerServer(session, args.host, args.port)
+
+    async def serve():
+        await server.start()
+        # said at once (not held like notes): the user needs the address while it runs
+        print_stdout(f"serving on {server.url}" + ("" if getattr(args, "json", False) else "  (Ctrl-C stops)"))
+        if not args.no_open:
+            import webbrowser
+
+            webbrowser.open(server.url)
+        stop = asyncio.Event()
+        try:  # Ctrl-C ends the wait, not whatever the loop was running at that instant
+            loop.add_signal_handler(signal.SIGINT, stop.set)
+        except (NotImplementedError, RuntimeError, ValueError):
+            pass  # not the main thread, or no signals here: Ctrl-C raises KeyboardInterrupt
+        await stop.wait()
+
+    try:
+        loop.run_until_complete(serve())
+    except KeyboardInterrupt:
+        pass  # Ctrl-C is how the viewer ends: a success
+    finally:
+        try:
+            loop.remove_signal_handler(signal.SIGINT)
+        except (NotImplementedError, RuntimeError, ValueError):
+            pass
+        loop.run_until_complete(server.stop())
+        loop.close()
+    emit(args, "stopped")
+    return {"url": server.url, "host": args.host, "port": server.port, "targets": list(session.main.rig.names)}
+
+
+__all__ = ["register", "run"]

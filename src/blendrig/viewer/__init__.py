@@ -1,0 +1,27 @@
+"""The browser viewer (``blendrig view``, issue 15): pose, pin, play and compare rigs.
+
+* :mod:`.session` — the rigs and animation of one viewer and what the server computes with the
+  library (the page's data, heat maps, new targets, exports);
+* :mod:`.protocol` — the page's WebSocket messages, each checked, the drags solved by
+  :class:`blendrig.solve.Manipulator`;
+* :mod:`.server` — the aiohttp server (the ``[view]`` extra) and its limits;
+* ``static/`` — the page (three.js from the npm registry, copied into ``static/vendor/`` by
+  ``make viewer``; nothing is fetched from a CDN).
+
+>>> from blendrig.viewer import Session, serve_in_thread            # doctest: +SKIP
+>>> server = serve_in_thread(Session(rig)); print(server.url)       # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+from .session import Session
+
+__all__ = ["Session", "serve_in_thread"]
+
+
+def serve_in_thread(session, host: str = "127.0.0.1", port: int = 0):
+    """Serve ``session`` from a background thread; returns a handle with ``.url`` and
+    ``.close()`` (see :class:`blendrig.viewer.server.ServerThread`)."""
+    from .server import serve_in_thread as start
+
+    return start(session, host, port)

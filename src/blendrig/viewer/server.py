@@ -1,0 +1,306 @@
+"""The viewer's web server (aiohttp): the page, its assets, the rigs' data and one WebSocket.
+
+aiohttp serves HTTP and WebSockets from one asyncio loop with limits on request bodies and
+message sizes built in, and is widely used and maintained; the library's solves are short
+(well under a millisecond per drag update) and run on the loop itself, the longer writes
+(exports, a rig's data after a new target) in a worker thread.
+
+What it promises (issue 15): it binds 127.0.0.1 unless told otherwise; it serves only the files
+of its own ``static/`` folder (a table made at start, looked up by the request's path: no path
+from the client is ever opened) and data made from the files named on the command line; request
+bodies and messages have size limits; the ``Host`` header must name this server (a page of
+another site cannot reach it through DNS rebinding) and a WebSocket's ``Origin`` must be the
+page's own; every message is checked (:mod:`.protocol`) and a bad one gets an error answer; a
+closed tab or a reload ends that page's connection and nothing else.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import errno
+import json
+import sys
+import threading
+import weakref
+from pathlib import Path
+
+from aiohttp import WSMsgType, web
+
+from ..errors import BlendrigError
+from .protocol import Client, handle
+from .session import Session
+
+__all__ = ["make_app", "ViewerServer", "serve_in_thread", "STATIC", "MAX_REQUEST", "MAX_MESSAGE",
+           "vendor_missing"]
+
+STATIC = Path(__file__).resolve().parent / "static"
+#: Largest request body (an export of a long session as JSON weights).
+MAX_REQUEST = 32 << 20
+#: Largest WebSocket message (a pose of a few thousand weights is ~100 kB).
+MAX_MESSAGE = 1 << 20
+_TYPES = {".html": "text/html", ".js": "text/javascript", ".css": "text/css", ".svg": "image/svg+xml",
+          ".png": "image/png", ".txt": "text/plain"}
+_VENDOR = ("vendor/three.module.js", "vendor/three.core.js", "vendor/OrbitControls.js")
+_CSP = ("default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data: blob:; "
+        "connect-src 'self'; object-src 'none'; frame-ancestors 'none'; base-uri 'none'")
+
+
+def _asset_table(root: Path) -> dict[str, Path]:
+    """Every servable file under ``root`` by its URL path (made once: requests only look up)."""
+    return {p.relative_to(root).as_posix(): p for p in sorted(root.rglob("*"))
+            if p.is_file() and p.suffix in _TYPES and not p.name.startswith(".")}
+
+
+def vendor_missing(root: Path = STATIC) -> list[str]:
+    """The three.js files the page needs that are not installed (``make viewer`` copies them)."""
+    return [v for v in _VENDOR if not (root / v).is_file()]
+
+
+# the accepted Host header values, {"hosts": set or None} (None: any), set once the port is known
+_HOSTS = web.AppKey("allowed_hosts", dict)
+
+
+def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
+    """The aiohttp application serving ``session``.
+
+    ``allowed_hosts``: the ``Host`` header values accepted (``127.0.0.1:PORT``, ...); None
+    accepts any (set by :class:`ViewerServer` once the port is known).
+    """
+    assets = _asset_table(STATIC)
+    clients: "weakref.WeakSet[web.WebSocketResponse]" = weakref.WeakSet()
+    app = web.Application(client_max_size=MAX_REQUEST)
+    app[_HOSTS] = {"hosts": allowed_hosts}
+
+    @web.middleware
+    async def guard(request, handler):
+        hosts = request.app[_HOSTS]["hosts"]
+        if hosts is not None and request.host not in hosts:
+            return web.Response(status=421, text="this server answers only to " + ", ".join(sorted(hosts)),
+                                headers={"Content-Security-Policy": _CSP})
+        try:
+            response = await handler(request)
+        except web.HTTPException as exc:  # 404, 413 ...: raised on, with the same headers
+            _secure(exc.headers)
+            raise
+        except BlendrigError as exc:
+            response = web.json_response({"error": str(exc)}, status=400)
+        if not isinstance(response, web.WebSocketResponse):
+            _secure(response.headers)
+        return response
+
+    app.middlewares.append(guard)
+
+    def asset(name: str):
+        path = assets.get(name)
+        if path is None:
+            raise web.HTTPNotFound(text="not found")
+        return web.Response(body=path.read_bytes(), content_type=_TYPES[path.suffix])
+
+    async def index(request):
+        missing = vendor_missing()
+        if missing:
+            return web.Response(status=503, content_type="text/html", text=(
+                "<!doctype html><title>blendrig view</title><p>three.js is not installed beside the "
+                f"viewer ({', '.join(missing)} missing): run <code>make viewer</code> in the "
+                "blendrig checkout (npm install in tools/viewer, then its build step).</p>"))
+        return asset("index.html")
+
+    async def no_icon(request):  # browsers ask for it; there is none
+        return web.Response(status=204)
+
+    async def static(request):
+        return asset(request.match_info["name"])
+
+    async def describe(request):
+        return web.json_response(session.describe())
+
+    def _index(request) -> int:
+        text = request.match_info["index"]
+        if not text.isdigit() or int(text) >= len(session.rigs):
+            raise web.HTTPNotFound(text=f"no rig {text}")
+        return int(text)
+
+    async def mesh(request):
+        view = session.rigs[_index(request)]
+        body = await asyncio.get_running_loop().run_in_executor(None, view.mesh_bytes)
+        return web.Response(body=body, content_type="application/octet-stream")
+
+    async def animation(request):
+        return web.Response(body=session.animation_bytes(), content_type="application/octet-stream")
+
+    async def export(request):
+        try:
+            body = await request.json(loads=_loads)
+        except (ValueError, RecursionError) as exc:
+            raise BlendrigError(f"an export request must be a JSON object: {exc}") from None
+        if not isinstance(body, dict):
+            raise BlendrigError("an export request must be a JSON object")
+        args = (body.get("what"), body.get("format"), body.get("frames"), body.get("fps", 30.0))
+        name, data = await asyncio.get_running_loop().run_in_executor(None, session.write, *args)
+        return web.Response(body=data, content_type="application/octet-stream",
+                            headers={"Content-Disposition": f'attachment; filename="{name}"'})
+
+    async def socket(request):
+        origin = request.headers.get("Origin")
+        if origin is not None and origin.split("://", 1)[-1] != request.host:
+            raise web.HTTPForbidden(text="a WebSocket from another site's page is refused")
+        ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE, heartbeat=30.0)
+        await ws.prepare(request)
+        clients.add(ws)
+        client = Client(session)
+        try:
+            async for msg in ws:
+                if msg.type == WSMsgType.TEXT:
+                    for answer in _answer(client, msg.data):
+                        await _send(ws, answer, clients)
+                elif msg.type == WSMsgType.BINARY:
+                    await _send(ws, {"type": "error", "seq": 0,
+                                     "message": "messages must be JSON text, not binary"}, clients)
+        except (ConnectionResetError, asyncio.CancelledError):
+            pass  # the tab closed mid-answer: that page's state goes with it
+        finally:
+            clients.discard(ws)
+        return ws
+
+    app.router.add_get("/", index)
+    app.router.add_get("/favicon.ico", no_icon)
+    app.router.add_get("/static/{name:.+}", static)
+    app.router.add_get("/api/session", describe)
+    app.router.add_get("/api/rig/{index}.bin", mesh)
+    app.router.add_get("/api/animation.bin", animation)
+    app.router.add_post("/api/export", export)
+    app.router.add_get("/ws", socket)
+    return app
+
+
+def _secure(headers) -> None:
+    headers["Content-Security-Policy"] = _CSP
+    headers["X-Content-Type-Options"] = "nosniff"
+    headers.setdefault("Cache-Control", "no-store")
+
+
+def _loads(text: str):
+    def refuse(name):
+        raise ValueError(f"{name} is not a number JSON allows")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def _answer(client: Client, text: str) -> list:
+    seq = 0
+    try:
+        msg = _loads(text)
+        if isinstance(msg, dict) and type(msg.get("seq")) is int:
+            seq = msg["seq"]
+        return handle(client, msg)
+    except (ValueError, RecursionError) as exc:
+        return [{"type": "error", "seq": seq, "message": f"not a JSON message: {exc}"}]
+    except BlendrigError as exc:
+        return [{"type": "error", "seq": seq, "message": str(exc)}]
+    except Exception as exc:  # a bug of ours: say so to the page, keep serving
+        print(f"blendrig view: internal error on a message: {type(exc).__name__}: {exc}",
+              file=sys.stderr, flush=True)
+        return [{"type": "error", "seq": seq, "message": f"internal error: {type(exc).__name__}: {exc}"}]
+
+
+async def _send(ws, answer, clients) -> None:
+    if isinstance(answer, bytes):
+        await ws.send_bytes(answer)
+        return
+    if answer.pop("broadcast", False):
+        for other in list(clients):
+            if not other.closed:
+                try:  # the other pages get it with seq 0, which answers none of their requests
+                    await other.send_json(answer if other is ws else {**answer, "seq": 0})
+                except ConnectionResetError:
+                    pass
+        return
+    await ws.send_json(answer)
+
+
+class ViewerServer:
+    """The server on ``host:port`` (port 0: a free one), started and stopped on a running
+    asyncio loop."""
+
+    def __init__(self, session: Session, host: str = "127.0.0.1", port: int = 0):
+        self.session, self.host, self.port = session, host, port
+        self._runner = None
+
+    @property
+    def url(self) -> str:
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"http://{host}:{self.port}/"
+
+    async def start(self) -> "ViewerServer":
+        app = make_app(self.session)
+        self._runner = web.AppRunner(app, access_log=None, handle_signals=False)
+        await self._runner.setup()
+        site = web.TCPSite(self._runner, self.host, self.port)
+        try:
+            await site.start()
+        except OSError as exc:
+            await self._runner.cleanup()
+            if exc.errno == errno.EADDRINUSE:
+                raise BlendrigError(f"port {self.port} on {self.host} is in use (another blendrig "
+                                    "view?); give another --port, or --port 0 for a free one") from None
+            raise BlendrigError(f"cannot listen on {self.host}:{self.port}: {exc.strerror or exc}") from None
+        self.port = self._runner.addresses[0][1]
+        names = {self.host, "localhost"} if self.host in ("127.0.0.1", "::1") else {self.host}
+        if self.host in ("0.0.0.0", "::"):
+            app[_HOSTS]["hosts"] = None  # reached by whatever name the machine has
+        else:
+            app[_HOSTS]["hosts"] = {f"{n}:{self.port}" for n in names} | \
+                {f"[{n}]:{self.port}" for n in names if ":" in n}
+        return self
+
+    async def stop(self) -> None:
+        if self._runner is not None:
+            await self._runner.cleanup()
+            self._runner = None
+
+
+class ServerThread:
+    """A :class:`ViewerServer` on its own loop in a daemon thread (tests, benchmarks)."""
+
+    def __init__(self, session: Session, host: str = "127.0.0.1", port: int = 0):
+        self.loop = asyncio.new_event_loop()
+        self.server = ViewerServer(session, host, port)
+        started = threading.Event()
+        failure: list[BaseException] = []
+
+        def main():
+            asyncio.set_event_loop(self.loop)
+            try:
+                self.loop.run_until_complete(self.server.start())
+            except BaseException as exc:  # handed to the caller below
+                failure.append(exc)
+                started.set()
+                return
+            started.set()
+            self.loop.run_forever()
+
+        self.thread = threading.Thread(target=main, daemon=True, name="blendrig-view")
+        self.thread.start()
+        started.wait()
+        if failure:
+            raise failure[0]
+
+    @property
+    def url(self) -> str:
+        return self.server.url
+
+    def close(self) -> None:
+        asyncio.run_coroutine_threadsafe(self.server.stop(), self.loop).result(10)
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self.thread.join(10)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def serve_in_thread(session: Session, host: str = "127.0.0.1", port: int = 0) -> ServerThread:
+    """Start serving ``session`` in a background thread; ``.url``, ``.close()``."""
+    return ServerThread(session, host, port)

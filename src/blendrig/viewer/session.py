@@ -1,0 +1,372 @@
+"""What the viewer's server knows and computes: the rigs, their data for the page, the solves.
+
+Everything here is plain Python on top of the library (no web server), so it is tested without
+a browser. The page draws each rig with three.js morph targets over *all* its linear terms
+(:func:`blendrig.evaluate.expanded_names`: base targets, in-betweens, combinations) and sets
+their influences to the derived weights of :func:`blendrig.evaluate.expand_weights`, from the
+knot and combination tables sent here (``static/rigmath.js``); the sum on the GPU is then the
+one :func:`blendrig.evaluate` computes, in float32.
+"""
+
+from __future__ import annotations
+
+import re
+import tempfile
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import BlendrigError
+from ..evaluate import basis, evaluate, expanded_names, inbetween_knots
+from ..rig import Rig
+
+__all__ = ["Session", "ViewRig", "region_of", "REGIONS", "NORMALS_BUDGET"]
+
+#: Slider groups in the order the page shows them; a name's group is the first that matches.
+REGIONS = ("eyes", "brows", "jaw", "mouth", "cheeks", "nose", "tongue", "other")
+_REGION_WORDS = (
+    ("brows", ("brow",)),
+    ("eyes", ("eye", "blink", "pupil", "lid")),
+    ("cheeks", ("cheek",)),
+    ("nose", ("nose", "sneer", "nostril")),
+    ("tongue", ("tongue",)),
+    ("jaw", ("jaw", "chin")),
+    ("mouth", ("mouth", "lip", "smile", "frown", "pucker", "funnel", "dimple", "press", "stretch",
+               "roll", "shrug", "kiss", "corner")),
+)
+#: Morph normals (the page's smooth shading under a pose) are sent while the terms times the
+#: vertices stay under this count (12 bytes each): beyond it the normal deltas would double a
+#: large download and GPU texture, and the page shades those rigs with the neutral's normals.
+NORMALS_BUDGET = 4_000_000
+#: The page reads and renders float32; a rig beyond this is refused before anything is sent.
+MAX_TERMS = 2048  # three.js keeps morph targets in one texture array: WebGL2 allows >= 256 layers
+
+
+def region_of(name: str) -> str:
+    """The slider group of target ``name`` (one of :data:`REGIONS`)."""
+    low = name.lower()
+    for region, words in _REGION_WORDS:
+        if any(w in low for w in words):
+            return region
+    return "other"
+
+
+@dataclass
+class ViewRig:
+    """One rig shown by the viewer, with what the page needs to draw it."""
+
+    label: str
+    rig: Rig
+    path: Path | None = None
+    # compare rigs: their slider weights from the main rig's, w2 = bias + w @ matrix
+    matrix: np.ndarray | None = None
+    bias: np.ndarray | None = None
+    # a captured sequence (T, V, 3) drawn on the main rig's faces instead of a rig
+    frames: np.ndarray | None = None
+    times: np.ndarray | None = None
+    cache: dict = field(default_factory=dict)
+
+    def layout(self) -> tuple[dict, list[np.ndarray]]:
+        """(offsets of the arrays in :meth:`mesh_bytes`, the arrays) — cached."""
+        if "layout" not in self.cache:
+            rig = self.rig
+            B = basis(rig, np.float32)
+            arrays = {"neutral": B[0], "faces": np.ascontiguousarray(rig.faces, dtype=np.uint32).ravel(),
+                      "deltas": B[1:]}
+            n_terms = B.shape[0] - 1
+            if n_terms * rig.V <= NORMALS_BUDGET:
+                from ..io.gltf_write import target_normals
+
+                n0, nd = target_normals(rig.neutral, B[1:].reshape(n_terms, rig.V, 3).astype(np.float64),
+                                        rig.faces)
+                arrays["normals"] = n0.astype(np.float32).ravel()
+                arrays["normal_deltas"] = nd.astype(np.float32).ravel()
+            offsets, chunks, at = {}, [], 0
+            for key, a in arrays.items():
+                a = np.ascontiguousarray(a).ravel()
+                offsets[key] = [at, int(a.size), "uint32" if a.dtype == np.uint32 else "float32"]
+                chunks.append(a)
+                at += a.nbytes
+            self.cache["layout"] = (offsets, chunks)
+        return self.cache["layout"]
+
+    def mesh_bytes(self) -> bytes:
+        """The rig's arrays for the page, back to back (little-endian float32/uint32)."""
+        if "bytes" not in self.cache:
+            self.cache["bytes"] = b"".join(c.astype(c.dtype.newbyteorder("<"), copy=False).tobytes()
+                                           for c in self.layout()[1])
+        return self.cache["bytes"]
+
+    def describe(self, index: int) -> dict:
+        """The rig's JSON for the page: names, groups, limits, the evaluation tables, parts."""
+        rig = self.rig
+        lim = rig.limits if rig.limits is not None else np.tile([0.0, 1.0], (rig.K, 1))
+        lo, hi = rig.neutral.min(axis=0), rig.neutral.max(axis=0)
+        knots = [{"target": int(k), "knots": kn.tolist(), "terms": t.tolist()}
+                 for k, kn, t in inbetween_knots(rig)]
+        combos = [{"members": [rig.index(m) for m in c.members], "product": c.method == "product"}
+                  for c in rig.combinations]
+        out = {
+            "index": index, "label": self.label, "V": rig.V, "K": rig.K, "M": rig.M,
+            "names": list(rig.names), "regions": [region_of(n) for n in rig.names],
+            "terms": list(expanded_names(rig)), "limits": np.asarray(lim, float).tolist(),
+            "muted": np.asarray(rig.muted, bool).tolist(),
+            "default_weights": (np.zeros(rig.K) if rig.default_weights is None
+                                else np.asarray(rig.default_weights, float)).tolist(),
+            "inbetweens": knots, "combinations": combos, "units": rig.units,
+            "parts": [{"name": p.name, "faces": [p.face_start, p.face_stop]} for p in rig.parts]
+            or [{"name": "mesh", "faces": [0, rig.M]}],
+            "bbox": [lo.tolist(), hi.tolist()], "layout": self.layout()[0],
+            "linear": not (rig.inbetweens or rig.combinations),
+        }
+        if self.frames is not None:
+            out["sequence"] = {"frames": int(self.frames.shape[0])}
+        elif self.matrix is not None:
+            out["map"] = {"matrix": self.matrix.tolist(), "bias": self.bias.tolist()}
+        return out
+
+
+def _linear_map(source: Rig, rig: Rig) -> tuple[np.ndarray, np.ndarray]:
+    """(matrix (K_src, K), bias (K,)): ``rig``'s slider weights from ``source``'s, the linear
+    part of :func:`blendrig.map_to_rig` (names matched across conventions; a driver's product
+    terms are left out), measured on the neutral and the unit poses."""
+    from ..animation import Animation, map_to_rig
+
+    poses = np.vstack([np.zeros(source.K), np.eye(source.K)])
+    curves = map_to_rig(Animation(np.arange(source.K + 1, dtype=float), poses, source.names), rig)
+    return curves.weights[1:] - curves.weights[0], curves.weights[0].copy()
+
+
+def _check_terms(view: ViewRig) -> None:
+    n = view.rig.K + len(view.rig.inbetweens) + len(view.rig.combinations)
+    if n > MAX_TERMS:
+        raise BlendrigError(f"{view.label}: {n} targets, in-betweens and combinations; the viewer "
+                            f"draws at most {MAX_TERMS} (one WebGL texture layer each)")
+
+
+class Session:
+    """The rigs and the animation of one ``blendrig view``, shared by every open page.
+
+    Parameters
+    ----------
+    rig : Rig
+        The rig with the sliders.
+    label : str
+    path : Path, optional
+        The file it came from (a glb then keeps its materials when saved back).
+    animation : RigCurves, optional
+        Weight curves mapped onto ``rig`` (:func:`blendrig.map_to_rig`).
+    compare : sequence of (label, Rig or BlendrigError)
+        Rigs drawn beside it; a load error is shown in the page instead.
+    sequences : sequence of (label, blendrig.io.sequence.Sequence or BlendrigError)
+        Captured frames of the main rig's vertices drawn beside it (paper 000 Fig. 16: captured
+        against template and personalized), frame by frame with the timeline.
+    save_path : Path, optional
+        Where "save rig" writes (else the page downloads the file).
+    """
+
+    def __init__(self, rig: Rig, label: str = "rig", *, path: Path | None = None, animation=None,
+                 compare=(), sequences=(), save_path: Path | None = None):
+        if not isinstance(rig, Rig):
+            raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+        self.main = ViewRig(label, rig, path)
+        _check_terms(self.main)
+        self.animation = animation
+        self.save_path = save_path
+        self.version = 0
+        self.lock = threading.Lock()  # the rig changes (new target) while pages read it
+        self.compares: list[ViewRig] = []
+        self.errors: list[str] = []
+        for name, item in compare:
+            if isinstance(item, Exception):
+                self.errors.append(f"{name}: {item}")
+                continue
+            view = ViewRig(name, item)
+            try:
+                _check_terms(view)
+                view.matrix, view.bias = _linear_map(rig, item)
+            except BlendrigError as exc:
+                self.errors.append(f"{name}: {exc}")
+                continue
+            self.compares.append(view)
+        for name, item in sequences:
+            if not isinstance(item, Exception) and item.V != rig.V:
+                item = BlendrigError(f"{item.V} vertices per frame; {label} has {rig.V}")
+            if isinstance(item, Exception):
+                self.errors.append(f"{name}: {item}")
+                continue
+            first = np.nan_to_num(item.frames[0])  # what the capture missed is drawn at 0
+            shape = Rig(first, np.zeros((0, rig.V, 3)), (), rig.faces, parts=rig.parts)
+            times = item.times if item.times is not None else np.arange(item.T) / 30.0
+            self.compares.append(ViewRig(name, shape, frames=item.frames, times=np.asarray(times, float),
+                                         matrix=np.zeros((rig.K, 0)), bias=np.zeros(0)))
+        self._linear: Rig | None = None
+
+    # ------------------------------------------------------------------ reading
+    def prepare(self) -> "Session":
+        """Build every rig's data for the page now (normals included), so that the first page
+        load does not wait for it."""
+        for view in self.rigs:
+            view.mesh_bytes()
+        return self
+
+    @property
+    def rigs(self) -> list[ViewRig]:
+        return [self.main] + self.compares
+
+    def view(self, index: int) -> ViewRig:
+        if isinstance(index, bool) or not isinstance(index, int) or not 0 <= index < len(self.rigs):
+            raise BlendrigError(f"rig must be an index 0..{len(self.rigs) - 1}; got {index!r}")
+        return self.rigs[index]
+
+    def describe(self) -> dict:
+        """The page's session JSON: every rig, the animation's shape, load errors."""
+        from ..solve.manipulate import default_l2
+
+        anim, t = None, None
+        if self.animation is not None:
+            t = np.asarray(self.animation.times, float)
+        else:  # no curves: the timeline steps through the first captured sequence's frames
+            t = next((v.times for v in self.compares if v.frames is not None), None)
+        if t is not None:
+            anim = {"frames": int(t.size), "times": t.tolist(), "weights": self.animation is not None,
+                    "fps": float((t.size - 1) / (t[-1] - t[0])) if t.size > 1 and t[-1] > t[0] else 30.0}
+        return {"version": self.version, "rigs": [v.describe(i) for i, v in enumerate(self.rigs)],
+                "animation": anim, "errors": list(self.errors),
+                "default_l2": default_l2(self.linear_rig()), "can_save": self.save_path is not None}
+
+    def animation_bytes(self) -> bytes:
+        """The animation's slider weights (T, K) as little-endian float32, in the main rig's
+        target order (targets added in this session read 0)."""
+        if self.animation is None:
+            raise BlendrigError("this session has no animation (give --animation)")
+        names = list(self.animation.names)
+        rig = self.main.rig
+        W = np.zeros((len(self.animation.times), rig.K), "<f4")
+        for j, n in enumerate(rig.names):
+            if n in names:
+                W[:, j] = self.animation.weights[:, names.index(n)]
+        return W.tobytes()
+
+    def linear_rig(self) -> Rig:
+        """The main rig without in-betweens and combinations: what :class:`Manipulator` solves
+        over (the page still shows the full evaluation)."""
+        rig = self.main.rig
+        if self._linear is None or self._linear.K != rig.K:
+            self._linear = rig if not (rig.inbetweens or rig.combinations) else \
+                rig.replace(inbetweens=(), combinations=())
+        return self._linear
+
+    def weights(self, values, what: str = "weights") -> np.ndarray:
+        """``values`` checked as the main rig's (K,) finite slider weights."""
+        return finite_vector(values, self.main.rig.K, what)
+
+    # ------------------------------------------------------------------ computing
+    def frame(self, index: int, frame) -> np.ndarray:
+        """Frame ``frame`` of captured sequence ``index`` (V, 3) float32 (a frame index past the
+        end shows the last frame: the timeline may be longer than the capture)."""
+        view = self.view(index)
+        if view.frames is None:
+            raise BlendrigError(f"rig {index} ({view.label}) is a rig, not a captured sequence")
+        if type(frame) is not int or frame < 0:
+            raise BlendrigError(f"frame must be an integer >= 0; got {frame!r}")
+        return np.nan_to_num(view.frames[min(frame, view.frames.shape[0] - 1)]).astype(np.float32)
+
+    def heat(self, index: int, weights, frame=None) -> np.ndarray:
+        """Per-vertex distance (V,) float32 between the main rig at slider ``weights`` and
+        compare rig ``index`` at the same weights (mapped as the page maps them), or frame
+        ``frame`` of a captured sequence."""
+        view = self.view(index)
+        if index == 0:
+            raise BlendrigError("rig must name a compare rig (1 or more) for a heat map")
+        w = self.weights(weights)
+        if view.frames is not None:
+            return np.linalg.norm(evaluate(self.main.rig, w) - self.frame(index, frame), axis=1).astype(np.float32)
+        if view.rig.V != self.main.rig.V:
+            raise BlendrigError(f"{view.label} has {view.rig.V} vertices and {self.main.label} "
+                                f"{self.main.rig.V}: a per-vertex error needs the same vertices")
+        a = evaluate(self.main.rig, w)
+        b = evaluate(view.rig, view.bias + w @ view.matrix)
+        return np.linalg.norm(a - b, axis=1).astype(np.float32)
+
+    def add_target(self, name, weights) -> str:
+        """Add target ``name``: the current mix (evaluated with in-betweens and combinations)
+        as one new shape of the main rig. Returns the name."""
+        if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.\-]{1,64}", name):
+            raise BlendrigError("name must be 1 to 64 letters, digits, '_', '.' or '-'; "
+                                f"got {name!r}")
+        w = self.weights(weights)
+        with self.lock:
+            rig = self.main.rig
+            if name in rig.names:
+                raise BlendrigError(f"the rig already has a target named {name!r}")
+            if rig.K + len(rig.inbetweens) + len(rig.combinations) + 1 > MAX_TERMS:
+                raise BlendrigError(f"the rig already has {MAX_TERMS} shapes, the most the viewer draws")
+            delta = evaluate(rig, w) - rig.neutral
+            self.main = ViewRig(self.main.label, rig.with_target(name, delta), self.main.path)
+            for view in self.compares:  # the new slider drives nothing in the other rigs
+                view.matrix = np.vstack([view.matrix, np.zeros((1, view.rig.K))])
+            self.version += 1
+        return name
+
+    def write(self, kind: str, fmt: str, frames=None, fps: float = 30.0) -> tuple[str, bytes]:
+        """A file for the page to download, written by the library's writers: ``kind`` "pose"
+        (frames: one (K,) pose), "session" (frames (T, K), played at ``fps``) or "rig" (the
+        rig, with any targets added here); ``fmt`` "glb" or "csv". Returns (file name, bytes)."""
+        from ..animation import Animation
+        from ..io import save, save_weights
+        from ..validate import check_choice
+
+        check_choice(kind, "what", ("pose", "session", "rig"))
+        check_choice(fmt, "format", ("glb", "csv") if kind != "rig" else ("glb", "npz"))
+        rig = self.main.rig
+        anim = None
+        if kind != "rig":
+            if not isinstance(frames, list) or not frames:
+                raise BlendrigError(f"frames must be a list of poses of {rig.K} weights; got "
+                                    f"{type(frames).__name__ if not isinstance(frames, list) else 'none'}")
+            if kind == "pose" and len(frames) != 1:
+                raise BlendrigError(f"a pose export takes one pose of {rig.K} weights; got {len(frames)}")
+            W = np.stack([self.weights(row, f"frames[{i}]") for i, row in enumerate(frames)])
+            if not (isinstance(fps, (int, float)) and not isinstance(fps, bool) and 0 < fps <= 1000):
+                raise BlendrigError(f"fps must be a number in (0, 1000]; got {fps!r}")
+            anim = Animation(np.arange(len(W)) / float(fps), W, rig.names)
+        name = f"{kind}.{fmt}"
+        with tempfile.TemporaryDirectory(prefix="blendrig-view-") as tmp:
+            out = Path(tmp) / name
+            if fmt == "csv":
+                save_weights(anim, out)
+            elif kind == "pose":
+                save(rig.replace(default_weights=anim.weights[0]), out)
+            else:
+                save(rig, out, **({"animation": anim} if anim is not None else {}))
+            return name, out.read_bytes()
+
+    def save(self) -> Path:
+        """Write the main rig (with the targets added here) to the ``--save`` path."""
+        from ..io import save
+
+        if self.save_path is None:
+            raise BlendrigError("no --save path was given: download the rig from the page instead")
+        src = self.main.path
+        keep = src if src is not None and src.suffix.lower() in (".glb", ".gltf") \
+            and self.save_path.suffix.lower() in (".glb", ".gltf") else None
+        return save(self.main.rig, self.save_path, **({"source": keep} if keep else {}))
+
+
+def finite_vector(values, n: int, what: str) -> np.ndarray:
+    """``values`` as a (n,) float64 array of finite numbers, or a BlendrigError naming ``what``."""
+    if isinstance(values, np.ndarray):
+        values = values.tolist()
+    if not isinstance(values, (list, tuple, np.ndarray)):
+        raise BlendrigError(f"{what} must be a list of {n} numbers; got {type(values).__name__}")
+    if len(values) != n:
+        raise BlendrigError(f"{what} must be a list of {n} numbers; got {len(values)}")
+    if not all(type(v) in (int, float) for v in values):
+        raise BlendrigError(f"{what} must be a list of {n} numbers; got a non-number in it")
+    a = np.asarray(values, dtype=np.float64)
+    if not np.isfinite(a).all():
+        raise BlendrigError(f"{what} must be finite numbers; got NaN or infinity")
+    return a

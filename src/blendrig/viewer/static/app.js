@@ -1,0 +1,375 @@
+// The viewer page: sliders, pins, playback, compare, export. The server (blendrig.viewer)
+// sends the rigs and solves the drags; the page evaluates poses on the GPU (scene.js) with the
+// library's derived weights (rigmath.js).
+import { Stage, buildMesh, heatColor } from "./scene.js";
+import { expandWeights, mapWeights } from "./rigmath.js";
+import { Timeline } from "./timeline.js";
+import { buildSliders, filterSliders, syncSliders as showWeights } from "./sliders.js";
+
+const $ = (id) => document.getElementById(id);
+const state = { session: null, rigs: [], w: null, history: [], pins: [], seq: 0, pending: new Map(),
+  heat: false, lastDrag: null, l2: 1, flat: false, wire: false };
+let stage, socket, timeline;
+
+function banner(text, kind = "error") {
+  const b = $("banner");
+  b.textContent = text;
+  b.className = kind;
+  b.hidden = !text;
+}
+
+// ------------------------------------------------------------------ server
+async function getJSON(url) {
+  const r = await fetch(url, { cache: "no-store" });
+  const body = await r.json().catch(() => ({ error: `${url}: HTTP ${r.status}` }));
+  if (!r.ok) throw new Error(body.error || `${url}: HTTP ${r.status}`);
+  return body;
+}
+
+async function getBytes(url) {
+  const r = await fetch(url, { cache: "no-store" });
+  if (!r.ok) throw new Error(`${url}: HTTP ${r.status} ${await r.text()}`);
+  return r.arrayBuffer();
+}
+
+function connect() {
+  socket = new WebSocket(`ws://${location.host}/ws`);
+  socket.binaryType = "arraybuffer";
+  socket.onmessage = (ev) => onMessage(ev.data);
+  socket.onclose = (ev) => {
+    for (const [, p] of state.pending) p.reject(new Error("the connection closed"));
+    state.pending.clear();
+    if (ev.code === 1009) banner("the server refused a message that was too large");
+    setTimeout(connect, 500);  // the server restarts or the network blips: try again
+  };
+}
+
+// Send `msg` and resolve with the answer of the same seq.
+function request(msg) {
+  msg.seq = ++state.seq;
+  return new Promise((resolve, reject) => {
+    if (!socket || socket.readyState !== WebSocket.OPEN) { reject(new Error("not connected")); return; }
+    state.pending.set(msg.seq, { resolve, reject });
+    socket.send(JSON.stringify(msg));
+  });
+}
+
+function onMessage(data) {
+  if (data instanceof ArrayBuffer) {
+    const [kind, seq, rig] = new Uint32Array(data, 0, 3);
+    const p = state.pending.get(seq);
+    state.pending.delete(seq);
+    if (kind === 1 && p) p.resolve({ rig, errors: new Float32Array(data, 12) });
+    if (kind === 2 && p) p.resolve({ rig, positions: new Float32Array(data, 12) });
+    return;
+  }
+  const msg = JSON.parse(data);
+  if (msg.type === "rig_changed") { reload(`added target ${msg.name}`); }
+  const p = state.pending.get(msg.seq);
+  state.pending.delete(msg.seq);
+  if (!p) return;
+  if (msg.type === "error") { banner(msg.message); p.reject(new Error(msg.message)); } else p.resolve(msg);
+}
+
+// ------------------------------------------------------------------ pose
+function applyWeights(opts = {}) {
+  const main = state.rigs[0];
+  stage.setInfluences(0, expandWeights(main.desc, state.w));
+  for (let i = 1; i < state.rigs.length; i++) {
+    const d = state.rigs[i].desc;
+    if (!d.sequence) stage.setInfluences(i, expandWeights(d, mapWeights(d.map, state.w)));
+  }
+  if (!opts.quiet) showWeights(state.w);
+  stage.render();
+  if (state.heat) scheduleHeat();
+}
+
+function setWeights(w, opts = {}) {
+  if (opts.record !== false) pushHistory();
+  state.w = Float64Array.from(w);
+  applyWeights(opts);
+}
+
+function pushHistory() {
+  state.history.push(Float64Array.from(state.w));
+  if (state.history.length > 200) state.history.shift();
+}
+
+function undo() {
+  const w = state.history.pop();
+  if (w) { state.w = w; applyWeights(); }
+}
+
+// ------------------------------------------------------------------ pins
+function pinSize() {
+  const [lo, hi] = state.rigs[0].desc.bbox;
+  return Math.hypot(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]) / 180;
+}
+
+function showPins() { stage.showPins(state.pins.map((p) => p.target), pinSize()); stage.render(); }
+
+async function startDrag(ev) {
+  let index = state.pins.findIndex((p) => {
+    const s = stage.project(0, p.vertex);
+    return Math.hypot(s.x - ev.clientX, s.y - ev.clientY) < 8;
+  });
+  if (index < 0) {
+    const hit = stage.pick(0, ev.clientX, ev.clientY);
+    if (!hit) return;
+    state.pins.push({ vertex: hit.vertex, target: hit.point.clone() });
+    index = state.pins.length - 1;
+  }
+  stage.controls.enabled = false;
+  pushHistory();
+  const msg = { type: "pin", weights: Array.from(state.w), vertex_ids: state.pins.map((p) => p.vertex), l2_scale: state.l2 };
+  const drag = { index, w0: Array.from(state.w), vertex_ids: msg.vertex_ids, l2_scale: state.l2, positions: null, busy: true, next: null };
+  state.drag = drag;
+  try {
+    const ans = await request(msg);
+    // the solver's pins start where the (linear) face has them; an existing pin keeps its target
+    ans.positions.forEach((p, i) => { if (i === index) state.pins[i].target.set(...p); });
+  } catch (e) { endDrag(); return; }
+  drag.busy = false;
+  showPins();
+  if (drag.next) sendDrag(drag.next);
+}
+
+function sendDrag(point) {
+  const drag = state.drag;
+  if (!drag) return;
+  if (drag.busy) { drag.next = point; return; }  // one solve in flight; the latest point waits
+  drag.next = null;
+  drag.busy = true;
+  state.pins[drag.index].target.copy(point);
+  const positions = state.pins.map((p) => [p.target.x, p.target.y, p.target.z]);
+  const t0 = performance.now();
+  request({ type: "drag", positions }).then((ans) => {
+    state.roundTripMs = performance.now() - t0;
+    drag.positions = positions;
+    state.lastDrag = { w0: drag.w0, vertex_ids: drag.vertex_ids, l2_scale: drag.l2_scale, positions, weights: ans.weights };
+    state.w = Float64Array.from(ans.weights);
+    applyWeights();
+    showPins();
+  }).catch(() => {}).finally(() => { drag.busy = false; if (drag.next) sendDrag(drag.next); });
+}
+
+function moveDrag(ev) {
+  if (!state.drag) return;
+  const p = stage.onViewPlane(ev.clientX, ev.clientY, state.pins[state.drag.index].target);
+  if (p) sendDrag(p);
+}
+
+function endDrag() {
+  if (!state.drag) return;
+  const drag = state.drag;
+  state.drag = null;
+  stage.controls.enabled = true;
+  const finish = () => request({ type: "release" }).catch(() => {});
+  if (drag.busy) setTimeout(finish, 50); else finish();
+}
+
+// ------------------------------------------------------------------ compare and heat
+// Captured sequences follow the timeline: frame t of each, fetched from the server (the latest
+// one asked for wins while an answer is on its way).
+const frames = { busy: false, next: null, shown: -1 };
+async function showFrame(t) {
+  const seqs = state.rigs.map((r, i) => (r.desc.sequence ? i : -1)).filter((i) => i > 0);
+  if (!seqs.length) return;
+  if (frames.busy) { frames.next = t; return; }
+  frames.busy = true;
+  try {
+    for (const i of seqs) {
+      const ans = await request({ type: "frame", rig: i, frame: t });
+      stage.setPositions(i, ans.positions);
+    }
+    frames.shown = t;
+    if (state.heat) scheduleHeat();
+  } catch (e) { /* said in the banner */ }
+  frames.busy = false;
+  if (frames.next !== null) { const n = frames.next; frames.next = null; showFrame(n); }
+}
+
+let heatTimer = null;
+function scheduleHeat() {
+  clearTimeout(heatTimer);
+  heatTimer = setTimeout(updateHeat, 60);  // one server evaluation per pause, not per event
+}
+
+async function updateHeat() {
+  const i = +$("heat-rig").value || 1;
+  for (let j = 1; j < state.rigs.length; j++) if (j !== i) stage.setHeat(j, null);
+  if (!state.heat || i >= state.rigs.length) { for (let j = 1; j < state.rigs.length; j++) stage.setHeat(j, null); $("colorbar").hidden = true; return; }
+  try {
+    const msg = { type: "heat", rig: i, weights: Array.from(state.w) };
+    if (state.rigs[i].desc.sequence) msg.frame = Math.max(frames.shown, 0);
+    const ans = await request(msg);
+    let max = 0;
+    for (const e of ans.errors) if (e > max) max = e;
+    stage.setHeat(i, ans.errors, max);
+    drawColorbar(max);
+  } catch (e) { state.heat = false; $("heat").checked = false; }
+}
+
+function drawColorbar(max) {
+  const bar = $("colorbar"), c = bar.querySelector("canvas"), g = c.getContext("2d");
+  for (let x = 0; x < c.width; x++) {
+    const [r, gg, b] = heatColor(x / (c.width - 1));
+    g.fillStyle = `rgb(${r * 255},${gg * 255},${b * 255})`;
+    g.fillRect(x, 0, 1, c.height);
+  }
+  const units = state.rigs[0].desc.units || "";
+  $("cb-min").textContent = `0 ${units}`;
+  $("cb-max").textContent = `${max.toPrecision(3)} ${units}`;
+  bar.hidden = false;
+}
+
+// ------------------------------------------------------------------ export
+async function exportFile(what, format) {
+  const frames = what === "pose" ? [Array.from(state.w)] : [...state.history.map((w) => Array.from(w)), Array.from(state.w)];
+  const r = await fetch("/api/export", { method: "POST", headers: { "Content-Type": "application/json" },
+    body: JSON.stringify({ what, format, frames, fps: 1 }) });
+  if (!r.ok) { banner((await r.json().catch(() => ({}))).error || `export failed: HTTP ${r.status}`); return; }
+  const a = document.createElement("a");
+  a.href = URL.createObjectURL(await r.blob());
+  a.download = `${what}.${format}`;
+  a.click();
+  setTimeout(() => URL.revokeObjectURL(a.href), 1000);
+}
+
+// ------------------------------------------------------------------ start
+async function load() {
+  const t0 = performance.now();
+  const marks = { start: t0 };
+  const session = await getJSON("/api/session");
+  state.session = session;
+  const bufs = await Promise.all(session.rigs.map((r) => getBytes(`/api/rig/${r.index}.bin`)));
+  marks.data = performance.now();
+  state.rigs = session.rigs.map((desc, i) => ({ desc, mesh: buildMesh(desc, bufs[i], i) }));
+  stage.hold = true;
+  try {
+    setUp(session);
+  } finally {
+    stage.hold = false;
+  }
+  marks.built = performance.now();
+  if (session.animation) await loadAnimation(session);
+  applyWeights();
+  stage.finish();
+  state.loadMs = performance.now();  // since navigation start: page load to first frame
+  state.dataMs = performance.now() - t0;
+  // where the load went (ms): modules parsed, data fetched, meshes built, first frame drawn
+  state.loadSteps = { modules: marks.start, data: marks.data - marks.start, build: marks.built - marks.data,
+    firstFrame: state.loadMs - marks.built };
+}
+
+function setUp(session) {
+  stage.setMeshes(state.rigs.map((r) => r.mesh), session.rigs);
+  const main = session.rigs[0];
+  // a target added in this session: the poses so far (and the undo history) get its slider at 0
+  const pad = (w) => Float64Array.from([...w, ...new Array(Math.max(main.K - w.length, 0)).fill(0)]);
+  state.w = state.w && state.w.length <= main.K ? pad(state.w) : Float64Array.from(main.default_weights);
+  state.history = state.history.filter((w) => w.length <= main.K).map(pad);
+  buildSliders(main, {
+    start: pushHistory,
+    input: (k, v) => { state.w[k] = v; applyWeights({ quiet: true }); },
+    entry: (k, v) => { pushHistory(); state.w[k] = v; applyWeights(); },
+    pick: (k, on) => timeline && timeline.select(k, on),
+  });
+  $("title").textContent = `${main.label} · ${main.V.toLocaleString()} vertices · ${main.K} targets` +
+    (main.terms.length > main.K ? ` (+${main.terms.length - main.K} in-betweens/combinations)` : "");
+  $("heat-controls").hidden = session.rigs.length < 2;
+  $("heat-rig").replaceChildren(...session.rigs.slice(1).map((r) => {
+    const o = document.createElement("option");
+    o.value = r.index;
+    o.textContent = `vs ${r.label}`;
+    return o;
+  }));
+  $("layout").disabled = session.rigs.length < 2;
+  if (session.errors.length) banner(session.errors.join("\n"));
+  if (!main.linear) $("pin-note").hidden = false;
+}
+
+async function loadAnimation(session) {
+  const main = session.rigs[0];
+  const anim = session.animation.weights ? new Float32Array(await getBytes("/api/animation.bin")) : null;
+  timeline = timeline || new Timeline($("timeline"), (w, t) => {
+    if (w) { state.w = Float64Array.from(w); applyWeights(); }
+    showFrame(t);
+  });
+  timeline.setData(session.animation, anim, main.K, main.names);
+  showFrame(timeline.frame);
+}
+
+async function reload(note) {
+  try { await load(); banner(note, "info"); } catch (e) { banner(`cannot load the rig: ${e.message}`); }
+}
+
+function main() {
+  stage = new Stage($("canvas"));
+  $("search").addEventListener("input", (e) => filterSliders(e.target.value));
+  $("wire").addEventListener("change", (e) => { state.wire = e.target.checked; stage.setMaterial({ wireframe: state.wire, flat: state.flat }); });
+  $("flat").addEventListener("change", (e) => { state.flat = e.target.checked; stage.setMaterial({ wireframe: state.wire, flat: state.flat }); });
+  $("layout").addEventListener("change", (e) => { stage.arrange(e.target.value); stage.setMaterial({ wireframe: state.wire, flat: state.flat }); });
+  $("heat").addEventListener("change", (e) => { state.heat = e.target.checked; updateHeat(); });
+  $("heat-rig").addEventListener("change", () => updateHeat());
+  $("reset").addEventListener("click", () => setWeights(state.rigs[0].desc.default_weights));
+  $("undo").addEventListener("click", undo);
+  $("l2").addEventListener("input", (e) => { state.l2 = 10 ** +e.target.value; $("l2-value").textContent = `×${state.l2.toPrecision(2)}`; });
+  $("clear-pins").addEventListener("click", () => { state.pins = []; showPins(); });
+  $("pin-mode").addEventListener("change", (e) => { stage.canvas.classList.toggle("pinning", e.target.checked); });
+  $("new-target").addEventListener("click", () => {
+    const name = $("target-name").value.trim();
+    request({ type: "new_target", name, weights: Array.from(state.w) }).catch(() => {});
+  });
+  $("save").addEventListener("click", () => {
+    if (state.session.can_save) request({ type: "save" }).then((a) => banner(`saved ${a.path}`, "info")).catch(() => {});
+    else exportFile("rig", "glb");
+  });
+  $("export").addEventListener("click", () => { const [what, fmt] = $("export-what").value.split("."); exportFile(what, fmt); });
+  const canvas = stage.canvas;
+  canvas.addEventListener("pointerdown", (ev) => { if ($("pin-mode").checked && ev.button === 0) { ev.preventDefault(); startDrag(ev); } }, true);
+  window.addEventListener("pointermove", moveDrag);
+  window.addEventListener("pointerup", endDrag);
+  window.addEventListener("keydown", (ev) => {
+    if (ev.target.tagName === "INPUT") return;
+    if ((ev.ctrlKey || ev.metaKey) && ev.key === "z") undo();
+    if (ev.key === "p") $("pin-mode").click();
+  });
+  connect();
+  window.blendrig = {
+    state, stage,
+    ready: load().then(() => true, (e) => { banner(`cannot load the rig: ${e.message}`); throw e; }),
+    weights: () => Array.from(state.w),
+    positions: (i = 0) => Array.from(stage.readPositions(i)),
+    project: (v) => stage.project(0, v),
+    meshes: () => stage.meshes.length,
+    connected: () => socket && socket.readyState === WebSocket.OPEN,
+    frame: () => (timeline ? timeline.frame : -1),
+    shownFrame: () => frames.shown,  // the captured sequences' frame on screen
+    // time from a slider's input event to the frame drawn (the GPU done), in ms
+    timeSlider(k, v) {
+      const el = document.querySelector(`#sliders input[type=range][data-k="${k}"]`);
+      const t0 = performance.now();
+      el.value = v;
+      el.dispatchEvent(new Event("input"));
+      stage.finish();
+      return performance.now() - t0;
+    },
+    // round trips (ms) of n drag updates of a pin on vertex v, moved 1/1000 of the rig's size
+    // each time: page -> server solve -> page, the answer parsed (no drawing)
+    async timeDrag(v, n) {
+      const [lo, hi] = state.rigs[0].desc.bbox, step = (hi[1] - lo[1]) / 1000;
+      const pinned = await request({ type: "pin", weights: Array.from(state.w), vertex_ids: [v], l2_scale: 1 });
+      const [x, y, z] = pinned.positions[0], ms = [];
+      for (let i = 1; i <= n; i++) {
+        const t0 = performance.now();
+        await request({ type: "drag", positions: [[x, y - i * step, z]] });
+        ms.push(performance.now() - t0);
+      }
+      await request({ type: "release" });
+      return ms;
+    },
+  };
+}
+
+main();

@@ -1,0 +1,109 @@
+// Playback of a weight sequence: play / pause, scrubbing, speed, loop, and the curves of the
+// selected targets under the timeline with the play head.
+export class Timeline {
+  constructor(root, onFrame) {
+    this.root = root;
+    this.onFrame = onFrame;
+    this.play = root.querySelector("#play");
+    this.scrub = root.querySelector("#scrub");
+    this.speed = root.querySelector("#speed");
+    this.loop = root.querySelector("#loop");
+    this.label = root.querySelector("#time");
+    this.canvas = root.querySelector("#curves");
+    this.playing = false;
+    this.frame = 0;
+    this.selected = new Set();
+    this.play.addEventListener("click", () => (this.playing ? this.pause() : this.start()));
+    this.scrub.addEventListener("input", () => { this.pause(); this.show(+this.scrub.value); });
+  }
+
+  setData(info, weights, K, names) {
+    this.times = info.times;
+    this.T = info.frames;
+    this.K = K;
+    this.W = weights;
+    this.names = names;
+    this.scrub.max = this.T - 1;
+    this.root.hidden = false;
+    if (!this.selected.size && weights) {
+      // the three targets that move the most, until the user ticks others
+      const range = [];
+      for (let k = 0; k < K; k++) {
+        let lo = Infinity, hi = -Infinity;
+        for (let t = 0; t < this.T; t++) { const v = weights[t * K + k]; lo = Math.min(lo, v); hi = Math.max(hi, v); }
+        range.push([hi - lo, k]);
+      }
+      range.sort((a, b) => b[0] - a[0]).slice(0, 3).forEach(([, k]) => this.selected.add(k));
+    }
+    // the pose stays as it is until the user plays or scrubs
+    this.frame = Math.min(this.frame, this.T - 1);
+    this.scrub.value = this.frame;
+    this.label.textContent = `${this.times[this.frame].toFixed(2)} s · frame ${this.frame + 1}/${this.T}`;
+    this.draw();
+  }
+
+  select(k, on) {
+    if (on) this.selected.add(k); else this.selected.delete(k);
+    this.draw();
+  }
+
+  // the slider weights of frame t, or null when the timeline only steps through captured frames
+  row(t) { return this.W ? this.W.subarray(t * this.K, (t + 1) * this.K) : null; }
+
+  show(t) {
+    this.frame = t;
+    this.scrub.value = t;
+    this.label.textContent = `${this.times[t].toFixed(2)} s · frame ${t + 1}/${this.T}`;
+    this.onFrame(this.row(t), t);
+    this.draw();
+  }
+
+  start() {
+    if (this.frame >= this.T - 1) this.frame = 0;
+    this.playing = true;
+    this.play.textContent = "❚❚";
+    this.clock = this.times[this.frame];
+    let last = performance.now();
+    const step = (now) => {
+      if (!this.playing) return;
+      this.clock += ((now - last) / 1000) * +this.speed.value;
+      last = now;
+      let t = this.frame;
+      while (t + 1 < this.T && this.times[t + 1] <= this.clock) t++;
+      if (t >= this.T - 1 && this.clock > this.times[this.T - 1]) {
+        if (this.loop.checked) { this.clock = this.times[0]; t = 0; } else { this.show(this.T - 1); this.pause(); return; }
+      }
+      if (t !== this.frame) this.show(t);
+      requestAnimationFrame(step);
+    };
+    requestAnimationFrame(step);
+  }
+
+  pause() {
+    this.playing = false;
+    this.play.textContent = "▶";
+  }
+
+  draw() {
+    const c = this.canvas, g = c.getContext("2d");
+    const w = (c.width = c.clientWidth || 600), h = (c.height = c.clientHeight || 80);
+    g.clearRect(0, 0, w, h);
+    const colors = ["#ffb347", "#6fc3ff", "#9be37b", "#ff7b9c", "#d6a2ff", "#ffe66d"];
+    let i = 0;
+    for (const k of this.W ? this.selected : []) {
+      g.strokeStyle = colors[i % colors.length];
+      g.beginPath();
+      for (let t = 0; t < this.T; t++) {
+        const x = (t / Math.max(this.T - 1, 1)) * w, y = h - 4 - this.W[t * this.K + k] * (h - 8);
+        if (t === 0) g.moveTo(x, y); else g.lineTo(x, y);
+      }
+      g.stroke();
+      g.fillStyle = g.strokeStyle;
+      g.fillText(this.names[k], 6, 12 + 12 * i);
+      i++;
+    }
+    const x = (this.frame / Math.max(this.T - 1, 1)) * w;
+    g.strokeStyle = "#fff";
+    g.beginPath(); g.moveTo(x, 0); g.lineTo(x, h); g.stroke();
+  }
+}

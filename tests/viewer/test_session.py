@@ -1,0 +1,184 @@
+"""The viewer's server side without a browser: the page's data reproduces blendrig.evaluate,
+drags are Manipulator's solves, bad messages are refused with a reason, exports read back."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import blendrig
+from blendrig.evaluate import expand_weights
+from blendrig.solve.manipulate import Manipulator, default_l2
+from blendrig.viewer.protocol import Client, handle
+from blendrig.viewer.session import Session, region_of
+
+STATIC = Path(__file__).resolve().parents[2] / "src" / "blendrig" / "viewer" / "static"
+
+
+def _arrays(session, i=0):
+    view = session.rigs[i]
+    data = view.mesh_bytes()
+    out = {}
+    for key, (offset, size, kind) in view.describe(i)["layout"].items():
+        out[key] = np.frombuffer(data, "<u4" if kind == "uint32" else "<f4", size, offset)
+    return out
+
+
+def test_page_data_sums_to_evaluate(planted):
+    """neutral + derived weights @ deltas, as the page's GPU sums them, is evaluate (float32)."""
+    s = Session(planted)
+    a = _arrays(s)
+    desc = s.describe()["rigs"][0]
+    assert len(desc["terms"]) == planted.K + 1 + 2 and desc["muted"][-1]
+    assert np.array_equal(a["faces"].reshape(-1, 3), planted.faces)
+    D = a["deltas"].reshape(len(desc["terms"]), -1)
+    for w in np.random.default_rng(1).uniform(-0.2, 1.3, (4, planted.K)):
+        f = a["neutral"] + (expand_weights(planted, w).astype(np.float32) @ D)
+        ref = blendrig.evaluate(planted, w)
+        np.testing.assert_allclose(f.reshape(-1, 3), ref, atol=1e-5)
+    # the muted target moves nothing, the in-between knot moves the shape off the linear path
+    assert np.allclose(blendrig.evaluate(planted, np.eye(planted.K)[-1]), planted.neutral)
+
+
+def test_rigmath_js_is_expand_weights(planted, require, tmp_path):
+    """static/rigmath.js (what the page runs) against the library, in Node."""
+    node = shutil.which("node")
+    require(node is not None, "Node.js (`node`) is not on PATH: rigmath.js cannot be checked")
+    desc = Session(planted).describe()["rigs"][0]
+    W = np.random.default_rng(2).uniform(-0.5, 1.5, (40, planted.K))
+    W[:5, 0] = [0.0, 0.4, 1.0, -0.3, 1.7]  # on the knots and beyond both ends
+    script = tmp_path / "check.mjs"
+    script.write_text(
+        f"import {{ expandWeights }} from {json.dumps((STATIC / 'rigmath.js').as_uri())};\n"
+        f"const rig = {json.dumps(desc)}; const W = {json.dumps(W.tolist())};\n"
+        "console.log(JSON.stringify(W.map((w) => Array.from(expandWeights(rig, w)))));\n")
+    res = subprocess.run([node, str(script)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    np.testing.assert_allclose(np.array(json.loads(res.stdout)), expand_weights(planted, W), atol=1e-12)
+
+
+def test_drag_is_manipulator(make_rig):
+    rig = make_rig(nx=6, ny=5, K=4, seed=4)
+    client = Client(Session(rig))
+    w0 = [0.1, 0.0, 0.3, 0.0]
+    [pinned] = handle(client, {"type": "pin", "seq": 1, "weights": w0, "vertex_ids": [3, 17], "l2_scale": 0.5})
+    target = (np.array(pinned["positions"]) + [[0.05, -0.02, 0.1], [0, 0, 0]]).tolist()
+    [ans] = handle(client, {"type": "drag", "seq": 2, "positions": target})
+    m = Manipulator(rig, l2=0.5 * default_l2(rig), weights=w0).pin([3, 17])
+    np.testing.assert_allclose(pinned["positions"], m.current_positions())
+    np.testing.assert_allclose(ans["weights"], m.drag(target), atol=1e-12)
+    assert ans["seq"] == 2 and not np.allclose(ans["weights"], w0)
+    [rel] = handle(client, {"type": "release", "seq": 3})
+    assert rel["weights"] == ans["weights"]
+
+
+BAD = [
+    ({"type": "frob"}, r"type must be one of"),
+    ([1, 2], r"must be a JSON object"),
+    ({"type": "pin", "weights": [0] * 4, "vertex_ids": [99], "l2_scale": 1}, r"vertex indices 0\.\.29"),
+    ({"type": "pin", "weights": [0] * 3, "vertex_ids": [1]}, r"weights must be a list of 4 numbers; got 3"),
+    ({"type": "pin", "weights": [0, 0, "x", 0], "vertex_ids": [1]}, r"non-number"),
+    ({"type": "pin", "weights": [0] * 4, "vertex_ids": [1, 1]}, r"must not repeat"),
+    ({"type": "pin", "weights": [0] * 4, "vertex_ids": list(range(65))}, r"1 to 64"),
+    ({"type": "pin", "weights": [0] * 4, "vertex_ids": [1], "l2_scale": -1}, r"l2_scale must be a number in"),
+    ({"type": "drag", "positions": [[0, 0, 0]]}, r"drag before pin"),
+    ({"type": "heat", "rig": 0, "weights": [0] * 4}, r"must name a compare rig"),
+    ({"type": "heat", "rig": 7, "weights": [0] * 4}, r"rig must be an index 0\.\.0"),
+    ({"type": "new_target", "name": "a b<script>", "weights": [0] * 4}, r"name must be 1 to 64"),
+    ({"type": "new_target", "name": "t0", "weights": [0] * 4}, r"already has a target named 't0'"),
+    ({"type": "save"}, r"no --save path"),
+    ({"type": "ping", "seq": -1}, r"seq must be an integer"),
+]
+
+
+@pytest.mark.parametrize("msg,match", BAD, ids=[b[1][:30] for b in BAD])
+def test_bad_message_is_refused(msg, match, make_rig):
+    client = Client(Session(make_rig(nx=6, ny=5, K=4)))
+    with pytest.raises(blendrig.BlendrigError, match=match):
+        handle(client, msg)
+
+
+def test_positions_must_match_the_pins(make_rig):
+    client = Client(Session(make_rig(nx=6, ny=5, K=4)))
+    handle(client, {"type": "pin", "weights": [0] * 4, "vertex_ids": [1, 2]})
+    for bad in ([[0, 0, 0]], [[0, 0, 0], [0, 0]], [[0, 0, 0], [0, 0, float("nan")]]):
+        with pytest.raises(blendrig.BlendrigError, match=r"positions must be"):
+            handle(client, {"type": "drag", "positions": bad})
+
+
+def test_heat_and_compare_mapping(make_rig):
+    rig = make_rig(nx=6, ny=5, K=3, seed=1)
+    other = rig.replace(deltas=rig.deltas * 0.5).reordered(rig.names[::-1])
+    s = Session(rig, compare=[("half", other), ("broken.glb", blendrig.FormatError("broken.glb", "not a glTF"))])
+    assert len(s.rigs) == 2 and "broken.glb" in s.errors[0]
+    w = [0.2, 0.7, 0.1]
+    [msg] = handle(Client(s), {"type": "heat", "seq": 9, "rig": 1, "weights": w})
+    kind, seq, index = struct.unpack("<3I", msg[:12])
+    err = np.frombuffer(msg[12:], "<f4")
+    want = np.linalg.norm(blendrig.evaluate(rig, w) - blendrig.evaluate(rig, np.array(w) * 0.5), axis=1)
+    assert (kind, seq, index) == (1, 9, 1)
+    np.testing.assert_allclose(err, want, rtol=1e-5, atol=1e-7)
+
+
+def test_new_target_and_exports_read_back(planted, tmp_path):
+    s = Session(planted, save_path=tmp_path / "saved.npz")
+    w = [0.3, 0.8, 0.5, 0.0, 0.0]
+    client = Client(s)
+    [ans] = handle(client, {"type": "new_target", "seq": 4, "name": "mix1", "weights": w})
+    assert ans["type"] == "rig_changed" and s.version == 1 and s.main.rig.names[-1] == "mix1"
+    rig = s.main.rig
+    np.testing.assert_allclose(blendrig.evaluate(rig, np.eye(rig.K)[-1]), blendrig.evaluate(planted, w), atol=1e-9)
+    [saved] = handle(client, {"type": "save", "seq": 5})
+    assert blendrig.load(saved["path"]).names == rig.names
+    name, data = s.write("pose", "csv", [w + [1.0]])
+    (tmp_path / name).write_bytes(data)
+    anim = blendrig.load_weights(tmp_path / name)
+    np.testing.assert_allclose(anim.weights[0], w + [1.0], atol=1e-6)
+    name, data = s.write("session", "glb", [w + [0.0], [0.0] * 5 + [1.0]], fps=2.0)
+    (tmp_path / name).write_bytes(data)
+    back = blendrig.load(tmp_path / name)
+    assert back.names == rig.names
+    anim = blendrig.load_weights(tmp_path / name)
+    # keys are added where a slider crosses an in-between knot; the poses stay at 0 s and 0.5 s
+    np.testing.assert_allclose(anim.times[[0, -1]], [0, 0.5], atol=1e-6)
+    np.testing.assert_allclose(anim.weights[[0, -1]], [w + [0.0], [0.0] * 5 + [1.0]], atol=1e-5)
+    with pytest.raises(blendrig.BlendrigError, match=r"a pose export takes one pose"):
+        s.write("pose", "glb", [w + [0], w + [0]])
+    with pytest.raises(blendrig.BlendrigError, match=r"format"):
+        s.write("pose", "obj", [w + [0]])
+
+
+def test_regions():
+    assert [region_of(n) for n in ("eyeBlink_L", "browDown_R", "jawOpen", "mouthSmile_L", "cheekSquint_L",
+                                   "noseSneer_L", "tongueOut", "PupilDilate_L", "custom")] == \
+        ["eyes", "brows", "jaw", "mouth", "cheeks", "nose", "tongue", "eyes", "other"]
+
+
+def test_captured_sequence_beside_the_rig(make_rig):
+    from blendrig.io.sequence import Sequence
+
+    rig = make_rig(nx=6, ny=5, K=3, seed=1)
+    W = np.random.default_rng(3).uniform(0, 1, (4, 3))
+    frames = blendrig.evaluate(rig, W) + 0.01
+    s = Session(rig, sequences=[("capture.npz", Sequence(frames, np.arange(4) / 10)),
+                                ("short.npz", Sequence(frames[:, :5]))])
+    assert "short.npz: 5 vertices per frame" in s.errors[0]
+    desc = s.describe()
+    assert desc["rigs"][1]["sequence"] == {"frames": 4} and desc["animation"]["weights"] is False
+    assert desc["animation"]["times"] == [0, 0.1, 0.2, 0.3]
+    client = Client(s)
+    [msg] = handle(client, {"type": "frame", "seq": 3, "rig": 1, "frame": 9})  # past the end: the last
+    assert struct.unpack("<3I", msg[:12]) == (2, 3, 1)
+    np.testing.assert_allclose(np.frombuffer(msg[12:], "<f4").reshape(-1, 3), frames[3], atol=1e-6)
+    [msg] = handle(client, {"type": "heat", "seq": 4, "rig": 1, "frame": 2, "weights": W[2].tolist()})
+    np.testing.assert_allclose(np.frombuffer(msg[12:], "<f4"), np.full(rig.V, 0.01 * np.sqrt(3)), rtol=1e-4)
+    with pytest.raises(blendrig.BlendrigError, match=r"frame must be an integer >= 0"):
+        handle(client, {"type": "frame", "rig": 1, "frame": -1})
+    with pytest.raises(blendrig.BlendrigError, match=r"is a rig, not a captured sequence"):
+        handle(client, {"type": "frame", "rig": 0, "frame": 0})
