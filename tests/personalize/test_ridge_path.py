@@ -1,4 +1,5 @@
-"""The ridge search's shortcut (one Gram matrix for all folds) against solving every fold."""
+"""The ridge search's shortcut (each fold's ridge path from one eigendecomposition) against
+solving every fold at every ridge."""
 
 import numpy as np
 import pytest
@@ -32,9 +33,8 @@ def test_fold_paths_equal_a_solve_per_fold(n_fixed):
     fixed[1:1 + n_fixed] = True
     cols = _ridge.cv_columns(prior.shape[1])
     held = [p.columns(cols) for p in sums.parts]
-    tsub = total.columns(cols)
-    trains = [tsub - p for p in held]
-    paths = _ridge._FoldPath.all_folds(trains, held, tsub, prior[:, cols], fixed)
+    trains = [total.columns(cols) - p for p in held]
+    paths = [_ridge._FoldPath(tr, p, prior[:, cols], fixed) for tr, p in zip(trains, held)]
     sse = []
     for lam in np.logspace(-3, 3, 7):
         fast = sum(pa.sse(lam) for pa in paths)

@@ -10,9 +10,8 @@ not regularized, so it is eliminated first: with ``G = [[g00, gᵀ], [g, G_r]]``
 ``[r0; r_r]``, the targets solve ``(S + λI) x_r = r_r − g r0/g00 + λ p_r`` with the Schur
 complement ``S = G_r − g gᵀ/g00``, and ``x0 = (r0 − gᵀ x_r)/g00``. In S's eigenbasis
 ``S = U diag(e) Uᵀ`` that system is diagonal: ``x_r = U (c + λ q)/(e + λ)`` with ``c = Uᵀ(…)``
-and ``q = Uᵀ p_r`` formed once; with Gram matrices of c, q and the held-out sums a grid point
-costs O(K²), with no Θ built and no pass over frames. Those Gram matrices all come from one
-product over the coordinates shared by every fold (see :class:`_FoldPath`).
+and ``q = Uᵀ p_r`` formed once; with Gram matrices of c, q and the held-out sums (formed once
+per fold, O(K²·n_cols)) a grid point costs O(K²), with no Θ built and no pass over frames.
 
 :class:`FoldSums` holds the per-block sums of a session (one pass over the capture), from which
 any set of excluded frames is removed by subtracting those frames' own sums.
@@ -72,75 +71,52 @@ class FoldSums:
 
 
 class _FoldPath:
-    """The ridge path of one fold on the CV columns: the held-out SSE of Θ(λ) for any λ > 0.
+    """The ridge path of one fold on the CV columns: Θ(λ) and its held-out SSE for any λ > 0.
 
     ``Θ(λ) = base + M z(λ)`` with ``z = (c + λ q)/(e + λ)`` (see the module doc; M (K+1, K)
     maps the eigen-coordinates to the rows, base holds the fixed rows and ``r0/g00``), so the
     held-out ``Σ|X − AΘ|² = a0 + 2⟨z, L⟩ + ⟨z, Q z⟩`` with ``L = Mᵀ(G_h base − B_h)`` and
-    ``Q = Mᵀ G_h M``.
+    ``Q = Mᵀ G_h M`` formed once per fold."""
 
-    Every object with one entry per coordinate (c, q, base, L) is a fixed linear combination of
-    the rows of ``Z = [AᵀX of all blocks; AᵀX of each held-out block; the prior]``, and the path
-    needs only inner products of them over the coordinates. So the caller forms the Gram matrix
-    ``H = Z Zᵀ`` once (one product over the coordinates for all folds), and a fold works with
-    the coefficient matrices alone (rows × rows(Z)), never touching a coordinate.
-    """
-
-    def __init__(self, train_AtA: np.ndarray, held: lsq.Normal, H: np.ndarray, rows: dict,
-                 fixed: np.ndarray):
-        n = train_AtA.shape[0]
-        N = H.shape[0]
+    def __init__(self, train: lsq.Normal, held: lsq.Normal, prior: np.ndarray, fixed: np.ndarray):
         free = ~np.asarray(fixed, bool)
-        f, nf = np.flatnonzero(free), np.flatnonzero(~free)
-
-        def pick(block: slice) -> np.ndarray:
-            C = np.zeros((n, N))
-            C[:, block] = np.eye(n)
-            return C
-
-        C_held, C_prior = pick(rows["held"]), pick(rows["prior"])
-        C_train = pick(rows["total"]) - C_held
-        C_rhs = C_train[f]
-        if nf.size:
-            C_rhs = C_rhs - train_AtA[np.ix_(f, nf)] @ C_prior[nf]
-        G = train_AtA[np.ix_(f, f)]
+        f = np.flatnonzero(free)
+        G = train.AtA[np.ix_(f, f)]
+        rhs = train.AtX[f].copy()
+        if np.any(~free):
+            rhs -= train.AtA[np.ix_(f, np.flatnonzero(~free))] @ prior[~free]
         g00, g = G[0, 0], G[1:, 0]
         S = G[1:, 1:] - np.outer(g, g) / g00
         self.e, U = np.linalg.eigh(S)
-        C_c = U.T @ (C_rhs[1:] - np.outer(g / g00, C_rhs[0]))
-        C_q = U.T @ C_prior[f[1:]]
-        M = np.zeros((n, len(f) - 1))
+        self.c = U.T @ (rhs[1:] - np.outer(g / g00, rhs[0]))
+        self.q = U.T @ prior[f[1:]]
+        M = np.zeros((len(prior), len(f) - 1))
         M[f[1:]] = U
         M[0] = -(g @ U) / g00
-        C_base = np.zeros((n, N))
-        C_base[nf] = C_prior[nf]
-        C_base[0] = C_rhs[0] / g00
-        C_Gb = held.AtA @ C_base
-        HB = C_base @ H
-        self.a0 = held.sq - 2.0 * float(np.einsum("ij,ij->", HB, C_held)) + float(np.einsum("ij,ij->", HB, C_Gb))
-        C_L = M.T @ (C_Gb - C_held)
+        base = np.array(prior, dtype=np.float64, copy=True)
+        base[f[1:]] = 0.0
+        base[0] = rhs[0] / g00
+        Gb = held.AtA @ base
+        self.a0 = held.sq - 2.0 * float(np.einsum("ij,ij->", base, held.AtX)) + float(np.einsum("ij,ij->", base, Gb))
+        L = M.T @ (Gb - held.AtX)
         self.Q = M.T @ held.AtA @ M
+        self.M, self.base = M, base
         # with u = c + λq (rows u_i): ⟨z, Qz⟩ = Σ_ij w_i w_j Q_ij ⟨u_i, u_j⟩ and ⟨z, L⟩ =
-        # Σ_i w_i ⟨u_i, L_i⟩, w = 1/(e + λ): these Gram matrices make a grid point O(K²)
-        Hc, Hq = C_c @ H, C_q @ H
-        self.cc, self.cq, self.qq = Hc @ C_c.T, Hc @ C_q.T, Hq @ C_q.T
-        self.lc, self.lq = np.einsum("ij,ij->i", Hc, C_L), np.einsum("ij,ij->i", Hq, C_L)
-
-    @staticmethod
-    def all_folds(trains: list, sub: list, total: lsq.Normal, prior: np.ndarray, fixed) -> list:
-        """The path of every fold from one Gram matrix of the coordinate-long rows."""
-        n, F = prior.shape[0], len(sub)
-        Z = np.vstack([total.AtX] + [p.AtX for p in sub] + [prior])
-        H = Z @ Z.T
-        H = 0.5 * (H + H.T)
-        block = lambda i: slice(i * n, (i + 1) * n)  # noqa: E731
-        return [_FoldPath(tr.AtA, p, H, {"total": block(0), "held": block(1 + i), "prior": block(1 + F)}, fixed)
-                for i, (tr, p) in enumerate(zip(trains, sub))]
+        # Σ_i w_i ⟨u_i, L_i⟩, w = 1/(e + λ): the Gram matrices below make a grid point O(K²)
+        c, q = self.c, self.q
+        self.cc, self.cq, self.qq = c @ c.T, c @ q.T, q @ q.T
+        self.lc, self.lq = np.einsum("ij,ij->i", c, L), np.einsum("ij,ij->i", q, L)
 
     def usable(self, lam: float) -> bool:
         """Whether ``S + λI`` is safely positive definite (else the caller uses a plain solve)."""
         e = self.e + lam
         return lam > 0 and e.min() > lsq.PINV_RTOL * max(e.max(), 1e-300)
+
+    def z(self, lam: float) -> np.ndarray:
+        return (self.c + lam * self.q) / (self.e + lam)[:, None]
+
+    def theta(self, lam: float) -> np.ndarray:
+        return self.base + self.M @ self.z(lam)
 
     def sse(self, lam: float) -> float:
         w = 1.0 / (self.e + lam)
@@ -169,8 +145,7 @@ def choose(parts: list, total: lsq.Normal, pri: np.ndarray, fixed: np.ndarray, g
         cols = tie.closed_columns(cols)
         tsub_tie = tie.columns(cols)
     sub = [p.columns(cols) for p in parts]
-    tsub = total.columns(cols)
-    trains = [tsub - p for p in sub]
+    trains = [total.columns(cols) - p for p in sub]
     psub = pri[:, cols]
     scale = n_rows * len(cols) / 3
 
@@ -185,9 +160,10 @@ def choose(parts: list, total: lsq.Normal, pri: np.ndarray, fixed: np.ndarray, g
     tie_table: list = []
     with lsq.one_blas_thread():  # many tiny products: threads would wait longer than compute
         if tie is None or tie_auto:
-            # the ridge grid is searched without the tie: one Gram matrix for all folds, then
-            # one eigendecomposition per fold
-            paths = _FoldPath.all_folds(trains, sub, tsub, psub, fixed) if not fixed[0] else None
+            # the ridge grid is searched without the tie: one eigendecomposition per fold, the
+            # folds on the cores
+            paths = (lsq.parallel_map(lambda tp: _FoldPath(tp[0], tp[1], psub, fixed), list(zip(trains, sub)))
+                     if not fixed[0] else None)
             for lam in grid:
                 lam = float(lam)
                 if paths is not None and all(pa.usable(lam) for pa in paths):
