@@ -54,6 +54,14 @@ PATHS = {
                  {"output": "w.csv", "report": "rrep"},
                  "retarget {weights} --to {rig} --map {map} --cloning-poses {cloning_poses} {map} "
                  "-o {output} --report {report}"),
+    "analyze": ({"rig": "face.npz", "animation": "take.csv"}, {"report": "arep"},
+                "analyze {rig} --animation {animation} --report {report}"),
+    "discover": ({"sequence": "frames.npz", "mesh": "face.npz"}, {"output": "found.npz", "report": "drep"},
+                 "discover {sequence} --mesh {mesh} -k 2 -o {output} --report {report}"),
+    "compress": ({"rig": "face.npz"}, {"output": "small.npz", "factors": "f.npz"},
+                 "compress {rig} -o {output} --factors {factors}"),
+    "simplify": ({"weights": "take.csv", "rig": "face.npz"}, {"output": "keys.npz"},
+                 "simplify {weights} --rig {rig} -o {output}"),
     "view": ({"rig": "face.npz", "animation": "take.csv", "compare": "face.npz", "compare_frames": "frames.npz"},
              {"save": "out.npz"},
              "view {rig} --animation {animation} --compare {compare} --compare-frames {compare_frames} "
