@@ -31,6 +31,17 @@ def test_augment_finds_planted_shape(make_rig):
     assert len(step.top10_before) == 10 and step.top10_before[0]["frame"] == step.frame
     assert step.error_after < 0.2 * step.error_before
     assert np.all(aug.mse_after <= aug.mse_before + 1e-9)
+    _mse_is_the_rigs(aug, pers.rig, F)
+
+
+def _mse_is_the_rigs(aug, start, F):
+    """Each step's MSE comes from the frames' projections (no pass over the capture): it must
+    be the MSE of the final rig and weights, measured frame by frame."""
+    from blendrig.personalize import lsq
+
+    theta = np.vstack([(aug.rig.neutral - start.neutral).reshape(1, -1), aug.rig.deltas.reshape(aug.rig.K, -1)])
+    direct = lsq.frame_mse(F, lsq.design(aug.weights), theta, start.neutral)
+    np.testing.assert_allclose(aug.mse_after, direct, rtol=1e-6, atol=1e-6 * direct.max())
 
 
 def test_excluded_frame_is_never_the_worst(make_rig):
@@ -46,6 +57,7 @@ def test_pinv_mode_and_zero_targets(make_rig):
     pers = personalize(tpl, F, W, exclude="none")
     aug = augment(pers.rig, F, W, max_targets=1, resolve="pinv")
     assert aug.rig.K == tpl.K + 1 and aug.reduction > 0.5
+    _mse_is_the_rigs(aug, pers.rig, F)
     none = augment(pers.rig, F, W, max_targets=0)
     assert none.rig.K == tpl.K and none.added == ()
     with pytest.raises(BlendrigError, match="resolve must be"):

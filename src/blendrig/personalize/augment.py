@@ -270,6 +270,7 @@ def augment(
     # the device columns [1 | W] never change: their normal sums are formed once, and each step
     # adds only the rows of the added targets' weights
     dev = lsq.accumulate(frames, lsq.design(W_dev), offset, groups, 1)[0] if max_targets else None
+    sq = lsq.frame_sq(frames, offset) if max_targets else None  # |F_j − n0|², for each step's MSE
     n = 0
     while n < max_targets:
         if base <= 0 or 1 - sum(t["mse"] for t in top_frames(mse, usable, top)) / base >= target_fraction:
@@ -299,11 +300,11 @@ def augment(
         with one_blas_thread():
             theta1, _ = lsq.solve(normal, float(ridge), prior, tie=tie)
         # eqs. 10–12: F' = F_j − (B0 + Σ_i B_i w_i), then w' = B'⁺ F'. One pass projects every
-        # frame on all of Θ' (the new delta last): its last column gives w', and the bounded
-        # re-solve below needs the rest.
+        # frame on all of Θ' (the new delta last, float64): its last column gives w', the
+        # bounded re-solve below needs the rest, and the frames' MSE follows from it too.
         d_new = theta1[-1]
         dn = float(d_new @ d_new)
-        P = lsq.project(frames, offset, theta1)
+        P = lsq.project(frames, offset, theta1, dtype=np.float64)
         w_new = (P[:, -1] - A1[:, :-1] @ (theta1[:-1] @ d_new)) / max(dn, 1e-300)
         if reparameterize:
             w_new, products, coef = _reparameterize(theta1, w_new, W_dev, usable)
@@ -332,7 +333,7 @@ def augment(
         rig = new_rig
         theta = theta1
         A = lsq.design(W)
-        mse = lsq.frame_mse(frames, A, theta, offset)
+        mse = lsq.mse_from_projections(sq, P, A, theta, rig.V)  # no pass over the capture
         after = top_frames(mse, usable, top)
         gain = (sum(t["mse"] for t in before) - sum(t["mse"] for t in after)) / base
         if gain < float(min_gain):

@@ -371,20 +371,46 @@ def residuals(frames, A: np.ndarray, theta: np.ndarray, offset: np.ndarray, idx,
     return out
 
 
-def project(frames, offset: np.ndarray, basis: np.ndarray, rows=None) -> np.ndarray:
+def project(frames, offset: np.ndarray, basis: np.ndarray, rows=None, dtype=None) -> np.ndarray:
     """``(F_j − n0) · basis_i`` for every frame: (T, n) with basis (n, 3V).
 
     A float32 capture is projected in float32 (the sums run over one frame's coordinates, whose
-    rounding is far below capture noise), which halves the bytes read per frame."""
+    rounding is far below capture noise), which halves the bytes read per frame; ``dtype``
+    float64 forces float64 (where the projections feed a difference of large sums, as in
+    :func:`mse_from_projections`)."""
     T, V = frames.shape[0], frames.shape[1]
     out = np.zeros((T, basis.shape[0]))
     dt = np.float32 if frames.dtype == np.float32 else np.float64
+    if dtype is not None:
+        dt = np.dtype(dtype).type
     off = np.asarray(offset, dt).reshape(-1)
     B = np.ascontiguousarray(np.asarray(basis, dt).T)
     flat = frames.reshape(T, -1)
     for sl in chunks(T, V):
         out[sl] = np.subtract(flat[sl], off, dtype=dt) @ B
     return out
+
+
+def frame_sq(frames, offset: np.ndarray) -> np.ndarray:
+    """``|F_j − n0|²`` per frame (T,), in float64, chunk by chunk."""
+    T, V = frames.shape[0], frames.shape[1]
+    off = np.asarray(offset, np.float64).reshape(-1)
+    flat = frames.reshape(T, -1)
+    out = np.empty(T)
+    for sl in chunks(T, V):
+        X = np.subtract(flat[sl], off, dtype=np.float64)
+        out[sl] = np.einsum("ij,ij->i", X, X)
+    return out
+
+
+def mse_from_projections(sq: np.ndarray, P: np.ndarray, A: np.ndarray, theta: np.ndarray, V: int) -> np.ndarray:
+    """:func:`frame_mse` without a pass over the frames: ``|x − aΘ|² = |x|² − 2 a·(Θx) +
+    aᵀ(ΘΘᵀ)a`` from each frame's ``sq = |x|²`` (:func:`frame_sq`) and float64 projections
+    ``P = xΘᵀ`` (T, n). In float64 the cancellation costs ~1e-14 of |x|², far below a capture's
+    residual at its noise floor (~1e-8 of |x|² at noise 1e-4 of the face)."""
+    M = theta @ theta.T
+    quad = np.einsum("ti,ij,tj->t", A, M, A, optimize=True)
+    return np.maximum(sq - 2.0 * np.einsum("ti,ti->t", A, P) + quad, 0.0) / V
 
 
 def check_frames(frames, V: int) -> np.ndarray:
