@@ -46,10 +46,12 @@ from blendrig.capture.pipeline import Recorder, run_capture
 from blendrig.capture.sources import VideoSource
 from blendrig.capture.surface_map import shipped_map
 from blendrig.data import sample_rig
-video, driver_name, out, repeats = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+video, driver_name, out, repeats, workers = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5])
 rig = sample_rig()
 results = []
-with MediaPipeLandmarker() as lm:
+lms = [MediaPipeLandmarker() for _ in range(workers)]
+lm = lms if workers > 1 else lms[0]
+if True:
     for r in range(repeats):
         kw = {"surface_map": shipped_map("sample")} if driver_name == "fit" else {}
         driver = make_driver(driver_name, rig, **kw)
@@ -74,13 +76,16 @@ def _pyfeat_data() -> Path:
 
 
 def end_to_end(video: Path, tmp: Path, repeats: int) -> list[dict]:
+    """One landmarker (frames one after the other: the baseline, and what a camera gets) and
+    two (what `blendrig capture` runs on a file by default, one MediaPipe per core)."""
     rows = []
-    for name in ("arkit", "fit"):
+    for name, workers in (("arkit", 1), ("arkit", 2), ("fit", 1), ("fit", 2)):
         out = subprocess.run([sys.executable, "-c", RUN, str(video), name, str(tmp / f"{name}.csv"),
-                              str(repeats)], capture_output=True, text=True, check=True)
+                              str(repeats), str(workers)], capture_output=True, text=True, check=True)
         runs = json.loads(out.stdout.strip().splitlines()[-1])
         for i, r in enumerate(runs):
-            rows.append({"driver": name, "run": "first (fresh process)" if i == 0 else "steady",
+            rows.append({"driver": name, "landmarkers": workers,
+                         "run": "first (fresh process)" if i == 0 else "steady",
                          "frames": r["frames"], "faces": r["faces_found"], "fps": r["fps_loop"],
                          "setup_s": r["setup_s"] if i == 0 else None,
                          **{f"{k}_fps": v for k, v in r["fps_by_stage"].items() if k != "smooth"}})
@@ -167,7 +172,7 @@ def main(argv=None) -> int:
     video = _pyfeat_data() / VIDEO
     with tempfile.TemporaryDirectory() as tmp:
         e2e = end_to_end(video, Path(tmp), 2)
-    C.print_table(e2e, [("driver", "driver", "s"), ("run", "run", "s"), ("frames", "frames", "d"),
+    C.print_table(e2e, [("driver", "driver", "s"), ("landmarkers", "MediaPipes", "d"), ("run", "run", "s"), ("frames", "frames", "d"),
                         ("faces", "faces", "d"), ("fps", "fps end to end", ".1f"),
                         ("decode_fps", "decode", ".0f"), ("detect_fps", "detect", ".0f"),
                         ("landmarks_fps", "landmarks", ".1f"), ("driver_fps", "driver", ".0f"),
@@ -200,8 +205,19 @@ def main(argv=None) -> int:
               f"on {ert['train_frames']} frames")
     else:
         print(f"\nthe paper's tracker is not available: {ert}")
+    # the issue's goals, as users run it: `blendrig capture` on a file (two MediaPipes), steady
+    steady = {(r["driver"], r["landmarkers"]): r["fps"] for r in e2e if r["run"] == "steady"}
+    goals = {"end_to_end_fps (arkit, default landmarkers)": (steady.get(("arkit", 2)), 30.0, ">="),
+             "fit_driver_ms (weak perspective)": (fit[1]["ms"], 2.0, "<"),
+             "tracker_fps": (ert.get("ert_fps") if ert else None, 200.0, ">="),
+             "fit_beats_arkit (mean correlation)": (acc["fit"]["mean"], acc["arkit"]["mean"], ">")}
+    print("\ngoals:")
+    for name, (got, goal, op) in goals.items():
+        ok = got is not None and (got >= goal if op == ">=" else got < goal if op == "<" else got > goal)
+        print(f"  {name}: {got if got is None else round(got, 3)} {op} {round(goal, 3)}: {'met' if ok else 'NOT met'}")
     C.write_json("capture", {"machine": C.machine_info(), "video": VIDEO, "end_to_end": e2e, "drivers": fit,
-                             "correlation": acc, "tracker": ert})
+                             "correlation": acc, "tracker": ert,
+                             "goals": {k: {"value": v, "goal": g, "op": o} for k, (v, g, o) in goals.items()}})
     return 0
 
 

@@ -242,3 +242,54 @@ def test_a_take_without_frames_leaves_nothing(rig, tmp_path):
     rec = Recorder(rig, [tmp_path / "w.csv"])
     res = run_capture(ArraySource([]), Driver(rig), Seen([]), tracker=Box(), recorder=rec)
     assert res.frames == 0 and res.outputs == [] and not list(tmp_path.iterdir())
+
+
+class ByPixel:
+    """A stateless landmarker: a face unless the frame's grey value is in ``none``; it records
+    which thread ran it."""
+
+    layout = "ibug68"
+
+    def __init__(self, none=()):
+        self.none = set(none)
+        self.threads = set()
+        self.calls = 0
+
+    def detect(self, image, box=None):
+        import threading
+        import time as _time
+
+        self.threads.add(threading.current_thread().name)
+        self.calls += 1
+        _time.sleep(0.002)  # long enough for the frames to overlap
+        v = int(image[0, 0, 0])
+        if v in self.none:
+            return None
+        return FaceObservation(np.full((68, 2), float(v)), "ibug68", np.zeros(4))
+
+
+def test_several_landmarkers_give_the_serial_result_in_frame_order(rig, tmp_path):
+    values = list(range(0, 250, 5))
+    serial = run_capture(ArraySource(_frames(values), fps=10), Driver(rig), ByPixel(none={40, 45, 200}),
+                         tracker=Box())
+    lms = [ByPixel(none={40, 45, 200}), ByPixel(none={40, 45, 200})]
+    rec = Recorder(rig, [tmp_path / "w.csv"])
+    par = run_capture(ArraySource(_frames(values), fps=10), Driver(rig), lms, tracker=Box(), recorder=rec)
+    np.testing.assert_array_equal(par.weights, serial.weights)
+    np.testing.assert_array_equal(par.times, serial.times)
+    assert (par.faces_found, par.no_face, par.held) == (serial.faces_found, serial.no_face, serial.held)
+    assert all(lm.calls > 0 for lm in lms) and sum(lm.calls for lm in lms) == len(values)
+    assert all(name.startswith("blendrig-landmarks") for lm in lms for name in lm.threads)
+    np.testing.assert_allclose(blendrig.load_weights(tmp_path / "w.csv").weights, par.weights)
+    # max_frames stops the take there, whatever was read ahead
+    short = run_capture(ArraySource(_frames(values), fps=10), Driver(rig), lms, tracker=Box(), max_frames=7)
+    assert short.frames == 7
+    np.testing.assert_array_equal(short.weights, serial.weights[:7])
+
+
+def test_a_live_source_keeps_one_landmarker(rig):
+    lms = [ByPixel(), ByPixel()]
+    src = ArraySource(_frames(range(0, 50, 5)), fps=10)
+    src.live = True
+    run_capture(src, Driver(rig), lms, tracker=Box())
+    assert lms[0].calls == 10 and lms[1].calls == 0

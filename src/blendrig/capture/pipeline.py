@@ -223,7 +223,9 @@ def run_capture(source, driver, landmarker, *, tracker=None, recorder: Recorder 
     ----------
     source : Source
     driver : ArkitDriver, FitDriver or EmotionDriver (``.rig``, ``.step``, ``.reset``)
-    landmarker : object with ``detect(image, box) -> FaceObservation | None``
+    landmarker : object with ``detect(image, box) -> FaceObservation | None``, or a list of them
+        With several and a file source (not live), frames are read ahead and each landmarker
+        works on its own frame in a thread of its own (see :func:`_observe_parallel`).
     tracker : FaceTracker, optional
         Default Viola–Jones every 10 frames.
     recorder : Recorder, optional
@@ -252,6 +254,9 @@ def run_capture(source, driver, landmarker, *, tracker=None, recorder: Recorder 
         raise BlendrigError(f"smooth must be None, 'kalman' or 'rts'; got {smooth!r}")
     if not (hold >= 0 and ease >= 0):
         raise BlendrigError(f"hold and ease must be >= 0 seconds; got {hold!r}, {ease!r}")
+    landmarkers = list(landmarker) if isinstance(landmarker, (list, tuple)) else [landmarker]
+    if not landmarkers:
+        raise BlendrigError("landmarker: give one landmarker (or a list of them)")
     tracker = tracker or FaceTracker()
     stage = dict.fromkeys(STAGES, 0.0)
     times, rows, heads, found = [], [], [], []
@@ -259,19 +264,16 @@ def run_capture(source, driver, landmarker, *, tracker=None, recorder: Recorder 
     last_w, last_a, lost_at = np.zeros(rig.K), np.zeros(3), None
     clock = time.perf_counter
     start = clock()
-    frames = iter(source)
+    if len(landmarkers) > 1 and not getattr(source, "live", False):
+        observed = _observe_parallel(source, tracker, landmarkers, stage)
+    else:
+        observed = _observe(source, tracker, landmarkers[0], stage)
     try:
         while max_frames is None or res.frames < max_frames:
-            t0 = clock()
             try:
-                frame = next(frames)
+                frame, obs = next(observed)
             except StopIteration:
                 break
-            t1 = clock()
-            box = tracker.box(frame.image)
-            t2 = clock()
-            obs = landmarker.detect(frame.image, box)
-            tracker.follow(None if obs is None else obs.points)
             t3 = clock()
             w = head = None
             if obs is not None:
@@ -304,24 +306,108 @@ def run_capture(source, driver, landmarker, *, tracker=None, recorder: Recorder 
                 res.closed = True
                 max_frames = res.frames  # the user closed the window: the take ends here
             t5 = clock()
-            for k_, a, b in zip(("decode", "detect", "landmarks", "driver", "write"), (t0, t1, t2, t3, t4),
-                                (t1, t2, t3, t4, t5)):
-                stage[k_] += b - a
+            stage["driver"] += t4 - t3
+            stage["write"] += t5 - t4
             res.seconds = clock() - start
             res.stage_seconds = stage
             if on_frame is not None:
                 on_frame(res)
     except KeyboardInterrupt as exc:
+        observed.close()
         res.interrupted = True
         _finish(res, recorder, times, rows, heads, found, smooth, source, tracker, stage, start, rig)
         exc.capture = res
         raise
     except BaseException:
+        observed.close()
         if recorder is not None:
             recorder.abandon()  # the partial files keep every frame so far
         raise
+    observed.close()
     _finish(res, recorder, times, rows, heads, found, smooth, source, tracker, stage, start, rig)
     return res
+
+
+def _observe(source, tracker, landmarker, stage):
+    """(frame, observation or None) of every frame in order, one after the other: decode, the
+    tracker's box, the landmarks (each stage's seconds added to ``stage``)."""
+    clock = time.perf_counter
+    frames = iter(source)
+    while True:
+        t0 = clock()
+        try:
+            frame = next(frames)
+        except StopIteration:
+            return
+        t1 = clock()
+        box = tracker.box(frame.image)
+        t2 = clock()
+        obs = landmarker.detect(frame.image, box)
+        tracker.follow(None if obs is None else obs.points)
+        t3 = clock()
+        stage["decode"] += t1 - t0
+        stage["detect"] += t2 - t1
+        stage["landmarks"] += t3 - t2
+        yield frame, obs
+
+
+def _observe_parallel(source, tracker, landmarkers, stage):
+    """:func:`_observe` with one landmarker per worker thread, for a file source (frames are
+    there to be read ahead; a camera's are not): frame i's landmarks run while frame i+1's are
+    found, so a take runs up to ``len(landmarkers)`` times faster on as many cores (MediaPipe
+    runs one frame on one core and releases the GIL). Results come back in frame order. A
+    frame's box is the tracker's as of the frames already finished (one or two frames older
+    than in :func:`_observe`; the crop is 1.8 × the face, so a face moves far less than that
+    between them). ``stage["landmarks"]`` adds each frame's own landmark time (the cost per
+    frame; the wall time is the take's)."""
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+    from queue import SimpleQueue
+
+    clock = time.perf_counter
+    idle: SimpleQueue = SimpleQueue()
+    for lm in landmarkers:
+        idle.put(lm)
+
+    def detect(image, box):
+        lm = idle.get()
+        try:
+            t = clock()
+            obs = lm.detect(image, box)
+            return obs, clock() - t
+        finally:
+            idle.put(lm)
+
+    pool = ThreadPoolExecutor(len(landmarkers), thread_name_prefix="blendrig-landmarks")
+    pending: deque = deque()
+    frames = iter(source)
+    more = True
+    try:
+        while True:
+            while more and len(pending) < len(landmarkers):
+                t0 = clock()
+                try:
+                    frame = next(frames)
+                except StopIteration:
+                    more = False
+                    break
+                t1 = clock()
+                box = tracker.box(frame.image)
+                t2 = clock()
+                stage["decode"] += t1 - t0
+                stage["detect"] += t2 - t1
+                pending.append((frame, pool.submit(detect, frame.image, box)))
+            if not pending:
+                return
+            frame, fut = pending.popleft()
+            obs, seconds = fut.result()
+            tracker.follow(None if obs is None else obs.points)
+            stage["landmarks"] += seconds
+            yield frame, obs
+    finally:
+        for _, fut in pending:
+            fut.cancel()
+        pool.shutdown(wait=True)
 
 
 def _finish(res, recorder, times, rows, heads, found, smooth, source, tracker, stage, start, rig):

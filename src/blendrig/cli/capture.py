@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _run
+from ..threads import cores
 from ._common import UserError, add_command, emit, existing_path, note, output_dir, output_path
 
 DRIVERS = ("arkit", "fit", "emotion")
@@ -129,6 +130,9 @@ def register(subparsers) -> None:
     p.add_argument("--hold", type=_seconds, default=0.5, help="seconds a lost face holds its pose (default 0.5)")
     p.add_argument("--ease", type=_seconds, default=0.5, help="seconds to ease to neutral after that (default 0.5)")
     p.add_argument("--max-frames", type=_count, metavar="N", help="stop after N frames")
+    p.add_argument("--workers", type=_count, metavar="N",
+                   help="MediaPipe landmarkers working on frames of a video or images at once "
+                        "(default: one per core, at most 2; a camera always 1)")
     p.add_argument("--stream", type=_port, metavar="PORT",
                    help="also publish every frame live as Server-Sent Events on "
                         "http://127.0.0.1:PORT/stream (0: any free port; printed on stderr)")
@@ -305,7 +309,10 @@ def run_capture(args: argparse.Namespace) -> dict:
 
             landmarker = TrackerLandmarker(LandmarkTracker.load(args.tracker))
         else:
-            landmarker = MediaPipeLandmarker()
+            # a file's frames can be read ahead: one MediaPipe per core, each on its own frame
+            # (MediaPipe runs a frame on one core); a camera's frames come one at a time
+            n = 1 if source.live else (args.workers or min(2, cores()))
+            landmarker = [MediaPipeLandmarker() for _ in range(n)]
         try:
             first = _Deferred(source)
             if camera == "fov":
@@ -337,7 +344,8 @@ def run_capture(args: argparse.Namespace) -> dict:
                 if window is not None:
                     window.close()
         finally:
-            landmarker.close()
+            for lm in landmarker if isinstance(landmarker, list) else [landmarker]:
+                lm.close()
     if res.frames == 0:
         raise UserError(f"{source.name}: no frame could be read ({source.failed} failed to decode); "
                         "nothing was written")
