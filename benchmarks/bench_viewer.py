@@ -5,12 +5,12 @@ Goals: a slider change drawn in under 16 ms on the sample rig and on a 946-targe
 (the Gollum size of paper 001); a pin-drag round trip (page -> server solve -> page) under 10 ms
 on loopback; page load to first frame under 1 s on the sample rig.
 
-Baselines in the same run: for the slider, the same page drawing the same meshes with the morph
-targets' influences left as they are (a redraw: what the renderer costs without the slider's
-work); for the drag, ``Manipulator.drag`` called directly in Python (the solve without the
-socket and the page). The browser is Debian's Chromium (``executable_path``); without a GPU it
-draws with SwiftShader, in software, so the frame times here are the CPU's, not a graphics
-card's.
+Baselines in the same run: for the slider, the same page drawing the same meshes with the
+weights left as they are (a redraw: what the renderer costs without the slider's work; "pose"
+is the slider's own work, the CPU sum and the normals, without drawing); for the drag,
+``Manipulator.drag`` called directly in Python (the solve without the socket and the page).
+The browser is Debian's Chromium (``executable_path``); without a GPU it draws with SwiftShader,
+in software, so the frame times here are the CPU's, not a graphics card's.
 
     .venv/bin/python benchmarks/bench_viewer.py [--quick]
 """
@@ -57,6 +57,8 @@ def measure(browser, label, rig, *, changes: int, drags: int) -> dict:
         page.wait_for_function("() => window.blendrig && window.blendrig.state.loadMs > 0", timeout=600_000)
         page.wait_for_function("() => blendrig.connected()", timeout=60_000)
         first = page.evaluate("blendrig.state.loadMs")
+        steps = page.evaluate("blendrig.state.loadSteps")
+        buffer = page.evaluate("blendrig.bufferSize()")
         page.reload()
         page.wait_for_function("() => window.blendrig && window.blendrig.state.loadMs > 0", timeout=600_000)
         page.wait_for_function("() => blendrig.connected()", timeout=60_000)
@@ -65,6 +67,7 @@ def measure(browser, label, rig, *, changes: int, drags: int) -> dict:
         values = np.linspace(0.05, 0.95, changes)
         page.evaluate(f"blendrig.timeSlider({k}, 0.5)")  # warm
         slider = [page.evaluate(f"blendrig.timeSlider({k}, {v})") for v in values]
+        pose = [page.evaluate(f"blendrig.timePose({k}, {v})") for v in values[::-1]]
         redraw = [page.evaluate("(() => { const t0 = performance.now(); blendrig.stage.render(); "
                                 "blendrig.stage.finish(); return performance.now() - t0; })()")
                   for _ in range(changes)]
@@ -84,6 +87,7 @@ def measure(browser, label, rig, *, changes: int, drags: int) -> dict:
         solve.append((time.perf_counter() - t) * 1e3)
     return {"rig": label, "V": rig.V, "K": rig.K, "prepare_s": prep_s,
             "load_first_ms": first, "load_again_ms": again,
+            "load_steps_ms": steps, "buffer_px": buffer, "pose_ms": float(np.median(pose)),
             "slider_ms": float(np.median(slider)), "slider_min_ms": float(np.min(slider)),
             "redraw_ms": float(np.median(redraw)), "drag_trip_ms": float(np.median(trips)),
             "drag_trip_min_ms": float(np.min(trips)), "solve_ms": float(np.median(solve[2:])),
@@ -127,12 +131,16 @@ def main(argv=None) -> int:
         r["drag_vs_solve"] = r["drag_trip_ms"] / r["solve_ms"]
         r["load_vs_goal"] = r["load_first_ms"] / LOAD_GOAL_MS
     print_table(rows, [("rig", "rig", "s"), ("V", "V", "d"), ("K", "K", "d"),
-                       ("slider_ms", "slider ms", ".1f"), ("redraw_ms", "redraw ms", ".1f"),
+                       ("slider_ms", "slider ms", ".1f"), ("pose_ms", "pose ms", ".1f"),
+                       ("redraw_ms", "redraw ms", ".1f"),
                        ("slider_vs_goal", "/16ms", ".2f"), ("drag_trip_ms", "drag trip ms", ".2f"),
                        ("solve_ms", "solve ms", ".3f"), ("drag_vs_goal", "/10ms", ".2f"),
                        ("load_first_ms", "load ms", ".0f"), ("load_again_ms", "reload ms", ".0f"),
                        ("load_vs_goal", "/1s", ".2f")],
                 title=f"blendrig view in headless {version} ({renderer})")
+    for r in rows:  # where the first load went: modules and renderer, data, meshes, first frame
+        print(f"{r['rig']}: drawing buffer {r['buffer_px'][0]}x{r['buffer_px'][1]} px; first load (ms) "
+              + ", ".join(f"{k} {v:.0f}" for k, v in r["load_steps_ms"].items()))
     path = write_json("viewer", {"machine": machine_info(), "browser": version, "renderer": renderer,
                                  "viewport": VIEWPORT, "rows": rows})
     print(f"wrote {path}")

@@ -34,6 +34,21 @@ def planted(make_rig):
     return nonlinear(make_rig(nx=6, ny=5, K=5, seed=3, units="cm"))
 
 
+@pytest.fixture(params=["dense", "sparse"])
+def sent(request, make_rig, monkeypatch):
+    """(planted rig, layout): its deltas sent to the page dense, or sparse (each term's moved
+    vertices: the base targets here move half the vertices, the rest stays 0)."""
+    rig = make_rig(nx=6, ny=5, K=5, seed=3, units="cm")
+    if request.param == "sparse":
+        import blendrig.viewer.session as session
+
+        monkeypatch.setattr(session, "SPARSE_UP_TO", 1.0)
+        d = rig.deltas.copy()
+        d[:, ::2] = 0
+        rig = rig.replace(deltas=d)
+    return nonlinear(rig), request.param
+
+
 @pytest.fixture(scope="session")
 def aiohttp_module(require):
     import importlib

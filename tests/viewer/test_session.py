@@ -30,14 +30,31 @@ def _arrays(session, i=0):
     return out
 
 
-def test_page_data_sums_to_evaluate(planted):
-    """neutral + derived weights @ deltas, as the page's GPU sums them, is evaluate (float32)."""
+def _deltas(a, n, V):
+    """(n, 3V) float32 deltas from the page's arrays, sent dense or as each term's moved vertices."""
+    if "deltas" in a:
+        return a["deltas"].reshape(n, 3 * V)
+    D = np.zeros((n, V, 3), np.float32)
+    starts = a["delta_starts"]
+    for j in range(n):
+        e = slice(starts[j], starts[j + 1])
+        D[j, a["delta_ids"][e]] = a["delta_values"].reshape(-1, 3)[e]
+    return D.reshape(n, 3 * V)
+
+
+def test_page_data_sums_to_evaluate(sent):
+    """neutral + derived weights @ deltas, as the page sums them, is evaluate (float32), with
+    the deltas sent dense or sparse (only exact zeros left out)."""
+    planted, layout = sent
     s = Session(planted)
     a = _arrays(s)
     desc = s.describe()["rigs"][0]
     assert len(desc["terms"]) == planted.K + 1 + 2 and desc["muted"][-1]
     assert np.array_equal(a["faces"].reshape(-1, 3), planted.faces)
-    D = a["deltas"].reshape(len(desc["terms"]), -1)
+    assert ("deltas" in a) == (layout == "dense")
+    if layout == "sparse":  # the base targets' unmoved half is left out, the rest is all there
+        assert a["delta_ids"].size == planted.K * (planted.V // 2) + 3 * planted.V
+    D = _deltas(a, len(desc["terms"]), planted.V)
     for w in np.random.default_rng(1).uniform(-0.2, 1.3, (4, planted.K)):
         f = a["neutral"] + (expand_weights(planted, w).astype(np.float32) @ D)
         ref = blendrig.evaluate(planted, w)
@@ -61,6 +78,56 @@ def test_rigmath_js_is_expand_weights(planted, require, tmp_path):
     res = subprocess.run([node, str(script)], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
     np.testing.assert_allclose(np.array(json.loads(res.stdout)), expand_weights(planted, W), atol=1e-12)
+
+
+def test_rigmath_js_poses_as_evaluate(sent, require, tmp_path):
+    """rigmath.js's Poser (the page's CPU pose: one slider at a time updates the sum, many at
+    once start it again; deltas dense or sparse) and vertexNormals, in Node, against evaluate
+    and vertex_normals."""
+    from blendrig.geometry import vertex_normals
+
+    planted, layout = sent
+    node = shutil.which("node")
+    require(node is not None, "Node.js (`node`) is not on PATH: rigmath.js cannot be checked")
+    s = Session(planted)
+    desc = s.describe()["rigs"][0]
+    (tmp_path / "rig.bin").write_bytes(s.main.mesh_bytes())
+    rng = np.random.default_rng(3)
+    W = [rng.uniform(-0.2, 1.3, planted.K)]
+    for k in (0, 1, 0, 2, 3):  # single sliders: the incremental path (k=0 crosses the knot)
+        W.append(W[-1].copy())
+        W[-1][k] = rng.uniform(-0.2, 1.3)
+    W += [np.zeros(planted.K), rng.uniform(0, 1, planted.K)]  # back to the neutral, a new pose
+    W = np.array(W)
+    script = tmp_path / "pose.mjs"
+    script.write_text(
+        f"import {{ expandWeights, Poser, vertexNormals }} from {json.dumps((STATIC / 'rigmath.js').as_uri())};\n"
+        "import { readFileSync } from 'node:fs';\n"
+        f"const rig = {json.dumps(desc)}; const W = {json.dumps(W.tolist())};\n"
+        f"const file = readFileSync({json.dumps(str(tmp_path / 'rig.bin'))});\n"
+        "const buf = file.buffer.slice(file.byteOffset, file.byteOffset + file.byteLength);\n"
+        "const L = rig.layout, f32 = ([o, n]) => new Float32Array(buf, o, n);\n"
+        "const faces = new Uint32Array(buf, L.faces[0], L.faces[1]);\n"
+        "const u32 = ([o, n]) => new Uint32Array(buf, o, n);\n"
+        "const terms = L.deltas ? { deltas: f32(L.deltas) } : { starts: u32(L.delta_starts),"
+        " ids: u32(L.delta_ids), values: f32(L.delta_values) };\n"
+        f"if (!L.{'deltas' if layout == 'dense' else 'delta_ids'}) throw new Error('layout');\n"
+        "const poser = new Poser(f32(L.neutral), terms, rig.terms.length);\n"
+        "const out = new Float32Array(3 * rig.V), nrm = new Float32Array(3 * rig.V), P = [], N = [];\n"
+        "for (const w of W) { if (!poser.set(expandWeights(rig, w), out)) throw new Error('no change');"
+        " P.push(Array.from(out)); N.push(Array.from(vertexNormals(out, faces, nrm))); }\n"
+        "const last = W[W.length - 1].slice(); last[rig.K - 1] += 0.5;  // the muted target\n"
+        "const again = poser.set(expandWeights(rig, last), out);\n"
+        "console.log(JSON.stringify({ P, N, again }));\n")
+    res = subprocess.run([node, str(script)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    got = json.loads(res.stdout)
+    assert got["again"] is False  # a muted target's slider changes no term: nothing to upload
+    want = blendrig.evaluate(planted, W)
+    np.testing.assert_allclose(np.array(got["P"]).reshape(want.shape), want, atol=2e-6)
+    assert np.allclose(np.array(got["P"][-2]).reshape(-1, 3), planted.neutral.astype(np.float32), atol=0)
+    np.testing.assert_allclose(np.array(got["N"]).reshape(want.shape), vertex_normals(want, planted.faces),
+                               atol=1e-5)
 
 
 def test_drag_is_manipulator(make_rig):

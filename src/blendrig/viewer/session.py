@@ -1,11 +1,11 @@
 """What the viewer's server knows and computes: the rigs, their data for the page, the solves.
 
 Everything here is plain Python on top of the library (no web server), so it is tested without
-a browser. The page draws each rig with three.js morph targets over *all* its linear terms
-(:func:`blendrig.evaluate.expanded_names`: base targets, in-betweens, combinations) and sets
-their influences to the derived weights of :func:`blendrig.evaluate.expand_weights`, from the
-knot and combination tables sent here (``static/rigmath.js``); the sum on the GPU is then the
-one :func:`blendrig.evaluate` computes, in float32.
+a browser. The page gets each rig's neutral, faces and the deltas of *all* its linear terms
+(:func:`blendrig.evaluate.expanded_names`: base targets, in-betweens, combinations) as float32,
+and sums them with the derived weights of :func:`blendrig.evaluate.expand_weights`, from the
+knot and combination tables sent here (``static/rigmath.js``): the sum :func:`blendrig.evaluate`
+computes. The page makes the posed mesh's normals itself, so none are sent.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from ..errors import BlendrigError
 from ..evaluate import basis, evaluate, expanded_names, inbetween_knots
 from ..rig import Rig
 
-__all__ = ["Session", "ViewRig", "region_of", "REGIONS", "NORMALS_BUDGET"]
+__all__ = ["Session", "ViewRig", "region_of", "REGIONS"]
 
 #: Slider groups in the order the page shows them; a name's group is the first that matches.
 REGIONS = ("eyes", "brows", "jaw", "mouth", "cheeks", "nose", "tongue", "other")
@@ -36,12 +36,13 @@ _REGION_WORDS = (
     ("mouth", ("mouth", "lip", "smile", "frown", "pucker", "funnel", "dimple", "press", "stretch",
                "roll", "shrug", "kiss", "corner")),
 )
-#: Morph normals (the page's smooth shading under a pose) are sent while the terms times the
-#: vertices stay under this count (12 bytes each): beyond it the normal deltas would double a
-#: large download and GPU texture, and the page shades those rigs with the neutral's normals.
-NORMALS_BUDGET = 4_000_000
-#: The page reads and renders float32; a rig beyond this is refused before anything is sent.
-MAX_TERMS = 2048  # three.js keeps morph targets in one texture array: WebGL2 allows >= 256 layers
+#: A rig's deltas go to the page as each term's moved vertices (ids and deltas, 16 bytes each)
+#: while at most this share of (term, vertex) pairs moves, else dense (12 bytes each): a face's
+#: targets are local (the sample rig's move 26% of its vertices on average).
+SPARSE_UP_TO = 0.6
+#: A rig with more terms than this is refused before anything is sent (the page holds every
+#: term's deltas in memory: 2048 terms of a 20,000-vertex face are 490 MB).
+MAX_TERMS = 2048
 
 
 def region_of(name: str) -> str:
@@ -73,16 +74,17 @@ class ViewRig:
         if "layout" not in self.cache:
             rig = self.rig
             B = basis(rig, np.float32)
-            arrays = {"neutral": B[0], "faces": np.ascontiguousarray(rig.faces, dtype=np.uint32).ravel(),
-                      "deltas": B[1:]}
-            n_terms = B.shape[0] - 1
-            if n_terms * rig.V <= NORMALS_BUDGET:
-                from ..io.gltf_write import target_normals
-
-                n0, nd = target_normals(rig.neutral, B[1:].reshape(n_terms, rig.V, 3).astype(np.float64),
-                                        rig.faces)
-                arrays["normals"] = n0.astype(np.float32).ravel()
-                arrays["normal_deltas"] = nd.astype(np.float32).ravel()
+            arrays = {"neutral": B[0], "faces": np.ascontiguousarray(rig.faces, dtype=np.uint32).ravel()}
+            D = B[1:].reshape(-1, rig.V, 3)
+            moved = np.any(D != 0, axis=2)  # (terms, V): the vertices each term moves
+            if moved.size and moved.mean() <= SPARSE_UP_TO:
+                # each term's moved vertices and their deltas, term after term (exact: only
+                # deltas that are 0 in float32 are left out)
+                arrays["delta_starts"] = np.concatenate([[0], np.cumsum(moved.sum(axis=1))]).astype(np.uint32)
+                arrays["delta_ids"] = np.nonzero(moved)[1].astype(np.uint32)
+                arrays["delta_values"] = D[moved]
+            else:
+                arrays["deltas"] = D
             offsets, chunks, at = {}, [], 0
             for key, a in arrays.items():
                 a = np.ascontiguousarray(a).ravel()
@@ -143,7 +145,7 @@ def _check_terms(view: ViewRig) -> None:
     n = view.rig.K + len(view.rig.inbetweens) + len(view.rig.combinations)
     if n > MAX_TERMS:
         raise BlendrigError(f"{view.label}: {n} targets, in-betweens and combinations; the viewer "
-                            f"draws at most {MAX_TERMS} (one WebGL texture layer each)")
+                            f"draws at most {MAX_TERMS}")
 
 
 class Session:
@@ -206,10 +208,11 @@ class Session:
 
     # ------------------------------------------------------------------ reading
     def prepare(self) -> "Session":
-        """Build every rig's data for the page now (normals included), so that the first page
-        load does not wait for it."""
+        """Build every rig's data for the page now, so that the first page load does not wait
+        for it."""
         for view in self.rigs:
             view.mesh_bytes()
+        self.describe()  # its first call imports and derives what the later ones reuse
         return self
 
     @property

@@ -1,6 +1,6 @@
 // The viewer page: sliders, pins, playback, compare, export. The server (blendrig.viewer)
-// sends the rigs and solves the drags; the page evaluates poses on the GPU (scene.js) with the
-// library's derived weights (rigmath.js).
+// sends the rigs and solves the drags; the page evaluates poses on the CPU with the library's
+// derived weights (rigmath.js) and draws them (scene.js).
 import { Stage, buildMesh, heatColor } from "./scene.js";
 import { expandWeights, mapWeights } from "./rigmath.js";
 import { Timeline } from "./timeline.js";
@@ -19,15 +19,15 @@ function banner(text, kind = "error") {
 }
 
 // ------------------------------------------------------------------ server
-async function getJSON(url) {
-  const r = await fetch(url, { cache: "no-store" });
+async function getJSON(url, early) {
+  const r = await (early || fetch(url, { cache: "no-store" }));
   const body = await r.json().catch(() => ({ error: `${url}: HTTP ${r.status}` }));
   if (!r.ok) throw new Error(body.error || `${url}: HTTP ${r.status}`);
   return body;
 }
 
-async function getBytes(url) {
-  const r = await fetch(url, { cache: "no-store" });
+async function getBytes(url, early) {
+  const r = await (early || fetch(url, { cache: "no-store" }));
   if (!r.ok) throw new Error(`${url}: HTTP ${r.status} ${await r.text()}`);
   return r.arrayBuffer();
 }
@@ -80,7 +80,7 @@ function applyWeights(opts = {}) {
     if (!d.sequence) stage.setInfluences(i, expandWeights(d, mapWeights(d.map, state.w)));
   }
   if (!opts.quiet) showWeights(state.w);
-  stage.render();
+  if (opts.draw !== false) stage.render();
   if (state.heat) scheduleHeat();
 }
 
@@ -237,14 +237,25 @@ async function exportFile(what, format) {
 }
 
 // ------------------------------------------------------------------ start
+// The first load's requests, sent before the page builds its renderer (the main rig is always
+// rig 0); a reload (a new target) asks again. A failure is reported where load() awaits them.
+function ask(url) {
+  const r = fetch(url, { cache: "no-store" });
+  r.catch(() => {});  // not an unhandled rejection before load() gets there
+  return r;
+}
+let early = { session: ask("/api/session"), rig: ask("/api/rig/0.bin") };
+
 async function load() {
   const t0 = performance.now();
   const marks = { start: t0 };
-  const session = await getJSON("/api/session");
+  const first = early || {};
+  early = null;
+  const session = await getJSON("/api/session", first.session);
   state.session = session;
-  const bufs = await Promise.all(session.rigs.map((r) => getBytes(`/api/rig/${r.index}.bin`)));
+  const bufs = await Promise.all(session.rigs.map((r) => getBytes(`/api/rig/${r.index}.bin`, r.index === 0 ? first.rig : null)));
   marks.data = performance.now();
-  state.rigs = session.rigs.map((desc, i) => ({ desc, mesh: buildMesh(desc, bufs[i], i) }));
+  state.rigs = session.rigs.map((desc, i) => ({ desc, mesh: buildMesh(desc, bufs[i], i, { software: stage.software }) }));
   stage.hold = true;
   try {
     setUp(session);
@@ -257,8 +268,10 @@ async function load() {
   stage.finish();
   state.loadMs = performance.now();  // since navigation start: page load to first frame
   state.dataMs = performance.now() - t0;
-  // where the load went (ms): modules parsed, data fetched, meshes built, first frame drawn
-  state.loadSteps = { modules: marks.start, data: marks.data - marks.start, build: marks.built - marks.data,
+  // where the first load went (ms): page and modules parsed, renderer made, data fetched (the
+  // requests sent before the renderer), meshes built, first frame drawn
+  const [s0, s1] = state.stageAt;
+  state.loadSteps = { modules: s0, renderer: s1 - s0, data: marks.data - s1, build: marks.built - marks.data,
     firstFrame: state.loadMs - marks.built };
 }
 
@@ -305,7 +318,9 @@ async function reload(note) {
 }
 
 function main() {
+  const t0 = performance.now();
   stage = new Stage($("canvas"));
+  state.stageAt = [t0, performance.now()];
   $("search").addEventListener("input", (e) => filterSliders(e.target.value));
   $("wire").addEventListener("change", (e) => { state.wire = e.target.checked; stage.setMaterial({ wireframe: state.wire, flat: state.flat }); });
   $("flat").addEventListener("change", (e) => { state.flat = e.target.checked; stage.setMaterial({ wireframe: state.wire, flat: state.flat }); });
@@ -355,6 +370,16 @@ function main() {
       stage.finish();
       return performance.now() - t0;
     },
+    // time (ms) of the pose alone for slider k at v: derived weights, the CPU sum and the
+    // normals of every rig (drawn with the next frame)
+    timePose(k, v) {
+      const t0 = performance.now();
+      state.w[k] = v;
+      applyWeights({ quiet: true, draw: false });
+      return performance.now() - t0;
+    },
+    // the drawing buffer's size in pixels [width, height]
+    bufferSize: () => [stage.renderer.domElement.width, stage.renderer.domElement.height],
     // round trips (ms) of n drag updates of a pin on vertex v, moved 1/1000 of the rig's size
     // each time: page -> server solve -> page, the answer parsed (no drawing)
     async timeDrag(v, n) {

@@ -1,15 +1,21 @@
-// three.js side of the viewer: one mesh per rig with a morph target per linear term (three's
-// GPU path: the deltas live in a texture array, the influences are uniforms), an orbit camera,
-// wireframe / flat shading, compare layouts, a heat map and a read-back of the morphed vertex
-// positions from the GPU (the tests compare those with blendrig.evaluate).
+// three.js side of the viewer: one mesh per rig, posed on the CPU (rigmath.js Poser: the terms
+// whose weight changed are summed into one position buffer, the normals made from it, both
+// uploaded once per change; a software renderer spent most of a frame on three's morph-target
+// vertex shader), an orbit camera, wireframe / flat shading, compare layouts, a heat map and a
+// read-back of the vertex positions from the GPU's own buffer (the tests compare those with
+// blendrig.evaluate).
 import * as THREE from "./vendor/three.module.js";
 import { OrbitControls } from "./vendor/OrbitControls.js";
+import { Poser, vertexNormals } from "./rigmath.js";
 
 const PART_COLORS = [
   [/eye|pupil|iris|cornea/i, 0xf4f1ea], [/teeth|tooth/i, 0xf2ecd8],
   [/tongue|gum|mouth/i, 0xc9787a], [/lash|brow|hair/i, 0x3b2f2a],
 ];
 const SKIN = [0xe0b9a3, 0x9fc0d8, 0xb8d89f, 0xd8c59f];  // the main rig, then compare rigs
+// A software renderer draws at most this many pixels (the canvas is stretched over the rest):
+// its frame time grows with the pixels shaded.
+const SOFTWARE_PIXELS = 300_000;
 
 function partColor(name, index) {
   for (const [re, c] of PART_COLORS) if (re.test(name)) return c;
@@ -20,38 +26,34 @@ function view(buf, [offset, size, type]) {
   return type === "uint32" ? new Uint32Array(buf, offset, size) : new Float32Array(buf, offset, size);
 }
 
-// The mesh of rig description `desc` from its binary data `buf` (ArrayBuffer).
-export function buildMesh(desc, buf, index) {
+// The surface material of part colour `color`: Lambert where the renderer is software (its
+// shader compiles and shades several times faster there than three's physically based one).
+function surface(color, software) {
+  return software ? new THREE.MeshLambertMaterial({ color, side: THREE.DoubleSide })
+    : new THREE.MeshStandardMaterial({ color, roughness: 0.62, metalness: 0.0, side: THREE.DoubleSide });
+}
+
+// The mesh of rig description `desc` from its binary data `buf` (ArrayBuffer), at the neutral.
+export function buildMesh(desc, buf, index, { software = false } = {}) {
   const L = desc.layout, V = desc.V, n = desc.terms.length;
+  const neutral = view(buf, L.neutral), faces = view(buf, L.faces);
   const g = new THREE.BufferGeometry();
-  g.setAttribute("position", new THREE.BufferAttribute(view(buf, L.neutral), 3));
-  g.setIndex(new THREE.BufferAttribute(view(buf, L.faces), 1));
-  if (n > 0) {  // a captured sequence has no targets: its positions are set frame by frame
-    const deltas = view(buf, L.deltas);
-    g.morphAttributes.position = [];
-    for (let j = 0; j < n; j++)
-      g.morphAttributes.position.push(new THREE.BufferAttribute(deltas.subarray(3 * V * j, 3 * V * (j + 1)), 3));
-  }
-  if (L.normals && n > 0) {
-    g.setAttribute("normal", new THREE.BufferAttribute(view(buf, L.normals), 3));
-    const nd = view(buf, L.normal_deltas);
-    g.morphAttributes.normal = [];
-    for (let j = 0; j < n; j++)
-      g.morphAttributes.normal.push(new THREE.BufferAttribute(nd.subarray(3 * V * j, 3 * V * (j + 1)), 3));
-  } else {
-    // too many terms for morph normals (the neutral's shade the pose), or a sequence's frame
-    g.setAttribute("position", new THREE.BufferAttribute(new Float32Array(view(buf, L.neutral)), 3));
-    g.computeVertexNormals();
-  }
-  g.morphTargetsRelative = true;  // the library's delta form: f = b0 + sum_j u_j d_j
+  const pos = new THREE.BufferAttribute(new Float32Array(neutral), 3).setUsage(THREE.DynamicDrawUsage);
+  g.setAttribute("position", pos);
+  g.setAttribute("normal", new THREE.BufferAttribute(vertexNormals(pos.array, faces, new Float32Array(3 * V)), 3)
+    .setUsage(THREE.DynamicDrawUsage));
+  g.setIndex(new THREE.BufferAttribute(faces, 1));
   const materials = desc.parts.map((p, i) => {
     g.addGroup(p.faces[0] * 3, (p.faces[1] - p.faces[0]) * 3, i);
-    return new THREE.MeshStandardMaterial({ color: partColor(p.name, index), roughness: 0.62,
-      metalness: 0.0, side: THREE.DoubleSide });
+    return surface(partColor(p.name, index), software);
   });
   const mesh = new THREE.Mesh(g, materials);
-  mesh.frustumCulled = false;  // morphs move vertices beyond the neutral's bounds
+  mesh.frustumCulled = false;  // poses move vertices beyond the neutral's bounds
   mesh.name = desc.label;
+  // a captured sequence has no terms: its positions come frame by frame (setPositions)
+  const terms = L.deltas ? { deltas: view(buf, L.deltas) }
+    : { starts: view(buf, L.delta_starts), ids: view(buf, L.delta_ids), values: view(buf, L.delta_values) };
+  mesh.userData = { faces, poser: n > 0 ? new Poser(neutral, terms, n) : null };
   return mesh;
 }
 
@@ -68,10 +70,9 @@ export class Stage {
   constructor(canvas) {
     this.canvas = canvas;
     // a software renderer (no GPU: SwiftShader, llvmpipe) draws each multisample and each extra
-    // pixel on the CPU: it gets no antialiasing and one pixel per CSS pixel (twice as fast)
+    // pixel on the CPU: it gets no antialiasing and at most SOFTWARE_PIXELS (resize)
     this.software = softwareRenderer();
     this.renderer = new THREE.WebGLRenderer({ canvas, antialias: !this.software, preserveDrawingBuffer: true });
-    this.renderer.setPixelRatio(this.software ? 1 : Math.min(window.devicePixelRatio || 1, 2));
     this.scene = new THREE.Scene();
     this.scene.background = new THREE.Color(0x24272c);
     this.camera = new THREE.PerspectiveCamera(30, 1, 0.01, 1000);
@@ -91,10 +92,34 @@ export class Stage {
     this.renderMs = 0;
     new ResizeObserver(() => this.resize()).observe(canvas.parentElement);
     this.resize();
+    this.warm();
+  }
+
+  // Compile the rigs' surface shader now, while their data downloads (in the background where
+  // the browser compiles in parallel: KHR_parallel_shader_compile), not in the first frame: a
+  // stand-in with the same material kind and the scene's lights, compiled, then drawn once (a
+  // triangle of no area) so that the driver also builds its pipeline for that state (a
+  // software renderer compiles its own code for it at the first draw).
+  warm() {
+    const g = new THREE.BufferGeometry();
+    g.setAttribute("position", new THREE.BufferAttribute(new Float32Array(9), 3));
+    g.setAttribute("normal", new THREE.BufferAttribute(new Float32Array(9), 3));
+    g.setIndex([0, 1, 2]);
+    const stand = new THREE.Mesh(g, surface(SKIN[0], this.software));
+    stand.frustumCulled = false;
+    this.stand = stand;  // kept: its program stays cached
+    this.renderer.compileAsync(stand, this.camera, this.scene).then(() => {
+      if (this.hold) return;  // a load is drawing its first frame already
+      this.scene.add(stand);
+      this.render();
+      this.scene.remove(stand);
+    }).catch(() => {});
   }
 
   resize() {
     const el = this.canvas.parentElement, w = el.clientWidth || 640, h = el.clientHeight || 480;
+    this.renderer.setPixelRatio(this.software ? Math.min(1, Math.sqrt(SOFTWARE_PIXELS / (w * h)))
+      : Math.min(window.devicePixelRatio || 1, 2));
     this.renderer.setSize(w, h, false);
     this.camera.aspect = w / h;
     this.camera.updateProjectionMatrix();
@@ -151,19 +176,28 @@ export class Stage {
     this.render();
   }
 
-  // Influences (derived weights) of mesh i.
+  // Derived weights u (one per term) of mesh i: the mesh is posed when any changed.
   setInfluences(i, u) {
-    const inf = this.meshes[i].morphTargetInfluences || [];
-    for (let j = 0; j < inf.length; j++) inf[j] = u[j];
+    const m = this.meshes[i], poser = m.userData.poser;
+    if (poser && poser.set(u, m.geometry.getAttribute("position").array)) this.moved(m);
   }
 
   // Vertex positions (Float32Array 3V) of mesh i: a captured frame.
   setPositions(i, p) {
-    const g = this.meshes[i].geometry, pos = g.getAttribute("position");
-    pos.array.set(p);
-    pos.needsUpdate = true;
-    g.computeVertexNormals();
+    const m = this.meshes[i];
+    m.geometry.getAttribute("position").array.set(p);
+    this.moved(m);
     this.render();
+  }
+
+  // Mesh m's positions changed: its normals follow, both go to the GPU with the next frame.
+  moved(m) {
+    const g = m.geometry, pos = g.getAttribute("position"), nrm = g.getAttribute("normal");
+    vertexNormals(pos.array, m.userData.faces, nrm.array);
+    pos.needsUpdate = true;
+    nrm.needsUpdate = true;
+    g.boundingSphere = null;  // picking makes them again from the pose when it needs them
+    g.boundingBox = null;
   }
 
   // Per-vertex values `err` (Float32Array V) as colours of mesh i (null: plain colour again).
@@ -201,8 +235,8 @@ export class Stage {
     gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
   }
 
-  // The morphed positions of mesh i as the GPU computes them (Float32Array 3V), drawn with the
-  // same geometry and influences into a float target, one pixel per vertex.
+  // The positions of mesh i as the GPU draws them (Float32Array 3V): the mesh's own vertex
+  // buffer drawn as points into a float target, one pixel per vertex.
   readPositions(i) {
     const m = this.meshes[i], V = m.geometry.getAttribute("position").count;
     let rb = this.readbacks.get(i);
@@ -212,14 +246,10 @@ export class Stage {
         minFilter: THREE.NearestFilter, magFilter: THREE.NearestFilter, depthBuffer: false });
       const material = new THREE.ShaderMaterial({
         uniforms: { uSize: { value: new THREE.Vector2(W, H) } },
-        vertexShader: `#include <common>
-          #include <morphtarget_pars_vertex>
-          uniform vec2 uSize;
+        vertexShader: `uniform vec2 uSize;
           varying vec3 vPos;
           void main() {
-            #include <begin_vertex>
-            #include <morphtarget_vertex>
-            vPos = transformed;
+            vPos = position;
             int w = int(uSize.x);
             vec2 px = vec2(float(gl_VertexID % w), float(gl_VertexID / w)) + 0.5;
             gl_Position = vec4(px / uSize * 2.0 - 1.0, 0.0, 1.0);
@@ -234,7 +264,6 @@ export class Stage {
       rb = { target, points, scene, camera: new THREE.Camera(), W, H, buf: new Float32Array(W * H * 4) };
       this.readbacks.set(i, rb);
     }
-    rb.points.morphTargetInfluences = m.morphTargetInfluences;
     this.renderer.setRenderTarget(rb.target);
     this.renderer.render(rb.scene, rb.camera);
     this.renderer.readRenderTargetPixels(rb.target, 0, 0, rb.W, rb.H, rb.buf);
@@ -244,7 +273,7 @@ export class Stage {
     return out;
   }
 
-  // Where vertex `v` of mesh i (morphed, on the CPU as three's raycaster does) is on screen.
+  // Where vertex `v` of mesh i (as posed) is on screen.
   project(i, v) {
     const p = this.meshes[i].getVertexPosition(v, new THREE.Vector3());
     this.meshes[i].localToWorld(p);
