@@ -59,7 +59,7 @@ PLAIN = [
     (["capture", "--images", "{d}/missing", "--sample", "-o", "{d}/w.csv"], r"missing"),
     (["capture", "map"], r"give the rig: blendrig capture map RIG"),
     (["capture", "--images", "{imgs}", "--sample", "-o", "{d}/w.csv", "--stream", "70000"],
-     r"--stream: a port is an integer in \[0, 65535\]"),
+     r"--stream: must be 0\.\.65535"),
     (["capture", "map", "--sample"], r"--sample has no file to store the map beside; give -o MAP\.npz"),
     (["capture", "train", "--images", "{imgs}", "-o", "{d}/m.npz"], r"needs --labels CSV"),
 ]

@@ -45,8 +45,8 @@ def inputs(tmp_path, make_rig):
 CASES = [
     (["{d}/corrupt.glb"], r"corrupt\.glb"),
     (["{rig}", "--animation", "{d}/other.csv"], r"other\.csv: .*match"),
-    (["{rig}", "--port", "70000"], r"--port must be 0\.\.65535"),
-    (["{rig}", "--port", "http"], r"--port must be an integer"),
+    (["{rig}", "--port", "70000"], r"--port: must be 0\.\.65535"),
+    (["{rig}", "--port", "http"], r"--port: must be an integer port"),
     (["{d}/missing.glb"], r"missing\.glb"),
 ]
 

@@ -48,6 +48,28 @@ def _size(text: str) -> int:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def count(text: str) -> int:
+    """An argparse type: an integer >= 1 (argparse names the option in its one line)."""
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1; got {text!r}")
+    return v
+
+
+def port(text: str) -> int:
+    """An argparse type: a TCP port, 0..65535 (0: any free port)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer port 0..65535; got {text!r}") from None
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"must be 0..65535 (0: any free port); got {v}")
+    return v
+
+
 def add_command(subparsers, name: str, func: Callable[[argparse.Namespace], dict],
                 summary: str, description: str, examples: Sequence[str]) -> argparse.ArgumentParser:
     """Add command ``name`` with the options every command has; ``func(args)`` returns the JSON

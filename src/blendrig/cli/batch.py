@@ -4,19 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import UserError, add_command, emit, existing_path, note, output_dir, progress_bar
+from ._common import UserError, add_command, count, emit, existing_path, note, output_dir, progress_bar
 
 KINDS = ("solve", "personalize", "eval", "transfer")
-
-
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        v = 0
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1; got {text!r}")
-    return v
 
 
 def _seconds(text: str) -> float:
@@ -67,16 +57,16 @@ def register(subparsers) -> None:
     )
     p.add_argument("kind", metavar="COMMAND", choices=KINDS, help="solve, personalize, eval or transfer")
     p.add_argument("manifest", metavar="MANIFEST", type=existing_path, help="the takes (.csv or .json)")
-    p.add_argument("--workers", type=_count, default=_default_workers(),
+    p.add_argument("--workers", type=count, default=_default_workers(),
                    help="worker processes of the local cluster (default: the cores, at most 8)")
-    p.add_argument("--threads", type=_count, default=1, help="threads per worker process (default 1)")
+    p.add_argument("--threads", type=count, default=1, help="threads per worker process (default 1)")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                    help="run on this existing Dask scheduler instead of a local cluster")
     p.add_argument("--connect-timeout", type=_seconds, default=5.0, metavar="SECONDS",
                    help="how long to wait for --scheduler (default 5)")
     p.add_argument("--state", metavar="DIR", type=output_dir,
                    help="folder of the resume records and the report (default MANIFEST.batch)")
-    p.add_argument("--chunk-frames", type=_count, default=None, metavar="N",
+    p.add_argument("--chunk-frames", type=count, default=None, metavar="N",
                    help="split solve takes longer than N frames across workers (default 2000)")
     p.add_argument("--strict", action="store_true",
                    help="exit with status 2 (one line naming the report) when any take failed")

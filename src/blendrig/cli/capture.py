@@ -13,19 +13,9 @@ import numpy as np
 
 from . import _run
 from ..threads import cores
-from ._common import UserError, add_command, emit, existing_path, note, output_dir, output_path
+from ._common import UserError, add_command, count, emit, existing_path, note, output_dir, output_path, port
 
 DRIVERS = ("arkit", "fit", "emotion")
-
-
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        v = -1
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1; got {text!r}")
-    return v
 
 
 def _device(text: str) -> int:
@@ -114,13 +104,13 @@ def register(subparsers) -> None:
                    help="weights .csv / .npz, or .glb with the animation on RIG (repeat for several)")
     p.add_argument("--livelink", type=output_path, metavar="FILE", help="also write a Live Link Face CSV")
     p.add_argument("--preview", type=output_dir, metavar="DIR", help="write preview PNG frames here")
-    p.add_argument("--preview-every", type=_count, default=1, metavar="N", help="preview every N-th frame")
+    p.add_argument("--preview-every", type=count, default=1, metavar="N", help="preview every N-th frame")
     p.add_argument("--window", action="store_true",
                    help="show a live preview window (the picture, its landmarks, the rig's pose); "
                         "closing it ends the take, keeping every frame. Needs a display; without one "
                         "use --preview DIR")
     p.add_argument("--smooth", action="store_true", help="Kalman (camera) or RTS (files) smoothing")
-    p.add_argument("--detect-every", type=_count, default=10, metavar="N",
+    p.add_argument("--detect-every", type=count, default=10, metavar="N",
                    help="run the face detector every N frames (default 10)")
     p.add_argument("--fit-prior", choices=("scores", "none"), default="scores",
                    help="--driver fit: pull toward MediaPipe's scores mapped by name (default) or "
@@ -129,11 +119,11 @@ def register(subparsers) -> None:
                    help="--driver fit: vertical field of view of the camera (default: weak perspective)")
     p.add_argument("--hold", type=_seconds, default=0.5, help="seconds a lost face holds its pose (default 0.5)")
     p.add_argument("--ease", type=_seconds, default=0.5, help="seconds to ease to neutral after that (default 0.5)")
-    p.add_argument("--max-frames", type=_count, metavar="N", help="stop after N frames")
-    p.add_argument("--workers", type=_count, metavar="N",
+    p.add_argument("--max-frames", type=count, metavar="N", help="stop after N frames")
+    p.add_argument("--workers", type=count, metavar="N",
                    help="MediaPipe landmarkers working on frames of a video or images at once "
                         "(default: one per core, at most 2; a camera always 1)")
-    p.add_argument("--stream", type=_port, metavar="PORT",
+    p.add_argument("--stream", type=port, metavar="PORT",
                    help="also publish every frame live as Server-Sent Events on "
                         "http://127.0.0.1:PORT/stream (0: any free port; printed on stderr)")
     p.add_argument("--stream-host", default="127.0.0.1", metavar="HOST",
@@ -153,7 +143,7 @@ def register(subparsers) -> None:
     m.add_argument("rig", metavar="RIG", type=existing_path, nargs="?", help="the rig file or folder")
     m.add_argument("--sample", action="store_true", help="map the embedded sample rig")
     m.add_argument("-o", "--output", type=output_path, metavar="MAP.npz", help="default: beside RIG")
-    m.add_argument("--size", type=_count, default=384, help="render size in pixels (default 384)")
+    m.add_argument("--size", type=count, default=384, help="render size in pixels (default 384)")
     m.set_defaults(command="capture map")
 
     from ._capture_train import run_train, run_train_landmarks
@@ -368,16 +358,6 @@ def run_capture(args: argparse.Namespace) -> dict:
     out.update(output=[str(p) for p in res.outputs], driver=driver.name, rig_targets=driver.rig.K,
                smooth=smooth)
     return out
-
-
-def _port(text: str) -> int:
-    try:
-        port = int(text)
-    except ValueError:
-        port = -1
-    if not 0 <= port <= 65535:
-        raise argparse.ArgumentTypeError(f"a port is an integer in [0, 65535] (0: any free port); got {text!r}")
-    return port
 
 
 def _stream(args, rig, source):

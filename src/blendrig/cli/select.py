@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import (UserError, add_command, emit, existing_path, note, output_dir, output_path,
+from ._common import (UserError, add_command, count, emit, existing_path, note, output_dir, output_path,
                       progress_bar)
 
 # reconstructions shown as heat maps in the report (the worst unselected ones)
@@ -41,10 +41,10 @@ def register(subparsers) -> None:
                    help="rig of the selected bases to write (.glb, .gltf, .npz, or a folder)")
     p.add_argument("--report", metavar="DIR", type=output_dir, help="write an HTML report into DIR")
     p.add_argument("--local", action="store_true", help="use the local (patch) model")
-    p.add_argument("--patches", type=_count, default=100, help="patches of the local model (default 100)")
+    p.add_argument("--patches", type=count, default=100, help="patches of the local model (default 100)")
     p.add_argument("--overlap", type=_fraction, default=0.2,
                    help="shared fraction per patch, in [0, 1) (default 0.2)")
-    p.add_argument("--max-bases", type=_count, help="select at most N bases (neutral not counted)")
+    p.add_argument("--max-bases", type=count, help="select at most N bases (neutral not counted)")
     p.add_argument("--rate", type=_rate, default=0.1,
                    help="change-rate threshold, a number >= 0 (default 0.1; 0: stop by count only)")
     p.add_argument("--neutral", help="the neutral's file name (folder) or frame index (.npz)")
@@ -71,16 +71,6 @@ def _fraction(text: str) -> float:
     v = _number(text)
     if not (np.isfinite(v) and 0 <= v < 1):
         raise argparse.ArgumentTypeError(f"must be a number in [0, 1); got {text!r}")
-    return v
-
-
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        v = 0
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1; got {text!r}")
     return v
 
 

@@ -6,21 +6,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ._common import UserError, add_command, add_neutral_option, emit, existing_path, load_rig, note, output_path
+from ._common import UserError, add_command, add_neutral_option, emit, existing_path, load_rig, note, output_path, port
 
 #: The port without --port: fixed, so the page can be bookmarked (--port 0 takes a free one).
 DEFAULT_PORT = 8765
 LOOPBACK = ("127.0.0.1", "::1", "localhost")
-
-
-def _port(text: str) -> int:
-    try:
-        port = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--port must be an integer 0..65535; got {text!r}") from None
-    if not 0 <= port <= 65535:
-        raise argparse.ArgumentTypeError(f"--port must be 0..65535 (0: a free port); got {port}")
-    return port
 
 
 def register(subparsers) -> None:
@@ -57,7 +47,7 @@ def register(subparsers) -> None:
     p.add_argument("--save", metavar="RIG", type=output_path,
                    help="where 'save rig' writes the rig with the targets added in the page "
                         "(without it the page downloads the file)")
-    p.add_argument("--port", type=_port, default=DEFAULT_PORT,
+    p.add_argument("--port", type=port, default=DEFAULT_PORT,
                    help=f"the port (default {DEFAULT_PORT}; 0: a free one)")
     p.add_argument("--host", default="127.0.0.1",
                    help="the address to listen on (default 127.0.0.1, this machine only; anything "
