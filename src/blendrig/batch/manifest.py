@@ -154,13 +154,18 @@ def read_manifest(path, command: str) -> Manifest:
     records, common, header = _records(path)
     describe = f"a {command} manifest needs columns {', '.join(need)}" + (
         f" (optional: {', '.join(optional + ('take', 'options'))})")
-    if header is not None:
-        missing = [c for c in need if c not in header]
+
+    def check(where, present, what: str) -> None:
+        """The one check of a header's columns and of each record's keys."""
+        missing = [c for c in need if c not in present]
         if missing:
-            raise BlendrigError(f"{path}: missing column(s) {', '.join(missing)}; {describe}")
-        unknown = [c for c in header if c not in allowed]
+            raise BlendrigError(f"{where}: missing {what}{', '.join(missing)}; {describe}")
+        unknown = [c for c in present if c not in allowed]
         if unknown:
-            raise BlendrigError(f"{path}: unknown column(s) {', '.join(unknown)}; {describe}")
+            raise BlendrigError(f"{where}: unknown {what or 'key(s) '}{', '.join(unknown)}; {describe}")
+
+    if header is not None:
+        check(path, header, "column(s) ")
     if not records:
         raise BlendrigError(f"{path}: no takes in the manifest")
     if len(records) > MAX_TAKES:
@@ -169,12 +174,7 @@ def read_manifest(path, command: str) -> Manifest:
     rows, seen = [], {}
     for where, values in records:
         keys = {str(k).strip().lower().replace("-", "_"): v for k, v in values.items()}
-        missing = [c for c in need if c not in keys]
-        if missing:
-            raise BlendrigError(f"{where}: missing {', '.join(missing)}; {describe}")
-        unknown = [c for c in keys if c not in allowed]
-        if unknown:
-            raise BlendrigError(f"{where}: unknown key(s) {', '.join(unknown)}; {describe}")
+        check(where, keys, "")
         paths = {}
         for col in need + optional:
             value = keys.get(col)
