@@ -222,3 +222,40 @@ def test_tie_bad_value(make_rig):
         fit_lr(tpl, F, W, ridge=1.0, tie="sometimes")
     with pytest.raises(BlendrigError, match="tie must be"):
         fit_lr(tpl, F, W, ridge=1.0, tie=-1.0)
+
+
+@pytest.mark.parametrize("ridge", ["auto", 0.5])
+def test_fit_from_precomputed_sums_needs_no_frames(make_rig, ridge):
+    """Given the per-block normal sums, the fit never touches the frames: frames=None gives the
+    same rig, ridge and table as the fit from the frames."""
+    from blendrig.personalize import _ridge, lsq
+
+    tpl, n, d, W, F = _session(make_rig, T=300, noise=0.01)
+    train = np.arange(10, 300)
+    nb = _ridge.fold_count(len(train)) if ridge == "auto" else 1
+    groups = _ridge.fold_groups(train, nb, len(W))
+    sums = lsq.accumulate(F, lsq.design(W), np.asarray(tpl.neutral, float), groups, nb)
+    ref = fit_lr(tpl, F, W, ridge=ridge, train=train)
+    fit = fit_lr(tpl, None, W, ridge=ridge, train=train, normals=sums)
+    assert fit.ridge == ref.ridge
+    np.testing.assert_allclose(fit.theta, ref.theta, rtol=0, atol=1e-12)
+    assert [r for r, _ in fit.ridge_table] == [r for r, _ in ref.ridge_table]
+
+
+def test_fit_from_sums_bad_inputs(make_rig):
+    from blendrig.personalize import _ridge, lsq
+
+    tpl, n, d, W, F = _session(make_rig, T=100)
+    with pytest.raises(BlendrigError, match="frames may be None only when normals"):
+        fit_lr(tpl, None, W)
+    sums = lsq.accumulate(F, lsq.design(W), np.asarray(tpl.neutral, float), np.zeros(100, int), 1)
+    with pytest.raises(BlendrigError, match="normals must hold the sums of the 5 cross-validation blocks"):
+        fit_lr(tpl, None, W, ridge="auto", normals=sums)
+    with pytest.raises(BlendrigError, match=r"weights must have shape \(\?, 6\); got \(100, 5\)"):
+        fit_lr(tpl, None, W[:, :5], ridge=1.0, normals=sums)
+    with pytest.raises(BlendrigError, match=r"weights must have shape \(100, 6\)"):
+        fit_lr(tpl, F, W[:, :5])
+    with pytest.raises(BlendrigError, match=r"normals\[0\] must have AtA \(7, 7\).*got \(7, 7\), \(7, 300\)"):
+        fit_lr(tpl, None, W, ridge=1.0, normals=[lsq.Normal(sums[0].AtA, sums[0].AtX[:, :300], sums[0].sq_cols, 100)])
+    with pytest.raises(BlendrigError, match=r"normals\[0\] must be a normal sum"):
+        fit_lr(tpl, None, W, ridge=1.0, normals=["x"])

@@ -1,5 +1,5 @@
-"""The ridge search's shortcut (each fold's ridge path from one eigendecomposition) against
-solving every fold at every ridge."""
+"""The ridge search's shortcut (every fold's ridge path from one Gram matrix and one
+eigendecomposition per fold) against solving every fold at every ridge."""
 
 import numpy as np
 import pytest
@@ -34,13 +34,16 @@ def test_fold_paths_equal_a_solve_per_fold(n_fixed):
     cols = _ridge.cv_columns(prior.shape[1])
     held = [p.columns(cols) for p in sums.parts]
     trains = [total.columns(cols) - p for p in held]
-    paths = [_ridge._FoldPath(tr, p, prior[:, cols], fixed) for tr, p in zip(trains, held)]
+    grid = np.logspace(-3, 3, 7)
+    paths = _ridge._FoldPaths(held, prior[:, cols], fixed)
+    assert paths.usable(grid).all()
+    fast = paths.sse(grid)                       # (folds, grid)
     sse = []
-    for lam in np.logspace(-3, 3, 7):
-        fast = sum(pa.sse(lam) for pa in paths)
-        slow = sum(lsq.heldout_sse(lsq.solve(tr, lam, prior[:, cols], fixed)[0], p) for tr, p in zip(trains, held))
-        assert fast == pytest.approx(slow, rel=1e-9)
-        sse.append(slow)
+    for i, lam in enumerate(grid):
+        slow = [lsq.heldout_sse(lsq.solve(tr, lam, prior[:, cols], fixed)[0], p) for tr, p in zip(trains, held)]
+        # each fold on its own, not only their sum
+        np.testing.assert_allclose(fast[:, i], slow, rtol=1e-9)
+        sse.append(sum(slow))
     # the planted deltas are 1.2x the prior plus detail: a mid-range ridge must not win by
     # accident of the grid, the curve has to vary
     assert max(sse) > 1.05 * min(sse)

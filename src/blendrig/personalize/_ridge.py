@@ -10,8 +10,9 @@ not regularized, so it is eliminated first: with ``G = [[g00, gᵀ], [g, G_r]]``
 ``[r0; r_r]``, the targets solve ``(S + λI) x_r = r_r − g r0/g00 + λ p_r`` with the Schur
 complement ``S = G_r − g gᵀ/g00``, and ``x0 = (r0 − gᵀ x_r)/g00``. In S's eigenbasis
 ``S = U diag(e) Uᵀ`` that system is diagonal: ``x_r = U (c + λ q)/(e + λ)`` with ``c = Uᵀ(…)``
-and ``q = Uᵀ p_r`` formed once; with Gram matrices of c, q and the held-out sums (formed once
-per fold, O(K²·n_cols)) a grid point costs O(K²), with no Θ built and no pass over frames.
+and ``q = Uᵀ p_r`` formed once; with Gram matrices of c, q and the held-out sums a grid point
+costs O(K²), with no Θ built and no pass over frames. Those Gram matrices of every fold come
+from one symmetric product of the stacked per-fold sums and the prior (:class:`_FoldPaths`).
 
 :class:`FoldSums` holds the per-block sums of a session (one pass over the capture), from which
 any set of excluded frames is removed by subtracting those frames' own sums.
@@ -70,59 +71,104 @@ class FoldSums:
         return [p - m for p, m in zip(self.parts, minus)]
 
 
-class _FoldPath:
-    """The ridge path of one fold on the CV columns: Θ(λ) and its held-out SSE for any λ > 0.
+class _FoldPaths:
+    """The ridge paths of every fold on the CV columns, from one Gram matrix of the sums.
 
-    ``Θ(λ) = base + M z(λ)`` with ``z = (c + λ q)/(e + λ)`` (see the module doc; M (K+1, K)
-    maps the eigen-coordinates to the rows, base holds the fixed rows and ``r0/g00``), so the
-    held-out ``Σ|X − AΘ|² = a0 + 2⟨z, L⟩ + ⟨z, Q z⟩`` with ``L = Mᵀ(G_h base − B_h)`` and
-    ``Q = Mᵀ G_h M`` formed once per fold."""
+    Fold f's ``Θ_f(λ) = base_f + M_f z_f(λ)`` with ``z = (c + λ q)/(e + λ)`` (module doc), and
+    its held-out ``Σ|X − AΘ|² = a0 + 2⟨z, L⟩ + ⟨z, Q z⟩``. Every one of c, q, L and base is a
+    fixed linear combination of the rows of three (n, cols) blocks: the training sums
+    ``R = Σ_{g≠f} H_g``, the held-out sums ``H_f`` and the prior ``P``. So the Gram matrices of
+    c, q and L that a grid point needs follow from the (3n, 3n) Gram matrix of those blocks,
+    and every fold's blocks come from ONE Gram matrix of ``[H_1; …; H_m; P]`` (one symmetric
+    product over the columns; the training blocks are sums of held-out ones). Cost: that one
+    product, ``((m+1)n)²·cols/2``, against ~7 products of ``n²·cols`` per fold when each fold
+    forms c, q and L itself; a grid point is then O(K²), all grid points at once."""
 
-    def __init__(self, train: lsq.Normal, held: lsq.Normal, prior: np.ndarray, fixed: np.ndarray):
+    def __init__(self, held: list, prior: np.ndarray, fixed: np.ndarray, cols: np.ndarray | None = None):
+        """``held``: each fold's held-out sums (on all coordinates when ``cols`` picks the CV
+        columns, else already on them); ``prior``: (n, len(cols)) on the CV columns."""
+        m, n = len(held), prior.shape[0]
+        Z = np.empty(((m + 1) * n, prior.shape[1]))
+        sq = np.empty(m)
+        for g, h in enumerate(held):
+            if cols is None:
+                Z[g * n:(g + 1) * n] = h.AtX
+                sq[g] = h.sq_cols.sum()
+            else:
+                np.take(h.AtX, cols, axis=1, out=Z[g * n:(g + 1) * n])
+                sq[g] = h.sq_cols[cols].sum()
+        Z[m * n:] = prior
+        gram = (Z @ Z.T).reshape(m + 1, n, m + 1, n)  # numpy forms Z Zᵀ as one symmetric product
+        hs = gram[:m].sum(axis=0)                      # (n, m+1, n): Σ_g ⟨H_g, block b⟩
+        tt = hs[:, :m].sum(axis=1)                     # ⟨T, T⟩, T = Σ_g H_g
+        atA = sum(h.AtA for h in held)
+        # one fold after the other on one-thread BLAS: (n, 3n) products and an eigh, where
+        # threads would wait longer than they compute (measured: the folds on two threads of
+        # the shared pool took longer than in turn, the small numpy calls holding the GIL)
+        with lsq.one_blas_thread():
+            self.folds = [self._fold(gram, hs, tt, f, m, n, atA - held[f].AtA, held[f].AtA, sq[f], fixed)
+                          for f in range(m)]
+
+    @staticmethod
+    def _fold(gram, hs, tt, f, m, n, G_t, Gh, sq_h, fixed) -> dict:
+        """One fold's terms of the held-out SSE (the class doc), from the Gram blocks."""
+        # the (3n, 3n) Gram matrix of [R; H; P] for this fold, R = T − H_f
+        hf, pf = gram[f, :, f], gram[f, :, m]
+        rh = hs[:, f] - hf
+        rp = hs[:, m] - pf
+        rr = tt - hs[:, f] - hs[:, f].T + hf
+        pp = gram[m, :, m]
+        gam = np.block([[rr, rh, rp], [rh.T, hf, pf], [rp.T, pf.T, pp]])
         free = ~np.asarray(fixed, bool)
-        f = np.flatnonzero(free)
-        G = train.AtA[np.ix_(f, f)]
-        rhs = train.AtX[f].copy()
-        if np.any(~free):
-            rhs -= train.AtA[np.ix_(f, np.flatnonzero(~free))] @ prior[~free]
+        fi = np.flatnonzero(free)
+        fx = np.flatnonzero(~free)
+        R, H, P = 0, n, 2 * n                          # where each block's rows start
+        G = G_t[np.ix_(fi, fi)]
+        # rhs = R[free] − G_t[free, fixed] P[fixed], as coefficients over the 3n rows
+        c_rhs = np.zeros((len(fi), 3 * n))
+        c_rhs[np.arange(len(fi)), R + fi] = 1.0
+        c_rhs[:, P + fx] = -G_t[np.ix_(fi, fx)]
         g00, g = G[0, 0], G[1:, 0]
         S = G[1:, 1:] - np.outer(g, g) / g00
-        self.e, U = np.linalg.eigh(S)
-        self.c = U.T @ (rhs[1:] - np.outer(g / g00, rhs[0]))
-        self.q = U.T @ prior[f[1:]]
-        M = np.zeros((len(prior), len(f) - 1))
-        M[f[1:]] = U
+        e, U = np.linalg.eigh(S)
+        Cm = U.T @ (c_rhs[1:] - np.outer(g / g00, c_rhs[0]))
+        Qm = np.zeros_like(Cm)
+        Qm[:, P + fi[1:]] = U.T
+        M = np.zeros((n, len(fi) - 1))
+        M[fi[1:]] = U
         M[0] = -(g @ U) / g00
-        base = np.array(prior, dtype=np.float64, copy=True)
-        base[f[1:]] = 0.0
-        base[0] = rhs[0] / g00
-        Gb = held.AtA @ base
-        self.a0 = held.sq - 2.0 * float(np.einsum("ij,ij->", base, held.AtX)) + float(np.einsum("ij,ij->", base, Gb))
-        L = M.T @ (Gb - held.AtX)
-        self.Q = M.T @ held.AtA @ M
-        self.M, self.base = M, base
-        # with u = c + λq (rows u_i): ⟨z, Qz⟩ = Σ_ij w_i w_j Q_ij ⟨u_i, u_j⟩ and ⟨z, L⟩ =
-        # Σ_i w_i ⟨u_i, L_i⟩, w = 1/(e + λ): the Gram matrices below make a grid point O(K²)
-        c, q = self.c, self.q
-        self.cc, self.cq, self.qq = c @ c.T, c @ q.T, q @ q.T
-        self.lc, self.lq = np.einsum("ij,ij->i", c, L), np.einsum("ij,ij->i", q, L)
+        c_base = np.zeros((n, 3 * n))
+        c_base[fx, P + fx] = 1.0
+        c_base[0] = c_rhs[0] / g00
+        c_held = np.zeros((n, 3 * n))
+        c_held[np.arange(n), H + np.arange(n)] = 1.0
+        Lm = M.T @ (Gh @ c_base - c_held)
+        bg = c_base @ gam
+        bb = bg @ c_base.T
+        a0 = float(sq_h) - 2.0 * float(np.trace(bg[:, H:H + n])) + float(np.sum(Gh * bb))
+        cg, qg = Cm @ gam, Qm @ gam
+        cc, cq, qq = cg @ Cm.T, cg @ Qm.T, qg @ Qm.T
+        Q = M.T @ Gh @ M
+        return {"e": e, "a0": a0, "lc": np.einsum("ij,ij->i", cg, Lm), "lq": np.einsum("ij,ij->i", qg, Lm),
+                "hc": Q * cc, "hx": Q * (cq + cq.T), "hq": Q * qq}
 
-    def usable(self, lam: float) -> bool:
-        """Whether ``S + λI`` is safely positive definite (else the caller uses a plain solve)."""
-        e = self.e + lam
-        return lam > 0 and e.min() > lsq.PINV_RTOL * max(e.max(), 1e-300)
+    def usable(self, grid: np.ndarray) -> np.ndarray:
+        """(G,) bool: ``S + λI`` safely positive definite in every fold (else a plain solve)."""
+        ok = np.asarray(grid, float) > 0
+        for fd in self.folds:
+            e = fd["e"][None, :] + np.asarray(grid, float)[:, None]
+            ok &= e.min(axis=1) > lsq.PINV_RTOL * np.maximum(e.max(axis=1), 1e-300)
+        return ok
 
-    def z(self, lam: float) -> np.ndarray:
-        return (self.c + lam * self.q) / (self.e + lam)[:, None]
-
-    def theta(self, lam: float) -> np.ndarray:
-        return self.base + self.M @ self.z(lam)
-
-    def sse(self, lam: float) -> float:
-        w = 1.0 / (self.e + lam)
-        uu = self.cc + lam * (self.cq + self.cq.T) + lam * lam * self.qq
-        quad = float(w @ (self.Q * uu) @ w)
-        return max(self.a0 + 2.0 * float(w @ (self.lc + lam * self.lq)) + quad, 0.0)
+    def sse(self, grid: np.ndarray) -> np.ndarray:
+        """(m, G) held-out SSE of each fold at each ridge of ``grid`` (all > 0)."""
+        lam = np.asarray(grid, float)
+        out = np.empty((len(self.folds), lam.size))
+        for i, fd in enumerate(self.folds):
+            w = 1.0 / (fd["e"][None, :] + lam[:, None])
+            quad = ((w @ fd["hc"]) * w).sum(1) + lam * ((w @ fd["hx"]) * w).sum(1) + lam ** 2 * ((w @ fd["hq"]) * w).sum(1)
+            out[i] = np.maximum(fd["a0"] + 2.0 * (w @ fd["lc"] + lam * (w @ fd["lq"])) + quad, 0.0)
+        return out
 
 
 def choose(parts: list, total: lsq.Normal, pri: np.ndarray, fixed: np.ndarray, grid, n_rows: int, tie=None,
@@ -144,9 +190,16 @@ def choose(parts: list, total: lsq.Normal, pri: np.ndarray, fixed: np.ndarray, g
     if tie is not None:
         cols = tie.closed_columns(cols)
         tsub_tie = tie.columns(cols)
-    sub = [p.columns(cols) for p in parts]
-    trains = [total.columns(cols) - p for p in sub]
     psub = pri[:, cols]
+    held_: list = []
+    trains_: list = []
+
+    def trains() -> list:  # the per-fold sums on the CV columns, formed only where a fold is solved
+        if not trains_:
+            held_.extend(p.columns(cols) for p in parts)
+            tc = total.columns(cols)
+            trains_.extend(tc - p for p in held_)
+        return trains_
     scale = n_rows * len(cols) / 3
 
     def rmse(sse: float) -> float:
@@ -154,23 +207,20 @@ def choose(parts: list, total: lsq.Normal, pri: np.ndarray, fixed: np.ndarray, g
 
     def cv(lam, t=None):
         return rmse(sum(lsq.heldout_sse(lsq.solve(tr, lam, psub, fixed, t)[0], p)
-                        for tr, p in zip(trains, sub)))
+                        for tr, p in zip(trains(), held_)))
 
     table: list = []
     tie_table: list = []
+    if tie is None or tie_auto:
+        # the ridge grid is searched without the tie: every fold's path from one Gram matrix
+        lams = np.asarray([float(x) for x in grid])
+        paths = _FoldPaths(parts, psub, fixed, cols) if not fixed[0] and lams.size else None
+        fast = paths.usable(lams) if paths is not None else np.zeros(lams.size, bool)
+        sse = paths.sse(np.where(fast, lams, 1.0)).sum(axis=0) if fast.any() else None
     with lsq.one_blas_thread():  # many tiny products: threads would wait longer than compute
         if tie is None or tie_auto:
-            # the ridge grid is searched without the tie: one eigendecomposition per fold, the
-            # folds on the cores
-            paths = (lsq.parallel_map(lambda tp: _FoldPath(tp[0], tp[1], psub, fixed), list(zip(trains, sub)))
-                     if not fixed[0] else None)
-            for lam in grid:
-                lam = float(lam)
-                if paths is not None and all(pa.usable(lam) for pa in paths):
-                    sse = sum(pa.sse(lam) for pa in paths)
-                    table.append((lam, rmse(sse)))
-                else:
-                    table.append((lam, cv(lam)))
+            for i, lam in enumerate(lams):
+                table.append((float(lam), rmse(float(sse[i])) if fast[i] else cv(float(lam))))
         else:
             for lam in grid:
                 table.append((float(lam), cv(lam, tsub_tie)))

@@ -105,6 +105,34 @@ class LRFit:
         return template.replace(neutral=self.neutral, deltas=self.deltas, masks=None, names=names)
 
 
+def _total(parts: list) -> "lsq.Normal":
+    total = parts[0]
+    for p in parts[1:]:
+        total = total + p
+    return total
+
+
+def _one_sum(frames, A, offset, rows, T) -> "lsq.Normal":
+    groups = np.full(T, -1)
+    groups[rows] = 0
+    return lsq.accumulate(frames, A, offset, groups, 1)[0]
+
+
+def _check_normals(normals, n: int, C: int) -> list:
+    """Validate precomputed normal sums: a non-empty list of ``lsq.Normal`` of n rows, C coordinates."""
+    if isinstance(normals, lsq.Normal):
+        normals = [normals]
+    if not isinstance(normals, (list, tuple)) or not normals:
+        raise BlendrigError(f"normals must be a non-empty list of normal sums; got {type(normals).__name__}")
+    for i, p in enumerate(normals):
+        if not isinstance(p, lsq.Normal):
+            raise BlendrigError(f"normals[{i}] must be a normal sum (lsq.Normal); got {type(p).__name__}")
+        if p.AtA.shape != (n, n) or p.AtX.shape != (n, C) or p.sq_cols.shape != (C,):
+            raise ShapeError(f"normals[{i}] must have AtA ({n}, {n}), AtX ({n}, {C}) and sq_cols ({C},) "
+                             f"for this template and weights; got {p.AtA.shape}, {p.AtX.shape}, {p.sq_cols.shape}")
+    return list(normals)
+
+
 def _theta_of(rig: Rig, offset) -> np.ndarray:
     th = np.empty((rig.K + 1, 3 * rig.V))
     th[0] = (rig.neutral - offset).reshape(-1)
@@ -140,7 +168,9 @@ def fit_lr(
     ----------
     template : Rig
         Gives the vertex count, the reference neutral and the ridge prior (its deltas).
-    frames : (T, V, 3) array (float32 is fine; never copied whole)
+    frames : (T, V, 3) array (float32 is fine; never copied whole), or None
+        None when ``normals`` are given: the fit then needs only those sums (a capture larger
+        than memory, summed chunk by chunk or on a cluster, :mod:`blendrig.batch.lr`).
     weights : (T, K) array, the template's columns (see :func:`capture_weights`)
     ridge : "auto" or float >= 0
         "auto": cross-validate over ``grid``; 0: the paper's plain LR.
@@ -150,8 +180,10 @@ def fit_lr(
         What the ridge pulls toward (default the template's deltas).
     folds : int
         Contiguous blocks of the cross-validation.
-    normals : list of normal sums, optional
-        Precomputed sums of ``rows`` per cross-validation block (saves the pass over frames).
+    normals : list of ``lsq.Normal``, optional
+        Precomputed sums of the ``train`` frames per cross-validation block (the blocks of
+        ``_ridge.fold_groups``; one block when the ridge is fixed is fine): saves the pass over
+        the frames, which may then be None.
     localize : float, optional
         With a ridge, also hold each delta at the template's (``LOCAL_RIDGE`` virtual frames)
         on the vertices where the template's target moves less than this fraction of its
@@ -169,10 +201,17 @@ def fit_lr(
     """
     t0 = time.perf_counter()
     rows = renamed_keyword(train, rows, "train", "rows")
-    frames = lsq.check_frames(frames, template.V)
-    W = as_array(weights, "weights", (frames.shape[0], None))
+    if frames is None:
+        if normals is None:
+            raise BlendrigError("frames may be None only when normals (the per-block normal sums) are given")
+        W = as_array(weights, "weights", (None, template.K))
+    else:
+        frames = lsq.check_frames(frames, template.V)
+        W = as_array(weights, "weights", (frames.shape[0], template.K))
     T, K = W.shape
     rows = np.arange(T) if rows is None else np.asarray(rows, np.int64)
+    if normals is not None:
+        normals = _check_normals(normals, K + 1, 3 * template.V)
     offset = np.asarray(template.neutral, np.float64)
     pri = np.zeros((K + 1, 3 * template.V))
     pri[1:] = (template.deltas if prior is None else as_array(prior, "prior", (K, template.V, 3))).reshape(K, -1)
@@ -211,27 +250,22 @@ def fit_lr(
     tie_table: list = []
     if auto:
         nf = _ridge.fold_count(len(rows), folds)
+        if normals is not None and len(normals) != nf:
+            raise BlendrigError(f"normals must hold the sums of the {nf} cross-validation blocks of "
+                                f"{len(rows)} training frames (folds={folds}); got {len(normals)}")
         if nf > 1:
             groups = _ridge.fold_groups(rows, nf, T)
             parts = lsq.accumulate(frames, A, offset, groups, nf) if normals is None else normals
-            total = parts[0]
-            for p in parts[1:]:
-                total = total + p
+            total = _total(parts)
             ridge, table, tie_obj, tie_table = _ridge.choose(
                 parts, total, pri, fixed, grid, len(rows), tie_obj, tie_auto, TIE_GRID)
         else:
             ridge = DETECT_RIDGE
-            groups = np.full(T, -1)
-            groups[rows] = 0
-            total = lsq.accumulate(frames, A, offset, groups, 1)[0]
+            total = _total(normals) if normals is not None else _one_sum(frames, A, offset, rows, T)
     elif normals is not None:
-        total = normals[0]
-        for p in normals[1:]:
-            total = total + p
+        total = _total(normals)
     else:
-        groups = np.full(T, -1)
-        groups[rows] = 0
-        total = lsq.accumulate(frames, A, offset, groups, 1)[0]
+        total = _one_sum(frames, A, offset, rows, T)
     if tie_obj is not None and tie_auto and not tie_table:
         tie_obj = tie_obj.with_strength(DEFAULT_TIE)
     with one_blas_thread():
