@@ -412,3 +412,36 @@ def test_ict_rig_and_live_link_take_round_trip(ict_rig, livelink_csv, tmp_path):
     alone = read_usd_animation(write_usd_animation(take, tmp_path / "take.usdc"))
     np.testing.assert_allclose(alone.weights, take.weights, atol=1e-7)
     np.testing.assert_allclose(alone.channels["HeadYaw"], take.channels["HeadYaw"], atol=1e-7)
+
+
+def test_solve_writes_a_usd_stage_with_the_head_pose(tmp_path, cli):
+    """`blendrig solve -o take.usda|usdc`: the rig and its SkelAnimation, read back by blendrig;
+    the --rigid head pose travels as channels."""
+    import blendrig
+    from scipy.spatial.transform import Rotation
+
+    pts, faces, _ = grid(8, 7)
+    rng = np.random.default_rng(1)
+    deltas = rng.normal(scale=0.05, size=(3, len(pts), 3))
+    deltas[:, :24] = 0.0  # three rows of points no target moves: the rigid part the head pose is fit on
+    rig = Rig(pts, deltas, ("jawOpen", "smile", "blink"), faces, units="cm")
+    T = 10
+    W = np.clip(0.5 + 0.4 * np.sin(np.arange(T)[:, None] * 0.5 + np.arange(3)), 0, 1)
+    frames = evaluate(rig, W)
+    yaw = np.linspace(0, 0.3, T)
+    moved = np.einsum("tij,tvj->tvi", Rotation.from_euler("y", yaw[:, None]).as_matrix(), frames)
+    blendrig.save(rig, tmp_path / "r.npz")
+    np.savez(tmp_path / "still.npz", frames=frames, times=np.arange(T) / 30.0)
+    np.savez(tmp_path / "moved.npz", frames=moved, times=np.arange(T) / 30.0)
+    for name, seq, extra in (("still.usda", "still.npz", []), ("head.usdc", "moved.npz", ["--rigid"])):
+        code, out, err = cli("solve", tmp_path / "r.npz", tmp_path / seq, "-o", tmp_path / name, *extra)
+        assert code == 0, err
+        assert "USD" in out
+        back = read_usd_animation(tmp_path / name)
+        idx = [back.names.index(n) for n in rig.names]
+        np.testing.assert_allclose(back.weights[:, idx], W, atol=1e-4)
+        np.testing.assert_allclose(back.times, np.arange(T) / 30.0, atol=1e-9)
+        staged = read_usd(tmp_path / name)
+        np.testing.assert_allclose(staged.deltas, rig.deltas, atol=1e-6)
+        if extra:
+            np.testing.assert_allclose(np.abs(back.channels["HeadYaw"]), yaw, atol=1e-4)

@@ -16,7 +16,7 @@ from ._common import (UserError, add_command, add_neutral_option, emit, existing
 # Rigid-vertex lists that may sit beside a rig (ICT-FaceKit ships vertex_indices.json).
 RIGID_KEYS = ("rigid_vertices", "idx_to_rigid_verts")
 MARKER_KEYS = ("markers", "vertex_ids", "vertices", "idx_to_landmark_verts")
-WRITE_SUFFIXES = (".csv", ".npz", ".glb", ".gltf")
+WRITE_SUFFIXES = (".csv", ".npz", ".glb", ".gltf", ".usd", ".usda", ".usdc", ".usdz")
 
 
 def register(subparsers) -> None:
@@ -26,8 +26,9 @@ def register(subparsers) -> None:
         description="""
             Fit RIG's weights to every frame of FRAMES (a sequence .npz with `frames`, a folder of
             OBJ/PLY frames, or a glb/gltf whose animation is evaluated) and write them to OUT: a
-            plain weights CSV (time,<name>,...), an animation .npz, or a glb/gltf with the
-            animation baked onto the rig. Each frame is the exact optimum of a least-squares fit
+            plain weights CSV (time,<name>,...), an animation .npz, a glb/gltf with the
+            animation baked onto the rig, or a USD stage (.usda/.usdc/.usdz: the rig and its
+            SkelAnimation; the [usd] extra). Each frame is the exact optimum of a least-squares fit
             inside the rig's slider limits (--no-bounds: unconstrained), with optional L2
             (--l2) and L1 (--l1, sparse weights) terms.
 
@@ -54,7 +55,7 @@ def register(subparsers) -> None:
     p.add_argument("frames", metavar="FRAMES", type=existing_path,
                    help="sequence .npz, folder of OBJ/PLY frames, or glb/gltf animation")
     p.add_argument("-o", "--output", metavar="OUT", required=True, type=output_path,
-                   help="weights .csv, animation .npz, or .glb/.gltf with the animation baked")
+                   help="weights .csv, animation .npz, or .glb/.gltf or .usda/.usdc/.usdz with the animation baked")
     p.add_argument("--no-bounds", action="store_true", help="do not hold weights to the slider limits")
     p.add_argument("--l2", type=_nonneg, default=0.0, help="L2 (Tikhonov) weight toward zero (default 0)")
     p.add_argument("--l1", type=_nonneg, default=0.0, help="L1 weight: larger gives sparser weights (default 0)")
@@ -95,7 +96,7 @@ def register(subparsers) -> None:
     q.add_argument("points", metavar="POINTS.npz", type=existing_path,
                    help=".npz with points (T,L,2) and vertex_ids (L,)")
     q.add_argument("-o", "--output", metavar="OUT", required=True, type=output_path,
-                   help="weights .csv, animation .npz, or .glb/.gltf with the animation baked")
+                   help="weights .csv, animation .npz, or .glb/.gltf or .usda/.usdc/.usdz with the animation baked")
     cam = q.add_mutually_exclusive_group(required=True)
     cam.add_argument("--camera", type=_camera, metavar="FX,FY,CX,CY",
                      help="pinhole intrinsics in pixels (perspective)")
@@ -256,7 +257,7 @@ def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=Non
     suffix = out.suffix.lower()
     if suffix not in WRITE_SUFFIXES:
         raise BlendrigError(f"{out}: cannot write weights as {out.suffix or 'no suffix'!r}; use "
-                            ".csv, .npz, .glb or .gltf")
+                            ".csv, .npz, .glb/.gltf or .usd/.usda/.usdc/.usdz")
     ok = np.isfinite(W).all(axis=1)
     if not ok.any():
         raise BlendrigError("no frame could be solved; nothing to write")
@@ -272,6 +273,12 @@ def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=Non
 
         write_gltf(rig, out, animation=anim)
         return "animated glb"
+    if suffix.startswith(".usd"):
+        # the rig with its SkelAnimation (the head pose as blendrig:channel:* attributes)
+        from ..io.usd import write_usd
+
+        write_usd(rig, out, animation=anim)
+        return "animated USD stage"
     from ..io import save_weights
 
     save_weights(anim, out)
