@@ -99,76 +99,82 @@ class _FoldPaths:
                 sq[g] = h.sq_cols[cols].sum()
         Z[m * n:] = prior
         gram = (Z @ Z.T).reshape(m + 1, n, m + 1, n)  # numpy forms Z Zᵀ as one symmetric product
-        hs = gram[:m].sum(axis=0)                      # (n, m+1, n): Σ_g ⟨H_g, block b⟩
-        tt = hs[:, :m].sum(axis=1)                     # ⟨T, T⟩, T = Σ_g H_g
-        atA = sum(h.AtA for h in held)
-        # one fold after the other on one-thread BLAS: (n, 3n) products and an eigh, where
-        # threads would wait longer than they compute (measured: the folds on two threads of
-        # the shared pool took longer than in turn, the small numpy calls holding the GIL)
-        with lsq.one_blas_thread():
-            self.folds = [self._fold(gram, hs, tt, f, m, n, atA - held[f].AtA, held[f].AtA, sq[f], fixed)
-                          for f in range(m)]
+        with lsq.one_blas_thread():  # small batched products and eigh: threads would only wait
+            self._terms(gram, np.stack([h.AtA for h in held]), sq, fixed)
 
-    @staticmethod
-    def _fold(gram, hs, tt, f, m, n, G_t, Gh, sq_h, fixed) -> dict:
-        """One fold's terms of the held-out SSE (the class doc), from the Gram blocks."""
-        # the (3n, 3n) Gram matrix of [R; H; P] for this fold, R = T − H_f
-        hf, pf = gram[f, :, f], gram[f, :, m]
-        rh = hs[:, f] - hf
-        rp = hs[:, m] - pf
-        rr = tt - hs[:, f] - hs[:, f].T + hf
-        pp = gram[m, :, m]
-        gam = np.block([[rr, rh, rp], [rh.T, hf, pf], [rp.T, pf.T, pp]])
-        free = ~np.asarray(fixed, bool)
-        fi = np.flatnonzero(free)
-        fx = np.flatnonzero(~free)
+    def _terms(self, gram, Gh, sq, fixed) -> None:
+        """Every fold's terms of the held-out SSE (the class doc), batched over the folds."""
+        m, n = Gh.shape[0], Gh.shape[1]
+        f_ = np.arange(m)
+        hs = gram[:m].sum(axis=0)                      # (n, m+1, n): ⟨T_i, block_b j⟩, T = Σ_g H_g
+        th = hs[:, :m].transpose(1, 0, 2)              # (m, n, n): ⟨T, H_f⟩
+        tt = th.sum(axis=0)                            # ⟨T, T⟩
+        hh = gram[f_, :, f_]                           # (m, n, n): ⟨H_f, H_f⟩
+        hp = gram[:m, :, m]                            # (m, n, n): ⟨H_f, P⟩
+        # the (3n, 3n) Gram matrix of [R; H; P] per fold, R = T − H_f its training sums
         R, H, P = 0, n, 2 * n                          # where each block's rows start
-        G = G_t[np.ix_(fi, fi)]
+        gam = np.empty((m, 3 * n, 3 * n))
+        gam[:, R:H, R:H] = tt - th - th.transpose(0, 2, 1) + hh
+        gam[:, R:H, H:P] = th - hh
+        gam[:, R:H, P:] = hs[:, m][None] - hp
+        gam[:, H:P, H:P] = hh
+        gam[:, H:P, P:] = hp
+        gam[:, P:, P:] = gram[m, :, m]
+        for a, b in ((H, R), (P, R), (P, H)):          # the lower blocks mirror the upper ones
+            gam[:, a:a + n, b:b + n] = gam[:, b:b + n, a:a + n].transpose(0, 2, 1)
+        G_t = Gh.sum(axis=0)[None] - Gh                # training AᵀA per fold
+        free = ~np.asarray(fixed, bool)
+        fi, fx = np.flatnonzero(free), np.flatnonzero(~free)
+        G = G_t[:, fi][:, :, fi]
         # rhs = R[free] − G_t[free, fixed] P[fixed], as coefficients over the 3n rows
-        c_rhs = np.zeros((len(fi), 3 * n))
-        c_rhs[np.arange(len(fi)), R + fi] = 1.0
-        c_rhs[:, P + fx] = -G_t[np.ix_(fi, fx)]
-        g00, g = G[0, 0], G[1:, 0]
-        S = G[1:, 1:] - np.outer(g, g) / g00
+        c_rhs = np.zeros((m, len(fi), 3 * n))
+        c_rhs[:, np.arange(len(fi)), R + fi] = 1.0
+        c_rhs[:, :, P + fx] = -G_t[:, fi][:, :, fx]
+        g00, g = G[:, 0, 0], G[:, 1:, 0]
+        S = G[:, 1:, 1:] - g[:, :, None] * g[:, None, :] / g00[:, None, None]
         e, U = np.linalg.eigh(S)
-        Cm = U.T @ (c_rhs[1:] - np.outer(g / g00, c_rhs[0]))
+        Ut = U.transpose(0, 2, 1)
+        Cm = Ut @ (c_rhs[:, 1:] - (g / g00[:, None])[:, :, None] * c_rhs[:, :1])
         Qm = np.zeros_like(Cm)
-        Qm[:, P + fi[1:]] = U.T
-        M = np.zeros((n, len(fi) - 1))
-        M[fi[1:]] = U
-        M[0] = -(g @ U) / g00
-        c_base = np.zeros((n, 3 * n))
-        c_base[fx, P + fx] = 1.0
-        c_base[0] = c_rhs[0] / g00
+        Qm[:, :, P + fi[1:]] = Ut
+        M = np.zeros((m, n, len(fi) - 1))
+        M[:, fi[1:]] = U
+        M[:, 0] = -(g[:, None, :] @ U)[:, 0] / g00[:, None]
+        c_base = np.zeros((m, n, 3 * n))
+        c_base[:, fx, P + fx] = 1.0
+        c_base[:, 0] = c_rhs[:, 0] / g00[:, None]
         c_held = np.zeros((n, 3 * n))
         c_held[np.arange(n), H + np.arange(n)] = 1.0
-        Lm = M.T @ (Gh @ c_base - c_held)
+        Mt = M.transpose(0, 2, 1)
+        Lm = Mt @ (Gh @ c_base - c_held)
         bg = c_base @ gam
-        bb = bg @ c_base.T
-        a0 = float(sq_h) - 2.0 * float(np.trace(bg[:, H:H + n])) + float(np.sum(Gh * bb))
+        bb = bg @ c_base.transpose(0, 2, 1)
+        self.a0 = sq - 2.0 * np.trace(bg[:, :, H:P], axis1=1, axis2=2) + (Gh * bb).sum(axis=(1, 2))
         cg, qg = Cm @ gam, Qm @ gam
-        cc, cq, qq = cg @ Cm.T, cg @ Qm.T, qg @ Qm.T
-        Q = M.T @ Gh @ M
-        return {"e": e, "a0": a0, "lc": np.einsum("ij,ij->i", cg, Lm), "lq": np.einsum("ij,ij->i", qg, Lm),
-                "hc": Q * cc, "hx": Q * (cq + cq.T), "hq": Q * qq}
+        cc, cq, qq = cg @ Cm.transpose(0, 2, 1), cg @ Qm.transpose(0, 2, 1), qg @ Qm.transpose(0, 2, 1)
+        Q = Mt @ Gh @ M
+        self.e = e
+        self.lc, self.lq = (cg * Lm).sum(axis=2), (qg * Lm).sum(axis=2)
+        self.hc, self.hx, self.hq = Q * cc, Q * (cq + cq.transpose(0, 2, 1)), Q * qq
 
     def usable(self, grid: np.ndarray) -> np.ndarray:
         """(G,) bool: ``S + λI`` safely positive definite in every fold (else a plain solve)."""
-        ok = np.asarray(grid, float) > 0
-        for fd in self.folds:
-            e = fd["e"][None, :] + np.asarray(grid, float)[:, None]
-            ok &= e.min(axis=1) > lsq.PINV_RTOL * np.maximum(e.max(axis=1), 1e-300)
-        return ok
+        lam = np.asarray(grid, float)
+        e = self.e[:, None, :] + lam[None, :, None]    # (m, G, K)
+        ok = e.min(axis=2) > lsq.PINV_RTOL * np.maximum(e.max(axis=2), 1e-300)
+        return (lam > 0) & ok.all(axis=0)
 
     def sse(self, grid: np.ndarray) -> np.ndarray:
         """(m, G) held-out SSE of each fold at each ridge of ``grid`` (all > 0)."""
         lam = np.asarray(grid, float)
-        out = np.empty((len(self.folds), lam.size))
-        for i, fd in enumerate(self.folds):
-            w = 1.0 / (fd["e"][None, :] + lam[:, None])
-            quad = ((w @ fd["hc"]) * w).sum(1) + lam * ((w @ fd["hx"]) * w).sum(1) + lam ** 2 * ((w @ fd["hq"]) * w).sum(1)
-            out[i] = np.maximum(fd["a0"] + 2.0 * (w @ fd["lc"] + lam * (w @ fd["lq"])) + quad, 0.0)
-        return out
+        w = 1.0 / (self.e[:, None, :] + lam[None, :, None])          # (m, G, K)
+
+        def form(h):  # Σ_ij w_i w_j h_ij per fold and ridge
+            return ((w @ h) * w).sum(axis=2)
+
+        quad = form(self.hc) + lam * form(self.hx) + lam ** 2 * form(self.hq)
+        lin = (w * (self.lc[:, None, :] + lam[None, :, None] * self.lq[:, None, :])).sum(axis=2)
+        return np.maximum(self.a0[:, None] + 2.0 * lin + quad, 0.0)
 
 
 def choose(parts: list, total: lsq.Normal, pri: np.ndarray, fixed: np.ndarray, grid, n_rows: int, tie=None,

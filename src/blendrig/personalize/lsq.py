@@ -63,6 +63,14 @@ class Normal:
         return Normal(self.AtA + other.AtA, self.AtX + other.AtX, self.sq_cols + other.sq_cols,
                       self.count + other.count)
 
+    def add_(self, other: "Normal") -> "Normal":
+        """In place: ``self += other`` (no new (n, 3V) arrays)."""
+        self.AtA += other.AtA
+        self.AtX += other.AtX
+        self.sq_cols += other.sq_cols
+        self.count += other.count
+        return self
+
     def __sub__(self, other: "Normal") -> "Normal":
         return Normal(self.AtA - other.AtA, self.AtX - other.AtX, self.sq_cols - other.sq_cols,
                       self.count - other.count)
@@ -180,7 +188,8 @@ def _accumulate(frames, A, offset, groups, n_groups) -> list[Normal]:
     results = parallel_map(run, [tasks[i::workers] for i in range(workers)])
     out = results[0]
     for more in results[1:]:
-        out = [a + b for a, b in zip(out, more)]
+        for a, b in zip(out, more):
+            a.add_(b)
     return out
 
 

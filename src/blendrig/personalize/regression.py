@@ -106,9 +106,9 @@ class LRFit:
 
 
 def _total(parts: list) -> "lsq.Normal":
-    total = parts[0]
-    for p in parts[1:]:
-        total = total + p
+    total = parts[0] + parts[1] if len(parts) > 1 else parts[0]
+    for p in parts[2:]:
+        total.add_(p)  # the first sum made a new Normal: the caller's parts stay as they were
     return total
 
 
