@@ -5,10 +5,16 @@ Goals: a slider change drawn in under 16 ms on the sample rig and on a 946-targe
 (the Gollum size of paper 001); a pin-drag round trip (page -> server solve -> page) under 10 ms
 on loopback; page load to first frame under 1 s on the sample rig.
 
-Baselines in the same run: for the slider, the same page drawing the same meshes with the
-weights left as they are (a redraw: what the renderer costs without the slider's work; "pose"
-is the slider's own work, the CPU sum and the normals, without drawing); for the drag,
+Baselines in the same run: the viewer's page as of commit BASELINE (the CPU pose and a whole
+frame per change; its static files taken from git and served by today's server), measured
+back to back with today's page on the same rig; for the slider also a whole-frame redraw with
+nothing changed (what the renderer costs without the slider's work); for the drag,
 ``Manipulator.drag`` called directly in Python (the solve without the socket and the page).
+"slider" is one target (the one that moves a vertex most); "all targets" moves every target
+(at most 60, spread over the rig) to 0.30 and 0.36 and back to 0, timing each change (median,
+90th percentile), each paired with the same change drawn as a whole frame right after it
+("whole frame", "/whole": the median ratio; interleaved, so a drifting load weighs on both). The time is from the slider's input event to the frame drawn, waited for
+with a one-pixel gl.readPixels (it returns once the GPU process has drawn every command sent).
 The browser is Debian's Chromium (``executable_path``); without a GPU it draws with SwiftShader,
 in software, so the frame times here are the CPU's, not a graphics card's.
 
@@ -19,8 +25,11 @@ from __future__ import annotations
 
 import argparse
 import shutil
+import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -29,6 +38,65 @@ from _common import machine_info, print_table, write_json
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 SLIDER_GOAL_MS, DRAG_GOAL_MS, LOAD_GOAL_MS = 16.0, 10.0, 1000.0
 VIEWPORT = {"width": 1280, "height": 800}
+#: The viewer before this benchmark's partial redraws, streamed load and morph-target path.
+BASELINE = "137fc3d"
+STATIC = Path(__file__).resolve().parents[1] / "src" / "blendrig" / "viewer" / "static"
+READY = ("() => window.blendrig && (blendrig.state.readyMs > 0 || "
+         "(blendrig.state.loadMs > 0 && blendrig.state.posable === undefined))")
+
+
+# Target j to 0.30, 0.36 and back to 0, each change timed as the page draws it and, right after,
+# the same change again (from the value before) drawn as a whole frame (partialRedraw off: what
+# the page did before): [[as drawn, whole frame], ...]. Interleaved, so that the machine's load
+# drifting during a run weighs on both alike. (The baseline's page has no partial redraw: its
+# pairs are two whole frames.)
+PAIRED = """(j) => {
+  const B = blendrig, st = B.stage, out = [];
+  let prev = 0;
+  for (const v of [0.30, 0.36, 0]) {
+    st.partialRedraw = true;
+    const a = B.timeSlider(j, v);
+    st.partialRedraw = false;
+    B.timeSlider(j, prev);
+    const b = B.timeSlider(j, v);
+    st.partialRedraw = true;
+    out.push([a, b]);
+    prev = v;
+  }
+  return out;
+}"""
+
+
+def baseline_static(tmp: Path) -> Path | None:
+    """The page's files at BASELINE (three.js copied from today's vendor folder), or None
+    without git or that commit."""
+    root = STATIC.parents[3]
+    try:
+        names = subprocess.run(["git", "-C", str(root), "ls-tree", "-r", "--name-only", BASELINE,
+                                "src/blendrig/viewer/static"], capture_output=True, text=True, check=True).stdout.split()
+        out = tmp / "static"
+        for name in names:
+            dest = out / Path(name).relative_to("src/blendrig/viewer/static")
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            dest.write_bytes(subprocess.run(["git", "-C", str(root), "show", f"{BASELINE}:{name}"],
+                                            capture_output=True, check=True).stdout)
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    shutil.copytree(STATIC / "vendor", out / "vendor")  # the server's asset table follows no links
+    return out
+
+
+def _serve(session, static: Path):
+    """Serve ``session`` with the page's files from ``static``."""
+    import blendrig.viewer.server as server
+
+    old = server.STATIC
+    server.STATIC = static  # make_app reads its asset table from here
+    try:
+        return server.serve_in_thread(session)
+    finally:
+        server.STATIC = old
+
 
 
 def synthetic_946():
@@ -43,40 +111,68 @@ def synthetic_946():
     return Rig(rig.neutral, rig.deltas, rig.names, ConvexHull(rig.neutral).simplices.astype(np.int64))
 
 
-def measure(browser, label, rig, *, changes: int, drags: int) -> dict:
-    from blendrig.solve.manipulate import Manipulator
-    from blendrig.viewer import Session, serve_in_thread
+def measure(browser, label, rig, static: Path, *, changes: int, drags: int, targets: int) -> dict:
+    from blendrig.viewer import Session
 
     t0 = time.perf_counter()
     session = Session(rig, label).prepare()
     prep_s = time.perf_counter() - t0
-    server = serve_in_thread(session)
+    server = _serve(session, static)
     try:
-        page = browser.new_page(viewport=VIEWPORT, bypass_csp=True)
+        # a context of its own: an empty HTTP cache, so that a first load is a first load
+        context = browser.new_context(viewport=VIEWPORT, bypass_csp=True)
+        page = context.new_page()
         page.goto(server.url)
-        page.wait_for_function("() => window.blendrig && window.blendrig.state.loadMs > 0", timeout=600_000)
+        page.wait_for_function(READY, timeout=120_000)
         page.wait_for_function("() => blendrig.connected()", timeout=60_000)
         first = page.evaluate("blendrig.state.loadMs")
+        ready = page.evaluate("blendrig.state.readyMs || blendrig.state.loadMs")
         steps = page.evaluate("blendrig.state.loadSteps")
         buffer = page.evaluate("blendrig.bufferSize()")
         page.reload()
-        page.wait_for_function("() => window.blendrig && window.blendrig.state.loadMs > 0", timeout=600_000)
+        page.wait_for_function(READY, timeout=120_000)
         page.wait_for_function("() => blendrig.connected()", timeout=60_000)
         again = page.evaluate("blendrig.state.loadMs")
         k = int(np.argmax(np.abs(rig.deltas).reshape(rig.K, -1).max(axis=1)))
         values = np.linspace(0.05, 0.95, changes)
         page.evaluate(f"blendrig.timeSlider({k}, 0.5)")  # warm
-        slider = [page.evaluate(f"blendrig.timeSlider({k}, {v})") for v in values]
+        # each change timed, then its settle frame (a whole frame SETTLE_MS after the last
+        # change) let through and waited for, so that it does not land in the next sample
+        slider = [page.evaluate(f"(async () => {{ const t = blendrig.timeSlider({k}, {v}); await new Promise("
+                                "(r) => setTimeout(r, 250)); blendrig.stage.finish(); return t; })()") for v in values]
+        page.evaluate(f"blendrig.timeSlider({k}, 0)")
+        every, whole = [], []
+        for j in np.unique(np.linspace(0, rig.K - 1, min(targets, rig.K)).astype(int)):
+            pairs = page.evaluate(PAIRED, int(j))
+            every += [a for a, _ in pairs]
+            whole += [b for _, b in pairs]
         pose = [page.evaluate(f"blendrig.timePose({k}, {v})") for v in values[::-1]]
         redraw = [page.evaluate("(() => { const t0 = performance.now(); blendrig.stage.render(); "
                                 "blendrig.stage.finish(); return performance.now() - t0; })()")
                   for _ in range(changes)]
         v = int(np.argmax(np.linalg.norm(rig.deltas[k], axis=1)))
         trips = page.evaluate(f"blendrig.timeDrag({v}, {drags})")[2:]  # the first two warm up
-        page.close()
+        context.close()
     finally:
         server.close()
-    # the solve alone, as the server runs it for one pin
+    return {"rig": label, "V": rig.V, "K": rig.K, "prepare_s": prep_s,
+            "load_first_ms": first, "ready_ms": ready, "load_again_ms": again,
+            "load_steps_ms": steps, "buffer_px": buffer, "pose_ms": float(np.median(pose)),
+            "slider_ms": float(np.median(slider)), "slider_min_ms": float(np.min(slider)),
+            "all_targets_ms": float(np.median(every)), "all_targets_p90_ms": float(np.percentile(every, 90)),
+            "whole_frame_ms": float(np.median(whole)),
+            "partial_vs_whole": float(np.median(np.array(every) / np.array(whole))),
+            "redraw_ms": float(np.median(redraw)), "drag_trip_ms": float(np.median(trips)),
+            "drag_trip_min_ms": float(np.min(trips)), "slider_runs": slider, "all_target_runs": every,
+            "drag_runs": trips}
+
+
+def solve_ms(rig, drags: int) -> float:
+    """The drag's solve alone, as the server runs it for one pin (median ms)."""
+    from blendrig.solve.manipulate import Manipulator
+
+    k = int(np.argmax(np.abs(rig.deltas).reshape(rig.K, -1).max(axis=1)))
+    v = int(np.argmax(np.linalg.norm(rig.deltas[k], axis=1)))
     m = Manipulator(rig).pin([v])
     y = m.targets_.copy()
     step = (rig.neutral[:, 1].max() - rig.neutral[:, 1].min()) / 1000
@@ -85,13 +181,7 @@ def measure(browser, label, rig, *, changes: int, drags: int) -> dict:
         t = time.perf_counter()
         m.drag(y - [0, i * step, 0])
         solve.append((time.perf_counter() - t) * 1e3)
-    return {"rig": label, "V": rig.V, "K": rig.K, "prepare_s": prep_s,
-            "load_first_ms": first, "load_again_ms": again,
-            "load_steps_ms": steps, "buffer_px": buffer, "pose_ms": float(np.median(pose)),
-            "slider_ms": float(np.median(slider)), "slider_min_ms": float(np.min(slider)),
-            "redraw_ms": float(np.median(redraw)), "drag_trip_ms": float(np.median(trips)),
-            "drag_trip_min_ms": float(np.min(trips)), "solve_ms": float(np.median(solve[2:])),
-            "slider_runs": slider, "drag_runs": trips}
+    return float(np.median(solve[2:]))
 
 
 def main(argv=None) -> int:
@@ -112,11 +202,20 @@ def main(argv=None) -> int:
     rigs = [("sample", sample_rig())] + ([] if args.quick else [("synthetic-946", synthetic_946())])
     n = 5 if args.quick else 15
     rows = []
+    tmp = tempfile.TemporaryDirectory(prefix="bench-viewer-")
+    old = baseline_static(Path(tmp.name))
+    if old is None:
+        print(f"no git or no commit {BASELINE} here: today's page only", file=sys.stderr)
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=["--enable-unsafe-swiftshader"])
         renderer = None
         for label, rig in rigs:
-            rows.append(measure(browser, label, rig, changes=n, drags=4 * n))
+            solve = solve_ms(rig, 4 * n)
+            for code, static in ((BASELINE, old), ("today", STATIC)):
+                if static is None:
+                    continue
+                row = measure(browser, label, rig, static, changes=n, drags=4 * n, targets=20 if args.quick else 60)
+                rows.append({**row, "code": code, "solve_ms": solve})
         page = browser.new_page()
         page.set_content("<canvas id=c></canvas>")
         renderer = page.evaluate("(() => { const gl = document.getElementById('c').getContext('webgl2'); "
@@ -124,22 +223,29 @@ def main(argv=None) -> int:
                                  "return e ? gl.getParameter(e.UNMASKED_RENDERER_WEBGL) : gl.getParameter(gl.RENDERER); })()")
         version = browser.version
         browser.close()
+    tmp.cleanup()
     for r in rows:
         r["slider_vs_goal"] = r["slider_ms"] / SLIDER_GOAL_MS
         r["slider_vs_redraw"] = r["slider_ms"] / r["redraw_ms"]
         r["drag_vs_goal"] = r["drag_trip_ms"] / DRAG_GOAL_MS
         r["drag_vs_solve"] = r["drag_trip_ms"] / r["solve_ms"]
         r["load_vs_goal"] = r["load_first_ms"] / LOAD_GOAL_MS
-    print_table(rows, [("rig", "rig", "s"), ("V", "V", "d"), ("K", "K", "d"),
-                       ("slider_ms", "slider ms", ".1f"), ("pose_ms", "pose ms", ".1f"),
-                       ("redraw_ms", "redraw ms", ".1f"),
+    for r in rows:
+        base = next((b for b in rows if b["rig"] == r["rig"] and b["code"] == BASELINE), None)
+        r["all_vs_baseline"] = r["all_targets_ms"] / base["all_targets_ms"] if base else float("nan")
+    print_table(rows, [("rig", "rig", "s"), ("code", "code", "s"), ("V", "V", "d"), ("K", "K", "d"),
+                       ("slider_ms", "slider ms", ".1f"), ("all_targets_ms", "all targets ms", ".1f"),
+                       ("all_targets_p90_ms", "p90", ".1f"), ("whole_frame_ms", "whole frame ms", ".1f"),
+                       ("partial_vs_whole", "/whole", ".2f"), ("all_vs_baseline", "/baseline", ".2f"),
+                       ("pose_ms", "pose ms", ".1f"), ("redraw_ms", "redraw ms", ".1f"),
                        ("slider_vs_goal", "/16ms", ".2f"), ("drag_trip_ms", "drag trip ms", ".2f"),
                        ("solve_ms", "solve ms", ".3f"), ("drag_vs_goal", "/10ms", ".2f"),
-                       ("load_first_ms", "load ms", ".0f"), ("load_again_ms", "reload ms", ".0f"),
+                       ("load_first_ms", "load ms", ".0f"), ("ready_ms", "ready ms", ".0f"),
+                       ("load_again_ms", "reload ms", ".0f"),
                        ("load_vs_goal", "/1s", ".2f")],
                 title=f"blendrig view in headless {version} ({renderer})")
     for r in rows:  # where the first load went: modules and renderer, data, meshes, first frame
-        print(f"{r['rig']}: drawing buffer {r['buffer_px'][0]}x{r['buffer_px'][1]} px; first load (ms) "
+        print(f"{r['rig']} ({r['code']}): drawing buffer {r['buffer_px'][0]}x{r['buffer_px'][1]} px; first load (ms) "
               + ", ".join(f"{k} {v:.0f}" for k, v in r["load_steps_ms"].items()))
     path = write_json("viewer", {"machine": machine_info(), "browser": version, "renderer": renderer,
                                  "viewport": VIEWPORT, "rows": rows})

@@ -47,6 +47,7 @@ CASES = [
     (["{rig}", "--animation", "{d}/other.csv"], r"other\.csv: .*match"),
     (["{rig}", "--port", "70000"], r"--port: must be 0\.\.65535"),
     (["{rig}", "--port", "http"], r"--port: must be an integer port"),
+    (["{rig}", "--live", "ftp://127.0.0.1:9/stream"], r"--live must be an address like"),
     (["{d}/missing.glb"], r"missing\.glb"),
 ]
 

@@ -1,9 +1,13 @@
 """The viewer in a real browser (headless Chromium through Playwright): the page loads the
 sample rig, sliders pose it exactly as blendrig.evaluate does (in-betweens and combinations
-included), a pin-and-drag gives Manipulator's weights, playback advances beside a captured
-sequence, compare shows two meshes with a heat map, a reload leaves the server serving.
+included) and a partial redraw draws the pixels a whole frame does, a pin-and-drag gives the
+library's solve (the nonlinear fit on a rig with in-betweens), playback advances beside a
+captured sequence, compare shows two meshes with a heat map, a reload leaves the server
+serving; on a small rig, three's morph-target path (forced: SwiftShader gets the CPU sum) poses
+as evaluate, a driven slider follows rig.drive, and a live capture stream plays through the
+timeline.
 
-Two pages for the module (every page load compiles the shaders in software, seconds here).
+Three pages for the module (every page load compiles the shaders in software, seconds here).
 """
 
 from __future__ import annotations
@@ -13,7 +17,8 @@ import pytest
 
 import blendrig
 from blendrig.data import sample_performance, sample_rig
-from blendrig.solve.manipulate import Manipulator, default_l2
+from blendrig.solve import SolveWarning
+from blendrig.solve.manipulate import default_l2
 
 pytestmark = pytest.mark.slow
 
@@ -41,18 +46,20 @@ def viewer(browser):
     yield from _open(browser, session, rig=rig, other=other)
 
 
-def _open(browser, session, **extra):
+def _open(browser, session, query="", **extra):
     from blendrig.viewer import serve_in_thread
 
     server = serve_in_thread(session.prepare())
     page = browser.new_page(viewport=VIEWPORT, bypass_csp=True)  # evaluate() needs eval
     errors = []
     page.on("pageerror", lambda e: errors.append(str(e)))
-    page.goto(server.url)
-    page.wait_for_function("() => window.blendrig && window.blendrig.state.loadMs > 0", timeout=90_000)
-    yield {"page": page, "session": session, "server": server, "errors": errors, **extra}
-    page.close()
-    server.close()
+    page.goto(server.url + query)
+    page.wait_for_function("() => window.blendrig && window.blendrig.state.readyMs > 0", timeout=90_000)
+    try:
+        yield {"page": page, "session": session, "server": server, "errors": errors, **extra}
+    finally:
+        page.close()
+        server.close()
 
 
 @pytest.fixture(scope="module")
@@ -76,6 +83,7 @@ def _slider(page, k, value):
 def test_sliders_pose_as_evaluate(viewer):
     page, rig = viewer["page"], viewer["rig"]
     assert page.evaluate("blendrig.meshes()") == 2
+    assert page.evaluate("blendrig.posedOn()") == "cpu"  # SwiftShader: the page's CPU sum
     assert "broken.glb: broken.glb: not a glTF file" in page.locator("#banner").inner_text()
     _slider(page, rig.index("jawOpen"), 0.3)  # below the in-between's knot
     _slider(page, rig.index("mouthSmile_L"), 0.7)
@@ -92,10 +100,16 @@ def test_sliders_pose_as_evaluate(viewer):
     # the compare rig follows the same sliders by name
     got2 = np.array(page.evaluate("blendrig.positions(1)"), np.float32).reshape(-1, 3)
     np.testing.assert_allclose(got2, blendrig.evaluate(viewer["other"], w[:57]), atol=2e-5)
+    # a slider redraws only the part of the picture it changes: the same pixels as a whole frame
+    page.evaluate("blendrig.stage.tolerance = 0")
+    _slider(page, rig.index("eyeBlink_L"), 0.5)
+    assert page.evaluate("blendrig.redrawDiff()") == {"partial": True, "diff": 0}
     assert not viewer["errors"]
 
 
-def test_pin_and_drag_is_manipulator(viewer):
+def test_pin_and_drag_solves_through_inbetweens(viewer):
+    """The sample rig here has an in-between and a combination: a drag is the library's
+    nonlinear fit (solve_weights on the pinned vertices, l2 toward the pose it started from)."""
     page, rig, session = viewer["page"], viewer["rig"], viewer["session"]
     page.locator("#reset").click()
     # the front-most vertex among those jawOpen moves most: the lower lip
@@ -110,11 +124,12 @@ def test_pin_and_drag_is_manipulator(viewer):
     page.wait_for_function("() => blendrig.state.lastDrag && !blendrig.state.drag.busy && !blendrig.state.drag.next")
     page.mouse.up()
     drag = page.evaluate("blendrig.state.lastDrag")
-    lin = session.linear_rig()
-    m = Manipulator(lin, l2=drag["l2_scale"] * default_l2(lin), weights=drag["w0"]).pin(drag["vertex_ids"])
-    want = m.drag(drag["positions"])
-    np.testing.assert_allclose(drag["weights"], want, atol=1e-9)
-    np.testing.assert_allclose(page.evaluate("blendrig.weights()"), want, atol=1e-9)
+    l2 = drag["l2_scale"] * default_l2(session.linear_rig())
+    with pytest.warns(SolveWarning):  # a few pins: l2 is the regularization
+        want = blendrig.solve_weights(rig, np.array(drag["positions"]), vertex_ids=drag["vertex_ids"], l2=l2,
+                                      l2_target=drag["w0"]).weights
+    np.testing.assert_allclose(drag["weights"], want, atol=1e-6)
+    np.testing.assert_allclose(page.evaluate("blendrig.weights()"), want, atol=1e-6)
     assert want[rig.index("jawOpen")] > 0.05  # pulling the lip down opens the jaw
     page.locator("#undo").click()
     assert np.allclose(page.evaluate("blendrig.weights()"), drag["w0"])
@@ -160,8 +175,44 @@ def test_reload(viewer):
     """A reload is a new page on the same server (a closed socket mid-drag: test_server.py)."""
     page, k = viewer["page"], viewer["rig"].index("jawOpen")
     page.reload()
-    page.wait_for_function("() => window.blendrig && window.blendrig.state.loadMs > 0 && blendrig.connected()",
+    page.wait_for_function("() => window.blendrig && window.blendrig.state.readyMs > 0 && blendrig.connected()",
                            timeout=90_000)
     _slider(page, k, 0.5)
     assert page.evaluate("blendrig.weights()")[k] == 0.5
     assert page.evaluate("blendrig.meshes()") == 2
+
+
+def test_gpu_morph_path_and_live_stream(browser, planted):
+    """A small planted rig (in-between, combinations, a driver) posed with three's morph
+    targets (?pose=gpu, forced: SwiftShader gets the CPU sum by default), then following a live
+    capture stream through the timeline."""
+    from blendrig.capture.stream import LiveStream
+    from blendrig.viewer import Session
+
+    rig = planted.with_driver("t3", {"bias": 0.1, "linear": [["t1", 0.5]], "products": [["t0", "t2", 0.25]]})
+    with LiveStream(["t2", "t1", "unknown"], port=0) as stream:
+        for small in _open(browser, Session(rig, "small", live=stream.url), query="?pose=gpu"):
+            page = small["page"]
+            assert page.evaluate("blendrig.posedOn()") == "gpu"
+            for k, v in ((0, 0.3), (1, 0.8), (2, 0.6), (0, 0.9)):  # across the in-between's knot
+                _slider(page, k, v)
+            w = np.array(page.evaluate("blendrig.weights()"))
+            assert w[3] == pytest.approx(rig.drive(w)[3]) and w[3] != 0  # the driven slider followed
+            got = np.array(page.evaluate("blendrig.positions(0)"), np.float32).reshape(-1, 3)
+            want = blendrig.evaluate(rig, w, dtype=np.float32)
+            assert float(np.abs(want - rig.neutral).max()) > 0.1
+            np.testing.assert_allclose(got, want, atol=2e-5)
+
+            page.wait_for_function("() => blendrig.state.live === 'playing'", timeout=20_000)
+            for i in range(4):
+                stream.publish(i, i / 30, [0.2 * i, 0.7, 0.5])
+            page.wait_for_function("() => blendrig.state.liveFrames >= 4 && blendrig.frame() === 3", timeout=20_000)
+            w = np.array(page.evaluate("blendrig.weights()"))
+            # mapped by name ("unknown" drives nothing; the timeline keeps float32), t3 driven
+            assert w[2] == pytest.approx(0.6, abs=1e-6) and w[1] == pytest.approx(0.7, abs=1e-6)
+            assert w[0] == 0 and w[4] == 0
+            assert w[3] == pytest.approx(rig.drive(w)[3])
+            assert page.locator("#time").inner_text().endswith("frame 4/4")
+            got = np.array(page.evaluate("blendrig.positions(0)"), np.float32).reshape(-1, 3)
+            np.testing.assert_allclose(got, blendrig.evaluate(rig, w, dtype=np.float32), atol=2e-5)
+            assert not small["errors"]

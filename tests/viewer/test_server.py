@@ -142,3 +142,19 @@ def test_port_in_use_is_one_clear_error(server, make_rig):
     port = int(server.url.rsplit(":", 1)[1].strip("/"))
     with pytest.raises(blendrig.BlendrigError, match=rf"port {port} on 127\.0\.0\.1 is in use .*--port 0 for a free one"):
         serve_in_thread(Session(make_rig()), port=port)
+
+
+def test_three_is_revalidated_not_refetched(server, require):
+    """three.js is cacheable with a check (ETag + no-cache: a reload uses V8's code cache);
+    the page's own files and the rig's data are never stored."""
+    from blendrig.viewer.server import vendor_missing
+
+    require(not vendor_missing(), "three.js is not installed (`make viewer`)")
+    status, body, headers = _run(_get(server.url + "static/vendor/three.module.js"))
+    assert status == 200 and len(body) > 1000 and headers["Cache-Control"] == "no-cache"
+    tag = headers["ETag"]
+    status, body, again = _run(_get(server.url + "static/vendor/three.module.js", **{"If-None-Match": tag}))
+    assert status == 304 and body == b"" and again["ETag"] == tag
+    assert _run(_get(server.url + "static/vendor/three.module.js", **{"If-None-Match": '"other"'}))[0] == 200
+    for path in ("static/app.js", "api/rig/0.bin"):
+        assert _run(_get(server.url + path))[2]["Cache-Control"] == "no-store", path

@@ -7,6 +7,7 @@ import json
 import shutil
 import subprocess
 import struct
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -101,7 +102,7 @@ def test_rigmath_js_poses_as_evaluate(sent, require, tmp_path):
     W = np.array(W)
     script = tmp_path / "pose.mjs"
     script.write_text(
-        f"import {{ expandWeights, Poser, vertexNormals }} from {json.dumps((STATIC / 'rigmath.js').as_uri())};\n"
+        f"import {{ expandWeights, Normals, Poser, vertexNormals }} from {json.dumps((STATIC / 'rigmath.js').as_uri())};\n"
         "import { readFileSync } from 'node:fs';\n"
         f"const rig = {json.dumps(desc)}; const W = {json.dumps(W.tolist())};\n"
         f"const file = readFileSync({json.dumps(str(tmp_path / 'rig.bin'))});\n"
@@ -114,15 +115,25 @@ def test_rigmath_js_poses_as_evaluate(sent, require, tmp_path):
         f"if (!L.{'deltas' if layout == 'dense' else 'delta_ids'}) throw new Error('layout');\n"
         "const poser = new Poser(f32(L.neutral), terms, rig.terms.length);\n"
         "const out = new Float32Array(3 * rig.V), nrm = new Float32Array(3 * rig.V), P = [], N = [];\n"
-        "for (const w of W) { if (!poser.set(expandWeights(rig, w), out)) throw new Error('no change');"
+        "const normals = new Normals(faces, rig.V), kept = normals.all(out, new Float32Array(3 * rig.V));\n"
+        "let same = true, movedOk = true;\n"
+        "for (const w of W) { const before = Float32Array.from(out), n = poser.set(expandWeights(rig, w), out);"
+        " if (!n) throw new Error('no change');"
+        " const ids = new Set(poser.moved.subarray(0, n));"  # exactly the vertices that changed
+        " for (let v = 0; v < rig.V; v++) { const ch = [0, 1, 2].some((c) => out[3 * v + c] !== before[3 * v + c]);"
+        " if (ch !== ids.has(v)) movedOk = false; }"
+        " normals.update(out, poser.moved, n, kept);"  # kept up to date = made from scratch
+        " const fresh = new Normals(faces, rig.V).all(out, new Float32Array(3 * rig.V));"
+        " if (kept.some((x, i) => x !== fresh[i])) same = false;"
         " P.push(Array.from(out)); N.push(Array.from(vertexNormals(out, faces, nrm))); }\n"
         "const last = W[W.length - 1].slice(); last[rig.K - 1] += 0.5;  // the muted target\n"
         "const again = poser.set(expandWeights(rig, last), out);\n"
-        "console.log(JSON.stringify({ P, N, again }));\n")
+        "console.log(JSON.stringify({ P, N, again, same, movedOk }));\n")
     res = subprocess.run([node, str(script)], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
     got = json.loads(res.stdout)
-    assert got["again"] is False  # a muted target's slider changes no term: nothing to upload
+    assert got["again"] == 0  # a muted target's slider changes no term: nothing to upload
+    assert got["movedOk"] and got["same"]  # the moved vertices; updated normals = a full pass
     want = blendrig.evaluate(planted, W)
     np.testing.assert_allclose(np.array(got["P"]).reshape(want.shape), want, atol=2e-6)
     assert np.allclose(np.array(got["P"][-2]).reshape(-1, 3), planted.neutral.astype(np.float32), atol=0)
@@ -249,3 +260,51 @@ def test_captured_sequence_beside_the_rig(make_rig):
         handle(client, {"type": "frame", "rig": 1, "frame": -1})
     with pytest.raises(blendrig.BlendrigError, match=r"is a rig, not a captured sequence"):
         handle(client, {"type": "frame", "rig": 0, "frame": 0})
+
+
+def test_rigmath_js_drive_is_rig_drive(planted, require, tmp_path):
+    """The page's driven sliders (rigmath.js driveWeights) follow rig.drive, limits included."""
+    node = shutil.which("node")
+    require(node is not None, "Node.js (`node`) is not on PATH: rigmath.js cannot be checked")
+    rig = planted.with_driver("t3", {"bias": 0.1, "linear": [["t1", 0.5]], "products": [["t0", "t2", 0.25]]})
+    rig = rig.with_driver("t1", {"linear": [["t0", 2.0]]})  # t3 reads t1 as given, not driven
+    desc = Session(rig).describe()["rigs"][0]
+    W = np.random.default_rng(4).uniform(-0.5, 1.5, (20, rig.K))
+    script = tmp_path / "drive.mjs"
+    script.write_text(
+        f"import {{ driveWeights }} from {json.dumps((STATIC / 'rigmath.js').as_uri())};\n"
+        f"const rig = {json.dumps(desc)}; const W = {json.dumps(W.tolist())};\n"
+        "console.log(JSON.stringify(W.map((w) => driveWeights(rig, w.slice()))));\n")
+    res = subprocess.run([node, str(script)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    got = np.array(json.loads(res.stdout))
+    np.testing.assert_allclose(got, rig.drive(W), atol=1e-12)
+    assert (got[:, 1] == 1.0).any() and not np.allclose(got, W)  # clipped to the limit; driven
+
+
+def test_pins_on_a_nonlinear_rig_solve_through_it(planted):
+    """A rig with an in-between and combinations: pin and drag are the library's nonlinear fit
+    (solve_weights on the pinned vertices, l2 toward the starting pose), which meets the pins
+    better than the linear part's Manipulator does on the real face."""
+    from blendrig.solve import SolveWarning, solve_weights
+
+    client = Client(Session(planted))
+    w0 = [0.3, 0.2, 0.0, 0.1, 0.0]
+    ids = [4, 17, 23]
+    [pinned] = handle(client, {"type": "pin", "seq": 1, "weights": w0, "vertex_ids": ids, "l2_scale": 0.01})
+    np.testing.assert_allclose(pinned["positions"], blendrig.evaluate(planted, w0)[ids], atol=1e-12)
+    y = np.array(pinned["positions"]) + [[0.0, -0.3, 0.1], [0.1, 0, 0], [0, 0, 0]]
+    [ans] = handle(client, {"type": "drag", "seq": 2, "positions": y.tolist()})
+    l2 = 0.01 * default_l2(Session(planted).linear_rig())
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SolveWarning)  # a few pins may leave weights to l2
+        want = solve_weights(planted, y, vertex_ids=ids, l2=l2, l2_target=w0).weights
+    np.testing.assert_allclose(ans["weights"], want, atol=1e-8)
+    err = np.linalg.norm(blendrig.evaluate(planted, ans["weights"])[ids] - y, axis=1)
+    np.testing.assert_allclose(ans["pin_error"], err, atol=1e-12)
+    lin = Session(planted).linear_rig()
+    m = Manipulator(lin, l2=l2, weights=w0).pin(ids)
+    err_lin = np.linalg.norm(blendrig.evaluate(planted, m.drag(y))[ids] - y, axis=1)
+    assert err.sum() < err_lin.sum()
+    [rel] = handle(client, {"type": "release", "seq": 3})
+    np.testing.assert_allclose(rel["weights"], want, atol=1e-8)

@@ -23,7 +23,7 @@ def register(subparsers) -> None:
             every part), a slider per target grouped by region with the rig's limits
             (in-betweens and combination shapes evaluated as blendrig.evaluate does),
             pin-and-drag posing solved by blendrig's Manipulator (paper 001 §5.5) with a
-            least-surprise control and undo, playback of --animation with a timeline and
+            least-surprise control and undo, playback of --animation (or of a live --live capture stream) with a timeline and
             curves, --compare rigs and --compare-frames captures side by side or overlaid with
             a per-vertex error heat map, "new target from the current mix", and export of the
             pose or the session as glb or CSV. The server answers only on 127.0.0.1 unless
@@ -34,6 +34,7 @@ def register(subparsers) -> None:
             "blendrig view face.glb --animation take.csv",
             "blendrig view template.glb --compare personalized.glb --port 0 --no-open",
             "blendrig view me.glb --animation session.csv --compare-frames capture.npz",
+            "blendrig view face.glb --live http://127.0.0.1:9000/stream",
         ],
     )
     p.add_argument("rig", type=existing_path, help="the rig (.glb, .gltf, .npz, OBJ folder or its neutral)")
@@ -44,6 +45,10 @@ def register(subparsers) -> None:
     p.add_argument("--compare-frames", metavar="FRAMES", type=existing_path, action="append", default=[],
                    help="captured frames of the rig's vertices (a sequence .npz, an OBJ/PLY folder, "
                         "a glb) drawn beside it, frame by frame with the timeline (repeatable)")
+    p.add_argument("--live", metavar="URL",
+                   help="play a live capture through the timeline: the address `blendrig capture "
+                        "--stream PORT` serves (http://127.0.0.1:PORT/stream); waits for it and "
+                        "reconnects when it comes back")
     p.add_argument("--save", metavar="RIG", type=output_path,
                    help="where 'save rig' writes the rig with the targets added in the page "
                         "(without it the page downloads the file)")
@@ -83,7 +88,7 @@ def _session(args):
         except BlendrigError as exc:
             sequences.append((path.name, exc))
     session = Session(rig, args.rig.name, path=args.rig, animation=curves, compare=compare,
-                      sequences=sequences, save_path=args.save)
+                      sequences=sequences, save_path=args.save, live=args.live)
     session.prepare()
     for line in session.errors:
         print(f"blendrig view: warning: {line}", file=sys.stderr, flush=True)

@@ -4,6 +4,8 @@
   library (the page's data, heat maps, new targets, exports);
 * :mod:`.protocol` — the page's WebSocket messages, each checked, the drags solved by
   :class:`blendrig.solve.Manipulator`;
+* :mod:`.pins` — pin-and-drag on rigs with in-betweens or combinations (the nonlinear fit);
+* :mod:`.live` — a live capture stream (``blendrig capture --stream``) relayed to the pages;
 * :mod:`.server` — the aiohttp server (the ``[view]`` extra) and its limits;
 * ``static/`` — the page (three.js from the npm registry, copied into ``static/vendor/`` by
   ``make viewer``; nothing is fetched from a CDN).

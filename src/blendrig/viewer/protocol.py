@@ -19,8 +19,13 @@ save                                                                   saved: pa
 ping                                                                   pong
 =============  ======================================================  =========================
 
+The server also sends, unasked (seq 0), ``rig_changed`` after another page added a target, and
+with ``--live`` each relayed capture frame as ``live`` (frame, time, weights (K,), face) and the
+stream's state as ``live_status`` (state, message): :mod:`.live`.
+
 Direct manipulation is :class:`blendrig.solve.Manipulator` (least surprise, the rig's slider
-limits): ``pin`` starts a drag from the page's current weights with the pins where the face
+limits), or on a rig with in-betweens or combination shapes the nonlinear fit through them
+(:class:`.pins.NonlinearPins`): ``pin`` starts a drag from the page's current weights with the pins where the face
 has them, ``drag`` moves them, ``release`` commits.
 """
 
@@ -32,6 +37,7 @@ import struct
 import numpy as np
 
 from ..errors import BlendrigError
+from .pins import NonlinearPins
 from .session import Session
 
 __all__ = ["Client", "handle", "MAX_PINS", "L2_SCALE_RANGE", "HEAT_MESSAGE", "FRAME_MESSAGE"]
@@ -57,10 +63,13 @@ class Client:
         from ..solve.manipulate import Manipulator, default_l2
 
         s = self.session
-        rig = s.linear_rig()
+        rig = s.main.rig
         key = (s.version, l2_scale)
         if self.manipulator is None or self._built_for != key:
-            self.manipulator = Manipulator(rig, l2=l2_scale * default_l2(rig))
+            l2 = l2_scale * default_l2(s.linear_rig())
+            # in-betweens and combinations: the nonlinear fit through them (.pins)
+            self.manipulator = NonlinearPins(rig, l2=l2) if rig.inbetweens or rig.combinations \
+                else Manipulator(rig, l2=l2)
             self._built_for = key
         return self.manipulator
 

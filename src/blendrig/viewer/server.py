@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import errno
+import hashlib
 import json
 import sys
 import threading
@@ -90,11 +91,22 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
 
     app.middlewares.append(guard)
 
-    def asset(name: str):
+    tags: dict[str, str] = {}
+
+    def asset(name: str, request=None):
         path = assets.get(name)
         if path is None:
             raise web.HTTPNotFound(text="not found")
-        return web.Response(body=path.read_bytes(), content_type=_TYPES[path.suffix])
+        body = path.read_bytes()
+        if not name.startswith("vendor/") or request is None:
+            return web.Response(body=body, content_type=_TYPES[path.suffix])
+        # three.js: kept by the browser and checked (no-cache + ETag), so that a reload or the
+        # next session parses it from V8's code cache instead of 2 MB of source again
+        tag = tags.get(name) or tags.setdefault(name, '"' + hashlib.sha1(body).hexdigest() + '"')
+        headers = {"ETag": tag, "Cache-Control": "no-cache"}
+        if request.headers.get("If-None-Match") == tag:
+            return web.Response(status=304, headers=headers)
+        return web.Response(body=body, content_type=_TYPES[path.suffix], headers=headers)
 
     async def index(request):
         missing = vendor_missing()
@@ -109,7 +121,7 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
         return web.Response(status=204)
 
     async def static(request):
-        return asset(request.match_info["name"])
+        return asset(request.match_info["name"], request)
 
     async def describe(request):
         return web.json_response(session.describe())
@@ -147,6 +159,8 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
         ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE, heartbeat=30.0)
         await ws.prepare(request)
         clients.add(ws)
+        if "status" in live_state:
+            await _send(ws, dict(live_state["status"]), clients)
         client = Client(session)
         try:
             async for msg in ws:
@@ -162,6 +176,34 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
             clients.discard(ws)
         return ws
 
+    live_state: dict = {}
+
+    async def live(app):
+        # the --live stream's frames go to every open page (.live); stopped with the server
+        task = None
+        if session.live is not None:
+            from .live import relay
+
+            async def everyone(msg):
+                if msg["type"] == "live_status":  # a page that opens later is told it first
+                    live_state["status"] = msg
+                for ws in list(clients):
+                    if not ws.closed:
+                        try:
+                            await ws.send_json(msg)
+                        except ConnectionResetError:
+                            pass
+
+            task = asyncio.create_task(relay(session.live, lambda: session.main.rig, everyone))
+        yield
+        if task is not None:
+            task.cancel()
+            try:
+                await task
+            except asyncio.CancelledError:
+                pass
+
+    app.cleanup_ctx.append(live)
     app.router.add_get("/", index)
     app.router.add_get("/favicon.ico", no_icon)
     app.router.add_get("/static/{name:.+}", static)

@@ -5,7 +5,10 @@ a browser. The page gets each rig's neutral, faces and the deltas of *all* its l
 (:func:`blendrig.evaluate.expanded_names`: base targets, in-betweens, combinations) as float32,
 and sums them with the derived weights of :func:`blendrig.evaluate.expand_weights`, from the
 knot and combination tables sent here (``static/rigmath.js``): the sum :func:`blendrig.evaluate`
-computes. The page makes the posed mesh's normals itself, so none are sent.
+computes (on a GPU three's morph targets sum them instead). The page makes the posed mesh's
+normals itself, so none are sent; the neutral and the faces come first in the rig's bytes, so
+a page can draw the neutral before the deltas have arrived. The drivers' table (rig.drive) goes
+with the rig: the page's driven sliders follow their drivers.
 """
 
 from __future__ import annotations
@@ -122,6 +125,11 @@ class ViewRig:
             or [{"name": "mesh", "faces": [0, rig.M]}],
             "bbox": [lo.tolist(), hi.tolist()], "layout": self.layout()[0],
             "linear": not (rig.inbetweens or rig.combinations),
+            # rig.drive's table: a driven target's slider follows these (the page applies it)
+            "drivers": [{"target": rig.index(n), "bias": d.bias,
+                         "linear": [[rig.index(a), c] for a, c in d.linear],
+                         "products": [[rig.index(a), rig.index(b), c] for a, b, c in d.products]}
+                        for n, d in rig.drivers.items()],
         }
         if self.frames is not None:
             out["sequence"] = {"frames": int(self.frames.shape[0])}
@@ -167,16 +175,25 @@ class Session:
         against template and personalized), frame by frame with the timeline.
     save_path : Path, optional
         Where "save rig" writes (else the page downloads the file).
+    live : str, optional
+        The address of a live capture stream (``blendrig capture --stream PORT``:
+        ``http://127.0.0.1:PORT/stream``); the server relays its frames to the pages
+        (:mod:`.live`), which play them through the timeline.
     """
 
     def __init__(self, rig: Rig, label: str = "rig", *, path: Path | None = None, animation=None,
-                 compare=(), sequences=(), save_path: Path | None = None):
+                 compare=(), sequences=(), save_path: Path | None = None, live: str | None = None):
         if not isinstance(rig, Rig):
             raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
         self.main = ViewRig(label, rig, path)
         _check_terms(self.main)
         self.animation = animation
         self.save_path = save_path
+        if live is not None:
+            from .live import check_url
+
+            live = check_url(live)
+        self.live = live
         self.version = 0
         self.lock = threading.Lock()  # the rig changes (new target) while pages read it
         self.compares: list[ViewRig] = []
@@ -238,7 +255,8 @@ class Session:
                     "fps": float((t.size - 1) / (t[-1] - t[0])) if t.size > 1 and t[-1] > t[0] else 30.0}
         return {"version": self.version, "rigs": [v.describe(i) for i, v in enumerate(self.rigs)],
                 "animation": anim, "errors": list(self.errors),
-                "default_l2": default_l2(self.linear_rig()), "can_save": self.save_path is not None}
+                "default_l2": default_l2(self.linear_rig()), "can_save": self.save_path is not None,
+                "live": self.live}
 
     def animation_bytes(self) -> bytes:
         """The animation's slider weights (T, K) as little-endian float32, in the main rig's

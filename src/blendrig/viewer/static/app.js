@@ -1,9 +1,10 @@
 // The viewer page: sliders, pins, playback, compare, export. The server (blendrig.viewer)
 // sends the rigs and solves the drags; the page evaluates poses on the CPU with the library's
 // derived weights (rigmath.js) and draws them (scene.js).
-import { Stage, buildMesh, heatColor } from "./scene.js";
-import { expandWeights, mapWeights } from "./rigmath.js";
+import { Stage, buildMesh, heatColor, morphFits } from "./scene.js";
+import { driveWeights, expandWeights, mapWeights } from "./rigmath.js";
 import { Timeline } from "./timeline.js";
+import { ask, getBytes, getJSON, streamBytes } from "./net.js";
 import { buildSliders, filterSliders, syncSliders as showWeights } from "./sliders.js";
 
 const $ = (id) => document.getElementById(id);
@@ -19,19 +20,6 @@ function banner(text, kind = "error") {
 }
 
 // ------------------------------------------------------------------ server
-async function getJSON(url, early) {
-  const r = await (early || fetch(url, { cache: "no-store" }));
-  const body = await r.json().catch(() => ({ error: `${url}: HTTP ${r.status}` }));
-  if (!r.ok) throw new Error(body.error || `${url}: HTTP ${r.status}`);
-  return body;
-}
-
-async function getBytes(url, early) {
-  const r = await (early || fetch(url, { cache: "no-store" }));
-  if (!r.ok) throw new Error(`${url}: HTTP ${r.status} ${await r.text()}`);
-  return r.arrayBuffer();
-}
-
 function connect() {
   socket = new WebSocket(`ws://${location.host}/ws`);
   socket.binaryType = "arraybuffer";
@@ -65,6 +53,8 @@ function onMessage(data) {
   }
   const msg = JSON.parse(data);
   if (msg.type === "rig_changed") { reload(`added target ${msg.name}`); }
+  if (msg.type === "live") { liveFrame(msg); return; }
+  if (msg.type === "live_status") { banner(msg.message, msg.state === "waiting" ? "error" : "info"); state.live = msg.state; return; }
   const p = state.pending.get(msg.seq);
   state.pending.delete(msg.seq);
   if (!p) return;
@@ -74,13 +64,16 @@ function onMessage(data) {
 // ------------------------------------------------------------------ pose
 function applyWeights(opts = {}) {
   const main = state.rigs[0];
+  if (!state.posable) return;  // the deltas are still on their way: load() applies them
+  driveWeights(main.desc, state.w);  // driven targets follow their drivers (rig.drive)
   stage.setInfluences(0, expandWeights(main.desc, state.w));
   for (let i = 1; i < state.rigs.length; i++) {
     const d = state.rigs[i].desc;
     if (!d.sequence) stage.setInfluences(i, expandWeights(d, mapWeights(d.map, state.w)));
   }
   if (!opts.quiet) showWeights(state.w);
-  if (opts.draw !== false) stage.render();
+  else if (main.desc.drivers.length) showWeights(state.w, main.desc.drivers.map((d) => d.target));
+  if (opts.draw !== false) stage.renderPose();
   if (state.heat) scheduleHeat();
 }
 
@@ -237,13 +230,6 @@ async function exportFile(what, format) {
 }
 
 // ------------------------------------------------------------------ start
-// The first load's requests, sent before the page builds its renderer (the main rig is always
-// rig 0); a reload (a new target) asks again. A failure is reported where load() awaits them.
-function ask(url) {
-  const r = fetch(url, { cache: "no-store" });
-  r.catch(() => {});  // not an unhandled rejection before load() gets there
-  return r;
-}
 let early = { session: ask("/api/session"), rig: ask("/api/rig/0.bin") };
 
 async function load() {
@@ -253,9 +239,20 @@ async function load() {
   early = null;
   const session = await getJSON("/api/session", first.session);
   state.session = session;
-  const bufs = await Promise.all(session.rigs.map((r) => getBytes(`/api/rig/${r.index}.bin`, r.index === 0 ? first.rig : null)));
+  state.posable = false;
+  const main = session.rigs[0], L = main.layout;
+  const gpu = (d) => stage.gpuMorph && morphFits(stage.renderer, d.terms.length);
+  // the neutral and the faces first (the layout's first arrays): a rig shown at the neutral
+  // is drawn before its deltas arrive; a posed one, three's morph targets and compare rigs wait
+  const headBytes = Math.max(L.neutral[0] + 4 * L.neutral[1], L.faces[0] + 4 * L.faces[1]);
+  const stream0 = await streamBytes("/api/rig/0.bin", first.rig, headBytes);
+  const early0 = !gpu(main) && session.rigs.length === 1 && main.default_weights.every((v) => v === 0);
+  const rest = Promise.all(session.rigs.slice(1).map((r) => getBytes(`/api/rig/${r.index}.bin`)));
+  await (early0 ? stream0.head : stream0.done);
+  const bufs = [stream0.buf, ...await rest];
   marks.data = performance.now();
-  state.rigs = session.rigs.map((desc, i) => ({ desc, mesh: buildMesh(desc, bufs[i], i, { software: stage.software }) }));
+  state.rigs = session.rigs.map((desc, i) => ({ desc, mesh: buildMesh(desc, bufs[i], i,
+    { software: stage.software, gpuMorph: gpu(desc) }) }));
   stage.hold = true;
   try {
     setUp(session);
@@ -264,10 +261,21 @@ async function load() {
   }
   marks.built = performance.now();
   if (session.animation) await loadAnimation(session);
+  else if (session.live) {
+    timeline = timeline || new Timeline($("timeline"), (w) => { if (w) { state.w = Float64Array.from(w); applyWeights(); } });
+    if (!timeline.live) timeline.startLive(session.rigs[0].K, session.rigs[0].names);
+  }
+  if (!early0) state.posable = true;
   applyWeights();
   stage.finish();
   state.loadMs = performance.now();  // since navigation start: page load to first frame
   state.dataMs = performance.now() - t0;
+  if (early0) {
+    await stream0.done;  // the deltas: now the sliders pose (a move made meanwhile is drawn now)
+    state.posable = true;
+    applyWeights();
+  }
+  state.readyMs = performance.now();  // since navigation start: sliders, pins and playback work
   // where the first load went (ms): page and modules parsed, renderer made, data fetched (the
   // requests sent before the renderer), meshes built, first frame drawn
   const [s0, s1] = state.stageAt;
@@ -299,7 +307,16 @@ function setUp(session) {
   }));
   $("layout").disabled = session.rigs.length < 2;
   if (session.errors.length) banner(session.errors.join("\n"));
-  if (!main.linear) $("pin-note").hidden = false;
+  $("pin-note").hidden = main.linear;
+}
+
+// A frame of the --live stream (the server relays it, mapped onto the main rig): played
+// through the timeline like a recorded one.
+function liveFrame(msg) {
+  const main = state.rigs[0];
+  if (!timeline || !main || msg.weights.length !== main.desc.K) return;  // loading, or an old rig
+  state.liveFrames = (state.liveFrames || 0) + 1;
+  timeline.append(msg.time, msg.weights);
 }
 
 async function loadAnimation(session) {
@@ -358,6 +375,8 @@ function main() {
     positions: (i = 0) => Array.from(stage.readPositions(i)),
     project: (v) => stage.project(0, v),
     meshes: () => stage.meshes.length,
+    // where mesh i's pose is summed: "gpu" (three's morph targets) or "cpu"
+    posedOn: (i = 0) => (stage.meshes[i].userData.gpu ? "gpu" : "cpu"),
     connected: () => socket && socket.readyState === WebSocket.OPEN,
     frame: () => (timeline ? timeline.frame : -1),
     shownFrame: () => frames.shown,  // the captured sequences' frame on screen
@@ -377,6 +396,18 @@ function main() {
       state.w[k] = v;
       applyWeights({ quiet: true, draw: false });
       return performance.now() - t0;
+    },
+    // how many bytes of the picture change when the whole frame is drawn again (0: the last
+    // partial redraw drew exactly what a whole frame draws); partial: whether the last was one
+    redrawDiff() {
+      const gl = stage.renderer.getContext(), W = gl.drawingBufferWidth, H = gl.drawingBufferHeight;
+      const read = () => { const px = new Uint8Array(4 * W * H); gl.readPixels(0, 0, W, H, gl.RGBA, gl.UNSIGNED_BYTE, px); return px; };
+      const partial = !!stage.partial, a = read();
+      stage.render();
+      const b = read();
+      let n = 0;
+      for (let i = 0; i < a.length; i++) if (a[i] !== b[i]) n++;
+      return { partial, diff: n };
     },
     // the drawing buffer's size in pixels [width, height]
     bufferSize: () => [stage.renderer.domElement.width, stage.renderer.domElement.height],

@@ -37,6 +37,23 @@ export function expandWeights(rig, w, out) {
   return out;
 }
 
+// rig.drive: the driven targets' sliders of weights w (K numbers, changed in place) set by
+// their drivers from the given weights (w = bias + sum c_k w_k + sum c_ab w_a w_b, clipped to
+// the target's slider limits); every driver reads the weights as given, not another's output.
+export function driveWeights(rig, w) {
+  const ds = rig.drivers || [];
+  if (!ds.length) return w;
+  const given = Float64Array.from(w);
+  for (const d of ds) {
+    let v = d.bias;
+    for (const [k, c] of d.linear) v += c * given[k];
+    for (const [a, b, c] of d.products) v += c * given[a] * given[b];
+    const [lo, hi] = rig.limits[d.target];
+    w[d.target] = Math.min(Math.max(v, lo), hi);
+  }
+  return w;
+}
+
 // A compare rig's slider weights from the main rig's: bias + w @ matrix (the linear part of
 // blendrig.map_to_rig, computed by the server).
 export function mapWeights(map, w, out) {
@@ -84,7 +101,8 @@ export class Poser {
   }
 
   // Pose with derived weights u (n numbers): the positions into `out` (Float32Array 3V).
-  // Returns false (and writes nothing) when no weight changed.
+  // Returns how many vertices moved (0, and nothing written, when no weight changed); their
+  // ids are this.moved[0 .. count) (what the normals and a partial redraw start from).
   set(u, out) {
     const n = this.n, N = this.neutral.length, cur = this.u, f = this.sum;
     let changed = 0, nonzero = 0;
@@ -92,7 +110,7 @@ export class Poser {
       if (!(u[j] === cur[j])) changed++;  // NaN counts as a change
       if (u[j] !== 0) nonzero++;
     }
-    if (!changed) return false;
+    if (!changed) return 0;
     const restart = changed >= nonzero;
     if (restart) f.set(this.neutral);
     for (let j = 0; j < n; j++) {
@@ -100,8 +118,17 @@ export class Poser {
       cur[j] = u[j];
       if (w !== 0) this.add(j, w);
     }
-    for (let i = 0; i < N; i++) out[i] = f[i];
-    return true;
+    const moved = this.moved || (this.moved = new Uint32Array(N / 3));
+    let count = 0;
+    for (let i = 0, v = 0; i < N; i += 3, v++) {
+      const x = Math.fround(f[i]), y = Math.fround(f[i + 1]), z = Math.fround(f[i + 2]);
+      if (x !== out[i] || y !== out[i + 1] || z !== out[i + 2]) {  // NaN: moved
+        out[i] = x; out[i + 1] = y; out[i + 2] = z;
+        moved[count++] = v;
+      }
+    }
+    this.count = count;
+    return count;
   }
 }
 
@@ -124,4 +151,86 @@ export function vertexNormals(pos, faces, out) {
     if (l > 0) { out[i] = x / l; out[i + 1] = y / l; out[i + 2] = z / l; }
   }
   return out;
+}
+
+// Vertex normals kept up to date as vertices move: the face normals (area-weighted, as
+// vertexNormals) of the faces around the moved vertices made again, then the normals of those
+// faces' vertices summed again from their faces, in face order. A full pass (all()) runs the same
+// code over every face and vertex, so an update gives exactly the normals a full pass would.
+export class Normals {
+  constructor(faces, V) {
+    this.faces = faces;
+    this.V = V;
+    const M = faces.length / 3;
+    this.faceN = new Float32Array(3 * M);
+    // vertex -> its faces (CSR, face order)
+    const starts = new Uint32Array(V + 1);
+    for (let i = 0; i < faces.length; i++) starts[faces[i] + 1]++;
+    for (let v = 0; v < V; v++) starts[v + 1] += starts[v];
+    const at = starts.slice(0, V), list = new Uint32Array(faces.length);
+    for (let i = 0; i < faces.length; i++) list[at[faces[i]]++] = (i / 3) | 0;
+    this.starts = starts;
+    this.list = list;
+    this.stamp = new Uint32Array(Math.max(M, V));
+    this.epoch = 0;
+    this.faceIds = new Uint32Array(M);
+    this.vertexIds = new Uint32Array(V);
+    this.nFaces = 0;
+    this.nVertices = 0;
+  }
+
+  face(f, pos) {
+    const F = this.faces, out = this.faceN;
+    const a = 3 * F[3 * f], b = 3 * F[3 * f + 1], c = 3 * F[3 * f + 2];
+    const ux = pos[b] - pos[a], uy = pos[b + 1] - pos[a + 1], uz = pos[b + 2] - pos[a + 2];
+    const vx = pos[c] - pos[a], vy = pos[c + 1] - pos[a + 1], vz = pos[c + 2] - pos[a + 2];
+    out[3 * f] = uy * vz - uz * vy; out[3 * f + 1] = uz * vx - ux * vz; out[3 * f + 2] = ux * vy - uy * vx;
+  }
+
+  vertex(v, out) {
+    const N = this.faceN, L = this.list;
+    let x = 0, y = 0, z = 0;
+    for (let e = this.starts[v], end = this.starts[v + 1]; e < end; e++) {
+      const f = 3 * L[e];
+      x += N[f]; y += N[f + 1]; z += N[f + 2];
+    }
+    const l = Math.sqrt(x * x + y * y + z * z), i = 3 * v;
+    if (l > 0) { out[i] = x / l; out[i + 1] = y / l; out[i + 2] = z / l; } else { out[i] = 0; out[i + 1] = 0; out[i + 2] = 0; }
+  }
+
+  // Every normal of positions `pos` (Float32Array 3V) into `out` (Float32Array 3V).
+  all(pos, out) {
+    const M = this.faceN.length / 3;
+    for (let f = 0; f < M; f++) this.face(f, pos);
+    for (let v = 0; v < this.V; v++) this.vertex(v, out);
+    this.nFaces = M; this.nVertices = this.V;
+    return out;
+  }
+
+  // The normals after vertices moved[0 .. count) moved to `pos`. Afterwards faceIds[0 ..
+  // nFaces) are the faces whose normal changed, vertexIds[0 .. nVertices) the vertices whose
+  // normal was made again (the moved ones and their neighbours).
+  update(pos, moved, count, out) {
+    if (count > this.V / 3) return this.all(pos, out);  // most of the mesh: one plain pass
+    const S = this.starts, L = this.list, F = this.faces, stamp = this.stamp;
+    let e1 = ++this.epoch, nf = 0, nv = 0;
+    if (e1 >= 0xfffffff0) { stamp.fill(0); this.epoch = e1 = 1; }
+    for (let i = 0; i < count; i++) {
+      const v = moved[i];
+      for (let e = S[v], end = S[v + 1]; e < end; e++) {
+        const f = L[e];
+        if (stamp[f] !== e1) { stamp[f] = e1; this.faceIds[nf++] = f; this.face(f, pos); }
+      }
+    }
+    // the vertices of those faces (a second stamp: the face marks are not needed any more)
+    const e2 = ++this.epoch;
+    for (let i = 0; i < nf; i++) {
+      for (let c = 0; c < 3; c++) {
+        const v = F[3 * this.faceIds[i] + c];
+        if (stamp[v] !== e2) { stamp[v] = e2; this.vertexIds[nv++] = v; this.vertex(v, out); }
+      }
+    }
+    this.nFaces = nf; this.nVertices = nv;
+    return out;
+  }
 }

@@ -1,61 +1,24 @@
-// three.js side of the viewer: one mesh per rig, posed on the CPU (rigmath.js Poser: the terms
-// whose weight changed are summed into one position buffer, the normals made from it, both
-// uploaded once per change; a software renderer spent most of a frame on three's morph-target
-// vertex shader), an orbit camera, wireframe / flat shading, compare layouts, a heat map and a
-// read-back of the vertex positions from the GPU's own buffer (the tests compare those with
-// blendrig.evaluate).
+// three.js side of the viewer: one mesh per rig, an orbit camera, wireframe / flat shading,
+// compare layouts, a heat map and a read-back of the vertex positions as the GPU draws them
+// (the tests compare those with blendrig.evaluate). Where the pose is summed: on a GPU, three's
+// morph targets (the influences are the library's derived weights); on a software renderer
+// (SwiftShader, llvmpipe), the page's CPU sum (rigmath.js Poser: only the terms whose weight
+// changed), with the changed ranges of the position and normal buffers uploaded and only the
+// part of the picture the change covers drawn again (renderPose): SwiftShader spends ~0.5-1 us
+// per triangle and per few pixels on the CPU, a whole frame of the sample face 50-200 ms here.
 import * as THREE from "./vendor/three.module.js";
 import { OrbitControls } from "./vendor/OrbitControls.js";
-import { Poser, vertexNormals } from "./rigmath.js";
+import { addRange, planPartial, projectAll } from "./partial.js";
+import { SKIN, partColor, surface } from "./mesh.js";
 
-const PART_COLORS = [
-  [/eye|pupil|iris|cornea/i, 0xf4f1ea], [/teeth|tooth/i, 0xf2ecd8],
-  [/tongue|gum|mouth/i, 0xc9787a], [/lash|brow|hair/i, 0x3b2f2a],
-];
-const SKIN = [0xe0b9a3, 0x9fc0d8, 0xb8d89f, 0xd8c59f];  // the main rig, then compare rigs
+export { buildMesh, morphFits } from "./mesh.js";
+
 // A software renderer draws at most this many pixels (the canvas is stretched over the rest):
 // its frame time grows with the pixels shaded.
 const SOFTWARE_PIXELS = 300_000;
-
-function partColor(name, index) {
-  for (const [re, c] of PART_COLORS) if (re.test(name)) return c;
-  return SKIN[index % SKIN.length];
-}
-
-function view(buf, [offset, size, type]) {
-  return type === "uint32" ? new Uint32Array(buf, offset, size) : new Float32Array(buf, offset, size);
-}
-
-// The surface material of part colour `color`: Lambert where the renderer is software (its
-// shader compiles and shades several times faster there than three's physically based one).
-function surface(color, software) {
-  return software ? new THREE.MeshLambertMaterial({ color, side: THREE.DoubleSide })
-    : new THREE.MeshStandardMaterial({ color, roughness: 0.62, metalness: 0.0, side: THREE.DoubleSide });
-}
-
-// The mesh of rig description `desc` from its binary data `buf` (ArrayBuffer), at the neutral.
-export function buildMesh(desc, buf, index, { software = false } = {}) {
-  const L = desc.layout, V = desc.V, n = desc.terms.length;
-  const neutral = view(buf, L.neutral), faces = view(buf, L.faces);
-  const g = new THREE.BufferGeometry();
-  const pos = new THREE.BufferAttribute(new Float32Array(neutral), 3).setUsage(THREE.DynamicDrawUsage);
-  g.setAttribute("position", pos);
-  g.setAttribute("normal", new THREE.BufferAttribute(vertexNormals(pos.array, faces, new Float32Array(3 * V)), 3)
-    .setUsage(THREE.DynamicDrawUsage));
-  g.setIndex(new THREE.BufferAttribute(faces, 1));
-  const materials = desc.parts.map((p, i) => {
-    g.addGroup(p.faces[0] * 3, (p.faces[1] - p.faces[0]) * 3, i);
-    return surface(partColor(p.name, index), software);
-  });
-  const mesh = new THREE.Mesh(g, materials);
-  mesh.frustumCulled = false;  // poses move vertices beyond the neutral's bounds
-  mesh.name = desc.label;
-  // a captured sequence has no terms: its positions come frame by frame (setPositions)
-  const terms = L.deltas ? { deltas: view(buf, L.deltas) }
-    : { starts: view(buf, L.delta_starts), ids: view(buf, L.delta_ids), values: view(buf, L.delta_values) };
-  mesh.userData = { faces, poser: n > 0 ? new Poser(neutral, terms, n) : null };
-  return mesh;
-}
+// A partial redraw (Stage.renderPose) leaves vertices that moved less than this many pixels
+// where they were drawn; a whole frame follows SETTLE_MS after the last change.
+const TOLERANCE_PX = 0.05, SETTLE_MS = 150;
 
 function softwareRenderer() {
   const gl = document.createElement("canvas").getContext("webgl2");
@@ -72,6 +35,11 @@ export class Stage {
     // a software renderer (no GPU: SwiftShader, llvmpipe) draws each multisample and each extra
     // pixel on the CPU: it gets no antialiasing and at most SOFTWARE_PIXELS (resize)
     this.software = softwareRenderer();
+    // where the poses are summed: three's morph targets on a GPU, the page's CPU sum on a
+    // software renderer (its vertex shader spent ~200 ms a frame on 57-946 morph targets);
+    // ?pose=gpu or ?pose=cpu in the address chooses (the tests check both)
+    const pose = new URLSearchParams(location.search).get("pose");
+    this.gpuMorph = pose === "gpu" || pose === "cpu" ? pose === "gpu" : !this.software;
     this.renderer = new THREE.WebGLRenderer({ canvas, antialias: !this.software, preserveDrawingBuffer: true });
     this.scene = new THREE.Scene();
     this.scene.background = new THREE.Color(0x24272c);
@@ -90,6 +58,9 @@ export class Stage {
     this.layout = "side";
     this.readbacks = new Map();
     this.renderMs = 0;
+    this.tolerance = TOLERANCE_PX;
+    this.partialRedraw = true;  // false: a whole frame after every change (to compare)
+    this.wire = false;
     new ResizeObserver(() => this.resize()).observe(canvas.parentElement);
     this.resize();
     this.warm();
@@ -127,11 +98,11 @@ export class Stage {
   }
 
   setMeshes(meshes, descs) {
-    for (const m of this.meshes) { this.scene.remove(m); m.geometry.dispose(); }
+    for (const m of this.meshes) { this.scene.remove(m, m.userData.part); m.geometry.dispose(); m.userData.part.geometry.dispose(); }
     this.readbacks.clear();
     this.meshes = meshes;
     this.descs = descs;
-    for (const m of meshes) this.scene.add(m);
+    for (const m of meshes) this.scene.add(m, m.userData.part);
     this.arrange(this.layout);
   }
 
@@ -146,6 +117,10 @@ export class Stage {
         mat.transparent = layout === "overlay" && i > 0;
         mat.opacity = mat.transparent ? 0.55 : 1;
         mat.depthWrite = !mat.transparent;
+        // drawn in front of the main rig where the two coincide (else their depths fight)
+        mat.polygonOffset = mat.transparent;
+        mat.polygonOffsetFactor = mat.transparent ? -1 : 0;
+        mat.polygonOffsetUnits = mat.transparent ? -4 : 0;
       }
     });
     this.frame();
@@ -167,6 +142,7 @@ export class Stage {
   }
 
   setMaterial({ wireframe, flat }) {
+    this.wire = wireframe;  // a wireframe is drawn whole: its lines come from the whole index
     this.meshes.forEach((m) => {
       for (const mat of m.material) {
         mat.wireframe = wireframe;
@@ -179,21 +155,61 @@ export class Stage {
   // Derived weights u (one per term) of mesh i: the mesh is posed when any changed.
   setInfluences(i, u) {
     const m = this.meshes[i], poser = m.userData.poser;
-    if (poser && poser.set(u, m.geometry.getAttribute("position").array)) this.moved(m);
+    if (m.userData.gpu) {  // the GPU sums the positions; the CPU pose gives the normals
+      const inf = m.morphTargetInfluences;
+      let changed = false;
+      for (let j = 0; j < inf.length; j++) if (inf[j] !== u[j]) { inf[j] = u[j]; changed = true; }
+      if (!changed) return;
+      const count = poser.set(u, m.userData.cpuPos);
+      if (count) this.moved(m, poser.moved, count);
+      this.gpuMoved = true;
+      return;
+    }
+    const count = poser ? poser.set(u, m.geometry.getAttribute("position").array) : 0;
+    if (count) this.moved(m, poser.moved, count);
   }
 
   // Vertex positions (Float32Array 3V) of mesh i: a captured frame.
   setPositions(i, p) {
     const m = this.meshes[i];
     m.geometry.getAttribute("position").array.set(p);
-    this.moved(m);
+    this.moved(m, null);
     this.render();
   }
 
-  // Mesh m's positions changed: its normals follow, both go to the GPU with the next frame.
-  moved(m) {
-    const g = m.geometry, pos = g.getAttribute("position"), nrm = g.getAttribute("normal");
-    vertexNormals(pos.array, m.userData.faces, nrm.array);
+  // Mesh m's positions changed (vertices ids[0 .. count), or all with ids null): the normals
+  // around them follow; the changed ranges of both buffers go to the GPU with the next frame,
+  // and the next renderPose redraws what they cover.
+  moved(m, ids, count) {
+    const g = m.geometry, pos = g.getAttribute("position"), nrm = g.getAttribute("normal"), u = m.userData;
+    if (u.gpu) {  // the positions buffer stays the neutral: the normals of the CPU pose only
+      if (ids && count <= u.normals.V / 3) {
+        u.normals.update(u.cpuPos, ids, count, nrm.array);
+        addRange(nrm, u.normals.vertexIds, u.normals.nVertices);
+      } else {
+        u.normals.all(u.cpuPos, nrm.array);
+        nrm.clearUpdateRanges();
+      }
+      nrm.needsUpdate = true;
+      u.allMoved = true;
+      g.boundingSphere = null;
+      g.boundingBox = null;
+      return;
+    }
+    if (ids && !u.allMoved && count <= u.normals.V / 3) {
+      u.normals.update(pos.array, ids, count, nrm.array);
+      addRange(pos, ids, count);
+      addRange(nrm, u.normals.vertexIds, u.normals.nVertices);
+      for (let i = 0; i < count; i++) {
+        const v = ids[i];
+        if (!u.moved[v]) { u.moved[v] = 1; u.movedIds[u.nMoved++] = v; }
+      }
+    } else {
+      u.normals.all(pos.array, nrm.array);
+      pos.clearUpdateRanges();
+      nrm.clearUpdateRanges();
+      u.allMoved = true;  // uploaded whole, drawn whole
+    }
     pos.needsUpdate = true;
     nrm.needsUpdate = true;
     g.boundingSphere = null;  // picking makes them again from the pose when it needs them
@@ -222,11 +238,58 @@ export class Stage {
     this.render();
   }
 
+  // Draw the whole scene.
   render() {
     if (this.hold) return;  // while a load sets the scene up: one first frame, not several
+    clearTimeout(this.settle);
     const t0 = performance.now();
     this.renderer.render(this.scene, this.camera);
     this.renderMs = performance.now() - t0;
+    this.partial = null;
+    this.gpuMoved = false;
+    for (const m of this.meshes) {
+      const u = m.userData;
+      for (let i = 0; i < u.nMoved; i++) u.moved[u.movedIds[i]] = 0;
+      u.nMoved = 0;
+      u.allMoved = false;
+      u.screenOK = !u.gpu && projectAll(m, this.camera, this.renderer.domElement);
+    }
+  }
+
+  // Draw the meshes after a pose change: where the renderer is software (it spends a frame's
+  // time on every triangle and every pixel of the face), only the screen rectangle that the
+  // moved vertices (old and new places) and the faces whose shading changed cover, with the
+  // faces that overlap it, and the rest of the picture kept (preserveDrawingBuffer): the same
+  // pixels as drawing everything. Vertices that moved less than `tolerance` pixels on screen
+  // wait, and a whole frame follows once the sliders rest (SETTLE_MS). Elsewhere: render().
+  renderPose() {
+    if (this.hold) return;
+    const tp = performance.now();
+    const plan = this.software && !this.wire && !this.gpuMoved && this.partialRedraw
+      ? planPartial(this.meshes, this.camera, this.renderer.domElement, this.tolerance) : null;
+    this.planMs = performance.now() - tp;
+    if (!plan) { this.render(); return; }
+    if (plan.empty) { this.scheduleSettle(); return; }
+    const t0 = performance.now(), r = this.renderer, pr = r.getPixelRatio();
+    for (const m of this.meshes) { m.userData.part.visible = m.userData.part.geometry.drawRange.count > 0; m.visible = false; }
+    const [x0, y0, x1, y1] = plan.rect;
+    r.setScissor(x0 / pr, y0 / pr, (x1 - x0) / pr, (y1 - y0) / pr);
+    r.setScissorTest(true);
+    try {
+      r.render(this.scene, this.camera);
+    } finally {
+      r.setScissorTest(false);
+      for (const m of this.meshes) { m.userData.part.visible = false; m.visible = true; }
+    }
+    this.renderMs = performance.now() - t0;
+    this.partial = { rect: plan.rect, faces: plan.faces };
+    this.scheduleSettle();
+  }
+
+  // A whole frame once the poses rest: what waited under `tolerance` is drawn then.
+  scheduleSettle() {
+    clearTimeout(this.settle);
+    if (this.tolerance > 0) this.settle = setTimeout(() => this.render(), SETTLE_MS);
   }
 
   // Wait until the GPU has drawn everything sent so far (a one-pixel read).
@@ -246,10 +309,14 @@ export class Stage {
         minFilter: THREE.NearestFilter, magFilter: THREE.NearestFilter, depthBuffer: false });
       const material = new THREE.ShaderMaterial({
         uniforms: { uSize: { value: new THREE.Vector2(W, H) } },
-        vertexShader: `uniform vec2 uSize;
+        vertexShader: `#include <common>
+          #include <morphtarget_pars_vertex>
+          uniform vec2 uSize;
           varying vec3 vPos;
           void main() {
-            vPos = position;
+            #include <begin_vertex>
+            #include <morphtarget_vertex>
+            vPos = transformed;
             int w = int(uSize.x);
             vec2 px = vec2(float(gl_VertexID % w), float(gl_VertexID / w)) + 0.5;
             gl_Position = vec4(px / uSize * 2.0 - 1.0, 0.0, 1.0);
@@ -264,6 +331,7 @@ export class Stage {
       rb = { target, points, scene, camera: new THREE.Camera(), W, H, buf: new Float32Array(W * H * 4) };
       this.readbacks.set(i, rb);
     }
+    rb.points.morphTargetInfluences = m.morphTargetInfluences;  // the GPU path: morphed as drawn
     this.renderer.setRenderTarget(rb.target);
     this.renderer.render(rb.scene, rb.camera);
     this.renderer.readRenderTargetPixels(rb.target, 0, 0, rb.W, rb.H, rb.buf);

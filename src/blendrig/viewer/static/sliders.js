@@ -19,13 +19,15 @@ export function buildSliders(desc, on) {
     }
     const [lo, hi] = desc.limits[k];
     const row = document.createElement("div");
-    row.className = "slider" + (desc.muted[k] ? " muted" : "");
+    const driven = (desc.drivers || []).some((d) => d.target === k);
+    row.className = "slider" + (desc.muted[k] ? " muted" : "") + (driven ? " driven" : "");
     row.dataset.name = name.toLowerCase();
     row.innerHTML = `<label><input type="checkbox" class="pick"> <span></span></label>` +
       `<input type="range" min="${+lo}" max="${+hi}" step="0.001" data-k="${k}">` +
       `<input type="number" min="${+lo}" max="${+hi}" step="0.01" data-k="${k}">`;
     row.querySelector("span").textContent = name;  // names come from a file: never as HTML
-    row.querySelector("label").title = name;
+    row.querySelector("label").title = driven ? `${name} (driven: follows the targets its driver reads)` : name;
+    if (driven) row.querySelectorAll("input[data-k]").forEach((el) => { el.disabled = true; });
     groups.get(region).append(row);
   });
   for (const region of REGIONS) if (groups.has(region)) box.append(groups.get(region));
@@ -46,8 +48,11 @@ export function buildSliders(desc, on) {
   box.querySelectorAll("input.pick").forEach((el, k) => el.addEventListener("change", () => on.pick(k, el.checked)));
 }
 
-export function syncSliders(w) {
-  document.querySelectorAll("#sliders input[type=range]").forEach((el) => {
+// The sliders show weights w (only targets `only`, when given).
+export function syncSliders(w, only = null) {
+  const els = only ? only.map((k) => document.querySelector(`#sliders input[type=range][data-k="${k}"]`))
+    : document.querySelectorAll("#sliders input[type=range]");
+  els.forEach((el) => {
     const v = w[+el.dataset.k];
     el.value = v;
     el.nextElementSibling.value = v.toFixed(3);

@@ -1,5 +1,8 @@
 // Playback of a weight sequence: play / pause, scrubbing, speed, loop, and the curves of the
 // selected targets under the timeline with the play head.
+// A live take keeps at most this many weights (frames times targets) in the page.
+const LIVE_FLOATS = 16 << 20;
+
 export class Timeline {
   constructor(root, onFrame) {
     this.root = root;
@@ -13,8 +16,13 @@ export class Timeline {
     this.playing = false;
     this.frame = 0;
     this.selected = new Set();
-    this.play.addEventListener("click", () => (this.playing ? this.pause() : this.start()));
-    this.scrub.addEventListener("input", () => { this.pause(); this.show(+this.scrub.value); });
+    this.live = false;    // a live stream: frames arrive at the end (append)
+    this.follow = false;  // ... and the play head stays on the newest one
+    this.play.addEventListener("click", () => {
+      if (this.live) { this.follow = !this.follow; this.play.textContent = this.follow ? "❚❚" : "▶"; if (this.follow && this.T) this.show(this.T - 1); return; }
+      if (this.playing) this.pause(); else this.start();
+    });
+    this.scrub.addEventListener("input", () => { this.pause(); this.follow = false; if (this.live) this.play.textContent = "▶"; this.show(+this.scrub.value); });
   }
 
   setData(info, weights, K, names) {
@@ -23,9 +31,9 @@ export class Timeline {
     this.K = K;
     this.W = weights;
     this.names = names;
-    this.scrub.max = this.T - 1;
+    this.scrub.max = Math.max(this.T - 1, 0);
     this.root.hidden = false;
-    if (!this.selected.size && weights) {
+    if (!this.selected.size && weights && this.T) {
       // the three targets that move the most, until the user ticks others
       const range = [];
       for (let k = 0; k < K; k++) {
@@ -36,10 +44,43 @@ export class Timeline {
       range.sort((a, b) => b[0] - a[0]).slice(0, 3).forEach(([, k]) => this.selected.add(k));
     }
     // the pose stays as it is until the user plays or scrubs
-    this.frame = Math.min(this.frame, this.T - 1);
+    this.frame = Math.max(Math.min(this.frame, this.T - 1), 0);
     this.scrub.value = this.frame;
-    this.label.textContent = `${this.times[this.frame].toFixed(2)} s · frame ${this.frame + 1}/${this.T}`;
+    this.label.textContent = this.T ? `${this.times[this.frame].toFixed(2)} s · frame ${this.frame + 1}/${this.T}` : "";
     this.draw();
+  }
+
+  // Follow a live stream of K-weight frames (no frames yet).
+  startLive(K, names) {
+    this.setData({ times: [], frames: 0 }, new Float32Array(64 * K), K, names);
+    this.live = true;
+    this.follow = true;
+    this.play.textContent = "❚❚";
+  }
+
+  // A live frame at the end: time t (s), slider weights w (K numbers). The play head follows
+  // it unless the user scrubbed back (play follows again). At most LIVE_FLOATS are kept: past
+  // that the oldest half of the take goes.
+  append(t, w) {
+    const K = this.K;
+    if ((this.T + 1) * K > LIVE_FLOATS) {
+      const drop = this.T >> 1;
+      this.W.copyWithin(0, drop * K, this.T * K);
+      this.times.splice(0, drop);
+      this.T -= drop;
+      this.frame = Math.max(this.frame - drop, 0);
+    }
+    if (this.W.length < (this.T + 1) * K) {
+      const grown = new Float32Array(Math.min(2 * this.W.length, LIVE_FLOATS + K));
+      grown.set(this.W.subarray(0, this.T * K));
+      this.W = grown;
+    }
+    this.W.set(w, this.T * K);
+    this.times.push(t);
+    this.T++;
+    this.scrub.max = this.T - 1;
+    if (this.follow) this.show(this.T - 1);
+    else this.label.textContent = `${this.times[this.frame].toFixed(2)} s · frame ${this.frame + 1}/${this.T} (live: play follows)`;
   }
 
   select(k, on) {
