@@ -88,18 +88,24 @@ class _FoldPaths:
         """``held``: each fold's held-out sums (on all coordinates when ``cols`` picks the CV
         columns, else already on them); ``prior``: (n, len(cols)) on the CV columns."""
         m, n = len(held), prior.shape[0]
-        Z = np.empty(((m + 1) * n, prior.shape[1]))
-        sq = np.empty(m)
-        for g, h in enumerate(held):
-            if cols is None:
-                Z[g * n:(g + 1) * n] = h.AtX
-                sq[g] = h.sq_cols.sum()
-            else:
-                np.take(h.AtX, cols, axis=1, out=Z[g * n:(g + 1) * n])
-                sq[g] = h.sq_cols[cols].sum()
-        Z[m * n:] = prior
-        gram = (Z @ Z.T).reshape(m + 1, n, m + 1, n)  # numpy forms Z Zᵀ as one symmetric product
-        with lsq.one_blas_thread():  # small batched products and eigh: threads would only wait
+        sq = np.array([(h.sq_cols if cols is None else h.sq_cols[cols]).sum() for h in held])
+        idx = np.arange(prior.shape[1]) if cols is None else np.asarray(cols)
+
+        def gram_of(part: np.ndarray) -> np.ndarray:
+            # Z = [H_1; …; H_m; P] on some of the CV columns, and its Z Zᵀ (numpy forms a
+            # product with its own transpose as one symmetric product)
+            Z = np.empty(((m + 1) * n, len(part)))
+            for g, h in enumerate(held):
+                np.take(h.AtX, idx[part], axis=1, out=Z[g * n:(g + 1) * n])
+            np.take(prior, part, axis=1, out=Z[m * n:])
+            return Z @ Z.T
+
+        # the columns split between the cores, each on one-thread BLAS (OpenBLAS's own threads
+        # would spin after the call and slow the next pass over the frames), and the halves added
+        with lsq.one_blas_thread():
+            halves = np.array_split(np.arange(len(idx)), lsq._workers())
+            gram = sum(lsq.parallel_map(gram_of, halves)).reshape(m + 1, n, m + 1, n)
+            # small batched products and eigh: threads would only wait
             self._terms(gram, np.stack([h.AtA for h in held]), sq, fixed)
 
     def _terms(self, gram, Gh, sq, fixed) -> None:

@@ -140,9 +140,32 @@ def _center_chunk(src, off, out, sq):  # pragma: no cover - numba
             sq[j] += x * x
 
 
-def _tasks(groups: np.ndarray, step: int) -> list[tuple[int, int, int]]:
-    """(start, stop, group) chunks of at most ``step`` frames inside the runs of one group."""
-    return [(s, min(e, s + step), k) for s0, e, k in _runs(groups) for s in range(s0, e, step)]
+def _tasks(groups: np.ndarray, step: int, workers: int = 1) -> list[tuple[int, int, int]]:
+    """(start, stop, group) chunks of at most ``step`` frames inside the runs of one group, of
+    near-equal size so that ``workers`` threads get equal work (4,500 frames at step 512 on two
+    threads: ten chunks of 450, not eight of 512 and one of 404)."""
+    runs = list(_runs(groups))
+    total = sum(e - s0 for s0, e, _ in runs)
+    if total == 0:
+        return []
+    size = total / (workers * -(-total // (workers * step)))     # <= step
+    out = []
+    for s0, e, k in runs:
+        cuts = np.linspace(s0, e, int(np.ceil((e - s0) / size - 1e-9)) + 1).round().astype(int)
+        out.extend((int(a), int(b), k) for a, b in zip(cuts[:-1], cuts[1:]) if b > a)
+    return out
+
+
+def _deal(tasks: list, workers: int) -> list[list]:
+    """The tasks dealt to ``workers`` threads, largest first to the least loaded (a fixed
+    assignment for given tasks: the sums do not depend on the timing)."""
+    load = [0] * workers
+    mine: list[list] = [[] for _ in range(workers)]
+    for t in sorted(tasks, key=lambda t: t[0] - t[1]):
+        i = load.index(min(load))
+        mine[i].append(t)
+        load[i] += t[1] - t[0]
+    return [sorted(m) for m in mine]
 
 
 def _accumulate(frames, A, offset, groups, n_groups) -> list[Normal]:
@@ -151,7 +174,7 @@ def _accumulate(frames, A, offset, groups, n_groups) -> list[Normal]:
     off = np.ascontiguousarray(offset, np.float64).reshape(-1)
     flat = frames.reshape(T, -1)
     step = max(1, min(SUM_FRAMES, CHUNK_BYTES // (24 * max(V, 1))))
-    tasks = _tasks(groups, step)
+    tasks = _tasks(groups, step, _workers())
     workers = min(_workers(), len(tasks) // 2) if len(tasks) >= 4 else 1
 
     def run(mine) -> list[Normal]:
@@ -182,10 +205,10 @@ def _accumulate(frames, A, offset, groups, n_groups) -> list[Normal]:
 
     if workers <= 1:
         return run(tasks)
-    # the chunks dealt round-robin to one thread per core (numba and BLAS release the GIL),
+    # the chunks dealt to one thread per core, equal frames each (numba and BLAS release the GIL),
     # each with its own buffer and sums, added in a fixed order: the result does not depend
     # on the timing
-    results = parallel_map(run, [tasks[i::workers] for i in range(workers)])
+    results = parallel_map(run, _deal(tasks, workers))
     out = results[0]
     for more in results[1:]:
         for a, b in zip(out, more):
