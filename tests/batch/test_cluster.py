@@ -22,14 +22,11 @@ PIECES, PIECE, LONG = 24, 30, 250
 
 @pytest.fixture(scope="module")
 def client(distributed):
-    import logging
+    """The LocalCluster a batch starts (blendrig.batch.runner.local_cluster), 2 workers."""
+    from blendrig.batch.runner import local_cluster
 
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=logging.CRITICAL)
-    c = distributed.Client(cluster, set_as_default=False)
-    yield c
-    c.close()
-    cluster.close()
+    with local_cluster(2, 1) as c:
+        yield c
 
 
 @pytest.fixture(scope="module")
@@ -91,6 +88,13 @@ def test_batch_survives_a_killed_worker_and_a_corrupt_take(client, library):
 
     res = run_batch(d / "takes.csv", "solve", client=client, chunk_frames=100, progress=progress)
     assert killed
+    # the restarted worker too was spawned with the batch's allocator settings and no profiler
+    def settings():
+        import dask
+
+        return os.environ.get("MALLOC_MMAP_THRESHOLD_"), dask.config.get("distributed.worker.profile.enabled")
+
+    assert set(client.run(settings).values()) == {(str(32 << 20), False)}
     assert [f["take"] for f in res.failed] == ["corrupt"]
     assert "corrupt.npz" in res.failed[0]["reason"] and "not a readable .npz" in res.failed[0]["reason"]
     assert len(res.done) == PIECES + 2 and not res.skipped
@@ -140,3 +144,46 @@ def test_chunked_lr_on_the_workers(client, tmp_path, grid_rig_maker):
     got = fit_lr_chunked(rig, tmp_path / "cap.npy", W, chunk_frames=30, client=client)
     assert got.ridge == ref.ridge
     np.testing.assert_allclose(got.theta, ref.theta, rtol=0, atol=1e-10)
+
+
+def test_lr_only_and_torch_eval_on_the_workers(client, tmp_path, grid_rig_maker, torch):
+    """``--lr-only`` personalize takes (a memory-mapped .npy and a folder of frames) and
+    ``--backend torch`` eval takes, run by the cluster, give the in-memory results."""
+    from blendrig.evaluate import evaluate
+    from blendrig.io.sequence import load_sequence
+    from blendrig.personalize import fit_lr
+
+    rig = grid_rig_maker(nx=10, ny=8, K=4, seed=6)
+    rng = np.random.default_rng(4)
+    W = rng.uniform(0, 1, (90, rig.K))
+    F = evaluate(rig.replace(deltas=rig.deltas * 1.2), W) + rng.normal(scale=1e-3, size=(90, rig.V, 3))
+    blendrig.save(rig, tmp_path / "face.npz")
+    np.save(tmp_path / "cap.npy", F)
+    (tmp_path / "frames").mkdir()
+    for t in range(90):
+        np.save(tmp_path / "frames" / f"f{t}.npy", F[t])
+    np.savetxt(tmp_path / "cw.csv", np.column_stack([np.arange(90) / 30, W]), delimiter=",",
+               header="time," + ",".join(rig.names), comments="")
+    (tmp_path / "out").mkdir()
+    (tmp_path / "lr.csv").write_text("template,capture,capture_weights,output\n"
+                                     "face.npz,cap.npy,cw.csv,out/a.npz\nface.npz,frames,cw.csv,out/b.npz\n")
+    res = run_batch(tmp_path / "lr.csv", "personalize", client=client, lr_only=True)
+    assert len(res.done) == 2 and not res.failed, res.failed
+    ref = fit_lr(rig, F, W).rig(rig)
+    for name in ("a", "b"):
+        np.testing.assert_allclose(blendrig.load(tmp_path / "out" / f"{name}.npz").deltas, ref.deltas,
+                                   rtol=0, atol=1e-10)
+    # the mode is part of what produced an output: the full pipeline would rerun these takes
+    assert run_batch(tmp_path / "lr.csv", "personalize", client=client, lr_only=True).done == []
+    from blendrig.batch.jobs import prepare
+    from blendrig.batch.manifest import read_manifest
+    from blendrig.batch.records import is_finished
+    from blendrig.batch.runner import state_folder
+
+    m = read_manifest(tmp_path / "lr.csv", "personalize")
+    assert not any(is_finished(state_folder(m), t) for t in prepare(m))
+
+    (tmp_path / "ev.csv").write_text("rig,weights,output\nface.npz,cw.csv,out/e.npz\n")
+    res = run_batch(tmp_path / "ev.csv", "eval", client=client, backend="torch", device="cpu")
+    assert len(res.done) == 1 and not res.failed, res.failed
+    np.testing.assert_allclose(load_sequence(tmp_path / "out" / "e.npz").frames, evaluate(rig, W), rtol=0, atol=1e-12)

@@ -101,3 +101,47 @@ def test_strict_makes_a_failed_take_an_error(d, contract, distributed):
     code, out, err = batch("solve", d / "m.csv", "--workers", "1", "--strict")
     assert contract("batch bad input", code, out, err) == 2
     assert re.search(r"1 of 1 take\(s\) failed \(first: m\.csv line 2: .*bad\.npz.*\); see .*report\.html", err), err
+
+
+def test_a_scheduler_that_never_answers_is_one_line_within_10_s(d, contract, distributed):
+    # 192.0.2.1 (TEST-NET-1) is never routed: the connection hangs instead of being refused
+    (d / "m.csv").write_text("rig,frames,output\nface.npz,t0.npz,out/a.csv\n")
+    t0 = time.monotonic()
+    code, out, err = batch("solve", d / "m.csv", "--scheduler", "tcp://192.0.2.1:8786", "--connect-timeout", "2")
+    assert contract("batch bad input", code, out, err) == 2
+    assert re.search(r"cannot reach the Dask scheduler at tcp://192\.0\.2\.1:8786 within 2 s", err), err
+    assert time.monotonic() - t0 < 10
+
+
+MODE_CASES = [
+    ("solve", "rig,frames,output,options\nface.npz,t0.npz,out/a.csv,--rigid\n", ["--backend", "torch"],
+     r"m\.csv line 2: --backend torch solves all vertices with the limits and --l2; this take uses --rigid"),
+    ("solve", "rig,frames,output\nface.npz,t0.npz,out/a.csv\n", ["--lr-only"],
+     r"--lr-only is for batch personalize; got batch solve"),
+    ("solve", "rig,frames,output\nface.npz,t0.npz,out/a.csv\n", ["--device", "cuda"],
+     r"--device cuda is for --backend torch"),
+    ("personalize", "template,capture,output\nface.npz,t0.npy,out/me.npz\n", [],
+     r"m\.csv line 2: a \.npy capture is read chunk by chunk by --lr-only only"),
+    ("personalize", "template,capture,output,options\nface.npz,t0.npy,out/me.npz,--autoencoder 5\n", ["--lr-only"],
+     r"m\.csv line 2: --autoencoder needs the full pipeline"),
+    ("solve", "rig,frames,output\nface.npz,t0.npz,out/a.csv\n", ["--backend", "cuda"],
+     r"argument --backend: invalid choice: 'cuda'"),
+]
+
+
+@pytest.mark.parametrize("kind,text,extra,match", MODE_CASES, ids=[c[3][:40] for c in MODE_CASES])
+def test_modes_the_takes_cannot_run_are_one_line(d, kind, text, extra, match, contract):
+    np.save(d / "t0.npy", np.zeros((4, 30, 3)))
+    (d / "m.csv").write_text(text)
+    code, out, err = batch(kind, d / "m.csv", "--workers", "1", *extra)
+    assert contract("batch bad input", code, out, err) == 2
+    assert re.search(match, err), err
+    assert not list((d / "out").iterdir())
+
+
+def test_a_json_manifest_missing_keys_is_one_line(d, contract):
+    (d / "m.json").write_text('{"takes": [{"rig": "face.npz", "frames": "t0.npz", "output": "out/a.csv"}, '
+                              '{"rig": "face.npz", "output": "out/b.csv"}]}')
+    code, out, err = batch("solve", d / "m.json", "--workers", "1")
+    assert contract("batch bad input", code, out, err) == 2
+    assert re.search(r"m\.json take 2: missing frames; a solve manifest needs columns rig, frames, output", err), err

@@ -3,7 +3,9 @@
 * :func:`run_batch` runs a manifest (:mod:`.manifest`) of solve / eval / personalize /
   transfer takes on a Dask ``LocalCluster`` or an existing scheduler, one task per take, with
   resume records (:mod:`.records`) and a JSON + HTML report (``blendrig batch``);
+* a worker keeps the rigs it loaded and computes each take on one thread (:mod:`.worker`);
 * long solve takes are split by frames and solved on several workers (:mod:`.chunked`);
+* ``--backend torch`` (eval, solve) and ``--lr-only`` (personalize) (:mod:`.modes`);
 * :func:`fit_lr_chunked` is personalization's linear regression (paper 000 §3.1.1) as a
   reduction of the normal sums over frame chunks, for captures larger than memory
   (:mod:`.lr`, :mod:`.frames`);

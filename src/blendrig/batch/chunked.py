@@ -1,4 +1,4 @@
-"""A long take solved frame-parallel: its frames cut into chunks, one task per chunk.
+"""Solve takes on a worker: a whole take in one task, or a long one frame-parallel in chunks.
 
 Every frame of ``blendrig solve`` is an independent fit (paper 001 §5.2; the rigid alignment of
 ``--rigid`` is per frame too), so a take's chunks can be solved on different workers and put
@@ -6,9 +6,12 @@ back together; what needs the whole take (``--smooth``, the per-frame CSV, the s
 one last task, as ``blendrig solve`` runs it. The frames come from a memory-mapped ``.npy`` or
 ``.npz`` (:mod:`blendrig.batch.frames`): each chunk task reads only its own frames.
 
-:func:`chunk_bounds` says where the cuts are; :func:`solve_part` solves one chunk;
-:func:`finish_solve` assembles and writes the take (it gives the same output as the take solved
-in one piece).
+:func:`solve_take` runs a whole take as ``blendrig solve`` does, with the worker's kept rig
+(:func:`blendrig.batch.worker.cached_rig`); :func:`chunk_bounds` says where a long take's cuts
+are; :func:`solve_part` solves one chunk; :func:`finish_solve` assembles and writes the take (the
+same output as the take solved in one piece). With ``take.extra["backend"] == "torch"`` the
+frames are solved by :func:`blendrig.batch.torch_backend.solve_torch` on
+``take.extra["device"]`` (linear rigs, all vertices, the limits and ``--l2``).
 """
 
 from __future__ import annotations
@@ -20,12 +23,11 @@ import numpy as np
 from ..errors import BlendrigError
 from .jobs import Take, _where, failure, parse
 
-__all__ = ["chunk_bounds", "solve_part", "finish_solve", "DEFAULT_CHUNK_FRAMES"]
+__all__ = ["chunk_bounds", "solve_take", "solve_part", "finish_solve", "DEFAULT_CHUNK_FRAMES"]
 
 #: Frames per chunk of a long solve take (a take longer than this is split). About 2 s of
 #: work per chunk on the ICT face: long enough that Dask's per-task cost (milliseconds) is noise.
 DEFAULT_CHUNK_FRAMES = 2000
-_RIG: dict = {}
 
 
 def chunk_bounds(T: int, chunk: int) -> list[tuple[int, int]]:
@@ -39,15 +41,10 @@ def chunk_bounds(T: int, chunk: int) -> list[tuple[int, int]]:
 
 
 def _rig(args):
-    """The take's rig, loaded once per worker process (chunks of one take share it)."""
-    from ..cli._common import load_rig
+    """The take's rig, loaded once per worker process (takes and chunks of one rig share it)."""
+    from .worker import cached_rig
 
-    st = args.rig.stat()
-    key = (str(args.rig.resolve()), st.st_mtime_ns, st.st_size, args.neutral)
-    if key not in _RIG:
-        _RIG.clear()
-        _RIG[key] = load_rig(args.rig, args.neutral)
-    return _RIG[key]
+    return cached_rig(args.rig, args.neutral)
 
 
 def _setup(args):
@@ -73,27 +70,99 @@ def _setup(args):
     return rig, markers, src, rigid, info
 
 
+def _solve(take: Take, args, rig, frames, markers, rigid, start: int = 0) -> dict:
+    """The per-frame arrays of frames solved by the take's backend (``start``: the first frame's
+    index in the take)."""
+    from ..solve import solve_weights
+
+    if take.extra.get("backend", "numpy") == "torch":
+        return _solve_torch(take, args, rig, frames, start)
+    res = solve_weights(rig, frames, bounds=not args.no_bounds, l2=args.l2, l1=args.l1,
+                        vertex_ids=markers, rigid=rigid, nan=args.nan)
+    hp = res.head_pose
+    return {"start": start, "stop": start + len(frames), "weights": np.asarray(res.weights, np.float64),
+            "rmse": np.asarray(res.rmse, float), "max_error": np.asarray(res.max_error, float),
+            "skipped": np.asarray(res.skipped, np.int64) + start, "method": res.method,
+            "head": None if hp is None else (np.asarray(hp.rotation), np.asarray(hp.translation),
+                                             np.asarray(hp.scale))}
+
+
+def _solve_torch(take: Take, args, rig, frames, start: int) -> dict:
+    from ..solve import frame_errors
+    from ..solve.linear import check_nan
+    from .torch_backend import solve_torch
+
+    F = np.asarray(frames)
+    bad = ~np.isfinite(F.reshape(len(F), -1)).all(axis=1)
+    skipped = check_nan(bad, args.nan)
+    W = np.full((len(F), rig.K), np.nan)
+    ok = np.flatnonzero(~bad)
+    if ok.size:
+        W[ok], _ = solve_torch(rig, F[ok], bounds=not args.no_bounds, l2=args.l2,
+                               device=take.extra.get("device", "cpu"))
+    rmse, worst = frame_errors(rig, F, W)
+    return {"start": start, "stop": start + len(F), "weights": W, "rmse": np.asarray(rmse, float),
+            "max_error": np.asarray(worst, float), "skipped": np.asarray(skipped, np.int64) + start,
+            "method": f"torch ({take.extra.get('device', 'cpu')})", "head": None}
+
+
+def solve_take(take: Take) -> dict:
+    """Run a whole solve take (on a worker) as ``blendrig solve`` runs it, with the worker's kept
+    rig; the outcome dict of :func:`blendrig.batch.jobs.run_take`."""
+    from .jobs import execute
+    from .worker import compute_threads
+
+    t0 = time.perf_counter()
+    if take.error:
+        return {"status": "failed", "reason": take.error, "seconds": 0.0, "warnings": [], "worker": _where()}
+    caught: list = []
+    try:
+        with compute_threads():
+            result = execute("solve", take.argv, caught, func=lambda args: _whole(take, args))
+    except Exception as exc:  # the take fails alone; its reason goes into the report
+        return {"status": "failed", "reason": failure(exc), "seconds": time.perf_counter() - t0,
+                "warnings": caught, "worker": _where()}
+    return {"status": "done", "result": result, "seconds": time.perf_counter() - t0, "warnings": caught,
+            "worker": _where()}
+
+
+def _whole(take: Take, args) -> dict:
+    """cli/solve.py run_solve's reading and solving (the rest is :func:`_write`)."""
+    from ..cli.solve import MARKER_KEYS, UserError, _rigid_ids, read_ids
+    from ..io.sequence import load_sequence
+
+    if args.rigid_vertices is not None and not args.rigid:
+        raise UserError("--rigid-vertices needs --rigid")
+    if args.scale and not args.rigid:
+        raise UserError("--scale needs --rigid")
+    rig = _rig(args)
+    markers = read_ids(args.markers, "marker", MARKER_KEYS) if args.markers else None
+    evaluated = args.frames.suffix.lower() in (".glb", ".gltf")
+    seq = load_sequence(args.frames, rig=rig if markers is None or evaluated else None)
+    rigid, info = False, None
+    if args.rigid:
+        ids, source = _rigid_ids(args, rig, markers)
+        rigid = {"vertex_ids": ids, "scale": bool(args.scale)}
+        info = {"count": int(len(ids)), "source": source}
+    part = _solve(take, args, rig, seq.frames, markers, rigid)
+    return _write(args, [part], rig, markers, info, seq.times, lambda: seq.frames)
+
+
 def solve_part(take: Take, start: int, stop: int) -> dict:
     """Solve frames ``start:stop`` of a solve take (on a worker): the per-frame arrays, or
     ``{"error": reason}``."""
-    from ..solve import solve_weights
+    from .worker import compute_threads
 
     t0 = time.perf_counter()
     try:
         args = parse("solve", take.argv)
         rig, markers, src, rigid, _ = _setup(args)
         frames = src.read(start, stop)
-        res = solve_weights(rig, frames, bounds=not args.no_bounds, l2=args.l2, l1=args.l1,
-                            vertex_ids=markers, rigid=rigid, nan=args.nan)
+        with compute_threads():
+            part = _solve(take, args, rig, frames, markers, rigid, start)
     except Exception as exc:  # reported by finish_solve as the take's failure
         return {"error": failure(exc), "start": start, "stop": stop}
-    hp = res.head_pose
-    return {"start": start, "stop": stop, "weights": np.asarray(res.weights, np.float64),
-            "rmse": np.asarray(res.rmse, float), "max_error": np.asarray(res.max_error, float),
-            "skipped": np.asarray(res.skipped, np.int64) + start, "method": res.method,
-            "head": None if hp is None else (np.asarray(hp.rotation), np.asarray(hp.translation),
-                                             np.asarray(hp.scale)),
-            "seconds": time.perf_counter() - t0, "worker": _where()}
+    return {**part, "seconds": time.perf_counter() - t0, "worker": _where()}
 
 
 def finish_solve(take: Take, *parts: dict) -> dict:
@@ -108,7 +177,7 @@ def finish_solve(take: Take, *parts: dict) -> dict:
     from .jobs import execute
 
     try:
-        result = execute("solve", take.argv, caught, func=lambda args: _write(args, parts))
+        result = execute("solve", take.argv, caught, func=lambda args: _finish(args, parts))
     except Exception as exc:
         return {"status": "failed", "reason": failure(exc), "seconds": time.perf_counter() - t0,
                 "warnings": caught, "worker": _where()}
@@ -117,23 +186,29 @@ def finish_solve(take: Take, *parts: dict) -> dict:
             "worker": _where(), "chunks": len(parts)}
 
 
-def _write(args, parts) -> dict:
-    """The rest of ``blendrig solve`` (cli/solve.py run_solve) on the assembled chunks."""
+def _finish(args, parts) -> dict:
+    from .frames import read_npz_member
+
+    rig, markers, src, _, rigid_info = _setup(args)
+    times = read_npz_member(args.frames, "times") if src.kind == "npz" else None
+    return _write(args, parts, rig, markers, rigid_info, times, src.read)
+
+
+def _write(args, parts, rig, markers, rigid_info, times_arr, read_frames) -> dict:
+    """The rest of ``blendrig solve`` (cli/solve.py run_solve) on the solved parts;
+    ``read_frames()`` gives the take's frames (only ``--smooth`` reads them again)."""
     from ..cli.solve import _smooth, _summary, _times, write_per_frame, write_weights
     from ..solve import frame_errors, head_channels
     from ..solve.head import remove_head_motion
     from ..transform import Similarity, rotation_angle
-    from .frames import read_npz_member
 
     start = time.perf_counter()
-    rig, markers, src, _, rigid_info = _setup(args)
     parts = sorted(parts, key=lambda p: p["start"])
     W = np.concatenate([p["weights"] for p in parts])
     rmse = np.concatenate([p["rmse"] for p in parts])
     worst = np.concatenate([p["max_error"] for p in parts])
     skipped = [int(i) for p in parts for i in p["skipped"]]
     T = len(W)
-    times_arr = read_npz_member(args.frames, "times") if src.kind == "npz" else None
     times = _times(T, times_arr, args.fps)
     head = None
     channels = {}
@@ -144,7 +219,7 @@ def _write(args, parts) -> dict:
         bounded = not args.no_bounds
         W = _smooth(args, W, times, rig, bounded)
         W[np.asarray(skipped, np.int64)] = np.nan
-        frames = src.read()
+        frames = read_frames()
         seen = frames if head is None else remove_head_motion(frames, head)
         rmse, worst = frame_errors(rig, seen, W, vertex_ids=markers)
     kind = write_weights(rig, args.output, times, W, channels, source=None if args.rebuild else args.rig)

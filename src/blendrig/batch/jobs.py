@@ -1,9 +1,11 @@
 """One take of a batch: the command line it stands for, checked on the client, run on a worker.
 
-A take of ``blendrig batch solve`` is exactly ``blendrig solve`` with that take's inputs, output
-and options: its options are parsed by the command's own parser (so a batch accepts what the
-command accepts, and a bad option is refused before any take runs), and the worker calls the
-command's own function. The outputs are written by the command, atomically.
+A take of ``blendrig batch eval`` is exactly ``blendrig eval`` with that take's inputs, output and
+options: its options are parsed by the command's own parser (so a batch accepts what the command
+accepts, and a bad option is refused before any take runs), and the worker calls the command's
+own function. The outputs are written by the command, atomically. Solve takes run
+``blendrig solve``'s steps with the worker's kept rig (:mod:`blendrig.batch.chunked`), and the
+batch's own modes (``--backend torch``, ``--lr-only``) are in :mod:`blendrig.batch.modes`.
 """
 
 from __future__ import annotations
@@ -247,14 +249,28 @@ def run_take(take: Take) -> dict:
     start = time.perf_counter()
     if take.error:
         return {"status": "failed", "reason": take.error, "seconds": 0.0, "warnings": [], "worker": _where()}
+    from .worker import compute_threads
+
     caught: list = []
     try:
-        result = execute(take.command, take.argv, caught)
+        with compute_threads():
+            result = execute(take.command, take.argv, caught, func=_mode(take))
     except Exception as exc:  # the take fails alone; its reason goes into the report
         return {"status": "failed", "reason": failure(exc), "seconds": time.perf_counter() - start,
                 "warnings": caught, "worker": _where()}
     return {"status": "done", "result": result, "seconds": time.perf_counter() - start,
             "warnings": caught, "worker": _where()}
+
+
+def _mode(take: Take):
+    """The batch's own function for a take (:mod:`blendrig.batch.modes`), or None: the command's."""
+    from . import modes
+
+    if take.command == "eval" and take.extra.get("backend") == "torch":
+        return modes.eval_torch(take.extra.get("device", "cpu"))
+    if take.command == "personalize" and take.extra.get("lr_only"):
+        return modes.lr_only
+    return None
 
 
 def execute(command: str, argv, caught: list | None = None, func=None) -> dict:

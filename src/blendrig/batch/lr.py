@@ -145,7 +145,5 @@ def fit_lr_chunked(template: Rig, frames, weights, *, names=None, ridge="auto", 
     offset = np.asarray(template.neutral, np.float64)
     groups, n = fold_layout(rows, T, folds)
     parts = normal_sums(src, A, offset, groups, n, chunk_frames=chunk_frames, client=client)
-    # fit_lr reads the frames only to form these sums: given them, it never touches the frames,
-    # so a zero-stride stand-in of the capture's shape is all it gets
-    stand_in = np.broadcast_to(np.zeros((1, 1, 1)), (T, V, 3))
-    return fit_lr(template, stand_in, W, ridge=ridge, train=rows, normals=parts, tie=tie, folds=folds)
+    # given the per-block sums, fit_lr needs no frames at all
+    return fit_lr(template, None, W, ridge=ridge, train=rows, normals=parts, tie=tie, folds=folds)

@@ -46,8 +46,11 @@ def fingerprint(take: Take) -> dict:
     """What produced a take's outputs (see the module docstring)."""
     from .. import __version__
 
-    return {"version": RECORD_VERSION, "blendrig": __version__, "command": take.command,
-            "argv": list(take.argv), "inputs": {p: _stat(p) for p in take.inputs}}
+    out = {"version": RECORD_VERSION, "blendrig": __version__, "command": take.command,
+           "argv": list(take.argv), "inputs": {p: _stat(p) for p in take.inputs}}
+    if take.extra.get("lr_only"):  # another rig than the full pipeline's (a backend is not)
+        out["mode"] = "lr-only"
+    return out
 
 
 def output_state(take: Take) -> dict:

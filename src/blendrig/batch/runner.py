@@ -12,19 +12,20 @@ report and the others go on. Finished takes leave a resume record
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import BlendrigError, MissingDependencyError
-from .chunked import DEFAULT_CHUNK_FRAMES, chunk_bounds, finish_solve, solve_part
+from .chunked import DEFAULT_CHUNK_FRAMES, chunk_bounds, finish_solve, solve_part, solve_take
 from .jobs import Take, failure, prepare, run_take
 from .manifest import Manifest, read_manifest
 from .records import is_finished, write_record
 from .report import write_report
 
-__all__ = ["BatchResult", "run_batch", "connect", "CONNECT_TIMEOUT", "state_folder"]
+__all__ = ["BatchResult", "run_batch", "connect", "local_cluster", "CONNECT_TIMEOUT", "state_folder"]
 
 #: Seconds to wait for an existing scheduler before giving up (a clear message, not a hang).
 CONNECT_TIMEOUT = 5.0
@@ -81,15 +82,30 @@ def connect(scheduler: str, timeout: float = CONNECT_TIMEOUT):
                             f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
 
 
-def _local(workers: int, threads: int, memory_limit):
+@contextlib.contextmanager
+def local_cluster(workers: int, threads: int, memory_limit="auto"):
+    """A client of a LocalCluster of ``workers`` processes of ``threads`` threads, set up for
+    batch work (:func:`blendrig.batch.worker.worker_env` and :func:`~blendrig.batch.worker.
+    cluster_config`; the config holds while the cluster lives, so a worker restarted after a
+    crash gets it too); closed on exit."""
+    import dask
+
+    from .worker import cluster_config, worker_env
+
     distributed = _distributed()
-    cluster = distributed.LocalCluster(
-        n_workers=int(workers), threads_per_worker=int(threads), processes=True,
-        dashboard_address=None, silence_logs=logging.CRITICAL, memory_limit=memory_limit,
-        # numba's threads per worker follow the worker's threads (distributed already holds
-        # BLAS/OpenMP at one thread per worker process)
-        env={"NUMBA_NUM_THREADS": str(int(threads))})
-    return cluster, distributed.Client(cluster, set_as_default=False)
+    with dask.config.set(cluster_config()):
+        cluster = distributed.LocalCluster(
+            n_workers=int(workers), threads_per_worker=int(threads), processes=True,
+            dashboard_address=None, silence_logs=logging.CRITICAL, memory_limit=memory_limit,
+            env=worker_env(threads))  # numba's pool and the allocator (see blendrig.batch.worker)
+        try:
+            client = distributed.Client(cluster, set_as_default=False)
+            try:
+                yield client
+            finally:
+                client.close()
+        finally:
+            cluster.close()
 
 
 def _submit(client, take: Take, chunk_frames: int):
@@ -97,10 +113,24 @@ def _submit(client, take: Take, chunk_frames: int):
     chunked = take.command == "solve" and take.frames is not None and (
         take.frames > chunk_frames or str(take.argv[1]).lower().endswith(".npy"))
     if not chunked:
-        return client.submit(run_take, take, pure=False, key=f"take-{take.index}-{time.time_ns()}")
+        func = solve_take if take.command == "solve" else run_take
+        return client.submit(func, take, pure=False, key=f"take-{take.index}-{time.time_ns()}")
     parts = [client.submit(solve_part, take, a, b, pure=False, key=f"chunk-{take.index}-{a}-{time.time_ns()}")
              for a, b in chunk_bounds(take.frames, chunk_frames)]
     return client.submit(finish_solve, take, *parts, pure=False, key=f"finish-{take.index}-{time.time_ns()}")
+
+
+def _size(take: Take) -> int:
+    """Bytes of a take's inputs: its work, roughly (takes of one rig differ by their frames)."""
+    import os
+
+    total = 0
+    for p in take.inputs:
+        try:
+            total += os.stat(p).st_size
+        except OSError:
+            pass
+    return total
 
 
 def _row(take: Take, status: str, outcome: dict | None = None) -> dict:
@@ -110,9 +140,49 @@ def _row(take: Take, status: str, outcome: dict | None = None) -> dict:
             "worker": o.get("worker"), "warnings": o.get("warnings") or [], "chunks": o.get("chunks")}
 
 
+def _run(client, todo: list, folder: Path, rows: dict, chunk_frames: int, progress, count: int, total: int,
+         workers: int) -> int:
+    """Submit ``todo`` to ``client`` and gather the outcomes into ``rows`` (records written as
+    takes finish); the number of workers that ran them."""
+    from distributed import as_completed
+
+    futures: dict = {}
+    try:
+        n_workers = len(client.scheduler_info().get("workers", {})) or int(workers)
+        # the largest takes first: the batch does not end on one long take on one worker
+        # while the others wait (Dask runs the tasks in the order they are submitted)
+        todo.sort(key=lambda t: -_size(t))
+        futures = {_submit(client, t, chunk_frames): t for t in todo}
+        for fut in as_completed(list(futures), loop=client.loop):
+            take = futures.pop(fut)
+            try:
+                outcome = fut.result()
+            except Exception as exc:  # KilledWorker (every retry's worker died), cancelled...
+                outcome = {"status": "failed", "reason": failure(exc)}
+            # released at once: a result still held on a worker that dies later would be
+            # recomputed by Dask, writing the take's outputs again after its record
+            fut.release()
+            message = None
+            if outcome.get("status") == "done":
+                write_record(folder, take, outcome)
+                rows[take.index] = _row(take, "done", outcome)
+            else:
+                rows[take.index] = _row(take, "failed", outcome)
+                message = f"{take.where}: failed: {outcome.get('reason')}"
+            count += 1
+            if progress is not None:
+                progress(count, total, message)
+    except BaseException:
+        for fut in futures:
+            fut.cancel()
+        raise
+    return n_workers
+
+
 def run_batch(manifest, command: str | None = None, *, state=None, workers: int = 2, threads: int = 1,
               scheduler: str | None = None, client=None, chunk_frames: int = DEFAULT_CHUNK_FRAMES,
-              progress=None, connect_timeout: float = CONNECT_TIMEOUT, memory_limit="auto") -> BatchResult:
+              progress=None, connect_timeout: float = CONNECT_TIMEOUT, memory_limit="auto",
+              backend: str = "numpy", device: str = "cpu", lr_only: bool = False) -> BatchResult:
     """Run every take of ``manifest`` that is not finished (see the module docstring).
 
     Parameters
@@ -132,6 +202,11 @@ def run_batch(manifest, command: str | None = None, *, state=None, workers: int 
         chunks solved in parallel.
     progress : callable, optional
         ``progress(done, total, message=None)`` after each take (message: a failure's line).
+    backend, device : str
+        ``"torch"`` runs eval's and solve's arithmetic in PyTorch on ``device`` ("cpu", "cuda",
+        "cuda:N", "auto"; see :mod:`blendrig.batch.modes`); default NumPy.
+    lr_only : bool
+        personalize takes fit the LR only, from captures read chunk by chunk (larger than memory).
 
     Returns
     -------
@@ -148,7 +223,10 @@ def run_batch(manifest, command: str | None = None, *, state=None, workers: int 
         if command is None:
             raise BlendrigError("run_batch(path) needs command= (solve, eval, personalize or transfer)")
         manifest = read_manifest(manifest, command)
-    takes = prepare(manifest)
+    from .modes import apply_modes
+
+    takes = apply_modes(prepare(manifest), manifest.command, backend=backend, device=device,
+                        lr_only=lr_only, local=client is None and scheduler is None)
     folder = state_folder(manifest, state)
     rows: dict[int, dict] = {}
     todo = []
@@ -162,48 +240,16 @@ def run_batch(manifest, command: str | None = None, *, state=None, workers: int 
     n_workers = 0
     if progress is not None:
         progress(count, total)
+    given = client is not None
     if todo:
-        own = client is None
-        cluster = None
-        if own:
-            if scheduler is not None:
-                client = connect(scheduler, connect_timeout)
-            else:
-                cluster, client = _local(workers, threads, memory_limit)
-        futures: dict = {}
-        try:
-            n_workers = len(client.scheduler_info().get("workers", {})) or int(workers)
-            futures = {_submit(client, t, int(chunk_frames)): t for t in todo}
-            from distributed import as_completed
-
-            for fut in as_completed(list(futures), loop=client.loop):
-                take = futures.pop(fut)
-                try:
-                    outcome = fut.result()
-                except Exception as exc:  # KilledWorker (every retry's worker died), cancelled...
-                    outcome = {"status": "failed", "reason": failure(exc)}
-                # released at once: a result still held on a worker that dies later would be
-                # recomputed by Dask, writing the take's outputs again after its record
-                fut.release()
-                message = None
-                if outcome.get("status") == "done":
-                    write_record(folder, take, outcome)
-                    rows[take.index] = _row(take, "done", outcome)
+        with contextlib.ExitStack() as stack:
+            if client is None:
+                if scheduler is not None:
+                    client = connect(scheduler, connect_timeout)
+                    stack.callback(client.close)
                 else:
-                    rows[take.index] = _row(take, "failed", outcome)
-                    message = f"{take.where}: failed: {outcome.get('reason')}"
-                count += 1
-                if progress is not None:
-                    progress(count, total, message)
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
-        finally:
-            if own:
-                client.close()
-                if cluster is not None:
-                    cluster.close()
+                    client = stack.enter_context(local_cluster(workers, threads, memory_limit))
+            n_workers = _run(client, todo, folder, rows, int(chunk_frames), progress, count, total, workers)
     ordered = [rows[t.index] for t in takes]
     seconds = time.perf_counter() - t0
     failed = [{k: r[k] for k in ("take", "where", "output", "reason")} for r in ordered if r["status"] == "failed"]
@@ -211,7 +257,7 @@ def run_batch(manifest, command: str | None = None, *, state=None, workers: int 
                "done": sum(r["status"] == "done" for r in ordered),
                "skipped": sum(r["status"] == "skipped" for r in ordered), "failed": len(failed),
                "seconds": round(seconds, 3), "workers": n_workers,
-               "scheduler": scheduler or ("existing client" if client is not None and n_workers else "LocalCluster")}
+               "scheduler": scheduler or ("existing client" if given else "LocalCluster")}
     js, page = write_report(folder, summary, ordered)
     return BatchResult([r["output"] for r in ordered if r["status"] == "done"],
                        [r["output"] for r in ordered if r["status"] == "skipped"], failed, page, js,

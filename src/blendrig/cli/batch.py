@@ -47,12 +47,33 @@ def register(subparsers) -> None:
             changed. A take that fails does not stop the others; every take's outcome is in
             report.json and report.html in the state folder. The exit status is 0 when the
             batch ran (failed takes are listed in --json and the report; --strict makes any
-            failure an error).
+            failure an error). Each worker process keeps the last rigs it loaded (a take of
+            the same rig file does not read it again) and computes every take on one thread:
+            the workers are the parallelism (--threads runs that many takes at once per
+            worker).
+
+            --backend torch runs eval's and solve's arithmetic in PyTorch (the [learn] extra)
+            on --device cpu, cuda, cuda:N or auto, for linear rigs: eval's frames (.npz or
+            folder OUT; a glb OUT holds curves and is written as by `blendrig eval`), and the
+            bounded solve on all vertices with --l2 (no --l1, --markers or --rigid). The
+            results equal NumPy's to rounding. With --scheduler the workers check the device.
+
+            --lr-only (batch personalize) fits personalization's linear regression only (paper
+            000 §3.1.1, the ridge cross-validated as `blendrig personalize` does) from a
+            capture read chunk by chunk, so a session larger than memory works: `capture` is
+            a memory-mapped .npy (T,V,3), a sequence .npz (with weights and names, or a
+            capture_weights column; an uncompressed one is memory-mapped, a compressed one read
+            whole) or a folder of .npy/OBJ/PLY frames. It writes the LR rig; takes may set --ridge, --exclude (frame indices,
+            'paper' or 'none'; 'auto' needs the whole capture and means none here), --heldout,
+            --rebuild. Without --lr-only each take is the full `blendrig personalize`
+            (in memory).
         """,
         examples=[
             "blendrig batch solve takes.csv --workers 4 --json",
             "blendrig batch eval library.json --scheduler tcp://10.0.0.5:8786",
             "blendrig batch personalize sessions.csv --state runs/sessions --strict",
+            "blendrig batch personalize long_sessions.csv --lr-only --workers 2",
+            "blendrig batch solve takes.csv --backend torch --device cuda",
         ],
     )
     p.add_argument("kind", metavar="COMMAND", choices=KINDS, help="solve, personalize, eval or transfer")
@@ -68,6 +89,13 @@ def register(subparsers) -> None:
                    help="folder of the resume records and the report (default MANIFEST.batch)")
     p.add_argument("--chunk-frames", type=count, default=None, metavar="N",
                    help="split solve takes longer than N frames across workers (default 2000)")
+    p.add_argument("--backend", choices=("numpy", "torch"), default="numpy",
+                   help="eval and solve arithmetic: NumPy (default) or PyTorch (the [learn] extra)")
+    p.add_argument("--device", default="cpu", metavar="cpu|cuda|cuda:N|auto",
+                   help="the device of --backend torch (default cpu; auto: CUDA when present)")
+    p.add_argument("--lr-only", action="store_true",
+                   help="batch personalize: the LR rig only, from captures read chunk by chunk "
+                        "(.npy, .npz, a folder of frames; larger than memory)")
     p.add_argument("--strict", action="store_true",
                    help="exit with status 2 (one line naming the report) when any take failed")
 
@@ -84,7 +112,8 @@ def run(args: argparse.Namespace) -> dict:
     with progress_bar(args, len(manifest.rows), f"batch {args.kind}", unit="take", min_total=1) as bar:
         res = run_batch(manifest, state=state, workers=args.workers, threads=args.threads,
                         scheduler=args.scheduler, chunk_frames=args.chunk_frames or DEFAULT_CHUNK_FRAMES,
-                        progress=bar, connect_timeout=args.connect_timeout)
+                        progress=bar, connect_timeout=args.connect_timeout, backend=args.backend,
+                        device=args.device, lr_only=args.lr_only)
     for f in res.failed[:20]:
         note(args, f"note: {f['where']} ({f['take']}) failed: {f['reason']}")
     if len(res.failed) > 20:
