@@ -95,9 +95,10 @@ class _FoldPaths:
             # Z = [H_1; …; H_m; P] on some of the CV columns, and its Z Zᵀ (numpy forms a
             # product with its own transpose as one symmetric product)
             Z = np.empty(((m + 1) * n, len(part)))
+            sel = idx[part]
             for g, h in enumerate(held):
-                np.take(h.AtX, idx[part], axis=1, out=Z[g * n:(g + 1) * n])
-            np.take(prior, part, axis=1, out=Z[m * n:])
+                Z[g * n:(g + 1) * n] = h.AtX[:, sel]
+            Z[m * n:] = prior[:, part]
             return Z @ Z.T
 
         # the columns split between the cores, each on one-thread BLAS (OpenBLAS's own threads
