@@ -84,11 +84,9 @@ def capture_extra():
 
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_makereport(item, call):
-    # Under CI a skip from anywhere else (a bare pytest.skip, importorskip, a skip mark) fails,
-    # except a `gpu` test's: CI's machines have no CUDA GPU (hardware, not a package or data a
-    # set-up could provide), and a GPU check cannot pass there by running on the CPU.
+    # Under CI a skip from anywhere else (a bare pytest.skip, importorskip, a skip mark) fails.
     rep = yield
-    if IN_CI and rep.skipped and not hasattr(rep, "wasxfail") and item.get_closest_marker("gpu") is None:
+    if IN_CI and rep.skipped and not hasattr(rep, "wasxfail"):
         reason = rep.longrepr[2] if isinstance(rep.longrepr, tuple) else str(rep.longrepr)
         rep.outcome = "failed"
         rep.longrepr = (f"CI=true, so this does not skip: {reason} "

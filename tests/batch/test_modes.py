@@ -94,16 +94,23 @@ def test_the_torch_backend_solves_and_evaluates_as_numpy(folder, torch):
 
 
 @pytest.mark.gpu
-def test_the_torch_backend_on_a_gpu(folder, torch):
-    """Runs only where CUDA is present; elsewhere it is skipped, also under CI (tests/batch/conftest.py)."""
-    if not torch.cuda.is_available():
-        pytest.skip("no CUDA GPU here: the GPU check of the torch backend runs where there is one")
+def test_the_torch_backend_on_a_gpu_or_the_reason_why_not(folder, torch):
+    """Where CUDA is present the solve runs on it and equals NumPy's; where it is not (these
+    machines, CI), --device cuda is refused up front with the reason and --device auto runs on
+    the CPU. Never a skip: under CI=true this test proves one or the other."""
     d = folder["d"]
-    (tt,) = _takes(d, "solve", "rig,frames,output\nface.npz,take.npz,out/gpu.csv\n", backend="torch", device="cuda")
-    assert solve_take(tt)["status"] == "done"
     ref = blendrig.solve_weights(folder["rig"], np.delete(folder["F"], 7, 0)).weights
-    got = blendrig.load_weights(d / "out" / "gpu.csv").weights
-    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
+    if torch.cuda.is_available():
+        (tt,) = _takes(d, "solve", "rig,frames,output\nface.npz,take.npz,out/gpu.csv\n", backend="torch", device="cuda")
+        assert solve_take(tt)["status"] == "done"
+        np.testing.assert_allclose(blendrig.load_weights(d / "out" / "gpu.csv").weights, ref, rtol=0, atol=1e-9)
+        return
+    with pytest.raises(BlendrigError, match=r"device 'cuda': no CUDA GPU is available here \(use 'cpu' or 'auto'\)"):
+        _takes(d, "solve", "rig,frames,output\nface.npz,take.npz,out/gpu.csv\n", backend="torch", device="cuda")
+    assert not (d / "out" / "gpu.csv").exists()
+    (tt,) = _takes(d, "solve", "rig,frames,output\nface.npz,take.npz,out/auto.csv\n", backend="torch", device="auto")
+    assert solve_take(tt)["status"] == "done"
+    np.testing.assert_allclose(blendrig.load_weights(d / "out" / "auto.csv").weights, ref, rtol=0, atol=1e-9)
 
 
 def test_lr_only_is_the_in_memory_lr(tmp_path, grid_rig_maker):
