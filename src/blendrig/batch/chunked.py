@@ -47,16 +47,22 @@ def _rig(args):
     return cached_rig(args.rig, args.neutral)
 
 
-def _setup(args):
-    from ..cli.solve import MARKER_KEYS, UserError, _rigid_ids, read_ids
-    from .frames import open_frames
+def _rig_and_markers(args):
+    """`blendrig solve`'s checks of --rigid's companions, the rig and the marker ids."""
+    from ..cli.solve import MARKER_KEYS, UserError, read_ids
 
     if args.rigid_vertices is not None and not args.rigid:
         raise UserError("--rigid-vertices needs --rigid")
     if args.scale and not args.rigid:
         raise UserError("--scale needs --rigid")
-    rig = _rig(args)
-    markers = read_ids(args.markers, "marker", MARKER_KEYS) if args.markers else None
+    return _rig(args), (read_ids(args.markers, "marker", MARKER_KEYS) if args.markers else None)
+
+
+def _setup(args):
+    from ..cli.solve import _rigid_ids
+    from .frames import open_frames
+
+    rig, markers = _rig_and_markers(args)
     src = open_frames(args.frames)
     if markers is None and src.V != rig.V:
         from ..errors import ShapeError
@@ -128,15 +134,10 @@ def solve_take(take: Take) -> dict:
 
 def _whole(take: Take, args) -> dict:
     """cli/solve.py run_solve's reading and solving (the rest is :func:`_write`)."""
-    from ..cli.solve import MARKER_KEYS, UserError, _rigid_ids, read_ids
+    from ..cli.solve import _rigid_ids
     from ..io.sequence import load_sequence
 
-    if args.rigid_vertices is not None and not args.rigid:
-        raise UserError("--rigid-vertices needs --rigid")
-    if args.scale and not args.rigid:
-        raise UserError("--scale needs --rigid")
-    rig = _rig(args)
-    markers = read_ids(args.markers, "marker", MARKER_KEYS) if args.markers else None
+    rig, markers = _rig_and_markers(args)
     evaluated = args.frames.suffix.lower() in (".glb", ".gltf")
     seq = load_sequence(args.frames, rig=rig if markers is None or evaluated else None)
     rigid, info = False, None

@@ -54,7 +54,21 @@ def default_alpha(rig: Rig) -> float:
     return default_l2(rig)
 
 
-class Manipulator:
+class DragSession:
+    """What every pin-and-drag solver shares: ``commit`` and ``pin_error`` over its
+    ``set_weights``, ``weights_``, ``current_positions`` and ``targets_``."""
+
+    def commit(self) -> np.ndarray:
+        """End the drag: the current weights become w0 for the next one. Returns them."""
+        self.set_weights(self.weights_)
+        return self.weights_.copy()
+
+    def pin_error(self) -> np.ndarray:
+        """Distance of each pinned vertex from its wanted position, (P,)."""
+        return np.linalg.norm(self.current_positions() - self.targets_, axis=1)
+
+
+class Manipulator(DragSession):
     """Incremental direct-manipulation solver for one rig.
 
     Parameters
@@ -175,16 +189,6 @@ class Manipulator:
         self.weights_ = w[0]
         self.converged_ = bool(ok[0])
         return self.weights_.copy()
-
-    def commit(self) -> np.ndarray:
-        """End the drag: the current weights become w0 for the next one. Returns them."""
-        self.set_weights(self.weights_)
-        return self.weights_.copy()
-
-    def pin_error(self) -> np.ndarray:
-        """Distance of each pinned vertex from its wanted position, (P,)."""
-        return np.linalg.norm(self.current_positions() - self.targets_, axis=1)
-
 
 def manipulate(rig: Rig, vertex_ids, positions, weights=None, *, l2: float | None = None,
                bounds=True, alpha: float | None = None) -> np.ndarray:

@@ -18,11 +18,12 @@ import numpy as np
 from ..errors import BlendrigError
 from ..evaluate import evaluate
 from ..rig import Rig
+from ..solve.manipulate import DragSession
 
 __all__ = ["NonlinearPins"]
 
 
-class NonlinearPins:
+class NonlinearPins(DragSession):
     """:class:`blendrig.solve.Manipulator`'s interface (set_weights, pin, drag, commit,
     current_positions, pin_error) over a rig with in-betweens or combinations.
 
@@ -93,11 +94,3 @@ class NonlinearPins:
         self.converged_ = bool(np.all(res.converged)) if res.converged is not None else True
         return self.weights_.copy()
 
-    def commit(self) -> np.ndarray:
-        """End the drag: the current weights become w0. Returns them."""
-        self.set_weights(self.weights_)
-        return self.weights_.copy()
-
-    def pin_error(self) -> np.ndarray:
-        """Distance of each pinned vertex from its wanted position, (P,)."""
-        return np.linalg.norm(self.current_positions() - self.targets_, axis=1)
