@@ -64,21 +64,29 @@ def test_page_data_sums_to_evaluate(sent):
     assert np.allclose(blendrig.evaluate(planted, np.eye(planted.K)[-1]), planted.neutral)
 
 
-def test_rigmath_js_is_expand_weights(planted, require, tmp_path):
-    """static/rigmath.js (what the page runs) against the library, in Node."""
+def _rigmath(require, tmp_path, call: str, desc: dict, W: np.ndarray) -> np.ndarray:
+    """``call`` (a JS expression of ``rig`` and one weight row ``w``) of static/rigmath.js, run
+    in Node on every row of W."""
     node = shutil.which("node")
     require(node is not None, "Node.js (`node`) is not on PATH: rigmath.js cannot be checked")
+    fn = call.split("(")[0]
+    script = tmp_path / f"{fn}.mjs"
+    script.write_text(
+        f"import {{ {fn} }} from {json.dumps((STATIC / 'rigmath.js').as_uri())};\n"
+        f"const rig = {json.dumps(desc)}; const W = {json.dumps(W.tolist())};\n"
+        f"console.log(JSON.stringify(W.map((w) => Array.from({call}))));\n")
+    res = subprocess.run([node, str(script)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    return np.array(json.loads(res.stdout))
+
+
+def test_rigmath_js_is_expand_weights(planted, require, tmp_path):
+    """static/rigmath.js (what the page runs) against the library, in Node."""
     desc = Session(planted).describe()["rigs"][0]
     W = np.random.default_rng(2).uniform(-0.5, 1.5, (40, planted.K))
     W[:5, 0] = [0.0, 0.4, 1.0, -0.3, 1.7]  # on the knots and beyond both ends
-    script = tmp_path / "check.mjs"
-    script.write_text(
-        f"import {{ expandWeights }} from {json.dumps((STATIC / 'rigmath.js').as_uri())};\n"
-        f"const rig = {json.dumps(desc)}; const W = {json.dumps(W.tolist())};\n"
-        "console.log(JSON.stringify(W.map((w) => Array.from(expandWeights(rig, w)))));\n")
-    res = subprocess.run([node, str(script)], capture_output=True, text=True, timeout=60)
-    assert res.returncode == 0, res.stderr
-    np.testing.assert_allclose(np.array(json.loads(res.stdout)), expand_weights(planted, W), atol=1e-12)
+    got = _rigmath(require, tmp_path, "expandWeights(rig, w)", desc, W)
+    np.testing.assert_allclose(got, expand_weights(planted, W), atol=1e-12)
 
 
 def test_rigmath_js_poses_as_evaluate(sent, require, tmp_path):
@@ -264,20 +272,11 @@ def test_captured_sequence_beside_the_rig(make_rig):
 
 def test_rigmath_js_drive_is_rig_drive(planted, require, tmp_path):
     """The page's driven sliders (rigmath.js driveWeights) follow rig.drive, limits included."""
-    node = shutil.which("node")
-    require(node is not None, "Node.js (`node`) is not on PATH: rigmath.js cannot be checked")
     rig = planted.with_driver("t3", {"bias": 0.1, "linear": [["t1", 0.5]], "products": [["t0", "t2", 0.25]]})
     rig = rig.with_driver("t1", {"linear": [["t0", 2.0]]})  # t3 reads t1 as given, not driven
     desc = Session(rig).describe()["rigs"][0]
     W = np.random.default_rng(4).uniform(-0.5, 1.5, (20, rig.K))
-    script = tmp_path / "drive.mjs"
-    script.write_text(
-        f"import {{ driveWeights }} from {json.dumps((STATIC / 'rigmath.js').as_uri())};\n"
-        f"const rig = {json.dumps(desc)}; const W = {json.dumps(W.tolist())};\n"
-        "console.log(JSON.stringify(W.map((w) => driveWeights(rig, w.slice()))));\n")
-    res = subprocess.run([node, str(script)], capture_output=True, text=True, timeout=60)
-    assert res.returncode == 0, res.stderr
-    got = np.array(json.loads(res.stdout))
+    got = _rigmath(require, tmp_path, "driveWeights(rig, w.slice())", desc, W)
     np.testing.assert_allclose(got, rig.drive(W), atol=1e-12)
     assert (got[:, 1] == 1.0).any() and not np.allclose(got, W)  # clipped to the limit; driven
 

@@ -115,21 +115,9 @@ def _solve_torch(take: Take, args, rig, frames, start: int) -> dict:
 def solve_take(take: Take) -> dict:
     """Run a whole solve take (on a worker) as ``blendrig solve`` runs it, with the worker's kept
     rig; the outcome dict of :func:`blendrig.batch.jobs.run_take`."""
-    from .jobs import execute
-    from .worker import compute_threads
+    from .jobs import run_take
 
-    t0 = time.perf_counter()
-    if take.error:
-        return {"status": "failed", "reason": take.error, "seconds": 0.0, "warnings": [], "worker": _where()}
-    caught: list = []
-    try:
-        with compute_threads():
-            result = execute("solve", take.argv, caught, func=lambda args: _whole(take, args))
-    except Exception as exc:  # the take fails alone; its reason goes into the report
-        return {"status": "failed", "reason": failure(exc), "seconds": time.perf_counter() - t0,
-                "warnings": caught, "worker": _where()}
-    return {"status": "done", "result": result, "seconds": time.perf_counter() - t0, "warnings": caught,
-            "worker": _where()}
+    return run_take(take, func=lambda args: _whole(take, args))
 
 
 def _whole(take: Take, args) -> dict:

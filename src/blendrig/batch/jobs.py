@@ -243,9 +243,10 @@ def _where() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
 
 
-def run_take(take: Take) -> dict:
+def run_take(take: Take, func=None) -> dict:
     """Run one take (on a worker): ``{"status": "done" | "failed", "result" | "reason",
-    "seconds", "warnings", "worker"}``. Never raises for the take's own failures."""
+    "seconds", "warnings", "worker"}``. Never raises for the take's own failures. ``func(args)``
+    replaces the command's own function (default: the batch's mode for the take, if any)."""
     start = time.perf_counter()
     if take.error:
         return {"status": "failed", "reason": take.error, "seconds": 0.0, "warnings": [], "worker": _where()}
@@ -254,7 +255,7 @@ def run_take(take: Take) -> dict:
     caught: list = []
     try:
         with compute_threads():
-            result = execute(take.command, take.argv, caught, func=_mode(take))
+            result = execute(take.command, take.argv, caught, func=func or _mode(take))
     except Exception as exc:  # the take fails alone; its reason goes into the report
         return {"status": "failed", "reason": failure(exc), "seconds": time.perf_counter() - start,
                 "warnings": caught, "worker": _where()}
