@@ -59,3 +59,49 @@ def test_a_glitch_inside_a_burst_is_its_own_segment():
     # unordered frames: the recurrence test keeps nothing here but the burst
     rep2 = detect_broken(mse, lambda idx: R[idx], temporal=False, min_support=3)
     assert 170 in rep2.broken.tolist() and 60 not in rep2.kept.tolist()
+
+
+def test_a_real_segment_beside_a_glitch_is_kept_when_its_other_end_is_a_fast_change():
+    # the facecap / Live Link failure: a glitch inside a burst spoils the extrapolation of the
+    # real frames right after it, and those frames end at a fast real change (the residual
+    # turns to another direction from one frame to the next). The real frames must be kept:
+    # from the glitch's side, the line through the two frames before the glitch lands close.
+    from blendrig.personalize.broken import detect_broken
+
+    rng = np.random.default_rng(1)
+    T, n = 200, 300
+    a, b = rng.normal(size=n), rng.normal(size=n)
+    t = np.arange(T)
+    act = np.exp(-0.5 * ((t - 60) / 8.0) ** 2)
+    R = np.where((t < 66)[:, None], act[:, None] * a, act[:, None] * b) + 1e-3 * rng.normal(size=(T, n))
+    R[60] += 3.0 * rng.normal(size=n)                        # the glitch, in the burst
+    mse = np.einsum("ij,ij->i", R, R) / n
+    rep = detect_broken(mse, lambda idx: R[idx])
+    assert rep.broken.tolist() == [60]
+    assert set(range(52, 69)) - {60} <= set(rep.kept.tolist())
+
+
+@pytest.mark.slow
+def test_real_frames_beside_glitches_kept_on_facecap_with_the_live_link_take(facecap_glb, livelink_csv):
+    # a template and a take the matrix never used: the three.js facecap head (52 ARKit targets)
+    # driven by the real Live Link take, glitches inside the missing shape's busiest windows
+    import blendrig
+    from blendrig.experiments.glitches import make_session, score
+    from blendrig.personalize import capture_weights, personalize, personalize_session
+
+    rig = blendrig.load(facecap_glb)
+    anim = blendrig.load_weights(livelink_csv)
+    W = capture_weights(rig, anim.weights, anim.names)
+    x = rig.neutral
+    size = float(np.linalg.norm(np.ptp(x, axis=0)))
+    u = x / size
+    person = x + 0.003 * size * np.stack([np.sin(8 * u[:, 1]), np.cos(6 * u[:, 0]),
+                                          np.sin(4 * u[:, 0] + 2 * u[:, 1])], axis=1)
+    sess = make_session(rig, person, W, kind="noise", placement="busy", seed=3)
+    res = personalize_session(rig, sess.frames, sess.weights, heldout=0.0, max_targets=1)
+    hand = personalize(rig, sess.frames, sess.weights, exclude=sess.glitches)
+    s = score(sess, res, hand.mse_lr)
+    assert s["glitches_kept"] == [], s
+    # nothing but the glitches: the real frames right beside them stay (they were lost before)
+    assert s["excluded"] == sorted(sess.glitches.tolist()), s
+    assert s["cos"] >= 0.95 and s["lr_rmse_ratio"] <= 1.10, s

@@ -17,12 +17,17 @@ blendshape"), which is exactly what augmentation has to find. Two things tell th
    expression — the missing shape included — rises and falls over several frames, so a frame's
    residual continues its neighbours' trajectory: the linear extrapolation from the two frames
    before it, ``p = 2 r_{j−1} − r_{j−2}``, lands close, and so does the one from the two
-   after it. The *surprise* ``|r_j − p| / max(|r_j|, |p|)`` (in [0, 2]) stays small for real
-   frames (measured on the planted sessions of both templates: at most 0.82, where the
-   residual's size doubles from one frame to the next at the edges of the missing shape's
-   bursts) and is about 1 for a glitch (at least 0.986 there: noise, another moment of the
-   take and a flattened face are all far from any extrapolation, even inside a burst, where
-   a swapped frame shares part of its neighbours' direction). So the candidate frames are cut
+   after it. The *surprise* ``|r_j − p| / max(|r_j|, |p|)`` (in [0, 2]) is about 1 for a
+   glitch: noise, another moment of the take and a flattened face are all far from any
+   extrapolation, even inside a burst, where a swapped frame shares part of its neighbours'
+   direction. A glitch beside a real frame spoils that frame's extrapolation from the glitch's
+   side (a real segment next to a glitch would look surprising there and, were its other end a
+   fast real change, be called broken: seen on the facecap head driven by the Live Link take),
+   so each side offers the lines through any two of its three nearest frames (``r_{j−1},
+   r_{j−2}``; ``r_{j−1}, r_{j−3}``; ``r_{j−2}, r_{j−3}``) and the closest counts; for a glitch
+   they all come from real frames. Measured on the matrix's planted sessions (both templates,
+   every kind and placement): glitches surprise at least 0.986 from both sides, every kept
+   segment at most 0.72 from one side. So the candidate frames are cut
    into *segments* wherever a frame surprises its predecessors or they surprise it from the
    other side; a segment of at most ``max_run`` frames that surprises from both sides (the
    take's end counts as a surprise) is broken, any other is kept. A glitch inside a burst is a
@@ -54,6 +59,9 @@ __all__ = ["BrokenReport", "detect_broken", "paper_rule", "candidates"]
 JUMP = 0.92
 # Longest run of consecutive frames a glitch may span (the paper's restarts: 300 ± 5 frames).
 MAX_RUN = 11
+# Frames on each side through two of which a frame's trajectory is extrapolated (three: one
+# glitch beside a frame still leaves it a clean pair).
+SIDE = 3
 
 
 @dataclass(frozen=True)
@@ -159,21 +167,28 @@ def _by_jumps(cand: np.ndarray, thr: float, residual_of, T: int, jump: float, ma
     """The segment test of the module text."""
     is_cand = np.zeros(T, bool)
     is_cand[cand] = True
-    # the candidates and the two frames on each side of them
-    look = np.unique(np.concatenate([cand + k for k in (-2, -1, 0, 1, 2)]))
+    # the candidates and the SIDE frames on each side of them
+    look = np.unique(np.concatenate([cand + k for k in range(-SIDE, SIDE + 1)]))
     look = look[(look >= 0) & (look < T)]
     R = np.asarray(residual_of(look), np.float64)
     pos = {int(f): i for i, f in enumerate(look)}
 
     def surprise(f: int, side: int) -> float:
-        """How far r_f lies from the extrapolation of the two frames on ``side`` (-1: before,
-        +1: after); 2 (the most) beyond the take's ends."""
-        a, b = f + side, f + 2 * side
-        if a < 0 or a >= T:
+        """How far r_f lies from the closest line through two of the ``SIDE`` nearest frames
+        on ``side`` (-1: before, +1: after; with one frame left before the take's end, that
+        frame itself); 2 (the most) beyond the take's ends."""
+        near = [f + k * side for k in range(1, SIDE + 1) if 0 <= f + k * side < T]
+        if not near:
             return 2.0
-        pred = R[pos[a]] if (b < 0 or b >= T) else 2.0 * R[pos[a]] - R[pos[b]]
         r = R[pos[f]]
-        return float(np.linalg.norm(r - pred) / max(np.linalg.norm(r), np.linalg.norm(pred), 1e-300))
+        nr = float(np.linalg.norm(r))
+        preds = [R[pos[near[0]]]] if len(near) == 1 else []
+        for i, a in enumerate(near):
+            for b in near[i + 1:]:
+                # the line through frames a and b (distances da < db from f), evaluated at f
+                da, db = abs(a - f), abs(b - f)
+                preds.append(R[pos[a]] + (R[pos[a]] - R[pos[b]]) * (da / (db - da)))
+        return min(float(np.linalg.norm(r - p) / max(nr, float(np.linalg.norm(p)), 1e-300)) for p in preds)
 
     broken, kept, support = [], [], {}
     run_starts = np.flatnonzero(np.diff(np.concatenate([[0], is_cand.astype(np.int8)])) == 1)
