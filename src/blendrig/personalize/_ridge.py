@@ -139,11 +139,15 @@ class _FoldPaths:
         c_rhs[:, :, P + fx] = -G_t[:, fi][:, :, fx]
         g00, g = G[:, 0, 0], G[:, 1:, 0]
         S = G[:, 1:, 1:] - g[:, :, None] * g[:, None, :] / g00[:, None, None]
-        e, U = np.linalg.eigh(S)
+        # the folds' eigendecompositions split between the cores (LAPACK releases the GIL)
+        halves = [h for h in np.array_split(np.arange(m), min(lsq._workers(), m)) if h.size]
+        parts = lsq.parallel_map(lambda h: np.linalg.eigh(S[h]), halves)
+        e, U = np.concatenate([x[0] for x in parts]), np.concatenate([x[1] for x in parts])
         Ut = U.transpose(0, 2, 1)
         Cm = Ut @ (c_rhs[:, 1:] - (g / g00[:, None])[:, :, None] * c_rhs[:, :1])
-        Qm = np.zeros_like(Cm)
-        Qm[:, :, P + fi[1:]] = Ut
+        # q's coefficients are Uᵀ on the free prior rows and 0 elsewhere: its products with
+        # the Gram matrix take only those rows (and columns)
+        pf = P + fi[1:]
         M = np.zeros((m, n, len(fi) - 1))
         M[:, fi[1:]] = U
         M[:, 0] = -(g[:, None, :] @ U)[:, 0] / g00[:, None]
@@ -157,8 +161,8 @@ class _FoldPaths:
         bg = c_base @ gam
         bb = bg @ c_base.transpose(0, 2, 1)
         self.a0 = sq - 2.0 * np.trace(bg[:, :, H:P], axis1=1, axis2=2) + (Gh * bb).sum(axis=(1, 2))
-        cg, qg = Cm @ gam, Qm @ gam
-        cc, cq, qq = cg @ Cm.transpose(0, 2, 1), cg @ Qm.transpose(0, 2, 1), qg @ Qm.transpose(0, 2, 1)
+        cg, qg = Cm @ gam, Ut @ gam[:, pf]
+        cc, cq, qq = cg @ Cm.transpose(0, 2, 1), cg[:, :, pf] @ U, qg[:, :, pf] @ U
         Q = Mt @ Gh @ M
         self.e = e
         self.lc, self.lq = (cg * Lm).sum(axis=2), (qg * Lm).sum(axis=2)
