@@ -18,7 +18,19 @@ with a one-pixel gl.readPixels (it returns once the GPU process has drawn every 
 The browser is Debian's Chromium (``executable_path``); without a GPU it draws with SwiftShader,
 in software, so the frame times here are the CPU's, not a graphics card's.
 
-    .venv/bin/python benchmarks/bench_viewer.py [--quick]
+With ``--drivers`` (no browser): a drag's solve on a rig with a driver (a linear term and a
+product, on the sample rig and the 946-target rig), by ``blendrig.viewer.pins.DrivenPins``
+(the driven slider follows its driver inside the solve) against ``Manipulator`` on the same rig
+(the driven slider solved as a free one, what the viewer did before), for 1 and 8 pins; the
+first update in this process and the median of the rest.
+
+With ``--outsider`` (no browser): what a user of ``blendrig view`` on ICT-FaceKit (the shared
+data; the sample rig without it) waits for, old way and new way back to back: a glb export of
+a pose (the whole rig written again, against the rig's kept glb edited: viewer/export.py) and
+the first drag of a session in a fresh process (the box-QP kernel loaded on that drag, against
+loaded by ``warm_solver`` while the rig loads).
+
+    .venv/bin/python benchmarks/bench_viewer.py [--quick] [--drivers] [--outsider]
 """
 
 from __future__ import annotations
@@ -33,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _common import machine_info, print_table, write_json
+from _common import SHARED, machine_info, print_table, write_json
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 SLIDER_GOAL_MS, DRAG_GOAL_MS, LOAD_GOAL_MS = 16.0, 10.0, 1000.0
@@ -184,10 +196,124 @@ def solve_ms(rig, drags: int) -> float:
     return float(np.median(solve[2:]))
 
 
+def driven_solves(rigs, drags: int) -> list[dict]:
+    """Per-update ms of a drag on each rig with a driver added: DrivenPins against Manipulator."""
+    from blendrig.solve.manipulate import Manipulator, default_l2
+    from blendrig.viewer.pins import DrivenPins
+
+    rows = []
+    for label, rig in rigs:
+        n = rig.names
+        rig = rig.with_driver(n[5], {"linear": [[n[0], 0.3]], "pairs": [[n[1], n[2], 0.5]]})
+        l2 = default_l2(rig)
+        k = int(np.argmax(np.abs(rig.deltas).reshape(rig.K, -1).max(axis=1)))
+        order = np.argsort(-np.linalg.norm(rig.deltas[k], axis=1))
+        step = (rig.neutral[:, 1].max() - rig.neutral[:, 1].min()) / 1000
+        for pins in (1, 8):
+            ids = [int(v) for v in order[: 40 * pins : 40]]
+            row = {"rig": label, "K": rig.K, "pins": pins}
+            for key, cls in (("manipulator", Manipulator), ("driven", DrivenPins)):
+                m = cls(rig, l2=l2)
+                m.set_weights(np.zeros(rig.K))
+                m.pin(ids)
+                y, ms = m.targets_.copy(), []
+                for i in range(1, drags + 1):
+                    t = time.perf_counter()
+                    m.drag(y - [0, i * step, 0])
+                    ms.append((time.perf_counter() - t) * 1e3)
+                row[f"{key}_first_ms"], row[f"{key}_ms"] = ms[0], float(np.median(ms[1:]))
+            row["driven_vs_manipulator"] = row["driven_ms"] / row["manipulator_ms"]
+            rows.append(row)
+    return rows
+
+
+FIRST_DRAG = """
+import sys, time
+from blendrig.data import sample_rig
+from blendrig.solve.manipulate import Manipulator
+if sys.argv[1] == "warm":
+    from blendrig.viewer.session import warm_solver
+    warm_solver().join()  # blendrig view: while the rig loads
+m = Manipulator(sample_rig()).pin([100])
+y = m.targets_.copy()
+y[0, 1] -= 0.05
+t = time.perf_counter()
+m.drag(y)
+print((time.perf_counter() - t) * 1e3)
+"""
+
+
+def outsider(repeats: int) -> list[dict]:
+    """The waits of viewer/export.py and warm_solver, old and new in the same run (ms)."""
+    import warnings
+
+    import blendrig
+    from blendrig.io import save
+    from blendrig.viewer import Session
+
+    ict = SHARED / "ict-facekit"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rig, label = (blendrig.load(ict), "ICT-FaceKit") if ict.is_dir() else (blendrig.data.sample_rig(), "sample")
+    w = np.zeros(rig.K)
+    w[0] = 0.5
+    rows = []
+    session = Session(rig, label)
+    tmp = tempfile.TemporaryDirectory(prefix="bench-viewer-")
+    old, new = [], []
+    for i in range(repeats):  # interleaved: a drifting load weighs on both
+        pose = (w * (i + 1) / repeats).tolist()
+        t = time.perf_counter()
+        save(rig.replace(default_weights=pose), Path(tmp.name) / "pose.glb")  # what write() did
+        old.append((time.perf_counter() - t) * 1e3)
+        t = time.perf_counter()
+        session.write("pose", "glb", [pose])  # the first also writes the kept glb
+        new.append((time.perf_counter() - t) * 1e3)
+    tmp.cleanup()
+    rows.append({"what": f"pose glb export, {label} ({rig.V} vertices, {rig.K} targets)",
+                 "old_first_ms": old[0], "old_ms": float(np.median(old[1:])),
+                 "new_first_ms": new[0], "new_ms": float(np.median(new[1:]))})
+    first = {}
+    for mode in ("cold", "warm") * max(repeats // 2, 1):
+        out = subprocess.run([sys.executable, "-c", FIRST_DRAG, mode], capture_output=True, text=True,
+                             check=True, cwd=Path(__file__).parent)
+        first.setdefault(mode, []).append(float(out.stdout.split()[-1]))
+    rows.append({"what": "first drag of a session (sample rig, fresh process)",
+                 "old_first_ms": first["cold"][0], "old_ms": float(np.median(first["cold"])),
+                 "new_first_ms": first["warm"][0], "new_ms": float(np.median(first["warm"]))})
+    for r in rows:
+        r["new_vs_old"] = r["new_ms"] / r["old_ms"]
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions; the sample rig only")
+    ap.add_argument("--drivers", action="store_true",
+                    help="only the drag solves on rigs with a driver (no browser)")
+    ap.add_argument("--outsider", action="store_true",
+                    help="only the export and first-drag waits, old and new (no browser)")
     args = ap.parse_args(argv)
+    if args.outsider:
+        rows = outsider(3 if args.quick else 5)
+        print_table(rows, [("what", "what", "s"), ("old_ms", "old ms", ".0f"), ("new_ms", "new ms", ".1f"),
+                           ("new_vs_old", "new/old", ".3f"), ("old_first_ms", "old first", ".0f"),
+                           ("new_first_ms", "new first", ".0f")],
+                    title="what a user of blendrig view waits for: old and new, back to back")
+        print(f"wrote {write_json('viewer_outsider', {'machine': machine_info(), 'rows': rows})}")
+        return 0
+    if args.drivers:
+        from blendrig.data import sample_rig
+
+        rigs = [("sample", sample_rig())] + ([] if args.quick else [("synthetic-946", synthetic_946())])
+        rows = driven_solves(rigs, 10 if args.quick else 40)
+        print_table(rows, [("rig", "rig", "s"), ("K", "K", "d"), ("pins", "pins", "d"),
+                           ("manipulator_ms", "Manipulator ms", ".2f"), ("driven_ms", "DrivenPins ms", ".2f"),
+                           ("driven_vs_manipulator", "ratio", ".1f"), ("manipulator_first_ms", "first ms", ".0f"),
+                           ("driven_first_ms", "first ms (driven)", ".0f")],
+                    title="a drag's solve with a driver: driven sliders followed (DrivenPins) or free (Manipulator)")
+        print(f"wrote {write_json('viewer_drivers', {'machine': machine_info(), 'rows': rows})}")
+        return 0
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:

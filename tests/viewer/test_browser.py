@@ -5,7 +5,7 @@ library's solve (the nonlinear fit on a rig with in-betweens), playback advances
 captured sequence, compare shows two meshes with a heat map, a reload leaves the server
 serving; on a small rig, three's morph-target path (forced: SwiftShader gets the CPU sum) poses
 as evaluate, a driven slider follows rig.drive, and a live capture stream plays through the
-timeline.
+timeline (a tab opened mid-take gets the take so far).
 
 Three pages for the module (every page load compiles the shaders in software, seconds here).
 """
@@ -189,7 +189,7 @@ def test_gpu_morph_path_and_live_stream(browser, planted):
     from blendrig.capture.stream import LiveStream
     from blendrig.viewer import Session
 
-    rig = planted.with_driver("t3", {"bias": 0.1, "linear": [["t1", 0.5]], "products": [["t0", "t2", 0.25]]})
+    rig = planted.with_driver("t3", {"bias": 0.1, "linear": [["t1", 0.5]], "pairs": [["t0", "t2", 0.25]]})
     with LiveStream(["t2", "t1", "unknown"], port=0) as stream:
         for small in _open(browser, Session(rig, "small", live=stream.url), query="?pose=gpu"):
             page = small["page"]
@@ -215,4 +215,24 @@ def test_gpu_morph_path_and_live_stream(browser, planted):
             assert page.locator("#time").inner_text().endswith("frame 4/4")
             got = np.array(page.evaluate("blendrig.positions(0)"), np.float32).reshape(-1, 3)
             np.testing.assert_allclose(got, blendrig.evaluate(rig, w, dtype=np.float32), atol=2e-5)
+
+            # a second tab opened mid-take starts with the take so far (the server's backlog),
+            # and both follow the next frame
+            tab = browser.new_page(viewport=VIEWPORT, bypass_csp=True)
+            try:
+                tab.goto(small["server"].url)
+                tab.wait_for_function("() => window.blendrig && blendrig.state.readyMs > 0 && "
+                                      "blendrig.state.liveFrames >= 4 && blendrig.frame() === 3", timeout=90_000)
+                assert tab.locator("#time").inner_text().endswith("frame 4/4")
+                stream.publish(4, 4 / 30, [0.9, 0.1, 0.5])
+                for p in (page, tab):
+                    p.wait_for_function("() => blendrig.state.liveFrames === 5 && blendrig.frame() === 4",
+                                        timeout=20_000)
+                    assert p.locator("#time").inner_text().endswith("frame 5/5")
+                    assert p.evaluate("blendrig.weights()")[1] == pytest.approx(0.1, abs=1e-6)
+                tab.locator("#scrub").evaluate("(el) => { el.value = 1; el.dispatchEvent(new Event('input')); }")
+                w1 = np.array(tab.evaluate("blendrig.weights()"))  # frame 1, from the backlog
+                assert w1[2] == pytest.approx(0.2, abs=1e-6) and w1[1] == pytest.approx(0.7, abs=1e-6)
+            finally:
+                tab.close()
             assert not small["errors"]

@@ -85,7 +85,9 @@ def test_bad_messages_get_errors_and_the_socket_stays(server):
     answers = [json.loads(a) for a in _run(_socket_session(server.url, steps))]
     assert [a["type"] for a in answers] == ["error"] * 5 + ["pinned", "pong"]
     assert "not a JSON message" in answers[0]["message"] and "NaN" in answers[1]["message"]
-    assert "binary" in answers[3]["message"] and answers[4]["seq"] == 3 and "before pin" in answers[4]["message"]
+    assert "binary" in answers[3]["message"] and answers[4]["seq"] == 3
+    # the library's refusal as it is (a BlendrigError is a ValueError: not called bad JSON)
+    assert answers[4]["message"].startswith("drag before pin")
 
 
 def test_huge_message_closes_that_socket_only(server):
@@ -158,3 +160,28 @@ def test_three_is_revalidated_not_refetched(server, require):
     assert _run(_get(server.url + "static/vendor/three.module.js", **{"If-None-Match": '"other"'}))[0] == 200
     for path in ("static/app.js", "api/rig/0.bin"):
         assert _run(_get(server.url + path))[2]["Cache-Control"] == "no-store", path
+
+
+def test_without_a_port_the_next_free_one(make_rig, aiohttp_module):
+    """`blendrig view` without --port takes 8765 or the next free port (a capture streaming on
+    8765, as README's recipe has it, or a second viewer, does not stop it); all taken is one
+    clear error."""
+    import socket
+
+    from blendrig.viewer.server import PortInUse, start_first_free
+
+    with socket.socket() as busy, socket.socket() as free:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        free.bind(("127.0.0.1", 0))
+        taken, spare = busy.getsockname()[1], free.getsockname()[1]
+        free.close()  # a port that was free a moment ago
+
+        async def go(ports):
+            server = await start_first_free(Session(make_rig()), "127.0.0.1", ports)
+            await server.stop()
+            return server.port
+
+        assert _run(go([taken, spare])) == spare
+        with pytest.raises(PortInUse, match=rf"ports {taken}-{taken} on 127\.0\.0\.1 are all in use; give --port 0"):
+            _run(go([taken]))

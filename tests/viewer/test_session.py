@@ -272,8 +272,9 @@ def test_captured_sequence_beside_the_rig(make_rig):
 
 def test_rigmath_js_drive_is_rig_drive(planted, require, tmp_path):
     """The page's driven sliders (rigmath.js driveWeights) follow rig.drive, limits included."""
-    rig = planted.with_driver("t3", {"bias": 0.1, "linear": [["t1", 0.5]], "products": [["t0", "t2", 0.25]]})
+    rig = planted.with_driver("t3", {"bias": 0.1, "linear": [["t1", 0.5]], "pairs": [["t0", "t2", 0.25]]})
     rig = rig.with_driver("t1", {"linear": [["t0", 2.0]]})  # t3 reads t1 as given, not driven
+    assert rig.drivers["t3"].products == (("t0", "t2", 0.25),)  # rig files call them "pairs"
     desc = Session(rig).describe()["rigs"][0]
     W = np.random.default_rng(4).uniform(-0.5, 1.5, (20, rig.K))
     got = _rigmath(require, tmp_path, "driveWeights(rig, w.slice())", desc, W)
@@ -307,3 +308,171 @@ def test_pins_on_a_nonlinear_rig_solve_through_it(planted):
     assert err.sum() < err_lin.sum()
     [rel] = handle(client, {"type": "release", "seq": 3})
     np.testing.assert_allclose(rel["weights"], want, atol=1e-8)
+
+
+DRIVER = {"bias": 0.1, "linear": [["t1", 0.5]], "pairs": [["t0", "t2", 0.25]]}
+
+
+@pytest.mark.parametrize("kind", ["linear", "nonlinear"])
+def test_pins_with_a_driver_solve_the_driven_face(kind, make_rig, planted):
+    """Pins placed on a known pose of a rig with a driver (t3 follows t0, t1, t2): the drag
+    recovers a pose whose driven face (evaluate after rig.drive, as the page draws it) meets
+    the pins; the driven slider solved as a free one (the old way) misses them once driven."""
+    from blendrig.viewer.pins import DrivenPins
+
+    base = make_rig(nx=6, ny=5, K=5, seed=3, units="cm") if kind == "linear" else planted
+    rig = base.with_driver("t3", DRIVER)
+    # t0 below the planted in-between's knot (0.4): the drag from 0 stays on that segment
+    truth = rig.drive(np.array([0.3, 0.4, 0.6, 0.0, 0.0]))
+    assert truth[3] == pytest.approx(0.1 + 0.2 + 0.25 * 0.18)
+    ids = [1, 4, 9, 13, 17, 22, 26, 29]
+    y = blendrig.evaluate(rig, truth)[ids]
+    w0 = rig.drive(np.zeros(rig.K))
+    m = DrivenPins(rig, l2=1e-10).set_weights(w0).pin(ids)
+    np.testing.assert_allclose(m.current_positions(), blendrig.evaluate(rig, w0)[ids], atol=1e-12)
+    w = m.drag(y)
+    assert m.converged_
+    np.testing.assert_allclose(w, truth, atol=1e-6)
+    np.testing.assert_allclose(blendrig.evaluate(rig, w)[ids], y, atol=1e-7)
+    np.testing.assert_array_equal(w, rig.drive(w))  # the driven slider is its driver's value
+    # one pin (3 coordinates, 3 free sliders), through the page's messages: met by the driven
+    # face; with t3 solved as a free slider and then driven by the page, missed
+    errors = []
+    for r in (rig, rig.with_driver("t3", None)):
+        client = Client(Session(r))
+        handle(client, {"type": "pin", "seq": 1, "weights": w0.tolist(), "vertex_ids": [13], "l2_scale": 1e-4})
+        [ans] = handle(client, {"type": "drag", "seq": 2, "positions": y[3:4].tolist()})
+        shown = rig.drive(np.array(ans["weights"]))  # what the page draws
+        errors.append(np.linalg.norm(blendrig.evaluate(rig, shown)[13] - y[3]))
+        if r is rig:
+            np.testing.assert_allclose(ans["pin_error"], [errors[0]], atol=1e-12)
+    assert errors[0] < 1e-4 and errors[1] > 100 * errors[0], errors
+
+
+def test_driven_pins_follow_clipped_and_chained_drivers(make_rig):
+    """A driver past its slider limit holds there (it reads nothing in the solve); a driver
+    reading a driven target reads it as the drag's start has it (rig.drive's rule)."""
+    from blendrig.viewer.pins import DrivenPins
+
+    rig = make_rig(nx=6, ny=5, K=4, seed=6).with_driver("t3", {"linear": [["t0", 3.0]]}) \
+        .with_driver("t2", {"bias": 0.2, "linear": [["t3", 0.5], ["t1", 0.5]]})
+    w0 = np.array([0.0, 0.0, 0.0, 0.4])  # t2 reads t3 = 0.4 however t0 moves
+    truth = rig.drive(np.array([0.6, 0.3, 0.0, 0.4]))
+    assert truth[3] == 1.0 and truth[2] == pytest.approx(0.2 + 0.2 + 0.15)  # clipped; chained
+    ids = list(range(0, 30, 3))
+    y = blendrig.evaluate(rig, truth)[ids]
+    m = DrivenPins(rig, l2=1e-10).set_weights(w0).pin(ids)
+    w = m.drag(y)
+    np.testing.assert_allclose(blendrig.evaluate(rig, w)[ids], y, atol=1e-7)
+    assert w[3] == 1.0 and w[0] >= 1 / 3 - 1e-9 and w[1] == pytest.approx(0.3, abs=1e-7)
+    m.commit()
+    np.testing.assert_allclose(m.weights0_, w)
+    with pytest.raises(blendrig.BlendrigError, match=r"positions must be 10 finite points"):
+        m.drag(y[:3])
+    with pytest.raises(blendrig.BlendrigError, match=r"needs a rig with drivers"):
+        DrivenPins(make_rig(), l2=1.0)
+    with pytest.raises(blendrig.BlendrigError, match=r"l2 must be a finite number > 0"):
+        DrivenPins(rig, l2=0.0)
+
+
+def test_warm_solver_loads_the_drag_kernel():
+    """`blendrig view` loads the drags' compiled box-QP kernel while the rig loads (else the
+    first drag of a session waited for it)."""
+    import sys
+
+    from blendrig.viewer.session import warm_solver
+
+    thread = warm_solver()
+    thread.join(120)
+    kernel = sys.modules["blendrig.solve._active_set"]._batch_serial
+    assert not thread.is_alive() and kernel.signatures
+
+
+def test_compare_rigs_in_the_main_rigs_units_and_fitted(make_rig):
+    """A compare rig in metres beside a face in cm is converted (its heat map against the same
+    face is 0, not 99% of it); another mesh of another size is drawn fitted into the main
+    rig's box, on its centre; the same mesh at its size is drawn as it is."""
+    from blendrig.viewer.compare import display_fit
+
+    rig = make_rig(nx=6, ny=5, K=3, seed=1, units="cm")
+    metres = rig.in_units("m")
+    other = make_rig(nx=4, ny=3, K=2, seed=2, units="cm").scaled(10.0, units="cm")
+    other = other.replace(neutral=other.neutral + [30.0, 0, 0])
+    s = Session(rig, compare=[("m.glb", metres), ("big", other), ("near", rig.scaled(1.5, units="cm"))])
+    desc = s.describe()["rigs"]
+    assert s.compares[0].rig.units == "cm" and "fit" not in desc[1] and "fit" not in desc[3]
+    [msg] = handle(Client(s), {"type": "heat", "seq": 1, "rig": 1, "weights": [0.3, 0.5, 0.9]})
+    assert np.abs(np.frombuffer(msg[12:], "<f4")).max() < 1e-5
+    fit = desc[2]["fit"]
+    placed = fit["scale"] * other.neutral + fit["offset"]
+    lo, hi = rig.neutral.min(axis=0), rig.neutral.max(axis=0)
+    assert fit["scale"] == pytest.approx(0.1, rel=0.05)
+    # in the main rig's box, as large as fits, on its centre
+    extent, main_extent = np.ptp(placed, axis=0)[:2], (hi - lo)[:2]
+    assert np.all(extent <= main_extent + 1e-12) and np.isclose(extent / main_extent, 1).any()
+    np.testing.assert_allclose((placed.min(axis=0) + placed.max(axis=0)) / 2, (lo + hi) / 2, atol=1e-12)
+    assert display_fit(rig, rig.replace(neutral=rig.neutral * [1, 0, 1])) is None  # flat: kept
+    # the same mesh 100 times larger, units unknown: drawn fitted, and said
+    s = Session(rig, compare=[("unknown.obj", rig.replace(units=None).scaled(100.0))])
+    assert s.describe()["rigs"][1]["fit"]["scale"] == pytest.approx(0.01)
+    assert "unknown.obj: 100 times the size of rig, drawn scaled" in s.errors[0]
+
+
+def test_glb_exports_edit_the_rigs_kept_glb(planted, tmp_path, monkeypatch):
+    """The rig's glb is written whole once; a later pose or session glb is that file edited
+    (update_gltf), and reads back as the file written whole would: the same targets, pose and
+    animation. A new target makes a new rig: written whole again."""
+    import blendrig.io
+
+    written = []
+    save = blendrig.io.save
+    monkeypatch.setattr(blendrig.io, "save", lambda rig, path, **kw: written.append(path) or save(rig, path, **kw))
+    s = Session(planted)
+    w = [0.3, 0.8, 0.5, 0.0, 0.0]
+    files = {}
+    for kind, frames in (("pose", [w]), ("session", [w, [0.0] * 5, [1.0, 0.2, 0.0, 0.0, 0.0]]), ("rig", None)):
+        name, data = s.write(kind, "glb", frames, fps=2.0)
+        files[kind] = tmp_path / f"edited-{name}"
+        files[kind].write_bytes(data)
+    assert len(written) == 1  # the rig's glb, once
+    monkeypatch.setattr(blendrig.io, "save", save)
+    W = np.array([w, [0.0] * 5, [1.0, 0.2, 0.0, 0.0, 0.0]])
+    whole = {"pose": save(planted.replace(default_weights=w), tmp_path / "pose.glb"),
+             "session": save(planted, tmp_path / "session.glb",
+                             animation=blendrig.Animation(np.arange(3) / 2.0, W, planted.names))}
+    for kind, path in whole.items():
+        a, b = blendrig.load(files[kind]), blendrig.load(path)
+        assert a.names == b.names and len(a.inbetweens) == 1 and len(a.combinations) == 2
+        np.testing.assert_allclose(a.deltas, b.deltas, atol=1e-6)
+        np.testing.assert_allclose(blendrig.evaluate(a, W), blendrig.evaluate(b, W), atol=1e-5)
+        np.testing.assert_allclose(np.nan_to_num(a.default_weights), np.nan_to_num(b.default_weights), atol=1e-6)
+    np.testing.assert_allclose(blendrig.load(files["pose"]).default_weights, w, atol=1e-6)
+    anim, want = blendrig.load_weights(files["session"]), blendrig.load_weights(whole["session"])
+    np.testing.assert_allclose(anim.times, want.times, atol=1e-6)
+    np.testing.assert_allclose(anim.weights, want.weights, atol=1e-6)
+    s.add_target("mix", w)
+    monkeypatch.setattr(blendrig.io, "save", lambda rig, path, **kw: written.append(path) or save(rig, path, **kw))
+    (tmp_path / "mix.glb").write_bytes(s.write("pose", "glb", [w + [1.0]])[1])
+    assert len(written) == 2 and blendrig.load(tmp_path / "mix.glb").names[-1] == "mix"
+
+
+def test_driven_pins_solve_only_the_sliders_that_move_a_pin(make_rig):
+    """Sliders that move no pinned vertex (directly, or through a driver that reads them) stay
+    where the drag started, and the solve over the others is the solve over all of them."""
+    from blendrig.viewer.pins import DrivenPins
+
+    rig = make_rig(nx=6, ny=5, K=6, seed=8)
+    d = rig.deltas.copy()
+    ids = [3, 14, 25]
+    d[4][ids] = 0  # t4 moves no pin; t5 neither, but it drives t3 (which does)
+    d[5][ids] = 0
+    rig = rig.replace(deltas=d).with_driver("t3", {"linear": [["t5", 0.5]], "pairs": [["t0", "t1", 1.0]]})
+    w0 = rig.drive(np.array([0.1, 0.2, 0.3, 0.0, 0.6, 0.4]))
+    m = DrivenPins(rig, l2=1e-3).set_weights(w0).pin(ids)
+    assert list(m.free[m._act]) == [0, 1, 2, 5]
+    y = m.targets_ + [[0.05, -0.1, 0.02], [0, 0, 0], [-0.03, 0, 0.04]]
+    w = m.drag(y)
+    full = DrivenPins(rig, l2=1e-3).set_weights(w0).pin(ids)
+    full._act = np.arange(full.free.size)  # every free slider a variable
+    np.testing.assert_allclose(w, full.drag(y), atol=1e-9)
+    assert w[4] == w0[4] and w[5] != w0[5]

@@ -8,8 +8,10 @@ import sys
 
 from ._common import UserError, add_command, add_neutral_option, emit, existing_path, load_rig, note, output_path, port
 
-#: The port without --port: fixed, so the page can be bookmarked (--port 0 takes a free one).
+#: The port without --port: fixed, so the page can be bookmarked (--port 0 takes a free one);
+#: when it is taken (a second viewer, a capture's --stream 8765) the next of DEFAULT_PORTS.
 DEFAULT_PORT = 8765
+DEFAULT_PORTS = range(DEFAULT_PORT, DEFAULT_PORT + 10)
 LOOPBACK = ("127.0.0.1", "::1", "localhost")
 
 
@@ -48,12 +50,15 @@ def register(subparsers) -> None:
     p.add_argument("--live", metavar="URL",
                    help="play a live capture through the timeline: the address `blendrig capture "
                         "--stream PORT` serves (http://127.0.0.1:PORT/stream); waits for it and "
-                        "reconnects when it comes back")
+                        "reconnects when it comes back; keeps the last 10 minutes of it, so a "
+                        "page opened or reloaded mid-take shows the whole take")
     p.add_argument("--save", metavar="RIG", type=output_path,
                    help="where 'save rig' writes the rig with the targets added in the page "
                         "(without it the page downloads the file)")
-    p.add_argument("--port", type=port, default=DEFAULT_PORT,
-                   help=f"the port (default {DEFAULT_PORT}; 0: a free one)")
+    p.add_argument("--port", type=port, default=None,
+                   help=f"the port (default {DEFAULT_PORT}, or the next free one up to "
+                        f"{DEFAULT_PORTS[-1]}; 0: any free one; a port given here and taken "
+                        "is an error)")
     p.add_argument("--host", default="127.0.0.1",
                    help="the address to listen on (default 127.0.0.1, this machine only; anything "
                         "else lets others on the network see the rig, with a warning)")
@@ -64,9 +69,10 @@ def register(subparsers) -> None:
 def _session(args):
     from ..errors import BlendrigError
     from ..io import load
-    from ..viewer.session import Session
+    from ..viewer.session import Session, warm_solver
     from ._common import curves_from_file
 
+    warm_solver()  # the drags' solver loads while the rig does
     rig = load_rig(args.rig, args.neutral)
     curves = None
     if args.animation is not None:
@@ -103,7 +109,7 @@ def run(args: argparse.Namespace) -> dict:
         import aiohttp  # noqa: F401
     except ImportError:
         raise UserError("blendrig view needs aiohttp: pip install 'blendrig[view]'") from None
-    from ..viewer.server import ViewerServer, vendor_missing
+    from ..viewer.server import ViewerServer, start_first_free, vendor_missing
     from ._run import print_stdout
 
     if vendor_missing():
@@ -115,10 +121,14 @@ def run(args: argparse.Namespace) -> dict:
               "machine can see and edit the rig; use the default 127.0.0.1 unless you mean it",
               file=sys.stderr, flush=True)
     loop = asyncio.new_event_loop()
-    server = ViewerServer(session, args.host, args.port)
+    server = ViewerServer(session, args.host, args.port or 0)  # stopped in finally if never started
 
     async def serve():
-        await server.start()
+        nonlocal server
+        if args.port is None:
+            server = await start_first_free(session, args.host, DEFAULT_PORTS)
+        else:
+            await server.start()
         # said at once (not held like notes): the user needs the address while it runs
         print_stdout(f"serving on {server.url}" + ("" if getattr(args, "json", False) else "  (Ctrl-C stops)"))
         if not args.no_open:

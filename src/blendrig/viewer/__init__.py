@@ -4,7 +4,10 @@
   library (the page's data, heat maps, new targets, exports);
 * :mod:`.protocol` — the page's WebSocket messages, each checked, the drags solved by
   :class:`blendrig.solve.Manipulator`;
-* :mod:`.pins` — pin-and-drag on rigs with in-betweens or combinations (the nonlinear fit);
+* :mod:`.pins` — pin-and-drag on rigs with in-betweens, combinations or drivers (the nonlinear
+  fits);
+* :mod:`.compare` — compare rigs: their sliders mapped by name, where they are drawn;
+* :mod:`.export` — the page's downloads (a glb edited from the rig's kept one);
 * :mod:`.live` — a live capture stream (``blendrig capture --stream``) relayed to the pages;
 * :mod:`.server` — the aiohttp server (the ``[view]`` extra) and its limits;
 * ``static/`` — the page (three.js from the npm registry, copied into ``static/vendor/`` by

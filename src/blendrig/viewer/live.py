@@ -6,10 +6,16 @@ target names, then ``{"frame", "time", "weights", "head", "face"}`` per frame, `
 end of the take). The viewer's server subscribes (the page itself only ever talks to its own
 server, so its content security policy stays ``'self'``), maps each frame's weights onto the
 main rig by name (:func:`blendrig.map_to_rig`'s linear part, as compare rigs are mapped), and
-sends it to every open page as ``{"type": "live", "frame", "time", "weights" (K,), "face"}``;
+sends it to every open page as ``{"type": "live", "n", "frame", "time", "weights" (K,), "face"}``;
 the page appends it to its timeline, whose play head follows the newest frame. A stream that
 is not there yet, or ends, is retried every second; its state reaches the pages as
 ``{"type": "live_status", "state": "waiting" | "playing" | "ended", "message"}``.
+
+The server keeps what it relayed (:class:`LiveTake`: the frames received in the last
+:data:`KEEP_S` seconds, at most :data:`KEEP_FLOATS` weights, the page's own bound), each frame
+numbered ``n`` in the order received. A page that opens (or reloads, or reconnects) mid-take
+asks for them (``live_backlog``) and its timeline starts with the whole take so far; a frame
+relayed meanwhile is told apart by its ``n``.
 """
 
 from __future__ import annotations
@@ -17,17 +23,91 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import struct
+import time
+from collections import deque
 from urllib.parse import urlsplit
 
 import numpy as np
 
 from ..errors import BlendrigError
 
-__all__ = ["check_url", "relay", "LiveMap", "MAX_LINE"]
+__all__ = ["check_url", "relay", "LiveMap", "LiveTake", "MAX_LINE", "KEEP_S", "KEEP_FLOATS",
+           "BACKLOG_MESSAGE"]
 
 #: Longest event line read from the stream (a frame of 2048 weights is ~50 kB of JSON).
 MAX_LINE = 1 << 20
 RETRY_S = 1.0
+#: The server keeps the live frames it received in the last this many seconds (10 minutes:
+#: 18,000 frames at 30 fps, 4 MB of weights for 57 targets) ...
+KEEP_S = 600.0
+#: ... and at most this many weights (frames × targets; 64 MB as float32): static/timeline.js
+#: keeps as many (LIVE_FLOATS), so a backlog always fits the page's timeline.
+KEEP_FLOATS = 16 << 20
+#: First uint32 of the binary answer holding a live backlog (protocol.py has 1 and 2).
+BACKLOG_MESSAGE = 3
+
+
+class LiveTake:
+    """The live frames relayed so far (bounded), for pages that open mid-take.
+
+    Parameters
+    ----------
+    keep_s : float
+        Frames received longer ago than this are dropped (by ``clock``, seconds).
+    keep_floats : int
+        At most this many weights (frames × targets) are kept; the oldest go first.
+    clock : callable
+        The time of arrival (time.monotonic; a test gives its own).
+    """
+
+    def __init__(self, keep_s: float = KEEP_S, keep_floats: int = KEEP_FLOATS, clock=time.monotonic):
+        if not (isinstance(keep_s, (int, float)) and keep_s > 0):
+            raise BlendrigError(f"keep_s must be a number of seconds > 0; got {keep_s!r}")
+        if not (isinstance(keep_floats, int) and keep_floats > 0):
+            raise BlendrigError(f"keep_floats must be an integer > 0; got {keep_floats!r}")
+        self.keep_s, self.keep_floats, self.clock = float(keep_s), keep_floats, clock
+        self.frames: deque = deque()  # (n, arrival, time, weights (K,) float32)
+        self.next_n = 0  # the number of the next frame
+        self.floats = 0
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def add(self, msg: dict) -> dict:
+        """Keep a ``live`` message (:meth:`LiveMap.frame`); it gets its number ``n``. Returns it."""
+        msg["n"] = self.next_n
+        self.next_n += 1
+        w = np.asarray(msg["weights"], np.float32)
+        self.frames.append((msg["n"], self.clock(), float(msg["time"]), w))
+        self.floats += w.size
+        self._trim()
+        return msg
+
+    def _trim(self) -> None:
+        old = self.clock() - self.keep_s
+        while self.frames and (self.frames[0][1] < old or self.floats > self.keep_floats):
+            self.floats -= self.frames.popleft()[3].size
+
+    def backlog(self, K: int) -> tuple[int, np.ndarray, np.ndarray]:
+        """(n of the first frame kept, times (T,) float64, weights (T, K) float32): frames kept
+        before a target was added read 0 on it."""
+        self._trim()
+        T = len(self.frames)
+        W = np.zeros((T, K), np.float32)
+        for i, (_, _, _, w) in enumerate(self.frames):
+            m = min(w.size, K)
+            W[i, :m] = w[:m]
+        times = np.fromiter((f[2] for f in self.frames), np.float64, T)
+        first = self.frames[0][0] if T else self.next_n
+        return first, times, W
+
+    def message(self, seq: int, K: int) -> bytes:
+        """The backlog as the page's binary answer: uint32 [3, seq, 0, first n, T, K], then
+        times (T,) float64, then weights (T, K) float32 (little-endian)."""
+        first, times, W = self.backlog(K)
+        return (struct.pack("<6I", BACKLOG_MESSAGE, seq, 0, first, len(times), K)
+                + times.astype("<f8").tobytes() + W.astype("<f4").tobytes())
 
 
 def check_url(url) -> str:
@@ -60,7 +140,10 @@ class LiveMap:
         self.names = names
         self.matrix = curves.weights[1:] - curves.weights[0]
         self.bias = curves.weights[0].copy()
-        self.matched = int(np.count_nonzero(np.abs(self.matrix).sum(axis=0)))
+        # the stream's targets that drive a slider, and the sliders driven (ARKit's browInnerUp
+        # drives both of ICT's browInnerUp_L and _R)
+        self.matched = int(np.count_nonzero(np.abs(self.matrix).sum(axis=1)))
+        self.driven = int(np.count_nonzero(np.abs(self.matrix).sum(axis=0)))
 
     def frame(self, event: dict) -> dict:
         """One stream event as the pages' ``live`` message (a BlendrigError if it does not
@@ -120,8 +203,12 @@ async def _follow(resp, url, rig_of, send) -> None:
             elif field == "data":
                 data.append(value)
             continue
-        # a blank line ends an event
-        kind, text, event, data = event, "\n".join(data), "message", []
+        # a blank line ends an event; one without data is none (the SSE rule): the blank line
+        # after the stream's ": keep-alive" comment, sent when the capture pauses for a second
+        kind, lines, event, data = event, data, "message", []
+        if not lines:
+            continue
+        text = "\n".join(lines)
         if kind == "end":
             return
         try:
@@ -129,7 +216,8 @@ async def _follow(resp, url, rig_of, send) -> None:
             if kind == "header":
                 mapper = LiveMap(body.get("names") if isinstance(body, dict) else None, rig_of())
                 await send({"type": "live_status", "seq": 0, "state": "playing",
-                            "message": f"live: {url} ({mapper.matched} of {len(mapper.names)} targets matched)"})
+                            "message": f"live: {url} ({mapper.matched} of its {len(mapper.names)} targets "
+                                       f"drive {mapper.driven} of {mapper.matrix.shape[1]} sliders)"})
             elif mapper is not None:
                 if mapper.matrix.shape[1] != rig_of().K:  # a target was added in the page
                     mapper = LiveMap(mapper.names, rig_of())

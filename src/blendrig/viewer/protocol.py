@@ -16,17 +16,24 @@ frame          rig (a captured sequence), frame                        binary: [
                                                                        then (V, 3) float32
 new_target     name, weights (K,)                                      rig_changed (to every page)
 save                                                                   saved: path
+live_backlog                                                           binary: [3, seq, 0, n0,
+                                                                       T, K] u32, times (T,)
+                                                                       float64, weights (T, K)
+                                                                       float32 (.live.LiveTake)
 ping                                                                   pong
 =============  ======================================================  =========================
 
 The server also sends, unasked (seq 0), ``rig_changed`` after another page added a target, and
-with ``--live`` each relayed capture frame as ``live`` (frame, time, weights (K,), face) and the
-stream's state as ``live_status`` (state, message): :mod:`.live`.
+with ``--live`` each relayed capture frame as ``live`` (n, frame, time, weights (K,), face) and
+the stream's state as ``live_status`` (state, message): :mod:`.live`. ``live_backlog`` gives a
+page that opens mid-take the frames relayed so far (frames n0 .. n0 + T − 1).
 
 Direct manipulation is :class:`blendrig.solve.Manipulator` (least surprise, the rig's slider
 limits), or on a rig with in-betweens or combination shapes the nonlinear fit through them
-(:class:`.pins.NonlinearPins`): ``pin`` starts a drag from the page's current weights with the pins where the face
-has them, ``drag`` moves them, ``release`` commits.
+(:class:`.pins.NonlinearPins`), or on a rig with drivers the fit with the driven sliders
+following their drivers (:class:`.pins.DrivenPins`): ``pin`` starts a drag from the page's
+current weights with the pins where the face has them, ``drag`` moves them, ``release``
+commits.
 """
 
 from __future__ import annotations
@@ -37,7 +44,7 @@ import struct
 import numpy as np
 
 from ..errors import BlendrigError
-from .pins import NonlinearPins
+from .pins import DrivenPins, NonlinearPins
 from .session import Session
 
 __all__ = ["Client", "handle", "MAX_PINS", "L2_SCALE_RANGE", "HEAT_MESSAGE", "FRAME_MESSAGE"]
@@ -48,7 +55,7 @@ MAX_PINS = 64
 L2_SCALE_RANGE = (1e-4, 1e4)
 #: First uint32 of a binary answer holding a heat map, a captured frame.
 HEAT_MESSAGE, FRAME_MESSAGE = 1, 2
-TYPES = ("pin", "drag", "release", "heat", "frame", "new_target", "save", "ping")
+TYPES = ("pin", "drag", "release", "heat", "frame", "new_target", "save", "live_backlog", "ping")
 
 
 class Client:
@@ -67,9 +74,14 @@ class Client:
         key = (s.version, l2_scale)
         if self.manipulator is None or self._built_for != key:
             l2 = l2_scale * default_l2(s.linear_rig())
-            # in-betweens and combinations: the nonlinear fit through them (.pins)
-            self.manipulator = NonlinearPins(rig, l2=l2) if rig.inbetweens or rig.combinations \
-                else Manipulator(rig, l2=l2)
+            # drivers: the driven sliders follow inside the solve; in-betweens and
+            # combinations: the nonlinear fit through them (.pins)
+            if rig.drivers:
+                self.manipulator = DrivenPins(rig, l2=l2)
+            elif rig.inbetweens or rig.combinations:
+                self.manipulator = NonlinearPins(rig, l2=l2)
+            else:
+                self.manipulator = Manipulator(rig, l2=l2)
             self._built_for = key
         return self.manipulator
 
@@ -148,6 +160,10 @@ def handle(client: Client, msg) -> list:
         index = msg.get("rig")
         pos = s.frame(index, msg.get("frame"))
         return [struct.pack("<3I", FRAME_MESSAGE, seq, index) + pos.astype("<f4").tobytes()]
+    if kind == "live_backlog":
+        if s.take is None:
+            raise BlendrigError("this session follows no live stream (give --live URL)")
+        return [s.take.message(seq, s.main.rig.K)]
     if kind == "new_target":
         name = s.add_target(msg.get("name"), msg.get("weights"))
         return [{"type": "rig_changed", "seq": seq, "name": name, "version": s.version, "broadcast": True}]

@@ -31,8 +31,8 @@ from ..errors import BlendrigError
 from .protocol import Client, handle
 from .session import Session
 
-__all__ = ["make_app", "ViewerServer", "serve_in_thread", "STATIC", "MAX_REQUEST", "MAX_MESSAGE",
-           "vendor_missing"]
+__all__ = ["make_app", "ViewerServer", "serve_in_thread", "start_first_free", "PortInUse", "STATIC",
+           "MAX_REQUEST", "MAX_MESSAGE", "vendor_missing"]
 
 STATIC = Path(__file__).resolve().parent / "static"
 #: Largest request body (an export of a long session as JSON weights).
@@ -55,6 +55,10 @@ def _asset_table(root: Path) -> dict[str, Path]:
 def vendor_missing(root: Path = STATIC) -> list[str]:
     """The three.js files the page needs that are not installed (``make viewer`` copies them)."""
     return [v for v in _VENDOR if not (root / v).is_file()]
+
+
+class PortInUse(BlendrigError):
+    """The port asked for is taken (another blendrig view, a capture's --stream ...)."""
 
 
 # the accepted Host header values, {"hosts": set or None} (None: any), set once the port is known
@@ -187,6 +191,8 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
             async def everyone(msg):
                 if msg["type"] == "live_status":  # a page that opens later is told it first
                     live_state["status"] = msg
+                elif msg["type"] == "live":  # ... and asks for the frames so far (live_backlog)
+                    session.take.add(msg)
                 for ws in list(clients):
                     if not ws.closed:
                         try:
@@ -235,10 +241,10 @@ def _answer(client: Client, text: str) -> list:
         if isinstance(msg, dict) and type(msg.get("seq")) is int:
             seq = msg["seq"]
         return handle(client, msg)
+    except BlendrigError as exc:  # first: a BlendrigError is a ValueError, but not about JSON
+        return [{"type": "error", "seq": seq, "message": str(exc)}]
     except (ValueError, RecursionError) as exc:
         return [{"type": "error", "seq": seq, "message": f"not a JSON message: {exc}"}]
-    except BlendrigError as exc:
-        return [{"type": "error", "seq": seq, "message": str(exc)}]
     except Exception as exc:  # a bug of ours: say so to the page, keep serving
         print(f"blendrig view: internal error on a message: {type(exc).__name__}: {exc}",
               file=sys.stderr, flush=True)
@@ -283,8 +289,8 @@ class ViewerServer:
         except OSError as exc:
             await self._runner.cleanup()
             if exc.errno == errno.EADDRINUSE:
-                raise BlendrigError(f"port {self.port} on {self.host} is in use (another blendrig "
-                                    "view?); give another --port, or --port 0 for a free one") from None
+                raise PortInUse(f"port {self.port} on {self.host} is in use (another blendrig "
+                                "view?); give another --port, or --port 0 for a free one") from None
             raise BlendrigError(f"cannot listen on {self.host}:{self.port}: {exc.strerror or exc}") from None
         self.port = self._runner.addresses[0][1]
         names = {self.host, "localhost"} if self.host in ("127.0.0.1", "::1") else {self.host}
@@ -299,6 +305,21 @@ class ViewerServer:
         if self._runner is not None:
             await self._runner.cleanup()
             self._runner = None
+
+
+async def start_first_free(session: Session, host: str, ports) -> ViewerServer:
+    """A started :class:`ViewerServer` on the first of ``ports`` that is free (``blendrig
+    view`` without --port: 8765 or the next ones, so that a second viewer, or a capture
+    streaming on 8765, does not stop it); PortInUse naming the range if none is."""
+    ports = list(ports)
+    for i, p in enumerate(ports):
+        try:
+            return await ViewerServer(session, host, p).start()
+        except PortInUse:
+            if i == len(ports) - 1:
+                raise PortInUse(f"ports {ports[0]}-{ports[-1]} on {host} are all in use; give "
+                                "--port 0 for a free one") from None
+    raise BlendrigError("no port to listen on")
 
 
 class ServerThread:

@@ -14,7 +14,6 @@ with the rig: the page's driven sliders follow their drivers.
 from __future__ import annotations
 
 import re
-import tempfile
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,9 +22,11 @@ import numpy as np
 
 from ..errors import BlendrigError
 from ..evaluate import basis, evaluate, expanded_names, inbetween_knots
-from ..rig import Rig
+from ..rig import UNITS, Rig
+from .compare import display_fit, linear_map
+from .export import Exports
 
-__all__ = ["Session", "ViewRig", "region_of", "REGIONS"]
+__all__ = ["Session", "ViewRig", "region_of", "warm_solver", "REGIONS"]
 
 #: Slider groups in the order the page shows them; a name's group is the first that matches.
 REGIONS = ("eyes", "brows", "jaw", "mouth", "cheeks", "nose", "tongue", "other")
@@ -46,6 +47,24 @@ SPARSE_UP_TO = 0.6
 #: A rig with more terms than this is refused before anything is sent (the page holds every
 #: term's deltas in memory: 2048 terms of a 20,000-vertex face are 490 MB).
 MAX_TERMS = 2048
+
+
+def warm_solver() -> threading.Thread:
+    """Load the drags' box-QP kernel (numba, :mod:`blendrig.solve._active_set`) in a daemon
+    thread now: loaded on first use it made the first drag of a session wait 1.5–2.5 s here.
+    ``blendrig view`` starts it before loading the rig, so it is done when the page opens.
+    Returns the thread."""
+    def run():
+        from ..solve.bounded import solve_box_qp
+
+        try:  # one frame, as a drag update solves it (the same compiled specialization)
+            solve_box_qp(np.eye(2), np.ones((1, 2)), np.zeros(2), np.ones(2), w0=np.zeros((1, 2)))
+        except Exception:  # noqa: BLE001 - a warm-up only: the first drag loads it then
+            pass
+
+    thread = threading.Thread(target=run, daemon=True, name="blendrig-view-warm")
+    thread.start()
+    return thread
 
 
 def region_of(name: str) -> str:
@@ -70,6 +89,8 @@ class ViewRig:
     # a captured sequence (T, V, 3) drawn on the main rig's faces instead of a rig
     frames: np.ndarray | None = None
     times: np.ndarray | None = None
+    # how the page draws it beside the main rig: {"scale", "offset" (3,)} or None (as it is)
+    fit: dict | None = None
     cache: dict = field(default_factory=dict)
 
     def layout(self) -> tuple[dict, list[np.ndarray]]:
@@ -131,22 +152,13 @@ class ViewRig:
                          "products": [[rig.index(a), rig.index(b), c] for a, b, c in d.products]}
                         for n, d in rig.drivers.items()],
         }
+        if self.fit is not None:
+            out["fit"] = self.fit
         if self.frames is not None:
             out["sequence"] = {"frames": int(self.frames.shape[0])}
         elif self.matrix is not None:
             out["map"] = {"matrix": self.matrix.tolist(), "bias": self.bias.tolist()}
         return out
-
-
-def _linear_map(source: Rig, rig: Rig) -> tuple[np.ndarray, np.ndarray]:
-    """(matrix (K_src, K), bias (K,)): ``rig``'s slider weights from ``source``'s, the linear
-    part of :func:`blendrig.map_to_rig` (names matched across conventions; a driver's product
-    terms are left out), measured on the neutral and the unit poses."""
-    from ..animation import Animation, map_to_rig
-
-    poses = np.vstack([np.zeros(source.K), np.eye(source.K)])
-    curves = map_to_rig(Animation(np.arange(source.K + 1, dtype=float), poses, source.names), rig)
-    return curves.weights[1:] - curves.weights[0], curves.weights[0].copy()
 
 
 def _check_terms(view: ViewRig) -> None:
@@ -169,7 +181,9 @@ class Session:
     animation : RigCurves, optional
         Weight curves mapped onto ``rig`` (:func:`blendrig.map_to_rig`).
     compare : sequence of (label, Rig or BlendrigError)
-        Rigs drawn beside it; a load error is shown in the page instead.
+        Rigs drawn beside it (in its units when both rigs' are known; another mesh, or one of
+        another size, scaled into its box: :func:`.compare.display_fit`); a load error is shown in
+        the page instead.
     sequences : sequence of (label, blendrig.io.sequence.Sequence or BlendrigError)
         Captured frames of the main rig's vertices drawn beside it (paper 000 Fig. 16: captured
         against template and personalized), frame by frame with the timeline.
@@ -178,7 +192,8 @@ class Session:
     live : str, optional
         The address of a live capture stream (``blendrig capture --stream PORT``:
         ``http://127.0.0.1:PORT/stream``); the server relays its frames to the pages
-        (:mod:`.live`), which play them through the timeline.
+        (:mod:`.live`), which play them through the timeline; the frames so far are kept in
+        ``take`` (:class:`.live.LiveTake`) for a page that opens mid-take.
     """
 
     def __init__(self, rig: Rig, label: str = "rig", *, path: Path | None = None, animation=None,
@@ -194,6 +209,11 @@ class Session:
 
             live = check_url(live)
         self.live = live
+        self.take = None
+        if live is not None:
+            from .live import LiveTake
+
+            self.take = LiveTake()
         self.version = 0
         self.lock = threading.Lock()  # the rig changes (new target) while pages read it
         self.compares: list[ViewRig] = []
@@ -202,10 +222,16 @@ class Session:
             if isinstance(item, Exception):
                 self.errors.append(f"{name}: {item}")
                 continue
-            view = ViewRig(name, item)
+            if item.units != rig.units and item.units in UNITS and rig.units in UNITS:
+                item = item.in_units(rig.units)  # a glb in metres beside a face in cm
+            view = ViewRig(name, item, fit=display_fit(rig, item))
+            if view.fit is not None and item.V == rig.V:  # the same mesh, another size
+                self.errors.append(f"{name}: {1 / view.fit['scale']:.3g} times the size of {label}, drawn "
+                                   "scaled to it; its heat map compares the coordinates as they are "
+                                   "(give both rigs' units to have them converted)")
             try:
                 _check_terms(view)
-                view.matrix, view.bias = _linear_map(rig, item)
+                view.matrix, view.bias = linear_map(rig, item)
             except BlendrigError as exc:
                 self.errors.append(f"{name}: {exc}")
                 continue
@@ -222,6 +248,7 @@ class Session:
             self.compares.append(ViewRig(name, shape, frames=item.frames, times=np.asarray(times, float),
                                          matrix=np.zeros((rig.K, 0)), bias=np.zeros(0)))
         self._linear: Rig | None = None
+        self.exports = Exports()
 
     # ------------------------------------------------------------------ reading
     def prepare(self) -> "Session":
@@ -337,7 +364,6 @@ class Session:
         (frames: one (K,) pose), "session" (frames (T, K), played at ``fps``) or "rig" (the
         rig, with any targets added here); ``fmt`` "glb" or "csv". Returns (file name, bytes)."""
         from ..animation import Animation
-        from ..io import save, save_weights
         from ..validate import check_choice
 
         check_choice(kind, "what", ("pose", "session", "rig"))
@@ -354,16 +380,8 @@ class Session:
             if not (isinstance(fps, (int, float)) and not isinstance(fps, bool) and 0 < fps <= 1000):
                 raise BlendrigError(f"fps must be a number in (0, 1000]; got {fps!r}")
             anim = Animation(np.arange(len(W)) / float(fps), W, rig.names)
-        name = f"{kind}.{fmt}"
-        with tempfile.TemporaryDirectory(prefix="blendrig-view-") as tmp:
-            out = Path(tmp) / name
-            if fmt == "csv":
-                save_weights(anim, out)
-            elif kind == "pose":
-                save(rig.replace(default_weights=anim.weights[0]), out)
-            else:
-                save(rig, out, **({"animation": anim} if anim is not None else {}))
-            return name, out.read_bytes()
+        # glb: the rig's own glb kept, then edited (.export: 1.3 s, not 6, on ICT-FaceKit)
+        return f"{kind}.{fmt}", self.exports.write(rig, kind, fmt, anim)
 
     def save(self) -> Path:
         """Write the main rig (with the targets added here) to the ``--save`` path."""

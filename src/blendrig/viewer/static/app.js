@@ -24,6 +24,7 @@ function connect() {
   socket = new WebSocket(`ws://${location.host}/ws`);
   socket.binaryType = "arraybuffer";
   socket.onmessage = (ev) => onMessage(ev.data);
+  socket.onopen = () => { if (timeline && timeline.live) liveBacklog(); };  // frames missed while away
   socket.onclose = (ev) => {
     for (const [, p] of state.pending) p.reject(new Error("the connection closed"));
     state.pending.clear();
@@ -49,6 +50,10 @@ function onMessage(data) {
     state.pending.delete(seq);
     if (kind === 1 && p) p.resolve({ rig, errors: new Float32Array(data, 12) });
     if (kind === 2 && p) p.resolve({ rig, positions: new Float32Array(data, 12) });
+    if (kind === 3 && p) {  // the live frames so far: [3, seq, 0, first n, T, K], times, weights
+      const [, , , first, T, K] = new Uint32Array(data, 0, 6);
+      p.resolve({ first, T, K, times: new Float64Array(data, 24, T), weights: new Float32Array(data, 24 + 8 * T, T * K) });
+    }
     return;
   }
   const msg = JSON.parse(data);
@@ -219,9 +224,12 @@ function drawColorbar(max) {
 // ------------------------------------------------------------------ export
 async function exportFile(what, format) {
   const frames = what === "pose" ? [Array.from(state.w)] : [...state.history.map((w) => Array.from(w)), Array.from(state.w)];
+  const note = `writing ${what}.${format}…`;
+  banner(note, "info");  // a face's glb takes a second or more
   const r = await fetch("/api/export", { method: "POST", headers: { "Content-Type": "application/json" },
     body: JSON.stringify({ what, format, frames, fps: 1 }) });
   if (!r.ok) { banner((await r.json().catch(() => ({}))).error || `export failed: HTTP ${r.status}`); return; }
+  if ($("banner").textContent === note) banner("");
   const a = document.createElement("a");
   a.href = URL.createObjectURL(await r.blob());
   a.download = `${what}.${format}`;
@@ -264,6 +272,7 @@ async function load() {
   else if (session.live) {
     timeline = timeline || new Timeline($("timeline"), (w) => { if (w) { state.w = Float64Array.from(w); applyWeights(); } });
     if (!timeline.live) timeline.startLive(session.rigs[0].K, session.rigs[0].names);
+    liveBacklog();  // the take so far (a reload, a second tab, a new target: all of it again)
   }
   if (!early0) state.posable = true;
   applyWeights();
@@ -298,8 +307,10 @@ function setUp(session) {
   });
   $("title").textContent = `${main.label} · ${main.V.toLocaleString()} vertices · ${main.K} targets` +
     (main.terms.length > main.K ? ` (+${main.terms.length - main.K} in-betweens/combinations)` : "");
-  $("heat-controls").hidden = session.rigs.length < 2;
-  $("heat-rig").replaceChildren(...session.rigs.slice(1).map((r) => {
+  // a heat map compares vertex by vertex: offered for the compare rigs with the same vertices
+  const heated = session.rigs.slice(1).filter((r) => r.V === main.V);
+  $("heat-controls").hidden = !heated.length;
+  $("heat-rig").replaceChildren(...heated.map((r) => {
     const o = document.createElement("option");
     o.value = r.index;
     o.textContent = `vs ${r.label}`;
@@ -307,16 +318,43 @@ function setUp(session) {
   }));
   $("layout").disabled = session.rigs.length < 2;
   if (session.errors.length) banner(session.errors.join("\n"));
-  $("pin-note").hidden = main.linear;
+  $("pin-note").hidden = main.linear && !main.drivers.length;
 }
 
-// A frame of the --live stream (the server relays it, mapped onto the main rig): played
-// through the timeline like a recorded one.
+// A frame of the --live stream (the server relays it, mapped onto the main rig, numbered n):
+// played through the timeline like a recorded one. The frames before this page opened come
+// from the server's backlog (liveBacklog); frames that arrive while it is on its way wait,
+// and a frame already in it (n below live.next) is not appended twice.
+const live = { next: 0, asking: false, held: [] };
 function liveFrame(msg) {
   const main = state.rigs[0];
-  if (!timeline || !main || msg.weights.length !== main.desc.K) return;  // loading, or an old rig
+  if (live.asking || !timeline || !timeline.live || !main) {
+    live.held.push(msg);
+    if (live.held.length > 4096) live.held.shift();  // the backlog has them too
+    return;
+  }
+  if (msg.n < live.next || msg.weights.length !== main.desc.K) return;  // had it, or an old rig
+  live.next = msg.n + 1;
   state.liveFrames = (state.liveFrames || 0) + 1;
   timeline.append(msg.time, msg.weights);
+}
+
+async function liveBacklog() {
+  if (live.asking) return;
+  live.asking = true;
+  try {
+    const ans = await request({ type: "live_backlog" });
+    const main = state.rigs[0].desc;
+    if (ans.K === main.K) {
+      timeline.setLive(ans.times, ans.weights, ans.K, main.names);
+      live.next = ans.first + ans.T;
+      state.liveFrames = ans.T;
+    }
+  } catch (e) { /* not connected yet: asked again when the socket opens */ }
+  live.asking = false;
+  const held = live.held;
+  live.held = [];
+  for (const m of held) liveFrame(m);
 }
 
 async function loadAnimation(session) {

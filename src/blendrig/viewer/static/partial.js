@@ -105,6 +105,7 @@ export function planPartial(meshes, camera, canvas, tol) {
     sub.clearGroups();
     let n = 0;
     m.userData.part.position.copy(m.position);
+    m.userData.part.scale.copy(m.scale);
     for (const g of m.geometry.groups) {
       const start = n;
       for (let t = g.start, end = g.start + g.count; t < end; t += 3) {

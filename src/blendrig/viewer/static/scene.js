@@ -106,13 +106,17 @@ export class Stage {
     this.arrange(this.layout);
   }
 
-  // "side": the rigs in a row; "overlay": all at the origin, the compare rigs as wireframes.
+  // "side": the rigs in a row; "overlay": all at the origin, the compare rigs see-through. A
+  // compare rig of another mesh or size comes with its fit (compare.py display_fit): scaled
+  // into the main rig's box, on its place.
   arrange(layout) {
     this.layout = layout;
     const [lo, hi] = this.descs[0].bbox;
     const width = (hi[0] - lo[0]) * 1.15;
     this.meshes.forEach((m, i) => {
-      m.position.x = layout === "side" ? i * width : 0;
+      const fit = this.descs[i].fit, off = fit ? fit.offset : [0, 0, 0];
+      m.scale.setScalar(fit ? fit.scale : 1);
+      m.position.set(off[0] + (layout === "side" ? i * width : 0), off[1], off[2]);
       for (const mat of m.material) {
         mat.transparent = layout === "overlay" && i > 0;
         mat.opacity = mat.transparent ? 0.55 : 1;

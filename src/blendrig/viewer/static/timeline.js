@@ -58,6 +58,17 @@ export class Timeline {
     this.play.textContent = "❚❚";
   }
 
+  // The live take so far (the server's backlog): times (T,), weights (T * K), target names.
+  // The play head stays on the newest frame while it follows, else where the user left it.
+  setLive(times, weights, K, names) {
+    const T = times.length;
+    const W = new Float32Array(Math.max(Math.min(Math.max(64, 2 * T) * K, LIVE_FLOATS + K), T * K));
+    W.set(weights);
+    this.setData({ times: Array.from(times), frames: T }, W, K, names);
+    this.live = true;
+    if (this.follow && T) this.show(T - 1);
+  }
+
   // A live frame at the end: time t (s), slider weights w (K numbers). The play head follows
   // it unless the user scrubbed back (play follows again). At most LIVE_FLOATS are kept: past
   // that the oldest half of the take goes.
