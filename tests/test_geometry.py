@@ -95,3 +95,24 @@ def test_bad_positions_and_faces_are_refused():
         vertex_normals(np.zeros((4, 3)), [[0, 1, 4]])
     with pytest.raises(ShapeError, match="positions contains 1 NaN"):
         vertex_normals(np.array([[0, 0, np.nan], [1, 0, 0], [0, 1, 0]]), [[0, 1, 2]])
+
+
+def test_many_frames_take_the_compiled_pass_with_the_same_sums(monkeypatch):
+    # a batch large enough for the compiled kernel gives bit-identical normals to the array
+    # path (the same face-order sums), zero on a vertex of no face, unit length elsewhere
+    import blendrig.geometry as geo
+
+    rng = np.random.default_rng(3)
+    V, M, T = 400, 700, 12
+    faces = rng.integers(0, V - 1, size=(M, 3))          # vertex V-1 is on no face
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+    P = rng.normal(size=(T, V, 3))
+    monkeypatch.setattr(geo, "NUMBA_WORK", 1)
+    fast = vertex_normals(P, faces)
+    monkeypatch.setattr(geo, "NUMBA_WORK", 10 ** 12)
+    slow = vertex_normals(P, faces)
+    assert np.array_equal(fast, slow)
+    used = np.zeros(V, bool)
+    used[faces.ravel()] = True
+    assert not used[V - 1] and np.all(fast[:, ~used] == 0)
+    assert np.allclose(np.linalg.norm(fast[:, used], axis=2), 1.0)
