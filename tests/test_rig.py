@@ -371,6 +371,9 @@ def test_edits_keep_drivers_and_flags_consistent(make_rig):
         rig.replace(drivers={"t3": {"bias": 0, "linear": {"t3": 1.0}}})
     with pytest.raises(BlendrigError, match="drivers: 'x' is not a target"):
         rig.replace(drivers={"x": {"bias": 0}})
+    # a misspelt key is refused, not dropped (its product terms would silently vanish)
+    with pytest.raises(BlendrigError, match="the driver of 't3': a driver's keys are .*got products"):
+        rig.replace(drivers={"t3": {"bias": 0, "products": [["t0", "t1", 1.0]]}})
 
 
 def test_old_files_with_drivers_in_metadata_get_typed_fields(make_rig):

@@ -169,6 +169,9 @@ class Driver:
             return d
         if not isinstance(d, Mapping):
             raise BlendrigError(f"a driver must be a mapping with bias, linear and pairs; got {type(d).__name__}")
+        unknown = sorted(map(str, set(d) - {"bias", "linear", "pairs", "r2"}))
+        if unknown:  # a misspelt key ("products") would silently drop the driver's terms
+            raise BlendrigError(f"a driver's keys are bias, linear, pairs and r2; got {', '.join(unknown)}")
         linear = d.get("linear") or {}
         items = linear.items() if isinstance(linear, Mapping) else linear
         return cls(d.get("bias", 0.0), tuple(items), tuple(tuple(t) for t in d.get("pairs") or ()),
@@ -358,7 +361,10 @@ class Rig:
             name = str(name)
             if name not in known:
                 raise BlendrigError(f"drivers: {name!r} is not a target of the rig")
-            d = Driver.from_dict(d)
+            try:
+                d = Driver.from_dict(d)
+            except BlendrigError as exc:
+                raise BlendrigError(f"the driver of {name!r}: {exc}") from None
             unknown = [n for n in d.inputs if n not in known]
             if unknown:
                 raise BlendrigError(f"the driver of {name!r} reads unknown targets {unknown[:5]}")
