@@ -1,22 +1,30 @@
 """`blendrig batch solve` on Dask, and the chunked LR (issue 17).
 
-1. Throughput: the same takes (the ICT rig, 26,719 vertices, on pieces of the Live Link take
-   with noise; a planted rig when the shared data is missing) solved in this process one after
-   the other (the baseline: what a loop over `blendrig solve` costs without process starts),
-   then by ``run_batch`` on its LocalCluster of 1 and of 2 worker processes (each warmed up by
-   two takes per worker first: the cluster's start is reported apart). Ratio 2 workers / 1
-   worker printed, beside the same for the previous batch path run back to back (a task per
-   take through `blendrig solve`'s own function, which reads the rig every take, on a
-   LocalCluster with Dask's default worker environment).
-   And the ceiling this machine puts on it: the same takes solved on one thread in one process
-   alone, then in two processes at once (per-take seconds; 2 × alone / together). The
-   configurations alternate for 3 rounds (the machine is shared); the best round of each counts.
-2. Dask's overhead per take: tiny takes (one frame of a small rig) in this process against a
+1. Throughput, for two sizes of take cut from the Live Link take (with noise) on the ICT rig
+   (26,719 vertices; a planted rig when the shared data is missing): 16 takes of 120 frames,
+   and takes large enough that a take's fixed costs (reading, writing, Dask's task) are small
+   beside its frames: 6 takes of 480 frames (takes as uncompressed .npz, distinct frames of the
+   take for every take). Each size is solved by ``run_batch`` on a
+   LocalCluster of 1 and of 2 worker processes, every timed batch on a cluster of its own
+   started for it and warmed up first (imports, kernels, the kept rig: one short take per
+   worker, pinned) with no other cluster alive: an idle warm cluster still takes CPU (its
+   nannies' memory monitors, heartbeats), which a timed batch beside it would pay. Six short
+   takes also run in this process one after the other (what a loop over `blendrig solve` costs
+   without process starts). Ratio 1 worker / 2 workers printed beside this machine's ceiling
+   in the same run: the same takes solved on one thread in one process alone, then in two
+   processes at once (per-take seconds; 2 × alone / together). The configurations alternate
+   for 2 rounds (the machine is shared); the best round of each counts, medians beside.
+   During each timed batch the CPU of the client's process (client, scheduler, nannies) and of
+   the workers is recorded, per second of batch.
+2. Dask's cost beside the takes: the CPU an idle 2-worker cluster takes per second, with the
+   batch's settings and with Dask's 100 ms memory monitor (the previous setting), back to back;
+   and the long takes on 2 workers with the previous setting too (old vs new, same rounds).
+3. Dask's overhead per take: tiny takes (one frame of a small rig) in this process against a
    1-worker batch; (batch − serial) / takes.
-3. Chunked LR against in-memory ``fit_lr``: the largest difference of Θ, and the peak of new
+4. Chunked LR against in-memory ``fit_lr``: the largest difference of Θ, and the peak of new
    allocations (tracemalloc: numpy's buffers; a memory map's pages are the page cache's) while
    fitting a memory-mapped capture 4× the chunk size, against one chunk (float64 bytes).
-4. A 1,000-take library from the measured per-take cost: on this machine, and on N such.
+5. A 1,000-take library from the measured per-take cost: on this machine, and on N such.
 
 Writes bench-results/batch.json.
 """
@@ -24,7 +32,7 @@ Writes bench-results/batch.json.
 from __future__ import annotations
 
 import gc
-import logging
+import os
 import sys
 import tempfile
 import time
@@ -38,11 +46,17 @@ import _common as C  # noqa: E402
 
 import blendrig  # noqa: E402
 
+#: take sets: name -> (takes, frames per take)
+SETS = {"short": (16, 120), "long": (6, 480)}
+ROUNDS = 2
+#: the batch's memory-monitor interval before this benchmark's change (Dask's default)
+PREVIOUS = {"distributed.worker.memory.monitor-interval": "100ms"}
 
-def _library(d: Path, n: int, frames: int):
+
+def _library(d: Path, sets: dict) -> tuple:
+    """The rig and one manifest per take set (``d / f"{name}.csv"``), cut from one take."""
     from blendrig.animation import map_to_rig
     from blendrig.evaluate import evaluate
-    from blendrig.io.sequence import Sequence, save_sequence
 
     ict = C.SHARED / "ict-facekit" / "generic_neutral_mesh.obj"
     if ict.exists():
@@ -58,23 +72,29 @@ def _library(d: Path, n: int, frames: int):
         source = "planted grid rig (shared data missing)"
     blendrig.save(rig, d / "face.npz")
     rng = np.random.default_rng(1)
-    rows = ["rig,frames,output"]
-    for i in range(n):
-        s = i * (len(W) - frames) // n
-        F = evaluate(rig, W[s:s + frames], dtype=np.float32) + rng.normal(scale=0.01, size=(frames, rig.V, 3)).astype(np.float32)
-        save_sequence(Sequence(F, times=np.arange(frames) / 60), d / f"t{i}.npz")
-        rows.append(f"face.npz,t{i}.npz,out/t{i}.csv")
     (d / "out").mkdir(exist_ok=True)
-    (d / "takes.csv").write_text("\n".join(rows) + "\n")
+    for name, (n, frames) in sets.items():
+        if frames > len(W):
+            raise SystemExit(f"{name}: takes of {frames} frames; the take has {len(W)}")
+        rows = ["rig,frames,output"]
+        for i in range(n):
+            s = i * (len(W) - frames) // max(1, n - 1)  # spread over the take (distinct frames)
+            F = evaluate(rig, W[s:s + frames], dtype=np.float32)
+            F += rng.normal(scale=0.01, size=F.shape).astype(np.float32)
+            # uncompressed (a take as np.savez writes it, memory-mappable): zlib on noisy float32
+            # frames made building the library 3 of the benchmark's 10 minutes
+            np.savez(d / f"{name}{i}.npz", frames=F, times=np.arange(frames) / 60)
+            rows.append(f"face.npz,{name}{i}.npz,out/{name}{i}.csv")
+        (d / f"{name}.csv").write_text("\n".join(rows) + "\n")
     return rig, source
 
 
-def _serial(manifest: Path) -> tuple[float, float]:
-    """(first take, the rest per take) in this process."""
+def _serial(manifest: Path, n: int | None = None) -> tuple[float, float]:
+    """(first take, the rest per take) in this process (the first ``n`` takes)."""
     from blendrig.batch.jobs import prepare, run_take
     from blendrig.batch.manifest import read_manifest
 
-    takes = prepare(read_manifest(manifest, "solve"))
+    takes = prepare(read_manifest(manifest, "solve"))[:n]
     t0 = time.perf_counter()
     assert run_take(takes[0])["status"] == "done"
     first = time.perf_counter() - t0
@@ -84,101 +104,53 @@ def _serial(manifest: Path) -> tuple[float, float]:
     return first, (time.perf_counter() - t0) / (len(takes) - 1)
 
 
-def _warm_manifest(manifest: Path, n: int) -> Path:
-    lines = manifest.read_text().splitlines()
-    warm = manifest.with_name("warm.csv")
-    warm.write_text("\n".join(lines[:1 + n]) + "\n")
-    return warm
-
-
 def _clean(d: Path) -> None:
     for p in d.iterdir():
         p.unlink()
 
 
-class _Cluster:
-    """A warm LocalCluster for timed batches: ``previous`` the old path (a task per take through
-    the command's own function, Dask's default worker environment), else run_batch's own."""
+def _cpu(pid: int) -> float:
+    import psutil
 
-    def __init__(self, manifest: Path, workers: int, previous: bool = False):
-        import distributed
+    t = psutil.Process(pid).cpu_times()
+    return t.user + t.system
 
-        from blendrig.batch.chunked import solve_take
-        from blendrig.batch.jobs import prepare, run_take
-        from blendrig.batch.manifest import read_manifest
-        from blendrig.batch.runner import local_cluster
 
-        self.workers, self.previous, self.manifest = workers, previous, manifest
-        t0 = time.perf_counter()
-        if previous:
-            self.cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                                    dashboard_address=None, silence_logs=logging.CRITICAL,
-                                                    env={"NUMBA_NUM_THREADS": "1"})
-            self.client = distributed.Client(self.cluster, set_as_default=False)
-        else:
-            import contextlib
+def _timed_batch(manifest: Path, warm: Path, workers: int, state: Path, config: dict | None = None) -> dict:
+    """One timed ``run_batch`` of ``manifest`` on a LocalCluster started for it (see the module
+    docstring); ``warm``: a manifest whose first takes warm the workers up."""
+    from collections import Counter
 
-            self.cluster = contextlib.ExitStack()  # closing it closes the client and the cluster
-            self.client = self.cluster.enter_context(local_cluster(workers, 1))
-        self.start_s = time.perf_counter() - t0
-        # warm-up: each worker (pinned, so none starts cold in a timed run) imports blendrig,
-        # compiles its kernels and, on the run_batch path, keeps the rig
-        addrs = sorted(self.client.scheduler_info()["workers"])
-        warm = prepare(read_manifest(_warm_manifest(manifest, 2 * workers), "solve"))
-        outs = self.client.gather([self.client.submit(run_take if previous else solve_take, t, pure=False,
-                                                      workers=[addrs[i % len(addrs)]], allow_other_workers=False)
-                                   for i, t in enumerate(warm)])
+    from blendrig.batch.chunked import solve_take
+    from blendrig.batch.jobs import prepare
+    from blendrig.batch.manifest import read_manifest
+    from blendrig.batch.runner import local_cluster, run_batch
+
+    t0 = time.perf_counter()
+    with local_cluster(workers, 1, config=config) as client:
+        start = time.perf_counter() - t0
+        addrs = sorted(client.scheduler_info()["workers"])
+        takes = prepare(read_manifest(warm, "solve"))[:workers]
+        outs = client.gather([client.submit(solve_take, t, pure=False, workers=[a], allow_other_workers=False)
+                              for t, a in zip(takes, addrs)])
         assert all(o["status"] == "done" for o in outs), outs
         _clean(manifest.parent / "out")
-        self.runs: list = []
-
-    def timed(self, state: Path) -> None:
-        from collections import Counter
-
-        from blendrig.batch.jobs import prepare, run_take
-        from blendrig.batch.manifest import read_manifest
-        from blendrig.batch.runner import run_batch
-
+        pids = list(client.run(os.getpid).values())
+        me, them = _cpu(os.getpid()), [_cpu(p) for p in pids]
         t0 = time.perf_counter()
-        if self.previous:
-            futs = [self.client.submit(run_take, t, pure=False) for t in prepare(read_manifest(self.manifest, "solve"))]
-            outs = self.client.gather(futs)
-            assert all(o["status"] == "done" for o in outs), outs
-            per_worker = sorted(Counter(o["worker"] for o in outs).values())
-        else:
-            res = run_batch(self.manifest, "solve", client=self.client, state=state)
-            assert not res.failed, res.failed
-            per_worker = sorted(Counter(r["worker"] for r in res.rows).values())
-        self.runs.append((time.perf_counter() - t0, per_worker))
-        _clean(self.manifest.parent / "out")
-
-    def close(self) -> None:
-        if self.previous:
-            self.client.close()
-        self.cluster.close()
-
-    def summary(self) -> dict:
-        n = len(self.manifest.read_text().splitlines()) - 1
-        secs = [r[0] for r in self.runs]
-        best = min(range(len(secs)), key=secs.__getitem__)
-        return {"workers": self.workers, "path": "previous" if self.previous else "run_batch",
-                "cluster_start_s": self.start_s, "takes": n, "rounds_s": secs, "seconds": secs[best],
-                "per_take_s": secs[best] / n, "median_per_take_s": float(np.median(secs)) / n,
-                "takes_per_worker": self.runs[best][1]}
+        res = run_batch(manifest, "solve", client=client, state=state)
+        wall = time.perf_counter() - t0
+        me, them = _cpu(os.getpid()) - me, [_cpu(p) - c for p, c in zip(pids, them)]
+    assert not res.failed, res.failed
+    _clean(manifest.parent / "out")
+    return {"seconds": wall, "cluster_start_s": start, "client_cpu_ms_per_s": 1e3 * me / wall,
+            "worker_cpu_ms_per_s": [1e3 * c / wall for c in them],
+            "takes_per_worker": sorted(Counter(r["worker"] for r in res.rows).values())}
 
 
-def _batch(manifest: Path, workers: int, state: Path, previous: bool = False) -> dict:
-    """One timed batch on a fresh warm LocalCluster (see :class:`_Cluster`)."""
-    c = _Cluster(manifest, workers, previous)
-    try:
-        c.timed(state)
-    finally:
-        c.close()
-    return c.summary()
-
-
-def _probe(manifest: str, indices: list, barrier, queue) -> None:
-    """Solve takes on one thread in this (spawned) process; the per-take seconds go on ``queue``."""
+def _probe(warm: str, manifest: str, indices: list, barrier, queue) -> None:
+    """Solve takes on one thread in this (spawned) process; the per-take seconds go on
+    ``queue``. The first take of ``warm`` first, untimed (imports, kernels, the rig)."""
     from blendrig.batch.chunked import solve_take
     from blendrig.batch.jobs import prepare
     from blendrig.batch.manifest import read_manifest
@@ -186,60 +158,96 @@ def _probe(manifest: str, indices: list, barrier, queue) -> None:
 
     takes = prepare(read_manifest(manifest, "solve"))
     with serial():
-        assert solve_take(takes[indices[0]])["status"] == "done"  # imports, kernels, the rig
+        assert solve_take(prepare(read_manifest(warm, "solve"))[0])["status"] == "done"
         barrier.wait()
         t0 = time.perf_counter()
-        for i in indices[1:]:
+        for i in indices:
             assert solve_take(takes[i])["status"] == "done"
-    queue.put((time.perf_counter() - t0) / (len(indices) - 1))
+    queue.put((time.perf_counter() - t0) / len(indices))
 
 
-def _processes(manifest: Path, n: int) -> list:
+def _processes(warm: Path, manifest: Path, n: int, per: int) -> list:
+    """Per-take seconds of ``n`` one-thread processes solving ``per`` takes each at once."""
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")
     barrier, queue = ctx.Barrier(n), ctx.Queue()
-    procs = [ctx.Process(target=_probe, args=(str(manifest), list(range(5 * k, 5 * k + 5)), barrier, queue))
-             for k in range(n)]
+    procs = [ctx.Process(target=_probe, args=(str(warm), str(manifest), list(range(per * k, per * k + per)),
+                                              barrier, queue)) for k in range(n)]
     for p in procs:
         p.start()
-    per = [queue.get() for _ in procs]
+    out = [queue.get() for _ in procs]
     for p in procs:
         p.join()
     _clean(manifest.parent / "out")
-    return per
+    return out
 
 
-def throughput(n: int = 16, frames: int = 120, rounds: int = 3) -> dict:
-    """The timed configurations alternate for ``rounds`` rounds, each on its own warm cluster;
-    the best round of each is reported (the machine is shared: the best is the least disturbed)."""
+def _summary(runs: list, takes: int) -> dict:
+    secs = [r["seconds"] for r in runs]
+    best = min(range(len(secs)), key=secs.__getitem__)
+    return {"takes": takes, "rounds_s": secs, "seconds": secs[best], "per_take_s": secs[best] / takes,
+            "median_per_take_s": float(np.median(secs)) / takes, "runs": runs}
+
+
+def throughput(rounds: int = ROUNDS) -> dict:
+    """Every configuration of every take set, alternating for ``rounds`` rounds (the order of
+    1 and 2 workers flips each round); the best round of each is reported (the machine is
+    shared: the best is the least disturbed) with the medians beside."""
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
-        rig, source = _library(d, n, frames)
-        first, per = _serial(d / "takes.csv")
+        t0 = time.perf_counter()
+        rig, source = _library(d, SETS)
+        build_s = time.perf_counter() - t0
+        warm = d / "short.csv"
+        first, per = _serial(warm, 6)
         _clean(d / "out")
-        alone, pair = [], []
-        for _ in range(rounds):  # the machine's ceiling: one-thread solves alone and two at once
-            alone += _processes(d / "takes.csv", 1)
-            pair.append(float(np.mean(_processes(d / "takes.csv", 2))))
-        ceil = {"alone_per_take_s": min(alone), "two_at_once_per_take_s": min(pair),
-                "alone_rounds": alone, "two_at_once_rounds": pair, "ratio": 2 * min(alone) / min(pair)}
-        clusters = {(prev, w): _Cluster(d / "takes.csv", w, prev) for prev in (True, False) for w in (1, 2)}
-        try:
-            for r in range(rounds):
-                for (prev, w), c in clusters.items():
-                    c.timed(d / f"s{w}{prev}{r}")
-        finally:
-            for c in clusters.values():
-                c.close()
-        runs = {k: c.summary() for k, c in clusters.items()}
-    one, two = runs[(False, 1)], runs[(False, 2)]
-    p1, p2 = runs[(True, 1)], runs[(True, 2)]
-    return {"source": source, "V": rig.V, "K": rig.K, "takes": n, "frames_per_take": frames, "rounds": rounds,
-            "serial_first_take_s": first, "serial_per_take_s": per, "one_worker": one, "two_workers": two,
-            "scaling_2_over_1": one["seconds"] / two["seconds"], "previous_one_worker": p1,
-            "previous_two_workers": p2, "previous_scaling_2_over_1": p1["seconds"] / p2["seconds"],
-            "ceiling": ceil}
+        runs: dict = {}
+        for r in range(rounds):
+            for name, (n, frames) in SETS.items():
+                m = d / f"{name}.csv"
+                k = min(4, n // 2, 2 if frames > 200 else 4)  # timed takes per probe process
+                runs.setdefault((name, "alone"), []).append(_processes(warm, m, 1, k)[0])
+                runs.setdefault((name, "pair"), []).append(float(np.mean(_processes(warm, m, 2, k))))
+                configs = [(1, None), (2, None)] + ([(2, PREVIOUS)] if name == "long" else [])
+                for w, cfg in (configs if r % 2 == 0 else configs[::-1]):
+                    key = (name, w, "previous" if cfg else "batch")
+                    runs.setdefault(key, []).append(_timed_batch(m, warm, w, d / f"s{name}{w}{r}{bool(cfg)}", cfg))
+    out = {"source": source, "V": rig.V, "K": rig.K, "rounds": rounds, "library_build_s": build_s,
+           "serial_first_take_s": first, "serial_per_take_s": per}
+    for name, (n, frames) in SETS.items():
+        one, two = _summary(runs[(name, 1, "batch")], n), _summary(runs[(name, 2, "batch")], n)
+        alone, pair = runs[(name, "alone")], runs[(name, "pair")]
+        entry = {"takes": n, "frames_per_take": frames, "one_worker": one, "two_workers": two,
+                 "scaling_2_over_1": one["seconds"] / two["seconds"],
+                 "median_scaling_2_over_1": one["median_per_take_s"] / two["median_per_take_s"],
+                 "ceiling": {"alone_per_take_s": min(alone), "two_at_once_per_take_s": min(pair),
+                             "alone_rounds": alone, "two_at_once_rounds": pair,
+                             "ratio": 2 * min(alone) / min(pair)}}
+        if (name, 2, "previous") in runs:
+            prev = _summary(runs[(name, 2, "previous")], n)
+            entry["two_workers_previous_settings"] = {**prev, "settings": PREVIOUS}
+        out[name] = entry
+    return out
+
+
+def idle_cost(seconds: float = 6.0) -> dict:
+    """CPU per second of an idle 2-worker cluster (client process; each worker), with the
+    batch's settings and with the previous memory-monitor interval, back to back."""
+    from blendrig.batch.runner import local_cluster
+
+    out = {}
+    for label, cfg in (("batch", None), ("previous", PREVIOUS)):
+        with local_cluster(2, 1, config=cfg) as client:
+            time.sleep(2.0)  # the workers' start settles
+            pids = list(client.run(os.getpid).values())
+            me, them = _cpu(os.getpid()), [_cpu(p) for p in pids]
+            time.sleep(seconds)
+            out[label] = {"client_ms_per_s": 1e3 * (_cpu(os.getpid()) - me) / seconds,
+                          "worker_ms_per_s": [1e3 * (_cpu(p) - c) / seconds for p, c in zip(pids, them)]}
+    out["seconds"] = seconds
+    out["previous_settings"] = PREVIOUS
+    return out
 
 
 def overhead(n: int = 40) -> dict:
@@ -260,9 +268,10 @@ def overhead(n: int = 40) -> dict:
         (d / "takes.csv").write_text("\n".join(rows) + "\n")
         _, per = _serial(d / "takes.csv")
         _clean(d / "out")
-        one = _batch(d / "takes.csv", 1, d / "s")
-    return {"takes": n, "serial_per_take_s": per, "batch_per_take_s": one["per_take_s"],
-            "overhead_per_take_s": one["per_take_s"] - per, "cluster_start_s": one["cluster_start_s"]}
+        one = _timed_batch(d / "takes.csv", d / "takes.csv", 1, d / "s")
+    batch = one["seconds"] / n
+    return {"takes": n, "serial_per_take_s": per, "batch_per_take_s": batch,
+            "overhead_per_take_s": batch - per, "cluster_start_s": one["cluster_start_s"]}
 
 
 def chunked_lr(V: int = 6000, K: int = 20, chunk: int = 400) -> dict:
@@ -312,10 +321,28 @@ def chunked_lr(V: int = 6000, K: int = 20, chunk: int = 400) -> dict:
             "capture_over_chunk": T / chunk}
 
 
-def main() -> None:
-    import os
+def _print_set(name: str, e: dict) -> None:
+    one, two, ce = e["one_worker"], e["two_workers"], e["ceiling"]
+    print(f"  {name}: {e['takes']} takes x {e['frames_per_take']} frames: 1 worker {one['per_take_s']:.2f} s/take, "
+          f"2 workers {two['per_take_s']:.2f} s/take: scaling {e['scaling_2_over_1']:.2f}x (goal >= 1.7x; medians "
+          f"{one['median_per_take_s']:.2f} / {two['median_per_take_s']:.2f}: {e['median_scaling_2_over_1']:.2f}x); "
+          f"ceiling: one-thread solves {ce['alone_per_take_s']:.2f} s/take alone, {ce['two_at_once_per_take_s']:.2f} "
+          f"s/take two at once: {ce['ratio']:.2f}x; 2-worker batch / ceiling = "
+          f"{e['scaling_2_over_1'] / ce['ratio']:.2f}")
+    r = two["runs"][int(np.argmin(two["rounds_s"]))]
+    print(f"    during the best 2-worker batch: client process {r['client_cpu_ms_per_s']:.0f} ms CPU/s, workers "
+          + ", ".join(f"{c:.0f}" for c in r["worker_cpu_ms_per_s"]) + f" ms CPU/s; takes per worker {r['takes_per_worker']}")
+    if "two_workers_previous_settings" in e:
+        prev = e["two_workers_previous_settings"]
+        rp = prev["runs"][int(np.argmin(prev["rounds_s"]))]
+        print(f"    2 workers with the previous settings ({prev['settings']}), same rounds: {prev['per_take_s']:.2f} "
+              f"s/take (median {prev['median_per_take_s']:.2f}; client process {rp['client_cpu_ms_per_s']:.0f} ms CPU/s); "
+              f"now {two['per_take_s']:.2f} (median {two['median_per_take_s']:.2f})")
 
+
+def main() -> None:
     started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    t_start = time.perf_counter()
     load_before = os.getloadavg()
     print(f"load average before: {load_before[0]:.2f} (1 min), {load_before[1]:.2f} (5 min)")
     lr = chunked_lr()
@@ -327,34 +354,32 @@ def main() -> None:
     print(f"Dask overhead per take: {1e3 * ov['overhead_per_take_s']:.1f} ms (tiny takes: "
           f"{1e3 * ov['serial_per_take_s']:.1f} ms in process, {1e3 * ov['batch_per_take_s']:.1f} ms on 1 worker); "
           f"cluster start {ov['cluster_start_s']:.1f} s")
+    idle = idle_cost()
+    b, p = idle["batch"], idle["previous"]
+    print(f"idle 2-worker cluster, CPU per second: client process {b['client_ms_per_s']:.0f} ms, workers "
+          + ", ".join(f"{c:.0f}" for c in b["worker_ms_per_s"]) + f" ms; with the previous settings {p['client_ms_per_s']:.0f} "
+          "ms, " + ", ".join(f"{c:.0f}" for c in p["worker_ms_per_s"]) + " ms")
     tp = throughput()
-    one, two, ce = tp["one_worker"], tp["two_workers"], tp["ceiling"]
-    p1, p2 = tp["previous_one_worker"], tp["previous_two_workers"]
-    print(f"throughput ({tp['source']}, {tp['takes']} takes x {tp['frames_per_take']} frames): in process "
-          f"{tp['serial_per_take_s']:.2f} s/take (first take {tp['serial_first_take_s']:.2f} s); run_batch: 1 worker "
-          f"{one['per_take_s']:.2f} s/take, 2 workers {two['per_take_s']:.2f} s/take; scaling 2/1 = "
-          f"{tp['scaling_2_over_1']:.2f}x (goal >= 1.7x); takes per worker {two['takes_per_worker']}; best of "
-          f"{tp['rounds']} alternating rounds (medians {one['median_per_take_s']:.2f}, {two['median_per_take_s']:.2f} "
-          f"s/take: {one['median_per_take_s'] / two['median_per_take_s']:.2f}x)")
-    print(f"  previous path, same run: 1 worker {p1['per_take_s']:.2f} s/take, 2 workers {p2['per_take_s']:.2f} "
-          f"s/take (medians {p1['median_per_take_s']:.2f}, {p2['median_per_take_s']:.2f}); scaling "
-          f"{tp['previous_scaling_2_over_1']:.2f}x; run_batch vs previous at 2 workers: "
-          f"{p2['seconds'] / two['seconds']:.2f}x faster")
-    print(f"  this machine's ceiling: one-thread solves {ce['alone_per_take_s']:.2f} s/take alone, "
-          f"{ce['two_at_once_per_take_s']:.2f} s/take two at once: "
-          f"{ce['ratio']:.2f}x for two processes")
-    per2 = two["per_take_s"]
-    lib = {"takes": 1000, "this_machine_s": 1000 * per2, "per_take_s_two_workers": per2,
-           "cluster_of_N_s": {str(N): 1000 * per2 / N for N in (1, 4, 16, 64)},
-           "assumes": "N such 2-core machines, 2 workers each, takes shared evenly, the per-take cost measured here"}
-    print(f"1,000 takes of {tp['frames_per_take']} frames: {lib['this_machine_s'] / 60:.1f} min here (2 workers); "
-          + ", ".join(f"N={N}: {s / 60:.1f} min" for N, s in lib["cluster_of_N_s"].items())
-          + f" (+ {one['cluster_start_s']:.1f} s cluster start)")
+    print(f"throughput ({tp['source']}; best of {tp['rounds']} alternating rounds, each batch on its own warm "
+          f"cluster); in process {tp['serial_per_take_s']:.2f} s/take for the short takes (first take "
+          f"{tp['serial_first_take_s']:.2f} s):")
+    for name in SETS:
+        _print_set(name, tp[name])
+    lib = {"takes": 1000}
+    for name in SETS:
+        per2 = tp[name]["two_workers"]["per_take_s"]
+        lib[name] = {"frames_per_take": tp[name]["frames_per_take"], "per_take_s_two_workers": per2,
+                     "this_machine_s": 1000 * per2, "cluster_of_N_s": {str(N): 1000 * per2 / N for N in (1, 4, 16, 64)}}
+        print(f"1,000 takes of {tp[name]['frames_per_take']} frames: {1000 * per2 / 60:.1f} min here (2 workers); "
+              + ", ".join(f"N={N}: {s / 60:.1f} min" for N, s in lib[name]["cluster_of_N_s"].items())
+              + f" (+ {ov['cluster_start_s']:.1f} s cluster start)")
+    lib["assumes"] = "N such 2-core machines, 2 workers each, takes shared evenly, the per-take cost measured here"
     out = C.write_json("batch", {"machine": C.machine_info(), "started": started,
-                                 "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "chunked_lr": lr,
-                                 "overhead": ov, "throughput": tp, "library_1000": lib,
+                                 "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                                 "wall_s": time.perf_counter() - t_start, "chunked_lr": lr, "overhead": ov,
+                                 "idle_cluster_cpu": idle, "throughput": tp, "library_1000": lib,
                                  "load_average_before": load_before, "load_average_after": os.getloadavg()})
-    print(f"load average after: {os.getloadavg()[0]:.2f} (1 min)")
+    print(f"load average after: {os.getloadavg()[0]:.2f} (1 min); {time.perf_counter() - t_start:.0f} s in all")
     print(f"wrote {out}")
 
 

@@ -88,13 +88,15 @@ def test_batch_survives_a_killed_worker_and_a_corrupt_take(client, library):
 
     res = run_batch(d / "takes.csv", "solve", client=client, chunk_frames=100, progress=progress)
     assert killed
-    # the restarted worker too was spawned with the batch's allocator settings and no profiler
+    # the restarted worker too was spawned with the batch's allocator settings, no profiler and
+    # the slower memory monitor
     def settings():
         import dask
 
-        return os.environ.get("MALLOC_MMAP_THRESHOLD_"), dask.config.get("distributed.worker.profile.enabled")
+        return (os.environ.get("MALLOC_MMAP_THRESHOLD_"), dask.config.get("distributed.worker.profile.enabled"),
+                dask.config.get("distributed.worker.memory.monitor-interval"))
 
-    assert set(client.run(settings).values()) == {(str(32 << 20), False)}
+    assert set(client.run(settings).values()) == {(str(32 << 20), False, "500ms")}
     assert [f["take"] for f in res.failed] == ["corrupt"]
     assert "corrupt.npz" in res.failed[0]["reason"] and "not a readable .npz" in res.failed[0]["reason"]
     assert len(res.done) == PIECES + 2 and not res.skipped

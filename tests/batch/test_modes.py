@@ -6,6 +6,7 @@ the kept rigs and the per-take compute threads."""
 from __future__ import annotations
 
 import io
+import re
 from contextlib import redirect_stderr, redirect_stdout
 
 import numpy as np
@@ -229,3 +230,45 @@ def test_batch_personalize_lr_only_from_the_command_line(tmp_path, grid_rig_make
     assert res["done"] == [str(tmp_path / "me.npz")] and res["failed"] == []
     np.testing.assert_allclose(blendrig.load(tmp_path / "me.npz").deltas, fit_lr(rig, F, W, ridge=0.0).rig(rig).deltas,
                                rtol=0, atol=1e-10)
+
+
+def test_the_batchs_max_memory_holds_takes_without_their_own(folder, monkeypatch):
+    """``blendrig batch ... --max-memory SIZE`` reaches the takes (a whole take, a solve chunk);
+    a take's own --max-memory wins."""
+    from dataclasses import replace
+
+    from blendrig.batch.chunked import solve_part
+
+    d = folder["d"]
+    (plain, own) = _takes(d, "eval", "rig,weights,output,options\nface.npz,w.csv,out/m1.npz,\n"
+                                     "face.npz,w.csv,out/m2.npz,--max-memory 1G\n")
+    tight = [replace(t, extra={**t.extra, "max_memory": 1024}) for t in (plain, own)]
+    failed, done = run_take(tight[0]), run_take(tight[1])
+    assert failed["status"] == "failed" and re.search(r"above blendrig's memory limit of 1(\.0)? KiB", failed["reason"])
+    assert done["status"] == "done" and not (d / "out" / "m1.npz").exists()
+    (solve,) = _takes(d, "solve", "rig,frames,output\nface.npz,take.npz,out/m3.csv\n")
+    part = solve_part(replace(solve, extra={"max_memory": 1024}), 0, 20)
+    assert re.search(r"memory limit of 1(\.0)? KiB", part["error"])
+    assert "error" not in solve_part(solve, 0, 20)
+
+    import blendrig.batch.runner as runner
+    from blendrig.batch.runner import BatchResult
+    from blendrig.cli.batch import main
+
+    got = {}
+
+    def fake(manifest, **kw):
+        got.update(kw)
+        return BatchResult([], [], [], d / "r.html", d / "r.json", 0.0, 0)
+
+    monkeypatch.setattr(runner, "run_batch", fake)
+    (d / "mm.csv").write_text("rig,weights,output\nface.npz,w.csv,out/m4.npz\n")
+    with redirect_stdout(io.StringIO()), redirect_stderr(io.StringIO()):
+        assert main(["eval", str(d / "mm.csv"), "--max-memory", "2M", "--json"]) == 0
+    assert got["max_memory"] == 2 << 20
+    monkeypatch.undo()
+    from blendrig.batch.runner import run_batch
+
+    for bad in ("8G", 0):
+        with pytest.raises(BlendrigError, match=f"max_memory must be a number of bytes >= 1; got {bad!r}"):
+            run_batch(d / "mm.csv", "eval", max_memory=bad)

@@ -1,5 +1,6 @@
 """`blendrig batch` with bad input: one line on stderr, exit 2, naming what is wrong — a manifest
-with missing columns, duplicate outputs, an output inside an input folder, a bad option of a take,
+with missing columns, duplicate outputs, an output inside an input folder, missing output folders
+(all named in the one line), a bad option of a take,
 an unknown command, and an unreachable scheduler (said within 10 s, not a hang)."""
 
 from __future__ import annotations
@@ -57,6 +58,16 @@ CASES = [
     ("rig,frames,output\nface.npz,t0.npz,out/a.csv\n", ["--scheduler", "localhost:8786"],
      r"--scheduler must be an address like tcp://HOST:PORT; got 'localhost:8786'"),
     ("rig,frames,output\n", [], r"m\.csv: no takes in the manifest"),
+    ("rig,frames,output\nface.npz,t0.npz,out/a.csv\nface.npz,t0.npz,perf1/a.csv\nface.npz,t0.npz,perf2/a.csv\n"
+     "face.npz,t0.npz,perf1/b.csv\n", [],
+     r"m\.csv line 3: the output folder .*perf1 does not exist \(1 more missing: .*perf2\); create the "
+     r"output folders first"),
+    # the command's own advice (--force) is not the batch's: neither the batch's --force nor a take's
+    ("rig,frames,output\nface.npz,t0.npz,t0.npz\n", ["--force"],
+     r"m\.csv line 2: --output .*t0\.npz is the same file as the input FRAMES .*t0\.npz; writing it would "
+     r"destroy the input: give another output path \(a batch never writes over an input\)$"),
+    ("rig,frames,output,options\nface.npz,t0.npz,out/a.csv,--force\n", [],
+     r"m\.csv line 2: option --force: a batch never writes over its takes' inputs"),
 ]
 
 

@@ -140,15 +140,19 @@ def _whole(take: Take, args) -> dict:
 def solve_part(take: Take, start: int, stop: int) -> dict:
     """Solve frames ``start:stop`` of a solve take (on a worker): the per-frame arrays, or
     ``{"error": reason}``."""
+    from ..validate import MAX_MEMORY, memory_limit
     from .worker import compute_threads
 
     t0 = time.perf_counter()
     try:
         args = parse("solve", take.argv)
-        rig, markers, src, rigid, _ = _setup(args)
-        frames = src.read(start, stop)
-        with compute_threads():
-            part = _solve(take, args, rig, frames, markers, rigid, start)
+        own = getattr(args, "max_memory", None)
+        limit = next((v for v in (own, take.extra.get("max_memory")) if v is not None), MAX_MEMORY)
+        with memory_limit(limit):  # as the whole take would run (jobs.execute)
+            rig, markers, src, rigid, _ = _setup(args)
+            frames = src.read(start, stop)
+            with compute_threads():
+                part = _solve(take, args, rig, frames, markers, rigid, start)
     except Exception as exc:  # reported by finish_solve as the take's failure
         return {"error": failure(exc), "start": start, "stop": stop}
     return {**part, "seconds": time.perf_counter() - t0, "worker": _where()}
@@ -166,7 +170,8 @@ def finish_solve(take: Take, *parts: dict) -> dict:
     from .jobs import execute
 
     try:
-        result = execute("solve", take.argv, caught, func=lambda args: _finish(args, parts))
+        result = execute("solve", take.argv, caught, func=lambda args: _finish(args, parts),
+                         max_memory=take.extra.get("max_memory"))
     except Exception as exc:
         return {"status": "failed", "reason": failure(exc), "seconds": time.perf_counter() - t0,
                 "warnings": caught, "worker": _where()}

@@ -3,7 +3,8 @@
 A take of ``blendrig batch eval`` is exactly ``blendrig eval`` with that take's inputs, output and
 options: its options are parsed by the command's own parser (so a batch accepts what the command
 accepts, and a bad option is refused before any take runs), and the worker calls the command's
-own function. The outputs are written by the command, atomically. Solve takes run
+own function, reading its rigs from the worker's kept ones (:func:`blendrig.batch.worker.kept_rigs`).
+The outputs are written by the command, atomically. Solve takes run
 ``blendrig solve``'s steps with the worker's kept rig (:mod:`blendrig.batch.chunked`), and the
 batch's own modes (``--backend torch``, ``--lr-only``) are in :mod:`blendrig.batch.modes`.
 """
@@ -32,6 +33,8 @@ _FORMS = {
     "transfer": (("source", "--source"), ("target_neutral", "--target-neutral"), ("output", "-o"),
                  ("markers", "--markers")),
 }
+# the columns that name a rig (its files decide a resume record's fingerprint)
+RIG_COLUMNS = ("rig", "template", "source")
 # options a take may not set: the batch decides them (output handling, one line per failure)
 _REFUSED = ("--json", "-q", "--quiet", "-v", "--verbose", "-h", "--help", "--force")
 
@@ -49,6 +52,7 @@ class Take:
     inputs, outputs : tuple of str   every path it reads / writes (the main output first)
     error : str or None  why it cannot run (a missing input): it fails without running
     frames : int or None its frame count when known from a header (long solve takes are split)
+    rigs : tuple of str  the inputs that are rigs (the rig, template or source column)
     """
 
     index: int
@@ -61,6 +65,7 @@ class Take:
     error: str | None = None
     frames: int | None = None
     extra: dict = field(default_factory=dict)
+    rigs: tuple = ()
 
     @property
     def output(self) -> str:
@@ -148,18 +153,23 @@ def _frame_count(command: str, paths: dict) -> int | None:
 
 
 def prepare(manifest: Manifest) -> list[Take]:
-    """The manifest's takes as :class:`Take` objects, checked: options parse (a bad option is a
+    """The manifest's takes as :class:`Take` objects, checked: every output folder exists (all
+    the missing ones named at once), options parse (a bad option is a
     BlendrigError naming the line), no output is an input of any take or inside an input folder,
     and no output is written twice (also through options such as ``--per-frame``). A take whose
     input is missing gets ``error`` (it fails alone, the others run)."""
     from ..cli._paths import _roles, _values, check_devices, check_paths
 
     command = manifest.command
+    _check_output_folders(manifest)
     parser = subparser(command)
     popts = _path_options(parser)
     takes = []
     for i, row in enumerate(manifest.rows):
         bad = [k for k in row.options if k.partition("=")[0] in _REFUSED]
+        if bad and bad[0] == "--force":
+            raise BlendrigError(f"{row.where}: option --force: a batch never writes over its takes' inputs "
+                                "(give the take another output)")
         if bad:
             raise BlendrigError(f"{row.where}: option {bad[0]} is the batch's to set, not a take's")
         argv: list[str] = []
@@ -185,16 +195,34 @@ def prepare(manifest: Manifest) -> list[Take]:
                 outputs = [str(row.paths["output"])]
             else:
                 problem = check_devices(parser, args) or check_paths(parser, args)
-                if problem:
+                if problem:  # the command's message, less its --force: the batch's is for its state folder
+                    problem = problem.replace(", or --force to write anyway", " (a batch never writes over an input)")
                     raise BlendrigError(f"{row.where}: {problem}")
                 ins, outs = _roles(parser)
                 inputs = [str(p.absolute()) for a in ins for p in _values(args, a)]
                 outputs = [str(row.paths["output"])] + [
                     str(p.absolute()) for a in outs for p in _values(args, a) if a.dest != "output"]
+        rigs = tuple(str(row.paths[c]) for c in RIG_COLUMNS if c in row.paths)
         takes.append(Take(i, row.where, row.name, command, tuple(argv), tuple(inputs), tuple(outputs),
-                          error, None if error else _frame_count(command, row.paths)))
+                          error, None if error else _frame_count(command, row.paths), rigs=rigs))
     _check_across(takes)
     return takes
+
+
+def _check_output_folders(manifest: Manifest) -> None:
+    """Every take's output folder exists (the commands write into existing folders): all the
+    missing ones in one message, so that a library's manifest is not mended one folder a run."""
+    missing: dict = {}
+    for row in manifest.rows:
+        folder = row.paths["output"].parent
+        if not folder.is_dir():
+            missing.setdefault(folder, row.where)
+    if missing:
+        (first, where), n = next(iter(missing.items())), len(missing)
+        others = "" if n == 1 else f" ({n - 1} more missing: " + ", ".join(
+            str(f) for f in list(missing)[1:4]) + (", ..." if n > 4 else "") + ")"
+        raise BlendrigError(f"{where}: the output folder {first} does not exist{others}; create the "
+                            f"output folder{'s' if n > 1 else ''} first (mkdir -p)")
 
 
 def _check_across(takes: list[Take]) -> None:
@@ -250,12 +278,13 @@ def run_take(take: Take, func=None) -> dict:
     start = time.perf_counter()
     if take.error:
         return {"status": "failed", "reason": take.error, "seconds": 0.0, "warnings": [], "worker": _where()}
-    from .worker import compute_threads
+    from .worker import compute_threads, kept_rigs
 
     caught: list = []
     try:
-        with compute_threads():
-            result = execute(take.command, take.argv, caught, func=func or _mode(take))
+        with compute_threads(), kept_rigs():  # the command's own rig reads: the worker's kept rigs
+            result = execute(take.command, take.argv, caught, func=func or _mode(take),
+                             max_memory=take.extra.get("max_memory"))
     except Exception as exc:  # the take fails alone; its reason goes into the report
         return {"status": "failed", "reason": failure(exc), "seconds": time.perf_counter() - start,
                 "warnings": caught, "worker": _where()}
@@ -274,9 +303,10 @@ def _mode(take: Take):
     return None
 
 
-def execute(command: str, argv, caught: list | None = None, func=None) -> dict:
+def execute(command: str, argv, caught: list | None = None, func=None, max_memory: int | None = None) -> dict:
     """``blendrig COMMAND ARGV``'s function (or ``func(args)``) with its JSON result; warnings
-    (one line each) are appended to ``caught``."""
+    (one line each) are appended to ``caught``. The memory limit: the take's ``--max-memory``,
+    else ``max_memory`` (the batch's), else this process's."""
     from ..cli._run import to_jsonable
     from ..validate import MAX_MEMORY, memory_limit
 
@@ -285,6 +315,7 @@ def execute(command: str, argv, caught: list | None = None, func=None) -> dict:
     with warnings.catch_warnings(record=True) as got:
         warnings.simplefilter("always")
         limit = getattr(args, "max_memory", None)
+        limit = limit if limit is not None else max_memory
         with memory_limit(MAX_MEMORY if limit is None else limit):
             result = (func or args.func)(args)
     if caught is not None:

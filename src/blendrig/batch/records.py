@@ -3,7 +3,9 @@
 After a take succeeds the batch writes one small JSON record into the state folder (one file per
 output, named by a hash of the output's path), atomically. It holds the take's *fingerprint* —
 the command, its full argument list (absolute paths, options), blendrig's version and each
-input's size and modification time — and the output's own size and modification time. A rerun
+input's size and modification time (of an OBJ/PLY rig given by its neutral file, also of its
+target files and sidecar: blendrig.io reads them from beside the neutral) — and the output's own
+size and modification time. A rerun
 skips a take exactly when its record exists, the fingerprint is the same, and every output is
 still there as written. A changed option, a touched input, a new blendrig version or a removed or
 replaced output runs the take again. Inputs are compared by size and mtime, not by content: a
@@ -20,7 +22,7 @@ from pathlib import Path
 
 from .jobs import Take
 
-__all__ = ["fingerprint", "record_path", "is_finished", "write_record", "output_state"]
+__all__ = ["fingerprint", "record_path", "is_finished", "write_record", "output_state", "rig_files"]
 
 RECORD_VERSION = 1
 
@@ -42,12 +44,33 @@ def _stat(path: str) -> list:
         return [None, None]
 
 
+def rig_files(path: str) -> list | None:
+    """[[file, size, mtime_ns], ...] of an OBJ/PLY rig given by its neutral file: the neutral,
+    the target files and the sidecar that blendrig.io's folder rule reads with it; None for any
+    other input (a folder's files are in :func:`_stat` already) or one that is not such a rig."""
+    from ..errors import BlendrigError
+    from ..io._folder import SIDECAR, find_rig_files
+
+    p = Path(path)
+    if p.suffix.lower() not in (".obj", ".ply") or not p.is_file():
+        return None
+    try:
+        files = find_rig_files(p, p.suffix.lower())
+    except (BlendrigError, OSError):
+        return None  # the take's own run says what is wrong with it
+    paths = [files.neutral, *(f for _, f in files.targets), files.folder / SIDECAR]
+    return [[str(f), *_stat(str(f))] for f in paths if f.exists()]
+
+
 def fingerprint(take: Take) -> dict:
     """What produced a take's outputs (see the module docstring)."""
     from .. import __version__
 
     out = {"version": RECORD_VERSION, "blendrig": __version__, "command": take.command,
            "argv": list(take.argv), "inputs": {p: _stat(p) for p in take.inputs}}
+    rigs = {p: rig_files(p) for p in take.rigs}
+    if any(rigs.values()):  # only then: the records of other rigs keep their fingerprint
+        out["rig_files"] = {p: f for p, f in rigs.items() if f}
     if take.extra.get("lr_only"):  # another rig than the full pipeline's (a backend is not)
         out["mode"] = "lr-only"
     return out

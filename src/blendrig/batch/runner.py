@@ -83,17 +83,17 @@ def connect(scheduler: str, timeout: float = CONNECT_TIMEOUT):
 
 
 @contextlib.contextmanager
-def local_cluster(workers: int, threads: int, memory_limit="auto"):
+def local_cluster(workers: int, threads: int, memory_limit="auto", config: dict | None = None):
     """A client of a LocalCluster of ``workers`` processes of ``threads`` threads, set up for
     batch work (:func:`blendrig.batch.worker.worker_env` and :func:`~blendrig.batch.worker.
-    cluster_config`; the config holds while the cluster lives, so a worker restarted after a
-    crash gets it too); closed on exit."""
+    cluster_config`, then ``config``: more Dask settings, e.g. to compare them; the config holds
+    while the cluster lives, so a worker restarted after a crash gets it too); closed on exit."""
     import dask
 
     from .worker import cluster_config, worker_env
 
     distributed = _distributed()
-    with dask.config.set(cluster_config()):
+    with dask.config.set({**cluster_config(), **(config or {})}):
         cluster = distributed.LocalCluster(
             n_workers=int(workers), threads_per_worker=int(threads), processes=True,
             dashboard_address=None, silence_logs=logging.CRITICAL, memory_limit=memory_limit,
@@ -182,7 +182,8 @@ def _run(client, todo: list, folder: Path, rows: dict, chunk_frames: int, progre
 def run_batch(manifest, command: str | None = None, *, state=None, workers: int = 2, threads: int = 1,
               scheduler: str | None = None, client=None, chunk_frames: int = DEFAULT_CHUNK_FRAMES,
               progress=None, connect_timeout: float = CONNECT_TIMEOUT, memory_limit="auto",
-              backend: str = "numpy", device: str = "cpu", lr_only: bool = False) -> BatchResult:
+              backend: str = "numpy", device: str = "cpu", lr_only: bool = False,
+              max_memory: int | None = None) -> BatchResult:
     """Run every take of ``manifest`` that is not finished (see the module docstring).
 
     Parameters
@@ -207,6 +208,10 @@ def run_batch(manifest, command: str | None = None, *, state=None, workers: int 
         "cuda:N", "auto"; see :mod:`blendrig.batch.modes`); default NumPy.
     lr_only : bool
         personalize takes fit the LR only, from captures read chunk by chunk (larger than memory).
+    max_memory : int, optional
+        Bytes a take may ask for at most (``--max-memory`` of the batch), for the takes that do
+        not give their own ``--max-memory``; default each worker's (``$BLENDRIG_MAX_MEMORY``, else
+        half the machine's memory).
 
     Returns
     -------
@@ -225,8 +230,14 @@ def run_batch(manifest, command: str | None = None, *, state=None, workers: int 
         manifest = read_manifest(manifest, command)
     from .modes import apply_modes
 
+    if max_memory is not None and (isinstance(max_memory, bool) or not isinstance(max_memory, int) or max_memory < 1):
+        raise BlendrigError(f"max_memory must be a number of bytes >= 1; got {max_memory!r}")
     takes = apply_modes(prepare(manifest), manifest.command, backend=backend, device=device,
                         lr_only=lr_only, local=client is None and scheduler is None)
+    if max_memory is not None:
+        from dataclasses import replace
+
+        takes = [replace(t, extra={**t.extra, "max_memory": int(max_memory)}) for t in takes]
     folder = state_folder(manifest, state)
     rows: dict[int, dict] = {}
     todo = []

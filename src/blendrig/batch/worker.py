@@ -6,7 +6,10 @@ of a short take: measured on the ICT face (26,719 vertices, 53 targets) with 120
 decompressed, its evaluation basis and its normal equations built once per worker instead of
 once per take). So a worker keeps the last :data:`RIGS_KEPT` rigs it loaded, keyed by file,
 size and modification time (a rig rewritten between takes is read again); a Rig is immutable,
-so takes share it safely, and its own cache (basis, normal equations) comes along.
+so takes share it safely, and its own cache (basis, normal equations) comes along. Every mode
+keeps them: a solve take asks :func:`cached_rig`; an eval, personalize or transfer take runs
+the command's own function inside :func:`kept_rigs`, under which this thread's rig reads
+(``blendrig.io.load``, which the commands call) go through the same store.
 
 The cluster gives the parallelism: one task per worker thread, each computing on one thread
 (:func:`compute_threads`); the worker processes of a LocalCluster get an allocator that keeps
@@ -17,39 +20,78 @@ freed memory for the next take (:func:`spawn_env`), and Dask's own bookkeeping i
 from __future__ import annotations
 
 import contextlib
+import threading
 from collections import OrderedDict
 from pathlib import Path
 
-__all__ = ["cached_rig", "compute_threads", "worker_env", "spawn_env", "cluster_config", "CLUSTER_CONFIG",
-           "RIGS_KEPT", "forget_rigs"]
+__all__ = ["cached_rig", "kept_rigs", "compute_threads", "worker_env", "spawn_env", "cluster_config",
+           "CLUSTER_CONFIG", "RIGS_KEPT", "forget_rigs", "rig_reads"]
 
 #: Rigs a worker process keeps (least recently used dropped first): the ICT face with the
 #: solve's caches (its float64 and float32 bases, the normal equations) is about 150 MB, so a
 #: few performers' rigs per worker stay well inside memory.
 RIGS_KEPT = 3
 _RIGS: OrderedDict = OrderedDict()
+_LOCK = threading.RLock()  # a worker of several threads runs several takes at once
+_READS = [0]  # rigs read from disk by the kept store (tests: a kept rig is not read again)
+
+
+def _signature(p: Path) -> tuple:
+    """What says a rig's files are unchanged: size and mtime of the file or of every file of
+    its folder, and for an OBJ/PLY neutral of its target files too (a target rewritten in place
+    changes no folder's mtime)."""
+    from .records import _stat, rig_files
+
+    return tuple(_stat(str(p))), repr(rig_files(str(p)))
+
+
+def _kept(load, path, options: dict):
+    """``load(path, **options)``, from the store when the same files were read with the same
+    options before."""
+    p = Path(path)
+    key = (str(p.resolve()), _signature(p), repr(sorted(options.items())))
+    with _LOCK:
+        if key in _RIGS:
+            _RIGS.move_to_end(key)
+            return _RIGS[key]
+        rig = load(path, **options)
+        _READS[0] += 1
+        _RIGS[key] = rig
+        while len(_RIGS) > RIGS_KEPT:
+            _RIGS.popitem(last=False)
+        return rig
+
+
+@contextlib.contextmanager
+def kept_rigs():
+    """Within: this thread's rig reads (``blendrig.io.load``, which the commands call) come
+    from the worker's kept rigs (see the module docstring), through ``io.RIG_READER``."""
+    from .. import io
+
+    token = io.RIG_READER.set(lambda path, options: _kept(io.read_rig, path, options))
+    try:
+        yield
+    finally:
+        io.RIG_READER.reset(token)
 
 
 def cached_rig(path, neutral: str | None = None):
     """``blendrig.cli._common.load_rig(path, neutral)``, loaded once per worker process."""
     from ..cli._common import load_rig
 
-    p = Path(path)
-    st = p.stat()
-    key = (str(p.resolve()), st.st_mtime_ns, st.st_size, neutral)
-    if key in _RIGS:
-        _RIGS.move_to_end(key)
-        return _RIGS[key]
-    rig = load_rig(p, neutral)
-    _RIGS[key] = rig
-    while len(_RIGS) > RIGS_KEPT:
-        _RIGS.popitem(last=False)
-    return rig
+    with kept_rigs():
+        return load_rig(Path(path), neutral)
 
 
 def forget_rigs() -> None:
     """Drop the kept rigs (tests; a worker that must give its memory back)."""
-    _RIGS.clear()
+    with _LOCK:
+        _RIGS.clear()
+
+
+def rig_reads() -> int:
+    """Rigs the store has read from disk in this process."""
+    return _READS[0]
 
 
 @contextlib.contextmanager
@@ -107,12 +149,16 @@ def spawn_env() -> dict:
 #: watchdog for blocked loops) only take CPU from the takes. Measured on an idle 2-worker
 #: cluster here (10 s): 48-55 ms of CPU per second in each worker and 56-74 ms in the client's
 #: process with Dask's defaults, 10 ms and 26 ms with these: with both cores solving, that was
-#: about 8% of the machine. The memory monitor (which stops a worker before it takes the
-#: machine's memory) keeps Dask's interval.
+#: about 8% of the machine. The memory monitor (each nanny, in the client's process, and each
+#: worker reading its process's memory from /proc) runs every 500 ms instead of Dask's 100 ms:
+#: idle, 17-23 ms/s in the client's process and 8-10 ms/s per worker with 100 ms, 12-13 and
+#: 5-6 with 500 ms (a take checks its own large allocations against ``--max-memory`` before
+#: making them; the nanny still stops a worker past 95% of its memory within half a second).
 CLUSTER_CONFIG = {
     "distributed.worker.profile.enabled": False,
     "distributed.admin.tick.interval": "1s",
     "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "500ms",
 }
 
 

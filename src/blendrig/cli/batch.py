@@ -36,7 +36,8 @@ def register(subparsers) -> None:
             --rigid"). Columns: solve: rig, frames, output [markers, rigid_vertices]; eval: rig,
             weights, output; personalize: template, capture, output [capture_weights];
             transfer: source, target_neutral, output [markers]. Relative paths are relative to
-            the manifest's folder.
+            the manifest's folder. The outputs' folders must exist (the missing ones are named
+            together), and no take writes over an input.
 
             The takes run on a Dask LocalCluster of --workers processes (--threads each), or
             on an existing scheduler (--scheduler tcp://HOST:PORT, whose workers see the same
@@ -47,7 +48,8 @@ def register(subparsers) -> None:
             changed. A take that fails does not stop the others; every take's outcome is in
             report.json and report.html in the state folder. The exit status is 0 when the
             batch ran (failed takes are listed in --json and the report; --strict makes any
-            failure an error). Each worker process keeps the last rigs it loaded (a take of
+            failure an error). --max-memory holds every take that does not set its own (each
+            worker's default: $BLENDRIG_MAX_MEMORY, else half the machine's memory). Each worker process keeps the last rigs it loaded (a take of
             the same rig file does not read it again) and computes every take on one thread:
             the workers are the parallelism (--threads runs that many takes at once per
             worker).
@@ -113,7 +115,7 @@ def run(args: argparse.Namespace) -> dict:
         res = run_batch(manifest, state=state, workers=args.workers, threads=args.threads,
                         scheduler=args.scheduler, chunk_frames=args.chunk_frames or DEFAULT_CHUNK_FRAMES,
                         progress=bar, connect_timeout=args.connect_timeout, backend=args.backend,
-                        device=args.device, lr_only=args.lr_only)
+                        device=args.device, lr_only=args.lr_only, max_memory=getattr(args, "max_memory", None))
     for f in res.failed[:20]:
         note(args, f"note: {f['where']} ({f['take']}) failed: {f['reason']}")
     if len(res.failed) > 20:

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import contextvars
 import inspect
 import os
 import stat
@@ -97,8 +98,23 @@ def _kind(path: Path) -> str:
     raise BlendrigError(f"{path}: unknown format {suffix or '(folder)'!r}; expected .glb, .gltf, .npz, .obj, .ply, .usd/.usda/.usdc/.usdz, or a folder of OBJ/PLY files")
 
 
+#: A reader that :func:`load` hands every call to while set (in this thread's context only):
+#: ``reader(path, options) -> Rig``. blendrig.batch sets it while a take runs, so a worker reads
+#: a rig once for all its takes (:func:`blendrig.batch.worker.kept_rigs`); the reader reads
+#: through :func:`read_rig`.
+RIG_READER: contextvars.ContextVar = contextvars.ContextVar("blendrig_rig_reader", default=None)
+
+
 def load(path, **options):
     """Read a rig from a glb/gltf file, an OBJ or PLY folder (or its neutral file), or a rig .npz."""
+    reader = RIG_READER.get()
+    if reader is not None:
+        return reader(path, options)
+    return read_rig(path, **options)
+
+
+def read_rig(path, **options):
+    """:func:`load` itself, whatever reader is set."""
     p = _as_path(path, "path")
     check_readable(p)
     kind = _kind(p)
