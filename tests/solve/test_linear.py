@@ -176,6 +176,23 @@ def test_rank_deficient_rig_warns_and_stays_finite(make_rig):
         np.testing.assert_allclose(res.weights[0, [0, 2]], [0.3, 0.2], atol=1e-6)
 
 
+def test_rank_repair_is_not_announced_when_the_callers_l2_regularizes(make_rig):
+    import warnings
+
+    from blendrig.solve import frame_errors
+
+    rig = make_rig(K=3, seed=9).with_target("zero", np.zeros((30, 3)))
+    frames = evaluate(rig, np.array([[0.3, 0.6, 0.2, 0.0]]))
+    with pytest.warns(SolveWarning, match="rank-deficient"):
+        solve_weights(rig.replace(), frames, l2=0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SolveWarning)
+        for bounds in (False, True):
+            res = solve_weights(rig.replace(), frames, l2=1e-3, bounds=bounds)
+            assert res.weights[0, 3] == pytest.approx(0.0, abs=1e-9)
+        frame_errors(rig.replace(), frames, np.array([[0.3, 0.6, 0.2, 0.0]]))  # no solve: no note
+
+
 def test_too_few_markers_warn(make_rig):
     rig = make_rig(K=6)
     with pytest.warns(SolveWarning, match="only 3 observed coordinates for 6 weights"):

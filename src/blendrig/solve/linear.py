@@ -103,21 +103,28 @@ class LinearSystem:
         G = 0.5 * (G + G.T)
         # Dᵀ C b0, so the products can run on raw float64 frames
         self.h0 = np.asarray(self.offset64 @ np.asarray(self.DCt, np.float64).T, dtype=np.float64)
-        self.ridge = self._check_rank(G)
+        self.ridge, self.rank_note = self._check_rank(G)
         if self.ridge:
             G = G + self.ridge * np.eye(n)
         self.G = G
         self.G.flags.writeable = False
         self._inv: dict[float, np.ndarray] = {}
 
-    def _check_rank(self, G: np.ndarray) -> float:
+    def warn_rank(self, l2: float = 0.0) -> None:
+        """Say that the system was repaired, unless the caller's own ``l2`` already
+        regularizes it at least as strongly as the repair's ridge."""
+        if self.rank_note is not None and float(l2) < self.ridge:
+            warnings.warn(self.rank_note, SolveWarning, stacklevel=4)
+
+    def _check_rank(self, G: np.ndarray) -> tuple[float, str | None]:
+        """(ridge, note): a small ridge and the note saying why when G is singular, else (0, None)."""
         n = G.shape[0]
         if n == 0:
-            return 0.0
+            return 0.0, None
         eig = np.linalg.eigvalsh(G)
         top = float(eig[-1])
         if top > 0 and eig[0] > RANK_RTOL * top:
-            return 0.0
+            return 0.0, None
         names = expanded_names(self.rig)
         label = [names[t] for t in self.terms]
         diag = np.diag(G)
@@ -135,12 +142,8 @@ class LinearSystem:
         if not why:
             why.append(f"condition number {top / max(eig[0], 1e-300):.3g}")
         ridge = RIDGE * top if top > 0 else 1.0
-        warnings.warn(
-            f"the rig is rank-deficient ({'; '.join(why)}); adding a ridge of {ridge:.3g} "
-            f"to the normal equations (pass l2= to choose your own regularization)",
-            SolveWarning, stacklevel=4,
-        )
-        return ridge
+        return ridge, (f"the rig is rank-deficient ({'; '.join(why)}); adding a ridge of {ridge:.3g} "
+                       f"to the normal equations (pass l2= to choose your own regularization)")
 
     # ------------------------------------------------------------------ per-frame products
     def _chunks(self, frames):

@@ -201,6 +201,7 @@ def solve_nonlinear(rig: Rig, frames, *, active, lo, hi, l2, target, l1, vertice
     T, K = frames.shape[0], rig.K
     n_all = K + len(rig.inbetweens) + len(rig.combinations)
     system = linear_system(rig, np.arange(n_all), vertices, confidences, dtype)
+    system.warn_rank(l2)
     h_all, bad = system.project(frames)
     skipped = check_nan(bad, nan)
     ok = ~bad

@@ -355,6 +355,7 @@ def _solve_linear_rig(rig, frames, active, lo, hi, l2, target, l1, verts, conf, 
     T, K = frames.shape[0], rig.K
     n = len(active)
     system = linear_system(rig, active, verts, conf, dtype)
+    system.warn_rank(l2)
     t_act = None if target is None else np.asarray(target)[:, active]
     lo_a, hi_a = lo[active], hi[active]
     constrained = bool(l1) or np.isfinite(lo_a).any() or np.isfinite(hi_a).any()
