@@ -63,7 +63,13 @@ def test_personalize_errors_are_one_line(cli, tmp_path, make_rig):
     blendrig.save(other, tmp_path / "other.npz")
     code, out, err = cli("personalize", "--template", tmp_path / "other.npz", "--capture",
                          tmp_path / "cap.npz", "-o", tmp_path / "me.npz")
-    assert code == 2 and "topology differs" in err
+    assert code == 2 and "frames have 80 vertices but the template has 25" in err, err
+    # the mesh is judged before the channel names (a capture of another rig with other names)
+    np.savez(tmp_path / "cap2.npz", frames=np.zeros((5, 80, 3), np.float32), weights=np.zeros((5, 2)),
+             names=np.array(["foo", "bar"]))
+    code, out, err = cli("personalize", "--template", tmp_path / "other.npz", "--capture",
+                         tmp_path / "cap2.npz", "-o", tmp_path / "me.npz")
+    assert code == 2 and "80 vertices but the template has 25" in err and len(err.strip().splitlines()) == 1
     code, out, err = cli("personalize", "--template", tmp_path / "tpl.npz", "--capture",
                          tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "--ridge", "lots")
     assert code == 2 and "--ridge" in err

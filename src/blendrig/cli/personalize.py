@@ -103,6 +103,19 @@ def load_capture(template, capture: Path, weights_path: Path | None):
     from ..io import load_weights
     from ..io.sequence import load_sequence
 
+    from ..batch.frames import open_frames, read_npz_member
+    from ..errors import ShapeError
+
+    # the capture's shape from its headers first: a capture of another mesh is refused before
+    # a long read (and before its channel names are judged)
+    try:
+        shape = open_frames(capture).shape
+    except BlendrigError:
+        shape = None  # load_sequence below says what is wrong with it
+    if shape is not None and shape[1] != template.V:
+        raise ShapeError(f"{capture}: the capture's frames have {shape[1]} vertices but the "
+                         f"template has {template.V}: personalization needs a capture of the "
+                         "template's mesh (same vertices, same order)")
     faces = None
     seq = load_sequence(capture)
     if capture.is_dir():
@@ -115,9 +128,11 @@ def load_capture(template, capture: Path, weights_path: Path | None):
 
             faces = read_obj(first[0])[1]
     elif capture.suffix.lower() == ".npz":
-        from ..io.npz import _get, load_npz
+        from ..io.npz import _get
 
-        faces = _get(capture, load_npz(capture), "faces", (None, 3), np.int64, optional=True)
+        # the faces member alone (the frames were read above)
+        f = read_npz_member(capture, "faces")
+        faces = None if f is None else _get(capture, {"faces": f}, "faces", (None, 3), np.int64, optional=True)
     if weights_path is not None:
         anim = load_weights(weights_path)
         weights, names = np.asarray(anim.weights), anim.names
