@@ -246,7 +246,11 @@ def test_the_batchs_max_memory_holds_takes_without_their_own(folder, monkeypatch
     failed, done = run_take(tight[0]), run_take(tight[1])
     assert failed["status"] == "failed" and re.search(r"above blendrig's memory limit of 1(\.0)? KiB", failed["reason"])
     assert done["status"] == "done" and not (d / "out" / "m1.npz").exists()
-    (solve,) = _takes(d, "solve", "rig,frames,output\nface.npz,take.npz,out/m3.csv\n")
+    # a compressed take: a chunk reads the whole member, a request the limit must see
+    # (blendrig writes takes uncompressed, whose chunks are mapped)
+    with np.load(d / "take.npz") as z:
+        np.savez_compressed(d / "takez.npz", **{k: z[k] for k in z.files})
+    (solve,) = _takes(d, "solve", "rig,frames,output\nface.npz,takez.npz,out/m3.csv\n")
     part = solve_part(replace(solve, extra={"max_memory": 1024}), 0, 20)
     assert re.search(r"memory limit of 1(\.0)? KiB", part["error"])
     assert "error" not in solve_part(solve, 0, 20)

@@ -192,3 +192,20 @@ def test_a_frame_folder_skips_what_is_no_file_with_a_note(tmp_path):
     (tmp_path / "s.npz").mkdir()
     with pytest.raises(FormatError, match="s.npz: is a folder, not a .npz file"):
         load_sequence(tmp_path / "s.npz")
+
+
+def test_saved_sequences_store_their_frames_uncompressed(tmp_path):
+    # float frames barely compress while zlib slows writes and reads several-fold; stored
+    # members are also what a batch reads chunk by chunk
+    import zipfile
+
+    from blendrig.io.sequence import Sequence, load_sequence, save_sequence
+
+    F = np.random.default_rng(0).normal(size=(6, 50, 3)).astype(np.float32)
+    F[2, 7] = np.nan
+    save_sequence(Sequence(F, times=np.arange(6) / 30.0), tmp_path / "s.npz")
+    with zipfile.ZipFile(tmp_path / "s.npz") as zf:
+        assert zf.getinfo("frames.npy").compress_type == zipfile.ZIP_STORED
+    back = load_sequence(tmp_path / "s.npz")
+    np.testing.assert_array_equal(back.frames, F)
+    assert back.missing.tolist() == [False, False, True, False, False, False]

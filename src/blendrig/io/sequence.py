@@ -296,7 +296,12 @@ def _extras(seq: Sequence) -> dict:
 def _save_npz(seq: Sequence, p: Path) -> Path:
     from .npz import FORMAT_VERSION, save_npz
 
-    return save_npz(p, {"kind": np.array("sequence"), "format_version": np.array(FORMAT_VERSION), "frames": seq.frames, **_extras(seq)})
+    # uncompressed: float frames barely compress (the facecap head's 4,030 evaluated frames:
+    # 237 MB against 250 MB) while zlib made the write 12x and the read 6x slower (16.0 s
+    # against 1.3 s, 3.7 s against 0.65 s), and stored members are read straight from the file,
+    # chunk by chunk (memory-mapped) when a batch asks for a part of a long take
+    return save_npz(p, {"kind": np.array("sequence"), "format_version": np.array(FORMAT_VERSION),
+                        "frames": seq.frames, **_extras(seq)}, compressed=False)
 
 
 def _save_folder(seq: Sequence, p: Path, rig, faces, overwrite: bool) -> Path:
