@@ -30,7 +30,10 @@ a pose (the whole rig written again, against the rig's kept glb edited: viewer/e
 the first drag of a session in a fresh process (the box-QP kernel loaded on that drag, against
 loaded by ``warm_solver`` while the rig loads).
 
-    .venv/bin/python benchmarks/bench_viewer.py [--quick] [--drivers] [--outsider]
+With ``--facecap``: also the shared data's facecap.glb on today's page, its head alone and with
+the file's other meshes (eyes, teeth: drawn still), back to back: what drawing them costs.
+
+    .venv/bin/python benchmarks/bench_viewer.py [--quick] [--drivers] [--outsider] [--facecap]
 """
 
 from __future__ import annotations
@@ -123,11 +126,11 @@ def synthetic_946():
     return Rig(rig.neutral, rig.deltas, rig.names, ConvexHull(rig.neutral).simplices.astype(np.int64))
 
 
-def measure(browser, label, rig, static: Path, *, changes: int, drags: int, targets: int) -> dict:
+def measure(browser, label, rig, static: Path, *, changes: int, drags: int, targets: int, path=None) -> dict:
     from blendrig.viewer import Session
 
     t0 = time.perf_counter()
-    session = Session(rig, label).prepare()
+    session = Session(rig, label, path=path).prepare()  # path: a glb's other meshes drawn too
     prep_s = time.perf_counter() - t0
     server = _serve(session, static)
     try:
@@ -291,6 +294,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer repetitions; the sample rig only")
     ap.add_argument("--drivers", action="store_true",
                     help="only the drag solves on rigs with a driver (no browser)")
+    ap.add_argument("--facecap", action="store_true",
+                    help="also facecap.glb (shared data) with and without its eyes and teeth, today's page")
     ap.add_argument("--outsider", action="store_true",
                     help="only the export and first-drag waits, old and new (no browser)")
     args = ap.parse_args(argv)
@@ -319,6 +324,7 @@ def main(argv=None) -> int:
     except ImportError:
         print("playwright is not installed (the [view] extra); skipping", file=sys.stderr)
         return 0
+    from blendrig import load as blendrig_load
     from blendrig.data import sample_rig
     from blendrig.viewer.server import vendor_missing
 
@@ -342,6 +348,18 @@ def main(argv=None) -> int:
                     continue
                 row = measure(browser, label, rig, static, changes=n, drags=4 * n, targets=20 if args.quick else 60)
                 rows.append({**row, "code": code, "solve_ms": solve})
+        facecap = SHARED / "facecap" / "facecap.glb"
+        if args.facecap and facecap.is_file():
+            import warnings
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # its KTX2 textures: not drawn by the viewer
+                rig = blendrig_load(facecap)
+            solve = solve_ms(rig, 4 * n)
+            # the head alone (as before) and with the file's eyes and teeth, back to back
+            for label, path in (("facecap head", None), ("facecap +eyes,teeth", facecap)):
+                row = measure(browser, label, rig, STATIC, changes=n, drags=4 * n, targets=20, path=path)
+                rows.append({**row, "code": "today", "solve_ms": solve})
         page = browser.new_page()
         page.set_content("<canvas id=c></canvas>")
         renderer = page.evaluate("(() => { const gl = document.getElementById('c').getContext('webgl2'); "

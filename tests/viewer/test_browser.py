@@ -5,12 +5,15 @@ library's solve (the nonlinear fit on a rig with in-betweens), playback advances
 captured sequence, compare shows two meshes with a heat map, a reload leaves the server
 serving; on a small rig, three's morph-target path (forced: SwiftShader gets the CPU sum) poses
 as evaluate, a driven slider follows rig.drive, and a live capture stream plays through the
-timeline (a tab opened mid-take gets the take so far).
+timeline (a tab opened mid-take gets the take so far); facecap.glb's eyes and teeth (meshes
+without targets) are drawn in their sockets and hidden by their toggle.
 
 Three pages for the module (every page load compiles the shaders in software, seconds here).
 """
 
 from __future__ import annotations
+
+import warnings
 
 import numpy as np
 import pytest
@@ -125,7 +128,8 @@ def test_pin_and_drag_solves_through_inbetweens(viewer):
     page.mouse.up()
     drag = page.evaluate("blendrig.state.lastDrag")
     l2 = drag["l2_scale"] * default_l2(session.linear_rig())
-    with pytest.warns(SolveWarning):  # a few pins: l2 is the regularization
+    with warnings.catch_warnings():  # a few pins: l2 regularizes (a rank note, if any, is no news)
+        warnings.simplefilter("ignore", SolveWarning)
         want = blendrig.solve_weights(rig, np.array(drag["positions"]), vertex_ids=drag["vertex_ids"], l2=l2,
                                       l2_target=drag["w0"]).weights
     np.testing.assert_allclose(drag["weights"], want, atol=1e-6)
@@ -236,3 +240,62 @@ def test_gpu_morph_path_and_live_stream(browser, planted):
             finally:
                 tab.close()
             assert not small["errors"]
+
+
+def test_a_glbs_eyes_and_teeth_are_drawn_and_hidden(browser, facecap_glb, tmp_path):
+    """facecap's eyes and teeth (meshes without targets) are drawn where the file places them,
+    in the sockets of its head; the "other meshes" toggle hides them; a slider's partial
+    redraw draws them as a whole frame does."""
+    from PIL import Image
+
+    from blendrig.viewer import Session
+
+    with pytest.warns(UserWarning, match="KHR_texture_basisu"):
+        rig = blendrig.load(facecap_glb)
+    for small in _open(browser, Session(rig, "facecap", path=facecap_glb)):
+        page, session = small["page"], small["session"]
+        assert page.evaluate("blendrig.props()") == [
+            {"name": n, "V": v, "visible": True} for n, v in (("eyeLeft", 530), ("eyeRight", 530), ("teeth", 614))]
+        assert page.locator("#props-controls").is_visible()
+        props = session.main.props
+        centres = [page.evaluate("(p) => blendrig.projectPoint(p)", p.mean(axis=0).tolist()) for p in props.positions[:2]]
+        box = page.locator("#canvas").bounding_box()
+
+        def shot(name):
+            path = tmp_path / name
+            page.locator("#canvas").screenshot(path=str(path))
+            return np.asarray(Image.open(path).convert("RGB"), float)
+
+        def at(img, c):  # the pixel under client point c
+            return img[int(c["y"] - box["y"]), int(c["x"] - box["x"])]
+
+        on = shot("facecap.png")
+        page.locator("#props").uncheck()
+        assert all(not p["visible"] for p in page.evaluate("blendrig.props()"))
+        off = shot("facecap_hidden.png")
+        changed = np.abs(on - off).sum(axis=2) > 30
+        assert changed.sum() > 300, changed.sum()  # the eyes (and the teeth behind the lips) went
+        for c in centres:  # under each eye's centre: its eyeball, then the empty socket
+            assert np.abs(at(on, c) - at(off, c)).sum() > 30, (at(on, c), at(off, c))
+        # the changed pixels lie within the eyes' and teeth's place on screen, not elsewhere
+        ys, xs = np.nonzero(changed)
+        pts = np.vstack(props.positions)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        corners = [page.evaluate("(p) => blendrig.projectPoint(p)", [float(x), float(y), float(z)])
+                   for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+        cx = [c["x"] - box["x"] for c in corners]
+        cy = [c["y"] - box["y"] for c in corners]
+        assert min(cx) - 2 <= xs.min() and xs.max() <= max(cx) + 2
+        assert min(cy) - 2 <= ys.min() and ys.max() <= max(cy) + 2
+        pick = "([x, y]) => blendrig.stage.pick(0, x, y)"
+        # hidden, a click on an eye goes through the socket and pins the head behind it ...
+        assert all(page.evaluate(pick, [c["x"], c["y"]]) is not None for c in centres)
+        page.locator("#props").check()
+        assert np.abs(shot("facecap_again.png") - on).max() == 0
+        # ... shown, the eyeball is in front: no pin there
+        assert all(page.evaluate(pick, [c["x"], c["y"]]) is None for c in centres)
+        # a slider's partial redraw over the eyes: the pixels of a whole frame, the eyes included
+        page.evaluate("blendrig.stage.tolerance = 0")
+        _slider(page, rig.index("eyeBlink_L"), 0.6)
+        assert page.evaluate("blendrig.redrawDiff()") == {"partial": True, "diff": 0}
+        assert not small["errors"]

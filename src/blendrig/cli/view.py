@@ -22,7 +22,8 @@ def register(subparsers) -> None:
         description="""
             Starts a web server on this machine, prints `serving on http://127.0.0.1:PORT/`
             and opens the page: the rig drawn with three.js (orbit, wireframe, flat shading,
-            every part), a slider per target grouped by region with the rig's limits
+            every part, and a glb's meshes without targets, its eyes and teeth, drawn still
+            in the file's bind pose), a slider per target grouped by region with the rig's limits
             (in-betweens and combination shapes evaluated as blendrig.evaluate does),
             pin-and-drag posing solved by blendrig's Manipulator (paper 001 §5.5) with a
             least-surprise control and undo, playback of --animation (or of a live --live capture stream) with a timeline and
@@ -82,7 +83,7 @@ def _session(args):
     compare = []
     for path in args.compare:
         try:
-            compare.append((path.name, load(path)))
+            compare.append((path.name, load(path), path))  # the path: a glb's other meshes
         except BlendrigError as exc:  # shown in the page; the main rig still opens
             compare.append((path.name, exc))
     sequences = []

@@ -6,6 +6,7 @@
   :class:`blendrig.solve.Manipulator`;
 * :mod:`.pins` — pin-and-drag on rigs with in-betweens, combinations or drivers (the nonlinear
   fits);
+* :mod:`.props` — a glb's meshes that are not the rig's (eyes, teeth), drawn still in place;
 * :mod:`.compare` — compare rigs: their sliders mapped by name, where they are drawn;
 * :mod:`.export` — the page's downloads (a glb edited from the rig's kept one);
 * :mod:`.live` — a live capture stream (``blendrig capture --stream``) relayed to the pages;

@@ -141,6 +141,12 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
         body = await asyncio.get_running_loop().run_in_executor(None, view.mesh_bytes)
         return web.Response(body=body, content_type="application/octet-stream")
 
+    async def props(request):  # the file's other meshes (a glb's eyes and teeth), drawn still
+        view = session.rigs[_index(request)]
+        if view.props is None:
+            raise web.HTTPNotFound(text=f"rig {view.label} has no other meshes")
+        return web.Response(body=view.props.data(), content_type="application/octet-stream")
+
     async def animation(request):
         return web.Response(body=session.animation_bytes(), content_type="application/octet-stream")
 
@@ -215,6 +221,7 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
     app.router.add_get("/static/{name:.+}", static)
     app.router.add_get("/api/session", describe)
     app.router.add_get("/api/rig/{index}.bin", mesh)
+    app.router.add_get("/api/rig/{index}/props.bin", props)
     app.router.add_get("/api/animation.bin", animation)
     app.router.add_post("/api/export", export)
     app.router.add_get("/ws", socket)

@@ -8,7 +8,8 @@ knot and combination tables sent here (``static/rigmath.js``): the sum :func:`bl
 computes (on a GPU three's morph targets sum them instead). The page makes the posed mesh's
 normals itself, so none are sent; the neutral and the faces come first in the rig's bytes, so
 a page can draw the neutral before the deltas have arrived. The drivers' table (rig.drive) goes
-with the rig: the page's driven sliders follow their drivers.
+with the rig: the page's driven sliders follow their drivers. A glb's meshes that are not the
+rig's (no targets: facecap's eyes and teeth) go beside it, still (:mod:`.props`).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from ..evaluate import basis, evaluate, expanded_names, inbetween_knots
 from ..rig import UNITS, Rig
 from .compare import display_fit, linear_map
 from .export import Exports
+from .props import Props, props_or_note
 
 __all__ = ["Session", "ViewRig", "region_of", "warm_solver", "REGIONS"]
 
@@ -91,6 +93,8 @@ class ViewRig:
     times: np.ndarray | None = None
     # how the page draws it beside the main rig: {"scale", "offset" (3,)} or None (as it is)
     fit: dict | None = None
+    # the file's meshes that are not the rig's (a glb's eyes and teeth), drawn still (.props)
+    props: Props | None = None
     cache: dict = field(default_factory=dict)
 
     def layout(self) -> tuple[dict, list[np.ndarray]]:
@@ -145,6 +149,7 @@ class ViewRig:
             "parts": [{"name": p.name, "faces": [p.face_start, p.face_stop]} for p in rig.parts]
             or [{"name": "mesh", "faces": [0, rig.M]}],
             "bbox": [lo.tolist(), hi.tolist()], "layout": self.layout()[0],
+            "props": self.props.describe() if self.props is not None else [],
             "linear": not (rig.inbetweens or rig.combinations),
             # rig.drive's table: a driven target's slider follows these (the page applies it)
             "drivers": [{"target": rig.index(n), "bias": d.bias,
@@ -180,10 +185,10 @@ class Session:
         The file it came from (a glb then keeps its materials when saved back).
     animation : RigCurves, optional
         Weight curves mapped onto ``rig`` (:func:`blendrig.map_to_rig`).
-    compare : sequence of (label, Rig or BlendrigError)
+    compare : sequence of (label, Rig or BlendrigError) or (label, Rig, path)
         Rigs drawn beside it (in its units when both rigs' are known; another mesh, or one of
         another size, scaled into its box: :func:`.compare.display_fit`); a load error is shown in
-        the page instead.
+        the page instead. With the rig's file, a glb's other meshes are drawn with it.
     sequences : sequence of (label, blendrig.io.sequence.Sequence or BlendrigError)
         Captured frames of the main rig's vertices drawn beside it (paper 000 Fig. 16: captured
         against template and personalized), frame by frame with the timeline.
@@ -202,6 +207,8 @@ class Session:
             raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
         self.main = ViewRig(label, rig, path)
         _check_terms(self.main)
+        self.errors: list[str] = []
+        self.main.props = props_or_note(path, rig, label, self.errors)  # eyes, teeth: drawn still
         self.animation = animation
         self.save_path = save_path
         if live is not None:
@@ -217,14 +224,14 @@ class Session:
         self.version = 0
         self.lock = threading.Lock()  # the rig changes (new target) while pages read it
         self.compares: list[ViewRig] = []
-        self.errors: list[str] = []
-        for name, item in compare:
+        for name, item, *where in compare:
             if isinstance(item, Exception):
                 self.errors.append(f"{name}: {item}")
                 continue
             if item.units != rig.units and item.units in UNITS and rig.units in UNITS:
                 item = item.in_units(rig.units)  # a glb in metres beside a face in cm
-            view = ViewRig(name, item, fit=display_fit(rig, item))
+            view = ViewRig(name, item, fit=display_fit(rig, item),
+                           props=props_or_note(where[0] if where else None, item, name, self.errors))
             if view.fit is not None and item.V == rig.V:  # the same mesh, another size
                 self.errors.append(f"{name}: {1 / view.fit['scale']:.3g} times the size of {label}, drawn "
                                    "scaled to it; its heat map compares the coordinates as they are "
@@ -256,6 +263,8 @@ class Session:
         for it."""
         for view in self.rigs:
             view.mesh_bytes()
+            if view.props is not None:
+                view.props.data()
         self.describe()  # its first call imports and derives what the later ones reuse
         return self
 
@@ -353,7 +362,7 @@ class Session:
             if rig.K + len(rig.inbetweens) + len(rig.combinations) + 1 > MAX_TERMS:
                 raise BlendrigError(f"the rig already has {MAX_TERMS} shapes, the most the viewer draws")
             delta = evaluate(rig, w) - rig.neutral
-            self.main = ViewRig(self.main.label, rig.with_target(name, delta), self.main.path)
+            self.main = ViewRig(self.main.label, rig.with_target(name, delta), self.main.path, props=self.main.props)
             for view in self.compares:  # the new slider drives nothing in the other rigs
                 view.matrix = np.vstack([view.matrix, np.zeros((1, view.rig.K))])
             self.version += 1

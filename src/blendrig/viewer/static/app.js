@@ -1,7 +1,7 @@
 // The viewer page: sliders, pins, playback, compare, export. The server (blendrig.viewer)
 // sends the rigs and solves the drags; the page evaluates poses on the CPU with the library's
 // derived weights (rigmath.js) and draws them (scene.js).
-import { Stage, buildMesh, heatColor, morphFits } from "./scene.js";
+import { Stage, buildMesh, buildProps, heatColor, morphFits } from "./scene.js";
 import { driveWeights, expandWeights, mapWeights } from "./rigmath.js";
 import { Timeline } from "./timeline.js";
 import { ask, getBytes, getJSON, streamBytes } from "./net.js";
@@ -253,14 +253,20 @@ async function load() {
   // the neutral and the faces first (the layout's first arrays): a rig shown at the neutral
   // is drawn before its deltas arrive; a posed one, three's morph targets and compare rigs wait
   const headBytes = Math.max(L.neutral[0] + 4 * L.neutral[1], L.faces[0] + 4 * L.faces[1]);
+  // a glb's other meshes (eyes, teeth: no targets), drawn still beside the rig's: asked for
+  // as soon as the session says there are some, beside the rig's bytes (failing, the rig is
+  // drawn without them: they are scenery)
+  const props = Promise.all(session.rigs.map((r) => (r.props.length
+    ? getBytes(`/api/rig/${r.index}/props.bin`).catch(() => null) : null)));
   const stream0 = await streamBytes("/api/rig/0.bin", first.rig, headBytes);
   const early0 = !gpu(main) && session.rigs.length === 1 && main.default_weights.every((v) => v === 0);
   const rest = Promise.all(session.rigs.slice(1).map((r) => getBytes(`/api/rig/${r.index}.bin`)));
   await (early0 ? stream0.head : stream0.done);
-  const bufs = [stream0.buf, ...await rest];
+  const bufs = [stream0.buf, ...await rest], propBufs = await props;
   marks.data = performance.now();
   state.rigs = session.rigs.map((desc, i) => ({ desc, mesh: buildMesh(desc, bufs[i], i,
-    { software: stage.software, gpuMorph: gpu(desc) }) }));
+    { software: stage.software, gpuMorph: gpu(desc) }),
+  props: propBufs[i] ? buildProps(desc, propBufs[i], i, stage.software) : null }));
   stage.hold = true;
   try {
     setUp(session);
@@ -293,7 +299,10 @@ async function load() {
 }
 
 function setUp(session) {
-  stage.setMeshes(state.rigs.map((r) => r.mesh), session.rigs);
+  stage.setMeshes(state.rigs.map((r) => r.mesh), session.rigs, state.rigs.map((r) => r.props));
+  const propNames = [...new Set(session.rigs.flatMap((r) => r.props.map((p) => p.name)))];
+  $("props-controls").hidden = !propNames.length;
+  $("props-controls").title = `the file's meshes without targets, drawn still as it places them: ${propNames.join(", ")}`;
   const main = session.rigs[0];
   // a target added in this session: the poses so far (and the undo history) get its slider at 0
   const pad = (w) => Float64Array.from([...w, ...new Array(Math.max(main.K - w.length, 0)).fill(0)]);
@@ -381,6 +390,7 @@ function main() {
   $("flat").addEventListener("change", (e) => { state.flat = e.target.checked; stage.setMaterial({ wireframe: state.wire, flat: state.flat }); });
   $("layout").addEventListener("change", (e) => { stage.arrange(e.target.value); stage.setMaterial({ wireframe: state.wire, flat: state.flat }); });
   $("heat").addEventListener("change", (e) => { state.heat = e.target.checked; updateHeat(); });
+  $("props").addEventListener("change", (e) => stage.setPropsVisible(e.target.checked));
   $("heat-rig").addEventListener("change", () => updateHeat());
   $("reset").addEventListener("click", () => setWeights(state.rigs[0].desc.default_weights));
   $("undo").addEventListener("click", undo);
@@ -412,6 +422,10 @@ function main() {
     weights: () => Array.from(state.w),
     positions: (i = 0) => Array.from(stage.readPositions(i)),
     project: (v) => stage.project(0, v),
+    projectPoint: (p, i = 0) => stage.projectPoint(i, p),
+    // the other meshes of rig i drawn: [{ name, V, visible }]
+    props: (i = 0) => (stage.props[i] ? stage.props[i].children.map((m) => ({ name: m.name,
+      V: m.geometry.getAttribute("position").count, visible: stage.props[i].visible })) : []),
     meshes: () => stage.meshes.length,
     // where mesh i's pose is summed: "gpu" (three's morph targets) or "cpu"
     posedOn: (i = 0) => (stage.meshes[i].userData.gpu ? "gpu" : "cpu"),

@@ -89,3 +89,21 @@ export function morphFits(renderer, n) {
   return n > 0 && n + 128 <= gl.getParameter(gl.MAX_VERTEX_UNIFORM_VECTORS);
 }
 
+// The file's other meshes of rig description `desc` (a glb's eyes and teeth: no targets, drawn
+// still where the file places them, in the rig's frame) from their bytes `buf`: one group, its
+// meshes coloured by their material's base colour, else by their name like the rig's parts.
+export function buildProps(desc, buf, index, software) {
+  const group = new THREE.Group();
+  group.name = `${desc.label} · other meshes`;
+  for (const p of desc.props) {
+    const g = new THREE.BufferGeometry();
+    g.setAttribute("position", new THREE.BufferAttribute(view(buf, p.layout.positions), 3));
+    g.setAttribute("normal", new THREE.BufferAttribute(view(buf, p.layout.normals), 3));
+    g.setIndex(new THREE.BufferAttribute(view(buf, p.layout.faces), 1));
+    const color = p.color ? new THREE.Color().setRGB(...p.color) : partColor(p.name, index);
+    const m = new THREE.Mesh(g, surface(color, software));
+    m.name = p.name;
+    group.add(m);
+  }
+  return group;
+}

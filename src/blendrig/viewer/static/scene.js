@@ -11,7 +11,7 @@ import { OrbitControls } from "./vendor/OrbitControls.js";
 import { addRange, planPartial, projectAll } from "./partial.js";
 import { SKIN, partColor, surface } from "./mesh.js";
 
-export { buildMesh, morphFits } from "./mesh.js";
+export { buildMesh, buildProps, morphFits } from "./mesh.js";
 
 // A software renderer draws at most this many pixels (the canvas is stretched over the rest):
 // its frame time grows with the pixels shaded.
@@ -53,6 +53,8 @@ export class Stage {
     this.camera.add(key, fill);
     this.scene.add(this.camera, new THREE.HemisphereLight(0xffffff, 0x404048, 0.9));
     this.meshes = [];
+    this.props = [];  // per mesh, its file's other meshes (a THREE.Group) or null
+    this.showProps = true;
     this.pinGroup = new THREE.Group();
     this.scene.add(this.pinGroup);
     this.layout = "side";
@@ -97,13 +99,31 @@ export class Stage {
     this.render();
   }
 
-  setMeshes(meshes, descs) {
+  // props[i]: mesh i's file's other meshes (buildProps), drawn whole, placed as mesh i is
+  setMeshes(meshes, descs, props = []) {
     for (const m of this.meshes) { this.scene.remove(m, m.userData.part); m.geometry.dispose(); m.userData.part.geometry.dispose(); }
+    for (const g of this.props) if (g) { this.scene.remove(g); g.traverse((o) => o.geometry && o.geometry.dispose()); }
     this.readbacks.clear();
     this.meshes = meshes;
     this.descs = descs;
+    this.props = meshes.map((m, i) => props[i] || null);
     for (const m of meshes) this.scene.add(m, m.userData.part);
+    for (const g of this.props) if (g) { g.visible = this.showProps; this.scene.add(g); }
     this.arrange(this.layout);
+  }
+
+  // Every material of mesh i: its parts', then its other meshes'.
+  materials(i) {
+    const out = [...this.meshes[i].material], g = this.props[i];
+    if (g) for (const o of g.children) out.push(o.material);
+    return out;
+  }
+
+  // Show or hide the rigs' other meshes (the page's "other meshes" toggle).
+  setPropsVisible(on) {
+    this.showProps = on;
+    for (const g of this.props) if (g) g.visible = on;
+    this.render();
   }
 
   // "side": the rigs in a row; "overlay": all at the origin, the compare rigs see-through. A
@@ -117,7 +137,9 @@ export class Stage {
       const fit = this.descs[i].fit, off = fit ? fit.offset : [0, 0, 0];
       m.scale.setScalar(fit ? fit.scale : 1);
       m.position.set(off[0] + (layout === "side" ? i * width : 0), off[1], off[2]);
-      for (const mat of m.material) {
+      const g = this.props[i];
+      if (g) { g.scale.copy(m.scale); g.position.copy(m.position); }
+      for (const mat of this.materials(i)) {
         mat.transparent = layout === "overlay" && i > 0;
         mat.opacity = mat.transparent ? 0.55 : 1;
         mat.depthWrite = !mat.transparent;
@@ -147,8 +169,8 @@ export class Stage {
 
   setMaterial({ wireframe, flat }) {
     this.wire = wireframe;  // a wireframe is drawn whole: its lines come from the whole index
-    this.meshes.forEach((m) => {
-      for (const mat of m.material) {
+    this.meshes.forEach((m, i) => {
+      for (const mat of this.materials(i)) {
         mat.wireframe = wireframe;
         if (mat.flatShading !== flat) { mat.flatShading = flat; mat.needsUpdate = true; }
       }
@@ -274,6 +296,7 @@ export class Stage {
     this.planMs = performance.now() - tp;
     if (!plan) { this.render(); return; }
     if (plan.empty) { this.scheduleSettle(); return; }
+    // the other meshes stay as they are: drawn whole, the scissor keeps them to the rectangle
     const t0 = performance.now(), r = this.renderer, pr = r.getPixelRatio();
     for (const m of this.meshes) { m.userData.part.visible = m.userData.part.geometry.drawRange.count > 0; m.visible = false; }
     const [x0, y0, x1, y1] = plan.rect;
@@ -345,6 +368,13 @@ export class Stage {
     return out;
   }
 
+  // Where point p ([x, y, z], mesh i's own frame) is on screen (client pixels).
+  projectPoint(i, p) {
+    const q = this.meshes[i].localToWorld(new THREE.Vector3(...p)).project(this.camera);
+    const r = this.canvas.getBoundingClientRect();
+    return { x: r.left + (q.x + 1) / 2 * r.width, y: r.top + (1 - q.y) / 2 * r.height };
+  }
+
   // Where vertex `v` of mesh i (as posed) is on screen.
   project(i, v) {
     const p = this.meshes[i].getVertexPosition(v, new THREE.Vector3());
@@ -362,6 +392,10 @@ export class Stage {
     ray.setFromCamera(ndc, this.camera);
     const hit = ray.intersectObject(this.meshes[i], false)[0];
     if (!hit) return null;
+    // an eyeball or a tooth in front of the face: no pin (the ray would pass the socket and
+    // pin the back of the head)
+    const g = this.props[i], prop = g && g.visible ? ray.intersectObject(g, true)[0] : null;
+    if (prop && prop.distance < hit.distance) return null;
     const local = this.meshes[i].worldToLocal(hit.point.clone());
     let best = null, bestD = Infinity;
     for (const v of [hit.face.a, hit.face.b, hit.face.c]) {

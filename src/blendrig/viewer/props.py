@@ -1,0 +1,157 @@
+"""A glb's meshes that are not the rig's: drawn still beside its parts (eyes, teeth, a body).
+
+:func:`blendrig.load` reads the meshes that carry the rig's morph targets as its parts; a file's
+other meshes (facecap's eyeballs and teeth have no targets) would leave the page a head with
+empty eye sockets. :func:`scene_props` places every other primitive the way the whole-scene
+renderer does (:func:`blendrig.io.gltf_scene.load_scene` and ``pose_scene``: node world
+matrices, skinned meshes in their bind pose, meshes with other targets at the file's default
+weights), in the rig's units, and checks that the same placement puts the rig's own meshes on
+the rig's neutral: then the extra meshes sit where they belong relative to it. Node animations
+(facecap's eye rotations, its head motion) are not played: the meshes are static, in the bind
+pose of the file.
+"""
+
+from __future__ import annotations
+
+import re
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import BlendrigError
+from ..rig import UNITS, Rig
+
+__all__ = ["Props", "scene_props", "GLTF_SUFFIXES"]
+
+GLTF_SUFFIXES = (".glb", ".gltf")
+#: The rig's own meshes placed by the scene must land on its neutral within this share of its
+#: bounding box's diagonal (float32 files, a rig written in cm and read back).
+PLACE_TOLERANCE = 1e-4
+
+
+@dataclass
+class Props:
+    """The static meshes of one rig: per mesh its name, base colour (RGB in [0, 1], or None:
+    the page's colour for the name), positions (V, 3), normals (V, 3) and faces (M, 3)."""
+
+    names: list
+    colors: list
+    positions: list
+    normals: list
+    faces: list
+    cache: dict = field(default_factory=dict)
+
+    def layout(self) -> tuple[list, list[np.ndarray]]:
+        """(per mesh {name, V, M, color, layout: offsets into :meth:`data`}, the arrays)."""
+        if "layout" not in self.cache:
+            meshes, chunks, at = [], [], 0
+            for name, color, p, n, f in zip(self.names, self.colors, self.positions, self.normals, self.faces):
+                offsets = {}
+                for key, a in (("positions", p.astype(np.float32)), ("normals", n.astype(np.float32)),
+                               ("faces", f.astype(np.uint32))):
+                    a = np.ascontiguousarray(a).ravel()
+                    offsets[key] = [at, int(a.size), "uint32" if a.dtype == np.uint32 else "float32"]
+                    chunks.append(a)
+                    at += a.nbytes
+                meshes.append({"name": name, "V": int(len(p)), "M": int(len(f)), "color": color, "layout": offsets})
+            self.cache["layout"] = (meshes, chunks)
+        return self.cache["layout"]
+
+    def describe(self) -> list:
+        return self.layout()[0]
+
+    def data(self) -> bytes:
+        """The meshes' arrays back to back (little-endian float32 / uint32)."""
+        if "bytes" not in self.cache:
+            self.cache["bytes"] = b"".join(c.astype(c.dtype.newbyteorder("<"), copy=False).tobytes()
+                                           for c in self.layout()[1])
+        return self.cache["bytes"]
+
+
+def _own_meshes(scene, rig: Rig) -> set:
+    """The mesh indices the rig's parts came from: a part is named after its mesh (``mesh/<i>``
+    for one primitive of several), as the scene names its primitives."""
+    names = {p.name for p in rig.parts}
+    bases = {re.sub(r"/\d+$", "", n) for n in names}
+    own = set()
+    for pr in scene.primitives:
+        if pr.name in names or re.sub(r"/\d+$", "", pr.name) in bases:
+            own.add(pr.mesh)
+    return own
+
+
+def _color(scene, material: int):
+    """The material's base colour factor when the file gives one (else None)."""
+    if material < 0:
+        return None
+    pbr = (scene.doc.get("materials") or [{}])[material].get("pbrMetallicRoughness") or {}
+    if "baseColorFactor" not in pbr:
+        return None
+    return [float(c) for c in scene.materials[material].color[:3]]
+
+
+def scene_props(path, rig: Rig) -> Props | None:
+    """The meshes of glTF file ``path`` that ``rig`` (read from it) does not hold, placed in the
+    rig's frame and units; None when the file has none, or is no glTF.
+
+    Raises BlendrigError when the file does not read, or when its scene does not put the rig's
+    own meshes where the rig has them (then the other meshes would be misplaced).
+    """
+    from ..geometry import vertex_normals
+    from ..io.gltf_scene import load_scene, pose_scene
+
+    path = Path(path)
+    if path.suffix.lower() not in GLTF_SUFFIXES:
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the textures are not drawn: their decoding is no news
+        scene = load_scene(path)
+    own = _own_meshes(scene, rig)
+    if not own or all(pr.mesh in own for pr in scene.primitives):
+        return None
+    # glTF holds metres; a rig read in other units (a blendrig file written from cm) is scaled
+    f = UNITS["m"] / UNITS[rig.units] if rig.units in UNITS else 1.0
+    # the rig's neutral is its meshes without morph weights: so are its own primitives here
+    zero = {n: 0.0 for pr in scene.primitives if pr.mesh in own for n in pr.target_names}
+    posed = pose_scene(scene, zero)
+    _check_placement(scene, rig, own, posed, f)
+    names, colors, P, N, F = [], [], [], [], []
+    for pr, (pos, nrm) in zip(scene.primitives, posed):
+        if pr.mesh in own:
+            continue
+        pos = pos * f
+        names.append(pr.name)
+        colors.append(_color(scene, pr.material))
+        P.append(pos)
+        N.append(nrm if nrm is not None else vertex_normals(pos, pr.faces))
+        F.append(pr.faces)
+    return Props(names, colors, P, N, F)
+
+
+def _check_placement(scene, rig: Rig, own: set, posed, f: float) -> None:
+    """The rig's parts, placed by the scene, are its neutral (where their vertex counts agree:
+    a blendrig file's split vertices are merged in the rig)."""
+    parts = {p.name: p for p in rig.parts}
+    diag = float(np.linalg.norm(np.ptp(rig.neutral, axis=0))) or 1.0
+    for pr, (pos, _) in zip(scene.primitives, posed):
+        part = parts.get(pr.name)
+        if pr.mesh not in own or part is None or part.vertex_stop - part.vertex_start != len(pos):
+            continue
+        off = float(np.abs(pos * f - rig.neutral[part.vertex_start:part.vertex_stop]).max())
+        if off > PLACE_TOLERANCE * diag:
+            raise BlendrigError(f"{scene.path}: its scene places {pr.name} {off:.3g} {rig.units or 'units'} "
+                                "away from the rig's; its other meshes are not drawn")
+
+
+def props_or_note(path, rig: Rig, label: str, errors: list) -> Props | None:
+    """:func:`scene_props`, a failure said in ``errors`` (the page's banner) instead of raised:
+    the rig is drawn without its other meshes then."""
+    if path is None:
+        return None
+    try:
+        return scene_props(path, rig)
+    except BlendrigError as exc:
+        errors.append(f"{label}: drawn without the file's other meshes: {exc}")
+        return None
