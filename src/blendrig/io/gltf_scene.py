@@ -135,9 +135,12 @@ def _uv_transform(doc, prim, uv):
     return (uv * s) @ R.T + off
 
 
-def load_scene(path) -> Scene:
+def load_scene(path, *, images: bool = True) -> Scene:
     """Read every mesh instance, material, texture and skin of a .glb/.gltf (see the module
-    docstring). Raises FormatError for malformed files (the message names the file and field)."""
+    docstring). Raises FormatError for malformed files (the message names the file and field).
+
+    ``images=False`` skips decoding the textures (every image None; materials keep their
+    colours): for callers that draw colours only, such as the viewer's still meshes."""
     from .gltf import _guard, _triangles, _File
 
     p = Path(path)
@@ -146,13 +149,13 @@ def load_scene(path) -> Scene:
         f = _File(p)
         doc, buffers = f.doc, f.buffers
         cache: dict = {}
-        images, undecoded = [], []
+        decoded, undecoded = [], []
         for i in range(len(doc.get("images") or [])):
-            img, why = _image(doc, buffers, i, p, cache)
-            images.append(img)
-            if img is None:
+            img, why = _image(doc, buffers, i, p, cache) if images else (None, None)
+            decoded.append(img)
+            if img is None and why is not None:
                 undecoded.append((i, why))
-        materials = _materials(doc, len(images))
+        materials = _materials(doc, len(decoded))
         skins = []
         for si, s in enumerate(doc.get("skins") or []):
             joints = list(s.get("joints") or [])
@@ -230,7 +233,7 @@ def load_scene(path) -> Scene:
                 prims.append(Primitive(ni, mi, pi, label if len(f.prims(mi)) == 1 else f"{label}/{pi}", pos, faces,
                                        attr("NORMAL", 3), uv, D, ND, names, w0, mat, skin if joints is not None else None,
                                        joints, weights))
-    return Scene(p, doc, prims, materials, images, undecoded, skins)
+    return Scene(p, doc, prims, materials, decoded, undecoded, skins)
 
 
 def pose_scene(scene: Scene, weights: dict | None = None, nodes: list | None = None):

@@ -107,7 +107,7 @@ def scene_props(path, rig: Rig) -> Props | None:
         return None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the textures are not drawn: their decoding is no news
-        scene = load_scene(path)
+        scene = load_scene(path, images=False)  # colours only: no texture decoded
     own = _own_meshes(scene, rig)
     if not own or all(pr.mesh in own for pr in scene.primitives):
         return None
