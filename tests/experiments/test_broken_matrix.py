@@ -82,9 +82,12 @@ def test_a_real_segment_beside_a_glitch_is_kept_when_its_other_end_is_a_fast_cha
 
 
 @pytest.mark.slow
-def test_real_frames_beside_glitches_kept_on_facecap_with_the_live_link_take(facecap_glb, livelink_csv):
+@pytest.mark.parametrize("heldout", [0.0, 0.3])
+def test_real_frames_beside_glitches_kept_on_facecap_with_the_live_link_take(facecap_glb, livelink_csv, heldout):
     # a template and a take the matrix never used: the three.js facecap head (52 ARKit targets)
-    # driven by the real Live Link take, glitches inside the missing shape's busiest windows
+    # driven by the real Live Link take, glitches inside the missing shape's busiest windows;
+    # with 30% held out those windows lie in the held-out frames, where the missing shape leaves
+    # a large smooth residual that a glitch only doubles
     import blendrig
     from blendrig.experiments.glitches import make_session, score
     from blendrig.personalize import capture_weights, personalize, personalize_session
@@ -98,10 +101,36 @@ def test_real_frames_beside_glitches_kept_on_facecap_with_the_live_link_take(fac
     person = x + 0.003 * size * np.stack([np.sin(8 * u[:, 1]), np.cos(6 * u[:, 0]),
                                           np.sin(4 * u[:, 0] + 2 * u[:, 1])], axis=1)
     sess = make_session(rig, person, W, kind="noise", placement="busy", seed=3)
-    res = personalize_session(rig, sess.frames, sess.weights, heldout=0.0, max_targets=1)
-    hand = personalize(rig, sess.frames, sess.weights, exclude=sess.glitches)
+    res = personalize_session(rig, sess.frames, sess.weights, heldout=heldout, max_targets=1)
+    hand = personalize(rig, sess.frames, sess.weights, exclude=sess.glitches,
+                       train=np.arange(len(sess.weights) - len(res.heldout)))
     s = score(sess, res, hand.mse_lr)
     assert s["glitches_kept"] == [], s
     # nothing but the glitches: the real frames right beside them stay (they were lost before)
     assert s["excluded"] == sorted(sess.glitches.tolist()), s
     assert s["cos"] >= 0.95 and s["lr_rmse_ratio"] <= 1.10, s
+
+
+def test_a_glitch_on_a_large_smooth_residual_is_broken():
+    # a shape the fit lacks, strongly active over a long stretch (frames held out of the fit):
+    # a noise glitch twice the residual's size there surprises only ~0.89 (< JUMP), but its
+    # neighbours follow their trajectory closely, so it is a lone spike on a calm stretch
+    from blendrig.personalize.broken import JUMP, detect_broken
+
+    rng = np.random.default_rng(2)
+    T, n = 300, 400
+    shape = rng.normal(size=n)
+    t = np.arange(T)
+    act = 0.5 + 0.4 * np.sin(t / 40.0)                       # always well above the noise
+    R = act[:, None] * shape + 1e-3 * rng.normal(size=(T, n))
+    R *= ((t > 150) & (t < 250))[:, None]                    # the stretch: frames 151-249
+    g = rng.normal(size=n)
+    g -= (g @ R[200]) / (R[200] @ R[200]) * R[200]
+    R[200] += 2.0 * np.linalg.norm(R[200]) / np.linalg.norm(g) * g
+    R += 1e-4 * rng.normal(size=(T, n))
+    mse = np.einsum("ij,ij->i", R, R) / n
+    cos = 2.0 / np.sqrt(5.0)                                 # the glitch's surprise, about
+    assert cos < JUMP
+    rep = detect_broken(mse, lambda idx: R[idx])
+    assert rep.broken.tolist() == [200]
+    assert set(range(151, 250)) - {200} <= set(rep.kept.tolist())

@@ -27,7 +27,15 @@ blendshape"), which is exactly what augmentation has to find. Two things tell th
    r_{j−2}``; ``r_{j−1}, r_{j−3}``; ``r_{j−2}, r_{j−3}``) and the closest counts; for a glitch
    they all come from real frames. Measured on the matrix's planted sessions (both templates,
    every kind and placement): glitches surprise at least 0.986 from both sides, every kept
-   segment at most 0.72 from one side. So the candidate frames are cut
+   segment at most 0.72 from one side. The surprise is relative to the residual itself, so a
+   glitch on a large smooth residual (a shape the fit lacks, strongly active, on frames held out
+   of the fit) surprises less: on the facecap head with the last 30% of the Live Link take held
+   out, a noise glitch 2.2 times the residual there surprised 0.89. Such a frame still breaks the
+   trajectory when it surprises more than ``SPIKE`` and each of the ``CALM`` frames on that side
+   continues its own trajectory ``SPIKE_RATIO`` times more closely (there: 0.06); a real change
+   is rarely a lone spike on a calm stretch (a burst's edge rises over several frames, each as
+   surprising as the last), and ``SPIKE`` (0.75) sits above the one real frame of that take
+   that was (0.65, at a jaw opening 0.2 of its range in one frame). So the candidate frames are cut
    into *segments* wherever a frame surprises its predecessors or they surprise it from the
    other side; a segment of at most ``max_run`` frames that surprises from both sides (the
    take's end counts as a surprise) is broken, any other is kept. A glitch inside a burst is a
@@ -62,6 +70,11 @@ MAX_RUN = 11
 # Frames on each side through two of which a frame's trajectory is extrapolated (three: one
 # glitch beside a frame still leaves it a clean pair).
 SIDE = 3
+# A frame that surprises more than SPIKE (but under JUMP) still breaks the trajectory when each of
+# the CALM frames before it (or after it) continues its own SPIKE_RATIO times more closely.
+SPIKE = 0.75
+SPIKE_RATIO = 4.0
+CALM = 2
 
 
 @dataclass(frozen=True)
@@ -167,8 +180,9 @@ def _by_jumps(cand: np.ndarray, thr: float, residual_of, T: int, jump: float, ma
     """The segment test of the module text."""
     is_cand = np.zeros(T, bool)
     is_cand[cand] = True
-    # the candidates and the SIDE frames on each side of them
-    look = np.unique(np.concatenate([cand + k for k in range(-SIDE, SIDE + 1)]))
+    # the candidates and the SIDE + CALM frames on each side of them
+    reach = SIDE + CALM
+    look = np.unique(np.concatenate([cand + k for k in range(-reach, reach + 1)]))
     look = look[(look >= 0) & (look < T)]
     R = np.asarray(residual_of(look), np.float64)
     pos = {int(f): i for i, f in enumerate(look)}
@@ -190,6 +204,19 @@ def _by_jumps(cand: np.ndarray, thr: float, residual_of, T: int, jump: float, ma
                 preds.append(R[pos[a]] + (R[pos[a]] - R[pos[b]]) * (da / (db - da)))
         return min(float(np.linalg.norm(r - p) / max(nr, float(np.linalg.norm(p)), 1e-300)) for p in preds)
 
+    def jumps(f: int, side: int) -> bool:
+        """r_f breaks the trajectory on ``side``: it surprises more than ``jump``, or more than
+        SPIKE while the CALM frames on that side follow their own trajectory SPIKE_RATIO times
+        more closely (a glitch on a large smooth residual, see the module text)."""
+        s = surprise(f, side)
+        if s > jump:
+            return True
+        if s <= SPIKE:
+            return False
+        calm = [surprise(f + k * side, side) for k in range(1, CALM + 1)
+                if all(0 <= f + j * side < T and (f + j * side) in pos for j in range(k, k + SIDE + 1))]
+        return len(calm) == CALM and s > SPIKE_RATIO * max(calm)
+
     broken, kept, support = [], [], {}
     run_starts = np.flatnonzero(np.diff(np.concatenate([[0], is_cand.astype(np.int8)])) == 1)
     for s in run_starts:
@@ -198,20 +225,20 @@ def _by_jumps(cand: np.ndarray, thr: float, residual_of, T: int, jump: float, ma
             e += 1
         seg = [int(s)]
         for f in range(int(s) + 1, int(e) + 1):
-            if surprise(f, -1) > jump or surprise(f - 1, +1) > jump:  # the take breaks here
-                _judge(seg, surprise, jump, max_run, broken, kept, support)
+            if jumps(f, -1) or jumps(f - 1, +1):  # the take breaks here
+                _judge(seg, surprise, jumps, max_run, broken, kept, support)
                 seg = []
             seg.append(f)
-        _judge(seg, surprise, jump, max_run, broken, kept, support)
+        _judge(seg, surprise, jumps, max_run, broken, kept, support)
     return BrokenReport(np.array(sorted(broken), np.int64), np.array(sorted(kept), np.int64),
                         support, thr)
 
 
-def _judge(seg: list, surprise, jump: float, max_run: int, broken: list, kept: list, support: dict) -> None:
-    """A segment that surprises from both sides and has at most ``max_run`` frames is broken;
-    any other is kept."""
+def _judge(seg: list, surprise, jumps, max_run: int, broken: list, kept: list, support: dict) -> None:
+    """A segment that breaks the trajectory on both sides and has at most ``max_run`` frames
+    is broken; any other is kept."""
     s_in, s_out = surprise(seg[0], -1), surprise(seg[-1], +1)
-    glitch = len(seg) <= max_run and s_in > jump and s_out > jump
+    glitch = len(seg) <= max_run and jumps(seg[0], -1) and jumps(seg[-1], +1)
     for f in seg:
         support[f] = (s_in, s_out)
     (broken if glitch else kept).extend(seg)
