@@ -65,9 +65,13 @@ class Props:
     def data(self) -> bytes:
         """The meshes' arrays back to back (little-endian float32 / uint32)."""
         if "bytes" not in self.cache:
-            self.cache["bytes"] = b"".join(c.astype(c.dtype.newbyteorder("<"), copy=False).tobytes()
-                                           for c in self.layout()[1])
+            self.cache["bytes"] = packed(self.layout()[1])
         return self.cache["bytes"]
+
+
+def packed(chunks) -> bytes:
+    """Arrays back to back, little-endian, as the page reads them (a rig's or the still meshes')."""
+    return b"".join(c.astype(c.dtype.newbyteorder("<"), copy=False).tobytes() for c in chunks)
 
 
 def _own_meshes(scene, rig: Rig) -> set:

@@ -26,7 +26,7 @@ from ..evaluate import basis, evaluate, expanded_names, inbetween_knots
 from ..rig import UNITS, Rig
 from .compare import display_fit, linear_map
 from .export import Exports
-from .props import Props, props_or_note
+from .props import Props, packed, props_or_note
 
 __all__ = ["Session", "ViewRig", "region_of", "warm_solver", "REGIONS"]
 
@@ -125,8 +125,7 @@ class ViewRig:
     def mesh_bytes(self) -> bytes:
         """The rig's arrays for the page, back to back (little-endian float32/uint32)."""
         if "bytes" not in self.cache:
-            self.cache["bytes"] = b"".join(c.astype(c.dtype.newbyteorder("<"), copy=False).tobytes()
-                                           for c in self.layout()[1])
+            self.cache["bytes"] = packed(self.layout()[1])
         return self.cache["bytes"]
 
     def describe(self, index: int) -> dict:
