@@ -34,8 +34,8 @@ blendshape"), which is exactly what augmentation has to find. Two things tell th
    trajectory when it surprises more than ``SPIKE`` and each of the ``CALM`` frames on that side
    continues its own trajectory ``SPIKE_RATIO`` times more closely (there: 0.06); a real change
    is rarely a lone spike on a calm stretch (a burst's edge rises over several frames, each as
-   surprising as the last), and ``SPIKE`` (0.75) sits above the one real frame of that take
-   that was (0.65, at a jaw opening 0.2 of its range in one frame). So the candidate frames are cut
+   surprising as the last), and ``SPIKE`` (0.75) sits above the real frame of that take that
+   0.5 excluded (0.65, at a jaw opening 0.2 of its range in one frame). So the candidate frames are cut
    into *segments* wherever a frame surprises its predecessors or they surprise it from the
    other side; a segment of at most ``max_run`` frames that surprises from both sides (the
    take's end counts as a surprise) is broken, any other is kept. A glitch inside a burst is a
