@@ -37,6 +37,23 @@ STEP_TOL = 1e-10
 HALVINGS = 30
 
 
+
+def _checked_weights(weights, K: int) -> np.ndarray:
+    """A start pose (K,) of finite numbers, as float64 (a copy)."""
+    w = np.array(weights, dtype=np.float64)
+    if w.shape != (K,) or not np.isfinite(w).all():
+        raise BlendrigError(f"weights must be {K} finite numbers; got shape {w.shape}")
+    return w
+
+
+def _pinned(rig, vertex_ids):
+    """(ids (P,), the pinned vertices' rig or None, order): ``rig.subset`` sorts its vertices,
+    ``order`` puts them back in pin order."""
+    ids = np.asarray(vertex_ids, dtype=np.int64).reshape(-1)
+    if ids.size and (ids.min() < 0 or ids.max() >= rig.V):
+        raise BlendrigError(f"vertex_ids must be vertex indices 0..{rig.V - 1}")
+    return ids, (rig.subset(ids) if ids.size else None), np.searchsorted(np.unique(ids), ids)
+
 class NonlinearPins(DragSession):
     """:class:`blendrig.solve.Manipulator`'s interface (set_weights, pin, drag, commit,
     current_positions, pin_error) over a rig with in-betweens or combinations.
@@ -62,22 +79,14 @@ class NonlinearPins(DragSession):
 
     def set_weights(self, weights) -> "NonlinearPins":
         """The pose w0 the next drag starts from (clipped into the slider limits)."""
-        w = np.asarray(weights, dtype=np.float64)
-        if w.shape != (self.K,):
-            raise BlendrigError(f"weights must have shape ({self.K},); got {w.shape}")
-        self.weights0_ = np.clip(w, self.lo, self.hi)
+        self.weights0_ = np.clip(_checked_weights(weights, self.K), self.lo, self.hi)
         self.weights_ = self.weights0_.copy()
         return self
 
     def pin(self, vertex_ids) -> "NonlinearPins":
         """Pin vertices (P,) where the current face has them."""
-        ids = np.asarray(vertex_ids, dtype=np.int64).reshape(-1)
-        if ids.size and (ids.min() < 0 or ids.max() >= self.rig.V):
-            raise BlendrigError(f"vertex_ids must be vertex indices 0..{self.rig.V - 1}")
+        ids, self._pins, self._order = _pinned(self.rig, vertex_ids)
         self.vertex_ids_ = ids
-        # the pinned vertices' rig (subset sorts its vertices: _order puts them in pin order)
-        self._pins = self.rig.subset(ids) if ids.size else None
-        self._order = np.searchsorted(np.unique(ids), ids)
         self.targets_ = self.current_positions()
         return self
 
@@ -213,10 +222,7 @@ class DrivenPins(DragSession):
     # ------------------------------------------------------------------ the session
     def set_weights(self, weights) -> "DrivenPins":
         """The pose w0 the next drag starts from (free sliders clipped into their limits)."""
-        w = np.asarray(weights, dtype=np.float64)
-        if w.shape != (self.K,) or not np.isfinite(w).all():
-            raise BlendrigError(f"weights must be {self.K} finite numbers; got shape {w.shape}")
-        w = w.copy()
+        w = _checked_weights(weights, self.K)
         w[self.free] = np.clip(w[self.free], self.lo[self.free], self.hi[self.free])
         self.weights0_ = w
         self.weights_ = self.rig.drive(w)
@@ -226,13 +232,10 @@ class DrivenPins(DragSession):
         """Pin vertices (P,) where the current face has them."""
         from ..evaluate import basis
 
-        ids = np.asarray(vertex_ids, dtype=np.int64).reshape(-1)
-        if ids.size and (ids.min() < 0 or ids.max() >= self.rig.V):
-            raise BlendrigError(f"vertex_ids must be vertex indices 0..{self.rig.V - 1}")
+        ids, pins, order = _pinned(self.rig, vertex_ids)
         self.vertex_ids_ = ids
         if ids.size:
-            self._pins = self.rig.subset(ids)  # its vertices sorted: _B puts them in pin order
-            order = np.searchsorted(np.unique(ids), ids)
+            self._pins = pins
             B = basis(self._pins, np.float64)
             self._B = B.reshape(B.shape[0], -1, 3)[:, order].reshape(B.shape[0], -1)
             self._BT = np.ascontiguousarray(self._B[1:].T)  # (3P, n_all)
