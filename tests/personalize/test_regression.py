@@ -259,3 +259,60 @@ def test_fit_from_sums_bad_inputs(make_rig):
         fit_lr(tpl, None, W, ridge=1.0, normals=[lsq.Normal(sums[0].AtA, sums[0].AtX[:, :300], sums[0].sq_cols, 100)])
     with pytest.raises(BlendrigError, match=r"normals\[0\] must be a normal sum"):
         fit_lr(tpl, None, W, ridge=1.0, normals=["x"])
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_accumulate_equals_direct_sums_per_group(monkeypatch, workers):
+    """The chunked, threaded normal sums equal a direct computation per group, whatever the
+    chunks and the deal between threads: groups in several runs, gaps of unused frames, a group
+    met by both threads, one met by a single thread and an empty group."""
+    from blendrig.personalize import lsq
+
+    rng = np.random.default_rng(5)
+    T, V, n = 230, 7, 4
+    F = rng.normal(size=(T, V, 3)).astype(np.float32)
+    A = rng.normal(size=(T, n))
+    off = rng.normal(size=(V, 3))
+    groups = np.full(T, -1)
+    groups[0:40] = 0
+    groups[45:120] = 1
+    groups[120:150] = 0
+    groups[160:230] = 2               # group 3 has no frames
+    monkeypatch.setattr(lsq, "SUM_FRAMES", 16)
+    monkeypatch.setattr(lsq, "_workers", lambda: workers)
+    sums = lsq.accumulate(F, A, off, groups, 4)
+    X = F.reshape(T, -1).astype(np.float64) - off.reshape(-1)
+    for g, s in enumerate(sums):
+        m = groups == g
+        assert s.count == m.sum()
+        np.testing.assert_allclose(s.AtA, A[m].T @ A[m], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(s.AtX, A[m].T @ X[m], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(s.sq_cols, (X[m] ** 2).sum(axis=0), rtol=1e-12, atol=1e-12)
+    deal = lsq._deal(lsq._tasks(groups, 16, workers), workers)
+    assert sorted(t for d in deal for t in d) == sorted(lsq._tasks(groups, 16, workers))
+    frames = [sum(e - s for s, e, _ in d) for d in deal]
+    assert max(frames) - min(frames) <= 16
+
+
+@pytest.mark.parametrize("ridge", [0.0, 2.5])
+def test_solve_with_and_without_fixed_rows_matches_a_direct_solve(ridge):
+    """lsq.solve against the normal equations written out, with every row free and with fixed
+    rows held at the prior (the neutral, row 0, never regularized)."""
+    from blendrig.personalize import lsq
+
+    rng = np.random.default_rng(9)
+    T, n, C = 60, 6, 9
+    A = np.hstack([np.ones((T, 1)), rng.random((T, n - 1))])
+    X = rng.normal(size=(T, C))
+    prior = rng.normal(size=(n, C))
+    normal = lsq.Normal(A.T @ A, A.T @ X, (X ** 2).sum(axis=0), T)
+    for fixed in (None, np.array([False, False, True, False, True, False])):
+        theta, rank = lsq.solve(normal, ridge, prior, fixed)
+        f = np.arange(n) if fixed is None else np.flatnonzero(~fixed)
+        reg = np.diag(np.where(f == 0, 0.0, ridge))
+        rest = np.setdiff1d(np.arange(n), f)
+        rhs = A[:, f].T @ (X - A[:, rest] @ prior[rest]) + reg @ prior[f]
+        want = prior.copy()
+        want[f] = np.linalg.solve(A[:, f].T @ A[:, f] + reg, rhs)
+        np.testing.assert_allclose(theta, want, rtol=1e-10, atol=1e-12)
+        assert rank == len(f)

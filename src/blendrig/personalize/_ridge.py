@@ -28,11 +28,19 @@ from . import lsq
 CV_COLUMNS = 2000
 
 
+_CV_COLUMNS: dict = {}
+
+
 def cv_columns(n: int) -> np.ndarray:
-    """A fixed random subset of at most CV_COLUMNS of the n coordinates (all when fewer)."""
-    if n <= CV_COLUMNS:
-        return np.arange(n)
-    return np.sort(np.random.default_rng(0).choice(n, CV_COLUMNS, replace=False))
+    """A fixed random subset of at most CV_COLUMNS of the n coordinates (all when fewer); the
+    same (read-only) array for the same n."""
+    key = (int(n), CV_COLUMNS)
+    if key not in _CV_COLUMNS:
+        cols = np.arange(n) if n <= CV_COLUMNS else np.sort(
+            np.random.default_rng(0).choice(n, CV_COLUMNS, replace=False))
+        cols.setflags(write=False)
+        _CV_COLUMNS[key] = cols
+    return _CV_COLUMNS[key]
 
 
 def fold_count(n_train: int, folds: int = 5) -> int:
@@ -158,9 +166,12 @@ class _FoldPaths:
         c_held[np.arange(n), H + np.arange(n)] = 1.0
         Mt = M.transpose(0, 2, 1)
         Lm = Mt @ (Gh @ c_base - c_held)
-        bg = c_base @ gam
-        bb = bg @ c_base.transpose(0, 2, 1)
-        self.a0 = sq - 2.0 * np.trace(bg[:, :, H:P], axis1=1, axis2=2) + (Gh * bb).sum(axis=(1, 2))
+        # the base is the neutral's row and the fixed rows: its products take only those rows
+        d = np.concatenate([[0], fx])
+        bg = c_base[:, d] @ gam                        # (m, d, 3n)
+        bb = bg @ c_base[:, d].transpose(0, 2, 1)
+        self.a0 = (sq - 2.0 * np.trace(bg[:, :, H + d], axis1=1, axis2=2)
+                   + (Gh[:, d][:, :, d] * bb).sum(axis=(1, 2)))
         cg, qg = Cm @ gam, Ut @ gam[:, pf]
         cc, cq, qq = cg @ Cm.transpose(0, 2, 1), cg[:, :, pf] @ U, qg[:, :, pf] @ U
         Q = Mt @ Gh @ M

@@ -157,15 +157,21 @@ def _tasks(groups: np.ndarray, step: int, workers: int = 1) -> list[tuple[int, i
 
 
 def _deal(tasks: list, workers: int) -> list[list]:
-    """The tasks dealt to ``workers`` threads, largest first to the least loaded (a fixed
-    assignment for given tasks: the sums do not depend on the timing)."""
-    load = [0] * workers
-    mine: list[list] = [[] for _ in range(workers)]
-    for t in sorted(tasks, key=lambda t: t[0] - t[1]):
-        i = load.index(min(load))
-        mine[i].append(t)
-        load[i] += t[1] - t[0]
-    return [sorted(m) for m in mine]
+    """The tasks (in frame order) cut into ``workers`` contiguous runs of near-equal frames: a
+    fixed assignment for given tasks (the sums do not depend on the timing), and each thread
+    touches few groups, so that only the groups shared at a cut need adding afterwards."""
+    tasks = sorted(tasks)
+    sizes = np.array([e - s for s, e, _ in tasks], float)
+    ends = np.cumsum(sizes)
+    cuts = [0]
+    for w in range(1, workers):
+        # the task boundary nearest to w/workers of the frames
+        goal = ends[-1] * w / workers
+        i = int(np.searchsorted(ends, goal))        # tasks [0, i] reach the goal
+        near = i if i > 0 and goal - ends[i - 1] <= ends[min(i, len(ends) - 1)] - goal else i + 1
+        cuts.append(min(len(tasks), max(cuts[-1], near)))
+    cuts.append(len(tasks))
+    return [tasks[a:b] for a, b in zip(cuts[:-1], cuts[1:])]
 
 
 def _accumulate(frames, A, offset, groups, n_groups) -> list[Normal]:
@@ -183,11 +189,14 @@ def _accumulate(frames, A, offset, groups, n_groups) -> list[Normal]:
         with np.errstate(invalid="ignore", over="ignore"):
             return _run(mine)
 
-    def _run(mine) -> list[Normal]:
-        out = [Normal(np.zeros((n, n)), np.zeros((n, 3 * V)), np.zeros(3 * V), 0) for _ in range(n_groups)]
+    def _run(mine) -> list:
+        # sums only for the groups this thread meets (None for the others)
+        out: list = [None] * n_groups
         # one float64 buffer reused for every chunk (a fresh chunk per step costs page faults)
         buf = np.empty((min(step, T), 3 * V))
         for s, e, k in mine:
+            if out[k] is None:
+                out[k] = Normal(np.zeros((n, n)), np.zeros((n, 3 * V)), np.zeros(3 * V), 0)
             o = out[k]
             Ak = A[s:e]
             o.AtA += Ak.T @ Ak
@@ -203,16 +212,18 @@ def _accumulate(frames, A, offset, groups, n_groups) -> list[Normal]:
             o.AtX += Ak.T @ X
         return out
 
-    if workers <= 1:
-        return run(tasks)
     # the chunks dealt to one thread per core, equal frames each (numba and BLAS release the GIL),
     # each with its own buffer and sums, added in a fixed order: the result does not depend
     # on the timing
-    results = parallel_map(run, _deal(tasks, workers))
-    out = results[0]
-    for more in results[1:]:
-        for a, b in zip(out, more):
-            a.add_(b)
+    results = [run(tasks)] if workers <= 1 else parallel_map(run, _deal(tasks, workers))
+    out = []
+    for k in range(n_groups):
+        mine = [r[k] for r in results if r[k] is not None]
+        if not mine:
+            mine = [Normal(np.zeros((n, n)), np.zeros((n, 3 * V)), np.zeros(3 * V), 0)]
+        for more in mine[1:]:
+            mine[0].add_(more)
+        out.append(mine[0])
     return out
 
 
@@ -255,25 +266,36 @@ def solve(normal: Normal, ridge: float, prior: np.ndarray, fixed: np.ndarray | N
         return _solve_tied(normal, ridge, prior, fixed, tie)
     n = normal.AtA.shape[0]
     free = np.ones(n, bool) if fixed is None else ~np.asarray(fixed, bool)
-    theta = np.array(prior, dtype=np.float64, copy=True)
     f = np.flatnonzero(free)
+    every = len(f) == n
+    # (n, 3V) arrays are a megabyte or more: rows are sliced, not gathered, when all are free
+    rows = slice(None) if every else f
     G = normal.AtA[np.ix_(f, f)].copy()
-    rhs = normal.AtX[f].copy()
-    if fixed is not None and np.any(fixed):
-        rhs -= normal.AtA[np.ix_(f, np.flatnonzero(~free))] @ prior[~free]
+    rhs = None
+    if not every:
+        rhs = normal.AtX[f] - normal.AtA[np.ix_(f, np.flatnonzero(~free))] @ prior[~free]
     if ridge > 0:
         reg = np.where(f == 0, 0.0, ridge)
         G[np.diag_indices_from(G)] += reg
-        rhs += reg[:, None] * prior[f]
         try:
             c = scipy.linalg.cho_factor(G, check_finite=False)
-            # the (n, n) inverse once, then one matrix product over the 3V columns: a BLAS-3
-            # product instead of triangular solves with thousands of right sides
+            # the (n, n) inverse once, then matrix products over the 3V columns: BLAS-3
+            # products instead of triangular solves with thousands of right sides
             inv = scipy.linalg.cho_solve(c, np.eye(len(f)), check_finite=False)
-            theta[f] = inv @ rhs
+            # Θ_f = inv·(rhs + reg·prior_f), without forming that sum
+            sol = inv @ (normal.AtX if rhs is None else rhs)
+            sol += (inv * reg) @ prior[rows]
+            if every:
+                return sol, n
+            theta = np.array(prior, dtype=np.float64, copy=True)
+            theta[f] = sol
             return theta, len(f)
         except np.linalg.LinAlgError:
             pass
+        rhs = (normal.AtX[rows] if rhs is None else rhs) + reg[:, None] * prior[rows]
+    elif rhs is None:
+        rhs = normal.AtX
+    theta = np.array(prior, dtype=np.float64, copy=True)
     evals, evecs = np.linalg.eigh(G)
     keep = evals > PINV_RTOL * max(evals.max(), 1e-300)
     inv = evecs[:, keep] / evals[keep]

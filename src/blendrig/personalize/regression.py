@@ -106,10 +106,24 @@ class LRFit:
 
 
 def _total(parts: list) -> "lsq.Normal":
-    total = parts[0] + parts[1] if len(parts) > 1 else parts[0]
-    for p in parts[2:]:
-        total.add_(p)  # the first sum made a new Normal: the caller's parts stay as they were
-    return total
+    """The sum of ``parts`` as a new Normal (the caller's parts stay as they were); the (n, 3V)
+    sums are added in column halves on the sum threads."""
+    if len(parts) == 1:
+        return parts[0]
+    AtX = np.empty_like(parts[0].AtX)
+    sq = np.empty_like(parts[0].sq_cols)
+
+    def add(cols: slice) -> None:
+        np.add(parts[0].AtX[:, cols], parts[1].AtX[:, cols], out=AtX[:, cols])
+        np.add(parts[0].sq_cols[cols], parts[1].sq_cols[cols], out=sq[cols])
+        for p in parts[2:]:
+            AtX[:, cols] += p.AtX[:, cols]
+            sq[cols] += p.sq_cols[cols]
+
+    C = AtX.shape[1]
+    w = lsq._workers()
+    lsq.parallel_map(add, [slice(C * i // w, C * (i + 1) // w) for i in range(w)])
+    return lsq.Normal(sum(p.AtA for p in parts), AtX, sq, sum(p.count for p in parts))
 
 
 def _one_sum(frames, A, offset, rows, T) -> "lsq.Normal":
