@@ -37,8 +37,9 @@ blender:
 	  || echo "apt-get could not install blender python3-numpy: the Blender tests skip (and fail under CI=true)"; \
 	else echo "no apt-get (or not root): the Blender tests skip (and fail under CI=true)"; fi
 
-# three.js for the viewer (pinned in tools/viewer/package.json), copied beside the page.
-$(VIEWER_STAMP): tools/viewer/package.json tools/viewer/copy-vendor.mjs
+# three.js for the viewer (pinned in tools/viewer/package.json), bundled beside the page with
+# exactly what the page's modules use: built again when one of them changes.
+$(VIEWER_STAMP): tools/viewer/package.json tools/viewer/copy-vendor.mjs $(wildcard src/blendrig/viewer/static/*.js)
 	@if command -v npm >/dev/null 2>&1; then \
 	  (cd tools/viewer && npm install --no-audit --no-fund --silent && npm run --silent build) && touch $@; \
 	else echo "npm not found: blendrig view cannot run and its browser tests skip (and fail under CI=true)"; fi

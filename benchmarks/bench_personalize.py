@@ -10,6 +10,7 @@ peak memory growth < 2 GB beyond the loaded capture at 9.4k vertices.
 
 from __future__ import annotations
 
+import subprocess
 import sys
 import time
 import tracemalloc
@@ -45,8 +46,10 @@ def session(T, V, K, seed=0):
 def measure(label, T, V, K, runs):
     tpl, W, F = session(T, V, K)
     row = {"size": label, "frames": T, "vertices": V, "targets": K}
-    row["lr_fixed_s"] = median_time(lambda: fit_lr(tpl, F, W, ridge=1.0), runs=runs)["median"]
-    row["lr_auto_s"] = median_time(lambda: fit_lr(tpl, F, W, ridge="auto"), runs=runs)["median"]
+    lr_runs = runs if V > 5000 else max(runs, 9)   # a 0.1 s call: more runs for a steadier median
+    row["lr_fixed_s"] = median_time(lambda: fit_lr(tpl, F, W, ridge=1.0), runs=lr_runs)["median"]
+    auto = median_time(lambda: fit_lr(tpl, F, W, ridge="auto"), runs=lr_runs)
+    row["lr_auto_s"], row["lr_auto_min_s"] = auto["median"], auto["min"]
     fit = fit_lr(tpl, F, W, ridge=1.0)
     rig = fit.rig(tpl)
     augment(rig, F[:64], W[:64], max_targets=1)  # compile the bounded solver
@@ -72,6 +75,26 @@ def measure(label, T, V, K, runs):
     return row, (tpl, W, F)
 
 
+FIRST = """
+import sys, time
+sys.path.insert(0, {here!r})
+from bench_personalize import session
+tpl, W, F = session(4500, 1220, 52)
+t0 = time.perf_counter()
+from blendrig.personalize import fit_lr
+fit_lr(tpl, F, W, ridge="auto")
+print(time.perf_counter() - t0)
+"""
+
+
+def first_call() -> float:
+    """The first ``fit_lr(..., ridge="auto")`` at paper size in a fresh process, its import
+    included (numba's cache load, the sum threads, the thread-pool scan), as a script calls it."""
+    out = subprocess.run([sys.executable, "-c", FIRST.format(here=str(Path(__file__).resolve().parent))],
+                         capture_output=True, text=True, check=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
 def ae_epoch(tpl, W, F):
     try:
         import torch  # noqa: F401
@@ -86,15 +109,17 @@ def ae_epoch(tpl, W, F):
 def main() -> None:
     paper, data = measure("paper (4500x1220x52)", 4500, 1220, 52, runs=5)
     paper["ratio_to_paper_lr"] = PAPER_LR_S / paper["lr_auto_s"]
+    paper["lr_auto_first_call_s"] = first_call()
     ict, _ = measure("ICT face (4030x9409x57)", 4030, 9409, 57, runs=3)
     rows = [paper, ict]
     sec_epoch = ae_epoch(*data)
     print_table(rows, [("size", "size", "s"), ("lr_fixed_s", "LR fixed ridge s", ".3f"),
-                       ("lr_auto_s", "LR auto ridge s", ".3f"), ("augment_step_s", "aug step s", ".3f"), ("augment_call_s", "augment() s", ".3f"),
+                       ("lr_auto_s", "LR auto ridge s", ".3f"), ("lr_auto_min_s", "(min)", ".3f"), ("augment_step_s", "aug step s", ".3f"), ("augment_call_s", "augment() s", ".3f"),
                        ("augment_step_pinv_s", "aug step (pinv) s", ".3f"),
                        ("capture_mb", "capture MB", ".0f"), ("peak_growth_mb", "peak growth MB", ".0f")],
                 title="personalization (median wall seconds)")
-    print(f"LR vs the paper's 575 s: {paper['ratio_to_paper_lr']:.0f}x faster")
+    print(f"LR vs the paper's 575 s: {paper['ratio_to_paper_lr']:.0f}x faster; the first call in a fresh "
+          f"process (import included): {paper['lr_auto_first_call_s']:.2f} s")
     if sec_epoch is not None:
         print(f"autoencoder: {sec_epoch:.3f} s/epoch at 4500x1220 (paper: {PAPER_AE_S / PAPER_EPOCHS:.3f} s/epoch on a GPU)")
     goals = {"lr_paper_s": 0.1, "lr_ict_s": 1.0, "augment_paper_s": 0.5, "augment_ict_s": 3.0, "peak_growth_gb": 2.0}

@@ -39,6 +39,7 @@ the file's other meshes (eyes, teeth: drawn still), back to back: what drawing t
 from __future__ import annotations
 
 import argparse
+import re
 import shutil
 import subprocess
 import sys
@@ -83,8 +84,8 @@ PAIRED = """(j) => {
 
 
 def baseline_static(tmp: Path) -> Path | None:
-    """The page's files at BASELINE (three.js copied from today's vendor folder), or None
-    without git or that commit."""
+    """The page's files at BASELINE with the unbundled three.js it loaded, or None without git,
+    that commit or tools/viewer's node_modules."""
     root = STATIC.parents[3]
     try:
         names = subprocess.run(["git", "-C", str(root), "ls-tree", "-r", "--name-only", BASELINE,
@@ -97,7 +98,17 @@ def baseline_static(tmp: Path) -> Path | None:
                                             capture_output=True, check=True).stdout)
     except (OSError, subprocess.CalledProcessError):
         return None
-    shutil.copytree(STATIC / "vendor", out / "vendor")  # the server's asset table follows no links
+    # the three.js files that page imports (it predates the bundle): the unbundled build from
+    # tools/viewer's node_modules, OrbitControls pointed at it as the build step did then
+    three = root / "tools" / "viewer" / "node_modules" / "three"
+    if not (three / "build" / "three.module.js").is_file():
+        return None
+    (out / "vendor").mkdir(parents=True, exist_ok=True)
+    for name in ("three.module.js", "three.core.js"):
+        shutil.copyfile(three / "build" / name, out / "vendor" / name)
+    controls = (three / "examples" / "jsm" / "controls" / "OrbitControls.js").read_text(encoding="utf-8")
+    (out / "vendor" / "OrbitControls.js").write_text(
+        re.sub(r"""from\s+['"]three['"]""", "from './three.module.js'", controls), encoding="utf-8")
     return out
 
 

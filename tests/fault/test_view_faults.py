@@ -90,7 +90,7 @@ def test_port_in_use(inputs, cli_run, contract, aiohttp_installed, monkeypatch):
 def test_three_js_missing_says_how(inputs, cli_run, contract, aiohttp_installed, monkeypatch):
     import blendrig.viewer.server as server
 
-    monkeypatch.setattr(server, "vendor_missing", lambda root=None: ["vendor/three.module.js"])
+    monkeypatch.setattr(server, "vendor_missing", lambda root=None: ["vendor/three.bundle.js"])
     code, out, err = cli_run("view", inputs["rig"], "--no-open")
     assert contract("view bad input", code, out, err) == 2 and "make viewer" in err
 

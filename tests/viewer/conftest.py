@@ -69,7 +69,7 @@ def browser(require, aiohttp_module):
     except ImportError:
         require(False, "the browser tests need playwright (the [view] extra)")
     require(Path(CHROMIUM).exists(), f"no Chromium at {CHROMIUM} (`make test` installs Debian's with apt-get)")
-    require((STATIC / "vendor" / "three.module.js").exists(),
+    require((STATIC / "vendor" / "three.bundle.js").exists(),
             "three.js is not in src/blendrig/viewer/static/vendor (`make viewer` installs it)")
     with sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, args=["--enable-unsafe-swiftshader"])

@@ -152,12 +152,12 @@ def test_three_is_revalidated_not_refetched(server, require):
     from blendrig.viewer.server import vendor_missing
 
     require(not vendor_missing(), "three.js is not installed (`make viewer`)")
-    status, body, headers = _run(_get(server.url + "static/vendor/three.module.js"))
+    status, body, headers = _run(_get(server.url + "static/vendor/three.bundle.js"))
     assert status == 200 and len(body) > 1000 and headers["Cache-Control"] == "no-cache"
     tag = headers["ETag"]
-    status, body, again = _run(_get(server.url + "static/vendor/three.module.js", **{"If-None-Match": tag}))
+    status, body, again = _run(_get(server.url + "static/vendor/three.bundle.js", **{"If-None-Match": tag}))
     assert status == 304 and body == b"" and again["ETag"] == tag
-    assert _run(_get(server.url + "static/vendor/three.module.js", **{"If-None-Match": '"other"'}))[0] == 200
+    assert _run(_get(server.url + "static/vendor/three.bundle.js", **{"If-None-Match": '"other"'}))[0] == 200
     for path in ("static/app.js", "api/rig/0.bin"):
         assert _run(_get(server.url + path))[2]["Cache-Control"] == "no-store", path
 

@@ -41,7 +41,7 @@ MAX_REQUEST = 32 << 20
 MAX_MESSAGE = 1 << 20
 _TYPES = {".html": "text/html", ".js": "text/javascript", ".css": "text/css", ".svg": "image/svg+xml",
           ".png": "image/png", ".txt": "text/plain"}
-_VENDOR = ("vendor/three.module.js", "vendor/three.core.js", "vendor/OrbitControls.js")
+_VENDOR = ("vendor/three.bundle.js",)
 _CSP = ("default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data: blob:; "
         "connect-src 'self'; object-src 'none'; frame-ancestors 'none'; base-uri 'none'")
 
@@ -53,7 +53,7 @@ def _asset_table(root: Path) -> dict[str, Path]:
 
 
 def vendor_missing(root: Path = STATIC) -> list[str]:
-    """The three.js files the page needs that are not installed (``make viewer`` copies them)."""
+    """The three.js files the page needs that are not installed (``make viewer`` builds them)."""
     return [v for v in _VENDOR if not (root / v).is_file()]
 
 
@@ -105,7 +105,7 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
         if not name.startswith("vendor/") or request is None:
             return web.Response(body=body, content_type=_TYPES[path.suffix])
         # three.js: kept by the browser and checked (no-cache + ETag), so that a reload or the
-        # next session parses it from V8's code cache instead of 2 MB of source again
+        # next session parses it from V8's code cache instead of its 0.6 MB of source again
         tag = tags.get(name) or tags.setdefault(name, '"' + hashlib.sha1(body).hexdigest() + '"')
         headers = {"ETag": tag, "Cache-Control": "no-cache"}
         if request.headers.get("If-None-Match") == tag:

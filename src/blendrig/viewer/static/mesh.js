@@ -1,7 +1,7 @@
 // The three.js mesh of one rig: its parts (one material each), the CPU pose (rigmath.js Poser,
 // Normals) or three's morph targets, and the same buffers with a subset of the faces for a
 // partial redraw (partial.js).
-import * as THREE from "./vendor/three.module.js";
+import * as THREE from "./vendor/three.bundle.js";
 import { Normals, Poser } from "./rigmath.js";
 
 const PART_COLORS = [

@@ -2,7 +2,7 @@
 // picture a pose change touches and which faces overlap it. Drawn with the scissor on that
 // rectangle (the rest of the picture kept: preserveDrawingBuffer), the faces overlapping it give
 // the same pixels there as drawing every face: a face wholly outside adds nothing inside.
-import * as THREE from "./vendor/three.module.js";
+import * as THREE from "./vendor/three.bundle.js";
 
 // A partial redraw covers at most this share of the picture (else the whole frame is drawn).
 const PARTIAL_UP_TO = 0.7;

@@ -6,8 +6,8 @@
 // changed), with the changed ranges of the position and normal buffers uploaded and only the
 // part of the picture the change covers drawn again (renderPose): SwiftShader spends ~0.5-1 us
 // per triangle and per few pixels on the CPU, a whole frame of the sample face 50-200 ms here.
-import * as THREE from "./vendor/three.module.js";
-import { OrbitControls } from "./vendor/OrbitControls.js";
+import * as THREE from "./vendor/three.bundle.js";
+import { OrbitControls } from "./vendor/three.bundle.js";
 import { addRange, planPartial, projectAll } from "./partial.js";
 import { SKIN, partColor, surface } from "./mesh.js";
 
