@@ -392,6 +392,12 @@ def test_render_set_maps_names_across_conventions(cli, face, face_npz, tmp_path)
     mapped, chosen = still(face_npz, "JawOpen=1", "EyeBlinkLeft=0.5", name="b.png")
     assert chosen == {"jawOpen": 1.0, "eyeBlink_L": 0.5} and mapped == plain
     assert still(face_npz, name="c.png")[0] != plain  # --set does change the still
+    # several at once, comma-separated: the same as one --set each
+    both, chosen = still(face_npz, "jawOpen=1,eyeBlink_L=0.5", name="b2.png")
+    assert chosen == {"jawOpen": 1.0, "eyeBlink_L": 0.5} and both == plain
+    code, _, err = cli("render", face_npz, "--set", "jawOpen=1,", "-o", tmp_path / "y.png")
+    assert code == 2 and not (tmp_path / "y.png").exists()
+    assert_one_line_error(err)
     # a whole channel feeds both halves
     halves = blendrig.save(face.renamed({"eyeBlink_L": "browInnerUp_L", "eyeBlink_R": "browInnerUp_R"}),
                            tmp_path / "halves.npz")

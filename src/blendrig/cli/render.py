@@ -61,8 +61,8 @@ def register(subparsers) -> None:
     p.add_argument("--frames", type=parse_frames,
                    help="frame indices into --weights: 0,100,200 or start:stop:step")
     p.add_argument("--set", dest="pose", action="append", default=[], metavar="NAME=WEIGHT",
-                   help="set a target's weight for the still (repeatable; ARKit, Live Link and "
-                        "_L/_R spellings)")
+                   help="set a target's weight for the still (repeatable, or several at once: "
+                        "jawOpen=0.8,mouthSmile_L=0.5; ARKit, Live Link and _L/_R spellings)")
     p.add_argument("--view", choices=VIEWS, default="front", help="camera direction (default: front)")
     p.add_argument("--size", type=_size, default=512, help="pixels per frame, width and height (default: 512)")
     p.add_argument("--shading", choices=("smooth", "flat"), default="smooth", help="default: smooth")
@@ -87,6 +87,8 @@ def _pose(args, rig, items: list[str]) -> tuple[np.ndarray, dict[str, float]]:
     targets NAME means (:func:`blendrig.names.map_names`); and what was set, by target."""
     weights = np.array(rig.default_weights, dtype=np.float64)
     chosen: dict[str, float] = {}
+    # "--set jawOpen=0.8,puff=0.5" is "--set jawOpen=0.8 --set puff=0.5"
+    items = [part for item in items for part in (item.split(",") if "," in item else [item])]
     for item in items:
         name, sep, value = item.partition("=")
         name = name.strip()
