@@ -85,6 +85,30 @@ def machine_info() -> dict:
     return info
 
 
+def cpu_times() -> dict | None:
+    """The machine's CPU time so far (seconds, all cores) by kind from /proc/stat, or None
+    where there is none: ``busy``, ``idle`` and ``steal`` (time the hypervisor gave another
+    guest while this one wanted to run: on a shared VM a run with much of it is a noisy run)."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+    except (OSError, IndexError):
+        return None
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    v = [int(x) / tick for x in fields] + [0.0] * 8
+    return {"busy": v[0] + v[1] + v[2] + v[5] + v[6], "idle": v[3] + v[4], "steal": v[7]}
+
+
+def steal_since(before: dict | None) -> dict | None:
+    """Steal between ``before`` (:func:`cpu_times`) and now: seconds and its share of all CPU
+    time (busy + idle + steal) in that span."""
+    after = cpu_times()
+    if before is None or after is None:
+        return None
+    d = {k: after[k] - before[k] for k in after}
+    total = sum(d.values())
+    return {"steal_s": d["steal"], "steal_fraction": d["steal"] / total if total > 0 else 0.0}
+
+
 def _cpu_model() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():

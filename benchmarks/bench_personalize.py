@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, median_time, print_table, write_json  # noqa: E402
+from _common import cpu_times, machine_info, median_time, print_table, steal_since, write_json  # noqa: E402
 
 from blendrig import Rig  # noqa: E402
 from blendrig.personalize import augment, fit_lr  # noqa: E402
@@ -107,7 +107,9 @@ def ae_epoch(tpl, W, F):
 
 
 def main() -> None:
+    t0 = cpu_times()
     paper, data = measure("paper (4500x1220x52)", 4500, 1220, 52, runs=5)
+    paper["host_steal"] = steal_since(t0)
     paper["ratio_to_paper_lr"] = PAPER_LR_S / paper["lr_auto_s"]
     paper["lr_auto_first_call_s"] = first_call()
     ict, _ = measure("ICT face (4030x9409x57)", 4030, 9409, 57, runs=3)
@@ -118,6 +120,9 @@ def main() -> None:
                        ("augment_step_pinv_s", "aug step (pinv) s", ".3f"),
                        ("capture_mb", "capture MB", ".0f"), ("peak_growth_mb", "peak growth MB", ".0f")],
                 title="personalization (median wall seconds)")
+    if paper["host_steal"] is not None:
+        print(f"host steal while the paper size ran: {100 * paper['host_steal']['steal_fraction']:.1f} % of the "
+              "CPU time (a shared VM's noise: figures from runs with much of it are high)")
     print(f"LR vs the paper's 575 s: {paper['ratio_to_paper_lr']:.0f}x faster; the first call in a fresh "
           f"process (import included): {paper['lr_auto_first_call_s']:.2f} s")
     if sec_epoch is not None:
