@@ -10,7 +10,8 @@ frame per change; its static files taken from git and served by today's server),
 back to back with today's page on the same rig; for the slider also a whole-frame redraw with
 nothing changed (what the renderer costs without the slider's work); for the drag,
 ``Manipulator.drag`` called directly in Python (the solve without the socket and the page).
-"slider" is one target (the one that moves a vertex most); "all targets" moves every target
+"load" is the median of five first loads, each in a browser context of its own (an empty HTTP
+cache); "slider" is one target (the one that moves a vertex most); "all targets" moves every target
 (at most 60, spread over the rig) to 0.30 and 0.36 and back to 0, timing each change (median,
 90th percentile), each paired with the same change drawn as a whole frame right after it
 ("whole frame", "/whole": the median ratio; interleaved, so a drifting load weighs on both). The time is from the slider's input event to the frame drawn, waited for
@@ -137,7 +138,8 @@ def synthetic_946():
     return Rig(rig.neutral, rig.deltas, rig.names, ConvexHull(rig.neutral).simplices.astype(np.int64))
 
 
-def measure(browser, label, rig, static: Path, *, changes: int, drags: int, targets: int, path=None) -> dict:
+def measure(browser, label, rig, static: Path, *, changes: int, drags: int, targets: int, path=None,
+            loads: int = 5) -> dict:
     from blendrig.viewer import Session
 
     t0 = time.perf_counter()
@@ -151,10 +153,20 @@ def measure(browser, label, rig, static: Path, *, changes: int, drags: int, targ
         page.goto(server.url)
         page.wait_for_function(READY, timeout=120_000)
         page.wait_for_function("() => blendrig.connected()", timeout=60_000)
-        first = page.evaluate("blendrig.state.loadMs")
+        firsts = [page.evaluate("blendrig.state.loadMs")]
         ready = page.evaluate("blendrig.state.readyMs || blendrig.state.loadMs")
         steps = page.evaluate("blendrig.state.loadSteps")
         buffer = page.evaluate("blendrig.bufferSize()")
+        # more first loads, each in a context of its own (one load swings by 2x on a shared
+        # machine): the figure is their median
+        for _ in range(loads - 1):
+            other = browser.new_context(viewport=VIEWPORT, bypass_csp=True)
+            fresh = other.new_page()
+            fresh.goto(server.url)
+            fresh.wait_for_function(READY, timeout=120_000)
+            firsts.append(fresh.evaluate("blendrig.state.loadMs"))
+            other.close()
+        first = float(np.median(firsts))
         page.reload()
         page.wait_for_function(READY, timeout=120_000)
         page.wait_for_function("() => blendrig.connected()", timeout=60_000)
@@ -182,7 +194,7 @@ def measure(browser, label, rig, static: Path, *, changes: int, drags: int, targ
     finally:
         server.close()
     return {"rig": label, "V": rig.V, "K": rig.K, "prepare_s": prep_s,
-            "load_first_ms": first, "ready_ms": ready, "load_again_ms": again,
+            "load_first_ms": first, "load_first_runs": firsts, "ready_ms": ready, "load_again_ms": again,
             "load_steps_ms": steps, "buffer_px": buffer, "pose_ms": float(np.median(pose)),
             "slider_ms": float(np.median(slider)), "slider_min_ms": float(np.min(slider)),
             "all_targets_ms": float(np.median(every)), "all_targets_p90_ms": float(np.percentile(every, 90)),
