@@ -34,30 +34,49 @@ PLACE_TOLERANCE = 1e-4
 @dataclass
 class Props:
     """The static meshes of one rig: per mesh its name, base colour (RGB in [0, 1], or None:
-    the page's colour for the name), positions (V, 3), normals (V, 3) and faces (M, 3)."""
+    the page's colour for the name), positions (V, 3), normals (V, 3) and faces (M, 3); and
+    where the file gives them, per mesh its texture coordinates (V, 2, v up, or None) and the
+    index of its base-colour image in ``images`` (RGBA; -1: none)."""
 
     names: list
     colors: list
     positions: list
     normals: list
     faces: list
+    uvs: list = field(default_factory=list)
+    textures: list = field(default_factory=list)
+    images: list = field(default_factory=list)
     cache: dict = field(default_factory=dict)
 
     def layout(self) -> tuple[list, list[np.ndarray]]:
-        """(per mesh {name, V, M, color, layout: offsets into :meth:`data`}, the arrays)."""
+        """(per mesh {name, V, M, color, texture, layout: offsets into :meth:`data`}, the arrays)."""
         if "layout" not in self.cache:
             meshes, chunks, at = [], [], 0
-            for name, color, p, n, f in zip(self.names, self.colors, self.positions, self.normals, self.faces):
+            n_mesh = len(self.names)
+            uvs = self.uvs or [None] * n_mesh
+            textures = self.textures or [-1] * n_mesh
+            for name, color, p, n, f, uv, k in zip(self.names, self.colors, self.positions, self.normals, self.faces,
+                                                   uvs, textures):
                 offsets = {}
-                for key, a in (("positions", p.astype(np.float32)), ("normals", n.astype(np.float32)),
-                               ("faces", f.astype(np.uint32))):
+                arrays = [("positions", p.astype(np.float32)), ("normals", n.astype(np.float32)),
+                          ("faces", f.astype(np.uint32))]
+                if uv is not None and k >= 0:
+                    arrays.append(("uv", uv.astype(np.float32)))
+                for key, a in arrays:
                     a = np.ascontiguousarray(a).ravel()
                     offsets[key] = [at, int(a.size), "uint32" if a.dtype == np.uint32 else "float32"]
                     chunks.append(a)
                     at += a.nbytes
-                meshes.append({"name": name, "V": int(len(p)), "M": int(len(f)), "color": color, "layout": offsets})
+                meshes.append({"name": name, "V": int(len(p)), "M": int(len(f)), "color": color,
+                               "texture": int(k) if "uv" in offsets else -1, "layout": offsets})
             self.cache["layout"] = (meshes, chunks)
         return self.cache["layout"]
+
+    def png(self, k: int) -> bytes:
+        """Image ``k`` as PNG bytes (encoded once)."""
+        from .textures import png_bytes
+
+        return png_bytes(self.images, k, self.cache)
 
     def describe(self) -> list:
         return self.layout()[0]
@@ -67,6 +86,25 @@ class Props:
         if "bytes" not in self.cache:
             self.cache["bytes"] = packed(self.layout()[1])
         return self.cache["bytes"]
+
+
+_SCENES: dict = {}
+
+
+def read_scene(path):
+    """:func:`blendrig.io.gltf_scene.load_scene` of ``path`` with its images, kept for the
+    file as it is (size and mtime): the still meshes and the parts' textures read it once."""
+    from ..io.gltf_scene import load_scene
+
+    st = Path(path).stat()
+    key = (str(Path(path).resolve()), st.st_size, st.st_mtime_ns)
+    if key not in _SCENES:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # an undecodable image (KTX2): that mesh keeps its colour
+            scene = load_scene(path, images=True)
+        _SCENES.clear()  # one file at a time (a session's rig and its compare rigs: read in turn)
+        _SCENES[key] = scene
+    return _SCENES[key]
 
 
 def packed(chunks) -> bytes:
@@ -104,14 +142,12 @@ def scene_props(path, rig: Rig) -> Props | None:
     own meshes where the rig has them (then the other meshes would be misplaced).
     """
     from ..geometry import vertex_normals
-    from ..io.gltf_scene import load_scene, pose_scene
+    from ..io.gltf_scene import pose_scene
 
     path = Path(path)
     if path.suffix.lower() not in GLTF_SUFFIXES:
         return None
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the textures are not drawn: their decoding is no news
-        scene = load_scene(path, images=False)  # colours only: no texture decoded
+    scene = read_scene(path)
     own = _own_meshes(scene, rig)
     if not own or all(pr.mesh in own for pr in scene.primitives):
         return None
@@ -121,7 +157,8 @@ def scene_props(path, rig: Rig) -> Props | None:
     zero = {n: 0.0 for pr in scene.primitives if pr.mesh in own for n in pr.target_names}
     posed = pose_scene(scene, zero)
     _check_placement(scene, rig, own, posed, f)
-    names, colors, P, N, F = [], [], [], [], []
+    names, colors, P, N, F, UV, TEX = [], [], [], [], [], [], []
+    used: dict = {}
     for pr, (pos, nrm) in zip(scene.primitives, posed):
         if pr.mesh in own:
             continue
@@ -131,7 +168,16 @@ def scene_props(path, rig: Rig) -> Props | None:
         P.append(pos)
         N.append(nrm if nrm is not None else vertex_normals(pos, pr.faces))
         F.append(pr.faces)
-    return Props(names, colors, P, N, F)
+        src = scene.materials[pr.material].texture if 0 <= pr.material < len(scene.materials) else -1
+        if pr.uvs is not None and 0 <= src < len(scene.images) and scene.images[src] is not None:
+            # glTF's v runs down the image; the page's textures (flipY) take it up, as the rig's
+            UV.append(np.stack([pr.uvs[:, 0], 1.0 - pr.uvs[:, 1]], axis=1))
+            TEX.append(used.setdefault(src, len(used)))
+        else:
+            UV.append(None)
+            TEX.append(-1)
+    images = [np.ascontiguousarray(scene.images[src], dtype=np.uint8) for src in sorted(used, key=used.get)]
+    return Props(names, colors, P, N, F, UV, TEX, images)
 
 
 def _check_placement(scene, rig: Rig, own: set, posed, f: float) -> None:

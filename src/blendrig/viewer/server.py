@@ -147,6 +147,20 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
             raise web.HTTPNotFound(text=f"rig {view.label} has no other meshes")
         return web.Response(body=view.props.data(), content_type="application/octet-stream")
 
+    async def _png(holder, label: str, text: str):
+        if holder is None or not text.isdigit() or int(text) >= len(holder.images):
+            raise web.HTTPNotFound(text=f"{label} has no texture {text}")
+        body = await asyncio.get_running_loop().run_in_executor(None, holder.png, int(text))
+        return web.Response(body=body, content_type="image/png")
+
+    async def texture(request):  # a part's base-colour image, as PNG
+        view = session.rigs[_index(request)]
+        return await _png(view.textures, f"rig {view.label}", request.match_info["k"])
+
+    async def props_texture(request):  # an other mesh's base-colour image, as PNG
+        view = session.rigs[_index(request)]
+        return await _png(view.props, f"rig {view.label}'s other meshes", request.match_info["k"])
+
     async def animation(request):
         return web.Response(body=session.animation_bytes(), content_type="application/octet-stream")
 
@@ -222,6 +236,8 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
     app.router.add_get("/api/session", describe)
     app.router.add_get("/api/rig/{index}.bin", mesh)
     app.router.add_get("/api/rig/{index}/props.bin", props)
+    app.router.add_get("/api/rig/{index}/texture/{k}.png", texture)
+    app.router.add_get("/api/rig/{index}/props/texture/{k}.png", props_texture)
     app.router.add_get("/api/animation.bin", animation)
     app.router.add_post("/api/export", export)
     app.router.add_get("/ws", socket)

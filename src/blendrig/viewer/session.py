@@ -9,7 +9,9 @@ computes (on a GPU three's morph targets sum them instead). The page makes the p
 normals itself, so none are sent; the neutral and the faces come first in the rig's bytes, so
 a page can draw the neutral before the deltas have arrived. The drivers' table (rig.drive) goes
 with the rig: the page's driven sliders follow their drivers. A glb's meshes that are not the
-rig's (no targets: facecap's eyes and teeth) go beside it, still (:mod:`.props`).
+rig's (no targets: facecap's eyes and teeth) go beside it, still (:mod:`.props`); a glb's
+base-colour textures go with its parts and those meshes, each a PNG with a coordinate per
+vertex (:mod:`.textures`).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from ..rig import UNITS, Rig
 from .compare import display_fit, linear_map
 from .export import Exports
 from .props import Props, packed, props_or_note
+from .textures import PartTextures, textures_or_note
 
 __all__ = ["Session", "ViewRig", "region_of", "warm_solver", "REGIONS"]
 
@@ -95,6 +98,8 @@ class ViewRig:
     fit: dict | None = None
     # the file's meshes that are not the rig's (a glb's eyes and teeth), drawn still (.props)
     props: Props | None = None
+    # its parts' base-colour textures (a glb's), with a coordinate per vertex (.textures)
+    textures: PartTextures | None = None
     cache: dict = field(default_factory=dict)
 
     def layout(self) -> tuple[dict, list[np.ndarray]]:
@@ -104,6 +109,8 @@ class ViewRig:
             B = basis(rig, np.float32)
             arrays = {"neutral": B[0], "faces": np.ascontiguousarray(rig.faces, dtype=np.uint32).ravel()}
             D = B[1:].reshape(-1, rig.V, 3)
+            if self.textures is not None:
+                arrays["uv"] = self.textures.uv
             moved = np.any(D != 0, axis=2)  # (terms, V): the vertices each term moves
             if moved.size and moved.mean() <= SPARSE_UP_TO:
                 # each term's moved vertices and their deltas, term after term (exact: only
@@ -145,7 +152,9 @@ class ViewRig:
             "default_weights": (np.zeros(rig.K) if rig.default_weights is None
                                 else np.asarray(rig.default_weights, float)).tolist(),
             "inbetweens": knots, "combinations": combos, "units": rig.units,
-            "parts": [{"name": p.name, "faces": [p.face_start, p.face_stop]} for p in rig.parts]
+            "parts": [{"name": p.name, "faces": [p.face_start, p.face_stop], **tex}
+                      for p, tex in zip(rig.parts, self.textures.describe() if self.textures is not None
+                                        else [{}] * len(rig.parts))]
             or [{"name": "mesh", "faces": [0, rig.M]}],
             "bbox": [lo.tolist(), hi.tolist()], "layout": self.layout()[0],
             "props": self.props.describe() if self.props is not None else [],
@@ -208,6 +217,7 @@ class Session:
         _check_terms(self.main)
         self.errors: list[str] = []
         self.main.props = props_or_note(path, rig, label, self.errors)  # eyes, teeth: drawn still
+        self.main.textures = textures_or_note(path, rig, label, self.errors)
         self.animation = animation
         self.save_path = save_path
         if live is not None:
@@ -229,8 +239,10 @@ class Session:
                 continue
             if item.units != rig.units and item.units in UNITS and rig.units in UNITS:
                 item = item.in_units(rig.units)  # a glb in metres beside a face in cm
+            source = where[0] if where else None
             view = ViewRig(name, item, fit=display_fit(rig, item),
-                           props=props_or_note(where[0] if where else None, item, name, self.errors))
+                           props=props_or_note(source, item, name, self.errors),
+                           textures=textures_or_note(source, item, name, self.errors))
             if view.fit is not None and item.V == rig.V:  # the same mesh, another size
                 self.errors.append(f"{name}: {1 / view.fit['scale']:.3g} times the size of {label}, drawn "
                                    "scaled to it; its heat map compares the coordinates as they are "
@@ -361,7 +373,8 @@ class Session:
             if rig.K + len(rig.inbetweens) + len(rig.combinations) + 1 > MAX_TERMS:
                 raise BlendrigError(f"the rig already has {MAX_TERMS} shapes, the most the viewer draws")
             delta = evaluate(rig, w) - rig.neutral
-            self.main = ViewRig(self.main.label, rig.with_target(name, delta), self.main.path, props=self.main.props)
+            self.main = ViewRig(self.main.label, rig.with_target(name, delta), self.main.path, props=self.main.props,
+                                textures=self.main.textures)
             for view in self.compares:  # the new slider drives nothing in the other rigs
                 view.matrix = np.vstack([view.matrix, np.zeros((1, view.rig.K))])
             self.version += 1

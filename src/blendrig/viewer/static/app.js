@@ -265,8 +265,10 @@ async function load() {
   const bufs = [stream0.buf, ...await rest], propBufs = await props;
   marks.data = performance.now();
   state.rigs = session.rigs.map((desc, i) => ({ desc, mesh: buildMesh(desc, bufs[i], i,
-    { software: stage.software, gpuMorph: gpu(desc) }),
-  props: propBufs[i] ? buildProps(desc, propBufs[i], i, stage.software) : null }));
+    { software: stage.software, gpuMorph: gpu(desc), textureUrl: (k) => `/api/rig/${desc.index}/texture/${k}.png`,
+      onTexture: () => stage.render() }),
+  props: propBufs[i] ? buildProps(desc, propBufs[i], i, stage.software, {
+    textureUrl: (k) => `/api/rig/${desc.index}/props/texture/${k}.png`, onTexture: () => stage.render() }) : null }));
   stage.hold = true;
   try {
     setUp(session);

@@ -29,18 +29,28 @@ export function surface(color, software) {
 // gpuMorph: its terms as three's morph targets (the GPU sums the positions, the influences are
 // the derived weights); else the page sums them (Poser) into the position buffer. Either way
 // the normals come from the pose summed on the CPU (a morphed mesh has no exact GPU normals).
-export function buildMesh(desc, buf, index, { software = false, gpuMorph = false } = {}) {
+// textureUrl(k): the address of the rig's texture k (a part's base colour image), loaded in the
+// background; onTexture() runs when one has arrived (the page draws again).
+export function buildMesh(desc, buf, index, { software = false, gpuMorph = false, textureUrl = null, onTexture = null } = {}) {
   const L = desc.layout, V = desc.V, n = desc.terms.length;
   const neutral = view(buf, L.neutral), faces = view(buf, L.faces);
+  const uv = L.uv && textureUrl ? view(buf, L.uv) : null;
   const g = new THREE.BufferGeometry(), normals = new Normals(faces, V);
   const pos = new THREE.BufferAttribute(new Float32Array(neutral), 3).setUsage(THREE.DynamicDrawUsage);
   g.setAttribute("position", pos);
   g.setAttribute("normal", new THREE.BufferAttribute(normals.all(pos.array, new Float32Array(3 * V)), 3)
     .setUsage(THREE.DynamicDrawUsage));
   g.setIndex(new THREE.BufferAttribute(faces, 1));
+  if (uv) g.setAttribute("uv", new THREE.BufferAttribute(uv, 2));
+  const images = new Map();  // texture k -> its THREE.Texture (parts may share one)
   const materials = desc.parts.map((p, i) => {
     g.addGroup(p.faces[0] * 3, (p.faces[1] - p.faces[0]) * 3, i);
-    return surface(partColor(p.name, index), software);
+    const textured = uv && p.texture >= 0;
+    // a textured part: the image times the material's base colour factor (linear RGB)
+    const mat = surface(textured ? new THREE.Color().setRGB(...p.color) : partColor(p.name, index), software);
+    mat.userData.baseColor = mat.color.getHex();  // what a heat map hands back
+    if (textured) mat.map = texture(images, p.texture, textureUrl, onTexture);
+    return mat;
   });
   const mesh = new THREE.Mesh(g, materials);
   mesh.frustumCulled = false;  // poses move vertices beyond the neutral's bounds
@@ -70,6 +80,17 @@ export function buildMesh(desc, buf, index, { software = false, gpuMorph = false
   return mesh;
 }
 
+// Texture k, loaded once (kept in `images`) from url(k) in the background; onLoad() when it has
+// arrived. glTF's base colour images are sRGB; the coordinates come with v up (flipY).
+function texture(images, k, url, onLoad) {
+  if (!images.has(k)) {
+    const t = new THREE.TextureLoader().load(url(k), () => onLoad && onLoad());
+    t.colorSpace = THREE.SRGBColorSpace;
+    images.set(k, t);
+  }
+  return images.get(k);
+}
+
 // Each term's deltas (3V floats) one after another from the sparse layout (ids and values).
 function denseDeltas({ starts, ids, values }, n, N) {
   const out = new Float32Array(n * N);
@@ -92,16 +113,22 @@ export function morphFits(renderer, n) {
 // The file's other meshes of rig description `desc` (a glb's eyes and teeth: no targets, drawn
 // still where the file places them, in the rig's frame) from their bytes `buf`: one group, its
 // meshes coloured by their material's base colour, else by their name like the rig's parts.
-export function buildProps(desc, buf, index, software) {
+// textureUrl(k) / onTexture: as buildMesh's, for the other meshes' own images.
+export function buildProps(desc, buf, index, software, { textureUrl = null, onTexture = null } = {}) {
   const group = new THREE.Group();
   group.name = `${desc.label} · other meshes`;
+  const images = new Map();
   for (const p of desc.props) {
     const g = new THREE.BufferGeometry();
     g.setAttribute("position", new THREE.BufferAttribute(view(buf, p.layout.positions), 3));
     g.setAttribute("normal", new THREE.BufferAttribute(view(buf, p.layout.normals), 3));
     g.setIndex(new THREE.BufferAttribute(view(buf, p.layout.faces), 1));
-    const color = p.color ? new THREE.Color().setRGB(...p.color) : partColor(p.name, index);
-    const m = new THREE.Mesh(g, surface(color, software));
+    const textured = textureUrl && p.layout.uv && p.texture >= 0;
+    if (textured) g.setAttribute("uv", new THREE.BufferAttribute(view(buf, p.layout.uv), 2));
+    const color = p.color ? new THREE.Color().setRGB(...p.color) : textured ? 0xffffff : partColor(p.name, index);
+    const mat = surface(color, software);
+    if (textured) mat.map = texture(images, p.texture, textureUrl, onTexture);
+    const m = new THREE.Mesh(g, mat);
     m.name = p.name;
     group.add(m);
   }

@@ -259,7 +259,11 @@ export class Stage {
     }
     for (const mat of m.material) {
       if (mat.vertexColors !== on) { mat.vertexColors = on; mat.needsUpdate = true; }
-      if (on) mat.color.setHex(0xffffff); else mat.color.setHex(partColor(this.descs[i].parts[m.material.indexOf(mat)].name, i));
+      // the errors' colours alone: a texture is set aside while they show, and handed back
+      if (on && mat.map) { mat.userData.map = mat.map; mat.map = null; mat.needsUpdate = true; }
+      if (!on && mat.userData.map) { mat.map = mat.userData.map; mat.userData.map = null; mat.needsUpdate = true; }
+      if (on) mat.color.setHex(0xffffff);
+      else mat.color.setHex(mat.userData.baseColor ?? partColor(this.descs[i].parts[m.material.indexOf(mat)].name, i));
     }
     this.render();
   }
