@@ -59,6 +59,30 @@ def test_geodesics_on_a_grid_and_support_maps():
         support_weights([0.0], 0.5, 0.1)
 
 
+def _split(pos, faces, scale=1.0):
+    """Every face with its own three vertices (a flat-shaded glb's mesh), positions scaled."""
+    return pos[faces.ravel()] * scale, np.arange(3 * len(faces)).reshape(-1, 3), faces.ravel()
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.005])
+def test_copies_of_a_vertex_are_one_point_of_the_surface(scale):
+    """A mesh whose faces share no vertex (a flat-shaded export), small (metres: a face's mass
+    ~1e-5), has the welded mesh's distances at every copy, by heat and by the edge graph: it
+    neither factors as singular nor falls apart into its faces."""
+    from blendrig.discover.geodesic import Geodesics
+
+    pos, faces = _grid(11)
+    sp, sf, orig = _split(pos, faces, scale)
+    src_split = [0, int(np.flatnonzero(orig == 60)[0])]   # a corner and the centre, one copy each
+    for method in ("heat", "graph"):
+        welded = Geodesics(pos * scale, faces, method)([0, 60])
+        split = Geodesics(sp, sf, method)(src_split)
+        np.testing.assert_allclose(split, welded[:, orig], rtol=1e-9, atol=1e-12 * scale)
+        assert np.isfinite(split).all()
+    with pytest.raises(BlendrigError, match="sources must be vertex indices"):
+        Geodesics(sp, sf)([len(sp)])
+
+
 def test_planted_components_are_found_local_and_fit(planted):
     pos, faces, bumps, W, frames = planted
     res = splocs(frames, faces, 3, rest=pos, d_min=0.1, d_max=0.25, sparsity=0.05, iterations=8)

@@ -74,6 +74,10 @@ class Geodesics:
     """Distances from any vertex of one mesh, by ``method`` "heat" or "graph", with the
     factorizations made once and the rows of sources already asked for kept.
 
+    Copies of a vertex (the same position: a glb splits vertices at UV seams and hard edges, a
+    flat-shaded export gives every face its own) are one point of the surface here: distances
+    run across the seam, and every copy gets its vertex's.
+
     ``geo(sources, limit=inf)`` -> (S, V) distances (inf where unreachable or beyond limit).
     """
 
@@ -86,8 +90,13 @@ class Geodesics:
         check_choice(method, "geodesic", ("heat", "graph"))
         P = as_array(positions, "positions", (None, 3))
         F = np.asarray(faces, dtype=np.int64)
+        edge_graph(P, F)  # validates the faces
+        # the welded mesh: one vertex per position (self.weld maps each vertex to its point)
+        _, first, weld = np.unique(P, axis=0, return_index=True, return_inverse=True)
+        self.weld = weld.reshape(-1)
+        P, F = P[first], self.weld[F]
         self.method, self.P, self.F = method, P, F
-        self.graph = edge_graph(P, F)  # validates the faces; its reach marks the pieces
+        self.graph = edge_graph(P, F)  # its reach marks the pieces
         self._rows: dict[int, np.ndarray] = {}
         if method == "graph":
             return
@@ -105,9 +114,16 @@ class Geodesics:
         mass = np.bincount(F.ravel(), weights=np.repeat(area2 / 6.0, 3), minlength=V)
         h = float(self.graph.data.mean()) if self.graph.nnz else 1.0
         tt = h * h if t is None else float(t)
+        # a vertex of no face has no mass: a floor keeps both systems regular there
+        mass = np.maximum(mass, 1e-12 * max(float(mass.mean()), 1e-300))
         self._heat = splu((diags(mass) + tt * L).tocsc())
-        # L is singular (constants); a tiny mass term fixes the constant
-        self._poisson = splu((L + 1e-10 * diags(mass + 1e-30)).tocsc())
+        # L is singular (a constant on each piece of the mesh): a mass term 1e-9 of L's scale
+        # fixes each piece's constant (phi is measured from its source after; pieces the
+        # source does not reach are inf). Relative, not absolute: in metres a face's mass is
+        # ~1e-5 and an absolute 1e-10 left pivots at round-off (a flat-shaded glb's mesh, every
+        # face its own piece, factored as exactly singular)
+        scale = float(np.abs(L.diagonal()).mean()) / float(mass.mean())
+        self._poisson = splu((L + 1e-9 * scale * diags(mass)).tocsc())
         self._cot, self._area2, self._nrm = cot, area2, nrm
 
     def _heat_rows(self, src: list[int], reach: np.ndarray) -> np.ndarray:
@@ -144,14 +160,18 @@ class Geodesics:
 
     def __call__(self, sources, limit: float = np.inf) -> np.ndarray:
         src = np.atleast_1d(np.asarray(sources, dtype=np.int64))
+        if src.size and (src.min() < 0 or src.max() >= len(self.weld)):
+            raise BlendrigError(f"sources must be vertex indices in 0..{len(self.weld) - 1}; "
+                                f"got {int(src.min())}..{int(src.max())}")
+        src = self.weld[src]
         if self.method == "graph":
-            return geodesic_distances(self.graph, src, limit=limit)
+            return geodesic_distances(self.graph, src, limit=limit)[:, self.weld]
         todo = [int(x) for x in dict.fromkeys(src.tolist()) if int(x) not in self._rows]
         if todo:
             reach = np.isfinite(geodesic_distances(self.graph, todo))
             for x, row in zip(todo, self._heat_rows(todo, reach)):
                 self._rows[x] = row
-        out = np.stack([self._rows[int(x)] for x in src])
+        out = np.stack([self._rows[int(x)] for x in src])[:, self.weld]
         return np.where(out <= limit, out, np.inf)
 
 
