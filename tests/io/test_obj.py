@@ -337,3 +337,22 @@ def test_save_to_an_obj_file_writes_one_mesh_or_says_why_not(tmp_path, make_rig)
     # the advice works
     folder = save(rig, tmp_path / "rig")
     assert (folder / "neutral.obj").is_file() and load(folder).names == rig.names
+
+
+def test_an_unrelated_obj_beside_a_neutral_is_named_with_the_folder_rule(tmp_path):
+    """Every OBJ beside a neutral is one of its targets (the folder rule): one of another mesh
+    is refused with its name and how to keep it out; targets in expressions/ get no such hint."""
+    tri = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"
+    quad = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n"
+    (tmp_path / "head.obj").write_text(tri)
+    (tmp_path / "other.obj").write_text(quad)
+    with pytest.raises(FormatError, match=r"other\.obj: target has 4 vertices; the neutral head\.obj has 3 "
+                                          r"\(every \.obj file beside a neutral is read as one of its targets: "
+                                          r"move other\.obj out of the folder"):
+        read_obj_rig(tmp_path / "head.obj")
+    (tmp_path / "other.obj").unlink()
+    (tmp_path / "expressions").mkdir()
+    (tmp_path / "expressions" / "smile.obj").write_text(quad)
+    with pytest.raises(FormatError) as err:
+        read_obj_rig(tmp_path / "head.obj")
+    assert "target has 4 vertices" in str(err.value) and "beside a neutral" not in str(err.value)

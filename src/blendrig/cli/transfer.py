@@ -24,7 +24,8 @@ def register(subparsers) -> None:
             the new shapes come from one factored sparse least-squares system. Names, limits,
             mutes, masks, in-betweens, combinations and parts are carried over. Without
             --markers the neutral must have the source's topology; with --markers PAIRS.csv
-            (source_vertex,target_vertex per line) the source neutral is registered onto the
+            (a CSV: the header source,target[,name], then a source vertex index and a target
+            vertex index per line) the source neutral is registered onto the
             new mesh first (non-rigid ICP, markers as strong constraints) and the triangle
             correspondence is written beside the output (or to --correspondence FILE), and
             read back from there when given an existing file. --rigid-part NAME (a part name
@@ -43,7 +44,8 @@ def register(subparsers) -> None:
     p.add_argument("-o", "--output", metavar="RIG.glb", required=True, type=output_path,
                    help="the new rig (.glb, .gltf, .npz, or a folder)")
     p.add_argument("--markers", metavar="PAIRS.csv", type=existing_path,
-                   help="marker pairs source_vertex,target_vertex for a different topology")
+                   help="marker pairs for a different topology: a CSV with the header source,target[,name], "
+                        "then a source vertex index and a target vertex index per line")
     p.add_argument("--correspondence", metavar="FILE.npz", type=Path,
                    help="where the correspondence is saved (read when it exists; default OUTPUT.corr.npz)")
     p.add_argument("--rigid-part", metavar="NAME", action="append", default=[],

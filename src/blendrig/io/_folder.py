@@ -119,6 +119,16 @@ def find_rig_files(path, suffix: str, *, neutral=None, targets=None) -> RigFiles
     return RigFiles(folder, neutral_path, [(f.stem, f) for f in found])
 
 
+def count_mismatch(files: RigFiles, target: Path, n_target: int, n_neutral: int) -> str:
+    """The message for a target whose vertex count is not the neutral's; where the folder rule
+    picked it (an unrelated mesh beside the neutral), it says so and how to keep it out."""
+    msg = f"target has {n_target} vertices; the neutral {files.neutral.name} has {n_neutral}"
+    if files.sidecar is None and target.parent == files.neutral.parent:
+        msg += (f" (every {target.suffix} file beside a neutral is read as one of its targets: move "
+                f"{target.name} out of the folder, or put the targets in an expressions/ folder beside it)")
+    return msg
+
+
 def _resolve(folder: Path, name) -> Path:
     q = Path(name)
     return q if q.is_absolute() or q.exists() else folder / q

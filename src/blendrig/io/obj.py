@@ -255,7 +255,7 @@ def read_obj_rig(path, *, neutral=None, targets=None, units: str | None = None) 
     A ``blendrig.json`` sidecar beside the neutral (written by :func:`write_obj_rig`) restores
     the target order, in-betweens, combinations, limits, masks and metadata.
     """
-    from ._folder import find_rig_files, read_sidecar_rig
+    from ._folder import count_mismatch, find_rig_files, read_sidecar_rig
     from .npz import check_units
 
     check_units(units)
@@ -266,9 +266,7 @@ def read_obj_rig(path, *, neutral=None, targets=None, units: str | None = None) 
     def load_target(f: Path) -> np.ndarray:
         t = _parse(f, faces=False)
         if t.positions.shape[0] != base.positions.shape[0]:
-            raise FormatError(
-                f, f"target has {t.positions.shape[0]} vertices; the neutral {files.neutral.name} has {base.positions.shape[0]}"
-            )
+            raise FormatError(f, count_mismatch(files, f, t.positions.shape[0], base.positions.shape[0]))
         if t.face_bytes != base.face_bytes:
             _same_faces(f, files.neutral, base)
         return t.positions

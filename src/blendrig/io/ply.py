@@ -295,7 +295,7 @@ def read_ply_rig(path, *, neutral=None, targets=None, units: str | None = None) 
     """Read a rig from a PLY folder (or its neutral PLY); the rule of
     :func:`blendrig.io.obj.read_obj_rig` with .ply files. Targets must have the neutral's
     vertex count and faces."""
-    from ._folder import find_rig_files, read_sidecar_rig
+    from ._folder import count_mismatch, find_rig_files, read_sidecar_rig
     from .npz import check_units
 
     check_units(units)
@@ -305,7 +305,7 @@ def read_ply_rig(path, *, neutral=None, targets=None, units: str | None = None) 
     def load_target(f: Path) -> np.ndarray:
         pos, tf, _, _ = read_ply(f)
         if pos.shape[0] != base.shape[0]:
-            raise FormatError(f, f"target has {pos.shape[0]} vertices; the neutral {files.neutral.name} has {base.shape[0]}")
+            raise FormatError(f, count_mismatch(files, f, pos.shape[0], base.shape[0]))
         if tf.shape != faces.shape or not np.array_equal(tf, faces):
             raise FormatError(f, f"target faces differ from the neutral {files.neutral.name}'s ({tf.shape[0]} vs {faces.shape[0]} triangles): a target must have the same topology")
         return pos
