@@ -141,4 +141,9 @@ def test_the_page_draws_the_textures_and_a_heat_map_hands_them_back(browser, ava
         assert _near(heat, LIPS) < _near(textured, LIPS) // 4  # the errors' colours alone
         page.evaluate("blendrig.stage.setHeat(0, null, 0)")
         assert np.abs(shot("avatar_again.png").astype(int) - textured).max() == 0
+        # a slider's partial redraw draws the textured faces as a whole frame does
+        page.evaluate("blendrig.stage.tolerance = 0")
+        page.locator(f'#sliders input[type=range][data-k="{rig.index("jawOpen")}"]').evaluate(
+            "(el) => { el.value = 0.7; el.dispatchEvent(new Event('input')); }")
+        assert page.evaluate("blendrig.redrawDiff()") == {"partial": True, "diff": 0}
         assert not opened["errors"]
