@@ -195,13 +195,18 @@ def _check_placement(scene, rig: Rig, own: set, posed, f: float) -> None:
                                 "away from the rig's; its other meshes are not drawn")
 
 
-def props_or_note(path, rig: Rig, label: str, errors: list) -> Props | None:
-    """:func:`scene_props`, a failure said in ``errors`` (the page's banner) instead of raised:
-    the rig is drawn without its other meshes then."""
+def or_note(read, path, rig: Rig, label: str, errors: list, without: str):
+    """``read(path, rig)``, a failure said in ``errors`` (the page's banner) instead of raised:
+    the rig is then drawn ``without`` what it reads; None without a path."""
     if path is None:
         return None
     try:
-        return scene_props(path, rig)
+        return read(path, rig)
     except BlendrigError as exc:
-        errors.append(f"{label}: drawn without the file's other meshes: {exc}")
+        errors.append(f"{label}: drawn without {without}: {exc}")
         return None
+
+
+def props_or_note(path, rig: Rig, label: str, errors: list) -> Props | None:
+    """:func:`scene_props` through :func:`or_note`: the rig drawn without its other meshes."""
+    return or_note(scene_props, path, rig, label, errors, "the file's other meshes")

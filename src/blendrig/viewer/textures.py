@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import BlendrigError
 from ..rig import Rig
-from .props import GLTF_SUFFIXES, read_scene
+from .props import GLTF_SUFFIXES, or_note, read_scene
 
 __all__ = ["PartTextures", "part_textures", "textures_or_note"]
 #: The corners of one vertex must give it the same coordinate within this (else: no texture).
@@ -113,12 +113,6 @@ def part_textures(path, rig: Rig) -> PartTextures | None:
 
 
 def textures_or_note(path, rig: Rig, label: str, errors: list) -> PartTextures | None:
-    """:func:`part_textures`, a failure said in ``errors`` (the page's banner) instead of
-    raised: the rig is drawn in its parts' colours then."""
-    if path is None:
-        return None
-    try:
-        return part_textures(path, rig)
-    except BlendrigError as exc:
-        errors.append(f"{label}: drawn without its textures: {exc}")
-        return None
+    """:func:`part_textures` through :func:`.props.or_note`: the rig drawn in its parts'
+    colours when they do not read."""
+    return or_note(part_textures, path, rig, label, errors, "its textures")
