@@ -125,3 +125,24 @@ def test_facecap_ktx2_texture_warns_once_and_draws_the_colour(cli, facecap_glb, 
     assert err.count("cannot be decoded here") == 1 and "KTX2" in err
     img = np.asarray(Image.open(tmp_path / "f.png"))
     assert (img.reshape(-1, 3).min(1) < 200).sum() > 1000  # the head is drawn (white material, shaded)
+
+
+@pytest.mark.slow
+def test_facecap_take_turns_the_head_in_render(cli, facecap_glb, tmp_path):
+    """facecap's own take moves its nodes (grp_transform carries the head, the eyes turn): the
+    frame rendered from the glb's take differs from the same weights without the node channels
+    (a CSV of the weights alone), and only by the motion: frame 0 of each, where the head has
+    barely moved, nearly agree."""
+    with pytest.warns(UserWarning):
+        take = blendrig.io.load_weights(facecap_glb)
+    plain = blendrig.save_weights(Animation(take.times, take.weights, take.names), tmp_path / "plain.csv")
+    imgs = {}
+    for name, src in (("glb", facecap_glb), ("csv", plain)):
+        for frame in (0, 200):
+            out = tmp_path / f"{name}{frame}.png"
+            code, _, err = cli("render", facecap_glb, "--weights", src, "--frames", str(frame), "-o", out, "--size", "128")
+            assert code == 0, err
+            imgs[name, frame] = np.asarray(Image.open(out).convert("L"), float)
+    moved = np.abs(imgs["glb", 200] - imgs["csv", 200]) > 40
+    still = np.abs(imgs["glb", 0] - imgs["csv", 0]) > 40
+    assert moved.sum() > 300 and still.sum() < moved.sum() / 4, (moved.sum(), still.sum())

@@ -39,7 +39,9 @@ def inputs(tmp_path, make_rig):
     d = tmp_path
     (d / "corrupt.glb").write_bytes(b"glTF\x02\x00\x00\x00" + b"\x00" * 7)
     blendrig.save_weights(Animation(np.arange(3) / 30, np.zeros((3, 2)), ("nothing", "here")), d / "other.csv")
-    return {"d": d, "rig": blendrig.save(rig, d / "face.npz")}
+    blendrig.save_weights(Animation(np.arange(3) / 30, np.zeros((3, rig.K)), rig.names,
+                                    channels={"LeftEyeYaw": np.full(3, 0.2)}), d / "eyes.csv")
+    return {"d": d, "rig": blendrig.save(rig, d / "face.npz"), "glb": blendrig.save(rig, d / "face.glb")}
 
 
 CASES = [
@@ -49,6 +51,11 @@ CASES = [
     (["{rig}", "--port", "http"], r"--port: must be an integer port"),
     (["{rig}", "--live", "ftp://127.0.0.1:9/stream"], r"--live must be an address like"),
     (["{d}/missing.glb"], r"missing\.glb"),
+    (["{glb}", "--bind", "LeftEye=eye"], r"--bind needs --animation"),
+    (["{glb}", "--animation", "{d}/eyes.csv", "--bind", "LeftEye"], r"--bind takes PART=NODE"),
+    (["{glb}", "--animation", "{d}/eyes.csv", "--bind", "LeftEye=nope"], r"no node named 'nope'"),
+    (["{glb}", "--animation", "{d}/eyes.csv", "--bind", "Nose=x"], r"'Nose' is no head or eye channel"),
+    (["{rig}", "--animation", "{d}/eyes.csv", "--bind", "LeftEye=x"], r"RIG is not a glb/gltf"),
 ]
 
 

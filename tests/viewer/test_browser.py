@@ -299,3 +299,41 @@ def test_a_glbs_eyes_and_teeth_are_drawn_and_hidden(browser, facecap_glb, tmp_pa
         _slider(page, rig.index("eyeBlink_L"), 0.6)
         assert page.evaluate("blendrig.redrawDiff()") == {"partial": True, "diff": 0}
         assert not small["errors"]
+
+
+def test_facecaps_take_turns_its_head_and_eyes_in_the_page(browser, facecap_glb):
+    """facecap played with its own take: at each frame the head and the eyes and teeth have the
+    matrices the server computed from the file's node channels (test_motion checks those against
+    the posed scene); a pin on the turned head sits on its vertex and a drag moves it in the
+    rig's own frame; a slider's partial redraw after a turn draws what a whole frame does."""
+    from blendrig.viewer import Session
+
+    with pytest.warns(UserWarning):
+        rig = blendrig.load(facecap_glb)
+        curves = blendrig.map_to_rig(blendrig.io.load_weights(facecap_glb), rig)
+    for small in _open(browser, Session(rig, "facecap", path=facecap_glb, animation=curves)):
+        page, motion = small["page"], small["session"].motion
+        assert [o.get("name", "rig") for o in motion.objects] == ["rig", "eyeLeft", "eyeRight", "teeth"]
+        for t in (200, 0, 120):
+            page.locator("#scrub").evaluate("(el, v) => { el.value = v; el.dispatchEvent(new Event('input')); }", t)
+            assert page.evaluate("blendrig.frame()") == t
+            got = page.evaluate("blendrig.matrices(0)")
+            want = motion.matrices[t].transpose(0, 2, 1).reshape(4, 16)  # column by column
+            np.testing.assert_allclose(got["rig"], want[0], atol=1e-6)
+            np.testing.assert_allclose(got["props"], want[1:], atol=1e-6)
+        assert np.abs(np.array(got["rig"]) - np.eye(4).ravel()).max() > 0.05  # frame 120 has the head moved
+        # the vertex under the pointer on the moved head is picked, and a point on the view plane
+        # through it comes back in the rig's frame
+        v = int(np.argmax(rig.neutral[:, 2]))  # the tip of the nose
+        s = page.evaluate(f"blendrig.project({v})")
+        hit = page.evaluate("([x, y]) => blendrig.stage.pick(0, x, y)", [s["x"], s["y"]])
+        posed = np.array(page.evaluate("blendrig.positions(0)")).reshape(-1, 3)
+        assert np.linalg.norm(np.array([hit["point"][k] for k in "xyz"]) - posed[v]) < 1e-3 * np.ptp(rig.neutral)
+        back = page.evaluate("([x, y, p]) => { const q = blendrig.stage.onViewPlane(x, y, new (blendrig.stage.camera.position.constructor)(...p), 0); return [q.x, q.y, q.z]; }",
+                             [s["x"], s["y"], posed[v].tolist()])
+        np.testing.assert_allclose(back, posed[v], atol=1e-3 * np.ptp(rig.neutral))
+        page.evaluate("blendrig.stage.tolerance = 0")
+        _slider(page, rig.index("jawOpen"), 0.5)
+        _slider(page, rig.index("eyeBlink_L"), 0.6)
+        assert page.evaluate("blendrig.redrawDiff()") == {"partial": True, "diff": 0}
+        assert not small["errors"]

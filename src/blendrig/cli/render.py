@@ -29,8 +29,9 @@ def register(subparsers) -> None:
             every mesh (those without morph targets too; skinned ones posed by the skeleton's
             rest transforms), base-colour textures (PNG, JPEG; a KTX2/basisu texture cannot be
             decoded here and its material colour is drawn, with one warning) and material
-            colours, and the take's head and eye rotations on the nodes they bind to (see
-            `blendrig eval --help`). The camera frames the face (the meshes with morph targets)
+            colours, and the take's node motion: a glb take's own node channels (facecap's
+            head and eye turns) and a capture's head and eye rotations on the nodes they bind
+            to (see `blendrig eval --help`). The camera frames the face (the meshes with morph targets)
             from the front; the up axis is the file's (+y for glTF and by default; a rig's
             metadata "up" where it has one) or --up: +z for a Z-up export, -y for a scan in a
             camera's y-down frame (its front is then -z). Without
@@ -184,16 +185,17 @@ def render_gltf(args, rig, weights: np.ndarray, titles, channels: dict | None, f
     nodes = None
     if channels:
         from ..animation.rotations import motion_groups
-        from ..io.gltf_motion import bind_parts, node_tracks, posed_nodes
+        from ..io.gltf_motion import posed_nodes, take_tracks
         from .eval import parse_bind
 
         picked = {k: np.asarray(v)[frames] for k, v in channels.items()}
-        groups = motion_groups(picked)
-        if groups:
-            bound, unbound = bind_parts(scene.doc, list(groups), parse_bind(args.bind), args.rig)
-            for g, why in unbound.items():
-                note(args, f"note: {g} motion not shown: {why}")
-            tracks = node_tracks(scene.doc, bound, picked)
+        if args.bind and not motion_groups(picked):
+            raise UserError("--bind needs --weights with head or eye channels to show")
+        # the take's own node motion (a glb's) and a capture's head and eyes (Live Link's)
+        tracks, notes = take_tracks(scene.doc, picked, parse_bind(args.bind), args.rig)
+        for line in notes:
+            note(args, f"note: {line}")
+        if tracks:
             nodes = [posed_nodes(scene.doc, tracks, i) for i in range(len(frames))]
     elif args.bind:
         raise UserError("--bind needs --weights with head or eye channels to show")

@@ -22,12 +22,13 @@ def register(subparsers) -> None:
         description="""
             Starts a web server on this machine, prints `serving on http://127.0.0.1:PORT/`
             and opens the page: the rig drawn with three.js (orbit, wireframe, flat shading,
-            every part, and a glb's meshes without targets, its eyes and teeth, drawn still
-            in the file's bind pose), a slider per target grouped by region with the rig's limits
+            every part, and a glb's meshes without targets, its eyes and teeth, placed as
+            the file places them), a slider per target grouped by region with the rig's limits
             (in-betweens and combination shapes evaluated as blendrig.evaluate does),
             pin-and-drag posing solved by blendrig's Manipulator (paper 001 §5.5) with a
             least-surprise control and undo, playback of --animation (or of a live --live capture stream) with a timeline and
-            curves, --compare rigs and --compare-frames captures side by side or overlaid with
+            curves (with the take's head and eye motion on a glb's nodes: its own node
+            channels, or a capture's HeadYaw ... bound as render --bind binds them), --compare rigs and --compare-frames captures side by side or overlaid with
             a per-vertex error heat map, "new target from the current mix", and export of the
             pose or the session as glb or CSV. The server answers only on 127.0.0.1 unless
             --host says otherwise, and reads only the files named here. Ctrl-C stops it.
@@ -43,6 +44,9 @@ def register(subparsers) -> None:
     p.add_argument("rig", type=existing_path, help="the rig (.glb, .gltf, .npz, OBJ folder or its neutral)")
     p.add_argument("--animation", metavar="WEIGHTS", type=existing_path,
                    help="weight curves to play (.csv, .npz or a glb's animation)")
+    p.add_argument("--bind", action="append", default=[], metavar="PART=NODE",
+                   help="glb/gltf: the node a head or eye part of --animation turns (as in render "
+                        "and eval; e.g. LeftEye=eyeLeft, or Head= to leave the head still)")
     p.add_argument("--compare", metavar="RIG", type=existing_path, action="append", default=[],
                    help="a rig drawn beside it, posed by the same sliders (repeatable)")
     p.add_argument("--compare-frames", metavar="FRAMES", type=existing_path, action="append", default=[],
@@ -72,6 +76,7 @@ def _session(args):
     from ..io import load
     from ..viewer.session import Session, warm_solver
     from ._common import curves_from_file
+    from .eval import parse_bind
 
     warm_solver()  # the drags' solver loads while the rig does
     rig = load_rig(args.rig, args.neutral)
@@ -94,8 +99,12 @@ def _session(args):
             sequences.append((path.name, load_sequence(path)))
         except BlendrigError as exc:
             sequences.append((path.name, exc))
+    if args.bind and curves is None:
+        raise UserError("--bind needs --animation (the take whose head or eyes it binds)")
+    if args.bind and args.rig.suffix.lower() not in (".glb", ".gltf"):
+        raise UserError("--bind turns glTF nodes; RIG is not a glb/gltf")
     session = Session(rig, args.rig.name, path=args.rig, animation=curves, compare=compare,
-                      sequences=sequences, save_path=args.save, live=args.live)
+                      sequences=sequences, save_path=args.save, live=args.live, bind=parse_bind(args.bind))
     session.prepare()
     for line in session.errors:
         print(f"blendrig view: warning: {line}", file=sys.stderr, flush=True)

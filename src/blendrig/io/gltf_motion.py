@@ -34,7 +34,8 @@ from ..animation.rotations import GROUPS, group_of, motion_groups
 from ..errors import BlendrigError
 from .gltf_nodes import local_matrix, node_parents, world_matrices
 
-__all__ = ["Binding", "bind_parts", "node_tracks", "write_tracks", "posed_nodes", "face_nodes"]
+__all__ = ["Binding", "bind_parts", "node_tracks", "file_tracks", "take_tracks", "write_tracks", "posed_nodes",
+           "face_nodes"]
 
 _EXCLUDE = {"lid", "lids", "lash", "lashes", "brow", "brows", "socket", "end", "target", "look", "top",
             "tear", "shadow", "occlusion", "highlight", "spec"}
@@ -185,15 +186,20 @@ def bind_parts(doc: dict, groups, bind: Mapping[str, str | int | None] | None = 
 
 
 def _by_side(doc: dict, bound: dict[str, Binding]) -> None:
-    """Swap eyes found by name when the "left" one lies at the subject's right (-x)."""
-    left, right = bound.get("LeftEye"), bound.get("RightEye")
-    if left is None or right is None or "--bind" in (left.how, right.how):
+    """Swap eyes found by name when the file's "left" eye lies at the subject's right (-x): the
+    two name-found candidates decide it, also when --bind set or left out the other eye."""
+    cands = {g: _find(doc, g, {}) for g in ("LeftEye", "RightEye")}
+    if any(isinstance(c, str) for c in cands.values()):
         return
+    (left, _), (right, _) = cands["LeftEye"], cands["RightEye"]
     world, _ = world_matrices(doc.get("nodes", []) or [], doc)
-    if world[left.node][0, 3] < world[right.node][0, 3]:
-        note = "; it lies at the subject's {} (+x in glTF): the file names its eyes from the viewer's side"
-        bound["LeftEye"] = Binding("LeftEye", right.node, right.name, right.how + note.format("left"))
-        bound["RightEye"] = Binding("RightEye", left.node, left.name, left.how + note.format("right"))
+    if world[left][0, 3] >= world[right][0, 3]:
+        return
+    note = "; it lies at the subject's {} (+x in glTF): the file names its eyes from the viewer's side"
+    for g, other, where in (("LeftEye", right, "left"), ("RightEye", left, "right")):
+        b = bound.get(g)
+        if b is not None and b.how != "--bind":
+            bound[g] = Binding(g, other, _label(doc, other), b.how + note.format(where))
 
 
 def _trs(node: dict):
@@ -243,7 +249,7 @@ def node_tracks(doc: dict, bound: dict[str, Binding], channels: Mapping[str, np.
         P = world[parents[ni]] if ni in parents else np.eye(4)
         Rp = _rotation_part(P[:3, :3])
         Rw = data["rotation"]  # (T,3,3) in model axes
-        local = np.einsum("ji,tjk,kl,lm->tim", Rp, Rw, Rp, R0)
+        local = Rp.T @ Rw @ (Rp @ R0)  # (T, 3, 3): Rp^T R(t) Rp R_rest
         track = {"rotation": _quats(local), "translation": None}
         if data["translation"] is not None:
             o = world[ni][:3, 3]
@@ -254,15 +260,95 @@ def node_tracks(doc: dict, bound: dict[str, Binding], channels: Mapping[str, np.
     return out
 
 
+#: A node channel of a glTF take as :func:`blendrig.io.gltf.read_animation` names it:
+#: ``<node name>.<path>.<component>`` (an unnamed node ``node_<i>``, a repeated name ``<name>#<i>``).
+_NODE_CHANNEL = re.compile(r"^(?P<node>.+)\.(?P<path>translation|rotation|scale)\.(?P<c>[xyzw])$")
+_PATHS = {"translation": "xyz", "rotation": "xyzw", "scale": "xyz"}
+
+
+def _node_named(nodes: list, label: str) -> int | None:
+    m = re.fullmatch(r"(.+)#(\d+)", label)
+    if m and int(m[2]) < len(nodes) and nodes[int(m[2])].get("name") == m[1]:
+        return int(m[2])
+    m = re.fullmatch(r"node_(\d+)", label)
+    if m and int(m[1]) < len(nodes) and not nodes[int(m[1])].get("name"):
+        return int(m[1])
+    return next((i for i, n in enumerate(nodes) if n.get("name") == label), None)
+
+
+def file_tracks(doc: dict, channels: Mapping[str, np.ndarray]) -> tuple[dict[int, dict], list[str]]:
+    """The node channels of a glTF take (translation, rotation, scale of named nodes, as
+    :func:`blendrig.io.gltf.read_animation` gives them) as local tracks of ``doc``'s nodes.
+
+    Returns ``({node: {"translation": (T,3) or None, "rotation": (T,4) xyzw or None,
+    "scale": (T,3) or None}}, the channels' node names that ``doc`` lacks)``. A component the
+    take lacks keeps the node's rest value; a node whose rest matrix holds shear is left out
+    (glTF cannot animate it), named among the missing.
+    """
+    nodes = doc.get("nodes", []) or []
+    found: dict[str, dict[str, dict[str, np.ndarray]]] = {}
+    for key, values in channels.items():
+        m = _NODE_CHANNEL.match(str(key))
+        if m:
+            found.setdefault(m["node"], {}).setdefault(m["path"], {})[m["c"]] = np.asarray(values, np.float64)
+    tracks: dict[int, dict] = {}
+    missing: list[str] = []
+    for label, paths in found.items():
+        ni = _node_named(nodes, label)
+        rest = _trs(nodes[ni]) if ni is not None else None
+        if rest is None:
+            missing.append(label)
+            continue
+        t0, R0, s0 = rest
+        defaults = {"translation": t0, "rotation": _quats(R0[None])[0], "scale": s0}
+        track = {"translation": None, "rotation": None, "scale": None}
+        for path, comps in paths.items():
+            T = len(next(iter(comps.values())))
+            cols = [comps[c] if c in comps and len(comps[c]) == T else np.full(T, defaults[path][j])
+                    for j, c in enumerate(_PATHS[path])]
+            v = np.stack(cols, axis=1)
+            if path == "rotation":
+                n = np.linalg.norm(v, axis=1, keepdims=True)
+                v = np.where(n > 0, v / np.where(n > 0, n, 1.0), defaults[path])
+            track[path] = v
+        tracks[ni] = track
+    return tracks, missing
+
+
+def take_tracks(doc: dict, channels: Mapping[str, np.ndarray], bind: Mapping[str, str | int | None] | None = None,
+                path=None) -> tuple[dict[int, dict], list[str]]:
+    """Every node motion that ``channels`` give ``doc``: a glTF take's own node channels
+    (:func:`file_tracks`) and the head and eye parts of a capture (Live Link's ``HeadYaw`` ...,
+    bound by :func:`bind_parts`; a part's node takes the part's motion over the file's).
+    Returns ``(tracks for posed_nodes, notes: what is not shown and why)``."""
+    tracks, missing = file_tracks(doc, channels)
+    notes = []
+    if missing:
+        more = f" and {len(missing) - 4} more" if len(missing) > 4 else ""
+        notes.append(f"the motion of {', '.join(missing[:4])}{more} is not shown: {path or 'the file'} "
+                     "has no such node (or it holds shear)")
+    groups = motion_groups(channels)
+    if groups:
+        bound, unbound = bind_parts(doc, list(groups), bind, path)
+        notes += [f"{g} motion not shown: {why}" for g, why in unbound.items()]
+        tracks.update(node_tracks(doc, bound, channels))
+    return tracks, notes
+
+
 def posed_nodes(doc: dict, tracks: dict[int, dict], frame: int) -> list[dict]:
-    """A copy of ``doc["nodes"]`` with each tracked node at key ``frame`` (for rendering)."""
+    """A copy of ``doc["nodes"]`` with each tracked node at key ``frame`` (for rendering); what a
+    track leaves out (None) keeps the node's rest value."""
     nodes = [dict(n) for n in doc.get("nodes", []) or []]
     for ni, tr in tracks.items():
-        t0, _, s = _trs(nodes[ni])
+        t0, R0, s = _trs(nodes[ni])
         n = {k: v for k, v in nodes[ni].items() if k not in ("matrix", "translation", "rotation", "scale")}
-        n["translation"] = [float(x) for x in (tr["translation"][frame] if tr["translation"] is not None else t0)]
-        n["rotation"] = [float(x) for x in tr["rotation"][frame]]
-        n["scale"] = [float(x) for x in s]
+        for key, rest in (("translation", t0), ("rotation", None), ("scale", s)):
+            v = tr.get(key)
+            if v is not None:
+                rest = v[frame]
+            elif rest is None:
+                rest = _quats(R0[None])[0]
+            n[key] = [float(x) for x in rest]
         nodes[ni] = n
     return nodes
 

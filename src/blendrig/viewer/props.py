@@ -6,9 +6,9 @@ empty eye sockets. :func:`scene_props` places every other primitive the way the 
 renderer does (:func:`blendrig.io.gltf_scene.load_scene` and ``pose_scene``: node world
 matrices, skinned meshes in their bind pose, meshes with other targets at the file's default
 weights), in the rig's units, and checks that the same placement puts the rig's own meshes on
-the rig's neutral: then the extra meshes sit where they belong relative to it. Node animations
-(facecap's eye rotations, its head motion) are not played: the meshes are static, in the bind
-pose of the file.
+the rig's neutral: then the extra meshes sit where they belong relative to it. A take's node
+motion (facecap's eye rotations and head motion) moves them rigidly frame by frame
+(:mod:`.motion`); ``sources`` says which of the scene's primitives each one is.
 """
 
 from __future__ import annotations
@@ -36,7 +36,8 @@ class Props:
     """The static meshes of one rig: per mesh its name, base colour (RGB in [0, 1], or None:
     the page's colour for the name), positions (V, 3), normals (V, 3) and faces (M, 3); and
     where the file gives them, per mesh its texture coordinates (V, 2, v up, or None) and the
-    index of its base-colour image in ``images`` (RGBA; -1: none)."""
+    index of its base-colour image in ``images`` (RGBA; -1: none); per mesh the index of its
+    primitive in the file's scene (:func:`blendrig.io.gltf_scene.load_scene`) in ``sources``."""
 
     names: list
     colors: list
@@ -46,6 +47,7 @@ class Props:
     uvs: list = field(default_factory=list)
     textures: list = field(default_factory=list)
     images: list = field(default_factory=list)
+    sources: list = field(default_factory=list)
     cache: dict = field(default_factory=dict)
 
     def layout(self) -> tuple[list, list[np.ndarray]]:
@@ -112,7 +114,7 @@ def packed(chunks) -> bytes:
     return b"".join(c.astype(c.dtype.newbyteorder("<"), copy=False).tobytes() for c in chunks)
 
 
-def _own_meshes(scene, rig: Rig) -> set:
+def own_meshes(scene, rig: Rig) -> set:
     """The mesh indices the rig's parts came from: a part is named after its mesh (``mesh/<i>``
     for one primitive of several), as the scene names its primitives."""
     names = {p.name for p in rig.parts}
@@ -134,6 +136,12 @@ def _color(scene, material: int):
     return [float(c) for c in scene.materials[material].color[:3]]
 
 
+def scene_scale(rig: Rig) -> float:
+    """Rig units per glTF scene unit: glTF holds metres; a rig read in other units (a blendrig
+    file written from cm) is scaled."""
+    return UNITS["m"] / UNITS[rig.units] if rig.units in UNITS else 1.0
+
+
 def scene_props(path, rig: Rig) -> Props | None:
     """The meshes of glTF file ``path`` that ``rig`` (read from it) does not hold, placed in the
     rig's frame and units; None when the file has none, or is no glTF.
@@ -148,20 +156,20 @@ def scene_props(path, rig: Rig) -> Props | None:
     if path.suffix.lower() not in GLTF_SUFFIXES:
         return None
     scene = read_scene(path)
-    own = _own_meshes(scene, rig)
+    own = own_meshes(scene, rig)
     if not own or all(pr.mesh in own for pr in scene.primitives):
         return None
-    # glTF holds metres; a rig read in other units (a blendrig file written from cm) is scaled
-    f = UNITS["m"] / UNITS[rig.units] if rig.units in UNITS else 1.0
+    f = scene_scale(rig)
     # the rig's neutral is its meshes without morph weights: so are its own primitives here
     zero = {n: 0.0 for pr in scene.primitives if pr.mesh in own for n in pr.target_names}
     posed = pose_scene(scene, zero)
     _check_placement(scene, rig, own, posed, f)
-    names, colors, P, N, F, UV, TEX = [], [], [], [], [], [], []
+    names, colors, P, N, F, UV, TEX, SRC = [], [], [], [], [], [], [], []
     used: dict = {}
-    for pr, (pos, nrm) in zip(scene.primitives, posed):
+    for i, (pr, (pos, nrm)) in enumerate(zip(scene.primitives, posed)):
         if pr.mesh in own:
             continue
+        SRC.append(i)
         pos = pos * f
         names.append(pr.name)
         colors.append(_color(scene, pr.material))
@@ -177,7 +185,7 @@ def scene_props(path, rig: Rig) -> Props | None:
             UV.append(None)
             TEX.append(-1)
     images = [np.ascontiguousarray(scene.images[src], dtype=np.uint8) for src in sorted(used, key=used.get)]
-    return Props(names, colors, P, N, F, UV, TEX, images)
+    return Props(names, colors, P, N, F, UV, TEX, images, SRC)
 
 
 def _check_placement(scene, rig: Rig, own: set, posed, f: float) -> None:

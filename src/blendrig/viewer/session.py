@@ -192,7 +192,11 @@ class Session:
     path : Path, optional
         The file it came from (a glb then keeps its materials when saved back).
     animation : RigCurves, optional
-        Weight curves mapped onto ``rig`` (:func:`blendrig.map_to_rig`).
+        Weight curves mapped onto ``rig`` (:func:`blendrig.map_to_rig`). Their head and eye
+        channels (a glb take's node motion, a capture's ``HeadYaw`` ...) move the rig and its
+        file's other meshes as the timeline plays (:mod:`.motion`).
+    bind : mapping, optional
+        Head or eye part -> node name of the rig's file (``blendrig render --bind``).
     compare : sequence of (label, Rig or BlendrigError) or (label, Rig, path)
         Rigs drawn beside it (in its units when both rigs' are known; another mesh, or one of
         another size, scaled into its box: :func:`.compare.display_fit`); a load error is shown in
@@ -210,7 +214,8 @@ class Session:
     """
 
     def __init__(self, rig: Rig, label: str = "rig", *, path: Path | None = None, animation=None,
-                 compare=(), sequences=(), save_path: Path | None = None, live: str | None = None):
+                 compare=(), sequences=(), save_path: Path | None = None, live: str | None = None,
+                 bind=None):
         if not isinstance(rig, Rig):
             raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
         self.main = ViewRig(label, rig, path)
@@ -219,6 +224,11 @@ class Session:
         self.main.props = props_or_note(path, rig, label, self.errors)  # eyes, teeth: drawn still
         self.main.textures = textures_or_note(path, rig, label, self.errors)
         self.animation = animation
+        self.motion = None
+        if animation is not None and getattr(animation, "channels", None):
+            from .motion import motion_or_note
+
+            self.motion = motion_or_note(path, rig, self.main.props, animation.channels, label, self.errors, bind)
         self.save_path = save_path
         if live is not None:
             from .live import check_url
@@ -299,6 +309,7 @@ class Session:
             t = next((v.times for v in self.compares if v.frames is not None), None)
         if t is not None:
             anim = {"frames": int(t.size), "times": t.tolist(), "weights": self.animation is not None,
+                    "motion": self.motion.describe() if self.motion is not None else None,
                     "fps": float((t.size - 1) / (t[-1] - t[0])) if t.size > 1 and t[-1] > t[0] else 30.0}
         return {"version": self.version, "rigs": [v.describe(i) for i, v in enumerate(self.rigs)],
                 "animation": anim, "errors": list(self.errors),
@@ -317,6 +328,12 @@ class Session:
             if n in names:
                 W[:, j] = self.animation.weights[:, names.index(n)]
         return W.tobytes()
+
+    def motion_bytes(self) -> bytes:
+        """The take's node motion (:meth:`.motion.Motion.data`): per frame a matrix per moving mesh."""
+        if self.motion is None:
+            raise BlendrigError("this session's animation moves no node (no head or eye motion)")
+        return self.motion.data()
 
     def linear_rig(self) -> Rig:
         """The main rig without in-betweens and combinations: what :class:`Manipulator` solves

@@ -153,7 +153,7 @@ function sendDrag(point) {
 
 function moveDrag(ev) {
   if (!state.drag) return;
-  const p = stage.onViewPlane(ev.clientX, ev.clientY, state.pins[state.drag.index].target);
+  const p = stage.onViewPlane(ev.clientX, ev.clientY, state.pins[state.drag.index].target, 0);
   if (p) sendDrag(p);
 }
 
@@ -370,13 +370,28 @@ async function liveBacklog() {
 
 async function loadAnimation(session) {
   const main = session.rigs[0];
-  const anim = session.animation.weights ? new Float32Array(await getBytes("/api/animation.bin")) : null;
+  const [anim, motion] = await Promise.all([
+    session.animation.weights ? getBytes("/api/animation.bin").then((b) => new Float32Array(b)) : null,
+    session.animation.motion ? getBytes("/api/motion.bin").then((b) => new Float32Array(b)) : null]);
+  state.motion = motion ? { objects: session.animation.motion.objects, data: motion } : null;
   timeline = timeline || new Timeline($("timeline"), (w, t) => {
+    moveNodes(t, !w);
     if (w) { state.w = Float64Array.from(w); applyWeights(); }
     showFrame(t);
   });
   timeline.setData(session.animation, anim, main.K, main.names);
+  moveNodes(timeline.frame, true);
   showFrame(timeline.frame);
+}
+
+// The take's head and eye motion at frame t (the rig and its file's other meshes); draw: a
+// frame now (else the weights that follow draw it).
+function moveNodes(t, draw) {
+  const m = state.motion;
+  if (!m || !(t >= 0)) return;
+  const n = m.objects.length, T = m.data.length / (16 * n);
+  stage.setMotion(m.objects, m.data.subarray(16 * n * Math.min(t, T - 1), 16 * n * (Math.min(t, T - 1) + 1)));
+  if (draw) stage.render();
 }
 
 async function reload(note) {
@@ -429,6 +444,9 @@ function main() {
     props: (i = 0) => (stage.props[i] ? stage.props[i].children.map((m) => ({ name: m.name,
       V: m.geometry.getAttribute("position").count, visible: stage.props[i].visible })) : []),
     meshes: () => stage.meshes.length,
+    // the world matrices (16 numbers, column by column) of rig i's mesh and of its other meshes
+    matrices: (i = 0) => ({ rig: Array.from(stage.meshes[i].matrixWorld.elements),
+      props: stage.props[i] ? stage.props[i].children.map((c) => Array.from(c.matrixWorld.elements)) : [] }),
     // where mesh i's pose is summed: "gpu" (three's morph targets) or "cpu"
     posedOn: (i = 0) => (stage.meshes[i].userData.gpu ? "gpu" : "cpu"),
     connected: () => socket && socket.readyState === WebSocket.OPEN,

@@ -104,8 +104,9 @@ export function planPartial(meshes, camera, canvas, tol) {
     const u = m.userData, scr = u.screen, F = u.faces, sub = u.part.geometry, I = sub.index.array;
     sub.clearGroups();
     let n = 0;
-    m.userData.part.position.copy(m.position);
-    m.userData.part.scale.copy(m.scale);
+    m.userData.part.matrixAutoUpdate = false;
+    m.userData.part.matrix.copy(m.matrix);
+    m.userData.part.matrixWorldNeedsUpdate = true;
     for (const g of m.geometry.groups) {
       const start = n;
       for (let t = g.start, end = g.start + g.count; t < end; t += 3) {

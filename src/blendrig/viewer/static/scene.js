@@ -106,6 +106,8 @@ export class Stage {
     this.readbacks.clear();
     this.meshes = meshes;
     this.descs = descs;
+    // each mesh's matrix is its place in the layout times its take's node motion (setMotion)
+    for (const m of meshes) { m.matrixAutoUpdate = false; m.userData.motion = new THREE.Matrix4(); }
     this.props = meshes.map((m, i) => props[i] || null);
     for (const m of meshes) this.scene.add(m, m.userData.part);
     for (const g of this.props) if (g) { g.visible = this.showProps; this.scene.add(g); }
@@ -139,6 +141,7 @@ export class Stage {
       m.position.set(off[0] + (layout === "side" ? i * width : 0), off[1], off[2]);
       const g = this.props[i];
       if (g) { g.scale.copy(m.scale); g.position.copy(m.position); }
+      this.place(i);
       for (const mat of this.materials(i)) {
         mat.transparent = layout === "overlay" && i > 0;
         mat.opacity = mat.transparent ? 0.55 : 1;
@@ -150,6 +153,37 @@ export class Stage {
       }
     });
     this.frame();
+  }
+
+  // Mesh i's matrix: its layout place (position, scale) times its node motion; the pins
+  // (on mesh 0) move with it.
+  place(i) {
+    const m = this.meshes[i];
+    m.matrix.compose(m.position, m.quaternion, m.scale).multiply(m.userData.motion);
+    m.matrixWorldNeedsUpdate = true;
+    m.userData.allMoved = true;  // every vertex moved on screen: the next frame is drawn whole
+    if (i === 0) {
+      this.pinGroup.matrixAutoUpdate = false;
+      this.pinGroup.matrix.copy(m.matrix);
+      this.pinGroup.matrixWorldNeedsUpdate = true;
+    }
+  }
+
+  // The take's node motion of rig 0 at one frame: objects [{kind: "rig"} | {kind: "prop",
+  // index}], data the matrices (16 numbers each, column by column) in that order, each from
+  // where the mesh is drawn at rest (in the rig's frame) to the frame's place.
+  setMotion(objects, data) {
+    const m = this.meshes[0], g = this.props[0];
+    objects.forEach((o, k) => {
+      const e = data.subarray(16 * k, 16 * (k + 1));
+      if (o.kind === "rig") { m.userData.motion.fromArray(e); this.place(0); return; }
+      const c = g && g.children[o.index];
+      if (!c) return;
+      c.matrixAutoUpdate = false;
+      c.matrix.fromArray(e);
+      c.matrixWorldNeedsUpdate = true;
+      m.userData.allMoved = true;  // a moved eye: the whole frame again
+    });
   }
 
   frame() {
@@ -409,15 +443,19 @@ export class Stage {
     return { vertex: best, point: this.meshes[i].getVertexPosition(best, new THREE.Vector3()) };
   }
 
-  // The point under client (x, y) on the plane through `through` facing the camera.
-  onViewPlane(x, y, through) {
+  // The point under client (x, y) on the plane through `through` facing the camera; with i,
+  // both points in mesh i's own frame (a pin's, as the mesh moves with its take).
+  onViewPlane(x, y, through, i = null) {
     const r = this.canvas.getBoundingClientRect();
     const ndc = new THREE.Vector2(((x - r.left) / r.width) * 2 - 1, -((y - r.top) / r.height) * 2 + 1);
     const ray = new THREE.Raycaster();
     ray.setFromCamera(ndc, this.camera);
     const normal = this.camera.getWorldDirection(new THREE.Vector3());
-    const plane = new THREE.Plane().setFromNormalAndCoplanarPoint(normal, through);
-    return ray.ray.intersectPlane(plane, new THREE.Vector3());
+    const m = i === null ? null : this.meshes[i];
+    const at = m ? m.localToWorld(through.clone()) : through;
+    const plane = new THREE.Plane().setFromNormalAndCoplanarPoint(normal, at);
+    const hit = ray.ray.intersectPlane(plane, new THREE.Vector3());
+    return hit && m ? m.worldToLocal(hit) : hit;
   }
 
   showPins(points, size) {

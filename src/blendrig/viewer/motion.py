@@ -1,0 +1,184 @@
+"""A take's node motion in the viewer: the head turning, the eyes looking.
+
+A glb's own take moves nodes (facecap's ``grp_transform`` carries the head, ``grp_eyeLeft`` and
+``grp_eyeRight`` turn the eyes), and a capture's head and eye channels (Live Link's ``HeadYaw`` ...
+``RightEyeRoll``, a rigid solve's ``HeadX/Y/Z``) turn the nodes they bind to; ``blendrig render``
+poses the file's nodes with both (:func:`blendrig.io.gltf_motion.take_tracks`). The page draws the
+rig as one mesh and each of its file's other meshes as one more (:mod:`.props`), so here each
+moving one gets a rigid transform per frame, in the rig's units and frame: the world matrix of
+its node at that frame times the inverse of the one at rest (for a skinned mesh, that of the
+joints it uses, when they all move as one). The page sets the matrices as the timeline plays.
+
+What cannot be drawn so is said, not guessed: a skinned mesh whose joints move apart (it bends;
+the viewer draws skins in their bind pose), or a rig whose parts move apart (one mesh, one
+transform): then nothing moves and the banner says why.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import BlendrigError
+from ..rig import Rig
+from .props import GLTF_SUFFIXES, own_meshes, read_scene, scene_scale
+
+__all__ = ["Motion", "scene_motion", "motion_or_note"]
+
+#: Two transforms are the same motion when they differ by at most this (rotation entries; the
+#: translation relative to the scene's size).
+SAME = 1e-6
+
+
+@dataclass
+class Motion:
+    """Per frame a 4×4 transform (rig units) of each moving object: ``objects[i]`` is
+    ``{"kind": "rig"}`` or ``{"kind": "prop", "index": j, "name": ...}`` (the rig's other mesh j)
+    and ``matrices[t, i]`` moves it from where the page draws it at rest to frame t."""
+
+    objects: list
+    matrices: np.ndarray  # (T, n, 4, 4)
+    cache: dict = field(default_factory=dict)
+
+    def describe(self) -> dict:
+        return {"objects": self.objects, "frames": int(self.matrices.shape[0])}
+
+    def data(self) -> bytes:
+        """(T, n, 16) little-endian float32, each matrix column by column (three.js's order)."""
+        if "bytes" not in self.cache:
+            self.cache["bytes"] = np.ascontiguousarray(self.matrices.transpose(0, 1, 3, 2), "<f4").tobytes()
+        return self.cache["bytes"]
+
+
+def _worlds(doc: dict, tracks: dict[int, dict], T: int) -> tuple[np.ndarray, np.ndarray]:
+    """World matrices of every node at rest (N, 4, 4) and at each of T frames (T, N, 4, 4)."""
+    from ..io.gltf_motion import _quats, _trs
+    from scipy.spatial.transform import Rotation
+
+    from ..io.gltf_nodes import local_matrix, node_parents
+
+    nodes = doc.get("nodes", []) or []
+    parents = node_parents(nodes)
+    local = np.stack([local_matrix(n, f"nodes[{i}]") for i, n in enumerate(nodes)]) if nodes else np.zeros((0, 4, 4))
+    moving = np.repeat(local[None], T, axis=0)
+    for ni, tr in tracks.items():
+        t0, R0, s0 = _trs(nodes[ni])
+        t = tr["translation"] if tr.get("translation") is not None else np.tile(t0, (T, 1))
+        q = tr["rotation"] if tr.get("rotation") is not None else np.tile(_quats(R0[None])[0], (T, 1))
+        s = tr["scale"] if tr.get("scale") is not None else np.tile(s0, (T, 1))
+        R = Rotation.from_quat(q).as_matrix()  # unit quaternions (x, y, z, w), glTF's order
+        moving[:, ni, :3, :3] = R * s[:, None, :]
+        moving[:, ni, :3, 3] = t
+    rest, now = np.empty_like(local), np.empty_like(moving)
+    done: set = set()
+
+    def place(i: int) -> None:
+        if i in done:
+            return
+        p = parents.get(i)
+        if p is None:
+            rest[i], now[:, i] = local[i], moving[:, i]
+        else:
+            place(p)
+            rest[i], now[:, i] = rest[p] @ local[i], now[:, p] @ moving[:, i]
+        done.add(i)
+
+    for i in range(len(nodes)):
+        place(i)
+    return rest, now
+
+
+def _delta(scene, pr, rest: np.ndarray, now: np.ndarray, tol: float) -> np.ndarray | None:
+    """(T, 4, 4) scene-space motion of primitive ``pr``, or None when it does not move rigidly."""
+    if pr.skin is None:
+        return now[:, pr.node] @ np.linalg.inv(rest[pr.node])
+    joints, _ = scene.skins[pr.skin]
+    used = np.unique(pr.joints[pr.joint_weights > 0]) if pr.joints is not None else np.zeros(0, int)
+    moves = [now[:, joints[j]] @ np.linalg.inv(rest[joints[j]]) for j in used if 0 <= j < len(joints)]
+    if not moves:
+        return None
+    first = moves[0]
+    return first if all(_same(first, m, tol) for m in moves[1:]) else None
+
+
+def _same(a: np.ndarray, b: np.ndarray, tol: float) -> bool:
+    return bool(np.abs(a[..., :3, :3] - b[..., :3, :3]).max() <= SAME and np.abs(a[..., :3, 3] - b[..., :3, 3]).max() <= tol)
+
+
+def scene_motion(path, rig: Rig, props, channels, bind=None) -> tuple[Motion | None, list[str]]:
+    """The node motion that ``channels`` (an animation's extra channels, (T,) each, at its
+    frames) give the rig of glTF file ``path`` and its other meshes ``props`` (:class:`.props.Props`
+    or None): ``(Motion or None when nothing moves, notes on what is not shown)``.
+
+    ``bind`` maps head and eye parts to nodes as ``blendrig render --bind`` does. Raises
+    BlendrigError when the file does not read.
+    """
+    from ..io.gltf_motion import take_tracks
+
+    path = Path(path)
+    channels = dict(channels or {})
+    if path.suffix.lower() not in GLTF_SUFFIXES or not channels:
+        return None, []
+    lengths = {len(np.asarray(v)) for v in channels.values()}
+    if len(lengths) != 1:
+        raise BlendrigError(f"channels must all have one length (a value per frame); got lengths {sorted(lengths)}")
+    T = lengths.pop()
+    scene = read_scene(path)
+    tracks, notes = take_tracks(scene.doc, channels, bind, path)
+    if not tracks or T == 0:
+        return None, notes
+    rest, now = _worlds(scene.doc, tracks, T)
+    f = scene_scale(rig)
+    tol = SAME * max(float(np.linalg.norm(np.ptp(rig.neutral, axis=0))) / f, 1e-12)
+    own = own_meshes(scene, rig)
+    parts = [pr for pr in scene.primitives if pr.mesh in own]
+    deltas = [_delta(scene, pr, rest, now, tol) for pr in parts]
+    if any(d is None for d in deltas) or any(not _same(deltas[0], d, tol) for d in deltas[1:]):
+        bent = [pr.name for pr, d in zip(parts, deltas) if d is None]
+        why = (f"{', '.join(bent)} follow{'s' if len(bent) == 1 else ''} a skeleton whose joints move apart"
+               if bent else "its parts move apart")
+        return None, notes + [f"the take's head and eye motion is not shown: {why} (the viewer moves "
+                              "each mesh as one piece; blendrig render poses it)"]
+    objects, mats = [], []
+    identity = np.eye(4)
+
+    def keep(obj: dict, d: np.ndarray) -> None:
+        if not _same(d, np.broadcast_to(identity, d.shape), tol):
+            objects.append(obj)
+            m = d.copy()
+            m[:, :3, 3] *= f
+            mats.append(m)
+
+    keep({"kind": "rig"}, deltas[0])
+    if props is not None:
+        still = []
+        for j, (name, src) in enumerate(zip(props.names, props.sources)):
+            d = _delta(scene, scene.primitives[src], rest, now, tol)
+            if d is None:
+                still.append(name)
+                continue
+            keep({"kind": "prop", "index": j, "name": name}, d)
+        if still:
+            notes.append(f"{', '.join(still[:4])} drawn still: skinned to joints that move apart "
+                         "(blendrig render poses it)")
+    if not objects:
+        return None, notes
+    return Motion(objects, np.stack(mats, axis=1)), notes
+
+
+def motion_or_note(path, rig: Rig, props, channels, label: str, errors: list, bind=None) -> Motion | None:
+    """:func:`scene_motion` with its notes and a failure in ``errors`` (the page's banner); a
+    ``bind`` the file cannot follow (a node it lacks) is raised: the user asked for it."""
+    if path is None:
+        return None
+    try:
+        motion, notes = scene_motion(path, rig, props, channels, bind)
+    except BlendrigError as exc:
+        if bind and str(exc).startswith("--bind"):
+            raise
+        errors.append(f"{label}: the take's head and eye motion is not shown: {exc}")
+        return None
+    errors.extend(f"{label}: {n}" for n in notes)
+    return motion

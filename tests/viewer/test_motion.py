@@ -1,0 +1,175 @@
+"""A take's node motion in the viewer (blendrig.viewer.motion): facecap's own take turns its head
+and eyes, a Live Link capture's eye angles turn the eyes it binds; each moving mesh gets one
+matrix per frame, checked against the whole-scene posing that ``blendrig render`` uses
+(posed_nodes, world matrices, pose_scene: another path through the node tree); what the page
+cannot move as one piece (a head skinned to two joints) is said, not drawn wrong."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+import blendrig
+from blendrig.animation.rotations import rotation_matrices
+from blendrig.io.gltf_motion import file_tracks, posed_nodes, take_tracks
+from blendrig.io.gltf_scene import pose_scene
+from blendrig.viewer import Session
+from blendrig.viewer.motion import scene_motion
+from blendrig.viewer.props import own_meshes, read_scene, scene_props, scene_scale
+
+
+def _quiet(fn, *a, **k):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # facecap's KTX2 texture
+        return fn(*a, **k)
+
+
+@pytest.fixture(scope="module")
+def facecap(facecap_glb):
+    rig = _quiet(blendrig.load, facecap_glb)
+    take = _quiet(blendrig.io.load_weights, facecap_glb)
+    return rig, facecap_glb, blendrig.map_to_rig(take, rig)
+
+
+def _moved(m, p):
+    return p @ m[:3, :3].T + m[:3, 3]
+
+
+def _check_against_scene(path, rig, props, motion, channels, frames):
+    """Each object's matrix at each frame moves its rest vertices onto the scene posed by the
+    take's nodes (pose_scene of posed_nodes), in the rig's units."""
+    scene = read_scene(path)
+    tracks, _ = take_tracks(scene.doc, channels)
+    f, diag = scene_scale(rig), float(np.linalg.norm(np.ptp(rig.neutral, axis=0)))
+    own = own_meshes(scene, rig)
+    zero = {n: 0.0 for pr in scene.primitives if pr.mesh in own for n in pr.target_names}
+    for t in frames:
+        posed = pose_scene(scene, zero, posed_nodes(scene.doc, tracks, t))
+        head = next(p for pr, (p, _) in zip(scene.primitives, posed) if pr.mesh in own)
+        for k, obj in enumerate(motion.objects):
+            m = motion.matrices[t, k]
+            if obj["kind"] == "rig":
+                np.testing.assert_allclose(_moved(m, rig.neutral), head * f, atol=1e-5 * diag)
+            else:
+                src = props.sources[obj["index"]]
+                np.testing.assert_allclose(_moved(m, props.positions[obj["index"]]), posed[src][0] * f,
+                                           atol=1e-5 * diag)
+        moving = {o["name"] if o["kind"] == "prop" else "rig" for o in motion.objects}
+        for j, (name, src) in enumerate(zip(props.names, props.sources)):
+            if name not in moving:  # what does not move stays where the page draws it at rest
+                np.testing.assert_allclose(props.positions[j], posed[src][0] * f, atol=1e-5 * diag)
+
+
+def _angle(R) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+
+
+def test_facecap_take_moves_head_eyes_and_teeth_as_the_scene_poses_them(facecap):
+    rig, path, curves = facecap
+    props = _quiet(scene_props, path, rig)
+    motion, notes = scene_motion(path, rig, props, curves.channels)
+    assert not notes
+    assert motion.objects == [{"kind": "rig"}, {"kind": "prop", "index": 0, "name": "eyeLeft"},
+                              {"kind": "prop", "index": 1, "name": "eyeRight"}, {"kind": "prop", "index": 2, "name": "teeth"}]
+    T = len(curves.times)
+    assert motion.matrices.shape == (T, 4, 4, 4)
+    _check_against_scene(path, rig, props, motion, curves.channels, [0, 120, 200, T - 1])
+    # the head turns by degrees over the take, the eyes turn against it, the teeth go with it
+    head = motion.matrices[:, 0]
+    assert max(_angle(R[:3, :3]) for R in head) > 5
+    eye = np.einsum("tji,tjk->tik", head[:, :3, :3], motion.matrices[:, 1, :3, :3])  # eye in head
+    assert max(_angle(R) for R in eye) > 3
+    np.testing.assert_allclose(motion.matrices[:, 3], head, atol=1e-6)
+    # the bytes the page gets: per frame, per object, 16 float32 column by column
+    data = np.frombuffer(motion.data(), "<f4").reshape(T, 4, 4, 4)
+    np.testing.assert_allclose(data.transpose(0, 1, 3, 2), motion.matrices, atol=1e-6)
+
+
+def test_the_files_own_channels_give_its_keys(facecap):
+    """posed_nodes of a take's node channels puts each node at the value the file stores for
+    that key (read here straight from the accessor)."""
+    from blendrig.io.glb import read_accessor, read_container
+
+    rig, path, curves = facecap
+    doc, buffers = read_container(path)
+    tracks, missing = file_tracks(doc, curves.channels)
+    assert not missing and sorted(tracks) == [5, 7, 10]
+    for anim in doc["animations"]:
+        for ch in anim["channels"]:
+            node, what = ch["target"].get("node"), ch["target"]["path"]
+            if what == "weights":
+                continue
+            keys = read_accessor(doc, buffers, anim["samplers"][ch["sampler"]]["output"])
+            for t in (0, 77, len(keys) - 1):
+                got = np.array(posed_nodes(doc, tracks, t)[node][what])
+                want = keys[t] / (np.linalg.norm(keys[t]) if what == "rotation" else 1)
+                np.testing.assert_allclose(got, want, atol=1e-6)
+
+
+def test_live_link_eye_angles_turn_the_eyes_they_bind(facecap, livelink_csv):
+    """alex_rom_3.csv moves the eyes (its head channels are all zero): each eye turns by the
+    rotation of its side's angles, about its own node's origin; the head stays."""
+    rig, path, _ = facecap
+    curves = blendrig.map_to_rig(blendrig.io.load_weights(livelink_csv), rig)
+    props = _quiet(scene_props, path, rig)
+    motion, notes = scene_motion(path, rig, props, curves.channels)
+    assert not notes
+    assert [o.get("name") for o in motion.objects] == ["eyeLeft", "eyeRight"]  # the head stays
+    ch = curves.channels
+    side = {g: rotation_matrices(ch[f"{g}Yaw"], ch[f"{g}Pitch"], ch[f"{g}Roll"]) for g in ("LeftEye", "RightEye")}
+    for k, obj in enumerate(motion.objects):
+        # the subject's left eye lies at +x (facecap names its eyes from the viewer's side)
+        x = props.positions[obj["index"]].mean(axis=0)[0] - rig.neutral.mean(axis=0)[0]
+        want = side["LeftEye" if x > 0 else "RightEye"]
+        np.testing.assert_allclose(motion.matrices[:, k, :3, :3], want, atol=1e-6)
+    look = np.abs(ch["LeftEyeYaw"]).argmax()
+    assert _angle(side["LeftEye"][look]) > 20  # the take looks well to the side
+    _check_against_scene(path, rig, props, motion, curves.channels, [0, int(look)])
+
+
+def test_what_cannot_move_as_one_piece_is_said(tmp_path):
+    """The avatar's head is skinned to its neck and head joints: a head turn bends it, which the
+    page cannot draw: nothing moves and the note says why. Its eyes follow one joint each: an
+    eye turn moves them, as the scene poses them."""
+    from blendrig.io.gltf_avatar import build_avatar
+
+    path = build_avatar(tmp_path / "avatar.glb")
+    rig = blendrig.load(path)
+    props = scene_props(path, rig)
+    T = 4
+    motion, notes = scene_motion(path, rig, props, {"HeadYaw": np.linspace(0, 0.4, T)})
+    assert motion is None and len(notes) == 1 and "Head follows a skeleton whose joints move apart" in notes[0]
+    eyes = {"LeftEyeYaw": np.linspace(0, 0.3, T), "RightEyeYaw": np.linspace(0, 0.3, T),
+            "LeftEyePitch": np.linspace(0, -0.2, T)}
+    motion, notes = scene_motion(path, rig, props, eyes)
+    assert not notes and [o["name"] for o in motion.objects] == ["EyeLeft", "EyeRight"]
+    _check_against_scene(path, rig, props, motion, eyes, range(T))
+    # a take's channels on nodes the file lacks (another character's take) are named
+    motion, notes = scene_motion(path, rig, props, {"grp_eyeLeft.rotation.x": np.zeros(T), "grp_eyeLeft.rotation.w": np.ones(T)})
+    assert motion is None and notes == [f"the motion of grp_eyeLeft is not shown: {path} has no such node (or it holds shear)"]
+    # nothing to move: no motion, nothing said; a rig from another format has no nodes
+    assert scene_motion(path, rig, props, {}) == (None, [])
+    assert scene_motion(tmp_path / "x.npz", rig, None, eyes) == (None, [])
+    with pytest.raises(blendrig.BlendrigError, match="one length"):
+        scene_motion(path, rig, props, {"LeftEyeYaw": np.zeros(3), "RightEyeYaw": np.zeros(4)})
+
+
+def test_session_sends_the_motion_and_a_bad_bind_is_an_error(facecap, livelink_csv):
+    rig, path, curves = facecap
+    s = _quiet(Session, rig, "facecap", path=path, animation=curves)
+    anim = s.describe()["animation"]
+    assert anim["motion"] == s.motion.describe() and anim["motion"]["frames"] == anim["frames"]
+    assert len(s.motion_bytes()) == anim["frames"] * 4 * 16 * 4 and not s.errors
+    # a binding the user gives that the file cannot follow stops the session; left out, it is said
+    live = blendrig.map_to_rig(blendrig.io.load_weights(livelink_csv), rig)
+    with pytest.raises(blendrig.BlendrigError, match="no node named 'nope'"):
+        _quiet(Session, rig, "facecap", path=path, animation=live, bind={"LeftEye": "nope"})
+    s = _quiet(Session, rig, "facecap", path=path, animation=live, bind={"LeftEye": None})
+    assert [o["name"] for o in s.motion.objects] == ["eyeLeft"]
+    assert s.errors == ["facecap: LeftEye motion not shown: left unbound by --bind"]
+    # without a take that moves nodes there is nothing to fetch
+    still = Session(rig.replace(), "facecap")
+    with pytest.raises(blendrig.BlendrigError, match="moves no node"):
+        still.motion_bytes()
