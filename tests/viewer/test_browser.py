@@ -311,17 +311,21 @@ def test_facecaps_take_turns_its_head_and_eyes_in_the_page(browser, facecap_glb)
     with pytest.warns(UserWarning):
         rig = blendrig.load(facecap_glb)
         curves = blendrig.map_to_rig(blendrig.io.load_weights(facecap_glb), rig)
-    for small in _open(browser, Session(rig, "facecap", path=facecap_glb, animation=curves)):
-        page, motion = small["page"], small["session"].motion
+    other = rig.replace(deltas=rig.deltas * 0.8)
+    for small in _open(browser, Session(rig, "facecap", path=facecap_glb, animation=curves,
+                                        compare=[("other", other, facecap_glb)])):
+        page, motion = small["page"], small["session"].main.motion
         assert [o.get("name", "rig") for o in motion.objects] == ["rig", "eyeLeft", "eyeRight", "teeth"]
         for t in (200, 0, 120):
             page.locator("#scrub").evaluate("(el, v) => { el.value = v; el.dispatchEvent(new Event('input')); }", t)
             assert page.evaluate("blendrig.frame()") == t
-            got = page.evaluate("blendrig.matrices(0)")
             want = motion.matrices[t].transpose(0, 2, 1).reshape(4, 16)  # column by column
-            np.testing.assert_allclose(got["rig"], want[0], atol=1e-6)
-            np.testing.assert_allclose(got["props"], want[1:], atol=1e-6)
-        assert np.abs(np.array(got["rig"]) - np.eye(4).ravel()).max() > 0.05  # frame 120 has the head moved
+            for i in (0, 1):  # the compared face (its file's nodes) turns with it
+                got = page.evaluate(f"blendrig.matrices({i})")
+                np.testing.assert_allclose(got["rig"], want[0], atol=1e-6)
+                np.testing.assert_allclose(got["props"], want[1:], atol=1e-6)
+            np.testing.assert_allclose(page.evaluate("blendrig.matrices(0)")["world"], want[0], atol=1e-6)
+        assert np.abs(want[0] - np.eye(4).ravel()).max() > 0.05  # frame 120 has the head moved
         # the vertex under the pointer on the moved head is picked, and a point on the view plane
         # through it comes back in the rig's frame
         v = int(np.argmax(rig.neutral[:, 2]))  # the tip of the nose

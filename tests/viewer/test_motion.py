@@ -156,20 +156,38 @@ def test_what_cannot_move_as_one_piece_is_said(tmp_path):
         scene_motion(path, rig, props, {"LeftEyeYaw": np.zeros(3), "RightEyeYaw": np.zeros(4)})
 
 
-def test_session_sends_the_motion_and_a_bad_bind_is_an_error(facecap, livelink_csv):
+def test_session_sends_the_motion_and_a_bad_bind_is_an_error(facecap, livelink_csv, tmp_path):
     rig, path, curves = facecap
-    s = _quiet(Session, rig, "facecap", path=path, animation=curves)
-    anim = s.describe()["animation"]
-    assert anim["motion"] == s.motion.describe() and anim["motion"]["frames"] == anim["frames"]
-    assert len(s.motion_bytes()) == anim["frames"] * 4 * 16 * 4 and not s.errors
+    other = rig.replace(deltas=rig.deltas * 0.8)  # a second face of the same file, compared
+    s = _quiet(Session, rig, "facecap", path=path, animation=curves,
+               compare=[("other", other, path), ("no file", other)])
+    d = s.describe()
+    assert d["rigs"][0]["motion"] == s.main.motion.describe() and d["rigs"][0]["motion"]["frames"] == d["animation"]["frames"]
+    assert len(s.motion_bytes(0)) == d["animation"]["frames"] * 4 * 16 * 4 and not s.errors
+    # the compare rig from a file turns as its file's nodes do; one without a file stays
+    np.testing.assert_allclose(s.compares[0].motion.matrices, s.main.motion.matrices)
+    assert d["rigs"][2]["motion"] is None
+    with pytest.raises(blendrig.BlendrigError, match=r"rig 2 \(no file\): the animation moves none of its nodes"):
+        s.motion_bytes(2)
     # a binding the user gives that the file cannot follow stops the session; left out, it is said
     live = blendrig.map_to_rig(blendrig.io.load_weights(livelink_csv), rig)
     with pytest.raises(blendrig.BlendrigError, match="no node named 'nope'"):
         _quiet(Session, rig, "facecap", path=path, animation=live, bind={"LeftEye": "nope"})
     s = _quiet(Session, rig, "facecap", path=path, animation=live, bind={"LeftEye": None})
-    assert [o["name"] for o in s.motion.objects] == ["eyeLeft"]
+    assert [o["name"] for o in s.main.motion.objects] == ["eyeLeft"]
     assert s.errors == ["facecap: LeftEye motion not shown: left unbound by --bind"]
+    # the binding is the main rig's file's: a compare rig's file without that node is said
+    from blendrig.io.gltf_avatar import build_avatar
+
+    avatar = build_avatar(tmp_path / "avatar.glb")
+    s = _quiet(Session, rig, "facecap", path=path, animation=live, bind={"LeftEye": "grp_eyeRight"},
+               compare=[("avatar", blendrig.load(avatar), avatar)])
+    assert [o["name"] for o in s.main.motion.objects] == ["eyeLeft", "eyeRight"]
+    assert s.compares[0].motion is None
+    assert s.errors == ["avatar: the take's head and eye motion is not shown: --bind LeftEye=grp_eyeRight: "
+                        f"{avatar} has no node named 'grp_eyeRight'; nodes: " + ", ".join(
+                            n.get("name") for n in read_scene(avatar).doc["nodes"])]
     # without a take that moves nodes there is nothing to fetch
     still = Session(rig.replace(), "facecap")
-    with pytest.raises(blendrig.BlendrigError, match="moves no node"):
-        still.motion_bytes()
+    with pytest.raises(blendrig.BlendrigError, match="moves none of its nodes"):
+        still.motion_bytes(0)

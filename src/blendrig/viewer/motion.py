@@ -168,15 +168,17 @@ def scene_motion(path, rig: Rig, props, channels, bind=None) -> tuple[Motion | N
     return Motion(objects, np.stack(mats, axis=1)), notes
 
 
-def motion_or_note(path, rig: Rig, props, channels, label: str, errors: list, bind=None) -> Motion | None:
-    """:func:`scene_motion` with its notes and a failure in ``errors`` (the page's banner); a
-    ``bind`` the file cannot follow (a node it lacks) is raised: the user asked for it."""
+def motion_or_note(path, rig: Rig, props, channels, label: str, errors: list, bind=None, *,
+                   strict: bool = True) -> Motion | None:
+    """:func:`scene_motion` with its notes and a failure in ``errors`` (the page's banner); with
+    ``strict``, a ``bind`` the file cannot follow (a node it lacks) is raised: the user asked for
+    it for this file (a compare rig's file is another: there it is said)."""
     if path is None:
         return None
     try:
         motion, notes = scene_motion(path, rig, props, channels, bind)
     except BlendrigError as exc:
-        if bind and str(exc).startswith("--bind"):
+        if strict and bind and str(exc).startswith("--bind"):
             raise
         errors.append(f"{label}: the take's head and eye motion is not shown: {exc}")
         return None

@@ -165,7 +165,7 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
         return web.Response(body=session.animation_bytes(), content_type="application/octet-stream")
 
     async def motion(request):  # the take's head and eye motion: per frame a matrix per moving mesh
-        return web.Response(body=session.motion_bytes(), content_type="application/octet-stream")
+        return web.Response(body=session.motion_bytes(_index(request)), content_type="application/octet-stream")
 
     async def export(request):
         try:
@@ -242,7 +242,7 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
     app.router.add_get("/api/rig/{index}/texture/{k}.png", texture)
     app.router.add_get("/api/rig/{index}/props/texture/{k}.png", props_texture)
     app.router.add_get("/api/animation.bin", animation)
-    app.router.add_get("/api/motion.bin", motion)
+    app.router.add_get("/api/rig/{index}/motion.bin", motion)
     app.router.add_post("/api/export", export)
     app.router.add_get("/ws", socket)
     return app

@@ -100,6 +100,8 @@ class ViewRig:
     props: Props | None = None
     # its parts' base-colour textures (a glb's), with a coordinate per vertex (.textures)
     textures: PartTextures | None = None
+    # the take's node motion of it and its props, per frame (.motion), or None
+    motion: object = None
     cache: dict = field(default_factory=dict)
 
     def layout(self) -> tuple[dict, list[np.ndarray]]:
@@ -158,6 +160,7 @@ class ViewRig:
             or [{"name": "mesh", "faces": [0, rig.M]}],
             "bbox": [lo.tolist(), hi.tolist()], "layout": self.layout()[0],
             "props": self.props.describe() if self.props is not None else [],
+            "motion": self.motion.describe() if self.motion is not None else None,
             "linear": not (rig.inbetweens or rig.combinations),
             # rig.drive's table: a driven target's slider follows these (the page applies it)
             "drivers": [{"target": rig.index(n), "bias": d.bias,
@@ -224,11 +227,11 @@ class Session:
         self.main.props = props_or_note(path, rig, label, self.errors)  # eyes, teeth: drawn still
         self.main.textures = textures_or_note(path, rig, label, self.errors)
         self.animation = animation
-        self.motion = None
-        if animation is not None and getattr(animation, "channels", None):
+        channels = getattr(animation, "channels", None) or None
+        if channels:
             from .motion import motion_or_note
 
-            self.motion = motion_or_note(path, rig, self.main.props, animation.channels, label, self.errors, bind)
+            self.main.motion = motion_or_note(path, rig, self.main.props, channels, label, self.errors, bind)
         self.save_path = save_path
         if live is not None:
             from .live import check_url
@@ -253,6 +256,9 @@ class Session:
             view = ViewRig(name, item, fit=display_fit(rig, item),
                            props=props_or_note(source, item, name, self.errors),
                            textures=textures_or_note(source, item, name, self.errors))
+            if channels:  # the same take moves its head and eyes too (its own file's nodes)
+                view.motion = motion_or_note(source, item, view.props, channels, name, self.errors, bind,
+                                             strict=False)
             if view.fit is not None and item.V == rig.V:  # the same mesh, another size
                 self.errors.append(f"{name}: {1 / view.fit['scale']:.3g} times the size of {label}, drawn "
                                    "scaled to it; its heat map compares the coordinates as they are "
@@ -309,7 +315,6 @@ class Session:
             t = next((v.times for v in self.compares if v.frames is not None), None)
         if t is not None:
             anim = {"frames": int(t.size), "times": t.tolist(), "weights": self.animation is not None,
-                    "motion": self.motion.describe() if self.motion is not None else None,
                     "fps": float((t.size - 1) / (t[-1] - t[0])) if t.size > 1 and t[-1] > t[0] else 30.0}
         return {"version": self.version, "rigs": [v.describe(i) for i, v in enumerate(self.rigs)],
                 "animation": anim, "errors": list(self.errors),
@@ -329,11 +334,14 @@ class Session:
                 W[:, j] = self.animation.weights[:, names.index(n)]
         return W.tobytes()
 
-    def motion_bytes(self) -> bytes:
-        """The take's node motion (:meth:`.motion.Motion.data`): per frame a matrix per moving mesh."""
-        if self.motion is None:
-            raise BlendrigError("this session's animation moves no node (no head or eye motion)")
-        return self.motion.data()
+    def motion_bytes(self, index: int) -> bytes:
+        """Rig ``index``'s node motion in the take (:meth:`.motion.Motion.data`): per frame a
+        matrix per moving mesh."""
+        view = self.view(index)
+        if view.motion is None:
+            raise BlendrigError(f"rig {index} ({view.label}): the animation moves none of its nodes "
+                                "(no head or eye motion)")
+        return view.motion.data()
 
     def linear_rig(self) -> Rig:
         """The main rig without in-betweens and combinations: what :class:`Manipulator` solves

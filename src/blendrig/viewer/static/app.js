@@ -370,10 +370,11 @@ async function liveBacklog() {
 
 async function loadAnimation(session) {
   const main = session.rigs[0];
-  const [anim, motion] = await Promise.all([
+  const [anim, ...motion] = await Promise.all([
     session.animation.weights ? getBytes("/api/animation.bin").then((b) => new Float32Array(b)) : null,
-    session.animation.motion ? getBytes("/api/motion.bin").then((b) => new Float32Array(b)) : null]);
-  state.motion = motion ? { objects: session.animation.motion.objects, data: motion } : null;
+    ...session.rigs.map((r) => (r.motion ? getBytes(`/api/rig/${r.index}/motion.bin`)
+      .then((b) => ({ objects: r.motion.objects, data: new Float32Array(b) })) : null))]);
+  state.motion = motion;
   timeline = timeline || new Timeline($("timeline"), (w, t) => {
     moveNodes(t, !w);
     if (w) { state.w = Float64Array.from(w); applyWeights(); }
@@ -384,14 +385,18 @@ async function loadAnimation(session) {
   showFrame(timeline.frame);
 }
 
-// The take's head and eye motion at frame t (the rig and its file's other meshes); draw: a
+// The take's head and eye motion at frame t (each rig and its file's other meshes); draw: a
 // frame now (else the weights that follow draw it).
 function moveNodes(t, draw) {
-  const m = state.motion;
-  if (!m || !(t >= 0)) return;
-  const n = m.objects.length, T = m.data.length / (16 * n);
-  stage.setMotion(m.objects, m.data.subarray(16 * n * Math.min(t, T - 1), 16 * n * (Math.min(t, T - 1) + 1)));
-  if (draw) stage.render();
+  if (!state.motion || !(t >= 0)) return;
+  let any = false;
+  state.motion.forEach((m, i) => {
+    if (!m || i >= stage.meshes.length) return;
+    const n = m.objects.length, f = Math.min(t, m.data.length / (16 * n) - 1);
+    stage.setMotion(i, m.objects, m.data.subarray(16 * n * f, 16 * n * (f + 1)));
+    any = true;
+  });
+  if (any && draw) stage.render();
 }
 
 async function reload(note) {
@@ -444,9 +449,11 @@ function main() {
     props: (i = 0) => (stage.props[i] ? stage.props[i].children.map((m) => ({ name: m.name,
       V: m.geometry.getAttribute("position").count, visible: stage.props[i].visible })) : []),
     meshes: () => stage.meshes.length,
-    // the world matrices (16 numbers, column by column) of rig i's mesh and of its other meshes
-    matrices: (i = 0) => ({ rig: Array.from(stage.meshes[i].matrixWorld.elements),
-      props: stage.props[i] ? stage.props[i].children.map((c) => Array.from(c.matrixWorld.elements)) : [] }),
+    // rig i's node motion as drawn (16 numbers, column by column): its mesh's and its other
+    // meshes' (rig, props), and the world matrix of its mesh (its layout place included)
+    matrices: (i = 0) => ({ rig: Array.from(stage.meshes[i].userData.motion.elements),
+      world: Array.from(stage.meshes[i].matrixWorld.elements),
+      props: stage.props[i] ? stage.props[i].children.map((c) => Array.from(c.matrix.elements)) : [] }),
     // where mesh i's pose is summed: "gpu" (three's morph targets) or "cpu"
     posedOn: (i = 0) => (stage.meshes[i].userData.gpu ? "gpu" : "cpu"),
     connected: () => socket && socket.readyState === WebSocket.OPEN,

@@ -169,14 +169,14 @@ export class Stage {
     }
   }
 
-  // The take's node motion of rig 0 at one frame: objects [{kind: "rig"} | {kind: "prop",
+  // The take's node motion of rig i at one frame: objects [{kind: "rig"} | {kind: "prop",
   // index}], data the matrices (16 numbers each, column by column) in that order, each from
   // where the mesh is drawn at rest (in the rig's frame) to the frame's place.
-  setMotion(objects, data) {
-    const m = this.meshes[0], g = this.props[0];
+  setMotion(i, objects, data) {
+    const m = this.meshes[i], g = this.props[i];
     objects.forEach((o, k) => {
       const e = data.subarray(16 * k, 16 * (k + 1));
-      if (o.kind === "rig") { m.userData.motion.fromArray(e); this.place(0); return; }
+      if (o.kind === "rig") { m.userData.motion.fromArray(e); this.place(i); return; }
       const c = g && g.children[o.index];
       if (!c) return;
       c.matrixAutoUpdate = false;
