@@ -341,3 +341,45 @@ def test_facecaps_take_turns_its_head_and_eyes_in_the_page(browser, facecap_glb)
         _slider(page, rig.index("eyeBlink_L"), 0.6)
         assert page.evaluate("blendrig.redrawDiff()") == {"partial": True, "diff": 0}
         assert not small["errors"]
+
+
+def test_a_live_streams_head_angles_turn_facecaps_head(browser, facecap_glb):
+    """A live capture's head angles turn facecap's face, eyes and teeth frame by frame as a take
+    with those angles turns them (scene_motion: the file's nodes posed); a tab opened mid-take
+    gets the angles of the frames so far with its backlog, and scrubbing back turns the head
+    back; a frame without angles leaves the head as it was."""
+    from blendrig.capture.stream import LiveStream
+    from blendrig.viewer import Session
+    from blendrig.viewer.motion import scene_motion
+
+    with pytest.warns(UserWarning):
+        rig = blendrig.load(facecap_glb)
+    angles = np.array([[0.0, 0.0, 0.0], [0.4, -0.2, 0.1], [-0.3, 0.25, -0.15]])
+    with LiveStream(["jawOpen", "eyeBlink_L"], port=0) as stream:
+        for small in _open(browser, Session(rig, "facecap", path=facecap_glb, live=stream.url)):
+            page, session = small["page"], small["session"]
+            want, _ = scene_motion(facecap_glb, rig, session.main.props,
+                                   {"HeadYaw": angles[:, 0], "HeadPitch": angles[:, 1], "HeadRoll": angles[:, 2]})
+            want = want.matrices.transpose(0, 1, 3, 2).reshape(len(angles), -1, 16)
+            page.wait_for_function("() => blendrig.state.live === 'playing'", timeout=20_000)
+            for i, a in enumerate(angles):
+                stream.publish(i, i / 30, [0.2 * i, 0.1], head=a.tolist())
+            page.wait_for_function("() => blendrig.state.liveFrames >= 3 && blendrig.frame() === 2", timeout=20_000)
+            got = page.evaluate("blendrig.matrices(0)")
+            np.testing.assert_allclose(got["rig"], want[2, 0], atol=2e-6)
+            np.testing.assert_allclose(got["props"], want[2, 1:], atol=2e-6)
+            stream.publish(3, 3 / 30, [0.5, 0.1])  # no angles: the head stays turned
+            page.wait_for_function("() => blendrig.frame() === 3", timeout=20_000)
+            np.testing.assert_allclose(page.evaluate("blendrig.matrices(0)")["rig"], want[2, 0], atol=2e-6)
+            tab = browser.new_page(viewport=VIEWPORT, bypass_csp=True)
+            try:
+                tab.goto(small["server"].url)
+                tab.wait_for_function("() => window.blendrig && blendrig.state.readyMs > 0 && "
+                                      "blendrig.state.liveFrames >= 4 && blendrig.frame() === 3", timeout=90_000)
+                tab.locator("#scrub").evaluate("(el) => { el.value = 1; el.dispatchEvent(new Event('input')); }")
+                got = tab.evaluate("blendrig.matrices(0)")
+                np.testing.assert_allclose(got["rig"], want[1, 0], atol=2e-6)
+                np.testing.assert_allclose(got["props"], want[1, 1:], atol=2e-6)
+            finally:
+                tab.close()
+            assert not small["errors"]

@@ -94,6 +94,10 @@ def test_live_map_needs_names(make_rig):
     with pytest.raises(BlendrigError, match="integer frame"):
         m.frame({"frame": "x", "time": 0, "weights": [1.0, 0.0]})
     assert m.frame({"frame": 3, "time": 0.1, "weights": [1.0, 0.5]})["weights"] == [0.5, 1.0, 0.0]
+    # the head angles go with the frame when there are three finite ones; else the head stays
+    assert m.frame({"frame": 3, "time": 0.1, "weights": [1.0, 0.5], "head": [0.1, -0.2, 0]})["head"] == [0.1, -0.2, 0.0]
+    for bad in ([], [0.1, 0.2], [0.1, float("nan"), 0], "0.1,0.2,0", [True, 0, 0]):
+        assert m.frame({"frame": 3, "time": 0.1, "weights": [1.0, 0.5], "head": bad})["head"] is None
     # counted on both sides: ARKit's browInnerUp drives both halves of a split rig's
     split = make_rig(K=3).replace(names=("browInnerUp_L", "browInnerUp_R", "jawOpen"))
     m = LiveMap(["browInnerUp", "nothing"], split)
@@ -171,8 +175,15 @@ def test_live_take_is_bounded_and_padded():
     first, times, W = take.backlog(3)
     assert first == 2 and take.floats == 7
     np.testing.assert_allclose(times, [2 / 30, 3 / 30, 0.2])
+    # the head angles of each frame kept follow the weights (NaN: a frame without them)
+    take.add({"type": "live", "time": 0.3, "weights": [1, 1, 1], "head": [0.5, -0.25, 0.125]})
+    data = take.message(4, 3)
+    (_, _, _, first, T, K), _, W = _backlog(data)
+    heads = np.frombuffer(data, "<f4", 3 * T, 24 + 8 * T + 4 * T * K).reshape(T, 3)
+    assert len(data) == 24 + 8 * T + 4 * T * K + 12 * T and np.isnan(heads[:-1]).all()
+    np.testing.assert_array_equal(heads[-1], [0.5, -0.25, 0.125])
     now[0] = 100.0
-    assert take.backlog(3)[1].size == 0 and _backlog(take.message(2, 3))[0][3] == 5
+    assert take.backlog(3)[1].size == 0 and _backlog(take.message(2, 3))[0][3] == 6
     for bad in ({"keep_s": 0}, {"keep_floats": 1.5}):
         with pytest.raises(BlendrigError, match="must be"):
             LiveTake(**bad)

@@ -191,3 +191,38 @@ def test_session_sends_the_motion_and_a_bad_bind_is_an_error(facecap, livelink_c
     still = Session(rig.replace(), "facecap")
     with pytest.raises(blendrig.BlendrigError, match="moves none of its nodes"):
         still.motion_bytes(0)
+
+
+def test_live_head_turns_about_the_head_nodes_origin(facecap, tmp_path):
+    """A live stream's head angles: the page turns every mesh that follows facecap's head
+    (grp_transform: the face, eyes and teeth) by R(angles) about the pivot live_head gives; for any
+    angles that is the motion a recorded take with those angles gets from scene_motion."""
+    from blendrig.io.gltf_avatar import build_avatar
+    from blendrig.io.gltf_nodes import world_matrices
+    from blendrig.viewer.motion import live_head
+
+    rig, path, _ = facecap
+    props = _quiet(scene_props, path, rig)
+    head, notes = live_head(path, rig, props)
+    assert not notes and [o.get("name", "rig") for o in head["objects"]] == ["rig", "eyeLeft", "eyeRight", "teeth"]
+    doc = read_scene(path).doc
+    world, _ = world_matrices(doc["nodes"], doc)
+    np.testing.assert_allclose(head["pivot"], world[10][:3, 3] * scene_scale(rig), atol=1e-9)  # grp_transform
+    rng = np.random.default_rng(4)
+    angles = rng.uniform(-0.6, 0.6, size=(6, 3))
+    motion, _ = scene_motion(path, rig, props, {"HeadYaw": angles[:, 0], "HeadPitch": angles[:, 1], "HeadRoll": angles[:, 2]})
+    o = np.array(head["pivot"])
+    for t, R in enumerate(rotation_matrices(*angles.T)):
+        for k in range(len(head["objects"])):
+            np.testing.assert_allclose(motion.matrices[t, k, :3, :3], R, atol=1e-9)
+            np.testing.assert_allclose(motion.matrices[t, k, :3, 3], o - R @ o, atol=1e-9 * np.ptp(rig.neutral))
+    # the session hands it to the page per rig; a head skinned to two joints is said instead
+    from blendrig.viewer import Session
+
+    s = _quiet(Session, rig, "facecap", path=path, live="http://127.0.0.1:9/stream")
+    assert s.describe()["rigs"][0]["live_head"] == head
+    avatar = build_avatar(tmp_path / "avatar.glb")
+    arig = blendrig.load(avatar)
+    got, notes = live_head(avatar, arig, scene_props(avatar, arig))
+    assert got is None and "Head follows a skeleton whose joints move apart" in notes[0]
+    assert live_head(tmp_path / "x.npz", arig, None) == (None, [])

@@ -28,7 +28,8 @@ def register(subparsers) -> None:
             pin-and-drag posing solved by blendrig's Manipulator (paper 001 §5.5) with a
             least-surprise control and undo, playback of --animation (or of a live --live capture stream) with a timeline and
             curves (with the take's head and eye motion on a glb's nodes: its own node
-            channels, or a capture's HeadYaw ... bound as render --bind binds them), --compare rigs and --compare-frames captures side by side or overlaid with
+            channels, or a capture's HeadYaw ... bound as render --bind binds them; a live
+            stream's head angles turn the head the same way), --compare rigs and --compare-frames captures side by side or overlaid with
             a per-vertex error heat map, "new target from the current mix", and export of the
             pose or the session as glb or CSV. The server answers only on 127.0.0.1 unless
             --host says otherwise, and reads only the files named here. Ctrl-C stops it.

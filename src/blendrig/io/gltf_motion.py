@@ -119,7 +119,10 @@ def _find(doc: dict, group: str, found: dict[str, int]) -> tuple[int, str] | str
     hit = _pick([i for i in heads if i in joints], joints, rotated, parents)
     if hit:
         return hit
-    below = face_nodes(doc) + [found[g] for g in ("LeftEye", "RightEye") if g in found]
+    # the face meshes and the eyes (those bound, else those named so: a take with head motion
+    # alone still turns the eyes with the head)
+    eyes = [found[g] if g in found else _find(doc, g, {}) for g in ("LeftEye", "RightEye")]
+    below = face_nodes(doc) + [e if isinstance(e, int) else e[0] for e in eyes if not isinstance(e, str)]
     if not below:
         return "no head joint, and no face mesh to find the root of the face from"
     chains = [_ancestors(parents, i) for i in below]

@@ -6,8 +6,9 @@ target names, then ``{"frame", "time", "weights", "head", "face"}`` per frame, `
 end of the take). The viewer's server subscribes (the page itself only ever talks to its own
 server, so its content security policy stays ``'self'``), maps each frame's weights onto the
 main rig by name (:func:`blendrig.map_to_rig`'s linear part, as compare rigs are mapped), and
-sends it to every open page as ``{"type": "live", "n", "frame", "time", "weights" (K,), "face"}``;
-the page appends it to its timeline, whose play head follows the newest frame. A stream that
+sends it to every open page as ``{"type": "live", "n", "frame", "time", "weights" (K,), "head"
+(yaw, pitch, roll or null), "face"}``; the page appends it to its timeline, whose play head
+follows the newest frame, and turns each glb rig's head by the angles (:func:`.motion.live_head`). A stream that
 is not there yet, or ends, is retried every second; its state reaches the pages as
 ``{"type": "live_status", "state": "waiting" | "playing" | "ended", "message"}``.
 
@@ -79,7 +80,9 @@ class LiveTake:
         msg["n"] = self.next_n
         self.next_n += 1
         w = np.asarray(msg["weights"], np.float32)
-        self.frames.append((msg["n"], self.clock(), float(msg["time"]), w))
+        head = msg.get("head")
+        head = np.asarray(head, np.float32) if head is not None else np.full(3, np.nan, np.float32)
+        self.frames.append((msg["n"], self.clock(), float(msg["time"]), w, head))
         self.floats += w.size
         self._trim()
         return msg
@@ -89,25 +92,30 @@ class LiveTake:
         while self.frames and (self.frames[0][1] < old or self.floats > self.keep_floats):
             self.floats -= self.frames.popleft()[3].size
 
-    def backlog(self, K: int) -> tuple[int, np.ndarray, np.ndarray]:
+    def backlog(self, K: int, heads: bool = False):
         """(n of the first frame kept, times (T,) float64, weights (T, K) float32): frames kept
-        before a target was added read 0 on it."""
+        before a target was added read 0 on it; with ``heads``, also the head angles (T, 3)
+        float32 (yaw, pitch, roll; NaN where a frame had none)."""
         self._trim()
         T = len(self.frames)
         W = np.zeros((T, K), np.float32)
-        for i, (_, _, _, w) in enumerate(self.frames):
+        for i, (_, _, _, w, _) in enumerate(self.frames):
             m = min(w.size, K)
             W[i, :m] = w[:m]
         times = np.fromiter((f[2] for f in self.frames), np.float64, T)
         first = self.frames[0][0] if T else self.next_n
+        if heads:
+            H = np.array([f[4] for f in self.frames], np.float32).reshape(T, 3)
+            return first, times, W, H
         return first, times, W
 
     def message(self, seq: int, K: int) -> bytes:
         """The backlog as the page's binary answer: uint32 [3, seq, 0, first n, T, K], then
-        times (T,) float64, then weights (T, K) float32 (little-endian)."""
-        first, times, W = self.backlog(K)
+        times (T,) float64, weights (T, K) float32 and head angles (T, 3) float32
+        (little-endian)."""
+        first, times, W, H = self.backlog(K, heads=True)
         return (struct.pack("<6I", BACKLOG_MESSAGE, seq, 0, first, len(times), K)
-                + times.astype("<f8").tobytes() + W.astype("<f4").tobytes())
+                + times.astype("<f8").tobytes() + W.astype("<f4").tobytes() + H.astype("<f4").tobytes())
 
 
 def check_url(url) -> str:
@@ -157,8 +165,11 @@ class LiveMap:
         t, i = event.get("time", 0.0), event.get("frame", 0)
         if type(t) not in (int, float) or not math.isfinite(t) or type(i) is not int:
             raise BlendrigError("a live frame needs a number time and an integer frame")
+        head = event.get("head")
+        ok = isinstance(head, list) and len(head) == 3 and all(type(v) in (int, float) and math.isfinite(v) for v in head)
         return {"type": "live", "seq": 0, "frame": i, "time": float(t),
                 "weights": (self.bias + np.asarray(w, float) @ self.matrix).tolist(),
+                "head": [float(v) for v in head] if ok else None,  # yaw, pitch, roll (radians)
                 "face": bool(event.get("face", 1))}
 
 

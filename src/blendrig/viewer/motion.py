@@ -12,6 +12,10 @@ joints it uses, when they all move as one). The page sets the matrices as the ti
 What cannot be drawn so is said, not guessed: a skinned mesh whose joints move apart (it bends;
 the viewer draws skins in their bind pose), or a rig whose parts move apart (one mesh, one
 transform): then nothing moves and the banner says why.
+
+A live capture (``blendrig view --live``) streams head angles frame by frame: :func:`live_head`
+gives the page the head's pivot and the meshes that follow it, and the page turns them by each
+frame's rotation about that pivot, as a recorded take with the same angles would.
 """
 
 from __future__ import annotations
@@ -25,7 +29,10 @@ from ..errors import BlendrigError
 from ..rig import Rig
 from .props import GLTF_SUFFIXES, own_meshes, read_scene, scene_scale
 
-__all__ = ["Motion", "scene_motion", "motion_or_note"]
+__all__ = ["Motion", "scene_motion", "motion_or_note", "live_head"]
+
+#: Head angles (yaw, pitch, roll) that find what follows the head: any turn about all three axes.
+_PROBE = (0.5, 0.3, -0.2)
 
 #: Two transforms are the same motion when they differ by at most this (rotation entries; the
 #: translation relative to the scene's size).
@@ -184,3 +191,47 @@ def motion_or_note(path, rig: Rig, props, channels, label: str, errors: list, bi
         return None
     errors.extend(f"{label}: {n}" for n in notes)
     return motion
+
+
+def live_head(path, rig: Rig, props, bind=None) -> tuple[dict | None, list[str]]:
+    """What a live stream's head angles turn in glTF file ``path``: ``({"pivot": [x, y, z] (rig
+    units), "objects": [...] as in :class:`Motion`}, notes)``, or None when nothing follows the
+    head. A frame's angles (yaw, pitch, roll) then move each object by
+    ``x -> R (x - pivot) + pivot`` with ``R`` of :func:`blendrig.animation.rotations.rotation_matrices`:
+    the head node turning about its own origin, as :func:`scene_motion` turns it for a take.
+    """
+    from ..animation.rotations import ROTATION_CHANNELS, rotation_matrices
+    from ..io.gltf_motion import bind_parts
+
+    path = Path(path)
+    if path.suffix.lower() not in GLTF_SUFFIXES:
+        return None, []
+    probe = {n: np.array([0.0, a]) for n, a in zip(ROTATION_CHANNELS["Head"], _PROBE)}
+    motion, notes = scene_motion(path, rig, props, probe, bind)
+    if motion is None:
+        return None, notes
+    scene = read_scene(path)
+    bound, _ = bind_parts(scene.doc, ["Head"], bind, path)
+    rest, _ = _worlds(scene.doc, {}, 1)
+    pivot = rest[bound["Head"].node][:3, 3] * scene_scale(rig)
+    R = rotation_matrices(*(np.array([a]) for a in _PROBE))[0]
+    turn = np.eye(4)
+    turn[:3, :3], turn[:3, 3] = R, pivot - R @ pivot
+    tol = SAME * max(float(np.linalg.norm(np.ptp(rig.neutral, axis=0))), 1e-12)
+    objects = [o for o, m in zip(motion.objects, motion.matrices[1]) if _same(m, turn, tol)]
+    return ({"pivot": pivot.tolist(), "objects": objects} if objects else None), notes
+
+
+def live_head_or_note(path, rig: Rig, props, label: str, errors: list, bind=None, *, strict: bool = True):
+    """:func:`live_head` with its notes and failures as :func:`motion_or_note` has them."""
+    if path is None:
+        return None
+    try:
+        head, notes = live_head(path, rig, props, bind)
+    except BlendrigError as exc:
+        if strict and bind and str(exc).startswith("--bind"):
+            raise
+        errors.append(f"{label}: the live head motion is not shown: {exc}")
+        return None
+    errors.extend(f"{label}: {n}" for n in notes)
+    return head

@@ -28,6 +28,7 @@ from ..evaluate import basis, evaluate, expanded_names, inbetween_knots
 from ..rig import UNITS, Rig
 from .compare import display_fit, linear_map
 from .export import Exports
+from .motion import live_head_or_note, motion_or_note
 from .props import Props, packed, props_or_note
 from .textures import PartTextures, textures_or_note
 
@@ -102,6 +103,8 @@ class ViewRig:
     textures: PartTextures | None = None
     # the take's node motion of it and its props, per frame (.motion), or None
     motion: object = None
+    # what a live stream's head angles turn: {"pivot", "objects"} (.motion.live_head), or None
+    live_head: dict | None = None
     cache: dict = field(default_factory=dict)
 
     def layout(self) -> tuple[dict, list[np.ndarray]]:
@@ -161,6 +164,7 @@ class ViewRig:
             "bbox": [lo.tolist(), hi.tolist()], "layout": self.layout()[0],
             "props": self.props.describe() if self.props is not None else [],
             "motion": self.motion.describe() if self.motion is not None else None,
+            "live_head": self.live_head,
             "linear": not (rig.inbetweens or rig.combinations),
             # rig.drive's table: a driven target's slider follows these (the page applies it)
             "drivers": [{"target": rig.index(n), "bias": d.bias,
@@ -228,15 +232,14 @@ class Session:
         self.main.textures = textures_or_note(path, rig, label, self.errors)
         self.animation = animation
         channels = getattr(animation, "channels", None) or None
-        if channels:
-            from .motion import motion_or_note
-
+        if channels:  # a take's head and eye motion: the rig and its other meshes move
             self.main.motion = motion_or_note(path, rig, self.main.props, channels, label, self.errors, bind)
         self.save_path = save_path
         if live is not None:
             from .live import check_url
 
             live = check_url(live)
+            self.main.live_head = live_head_or_note(path, rig, self.main.props, label, self.errors, bind)
         self.live = live
         self.take = None
         if live is not None:
@@ -259,6 +262,8 @@ class Session:
             if channels:  # the same take moves its head and eyes too (its own file's nodes)
                 view.motion = motion_or_note(source, item, view.props, channels, name, self.errors, bind,
                                              strict=False)
+            if live is not None:
+                view.live_head = live_head_or_note(source, item, view.props, name, self.errors, bind, strict=False)
             if view.fit is not None and item.V == rig.V:  # the same mesh, another size
                 self.errors.append(f"{name}: {1 / view.fit['scale']:.3g} times the size of {label}, drawn "
                                    "scaled to it; its heat map compares the coordinates as they are "

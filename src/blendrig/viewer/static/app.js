@@ -50,9 +50,10 @@ function onMessage(data) {
     state.pending.delete(seq);
     if (kind === 1 && p) p.resolve({ rig, errors: new Float32Array(data, 12) });
     if (kind === 2 && p) p.resolve({ rig, positions: new Float32Array(data, 12) });
-    if (kind === 3 && p) {  // the live frames so far: [3, seq, 0, first n, T, K], times, weights
-      const [, , , first, T, K] = new Uint32Array(data, 0, 6);
-      p.resolve({ first, T, K, times: new Float64Array(data, 24, T), weights: new Float32Array(data, 24 + 8 * T, T * K) });
+    if (kind === 3 && p) {  // the live frames so far: [3, seq, 0, first n, T, K], times, weights, heads
+      const [, , , first, T, K] = new Uint32Array(data, 0, 6), at = 24 + 8 * T + 4 * T * K;
+      p.resolve({ first, T, K, times: new Float64Array(data, 24, T), weights: new Float32Array(data, 24 + 8 * T, T * K),
+        heads: data.byteLength >= at + 12 * T ? new Float32Array(data, at, 3 * T) : null });
     }
     return;
   }
@@ -278,7 +279,10 @@ async function load() {
   marks.built = performance.now();
   if (session.animation) await loadAnimation(session);
   else if (session.live) {
-    timeline = timeline || new Timeline($("timeline"), (w) => { if (w) { state.w = Float64Array.from(w); applyWeights(); } });
+    timeline = timeline || new Timeline($("timeline"), (w, t) => {
+      turnHead(timeline.head(t));
+      if (w) { state.w = Float64Array.from(w); applyWeights(); }
+    });
     if (!timeline.live) timeline.startLive(session.rigs[0].K, session.rigs[0].names);
     liveBacklog();  // the take so far (a reload, a second tab, a new target: all of it again)
   }
@@ -347,7 +351,31 @@ function liveFrame(msg) {
   if (msg.n < live.next || msg.weights.length !== main.desc.K) return;  // had it, or an old rig
   live.next = msg.n + 1;
   state.liveFrames = (state.liveFrames || 0) + 1;
-  timeline.append(msg.time, msg.weights);
+  timeline.append(msg.time, msg.weights, msg.head);
+}
+
+// A live frame's head angles [yaw, pitch, roll] (radians; null: none, the head stays): each rig
+// from a glb turns what follows its head about the head's pivot (the server's live_head),
+// R = R_y(-yaw) R_x(pitch) R_z(-roll) as blendrig.animation.rotations has it.
+function turnHead(a) {
+  if (!a) return;
+  const [cy, sy] = [Math.cos(-a[0]), Math.sin(-a[0])], [cp, sp] = [Math.cos(a[1]), Math.sin(a[1])];
+  const [cr, sr] = [Math.cos(-a[2]), Math.sin(-a[2])];
+  // rows of R_y R_x R_z
+  const R = [[cy * cr + sy * sp * sr, -cy * sr + sy * sp * cr, sy * cp],
+             [cp * sr, cp * cr, -sp],
+             [-sy * cr + cy * sp * sr, sy * sr + cy * sp * cr, cy * cp]];
+  state.rigs.forEach((r, i) => {
+    const h = r.desc.live_head;
+    if (!h || i >= stage.meshes.length) return;
+    const o = h.pivot, e = new Float32Array(16 * h.objects.length);
+    for (let k = 0; k < h.objects.length; k++) {
+      for (let c = 0; c < 3; c++) for (let row = 0; row < 3; row++) e[16 * k + 4 * c + row] = R[row][c];
+      for (let row = 0; row < 3; row++) e[16 * k + 12 + row] = o[row] - (R[row][0] * o[0] + R[row][1] * o[1] + R[row][2] * o[2]);
+      e[16 * k + 15] = 1;
+    }
+    stage.setMotion(i, h.objects, e);
+  });
 }
 
 async function liveBacklog() {
@@ -357,7 +385,7 @@ async function liveBacklog() {
     const ans = await request({ type: "live_backlog" });
     const main = state.rigs[0].desc;
     if (ans.K === main.K) {
-      timeline.setLive(ans.times, ans.weights, ans.K, main.names);
+      timeline.setLive(ans.times, ans.weights, ans.K, main.names, ans.heads);
       live.next = ans.first + ans.T;
       state.liveFrames = ans.T;
     }

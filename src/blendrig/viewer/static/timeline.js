@@ -25,11 +25,12 @@ export class Timeline {
     this.scrub.addEventListener("input", () => { this.pause(); this.follow = false; if (this.live) this.play.textContent = "▶"; this.show(+this.scrub.value); });
   }
 
-  setData(info, weights, K, names) {
+  setData(info, weights, K, names, heads = null) {
     this.times = info.times;
     this.T = info.frames;
     this.K = K;
     this.W = weights;
+    this.H = heads;  // a live take's head angles (yaw, pitch, roll per frame; NaN: none), or null
     this.names = names;
     this.scrub.max = Math.max(this.T - 1, 0);
     this.root.hidden = false;
@@ -52,7 +53,7 @@ export class Timeline {
 
   // Follow a live stream of K-weight frames (no frames yet).
   startLive(K, names) {
-    this.setData({ times: [], frames: 0 }, new Float32Array(64 * K), K, names);
+    this.setData({ times: [], frames: 0 }, new Float32Array(64 * K), K, names, new Float32Array(64 * 3).fill(NaN));
     this.live = true;
     this.follow = true;
     this.play.textContent = "❚❚";
@@ -60,11 +61,13 @@ export class Timeline {
 
   // The live take so far (the server's backlog): times (T,), weights (T * K), target names.
   // The play head stays on the newest frame while it follows, else where the user left it.
-  setLive(times, weights, K, names) {
+  setLive(times, weights, K, names, heads = null) {
     const T = times.length;
     const W = new Float32Array(Math.max(Math.min(Math.max(64, 2 * T) * K, LIVE_FLOATS + K), T * K));
     W.set(weights);
-    this.setData({ times: Array.from(times), frames: T }, W, K, names);
+    const H = new Float32Array(3 * (W.length / K)).fill(NaN);
+    if (heads) H.set(heads.subarray(0, 3 * T));
+    this.setData({ times: Array.from(times), frames: T }, W, K, names, H);
     this.live = true;
     if (this.follow && T) this.show(T - 1);
   }
@@ -72,11 +75,12 @@ export class Timeline {
   // A live frame at the end: time t (s), slider weights w (K numbers). The play head follows
   // it unless the user scrubbed back (play follows again). At most LIVE_FLOATS are kept: past
   // that the oldest half of the take goes.
-  append(t, w) {
+  append(t, w, head = null) {
     const K = this.K;
     if ((this.T + 1) * K > LIVE_FLOATS) {
       const drop = this.T >> 1;
       this.W.copyWithin(0, drop * K, this.T * K);
+      this.H.copyWithin(0, drop * 3, this.T * 3);
       this.times.splice(0, drop);
       this.T -= drop;
       this.frame = Math.max(this.frame - drop, 0);
@@ -85,8 +89,12 @@ export class Timeline {
       const grown = new Float32Array(Math.min(2 * this.W.length, LIVE_FLOATS + K));
       grown.set(this.W.subarray(0, this.T * K));
       this.W = grown;
+      const H = new Float32Array(3 * (grown.length / K)).fill(NaN);
+      H.set(this.H.subarray(0, 3 * this.T));
+      this.H = H;
     }
     this.W.set(w, this.T * K);
+    if (head) this.H.set(head, 3 * this.T); else this.H.fill(NaN, 3 * this.T, 3 * this.T + 3);
     this.times.push(t);
     this.T++;
     this.scrub.max = this.T - 1;
@@ -101,6 +109,12 @@ export class Timeline {
 
   // the slider weights of frame t, or null when the timeline only steps through captured frames
   row(t) { return this.W ? this.W.subarray(t * this.K, (t + 1) * this.K) : null; }
+
+  // a live frame's head angles [yaw, pitch, roll] (radians), or null where it had none
+  head(t) {
+    if (!this.H || !(t >= 0 && t < this.T) || Number.isNaN(this.H[3 * t])) return null;
+    return this.H.subarray(3 * t, 3 * t + 3);
+  }
 
   show(t) {
     this.frame = t;
