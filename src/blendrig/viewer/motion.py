@@ -175,22 +175,28 @@ def scene_motion(path, rig: Rig, props, channels, bind=None) -> tuple[Motion | N
     return Motion(objects, np.stack(mats, axis=1)), notes
 
 
-def motion_or_note(path, rig: Rig, props, channels, label: str, errors: list, bind=None, *,
-                   strict: bool = True) -> Motion | None:
-    """:func:`scene_motion` with its notes and a failure in ``errors`` (the page's banner); with
-    ``strict``, a ``bind`` the file cannot follow (a node it lacks) is raised: the user asked for
-    it for this file (a compare rig's file is another: there it is said)."""
+def _or_note(compute, path, label: str, errors: list, bind, strict: bool, what: str):
+    """``compute()`` -> (result, notes) with its notes and a failure in ``errors`` (the page's
+    banner); with ``strict``, a ``bind`` the file cannot follow (a node it lacks) is raised: the
+    user asked for it for this file (a compare rig's file is another: there it is said)."""
     if path is None:
         return None
     try:
-        motion, notes = scene_motion(path, rig, props, channels, bind)
+        result, notes = compute()
     except BlendrigError as exc:
         if strict and bind and str(exc).startswith("--bind"):
             raise
-        errors.append(f"{label}: the take's head and eye motion is not shown: {exc}")
+        errors.append(f"{label}: {what} is not shown: {exc}")
         return None
     errors.extend(f"{label}: {n}" for n in notes)
-    return motion
+    return result
+
+
+def motion_or_note(path, rig: Rig, props, channels, label: str, errors: list, bind=None, *,
+                   strict: bool = True) -> Motion | None:
+    """:func:`scene_motion` through :func:`_or_note`."""
+    return _or_note(lambda: scene_motion(path, rig, props, channels, bind), path, label, errors, bind, strict,
+                    "the take's head and eye motion")
 
 
 def live_head(path, rig: Rig, props, bind=None) -> tuple[dict | None, list[str]]:
@@ -223,15 +229,6 @@ def live_head(path, rig: Rig, props, bind=None) -> tuple[dict | None, list[str]]
 
 
 def live_head_or_note(path, rig: Rig, props, label: str, errors: list, bind=None, *, strict: bool = True):
-    """:func:`live_head` with its notes and failures as :func:`motion_or_note` has them."""
-    if path is None:
-        return None
-    try:
-        head, notes = live_head(path, rig, props, bind)
-    except BlendrigError as exc:
-        if strict and bind and str(exc).startswith("--bind"):
-            raise
-        errors.append(f"{label}: the live head motion is not shown: {exc}")
-        return None
-    errors.extend(f"{label}: {n}" for n in notes)
-    return head
+    """:func:`live_head` through :func:`_or_note`."""
+    return _or_note(lambda: live_head(path, rig, props, bind), path, label, errors, bind, strict,
+                    "the live head motion")
