@@ -226,3 +226,26 @@ def test_live_head_turns_about_the_head_nodes_origin(facecap, tmp_path):
     got, notes = live_head(avatar, arig, scene_props(avatar, arig))
     assert got is None and "Head follows a skeleton whose joints move apart" in notes[0]
     assert live_head(tmp_path / "x.npz", arig, None) == (None, [])
+
+
+def test_a_take_baked_into_the_glb_plays_as_the_capture_did(facecap, livelink_csv, tmp_path):
+    """The Live Link take baked into facecap (update_gltf, what `blendrig eval` writes: its head
+    and eye angles as rotation channels of the nodes they bind to), read back as the glb's own
+    node channels, moves the eyes as the CSV's angles moved them."""
+    from blendrig import Animation
+    from blendrig.io.gltf_edit import update_gltf
+
+    rig, path, _ = facecap
+    full = blendrig.io.load_weights(livelink_csv)
+    part = slice(900, 1200)  # the take looks around here
+    take = Animation(full.times[part] - full.times[part][0], full.weights[part], full.names,
+                     {k: v[part] for k, v in full.channels.items()})
+    baked = _quiet(update_gltf, path, tmp_path / "baked.glb", animation=blendrig.map_to_rig(take, rig).animation())
+    props = _quiet(scene_props, path, rig)
+    want, _ = scene_motion(path, rig, props, blendrig.map_to_rig(take, rig).channels)
+    brig = _quiet(blendrig.load, baked)
+    back = blendrig.map_to_rig(_quiet(blendrig.io.load_weights, baked), brig)
+    assert any(k.endswith(".rotation.w") for k in back.channels) and "LeftEyeYaw" not in back.channels
+    got, notes = scene_motion(baked, brig, _quiet(scene_props, baked, brig), back.channels)
+    assert not notes and got.objects == want.objects and max(_angle(R[:3, :3]) for R in want.matrices[:, 0]) > 10
+    np.testing.assert_allclose(got.matrices, want.matrices, atol=1e-6)
