@@ -34,7 +34,14 @@ loaded by ``warm_solver`` while the rig loads).
 With ``--facecap``: also the shared data's facecap.glb on today's page, its head alone and with
 the file's other meshes (eyes, teeth: drawn still), back to back: what drawing them costs.
 
-    .venv/bin/python benchmarks/bench_viewer.py [--quick] [--drivers] [--outsider] [--facecap]
+With ``--motion`` (no browser): what a session with a take's head and eye motion computes before
+the page opens (``blendrig.viewer.motion.scene_motion``: a matrix per moving mesh and frame, the
+node tree walked once for all frames) against the way ``blendrig render`` poses one frame
+(posed_nodes, world_matrices and pose_scene of every primitive, per frame), on facecap with its
+own take (335 frames) and with the Live Link take (4,030 frames): the first call in a fresh
+process and the median of the rest.
+
+    .venv/bin/python benchmarks/bench_viewer.py [--quick] [--drivers] [--outsider] [--facecap] [--motion]
 """
 
 from __future__ import annotations
@@ -312,6 +319,65 @@ def outsider(repeats: int) -> list[dict]:
     return rows
 
 
+FIRST_MOTION = """
+import sys, time, warnings
+warnings.simplefilter("ignore")
+t = time.perf_counter()
+import blendrig
+from blendrig.viewer.motion import scene_motion
+from blendrig.viewer.props import scene_props
+rig = blendrig.load(sys.argv[1])
+take = blendrig.map_to_rig(blendrig.io.load_weights(sys.argv[2]), rig)
+props = scene_props(sys.argv[1], rig)
+t = time.perf_counter()
+scene_motion(sys.argv[1], rig, props, take.channels)
+print((time.perf_counter() - t) * 1e3)
+"""
+
+
+def motion_rows(repeats: int) -> list[dict]:
+    """scene_motion against per-frame scene posing (ms), facecap with its take and Live Link's."""
+    import warnings
+
+    import blendrig
+    from blendrig.io.gltf_motion import posed_nodes, take_tracks
+    from blendrig.io.gltf_scene import pose_scene
+    from blendrig.viewer.motion import scene_motion
+    from blendrig.viewer.props import read_scene, scene_props
+
+    glb = SHARED / "facecap" / "facecap.glb"
+    rows = []
+    for label, take_path in (("facecap's own take", glb), ("Live Link alex_rom_3.csv", SHARED / "livelinkface" / "alex_rom_3.csv")):
+        if not glb.is_file() or not take_path.is_file():
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            rig = blendrig.load(glb)
+            take = blendrig.map_to_rig(blendrig.io.load_weights(take_path), rig)
+            props = scene_props(glb, rig)
+        scene = read_scene(glb)
+        T = len(take.times)
+        new = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            motion, _ = scene_motion(glb, rig, props, take.channels)
+            new.append((time.perf_counter() - t) * 1e3)
+        tracks, _ = take_tracks(scene.doc, take.channels)
+        frames = np.linspace(0, T - 1, min(T, 60)).astype(int)  # per-frame posing: timed on 60 frames
+        t = time.perf_counter()
+        for f in frames:
+            pose_scene(scene, None, posed_nodes(scene.doc, tracks, int(f)))
+        old_ms = (time.perf_counter() - t) * 1e3 / len(frames) * T
+        first = float(subprocess.run([sys.executable, "-c", FIRST_MOTION, str(glb), str(take_path)], capture_output=True,
+                                     text=True, check=True).stdout.split()[-1])
+        rows.append({"what": f"{label}: {T} frames, {len(motion.objects)} moving meshes", "frames": T,
+                     "old_ms": old_ms, "new_ms": float(np.median(new)), "new_first_ms": first,
+                     "bytes": len(motion.data())})
+    for r in rows:
+        r["new_vs_old"] = r["new_ms"] / r["old_ms"]
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions; the sample rig only")
@@ -321,7 +387,17 @@ def main(argv=None) -> int:
                     help="also facecap.glb (shared data) with and without its eyes and teeth, today's page")
     ap.add_argument("--outsider", action="store_true",
                     help="only the export and first-drag waits, old and new (no browser)")
+    ap.add_argument("--motion", action="store_true",
+                    help="only a take's head and eye motion as the session computes it (no browser)")
     args = ap.parse_args(argv)
+    if args.motion:
+        rows = motion_rows(3 if args.quick else 7)
+        print_table(rows, [("what", "what", "s"), ("old_ms", "per-frame posing ms", ".0f"),
+                           ("new_ms", "scene_motion ms", ".1f"), ("new_vs_old", "ratio", ".4f"),
+                           ("new_first_ms", "first call ms", ".0f"), ("bytes", "bytes", "d")],
+                    title="a take's node motion for the page: all frames at once against one frame at a time")
+        print(f"wrote {write_json('viewer_motion', {'machine': machine_info(), 'rows': rows})}")
+        return 0
     if args.outsider:
         rows = outsider(3 if args.quick else 5)
         print_table(rows, [("what", "what", "s"), ("old_ms", "old ms", ".0f"), ("new_ms", "new ms", ".1f"),
