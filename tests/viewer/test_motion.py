@@ -154,6 +154,12 @@ def test_what_cannot_move_as_one_piece_is_said(tmp_path):
     assert scene_motion(tmp_path / "x.npz", rig, None, eyes) == (None, [])
     with pytest.raises(blendrig.BlendrigError, match="one length"):
         scene_motion(path, rig, props, {"LeftEyeYaw": np.zeros(3), "RightEyeYaw": np.zeros(4)})
+    for args, match in (((path, "rig", props, eyes), "rig must be a Rig; got str"),
+                        ((3, rig, props, eyes), "path must be a file path"),
+                        ((path, rig, props, [1, 2]), "channels must map channel names"),
+                        ((path, rig, props, {"LeftEyeYaw": np.zeros((2, 2))}), r"channels\['LeftEyeYaw'\] must be a \(T,\) array")):
+        with pytest.raises(blendrig.BlendrigError, match=match):
+            scene_motion(*args)
 
 
 def test_session_sends_the_motion_and_a_bad_bind_is_an_error(facecap, livelink_csv, tmp_path):

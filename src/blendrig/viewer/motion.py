@@ -124,11 +124,20 @@ def scene_motion(path, rig: Rig, props, channels, bind=None) -> tuple[Motion | N
     """
     from ..io.gltf_motion import take_tracks
 
+    if not isinstance(rig, Rig):
+        raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+    if not isinstance(path, (str, Path)):
+        raise BlendrigError(f"path must be a file path (str or Path); got {type(path).__name__}")
+    if channels is not None and not hasattr(channels, "items"):
+        raise BlendrigError(f"channels must map channel names to (T,) arrays; got {type(channels).__name__}")
     path = Path(path)
-    channels = dict(channels or {})
+    channels = {str(k): np.asarray(v, dtype=np.float64) for k, v in dict(channels or {}).items()}
     if path.suffix.lower() not in GLTF_SUFFIXES or not channels:
         return None, []
-    lengths = {len(np.asarray(v)) for v in channels.values()}
+    bad = next((k for k, v in channels.items() if v.ndim != 1), None)
+    if bad is not None:
+        raise BlendrigError(f"channels[{bad!r}] must be a (T,) array, one value per frame; got shape {channels[bad].shape}")
+    lengths = {len(v) for v in channels.values()}
     if len(lengths) != 1:
         raise BlendrigError(f"channels must all have one length (a value per frame); got lengths {sorted(lengths)}")
     T = lengths.pop()
