@@ -193,9 +193,11 @@ def test_values_beyond_float32_are_refused_when_written_as_float32(tmp_path, rig
 
 # ---------------------------------------------------------------------------- a hostile disk
 @pytest.fixture
-def failing_disk(monkeypatch):
-    """``failing_disk(errno)``: creating blendrig's temporary files and folders fails so."""
+def failing_disk(monkeypatch, tmp_path):
+    """``failing_disk(errno)``: creating blendrig's temporary files and folders fails so (and, for
+    EROFS, every folder in the test's own folder: the user's folder is read-only, not the machine)."""
     real_open, real_mkdir = os.open, os.mkdir
+    user = os.fspath(tmp_path)
 
     def install(code: int):
         def fake_open(path, flags, *a, **kw):
@@ -204,7 +206,7 @@ def failing_disk(monkeypatch):
             return real_open(path, flags, *a, **kw)
 
         def fake_mkdir(path, *a, **kw):
-            if ".blendrig-" in os.fspath(path) or code == errno.EROFS:
+            if ".blendrig-" in os.fspath(path) or (code == errno.EROFS and os.path.abspath(os.fspath(path)).startswith(user)):
                 raise OSError(code, os.strerror(code), os.fspath(path))
             return real_mkdir(path, *a, **kw)
 
@@ -261,7 +263,7 @@ def test_a_read_only_folder_is_exit_2_with_one_line(argv, tmp_path, rig, cli, fa
     failing_disk(errno.EROFS)
     code, out, err = cli(*[a.format(**paths) for a in argv])
     lines = err.strip().splitlines()
-    assert code == 2 and len(lines) == 1 and "Read-only file system" in err or "read-only" in err, err
+    assert code == 2 and len(lines) == 1 and ("Read-only file system" in err or "read-only" in err), err
     assert "Traceback" not in err and "internal error" not in err
 
 
