@@ -16,9 +16,27 @@ labelled i, a hard E-step) and then runs the paper's EM updates over all frames.
 gets a floor (``floor`` x the mean per-dimension variance of the data) so that a coordinate that
 hardly moves within an expression cannot make the density infinitely sharp.
 
-In 136 dimensions the posteriors are mostly near 0 or 1 (a frame is far likelier under one
-component than under the others), so the weights switch rather than blend; the paper smooths
-them with a Kalman filter (sec. 4), which the capture pipeline applies.
+Weights that blend. In 136 dimensions the posteriors are all-or-nothing: a frame is hundreds of
+nats likelier under one component than under the next (a face halfway between happiness and
+surprise gets [1, 0, 0, 0, 0, 0] or [0, 0, 0, 1, 0, 0], never a mix), so the avatar switches
+instead of blending, and a temperature that would soften that (1/tau on the log densities) would
+have to be in the hundreds, which blurs pure expressions too. The default weights
+(:meth:`EmotionModel.mixture`, ``method="mixture"``) therefore fit the frame as a mix of the six
+expression shapes directly: the convex combination of the components' means closest to the
+frame's features, each coordinate weighted by the inverse of the mixture's pooled variance,
+
+    w = argmin_w  sum_d (x_d - sum_i w_i mu_id)^2 / s_d^2,   w_i >= 0,  sum_i w_i = 1,
+
+solved exactly (every face of the simplex, M <= 6). A 50/50 face gets about 0.5 / 0.5; a pure
+expression nearly all of its own weight (its intensity, the rest on neutral, whose target is the
+rest face). ``method="posterior"`` is the paper's eq. 1, as written.
+
+Per-subject expression shapes (sec. 3.1: "build the same number of expression basis with the
+shape of corresponding expression of the subject"): :func:`fit_expression_recipes` fits, for each
+expression, the ARKit channel weights of a rig whose 68 points move from the rig's neutral as the
+subject's own points move from their neutral (the model's means); :func:`expression_rig` builds
+the targets from those recipes in place of :data:`RECIPES` (the same recipes apply to any rig with
+ARKit-style targets). ``blendrig capture train`` stores them in the model.
 """
 
 from __future__ import annotations
@@ -35,10 +53,17 @@ from ..validate import json_values
 from . import layout68
 
 __all__ = ["EXPRESSIONS", "EmotionModel", "train_emotion", "features", "em_diagonal",
-           "expression_rig", "label_of", "RECIPES", "FORMAT_VERSION"]
+           "expression_rig", "label_of", "RECIPES", "FORMAT_VERSION", "WEIGHT_METHODS", "simplex_fit",
+           "fit_expression_recipes", "PAPER_FLOOR"]
 
 FORMAT_VERSION = 1
 _LOG_2PI = float(np.log(2.0 * np.pi))
+#: How a frame's expression weights are found: the mix of the six shapes (default) or eq. 1.
+WEIGHT_METHODS = ("mixture", "posterior")
+#: The variance floor of ``train_emotion(paper=True)``: the paper's EM has none; this one only
+#: keeps eq. 5 from dividing by zero on a coordinate that never moves (a fraction of the mean
+#: per-dimension variance, as ``floor``).
+PAPER_FLOOR = 1e-9
 
 #: The paper's six expressions (FACS / EMFACS prototypes), the component order of a model.
 EXPRESSIONS = ("neutral", "happiness", "sadness", "surprise", "anger", "disgust")
@@ -193,6 +218,56 @@ def em_diagonal(X, weights, means, variances, *, n_iter: int = 100, tol: float =
     return {"weights": w, "means": mu, "variances": var, "log_likelihood": history, "n_iter": done}
 
 
+# --------------------------------------------------------------------------- blending
+def simplex_fit(A, B) -> np.ndarray:
+    """The convex weights closest to each row of ``B``: ``argmin |A w - b|^2`` over ``w >= 0``,
+    ``sum(w) = 1``, exactly.
+
+    Parameters
+    ----------
+    A : (D, M) float
+        The M shapes as columns (M <= 10: every face of the simplex is tried).
+    B : (T, D) float
+        The frames.
+
+    Returns
+    -------
+    (T, M) float
+        Rows on the simplex.
+    """
+    A = np.asarray(A, dtype=np.float64)
+    B = np.asarray(B, dtype=np.float64)
+    if A.ndim != 2 or not 1 <= A.shape[1] <= 10 or not np.isfinite(A).all():
+        raise ShapeError(f"A must be a finite (D, M) array with 1 <= M <= 10; got shape {A.shape}")
+    if B.ndim != 2 or B.shape[1] != A.shape[0] or not np.isfinite(B).all():
+        raise ShapeError(f"B must be a finite (T, {A.shape[0]}) array; got shape {B.shape}")
+    T, M = len(B), A.shape[1]
+    G = A.T @ A
+    C = B @ A                                     # (T, M): A^T b of every frame
+    best = np.full(T, np.inf)
+    out = np.zeros((T, M))
+    tol = 1e-10 * max(1.0, float(np.abs(G).max()))
+    for mask in range(1, 2 ** M):
+        S = [i for i in range(M) if mask >> i & 1]
+        k = len(S)
+        # the minimum on the affine hull of face S: [G_SS 1; 1^T 0] [w; l] = [c_S; 1]
+        K = np.zeros((k + 1, k + 1))
+        K[:k, :k] = G[np.ix_(S, S)]
+        K[:k, k] = K[k, :k] = 1.0
+        sol = np.column_stack([C[:, S], np.ones(T)]) @ np.linalg.pinv(K).T
+        w = sol[:, :k]
+        ok = np.all(w >= -1e-12, axis=1)
+        if not ok.any():
+            continue
+        W = np.zeros((T, M))
+        W[:, S] = np.maximum(w, 0.0)
+        val = np.einsum("ti,ij,tj->t", W, G, W) - 2.0 * np.einsum("ti,ti->t", W, C)
+        better = ok & (val < best - tol)
+        best[better] = val[better]
+        out[better] = W[better]
+    return out / out.sum(axis=1, keepdims=True)
+
+
 # --------------------------------------------------------------------------- the model
 class EmotionModel:
     """A trained per-user expression classifier (see the module docstring).
@@ -209,10 +284,14 @@ class EmotionModel:
         The landmark layout the model reads (:data:`blendrig.capture.layout68.LAYOUT`).
     info : dict
         Training facts: frames per label, EM iterations, training accuracy, the floor.
+    recipes : dict or None
+        The subject's own expression shapes as ARKit channel weights per expression
+        (:func:`fit_expression_recipes`; ``blendrig capture train`` stores them), or None: the
+        rig's targets are then built by :data:`RECIPES`.
     """
 
     def __init__(self, labels, weights, means, variances, reference, *, layout: str = layout68.LAYOUT,
-                 info: dict | None = None):
+                 info: dict | None = None, recipes: dict | None = None):
         self.labels = tuple(str(s) for s in labels)
         M, D = len(self.labels), 2 * layout68.N_POINTS
         self.weights = np.asarray(weights, dtype=np.float64)
@@ -228,6 +307,7 @@ class EmotionModel:
             raise BlendrigError("EmotionModel variances must be > 0 and means finite")
         self.layout = str(layout)
         self.info = dict(info or {})
+        self.recipes = None if recipes is None else _check_recipes(recipes, "recipes")
 
     def __repr__(self) -> str:
         return f"EmotionModel(labels={self.labels}, layout={self.layout!r})"
@@ -236,24 +316,64 @@ class EmotionModel:
         """(T, 68, 2) landmarks -> (T, 136) features in this model's frame."""
         return features(lm68, self.reference)
 
-    def posteriors(self, lm68) -> np.ndarray:
-        """Pr(expression | frame) for each frame.
+    def posteriors(self, lm68, *, temperature: float = 1.0) -> np.ndarray:
+        """Pr(expression | frame) for each frame (eq. 1), optionally tempered.
 
         Parameters
         ----------
         lm68 : (T, 68, 2) or (68, 2)
             iBUG-68 points (pixels or any unit: the features remove scale).
+        temperature : float
+            > 0; the log of each component's weighted density is divided by it before
+            normalizing (1: the paper's posteriors; larger: flatter).
 
         Returns
         -------
         (T, M) float
             Rows sum to 1; column i is ``labels[i]``.
         """
-        return _responsibilities(self.features(lm68), self.weights, self.means, self.variances)[0]
+        if not (isinstance(temperature, (int, float, np.floating)) and np.isfinite(temperature)
+                and temperature > 0):
+            raise BlendrigError(f"temperature must be a number > 0; got {temperature!r}")
+        X = self.features(lm68)
+        if temperature == 1.0:
+            return _responsibilities(X, self.weights, self.means, self.variances)[0]
+        with np.errstate(divide="ignore"):
+            a = (_log_densities(X, self.means, self.variances) + np.log(self.weights)) / float(temperature)
+        a = np.exp(a - a.max(axis=1, keepdims=True))
+        return a / a.sum(axis=1, keepdims=True)
 
-    def classify(self, lm68) -> list[str]:
-        """The most probable label of each frame."""
-        return [self.labels[i] for i in self.posteriors(lm68).argmax(axis=1)]
+    def pooled_variance(self) -> np.ndarray:
+        """(136,) the components' variances averaged with the mixture weights."""
+        return self.weights @ self.variances
+
+    def mixture(self, lm68) -> np.ndarray:
+        """The mix of the expression shapes closest to each frame (see the module docstring).
+
+        Parameters
+        ----------
+        lm68 : (T, 68, 2) or (68, 2)
+
+        Returns
+        -------
+        (T, M) float
+            Convex weights (>= 0, rows sum to 1); column i is ``labels[i]``.
+        """
+        s = np.sqrt(self.pooled_variance())
+        return simplex_fit((self.means / s).T, self.features(lm68) / s)
+
+    def expression_weights(self, lm68, method: str = "mixture") -> np.ndarray:
+        """The weights of the expression targets per frame: :meth:`mixture` (``"mixture"``,
+        default: they blend) or :meth:`posteriors` (``"posterior"``: the paper's eq. 1)."""
+        from ..validate import check_choice
+
+        check_choice(method, "method", WEIGHT_METHODS)
+        return self.mixture(lm68) if method == "mixture" else self.posteriors(lm68)
+
+    def classify(self, lm68, method: str = "posterior") -> list[str]:
+        """The label of each frame with the largest weight (:meth:`expression_weights`; default
+        the most probable component)."""
+        return [self.labels[i] for i in self.expression_weights(lm68, method).argmax(axis=1)]
 
     def save(self, path) -> Path:
         """Write the model as ``.npz`` (atomically); returns the path."""
@@ -263,7 +383,8 @@ class EmotionModel:
                 np.savez(fh, kind=np.array("blendrig-emotion"), version=np.array(FORMAT_VERSION),
                          layout=np.array(self.layout), labels=np.array(self.labels), weights=self.weights,
                          means=self.means, variances=self.variances, reference=self.reference,
-                         info=np.array(json.dumps(json_values(self.info, "info"))))
+                         info=np.array(json.dumps(json_values(self.info, "info"))),
+                         **({} if self.recipes is None else {"recipes": np.array(json.dumps(self.recipes))}))
         return path
 
     @classmethod
@@ -278,14 +399,15 @@ class EmotionModel:
             raise FormatError(path, f"missing fields: {', '.join(missing)}")
         try:
             info = json.loads(str(data["info"])) if "info" in data else {}
+            recipes = json.loads(str(data["recipes"])) if "recipes" in data else None
             return cls(data["labels"].tolist(), data["weights"], data["means"], data["variances"],
-                       data["reference"], layout=layout, info=info)
+                       data["reference"], layout=layout, info=info, recipes=recipes)
         except (BlendrigError, ValueError) as exc:
             raise FormatError(path, f"damaged model file ({exc})") from None
 
 
 def train_emotion(lm68, labels: Sequence[str], *, em_iter: int = 20, tol: float = 1e-6,
-                  floor: float = 1e-2) -> EmotionModel:
+                  floor: float | None = None, paper: bool = False) -> EmotionModel:
     """Train the paper's per-user GMM from labelled frames.
 
     Parameters
@@ -297,13 +419,25 @@ def train_emotion(lm68, labels: Sequence[str], *, em_iter: int = 20, tol: float 
         ``"happy"``, ``"ha"``, ...). At least two expressions, each with at least 2 frames.
     em_iter : int
         EM iterations (eqs. 3-5) after the labelled start; 0 keeps the labelled estimate.
-    floor : float
-        Variance floor as a fraction of the mean per-dimension variance of all frames.
+    floor : float, optional
+        Variance floor as a fraction of the mean per-dimension variance of all frames; default
+        1e-2 (``paper=True``: :data:`PAPER_FLOOR`).
+    paper : bool
+        The paper's estimate as written: maximum likelihood with no variance floor beyond
+        :data:`PAPER_FLOOR` (kept only so that eq. 5 cannot reach zero). The default's floor
+        of 1e-2 keeps a coordinate that hardly moves in the training frames (90 frames of one
+        face) from deciding a new frame alone; what else differs from the paper is the same
+        both ways: EM starts from the labelled frames (the paper does not say how it starts;
+        this start makes component i expression i) and runs ``em_iter`` iterations at most.
 
     Returns
     -------
     EmotionModel
     """
+    if not isinstance(paper, bool):
+        raise BlendrigError(f"paper must be True or False; got {paper!r}")
+    if floor is None:
+        floor = PAPER_FLOOR if paper else 1e-2
     lm = _check_lm(lm68)
     if isinstance(labels, str):
         raise BlendrigError("labels must be a sequence of N labels, not one str")
@@ -328,7 +462,8 @@ def train_emotion(lm68, labels: Sequence[str], *, em_iter: int = 20, tol: float 
     model = EmotionModel(present, fit["weights"], fit["means"], fit["variances"], reference)
     accuracy = float(np.mean(model.posteriors(lm).argmax(axis=1) == lab))
     model.info = {"frames": counts, "em_iterations": fit["n_iter"], "train_accuracy": accuracy,
-                  "variance_floor": abs_floor, "log_likelihood": fit["log_likelihood"][-1]}
+                  "variance_floor": abs_floor, "log_likelihood": fit["log_likelihood"][-1],
+                  "paper": paper}
     return model
 
 
@@ -357,6 +492,145 @@ RECIPES: dict[str, dict[str, float]] = {
 }
 
 
+def _check_recipes(recipes, name: str) -> dict:
+    """{expression: {ARKit channel: amount}} with known expressions and finite amounts."""
+    from ..names import ARKIT_NAMES
+
+    if not isinstance(recipes, dict):
+        raise BlendrigError(f"{name} must be a dict of expression -> {{ARKit channel: weight}}; "
+                            f"got {type(recipes).__name__}")
+    out = {}
+    for e, rec in recipes.items():
+        if e not in EXPRESSIONS:
+            raise BlendrigError(f"{name}: {e!r} is not one of {', '.join(EXPRESSIONS)}")
+        if not isinstance(rec, dict):
+            raise BlendrigError(f"{name}[{e!r}] must be a dict of ARKit channel -> weight; got {type(rec).__name__}")
+        bad = [c for c in rec if c not in ARKIT_NAMES]
+        if bad:
+            raise BlendrigError(f"{name}[{e!r}] names {bad[:3]}, not ARKit channels (such as 'jawOpen')")
+        vals = {str(c): float(v) for c, v in rec.items()}
+        if not all(np.isfinite(v) for v in vals.values()):
+            raise BlendrigError(f"{name}[{e!r}] has a weight that is not finite")
+        out[str(e)] = vals
+    return out
+
+
+def _landmark_points(rig, landmarks):
+    """(68, 3) neutral and (K, 68, 3) deltas of the rig's 68 iBUG points."""
+    from .surface_map import SurfaceMap
+
+    if landmarks is None:
+        landmarks = rig.metadata.get("landmarks_multipie68")
+        if landmarks is None:
+            raise BlendrigError("the rig has no metadata['landmarks_multipie68']; pass landmarks= (68 vertex "
+                                "ids or the rig's SurfaceMap from `blendrig capture map`)")
+    if isinstance(landmarks, SurfaceMap):
+        m = landmarks.to_ibug68()
+        if not m.valid.all():
+            raise BlendrigError(f"the landmark map places {int(m.valid.sum())} of the 68 iBUG points on the rig; "
+                                "the per-subject fit needs all 68")
+        lrig = m.landmark_rig(rig)
+        return np.asarray(lrig.neutral, np.float64), np.asarray(lrig.deltas, np.float64)
+    from ..validate import vertex_ids
+
+    ids = vertex_ids(landmarks, "landmarks", rig.V)
+    if len(ids) != layout68.N_POINTS:
+        raise ShapeError(f"landmarks must hold 68 vertex ids; got {len(ids)}")
+    return np.asarray(rig.neutral, np.float64)[ids], np.asarray(rig.deltas, np.float64)[:, ids]
+
+
+def _similarity_onto(P, Q):
+    """(s, R, t) minimizing |s P R^T + t - Q|^2 for (N, 2) point sets."""
+    pc, qc = P - P.mean(0), Q - Q.mean(0)
+    dot = float((pc * qc).sum())
+    cross = float((pc[:, 0] * qc[:, 1] - pc[:, 1] * qc[:, 0]).sum())
+    th = np.arctan2(cross, dot)
+    R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    s = float(np.hypot(dot, cross) / max((pc ** 2).sum(), 1e-300))
+    return s, R, Q.mean(0) - s * P.mean(0) @ R.T
+
+
+def fit_expression_recipes(model, rig, *, landmarks=None, l2: float = 1e-2, iters: int = 30) -> dict:
+    """The subject's own expression shapes on ``rig`` (paper 004 sec. 3.1, per subject).
+
+    For each expression of ``model`` but neutral, the ARKit channel weights ``w`` of ``rig``
+    (0..1; a channel with halves, ICT's ``browInnerUp_L``/``_R``, sets both; gaze, ``eyeLook*``,
+    left out) whose 68 points,
+    seen from the front, move from the rig's neutral as the subject's points move from the
+    subject's neutral: in the model's normalized frame the target is ``f0 + (mu_e - mu_neutral)``
+    (``f0`` the rig's neutral points, ``mu`` the model's component means), fitted up to a
+    similarity by alternating Procrustes and bounded least squares with a ridge ``l2`` (a
+    fraction of the mean squared length of a channel's motion: what 2D points cannot see stays
+    near 0).
+
+    Parameters
+    ----------
+    model : EmotionModel
+        Trained with a ``neutral`` component.
+    rig : Rig
+        With ARKit-style targets (any naming :func:`blendrig.names.canonical` reads).
+    landmarks : (68,) int or SurfaceMap, optional
+        The rig's vertex of each iBUG point, or its landmark map; default
+        ``rig.metadata["landmarks_multipie68"]`` (the embedded sample rig has them).
+
+    Returns
+    -------
+    dict
+        {expression: {ARKit channel: weight}} (channels with weight >= 1e-3), ``neutral`` empty:
+        pass to :func:`expression_rig` as ``recipes`` (or keep in ``model.recipes``).
+    """
+    from scipy.optimize import lsq_linear
+
+    from ..rig import Rig
+
+    if not isinstance(model, EmotionModel):
+        raise BlendrigError(f"model must be an EmotionModel; got {type(model).__name__}")
+    if not isinstance(rig, Rig):
+        raise BlendrigError(f"rig must be a blendrig Rig; got {type(rig).__name__}")
+    if "neutral" not in model.labels:
+        raise BlendrigError(f"the per-subject fit needs the subject's neutral frames; the model has "
+                            f"{', '.join(model.labels)}")
+    if not (np.isfinite(l2) and l2 >= 0) or int(iters) < 1:
+        raise BlendrigError(f"l2 must be >= 0 and iters >= 1; got l2={l2!r}, iters={iters!r}")
+    L0, dL = _landmark_points(rig, landmarks)
+    flip = np.array([1.0, -1.0])                      # the rig's y up -> the image's y down
+    L0 = L0[:, :2] * flip
+    # gaze (eyeLook*) is the eyes' channel, not an expression's
+    cols = {c: [k for k in ks if "expression" not in rig.target_flags(rig.names[k])
+                and rig.names[k] not in EXPRESSIONS]
+            for c, ks in _channel_columns(rig).items() if not c.startswith("eyeLook")}
+    channels = sorted(c for c, ks in cols.items() if ks)
+    if not channels:
+        raise BlendrigError(f"the rig has no ARKit-style targets to build expressions from "
+                            f"({', '.join(rig.names[:4])}...)")
+    B = np.stack([dL[cols[c]].sum(axis=0)[:, :2] * flip for c in channels], axis=2)  # (68, 2, C)
+    hi = np.array([max(0.0, min(1.0, float(rig.limits[cols[c], 1].min()))) for c in channels])
+    f0 = features(L0, model.reference)[0].reshape(-1, 2)
+    neutral = model.means[model.labels.index("neutral")]
+    r0 = float(np.sqrt((f0 ** 2).sum(axis=1).mean()))
+    ridge = float(l2) * float(np.mean((B ** 2).sum(axis=(0, 1)))) / (r0 ** 2)
+    out: dict[str, dict[str, float]] = {}
+    for e, mu in zip(model.labels, model.means):
+        if e == "neutral":
+            out[e] = {}
+            continue
+        goal = f0 + (mu - neutral).reshape(-1, 2)
+        w = np.zeros(len(channels))
+        for _ in range(int(iters)):
+            s, R, t = _similarity_onto(L0 + B @ w, goal)
+            A = s * np.einsum("ij,njc->nic", R, B).reshape(-1, len(channels))
+            b = (goal - (s * L0 @ R.T + t)).reshape(-1)
+            A = np.vstack([A, np.sqrt(ridge) * s * np.eye(len(channels))])
+            b = np.concatenate([b, np.zeros(len(channels))])
+            new = lsq_linear(A, b, bounds=(np.zeros(len(channels)), np.maximum(hi, 1e-12))).x
+            done = np.abs(new - w).max() < 1e-6
+            w = new
+            if done:
+                break
+        out[e] = {c: round(float(v), 6) for c, v in zip(channels, w) if v >= 1e-3}
+    return out
+
+
 def _existing(rig, expression: str) -> str | None:
     """The rig's own target for ``expression`` (its name in any case, or an alias of 3+ letters)."""
     names = {n.lower(): n for n in rig.names}
@@ -378,8 +652,13 @@ def _channel_columns(rig) -> dict[str, list[int]]:
     return cols
 
 
-def expression_rig(rig):
+def expression_rig(rig, recipes: dict | None = None):
     """``rig`` with the six expression targets of :data:`EXPRESSIONS` (added where missing).
+
+    ``recipes`` ({expression: {ARKit channel: weight}}, e.g. a subject's own from
+    :func:`fit_expression_recipes` / ``EmotionModel.recipes``) replaces :data:`RECIPES` for the
+    expressions it names; a target this function built before (flagged ``("expression",)``)
+    is then rebuilt from it.
 
     A target the rig already has under the expression's name (any case; ``happy``, ``sad``,
     ``angry``, ``surprised``, ``disgusted``, ``joy`` too) is kept. A missing one is the rig's own
@@ -398,20 +677,23 @@ def expression_rig(rig):
 
     if not isinstance(rig, Rig):
         raise BlendrigError(f"rig must be a blendrig Rig; got {type(rig).__name__}")
+    own = {} if recipes is None else _check_recipes(recipes, "recipes")
+    book = {**RECIPES, **own}
     cols = _channel_columns(rig)
     todo, used = [], {}
     for e in EXPRESSIONS:
-        if _existing(rig, e) is not None:
+        have = _existing(rig, e)
+        if have is not None and not (e in own and have == e and "expression" in rig.target_flags(e)):
             continue
         w = np.zeros(rig.K)
         hit = {}
-        for channel, amount in RECIPES[e].items():
+        for channel, amount in book[e].items():
             for k in cols.get(channel, ()):
                 w[k] = np.clip(amount, rig.limits[k, 0], rig.limits[k, 1])
                 hit[rig.names[k]] = float(w[k])
-        if RECIPES[e] and not hit:
+        if book[e] and not hit:
             raise BlendrigError(f"the rig has no {e!r} target and none of the targets its recipe uses "
-                                f"({', '.join(RECIPES[e])}); add an {e!r} target or ARKit-style targets")
+                                f"({', '.join(book[e])}); add an {e!r} target or ARKit-style targets")
         todo.append((e, w))
         used[e] = hit
     out = rig
