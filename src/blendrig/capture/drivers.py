@@ -8,10 +8,12 @@
   perspective) through a landmark → surface map (:mod:`.surface_map`), warm-started from the
   frame before; its L2 term pulls toward MediaPipe's scores mapped by name where the rig has
   such names (the geometry corrects them), toward the neutral otherwise.
-* :class:`EmotionDriver` (``emotion``) — paper 004: the posteriors of a per-user Gaussian
-  mixture over the similarity-normalized 68 landmarks (:mod:`blendrig.capture.emotion`) become
-  the weights of six expression targets (:func:`blendrig.capture.emotion.expression_rig` adds
-  them when the rig lacks them).
+* :class:`EmotionDriver` (``emotion``) — paper 004: a per-user Gaussian mixture over the
+  similarity-normalized 68 landmarks (:mod:`blendrig.capture.emotion`) gives the weights of six
+  expression targets (:func:`blendrig.capture.emotion.expression_rig` adds them when the rig
+  lacks them, from the subject's own shapes when the model has them): by default the mix of
+  the six shapes closest to the frame (they blend), with ``paper=True`` the posteriors, as the
+  paper has it (they switch; see :mod:`blendrig.capture.paper`).
 
 Every driver has ``rig`` (the rig its weights are for), ``step(observation, image_size) ->
 (weights (K,), head Similarity or None)`` and ``reset()`` (the face was lost).
@@ -195,7 +197,7 @@ class FitDriver:
 
 
 class EmotionDriver:
-    """Paper 004: the mixture's posteriors as the weights of the expression targets.
+    """Paper 004: the expression weights of a per-user mixture on the rig's expression targets.
 
     Parameters
     ----------
@@ -203,29 +205,62 @@ class EmotionDriver:
         Expression targets are added where missing (:func:`~blendrig.capture.emotion.expression_rig`).
     model : EmotionModel
         A trained mixture (``blendrig capture train``).
+    weights : "mixture" or "posterior"
+        ``"mixture"`` (default): the convex mix of the model's six expression shapes closest to
+        the frame (:meth:`~blendrig.capture.emotion.EmotionModel.mixture`): a face halfway
+        between two expressions gets about half of each. ``"posterior"``: the paper's
+        Pr(i | x, lambda) (eq. 1), all-or-nothing in 136 dimensions.
+    shapes : "subject" or "recipe", optional
+        The expression targets the weights drive: the subject's own (``model.recipes``, fitted by
+        ``capture train``; the paper's sec. 3.1) or :data:`~blendrig.capture.emotion.RECIPES`.
+        Default: the subject's when the model has them.
+    paper : bool
+        The paper as written: ``weights="posterior"`` and the subject's shapes (refused with
+        ``weights="mixture"``).
     """
 
     name = "emotion"
 
-    def __init__(self, rig: Rig, model):
-        from .emotion import expression_rig  # 13b's module, loaded when this driver is used
+    def __init__(self, rig: Rig, model, *, weights: str | None = None, shapes: str | None = None,
+                 paper: bool = False):
+        from ..validate import check_choice
+        from .emotion import WEIGHT_METHODS, expression_rig  # loaded when this driver is used
 
         _check_rig(rig)
         if not callable(getattr(model, "posteriors", None)):
             raise BlendrigError(f"model must be an EmotionModel; got {type(model).__name__}")
+        if not isinstance(paper, bool):
+            raise BlendrigError(f"paper must be True or False; got {paper!r}")
+        if paper and weights not in (None, "posterior"):
+            raise BlendrigError(f"paper=True takes the posteriors as the weights (eq. 1); got weights={weights!r}")
+        weights = weights or ("posterior" if paper else "mixture")
+        check_choice(weights, "weights", WEIGHT_METHODS)
+        recipes = getattr(model, "recipes", None)
+        shapes = shapes or ("subject" if recipes else "recipe")
+        check_choice(shapes, "shapes", ("subject", "recipe"))
+        if shapes == "subject" and not recipes:
+            raise BlendrigError("shapes='subject' needs a model with the subject's expression shapes "
+                                "(train it with `blendrig capture train`, which fits them)")
         self.model = model
-        self.rig = expression_rig(rig)
+        self.weights, self.shapes, self.paper = weights, shapes, paper
+        self.rig = expression_rig(rig, recipes=recipes if shapes == "subject" else None)
         index = {n: i for i, n in enumerate(self.rig.names)}
         self._cols = [(j, index[lab]) for j, lab in enumerate(model.labels) if lab in index]
         if not self._cols:
             raise BlendrigError(f"none of the model's expressions ({', '.join(model.labels)}) is a target "
                                 f"of the rig ({', '.join(self.rig.names[:4])}...)")
 
+    def expression_weights(self, lm68) -> np.ndarray:
+        """(T, M) the model's weights of frames' 68 points, by this driver's ``weights``."""
+        if self.weights == "posterior":
+            return np.asarray(self.model.posteriors(lm68), np.float64)
+        return np.asarray(self.model.mixture(lm68), np.float64)
+
     def step(self, obs, image_size=None):
         from .layout68 import from_mediapipe
 
         lm = obs.points if obs.layout == "ibug68" else from_mediapipe(obs.points)
-        post = np.asarray(self.model.posteriors(np.asarray(lm, np.float64)[None]), np.float64)[0]
+        post = self.expression_weights(np.asarray(lm, np.float64)[None])[0]
         w = np.zeros(self.rig.K)
         for j, k in self._cols:
             w[k] = post[j]
@@ -236,11 +271,14 @@ class EmotionDriver:
 
 
 def make_driver(name: str, rig: Rig, *, surface_map=None, camera=None, model=None, l2: float | None = None,
-                prior: str | None = "scores"):
-    """The driver ``name`` ("arkit", "fit" or "emotion") for ``rig``."""
+                prior: str | None = "scores", paper: bool = False):
+    """The driver ``name`` ("arkit", "fit" or "emotion") for ``rig``; ``paper=True``: paper 004's
+    emotion driver as written (:class:`EmotionDriver`; the other drivers are not the paper's)."""
     from ..validate import check_choice
 
     check_choice(name, "driver", DRIVERS)
+    if paper and name != "emotion":
+        raise BlendrigError(f"paper=True is paper 004's emotion driver; got driver {name!r}")
     if name == "arkit":
         return ArkitDriver(rig)
     if name == "fit":
@@ -249,4 +287,4 @@ def make_driver(name: str, rig: Rig, *, surface_map=None, camera=None, model=Non
         return FitDriver(rig, surface_map, camera=camera, l2=l2, prior=prior)
     if model is None:
         raise BlendrigError("the emotion driver needs a trained model (blendrig capture train ... -o MODEL.npz)")
-    return EmotionDriver(rig, model)
+    return EmotionDriver(rig, model, paper=paper)

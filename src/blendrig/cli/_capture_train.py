@@ -57,6 +57,65 @@ def _teacher_points(source, keep=None):
     return frames, shapes, boxes
 
 
+def paper_options(args: argparse.Namespace) -> None:
+    """``capture --paper`` (paper 004 as written, :mod:`blendrig.capture.paper`): the emotion
+    driver with a --model and the paper's regression-tree --tracker; sets the driver, Viola-Jones
+    on every frame and the Kalman filter. Without --paper: the default driver (arkit)."""
+    if not getattr(args, "paper", False):
+        args.driver = args.driver or "arkit"
+        return
+    from ..capture.paper import PAPER_DETECT_EVERY
+
+    if args.driver not in (None, "emotion"):
+        raise UserError(f"--paper is paper 004's emotion driver; drop --driver {args.driver}")
+    if args.model is None:
+        raise UserError("--paper needs --model MODEL.npz (from `blendrig capture train --paper`)")
+    if args.tracker is None:
+        raise UserError("--paper needs the paper's regression-tree landmarks: --tracker TRACKER.npz "
+                        "(from `blendrig capture train-landmarks`)")
+    args.driver = "emotion"
+    args.detect_every = PAPER_DETECT_EVERY
+    args.smooth = True
+
+
+def _fit_shapes(args, model) -> dict:
+    """The subject's own expression shapes on --rig (default the sample rig), kept in the model;
+    what was fitted, for the report."""
+    from ..capture.emotion import fit_expression_recipes
+
+    if "neutral" not in model.labels:
+        from ._common import note
+
+        note(args, "note: no neutral frames among the labels, so the subject's own expression shapes "
+                   "were not fitted; the emotion driver will build them by recipe")
+        return {"shapes": "recipe"}
+    if args.sample and args.rig is not None:
+        raise UserError("give --rig RIG or --sample, not both")
+    if args.rig is None:
+        from ..data import sample_rig
+
+        rig, rig_file, where = sample_rig(), None, "the sample rig"
+    else:
+        from ._common import load_rig
+
+        rig, rig_file, where = load_rig(args.rig), args.rig, str(args.rig)
+    landmarks = None
+    if rig.metadata.get("landmarks_multipie68") is None:
+        from .capture import _map_for
+
+        args.map = None
+        landmarks = _map_for(args, rig, rig_file)
+    try:
+        model.recipes = fit_expression_recipes(model, rig, landmarks=landmarks)
+    except Exception as exc:  # noqa: BLE001 - a rig the fit cannot use: say which and why
+        from ..errors import BlendrigError
+
+        if not isinstance(exc, BlendrigError):
+            raise
+        raise UserError(f"fitting the subject's expression shapes on {where}: {exc}") from None
+    return {"shapes": "subject", "shapes_rig": where}
+
+
 def run_train(args: argparse.Namespace) -> dict:
     from ..capture.emotion import train_emotion
 
@@ -78,10 +137,18 @@ def run_train(args: argparse.Namespace) -> dict:
     if not frames:
         raise UserError(f"no labelled frame had a face the landmarker found ({len(labels)} labels)")
     y = np.array([labels[key(fr)] for fr in frames])
-    model = train_emotion(np.stack(shapes), y)
+    model = train_emotion(np.stack(shapes), y, paper=args.paper)
+    fitted = _fit_shapes(args, model)
     model.save(args.output)
-    emit(args, f"wrote {args.output}: {len(y)} frames, expressions {', '.join(model.labels)}")
-    return {"output": str(args.output), "frames": int(len(y)), "labels": list(model.labels)}
+    emit(args, f"wrote {args.output}: {len(y)} frames, expressions {', '.join(model.labels)}; "
+               f"expression shapes: {_said(fitted)}")
+    return {"output": str(args.output), "frames": int(len(y)), "labels": list(model.labels),
+            "paper": args.paper, **fitted}
+
+
+def _said(fitted: dict) -> str:
+    return (f"the subject's own, fitted on {fitted['shapes_rig']}" if fitted["shapes"] == "subject"
+            else "by recipe (no neutral frames)")
 
 
 def _train_guided(args) -> dict:
@@ -103,10 +170,13 @@ def _train_guided(args) -> dict:
             y += [label] * len(pts)
     if not shapes:
         raise UserError("the landmarker found no face in the camera's frames")
-    model = train_emotion(np.stack(shapes), np.array(y))
+    model = train_emotion(np.stack(shapes), np.array(y), paper=args.paper)
+    fitted = _fit_shapes(args, model)
     model.save(args.output)
-    emit(args, f"wrote {args.output}: {len(y)} frames over {len(expressions)} expressions")
-    return {"output": str(args.output), "frames": len(y), "labels": list(model.labels)}
+    emit(args, f"wrote {args.output}: {len(y)} frames over {len(expressions)} expressions; "
+               f"expression shapes: {_said(fitted)}")
+    return {"output": str(args.output), "frames": len(y), "labels": list(model.labels),
+            "paper": args.paper, **fitted}
 
 
 class _Until:

@@ -75,7 +75,8 @@ def register(subparsers) -> None:
                        landmark map (`blendrig capture map`; built and stored beside RIG on
                        first use; shipped for the sample rig)
               emotion  the paper's Gaussian mixture (--model from `blendrig capture train`):
-                       posteriors become the weights of six expression targets
+                       the mix of the subject's six expression shapes closest to the face
+                       weights six expression targets (--paper: the posteriors, as the paper)
 
             Frames without a face hold the last pose (--hold s), then ease to the neutral
             (--ease s). --smooth runs the Kalman filter (causal, for a camera) or the RTS
@@ -90,11 +91,16 @@ def register(subparsers) -> None:
             "blendrig capture --camera 0 --rig face.glb --driver fit -o live.glb --smooth",
             "blendrig capture --images frames/ --rig face.glb --driver emotion --model me.npz -o e.csv",
             "blendrig capture map face.glb",
+            "blendrig capture --video take.mp4 --rig face.glb --paper --model me.npz --tracker tr.npz -o p.csv",
         ],
     )
     _sources(p)
     _rig_options(p)
-    p.add_argument("--driver", choices=DRIVERS, default="arkit", help="how landmarks become weights (default arkit)")
+    p.add_argument("--driver", choices=DRIVERS, default=None, help="how landmarks become weights (default arkit)")
+    p.add_argument("--paper", action="store_true",
+                   help="paper 004 as written: --driver emotion with the posteriors as weights, the "
+                        "regression-tree --tracker, Viola-Jones every frame, Kalman smoothing "
+                        "(blendrig.capture.paper lists each difference from the default)")
     p.add_argument("--model", type=existing_path, metavar="MODEL.npz", help="emotion model (--driver emotion)")
     p.add_argument("--map", type=existing_path, metavar="MAP.npz", help="landmark map of RIG (--driver fit)")
     p.add_argument("--tracker", type=existing_path, metavar="TRACKER.npz",
@@ -155,13 +161,19 @@ def register(subparsers) -> None:
             is prompted, counted down and captured for --seconds), or from --video/--images
             with --labels CSV (columns frame,label; frame is the frame number of the video or
             the image's file name; labels neutral, happiness, sadness, surprise, anger,
-            disgust).
+            disgust). With neutral frames among them, the subject's own six expression shapes
+            are fitted too (on --rig, default the sample rig: its ARKit channel weights whose
+            landmarks move as the subject's do) and stored in the model; the emotion driver
+            builds the rig's expression targets from them.
         """,
         examples=["blendrig capture train --camera 0 -o me.npz",
                   "blendrig capture train --video calib.mp4 --labels calib.csv -o me.npz"])
     _sources(t)
     t.add_argument("--labels", type=existing_path, metavar="CSV", help="frame,label rows (with --video/--images)")
     t.add_argument("--seconds", type=_seconds, default=3.0, help="guided capture per expression (default 3)")
+    _rig_options(t)
+    t.add_argument("--paper", action="store_true",
+                   help="the paper's EM as written: no variance floor (see blendrig.capture.paper)")
     t.add_argument("-o", "--output", type=output_path, required=True, metavar="MODEL.npz")
     t.set_defaults(command="capture train")
 
@@ -266,6 +278,9 @@ def run_capture(args: argparse.Namespace) -> dict:
 
     if not args.output:
         raise UserError("give at least one output: -o OUT.csv | OUT.npz | OUT.glb")
+    from ._capture_train import paper_options
+
+    paper_options(args)  # --paper: checks its inputs, sets driver, detection and smoothing
     outs = [Path(o) for o in args.output] + ([args.livelink] if args.livelink else [])
     if len({o.resolve() for o in outs}) < len(outs):
         raise UserError("two outputs are the same file; give each output its own path")
@@ -291,6 +306,7 @@ def run_capture(args: argparse.Namespace) -> dict:
             from ..capture.emotion import EmotionModel
 
             kw["model"] = EmotionModel.load(args.model)
+            kw["paper"] = args.paper
         if args.camera_fov is not None:
             camera = "fov"
         if args.tracker is not None:
@@ -321,7 +337,7 @@ def run_capture(args: argparse.Namespace) -> dict:
             rec = Recorder(driver.rig, args.output, livelink=args.livelink, preview=args.preview,
                            preview_every=args.preview_every,
                            rig_file=rig_file if driver.rig is rig else None, stream=stream)
-            smooth = (("kalman" if source.live else "rts") if args.smooth else None)
+            smooth = "kalman" if args.paper else (("kalman" if source.live else "rts") if args.smooth else None)
             line = _FpsLine(args)
             try:
                 res = capture(first, driver, landmarker, tracker=FaceTracker(every=args.detect_every),
