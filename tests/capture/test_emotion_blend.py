@@ -239,3 +239,56 @@ def test_emotion_driver_checks_its_options(model, base):
     with pytest.raises(BlendrigError, match="weights must be one of"):
         EmotionDriver(base, model, weights="soft")
     assert N_POINTS == 68
+
+
+# --------------------------------------------------------------------------- (c) head turns
+def _turned(base, W, yaw, seed=0):
+    from blendrig.capture.ert import rig_frames
+
+    rng = np.random.default_rng(seed)
+    n = len(W)
+    poses = np.column_stack([rng.normal(0, 2, n), np.full(n, float(yaw)) * rng.choice([-1, 1], n),
+                             rng.normal(0, 5, n)])
+    return rig_frames(base, W, poses, render=False)[1]
+
+
+def test_frontalize_undoes_a_head_turn(base):
+    from blendrig.capture.emotion import features, frontalize, sample_template
+
+    tpl = sample_template()
+    W = np.zeros((6, base.K))
+    front, turned = _turned(base, W, 0.0), _turned(base, W, 30.0)
+    ref = front[0] - front[0].mean(axis=0)
+    ref /= np.sqrt((ref ** 2).sum(axis=1).mean())
+    f = lambda lm: features(lm, ref)  # noqa: E731
+    off = np.abs(f(turned) - f(front)).max()
+    fixed = frontalize(turned, tpl)
+    on = np.abs(f(fixed) - f(frontalize(front, tpl))).max()
+    assert on < 0.25 * off, (on, off)
+    # translation, scale and roll of the input change nothing
+    th = 0.4
+    R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    np.testing.assert_allclose(f(frontalize(3.0 * turned @ R.T + [50.0, -20.0], tpl)), f(fixed), atol=1e-9)
+    with pytest.raises(ShapeError, match=r"template must be a finite \(68, 3\) array; got shape \(68, 2\)"):
+        frontalize(turned, tpl[:, :2])
+
+
+def test_a_frontal_model_keeps_expressions_of_a_turned_head(base):
+    X, y, _, rig = planted_expressions(base, 60, seed=8, pose_sd=(2.0, 2.0, 5.0))
+    _, yt, Wt, _ = planted_expressions(base, 10, seed=9)
+    turned = _turned(rig, Wt, 30.0, seed=9)
+    plain, frontal = train_emotion(X, y), train_emotion(X, y, frontal=True)
+    acc = {name: float(np.mean(np.array(m.classify(turned)) == np.array(yt)))
+           for name, m in (("plain", plain), ("frontal", frontal))}
+    assert acc["frontal"] >= 0.9 and acc["frontal"] >= acc["plain"] + 0.2, acc
+    assert frontal.info["frontal"] is True and plain.template is None
+
+
+def test_frontal_models_keep_their_template_through_a_file(base, tmp_path):
+    X, y, _, _ = planted_expressions(base, 6, seed=10)
+    m = train_emotion(X, y, frontal=True)
+    back = EmotionModel.load(m.save(tmp_path / "f.npz"))
+    np.testing.assert_array_equal(back.template, m.template)
+    np.testing.assert_array_equal(back.posteriors(X), m.posteriors(X))
+    with pytest.raises(BlendrigError, match="paper=True reads the 68 points as they are"):
+        train_emotion(X, y, paper=True, frontal=True)

@@ -8,8 +8,12 @@ component, Pr(i | x, lambda), is the weight of the matching expression target of
 
 Features (:func:`features`) are the 68 points with the similarity part of the head motion
 removed: centred, scaled to unit RMS radius and rotated onto the model's reference shape
-(orthogonal Procrustes). Out-of-plane head turns are not removed; the paper's setting is a user
-facing the webcam.
+(orthogonal Procrustes). Out-of-plane head turns are not removed by default (the paper's user
+faces the webcam); a model trained with ``frontal=True`` first undoes the head's turn and nod
+(:func:`frontalize`: the rotation fitted to the eye corners and the nose through a 3D template
+head, the points turned back). That keeps a head turned 20-35 degrees from reading as another
+expression, at the price of more frame-to-frame jitter on a frontal face (the pose fitted to 13
+noisy points); ``benchmarks/bench_emotion.py`` measures both.
 
 Training (:func:`train_emotion`) starts EM from the labelled frames (component i = the frames
 labelled i, a hard E-step) and then runs the paper's EM updates over all frames. Every variance
@@ -54,7 +58,7 @@ from . import layout68
 
 __all__ = ["EXPRESSIONS", "EmotionModel", "train_emotion", "features", "em_diagonal",
            "expression_rig", "label_of", "RECIPES", "FORMAT_VERSION", "WEIGHT_METHODS", "simplex_fit",
-           "fit_expression_recipes", "PAPER_FLOOR"]
+           "fit_expression_recipes", "PAPER_FLOOR", "frontalize", "sample_template", "POSE_POINTS"]
 
 FORMAT_VERSION = 1
 _LOG_2PI = float(np.log(2.0 * np.pi))
@@ -132,6 +136,61 @@ def features(lm68, reference) -> np.ndarray:
     x = cs[:, None] * c[:, :, 0] - sn[:, None] * c[:, :, 1]
     y = sn[:, None] * c[:, :, 0] + cs[:, None] * c[:, :, 1]
     return np.stack([x, y], axis=2).reshape(len(c), -1)
+
+
+#: The points whose 3D template places the head (eye corners, nose bridge and base): they move
+#: least with an expression; the brows, lips and the jaw's contour (which slides over a turned
+#: face) are left out of the pose.
+POSE_POINTS = (27, 28, 29, 30, 31, 32, 33, 34, 35, 36, 39, 42, 45)
+
+
+def sample_template() -> np.ndarray:
+    """(68, 3) the embedded sample rig's 68 points at rest, in the picture's axes (x right,
+    y down, z away from the camera): the head shape :func:`frontalize` turns points with."""
+    from ..data import sample_rig
+
+    rig = sample_rig()
+    return np.asarray(rig.neutral, np.float64)[np.asarray(rig.metadata["landmarks_multipie68"])] * [1.0, -1.0, -1.0]
+
+
+def frontalize(lm68, template) -> np.ndarray:
+    """The 68 points as a frontal view would show them: the head's turn and nod undone.
+
+    The head's rotation R and scale s are fitted to :data:`POSE_POINTS` through a weak
+    perspective camera (least squares of the 2x3 projection of the template's points, its rows
+    made orthonormal); each point gets the template's depth under that rotation and is turned
+    back by R^T. A frontal face is left as it was up to a similarity (which :func:`features`
+    removes); translation, scale and in-plane roll of the input change nothing.
+
+    Parameters
+    ----------
+    lm68 : (T, 68, 2) or (68, 2)
+    template : (68, 3)
+        A head's 68 points in the picture's axes (:func:`sample_template`).
+
+    Returns
+    -------
+    (T, 68, 2) float
+    """
+    a = _check_lm(lm68)
+    X = np.asarray(template, dtype=np.float64)
+    if X.shape != (layout68.N_POINTS, 3) or not np.isfinite(X).all():
+        raise ShapeError(f"template must be a finite (68, 3) array; got shape {X.shape}")
+    pose = list(POSE_POINTS)
+    Xc = X - X[pose].mean(axis=0)
+    pc = a - a[:, pose].mean(axis=1, keepdims=True)                       # (T, 68, 2)
+    G = np.linalg.pinv(Xc[pose])                                          # (3, P)
+    M = np.einsum("dp,tpk->tkd", G, pc[:, pose])                          # (T, 2, 3): p ~ M x
+    U, S, Vt = np.linalg.svd(M, full_matrices=False)
+    R2 = U @ Vt                                                           # rows orthonormal
+    scale = S.mean(axis=1)
+    if np.any(scale <= 1e-12):
+        bad = np.flatnonzero(scale <= 1e-12)
+        raise ShapeError(f"lm68 has its eye and nose points on one line or point in frames {bad[:5].tolist()}")
+    R = np.concatenate([R2, np.cross(R2[:, 0], R2[:, 1])[:, None]], axis=1)  # (T, 3, 3)
+    depth = scale[:, None] * np.einsum("td,jd->tj", R[:, 2], Xc)          # the template's depths
+    Q = np.concatenate([pc, depth[:, :, None]], axis=2)                   # camera frame, (T, 68, 3)
+    return np.einsum("tjk,tkd->tjd", Q, R)[:, :, :2] / scale[:, None, None]
 
 
 def _procrustes_mean(lm: np.ndarray, iters: int = 5) -> np.ndarray:
@@ -291,7 +350,7 @@ class EmotionModel:
     """
 
     def __init__(self, labels, weights, means, variances, reference, *, layout: str = layout68.LAYOUT,
-                 info: dict | None = None, recipes: dict | None = None):
+                 info: dict | None = None, recipes: dict | None = None, template=None):
         self.labels = tuple(str(s) for s in labels)
         M, D = len(self.labels), 2 * layout68.N_POINTS
         self.weights = np.asarray(weights, dtype=np.float64)
@@ -308,12 +367,18 @@ class EmotionModel:
         self.layout = str(layout)
         self.info = dict(info or {})
         self.recipes = None if recipes is None else _check_recipes(recipes, "recipes")
+        self.template = None if template is None else np.asarray(template, dtype=np.float64)
+        if self.template is not None and (self.template.shape != (layout68.N_POINTS, 3)
+                                          or not np.isfinite(self.template).all()):
+            raise ShapeError(f"EmotionModel template must be a finite (68, 3) array; got {self.template.shape}")
 
     def __repr__(self) -> str:
         return f"EmotionModel(labels={self.labels}, layout={self.layout!r})"
 
     def features(self, lm68) -> np.ndarray:
         """(T, 68, 2) landmarks -> (T, 136) features in this model's frame."""
+        if self.template is not None:
+            lm68 = frontalize(lm68, self.template)
         return features(lm68, self.reference)
 
     def posteriors(self, lm68, *, temperature: float = 1.0) -> np.ndarray:
@@ -384,7 +449,8 @@ class EmotionModel:
                          layout=np.array(self.layout), labels=np.array(self.labels), weights=self.weights,
                          means=self.means, variances=self.variances, reference=self.reference,
                          info=np.array(json.dumps(json_values(self.info, "info"))),
-                         **({} if self.recipes is None else {"recipes": np.array(json.dumps(self.recipes))}))
+                         **({} if self.recipes is None else {"recipes": np.array(json.dumps(self.recipes))}),
+                         **({} if self.template is None else {"template": self.template}))
         return path
 
     @classmethod
@@ -401,13 +467,15 @@ class EmotionModel:
             info = json.loads(str(data["info"])) if "info" in data else {}
             recipes = json.loads(str(data["recipes"])) if "recipes" in data else None
             return cls(data["labels"].tolist(), data["weights"], data["means"], data["variances"],
-                       data["reference"], layout=layout, info=info, recipes=recipes)
+                       data["reference"], layout=layout, info=info, recipes=recipes,
+                       template=data.get("template"))
         except (BlendrigError, ValueError) as exc:
             raise FormatError(path, f"damaged model file ({exc})") from None
 
 
 def train_emotion(lm68, labels: Sequence[str], *, em_iter: int = 20, tol: float = 1e-6,
-                  floor: float | None = None, paper: bool = False) -> EmotionModel:
+                  floor: float | None = None, paper: bool = False, frontal: bool = False,
+                  template=None) -> EmotionModel:
     """Train the paper's per-user GMM from labelled frames.
 
     Parameters
@@ -422,6 +490,11 @@ def train_emotion(lm68, labels: Sequence[str], *, em_iter: int = 20, tol: float 
     floor : float, optional
         Variance floor as a fraction of the mean per-dimension variance of all frames; default
         1e-2 (``paper=True``: :data:`PAPER_FLOOR`).
+    frontal : bool
+        Undo the head's turn and nod before the features (:func:`frontalize` with
+        ``template``, default :func:`sample_template`). Off by default (the paper's user faces
+        the webcam, and the pose fit adds jitter to a frontal face); on, a head turned 20
+        degrees or more keeps its expression (``benchmarks/bench_emotion.py`` measures both).
     paper : bool
         The paper's estimate as written: maximum likelihood with no variance floor beyond
         :data:`PAPER_FLOOR` (kept only so that eq. 5 cannot reach zero). The default's floor
@@ -438,6 +511,11 @@ def train_emotion(lm68, labels: Sequence[str], *, em_iter: int = 20, tol: float 
         raise BlendrigError(f"paper must be True or False; got {paper!r}")
     if floor is None:
         floor = PAPER_FLOOR if paper else 1e-2
+    if not isinstance(frontal, bool):
+        raise BlendrigError(f"frontal must be True or False; got {frontal!r}")
+    if paper and frontal:
+        raise BlendrigError("paper=True reads the 68 points as they are (the paper's user faces the webcam); "
+                            "drop frontal=True")
     lm = _check_lm(lm68)
     if isinstance(labels, str):
         raise BlendrigError("labels must be a sequence of N labels, not one str")
@@ -450,6 +528,11 @@ def train_emotion(lm68, labels: Sequence[str], *, em_iter: int = 20, tol: float 
         raise BlendrigError(f"train_emotion needs at least 2 expressions with at least 2 frames each; got {counts}")
     if not (np.isfinite(floor) and floor > 0) or int(em_iter) < 0:
         raise BlendrigError(f"floor must be > 0 and em_iter >= 0; got floor={floor}, em_iter={em_iter}")
+    if frontal:
+        template = sample_template() if template is None else template
+        lm = frontalize(lm, template)
+    else:
+        template = None
     reference = _procrustes_mean(lm)
     X = features(lm, reference)
     lab = np.array([present.index(s) for s in labs])
@@ -459,11 +542,12 @@ def train_emotion(lm68, labels: Sequence[str], *, em_iter: int = 20, tol: float 
     mu0 = np.stack([X[lab == i].mean(axis=0) for i in range(len(present))])
     var0 = np.stack([X[lab == i].var(axis=0) for i in range(len(present))]) + abs_floor
     fit = em_diagonal(X, w0, mu0, var0, n_iter=em_iter, tol=tol, floor=abs_floor)
-    model = EmotionModel(present, fit["weights"], fit["means"], fit["variances"], reference)
-    accuracy = float(np.mean(model.posteriors(lm).argmax(axis=1) == lab))
+    model = EmotionModel(present, fit["weights"], fit["means"], fit["variances"], reference, template=template)
+    accuracy = float(np.mean(_responsibilities(X, model.weights, model.means, model.variances)[0].argmax(axis=1)
+                             == lab))
     model.info = {"frames": counts, "em_iterations": fit["n_iter"], "train_accuracy": accuracy,
                   "variance_floor": abs_floor, "log_likelihood": fit["log_likelihood"][-1],
-                  "paper": paper}
+                  "paper": paper, "frontal": frontal}
     return model
 
 
@@ -605,7 +689,7 @@ def fit_expression_recipes(model, rig, *, landmarks=None, l2: float = 1e-2, iter
                             f"({', '.join(rig.names[:4])}...)")
     B = np.stack([dL[cols[c]].sum(axis=0)[:, :2] * flip for c in channels], axis=2)  # (68, 2, C)
     hi = np.array([max(0.0, min(1.0, float(rig.limits[cols[c], 1].min()))) for c in channels])
-    f0 = features(L0, model.reference)[0].reshape(-1, 2)
+    f0 = model.features(L0)[0].reshape(-1, 2)
     neutral = model.means[model.labels.index("neutral")]
     r0 = float(np.sqrt((f0 ** 2).sum(axis=1).mean()))
     ridge = float(l2) * float(np.mean((B ** 2).sum(axis=(0, 1)))) / (r0 ** 2)

@@ -119,6 +119,8 @@ def _fit_shapes(args, model) -> dict:
 def run_train(args: argparse.Namespace) -> dict:
     from ..capture.emotion import train_emotion
 
+    if args.paper and args.frontal:
+        raise UserError("--paper reads the points as they are (the paper's user faces the webcam); drop --frontal")
     if args.camera is not None:
         if args.labels is not None:
             raise UserError("--labels is for --video or --images; a camera session is guided")
@@ -137,7 +139,7 @@ def run_train(args: argparse.Namespace) -> dict:
     if not frames:
         raise UserError(f"no labelled frame had a face the landmarker found ({len(labels)} labels)")
     y = np.array([labels[key(fr)] for fr in frames])
-    model = train_emotion(np.stack(shapes), y, paper=args.paper)
+    model = train_emotion(np.stack(shapes), y, paper=args.paper, frontal=args.frontal)
     fitted = _fit_shapes(args, model)
     model.save(args.output)
     emit(args, f"wrote {args.output}: {len(y)} frames, expressions {', '.join(model.labels)}; "
@@ -170,7 +172,7 @@ def _train_guided(args) -> dict:
             y += [label] * len(pts)
     if not shapes:
         raise UserError("the landmarker found no face in the camera's frames")
-    model = train_emotion(np.stack(shapes), np.array(y), paper=args.paper)
+    model = train_emotion(np.stack(shapes), np.array(y), paper=args.paper, frontal=args.frontal)
     fitted = _fit_shapes(args, model)
     model.save(args.output)
     emit(args, f"wrote {args.output}: {len(y)} frames over {len(expressions)} expressions; "

@@ -174,6 +174,8 @@ def register(subparsers) -> None:
     _rig_options(t)
     t.add_argument("--paper", action="store_true",
                    help="the paper's EM as written: no variance floor (see blendrig.capture.paper)")
+    t.add_argument("--frontal", action="store_true",
+                   help="undo head turns before classifying (for a subject who turns 20 degrees or more)")
     t.add_argument("-o", "--output", type=output_path, required=True, metavar="MODEL.npz")
     t.set_defaults(command="capture train")
 
