@@ -294,37 +294,58 @@ def simplex_fit(A, B) -> np.ndarray:
     (T, M) float
         Rows on the simplex.
     """
-    A = np.asarray(A, dtype=np.float64)
-    B = np.asarray(B, dtype=np.float64)
-    if A.ndim != 2 or not 1 <= A.shape[1] <= 10 or not np.isfinite(A).all():
-        raise ShapeError(f"A must be a finite (D, M) array with 1 <= M <= 10; got shape {A.shape}")
-    if B.ndim != 2 or B.shape[1] != A.shape[0] or not np.isfinite(B).all():
-        raise ShapeError(f"B must be a finite (T, {A.shape[0]}) array; got shape {B.shape}")
-    T, M = len(B), A.shape[1]
-    G = A.T @ A
-    C = B @ A                                     # (T, M): A^T b of every frame
-    best = np.full(T, np.inf)
-    out = np.zeros((T, M))
-    tol = 1e-10 * max(1.0, float(np.abs(G).max()))
-    for mask in range(1, 2 ** M):
-        S = [i for i in range(M) if mask >> i & 1]
-        k = len(S)
-        # the minimum on the affine hull of face S: [G_SS 1; 1^T 0] [w; l] = [c_S; 1]
-        K = np.zeros((k + 1, k + 1))
-        K[:k, :k] = G[np.ix_(S, S)]
-        K[:k, k] = K[k, :k] = 1.0
-        sol = np.column_stack([C[:, S], np.ones(T)]) @ np.linalg.pinv(K).T
-        w = sol[:, :k]
-        ok = np.all(w >= -1e-12, axis=1)
-        if not ok.any():
-            continue
-        W = np.zeros((T, M))
-        W[:, S] = np.maximum(w, 0.0)
-        val = np.einsum("ti,ij,tj->t", W, G, W) - 2.0 * np.einsum("ti,ti->t", W, C)
-        better = ok & (val < best - tol)
-        best[better] = val[better]
-        out[better] = W[better]
-    return out / out.sum(axis=1, keepdims=True)
+    return _Simplex(A).fit(B)
+
+
+class _Simplex:
+    """:func:`simplex_fit` for one ``A``. The minimum on the affine hull of each face S of the
+    simplex is a fixed linear map of ``c = A^T b`` (the KKT system [G_SS 1; 1^T 0] [w; l] =
+    [c_S; 1], G = A^T A), so all 2^M - 1 of them are one product, set up once (a model keeps
+    one): the answer is the feasible one (w >= 0) of least |A w - b|^2."""
+
+    CHUNK = 4096  # frames at a time: (chunk, 2^M - 1, M) candidates
+
+    def __init__(self, A):
+        A = np.asarray(A, dtype=np.float64)
+        if A.ndim != 2 or not 1 <= A.shape[1] <= 10 or not np.isfinite(A).all():
+            raise ShapeError(f"A must be a finite (D, M) array with 1 <= M <= 10; got shape {A.shape}")
+        self.A = A
+        M = A.shape[1]
+        self.G = A.T @ A
+        self.tol = 1e-10 * max(1.0, float(np.abs(self.G).max()))
+        F = 2 ** M - 1
+        L = np.zeros((M, F, M))                   # candidate w of face f = c @ L[:, f] + off[f]
+        off = np.zeros((F, M))
+        for f, mask in enumerate(range(1, 2 ** M)):
+            S = [i for i in range(M) if mask >> i & 1]
+            k = len(S)
+            K = np.zeros((k + 1, k + 1))
+            K[:k, :k] = self.G[np.ix_(S, S)]
+            K[:k, k] = K[k, :k] = 1.0
+            Kinv = np.linalg.pinv(K)
+            L[np.ix_(S, [f], S)] = Kinv[:k, :k].T[:, None, :]
+            off[f, S] = Kinv[:k, k]
+        self.L = L.reshape(M, F * M)
+        self.off = off
+
+    def fit(self, B) -> np.ndarray:
+        B = np.asarray(B, dtype=np.float64)
+        if B.ndim != 2 or B.shape[1] != self.A.shape[0] or not np.isfinite(B).all():
+            raise ShapeError(f"B must be a finite (T, {self.A.shape[0]}) array; got shape {B.shape}")
+        return np.concatenate([self._fit(B[i:i + self.CHUNK]) for i in range(0, len(B), self.CHUNK)]
+                              or [np.zeros((0, self.A.shape[1]))])
+
+    def _fit(self, B) -> np.ndarray:
+        T, M = len(B), self.A.shape[1]
+        C = B @ self.A                                               # (T, M)
+        W = (C @ self.L).reshape(T, -1, M) + self.off                # (T, F, M), 0 off each face
+        # |A w - b|^2 - |b|^2 = w^T G w - 2 c^T w; faces with a negative weight are out
+        val = np.einsum("tfi,ij,tfj->tf", W, self.G, W) - 2.0 * np.einsum("tfi,ti->tf", W, C)
+        val[np.any(W < -1e-12, axis=2)] = np.inf
+        # the smallest value, the smallest face among near-ties (a vertex before an edge on it)
+        pick = np.argmax(val <= val.min(axis=1, keepdims=True) + self.tol, axis=1)
+        out = np.maximum(W[np.arange(T), pick], 0.0)
+        return out / out.sum(axis=1, keepdims=True)
 
 
 # --------------------------------------------------------------------------- the model
@@ -425,7 +446,10 @@ class EmotionModel:
             Convex weights (>= 0, rows sum to 1); column i is ``labels[i]``.
         """
         s = np.sqrt(self.pooled_variance())
-        return simplex_fit((self.means / s).T, self.features(lm68) / s)
+        key = getattr(self, "_simplex", None)
+        if key is None or not (np.array_equal(key[0], s) and np.array_equal(key[1], self.means)):
+            key = self._simplex = (s, self.means.copy(), _Simplex((self.means / s).T))
+        return key[2].fit(self.features(lm68) / s)
 
     def expression_weights(self, lm68, method: str = "mixture") -> np.ndarray:
         """The weights of the expression targets per frame: :meth:`mixture` (``"mixture"``,
