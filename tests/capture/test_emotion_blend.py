@@ -88,7 +88,7 @@ def test_switching_falls_on_a_slow_transition(model, base):
     assert before >= 0.03, before                         # the posteriors jump (several times)
     assert after <= before / 3 and after <= 0.02, (before, after)
     rmse = lambda W: float(np.sqrt(np.mean((W[:, cols] - truth) ** 2)))  # noqa: E731
-    assert rmse(mix) < 0.1 < 0.2 < rmse(post), (rmse(mix), rmse(post))
+    assert rmse(mix) < 0.1 and rmse(post) > 0.2, (rmse(mix), rmse(post))
 
 
 def test_switch_rate_counts_jumps():
@@ -153,7 +153,7 @@ def test_subject_shapes_beat_the_recipes_on_planted_truth(subject, base):
     recipe = _shape_errors(subject, base, expression_rig(base))
     for e in fitted:
         assert fitted[e] < 0.45 and fitted[e] < 0.6 * recipe[e], (e, fitted[e], recipe[e])
-    assert np.mean(list(fitted.values())) < 0.3 < 0.6 < np.mean(list(recipe.values())), (fitted, recipe)
+    assert np.mean(list(fitted.values())) < 0.3 and np.mean(list(recipe.values())) > 0.6, (fitted, recipe)
 
 
 def test_fitted_recipes_read_the_subjects_channels(subject):
@@ -164,6 +164,17 @@ def test_fitted_recipes_read_the_subjects_channels(subject):
     assert rec["happiness"].get("jawOpen", 0) > 0.1            # an open smile, unlike RECIPES
     assert all(0 <= v <= 1 for r in rec.values() for v in r.values())
     assert not any(c.startswith("eyeLook") for r in rec.values() for c in r)
+
+
+def test_fit_expression_recipes_through_the_rigs_landmark_map(subject, base):
+    """A rig without 68 landmark vertices: its MediaPipe landmark map's 68 iBUG points serve."""
+    from blendrig.capture.surface_map import shipped_map
+
+    model = subject[0]
+    rec = fit_expression_recipes(model, base, landmarks=shipped_map("sample"))
+    errors = _shape_errors(subject, base, expression_rig(base, recipes=rec))
+    assert np.mean(list(errors.values())) < 0.4, errors
+    assert rec["surprise"].get("jawOpen", 0) > 0.4
 
 
 def test_fit_expression_recipes_checks_its_input(subject, base, grid_rig):

@@ -623,8 +623,11 @@ def _check_recipes(recipes, name: str) -> dict:
     return out
 
 
+INNER_LIPS = list(range(60, 68))
+
+
 def _landmark_points(rig, landmarks):
-    """(68, 3) neutral and (K, 68, 3) deltas of the rig's 68 iBUG points."""
+    """(68, 3) neutral, (K, 68, 3) deltas of the rig's 68 iBUG points and (68,) which are on it."""
     from .surface_map import SurfaceMap
 
     if landmarks is None:
@@ -634,17 +637,25 @@ def _landmark_points(rig, landmarks):
                                 "ids or the rig's SurfaceMap from `blendrig capture map`)")
     if isinstance(landmarks, SurfaceMap):
         m = landmarks.to_ibug68()
-        if not m.valid.all():
+        if m.valid.sum() < 20:
             raise BlendrigError(f"the landmark map places {int(m.valid.sum())} of the 68 iBUG points on the rig; "
-                                "the per-subject fit needs all 68")
-        lrig = m.landmark_rig(rig)
-        return np.asarray(lrig.neutral, np.float64), np.asarray(lrig.deltas, np.float64)
+                                "the per-subject fit needs at least 20")
+        lrig = m.landmark_rig(rig)   # the mapped points only, in order
+        L0 = np.full((layout68.N_POINTS, 3), np.nan)
+        dL = np.full((rig.K, layout68.N_POINTS, 3), np.nan)
+        L0[m.valid], dL[:, m.valid] = lrig.neutral, lrig.deltas
+        # a map found on the closed mouth of the neutral puts the upper and lower inner lip on one
+        # line, often on the same lip (its lower points do not open with the jaw): leave them out
+        on = np.asarray(m.valid, bool).copy()
+        on[INNER_LIPS] = False
+        return L0, dL, on
     from ..validate import vertex_ids
 
     ids = vertex_ids(landmarks, "landmarks", rig.V)
     if len(ids) != layout68.N_POINTS:
         raise ShapeError(f"landmarks must hold 68 vertex ids; got {len(ids)}")
-    return np.asarray(rig.neutral, np.float64)[ids], np.asarray(rig.deltas, np.float64)[:, ids]
+    return (np.asarray(rig.neutral, np.float64)[ids], np.asarray(rig.deltas, np.float64)[:, ids],
+            np.ones(layout68.N_POINTS, bool))
 
 
 def _similarity_onto(P, Q):
@@ -666,7 +677,9 @@ def fit_expression_recipes(model, rig, *, landmarks=None, l2: float = 1e-2, iter
     left out) whose 68 points,
     seen from the front, move from the rig's neutral as the subject's points move from the
     subject's neutral: in the model's normalized frame the target is ``f0 + (mu_e - mu_neutral)``
-    (``f0`` the rig's neutral points, ``mu`` the model's component means), fitted up to a
+    (``f0`` the rig's neutral points laid onto the subject's neutral by a similarity, ``mu`` the
+    model's component means; only the points the rig has, when a landmark map places fewer than
+    68), fitted up to a
     similarity by alternating Procrustes and bounded least squares with a ridge ``l2`` (a
     fraction of the mean squared length of a channel's motion: what 2D points cannot see stays
     near 0).
@@ -700,9 +713,9 @@ def fit_expression_recipes(model, rig, *, landmarks=None, l2: float = 1e-2, iter
                             f"{', '.join(model.labels)}")
     if not (np.isfinite(l2) and l2 >= 0) or int(iters) < 1:
         raise BlendrigError(f"l2 must be >= 0 and iters >= 1; got l2={l2!r}, iters={iters!r}")
-    L0, dL = _landmark_points(rig, landmarks)
+    L0, dL, on = _landmark_points(rig, landmarks)
     flip = np.array([1.0, -1.0])                      # the rig's y up -> the image's y down
-    L0 = L0[:, :2] * flip
+    L0 = L0[on, :2] * flip
     # gaze (eyeLook*) is the eyes' channel, not an expression's
     cols = {c: [k for k in ks if "expression" not in rig.target_flags(rig.names[k])
                 and rig.names[k] not in EXPRESSIONS]
@@ -711,18 +724,19 @@ def fit_expression_recipes(model, rig, *, landmarks=None, l2: float = 1e-2, iter
     if not channels:
         raise BlendrigError(f"the rig has no ARKit-style targets to build expressions from "
                             f"({', '.join(rig.names[:4])}...)")
-    B = np.stack([dL[cols[c]].sum(axis=0)[:, :2] * flip for c in channels], axis=2)  # (68, 2, C)
+    B = np.stack([dL[cols[c]][:, on].sum(axis=0)[:, :2] * flip for c in channels], axis=2)  # (L, 2, C)
     hi = np.array([max(0.0, min(1.0, float(rig.limits[cols[c], 1].min()))) for c in channels])
-    f0 = model.features(L0)[0].reshape(-1, 2)
-    neutral = model.means[model.labels.index("neutral")]
-    r0 = float(np.sqrt((f0 ** 2).sum(axis=1).mean()))
+    neutral = model.means[model.labels.index("neutral")].reshape(-1, 2)[on]
+    s0, R0, t0 = _similarity_onto(L0, neutral)
+    f0 = s0 * L0 @ R0.T + t0
+    r0 = float(np.sqrt(((f0 - f0.mean(axis=0)) ** 2).sum(axis=1).mean()))
     ridge = float(l2) * float(np.mean((B ** 2).sum(axis=(0, 1)))) / (r0 ** 2)
     out: dict[str, dict[str, float]] = {}
     for e, mu in zip(model.labels, model.means):
         if e == "neutral":
             out[e] = {}
             continue
-        goal = f0 + (mu - neutral).reshape(-1, 2)
+        goal = f0 + mu.reshape(-1, 2)[on] - neutral
         w = np.zeros(len(channels))
         for _ in range(int(iters)):
             s, R, t = _similarity_onto(L0 + B @ w, goal)
