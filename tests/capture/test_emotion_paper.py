@@ -165,3 +165,24 @@ def test_capture_cli_paper_checks_its_inputs(cli, tmp_path, paper_model):
         assert code == 2 and msg in err and "Traceback" not in err, err
         assert len(err.strip().splitlines()) == 1
     assert not (tmp_path / "w.csv").exists()
+
+
+def test_capture_cli_paper_notes_a_model_that_is_not_the_papers(cli, tmp_path, data):
+    from blendrig.capture.emotion import fit_expression_recipes
+
+    X, y = data
+    plain = train_emotion(X, y)
+    plain.save(tmp_path / "plain.npz")
+    (tmp_path / "tr.npz").write_bytes(b"")
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    code, out, err = cli("capture", "--images", folder, "--sample", "--paper", "--model", tmp_path / "plain.npz",
+                         "--tracker", tmp_path / "tr.npz", "-o", tmp_path / "w.csv", "-v")
+    assert code == 2                                   # the empty tracker file is refused after the notes
+    assert "trained with the default variance floor" in err and "no expression shapes of the subject" in err
+    paper = train_emotion(X, y, paper=True)
+    paper.recipes = fit_expression_recipes(paper, sample_rig())
+    paper.save(tmp_path / "paper.npz")
+    code, out, err = cli("capture", "--images", folder, "--sample", "--paper", "--model", tmp_path / "paper.npz",
+                         "--tracker", tmp_path / "tr.npz", "-o", tmp_path / "w.csv", "-v")
+    assert code == 2 and "variance floor" not in err and "no expression shapes" not in err

@@ -76,6 +76,16 @@ def paper_options(args: argparse.Namespace) -> None:
     args.driver = "emotion"
     args.detect_every = PAPER_DETECT_EVERY
     args.smooth = True
+    from ..capture.emotion import EmotionModel
+    from ._common import note
+
+    model = EmotionModel.load(args.model)
+    if not model.info.get("paper", False):
+        note(args, f"note: {args.model} was trained with the default variance floor, not the paper's EM; "
+                   "train it with `blendrig capture train --paper` for the paper's method throughout")
+    if not model.recipes:
+        note(args, f"note: {args.model} has no expression shapes of the subject (no neutral frames in "
+                   "training); the rig's expression targets are built by recipe")
 
 
 def _fit_shapes(args, model) -> dict:
