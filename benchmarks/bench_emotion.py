@@ -256,9 +256,14 @@ def photos() -> dict:
             key = f"{'frontal' if frontal else 'plain'} {meth}"
             out["confusion"][key] = M.tolist()
             print(f"\n6. confusion matrix, {key} (rows: the photo's label, 2 images each; columns: predicted)")
-            print("   " + " ".join(f"{e[:5]:>6}" for e in EXPRESSIONS))
+            print("   " + " " * 10 + "".join(f"{e[:7]:>8}" for e in EXPRESSIONS))
             for t, row in zip(PHOTOS, M):
-                print(f"   {t[:9]:<9}" + " ".join(f"{v:>6d}" for v in row)[3:])
+                print(f"   {t:<10}" + "".join(f"{v:>8d}" for v in row))
+        found = [i for i, o in enumerate(sweep_lm) if o is not None]
+        pred = model.classify(np.array([layout68.from_mediapipe(sweep_lm[i].points) for i in found]))
+        key = "rig_yaw_sweep" + ("_frontal" if frontal else "")
+        out[key] = {f"{sweep[i][0]} {sweep[i][1]}": "no face" for i in range(len(sweep))}
+        out[key].update({f"{sweep[i][0]} {sweep[i][1]}": p for i, p in zip(found, pred)})
         if not frontal:
             F = model.features(P)
             ll = (_log_densities(F, model.means, model.variances) + np.log(model.weights)).max(axis=1)
@@ -266,10 +271,6 @@ def photos() -> dict:
                         + np.log(model.weights)).max(axis=1)
             out["best_log_joint"] = dict(zip(out["images"], map(float, ll)))
             out["train_best_log_joint"] = {"median": float(np.median(train_ll)), "min": float(train_ll.min())}
-            found = [i for i, s in enumerate(sweep_lm) if s is not None]
-            pred = model.classify(np.array([layout68.from_mediapipe(sweep_lm[i].points) for i in found]))
-            out["rig_yaw_sweep"] = {f"{sweep[i][0]} {sweep[i][1]}": "no face" for i in range(len(sweep))}
-            out["rig_yaw_sweep"].update({f"{sweep[i][0]} {sweep[i][1]}": p for i, p in zip(found, pred)})
     print("\n   per image: head yaw/pitch/roll (deg, MediaPipe), best log-likelihood (plain model), MediaPipe's "
           + ", ".join(channels))
     for (k, s), name in zip(shots.items(), out["images"]):
@@ -281,6 +282,7 @@ def photos() -> dict:
     out["scores"] = {name: dict(zip(channels, map(float, s["scores"]))) for (k, s), name in zip(shots.items(), out["images"])}
     print("   the rig's own expressions rendered with the head turned, through MediaPipe (plain posterior): "
           + "; ".join(f"{k} -> {v}" for k, v in out["rig_yaw_sweep"].items()))
+    print("   the same with frontal=True: " + "; ".join(f"{k} -> {v}" for k, v in out["rig_yaw_sweep_frontal"].items()))
     return out
 
 
