@@ -61,8 +61,9 @@ def paper_options(args: argparse.Namespace) -> None:
     """``capture --paper`` (paper 004 as written, :mod:`blendrig.capture.paper`): the emotion
     driver with a --model and the paper's regression-tree --tracker; sets the driver, Viola-Jones
     on every frame and the Kalman filter. Without --paper: the default driver (arkit)."""
-    if not getattr(args, "paper", False):
-        args.driver = args.driver or "arkit"
+    args.paper = bool(getattr(args, "paper", False))
+    if not args.paper:
+        args.driver = getattr(args, "driver", None) or "arkit"
         return
     from ..capture.paper import PAPER_DETECT_EVERY
 

@@ -75,8 +75,8 @@ def register(subparsers) -> None:
                        landmark map (`blendrig capture map`; built and stored beside RIG on
                        first use; shipped for the sample rig)
               emotion  the paper's Gaussian mixture (--model from `blendrig capture train`):
-                       the mix of the subject's six expression shapes closest to the face
-                       weights six expression targets (--paper: the posteriors, as the paper)
+                       weights of six expression targets, the mix of the model's six
+                       expression shapes closest to the face (--paper: the posteriors)
 
             Frames without a face hold the last pose (--hold s), then ease to the neutral
             (--ease s). --smooth runs the Kalman filter (causal, for a camera) or the RTS
