@@ -39,7 +39,10 @@ def register(subparsers) -> None:
             translation channels of the nodes they bind to: eye nodes or joints and the head
             joint (else the root of the face), found by name; --bind PART=NODE names the node
             (PART is Head, LeftEye or RightEye, or one of their channels; an empty NODE leaves
-            it out). What cannot bind is reported. --rebuild writes a new file with the rig's
+            it out). What cannot bind is reported. Eyes turn once: when the rig's eye-look
+            shapes already turn its eye meshes (a Ready Player Me avatar's, about 23°), the eye
+            joints are not turned as well; --bind eyes=joints turns the joints instead (the
+            eye meshes' eye-look shapes held at 0), --bind eyes=both does both. --rebuild writes a new file with the rig's
             meshes only (the old behaviour). glTF is in metres: a rig in cm or mm is scaled.
         """,
         examples=[
@@ -58,7 +61,8 @@ def register(subparsers) -> None:
     p.add_argument("--clip", action="store_true", help="clamp weights to the rig's slider limits")
     p.add_argument("--bind", action="append", default=[], metavar="PART=NODE",
                    help="drive node NODE with the head or eye channels of PART (Head, LeftEye, "
-                        "RightEye or a channel such as LeftEyeYaw; repeatable)")
+                        "RightEye or a channel such as LeftEyeYaw; repeatable); eyes=auto|shapes|joints|both "
+                        "says what turns the eyes")
     p.add_argument("--rebuild", action="store_true",
                    help="write a new glb/gltf holding only the rig's meshes instead of editing RIG")
 
@@ -114,7 +118,7 @@ def report_motion(notes: list, motion) -> dict:
     for g, (node, how) in motion.bound.items():
         notes.append(f"{g} motion drives node {node!r} ({how})")
     for g, why in motion.unbound.items():
-        notes.append(f"{g} motion not written: {why} (name the node with --bind {g}=NODE)")
+        notes.append(f"{g} motion not written: {why}" + ("" if "--bind" in why else f" (name the node with --bind {g}=NODE)"))
     if motion.followers:
         notes.append(f"also animated by target name: {', '.join(motion.followers)}")
     for anim, node, path in motion.also_animated:

@@ -154,7 +154,21 @@ def _hard_normal_deltas(pos, faces, deltas):
     return np.stack([vertex_normals(pos + d, faces) - base for d in deltas])
 
 
-def build_avatar(path, *, name: str = "avatar", detail: int = 1, extra_targets: int = 0) -> Path:
+def _eye_look_targets(pos, centre, side: str, degrees: float) -> dict:
+    """ARKit eye-look targets of one eye mesh that turn it about ``centre`` by ``degrees`` (as a
+    Ready Player Me eye mesh's do: the gaze, +z at rest, turns up, down, in and out)."""
+    from ..animation.rotations import _axis
+
+    a = np.radians(degrees)
+    out_sign = 1.0 if side == "Left" else -1.0  # the left eye looks out toward +x
+    turns = {"Up": _axis(0, np.array(-a)), "Down": _axis(0, np.array(a)),
+             "Out": _axis(1, np.array(out_sign * a)), "In": _axis(1, np.array(-out_sign * a))}
+    rel = pos - np.asarray(centre)
+    return {f"eyeLook{d}{side}": rel @ R.T - rel for d, R in turns.items()}
+
+
+def build_avatar(path, *, name: str = "avatar", detail: int = 1, extra_targets: int = 0,
+                 eye_look: float = 0.0) -> Path:
     """Write the synthetic avatar (see the module docstring) to ``path`` (.glb or .gltf).
 
     Parameters
@@ -164,12 +178,18 @@ def build_avatar(path, *, name: str = "avatar", detail: int = 1, extra_targets: 
         typical web avatar).
     extra_targets : int
         Smooth random targets added to the head after the five named ones (``extra_00`` ...).
+    eye_look : float
+        Degrees: when not 0, each eye mesh gets ARKit targets ``eyeLook{Up,Down,In,Out}{Left,Right}``
+        (its own side) whose deltas turn it about its joint by this angle at full weight, as a
+        Ready Player Me avatar's eye meshes do (about 23°).
 
     Returns
     -------
     Path
     """
     p = Path(path)
+    if not (isinstance(eye_look, (int, float)) and not isinstance(eye_look, bool) and 0 <= eye_look <= 60):
+        raise BlendrigError(f"eye_look must be degrees in 0..60; got {eye_look!r}")
     if not (isinstance(detail, int) and 1 <= detail <= 16) or not (isinstance(extra_targets, int) and 0 <= extra_targets <= 1000):
         raise BlendrigError(f"detail must be an integer in 1..16 and extra_targets in 0..1000; got {detail!r}, {extra_targets!r}")
     n = detail
@@ -248,6 +268,17 @@ def build_avatar(path, *, name: str = "avatar", detail: int = 1, extra_targets: 
         fall = np.clip(1 - np.linalg.norm(hp[None] - centre[:, None], axis=2) / 0.05, 0, None) ** 2
         hd = np.concatenate([hd, fall[..., None] * rng.normal(scale=0.004, size=(extra_targets, 1, 3))])
     names_all = list(AVATAR_TARGETS) + [f"extra_{i:02d}" for i in range(extra_targets)]
+    if eye_look:  # the face's own eye-look shapes: the lids follow the gaze a little (not a turn)
+        looks = [f"eyeLook{d}{s}" for s in ("Left", "Right") for d in ("Up", "Down", "In", "Out")]
+        rel = hp - _HEAD_C
+        lids = np.zeros((len(looks),) + hp.shape)
+        for k, nm in enumerate(looks):
+            sx = 1.0 if nm.endswith("Left") else -1.0
+            near = np.exp(-(((rel[:, 0] - sx * 0.03) ** 2 + (rel[:, 1] - 0.035) ** 2) / 0.0003)) * (rel[:, 2] > 0.04)
+            lids[k, :, 1] = 0.002 * near * (1.0 if "Up" in nm else -1.0 if "Down" in nm else 0.0)
+            lids[k, :, 0] = 0.001 * near * (sx if "Out" in nm else -sx if "In" in nm else 0.0)
+        hd = np.concatenate([hd, lids])
+        names_all += looks
     hd[:, len(sp):] = 0.0  # the nose stays rigid (its creases stay where they are)
     hnd = _hard_normal_deltas(hp, hf, hd)
     w_head = np.clip((hp[:, 1] - 1.6) / 0.04, 0, 1)
@@ -267,7 +298,11 @@ def build_avatar(path, *, name: str = "avatar", detail: int = 1, extra_targets: 
     # eyes: poles on z, the iris at the front pole
     for side, joint in (("EyeLeft", "LeftEye"), ("EyeRight", "RightEye")):
         ep, en, et, eu, ef = _sphere(12 * n, 8 * n, _EYE_R, _JOINT_POS[joint], axis="z")
-        add_mesh(side, ep, en, et, eu, ef, 2, skin=_one_joint(len(ep), jidx[joint]))
+        looks = _eye_look_targets(ep, _JOINT_POS[joint], joint[:-3], eye_look) if eye_look else None
+        look_n = None if looks is None else np.stack([_eye_look_targets(en, (0, 0, 0), joint[:-3], eye_look)[k]
+                                                     for k in looks])
+        add_mesh(side, ep, en, et, eu, ef, 2, skin=_one_joint(len(ep), jidx[joint]), targets=looks,
+                 target_normals=look_n)
     # body: a cylinder from the hips to the neck, blended over the three lower joints
     ang = np.linspace(0, 2 * np.pi, 16 * n + 1)
     ys = np.linspace(0.95, 1.55, 4 * n + 1)

@@ -129,12 +129,14 @@ def write_animation(doc, b, rig: Rig, edits: dict, animation: Animation, *, moti
     anim = anims[home]
     replaced = set()
     col = {n: i for i, n in enumerate(terms)}
+    held = _held_eye_shapes(doc, animation, motion, bind, path)
     for ni, names in node_names.items():
-        key = tuple(names)
+        off = held.get(doc["nodes"][ni].get("mesh"), set())
+        key = (tuple(names), frozenset(off))
         if key not in by_order:
             cols = np.zeros((T, values.shape[1], len(names)))
             for j, n in enumerate(names):
-                if n in col:
+                if n in col and n not in off:
                     cols[:, :, j] = values[:, :, col[n]]
             by_order[key] = b.accessor(cols.reshape(-1).astype(np.float32))
         sampler = {"input": t_acc, "output": by_order[key], "interpolation": interp}
@@ -154,6 +156,19 @@ def write_animation(doc, b, rig: Rig, edits: dict, animation: Animation, *, moti
         written = write_tracks(doc, b, anim, animation.times, node_tracks(doc, bound, animation.channels))
         report.also_animated = _also_animated(doc, home, written)
     return replaced, report
+
+
+def _held_eye_shapes(doc, animation, motion: bool, bind, path) -> dict:
+    """``{mesh: eye-look targets held at 0}``: with ``--bind eyes=joints`` the eye joints turn
+    the eyes, so the eye-look shapes that turn the eye meshes too stay at 0 there."""
+    from .gltf_motion import eye_mode, eye_shape_targets
+    from ..animation.rotations import motion_groups
+
+    if not motion or path is None or eye_mode(bind) != "joints":
+        return {}
+    if not {"LeftEye", "RightEye"} & set(motion_groups(animation.channels)):
+        return {}
+    return eye_shape_targets(path)
 
 
 def _also_animated(doc: dict, home: int, written: list) -> list:

@@ -35,8 +35,17 @@ from ..errors import BlendrigError
 from .gltf_nodes import local_matrix, node_parents, world_matrices
 
 __all__ = ["Binding", "bind_parts", "node_tracks", "file_tracks", "take_tracks", "write_tracks", "posed_nodes",
-           "face_nodes"]
+           "face_nodes", "eye_shape_turns", "eye_shape_targets", "eye_mode", "EYE_MODES", "EYE_TURN_MIN"]
 
+#: How a take's eye motion turns the eyes (``--bind eyes=MODE``): "auto" (the eye-look shapes
+#: when they turn the eye meshes, else the eye joints), "shapes", "joints" (the eye joints turn,
+#: the eye-look shapes of the eye meshes are held at 0), "both" (each turns the eyes: twice).
+EYE_MODES = ("auto", "shapes", "joints", "both")
+#: An eye-look target whose deltas turn a mesh rigidly by at least this many degrees at full
+#: weight turns the eye itself.
+EYE_TURN_MIN = 5.0
+
+_EYE_LOOK = re.compile(r"^eyeLook(Up|Down|In|Out)(Left|Right)$")
 _EXCLUDE = {"lid", "lids", "lash", "lashes", "brow", "brows", "socket", "end", "target", "look", "top",
             "tear", "shadow", "occlusion", "highlight", "spec"}
 _LEFT, _RIGHT = {"l", "left", "lft"}, {"r", "right", "rgt"}
@@ -144,7 +153,11 @@ def bind_parts(doc: dict, groups, bind: Mapping[str, str | int | None] | None = 
     """
     nodes = doc.get("nodes", []) or []
     forced: dict[str, int | None] = {}
-    for key, value in dict(bind or {}).items():
+    bind = dict(bind or {})
+    mode = eye_mode(bind)
+    for key, value in bind.items():
+        if key == "eyes":
+            continue
         g = group_of(str(key))
         if g is None:
             raise BlendrigError(f"--bind {key}=...: {key!r} is no head or eye channel; bind one of "
@@ -177,6 +190,22 @@ def bind_parts(doc: dict, groups, bind: Mapping[str, str | int | None] | None = 
         else:
             bound[g] = Binding(g, hit[0], _label(doc, hit[0]), hit[1])
     _by_side(doc, bound)
+    if mode != "both" and any(g in bound for g in ("LeftEye", "RightEye")):
+        turns = eye_shape_turns(path) if path is not None else {}
+        for g in ("LeftEye", "RightEye"):
+            if g not in bound or not turns.get(g):
+                continue
+            what = ", ".join(f"{t} {deg:.0f}°" for _, t, deg in turns[g][:2])
+            meshes = ", ".join(sorted({m for m, _, _ in turns[g]}))
+            if mode in ("auto", "shapes") and bound[g].how != "--bind":
+                unbound[g] = (f"its eye-look shapes already turn the eye mesh {meshes} ({what} at full weight): "
+                              f"the eyes turn by the shapes, the eye node {bound[g].name!r} is not turned as well "
+                              "(--bind eyes=joints turns the joints instead)")
+                del bound[g]
+            elif mode == "joints":
+                b = bound[g]
+                bound[g] = Binding(g, b.node, b.name, b.how + f"; the eye-look shapes of {meshes} are held at 0 "
+                                   "(--bind eyes=joints: the joint turns the eye)")
     for g, b in list(bound.items()):
         n = nodes[b.node]
         if "skin" in n and "mesh" in n:
@@ -186,6 +215,103 @@ def bind_parts(doc: dict, groups, bind: Mapping[str, str | int | None] | None = 
             unbound[g] = f"node {b.name!r} has a sheared matrix transform, which glTF cannot animate"
             del bound[g]
     return bound, unbound
+
+
+def eye_mode(bind: Mapping | None) -> str:
+    """The eye mode a ``--bind`` mapping asks for (key ``eyes``; default "auto")."""
+    mode = (bind or {}).get("eyes") or "auto"
+    if mode not in EYE_MODES:
+        raise BlendrigError(f"--bind eyes={mode}: say how the eyes turn, one of {', '.join(EYE_MODES)}")
+    return str(mode)
+
+
+def _rigid_turn(P: np.ndarray, D: np.ndarray) -> float | None:
+    """Degrees of the rotation that deltas ``D`` make of points ``P`` (best rigid fit about the
+    centroid), or None when the deltas are not (close to) a rigid motion or do not move."""
+    if P.shape[0] < 3:
+        return None
+    Pc = P - P.mean(axis=0)
+    Q = P + D
+    Qc = Q - Q.mean(axis=0)
+    spread = float(np.linalg.norm(D - D.mean(axis=0)))
+    if spread <= 1e-9 * max(float(np.linalg.norm(Pc)), 1e-30):
+        return None
+    U, _, Vt = np.linalg.svd(Pc.T @ Qc)
+    S = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
+    R = (U @ S @ Vt).T  # Qc ≈ Pc @ R.T
+    if np.linalg.norm(Qc - Pc @ R.T) > 0.35 * spread:
+        return None  # a shape, not a turn (an eyelid, a bulge)
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
+
+
+_TURNS: dict = {}
+
+
+def eye_shape_turns(path) -> dict[str, list[tuple[str, str, float]]]:
+    """Which eye-look targets of glTF file ``path`` turn an eye mesh, measured from their deltas.
+
+    Returns ``{"LeftEye" / "RightEye": [(mesh name, target name, degrees at full weight), ...]}``,
+    each list sorted by angle (largest first), for the targets named eyeLook{Up,Down,In,Out} of
+    a side (any naming style: ``eyeLookUp_L``, ``EyeLookUpLeft``) whose deltas move their mesh
+    rigidly by at least :data:`EYE_TURN_MIN` degrees (a Ready Player Me eye mesh: about 23°).
+    Eyelid shapes of the face mesh move it non-rigidly and are not counted. Empty when no
+    target turns an eye (facecap: its eyes have no targets), or the file cannot be read here.
+    """
+    p, key = _turn_key(path)
+    if key is None:
+        return {}
+    return {g: [r[:3] for r in recs] for g, recs in _turn_records(p, key).items()}
+
+
+def _turn_records(p, key) -> dict[str, list]:
+    from ..errors import FormatError
+    from ..names import canonical
+
+    if key in _TURNS:
+        return _TURNS[key]
+    from .gltf_scene import load_scene
+
+    try:
+        scene = load_scene(p, images=False)
+    except (FormatError, OSError):
+        return {}
+    out: dict[str, list] = {}
+    for pr in scene.primitives:
+        for k, name in enumerate(pr.target_names):
+            m = _EYE_LOOK.match(canonical(str(name)) or "")
+            if not m or k >= pr.targets.shape[0]:
+                continue
+            deg = _rigid_turn(pr.positions, pr.targets[k])
+            if deg is not None and deg >= EYE_TURN_MIN:
+                out.setdefault(m[2] + "Eye", []).append((pr.name.split("/")[0], str(name), deg, pr.mesh))
+    for v in out.values():
+        v.sort(key=lambda x: -x[2])
+    if len(_TURNS) > 16:
+        _TURNS.clear()
+    _TURNS[key] = out
+    return out
+
+
+def _turn_key(path):
+    from pathlib import Path
+
+    p = Path(path)
+    try:
+        return p, (str(p.resolve()), p.stat().st_mtime_ns)
+    except OSError:
+        return p, None
+
+
+def eye_shape_targets(path) -> dict[int, set]:
+    """``{mesh index: {eye-look target names that turn it}}`` (see :func:`eye_shape_turns`)."""
+    p, key = _turn_key(path)
+    out: dict[int, set] = {}
+    if key is None:
+        return out
+    for recs in _turn_records(p, key).values():
+        for _, target, _, mi in recs:
+            out.setdefault(mi, set()).add(target)
+    return out
 
 
 def _by_side(doc: dict, bound: dict[str, Binding]) -> None:
