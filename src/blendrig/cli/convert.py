@@ -32,6 +32,14 @@ def register(subparsers) -> None:
             glb/gltf IN to glb/gltf OUT keeps the file: every node, mesh, material, texture,
             skin, camera, animation and extension survives; only the target names (--names) and
             the recorded units change. --rebuild writes a new file of the rig's meshes instead.
+
+            glb/gltf IN to USD OUT writes the whole scene as UsdSkel: every mesh (with or without
+            targets, its normals and UVs), materials as UsdPreviewSurface with their textures
+            (PNG/JPEG, in the folder <OUT stem>_textures beside OUT, or inside a .usdz), the
+            skeleton and the skin weights, and the file's take as a SkelAnimation (weights and
+            joint motion). Reading OUT back gives IN's rig. What USD cannot hold (KTX2 or WebP
+            textures, cameras, material extensions) is named in one line on stderr. --rebuild
+            writes the rig's meshes only.
         """,
         examples=[
             "blendrig convert ../shared/data/ict-facekit/generic_neutral_mesh.obj ict.glb --from-units cm",
@@ -39,6 +47,7 @@ def register(subparsers) -> None:
             "blendrig convert face.glb face.npz --names arkit",
             "blendrig convert face.glb face-obj/ --units cm",
             "blendrig convert face.npz face.usdc",
+            "blendrig convert avatar.glb avatar.usdz",
         ],
     )
     p.add_argument("input", metavar="IN", type=existing_path, help="the rig to read")
@@ -89,7 +98,18 @@ def run(args: argparse.Namespace) -> dict:
         elif rig.units not in UNITS:
             note(args, "note: the rig's units are unknown; glTF is in metres, so its values are written "
                        "as metres (give --from-units cm if they are centimetres)")
-    if in_place:
+    to_usd = out_path.suffix.lower() in (".usd", ".usda", ".usdc", ".usdz")
+    scene = None
+    if to_usd and args.input.suffix.lower() in GLTF and not args.rebuild:
+        from ..io.usd_scene import write_usd_scene
+
+        scene = write_usd_scene(args.input, out_path, rig=rig, renames=changed)
+        if scene.dropped_line():
+            note(args, scene.dropped_line())
+        for line in scene.notes:
+            note(args, f"note: {line}")
+        out = scene.path
+    elif in_place:
         from ..io.gltf_edit import copy_gltf, edit_gltf
 
         if changed or args.units:
@@ -104,8 +124,16 @@ def run(args: argparse.Namespace) -> dict:
     result = {"output": str(out), "vertices": rig.V, "triangles": rig.M, "targets": rig.K,
               "names": list(rig.names), "units": rig.units, "source_kept": in_place,
               "file_units": "m" if to_gltf else rig.units}
+    if scene is not None:
+        result["scene"] = {"meshes": scene.meshes, "skinned": scene.skinned, "materials": scene.materials,
+                           "textures": scene.textures, "joints": scene.joints,
+                           "animated_joints": scene.animated_joints, "frames": scene.frames,
+                           "dropped": scene.dropped}
     emit(args, f"wrote {out}: {rig.V} vertices, {rig.M} triangles, {rig.K} targets"
                + (f", units {rig.units}" if rig.units else "")
                + (" (glTF in metres)" if to_gltf else "")
-               + (f", everything else of {args.input.name} kept" if in_place else ""))
+               + (f", everything else of {args.input.name} kept" if in_place else "")
+               + (f"; the scene: {len(scene.meshes)} meshes ({len(scene.skinned)} skinned), "
+                  f"{len(scene.materials)} materials, {len(scene.textures)} textures, {scene.joints} joints"
+                  + (f", a take of {scene.frames} frames" if scene.frames else "") if scene is not None else ""))
     return result

@@ -14,6 +14,7 @@ from ._common import (UserError, add_command, add_neutral_option, curves_from_fi
 # Frames evaluated per step of the progress bar (large enough to keep the matrix product fast).
 CHUNK = 128
 GLTF = (".glb", ".gltf")
+USD = (".usd", ".usda", ".usdc", ".usdz")
 
 
 def register(subparsers) -> None:
@@ -28,6 +29,9 @@ def register(subparsers) -> None:
             and _R); what stays unmatched is reported as one line on stderr.
 
             OUT by suffix: .glb/.gltf (the rig with the weights animation; players evaluate it),
+            .usd/.usda/.usdc/.usdz (a glb/gltf RIG's whole scene as UsdSkel: every mesh,
+            material, texture and skin, the take as a SkelAnimation of weights and head/eye
+            joints; another RIG: the rig with the take),
             .npz (a frame sequence: frames, times, weights, names), or a folder (one OBJ per
             frame). --fps resamples the curves first.
 
@@ -48,6 +52,7 @@ def register(subparsers) -> None:
         examples=[
             "blendrig eval avatar.glb take.csv -o take.glb",
             "blendrig eval facecap.glb take.csv -o take.glb --bind Head=grp_transform",
+            "blendrig eval avatar.glb take.csv -o take.usdz",
             "blendrig eval face.npz ../shared/data/livelinkface/alex_rom_3.csv -o frames.npz --fps 30",
             "blendrig eval face.glb anim.glb -o frames/ --quiet",
         ],
@@ -164,6 +169,14 @@ def run(args: argparse.Namespace) -> dict:
             write_animated_glb(rig, out, times, weights)
             kind = "animated glb"
         result["source_kept"] = in_place
+    elif suffix in USD:
+        from ..animation import Animation as _Anim
+        from ..io.usd_scene import write_take_usd
+
+        anim = _Anim(times, weights, rig.names, channels=curves.channels)
+        notes.extend(line.removeprefix("note: ") for line in
+                     write_take_usd(out, rig, anim, source=args.rig, bind=bind))
+        kind = "USD scene with the take" if args.rig.suffix.lower() in GLTF else "USD rig with the take"
     elif suffix == ".npz" or suffix == "" or out.is_dir():
         if bind:
             raise UserError("--bind drives glTF nodes; it needs a .glb/.gltf OUT")
@@ -178,7 +191,8 @@ def run(args: argparse.Namespace) -> dict:
         save_sequence(seq, out, rig=rig)
         kind = "frame sequence" if suffix == ".npz" else "OBJ folder"
     else:
-        raise BlendrigError(f"{out}: cannot write frames as {out.suffix!r}; use .glb, .gltf, .npz or a folder")
+        raise BlendrigError(f"{out}: cannot write frames as {out.suffix!r}; use .glb, .gltf, .usd/.usda/.usdc/.usdz, "
+                            ".npz or a folder")
     if notes:
         note(args, "note: " + "; ".join(notes))
     duration = float(times[-1] - times[0]) if len(times) else 0.0
