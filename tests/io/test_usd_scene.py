@@ -101,9 +101,10 @@ def test_convert_keeps_every_mesh_material_texture_and_skin(avatar, tmp_path, cl
     out = tmp_path / "avatar.usda"
     code, stdout, err = cli("convert", avatar, out, "--json")
     assert code == 0, err
-    assert err.strip().splitlines() == [l for l in err.strip().splitlines() if l]  # noqa: E741
-    assert "camera" in err and len([l for l in err.splitlines() if "not written" in l]) == 1  # noqa: E741
+    assert "not written" not in err  # everything of the avatar has a place in USD
     stage = Usd.Stage.Open(str(out))
+    cam = UsdGeom.Camera(stage.GetPrimAtPath("/Rig/FrontCamera"))
+    assert cam and abs(cam.GetCamera().GetFieldOfView(cam.GetCamera().FOVVertical) - np.degrees(0.5)) < 1e-3
     meshes = {p.GetName(): p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)}
     assert sorted(meshes) == sorted(AVATAR_MESHES)
     scene = load_scene(avatar, images=False)
@@ -146,11 +147,12 @@ def test_convert_keeps_every_mesh_material_texture_and_skin(avatar, tmp_path, cl
 
 
 def test_reading_back_gives_the_glb_rig(avatar, tmp_path):
-    from blendrig.io.usd import read_usd, read_usd_animation
+    from blendrig.io.usd import check_usd, read_usd, read_usd_animation
     from blendrig.io.usd_scene import write_usd_scene
 
     out = tmp_path / "a.usdc"
     write_usd_scene(avatar, out)
+    assert check_usd(out) == []  # usd-core's validators find no error
     with pytest.warns(UserWarning, match="bind pose"):
         back = read_usd(out)
     rig = read_gltf(avatar)
@@ -280,3 +282,39 @@ def test_eval_writes_usd_for_a_rig_without_a_scene(tmp_path, cli):
     back = read_usd_animation(tmp_path / "t.usda")
     np.testing.assert_allclose(back.weights[:, back.names.index("jawOpen")], np.linspace(0, 1, T), atol=1e-6)
     np.testing.assert_allclose(back.channels["HeadYaw"], np.linspace(0, 0.2, T), atol=1e-6)
+
+
+def _meshes(path) -> list:
+    stage = Usd.Stage.Open(str(path))
+    return sorted(p.GetName() for p in stage.Traverse() if p.IsA(UsdGeom.Mesh))
+
+
+def test_simplify_retarget_and_capture_write_the_scene(avatar, tmp_path, cli):
+    """USD wherever glb: simplify --rig, retarget --to and capture's recorder write the rig
+    file's whole scene with the take."""
+    from blendrig.capture.pipeline import Recorder
+    from blendrig.io.csv import write_weights_csv
+    from blendrig.io.usd import read_usd_animation
+
+    T = 40
+    s = np.sin(np.linspace(0, 3, T)) ** 2
+    take = Animation(np.arange(T) / 30, np.stack([s, 0.5 * s], 1), ("jawOpen", "mouthSmile_L"))
+    csv = write_weights_csv(take, tmp_path / "t.csv")
+    code, _, err = cli("simplify", csv, "--rig", avatar, "-o", tmp_path / "s.usda", "--interpolation", "linear")
+    assert code == 0, err
+    assert _meshes(tmp_path / "s.usda") == sorted(AVATAR_MESHES)
+    back = read_usd_animation(tmp_path / "s.usda")
+    got = np.interp(take.times, back.times, back.weights[:, back.names.index("jawOpen")])
+    assert np.abs(got - s).max() < 0.02
+    code, _, err = cli("retarget", csv, "--to", avatar, "-o", tmp_path / "r.usdc")
+    assert code == 0, err
+    assert _meshes(tmp_path / "r.usdc") == sorted(AVATAR_MESHES)
+    rig = read_gltf(avatar)
+    rec = Recorder(rig, [tmp_path / "c.usda"], rig_file=avatar)
+    W = np.zeros((3, rig.K))
+    W[:, 0] = [0, 0.5, 1]
+    rec.finish(np.arange(3) / 30, W, {"HeadYaw": np.array([0, 0.1, 0.2])})
+    stage = Usd.Stage.Open(str(tmp_path / "c.usda"))
+    anim = UsdSkel.Animation(stage.GetPrimAtPath("/Rig/Skel/Anim"))
+    assert [str(j).rsplit("/", 1)[-1] for j in anim.GetJointsAttr().Get()] == ["Head"]
+    assert _meshes(tmp_path / "c.usda") == sorted(AVATAR_MESHES)

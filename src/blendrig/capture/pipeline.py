@@ -31,7 +31,7 @@ __all__ = ["run_capture", "CaptureResult", "Recorder", "STAGES", "HEAD_ANGLES", 
 
 STAGES = ("decode", "detect", "landmarks", "driver", "smooth", "write")
 HEAD_ANGLES = ("HeadYaw", "HeadPitch", "HeadRoll")
-OUTPUT_SUFFIXES = (".csv", ".npz", ".glb", ".gltf")
+OUTPUT_SUFFIXES = (".csv", ".npz", ".glb", ".gltf", ".usd", ".usda", ".usdc", ".usdz")
 
 
 @dataclass
@@ -176,6 +176,13 @@ class Recorder:
                         from ..io.gltf_write import write_gltf
 
                         write_gltf(self.rig, p, animation=bare)
+                elif suffix in (".usd", ".usda", ".usdc", ".usdz"):  # the rig file's whole scene with the take
+                    import warnings
+
+                    from ..io.usd_scene import write_take_usd
+
+                    for line in write_take_usd(p, self.rig, anim, source=self.rig_file):
+                        warnings.warn(line, stacklevel=2)
                 else:
                     save_weights(anim, p)
                 written.append(p)

@@ -103,7 +103,14 @@ def run(args: argparse.Namespace) -> dict:
     else:
         weights = clipped = clip_frames(source, rig.names, lo, hi, limits)
         limited = int(np.any(np.abs(clipped - source) > 1e-12, axis=1).sum())
-    out = save_weights(Animation(np.asarray(anim.times), weights, rig.names), args.output)
+    if args.output.suffix.lower() in (".usd", ".usda", ".usdc", ".usdz") and args.rig.suffix.lower() in (".glb", ".gltf"):
+        from ..io.usd_scene import write_take_usd  # USD wherever glb: the whole scene of --to with the take
+
+        for line in write_take_usd(args.output, rig, Animation(np.asarray(anim.times), weights, rig.names), source=args.rig):
+            note(args, line)
+        out = args.output
+    else:
+        out = save_weights(Animation(np.asarray(anim.times), weights, rig.names), args.output)
     err, err_clip = derivative_error(weights, source), derivative_error(clipped, source)
     report = None
     if args.report is not None:

@@ -51,8 +51,8 @@ def run(args: argparse.Namespace) -> dict:
 
     out = args.output
     suffix = out.suffix.lower()
-    if suffix not in (".npz", ".glb", ".gltf", ".csv"):
-        raise UserError(f"-o {out.name}: write .npz, .glb/.gltf or .csv")
+    if suffix not in (".npz", ".glb", ".gltf", ".csv", ".usd", ".usda", ".usdc", ".usdz"):
+        raise UserError(f"-o {out.name}: write .npz, .glb/.gltf, .usd/.usda/.usdc/.usdz or .csv")
     if suffix in (".glb", ".gltf") and args.rig is None:
         raise UserError(f"-o {out.name}: a glTF output needs --rig RIG (the mesh the curves drive)")
     if suffix == ".csv" and args.interpolation != "linear":
@@ -83,7 +83,14 @@ def run(args: argparse.Namespace) -> dict:
     res = simplify(anim, tol, interpolation=args.interpolation, shared=args.shared, rig=rig,
                    face_tolerance=ftol, max_gap=args.max_gap)
     seconds = time.perf_counter() - t0
-    if suffix == ".npz" or suffix == ".csv":
+    if suffix in (".usd", ".usda", ".usdc", ".usdz"):  # the whole scene of a glb RIG, else the curves
+        from ..io.usd_scene import write_take_usd
+
+        written = out
+        for line in (write_take_usd(out, rig, res.animation, source=args.rig) if rig is not None else
+                     save_weights(res.animation, out) and []):
+            note(args, line)
+    elif suffix == ".npz" or suffix == ".csv":
         written = save_weights(res.animation, out)
     else:
         written = save(rig, out, animation=res.animation)

@@ -28,7 +28,7 @@ world). The Skeleton prim has no transform: skeleton space is the glTF world.
 Textures: PNG and JPEG images are written beside the file (``<name>_textures/``) or into the
 .usdz package; KTX2 (KHR_texture_basisu) and WebP images have no place in USD and are named in
 :attr:`SceneReport.dropped` (their material keeps its colour), as are cameras, lights, the
-glb's other animations and material extensions.
+material extensions. Cameras become UsdGeom.Camera prims.
 """
 
 from __future__ import annotations
@@ -64,6 +64,7 @@ class SceneReport:
     dropped: list = field(default_factory=list)
     notes: list = field(default_factory=list)
     renames: dict = field(default_factory=dict)
+    cameras: list = field(default_factory=list)
 
     def dropped_line(self) -> str | None:
         """One line naming what the USD file does not hold, or None."""
@@ -348,12 +349,16 @@ def write_usd_scene(source, path, *, rig: Rig | None = None, animation=None, bin
         rig = read_gltf(src)
     if not isinstance(rig, Rig):
         raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
-    if animation is None:
+    own_take = animation is None
+    if own_take:
         animation = read_animation_or_none(src)
     report = SceneReport(p)
     if renames is not None and not isinstance(renames, dict):
         raise BlendrigError(f"renames must map old target names to new ones; got {type(renames).__name__}")
     report.renames = dict(renames or {})
+    n_anims = len(scene_animations(src))
+    if own_take and animation is not None and n_anims > 1:
+        report.notes.append(f"the {n_anims} animations of {src.name} are written as one take")
     with diagnostics(p):
         if p.suffix.lower() == ".usdz":
             with tempfile.TemporaryDirectory() as d:
@@ -370,6 +375,13 @@ def write_usd_scene(source, path, *, rig: Rig | None = None, animation=None, bin
                         (Path(tmp) / name).write_bytes((Path(d) / rel / name).read_bytes())
             export_stage(stage, p)
     return report
+
+
+def scene_animations(src: Path) -> list:
+    from .glb import read_container
+
+    doc, _ = read_container(src)
+    return list(doc.get("animations") or [])
 
 
 def _export_usdz(stage, p: Path, d: Path, report: SceneReport) -> SceneReport:
@@ -539,8 +551,7 @@ def _build(src: Path, rig: Rig, animation, bind, fps, key_tol, tex_dir: Path, te
     for i, why in sorted(looks.dropped_images.items()):
         name = doc["images"][i].get("name") or f"images[{i}]"
         report.dropped.append(f"texture {name} ({why}; its material keeps its colour)")
-    if doc.get("cameras"):
-        report.dropped.append(f"{len(doc['cameras'])} camera(s)")
+    _cameras(u, stage, doc, world, f, taken, report)
     ext = doc.get("extensionsUsed") or []
     lights = [e for e in ext if "lights" in e]
     if lights:
@@ -548,10 +559,36 @@ def _build(src: Path, rig: Rig, animation, bind, fps, key_tol, tex_dir: Path, te
     if animation is not None:
         _animate(u, stage, skel, rig, animation, all_names, defaults, doc, src, bind, fps, key_tol, order,
                  jpaths, f, report)
-        n_anims = len(doc.get("animations") or [])
-        if n_anims > 1:
-            report.notes.append(f"the {n_anims} animations of {src.name} are written as one take")
     return stage
+
+
+def _cameras(u, stage, doc, world, f, taken, report) -> None:
+    """glTF cameras as UsdGeom.Camera prims at their nodes' places (apertures in tenths of a unit)."""
+    cams = doc.get("cameras") or []
+    for ni, node in enumerate(doc.get("nodes", []) or []):
+        ci = node.get("camera")
+        if not (isinstance(ci, int) and 0 <= ci < len(cams)):
+            continue
+        c = cams[ci]
+        name = prim_names(u, [node.get("name") or c.get("name") or f"camera_{ci}"], taken)[0]
+        cam = u.UsdGeom.Camera.Define(stage, f"/Rig/{name}")
+        cam.AddTransformOp().Set(_gf(u, _scaled(world[ni], f)))
+        if c.get("type") == "orthographic":
+            o = c.get("orthographic") or {}
+            cam.CreateProjectionAttr("orthographic")
+            cam.CreateHorizontalApertureAttr(float(20 * o.get("xmag", 1.0) * f))
+            cam.CreateVerticalApertureAttr(float(20 * o.get("ymag", 1.0) * f))
+            near, far = o.get("znear", 0.01), o.get("zfar", 100.0)
+        else:
+            pc = c.get("perspective") or {}
+            va = 20.955
+            cam.CreateProjectionAttr("perspective")
+            cam.CreateVerticalApertureAttr(va)
+            cam.CreateHorizontalApertureAttr(float(va * pc.get("aspectRatio", 1.0)))
+            cam.CreateFocalLengthAttr(float(0.5 * va / np.tan(0.5 * float(pc.get("yfov", 0.8)))))
+            near, far = pc.get("znear", 0.01), pc.get("zfar", 1e6)
+        cam.CreateClippingRangeAttr(u.Gf.Vec2f(float(near) * f, float(far if far is not None else 1e6) * f))
+        report.cameras.append(name)
 
 
 def _normal_offsets(u, stage, mesh_prim, pr, L):
