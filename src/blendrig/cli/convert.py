@@ -121,6 +121,11 @@ def run(args: argparse.Namespace) -> dict:
         out = edit.path
     else:
         out = save(rig, out_path)
+    from ..io.face_size import face_size_warning
+
+    size = face_size_warning(rig, Path(out).name, "--from-units (the input's units)")
+    if size:
+        note(args, size)
     result = {"output": str(out), "vertices": rig.V, "triangles": rig.M, "targets": rig.K,
               "names": list(rig.names), "units": rig.units, "source_kept": in_place,
               "file_units": "m" if to_gltf else rig.units}

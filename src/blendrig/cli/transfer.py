@@ -31,6 +31,14 @@ def register(subparsers) -> None:
             read back from there when given an existing file. --rigid-part NAME (a part name
             or START:STOP vertex range, repeatable) moves those vertices as a rigid body; --pin
             START:STOP keeps vertices still in every shape.
+
+            Units: the new rig is in the target's units and records them (a glb OUT holds
+            metres: a target in mm is scaled on write and reads back in mm). The target's
+            units are --target-units, else those its file records (a glb, .npz), else found
+            from the scale between the two faces (the registration's similarity with
+            --markers, else the ratio of their sizes): a scan 1,000 times the size of a source
+            in metres is in mm. The scale and the units chosen are reported; a new face under
+            1 cm or over 10 m across is warned about.
         """,
         examples=[
             "blendrig transfer --source ict.glb --target-neutral identity000.obj -o id0.glb --json",
@@ -53,6 +61,9 @@ def register(subparsers) -> None:
     p.add_argument("--pin", metavar="START:STOP", action="append", default=[],
                    help="target vertices that stay still in every shape")
     p.add_argument("--units", choices=("m", "cm", "mm"), help="units of the source rig when it does not say")
+    p.add_argument("--target-units", choices=("m", "cm", "mm"),
+                   help="units of the target mesh (default: the file's own, else found from its size "
+                        "against the source's: a scan in millimetres is mm)")
     p.add_argument("--report", metavar="DIR", type=output_dir,
                    help="write before/after contact sheets (PNG) into DIR")
 
@@ -104,6 +115,30 @@ def _groups(args, V: int, parts) -> list[np.ndarray]:
     return out
 
 
+_UNITS_FROM = {"flag": "--target-units", "file": "the target file's own",
+               "registration": "found from the scale; --target-units says otherwise",
+               "size": "found from the scale; --target-units says otherwise",
+               "source": "the source's; --target-units says otherwise"}
+
+
+def _target_units(args, source, pos, target_rig, registration) -> tuple[str | None, float, str]:
+    """(the target's units, the scale from the source onto it, where the units come from)."""
+    from ..transfer.register import units_from_scale
+
+    if registration is not None and np.isfinite(registration.get("scale", np.nan)):
+        scale, kind = float(registration["scale"]), "registration"
+    else:
+        a = float(np.ptp(source.neutral, axis=0).max())
+        b = float(np.ptp(np.asarray(pos, float), axis=0).max())
+        scale, kind = (b / a if a > 0 and b > 0 else 1.0), "size"
+    if args.target_units:
+        return args.target_units, scale, "flag"
+    if target_rig is not None and target_rig.units and args.target_neutral.suffix.lower() not in (".obj", ".ply"):
+        return target_rig.units, scale, "file"
+    found = units_from_scale(source.units, scale)
+    return found, scale, (kind if found != source.units else "source")
+
+
 def run(args: argparse.Namespace) -> dict:
     from ..io import load, save
     from ..rig import Part
@@ -142,7 +177,20 @@ def run(args: argparse.Namespace) -> dict:
     rig = res.rig
     if corr is not None and uvs is not None and len(uvs) == len(faces):
         rig = rig.replace(uvs=uvs)
+    units, scale, units_from = _target_units(args, source, pos, target_rig, registration)
+    rig = rig.replace(units=units)
+    if units != source.units or abs(np.log10(scale)) > np.log10(1.5) or registration is not None:
+        how = "the registration's similarity" if units_from == "registration" else "the faces' sizes"
+        note(args, f"note: the target is x{scale:.4g} the source ({how}): the new rig is in "
+                   f"{units or 'unknown units'} ({_UNITS_FROM[units_from]})"
+                   + (f"; {args.output.suffix} holds metres: scaled on write, {units} recorded"
+                      if args.output.suffix.lower() in (".glb", ".gltf") and units in ("cm", "mm") else ""))
     out = save(rig, args.output)
+    from ..io.face_size import face_size_warning
+
+    size = face_size_warning(rig, out.name, "--target-units (the target's) or --units (the source's)")
+    if size:
+        note(args, size)
     flips = sum(res.flipped_triangles.values())
     src_flips = sum(res.source_flipped.values()) if res.source_flipped else None
     if res.degenerate_triangles:
@@ -161,6 +209,7 @@ def run(args: argparse.Namespace) -> dict:
             "flipped_triangles": flips, "source_flipped_triangles": src_flips,
             "flipped_per_target": res.flipped_triangles, "degenerate_triangles": res.degenerate_triangles,
             "correspondence": None if corr_path is None else str(corr_path),
+            "units": units, "source_units": source.units, "units_from": units_from, "scale": scale,
             "registration": registration, "report": None if report is None else str(report)}
 
 

@@ -21,7 +21,7 @@ from ..errors import BlendrigError, ShapeError
 from .correspondence import MIN_MARKERS, Correspondence
 from .gradients import components
 
-__all__ = ["similarity_from_markers", "register", "correspond"]
+__all__ = ["similarity_from_markers", "register", "correspond", "units_from_scale"]
 
 # stiffness schedule (edge weight against unit data weights), stiff to loose
 STIFFNESS = (30.0, 10.0, 3.0, 1.0, 0.5)
@@ -30,6 +30,24 @@ MARKER_WEIGHT = 100.0  # "strong" constraints: markers pull a hundred times a da
 # target surface samples per triangle edge (corners, edge midpoints, centre): coarse, for the
 # nearest-triangle search only; the closest point itself is exact on those triangles
 SAMPLES = 2
+
+
+def units_from_scale(source_units: str | None, scale: float) -> str | None:
+    """The units a target is in, from the scale that maps a source in ``source_units`` onto it
+    (a registration's similarity, or the ratio of the two faces' sizes): the unit of m, cm, mm
+    whose ratio to the source's is nearest ``scale`` (in log scale), when that is within a factor
+    of 3 of it; otherwise (or when the source's units are unknown) the source's units.
+
+    >>> units_from_scale("m", 1000.0), units_from_scale("m", 1.3), units_from_scale("cm", 10.0)
+    ('mm', 'm', 'mm')
+    """
+    from ..rig import UNITS
+
+    if source_units not in UNITS or not (np.isfinite(scale) and scale > 0):
+        return source_units
+    ratios = {u: UNITS[source_units] / m for u, m in UNITS.items()}  # numbers per source number
+    best = min(ratios, key=lambda u: abs(np.log10(scale / ratios[u])))
+    return best if abs(np.log10(scale / ratios[best])) < np.log10(3.0) else source_units
 
 
 def similarity_from_markers(P, Q):
