@@ -131,8 +131,8 @@ def test_live_link_eye_angles_turn_the_eyes_they_bind(facecap, livelink_csv):
 
 def test_what_cannot_move_as_one_piece_is_said(tmp_path):
     """The avatar's head is skinned to its neck and head joints: a head turn bends it, which the
-    page cannot draw: nothing moves and the note says why. Its eyes follow one joint each: an
-    eye turn moves them, as the scene poses them."""
+    page cannot draw: it turns as one piece with its head joint and the note says so. Its eyes
+    follow one joint each: an eye turn moves them, as the scene poses them."""
     from blendrig.io.gltf_avatar import build_avatar
 
     path = build_avatar(tmp_path / "avatar.glb")
@@ -140,7 +140,9 @@ def test_what_cannot_move_as_one_piece_is_said(tmp_path):
     props = scene_props(path, rig)
     T = 4
     motion, notes = scene_motion(path, rig, props, {"HeadYaw": np.linspace(0, 0.4, T)})
-    assert motion is None and len(notes) == 1 and "Head follows a skeleton whose joints move apart" in notes[0]
+    assert len(notes) == 1 and "drawn turning as one piece: Head with joint Head" in notes[0]
+    assert "does not bend skins" in notes[0]
+    assert {o.get("name", o["kind"]) for o in motion.objects} == {"rig", "Teeth", "EyeLeft", "EyeRight", "Hair"}
     eyes = {"LeftEyeYaw": np.linspace(0, 0.3, T), "RightEyeYaw": np.linspace(0, 0.3, T),
             "LeftEyePitch": np.linspace(0, -0.2, T)}
     motion, notes = scene_motion(path, rig, props, eyes)
@@ -222,7 +224,7 @@ def test_live_head_turns_about_the_head_nodes_origin(facecap, tmp_path):
         for k in range(len(head["objects"])):
             np.testing.assert_allclose(motion.matrices[t, k, :3, :3], R, atol=1e-9)
             np.testing.assert_allclose(motion.matrices[t, k, :3, 3], o - R @ o, atol=1e-9 * np.ptp(rig.neutral))
-    # the session hands it to the page per rig; a head skinned to two joints is said instead
+    # the session hands it to the page per rig
     from blendrig.viewer import Session
 
     s = _quiet(Session, rig, "facecap", path=path, live="http://127.0.0.1:9/stream")
@@ -230,7 +232,11 @@ def test_live_head_turns_about_the_head_nodes_origin(facecap, tmp_path):
     avatar = build_avatar(tmp_path / "avatar.glb")
     arig = blendrig.load(avatar)
     got, notes = live_head(avatar, arig, scene_props(avatar, arig))
-    assert got is None and "Head follows a skeleton whose joints move apart" in notes[0]
+    # the avatar's head, skinned to its neck and head joints, turns as one piece with its head
+    # joint, and its teeth, eyes and hair with it, about the head joint
+    assert [o.get("name", "rig") for o in got["objects"]] == ["rig", "Teeth", "EyeLeft", "EyeRight", "Hair"]
+    np.testing.assert_allclose(got["pivot"], [0.0, 1.6, 0.0], atol=1e-9)
+    assert len(notes) == 1 and "Head with joint Head" in notes[0]
     assert live_head(tmp_path / "x.npz", arig, None) == (None, [])
 
 
@@ -255,3 +261,76 @@ def test_a_take_baked_into_the_glb_plays_as_the_capture_did(facecap, livelink_cs
     got, notes = scene_motion(baked, brig, _quiet(scene_props, baked, brig), back.channels)
     assert not notes and got.objects == want.objects and max(_angle(R[:3, :3]) for R in want.matrices[:, 0]) > 10
     np.testing.assert_allclose(got.matrices, want.matrices, atol=1e-6)
+
+
+def _head_joint_motion(path, channels, t):
+    """The Head joint's world motion at frame t (from rest), as the whole-scene posing moves it."""
+    from blendrig.io.gltf_nodes import world_matrices
+
+    scene = read_scene(path)
+    tracks, _ = take_tracks(scene.doc, channels)
+    head = next(i for i, n in enumerate(scene.doc["nodes"]) if n.get("name") == "Head")
+    rest = world_matrices(scene.doc["nodes"], scene.doc)[0][head]
+    now = world_matrices(posed_nodes(scene.doc, tracks, t), scene.doc)[0][head]
+    return now @ np.linalg.inv(rest)
+
+
+def test_a_skinned_avatar_off_its_bind_pose_draws_every_mesh_and_plays_head_and_eyes(tmp_path, livelink_csv):
+    """Issue 26: an avatar whose skinned meshes sit 6 mm off its skeleton's rest (its inverse bind
+    matrices do not match the joints) lost its hair, body and outfit in the viewer. Every mesh is
+    drawn, at the skin's bind pose, where the rig's own mesh is; a Live Link take's head and eye
+    angles turn the head (with its head joint), the teeth and hair with it, and the eyes."""
+    from blendrig.io.glb import read_container, write_glb
+    from blendrig.io.gltf_avatar import build_avatar
+
+    src = build_avatar(tmp_path / "a.glb")
+    doc, bufs = read_container(src)
+    hips = next(n for n in doc["nodes"] if n.get("name") == "Hips")
+    hips["translation"] = [hips["translation"][0] + 0.006] + hips["translation"][1:]
+    path = tmp_path / "off.glb"
+    write_glb(path, doc, bufs[0])
+    rig = blendrig.load(path)
+    errors = []
+    from blendrig.viewer.props import props_or_note
+
+    props = props_or_note(path, rig, "off.glb", errors)
+    assert props is not None and props.names == ["Teeth", "EyeLeft", "EyeRight", "Body", "Hair"]
+    assert len(errors) == 1 and "Head 0.006 m away" in errors[0] and "bind pose" in errors[0]
+    scene = read_scene(path)
+    for name, pos, srci in zip(props.names, props.positions, props.sources):
+        pr = scene.primitives[srci]
+        if pr.skin is not None:  # skinned: at the bind pose, its own positions
+            np.testing.assert_allclose(pos, pr.positions, atol=1e-6)
+    hair = props.positions[props.names.index("Hair")]
+    assert abs(hair[:, 1].max() - (1.68 + 0.09 * 1.06)) < 1e-4  # on the head, not 6 mm to the side
+    assert abs(0.5 * (hair[:, 0].max() + hair[:, 0].min())) < 1e-4
+    # a Live Link take of the head and eyes
+    T = 5
+    s = np.linspace(0, 1, T)
+    ch = {"HeadYaw": 0.4 * s, "HeadPitch": 0.1 * s, "HeadRoll": 0 * s,
+          "LeftEyeYaw": 0.2 * s, "LeftEyePitch": -0.1 * s, "RightEyeYaw": 0.2 * s, "RightEyePitch": -0.1 * s}
+    motion, notes = scene_motion(path, rig, props, ch)
+    assert motion is not None and any("Head with joint Head" in n for n in notes)
+    names = [o.get("name", o["kind"]) for o in motion.objects]
+    assert set(names) == {"rig", "Teeth", "EyeLeft", "EyeRight", "Hair"}  # the body stays
+    for t in range(T):
+        H = _head_joint_motion(path, ch, t)
+        np.testing.assert_allclose(motion.matrices[t, names.index("rig")], H, atol=1e-9)
+        np.testing.assert_allclose(motion.matrices[t, names.index("Hair")], H, atol=1e-9)
+    # the eyes turn by the head and by their own angles: the gaze's turn against the head's
+    from blendrig.animation.rotations import rotation_matrices
+
+    E = motion.matrices[:, names.index("EyeLeft")]
+    for t in range(T):
+        rel = np.linalg.inv(_head_joint_motion(path, ch, t)[:3, :3]) @ E[t, :3, :3]
+        want = rotation_matrices(ch["LeftEyeYaw"][t:t + 1], ch["LeftEyePitch"][t:t + 1], np.zeros(1))[0]
+        np.testing.assert_allclose(rel, want, atol=1e-6)
+    # the session sends every mesh and the motion to the page, and says both in its banner
+    from blendrig import Animation
+
+    take = Animation(np.arange(T) / 30, np.zeros((T, rig.K)), rig.names, channels=ch)
+    sess = Session(rig, "off", path=path, animation=take)
+    d = sess.describe()
+    assert d["rigs"][0]["motion"]["frames"] == T and len(d["rigs"][0]["motion"]["objects"]) == 5
+    assert [m["name"] for m in sess.main.props.describe()] == props.names
+    assert len(sess.errors) == 2 and "bind pose" in sess.errors[0] and "as one piece" in sess.errors[1]

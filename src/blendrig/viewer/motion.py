@@ -9,9 +9,10 @@ moving one gets a rigid transform per frame, in the rig's units and frame: the w
 its node at that frame times the inverse of the one at rest (for a skinned mesh, that of the
 joints it uses, when they all move as one). The page sets the matrices as the timeline plays.
 
-What cannot be drawn so is said, not guessed: a skinned mesh whose joints move apart (it bends;
-the viewer draws skins in their bind pose), or a rig whose parts move apart (one mesh, one
-transform): then nothing moves and the banner says why.
+A skinned mesh whose joints move apart bends (an avatar's head skinned to its neck and head
+joints): the page draws it as one piece turning with the joint that carries most of its weight,
+and the banner names it; a rig whose parts move apart (one mesh, one transform) does not move,
+and the banner says why.
 
 A live capture (``blendrig view --live``) streams head angles frame by frame: :func:`live_head`
 gives the page the head's pivot and the meshes that follow it, and the page turns them by each
@@ -110,6 +111,25 @@ def _delta(scene, pr, rest: np.ndarray, now: np.ndarray, tol: float) -> np.ndarr
     return first if all(_same(first, m, tol) for m in moves[1:]) else None
 
 
+def _dominant(scene, pr, rest: np.ndarray, now: np.ndarray) -> tuple[np.ndarray, str, float]:
+    """The motion of the joint carrying most of a skinned primitive's weight (the page draws a
+    mesh as one piece: a head skinned to its neck and head joints turns with its head joint),
+    that joint's name and its share of the weight."""
+    joints, _ = scene.skins[pr.skin]
+    total = np.zeros(len(joints))
+    np.add.at(total, pr.joints.ravel(), pr.joint_weights.ravel())
+    j = int(np.argmax(total))
+    node = joints[j]
+    name = scene.doc["nodes"][node].get("name") or f"nodes[{node}]"
+    return now[:, node] @ np.linalg.inv(rest[node]), str(name), float(total[j] / max(total.sum(), 1e-30))
+
+
+def _bent_note(items: list) -> str:
+    what = "; ".join(f"{name} with joint {joint} ({share:.0%} of its skin weight)" for name, joint, share in items)
+    return (f"drawn turning as one piece: {what}; the viewer does not bend skins (blendrig render poses "
+            "them exactly)")
+
+
 def _same(a: np.ndarray, b: np.ndarray, tol: float) -> bool:
     return bool(np.abs(a[..., :3, :3] - b[..., :3, :3]).max() <= SAME and np.abs(a[..., :3, 3] - b[..., :3, 3]).max() <= tol)
 
@@ -151,12 +171,14 @@ def scene_motion(path, rig: Rig, props, channels, bind=None) -> tuple[Motion | N
     own = own_meshes(scene, rig)
     parts = [pr for pr in scene.primitives if pr.mesh in own]
     deltas = [_delta(scene, pr, rest, now, tol) for pr in parts]
+    bent = []
+    for k, pr in enumerate(parts):
+        if deltas[k] is None and pr.skin is not None and pr.joints is not None:
+            deltas[k], joint, share = _dominant(scene, pr, rest, now)
+            bent.append((pr.name, joint, share))
     if any(d is None for d in deltas) or any(not _same(deltas[0], d, tol) for d in deltas[1:]):
-        bent = [pr.name for pr, d in zip(parts, deltas) if d is None]
-        why = (f"{', '.join(bent)} follow{'s' if len(bent) == 1 else ''} a skeleton whose joints move apart"
-               if bent else "its parts move apart")
-        return None, notes + [f"the take's head and eye motion is not shown: {why} (the viewer moves "
-                              "each mesh as one piece; blendrig render poses it)"]
+        return None, notes + ["the take's head and eye motion is not shown: its parts move apart (the viewer "
+                              "moves each mesh as one piece; blendrig render poses it)"]
     objects, mats = [], []
     identity = np.eye(4)
 
@@ -169,16 +191,16 @@ def scene_motion(path, rig: Rig, props, channels, bind=None) -> tuple[Motion | N
 
     keep({"kind": "rig"}, deltas[0])
     if props is not None:
-        still = []
         for j, (name, src) in enumerate(zip(props.names, props.sources)):
-            d = _delta(scene, scene.primitives[src], rest, now, tol)
-            if d is None:
-                still.append(name)
-                continue
-            keep({"kind": "prop", "index": j, "name": name}, d)
-        if still:
-            notes.append(f"{', '.join(still[:4])} drawn still: skinned to joints that move apart "
-                         "(blendrig render poses it)")
+            pr = scene.primitives[src]
+            d = _delta(scene, pr, rest, now, tol)
+            if d is None and pr.skin is not None and pr.joints is not None:
+                d, joint, share = _dominant(scene, pr, rest, now)
+                bent.append((name, joint, share))
+            if d is not None:
+                keep({"kind": "prop", "index": j, "name": name}, d)
+    if bent:
+        notes.append(_bent_note(bent))
     if not objects:
         return None, notes
     return Motion(objects, np.stack(mats, axis=1)), notes

@@ -4,9 +4,12 @@
 other meshes (facecap's eyeballs and teeth have no targets) would leave the page a head with
 empty eye sockets. :func:`scene_props` places every other primitive the way the whole-scene
 renderer does (:func:`blendrig.io.gltf_scene.load_scene` and ``pose_scene``: node world
-matrices, skinned meshes in their bind pose, meshes with other targets at the file's default
-weights), in the rig's units, and checks that the same placement puts the rig's own meshes on
-the rig's neutral: then the extra meshes sit where they belong relative to it. A take's node
+matrices, skinned meshes by their skeleton at rest, meshes with other targets at the file's
+default weights), in the rig's units, and checks that the same placement puts the rig's own
+meshes on the rig's neutral: then the extra meshes sit where they belong relative to it. A
+skeleton that rests a few mm off its skin's bind pose puts the rig's skinned meshes off the rig
+(which holds them as they are): then every mesh is placed at the bind pose instead
+(:func:`bind_pose_nodes`), and a note says so. A take's node
 motion (facecap's eye rotations and head motion) moves them rigidly frame by frame
 (:mod:`.motion`); ``sources`` says which of the scene's primitives each one is.
 """
@@ -49,6 +52,7 @@ class Props:
     images: list = field(default_factory=list)
     sources: list = field(default_factory=list)
     cache: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
 
     def layout(self) -> tuple[list, list[np.ndarray]]:
         """(per mesh {name, V, M, color, texture, layout: offsets into :meth:`data`}, the arrays)."""
@@ -163,7 +167,23 @@ def scene_props(path, rig: Rig) -> Props | None:
     # the rig's neutral is its meshes without morph weights: so are its own primitives here
     zero = {n: 0.0 for pr in scene.primitives if pr.mesh in own for n in pr.target_names}
     posed = pose_scene(scene, zero)
-    _check_placement(scene, rig, own, posed, f)
+    notes = []
+    try:
+        _check_placement(scene, rig, own, posed, f)
+    except BlendrigError as exc:
+        # a skeleton that rests off its skin's bind pose (an avatar's joints a few mm from its
+        # inverse bind matrices): the rig holds the skinned meshes as they are, at the bind pose
+        bind = bind_pose_nodes(scene)
+        if bind is None:
+            raise
+        posed = pose_scene(scene, zero, bind)
+        try:
+            _check_placement(scene, rig, own, posed, f)
+        except BlendrigError:
+            raise exc from None
+        where = str(exc.args[0]).split(": its scene places ", 1)[-1].split(";")[0]
+        notes.append(f"its skeleton at rest places {where}: every mesh is drawn at the skin's bind pose, "
+                     "as the rig holds them")
     names, colors, P, N, F, UV, TEX, SRC = [], [], [], [], [], [], [], []
     used: dict = {}
     for i, (pr, (pos, nrm)) in enumerate(zip(scene.primitives, posed)):
@@ -185,7 +205,40 @@ def scene_props(path, rig: Rig) -> Props | None:
             UV.append(None)
             TEX.append(-1)
     images = [np.ascontiguousarray(scene.images[src], dtype=np.uint8) for src in sorted(used, key=used.get)]
-    return Props(names, colors, P, N, F, UV, TEX, images, SRC)
+    return Props(names, colors, P, N, F, UV, TEX, images, SRC, notes=notes)
+
+
+def bind_pose_nodes(scene) -> list | None:
+    """A copy of the scene's nodes posed at the skin's bind pose: each joint of a skin where its
+    inverse bind matrix puts it (its world matrix the inverse of it), every other node following
+    its parent; None when the file has no skin. Skinned meshes are then their own positions, and
+    a mesh under a joint (hair on the head) moves with that joint."""
+    from ..io.gltf_nodes import local_matrix, node_parents
+
+    if not scene.skins:
+        return None
+    nodes = scene.doc.get("nodes", []) or []
+    parents = node_parents(nodes)
+    bind = {}
+    for joints, ibm in scene.skins:
+        for j, m in zip(joints, ibm):
+            bind.setdefault(j, np.linalg.inv(m))
+    world: dict = {}
+
+    def place(i: int) -> np.ndarray:
+        if i not in world:
+            p = parents.get(i)
+            world[i] = bind[i] if i in bind else (place(p) if p is not None else np.eye(4)) @ local_matrix(nodes[i])
+        return world[i]
+
+    out = []
+    for i, n in enumerate(nodes):
+        p = parents.get(i)
+        local = (np.linalg.inv(place(p)) if p is not None else np.eye(4)) @ place(i)
+        node = {k: v for k, v in n.items() if k not in ("matrix", "translation", "rotation", "scale")}
+        node["matrix"] = [float(x) for x in local.T.ravel()]
+        out.append(node)
+    return out
 
 
 def _check_placement(scene, rig: Rig, own: set, posed, f: float) -> None:
@@ -217,4 +270,7 @@ def or_note(read, path, rig: Rig, label: str, errors: list, without: str):
 
 def props_or_note(path, rig: Rig, label: str, errors: list) -> Props | None:
     """:func:`scene_props` through :func:`or_note`: the rig drawn without its other meshes."""
-    return or_note(scene_props, path, rig, label, errors, "the file's other meshes")
+    props = or_note(scene_props, path, rig, label, errors, "the file's other meshes")
+    if props is not None:
+        errors.extend(f"{label}: {n}" for n in props.notes)
+    return props
