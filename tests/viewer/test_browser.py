@@ -383,3 +383,40 @@ def test_a_live_streams_head_angles_turn_facecaps_head(browser, facecap_glb):
             finally:
                 tab.close()
             assert not small["errors"]
+
+
+def test_a_skinned_avatar_off_its_bind_pose_is_drawn_whole_and_turns(browser, tmp_path):
+    """Issue 26: an avatar whose skinned meshes sit 6 mm off its skeleton's rest: the page draws
+    its hair, body, eyes and teeth (at the bind pose, where its head is), and a take's head and
+    eye angles move them with the matrices the server computed (test_motion checks those)."""
+    from blendrig import Animation
+    from blendrig.io.glb import read_container, write_glb
+    from blendrig.io.gltf_avatar import build_avatar
+    from blendrig.viewer import Session
+
+    src = build_avatar(tmp_path / "a.glb")
+    doc, bufs = read_container(src)
+    hips = next(n for n in doc["nodes"] if n.get("name") == "Hips")
+    hips["translation"] = [hips["translation"][0] + 0.006] + hips["translation"][1:]
+    path = tmp_path / "off.glb"
+    write_glb(path, doc, bufs[0])
+    rig = blendrig.load(path)
+    T = 30
+    s = np.linspace(0, 1, T)
+    take = Animation(np.arange(T) / 30, np.zeros((T, rig.K)), rig.names,
+                     channels={"HeadYaw": 0.4 * s, "LeftEyeYaw": 0.2 * s, "RightEyeYaw": 0.2 * s})
+    for small in _open(browser, Session(rig, "off", path=path, animation=take)):
+        page, motion = small["page"], small["session"].main.motion
+        drawn = page.evaluate("blendrig.props(0)")
+        assert [p["name"] for p in drawn] == ["Teeth", "EyeLeft", "EyeRight", "Body", "Hair"]
+        names = [o.get("name", "rig") for o in motion.objects]
+        t = T - 1
+        page.locator("#scrub").evaluate("(el, v) => { el.value = v; el.dispatchEvent(new Event('input')); }", t)
+        assert page.evaluate("blendrig.frame()") == t
+        got = page.evaluate("blendrig.matrices(0)")
+        want = motion.matrices[t].transpose(0, 2, 1).reshape(len(names), 16)
+        np.testing.assert_allclose(got["rig"], want[0], atol=1e-6)
+        for k, name in enumerate(names[1:], start=1):
+            np.testing.assert_allclose(got["props"][[p["name"] for p in drawn].index(name)], want[k], atol=1e-6)
+        assert np.abs(want[0] - np.eye(4).ravel()).max() > 0.1  # the head has turned
+        assert not small["errors"]
