@@ -334,3 +334,25 @@ def test_a_skinned_avatar_off_its_bind_pose_draws_every_mesh_and_plays_head_and_
     assert d["rigs"][0]["motion"]["frames"] == T and len(d["rigs"][0]["motion"]["objects"]) == 5
     assert [m["name"] for m in sess.main.props.describe()] == props.names
     assert len(sess.errors) == 2 and "bind pose" in sess.errors[0] and "as one piece" in sess.errors[1]
+
+
+def test_eyes_turned_once_in_the_page(tmp_path):
+    """Eye meshes with eye-look shapes that turn them (23°): the page morphs the rig's meshes
+    only, so where the eyes are other meshes of the file, their joints turn them (once) and the
+    banner says so; the take's weights then leave them still."""
+    from blendrig.io.gltf_avatar import build_avatar
+
+    path = build_avatar(tmp_path / "rpm.glb", eye_look=23.0)
+    rig = blendrig.load(path)
+    props = scene_props(path, rig)
+    T = 3
+    ch = {"LeftEyeYaw": np.linspace(0, 0.3, T), "RightEyeYaw": np.linspace(0, 0.3, T)}
+    motion, notes = scene_motion(path, rig, props, ch)
+    assert notes == ["the eyes turn by their joints here: the page draws EyeLeft, EyeRight without their "
+                     "eye-look shapes"]
+    assert [o["name"] for o in motion.objects] == ["EyeLeft", "EyeRight"]
+    R = motion.matrices[-1, 0, :3, :3]
+    assert abs(np.degrees(np.arccos((np.trace(R) - 1) / 2)) - np.degrees(0.3)) < 1e-6  # once
+    # told the shapes turn them: the joints stay
+    motion, notes = scene_motion(path, rig, props, ch, {"eyes": "shapes"})
+    assert motion is None and all("eye-look shapes already turn" in n for n in notes) and len(notes) == 2

@@ -134,6 +134,25 @@ def _same(a: np.ndarray, b: np.ndarray, tol: float) -> bool:
     return bool(np.abs(a[..., :3, :3] - b[..., :3, :3]).max() <= SAME and np.abs(a[..., :3, 3] - b[..., :3, 3]).max() <= tol)
 
 
+def _eyes_here(scene, rig: Rig, path, bind, channels):
+    """The page morphs the rig's own meshes only (the file's other meshes are drawn at its default
+    weights): eye meshes turned by eye-look shapes that are not the rig's are turned by their
+    eye joints here (once, as in ``blendrig eval``), unless ``bind`` says how (``eyes=...``)."""
+    from ..animation.rotations import motion_groups
+    from ..io.gltf_motion import eye_shape_targets
+
+    if (bind or {}).get("eyes") or not {"LeftEye", "RightEye"} & set(motion_groups(channels)):
+        return bind, None
+    shaped = eye_shape_targets(path)
+    own = own_meshes(scene, rig)
+    still = sorted(mi for mi in shaped if mi not in own)
+    if not still:
+        return bind, None
+    names = ", ".join(str((scene.doc.get("meshes") or [])[mi].get("name") or f"meshes[{mi}]") for mi in still)
+    return ({**dict(bind or {}), "eyes": "both"},
+            f"the eyes turn by their joints here: the page draws {names} without their eye-look shapes")
+
+
 def scene_motion(path, rig: Rig, props, channels, bind=None) -> tuple[Motion | None, list[str]]:
     """The node motion that ``channels`` (an animation's extra channels, (T,) each, at its
     frames) give the rig of glTF file ``path`` and its other meshes ``props`` (:class:`.props.Props`
@@ -162,7 +181,9 @@ def scene_motion(path, rig: Rig, props, channels, bind=None) -> tuple[Motion | N
         raise BlendrigError(f"channels must all have one length (a value per frame); got lengths {sorted(lengths)}")
     T = lengths.pop()
     scene = read_scene(path)
+    bind, eye_note = _eyes_here(scene, rig, path, bind, channels)
     tracks, notes = take_tracks(scene.doc, channels, bind, path)
+    notes = ([eye_note] if eye_note else []) + notes
     if not tracks or T == 0:
         return None, notes
     rest, now = _worlds(scene.doc, tracks, T)
