@@ -93,7 +93,7 @@ def test_eval_turns_the_eyes_once(rpm, tmp_path, cli):
     take, truth = _take(tmp_path)
     code, _, err = cli("eval", rpm, take, "-o", tmp_path / "out.glb")
     assert code == 0, err
-    assert "eye-look shapes already turn the eye mesh EyeLeft" in err and "--bind eyes=joints" in err
+    assert "eye-look shapes already turn the eye meshes EyeLeft, EyeRight" in err and "--bind eyes=joints" in err
     assert len(err.strip().splitlines()) == 1
     turns = _eye_turns(tmp_path / "out.glb")
     assert np.abs(turns - truth[:, None]).max() < 2.0, (turns, truth)

@@ -355,4 +355,7 @@ def test_eyes_turned_once_in_the_page(tmp_path):
     assert abs(np.degrees(np.arccos((np.trace(R) - 1) / 2)) - np.degrees(0.3)) < 1e-6  # once
     # told the shapes turn them: the joints stay
     motion, notes = scene_motion(path, rig, props, ch, {"eyes": "shapes"})
-    assert motion is None and all("eye-look shapes already turn" in n for n in notes) and len(notes) == 2
+    assert motion is None and notes == [
+        "LeftEye, RightEye motion not shown: the eye-look shapes already turn the eye meshes EyeLeft, EyeRight "
+        "(up to 23° at full weight): the eyes turn by the shapes, their eye nodes are not turned as well "
+        "(--bind eyes=joints turns the joints instead)"]

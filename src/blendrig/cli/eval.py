@@ -122,7 +122,15 @@ def report_motion(notes: list, motion) -> dict:
     dict."""
     for g, (node, how) in motion.bound.items():
         notes.append(f"{g} motion drives node {node!r} ({how})")
+    shaped = [g for g, why in motion.unbound.items() if why.startswith("its eye-look shapes")]
+    if len(shaped) == 2:  # both eyes turn by their shapes: one note
+        meshes = ", ".join(motion.unbound[g].split("the eye mesh ", 1)[-1].split(" (", 1)[0] for g in shaped)
+        notes.append(f"LeftEye, RightEye motion not written: the eye-look shapes already turn the eye meshes {meshes}: "
+                     "the eyes turn by the shapes, the eye joints are not turned as well (--bind eyes=joints turns "
+                     "the joints instead)")
     for g, why in motion.unbound.items():
+        if g in shaped and len(shaped) == 2:
+            continue
         notes.append(f"{g} motion not written: {why}" + ("" if "--bind" in why else f" (name the node with --bind {g}=NODE)"))
     if motion.followers:
         notes.append(f"also animated by target name: {', '.join(motion.followers)}")

@@ -459,6 +459,15 @@ def take_tracks(doc: dict, channels: Mapping[str, np.ndarray], bind: Mapping[str
     groups = motion_groups(channels)
     if groups:
         bound, unbound = bind_parts(doc, list(groups), bind, path)
+        shaped = [g for g, why in unbound.items() if why.startswith("its eye-look shapes")]
+        if len(shaped) == 2:  # one line for both eyes
+            turns = eye_shape_turns(path)
+            meshes = ", ".join(sorted({m for g in shaped for m, _, _ in turns.get(g, [])}))
+            deg = max((d for g in shaped for _, _, d in turns.get(g, [])), default=0.0)
+            notes.append(f"LeftEye, RightEye motion not shown: the eye-look shapes already turn the eye meshes "
+                         f"{meshes} (up to {deg:.0f}° at full weight): the eyes turn by the shapes, their eye "
+                         "nodes are not turned as well (--bind eyes=joints turns the joints instead)")
+            unbound = {g: w for g, w in unbound.items() if g not in shaped}
         notes += [f"{g} motion not shown: {why}" for g, why in unbound.items()]
         tracks.update(node_tracks(doc, bound, channels))
     return tracks, notes
