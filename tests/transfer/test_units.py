@@ -92,3 +92,16 @@ def test_face_size_warning():
     assert "250 m across" in face_size_warning(rig.scaled(1000.0), "f", "--units")
     assert "2.5 mm across" in face_size_warning(rig.scaled(0.01), "f", "--units")
     assert face_size_warning(rig.scaled(1000.0).replace(units="mm"), "f", "--x") is None
+
+
+def test_eval_and_convert_warn_of_a_face_out_of_size(tmp_path, cli):
+    src, _ = _source(tmp_path)
+    big = save(src.scaled(1000.0), tmp_path / "big.npz")  # millimetre numbers called metres
+    (tmp_path / "t.csv").write_text("time,jawOpen\n0,0\n0.1,1\n")
+    code, _, err = cli("eval", big, tmp_path / "t.csv", "-o", tmp_path / "o.npz")
+    lines = [l for l in err.splitlines() if "across" in l]  # noqa: E741
+    assert code == 0 and len(lines) == 1 and "250 m across (units m)" in lines[0] and "--from-units" in lines[0]
+    code, _, err = cli("convert", big, tmp_path / "o.glb")
+    assert code == 0 and "250 m across" in err and "--from-units" in err
+    code, _, err = cli("convert", big, tmp_path / "ok.glb", "--from-units", "mm")
+    assert code == 0 and "across" not in err

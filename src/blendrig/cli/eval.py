@@ -203,6 +203,11 @@ def run(args: argparse.Namespace) -> dict:
                             ".npz or a folder")
     if notes:
         note(args, "note: " + "; ".join(notes))
+    from ..io.face_size import face_size_warning
+
+    size = face_size_warning(rig, out.name, "the rig's units (blendrig convert RIG FIXED --from-units mm|cm|m)")
+    if size:
+        note(args, size)
     duration = float(times[-1] - times[0]) if len(times) else 0.0
     emit(args, f"wrote {out} ({kind}): {len(times)} frames over {duration:.2f} s")
     return {"output": str(out), "frames": int(len(times)), "duration": duration,
