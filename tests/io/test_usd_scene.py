@@ -318,3 +318,22 @@ def test_simplify_retarget_and_capture_write_the_scene(avatar, tmp_path, cli):
     anim = UsdSkel.Animation(stage.GetPrimAtPath("/Rig/Skel/Anim"))
     assert [str(j).rsplit("/", 1)[-1] for j in anim.GetJointsAttr().Get()] == ["Head"]
     assert _meshes(tmp_path / "c.usda") == sorted(AVATAR_MESHES)
+
+
+def test_convert_renames_every_mesh_and_scales_units(avatar, tmp_path, cli):
+    """--names renames the targets of the meshes outside the rig too (the teeth's jawOpen follows
+    the rig's), and --units cm scales the whole scene (joints, meshes) with metersPerUnit 0.01."""
+    code, _, err = cli("convert", avatar, tmp_path / "n.usda", "--names", "livelink")
+    assert code == 0, err
+    stage = Usd.Stage.Open(str(tmp_path / "n.usda"))
+    teeth = UsdSkel.BindingAPI(stage.GetPrimAtPath("/Rig/Teeth"))
+    assert list(teeth.GetBlendShapesAttr().Get()) == ["JawOpen"]
+    code, _, err = cli("convert", avatar, tmp_path / "cm.usdc", "--units", "cm")
+    assert code == 0, err
+    assert UsdGeom.GetStageMetersPerUnit(Usd.Stage.Open(str(tmp_path / "cm.usdc"))) == 0.01
+    take = read_animation(avatar)
+    for i in range(take.T):
+        U = usd_pose(tmp_path / "cm.usdc", float(i) * 2)
+        B = blendrig_pose(avatar, take.names, take.weights, take.channels, i)
+        for k in B:
+            assert np.abs(U[k] - 100 * B[k]).max() < 1e-3  # cm

@@ -352,6 +352,10 @@ def write_usd_scene(source, path, *, rig: Rig | None = None, animation=None, bin
     own_take = animation is None
     if own_take:
         animation = read_animation_or_none(src)
+        if animation is not None and renames:  # the file's take, under the rig's new names
+            import dataclasses
+
+            animation = dataclasses.replace(animation, names=tuple(renames.get(n, n) for n in animation.names))
     report = SceneReport(p)
     if renames is not None and not isinstance(renames, dict):
         raise BlendrigError(f"renames must map old target names to new ones; got {type(renames).__name__}")
