@@ -332,8 +332,9 @@ def test_convert_renames_every_mesh_and_scales_units(avatar, tmp_path, cli):
     assert code == 0, err
     assert UsdGeom.GetStageMetersPerUnit(Usd.Stage.Open(str(tmp_path / "cm.usdc"))) == 0.01
     take = read_animation(avatar)
+    rate = Usd.Stage.Open(str(tmp_path / "cm.usdc")).GetTimeCodesPerSecond()
     for i in range(take.T):
-        U = usd_pose(tmp_path / "cm.usdc", float(i) * 2)
+        U = usd_pose(tmp_path / "cm.usdc", float(take.times[i]) * rate)
         B = blendrig_pose(avatar, take.names, take.weights, take.channels, i)
         for k in B:
             assert np.abs(U[k] - 100 * B[k]).max() < 1e-3  # cm
