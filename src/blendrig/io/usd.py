@@ -24,6 +24,9 @@ back with unknown units), ``timeCodesPerSecond`` (the animation's key rate).
 What USD has no place for — combinations, limits, mute flags, default weights, masks, polygon
 flags, the rig's metadata — lies in ``customData`` under ``blendrig``, as one JSON string (USD
 dictionaries cannot hold lists of dictionaries) and float arrays (masks).
+
+A whole glTF scene (every mesh, materials and textures, skeleton and skin weights, a take with
+joint motion) is written by :func:`blendrig.io.usd_scene.write_usd_scene` in the same layout.
 """
 
 from __future__ import annotations
