@@ -129,3 +129,28 @@ def test_bad_eye_mode_is_named(rpm):
     doc, _ = read_container(rpm)
     with pytest.raises(BlendrigError, match="eyes=sideways.*auto, shapes, joints, both"):
         bind_parts(doc, ["LeftEye"], {"eyes": "sideways"}, rpm)
+
+
+def test_render_poses_the_eyes_once_in_every_mode(rpm, tmp_path):
+    """blendrig render's path (take_tracks, then posing the scene): the eye's turn is the take's
+    in auto and joints mode (the shapes held at 0 there), twice in both."""
+    from blendrig.io.gltf_motion import hold_eye_shapes, take_tracks
+    from blendrig.io.csv import read_weights_csv
+
+    take_path, truth = _take(tmp_path)
+    take = read_weights_csv(take_path)
+    from blendrig.names import canonical
+
+    weights = {canonical(n) or n: take.weights[:, k] for k, n in enumerate(take.names)}
+    for mode, factor in (("auto", 1.0), ("joints", 1.0), ("both", 2.0)):
+        scene = load_scene(rpm, images=False)
+        bind = {"eyes": mode}
+        tracks, _ = take_tracks(scene.doc, take.channels, bind, rpm)
+        hold_eye_shapes(scene, bind, rpm, take.channels)
+        rest = pose_scene(scene, {})
+        i = next(j for j, pr in enumerate(scene.primitives) if pr.name == "EyeLeft")
+        for t in (2, 4, 5):
+            posed = pose_scene(scene, {n: float(v[t]) for n, v in weights.items()},
+                               posed_nodes(scene.doc, tracks, t) if tracks else None)
+            turn = _rigid_turn(rest[i][0], posed[i][0] - rest[i][0])
+            assert abs(turn - factor * truth[t]) < 2.0 * factor, (mode, t, turn, truth[t])

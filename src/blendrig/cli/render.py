@@ -193,6 +193,9 @@ def render_gltf(args, rig, weights: np.ndarray, titles, channels: dict | None, f
             raise UserError("--bind needs --weights with head or eye channels to show")
         # the take's own node motion (a glb's) and a capture's head and eyes (Live Link's)
         tracks, notes = take_tracks(scene.doc, picked, parse_bind(args.bind), args.rig)
+        from ..io.gltf_motion import hold_eye_shapes  # --bind eyes=joints: the joints turn the eyes
+
+        hold_eye_shapes(scene, parse_bind(args.bind), args.rig, picked)
         for line in notes:
             note(args, f"note: {line}")
         if tracks:

@@ -35,7 +35,7 @@ from ..errors import BlendrigError
 from .gltf_nodes import local_matrix, node_parents, world_matrices
 
 __all__ = ["Binding", "bind_parts", "node_tracks", "file_tracks", "take_tracks", "write_tracks", "posed_nodes",
-           "face_nodes", "eye_shape_turns", "eye_shape_targets", "eye_mode", "EYE_MODES", "EYE_TURN_MIN"]
+           "face_nodes", "eye_shape_turns", "eye_shape_targets", "eye_mode", "hold_eye_shapes", "EYE_MODES", "EYE_TURN_MIN"]
 
 #: How a take's eye motion turns the eyes (``--bind eyes=MODE``): "auto" (the eye-look shapes
 #: when they turn the eye meshes, else the eye joints), "shapes", "joints" (the eye joints turn,
@@ -289,6 +289,28 @@ def _turn_records(p, key) -> dict[str, list]:
     if len(_TURNS) > 16:
         _TURNS.clear()
     _TURNS[key] = out
+    return out
+
+
+def hold_eye_shapes(scene, bind, path, channels) -> list[str]:
+    """With ``--bind eyes=joints`` the eye joints turn the eyes: the eye-look targets that turn the
+    eye meshes of a loaded scene (:func:`blendrig.io.gltf_scene.load_scene`) are zeroed in it, so
+    that posing it turns the eyes once, when ``channels`` turn an eye. Returns the meshes held
+    (empty in any other mode)."""
+    if eye_mode(bind) != "joints" or path is None or not {"LeftEye", "RightEye"} & set(motion_groups(channels)):
+        return []
+    held = eye_shape_targets(path)
+    out = []
+    for pr in scene.primitives:
+        names = held.get(pr.mesh)
+        if not names:
+            continue
+        for k, n in enumerate(pr.target_names):
+            if n in names and k < pr.targets.shape[0]:
+                pr.targets[k] = 0.0
+                if pr.normal_targets is not None:
+                    pr.normal_targets[k] = 0.0
+        out.append(pr.name)
     return out
 
 
