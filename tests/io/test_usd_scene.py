@@ -338,3 +338,38 @@ def test_convert_renames_every_mesh_and_scales_units(avatar, tmp_path, cli):
         B = blendrig_pose(avatar, take.names, take.weights, take.channels, i)
         for k in B:
             assert np.abs(U[k] - 100 * B[k]).max() < 1e-3  # cm
+
+
+def test_eyes_turn_once_in_usd(tmp_path, cli):
+    """An avatar whose eye-look shapes turn its eyes 23°: in USD (eval -o take.usda) its eyes turn
+    by the shapes alone (the eye joints are not animated); with --bind eyes=joints the joints turn
+    and the eye meshes hold no eye-look shapes. UsdSkel's posing is blendrig's either way."""
+    from blendrig.io.csv import write_weights_csv
+    from blendrig.io.gltf_motion import _rigid_turn
+
+    glb = build_avatar(tmp_path / "rpm.glb", eye_look=23.0)
+    T = 4
+    yaw = np.radians(np.array([0, 8, 15, 20]))
+    a = np.radians(23.0)
+    ch = {"LeftEyeYaw": yaw, "RightEyeYaw": yaw, "LeftEyePitch": 0 * yaw, "RightEyePitch": 0 * yaw}
+    take = Animation(np.arange(T) / 30, np.stack([yaw / a, yaw / a], 1), ("eyeLookInLeft", "eyeLookOutRight"),
+                     channels=ch)
+    csv = write_weights_csv(take, tmp_path / "take.csv", style="livelink")
+    truth = np.degrees(yaw)
+    for mode, joints in ((None, []), ("joints", ["LeftEye", "RightEye"])):
+        out = tmp_path / f"{mode}.usda"
+        code, _, err = cli("eval", glb, csv, "-o", out, *(["--bind", f"eyes={mode}"] if mode else []))
+        assert code == 0, err
+        stage = Usd.Stage.Open(str(out))
+        anim = UsdSkel.Animation(stage.GetPrimAtPath("/Rig/Skel/Anim"))
+        got = sorted(str(j).rsplit("/", 1)[-1] for j in (anim.GetJointsAttr().Get() or []))
+        assert got == joints
+        rate = stage.GetTimeCodesPerSecond()
+        from blendrig.io.usd import read_usd_animation
+
+        times = read_usd_animation(out).times
+        rest = usd_pose(out, float(times[0]) * rate)
+        for t in range(T):
+            P = usd_pose(out, float(times[t]) * rate)
+            turn = _rigid_turn(rest["EyeLeft"], P["EyeLeft"] - rest["EyeLeft"]) or 0.0
+            assert abs(turn - truth[t]) < 2.0, (mode, t, turn, truth[t])

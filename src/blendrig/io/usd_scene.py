@@ -466,6 +466,7 @@ def _build(src: Path, rig: Rig, animation, bind, fps, key_tol, tex_dir: Path, te
     shapes = [(n, 1 + k, by_target.get(n, [])) for k, n in enumerate(rig.names)]
     shapes += [(c.name, 1 + K + B + j, []) for j, c in enumerate(rig.combinations)]
     matched = _rig_parts(scene, rig)
+    prim_of: list[tuple[str, int]] = []  # (mesh prim path, glTF mesh index)
     used = {id(pr) for pr in matched.values() if pr is not None}
     part_prims = prim_names(u, [pt.name for pt in rig.parts], taken)
     all_names: list[str] = list(rig.names) + [c.name for c in rig.combinations]
@@ -476,6 +477,8 @@ def _build(src: Path, rig: Rig, animation, bind, fps, key_tol, tex_dir: Path, te
         mp = stage.GetPrimAtPath(mpath)
         pr = matched[part.name]
         report.meshes.append(part.name)
+        if pr is not None:
+            prim_of.append((mpath, pr.mesh))
         if pr is None:
             report.dropped.append(f"the skin and normals of {part.name} (its vertices are blendrig's own welded "
                                   "set, not the primitive's)")
@@ -548,7 +551,9 @@ def _build(src: Path, rig: Rig, animation, bind, fps, key_tol, tex_dir: Path, te
             b.CreateBlendShapeTargetsRel().SetTargets(targets)
         material(mesh.GetPrim(), pr)
         report.meshes.append(pr.name)
+        prim_of.append((mpath, pr.mesh))
 
+    _hold_eye_shapes(u, stage, src, bind, animation, prim_of, report)
     doc_json = _rig_document(rig, [f"/Rig/{x}" for x in part_prims])
     doc_json["scene"] = {"source": src.name, "meshes": report.meshes}
     root.GetPrim().SetCustomData({"blendrig": {"json": json.dumps(doc_json)}})
@@ -593,6 +598,34 @@ def _cameras(u, stage, doc, world, f, taken, report) -> None:
             near, far = pc.get("znear", 0.01), pc.get("zfar", 1e6)
         cam.CreateClippingRangeAttr(u.Gf.Vec2f(float(near) * f, float(far if far is not None else 1e6) * f))
         report.cameras.append(name)
+
+
+def _hold_eye_shapes(u, stage, src, bind, animation, prim_of, report) -> None:
+    """``--bind eyes=joints``: the eye joints turn the eyes, so the eye meshes lose the eye-look
+    shapes that turn them too (the take's weights drive the face's own eye-look shapes still)."""
+    from ..animation.rotations import motion_groups
+    from .gltf_motion import eye_mode, eye_shape_targets
+
+    if animation is None or eye_mode(bind) != "joints":
+        return
+    if not {"LeftEye", "RightEye"} & set(motion_groups(animation.channels)):
+        return
+    held = eye_shape_targets(src)
+    for mpath, mi in prim_of:
+        names = held.get(mi)
+        if not names:
+            continue
+        b = u.UsdSkel.BindingAPI(stage.GetPrimAtPath(mpath))
+        shapes = [str(n) for n in (b.GetBlendShapesAttr().Get() or [])]
+        targets = list(b.GetBlendShapeTargetsRel().GetTargets())
+        keep = [k for k, n in enumerate(shapes) if n not in names]
+        for k in range(len(shapes)):
+            if k not in keep:
+                stage.RemovePrim(targets[k])
+        b.GetBlendShapesAttr().Set([shapes[k] for k in keep])
+        b.GetBlendShapeTargetsRel().SetTargets([targets[k] for k in keep])
+        report.notes.append(f"{mpath.rsplit('/', 1)[-1]}: its eye-look shapes are left out (--bind eyes=joints: "
+                            "the eye joint turns it)")
 
 
 def _normal_offsets(u, stage, mesh_prim, pr, L):
