@@ -249,7 +249,7 @@ def test_facecap_every_mesh_and_ktx2_named(facecap_glb, tmp_path, cli):
     out = tmp_path / "fc.usdc"
     code, _, err = cli("convert", facecap_glb, out)
     assert code == 0, err
-    lines = [l for l in err.splitlines() if "not written" in l]  # noqa: E741
+    lines = [line for line in err.splitlines() if "not written" in line]
     assert len(lines) == 1 and "KTX2" in lines[0]
     stage = Usd.Stage.Open(str(out))
     assert sorted(p.GetName() for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)) == ["eyeLeft", "eyeRight", "head", "teeth"]

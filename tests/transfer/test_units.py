@@ -44,7 +44,7 @@ def test_units_from_scale(scale, units):
 
 
 def test_a_millimetre_scan_with_markers_reads_back_its_true_size(tmp_path, cli):
-    src, path = _source(tmp_path)
+    _, path = _source(tmp_path)
     tpos, tfaces = _grid(9, size=SIZE)
     a = 0.4
     R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
@@ -81,7 +81,7 @@ def test_same_topology_in_mm_and_a_forced_unit_warns(tmp_path, cli):
     res, err = _run(cli, "transfer", "--source", path, "--target-neutral", tmp_path / "mm.obj",
                     "-o", tmp_path / "m.glb", "--target-units", "m")
     assert res["units"] == "m" and res["units_from"] == "flag"
-    lines = [l for l in err.splitlines() if "across" in l]  # noqa: E741
+    lines = [line for line in err.splitlines() if "across" in line]
     assert len(lines) == 1 and "250 m across" in lines[0] and "--target-units" in lines[0]
 
 
@@ -99,7 +99,7 @@ def test_eval_and_convert_warn_of_a_face_out_of_size(tmp_path, cli):
     big = save(src.scaled(1000.0), tmp_path / "big.npz")  # millimetre numbers called metres
     (tmp_path / "t.csv").write_text("time,jawOpen\n0,0\n0.1,1\n")
     code, _, err = cli("eval", big, tmp_path / "t.csv", "-o", tmp_path / "o.npz")
-    lines = [l for l in err.splitlines() if "across" in l]  # noqa: E741
+    lines = [line for line in err.splitlines() if "across" in line]
     assert code == 0 and len(lines) == 1 and "250 m across (units m)" in lines[0] and "--from-units" in lines[0]
     code, _, err = cli("convert", big, tmp_path / "o.glb")
     assert code == 0 and "250 m across" in err and "--from-units" in err

@@ -239,7 +239,27 @@ def _read_mesh(u, stage, p, prim, R, scale, label) -> dict:
         masks[str(k)] = m
     return {"label": str(data.get("part") or label), "positions": positions, "faces": idx[corners],
             "uvs": _uvs(p, where, prim, u, idx, corners, V), "poly": poly, "shapes": shapes, "masks": masks,
-            "skinned": skinned, "skel": skel}
+            "skinned": skinned and not _rigid_at_rest(u, b, skel), "skel": skel}
+
+
+def _rigid_at_rest(u, binding, skel) -> bool:
+    """A mesh bound rigidly (one influence per point) to joints whose bind transforms are their
+    rest transforms: its bind pose is the rest pose (nothing to warn about)."""
+    if binding.GetJointIndicesPrimvar().GetElementSize() != 1:
+        return False
+    s = u.UsdSkel.Skeleton(skel)
+    bind = s.GetBindTransformsAttr().Get()
+    if not bind:
+        return False
+    cache = u.UsdSkel.Cache()
+    q = cache.GetSkelQuery(s)
+    if not q:
+        return False
+    rest = q.ComputeJointSkelTransforms(u.Usd.TimeCode.Default(), True)
+    if rest is None or len(rest) != len(bind):
+        return False
+    idx = {int(i) for i in (binding.GetJointIndicesPrimvar().Get() or [])}
+    return all(0 <= i < len(bind) and np.allclose(_matrix(bind[i]), _matrix(rest[i]), atol=1e-6) for i in idx)
 
 
 def _units(u, stage, p, doc):
