@@ -373,3 +373,26 @@ def test_eyes_turn_once_in_usd(tmp_path, cli):
             P = usd_pose(out, float(times[t]) * rate)
             turn = _rigid_turn(rest["EyeLeft"], P["EyeLeft"] - rest["EyeLeft"]) or 0.0
             assert abs(turn - truth[t]) < 2.0, (mode, t, turn, truth[t])
+
+
+def test_what_usd_does_not_hold_is_named_in_one_line(tmp_path, cli):
+    """Vertex colours, a second UV set and a WebP texture have no place here: one stderr line
+    names each, with the mesh or material they belong to."""
+    from blendrig.io.glb import read_container, write_glb
+
+    src = build_avatar(tmp_path / "a.glb")
+    doc, bufs = read_container(src)
+    body = next(m for m in doc["meshes"] if m["name"] == "Body")["primitives"][0]
+    body["attributes"]["COLOR_0"] = body["attributes"]["NORMAL"]
+    body["attributes"]["TEXCOORD_1"] = body["attributes"]["TEXCOORD_0"]
+    doc["images"][1]["mimeType"] = "image/webp"  # the skin's texture
+    path = tmp_path / "odd.glb"
+    write_glb(path, doc, bufs[0])
+    code, _, err = cli("convert", path, tmp_path / "odd.usdc")
+    assert code == 0, err
+    lines = [line for line in err.splitlines() if "not written" in line]
+    assert len(lines) == 1
+    for part in ("vertex colours (COLOR_0) of Body", "a second UV set (TEXCOORD_1) of Body",
+                 "texture skin (a WebP image; its material keeps its colour)"):
+        assert part in lines[0], lines[0]
+    assert not (tmp_path / "odd_textures" / "skin.jpg").exists() and (tmp_path / "odd_textures" / "iris.png").exists()

@@ -561,6 +561,7 @@ def _build(src: Path, rig: Rig, animation, bind, fps, key_tol, tex_dir: Path, te
         name = doc["images"][i].get("name") or f"images[{i}]"
         report.dropped.append(f"texture {name} ({why}; its material keeps its colour)")
     _cameras(u, stage, doc, world, f, taken, report)
+    _unkept_attributes(doc, report)
     ext = doc.get("extensionsUsed") or []
     lights = [e for e in ext if "lights" in e]
     if lights:
@@ -569,6 +570,25 @@ def _build(src: Path, rig: Rig, animation, bind, fps, key_tol, tex_dir: Path, te
         _animate(u, stage, skel, rig, animation, all_names, defaults, doc, src, bind, fps, key_tol, order,
                  jpaths, f, report)
     return stage
+
+
+def _unkept_attributes(doc, report) -> None:
+    """Name the vertex attributes no mesh here carries over: vertex colours, a second UV set,
+    skin influences past the fourth."""
+    what: dict[str, list] = {}
+    for mi, m in enumerate(doc.get("meshes") or []):
+        label = m.get("name") or f"meshes[{mi}]"
+        for prim in m.get("primitives") or []:
+            for key in (prim.get("attributes") or {}):
+                if key.startswith(("COLOR_", "JOINTS_", "WEIGHTS_")) and not key.endswith("_0") \
+                        or key.startswith("COLOR_") or (key.startswith("TEXCOORD_") and key != "TEXCOORD_0"):
+                    what.setdefault(key, [])
+                    if label not in what[key]:
+                        what[key].append(label)
+    for key, meshes in sorted(what.items()):
+        kind = ("vertex colours" if key.startswith("COLOR_") else "skin influences past the fourth"
+                if key.startswith(("JOINTS_", "WEIGHTS_")) else "a second UV set")
+        report.dropped.append(f"{kind} ({key}) of {', '.join(meshes[:3])}{' ...' if len(meshes) > 3 else ''}")
 
 
 def _cameras(u, stage, doc, world, f, taken, report) -> None:
