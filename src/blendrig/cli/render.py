@@ -195,7 +195,10 @@ def render_gltf(args, rig, weights: np.ndarray, titles, channels: dict | None, f
         tracks, notes = take_tracks(scene.doc, picked, parse_bind(args.bind), args.rig)
         from ..io.gltf_motion import hold_eye_shapes  # --bind eyes=joints: the joints turn the eyes
 
-        hold_eye_shapes(scene, parse_bind(args.bind), args.rig, picked)
+        held = hold_eye_shapes(scene, parse_bind(args.bind), args.rig, picked)
+        if held:
+            note(args, f"note: the eye joints turn the eyes (--bind eyes=joints): the eye-look shapes of "
+                       f"{', '.join(held)} are held at 0")
         for line in notes:
             note(args, f"note: {line}")
         if tracks:
