@@ -13,8 +13,11 @@ SMALLEST, LARGEST = 0.01, 10.0
 
 def face_across(rig) -> float:
     """The rig's largest extent (bounding box) in metres (a rig of unknown units: as metres)."""
-    from ..rig import UNITS
+    from ..errors import BlendrigError
+    from ..rig import UNITS, Rig
 
+    if not isinstance(rig, Rig):
+        raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
     ext = float(np.ptp(np.asarray(rig.neutral, dtype=np.float64), axis=0).max()) if rig.V else 0.0
     return ext * UNITS.get(rig.units, 1.0)
 
