@@ -89,8 +89,16 @@ def test_eye_look_shapes_are_measured(rpm, facecap_glb):
     assert eye_shape_turns(facecap_glb) == {}  # facecap's eyes have no shapes: its eye nodes turn them
 
 
-def test_eval_turns_the_eyes_once(rpm, tmp_path, cli):
+@pytest.fixture(scope="module")
+def rpm_shared(tmp_path_factory):
+    """Ready Player Me's layout: the eye meshes carry every target of the face (the rig's parts)."""
+    return build_avatar(tmp_path_factory.mktemp("eyes") / "rpm2.glb", eye_look=FULL, shared_eye_targets=True)
+
+
+@pytest.mark.parametrize("layout", ["own", "shared"])
+def test_eval_turns_the_eyes_once(rpm, rpm_shared, tmp_path, cli, layout):
     take, truth = _take(tmp_path)
+    rpm = rpm if layout == "own" else rpm_shared
     code, _, err = cli("eval", rpm, take, "-o", tmp_path / "out.glb")
     assert code == 0, err
     assert "eye-look shapes already turn the eye meshes EyeLeft, EyeRight" in err and "--bind eyes=joints" in err

@@ -340,14 +340,15 @@ def test_convert_renames_every_mesh_and_scales_units(avatar, tmp_path, cli):
             assert np.abs(U[k] - 100 * B[k]).max() < 1e-3  # cm
 
 
-def test_eyes_turn_once_in_usd(tmp_path, cli):
+@pytest.mark.parametrize("shared", [False, True])
+def test_eyes_turn_once_in_usd(tmp_path, cli, shared):
     """An avatar whose eye-look shapes turn its eyes 23°: in USD (eval -o take.usda) its eyes turn
     by the shapes alone (the eye joints are not animated); with --bind eyes=joints the joints turn
     and the eye meshes hold no eye-look shapes. UsdSkel's posing is blendrig's either way."""
     from blendrig.io.csv import write_weights_csv
     from blendrig.io.gltf_motion import _rigid_turn
 
-    glb = build_avatar(tmp_path / "rpm.glb", eye_look=23.0)
+    glb = build_avatar(tmp_path / "rpm.glb", eye_look=23.0, shared_eye_targets=shared)
     T = 4
     yaw = np.radians(np.array([0, 8, 15, 20]))
     a = np.radians(23.0)

@@ -359,3 +359,24 @@ def test_eyes_turned_once_in_the_page(tmp_path):
         "LeftEye, RightEye motion not shown: the eye-look shapes already turn the eye meshes EyeLeft, EyeRight "
         "(up to 23° at full weight): the eyes turn by the shapes, their eye nodes are not turned as well "
         "(--bind eyes=joints turns the joints instead)"]
+
+
+def test_eyes_as_rig_parts_turn_by_their_shapes_in_the_page(tmp_path):
+    """Ready Player Me's layout (the eye meshes carry the face's targets: the rig's parts): the
+    page morphs them, so their eye-look shapes turn them and the eye joints stay; a head turn
+    moves the head and both eyes as one (the rig) with the head joint."""
+    from blendrig.io.gltf_avatar import build_avatar
+
+    path = build_avatar(tmp_path / "rpm.glb", eye_look=23.0, shared_eye_targets=True)
+    rig = blendrig.load(path)
+    assert [p.name for p in rig.parts] == ["Head", "EyeLeft", "EyeRight"]
+    props = scene_props(path, rig)
+    T = 3
+    ch = {"LeftEyeYaw": np.linspace(0, 0.3, T), "RightEyeYaw": np.linspace(0, 0.3, T),
+          "HeadYaw": np.linspace(0, 0.2, T)}
+    motion, notes = scene_motion(path, rig, props, ch)
+    assert any(n.startswith("LeftEye, RightEye motion not shown: the eye-look shapes already turn") for n in notes)
+    names = [o.get("name", o["kind"]) for o in motion.objects]
+    assert names == ["rig", "Teeth", "Hair"]
+    R = motion.matrices[-1, 0, :3, :3]
+    assert abs(np.degrees(np.arccos((np.trace(R) - 1) / 2)) - np.degrees(0.2)) < 1e-6  # the head's turn

@@ -168,7 +168,7 @@ def _eye_look_targets(pos, centre, side: str, degrees: float) -> dict:
 
 
 def build_avatar(path, *, name: str = "avatar", detail: int = 1, extra_targets: int = 0,
-                 eye_look: float = 0.0) -> Path:
+                 eye_look: float = 0.0, shared_eye_targets: bool = False) -> Path:
     """Write the synthetic avatar (see the module docstring) to ``path`` (.glb or .gltf).
 
     Parameters
@@ -182,6 +182,9 @@ def build_avatar(path, *, name: str = "avatar", detail: int = 1, extra_targets: 
         Degrees: when not 0, each eye mesh gets ARKit targets ``eyeLook{Up,Down,In,Out}{Left,Right}``
         (its own side) whose deltas turn it about its joint by this angle at full weight, as a
         Ready Player Me avatar's eye meshes do (about 23°).
+    shared_eye_targets : bool
+        With ``eye_look``: the eye meshes carry every target of the head (zero but their own
+        eye-look ones), as a Ready Player Me avatar's do, so the rig holds the eyes as parts.
 
     Returns
     -------
@@ -299,8 +302,10 @@ def build_avatar(path, *, name: str = "avatar", detail: int = 1, extra_targets: 
     for side, joint in (("EyeLeft", "LeftEye"), ("EyeRight", "RightEye")):
         ep, en, et, eu, ef = _sphere(12 * n, 8 * n, _EYE_R, _JOINT_POS[joint], axis="z")
         looks = _eye_look_targets(ep, _JOINT_POS[joint], joint[:-3], eye_look) if eye_look else None
-        look_n = None if looks is None else np.stack([_eye_look_targets(en, (0, 0, 0), joint[:-3], eye_look)[k]
-                                                     for k in looks])
+        normals_of = _eye_look_targets(en, (0, 0, 0), joint[:-3], eye_look) if eye_look else {}
+        if looks is not None and shared_eye_targets:  # every target of the face, as Ready Player Me's
+            looks = {nm: looks.get(nm, np.zeros_like(ep)) for nm in names_all}
+        look_n = None if looks is None else np.stack([normals_of.get(k, np.zeros_like(en)) for k in looks])
         add_mesh(side, ep, en, et, eu, ef, 2, skin=_one_joint(len(ep), jidx[joint]), targets=looks,
                  target_normals=look_n)
     # body: a cylinder from the hips to the neck, blended over the three lower joints
