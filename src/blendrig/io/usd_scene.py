@@ -360,32 +360,23 @@ def write_usd_scene(source, path, *, rig: Rig | None = None, animation=None, bin
     if renames is not None and not isinstance(renames, dict):
         raise BlendrigError(f"renames must map old target names to new ones; got {type(renames).__name__}")
     report.renames = dict(renames or {})
-    n_anims = len(scene_animations(src))
-    if own_take and animation is not None and n_anims > 1:
-        report.notes.append(f"the {n_anims} animations of {src.name} are written as one take")
     with diagnostics(p):
         if p.suffix.lower() == ".usdz":
             with tempfile.TemporaryDirectory() as d:
-                stage = _build(src, rig, animation, bind, fps, key_tol, Path(d) / "textures", "textures", report)
+                stage = _build(src, rig, animation, bind, fps, key_tol, Path(d) / "textures", "textures", report,
+                               own_take)
                 return _export_usdz(stage, p, Path(d), report)
         from .atomic import atomic_dir
 
         rel = f"{p.stem}_textures"
         with tempfile.TemporaryDirectory() as d:
-            stage = _build(src, rig, animation, bind, fps, key_tol, Path(d) / rel, rel, report)
+            stage = _build(src, rig, animation, bind, fps, key_tol, Path(d) / rel, rel, report, own_take)
             if report.textures:
                 with atomic_dir(p.parent / rel) as tmp:
                     for name in report.textures:
                         (Path(tmp) / name).write_bytes((Path(d) / rel / name).read_bytes())
             export_stage(stage, p)
     return report
-
-
-def scene_animations(src: Path) -> list:
-    from .glb import read_container
-
-    doc, _ = read_container(src)
-    return list(doc.get("animations") or [])
 
 
 def _export_usdz(stage, p: Path, d: Path, report: SceneReport) -> SceneReport:
@@ -406,7 +397,8 @@ def _export_usdz(stage, p: Path, d: Path, report: SceneReport) -> SceneReport:
     return report
 
 
-def _build(src: Path, rig: Rig, animation, bind, fps, key_tol, tex_dir: Path, tex_rel: str, report: SceneReport):
+def _build(src: Path, rig: Rig, animation, bind, fps, key_tol, tex_dir: Path, tex_rel: str, report: SceneReport,
+           own_take: bool = False):
     from ..evaluate import basis
     from .glb import read_container
     from .gltf_checks import check_float32
@@ -431,10 +423,12 @@ def _build(src: Path, rig: Rig, animation, bind, fps, key_tol, tex_dir: Path, te
     order, jpaths = _joint_paths(u, nodes, parents)
     index_of = {ni: k for k, ni in enumerate(order)}
     bind_w = {ni: _scaled(world[ni], f) for ni in order}
-    for si, (joints, ibm) in enumerate(scene.skins):
+    skin_joint: set = set()
+    for joints, ibm in scene.skins:  # a joint of two skins: the first one's bind pose
         for j, m in zip(joints, ibm):
-            if j in bind_w and si == next(k for k, (js, _) in enumerate(scene.skins) if j in js):
+            if j in bind_w and j not in skin_joint:
                 bind_w[j] = _scaled(np.linalg.inv(m), f)
+                skin_joint.add(j)
     skel = u.UsdSkel.Skeleton.Define(stage, "/Rig/Skel")
     skel.CreateJointsAttr(jpaths)
     skel.CreateBindTransformsAttr(u.Vt.Matrix4dArray([_gf(u, bind_w[ni]) for ni in order]))
@@ -569,6 +563,9 @@ def _build(src: Path, rig: Rig, animation, bind, fps, key_tol, tex_dir: Path, te
     if animation is not None:
         _animate(u, stage, skel, rig, animation, all_names, defaults, doc, src, bind, fps, key_tol, order,
                  jpaths, f, report)
+        n_anims = len(doc.get("animations") or [])
+        if own_take and n_anims > 1:
+            report.notes.append(f"the {n_anims} animations of {src.name} are written as one take")
     return stage
 
 
