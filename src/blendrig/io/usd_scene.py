@@ -349,6 +349,8 @@ def write_usd_scene(source, path, *, rig: Rig | None = None, animation=None, bin
         rig = read_gltf(src)
     if not isinstance(rig, Rig):
         raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+    if renames is not None and not isinstance(renames, dict):
+        raise BlendrigError(f"renames must map old target names to new ones; got {type(renames).__name__}")
     own_take = animation is None
     if own_take:
         animation = read_animation_or_none(src)
@@ -357,8 +359,6 @@ def write_usd_scene(source, path, *, rig: Rig | None = None, animation=None, bin
 
             animation = dataclasses.replace(animation, names=tuple(renames.get(n, n) for n in animation.names))
     report = SceneReport(p)
-    if renames is not None and not isinstance(renames, dict):
-        raise BlendrigError(f"renames must map old target names to new ones; got {type(renames).__name__}")
     report.renames = dict(renames or {})
     with diagnostics(p):
         if p.suffix.lower() == ".usdz":
