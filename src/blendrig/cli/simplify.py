@@ -86,10 +86,12 @@ def run(args: argparse.Namespace) -> dict:
     if suffix in (".usd", ".usda", ".usdc", ".usdz"):  # the whole scene of a glb RIG, else the curves
         from ..io.usd_scene import write_take_usd
 
-        written = out
-        for line in (write_take_usd(out, rig, res.animation, source=args.rig) if rig is not None else
-                     save_weights(res.animation, out) and []):
-            note(args, line)
+        if rig is None:
+            written = save_weights(res.animation, out)  # the curves alone, a SkelAnimation
+        else:
+            written = out
+            for line in write_take_usd(out, rig, res.animation, source=args.rig):
+                note(args, line)
     elif suffix == ".npz" or suffix == ".csv":
         written = save_weights(res.animation, out)
     else:
