@@ -14,6 +14,7 @@ from ._common import (UserError, add_command, add_neutral_option, curves_from_fi
 # Frames evaluated per step of the progress bar (large enough to keep the matrix product fast).
 CHUNK = 128
 GLTF = (".glb", ".gltf")
+USD = (".usd", ".usda", ".usdc", ".usdz")
 
 
 def register(subparsers) -> None:
@@ -28,6 +29,9 @@ def register(subparsers) -> None:
             and _R); what stays unmatched is reported as one line on stderr.
 
             OUT by suffix: .glb/.gltf (the rig with the weights animation; players evaluate it),
+            .usd/.usda/.usdc/.usdz (a glb/gltf RIG's whole scene as UsdSkel: every mesh,
+            material, texture and skin, the take as a SkelAnimation of weights and head/eye
+            joints; another RIG: the rig with the take),
             .npz (a frame sequence: frames, times, weights, names), or a folder (one OBJ per
             frame). --fps resamples the curves first.
 
@@ -39,12 +43,16 @@ def register(subparsers) -> None:
             translation channels of the nodes they bind to: eye nodes or joints and the head
             joint (else the root of the face), found by name; --bind PART=NODE names the node
             (PART is Head, LeftEye or RightEye, or one of their channels; an empty NODE leaves
-            it out). What cannot bind is reported. --rebuild writes a new file with the rig's
+            it out). What cannot bind is reported. Eyes turn once: when the rig's eye-look
+            shapes already turn its eye meshes (a Ready Player Me avatar's, about 23°), the eye
+            joints are not turned as well; --bind eyes=joints turns the joints instead (the
+            eye meshes' eye-look shapes held at 0), --bind eyes=both does both. --rebuild writes a new file with the rig's
             meshes only (the old behaviour). glTF is in metres: a rig in cm or mm is scaled.
         """,
         examples=[
             "blendrig eval avatar.glb take.csv -o take.glb",
             "blendrig eval facecap.glb take.csv -o take.glb --bind Head=grp_transform",
+            "blendrig eval avatar.glb take.csv -o take.usdz",
             "blendrig eval face.npz ../shared/data/livelinkface/alex_rom_3.csv -o frames.npz --fps 30",
             "blendrig eval face.glb anim.glb -o frames/ --quiet",
         ],
@@ -58,7 +66,8 @@ def register(subparsers) -> None:
     p.add_argument("--clip", action="store_true", help="clamp weights to the rig's slider limits")
     p.add_argument("--bind", action="append", default=[], metavar="PART=NODE",
                    help="drive node NODE with the head or eye channels of PART (Head, LeftEye, "
-                        "RightEye or a channel such as LeftEyeYaw; repeatable)")
+                        "RightEye or a channel such as LeftEyeYaw; repeatable); eyes=auto|shapes|joints|both "
+                        "says what turns the eyes")
     p.add_argument("--rebuild", action="store_true",
                    help="write a new glb/gltf holding only the rig's meshes instead of editing RIG")
 
@@ -113,8 +122,16 @@ def report_motion(notes: list, motion) -> dict:
     dict."""
     for g, (node, how) in motion.bound.items():
         notes.append(f"{g} motion drives node {node!r} ({how})")
+    shaped = [g for g, why in motion.unbound.items() if why.startswith("its eye-look shapes")]
+    if len(shaped) == 2:  # both eyes turn by their shapes: one note
+        meshes = ", ".join(motion.unbound[g].split("the eye mesh ", 1)[-1].split(" (", 1)[0] for g in shaped)
+        notes.append(f"LeftEye, RightEye motion not written: the eye-look shapes already turn the eye meshes {meshes}: "
+                     "the eyes turn by the shapes, the eye joints are not turned as well (--bind eyes=joints turns "
+                     "the joints instead)")
     for g, why in motion.unbound.items():
-        notes.append(f"{g} motion not written: {why} (name the node with --bind {g}=NODE)")
+        if g in shaped and len(shaped) == 2:
+            continue
+        notes.append(f"{g} motion not written: {why}" + ("" if "--bind" in why else f" (name the node with --bind {g}=NODE)"))
     if motion.followers:
         notes.append(f"also animated by target name: {', '.join(motion.followers)}")
     for anim, node, path in motion.also_animated:
@@ -160,6 +177,14 @@ def run(args: argparse.Namespace) -> dict:
             write_animated_glb(rig, out, times, weights)
             kind = "animated glb"
         result["source_kept"] = in_place
+    elif suffix in USD:
+        from ..animation import Animation as _Anim
+        from ..io.usd_scene import write_take_usd
+
+        anim = _Anim(times, weights, rig.names, channels=curves.channels)
+        notes.extend(line.removeprefix("note: ") for line in
+                     write_take_usd(out, rig, anim, source=args.rig, bind=bind))
+        kind = "USD scene with the take" if args.rig.suffix.lower() in GLTF else "USD rig with the take"
     elif suffix == ".npz" or suffix == "" or out.is_dir():
         if bind:
             raise UserError("--bind drives glTF nodes; it needs a .glb/.gltf OUT")
@@ -174,9 +199,15 @@ def run(args: argparse.Namespace) -> dict:
         save_sequence(seq, out, rig=rig)
         kind = "frame sequence" if suffix == ".npz" else "OBJ folder"
     else:
-        raise BlendrigError(f"{out}: cannot write frames as {out.suffix!r}; use .glb, .gltf, .npz or a folder")
+        raise BlendrigError(f"{out}: cannot write frames as {out.suffix!r}; use .glb, .gltf, .usd/.usda/.usdc/.usdz, "
+                            ".npz or a folder")
     if notes:
         note(args, "note: " + "; ".join(notes))
+    from ..io.face_size import face_size_warning
+
+    size = face_size_warning(rig, out.name, "the rig's units (blendrig convert RIG FIXED --from-units mm|cm|m)")
+    if size:
+        note(args, size)
     duration = float(times[-1] - times[0]) if len(times) else 0.0
     emit(args, f"wrote {out} ({kind}): {len(times)} frames over {duration:.2f} s")
     return {"output": str(out), "frames": int(len(times)), "duration": duration,
