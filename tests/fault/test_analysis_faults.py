@@ -57,7 +57,7 @@ CASES = [
     (S + ["--tolerance", "0"], r"--tolerance must be > 0; got 0"),
     (S + ["--tolerance", "-0.5"], r"--tolerance must be > 0"),
     (["simplify", "{d}/nan.csv", "--tolerance", "0.01", "-o", "{d}/out.npz"], r"nan\.csv.*(NaN|nan)"),
-    (["simplify", "{d}/take.csv", "-o", "{d}/out.csv"], r"a CSV holds no spline tangents"),
+    (["simplify", "{d}/take.csv", "-o", "{d}/out.csv", "--interpolation", "cubicspline"], r"a CSV holds no spline tangents"),
     (["simplify", "{d}/take.csv", "-o", "{d}/out.glb"], r"a glTF output needs --rig"),
     (S + ["--face-tolerance", "1%"], r"--face-tolerance needs --rig"),
     (C + ["--tolerance", "0"], r"--tolerance must be > 0"),

@@ -20,7 +20,15 @@ from ..errors import BlendrigError
 from ..validate import as_array, check_choice
 from .curves import Animation
 
-__all__ = ["keyframes", "tangents", "simplify", "Simplified", "TANGENTS", "face_error"]
+__all__ = ["keyframes", "tangents", "simplify", "Simplified", "TANGENTS", "face_error", "channel_kind",
+           "channel_tolerances", "ANGLE_TOLERANCE", "POSITION_TOLERANCE"]
+
+#: Default tolerance of a rotation channel (Live Link's HeadYaw.., a glTF node's quaternion
+#: components): radians, about 0.1 degree.
+ANGLE_TOLERANCE = 0.002
+#: Default tolerance of a translation channel (HeadX/Y/Z, a node's translation) as a fraction of
+#: the face size (the rig's bounding-box diagonal), or of the channel's own span without a rig.
+POSITION_TOLERANCE = 1e-3
 
 TANGENTS = ("monotone", "catmull-rom", "flat")
 # frames of faces evaluated at once when measuring the face error
@@ -92,6 +100,10 @@ class Simplified:
     errors : (K,) array            worst weight error of each curve at the samples
     max_error : float              the worst of ``errors``
     face_error : float or None     worst vertex distance of the re-evaluated face (rig units)
+    channel_keys : dict            channel name -> sample indices it keeps (linear keys)
+    channel_tolerance : dict       channel name -> the tolerance it met (radians for rotations,
+                                   rig units for translations)
+    channel_errors : dict          channel name -> its worst error at the samples
     """
 
     animation: Animation
@@ -103,6 +115,9 @@ class Simplified:
     errors: np.ndarray
     max_error: float
     face_error: float | None
+    channel_keys: dict = None
+    channel_tolerance: dict = None
+    channel_errors: dict = None
 
     @property
     def fraction(self) -> float:
@@ -137,8 +152,8 @@ def _hermite(t0, t1, v0, v1, m0, m1, t):
     return p, dp
 
 
-def _union(t, W, paths, tb, ta, spline, names, channels) -> Animation:
-    keys = np.unique(np.concatenate(paths))
+def _union(t, W, paths, tb, ta, spline, names, channels, extra=()) -> Animation:
+    keys = np.unique(np.concatenate(list(paths) + list(extra) + [np.array([0, len(t) - 1], np.int64)]))
     tu = t[keys]
     vals = np.empty((len(keys), len(paths)))
     tin = np.zeros_like(vals)
@@ -163,10 +178,80 @@ def _union(t, W, paths, tb, ta, spline, names, channels) -> Animation:
         tout[ko[last], c] = tb[c][pos[last]]
         tout[ko[~last], c] = ta[c][-1]
         tin[ko[pos == 0], c] = tb[c][0]
-    chans = {k: np.asarray(v)[keys] for k, v in channels.items()}
+    chans = {k: np.interp(tu, t[idx], np.asarray(v)[idx]) for k, (v, idx) in channels.items()}
     if spline:
         return Animation(tu, vals, names, chans, "cubicspline", tin, tout)
     return Animation(tu, vals, names, chans, "linear")
+
+
+def channel_kind(name: str) -> str:
+    """What a take's extra channel measures: ``"angle"`` (radians: Live Link's ``HeadYaw`` ..
+    ``RightEyeRoll``; a glTF node's ``<node>.rotation.<x|y|z|w>`` quaternion component, whose
+    error is about half the angle's), ``"position"`` (rig units: ``HeadX/Y/Z``, a node's
+    ``<node>.translation.<c>``) or ``"other"`` (a node's scale, anything else)."""
+    from .rotations import ROTATION_CHANNELS, TRANSLATION_CHANNELS
+
+    n = str(name)
+    if any(n in names for names in ROTATION_CHANNELS.values()) or ".rotation." in n:
+        return "angle"
+    if n in TRANSLATION_CHANNELS or ".translation." in n:
+        return "position"
+    return "other"
+
+
+def channel_tolerances(animation: Animation, *, angle: float = ANGLE_TOLERANCE,
+                       position: float | None = None, rig=None) -> dict[str, float]:
+    """The tolerance each extra channel of ``animation`` is simplified to, in its own units.
+
+    Parameters
+    ----------
+    animation : Animation
+    angle : float
+        Radians, for the rotation channels (> 0).
+    position : float, optional
+        Rig units, for the translation channels (> 0). Default :data:`POSITION_TOLERANCE` of
+        the rig's bounding-box diagonal, or without ``rig`` of the channel's own span.
+    rig : Rig, optional
+
+    Channels of another kind get :data:`POSITION_TOLERANCE` of their own span (a constant
+    channel keeps its two end keys).
+    """
+    if not isinstance(animation, Animation):
+        raise BlendrigError(f"animation must be an Animation; got {type(animation).__name__}")
+    a = _positive(angle, "angle")
+    p = None if position is None else _positive(position, "position")
+    if p is None and rig is not None:
+        lo, hi = rig.neutral.min(axis=0), rig.neutral.max(axis=0)
+        d = float(np.linalg.norm(hi - lo))
+        p = POSITION_TOLERANCE * d if d > 0 else None
+    out = {}
+    for name, v in animation.channels.items():
+        kind = channel_kind(name)
+        span = float(np.ptp(v)) if np.isfinite(v).all() else 0.0
+        own = POSITION_TOLERANCE * span if span > 0 else 1e-9
+        out[name] = a if kind == "angle" else (p if kind == "position" and p is not None else own)
+    return out
+
+
+def _channel_keys(t, animation, tol: dict, max_gap, patience) -> tuple[dict, dict]:
+    """Linear keys of every extra channel within its tolerance: ({name: (values, key indices)},
+    {name: worst error})."""
+    from ._keys_kernel import dp_keys
+
+    out, errs = {}, {}
+    for name, v in animation.channels.items():
+        v = np.asarray(v, np.float64)
+        if not np.isfinite(v).all():
+            # a frame whose pose is unknown (NaN) is kept as it is: every sample a key
+            out[name] = (v, np.arange(len(v)))
+            errs[name] = 0.0
+            continue
+        prev, _, _, _ = dp_keys(t, np.ascontiguousarray(v[:, None]), np.array([tol[name]]), False,
+                                int(max_gap), int(patience))
+        idx = _path(prev)
+        out[name] = (v, idx)
+        errs[name] = float(np.abs(np.interp(t, t[idx], v[idx]) - v).max())
+    return out, errs
 
 
 def face_error(rig, weights, approx) -> float:
@@ -185,7 +270,7 @@ def face_error(rig, weights, approx) -> float:
 
 def simplify(animation: Animation, tolerance: float | None = 0.01, *, interpolation: str = "cubicspline",
              shared: bool = False, rig=None, face_tolerance: float | None = None,
-             max_gap: int = 60, patience: int = 2) -> Simplified:
+             max_gap: int = 60, patience: int = 2, channel_tolerance=None) -> Simplified:
     """Keep the fewest keys per curve so every curve stays within tolerance at every sample.
 
     Parameters
@@ -210,6 +295,11 @@ def simplify(animation: Animation, tolerance: float | None = 0.01, *, interpolat
         The most samples between two keys (>= 1).
     patience : int
         Spline only: failed segment lengths in a row before the search from a key gives up.
+    channel_tolerance : mapping of str to float, optional
+        The tolerance of each extra channel (head and eye rotations in radians, translations in
+        rig units); a channel not named gets :func:`channel_tolerances`' default. Channels are
+        kept as linear keys (how a take's channels are sampled) within their tolerance, and the
+        result's key times are the union of the curves' and the channels' keys.
     """
     if not isinstance(animation, Animation):
         raise BlendrigError(f"animation must be an Animation; got {type(animation).__name__}")
@@ -249,9 +339,22 @@ def simplify(animation: Animation, tolerance: float | None = 0.01, *, interpolat
         base = np.where(np.isfinite(base), base, tol if tol is not None else 1.0)
     else:
         base = np.full(K, tol)
+    ctol = channel_tolerances(animation, rig=rig)
+    if channel_tolerance is not None:
+        if not hasattr(channel_tolerance, "items"):
+            raise BlendrigError(f"channel_tolerance must be a mapping of channel name to tolerance; got "
+                                f"{type(channel_tolerance).__name__}")
+        unknown = [k for k in channel_tolerance if k not in animation.channels]
+        if unknown:
+            raise BlendrigError(f"channel_tolerance names {unknown[:5]}, which are not channels of the animation "
+                                f"({', '.join(list(animation.channels)[:9]) or 'none'})")
+        ctol.update({k: _positive(v, f"channel_tolerance[{k!r}]") for k, v in channel_tolerance.items()})
+    chans, cerr = _channel_keys(t, animation, ctol, max_gap, patience)
     spline = interpolation == "cubicspline"
     for _ in range(8):
-        res = _run(t, W, base, spline, shared, max_gap, patience, animation)
+        res = _run(t, W, base, spline, shared, max_gap, patience, animation, chans)
+        res = Simplified(**{**res.__dict__, "channel_keys": {k: idx for k, (_, idx) in chans.items()},
+                            "channel_tolerance": {k: ctol[k] for k in chans}, "channel_errors": cerr})
         if rig is None:
             return res
         full = np.zeros((animation.T, rig.K))
@@ -266,7 +369,7 @@ def simplify(animation: Animation, tolerance: float | None = 0.01, *, interpolat
     return res
 
 
-def _run(t, W, tol, spline, shared, max_gap, patience, animation) -> Simplified:
+def _run(t, W, tol, spline, shared, max_gap, patience, animation, chans) -> Simplified:
     from ._keys_kernel import dp_keys
 
     T, K = W.shape
@@ -286,7 +389,8 @@ def _run(t, W, tol, spline, shared, max_gap, patience, animation) -> Simplified:
             paths.append(path)
             tbs.append(tb[path[1:], 0])
             tas.append(ta[path[1:], 0])
-    anim = _union(t, W, paths, tbs, tas, spline, animation.names, dict(animation.channels))
-    errors = np.abs(anim.sample(t) - W).max(axis=0)
+    anim = _union(t, W, paths, tbs, tas, spline, animation.names, chans,
+                  [idx for _, idx in chans.values()])
+    errors = np.abs(anim.sample(t) - W).max(axis=0) if K else np.zeros(0)
     return Simplified(anim, tuple(paths), T * K, int(sum(len(p) for p in paths)), bool(shared),
-                      np.asarray(tol, np.float64), errors, float(errors.max()), None)
+                      np.asarray(tol, np.float64), errors, float(errors.max()) if K else 0.0, None)

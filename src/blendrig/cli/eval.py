@@ -115,13 +115,16 @@ def report_motion(notes: list, motion) -> dict:
         notes.append(f"{g} motion drives node {node!r} ({how})")
     for g, why in motion.unbound.items():
         notes.append(f"{g} motion not written: {why} (name the node with --bind {g}=NODE)")
+    if getattr(motion, "dropped", None):
+        more = f" and {len(motion.dropped) - 6} more" if len(motion.dropped) > 6 else ""
+        notes.append(f"channels not written: {', '.join(motion.dropped[:6])}{more}")
     if motion.followers:
         notes.append(f"also animated by target name: {', '.join(motion.followers)}")
     for anim, node, path in motion.also_animated:
         notes.append(f"the file's animation {anim!r} also moves {node} ({path}); kept (a player "
                      "that plays both mixes them)")
     return {"bound": {g: node for g, (node, _) in motion.bound.items()}, "unbound": dict(motion.unbound),
-            "followers": list(motion.followers)}
+            "followers": list(motion.followers), "dropped": list(getattr(motion, "dropped", []))}
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -137,7 +140,11 @@ def run(args: argparse.Namespace) -> dict:
     out: Path = args.output
     suffix = out.suffix.lower()
     result: dict = {}
+    from ..animation.rotations import group_of
+
     moving = sorted(motion_groups(curves.channels))
+    # channels of no head or eye part (a glb take's node channels, anything else it carries)
+    moving += [n for n in curves.channels if group_of(n) is None]
     if suffix in GLTF:
         in_place = args.rig.suffix.lower() in GLTF and not args.rebuild
         if in_place:

@@ -29,12 +29,16 @@ class MotionReport:
     followers : list        names of meshes outside the rig animated by their target names
     also_animated : list    (animation name, node name, path) of other animations that move a
                             node this edit drives too (kept: a player that plays both mixes them)
+    dropped : list          the take's channels not written, each "name (why)": a node channel
+                            (``<node>.rotation.x``) whose node the file lacks, a channel of no
+                            node or part
     """
 
     bound: dict = field(default_factory=dict)
     unbound: dict = field(default_factory=dict)
     followers: list = field(default_factory=list)
     also_animated: list = field(default_factory=list)
+    dropped: list = field(default_factory=list)
 
 
 def mesh_nodes(doc: dict, mi: int) -> list[int]:
@@ -98,9 +102,9 @@ def write_animation(doc, b, rig: Rig, edits: dict, animation: Animation, *, moti
                     bind=None, path=None) -> tuple[set, MotionReport]:
     """Write the weights channels (and head/eye channels when ``motion``); returns the
     (animation, channel) pairs written and the report."""
-    from .gltf_motion import bind_parts, node_tracks, write_tracks
+    from .gltf_motion import _NODE_CHANNEL, bind_parts, file_tracks, node_tracks, write_tracks
     from .gltf_write import animation_samples
-    from ..animation.rotations import motion_groups
+    from ..animation.rotations import group_of, motion_groups
 
     report = MotionReport()
     times, out, interp = animation_samples(rig, animation)
@@ -148,10 +152,20 @@ def write_animation(doc, b, rig: Rig, edits: dict, animation: Animation, *, moti
             anim["channels"].append({"sampler": len(anim["samplers"]) - 1, "target": {"node": ni, "path": "weights"}})
             replaced.add((home, len(anim["channels"]) - 1))
     groups = motion_groups(animation.channels) if motion else {}
+    tracks: dict = {}
+    if motion:
+        # a glTF take's own node channels ("<node>.rotation.x", as read_animation gives them)
+        tracks, missing = file_tracks(doc, animation.channels)
+        report.dropped += [f"{n} (the file has no node {n.rsplit('.', 2)[0]!r})" for n in animation.channels
+                           if _NODE_CHANNEL.match(n) and _NODE_CHANNEL.match(n)["node"] in missing]
+        report.dropped += [f"{n} (neither a head or eye channel nor a node's)" for n in animation.channels
+                           if group_of(n) is None and not _NODE_CHANNEL.match(n)]
     if groups:
         bound, report.unbound = bind_parts(doc, list(groups), bind, path)
         report.bound = {g: (bd.name, bd.how) for g, bd in bound.items()}
-        written = write_tracks(doc, b, anim, animation.times, node_tracks(doc, bound, animation.channels))
+        tracks.update(node_tracks(doc, bound, animation.channels))
+    if tracks:
+        written = write_tracks(doc, b, anim, animation.times, tracks)
         report.also_animated = _also_animated(doc, home, written)
     return replaced, report
 

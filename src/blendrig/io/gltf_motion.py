@@ -379,8 +379,8 @@ def write_tracks(doc: dict, b, anim: dict, times: np.ndarray, tracks: dict[int, 
             del node["matrix"]
             node.update(translation=[float(x) for x in t0], rotation=[float(x) for x in Rotation.from_matrix(R).as_quat()],
                         scale=[float(x) for x in s])
-        for path in ("rotation", "translation"):
-            if tr[path] is None:
+        for path in ("rotation", "translation", "scale"):
+            if tr.get(path) is None:
                 continue
             sampler = {"input": t_acc, "output": b.accessor(np.asarray(tr[path], np.float32)), "interpolation": "LINEAR"}
             hit = [ci for ci, c in enumerate(anim["channels"]) if c.get("target", {}).get("node") == ni and c.get("target", {}).get("path") == path]
