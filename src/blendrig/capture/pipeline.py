@@ -124,6 +124,8 @@ class Recorder:
         self.rig_file = Path(rig_file) if rig_file is not None else None
         self._partials = []
         self._camera = None
+        #: one line per thing an output could not hold (the caller prints them)
+        self.notes: list[str] = []
         targets = self.outputs + ([self.livelink] if self.livelink else [])
         header = "time," + ",".join(rig.names) + "," + ",".join(HEAD_ANGLES) + ",face\n"
         for p in targets:
@@ -167,15 +169,24 @@ class Recorder:
             for p in self.outputs:
                 suffix = p.suffix.lower()
                 if suffix in (".glb", ".gltf"):
-                    bare = Animation(anim.times, anim.weights, anim.names)
                     if self.rig_file is not None and self.rig_file.suffix.lower() in (".glb", ".gltf"):
                         from ..io.gltf_edit import edit_gltf
 
-                        edit_gltf(self.rig_file, p, animation=bare)
+                        # the head pose goes on the head node (else the root of the face), as
+                        # `blendrig eval` writes it
+                        edit = edit_gltf(self.rig_file, p, animation=anim)
+                        for g, why in edit.motion.unbound.items():
+                            self.notes.append(f"{p.name}: {g} motion not written: {why}")
+                        if edit.motion.dropped:
+                            self.notes.append(f"{p.name}: channels not written: {', '.join(edit.motion.dropped)}")
                     else:
                         from ..io.gltf_write import write_gltf
 
-                        write_gltf(self.rig, p, animation=bare)
+                        if anim.channels:
+                            self.notes.append(f"{p.name}: the head pose ({', '.join(anim.channels)}) is not "
+                                              "written: a glb rebuilt from the rig has no head node (give a "
+                                              "glb/gltf --rig, or write .csv/.npz beside it)")
+                        write_gltf(self.rig, p, animation=Animation(anim.times, anim.weights, anim.names))
                 else:
                     save_weights(anim, p)
                 written.append(p)

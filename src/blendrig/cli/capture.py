@@ -339,6 +339,8 @@ def run_capture(args: argparse.Namespace) -> dict:
     if res.frames == 0:
         raise UserError(f"{source.name}: no frame could be read ({source.failed} failed to decode); "
                         "nothing was written")
+    for line in getattr(rec, "notes", ()):
+        note(args, "note: " + line)
     if source.failed:
         note(args, f"note: {source.failed} frame(s) failed to decode and were skipped")
     if res.no_face:

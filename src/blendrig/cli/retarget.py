@@ -28,6 +28,12 @@ def register(subparsers) -> None:
             clipped frame by frame, or with --movement-matching by matching the curves'
             temporal derivatives under the limits (Seol et al. 2012), which keeps the shape of
             the motion where the rig cannot follow it. --json reports both derivative errors.
+
+            The take's extra channels (Live Link's head and eye rotations, a solve's HeadX/Y/Z,
+            a glb take's node channels) pass through unchanged: no rig limit applies to them. A
+            --map row whose source is a channel maps it instead (renamed, scaled: e.g.
+            HeadYaw,HeadYaw,-1 converts a yaw to the opposite sign); the channels no row
+            names pass through.
         """,
         examples=[
             "blendrig retarget take.csv --to character.glb --movement-matching "
@@ -63,7 +69,11 @@ def _clone(args, anim, rig):
     if args.map is not None:
         from ..transfer.cloning import clone_by_mapping, read_mapping
 
-        return clone_by_mapping(anim.weights, anim.names, rig.names, read_mapping(args.map)), {"method": "map"}
+        rows = [r for r in read_mapping(args.map) if r[0] not in anim.channels]
+        if not rows:
+            raise UserError(f"--map {args.map.name} names only channels of {args.weights.name}; "
+                            "give rows source,target,scale for its weight curves too")
+        return clone_by_mapping(anim.weights, anim.names, rig.names, rows), {"method": "map"}
     if args.cloning_poses is not None:
         from ..errors import BlendrigError
         from ..transfer.cloning import fit_linear_cloning
@@ -86,6 +96,23 @@ def _clone(args, anim, rig):
     return curves.weights, {"method": "names"}
 
 
+def map_channels(channels: dict, mapping) -> tuple[dict, list[str]]:
+    """The take's channels after the mapping rows whose source is a channel (``target +=
+    scale * source``); channels no row names pass through. Returns (channels, the names of the
+    channels that were mapped)."""
+    rows = [(s, t, k) for s, t, k in (mapping or []) if s in channels]
+    out = {n: np.asarray(v, np.float64) for n, v in channels.items() if n not in {s for s, _, _ in rows}}
+    mapped = {}
+    for s, t, k in rows:
+        mapped[t] = mapped.get(t, 0.0) + k * np.asarray(channels[s], np.float64)
+    clash = [t for t in mapped if t in out]
+    if clash:
+        raise UserError(f"--map writes the channel {clash[0]!r}, which the take already carries unmapped; "
+                        f"map that channel too, or name another target")
+    out.update(mapped)
+    return out, sorted({s for s, _, _ in rows})
+
+
 def run(args: argparse.Namespace) -> dict:
     from ..animation import Animation
     from ..io import load_weights, save_weights
@@ -103,7 +130,13 @@ def run(args: argparse.Namespace) -> dict:
     else:
         weights = clipped = clip_frames(source, rig.names, lo, hi, limits)
         limited = int(np.any(np.abs(clipped - source) > 1e-12, axis=1).sum())
-    out = save_weights(Animation(np.asarray(anim.times), weights, rig.names), args.output)
+    mapping = None
+    if args.map is not None:
+        from ..transfer.cloning import read_mapping
+
+        mapping = read_mapping(args.map)
+    channels, mapped = map_channels(dict(anim.channels), mapping)
+    out = save_weights(Animation(np.asarray(anim.times), weights, rig.names, channels=channels), args.output)
     err, err_clip = derivative_error(weights, source), derivative_error(clipped, source)
     report = None
     if args.report is not None:
@@ -131,11 +164,14 @@ def run(args: argparse.Namespace) -> dict:
                                title=f"derivative RMS error: clipping {err_clip:.4g}, ours {err:.4g}")
     emit(args, f"retargeted {len(weights)} frames onto {rig.K} targets ({cloning['method']}); "
                f"{limited} frames over a limit; derivative error {err:.4g} (per-frame clipping {err_clip:.4g})"
-               f"\nwrote {out}" + (f" and {report}" if report else ""))
+               + (f"; {len(channels)} channels kept" + (f" ({len(mapped)} through --map)" if mapped else "")
+                  if channels else "")
+               + f"\nwrote {out}" + (f" and {report}" if report else ""))
     return {"output": str(out), "frames": int(len(weights)), "clipped_frames": limited,
             "derivative_error": err, "derivative_error_clipping": err_clip,
             "movement_matching": bool(args.movement_matching), "limits": [str(x) for x in limits],
-            "cloning": cloning, "report": None if report is None else str(report)}
+            "cloning": cloning, "report": None if report is None else str(report),
+            "channels": sorted(channels), "mapped_channels": mapped}
 
 
 __all__ = ["register", "run"]
