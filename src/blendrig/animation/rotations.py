@@ -22,6 +22,17 @@ frames; its head channels are all zero, its eye channels move):
 
 So ``R = R_y(−yaw) · R_x(pitch) · R_z(−roll)`` (yaw, then pitch, then roll about the turned
 axes), with ``R_a(θ)`` the right-handed rotation by θ about axis a.
+
+**The one convention.** Every head and eye angle blendrig reads or writes under these channel
+names is in this, Live Link Face's, convention ("livelink"): the Live Link CSVs, ``solve
+--rigid``'s HeadYaw/HeadPitch/HeadRoll, ``capture``'s head pose, and what ``eval`` turns into
+node rotations (the head node of a glb turns by exactly ``R``). Seen from the model's axes it is
+mirrored in yaw and roll: a positive yaw turns the face to the subject's right (−y), a positive
+roll lowers the subject's left side (−z), a positive pitch looks down (+x). The plain
+right-handed convention ("right-handed": ``R = R_y(yaw) · R_x(pitch) · R_z(roll)``, positive
+angles counter-clockwise about +y, +x, +z, as a DCC tool with y up reports them) differs by the
+sign of yaw and roll. Nothing converts between the two silently: :func:`convert_angles` (or a
+``retarget --map`` row such as ``HeadYaw,HeadYaw,-1``) does it when asked.
 """
 
 from __future__ import annotations
@@ -33,7 +44,15 @@ import numpy as np
 from ..errors import BlendrigError
 
 __all__ = ["ROTATION_CHANNELS", "TRANSLATION_CHANNELS", "GROUPS", "rotation_matrices",
-           "angles_from_matrices", "motion_groups", "group_of"]
+           "angles_from_matrices", "motion_groups", "group_of", "CONVENTIONS", "convert_angles",
+           "convert_channels"]
+
+#: The angle conventions :func:`convert_angles` knows: Live Link Face's (blendrig's channels) and
+#: the plain right-handed one; the signs that take "livelink" (yaw, pitch, roll) to each.
+CONVENTIONS: dict[str, tuple[float, float, float]] = {
+    "livelink": (1.0, 1.0, 1.0),
+    "right-handed": (-1.0, 1.0, -1.0),
+}
 
 #: The channels of each moving part, (yaw, pitch, roll) in radians.
 ROTATION_CHANNELS: dict[str, tuple[str, str, str]] = {
@@ -92,6 +111,38 @@ def angles_from_matrices(R) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if ok.any():
         out[ok] = Rotation.from_matrix(R[ok]).as_euler("YXZ") * [-1.0, 1.0, -1.0]
     return out[:, 0], out[:, 1], out[:, 2]
+
+
+def convert_angles(yaw, pitch, roll, source: str, target: str):
+    """(yaw, pitch, roll) arrays in convention ``target`` of angles in convention ``source``
+    (:data:`CONVENTIONS`: "livelink" or "right-handed"); the rotation they mean is the same.
+
+    >>> convert_angles(0.1, 0.2, 0.3, "livelink", "right-handed")   # doctest: +SKIP
+    (array([-0.1]), array([0.2]), array([-0.3]))
+    """
+    for name, v in (("source", source), ("target", target)):
+        if v not in CONVENTIONS:
+            raise BlendrigError(f"{name} must be one of {', '.join(map(repr, CONVENTIONS))}; got {v!r}")
+    arrays = [np.atleast_1d(np.asarray(a, dtype=np.float64)) for a in (yaw, pitch, roll)]
+    if len({a.shape for a in arrays}) != 1:
+        raise BlendrigError(f"yaw, pitch and roll must have one shape; got {[a.shape for a in arrays]}")
+    a, b = CONVENTIONS[source], CONVENTIONS[target]
+    return tuple(v * (sa * sb) for v, sa, sb in zip(arrays, a, b))
+
+
+def convert_channels(channels: Mapping[str, np.ndarray], source: str, target: str) -> dict[str, np.ndarray]:
+    """A take's channels with every head and eye angle converted (:func:`convert_angles`); the
+    other channels (translations, node channels) unchanged."""
+    for name, v in (("source", source), ("target", target)):
+        if v not in CONVENTIONS:
+            raise BlendrigError(f"{name} must be one of {', '.join(map(repr, CONVENTIONS))}; got {v!r}")
+    a, b = CONVENTIONS[source], CONVENTIONS[target]
+    out = {k: np.asarray(v, np.float64) for k, v in channels.items()}
+    for names in ROTATION_CHANNELS.values():
+        for n, sa, sb in zip(names, a, b):
+            if n in out:
+                out[n] = out[n] * (sa * sb)
+    return out
 
 
 def motion_groups(channels: Mapping[str, np.ndarray]) -> dict[str, dict]:

@@ -49,11 +49,13 @@ class PlantedTake:
 
 
 def planted_take(rig: Rig, animation, *, fps: float = 4.0, seconds: float = 30.0, start: float = 0.0,
-                 size: int = 224, yaw: float = 10.0, pitch: float = 5.0, periods=(8.0, 11.0)) -> PlantedTake:
+                 size: int = 224, yaw: float = 10.0, pitch: float = 5.0, periods=(8.0, 11.0),
+                 roll: float = 0.0, roll_period: float = 13.0) -> PlantedTake:
     """Render ``rig`` driven by ``animation`` (an :class:`~blendrig.Animation`, mapped onto the
     rig by name) at ``fps`` for ``seconds`` from ``start``, the head turning slowly: yaw
     ``yaw·sin(2πt/periods[0])`` and pitch ``pitch·sin(2πt/periods[1])`` degrees about the
-    neutral's centre."""
+    neutral's centre (and roll ``roll·sin(2πt/roll_period)``); the angles are Live Link's
+    (:mod:`blendrig.animation.rotations`)."""
     from ..animation import map_to_rig
     from ..animation.rotations import rotation_matrices
     from ..evaluate import evaluate
@@ -71,7 +73,8 @@ def planted_take(rig: Rig, animation, *, fps: float = 4.0, seconds: float = 30.0
     W = np.clip(W, rig.limits[:, 0], rig.limits[:, 1])
     tt = t - start
     angles = np.stack([np.radians(yaw) * np.sin(2 * np.pi * tt / periods[0]),
-                       np.radians(pitch) * np.sin(2 * np.pi * tt / periods[1]), np.zeros_like(tt)], axis=1)
+                       np.radians(pitch) * np.sin(2 * np.pi * tt / periods[1]),
+                       np.radians(roll) * np.sin(2 * np.pi * tt / roll_period)], axis=1)
     R = rotation_matrices(angles[:, 0], angles[:, 1], angles[:, 2])
     c = np.asarray(rig.neutral).mean(axis=0)
     frames = np.einsum("tij,tvj->tvi", R, evaluate(rig, W) - c) + c

@@ -37,10 +37,16 @@ def register(subparsers) -> None:
             the rigid vertices — --rigid-vertices, else the rig's metadata, else a
             vertex_indices.json beside the rig, else the vertices the rig's targets move least
             (how many, and from where, is reported); --scale fits a scale per frame too. With
-            --rigid the head pose is written out: as channels HeadYaw, HeadPitch, HeadRoll
-            (radians; R = Ry(yaw) Rx(pitch) Rz(roll) about the rig's axes) and HeadX, HeadY,
-            HeadZ (rig units) of a CSV or .npz OUT, and as columns of --per-frame (a glb holds
-            the weights only). --smooth runs the Kalman/RTS smoother over the solved curves.
+            --rigid the head pose x -> R x + t is written out: as channels HeadYaw, HeadPitch,
+            HeadRoll (radians, in Live Link Face's convention, the one every blendrig take uses:
+            R = Ry(-yaw) Rx(pitch) Rz(-roll) about the rig's axes, x to the subject's left, y
+            up, z out of the face; so a positive yaw turns the face to the subject's right, a
+            positive pitch looks down, a positive roll lowers the subject's left side; the
+            right-handed angles are (-yaw, pitch, -roll), see
+            blendrig.animation.rotations.convert_angles) and HeadX, HeadY, HeadZ (rig units) of a
+            CSV, .npz or USD OUT, as columns of --per-frame, and in a glb/gltf RIG edited in
+            place as the head node's rotation (a rebuilt glb has no head node: said in one
+            line). --smooth runs the Kalman/RTS smoother over the solved curves.
             Frames with NaN (missing markers, dropouts) are skipped and reported (--nan error
             to stop instead).
         """,
@@ -271,7 +277,12 @@ def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=Non
             return "animated glb (the rig's file, edited)"
         from ..io.gltf_write import write_gltf
 
-        write_gltf(rig, out, animation=anim)
+        if anim.channels:
+            from ._run import say
+
+            say(f"note: {out.name}: the head pose ({', '.join(anim.channels)}) is not written: a glb rebuilt "
+                 "from the rig has no head node (give a glb/gltf RIG, or write .csv/.npz)")
+        write_gltf(rig, out, animation=Animation(anim.times, anim.weights, anim.names))
         return "animated glb"
     if suffix.startswith(".usd"):
         # the rig with its SkelAnimation (the head pose as blendrig:channel:* attributes)
