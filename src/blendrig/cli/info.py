@@ -1,4 +1,5 @@
-"""``blendrig info RIG``: what a rig holds, and its animation when the file has one."""
+"""``blendrig info RIG``: what a rig holds, and its animation when the file has one;
+``blendrig info TAKE``: what a take holds (frames, rate, curves, channels and their ranges)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import argparse
 
 import numpy as np
 
-from ._common import add_command, add_neutral_option, emit, existing_path, load_rig
+from ._common import UserError, add_command, add_neutral_option, emit, existing_path, load_rig, note
 
 # A target "moves" a vertex when it displaces it by more than this fraction of the neutral's
 # bounding-box diagonal (the issue's definition).
@@ -16,7 +17,7 @@ MOVED_TOLERANCE = 1e-4
 def register(subparsers) -> None:
     p = add_command(
         subparsers, "info", run,
-        summary="describe a rig: sizes, parts, targets, how much each moves, its animation",
+        summary="describe a rig (sizes, parts, targets, how much each moves) or a take (curves, channels)",
         description="""
             Describe a rig file: vertices and triangles (all parts together), the parts, the
             target names with the fraction of vertices each one moves (by more than 1e-4 of the
@@ -27,18 +28,31 @@ def register(subparsers) -> None:
             "weights" animation's length and weight range; an animation that cannot be read is
             an error (exit 2), as it is for `eval`.
 
-            RIG is a .glb/.gltf, a rig .npz, an OBJ folder (or its neutral OBJ) or a PLY folder;
-            --neutral names the neutral of a folder where no file name says "neutral".
+            RIG is a .glb/.gltf, a rig .npz, an OBJ or PLY folder (a set: the neutral and its
+            targets) or one .obj/.ply file (that one mesh; --set reads the file as the neutral of
+            its folder's set); --neutral names the neutral of a folder where no file name says
+            "neutral".
+
+            A TAKE (a plain or Live Link CSV, an animation .npz) is described as a take: its
+            frames, rate, duration and interpolation, every weight curve and every channel (head
+            and eye rotations in radians, translations in the take's units) with its range;
+            with --rig RIG, which curves drive which of the rig's targets and which match none.
+            A glb/gltf with an animation gets the same take lines under its rig's.
         """,
         examples=[
             "blendrig info face.glb",
-            "blendrig info ../shared/data/ict-facekit/generic_neutral_mesh.obj",
+            "blendrig info ../shared/data/ict-facekit/ --neutral generic_neutral_mesh.obj",
+            "blendrig info ../shared/data/livelinkface/alex_rom_3.csv --rig face.glb",
             "blendrig info scans/ --neutral base.obj",
             "blendrig info face.npz --json | tail -1 | python -m json.tool",
         ],
     )
-    p.add_argument("rig", metavar="RIG", type=existing_path, help="the rig file or folder")
+    p.add_argument("rig", metavar="RIG", type=existing_path, help="the rig file or folder, or a take")
     add_neutral_option(p)
+    p.add_argument("--set", action="store_true", dest="as_set",
+                   help="read a .obj/.ply file as the neutral of its folder's set (neutral and targets)")
+    p.add_argument("--rig", metavar="RIG", type=existing_path, dest="match_rig",
+                   help="with a TAKE: the rig its curves are matched to")
 
 
 def describe(rig) -> dict:
@@ -96,9 +110,145 @@ def describe_animation(path) -> dict | None:
     }
 
 
+TAKE_SUFFIXES = (".csv",)
+
+
+def is_take(path) -> bool:
+    """Whether ``path`` holds a take rather than a rig (a CSV, an animation .npz)."""
+    suffix = path.suffix.lower()
+    if suffix in TAKE_SUFFIXES:
+        return True
+    if suffix == ".npz" and path.is_file():
+        from ..io.npz import load_npz, npz_kind
+
+        try:
+            return npz_kind(load_npz(path)) == "animation"
+        except Exception:  # noqa: BLE001 - the rig reader names what is wrong with the file
+            return False
+    return False
+
+
+def describe_take(anim, rig=None) -> dict:
+    """The facts ``info TAKE`` reports about an Animation (and its match to ``rig``)."""
+    from ..animation.keys import channel_kind
+
+    def rng(v):
+        v = np.asarray(v, np.float64)
+        ok = v[np.isfinite(v)]
+        return (float(ok.min()), float(ok.max())) if ok.size else (None, None)
+
+    unit = {"angle": "rad", "position": getattr(anim, "units", None) or "take units", "other": ""}
+    curves = []
+    for k, name in enumerate(anim.names):
+        lo, hi = rng(anim.weights[:, k])
+        curves.append({"name": name, "min": lo, "max": hi})
+    channels = []
+    for name, v in anim.channels.items():
+        lo, hi = rng(v)
+        kind = channel_kind(name)
+        units = "quaternion" if ".rotation." in name else unit[kind]
+        channels.append({"name": name, "kind": kind, "units": units, "min": lo, "max": hi,
+                         "missing": int((~np.isfinite(np.asarray(v, float))).sum())})
+    out = {"frames": anim.T, "fps": anim.fps, "duration": anim.duration, "start": float(anim.times[0]),
+           "interpolation": anim.interpolation, "units": getattr(anim, "units", None), "curves": curves,
+           "channels": channels}
+    if rig is not None:
+        from ..names import map_names
+
+        m = map_names(anim.names, rig.names)
+        drives: dict[str, list[str]] = {}
+        for a, b in m.pairs:
+            drives.setdefault(a, []).append(b)
+        out["match"] = {"rig_targets": rig.K, "matched": drives,
+                        "unmatched_curves": list(m.unmatched_source),
+                        "targets_without_curve": list(m.unmatched_target)}
+    return out
+
+
+def format_take(r: dict, label: str = "take") -> list[str]:
+    fps = f", {r['fps']:.3f} fps" if r["fps"] else ""
+    lines = [f"{label:<14}{r['frames']} frames over {r['duration']:.3f} s{fps}, {r['interpolation']}"
+             + (f", units {r['units']}" if r.get("units") else "")]
+    lines.append(f"curves        {len(r['curves'])}")
+    if r["curves"]:
+        width = max(len(c["name"]) for c in r["curves"])
+        for c in r["curves"]:
+            lines.append(f"  {c['name']:<{width}}  {c['min']:.4g} .. {c['max']:.4g}")
+    lines.append(f"channels      {len(r['channels'])}" + ("" if r["channels"] else " (none)"))
+    if r["channels"]:
+        width = max(len(c["name"]) for c in r["channels"])
+        for c in r["channels"]:
+            span = "all missing" if c["min"] is None else f"{c['min']:.4g} .. {c['max']:.4g} {c['units']}".rstrip()
+            miss = f" ({c['missing']} frames missing)" if c["missing"] and c["min"] is not None else ""
+            lines.append(f"  {c['name']:<{width}}  {span}{miss}")
+    if "match" in r:
+        m = r["match"]
+        lines.append(f"rig match     {len(m['matched'])} of {len(r['curves'])} curves drive "
+                     f"{m['rig_targets'] - len(m['targets_without_curve'])} of the rig's {m['rig_targets']} targets")
+        for n, targets in m["matched"].items():
+            if targets != [n]:
+                lines.append(f"  {n} -> {', '.join(targets)}")
+        if m["unmatched_curves"]:
+            lines.append(f"  curves matching no target: {', '.join(m['unmatched_curves'])}")
+        if m["targets_without_curve"]:
+            lines.append(f"  targets without a curve: {', '.join(m['targets_without_curve'])}")
+    return lines
+
+
+def _run_take(args) -> dict:
+    from ..io import load_weights
+
+    anim = load_weights(args.rig)
+    rig = load_rig(args.match_rig) if args.match_rig is not None else None
+    result = {"take": str(args.rig), **describe_take(anim, rig)}
+    emit(args, "\n".join(format_take(result)))
+    return result
+
+
+def _one_mesh(args):
+    """``info one.obj``: that mesh alone, with a note on how to read its folder's set."""
+    from ..io import load
+    from ..io._folder import find_rig_files
+
+    suffix = args.rig.suffix.lower()
+    rig = load(args.rig, targets=[])
+    try:
+        others = len(find_rig_files(args.rig, suffix).targets)
+    except Exception:  # noqa: BLE001 - the note is a hint; the mesh itself was read
+        others = 0
+    if others:
+        note(args, f"note: {args.rig.name} is read as one mesh; its folder holds {others} more "
+                   f"{suffix} file(s): `blendrig info {args.rig.parent}/ --neutral {args.rig.name}` "
+                   f"(or --set) reads them as its targets")
+    return rig
+
+
 def run(args: argparse.Namespace) -> dict:
-    rig = load_rig(args.rig, args.neutral)
+    if args.match_rig is not None and not is_take(args.rig) and args.rig.suffix.lower() not in (".glb", ".gltf"):
+        raise UserError(f"--rig matches a take's curves to a rig; {args.rig.name} is not a take "
+                        "(a .csv, an animation .npz or a glb/gltf with an animation)")
+    if is_take(args.rig):
+        if args.neutral is not None or args.as_set:
+            raise UserError(f"--neutral and --set read a rig's folder; {args.rig.name} is a take")
+        return _run_take(args)
+    suffix = args.rig.suffix.lower()
+    if args.as_set and not (args.rig.is_file() and suffix in (".obj", ".ply")):
+        raise UserError(f"--set reads a .obj/.ply file as the neutral of its folder; {args.rig} is not one "
+                        "(a folder is read as a set already)")
+    if args.rig.is_file() and suffix in (".obj", ".ply") and args.neutral is None and not args.as_set:
+        rig = _one_mesh(args)
+    else:
+        rig = load_rig(args.rig, args.neutral)
     result = {"rig": str(args.rig), **describe(rig), "animation": describe_animation(args.rig)}
+    if result["animation"] is not None:
+        from ..io.gltf import read_animation_or_none
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            anim = read_animation_or_none(args.rig)
+        match = load_rig(args.match_rig) if args.match_rig is not None else None
+        result["take"] = describe_take(anim, match)
     if args.rig.suffix.lower() in (".glb", ".gltf"):
         from ..io.gltf_info import describe_gltf
 
@@ -131,6 +281,15 @@ def format_table(r: dict) -> str:
         fps = f", {a['fps']:.2f} fps" if a["fps"] else ""
         lines.append(f"weights anim  {a['frames']} keys over {a['duration']:.3f} s{fps}, {a['curves']} curves, "
                      f"{a['interpolation']}, weights {a['weight_min']:.3f} .. {a['weight_max']:.3f}")
+        t = r.get("take")
+        if t is not None:
+            lines.append(f"channels      {len(t['channels'])}" + ("" if t["channels"] else " (none)"))
+            for c in t["channels"]:
+                span = "all missing" if c["min"] is None else f"{c['min']:.4g} .. {c['max']:.4g} {c['units']}".rstrip()
+                lines.append(f"  {c['name']}  {span}")
+            if "match" in t:
+                lines.extend(ln for ln in format_take(t) if ln.startswith(("rig match", "  ")) and
+                             not any(ln.startswith(f"  {c['name']}  ") for c in t["curves"] + t["channels"]))
     lines.append(f"targets       {len(r['targets'])}" + ("" if r["targets"] else " (none)"))
     if r["targets"]:
         width = max(len(n) for n in r["targets"])
