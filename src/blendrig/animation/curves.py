@@ -20,6 +20,8 @@ from ..errors import BlendrigError
 __all__ = ["Animation", "INTERPOLATIONS"]
 
 INTERPOLATIONS = ("step", "linear", "cubicspline")
+#: The length units a take's translation channels may be in (those of :data:`blendrig.rig.UNITS`).
+LENGTH_UNITS = ("m", "cm", "mm")
 
 
 @dataclass(frozen=True, eq=False)
@@ -37,6 +39,9 @@ class Animation:
     interpolation : "step", "linear" or "cubicspline"
     in_tangents, out_tangents : (T, K) arrays, optional
         Required for "cubicspline" (glTF's a_k and b_k, in weight units per second).
+    units : "m", "cm", "mm" or None
+        The length unit of the translation channels (a solve's HeadX/Y/Z are in its rig's
+        units); None when unknown or when the take has none. The rate is :attr:`fps`.
     """
 
     times: np.ndarray
@@ -46,6 +51,7 @@ class Animation:
     interpolation: str = "linear"
     in_tangents: np.ndarray | None = None
     out_tangents: np.ndarray | None = None
+    units: str | None = None
 
     def __post_init__(self) -> None:
         names = tuple(str(n) for n in self.names)
@@ -61,6 +67,8 @@ class Animation:
         if len(set(names)) != K:
             raise BlendrigError("animation names must be unique")
         check_choice(self.interpolation, "interpolation", INTERPOLATIONS)
+        if self.units is not None:
+            check_choice(self.units, "units", LENGTH_UNITS)
         tang = []
         for label in ("in_tangents", "out_tangents"):
             v = getattr(self, label)
@@ -124,7 +132,7 @@ class Animation:
                      f"{self.K + len(self.channels)} curves)")
         n = int(keys)
         t = self.times[0] + np.arange(n) / fps
-        return Animation(t, self.sample(t), self.names, self.sample_channels(t), "linear")
+        return Animation(t, self.sample(t), self.names, self.sample_channels(t), "linear", units=self.units)
 
     def select(self, names: Sequence[str], *, fill: float = 0.0) -> "Animation":
         """Curves reordered to ``names``; names the animation lacks are filled with ``fill``."""

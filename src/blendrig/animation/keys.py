@@ -152,7 +152,7 @@ def _hermite(t0, t1, v0, v1, m0, m1, t):
     return p, dp
 
 
-def _union(t, W, paths, tb, ta, spline, names, channels, extra=()) -> Animation:
+def _union(t, W, paths, tb, ta, spline, names, channels, extra=(), units=None) -> Animation:
     keys = np.unique(np.concatenate(list(paths) + list(extra) + [np.array([0, len(t) - 1], np.int64)]))
     tu = t[keys]
     vals = np.empty((len(keys), len(paths)))
@@ -180,8 +180,8 @@ def _union(t, W, paths, tb, ta, spline, names, channels, extra=()) -> Animation:
         tin[ko[pos == 0], c] = tb[c][0]
     chans = {k: np.interp(tu, t[idx], np.asarray(v)[idx]) for k, (v, idx) in channels.items()}
     if spline:
-        return Animation(tu, vals, names, chans, "cubicspline", tin, tout)
-    return Animation(tu, vals, names, chans, "linear")
+        return Animation(tu, vals, names, chans, "cubicspline", tin, tout, units=units)
+    return Animation(tu, vals, names, chans, "linear", units=units)
 
 
 def channel_kind(name: str) -> str:
@@ -390,7 +390,7 @@ def _run(t, W, tol, spline, shared, max_gap, patience, animation, chans) -> Simp
             tbs.append(tb[path[1:], 0])
             tas.append(ta[path[1:], 0])
     anim = _union(t, W, paths, tbs, tas, spline, animation.names, chans,
-                  [idx for _, idx in chans.values()])
+                  [idx for _, idx in chans.values()], animation.units)
     errors = np.abs(anim.sample(t) - W).max(axis=0) if K else np.zeros(0)
     return Simplified(anim, tuple(paths), T * K, int(sum(len(p) for p in paths)), bool(shared),
                       np.asarray(tol, np.float64), errors, float(errors.max()) if K else 0.0, None)

@@ -41,6 +41,7 @@ class RigCurves:
                                   driver did not predict them (flagged "undriven")
     channels : mapping            the animation's extra channels (head and eye rotations), at
                                   ``times``
+    units : str or None           the length unit of the translation channels (the take's)
     """
 
     times: np.ndarray
@@ -52,6 +53,7 @@ class RigCurves:
     unmatched_curves: tuple[str, ...]
     channels: dict
     unpredicted: tuple[str, ...] = ()
+    units: str | None = None
 
     def report(self) -> str:
         """One line for a person: what was set by drivers, what matched nothing ('' if all
@@ -72,7 +74,7 @@ class RigCurves:
 
     def animation(self) -> Animation:
         """The curves as an :class:`Animation` named after the rig's targets (linear keys)."""
-        return Animation(self.times, self.weights, self.names, channels=self.channels)
+        return Animation(self.times, self.weights, self.names, channels=self.channels, units=self.units)
 
 
 def map_to_rig(animation: Animation, rig: Rig, *, fps: float | None = None,
@@ -127,4 +129,4 @@ def map_to_rig(animation: Animation, rig: Rig, *, fps: float | None = None,
         times=np.asarray(animation.times, dtype=np.float64), weights=weights, names=rig.names,
         mapping=mapping, driven=driven, undriven=undriven,
         unmatched_curves=tuple(mapping.unmatched_source), channels=dict(animation.channels),
-        unpredicted=tuple(n for n in undriven if "undriven" in rig.flags.get(n, ())))
+        unpredicted=tuple(n for n in undriven if "undriven" in rig.flags.get(n, ())), units=animation.units)

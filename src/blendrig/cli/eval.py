@@ -150,7 +150,7 @@ def run(args: argparse.Namespace) -> dict:
         if in_place:
             from ..io.gltf_edit import edit_gltf
 
-            anim = Animation(times, weights, rig.names, channels=curves.channels)
+            anim = Animation(times, weights, rig.names, channels=curves.channels, units=curves.units)
             edit = edit_gltf(args.rig, out, animation=anim, bind=bind)
             result["motion"] = report_motion(notes, edit.motion)
             if edit.embedded:

@@ -136,7 +136,8 @@ def run(args: argparse.Namespace) -> dict:
 
         mapping = read_mapping(args.map)
     channels, mapped = map_channels(dict(anim.channels), mapping)
-    out = save_weights(Animation(np.asarray(anim.times), weights, rig.names, channels=channels), args.output)
+    out = save_weights(Animation(np.asarray(anim.times), weights, rig.names, channels=channels, units=anim.units),
+                       args.output)
     err, err_clip = derivative_error(weights, source), derivative_error(clipped, source)
     report = None
     if args.report is not None:

@@ -146,10 +146,10 @@ def run(args: argparse.Namespace) -> dict:
         curves = curves_from_file(args.weights, rig)
         if curves.report():
             note(args, "note: " + curves.report())
-        anim = Animation(curves.times, curves.weights, rig.names, channels=curves.channels)
+        anim = Animation(curves.times, curves.weights, rig.names, channels=curves.channels, units=curves.units)
     else:
         src = load_weights(args.weights)
-        anim = Animation(src.times, src.weights, src.names, channels=src.channels)
+        anim = Animation(src.times, src.weights, src.names, channels=src.channels, units=src.units)
     ftol = None
     if args.face_tolerance is not None:
         from ..analysis.compress import parse_tolerance

@@ -268,7 +268,8 @@ def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=Non
     if not ok.any():
         raise BlendrigError("no frame could be solved; nothing to write")
     anim = Animation(times[ok], W[ok], rig.names,
-                     channels={k: np.asarray(v)[ok] for k, v in (channels or {}).items()})
+                     channels={k: np.asarray(v)[ok] for k, v in (channels or {}).items()},
+                     units=rig.units if channels else None)
     if suffix in (".glb", ".gltf"):
         if source is not None and Path(source).suffix.lower() in (".glb", ".gltf"):
             from ..io.gltf_edit import edit_gltf

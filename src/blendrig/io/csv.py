@@ -275,7 +275,8 @@ def write_weights_csv(animation: Animation, path, *, style: str = "plain", timec
         Live Link only: the timecode rate (Live Link Face writes 60).
 
     Values are written with Python's shortest round-trip repr, so a plain CSV reads back
-    bit-identical.
+    bit-identical. A CSV has no place for the animation's ``units``: with translation channels
+    a warning names them.
     """
     if not isinstance(animation, Animation):
         raise BlendrigError(f"animation must be a blendrig Animation; got {type(animation).__name__}")
@@ -285,6 +286,13 @@ def write_weights_csv(animation: Animation, path, *, style: str = "plain", timec
         raise BlendrigError(f"timecode_fps must be a positive number; got {timecode_fps!r}")
     p = _as_path(path, "path")
     chans = list(animation.channels)
+    lengths = [c for c in chans if c in ("HeadX", "HeadY", "HeadZ") or ".translation." in c]
+    if animation.units is not None and lengths:
+        import warnings
+
+        warnings.warn(f"{p.name}: a CSV holds no units: the channels {', '.join(lengths[:3])}"
+                      f"{'...' if len(lengths) > 3 else ''} are in {animation.units}, which the file does not "
+                      "record (write .npz to keep them)", stacklevel=2)
     if style == "plain":
         wnames = list(animation.names)
         header = ["time"] + wnames + [CHANNEL_PREFIX + c for c in chans]

@@ -378,6 +378,7 @@ def read_animation(path) -> Animation:
             times, weights, names, channels, _scalar_str(p, d, "interpolation") or "linear",
             _get(p, d, "in_tangents", (T, len(names)), optional=True),
             _get(p, d, "out_tangents", (T, len(names)), optional=True),
+            units=_scalar_str(p, d, "units"),
         )
     except BlendrigError as exc:
         raise FormatError(p, f"inconsistent animation: {exc}") from None
@@ -398,4 +399,6 @@ def write_animation(animation: Animation, path, *, compressed: bool = True) -> P
     if animation.channels:
         a["channel_names"] = _str_array(animation.channels)
         a["channel_values"] = np.stack(list(animation.channels.values()))
+    if animation.units is not None:
+        a["units"] = np.array(str(animation.units))
     return save_npz(path, a, compressed=compressed)
