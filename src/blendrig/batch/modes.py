@@ -51,6 +51,11 @@ def eval_torch(device: str):
             raise UserError("--bind drives glTF nodes; it needs a .glb/.gltf OUT")
         rig = cached_rig(args.rig, args.neutral)
         curves = curves_from_file(args.weights, rig, fps=args.fps, clip=args.clip)
+        if curves.channels:
+            from ..cli._common import note
+
+            note(args, f"note: {', '.join(list(curves.channels)[:9])}{' ...' if len(curves.channels) > 9 else ''} "
+                       "not applied: frames hold the rig's vertices (write a .glb/.gltf to keep them)")
         W = np.asarray(curves.weights, np.float64)
         frames = np.empty((len(W), rig.V, 3))
         for s in range(0, len(W), EVAL_CHUNK):

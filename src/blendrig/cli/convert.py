@@ -32,6 +32,11 @@ def register(subparsers) -> None:
             glb/gltf IN to glb/gltf OUT keeps the file: every node, mesh, material, texture,
             skin, camera, animation and extension survives; only the target names (--names) and
             the recorded units change. --rebuild writes a new file of the rig's meshes instead.
+
+            A take IN (a plain or Live Link CSV, an animation .npz; or a glb/gltf's animation
+            to a .csv OUT) is written as a take (.csv, .npz): every curve and channel (head and
+            eye rotations, translations) kept; --names renames its curves, --units scales its
+            translation channels. What OUT cannot hold is named in one line.
         """,
         examples=[
             "blendrig convert ../shared/data/ict-facekit/generic_neutral_mesh.obj ict.glb --from-units cm",
@@ -39,6 +44,7 @@ def register(subparsers) -> None:
             "blendrig convert face.glb face.npz --names arkit",
             "blendrig convert face.glb face-obj/ --units cm",
             "blendrig convert face.npz face.usdc",
+            "blendrig convert ../shared/data/livelinkface/alex_rom_3.csv take.npz --names suffix",
         ],
     )
     p.add_argument("input", metavar="IN", type=existing_path, help="the rig to read")
@@ -59,6 +65,13 @@ def run(args: argparse.Namespace) -> dict:
     from ..io import save
     from ..names import convert_names
 
+    from .info import is_take
+
+    if is_take(args.input) or (Path(args.output).suffix.lower() == ".csv"
+                               and args.input.suffix.lower() in GLTF + (".usd", ".usda", ".usdc", ".usdz")):
+        from ._take import convert_take  # a take (or a file's animation) to another take format
+
+        return convert_take(args)
     rig = load_rig(args.input, args.neutral)
     out_path = Path(args.output)
     to_gltf = out_path.suffix.lower() in GLTF

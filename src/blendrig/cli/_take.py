@@ -1,0 +1,69 @@
+"""``blendrig convert`` of takes: a take (plain or Live Link CSV, animation .npz, a glb/gltf's
+animation) written as another take format, every curve and channel kept, its names converted
+on request and its translation channels scaled to other units."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from ._common import UserError, emit, note
+
+#: Suffixes a take is written to (USD takes are the USD writer's).
+TAKE_OUTPUTS = (".csv", ".npz", ".usd", ".usda", ".usdc", ".usdz")
+
+
+def _length_channels(anim) -> list[str]:
+    from ..animation.keys import channel_kind
+
+    return [n for n in anim.channels if channel_kind(n) == "position"]
+
+
+def convert_take(args: argparse.Namespace) -> dict:
+    from ..animation import Animation
+    from ..io import load_weights, save_weights
+    from ..names import convert_names
+    from ..rig import UNITS
+
+    out = Path(args.output)
+    suffix = out.suffix.lower()
+    if suffix not in TAKE_OUTPUTS:
+        raise UserError(f"{args.input.name} is a take: write it as .csv, .npz or USD (to bake it into a "
+                        f"rig's glb, use `blendrig eval RIG {args.input.name} -o {out.name}`)")
+    if getattr(args, "neutral", None) is not None:
+        raise UserError("--neutral names the neutral of an OBJ/PLY folder; a take has none")
+    anim = load_weights(args.input)
+    names = anim.names
+    renamed = 0
+    if args.names:
+        names = tuple(convert_names(anim.names, args.names))
+        renamed = sum(a != b for a, b in zip(anim.names, names))
+        note(args, f"renamed {renamed} of {anim.K} curves to the {args.names} convention")
+    units = args.from_units or anim.units
+    channels = dict(anim.channels)
+    lengths = _length_channels(anim)
+    if args.units and args.units != units:
+        if lengths and units not in UNITS:
+            raise UserError(f"{args.input.name}: the units of its channels {', '.join(lengths[:3])} are unknown; "
+                            f"give them with --from-units {{{','.join(UNITS)}}} to convert to {args.units}")
+        f = UNITS[units] / UNITS[args.units] if units in UNITS else 1.0
+        channels = {k: (np.asarray(v) * f if k in lengths else v) for k, v in channels.items()}
+        units = args.units
+    tang = {}
+    if anim.interpolation == "cubicspline":
+        tang = {"in_tangents": anim.in_tangents, "out_tangents": anim.out_tangents}
+    take = Animation(anim.times, anim.weights, names, channels, anim.interpolation, units=units, **tang)
+    if suffix == ".csv" and anim.interpolation == "cubicspline":
+        note(args, f"note: {out.name}: a CSV holds no spline tangents: the {anim.T} keys are written, "
+                   "read back as linear (write .npz to keep the spline)")
+    written = save_weights(take, out)
+    emit(args, f"wrote {written}: a take of {take.T} keys, {take.K} curves, {len(take.channels)} channels"
+               + (f", units {units}" if units else ""))
+    return {"output": str(written), "kind": "take", "frames": take.T, "curves": take.K,
+            "channels": list(take.channels), "names": list(take.names), "units": units,
+            "interpolation": take.interpolation, "renamed": renamed}
+
+
+__all__ = ["convert_take", "TAKE_OUTPUTS"]
