@@ -66,6 +66,19 @@ def require_module(name: str, reason: str):
     return module
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _cache_home(tmp_path_factory):
+    """blendrig's cache ($XDG_CACHE_HOME/blendrig: landmark maps) in a folder of the test
+    session, never the user's own (a test that checks the cache sets its own)."""
+    old = os.environ.get("XDG_CACHE_HOME")
+    os.environ["XDG_CACHE_HOME"] = str(tmp_path_factory.mktemp("xdg-cache"))
+    yield
+    if old is None:
+        os.environ.pop("XDG_CACHE_HOME", None)
+    else:
+        os.environ["XDG_CACHE_HOME"] = old
+
+
 @pytest.fixture(name="require", scope="session")
 def require_fixture():
     """:func:`require` for test modules (they cannot import conftest)."""

@@ -194,22 +194,34 @@ def test_train_then_drive_with_the_emotion_model(data, tmp_path):
     assert sum(a == b for a, b in zip(picked, truth)) >= 20, list(zip(truth, picked))
 
 
-def test_a_rig_without_a_map_gets_one_on_first_use(data, tmp_path):
+def test_a_rig_without_a_map_gets_one_on_first_use(data, tmp_path, monkeypatch):
     """A rig file whose mesh has no shipped map: `capture --driver fit` builds the map, stores it
-    beside the rig (RIG.landmarks.npz) and uses it; `capture map` rebuilds it on demand."""
+    in the user's cache ($XDG_CACHE_HOME/blendrig, keyed by the rig's content; nothing beside the
+    rig) and uses it, the next run finds it there; `capture map` rebuilds it on demand."""
     import shutil
 
+    from blendrig.capture.surface_map import map_cache_path
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     rig = sample_rig()
-    blendrig.save(rig.replace(neutral=rig.neutral * 1.02), tmp_path / "face.npz")  # another mesh
+    moved = rig.replace(neutral=rig.neutral * 1.02)  # another mesh
+    blendrig.save(moved, tmp_path / "face.npz")
     folder = tmp_path / "imgs"
     folder.mkdir()
     shutil.copy(data / "0-f1-su-ph.jpg", folder / "su.jpg")
+    before = sorted(p.name for p in tmp_path.iterdir())
     code, res, err = cli("capture", "--images", folder, "--rig", tmp_path / "face.npz", "--driver", "fit",
                          "-o", tmp_path / "w.csv", "--json", "-v")
     assert code == 0, err
-    assert "building one" in err and (tmp_path / "face.npz.landmarks.npz").is_file()
+    cached = map_cache_path(blendrig.load(tmp_path / "face.npz"))
+    assert "building one" in err and cached.is_file() and str(cached).startswith(str(tmp_path / "cache" / "blendrig"))
+    after = sorted(p.name for p in tmp_path.iterdir() if p.name != "cache")
+    assert after == sorted(before + ["w.csv"])  # nothing written beside the rig
     assert res["faces_found"] == 1
+    code, res, err = cli("capture", "--images", folder, "--rig", tmp_path / "face.npz", "--driver", "fit",
+                         "-o", tmp_path / "w2.csv", "--json", "-v")
+    assert code == 0 and "building one" not in err, err
     code, res, err = cli("capture", "map", tmp_path / "face.npz", "--json")
     assert code == 0, err
-    assert res["output"] == str(tmp_path / "face.npz.landmarks.npz") and res["mapped"] > 300
+    assert res["output"] == str(cached) and res["mapped"] > 300
     assert res["reprojection_px_median"] < 2.0

@@ -36,6 +36,7 @@ from ..validate import as_array, progress_callback
 LAYOUT_POINTS = {"mediapipe478": 478, "ibug68": 68}
 
 __all__ = ["SurfaceMap", "build_surface_map", "fingerprint", "anchors", "skin_triangles", "compare_maps", "map_path_beside", "shipped_map",
+           "cache_dir", "content_key", "map_cache_path",
            "DEFAULT_VIEWS", "SHIPPED"]
 
 #: (yaw, pitch) in degrees of the views the automatic map renders: front, left/right, up/down.
@@ -233,6 +234,33 @@ def compare_maps(rig: Rig, a: SurfaceMap, b: SurfaceMap) -> dict:
             "only_second": int((b.valid & ~a.valid).sum()), "median": float(np.median(d)),
             "p90": float(np.percentile(d, 90)), "max": float(d.max()),
             "median_of_diagonal": float(np.median(d) / diag)}
+
+
+def cache_dir() -> Path:
+    """blendrig's cache folder: ``$XDG_CACHE_HOME/blendrig`` (``~/.cache/blendrig`` when the
+    variable is unset or not an absolute path, as the XDG base directory rules say)."""
+    import os
+
+    base = os.environ.get("XDG_CACHE_HOME", "")
+    root = Path(base) if base and Path(base).is_absolute() else Path.home() / ".cache"
+    return root / "blendrig"
+
+
+def content_key(rig: Rig) -> str:
+    """A key of the rig's mesh content: its triangles and its neutral (as float32, so a rig that
+    went through a float32 file and back keys the same)."""
+    if not isinstance(rig, Rig):
+        raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+    h = hashlib.sha1(f"{rig.V}:{rig.M}:".encode())
+    h.update(np.ascontiguousarray(rig.faces, np.int64).tobytes())
+    h.update(np.ascontiguousarray(rig.neutral, np.float32).tobytes())
+    return h.hexdigest()[:24]
+
+
+def map_cache_path(rig: Rig) -> Path:
+    """Where the landmark map of ``rig`` is kept when no path is given:
+    ``$XDG_CACHE_HOME/blendrig/landmark-maps/<content key>.npz`` (never beside the user's file)."""
+    return cache_dir() / "landmark-maps" / f"{content_key(rig)}.npz"
 
 
 def map_path_beside(rig_path) -> Path:

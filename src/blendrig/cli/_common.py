@@ -33,6 +33,30 @@ class Parser(argparse.ArgumentParser):
     def error(self, message: str):  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
 
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+        """Option values that start with "-" parse (``--up -y``, ``--from -1,2``): where an
+        option that takes one value is followed by a word that is none of this parser's options,
+        the two are read as ``--option=word``. argparse alone reads such a word as an unknown
+        option and fails."""
+        if args is None:
+            args = sys.argv[1:]
+        args = list(args)
+        out, i = [], 0
+        while i < len(args):
+            a = args[i]
+            act = self._option_string_actions.get(a) if isinstance(a, str) else None
+            nxt = args[i + 1] if i + 1 < len(args) else None
+            if (act is not None and act.nargs is None and act.option_strings and a.startswith("--")
+                    and isinstance(nxt, str) and nxt.startswith("-") and len(nxt) > 1 and nxt != "--"
+                    and nxt.split("=", 1)[0] not in self._option_string_actions
+                    and not getattr(act, "const", None) and type(act).__name__ in ("_StoreAction", "_AppendAction")):
+                out.append(f"{a}={nxt}")
+                i += 2
+                continue
+            out.append(a)
+            i += 1
+        return super().parse_known_args(out, namespace)
+
 
 class Formatter(argparse.RawDescriptionHelpFormatter):
     """Keeps the description's paragraphs and the examples as written."""

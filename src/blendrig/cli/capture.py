@@ -72,8 +72,9 @@ def register(subparsers) -> None:
 
               arkit    MediaPipe's 52 ARKit-style scores, matched to RIG's targets by name
               fit      RIG itself fitted to the landmarks (weights + head pose) through its
-                       landmark map (`blendrig capture map`; built and stored beside RIG on
-                       first use; shipped for the sample rig)
+                       landmark map (--map PATH, else `blendrig capture map`'s, built on
+                       first use and kept in $XDG_CACHE_HOME/blendrig keyed by RIG's
+                       content, never beside RIG; shipped for the sample rig)
               emotion  the paper's Gaussian mixture (--model from `blendrig capture train`):
                        posteriors become the weights of six expression targets
 
@@ -136,13 +137,14 @@ def register(subparsers) -> None:
         description="""
             Render RIG's neutral from a few views, run the landmarker on the renders and
             back-project each landmark through the z-buffer onto the mesh; keep the landmarks
-            the views agree on. Writes RIG.landmarks.npz beside RIG (or -o) and reports the
-            map's reprojection error.
+            the views agree on. Writes the map into $XDG_CACHE_HOME/blendrig/landmark-maps/
+            (keyed by RIG's content, where `capture --driver fit` finds it) or to -o, and
+            reports the map's reprojection error.
         """,
         examples=["blendrig capture map face.glb", "blendrig capture map face.glb -o face_map.npz --json"])
     m.add_argument("rig", metavar="RIG", type=existing_path, nargs="?", help="the rig file or folder")
     m.add_argument("--sample", action="store_true", help="map the embedded sample rig")
-    m.add_argument("-o", "--output", type=output_path, metavar="MAP.npz", help="default: beside RIG")
+    m.add_argument("-o", "--output", type=output_path, metavar="MAP.npz", help="default: the cache ($XDG_CACHE_HOME/blendrig)")
     m.add_argument("--size", type=count, default=384, help="render size in pixels (default 384)")
     m.set_defaults(command="capture map")
 
@@ -205,7 +207,8 @@ def _rig(args):
 
 
 def _map_for(args, rig, rig_file):
-    """--map, else the map beside RIG, else the shipped one, else build it now and keep it."""
+    """--map, else the shipped one, else the cached one (keyed by the rig's content), else build it
+    now and keep it in the cache."""
     from ..capture.surface_map import SurfaceMap, build_surface_map, map_path_beside, shipped_map
 
     if args.map is not None:
@@ -219,19 +222,26 @@ def _map_for(args, rig, rig_file):
             continue
         if m.matches(rig):
             return m
-    beside = map_path_beside(rig_file) if rig_file is not None else None
-    if beside is not None and beside.is_file():
-        m = SurfaceMap.load(beside)
-        if m.matches(rig):
-            return m
+    from ..capture.surface_map import map_cache_path
+
+    cached = map_cache_path(rig)
+    # the cache first; a map an older blendrig stored beside the rig is still read (never written)
+    for known in [cached] + ([map_path_beside(rig_file)] if rig_file is not None else []):
+        if known.is_file():
+            try:
+                m = SurfaceMap.load(known)
+            except Exception:  # noqa: BLE001 - a damaged cache entry is rebuilt
+                continue
+            if m.matches(rig):
+                return m
     note(args, "note: the rig has no landmark map yet; building one (`blendrig capture map`)")
     m = build_surface_map(rig)
-    if beside is not None:
-        try:
-            m.save(beside)
-            note(args, f"note: stored the landmark map in {beside}")
-        except Exception as exc:  # noqa: BLE001 - a read-only folder: use the map, say so
-            note(args, f"note: could not store the landmark map beside the rig ({exc})")
+    try:
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        m.save(cached)
+        note(args, f"note: stored the landmark map in {cached} (--map PATH uses another)")
+    except Exception as exc:  # noqa: BLE001 - a read-only cache: use the map, say so
+        note(args, f"note: could not store the landmark map in {cached.parent} ({exc})")
     return m
 
 
@@ -408,7 +418,7 @@ class _Deferred:
 
 
 def run_map(args: argparse.Namespace) -> dict:
-    from ..capture.surface_map import build_surface_map, map_path_beside, shipped_map
+    from ..capture.surface_map import build_surface_map, shipped_map
 
     if args.sample and args.rig is not None:
         raise UserError("give RIG or --sample, not both")
@@ -422,10 +432,12 @@ def run_map(args: argparse.Namespace) -> dict:
         from ._common import load_rig
 
         rig, rig_file = load_rig(args.rig), args.rig
-    out = args.output or (map_path_beside(rig_file) if rig_file is not None else None)
-    if out is None:
-        raise UserError("--sample has no file to store the map beside; give -o MAP.npz")
+    from ..capture.surface_map import map_cache_path
+
+    out = args.output or map_cache_path(rig)  # the cache, keyed by the rig's content
     m = build_surface_map(rig, size=args.size)
+    if args.output is None:
+        out.parent.mkdir(parents=True, exist_ok=True)
     m.save(out)
     s = m.summary()
     check = None
