@@ -183,3 +183,25 @@ def test_a_rebuilt_capture_glb_names_the_head_pose_it_drops(make_rig, tmp_path):
     rec = Recorder(rig, [tmp_path / "take.glb"])
     rec.finish(np.arange(3) / 10, np.zeros((3, 2)), {"HeadYaw": np.zeros(3)})
     assert len(rec.notes) == 1 and "HeadYaw" in rec.notes[0] and "not written" in rec.notes[0]
+
+
+def test_a_head_translation_in_cm_moves_the_glb_head_node_in_metres(facecap_glb, tmp_path, cli):
+    """A solve's HeadX/Y/Z are in its rig's units (the take's ``units``); glTF is in metres."""
+    t = np.arange(3) / 10
+    ch = {"HeadX": np.array([0.0, 2.0, 2.0]), "HeadY": np.array([0.0, 0.0, -1.0]), "HeadZ": np.zeros(3)}
+    take = blendrig.save_weights(Animation(t, np.zeros((3, 1)), ("jawOpen",), ch, units="cm"), tmp_path / "t.npz")
+    out = tmp_path / "take.glb"
+    code, _, err = cli("eval", facecap_glb, take, "-o", out)
+    assert code == 0, err
+    nodes = _glb_json(out)["nodes"]
+    ni = next(i for i, n in enumerate(nodes) if n.get("name") == "grp_transform")
+    parents = node_parents(nodes)
+    P = np.eye(4)
+    j = ni
+    while j in parents:
+        j = parents[j]
+        P = local_matrix(nodes[j]) @ P
+    anim = blendrig.load_weights(out)
+    local = np.stack([anim.channels[f"grp_transform.translation.{c}"] for c in "xyz"], axis=1)
+    world = local @ P[:3, :3].T + P[:3, 3]
+    np.testing.assert_allclose(world - world[0], [[0, 0, 0], [0.02, 0, 0], [0.02, -0.01, 0]], atol=1e-6)

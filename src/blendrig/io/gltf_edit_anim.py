@@ -151,19 +151,27 @@ def write_animation(doc, b, rig: Rig, edits: dict, animation: Animation, *, moti
             anim["samplers"].append(sampler)
             anim["channels"].append({"sampler": len(anim["samplers"]) - 1, "target": {"node": ni, "path": "weights"}})
             replaced.add((home, len(anim["channels"]) - 1))
-    groups = motion_groups(animation.channels) if motion else {}
+    channels = dict(animation.channels)
+    if animation.units is not None and animation.units != "m":
+        # a solve's HeadX/Y/Z are in its rig's units; glTF is in metres
+        from ..animation.rotations import TRANSLATION_CHANNELS
+        from ..rig import UNITS
+
+        channels = {k: (np.asarray(v) * UNITS[animation.units] if k in TRANSLATION_CHANNELS else v)
+                    for k, v in channels.items()}
+    groups = motion_groups(channels) if motion else {}
     tracks: dict = {}
     if motion:
         # a glTF take's own node channels ("<node>.rotation.x", as read_animation gives them)
-        tracks, missing = file_tracks(doc, animation.channels)
-        report.dropped += [f"{n} (the file has no node {n.rsplit('.', 2)[0]!r})" for n in animation.channels
+        tracks, missing = file_tracks(doc, channels)
+        report.dropped += [f"{n} (the file has no node {n.rsplit('.', 2)[0]!r})" for n in channels
                            if _NODE_CHANNEL.match(n) and _NODE_CHANNEL.match(n)["node"] in missing]
-        report.dropped += [f"{n} (neither a head or eye channel nor a node's)" for n in animation.channels
+        report.dropped += [f"{n} (neither a head or eye channel nor a node's)" for n in channels
                            if group_of(n) is None and not _NODE_CHANNEL.match(n)]
     if groups:
         bound, report.unbound = bind_parts(doc, list(groups), bind, path)
         report.bound = {g: (bd.name, bd.how) for g, bd in bound.items()}
-        tracks.update(node_tracks(doc, bound, animation.channels))
+        tracks.update(node_tracks(doc, bound, channels))
     if tracks:
         written = write_tracks(doc, b, anim, animation.times, tracks)
         report.also_animated = _also_animated(doc, home, written)
