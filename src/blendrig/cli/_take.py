@@ -66,4 +66,29 @@ def convert_take(args: argparse.Namespace) -> dict:
             "interpolation": take.interpolation, "renamed": renamed}
 
 
-__all__ = ["convert_take", "TAKE_OUTPUTS"]
+def scene_drops(src: Path, rig, out: Path) -> str | None:
+    """One line naming what of a glb/gltf ``src`` a rebuilt ``out`` (a rig .npz, an OBJ/PLY
+    folder, a rebuilt glb) does not hold: the meshes outside the rig, materials, textures,
+    skins, animations; None when nothing is lost."""
+    import warnings
+
+    from ..io.gltf_info import describe_gltf
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        d = describe_gltf(src, [p.name for p in rig.parts])
+    parts = []
+    outside = [m["name"] or f"meshes[{m['index']}]" for m in d["meshes"] if not m.get("in_rig")]
+    if outside:
+        parts.append(f"{len(outside)} mesh(es) outside the rig ({', '.join(outside[:4])}{' ...' if len(outside) > 4 else ''})")
+    for key, label in (("materials", "material(s)"), ("images", "texture image(s)"), ("skins", "skin(s)"),
+                       ("animations", "animation(s)")):
+        if d.get(key):
+            parts.append(f"{len(d[key])} {label}")
+    if not parts:
+        return None
+    return (f"note: {out.name} holds the rig's meshes and targets only: not written from {src.name}: "
+            + ", ".join(parts) + " (write .glb/.gltf to keep the file whole)")
+
+
+__all__ = ["convert_take", "scene_drops", "TAKE_OUTPUTS"]

@@ -114,6 +114,12 @@ def run(args: argparse.Namespace) -> dict:
         out = edit.path
     else:
         out = save(rig, out_path)
+        if args.input.suffix.lower() in GLTF and not out_path.suffix.lower().startswith(".usd"):
+            from ._take import scene_drops  # (USD keeps the scene: its writer says what it drops)
+
+            dropped = scene_drops(args.input, rig, out_path)
+            if dropped:
+                note(args, dropped)
     result = {"output": str(out), "vertices": rig.V, "triangles": rig.M, "targets": rig.K,
               "names": list(rig.names), "units": rig.units, "source_kept": in_place,
               "file_units": "m" if to_gltf else rig.units}
