@@ -303,6 +303,10 @@ def _mode(take: Take):
     return None
 
 
+#: Words of a note that says what an output could not hold (kept in the take's record).
+LOST = ("not written", "not applied", "holds no", "dropped", "not kept")
+
+
 def execute(command: str, argv, caught: list | None = None, func=None, max_memory: int | None = None) -> dict:
     """``blendrig COMMAND ARGV``'s function (or ``func(args)``) with its JSON result; warnings
     (one line each) are appended to ``caught``. The memory limit: the take's ``--max-memory``,
@@ -312,12 +316,20 @@ def execute(command: str, argv, caught: list | None = None, func=None, max_memor
 
     args = parse(command, argv)
     args.json, args.quiet, args.verbose = True, True, False
-    with warnings.catch_warnings(record=True) as got:
-        warnings.simplefilter("always")
-        limit = getattr(args, "max_memory", None)
-        limit = limit if limit is not None else max_memory
-        with memory_limit(MAX_MEMORY if limit is None else limit):
-            result = (func or args.func)(args)
+    from ..cli._run import NOTES
+
+    notes: list = []
+    token = NOTES.set(notes)  # the take's notes (what an output cannot hold) go into its record
+    try:
+        with warnings.catch_warnings(record=True) as got:
+            warnings.simplefilter("always")
+            limit = getattr(args, "max_memory", None)
+            limit = limit if limit is not None else max_memory
+            with memory_limit(MAX_MEMORY if limit is None else limit):
+                result = (func or args.func)(args)
+    finally:
+        NOTES.reset(token)
     if caught is not None:
-        caught.extend(dict.fromkeys(" ".join(str(w.message).split()) for w in got))
+        caught.extend(dict.fromkeys([" ".join(str(w.message).split()) for w in got]
+                                    + [n for n in notes if any(w in n for w in LOST)]))
     return to_jsonable(result or {})

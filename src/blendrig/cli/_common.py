@@ -138,7 +138,7 @@ def note(args: argparse.Namespace, text: str) -> None:
 
     While a command runs the line is held and printed when the command succeeds, so that a
     failed command prints its error line only; ``--verbose`` prints it at once."""
-    if getattr(args, "quiet", False):
+    if getattr(args, "quiet", False) and _run.NOTES.get() is None:
         return
     _run.say(" ".join(text.split()))
 

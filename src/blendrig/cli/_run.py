@@ -9,6 +9,7 @@ promises").
 from __future__ import annotations
 
 import argparse
+import contextvars
 import errno
 import json
 import os
@@ -269,8 +270,17 @@ def say_now(line: str) -> None:
     _to_stderr(line)
 
 
+#: While set (in this thread's context), note lines go into this list instead of stderr: a batch
+#: take's notes (what a format could not hold) go into its record in the batch's report.
+NOTES: contextvars.ContextVar = contextvars.ContextVar("blendrig_notes", default=None)
+
+
 def say(line: str) -> None:
     """A note line: held while a command runs (printed when it succeeds), else printed."""
+    collect = NOTES.get()
+    if collect is not None:
+        collect.append(line)
+        return
     if _held is not None:
         _held.say(line)
     else:
