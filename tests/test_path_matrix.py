@@ -41,7 +41,9 @@ class Cell:
 #: planted head turn and its own eye channels), "take.glb" (that take baked into facecap: node
 #: channels), "take_cm.npz" (a solve-style take in cm: HeadX/Y/Z and angles), "frames.npz" (a
 #: planted OBJ-set performance seen through head motion, in cm), "facecap.glb" (a scene: meshes,
-#: material, texture, animations), "objset/" (an OBJ set: neutral and targets).
+#: material, texture, animations), "objset/" (an OBJ set: neutral and targets), "video/" (the
+#: sample rig rendered with a planted head turn, a folder of frames: `capture --images`; the
+#: sample rig through the fit driver, facecap through MediaPipe's scores).
 SCENE = ("meshes", "materials", "textures", "animations")
 MATRIX = [
     Cell("livelink.csv", "eval", ".glb", "facecap"),
@@ -70,6 +72,13 @@ MATRIX = [
     Cell("frames.npz", "solve", ".csv", "objset"),
     Cell("frames.npz", "solve", ".npz", "objset"),
     Cell("frames.npz", "solve", ".glb", "objset"),
+    Cell("livelink.csv", "batch eval", ".glb", "facecap"),
+    Cell("livelink.csv", "batch eval", ".npz", "facecap"),
+    Cell("frames.npz", "batch solve", ".csv", "objset"),
+    Cell("video/", "capture", ".csv", "sample"),
+    Cell("video/", "capture", ".npz", "sample"),
+    Cell("video/", "capture", ".glb", "sample"),
+    Cell("video/", "capture", ".glb", "facecap"),
     Cell("facecap.glb", "convert", ".gltf", parts=SCENE),
     Cell("facecap.glb", "convert", ".npz", parts=SCENE),
     Cell("facecap.glb", "convert", "/", parts=SCENE),
@@ -79,8 +88,8 @@ MATRIX = [
 
 
 def _table() -> str:
-    head = f"{'input':<14}{'command':<10}{'output':<8}{'rig':<10}parts"
-    rows = [f"{c.input:<14}{c.command:<10}{c.output:<8}{c.rig or '-':<10}{', '.join(c.parts)}" for c in MATRIX]
+    head = f"{'input':<14}{'command':<13}{'output':<8}{'rig':<10}parts"
+    rows = [f"{c.input:<14}{c.command:<13}{c.output:<8}{c.rig or '-':<10}{', '.join(c.parts)}" for c in MATRIX]
     return "\n".join([head, "-" * len(head)] + rows)
 
 
@@ -88,10 +97,14 @@ def test_the_matrix_table(capsys):
     with capsys.disabled():
         print("\npath matrix (inputs x commands x outputs; each part kept, or named in one line):")
         print(_table())
-    assert len({(c.input, c.command, c.output) for c in MATRIX}) == len(MATRIX)
+    assert len({(c.input, c.command, c.output, c.rig) for c in MATRIX}) == len(MATRIX)
 
 
 # --------------------------------------------------------------------------- the inputs
+#: the cell's rigs by name (set per cell: the capture check reads its rig's target count)
+RIGS: dict = {}
+
+
 def _grid_rig(nx=7, ny=6, K=3, seed=2, units="cm") -> Rig:
     """A bumpy grid with depth, K random targets; vertices 0..11 move with the head only."""
     from blendrig.geometry import triangulate
@@ -151,8 +164,30 @@ def inputs(tmp_path_factory, livelink_csv, facecap_glb):
             "truth": {"frames.npz": Animation(tt, W, grid.names, cm, units="cm")}, "grid": grid}
 
 
+@pytest.fixture(scope="module")
+def video(inputs, request):
+    """Frames of the sample rig with a planted head turn (yaw, pitch and roll), as PNG files."""
+    request.getfixturevalue("capture_extra")
+    from PIL import Image
+
+    from blendrig.capture.planted import planted_take
+    from blendrig.data import sample_rig, sample_session
+
+    take = planted_take(sample_rig(), sample_session(), fps=4.0, seconds=3.0, start=5.0, size=224,
+                        yaw=12.0, pitch=8.0, roll=8.0, periods=(3.0, 2.5), roll_period=3.5)
+    d = inputs["dir"] / "video"
+    d.mkdir(exist_ok=True)
+    for i, im in enumerate(take.images):
+        Image.fromarray(im).save(d / f"frame_{i:03d}.png")
+    h = take.images.shape[1]
+    fov = float(np.degrees(2 * np.arctan(h / 2 / take.intrinsics.fy)))
+    truth = Animation(take.times, take.weights, sample_rig().names,
+                      dict(zip(("HeadYaw", "HeadPitch", "HeadRoll"), take.angles.T)))
+    return {"dir": d, "fov": fov, "truth": truth}
+
+
 def _argv(cell: Cell, inputs, out: Path) -> list:
-    src = inputs[cell.input]
+    src = inputs.get(cell.input)
     rig = inputs["rigs"].get(cell.rig)
     c = cell.command
     if c == "eval":
@@ -165,6 +200,20 @@ def _argv(cell: Cell, inputs, out: Path) -> list:
         return ["convert", src, out]
     if c == "solve":
         return ["solve", rig, src, "-o", out, "--rigid", "--rigid-vertices", Path(rig) / "rigid.txt"]
+    if c.startswith("batch "):
+        cmd = c.split()[1]
+        manifest = out.parent / "manifest.csv"
+        if cmd == "eval":
+            manifest.write_text(f"rig,weights,output\n{rig},{src},{out}\n")
+        else:
+            manifest.write_text(f"rig,frames,output,options\n{rig},{src},{out},--rigid --rigid-vertices "
+                                f"{Path(rig) / 'rigid.txt'}\n")
+        return ["batch", cmd, manifest, "--workers", "1"]
+    if c == "capture":
+        v = inputs["video"]
+        rig_args = ["--sample", "--driver", "fit", "--camera-fov", f"{v['fov']:.6f}"] if cell.rig == "sample" \
+            else ["--rig", rig, "--driver", "arkit"]
+        return ["capture", "--images", v["dir"], "--fps", "4", *rig_args, "-o", out]
     raise AssertionError(c)
 
 
@@ -192,6 +241,8 @@ def _take_of(path: Path):
 
 
 def _source_take(cell: Cell, inputs):
+    if cell.input == "video/":
+        return inputs["video"]["truth"]
     if cell.input in inputs["truth"]:
         return inputs["truth"][cell.input]
     import warnings
@@ -212,6 +263,10 @@ def _check_take_part(part, cell, src, out_path, take, err) -> str:
             return "applied (frames)"
         from blendrig.names import map_names
 
+        if cell.command == "capture":  # a capture's own curves: one per target of its rig
+            rig = blendrig.load(cell_rig) if (cell_rig := RIGS.get(cell.rig)) else None
+            assert take.T == src.T and take.K == (rig.K if rig is not None else src.K)
+            return "kept (the rig's curves)"
         m = map_names(src.names, take.names)
         assert not m.unmatched_source, m.unmatched_source
         want = np.clip(np.asarray(m.apply(src.weights)), 0, 1)
@@ -255,6 +310,11 @@ def _check_take_part(part, cell, src, out_path, take, err) -> str:
         node_tr = {k.rsplit(".", 2)[0] for k in (take.channels if take is not None else {}) if ".translation." in k}
         groups = {group_of(c) for c in src.channels} - {None}
         for c, v in src.channels.items():
+            if take is not None and c in take.channels and cell.command == "capture":
+                # measured, not copied: the planted turn is recovered (same sign, same shape)
+                r = np.corrcoef(take.sample_channels(src.times)[c], v)[0, 1]
+                assert r > 0.7, (c, r)
+                continue
             if take is not None and c in take.channels:
                 tol = 5e-3 if channel_kind(c) == "angle" else 2e-3 * max(float(np.ptp(v)), 1.0)
                 assert np.abs(take.sample_channels(src.times)[c] - v).max() <= tol, c
@@ -303,16 +363,24 @@ def _check_scene_part(part, cell, inputs, out_path, err) -> str:
     return "noted"
 
 
-@pytest.mark.parametrize("cell", MATRIX, ids=[f"{c.input}-{c.command}-{c.output}" for c in MATRIX])
-def test_every_part_is_kept_or_named(cell, inputs, capsys):
+@pytest.mark.parametrize("cell", MATRIX, ids=[f"{c.input}-{c.command}-{c.output}" + (f"-{c.rig}" if c.rig else "") for c in MATRIX])
+def test_every_part_is_kept_or_named(cell, inputs, capsys, request):
     d = inputs["dir"] / f"{cell.input.strip('/').replace('.', '_')}-{cell.command}"
     d.mkdir(exist_ok=True)
     out = d / ("out" + ("" if cell.output == "/" else cell.output))
     if cell.output == "/":
         out = d / "out_folder"
+    if cell.input == "video/":
+        inputs = {**inputs, "video": request.getfixturevalue("video")}
+    RIGS.clear()
+    RIGS.update(inputs["rigs"])
     code, stdout, err = _run(*_argv(cell, inputs, out), "--json")
     assert code == 0, err
-    json.loads(stdout.strip().splitlines()[-1])
+    result = json.loads(stdout.strip().splitlines()[-1])
+    if cell.command.startswith("batch "):
+        assert result["failed"] == [], result
+        report = json.loads(Path(result["report_json"]).read_text())
+        err += "\n".join(w for t in report["takes"] for w in t["warnings"])
     verdicts = {}
     if cell.parts == SCENE or cell.input == "objset/":
         for part in cell.parts:
@@ -323,5 +391,5 @@ def test_every_part_is_kept_or_named(cell, inputs, capsys):
         for part in cell.parts:
             verdicts[part] = _check_take_part(part, cell, src, out, take, err)
     with capsys.disabled():
-        print(f"\n  {cell.input:<14}{cell.command:<10}{cell.output:<8}"
+        print(f"\n  {cell.input:<14}{cell.command:<13}{cell.output:<8}{cell.rig or '-':<10}"
               + ", ".join(f"{p}: {v}" for p, v in verdicts.items()))
