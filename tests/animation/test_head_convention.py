@@ -205,3 +205,29 @@ def test_a_head_translation_in_cm_moves_the_glb_head_node_in_metres(facecap_glb,
     local = np.stack([anim.channels[f"grp_transform.translation.{c}"] for c in "xyz"], axis=1)
     world = local @ P[:3, :3].T + P[:3, 3]
     np.testing.assert_allclose(world - world[0], [[0, 0, 0], [0.02, 0, 0], [0.02, -0.01, 0]], atol=1e-6)
+
+
+def test_convert_writes_the_other_convention_only_when_asked(tmp_path, cli, make_rig):
+    t = np.arange(len(PLANTED)) / 10
+    ch = dict(zip(("HeadYaw", "HeadPitch", "HeadRoll"), PLANTED.T))
+    ch["LeftEyeYaw"] = PLANTED[:, 0] / 2
+    take = blendrig.save_weights(Animation(t, np.zeros((len(t), 1)), ("jawOpen",), ch), tmp_path / "t.csv")
+    code, _, err = cli("convert", take, tmp_path / "same.npz")
+    assert code == 0 and "convention" not in err, err  # nothing converts silently
+    np.testing.assert_array_equal(blendrig.load_weights(tmp_path / "same.npz").channels["HeadYaw"], PLANTED[:, 0])
+    code, stdout, err = cli("convert", take, tmp_path / "rh.csv", "--angles", "right-handed", "--json")
+    assert code == 0, err
+    assert len([ln for ln in err.splitlines() if "right-handed convention" in ln]) == 1
+    rh = blendrig.load_weights(tmp_path / "rh.csv").channels
+    np.testing.assert_allclose([rh["HeadYaw"], rh["HeadPitch"], rh["HeadRoll"], rh["LeftEyeYaw"]],
+                               [-PLANTED[:, 0], PLANTED[:, 1], -PLANTED[:, 2], -PLANTED[:, 0] / 2])
+    want = Rotation.from_euler("YXZ", np.stack([rh["HeadYaw"], rh["HeadPitch"], rh["HeadRoll"]], axis=1)).as_matrix()
+    np.testing.assert_allclose(want, rotation_matrices(*PLANTED.T), atol=1e-12)  # the same turn
+    code, _, err = cli("convert", tmp_path / "rh.csv", tmp_path / "back.npz", "--from-angles", "right-handed",
+                       "--angles", "livelink")
+    assert code == 0, err
+    back = blendrig.load_weights(tmp_path / "back.npz").channels
+    np.testing.assert_allclose(np.stack([back[c] for c in ("HeadYaw", "HeadPitch", "HeadRoll")], axis=1), PLANTED)
+    code, _, err = cli("convert", blendrig.save(make_rig(), tmp_path / "r.npz"), tmp_path / "r.glb",
+                       "--angles", "right-handed")
+    assert code == 2 and "is a rig" in err

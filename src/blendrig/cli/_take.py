@@ -51,6 +51,18 @@ def convert_take(args: argparse.Namespace) -> dict:
         f = UNITS[units] / UNITS[args.units] if units in UNITS else 1.0
         channels = {k: (np.asarray(v) * f if k in lengths else v) for k, v in channels.items()}
         units = args.units
+    source_angles = getattr(args, "from_angles", None) or "livelink"
+    target_angles = getattr(args, "angles", None) or source_angles
+    converted = []
+    if target_angles != source_angles:
+        from ..animation.rotations import ROTATION_CHANNELS, convert_channels
+
+        channels = convert_channels(channels, source_angles, target_angles)
+        converted = [n for names in ROTATION_CHANNELS.values() for n in names if n in channels]
+        if converted:
+            note(args, f"note: {', '.join(converted[:3])}{' ...' if len(converted) > 3 else ''} written in the "
+                       f"{target_angles} convention (from {source_angles}); blendrig reads angles as Live Link's: "
+                       f"read this file back with --from-angles {target_angles}")
     tang = {}
     if anim.interpolation == "cubicspline":
         tang = {"in_tangents": anim.in_tangents, "out_tangents": anim.out_tangents}
@@ -63,7 +75,8 @@ def convert_take(args: argparse.Namespace) -> dict:
                + (f", units {units}" if units else ""))
     return {"output": str(written), "kind": "take", "frames": take.T, "curves": take.K,
             "channels": list(take.channels), "names": list(take.names), "units": units,
-            "interpolation": take.interpolation, "renamed": renamed}
+            "interpolation": take.interpolation, "renamed": renamed, "angles": target_angles,
+            "converted_angles": converted}
 
 
 def scene_drops(src: Path, rig, out: Path) -> str | None:

@@ -36,7 +36,10 @@ def register(subparsers) -> None:
             A take IN (a plain or Live Link CSV, an animation .npz; or a glb/gltf's animation
             to a .csv OUT) is written as a take (.csv, .npz): every curve and channel (head and
             eye rotations, translations) kept; --names renames its curves, --units scales its
-            translation channels. What OUT cannot hold is named in one line.
+            translation channels; --angles right-handed writes its head and eye angles as
+            (-yaw, pitch, -roll), the plain right-handed convention (blendrig's own, Live Link
+            Face's, is R = Ry(-yaw) Rx(pitch) Rz(-roll)), --from-angles right-handed reads such a
+            file back. What OUT cannot hold is named in one line.
         """,
         examples=[
             "blendrig convert ../shared/data/ict-facekit/generic_neutral_mesh.obj ict.glb --from-units cm",
@@ -54,6 +57,10 @@ def register(subparsers) -> None:
     p.add_argument("--units", choices=tuple(UNITS), help="scale positions to these units (OBJ, PLY, .npz, USD)")
     p.add_argument("--from-units", choices=tuple(UNITS),
                    help="the input's units, when the file does not say (overrides the file)")
+    p.add_argument("--angles", choices=("livelink", "right-handed"),
+                   help="a take: write its head and eye angles in this convention (default: as read)")
+    p.add_argument("--from-angles", choices=("livelink", "right-handed"), default="livelink",
+                   help="a take: the convention its angles are in (default livelink, blendrig's own)")
     p.add_argument("--rebuild", action="store_true",
                    help="glb/gltf to glb/gltf: write a new file of the rig's meshes instead of keeping IN")
 
@@ -72,6 +79,10 @@ def run(args: argparse.Namespace) -> dict:
         from ._take import convert_take  # a take (or a file's animation) to another take format
 
         return convert_take(args)
+    if args.angles is not None or args.from_angles != "livelink":
+        from ._common import UserError
+
+        raise UserError(f"--angles and --from-angles convert a take's head and eye angles; {args.input.name} is a rig")
     rig = load_rig(args.input, args.neutral)
     out_path = Path(args.output)
     to_gltf = out_path.suffix.lower() in GLTF
