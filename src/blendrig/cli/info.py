@@ -137,7 +137,7 @@ def describe_take(anim, rig=None) -> dict:
         ok = v[np.isfinite(v)]
         return (float(ok.min()), float(ok.max())) if ok.size else (None, None)
 
-    unit = {"angle": "rad", "position": getattr(anim, "units", None) or "take units", "other": ""}
+    unit = {"angle": "rad", "position": anim.units or "(units unknown)", "other": ""}
     curves = []
     for k, name in enumerate(anim.names):
         lo, hi = rng(anim.weights[:, k])
@@ -146,11 +146,12 @@ def describe_take(anim, rig=None) -> dict:
     for name, v in anim.channels.items():
         lo, hi = rng(v)
         kind = channel_kind(name)
-        units = "quaternion" if ".rotation." in name else unit[kind]
+        # a glb take's node channels: quaternion components, translations in metres (glTF's)
+        units = "quaternion" if ".rotation." in name else ("m" if ".translation." in name else unit[kind])
         channels.append({"name": name, "kind": kind, "units": units, "min": lo, "max": hi,
                          "missing": int((~np.isfinite(np.asarray(v, float))).sum())})
     out = {"frames": anim.T, "fps": anim.fps, "duration": anim.duration, "start": float(anim.times[0]),
-           "interpolation": anim.interpolation, "units": getattr(anim, "units", None), "curves": curves,
+           "interpolation": anim.interpolation, "units": anim.units, "curves": curves,
            "channels": channels}
     if rig is not None:
         from ..names import map_names

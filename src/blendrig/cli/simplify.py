@@ -174,7 +174,7 @@ def run(args: argparse.Namespace) -> dict:
                 size = trial.stat().st_size
             tried.append((size, interp, shared, res))
         dense_path = Path(tmp) / f"dense{suffix}"
-        write(anim if suffix != ".csv" or anim.interpolation != "cubicspline" else anim, dense_path)
+        write(anim, dense_path)  # the dense take in the same format: what the keys are measured against
         dense_bytes = dense_path.stat().st_size
         size, interp, shared, res = min(tried, key=lambda x: (x[0] or 0))
         seconds = time.perf_counter() - t0
