@@ -434,6 +434,9 @@ def run_map(args: argparse.Namespace) -> dict:
         rig, rig_file = load_rig(args.rig), args.rig
     from ..capture.surface_map import map_cache_path
 
+    if args.output is None and rig_file is None:
+        raise UserError("--sample has no file to store the map beside; give -o MAP.npz "
+                        "(capture uses the sample rig's shipped map)")
     out = args.output or map_cache_path(rig)  # the cache, keyed by the rig's content
     m = build_surface_map(rig, size=args.size)
     if args.output is None:

@@ -39,8 +39,13 @@ def register(subparsers) -> None:
             translation channels of the nodes they bind to: eye nodes or joints and the head
             joint (else the root of the face), found by name; --bind PART=NODE names the node
             (PART is Head, LeftEye or RightEye, or one of their channels; an empty NODE leaves
-            it out). What cannot bind is reported. --rebuild writes a new file with the rig's
-            meshes only (the old behaviour). glTF is in metres: a rig in cm or mm is scaled.
+            it out). A glb take's own node channels (<node>.rotation.x ...) go back on the
+            nodes of that name; a head translation in cm or mm (the take's units) is written in
+            metres. The angles are Live Link Face's (R = Ry(-yaw) Rx(pitch) Rz(-roll), see
+            `blendrig solve --help`). What cannot bind, and every channel an output cannot
+            hold (frames, a rebuilt file), is named in one line. --rebuild writes a new file
+            with the rig's meshes only (the old behaviour). glTF is in metres: a rig in cm or
+            mm is scaled.
         """,
         examples=[
             "blendrig eval avatar.glb take.csv -o take.glb",

@@ -26,12 +26,12 @@ def register(subparsers) -> None:
             --shared keys all curves at the same times. With --rig the curves are matched to
             its targets and the worst distance of the re-evaluated face from the original is
             reported in the rig's units; --face-tolerance T (rig units, or a percentage of the
-            face size like 0.5%%) bounds that distance instead of (or with) --tolerance.
+            face size like 0.5%) bounds that distance instead of (or with) --tolerance.
 
             The take's extra channels (Live Link's head and eye rotations, a solve's HeadX/Y/Z,
             a glb take's node channels) are simplified too, as linear keys within their own
             tolerance: --angle-tolerance radians (default 0.002, about 0.1 degree) for
-            rotations, --position-tolerance rig units (default 0.1%% of the face size, or of the
+            rotations, --position-tolerance rig units (default 0.1% of the face size, or of the
             channel's span without --rig) for translations; the key times are the union of all.
 
             OUT: .npz (an animation with its tangents and channels), .glb/.gltf (needs --rig: a
