@@ -21,7 +21,7 @@ from blendrig.cli._paths import _roles
 # command -> (inputs {dest: placeholder}, outputs {dest: placeholder}, argv template). The
 # placeholders name the files of the `files` fixture; {dest} in the template is the value.
 PATHS = {
-    "info": ({"rig": "face.npz"}, {}, "info {rig}"),
+    "info": ({"rig": "face.npz", "match_rig": "face.npz"}, {}, "info {rig}"),
     "convert": ({"input": "face.npz"}, {"output": "out.glb"}, "convert {input} {output}"),
     "eval": ({"rig": "face.npz", "weights": "take.csv"}, {"output": "out.npz"},
              "eval {rig} {weights} -o {output}"),
