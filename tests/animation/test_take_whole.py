@@ -236,3 +236,11 @@ def test_retarget_and_info_of_the_live_link_take(cli, facecap_glb, livelink_csv,
     j = _last_json(stdout)
     assert j["frames"] == 4030 and j["fps"] == pytest.approx(29.98, abs=0.01) and len(j["channels"]) == 9
     assert len(j["match"]["matched"]) == 52  # facecap spells them eyeBlink_L ...: matched by meaning
+
+
+def test_render_of_a_mesh_rig_names_the_channels_it_cannot_show(cli, files):
+    code, _, err = cli("render", files["rig_path"], "--weights", files["csv"], "--size", "32",
+                       "-o", files["dir"] / "sheet.png")
+    assert code == 0, err
+    lines = [ln for ln in err.splitlines() if "not shown" in ln]
+    assert len(lines) == 1 and "HeadYaw" in lines[0]

@@ -250,6 +250,9 @@ def run(args: argparse.Namespace) -> dict:
     else:
         if args.bind:
             raise UserError("--bind turns glTF nodes; RIG is not a glb/gltf")
+        if channels:
+            note(args, f"note: {', '.join(list(channels)[:9])}{' ...' if len(channels) > 9 else ''} not shown: "
+                       f"{args.rig.name} has no head or eye nodes to turn (render a glb/gltf RIG to see them)")
         out = render_frames(rig, weights, titles, args.output, view=args.view, size=args.size,
                             shading=args.shading, columns=args.columns, up=up)
     kind = "contact sheet" if titles else "still"
