@@ -178,7 +178,10 @@ def _union(t, W, paths, tb, ta, spline, names, channels, extra=(), units=None) -
         tout[ko[last], c] = tb[c][pos[last]]
         tout[ko[~last], c] = ta[c][-1]
         tin[ko[pos == 0], c] = tb[c][0]
-    chans = {k: np.interp(tu, t[idx], np.asarray(v)[idx]) for k, (v, idx) in channels.items()}
+    # a channel keyed at every sample (one holding NaN: a pose the capture did not see) is taken
+    # as it is; the others are their linear keys, sampled at the union of the key times
+    chans = {k: (np.asarray(v)[keys] if len(idx) == len(t) else np.interp(tu, t[idx], np.asarray(v)[idx]))
+             for k, (v, idx) in channels.items()}
     if spline:
         return Animation(tu, vals, names, chans, "cubicspline", tin, tout, units=units)
     return Animation(tu, vals, names, chans, "linear", units=units)
