@@ -53,6 +53,8 @@ MATRIX = [
     Cell("livelink.csv", "simplify", ".npz"),
     Cell("livelink.csv", "simplify", ".csv"),
     Cell("livelink.csv", "simplify", ".glb", "facecap"),
+    Cell("livelink.csv", "simplify", ".gltf", "facecap"),
+    Cell("take_cm.npz", "eval", ".glb", "objset"),
     Cell("livelink.csv", "retarget", ".csv", "facecap"),
     Cell("livelink.csv", "retarget", ".npz", "facecap"),
     Cell("livelink.csv", "convert", ".npz"),
@@ -60,6 +62,7 @@ MATRIX = [
     Cell("take.glb", "eval", ".glb", "facecap"),
     Cell("take.glb", "simplify", ".glb", "facecap"),
     Cell("take.glb", "simplify", ".npz"),
+    Cell("take.glb", "eval", ".gltf", "facecap"),
     Cell("take.glb", "retarget", ".npz", "facecap"),
     Cell("take.glb", "convert", ".csv"),
     Cell("take_cm.npz", "eval", ".glb", "grid.glb"),
@@ -298,6 +301,9 @@ def _check_take_part(part, cell, src, out_path, take, err) -> str:
                 want = float(np.ptp(src.channels["HeadX"])) * UNITS[src.units]
                 assert moved == pytest.approx(want, rel=1e-3), (moved, want)
                 return "metres (glTF), checked"
+            if "HeadX" in src.channels:  # no head node moved: the units went with the channels
+                assert _noted(err, "Head", "HeadX"), err
+                return "with the channels (noted)"
             return "metres (glTF)"
         line = _noted(err, "units", src.units)
         assert line, f"{cell}: the take's units {src.units} are lost silently"
