@@ -386,6 +386,9 @@ def test_every_part_is_kept_or_named(cell, inputs, capsys, request):
     if cell.command.startswith("batch "):
         assert result["failed"] == [], result
         report = json.loads(Path(result["report_json"]).read_text())
+        lost = [w for t in report["takes"] for w in t["warnings"] if "not applied" in w or "not written" in w]
+        if lost:  # the batch's own stderr says so in one line, the report has each take's notes
+            assert len([ln for ln in err.splitlines() if "do not hold everything" in ln]) == 1, err
         err += "\n".join(w for t in report["takes"] for w in t["warnings"])
     verdicts = {}
     if cell.parts == SCENE or cell.input == "objset/":

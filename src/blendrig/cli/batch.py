@@ -102,6 +102,25 @@ def register(subparsers) -> None:
                    help="exit with status 2 (one line naming the report) when any take failed")
 
 
+def _note_lost(args, res) -> None:
+    """One line naming the takes whose outputs could not hold everything (their notes are in the
+    report: a channel a format cannot keep, a head pose a rebuilt glb has no node for)."""
+    import json
+
+    from ..batch.jobs import LOST
+
+    try:
+        takes = json.loads(res.report_json.read_text(encoding="utf-8")).get("takes", [])
+    except (OSError, ValueError, AttributeError):
+        return
+    lost = [(t.get("where"), w) for t in takes for w in (t.get("warnings") or []) if any(k in w for k in LOST)]
+    if lost:
+        where, first = lost[0]
+        first = first.removeprefix("note: ")
+        note(args, f"note: {len({w for w, _ in lost})} take(s) wrote outputs that do not hold everything "
+                   f"(first, {where}: {first}); see {res.report}")
+
+
 def run(args: argparse.Namespace) -> dict:
     from ..batch.chunked import DEFAULT_CHUNK_FRAMES
     from ..batch.manifest import read_manifest
@@ -120,6 +139,7 @@ def run(args: argparse.Namespace) -> dict:
         note(args, f"note: {f['where']} ({f['take']}) failed: {f['reason']}")
     if len(res.failed) > 20:
         note(args, f"note: ... and {len(res.failed) - 20} more failed take(s); see {res.report}")
+    _note_lost(args, res)
     if args.strict and res.failed:
         raise UserError(f"{len(res.failed)} of {len(manifest.rows)} take(s) failed (first: "
                         f"{res.failed[0]['where']}: {res.failed[0]['reason']}); see {res.report}")
