@@ -13,8 +13,13 @@ from scipy.spatial.transform import Rotation
 
 import blendrig
 from blendrig.animation import Animation
-from blendrig.animation.rotations import (CONVENTIONS, angles_from_matrices, convert_angles,
-                                          convert_channels, rotation_matrices)
+from blendrig.animation.rotations import (
+    CONVENTIONS,
+    angles_from_matrices,
+    convert_angles,
+    convert_channels,
+    rotation_matrices,
+)
 from blendrig.errors import BlendrigError
 from blendrig.io.glb import read_container
 from blendrig.io.gltf_nodes import local_matrix, node_parents, quaternion_matrix
@@ -95,7 +100,7 @@ def test_eval_turns_facecaps_head_node_by_the_planted_rotation(facecap_glb, tmp_
     code, stdout, err = cli("eval", facecap_glb, take, "-o", out, "--json")
     assert code == 0, err
     assert json.loads(stdout.splitlines()[-1])["motion"]["bound"]["Head"] == "grp_transform"
-    anim, R = _head_node_rotations(out, "grp_transform")
+    _, R = _head_node_rotations(out, "grp_transform")
     np.testing.assert_allclose(R, rotation_matrices(*PLANTED.T), atol=2e-6)
 
 
@@ -169,7 +174,7 @@ def test_capture_glb_turns_the_head_node_by_the_captured_angles(facecap_glb, tmp
     channels = dict(zip(("HeadYaw", "HeadPitch", "HeadRoll"), PLANTED.T))
     written = rec.finish(t, np.zeros((len(t), rig.K)), channels)
     assert set(written) == {tmp_path / "take.glb", tmp_path / "take.csv"} and not rec.notes
-    anim, R = _head_node_rotations(tmp_path / "take.glb", "grp_transform")
+    _, R = _head_node_rotations(tmp_path / "take.glb", "grp_transform")
     np.testing.assert_allclose(R, rotation_matrices(*PLANTED.T), atol=2e-6)
     csv = blendrig.load_weights(tmp_path / "take.csv").channels
     np.testing.assert_allclose(angles_from_matrices(R), [csv[c] for c in ("HeadYaw", "HeadPitch", "HeadRoll")],
@@ -215,7 +220,7 @@ def test_convert_writes_the_other_convention_only_when_asked(tmp_path, cli, make
     code, _, err = cli("convert", take, tmp_path / "same.npz")
     assert code == 0 and "convention" not in err, err  # nothing converts silently
     np.testing.assert_array_equal(blendrig.load_weights(tmp_path / "same.npz").channels["HeadYaw"], PLANTED[:, 0])
-    code, stdout, err = cli("convert", take, tmp_path / "rh.csv", "--angles", "right-handed", "--json")
+    code, _, err = cli("convert", take, tmp_path / "rh.csv", "--angles", "right-handed", "--json")
     assert code == 0, err
     assert len([ln for ln in err.splitlines() if "right-handed convention" in ln]) == 1
     rh = blendrig.load_weights(tmp_path / "rh.csv").channels

@@ -13,7 +13,12 @@ import pytest
 
 import blendrig
 from blendrig.animation import Animation
-from blendrig.animation.keys import ANGLE_TOLERANCE, channel_kind, channel_tolerances, simplify
+from blendrig.animation.keys import (
+    ANGLE_TOLERANCE,
+    channel_kind,
+    channel_tolerances,
+    simplify,
+)
 from blendrig.errors import BlendrigError
 
 HEAD = ("HeadYaw", "HeadPitch", "HeadRoll")
@@ -112,7 +117,7 @@ def test_simplify_writes_every_channel(cli, files, suffix):
 
 def test_simplify_onto_a_rebuilt_glb_names_the_channels_it_drops(cli, files):
     out = files["dir"] / "keys.glb"
-    code, stdout, err = cli("simplify", files["csv"], "--rig", files["rig_path"], "-o", out, "--json")
+    code, _, err = cli("simplify", files["csv"], "--rig", files["rig_path"], "-o", out, "--json")
     assert code == 0, err
     lines = [ln for ln in err.splitlines() if "channels not written" in ln]
     assert len(lines) == 1 and "HeadYaw" in lines[0] and "HeadX" in lines[0]
@@ -155,7 +160,7 @@ def test_convert_of_a_take_keeps_every_channel(cli, files):
     assert code == 0, err
     back = blendrig.load_weights(d / "t.csv", names_style="livelink")
     assert set(back.channels) == set(files["take"].channels)
-    code, stdout, err = cli("convert", d / "t.csv", d / "t.npz", "--from-units", "cm", "--units", "mm", "--json")
+    code, _, err = cli("convert", d / "t.csv", d / "t.npz", "--from-units", "cm", "--units", "mm", "--json")
     assert code == 0, err
     mm = blendrig.load_weights(d / "t.npz")
     assert mm.units == "mm"

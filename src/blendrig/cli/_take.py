@@ -104,4 +104,4 @@ def scene_drops(src: Path, rig, out: Path) -> str | None:
             + ", ".join(parts) + " (write .glb/.gltf to keep the file whole)")
 
 
-__all__ = ["convert_take", "scene_drops", "TAKE_OUTPUTS"]
+__all__ = ["TAKE_OUTPUTS", "convert_take", "scene_drops"]
