@@ -165,8 +165,10 @@ def run(args: argparse.Namespace) -> dict:
             if bind:
                 raise UserError("--bind needs a glb/gltf RIG edited in place (a rebuilt file has no head or eye nodes)")
             if moving:
+                how = ("edit a glb/gltf RIG without --rebuild to keep it" if args.rig.suffix.lower() in GLTF
+                       else f"{args.rig.name} is no glb/gltf: give one with head and eye nodes to keep it")
                 notes.append(f"{', '.join(moving)} motion not written: a rebuilt file holds only the rig's "
-                             "meshes (no head or eye nodes); edit a glb/gltf RIG without --rebuild to keep it")
+                             f"meshes (no head or eye nodes); {how}")
             if rig.units in ("cm", "mm"):
                 notes.append(f"glTF is in metres: the rig's {rig.units} are scaled on write")
             write_animated_glb(rig, out, times, weights)
