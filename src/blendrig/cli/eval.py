@@ -43,11 +43,16 @@ def register(subparsers) -> None:
             translation channels of the nodes they bind to: eye nodes or joints and the head
             joint (else the root of the face), found by name; --bind PART=NODE names the node
             (PART is Head, LeftEye or RightEye, or one of their channels; an empty NODE leaves
-            it out). What cannot bind is reported. Eyes turn once: when the rig's eye-look
-            shapes already turn its eye meshes (a Ready Player Me avatar's, about 23°), the eye
-            joints are not turned as well; --bind eyes=joints turns the joints instead (the
-            eye meshes' eye-look shapes held at 0), --bind eyes=both does both. --rebuild writes a new file with the rig's
-            meshes only (the old behaviour). glTF is in metres: a rig in cm or mm is scaled.
+            it out). Eyes turn once: when the rig's eye-look shapes already turn its eye meshes
+            (a Ready Player Me avatar's, about 23°), the eye joints are not turned as well;
+            --bind eyes=joints turns the joints instead (the eye meshes' eye-look shapes held at
+            0), --bind eyes=both does both. A glb take's own node channels (<node>.rotation.x ...)
+            go back on the nodes of that name; a head translation in cm or mm (the take's units)
+            is written in metres. The angles are Live Link Face's (R = Ry(-yaw) Rx(pitch)
+            Rz(-roll), see `blendrig solve --help`). What cannot bind, and every channel an
+            output cannot hold (frames, a rebuilt file), is named in one line. --rebuild writes
+            a new file with the rig's meshes only (the old behaviour). glTF is in metres: a rig
+            in cm or mm is scaled.
         """,
         examples=[
             "blendrig eval avatar.glb take.csv -o take.glb",
@@ -132,13 +137,16 @@ def report_motion(notes: list, motion) -> dict:
         if g in shaped and len(shaped) == 2:
             continue
         notes.append(f"{g} motion not written: {why}" + ("" if "--bind" in why else f" (name the node with --bind {g}=NODE)"))
+    if getattr(motion, "dropped", None):
+        more = f" and {len(motion.dropped) - 6} more" if len(motion.dropped) > 6 else ""
+        notes.append(f"channels not written: {', '.join(motion.dropped[:6])}{more}")
     if motion.followers:
         notes.append(f"also animated by target name: {', '.join(motion.followers)}")
     for anim, node, path in motion.also_animated:
         notes.append(f"the file's animation {anim!r} also moves {node} ({path}); kept (a player "
                      "that plays both mixes them)")
     return {"bound": {g: node for g, (node, _) in motion.bound.items()}, "unbound": dict(motion.unbound),
-            "followers": list(motion.followers)}
+            "followers": list(motion.followers), "dropped": list(getattr(motion, "dropped", []))}
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -154,13 +162,17 @@ def run(args: argparse.Namespace) -> dict:
     out: Path = args.output
     suffix = out.suffix.lower()
     result: dict = {}
+    from ..animation.rotations import group_of
+
     moving = sorted(motion_groups(curves.channels))
+    # channels of no head or eye part (a glb take's node channels, anything else it carries)
+    moving += [n for n in curves.channels if group_of(n) is None]
     if suffix in GLTF:
         in_place = args.rig.suffix.lower() in GLTF and not args.rebuild
         if in_place:
             from ..io.gltf_edit import edit_gltf
 
-            anim = Animation(times, weights, rig.names, channels=curves.channels)
+            anim = Animation(times, weights, rig.names, channels=curves.channels, units=curves.units)
             edit = edit_gltf(args.rig, out, animation=anim, bind=bind)
             result["motion"] = report_motion(notes, edit.motion)
             if edit.embedded:
@@ -170,8 +182,10 @@ def run(args: argparse.Namespace) -> dict:
             if bind:
                 raise UserError("--bind needs a glb/gltf RIG edited in place (a rebuilt file has no head or eye nodes)")
             if moving:
+                how = ("edit a glb/gltf RIG without --rebuild to keep it" if args.rig.suffix.lower() in GLTF
+                       else f"{args.rig.name} is no glb/gltf: give one with head and eye nodes to keep it")
                 notes.append(f"{', '.join(moving)} motion not written: a rebuilt file holds only the rig's "
-                             "meshes (no head or eye nodes); edit a glb/gltf RIG without --rebuild to keep it")
+                             f"meshes (no head or eye nodes); {how}")
             if rig.units in ("cm", "mm"):
                 notes.append(f"glTF is in metres: the rig's {rig.units} are scaled on write")
             write_animated_glb(rig, out, times, weights)
