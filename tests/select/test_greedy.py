@@ -37,7 +37,9 @@ def test_planted_span_is_found_and_stops_by_rate(model):
     assert r.stopped_by == "rate" and len(r.order) < len(Y)
     np.testing.assert_allclose(r.rates, (np.r_[r.initial_error, r.errors[:-1]] - r.errors)
                                / np.r_[r.initial_error, r.errors[:-1]])
-    assert r.rates[-1] < 0.1 and np.all(r.rates[:-1] >= 0.1)
+    # the paper's rule: small errors AND a small change rate (or nothing left to rebuild)
+    held = ((r.rates < 0.1) & (r.errors_relative <= 0.005)) | (r.errors_relative <= 1e-6)
+    assert held[-1] and not held[:-1].any()
     # the first pick is the expression farthest from the neutral
     from blendrig.solve.rigid import procrustes_disparity
     assert s.order[0] == np.argmax(procrustes_disparity(np.broadcast_to(X, Y.shape), Y))

@@ -9,6 +9,54 @@ import numpy as np
 
 from ..io.atomic import atomic_path
 
+# error levels of the local-vs-global table, as fractions of the face size (bounding-box
+# diagonal): 1%, the default "small enough" (0.5%), 0.3%
+LEVELS = (0.01, 0.005, 0.003)
+
+
+def bases_table(results, levels=LEVELS) -> list[dict]:
+    """Per :class:`blendrig.select.Selection` in ``results``: the fewest bases (neutral not
+    counted) whose max aligned RMS error over the unselected is at most each level (a fraction
+    of the face size; None: not within the run), where paper 003's rule stopped (the first k
+    with change rate < ``rate`` and error <= ``tol``; None: never within the run), and the
+    error there.
+
+    Rows: ``{"model", "pose", "levels": {level: bases}, "rule_stop", "rule_error_relative",
+    "errors_relative"}`` (curves from the neutral alone, index 0).
+    """
+    from ..select.greedy import DEFAULT_RATE, DEFAULT_TOL
+
+    rows = []
+    for res in results:
+        rel = np.concatenate([[res.initial_error_units], res.errors_units]) / res.face_size
+        hit = {float(lv): (int(np.flatnonzero(rel <= lv)[0]) if np.any(rel <= lv) else None)
+               for lv in levels}
+        cfg = res.settings or {}
+        # a run by count only (rate 0) is read with the default rate: where the rule WOULD stop
+        rate = cfg.get("rate") or DEFAULT_RATE
+        tol = cfg.get("tol", DEFAULT_TOL)
+        rule = None
+        for k in range(1, rel.size):
+            if res.rates[k - 1] < rate and rel[k] <= tol:
+                rule = k
+                break
+        rows.append({"model": res.model, "pose": cfg.get("pose", "face"), "levels": hit,
+                     "rule_stop": rule, "rule_error_relative": None if rule is None else float(rel[rule]),
+                     "errors_relative": rel.tolist()})
+    return rows
+
+
+def format_bases_table(rows, levels=LEVELS) -> str:
+    """``bases_table`` as fixed-width text (the benchmark prints it)."""
+    head = f"{'model':<16}" + "".join(f"{'<= %.1f%%' % (100 * lv):>10}" for lv in levels) + f"{'rule stop':>11}{'error':>9}"
+    lines = [head]
+    for r in rows:
+        name = r["model"] + ("" if r["pose"] == "face" else f" ({r['pose']})")
+        cells = "".join(f"{('-' if r['levels'][float(lv)] is None else r['levels'][float(lv)]):>10}" for lv in levels)
+        err = "-" if r["rule_error_relative"] is None else f"{100 * r['rule_error_relative']:.2f}%"
+        lines.append(f"{name:<16}{cells}{('-' if r['rule_stop'] is None else r['rule_stop']):>11}{err:>9}")
+    return "\n".join(lines)
+
 
 def _curve_png(path: Path, results, attr: str, initial: str, ylabel: str) -> None:
     from .plots import figure, save_figure
@@ -29,7 +77,12 @@ def write_report(folder, result, other, Y, faces, units, n_maps: int, names) -> 
     (its ``final_model`` rebuilds the heat maps) next to ``other`` (the other model's run over
     as many bases, for the comparison curve); returns the HTML path.
 
-    Y : (E, V, 3) the expressions; faces : (M, 3) or None (no heat maps); names : E str.
+    Y : (E, V, 3) the expressions as selection saw them (``result.aligned``: every scan carried
+    onto the neutral); faces : (M, 3) or None (no heat maps); names : E str.
+
+    The page shows both curves, the local-vs-global table of :func:`bases_table` (the bases
+    each model needs to reach 1%, 0.5% and 0.3% of the face size, and where the paper's rule
+    stops), the settings (the ``--paper`` preset's among them) and heat maps.
     """
     from .. import render
     from ..select.greedy import reconstruction_errors
@@ -46,7 +99,9 @@ def write_report(folder, result, other, Y, faces, units, n_maps: int, names) -> 
         free = np.setdiff1d(np.arange(len(Y)), result.order)
         if free.size:
             worst = free[np.argsort(result.final_errors[free])[::-1][:n_maps]]
-            disp, rms, per_v, mesh = reconstruction_errors(result.final_model, Y[worst])
+            pose = (result.settings or {}).get("pose", "face")
+            disp, rms, per_v, mesh = reconstruction_errors(result.final_model, Y[worst], align=False,
+                                                           pose=pose if result.model == "local" else "face")
             vmax = float(per_v.max())
             for w in range(len(worst)):
                 name = names[worst[w]]
@@ -59,6 +114,14 @@ def write_report(folder, result, other, Y, faces, units, n_maps: int, names) -> 
                    f"<td>{r:.3f}</td></tr>"
                    for k, (n, e, eu, r) in enumerate(zip(result.names, result.errors, result.errors_units,
                                                          result.rates)))
+    table = bases_table([result, other])
+    head = "".join(f"<th>&le; {100 * lv:.1f}% of face size</th>" for lv in LEVELS)
+    trows = "".join(
+        f"<tr><td>{html.escape(r['model'])}{'' if r['pose'] == 'face' else ' (' + html.escape(r['pose']) + ' pose)'}</td>"
+        + "".join(f"<td>{'&ndash;' if r['levels'][float(lv)] is None else r['levels'][float(lv)]}</td>" for lv in LEVELS)
+        + f"<td>{'&ndash;' if r['rule_stop'] is None else r['rule_stop']}</td></tr>" for r in table)
+    cfg = result.settings or {}
+    settings = ", ".join(f"{k} = {html.escape(str(v))}" for k, v in cfg.items())
     imgs = "".join(f"<figure><img src='{f}'><figcaption>{html.escape(n)}: disparity {d:.3g}, "
                    f"aligned RMS {r:.3g} {html.escape(u)}</figcaption></figure>" for f, n, d, r in maps)
     text = f"""<!doctype html><html><head><meta charset="utf-8"><title>blendrig select</title>
@@ -68,7 +131,15 @@ img{{max-width:100%}}</style></head><body>
 <p>{len(result.order)} bases selected from {len(Y)} expressions; stopped by {result.stopped_by}.
 Neutral alone: max disparity {result.initial_error:.4g}, max aligned RMS
 {result.initial_error_units:.4g} {html.escape(u)}.</p>
+<p>Face size (bounding-box diagonal of the neutral): {result.face_size:.4g} {html.escape(u)}.
+Settings: {settings}{' (paper 003 as written: --paper)' if cfg.get('paper') else ''}.</p>
 <img src="errors.png"><img src="errors_units.png">
+<h2>Local vs global: bases to reach an error level</h2>
+<p>Fewest bases (neutral not counted) whose max aligned RMS error over the unselected
+expressions is at most the level; "rule" is where paper 003's stop (change rate &lt;
+{cfg.get('rate', 0.1):g} and error &le; {100 * cfg.get('tol', 0.005):g}% of the face size) holds
+first. &ndash;: not reached within the run ({len(result.order)} bases).</p>
+<table><tr><th>model</th>{head}<th>rule</th></tr>{trows}</table>
 <table><tr><th>#</th><th>base</th><th>max disparity</th><th>max RMS ({html.escape(u)})</th>
 <th>change rate</th></tr>{rows}</table>
 <h2>Worst reconstructions of unselected expressions</h2>{imgs or '<p>none</p>'}

@@ -21,18 +21,24 @@ def register(subparsers) -> None:
         description="""
             EXPRESSIONS is a folder of OBJ or PLY meshes of one topology with the neutral among
             them (the file whose name contains "neutral", or --neutral NAME), or a sequence .npz
-            (frame 0 is the neutral unless --neutral INDEX). Starting from the neutral, the
-            expression worst reconstructed by the current model (normalized Procrustes
-            disparity) is added to the bases until the max error's change rate
-            (e[k-1] - e[k]) / e[k-1] falls below --rate, or --max-bases are chosen. --local uses
-            the patch model of paper 003 (--patches, --overlap); without it an ordinary
-            whole-face model. The selected bases are written as a rig (glb, npz or an OBJ
-            folder); --report DIR writes an HTML report with the error curves of the local and
-            the global model and heat maps of reconstructions.
+            (frame 0 is the neutral unless --neutral INDEX). Every expression is first carried
+            onto the neutral once (--align; the bases written are these aligned scans). Starting
+            from the neutral, the expression worst reconstructed by the current model
+            (normalized Procrustes disparity) is added to the bases until the errors are small
+            AND change slowly, as paper 003 stops: the max aligned RMS error over the unselected
+            is at most --tol of the face size (its bounding-box diagonal) and its change rate
+            (e[k-1] - e[k]) / e[k-1] is below --rate; or --max-bases are chosen. --local uses the
+            patch model of paper 003 (--patches, --overlap); without it an ordinary whole-face
+            model. --paper runs paper 003 as written (see --paper below). The selected bases are
+            written as a rig (glb, npz or an OBJ folder); --report DIR writes an HTML report with
+            the error curves of the local and the global model and heat maps of
+            reconstructions.
         """,
         examples=[
             "blendrig select scans/ --local -o bases.glb --report select-report",
             "blendrig select ict/generic_neutral_mesh.obj --local --vertices 0:9409 --max-bases 12 -o bases.npz",
+            "blendrig select scans/ --paper -o bases.glb            # paper 003 as written",
+            "blendrig select scans/ --local --tol 0.003 --rate 0.05 -o bases.glb",
         ],
     )
     p.add_argument("expressions", metavar="EXPRESSIONS", type=existing_path,
@@ -45,8 +51,28 @@ def register(subparsers) -> None:
     p.add_argument("--overlap", type=_fraction, default=0.2,
                    help="shared fraction per patch, in [0, 1) (default 0.2)")
     p.add_argument("--max-bases", type=count, help="select at most N bases (neutral not counted)")
-    p.add_argument("--rate", type=_rate, default=0.1,
+    p.add_argument("--rate", type=_rate, default=None,
                    help="change-rate threshold, a number >= 0 (default 0.1; 0: stop by count only)")
+    p.add_argument("--tol", type=_tol, default=None, metavar="FRACTION",
+                   help="'small enough': max aligned RMS error over the unselected as a fraction of "
+                        "the face size, the neutral's bounding-box diagonal (default 0.005; inf: the "
+                        "change rate alone)")
+    p.add_argument("--align", choices=("stable", "procrustes", "none"), default=None,
+                   help="how each scan is carried onto the neutral before selection: a rigid fit on "
+                        "the least-moving vertices (stable, the default), one whole-face similarity "
+                        "(procrustes, the paper's), or not at all (none: scans already aligned)")
+    p.add_argument("--pose", choices=("face", "patch"), default=None,
+                   help="with --local: no pose beyond --align (face, the default), or a rigid pose "
+                        "per patch fitted with its weights (patch, paper 003 §6.1; much slower)")
+    p.add_argument("--paper", action="store_true",
+                   help="paper 003 as written. Differences from the default: --align procrustes "
+                        "(the paper's Procrustes analysis, not a rigid fit on stable vertices, "
+                        "which keeps each expression's own motion whole); --pose patch (§6.1's "
+                        "per-patch pose in every reconstruction; on aligned 3D scans its extra "
+                        "freedom hides error the bases cannot rebuild and costs ~100x the time); "
+                        "--local implied. The stop (--rate 0.1 and --tol), the error (max "
+                        "Procrustes disparity), 100 patches, 20%% overlap and the overlap weight 7 "
+                        "are the paper's in both. Options given explicitly override the preset")
     p.add_argument("--neutral", help="the neutral's file name (folder) or frame index (.npz)")
     p.add_argument("--vertices", metavar="START:STOP",
                    help="measure and fit on this vertex range only (ICT's face region: 0:9409)")
@@ -64,6 +90,13 @@ def _rate(text: str) -> float:
     v = _number(text)
     if not (np.isfinite(v) and v >= 0):
         raise argparse.ArgumentTypeError(f"must be a finite number >= 0; got {text!r}")
+    return v
+
+
+def _tol(text: str) -> float:
+    v = _number(text)
+    if not (v >= 0):  # NaN fails too
+        raise argparse.ArgumentTypeError(f"must be a number >= 0 (inf: the rate alone); got {text!r}")
     return v
 
 
@@ -136,23 +169,32 @@ def _on_base(args, bar, notes: bool = True):
 
 def run(args: argparse.Namespace) -> dict:
     from ..io import save
-    from ..select.greedy import select_bases
+    from ..select.greedy import DEFAULT_RATE, DEFAULT_TOL, select_bases
 
     full = _load(args)
     sub = _restrict(args.vertices, full)
     faces = sub.faces if sub.M else None
     X, Y = np.asarray(sub.neutral), np.asarray(sub.shapes)
+    model = "local" if (args.local or args.paper) else "global"
+    if args.pose == "patch" and model != "local":
+        raise UserError("--pose patch needs --local (a whole-face model has no patches)")
+    rate = DEFAULT_RATE if args.rate is None else args.rate
+    tol = DEFAULT_TOL if args.tol is None else args.tol
     common = dict(names=sub.names, faces=faces, uvs=sub.uvs if faces is not None else None,
-                  n_patches=args.patches, overlap=args.overlap, rate=args.rate,
-                  max_bases=args.max_bases)
-    model = "local" if args.local else "global"
+                  n_patches=args.patches, overlap=args.overlap, rate=rate, tol=tol,
+                  max_bases=args.max_bases, align=args.align, paper=args.paper)
     cap = sub.K if args.max_bases is None else max(1, min(args.max_bases, sub.K))
     with progress_bar(args, cap, f"selecting ({model})", unit="base") as bar:
-        result = select_bases(X, Y, model=model, **common, progress=_on_base(args, bar))
+        result = select_bases(X, Y, model=model, pose=args.pose, **common,
+                              progress=_on_base(args, bar))
     order = result.order
     chosen = set(result.names)
-    # the bases as a rig on the whole meshes, in the order they were chosen
+    # the bases as a rig on the whole meshes, in the order they were chosen, each carried onto
+    # the neutral by the transform selection found for it (on --vertices, when given)
     bases = full.without_targets([n for n in full.names if n not in chosen]).reordered(result.names)
+    shapes = result.transforms[order].inverse().apply(np.asarray(full.shapes)[[full.index(n) for n in result.names]])
+    deltas = np.asarray(shapes - np.asarray(full.neutral)[None], dtype=np.asarray(bases.deltas).dtype)
+    bases = bases.replace(deltas=deltas)
     out = save(bases, args.output)
     report = None
     if args.report is not None and faces is None:
@@ -161,19 +203,24 @@ def run(args: argparse.Namespace) -> dict:
         from ..analysis.select_report import write_report
 
         other = "global" if model == "local" else "local"
-        # the other model over as many bases, for the comparison curve
+        # the other model over as many bases, for the comparison curve (pose as it allows)
         common2 = dict(common, rate=0.0, max_bases=max(len(order), 1))
         with progress_bar(args, common2["max_bases"], f"comparing ({other})", unit="base") as bar:
             cmp = select_bases(X, Y, model=other, **common2,
+                               pose=result.settings["pose"] if other == "local" else "face",
                                progress=None if bar is None else _on_base(args, bar, notes=False))
-        report = write_report(args.report, result, cmp, Y, faces, sub.units, REPORT_HEATMAPS,
-                              sub.names)
+        report = write_report(args.report, result, cmp, result.aligned, faces, sub.units,
+                              REPORT_HEATMAPS, sub.names)
+    s = result.settings
     emit(args, f"selected {len(order)} bases ({model} model, stopped by {result.stopped_by}): "
                + ", ".join(result.names) + f"\nwrote {out}" + (f" and {report}" if report else ""))
     return {"selected": list(result.names), "errors": result.errors.tolist(),
-            "errors_units": result.errors_units.tolist(), "model": model,
+            "errors_units": result.errors_units.tolist(),
+            "errors_relative": result.errors_relative.tolist(), "model": model,
             "stopped_by": result.stopped_by, "initial_error": result.initial_error,
             "initial_error_units": result.initial_error_units, "rates": result.rates.tolist(),
+            "face_size": result.face_size, "tol": s["tol"], "rate": s["rate"], "align": s["align"],
+            "pose": s["pose"], "paper": s["paper"],
             "units": sub.units, "output": str(out), "report": None if report is None else str(report)}
 
 

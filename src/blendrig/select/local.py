@@ -25,6 +25,21 @@ The overlap residual is ``G_v (α_i − α_j)`` with ``G_v`` (3, N) the deltas o
 normal equations are block-sparse: (N, N) Gram blocks on the diagonal and one coupling block per
 neighbouring pair. They are factored once per model and reused for every target.
 
+With ``pose="patch"`` the fit gives every patch its own rigid pose as well, as the paper's §6.1
+does (eqs. 2–4, written there for 2D feature points; here every vertex of the 3D scan is a
+feature point, so its 3D position replaces the projection)::
+
+    E   = E_M + E_O
+    E_M = λ_M Σ_i Σ_{v ∈ i} ‖y_i(v) − Y(v)‖²,    y_i(v) = R_i (X_i(v) − c_i) + c_i + T_i
+    E_O = λ_O Σ_{i~j} Σ_{v ∈ i∩j} ‖y_i(v) − y_j(v)‖²
+
+(λ_M = 1, λ_O = 7; R_i turns about the patch's centroid c_i on the neutral, which only
+reparameterizes T_i and keeps the problem well conditioned). No term pulls α toward 0, as in the
+paper. It is minimized by Levenberg–Marquardt over all patches at once, started from the
+linear solution above (every R_i = I, T_i = 0), rotations updated ``R ← exp([δω]×) R``; the
+normal equations keep the linear system's block pattern ((N+6)² blocks) and are assembled block
+by block. The fused face is the posed patches fused as above.
+
 Reconstruction from 2D feature points is in :mod:`blendrig.select._points`
 (:meth:`LocalModel.fit_points`).
 """
@@ -43,7 +58,9 @@ from ..validate import as_array
 from ..errors import BlendrigError, ShapeError
 from ..solve.rigid import Similarity, procrustes
 
-__all__ = ["Patches", "make_patches", "LocalModel", "GlobalModel", "MeshFit", "vertex_uvs"]
+__all__ = ["Patches", "make_patches", "LocalModel", "GlobalModel", "MeshFit", "vertex_uvs", "POSES"]
+
+POSES = ("face", "patch")
 
 # fusion weight floor: a vertex at a patch's rim still counts a little (no division by zero)
 _FUSE_EPS = 1e-3
@@ -272,11 +289,18 @@ class MeshFit:
     mesh : (T, V, 3)       the fused reconstruction, in the target's own frame
     alpha : (T, P, N) or (T, N)  patch weights (local) or whole-face weights (global)
     transform : Similarity  batch of T: neutral frame -> target frame (identity without align)
+    rotations : (T, P, 3, 3), translations : (T, P, 3)   with ``pose="patch"``: each patch's
+                            rigid pose in the neutral's frame (turning about the patch's
+                            centroid on the neutral); None otherwise
+    energy : (T,)           with ``pose="patch"``: the final E_M + E_O of each target
     """
 
     mesh: np.ndarray
     alpha: np.ndarray
     transform: Similarity
+    rotations: np.ndarray | None = None
+    translations: np.ndarray | None = None
+    energy: np.ndarray | None = None
 
 
 def _check_bases(neutral, bases):
@@ -418,18 +442,135 @@ class LocalModel:
         sol = lu.solve(np.asfortranarray(b.reshape(T, -1).T))
         return sol.T.reshape(Y.shape[0], p.P, N)
 
-    def fit_mesh(self, targets, *, align: bool = True) -> MeshFit:
+    def fit_mesh(self, targets, *, align: bool = True, pose: str = "face",
+                 max_iter: int = 30, tol: float = 1e-10) -> MeshFit:
         """Reconstruct target meshes (V, 3) or (T, V, 3) (paper 003 §6.1, 3D input).
 
-        One similarity aligns each whole target onto the neutral; the α of all patches then
-        come from the one sparse system of the module docstring; the fused face is carried back
-        into the target's frame.
+        ``align``: one similarity aligns each whole target onto the neutral first (False for
+        targets already in the neutral's frame). ``pose="face"``: the α of all patches then come
+        from the one sparse system of the module docstring; ``pose="patch"``: every patch also
+        gets its own rigid pose, minimizing the paper's E_M + E_O (module docstring) by
+        Levenberg–Marquardt (``max_iter`` iterations at most, stopping when E falls by less
+        than the fraction ``tol``). The fused face is carried back into the target's frame.
         """
+        from ..validate import check_choice
+
+        check_choice(pose, "pose", POSES)
         Y, _ = _targets(targets, self.neutral.shape[0])
         Ya, H = _align(Y, self.neutral, align)
         A = self.solve_alpha(Ya)
-        mesh = H.apply(self._fuse_alpha(A))
-        return MeshFit(mesh, A, H)
+        if pose == "face":
+            return MeshFit(H.apply(self._fuse_alpha(A)), A, H)
+        if int(max_iter) != max_iter or max_iter < 0:
+            raise BlendrigError(f"max_iter must be an integer >= 0; got {max_iter!r}")
+        T, P = Y.shape[0], self.patches.P
+        mesh = np.empty_like(Ya)
+        Rs = np.empty((T, P, 3, 3))
+        Ts = np.empty((T, P, 3))
+        cost = np.empty(T)
+        for t in range(T):
+            A[t], Rs[t], Ts[t], mesh[t], cost[t] = self._fit_posed(Ya[t], A[t], int(max_iter), tol)
+        return MeshFit(H.apply(mesh), A, H, Rs, Ts, cost)
+
+    # ---- the per-patch pose fit (pose="patch")
+    def _posed_layout(self):
+        if getattr(self, "_layout", None) is None:
+            p = self.patches
+            pid = np.repeat(np.arange(p.P), p.sizes)
+            centres = np.add.reduceat(self.neutral[p.index], p.ptr[:-1], axis=0) / p.sizes[:, None]
+            if len(p.pairs):
+                counts = np.array([s.size for s in p.shared])
+                pair = np.repeat(np.arange(len(p.pairs)), counts)
+                ov_i, ov_j = p.pairs[pair, 0], p.pairs[pair, 1]
+                ov_v = np.concatenate(p.shared)
+                ov_ptr = np.concatenate([[0], np.cumsum(counts)])[:-1]
+            else:
+                ov_i = ov_j = ov_v = ov_ptr = np.zeros(0, np.int64)
+            self._layout = (pid, centres, ov_i, ov_j, ov_v, ov_ptr)
+        return self._layout
+
+    def _fit_posed(self, Y: np.ndarray, alpha: np.ndarray, max_iter: int, tol: float):
+        """One target in the neutral's frame: (α (P, N), R (P, 3, 3), T (P, 3), mesh, E)."""
+        from ..transform import rotation_from_vector, skew
+
+        p, N, U = self.patches, self.N, self.neutral
+        G = self.deltas.transpose(1, 2, 0)               # (V, 3, N)
+        pid, c, ov_i, ov_j, ov_v, ov_ptr = self._posed_layout()
+        vid = p.index
+        P, nb, lo = p.P, N + 6, self.lambda_o
+        has_ov = ov_v.size > 0
+        eye = np.broadcast_to(np.eye(3), (1, 3, 3))
+
+        def posed(i_arr, v_arr, A, R, Tt):
+            x = U[v_arr] + np.einsum("kcn,kn->kc", G[v_arr], A[i_arr])
+            q = np.einsum("kab,kb->ka", R[i_arr], x - c[i_arr])
+            return q, q + c[i_arr] + Tt[i_arr]
+
+        def energy(A, R, Tt):
+            _, y = posed(pid, vid, A, R, Tt)
+            e = np.sum((y - Y[vid]) ** 2)
+            if has_ov:
+                _, yi = posed(ov_i, ov_v, A, R, Tt)
+                _, yj = posed(ov_j, ov_v, A, R, Tt)
+                e += lo * np.sum((yi - yj) ** 2)
+            return float(e)
+
+        def jac(i_arr, v_arr, A, R, Tt):
+            q, y = posed(i_arr, v_arr, A, R, Tt)
+            J = np.concatenate([np.einsum("kab,kbn->kan", R[i_arr], G[v_arr]), -skew(q),
+                                np.broadcast_to(eye, (len(i_arr), 3, 3))], axis=2)
+            return J, y
+
+        R = np.broadcast_to(np.eye(3), (P, 3, 3)).copy()
+        Tt = np.zeros((P, 3))
+        A = np.array(alpha, dtype=np.float64)
+        cost = energy(A, R, Tt)
+        mu = 1e-4
+        for _ in range(max_iter):
+            J, y = jac(pid, vid, A, R, Tt)
+            r = y - Y[vid]
+            diag = np.add.reduceat(np.einsum("kab,kac->kbc", J, J), p.ptr[:-1], axis=0)
+            grad = np.add.reduceat(np.einsum("kab,ka->kb", J, r), p.ptr[:-1], axis=0)
+            rows, cols, off = [], [], []
+            if has_ov:
+                Ji, yi = jac(ov_i, ov_v, A, R, Tt)
+                Jj, yj = jac(ov_j, ov_v, A, R, Tt)
+                ro = yi - yj
+                np.add.at(diag, p.pairs[:, 0], lo * np.add.reduceat(np.einsum("kab,kac->kbc", Ji, Ji), ov_ptr, axis=0))
+                np.add.at(diag, p.pairs[:, 1], lo * np.add.reduceat(np.einsum("kab,kac->kbc", Jj, Jj), ov_ptr, axis=0))
+                np.add.at(grad, p.pairs[:, 0], lo * np.add.reduceat(np.einsum("kab,ka->kb", Ji, ro), ov_ptr, axis=0))
+                np.add.at(grad, p.pairs[:, 1], -lo * np.add.reduceat(np.einsum("kab,ka->kb", Jj, ro), ov_ptr, axis=0))
+                C = -lo * np.add.reduceat(np.einsum("kab,kac->kbc", Ji, Jj), ov_ptr, axis=0)
+                rows = list(p.pairs[:, 0]) + list(p.pairs[:, 1])
+                cols = list(p.pairs[:, 1]) + list(p.pairs[:, 0])
+                off = list(C) + list(C.transpose(0, 2, 1))
+            d = np.einsum("pii->pi", diag)
+            floor = 1e-12 * max(float(d.max()), 1e-300)
+            improved = False
+            for _ in range(12):
+                damped = diag + mu * np.einsum("pi,ij->pij", np.maximum(d, floor), np.eye(nb))
+                Hm = _assemble(list(range(P)) + rows, list(range(P)) + cols,
+                               list(damped) + off, P, nb)
+                step = -spla.splu(Hm.tocsc()).solve(grad.ravel()).reshape(P, nb)
+                A2 = A + step[:, :N]
+                R2 = rotation_from_vector(step[:, N:N + 3]) @ R
+                T2 = Tt + step[:, N + 3:]
+                c2 = energy(A2, R2, T2)
+                if c2 < cost:
+                    improved = True
+                    break
+                mu *= 10.0
+            if not improved:
+                break
+            drop = (cost - c2) / max(cost, 1e-300)
+            A, R, Tt, cost = A2, R2, T2, c2
+            mu = max(mu / 3.0, 1e-12)
+            if drop < tol:
+                break
+        _, y = posed(pid, vid, A, R, Tt)
+        # report the pose about the origin: y = R x + (T + c − R c)
+        T_out = Tt + c - np.einsum("pab,pb->pa", R, c)
+        return A, R, T_out, p.fuse @ y, cost
 
     def fit_points(self, points, vertex_ids, camera, *, lambda_m: float = 1.0,
                    lambda_o: float | None = None, l2: float = 1.0, initial_pose=None,
@@ -523,7 +664,12 @@ class GlobalModel:
             self._pinv = np.linalg.solve(Gm + lam * np.eye(N), D)   # (N, 3V)
         return (Y - self.neutral).reshape(Y.shape[0], -1) @ self._pinv.T
 
-    def fit_mesh(self, targets, *, align: bool = True) -> MeshFit:
+    def fit_mesh(self, targets, *, align: bool = True, pose: str = "face") -> MeshFit:
+        """Reconstruct targets (V, 3) or (T, V, 3): the whole-face similarity (``align``), then
+        the weights by linear least squares. ``pose`` must be "face" (a whole-face model has no
+        patches to pose)."""
+        if pose != "face":
+            raise BlendrigError(f"GlobalModel has no patches: pose must be 'face'; got {pose!r}")
         Y, _ = _targets(targets, self.neutral.shape[0])
         Ya, H = _align(Y, self.neutral, align)
         A = self.solve_alpha(Ya)
