@@ -50,8 +50,10 @@ def test_select_obj_folder_local_with_report(tmp_path, capsys):
     rig = load(out)
     assert list(rig.names) == res["selected"]
     k = rig.names.index(res["selected"][0])
-    np.testing.assert_allclose(np.asarray(rig.neutral) + rig.deltas[k],
-                               Y[int(res["selected"][0][4:])], atol=1e-5)
+    # the base written is its scan carried onto the neutral: the same shape, rigidly moved
+    from blendrig.solve.rigid import aligned_rms
+    assert aligned_rms(np.asarray(rig.neutral) + rig.deltas[k], Y[int(res["selected"][0][4:])],
+                       scale=False) < 1e-5
     html = (tmp_path / "rep" / "index.html").read_text()
     assert "errors.png" in html and (tmp_path / "rep" / "errors.png").stat().st_size > 1000
 

@@ -287,7 +287,8 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
         t0 = time.perf_counter()
         m = _build(model, X, Ya[chosen], patches, lambda_o)
         idx = np.flatnonzero(free)
-        d, rms, _, _ = reconstruction_errors(m, Ya[idx], align=False, **fit)
+        # no base yet: the neutral itself is compared with every scan (§6.2), no pose fitted
+        d, rms, _, _ = reconstruction_errors(m, Ya[idx], align=False, **(fit if chosen else {}))
         e, e_u = float(d.max()), float(rms.max())
         if e_prev is None:
             e0, e0_u = e, e_u
