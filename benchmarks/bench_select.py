@@ -6,8 +6,20 @@
    10 iterations each).
 2. The experiment: local vs global curves (max aligned RMS in cm and relative to the inner
    eye-corner distance, landmarks 40 and 43 of 68), bases each needs to reach given errors.
+3. Paper 003's headline on the data at hand (``--headline`` runs only this): on ICT's 66
+   random expressions (shared data) and on the 57 ICT expressions embedded in the package, how
+   many bases the local and the global model need to reach 1%, 0.5% and 0.3% of the face size
+   (max aligned RMS over the unselected), where the paper's stop (change rate < 0.1 and error
+   <= 0.5% of the face size) falls, and how many bring the worst single vertex under 0.66 cm
+   (the top of the paper's Fig. 4 heat scale: 0.5 model units with 3 cm between the inner eye
+   corners); the alignment bar (every scan turned by up to ±3° and shifted by up to 1% of the
+   face size: the error after 6 bases against the unmoved scans, aligned as selection does and
+   not aligned at all, the baseline of before); with ``--patch-pose`` the paper's per-patch
+   pose too (slow: minutes).
 
-Prints a table and writes bench-results/select.json.
+Prints tables and writes bench-results/select.json (select_headline.json with --headline).
+
+    .venv/bin/python benchmarks/bench_select.py --headline
 """
 
 from __future__ import annotations
@@ -23,8 +35,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common as C  # noqa: E402
 
 from blendrig import load  # noqa: E402
+from blendrig.analysis.select_report import LEVELS, bases_table, format_bases_table  # noqa: E402
+from blendrig.select.align import face_size  # noqa: E402
 from blendrig.select.local import make_patches  # noqa: E402
 from blendrig.select.greedy import select_bases  # noqa: E402
+from blendrig.transform import rotation_from_vector  # noqa: E402
 
 FACE = 9409
 GOAL_S = 60.0
@@ -42,7 +57,99 @@ def random_expressions(rig, listed, extra, seed=0):
     return X, Y, list(listed) + [f"mix{i}" for i in range(extra)]
 
 
+PEAK_CM = 0.66       # paper 003 Fig. 4: red = 0.5 units = 0.66 cm (3 cm between the eye corners)
+HEADLINE_BASES = 20
+
+
+def moved(X, Y, deg=3.0, frac=0.01, seed=0):
+    """Every scan turned by up to ``deg``° about each axis and shifted by up to ``frac`` of the
+    face size along each (the issue's ±3°, 1%)."""
+    rng = np.random.default_rng(seed)
+    size, c = face_size(X), X.mean(axis=0)
+    out = []
+    for y in Y:
+        R = rotation_from_vector(rng.uniform(-1, 1, 3) * np.deg2rad(deg))
+        out.append((y - c) @ R.T + c + rng.uniform(-1, 1, 3) * frac * size)
+    return np.array(out)
+
+
+def headline_sets():
+    """(label, X, Y, names, patches, units) for each data set at hand."""
+    from blendrig.data import sample_rig
+    from blendrig.experiments.ict import face_region
+
+    sets = []
+    ict = C.SHARED / "ict-facekit"
+    if (ict / "generic_neutral_mesh.obj").exists():
+        rig = load(ict / "generic_neutral_mesh.obj", units="cm")
+        listed = json.loads((ict / "vertex_indices.json").read_text())["expressions"]
+        keep = np.all(rig.faces < FACE, axis=1)
+        X, Y, names = random_expressions(rig, listed, 13)
+        sets.append(("ICT 66 (53 + 13 mixes)", X, Y, names,
+                     make_patches(X, faces=rig.faces[keep], uvs=rig.uvs[keep], n_patches=100)))
+    else:
+        print(f"(no {ict}: the 66-expression ICT set is left out)")
+    emb = face_region(sample_rig())
+    sets.append(("ICT 57 (embedded)", np.asarray(emb.neutral), np.asarray(emb.shapes), list(emb.names),
+                 make_patches(np.asarray(emb.neutral), faces=emb.faces, uvs=emb.uvs, n_patches=100)))
+    return sets
+
+
+def headline(patch_pose: bool = False) -> dict:
+    out = {}
+    for label, X, Y, names, patches in headline_sets():
+        size = face_size(X)
+        runs, secs = [], {}
+        for model, pose in [("local", "face"), ("global", "face")] + ([("local", "patch")] if patch_pose else []):
+            t0 = time.perf_counter()
+            k = HEADLINE_BASES if pose == "face" else 10
+            runs.append(select_bases(X, Y, names=names, model=model, pose=pose, patches=patches,
+                                     rate=0.0, max_bases=k))
+            secs[f"{model}/{pose}"] = time.perf_counter() - t0
+        rows = bases_table(runs)
+        for r, s in zip(rows, runs):
+            peak = np.concatenate([[s.initial_error_peak], s.errors_peak])
+            r["peak_0.66cm"] = int(np.flatnonzero(peak <= PEAK_CM)[0]) if np.any(peak <= PEAK_CM) else None
+            r["selected"] = list(s.names)
+            r["seconds"] = secs[f"{s.model}/{r['pose']}"]
+        print(f"\n{label}: face size {size:.2f} cm (0.5% = {0.005 * size * 10:.2f} mm); bases to reach "
+              f"the max aligned RMS error (neutral not counted), the paper's stop, and the worst "
+              f"vertex <= {PEAK_CM} cm")
+        print(format_bases_table(rows) + f"{'':4}peak<={PEAK_CM}cm")
+        for r in rows:
+            print(f"  {r['model']}/{r['pose']}: worst vertex <= {PEAK_CM} cm at {r['peak_0.66cm']} bases; "
+                  f"{r['seconds']:.1f} s; first 10: {', '.join(r['selected'][:10])}")
+        loc, glo = rows[0], rows[1]
+        for lv in LEVELS:
+            a, b = loc["levels"][lv], glo["levels"][lv]
+            if a and b:
+                print(f"  at {100 * lv:.1f}%: local needs {a}, global {b} (ratio {a / b:.2f})")
+        # the alignment bar: scans moved by ±3°, 1%; error after 6 bases against the unmoved
+        Ym = moved(X, Y)
+        bar = {}
+        for model in ("local", "global"):
+            ref = select_bases(X, Y, names=names, model=model, patches=patches, rate=0.0, max_bases=6)
+            mov = select_bases(X, Ym, names=names, model=model, patches=patches, rate=0.0, max_bases=6)
+            raw = select_bases(X, Ym, names=names, model=model, patches=patches, rate=0.0, max_bases=6,
+                               align="none")
+            bar[model] = {"aligned": float(ref.errors_units[5]), "moved": float(mov.errors_units[5]),
+                          "moved_unaligned": float(raw.errors_units[5]),
+                          "ratio": float(mov.errors_units[5] / ref.errors_units[5]),
+                          "ratio_unaligned": float(raw.errors_units[5] / ref.errors_units[5]),
+                          "ratio_disparity": float(mov.errors[5] / ref.errors[5]),
+                          "ratio_disparity_unaligned": float(raw.errors[5] / ref.errors[5])}
+            print(f"  moved ±3°/1%, {model}: error after 6 bases {bar[model]['ratio']:.3f}x the unmoved "
+                  f"(disparity {bar[model]['ratio_disparity']:.3f}x); without alignment "
+                  f"{bar[model]['ratio_unaligned']:.3f}x ({bar[model]['ratio_disparity_unaligned']:.3f}x)")
+        out[label] = {"face_size_cm": size, "rows": rows, "alignment_bar": bar}
+    return out
+
+
 def main() -> None:
+    if "--headline" in sys.argv[1:]:
+        res = headline(patch_pose="--patch-pose" in sys.argv[1:])
+        print(f"wrote {C.write_json('select_headline', {'machine': C.machine_info(), 'sets': res})}")
+        return
     ict = C.SHARED / "ict-facekit"
     rig = load(ict / "generic_neutral_mesh.obj", units="cm")
     vi = json.loads((ict / "vertex_indices.json").read_text())

@@ -101,3 +101,58 @@ def test_select_option_values_and_broken_input(tmp_path, capsys):
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "cut.npz: not a readable .npz file" in err, err
     assert not (tmp_path / "b.npz").exists()
+
+
+def test_select_writes_aligned_bases_of_moved_scans(tmp_path, capsys):
+    """Scans each turned by up to 3° and shifted: the bases written are back in the neutral's
+    frame (what selection chose from), and the JSON names the stop's settings."""
+    from blendrig.transform import rotation_from_vector
+
+    d, X, Y, faces = _folder(tmp_path, n=14, E=6)
+    rng = np.random.default_rng(1)
+    c = X.mean(axis=0)
+    for e in range(len(Y)):
+        R = rotation_from_vector(rng.uniform(-1, 1, 3) * np.deg2rad(3))
+        write_obj(d / f"expr{e}.obj", (Y[e] - c) @ R.T + c + rng.uniform(-0.03, 0.03, 3), faces)
+    out = tmp_path / "bases.npz"
+    assert main(["select", str(d), "--align", "procrustes", "--rate", "0", "--max-bases", "3",
+                 "-o", str(out), "--json", "-q"]) == 0
+    res = _json(capsys)
+    assert res["align"] == "procrustes" and res["pose"] == "face" and res["paper"] is False
+    assert res["tol"] == 0.005 and res["face_size"] > 0
+    np.testing.assert_allclose(res["errors_relative"], np.array(res["errors_units"]) / res["face_size"])
+    from blendrig.solve.rigid import procrustes
+    rig = load(out)
+    for name in res["selected"]:
+        scan = load(d / f"{name}.obj").neutral
+        want = procrustes(scan, X).apply(scan)          # the scan carried onto the neutral
+        np.testing.assert_allclose(np.asarray(rig.neutral) + rig.deltas[rig.names.index(name)],
+                                   want, atol=1e-5)
+
+
+def test_select_paper_preset_and_its_options(tmp_path, capsys):
+    d, X, Y, faces = _folder(tmp_path, E=4)
+    assert main(["select", str(d), "--paper", "--patches", "4", "--max-bases", "2", "-o",
+                 str(tmp_path / "b.npz"), "--json", "-q"]) == 0
+    res = _json(capsys)
+    assert (res["model"], res["align"], res["pose"], res["paper"]) == ("local", "procrustes", "patch", True)
+    # an explicit option overrides the preset
+    assert main(["select", str(d), "--paper", "--align", "stable", "--patches", "4", "--max-bases",
+                 "2", "-o", str(tmp_path / "c.npz"), "--json", "-q"]) == 0
+    assert _json(capsys)["align"] == "stable"
+    for argv, match in ((["--tol", "nan"], "--tol: must be a number >= 0"),
+                        (["--tol", "-1"], "--tol: must be a number >= 0"),
+                        (["--pose", "patch"], "--pose patch needs --local"),
+                        (["--align", "icp"], "--align: invalid choice")):
+        assert main(["select", str(d), "-o", str(tmp_path / "e.npz"), *argv]) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and match in err, err
+    assert not (tmp_path / "e.npz").exists()
+    help_text = _help(capsys)
+    for phrase in ("--paper", "--align procrustes", "--pose patch", "--tol"):
+        assert phrase in help_text
+
+
+def _help(capsys):
+    assert main(["select", "--help"]) == 0
+    return capsys.readouterr().out

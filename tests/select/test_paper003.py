@@ -278,3 +278,32 @@ def test_paper_preset_stops_by_the_rule_and_can_be_overridden():
         select_bases(X, Y, model="global", pose="patch")
     with pytest.raises(BlendrigError, match="pose must be one of"):
         select_bases(X, Y, pose="head")
+
+
+@pytest.mark.slow
+def test_ict_66_alignment_bar_and_local_beats_global(ict_rig, ict_dir):
+    """Real data: ICT's 66 random expressions (53 listed + 13 mixes), moved by ±3° and 1%."""
+    import json
+
+    FACE = 9409
+    listed = json.loads((ict_dir / "vertex_indices.json").read_text())["expressions"]
+    X = np.asarray(ict_rig.neutral[:FACE])
+    D = np.asarray(ict_rig.deltas[[ict_rig.index(n) for n in listed], :FACE])
+    rng = np.random.default_rng(0)   # the benchmark's 66
+    mixes = [np.einsum("k,kvc->vc", rng.uniform(0.3, 1.0, 3), D[rng.choice(len(listed), 3, replace=False)])
+             for _ in range(13)]
+    Y = X + np.concatenate([D, np.array(mixes)])
+    keep = np.all(ict_rig.faces < FACE, axis=1)
+    patches = make_patches(X, faces=ict_rig.faces[keep], uvs=ict_rig.uvs[keep], n_patches=100)
+    Ym = _moved(X, Y)
+    for model in ("local", "global"):
+        ref = select_bases(X, Y, model=model, patches=patches, rate=0.0, max_bases=6)
+        mov = select_bases(X, Ym, model=model, patches=patches, rate=0.0, max_bases=6)
+        assert abs(mov.errors_units[5] / ref.errors_units[5] - 1) <= 0.05
+        assert abs(mov.errors[5] / ref.errors[5] - 1) <= 0.05
+    # the paper's claim, at its own stop: the local model stops with fewer bases than global
+    loc = select_bases(X, Y, patches=patches, max_bases=25)
+    glo = select_bases(X, Y, model="global", max_bases=25)
+    assert loc.stopped_by == "rate"
+    assert glo.stopped_by == "count" or len(loc.order) < len(glo.order)
+    assert loc.errors_relative[-1] <= 0.005

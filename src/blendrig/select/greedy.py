@@ -68,7 +68,11 @@ class Selection:
     errors : (k,) float          max normalized Procrustes disparity over the unselected after
                                  each addition (Fig. 2's curve)
     errors_units : (k,) float    max aligned RMS distance (mesh units) over the unselected
-    initial_error, initial_error_units : float   the same for the neutral alone (e_0)
+    errors_peak : (k,) float     the largest single-vertex distance (mesh units, after the
+                                 similarity alignment) over the unselected: the top of paper
+                                 003's Fig. 4 heat maps
+    initial_error, initial_error_units, initial_error_peak : float   the same for the
+                                 neutral alone (e_0)
     rates : (k,) float           (e_{k−1} − e_k) / e_{k−1} after each addition
     stopped_by : "rate" or "count"
     final_errors, final_errors_units : (E,) float  every expression's error under the final
@@ -104,6 +108,8 @@ class Selection:
     transforms: object = None
     face_size: float = float("nan")
     settings: dict | None = None
+    errors_peak: np.ndarray | None = None
+    initial_error_peak: float = float("nan")
 
     @property
     def errors_relative(self) -> np.ndarray:
@@ -279,8 +285,8 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
     fit = dict(pose=cfg["pose"]) if model == "local" else {}
 
     chosen: list[int] = []
-    errs, errs_u, rates, secs = [], [], [], []
-    e_prev = e0 = e0_u = None
+    errs, errs_u, errs_p, rates, secs = [], [], [], [], []
+    e_prev = e0 = e0_u = e0_p = None
     stopped = "count"
     free = np.ones(E, dtype=bool)
     while True:
@@ -288,13 +294,14 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
         m = _build(model, X, Ya[chosen], patches, lambda_o)
         idx = np.flatnonzero(free)
         # no base yet: the neutral itself is compared with every scan (§6.2), no pose fitted
-        d, rms, _, _ = reconstruction_errors(m, Ya[idx], align=False, **(fit if chosen else {}))
-        e, e_u = float(d.max()), float(rms.max())
+        d, rms, per_v, _ = reconstruction_errors(m, Ya[idx], align=False, **(fit if chosen else {}))
+        e, e_u, e_p = float(d.max()), float(rms.max()), float(per_v.max())
         if e_prev is None:
-            e0, e0_u = e, e_u
+            e0, e0_u, e0_p = e, e_u, e_p
         else:
             errs.append(e)
             errs_u.append(e_u)
+            errs_p.append(e_p)
             r = (e_prev - e) / e_prev if e_prev > 0 else 0.0
             rates.append(r)
             secs.append(time.perf_counter() - t0)
@@ -312,6 +319,7 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
         if not free.any():  # everything is a base: the error over the (empty) rest is 0
             errs.append(0.0)
             errs_u.append(0.0)
+            errs_p.append(0.0)
             rates.append(1.0)
             secs.append(0.0)
             _report(progress, callback, len(chosen), cap, names[chosen[-1]], 0.0)
@@ -322,7 +330,8 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
                     paper=bool(paper), patches=None if patches is None else patches.P)
     return Selection(np.array(chosen, dtype=np.int64), tuple(names[i] for i in chosen),
                      np.array(errs), np.array(errs_u), float(e0), float(e0_u), np.array(rates),
-                     stopped, fd, fr, model, np.array(secs), final, Ya, H, size, settings)
+                     stopped, fd, fr, model, np.array(secs), final, Ya, H, size, settings,
+                     np.array(errs_p), float(e0_p))
 
 
 def _report(progress, callback, k: int, cap: int, name: str, error: float) -> None:
