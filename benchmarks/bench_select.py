@@ -115,10 +115,10 @@ def headline(patch_pose: bool = False) -> dict:
         print(f"\n{label}: face size {size:.2f} cm (0.5% = {0.005 * size * 10:.2f} mm); bases to reach "
               f"the max aligned RMS error (neutral not counted), the paper's stop, and the worst "
               f"vertex <= {PEAK_CM} cm")
-        print(format_bases_table(rows) + f"{'':4}peak<={PEAK_CM}cm")
+        print(format_bases_table(rows, extra=[("peak_0.66cm", f"worst vertex <= {PEAK_CM} cm")]))
         for r in rows:
-            print(f"  {r['model']}/{r['pose']}: worst vertex <= {PEAK_CM} cm at {r['peak_0.66cm']} bases; "
-                  f"{r['seconds']:.1f} s; first 10: {', '.join(r['selected'][:10])}")
+            print(f"  {r['model']}/{r['pose']}: {r['seconds']:.1f} s for {len(r['selected'])} bases; first 10: "
+                  f"{', '.join(r['selected'][:10])}")
         loc, glo = rows[0], rows[1]
         for lv in LEVELS:
             a, b = loc["levels"][lv], glo["levels"][lv]

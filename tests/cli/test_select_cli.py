@@ -56,6 +56,9 @@ def test_select_obj_folder_local_with_report(tmp_path, capsys):
                        scale=False) < 1e-5
     html = (tmp_path / "rep" / "index.html").read_text()
     assert "errors.png" in html and (tmp_path / "rep" / "errors.png").stat().st_size > 1000
+    # the local-vs-global table: one row per model, the bases each needs per error level
+    assert "Local vs global: bases to reach an error level" in html
+    assert "<td>local</td>" in html and "<td>global</td>" in html and "align = stable" in html
 
 
 def test_select_sequence_npz_global(tmp_path, capsys):

@@ -126,3 +126,24 @@ def test_progress_once_per_base_and_result_unchanged(opts):
                      callback=lambda k, name, e: old.append((k, name, e)))
     assert [n for _, n, _ in old] == list(loud.names)
     np.testing.assert_array_equal([e for _, _, e in old], loud.errors)
+
+
+def test_bases_table_reads_the_curves():
+    """The report's local-vs-global table: fewest bases per error level and the rule's stop,
+    from the curves as selection recorded them."""
+    from blendrig.analysis.select_report import bases_table, format_bases_table
+
+    X, Y = _planted(E=8)
+    runs = [select_bases(X, Y, model=m, n_patches=4, rate=0.0) for m in ("local", "global")]
+    rows = bases_table(runs, levels=(0.01, 1e-9))
+    for row, s in zip(rows, runs):
+        rel = np.r_[s.initial_error_units, s.errors_units] / s.face_size
+        np.testing.assert_allclose(row["errors_relative"], rel)
+        for lv in (0.01, 1e-9):
+            k = row["levels"][lv]
+            assert k is not None and rel[k] <= lv and np.all(rel[:k] > lv)
+        k = row["rule_stop"]      # read with the default rate 0.1 and tol 0.005 (rate 0 ran)
+        assert rel[k] <= 0.005 and s.rates[k - 1] < 0.1
+        assert not np.any((s.rates[:k - 1] < 0.1) & (rel[1:k] <= 0.005))
+    text = format_bases_table(rows, levels=(0.01, 1e-9))
+    assert text.splitlines()[1].startswith("local") and text.splitlines()[2].startswith("global")

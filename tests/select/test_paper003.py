@@ -20,9 +20,9 @@ def _grid(n=16):
     return np.stack([gx.ravel(), gy.ravel(), 0.2 * gx.ravel() ** 2], axis=1)
 
 
-def _spanned(E=20, seed=0):
-    """E expressions that 3 targets span exactly: A (large), B, C (3% smaller than B), on
-    disjoint compact regions; 1 of A, 9 of (a A + B), 10 of (a A + C)."""
+def _spanned(nb=9, nc=10, seed=0):
+    """1 + nb + nc (default 20) expressions that 3 targets span exactly: A (large), B, C (3%
+    smaller than B), on disjoint compact regions; 1 of A, nb of (a A + B), nc of (a A + C)."""
     rng = np.random.default_rng(seed)
     X = _grid()
     D = np.zeros((3, len(X), 3))
@@ -31,8 +31,8 @@ def _spanned(E=20, seed=0):
         D[k] = fall[:, None] * rng.normal(size=(len(X), 3))
     D /= np.linalg.norm(D.reshape(3, -1), axis=1)[:, None, None]
     D *= np.array([3.0, 1.0, 0.97])[:, None, None]
-    W = np.array([[1, 0, 0]] + [[a, 1, 0] for a in rng.uniform(0, 0.3, 9)]
-                 + [[a, 0, 1] for a in rng.uniform(0, 0.3, 10)], float)[:E]
+    W = np.array([[1, 0, 0]] + [[a, 1, 0] for a in rng.uniform(0, 0.3, nb)]
+                 + [[a, 0, 1] for a in rng.uniform(0, 0.3, nc)], float)
     return X, X + np.einsum("ek,kvc->evc", W, D)
 
 
@@ -197,7 +197,7 @@ def test_patch_pose_fit_minimizes_the_papers_energy():
     B = X + rng.normal(scale=0.03, size=(3, len(X), 3))
     m = LocalModel(X, B, make_patches(X, n_patches=9))
     Y = _jaw_target(X, B)
-    f = m.fit_mesh(Y, align=False, pose="patch")
+    f = m.fit_mesh(Y, align=False, pose="patch", tol=1e-13, max_iter=100)
     A, R, T = f.alpha[0], f.rotations[0], f.translations[0]
     E = _paper_energy(m, Y, A, R, T)
     np.testing.assert_allclose(E, f.energy[0], rtol=1e-9)
@@ -267,7 +267,8 @@ def test_paper_preset_reproduces_the_equations():
 
 
 def test_paper_preset_stops_by_the_rule_and_can_be_overridden():
-    X, Y = _spanned()
+    X, Y = _spanned(nb=3, nc=3)
+    assert len(select_bases(X, Y, n_patches=9, tol=np.inf).order) == 2   # the rate alone quits
     s = select_bases(X, Y, paper=True, n_patches=9)
     assert len(s.order) >= 3 and s.errors[-1] <= 0.01 * s.errors[0] and s.stopped_by == "rate"
     o = select_bases(X, Y, paper=True, n_patches=9, align="stable", pose="face", max_bases=3)
@@ -301,9 +302,12 @@ def test_ict_66_alignment_bar_and_local_beats_global(ict_rig, ict_dir):
         mov = select_bases(X, Ym, model=model, patches=patches, rate=0.0, max_bases=6)
         assert abs(mov.errors_units[5] / ref.errors_units[5] - 1) <= 0.05
         assert abs(mov.errors[5] / ref.errors[5] - 1) <= 0.05
-    # the paper's claim, at its own stop: the local model stops with fewer bases than global
+    # the paper's claim: to the same error the local model needs fewer bases (measured: 5
+    # against 9 at 0.5% of the face size); both stop by the rule, under 0.5%
     loc = select_bases(X, Y, patches=patches, max_bases=25)
     glo = select_bases(X, Y, model="global", max_bases=25)
-    assert loc.stopped_by == "rate"
-    assert glo.stopped_by == "count" or len(loc.order) < len(glo.order)
-    assert loc.errors_relative[-1] <= 0.005
+    assert loc.stopped_by == glo.stopped_by == "rate"
+    assert loc.errors_relative[-1] <= 0.005 and glo.errors_relative[-1] <= 0.005
+    nl = loc.bases_to_reach(0.005 * loc.face_size, units=True)
+    ng = glo.bases_to_reach(0.005 * glo.face_size, units=True)
+    assert nl is not None and ng is not None and nl < ng

@@ -46,30 +46,22 @@ def bases_table(results, levels=LEVELS) -> list[dict]:
     return rows
 
 
-def format_bases_table(rows, levels=LEVELS) -> str:
-    """``bases_table`` as fixed-width text (the benchmark prints it)."""
-    head = f"{'model':<16}" + "".join(f"{'<= %.1f%%' % (100 * lv):>10}" for lv in levels) + f"{'rule stop':>11}{'error':>9}"
+def format_bases_table(rows, levels=LEVELS, extra=()) -> str:
+    """``bases_table`` as fixed-width text (the benchmark prints it); ``extra``: more columns as
+    (row key, header) pairs."""
+    def cell(v, w):
+        return f"{'-' if v is None else v:>{w}}"
+
+    head = (f"{'model':<16}" + "".join(f"{'<= %.1f%%' % (100 * lv):>10}" for lv in levels)
+            + f"{'rule stop':>11}{'error':>9}" + "".join(f"{h:>{len(h) + 2}}" for _, h in extra))
     lines = [head]
     for r in rows:
         name = r["model"] + ("" if r["pose"] == "face" else f" ({r['pose']})")
-        cells = "".join(f"{('-' if r['levels'][float(lv)] is None else r['levels'][float(lv)]):>10}" for lv in levels)
-        err = "-" if r["rule_error_relative"] is None else f"{100 * r['rule_error_relative']:.2f}%"
-        lines.append(f"{name:<16}{cells}{('-' if r['rule_stop'] is None else r['rule_stop']):>11}{err:>9}")
+        err = None if r["rule_error_relative"] is None else f"{100 * r['rule_error_relative']:.2f}%"
+        lines.append(f"{name:<16}" + "".join(cell(r["levels"][float(lv)], 10) for lv in levels)
+                     + cell(r["rule_stop"], 11) + cell(err, 9)
+                     + "".join(cell(r.get(k), len(h) + 2) for k, h in extra))
     return "\n".join(lines)
-
-
-def _curve_png(path: Path, results, attr: str, initial: str, ylabel: str) -> None:
-    from .plots import figure, save_figure
-
-    fig, ax = figure((6, 3.6))
-    for res in results:
-        y = np.concatenate([[getattr(res, initial)], getattr(res, attr)])
-        ax.plot(np.arange(1, y.size + 1), y, marker="o", ms=3, label=f"{res.model} model")
-    ax.set_xlabel("number of base expressions (neutral included)")
-    ax.set_ylabel(ylabel)
-    ax.grid(alpha=0.3)
-    ax.legend()
-    save_figure(fig, path)
 
 
 def write_report(folder, result, other, Y, faces, units, n_maps: int, names) -> Path:

@@ -443,7 +443,7 @@ class LocalModel:
         return sol.T.reshape(Y.shape[0], p.P, N)
 
     def fit_mesh(self, targets, *, align: bool = True, pose: str = "face",
-                 max_iter: int = 30, tol: float = 1e-10) -> MeshFit:
+                 max_iter: int = 30, tol: float = 1e-7) -> MeshFit:
         """Reconstruct target meshes (V, 3) or (T, V, 3) (paper 003 §6.1, 3D input).
 
         ``align``: one similarity aligns each whole target onto the neutral first (False for
@@ -502,8 +502,8 @@ class LocalModel:
         eye = np.broadcast_to(np.eye(3), (1, 3, 3))
 
         def posed(i_arr, v_arr, A, R, Tt):
-            x = U[v_arr] + np.einsum("kcn,kn->kc", G[v_arr], A[i_arr])
-            q = np.einsum("kab,kb->ka", R[i_arr], x - c[i_arr])
+            x = U[v_arr] + np.matmul(G[v_arr], A[i_arr][:, :, None])[:, :, 0]
+            q = np.matmul(R[i_arr], (x - c[i_arr])[:, :, None])[:, :, 0]
             return q, q + c[i_arr] + Tt[i_arr]
 
         def energy(A, R, Tt):
@@ -517,7 +517,7 @@ class LocalModel:
 
         def jac(i_arr, v_arr, A, R, Tt):
             q, y = posed(i_arr, v_arr, A, R, Tt)
-            J = np.concatenate([np.einsum("kab,kbn->kan", R[i_arr], G[v_arr]), -skew(q),
+            J = np.concatenate([np.matmul(R[i_arr], G[v_arr]), -skew(q),
                                 np.broadcast_to(eye, (len(i_arr), 3, 3))], axis=2)
             return J, y
 
@@ -525,25 +525,40 @@ class LocalModel:
         Tt = np.zeros((P, 3))
         A = np.array(alpha, dtype=np.float64)
         cost = energy(A, R, Tt)
+        # an energy this far below the target's own spread is exact: nothing left to fit
+        exact = 1e-24 * float(np.sum((Y - Y.mean(axis=0)) ** 2))
         mu = 1e-4
+        ptr = p.ptr
+        shared_ptr = np.append(ov_ptr, ov_v.size)
         for _ in range(max_iter):
+            if cost <= exact:
+                break
             J, y = jac(pid, vid, A, R, Tt)
             r = y - Y[vid]
-            diag = np.add.reduceat(np.einsum("kab,kac->kbc", J, J), p.ptr[:-1], axis=0)
-            grad = np.add.reduceat(np.einsum("kab,ka->kb", J, r), p.ptr[:-1], axis=0)
+            # (N+6)² blocks by BLAS, patch by patch (and pair by pair): J_iᵀ J_i, J_iᵀ r_i
+            diag = np.empty((P, nb, nb))
+            grad = np.empty((P, nb))
+            for i in range(P):
+                Ji = J[ptr[i]:ptr[i + 1]].reshape(-1, nb)
+                diag[i] = Ji.T @ Ji
+                grad[i] = Ji.T @ r[ptr[i]:ptr[i + 1]].ravel()
             rows, cols, off = [], [], []
             if has_ov:
                 Ji, yi = jac(ov_i, ov_v, A, R, Tt)
                 Jj, yj = jac(ov_j, ov_v, A, R, Tt)
                 ro = yi - yj
-                np.add.at(diag, p.pairs[:, 0], lo * np.add.reduceat(np.einsum("kab,kac->kbc", Ji, Ji), ov_ptr, axis=0))
-                np.add.at(diag, p.pairs[:, 1], lo * np.add.reduceat(np.einsum("kab,kac->kbc", Jj, Jj), ov_ptr, axis=0))
-                np.add.at(grad, p.pairs[:, 0], lo * np.add.reduceat(np.einsum("kab,ka->kb", Ji, ro), ov_ptr, axis=0))
-                np.add.at(grad, p.pairs[:, 1], -lo * np.add.reduceat(np.einsum("kab,ka->kb", Jj, ro), ov_ptr, axis=0))
-                C = -lo * np.add.reduceat(np.einsum("kab,kac->kbc", Ji, Jj), ov_ptr, axis=0)
-                rows = list(p.pairs[:, 0]) + list(p.pairs[:, 1])
-                cols = list(p.pairs[:, 1]) + list(p.pairs[:, 0])
-                off = list(C) + list(C.transpose(0, 2, 1))
+                for q, (i, j) in enumerate(p.pairs):
+                    a, b = shared_ptr[q], shared_ptr[q + 1]
+                    Jq_i, Jq_j = Ji[a:b].reshape(-1, nb), Jj[a:b].reshape(-1, nb)
+                    rq = ro[a:b].ravel()
+                    diag[i] += lo * (Jq_i.T @ Jq_i)
+                    diag[j] += lo * (Jq_j.T @ Jq_j)
+                    grad[i] += lo * (Jq_i.T @ rq)
+                    grad[j] -= lo * (Jq_j.T @ rq)
+                    C = -lo * (Jq_i.T @ Jq_j)
+                    rows += [i, j]
+                    cols += [j, i]
+                    off += [C, C.T]
             d = np.einsum("pii->pi", diag)
             floor = 1e-12 * max(float(d.max()), 1e-300)
             improved = False
@@ -551,13 +566,17 @@ class LocalModel:
                 damped = diag + mu * np.einsum("pi,ij->pij", np.maximum(d, floor), np.eye(nb))
                 Hm = _assemble(list(range(P)) + rows, list(range(P)) + cols,
                                list(damped) + off, P, nb)
-                step = -spla.splu(Hm.tocsc()).solve(grad.ravel()).reshape(P, nb)
+                lu = spla.splu(Hm.tocsc(), permc_spec="NATURAL",
+                               options=dict(SymmetricMode=True))
+                step = -lu.solve(grad.ravel()).reshape(P, nb)
                 A2 = A + step[:, :N]
                 R2 = rotation_from_vector(step[:, N:N + 3]) @ R
                 T2 = Tt + step[:, N + 3:]
                 c2 = energy(A2, R2, T2)
                 if c2 < cost:
                     improved = True
+                    break
+                if c2 - cost <= tol * cost:   # a step that changes nothing: at the minimum
                     break
                 mu *= 10.0
             if not improved:
