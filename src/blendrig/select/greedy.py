@@ -74,7 +74,8 @@ class Selection:
     initial_error, initial_error_units, initial_error_peak : float   the same for the
                                  neutral alone (e_0)
     rates : (k,) float           (e_{k−1} − e_k) / e_{k−1} after each addition
-    stopped_by : "rate" or "count"
+    stopped_by : "rate" (the paper's rule held: error <= tol and change rate < rate, or the
+                                 error vanished) or "count"
     final_errors, final_errors_units : (E,) float  every expression's error under the final
                                  model (the selected ones are ≈ 0)
     model : "local" or "global"
