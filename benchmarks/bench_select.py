@@ -15,11 +15,14 @@
    corners); the alignment bar (every scan turned by up to ±3° and shifted by up to 1% of the
    face size: the error after 6 bases against the unmoved scans, aligned as selection does and
    not aligned at all, the baseline of before); with ``--patch-pose`` the paper's per-patch
-   pose too (slow: minutes).
+   pose in the loop against the default on the 57 embedded expressions (slow: ~15 minutes on
+   a loaded 2-core machine): time, each loop's own error curve, and its bases' error as a rig.
 
-Prints tables and writes bench-results/select.json (select_headline.json with --headline).
+Prints tables and writes bench-results/select.json (select_headline.json with --headline,
+select_patch_pose.json with --patch-pose alone).
 
     .venv/bin/python benchmarks/bench_select.py --headline
+    .venv/bin/python benchmarks/bench_select.py --patch-pose
 """
 
 from __future__ import annotations
@@ -95,16 +98,55 @@ def headline_sets():
     return sets
 
 
+def patch_pose_comparison(bases: int = 6) -> dict:
+    """§6.1's per-patch pose inside the loop (pose="patch") against the default (pose="face") on
+    the 57 embedded ICT expressions: time, the error each loop sees (its own fit), and the error
+    of the bases it picked used as a blendshape rig (weights only: the fit without poses)."""
+    from blendrig.data import sample_rig
+    from blendrig.experiments.ict import face_region
+    from blendrig.select.greedy import reconstruction_errors
+    from blendrig.select.local import LocalModel
+
+    rig = face_region(sample_rig())
+    X, Y = np.asarray(rig.neutral), np.asarray(rig.shapes)
+    patches = make_patches(X, faces=rig.faces, uvs=rig.uvs, n_patches=100)
+    out = {}
+    for pose in ("face", "patch"):
+        t0 = time.perf_counter()
+        s = select_bases(X, Y, names=rig.names, patches=patches, rate=0.0, max_bases=bases, pose=pose)
+        dt = time.perf_counter() - t0
+        as_rig = []
+        for k in range(1, bases + 1):
+            free = np.setdiff1d(np.arange(len(Y)), s.order[:k])
+            d, rms, _, _ = reconstruction_errors(LocalModel(X, s.aligned[s.order[:k]], patches),
+                                                 s.aligned[free], align=False)
+            as_rig.append((float(d.max()), float(rms.max())))
+        out[pose] = {"seconds": dt, "selected": list(s.names), "own_disparity": s.errors.tolist(),
+                     "own_rms_cm": s.errors_units.tolist(), "rig_disparity": [a for a, _ in as_rig],
+                     "rig_rms_cm": [b for _, b in as_rig]}
+    f, p = out["face"], out["patch"]
+    print(f"\nper-patch pose in the loop (ICT 57 embedded, {bases} bases): face {f['seconds']:.1f} s, "
+          f"patch {p['seconds']:.1f} s ({p['seconds'] / f['seconds']:.0f}x)")
+    for pose in ("face", "patch"):
+        r = out[pose]
+        print(f"  {pose:5} picks {', '.join(r['selected'])}")
+        print(f"        max aligned RMS (cm), its own fit: {' '.join(f'{e:.3f}' for e in r['own_rms_cm'])}")
+        print(f"        the same bases as a rig:          {' '.join(f'{e:.3f}' for e in r['rig_rms_cm'])}")
+    print(f"  after {bases}: the patch loop's bases rebuild {p['rig_rms_cm'][-1] / f['rig_rms_cm'][-1]:.2f}x "
+          f"the default's error as a rig (disparity {p['rig_disparity'][-1] / f['rig_disparity'][-1]:.2f}x); "
+          f"its own curve reads {p['own_rms_cm'][-1] / p['rig_rms_cm'][-1]:.2f}x of that")
+    return out
+
+
 def headline(patch_pose: bool = False) -> dict:
     out = {}
     for label, X, Y, names, patches in headline_sets():
         size = face_size(X)
         runs, secs = [], {}
-        for model, pose in [("local", "face"), ("global", "face")] + ([("local", "patch")] if patch_pose else []):
+        for model, pose in [("local", "face"), ("global", "face")]:
             t0 = time.perf_counter()
-            k = HEADLINE_BASES if pose == "face" else 10
             runs.append(select_bases(X, Y, names=names, model=model, pose=pose, patches=patches,
-                                     rate=0.0, max_bases=k))
+                                     rate=0.0, max_bases=HEADLINE_BASES))
             secs[f"{model}/{pose}"] = time.perf_counter() - t0
         rows = bases_table(runs)
         for r, s in zip(rows, runs):
@@ -142,13 +184,20 @@ def headline(patch_pose: bool = False) -> dict:
                   f"(disparity {bar[model]['ratio_disparity']:.3f}x); without alignment "
                   f"{bar[model]['ratio_unaligned']:.3f}x ({bar[model]['ratio_disparity_unaligned']:.3f}x)")
         out[label] = {"face_size_cm": size, "rows": rows, "alignment_bar": bar}
+    if patch_pose:
+        out["patch_pose"] = patch_pose_comparison()
     return out
 
 
 def main() -> None:
-    if "--headline" in sys.argv[1:]:
-        res = headline(patch_pose="--patch-pose" in sys.argv[1:])
+    argv = sys.argv[1:]
+    if "--headline" in argv:
+        res = headline(patch_pose="--patch-pose" in argv)
         print(f"wrote {C.write_json('select_headline', {'machine': C.machine_info(), 'sets': res})}")
+        return
+    if "--patch-pose" in argv:  # the comparison alone
+        res = patch_pose_comparison()
+        print(f"wrote {C.write_json('select_patch_pose', {'machine': C.machine_info(), 'comparison': res})}")
         return
     ict = C.SHARED / "ict-facekit"
     rig = load(ict / "generic_neutral_mesh.obj", units="cm")

@@ -215,7 +215,8 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
                                         linear least squares (default "face"), or a rigid pose
                                         [R_i | T_i] per patch fitted with the weights (§6.1's
                                         energy E_M + E_O on the 3D scan;
-                                        :meth:`LocalModel.fit_mesh`)
+                                        :meth:`LocalModel.fit_mesh`; about 80x slower, see
+                                        ``paper``)
     paper : bool                       paper 003 as written; each difference from the default:
 
                                         * ``align="procrustes"`` — the paper's Procrustes
@@ -223,10 +224,18 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
                                           of a rigid fit on the stable vertices, which keeps an
                                           expression's own motion whole;
                                         * ``pose="patch"`` — §6.1's per-patch pose in every
-                                          reconstruction of the loop instead of none (on
-                                          aligned 3D scans it mostly costs time: the patches'
-                                          extra rigid freedom absorbs error that the selected
-                                          bases alone cannot rebuild; see the select report);
+                                          reconstruction of the loop instead of none. Not the
+                                          default, by a measured comparison on the 57 ICT
+                                          expressions (``benchmarks/bench_select.py
+                                          --patch-pose``): the patches' own rigid motion
+                                          absorbs error the bases cannot rebuild, so its
+                                          curve reads about half the error its bases give as
+                                          a blendshape rig, and those bases rebuild the rest
+                                          worse (after 6: 1.14x the aligned RMS, 1.30x the
+                                          disparity of the default's bases) at about 80x the
+                                          time. It is the right measure only for a rig that
+                                          will be driven with a pose per patch (§6.1's
+                                          tracker);
                                         * ``model="local"`` — forced (the default too).
 
                                         The stop (``rate`` 0.1, ``tol``), the error (max
