@@ -311,3 +311,12 @@ def test_ict_66_alignment_bar_and_local_beats_global(ict_rig, ict_dir):
     nl = loc.bases_to_reach(0.005 * loc.face_size, units=True)
     ng = glo.bases_to_reach(0.005 * glo.face_size, units=True)
     assert nl is not None and ng is not None and nl < ng
+
+
+def test_scans_that_only_move_are_nothing_to_select():
+    X = _grid(8)
+    Y = _moved(X, np.stack([X, X, X]), seed=2)       # the neutral itself, turned and shifted
+    with pytest.raises(BlendrigError, match="only by a rigid motion"):
+        select_bases(X, Y, model="global")
+    with pytest.raises(BlendrigError, match="rate must be a finite number"):
+        select_bases(X, Y, rate="fast")

@@ -275,10 +275,11 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
     names = tuple(f"expr{i}" for i in range(E)) if names is None else tuple(map(str, names))
     if len(names) != E:
         raise BlendrigError(f"names must have one entry per expression ({E}); got {len(names)}")
-    if not (np.isfinite(rate) and rate >= 0):
+    if not (np.isfinite(_number(rate)) and _number(rate) >= 0):
         raise BlendrigError(f"rate must be a finite number >= 0; got {rate!r}")
-    if not (tol >= 0):  # NaN fails this too; inf is the rate alone
+    if not (_number(tol) >= 0):  # NaN fails this too; inf is the rate alone
         raise BlendrigError(f"tol must be a number >= 0 (inf: the change rate alone); got {tol!r}")
+    rate, tol = float(rate), float(tol)
     cap = E if max_bases is None else int(max_bases)
     if cap < 1:
         raise BlendrigError(f"max_bases must be >= 1; got {max_bases!r}")
@@ -292,6 +293,9 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
     if model == "local" and patches is None:
         patches = make_patches(X, faces=faces, uvs=uvs, n_patches=n_patches, overlap=overlap)
     Ya, H = align_scans(X, Y, cfg["align"])   # every scan in the neutral's frame, bases included
+    if np.all(np.abs(Ya - X).max(axis=(1, 2)) <= 1e-9 * size):
+        raise BlendrigError("the expressions differ from the neutral only by a rigid motion (or "
+                            "scale); aligned, there is nothing to select")
     fit = dict(pose=cfg["pose"]) if model == "local" else {}
 
     chosen: list[int] = []
@@ -342,6 +346,13 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
                      np.array(errs), np.array(errs_u), float(e0), float(e0_u), np.array(rates),
                      stopped, fd, fr, model, np.array(secs), final, Ya, H, size, settings,
                      np.array(errs_p), float(e0_p))
+
+
+def _number(value) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return float("nan")
 
 
 def _report(progress, callback, k: int, cap: int, name: str, error: float) -> None:
