@@ -64,6 +64,20 @@ def format_bases_table(rows, levels=LEVELS, extra=()) -> str:
     return "\n".join(lines)
 
 
+def _curve_png(path: Path, results, attr: str, initial: str, ylabel: str) -> None:
+    from .plots import figure, save_figure
+
+    fig, ax = figure((6, 3.6))
+    for res in results:
+        y = np.concatenate([[getattr(res, initial)], getattr(res, attr)])
+        ax.plot(np.arange(1, y.size + 1), y, marker="o", ms=3, label=f"{res.model} model")
+    ax.set_xlabel("number of base expressions (neutral included)")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    save_figure(fig, path)
+
+
 def write_report(folder, result, other, Y, faces, units, n_maps: int, names) -> Path:
     """Write ``folder/index.html`` (+ PNGs) for a :class:`blendrig.select.Selection` ``result``
     (its ``final_model`` rebuilds the heat maps) next to ``other`` (the other model's run over
