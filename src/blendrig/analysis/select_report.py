@@ -144,7 +144,8 @@ Settings: {settings}{' (paper 003 as written: --paper)' if cfg.get('paper') else
 <p>Fewest bases (neutral not counted) whose max aligned RMS error over the unselected
 expressions is at most the level; "rule" is where paper 003's stop (change rate &lt;
 {cfg.get('rate', 0.1):g} and error &le; {100 * cfg.get('tol', 0.005):g}% of the face size) holds
-first. &ndash;: not reached within the run ({len(result.order)} bases).</p>
+first. &ndash;: not reached within the run ({len(result.order)} bases selected; the
+{html.escape(other.model)} model's comparison run went to {len(other.order)}).</p>
 <table><tr><th>model</th>{head}<th>rule</th></tr>{trows}</table>
 <table><tr><th>#</th><th>base</th><th>max disparity</th><th>max RMS ({html.escape(u)})</th>
 <th>change rate</th></tr>{rows}</table>

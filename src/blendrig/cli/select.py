@@ -204,8 +204,9 @@ def run(args: argparse.Namespace) -> dict:
         from ..analysis.select_report import write_report
 
         other = "global" if model == "local" else "local"
-        # the other model over as many bases, for the comparison curve (pose as it allows)
-        common2 = dict(common, rate=0.0, max_bases=max(len(order), 1))
+        # the other model over twice as many bases (+2), for the comparison curve and the
+        # table of bases per error level (pose as it allows)
+        common2 = dict(common, rate=0.0, max_bases=min(sub.K, 2 * len(order) + 2))
         with progress_bar(args, common2["max_bases"], f"comparing ({other})", unit="base") as bar:
             cmp = select_bases(X, Y, model=other, **common2,
                                pose=result.settings["pose"] if other == "local" else "face",
