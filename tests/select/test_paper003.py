@@ -320,3 +320,19 @@ def test_scans_that_only_move_are_nothing_to_select():
         select_bases(X, Y, model="global")
     with pytest.raises(BlendrigError, match="rate must be a finite number"):
         select_bases(X, Y, rate="fast")
+
+
+def test_fit_mesh_pose_options_are_checked():
+    from blendrig.select.local import GlobalModel
+
+    X = _grid(6)
+    B = X[None] + 0.01
+    m = LocalModel(X, B, make_patches(X, n_patches=4))
+    with pytest.raises(BlendrigError, match="pose must be one of"):
+        m.fit_mesh(X, pose="skull")
+    with pytest.raises(BlendrigError, match="max_iter must be an integer >= 0"):
+        m.fit_mesh(X, pose="patch", max_iter=-1)
+    with pytest.raises(BlendrigError, match="tol must be a finite number >= 0"):
+        m.fit_mesh(X, pose="patch", tol=float("nan"))
+    with pytest.raises(BlendrigError, match="GlobalModel has no patches"):
+        GlobalModel(X, B).fit_mesh(X, pose="patch")

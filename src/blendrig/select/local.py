@@ -463,6 +463,8 @@ class LocalModel:
             return MeshFit(H.apply(self._fuse_alpha(A)), A, H)
         if int(max_iter) != max_iter or max_iter < 0:
             raise BlendrigError(f"max_iter must be an integer >= 0; got {max_iter!r}")
+        if not (np.isfinite(tol) and tol >= 0):
+            raise BlendrigError(f"tol must be a finite number >= 0; got {tol!r}")
         T, P = Y.shape[0], self.patches.P
         mesh = np.empty_like(Ya)
         Rs = np.empty((T, P, 3, 3))
