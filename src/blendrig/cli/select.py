@@ -63,14 +63,14 @@ def register(subparsers) -> None:
                         "(procrustes, the paper's), or not at all (none: scans already aligned)")
     p.add_argument("--pose", choices=("face", "patch"), default=None,
                    help="with --local: no pose beyond --align (face, the default), or a rigid pose "
-                        "per patch fitted with its weights (patch, paper 003 §6.1; ~80x slower)")
+                        "per patch fitted with its weights (patch, paper 003 §6.1; 45-85x slower)")
     p.add_argument("--paper", action="store_true",
                    help="paper 003 as written. Differences from the default: --align procrustes "
                         "(the paper's Procrustes analysis, not a rigid fit on stable vertices, "
                         "which keeps each expression's own motion whole); --pose patch (§6.1's "
                         "per-patch pose in every reconstruction; measured on ICT, the patches' "
                         "own motion hides about half the error its bases leave as a blendshape "
-                        "rig, they rebuild the rest worse than the default's, and it takes ~80x "
+                        "rig, they rebuild the rest worse than the default's, and it takes 45-85x "
                         "the time); --local implied. The stop (--rate 0.1 and --tol), the error (max "
                         "Procrustes disparity), 100 patches, 20%% overlap and the overlap weight 7 "
                         "are the paper's in both. Options given explicitly override the preset")

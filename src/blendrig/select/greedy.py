@@ -215,7 +215,7 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
                                         linear least squares (default "face"), or a rigid pose
                                         [R_i | T_i] per patch fitted with the weights (§6.1's
                                         energy E_M + E_O on the 3D scan;
-                                        :meth:`LocalModel.fit_mesh`; about 80x slower, see
+                                        :meth:`LocalModel.fit_mesh`; 45-85x slower, see
                                         ``paper``)
     paper : bool                       paper 003 as written; each difference from the default:
 
@@ -232,7 +232,7 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
                                           curve reads about half the error its bases give as
                                           a blendshape rig, and those bases rebuild the rest
                                           worse (after 6: 1.14x the aligned RMS, 1.30x the
-                                          disparity of the default's bases) at about 80x the
+                                          disparity of the default's bases) at 45-85x the
                                           time. It is the right measure only for a rig that
                                           will be driven with a pose per patch (§6.1's
                                           tracker);
