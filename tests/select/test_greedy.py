@@ -37,7 +37,9 @@ def test_planted_span_is_found_and_stops_by_rate(model):
     assert r.stopped_by == "rate" and len(r.order) < len(Y)
     np.testing.assert_allclose(r.rates, (np.r_[r.initial_error, r.errors[:-1]] - r.errors)
                                / np.r_[r.initial_error, r.errors[:-1]])
-    assert r.rates[-1] < 0.1 and np.all(r.rates[:-1] >= 0.1)
+    # the paper's rule: small errors AND a small change rate (or nothing left to rebuild)
+    held = ((r.rates < 0.1) & (r.errors_relative <= 0.005)) | (r.errors_relative <= 1e-6)
+    assert held[-1] and not held[:-1].any()
     # the first pick is the expression farthest from the neutral
     from blendrig.solve.rigid import procrustes_disparity
     assert s.order[0] == np.argmax(procrustes_disparity(np.broadcast_to(X, Y.shape), Y))
@@ -124,3 +126,24 @@ def test_progress_once_per_base_and_result_unchanged(opts):
                      callback=lambda k, name, e: old.append((k, name, e)))
     assert [n for _, n, _ in old] == list(loud.names)
     np.testing.assert_array_equal([e for _, _, e in old], loud.errors)
+
+
+def test_bases_table_reads_the_curves():
+    """The report's local-vs-global table: fewest bases per error level and the rule's stop,
+    from the curves as selection recorded them."""
+    from blendrig.analysis.select_report import bases_table, format_bases_table
+
+    X, Y = _planted(E=8)
+    runs = [select_bases(X, Y, model=m, n_patches=4, rate=0.0) for m in ("local", "global")]
+    rows = bases_table(runs, levels=(0.01, 1e-9))
+    for row, s in zip(rows, runs):
+        rel = np.r_[s.initial_error_units, s.errors_units] / s.face_size
+        np.testing.assert_allclose(row["errors_relative"], rel)
+        for lv in (0.01, 1e-9):
+            k = row["levels"][lv]
+            assert k is not None and rel[k] <= lv and np.all(rel[:k] > lv)
+        k = row["rule_stop"]      # read with the default rate 0.1 and tol 0.005 (rate 0 ran)
+        assert rel[k] <= 0.005 and s.rates[k - 1] < 0.1
+        assert not np.any((s.rates[:k - 1] < 0.1) & (rel[1:k] <= 0.005))
+    text = format_bases_table(rows, levels=(0.01, 1e-9))
+    assert text.splitlines()[1].startswith("local") and text.splitlines()[2].startswith("global")
