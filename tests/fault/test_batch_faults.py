@@ -68,6 +68,23 @@ CASES = [
      r"destroy the input: give another output path \(a batch never writes over an input\)$"),
     ("rig,frames,output,options\nface.npz,t0.npz,out/a.csv,--force\n", [],
      r"m\.csv line 2: option --force: a batch never writes over its takes' inputs"),
+    # issue 27: the manifest is read too, and so are files named in options
+    ("rig,frames,output\nface.npz,t0.npz,out/a.csv\nface.npz,t0.npz,m.csv\n", [],
+     r"m\.csv line 3: output .*m\.csv is the batch's manifest; writing it would destroy it"),
+    ("rig,frames,output,options\nface.npz,t0.npz,out/a.csv,--per-frame m.csv\n", [],
+     r"m\.csv line 2: output .*m\.csv is the batch's manifest"),
+    ("rig,frames,output,options\nface.npz,t0.npz,out/a.csv,--per-frame face.npz\n", [],
+     r"m\.csv line 2: (output|--per-frame) .*face\.npz is (an input|the same file as the input)"),
+    ("rig,frames,output,options\nface.npz,t0.npz,out/a.csv,\nface.npz,t0.npz,out/b.csv,--per-frame t0.npz\n", [],
+     r"m\.csv line 3: (output|--per-frame) .*t0\.npz is (an input|the same file as the input)"),
+    ("rig,frames,output,options\nface.npz,t0.npz,out/a.csv,--forc\n", [],
+     r"m\.csv line 2: unrecognized arguments: --forc$"),
+    ("rig,frames,output,options\nface.npz,t0.npz,out/a.csv,--rig\n", [],
+     r"m\.csv line 2: (unrecognized arguments: --rig|.*--rigid)"),
+    ("rig,frames,output\nface.npz,t0\x00.npz,out/a.csv\n", [],
+     r"m\.csv line 2: frames 't0\\x00\.npz' holds a NUL byte, which no path can hold"),
+    ("rig,frames,output,options\nface.npz,t0.npz,out/a.csv,--per-frame out/e\x00.csv\n", [],
+     r"m\.csv line 2: options .* hold a NUL byte"),
 ]
 
 
@@ -78,6 +95,31 @@ def test_bad_manifest_is_one_line(d, text, extra, match, contract):
     assert contract("batch bad input", code, out, err) == 2
     assert re.search(match, err), err
     assert not list((d / "out").iterdir())
+    assert (d / "m.csv").read_text() == text  # the manifest whole
+
+
+JSON_CASES = [
+    ('[{"rig": "face.npz", "frames": "t0.npz", "output": "out/a.csv", "Output": "out/b.csv"}]',
+     r"m\.json take 1: keys 'output' and 'Output' name the same column"),
+    ('{"takes": [{"rig": "face.npz", "frames": "t0.npz", "output": "out/a.csv", "RIG": "face.npz"}]}',
+     r"m\.json take 1: keys 'rig' and 'RIG' name the same column"),
+    ('[{"rig": "face.npz", "frames": "t0.npz", "output": "m.json"}]', r"m\.json take 1: output .*m\.json is the batch's manifest"),
+    ('[{"rig": "face.npz", "frames": "t0.npz", "output": "out/a.csv", "options": ["--per-frame", "m.json"]}]',
+     r"m\.json take 1: output .*m\.json is the batch's manifest"),
+    ('[{"rig": "face.npz", "frames": "t0.npz", "output": "out/a\\u0000.csv"}]', r"m\.json take 1: output .* holds a NUL byte"),
+    ('[{"rig": "face.npz", "frames": "t0.npz", "output": "out/a.csv", "options": "--forc"}]',
+     r"m\.json take 1: unrecognized arguments: --forc"),
+]
+
+
+@pytest.mark.parametrize("text,match", JSON_CASES, ids=[c[1][:40] for c in JSON_CASES])
+def test_bad_json_manifest_is_one_line(d, text, match, contract):
+    (d / "m.json").write_text(text)
+    code, out, err = batch("solve", d / "m.json", "--workers", "1")
+    assert contract("batch bad input", code, out, err) == 2
+    assert re.search(match, err), err
+    assert not list((d / "out").iterdir())
+    assert (d / "m.json").read_text() == text
 
 
 def test_usage_errors(d, contract):

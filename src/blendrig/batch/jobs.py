@@ -205,7 +205,7 @@ def prepare(manifest: Manifest) -> list[Take]:
         rigs = tuple(str(row.paths[c]) for c in RIG_COLUMNS if c in row.paths)
         takes.append(Take(i, row.where, row.name, command, tuple(argv), tuple(inputs), tuple(outputs),
                           error, None if error else _frame_count(command, row.paths), rigs=rigs))
-    _check_across(takes)
+    _check_across(takes, {manifest.path.resolve(): "the batch's manifest"})
     return takes
 
 
@@ -225,11 +225,13 @@ def _check_output_folders(manifest: Manifest) -> None:
                             f"output folder{'s' if n > 1 else ''} first (mkdir -p)")
 
 
-def _check_across(takes: list[Take]) -> None:
-    """No output is another take's input, lies inside an input folder, or is written twice."""
+def _check_across(takes: list[Take], protected: dict | None = None) -> None:
+    """No output is another take's input (or one of ``protected``, path -> what it is: the
+    manifest), lies inside an input folder, or is written twice; checked before any take runs."""
     def res(p):
         return Path(p).resolve()
 
+    protected = protected or {}
     inputs: dict = {}
     folders: dict = {}
     for t in takes:
@@ -245,6 +247,9 @@ def _check_across(takes: list[Take]) -> None:
             if r in written and written[r] is not t:
                 raise BlendrigError(f"{t.where}: duplicate output {p} (also written by {written[r].where})")
             written[r] = t
+            if r in protected:
+                raise BlendrigError(f"{t.where}: output {p} is {protected[r]}; writing it would destroy "
+                                    "it: give another output path (a batch never writes over what it reads)")
             if r in inputs:
                 raise BlendrigError(f"{t.where}: output {p} is an input of {inputs[r].where}")
             for parent in r.parents:

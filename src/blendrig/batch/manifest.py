@@ -172,8 +172,16 @@ def read_manifest(path, command: str) -> Manifest:
         raise BlendrigError(f"{path}: {len(records):,} takes; at most {MAX_TAKES:,} per manifest (split it)")
     base = path.parent
     rows, seen = [], {}
+
     for where, values in records:
         keys = {str(k).strip().lower().replace("-", "_"): v for k, v in values.items()}
+        if len(keys) != len(values):  # "output" and "Output": which one was meant is not ours to guess
+            spelled: dict = {}
+            for k in values:
+                spelled.setdefault(str(k).strip().lower().replace("-", "_"), []).append(str(k))
+            dup = next(v for v in spelled.values() if len(v) > 1)
+            raise BlendrigError(f"{where}: keys {' and '.join(repr(d) for d in dup)} name the same column "
+                                "(keys are compared without case); keep one")
         check(where, keys, "")
         paths = {}
         for col in need + optional:
@@ -184,6 +192,8 @@ def read_manifest(path, command: str) -> Manifest:
                 continue
             if not isinstance(value, str):
                 raise BlendrigError(f"{where}: {col} must be a path (a string); got {value!r}")
+            if "\x00" in value:
+                raise BlendrigError(f"{where}: {col} {value!r} holds a NUL byte, which no path can hold")
             p = Path(value).expanduser()
             paths[col] = (p if p.is_absolute() else base / p).absolute()
         out = paths["output"].resolve()
@@ -191,5 +201,9 @@ def read_manifest(path, command: str) -> Manifest:
             raise BlendrigError(f"{where}: duplicate output {keys['output']} (also the output of {seen[out]})")
         seen[out] = where
         name = keys.get("take") or paths["output"].name
-        rows.append(Row(where, str(name), paths, common + _split(keys.get("options"), f"{where}: options")))
+        options = common + _split(keys.get("options"), f"{where}: options")
+        if any("\x00" in o for o in options):
+            raise BlendrigError(f"{where}: options {list(options)!r} hold a NUL byte, which no option or "
+                                "path can hold")
+        rows.append(Row(where, str(name), paths, options))
     return Manifest(path.absolute(), command, tuple(rows))
