@@ -198,3 +198,22 @@ def test_a_json_manifest_missing_keys_is_one_line(d, contract):
     code, out, err = batch("solve", d / "m.json", "--workers", "1")
     assert contract("batch bad input", code, out, err) == 2
     assert re.search(r"m\.json take 2: missing frames; a solve manifest needs columns rig, frames, output", err), err
+
+
+@pytest.mark.parametrize("address", ["foo://127.0.0.1:8786", "tcp://127.0.0.1:notaport", "tcp://", "ws://[::1",
+                                     "tcp://127.0.0.1:99999", "http://127.0.0.1:8786"])
+def test_a_malformed_scheduler_address_is_one_line_at_once(d, address, contract, distributed):
+    """issue 27: said before any connection is tried (no 10 s wait, no traceback from Dask's
+    Client.__del__ — run in a fresh process, where that traceback would land on stderr)."""
+    import subprocess
+    import sys
+
+    (d / "m.csv").write_text("rig,frames,output\nface.npz,t0.npz,out/a.csv\n")
+    t0 = time.monotonic()
+    res = subprocess.run([sys.executable, "-c", "import sys; from blendrig.cli import main; sys.exit(main())",
+                          "batch", "solve", str(d / "m.csv"), "--scheduler", address, "--connect-timeout", "2"],
+                         capture_output=True, text=True, timeout=60)
+    elapsed = time.monotonic() - t0
+    assert contract("batch bad input", res.returncode, res.stdout, res.stderr) == 2
+    assert re.search(r"--scheduler must be an address like \w+://HOST:PORT", res.stderr), res.stderr
+    assert elapsed < 8, elapsed  # a fresh interpreter's imports, not a connection's timeout

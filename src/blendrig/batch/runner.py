@@ -75,6 +75,29 @@ def connect(scheduler: str, timeout: float = CONNECT_TIMEOUT):
     distributed = _distributed()
     if "://" not in scheduler:
         raise BlendrigError(f"--scheduler must be an address like tcp://HOST:PORT; got {scheduler!r}")
+    # an unknown scheme is said at once: Dask's Client would fail only after its own close timed
+    # out (10 s), then print a traceback from Client.__del__
+    scheme = scheduler.split("://", 1)[0].lower()
+    try:
+        from distributed.comm.registry import backends
+
+        known = sorted(backends)
+    except ImportError:
+        known = ["inproc", "tcp", "tls", "ucx", "ws", "wss"]
+    if scheme not in known:
+        raise BlendrigError(f"--scheduler must be an address like tcp://HOST:PORT (schemes: "
+                            f"{', '.join(known)}); got {scheduler!r}")
+    if scheme in ("tcp", "tls", "ws", "wss"):
+        from urllib.parse import urlsplit
+
+        try:
+            parts = urlsplit(scheduler)
+            ok = bool(parts.hostname) and parts.port is not None and not parts.path.strip("/")
+        except ValueError:
+            ok = False
+        if not ok:
+            raise BlendrigError(f"--scheduler must be an address like {scheme}://HOST:PORT (a host and "
+                                f"a port number); got {scheduler!r}")
     try:
         return distributed.Client(scheduler, timeout=f"{float(timeout)}s", set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:
