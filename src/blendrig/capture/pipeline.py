@@ -128,7 +128,12 @@ class Recorder:
         header = "time," + ",".join(rig.names) + "," + ",".join(HEAD_ANGLES) + ",face\n"
         for p in targets:
             part = p.with_name(p.name + ".partial.csv")
-            fh = open(part, "w", encoding="utf-8")
+            try:  # an earlier take's partial is its only copy: never replaced
+                fh = open(part, "x", encoding="utf-8")
+            except FileExistsError:
+                self.abandon()
+                raise BlendrigError(f"{part} holds an earlier take's frames; recover or move it first "
+                                    "(blendrig capture --recover)") from None
             fh.write(header)
             fh.flush()
             self._partials.append((part, fh))

@@ -94,7 +94,7 @@ def run_command(args: argparse.Namespace) -> int:
     import threading
 
     global _held
-    previous = None
+    previous = previous_int = None
     termed: list[int] = []
     if threading.current_thread() is threading.main_thread():
         def on_term(signum, frame):
@@ -102,6 +102,10 @@ def run_command(args: argparse.Namespace) -> int:
             raise Terminated()
 
         previous = signal.signal(signal.SIGTERM, on_term)
+        # Ctrl-C (SIGINT) raises KeyboardInterrupt, also where the process was started with
+        # SIGINT ignored (a shell's background job, `cmd &`, inherits SIG_IGN), so that it ends
+        # every command with 130 and its outputs written, as SIGTERM does
+        previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     hook = sys.unraisablehook
 
     def unraisable(info):
@@ -133,6 +137,8 @@ def run_command(args: argparse.Namespace) -> int:
         sys.unraisablehook = hook
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        if previous_int is not None:
+            signal.signal(signal.SIGINT, previous_int)
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -81,7 +81,9 @@ def register(subparsers) -> None:
             (--ease s). --smooth runs the Kalman filter (causal, for a camera) or the RTS
             smoother (video, images). OUT: plain CSV, .npz, or .glb with the animation on RIG;
             --livelink adds a Live Link CSV, --preview PNG frames. Every frame is also written
-            to OUT.partial.csv as it comes, so Ctrl-C or a camera that stops loses nothing.
+            to OUT.partial.csv as it comes, so Ctrl-C or a camera that stops loses nothing;
+            after a killed take, `blendrig capture --recover OUT` writes OUT from it (a new
+            take refuses while it is there; --force moves it aside to OUT.partial.N.csv).
 
             Subcommands: `capture map RIG`, `capture train`, `capture train-landmarks`.
         """,
@@ -90,8 +92,12 @@ def register(subparsers) -> None:
             "blendrig capture --camera 0 --rig face.glb --driver fit -o live.glb --smooth",
             "blendrig capture --images frames/ --rig face.glb --driver emotion --model me.npz -o e.csv",
             "blendrig capture map face.glb",
+            "blendrig capture --recover take.csv",
         ],
     )
+    p.add_argument("--recover", type=output_path, metavar="OUT",
+                   help="write OUT from OUT.partial.csv, the frames a killed take recorded (a .glb "
+                        "needs --rig or --sample), then remove the partial file")
     _sources(p)
     _rig_options(p)
     p.add_argument("--driver", choices=DRIVERS, default="arkit", help="how landmarks become weights (default arkit)")
@@ -264,11 +270,14 @@ def run_capture(args: argparse.Namespace) -> dict:
     from ..capture.pipeline import Recorder, run_capture as capture
     from ..capture.sources import CameraStopped
 
+    if getattr(args, "recover", None) is not None:
+        return run_recover(args)
     if not args.output:
         raise UserError("give at least one output: -o OUT.csv | OUT.npz | OUT.glb")
     outs = [Path(o) for o in args.output] + ([args.livelink] if args.livelink else [])
     if len({o.resolve() for o in outs}) < len(outs):
         raise UserError("two outputs are the same file; give each output its own path")
+    _earlier_partials(args, outs)
     if args.driver == "emotion" and args.model is None:
         raise UserError("--driver emotion needs --model MODEL.npz (from `blendrig capture train`)")
     if args.model is not None and args.driver != "emotion":
@@ -358,6 +367,149 @@ def run_capture(args: argparse.Namespace) -> dict:
     out.update(output=[str(p) for p in res.outputs], driver=driver.name, rig_targets=driver.rig.K,
                smooth=smooth)
     return out
+
+
+def partial_path(out) -> Path:
+    """Where a take records OUT's frames as they come (``OUT.partial.csv``)."""
+    out = Path(out)
+    return out.with_name(out.name + ".partial.csv")
+
+
+def _earlier_partials(args, outs) -> None:
+    """An earlier take's partial file is never deleted: without --force a new take refuses
+    (naming it and how to recover it), with --force it is moved aside (``OUT.partial.N.csv``)."""
+    import os
+
+    for out in outs:
+        part = partial_path(out)
+        if not os.path.lexists(part):
+            continue
+        if not args.force:
+            raise UserError(f"{part} holds the frames of an earlier take that did not end (killed?); "
+                            f"recover them with `blendrig capture --recover {out}`, or move the file away, "
+                            "or give --force to move it aside and record a new take")
+        for n in range(1, 10_000):
+            aside = out.with_name(f"{out.name}.partial.{n}.csv")
+            try:
+                os.link(part, aside)  # never over another file
+            except FileExistsError:
+                continue
+            os.unlink(part)
+            break
+        else:
+            raise UserError(f"{part}: 9,999 earlier partial takes are kept beside it; move them away")
+        note(args, f"note: moved the earlier take's {part.name} aside to {aside.name} (--force)")
+
+
+def read_partial(part: Path):
+    """The take a partial file holds: (Animation with the head-angle channels, rows dropped
+    from its end). The last line may be cut short (the process was killed mid-write): it is
+    dropped; any other bad line is an error naming it."""
+    from ..animation import Animation
+    from ..capture.pipeline import HEAD_ANGLES
+
+    try:
+        text = part.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise UserError(f"{part}: not a capture's partial file (not UTF-8 text)") from None
+    lines = text.split("\n")
+    header = lines[0].split(",")
+    if (len(header) < 5 or header[0] != "time" or tuple(header[-4:-1]) != HEAD_ANGLES
+            or header[-1] != "face"):
+        raise UserError(f"{part}: not a capture's partial file (its header is not "
+                        f"time,<targets>,{','.join(HEAD_ANGLES)},face)")
+    names = tuple(header[1:-4])
+    body = [ln for ln in lines[1:]]
+    while body and not body[-1].strip():
+        body.pop()
+    rows, dropped = [], 0
+    for i, line in enumerate(body):
+        fields = line.split(",")
+        try:
+            if len(fields) != len(header):
+                raise ValueError
+            values = [float(v) for v in fields]
+        except ValueError:
+            if i == len(body) - 1:  # cut short by the kill
+                dropped += 1
+                continue
+            raise UserError(f"{part}: line {i + 2} is not a recorded frame ({len(fields)} fields; "
+                            f"the header has {len(header)})") from None
+        rows.append(values)
+    if not rows:
+        raise UserError(f"{part}: holds no whole frame; nothing to recover")
+    a = np.asarray(rows, np.float64)
+    if not np.isfinite(a).all():
+        raise UserError(f"{part}: holds values that are not finite numbers")
+    times = a[:, 0]
+    if np.any(np.diff(times) <= 0):
+        raise UserError(f"{part}: its times do not increase; not one take")
+    channels = {n: a[:, len(names) + 1 + j] for j, n in enumerate(HEAD_ANGLES)}
+    return Animation(times, a[:, 1:len(names) + 1], names, channels=channels), dropped
+
+
+def run_recover(args: argparse.Namespace) -> dict:
+    """``capture --recover OUT [-o MORE]``: OUT (and each -o) written from OUT.partial.csv, then
+    the partial removed (kept when only a glb, which holds no head angles, was written)."""
+    from ..capture.pipeline import OUTPUT_SUFFIXES
+
+    out = Path(args.recover)
+    given = [f"--{k}" for k in ("camera", "video", "images") if getattr(args, k) is not None]
+    given += ["--livelink"] if args.livelink else []
+    given += ["--stream"] if args.stream is not None else []
+    if given:
+        raise UserError(f"--recover writes OUT from its partial file; give no {given[0]} "
+                        "(a new take is another run)")
+    outs = [out] + [Path(o) for o in (args.output or [])]
+    if len({o.resolve() for o in outs}) < len(outs):
+        raise UserError("two outputs are the same file; give each output its own path")
+    for o in outs:
+        if o.suffix.lower() not in OUTPUT_SUFFIXES:
+            raise UserError(f"{o}: cannot write a capture as {o.suffix or 'no suffix'!r}; use "
+                            f"{', '.join(OUTPUT_SUFFIXES)}")
+    part = partial_path(out)
+    if not part.is_file():
+        raise UserError(f"{part}: no such file; --recover OUT reads the OUT.partial.csv a killed take left")
+    anim, dropped = read_partial(part)
+    rig = rig_file = None
+    if any(o.suffix.lower() in (".glb", ".gltf") for o in outs):
+        if args.rig is None and not args.sample:
+            raise UserError(f"{out}: a glb take is written on its rig: give --rig RIG (or --sample)")
+        rig, rig_file = _rig(args)
+        if tuple(rig.names) != tuple(anim.names):
+            raise UserError(f"{part}: its {len(anim.names)} targets are not the rig's {rig.K} "
+                            f"({', '.join(anim.names[:3])}... against {', '.join(rig.names[:3])}...)")
+    whole = False
+    for o in outs:
+        if o.suffix.lower() in (".glb", ".gltf"):
+            from ..animation import Animation
+
+            bare = Animation(anim.times, anim.weights, anim.names)
+            if rig_file is not None and rig_file.suffix.lower() in (".glb", ".gltf"):
+                from ..io.gltf_edit import edit_gltf
+
+                edit_gltf(rig_file, o, animation=bare)
+            else:
+                from ..io.gltf_write import write_gltf
+
+                write_gltf(rig, o, animation=bare)
+        else:
+            from ..io import save_weights
+
+            save_weights(anim, o)
+            whole = True  # the weights and the head angles
+    if whole:
+        part.unlink()
+    else:  # a glb holds the weights only: the partial keeps the head angles
+        note(args, f"note: {out.name} holds the weights; the head angles ({', '.join(anim.channels)}) "
+                   f"are not written to a glb, so {part.name} is kept (add -o take.csv to keep them too)")
+    if dropped:
+        note(args, f"note: the last line of {part.name} was cut short (the take was killed mid-write) "
+                   "and is left out")
+    emit(args, f"recovered {', '.join(map(str, outs))} from {part.name}: {len(anim.times)} frames, "
+               f"{len(anim.names)} targets")
+    return {"output": [str(o) for o in outs], "partial": str(part), "partial_kept": not whole,
+            "frames": int(len(anim.times)), "targets": len(anim.names), "dropped_lines": dropped}
 
 
 def _stream(args, rig, source):
