@@ -28,7 +28,7 @@ def pytest_terminal_summary(terminalreporter):
     tr = terminalreporter
     tr.section("fault suite: what ran")
     keys = ("cases", "exit0", "exit2", "tracebacks", "exit1", "multi-line", "unnamed", "overwritten",
-            "debris", "mid-write", "refused")
+            "debris", "mid-write", "refused", "exit130")
     for cls in sorted(TALLY):
         c = TALLY[cls]
         tr.write_line(f"{cls:<28} " + "  ".join(f"{k} {c[k]}" for k in keys if c[k] or k == "cases"))

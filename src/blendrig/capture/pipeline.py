@@ -140,7 +140,7 @@ class Recorder:
 
     def add(self, index: int, t: float, w: np.ndarray, angles: np.ndarray, found: bool) -> None:
         """Record one frame (flushed at once)."""
-        row = f"{t!r}," + ",".join(map(repr, map(float, w))) + "," + ",".join(map(repr, map(float, angles))) \
+        row = f"{float(t)!r}," + ",".join(map(repr, map(float, w))) + "," + ",".join(map(repr, map(float, angles))) \
             + f",{int(found)}\n"
         for _, fh in self._partials:
             fh.write(row)

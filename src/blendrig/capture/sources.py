@@ -246,7 +246,8 @@ class CameraSource(_Capture):
 class ImageFolderSource(Source):
     """The images of a folder in name order (PNG, JPEG, BMP, TIFF, WebP), at ``fps``.
 
-    A file that does not decode is counted in ``failed`` and skipped.
+    A file that does not decode (damaged, or larger than OpenCV's pixel limit) is counted in
+    ``failed`` and skipped.
     """
 
     def __init__(self, folder, fps: float = 30.0):
@@ -266,7 +267,10 @@ class ImageFolderSource(Source):
                 data = np.fromfile(f, dtype=np.uint8)
             except OSError:
                 data = np.zeros(0, np.uint8)
-            bgr = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+            try:
+                bgr = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+            except cv2.error:  # over OpenCV's pixel limit (CV_IO_MAX_IMAGE_PIXELS): skipped as corrupt
+                bgr = None
             if bgr is None:
                 self.failed += 1
                 continue
