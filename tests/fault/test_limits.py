@@ -5,6 +5,7 @@ allocated and refused above the limit (``BLENDRIG_MAX_MEMORY``, ``--max-memory``
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 
@@ -104,3 +105,79 @@ def test_the_limit_holds_in_a_process_that_cannot_allocate(face, tmp_path, tally
     res = subprocess.run([sys.executable, "-c", ENTRY, "eval", str(face), str(take), "-o",
                           str(tmp_path / "o.npz"), "--fps", "10"], capture_output=True, timeout=120, env=env)
     assert res.returncode == 2 and b"BLENDRIG_MAX_MEMORY must be a size such as 8G" in res.stderr, res.stderr
+
+
+# ---------------------------------------------------------------------------- readers (issue 27)
+def _zero_glb(path, targets: int, count: int):
+    """A glTF of one mesh whose POSITION and every target are accessors without a bufferView
+    (zeros of ``count`` vertices): a few hundred bytes that claim count × 12 bytes each."""
+    import json
+
+    accs = [{"componentType": 5126, "type": "VEC3", "count": count, "min": [0, 0, 0], "max": [0, 0, 0]}
+            for _ in range(targets + 1)]
+    doc = {"asset": {"version": "2.0"}, "accessors": accs,
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0},
+                                       "targets": [{"POSITION": i + 1} for i in range(targets)]}],
+                       "extras": {"targetNames": [f"t{i}" for i in range(targets)]}}],
+           "nodes": [{"mesh": 0}], "scenes": [{"nodes": [0]}], "scene": 0}
+    path.write_text(json.dumps(doc))
+    return path
+
+
+@pytest.mark.parametrize("targets,count,limit", [(8, 6_000_000, "1G"), (200, 6_000_000, "8G"), (1, 3 * 10**9, "8G")])
+def test_a_glb_of_zero_filled_accessors_is_budgeted(targets, count, limit, tmp_path, cli, tally):
+    """1 KB that claimed 3.7 GB (8 targets) or 25 GiB (200): refused before any accessor is
+    read, against --max-memory or the default limit."""
+    f = _zero_glb(tmp_path / "zeros.gltf", targets, count)
+    assert f.stat().st_size < 30_000
+    argv = ["info", f] + (["--max-memory", limit] if limit else [])
+    code, out, err = cli(*argv)
+    tally("memory limit", "cases")
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert re.search(r"reading the accessors of zeros\.gltf \(\d+ without a bufferView, read as zeros\) "
+                     r"would need .* above blendrig's memory limit", err), err
+    tally("memory limit", "exit2")
+
+
+def test_a_small_zero_filled_glb_still_reads(tmp_path):
+    f = _zero_glb(tmp_path / "zeros.gltf", 2, 9)
+    rig = blendrig.load(f)
+    assert rig.V == 9 and rig.K == 2
+
+
+def test_an_obj_is_budgeted_before_it_is_parsed(tmp_path, cli, tally):
+    f = tmp_path / "big.obj"
+    f.write_bytes(b"v 0 0 0\nv 1 0 0\nv 0 1 0\n" + b"f 1 2 1000000000\n" * 200_000)
+    code, out, err = cli("info", f, "--max-memory", "10M")
+    tally("memory limit", "cases")
+    assert code == 2 and re.search(r"reading big\.obj \(3,4\d\d,\d\d\d bytes of OBJ\) would need .* limit of 10 MiB", err), err
+    tally("memory limit", "exit2")
+
+
+def test_an_obj_names_a_bad_index_in_the_first_block(tmp_path, monkeypatch, tally):
+    """The index is checked as each block of face lines is read: a bad one in the first
+    block is named before the (unparseable) rest is looked at."""
+    import blendrig.io.obj as obj
+
+    monkeypatch.setattr(obj, "FACE_BLOCK", 1000)
+    f = tmp_path / "bad.obj"
+    f.write_bytes(b"v 0 0 0\nv 1 0 0\nv 0 1 0\n" + b"f 1 2 3\n" * 10 + b"f 1 2 1000000000\n"
+                  + b"f 1 2 3\n" * 5000 + b"f 1 2 x\n")
+    tally("obj bad index", "cases")
+    with pytest.raises(blendrig.FormatError, match=r"line 14: vertex index 1000000000 is out of range \(the file has 3\)"):
+        obj.read_obj(f)
+    tally("obj bad index", "refused")
+
+
+def test_blocks_read_as_one(shared_data, monkeypatch):
+    """The block-wise face parse gives the same mesh as one block (MediaPipe's canonical face:
+    v/vt corners)."""
+    import blendrig.io.obj as obj
+
+    path = shared_data / "mediapipe-canonical" / "canonical_face_model.obj"
+    whole = obj.read_obj(path)
+    monkeypatch.setattr(obj, "FACE_BLOCK", 7)
+    parts = obj.read_obj(path)
+    for a, b in zip(whole, parts):
+        np.testing.assert_array_equal(a, b)
+    assert whole[2] is not None  # its UVs, kept through the blocks

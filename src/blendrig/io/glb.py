@@ -82,7 +82,63 @@ def read_container(path) -> tuple[dict, list[bytes]]:
         if not isinstance(length, int) or length < 0 or len(data) < length:
             raise FormatError(p, f"buffers[{i}].byteLength is {length!r} but the data holds {len(data)} bytes")
         buffers.append(bytes(data[:length]))
+    from ..validate import check_memory
+
+    # before any accessor is read: what they claim, as the readers hold it (float64), against the
+    # memory limit; an accessor without a bufferView is zeros of any size the file says
+    check_memory(claimed_bytes(doc), f"reading the accessors of {p.name} ({_zero_filled(doc)} without "
+                                     "a bufferView, read as zeros)")
     return doc, buffers
+
+
+def _accessor_parts(acc) -> tuple[int, int, int] | None:
+    """(count, components, component bytes) of an accessor object, None where they are not
+    plausible values (read_accessor says what is wrong)."""
+    if not isinstance(acc, dict):
+        return None
+    count, ctype, atype = acc.get("count"), acc.get("componentType"), acc.get("type")
+    if isinstance(count, bool) or not isinstance(count, int) or count < 0:
+        return None
+    if not isinstance(ctype, int) or ctype not in COMPONENT_DTYPES or not isinstance(atype, str) \
+            or atype not in TYPE_SHAPES:
+        return None
+    rows, cols = TYPE_SHAPES[atype]
+    return count, rows * cols, np.dtype(COMPONENT_DTYPES[ctype]).itemsize
+
+
+def _zero_filled(doc: dict) -> int:
+    accs = doc.get("accessors")
+    return sum(1 for a in accs if isinstance(a, dict) and a.get("bufferView") is None) \
+        if isinstance(accs, list) else 0
+
+
+def claimed_bytes(doc: dict) -> int:
+    """The bytes a file's accessors claim as float64 (how the readers hold them): an accessor
+    on a bufferView at most what its view holds, one without a bufferView (zeros, or sparse on
+    zeros) its whole count. Budgeted against :data:`blendrig.validate.MAX_MEMORY` before any
+    accessor is read, so that a 1 KB file cannot ask for gigabytes."""
+    accs = doc.get("accessors")
+    views = doc.get("bufferViews")
+    if not isinstance(accs, list):
+        return 0
+    total = 0
+    for acc in accs:
+        parts = _accessor_parts(acc)
+        if parts is None:
+            continue
+        count, comps, csize = parts
+        n = count * comps
+        bv = acc.get("bufferView")
+        if bv is not None:
+            view = views[bv] if (isinstance(views, list) and isinstance(bv, int) and not isinstance(bv, bool)
+                                 and 0 <= bv < len(views) and isinstance(views[bv], dict)) else {}
+            length = view.get("byteLength")
+            if isinstance(length, int) and not isinstance(length, bool) and length >= 0:
+                n = min(n, length // csize)
+            else:
+                n = 0  # read_accessor refuses it
+        total += 8 * n
+    return total
 
 
 def is_placeholder_buffer(buffer: dict) -> bool:

@@ -117,6 +117,13 @@ def _rows(path, idx, payload, what, min_tokens, take, dtype=np.float64):
 
 
 def _read(path: Path) -> bytes:
+    from ..validate import check_memory
+
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise FormatError(path, f"cannot read the file ({exc.strerror or exc})") from None
+    check_memory(size * OBJ_BYTES_PER_BYTE, f"reading {path.name} ({size:,} bytes of OBJ)")
     try:
         data = path.read_bytes()
     except OSError as exc:
@@ -149,9 +156,40 @@ def _parse(path: Path, *, faces: bool = True) -> _Obj:
     return obj
 
 
+#: Face lines parsed at a time: each block's indices are checked before the next is read (a
+#: bad index is named without parsing the rest), and the parse's temporary arrays stay a
+#: block's size, not the file's.
+FACE_BLOCK = 1 << 18
+#: Peak bytes the reader holds per byte of the file (its copy, the selected lines, a block's
+#: temporaries, the arrays it returns): the file's size times this is budgeted against the
+#: memory limit before parsing.
+OBJ_BYTES_PER_BYTE = 12
+
+
 def _parse_faces(path, obj: _Obj, fi, vi, ti, ni) -> None:
     P = fi.shape[0]
     joined = obj.face_bytes
+    if P <= FACE_BLOCK:
+        blocks = [_face_block(path, obj, joined, fi, vi, ti, ni)]
+    else:
+        # every selected line starts after its own "\n": line k's bytes start at starts[k]
+        starts = np.flatnonzero(np.frombuffer(joined, dtype=np.uint8) == 10)
+        blocks = []
+        for lo in range(0, P, FACE_BLOCK):
+            hi = min(P, lo + FACE_BLOCK)
+            end = int(starts[hi]) if hi < P else len(joined)
+            blocks.append(_face_block(path, obj, joined[int(starts[lo]):end], fi[lo:hi], vi, ti, ni))
+        del starts
+    obj.sizes = np.concatenate([b[0] for b in blocks])
+    obj.vidx = np.concatenate([b[1] for b in blocks])
+    if all(b[2] is not None for b in blocks):
+        obj.tidx = np.concatenate([b[2] for b in blocks])
+
+
+def _face_block(path, obj: _Obj, joined: bytes, fi, vi, ti, ni):
+    """(sizes, vertex indices, texture indices or None) of the face lines ``fi`` (their bytes
+    ``joined``), every index checked."""
+    P = fi.shape[0]
     sizes = token_counts(joined, P)
     if P and sizes.min() < 3:
         bad = int(np.flatnonzero(sizes < 3)[0])
@@ -171,27 +209,30 @@ def _parse_faces(path, obj: _Obj, fi, vi, ti, ni) -> None:
         starts[1:] &= ws[:-1]
         tok = np.cumsum(starts) - 1
         fields += np.bincount(tok[a == 47], minlength=C)[:C]
+        del a, ws, starts, tok
         if (fields > 3).any():
             line = int(np.searchsorted(np.cumsum(sizes), int(np.flatnonzero(fields > 3)[0]), side="right"))
             raise FormatError(path, f"line {fi[line] + 1}: a face corner has more than v/vt/vn")
         joined = norm.replace(b"/", b" ")
+        del norm
     ints = parse_numbers(joined, int(fields.sum()), np.int64, path, "face", fi + 1)
     off = np.cumsum(fields) - fields
     line_of_corner = np.repeat(np.arange(P), sizes)
-    obj.sizes = sizes
-    obj.vidx = _resolve(path, ints[off], vi, fi, line_of_corner, obj.positions.shape[0], "vertex")
+    vidx = _resolve(path, ints[off], vi, fi, line_of_corner, obj.positions.shape[0], "vertex")
     # texture and normal indices are checked wherever they are given (a corner without one
     # is 0 here), so 'f 1/99 2 3' is an error even though these faces keep no UVs
+    tidx = None
     has_t = fields >= 2
     t = np.where(has_t, ints[np.minimum(off + 1, ints.shape[0] - 1)], 0) if C else np.zeros(0, np.int64)
     given = t != 0
     if given.any():
-        tidx = _resolve(path, t[given], ti, fi, line_of_corner[given], obj.texcoords.shape[0], "texture coordinate")
+        idx = _resolve(path, t[given], ti, fi, line_of_corner[given], obj.texcoords.shape[0], "texture coordinate")
         if given.all():
-            obj.tidx = tidx
+            tidx = idx
     n = np.where(fields >= 3, ints[np.minimum(off + 2, ints.shape[0] - 1)], 0) if C else np.zeros(0, np.int64)
     if (n != 0).any():
         _resolve(path, n[n != 0], ni, fi, line_of_corner[n != 0], ni.shape[0], "normal")
+    return sizes, vidx, tidx
 
 
 def _resolve(path, raw, decl_lines, face_lines, line_of_corner, n, what) -> np.ndarray:
