@@ -32,9 +32,16 @@ def is_loopback(host: str) -> bool:
 
 
 def _interface_addresses() -> set[str]:
-    """The addresses of this machine's network interfaces (Linux: IPv4 by ioctl, IPv6 from
-    /proc/net/if_inet6; elsewhere what the host name resolves to)."""
+    """The addresses of this machine's network interfaces (Linux: IPv4 from /proc/net/fib_trie
+    and by ioctl, IPv6 from /proc/net/if_inet6; elsewhere what the host name resolves to)."""
     out: set[str] = set()
+    try:  # every local IPv4 address, also a second one on an interface (which the ioctl misses)
+        lines = Path("/proc/net/fib_trie").read_text().splitlines()
+        for prev, line in zip(lines, lines[1:]):
+            if "/32 host LOCAL" in line:
+                out.add(prev.strip().lstrip("|-+ ").strip())
+    except OSError:
+        pass
     try:
         import fcntl
         import struct

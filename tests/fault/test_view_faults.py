@@ -112,9 +112,10 @@ sys.exit(cli.main(sys.argv[1:]))
 """
 
 
-def test_serves_warns_off_loopback_and_stops_on_ctrl_c(inputs, aiohttp_installed):
-    """A real run: the address on stdout at once, a warning for a non-default host, the page's
-    data served, Ctrl-C ends it with status 0 and the JSON line."""
+def test_serves_on_another_loopback_address_and_stops_on_ctrl_c(inputs, aiohttp_installed):
+    """A real run: the address on stdout at once, the page's data served, Ctrl-C ends it with
+    status 0 and the JSON line. 127.0.0.2 is loopback (this machine only): no token, no warning
+    (beyond loopback: tests/fault/test_view_network.py)."""
     proc = subprocess.Popen([sys.executable, "-c", RUN, "view", str(inputs["rig"]), "--port", "0", "--host",
                              "127.0.0.2", "--no-open", "--json"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
@@ -129,7 +130,7 @@ def test_serves_warns_off_loopback_and_stops_on_ctrl_c(inputs, aiohttp_installed
     finally:
         proc.kill()
     assert proc.returncode == 0, err
-    assert "warning: listening on 127.0.0.2" in err
+    assert "warning" not in err and "token" not in url
     assert json.loads(out.strip().splitlines()[-1])["url"] == url
 
 

@@ -67,7 +67,11 @@ def register(subparsers) -> None:
                         "is an error)")
     p.add_argument("--host", default="127.0.0.1",
                    help="the address to listen on (default 127.0.0.1, this machine only; anything "
-                        "else lets others on the network see the rig, with a warning)")
+                        "else lets others on the network see the rig, with a warning; the address "
+                        "printed then carries a session token every request needs)")
+    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="with --host beyond loopback: another name the page may be opened by (the "
+                        "machine's own names and addresses are allowed; repeatable)")
     p.add_argument("--no-open", action="store_true", help="do not open a browser")
     add_neutral_option(p)
 
@@ -120,6 +124,7 @@ def run(args: argparse.Namespace) -> dict:
         import aiohttp  # noqa: F401
     except ImportError:
         raise UserError("blendrig view needs aiohttp: pip install 'blendrig[view]'") from None
+    from ..errors import BlendrigError
     from ..viewer.server import ViewerServer, start_first_free, vendor_missing
     from ._run import print_stdout
 
@@ -127,17 +132,27 @@ def run(args: argparse.Namespace) -> dict:
         raise UserError("three.js is not installed beside the viewer: run `make viewer` in the "
                         "blendrig checkout (npm install in tools/viewer, then its build step)")
     session = _session(args)
-    if args.host not in LOOPBACK:
+    from .._hosts import is_loopback
+
+    if not is_loopback(args.host):
         print(f"blendrig view: warning: listening on {args.host}: anyone who can reach this "
-              "machine can see and edit the rig; use the default 127.0.0.1 unless you mean it",
-              file=sys.stderr, flush=True)
+              "machine, and any web page open in their browser, may try to see and edit the rig; "
+              "only the printed address (with its session token) is served; use the default "
+              "127.0.0.1 unless you mean it", file=sys.stderr, flush=True)
+    elif args.allow_host:
+        raise UserError("--allow-host is for --host beyond loopback (on 127.0.0.1 the page is "
+                        "opened as 127.0.0.1 or localhost)")
     loop = asyncio.new_event_loop()
-    server = ViewerServer(session, args.host, args.port or 0)  # stopped in finally if never started
+    try:  # stopped in finally if never started
+        server = ViewerServer(session, args.host, args.port or 0, allow_hosts=args.allow_host)
+    except BlendrigError as exc:
+        raise UserError(str(exc)) from None
 
     async def serve():
         nonlocal server
         if args.port is None:
-            server = await start_first_free(session, args.host, DEFAULT_PORTS)
+            server = await start_first_free(session, args.host, DEFAULT_PORTS, allow_hosts=args.allow_host,
+                                            token=server.token)
         else:
             await server.start()
         # said at once (not held like notes): the user needs the address while it runs

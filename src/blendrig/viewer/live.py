@@ -33,11 +33,19 @@ import numpy as np
 
 from ..errors import BlendrigError
 
-__all__ = ["check_url", "relay", "LiveMap", "LiveTake", "MAX_LINE", "KEEP_S", "KEEP_FLOATS",
-           "BACKLOG_MESSAGE"]
+__all__ = ["check_url", "relay", "LiveMap", "LiveTake", "MAX_LINE", "MAX_NAMES", "MAX_NAME",
+           "MAX_EVENT_LINES", "MAX_EVENT", "KEEP_S", "KEEP_FLOATS", "BACKLOG_MESSAGE"]
 
 #: Longest event line read from the stream (a frame of 2048 weights is ~50 kB of JSON).
 MAX_LINE = 1 << 20
+#: Most target names a stream's header may give (each at most MAX_NAME characters): the map
+#: onto the rig is names × names (a 30,000-name header asked for 7 GB).
+MAX_NAMES, MAX_NAME = 2048, 256
+#: Most data lines and bytes one event may buffer before its blank line ends it.
+MAX_EVENT_LINES, MAX_EVENT = 64, 4 << 20
+#: Largest weight, head angle (radians) and time (s) a frame may carry: finite numbers beyond
+#: them are a broken or hostile stream (1e308 overflows the mapped weights to infinity).
+MAX_WEIGHT, MAX_ANGLE, MAX_TIME = 1e3, 100.0, 1e9
 RETRY_S = 1.0
 #: The server keeps the live frames it received in the last this many seconds (10 minutes:
 #: 18,000 frames at 30 fps, 4 MB of weights for 57 targets) ...
@@ -142,6 +150,11 @@ class LiveMap:
 
         if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
             raise BlendrigError("the live stream's header must name its targets (names: a list of strings)")
+        if len(names) > MAX_NAMES or not all(0 < len(n) <= MAX_NAME for n in names):
+            raise BlendrigError(f"the live stream's header must name 1 to {MAX_NAMES:,} targets of 1 to "
+                                f"{MAX_NAME} characters; got {len(names):,} names")
+        if len(set(names)) != len(names):
+            raise BlendrigError("the live stream's header names a target twice")
         n = len(names)
         poses = np.vstack([np.zeros(n), np.eye(n)])
         curves = map_to_rig(Animation(np.arange(n + 1, dtype=float), poses, tuple(names)), rig)
@@ -159,14 +172,18 @@ class LiveMap:
         if not isinstance(event, dict):
             raise BlendrigError("a live frame must be a JSON object")
         w = event.get("weights")
+        # ranges on the Python numbers first (10**400 fits no float), then finiteness
         if not isinstance(w, list) or len(w) != len(self.names) or not all(
-                type(v) in (int, float) and math.isfinite(v) for v in w):
-            raise BlendrigError(f"a live frame's weights must be {len(self.names)} finite numbers")
+                type(v) in (int, float) and -MAX_WEIGHT <= v <= MAX_WEIGHT for v in w):
+            raise BlendrigError(f"a live frame's weights must be {len(self.names)} finite numbers in "
+                                f"[-{MAX_WEIGHT:g}, {MAX_WEIGHT:g}]")
         t, i = event.get("time", 0.0), event.get("frame", 0)
-        if type(t) not in (int, float) or not math.isfinite(t) or type(i) is not int:
-            raise BlendrigError("a live frame needs a number time and an integer frame")
+        if type(t) not in (int, float) or not -MAX_TIME <= t <= MAX_TIME or type(i) is not int \
+                or not 0 <= i < 2 ** 53:
+            raise BlendrigError("a live frame needs a finite number time and an integer frame >= 0")
         head = event.get("head")
-        ok = isinstance(head, list) and len(head) == 3 and all(type(v) in (int, float) and math.isfinite(v) for v in head)
+        ok = isinstance(head, list) and len(head) == 3 and all(
+            type(v) in (int, float) and -MAX_ANGLE <= v <= MAX_ANGLE for v in head)
         return {"type": "live", "seq": 0, "frame": i, "time": float(t),
                 "weights": (self.bias + np.asarray(w, float) @ self.matrix).tolist(),
                 "head": [float(v) for v in head] if ok else None,  # yaw, pitch, roll (radians)
@@ -201,8 +218,10 @@ async def relay(url: str, rig_of, send) -> None:
 
 
 async def _follow(resp, url, rig_of, send) -> None:
-    mapper, event, data = None, "message", []
+    mapper, event, data, size = None, "message", [], 0
     async for raw in resp.content:
+        if len(raw) > MAX_LINE:  # a hostile stream: its lines, its events and its names are bounded
+            raise BlendrigError(f"a line of the stream is longer than {MAX_LINE:,} bytes")
         line = raw.decode("utf-8", "replace").rstrip("\r\n")
         if line.startswith(":"):
             continue  # a keep-alive comment
@@ -213,10 +232,14 @@ async def _follow(resp, url, rig_of, send) -> None:
                 event = value
             elif field == "data":
                 data.append(value)
+                size += len(value)
+                if len(data) > MAX_EVENT_LINES or size > MAX_EVENT:
+                    raise BlendrigError(f"an event of the stream has more than {MAX_EVENT_LINES} data lines "
+                                        f"or {MAX_EVENT:,} bytes")
             continue
         # a blank line ends an event; one without data is none (the SSE rule): the blank line
         # after the stream's ": keep-alive" comment, sent when the capture pauses for a second
-        kind, lines, event, data = event, data, "message", []
+        kind, lines, event, data, size = event, data, "message", [], 0
         if not lines:
             continue
         text = "\n".join(lines)

@@ -47,10 +47,12 @@ from ..errors import BlendrigError
 from .pins import DrivenPins, NonlinearPins
 from .session import Session
 
-__all__ = ["Client", "handle", "MAX_PINS", "L2_SCALE_RANGE", "HEAT_MESSAGE", "FRAME_MESSAGE"]
+__all__ = ["Client", "handle", "MAX_PINS", "MAX_COORD", "L2_SCALE_RANGE", "HEAT_MESSAGE", "FRAME_MESSAGE"]
 
 #: Pins of one drag at most (each adds 3 rows to the solve; far more than a hand places).
 MAX_PINS = 64
+#: The largest pin coordinate a page may send (rig units; a face is well under 10^3 of any unit).
+MAX_COORD = 1e6
 #: The page's "least surprise" control multiplies the rig's default l2 by this much at most.
 L2_SCALE_RANGE = (1e-4, 1e4)
 #: First uint32 of a binary answer holding a heat map, a captured frame.
@@ -97,6 +99,9 @@ def _positions(values, P: int) -> np.ndarray:
     if not isinstance(values, list) or len(values) != P or not all(
             isinstance(p, list) and len(p) == 3 and all(type(c) in (int, float) for c in p) for p in values):
         raise BlendrigError(f"positions must be {P} points [x, y, z] (one per pin)")
+    # on the Python numbers: 10**400 fits no float64, 1e308 overflows the solve (-Infinity)
+    if not all(-MAX_COORD <= c <= MAX_COORD for p in values for c in p):
+        raise BlendrigError(f"positions must be finite numbers in [-{MAX_COORD:g}, {MAX_COORD:g}]")
     a = np.asarray(values, dtype=np.float64)
     if not np.isfinite(a).all():
         raise BlendrigError("positions must be finite numbers")
@@ -133,7 +138,7 @@ def handle(client: Client, msg) -> list:
     if kind == "pin":
         scale = msg.get("l2_scale", 1.0)
         lo, hi = L2_SCALE_RANGE
-        if type(scale) not in (int, float) or not math.isfinite(scale) or not lo <= scale <= hi:
+        if type(scale) not in (int, float) or not lo <= scale <= hi or not math.isfinite(scale):
             raise BlendrigError(f"l2_scale must be a number in [{lo:g}, {hi:g}]; got {scale!r}")
         w = s.weights(msg.get("weights"))
         ids = _vertex_ids(msg.get("vertex_ids"), s.main.rig.V)

@@ -12,6 +12,15 @@ bodies and messages have size limits; the ``Host`` header must name this server 
 another site cannot reach it through DNS rebinding) and a WebSocket's ``Origin`` must be the
 page's own; every message is checked (:mod:`.protocol`) and a bad one gets an error answer; a
 closed tab or a reload ends that page's connection and nothing else.
+
+Beyond loopback (issue 27: ``--host 0.0.0.0``) the ``Host`` check stays, against the machine's
+own names and addresses (:mod:`blendrig._hosts`) plus ``allow_hosts`` (``--allow-host``), and
+every request and WebSocket needs the session's token: the address printed carries it
+(``/?token=...``), and the first request with it sets a cookie (HttpOnly, SameSite=Strict)
+that the page's own requests carry. A page of another site, or a rebinding one, has neither.
+``/api/export`` takes only a JSON body (``Content-Type: application/json``), from the page's
+own origin, at most :data:`MAX_EXPORT` bytes, parsed off the event loop. No answer holds a
+non-finite number (JSON has none): such an answer becomes an error answer.
 """
 
 from __future__ import annotations
@@ -19,7 +28,11 @@ from __future__ import annotations
 import asyncio
 import errno
 import hashlib
+import hmac
 import json
+import logging
+import re
+import secrets
 import sys
 import threading
 import weakref
@@ -27,18 +40,30 @@ from pathlib import Path
 
 from aiohttp import WSMsgType, web
 
+from .._hosts import allowed_names, host_allowed, is_loopback
 from ..errors import BlendrigError
 from .protocol import Client, handle
 from .session import Session
 
 __all__ = ["make_app", "ViewerServer", "serve_in_thread", "start_first_free", "PortInUse", "STATIC",
-           "MAX_REQUEST", "MAX_MESSAGE", "vendor_missing"]
+           "MAX_REQUEST", "MAX_MESSAGE", "MAX_EXPORT", "TOKEN_COOKIE", "vendor_missing"]
 
 STATIC = Path(__file__).resolve().parent / "static"
 #: Largest request body (an export of a long session as JSON weights).
 MAX_REQUEST = 32 << 20
 #: Largest WebSocket message (a pose of a few thousand weights is ~100 kB).
 MAX_MESSAGE = 1 << 20
+#: Largest export body (10 minutes at 30 fps of 57 weights is ~12 MB of JSON).
+MAX_EXPORT = MAX_REQUEST
+#: Bodies larger than this are parsed in a worker thread (the event loop keeps serving).
+PARSE_INLINE = 64 << 10
+#: The cookie that carries the session token after the first request with ``?token=``.
+TOKEN_COOKIE = "blendrig_token"
+# aiohttp's own log of malformed requests (a traceback per bad request line): not ours to print
+_QUIET = logging.getLogger("blendrig.viewer.http")
+_QUIET.addHandler(logging.NullHandler())
+_QUIET.propagate = False
+_INDEX = re.compile(r"[0-9]{1,6}")
 _TYPES = {".html": "text/html", ".js": "text/javascript", ".css": "text/css", ".svg": "image/svg+xml",
           ".png": "image/png", ".txt": "text/plain"}
 _VENDOR = ("vendor/three.bundle.js",)
@@ -61,7 +86,8 @@ class PortInUse(BlendrigError):
     """The port asked for is taken (another blendrig view, a capture's --stream ...)."""
 
 
-# the accepted Host header values, {"hosts": set or None} (None: any), set once the port is known
+# what requests must show, set once the port is known: {"hosts": set of "name:port" or None,
+# "names": frozenset of host names or None (None and None: any), "port", "token": str or None}
 _HOSTS = web.AppKey("allowed_hosts", dict)
 
 
@@ -69,28 +95,53 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
     """The aiohttp application serving ``session``.
 
     ``allowed_hosts``: the ``Host`` header values accepted (``127.0.0.1:PORT``, ...); None
-    accepts any (set by :class:`ViewerServer` once the port is known).
+    accepts any until :class:`ViewerServer` sets the names (and the token) once the port is known.
     """
     assets = _asset_table(STATIC)
     clients: "weakref.WeakSet[web.WebSocketResponse]" = weakref.WeakSet()
     app = web.Application(client_max_size=MAX_REQUEST)
-    app[_HOSTS] = {"hosts": allowed_hosts}
+    app[_HOSTS] = {"hosts": allowed_hosts, "names": None, "port": None, "token": None}
+
+    def _refuse(status: int, text: str):
+        return web.Response(status=status, text=text, headers={"Content-Security-Policy": _CSP,
+                                                               "X-Content-Type-Options": "nosniff",
+                                                               "Cache-Control": "no-store"})
 
     @web.middleware
     async def guard(request, handler):
-        hosts = request.app[_HOSTS]["hosts"]
-        if hosts is not None and request.host not in hosts:
-            return web.Response(status=421, text="this server answers only to " + ", ".join(sorted(hosts)),
-                                headers={"Content-Security-Policy": _CSP})
+        rules = request.app[_HOSTS]
+        hosts, names = rules["hosts"], rules["names"]
+        if hosts is not None and request.headers.get("Host") not in hosts:
+            return _refuse(421, "this server answers only to " + ", ".join(sorted(hosts)))
+        if names is not None and not host_allowed(request.headers.get("Host"), names, rules["port"]):
+            # DNS rebinding: a page whose own name was made to resolve here names itself
+            return _refuse(421, "this server answers only to this machine's names and addresses "
+                                "(and those given with --allow-host)")
+        token, via_query = rules["token"], False
+        if token is not None:
+            given = request.query.get("token")
+            via_query = given is not None and hmac.compare_digest(given.encode(), token.encode())
+            cookie = request.cookies.get(TOKEN_COOKIE)
+            if not via_query and not (cookie is not None and hmac.compare_digest(cookie.encode(), token.encode())):
+                return _refuse(403, "this viewer needs its session token: open the address "
+                                    "`blendrig view` printed (http://HOST:PORT/?token=...)")
         try:
             response = await handler(request)
         except web.HTTPException as exc:  # 404, 413 ...: raised on, with the same headers
             _secure(exc.headers)
             raise
         except BlendrigError as exc:
-            response = web.json_response({"error": str(exc)}, status=400)
+            response = _json({"error": str(exc)}, status=400)
+        except (asyncio.CancelledError, ConnectionResetError):
+            raise
+        except Exception as exc:  # a bug of ours: one line, a 500, the server keeps serving
+            print(f"blendrig view: internal error on {request.method} {request.path[:200]}: "
+                  f"{type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+            response = _json({"error": f"internal error: {type(exc).__name__}"}, status=500)
         if not isinstance(response, web.WebSocketResponse):
             _secure(response.headers)
+            if via_query:  # the page's own later requests carry it
+                response.set_cookie(TOKEN_COOKIE, token, httponly=True, samesite="Strict", path="/")
         return response
 
     app.middlewares.append(guard)
@@ -128,12 +179,12 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
         return asset(request.match_info["name"], request)
 
     async def describe(request):
-        return web.json_response(session.describe())
+        return _json(session.describe())
 
     def _index(request) -> int:
         text = request.match_info["index"]
-        if not text.isdigit() or int(text) >= len(session.rigs):
-            raise web.HTTPNotFound(text=f"no rig {text}")
+        if not _INDEX.fullmatch(text) or int(text) >= len(session.rigs):
+            raise web.HTTPNotFound(text=f"no rig {text[:20]}")
         return int(text)
 
     async def mesh(request):
@@ -148,8 +199,8 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
         return web.Response(body=view.props.data(), content_type="application/octet-stream")
 
     async def _png(holder, label: str, text: str):
-        if holder is None or not text.isdigit() or int(text) >= len(holder.images):
-            raise web.HTTPNotFound(text=f"{label} has no texture {text}")
+        if holder is None or not _INDEX.fullmatch(text) or int(text) >= len(holder.images):
+            raise web.HTTPNotFound(text=f"{label} has no texture {text[:20]}")
         body = await asyncio.get_running_loop().run_in_executor(None, holder.png, int(text))
         return web.Response(body=body, content_type="image/png")
 
@@ -168,8 +219,19 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
         return web.Response(body=session.motion_bytes(_index(request)), content_type="application/octet-stream")
 
     async def export(request):
+        origin = request.headers.get("Origin")
+        if origin is not None and origin.split("://", 1)[-1] != request.host:
+            raise web.HTTPForbidden(text="an export from another site's page is refused")
+        if request.content_type != "application/json":
+            # a form or text/plain POST is what another site's page can send without asking
+            raise web.HTTPUnsupportedMediaType(text="an export request is JSON (Content-Type: application/json)")
+        raw = await request.read()  # at most client_max_size (MAX_EXPORT): else 413
         try:
-            body = await request.json(loads=_loads)
+            text = raw.decode("utf-8")
+            if len(raw) > PARSE_INLINE:  # a long session's frames: parsed off the event loop
+                body = await asyncio.get_running_loop().run_in_executor(None, _loads, text)
+            else:
+                body = _loads(text)
         except (ValueError, RecursionError) as exc:
             raise BlendrigError(f"an export request must be a JSON object: {exc}") from None
         if not isinstance(body, dict):
@@ -179,7 +241,7 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
         return web.Response(body=data, content_type="application/octet-stream",
                             headers={"Content-Disposition": f'attachment; filename="{name}"'})
 
-    async def socket(request):
+    async def socket(request):  # the guard has checked its Host and token
         origin = request.headers.get("Origin")
         if origin is not None and origin.split("://", 1)[-1] != request.host:
             raise web.HTTPForbidden(text="a WebSocket from another site's page is refused")
@@ -216,10 +278,13 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
                     live_state["status"] = msg
                 elif msg["type"] == "live":  # ... and asks for the frames so far (live_backlog)
                     session.take.add(msg)
+                text = _text(msg)
+                if text is None:
+                    return  # a value JSON cannot hold: not served (.live refuses them first)
                 for ws in list(clients):
                     if not ws.closed:
                         try:
-                            await ws.send_json(msg)
+                            await ws.send_str(text)
                         except ConnectionResetError:
                             pass
 
@@ -254,6 +319,22 @@ def _secure(headers) -> None:
     headers.setdefault("Cache-Control", "no-store")
 
 
+def _text(answer) -> str | None:
+    """``answer`` as JSON text, or None where it holds NaN or infinity (which JSON has not)."""
+    try:
+        return json.dumps(answer, allow_nan=False)
+    except ValueError:
+        return None
+
+
+def _json(body, status: int = 200):
+    text = _text(body)
+    if text is None:
+        body = {"error": "the answer held a number that is not finite (refused, not served)"}
+        status, text = 500, json.dumps(body)
+    return web.Response(text=text, status=status, content_type="application/json")
+
+
 def _loads(text: str):
     def refuse(name):
         raise ValueError(f"{name} is not a number JSON allows")
@@ -272,6 +353,8 @@ def _answer(client: Client, text: str) -> list:
         return [{"type": "error", "seq": seq, "message": str(exc)}]
     except (ValueError, RecursionError) as exc:
         return [{"type": "error", "seq": seq, "message": f"not a JSON message: {exc}"}]
+    except OverflowError as exc:  # a number beyond float64 that a check let through
+        return [{"type": "error", "seq": seq, "message": f"a number in the message is out of range ({exc})"}]
     except Exception as exc:  # a bug of ours: say so to the page, keep serving
         print(f"blendrig view: internal error on a message: {type(exc).__name__}: {exc}",
               file=sys.stderr, flush=True)
@@ -282,33 +365,48 @@ async def _send(ws, answer, clients) -> None:
     if isinstance(answer, bytes):
         await ws.send_bytes(answer)
         return
-    if answer.pop("broadcast", False):
+    broadcast = answer.pop("broadcast", False)
+    text = _text(answer)
+    if text is None:  # never served: JSON has no NaN or infinity (the page could not parse it)
+        answer = {"type": "error", "seq": answer.get("seq", 0),
+                  "message": "the answer held a number that is not finite; the request's values are out of range"}
+        broadcast, text = False, json.dumps(answer)
+    if broadcast:
         for other in list(clients):
             if not other.closed:
                 try:  # the other pages get it with seq 0, which answers none of their requests
-                    await other.send_json(answer if other is ws else {**answer, "seq": 0})
+                    await other.send_str(text if other is ws else json.dumps({**answer, "seq": 0}))
                 except ConnectionResetError:
                     pass
         return
-    await ws.send_json(answer)
+    await ws.send_str(text)
 
 
 class ViewerServer:
     """The server on ``host:port`` (port 0: a free one), started and stopped on a running
-    asyncio loop."""
+    asyncio loop. Off loopback it has a session token (:attr:`token`, in :attr:`url`) that
+    every request must carry; ``allow_hosts``: more names its ``Host`` header may give."""
 
-    def __init__(self, session: Session, host: str = "127.0.0.1", port: int = 0):
+    def __init__(self, session: Session, host: str = "127.0.0.1", port: int = 0, *, allow_hosts=(),
+                 token: str | None = None):
+        if not isinstance(host, str) or not host:
+            raise BlendrigError(f"host must be an address; got {host!r}")
+        bad = [h for h in allow_hosts if not isinstance(h, str) or not re.fullmatch(r"[A-Za-z0-9.:\[\]_-]{1,253}", h)]
+        if bad:
+            raise BlendrigError(f"--allow-host must be a host name or address; got {bad[0]!r}")
         self.session, self.host, self.port = session, host, port
+        self.allow_hosts = tuple(allow_hosts)
+        self.token = token if token is not None else (None if is_loopback(host) else secrets.token_urlsafe(24))
         self._runner = None
 
     @property
     def url(self) -> str:
         host = f"[{self.host}]" if ":" in self.host else self.host
-        return f"http://{host}:{self.port}/"
+        return f"http://{host}:{self.port}/" + (f"?token={self.token}" if self.token else "")
 
     async def start(self) -> "ViewerServer":
         app = make_app(self.session)
-        self._runner = web.AppRunner(app, access_log=None, handle_signals=False)
+        self._runner = web.AppRunner(app, access_log=None, handle_signals=False, logger=_QUIET)
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.host, self.port)
         try:
@@ -320,12 +418,10 @@ class ViewerServer:
                                 "view?); give another --port, or --port 0 for a free one") from None
             raise BlendrigError(f"cannot listen on {self.host}:{self.port}: {exc.strerror or exc}") from None
         self.port = self._runner.addresses[0][1]
-        names = {self.host, "localhost"} if self.host in ("127.0.0.1", "::1") else {self.host}
-        if self.host in ("0.0.0.0", "::"):
-            app[_HOSTS]["hosts"] = None  # reached by whatever name the machine has
-        else:
-            app[_HOSTS]["hosts"] = {f"{n}:{self.port}" for n in names} | \
-                {f"[{n}]:{self.port}" for n in names if ":" in n}
+        # the names it answers to (always: on 0.0.0.0 the machine's own names and addresses)
+        rules = app[_HOSTS]
+        rules["names"] = allowed_names(self.host, self.allow_hosts) | {self.host.strip("[]").lower()}
+        rules["port"], rules["token"] = self.port, self.token
         return self
 
     async def stop(self) -> None:
@@ -334,14 +430,14 @@ class ViewerServer:
             self._runner = None
 
 
-async def start_first_free(session: Session, host: str, ports) -> ViewerServer:
+async def start_first_free(session: Session, host: str, ports, **kw) -> ViewerServer:
     """A started :class:`ViewerServer` on the first of ``ports`` that is free (``blendrig
     view`` without --port: 8765 or the next ones, so that a second viewer, or a capture
     streaming on 8765, does not stop it); PortInUse naming the range if none is."""
     ports = list(ports)
     for i, p in enumerate(ports):
         try:
-            return await ViewerServer(session, host, p).start()
+            return await ViewerServer(session, host, p, **kw).start()
         except PortInUse:
             if i == len(ports) - 1:
                 raise PortInUse(f"ports {ports[0]}-{ports[-1]} on {host} are all in use; give "
@@ -352,9 +448,9 @@ async def start_first_free(session: Session, host: str, ports) -> ViewerServer:
 class ServerThread:
     """A :class:`ViewerServer` on its own loop in a daemon thread (tests, benchmarks)."""
 
-    def __init__(self, session: Session, host: str = "127.0.0.1", port: int = 0):
+    def __init__(self, session: Session, host: str = "127.0.0.1", port: int = 0, **kw):
         self.loop = asyncio.new_event_loop()
-        self.server = ViewerServer(session, host, port)
+        self.server = ViewerServer(session, host, port, **kw)
         started = threading.Event()
         failure: list[BaseException] = []
 
@@ -391,6 +487,7 @@ class ServerThread:
         self.close()
 
 
-def serve_in_thread(session: Session, host: str = "127.0.0.1", port: int = 0) -> ServerThread:
-    """Start serving ``session`` in a background thread; ``.url``, ``.close()``."""
-    return ServerThread(session, host, port)
+def serve_in_thread(session: Session, host: str = "127.0.0.1", port: int = 0, **kw) -> ServerThread:
+    """Start serving ``session`` in a background thread; ``.url``, ``.close()`` (``allow_hosts``,
+    ``token``: as :class:`ViewerServer`)."""
+    return ServerThread(session, host, port, **kw)

@@ -403,6 +403,8 @@ class Session:
             if rig.K + len(rig.inbetweens) + len(rig.combinations) + 1 > MAX_TERMS:
                 raise BlendrigError(f"the rig already has {MAX_TERMS} shapes, the most the viewer draws")
             delta = evaluate(rig, w) - rig.neutral
+            if not np.isfinite(delta).all():  # never kept: every later save and export would fail
+                raise BlendrigError("the mix gives a shape that is not finite; not added")
             self.main = ViewRig(self.main.label, rig.with_target(name, delta), self.main.path, props=self.main.props,
                                 textures=self.main.textures)
             for view in self.compares:  # the new slider drives nothing in the other rigs
@@ -446,6 +448,11 @@ class Session:
         return save(self.main.rig, self.save_path, **({"source": keep} if keep else {}))
 
 
+#: The largest slider weight a page may send (a rig's sliders run 0..1; far beyond is a typo or
+#: an attack, and 1e308 overflows the pose).
+MAX_WEIGHT = 1e3
+
+
 def finite_vector(values, n: int, what: str) -> np.ndarray:
     """``values`` as a (n,) float64 array of finite numbers, or a BlendrigError naming ``what``."""
     if isinstance(values, np.ndarray):
@@ -456,6 +463,14 @@ def finite_vector(values, n: int, what: str) -> np.ndarray:
         raise BlendrigError(f"{what} must be a list of {n} numbers; got {len(values)}")
     if not all(type(v) in (int, float) for v in values):
         raise BlendrigError(f"{what} must be a list of {n} numbers; got a non-number in it")
+    # the range first, on the Python numbers: 10**400 is an int no float64 holds, and a weight
+    # of 1e308 is finite but overflows every pose (and every later save or export) it enters
+    if not all(-MAX_WEIGHT <= v <= MAX_WEIGHT for v in values):
+        if not all(v == v for v in values):
+            raise BlendrigError(f"{what} must be finite numbers; got NaN or infinity")
+        bad = next(v for v in values if not -MAX_WEIGHT <= v <= MAX_WEIGHT)
+        raise BlendrigError(f"{what} must be numbers in [-{MAX_WEIGHT:g}, {MAX_WEIGHT:g}]; got "
+                            f"{str(bad)[:40]}")
     a = np.asarray(values, dtype=np.float64)
     if not np.isfinite(a).all():
         raise BlendrigError(f"{what} must be finite numbers; got NaN or infinity")
