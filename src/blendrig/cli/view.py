@@ -134,6 +134,10 @@ def run(args: argparse.Namespace) -> dict:
     session = _session(args)
     from .._hosts import is_loopback
 
+    try:  # checked before the warning; stopped in finally if never started
+        server = ViewerServer(session, args.host, args.port or 0, allow_hosts=args.allow_host)
+    except BlendrigError as exc:
+        raise UserError(str(exc)) from None
     if not is_loopback(args.host):
         print(f"blendrig view: warning: listening on {args.host}: anyone who can reach this "
               "machine, and any web page open in their browser, may try to see and edit the rig; "
@@ -143,10 +147,6 @@ def run(args: argparse.Namespace) -> dict:
         raise UserError("--allow-host is for --host beyond loopback (on 127.0.0.1 the page is "
                         "opened as 127.0.0.1 or localhost)")
     loop = asyncio.new_event_loop()
-    try:  # stopped in finally if never started
-        server = ViewerServer(session, args.host, args.port or 0, allow_hosts=args.allow_host)
-    except BlendrigError as exc:
-        raise UserError(str(exc)) from None
 
     async def serve():
         nonlocal server
