@@ -467,7 +467,7 @@ def test_closed_pipe_in_process_is_no_internal_error(cli, face_npz, monkeypatch)
 
     monkeypatch.setattr(info, "emit", closed)
     code, out, err = cli("info", face_npz)
-    assert code == 2 and out == "" and err == ""
+    assert code == 0 and out == "" and err == ""  # issue 26: a closed pipe is status 0
 
 
 def test_info_into_head_ends_quietly(tmp_path, make_rig, require):
@@ -489,7 +489,7 @@ def test_info_into_head_ends_quietly(tmp_path, make_rig, require):
     code = producer.wait(timeout=120)
     producer.stderr.close()
     assert first.decode().startswith("rig ")
-    assert err == "" and code == 2, (code, err)
+    assert err == "" and code == 0, (code, err)
 
 
 @pytest.mark.parametrize("argv", [("info", "{rig}"), ("info", "{rig}", "--json"),
@@ -504,7 +504,7 @@ def test_closed_stdout_ends_quietly(face_npz, tmp_path, argv):
                              stdout=write, stderr=subprocess.PIPE, timeout=120)
     finally:
         os.close(write)
-    assert res.stderr.decode() == "" and res.returncode == 2
+    assert res.stderr.decode() == "" and res.returncode == 0
 
 
 def test_closed_stderr_ends_quietly(tmp_path):

@@ -1,7 +1,7 @@
 """Closed and full output streams, in fresh processes as a shell runs them.
 
-``blendrig ... | true`` (the reader is gone): a quiet end, as Unix tools do, exit 2, nothing on
-stderr. ``blendrig ... > /dev/full``: exit 2 with one line saying stdout could not be written.
+``blendrig ... | true`` (the reader is gone): a quiet end, as Unix tools do, exit 0, nothing on
+stderr (issue 26: every time, whether the reader left before the output or during it). ``blendrig ... > /dev/full``: exit 2 with one line saying stdout could not be written.
 Either way no traceback, and the files the command wrote are whole.
 """
 
@@ -70,8 +70,10 @@ def test_a_closed_pipe_ends_quietly(case, inputs, tmp_path, tally):
     err = res.stderr.decode()
     tally("closed stdout", "cases")
     tally("closed stdout", "tracebacks", int("Traceback" in err))
-    assert res.returncode == 2 and err == "", (res.returncode, err)
-    tally("closed stdout", "exit2")
+    # nothing but the command's own notes (said as when the reader stays: the same every time)
+    assert res.returncode == 0 and all(ln.startswith("note: ") for ln in err.splitlines()), (res.returncode, err)
+    assert err == "" or case.startswith("convert"), err
+    tally("closed stdout", "exit0")
     _wrote_whole(case, tmp_path)
 
 
@@ -96,3 +98,35 @@ def test_a_full_stderr_still_exits_2(inputs, tmp_path, require):
         res = subprocess.run([sys.executable, "-c", ENTRY, "info", str(tmp_path / "missing.npz")],
                              stdout=subprocess.PIPE, stderr=full, timeout=120)
     assert res.returncode == 2 and b"Traceback" not in res.stdout
+
+
+PIPES = {"info --json | head -c 10": ("info {glb} --json", "head -c 10"),
+         "info f.glb | head -1": ("info {glb}", "head -1")}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", sorted(PIPES))
+def test_a_reader_that_leaves_early_is_status_0_every_time(case, tmp_path, make_rig, tally, require):
+    """50 runs of a real shell pipeline: the reader leaves after its bytes, at whatever point of
+    the output that is (before it, during it, after it): status 0 and an empty stderr, each time."""
+    import shlex
+    import shutil
+
+    require(shutil.which("sh") is not None and shutil.which("head") is not None, "no sh or head on PATH")
+    base = make_rig(nx=6, ny=5, K=1)
+    K = 300  # a table longer than head's line, shorter than a pipe's buffer: the race is real
+    deltas = np.random.default_rng(0).normal(scale=0.01, size=(K, base.V, 3))
+    names = tuple(f"a_long_target_name_{k:04d}" for k in range(K))
+    glb = blendrig.save(blendrig.Rig(base.neutral, deltas, names, base.faces), tmp_path / "f.glb")
+    producer, reader = PIPES[case]
+    # the producer's own status (POSIX sh has no PIPESTATUS), written by a subshell
+    wrapper = (f"( {shlex.quote(sys.executable)} -c {shlex.quote(ENTRY)} {producer.format(glb=shlex.quote(str(glb)))} "
+               f"2>{shlex.quote(str(tmp_path / 'err'))}; echo $? >{shlex.quote(str(tmp_path / 'rc'))} ) | {reader} >/dev/null")
+    for i in range(50):
+        subprocess.run(["sh", "-c", wrapper], timeout=120, check=True)
+        code = int((tmp_path / "rc").read_text())
+        err = (tmp_path / "err").read_text()
+        tally("closed stdout (50 runs)", "cases")
+        tally("closed stdout (50 runs)", "tracebacks", int("Traceback" in err))
+        assert code == 0 and err == "", (i, code, err)
+        tally("closed stdout (50 runs)", "exit0")

@@ -25,9 +25,9 @@ class Terminated(BaseException):
 
 
 #: Exit status when stdout or stderr is a pipe that closed early (``blendrig info face.glb | head
-#: -1``): the environment ended the output, which is no failure of blendrig, so it gets the user
-#: error status and nothing more is printed.
-EXIT_CLOSED_PIPE = 2
+#: -1``): the reader took what it wanted and went away, which is no failure (issue 26: 0, and
+#: nothing on stderr, every time, whether the reader left before the output or after it).
+EXIT_CLOSED_PIPE = 0
 #: Exit status after SIGTERM (128 + 15, as a shell reports a process killed by it).
 EXIT_TERMINATED = 143
 
@@ -128,6 +128,15 @@ def run_command(args: argparse.Namespace) -> int:
         return code
     except BrokenPipeError:
         _quiet_closed_pipes()
+        # the command did its work: its notes are said as when the reader stays (the same
+        # stderr every time, whenever the reader left), unless stderr is what closed
+        if _held is not None:
+            try:
+                for line in _held.lines:
+                    print(line, file=sys.stderr, flush=True)
+            except (OSError, ValueError):
+                _quiet_closed_pipes()
+            _held.lines = []
         return EXIT_CLOSED_PIPE
     except Terminated:  # arrived while _run was already handling another exception
         _fail(f"blendrig {args.command}", "terminated")
@@ -267,7 +276,10 @@ def _fail(prog: str, message: str) -> None:
     if held:
         one_line += f" ({held} note(s) or warning(s) held back; -v shows them)"
         _held.lines = []
-    _to_stderr(f"{prog}: error: {one_line}")
+    try:
+        _to_stderr(f"{prog}: error: {one_line}")
+    except BrokenPipeError:  # stderr closed: the error still ends the command with its status
+        _quiet_closed_pipes()
 
 
 def say_now(line: str) -> None:
