@@ -303,6 +303,11 @@ def _build_rig(f: _File, mesh, apply_transforms: bool) -> Rig:
     for mi in chosen:
         br = f.extras(mi)
         m = world[mesh_node[mi]] if apply_transforms and mi in mesh_node else np.eye(4)
+        sv = np.linalg.svd(m[:3, :3], compute_uv=False)
+        if not sv[-1] > 1e-9 * sv[0]:  # a scale of 0: every vertex on a point (or a plane)
+            raise FormatError(f.path, f"nodes[{mesh_node[mi]}] (mesh {display[mi]!r}) has a transform that collapses "
+                                      f"the mesh (a scale of 0 on an axis: singular values {sv.round(9).tolist()}); "
+                                      "fix the node's scale or matrix")
         prims = _read_mesh(f, mi, m, merge=br is not None)
         perm = [f.morph_names(mi).index(n) for n in order_ref]
         for pd in prims:

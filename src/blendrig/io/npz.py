@@ -270,6 +270,12 @@ def read_rig(path, *, units: str | None = None) -> Rig:
         raise FormatError(p, f"metadata is not valid JSON ({exc})") from None
     if not isinstance(metadata, dict):
         raise FormatError(p, f"metadata must be a JSON object; got a JSON {type(metadata).__name__}")
+    rv = metadata.get("rigid_vertices")
+    if rv is not None:  # indices into the vertices: checked here, not where a writer uses them
+        nv = int(neutral.shape[0])
+        if not isinstance(rv, list) or not all(type(v) is int and 0 <= v < nv for v in rv):
+            bad = next((v for v in rv if not (type(v) is int and 0 <= v < nv)), rv) if isinstance(rv, list) else rv
+            raise FormatError(p, f"metadata rigid_vertices must be vertex indices 0..{nv - 1}; got {str(bad)[:40]}")
     stored_units = _scalar_str(p, d, "units")
     check_units(units, "units")
     if units is None and stored_units is not None and stored_units not in UNITS:
