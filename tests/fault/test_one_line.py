@@ -61,3 +61,19 @@ def test_a_small_scale_is_not_a_collapse(rig, tmp_path, cli_run):
     f = _with_node(blendrig.save(rig, tmp_path / "face.glb"), tmp_path / "mm.glb", scale=[0.001, 0.001, 0.001])
     code, o, err = cli_run("render", f, "-o", tmp_path / "s.png", "--size", "32")
     assert code == 0, err
+
+
+@pytest.mark.parametrize("argv,word", [(["convert", "{d}/face.npz", "{d}/face.npz", "--forc"], "--forc"),
+                                       (["info", "{d}/face.npz", "--js"], "--js"),
+                                       (["convert", "{d}/face.npz", "{d}/o.glb", "--max-mem", "1G"], "--max-mem")])
+def test_an_abbreviated_option_is_no_option(rig, argv, word, tmp_path, cli_run, tally):
+    """`--forc` is not `--force` (issue 27): a typo must not become an option, least of all
+    the one that writes over an input."""
+    blendrig.save(rig, tmp_path / "face.npz")
+    before = (tmp_path / "face.npz").read_bytes()
+    code, o, err = cli_run(*[a.format(d=tmp_path) for a in argv])
+    tally("abbreviated option", "cases")
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert f"unrecognized arguments: {word}" in err, err
+    tally("abbreviated option", "exit2")
+    assert (tmp_path / "face.npz").read_bytes() == before
