@@ -25,9 +25,10 @@ from .session import Session
 __all__ = ["Session", "serve_in_thread"]
 
 
-def serve_in_thread(session, host: str = "127.0.0.1", port: int = 0):
+def serve_in_thread(session, host: str = "127.0.0.1", port: int = 0, **kw):
     """Serve ``session`` from a background thread; returns a handle with ``.url`` and
-    ``.close()`` (see :class:`blendrig.viewer.server.ServerThread`)."""
+    ``.close()`` (see :class:`blendrig.viewer.server.ServerThread`; ``allow_hosts``, ``token``
+    as :class:`~blendrig.viewer.server.ViewerServer`)."""
     from .server import serve_in_thread as start
 
-    return start(session, host, port)
+    return start(session, host, port, **kw)
