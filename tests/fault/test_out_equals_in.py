@@ -43,9 +43,9 @@ PATHS = {
                     "{capture_weights} --retarget {retarget} -o {output} --report {report}"),
     "capture": ({"video": "frames.npz", "images": "markers.txt", "rig": "face.npz", "model": "points.npz",
                  "map": "rigid.txt", "tracker": "take2.csv"},
-                {"output": "w.csv", "livelink": "ll.csv", "preview": "prev"},
+                {"output": "w.csv", "livelink": "ll.csv", "preview": "prev", "recover": "w2.csv"},
                 "capture --video {video} --images {images} --rig {rig} --model {model} --map {map} "
-                "--tracker {tracker} -o {output} --livelink {livelink} --preview {preview}"),
+                "--tracker {tracker} -o {output} --livelink {livelink} --preview {preview} --recover {recover}"),
     "transfer": ({"source": "face.npz", "target_neutral": "face.npz", "markers": "markers.txt"},
                  {"output": "out.npz", "report": "trep"},
                  "transfer --source {source} --target-neutral {target_neutral} --markers {markers} "

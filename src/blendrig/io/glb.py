@@ -409,6 +409,9 @@ def check_extensions(doc: dict, path=None) -> None:
     required = doc.get("extensionsRequired", [])
     if not isinstance(required, list) or not all(isinstance(e, str) for e in required):
         raise FormatError(path, f"extensionsRequired must be a list of names; got {required!r}")
+    used = doc.get("extensionsUsed", [])
+    if not isinstance(used, list) or not all(isinstance(e, str) for e in used):
+        raise FormatError(path, f"extensionsUsed must be a list of names; got {str(used)[:80]}")
     unsupported = [e for e in required if e not in SUPPORTED_EXTENSIONS and not e.startswith(_APPEARANCE_PREFIXES)]
     if unsupported:
         hint = " (decompress it first, e.g. with `gltf-transform copy`)" if "KHR_draco_mesh_compression" in unsupported else ""
