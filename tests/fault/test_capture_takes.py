@@ -6,7 +6,6 @@ ignored (a shell's background job). An image over OpenCV's pixel limit is skippe
 
 from __future__ import annotations
 
-import os
 import re
 import signal
 import struct

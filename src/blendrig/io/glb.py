@@ -86,9 +86,15 @@ def read_container(path) -> tuple[dict, list[bytes]]:
 
     # before any accessor is read: what they claim, as the readers hold it (float64), against the
     # memory limit; an accessor without a bufferView is zeros of any size the file says
-    check_memory(claimed_bytes(doc), f"reading the accessors of {p.name} ({_zero_filled(doc)} without "
-                                     "a bufferView, read as zeros)")
+    check_memory(READ_COPIES * claimed_bytes(doc), f"reading the accessors of {p.name} ({_zero_filled(doc)} "
+                                                   "without a bufferView, read as zeros)")
     return doc, buffers
+
+
+#: Copies of its accessors' float64 values a reader holds at its peak (the accessor, its float64
+#: form, the transformed positions and deltas, the rig's arrays: 3.2 measured on a rig of
+#: zero-filled targets), budgeted with :func:`claimed_bytes` before any accessor is read.
+READ_COPIES = 4
 
 
 def _accessor_parts(acc) -> tuple[int, int, int] | None:

@@ -16,6 +16,7 @@ vertex (:mod:`.textures`).
 
 from __future__ import annotations
 
+import math
 import re
 import threading
 from dataclasses import dataclass, field
@@ -466,7 +467,7 @@ def finite_vector(values, n: int, what: str) -> np.ndarray:
     # the range first, on the Python numbers: 10**400 is an int no float64 holds, and a weight
     # of 1e308 is finite but overflows every pose (and every later save or export) it enters
     if not all(-MAX_WEIGHT <= v <= MAX_WEIGHT for v in values):
-        if not all(v == v for v in values):
+        if any(math.isnan(v) for v in values if type(v) is float):
             raise BlendrigError(f"{what} must be finite numbers; got NaN or infinity")
         bad = next(v for v in values if not -MAX_WEIGHT <= v <= MAX_WEIGHT)
         raise BlendrigError(f"{what} must be numbers in [-{MAX_WEIGHT:g}, {MAX_WEIGHT:g}]; got "
