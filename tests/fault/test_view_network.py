@@ -119,7 +119,7 @@ def test_beyond_loopback_needs_its_names_and_its_token(netns, rig_file, tally, r
         token = url.split("?token=")[1]
         assert len(token) >= 24
         here = f"{ADDRESS}:{port}"
-        cookie = f"blendrig_token={token}"
+        cookie = f"blendrig_token_{port}={token}"
         cases = [
             # name, method, path, headers, body
             ("no token", "GET", "/", {"Host": here}, None),
@@ -127,7 +127,8 @@ def test_beyond_loopback_needs_its_names_and_its_token(netns, rig_file, tally, r
             ("wrong token", "GET", "/api/session?token=" + "x" * len(token), {"Host": here}, None),
             ("token", "GET", f"/api/session?token={token}", {"Host": here}, None),
             ("cookie", "GET", "/api/rig/0.bin", {"Host": here, "Cookie": cookie}, None),
-            ("cookie of another value", "GET", "/api/session", {"Host": here, "Cookie": "blendrig_token=abc"}, None),
+            ("cookie of another viewer", "GET", "/api/session", {"Host": here, "Cookie": f"blendrig_token={token}"}, None),
+            ("cookie of another value", "GET", "/api/session", {"Host": here, "Cookie": f"blendrig_token_{port}=abc"}, None),
             ("rebinding page with the token", "GET", f"/api/session?token={token}", {"Host": f"evil.example:{port}"}, None),
             ("rebinding page, cookie", "GET", "/api/session", {"Host": f"evil.example:{port}", "Cookie": cookie}, None),
             ("another port", "GET", f"/api/session?token={token}", {"Host": f"{ADDRESS}:{port + 1}"}, None),
@@ -155,7 +156,7 @@ def test_beyond_loopback_needs_its_names_and_its_token(netns, rig_file, tally, r
     finally:
         proc.kill()
     want = {"no token": 403, "no token api": 403, "wrong token": 403, "token": 200, "cookie": 200,
-            "cookie of another value": 403, "rebinding page with the token": 421, "rebinding page, cookie": 421,
+            "cookie of another value": 403, "cookie of another viewer": 403, "rebinding page with the token": 421, "rebinding page, cookie": 421,
             "another port": 421, "loopback name": 200, "--allow-host": 200, "not allowed": 421,
             "ws no token": 403, "ws foreign host": 421, "ws cookie": 101, "export no token": 403,
             "export foreign page": 403, "export text/plain": 415, "export": 200}
@@ -164,7 +165,7 @@ def test_beyond_loopback_needs_its_names_and_its_token(netns, rig_file, tally, r
         assert got[name][0] == status, (name, got[name], status)
         tally("view beyond loopback", "refused" if status >= 400 else "exit0")
     set_cookie = got["token"][1]
-    assert f"blendrig_token={token}" in set_cookie and "HttpOnly" in set_cookie and "SameSite=Strict" in set_cookie
+    assert f"blendrig_token_{port}={token}" in set_cookie and "HttpOnly" in set_cookie and "SameSite=Strict" in set_cookie
     assert got["ws cookie"][1] == "pong"
     assert proc.returncode == 0, err
     assert "warning: listening on 0.0.0.0" in err and "web page" in err

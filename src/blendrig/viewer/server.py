@@ -57,7 +57,9 @@ MAX_MESSAGE = 1 << 20
 MAX_EXPORT = MAX_REQUEST
 #: Bodies larger than this are parsed in a worker thread (the event loop keeps serving).
 PARSE_INLINE = 64 << 10
-#: The cookie that carries the session token after the first request with ``?token=``.
+#: The cookie that carries the session token after the first request with ``?token=``, named
+#: with the port (``blendrig_token_8765``: cookies are per host, not per port, and two viewers
+#: on one machine keep their own).
 TOKEN_COOKIE = "blendrig_token"
 # aiohttp's own log of malformed requests (a traceback per bad request line): not ours to print
 _QUIET = logging.getLogger("blendrig.viewer.http")
@@ -121,7 +123,7 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
         if token is not None:
             given = request.query.get("token")
             via_query = given is not None and hmac.compare_digest(given.encode(), token.encode())
-            cookie = request.cookies.get(TOKEN_COOKIE)
+            cookie = request.cookies.get(f"{TOKEN_COOKIE}_{rules['port']}")
             if not via_query and not (cookie is not None and hmac.compare_digest(cookie.encode(), token.encode())):
                 return _refuse(403, "this viewer needs its session token: open the address "
                                     "`blendrig view` printed (http://HOST:PORT/?token=...)")
@@ -141,7 +143,8 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
         if not isinstance(response, web.WebSocketResponse):
             _secure(response.headers)
             if via_query:  # the page's own later requests carry it
-                response.set_cookie(TOKEN_COOKIE, token, httponly=True, samesite="Strict", path="/")
+                response.set_cookie(f"{TOKEN_COOKIE}_{rules['port']}", token, httponly=True, samesite="Strict",
+                                    path="/")
         return response
 
     app.middlewares.append(guard)
