@@ -96,8 +96,9 @@ def register(subparsers) -> None:
         ],
     )
     p.add_argument("--recover", type=output_path, metavar="OUT",
-                   help="write OUT from OUT.partial.csv, the frames a killed take recorded (a .glb "
-                        "needs --rig or --sample), then remove the partial file")
+                   help="write OUT (and each -o) from OUT.partial.csv, the frames a killed take "
+                        "recorded (a .glb needs --rig or --sample), then remove the partial file "
+                        "(kept when only a .glb, which holds no head angles, is written)")
     _sources(p)
     _rig_options(p)
     p.add_argument("--driver", choices=DRIVERS, default="arkit", help="how landmarks become weights (default arkit)")
@@ -394,6 +395,11 @@ def _earlier_partials(args, outs) -> None:
                 os.link(part, aside)  # never over another file
             except FileExistsError:
                 continue
+            except OSError:  # a file system without hard links: a rename where nothing is
+                if os.path.lexists(aside):
+                    continue
+                os.rename(part, aside)
+                break
             os.unlink(part)
             break
         else:
