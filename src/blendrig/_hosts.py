@@ -91,9 +91,20 @@ def allowed_names(host: str, extra=()) -> frozenset[str]:
         names = {h, "localhost", "127.0.0.1" if ":" not in h else "::1"}
     elif h in ("0.0.0.0", "::", ""):
         names = machine_names()
-    else:
-        names = {h}
+    else:  # one address: it, and this machine's names that resolve to it
+        names = {h} | _names_of(h)
     return frozenset(names | {str(e).strip("[]").lower() for e in extra})
+
+
+def _names_of(address: str) -> set[str]:
+    out = set()
+    for name in {socket.gethostname(), socket.getfqdn()}:
+        try:
+            if name and any(str(i[4][0]).lower() == address for i in socket.getaddrinfo(name, None)):
+                out.add(name.lower())
+        except (OSError, UnicodeError):
+            pass
+    return out
 
 
 def host_allowed(header: str | None, names, port: int) -> bool:

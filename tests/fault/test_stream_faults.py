@@ -107,3 +107,23 @@ def test_bad_parameters_are_named():
                       ({"host": 5}, "host")):
         with pytest.raises(BlendrigError, match=match):
             LiveStream(["a"], **kw)
+
+
+@pytest.mark.parametrize("header,ok", [("127.0.0.1:8765", True), ("localhost:8765", True), ("LocalHost.:8765", True),
+                                       ("[::1]:8765", False), ("127.0.0.1", False), ("127.0.0.1:08765", True),
+                                       ("127.0.0.1:87650", False), ("127.0.0.1:+8765", False), ("127.0.0.1:", False),
+                                       ("::1", False), ("[::1", False), ("[::1]x:8765", False), (None, False),
+                                       ("a" * 400, False), ("evil.example:8765", False), ("127.0.0.1 :8765", False)])
+def test_host_headers_are_parsed_strictly(header, ok):
+    from blendrig._hosts import allowed_names, host_allowed
+
+    assert host_allowed(header, allowed_names("127.0.0.1"), 8765) is ok
+
+
+def test_ipv6_loopback_names():
+    from blendrig._hosts import allowed_names, host_allowed
+
+    names = allowed_names("::1")
+    assert host_allowed("[::1]:9", names, 9) and host_allowed("localhost:9", names, 9)
+    assert not host_allowed("[::2]:9", names, 9) and not host_allowed("127.0.0.1:9", names, 9)
+    assert host_allowed("studio.lan:9", allowed_names("0.0.0.0", ["Studio.LAN"]), 9)
