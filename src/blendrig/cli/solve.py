@@ -245,7 +245,8 @@ def _smooth(args, W: np.ndarray, times: np.ndarray, rig, bounded: bool) -> np.nd
                           limits=rig.limits if bounded else None)
 
 
-def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=None, source=None) -> str:
+def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=None, source=None,
+                  frames=None) -> str:
     """Write the solved curves (finite rows only) by OUT's suffix, with extra ``channels``
     ((T,) arrays, e.g. the head pose) where the format holds them; returns what was written.
 
@@ -260,7 +261,8 @@ def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=Non
                             ".csv, .npz, .glb/.gltf or .usd/.usda/.usdc/.usdz")
     ok = np.isfinite(W).all(axis=1)
     if not ok.any():
-        raise BlendrigError("no frame could be solved; nothing to write")
+        where = f"{frames}: " if frames is not None else ""  # the input whose frames all failed
+        raise BlendrigError(f"{where}no frame could be solved; nothing to write")
     anim = Animation(times[ok], W[ok], rig.names,
                      channels={k: np.asarray(v)[ok] for k, v in (channels or {}).items()})
     if suffix in (".glb", ".gltf"):
@@ -356,7 +358,8 @@ def run_solve(args: argparse.Namespace) -> dict:
         W[np.asarray(res.skipped, dtype=np.int64)] = np.nan  # keep skipped frames out
         seen = frames if res.head_pose is None else remove_head_motion(frames, res.head_pose)
         rmse, worst = frame_errors(rig, seen, W, vertex_ids=markers)
-    kind = write_weights(rig, args.output, times, W, channels, source=None if args.rebuild else args.rig)
+    kind = write_weights(rig, args.output, times, W, channels, source=None if args.rebuild else args.rig,
+                         frames=args.frames)
     skipped = [int(i) for i in res.skipped]
     if skipped:
         note(args, f"note: skipped {len(skipped)} frame(s) with NaN (first: "
@@ -417,7 +420,8 @@ def run_landmarks(args: argparse.Namespace) -> dict:
     if args.smooth:
         W = _smooth(args, W, times, rig, bounded)
         W[res.skipped] = np.nan
-    kind = write_weights(rig, args.output, times, W, source=None if args.rebuild else args.rig)
+    kind = write_weights(rig, args.output, times, W, source=None if args.rebuild else args.rig,
+                         frames=args.points)
     skipped = [int(i) for i in res.skipped]
     if skipped:
         note(args, f"note: skipped {len(skipped)} frame(s) with fewer than 4 visible landmarks")
