@@ -68,6 +68,23 @@ CASES = [
      r"destroy the input: give another output path \(a batch never writes over an input\)$"),
     ("rig,frames,output,options\nface.npz,t0.npz,out/a.csv,--force\n", [],
      r"m\.csv line 2: option --force: a batch never writes over its takes' inputs"),
+    # issue 27: the manifest is read too, and so are files named in options
+    ("rig,frames,output\nface.npz,t0.npz,out/a.csv\nface.npz,t0.npz,m.csv\n", [],
+     r"m\.csv line 3: output .*m\.csv is the batch's manifest; writing it would destroy it"),
+    ("rig,frames,output,options\nface.npz,t0.npz,out/a.csv,--per-frame m.csv\n", [],
+     r"m\.csv line 2: output .*m\.csv is the batch's manifest"),
+    ("rig,frames,output,options\nface.npz,t0.npz,out/a.csv,--per-frame face.npz\n", [],
+     r"m\.csv line 2: (output|--per-frame) .*face\.npz is (an input|the same file as the input)"),
+    ("rig,frames,output,options\nface.npz,t0.npz,out/a.csv,\nface.npz,t0.npz,out/b.csv,--per-frame t0.npz\n", [],
+     r"m\.csv line 3: (output|--per-frame) .*t0\.npz is (an input|the same file as the input)"),
+    ("rig,frames,output,options\nface.npz,t0.npz,out/a.csv,--forc\n", [],
+     r"m\.csv line 2: unrecognized arguments: --forc$"),
+    ("rig,frames,output,options\nface.npz,t0.npz,out/a.csv,--rig\n", [],
+     r"m\.csv line 2: (unrecognized arguments: --rig|.*--rigid)"),
+    ("rig,frames,output\nface.npz,t0\x00.npz,out/a.csv\n", [],
+     r"m\.csv line 2: frames 't0\\x00\.npz' holds a NUL byte, which no path can hold"),
+    ("rig,frames,output,options\nface.npz,t0.npz,out/a.csv,--per-frame out/e\x00.csv\n", [],
+     r"m\.csv line 2: options .* hold a NUL byte"),
 ]
 
 
@@ -78,6 +95,31 @@ def test_bad_manifest_is_one_line(d, text, extra, match, contract):
     assert contract("batch bad input", code, out, err) == 2
     assert re.search(match, err), err
     assert not list((d / "out").iterdir())
+    assert (d / "m.csv").read_text() == text  # the manifest whole
+
+
+JSON_CASES = [
+    ('[{"rig": "face.npz", "frames": "t0.npz", "output": "out/a.csv", "Output": "out/b.csv"}]',
+     r"m\.json take 1: keys 'output' and 'Output' name the same column"),
+    ('{"takes": [{"rig": "face.npz", "frames": "t0.npz", "output": "out/a.csv", "RIG": "face.npz"}]}',
+     r"m\.json take 1: keys 'rig' and 'RIG' name the same column"),
+    ('[{"rig": "face.npz", "frames": "t0.npz", "output": "m.json"}]', r"m\.json take 1: output .*m\.json is the batch's manifest"),
+    ('[{"rig": "face.npz", "frames": "t0.npz", "output": "out/a.csv", "options": ["--per-frame", "m.json"]}]',
+     r"m\.json take 1: output .*m\.json is the batch's manifest"),
+    ('[{"rig": "face.npz", "frames": "t0.npz", "output": "out/a\\u0000.csv"}]', r"m\.json take 1: output .* holds a NUL byte"),
+    ('[{"rig": "face.npz", "frames": "t0.npz", "output": "out/a.csv", "options": "--forc"}]',
+     r"m\.json take 1: unrecognized arguments: --forc"),
+]
+
+
+@pytest.mark.parametrize("text,match", JSON_CASES, ids=[c[1][:40] for c in JSON_CASES])
+def test_bad_json_manifest_is_one_line(d, text, match, contract):
+    (d / "m.json").write_text(text)
+    code, out, err = batch("solve", d / "m.json", "--workers", "1")
+    assert contract("batch bad input", code, out, err) == 2
+    assert re.search(match, err), err
+    assert not list((d / "out").iterdir())
+    assert (d / "m.json").read_text() == text
 
 
 def test_usage_errors(d, contract):
@@ -156,3 +198,22 @@ def test_a_json_manifest_missing_keys_is_one_line(d, contract):
     code, out, err = batch("solve", d / "m.json", "--workers", "1")
     assert contract("batch bad input", code, out, err) == 2
     assert re.search(r"m\.json take 2: missing frames; a solve manifest needs columns rig, frames, output", err), err
+
+
+@pytest.mark.parametrize("address", ["foo://127.0.0.1:8786", "tcp://127.0.0.1:notaport", "tcp://", "ws://[::1",
+                                     "tcp://127.0.0.1:99999", "http://127.0.0.1:8786"])
+def test_a_malformed_scheduler_address_is_one_line_at_once(d, address, contract, distributed):
+    """issue 27: said before any connection is tried (no 10 s wait, no traceback from Dask's
+    Client.__del__ — run in a fresh process, where that traceback would land on stderr)."""
+    import subprocess
+    import sys
+
+    (d / "m.csv").write_text("rig,frames,output\nface.npz,t0.npz,out/a.csv\n")
+    t0 = time.monotonic()
+    res = subprocess.run([sys.executable, "-c", "import sys; from blendrig.cli import main; sys.exit(main())",
+                          "batch", "solve", str(d / "m.csv"), "--scheduler", address, "--connect-timeout", "2"],
+                         capture_output=True, text=True, timeout=60)
+    elapsed = time.monotonic() - t0
+    assert contract("batch bad input", res.returncode, res.stdout, res.stderr) == 2
+    assert re.search(r"--scheduler must be an address like \w+://HOST:PORT", res.stderr), res.stderr
+    assert elapsed < 8, elapsed  # a fresh interpreter's imports, not a connection's timeout

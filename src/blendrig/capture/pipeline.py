@@ -130,14 +130,19 @@ class Recorder:
         header = "time," + ",".join(rig.names) + "," + ",".join(HEAD_ANGLES) + ",face\n"
         for p in targets:
             part = p.with_name(p.name + ".partial.csv")
-            fh = open(part, "w", encoding="utf-8")
+            try:  # an earlier take's partial is its only copy: never replaced
+                fh = open(part, "x", encoding="utf-8")
+            except FileExistsError:
+                self.abandon()
+                raise BlendrigError(f"{part} holds an earlier take's frames; recover or move it first "
+                                    "(blendrig capture --recover)") from None
             fh.write(header)
             fh.flush()
             self._partials.append((part, fh))
 
     def add(self, index: int, t: float, w: np.ndarray, angles: np.ndarray, found: bool) -> None:
         """Record one frame (flushed at once)."""
-        row = f"{t!r}," + ",".join(map(repr, map(float, w))) + "," + ",".join(map(repr, map(float, angles))) \
+        row = f"{float(t)!r}," + ",".join(map(repr, map(float, w))) + "," + ",".join(map(repr, map(float, angles))) \
             + f",{int(found)}\n"
         for _, fh in self._partials:
             fh.write(row)

@@ -26,9 +26,9 @@ class Terminated(BaseException):
 
 
 #: Exit status when stdout or stderr is a pipe that closed early (``blendrig info face.glb | head
-#: -1``): the environment ended the output, which is no failure of blendrig, so it gets the user
-#: error status and nothing more is printed.
-EXIT_CLOSED_PIPE = 2
+#: -1``): the reader took what it wanted and went away, which is no failure (issue 26: 0, and
+#: nothing on stderr, every time, whether the reader left before the output or after it).
+EXIT_CLOSED_PIPE = 0
 #: Exit status after SIGTERM (128 + 15, as a shell reports a process killed by it).
 EXIT_TERMINATED = 143
 
@@ -95,7 +95,7 @@ def run_command(args: argparse.Namespace) -> int:
     import threading
 
     global _held
-    previous = None
+    previous = previous_int = None
     termed: list[int] = []
     if threading.current_thread() is threading.main_thread():
         def on_term(signum, frame):
@@ -103,6 +103,10 @@ def run_command(args: argparse.Namespace) -> int:
             raise Terminated()
 
         previous = signal.signal(signal.SIGTERM, on_term)
+        # Ctrl-C (SIGINT) raises KeyboardInterrupt, also where the process was started with
+        # SIGINT ignored (a shell's background job, `cmd &`, inherits SIG_IGN), so that it ends
+        # every command with 130 and its outputs written, as SIGTERM does
+        previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     hook = sys.unraisablehook
 
     def unraisable(info):
@@ -125,6 +129,15 @@ def run_command(args: argparse.Namespace) -> int:
         return code
     except BrokenPipeError:
         _quiet_closed_pipes()
+        # the command did its work: its notes are said as when the reader stays (the same
+        # stderr every time, whenever the reader left), unless stderr is what closed
+        if _held is not None:
+            try:
+                for line in _held.lines:
+                    print(line, file=sys.stderr, flush=True)
+            except (OSError, ValueError):
+                _quiet_closed_pipes()
+            _held.lines = []
         return EXIT_CLOSED_PIPE
     except Terminated:  # arrived while _run was already handling another exception
         _fail(f"blendrig {args.command}", "terminated")
@@ -134,6 +147,8 @@ def run_command(args: argparse.Namespace) -> int:
         sys.unraisablehook = hook
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        if previous_int is not None:
+            signal.signal(signal.SIGINT, previous_int)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -262,7 +277,10 @@ def _fail(prog: str, message: str) -> None:
     if held:
         one_line += f" ({held} note(s) or warning(s) held back; -v shows them)"
         _held.lines = []
-    _to_stderr(f"{prog}: error: {one_line}")
+    try:
+        _to_stderr(f"{prog}: error: {one_line}")
+    except BrokenPipeError:  # stderr closed: the error still ends the command with its status
+        _quiet_closed_pipes()
 
 
 def say_now(line: str) -> None:
