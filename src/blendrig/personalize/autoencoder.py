@@ -25,10 +25,18 @@ Where this differs from the paper, and why:
   trains 5,000 epochs. Without validation frames the epoch loss decides (same rule).
 * The decoder starts from the template's deltas (the paper does not say how it starts).
 
-Speed: float32, torch on every usable core for the duration of the fit (the caller's setting
-is restored), the epoch's frames gathered once into a shuffled buffer so each step is a slice,
-and no Python number per step; the validation error comes from the validation frames'
-normal-equation sums (a (K+1)² · 3V product per epoch, not a pass over the frames).
+* **The encoder's steps scaled to its layers.** Each encoder layer's learning rate is the
+  paper's over √(its inputs): one Adam step moves every weight by about the rate, so a first
+  layer of 3V inputs at 0.01 would swing its outputs by ~√3V·0.01 per step and the codes (and,
+  through eq. 5, the decoder) would thrash for the first epochs. The decoder keeps the paper's
+  rate. The code starts at the mean coefficients (the last layer at zero weights).
+
+Speed: float32, torch on every usable core for the duration of the fit (one thread for a tiny
+problem; the caller's setting is restored), the epoch's frames gathered once into a shuffled
+buffer so each step is a slice, and no Python number per step; the validation error comes
+from the validation frames' normal-equation sums (a (K+1)² · 3V product per epoch, not a pass
+over the frames). On a machine shared with other busy processes, ``threads=1`` can be faster
+(torch's threads wait for each other at every operation).
 """
 
 from __future__ import annotations
@@ -47,8 +55,9 @@ __all__ = ["Autoencoder", "PAPER"]
 
 # The paper's own hyper-parameters (§3.1.2): what ``Autoencoder(**PAPER)`` trains with.
 PAPER = {"batch": 52, "lr": 0.01, "epochs": 5000}
-# Contiguous blocks the training frames are cut into; the validation frames are two of them.
-VALIDATION_BLOCKS = 20
+# A step smaller than this (batch x 3V x hidden multiply-adds) runs on one torch thread: the
+# threads' start and barriers would cost more than they share.
+SMALL_STEP = 1 << 26
 
 
 
@@ -94,7 +103,8 @@ class Autoencoder:
     tol, patience : stop once the validation error (else the epoch loss) has not fallen by
         ``tol`` (relative) below its best for ``patience`` epochs; ``tol=0`` trains every epoch
     validation : fraction of the training frames held back to decide when to stop (0: none)
-    threads : torch threads during the fit (default: every usable core)
+    threads : torch threads during the fit (default: every usable core, one for a step smaller
+        than ``SMALL_STEP``)
 
     Attributes after fit: ``neutral_`` (V,3), ``deltas_`` (K,V,3) (the best epoch's decoder),
     ``loss_`` (training loss per epoch), ``val_rmse_`` (RMSE per epoch of the rig's face on the
@@ -144,7 +154,8 @@ class Autoencoder:
             raise BlendrigError("weights must be finite on the training frames")
         torch = _torch()
         before = torch.get_num_threads()
-        torch.set_num_threads(self.threads or _cores())
+        step = min(self.batch, len(rows)) * 3 * template.V * self.hidden
+        torch.set_num_threads(self.threads or (_cores() if step >= SMALL_STEP else 1))
         # tiny gradients (a target's far-away vertices) square into subnormal floats in Adam's
         # state, each costing ~100x a normal multiply on x86: flushed to zero during the fit
         flushed = torch.set_flush_denormal(True)

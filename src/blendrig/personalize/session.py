@@ -3,13 +3,18 @@ command line, the demo and a Python user call.
 
 1. :func:`~blendrig.personalize.regression.personalize`: the exact (ridge) LR generation with
    broken frames excluded (§3.1.1);
-2. optionally the autoencoder generation (§3.1.2, needs PyTorch), kept when its error on the
-   usable training frames is lower (Table 2 compares the two);
+2. optionally the autoencoder generation (§3.1.2, needs PyTorch), trained until it converges
+   (early stopping, see :class:`~blendrig.personalize.autoencoder.Autoencoder`) and kept when
+   its error is lower on the held-out frames — frames neither generation was fitted on — when
+   the session has any, else on the usable training frames (Table 2 compares the two);
 3. :func:`~blendrig.personalize.augment.augment`: targets for what the rig cannot express
    (§3.2), each with a driver for retargeting.
 
 The result keeps every intermediate (for the report) and says what happened as plain facts
 (:meth:`SessionResult.summary`, the ``--json`` of ``blendrig personalize``).
+
+``paper=True`` runs the method as paper 000 writes it (:data:`PAPER`); each difference of the
+default from it is listed there.
 """
 
 from __future__ import annotations
@@ -25,9 +30,37 @@ from ..rig import Rig
 from .augment import Augmentation, augment
 from .regression import Personalization, personalize
 
-__all__ = ["SessionResult", "personalize_session", "GENERATIONS"]
+__all__ = ["SessionResult", "personalize_session", "GENERATIONS", "PAPER"]
 
 GENERATIONS = ("linear regression", "autoencoder")
+
+#: What ``paper=True`` sets, each beside what the default does instead and why.
+PAPER = {
+    # eq. 4 is plain least squares; the default pulls each delta toward the template's with a
+    # ridge chosen on held-out blocks (degenerate columns, such as one device channel feeding
+    # two targets, otherwise get arbitrary opposite deltas)
+    "ridge": 0.0,
+    # §4.2.2 ignores the frames within 5 of every multiple of 300; the default detects broken
+    # frames from the fit's residuals and the take's continuity
+    "exclude": "paper",
+    # the paper has no left/right tie; the default ties each _L/_R pair's asymmetry to the
+    # template's (strength chosen on held-out blocks)
+    "tie": None,
+    # eqs. 10–12: only the added target's weight is recomputed, by the pseudo-inverse; the
+    # default re-solves every weight within the sliders' ranges (box-constrained)
+    "resolve": "pinv",
+    # the paper keeps eq. 9's weights as they come; the default moves the part of each added
+    # target that the device's coefficients explain into the neutral and their deltas (no face
+    # changes; the added target's weight becomes what the device cannot express)
+    "reparameterize": False,
+    # the paper adds targets until the error has fallen by 80%; the default also stops when a
+    # candidate target cuts the Table-3 error by less than 2% of its start (fitting noise)
+    "min_gain": 0.0,
+    # the paper refits with the new target by the same plain LR; the default keeps the ridge
+    "augment_ridge": 0.0,
+    # §3.1.2: batches of 52 frames (the default: 256, the same epochs in a fifth of the steps)
+    "autoencoder_batch": 52,
+}
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,14 +75,16 @@ class SessionResult:
     augmentation : Augmentation
     method : str                  the generation kept: "linear regression" or "autoencoder"
     table2 : list of dict         {method, seconds (compute time), rmse (usable training frames),
-                                  rmse_heldout (or None)}: the template, then each generation
-                                  tried (paper 000 Table 2)
+                                  rmse_heldout (or None), epochs (trained; None for the template
+                                  and LR), best_epoch, converged}: the template, then each
+                                  generation tried (paper 000 Table 2)
     mse_generation : (T,)         per-frame MSE of the kept generation (before augmentation)
     usable : (T,) bool            training frames that were not excluded (what RMSEs average)
     heldout : (H,) int            frames kept out of every fit and only scored
     autoencoder : the fitted :class:`Autoencoder` or None
     dropped_channels : tuple of str   capture channels the template lacks
     seconds : dict                wall time per stage
+    paper : bool                  run with ``paper=True`` (the method as the paper writes it)
     """
 
     rig: Rig
@@ -63,6 +98,7 @@ class SessionResult:
     autoencoder: object = None
     dropped_channels: tuple = ()
     seconds: dict = field(default_factory=dict)
+    paper: bool = False
 
     def rmse(self, mse: np.ndarray, frames: np.ndarray | None = None) -> float:
         """RMSE over ``frames`` (default the usable training frames) of a per-frame MSE curve."""
@@ -90,7 +126,9 @@ class SessionResult:
             "unused_targets": list(pers.fit.fixed), "dropped_channels": list(self.dropped_channels),
             "duplicate_columns": [list(p) for p in pers.columns.duplicates],
             "collinear_columns": len(pers.columns.collinear),
-            "rmse_heldout": None,
+            "rmse_heldout": None, "paper": self.paper,
+            "autoencoder_epochs": None if ae is None else ae.get("epochs"),
+            "autoencoder_converged": None if ae is None else ae.get("converged"),
         }
         if len(self.heldout):
             held = np.zeros(len(self.usable), bool)
@@ -119,6 +157,7 @@ def personalize_session(
     autoencoder_epochs: int = 0,
     seed: int = 0,
     tie="auto",
+    paper: bool = False,
 ) -> SessionResult:
     """The person's rig from a capture session (see the module docstring).
 
@@ -138,12 +177,25 @@ def personalize_session(
         Fraction of the last frames kept out of every fit and only scored.
     max_targets, target_fraction : see :func:`blendrig.personalize.augment`.
     autoencoder_epochs : int
-        Also train the autoencoder of §3.1.2 this many epochs (0: not; needs the ``[learn]``
-        extra) and keep whichever generation has the lower error on the usable training frames.
+        Also train the autoencoder of §3.1.2 for at most this many epochs (0: not; needs the
+        ``[learn]`` extra). It stops earlier once it has converged (its error on validation
+        blocks of the training frames stopped falling; the best epoch's decoder is kept), and
+        is kept instead of the LR generation when its error is lower on the held-out frames
+        (neither generation was fitted on them) when there are any, else on the usable
+        training frames.
     seed : int
         The autoencoder's seed.
     tie : "auto", float or None
         The left/right tie of the generation (see :func:`blendrig.personalize.fit_lr`).
+    paper : bool
+        Run the method exactly as paper 000 writes it: every setting of :data:`PAPER` (plain
+        LR ``ridge=0``, the paper's ``exclude="paper"``, no tie, eqs. 10–12's pseudo-inverse
+        weights, eq. 9's weights kept as they come, the 80% stop alone, the plain LR refit, the
+        autoencoder's batches of 52). ``ridge``, ``exclude`` and ``tie`` must then be left at
+        their defaults or given the paper's value. ``max_targets`` stays a cap (the paper adds
+        until the 80% is reached; its experiment needed one). What it still does beyond the
+        paper: targets the session never uses keep the template's delta (plain LR leaves them
+        undetermined), and each added target gets a driver for retargeting (no face changes).
 
     Returns
     -------
@@ -161,6 +213,19 @@ def personalize_session(
         raise BlendrigError(f"autoencoder_epochs must be an integer >= 0; got {autoencoder_epochs!r}")
     if not isinstance(template, Rig):
         raise BlendrigError(f"template must be a Rig; got {type(template).__name__}")
+    if not isinstance(paper, (bool, np.bool_)):
+        raise BlendrigError(f"paper must be True or False; got {paper!r}")
+    aug_opts: dict = {"ridge": None}
+    ae_opts: dict = {}
+    if paper:
+        for name, given, default in (("ridge", ridge, "auto"), ("exclude", exclude, "auto"), ("tie", tie, "auto")):
+            if not (isinstance(given, str) and given == default) and not _same(given, PAPER[name]):
+                raise BlendrigError(f"paper=True sets {name}={PAPER[name]!r} (the paper's); got "
+                                    f"{name}={given!r}: leave it at its default or drop paper=True")
+        ridge, exclude, tie = PAPER["ridge"], PAPER["exclude"], PAPER["tie"]
+        aug_opts = {"ridge": PAPER["augment_ridge"], "resolve": PAPER["resolve"],
+                    "reparameterize": PAPER["reparameterize"], "min_gain": PAPER["min_gain"]}
+        ae_opts = {"batch": PAPER["autoencoder_batch"]}
     W, dropped = map_capture(template, weights, names)
     T = len(W)
     n_train = T - int(round(float(heldout) * T))
@@ -178,9 +243,12 @@ def personalize_session(
     held[n_train:] = True
     held[pers.excluded] = False
 
-    def row(method: str, seconds: float, mse: np.ndarray) -> dict:
+    def row(method: str, seconds: float, mse: np.ndarray, fitted=None) -> dict:
         out = {"method": method, "seconds": seconds, "rmse": float(np.sqrt(np.nanmean(mse[usable])))}
         out["rmse_heldout"] = float(np.sqrt(np.nanmean(mse[held]))) if held.any() else None
+        out["epochs"] = None if fitted is None else int(fitted.epochs_)
+        out["best_epoch"] = None if fitted is None else int(fitted.best_epoch_)
+        out["converged"] = None if fitted is None else bool(fitted.converged_)
         return out
 
     table2 = [row("template", 0.0, pers.mse_template), row(GENERATIONS[0], pers.fit.seconds, pers.mse_lr)]
@@ -189,20 +257,34 @@ def personalize_session(
         from .autoencoder import Autoencoder
 
         t0 = time.perf_counter()
-        ae = Autoencoder(epochs=int(autoencoder_epochs), seed=seed).fit(
+        ae = Autoencoder(epochs=int(autoencoder_epochs), seed=seed, **ae_opts).fit(
             frames, W, train=np.flatnonzero(usable), template=template)
         mse_ae = ae.frame_mse(frames, W)
         secs["autoencoder"] = time.perf_counter() - t0
-        table2.append(row(GENERATIONS[1], secs["autoencoder"], mse_ae))
+        table2.append(row(GENERATIONS[1], secs["autoencoder"], mse_ae, ae))
         # the generation kept is the one with the lower error on frames neither was fitted on
         # (the held-out frames) when there are any, else on the training frames
         key = "rmse_heldout" if held.any() else "rmse"
         if table2[2][key] < table2[1][key]:
             method, rig, mse_gen = GENERATIONS[1], ae.rig(template), mse_ae
     t0 = time.perf_counter()
+    if aug_opts["ridge"] is None:
+        aug_opts["ridge"] = max(pers.fit.ridge, 1e-6)
     aug = augment(rig, frames, W, exclude=pers.excluded, train=train, max_targets=int(max_targets),
-                  target_fraction=float(target_fraction), ridge=max(pers.fit.ridge, 1e-6),
-                  mse=mse_gen, tie=pers.fit.tie_map)
+                  target_fraction=float(target_fraction), mse=mse_gen, tie=pers.fit.tie_map,
+                  **aug_opts)
     secs["augment"] = time.perf_counter() - t0
     return SessionResult(aug.rig, pers, aug, method, table2, mse_gen, usable,
-                         np.arange(n_train, T), ae, tuple(dropped), secs)
+                         np.arange(n_train, T), ae, tuple(dropped), secs, bool(paper))
+
+
+def _same(given, value) -> bool:
+    """Whether an option given with ``paper=True`` is the paper's own value."""
+    if value is None:
+        return given is None
+    if isinstance(value, str):
+        return isinstance(given, str) and given == value
+    try:
+        return not isinstance(given, str) and float(given) == float(value)
+    except (TypeError, ValueError):
+        return False
