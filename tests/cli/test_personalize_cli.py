@@ -200,3 +200,29 @@ def test_personalize_onto_a_glb_template_keeps_its_file(cli, tmp_path):
     assert len(a["meshes"]) == len(b["meshes"])
     me = blendrig.load(tmp_path / "me.glb")
     np.testing.assert_allclose(me.deltas[:tpl.K], 1.15 * tpl.deltas, atol=2e-3 * np.abs(tpl.deltas).max())
+
+
+def test_personalize_paper_preset(cli, tmp_path, make_rig):
+    # --paper is personalize_session(paper=True): the paper's frames ignored, plain LR, the
+    # same rig as from Python; an option it overrides is refused in one line
+    from blendrig.personalize import paper_rule, personalize_session
+
+    tpl = _files(tmp_path, make_rig, T=400)
+    code, out, err = cli("personalize", "--template", tmp_path / "tpl.npz", "--capture",
+                         tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "--paper", "--json", "-q")
+    assert code == 0, err
+    res = json.loads(out.strip().splitlines()[-1])
+    assert res["paper"] and res["ridge"] == 0 and res["tie"] == 0
+    assert res["excluded_frames"] == paper_rule(400).tolist() and 150 not in res["excluded_frames"]
+    cap = np.load(tmp_path / "cap.npz")
+    s = personalize_session(tpl, cap["frames"], cap["weights"], names=list(cap["names"]), paper=True)
+    rig = blendrig.load(tmp_path / "me.npz")
+    assert rig.names == s.rig.names
+    np.testing.assert_allclose(rig.deltas, s.rig.deltas, atol=1e-6)
+    for bad, what in ((["--ridge", "1"], "--paper sets --ridge 0"),
+                      (["--exclude", "none"], "--paper sets --exclude paper")):
+        code, out, err = cli("personalize", "--template", tmp_path / "tpl.npz", "--capture",
+                             tmp_path / "cap.npz", "-o", tmp_path / "me2.npz", "--paper", *bad)
+        assert code == 2 and what in err and len(err.strip().splitlines()) == 1, err
+    code, out, err = cli("personalize", "--help")
+    assert "--paper" in out and "exactly as paper 000 writes it" in out

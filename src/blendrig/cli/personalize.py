@@ -27,11 +27,27 @@ def register(subparsers) -> None:
 
             CAPTURE is a sequence .npz with frames, weights and names; or give --capture
             FRAMES (an .npz, an OBJ/PLY folder) and --capture-weights WEIGHTS.csv.
+
+            --paper runs the method exactly as paper 000 writes it. Each setting, beside what
+            the default does instead: plain LR (--ridge 0; the default pulls each delta toward
+            the template's with a cross-validated ridge, so degenerate columns do not get
+            arbitrary opposite deltas); the frames within 5 of every multiple of 300 ignored
+            (--exclude paper; the default detects broken frames); no left/right tie (the
+            default ties each _L/_R pair's asymmetry to the template's); eqs. 10-12's
+            pseudo-inverse for the added target's weight alone (the default re-solves every
+            weight within the sliders' ranges); eq. 9's weights kept as they come (the default
+            moves what the device's coefficients explain into their deltas; no face changes);
+            targets added until the ten worst frames' error fell by --target-fraction alone
+            (the default also stops when a target gains less than 2%); the plain LR refit per
+            added target; the autoencoder's batches of 52 (the default: 256). --max-targets
+            stays a cap. Unused targets still keep the template's delta, and added targets
+            still get a driver for retargeting.
         """,
         examples=[
             "blendrig personalize --template ict.glb --capture session.npz -o me.glb --report report",
             "blendrig personalize --template ict.glb --capture frames/ --capture-weights take.csv -o me.glb",
-            "blendrig personalize --template ict.glb --capture session.npz -o me.glb --ridge 0 --exclude paper",
+            "blendrig personalize --template ict.glb --capture session.npz -o me.glb --paper",
+            "blendrig personalize --template ict.glb --capture session.npz -o me.glb --heldout 0.2 --autoencoder 300 --report report",
             "blendrig personalize --template ict.glb --capture session.npz -o me.glb --report report --retarget other.csv",
         ],
     )
@@ -65,8 +81,13 @@ def register(subparsers) -> None:
                    help="write a new glb/gltf from the rig alone instead of editing the template's "
                         "file (which keeps its materials, textures, skins and other meshes)")
     p.add_argument("--autoencoder", type=int, default=0, metavar="EPOCHS",
-                   help="also train the autoencoder of §3.1.2 (at most EPOCHS; it stops once its loss "
-                        "stops falling) and keep the generation with the lower held-out error (needs torch)")
+                   help="also train the autoencoder of §3.1.2 (at most EPOCHS; it stops once its error on "
+                        "validation blocks of the training frames stops falling) and keep the generation "
+                        "with the lower error on the --heldout frames (else the training frames); needs torch")
+    p.add_argument("--paper", action="store_true",
+                   help="the method exactly as paper 000 writes it (see above): sets --ridge 0, "
+                        "--exclude paper, no tie, pinv weights, no reparameterization, the "
+                        "--target-fraction stop alone, the AE's batches of 52")
 
 
 def _ridge(text: str):
@@ -156,6 +177,14 @@ def run(args: argparse.Namespace) -> dict:
     if args.retarget_frames < 1:
         raise BlendrigError(f"--retarget-frames must be >= 1; got {args.retarget_frames}")
     ridge, exclude = _ridge(args.ridge), _exclude(args.exclude)
+    if args.autoencoder < 0:
+        raise BlendrigError(f"--autoencoder must be a number of epochs >= 0; got {args.autoencoder}")
+    if args.paper:
+        if ridge != "auto" and ridge != 0:
+            raise BlendrigError(f"--paper sets --ridge 0 (the paper's plain LR); got --ridge {args.ridge}")
+        if not (isinstance(exclude, str) and exclude in ("auto", "paper")):
+            raise BlendrigError(f"--paper sets --exclude paper (multiples of 300 ± 5); got --exclude {args.exclude}")
+        ridge, exclude = "auto", "auto"  # personalize_session(paper=True) sets the paper's
     template = load_rig(args.template, args.neutral)
     frames, weights, names, faces, times = load_capture(template, args.capture, args.capture_weights)
     retargeting = None
@@ -164,7 +193,7 @@ def run(args: argparse.Namespace) -> dict:
     session = personalize_session(
         template, frames, weights, names=names, faces=faces, ridge=ridge, exclude=exclude,
         heldout=args.heldout, max_targets=args.max_targets, target_fraction=args.target_fraction,
-        autoencoder_epochs=args.autoencoder)
+        autoencoder_epochs=args.autoencoder, paper=args.paper)
     pers, aug = session.personalization, session.augmentation
     if session.dropped_channels:
         note(args, f"note: {len(session.dropped_channels)} capture channel(s) the template lacks were "
@@ -187,6 +216,10 @@ def run(args: argparse.Namespace) -> dict:
     result = {"output": str(args.output), **session.summary(),
               "report": None if report is None else str(report)}
     emit(args, f"personalized rig: {args.output} ({session.rig.K} targets, {len(aug.added)} added)")
+    ae = next((r for r in session.table2 if r["method"] == "autoencoder"), None)
+    if ae is not None:
+        emit(args, f"autoencoder: {ae['epochs']} epochs ({'converged' if ae['converged'] else 'stopped at the cap'}"
+                   f", best {ae['best_epoch']}), {ae['seconds']:.1f} s; generation kept: {session.method}")
     emit(args, f"RMSE template {result['rmse_template']:.4g}, LR {result['rmse_lr']:.4g}, "
                f"final {result['rmse_final']:.4g} ({template.units or 'model units'}); "
                f"ridge {pers.fit.ridge:g}; {len(pers.excluded)} frame(s) excluded")
