@@ -54,14 +54,21 @@ def loss_curve(out: Path, ae) -> str:
     if loss.size == 0:
         return ""
     fig, ax = figure((6, 3))
-    ax.plot(np.arange(1, loss.size + 1), loss, marker="o", ms=2)
+    ax.plot(np.arange(1, loss.size + 1), loss, marker="o", ms=2, label="training loss (unit-free)")
+    val = np.asarray(getattr(ae, "val_rmse_", []), np.float64)
+    if val.size:
+        ax.plot(np.arange(1, val.size + 1), val, marker="o", ms=2, label="RMSE, validation frames")
+        best = int(getattr(ae, "best_epoch_", 0))
+        if 0 < best <= val.size:
+            ax.axvline(best, color="0.5", ls="--", lw=1, label=f"best epoch ({best})")
+        ax.legend(fontsize=7)
     ax.set_yscale("log")
     ax.set_xlabel("epoch")
-    ax.set_ylabel("training loss")
     ax.grid(alpha=0.3)
     save_figure(fig, out / "autoencoder_loss.png")
-    how = ("it converged (the loss stopped falling)" if getattr(ae, "converged_", False)
-           else "it stopped at the epoch cap, still falling")
+    what = "its error on validation blocks of the training frames" if val.size else "its loss"
+    how = (f"it converged ({what} stopped falling; the best epoch's decoder is kept)"
+           if getattr(ae, "converged_", False) else "it stopped at the epoch cap, still improving")
     return (f"<h3>Autoencoder training</h3><p>{loss.size} epochs, "
             f"{getattr(ae, 'seconds_per_epoch_', float('nan')):.3f} s each; {how}.</p>"
             '<img src="autoencoder_loss.png">')

@@ -107,15 +107,16 @@ def personalization_report(out_dir, *, template, frames, weights, personalizatio
     parts = [f"<h1>Personalization report</h1><p>{T} frames, {template.V} vertices, "
              f"{template.K} template targets; MSE is the mean over vertices of the squared "
              f"distance, in {html.escape(units)}² (RMSE in {html.escape(units)}).</p>"]
-    rows = list(table2)
+    rows = [dict(r, stopped=_stopped(r)) for r in table2]
     if not any(r.get("method") == "template" for r in rows):  # the experiment brings its own
         rows.insert(0, {"method": "template", "seconds": 0.0,
                         "rmse": float(np.sqrt(np.nanmean(np.delete(pers.mse_template, excl))))})
     parts.append("<h2>Table 2: generation methods</h2>" + _table(
         rows,
         [("method", "method", "s"), ("seconds", "compute time (s)", ".3f"),
+         ("epochs", "epochs trained", "d"), ("stopped", "stopped by", "s"),
          ("rmse", "RMSE, training frames", ".6g"), ("rmse_heldout", "RMSE, held-out frames", ".6g")])
-        + rp.verdict(rows, units))
+        + rp.verdict(rows, units) + _table2_note(rows))
     if autoencoder is not None:
         parts.append(rp.loss_curve(out, autoencoder))
     parts.append(f"<p>ridge toward the template: {pers.fit.ridge:g} virtual frames "
@@ -174,6 +175,27 @@ def session_report(out_dir, session, *, template, frames, retargeting: Retargeti
         personalization=session.personalization, augmentation=session.augmentation,
         table2=session.table2, mse_generation=session.mse_generation, extra=extra,
         retargeting=retargeting, autoencoder=session.autoencoder, **options)
+
+
+def _stopped(row: dict):
+    """How a trained generation's training ended (None for the exact ones)."""
+    if row.get("epochs") is None:
+        return None
+    if row.get("converged"):
+        return f"convergence (best epoch {row.get('best_epoch')})"
+    return "the epoch cap (still improving)"
+
+
+def _table2_note(rows) -> str:
+    ae = next((r for r in rows if r.get("method") == "autoencoder" and r.get("epochs") is not None), None)
+    if ae is None:
+        return ""
+    return (f"<p>The autoencoder trained {ae['epochs']} epochs in {ae['seconds']:.1f} s and "
+            + ("converged: its error on validation blocks of the training frames stopped falling, "
+               f"and the decoder of its best epoch ({ae.get('best_epoch')}) is the one scored."
+               if ae.get("converged") else "stopped at its epoch cap while still improving: "
+               "its row is not the converged autoencoder (raise the cap).")
+            + " The linear regression is solved exactly (no epochs).</p>")
 
 
 def _floor_note(aug, excluded) -> str:

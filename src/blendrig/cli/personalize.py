@@ -240,6 +240,10 @@ def _retargeting(template, path: Path, n: int):
     return Retargeting(Wb[pick], tuple(f"{path.name} frame {int(j)}" for j in pick))
 
 
+# The demo's autoencoder: at most this many epochs (it stops once converged).
+DEMO_AE_EPOCHS = 300
+
+
 def demo_step(demo) -> tuple[dict, str]:
     """``blendrig demo`` step: the issue-4 experiment on the embedded sample, with its report."""
     from ..analysis.report import personalization_report
@@ -254,7 +258,9 @@ def demo_step(demo) -> tuple[dict, str]:
     try:
         import torch  # noqa: F401
 
-        epochs = 5  # enough for Table 2's comparison; the demo should stay well under a minute
+        # a cap: the autoencoder trains until its validation error stops falling (Table 2
+        # shows the converged one, with its epochs and time)
+        epochs = DEMO_AE_EPOCHS
     except ImportError:
         epochs = 0
     res = run_experiment(face, ident, anim.weights, anim.names, broken_every=300, ae_epochs=epochs,
@@ -264,16 +270,20 @@ def demo_step(demo) -> tuple[dict, str]:
     report = personalization_report(
         out, template=face, frames=res.frames, weights=res.weights,
         personalization=res.personalization, augmentation=res.augmentation, table2=res.table2,
-        retargeting=retargeting_examples(res),
+        retargeting=retargeting_examples(res), autoencoder=res.autoencoder,
         extra={k: facts[k] for k in ("rmse_template", "rmse_template_own_neutral", "rmse_lr", "rmse_ae",
                                      "rmse_final", "table3_reduction", "table3_noise_bound",
                                      "correlation_first_added_vs_planted", "broken_true",
                                      "retarget_rmse")})
     demo.files.append(str(report))
-    ae = "" if facts["rmse_ae"] is None else f", AE {facts['rmse_ae']:.4f}"
+    row = next((r for r in res.table2 if r["method"] == "autoencoder"), None)
+    ae = "" if row is None else (
+        f", AE {facts['rmse_ae']:.4f} ({row['epochs']} epochs, "
+        f"{'converged' if row['converged'] else 'at the cap'}, {row['seconds']:.0f} s)")
     return ({"personalization": {k: facts[k] for k in ("rmse_template", "rmse_lr", "rmse_ae", "rmse_final",
                                                        "table3_reduction", "added_targets",
-                                                       "excluded_frames")}, "personalization_report": str(report)},
+                                                       "excluded_frames")},
+             "personalization_table2": res.table2, "personalization_report": str(report)},
             f"personalization (planted truth): RMSE template {facts['rmse_template']:.4f}, "
             f"LR {facts['rmse_lr']:.4f}{ae}, final {facts['rmse_final']:.4f} cm; Table 3 error "
             f"-{100 * facts['table3_reduction']:.0f}% (the capture noise allows at most "

@@ -239,7 +239,9 @@ def run_experiment(
     template : Rig (linear; e.g. :func:`face_region` of the ICT rig)
     identity : (V, 3) the person's neutral
     weights, names : the real take's coefficients (T, K_c) and channel names
-    ae_epochs : train the autoencoder this many epochs too (0: skip; needs torch)
+    ae_epochs : also train the autoencoder, for at most this many epochs (0: skip; needs
+        torch): it stops once converged (early stopping on validation blocks of the training
+        frames), and its Table 2 row gives the epochs it trained and its time
     planted : scale of the planted shape (see :func:`make_person`; 0: a control without it)
     """
     from ..personalize import personalize_session

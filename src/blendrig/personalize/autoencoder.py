@@ -31,12 +31,11 @@ Where this differs from the paper, and why:
   through eq. 5, the decoder) would thrash for the first epochs. The decoder keeps the paper's
   rate. The code starts at the mean coefficients (the last layer at zero weights).
 
-Speed: float32, torch on every usable core for the duration of the fit (one thread for a tiny
-problem; the caller's setting is restored), the epoch's frames gathered once into a shuffled
+Speed: float32, torch's threads set for the duration of the fit (``THREADS``, one by default:
+see there; the caller's setting is restored), the epoch's frames gathered once into a shuffled
 buffer so each step is a slice, and no Python number per step; the validation error comes
 from the validation frames' normal-equation sums (a (K+1)² · 3V product per epoch, not a pass
-over the frames). On a machine shared with other busy processes, ``threads=1`` can be faster
-(torch's threads wait for each other at every operation).
+over the frames).
 """
 
 from __future__ import annotations
@@ -55,9 +54,13 @@ __all__ = ["Autoencoder", "PAPER"]
 
 # The paper's own hyper-parameters (§3.1.2): what ``Autoencoder(**PAPER)`` trains with.
 PAPER = {"batch": 52, "lr": 0.01, "epochs": 5000}
-# A step smaller than this (batch x 3V x hidden multiply-adds) runs on one torch thread: the
-# threads' start and barriers would cost more than they share.
-SMALL_STEP = 1 << 26
+# Torch threads of a fit unless ``threads`` says otherwise. One: torch's OpenMP threads meet at
+# a barrier after every operation, and when another process holds a core the other thread
+# waits for it. Measured on the project's shared 2-core machine (other sessions busy), epochs
+# of the 4,500 x 1,220 session in one process, alternating: 1 thread 6.2 s and 0.79 s, 2
+# threads 8.2 s and 6.1 s; the old trainer's epoch at 800 x 300: 0.62 / 0.50 s on one thread,
+# 6.9 s on two. On an idle machine more threads can pay for a large mesh: pass ``threads``.
+THREADS = 1
 
 
 
@@ -103,8 +106,7 @@ class Autoencoder:
     tol, patience : stop once the validation error (else the epoch loss) has not fallen by
         ``tol`` (relative) below its best for ``patience`` epochs; ``tol=0`` trains every epoch
     validation : fraction of the training frames held back to decide when to stop (0: none)
-    threads : torch threads during the fit (default: every usable core, one for a step smaller
-        than ``SMALL_STEP``)
+    threads : torch threads during the fit (default ``THREADS``: one; at most the usable cores)
 
     Attributes after fit: ``neutral_`` (V,3), ``deltas_`` (K,V,3) (the best epoch's decoder),
     ``loss_`` (training loss per epoch), ``val_rmse_`` (RMSE per epoch of the rig's face on the
@@ -154,8 +156,7 @@ class Autoencoder:
             raise BlendrigError("weights must be finite on the training frames")
         torch = _torch()
         before = torch.get_num_threads()
-        step = min(self.batch, len(rows)) * 3 * template.V * self.hidden
-        torch.set_num_threads(self.threads or (_cores() if step >= SMALL_STEP else 1))
+        torch.set_num_threads(min(self.threads or THREADS, _cores()))
         # tiny gradients (a target's far-away vertices) square into subnormal floats in Adam's
         # state, each costing ~100x a normal multiply on x86: flushed to zero during the fit
         flushed = torch.set_flush_denormal(True)
