@@ -226,3 +226,25 @@ def test_personalize_paper_preset(cli, tmp_path, make_rig):
         assert code == 2 and what in err and len(err.strip().splitlines()) == 1, err
     code, out, err = cli("personalize", "--help")
     assert "--paper" in out and "exactly as paper 000 writes it" in out
+
+
+def test_personalize_autoencoder_table2_is_the_converged_one(cli, tmp_path, make_rig, torch):
+    # --autoencoder N is a cap: the AE trains until its validation error stops falling, and the
+    # JSON, the summary line and the report's Table 2 give its epochs, time and how it stopped
+    _files(tmp_path, make_rig, T=500)
+    code, out, err = cli("personalize", "--template", tmp_path / "tpl.npz", "--capture",
+                         tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "--heldout", "0.2",
+                         "--autoencoder", "1000", "--max-targets", "0", "--report", tmp_path / "rep",
+                         "--json")
+    assert code == 0, err
+    res = json.loads(out.strip().splitlines()[-1])
+    ae = next(r for r in res["table2"] if r["method"] == "autoencoder")
+    assert res["autoencoder_converged"] and res["autoencoder_epochs"] == ae["epochs"] < 1000
+    assert ae["rmse_heldout"] < res["rmse_heldout"]["template"]
+    page = (tmp_path / "rep" / "index.html").read_text()
+    assert "epochs trained" in page and f"<td>{ae['epochs']}</td>" in page
+    assert f"convergence (best epoch {ae['best_epoch']})" in page and "stopped falling" in page
+    assert (tmp_path / "rep" / "autoencoder_loss.png").exists()
+    code, out, err = cli("personalize", "--template", tmp_path / "tpl.npz", "--capture",
+                         tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "--autoencoder", "-1")
+    assert code == 2 and "--autoencoder must be a number of epochs >= 0; got -1" in err
