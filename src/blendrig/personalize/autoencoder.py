@@ -20,8 +20,8 @@ Where this differs from the paper, and why:
 * **Early stopping on frames it does not train on.** ``validation`` (10%) of the training
   frames, in two contiguous blocks (neighbouring frames of a take are near copies, so random
   frames would not be unseen), are scored every epoch by the face the rig gives (eq. 6, the
-  decoder as blendshapes); training stops when that error has not improved by ``tol``
-  (relative) for ``patience`` epochs, and the decoder of the best epoch is kept. The paper
+  decoder as blendshapes); training stops when that error has not improved by ``tol`` (0.2%)
+  (relative) for ``patience`` (5) epochs, and the decoder of the best epoch is kept. The paper
   trains 5,000 epochs. Without validation frames the epoch loss decides (same rule).
 * The decoder starts from the template's deltas (the paper does not say how it starts).
 
@@ -33,7 +33,9 @@ Where this differs from the paper, and why:
 
 Speed: float32, torch's threads set for the duration of the fit (``THREADS``, one by default:
 see there; the caller's setting is restored), the epoch's frames gathered once into a shuffled
-buffer so each step is a slice, and no Python number per step; the validation error comes
+buffer so each step is a slice, the two face terms expanded so no (batch, 3V) face is ever
+formed (one (K, 3V) product of the codes with the frames per step instead of two decoded
+batches and their residuals), and no Python number per step; the validation error comes
 from the validation frames' normal-equation sums (a (K+1)² · 3V product per epoch, not a pass
 over the frames).
 """
@@ -117,7 +119,7 @@ class Autoencoder:
     """
 
     def __init__(self, epochs: int = 300, lr: float = 0.01, batch: int = 256, decay: float = 0.99,
-                 hidden: int = 128, seed: int = 0, tol: float = 1e-3, patience: int = 10,
+                 hidden: int = 64, seed: int = 0, tol: float = 2e-3, patience: int = 5,
                  validation: float = 0.1, threads: int | None = None):
         if isinstance(epochs, bool) or int(epochs) != epochs or epochs < 1:
             raise BlendrigError(f"epochs must be a positive integer; got {epochs!r}")
@@ -212,6 +214,8 @@ class Autoencoder:
         mse = torch.nn.functional.mse_loss
         gen = torch.Generator().manual_seed(self.seed)
         xbuf, wbuf = torch.empty_like(Xt), torch.empty_like(Wt)
+        xsq = torch.from_numpy(np.einsum("ij,ij->i", X, X, dtype=np.float64).astype(np.float32))
+        sqbuf = torch.empty_like(xsq)
         b = min(self.batch, n)
         self.loss_, self.val_rmse_ = [], []
         best, best_state, best_epoch = np.inf, None, 0
@@ -221,12 +225,21 @@ class Autoencoder:
             torch.index_select(Xt, 0, perm, out=xbuf)
             torch.index_select(Wt, 0, perm, out=wbuf)
             total = torch.zeros((), dtype=torch.float64)
+            torch.index_select(xsq, 0, perm, out=sqbuf)
             for s in range(0, n, b):
                 x, w = xbuf[s:s + b], wbuf[s:s + b]
                 z = enc(x)
-                fz = torch.addmm(b0, z, Ba)   # eq. 5
-                fw = torch.addmm(b0, w, Ba)   # eq. 6
-                loss = mse(z, w) + mse(fz, x) + mse(fw, x)
+                # MSE(F_z, F_j) + MSE(F_w, F_j) with F_z = z B_a + B0 (eq. 5), F_w = W B_a + B0
+                # (eq. 6), expanded so no (batch, 3V) face is formed: |f − x|² summed over a
+                # batch is c·G·c + 2 c·(B_a B0) + |B0|² − 2 (c·(B_a x) + B0·x) + |x|², with
+                # G = B_a B_aᵀ (K, K); the two faces share (z + W)ᵀ x, one (K, 3V) product
+                G = Ba @ Ba.t()
+                h = Ba @ b0
+                M = (z + w).t() @ x
+                quad = ((z @ G) * z).sum() + ((w @ G) * w).sum() + 2 * (z + w).sum(0) @ h
+                sse = (quad + 2 * len(x) * (b0 @ b0) - 2 * (Ba * M).sum()
+                       - 4 * (b0 @ x.sum(0)) + 2 * sqbuf[s:s + b].sum())
+                loss = mse(z, w) + sse / x.numel()
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
