@@ -39,7 +39,7 @@ def register(subparsers) -> None:
             moves what the device's coefficients explain into their deltas; no face changes);
             targets added until the ten worst frames' error fell by --target-fraction alone
             (the default also stops when a target gains less than 2%); the plain LR refit per
-            added target; the autoencoder's batches of 52 (the default: 256). --max-targets
+            added target; the autoencoder's batches of 52 (the default: 128). --max-targets
             stays a cap. Unused targets still keep the template's delta, and added targets
             still get a driver for retargeting.
         """,

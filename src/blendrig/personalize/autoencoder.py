@@ -15,8 +15,9 @@ Where this differs from the paper, and why:
   (ICT). In metres the raw face terms are ~1e-6 against ~1e-2 for the weight term and an Adam
   step of 0.01 is a centimetre: the decoder learned little and drifted (a 1,220-vertex session
   ended at 4x the template's error).
-* **Batches of 256** (the paper: 52) — the same work per epoch in a fifth of the steps, each
-  a BLAS-sized product; ``batch=52`` is the paper's.
+* **Batches of 128** (the paper: 52): each step a BLAS-sized product. Measured at 3,800 x
+  1,220 (one thread, shared machine): 128 converged in 52 epochs (17 s), 256 in 122 (43 s), 64
+  in 39 epochs but at 1.0 s each (43 s), to the same held-out error; ``batch=52`` is the paper's.
 * **Early stopping on frames it does not train on.** ``validation`` (10%) of the training
   frames, in two contiguous blocks (neighbouring frames of a take are near copies, so random
   frames would not be unseen), are scored every epoch by the face the rig gives (eq. 6, the
@@ -102,7 +103,7 @@ class Autoencoder:
     epochs : most epochs (a cap: training normally stops earlier, see ``tol``)
     lr, decay : Adam's learning rate and its decay per epoch (the paper: 0.01, "conditional
         decay every epoch")
-    batch : frames per step (default 256; the paper's is 52)
+    batch : frames per step (default 128; the paper's is 52)
     hidden : width of the encoder's hidden layer (the paper does not give its encoder)
     seed : the initialization and the shuffling
     tol, patience : stop once the validation error (else the epoch loss) has not fallen by
@@ -118,7 +119,7 @@ class Autoencoder:
     normalized faces).
     """
 
-    def __init__(self, epochs: int = 300, lr: float = 0.01, batch: int = 256, decay: float = 0.99,
+    def __init__(self, epochs: int = 300, lr: float = 0.01, batch: int = 128, decay: float = 0.99,
                  hidden: int = 64, seed: int = 0, tol: float = 2e-3, patience: int = 5,
                  validation: float = 0.1, threads: int | None = None):
         if isinstance(epochs, bool) or int(epochs) != epochs or epochs < 1:

@@ -58,7 +58,8 @@ PAPER = {
     "min_gain": 0.0,
     # the paper refits with the new target by the same plain LR; the default keeps the ridge
     "augment_ridge": 0.0,
-    # §3.1.2: batches of 52 frames (the default: 256, the same epochs in a fifth of the steps)
+    # §3.1.2: batches of 52 frames (the default: 128, BLAS-sized steps that converged in the
+    # fewest seconds)
     "autoencoder_batch": 52,
 }
 
