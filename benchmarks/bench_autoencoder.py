@@ -69,7 +69,7 @@ def session(T: int = 4500, V: int = 1220, seed: int = 0):
     W = capture_weights(tpl, W_dev, names)
     ident = tpl.neutral + 0.004 * np.sin(3 * tpl.neutral[:, [1, 0, 2]] / 0.05)  # another face
     person = make_person(tpl, ident, seed=seed)
-    F, broken, _ = make_capture(person, W, tpl.names, seed=seed + 1)
+    F = make_capture(person, W, tpl.names, seed=seed + 1)[0]
     return tpl, W, F
 
 

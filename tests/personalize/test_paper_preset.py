@@ -91,7 +91,7 @@ def test_the_default_differs_from_the_paper_where_documented(make_rig):
     # the default's ridge, detection, bounded re-solve and reparameterization give other
     # numbers on the same session: the preset is what makes it the paper's
     tpl, F, W = _session(make_rig)
-    lr, theta, Wp, mse, added, usable = _paper(F, W)
+    Wp = _paper(F, W)[2]
     s = personalize_session(tpl, F, W)
     assert not s.paper and s.personalization.fit.ridge > 0
     assert not np.allclose(s.augmentation.weights[:, -1], Wp[:, -1], atol=1e-3)

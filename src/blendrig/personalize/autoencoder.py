@@ -13,8 +13,9 @@ Where this differs from the paper, and why:
   RMS displacement over the training frames (``scale_``), so the learning rate and the balance
   of the weight and face terms mean the same for a face in metres (ARKit) as in centimetres
   (ICT). In metres the raw face terms are ~1e-6 against ~1e-2 for the weight term and an Adam
-  step of 0.01 is a centimetre: the decoder learned little and drifted (a 1,220-vertex session
-  ended at 4x the template's error).
+  step of 0.01 is a centimetre: the decoder learned little and drifted (issue 28: a 1,220-vertex
+  session after 30 epochs ended at 4x the template's RMSE; bench_autoencoder.py's copy of that
+  trainer, 1 epoch at 800 x 300: 2.3e-2 against the template's 5.0e-3).
 * **Batches of 128** (the paper: 52): each step a BLAS-sized product. Measured at 3,800 x
   1,220 (one thread, shared machine): 128 converged in 52 epochs (17 s), 256 in 122 (43 s), 64
   in 39 epochs but at 1.0 s each (43 s), to the same held-out error; ``batch=52`` is the paper's.
@@ -24,8 +25,8 @@ Where this differs from the paper, and why:
   decoder as blendshapes); training stops when that error has not improved by ``tol`` (0.2%)
   (relative) for ``patience`` (5) epochs, and the decoder of the best epoch is kept. The paper
   trains 5,000 epochs. Without validation frames the epoch loss decides (same rule).
-* The decoder starts from the template's deltas (the paper does not say how it starts).
-
+* The decoder starts from the template's deltas (the paper does not say how it starts), and
+  the encoder is 3V → 64 (tanh) → K (the paper does not give its encoder).
 * **The encoder's steps scaled to its layers.** Each encoder layer's learning rate is the
   paper's over √(its inputs): one Adam step moves every weight by about the rate, so a first
   layer of 3V inputs at 0.01 would swing its outputs by ~√3V·0.01 per step and the codes (and,
@@ -62,9 +63,10 @@ PAPER = {"batch": 52, "lr": 0.01, "epochs": 5000}
 # waits for it. Measured on the project's shared 2-core machine (other sessions busy), epochs
 # of the 4,500 x 1,220 session in one process, alternating: 1 thread 6.2 s and 0.79 s, 2
 # threads 8.2 s and 6.1 s; the old trainer's epoch at 800 x 300: 0.62 / 0.50 s on one thread,
-# 6.9 s on two. On an idle machine more threads can pay for a large mesh: pass ``threads``.
+# 6.9 s on two; benchmarks/bench_autoencoder.py to convergence (77 epochs): 36.8 s on one
+# thread, 103.9 s on two. On an idle machine more threads can pay for a large mesh: pass
+# ``threads``.
 THREADS = 1
-
 
 
 def _torch():
