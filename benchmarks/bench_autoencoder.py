@@ -185,7 +185,7 @@ def main() -> None:
                          "ae": ae_row["rmse_heldout"],
                          "old_ae_after_%d_epochs" % args.old_epochs: rmse_of(F, W, old_n, old_d, held)},
         "old_s_per_epoch": old_epoch_s, "old_epochs_timed": args.old_epochs,
-        "old_30_epochs_s_extrapolated": 30 * old_epoch_s,
+        "old_30_epochs_s": 30 * old_epoch_s, "old_30_epochs_measured": args.old_epochs == 30,
         "ratio_s_per_epoch_old_over_new": old_epoch_s / ae.seconds_per_epoch_,
         "ratio_old30_over_new_to_convergence": 30 * old_epoch_s / ae.seconds_,
         "first_call_fresh_process": first,
@@ -207,8 +207,9 @@ def main() -> None:
         ("rmse", "held-out RMSE", ".3e")], title=f"autoencoder, {T} frames x {V} vertices x {tpl.K} targets")
     print(f"session call (steady state): {call_s:.1f} s; fresh process: "
           + ("skipped" if first is None else f"{first['call_s']:.1f} s (AE {first['ae_s']:.1f} s, {first['epochs']} epochs)"))
+    how = "measured" if args.old_epochs == 30 else f"extrapolated from {args.old_epochs}"
     print(f"per epoch: old / new = {record['ratio_s_per_epoch_old_over_new']:.1f}x; the issue's 30 old epochs "
-          f"({30 * old_epoch_s:.0f} s, extrapolated) / new to convergence = {record['ratio_old30_over_new_to_convergence']:.1f}x")
+          f"({30 * old_epoch_s:.0f} s, {how}) / new to convergence = {record['ratio_old30_over_new_to_convergence']:.1f}x")
     if steal is not None:
         print(f"host steal: {100 * steal['steal_fraction']:.1f} % of the CPU time (a shared VM's noise)")
     print(f"goal <= {GOAL_S:g} s to convergence: {'met' if record['goal_met'] else 'NOT met'}; "
