@@ -79,10 +79,11 @@ def convert_take(args: argparse.Namespace) -> dict:
             "converted_angles": converted}
 
 
-def scene_drops(src: Path, rig, out: Path) -> str | None:
+def scene_drops(src: Path, rig, out: Path, why: str | None = None) -> str | None:
     """One line naming what of a glb/gltf ``src`` a rebuilt ``out`` (a rig .npz, an OBJ/PLY
     folder, a rebuilt glb) does not hold: the meshes outside the rig, materials, textures,
-    skins, animations; None when nothing is lost."""
+    skins, animations; None when nothing is lost. ``why``: the line's opening (default: what a
+    rebuilt file holds)."""
     import warnings
 
     from ..io.gltf_info import describe_gltf
@@ -100,6 +101,8 @@ def scene_drops(src: Path, rig, out: Path) -> str | None:
             parts.append(f"{len(d[key])} {label}")
     if not parts:
         return None
+    if why is not None:
+        return f"note: {why}: not written from {src.name}: " + ", ".join(parts)
     return (f"note: {out.name} holds the rig's meshes and targets only: not written from {src.name}: "
             + ", ".join(parts) + " (write .glb/.gltf to keep the file whole)")
 

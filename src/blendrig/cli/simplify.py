@@ -189,7 +189,7 @@ def run(args: argparse.Namespace) -> dict:
         seconds = time.perf_counter() - t0
         written, notes = write(res.animation, out)
     for n in dict.fromkeys(notes):
-        note(args, "note: " + n)
+        note(args, n if n.startswith(("note:", "warning:")) else "note: " + n)
     out_bytes = Path(written).stat().st_size if Path(written).is_file() else None
     face = "" if res.face_error is None else f", worst face error {res.face_error:.4g} {rig.units or 'rig units'}"
     chans = ""

@@ -186,6 +186,15 @@ def run(args: argparse.Namespace) -> dict:
                    + (f"; {args.output.suffix} holds metres: scaled on write, {units} recorded"
                       if args.output.suffix.lower() in (".glb", ".gltf") and units in ("cm", "mm") else ""))
     out = save(rig, args.output)
+    if args.source.suffix.lower() in (".glb", ".gltf") and args.source.is_file():
+        from ._take import scene_drops
+
+        # the new character is its neutral and the transferred shapes: the source file's other
+        # meshes, materials, textures, skin and animations belong to the source's character
+        lost = scene_drops(args.source, source, out, f"{out.name} is the new character's face and its shapes "
+                                                     f"only (on {args.target_neutral.name})")
+        if lost:
+            note(args, lost)
     from ..io.face_size import face_size_warning
 
     size = face_size_warning(rig, out.name, "--target-units (the target's) or --units (the source's)")

@@ -432,7 +432,7 @@ class Session:
                 raise BlendrigError(f"fps must be a number in (0, 1000]; got {fps!r}")
             anim = Animation(np.arange(len(W)) / float(fps), W, rig.names)
         # glb: the rig's own glb kept, then edited (.export: 1.3 s, not 6, on ICT-FaceKit)
-        return f"{kind}.{fmt}", self.exports.write(rig, kind, fmt, anim)
+        return f"{kind}.{fmt}", self.exports.write(rig, kind, fmt, anim, self.main.path)
 
     def save(self) -> Path:
         """Write the main rig (with the targets added here) to the ``--save`` path."""
