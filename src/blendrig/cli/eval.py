@@ -195,7 +195,7 @@ def run(args: argparse.Namespace) -> dict:
         from ..animation import Animation as _Anim
         from ..io.usd_scene import write_take_usd
 
-        anim = _Anim(times, weights, rig.names, channels=curves.channels)
+        anim = _Anim(times, weights, rig.names, channels=curves.channels, units=curves.units)
         notes.extend(line.removeprefix("note: ") for line in
                      write_take_usd(out, rig, anim, source=args.rig, bind=bind))
         kind = "USD scene with the take" if args.rig.suffix.lower() in GLTF else "USD rig with the take"

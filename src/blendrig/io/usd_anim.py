@@ -13,7 +13,7 @@ import numpy as np
 
 from ..animation.curves import Animation
 from ..errors import BlendrigError, FormatError
-from ..rig import Rig
+from ..rig import UNITS, Rig
 from .usd import FORMAT_VERSION, new_stage, prim_names, pxr
 from .usd_read import document, strings
 
@@ -135,7 +135,8 @@ def stage_of_animation(animation, fps=None):
         a = a.resample(time_rate(a.times, fps))
     stage = new_stage(u, 1.0, "Y")
     anim = write_animation(u, stage, "/Anim", a.names, a.times, a.weights, dict(a.channels),
-                            {"interpolation": a.interpolation, "derived": []}, fps)
+                            {"interpolation": a.interpolation, "derived": [],
+                             **({"units": a.units} if a.units else {})}, fps)
     stage.SetDefaultPrim(anim.GetPrim())
     return stage
 
@@ -208,4 +209,8 @@ def animation_from_stage(stage, p: Path, prim, fps) -> Animation:
             extra[str(names_map.get(key, key)) if isinstance(names_map, dict) else key] = vals
     keep = [i for i, c in enumerate(channels) if c not in derived]
     times = np.asarray(codes, dtype=np.float64) / rate
-    return Animation(times, W[:, keep], tuple(channels[i] for i in keep), channels=extra, interpolation=interp)
+    units = doc.get("units")  # the translation channels' length unit (Animation.units), if recorded
+    if units is not None and units not in UNITS:
+        raise FormatError(p, f"customData blendrig.units must be one of {', '.join(UNITS)}; got {units!r}")
+    return Animation(times, W[:, keep], tuple(channels[i] for i in keep), channels=extra, interpolation=interp,
+                     units=units)

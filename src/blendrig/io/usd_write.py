@@ -177,7 +177,8 @@ def stage_of_rig(rig, *, animation=None, sparse="auto", normals=False, up_axis="
         t, values, extra, interp = curves
         channels = list(rig.names) + [c.name for c in rig.combinations]
         anim = write_animation(u, stage, "/Rig/Skel/Anim", channels, t, values, extra,
-                                {"interpolation": interp, "derived": [c.name for c in rig.combinations]}, fps,
+                                {"interpolation": interp, "derived": [c.name for c in rig.combinations],
+                                **({"units": animation.units} if animation.units else {})}, fps,
                                key_times=animation.times)
         u.UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
     return stage
