@@ -4,8 +4,10 @@ animations) is in the output, or the command printed one line naming what it dro
 
 The matrix is :data:`MATRIX`, one row per cell: a new command or format is one row. The table
 is printed in the test log (``-s`` or the captured output of ``test_the_matrix_table``), and
-each cell prints its verdict per part. Not here yet: USD outputs, transfer, the viewer's export
-(other parts of the issue).
+each cell prints its verdict per part. USD outputs are read back with blendrig's readers and
+usd-core's own API (meshes, UsdPreviewSurface materials, their texture files resolved, the
+UsdSkel skeleton and skin weights, the SkelAnimation); the viewer's export is called through the
+viewer's session API (:meth:`blendrig.viewer.Session.write`), as the page's download does.
 """
 
 from __future__ import annotations
@@ -45,6 +47,15 @@ class Cell:
 #: sample rig rendered with a planted head turn, a folder of frames: `capture --images`; the
 #: sample rig through the fit driver, facecap through MediaPipe's scores).
 SCENE = ("meshes", "materials", "textures", "animations")
+#: the synthetic avatar's whole scene: with its skeleton and skin weights
+AVATAR = ("meshes", "materials", "textures", "skeleton", "skin", "animations")
+#: a transfer's new rig: the scan's mesh, the source's targets, the scan's units
+TRANSFER = ("meshes", "targets", "units")
+#: Inputs added for the avatar and the scan: "avatar.glb" (the synthetic skinned avatar with eyes
+#: and eye-look shapes that turn them, textures, two animations), "scan_mm.ply" (the avatar's
+#: face 1.05 times larger, in millimetres, as a PLY scan). Rigs: "avatar" (that glb) and
+#: "avatar.npz" (its face rig alone). Commands: "transfer" (--source RIG --target-neutral the
+#: scan), "view export" (the page's "rig" glb download) and "view session" (its "session" glb).
 MATRIX = [
     Cell("livelink.csv", "eval", ".glb", "facecap"),
     Cell("livelink.csv", "eval", ".gltf", "facecap"),
@@ -87,12 +98,46 @@ MATRIX = [
     Cell("facecap.glb", "convert", "/", parts=SCENE),
     Cell("objset/", "convert", ".glb", parts=("meshes", "targets", "units")),
     Cell("objset/", "convert", ".npz", parts=("meshes", "targets", "units")),
+    # the avatar: its whole scene into USD, glTF, a rig npz, a folder; the viewer's exports
+    Cell("avatar.glb", "convert", ".usdc", parts=AVATAR),
+    Cell("avatar.glb", "convert", ".usda", parts=AVATAR),
+    Cell("avatar.glb", "convert", ".usdz", parts=AVATAR),
+    Cell("avatar.glb", "convert", ".gltf", parts=AVATAR),
+    Cell("avatar.glb", "convert", ".npz", parts=AVATAR),
+    Cell("avatar.glb", "convert", "/", parts=AVATAR),
+    Cell("avatar.glb", "view export", ".glb", parts=AVATAR),
+    Cell("avatar.glb", "view session", ".glb", parts=AVATAR),
+    # a take onto the avatar: its scene with the take, as glb and every USD flavour
+    Cell("livelink.csv", "eval", ".glb", "avatar"),
+    Cell("livelink.csv", "eval", ".usdc", "avatar"),
+    Cell("livelink.csv", "eval", ".usda", "avatar"),
+    Cell("livelink.csv", "eval", ".usdz", "avatar"),
+    Cell("livelink.csv", "simplify", ".usda", "avatar"),
+    Cell("livelink.csv", "simplify", ".usdc"),
+    Cell("livelink.csv", "retarget", ".usdz", "avatar"),
+    Cell("livelink.csv", "retarget", ".usdc", "avatar"),
+    Cell("livelink.csv", "convert", ".usdc"),
+    Cell("livelink.csv", "batch eval", ".usdc", "avatar"),
+    Cell("take.glb", "convert", ".usda"),
+    Cell("take_cm.npz", "eval", ".usda", "grid"),
+    Cell("take_cm.npz", "simplify", ".usdz"),
+    Cell("take_cm.npz", "convert", ".usda"),
+    Cell("frames.npz", "solve", ".usdc", "objset"),
+    Cell("video/", "capture", ".usdc", "sample"),
+    # a PLY scan in mm: transfer from the avatar (its scene does not go to the new character:
+    # named) and from its face rig alone
+    Cell("scan_mm.ply", "transfer", ".glb", "avatar", parts=TRANSFER + AVATAR[1:]),
+    Cell("scan_mm.ply", "transfer", ".usdc", "avatar", parts=TRANSFER + AVATAR[1:]),
+    Cell("scan_mm.ply", "transfer", ".npz", "avatar.npz", parts=TRANSFER),
+    Cell("scan_mm.ply", "transfer", ".usda", "avatar.npz", parts=TRANSFER),
+    Cell("scan_mm.ply", "transfer", ".usdz", "avatar.npz", parts=TRANSFER),
+    Cell("scan_mm.ply", "transfer", "/", "avatar.npz", parts=TRANSFER),
 ]
 
 
 def _table() -> str:
-    head = f"{'input':<14}{'command':<13}{'output':<8}{'rig':<10}parts"
-    rows = [f"{c.input:<14}{c.command:<13}{c.output:<8}{c.rig or '-':<10}{', '.join(c.parts)}" for c in MATRIX]
+    head = f"{'input':<14}{'command':<14}{'output':<8}{'rig':<12}parts"
+    rows = [f"{c.input:<14}{c.command:<14}{c.output:<8}{c.rig or '-':<12}{', '.join(c.parts)}" for c in MATRIX]
     return "\n".join([head, "-" * len(head)] + rows)
 
 
@@ -160,10 +205,18 @@ def inputs(tmp_path_factory, livelink_csv, facecap_glb):
     frames = np.einsum("tij,tvj->tvi", R, blendrig.evaluate(grid, W)) + shift[:, None]
     np.savez(d / "frames.npz", frames=frames, times=tt)
     (objset / "rigid.txt").write_text("\n".join(map(str, range(12))) + "\n")
+    from blendrig.io.gltf_avatar import build_avatar
+    from blendrig.io.ply import write_ply
+
+    avatar = build_avatar(d / "avatar.glb", eye_look=23.0)
+    face = blendrig.load(avatar)
+    write_ply(d / "scan_mm.ply", 1050.0 * face.neutral, face.faces)  # a bigger face, in millimetres
     return {"dir": d, "livelink.csv": ll, "take.glb": d / "take.glb", "take_cm.npz": take_cm,
             "frames.npz": d / "frames.npz", "facecap.glb": facecap_glb, "objset/": objset,
+            "avatar.glb": avatar, "scan_mm.ply": d / "scan_mm.ply",
             "rigs": {"facecap": facecap_glb, "grid": blendrig.save(grid, d / "grid.npz"),
-                     "grid.glb": blendrig.save(grid, d / "grid.glb"), "objset": objset},
+                     "grid.glb": blendrig.save(grid, d / "grid.glb"), "objset": objset,
+                     "avatar": avatar, "avatar.npz": blendrig.save(face, d / "avatar_face.npz")},
             "truth": {"frames.npz": Animation(tt, W, grid.names, cm, units="cm")}, "grid": grid}
 
 
@@ -201,6 +254,8 @@ def _argv(cell: Cell, inputs, out: Path) -> list:
         return ["retarget", src, "--to", rig, "-o", out]
     if c == "convert":
         return ["convert", src, out]
+    if c == "transfer":
+        return ["transfer", "--source", rig, "--target-neutral", src, "-o", out]
     if c == "solve":
         return ["solve", rig, src, "-o", out, "--rigid", "--rigid-vertices", Path(rig) / "rigid.txt"]
     if c.startswith("batch "):
@@ -229,7 +284,14 @@ def _noted(err: str, *words) -> str | None:
     return lines[0] if lines else None
 
 
+USD = (".usd", ".usda", ".usdc", ".usdz")
+
+
 def _take_of(path: Path):
+    if path.suffix.lower() in USD:  # the SkelAnimation's weights and blendrig:channel:* attributes
+        from blendrig.io.usd import read_usd_animation
+
+        return read_usd_animation(path)
     if path.suffix.lower() in (".csv", ".npz", ".glb", ".gltf"):
         from blendrig.io.npz import load_npz, npz_kind
 
@@ -271,7 +333,10 @@ def _check_take_part(part, cell, src, out_path, take, err) -> str:
             assert take.T == src.T and take.K == (rig.K if rig is not None else src.K)
             return "kept (the rig's curves)"
         m = map_names(src.names, take.names)
-        assert not m.unmatched_source, m.unmatched_source
+        if m.unmatched_source:  # curves the rig has no target for: named in one line
+            line = [ln for ln in err.splitlines() if "match no target" in ln]
+            one = len(line) == 1 or cell.command.startswith("batch ")  # batch: its line and the record's
+            assert line and one and all(n in line[-1] for n in m.unmatched_source[:3]), (m.unmatched_source, err)
         want = np.clip(np.asarray(m.apply(src.weights)), 0, 1)
         mine = np.clip(take.select(m.target).sample(src.times), 0, 1)
         tol = 0.011 if cell.command in ("simplify",) else 2e-3
@@ -308,6 +373,8 @@ def _check_take_part(part, cell, src, out_path, take, err) -> str:
         line = _noted(err, "units", src.units)
         assert line, f"{cell}: the take's units {src.units} are lost silently"
         return "noted"
+    if part == "channels" and out_path.suffix.lower() in USD and src.channels:
+        _check_usd_joints(cell, src, out_path, err)
     if part == "channels":
         if not src.channels:
             return "n/a"
@@ -337,6 +404,135 @@ def _check_take_part(part, cell, src, out_path, take, err) -> str:
         assert line, f"{cell}: channels {missing} are lost silently (stderr: {err!r})"
         return "noted"
     raise AssertionError(part)
+
+
+def _check_usd_joints(cell, src, out_path, err) -> None:
+    """A take's head written onto a USD scene turns its Head joint by the take's angle (in the
+    SkelAnimation, as usd-core reads it); its eyes turn their joints or are named in one line."""
+    from pxr import Usd, UsdSkel
+
+    stage = Usd.Stage.Open(str(out_path))
+    anims = [UsdSkel.Animation(p) for p in stage.Traverse() if p.IsA(UsdSkel.Animation)]
+    moved = {str(j).rsplit("/", 1)[-1]: (a, i) for a in anims for i, j in enumerate(a.GetJointsAttr().Get() or [])}
+    if not cell.rig:  # a take alone: its channels are blendrig:channel:* attributes (checked after)
+        return
+    if cell.rig not in ("avatar",):  # a rig without a scene: the channels are attributes (noted)
+        assert _noted(err, "channel") or "blendrig:channel" in err or "holds the take's channels" in err, err
+        return
+    if {"HeadYaw", "HeadPitch", "HeadRoll"} <= set(src.channels):
+        assert "Head" in moved, sorted(moved)
+        a, i = moved["Head"]
+        rate = stage.GetTimeCodesPerSecond()
+        R = rotation_matrices(src.channels["HeadYaw"], src.channels["HeadPitch"], src.channels["HeadRoll"])
+        want = np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1))
+        got = np.array([2 * np.arccos(min(1.0, abs(a.GetRotationsAttr().Get(float(t) * rate)[i].GetReal())))
+                        for t in src.times])
+        assert np.abs(got - want).max() < 0.02, np.abs(got - want).max()  # the turn's angle, any convention
+    eyes = [g for g in ("LeftEye", "RightEye") if any(group_of(c) == g for c in src.channels)]
+    unturned = [g for g in eyes if g not in moved]
+    if unturned:
+        assert _noted(err, *unturned), f"{cell}: the eyes' motion is lost silently ({err!r})"
+
+
+def _usd_scene_facts(path: Path) -> dict:
+    """What a USD stage holds, read with usd-core: mesh prims, materials, the texture files its
+    UsdUVTexture shaders resolve to, the skeleton's joint names, skinned meshes (weights per
+    vertex summing to 1) and the time samples of its SkelAnimation."""
+    from pxr import Usd, UsdGeom, UsdShade, UsdSkel
+
+    stage = Usd.Stage.Open(str(path))
+    prims = list(stage.Traverse())
+    tex = set()
+    for p in prims:
+        if p.IsA(UsdShade.Shader) and UsdShade.Shader(p).GetIdAttr().Get() == "UsdUVTexture":
+            asset = UsdShade.Shader(p).GetInput("file").Get()
+            assert asset is not None and asset.resolvedPath, f"{path.name}: texture {asset} does not resolve"
+            tex.add(asset.resolvedPath)
+    joints, skinned, samples = [], [], 0
+    for p in prims:
+        if p.IsA(UsdSkel.Skeleton):
+            joints += [str(j).rsplit("/", 1)[-1] for j in UsdSkel.Skeleton(p).GetJointsAttr().Get()]
+        if p.IsA(UsdSkel.Animation):
+            a = UsdSkel.Animation(p)
+            samples = max(samples, len(a.GetBlendShapeWeightsAttr().GetTimeSamples()),
+                          len(a.GetRotationsAttr().GetTimeSamples()))
+        if p.IsA(UsdGeom.Mesh):
+            b = UsdSkel.BindingAPI(p)
+            ji = b.GetJointIndicesPrimvar()
+            if ji and ji.HasValue() and ji.GetElementSize() > 1:
+                w = np.asarray(b.GetJointWeightsPrimvar().Get()).reshape(-1, ji.GetElementSize())
+                assert np.allclose(w.sum(1), 1, atol=1e-5), p.GetName()
+                skinned.append(p.GetName())
+    return {"meshes": [p.GetName() for p in prims if p.IsA(UsdGeom.Mesh)],
+            "materials": [p.GetName() for p in prims if p.IsA(UsdShade.Material)],
+            "textures": sorted(tex), "joints": joints, "skinned": skinned, "samples": samples}
+
+
+def _check_avatar_part(part, cell, src: Path, out_path: Path, err) -> str:
+    """A part of the avatar's scene in a USD or glTF output, or named in one line."""
+    import warnings
+
+    from blendrig.io.gltf_info import describe_gltf
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        d_in = describe_gltf(src)
+    skin_joints = {j for sk in d_in["skins"] for j in sk["joint_names"]}
+    n_skinned = sum(bool(m["skinned"]) for m in d_in["meshes"])
+    suffix = out_path.suffix.lower()
+    kept = None
+    if suffix in USD and cell.command != "transfer":
+        f = _usd_scene_facts(out_path)
+        kept = {"meshes": len(f["meshes"]) == len(d_in["meshes"]),
+                "materials": len(f["materials"]) == len(d_in["materials"]),
+                "textures": len(f["textures"]) == len(d_in["images"]),
+                "skeleton": skin_joints <= set(f["joints"]),
+                "skin": len(f["skinned"]) == n_skinned,
+                "animations": f["samples"] >= 2}[part]
+        if part == "animations" and kept and len(d_in["animations"]) > 1:  # merged, said in one line
+            assert any("written as one take" in ln for ln in err.splitlines()), err
+            return "kept (as one take, noted)"
+    elif suffix in (".glb", ".gltf") and cell.command != "transfer":
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            d_out = describe_gltf(out_path)
+        kept = {"meshes": len(d_out["meshes"]) == len(d_in["meshes"]),
+                "materials": len(d_out["materials"]) == len(d_in["materials"]),
+                "textures": len(d_out["images"]) == len(d_in["images"]),
+                "skeleton": skin_joints <= {j for sk in d_out["skins"] for j in sk["joint_names"]},
+                "skin": sum(bool(m["skinned"]) for m in d_out["meshes"]) == n_skinned,
+                "animations": len(d_out["animations"]) >= len(d_in["animations"])}[part]
+    if kept:
+        return "kept"
+    word = {"meshes": "mesh", "materials": "material", "textures": "texture", "skeleton": "skin",
+            "skin": "skin", "animations": "animation"}[part]
+    line = _noted(err, word)
+    assert line, f"{cell}: the {part} of {src.name} are lost silently (stderr: {err!r})"
+    return "noted"
+
+
+def _check_transfer_part(part, cell, inputs, out_path, err) -> str:
+    """The new rig: the scan's mesh (its vertices, in its mm, its true size), every target of
+    the source, the units recorded (a glb holds metres and records mm)."""
+    from blendrig.io.face_size import face_across
+    from blendrig.io.ply import read_ply
+
+    scan = read_ply(inputs["scan_mm.ply"])[0]
+    src = blendrig.load(inputs["rigs"][cell.rig])
+    back = blendrig.load(out_path)
+    if part == "meshes":
+        assert back.V == len(scan)
+        np.testing.assert_allclose(back.neutral, scan, atol=1e-3)  # mm, as the scan
+        return "kept"
+    if part == "targets":
+        assert back.names == src.names and np.abs(back.deltas).max() > 0
+        # the shapes scale with the face: the source's metres become the scan's millimetres
+        ratio = np.abs(back.deltas).max() / np.abs(src.deltas).max()
+        assert 800 < ratio < 1300, ratio
+        return "kept"
+    assert back.units == "mm" and abs(face_across(back) - 1.05 * face_across(src)) < 1e-3 * face_across(src)
+    assert any("in mm" in ln for ln in err.splitlines()), err  # the scale found, and the units, said
+    return "kept (mm, recorded)"
 
 
 def _check_scene_part(part, cell, inputs, out_path, err) -> str:
@@ -369,6 +565,29 @@ def _check_scene_part(part, cell, inputs, out_path, err) -> str:
     return "noted"
 
 
+def _view_export(cell: Cell, inputs, out: Path) -> str:
+    """The viewer's download of the avatar ("rig" glb, or a "session" of two poses) written to
+    ``out``; returns the session's notes (what the page shows about what it cannot hold)."""
+    from blendrig.io.gltf import read_gltf
+    from blendrig.viewer import Session
+
+    src = Path(inputs[cell.input])
+    rig = read_gltf(src)
+    session = Session(rig, "avatar", path=src)
+    if cell.command == "view export":
+        _, data = session.write("rig", "glb")
+    else:
+        frames = [[0.0] * rig.K, [1.0] * rig.K]
+        _, data = session.write("session", "glb", frames, fps=10.0)
+    out.write_bytes(data)
+    back = blendrig.load(out)
+    assert back.names == rig.names and back.V == rig.V  # the face rig itself
+    if cell.command == "view session":  # the session's two poses are the file's take
+        take = blendrig.load_weights(out)
+        np.testing.assert_allclose(take.sample(np.array([0.0, 0.1])), [[0.0] * rig.K, [1.0] * rig.K], atol=1e-6)
+    return "\n".join(session.errors)
+
+
 @pytest.mark.parametrize("cell", MATRIX, ids=[f"{c.input}-{c.command}-{c.output}" + (f"-{c.rig}" if c.rig else "") for c in MATRIX])
 def test_every_part_is_kept_or_named(cell, inputs, capsys, request):
     d = inputs["dir"] / f"{cell.input.strip('/').replace('.', '_')}-{cell.command}"
@@ -378,20 +597,39 @@ def test_every_part_is_kept_or_named(cell, inputs, capsys, request):
         out = d / "out_folder"
     if cell.input == "video/":
         inputs = {**inputs, "video": request.getfixturevalue("video")}
+    if cell.output in USD:
+        try:
+            import pxr  # noqa: F401
+            missing = None
+        except ImportError as exc:
+            missing = exc
+        request.getfixturevalue("require")(missing is None, f"the USD cells need usd-core, the [usd] extra ({missing})")
     RIGS.clear()
     RIGS.update(inputs["rigs"])
-    code, stdout, err = _run(*_argv(cell, inputs, out), "--json")
-    assert code == 0, err
-    result = json.loads(stdout.strip().splitlines()[-1])
+    if cell.command.startswith("view "):  # the page's download, through the viewer's session
+        code, result, err = 0, {}, _view_export(cell, inputs, out)
+    else:
+        code, stdout, err = _run(*_argv(cell, inputs, out), "--json")
+        assert code == 0, err
+        result = json.loads(stdout.strip().splitlines()[-1])
     if cell.command.startswith("batch "):
         assert result["failed"] == [], result
         report = json.loads(Path(result["report_json"]).read_text())
-        lost = [w for t in report["takes"] for w in t["warnings"] if "not applied" in w or "not written" in w]
+        from blendrig.batch.jobs import LOST
+
+        lost = [w for t in report["takes"] for w in t["warnings"] if any(k in w for k in LOST)]
         if lost:  # the batch's own stderr says so in one line, the report has each take's notes
             assert len([ln for ln in err.splitlines() if "do not hold everything" in ln]) == 1, err
         err += "\n".join(w for t in report["takes"] for w in t["warnings"])
     verdicts = {}
-    if cell.parts == SCENE or cell.input == "objset/":
+    if cell.command == "transfer":
+        for part in cell.parts:
+            verdicts[part] = (_check_transfer_part(part, cell, inputs, out, err) if part in TRANSFER
+                              else _check_avatar_part(part, cell, Path(inputs["rigs"][cell.rig]), out, err))
+    elif cell.parts == AVATAR:
+        for part in cell.parts:
+            verdicts[part] = _check_avatar_part(part, cell, Path(inputs[cell.input]), out, err)
+    elif cell.parts == SCENE or cell.input == "objset/":
         for part in cell.parts:
             verdicts[part] = _check_scene_part(part, cell, inputs, out, err)
     else:
@@ -400,5 +638,5 @@ def test_every_part_is_kept_or_named(cell, inputs, capsys, request):
         for part in cell.parts:
             verdicts[part] = _check_take_part(part, cell, src, out, take, err)
     with capsys.disabled():
-        print(f"\n  {cell.input:<14}{cell.command:<13}{cell.output:<8}{cell.rig or '-':<10}"
+        print(f"\n  {cell.input:<14}{cell.command:<14}{cell.output:<8}{cell.rig or '-':<12}"
               + ", ".join(f"{p}: {v}" for p, v in verdicts.items()))

@@ -304,7 +304,7 @@ def _mode(take: Take):
 
 
 #: Words of a note that says what an output could not hold (kept in the take's record).
-LOST = ("not written", "not applied", "holds no", "dropped", "not kept")
+LOST = ("not written", "not applied", "holds no", "dropped", "not kept", "not shown", "match no target")
 
 
 def execute(command: str, argv, caught: list | None = None, func=None, max_memory: int | None = None) -> dict:

@@ -115,7 +115,8 @@ def _candidates(args, suffix: str) -> list[tuple[str, bool]]:
     shared = True if args.shared or args.times == "shared" else (False if args.times == "per-target" else None)
     interp = args.interpolation
     if interp == "auto":
-        interp = None if suffix in GLTF else ("linear" if suffix == ".csv" else "cubicspline")
+        # USD interpolates its time samples linearly: spline keys would be resampled on write
+        interp = None if suffix in GLTF else ("linear" if suffix == ".csv" or suffix in USD else "cubicspline")
     if shared is None and suffix not in GLTF:
         shared = False
     interps = ("cubicspline", "linear") if interp is None else (interp,)

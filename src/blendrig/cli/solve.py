@@ -286,10 +286,13 @@ def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=Non
         write_gltf(rig, out, animation=Animation(anim.times, anim.weights, anim.names))
         return "animated glb"
     if suffix.startswith(".usd"):
-        # the rig with its SkelAnimation (the head pose as blendrig:channel:* attributes)
-        from ..io.usd import write_usd
+        # the whole scene of a glb RIG with the take (its head node turned), else the rig with its
+        # SkelAnimation (the head pose as blendrig:channel:* attributes, said in one line)
+        from ..io.usd_scene import write_take_usd
+        from ._run import say
 
-        write_usd(rig, out, animation=anim)
+        for line in write_take_usd(out, rig, anim, source=source):
+            say(line)
         return "animated USD stage"
     from ..io import save_weights
 
