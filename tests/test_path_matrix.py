@@ -48,7 +48,7 @@ class Cell:
 #: sample rig through the fit driver, facecap through MediaPipe's scores).
 SCENE = ("meshes", "materials", "textures", "animations")
 #: the synthetic avatar's whole scene: with its skeleton and skin weights
-AVATAR = ("meshes", "materials", "textures", "skeleton", "skin", "animations")
+AVATAR = ("meshes", "materials", "textures", "skeleton", "skin", "animations", "units")
 #: a transfer's new rig: the scan's mesh, the source's targets, the scan's units
 TRANSFER = ("meshes", "targets", "units")
 #: Inputs added for the avatar and the scan: "avatar.glb" (the synthetic skinned avatar with eyes
@@ -126,8 +126,8 @@ MATRIX = [
     Cell("video/", "capture", ".usdc", "sample"),
     # a PLY scan in mm: transfer from the avatar (its scene does not go to the new character:
     # named) and from its face rig alone
-    Cell("scan_mm.ply", "transfer", ".glb", "avatar", parts=TRANSFER + AVATAR[1:]),
-    Cell("scan_mm.ply", "transfer", ".usdc", "avatar", parts=TRANSFER + AVATAR[1:]),
+    Cell("scan_mm.ply", "transfer", ".glb", "avatar", parts=TRANSFER + AVATAR[1:-1]),
+    Cell("scan_mm.ply", "transfer", ".usdc", "avatar", parts=TRANSFER + AVATAR[1:-1]),
     Cell("scan_mm.ply", "transfer", ".npz", "avatar.npz", parts=TRANSFER),
     Cell("scan_mm.ply", "transfer", ".usda", "avatar.npz", parts=TRANSFER),
     Cell("scan_mm.ply", "transfer", ".usdz", "avatar.npz", parts=TRANSFER),
@@ -481,6 +481,15 @@ def _check_avatar_part(part, cell, src: Path, out_path: Path, err) -> str:
     n_skinned = sum(bool(m["skinned"]) for m in d_in["meshes"])
     suffix = out_path.suffix.lower()
     kept = None
+    if part == "units":  # the avatar is in metres: a USD stage's metersPerUnit, a rig file's units
+        if suffix in USD:
+            from pxr import Usd, UsdGeom
+
+            assert UsdGeom.GetStageMetersPerUnit(Usd.Stage.Open(str(out_path))) == 1.0
+            return "kept (metersPerUnit 1)"
+        back = blendrig.load(out_path)
+        assert back.units == "m", back.units
+        return "kept"
     if suffix in USD and cell.command != "transfer":
         f = _usd_scene_facts(out_path)
         kept = {"meshes": len(f["meshes"]) == len(d_in["meshes"]),
