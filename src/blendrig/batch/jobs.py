@@ -330,6 +330,8 @@ def execute(command: str, argv, caught: list | None = None, func=None, max_memor
     finally:
         NOTES.reset(token)
     if caught is not None:
+        from ..io.face_size import PHRASE
+
         caught.extend(dict.fromkeys([" ".join(str(w.message).split()) for w in got]
-                                    + [n for n in notes if any(w in n for w in LOST)]))
+                                    + [n for n in notes if any(w in n for w in LOST) or PHRASE in n]))
     return to_jsonable(result or {})

@@ -20,7 +20,7 @@ from ._run import (EXIT_CLOSED_PIPE, EXIT_TERMINATED, Terminated, UserError, run
 
 __all__ = [
     "Parser", "Formatter", "UserError", "add_command", "run_command", "EXIT_CLOSED_PIPE", "emit",
-    "note", "progress",
+    "note", "progress", "face_size_note",
     "progress_bar", "Bar",
     "parse_frames", "existing_path", "output_path", "output_dir", "to_jsonable", "weights_for_rig",
     "Terminated", "EXIT_TERMINATED", "MAX_FRAME_INDICES",
@@ -141,6 +141,19 @@ def note(args: argparse.Namespace, text: str) -> None:
     if getattr(args, "quiet", False) and _run.NOTES.get() is None:
         return
     _run.say(" ".join(text.split()))
+
+
+def face_size_note(args: argparse.Namespace, rig, out, flag: str | None = None) -> None:
+    """The one warning line when the face written to ``out`` is under 1 cm or over 10 m across
+    (:func:`blendrig.io.face_size.face_size_warning`); ``flag``: how to say its units (default:
+    convert's ``--from-units`` on the rig)."""
+    from pathlib import Path
+
+    from ..io.face_size import RIG_UNITS_FLAG, face_size_warning
+
+    line = face_size_warning(rig, Path(out).name, flag or RIG_UNITS_FLAG)
+    if line:
+        note(args, line)
 
 
 def _show_bar(args: argparse.Namespace, total: int, min_total: int) -> bool:

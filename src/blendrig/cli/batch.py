@@ -113,6 +113,13 @@ def _note_lost(args, res) -> None:
         takes = json.loads(res.report_json.read_text(encoding="utf-8")).get("takes", [])
     except (OSError, ValueError, AttributeError):
         return
+    from ..io.face_size import PHRASE
+
+    odd = [(t.get("where"), w) for t in takes for w in (t.get("warnings") or []) if PHRASE in w]
+    if odd:  # a face in other units than assumed: one line for the batch, each take's in its record
+        where, first = odd[0]
+        note(args, f"warning: {len({w for w, _ in odd})} take(s) wrote a face under 1 cm or over 10 m across "
+                   f"(first, {where}: {first.removeprefix('warning: ')}); see {res.report}")
     lost = [(t.get("where"), w) for t in takes for w in (t.get("warnings") or []) if any(k in w for k in LOST)]
     if lost:
         where, first = lost[0]

@@ -57,6 +57,9 @@ def run(args: argparse.Namespace) -> dict:
         raise BlendrigError("--rank applies to --method pca only")
     c = compress(rig, args.method, tol, rank=args.rank, block=args.block)
     out = save(c.to_rig(rig), args.output)
+    from ._common import face_size_note
+
+    face_size_note(args, rig, out)
     if args.factors is not None:
         if args.factors.suffix.lower() != ".npz":
             raise BlendrigError(f"--factors must be a .npz file; got {args.factors.name}")

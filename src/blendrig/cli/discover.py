@@ -110,7 +110,12 @@ def run(args: argparse.Namespace) -> dict:
                      sparsity=args.sparsity, iterations=args.iterations, geodesic=args.geodesic,
                      progress=bar)
     seconds = time.perf_counter() - t0
-    out = save(res.to_rig(faces, units=units), args.output)
+    new = res.to_rig(faces, units=units)
+    out = save(new, args.output)
+    from ._common import face_size_note
+
+    face_size_note(args, new, out, "the frames' units (a --mesh rig file that records them, or "
+                                   "blendrig convert OUT FIXED --from-units mm|cm|m)")
     rows, report = None, None
     if args.report is not None:
         from ..discover.report import write_discover_report

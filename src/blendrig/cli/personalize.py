@@ -178,6 +178,10 @@ def run(args: argparse.Namespace) -> dict:
     # a glb template's own file, edited: its materials, textures, skins and other meshes stay
     onto = args.template.suffix.lower() in (".glb", ".gltf") and not args.rebuild
     save(session.rig, args.output, source=args.template if onto else None)
+    from ._common import face_size_note
+
+    face_size_note(args, session.rig, args.output, "the template's units (blendrig convert TEMPLATE FIXED "
+                                                   "--from-units mm|cm|m)")
     report = None
     if args.report is not None:
         from ..analysis.report import session_report

@@ -154,6 +154,9 @@ def run(args: argparse.Namespace) -> dict:
     # the bases as a rig on the whole meshes, in the order they were chosen
     bases = full.without_targets([n for n in full.names if n not in chosen]).reordered(result.names)
     out = save(bases, args.output)
+    from ._common import face_size_note
+
+    face_size_note(args, bases, out)
     report = None
     if args.report is not None and faces is None:
         note(args, "the input has no faces: the report shows the curves but no heat maps")

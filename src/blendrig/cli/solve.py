@@ -251,6 +251,10 @@ def _smooth(args, W: np.ndarray, times: np.ndarray, rig, bounded: bool) -> np.nd
                           limits=rig.limits if bounded else None)
 
 
+#: The outputs that hold the rig itself (the take baked onto it), not only its weights.
+_RIG_OUTPUTS = (".glb", ".gltf", ".usd", ".usda", ".usdc", ".usdz")
+
+
 def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=None, source=None) -> str:
     """Write the solved curves (finite rows only) by OUT's suffix, with extra ``channels``
     ((T,) arrays, e.g. the head pose) where the format holds them; returns what was written.
@@ -372,6 +376,10 @@ def run_solve(args: argparse.Namespace) -> dict:
         seen = frames if res.head_pose is None else remove_head_motion(frames, res.head_pose)
         rmse, worst = frame_errors(rig, seen, W, vertex_ids=markers)
     kind = write_weights(rig, args.output, times, W, channels, source=None if args.rebuild else args.rig)
+    if args.output.suffix.lower() in _RIG_OUTPUTS:  # the rig is written with the take: its size said
+        from ._common import face_size_note
+
+        face_size_note(args, rig, args.output)
     skipped = [int(i) for i in res.skipped]
     if skipped:
         note(args, f"note: skipped {len(skipped)} frame(s) with NaN (first: "
@@ -433,6 +441,10 @@ def run_landmarks(args: argparse.Namespace) -> dict:
         W = _smooth(args, W, times, rig, bounded)
         W[res.skipped] = np.nan
     kind = write_weights(rig, args.output, times, W, source=None if args.rebuild else args.rig)
+    if args.output.suffix.lower() in _RIG_OUTPUTS:
+        from ._common import face_size_note
+
+        face_size_note(args, rig, args.output)
     skipped = [int(i) for i in res.skipped]
     if skipped:
         note(args, f"note: skipped {len(skipped)} frame(s) with fewer than 4 visible landmarks")

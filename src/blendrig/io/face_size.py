@@ -5,10 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["face_across", "face_size_warning", "SMALLEST", "LARGEST"]
+__all__ = ["face_across", "face_size_warning", "SMALLEST", "LARGEST", "PHRASE", "RIG_UNITS_FLAG"]
 
 #: Metres: a face smaller or larger than this is in other units than assumed.
 SMALLEST, LARGEST = 0.01, 10.0
+#: The words every face-size warning holds (a batch finds its takes' warnings by them).
+PHRASE = "a face is 1 cm to 10 m across"
+#: How to say a rig file's units, for commands that have no units flag of their own.
+RIG_UNITS_FLAG = "the rig's units (blendrig convert RIG FIXED --from-units mm|cm|m)"
 
 
 def face_across(rig) -> float:
@@ -30,5 +34,5 @@ def face_size_warning(rig, where, flag: str) -> str | None:
         return None
     units = rig.units if rig.units else "unknown, written as metres"
     shown = f"{m:.3g} m" if m >= 1 else f"{m * 1000:.3g} mm"
-    return (f"warning: {where}: the face is {shown} across (units {units}); a face is 1 cm to 10 m across, so "
+    return (f"warning: {where}: the face is {shown} across (units {units}); {PHRASE}, so "
             f"its numbers are likely in other units: say them with {flag}")
