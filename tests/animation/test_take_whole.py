@@ -109,10 +109,37 @@ def test_simplify_writes_every_channel(cli, files, suffix):
         tol = 0.004 if name in HEAD or name == "LeftEyeYaw" else 0.02
         assert j["channels"][name]["tolerance"] == tol
         assert np.abs(back.sample_channels(take.times)[name] - v).max() <= tol * (1 + 1e-6), name
-    assert j["interpolation"] == ("linear" if suffix == ".csv" else "cubicspline")
+    assert j["interpolation"] == "linear" if suffix == ".csv" else j["interpolation"] in ("linear", "cubicspline")
     assert j["bytes"] == out.stat().st_size and j["dense_bytes"] > 0
     if suffix == ".npz":
         assert back.units == "cm"
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".csv", ".usdc"])
+def test_simplify_writes_the_smallest_of_its_choices(cli, livelink_csv, tmp_path, suffix, require):
+    """The default keys write no more bytes than any forced choice of keys and times (a real
+    Live Link take, 300 frames: an .npz of spline keys at per-target times was 3 times the size of
+    linear keys at shared times, and larger than the dense take)."""
+    if suffix == ".usdc":
+        try:
+            import pxr  # noqa: F401
+        except ImportError as exc:
+            require(False, f"USD needs usd-core, the [usd] extra ({exc})")
+    rows = livelink_csv.read_text().splitlines()
+    take = tmp_path / "take.csv"
+    take.write_text("\n".join([rows[0]] + rows[1500:1800]) + "\n")
+    code, stdout, err = cli("simplify", take, "-o", tmp_path / f"auto{suffix}", "--json")
+    assert code == 0, err
+    auto = _last_json(stdout)["bytes"]
+    sizes = {}
+    for interp in (("linear",) if suffix != ".npz" else ("linear", "cubicspline")):
+        for times in ("shared", "per-target"):
+            out = tmp_path / f"{interp}-{times}{suffix}"
+            code, stdout, err = cli("simplify", take, "-o", out, "--interpolation", interp, "--times", times, "--json")
+            assert code == 0, err
+            sizes[interp, times] = _last_json(stdout)["bytes"]
+    assert auto == min(sizes.values()), (auto, sizes)
+    assert auto < _last_json(stdout)["dense_bytes"]
 
 
 def test_simplify_onto_a_rebuilt_glb_names_the_channels_it_drops(cli, files):

@@ -39,9 +39,10 @@ def register(subparsers) -> None:
             glb/gltf rig is written with everything it holds and the simplified take on its
             morph meshes, the head and eye channels on the nodes they bind to, as `eval` does;
             another rig is rebuilt, without head or eye nodes), or .csv (linear keys: a CSV
-            holds no tangents). By default (--interpolation auto, --times auto) a glb/gltf
-            gets whichever of spline or linear keys, and of per-target or shared times, writes
-            the fewest bytes; an .npz gets spline keys at per-target times, a CSV linear ones.
+            holds no tangents), or USD (.usda/.usdc/.usdz: linear keys, USD's interpolation).
+            By default (--interpolation auto, --times auto) a glb/gltf or .npz gets whichever
+            of spline or linear keys, and of per-target or shared times, writes the fewest
+            bytes; a CSV or USD file linear keys at whichever times write fewer.
             The JSON gives the bytes written and those of the dense take in the same format.
             What the output cannot hold is named in one line on stderr.
         """,
@@ -116,9 +117,7 @@ def _candidates(args, suffix: str) -> list[tuple[str, bool]]:
     interp = args.interpolation
     if interp == "auto":
         # USD interpolates its time samples linearly: spline keys would be resampled on write
-        interp = None if suffix in GLTF else ("linear" if suffix == ".csv" or suffix in USD else "cubicspline")
-    if shared is None and suffix not in GLTF:
-        shared = False
+        interp = "linear" if suffix == ".csv" or suffix in USD else None
     interps = ("cubicspline", "linear") if interp is None else (interp,)
     shareds = (False, True) if shared is None else (shared,)
     return [(i, s) for i in interps for s in shareds]
