@@ -53,7 +53,7 @@ AVATAR = ("meshes", "materials", "textures", "skeleton", "skin", "animations", "
 TRANSFER = ("meshes", "targets", "units")
 #: Inputs added for the avatar and the scan: "avatar.glb" (the synthetic skinned avatar with eyes
 #: and eye-look shapes that turn them, textures, two animations), "scan_mm.ply" (the avatar's
-#: face 1.05 times larger, in millimetres, as a PLY scan). Rigs: "avatar" (that glb) and
+#: face 1.05 times larger, in millimetres, as a PLY scan), "avatar.usdc" (the avatar's USD scene). Rigs: "avatar" (that glb) and
 #: "avatar.npz" (its face rig alone). Commands: "transfer" (--source RIG --target-neutral the
 #: scan), "view export" (the page's "rig" glb download) and "view session" (its "session" glb).
 MATRIX = [
@@ -105,6 +105,8 @@ MATRIX = [
     Cell("avatar.glb", "convert", ".gltf", parts=AVATAR),
     Cell("avatar.glb", "convert", ".npz", parts=AVATAR),
     Cell("avatar.glb", "convert", "/", parts=AVATAR),
+    Cell("avatar.usdc", "convert", ".npz", parts=AVATAR),
+    Cell("avatar.usdc", "convert", ".glb", parts=AVATAR),
     Cell("avatar.glb", "view export", ".glb", parts=AVATAR),
     Cell("avatar.glb", "view session", ".glb", parts=AVATAR),
     # a take onto the avatar: its scene with the take, as glb and every USD flavour
@@ -213,11 +215,24 @@ def inputs(tmp_path_factory, livelink_csv, facecap_glb):
     write_ply(d / "scan_mm.ply", 1050.0 * face.neutral, face.faces)  # a bigger face, in millimetres
     return {"dir": d, "livelink.csv": ll, "take.glb": d / "take.glb", "take_cm.npz": take_cm,
             "frames.npz": d / "frames.npz", "facecap.glb": facecap_glb, "objset/": objset,
-            "avatar.glb": avatar, "scan_mm.ply": d / "scan_mm.ply",
+            "avatar.glb": avatar, "scan_mm.ply": d / "scan_mm.ply", "avatar.usdc": _avatar_usd(avatar),
             "rigs": {"facecap": facecap_glb, "grid": blendrig.save(grid, d / "grid.npz"),
                      "grid.glb": blendrig.save(grid, d / "grid.glb"), "objset": objset,
                      "avatar": avatar, "avatar.npz": blendrig.save(face, d / "avatar_face.npz")},
             "truth": {"frames.npz": Animation(tt, W, grid.names, cm, units="cm")}, "grid": grid}
+
+
+def _avatar_usd(avatar: Path) -> Path | None:
+    """The avatar written as a USD scene (every part of it: the convert cells check that), or
+    None without usd-core (its cells then fail, or skip outside CI)."""
+    try:
+        from blendrig.io.usd_scene import write_usd_scene
+
+        return write_usd_scene(avatar, avatar.with_suffix(".usdc")).path
+    except ImportError:
+        return None
+    except blendrig.errors.MissingDependencyError:
+        return None
 
 
 @pytest.fixture(scope="module")
@@ -606,7 +621,7 @@ def test_every_part_is_kept_or_named(cell, inputs, capsys, request):
         out = d / "out_folder"
     if cell.input == "video/":
         inputs = {**inputs, "video": request.getfixturevalue("video")}
-    if cell.output in USD:
+    if cell.output in USD or cell.input.endswith(".usdc"):
         try:
             import pxr  # noqa: F401
             missing = None
@@ -635,9 +650,9 @@ def test_every_part_is_kept_or_named(cell, inputs, capsys, request):
         for part in cell.parts:
             verdicts[part] = (_check_transfer_part(part, cell, inputs, out, err) if part in TRANSFER
                               else _check_avatar_part(part, cell, Path(inputs["rigs"][cell.rig]), out, err))
-    elif cell.parts == AVATAR:
+    elif cell.parts == AVATAR:  # (a USD avatar is the glb's scene: its parts are the glb's)
         for part in cell.parts:
-            verdicts[part] = _check_avatar_part(part, cell, Path(inputs[cell.input]), out, err)
+            verdicts[part] = _check_avatar_part(part, cell, Path(inputs["avatar.glb"]), out, err)
     elif cell.parts == SCENE or cell.input == "objset/":
         for part in cell.parts:
             verdicts[part] = _check_scene_part(part, cell, inputs, out, err)

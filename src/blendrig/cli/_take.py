@@ -107,4 +107,47 @@ def scene_drops(src: Path, rig, out: Path, why: str | None = None) -> str | None
             + ", ".join(parts) + " (write .glb/.gltf to keep the file whole)")
 
 
-__all__ = ["TAKE_OUTPUTS", "convert_take", "scene_drops"]
+def usd_scene_drops(src: Path, rig, out: Path) -> str | None:
+    """One line naming what of a USD stage ``src`` a rig written to ``out`` does not hold: its
+    meshes outside the rig, materials, textures, skinned meshes' skin weights, the take of its
+    SkelAnimation; None when nothing is lost."""
+    from ..io.usd import pxr
+
+    u = pxr()
+    from pxr import UsdShade
+
+    u.UsdShade = UsdShade
+    stage = u.Usd.Stage.Open(str(src))
+    if stage is None:
+        return None
+    prims = list(stage.Traverse())
+    kept = {p.name for p in rig.parts}
+    meshes = [p.GetName() for p in prims if p.IsA(u.UsdGeom.Mesh)]
+    outside = [m for m in meshes if m not in kept]
+    parts = []
+    if outside:
+        parts.append(f"{len(outside)} mesh(es) outside the rig ({', '.join(outside[:4])}{' ...' if len(outside) > 4 else ''})")
+    materials = sum(p.IsA(u.UsdShade.Material) for p in prims)
+    textures = sum(p.IsA(u.UsdShade.Shader) and u.UsdShade.Shader(p).GetIdAttr().Get() == "UsdUVTexture" for p in prims)
+    skinned = 0
+    for p in prims:
+        if p.IsA(u.UsdGeom.Mesh):
+            ji = u.UsdSkel.BindingAPI(p).GetJointIndicesPrimvar()
+            skinned += bool(ji and ji.HasValue())
+    frames = 0
+    for p in prims:
+        if p.IsA(u.UsdSkel.Animation):
+            a = u.UsdSkel.Animation(p)
+            frames = max(frames, len(a.GetBlendShapeWeightsAttr().GetTimeSamples()),
+                         len(a.GetRotationsAttr().GetTimeSamples()))
+    for n, label in ((materials, "material(s)"), (textures, "texture(s)"), (skinned, "skinned mesh(es)' skin weights")):
+        if n:
+            parts.append(f"{n} {label}")
+    if frames > 1:
+        parts.append(f"its animation, a take of {frames} frames (blendrig convert {src.name} take.csv writes it)")
+    if not parts:
+        return None
+    return f"note: {out.name} holds the rig's meshes and targets only: not written from {src.name}: " + ", ".join(parts)
+
+
+__all__ = ["TAKE_OUTPUTS", "convert_take", "scene_drops", "usd_scene_drops"]

@@ -151,6 +151,12 @@ def run(args: argparse.Namespace) -> dict:
             dropped = scene_drops(args.input, rig, out_path)
             if dropped:
                 note(args, dropped)
+        elif args.input.suffix.lower() in (".usd", ".usda", ".usdc", ".usdz"):
+            from ._take import usd_scene_drops
+
+            dropped = usd_scene_drops(args.input, rig, out_path)
+            if dropped:
+                note(args, dropped)
     from ..io.face_size import face_size_warning
 
     size = face_size_warning(rig, Path(out).name, "--from-units (the input's units)")
