@@ -84,18 +84,36 @@ def describe(rig) -> dict:
     }
 
 
+def file_take(path):
+    """The take a rig file holds: a glTF file's weights animation, a USD stage's SkelAnimation
+    (its blend-shape weights and channels); None when it holds none."""
+    import warnings
+
+    suffix = path.suffix.lower()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # load_rig already warned about the file's extensions
+        if suffix in (".glb", ".gltf"):
+            from ..io.gltf import read_animation_or_none
+
+            return read_animation_or_none(path)
+        if suffix in (".usd", ".usda", ".usdc", ".usdz"):
+            from ..errors import FormatError
+            from ..io.usd import read_usd_animation
+
+            try:
+                anim = read_usd_animation(path)
+            except FormatError as exc:  # no SkelAnimation with blend shapes: no take
+                if "has no blendShapes" in str(exc) or "SkelAnimation" in str(exc):
+                    return None
+                raise
+            return anim if anim.T > 1 else None
+    return None
+
+
 def describe_animation(path) -> dict | None:
     """Length and weight range of the file's "weights" animation, or None when it has none; a
     broken one raises (FormatError naming the file and field), as it does for ``eval``."""
-    import warnings
-
-    from ..io.gltf import read_animation_or_none
-
-    if path.suffix.lower() not in (".glb", ".gltf"):
-        return None
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # load_rig already warned about the file's extensions
-        anim = read_animation_or_none(path)
+    anim = file_take(path)
     if anim is None:  # a rig without a weights animation is no error for `info`
         return None
     w = anim.weights
@@ -242,12 +260,7 @@ def run(args: argparse.Namespace) -> dict:
         rig = load_rig(args.rig, args.neutral)
     result = {"rig": str(args.rig), **describe(rig), "animation": describe_animation(args.rig)}
     if result["animation"] is not None:
-        from ..io.gltf import read_animation_or_none
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            anim = read_animation_or_none(args.rig)
+        anim = file_take(args.rig)
         match = load_rig(args.match_rig) if args.match_rig is not None else None
         result["take"] = describe_take(anim, match)
     if args.rig.suffix.lower() in (".glb", ".gltf"):
