@@ -69,7 +69,7 @@ def test_simplify_npz_and_glb(cli4, files):
     j = _json(out)
     assert j["keys_after"] < j["keys_before"] == 360 and j["max_error"] <= 0.01 + 1e-9
     back = blendrig.load_weights(files / "k.npz")
-    assert back.interpolation == "cubicspline" and back.T == j["key_times"]
+    assert back.interpolation == j["interpolation"] and back.T == j["key_times"]  # the smaller of spline and linear
     code, out, err = cli4("simplify", files / "take.csv", "--rig", files / "face.npz", "--face-tolerance", "0.5%",
                           "-o", files / "k.glb", "--json")
     assert code == 0, err
