@@ -99,6 +99,8 @@ def test_batch_names_the_takes_out_of_size(cli, faces, tmp_path):
     assert code == 0, err
     lines = [ln for ln in err.splitlines() if "over 10 m across" in ln]
     assert len(lines) == 1 and lines[0].startswith("warning: 1 take(s)") and "250 m across" in lines[0], err
-    report = json.loads(open(json.loads(out.strip().splitlines()[-1])["report_json"]).read())
+    from pathlib import Path
+
+    report = json.loads(Path(json.loads(out.strip().splitlines()[-1])["report_json"]).read_text())
     by = {t["take"]: t["warnings"] for t in report["takes"]}
     assert any("250 m across" in w for w in by["a.glb"]) and not any("across" in w for w in by["b.glb"])

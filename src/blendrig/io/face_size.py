@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["face_across", "face_size_warning", "SMALLEST", "LARGEST", "PHRASE", "RIG_UNITS_FLAG"]
+__all__ = ["LARGEST", "PHRASE", "RIG_UNITS_FLAG", "SMALLEST", "face_across", "face_size_warning"]
 
 #: Metres: a face smaller or larger than this is in other units than assumed.
 SMALLEST, LARGEST = 0.01, 10.0
