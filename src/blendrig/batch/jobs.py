@@ -309,7 +309,7 @@ def _mode(take: Take):
 
 
 #: Words of a note that says what an output could not hold (kept in the take's record).
-LOST = ("not written", "not applied", "holds no", "dropped", "not kept")
+LOST = ("not written", "not applied", "holds no", "dropped", "not kept", "not shown", "match no target")
 
 
 def execute(command: str, argv, caught: list | None = None, func=None, max_memory: int | None = None) -> dict:
@@ -335,6 +335,8 @@ def execute(command: str, argv, caught: list | None = None, func=None, max_memor
     finally:
         NOTES.reset(token)
     if caught is not None:
+        from ..io.face_size import PHRASE
+
         caught.extend(dict.fromkeys([" ".join(str(w.message).split()) for w in got]
-                                    + [n for n in notes if any(w in n for w in LOST)]))
+                                    + [n for n in notes if any(w in n for w in LOST) or PHRASE in n]))
     return to_jsonable(result or {})

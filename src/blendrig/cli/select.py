@@ -197,6 +197,9 @@ def run(args: argparse.Namespace) -> dict:
     deltas = np.asarray(shapes - np.asarray(full.neutral)[None], dtype=np.asarray(bases.deltas).dtype)
     bases = bases.replace(deltas=deltas)
     out = save(bases, args.output)
+    from ._common import face_size_note
+
+    face_size_note(args, bases, out)
     report = None
     if args.report is not None and faces is None:
         note(args, "the input has no faces: the report shows the curves but no heat maps")

@@ -251,6 +251,10 @@ def _smooth(args, W: np.ndarray, times: np.ndarray, rig, bounded: bool) -> np.nd
                           limits=rig.limits if bounded else None)
 
 
+#: The outputs that hold the rig itself (the take baked onto it), not only its weights.
+_RIG_OUTPUTS = (".glb", ".gltf", ".usd", ".usda", ".usdc", ".usdz")
+
+
 def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=None, source=None,
                   frames=None) -> str:
     """Write the solved curves (finite rows only) by OUT's suffix, with extra ``channels``
@@ -288,10 +292,13 @@ def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=Non
         write_gltf(rig, out, animation=Animation(anim.times, anim.weights, anim.names))
         return "animated glb"
     if suffix.startswith(".usd"):
-        # the rig with its SkelAnimation (the head pose as blendrig:channel:* attributes)
-        from ..io.usd import write_usd
+        # the whole scene of a glb RIG with the take (its head node turned), else the rig with its
+        # SkelAnimation (the head pose as blendrig:channel:* attributes, said in one line)
+        from ..io.usd_scene import write_take_usd
+        from ._run import say
 
-        write_usd(rig, out, animation=anim)
+        for line in write_take_usd(out, rig, anim, source=source):
+            say(line)
         return "animated USD stage"
     from ..io import save_weights
 
@@ -372,6 +379,10 @@ def run_solve(args: argparse.Namespace) -> dict:
         rmse, worst = frame_errors(rig, seen, W, vertex_ids=markers)
     kind = write_weights(rig, args.output, times, W, channels, source=None if args.rebuild else args.rig,
                          frames=args.frames)
+    if args.output.suffix.lower() in _RIG_OUTPUTS:  # the rig is written with the take: its size said
+        from ._common import face_size_note
+
+        face_size_note(args, rig, args.output)
     skipped = [int(i) for i in res.skipped]
     if skipped:
         note(args, f"note: skipped {len(skipped)} frame(s) with NaN (first: "
@@ -434,6 +445,10 @@ def run_landmarks(args: argparse.Namespace) -> dict:
         W[res.skipped] = np.nan
     kind = write_weights(rig, args.output, times, W, source=None if args.rebuild else args.rig,
                          frames=args.points)
+    if args.output.suffix.lower() in _RIG_OUTPUTS:
+        from ._common import face_size_note
+
+        face_size_note(args, rig, args.output)
     skipped = [int(i) for i in res.skipped]
     if skipped:
         note(args, f"note: skipped {len(skipped)} frame(s) with fewer than 4 visible landmarks")
