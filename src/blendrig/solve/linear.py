@@ -29,11 +29,19 @@ from .result import SolveWarning
 
 __all__ = ["LinearSystem", "linear_system", "solve_unconstrained", "check_nan", "penalty"]
 
-# Bytes of frame data handled per chunk (small enough to stay in cache between the products).
-CHUNK_BYTES = 16 << 20
-# Bytes of faces rebuilt at a time to measure the fit (its scratch is fresh memory on a first
-# call, and every fresh page costs a fault).
-STATS_BYTES = 4 << 20
+# Bytes of frame data handled per chunk: each chunk is read, projected and later measured while
+# it sits in cache (small enough for a core's share of the last-level cache).
+CHUNK_BYTES = 2 << 20
+# A float32 system's products run over blocks of this many coordinates: each block's partial
+# sums are float32 (short sums, so a few units of float32 round-off), the blocks are added in
+# float64. On a real take this keeps the box QP's optimum within ~1e-10 (relative objective) of
+# the float64 one at the cost of one float32 product.
+F32_BLOCK = 64
+# ... and takes at least this many frames per chunk (one small product per block and chunk).
+F32_MIN_FRAMES = 32
+# Takes of at least this many frames run in parts, one per core, each part projected, solved and
+# measured on its own thread (numpy and BLAS release the GIL; BLAS stays on one thread each).
+PARALLEL_MIN_FRAMES = 512
 # G counts as rank-deficient when its smallest eigenvalue is below this fraction of the largest.
 RANK_RTOL = 1e-12
 # The ridge then added, as a fraction of the largest eigenvalue.
@@ -103,6 +111,15 @@ class LinearSystem:
         G = 0.5 * (G + G.T)
         # Dᵀ C b0, so the products can run on raw float64 frames
         self.h0 = np.asarray(self.offset64 @ np.asarray(self.DCt, np.float64).T, dtype=np.float64)
+        self.cv = self._cv.astype(self.dtype)
+        if self.dtype == np.float32:
+            # (nb, F32_BLOCK, n): the projection's blocks, zero-padded past 3L
+            N = 3 * self.L
+            nb = -(-N // F32_BLOCK)
+            Db = np.zeros((nb * F32_BLOCK, n), np.float32)
+            Db[:N] = self.DCt.T
+            self._Db = Db.reshape(nb, F32_BLOCK, n)
+            self.offset32 = self.offset64.astype(np.float32)
         self.ridge, self.rank_note = self._check_rank(G)
         if self.ridge:
             G = G + self.ridge * np.eye(n)
@@ -146,33 +163,57 @@ class LinearSystem:
                        f"to the normal equations (pass l2= to choose your own regularization)")
 
     # ------------------------------------------------------------------ per-frame products
-    def _chunks(self, frames):
-        """Yield (start, stop, X (t, 3L) in self.dtype, raw).
+    def _per_chunk(self) -> int:
+        per = max(1, CHUNK_BYTES // max(1, 3 * self.L * self.dtype.itemsize))
+        return max(per, F32_MIN_FRAMES) if self.dtype == np.float32 else per
 
-        float64: X is the frames themselves (a view when it can be) and ``raw`` is True — the
-        neutral is folded into the products (``Dᵀ(f − b0) = Dᵀf − Dᵀb0``, exact enough in
-        float64), so no copy of the take is made. float32: X = (f − b0) rounded once to float32,
-        which keeps small deltas on a large neutral precise.
+    def _chunks(self, frames, measure: bool = False):
+        """Yield (start, stop, X (t, 3L) in self.dtype, raw), chunk after chunk.
+
+        ``raw`` (frames of the system's dtype): X is the frames themselves (a view when it can
+        be) and the neutral is folded into the products — ``Dᵀ(f − b0) = Dᵀf − Dᵀb0`` when
+        projecting (float64 only: the float32 projection needs the small differences), the
+        faces plus the neutral in one product when measuring (``measure``) — so nothing is
+        copied. Otherwise X = f − b0 written into one scratch buffer reused by every chunk (X
+        is only valid until the next chunk): float32 frames in a float64 system are widened
+        exactly, a float32 system rounds the difference once to float32.
         """
         T = frames.shape[0]
-        per = max(1, CHUNK_BYTES // max(1, 3 * self.L * self.dtype.itemsize))
+        per = self._per_chunk()
         full = self.vertices is not None and frames.shape[1] != self.L
-        raw = self.dtype == np.float64
+        N = 3 * self.L
+        raw = frames.dtype == self.dtype and (measure or self.dtype == np.float64)
+        buf = None
+        if not raw:
+            blocked = self.dtype == np.float32 and not measure
+            width = self._Db.shape[0] * F32_BLOCK if blocked else N
+            buf = np.zeros((min(per, T), width), self.dtype)  # the padding stays zero
+            offset = self.offset32 if self.dtype == np.float32 else self.offset64
         for start in range(0, T, per):
             stop = min(T, start + per)
             block = frames[start:stop]
             if full:
                 block = block[:, self.vertices]
-            X = block.reshape(stop - start, 3 * self.L)
+            X = block.reshape(stop - start, N)
             if raw:
-                yield start, stop, np.asarray(X, dtype=np.float64), True
+                yield start, stop, X, True
             else:
-                yield start, stop, (X - self.offset64).astype(self.dtype), False
+                out = buf[:stop - start, :N]
+                np.subtract(X, offset, out=out, casting="unsafe")
+                yield start, stop, out, False
 
     def _project(self, X, raw):
-        h = np.asarray(X @ self.DCt.T, dtype=np.float64)
-        if raw:
-            h -= self.h0
+        if self.dtype == np.float32:
+            t = X.shape[0]
+            nb = self._Db.shape[0]
+            # X is a view of a buffer padded to nb * F32_BLOCK columns (zeros past 3L)
+            Xb = np.lib.stride_tricks.as_strided(
+                X, (nb, t, F32_BLOCK), (F32_BLOCK * X.itemsize, X.strides[0], X.itemsize))
+            h = np.add.reduce(np.matmul(Xb, self._Db), axis=0, dtype=np.float64)
+        else:
+            h = X @ self.DCt.T
+            if raw:
+                h -= self.h0
         # NaN/inf anywhere in a frame's observed coordinates reaches its row of h
         return h, np.isfinite(h).all(axis=1)
 
@@ -188,17 +229,25 @@ class LinearSystem:
             bad[start:stop] = ~fin
         return h, bad
 
-    def _stats(self, X, raw, Wc, rows, buf, sq):
-        """(rmse, max error, weighted squared error) of chunk rows X[rows] against faces Wc;
-        ``buf`` (≥t, 3L) and ``sq`` (≥t, L) are scratch reused across chunks (fresh pages
-        cost a fault each, so one set of them per take)."""
+    def _scratch(self, T: int):
+        """Buffers of one measuring pass: faces (t, 3L), squared distances (t, L), the faces'
+        weights with a column of ones (t, n + 1) for a product that adds the neutral."""
+        t = min(T, self._per_chunk())
+        wx = np.ones((t, len(self.terms) + 1), self.dtype)
+        return np.empty((t, 3 * self.L), self.dtype), np.empty((t, self.L), self.dtype), wx
+
+    def _stats(self, X, raw, Wc, rows, scratch):
+        """(rmse, max error, weighted squared error) (3, t) of chunk rows X[rows] against faces
+        Wc (t, n), in the chunk's scratch buffers."""
+        P, sq, wx = scratch
         t = len(rows)
         contiguous = rows[-1] - rows[0] + 1 == t
         Xr = X[rows[0]:rows[-1] + 1] if contiguous else X[rows]  # a view unless frames skip
-        P = buf[:t]
+        P = P[:t]
+        n = len(self.terms)
         if raw:  # the neutral rides along in the product: one pass less over the chunk
-            np.matmul(np.hstack([np.asarray(Wc, self.dtype), np.ones((t, 1), self.dtype)]),
-                      self._Dt_offset, out=P)
+            wx[:t, :n] = Wc
+            np.matmul(wx[:t], self._Dt_offset, out=P)
         else:
             np.matmul(np.asarray(Wc, dtype=self.dtype), self.Dt, out=P)
         np.subtract(Xr, P, out=P)
@@ -207,49 +256,63 @@ class LinearSystem:
         np.add(P[:, 0::3], P[:, 1::3], out=d2)
         d2 += P[:, 2::3]
         out = np.empty((3, t))
-        np.sqrt(d2.sum(axis=1) / self.L, out=out[0])
+        out[2] = d2.sum(axis=1) if self.cw is None else d2 @ self.cv
+        np.sqrt(out[2] / self.L if self.cw is None else d2.sum(axis=1) / self.L, out=out[0])
         np.sqrt(d2.max(axis=1), out=out[1])
-        out[2] = d2 @ self._cv
         return out
 
-    def residuals(self, frames, W: np.ndarray, skip: np.ndarray, progress=None):
+    def residuals(self, frames, W: np.ndarray, skip: np.ndarray, progress=None, done: int = 0,
+                  total: int | None = None):
         """Per frame (rmse, max vertex error, weighted squared error) of the faces ``W`` (T, n);
-        ``progress(done, T)`` after each chunk."""
+        ``progress(done + frames so far, total)`` after each chunk."""
         T = frames.shape[0]
+        total = T if total is None else total
         out = np.full((3, T), np.nan)
-        per = min(T, max(1, CHUNK_BYTES // max(1, 3 * self.L * self.dtype.itemsize)))
-        sub = min(per, max(1, STATS_BYTES // max(1, 3 * self.L * self.dtype.itemsize)))
-        buf = np.empty((sub, 3 * self.L), self.dtype)
-        sq = np.empty((sub, self.L))
-        for start, stop, X, raw in self._chunks(frames):
-            for a in range(0, stop - start, sub):
-                b = min(stop - start, a + sub)
-                rows = a + np.flatnonzero(~skip[start + a:start + b])
-                if rows.size:
-                    out[:, start + rows] = self._stats(X, raw, W[start + rows], rows, buf, sq)
+        scratch = self._scratch(T)
+        for start, stop, X, raw in self._chunks(frames, measure=True):
+            rows = np.flatnonzero(~skip[start:stop])
+            if rows.size:
+                out[:, start + rows] = self._stats(X, raw, W[start + rows], rows, scratch)
             if progress is not None:
-                progress(stop, T)
+                progress(done + stop, total)
         return out[0], out[1], out[2]
 
     def stream(self, frames, solve, on_bad, progress=None):
-        """Project every frame, solve them all at once, then measure them chunk by chunk.
+        """Project every frame, solve, then measure, chunk by chunk.
 
-        ``solve(h, frame_ids)`` maps the projections (t, n) of the finite frames to their
-        weights (t, n): one call, so a batched solver pays its per-call cost once per take;
-        ``on_bad()`` is called when a frame holds NaN/inf (it may raise); ``progress(done, T)``
-        after each chunk measured (the result does not depend on it). Returns (W (T, n) with
-        NaN rows for skipped frames, bad (T,), rmse, max error, weighted squared error).
+        A long take runs in parts (one per core, in threads; see ``PARALLEL_MIN_FRAMES``), the
+        same parts with or without ``progress``: the result never depends on it.
+        ``solve(h, frame_ids)`` maps the projections (t, n) of the finite frames of a part to
+        their weights (t, n): one call per part, so a batched solver pays its per-call cost
+        once or twice per take; ``on_bad()`` is called when a frame holds NaN/inf (it may
+        raise); ``progress(done, T)`` after each chunk measured. Returns (W (T, n) with NaN rows
+        for skipped frames, bad (T,), rmse, max error, weighted squared error).
         """
         T = frames.shape[0]
         W = np.full((T, len(self.terms)), np.nan)
-        h, bad = self.project(frames)
+        bad = np.zeros(T, bool)
+        stats = np.full((3, T), np.nan)
+
+        def part(a, b):
+            sub = frames[a:b]
+            h, bad[a:b] = self.project(sub)
+            rows = np.flatnonzero(~bad[a:b])
+            if rows.size:
+                W[a + rows] = solve(h[rows] if rows.size < b - a else h, a + rows)
+            stats[:, a:b] = self.residuals(sub, W[a:b], bad[a:b], progress, a, T)
+
+        edges = _parts(T)
+        if progress is not None or len(edges) == 2:
+            for a, b in zip(edges[:-1], edges[1:]):
+                part(a, b)
+        else:
+            jobs = [_pool().submit(part, a, b) for a, b in zip(edges[1:-1], edges[2:])]
+            part(edges[0], edges[1])  # the first part on the calling thread
+            for job in jobs:
+                job.result()
         if bad.any():
             on_bad()
-        rows = np.flatnonzero(~bad)
-        if rows.size:
-            W[rows] = solve(h[rows] if rows.size < T else h, rows)
-        rmse, worst, wsse = self.residuals(frames, W, bad, progress)
-        return W, bad, rmse, worst, wsse
+        return W, bad, stats[0], stats[1], stats[2]
 
     def inverse(self, l2: float) -> np.ndarray:
         """Cached ``(G + l2 I)⁻¹`` (symmetric, read-only)."""
@@ -302,3 +365,25 @@ def penalty(w, l2, target, l1) -> np.ndarray:
     if l1:
         out += l1 * np.sum(np.abs(w), axis=1)
     return out
+
+
+_POOL: list = []
+
+
+def _pool():
+    """The worker threads of :meth:`LinearSystem.stream` (made once, on first use)."""
+    if not _POOL:
+        from concurrent.futures import ThreadPoolExecutor
+
+        from ..threads import cores
+
+        _POOL.append(ThreadPoolExecutor(max(1, cores() - 1), thread_name_prefix="blendrig-solve"))
+    return _POOL[0]
+
+
+def _parts(T: int) -> list[int]:
+    """Edges of the parts a take of T frames runs in: one per core for a long take."""
+    from ..threads import cores
+
+    n = min(cores(), max(1, 2 * T // PARALLEL_MIN_FRAMES)) if T >= PARALLEL_MIN_FRAMES else 1
+    return [T * i // n for i in range(n + 1)]

@@ -110,7 +110,7 @@ def solve_weights(
     confidences=None,
     rigid=False,
     nan: str = "skip",
-    dtype=np.float64,
+    dtype=None,
     max_iter: int | None = None,
     progress=None,
     vertices=None,
@@ -158,8 +158,12 @@ def solve_weights(
     nan : "skip" or "error"
         What to do with frames holding NaN or inf in an observed vertex: skip them (NaN rows,
         listed in ``result.skipped``) or raise.
-    dtype : float64 or float32
+    dtype : float64, float32 or None
         Precision of the per-frame products over vertices (solves are always float64).
+        None (default): the frames' own — float32 frames get float32 products, each a sum of
+        float32 blocks of 64 coordinates added in float64 (the optimum's objective agrees with
+        the float64 solve's to about 1e-10 relative on a real take; ``rmse``, ``max_error``
+        and ``objective`` are measured in float32, to about 1e-7), other frames float64.
     max_iter : int, optional
         Iteration cap of the iterative solvers.
     progress : callable, optional
@@ -187,6 +191,8 @@ def solve_weights(
     if not isinstance(rig, Rig):
         raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
     check_choice(nan, "nan", NAN_MODES)
+    if dtype is None:
+        dtype = np.float32 if getattr(frames, "dtype", None) == np.float32 else np.float64
     dtype = np.dtype(dtype)
     if dtype not in (np.float32, np.float64):
         raise BlendrigError(f"dtype must be float32 or float64; got {dtype}")
@@ -319,7 +325,8 @@ def _frames_per_chunk(L: int, dtype) -> int:
     time, so the chunks reported to ``progress`` are the very chunks the stream solves)."""
     from . import linear
 
-    return max(1, linear.CHUNK_BYTES // max(1, 3 * L * np.dtype(dtype).itemsize))
+    per = max(1, linear.CHUNK_BYTES // max(1, 3 * L * np.dtype(dtype).itemsize))
+    return max(per, linear.F32_MIN_FRAMES) if np.dtype(dtype) == np.float32 else per
 
 
 def _in_chunks(run, frames, target, per, progress, nan, verts):
