@@ -105,14 +105,85 @@ def _theta(rig: Rig, offset) -> np.ndarray:
 
 def _project_weights(frames, offset, E: np.ndarray) -> np.ndarray:
     """``Eᵀ X`` (n, 3V) for frame weights E (T, n), chunk by chunk."""
+    return _residual_pass(frames, offset, None, None, None, E)[1]
+
+
+# Frames per chunk of the passes over the capture (float64 scratch of 128 frames x 3,660
+# coordinates: 3.7 MB, a core's share of the cache).
+PASS_FRAMES = 128
+
+
+def _parts(T: int) -> list:
+    """The capture split into one contiguous part per worker thread (``lsq.parallel_map``)."""
+    n = max(1, min(lsq._workers(), T // PASS_FRAMES)) if T else 1
+    edges = [T * i // n for i in range(n + 1)]
+    return [(a, b) for a, b in zip(edges[:-1], edges[1:]) if b > a]
+
+
+def _residual_pass(frames, offset, tmp, base, k, extra_of):
+    """One pass over the capture for a step's eqs. 8–9 and its refit's right-hand side.
+
+    Per chunk of ``X = F − n0`` (float64, one scratch buffer per thread): the temporary
+    weights ``tw = (X·tmp − base) / |tmp|²`` (``base`` (T,) the current fit's part; exactly 1
+    at frame ``k``), then ``Σ_j e_j X_j`` over the chunk's rows ``e = extra_of(tw_chunk, s, e)``,
+    so the projection and the sums share one read of the frames. With ``tmp`` None,
+    ``extra_of`` is the (T, n) array of rows itself. The parts run on one thread per core (BLAS
+    on one thread each) and are added in a fixed order. Returns (tw (T,) or None, XtE (n, 3V))."""
     T, V = frames.shape[0], frames.shape[1]
-    out = np.zeros((E.shape[1], 3 * V))
     off = np.asarray(offset, np.float64).reshape(-1)
     flat = frames.reshape(T, -1)
-    for sl in lsq.chunks(T, V):
-        Ec = E[sl]
-        if np.any(Ec):
-            out += Ec.T @ np.subtract(flat[sl], off, dtype=np.float64)
+    tw = None if tmp is None else np.empty(T)
+    nrm = None if tmp is None else float(tmp @ tmp)
+
+    def run(part):
+        a, b = part
+        buf = np.empty((min(PASS_FRAMES, b - a), 3 * V))
+        acc = None
+        for s in range(a, b, PASS_FRAMES):
+            e = min(b, s + PASS_FRAMES)
+            X = buf[:e - s]
+            np.subtract(flat[s:e], off, out=X, casting="unsafe")
+            if tmp is None:
+                Ec = extra_of[s:e]
+            else:
+                tw[s:e] = (X @ tmp - base[s:e]) / nrm
+                if s <= k < e:
+                    tw[k] = 1.0
+                Ec = extra_of(tw[s:e], s, e)
+            if acc is None:
+                acc = np.zeros((Ec.shape[1], 3 * V))
+            if np.any(Ec):
+                acc += Ec.T @ X
+        return acc
+
+    with one_blas_thread():
+        results = lsq.parallel_map(run, _parts(T))
+    out = results[0]
+    for more in results[1:]:
+        out = out + more
+    return tw, out
+
+
+def _project_all(frames, offset, basis) -> np.ndarray:
+    """``(F_j − n0) · basis_i`` (T, n) in float64, in parts on one thread per core (what
+    ``lsq.project(..., dtype=np.float64)`` returns, with one scratch buffer per thread)."""
+    T, V = frames.shape[0], frames.shape[1]
+    off = np.asarray(offset, np.float64).reshape(-1)
+    flat = frames.reshape(T, -1)
+    Bt = np.ascontiguousarray(np.asarray(basis, np.float64).T)
+    out = np.empty((T, Bt.shape[1]))
+
+    def run(part):
+        a, b = part
+        buf = np.empty((min(PASS_FRAMES, b - a), 3 * V))
+        for s in range(a, b, PASS_FRAMES):
+            e = min(b, s + PASS_FRAMES)
+            X = buf[:e - s]
+            np.subtract(flat[s:e], off, out=X, casting="unsafe")
+            np.matmul(X, Bt, out=out[s:e])
+
+    with one_blas_thread():
+        lsq.parallel_map(run, _parts(T))
     return out
 
 
@@ -162,12 +233,23 @@ def _bounded_weights(P: np.ndarray, theta: np.ndarray, lo: np.ndarray, hi: np.nd
     g = P[:, 1:] - D @ theta[0]
     good = np.isfinite(g).all(axis=1)
     W = np.full(g.shape, np.nan)
-    if good.any():
-        W[good] = solve_box_qp(G, np.ascontiguousarray(g[good]), lo, hi)[0]
+    rows = np.flatnonzero(good)
+    if rows.size:
+        # the frames are independent: one part per core (the same optimum per frame)
+        def run(part):
+            sel = rows[part[0]:part[1]]
+            W[sel] = solve_box_qp(G, np.ascontiguousarray(g[sel]), lo, hi)[0]
+
+        lsq.parallel_map(run, _parts(rows.size) if rows.size >= 2 * PASS_FRAMES else [(0, rows.size)])
     return W
 
 
-def augment(
+def augment(*args, **kwargs) -> "Augmentation":
+    with one_blas_thread():  # small products throughout; the passes share out their own threads
+        return _augment(*args, **kwargs)
+
+
+def _augment(
     rig: Rig,
     frames,
     weights,
@@ -285,16 +367,17 @@ def augment(
         if nrm <= 0:
             stopped = "none"
             break
-        # eq. 9: each frame's residual projected on tmpB: (X_j − a_j Θ)·tmpB / |tmpB|²
-        tw = (lsq.project(frames, offset, tmp[None])[:, 0] - A @ (theta @ tmp)) / nrm
-        tw[k] = 1.0
+        # eq. 9: each frame's residual projected on tmpB: (X_j − a_j Θ)·tmpB / |tmpB|²;
         # refit by LR with one more column. The device's targets keep the device's
         # coefficients as their column (so the rig keeps their meaning for retargeting);
-        # the added targets bring the weights solved for them.
+        # the added targets bring the weights solved for them. One pass over the capture
+        # gives both the new column and its sums with the frames.
+        def extra_of(t, s, e, W_aug=W_aug):
+            return np.hstack([W_aug[s:e], t[:, None]]) * usable[s:e, None]
+
+        tw, XtE = _residual_pass(frames, offset, tmp, A @ (theta @ tmp), k, extra_of)
         A1 = np.hstack([lsq.design(W_dev), W_aug, tw[:, None]])
-        extra = np.hstack([W_aug, tw[:, None]]) * usable[:, None]
         Au = A1[usable]
-        XtE = _project_weights(frames, offset, extra)
         normal = lsq.Normal(Au.T @ Au, np.vstack([dev.AtX, XtE]), dev.sq_cols, dev.count)
         prior = np.vstack([theta, tmp[None]])
         with one_blas_thread():
@@ -304,7 +387,7 @@ def augment(
         # bounded re-solve below needs the rest, and the frames' MSE follows from it too.
         d_new = theta1[-1]
         dn = float(d_new @ d_new)
-        P = lsq.project(frames, offset, theta1, dtype=np.float64)
+        P = _project_all(frames, offset, theta1)
         w_new = (P[:, -1] - A1[:, :-1] @ (theta1[:-1] @ d_new)) / max(dn, 1e-300)
         if reparameterize:
             w_new, products, coef = _reparameterize(theta1, w_new, W_dev, usable)
@@ -364,3 +447,7 @@ def augment(
                                 pairs=chosen or None, score=np.flatnonzero(held), min_r2=min_r2)
         rig = drivers.rig
     return Augmentation(rig, W, steps, mse0, mse, float(reduction), stopped, drivers)
+
+
+augment.__doc__ = _augment.__doc__
+augment.__wrapped__ = _augment  # help() and inspect.signature show the parameters
