@@ -5,7 +5,9 @@ Sizes: the paper's session (4,500 frames x 1,220 vertices x 52 targets; LR 575 s
 5,000 epochs on a GPU) and the ICT face region (4,030 frames x 9,409 vertices x 57 targets,
 float32 capture). Synthetic planted sessions of those sizes (the algorithm's cost depends only
 on the sizes). Goals on two CPU cores: LR < 0.1 s / < 1 s, one augmentation step < 0.5 s / < 3 s,
-peak memory growth < 2 GB beyond the loaded capture at 9.4k vertices.
+peak memory growth < 2 GB beyond the loaded capture at 9.4k vertices. The augmentation step is
+timed in ``AUG_RUNS`` (9) calls per size and judged by its slowest (issue 32: under the goal in
+every run); min / median / max are printed.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from blendrig import Rig  # noqa: E402
 from blendrig.personalize import augment, fit_lr  # noqa: E402
 
 PAPER_LR_S, PAPER_AE_S, PAPER_EPOCHS = 575.2768, 888.3696, 5000
+AUG_RUNS = 9
 
 
 def session(T, V, K, seed=0):
@@ -59,8 +62,10 @@ def measure(label, T, V, K, runs):
     steps = []
     row["augment_call_s"] = median_time(
         lambda: steps.append(augment(rig, F, W, max_targets=1, target_fraction=1.0, min_gain=0.0, mse=mse).steps[0].seconds),
-        runs=max(1, runs // 2), warmup=0)["median"]
+        runs=AUG_RUNS, warmup=0)["median"]
     row["augment_step_s"] = float(np.median(steps))
+    row["augment_step_min_s"], row["augment_step_max_s"] = float(np.min(steps)), float(np.max(steps))
+    row["augment_step_runs_s"] = steps
     row["augment_step_pinv_s"] = median_time(
         lambda: augment(rig, F, W, max_targets=1, target_fraction=1.0, min_gain=0.0, resolve="pinv"),
         runs=max(1, runs // 2), warmup=0)["median"]
@@ -116,7 +121,8 @@ def main() -> None:
     rows = [paper, ict]
     sec_epoch = ae_epoch(*data)
     print_table(rows, [("size", "size", "s"), ("lr_fixed_s", "LR fixed ridge s", ".3f"),
-                       ("lr_auto_s", "LR auto ridge s", ".3f"), ("lr_auto_min_s", "(min)", ".3f"), ("augment_step_s", "aug step s", ".3f"), ("augment_call_s", "augment() s", ".3f"),
+                       ("lr_auto_s", "LR auto ridge s", ".3f"), ("lr_auto_min_s", "(min)", ".3f"), ("augment_step_min_s", "aug step min s", ".3f"), ("augment_step_s", "median", ".3f"),
+                       ("augment_step_max_s", f"max (of {AUG_RUNS})", ".3f"), ("augment_call_s", "augment() s", ".3f"),
                        ("augment_step_pinv_s", "aug step (pinv) s", ".3f"),
                        ("capture_mb", "capture MB", ".0f"), ("peak_growth_mb", "peak growth MB", ".0f")],
                 title="personalization (median wall seconds)")
@@ -129,7 +135,8 @@ def main() -> None:
         print(f"autoencoder: {sec_epoch:.3f} s/epoch at 4500x1220 (paper: {PAPER_AE_S / PAPER_EPOCHS:.3f} s/epoch on a GPU)")
     goals = {"lr_paper_s": 0.1, "lr_ict_s": 1.0, "augment_paper_s": 0.5, "augment_ict_s": 3.0, "peak_growth_gb": 2.0}
     measured = {"lr_paper_s": paper["lr_auto_s"], "lr_ict_s": ict["lr_auto_s"],
-                "augment_paper_s": paper["augment_step_s"], "augment_ict_s": ict["augment_step_s"],
+                # every run under the goal: the slowest of AUG_RUNS
+                "augment_paper_s": paper["augment_step_max_s"], "augment_ict_s": ict["augment_step_max_s"],
                 "peak_growth_gb": max(paper["peak_growth_mb"], ict["peak_growth_mb"]) / 1024}
     met = {k: bool(measured[k] < goals[k]) for k in goals}
     print("goals: " + "; ".join(f"{k} {measured[k]:.3g} < {goals[k]:g} ({'met' if met[k] else 'NOT met'}, "

@@ -31,11 +31,23 @@ library picks its own BLAS threads):
 * agreement: on the subset, our objective against scipy's (ours is never worse beyond
   round-off).
 
+* the limit (issue 32): the product no solve can avoid, ``(F − n₀) Bᵀ`` (frames × targets)
+  formed by numpy in the frames' own dtype, and one read of the frames (``np.sum``), timed in
+  the steady-state process on the very arrays it solves, round by round beside each solve.
+  The product is timed twice, with numpy's own BLAS threads (the default environment) and on
+  one BLAS thread (threadpoolctl, in-process); the limit is the faster of the two medians, so
+  the ratio is never flattered by a badly threaded product. Printed: our time over it, steady
+  and first call (with and without numpy's own import).
+
 Goals: first call >= 100x bvls, steady state >= 250x, and import + first call at most 0.25 s
-beyond the steady state.
+beyond the steady state; steady state within 2x of the limit, first call (import blendrig +
+first solve) within 3x.
+
+The ARKit-size case poses the take as float32 frames (``--arkit-dtype float64`` for float64).
 
 Usage: ``python benchmarks/bench_solve.py [--frames 3809] [--scipy-frames 120] [--rounds 5]
-[--first-runs 5] [--ict]``; prints the figures and writes bench-results/solve.json.
+[--first-runs 5] [--arkit-dtype float32] [--ict]``; prints the figures and writes
+bench-results/solve.json.
 """
 
 from __future__ import annotations
@@ -56,6 +68,8 @@ import _common as C  # noqa: E402
 GOAL_FIRST = 100.0
 GOAL_STEADY = 250.0
 GOAL_OVERHEAD_S = 0.25
+GOAL_LIMIT_STEADY = 2.0
+GOAL_LIMIT_FIRST = 3.0
 THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
 LIVELINK = C.SHARED / "livelinkface" / "alex_rom_3.csv"
@@ -134,10 +148,25 @@ print(json.dumps({"numpy_import_s": t_numpy, "import_s": t_import, "import_cpu_s
                   "first_solve_s": t_first, "first_solve_cpu_s": c_first, "loaded": loaded}), flush=True)
 if sys.argv[2] == "serve":
     np.save(sys.argv[3], res.weights)
+    from threadpoolctl import threadpool_limits
+    # the limit: (F - n0) B^T in the frames' dtype by numpy, and one read of the frames
+    F = frames.reshape(len(frames), -1)
+    n0 = rig.neutral.reshape(-1).astype(frames.dtype)
+    Bt = np.ascontiguousarray(rig.deltas.reshape(rig.K, -1).T.astype(frames.dtype))
+    def timed(fn):
+        t = time.perf_counter(); fn(); return time.perf_counter() - t
+    def product():
+        return (F - n0) @ Bt
+    product(); F.sum()
     for line in sys.stdin:
+        out = {"product_s": timed(product)}
+        with threadpool_limits(1, "blas"):
+            out["product_one_thread_s"] = timed(product)
         t = time.perf_counter(); c = time.process_time()
         solve_weights(rig, frames)
-        print(json.dumps({"s": time.perf_counter() - t, "cpu_s": time.process_time() - c}), flush=True)
+        out.update(s=time.perf_counter() - t, cpu_s=time.process_time() - c)
+        out["read_s"] = timed(F.sum)
+        print(json.dumps(out), flush=True)
 '''
 
 BVLS = r'''
@@ -214,6 +243,7 @@ def bench_case(label: str, rig, T: int, scipy_frames: int, noise: float, frames_
         for proc in bvls.values():
             _ask(proc)
         steady, steady_cpu = [], []
+        limit = {"product_s": [], "product_one_thread_s": [], "read_s": []}
         per = {mode: ([], []) for mode in bvls}
         for r in range(rounds):
             if r < first_runs - 1:  # more fresh-process first calls, interleaved with the rest
@@ -221,6 +251,8 @@ def bench_case(label: str, rig, T: int, scipy_frames: int, noise: float, frames_
             reply = _ask(server, "solve")
             steady.append(reply["s"])
             steady_cpu.append(reply["cpu_s"])
+            for key in limit:
+                limit[key].append(reply[key])
             for mode, proc in bvls.items():
                 reply = _ask(proc, json.dumps(shares[r]))
                 per[mode][0].append(reply["per_frame_s"])
@@ -250,6 +282,10 @@ def bench_case(label: str, rig, T: int, scipy_frames: int, noise: float, frames_
     their_obj = np.array([np.sum((D @ x - b) ** 2) for x, b in zip(theirs_w, bs)])
     rel = (ours_obj - their_obj) / their_obj
     bvls_s = float(np.median(bvls_total))
+    lim = {k: np.array(v) for k, v in limit.items()}
+    product_s = min(float(np.median(lim["product_s"])), float(np.median(lim["product_one_thread_s"])))
+    limit_s = max(product_s, float(np.median(lim["read_s"])))
+    first_no_numpy = first - numpy_import
     return {
         "rig": label, "V": rig.V, "K": rig.K, "T": T, "frames_dtype": str(frames.dtype),
         "weights_source": source, "noise": noise, "rounds": rounds,
@@ -275,6 +311,13 @@ def bench_case(label: str, rig, T: int, scipy_frames: int, noise: float, frames_
         "ratio_steady": float(np.median(bvls_total / steady)),
         "ratio_steady_by_round": bvls_total / steady,
         "ratio_steady_cpu_time": float(np.median(per_frame_cpu * T / steady_cpu)),
+        "limit_s": limit_s, "limit_product_s": float(np.median(lim["product_s"])),
+        "limit_product_one_thread_s": float(np.median(lim["product_one_thread_s"])),
+        "limit_read_s": float(np.median(lim["read_s"])), "limit_runs": lim,
+        "limit_ratio_steady": float(np.median(steady)) / limit_s,
+        "limit_ratio_steady_by_round": steady / np.minimum(lim["product_s"], lim["product_one_thread_s"]),
+        "limit_ratio_first_call": float(np.median(first)) / limit_s,
+        "limit_ratio_first_call_without_numpy_import": float(np.median(first_no_numpy)) / limit_s,
         "objective_rel_diff_max": float(np.max(np.abs(rel))),
         "objective_rel_diff_ours_minus_scipy_max": float(rel.max()),
     }
@@ -287,6 +330,8 @@ def main(argv=None) -> int:
     ap.add_argument("--ict-scipy-frames", type=int, default=20, help="bvls is slow on 26,719 vertices")
     ap.add_argument("--rounds", type=int, default=5, help="alternating timing rounds")
     ap.add_argument("--first-runs", type=int, default=5, help="fresh processes timing the first call")
+    ap.add_argument("--arkit-dtype", choices=("float32", "float64"), default="float32",
+                    help="dtype of the ARKit-size case's frames")
     ap.add_argument("--ict", action="store_true", help="also the ICT-FaceKit rig (1.2 GB of frames)")
     args = ap.parse_args(argv)
 
@@ -294,7 +339,7 @@ def main(argv=None) -> int:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         rows.append(bench_case("arkit-size synthetic", arkit_sized_rig(), args.frames,
-                               args.scipy_frames, 2e-4, np.float64, args.rounds, args.first_runs,
+                               args.scipy_frames, 2e-4, np.dtype(args.arkit_dtype), args.rounds, args.first_runs,
                                env, Path(tmp)))
         if args.ict:
             if ICT.exists():
@@ -314,12 +359,16 @@ def main(argv=None) -> int:
         ("scipy_total_extrapolated_s", "bvls s (faster, extrap.)", ".1f"),
         ("ratio_first_call", "ratio first", ".0f"), ("ratio_steady", "ratio steady", ".0f"),
         ("ratio_steady_cpu_time", "ratio steady (CPU)", ".0f"), ("objective_rel_diff_max", "max rel obj diff", ".1e"),
+        ("limit_s", "limit s", ".3f"), ("limit_ratio_steady", "steady/limit", ".2f"),
+        ("limit_ratio_first_call", "first/limit", ".2f"),
     ], title="\nbounded solve (fresh processes, default environment) vs scipy lsq_linear(method='bvls') per frame")
     goals = {}
     for r in rows:
         met = {"first_call": r["ratio_first_call"] >= GOAL_FIRST,
                "steady": r["ratio_steady"] >= GOAL_STEADY,
-               "overhead": r["first_call_overhead_s"] <= GOAL_OVERHEAD_S}
+               "overhead": r["first_call_overhead_s"] <= GOAL_OVERHEAD_S,
+               "limit_steady": r["limit_ratio_steady"] <= GOAL_LIMIT_STEADY,
+               "limit_first_call": r["limit_ratio_first_call"] <= GOAL_LIMIT_FIRST}
         goals[r["rig"]] = met
         say = lambda ok: "meets" if ok else "misses"  # noqa: E731
         print(f"{r['rig']}: first call (import + first solve) {r['ours_first_call_s']:.3f} s = "
@@ -330,9 +379,21 @@ def main(argv=None) -> int:
               f"{GOAL_OVERHEAD_S} s; {r['numpy_import_s']:.3f} s of it importing numpy); first call "
               f"loaded {', '.join(r['modules_loaded_by_first_call']) or 'none'} of numba/scipy/threadpoolctl; "
               f"objectives agree to {r['objective_rel_diff_max']:.1e}")
+        print(f"{r['rig']}: the limit, (F - n0) B^T in {r['frames_dtype']} by numpy "
+              f"{r['limit_product_s'] * 1e3:.1f} ms with its own threads, "
+              f"{r['limit_product_one_thread_s'] * 1e3:.1f} ms on one; one read of the frames "
+              f"{r['limit_read_s'] * 1e3:.1f} ms; limit {r['limit_s'] * 1e3:.1f} ms. Steady "
+              f"{r['ours_steady_s'] * 1e3:.1f} ms = {r['limit_ratio_steady']:.2f}x the limit "
+              f"({say(met['limit_steady'])} {GOAL_LIMIT_STEADY:g}x); first call "
+              f"{r['limit_ratio_first_call']:.2f}x ({say(met['limit_first_call'])} {GOAL_LIMIT_FIRST:g}x), "
+              f"{r['limit_ratio_first_call_without_numpy_import']:.2f}x without importing numpy")
     path = C.write_json("solve", {
         "benchmark": "solve", "goals": {"ratio_first_call": GOAL_FIRST, "ratio_steady": GOAL_STEADY,
-                                        "first_call_overhead_s": GOAL_OVERHEAD_S},
+                                        "first_call_overhead_s": GOAL_OVERHEAD_S,
+                                        "limit_ratio_steady": GOAL_LIMIT_STEADY,
+                                        "limit_ratio_first_call": GOAL_LIMIT_FIRST},
+        "limit": "(F - n0) B^T by numpy in the frames' dtype (the faster of its own BLAS threads "
+                 "and one), or one read of the frames if slower; same process, same arrays",
         "goals_met": goals, "machine": machine,
         "scipy_timing": "lsq_linear(method='bvls') per frame on an evenly spaced subset, extrapolated linearly",
         "load_average_end": os.getloadavg(), "rows": rows,
