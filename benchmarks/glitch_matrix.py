@@ -1,6 +1,6 @@
 #!/usr/bin/env python
 """Issue 10's glitch matrix, case by case: 2 templates x 3 glitch kinds x 4 placements x 3
-held-out fractions (72 cases; ``--covering`` runs the 18 that CI's test runs).
+held-out fractions (72 cases; ``--covering`` runs the 15 that CI's test runs).
 
 Per case: glitches planted and kept, the share of the real frames showing the missing shape that
 were excluded, the first added target's |cos| with the planted shape, the LR RMSE against a run
@@ -23,7 +23,7 @@ from blendrig.experiments.glitches import all_cases, covering_cases, run_case  #
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--covering", action="store_true", help="only the 18 cases CI runs")
+    ap.add_argument("--covering", action="store_true", help="only the 15 cases CI runs")
     args = ap.parse_args(argv)
     rows = []
     cases = covering_cases() if args.covering else all_cases()

@@ -21,7 +21,7 @@ import pytest
 
 from blendrig.experiments.glitches import all_cases, covering_cases, run_case
 
-# CI runs the covering quarter of the matrix (see covering_cases); the full 72 cases run
+# CI runs 15 covering cases of the matrix (see covering_cases); the full 72 cases run
 # with BLENDRIG_FULL_MATRIX=1 or as `python benchmarks/glitch_matrix.py` (which writes the table)
 CASES = all_cases() if os.environ.get("BLENDRIG_FULL_MATRIX") == "1" else covering_cases()
 

@@ -227,16 +227,16 @@ def all_cases() -> list[tuple[str, str, str, float]]:
 
 
 def covering_cases() -> list[tuple[str, str, str, float]]:
-    """18 of the 72 cases, what CI runs. On the ARKit-sized face (seconds a case) every pair of
+    """15 of the 72 cases, what CI runs. On the ARKit-sized face (seconds a case) every pair of
     kind, placement and held-out fraction meets: every (kind, placement) once, the held-out
     fraction turning so that each kind and each placement sees all three (12 cases). On the
-    ICT face (the costly template) every kind, placement and held-out fraction at least once,
-    each kind with two held-out fractions (6 cases); the logic under test does not depend on
-    the template, its size and shape do."""
+    ICT face (the costly template, ~20 s a case) every kind and every held-out fraction once,
+    on three placements (3 cases); the logic under test does not depend on the template, its
+    size and shape do. The rest runs in ``benchmarks/glitch_matrix.py``."""
     out = []
     for i, k in enumerate(KINDS):
         for j, pl in enumerate(PLACEMENTS):
             out.append(("arkit", k, pl, HELDOUT[(i + j) % len(HELDOUT)]))
-    for n in range(6):
-        out.append(("ict", KINDS[n % 3], PLACEMENTS[n % 4], HELDOUT[(n + n // 3) % 3]))
+    for n in range(3):
+        out.append(("ict", KINDS[n], PLACEMENTS[n], HELDOUT[n]))
     return out
