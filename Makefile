@@ -65,8 +65,12 @@ xvfb:
 demo: $(STAMP)
 	$(VENV)/bin/blendrig demo
 
+# On both cores (pytest-xdist, from the [dev] extra): a file's tests stay on one worker, so its
+# module fixtures (a trained tracker, the browser) are built once; the 20 slowest tests close
+# the log. Bytecode is written (a sandbox's PYTHONDONTWRITEBYTECODE would have every worker and
+# every CLI subprocess compile blendrig from source again).
 test: $(STAMP) $(NODE_STAMP) $(VIEWER_STAMP) blender chromium xvfb
-	$(PY) -m pytest -q
+	env -u PYTHONDONTWRITEBYTECODE $(PY) -m pytest -q -n 2 --dist loadfile --durations=20
 
 # Leaves out the slow tests (marked `slow`; CI runs everything through `make test`).
 test-fast: $(STAMP)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import select
 import shutil
 import subprocess
 import time
@@ -26,14 +27,25 @@ from .test_real_faces import cli, data  # noqa: F401  (py-feat's videos, a fixtu
 def display(require):
     require(shutil.which("Xvfb") is not None, "Xvfb is not installed (`make test` installs xvfb with apt-get)")
     require(importlib.util.find_spec("tkinter") is not None, "this Python has no tkinter (Tk)")
-    for n in range(90, 110):
-        if not os.path.exists(f"/tmp/.X{n}-lock"):
-            break
-    proc = subprocess.Popen(["Xvfb", f":{n}", "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # Xvfb picks a free display itself and writes its number to the pipe once it listens: no
+    # race with another test process (pytest -n 2) or another user's display
+    r, w = os.pipe()
+    proc = subprocess.Popen(["Xvfb", "-displayfd", str(w), "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, pass_fds=(w,))
+    os.close(w)
+    got = b""
     end = time.monotonic() + 10
-    while not os.path.exists(f"/tmp/.X11-unix/X{n}") and time.monotonic() < end:
-        time.sleep(0.05)
+    while not got.endswith(b"\n") and time.monotonic() < end:
+        ready, _, _ = select.select([r], [], [], 0.5)
+        chunk = os.read(r, 16) if ready else b""
+        if ready and not chunk:
+            break
+        got += chunk
+    os.close(r)
+    if not got.strip().isdigit():
+        proc.kill()
+        pytest.fail(f"Xvfb did not report a display within 10 s (got {got!r})")
+    n = int(got)
     old = os.environ.get("DISPLAY")
     os.environ["DISPLAY"] = f":{n}"
     yield f":{n}"
