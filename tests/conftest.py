@@ -17,12 +17,26 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Callable
+
+# Under pytest-xdist (`make test` runs -n 2 on two cores) each worker is one core's process:
+# BLAS and OpenMP pools of their own would put two threads on every core, and OpenBLAS's
+# waiting threads then cost more than they compute. One thread each (the caller's setting
+# wins; libraries loaded later read the variables, numpy's own BLAS is set below).
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(_var, "1")
 
 import numpy as np
 import pytest
 from hypothesis import settings
+
+if os.environ.get("PYTEST_XDIST_WORKER") and os.environ.get("OPENBLAS_NUM_THREADS") == "1":
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)  # numpy's BLAS, loaded before this file
 
 #: ``CI=true`` (also ``1``/``yes``): what CI sets; ``.ci/run`` sets it too.
 IN_CI = os.environ.get("CI", "").strip().lower() in ("true", "1", "yes")
@@ -141,12 +155,49 @@ def facecap_decoded_glb() -> Path:
     return _need(SHARED / "facecap" / "facecap_decoded_notex.glb")
 
 
-@pytest.fixture(scope="session")
-def ict_rig(ict_dir):
-    """The ICT-FaceKit rig: generic neutral + the 57 expression OBJs (cached per session)."""
-    from blendrig import load
+def shared_by_workers(tmp_path_factory, name: str, build: Callable[[], object],
+                      save: Callable[[object, Path], None], load: Callable[[Path], object]):
+    """``build()`` once per test run, shared by the pytest-xdist workers through a file.
 
-    return load(ict_dir / "generic_neutral_mesh.obj", units="cm")
+    The first worker to ask builds it and writes ``name`` (atomically) into the run's base
+    temp folder, which all workers share; the others wait for that file and ``load`` it
+    (where the build failed, each builds for itself, so each reports the failure). Without
+    xdist it is just ``build()``, as a session fixture caches it."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER")
+    if not worker:
+        return build()
+    root = tmp_path_factory.getbasetemp().parent
+    path, failed = root / name, root / (name + ".failed")
+    try:
+        fd = os.open(root / (name + ".lock"), os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        end = time.monotonic() + 900
+        while not (path.exists() or failed.exists()) and time.monotonic() < end:
+            time.sleep(0.1)
+        return load(path) if path.exists() else build()
+    try:
+        obj = build()
+        tmp = path.with_name(f".{worker}.{name}")
+        save(obj, tmp)
+        os.replace(tmp, path)
+        return obj
+    except BaseException:
+        failed.touch()
+        raise
+    finally:
+        os.close(fd)
+
+
+@pytest.fixture(scope="session")
+def ict_rig(ict_dir, tmp_path_factory):
+    """The ICT-FaceKit rig: generic neutral + the 57 expression OBJs (cached per session; under
+    pytest-xdist one worker parses the OBJs and the others load its .npz, which round-trips
+    every field of the rig)."""
+    from blendrig import load, save
+
+    return shared_by_workers(tmp_path_factory, "ict_rig.npz",
+                             lambda: load(ict_dir / "generic_neutral_mesh.obj", units="cm"),
+                             lambda rig, path: save(rig, path), lambda path: load(path))
 
 
 # --------------------------------------------------------------------------- tools and extras
