@@ -124,6 +124,41 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.slow)
 
 
+# --------------------------------------------------------------------------- pytest-xdist
+# the fault suite's tally (tests/fault/conftest.py) from each worker, printed by the controller
+_WORKER_TALLIES: list = []
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    tally = getattr(node, "workeroutput", {}).get("fault_tally")
+    if tally:
+        _WORKER_TALLIES.append(tally)
+
+
+def pytest_terminal_summary(terminalreporter):
+    if not _WORKER_TALLIES:
+        return
+    from collections import Counter, defaultdict
+
+    merged: dict = defaultdict(Counter)
+    for tally in _WORKER_TALLIES:
+        for cls, counts in tally.items():
+            merged[cls].update(counts)
+    tr = terminalreporter
+    tr.section("fault suite: what ran")
+    keys = ("cases", "exit0", "exit2", "tracebacks", "exit1", "multi-line", "unnamed", "overwritten",
+            "debris", "mid-write")
+    for cls in sorted(merged):
+        c = merged[cls]
+        tr.write_line(f"{cls:<28} " + "  ".join(f"{k} {c[k]}" for k in keys if c[k] or k == "cases"))
+    total = sum((merged[c] for c in merged), Counter())
+    tr.write_line(f"{'total':<28} " + "  ".join(f"{k} {total[k]}" for k in keys))
+    out = os.environ.get("BLENDRIG_FAULT_COUNTS")
+    if out:
+        Path(out).write_text(json.dumps({c: dict(v) for c, v in merged.items()}, indent=1))
+
+
 # --------------------------------------------------------------------------- real data
 def _need(path: Path) -> Path:
     require(path.exists, f"real data not found at {path} (the repository expects ../shared/data beside it)")

@@ -39,6 +39,14 @@ def pytest_terminal_summary(terminalreporter):
         Path(out).write_text(json.dumps({c: dict(v) for c, v in TALLY.items()}, indent=1))
 
 
+def pytest_sessionfinish(session):
+    # a pytest-xdist worker hands its tally to the controller, which prints the sum
+    # (tests/conftest.py: pytest_testnodedown)
+    output = getattr(session.config, "workeroutput", None)
+    if output is not None and TALLY:
+        output["fault_tally"] = {c: dict(v) for c, v in TALLY.items()}
+
+
 @pytest.fixture(scope="session")
 def tally():
     """``tally(cls, outcome, n=1)``: count one case of fault class ``cls``."""
