@@ -73,6 +73,39 @@ def test_float32_close_to_float64(make_rig):
     np.testing.assert_allclose(res.weights, w, atol=1e-4)
 
 
+def test_float32_frames_solve_in_float32_blocks_at_the_float64_optimum(make_rig, monkeypatch):
+    """float32 frames (default dtype): float32 products summed block by block in float64 reach
+    the float64 solve's optimum (objective to 1e-9), with markers in full frames, confidences,
+    a NaN frame, a take in parts on two threads and chunks smaller than the take."""
+    import blendrig.solve.linear as linear
+
+    rig = make_rig(nx=9, ny=8, K=6, seed=21)  # 216 coordinates: the last block is padded
+    rng = np.random.default_rng(21)
+    T = 600
+    w = rng.uniform(-0.2, 1.2, size=(T, 6))
+    frames = (evaluate(rig, w) + rng.normal(scale=1e-3, size=(T, rig.V, 3))).astype(np.float32)
+    frames[7, 4] = np.nan  # an observed vertex with the markers too
+    ids = np.arange(0, rig.V, 2)
+    conf = rng.uniform(0.5, 2.0, size=len(ids))
+    monkeypatch.setattr(linear, "CHUNK_BYTES", 3 * rig.V * 4 * 50)  # 50 frames a chunk
+    monkeypatch.setattr(linear, "PARALLEL_MIN_FRAMES", 256)         # the take in two parts
+    for opts in ({}, {"vertex_ids": ids, "confidences": conf}):
+        fast = solve_weights(rig, frames, **opts)
+        exact = solve_weights(rig, frames, dtype=np.float64, **opts)
+        assert list(fast.skipped) == [7] == list(exact.skipped)
+        sel = ids if opts else np.arange(rig.V)
+        c = np.repeat(conf if opts else np.ones(rig.V), 3)
+        D = rig.deltas[:, sel].reshape(rig.K, -1).T
+        ok = np.setdiff1d(np.arange(T), [7])
+        b = frames[ok][:, sel].reshape(len(ok), -1).astype(np.float64) - rig.neutral[sel].ravel()
+        obj = lambda W: np.einsum("tj,tj,j->t", W @ D.T - b, W @ D.T - b, c)  # noqa: E731
+        ours, ref = obj(fast.weights[ok]), obj(exact.weights[ok])
+        assert np.all(np.abs(ours - ref) <= 1e-9 * ref)
+        np.testing.assert_allclose(exact.objective[ok], ref, rtol=1e-12)
+        np.testing.assert_allclose(fast.objective[ok], ours, rtol=1e-5)  # measured in float32
+        np.testing.assert_allclose(fast.rmse[ok], exact.rmse[ok], rtol=1e-4)
+
+
 def test_l2_toward_zero_and_toward_target_match_augmented_lstsq(make_rig):
     rig = make_rig(K=5, seed=5)
     rng = np.random.default_rng(3)
