@@ -37,10 +37,10 @@ CHUNK_BYTES = 2 << 20
 # float64. On a real take this keeps the box QP's optimum within ~1e-10 (relative objective) of
 # the float64 one at the cost of one float32 product.
 F32_BLOCK = 64
-# ... and, on frames of at least F32_LARGE coordinates (a 26k-vertex face), takes at least this
-# many frames per chunk (one small product per block and chunk: short ones cost their calls).
-F32_MIN_FRAMES = 32
-F32_LARGE = 1 << 14
+# On frames of at least LARGE_FRAME coordinates (a 26k-vertex face) a chunk holds at least
+# MIN_FRAMES frames: every chunk reads all of the deltas (tens of MB there) once per product.
+MIN_FRAMES = 64
+LARGE_FRAME = 1 << 14
 # Takes of at least this many frames run in parts, one per core, each part projected, solved and
 # measured on its own thread (numpy and BLAS release the GIL; BLAS stays on one thread each).
 PARALLEL_MIN_FRAMES = 512
@@ -167,7 +167,7 @@ class LinearSystem:
     # ------------------------------------------------------------------ per-frame products
     def _per_chunk(self) -> int:
         per = max(1, CHUNK_BYTES // max(1, 3 * self.L * self.dtype.itemsize))
-        return max(per, F32_MIN_FRAMES) if self.dtype == np.float32 and 3 * self.L >= F32_LARGE else per
+        return max(per, MIN_FRAMES) if 3 * self.L >= LARGE_FRAME else per
 
     def _chunks(self, frames, measure: bool = False):
         """Yield (start, stop, X (t, 3L) in self.dtype, raw), chunk after chunk.

@@ -326,8 +326,7 @@ def _frames_per_chunk(L: int, dtype) -> int:
     from . import linear
 
     per = max(1, linear.CHUNK_BYTES // max(1, 3 * L * np.dtype(dtype).itemsize))
-    large = np.dtype(dtype) == np.float32 and 3 * L >= linear.F32_LARGE
-    return max(per, linear.F32_MIN_FRAMES) if large else per
+    return max(per, linear.MIN_FRAMES) if 3 * L >= linear.LARGE_FRAME else per
 
 
 def _in_chunks(run, frames, target, per, progress, nan, verts):
