@@ -8,8 +8,14 @@ together with its inverse (per L2 weight), so a frame costs one projection ``D�
 matrix product over all frames at once) and an n×n solve. This is the pseudo-inverse weight
 update of paper 000 §3.2.3 (eq. 12), computed without ever forming the pseudo-inverse.
 
-Frames are processed in chunks so a long take never needs a second copy of itself, and the
-neutral is subtracted before the product so float32 frames keep their precision.
+Frames are processed in cache-sized chunks so a long take never needs a second copy of itself,
+and the neutral is subtracted before the product so float32 frames keep their precision. float32
+frames are projected in float32 (the product at the frames' own width, half the bytes and
+twice the rate of float64) over blocks of ``F32_BLOCK`` coordinates whose partial sums are
+added in float64: short float32 sums keep the box QP's optimum at the float64 one (objective
+within ~1e-10 relative on a real take). Finiteness comes from the projections themselves (NaN
+or inf in a frame reaches its row of h), so no pass checks the frames. A long take runs in one
+part per core, each projected, solved and measured on its own thread.
 
 Only numpy runs here (no scipy, no compiled kernels): importing the solver and the first solve
 cost what numpy's own calls cost, nothing is loaded or compiled on the way.
