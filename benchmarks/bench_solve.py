@@ -387,7 +387,8 @@ def main(argv=None) -> int:
               f"({say(met['limit_steady'])} {GOAL_LIMIT_STEADY:g}x); first call "
               f"{r['limit_ratio_first_call']:.2f}x ({say(met['limit_first_call'])} {GOAL_LIMIT_FIRST:g}x), "
               f"{r['limit_ratio_first_call_without_numpy_import']:.2f}x without importing numpy")
-    path = C.write_json("solve", {
+    name = "solve" if args.arkit_dtype == "float32" else f"solve-{args.arkit_dtype}"
+    path = C.write_json(name, {
         "benchmark": "solve", "goals": {"ratio_first_call": GOAL_FIRST, "ratio_steady": GOAL_STEADY,
                                         "first_call_overhead_s": GOAL_OVERHEAD_S,
                                         "limit_ratio_steady": GOAL_LIMIT_STEADY,
