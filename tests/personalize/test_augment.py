@@ -181,3 +181,30 @@ def test_takes_are_told_from_unordered_frames():
     assert is_take(W)
     assert not is_take(np.random.default_rng(0).permutation(W))
     assert not is_take(W[:5]) and not is_take(np.zeros((100, 3)))
+
+
+def test_a_steps_passes_over_the_capture_equal_the_plain_sums():
+    """The fused pass (eq. 9's weights and the refit's sums in one read) and the projection
+    pass, run in parts on two threads over chunks, give what plain numpy gives; the worst
+    frame's weight is exactly 1 wherever its chunk falls."""
+    import importlib
+
+    A = importlib.import_module("blendrig.personalize.augment")  # the module, not the function
+
+    rng = np.random.default_rng(5)
+    T, V = 2 * A.PASS_FRAMES + 37, 40  # two parts, chunks that do not divide them
+    F = rng.normal(size=(T, V, 3)).astype(np.float32)
+    off = rng.normal(size=(V, 3))
+    X = F.reshape(T, -1).astype(np.float64) - off.reshape(-1)
+    tmp, base = rng.normal(size=3 * V), rng.normal(size=T)
+    extra = rng.normal(size=(T, 2))
+    for k in (3, T - 5):
+        tw, XtE = A._residual_pass(F, off, tmp, base, k,
+                                   lambda t, s, e: np.hstack([extra[s:e], t[:, None]]))
+        want = (X @ tmp - base) / (tmp @ tmp)
+        want[k] = 1.0
+        np.testing.assert_allclose(tw, want, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(XtE, np.hstack([extra, want[:, None]]).T @ X, rtol=1e-10)
+    basis = rng.normal(size=(4, 3 * V))
+    np.testing.assert_allclose(A._project_all(F, off, basis), X @ basis.T, rtol=1e-10)
+    np.testing.assert_allclose(A._project_weights(F, off, extra), extra.T @ X, rtol=1e-10)
