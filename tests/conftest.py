@@ -17,12 +17,26 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Callable
+
+# Under pytest-xdist (`make test` runs -n 2 on two cores) each worker is one core's process:
+# BLAS and OpenMP pools of their own would put two threads on every core, and OpenBLAS's
+# waiting threads then cost more than they compute. One thread each (the caller's setting
+# wins; libraries loaded later read the variables, numpy's own BLAS is set below).
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(_var, "1")
 
 import numpy as np
 import pytest
 from hypothesis import settings
+
+if os.environ.get("PYTEST_XDIST_WORKER") and os.environ.get("OPENBLAS_NUM_THREADS") == "1":
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)  # numpy's BLAS, loaded before this file
 
 #: ``CI=true`` (also ``1``/``yes``): what CI sets; ``.ci/run`` sets it too.
 IN_CI = os.environ.get("CI", "").strip().lower() in ("true", "1", "yes")
@@ -123,6 +137,41 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.slow)
 
 
+# --------------------------------------------------------------------------- pytest-xdist
+# the fault suite's tally (tests/fault/conftest.py) from each worker, printed by the controller
+_WORKER_TALLIES: list = []
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    tally = getattr(node, "workeroutput", {}).get("fault_tally")
+    if tally:
+        _WORKER_TALLIES.append(tally)
+
+
+def pytest_terminal_summary(terminalreporter):
+    if not _WORKER_TALLIES:
+        return
+    from collections import Counter, defaultdict
+
+    merged: dict = defaultdict(Counter)
+    for tally in _WORKER_TALLIES:
+        for cls, counts in tally.items():
+            merged[cls].update(counts)
+    tr = terminalreporter
+    tr.section("fault suite: what ran")
+    keys = ("cases", "exit0", "exit2", "tracebacks", "exit1", "multi-line", "unnamed", "overwritten",
+            "debris", "mid-write")
+    for cls in sorted(merged):
+        c = merged[cls]
+        tr.write_line(f"{cls:<28} " + "  ".join(f"{k} {c[k]}" for k in keys if c[k] or k == "cases"))
+    total = sum((merged[c] for c in merged), Counter())
+    tr.write_line(f"{'total':<28} " + "  ".join(f"{k} {total[k]}" for k in keys))
+    out = os.environ.get("BLENDRIG_FAULT_COUNTS")
+    if out:
+        Path(out).write_text(json.dumps({c: dict(v) for c, v in merged.items()}, indent=1))
+
+
 # --------------------------------------------------------------------------- real data
 def _need(path: Path) -> Path:
     require(path.exists, f"real data not found at {path} (the repository expects ../shared/data beside it)")
@@ -154,12 +203,49 @@ def facecap_decoded_glb() -> Path:
     return _need(SHARED / "facecap" / "facecap_decoded_notex.glb")
 
 
-@pytest.fixture(scope="session")
-def ict_rig(ict_dir):
-    """The ICT-FaceKit rig: generic neutral + the 57 expression OBJs (cached per session)."""
-    from blendrig import load
+def shared_by_workers(tmp_path_factory, name: str, build: Callable[[], object],
+                      save: Callable[[object, Path], None], load: Callable[[Path], object]):
+    """``build()`` once per test run, shared by the pytest-xdist workers through a file.
 
-    return load(ict_dir / "generic_neutral_mesh.obj", units="cm")
+    The first worker to ask builds it and writes ``name`` (atomically) into the run's base
+    temp folder, which all workers share; the others wait for that file and ``load`` it
+    (where the build failed, each builds for itself, so each reports the failure). Without
+    xdist it is just ``build()``, as a session fixture caches it."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER")
+    if not worker:
+        return build()
+    root = tmp_path_factory.getbasetemp().parent
+    path, failed = root / name, root / (name + ".failed")
+    try:
+        fd = os.open(root / (name + ".lock"), os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        end = time.monotonic() + 900
+        while not (path.exists() or failed.exists()) and time.monotonic() < end:
+            time.sleep(0.1)
+        return load(path) if path.exists() else build()
+    try:
+        obj = build()
+        tmp = path.with_name(f".{worker}.{name}")
+        save(obj, tmp)
+        os.replace(tmp, path)
+        return obj
+    except BaseException:
+        failed.touch()
+        raise
+    finally:
+        os.close(fd)
+
+
+@pytest.fixture(scope="session")
+def ict_rig(ict_dir, tmp_path_factory):
+    """The ICT-FaceKit rig: generic neutral + the 57 expression OBJs (cached per session; under
+    pytest-xdist one worker parses the OBJs and the others load its .npz, which round-trips
+    every field of the rig)."""
+    from blendrig import load, save
+
+    return shared_by_workers(tmp_path_factory, "ict_rig.npz",
+                             lambda: load(ict_dir / "generic_neutral_mesh.obj", units="cm"),
+                             lambda rig, path: save(rig, path), lambda path: load(path))
 
 
 # --------------------------------------------------------------------------- tools and extras
