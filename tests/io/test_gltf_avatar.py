@@ -287,3 +287,33 @@ def test_float32_overflow_is_refused_before_writing(cli, make_rig, tmp_path):
     rig = make_rig(K=1)
     with pytest.raises(BlendrigError, match="animation weights.* is 1e\\+308"):
         blendrig.io.gltf_write.write_gltf(rig, tmp_path / "w.glb", animation=Animation([0.0], [[1e308]], rig.names))
+
+
+def test_a_skinned_meshs_node_transform_is_ignored_as_gltf_says(avatar, tmp_path):
+    """glTF 2.0 §3.7.3: only the joints move a skinned mesh; its own node's transform is ignored
+    (a Blender export puts the mesh under a moved armature). The rig, the posed scene and a rig
+    written back onto the file all stay where the joints put the mesh."""
+    from blendrig.io.glb import write_glb
+    from blendrig.io.gltf_scene import load_scene, pose_scene
+
+    doc, bufs = read_container(avatar)
+    moved = json.loads(json.dumps(doc))
+    head = next(i for i, n in enumerate(moved["nodes"]) if n.get("mesh") == 0)
+    assert moved["nodes"][head].get("skin") is not None  # the rig's face is skinned
+    moved["nodes"][head]["translation"] = [0.0, 0.0, -1.4]
+    moved["nodes"][head]["rotation"] = [0.0, 0.38268343, 0.0, 0.92387953]  # 45° about y
+    path = tmp_path / "moved.glb"
+    write_glb(path, moved, bytes(bufs[0]))
+    rig0, rig1 = read_gltf(avatar), read_gltf(path)
+    np.testing.assert_allclose(rig1.neutral, rig0.neutral, atol=1e-7)
+    np.testing.assert_allclose(rig1.deltas, rig0.deltas, atol=1e-7)
+    # the rig is where the scene's own skinning puts the mesh at rest
+    posed = pose_scene(load_scene(path, images=False))
+    face = rig1.part(rig1.parts[0].name).neutral
+    assert any(p.shape == face.shape and np.allclose(p, face, atol=1e-6) for p, _ in posed)
+    # a changed rig written back lands as it was read: nothing rotated or moved twice
+    d = np.array(rig1.deltas)
+    d[rig1.index("jawOpen")] *= 1.5
+    back = read_gltf(write_rig_onto(path, rig1.replace(deltas=d), tmp_path / "back.glb"))
+    np.testing.assert_allclose(back.deltas, d, atol=1e-6)
+    np.testing.assert_allclose(back.neutral, rig1.neutral, atol=1e-7)

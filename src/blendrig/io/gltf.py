@@ -26,7 +26,7 @@ from ..animation.curves import Animation
 from ..errors import BlendrigError, FormatError, UnsupportedError
 from ..rig import UNITS, Part, Rig
 from .glb import check_extensions, read_accessor, read_container
-from .gltf_nodes import node_parents, numbers, world_matrices
+from .gltf_nodes import mesh_placement, node_parents, numbers, world_matrices
 
 __all__ = ["read_gltf", "read_animation", "read_animation_or_none", "read_accessor"]
 
@@ -302,7 +302,7 @@ def _build_rig(f: _File, mesh, apply_transforms: bool) -> Rig:
     parts_data = []
     for mi in chosen:
         br = f.extras(mi)
-        m = world[mesh_node[mi]] if apply_transforms and mi in mesh_node else np.eye(4)
+        m = mesh_placement(f.nodes, world, mesh_node[mi]) if apply_transforms and mi in mesh_node else np.eye(4)
         sv = np.linalg.svd(m[:3, :3], compute_uv=False)
         if not sv[-1] > 1e-9 * sv[0]:  # a scale of 0: every vertex on a point (or a plane)
             raise FormatError(f.path, f"nodes[{mesh_node[mi]}] (mesh {display[mi]!r}) has a transform that collapses "

@@ -45,7 +45,7 @@ from ..evaluate import basis, expand_weights, expanded_names
 from ..rig import UNITS, Rig
 from .glb import check_extensions, read_accessor, read_container, write_glb, write_gltf_json
 from .gltf import _guard
-from .gltf_nodes import world_matrices
+from .gltf_nodes import mesh_placement, world_matrices
 from .gltf_edit_anim import MotionReport, mesh_nodes as _mesh_nodes, remap_channels, target_names as _target_names, write_animation
 from .gltf_edit_parts import display_names, match_parts, pieces
 from .gltf_keep import authored_normal_deltas
@@ -339,7 +339,7 @@ def _edit(src: Path, doc: dict, buffers: list, rig, full: Rig, animation, mesh, 
             names = _target_names(doc["meshes"][mi], len(doc["meshes"][mi]["primitives"][0].get("targets") or []))
             edits[mi] = _MeshEdit(names, names, names)
             continue
-        linear = world[mesh_node[mi]][:3, :3] if mi in mesh_node else np.eye(3)
+        linear = mesh_placement(doc.get("nodes", []) or [], world, mesh_node[mi])[:3, :3] if mi in mesh_node else np.eye(3)
         if abs(np.linalg.det(linear)) < 1e-300:
             raise UnsupportedError(src, f"the node of meshes[{mi}] has a singular transform; its targets cannot be written back")
         edits[mi] = _update_mesh(doc, acc, b, mi, pieces(doc, acc, mi, parts, full), linear, sparse, renames, units)

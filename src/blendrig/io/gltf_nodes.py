@@ -60,6 +60,16 @@ def local_matrix(node: dict, where: str = "node", path=None) -> np.ndarray:
     return m
 
 
+def mesh_placement(nodes: list, world: dict, i: int) -> np.ndarray:
+    """The matrix that places node ``i``'s mesh in the model: its world matrix, or the identity
+    for a skinned mesh, whose node transform glTF 2.0 (§3.7.3) says to ignore: its vertices are
+    in the space its inverse bind matrices expect, and only the joints move them."""
+    skin = nodes[i].get("skin") if isinstance(nodes[i], dict) else None
+    if isinstance(skin, int) and not isinstance(skin, bool):
+        return np.eye(4)
+    return world[i]
+
+
 def world_matrices(nodes: list, doc: dict, path=None) -> tuple[dict[int, np.ndarray], dict[int, int]]:
     """World matrices of all nodes, and for each mesh the first node that instances it.
 

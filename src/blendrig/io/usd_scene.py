@@ -477,7 +477,8 @@ def _build(src: Path, rig: Rig, animation, bind, fps, key_tol, tex_dir: Path, te
             report.dropped.append(f"the skin and normals of {part.name} (its vertices are blendrig's own welded "
                                   "set, not the primitive's)")
             continue
-        W = _scaled(world[pr.node], f)
+        # the reader placed the part by its node, or left a skinned one in its bind space (glTF §3.7.3)
+        W = np.eye(4) if pr.skin is not None else _scaled(world[pr.node], f)
         mesh = u.UsdGeom.Mesh(mp)
         if pr.normals is not None:
             mesh.CreateNormalsAttr(_vec3f(u, _normals_world(pr.normals, W[:3, :3])))
