@@ -82,8 +82,16 @@ def _session(path: Path) -> None:
     save_sequence(Sequence(frames, times=anim.times[:240], weights=anim.weights[:240], names=anim.names), path)
 
 
+def _avatar(path: Path) -> None:
+    """The synthetic web avatar (skinned, textured, several meshes): what `avatar.glb` stands for."""
+    from blendrig.io.gltf_avatar import build_avatar
+
+    build_avatar(path)
+
+
 #: file name a recipe reads -> builder writing it from the embedded sample
 FILES = {
+    "avatar.glb": _avatar,         # a skinned, textured web avatar
     "face.glb": _rig,              # the sample rig
     "face.npz": _rig,
     "ict.glb": _rig,               # a template rig
