@@ -69,7 +69,9 @@ demo: $(STAMP)
 # module fixtures (a trained tracker, the browser) are built once; the 20 slowest tests close
 # the log. Bytecode is written (a sandbox's PYTHONDONTWRITEBYTECODE would have every worker and
 # every CLI subprocess compile blendrig from source again).
+# ruff first (the small bug-finding rule set in pyproject.toml), then the suite on both cores
 test: $(STAMP) $(NODE_STAMP) $(VIEWER_STAMP) blender chromium xvfb
+	$(VENV)/bin/ruff check src tests benchmarks tools scripts
 	env -u PYTHONDONTWRITEBYTECODE $(PY) -m pytest -q -n 2 --dist loadfile --durations=20
 
 # Leaves out the slow tests (marked `slow`; CI runs everything through `make test`).

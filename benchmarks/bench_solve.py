@@ -233,7 +233,7 @@ def bench_case(label: str, rig, T: int, scipy_frames: int, noise: float, frames_
     idx = np.linspace(0, T - 1, scipy_frames).astype(int)
     shares = [part.tolist() for part in np.array_split(idx, rounds)]
 
-    ours_w_path, theirs_w_path = tmp / "ours.npy", tmp / "theirs.npy"
+    ours_w_path = tmp / "ours.npy"
     server = _spawn(OURS, [str(case), "serve", str(ours_w_path)], env)
     firsts = [_ask(server)]  # before the bvls processes start, which would compete with it
     # bvls as a user runs it (default environment) and at its best (BLAS on one thread)

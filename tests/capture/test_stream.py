@@ -26,7 +26,7 @@ def _events(port: int, n: int, origin: str | None = None, timeout: float = 10.0)
     conn = http.client.HTTPConnection("127.0.0.1", port, timeout=timeout)
     conn.request("GET", "/stream", headers={"Origin": origin} if origin else {})
     resp = conn.getresponse()
-    events, name, data = [], "message", []
+    events, name, payload = [], "message", []
     while len(events) < n:
         line = resp.fp.readline().decode()
         if not line:
@@ -34,11 +34,11 @@ def _events(port: int, n: int, origin: str | None = None, timeout: float = 10.0)
         line = line.rstrip("\n")
         if line.startswith("event: "):
             name = line[7:]
-        elif line.startswith("data: "):
-            data.append(line[6:])
-        elif line == "" and data:
-            events.append((name, json.loads("\n".join(data))))
-            name, data = "message", []
+        elif line.startswith("payload: "):
+            payload.append(line[6:])
+        elif line == "" and payload:
+            events.append((name, json.loads("\n".join(payload))))
+            name, payload = "message", []
     conn.close()
     return dict(resp.getheaders()), events
 

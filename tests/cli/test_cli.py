@@ -12,7 +12,7 @@ import pytest
 
 import blendrig
 from blendrig import Animation
-from blendrig.cli import COMMANDS, main
+from blendrig.cli import COMMANDS
 
 INFO_KEYS = {"vertices", "triangles", "parts", "targets", "moved_fraction", "inbetweens",
              "combinations", "units", "animation"}

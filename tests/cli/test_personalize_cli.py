@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 import blendrig
-from blendrig.cli import main
 
 KEYS = {"output", "method", "rmse_template", "rmse_lr", "rmse_ae", "rmse_final", "added_targets",
         "top10_before", "top10_after", "augmentation", "table2", "excluded_frames",
@@ -54,7 +53,7 @@ def test_personalize_writes_rig_report_and_json(cli, tmp_path, make_rig):
 
 
 def test_personalize_errors_are_one_line(cli, tmp_path, make_rig):
-    tpl = _files(tmp_path, make_rig, T=3)
+    _files(tmp_path, make_rig, T=3)
     code, out, err = cli("personalize", "--template", tmp_path / "tpl.npz", "--capture",
                          tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "--ridge", "0",
                          "--exclude", "none")
@@ -151,7 +150,7 @@ def test_renamed_personalized_rig_still_drives_its_added_target(cli, tmp_path, m
 
 
 def test_heldout_frames_are_scored_in_the_json_and_the_report(cli, tmp_path, make_rig, torch):
-    tpl = _files(tmp_path, make_rig)
+    _files(tmp_path, make_rig)
     code, out, err = cli("personalize", "--template", tmp_path / "tpl.npz", "--capture",
                          tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "--heldout", "0.25",
                          "--autoencoder", "40", "--report", tmp_path / "rep", "--json", "-q")

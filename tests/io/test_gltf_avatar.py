@@ -6,7 +6,6 @@ and head nodes, and units are glTF's metres."""
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
 import pytest

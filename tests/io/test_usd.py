@@ -6,7 +6,6 @@ validators on written stages, and the ICT rig with the Live Link take (real data
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest

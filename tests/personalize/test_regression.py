@@ -243,7 +243,7 @@ def test_fit_from_precomputed_sums_needs_no_frames(make_rig, ridge):
 
 
 def test_fit_from_sums_bad_inputs(make_rig):
-    from blendrig.personalize import _ridge, lsq
+    from blendrig.personalize import lsq
 
     tpl, n, d, W, F = _session(make_rig, T=100)
     with pytest.raises(BlendrigError, match="frames may be None only when normals"):

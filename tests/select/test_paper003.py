@@ -240,7 +240,6 @@ def test_paper_preset_reproduces_the_equations():
     """paper=True on planted scans: Procrustes-aligned scans, the first base farthest from the
     neutral, each next the worst rebuilt by the posed local fit, errors the max Procrustes
     disparity (scipy's, an independent implementation), stop by the rule."""
-    from scipy.spatial import procrustes as scipy_procrustes
 
     X = _grid(12)
     rng = np.random.default_rng(4)

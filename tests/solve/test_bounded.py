@@ -92,7 +92,7 @@ def _enumerate(G, g, lo, hi, lam):
             else:
                 free.append(k)
                 sign[k] = 1.0 if s == 3 else -1.0
-            if s < 3 and not np.isfinite(w[k]) or (s == 2 and not lo[k] <= 0 <= hi[k]):
+            if (s < 3 and not np.isfinite(w[k])) or (s == 2 and not lo[k] <= 0 <= hi[k]):
                 feasible = False
         if not feasible:
             continue

@@ -40,7 +40,7 @@ def sample_nonlinear():
 
 @pytest.fixture(scope="module")
 def viewer(browser):
-    from blendrig.viewer import Session, serve_in_thread
+    from blendrig.viewer import Session
 
     rig = sample_nonlinear()
     other = sample_rig().replace(deltas=sample_rig().deltas * 0.8)

@@ -102,7 +102,7 @@ def _norms_png(a: RigAnalysis, path: Path) -> None:
     from .plots import plot_frame_curves
 
     marks = a.outliers[:200].tolist() if a.outliers is not None else []
-    plot_frame_curves({"face norm cᵀΛ⁻¹c": a.norms, f"χ² threshold (p=1e-3)": np.full(len(a.norms), a.norm_threshold)},
+    plot_frame_curves({"face norm cᵀΛ⁻¹c": a.norms, "χ² threshold (p=1e-3)": np.full(len(a.norms), a.norm_threshold)},
                       path, title="face norm of each frame (paper 001 §7.9)", ylabel="squared norm",
                       marks=marks)
 

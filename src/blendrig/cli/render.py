@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ._common import (UserError, add_command, add_neutral_option, curves_from_file, emit, existing_path,
-                      load_rig, note, output_path, parse_frames, weights_for_rig)
+                      load_rig, note, output_path, parse_frames)
 
 VIEWS = ("front", "three-quarter", "side")
 UP_CHOICES = ("+y", "-y", "+z", "-z", "+x", "-x", "x", "y", "z")

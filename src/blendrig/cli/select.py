@@ -128,7 +128,7 @@ def _load(args):
             try:
                 k = 0 if args.neutral is None else int(args.neutral)
             except ValueError:
-                raise UserError(f"--neutral must be a frame index for a sequence .npz; got {args.neutral!r}")
+                raise UserError(f"--neutral must be a frame index for a sequence .npz; got {args.neutral!r}") from None
             if not 0 <= k < len(frames):
                 raise BlendrigError(f"--neutral {k} is out of range; the sequence has {len(frames)} frames")
             rest = [i for i in range(len(frames)) if i != k]
@@ -147,7 +147,7 @@ def _restrict(text: str | None, rig):
     try:
         a, b = (int(x) for x in text.split(":"))
     except ValueError:
-        raise UserError(f"--vertices takes START:STOP (e.g. 0:9409); got {text!r}")
+        raise UserError(f"--vertices takes START:STOP (e.g. 0:9409); got {text!r}") from None
     if not 0 <= a < b <= rig.V:
         raise BlendrigError(f"--vertices {text} is outside 0:{rig.V} (the meshes have {rig.V} vertices)")
     return rig.subset(np.arange(a, b))

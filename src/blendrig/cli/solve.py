@@ -200,8 +200,8 @@ def read_ids(path: Path, what: str, keys: tuple[str, ...] = ()) -> np.ndarray:
         ids = np.asarray(ids).reshape(-1)
     except ValueError as exc:  # a ragged JSON list
         raise UserError(f"{path}: {what} vertex ids must be a flat list of integers ({exc})") from None
-    if ids.size == 0 or ids.dtype.kind not in "iu" and not (
-            ids.dtype.kind == "f" and np.isfinite(ids).all() and np.all(ids == np.round(ids))):
+    if ids.size == 0 or (ids.dtype.kind not in "iu" and not (
+            ids.dtype.kind == "f" and np.isfinite(ids).all() and np.all(ids == np.round(ids)))):
         raise UserError(f"{path}: {what} vertex ids must be a non-empty list of integers")
     if ids.dtype.kind == "f" and np.abs(ids).max() >= 2**53:
         # no mesh has such an id; converting would wrap it into some other number

@@ -74,7 +74,7 @@ def _range(text: str, V: int, what: str) -> np.ndarray:
     try:
         a, b = (int(x) for x in text.split(":"))
     except ValueError:
-        raise UserError(f"{what} takes a part name or START:STOP; got {text!r}")
+        raise UserError(f"{what} takes a part name or START:STOP; got {text!r}") from None
     if not 0 <= a < b <= V:
         raise BlendrigError(f"{what} {text} is outside 0:{V} (the target has {V} vertices)")
     return np.arange(a, b)

@@ -6,7 +6,6 @@ from __future__ import annotations
 import html
 from pathlib import Path
 
-import numpy as np
 
 from ..io.atomic import atomic_path
 from .compare import compare, component_sheet

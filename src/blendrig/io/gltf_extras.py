@@ -92,7 +92,7 @@ def rig_extras(f, chosen, parts_data, names, order_ref, deltas, dw) -> dict:
     """The Rig keyword arguments restored from the first part's extras (and every part's masks)."""
     br = parts_data[0][1]["br"]
     where = "extras.blendrig"
-    K, V = len(names), deltas.shape[1]
+    K = len(names)
     inb, comb = _rules(f, br, names, len(order_ref))
     sizes = [pd["positions"].shape[0] for _, pd in parts_data]
     mask_names = {n for _, pd in parts_data for n in pd.get("masks", {})}

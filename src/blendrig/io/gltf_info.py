@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FormatError
-from .glb import read_accessor, read_container, view_bytes
+from .glb import read_accessor, view_bytes
 
 __all__ = ["describe_gltf", "format_scene"]
 

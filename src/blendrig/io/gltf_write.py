@@ -37,7 +37,7 @@ from ..rig import UNITS, Rig
 from ..validate import json_values
 from .glb import write_glb, write_gltf_json
 from .gltf_checks import FLOAT32_MAX, check_float32
-from .gltf_keys import KEY_TOL, MAX_SPLIT, linear_keys
+from .gltf_keys import KEY_TOL, linear_keys
 
 __all__ = ["write_gltf", "animation_samples", "check_float32", "FORMAT_VERSION", "KEY_TOL", "FLOAT32_MAX"]
 

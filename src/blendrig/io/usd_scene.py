@@ -578,7 +578,7 @@ def _unkept_attributes(doc, report) -> None:
         label = m.get("name") or f"meshes[{mi}]"
         for prim in m.get("primitives") or []:
             for key in (prim.get("attributes") or {}):
-                if key.startswith(("COLOR_", "JOINTS_", "WEIGHTS_")) and not key.endswith("_0") \
+                if (key.startswith(("COLOR_", "JOINTS_", "WEIGHTS_")) and not key.endswith("_0")) \
                         or key.startswith("COLOR_") or (key.startswith("TEXCOORD_") and key != "TEXCOORD_0"):
                     what.setdefault(key, [])
                     if label not in what[key]:

@@ -13,7 +13,7 @@ The planted-truth experiment that exercises all of it lives in
 :mod:`blendrig.experiments.personalization`.
 """
 
-from . import lsq
+from . import lsq  # noqa: F401 - the submodule, importable as personalize.lsq
 from .augment import Augmentation, AugmentStep, augment
 from .broken import BrokenReport, detect_broken, paper_rule
 from .regression import (ColumnReport, LRFit, Personalization, capture_weights, column_report,

@@ -9,6 +9,7 @@ The rasterizer is :mod:`blendrig.render.raster`; the camera :mod:`blendrig.rende
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np

@@ -164,7 +164,6 @@ def _primal(G, H, shared, u, g, w, state, lo_t, hi_t, tol_g, tol_w, rest, steps,
     From a feasible point with the split {held at a bound, free inside}: move toward the split
     solution z until a free variable meets a bound (it is held there), or reach z and free the
     held variable whose multiplier shows the steepest descent; stop when none does."""
-    K = w.shape[1]
     per_frame = tol_w.shape[0] > 1
     w[rest] = np.clip(w[rest], lo_t[rest], hi_t[rest])
     fixed = lo_t == hi_t

@@ -74,7 +74,6 @@ def align_observed(rig, frames: np.ndarray, markers, rigid):
     R = np.full((T, 3, 3), np.nan)
     t = np.full((T, 3), np.nan)
     s = np.full(T, np.nan)
-    aligned = np.array(frames, dtype=np.float64)
     if finite.any():
         _, H = align_frames(seen[finite], reference, vertex_ids=ids, **options)
         R[finite], t[finite], s[finite] = H.rotation, H.translation, H.scale

@@ -179,7 +179,6 @@ def clip_frames(source, names, lo, hi, limits=()) -> np.ndarray:
 def _bounded_tridiagonal(S, L, H, l2):
     """Movement matching of the channels S (T, n) under per-frame bounds L, H (T, n)."""
     T, n = S.shape
-    N = T * n
     # per channel (column-major blocks): H = DᵀD + l2 I, g = DᵀD s + l2 s
     main = np.full(T, 2.0 + l2)
     main[0] = main[-1] = 1.0 + l2

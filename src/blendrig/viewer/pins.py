@@ -260,8 +260,8 @@ class DrivenPins(DragSession):
                 moves[[rig.index(m) for m in c.members]] = True
         for j, _, linear, products in self._drivers:
             if moves[j]:
-                for a in [a for a, _ in linear] + [i for a, b, _ in products for i in (a, b)]:
-                    moves[a] = True
+                for t in [a for a, _ in linear] + [i for a, b, _ in products for i in (a, b)]:
+                    moves[t] = True
         return np.flatnonzero(moves[self.free])
 
     def current_positions(self) -> np.ndarray:
