@@ -34,7 +34,7 @@ def _events(port: int, n: int, origin: str | None = None, timeout: float = 10.0)
         line = line.rstrip("\n")
         if line.startswith("event: "):
             name = line[7:]
-        elif line.startswith("payload: "):
+        elif line.startswith("data: "):
             payload.append(line[6:])
         elif line == "" and payload:
             events.append((name, json.loads("\n".join(payload))))
