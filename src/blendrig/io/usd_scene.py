@@ -399,12 +399,11 @@ def _export_usdz(stage, p: Path, d: Path, report: SceneReport) -> SceneReport:
 
 def _build(src: Path, rig: Rig, animation, bind, fps, key_tol, tex_dir: Path, tex_rel: str, report: SceneReport,
            own_take: bool = False):
-    from ..evaluate import basis
     from .glb import read_container
     from .gltf_checks import check_float32
     from .gltf_nodes import local_matrix, node_parents, world_matrices
     from .gltf_scene import load_scene
-    from .usd_write import _mesh, _rig_document, _shape, _vec3f
+    from .usd_write import _mesh, _rig_document, _shape, _vec3f, rig_shapes
 
     u = pxr()
     check_float32(rig, "USD")
@@ -452,13 +451,7 @@ def _build(src: Path, rig: Rig, animation, bind, fps, key_tol, tex_dir: Path, te
         return j, G
 
     # the rig's meshes, as a rig
-    D = np.asarray(basis(rig)).reshape(-1, rig.V, 3)
-    K, B = rig.K, len(rig.inbetweens)
-    by_target: dict[str, list] = {}
-    for j, b in enumerate(rig.inbetweens):
-        by_target.setdefault(b.target, []).append((b.weight, 1 + K + j))
-    shapes = [(n, 1 + k, by_target.get(n, [])) for k, n in enumerate(rig.names)]
-    shapes += [(c.name, 1 + K + B + j, []) for j, c in enumerate(rig.combinations)]
+    D, shapes = rig_shapes(rig)
     matched = _rig_parts(scene, rig)
     prim_of: list[tuple[str, int]] = []  # (mesh prim path, glTF mesh index)
     used = {id(pr) for pr in matched.values() if pr is not None}

@@ -69,6 +69,21 @@ def _f32(a, R) -> np.ndarray:
     return np.ascontiguousarray(a if R is None else a @ R, dtype=np.float32)
 
 
+def rig_shapes(rig: Rig) -> tuple[np.ndarray, list]:
+    """The rig's basis as (rows, V, 3) and its blend shapes as ``(name, row, [(weight, row) of
+    its in-betweens])``: the targets, then the combinations (rows index the basis)."""
+    from ..evaluate import basis
+
+    D = np.asarray(basis(rig)).reshape(-1, rig.V, 3)
+    K, B = rig.K, len(rig.inbetweens)
+    by_target: dict[str, list] = {}
+    for j, b in enumerate(rig.inbetweens):
+        by_target.setdefault(b.target, []).append((b.weight, 1 + K + j))
+    shapes = [(n, 1 + k, by_target.get(n, [])) for k, n in enumerate(rig.names)]
+    shapes += [(c.name, 1 + K + B + j, []) for j, c in enumerate(rig.combinations)]
+    return D, shapes
+
+
 def _mesh(u, stage, path, rig: Rig, part, D, shapes, skel_path, sparse, normals, R):
     """The Mesh of ``part``: its points, polygons, st, normals and blend shapes. ``D`` is the
     masked basis (1 + K_all, V, 3); ``shapes`` [(channel, row, [(weight, row)])]."""
@@ -142,7 +157,6 @@ def _rig_document(rig: Rig, parts: list[str]) -> dict:
 def stage_of_rig(rig, *, animation=None, sparse="auto", normals=False, up_axis="Y", fps=None,
                  key_tol=None):
     """The stage of ``rig`` (see :func:`blendrig.io.usd.write_usd` for the parameters)."""
-    from ..evaluate import basis
     from .gltf_checks import check_float32
 
     u = pxr()
@@ -161,13 +175,7 @@ def stage_of_rig(rig, *, animation=None, sparse="auto", normals=False, up_axis="
     stage.SetDefaultPrim(root.GetPrim())
     skel = _skeleton(u, stage, rig)
     R = Z_UP if up_axis == "Z" else None
-    D = np.asarray(basis(rig)).reshape(-1, rig.V, 3)
-    K, B = rig.K, len(rig.inbetweens)
-    by_target: dict[str, list] = {}
-    for j, b in enumerate(rig.inbetweens):
-        by_target.setdefault(b.target, []).append((b.weight, 1 + K + j))
-    shapes = [(n, 1 + k, by_target.get(n, [])) for k, n in enumerate(rig.names)]
-    shapes += [(c.name, 1 + K + B + j, []) for j, c in enumerate(rig.combinations)]
+    D, shapes = rig_shapes(rig)
     prims = prim_names(u, [p.name for p in rig.parts], {"Skel"})
     for part, prim in zip(rig.parts, prims):
         _mesh(u, stage, f"/Rig/{prim}", rig, part, D, shapes, skel.GetPath(), sparse, normals, R)
