@@ -42,7 +42,7 @@ import _common as C  # noqa: E402
 
 from blendrig.capture.emotion import (EXPRESSIONS, expression_rig, fit_expression_recipes,  # noqa: E402
                                       train_emotion)
-from blendrig.capture.planted_emotion import (SUBJECT, planted_blend, planted_expressions,  # noqa: E402
+from blendrig.capture.planted_emotion import (SUBJECT, labelled_weights, planted_blend, planted_expressions,  # noqa: E402
                                               planted_transition, switch_rate)
 from blendrig.data import sample_rig  # noqa: E402
 
@@ -207,15 +207,7 @@ def photos() -> dict:
     data = Path(list(spec.submodule_search_locations)[0]) / "tests" / "data"
     rig = expression_rig(sample_rig())
     rng = np.random.default_rng(0)
-    W, labels = [], []
-    for e in EXPRESSIONS:
-        for _ in range(15):
-            w = np.zeros(rig.K)
-            w[rig.index(e)] = rng.uniform(0.6, 1.0)
-            W.append(w)
-            labels.append(e)
-    n = len(W)
-    poses = np.column_stack([rng.normal(0, 3, n), rng.normal(0, 3, n), rng.normal(0, 5, n)])
+    W, labels, poses = labelled_weights(rig, 15, rng)
     images, _ = rig_frames(rig, np.array(W), poses, size=256)
     sweep_W, sweep = [], []
     for yaw in (0, 20, 34):

@@ -39,10 +39,10 @@ import _common as C  # noqa: E402
 
 from blendrig import load  # noqa: E402
 from blendrig.analysis.select_report import LEVELS, bases_table, format_bases_table  # noqa: E402
+from blendrig.experiments.synthetic import moved_scans  # noqa: E402
 from blendrig.select.align import face_size  # noqa: E402
 from blendrig.select.local import make_patches  # noqa: E402
 from blendrig.select.greedy import select_bases  # noqa: E402
-from blendrig.transform import rotation_from_vector  # noqa: E402
 
 FACE = 9409
 GOAL_S = 60.0
@@ -64,16 +64,7 @@ PEAK_CM = 0.66       # paper 003 Fig. 4: red = 0.5 units = 0.66 cm (3 cm between
 HEADLINE_BASES = 20
 
 
-def moved(X, Y, deg=3.0, frac=0.01, seed=0):
-    """Every scan turned by up to ``deg``° about each axis and shifted by up to ``frac`` of the
-    face size along each (the issue's ±3°, 1%)."""
-    rng = np.random.default_rng(seed)
-    size, c = face_size(X), X.mean(axis=0)
-    out = []
-    for y in Y:
-        R = rotation_from_vector(rng.uniform(-1, 1, 3) * np.deg2rad(deg))
-        out.append((y - c) @ R.T + c + rng.uniform(-1, 1, 3) * frac * size)
-    return np.array(out)
+moved = moved_scans  # ±3°, 1 % of the face size (the issue's check)
 
 
 def headline_sets():

@@ -18,6 +18,7 @@ from blendrig.capture import layout68
 from blendrig.capture.emotion import (EXPRESSIONS, RECIPES, EmotionModel, em_diagonal, expression_rig,
                                       features, label_of, train_emotion)
 from blendrig.capture.ert import rig_frames
+from blendrig.capture.planted_emotion import labelled_weights
 from blendrig.data import sample_rig
 from blendrig.errors import BlendrigError, FormatError, ShapeError
 from blendrig.evaluate import evaluate
@@ -317,15 +318,7 @@ def test_gmm_from_mediapipe_on_renders_reads_pyfeat_photos(require, rig):
 
     data = _pyfeat_data(require)
     rng = np.random.default_rng(0)
-    W, labels = [], []
-    for e in EXPRESSIONS:
-        for _ in range(15):
-            w = np.zeros(rig.K)
-            w[rig.index(e)] = rng.uniform(0.6, 1.0)
-            W.append(w)
-            labels.append(e)
-    n = len(W)
-    poses = np.column_stack([rng.normal(0, 3, n), rng.normal(0, 3, n), rng.normal(0, 5, n)])
+    W, labels, poses = labelled_weights(rig, 15, rng)
     images, truth = rig_frames(rig, np.array(W), poses, size=256)
     with MediaPipeLandmarker() as mp:
         lm = np.array([layout68.from_mediapipe(mp.detect(np.repeat(im[:, :, None], 3, axis=2)).points)

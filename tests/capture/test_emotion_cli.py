@@ -10,7 +10,7 @@ import pytest
 import blendrig
 from blendrig.capture.emotion import EXPRESSIONS, EmotionModel, expression_rig
 from blendrig.capture.ert import rig_frames
-from blendrig.capture.planted_emotion import SUBJECT
+from blendrig.capture.planted_emotion import SUBJECT, labelled_weights
 from blendrig.data import sample_rig
 
 pytestmark = pytest.mark.slow
@@ -25,14 +25,7 @@ def session(request, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("emotion_cli")
     rig = expression_rig(sample_rig(), recipes=SUBJECT)
     rng = np.random.default_rng(0)
-    W, labels = [], []
-    for e in EXPRESSIONS:
-        for _ in range(6):
-            w = np.zeros(rig.K)
-            w[rig.index(e)] = rng.uniform(0.7, 1.0)
-            W.append(w)
-            labels.append(e)
-    poses = np.column_stack([rng.normal(0, 2, 36), rng.normal(0, 2, 36), rng.normal(0, 4, 36)])
+    W, labels, poses = labelled_weights(rig, 6, rng, low=0.7, pose_sd=(2.0, 2.0, 4.0))
     images, _ = rig_frames(rig, np.array(W), poses, size=256)
     folder = tmp / "frames"
     folder.mkdir()

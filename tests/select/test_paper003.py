@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from blendrig.errors import BlendrigError
-from blendrig.experiments.synthetic import arkit_face
+from blendrig.experiments.synthetic import arkit_face, moved_scans
 from blendrig.select import select_bases
 from blendrig.select.align import align_scans, face_size
 from blendrig.select.local import LocalModel, make_patches
@@ -36,16 +36,7 @@ def _spanned(nb=9, nc=10, seed=0):
     return X, X + np.einsum("ek,kvc->evc", W, D)
 
 
-def _moved(X, Y, deg=3.0, frac=0.01, seed=0):
-    """Each scan turned by up to ``deg`` degrees about each axis and shifted by up to ``frac``
-    of the face size along each."""
-    rng = np.random.default_rng(seed)
-    size, c = face_size(X), X.mean(axis=0)
-    out = []
-    for y in Y:
-        R = rotation_from_vector(rng.uniform(-1, 1, 3) * np.deg2rad(deg))
-        out.append((y - c) @ R.T + c + rng.uniform(-1, 1, 3) * frac * size)
-    return np.array(out)
+_moved = moved_scans  # ±3°, 1 % of the face size (the issue's check)
 
 
 # ---------------------------------------------------------------------------- the stop

@@ -16,7 +16,8 @@ from ..errors import BlendrigError
 from ..rig import Rig
 from .emotion import EXPRESSIONS, expression_rig
 
-__all__ = ["SUBJECT", "planted_expressions", "planted_blend", "planted_transition", "switch_rate"]
+__all__ = ["SUBJECT", "labelled_weights", "planted_expressions", "planted_blend", "planted_transition",
+           "switch_rate"]
 
 #: A planted subject's own expressions (ARKit channel weights), each unlike its recipe: an open
 #: smile, a pout, a yawn-like surprise, an anger with the jaw pushed forward and lips stretched,
@@ -34,6 +35,31 @@ SUBJECT = {
     "disgust": {"noseSneerLeft": 1.0, "noseSneerRight": 0.4, "mouthUpperUpLeft": 0.9, "mouthLeft": 0.5,
                 "browDownLeft": 0.5, "mouthFrownLeft": 0.4},
 }
+
+
+def labelled_weights(rig: Rig, per: int, rng, *, low: float = 0.6, high: float = 1.0,
+                     pose_sd=(3.0, 3.0, 5.0)) -> tuple[np.ndarray, list[str], np.ndarray]:
+    """``per`` frames of each expression of :data:`~.emotion.EXPRESSIONS` on an expression rig:
+    (weights (T, K) with the expression's target at ``low``..``high``, their labels, head poses
+    (T, 3) in degrees (yaw, pitch, roll) drawn with ``pose_sd``) — what a rendered labelled set
+    (:func:`blendrig.capture.ert.rig_frames`) is made from."""
+    missing = [e for e in EXPRESSIONS if e not in rig.names]
+    if missing:
+        raise BlendrigError(f"rig must carry the expression targets (expression_rig); missing {missing}")
+    if not (isinstance(per, int) and per >= 1):
+        raise BlendrigError(f"per must be an integer >= 1; got {per!r}")
+    if not 0 <= low <= high:
+        raise BlendrigError(f"low and high must satisfy 0 <= low <= high; got {low}, {high}")
+    W, labels = [], []
+    for e in EXPRESSIONS:
+        for _ in range(per):
+            w = np.zeros(rig.K)
+            w[rig.index(e)] = rng.uniform(low, high)
+            W.append(w)
+            labels.append(e)
+    n = len(W)
+    poses = np.column_stack([rng.normal(0, s, n) for s in pose_sd])
+    return np.array(W), labels, poses
 
 
 def _subject_rig(rig: Rig, recipes) -> Rig:

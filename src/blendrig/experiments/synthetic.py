@@ -8,7 +8,7 @@ import numpy as np
 from ..names import ARKIT_NAMES
 from ..rig import Rig
 
-__all__ = ["arkit_face"]
+__all__ = ["arkit_face", "moved_scans"]
 
 
 def arkit_face(V: int = 1220, seed: int = 0, drop=("tongueOut",)) -> Rig:
@@ -42,3 +42,22 @@ def arkit_face(V: int = 1220, seed: int = 0, drop=("tongueOut",)) -> Rig:
                 faces += [(a, a + 1, a + side + 1), (a, a + side + 1, a + side)]
     keep = [k for k, n in enumerate(ARKIT_NAMES) if n not in drop]
     return Rig(neutral, deltas[keep], tuple(ARKIT_NAMES[k] for k in keep), np.array(faces), units="m")
+
+
+def moved_scans(neutral, scans, deg: float = 3.0, frac: float = 0.01, seed: int = 0) -> np.ndarray:
+    """Each scan (S, V, 3) turned by up to ``deg`` degrees about each axis (about the neutral's
+    centroid) and shifted by up to ``frac`` of the neutral's face size along each: the rigid
+    motion real scans carry (paper 003's alignment check)."""
+    from ..select.align import face_size
+    from ..transform import rotation_from_vector
+    from ..validate import as_array
+
+    X = as_array(neutral, "neutral", shape=(None, 3))
+    Y = as_array(scans, "scans", shape=(None, X.shape[0], 3))
+    rng = np.random.default_rng(seed)
+    size, c = face_size(X), X.mean(axis=0)
+    out = []
+    for y in Y:
+        R = rotation_from_vector(rng.uniform(-1, 1, 3) * np.deg2rad(deg))
+        out.append((y - c) @ R.T + c + rng.uniform(-1, 1, 3) * frac * size)
+    return np.array(out)
