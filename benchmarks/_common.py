@@ -189,7 +189,7 @@ def print_table(rows: Sequence[dict], columns: Sequence[tuple[str, str, str]], t
 
 def write_json(name: str, record: dict) -> Path:
     """Write ``record`` to bench-results/<name>.json (atomically) and return the path."""
-    from blendrig.io.atomic import atomic_path
+    from blendrig.atomic import atomic_path
 
     RESULTS.mkdir(exist_ok=True)
     path = RESULTS / f"{name}.json"

@@ -48,7 +48,7 @@ print(time.perf_counter() - t0)
 
 FIRST_AVATAR = """
 import sys, time; t0 = time.perf_counter()
-from blendrig.io.gltf_scene import load_scene
+from blendrig.io.gltf.scene import load_scene
 from blendrig.render.scene import render_scene
 render_scene(load_scene(sys.argv[1]), size=(512, 512))
 print(time.perf_counter() - t0)
@@ -70,7 +70,7 @@ def main(argv=None) -> int:
     from blendrig.data import sample_path
     from blendrig.evaluate import evaluate, expand_weights, expanded_names
     from blendrig.io.gltf_avatar import build_avatar
-    from blendrig.io.gltf_scene import load_scene, pose_scene
+    from blendrig.io.gltf.scene import load_scene, pose_scene
     from blendrig.render import Camera, render_image
     from blendrig.render.scene import assemble, render_assembled, scene_focus
 

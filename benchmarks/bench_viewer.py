@@ -340,8 +340,8 @@ def motion_rows(repeats: int) -> list[dict]:
     import warnings
 
     import blendrig
-    from blendrig.io.gltf_motion import posed_nodes, take_tracks
-    from blendrig.io.gltf_scene import pose_scene
+    from blendrig.io.gltf.motion import posed_nodes, take_tracks
+    from blendrig.io.gltf.scene import pose_scene
     from blendrig.viewer.motion import scene_motion
     from blendrig.viewer.props import read_scene, scene_props
 

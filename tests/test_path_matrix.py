@@ -226,7 +226,7 @@ def _avatar_usd(avatar: Path) -> Path | None:
     """The avatar written as a USD scene (every part of it: the convert cells check that), or
     None without usd-core (its cells then fail, or skip outside CI)."""
     try:
-        from blendrig.io.usd_scene import write_usd_scene
+        from blendrig.io.usd.scene import write_usd_scene
 
         return write_usd_scene(avatar, avatar.with_suffix(".usdc")).path
     except ImportError:
@@ -487,7 +487,7 @@ def _check_avatar_part(part, cell, src: Path, out_path: Path, err) -> str:
     """A part of the avatar's scene in a USD or glTF output, or named in one line."""
     import warnings
 
-    from blendrig.io.gltf_info import describe_gltf
+    from blendrig.io.gltf.info import describe_gltf
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -562,7 +562,7 @@ def _check_transfer_part(part, cell, inputs, out_path, err) -> str:
 def _check_scene_part(part, cell, inputs, out_path, err) -> str:
     import warnings
 
-    from blendrig.io.gltf_info import describe_gltf
+    from blendrig.io.gltf.info import describe_gltf
 
     src = inputs[cell.input]
     if part in ("targets", "units", "meshes") and cell.input == "objset/":
@@ -592,7 +592,7 @@ def _check_scene_part(part, cell, inputs, out_path, err) -> str:
 def _view_export(cell: Cell, inputs, out: Path) -> str:
     """The viewer's download of the avatar ("rig" glb, or a "session" of two poses) written to
     ``out``; returns the session's notes (what the page shows about what it cannot hold)."""
-    from blendrig.io.gltf import read_gltf
+    from blendrig.io.gltf.read import read_gltf
     from blendrig.viewer import Session
 
     src = Path(inputs[cell.input])

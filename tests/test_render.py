@@ -288,7 +288,7 @@ def test_facecap_front_view_upright_and_subject_left_on_image_right(facecap_glb)
 
 # --------------------------------------------------------------------------- textures, alpha, JPEG (issue 11)
 def _textured_quad(z, texture, alpha_mode="OPAQUE", color=(1.0, 1.0, 1.0, 1.0)):
-    from blendrig.io.gltf_scene import Material
+    from blendrig.io.gltf.scene import Material
 
     pos = np.array([[-1, -1, z], [1, -1, z], [1, 1, z], [-1, 1, z]], float)
     uv = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], float)  # glTF: v = 0 at the image's top

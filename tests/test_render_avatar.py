@@ -12,9 +12,9 @@ from PIL import Image
 import blendrig
 from blendrig import Animation
 from blendrig.errors import BlendrigError
-from blendrig.io.glb import read_container, write_glb
+from blendrig.io.gltf.container import read_container, write_glb
 from blendrig.io.gltf_avatar import build_avatar
-from blendrig.io.gltf_scene import load_scene, pose_scene
+from blendrig.io.gltf.scene import load_scene, pose_scene
 from blendrig.render.camera import Camera
 from blendrig.render.scene import assemble, render_scene, up_rotation
 
@@ -75,7 +75,7 @@ def test_morph_weights_and_eye_motion_render(avatar):
     still = render_scene(scene, size=(128, 128))
     jaw = render_scene(scene, [{"jawOpen": 1.0}], size=(128, 128))
     assert np.abs(jaw.astype(int) - still).sum() > 1000
-    from blendrig.io.gltf_motion import bind_parts, node_tracks, posed_nodes
+    from blendrig.io.gltf.motion import bind_parts, node_tracks, posed_nodes
 
     bound, unbound = bind_parts(scene.doc, ["LeftEye", "RightEye"])
     assert unbound == {}

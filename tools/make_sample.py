@@ -197,7 +197,7 @@ def main(argv=None) -> int:
             return 2
     args.out.mkdir(parents=True, exist_ok=True)
 
-    from blendrig.io.atomic import atomic_path
+    from blendrig.atomic import atomic_path
     from blendrig.io.csv import write_weights_csv
     from blendrig.io.npz import write_rig
 

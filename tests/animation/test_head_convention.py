@@ -21,8 +21,8 @@ from blendrig.animation.rotations import (
     rotation_matrices,
 )
 from blendrig.errors import BlendrigError
-from blendrig.io.glb import read_container
-from blendrig.io.gltf_nodes import local_matrix, node_parents, quaternion_matrix
+from blendrig.io.gltf.container import read_container
+from blendrig.io.gltf.nodes import local_matrix, node_parents, quaternion_matrix
 
 # planted Live Link angles (yaw, pitch, roll), radians: each alone, then mixed
 PLANTED = np.array([[0.0, 0.0, 0.0], [0.3, 0.0, 0.0], [0.0, 0.2, 0.0], [0.0, 0.0, 0.25],

@@ -131,7 +131,7 @@ def test_info_table_without_json(cli, face_npz):
 
 
 def test_info_reports_glb_animation(cli, face, tmp_path):
-    from blendrig.io.gltf_write import write_gltf
+    from blendrig.io.gltf.write import write_gltf
 
     t = np.linspace(0, 2, 21)
     w = np.stack([np.linspace(0, 0.9, 21), np.full(21, 0.2), np.linspace(-0.1, 0.5, 21)], axis=1)
@@ -363,7 +363,7 @@ def test_a_module_may_register_several_commands(cli, monkeypatch):
 
 
 def test_eval_weights_from_a_glb_animation(cli, face, face_npz, tmp_path):
-    from blendrig.io.gltf_write import write_gltf
+    from blendrig.io.gltf.write import write_gltf
     from blendrig.io.sequence import load_sequence
 
     t = np.linspace(0, 1, 11)
@@ -545,8 +545,8 @@ def test_info_lists_every_mesh_material_texture_skin_and_animation(cli, tmp_path
 
 
 def test_info_reports_a_broken_animation_as_an_error(cli, face, tmp_path):
-    from blendrig.io.glb import read_container, write_glb
-    from blendrig.io.gltf_write import write_gltf
+    from blendrig.io.gltf.container import read_container, write_glb
+    from blendrig.io.gltf.write import write_gltf
 
     path = write_gltf(face, tmp_path / "a.glb", animation=Animation([0.0, 1.0], np.zeros((2, face.K)), face.names))
     doc, bufs = read_container(path)
@@ -584,8 +584,8 @@ def test_eval_fps_beyond_memory_is_a_user_error(cli, face_npz, take_csv, tmp_pat
 
 def test_eval_and_convert_glb_keep_the_source(cli, face, take_csv, tmp_path):
     """glb in, glb out: the source's extra node and material survive eval and convert."""
-    from blendrig.io.glb import read_container, write_glb
-    from blendrig.io.gltf_write import write_gltf
+    from blendrig.io.gltf.container import read_container, write_glb
+    from blendrig.io.gltf.write import write_gltf
 
     path = write_gltf(face, tmp_path / "f.glb")
     doc, bufs = read_container(path)

@@ -179,7 +179,7 @@ def test_personalize_onto_a_glb_template_keeps_its_file(cli, tmp_path):
     # the skin and the meshes without targets survive, and the added target is there
     import json as _json
 
-    from blendrig.io.glb import read_container
+    from blendrig.io.gltf.container import read_container
     from blendrig.io.gltf_avatar import build_avatar
 
     src = build_avatar(tmp_path / "avatar.glb")

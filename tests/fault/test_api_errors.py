@@ -16,7 +16,7 @@ import pytest
 import blendrig
 from blendrig import Animation
 from blendrig.errors import BlendrigError, FormatError
-from blendrig.io.atomic import WriteError, atomic_dir, atomic_path, temp_names
+from blendrig.atomic import WriteError, atomic_dir, atomic_path, temp_names
 
 
 @pytest.fixture

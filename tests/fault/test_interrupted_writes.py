@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import blendrig
-from blendrig.io.atomic import temp_names
+from blendrig.atomic import temp_names
 
 WRITER = r"""
 import sys

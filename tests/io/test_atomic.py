@@ -5,7 +5,7 @@ import stat
 
 import pytest
 
-from blendrig.io.atomic import atomic_dir, atomic_path
+from blendrig.atomic import atomic_dir, atomic_path
 
 
 def test_failed_write_keeps_the_old_file_and_leaves_no_temp(tmp_path):
@@ -51,7 +51,7 @@ def _dead_pid() -> int:
 
 
 def test_the_next_write_removes_what_killed_writers_left(tmp_path):
-    from blendrig.io.atomic import temp_names
+    from blendrig.atomic import temp_names
 
     target = tmp_path / "a.txt"
     target.write_text("old")
@@ -72,7 +72,7 @@ def test_the_next_write_removes_what_killed_writers_left(tmp_path):
 
 
 def test_a_writer_killed_between_the_two_renames_gets_its_old_folder_back(tmp_path):
-    from blendrig.io.atomic import clean_stale
+    from blendrig.atomic import clean_stale
 
     target = tmp_path / "out"
     old = tmp_path / f".out.blendrig-{_dead_pid()}-0bad.old"
@@ -87,7 +87,7 @@ def test_folders_are_swapped_in_with_the_target_always_there(tmp_path, monkeypat
     rename-exchange); the two-rename fallback gives the same result."""
     import threading
 
-    import blendrig.io.atomic as atomic
+    import blendrig.atomic as atomic
 
     target = tmp_path / "out"
     with atomic_dir(target) as tmp:
@@ -140,7 +140,7 @@ def test_sigterm_during_the_swap_waits_for_it(tmp_path, monkeypatch):
     the cleanup are done; then its handler runs: new folder in place, nothing left behind."""
     import signal
 
-    import blendrig.io.atomic as atomic
+    import blendrig.atomic as atomic
 
     class Stop(BaseException):
         pass
@@ -165,7 +165,7 @@ def test_sigterm_during_the_swap_waits_for_it(tmp_path, monkeypatch):
 
 def test_paths_that_cannot_be_written_are_write_errors(tmp_path):
     from blendrig.errors import BlendrigError
-    from blendrig.io.atomic import WriteError
+    from blendrig.atomic import WriteError
 
     with pytest.raises(WriteError, match="folder .*nope does not exist"):
         with atomic_path(tmp_path / "nope" / "a.txt"):

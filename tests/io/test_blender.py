@@ -77,7 +77,7 @@ def through_blender(blender, require, tmp_path_factory):
     t = np.arange(25) / 12.0  # 2 s at 12 keys/s
     w = np.stack([0.5 + 0.5 * np.sin(2 * t), t / t[-1]], axis=1)
     take = Animation(t, w, ("jawOpen", "mouthSmile_L"), channels={"LeftEyeYaw": 0.4 * np.sin(t), "RightEyeYaw": 0.4 * np.sin(t)})
-    from blendrig.io.gltf_edit import update_gltf
+    from blendrig.io.gltf.edit import update_gltf
 
     edited = update_gltf(avatar, tmp / "edited.glb", animation=take)
     (tmp / "script.py").write_text(SCRIPT)

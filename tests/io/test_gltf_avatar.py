@@ -13,13 +13,13 @@ import pytest
 import blendrig
 from blendrig import Animation
 from blendrig.errors import BlendrigError
-from blendrig.io.glb import read_accessor, read_container
-from blendrig.io.gltf import read_gltf
+from blendrig.io.gltf.container import read_accessor, read_container
+from blendrig.io.gltf.read import read_gltf
 from blendrig.io.gltf_avatar import AVATAR_JOINTS, AVATAR_MESHES, AVATAR_TARGETS, build_avatar
-from blendrig.io.gltf_edit import edit_gltf, write_rig_onto
-from blendrig.io.gltf_keep import authored_normal_deltas
-from blendrig.io.gltf_nodes import quaternion_matrix
-from blendrig.io.gltf_write import target_normals
+from blendrig.io.gltf.edit import edit_gltf, write_rig_onto
+from blendrig.io.gltf.keep import authored_normal_deltas
+from blendrig.io.gltf.nodes import quaternion_matrix
+from blendrig.io.gltf.write import target_normals
 
 #: What the structural diff compares between a source and an edited file.
 KEPT_KEYS = ("asset", "scene", "scenes", "nodes", "skins", "materials", "textures", "images", "samplers",
@@ -236,7 +236,7 @@ def test_a_gltf_with_external_files_is_embedded_when_moved(avatar, tmp_path):
     (src_dir / "iris.png").write_bytes(bytes(bufs[0][view["byteOffset"]: view["byteOffset"] + view["byteLength"]]))
     del doc["images"][0]["bufferView"]
     doc["images"][0]["uri"] = "iris.png"
-    from blendrig.io.glb import write_gltf_json
+    from blendrig.io.gltf.container import write_gltf_json
 
     write_gltf_json(src_dir / "a.gltf", doc, bytes(bufs[0]))
     rig = read_gltf(src_dir / "a.gltf")
@@ -285,15 +285,15 @@ def test_float32_overflow_is_refused_before_writing(cli, make_rig, tmp_path):
     assert code == 2 and "1e+39" in err and "float32" in err and not (tmp_path / "big2.glb").exists()
     rig = make_rig(K=1)
     with pytest.raises(BlendrigError, match="animation weights.* is 1e\\+308"):
-        blendrig.io.gltf_write.write_gltf(rig, tmp_path / "w.glb", animation=Animation([0.0], [[1e308]], rig.names))
+        blendrig.io.gltf.write.write_gltf(rig, tmp_path / "w.glb", animation=Animation([0.0], [[1e308]], rig.names))
 
 
 def test_a_skinned_meshs_node_transform_is_ignored_as_gltf_says(avatar, tmp_path):
     """glTF 2.0 §3.7.3: only the joints move a skinned mesh; its own node's transform is ignored
     (a Blender export puts the mesh under a moved armature). The rig, the posed scene and a rig
     written back onto the file all stay where the joints put the mesh."""
-    from blendrig.io.glb import write_glb
-    from blendrig.io.gltf_scene import load_scene, pose_scene
+    from blendrig.io.gltf.container import write_glb
+    from blendrig.io.gltf.scene import load_scene, pose_scene
 
     doc, bufs = read_container(avatar)
     moved = json.loads(json.dumps(doc))

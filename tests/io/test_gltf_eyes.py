@@ -14,10 +14,10 @@ import pytest
 from blendrig import Animation
 from blendrig.animation.rotations import rotation_matrices
 from blendrig.io.csv import write_weights_csv
-from blendrig.io.gltf import read_animation
+from blendrig.io.gltf.read import read_animation
 from blendrig.io.gltf_avatar import build_avatar
-from blendrig.io.gltf_motion import _rigid_turn, bind_parts, eye_shape_turns, file_tracks, posed_nodes
-from blendrig.io.gltf_scene import load_scene, pose_scene
+from blendrig.io.gltf.motion import _rigid_turn, bind_parts, eye_shape_turns, file_tracks, posed_nodes
+from blendrig.io.gltf.scene import load_scene, pose_scene
 
 FULL = 23.0  # degrees an eye-look shape turns its eye at weight 1
 
@@ -55,7 +55,7 @@ def _take(tmp_path):
 def _eye_turns(out) -> np.ndarray:
     """(T, 2) degrees each eye mesh turns at each frame of the written glb (the weights and the
     node channels of its take posed together), against its rest."""
-    from blendrig.io.glb import read_accessor, read_container
+    from blendrig.io.gltf.container import read_accessor, read_container
 
     scene = load_scene(out, images=False)
     anim = read_animation(out)
@@ -123,7 +123,7 @@ def test_eyes_joints_mode_turns_the_joints_instead(rpm, tmp_path, cli):
 
 
 def test_facecap_eye_nodes_still_turn(facecap_glb):
-    from blendrig.io.glb import read_container
+    from blendrig.io.gltf.container import read_container
 
     doc, _ = read_container(facecap_glb)
     bound, unbound = bind_parts(doc, ["LeftEye", "RightEye"], None, facecap_glb)
@@ -132,7 +132,7 @@ def test_facecap_eye_nodes_still_turn(facecap_glb):
 
 def test_bad_eye_mode_is_named(rpm):
     from blendrig.errors import BlendrigError
-    from blendrig.io.glb import read_container
+    from blendrig.io.gltf.container import read_container
 
     doc, _ = read_container(rpm)
     with pytest.raises(BlendrigError, match="eyes=sideways.*auto, shapes, joints, both"):
@@ -142,7 +142,7 @@ def test_bad_eye_mode_is_named(rpm):
 def test_render_poses_the_eyes_once_in_every_mode(rpm, tmp_path):
     """blendrig render's path (take_tracks, then posing the scene): the eye's turn is the take's
     in auto and joints mode (the shapes held at 0 there), twice in both."""
-    from blendrig.io.gltf_motion import hold_eye_shapes, take_tracks
+    from blendrig.io.gltf.motion import hold_eye_shapes, take_tracks
     from blendrig.io.csv import read_weights_csv
 
     take_path, truth = _take(tmp_path)

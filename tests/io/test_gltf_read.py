@@ -17,9 +17,9 @@ from blendrig.animation.curves import Animation
 from blendrig.errors import BlendrigError, FormatError, UnsupportedError
 from blendrig.evaluate import evaluate
 from blendrig.io import load, load_weights
-from blendrig.io.glb import read_accessor, read_container, write_glb
-from blendrig.io.gltf import read_animation, read_animation_or_none, read_gltf
-from blendrig.io.meshopt import decode_view
+from blendrig.io.gltf.container import read_accessor, read_container, write_glb
+from blendrig.io.gltf.read import read_animation, read_animation_or_none, read_gltf
+from blendrig.io.gltf.meshopt import decode_view
 from blendrig.rig import Part
 
 CTYPE = {np.int8: 5120, np.uint8: 5121, np.int16: 5122, np.uint16: 5123, np.uint32: 5125, np.float32: 5126}
@@ -395,7 +395,7 @@ def _two_part_rig(make_rig):
 
 @pytest.mark.parametrize("suffix", [".glb", ".gltf"])
 def test_blendrig_extras_restore_the_rig(tmp_path, make_rig, suffix):
-    from blendrig.io.gltf_write import write_gltf
+    from blendrig.io.gltf.write import write_gltf
 
     rig = _two_part_rig(make_rig)
     anim = Animation(np.arange(4) / 30, np.random.default_rng(4).random((4, 3)), rig.names)
@@ -502,7 +502,7 @@ def test_meshopt_indices_and_exponential():
         decode_view(bytes(body[:-5]) + bytes(4), len(idx), 4, "INDICES")
     e, m = np.array([-3, 0, 5, -100]), np.array([5, -7, 123456, -1])
     raw = ((e.astype(np.int64) << 24) | (m & 0xFFFFFF)).astype(np.uint32)
-    from blendrig.io.meshopt import apply_filter
+    from blendrig.io.gltf.meshopt import apply_filter
 
     got = apply_filter(raw.view(np.uint8).reshape(4, 4), "EXPONENTIAL").view("<f4").reshape(-1)
     assert np.array_equal(got, (m * 2.0 ** e).astype(np.float32))
@@ -646,7 +646,7 @@ def test_integer_positions_need_khr_mesh_quantization(tmp_path):
 
 def test_a_node_pointing_at_a_missing_mesh_is_refused(tmp_path):
     path = _quad_glb(tmp_path / "n.glb", QUAD.astype(np.float32), extra_node={"mesh": 7})
-    for call in (read_gltf, lambda p: __import__("blendrig.io.gltf_scene", fromlist=["x"]).load_scene(p)):
+    for call in (read_gltf, lambda p: __import__("blendrig.io.gltf.scene", fromlist=["x"]).load_scene(p)):
         with pytest.raises(FormatError, match=r"n\.glb: nodes\[1\]\.mesh is 7, but the file has 1 meshes") as exc:
             call(path)
         assert "\n" not in str(exc.value)

@@ -15,9 +15,9 @@ from blendrig.animation.curves import Animation
 from blendrig.errors import BlendrigError
 from blendrig.evaluate import basis, evaluate, expand_weights, expanded_names
 from blendrig.geometry import triangulate, vertex_normals
-from blendrig.io.glb import read_container
-from blendrig.io.gltf_edit import update_gltf
-from blendrig.io.gltf_write import split_at_seams, write_gltf
+from blendrig.io.gltf.container import read_container
+from blendrig.io.gltf.edit import update_gltf
+from blendrig.io.gltf.write import split_at_seams, write_gltf
 from blendrig.rig import Combination, Inbetween, Part
 
 COMP = {5126: np.float32, 5125: np.uint32, 5123: np.uint16, 5121: np.uint8}
@@ -83,7 +83,7 @@ def accessor(doc, bufs, i) -> np.ndarray:
 
 
 def reader():
-    import blendrig.io.gltf as gltf
+    import blendrig.io.gltf.read as gltf
 
     return gltf
 
@@ -133,7 +133,7 @@ def test_layout_targets_extras_and_vertex_map(tmp_path):
 def test_normals_and_normal_deltas():
     rig = planted_rig(uvs=False)
     sub = rig.part("head")
-    from blendrig.io.gltf_write import target_normals
+    from blendrig.io.gltf.write import target_normals
 
     D = basis(sub)[1:].reshape(-1, sub.V, 3)
     n0, nd = target_normals(sub.neutral, D, sub.faces)
@@ -309,7 +309,7 @@ def test_failed_write_keeps_the_old_file(tmp_path, monkeypatch, where):
     path = tmp_path / "r.glb"
     path.write_bytes(b"old content")
     if where == "build":  # fails while the buffers are being built
-        import blendrig.io.gltf_write as gw
+        import blendrig.io.gltf.write as gw
 
         def boom(*a, **k):
             raise RuntimeError("disk on fire")
@@ -576,7 +576,7 @@ def _foreign_two_primitives(tmp_path) -> Path:
     doc["nodes"] = [{"name": "root", "scale": [2.0, 2.0, 2.0], "rotation": [0, 0, 0.6, 0.8], "children": [1, 2]},
                     {"mesh": 0, "translation": [1.0, 0, 0]}, {"mesh": 1, "name": "static"}]
     doc["scenes"] = [{"nodes": [0]}]
-    from blendrig.io.glb import write_glb
+    from blendrig.io.gltf.container import write_glb
 
     path = tmp_path / "foreign.glb"
     write_glb(path, doc, bufs[0])
@@ -614,7 +614,7 @@ def test_update_foreign_mesh_with_two_primitives(tmp_path, gltf_validator):
 
 def test_update_rejects_malformed_and_unsupported_files(tmp_path):
     from blendrig.errors import FormatError, UnsupportedError
-    from blendrig.io.glb import write_glb
+    from blendrig.io.gltf.container import write_glb
 
     rig = planted_rig()
     doc, bufs = read_container(write_gltf(rig, tmp_path / "r.glb"))
@@ -654,7 +654,7 @@ def _swinging(T=15, seed=11):
 
 
 def test_player_interpolation_equals_evaluate_between_keys(tmp_path):
-    from blendrig.io.gltf_write import KEY_TOL
+    from blendrig.io.gltf.write import KEY_TOL
 
     rig = planted_rig()
     anim = _swinging()
@@ -680,7 +680,7 @@ def test_player_interpolation_equals_evaluate_between_keys(tmp_path):
 
 
 def test_key_tolerance_bounds_the_product_error_and_cubic_curves(tmp_path):
-    from blendrig.io.gltf_write import animation_samples
+    from blendrig.io.gltf.write import animation_samples
 
     rig = planted_rig(uvs=False)
     anim = _swinging(seed=12)
@@ -714,7 +714,7 @@ def test_key_tolerance_bounds_the_product_error_and_cubic_curves(tmp_path):
 
 def test_linear_rig_keeps_its_keys_and_min_crossings_alone(tmp_path):
     """No in-betweens or combinations: nothing is added (the player is already exact)."""
-    from blendrig.io.gltf_write import animation_samples
+    from blendrig.io.gltf.write import animation_samples
 
     rig = planted_rig(uvs=False)
     plain = Rig(rig.neutral, rig.deltas, rig.names, rig.faces, parts=rig.parts)
@@ -726,7 +726,7 @@ def test_linear_rig_keeps_its_keys_and_min_crossings_alone(tmp_path):
 
 # --------------------------------------------------------------------------- issue 11: metres, float32
 def test_gltf_holds_metres_and_the_extras_the_rigs_units(tmp_path):
-    from blendrig.io.glb import write_glb
+    from blendrig.io.gltf.container import write_glb
 
     gltf = reader()
     rig = planted_rig()  # cm

@@ -93,7 +93,7 @@ def test_bad_inputs(tmp_path, make_rig):
 
 
 def test_glb_animation_is_evaluated(facecap_decoded_glb):
-    from blendrig.io.gltf import read_animation, read_gltf
+    from blendrig.io.gltf.read import read_animation, read_gltf
 
     rig = read_gltf(facecap_decoded_glb)
     s = load_sequence(facecap_decoded_glb, rig=rig)

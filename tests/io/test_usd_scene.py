@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 from blendrig import Animation
-from blendrig.io.gltf import read_animation, read_gltf
+from blendrig.io.gltf.read import read_animation, read_gltf
 from blendrig.io.gltf_avatar import AVATAR_MESHES, build_avatar
-from blendrig.io.gltf_motion import posed_nodes, take_tracks
-from blendrig.io.gltf_scene import load_scene, pose_scene
+from blendrig.io.gltf.motion import posed_nodes, take_tracks
+from blendrig.io.gltf.scene import load_scene, pose_scene
 
 try:
     from pxr import Usd, UsdGeom, UsdShade, UsdSkel, Vt
@@ -148,7 +148,7 @@ def test_convert_keeps_every_mesh_material_texture_and_skin(avatar, tmp_path, cl
 
 def test_reading_back_gives_the_glb_rig(avatar, tmp_path):
     from blendrig.io.usd import check_usd, read_usd, read_usd_animation
-    from blendrig.io.usd_scene import write_usd_scene
+    from blendrig.io.usd.scene import write_usd_scene
 
     out = tmp_path / "a.usdc"
     write_usd_scene(avatar, out)
@@ -168,7 +168,7 @@ def test_reading_back_gives_the_glb_rig(avatar, tmp_path):
 
 
 def test_usdskel_poses_the_glb_take_as_blendrig(avatar, tmp_path):
-    from blendrig.io.usd_scene import write_usd_scene
+    from blendrig.io.usd.scene import write_usd_scene
 
     out = tmp_path / "a.usda"
     rep = write_usd_scene(avatar, out)
@@ -210,8 +210,8 @@ def test_eval_live_link_take_to_usd_turns_head_and_eyes(tmp_path, cli):
 def test_skeleton_off_its_bind_pose(tmp_path):
     """Skinned meshes whose skeleton rests 6 mm off the bind pose (an avatar's inverse bind
     matrices that do not match its joints): UsdSkel puts them where glTF's skinning does."""
-    from blendrig.io.glb import read_container, write_glb
-    from blendrig.io.usd_scene import write_usd_scene
+    from blendrig.io.gltf.container import read_container, write_glb
+    from blendrig.io.usd.scene import write_usd_scene
 
     src = build_avatar(tmp_path / "a.glb")
     doc, bufs = read_container(src)
@@ -346,7 +346,7 @@ def test_eyes_turn_once_in_usd(tmp_path, cli, shared):
     by the shapes alone (the eye joints are not animated); with --bind eyes=joints the joints turn
     and the eye meshes hold no eye-look shapes. UsdSkel's posing is blendrig's either way."""
     from blendrig.io.csv import write_weights_csv
-    from blendrig.io.gltf_motion import _rigid_turn
+    from blendrig.io.gltf.motion import _rigid_turn
 
     glb = build_avatar(tmp_path / "rpm.glb", eye_look=23.0, shared_eye_targets=shared)
     T = 4
@@ -379,7 +379,7 @@ def test_eyes_turn_once_in_usd(tmp_path, cli, shared):
 def test_what_usd_does_not_hold_is_named_in_one_line(tmp_path, cli):
     """Vertex colours, a second UV set and a WebP texture have no place here: one stderr line
     names each, with the mesh or material they belong to."""
-    from blendrig.io.glb import read_container, write_glb
+    from blendrig.io.gltf.container import read_container, write_glb
 
     src = build_avatar(tmp_path / "a.glb")
     doc, bufs = read_container(src)

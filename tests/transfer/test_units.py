@@ -60,7 +60,7 @@ def test_a_millimetre_scan_with_markers_reads_back_its_true_size(tmp_path, cli):
     back = load(tmp_path / "new.glb")
     assert back.units == "mm"
     assert abs(face_across(back) - SIZE) < 0.01  # metres in the file, read back in mm: 0.25 m, not 250 m
-    from blendrig.io.glb import read_container
+    from blendrig.io.gltf.container import read_container
 
     doc, _ = read_container(tmp_path / "new.glb")
     hi, lo = np.array(doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"]]["max"]), \

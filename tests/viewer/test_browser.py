@@ -390,7 +390,7 @@ def test_a_skinned_avatar_off_its_bind_pose_is_drawn_whole_and_turns(browser, tm
     its hair, body, eyes and teeth (at the bind pose, where its head is), and a take's head and
     eye angles move them with the matrices the server computed (test_motion checks those)."""
     from blendrig import Animation
-    from blendrig.io.glb import read_container, write_glb
+    from blendrig.io.gltf.container import read_container, write_glb
     from blendrig.io.gltf_avatar import build_avatar
     from blendrig.viewer import Session
 

@@ -13,8 +13,8 @@ import pytest
 
 import blendrig
 from blendrig.animation.rotations import rotation_matrices
-from blendrig.io.gltf_motion import file_tracks, posed_nodes, take_tracks
-from blendrig.io.gltf_scene import pose_scene
+from blendrig.io.gltf.motion import file_tracks, posed_nodes, take_tracks
+from blendrig.io.gltf.scene import pose_scene
 from blendrig.viewer import Session
 from blendrig.viewer.motion import scene_motion
 from blendrig.viewer.props import own_meshes, read_scene, scene_props, scene_scale
@@ -90,7 +90,7 @@ def test_facecap_take_moves_head_eyes_and_teeth_as_the_scene_poses_them(facecap)
 def test_the_files_own_channels_give_its_keys(facecap):
     """posed_nodes of a take's node channels puts each node at the value the file stores for
     that key (read here straight from the accessor)."""
-    from blendrig.io.glb import read_accessor, read_container
+    from blendrig.io.gltf.container import read_accessor, read_container
 
     rig, path, curves = facecap
     doc, buffers = read_container(path)
@@ -206,7 +206,7 @@ def test_live_head_turns_about_the_head_nodes_origin(facecap, tmp_path):
     (grp_transform: the face, eyes and teeth) by R(angles) about the pivot live_head gives; for any
     angles that is the motion a recorded take with those angles gets from scene_motion."""
     from blendrig.io.gltf_avatar import build_avatar
-    from blendrig.io.gltf_nodes import world_matrices
+    from blendrig.io.gltf.nodes import world_matrices
     from blendrig.viewer.motion import live_head
 
     rig, path, _ = facecap
@@ -245,7 +245,7 @@ def test_a_take_baked_into_the_glb_plays_as_the_capture_did(facecap, livelink_cs
     and eye angles as rotation channels of the nodes they bind to), read back as the glb's own
     node channels, moves the eyes as the CSV's angles moved them."""
     from blendrig import Animation
-    from blendrig.io.gltf_edit import update_gltf
+    from blendrig.io.gltf.edit import update_gltf
 
     rig, path, _ = facecap
     full = blendrig.io.load_weights(livelink_csv)
@@ -265,7 +265,7 @@ def test_a_take_baked_into_the_glb_plays_as_the_capture_did(facecap, livelink_cs
 
 def _head_joint_motion(path, channels, t):
     """The Head joint's world motion at frame t (from rest), as the whole-scene posing moves it."""
-    from blendrig.io.gltf_nodes import world_matrices
+    from blendrig.io.gltf.nodes import world_matrices
 
     scene = read_scene(path)
     tracks, _ = take_tracks(scene.doc, channels)
@@ -280,7 +280,7 @@ def test_a_skinned_avatar_off_its_bind_pose_draws_every_mesh_and_plays_head_and_
     matrices do not match the joints) lost its hair, body and outfit in the viewer. Every mesh is
     drawn, at the skin's bind pose, where the rig's own mesh is; a Live Link take's head and eye
     angles turn the head (with its head joint), the teeth and hair with it, and the eyes."""
-    from blendrig.io.glb import read_container, write_glb
+    from blendrig.io.gltf.container import read_container, write_glb
     from blendrig.io.gltf_avatar import build_avatar
 
     src = build_avatar(tmp_path / "a.glb")

@@ -14,7 +14,7 @@ from PIL import Image
 
 import blendrig
 from blendrig.io.gltf_avatar import build_avatar
-from blendrig.io.gltf_scene import load_scene
+from blendrig.io.gltf.scene import load_scene
 from blendrig.viewer import Session
 from blendrig.viewer.textures import part_textures, vertex_uvs
 

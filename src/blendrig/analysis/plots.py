@@ -24,7 +24,7 @@ def figure(size: tuple[float, float], dpi: int = 110):
 
 def save_figure(fig, path) -> Path:
     """Write ``fig`` as PNG, atomically."""
-    from ..io.atomic import atomic_path
+    from ..atomic import atomic_path
 
     fig.tight_layout()
     p = Path(path)

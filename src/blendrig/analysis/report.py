@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import BlendrigError
-from ..io.atomic import atomic_path
+from ..atomic import atomic_path
 from .metrics import table3_bound
 
 __all__ = ["personalization_report", "session_report", "Retargeting"]

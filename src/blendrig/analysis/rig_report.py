@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.atomic import atomic_path
+from ..atomic import atomic_path
 from ..rig import Rig
 from .coherence import Coherence, Encodings, encodings, mutual_coherence
 from .compress import METHODS, compression_curve, face_size

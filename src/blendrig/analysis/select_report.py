@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.atomic import atomic_path
+from ..atomic import atomic_path
 
 # error levels of the local-vs-global table, as fractions of the face size (bounding-box
 # diagonal): 1%, the default "small enough" (0.5%), 0.3%

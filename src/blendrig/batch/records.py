@@ -100,7 +100,7 @@ def is_finished(state: Path, take: Take) -> bool:
 
 def write_record(state: Path, take: Take, outcome: dict) -> Path:
     """Record that ``take`` finished (atomically; after its outputs are written)."""
-    from ..io.atomic import atomic_path
+    from ..atomic import atomic_path
 
     p = record_path(state, take)
     p.parent.mkdir(parents=True, exist_ok=True)

@@ -16,7 +16,7 @@ def write_report(state: Path, summary: dict, rows: list[dict]) -> tuple[Path, Pa
     one dict per take: take, where, output, status ("done", "skipped", "failed"), reason,
     seconds, worker, warnings."""
     from ..cli._run import to_jsonable
-    from ..io.atomic import atomic_path
+    from ..atomic import atomic_path
 
     state = Path(state)
     state.mkdir(parents=True, exist_ok=True)

@@ -52,7 +52,7 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import BlendrigError, FormatError, ShapeError
-from ..io.atomic import atomic_path
+from ..atomic import atomic_path
 from ..validate import json_values
 from . import layout68
 

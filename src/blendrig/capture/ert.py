@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import BlendrigError, FormatError, ShapeError
-from ..io.atomic import atomic_path
+from ..atomic import atomic_path
 from ..validate import check_memory, json_values, progress_callback
 from . import layout68
 

@@ -175,7 +175,7 @@ class Recorder:
                 suffix = p.suffix.lower()
                 if suffix in (".glb", ".gltf"):
                     if self.rig_file is not None and self.rig_file.suffix.lower() in (".glb", ".gltf"):
-                        from ..io.gltf_edit import edit_gltf
+                        from ..io.gltf.edit import edit_gltf
 
                         # the head pose goes on the head node (else the root of the face), as
                         # `blendrig eval` writes it
@@ -185,7 +185,7 @@ class Recorder:
                         if edit.motion.dropped:
                             self.notes.append(f"{p.name}: channels not written: {', '.join(edit.motion.dropped)}")
                     else:
-                        from ..io.gltf_write import write_gltf
+                        from ..io.gltf.write import write_gltf
 
                         if anim.channels:
                             self.notes.append(f"{p.name}: the head pose ({', '.join(anim.channels)}) is not "
@@ -193,7 +193,7 @@ class Recorder:
                                               "glb/gltf --rig, or write .csv/.npz beside it)")
                         write_gltf(self.rig, p, animation=Animation(anim.times, anim.weights, anim.names))
                 elif suffix in (".usd", ".usda", ".usdc", ".usdz"):  # the rig file's whole scene with the take
-                    from ..io.usd_scene import write_take_usd
+                    from ..io.usd.scene import write_take_usd
 
                     for line in write_take_usd(p, self.rig, anim, source=self.rig_file):
                         self.notes.append(f"{p.name}: {line}")

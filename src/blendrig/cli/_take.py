@@ -86,7 +86,7 @@ def scene_drops(src: Path, rig, out: Path, why: str | None = None) -> str | None
     rebuilt file holds)."""
     import warnings
 
-    from ..io.gltf_info import describe_gltf
+    from ..io.gltf.info import describe_gltf
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

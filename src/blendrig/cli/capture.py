@@ -522,11 +522,11 @@ def run_recover(args: argparse.Namespace) -> dict:
 
             bare = Animation(anim.times, anim.weights, anim.names)
             if rig_file is not None and rig_file.suffix.lower() in (".glb", ".gltf"):
-                from ..io.gltf_edit import edit_gltf
+                from ..io.gltf.edit import edit_gltf
 
                 edit_gltf(rig_file, o, animation=bare)
             else:
-                from ..io.gltf_write import write_gltf
+                from ..io.gltf.write import write_gltf
 
                 write_gltf(rig, o, animation=bare)
         else:

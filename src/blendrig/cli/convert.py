@@ -125,7 +125,7 @@ def run(args: argparse.Namespace) -> dict:
     to_usd = out_path.suffix.lower() in (".usd", ".usda", ".usdc", ".usdz")
     scene = None
     if to_usd and args.input.suffix.lower() in GLTF and not args.rebuild:
-        from ..io.usd_scene import write_usd_scene
+        from ..io.usd.scene import write_usd_scene
 
         scene = write_usd_scene(args.input, out_path, rig=rig, renames=changed)
         if scene.dropped_line():
@@ -134,7 +134,7 @@ def run(args: argparse.Namespace) -> dict:
             note(args, f"note: {line}")
         out = scene.path
     elif in_place:
-        from ..io.gltf_edit import copy_gltf, edit_gltf
+        from ..io.gltf.edit import copy_gltf, edit_gltf
 
         if changed or args.units:
             edit = edit_gltf(args.input, out_path, rig=rig, renames=changed)

@@ -116,7 +116,7 @@ def evaluate_frames(args, rig, weights: np.ndarray, dtype=np.float64) -> np.ndar
 def write_animated_glb(rig, path: Path, times: np.ndarray, weights: np.ndarray) -> Path:
     """A new glb/gltf of the rig's meshes with the weights animation (``--rebuild``)."""
     from ..animation import Animation
-    from ..io.gltf_write import write_gltf
+    from ..io.gltf.write import write_gltf
 
     write_gltf(rig, path, animation=Animation(times, weights, rig.names))
     return path
@@ -170,7 +170,7 @@ def run(args: argparse.Namespace) -> dict:
     if suffix in GLTF:
         in_place = args.rig.suffix.lower() in GLTF and not args.rebuild
         if in_place:
-            from ..io.gltf_edit import edit_gltf
+            from ..io.gltf.edit import edit_gltf
 
             anim = Animation(times, weights, rig.names, channels=curves.channels, units=curves.units)
             edit = edit_gltf(args.rig, out, animation=anim, bind=bind)
@@ -193,7 +193,7 @@ def run(args: argparse.Namespace) -> dict:
         result["source_kept"] = in_place
     elif suffix in USD:
         from ..animation import Animation as _Anim
-        from ..io.usd_scene import write_take_usd
+        from ..io.usd.scene import write_take_usd
 
         anim = _Anim(times, weights, rig.names, channels=curves.channels, units=curves.units)
         notes.extend(line.removeprefix("note: ") for line in

@@ -93,7 +93,7 @@ def file_take(path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # load_rig already warned about the file's extensions
         if suffix in (".glb", ".gltf"):
-            from ..io.gltf import read_animation_or_none
+            from ..io.gltf.read import read_animation_or_none
 
             return read_animation_or_none(path)
         if suffix in (".usd", ".usda", ".usdc", ".usdz"):
@@ -264,7 +264,7 @@ def run(args: argparse.Namespace) -> dict:
         match = load_rig(args.match_rig) if args.match_rig is not None else None
         result["take"] = describe_take(anim, match)
     if args.rig.suffix.lower() in (".glb", ".gltf"):
-        from ..io.gltf_info import describe_gltf
+        from ..io.gltf.info import describe_gltf
 
         result["scene"] = describe_gltf(args.rig, [p.name for p in rig.parts])
     emit(args, format_table(result))
@@ -285,7 +285,7 @@ def format_table(r: dict) -> str:
         "combinations  " + (", ".join(f"{c['name']} ({c['method']})" for c in r["combinations"]) or "none"),
     ]
     if r.get("scene"):
-        from ..io.gltf_info import format_scene
+        from ..io.gltf.info import format_scene
 
         lines.extend(format_scene(r["scene"]))
     a = r["animation"]

@@ -172,7 +172,7 @@ def render_gltf(args, rig, weights: np.ndarray, titles, channels: dict | None, f
     import warnings
 
     from ..evaluate import expand_weights, expanded_names
-    from ..io.gltf_scene import load_scene, warn_undecoded
+    from ..io.gltf.scene import load_scene, warn_undecoded
     from ..render.image import save_image
     from ..render.scene import render_scene
 
@@ -185,7 +185,7 @@ def render_gltf(args, rig, weights: np.ndarray, titles, channels: dict | None, f
     nodes = None
     if channels:
         from ..animation.rotations import motion_groups
-        from ..io.gltf_motion import posed_nodes, take_tracks
+        from ..io.gltf.motion import posed_nodes, take_tracks
         from .eval import parse_bind
 
         picked = {k: np.asarray(v)[frames] for k, v in channels.items()}
@@ -193,7 +193,7 @@ def render_gltf(args, rig, weights: np.ndarray, titles, channels: dict | None, f
             raise UserError("--bind needs --weights with head or eye channels to show")
         # the take's own node motion (a glb's) and a capture's head and eyes (Live Link's)
         tracks, notes = take_tracks(scene.doc, picked, parse_bind(args.bind), args.rig)
-        from ..io.gltf_motion import hold_eye_shapes  # --bind eyes=joints: the joints turn the eyes
+        from ..io.gltf.motion import hold_eye_shapes  # --bind eyes=joints: the joints turn the eyes
 
         held = hold_eye_shapes(scene, parse_bind(args.bind), args.rig, picked)
         if held:

@@ -138,7 +138,7 @@ def run(args: argparse.Namespace) -> dict:
     channels, mapped = map_channels(dict(anim.channels), mapping)
     take = Animation(np.asarray(anim.times), weights, rig.names, channels=channels, units=anim.units)
     if args.output.suffix.lower() in (".usd", ".usda", ".usdc", ".usdz") and args.rig.suffix.lower() in (".glb", ".gltf"):
-        from ..io.usd_scene import write_take_usd  # USD wherever glb: the whole scene of --to with the take
+        from ..io.usd.scene import write_take_usd  # USD wherever glb: the whole scene of --to with the take
 
         for line in write_take_usd(args.output, rig, take, source=args.rig):
             note(args, line)

@@ -76,7 +76,7 @@ def _writer(args, rig, suffix: str):
 
     if suffix in GLTF:
         if args.rig.suffix.lower() in GLTF:
-            from ..io.gltf_edit import edit_gltf
+            from ..io.gltf.edit import edit_gltf
             from .eval import report_motion
 
             def write(anim, path):
@@ -86,7 +86,7 @@ def _writer(args, rig, suffix: str):
                 return path, [n for n in notes if "not written" in n or "not bound" in n]
             return write
 
-        from ..io.gltf_write import write_gltf
+        from ..io.gltf.write import write_gltf
 
         def write(anim, path):
             notes = []
@@ -101,7 +101,7 @@ def _writer(args, rig, suffix: str):
     if suffix in USD and rig is not None:  # the whole scene of a glb RIG with the take, else the curves alone
 
         def write(anim, path):
-            from ..io.usd_scene import write_take_usd
+            from ..io.usd.scene import write_take_usd
 
             return path, list(write_take_usd(path, rig, anim, source=args.rig))
         return write

@@ -278,11 +278,11 @@ def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=Non
                      units=rig.units if channels else None)
     if suffix in (".glb", ".gltf"):
         if source is not None and Path(source).suffix.lower() in (".glb", ".gltf"):
-            from ..io.gltf_edit import edit_gltf
+            from ..io.gltf.edit import edit_gltf
 
             edit_gltf(source, out, animation=anim)
             return "animated glb (the rig's file, edited)"
-        from ..io.gltf_write import write_gltf
+        from ..io.gltf.write import write_gltf
 
         if anim.channels:
             from ._run import say
@@ -294,7 +294,7 @@ def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=Non
     if suffix.startswith(".usd"):
         # the whole scene of a glb RIG with the take (its head node turned), else the rig with its
         # SkelAnimation (the head pose as blendrig:channel:* attributes, said in one line)
-        from ..io.usd_scene import write_take_usd
+        from ..io.usd.scene import write_take_usd
         from ._run import say
 
         for line in write_take_usd(out, rig, anim, source=source):
@@ -307,7 +307,7 @@ def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=Non
 
 
 def write_per_frame(path: Path, columns: dict[str, np.ndarray]) -> None:
-    from ..io.atomic import atomic_path
+    from ..atomic import atomic_path
 
     names = list(columns)
     T = len(columns[names[0]])

@@ -7,7 +7,7 @@ import html
 from pathlib import Path
 
 
-from ..io.atomic import atomic_path
+from ..atomic import atomic_path
 from .compare import compare, component_sheet
 
 __all__ = ["write_discover_report"]

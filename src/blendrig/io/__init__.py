@@ -119,7 +119,7 @@ def read_rig(path, **options):
     check_readable(p)
     kind = _kind(p)
     if kind == "gltf":
-        from .gltf import read_gltf
+        from .gltf.read import read_gltf
 
         return _call(read_gltf, p, None, options, "reading glTF")
     if kind == "npz":
@@ -146,7 +146,7 @@ def save(rig, path, *, source=None, **options) -> Path:
     or ending in ``/`` is an OBJ folder). Atomic: a failed write leaves an existing file intact.
 
     ``source``: the .glb/.gltf the rig was read from. A glTF ``path`` is then that file,
-    edited (:func:`blendrig.io.gltf_edit.write_rig_onto`): everything the rig does not hold —
+    edited (:func:`blendrig.io.gltf.edit.write_rig_onto`): everything the rig does not hold —
     materials, textures, skins, other meshes, animations, extensions — is kept.
 
     ``face.obj`` / ``face.ply`` name one mesh file, which holds one mesh: a rig without targets
@@ -161,12 +161,12 @@ def save(rig, path, *, source=None, **options) -> Path:
         if source.suffix.lower() not in (".glb", ".gltf"):
             raise BlendrigError(f"source must be the .glb/.gltf the rig came from; got {source}")
     if kind == "gltf" and source is not None:
-        from .gltf_edit import write_rig_onto
+        from .gltf.edit import write_rig_onto
 
         _check_options(write_rig_onto, options, "writing glTF onto its source")
         write_rig_onto(source, rig, p, **options)
     elif kind == "gltf":
-        from .gltf_write import write_gltf
+        from .gltf.write import write_gltf
 
         _call(write_gltf, rig, p, options, "writing glTF")
     elif kind == "npz":
@@ -204,7 +204,7 @@ def load_weights(path, **options):
 
         return _call(read_animation, p, None, options, "reading an animation .npz")
     if kind == "gltf":
-        from .gltf import read_animation
+        from .gltf.read import read_animation
 
         return _call(read_animation, p, None, options, "reading a glTF animation")
     if kind == "usd":

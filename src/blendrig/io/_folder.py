@@ -291,7 +291,7 @@ def write_rig_folder(rig: Rig, folder, suffix: str, write_mesh, *, polygons: boo
     mesh file with the rig's faces."""
     import json
 
-    from .atomic import atomic_dir
+    from ..atomic import atomic_dir
 
     out = Path(folder)
     check_overwrite(out, overwrite)

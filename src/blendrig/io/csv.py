@@ -30,7 +30,7 @@ from ..errors import BlendrigError, FormatError
 from . import _as_path
 from ..names import STYLES, convert_names
 from ._text import format_rows
-from .atomic import atomic_path
+from ..atomic import atomic_path
 
 __all__ = ["read_weights_csv", "write_weights_csv", "LIVELINK_CHANNELS", "CHANNEL_PREFIX"]
 

@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import BlendrigError
-from .glb import write_glb, write_gltf_json
-from .gltf_write import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, _Builder
+from .gltf.container import write_glb, write_gltf_json
+from .gltf.write import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, _Builder
 
 __all__ = ["build_avatar", "AVATAR_TARGETS", "AVATAR_MESHES", "AVATAR_JOINTS"]
 

@@ -29,7 +29,7 @@ from ..animation.curves import Animation
 from ..errors import BlendrigError, FormatError
 from . import _as_path
 from ..rig import UNITS, Combination, Inbetween, Part, Rig
-from .atomic import atomic_path
+from ..atomic import atomic_path
 
 __all__ = ["read_rig", "write_rig", "read_animation", "write_animation", "npz_kind"]
 

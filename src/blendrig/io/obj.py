@@ -413,7 +413,7 @@ def write_obj(path, positions, faces, uvs=None, polygon_ids=None) -> Path:
     Coordinates are written with Python's shortest round-trip repr, so reading gives the same
     float64 values.
     """
-    from .atomic import atomic_path
+    from ..atomic import atomic_path
 
     pos, f, uv, pid = _validate_mesh(positions, faces, uvs, polygon_ids)
     block = _FaceBlock(f, uv, pid)

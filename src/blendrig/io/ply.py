@@ -247,7 +247,7 @@ def write_ply(path, positions, faces, *, polygon_ids=None, dtype=np.float64) -> 
         Fans of one polygon are written back as that polygon.
     dtype : float64 (default, exact round trip) or float32
     """
-    from .atomic import atomic_path
+    from ..atomic import atomic_path
     from .obj import _validate_mesh
 
     pos, f, _, pid = _validate_mesh(positions, faces, None, polygon_ids)

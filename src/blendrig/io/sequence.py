@@ -240,7 +240,7 @@ def _check_frame(f: Path, first: Path, n: int, want: int) -> None:
 
 def _load_gltf(p: Path, rig) -> Sequence:
     from ..evaluate import evaluate
-    from .gltf import read_animation, read_gltf
+    from .gltf.read import read_animation, read_gltf
 
     rig = read_gltf(p) if rig is None else rig
     anim = read_animation(p)
@@ -306,7 +306,7 @@ def _save_npz(seq: Sequence, p: Path) -> Path:
 
 def _save_folder(seq: Sequence, p: Path, rig, faces, overwrite: bool) -> Path:
     from ._folder import progress
-    from .atomic import atomic_dir
+    from ..atomic import atomic_dir
     from .obj import _FaceBlock, _validate_mesh, _write_text
 
     if rig is not None:

@@ -187,7 +187,7 @@ def save_png(image, path) -> "Path":
 
     from PIL import Image
 
-    from ..io.atomic import atomic_path
+    from ..atomic import atomic_path
 
     a = np.asarray(image)
     if a.ndim != 3 or a.shape[2] not in (3, 4) or a.dtype != np.uint8:
@@ -208,7 +208,7 @@ def save_image(image, path, *, quality: int = 92) -> "Path":
 
     from PIL import Image
 
-    from ..io.atomic import atomic_path
+    from ..atomic import atomic_path
 
     p = Path(path)
     fmt = IMAGE_SUFFIXES.get(p.suffix.lower())

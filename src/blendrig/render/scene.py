@@ -57,7 +57,7 @@ def assemble(scene, posed, *, up: str = "+y") -> dict:
     uvs, faces, a material per face, which faces are single-sided (``face_cull``: glTF culls
     their back, and a mirroring node flips their winding) and ``focus`` (vertices of meshes with
     morph targets)."""
-    from ..io.gltf_nodes import world_matrices
+    from ..io.gltf.nodes import world_matrices
 
     R = up_rotation(up)
     world, _ = world_matrices(scene.doc.get("nodes", []) or [], scene.doc, scene.path)
@@ -122,23 +122,23 @@ def render_assembled(a: dict, camera: Camera, *, size=(512, 512), background=(1.
 def render_scene(scene, weights: Sequence[dict] | None = None, nodes: Sequence | None = None, *,
                  view: str = "front", up: str = "+y", size=(512, 512), titles=None, columns=None,
                  camera: Camera | None = None, background=(1.0, 1.0, 1.0)) -> np.ndarray:
-    """A still (one frame) or a contact sheet of a :class:`~blendrig.io.gltf_scene.Scene`.
+    """A still (one frame) or a contact sheet of a :class:`~blendrig.io.gltf.scene.Scene`.
 
     Parameters
     ----------
     scene : Scene
-        From :func:`blendrig.io.gltf_scene.load_scene`.
+        From :func:`blendrig.io.gltf.scene.load_scene`.
     weights : list of dict, optional
         Per frame, morph weights by target name (default: one frame at the file's own weights).
     nodes : list, optional
-        Per frame, a posed node list (:func:`blendrig.io.gltf_motion.posed_nodes`) or None.
+        Per frame, a posed node list (:func:`blendrig.io.gltf.motion.posed_nodes`) or None.
     view, up : camera direction preset, and the model's up axis (see the module docstring).
     size : (width, height) of one frame in pixels.
     titles, columns : the contact sheet's tile titles and columns (several frames).
     camera : Camera, optional
         Default: fitted to the face of every frame (:func:`scene_focus`).
     """
-    from ..io.gltf_scene import pose_scene
+    from ..io.gltf.scene import pose_scene
     from .compose import compose
 
     weights = list(weights) if weights is not None else [None]

@@ -106,7 +106,7 @@ class Correspondence:
         return self.values_on(np.asarray(positions)[None], faces)[0] @ self.rotation.T
 
     def save(self, path) -> Path:
-        from ..io.atomic import atomic_path
+        from ..atomic import atomic_path
 
         p = Path(path)
         with atomic_path(p, suffix=".npz.tmp") as tmp:

@@ -4,7 +4,7 @@ A face's glb is mostly its targets: writing ICT-FaceKit's 57 with their NORMAL d
 5–6 s here, while the poses and sessions the page exports differ from the rig only in the mesh
 weights and an animation. So the first glb of a rig (the rig as it is, no animation) is
 written whole by :func:`blendrig.io.save` and kept, and every later glb of that rig is the kept
-file edited by :func:`blendrig.io.gltf_edit.update_gltf`: its unchanged targets keep their
+file edited by :func:`blendrig.io.gltf.edit.update_gltf`: its unchanged targets keep their
 bytes, only the weights and a session's animation are written (1.3 s on ICT-FaceKit). Read
 back, the two give the same rig, pose and animation (tests/viewer/test_session.py).
 
@@ -52,7 +52,7 @@ class Exports:
         or "npz" (rig); ``source``: the rig's own .glb/.gltf (its scene is kept in a glb).
         Arguments checked by :meth:`blendrig.viewer.Session.write`."""
         from ..io import save, save_weights
-        from ..io.gltf_edit import update_gltf
+        from ..io.gltf.edit import update_gltf
 
         with tempfile.TemporaryDirectory(prefix="blendrig-view-") as tmp:
             out = Path(tmp) / f"{kind}.{fmt}"

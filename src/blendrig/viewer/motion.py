@@ -3,7 +3,7 @@
 A glb's own take moves nodes (facecap's ``grp_transform`` carries the head, ``grp_eyeLeft`` and
 ``grp_eyeRight`` turn the eyes), and a capture's head and eye channels (Live Link's ``HeadYaw`` ...
 ``RightEyeRoll``, a rigid solve's ``HeadX/Y/Z``) turn the nodes they bind to; ``blendrig render``
-poses the file's nodes with both (:func:`blendrig.io.gltf_motion.take_tracks`). The page draws the
+poses the file's nodes with both (:func:`blendrig.io.gltf.motion.take_tracks`). The page draws the
 rig as one mesh and each of its file's other meshes as one more (:mod:`.props`), so here each
 moving one gets a rigid transform per frame, in the rig's units and frame: the world matrix of
 its node at that frame times the inverse of the one at rest (for a skinned mesh, that of the
@@ -62,10 +62,10 @@ class Motion:
 
 def _worlds(doc: dict, tracks: dict[int, dict], T: int) -> tuple[np.ndarray, np.ndarray]:
     """World matrices of every node at rest (N, 4, 4) and at each of T frames (T, N, 4, 4)."""
-    from ..io.gltf_motion import _quats, _trs
+    from ..io.gltf.motion import _quats, _trs
     from scipy.spatial.transform import Rotation
 
-    from ..io.gltf_nodes import local_matrix, node_parents
+    from ..io.gltf.nodes import local_matrix, node_parents
 
     nodes = doc.get("nodes", []) or []
     parents = node_parents(nodes)
@@ -139,7 +139,7 @@ def _eyes_here(scene, rig: Rig, path, bind, channels):
     weights): eye meshes turned by eye-look shapes that are not the rig's are turned by their
     eye joints here (once, as in ``blendrig eval``), unless ``bind`` says how (``eyes=...``)."""
     from ..animation.rotations import motion_groups
-    from ..io.gltf_motion import eye_shape_targets
+    from ..io.gltf.motion import eye_shape_targets
 
     if (bind or {}).get("eyes") or not {"LeftEye", "RightEye"} & set(motion_groups(channels)):
         return bind, None
@@ -161,7 +161,7 @@ def scene_motion(path, rig: Rig, props, channels, bind=None) -> tuple[Motion | N
     ``bind`` maps head and eye parts to nodes as ``blendrig render --bind`` does. Raises
     BlendrigError when the file does not read.
     """
-    from ..io.gltf_motion import take_tracks
+    from ..io.gltf.motion import take_tracks
 
     if not isinstance(rig, Rig):
         raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
@@ -259,7 +259,7 @@ def live_head(path, rig: Rig, props, bind=None) -> tuple[dict | None, list[str]]
     the head node turning about its own origin, as :func:`scene_motion` turns it for a take.
     """
     from ..animation.rotations import ROTATION_CHANNELS, rotation_matrices
-    from ..io.gltf_motion import bind_parts
+    from ..io.gltf.motion import bind_parts
 
     path = Path(path)
     if path.suffix.lower() not in GLTF_SUFFIXES:

@@ -3,7 +3,7 @@
 :func:`blendrig.load` reads the meshes that carry the rig's morph targets as its parts; a file's
 other meshes (facecap's eyeballs and teeth have no targets) would leave the page a head with
 empty eye sockets. :func:`scene_props` places every other primitive the way the whole-scene
-renderer does (:func:`blendrig.io.gltf_scene.load_scene` and ``pose_scene``: node world
+renderer does (:func:`blendrig.io.gltf.scene.load_scene` and ``pose_scene``: node world
 matrices, skinned meshes by their skeleton at rest, meshes with other targets at the file's
 default weights), in the rig's units, and checks that the same placement puts the rig's own
 meshes on the rig's neutral: then the extra meshes sit where they belong relative to it. A
@@ -40,7 +40,7 @@ class Props:
     the page's colour for the name), positions (V, 3), normals (V, 3) and faces (M, 3); and
     where the file gives them, per mesh its texture coordinates (V, 2, v up, or None) and the
     index of its base-colour image in ``images`` (RGBA; -1: none); per mesh the index of its
-    primitive in the file's scene (:func:`blendrig.io.gltf_scene.load_scene`) in ``sources``."""
+    primitive in the file's scene (:func:`blendrig.io.gltf.scene.load_scene`) in ``sources``."""
 
     names: list
     colors: list
@@ -98,9 +98,9 @@ _SCENES: dict = {}
 
 
 def read_scene(path):
-    """:func:`blendrig.io.gltf_scene.load_scene` of ``path`` with its images, kept for the
+    """:func:`blendrig.io.gltf.scene.load_scene` of ``path`` with its images, kept for the
     file as it is (size and mtime): the still meshes and the parts' textures read it once."""
-    from ..io.gltf_scene import load_scene
+    from ..io.gltf.scene import load_scene
 
     st = Path(path).stat()
     key = (str(Path(path).resolve()), st.st_size, st.st_mtime_ns)
@@ -154,7 +154,7 @@ def scene_props(path, rig: Rig) -> Props | None:
     own meshes where the rig has them (then the other meshes would be misplaced).
     """
     from ..geometry import vertex_normals
-    from ..io.gltf_scene import pose_scene
+    from ..io.gltf.scene import pose_scene
 
     path = Path(path)
     if path.suffix.lower() not in GLTF_SUFFIXES:
@@ -213,7 +213,7 @@ def bind_pose_nodes(scene) -> list | None:
     inverse bind matrix puts it (its world matrix the inverse of it), every other node following
     its parent; None when the file has no skin. Skinned meshes are then their own positions, and
     a mesh under a joint (hair on the head) moves with that joint."""
-    from ..io.gltf_nodes import local_matrix, node_parents
+    from ..io.gltf.nodes import local_matrix, node_parents
 
     if not scene.skins:
         return None

@@ -5,7 +5,7 @@ not its materials. The page draws an indexed mesh, with one coordinate per verte
 vertex has one already (the file splits vertices at seams), so the corners of a vertex agree
 and give it. Each part's material is found by the primitive it came from (a part is named
 after its mesh, ``mesh/<i>`` for one primitive of several, as
-:func:`blendrig.io.gltf_scene.load_scene` names its primitives), with the decoded image of its
+:func:`blendrig.io.gltf.scene.load_scene` names its primitives), with the decoded image of its
 ``baseColorTexture`` (Pillow; KTX2 images are not decodable and leave the part its colour).
 The page gets each used image as a PNG and multiplies it by the material's base colour factor.
 """

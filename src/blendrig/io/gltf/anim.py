@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..animation.curves import Animation
-from ..errors import BlendrigError, FormatError
+from ...animation.curves import Animation
+from ...errors import BlendrigError, FormatError
 
 __all__ = ["animation_from_file"]
 

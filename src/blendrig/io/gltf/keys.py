@@ -1,20 +1,20 @@
-"""Key times for baked weight animations (used by :mod:`blendrig.io.gltf_write`): where a plain
+"""Key times for baked weight animations (used by :mod:`blendrig.io.gltf.write`): where a plain
 player's linear interpolation of the derived morph-target weights needs extra keys to show what
 :func:`blendrig.evaluate.expand_weights` computes between the animation's own keys. The rules
-and the error bounds are in :func:`blendrig.io.gltf_write.animation_samples`.
+and the error bounds are in :func:`blendrig.io.gltf.write.animation_samples`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..animation.curves import Animation
-from ..evaluate import inbetween_knots
-from ..rig import Rig
+from ...animation.curves import Animation
+from ...evaluate import inbetween_knots
+from ...rig import Rig
 
 __all__ = ["linear_keys", "KEY_TOL", "MAX_SPLIT"]
 
-#: Default ``tol`` of :func:`blendrig.io.gltf_write.animation_samples`: the largest error (weight
+#: Default ``tol`` of :func:`blendrig.io.gltf.write.animation_samples`: the largest error (weight
 #: units) a player's linear interpolation may leave between keys where it cannot be exact.
 KEY_TOL = 1e-3
 #: Keys added at most inside one key interval by each refinement step (cubic curves, products).

@@ -11,8 +11,8 @@ from urllib.parse import unquote
 
 import numpy as np
 
-from ..errors import FormatError
-from ..geometry import vertex_normals
+from ...errors import FormatError
+from ...geometry import vertex_normals
 
 __all__ = ["authored_normal_deltas", "embed_external"]
 

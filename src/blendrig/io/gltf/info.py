@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import FormatError
-from .glb import read_accessor, view_bytes
+from ...errors import FormatError
+from .container import read_accessor, view_bytes
 
 __all__ = ["describe_gltf", "format_scene"]
 
@@ -55,8 +55,8 @@ def _image_info(doc, buffers, i, path) -> dict:
 def describe_gltf(path, rig_parts=()) -> dict:
     """The scene facts ``info`` reports (see the module docstring); ``rig_parts`` (the rig's part
     names, ``mesh`` or ``mesh/<primitive>``) marks the meshes the rig was read from."""
-    from .gltf import _File, _guard, _mesh_names
-    from .gltf_nodes import world_matrices
+    from .read import _File, _guard, _mesh_names
+    from .nodes import world_matrices
 
     p = Path(path)
     with _guard(p), warnings.catch_warnings():

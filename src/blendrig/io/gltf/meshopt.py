@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import FormatError
+from ...errors import FormatError
 
 __all__ = ["decode_view", "decode_attributes", "decode_triangles", "decode_indices", "apply_filter",
            "MODES", "FILTERS"]

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import FormatError
-from ..rig import COMBINATION_METHODS, Combination, Inbetween
-from .gltf_nodes import numbers
+from ...errors import FormatError
+from ...rig import COMBINATION_METHODS, Combination, Inbetween
+from .nodes import numbers
 
 __all__ = ["restore_part", "rig_extras"]
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import BlendrigError
-from ..rig import Rig
+from ...errors import BlendrigError
+from ...rig import Rig
 
 __all__ = ["check_float32", "FLOAT32_MAX"]
 
@@ -16,7 +16,7 @@ FLOAT32_MAX = float(np.finfo(np.float32).max)
 def check_float32(obj, fmt: str = "glTF") -> None:
     """Refuse a rig or animation holding a finite value beyond float32 (glTF's accessors), before
     anything is written: BlendrigError naming the array, the element and the limit."""
-    from ..animation.curves import Animation
+    from ...animation.curves import Animation
 
     if isinstance(obj, Rig):
         arrays = [("rig.neutral", obj.neutral), ("rig.deltas", obj.deltas), ("rig.uvs", obj.uvs),

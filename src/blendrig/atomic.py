@@ -31,7 +31,7 @@ import shutil
 from pathlib import Path
 from typing import Iterator
 
-from ..errors import BlendrigError, WriteError
+from .errors import BlendrigError, WriteError
 
 __all__ = ["atomic_path", "atomic_dir", "WriteError", "clean_stale", "temp_names", "TEMP_TAG"]
 

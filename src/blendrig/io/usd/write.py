@@ -7,11 +7,11 @@ import json
 
 import numpy as np
 
-from ..errors import BlendrigError
-from ..rig import UNITS, Rig
-from ..validate import check_choice, json_values
-from .usd import FORMAT_VERSION, Z_UP, new_stage, prim_names, pxr
-from .usd_anim import rig_curves, write_animation
+from ...errors import BlendrigError
+from ...rig import UNITS, Rig
+from ...validate import check_choice, json_values
+from .base import FORMAT_VERSION, Z_UP, new_stage, prim_names, pxr
+from .anim import rig_curves, write_animation
 
 __all__ = ["stage_of_rig"]
 
@@ -72,7 +72,7 @@ def _f32(a, R) -> np.ndarray:
 def rig_shapes(rig: Rig) -> tuple[np.ndarray, list]:
     """The rig's basis as (rows, V, 3) and its blend shapes as ``(name, row, [(weight, row) of
     its in-betweens])``: the targets, then the combinations (rows index the basis)."""
-    from ..evaluate import basis
+    from ...evaluate import basis
 
     D = np.asarray(basis(rig)).reshape(-1, rig.V, 3)
     K, B = rig.K, len(rig.inbetweens)
@@ -87,8 +87,8 @@ def rig_shapes(rig: Rig) -> tuple[np.ndarray, list]:
 def _mesh(u, stage, path, rig: Rig, part, D, shapes, skel_path, sparse, normals, R):
     """The Mesh of ``part``: its points, polygons, st, normals and blend shapes. ``D`` is the
     masked basis (1 + K_all, V, 3); ``shapes`` [(channel, row, [(weight, row)])]."""
-    from .gltf_write import target_normals
-    from .obj import _polygons
+    from ..gltf.write import target_normals
+    from ..obj import _polygons
 
     vs = part.vertices
     faces = rig.faces[part.faces] - part.vertex_start
@@ -157,7 +157,7 @@ def _rig_document(rig: Rig, parts: list[str]) -> dict:
 def stage_of_rig(rig, *, animation=None, sparse="auto", normals=False, up_axis="Y", fps=None,
                  key_tol=None):
     """The stage of ``rig`` (see :func:`blendrig.io.usd.write_usd` for the parameters)."""
-    from .gltf_checks import check_float32
+    from ..gltf.checks import check_float32
 
     u = pxr()
     if not isinstance(rig, Rig):

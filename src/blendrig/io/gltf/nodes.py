@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import FormatError
+from ...errors import FormatError
 
 __all__ = ["node_parents", "world_matrices", "local_matrix", "quaternion_matrix", "numbers"]
 

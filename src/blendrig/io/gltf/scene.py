@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import FormatError
-from .glb import view_bytes
-from .gltf_nodes import world_matrices
+from ...errors import FormatError
+from .container import view_bytes
+from .nodes import world_matrices
 
 __all__ = ["Primitive", "Material", "Scene", "load_scene", "pose_scene", "warn_undecoded", "MAX_TEXTURE"]
 
@@ -141,7 +141,7 @@ def load_scene(path, *, images: bool = True) -> Scene:
 
     ``images=False`` skips decoding the textures (every image None; materials keep their
     colours): for callers that draw colours only, such as the viewer's still meshes."""
-    from .gltf import _guard, _triangles, _File
+    from .read import _guard, _triangles, _File
 
     p = Path(path)
     with _guard(p), warnings.catch_warnings():
@@ -168,7 +168,7 @@ def load_scene(path, *, images: bool = True) -> Scene:
             else:
                 ibm = np.tile(np.eye(4), (len(joints), 1, 1))
             skins.append((joints, ibm))
-        from .gltf import _mesh_names
+        from .read import _mesh_names
 
         display = _mesh_names(f, world_matrices(f.nodes, doc, p)[1])
         prims = []
@@ -241,7 +241,7 @@ def pose_scene(scene: Scene, weights: dict | None = None, nodes: list | None = N
 
     ``weights`` maps target names to morph weights (a primitive's own default weights for the
     names it lacks); ``nodes`` replaces the document's node list (a posed copy, see
-    :func:`blendrig.io.gltf_motion.posed_nodes`).
+    :func:`blendrig.io.gltf.motion.posed_nodes`).
     """
     world, _ = world_matrices(nodes if nodes is not None else scene.doc.get("nodes", []) or [], scene.doc, scene.path)
     joint_mats = [np.stack([world[j] for j in joints]) @ ibm if joints else np.zeros((0, 4, 4))

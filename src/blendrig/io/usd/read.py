@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import FormatError
-from ..geometry import fan_corners
-from ..rig import COMBINATION_METHODS, UNITS, Combination, Inbetween, Part, Rig
-from .usd import FORMAT_VERSION, Z_UP, pxr
+from ...errors import FormatError
+from ...geometry import fan_corners
+from ...rig import COMBINATION_METHODS, UNITS, Combination, Inbetween, Part, Rig
+from .base import FORMAT_VERSION, Z_UP, pxr
 
 __all__ = ["rig_from_stage", "document", "strings"]
 

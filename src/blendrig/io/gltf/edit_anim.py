@@ -1,7 +1,7 @@
-"""The animation half of :func:`blendrig.io.gltf_edit.update_gltf`: weights channels on the edited
+"""The animation half of :func:`blendrig.io.gltf.edit.update_gltf`: weights channels on the edited
 meshes' nodes and on every other mesh whose morph targets the rig names, the remapping of old
 weights channels to a new target order, and head/eye rotation channels
-(:mod:`blendrig.io.gltf_motion`).
+(:mod:`blendrig.io.gltf.motion`).
 """
 
 from __future__ import annotations
@@ -10,10 +10,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..animation.curves import Animation
-from ..errors import BlendrigError
-from ..evaluate import expanded_names
-from ..rig import Rig
+from ...animation.curves import Animation
+from ...errors import BlendrigError
+from ...evaluate import expanded_names
+from ...rig import Rig
+from .motion import point
 
 __all__ = ["MotionReport", "write_animation", "remap_channels", "point", "mesh_nodes", "target_names"]
 
@@ -52,16 +53,6 @@ def target_names(mesh: dict, n: int) -> list[str]:
         return [str(x) for x in names]
     return [f"target_{i}" for i in range(n)]
 
-
-def point(anim: dict, ci: int, sampler: dict) -> None:
-    """Give channel ``ci`` the sampler: edit its own in place, or add one when it is shared."""
-    ch = anim["channels"][ci]
-    si = ch["sampler"]
-    if sum(c.get("sampler") == si for c in anim["channels"]) == 1:
-        anim["samplers"][si] = sampler
-    else:
-        anim["samplers"].append(sampler)
-        ch["sampler"] = len(anim["samplers"]) - 1
 
 
 def remap_channels(doc, acc, b, edits: dict, skip: set) -> None:
@@ -102,9 +93,9 @@ def write_animation(doc, b, rig: Rig, edits: dict, animation: Animation, *, moti
                     bind=None, path=None) -> tuple[set, MotionReport]:
     """Write the weights channels (and head/eye channels when ``motion``); returns the
     (animation, channel) pairs written and the report."""
-    from .gltf_motion import _NODE_CHANNEL, bind_parts, file_tracks, node_tracks, write_tracks
-    from .gltf_write import animation_samples
-    from ..animation.rotations import group_of, motion_groups
+    from .motion import _NODE_CHANNEL, bind_parts, file_tracks, node_tracks, write_tracks
+    from .write import animation_samples
+    from ...animation.rotations import group_of, motion_groups
 
     report = MotionReport()
     times, out, interp = animation_samples(rig, animation)
@@ -156,8 +147,8 @@ def write_animation(doc, b, rig: Rig, edits: dict, animation: Animation, *, moti
     channels = dict(animation.channels)
     if animation.units is not None and animation.units != "m":
         # a solve's HeadX/Y/Z are in its rig's units; glTF is in metres
-        from ..animation.rotations import TRANSLATION_CHANNELS
-        from ..rig import UNITS
+        from ...animation.rotations import TRANSLATION_CHANNELS
+        from ...rig import UNITS
 
         channels = {k: (np.asarray(v) * UNITS[animation.units] if k in TRANSLATION_CHANNELS else v)
                     for k, v in channels.items()}
@@ -183,8 +174,8 @@ def write_animation(doc, b, rig: Rig, edits: dict, animation: Animation, *, moti
 def _held_eye_shapes(doc, animation, motion: bool, bind, path) -> dict:
     """``{mesh: eye-look targets held at 0}``: with ``--bind eyes=joints`` the eye joints turn
     the eyes, so the eye-look shapes that turn the eye meshes too stay at 0 there."""
-    from .gltf_motion import eye_mode, eye_shape_targets
-    from ..animation.rotations import motion_groups
+    from .motion import eye_mode, eye_shape_targets
+    from ...animation.rotations import motion_groups
 
     if not motion or path is None or eye_mode(bind) != "joints":
         return {}

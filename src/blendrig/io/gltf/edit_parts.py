@@ -1,13 +1,13 @@
 """Which mesh of a glTF file each part of a rig goes to, and which of its vertices (for
-:func:`blendrig.io.gltf_edit.update_gltf`)."""
+:func:`blendrig.io.gltf.edit.update_gltf`)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..errors import BlendrigError
-from ..rig import Rig
-from .gltf_nodes import node_parents
+from ...errors import BlendrigError
+from ...rig import Rig
+from .nodes import node_parents
 
 __all__ = ["display_names", "match_parts", "pieces"]
 

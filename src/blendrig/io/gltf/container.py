@@ -18,8 +18,8 @@ from urllib.parse import unquote
 
 import numpy as np
 
-from ..errors import FormatError, UnsupportedError
-from .atomic import atomic_path
+from ...errors import FormatError, UnsupportedError
+from ...atomic import atomic_path
 
 __all__ = ["read_container", "write_glb", "write_gltf_json", "GLB_MAGIC", "is_placeholder_buffer",
            "view_bytes", "read_accessor", "check_extensions", "COMPONENT_DTYPES", "TYPE_SHAPES"]
@@ -82,7 +82,7 @@ def read_container(path) -> tuple[dict, list[bytes]]:
         if not isinstance(length, int) or length < 0 or len(data) < length:
             raise FormatError(p, f"buffers[{i}].byteLength is {length!r} but the data holds {len(data)} bytes")
         buffers.append(bytes(data[:length]))
-    from ..validate import check_memory
+    from ...validate import check_memory
 
     # before any accessor is read: what they claim, as the readers hold it (float64), against the
     # memory limit; an accessor without a bufferView is zeros of any size the file says

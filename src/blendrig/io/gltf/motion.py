@@ -30,9 +30,21 @@ from typing import Mapping
 
 import numpy as np
 
-from ..animation.rotations import GROUPS, group_of, motion_groups
-from ..errors import BlendrigError
-from .gltf_nodes import local_matrix, node_parents, world_matrices
+from ...animation.rotations import GROUPS, group_of, motion_groups
+from ...errors import BlendrigError
+from .nodes import local_matrix, node_parents, world_matrices
+
+
+def point(anim: dict, ci: int, sampler: dict) -> None:
+    """Give channel ``ci`` the sampler: edit its own in place, or add one when it is shared."""
+    ch = anim["channels"][ci]
+    si = ch["sampler"]
+    if sum(c.get("sampler") == si for c in anim["channels"]) == 1:
+        anim["samplers"][si] = sampler
+    else:
+        anim["samplers"].append(sampler)
+        ch["sampler"] = len(anim["samplers"]) - 1
+
 
 __all__ = ["Binding", "bind_parts", "node_tracks", "file_tracks", "take_tracks", "write_tracks", "posed_nodes",
            "face_nodes", "eye_shape_turns", "eye_shape_targets", "eye_mode", "hold_eye_shapes", "EYE_MODES", "EYE_TURN_MIN"]
@@ -264,12 +276,12 @@ def eye_shape_turns(path) -> dict[str, list[tuple[str, str, float]]]:
 
 
 def _turn_records(p, key) -> dict[str, list]:
-    from ..errors import FormatError
-    from ..names import canonical
+    from ...errors import FormatError
+    from ...names import canonical
 
     if key in _TURNS:
         return _TURNS[key]
-    from .gltf_scene import load_scene
+    from .scene import load_scene
 
     try:
         scene = load_scene(p, images=False)
@@ -294,7 +306,7 @@ def _turn_records(p, key) -> dict[str, list]:
 
 def hold_eye_shapes(scene, bind, path, channels) -> list[str]:
     """With ``--bind eyes=joints`` the eye joints turn the eyes: the eye-look targets that turn the
-    eye meshes of a loaded scene (:func:`blendrig.io.gltf_scene.load_scene`) are zeroed in it, so
+    eye meshes of a loaded scene (:func:`blendrig.io.gltf.scene.load_scene`) are zeroed in it, so
     that posing it turns the eyes once, when ``channels`` turn an eye. Returns the meshes held
     (empty in any other mode)."""
     if eye_mode(bind) != "joints" or path is None or not {"LeftEye", "RightEye"} & set(motion_groups(channels)):
@@ -411,7 +423,7 @@ def node_tracks(doc: dict, bound: dict[str, Binding], channels: Mapping[str, np.
     return out
 
 
-#: A node channel of a glTF take as :func:`blendrig.io.gltf.read_animation` names it:
+#: A node channel of a glTF take as :func:`blendrig.io.gltf.read.read_animation` names it:
 #: ``<node name>.<path>.<component>`` (an unnamed node ``node_<i>``, a repeated name ``<name>#<i>``).
 _NODE_CHANNEL = re.compile(r"^(?P<node>.+)\.(?P<path>translation|rotation|scale)\.(?P<c>[xyzw])$")
 _PATHS = {"translation": "xyz", "rotation": "xyzw", "scale": "xyz"}
@@ -429,7 +441,7 @@ def _node_named(nodes: list, label: str) -> int | None:
 
 def file_tracks(doc: dict, channels: Mapping[str, np.ndarray]) -> tuple[dict[int, dict], list[str]]:
     """The node channels of a glTF take (translation, rotation, scale of named nodes, as
-    :func:`blendrig.io.gltf.read_animation` gives them) as local tracks of ``doc``'s nodes.
+    :func:`blendrig.io.gltf.read.read_animation` gives them) as local tracks of ``doc``'s nodes.
 
     Returns ``({node: {"translation": (T,3) or None, "rotation": (T,4) xyzw or None,
     "scale": (T,3) or None}}, the channels' node names that ``doc`` lacks)``. A component the
@@ -517,7 +529,6 @@ def write_tracks(doc: dict, b, anim: dict, times: np.ndarray, tracks: dict[int, 
     """Write the tracks as LINEAR rotation (and translation) channels of ``anim``; a channel of
     ``anim`` on the same node and path is replaced. A node with a matrix gets the same transform
     as translation/rotation/scale (glTF animates only those). Returns the (node, path) written."""
-    from .gltf_edit_anim import point as _point
 
     t = np.asarray(times, dtype=np.float32)
     if t.size > 1 and np.any(np.diff(t) <= 0):
@@ -542,7 +553,7 @@ def write_tracks(doc: dict, b, anim: dict, times: np.ndarray, tracks: dict[int, 
             sampler = {"input": t_acc, "output": b.accessor(np.asarray(tr[path], np.float32)), "interpolation": "LINEAR"}
             hit = [ci for ci, c in enumerate(anim["channels"]) if c.get("target", {}).get("node") == ni and c.get("target", {}).get("path") == path]
             if hit:
-                _point(anim, hit[0], sampler)
+                point(anim, hit[0], sampler)
             else:
                 anim["samplers"].append(sampler)
                 anim["channels"].append({"sampler": len(anim["samplers"]) - 1, "target": {"node": ni, "path": path}})

@@ -8,7 +8,7 @@ deltas by its linear part. Units are metres. UVs (TEXCOORD_0, with the material'
 KHR_texture_transform when present) become per-corner uvs with v up (blendrig keeps OBJ's
 convention; glTF's origin is the top-left corner).
 
-A file written by blendrig carries ``mesh.extras.blendrig`` (see :mod:`blendrig.io.gltf_write`):
+A file written by blendrig carries ``mesh.extras.blendrig`` (see :mod:`blendrig.io.gltf.write`):
 then the extra morph targets become in-betweens and combinations again, split vertices are
 merged back through ``vertex_map``, the stored (masked) deltas are unmasked, and limits, mute
 flags, masks, units, polygon ids and metadata are restored. A foreign file keeps its vertices.
@@ -22,11 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..animation.curves import Animation
-from ..errors import BlendrigError, FormatError, UnsupportedError
-from ..rig import UNITS, Part, Rig
-from .glb import check_extensions, read_accessor, read_container
-from .gltf_nodes import mesh_placement, node_parents, numbers, world_matrices
+from ...animation.curves import Animation
+from ...errors import BlendrigError, FormatError, UnsupportedError
+from ...rig import UNITS, Part, Rig
+from .container import check_extensions, read_accessor, read_container
+from .nodes import mesh_placement, node_parents, numbers, world_matrices
 
 __all__ = ["read_gltf", "read_animation", "read_animation_or_none", "read_accessor"]
 
@@ -289,7 +289,7 @@ def read_gltf(path, *, mesh: str | list[str] | None = None, **opts) -> Rig:
 
 
 def _build_rig(f: _File, mesh, apply_transforms: bool) -> Rig:
-    from .gltf_extras import restore_part, rig_extras
+    from .extras import restore_part, rig_extras
 
     world, mesh_node = world_matrices(f.nodes, f.doc, f.path)
     display = _mesh_names(f, mesh_node)
@@ -357,7 +357,7 @@ def read_animation(path, *, index: int | None = None) -> Animation:
         are kept as extra channels ``"<node>.<path>.<x|y|z|w>"`` sampled at the weight keys
         (linearly; rotations renormalized).
     """
-    from .gltf_anim import animation_from_file
+    from .anim import animation_from_file
 
     p = Path(path)
     with _guard(p):
@@ -372,7 +372,7 @@ def read_animation(path, *, index: int | None = None) -> Animation:
 
 def read_animation_or_none(path) -> Animation | None:
     """Like :func:`read_animation`, but None when the file has no weight animation (for ``info``)."""
-    from .gltf_anim import animation_from_file
+    from .anim import animation_from_file
 
     p = Path(path)
     with _guard(p):

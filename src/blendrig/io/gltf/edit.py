@@ -11,7 +11,7 @@ What is written:
 * the targets of the rig whose deltas differ from the file's (beyond float32 round-off) and the
   rig's new targets, as plain float32 accessors; their NORMAL deltas are computed on the file's
   own authored normals (copies of a vertex are welded only where those agree, so hard edges stay
-  hard: :func:`blendrig.io.gltf_keep.authored_normal_deltas`), and a changed target keeps its
+  hard: :func:`blendrig.io.gltf.keep.authored_normal_deltas`), and a changed target keeps its
   TANGENT delta; unchanged targets keep their accessors (their bytes stay identical). The base
   NORMAL and TANGENT attributes are never rewritten;
 * ``extras.targetNames``, ``extras.blendrig``, ``mesh.weights`` and the ``weights`` of the nodes
@@ -39,17 +39,17 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..animation.curves import Animation
-from ..errors import BlendrigError, FormatError, UnsupportedError
-from ..evaluate import basis, expand_weights, expanded_names
-from ..rig import UNITS, Rig
-from .glb import check_extensions, read_accessor, read_container, write_glb, write_gltf_json
-from .gltf import _guard
-from .gltf_nodes import mesh_placement, world_matrices
-from .gltf_edit_anim import MotionReport, mesh_nodes as _mesh_nodes, remap_channels, target_names as _target_names, write_animation
-from .gltf_edit_parts import display_names, match_parts, pieces
-from .gltf_keep import authored_normal_deltas
-from .gltf_write import FORMAT_VERSION, _Builder, check_float32, json_safe
+from ...animation.curves import Animation
+from ...errors import BlendrigError, FormatError, UnsupportedError
+from ...evaluate import basis, expand_weights, expanded_names
+from ...rig import UNITS, Rig
+from .container import check_extensions, read_accessor, read_container, write_glb, write_gltf_json
+from .read import _guard
+from .nodes import mesh_placement, world_matrices
+from .edit_anim import MotionReport, mesh_nodes as _mesh_nodes, remap_channels, target_names as _target_names, write_animation
+from .edit_parts import display_names, match_parts, pieces
+from .keep import authored_normal_deltas
+from .write import FORMAT_VERSION, _Builder, check_float32, json_safe
 
 __all__ = ["update_gltf", "edit_gltf", "copy_gltf", "write_rig_onto", "GltfEdit"]
 
@@ -173,7 +173,7 @@ def _extras(prig: Rig, b: _Builder, names, base, vmap, old_ex: dict, count: int,
 @dataclass
 class GltfEdit:
     """What :func:`edit_gltf` wrote: ``path``, and ``motion`` (a
-    :class:`~blendrig.io.gltf_edit_anim.MotionReport`: the head/eye parts bound to nodes, those
+    :class:`~blendrig.io.gltf.edit_anim.MotionReport`: the head/eye parts bound to nodes, those
     that could not bind and why, the other meshes animated by target name), ``embedded`` (the
     external uris now inside the file) and ``scaled`` (the factor applied to reach metres)."""
 
@@ -199,22 +199,22 @@ def update_gltf(src, dst, *, rig: Rig | None = None, animation: Animation | None
         existing ``dst`` as it was). The format of ``dst`` follows its suffix. Images and buffers
         that ``src`` names by relative uri are embedded, so ``dst`` is whole wherever it lies.
     rig : Rig, optional
-        Targets in model space (as :func:`blendrig.io.gltf.read_gltf` returns them: node world
+        Targets in model space (as :func:`blendrig.io.gltf.read.read_gltf` returns them: node world
         transform applied); each part goes to the mesh of the same name (mesh, node or
         ``extras.blendrig.part`` name). The part's vertex count must equal the mesh's (or its
         ``source_vertices`` when the file has a blendrig vertex map). A rig in cm or mm is
         scaled to metres, glTF's unit (its units are recorded for the blendrig reader).
     animation : Animation, optional
         Replaces the "weights" channels of the edited meshes' nodes (derived weights over all
-        morph targets, as :func:`blendrig.io.gltf_write.write_gltf` writes them), and sets those
+        morph targets, as :func:`blendrig.io.gltf.write.write_gltf` writes them), and sets those
         of other meshes whose targets carry some of the rig's names (a teeth mesh with
         jawOpen). Its head and eye channels (:mod:`blendrig.animation.rotations`) become rotation
-        (and translation) channels of the nodes they bind to (:mod:`blendrig.io.gltf_motion`).
+        (and translation) channels of the nodes they bind to (:mod:`blendrig.io.gltf.motion`).
         Without ``rig``, the rig (its parts and rules) is read from ``src``.
     mesh : str, int or sequence, optional
         The file mesh(es) to edit, by name or index; with a one-part rig, that part goes there.
     sparse : "auto", True or False
-        As in :func:`~blendrig.io.gltf_write.write_gltf`, for the accessors written.
+        As in :func:`~blendrig.io.gltf.write.write_gltf`, for the accessors written.
     bind : mapping, optional
         Part or channel name -> node name or index (None: leave unbound), over the search by name.
     motion : bool
@@ -256,7 +256,7 @@ def edit_gltf(src, dst, *, rig: Rig | None = None, animation: Animation | None =
         raise FormatError(src, "the file has no meshes to edit")
     full = rig
     if full is None:
-        from .gltf import read_gltf
+        from .read import read_gltf
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -286,7 +286,7 @@ def edit_gltf(src, dst, *, rig: Rig | None = None, animation: Animation | None =
 def copy_gltf(src, dst) -> GltfEdit:
     """``src`` written as ``dst`` (.glb <-> .gltf) with nothing changed but the container: the JSON
     as it was, buffer 0 as the BIN chunk or a data URI, external images and buffers embedded."""
-    from .gltf_keep import embed_external
+    from .keep import embed_external
 
     src, dst = Path(src), Path(dst)
     if dst.suffix.lower() not in (".glb", ".gltf"):
@@ -323,7 +323,7 @@ def _edit(src: Path, doc: dict, buffers: list, rig, full: Rig, animation, mesh, 
           renames: dict, units):
     """Apply the edits to ``doc`` (in place); return the new buffer 0, the motion report and the
     embedded uris."""
-    from .gltf_keep import embed_external
+    from .keep import embed_external
 
     if not doc.get("buffers"):
         doc["buffers"] = [{"byteLength": 0}]

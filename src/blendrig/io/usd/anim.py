@@ -11,11 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..animation.curves import Animation
-from ..errors import BlendrigError, FormatError
-from ..rig import UNITS, Rig
-from .usd import FORMAT_VERSION, new_stage, prim_names, pxr
-from .usd_read import document, strings
+from ...animation.curves import Animation
+from ...errors import BlendrigError, FormatError
+from ...rig import UNITS, Rig
+from .base import FORMAT_VERSION, new_stage, prim_names, pxr
+from .read import document, strings
 
 __all__ = ["time_rate", "rig_curves", "write_animation", "stage_of_animation", "animation_from_stage",
            "RATES", "CHANNEL_NS"]
@@ -80,7 +80,7 @@ def write_animation(u, stage, path: str, channels, times, values, extra: dict, i
 def rig_curves(rig: Rig, animation, key_tol):
     """Times (T',), channel values (T', K + C) and extra channels of ``animation`` on ``rig``:
     slider weights (muted 0), then each combination's product or min."""
-    from .gltf_keys import KEY_TOL, linear_keys
+    from ..gltf.keys import KEY_TOL, linear_keys
 
     if not isinstance(animation, Animation):
         raise BlendrigError(f"animation must be an Animation; got {type(animation).__name__}")
@@ -123,7 +123,7 @@ def rig_curves(rig: Rig, animation, key_tol):
 
 def stage_of_animation(animation, fps=None):
     """The stage of weight curves alone: SkelAnimation ``/Anim`` (default prim)."""
-    from .gltf_checks import check_float32
+    from ..gltf.checks import check_float32
 
     u = pxr()
     if not isinstance(animation, Animation):

@@ -40,9 +40,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import BlendrigError
-from ..rig import UNITS, Rig
-from .usd import check_suffix, diagnostics, export_stage, new_stage, prim_names, pxr
+from ...errors import BlendrigError
+from ...rig import UNITS, Rig
+from .base import check_suffix, diagnostics, export_stage, new_stage, prim_names, pxr
 
 __all__ = ["write_usd_scene", "SceneReport"]
 
@@ -101,7 +101,7 @@ def _joint_paths(u, nodes: list, parents: dict) -> tuple[list[int], list[str]]:
 
 def _image_bytes(doc, buffers, i, src: Path) -> tuple[bytes | None, str, str | None]:
     """(bytes, suffix, why not) of image ``i``."""
-    from .glb import view_bytes
+    from ..gltf.container import view_bytes
 
     img = doc["images"][i]
     mime = str(img.get("mimeType") or "")
@@ -320,13 +320,13 @@ def write_usd_scene(source, path, *, rig: Rig | None = None, animation=None, bin
         ``.usda``, ``.usdc``, ``.usd`` or ``.usdz``; written atomically (a ``.usda``/``.usdc``
         writes its textures into the folder ``<stem>_textures`` beside it).
     rig : Rig, optional
-        The rig of ``source`` (default :func:`blendrig.io.gltf.read_gltf` of it): its meshes are
+        The rig of ``source`` (default :func:`blendrig.io.gltf.read.read_gltf` of it): its meshes are
         written as that rig, so :func:`blendrig.io.usd.read_usd` reads it back.
     animation : Animation, optional
         The take: weight curves over (some of) the rig's targets and its channels (a glb take's
         node channels ``<node>.rotation.x`` ..., a Live Link take's ``HeadYaw`` ... bound as
         ``blendrig eval`` binds them, ``bind`` as its ``--bind``). Default: the take of
-        ``source`` (:func:`blendrig.io.gltf.read_animation_or_none`).
+        ``source`` (:func:`blendrig.io.gltf.read.read_animation_or_none`).
     fps, key_tol : as for :func:`blendrig.io.usd.write_usd`.
     renames : dict, optional
         Old -> new target names applied to the meshes outside the rig too (``convert --names``).
@@ -337,8 +337,8 @@ def write_usd_scene(source, path, *, rig: Rig | None = None, animation=None, bin
         What was written; ``dropped`` names what USD cannot hold (one phrase each), ``notes``
         what the take's head and eye channels could not drive.
     """
-    from . import _as_path
-    from .gltf import read_animation_or_none, read_gltf
+    from .. import _as_path
+    from ..gltf.read import read_animation_or_none, read_gltf
 
     src = _as_path(source, "source")
     p = _as_path(path, "path")
@@ -366,7 +366,7 @@ def write_usd_scene(source, path, *, rig: Rig | None = None, animation=None, bin
                 stage = _build(src, rig, animation, bind, fps, key_tol, Path(d) / "textures", "textures", report,
                                own_take)
                 return _export_usdz(stage, p, Path(d), report)
-        from .atomic import atomic_dir
+        from ...atomic import atomic_dir
 
         rel = f"{p.stem}_textures"
         with tempfile.TemporaryDirectory() as d:
@@ -380,18 +380,18 @@ def write_usd_scene(source, path, *, rig: Rig | None = None, animation=None, bin
 
 
 def _export_usdz(stage, p: Path, d: Path, report: SceneReport) -> SceneReport:
-    from .atomic import atomic_path
+    from ...atomic import atomic_path
 
     u = pxr()
     layer = d / "scene.usdc"
     ok = stage.GetRootLayer().Export(str(layer))
     if not ok:
-        from ..errors import WriteError
+        from ...errors import WriteError
 
         raise WriteError(p, "USD: the layer was not written")
     with atomic_path(p, suffix=".usdz") as tmp:
         if not u.UsdUtils.CreateNewUsdzPackage(str(layer), str(tmp)):
-            from ..errors import FormatError
+            from ...errors import FormatError
 
             raise FormatError(p, "USD could not write the .usdz package")
     return report
@@ -399,11 +399,11 @@ def _export_usdz(stage, p: Path, d: Path, report: SceneReport) -> SceneReport:
 
 def _build(src: Path, rig: Rig, animation, bind, fps, key_tol, tex_dir: Path, tex_rel: str, report: SceneReport,
            own_take: bool = False):
-    from .glb import read_container
-    from .gltf_checks import check_float32
-    from .gltf_nodes import local_matrix, node_parents, world_matrices
-    from .gltf_scene import load_scene
-    from .usd_write import _mesh, _rig_document, _shape, _vec3f, rig_shapes
+    from ..gltf.container import read_container
+    from ..gltf.checks import check_float32
+    from ..gltf.nodes import local_matrix, node_parents, world_matrices
+    from ..gltf.scene import load_scene
+    from .write import _mesh, _rig_document, _shape, _vec3f, rig_shapes
 
     u = pxr()
     check_float32(rig, "USD")
@@ -614,8 +614,8 @@ def _cameras(u, stage, doc, world, f, taken, report) -> None:
 def _hold_eye_shapes(u, stage, src, bind, animation, prim_of, report) -> None:
     """``--bind eyes=joints``: the eye joints turn the eyes, so the eye meshes lose the eye-look
     shapes that turn them too (the take's weights drive the face's own eye-look shapes still)."""
-    from ..animation.rotations import motion_groups
-    from .gltf_motion import eye_mode, eye_shape_targets
+    from ...animation.rotations import motion_groups
+    from ..gltf.motion import eye_mode, eye_shape_targets
 
     if animation is None or eye_mode(bind) != "joints":
         return
@@ -660,8 +660,8 @@ def _normal_offsets(u, stage, mesh_prim, pr, L):
 
 def _animate(u, stage, skel, rig, animation, all_names, defaults, doc, src, bind, fps, key_tol, order, jpaths, f,
              report):
-    from .gltf_motion import posed_nodes, take_tracks
-    from .usd_anim import rig_curves, write_animation
+    from ..gltf.motion import posed_nodes, take_tracks
+    from .anim import rig_curves, write_animation
 
     t, values, extra, interp = rig_curves(rig, animation, key_tol)
     extra_cols = np.array([[defaults.get(n, 0.0) for n in all_names[values.shape[1]:]]] * len(t)).reshape(len(t), -1)
@@ -702,7 +702,7 @@ def write_take_usd(path, rig: Rig, animation, *, source=None, bind=None, fps: fl
     skin, and the take's weights and head/eye joints), else the rig with the take
     (:func:`blendrig.io.usd.write_usd`: weights, the channels as ``blendrig:channel:*``).
     Returns the lines to print: what USD cannot hold, what the head and eyes could not drive."""
-    from .usd import write_usd
+    from . import write_usd
 
     src = None if source is None else Path(source)
     if src is not None and src.suffix.lower() in (".glb", ".gltf") and src.is_file():

@@ -29,15 +29,15 @@ from typing import Any
 
 import numpy as np
 
-from ..animation.curves import Animation
-from ..errors import BlendrigError
-from ..evaluate import basis, expand_weights, expanded_names
-from ..geometry import vertex_normals
-from ..rig import UNITS, Rig
-from ..validate import json_values
-from .glb import write_glb, write_gltf_json
-from .gltf_checks import FLOAT32_MAX, check_float32
-from .gltf_keys import KEY_TOL, linear_keys
+from ...animation.curves import Animation
+from ...errors import BlendrigError
+from ...evaluate import basis, expand_weights, expanded_names
+from ...geometry import vertex_normals
+from ...rig import UNITS, Rig
+from ...validate import json_values
+from .container import write_glb, write_gltf_json
+from .checks import FLOAT32_MAX, check_float32
+from .keys import KEY_TOL, linear_keys
 
 __all__ = ["write_gltf", "animation_samples", "check_float32", "FORMAT_VERSION", "KEY_TOL", "FLOAT32_MAX"]
 
@@ -331,7 +331,7 @@ def write_gltf(rig: Rig, path, *, animation: Animation | None = None, sparse="au
     rig : Rig
         Any rig; each part becomes one mesh and one node (no node transform). glTF is defined in
         metres: a rig in cm or mm is scaled to metres on write (its units are recorded in the
-        extras, and :func:`blendrig.io.gltf.read_gltf` gives the rig back in them); a rig of
+        extras, and :func:`blendrig.io.gltf.read.read_gltf` gives the rig back in them); a rig of
         unknown units is written as it is, as metres. A finite value beyond float32 is refused
         (:func:`check_float32`) before anything is written.
     path : str or Path
