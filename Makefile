@@ -21,7 +21,9 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-# The Khronos glTF validator (npm package, runs offline once installed).
+# The Khronos glTF validator, and @pixiv/three-vrm 3.5.5 with three.js and esbuild (the VRM
+# client of the browser test of written .vrm files), pinned in tools/node/package.json (npm
+# packages, run offline once installed).
 $(NODE_STAMP): tools/node/package.json
 	@if command -v npm >/dev/null 2>&1; then \
 	  (cd tools/node && npm install --no-audit --no-fund --silent) && touch $@; \

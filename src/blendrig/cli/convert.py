@@ -48,6 +48,14 @@ def register(subparsers) -> None:
             (-yaw, pitch, -roll), the plain right-handed convention (blendrig's own, Live Link
             Face's, is R = Ry(-yaw) Rx(pitch) Rz(-roll)), --from-angles right-handed reads such a
             file back. What OUT cannot hold is named in one line.
+
+            OUT ending in .vrm makes IN a VRM avatar (1.0, or 0.x with --vrm 0), keeping the
+            whole file: expression presets built from its ARKit-style targets (aa ih ou ee oh,
+            blinks, lookUp/Down/Left/Right, happy angry sad relaxed surprised; --presets CSV
+            overrides a recipe), humanoid bones found by name (Ready Player Me, Mixamo, VRoid;
+            the required ones it lacks are named on stderr and added as empty nodes, or an
+            error with --strict-humanoid), a bone look-at when it has eye bones, and the meta
+            (--vrm-name, --vrm-author, --vrm-license).
         """,
         examples=[
             "blendrig convert ../shared/data/ict-facekit/generic_neutral_mesh.obj ict.glb --from-units cm",
@@ -57,11 +65,14 @@ def register(subparsers) -> None:
             "blendrig convert face.npz face.usdc",
             "blendrig convert avatar.glb avatar.usdz",
             "blendrig convert ../shared/data/livelinkface/alex_rom_3.csv take.npz --names suffix",
+            "blendrig convert avatar.glb avatar.vrm",
+            "blendrig convert avatar.glb -o avatar-0x.vrm --vrm 0 --presets presets.csv --vrm-author 'A. Person'",
         ],
     )
     p.add_argument("input", metavar="IN", type=existing_path, help="the rig to read")
     add_neutral_option(p)
-    p.add_argument("output", metavar="OUT", type=output_path, help="the file or folder to write")
+    p.add_argument("output", metavar="OUT", type=output_path, nargs="?", help="the file or folder to write")
+    p.add_argument("-o", dest="output_opt", metavar="OUT", type=output_path, help="OUT, given as an option")
     p.add_argument("--names", choices=STYLES, help="rename the targets to this convention")
     p.add_argument("--units", choices=tuple(UNITS), help="scale positions to these units (OBJ, PLY, .npz, USD)")
     p.add_argument("--from-units", choices=tuple(UNITS),
@@ -72,6 +83,9 @@ def register(subparsers) -> None:
                    help="a take: the convention its angles are in (default livelink, blendrig's own)")
     p.add_argument("--rebuild", action="store_true",
                    help="glb/gltf to glb/gltf: write a new file of the rig's meshes instead of keeping IN")
+    from . import _vrm
+
+    _vrm.add_options(p)
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -83,6 +97,13 @@ def run(args: argparse.Namespace) -> dict:
 
     from .info import is_take
 
+    from . import _vrm
+    from ._common import UserError
+
+    if (args.output is None) == (args.output_opt is None):
+        raise UserError("give OUT once: as the second argument or with -o")
+    args.output = args.output if args.output is not None else args.output_opt
+    to_vrm = _vrm.check(args)
     if is_take(args.input) or (Path(args.output).suffix.lower() == ".csv"
                                and args.input.suffix.lower() in GLTF + (".usd", ".usda", ".usdc", ".usdz")):
         from ._take import convert_take  # a take (or a file's animation) to another take format
@@ -115,6 +136,8 @@ def run(args: argparse.Namespace) -> dict:
                 f"--from-units {{{','.join(UNITS)}}} to convert to {args.units}"
             )
         rig = rig.in_units(args.units)
+    if to_vrm:
+        return _vrm.convert(args, rig, changed)
     if to_gltf:
         if rig.units in ("cm", "mm"):
             note(args, f"note: glTF is in metres: positions scaled from {rig.units} to m "

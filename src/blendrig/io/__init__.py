@@ -3,6 +3,7 @@
 | suffix | rig | weights (Animation) | frames (Sequence) |
 |---|---|---|---|
 | ``.glb`` / ``.gltf`` | morph targets | "weights" animation channels | the animation evaluated |
+| ``.vrm`` (VRM 1.0 / 0.x) | morph targets + a target per expression (:mod:`.vrm_read`) | — | — |
 | OBJ folder / ``.obj`` | neutral + target OBJs (one ``.obj`` file: a rig without targets) | — | a folder of OBJs |
 | PLY folder / ``.ply`` | neutral + target PLYs (one ``.ply`` file: a rig without targets) | — | — |
 | ``.npz`` | rig .npz | animation .npz | sequence .npz |
@@ -83,6 +84,8 @@ def _kind(path: Path) -> str:
         raise FormatError(path, f"is a folder, not a {suffix} file")
     if suffix in (".glb", ".gltf"):
         return "gltf"
+    if suffix == ".vrm":
+        return "vrm"
     if suffix == ".npz":
         return "npz"
     if suffix == ".csv":
@@ -95,7 +98,7 @@ def _kind(path: Path) -> str:
         return "ply"
     if suffix == "" and not path.exists():
         return "dir"
-    raise BlendrigError(f"{path}: unknown format {suffix or '(folder)'!r}; expected .glb, .gltf, .npz, .obj, .ply, .usd/.usda/.usdc/.usdz, or a folder of OBJ/PLY files")
+    raise BlendrigError(f"{path}: unknown format {suffix or '(folder)'!r}; expected .glb, .gltf, .vrm, .npz, .obj, .ply, .usd/.usda/.usdc/.usdz, or a folder of OBJ/PLY files")
 
 
 #: A reader that :func:`load` hands every call to while set (in this thread's context only):
@@ -122,6 +125,10 @@ def read_rig(path, **options):
         from .gltf.read import read_gltf
 
         return _call(read_gltf, p, None, options, "reading glTF")
+    if kind == "vrm":
+        from .gltf.vrm_read import read_vrm
+
+        return _call(read_vrm, p, None, options, "reading VRM")
     if kind == "npz":
         from .npz import read_rig
 
@@ -144,6 +151,9 @@ def read_rig(path, **options):
 def save(rig, path, *, source=None, **options) -> Path:
     """Write ``rig`` to a glb/gltf file, a rig .npz, or an OBJ/PLY folder (a path without suffix
     or ending in ``/`` is an OBJ folder). Atomic: a failed write leaves an existing file intact.
+
+    A ``.vrm`` path is the rig as glTF (or, with ``source``, that file edited) made a VRM
+    avatar by :func:`blendrig.io.gltf.vrm.write_vrm`.
 
     ``source``: the .glb/.gltf the rig was read from. A glTF ``path`` is then that file,
     edited (:func:`blendrig.io.gltf.edit.write_rig_onto`): everything the rig does not hold —
@@ -169,6 +179,11 @@ def save(rig, path, *, source=None, **options) -> Path:
         from .gltf.write import write_gltf
 
         _call(write_gltf, rig, p, options, "writing glTF")
+    elif kind == "vrm":
+        from .gltf.vrm import save_vrm
+
+        _check_options(save_vrm, options, "writing VRM")
+        save_vrm(rig, p, source=source, **options)
     elif kind == "npz":
         from .npz import write_rig
 

@@ -236,8 +236,8 @@ def edit_gltf(src, dst, *, rig: Rig | None = None, animation: Animation | None =
               mesh=None, sparse="auto", bind=None, motion: bool = True, renames=None) -> GltfEdit:
     """:func:`update_gltf`, returning a :class:`GltfEdit` (what was bound, embedded, scaled)."""
     src, dst = Path(src), Path(dst)
-    if dst.suffix.lower() not in (".glb", ".gltf"):
-        raise BlendrigError(f"{dst}: update_gltf writes .glb or .gltf; got suffix {dst.suffix or '(none)'!r}")
+    if dst.suffix.lower() not in (".glb", ".gltf", ".vrm"):  # .vrm: a VRM avatar (a glb) edited
+        raise BlendrigError(f"{dst}: update_gltf writes .glb, .gltf or .vrm; got suffix {dst.suffix or '(none)'!r}")
     if rig is None and animation is None and not renames:
         raise BlendrigError("update_gltf needs rig= and/or animation=; nothing to update")
     if rig is not None and not isinstance(rig, Rig):
@@ -275,7 +275,7 @@ def edit_gltf(src, dst, *, rig: Rig | None = None, animation: Animation | None =
     with _guard(src):  # a malformed document gives a FormatError naming the file
         blob, report, embedded = _edit(src, doc, list(buffers) or [b""], rig, full, animation, mesh, sparse,
                                        bind, motion, dict(renames or {}), units)
-    if dst.suffix.lower() == ".glb":
+    if dst.suffix.lower() in (".glb", ".vrm"):
         doc["buffers"][0].pop("uri", None)
         write_glb(dst, doc, bytes(blob))
     else:

@@ -196,7 +196,8 @@ def bind_parts(doc: dict, groups, bind: Mapping[str, str | int | None] | None = 
             else:
                 bound[g] = Binding(g, forced[g], _label(doc, forced[g]), "--bind")
             continue
-        hit = _find(doc, g, {k: b.node for k, b in bound.items()})
+        vrm = _vrm_bone(doc, g, path)
+        hit = vrm if vrm is not None else _find(doc, g, {k: b.node for k, b in bound.items()})
         if isinstance(hit, str):
             unbound[g] = hit
         else:
@@ -227,6 +228,17 @@ def bind_parts(doc: dict, groups, bind: Mapping[str, str | int | None] | None = 
             unbound[g] = f"node {b.name!r} has a sheared matrix transform, which glTF cannot animate"
             del bound[g]
     return bound, unbound
+
+
+def _vrm_bone(doc: dict, group: str, path) -> tuple[int, str] | None:
+    """A VRM avatar's own humanoid bone for the part (head, leftEye, rightEye), if it names one."""
+    from .vrm_read import humanoid_nodes
+
+    bone = {"Head": "head", "LeftEye": "leftEye", "RightEye": "rightEye"}[group]
+    i = humanoid_nodes(doc, path).get(bone)
+    if i is None or (doc["nodes"][i].get("extras") or {}).get("blendrig") is not None:
+        return None  # none, or an empty stand-in the VRM writer added
+    return i, f"the VRM humanoid's {bone} bone"
 
 
 def eye_mode(bind: Mapping | None) -> str:
@@ -361,7 +373,7 @@ def _by_side(doc: dict, bound: dict[str, Binding]) -> None:
     note = "; it lies at the subject's {} (+x in glTF): the file names its eyes from the viewer's side"
     for g, other, where in (("LeftEye", right, "left"), ("RightEye", left, "right")):
         b = bound.get(g)
-        if b is not None and b.how != "--bind":
+        if b is not None and b.how != "--bind" and not b.how.startswith("the VRM"):
             bound[g] = Binding(g, other, _label(doc, other), b.how + note.format(where))
 
 
