@@ -53,7 +53,8 @@ def greedy_linear_keys(t, v, tol) -> int:
 
 
 def conversion(face, rec):
-    from blendrig.analysis.pca import WeightsPCA, linear_basis, rig_pca
+    from blendrig.analysis.pca import WeightsPCA, rig_pca
+    from blendrig.evaluate import linear_basis
 
     # the round trip is exact for independent targets: ICT's PupilDilate_L/R do not move the
     # face region (zero or ~0.01 cm deltas), so they are left out here

@@ -38,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common as C  # noqa: E402
 
 from blendrig import load  # noqa: E402
-from blendrig.analysis.select_report import LEVELS, bases_table, format_bases_table  # noqa: E402
+from blendrig.select.levels import LEVELS, bases_table, format_bases_table  # noqa: E402
 from blendrig.experiments.synthetic import moved_scans  # noqa: E402
 from blendrig.select.align import face_size  # noqa: E402
 from blendrig.select.local import make_patches  # noqa: E402

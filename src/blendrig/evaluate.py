@@ -28,7 +28,7 @@ from .validate import as_array
 from .errors import BlendrigError, ShapeError
 from .rig import Rig
 
-__all__ = ["evaluate", "expand_weights", "expanded_names", "basis", "Evaluator", "inbetween_knots"]
+__all__ = ["evaluate", "expand_weights", "expanded_names", "basis", "linear_basis", "Evaluator", "inbetween_knots"]
 
 # With sparse="auto" the terms are used in sparse (CSR) form when the CSR arrays (a value and an
 # int32 column index per kept entry) take at most this fraction of the dense basis' bytes. All
@@ -172,6 +172,20 @@ def basis(rig: Rig, dtype=np.float64) -> np.ndarray:
         B.flags.writeable = False
         rig.cache[key] = B
     return rig.cache[key]
+
+
+def linear_basis(rig: Rig) -> np.ndarray:
+    """(3V, K) the rig's B: masked target deltas as columns (muted targets are zero columns);
+    the linear part of :func:`evaluate` (no in-betweens, no combinations), a new array.
+
+    Used downward by the analyses (PCA, coherence) and the key reducers of :mod:`.animation`.
+    """
+    if not isinstance(rig, Rig):
+        raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+    B = np.array(basis(rig)[1 : 1 + rig.K]).T
+    if rig.muted is not None and rig.muted.any():
+        B[:, rig.muted] = 0.0
+    return B
 
 
 class Evaluator:

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from blendrig import evaluate
-from blendrig.analysis.pca import PCAModel, WeightsPCA, fit_pca, linear_basis, rig_pca
+from blendrig.analysis.pca import PCAModel, WeightsPCA, fit_pca, rig_pca
+from blendrig.evaluate import linear_basis
 from blendrig.errors import BlendrigError, ShapeError
 
 

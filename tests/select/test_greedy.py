@@ -131,7 +131,7 @@ def test_progress_once_per_base_and_result_unchanged(opts):
 def test_bases_table_reads_the_curves():
     """The report's local-vs-global table: fewest bases per error level and the rule's stop,
     from the curves as selection recorded them."""
-    from blendrig.analysis.select_report import bases_table, format_bases_table
+    from blendrig.select.levels import bases_table, format_bases_table
 
     X, Y = _planted(E=8)
     runs = [select_bases(X, Y, model=m, n_patches=4, rate=0.0) for m in ("local", "global")]

@@ -185,3 +185,16 @@ def test_without_a_port_the_next_free_one(make_rig, aiohttp_module):
         assert _run(go([taken, spare])) == spare
         with pytest.raises(PortInUse, match=rf"ports {taken}-{taken} on 127\.0\.0\.1 are all in use; give --port 0"):
             _run(go([taken]))
+
+
+def test_without_three_the_page_says_how_to_install_it(server, monkeypatch):
+    """No three.js beside the viewer: the index is the report shell's page, 503, naming what is
+    missing and the command that installs it."""
+    import blendrig.viewer.server as srv_module
+
+    monkeypatch.setattr(srv_module, "vendor_missing", lambda root=None: ["three.bundle.js"])
+    status, body, headers = _run(_get(server.url))
+    text = body.decode("utf-8")
+    assert status == 503 and headers["Content-Type"].startswith("text/html")
+    assert text.startswith("<!doctype html>") and "<title>blendrig view</title>" in text
+    assert "three.bundle.js missing" in text and "make viewer" in text

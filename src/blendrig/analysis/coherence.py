@@ -8,9 +8,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import BlendrigError
+from ..evaluate import linear_basis
 from ..rig import Rig
 from ..validate import as_array
-from .pca import linear_basis, rig_pca
+from .pca import rig_pca
 
 __all__ = ["Coherence", "mutual_coherence", "hoyer_sparsity", "active_fraction", "Encodings",
            "encodings"]

@@ -21,10 +21,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import BlendrigError, ShapeError
+from ..evaluate import linear_basis
 from ..rig import Rig
 from ..validate import as_array, readonly
 
-__all__ = ["PCAModel", "fit_pca", "rig_pca", "WeightsPCA", "linear_basis"]
+__all__ = ["PCAModel", "fit_pca", "rig_pca", "WeightsPCA"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,18 +139,6 @@ def fit_pca(frames, n_components: int | None = None, *, variance: float | None =
     r = _n_for(lam[: T - 1], total, n_components, variance)
     comp = vt[:r].reshape(r, V, 3)
     return PCAModel(readonly(mean), readonly(comp), readonly(lam[:r].copy()), total)
-
-
-def linear_basis(rig: Rig) -> np.ndarray:
-    """(3V, K) the rig's B: masked target deltas as columns (muted targets are zero columns)."""
-    from ..evaluate import basis
-
-    if not isinstance(rig, Rig):
-        raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
-    B = np.array(basis(rig)[1 : 1 + rig.K]).T
-    if rig.muted is not None and rig.muted.any():
-        B[:, rig.muted] = 0.0
-    return B
 
 
 def rig_pca(rig: Rig, weights=None, n_components: int | None = None, *,

@@ -260,7 +260,7 @@ def _channel_keys(t, animation, tol: dict, max_gap, patience) -> tuple[dict, dic
 def face_error(rig, weights, approx) -> float:
     """Worst vertex distance (rig units) between the faces of ``weights`` and of ``approx``
     (both (T, K) on the rig's targets), through the rig's linear part, in chunks of frames."""
-    from ..analysis.pca import linear_basis
+    from ..evaluate import linear_basis
 
     B = linear_basis(rig).T  # (K, 3V)
     E = np.asarray(weights, np.float64) - np.asarray(approx, np.float64)
@@ -332,7 +332,7 @@ def simplify(animation: Animation, tolerance: float | None = 0.01, *, interpolat
         if rig is None:
             raise BlendrigError("face_tolerance needs rig=")
         ftol = _positive(face_tolerance, "face_tolerance")
-        from ..analysis.pca import linear_basis
+        from ..evaluate import linear_basis
 
         B = linear_basis(rig).T.reshape(rig.K, rig.V, 3)
         m = np.sqrt((B * B).sum(axis=2)).max(axis=1)[col]

@@ -17,6 +17,7 @@ def write_report(state: Path, summary: dict, rows: list[dict]) -> tuple[Path, Pa
     seconds, worker, warnings."""
     from ..cli._run import to_jsonable
     from ..atomic import atomic_path
+    from ..report.page import facts, write_page
 
     state = Path(state)
     state.mkdir(parents=True, exist_ok=True)
@@ -33,19 +34,9 @@ def write_report(state: Path, summary: dict, rows: list[dict]) -> tuple[Path, Pa
                         html.escape(str(r.get("where", ""))), html.escape(str(r.get("output", ""))),
                         "" if sec is None else f"{sec:.2f}", html.escape(str(r.get("worker") or "")),
                         html.escape(r.get("reason") or "; ".join(r.get("warnings") or []))))
-    facts = "".join(f"<li>{html.escape(k)}: {html.escape(str(v))}</li>" for k, v in summary.items())
-    text = f"""<!doctype html>
-<html><head><meta charset="utf-8"><title>blendrig batch {html.escape(str(summary.get('command')))}</title>
-<style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse}}
-td,th{{border:1px solid #ccc;padding:3px 8px;font-size:13px}}tr.failed td{{background:#fdd}}
-tr.skipped td{{color:#777}}</style></head><body>
-<h1>blendrig batch {html.escape(str(summary.get('command')))}</h1>
-<ul>{facts}</ul>
-<table><tr><th>take</th><th>manifest</th><th>status</th><th>output</th><th>seconds</th><th>worker</th>
-<th>reason / warnings</th></tr>
-{chr(10).join(body)}
-</table></body></html>
-"""
-    with atomic_path(page) as tmp:
-        Path(tmp).write_text(text)
+    table = ("<table><tr><th>take</th><th>manifest</th><th>status</th><th>output</th><th>seconds</th><th>worker</th>"
+             "<th>reason / warnings</th></tr>\n" + "\n".join(body) + "\n</table>")
+    write_page(page, f"blendrig batch {summary.get('command')}", [facts(summary), table],
+               heading=f"blendrig batch {summary.get('command')}",
+               style="td,th{font-size:13px}tr.failed td{background:#fdd}tr.skipped td{color:#777}")
     return js, page

@@ -15,23 +15,11 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import BlendrigError
+from ._common import box_of_points, cv2_module
 
 __all__ = ["FaceDetector", "FaceTracker", "box_of_points", "CASCADE"]
 
 CASCADE = "haarcascade_frontalface_default.xml"
-
-
-def box_of_points(points, margin: float = 0.0) -> np.ndarray:
-    """The (x, y, w, h) box around (L, 2) pixels (NaN ignored), grown by ``margin`` of its size
-    on every side."""
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    p = p[np.isfinite(p).all(axis=1)]
-    if len(p) == 0:
-        raise BlendrigError("box_of_points needs at least one finite point")
-    lo, hi = p.min(axis=0), p.max(axis=0)
-    size = hi - lo
-    lo, size = lo - margin * size, size * (1 + 2 * margin)
-    return np.array([lo[0], lo[1], size[0], size[1]])
 
 
 class FaceDetector:
@@ -50,8 +38,6 @@ class FaceDetector:
     """
 
     def __init__(self, detect_width: int = 320, min_size: float = 0.2, scale_factor: float = 1.2):
-        from .sources import cv2_module
-
         cv2 = cv2_module()
         if not (isinstance(detect_width, (int, np.integer)) and detect_width >= 48):
             raise BlendrigError(f"detect_width must be an integer >= 48 pixels; got {detect_width!r}")

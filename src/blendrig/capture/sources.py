@@ -20,7 +20,8 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from ..errors import BlendrigError, FormatError, MissingDependencyError
+from ..errors import BlendrigError, FormatError
+from ._common import cv2_module, quiet_native_stderr
 
 __all__ = ["Frame", "Source", "VideoSource", "CameraSource", "ImageFolderSource", "ArraySource",
            "open_source", "NoCameraError", "CameraStopped", "IMAGE_SUFFIXES"]
@@ -37,15 +38,6 @@ class NoCameraError(BlendrigError):
 
 class CameraStopped(BlendrigError):
     """A camera stopped delivering frames before the capture was ended."""
-
-
-def cv2_module():
-    """``import cv2`` or a :class:`MissingDependencyError` naming the ``[capture]`` extra."""
-    try:
-        import cv2
-    except ImportError:
-        raise MissingDependencyError("opencv-python", "capture") from None
-    return cv2
 
 
 @dataclass(frozen=True, eq=False)
@@ -141,8 +133,6 @@ class VideoSource(_Capture):
         p = Path(path)
         if not p.is_file():
             raise BlendrigError(f"video {p} does not exist or is not a file")
-        from .landmarks import quiet_native_stderr
-
         with quiet_native_stderr():  # FFmpeg's own complaints about a damaged file
             cap = cv2.VideoCapture(str(p))
         if not cap.isOpened():
@@ -195,8 +185,6 @@ class CameraSource(_Capture):
         cv2 = cv2_module()
         if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or index < 0:
             raise BlendrigError(f"camera must be a device number >= 0; got {index!r}")
-        from .landmarks import quiet_native_stderr
-
         tried = []
         cap = None
         with quiet_native_stderr():  # OpenCV warns on fd 2 for every backend it tries

@@ -36,7 +36,8 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> dict:
-    from ..analysis.rig_report import analyze_rig, write_rig_report
+    from ..analysis.rig_analysis import analyze_rig
+    from ..report.rig import write_rig_report
     from ..errors import BlendrigError
 
     rig = load_rig(args.rig, args.neutral)

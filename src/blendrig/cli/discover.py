@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> dict:
                                    "blendrig convert OUT FIXED --from-units mm|cm|m)")
     rows, report = None, None
     if args.report is not None:
-        from ..discover.report import write_discover_report
+        from ..report.discover import write_discover_report
 
         report, rows = write_discover_report(args.report, frames, faces, res, units=units)
     emit(args, f"{args.components} components, reconstruction RMSE {res.rmse:.4g} {units or 'units'} "

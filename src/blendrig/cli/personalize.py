@@ -213,7 +213,7 @@ def run(args: argparse.Namespace) -> dict:
                                                    "--from-units mm|cm|m)")
     report = None
     if args.report is not None:
-        from ..analysis.report import session_report
+        from ..report.personalize import session_report
 
         report = session_report(args.report, session, template=template, frames=frames,
                                 retargeting=retargeting, times=times)
@@ -234,7 +234,7 @@ def run(args: argparse.Namespace) -> dict:
 
 def _retargeting(template, path: Path, n: int):
     """Evenly spread frames of another performer's coefficients, for the report's pictures."""
-    from ..analysis.report import Retargeting
+    from ..report.personalize import Retargeting
     from ..io import load_weights
     from ..personalize import capture_weights
 
@@ -250,7 +250,7 @@ DEMO_AE_EPOCHS = 300
 
 def demo_step(demo) -> tuple[dict, str]:
     """``blendrig demo`` step: the issue-4 experiment on the embedded sample, with its report."""
-    from ..analysis.report import personalization_report
+    from ..report.personalize import personalization_report
     from ..data import sample_identity, sample_rig, sample_session
     from ..experiments.personalization import face_region, retargeting_examples, run_experiment, summary
 

@@ -148,7 +148,7 @@ def run(args: argparse.Namespace) -> dict:
     err, err_clip = derivative_error(weights, source), derivative_error(clipped, source)
     report = None
     if args.report is not None:
-        from ..transfer.report import retarget_plot
+        from ..report.transfer import retarget_plot
 
         touched = list(dict.fromkeys(lim.target for lim in limits))
         moved = np.abs(clipped - source).sum(axis=0)

@@ -204,7 +204,7 @@ def run(args: argparse.Namespace) -> dict:
     if args.report is not None and faces is None:
         note(args, "the input has no faces: the report shows the curves but no heat maps")
     if args.report is not None:
-        from ..analysis.select_report import write_report
+        from ..report.select import write_report
 
         other = "global" if model == "local" else "local"
         # the other model over twice as many bases (+2), for the comparison curve and the

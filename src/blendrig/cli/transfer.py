@@ -207,7 +207,7 @@ def run(args: argparse.Namespace) -> dict:
                    "left out of the fit; their vertices follow their neighbours")
     report = None
     if args.report is not None:
-        from ..transfer.report import transfer_sheet
+        from ..report.transfer import transfer_sheet
 
         report = transfer_sheet(args.report, source, rig, REPORT_TARGETS)
     emit(args, f"transferred {total} shapes in {res.seconds:.2f} s (factor {res.seconds_factor:.2f} s); "

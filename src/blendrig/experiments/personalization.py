@@ -371,7 +371,7 @@ def retargeting_examples(res: ExperimentResult, frames: int = 3, poses=(0, 3, 4)
     """Figs. 18–20 of the experiment: ``frames`` held-out frames (evenly spread, broken ones
     skipped) and the one-sided poses ``poses`` (indices into the usable ASYMMETRIC_POSES), each
     with the person's own noise-free face as the source (a ``report.Retargeting``)."""
-    from ..analysis.report import Retargeting
+    from ..report.personalize import Retargeting
 
     names = res.template.names
     held = np.setdiff1d(res.heldout, res.broken_true)

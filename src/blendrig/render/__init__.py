@@ -6,7 +6,8 @@ frames a mesh; :mod:`.image` renders one mesh (:func:`render_image`) and writes 
 :mod:`.compose` lays out annotated sheets (grids, comparisons with heat maps and colour bars,
 a rig's targets); :mod:`.scene` draws a whole glTF scene (every mesh, textures, skeleton) with
 the textured rasterizer of :mod:`.textured`. The modules import one way: camera ← image ←
-compose ← scene.
+compose ← scene, and the two shaders (:mod:`.raster`, :mod:`.textured`) over the one z-buffer and
+pixel kernels of :mod:`._kernels`.
 
 >>> from blendrig.render import Camera, render_image, save_png      # doctest: +SKIP
 >>> cam = Camera.fit(frames, view="front")           # one framing for a whole performance

@@ -2,11 +2,12 @@
 
 Two stages:
 
-1. :func:`rasterize` (numba, the kernel of :mod:`.textured` with one plain material): every triangle, in screen space, writes its index and the
+1. :func:`rasterize` (numba, the one z-buffer of :mod:`._kernels` with one plain material): every triangle, in screen space, writes its index and the
    screen-space barycentric coordinates of each pixel centre it covers where it is nearer than
    what the depth buffer holds. Depth is interpolated linearly in screen space, which is exact
    for ``-1/d`` under perspective (and for ``d`` itself under an orthographic camera).
-2. :func:`shade` (numba): for covered pixels, perspective-correct barycentrics interpolate the
+2. :func:`shade` (numba): for covered pixels, perspective-correct barycentrics
+   (:func:`._kernels.covered_pixel`) interpolate the
    surface point, the normal (per-vertex for smooth/Phong shading, the face normal for flat) and
    the per-vertex colour or scalar; a light near the eye gives Lambert + ambient + a mild
    Blinn-Phong highlight.
@@ -18,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+
+from ._kernels import covered_pixel, interpolate, lighting, rasterize_alpha
 
 __all__ = ["rasterize", "shade", "downsample", "lighting"]
 
@@ -31,54 +34,11 @@ def rasterize(sx, sy, zkey, ok, faces, height: int, width: int):
     """
     # one rasterizer for every renderer: the textured one's kernel with one opaque, untextured,
     # double-sided material (its alpha test and culling then never run)
-    from .textured import rasterize_alpha
-
     V = len(sx)
     no_image = (np.zeros((1, 4), np.float32), np.zeros((1, 3), np.int64))
     return rasterize_alpha(sx, sy, zkey, ok, np.ones(V), faces, np.zeros(len(faces), np.int64),
                            np.zeros((V, 2)), np.array([-1]), np.ones((1, 4)), np.zeros(1),
                            *no_image, height, width)
-
-
-@njit(cache=True, inline="always")
-def lighting(nx, ny, nz, b0, b1, b2, i0, i1, i2, positions, eye, light, ortho, view_dir, ambient,
-             specular, shininess):  # pragma: no cover - numba
-    """(diffuse factor, specular term) at a surface point: the normal (nx, ny, nz), the point
-    at barycentrics b of triangle (i0, i1, i2); a light near the eye, Lambert + ambient + a
-    Blinn-Phong highlight, two-sided (a normal facing away from the viewer is flipped)."""
-    nn = np.sqrt(nx * nx + ny * ny + nz * nz)
-    if nn > 0.0:
-        nx /= nn
-        ny /= nn
-        nz /= nn
-    if ortho:
-        vx = view_dir[0]
-        vy = view_dir[1]
-        vz = view_dir[2]
-    else:
-        vx = eye[0] - (b0 * positions[i0, 0] + b1 * positions[i1, 0] + b2 * positions[i2, 0])
-        vy = eye[1] - (b0 * positions[i0, 1] + b1 * positions[i1, 1] + b2 * positions[i2, 1])
-        vz = eye[2] - (b0 * positions[i0, 2] + b1 * positions[i1, 2] + b2 * positions[i2, 2])
-        vn = np.sqrt(vx * vx + vy * vy + vz * vz)
-        if vn > 0.0:
-            vx /= vn
-            vy /= vn
-            vz /= vn
-    if nx * vx + ny * vy + nz * vz < 0.0:
-        nx = -nx
-        ny = -ny
-        nz = -nz
-    lam = max(nx * light[0] + ny * light[1] + nz * light[2], 0.0)
-    hx = light[0] + vx
-    hy = light[1] + vy
-    hz = light[2] + vz
-    hn = np.sqrt(hx * hx + hy * hy + hz * hz)
-    spec = 0.0
-    if hn > 0.0:
-        c = (nx * hx + ny * hy + nz * hz) / hn
-        if c > 0.0:
-            spec = specular * c ** shininess
-    return ambient + (1.0 - ambient) * lam, spec
 
 
 @njit(cache=True)
@@ -89,24 +49,13 @@ def _shade_kernel(face_id, bary, positions, faces, w, smooth, normals, eye, ligh
     nlut = lut.shape[0]
     for py in range(H):
         for px in range(W):
-            f = face_id[py, px]
+            f, i0, i1, i2, b0, b1, b2 = covered_pixel(face_id, bary, faces, w, py, px)
             if f < 0:
                 continue
-            i0 = faces[f, 0]
-            i1 = faces[f, 1]
-            i2 = faces[f, 2]
-            # perspective-correct barycentrics: screen ones divided by view depth, renormalized
-            b0 = bary[py, px, 0] / w[i0]
-            b1 = bary[py, px, 1] / w[i1]
-            b2 = bary[py, px, 2] / w[i2]
-            s = b0 + b1 + b2
-            b0 /= s
-            b1 /= s
-            b2 /= s
             if smooth:
-                nx = b0 * normals[i0, 0] + b1 * normals[i1, 0] + b2 * normals[i2, 0]
-                ny = b0 * normals[i0, 1] + b1 * normals[i1, 1] + b2 * normals[i2, 1]
-                nz = b0 * normals[i0, 2] + b1 * normals[i1, 2] + b2 * normals[i2, 2]
+                nx = interpolate(normals, i0, i1, i2, b0, b1, b2, 0)
+                ny = interpolate(normals, i0, i1, i2, b0, b1, b2, 1)
+                nz = interpolate(normals, i0, i1, i2, b0, b1, b2, 2)
             else:
                 nx = normals[f, 0]
                 ny = normals[f, 1]
@@ -119,7 +68,7 @@ def _shade_kernel(face_id, bary, positions, faces, w, smooth, normals, eye, ligh
                     t = min(max((v - lo) / (hi - lo), 0.0), 1.0)
                     base = lut[int(t * (nlut - 1) + 0.5), ch]
                 elif mode == 1:
-                    base = b0 * vertex_rgb[i0, ch] + b1 * vertex_rgb[i1, ch] + b2 * vertex_rgb[i2, ch]
+                    base = interpolate(vertex_rgb, i0, i1, i2, b0, b1, b2, ch)
                 else:
                     base = albedo[ch]
                 out[py, px, ch] = min(max(base * k + spec, 0.0), 1.0)

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..errors import BlendrigError, ShapeError
 from ..rig import Combination, Inbetween, Rig
+from ..solve.rigid import procrustes
 from ..validate import as_array, progress_callback, vertex_ids
 from .gradients import PoissonSystem, flipped, frame_inverses
 
@@ -78,17 +79,10 @@ def source_shapes(rig: Rig) -> tuple[list[str], np.ndarray]:
 
 
 def _rigid_motion(P, D):
-    """Best rotation R and centroid motion of points P (n, 3) moved by D (k, n, 3) (Kabsch)."""
-    c = P.mean(axis=0)
+    """Best rotation R (k, 3, 3) and centroid motion (k, 3) of points P (n, 3) moved by D
+    (k, n, 3) (Kabsch: :func:`blendrig.solve.rigid.procrustes` without scale)."""
     Q = P[None] + D
-    cq = Q.mean(axis=1)
-    H = np.einsum("ni,knj->kij", P - c, Q - cq[:, None])
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.matmul(U, Vt)))
-    Vt = Vt.copy()
-    Vt[:, 2] *= d[:, None]
-    R = np.matmul(Vt.transpose(0, 2, 1), U.transpose(0, 2, 1))
-    return R, cq - c
+    return procrustes(P, Q, scale=False).rotation, Q.mean(axis=1) - P.mean(axis=0)
 
 
 def _radius(P) -> float:

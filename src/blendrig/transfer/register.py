@@ -18,6 +18,8 @@ from scipy.sparse.linalg import splu
 from scipy.spatial import cKDTree
 
 from ..errors import BlendrigError, ShapeError
+from ..geometry import face_normals, vertex_normals
+from ..solve.rigid import procrustes
 from .correspondence import MIN_MARKERS, Correspondence
 from .gradients import components
 
@@ -51,26 +53,18 @@ def units_from_scale(source_units: str | None, scale: float) -> str | None:
 
 
 def similarity_from_markers(P, Q):
-    """``(s, R, t)`` with ``Q ≈ s R P + t`` in least squares (Umeyama 1991)."""
+    """``(s, R, t)`` with ``Q ≈ s R P + t`` in least squares (Umeyama 1991, through
+    :func:`blendrig.solve.rigid.procrustes`; markers that all coincide keep scale 1)."""
     P, Q = np.asarray(P, float), np.asarray(Q, float)
-    cp, cq = P.mean(0), Q.mean(0)
-    X, Y = P - cp, Q - cq
-    U, S, Vt = np.linalg.svd(Y.T @ X / len(P))
-    D = np.eye(3)
-    D[2, 2] = np.sign(np.linalg.det(U @ Vt))
-    R = U @ D @ Vt
-    var = (X ** 2).sum() / len(P)
-    s = float(np.trace(np.diag(S) @ D) / var) if var > 0 else 1.0
-    return s, R, cq - s * R @ cp
+    spread = len(P) > 0 and bool(((P - P.mean(0)) ** 2).sum() > 0)
+    H = procrustes(P, Q, scale=spread)
+    return float(H.scale), np.array(H.rotation), np.array(H.translation)
 
 
 def _normals(pos, faces):
-    n = np.cross(pos[faces[:, 1]] - pos[faces[:, 0]], pos[faces[:, 2]] - pos[faces[:, 0]])
-    vn = np.zeros_like(pos)
-    for c in range(3):
-        np.add.at(vn, faces[:, c], n)
-    norm = lambda a: a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-300)  # noqa: E731
-    return norm(n), norm(vn)
+    """(unit face normals (M, 3), unit vertex normals (V, 3)) from :mod:`blendrig.geometry`."""
+    n = face_normals(pos, faces)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300), vertex_normals(pos, faces)
 
 
 def _surface_samples(pos, faces, n=SAMPLES):

@@ -16,6 +16,7 @@ motion (facecap's eye rotations and head motion) moves them rigidly frame by fra
 
 from __future__ import annotations
 
+import io
 import re
 import warnings
 from dataclasses import dataclass, field
@@ -80,8 +81,6 @@ class Props:
 
     def png(self, k: int) -> bytes:
         """Image ``k`` as PNG bytes (encoded once)."""
-        from .textures import png_bytes
-
         return png_bytes(self.images, k, self.cache)
 
     def describe(self) -> list:
@@ -116,6 +115,20 @@ def read_scene(path):
 def packed(chunks) -> bytes:
     """Arrays back to back, little-endian, as the page reads them (a rig's or the still meshes')."""
     return b"".join(c.astype(c.dtype.newbyteorder("<"), copy=False).tobytes() for c in chunks)
+
+
+def png_bytes(images: list, k: int, cache: dict) -> bytes:
+    """``images[k]`` (RGBA uint8) as PNG bytes, kept in ``cache`` under ("png", k)."""
+    if not isinstance(k, int) or isinstance(k, bool) or not 0 <= k < len(images):
+        raise BlendrigError(f"texture index must be an integer in [0, {len(images)}); got {k!r}")
+    key = ("png", k)
+    if key not in cache:
+        from PIL import Image
+
+        out = io.BytesIO()
+        Image.fromarray(images[k], "RGBA").save(out, format="PNG")
+        cache[key] = out.getvalue()
+    return cache[key]
 
 
 def own_meshes(scene, rig: Rig) -> set:

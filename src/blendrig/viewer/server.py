@@ -169,10 +169,12 @@ def make_app(session: Session, *, allowed_hosts: set[str] | None = None):
     async def index(request):
         missing = vendor_missing()
         if missing:
-            return web.Response(status=503, content_type="text/html", text=(
-                "<!doctype html><title>blendrig view</title><p>three.js is not installed beside the "
+            from ..report.page import page
+
+            return web.Response(status=503, content_type="text/html", text=page("blendrig view", (
+                "<p>three.js is not installed beside the "
                 f"viewer ({', '.join(missing)} missing): run <code>make viewer</code> in the "
-                "blendrig checkout (npm install in tools/viewer, then its build step).</p>"))
+                "blendrig checkout (npm install in tools/viewer, then its build step).</p>")))
         return asset("index.html")
 
     async def no_icon(request):  # browsers ask for it; there is none

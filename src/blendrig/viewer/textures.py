@@ -12,15 +12,13 @@ The page gets each used image as a PNG and multiplies it by the material's base 
 
 from __future__ import annotations
 
-import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import BlendrigError
 from ..rig import Rig
-from .props import GLTF_SUFFIXES, or_note, read_scene
+from .props import GLTF_SUFFIXES, or_note, png_bytes, read_scene
 
 __all__ = ["PartTextures", "part_textures", "textures_or_note"]
 #: The corners of one vertex must give it the same coordinate within this (else: no texture).
@@ -45,20 +43,6 @@ class PartTextures:
     def png(self, k: int) -> bytes:
         """Image ``k`` as PNG bytes (encoded once)."""
         return png_bytes(self.images, k, self.cache)
-
-
-def png_bytes(images: list, k: int, cache: dict) -> bytes:
-    """``images[k]`` (RGBA uint8) as PNG bytes, kept in ``cache`` under ("png", k)."""
-    if not isinstance(k, int) or isinstance(k, bool) or not 0 <= k < len(images):
-        raise BlendrigError(f"texture index must be an integer in [0, {len(images)}); got {k!r}")
-    key = ("png", k)
-    if key not in cache:
-        from PIL import Image
-
-        out = io.BytesIO()
-        Image.fromarray(images[k], "RGBA").save(out, format="PNG")
-        cache[key] = out.getvalue()
-    return cache[key]
 
 
 def vertex_uvs(rig: Rig) -> np.ndarray | None:

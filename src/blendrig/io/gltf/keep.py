@@ -13,6 +13,7 @@ import numpy as np
 
 from ...errors import FormatError
 from ...geometry import vertex_normals
+from .write import weld, welded_normal_deltas
 
 __all__ = ["authored_normal_deltas", "embed_external"]
 
@@ -33,20 +34,11 @@ def authored_normal_deltas(positions: np.ndarray, normals: np.ndarray, deltas: n
     deltas : (n, V, 3)        POSITION deltas of the shapes
     faces : (M, 3)            triangles
     """
-    V = positions.shape[0]
-    key = np.concatenate([positions, np.round(normals, 4), deltas.transpose(1, 0, 2).reshape(V, -1)], axis=1) + 0.0
-    key = np.ascontiguousarray(key).view(np.dtype((np.void, key.dtype.itemsize * key.shape[1]))).ravel()
-    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    first, inverse = weld(positions, deltas, normals)
     wf = inverse[faces]
     p0 = positions[first]
     n0 = vertex_normals(p0, wf)
-    out = np.empty((deltas.shape[0], first.size, 3))
-    for s in range(0, deltas.shape[0], chunk):
-        nk = vertex_normals(p0[None] + deltas[s:s + chunk][:, first], wf)
-        nk = np.where(np.any(nk != 0, axis=2, keepdims=True), nk, n0[None])
-        out[s:s + chunk] = nk - n0[None]
-    return out[:, inverse]
+    return welded_normal_deltas(p0, deltas, first, wf, n0, chunk=chunk)[:, inverse]
 
 
 def embed_external(doc: dict, builder, src: Path) -> list[str]:

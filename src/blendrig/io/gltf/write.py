@@ -157,29 +157,50 @@ def split_at_seams(faces: np.ndarray, uvs: np.ndarray | None, V: int):
     return vertex_map, inverse[: faces.size].reshape(-1, 3), out_uvs
 
 
+def weld(positions: np.ndarray, deltas: np.ndarray, normals: np.ndarray | None = None):
+    """The copies of each vertex: ``(first, inverse)`` of the vertices that coincide in
+    ``positions`` (V, 3) *and* in every one of ``deltas`` (n, V, 3) — and, when given, whose
+    ``normals`` (V, 3) agree to 4 decimals (a hard edge keeps its sides). ``first`` (V',)
+    picks one vertex of each group, ``inverse`` (V,) is each vertex's group; the one weld key
+    of both glTF normal writers (:func:`target_normals`, ``gltf_keep.authored_normal_deltas``).
+    """
+    V = positions.shape[0]
+    parts = [positions] + ([np.round(normals, 4)] if normals is not None else [])
+    key = np.concatenate(parts + [deltas.transpose(1, 0, 2).reshape(V, -1)], axis=1) + 0.0  # -0.0 == 0.0
+    key = np.ascontiguousarray(key).view(np.dtype((np.void, key.dtype.itemsize * key.shape[1]))).ravel()
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    return first, inverse.reshape(-1)
+
+
+def welded_normal_deltas(p0: np.ndarray, deltas: np.ndarray, first: np.ndarray, faces: np.ndarray,
+                         n0: np.ndarray, *, chunk: int = 32) -> np.ndarray:
+    """(n, V', 3) change of the area-weighted vertex normals of the welded mesh ``p0`` (V', 3),
+    ``faces`` into it, under each of ``deltas`` (n, V, 3) taken at the welded vertices ``first``
+    (:func:`weld`), against its normals ``n0`` (a vertex whose shape has no normal keeps ``n0``:
+    a zero delta). ``chunk`` shapes at a time."""
+    out = np.empty((deltas.shape[0], p0.shape[0], 3))
+    for s in range(0, deltas.shape[0], chunk):
+        nk = vertex_normals(p0[None] + deltas[s:s + chunk][:, first], faces)
+        nk = np.where(np.any(nk != 0, axis=2, keepdims=True), nk, n0[None])
+        out[s:s + chunk] = nk - n0[None]
+    return out
+
+
 def target_normals(neutral: np.ndarray, deltas: np.ndarray, faces: np.ndarray, *, chunk: int = 32):
     """Unit vertex normals of the neutral (V,3) and NORMAL deltas (n,V,3) of the shapes b0 + d.
 
     Vertices that coincide in the neutral *and* in every delta (copies made at uv seams) are
-    welded first, so the normals are smooth across seams. A vertex on no face (or on degenerate
-    faces only) gets the neutral normal (0, 0, 1) and a zero delta, which keeps the base NORMAL
-    accessor unit length as the glTF spec requires.
+    welded first (:func:`weld`), so the normals are smooth across seams. A vertex on no face (or
+    on degenerate faces only) gets the neutral normal (0, 0, 1) and a zero delta, which keeps the
+    base NORMAL accessor unit length as the glTF spec requires.
     """
-    V = neutral.shape[0]
-    key = np.concatenate([neutral, deltas.transpose(1, 0, 2).reshape(V, -1)], axis=1) + 0.0
-    key = np.ascontiguousarray(key).view(np.dtype((np.void, key.dtype.itemsize * key.shape[1]))).ravel()
-    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    first, inverse = weld(neutral, deltas)
     wf = inverse[faces]
     p0 = neutral[first]
     n0 = vertex_normals(p0, wf)
     empty0 = ~np.any(n0 != 0, axis=1)
     n0[empty0] = (0.0, 0.0, 1.0)
-    nd = np.empty((deltas.shape[0], first.size, 3))
-    for s in range(0, deltas.shape[0], chunk):
-        nk = vertex_normals(p0[None] + deltas[s:s + chunk][:, first], wf)
-        nk = np.where(np.any(nk != 0, axis=2, keepdims=True), nk, n0[None])
-        nd[s:s + chunk] = nk - n0[None]
+    nd = welded_normal_deltas(p0, deltas, first, wf, n0, chunk=chunk)
     return n0[inverse], nd[:, inverse]
 
 

@@ -1,65 +1,19 @@
-"""The report of ``blendrig analyze``: what a rig's parameterization is like (paper 001 §7) —
-mutual coherence (Fig. 11), sparsity of blendshape vs PCA encodings of an animation (Fig. 14),
-the face norm of each frame with its outliers (§7.9), and compression curves (§7.10)."""
+"""The report of ``blendrig analyze`` (paper 001 §7): the figures and the page of a
+:class:`blendrig.analysis.rig_analysis.RigAnalysis` — mutual coherence (Fig. 11), sparsity of the
+encodings (Fig. 14), the face norms with their outliers (§7.9) and the compression curves (§7.10)."""
 
 from __future__ import annotations
 
 import html
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path
-from ..rig import Rig
-from .coherence import Coherence, Encodings, encodings, mutual_coherence
-from .compress import METHODS, compression_curve, face_size
+from ..analysis.coherence import Coherence, Encodings
+from ..analysis.rig_analysis import RigAnalysis
+from .page import write_page
 
-__all__ = ["RigAnalysis", "analyze_rig", "write_rig_report", "CURVE_FRACTIONS"]
-
-#: Tolerances of the compression curves, as fractions of the face size.
-CURVE_FRACTIONS = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2)
-
-
-@dataclass(frozen=True, eq=False)
-class RigAnalysis:
-    """What :func:`analyze_rig` measured (None where it needs an animation that was not given)."""
-
-    coherence: Coherence
-    encodings: Encodings | None
-    norms: np.ndarray | None
-    outliers: np.ndarray | None
-    norm_threshold: float | None
-    curves: dict = field(default_factory=dict)
-    units: str | None = None
-
-
-def analyze_rig(rig: Rig, weights=None, *, curves: bool = True) -> RigAnalysis:
-    """Coherence of ``rig``; with ``weights`` (T, K) also the encodings and the frame norms;
-    with ``curves`` the compression curves of every method at :data:`CURVE_FRACTIONS`."""
-    from .pca import WeightsPCA, rig_pca
-    from .probability import chi2_isf
-
-    coh = mutual_coherence(rig)
-    enc = norms = out = thr = None
-    if weights is not None:
-        enc = encodings(rig, weights)
-        W = np.asarray(weights, np.float64)
-        model = rig_pca(rig, W)
-        # the norm cᵀΛ⁻¹c of each frame under the PCA of the animation itself (§7.9; the frames
-        # lie in the model's span, so this is probability.expression_norm without faces): the
-        # frames the rest of the take makes improbable stand out against χ² with r dof
-        C = WeightsPCA(rig, model).to_coefficients(W)
-        eps = 1e-3 * float(model.variances[0]) if model.r else 1.0
-        norms = (C * C / (model.variances + eps)).sum(axis=1)
-        thr = float(chi2_isf(1e-3, model.r))
-        out = np.flatnonzero(norms > thr)
-    cur = {}
-    if curves and rig.K:
-        size = face_size(rig)
-        tols = [f * size for f in CURVE_FRACTIONS]
-        cur = {m: compression_curve(rig, m, tols) for m in METHODS}
-    return RigAnalysis(coh, enc, norms, out, thr, cur, rig.units)
+__all__ = ["write_rig_report"]
 
 
 def _coherence_png(coh: Coherence, path: Path) -> None:
@@ -154,10 +108,4 @@ def write_rig_report(folder, a: RigAnalysis) -> Path:
         parts.append("<h2>Compression (§7.10)</h2><img src='compression.png'><table><tr><th>method</th>"
                      f"<th>tolerance</th><th>worst error ({html.escape(a.units or 'rig units')})</th>"
                      f"<th>ratio</th></tr>{rows}</table>")
-    text = ("<!doctype html><html><head><meta charset='utf-8'><title>blendrig analyze</title><style>"
-            "body{font-family:sans-serif;max-width:60em;margin:2em auto}img{max-width:100%}td,th{padding:2px 8px}"
-            "</style></head><body><h1>Rig analysis</h1>" + "".join(parts) + "</body></html>")
-    out = folder / "index.html"
-    with atomic_path(out) as tmp:
-        Path(tmp).write_text(text, encoding="utf-8")
-    return out
+    return write_page(folder / "index.html", "blendrig analyze", parts, heading="Rig analysis")

@@ -1,4 +1,5 @@
-"""The HTML report of a personalization (paper 000's tables and figures for one session)."""
+"""The HTML report of a personalization (paper 000's tables and figures for one session), on
+the one page shell of :mod:`.page`."""
 
 from __future__ import annotations
 
@@ -8,12 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..analysis.metrics import table3_bound
 from ..errors import BlendrigError
-from ..atomic import atomic_path
-from .metrics import table3_bound
+from .page import table as _table, write_page
 
 __all__ = ["personalization_report", "session_report", "Retargeting"]
-
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,18 +46,6 @@ class Retargeting:
                                 f"got {np.shape(self.source)}")
 
 
-def _table(rows, columns) -> str:
-    head = "".join(f"<th>{html.escape(h)}</th>" for _, h, _ in columns)
-    body = []
-    for r in rows:
-        cells = []
-        for k, _, fmt in columns:
-            v = r.get(k)
-            cells.append(f"<td>{'' if v is None else html.escape(format(v, fmt))}</td>")
-        body.append("<tr>" + "".join(cells) + "</tr>")
-    return f"<table><tr>{head}</tr>{''.join(body)}</table>"
-
-
 def personalization_report(out_dir, *, template, frames, weights, personalization, augmentation,
                            table2, mse_generation=None, extra: dict | None = None,
                            render: bool = True, size: int = 220,
@@ -81,7 +69,7 @@ def personalization_report(out_dir, *, template, frames, weights, personalizatio
     autoencoder : the fitted :class:`blendrig.personalize.Autoencoder`, optional
         Its loss curve is drawn.
     """
-    from . import _report_parts as rp
+    from . import _personalize_parts as rp
     from .plots import plot_frame_curves
 
     if retargeting is not None:
@@ -104,7 +92,7 @@ def personalization_report(out_dir, *, template, frames, weights, personalizatio
                       out / "fig15_augmentation.png",
                       title="Fig. 15: per-frame MSE before and after augmentation",
                       ylabel=f"MSE ({units}²)", marks=excl)
-    parts = [f"<h1>Personalization report</h1><p>{T} frames, {template.V} vertices, "
+    parts = [f"<p>{T} frames, {template.V} vertices, "
              f"{template.K} template targets; MSE is the mean over vertices of the squared "
              f"distance, in {html.escape(units)}² (RMSE in {html.escape(units)}).</p>"]
     rows = [dict(r, stopped=_stopped(r)) for r in table2]
@@ -156,13 +144,9 @@ def personalization_report(out_dir, *, template, frames, weights, personalizatio
         parts.append(rp.worst_frames(out, template, frames, weights, pers, aug, size, when))
     if render and retargeting is not None:
         parts.append(rp.retargeting(out, template, aug.rig, retargeting, size))
-    page = ("<!doctype html><html><head><meta charset='utf-8'><title>blendrig personalization</title>"
-            "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:"
-            "collapse}td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}img{max-width:100%}"
-            "</style></head><body>" + "\n".join(parts) + "</body></html>")
-    path = out / "index.html"
-    with atomic_path(path) as tmp:
-        Path(tmp).write_text(page, encoding="utf-8")
+    # the tables' numbers right-aligned
+    path = write_page(out / "index.html", "blendrig personalization", parts, heading="Personalization report",
+                      style="td,th{text-align:right}")
     return path
 
 

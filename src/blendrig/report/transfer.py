@@ -53,7 +53,7 @@ def transfer_sheet(folder, source, rig, n: int = 6, *, tile: int = 200) -> Path:
 def retarget_plot(folder, times, curves: dict, limits: dict, names, *, title: str = "") -> Path:
     """``folder/retarget.png``: per channel in ``names``, the source curve, the per-frame clipped
     one and the retargeted one, with the limit (the paper's Fig. 8)."""
-    from ..analysis.plots import figure, save_figure
+    from .plots import figure, save_figure
 
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,4 +1,4 @@
-"""The rendered sections of the personalization report (private to :mod:`blendrig.analysis`):
+"""The rendered sections of the personalization report (private to :mod:`blendrig.report`):
 the added targets, the worst frames, the retargeting pictures, Table 2's verdict and the
 autoencoder's loss curve."""
 

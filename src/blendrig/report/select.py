@@ -1,4 +1,5 @@
-"""The HTML report of ``blendrig select``: error curves (local vs global) and heat maps."""
+"""The HTML report of ``blendrig select``: error curves (local vs global), the table of bases
+per error level (:mod:`blendrig.select.levels`) and heat maps."""
 
 from __future__ import annotations
 
@@ -7,62 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path
+from ..select.levels import LEVELS, bases_table
+from .page import picture, write_page
 
-# error levels of the local-vs-global table, as fractions of the face size (bounding-box
-# diagonal): 1%, the default "small enough" (0.5%), 0.3%
-LEVELS = (0.01, 0.005, 0.003)
-
-
-def bases_table(results, levels=LEVELS) -> list[dict]:
-    """Per :class:`blendrig.select.Selection` in ``results``: the fewest bases (neutral not
-    counted) whose max aligned RMS error over the unselected is at most each level (a fraction
-    of the face size; None: not within the run), where paper 003's rule stopped (the first k
-    with change rate < ``rate`` and error <= ``tol``; None: never within the run), and the
-    error there.
-
-    Rows: ``{"model", "pose", "levels": {level: bases}, "rule_stop", "rule_error_relative",
-    "errors_relative"}`` (curves from the neutral alone, index 0).
-    """
-    from ..select.greedy import DEFAULT_RATE, DEFAULT_TOL
-
-    rows = []
-    for res in results:
-        rel = np.concatenate([[res.initial_error_units], res.errors_units]) / res.face_size
-        hit = {float(lv): (int(np.flatnonzero(rel <= lv)[0]) if np.any(rel <= lv) else None)
-               for lv in levels}
-        cfg = res.settings or {}
-        # a run by count only (rate 0) is read with the default rate: where the rule WOULD stop
-        rate = cfg.get("rate") or DEFAULT_RATE
-        tol = cfg.get("tol", DEFAULT_TOL)
-        rule = None
-        for k in range(1, rel.size):
-            if res.rates[k - 1] < rate and rel[k] <= tol:
-                rule = k
-                break
-        rows.append({"model": res.model, "pose": cfg.get("pose", "face"), "levels": hit,
-                     "rule_stop": rule, "rule_error_relative": None if rule is None else float(rel[rule]),
-                     "errors_relative": rel.tolist()})
-    return rows
-
-
-def format_bases_table(rows, levels=LEVELS, extra=()) -> str:
-    """``bases_table`` as fixed-width text (the benchmark prints it); ``extra``: more columns as
-    (row key, header) pairs."""
-    def cell(v, w):
-        return f"{'-' if v is None else v:>{w}}"
-
-    head = (f"{'model':<16}" + "".join(f"{'<= %.1f%%' % (100 * lv):>10}" for lv in levels)
-            + f"{'rule stop':>11}{'error':>9}" + "".join(f"{h:>{len(h) + 2}}" for _, h in extra))
-    lines = [head]
-    for r in rows:
-        name = r["model"] + ("" if r["pose"] == "face" else f" ({r['pose']})")
-        err = None if r["rule_error_relative"] is None else f"{100 * r['rule_error_relative']:.2f}%"
-        lines.append(f"{name:<16}" + "".join(cell(r["levels"][float(lv)], 10) for lv in levels)
-                     + cell(r["rule_stop"], 11) + cell(err, 9)
-                     + "".join(cell(r.get(k), len(h) + 2) for k, h in extra))
-    return "\n".join(lines)
-
+__all__ = ["write_report"]
 
 def _curve_png(path: Path, results, attr: str, initial: str, ylabel: str) -> None:
     from .plots import figure, save_figure
@@ -128,18 +77,13 @@ def write_report(folder, result, other, Y, faces, units, n_maps: int, names) -> 
         + f"<td>{'&ndash;' if r['rule_stop'] is None else r['rule_stop']}</td></tr>" for r in table)
     cfg = result.settings or {}
     settings = ", ".join(f"{k} = {html.escape(str(v))}" for k, v in cfg.items())
-    imgs = "".join(f"<figure><img src='{f}'><figcaption>{html.escape(n)}: disparity {d:.3g}, "
-                   f"aligned RMS {r:.3g} {html.escape(u)}</figcaption></figure>" for f, n, d, r in maps)
-    text = f"""<!doctype html><html><head><meta charset="utf-8"><title>blendrig select</title>
-<style>body{{font-family:sans-serif;max-width:60em;margin:2em auto}}td,th{{padding:2px 8px}}
-img{{max-width:100%}}</style></head><body>
-<h1>Base-expression selection ({result.model} model)</h1>
-<p>{len(result.order)} bases selected from {len(Y)} expressions; stopped by {result.stopped_by}.
+    imgs = "".join(picture(f, f"{n}: disparity {d:.3g}, aligned RMS {r:.3g} {u}") for f, n, d, r in maps)
+    body = f"""<p>{len(result.order)} bases selected from {len(Y)} expressions; stopped by {result.stopped_by}.
 Neutral alone: max disparity {result.initial_error:.4g}, max aligned RMS
 {result.initial_error_units:.4g} {html.escape(u)}.</p>
 <p>Face size (bounding-box diagonal of the neutral): {result.face_size:.4g} {html.escape(u)}.
 Settings: {settings}{' (paper 003 as written: --paper)' if cfg.get('paper') else ''}.</p>
-<img src="errors.png"><img src="errors_units.png">
+{picture("errors.png")}{picture("errors_units.png")}
 <h2>Local vs global: bases to reach an error level</h2>
 <p>Fewest bases (neutral not counted) whose max aligned RMS error over the unselected
 expressions is at most the level; "rule" is where paper 003's stop (change rate &lt;
@@ -149,9 +93,6 @@ first. &ndash;: not reached within the run ({len(result.order)} bases selected; 
 <table><tr><th>model</th>{head}<th>rule</th></tr>{trows}</table>
 <table><tr><th>#</th><th>base</th><th>max disparity</th><th>max RMS ({html.escape(u)})</th>
 <th>change rate</th></tr>{rows}</table>
-<h2>Worst reconstructions of unselected expressions</h2>{imgs or '<p>none</p>'}
-</body></html>"""
-    out = folder / "index.html"
-    with atomic_path(out) as tmp:
-        Path(tmp).write_text(text, encoding="utf-8")
-    return out
+<h2>Worst reconstructions of unselected expressions</h2>{imgs or '<p>none</p>'}"""
+    return write_page(folder / "index.html", "blendrig select", body,
+                      heading=f"Base-expression selection ({result.model} model)")
