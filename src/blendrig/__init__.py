@@ -26,18 +26,20 @@ _LAZY = {
     "Animation": "animation", "RigCurves": "animation", "map_to_rig": "animation",
     "load": "io", "save": "io", "load_weights": "io", "save_weights": "io",
     "solve_weights": "solve",
+    "PoseCorrective": "rig",
 }
 
 __all__ = [
     "Rig", "Part", "Inbetween", "Combination", "Driver", "Animation", "RigCurves",
     "load", "save", "load_weights", "save_weights", "evaluate", "solve_weights", "map_to_rig",
     "BlendrigError", "FormatError", "ShapeError", "UnsupportedError",
+    "PoseCorrective",
 ]
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load on first use
     from .animation import Animation, RigCurves, map_to_rig
     from .io import load, load_weights, save, save_weights
-    from .rig import Combination, Driver, Inbetween, Part, Rig
+    from .rig import Combination, Driver, Inbetween, Part, PoseCorrective, Rig
     from .solve import solve_weights
 
 

@@ -7,6 +7,11 @@ Every extra shape is a linear term once its *derived weight* is known, so evalua
 2. one matrix product ``[1 | W_all] @ [b0 ; D_all]`` with the neutral folded in (the stacked
    basis is built once per rig and dtype and cached on the rig).
 
+Combinations with in-betweens (001 §3.3) put the same hat functions on the combination's driving
+value (product or min), and each pose-space corrective (001 §6.3, :mod:`blendrig.rbf`) adds its
+sculpted deltas as terms whose derived weights are the RBF cardinal functions at the pose: all are
+still linear terms of one basis, appended after the combinations (:func:`expanded_names`).
+
 Piecewise-linear in-betweens (Maya style, paper 001 §3.2): for a target with in-betweens at
 weights x_1 < ... (and the full shape at 1), the knots are {0, x_i, 1} and the shape at slider
 value w is the linear interpolation between the two knots around w (extrapolated linearly
@@ -28,7 +33,8 @@ from .validate import as_array
 from .errors import BlendrigError, ShapeError
 from .rig import Rig
 
-__all__ = ["evaluate", "expand_weights", "expanded_names", "basis", "linear_basis", "Evaluator", "inbetween_knots"]
+__all__ = ["evaluate", "expand_weights", "expanded_names", "basis", "linear_basis", "Evaluator", "inbetween_knots",
+           "n_terms", "combination_knots", "corrective_table", "is_nonlinear"]
 
 # With sparse="auto" the terms are used in sparse (CSR) form when the CSR arrays (a value and an
 # int32 column index per kept entry) take at most this fraction of the dense basis' bytes. All
@@ -46,8 +52,70 @@ _DENSE = object()  # the evaluator decided against the sparse form
 
 
 def expanded_names(rig: Rig) -> tuple[str, ...]:
-    """Names of all linear terms: base targets, in-betweens (``t@0.50``), combinations (``a*b``)."""
-    return rig.names + tuple(b.name for b in rig.inbetweens) + tuple(c.name for c in rig.combinations)
+    """Names of all linear terms: base targets, in-betweens (``t@0.50``), combinations (``a*b``),
+    then the combinations' own in-betweens (``a*b@0.50``) and the pose correctives' coefficient
+    shapes (``name#0``, ...; paper 001 §6.3), the last two only when the rig has them."""
+    return (rig.names + tuple(b.name for b in rig.inbetweens) + tuple(c.name for c in rig.combinations)
+            + tuple(c.inbetween_name(w) for c in rig.combinations for w, _ in c.inbetweens)
+            + tuple(n for pc in rig.correctives for n in pc.term_names()))
+
+
+def n_terms(rig: Rig) -> int:
+    """The number of linear terms, ``len(expanded_names(rig))``."""
+    return (rig.K + len(rig.inbetweens) + len(rig.combinations)
+            + sum(len(c.inbetweens) for c in rig.combinations) + sum(pc.n_terms for pc in rig.correctives))
+
+
+def is_nonlinear(rig: Rig) -> bool:
+    """Whether the face is not linear in the sliders (in-betweens, combinations, correctives)."""
+    return bool(rig.inbetweens or rig.combinations or rig.correctives)
+
+
+def combination_knots(rig: Rig) -> tuple:
+    """The in-between schedule of every combination that has in-betweens (paper 001 §3.3): one
+    ``(j, knots, terms)`` per such combination ``j``, as :func:`inbetween_knots` but over the
+    combination's driving value s (product or min): ``knots`` sorted {0, s_i, 1}, ``terms`` -1
+    for the neutral, the combination's own term, or its in-between's term. Cached on the rig."""
+    key = "combination_knots"
+    if key not in rig.cache:
+        table = []
+        base = rig.K + len(rig.inbetweens)
+        at = base + len(rig.combinations)
+        for j, c in enumerate(rig.combinations):
+            if not c.inbetweens:
+                continue
+            knots = np.array([0.0, 1.0] + [w for w, _ in c.inbetweens])
+            terms = np.array([-1, base + j] + list(range(at, at + len(c.inbetweens))))
+            at += len(c.inbetweens)
+            order = np.argsort(knots, kind="stable")
+            table.append((j, knots[order], terms[order]))
+        rig.cache[key] = tuple(table)
+    return rig.cache[key]
+
+
+def corrective_table(rig: Rig) -> tuple:
+    """Per pose corrective: ``(start, driver indices, poses, kernel, width, affine, cardinal,
+    deltas)`` with ``start`` its first term in :func:`expanded_names` order, ``cardinal``
+    (n_sys, n_terms) the columns of :func:`blendrig.rbf.rbf_cardinal` of its sculpted poses
+    (derived weights ``rbf_terms(x) @ cardinal``) and ``deltas`` (n_terms, V, 3) their deltas.
+    Cached on the rig."""
+    key = "correctives"
+    if key not in rig.cache:
+        from .rbf import rbf_cardinal
+
+        at = rig.K + len(rig.inbetweens) + len(rig.combinations) + sum(len(c.inbetweens) for c in rig.combinations)
+        table = []
+        for pc in rig.correctives:
+            try:
+                card = rbf_cardinal(pc.poses, pc.kernel, pc.width, pc.affine)[:, pc.sculpted]
+            except BlendrigError as exc:
+                raise BlendrigError(f"corrective {pc.name!r}: {exc}") from None
+            idx = np.array([rig.index(m) for m in pc.drivers])
+            table.append((at, idx, np.asarray(pc.poses), pc.kernel, pc.width, pc.affine, card,
+                          pc.deltas[pc.sculpted]))
+            at += pc.n_terms
+        rig.cache[key] = tuple(table)
+    return rig.cache[key]
 
 
 def inbetween_knots(rig: Rig) -> tuple:
@@ -110,7 +178,7 @@ def expand_weights(rig: Rig, weights) -> np.ndarray:
         Mute flags zero a target (and its in-betweens and combinations).
     """
     w, single = _prepare_weights(rig, weights)
-    n_all = rig.K + len(rig.inbetweens) + len(rig.combinations)
+    n_all = n_terms(rig)
     out = np.empty((w.shape[0], n_all))
     _expand_into(rig, w, out)
     return out[0] if single else out
@@ -124,6 +192,8 @@ def _expand_into(rig: Rig, w: np.ndarray, out: np.ndarray) -> None:
     out[:, :K] = w
     if out.shape[1] == K:
         return
+    if out.shape[1] != n_terms(rig):
+        raise ShapeError(f"derived weights need {n_terms(rig)} columns; got {out.shape[1]}")
     out[:, K:] = 0.0
     table, combos = inbetween_knots(rig), _combination_table(rig)
     rows = np.arange(w.shape[0])
@@ -140,9 +210,26 @@ def _expand_into(rig: Rig, w: np.ndarray, out: np.ndarray) -> None:
             ok = term >= 0
             out[rows[ok], term[ok]] += coef[ok]  # one knot per row and side: no repeated index
     base = K + len(rig.inbetweens)
+    driving = {}
     for j, (idx, product) in enumerate(combos):
         # paper 001 §3.3: a corrective's weight is the product (or the minimum) of its members'
-        out[:, base + j] = np.prod(w[:, idx], axis=1) if product else np.min(w[:, idx], axis=1)
+        driving[j] = np.prod(w[:, idx], axis=1) if product else np.min(w[:, idx], axis=1)
+        out[:, base + j] = driving[j]
+    for j, knots, terms in combination_knots(rig):
+        # the combination's own in-betweens: its driving value s through the knots {0, s_i, 1}
+        x = driving[j]
+        seg = np.clip(np.searchsorted(knots, x, side="right"), 1, len(knots) - 1)
+        t = (x - knots[seg - 1]) / (knots[seg] - knots[seg - 1])
+        out[:, base + j] = 0.0
+        for side, coef in ((seg - 1, 1.0 - t), (seg, t)):
+            term = terms[side]
+            ok = term >= 0
+            out[rows[ok], term[ok]] += coef[ok]
+    if rig.correctives:
+        from .rbf import rbf_terms
+
+        for start, idx, poses, kern, width, affine, card, _ in corrective_table(rig):
+            out[:, start:start + card.shape[1]] = rbf_terms(w[:, idx], poses, kern, width, affine) @ card
 
 
 def basis(rig: Rig, dtype=np.float64) -> np.ndarray:
@@ -154,7 +241,7 @@ def basis(rig: Rig, dtype=np.float64) -> np.ndarray:
     key = ("basis", dtype.str)
     if key not in rig.cache:
         V3 = 3 * rig.V
-        n_all = rig.K + len(rig.inbetweens) + len(rig.combinations)
+        n_all = n_terms(rig)
         B = np.empty((1 + n_all, V3), dtype)
         B[0] = rig.neutral.reshape(-1)
         B[1 : 1 + rig.K] = rig.deltas.reshape(rig.K, V3)
@@ -169,6 +256,14 @@ def basis(rig: Rig, dtype=np.float64) -> np.ndarray:
         for c in rig.combinations:
             B[row] = c.delta.reshape(-1)
             row += 1
+        for c in rig.combinations:
+            for _, d in c.inbetweens:
+                B[row] = d.reshape(-1)
+                row += 1
+        for entry in corrective_table(rig):
+            D = entry[-1]
+            B[row:row + D.shape[0]] = D.reshape(D.shape[0], -1)
+            row += D.shape[0]
         B.flags.writeable = False
         rig.cache[key] = B
     return rig.cache[key]

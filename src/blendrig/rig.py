@@ -5,7 +5,9 @@ A face is ``f = b0 + sum_k w_k d_k`` (paper 001 eq. 2, the delta form), extended
 * in-betweens: extra shapes at intermediate weights of one target, interpolated piecewise
   linearly between the neutral, the in-betweens and the full target (paper 001 §3.2);
 * combination (corrective) shapes, added with weight ``w_i * w_j * ...`` or ``min(w_i, w_j, ...)``
-  (paper 001 §3.3);
+  (paper 001 §3.3), optionally with their own in-betweens along that driving value;
+* pose-space correctives: deltas keyed at poses in weight space, interpolated by radial basis
+  functions (paper 001 §6.2–6.3; :class:`PoseCorrective`, math in :mod:`blendrig.rbf`);
 * per-target slider limits, mute flags and optional per-vertex masks.
 
 The rig is immutable: arrays are read-only and every edit returns a new rig. Derived matrices
@@ -25,7 +27,8 @@ import numpy as np
 from .validate import as_array, check_choice
 from .errors import BlendrigError, ShapeError
 
-__all__ = ["Rig", "Part", "Inbetween", "Combination", "Driver", "COMBINATION_METHODS", "UNITS"]
+__all__ = ["Rig", "Part", "Inbetween", "Combination", "Driver", "PoseCorrective", "COMBINATION_METHODS",
+           "UNITS"]
 
 COMBINATION_METHODS = ("product", "min")
 #: Length of one unit in metres, for the units a rig may declare.
@@ -80,15 +83,91 @@ class Inbetween:
 
 @dataclass(frozen=True, eq=False)
 class Combination:
-    """A corrective delta (V,3) added with weight prod(w_members) or min(w_members)."""
+    """A corrective delta (V,3) added with weight prod(w_members) or min(w_members).
+
+    ``inbetweens``: the combination's own in-betweens along its driving value s (the product or
+    the minimum), ``((s_1, delta_1), ...)`` with 0 < s_i, s_i != 1: piecewise-linear in s through
+    the knots {0, s_i, 1} exactly like a target's in-betweens (paper 001 §3.3, the remedy for
+    the correction's late ramp-up along the diagonal).
+    """
 
     members: tuple[str, ...]
     delta: np.ndarray
     method: str = "product"
+    inbetweens: tuple[tuple[float, np.ndarray], ...] = ()
 
     @property
     def name(self) -> str:
         return "*".join(self.members)
+
+    def inbetween_name(self, weight: float) -> str:
+        return f"{self.name}@{weight:.2f}"
+
+
+@dataclass(frozen=True, eq=False)
+class PoseCorrective:
+    """A pose-space corrective (paper 001 §6.2–6.3): deltas keyed at poses of some driver
+    weights, interpolated by a radial basis function (exact at the keys).
+
+    Parameters
+    ----------
+    name : str
+        Unique among the rig's correctives (its terms are named ``name#0``, ``name#1``, ...).
+    drivers : tuple of str
+        The targets whose weights span this corrective's pose space (d of them).
+    poses : (P, d) array
+        The keyed poses (driver weights); distinct. Key the neutral (all zeros) with a zero delta
+        so the rest face stays the rest face (:meth:`Rig.with_corrective` does).
+    deltas : (P, V, 3) array
+        The corrective delta at each pose (added on top of the blendshape face there).
+    kernel : str
+        One of :data:`blendrig.rbf.KERNELS` (default gaussian).
+    width : float
+        The kernel's width ε in weight units (> 0).
+    polynomial : bool or None
+        With the affine term a_0 + Σ a_i x_i; None: the kernel's default (see :mod:`blendrig.rbf`).
+    terms : tuple of int or None
+        The poses that are linear terms of the rig (their delta weighted by their cardinal
+        function); None: those with a nonzero delta. Explicit when a part of a rig is cut out
+        (:meth:`Rig.subset`), so every part has the same terms.
+    """
+
+    name: str
+    drivers: tuple[str, ...]
+    poses: np.ndarray
+    deltas: np.ndarray
+    kernel: str = "gaussian"
+    width: float = 1.0
+    polynomial: bool | None = None
+    terms: tuple[int, ...] | None = None
+
+    @property
+    def affine(self) -> bool:
+        from .rbf import uses_affine
+
+        return uses_affine(self.kernel, self.polynomial)
+
+    @property
+    def sculpted(self) -> np.ndarray:
+        """Indices of the poses with a nonzero delta: its linear terms (the neutral's and the
+        anchors' zero deltas add none)."""
+        if self.terms is not None:
+            return np.asarray(self.terms, dtype=np.int64)
+        keep = getattr(self, "_sculpted", None)
+        if keep is None:
+            keep = np.flatnonzero(np.any(np.asarray(self.deltas).reshape(len(self.deltas), -1) != 0, axis=1))
+            object.__setattr__(self, "_sculpted", keep)
+        return keep
+
+    @property
+    def n_terms(self) -> int:
+        """Its linear terms: one per sculpted pose (the pose's delta, weighted by its cardinal
+        function, :mod:`blendrig.rbf`)."""
+        return len(self.sculpted)
+
+    def term_names(self) -> tuple[str, ...]:
+        """``name#p`` for each sculpted pose p (its index in ``poses``)."""
+        return tuple(f"{self.name}#{i}" for i in self.sculpted)
 
 
 @dataclass(frozen=True)
@@ -224,6 +303,8 @@ class Rig:
     masks : tuple of K (V,) arrays or None, optional
         Per-vertex multipliers of each target's delta (like a Blender vertex group).
     inbetweens, combinations : tuples of Inbetween / Combination
+    correctives : tuple of PoseCorrective, optional
+        Pose-space (RBF) correctives, evaluated after every other term.
     default_weights : (K,) array, optional
         The weights a viewer shows by default (glTF mesh weights).
     units : str, optional
@@ -256,6 +337,7 @@ class Rig:
     metadata: Mapping[str, Any] = field(default_factory=dict)
     drivers: Mapping[str, Driver] = field(default_factory=dict)
     flags: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    correctives: tuple[PoseCorrective, ...] = ()
 
     # ------------------------------------------------------------------ validation
     def __post_init__(self) -> None:
@@ -315,6 +397,9 @@ class Rig:
         comb = tuple(self._check_combination(c, known, V) for c in self.combinations)
         if len({c.members for c in comb}) != len(comb):
             raise BlendrigError("combinations must not repeat a member set")
+        pcs = tuple(self._check_corrective(c, known, V) for c in self.correctives)
+        if len({c.name for c in pcs}) != len(pcs):
+            raise BlendrigError("correctives must have unique names")
         poly = None
         if self.polygon_ids is not None:
             poly = np.array(self.polygon_ids, dtype=np.int64)
@@ -330,6 +415,7 @@ class Rig:
         s("masks", masks)
         s("inbetweens", inb)
         s("combinations", comb)
+        s("correctives", pcs)
         meta = dict(self.metadata)
         # files written before drivers and flags were fields kept them in the metadata
         drivers = {**dict(meta.pop("drivers", None) or {}), **dict(self.drivers)}
@@ -419,7 +505,76 @@ class Rig:
             raise BlendrigError(f"combination {'*'.join(members)} refers to unknown targets {unknown}")
         check_choice(c.method, "combination method", COMBINATION_METHODS)
         delta = _freeze(as_array(c.delta, f"combination {'*'.join(members)} delta", (V, 3), copy=True))
-        return Combination(members, delta, c.method)
+        inb, seen = [], set()
+        for item in tuple(getattr(c, "inbetweens", ()) or ()):
+            try:
+                w, d = item
+                w = float(w)
+            except (TypeError, ValueError):
+                raise BlendrigError(f"combination {'*'.join(members)} in-betweens must be (weight, delta) "
+                                    f"pairs; got {type(item).__name__}") from None
+            if not np.isfinite(w) or w <= 0.0 or w == 1.0:
+                raise BlendrigError(f"in-between weight of combination {'*'.join(members)} must be finite, "
+                                    f"> 0 and not 1; got {w}")
+            if round(w, 6) in seen:
+                raise BlendrigError(f"combination {'*'.join(members)} repeats an in-between at {w:g}")
+            seen.add(round(w, 6))
+            inb.append((w, _freeze(as_array(d, f"combination {'*'.join(members)}@{w:g} delta", (V, 3),
+                                            copy=True))))
+        return Combination(members, delta, c.method, tuple(inb))
+
+    @staticmethod
+    def _check_corrective(c, known, V) -> PoseCorrective:
+        from .rbf import KERNELS
+
+        if not isinstance(c, PoseCorrective):
+            raise BlendrigError(f"correctives must be PoseCorrective objects; got {type(c).__name__}")
+        name = str(c.name)
+        if not name:
+            raise BlendrigError("a pose corrective needs a non-empty name")
+        if isinstance(c.drivers, str):
+            raise BlendrigError(f"corrective {name!r}: drivers must be a sequence of target names, not one str")
+        drivers = tuple(str(m) for m in c.drivers)
+        if not drivers or len(set(drivers)) != len(drivers):
+            raise BlendrigError(f"corrective {name!r} needs one or more distinct drivers; got {drivers}")
+        unknown = [m for m in drivers if m not in known]
+        if unknown:
+            raise BlendrigError(f"corrective {name!r} refers to unknown targets {unknown}")
+        poses = as_array(c.poses, f"corrective {name!r} poses", (None, len(drivers)), copy=True)
+        P = poses.shape[0]
+        if P == 0:
+            raise BlendrigError(f"corrective {name!r} needs at least one keyed pose")
+        if len({tuple(np.round(p, 9)) for p in poses}) != P:
+            raise BlendrigError(f"corrective {name!r} keys the same pose twice")
+        deltas = as_array(c.deltas, f"corrective {name!r} deltas", (P, V, 3), copy=True)
+        check_choice(c.kernel, f"corrective {name!r} kernel", KERNELS)
+        try:
+            width = float(c.width)
+        except (TypeError, ValueError):
+            raise BlendrigError(f"corrective {name!r} width must be a number > 0; got {c.width!r}") from None
+        if not np.isfinite(width) or width <= 0:
+            raise BlendrigError(f"corrective {name!r} width must be a finite number > 0; got {width}")
+        poly = None if c.polynomial is None else bool(c.polynomial)
+        terms = None
+        if c.terms is not None:
+            try:
+                terms = tuple(int(t) for t in c.terms)
+            except (TypeError, ValueError):
+                raise BlendrigError(f"corrective {name!r} terms must be pose indices; got {c.terms!r}") from None
+            if list(terms) != sorted(set(terms)) or (terms and not 0 <= terms[0] <= terms[-1] < P):
+                raise BlendrigError(f"corrective {name!r} terms must be increasing pose indices in 0..{P - 1}; "
+                                    f"got {list(terms)[:8]}")
+        out = PoseCorrective(name, drivers, _freeze(poses), _freeze(deltas), c.kernel, width, poly, terms)
+        from .rbf import rbf_matrix
+
+        A = rbf_matrix(poses, c.kernel, width, out.affine)  # P is small: refuse a singular one now
+        cond = np.linalg.cond(A)
+        if not np.isfinite(cond) or cond > 1e12:
+            hint = (" (the affine term needs poses that do not lie on one hyperplane: key the neutral and "
+                    "each driver alone)" if out.affine else " (poses too close for the width)")
+            raise BlendrigError(f"corrective {name!r}: the RBF system of its poses is singular (condition "
+                                f"{cond:.3g}) with kernel {c.kernel}, width {width:g}{hint}")
+        return out
 
     # ------------------------------------------------------------------ sizes and views
     @property
@@ -459,7 +614,8 @@ class Rig:
 
     def subset(self, vertex_ids) -> "Rig":
         """The rig restricted to some vertices: the faces among them, and every per-vertex array
-        (deltas, masks, in-betweens, combinations, UVs of kept faces) cut to match.
+        (deltas, masks, in-betweens, combinations and their in-betweens, pose correctives' deltas,
+        UVs of kept faces) cut to match.
 
         ``vertex_ids`` are sorted and deduplicated (the new vertex order is the old one). Parts
         keep the vertices they had (parts left empty are dropped); ``metadata["rigid_vertices"]``
@@ -489,7 +645,11 @@ class Rig:
             uvs=None if self.uvs is None else self.uvs[keep], parts=tuple(parts),
             masks=tuple(None if m is None else m[ids] for m in self.masks),
             inbetweens=tuple(Inbetween(b.target, b.weight, b.delta[ids]) for b in self.inbetweens),
-            combinations=tuple(Combination(c.members, c.delta[ids], c.method) for c in self.combinations),
+            combinations=tuple(Combination(c.members, c.delta[ids], c.method,
+                                           tuple((w, d[ids]) for w, d in c.inbetweens))
+                               for c in self.combinations),
+            correctives=tuple(dataclasses.replace(c, deltas=c.deltas[:, ids], terms=tuple(map(int, c.sculpted)))
+                              for c in self.correctives),
             polygon_ids=None if self.polygon_ids is None else self.polygon_ids[keep], metadata=meta,
         )
 
@@ -501,7 +661,10 @@ class Rig:
         return self.replace(
             neutral=self.neutral * f, deltas=self.deltas * f,
             inbetweens=tuple(Inbetween(b.target, b.weight, b.delta * f) for b in self.inbetweens),
-            combinations=tuple(Combination(c.members, c.delta * f, c.method) for c in self.combinations),
+            combinations=tuple(Combination(c.members, c.delta * f, c.method,
+                                           tuple((w, d * f) for w, d in c.inbetweens))
+                               for c in self.combinations),
+            correctives=tuple(dataclasses.replace(c, deltas=c.deltas * f) for c in self.correctives),
             units=self.units if units is None else units,
         )
 
@@ -565,7 +728,8 @@ class Rig:
         )
 
     def without_targets(self, names: Iterable[str]) -> "Rig":
-        """Remove targets (with their in-betweens and the combinations that use them)."""
+        """Remove targets (with their in-betweens and the combinations and pose correctives that
+        use them)."""
         drop = {self.names[self.index(n)] for n in names}
         keep = [i for i, n in enumerate(self.names) if n not in drop]
         if keep == list(range(self.K)):
@@ -576,6 +740,7 @@ class Rig:
             keep,
             inbetweens=tuple(b for b in self.inbetweens if b.target not in drop),
             combinations=tuple(c for c in self.combinations if not drop.intersection(c.members)),
+            correctives=tuple(c for c in self.correctives if not drop.intersection(c.drivers)),
             drivers={n: d.without(drop) for n, d in self.drivers.items() if n not in drop},
             flags={n: f for n, f in self.flags.items() if n not in drop},
         )
@@ -603,7 +768,10 @@ class Rig:
         return self.replace(
             names=tuple(new(n) for n in self.names),
             inbetweens=tuple(Inbetween(new(b.target), b.weight, b.delta) for b in self.inbetweens),
-            combinations=tuple(Combination(tuple(map(new, c.members)), c.delta, c.method) for c in self.combinations),
+            combinations=tuple(Combination(tuple(map(new, c.members)), c.delta, c.method, c.inbetweens)
+                               for c in self.combinations),
+            correctives=tuple(dataclasses.replace(c, drivers=tuple(map(new, c.drivers)))
+                              for c in self.correctives),
             drivers={new(n): d.renamed(new) for n, d in self.drivers.items()},
             flags={new(n): f for n, f in self.flags.items()},
         )
@@ -634,6 +802,74 @@ class Rig:
         members = tuple(members)
         kept = tuple(c for c in self.combinations if set(c.members) != set(members))
         return self.replace(combinations=kept + (Combination(members, delta, method),))
+
+    def with_combination_inbetween(self, members: Sequence[str], weight: float, delta) -> "Rig":
+        """Add (or replace) the in-between of the combination of ``members`` at driving value
+        ``weight`` (the product or min of the members); ``delta`` is the corrective there."""
+        members = tuple(members)
+        for c in self.combinations:
+            if set(c.members) == set(members):
+                kept = tuple((w, d) for w, d in c.inbetweens if not np.isclose(w, weight))
+                new = Combination(c.members, c.delta, c.method, kept + ((float(weight), delta),))
+                return self.replace(combinations=tuple(new if x is c else x for x in self.combinations))
+        raise BlendrigError(f"the rig has no combination of {'*'.join(members)}; add it first "
+                            "(with_combination)")
+
+    def with_corrective(self, name: str, pose: Mapping[str, float], delta, *, kernel: str | None = None,
+                        width: float | None = None, polynomial: bool | None = None,
+                        anchors: bool = True) -> "Rig":
+        """Key the pose-space corrective ``name`` at ``pose`` ({target: weight}) with ``delta``
+        (V,3): the correction wanted there on top of the rig's face.
+
+        A new corrective is driven by the pose's targets and keyed at the neutral with a zero
+        delta, and (``anchors``) at each driver alone at its pose value with a zero delta, so
+        the rest face and each primary target stay as sculpted. Keying an existing corrective
+        again adds (or replaces) a pose; its drivers must include the pose's targets (a driver
+        left out of ``pose`` is 0). ``kernel``/``width``/``polynomial`` set or change its RBF
+        (defaults for a new one: gaussian, width 1, the kernel's polynomial default).
+        """
+        if not isinstance(pose, Mapping) or not pose:
+            raise BlendrigError(f"pose must be a non-empty mapping of target name to weight; got {pose!r}")
+        for n in pose:
+            self.index(n)
+        vals = {str(n): float(v) for n, v in pose.items()}
+        if not all(np.isfinite(list(vals.values()))):
+            raise BlendrigError(f"pose weights must be finite; got {vals}")
+        delta = as_array(delta, f"delta of corrective {name!r}", (self.V, 3))
+        old = next((c for c in self.correctives if c.name == name), None)
+        if old is None:
+            drivers = tuple(vals)
+            poses = [np.zeros(len(drivers))]
+            deltas = [np.zeros((self.V, 3))]
+            if anchors and len(drivers) > 1:
+                for i, n in enumerate(drivers):
+                    if vals[n] != 0.0:
+                        p = np.zeros(len(drivers))
+                        p[i] = vals[n]
+                        poses.append(p)
+                        deltas.append(np.zeros((self.V, 3)))
+            kernel, width = kernel or "gaussian", 1.0 if width is None else width
+        else:
+            drivers = old.drivers
+            missing = [n for n in vals if n not in drivers]
+            if missing:
+                raise BlendrigError(f"corrective {name!r} is driven by {', '.join(drivers)}; the pose names "
+                                    f"{', '.join(missing)}")
+            poses, deltas = list(old.poses), list(old.deltas)
+            kernel = kernel or old.kernel
+            width = old.width if width is None else width
+            polynomial = old.polynomial if polynomial is None else polynomial
+        p = np.array([vals.get(n, 0.0) for n in drivers])
+        hit = [i for i, q in enumerate(poses) if np.allclose(q, p, atol=1e-9)]
+        if hit:
+            deltas[hit[0]] = delta
+        else:
+            poses.append(p)
+            deltas.append(delta)
+        new = PoseCorrective(name, drivers, np.array(poses), np.array(deltas), kernel, width, polynomial)
+        if old is None:
+            return self.replace(correctives=self.correctives + (new,))
+        return self.replace(correctives=tuple(new if c is old else c for c in self.correctives))
 
     def with_metadata(self, **items) -> "Rig":
         return self.replace(metadata={**self.metadata, **items})

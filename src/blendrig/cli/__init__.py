@@ -49,6 +49,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simplify": ("simplify", "simplify dense weight curves into few keys (dynamic programming, spline or linear)"),
     "view": ("view", "pose, pin, play and compare rigs in the browser (a local web server)"),
     "batch": ("batch", "run solve, personalize, eval or transfer over many takes on Dask (a manifest)"),
+    "corrective": ("corrective", "add a pose-space (RBF) corrective from a sculpt, or bake correctives into combination shapes"),
     "demo": ("demo", "run the main job on the embedded sample rig and performance"),
 }
 

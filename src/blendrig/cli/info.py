@@ -76,6 +76,9 @@ def describe(rig) -> dict:
         "inbetweens": [b.name for b in rig.inbetweens],
         "combinations": [{"name": c.name, "members": list(c.members), "method": c.method}
                          for c in rig.combinations],
+        "combination_inbetweens": [c.inbetween_name(w) for c in rig.combinations for w, _ in c.inbetweens],
+        "correctives": [{"name": c.name, "drivers": list(c.drivers), "poses": len(c.poses), "kernel": c.kernel,
+                         "width": c.width, "affine": c.affine} for c in rig.correctives],
         "units": rig.units,
         "bounding_box": {"min": lo.tolist(), "max": hi.tolist(), "diagonal": diagonal},
         "uvs": rig.uvs is not None,
@@ -284,6 +287,12 @@ def format_table(r: dict) -> str:
         f"in-betweens   {', '.join(r['inbetweens']) or 'none'}",
         "combinations  " + (", ".join(f"{c['name']} ({c['method']})" for c in r["combinations"]) or "none"),
     ]
+    if r.get("combination_inbetweens"):
+        lines.append(f"  in-betweens {', '.join(r['combination_inbetweens'])}")
+    if r.get("correctives"):
+        lines.append("correctives   " + ", ".join(
+            f"{c['name']} ({c['kernel']}, width {c['width']:g}, {c['poses']} poses over {'+'.join(c['drivers'])})"
+            for c in r["correctives"]))
     if r.get("scene"):
         from ..io.gltf.info import format_scene
 

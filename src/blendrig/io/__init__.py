@@ -170,6 +170,8 @@ def save(rig, path, *, source=None, **options) -> Path:
         source = _as_path(source, "source")
         if source.suffix.lower() not in (".glb", ".gltf"):
             raise BlendrigError(f"source must be the .glb/.gltf the rig came from; got {source}")
+    if kind in ("obj", "dir", "ply", "usd"):
+        _say_dropped(rig, p)
     if kind == "gltf" and source is not None:
         from .gltf.edit import write_rig_onto
 
@@ -203,6 +205,20 @@ def save(rig, path, *, source=None, **options) -> Path:
     else:
         raise BlendrigError(f"{p}: cannot write a rig as {kind}; use .glb, .gltf, .npz, .usd/.usda/.usdc/.usdz or a folder")
     return p
+
+
+def _say_dropped(rig, p: Path) -> None:
+    """One warning naming the combinations' in-betweens and pose correctives a file of ``p``'s
+    kind cannot keep (only glb/gltf and .npz do; ``blendrig corrective bake`` turns correctives
+    into combinations)."""
+    lost = [c.inbetween_name(w) for c in getattr(rig, "combinations", ()) for w, _ in c.inbetweens]
+    lost += [f"pose corrective {c.name}" for c in getattr(rig, "correctives", ())]
+    if lost:
+        import warnings
+
+        warnings.warn(f"{p.name} cannot keep {', '.join(lost[:5])}" + (f" and {len(lost) - 5} more" if len(lost) > 5 else "")
+                      + "; write .glb, .gltf or .npz to keep them (or bake correctives: blendrig corrective bake)",
+                      stacklevel=3)
 
 
 def load_weights(path, **options):

@@ -13,6 +13,14 @@ Rig .npz keys (ARCHITECTURE.md "File schemas"): ``neutral (V,3)``, ``deltas (K,V
 combinations (``combination_members (C,n)`` padded with "", ``combination_methods (C,)``,
 ``combination_deltas (C,V,3)``), masks (``masks (K,V)`` + ``masks_present (K,)``),
 ``units`` (absent when unknown), ``metadata`` (JSON).
+
+Combinations' own in-betweens (001 §3.3): ``combination_inbetween_index (J,)`` (the combination),
+``combination_inbetween_weights (J,)`` (its driving value s) and ``combination_inbetween_deltas
+(J,V,3)``. Pose-space correctives (001 §6.3): ``corrective_names (R,)``, ``corrective_drivers
+(R,n)`` padded with "", ``corrective_kernels (R,)``, ``corrective_widths (R,)``,
+``corrective_polynomial (R,)`` (-1: the kernel's default, 0, 1), ``corrective_pose_counts (R,)``
+and, over all their poses in order, ``corrective_poses (P,n)`` (padded with 0) and
+``corrective_deltas (P,V,3)``.
 """
 
 from __future__ import annotations
@@ -28,7 +36,7 @@ import numpy as np
 from ..animation.curves import Animation
 from ..errors import BlendrigError, FormatError
 from . import _as_path
-from ..rig import UNITS, Combination, Inbetween, Part, Rig
+from ..rig import UNITS, Combination, Inbetween, Part, PoseCorrective, Rig
 from ..atomic import atomic_path
 
 __all__ = ["read_rig", "write_rig", "read_animation", "write_animation", "npz_kind"]
@@ -263,6 +271,7 @@ def read_rig(path, *, units: str | None = None) -> Rig:
         meth = _strings(p, d, "combination_methods", C)
         cd = _get(p, d, "combination_deltas", (C, V, 3))
         comb = tuple(Combination(tuple(str(s) for s in row if str(s)), x, m) for row, m, x in zip(cm.tolist(), meth, cd))
+    comb, correctives = _read_correctives(p, d, V, comb)
     meta = _scalar_str(p, d, "metadata")
     try:
         metadata = json.loads(meta) if meta else {}
@@ -286,7 +295,7 @@ def read_rig(path, *, units: str | None = None) -> Rig:
             uvs=_get(p, d, "uvs", (M, 3, 2), optional=True), parts=parts,
             limits=_get(p, d, "limits", (K, 2), optional=True),
             muted=_get(p, d, "muted", (K,), bool, optional=True), masks=masks,
-            inbetweens=inb, combinations=comb,
+            inbetweens=inb, combinations=comb, correctives=correctives,
             default_weights=_get(p, d, "default_weights", (K,), optional=True),
             units=units if units is not None else stored_units,
             polygon_ids=_get(p, d, "polygon_ids", (M,), np.int64, optional=True),
@@ -310,7 +319,9 @@ def check_fits_float32(rig: Rig, what: str) -> None:
     limit = float(np.finfo(np.float32).max)
     for label, arr in (("neutral", rig.neutral), ("deltas", rig.deltas),
                        *((f"in-between {b.name}", b.delta) for b in rig.inbetweens),
-                       *((f"combination {c.name}", c.delta) for c in rig.combinations)):
+                       *((f"combination {c.name}", c.delta) for c in rig.combinations),
+                       *((f"combination {c.name}@{w:g}", x) for c in rig.combinations for w, x in c.inbetweens),
+                       *((f"corrective {c.name}", c.deltas) for c in rig.correctives)):
         if arr.size and np.abs(arr).max() > limit:
             raise BlendrigError(f"{what} {label} holds {np.abs(arr).max():.3g}, beyond float32's range "
                                 f"(±{limit:.3g}); write it in float64")
@@ -359,7 +370,72 @@ def write_rig(rig: Rig, path, *, compressed: bool = True, dtype=None) -> Path:
         )
         a["combination_methods"] = _str_array(c.method for c in rig.combinations)
         a["combination_deltas"] = np.stack([c.delta for c in rig.combinations]).astype(fdt)
+    _write_correctives(rig, a, fdt)
     return save_npz(path, a, compressed=compressed)
+
+
+def _write_correctives(rig: Rig, a: dict, fdt) -> None:
+    """The combinations' in-betweens and the pose correctives into ``a`` (see the module doc)."""
+    cib = [(j, w, d) for j, c in enumerate(rig.combinations) for w, d in c.inbetweens]
+    if cib:
+        a["combination_inbetween_index"] = np.array([j for j, _, _ in cib], dtype=np.int64)
+        a["combination_inbetween_weights"] = np.array([w for _, w, _ in cib])
+        a["combination_inbetween_deltas"] = np.stack([d for _, _, d in cib]).astype(fdt)
+    pcs = rig.correctives
+    if not pcs:
+        return
+    n = max(len(c.drivers) for c in pcs)
+    a["corrective_names"] = _str_array(c.name for c in pcs)
+    a["corrective_drivers"] = np.array([list(c.drivers) + [""] * (n - len(c.drivers)) for c in pcs],
+                                       dtype=f"<U{max(len(m) for c in pcs for m in c.drivers)}")
+    a["corrective_kernels"] = _str_array(c.kernel for c in pcs)
+    a["corrective_widths"] = np.array([c.width for c in pcs])
+    a["corrective_polynomial"] = np.array([-1 if c.polynomial is None else int(c.polynomial) for c in pcs],
+                                          dtype=np.int64)
+    a["corrective_pose_counts"] = np.array([len(c.poses) for c in pcs], dtype=np.int64)
+    a["corrective_poses"] = np.vstack([np.pad(c.poses, ((0, 0), (0, n - len(c.drivers)))) for c in pcs])
+    a["corrective_deltas"] = np.concatenate([c.deltas for c in pcs]).astype(fdt)
+
+
+def _read_correctives(p, d, V: int, comb: tuple) -> tuple[tuple, tuple]:
+    """(combinations with their in-betweens, pose correctives) from the arrays of a rig .npz."""
+    if "combination_inbetween_index" in d:
+        J = d["combination_inbetween_index"].shape[0]
+        ji = _get(p, d, "combination_inbetween_index", (J,), np.int64)
+        jw = _get(p, d, "combination_inbetween_weights", (J,))
+        jd = _get(p, d, "combination_inbetween_deltas", (J, V, 3))
+        if J and (ji.min() < 0 or ji.max() >= len(comb)):
+            raise FormatError(p, f"combination_inbetween_index must index the {len(comb)} combinations; "
+                                 f"got {ji.min()}..{ji.max()}")
+        comb = tuple(Combination(c.members, c.delta, c.method,
+                                 tuple((float(w), x) for i, w, x in zip(ji, jw, jd) if i == j))
+                     for j, c in enumerate(comb))
+    if "corrective_names" not in d:
+        return comb, ()
+    names = _strings(p, d, "corrective_names")
+    R = len(names)
+    drv = _get(p, d, "corrective_drivers", (R, None), None)
+    if drv.dtype.kind not in "US":
+        raise FormatError(p, f"array 'corrective_drivers' must hold strings; got {drv.dtype}")
+    kernels = _strings(p, d, "corrective_kernels", R)
+    widths = _get(p, d, "corrective_widths", (R,))
+    poly = _get(p, d, "corrective_polynomial", (R,), np.int64)
+    counts = _get(p, d, "corrective_pose_counts", (R,), np.int64)
+    if (counts < 1).any():
+        raise FormatError(p, "corrective_pose_counts must be >= 1")
+    P = int(counts.sum())
+    poses = _get(p, d, "corrective_poses", (P, drv.shape[1]))
+    deltas = _get(p, d, "corrective_deltas", (P, V, 3))
+    out, at = [], 0
+    for r in range(R):
+        dr = tuple(str(x) for x in drv[r].tolist() if str(x))
+        n = int(counts[r])
+        if poly[r] not in (-1, 0, 1):
+            raise FormatError(p, f"corrective_polynomial must be -1, 0 or 1; got {poly[r]}")
+        out.append(PoseCorrective(names[r], dr, poses[at:at + n, :len(dr)], deltas[at:at + n], kernels[r],
+                                  float(widths[r]), None if poly[r] < 0 else bool(poly[r])))
+        at += n
+    return comb, tuple(out)
 
 
 # ---------------------------------------------------------------------- animations

@@ -98,10 +98,10 @@ class Manipulator(DragSession):
         l2 = renamed_keyword(l2, alpha, "l2", "alpha")
         if not isinstance(rig, Rig):
             raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
-        if rig.inbetweens or rig.combinations:
-            raise BlendrigError("direct manipulation needs a linear rig; this one has in-betweens "
-                                "or combination shapes (drop them with rig.replace(inbetweens=(), "
-                                "combinations=()) to manipulate the base targets)")
+        if rig.inbetweens or rig.combinations or rig.correctives:
+            raise BlendrigError("Manipulator needs a linear rig; this one has in-betweens, combination "
+                                "shapes or pose correctives: use manipulate() (the nonlinear fit, one "
+                                "drag) or blendrig.viewer.pins.NonlinearPins (a drag session)")
         self.rig = rig
         self.K = rig.K
         a = default_l2(rig) if l2 is None else l2
@@ -197,6 +197,36 @@ def manipulate(rig: Rig, vertex_ids, positions, weights=None, *, l2: float | Non
     surprise, see :class:`Manipulator` for the parameters; ``alpha`` is the deprecated name
     of ``l2``)."""
     l2 = renamed_keyword(l2, alpha, "l2", "alpha")
+    if isinstance(rig, Rig) and (rig.inbetweens or rig.combinations or rig.correctives):
+        return _manipulate_nonlinear(rig, vertex_ids, positions, weights, l2, bounds)
     m = Manipulator(rig, l2=l2, bounds=bounds, weights=weights)
     m.pin(vertex_ids)
     return m.drag(positions)
+
+
+def _manipulate_nonlinear(rig: Rig, vertex_ids, positions, weights, l2, bounds) -> np.ndarray:
+    """:func:`manipulate` on a rig that is not linear in its sliders (in-betweens, combinations,
+    pose correctives): the same least-surprise objective ``|f_pins(w) − y|² + l2 |w − w0|²``
+    within the bounds, solved by the nonlinear fit (:mod:`blendrig.solve.nonlinear`, projected
+    Gauss–Newton through every term's derivative) on the pinned vertices alone."""
+    from .weights import solve_weights
+    from .result import SolveWarning
+
+    ids = vertex_ids_check(vertex_ids, "vertex_ids", rig.V)
+    y = as_array(positions, "positions", (len(ids), 3))
+    a = default_l2(rig.replace(inbetweens=(), combinations=(), correctives=())) if l2 is None else l2
+    try:
+        a = float(a)
+    except (TypeError, ValueError):
+        raise BlendrigError(f"l2 must be a number > 0; got {l2!r}") from None
+    if not np.isfinite(a) or a <= 0:
+        raise BlendrigError(f"l2 must be a finite number > 0; got {l2!r}")
+    lo, hi = resolve_bounds(rig, bounds)
+    w0 = np.zeros(rig.K) if weights is None else as_array(weights, "weights", (rig.K,))
+    w0 = np.clip(w0, lo, hi)
+    uniq, first = np.unique(ids, return_index=True)
+    pins = rig.subset(uniq)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SolveWarning)  # a few pins never fix every weight
+        res = solve_weights(pins, y[first][None], l2=a, l2_target=w0, bounds=np.stack([lo, hi], axis=1))
+    return np.asarray(res.weights, dtype=np.float64).reshape(rig.K)

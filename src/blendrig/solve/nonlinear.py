@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..evaluate import expand_weights, inbetween_knots
+from ..evaluate import combination_knots, corrective_table, expand_weights, inbetween_knots, n_terms
 from ..rig import Rig
 from .bounded import solve_box_qp
 from .linear import check_nan, linear_system, penalty
@@ -59,7 +59,7 @@ def weights_jacobian(rig: Rig, weights, direction=None) -> np.ndarray:
     # where the segment / argmin is read: a hair along the direction of travel
     probe = w if direction is None else w + KINK_PROBE * (1.0 + np.abs(w)) * np.sign(
         np.atleast_2d(direction))
-    n_all = K + len(rig.inbetweens) + len(rig.combinations)
+    n_all = n_terms(rig)
     E = np.zeros((T, n_all, K))
     E[:, np.arange(K), np.arange(K)] = live
     rows = np.arange(T)
@@ -84,7 +84,39 @@ def weights_jacobian(rig: Rig, weights, direction=None) -> np.ndarray:
         else:
             pick = idx[np.argmin(probe[:, idx], axis=1)]
             E[rows, base + j, pick] = live[pick]
+    if combination_knots(rig) or rig.correctives:
+        _extra_jacobian(rig, w, probe, live, E)
     return E[0] if single else E
+
+
+def _extra_jacobian(rig: Rig, w, probe, live, E) -> None:
+    """The rows of a combination's own in-betweens (the chain rule through its driving value s:
+    the hat functions' slopes in s times ∂s/∂w, the combination's row as computed above) and of
+    the pose correctives (:func:`blendrig.rbf.rbf_gradient` on the driver columns)."""
+    rows = np.arange(w.shape[0])
+    base = rig.K + len(rig.inbetweens)
+    table = dict((j, (kn, t)) for j, kn, t in combination_knots(rig))
+    for j, c in enumerate(rig.combinations):
+        if j not in table:
+            continue
+        knots, terms = table[j]
+        idx = np.array([rig.index(m) for m in c.members])
+        ds = E[:, base + j, :].copy()  # ∂s/∂w
+        s = np.prod(w[:, idx], axis=1) if c.method == "product" else np.min(w[:, idx], axis=1)
+        sp = np.prod(probe[:, idx], axis=1) if c.method == "product" else np.min(probe[:, idx], axis=1)
+        seg = np.clip(np.searchsorted(knots, np.where(np.isfinite(sp), sp, s), side="right"), 1, len(knots) - 1)
+        inv = 1.0 / (knots[seg] - knots[seg - 1])
+        E[:, base + j, :] = 0.0
+        for side, coef in ((seg - 1, -inv), (seg, inv)):
+            term = terms[side]
+            ok = term >= 0
+            E[rows[ok], term[ok], :] += coef[ok, None] * ds[ok]
+    if rig.correctives:
+        from ..rbf import rbf_gradient
+
+        for start, idx, poses, kern, width, affine, card, _ in corrective_table(rig):
+            g = np.einsum("tsd,sn->tnd", rbf_gradient(w[:, idx], poses, kern, width, affine), card)
+            E[:, start:start + card.shape[1], idx] = g * live[idx][None, None, :]
 
 
 def _kink_alpha(rig: Rig, w, step) -> np.ndarray:
@@ -199,7 +231,7 @@ def solve_nonlinear(rig: Rig, frames, *, active, lo, hi, l2, target, l1, vertice
                     dtype, nan, max_iter):
     """Projected Gauss–Newton over all frames; returns the tuple solve_weights unpacks."""
     T, K = frames.shape[0], rig.K
-    n_all = K + len(rig.inbetweens) + len(rig.combinations)
+    n_all = n_terms(rig)
     system = linear_system(rig, np.arange(n_all), vertices, confidences, dtype)
     system.warn_rank(l2)
     h_all, bad = system.project(frames)

@@ -230,7 +230,7 @@ def solve_weights(
             arr, head_pose = align_observed(rig, arr, verts, rigid)
 
         active = np.flatnonzero(~rig.muted)
-        if rig.inbetweens or rig.combinations:
+        if rig.inbetweens or rig.combinations or rig.correctives:
             from .nonlinear import solve_nonlinear
 
             def run(frames_, target_):
@@ -246,7 +246,7 @@ def solve_weights(
             def run(frames_, target_):
                 return _solve_linear_rig(rig, frames_, active, lo, hi, l2, target_, l1, verts,
                                          conf, dtype, nan, max_iter, method, progress)
-        if progress is None or not (rig.inbetweens or rig.combinations):
+        if progress is None or not (rig.inbetweens or rig.combinations or rig.correctives):
             out = run(arr, target)  # the linear solve reports its chunks itself
         else:
             out = _in_chunks(run, arr, target, _frames_per_chunk(L, dtype), progress, nan, verts)
@@ -302,10 +302,10 @@ def frame_errors(rig: Rig, frames, weights, vertex_ids=None, *, dtype=np.float64
                          f"got {np.shape(weights)}")
     if np.isinf(W).any():
         raise ShapeError("weights must not contain inf")
-    from ..evaluate import expand_weights
+    from ..evaluate import expand_weights, is_nonlinear, n_terms
 
-    nonlinear = bool(rig.inbetweens or rig.combinations)
-    n_all = rig.K + len(rig.inbetweens) + len(rig.combinations)
+    nonlinear = is_nonlinear(rig)
+    n_all = n_terms(rig)
     system = linear_system(rig, np.arange(n_all if nonlinear else rig.K), verts, None, dtype)
     seen = arr if verts is None or arr.shape[1] == len(verts) else arr[:, verts]
     skip = ~np.isfinite(W).all(axis=1) | ~np.isfinite(seen.reshape(T, -1)).all(axis=1)

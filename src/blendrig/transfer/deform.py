@@ -239,6 +239,14 @@ def _assemble(source: Rig, neutral, faces, out, labels, correspondence) -> Rig:
         members = sum(deltas[source.index(m)] for m in c.members)
         comb.append(Combination(c.members, out[i] - members, c.method))
         i += 1
+    lost = [c.inbetween_name(w) for c in source.combinations for w, _ in c.inbetweens] + \
+        [f"pose corrective {c.name}" for c in source.correctives]
+    if lost:
+        import warnings
+
+        warnings.warn(f"deformation transfer does not carry {', '.join(lost[:5])}"
+                      + (f" and {len(lost) - 5} more" if len(lost) > 5 else "")
+                      + " (combinations' in-betweens and pose correctives); the new rig has none", stacklevel=3)
     same = correspondence is None
     if same:
         masks = source.masks

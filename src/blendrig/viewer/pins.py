@@ -155,7 +155,7 @@ class DrivenPins(DragSession):
         self._drivers = [(rig.index(n), d.bias, [(rig.index(a), c) for a, c in d.linear],
                           [(rig.index(a), rig.index(b), c) for a, b, c in d.products])
                          for n, d in rig.drivers.items()]
-        self._linear = not (rig.inbetweens or rig.combinations)
+        self._linear = not (rig.inbetweens or rig.combinations or rig.correctives)
         self._live = (~np.asarray(rig.muted, bool)).astype(np.float64)
         # the face linear in x, piece by piece (a driver clipped or not): one step is exact
         self._exact = self._linear and not any(d.products for d in rig.drivers.values())
@@ -258,6 +258,14 @@ class DrivenPins(DragSession):
         for j, c in enumerate(rig.combinations):
             if term_moves[base + j]:
                 moves[[rig.index(m) for m in c.members]] = True
+        from ..evaluate import combination_knots, corrective_table
+
+        for j, _, terms in combination_knots(rig):  # a combination's own in-betweens
+            if term_moves[terms[terms >= 0]].any():
+                moves[[rig.index(m) for m in rig.combinations[j].members]] = True
+        for start, idx, *_, D in corrective_table(rig):  # pose correctives' sculpted deltas
+            if term_moves[start:start + len(D)].any():
+                moves[idx] = True
         for j, _, linear, products in self._drivers:
             if moves[j]:
                 for t in [a for a, _ in linear] + [i for a, b, _ in products for i in (a, b)]:

@@ -80,7 +80,7 @@ class Client:
             # combinations: the nonlinear fit through them (.pins)
             if rig.drivers:
                 self.manipulator = DrivenPins(rig, l2=l2)
-            elif rig.inbetweens or rig.combinations:
+            elif rig.inbetweens or rig.combinations or rig.correctives:
                 self.manipulator = NonlinearPins(rig, l2=l2)
             else:
                 self.manipulator = Manipulator(rig, l2=l2)

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import BlendrigError
-from ..evaluate import basis, evaluate, expanded_names, inbetween_knots
+from ..evaluate import basis, combination_knots, corrective_table, evaluate, expanded_names, inbetween_knots, n_terms
 from ..rig import UNITS, Rig
 from .compare import display_fit, linear_map
 from .export import Exports
@@ -166,7 +166,15 @@ class ViewRig:
             "props": self.props.describe() if self.props is not None else [],
             "motion": self.motion.describe() if self.motion is not None else None,
             "live_head": self.live_head,
-            "linear": not (rig.inbetweens or rig.combinations),
+            "linear": not (rig.inbetweens or rig.combinations or rig.correctives),
+            # 001 §3.3 and §6.3: combinations' own in-betweens, pose correctives (rigmath.js)
+            "n_inbetweens": len(rig.inbetweens),
+            "combination_inbetweens": [{"combination": int(j), "knots": kn.tolist(), "terms": t.tolist()}
+                                       for j, kn, t in combination_knots(rig)],
+            "correctives": [{"start": int(start), "drivers": idx.tolist(), "poses": poses.tolist(),
+                             "kernel": kern, "width": float(width), "affine": bool(affine),
+                             "cardinal": card.tolist()}
+                            for start, idx, poses, kern, width, affine, card, _ in corrective_table(rig)],
             # rig.drive's table: a driven target's slider follows these (the page applies it)
             "drivers": [{"target": rig.index(n), "bias": d.bias,
                          "linear": [[rig.index(a), c] for a, c in d.linear],
@@ -183,7 +191,7 @@ class ViewRig:
 
 
 def _check_terms(view: ViewRig) -> None:
-    n = view.rig.K + len(view.rig.inbetweens) + len(view.rig.combinations)
+    n = n_terms(view.rig)
     if n > MAX_TERMS:
         raise BlendrigError(f"{view.label}: {n} targets, in-betweens and combinations; the viewer "
                             f"draws at most {MAX_TERMS}")
@@ -354,8 +362,8 @@ class Session:
         over (the page still shows the full evaluation)."""
         rig = self.main.rig
         if self._linear is None or self._linear.K != rig.K:
-            self._linear = rig if not (rig.inbetweens or rig.combinations) else \
-                rig.replace(inbetweens=(), combinations=())
+            self._linear = rig if not (rig.inbetweens or rig.combinations or rig.correctives) else \
+                rig.replace(inbetweens=(), combinations=(), correctives=())
         return self._linear
 
     def weights(self, values, what: str = "weights") -> np.ndarray:

@@ -166,6 +166,9 @@ def _extras(prig: Rig, b: _Builder, names, base, vmap, old_ex: dict, count: int,
     ex["vertex_map"] = old_ex["vertex_map"] if same else b.accessor(vmap.astype(np.uint32))
     if "polygon_ids" in old_ex:
         ex["polygon_ids"] = old_ex["polygon_ids"]
+    from .write import _corrective_extras
+
+    _corrective_extras(prig, ex, at)
     return ex
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...errors import FormatError
-from ...rig import COMBINATION_METHODS, Combination, Inbetween
+from ...rig import COMBINATION_METHODS, Combination, Inbetween, PoseCorrective
 from .nodes import numbers
 
 __all__ = ["restore_part", "rig_extras"]
@@ -79,13 +79,71 @@ def _rules(f, br: dict, names: list[str], n_all: int):
         if method not in COMBINATION_METHODS:
             raise FormatError(f.path, f"{where}.combinations[{j}].method must be one of {', '.join(COMBINATION_METHODS)}; got {method!r}")
         comb.append((tuple(members), method, e.get("index")))
-    for k in [x[2] for x in inb] + [x[2] for x in comb]:
+    more = _more_rules(f, br, names)
+    for k in [x[2] for x in inb] + [x[2] for x in comb] + more["indices"]:
         if isinstance(k, bool) or not isinstance(k, int) or not K <= k < n_all or k in used:
             raise FormatError(f.path, f"{where}: morph target index {k!r} must be unique and in {K}..{n_all - 1}")
         used.add(k)
     if len(used) != n_all:
         raise FormatError(f.path, f"{where} describes {len(used)} of the mesh's {n_all} morph targets")
-    return inb, comb
+    return inb, comb, more
+
+
+def _number(f, v, where: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+        raise FormatError(f.path, f"{where} must be a finite number; got {v!r}")
+    return float(v)
+
+
+def _more_rules(f, br: dict, names: list[str]) -> dict:
+    """The combinations' own in-betweens and the pose correctives of the extras (schema in
+    :mod:`.gltf_write`): {"indices": their morph targets, "combination_inbetweens": per
+    combination [(weight, index)], "correctives": [(name, drivers, poses, kernel, width,
+    polynomial, [(pose, index)])]}."""
+    where = "extras.blendrig"
+    cinb, idx = [], []
+    for j, e in enumerate(br.get("combinations") or []):
+        items = e.get("inbetweens") or []
+        if not isinstance(items, list):
+            raise FormatError(f.path, f"{where}.combinations[{j}].inbetweens must be a list")
+        got = []
+        for i, x in enumerate(items):
+            if not isinstance(x, dict):
+                raise FormatError(f.path, f"{where}.combinations[{j}].inbetweens[{i}] must be an object {{weight, index}}")
+            got.append((_number(f, x.get("weight"), f"{where}.combinations[{j}].inbetweens[{i}].weight"), x.get("index")))
+            idx.append(x.get("index"))
+        cinb.append(got)
+    pcs = []
+    raw = br.get("correctives") or []
+    if not isinstance(raw, list):
+        raise FormatError(f.path, f"{where}.correctives must be a list")
+    for j, e in enumerate(raw):
+        at = f"{where}.correctives[{j}]"
+        if not isinstance(e, dict) or not isinstance(e.get("name"), str):
+            raise FormatError(f.path, f"{at} must be an object with a name; got {e!r:.80}")
+        drivers = e.get("drivers")
+        if not isinstance(drivers, list) or not drivers or not all(m in names for m in drivers):
+            raise FormatError(f.path, f"{at}.drivers must list targets; got {drivers!r:.80}")
+        poses = e.get("poses")
+        if not isinstance(poses, list) or not poses or not all(isinstance(p, list) and len(p) == len(drivers) for p in poses):
+            raise FormatError(f.path, f"{at}.poses must be a list of {len(drivers)}-number lists")
+        P = np.array([[_number(f, v, f"{at}.poses") for v in p] for p in poses])
+        poly = e.get("polynomial")
+        if poly is not None and not isinstance(poly, bool):
+            raise FormatError(f.path, f"{at}.polynomial must be true, false or null; got {poly!r}")
+        terms = e.get("terms") or []
+        if not isinstance(terms, list) or not all(isinstance(t, dict) for t in terms):
+            raise FormatError(f.path, f"{at}.terms must be a list of {{pose, index}}")
+        tt = []
+        for i, t in enumerate(terms):
+            pose = t.get("pose")
+            if isinstance(pose, bool) or not isinstance(pose, int) or not 0 <= pose < len(P):
+                raise FormatError(f.path, f"{at}.terms[{i}].pose must be a pose index 0..{len(P) - 1}; got {pose!r}")
+            tt.append((pose, t.get("index")))
+            idx.append(t.get("index"))
+        pcs.append((e["name"], tuple(drivers), P, e.get("kernel", "gaussian"),
+                    _number(f, e.get("width", 1.0), f"{at}.width"), poly, tt))
+    return {"indices": idx, "combination_inbetweens": cinb, "correctives": pcs}
 
 
 def rig_extras(f, chosen, parts_data, names, order_ref, deltas, dw) -> dict:
@@ -93,7 +151,7 @@ def rig_extras(f, chosen, parts_data, names, order_ref, deltas, dw) -> dict:
     br = parts_data[0][1]["br"]
     where = "extras.blendrig"
     K = len(names)
-    inb, comb = _rules(f, br, names, len(order_ref))
+    inb, comb, more = _rules(f, br, names, len(order_ref))
     sizes = [pd["positions"].shape[0] for _, pd in parts_data]
     mask_names = {n for _, pd in parts_data for n in pd.get("masks", {})}
     unknown = sorted(mask_names - set(names))
@@ -114,7 +172,15 @@ def rig_extras(f, chosen, parts_data, names, order_ref, deltas, dw) -> dict:
     for target, w, k in inb:
         m = masks[names.index(target)]
         inbetweens.append(Inbetween(target, w, deltas[k] if m is None else unmask(deltas[k], m)))
-    combinations = [Combination(members, deltas[k], method) for members, method, k in comb]
+    cinb = more["combination_inbetweens"]
+    combinations = [Combination(members, deltas[k], method, tuple((w, deltas[i]) for w, i in (cinb[j] if j < len(cinb) else [])))
+                    for j, (members, method, k) in enumerate(comb)]
+    correctives = []
+    for name, drivers, P, kernel, width, poly, terms in more["correctives"]:
+        D = np.zeros((len(P),) + deltas.shape[1:])
+        for pose, i in terms:
+            D[pose] = deltas[i]
+        correctives.append(PoseCorrective(name, drivers, P, D, kernel, width, poly, tuple(sorted(p for p, _ in terms))))
     limits = np.tile([0.0, 1.0], (K, 1))
     lim = br.get("limits") or {}
     if not isinstance(lim, dict):
@@ -140,6 +206,7 @@ def rig_extras(f, chosen, parts_data, names, order_ref, deltas, dw) -> dict:
         dw = slider
     return {
         "deltas": deltas[:K], "inbetweens": tuple(inbetweens), "combinations": tuple(combinations),
+        "correctives": tuple(correctives),
         "limits": limits, "muted": np.array([n in set(muted_names) for n in names], dtype=bool),
         "masks": tuple(masks), "units": units, "metadata": meta,
         "polygon_ids": np.concatenate(poly) if poly and all(p is not None for p in poly) else None,

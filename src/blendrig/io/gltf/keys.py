@@ -58,6 +58,8 @@ def linear_keys(rig: Rig, sel: Animation, tol: float) -> tuple[np.ndarray, np.nd
     original = np.isin(t, sel.times)
     t, W, original = _insert(t, W, original, *_crossings(rig, W))
     t, W, original = _insert(t, W, original, *_product_splits(rig, W, tol))
+    if rig.correctives or any(c.inbetweens for c in rig.combinations):
+        t, W, original = _insert(t, W, original, *_smooth_splits(rig, W, tol))
     # glTF stores float32 times, which must stay strictly increasing: of keys that round to one
     # float32 time keep the animation's own key (else the first)
     t32 = t.astype(np.float32)
@@ -65,6 +67,30 @@ def linear_keys(rig: Rig, sel: Animation, tol: float) -> tuple[np.ndarray, np.nd
     first = np.concatenate([[True], np.diff(t32[order]) > 0])
     keep = np.sort(order[first])
     return t32[keep].astype(np.float64), W[keep]
+
+
+def _smooth_splits(rig: Rig, W: np.ndarray, tol: float, probes: int = 8):
+    """(interval, fraction) of equal splits for the derived weights no rule above makes linear:
+    pose correctives' RBF cardinal functions and combinations' in-betweens (hat functions of a
+    product or min). The second derivative along each interval is *estimated* from ``probes``
+    second differences of the derived weights (not a bound), and the interval cut so that
+    ``max|f''| / 8 / n² ≤ tol``."""
+    from ...evaluate import expand_weights
+
+    n_old = rig.K + len(rig.inbetweens) + len(rig.combinations)
+    W0, W1 = W[:-1], W[1:]
+    s = np.linspace(0.0, 1.0, probes + 1)
+    pts = W0[:, None, :] + (W1 - W0)[:, None, :] * s[None, :, None]  # (J, probes+1, K)
+    vals = expand_weights(rig, pts.reshape(-1, rig.K)).reshape(W0.shape[0], probes + 1, -1)[:, :, n_old:]
+    base = rig.K + len(rig.inbetweens)
+    extra = [base + j for j, c in enumerate(rig.combinations) if c.inbetweens]  # their hat weights too
+    if extra:
+        comb = expand_weights(rig, pts.reshape(-1, rig.K)).reshape(W0.shape[0], probes + 1, -1)[:, :, extra]
+        vals = np.concatenate([vals, comb], axis=2)
+    if vals.shape[2] == 0:
+        return np.zeros(0, np.int64), np.zeros(0)
+    f2 = np.abs(vals[:, 2:] - 2 * vals[:, 1:-1] + vals[:, :-2]).max(axis=(1, 2)) * probes ** 2
+    return _fractions(_parts(f2 / 8.0, tol))
 
 
 def _parts(bound: np.ndarray, tol: float) -> np.ndarray:

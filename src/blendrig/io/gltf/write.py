@@ -15,6 +15,13 @@ blendrig reader restores the rig:
 "masks": {name: accessor}, "units", "vertex_map": accessor, "source_vertices",
 "polygon_ids": accessor, "metadata"}``
 
+Combinations with their own in-betweens (paper 001 §3.3) add ``"inbetweens": [{"weight",
+"index"}]`` to their entry (the morph targets ``a*b@0.50``, after all combinations); pose-space
+correctives (001 §6.3) add ``"correctives": [{"name", "drivers", "poses", "kernel", "width",
+"polynomial", "terms": [{"pose", "index"}]}]``: the keyed poses are in the extras, and each
+sculpted pose's delta is a morph target (``name#p``, last) whose weight in ``mesh.weights`` and in
+the animation is its RBF cardinal function, so a plain player shows the corrective at the keys.
+
 Vertex identity: a glTF vertex carries one position and one uv, so when the rig has uvs per face
 corner the vertices are split at uv seams (one glTF vertex per distinct (vertex, uv) pair) and
 ``vertex_map`` (SCALAR UNSIGNED_INT, one per glTF vertex) gives each glTF vertex's original
@@ -264,7 +271,7 @@ def animation_samples(rig: Rig, animation: Animation, *, tol: float = KEY_TOL):
         raise BlendrigError(f"glTF key times must be >= 0; animation starts at {t[0]}")
     sel = animation.select(rig.names)
     interp = animation.interpolation
-    extra = bool(rig.inbetweens or rig.combinations)
+    extra = bool(rig.inbetweens or rig.combinations or rig.correctives)
     if interp == "cubicspline" and (extra or animation.T < 2):
         interp = "linear"
     weights = sel.weights
@@ -306,7 +313,23 @@ def _extras(part_rig: Rig, part_name: str, b: _Builder, vertex_map, units) -> di
     }
     if part_rig.polygon_ids is not None and part_rig.M:
         ex["polygon_ids"] = b.accessor(part_rig.polygon_ids.astype(np.uint32))
+    _corrective_extras(part_rig, ex)
     return ex
+
+
+def _corrective_extras(rig: Rig, ex: dict, at: dict | None = None) -> None:
+    """The combinations' in-betweens and the pose correctives into the extras (module doc);
+    ``at``: each term's morph-target index by name (default the expanded_names order)."""
+    at = {n: i for i, n in enumerate(expanded_names(rig))} if at is None else at
+    for entry, c in zip(ex["combinations"], rig.combinations):
+        if c.inbetweens:
+            entry["inbetweens"] = [{"weight": float(w), "index": at[c.inbetween_name(w)]} for w, _ in c.inbetweens]
+    if rig.correctives:
+        ex["correctives"] = [
+            {"name": pc.name, "drivers": list(pc.drivers), "poses": [[float(v) for v in p] for p in pc.poses],
+             "kernel": pc.kernel, "width": float(pc.width), "polynomial": pc.polynomial,
+             "terms": [{"pose": int(p), "index": at[n]} for p, n in zip(pc.sculpted, pc.term_names())]}
+            for pc in rig.correctives]
 
 
 def _write_part(part_rig: Rig, b: _Builder, *, sparse, normals: bool, units) -> dict:

@@ -1,6 +1,8 @@
 // The page's rig evaluation on the CPU. The derived weights of blendrig.evaluate.expand_weights,
 // from the tables the server sends (blendrig.evaluate.inbetween_knots and the combinations'
-// members): one weight per linear term (base targets, in-betweens, combinations); then the sum
+// members, combination_knots, corrective_table): one weight per linear term (base targets,
+// in-betweens, combinations, the combinations' own in-betweens, the pose correctives' sculpted
+// poses weighted by their RBF cardinal functions, paper 001 §3.3 and §6.3); then the sum
 // f = b0 + sum_j u_j d_j over those terms (Poser) and the posed mesh's normals. The page uploads
 // one position and one normal buffer per change: a software renderer (SwiftShader) spent most
 // of a frame summing 57-946 morph targets per vertex in the vertex shader.
@@ -24,7 +26,8 @@ export function expandWeights(rig, w, out) {
     if (terms[s - 1] >= 0) out[terms[s - 1]] += 1 - t;
     if (terms[s] >= 0) out[terms[s]] += t;
   }
-  const base = K + (nAll - K - rig.combinations.length);
+  const base = rig.n_inbetweens === undefined ? K + (nAll - K - rig.combinations.length)
+    : K + rig.n_inbetweens;
   rig.combinations.forEach((c, j) => {
     // paper 001 §3.3: a corrective's weight is the product (or the minimum) of its members'
     let v = c.product ? 1 : Infinity;
@@ -34,7 +37,49 @@ export function expandWeights(rig, w, out) {
     }
     out[base + j] = v;
   });
+  for (const tab of rig.combination_inbetweens || []) {
+    // a combination's own in-betweens: its driving value through the knots {0, s_i, 1}
+    const at = base + tab.combination, x = out[at], knots = tab.knots, terms = tab.terms;
+    let s = 0;
+    while (s < knots.length && knots[s] <= x) s++;
+    s = Math.min(Math.max(s, 1), knots.length - 1);
+    const t = (x - knots[s - 1]) / (knots[s] - knots[s - 1]);
+    out[at] = 0;
+    if (terms[s - 1] >= 0) out[terms[s - 1]] += 1 - t;
+    if (terms[s] >= 0) out[terms[s]] += t;
+  }
+  for (const pc of rig.correctives || []) correctiveWeights(rig, pc, w, out);
   return out;
+}
+
+// Paper 001 §6.3, blendrig.rbf: kernel phi(q) of q = |x - p|^2 / width^2.
+function rbfKernel(name, q) {
+  switch (name) {
+    case "gaussian": return Math.exp(-q);
+    case "inverse_multiquadric": return 1 / Math.sqrt(1 + q);
+    case "multiquadric": return Math.sqrt(1 + q);
+    case "thin_plate": return q > 0 ? 0.5 * q * Math.log(q) : 0;
+    case "cubic": return q * Math.sqrt(q);
+    default: throw new Error(`unknown RBF kernel ${name}`);
+  }
+}
+
+// A pose corrective's derived weights: its sculpted poses' cardinal functions at the driver
+// weights x, b(x) @ cardinal with b(x) = [phi(|x - p|/width) per pose (, 1, x)].
+function correctiveWeights(rig, pc, w, out) {
+  const d = pc.drivers.length, x = pc.drivers.map((m) => (rig.muted[m] ? 0 : w[m]));
+  const b = pc.poses.map((p) => {
+    let q = 0;
+    for (let i = 0; i < d; i++) q += (x[i] - p[i]) ** 2;
+    return rbfKernel(pc.kernel, q / (pc.width * pc.width));
+  });
+  if (pc.affine) b.push(1, ...x);
+  const n = pc.cardinal.length ? pc.cardinal[0].length : 0;
+  for (let j = 0; j < n; j++) {
+    let v = 0;
+    for (let s = 0; s < b.length; s++) v += b[s] * pc.cardinal[s][j];
+    out[pc.start + j] = v;
+  }
 }
 
 // rig.drive: the driven targets' sliders of weights w (K numbers, changed in place) set by
