@@ -1,4 +1,6 @@
-"""Evaluate a rig: ``f = b0 + sum_k w_k d_k`` plus in-betweens and combination shapes.
+"""Evaluate a rig: ``f = b0 + sum_k w_k d_k`` plus in-betweens and combination shapes (and, for
+a hybrid rig with a ``skin``, its driven joints by linear blend skinning after the blendshapes,
+glTF's order: :mod:`blendrig.skinning`).
 
 Every extra shape is a linear term once its *derived weight* is known, so evaluation is
 
@@ -395,7 +397,20 @@ class Evaluator:
         else:
             flat[:] = self.B[0]
             flat += (ST @ W1[:, 1:].T).T
+        if rig.skin is not None:
+            _skin_frames(rig, w, out.reshape(T, rig.V, 3))
         return out
+
+
+def _skin_frames(rig: Rig, w: np.ndarray, frames: np.ndarray) -> None:
+    """Pose the blendshape frames (T, V, 3) (in place) by the rig's skin: linear blend skinning
+    after the morph targets, glTF's order (:mod:`blendrig.skinning`)."""
+    from .skinning import apply_skin, joint_angles, joint_motions
+
+    R, t = joint_motions(rig.skin, joint_angles(rig.skin, rig.names, rig.muted, w))
+    moved = np.flatnonzero(rig.skin.weights.any(axis=1))
+    sub = frames[:, moved].astype(np.float64)
+    frames[:, moved] = apply_skin(rig.skin, sub, R, t, vertex_ids=moved)
 
 
 def evaluate(rig: Rig, weights, out: np.ndarray | None = None, *, dtype=None) -> np.ndarray:

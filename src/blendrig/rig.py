@@ -8,7 +8,9 @@ A face is ``f = b0 + sum_k w_k d_k`` (paper 001 eq. 2, the delta form), extended
   (paper 001 §3.3), optionally with their own in-betweens along that driving value;
 * pose-space correctives: deltas keyed at poses in weight space, interpolated by radial basis
   functions (paper 001 §6.2–6.3; :class:`PoseCorrective`, math in :mod:`blendrig.rbf`);
-* per-target slider limits, mute flags and optional per-vertex masks.
+* per-target slider limits, mute flags and optional per-vertex masks;
+* optionally a skin: joints whose rotation a target's weight drives, posed by linear blend
+  skinning after the blendshapes (a hybrid rig, paper 001 §3.4; :mod:`blendrig.skinning`).
 
 The rig is immutable: arrays are read-only and every edit returns a new rig. Derived matrices
 (the stacked basis used by :func:`blendrig.evaluate`, solver factorizations) are cached on the
@@ -26,6 +28,7 @@ import numpy as np
 
 from .validate import as_array, check_choice
 from .errors import BlendrigError, ShapeError
+from .skinning import Skin
 
 __all__ = ["Rig", "Part", "Inbetween", "Combination", "Driver", "PoseCorrective", "COMBINATION_METHODS",
            "UNITS"]
@@ -318,6 +321,10 @@ class Rig:
         Facts about targets, e.g. {"aug_1": ("augmented",)}.
     metadata : mapping, optional
         Other JSON-serializable facts about the rig (e.g. ``rigid_vertices``).
+    skin : Skin, optional
+        Joints whose rotation a target drives, with per-vertex skin weights: a hybrid rig (paper
+        001 §3.4, e.g. a jaw turned by jawOpen), posed by linear blend skinning after the
+        blendshapes (:mod:`blendrig.skinning`).
     """
 
     neutral: np.ndarray
@@ -338,6 +345,7 @@ class Rig:
     drivers: Mapping[str, Driver] = field(default_factory=dict)
     flags: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
     correctives: tuple[PoseCorrective, ...] = ()
+    skin: "Skin | None" = None
 
     # ------------------------------------------------------------------ validation
     def __post_init__(self) -> None:
@@ -423,6 +431,10 @@ class Rig:
         s("metadata", MappingProxyType(meta))
         s("drivers", MappingProxyType(self._check_drivers(drivers, known)))
         s("flags", MappingProxyType(self._check_flags(flags, known)))
+        if self.skin is not None:
+            if not isinstance(self.skin, Skin):
+                raise BlendrigError(f"skin must be a blendrig.skinning.Skin or None; got {type(self.skin).__name__}")
+            self.skin.checked(known, V)
         s("_cache", _Cache())
 
     @staticmethod
@@ -651,6 +663,7 @@ class Rig:
             correctives=tuple(dataclasses.replace(c, deltas=c.deltas[:, ids], terms=tuple(map(int, c.sculpted)))
                               for c in self.correctives),
             polygon_ids=None if self.polygon_ids is None else self.polygon_ids[keep], metadata=meta,
+            skin=None if self.skin is None else self.skin.replaced(weights=self.skin.weights[ids]),
         )
 
     def scaled(self, factor: float, *, units: str | None = None) -> "Rig":
@@ -666,6 +679,8 @@ class Rig:
                                for c in self.combinations),
             correctives=tuple(dataclasses.replace(c, deltas=c.deltas * f) for c in self.correctives),
             units=self.units if units is None else units,
+            skin=None if self.skin is None else self.skin.replaced(
+                joints=tuple(j.replaced(pivot=j.pivot * f) for j in self.skin.joints)),
         )
 
     def in_units(self, units: str) -> "Rig":
@@ -743,7 +758,26 @@ class Rig:
             correctives=tuple(c for c in self.correctives if not drop.intersection(c.drivers)),
             drivers={n: d.without(drop) for n, d in self.drivers.items() if n not in drop},
             flags={n: f for n, f in self.flags.items() if n not in drop},
+            skin=self._skin_without(drop),
         )
+
+    def _skin_without(self, drop) -> "Skin | None":
+        """The skin less the joints driven by ``drop`` (and their children), or None when none
+        is left; their vertices stay in the bind pose."""
+        if self.skin is None:
+            return None
+        gone: set[str] = set()
+        for j in self.skin.joints:  # parents come first
+            if j.target in drop or j.parent in gone:
+                gone.add(j.name)
+        keep = [i for i, j in enumerate(self.skin.joints) if j.name not in gone]
+        if not keep:
+            return None
+        return Skin(tuple(self.skin.joints[i] for i in keep), self.skin.weights[:, keep])
+
+    def with_skin(self, skin: "Skin | None") -> "Rig":
+        """The rig with ``skin`` (None removes it)."""
+        return self.replace(skin=skin)
 
     def reordered(self, names: Sequence[str]) -> "Rig":
         """The same targets in a new order; ``names`` must be a permutation of the rig's names."""
@@ -774,6 +808,8 @@ class Rig:
                               for c in self.correctives),
             drivers={new(n): d.renamed(new) for n, d in self.drivers.items()},
             flags={new(n): f for n, f in self.flags.items()},
+            skin=None if self.skin is None else self.skin.replaced(
+                joints=tuple(j.replaced(target=new(j.target)) for j in self.skin.joints)),
         )
 
     def with_limits(self, name: str, low: float, high: float) -> "Rig":

@@ -58,6 +58,7 @@ PATHS = {
                 "analyze {rig} --animation {animation} --report {report}"),
     "discover": ({"sequence": "frames.npz", "mesh": "face.npz"}, {"output": "found.npz", "report": "drep"},
                  "discover {sequence} --mesh {mesh} -k 2 -o {output} --report {report}"),
+    "jaw": ({"rig": "face.npz"}, {"output": "out.glb"}, "jaw {rig} --bone Jaw --driver t0 --degrees 20 -o {output}"),
     "compress": ({"rig": "face.npz"}, {"output": "small.npz", "factors": "f.npz"},
                  "compress {rig} -o {output} --factors {factors}"),
     "simplify": ({"weights": "take.csv", "rig": "face.npz"}, {"output": "keys.npz"},

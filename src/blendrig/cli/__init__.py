@@ -45,6 +45,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "retarget": ("retarget", "retarget weight curves onto another rig: by name, a learned map, under its limits"),
     "analyze": ("analyze", "analyze a rig: coherence, blendshape vs PCA sparsity, face norms, compression curves"),
     "discover": ("discover", "discover a rig's targets from a mesh sequence (sparse localized components, SPLOCS)"),
+    "jaw": ("jaw", "let a target's weight turn a joint of a glb (a hybrid jaw: skinning beside the blendshapes)"),
     "compress": ("compress", "compress a rig's targets (sparse, PCA or low-rank blocks) under an error tolerance"),
     "simplify": ("simplify", "simplify dense weight curves into few keys (dynamic programming, spline or linear)"),
     "view": ("view", "pose, pin, play and compare rigs in the browser (a local web server)"),

@@ -84,6 +84,11 @@ def describe(rig) -> dict:
         "uvs": rig.uvs is not None,
         "muted": [n for n, m in zip(rig.names, rig.muted) if m],
         "masked": [n for n, m in zip(rig.names, rig.masks) if m is not None],
+        # a hybrid rig's driven joints (paper 001 §3.4), or null
+        "skin": None if rig.skin is None else [
+            {"joint": j.name, "target": j.target, "knots": list(j.knots), "degrees": list(j.degrees),
+             "parent": j.parent, "vertices": int(np.count_nonzero(rig.skin.weights[:, i]))}
+            for i, j in enumerate(rig.skin.joints)],
     }
 
 
@@ -293,6 +298,10 @@ def format_table(r: dict) -> str:
         lines.append("correctives   " + ", ".join(
             f"{c['name']} ({c['kernel']}, width {c['width']:g}, {c['poses']} poses over {'+'.join(c['drivers'])})"
             for c in r["correctives"]))
+    if r.get("skin"):
+        lines.append("driven joints " + ", ".join(
+            f"{j['joint']} by {j['target']} ({', '.join(f'{d:g}° at {k:g}' for k, d in zip(j['knots'], j['degrees']))}; "
+            f"{j['vertices']} vertices)" for j in r["skin"]))
     if r.get("scene"):
         from ..io.gltf.info import format_scene
 

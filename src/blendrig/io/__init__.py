@@ -190,6 +190,14 @@ def save(rig, path, *, source=None, **options) -> Path:
         from .npz import write_rig
 
         _call(write_rig, rig, p, options, "writing a rig .npz")
+    elif kind in ("obj", "dir", "ply", "usd") and getattr(rig, "skin", None) is not None:
+        # a hybrid rig's driven joints (paper 001 §3.4) live in .npz and glTF only: say so
+        import warnings
+
+        joints = ", ".join(f"{j.name} (driven by {j.target})" for j in rig.skin.joints)
+        warnings.warn(f"{p}: {'an OBJ/PLY folder' if kind != 'usd' else 'USD'} cannot keep the rig's skin; "
+                      f"written without the joints {joints} (use .npz or .glb to keep them)", stacklevel=2)
+        return save(rig.replace(skin=None), p, source=source, **options)
     elif kind in ("obj", "dir"):
         from .obj import write_obj_rig
 

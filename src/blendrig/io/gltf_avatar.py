@@ -10,6 +10,9 @@ with what a typical exported character has and what an editor must keep:
   edges on a box nose; TANGENT), ``Teeth`` (one target, jawOpen: another target set), ``EyeLeft``
   and ``EyeRight`` (skinned to the eye joints), ``Body`` (no targets, skinned), ``Hair`` (no
   targets, not skinned: a child of the Head joint);
+* with ``jaw_bone=True``, a seventh joint ``Jaw`` (a child of Head, its hinge below the ears)
+  holding the chin of the head mesh and the lower teeth (a hybrid rig's jaw, paper 001 §3.4;
+  ``blendrig jaw`` adds the driver that turns it by jawOpen);
 * materials with colours, an embedded PNG (the eyes' iris) and an embedded JPEG (the skin);
   KHR_materials_emissive_strength on the hair;
 * a camera node, extras on the asset and on nodes, and two animations ("Idle": a Spine
@@ -42,6 +45,17 @@ _JOINT_POS = {"Hips": (0.0, 1.0, 0.0), "Spine": (0.0, 1.2, 0.0), "Neck": (0.0, 1
               "Head": (0.0, 1.6, 0.0), "LeftEye": (0.03, 1.70, 0.072), "RightEye": (-0.03, 1.70, 0.072)}
 _PARENT = {"Spine": "Hips", "Neck": "Spine", "Head": "Neck", "LeftEye": "Head", "RightEye": "Head"}
 _HEAD_C, _HEAD_R, _EYE_R = np.array([0.0, 1.68, 0.0]), 0.09, 0.013
+# the optional jaw joint: its hinge, below the ears and a little behind the head's centre
+JAW_JOINT, JAW_PIVOT = "Jaw", (0.0, 1.66, -0.02)
+
+
+def jaw_share(pos: np.ndarray) -> np.ndarray:
+    """The fraction of each point's Head weight the optional Jaw joint takes: the front of the
+    face below the mouth corners, fading over 1.5 cm up and toward the back."""
+    rel = pos - _HEAD_C
+    below = np.clip((-0.025 - rel[:, 1]) / 0.015, 0, 1)
+    front = np.clip((rel[:, 2] + 0.01) / 0.03, 0, 1)
+    return below * front
 
 
 def _sphere(nu: int, nv: int, radius, center, axis: str = "y"):
@@ -168,7 +182,7 @@ def _eye_look_targets(pos, centre, side: str, degrees: float) -> dict:
 
 
 def build_avatar(path, *, name: str = "avatar", detail: int = 1, extra_targets: int = 0,
-                 eye_look: float = 0.0, shared_eye_targets: bool = False) -> Path:
+                 eye_look: float = 0.0, shared_eye_targets: bool = False, jaw_bone: bool = False) -> Path:
     """Write the synthetic avatar (see the module docstring) to ``path`` (.glb or .gltf).
 
     Parameters
@@ -185,12 +199,18 @@ def build_avatar(path, *, name: str = "avatar", detail: int = 1, extra_targets: 
     shared_eye_targets : bool
         With ``eye_look``: the eye meshes carry every target of the head (zero but their own
         eye-look ones), as a Ready Player Me avatar's do, so the rig holds the eyes as parts.
+    jaw_bone : bool
+        Add the joint ``Jaw`` (a child of Head at :data:`JAW_PIVOT`) and skin the chin of the
+        head (:func:`jaw_share` of its Head weight) and the lower teeth to it. No driver: the
+        file is what an exported character with a jaw bone holds.
 
     Returns
     -------
     Path
     """
     p = Path(path)
+    if not isinstance(jaw_bone, bool):
+        raise BlendrigError(f"jaw_bone must be True or False; got {jaw_bone!r}")
     if not (isinstance(eye_look, (int, float)) and not isinstance(eye_look, bool) and 0 <= eye_look <= 60):
         raise BlendrigError(f"eye_look must be degrees in 0..60; got {eye_look!r}")
     if not (isinstance(detail, int) and 1 <= detail <= 16) or not (isinstance(extra_targets, int) and 0 <= extra_targets <= 1000):
@@ -202,7 +222,8 @@ def build_avatar(path, *, name: str = "avatar", detail: int = 1, extra_targets: 
                                      "extras": {"author": "blendrig tests"}}}
     blob = bytearray()
     b = _Builder(doc, blob)
-    jidx = {j: i for i, j in enumerate(AVATAR_JOINTS)}
+    joint_names = AVATAR_JOINTS + ((JAW_JOINT,) if jaw_bone else ())
+    jidx = {j: i for i, j in enumerate(joint_names)}
 
     # images, textures, materials
     doc["images"] = [
@@ -290,6 +311,10 @@ def build_avatar(path, *, name: str = "avatar", detail: int = 1, extra_targets: 
     weights = np.zeros((len(hp), 4), np.float32)
     weights[:, 0] = w_head
     weights[:, 1] = 1.0 - weights[:, 0]
+    if jaw_bone:  # the chin's share of the Head weight goes to the jaw
+        joints[:, 2] = jidx[JAW_JOINT]
+        weights[:, 2] = weights[:, 0] * jaw_share(hp)
+        weights[:, 0] -= weights[:, 2]
     add_mesh("Head", hp, hn, ht, hu, hf, 0, skin=(joints, weights),
              targets={nm: hd[k] for k, nm in enumerate(names_all)}, target_normals=hnd,
              node_extra={"role": "face"})
@@ -297,7 +322,10 @@ def build_avatar(path, *, name: str = "avatar", detail: int = 1, extra_targets: 
     tp, tn, _, tu, tf = _box(_HEAD_C + [0.0, -0.035, 0.07], [0.02, 0.006, 0.006])
     td = np.zeros((1,) + tp.shape)
     td[0, tp[:, 1] < _HEAD_C[1] - 0.035, 1] = -0.012
-    add_mesh("Teeth", tp, tn, None, tu, tf, 1, skin=_one_joint(len(tp), jidx["Head"]), targets={"jawOpen": td[0]})
+    teeth_skin = _one_joint(len(tp), jidx["Head"])
+    if jaw_bone:  # the lower half of the teeth box rides on the jaw
+        teeth_skin[0][tp[:, 1] < _HEAD_C[1] - 0.035, 0] = jidx[JAW_JOINT]
+    add_mesh("Teeth", tp, tn, None, tu, tf, 1, skin=teeth_skin, targets={"jawOpen": td[0]})
     # eyes: poles on z, the iris at the front pole
     for side, joint in (("EyeLeft", "LeftEye"), ("EyeRight", "RightEye")):
         ep, en, et, eu, ef = _sphere(12 * n, 8 * n, _EYE_R, _JOINT_POS[joint], axis="z")
@@ -342,22 +370,24 @@ def build_avatar(path, *, name: str = "avatar", detail: int = 1, extra_targets: 
     nodes: list[dict] = list(mesh_nodes)
     hair_node = nodes.index(next(n for n in nodes if n["name"] == "Avatar_Hair"))
     base = len(nodes)
-    for j in AVATAR_JOINTS:
-        parent = _PARENT.get(j)
-        t = np.subtract(_JOINT_POS[j], _JOINT_POS[parent]) if parent else np.array(_JOINT_POS[j])
+    parent_of = dict(_PARENT, **({JAW_JOINT: "Head"} if jaw_bone else {}))
+    joint_pos = dict(_JOINT_POS, **({JAW_JOINT: JAW_PIVOT} if jaw_bone else {}))
+    for j in joint_names:
+        parent = parent_of.get(j)
+        t = np.subtract(joint_pos[j], joint_pos[parent]) if parent else np.array(joint_pos[j])
         nodes.append({"name": j, "translation": [float(x) for x in t]})
-    for j, parent in _PARENT.items():
+    for j, parent in parent_of.items():
         nodes[base + jidx[parent]].setdefault("children", []).append(base + jidx[j])
     nodes[base + jidx["Head"]]["children"].append(hair_node)
     doc["cameras"] = [{"name": "Front", "type": "perspective", "perspective": {"yfov": 0.5, "znear": 0.01, "zfar": 100.0, "aspectRatio": 1.0}}]
     nodes.append({"name": "FrontCamera", "camera": 0, "translation": [0.0, 1.68, 0.8], "extras": {"purpose": "preview"}})
-    ibm = np.zeros((len(AVATAR_JOINTS), 16), np.float32)
+    ibm = np.zeros((len(joint_names), 16), np.float32)
     for j, i in jidx.items():
         m = np.eye(4)
-        m[:3, 3] = -np.asarray(_JOINT_POS[j])
+        m[:3, 3] = -np.asarray(joint_pos[j])
         ibm[i] = m.T.reshape(-1)  # column-major
-    ibm_acc = b._add({"bufferView": b.view(ibm), "componentType": 5126, "count": len(AVATAR_JOINTS), "type": "MAT4"})
-    doc["skins"] = [{"name": "Armature", "joints": [base + jidx[j] for j in AVATAR_JOINTS],
+    ibm_acc = b._add({"bufferView": b.view(ibm), "componentType": 5126, "count": len(joint_names), "type": "MAT4"})
+    doc["skins"] = [{"name": "Armature", "joints": [base + jidx[j] for j in joint_names],
                      "inverseBindMatrices": ibm_acc, "skeleton": base + jidx["Hips"]}]
     roots = [i for i, n in enumerate(mesh_nodes) if "skin" in n] + [base + jidx["Hips"], len(nodes) - 1]
     doc["nodes"], doc["meshes"] = nodes, meshes

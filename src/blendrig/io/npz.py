@@ -12,7 +12,8 @@ Rig .npz keys (ARCHITECTURE.md "File schemas"): ``neutral (V,3)``, ``deltas (K,V
 (``inbetween_targets (B,)``, ``inbetween_weights (B,)``, ``inbetween_deltas (B,V,3)``),
 combinations (``combination_members (C,n)`` padded with "", ``combination_methods (C,)``,
 ``combination_deltas (C,V,3)``), masks (``masks (K,V)`` + ``masks_present (K,)``),
-``units`` (absent when unknown), ``metadata`` (JSON).
+``units`` (absent when unknown), ``metadata`` (JSON), a hybrid rig's skin
+(``skin_weights (V,J)`` + ``skin_joints``: JSON, the joints' :meth:`blendrig.skinning.Joint.as_dict`).
 
 Combinations' own in-betweens (001 §3.3): ``combination_inbetween_index (J,)`` (the combination),
 ``combination_inbetween_weights (J,)`` (its driving value s) and ``combination_inbetween_deltas
@@ -299,12 +300,28 @@ def read_rig(path, *, units: str | None = None) -> Rig:
             default_weights=_get(p, d, "default_weights", (K,), optional=True),
             units=units if units is not None else stored_units,
             polygon_ids=_get(p, d, "polygon_ids", (M,), np.int64, optional=True),
-            metadata=metadata,
+            metadata=metadata, skin=_read_skin(p, d, V),
         )
     except FormatError:
         raise
     except (BlendrigError, TypeError, ValueError, KeyError) as exc:
         raise FormatError(p, f"inconsistent rig: {exc}") from None
+
+
+def _read_skin(p: Path, d: dict, V: int):
+    """The rig's skin from ``skin_joints`` (JSON) and ``skin_weights (V, J)``, or None."""
+    raw = _scalar_str(p, d, "skin_joints")
+    if raw is None:
+        return None
+    from ..skinning import Skin
+
+    try:
+        joints = json.loads(raw)
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise FormatError(p, f"skin_joints is not valid JSON ({exc})") from None
+    if not isinstance(joints, list) or not joints:
+        raise FormatError(p, "skin_joints must be a non-empty JSON list of joints")
+    return Skin(tuple(joints), _get(p, d, "skin_weights", (V, len(joints))))
 
 
 def check_units(units, name: str = "units") -> None:
@@ -358,6 +375,9 @@ def write_rig(rig: Rig, path, *, compressed: bool = True, dtype=None) -> Path:
     if any(m is not None for m in rig.masks):
         a["masks"] = np.stack([np.ones(rig.V) if m is None else m for m in rig.masks]).astype(fdt)
         a["masks_present"] = np.array([m is not None for m in rig.masks])
+    if rig.skin is not None:
+        a["skin_joints"] = np.array(json.dumps([j.as_dict() for j in rig.skin.joints]))
+        a["skin_weights"] = rig.skin.weights
     if rig.inbetweens:
         a["inbetween_targets"] = _str_array(b.target for b in rig.inbetweens)
         a["inbetween_weights"] = np.array([b.weight for b in rig.inbetweens])

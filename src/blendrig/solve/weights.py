@@ -125,7 +125,8 @@ def solve_weights(
     over the observed vertices v. With no bounds and no L1 this is the closed-form least-squares
     solve (normal equations cached per rig); otherwise the exact optimum of the convex QP; rigs
     with in-betweens or combination shapes are solved by projected Gauss–Newton from the
-    linear solution. Muted targets get weight 0.
+    linear solution, and hybrid rigs (a ``skin`` of driven joints) by Gauss–Newton through the
+    skinning (:mod:`blendrig.solve.skinned`). Muted targets get weight 0.
 
     Parameters
     ----------
@@ -230,7 +231,14 @@ def solve_weights(
             arr, head_pose = align_observed(rig, arr, verts, rigid)
 
         active = np.flatnonzero(~rig.muted)
-        if rig.inbetweens or rig.combinations or rig.correctives:
+        if rig.skin is not None:  # a hybrid rig: Gauss-Newton through the skin
+            from .skinned import solve_skinned
+
+            def run(frames_, target_):
+                return solve_skinned(rig, frames_, active=active, lo=lo, hi=hi, l2=l2,
+                                     target=target_, l1=l1, vertices=verts, confidences=conf,
+                                     dtype=dtype, nan=nan, max_iter=max_iter)
+        elif rig.inbetweens or rig.combinations or rig.correctives:
             from .nonlinear import solve_nonlinear
 
             def run(frames_, target_):
@@ -246,7 +254,7 @@ def solve_weights(
             def run(frames_, target_):
                 return _solve_linear_rig(rig, frames_, active, lo, hi, l2, target_, l1, verts,
                                          conf, dtype, nan, max_iter, method, progress)
-        if progress is None or not (rig.inbetweens or rig.combinations or rig.correctives):
+        if progress is None or not (rig.inbetweens or rig.combinations or rig.correctives or rig.skin is not None):
             out = run(arr, target)  # the linear solve reports its chunks itself
         else:
             out = _in_chunks(run, arr, target, _frames_per_chunk(L, dtype), progress, nan, verts)
@@ -304,6 +312,8 @@ def frame_errors(rig: Rig, frames, weights, vertex_ids=None, *, dtype=np.float64
         raise ShapeError("weights must not contain inf")
     from ..evaluate import expand_weights, is_nonlinear, n_terms
 
+    if rig.skin is not None:  # a hybrid rig: measured on the skinned faces
+        return _skinned_errors(rig, arr, W, verts, single)
     nonlinear = is_nonlinear(rig)
     n_all = n_terms(rig)
     system = linear_system(rig, np.arange(n_all if nonlinear else rig.K), verts, None, dtype)
@@ -315,6 +325,22 @@ def frame_errors(rig: Rig, frames, weights, vertex_ids=None, *, dtype=np.float64
         terms[ok] = expand_weights(rig, W[ok]) if nonlinear else W[ok]
     with blas_threads("solve", T):
         rmse, worst, _ = system.residuals(arr, terms, skip)
+    if single:
+        return rmse[0], worst[0]
+    return rmse, worst
+
+
+def _skinned_errors(rig: Rig, arr, W, verts, single):
+    from .skinned import skinned_faces
+
+    T = arr.shape[0]
+    ids = np.arange(rig.V) if verts is None else verts
+    seen = arr if arr.shape[1] == len(ids) else arr[:, ids]
+    rmse, worst = np.full(T, np.nan), np.full(T, np.nan)
+    ok = np.isfinite(W).all(axis=1) & np.isfinite(seen.reshape(T, -1)).all(axis=1)
+    if ok.any():
+        d2 = np.sum((np.asarray(seen[ok], np.float64) - skinned_faces(rig, W[ok], ids)) ** 2, axis=2)
+        rmse[ok], worst[ok] = np.sqrt(d2.mean(axis=1)), np.sqrt(d2.max(axis=1))
     if single:
         return rmse[0], worst[0]
     return rmse, worst

@@ -6,7 +6,9 @@ nonlinear fit instead: :func:`blendrig.solve.solve_weights` on the pinned vertic
 ``l2`` toward the pose the drag started from (the same least-surprise objective,
 ``|f_pins(w) − y|² + l2 |w − w0|²`` within the slider limits, paper 001 §5.5), which for such
 a rig is projected Gauss–Newton through ``expand_weights`` (:mod:`blendrig.solve.nonlinear`).
-The face it evaluates is the one the page draws, in-betweens and combinations included.
+The face it evaluates is the one the page draws, in-betweens and combinations included; a
+hybrid rig's driven joints too (paper 001 §3.4: the pinned subset keeps its skin, and the fit
+runs through the skinning, :mod:`blendrig.solve.skinned`).
 
 A rig with drivers (``rig.drivers``: a driven target's slider follows the others, ``w_j =
 clip(bias + Σ c_k w_k + Σ c_ab w_a w_b)``) is solved by :class:`DrivenPins`: the unknowns are

@@ -80,8 +80,8 @@ class Client:
             # combinations: the nonlinear fit through them (.pins)
             if rig.drivers:
                 self.manipulator = DrivenPins(rig, l2=l2)
-            elif rig.inbetweens or rig.combinations or rig.correctives:
-                self.manipulator = NonlinearPins(rig, l2=l2)
+            elif rig.inbetweens or rig.combinations or rig.correctives or rig.skin is not None:
+                self.manipulator = NonlinearPins(rig, l2=l2)  # a hybrid rig: through the skin too
             else:
                 self.manipulator = Manipulator(rig, l2=l2)
             self._built_for = key

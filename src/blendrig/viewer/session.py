@@ -166,7 +166,7 @@ class ViewRig:
             "props": self.props.describe() if self.props is not None else [],
             "motion": self.motion.describe() if self.motion is not None else None,
             "live_head": self.live_head,
-            "linear": not (rig.inbetweens or rig.combinations or rig.correctives),
+            "linear": not (rig.inbetweens or rig.combinations or rig.correctives or rig.skin is not None),
             # 001 §3.3 and §6.3: combinations' own in-betweens, pose correctives (rigmath.js)
             "n_inbetweens": len(rig.inbetweens),
             "combination_inbetweens": [{"combination": int(j), "knots": kn.tolist(), "terms": t.tolist()}
@@ -181,6 +181,8 @@ class ViewRig:
                          "products": [[rig.index(a), rig.index(b), c] for a, b, c in d.products]}
                         for n, d in rig.drivers.items()],
         }
+        if rig.skin is not None:  # a hybrid rig: the page skins after the blendshapes (rigmath.js)
+            out["skin"] = skin_table(rig)
         if self.fit is not None:
             out["fit"] = self.fit
         if self.frames is not None:
@@ -188,6 +190,18 @@ class ViewRig:
         elif self.matrix is not None:
             out["map"] = {"matrix": self.matrix.tolist(), "bias": self.bias.tolist()}
         return out
+
+
+def skin_table(rig: Rig) -> dict:
+    """The rig's driven joints for the page (rigmath.js skinPose): each joint's driving target
+    (index), pivot, unit axis, knots and degrees, its parent (index, -1 for none); the vertices
+    the skin moves and their weights (row-major, one per joint)."""
+    sk = rig.skin
+    ids = np.flatnonzero(sk.weights.any(axis=1))
+    return {"joints": [{"name": j.name, "target": rig.index(j.target), "pivot": j.pivot.tolist(),
+                        "axis": j.axis.tolist(), "knots": list(j.knots), "degrees": list(j.degrees),
+                        "parent": -1 if j.parent is None else sk.names.index(j.parent)} for j in sk.joints],
+            "vertices": ids.tolist(), "weights": sk.weights[ids].reshape(-1).tolist()}
 
 
 def _check_terms(view: ViewRig) -> None:

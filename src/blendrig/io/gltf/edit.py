@@ -350,6 +350,11 @@ def _edit(src: Path, doc: dict, buffers: list, rig, full: Rig, animation, mesh, 
         names = (m.get("extras") or {}).get("targetNames") if isinstance(m.get("extras"), dict) else None
         if renames and mi not in edits and isinstance(names, list) and any(n in renames for n in names):
             m["extras"]["targetNames"] = [renames.get(n, n) for n in names]
+    if renames or (rig is not None and (rig.skin is not None or any(
+            isinstance(n.get("extras"), dict) and "blendrig" in n["extras"] for n in doc.get("nodes", []) or []))):
+        from .skin import sync_drivers  # a hybrid rig's joint drivers (extras.blendrig.driver)
+
+        sync_drivers(doc, acc, rig, renames, src)
     report = MotionReport()
     replaced: set = set()
     if animation is not None:

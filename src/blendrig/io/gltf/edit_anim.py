@@ -168,6 +168,10 @@ def write_animation(doc, b, rig: Rig, edits: dict, animation: Animation, *, moti
     if tracks:
         written = write_tracks(doc, b, anim, animation.times, tracks)
         report.also_animated = _also_animated(doc, home, written)
+    if rig.skin is not None:  # a hybrid rig: its driven joints turn with their targets' keys
+        from .skin import write_joint_channels
+
+        write_joint_channels(doc, b, anim, rig, animation, times, t_acc)
     return replaced, report
 
 

@@ -44,6 +44,7 @@ def restore_part(f, mi: int, br: dict, pd: dict, order_ref: list[str]) -> dict:
         pd["positions"] = pd["positions"][first]
         pd["deltas"] = pd["deltas"][:, first]
         pd["faces"] = vm[pd["faces"]]
+        pd["vertex_first"] = first  # the glTF vertex kept for each vertex (the skin reads it too)
     masks = br.get("masks") or {}
     if not isinstance(masks, dict):
         raise FormatError(f.path, f"{where}.masks must be an object {{target: accessor}}")

@@ -249,14 +249,16 @@ def _read_mesh(f: _File, mi: int, matrix: np.ndarray, merge: bool) -> list[dict]
                 raise FormatError(f.path, f"{where}.attributes.TEXCOORD_0 has {uv.shape[0]} elements; POSITION has {pos.shape[0]}")
             uv = _uv_transform(f, prim, uv)
             uvs = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1)[faces]
-        out.append({"positions": pos @ L.T + t, "faces": faces, "uvs": uvs, "deltas": deltas @ L.T, "prim": pi})
+        out.append({"positions": pos @ L.T + t, "faces": faces, "uvs": uvs, "deltas": deltas @ L.T, "prim": pi,
+                    "prims": [pi]})
     if merge and len(out) > 1:
         base = np.cumsum([0] + [p["positions"].shape[0] for p in out])
         uvs = [p["uvs"] if p["uvs"] is not None else np.zeros((len(p["faces"]), 3, 2)) for p in out]
         out = [{"positions": np.concatenate([p["positions"] for p in out]),
                 "faces": np.concatenate([p["faces"] + b for p, b in zip(out, base)]),
                 "uvs": None if all(p["uvs"] is None for p in out) else np.concatenate(uvs),
-                "deltas": np.concatenate([p["deltas"] for p in out], axis=1), "prim": 0}]
+                "deltas": np.concatenate([p["deltas"] for p in out], axis=1), "prim": 0,
+                "prims": [p["prim"] for p in out]}]
     return out
 
 
@@ -314,6 +316,7 @@ def _build_rig(f: _File, mesh, apply_transforms: bool) -> Rig:
             pd["deltas"] = pd["deltas"][perm]
             if br is not None:
                 pd = restore_part(f, mi, br, pd, order_ref)
+            pd["mesh"], pd["count"] = mi, pd["positions"].shape[0]  # for the skin's weights
             label = display[mi] if len(prims) == 1 and len(f.prims(mi)) == 1 else f"{display[mi]}/{pd['prim']}"
             parts_data.append((label, pd))
     if not parts_data:
@@ -338,6 +341,12 @@ def _build_rig(f: _File, mesh, apply_transforms: bool) -> Rig:
     kw = rig_extras(f, chosen, parts_data, names, order_ref, deltas, dw) if f.extras(ref) is not None else {
         "deltas": deltas, "default_weights": dw, "units": "m"}
     rig = Rig(cat("positions"), names=tuple(names), faces=faces, uvs=uvs, parts=parts, **kw)
+    if any(isinstance(n.get("extras"), dict) and "blendrig" in n["extras"] for n in f.nodes):
+        from .skin import read_skin  # a hybrid rig: joints a target drives
+
+        skin = read_skin(f, [pd for _, pd in parts_data], names, mesh_node)
+        if skin is not None:
+            rig = rig.replace(skin=skin)
     br = f.extras(ref)
     if br is not None and br.get("file_units") == "m" and rig.units in UNITS and rig.units != "m":
         # the file holds metres (glTF's unit); the rig it was written from was in these units

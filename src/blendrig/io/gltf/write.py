@@ -388,7 +388,9 @@ def write_gltf(rig: Rig, path, *, animation: Animation | None = None, sparse="au
         player's linear interpolation shows what :func:`blendrig.evaluate` computes between
         keys (:func:`animation_samples`). STEP is written as given; CUBICSPLINE is kept when
         the rig has no in-betweens or combinations, else written LINEAR. Muted targets are
-        written with weight 0. Extra channels (head/eye rotations) are not written.
+        written with weight 0. Extra channels (head/eye rotations) are not written. A hybrid
+        rig's driven joints (``rig.skin``: a glTF skin, :mod:`blendrig.io.gltf.skin`) get
+        rotation channels at the same keys.
     sparse : "auto", True or False
         Morph-target accessors are sparse when that takes fewer bytes ("auto"), always, or never.
     normals : bool
@@ -444,6 +446,13 @@ def write_gltf(rig: Rig, path, *, animation: Animation | None = None, sparse="au
             "samplers": [{"input": t_acc, "output": o_acc, "interpolation": interp} for _ in nodes],
             "channels": [{"sampler": i, "target": {"node": i, "path": "weights"}} for i in range(len(nodes))],
         }]
+    if rig.skin is not None:  # a hybrid rig: its driven joints as a glTF skin (.gltf_skin), after
+        # the part nodes (the weights channels above index those); a take turns them too
+        from .skin import write_joint_channels, write_skin
+
+        doc["scenes"][0]["nodes"] += write_skin(doc, b, rig, list(range(len(meshes))))
+        if animation is not None and rig.K:
+            write_joint_channels(doc, b, doc["animations"][0], rig, animation, times, t_acc)
     if blob:
         doc["buffers"] = [{"byteLength": len(blob)}]
     (write_glb if suffix == ".glb" else write_gltf_json)(p, doc, bytes(blob))

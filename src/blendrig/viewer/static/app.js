@@ -72,10 +72,13 @@ function applyWeights(opts = {}) {
   const main = state.rigs[0];
   if (!state.posable) return;  // the deltas are still on their way: load() applies them
   driveWeights(main.desc, state.w);  // driven targets follow their drivers (rig.drive)
-  stage.setInfluences(0, expandWeights(main.desc, state.w));
+  stage.setInfluences(0, expandWeights(main.desc, state.w), state.w, main.desc.muted);
   for (let i = 1; i < state.rigs.length; i++) {
     const d = state.rigs[i].desc;
-    if (!d.sequence) stage.setInfluences(i, expandWeights(d, mapWeights(d.map, state.w)));
+    if (!d.sequence) {
+      const wi = mapWeights(d.map, state.w);
+      stage.setInfluences(i, expandWeights(d, wi), wi, d.muted);
+    }
   }
   if (!opts.quiet) showWeights(state.w);
   else if (main.desc.drivers.length) showWeights(state.w, main.desc.drivers.map((d) => d.target));

@@ -58,7 +58,7 @@ export function buildMesh(desc, buf, index, { software = false, gpuMorph = false
   // a captured sequence has no terms: its positions come frame by frame (setPositions)
   const terms = L.deltas ? { deltas: view(buf, L.deltas) }
     : { starts: view(buf, L.delta_starts), ids: view(buf, L.delta_ids), values: view(buf, L.delta_values) };
-  const gpu = gpuMorph && n > 0;
+  const gpu = gpuMorph && n > 0 && !desc.skin;  // a hybrid rig's skin is posed on the CPU
   if (gpu) {
     const dense = terms.deltas || denseDeltas(terms, n, 3 * V);
     g.morphAttributes.position = [];
@@ -67,7 +67,7 @@ export function buildMesh(desc, buf, index, { software = false, gpuMorph = false
     mesh.updateMorphTargets();
   }
   mesh.userData = { faces, normals, gpu, cpuPos: gpu ? new Float32Array(neutral) : null,
-    poser: n > 0 ? new Poser(neutral, terms, n) : null,
+    poser: n > 0 ? new Poser(neutral, terms, n, desc.skin || null) : null,
     screen: new Float32Array(2 * V), screenOK: false, moved: new Uint8Array(V), movedIds: new Uint32Array(V), nMoved: 0 };
   // the same buffers drawn with a subset of the faces: a partial redraw (Stage.renderPose)
   const sub = new THREE.BufferGeometry();

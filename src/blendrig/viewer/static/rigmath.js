@@ -123,9 +123,15 @@ export class Poser {
   // neutral: Float32Array (3V); n terms' deltas, as the server sends them (session.py):
   // { deltas } Float32Array (n * 3V) term after term, or each term's moved vertices
   // { starts } Uint32Array (n + 1) into { ids } Uint32Array and { values } Float32Array (3 each)
-  constructor(neutral, { deltas = null, starts = null, ids = null, values = null }, n) {
+  // skin (optional): a hybrid rig's joints (session.skin_table), posed after the sum when
+  // set() is given the slider weights
+  constructor(neutral, { deltas = null, starts = null, ids = null, values = null }, n, skin = null) {
     this.neutral = neutral;
-    Object.assign(this, { deltas, starts, ids, values, n });
+    Object.assign(this, { deltas, starts, ids, values, n, skin });
+    if (skin) {
+      this.skinned = new Uint8Array(neutral.length / 3);
+      for (const v of skin.vertices) this.skinned[v] = 1;
+    }
     this.sum = Float64Array.from(neutral);
     this.u = new Float64Array(n);
   }
@@ -148,7 +154,8 @@ export class Poser {
   // Pose with derived weights u (n numbers): the positions into `out` (Float32Array 3V).
   // Returns how many vertices moved (0, and nothing written, when no weight changed); their
   // ids are this.moved[0 .. count) (what the normals and a partial redraw start from).
-  set(u, out) {
+  // With a skin, `w` (the K slider weights) and `muted` turn its joints (skinPose).
+  set(u, out, w = null, muted = null) {
     const n = this.n, N = this.neutral.length, cur = this.u, f = this.sum;
     let changed = 0, nonzero = 0;
     for (let j = 0; j < n; j++) {
@@ -165,13 +172,16 @@ export class Poser {
     }
     const moved = this.moved || (this.moved = new Uint32Array(N / 3));
     let count = 0;
+    const skin = this.skin && w ? this.skin : null, skinned = skin ? this.skinned : null;
     for (let i = 0, v = 0; i < N; i += 3, v++) {
+      if (skinned && skinned[v]) continue;  // posed below, after the sum
       const x = Math.fround(f[i]), y = Math.fround(f[i + 1]), z = Math.fround(f[i + 2]);
       if (x !== out[i] || y !== out[i + 1] || z !== out[i + 2]) {  // NaN: moved
         out[i] = x; out[i + 1] = y; out[i + 2] = z;
         moved[count++] = v;
       }
     }
+    if (skin) count = skinPose(skin, jointMotions(skin, w, muted), f, out, moved, count);
     this.count = count;
     return count;
   }
@@ -278,4 +288,63 @@ export class Normals {
     this.nFaces = nf; this.nVertices = nv;
     return out;
   }
+}
+
+// Hybrid rigs (paper 001 §3.4; blendrig.skinning): joints whose angle a target's slider
+// weight drives, piecewise linear over knots (degrees at each, the end segments extended),
+// posed by linear blend skinning after the blendshapes (glTF's order):
+// f = q + sum_j s_j (A_j q - q), A_j = A_parent ∘ (a turn about the joint's axis through its
+// pivot). `skin` is the server's table (session.skin_table); w the K slider weights.
+// Returns one motion per joint: R (9 numbers, row-major) and t (3).
+export function jointMotions(skin, w, muted) {
+  const out = [];
+  for (const j of skin.joints) {
+    const x = muted && muted[j.target] ? 0 : w[j.target], k = j.knots, d = j.degrees;
+    let s = 0;
+    while (s < k.length && k[s] <= x) s++;
+    s = Math.min(Math.max(s, 1), k.length - 1);
+    const deg = d[s - 1] + (d[s] - d[s - 1]) * (x - k[s - 1]) / (k[s] - k[s - 1]);
+    const th = deg * Math.PI / 180, c = Math.cos(th), sn = Math.sin(th), C = 1 - c;
+    const [ax, ay, az] = j.axis, [px, py, pz] = j.pivot;
+    const R = [c + ax * ax * C, ax * ay * C - az * sn, ax * az * C + ay * sn,
+      ay * ax * C + az * sn, c + ay * ay * C, ay * az * C - ax * sn,
+      az * ax * C - ay * sn, az * ay * C + ax * sn, c + az * az * C];
+    let t = [px - (R[0] * px + R[1] * py + R[2] * pz), py - (R[3] * px + R[4] * py + R[5] * pz),
+      pz - (R[6] * px + R[7] * py + R[8] * pz)];
+    let Rm = R;
+    if (j.parent >= 0) {  // after the parent's motion
+      const P = out[j.parent].R, tp = out[j.parent].t;
+      Rm = new Array(9);
+      for (let r = 0; r < 3; r++) for (let q = 0; q < 3; q++)
+        Rm[3 * r + q] = P[3 * r] * R[q] + P[3 * r + 1] * R[3 + q] + P[3 * r + 2] * R[6 + q];
+      t = [0, 1, 2].map((r) => P[3 * r] * t[0] + P[3 * r + 1] * t[1] + P[3 * r + 2] * t[2] + tp[r]);
+    }
+    out.push({ R: Rm, t });
+  }
+  return out;
+}
+
+// The skinned vertices of positions `f` (3V numbers, the blendshape pose) written into `out`
+// (float32 rounding, as Poser writes): vertices skin.vertices with skin.weights (J per vertex).
+// Returns the rows changed in `out` into `moved` (from `count`), and the new count.
+export function skinPose(skin, motions, f, out, moved, count, seen) {
+  const J = skin.joints.length, ids = skin.vertices, S = skin.weights;
+  for (let e = 0; e < ids.length; e++) {
+    const v = ids[e], i = 3 * v, qx = f[i], qy = f[i + 1], qz = f[i + 2];
+    let x = qx, y = qy, z = qz;
+    for (let j = 0; j < J; j++) {
+      const s = S[e * J + j];
+      if (s === 0) continue;
+      const { R, t } = motions[j];
+      x += s * (R[0] * qx + R[1] * qy + R[2] * qz + t[0] - qx);
+      y += s * (R[3] * qx + R[4] * qy + R[5] * qz + t[1] - qy);
+      z += s * (R[6] * qx + R[7] * qy + R[8] * qz + t[2] - qz);
+    }
+    x = Math.fround(x); y = Math.fround(y); z = Math.fround(z);
+    if (x !== out[i] || y !== out[i + 1] || z !== out[i + 2]) {
+      out[i] = x; out[i + 1] = y; out[i + 2] = z;
+      if (moved && !(seen && seen[v])) moved[count++] = v;
+    }
+  }
+  return count;
 }

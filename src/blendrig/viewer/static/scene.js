@@ -212,8 +212,9 @@ export class Stage {
     this.render();
   }
 
-  // Derived weights u (one per term) of mesh i: the mesh is posed when any changed.
-  setInfluences(i, u) {
+  // Derived weights u (one per term) of mesh i: the mesh is posed when any changed. A hybrid
+  // rig's skin turns its joints by the slider weights w (and the mute flags).
+  setInfluences(i, u, w = null, muted = null) {
     const m = this.meshes[i], poser = m.userData.poser;
     if (m.userData.gpu) {  // the GPU sums the positions; the CPU pose gives the normals
       const inf = m.morphTargetInfluences;
@@ -225,7 +226,7 @@ export class Stage {
       this.gpuMoved = true;
       return;
     }
-    const count = poser ? poser.set(u, m.geometry.getAttribute("position").array) : 0;
+    const count = poser ? poser.set(u, m.geometry.getAttribute("position").array, w, muted) : 0;
     if (count) this.moved(m, poser.moved, count);
   }
 
