@@ -100,38 +100,62 @@ def first_call() -> float:
 
 
 def ae_epoch(tpl, W, F):
+    """Seconds per autoencoder epoch at the paper's size, steady state, as bench_autoencoder
+    times it: after one untimed warm-up fit (torch's first optimizer step imports and sets up
+    what the rest reuse: seconds on this machine), the time an epoch adds, from fits of 2 and 6
+    epochs (no early stop). The old figure, one 2-epoch fit's ``seconds_per_epoch_``, divided
+    that first-use cost and the fit's fixed set-up (the copy and scale of the frames, the
+    validation sums) by two epochs: 1.17 s/epoch against bench_autoencoder's 0.28. Returns
+    (seconds per epoch, the fixed set-up of one fit in seconds, the first fit's seconds)."""
     try:
         import torch  # noqa: F401
     except ImportError:
         return None
+    import time
+
     from blendrig.personalize.autoencoder import Autoencoder
 
-    ae = Autoencoder(epochs=2).fit(F, W, template=tpl)
-    return ae.seconds_per_epoch_
+    t0 = time.perf_counter()
+    Autoencoder(epochs=1).fit(F, W, template=tpl)  # warm-up: torch's first use
+    first = time.perf_counter() - t0
+    two = Autoencoder(epochs=2, tol=0.0).fit(F, W, template=tpl).seconds_
+    six = Autoencoder(epochs=6, tol=0.0).fit(F, W, template=tpl).seconds_
+    per = (six - two) / 4
+    return per, max(two - 2 * per, 0.0), first
 
 
 def main() -> None:
+    import os
+
+    load_start = os.getloadavg()
     t0 = cpu_times()
     paper, data = measure("paper (4500x1220x52)", 4500, 1220, 52, runs=5)
     paper["host_steal"] = steal_since(t0)
+    paper["load_average_after"] = os.getloadavg()
     paper["ratio_to_paper_lr"] = PAPER_LR_S / paper["lr_auto_s"]
     paper["lr_auto_first_call_s"] = first_call()
     ict, _ = measure("ICT face (4030x9409x57)", 4030, 9409, 57, runs=3)
     rows = [paper, ict]
-    sec_epoch = ae_epoch(*data)
+    ae = ae_epoch(*data)
+    sec_epoch, ae_setup, ae_first = ae if ae is not None else (None, None, None)
     print_table(rows, [("size", "size", "s"), ("lr_fixed_s", "LR fixed ridge s", ".3f"),
                        ("lr_auto_s", "LR auto ridge s", ".3f"), ("lr_auto_min_s", "(min)", ".3f"), ("augment_step_min_s", "aug step min s", ".3f"), ("augment_step_s", "median", ".3f"),
                        ("augment_step_max_s", f"max (of {AUG_RUNS})", ".3f"), ("augment_call_s", "augment() s", ".3f"),
                        ("augment_step_pinv_s", "aug step (pinv) s", ".3f"),
                        ("capture_mb", "capture MB", ".0f"), ("peak_growth_mb", "peak growth MB", ".0f")],
                 title="personalization (median wall seconds)")
+    print(f"load average (1 min) at the start {load_start[0]:.2f}, after the paper size "
+          f"{paper['load_average_after'][0]:.2f} on {os.cpu_count()} cores: the goals are for a quiet "
+          "machine; above ~1 the augmentation's wall times are other work's too")
     if paper["host_steal"] is not None:
         print(f"host steal while the paper size ran: {100 * paper['host_steal']['steal_fraction']:.1f} % of the "
               "CPU time (a shared VM's noise: figures from runs with much of it are high)")
     print(f"LR vs the paper's 575 s: {paper['ratio_to_paper_lr']:.0f}x faster; the first call in a fresh "
           f"process (import included): {paper['lr_auto_first_call_s']:.2f} s")
     if sec_epoch is not None:
-        print(f"autoencoder: {sec_epoch:.3f} s/epoch at 4500x1220 (paper: {PAPER_AE_S / PAPER_EPOCHS:.3f} s/epoch on a GPU)")
+        print(f"autoencoder: {sec_epoch:.3f} s/epoch at 4500x1220, steady state (paper: "
+              f"{PAPER_AE_S / PAPER_EPOCHS:.3f} s/epoch on a GPU); each fit's fixed set-up {ae_setup:.2f} s; "
+              f"the process's first fit (1 epoch, torch's first use) {ae_first:.2f} s")
     goals = {"lr_paper_s": 0.1, "lr_ict_s": 1.0, "augment_paper_s": 0.5, "augment_ict_s": 3.0, "peak_growth_gb": 2.0}
     measured = {"lr_paper_s": paper["lr_auto_s"], "lr_ict_s": ict["lr_auto_s"],
                 # every run under the goal: the slowest of AUG_RUNS
@@ -140,8 +164,10 @@ def main() -> None:
     met = {k: bool(measured[k] < goals[k]) for k in goals}
     print("goals: " + "; ".join(f"{k} {measured[k]:.3g} < {goals[k]:g} ({'met' if met[k] else 'NOT met'}, "
                                 f"x{measured[k] / goals[k]:.2f} of the goal)" for k in goals))
-    path = write_json("personalize", {"machine": machine_info(), "rows": rows, "goals": goals, "goals_met": met,
-                                      "ae_seconds_per_epoch": sec_epoch,
+    path = write_json("personalize", {"machine": machine_info(), "rows": rows, "load_average_start": load_start,
+                                      "load_average_end": os.getloadavg(), "goals": goals, "goals_met": met,
+                                      "ae_seconds_per_epoch": sec_epoch, "ae_fit_setup_s": ae_setup,
+                                      "ae_first_fit_1_epoch_s": ae_first,
                                       "paper": {"lr_s": PAPER_LR_S, "ae_s": PAPER_AE_S, "epochs": PAPER_EPOCHS}})
     print(f"wrote {path}")
 

@@ -161,7 +161,9 @@ if sys.argv[2] == "serve":
     for line in sys.stdin:
         out = {"product_s": timed(product)}
         with threadpool_limits(1, "blas"):
+            c = time.process_time()
             out["product_one_thread_s"] = timed(product)
+            out["product_one_thread_cpu_s"] = time.process_time() - c
         t = time.perf_counter(); c = time.process_time()
         solve_weights(rig, frames)
         out.update(s=time.perf_counter() - t, cpu_s=time.process_time() - c)
@@ -243,7 +245,7 @@ def bench_case(label: str, rig, T: int, scipy_frames: int, noise: float, frames_
         for proc in bvls.values():
             _ask(proc)
         steady, steady_cpu = [], []
-        limit = {"product_s": [], "product_one_thread_s": [], "read_s": []}
+        limit = {"product_s": [], "product_one_thread_s": [], "product_one_thread_cpu_s": [], "read_s": []}
         per = {mode: ([], []) for mode in bvls}
         for r in range(rounds):
             if r < first_runs - 1:  # more fresh-process first calls, interleaved with the rest
@@ -318,6 +320,9 @@ def bench_case(label: str, rig, T: int, scipy_frames: int, noise: float, frames_
         "limit_ratio_steady_by_round": steady / np.minimum(lim["product_s"], lim["product_one_thread_s"]),
         "limit_ratio_first_call": float(np.median(first)) / limit_s,
         "limit_ratio_first_call_without_numpy_import": float(np.median(first_no_numpy)) / limit_s,
+        # the work, robust to a busy machine: our CPU seconds over the one-thread product's
+        "limit_product_one_thread_cpu_s": float(np.median(lim["product_one_thread_cpu_s"])),
+        "cpu_ratio_to_one_thread_product": float(np.median(steady_cpu)) / float(np.median(lim["product_one_thread_cpu_s"])),
         "objective_rel_diff_max": float(np.max(np.abs(rel))),
         "objective_rel_diff_ours_minus_scipy_max": float(rel.max()),
     }
@@ -387,6 +392,10 @@ def main(argv=None) -> int:
               f"({say(met['limit_steady'])} {GOAL_LIMIT_STEADY:g}x); first call "
               f"{r['limit_ratio_first_call']:.2f}x ({say(met['limit_first_call'])} {GOAL_LIMIT_FIRST:g}x), "
               f"{r['limit_ratio_first_call_without_numpy_import']:.2f}x without importing numpy")
+        print(f"{r['rig']}: CPU time (robust to other work on the machine): steady "
+              f"{r['ours_steady_cpu_s'] * 1e3:.1f} ms = {r['cpu_ratio_to_one_thread_product']:.2f}x the "
+              f"one-thread product's {r['limit_product_one_thread_cpu_s'] * 1e3:.1f} ms; load average "
+              f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     name = "solve" if args.arkit_dtype == "float32" else f"solve-{args.arkit_dtype}"
     path = C.write_json(name, {
         "benchmark": "solve", "goals": {"ratio_first_call": GOAL_FIRST, "ratio_steady": GOAL_STEADY,

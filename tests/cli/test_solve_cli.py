@@ -392,3 +392,25 @@ def test_marker_and_point_files_that_cannot_be_read_are_one_line(cli, planted):
     code, _, err = cli("solve", planted["rig_path"], planted["seq"], "-o", planted["seq"])
     assert code == 2 and planted["seq"].read_bytes() == before
     one_line_error(err, "is the same file as the input FRAMES")
+
+
+def test_solve_sum_to_one(cli, planted):
+    """--sum-to-one: every frame's weights sum to 1 and match the library's convex solve;
+    with --smooth it is refused in one line."""
+    rig, dirp = planted["rig"], planted["dir"]
+    rng = np.random.default_rng(8)
+    W = rng.dirichlet(np.ones(5), size=12) * rng.uniform(0.8, 1.3, size=(12, 1))  # sums off 1
+    seq = dirp / "convex.npz"
+    frames = evaluate(rig, W) + rng.normal(scale=0.01, size=(12, rig.V, 3))
+    np.savez(seq, frames=frames)
+    out = dirp / "convex.csv"
+    code, stdout, err = cli("solve", planted["rig_path"], seq, "-o", out, "--sum-to-one", "--json")
+    assert code == 0, err
+    got = load_weights(out).select(rig.names).weights
+    np.testing.assert_allclose(got.sum(axis=1), 1.0, atol=1e-9)
+    ref = blendrig.solve_weights(rig, frames, sum_to_one=True).weights
+    np.testing.assert_allclose(got, ref, atol=1e-9)
+    assert not np.allclose(got, blendrig.solve_weights(rig, frames).weights, atol=1e-3)
+    code, _, err = cli("solve", planted["rig_path"], seq, "-o", dirp / "s.csv", "--sum-to-one", "--smooth")
+    assert code == 2
+    one_line_error(err, "--sum-to-one cannot be combined with --smooth")

@@ -30,7 +30,8 @@ def register(subparsers) -> None:
             animation baked onto the rig, or a USD stage (.usda/.usdc/.usdz: the rig and its
             SkelAnimation; the [usd] extra). Each frame is the exact optimum of a least-squares fit
             inside the rig's slider limits (--no-bounds: unconstrained), with optional L2
-            (--l2) and L1 (--l1, sparse weights) terms.
+            (--l2) and L1 (--l1, sparse weights) terms; --sum-to-one also holds each frame's
+            weights to a sum of 1 (convex weights with the [0, 1] limits, paper 001 §7.5).
 
             --markers fits only the listed vertex ids (FRAMES then holds those markers, or whole
             meshes). --rigid removes head motion first: a robust (trimmed) rigid alignment on
@@ -54,6 +55,7 @@ def register(subparsers) -> None:
             "blendrig solve face.glb capture.npz -o weights.csv --json",
             "blendrig solve ict/generic_neutral_mesh.obj frames/ -o take.glb --rigid --smooth",
             "blendrig solve face.npz markers.npz -o w.npz --markers markers.txt --per-frame err.csv",
+            "blendrig solve whole_face.npz capture.npz -o convex.csv --sum-to-one",
         ],
     )
     p.add_argument("rig", metavar="RIG", type=existing_path, help="the rig file or folder")
@@ -65,6 +67,9 @@ def register(subparsers) -> None:
     p.add_argument("--no-bounds", action="store_true", help="do not hold weights to the slider limits")
     p.add_argument("--l2", type=_nonneg, default=0.0, help="L2 (Tikhonov) weight toward zero (default 0)")
     p.add_argument("--l1", type=_nonneg, default=0.0, help="L1 weight: larger gives sparser weights (default 0)")
+    p.add_argument("--sum-to-one", action="store_true",
+                   help="convex weights: each frame's weights also sum to 1 (the whole-face form's "
+                        "affine constraint, paper 001 §7.5)")
     p.add_argument("--markers", metavar="FILE", type=existing_path,
                    help="fit only these vertex ids (one per line, .npy or .json)")
     p.add_argument("--rigid", action="store_true",
@@ -343,6 +348,9 @@ def run_solve(args: argparse.Namespace) -> dict:
         raise UserError("--rigid-vertices needs --rigid")
     if args.scale and not args.rigid:
         raise UserError("--scale needs --rigid")
+    if args.sum_to_one and args.smooth:
+        raise UserError("--sum-to-one cannot be combined with --smooth (the smoothed curves would "
+                        "no longer sum to 1)")
     rig = load_rig(args.rig, args.neutral)
     markers = read_ids(args.markers, "marker", MARKER_KEYS) if args.markers else None
     # NaN (not captured) stays NaN: the solve skips those frames. Marker frames hold L
@@ -360,7 +368,8 @@ def run_solve(args: argparse.Namespace) -> dict:
     bounded = not args.no_bounds
     with progress_bar(args, T, "solving") as bar:
         res = solve_weights(rig, frames, bounds=bounded, l2=args.l2, l1=args.l1,
-                            vertex_ids=markers, rigid=rigid, nan=args.nan, progress=bar)
+                            vertex_ids=markers, rigid=rigid, nan=args.nan, progress=bar,
+                            sum_to_one=args.sum_to_one)
     if rigid_info is not None:
         note(args, f"note: --rigid aligned on {rigid_info['count']} rigid vertices from "
                    f"{rigid_info['source']} ({'with' if args.scale else 'no'} scale)")

@@ -114,13 +114,14 @@ def solve_weights(
     max_iter: int | None = None,
     progress=None,
     vertices=None,
+    sum_to_one: bool = False,
 ) -> SolveResult:
     """Weights that reproduce captured frames, one independent fit per frame.
 
     Each frame minimizes (paper 001 §5.2; L1 as the sparsity prior of §7.6)::
 
         Σ_v c_v |f_v − b0_v − Σ_k w_k d_kv|²  +  l2 |w − w0|²  +  l1 Σ_k |w_k|
-        subject to  lo_k ≤ w_k ≤ hi_k
+        subject to  lo_k ≤ w_k ≤ hi_k    (and Σ_k w_k = 1 with ``sum_to_one``)
 
     over the observed vertices v. With no bounds and no L1 this is the closed-form least-squares
     solve (normal equations cached per rig); otherwise the exact optimum of the convex QP; rigs
@@ -175,6 +176,13 @@ def solve_weights(
         silent.
     vertices : deprecated
         The old name of ``vertex_ids``.
+    sum_to_one : bool
+        Convex weights (paper 001 §7.5, eq. 7): also hold Σ_k w_k = 1, the whole-face form's
+        affine constraint (with weights summing to one, b0 + Σ w_k d_k is the combination
+        Σ w_k B_k of the whole-face targets B_k = b0 + d_k). Exact, with or without ``bounds``
+        (with the rig's [0, 1] limits the weights are convex); muted targets stay at 0. Bounds
+        whose minimums sum above 1 (or maximums below 1) are refused. Rigs with in-betweens or
+        combination shapes are not supported.
 
     Returns
     -------
@@ -221,6 +229,18 @@ def solve_weights(
             raise ShapeError(f"l2_target must have shape ({K},) or ({T}, {K}); got {target.shape}")
     if max_iter is not None and (int(max_iter) != max_iter or max_iter < 1):
         raise BlendrigError(f"max_iter must be a positive integer; got {max_iter!r}")
+    if not isinstance(sum_to_one, (bool, np.bool_)):
+        raise BlendrigError(f"sum_to_one must be True or False; got {sum_to_one!r:.40}")
+    sum_to_one = bool(sum_to_one)
+    if sum_to_one:
+        if rig.inbetweens or rig.combinations or rig.correctives or rig.skin is not None:
+            raise BlendrigError("sum_to_one=True is not supported on rigs with in-betweens, "
+                                "combination shapes, pose correctives or a skin (their faces are not "
+                                "linear in the weights)")
+        from ._affine import check_affine_bounds
+
+        keep = ~np.asarray(rig.muted, bool)
+        check_affine_bounds(lo[keep], hi[keep])
     progress = progress_callback(progress)
 
     with blas_threads("solve", T):
@@ -253,7 +273,7 @@ def solve_weights(
 
             def run(frames_, target_):
                 return _solve_linear_rig(rig, frames_, active, lo, hi, l2, target_, l1, verts,
-                                         conf, dtype, nan, max_iter, method, progress)
+                                         conf, dtype, nan, max_iter, method, progress, sum_to_one)
         if progress is None or not (rig.inbetweens or rig.combinations or rig.correctives or rig.skin is not None):
             out = run(arr, target)  # the linear solve reports its chunks itself
         else:
@@ -382,7 +402,7 @@ def _in_chunks(run, frames, target, per, progress, nan, verts):
 
 
 def _solve_linear_rig(rig, frames, active, lo, hi, l2, target, l1, verts, conf, dtype, nan,
-                      max_iter, method, progress=None):
+                      max_iter, method, progress=None, sum_to_one=False):
     from .bounded import solve_prepared
 
     T, K = frames.shape[0], rig.K
@@ -391,9 +411,9 @@ def _solve_linear_rig(rig, frames, active, lo, hi, l2, target, l1, verts, conf, 
     system.warn_rank(l2)
     t_act = None if target is None else np.asarray(target)[:, active]
     lo_a, hi_a = lo[active], hi[active]
-    constrained = bool(l1) or np.isfinite(lo_a).any() or np.isfinite(hi_a).any()
+    constrained = bool(l1) or np.isfinite(lo_a).any() or np.isfinite(hi_a).any() or sum_to_one
     G = (system.G + l2 * np.eye(n))[None]
-    H = system.inverse(l2) if constrained and method != "active-set" else None
+    H = system.inverse(l2) if constrained and (method != "active-set" or sum_to_one) else None
     lo2, hi2, lam = lo_a[None], hi_a[None], np.full(1, 0.5 * l1)
     iters = np.zeros(T, np.int64)
     conv = np.ones(T, bool)
@@ -403,6 +423,13 @@ def _solve_linear_rig(rig, frames, active, lo, hi, l2, target, l1, verts, conf, 
         g = h if not l2 or tgt is None else h + l2 * tgt
         if not constrained:
             return solve_unconstrained(system, h, l2, tgt)
+        if sum_to_one:
+            from ._affine import solve_affine
+
+            w, it, ok = solve_affine(G, np.ascontiguousarray(g), lo2, hi2, lam, H, max_iter, method)
+            iters[idx] = it
+            conv[idx] = ok
+            return w
         # objective ×½: ½wᵀGw − gᵀw + (l1/2)|w|₁ has the same minimizer
         w, it, ok = solve_prepared(G, np.ascontiguousarray(g), lo2, hi2, lam, None, False,
                                    max_iter, method, H=H)
