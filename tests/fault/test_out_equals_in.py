@@ -50,6 +50,10 @@ PATHS = {
                  {"output": "out.npz", "report": "trep"},
                  "transfer --source {source} --target-neutral {target_neutral} --markers {markers} "
                  "-o {output} --report {report}"),
+    "rig-from-examples": ({"generic": "face.npz", "neutral": "face.npz", "examples": "scans", "weights": "take.csv"},
+                          {"output": "out.npz"},
+                          "rig-from-examples --generic {generic} --neutral {neutral} --examples {examples} "
+                          "--weights {weights} -o {output}"),
     "retarget": ({"weights": "take.csv", "rig": "face.npz", "map": "take2.csv", "cloning_poses": "take.csv"},
                  {"output": "w.csv", "report": "rrep"},
                  "retarget {weights} --to {rig} --map {map} --cloning-poses {cloning_poses} {map} "
@@ -63,10 +67,11 @@ PATHS = {
                  "compress {rig} -o {output} --factors {factors}"),
     "simplify": ({"weights": "take.csv", "rig": "face.npz"}, {"output": "keys.npz"},
                  "simplify {weights} --rig {rig} -o {output}"),
-    "view": ({"rig": "face.npz", "animation": "take.csv", "compare": "face.npz", "compare_frames": "frames.npz"},
+    "view": ({"rig": "face.npz", "animation": "take.csv", "compare": "face.npz", "compare_frames": "frames.npz",
+              "prior": "take2.csv"},
              {"save": "out.npz"},
              "view {rig} --animation {animation} --compare {compare} --compare-frames {compare_frames} "
-             "--save {save} --no-open"),
+             "--prior {prior} --save {save} --no-open"),
     "batch": ({"manifest": "take.csv"}, {"state": "brep"}, "batch solve {manifest} --state {state}"),
     "demo": ({}, {"output": "demo-out"}, "demo -o {output}"),
 }
@@ -85,6 +90,7 @@ def files(tmp_path, make_rig):
 
     save_sequence(Sequence(evaluate(rig, w), t, w, rig.names), tmp_path / "frames.npz")
     (tmp_path / "markers.txt").write_text("0 1 2 3 4 5 6 7\n")
+    (tmp_path / "scans").mkdir()
     (tmp_path / "rigid.txt").write_text("0 1 2 3\n")
     np.savez(tmp_path / "points.npz", points=np.zeros((2, 4, 2)), vertex_ids=np.arange(4))
     return tmp_path

@@ -42,6 +42,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "personalize": ("personalize", "learn a person's own rig from a capture session (frames + coefficients)"),
     "capture": ("capture", "drive a rig from a webcam, a video or images (landmarks -> weights, paper 004)"),
     "transfer": ("transfer", "transfer a rig's deformations onto a new character's neutral (any topology)"),
+    "rig-from-examples": ("rig_from_examples", "a person's whole rig from a generic rig, their neutral and a few example scans"),
     "retarget": ("retarget", "retarget weight curves onto another rig: by name, a learned map, under its limits"),
     "analyze": ("analyze", "analyze a rig: coherence, blendshape vs PCA sparsity, face norms, compression curves"),
     "discover": ("discover", "discover a rig's targets from a mesh sequence (sparse localized components, SPLOCS)"),

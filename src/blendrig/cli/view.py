@@ -39,12 +39,17 @@ def register(subparsers) -> None:
             "blendrig view face.glb --animation take.csv",
             "blendrig view template.glb --compare personalized.glb --port 0 --no-open",
             "blendrig view me.glb --animation session.csv --compare-frames capture.npz",
+            "blendrig view face.glb --prior take.csv    # pins: least change or learned from take.csv",
             "blendrig view face.glb --live http://127.0.0.1:9000/stream",
         ],
     )
     p.add_argument("rig", type=existing_path, help="the rig (.glb, .gltf, .npz, OBJ folder or its neutral)")
     p.add_argument("--animation", metavar="WEIGHTS", type=existing_path,
                    help="weight curves to play (.csv, .npz or a glb's animation)")
+    p.add_argument("--prior", metavar="TAKE", type=existing_path,
+                   help="weight curves (.csv, .npz or a glb's animation) to learn the dragging prior "
+                        "from: the page's pins can then pull toward the take's expressions (a Gaussian "
+                        "of its weights) instead of the least change")
     p.add_argument("--bind", action="append", default=[], metavar="PART=NODE",
                    help="glb/gltf: the node a head or eye part of --animation turns (as in render "
                         "and eval; e.g. LeftEye=eyeLeft, or Head= to leave the head still)")
@@ -110,6 +115,13 @@ def _session(args):
         raise UserError("--bind turns glTF nodes; RIG is not a glb/gltf")
     session = Session(rig, args.rig.name, path=args.rig, animation=curves, compare=compare,
                       sequences=sequences, save_path=args.save, live=args.live, bind=parse_bind(args.bind))
+    if args.prior is not None:
+        from ..solve.prior import WeightPrior
+
+        take = curves_from_file(args.prior, rig)  # the take on the rig's sliders, by name
+        if take.report():
+            note(args, "note: --prior: " + take.report())
+        session.prior = WeightPrior.from_weights(take.weights, rig.names, source=f"learned from {args.prior.name}")
     session.prepare()
     for line in session.errors:
         print(f"blendrig view: warning: {line}", file=sys.stderr, flush=True)

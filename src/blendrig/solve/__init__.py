@@ -11,7 +11,8 @@
   :func:`rigid_vertices`; :func:`head_channels` — a head pose as yaw/pitch/roll + x/y/z curves,
   :func:`remove_head_motion` — frames back in the rig's frame.
 * :func:`solve_landmarks` — weights and head pose from 2D landmarks under a camera.
-* :class:`Manipulator` — direct manipulation (pins → weights, least surprise).
+* :class:`Manipulator` — direct manipulation (pins → weights, least surprise, or the MAP under a
+  :class:`WeightPrior` learned from a take).
 * :func:`kalman_filter`, :func:`rts_smoother` — temporal filtering of weight curves.
 
 ``import blendrig.solve`` loads numpy code only: the compiled (numba) kernels — the few-frame
@@ -35,13 +36,14 @@ _LAZY = {
     "solve_landmarks": "landmarks", "LandmarkResult": "landmarks",
     "procrustes": "rigid", "align_frames": "rigid", "Similarity": "rigid",
     "rigid_vertices": "rigid", "head_channels": "head", "remove_head_motion": "head",
+    "WeightPrior": "prior",
 }
 
 __all__ = ["solve_weights", "frame_errors", "SolveResult", "SolveWarning", "solve_box_qp",
            "box_qp_objective", "kkt_violation", "procrustes", "align_frames", "Similarity",
            "rigid_vertices", "head_channels", "remove_head_motion", "solve_landmarks",
            "LandmarkResult", "Manipulator", "manipulate", "kalman_filter", "rts_smoother",
-           "smooth_weights"]
+           "smooth_weights", "WeightPrior"]
 
 
 def __getattr__(name: str):

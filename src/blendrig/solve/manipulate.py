@@ -84,6 +84,10 @@ class Manipulator(DragSession):
         The current pose w0 (default ``rig.default_weights``, else zeros).
     alpha : deprecated
         The old name of ``l2``.
+    prior : WeightPrior, optional
+        A prior learned from a take (:class:`blendrig.solve.prior.WeightPrior`): the
+        regularizer becomes ``l2 s (w − μ)ᵀ Σ⁻¹ (w − μ)`` (the MAP under the take's Gaussian)
+        instead of least change ``l2 |w − w0|²``.
 
     Examples
     --------
@@ -94,7 +98,7 @@ class Manipulator(DragSession):
     """
 
     def __init__(self, rig: Rig, *, l2: float | None = None, bounds=True, weights=None,
-                 alpha: float | None = None):
+                 alpha: float | None = None, prior=None):
         l2 = renamed_keyword(l2, alpha, "l2", "alpha")
         if not isinstance(rig, Rig):
             raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
@@ -112,6 +116,15 @@ class Manipulator(DragSession):
         if not np.isfinite(a) or a <= 0:
             raise BlendrigError(f"l2 must be a finite number > 0; got {l2!r}")
         self.l2 = a
+        self.prior = prior
+        if prior is not None:
+            from .prior import WeightPrior
+
+            if not isinstance(prior, WeightPrior):
+                raise BlendrigError(f"prior must be a WeightPrior or None; got {type(prior).__name__}")
+            prior.check(rig)
+            self._R = prior.precision  # the quadratic of the regularizer (identity: least change)
+            self._Rmu = self._R @ prior.mean
         self.lo, self.hi = resolve_bounds(rig, bounds)
         B = basis(rig, np.float64)
         # vertex-major deltas (V, 3, K): the pins' rows are one contiguous gather
@@ -134,7 +147,7 @@ class Manipulator(DragSession):
         w = as_array(weights, "weights", (self.K,), copy=True)
         self.weights0_ = np.clip(w, self.lo, self.hi)
         self.weights_ = self.weights0_.copy()
-        self._g0 = self.l2 * self.weights0_
+        self._g0 = self.l2 * (self.weights0_ if self.prior is None else self._Rmu)
         return self
 
     def pin(self, vertex_ids, positions=None) -> "Manipulator":
@@ -152,7 +165,7 @@ class Manipulator(DragSession):
         P = len(ids)
         self._A = self._D[ids].reshape(3 * P, self.K)  # (3P, K)
         self._base = self._b0[ids].reshape(-1)
-        self._G = self._A.T @ self._A + self.l2 * np.eye(self.K)
+        self._G = self._A.T @ self._A + self.l2 * (np.eye(self.K) if self.prior is None else self._R)
         self.targets_ = self.current_positions() if positions is None else self._targets(positions)
         return self
 
@@ -190,16 +203,20 @@ class Manipulator(DragSession):
         self.converged_ = bool(ok[0])
         return self.weights_.copy()
 
+
 def manipulate(rig: Rig, vertex_ids, positions, weights=None, *, l2: float | None = None,
-               bounds=True, alpha: float | None = None) -> np.ndarray:
+               bounds=True, alpha: float | None = None, prior=None) -> np.ndarray:
     """One-shot direct manipulation: the weights (K,) whose face best meets pins
     ``vertex_ids`` (P,) at ``positions`` (P, 3), starting from ``weights`` (K,) (least
-    surprise, see :class:`Manipulator` for the parameters; ``alpha`` is the deprecated name
-    of ``l2``)."""
+    surprise, or the MAP under ``prior``, a :class:`blendrig.solve.prior.WeightPrior`; see
+    :class:`Manipulator` for the parameters; ``alpha`` is the deprecated name of ``l2``)."""
     l2 = renamed_keyword(l2, alpha, "l2", "alpha")
     if isinstance(rig, Rig) and (rig.inbetweens or rig.combinations or rig.correctives):
+        if prior is not None:
+            raise BlendrigError("prior= needs a rig that is linear in its sliders; this rig has "
+                                "in-betweens, combination shapes or pose correctives")
         return _manipulate_nonlinear(rig, vertex_ids, positions, weights, l2, bounds)
-    m = Manipulator(rig, l2=l2, bounds=bounds, weights=weights)
+    m = Manipulator(rig, l2=l2, bounds=bounds, weights=weights, prior=prior)
     m.pin(vertex_ids)
     return m.drag(positions)
 

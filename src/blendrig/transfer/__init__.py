@@ -2,6 +2,8 @@
 
 * :func:`transfer_rig` — deformation transfer of a whole rig onto a new neutral (same topology,
   or any topology through a :class:`Correspondence` from marker pairs and registration);
+* :func:`rig_from_examples` — example-based facial rigging (Li, Weise & Pauly 2010): the whole
+  rig of a person from a generic rig, the person's neutral and a few example expressions;
 * :func:`blendrig.map_to_rig` (by name), :func:`clone_by_mapping`, :func:`fit_linear_cloning` —
   expression cloning (parallel parameterization; the linear map learned from corresponding
   poses);
@@ -16,6 +18,7 @@ from importlib import import_module
 _EXPORTS = {
     "transfer_rig": "deform", "TransferResult": "deform", "source_shapes": "deform",
     "PoissonSystem": "gradients",
+    "rig_from_examples": "examples", "ExampleRigResult": "examples",
     "Correspondence": "correspondence", "read_markers": "correspondence",
     "correspond": "register", "register": "register",
     "read_mapping": "cloning", "clone_by_mapping": "cloning", "fit_linear_cloning": "cloning",

@@ -205,11 +205,13 @@ class PoissonSystem:
         triangle of the mesh (degenerate ones ignored); column ``3 i + c`` is coordinate c of
         shape i."""
         G = np.asarray(G)[:, self.valid]
-        # per triangle corner m and coordinate c: w sum_r C[m, r] G[c, r]
-        P = self._w[None, :, None, None] * np.einsum("jmr,kjcr->kjmc", self._C, G)
-        k = G.shape[0]
-        P = P.reshape(k, -1, 3).transpose(1, 0, 2).reshape(-1, 3 * k)
-        return np.asarray(self._scatter @ P)
+        k, n = G.shape[0], G.shape[1]
+        # per triangle corner m and coordinate c: w sum_r C[m, r] G[c, r], one batched matrix
+        # product per triangle (corners x r) @ (r x shapes*coordinates); rows (j, m), columns (k, c)
+        Gt = G.transpose(1, 3, 0, 2).reshape(n, 3, 3 * k)
+        P = np.matmul(self._C, Gt)
+        P *= self._w[:, None, None]
+        return np.asarray(self._scatter @ P.reshape(3 * n, 3 * k))
 
     def rhs_from_shapes(self, source_neutral, deltas, source_inverses, source_faces=None,
                         triangles=None, rotation=None) -> np.ndarray:

@@ -8,6 +8,7 @@ and the connection stays open: a page (or anyone on the machine) cannot crash th
 type           fields                                                  answer
 =============  ======================================================  =========================
 pin            weights (K,), vertex_ids (P,), l2_scale (> 0)           pinned: positions (P, 3)
+               [prior "least" | "learned" (the --prior TAKE's Gaussian)]
 drag           positions (P, 3)                                        weights: weights (K,)
 release                                                                released: weights (K,)
 heat           rig (compare index), weights (K,), frame (sequences)    binary: [1, seq, rig] u32
@@ -57,6 +58,8 @@ MAX_COORD = 1e6
 L2_SCALE_RANGE = (1e-4, 1e4)
 #: First uint32 of a binary answer holding a heat map, a captured frame.
 HEAT_MESSAGE, FRAME_MESSAGE = 1, 2
+#: The pin message's regularizer: least change, or the prior learned from ``--prior TAKE``.
+PRIOR_MODES = ("least", "learned")
 TYPES = ("pin", "drag", "release", "heat", "frame", "new_target", "save", "live_backlog", "ping")
 
 
@@ -68,14 +71,20 @@ class Client:
         self.manipulator = None
         self._built_for = None  # (rig version, l2) the manipulator was built for
 
-    def _manipulator(self, l2_scale: float):
+    def _manipulator(self, l2_scale: float, learned: bool = False):
         from ..solve.manipulate import Manipulator, default_l2
 
         s = self.session
         rig = s.main.rig
-        key = (s.version, l2_scale)
+        key = (s.version, l2_scale, learned)
         if self.manipulator is None or self._built_for != key:
             l2 = l2_scale * default_l2(s.linear_rig())
+            prior = getattr(s, "prior", None) if learned else None
+            if learned and prior is None:
+                raise BlendrigError("prior 'learned' needs a take: start the viewer with --prior TAKE")
+            if prior is not None and (rig.drivers or rig.inbetweens or rig.combinations):
+                raise BlendrigError("the learned prior drags linear rigs only (this one has drivers, "
+                                    "in-betweens or combination shapes): use prior 'least'")
             # drivers: the driven sliders follow inside the solve; in-betweens and
             # combinations: the nonlinear fit through them (.pins)
             if rig.drivers:
@@ -83,7 +92,7 @@ class Client:
             elif rig.inbetweens or rig.combinations or rig.correctives or rig.skin is not None:
                 self.manipulator = NonlinearPins(rig, l2=l2)  # a hybrid rig: through the skin too
             else:
-                self.manipulator = Manipulator(rig, l2=l2)
+                self.manipulator = Manipulator(rig, l2=l2, prior=prior)
             self._built_for = key
         return self.manipulator
 
@@ -140,9 +149,12 @@ def handle(client: Client, msg) -> list:
         lo, hi = L2_SCALE_RANGE
         if type(scale) not in (int, float) or not lo <= scale <= hi or not math.isfinite(scale):
             raise BlendrigError(f"l2_scale must be a number in [{lo:g}, {hi:g}]; got {scale!r}")
+        mode = msg.get("prior", "least")
+        if mode not in PRIOR_MODES:
+            raise BlendrigError(f"prior must be one of {', '.join(PRIOR_MODES)}; got {mode!r:.40}")
         w = s.weights(msg.get("weights"))
         ids = _vertex_ids(msg.get("vertex_ids"), s.main.rig.V)
-        m = client._manipulator(float(scale))
+        m = client._manipulator(float(scale), mode == "learned")
         m.set_weights(w)
         m.pin(ids)
         return [{"type": "pinned", "seq": seq, "positions": m.current_positions().tolist(),

@@ -347,7 +347,8 @@ class Session:
         return {"version": self.version, "rigs": [v.describe(i) for i, v in enumerate(self.rigs)],
                 "animation": anim, "errors": list(self.errors),
                 "default_l2": default_l2(self.linear_rig()), "can_save": self.save_path is not None,
-                "live": self.live}
+                "live": self.live,
+                "prior": None if getattr(self, "prior", None) is None else self.prior.source}
 
     def animation_bytes(self) -> bytes:
         """The animation's slider weights (T, K) as little-endian float32, in the main rig's

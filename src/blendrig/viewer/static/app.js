@@ -9,7 +9,7 @@ import { buildSliders, filterSliders, syncSliders as showWeights } from "./slide
 
 const $ = (id) => document.getElementById(id);
 const state = { session: null, rigs: [], w: null, history: [], pins: [], seq: 0, pending: new Map(),
-  heat: false, lastDrag: null, l2: 1, flat: false, wire: false };
+  heat: false, lastDrag: null, l2: 1, prior: "least", flat: false, wire: false };
 let stage, socket, timeline;
 
 function banner(text, kind = "error") {
@@ -123,7 +123,7 @@ async function startDrag(ev) {
   }
   stage.controls.enabled = false;
   pushHistory();
-  const msg = { type: "pin", weights: Array.from(state.w), vertex_ids: state.pins.map((p) => p.vertex), l2_scale: state.l2 };
+  const msg = { type: "pin", weights: Array.from(state.w), vertex_ids: state.pins.map((p) => p.vertex), l2_scale: state.l2, prior: state.prior };
   const drag = { index, w0: Array.from(state.w), vertex_ids: msg.vertex_ids, l2_scale: state.l2, positions: null, busy: true, next: null };
   state.drag = drag;
   try {
@@ -337,6 +337,7 @@ function setUp(session) {
   $("layout").disabled = session.rigs.length < 2;
   if (session.errors.length) banner(session.errors.join("\n"));
   $("pin-note").hidden = main.linear && !main.drivers.length;
+  if (session.prior) { $("prior").hidden = false; $("prior").options[1].textContent = session.prior; }
 }
 
 // A frame of the --live stream (the server relays it, mapped onto the main rig, numbered n):
@@ -449,6 +450,7 @@ function main() {
   $("undo").addEventListener("click", undo);
   $("l2").addEventListener("input", (e) => { state.l2 = 10 ** +e.target.value; $("l2-value").textContent = `×${state.l2.toPrecision(2)}`; });
   $("clear-pins").addEventListener("click", () => { state.pins = []; showPins(); });
+  $("prior").addEventListener("change", (e) => { state.prior = e.target.value; });
   $("pin-mode").addEventListener("change", (e) => { stage.canvas.classList.toggle("pinning", e.target.checked); });
   $("new-target").addEventListener("click", () => {
     const name = $("target-name").value.trim();
