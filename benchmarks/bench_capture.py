@@ -12,10 +12,14 @@ milliseconds per frame, the paper's tracker beside MediaPipe, and the drivers' a
    trained on the video's own first 300 frames labelled by MediaPipe: fps of ``predict`` on the
    face box beside MediaPipe's fps on the same frames, and its held-out error (mean distance over
    the inter-ocular distance) against the teacher on the last frames.
+5. **Live** (issue 30, ``benchmarks/_capture_live.py``): the latency from a frame's arrival to
+   its VMC bundle on a socket with the ``fit`` driver (the ``arkit`` driver the baseline), the
+   One Euro filter's jitter and lag beside Kalman and RTS, and calibration's effect on a person
+   whose neutral is not the rig's. ``--live`` runs only these.
 4. **Accuracy** on the planted take (the sample rig driven by the embedded 60 s session, 30 s at
    4 fps, slow head motion): per-channel correlation of ``arkit`` and ``fit`` with the truth.
 
-Usage: ``python benchmarks/bench_capture.py [--quick]``; prints tables and writes
+Usage: ``python benchmarks/bench_capture.py [--quick] [--live]``; prints tables and writes
 bench-results/capture.json.
 """
 
@@ -162,7 +166,17 @@ def tracker_speed(video: Path, quick: bool) -> dict | None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions")
+    ap.add_argument("--live", action="store_true", help="only the live measurements (latency, filters, calibration)")
     args = ap.parse_args(argv)
+    import _capture_live
+
+    if args.live:
+        live = _capture_live.run(C, args.quick)
+        goal = live["latency_median_ms_fit"]
+        print(f"\ngoals:\n  latency_median_ms (fit, 30 fps): {goal if goal is None else round(goal, 1)} <= 40: "
+              f"{'met' if goal is not None and goal <= 40 else 'NOT met'}")
+        C.write_json("capture_live", {"machine": C.machine_info(), **live})
+        return 0
     import tempfile
 
     from blendrig.capture.landmarks import MediaPipeLandmarker
@@ -205,18 +219,21 @@ def main(argv=None) -> int:
               f"on {ert['train_frames']} frames")
     else:
         print(f"\nthe paper's tracker is not available: {ert}")
+    live = _capture_live.run(C, args.quick)
     # the issue's goals, as users run it: `blendrig capture` on a file (two MediaPipes), steady
     steady = {(r["driver"], r["landmarkers"]): r["fps"] for r in e2e if r["run"] == "steady"}
     goals = {"end_to_end_fps (arkit, default landmarkers)": (steady.get(("arkit", 2)), 30.0, ">="),
              "fit_driver_ms (weak perspective)": (fit[1]["ms"], 2.0, "<"),
              "tracker_fps": (ert.get("ert_fps") if ert else None, 200.0, ">="),
-             "fit_beats_arkit (mean correlation)": (acc["fit"]["mean"], acc["arkit"]["mean"], ">")}
+             "fit_beats_arkit (mean correlation)": (acc["fit"]["mean"], acc["arkit"]["mean"], ">"),
+             "latency_median_ms (fit, 30 fps)": (live["latency_median_ms_fit"], 40.0, "<=")}
     print("\ngoals:")
     for name, (got, goal, op) in goals.items():
-        ok = got is not None and (got >= goal if op == ">=" else got < goal if op == "<" else got > goal)
+        ok = got is not None and (got >= goal if op == ">=" else got < goal if op == "<" else got <= goal if op == "<="
+                                  else got > goal)
         print(f"  {name}: {got if got is None else round(got, 3)} {op} {round(goal, 3)}: {'met' if ok else 'NOT met'}")
     C.write_json("capture", {"machine": C.machine_info(), "video": VIDEO, "end_to_end": e2e, "drivers": fit,
-                             "correlation": acc, "tracker": ert,
+                             "correlation": acc, "tracker": ert, "live": live,
                              "goals": {k: {"value": v, "goal": g, "op": o} for k, (v, g, o) in goals.items()}})
     return 0
 

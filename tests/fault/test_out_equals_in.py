@@ -42,10 +42,14 @@ PATHS = {
                     "personalize --template {template} --capture {capture} --capture-weights "
                     "{capture_weights} --retarget {retarget} -o {output} --report {report}"),
     "capture": ({"video": "frames.npz", "images": "markers.txt", "rig": "face.npz", "model": "points.npz",
-                 "map": "rigid.txt", "tracker": "take2.csv"},
+                 "map": "rigid.txt", "tracker": "take2.csv",
+                 "calibration": "take.csv"},
                 {"output": "w.csv", "livelink": "ll.csv", "preview": "prev", "recover": "w2.csv"},
                 "capture --video {video} --images {images} --rig {rig} --model {model} --map {map} "
-                "--tracker {tracker} -o {output} --livelink {livelink} --preview {preview} --recover {recover}"),
+                "--tracker {tracker} -o {output} --livelink {livelink} --preview {preview} --recover {recover} "
+                "--calibration {calibration}"),
+    "record": ({"rig": "face.npz"}, {"output": "w.csv"}, "record --vmc --rig {rig} -o {output}"),
+    "play": ({"take": "take.csv"}, {}, "play {take} --vmc"),
     "transfer": ({"source": "face.npz", "target_neutral": "face.npz", "markers": "markers.txt"},
                  {"output": "out.npz", "report": "trep"},
                  "transfer --source {source} --target-neutral {target_neutral} --markers {markers} "

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import threading
 
 import numpy as np
 
@@ -23,22 +24,37 @@ def cv2_module():
     return cv2
 
 
+_QUIET = {"depth": 0, "saved": None}
+_QUIET_LOCK = threading.Lock()
+
+
 @contextlib.contextmanager
 def quiet_native_stderr():
     """Silence the C++ start-up chatter of MediaPipe/LiteRT (written straight to fd 2), so a
-    command's error stays one line."""
+    command's error stays one line. Safe in several threads at once (two landmarkers' first
+    frames): the first to enter saves the real fd 2 and the last to leave puts it back (each
+    saving and restoring on its own could leave fd 2 on /dev/null for good, and every later
+    note with it)."""
+    with _QUIET_LOCK:
+        if _QUIET["depth"] == 0:
+            try:
+                saved = os.dup(2)
+            except OSError:
+                saved = None
+            if saved is not None:
+                with open(os.devnull, "w") as null:
+                    os.dup2(null.fileno(), 2)
+            _QUIET["saved"] = saved
+        _QUIET["depth"] += 1
     try:
-        saved = os.dup(2)
-    except OSError:
         yield
-        return
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 2)
-            yield
     finally:
-        os.dup2(saved, 2)
-        os.close(saved)
+        with _QUIET_LOCK:
+            _QUIET["depth"] -= 1
+            if _QUIET["depth"] == 0 and _QUIET["saved"] is not None:
+                os.dup2(_QUIET["saved"], 2)
+                os.close(_QUIET["saved"])
+                _QUIET["saved"] = None
 
 
 def box_of_points(points, margin: float = 0.0) -> np.ndarray:

@@ -195,6 +195,20 @@ class FitDriver:
     def reset(self) -> None:
         self._state = None
 
+    def warm_up(self) -> None:
+        """Fit one made-up frame (the map's landmarks on the neutral, seen from the front) so
+        the first real frame does not pay for compiling the fit's kernels (seconds: a live take
+        would drop every frame meanwhile); the driver's state is left as it was."""
+        P = np.asarray(self.lrig.neutral, np.float64)
+        span = float(np.ptp(P[:, :2], axis=0).max()) or 1.0
+        pts = np.stack([320 + 200 * P[:, 0] / span, 240 - 200 * P[:, 1] / span], axis=1)
+        state = self._state
+        try:
+            self._fitter.fit(pts, self._zeros, None)
+        except Exception:  # noqa: BLE001 - a warm-up that fails only means no warm-up
+            pass
+        self._state = state
+
 
 class EmotionDriver:
     """Paper 004: the expression weights of a per-user mixture on the rig's expression targets.

@@ -66,6 +66,11 @@ class CaptureResult:
     seconds: float = 0.0
     stage_seconds: dict = field(default_factory=dict)
     outputs: list = field(default_factory=list)
+    #: set by :class:`blendrig.capture.session.Capture`: each network output's counts, the
+    #: calibration applied (or made), the filter ("oneeuro", "kalman", "rts" or None)
+    live: dict = field(default_factory=dict)
+    calibration: object = None
+    filter: str | None = None
 
     @property
     def fps(self) -> float:
@@ -85,7 +90,8 @@ class CaptureResult:
                 "failed_frames": self.failed, "stopped": self.stopped,
                 "interrupted": self.interrupted, "window_closed": self.closed, "seconds": self.seconds, "fps": self.fps,
                 "fps_by_stage": self.fps_by_stage, "seconds_by_stage": dict(self.stage_seconds),
-                "outputs": [str(p) for p in self.outputs]}
+                "outputs": [str(p) for p in self.outputs], "live_outputs": dict(self.live), "filter": self.filter,
+                "calibration": None if self.calibration is None else self.calibration.summary()}
 
 
 class Recorder:
@@ -237,7 +243,7 @@ def _angles(head) -> np.ndarray:
 
 def run_capture(source, driver, landmarker, *, tracker=None, recorder: Recorder | None = None,
                 smooth: str | None = None, hold: float = 0.5, ease: float = 0.5,
-                max_frames: int | None = None, on_frame=None, window=None) -> CaptureResult:
+                max_frames: int | None = None, on_frame=None, window=None, live=None) -> CaptureResult:
     """Run a take through the stages (see the module docstring).
 
     Parameters
@@ -261,6 +267,11 @@ def run_capture(source, driver, landmarker, *, tracker=None, recorder: Recorder 
     window : :class:`blendrig.capture.window.PreviewWindow`, optional
         Shown every frame (the picture, its landmarks and the rig's pose); closing it ends the
         take as the end of the source would.
+    live : object, optional
+        The per-frame stages between the driver and the record (calibration, the live filter,
+        the network outputs: :class:`blendrig.capture.session.LiveStages`):
+        ``live.step(index, t, w, angles, found) -> (w, angles)`` on every frame and
+        ``live.finish(times, W, A) -> (W, A)`` on the whole take before it is written.
 
     Returns
     -------
@@ -316,6 +327,8 @@ def run_capture(source, driver, landmarker, *, tracker=None, recorder: Recorder 
                     res.eased += 1
                     k = max(0.0, 1.0 - (gone - hold) / ease) if ease > 0 else 0.0
                 cur_w, cur_a = k * last_w, k * last_a
+            if live is not None:
+                cur_w, cur_a = live.step(frame.index, frame.time, cur_w, cur_a, w is not None)
             times.append(frame.time)
             rows.append(cur_w)
             heads.append(cur_a)
@@ -336,7 +349,7 @@ def run_capture(source, driver, landmarker, *, tracker=None, recorder: Recorder 
     except KeyboardInterrupt as exc:
         observed.close()
         res.interrupted = True
-        _finish(res, recorder, times, rows, heads, found, smooth, source, tracker, stage, start, rig)
+        _finish(res, recorder, times, rows, heads, found, smooth, source, tracker, stage, start, rig, live)
         exc.capture = res
         raise
     except BaseException:
@@ -345,7 +358,7 @@ def run_capture(source, driver, landmarker, *, tracker=None, recorder: Recorder 
             recorder.abandon()  # the partial files keep every frame so far
         raise
     observed.close()
-    _finish(res, recorder, times, rows, heads, found, smooth, source, tracker, stage, start, rig)
+    _finish(res, recorder, times, rows, heads, found, smooth, source, tracker, stage, start, rig, live)
     return res
 
 
@@ -431,7 +444,7 @@ def _observe_parallel(source, tracker, landmarkers, stage):
         pool.shutdown(wait=True)
 
 
-def _finish(res, recorder, times, rows, heads, found, smooth, source, tracker, stage, start, rig):
+def _finish(res, recorder, times, rows, heads, found, smooth, source, tracker, stage, start, rig, live=None):
     clock = time.perf_counter
     T = len(times)
     res.times = np.asarray(times, np.float64)
@@ -441,6 +454,8 @@ def _finish(res, recorder, times, rows, heads, found, smooth, source, tracker, s
     res.failed = int(getattr(source, "failed", 0))
     res.stopped = bool(getattr(source, "stopped", False))
     res.several = int(getattr(tracker, "several", 0))
+    if live is not None and T:
+        res.weights, A = live.finish(res.times, res.weights, A)
     t0 = clock()
     if smooth is not None and T > 1:
         from ..solve.filters import smooth_weights

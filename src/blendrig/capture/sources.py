@@ -268,10 +268,16 @@ class ImageFolderSource(Source):
 
 class ArraySource(Source):
     """Frames from memory: (T, H, W, 3) uint8 RGB (or a sequence of such images), at ``fps`` or
-    at ``times``."""
+    at ``times``.
+
+    ``realtime=True`` delivers them as a camera would: each frame not before its time from the
+    first (``live`` is then True), and a frame whose time has passed while the previous one was
+    worked on is skipped, as a camera drops what nobody read (``skipped``). ``arrivals[i]`` is
+    the ``time.perf_counter()`` at which frame i was handed over (the latency benchmark's
+    clock)."""
 
     def __init__(self, images, *, fps: float = 30.0, times: Sequence[float] | None = None,
-                 name: str = "arrays"):
+                 name: str = "arrays", realtime: bool = False):
         imgs = list(images)
         for i, im in enumerate(imgs):
             a = np.asarray(im)
@@ -285,11 +291,28 @@ class ArraySource(Source):
                                     f"{times.shape}")
         self._images, self._times = imgs, times
         super().__init__(name, fps)
+        self.realtime = bool(realtime)
+        self.live = self.realtime
+        self.arrivals: dict[int, float] = {}
+        self.skipped = 0
 
     def __iter__(self) -> Iterator[Frame]:
+        start = None
         for i, im in enumerate(self._images):
-            self.read += 1
             t = float(self._times[i]) if self._times is not None else i / self.fps
+            if self.realtime:
+                now = time.perf_counter()
+                if start is None:
+                    start = now - t
+                nxt = (float(self._times[i + 1]) if self._times is not None else (i + 1) / self.fps) \
+                    if i + 1 < len(self._images) else None
+                if nxt is not None and now - start >= nxt:  # its time and the next one's have passed
+                    self.skipped += 1
+                    continue
+                if now - start < t:
+                    time.sleep(t - (now - start))
+                self.arrivals[i] = time.perf_counter()
+            self.read += 1
             yield Frame(i, t, np.ascontiguousarray(im))
 
 

@@ -41,6 +41,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "select": ("select", "select the few base expressions that reconstruct all the others (paper 003)"),
     "personalize": ("personalize", "learn a person's own rig from a capture session (frames + coefficients)"),
     "capture": ("capture", "drive a rig from a webcam, a video or images (landmarks -> weights, paper 004)"),
+    "record": ("record", "receive a VMC or Live Link Face stream into a take (.csv, .npz, .glb, USD)"),
+    "play": ("play", "send a take out live as VMC or Live Link Face, in real time (once or looped)"),
     "transfer": ("transfer", "transfer a rig's deformations onto a new character's neutral (any topology)"),
     "rig-from-examples": ("rig_from_examples", "a person's whole rig from a generic rig, their neutral and a few example scans"),
     "retarget": ("retarget", "retarget weight curves onto another rig: by name, a learned map, under its limits"),

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _run
-from ..threads import cores
+from ._live import address
 from ._common import UserError, add_command, count, emit, existing_path, note, output_dir, output_path, port
 
 DRIVERS = ("arkit", "fit", "emotion")
@@ -87,6 +87,12 @@ def register(subparsers) -> None:
             after a killed take, `blendrig capture --recover OUT` writes OUT from it (a new
             take refuses while it is there; --force moves it aside to OUT.partial.N.csv).
 
+            Live outputs: --vmc sends every frame to a VTuber app (VSeeFace, VMagicMirror,
+            Warudo...), --livelink-udp to Unreal's Live Link, as it comes (after --calibrate's
+            calibration and the One Euro filter, the default on a camera); without -o nothing
+            is written. `blendrig record` receives either into a take, `blendrig play` sends a
+            take out again.
+
             Subcommands: `capture map RIG`, `capture train`, `capture train-landmarks`.
         """,
         examples=[
@@ -96,6 +102,9 @@ def register(subparsers) -> None:
             "blendrig capture map face.glb",
             "blendrig capture --video take.mp4 --rig face.glb --paper --model me.npz --tracker tr.npz -o p.csv",
             "blendrig capture --recover take.csv",
+            "blendrig capture --camera 0 --rig face.glb --driver fit --vmc --vmc-names vrm",
+            "blendrig capture --camera 0 --sample --livelink-udp 127.0.0.1:11111 -o take.csv",
+            "blendrig capture --camera 0 --sample --calibrate 3 --vmc 39540",
         ],
     )
     p.add_argument("--recover", type=output_path, metavar="OUT",
@@ -143,6 +152,7 @@ def register(subparsers) -> None:
     p.add_argument("--stream-host", default="127.0.0.1", metavar="HOST",
                    help="address the stream binds (default 127.0.0.1; another one is reachable "
                         "from the network and warns)")
+    _live_options(p)
     sub = p.add_subparsers(dest="capture_command", metavar="SUBCOMMAND")
 
     m = add_command(
@@ -201,6 +211,46 @@ def register(subparsers) -> None:
     r.set_defaults(command="capture train-landmarks")
 
 
+def _positive_seconds(text: str) -> float:
+    v = _seconds(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds > 0; got {text!r}")
+    return v
+
+
+def _live_options(p) -> None:
+    from ..capture.session import FILTERS
+    from ..capture.vmc import NAME_STYLES
+
+    p.add_argument("--vmc", type=address(39539), nargs="?", const="127.0.0.1:39539", metavar="[HOST:]PORT",
+                   help="send every frame as VMC (OSC over UDP: /VMC/Ext/Blend/Val per expression, then "
+                        "/VMC/Ext/Blend/Apply, and /VMC/Ext/Bone/Pos for Head, LeftEye, RightEye in Unity's "
+                        "axes) to HOST:PORT (default 127.0.0.1:39539; another host warns)")
+    p.add_argument("--vmc-names", choices=NAME_STYLES, default="arkit",
+                   help="the expression names VMC sends: arkit (default), livelink (PascalCase), rig (the "
+                        "rig's own), vrm (VRM 1.0 presets: aa, blinkLeft, happy ...), vrm0 (A, Blink_L, Joy ...)")
+    p.add_argument("--livelink-udp", type=address(11111), nargs="?", const="127.0.0.1:11111",
+                   metavar="[HOST:]PORT",
+                   help="send every frame as Live Link Face packets (Unreal's Live Link) to HOST:PORT "
+                        "(default 127.0.0.1:11111)")
+    p.add_argument("--subject", default="blendrig", help="the Live Link subject name (default blendrig)")
+    p.add_argument("--filter", choices=FILTERS, default=None,
+                   help="auto (default): One Euro on a camera, none on a file; oneeuro (causal, per frame, "
+                        "before the network outputs); kalman (causal) or rts (offline) on the take when it "
+                        "ends. --smooth is oneeuro on a camera, rts on a file")
+    p.add_argument("--calibrate", type=_positive_seconds, metavar="SECONDS",
+                   help="calibrate on the first SECONDS (a neutral face): each curve's offset (and gain) is "
+                        "stored for this rig and --person in $XDG_CACHE_HOME/blendrig/calibrations and "
+                        "applied to this take and later ones")
+    p.add_argument("--calibrate-extremes", type=_positive_seconds, metavar="SECONDS",
+                   help="after the neutral seconds, SECONDS of each expression made as far as it goes: "
+                        "the gains (with --calibrate)")
+    p.add_argument("--person", default="default", help="whose calibration to make or apply (default: default)")
+    p.add_argument("--calibration", type=existing_path, metavar="FILE",
+                   help="apply this calibration file instead of the stored one")
+    p.add_argument("--no-calibration", action="store_true", help="do not apply the stored calibration")
+
+
 # ---------------------------------------------------------------------------- helpers
 def _open(args):
     from ..capture.sources import open_source
@@ -228,42 +278,11 @@ def _rig(args):
 
 
 def _map_for(args, rig, rig_file):
-    """--map, else the shipped one, else the cached one (keyed by the rig's content), else build it
-    now and keep it in the cache."""
-    from ..capture.surface_map import SurfaceMap, build_surface_map, map_path_beside, shipped_map
+    """--map, else the shipped one, else the cached one, else built now (the library decides:
+    :func:`blendrig.capture.session.surface_map_for`)."""
+    from ..capture.session import surface_map_for
 
-    if args.map is not None:
-        m = SurfaceMap.load(args.map)
-        m.check(rig)
-        return m
-    for name in ("sample", "canonical"):
-        try:
-            m = shipped_map(name)
-        except Exception:  # noqa: BLE001 - a missing shipped map only means building one
-            continue
-        if m.matches(rig):
-            return m
-    from ..capture.surface_map import map_cache_path
-
-    cached = map_cache_path(rig)
-    # the cache first; a map an older blendrig stored beside the rig is still read (never written)
-    for known in [cached] + ([map_path_beside(rig_file)] if rig_file is not None else []):
-        if known.is_file():
-            try:
-                m = SurfaceMap.load(known)
-            except Exception:  # noqa: BLE001 - a damaged cache entry is rebuilt
-                continue
-            if m.matches(rig):
-                return m
-    note(args, "note: the rig has no landmark map yet; building one (`blendrig capture map`)")
-    m = build_surface_map(rig)
-    try:
-        cached.parent.mkdir(parents=True, exist_ok=True)
-        m.save(cached)
-        note(args, f"note: stored the landmark map in {cached} (--map PATH uses another)")
-    except Exception as exc:  # noqa: BLE001 - a read-only cache: use the map, say so
-        note(args, f"note: could not store the landmark map in {cached.parent} ({exc})")
-    return m
+    return surface_map_for(rig, path=args.map, rig_file=rig_file, note=lambda line: note(args, line))
 
 
 class _FpsLine:
@@ -289,20 +308,19 @@ class _FpsLine:
 
 # ---------------------------------------------------------------------------- commands
 def run_capture(args: argparse.Namespace) -> dict:
-    from ..capture.detect import FaceTracker
-    from ..capture.drivers import make_driver
-    from ..capture.landmarks import MediaPipeLandmarker
-    from ..capture.pipeline import Recorder, run_capture as capture
+    """Parse → build a :class:`blendrig.capture.Capture` → run it → print."""
     from ..capture.sources import CameraStopped
 
     if getattr(args, "recover", None) is not None:
         return run_recover(args)
-    if not args.output:
-        raise UserError("give at least one output: -o OUT.csv | OUT.npz | OUT.glb")
+    live_outputs = [f for f, v in (("--vmc", args.vmc), ("--livelink-udp", args.livelink_udp),
+                                   ("--stream", args.stream)) if v is not None]
+    if not args.output and not live_outputs:
+        raise UserError("give at least one output: -o OUT.csv | OUT.npz | OUT.glb, or --vmc / --livelink-udp / --stream")
     from ._capture_train import paper_options
 
     paper_options(args)  # --paper: checks its inputs, sets driver, detection and smoothing
-    outs = [Path(o) for o in args.output] + ([args.livelink] if args.livelink else [])
+    outs = [Path(o) for o in args.output or ()] + ([args.livelink] if args.livelink else [])
     if len({o.resolve() for o in outs}) < len(outs):
         raise UserError("two outputs are the same file; give each output its own path")
     _earlier_partials(args, outs)
@@ -312,13 +330,16 @@ def run_capture(args: argparse.Namespace) -> dict:
         raise UserError("--model is for --driver emotion")
     if args.map is not None and args.driver != "fit":
         raise UserError("--map is for --driver fit")
+    if args.tracker is not None and args.driver == "arkit":
+        raise UserError("--driver arkit needs MediaPipe's scores; with --tracker use --driver fit or emotion")
+    if args.calibration is not None and args.calibrate is not None:
+        raise UserError("give --calibrate SECONDS (make one) or --calibration FILE (use one), not both")
+    if args.calibrate_extremes and args.calibrate is None:
+        raise UserError("--calibrate-extremes SECONDS follows the neutral seconds of --calibrate SECONDS")
     rig, rig_file = _rig(args)
     source = _open(args)
     with source:
-        camera = None
         kw = {}
-        if args.tracker is not None and args.driver == "arkit":
-            raise UserError("--driver arkit needs MediaPipe's scores; with --tracker use --driver fit or emotion")
         if args.driver == "fit":
             kw["surface_map"] = _map_for(args, rig, rig_file)
             if args.tracker is not None:
@@ -329,56 +350,84 @@ def run_capture(args: argparse.Namespace) -> dict:
 
             kw["model"] = EmotionModel.load(args.model)
             kw["paper"] = args.paper
-        if args.camera_fov is not None:
-            camera = "fov"
+        landmarker = None  # MediaPipe's, one per core on a file (Capture's default)
         if args.tracker is not None:
             from ..capture.ert import LandmarkTracker
             from ..capture.landmarks import TrackerLandmarker
 
             landmarker = TrackerLandmarker(LandmarkTracker.load(args.tracker))
+        elif args.workers:
+            from ..capture.landmarks import MediaPipeLandmarker
+
+            landmarker = [MediaPipeLandmarker() for _ in range(1 if source.live else args.workers)]
+        first = _Deferred(source)
+        if args.camera_fov is not None:
+            from ..camera import Intrinsics
+
+            h, w = first.peek().image.shape[:2]
+            kw["camera"] = Intrinsics.from_fov(args.camera_fov, w, h)
+        calibration = None
+        if args.calibration is not None:
+            from ..capture.calibrate import Calibration
+
+            calibration = Calibration.load(args.calibration)
+        elif args.calibrate is None and not args.no_calibration:
+            calibration = "stored"
+        if args.filter is not None:
+            filt = args.filter
+        elif args.paper:
+            filt = "kalman"
+        elif args.smooth:
+            filt = "oneeuro" if source.live else "rts"
         else:
-            # a file's frames can be read ahead: one MediaPipe per core, each on its own frame
-            # (MediaPipe runs a frame on one core); a camera's frames come one at a time
-            n = 1 if source.live else (args.workers or min(2, cores()))
-            landmarker = [MediaPipeLandmarker() for _ in range(n)]
+            filt = "auto"
+        from ..capture import Capture
+
+        cap = Capture(rig, first, driver=args.driver, landmarker=landmarker, detect_every=args.detect_every,
+                      filter=filt, calibration=calibration, calibrate=args.calibrate,
+                      extremes=args.calibrate_extremes or 0.0, person=args.person, outputs=args.output or (),
+                      livelink_csv=args.livelink, rig_file=rig_file, preview=args.preview,
+                      preview_every=args.preview_every, vmc=args.vmc, vmc_names=args.vmc_names,
+                      livelink=args.livelink_udp, subject=args.subject, window=True if args.window else None,
+                      stream=args.stream, stream_host=args.stream_host,
+                      hold=args.hold, ease=args.ease, max_frames=args.max_frames,
+                      warn=lambda line: note(args, line), **kw)
+        line = _FpsLine(args)
+
+        def ready(c) -> None:  # before the first frame: a viewer or an app needs the address now
+            if args.quiet:
+                return
+            if c.live_stream is not None:
+                _run.say_now(f"streaming on {c.live_stream.url}")
+            for sender in c.senders:
+                if hasattr(sender, "address"):
+                    _run.say_now(f"sending {getattr(sender, 'label', type(sender).__name__)} to {sender.address}")
+
+        if args.stream is not None and args.stream_host not in ("127.0.0.1", "localhost", "::1"):
+            note(args, f"warning: the live stream binds {args.stream_host}: anyone who can reach this machine "
+                       "there can read the capture")
         try:
-            first = _Deferred(source)
-            if camera == "fov":
-                from ..camera import Intrinsics
-
-                h, w = first.peek().image.shape[:2]
-                kw["camera"] = Intrinsics.from_fov(args.camera_fov, w, h)
-            driver = make_driver(args.driver, rig, **kw)
-            stream = _stream(args, driver.rig, source)
-            window = None
-            if args.window:
-                from ..capture.window import PreviewWindow
-
-                window = PreviewWindow(driver.rig, every=args.preview_every)
-            # a glb output edits the rig's own file, unless the driver added targets to the rig
-            rec = Recorder(driver.rig, args.output, livelink=args.livelink, preview=args.preview,
-                           preview_every=args.preview_every,
-                           rig_file=rig_file if driver.rig is rig else None, stream=stream)
-            smooth = "kalman" if args.paper else (("kalman" if source.live else "rts") if args.smooth else None)
-            line = _FpsLine(args)
-            try:
-                res = capture(first, driver, landmarker, tracker=FaceTracker(every=args.detect_every),
-                              recorder=rec, smooth=smooth, hold=args.hold, ease=args.ease,
-                              max_frames=args.max_frames, on_frame=line, window=window)
-            finally:
-                line.end()
-                if stream is not None:
-                    stream.close()
-                if window is not None:
-                    window.close()
+            res = cap.run(on_frame=line, on_ready=ready)
         finally:
-            for lm in landmarker if isinstance(landmarker, list) else [landmarker]:
-                lm.close()
+            line.end()
+            if landmarker is not None:
+                for lm in landmarker if isinstance(landmarker, list) else [landmarker]:
+                    lm.close()
+    driver = cap.driver
     if res.frames == 0:
         raise UserError(f"{source.name}: no frame could be read ({source.failed} failed to decode); "
                         "nothing was written")
-    for line in getattr(rec, "notes", ()):
-        note(args, "note: " + line)
+    for text in cap.notes:
+        note(args, "note: " + text)
+    if res.calibration is not None:
+        if cap.calibration_path is not None:
+            note(args, f"note: calibrated on the first {args.calibrate:g} s ({res.calibration.neutral_frames} neutral "
+                       f"frames); stored in {cap.calibration_path}, applied to this take and later ones "
+                       f"(--no-calibration leaves it out)")
+    for name, c in res.live.items():
+        if c.get("errors") or c.get("dropped"):
+            note(args, f"note: {name}: {c['errors']} datagram(s) not delivered (nobody listening?), "
+                       f"{c['dropped']} dropped (send buffer full) of {c['sent'] + c['errors'] + c['dropped']}")
     if source.failed:
         note(args, f"note: {source.failed} frame(s) failed to decode and were skipped")
     if res.no_face:
@@ -392,11 +441,14 @@ def run_capture(args: argparse.Namespace) -> dict:
         raise CameraStopped(f"{source.name} stopped after {res.frames} frames; wrote "
                             f"{', '.join(map(str, res.outputs))}")
     stages = ", ".join(f"{k} {v:.0f}" for k, v in res.fps_by_stage.items() if v)
-    emit(args, f"wrote {', '.join(map(str, res.outputs))}: {res.frames} frames, face in "
-               f"{res.faces_found}, {res.fps:.1f} fps ({stages} fps by stage), driver {driver.name}")
+    where = ", ".join(map(str, res.outputs)) or "nothing to files"
+    sent = "".join(f", {c['frames']} frames sent as {n}" for n, c in res.live.items())
+    emit(args, f"wrote {where}: {res.frames} frames, face in {res.faces_found}, {res.fps:.1f} fps ({stages} fps "
+               f"by stage), driver {driver.name}{sent}")
     out = res.summary()
     out.update(output=[str(p) for p in res.outputs], driver=driver.name, rig_targets=driver.rig.K,
-               smooth=smooth)
+               smooth=res.filter if res.filter in ("kalman", "rts") else None,
+               calibration_file=None if cap.calibration_path is None else str(cap.calibration_path))
     return out
 
 
@@ -546,24 +598,6 @@ def run_recover(args: argparse.Namespace) -> dict:
                f"{len(anim.names)} targets")
     return {"output": [str(o) for o in outs], "partial": str(part), "partial_kept": not whole,
             "frames": int(len(anim.times)), "targets": len(anim.names), "dropped_lines": dropped}
-
-
-def _stream(args, rig, source):
-    """The live stream of --stream, started before the first frame (None without it)."""
-    if args.stream is None:
-        return None
-    from ..capture.pipeline import HEAD_ANGLES
-    from ..capture.stream import LiveStream
-
-    host = args.stream_host
-    if host not in ("127.0.0.1", "localhost", "::1"):
-        note(args, f"warning: the live stream binds {host}: anyone who can reach this machine "
-                   "there can read the capture")
-    stream = LiveStream(rig.names, HEAD_ANGLES, port=args.stream, host=host,
-                        fps=getattr(source, "fps", None))
-    if not args.quiet:  # now, not held to the end: a viewer needs the address during the take
-        _run.say_now(f"streaming on {stream.url}")
-    return stream
 
 
 class _Deferred:
