@@ -13,7 +13,7 @@ import pytest
 
 import blendrig
 from blendrig.io.gltf_avatar import build_avatar
-from blendrig.io.gltf.skin import set_joint_driver
+from blendrig.io.gltf.jaw import set_joint_driver
 from blendrig.skinning import Joint, Skin
 from blendrig.viewer.session import Session
 

@@ -56,7 +56,7 @@ def _curve(text: str):
 
 def run(args: argparse.Namespace) -> dict:
     from ..errors import BlendrigError
-    from ..io.gltf.skin import set_joint_driver
+    from ..io.gltf.jaw import set_joint_driver
 
     if (args.degrees is None) == (args.curve is None):
         raise BlendrigError("give --degrees (per unit weight) or --curve, one of them")

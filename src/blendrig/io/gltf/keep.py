@@ -13,7 +13,7 @@ import numpy as np
 
 from ...errors import FormatError
 from ...geometry import vertex_normals
-from .write import weld, welded_normal_deltas
+from .seams import weld, welded_normal_deltas
 
 __all__ = ["authored_normal_deltas", "embed_external"]
 

@@ -16,14 +16,13 @@ is the face in its bind pose); a mesh that is not skinned but hangs under a driv
 
 :func:`write_skin` gives a rig written by :func:`blendrig.io.gltf.write.write_gltf` a skin of
 its own (a root joint at the origin that keeps the weight the driven joints leave, the driven
-joints under it with identity rest rotations); :func:`set_joint_driver` adds or replaces the
+joints under it with identity rest rotations); ``jaw.set_joint_driver`` adds or replaces the
 driver of a joint of an existing file (``blendrig jaw``), leaving everything else as it was.
 """
 
 from __future__ import annotations
 
 import warnings
-from pathlib import Path
 
 import numpy as np
 
@@ -31,7 +30,7 @@ from ...errors import BlendrigError, FormatError
 from ...skinning import Joint, Skin
 from .nodes import node_parents, numbers
 
-__all__ = ["read_skin", "write_skin", "set_joint_driver", "joint_drivers", "parse_axis",
+__all__ = ["read_skin", "write_skin", "joint_drivers", "parse_axis",
            "joint_rotations", "ROOT_JOINT"]
 
 ROOT_JOINT = "blendrig_root"
@@ -186,7 +185,7 @@ def read_skin(f, parts: list[dict], names, mesh_node: dict) -> Skin | None:
 def write_skin(doc: dict, b, rig, mesh_nodes: list[int]) -> list[int]:
     """Give the part nodes ``mesh_nodes`` of a document write_gltf built (one per part, in
     order) a skin of the rig's driven joints; returns the new root node (for the scene)."""
-    from .write import split_at_seams
+    from .seams import split_at_seams
 
     skin = rig.skin
     vertex_maps = [split_at_seams(rig.faces[p.faces] - p.vertex_start, None if rig.uvs is None else rig.uvs[p.faces],
@@ -266,91 +265,6 @@ def joint_rotations(node: dict, driver: dict, x) -> np.ndarray:
     turn = np.concatenate([np.sin(theta / 2)[:, None] * j.axis, np.cos(theta / 2)[:, None]], axis=1)
     rest = np.asarray(node.get("rotation", [0.0, 0.0, 0.0, 1.0]), np.float64)
     return _quat_mul(np.broadcast_to(rest, turn.shape), turn)
-
-
-def set_joint_driver(src, dst, *, bone: str, target: str, axis="x", degrees: float | None = None,
-                     knots=None, angles=None) -> dict:
-    """Write ``src`` (.glb/.gltf) to ``dst`` with joint ``bone`` driven by target ``target``.
-
-    Parameters
-    ----------
-    bone : str
-        The name of a node that is a joint of one of the file's skins.
-    target : str
-        A morph target of a mesh that skin deforms (e.g. "jawOpen").
-    axis : "x", "y", "z" (signed) or 3 numbers
-        The turn's axis in the joint's own frame.
-    degrees : float, optional
-        Degrees per unit weight (knots 0 and 1); or give ``knots`` and ``angles`` (degrees at
-        each knot) for a curve.
-
-    Returns
-    -------
-    dict
-        ``{"output", "bone", "target", "axis", "knots", "degrees", "vertices"}`` (vertices: how
-        many vertices the joint moves).
-    """
-    from .container import read_container, write_glb, write_gltf_json
-    from .read import _File, _guard
-    from .keep import embed_external
-    from .write import _Builder
-
-    src, dst = Path(src), Path(dst)
-    if dst.suffix.lower() not in (".glb", ".gltf"):
-        raise BlendrigError(f"{dst}: the output must be .glb or .gltf; got suffix {dst.suffix or '(none)'!r}")
-    if src.suffix.lower() not in (".glb", ".gltf"):
-        raise BlendrigError(f"{src}: a joint driver needs a .glb or .gltf rig; got suffix {src.suffix or '(none)'!r}")
-    if dst.resolve() == src.resolve():
-        raise BlendrigError(f"{dst}: the output must not be the input; write to a new file")
-    ax = parse_axis(axis)
-    if (degrees is None) == (knots is None and angles is None):
-        raise BlendrigError("give degrees (per unit weight) or knots and angles (a curve), not both or neither")
-    if degrees is not None:
-        knots, angles = (0.0, 1.0), (0.0, float(degrees))
-    Joint(bone, target, (0, 0, 0), ax, tuple(knots), tuple(angles))  # checks the schedule
-    with _guard(src):
-        f = _File(src)
-        nodes = f.nodes
-        named = [i for i, n in enumerate(nodes) if n.get("name") == bone]
-        joints_of = {s: _skin_joints(f, s) for s in range(len(f.list("skins")))}
-        all_joints = sorted({_node_name(nodes, j) for js in joints_of.values() for j in js})
-        hit = [i for i in named if any(i in js for js in joints_of.values())]
-        if not hit:
-            where = "is not a joint of any skin" if named else "is no node of the file"
-            raise BlendrigError(f"{src}: bone {bone!r} {where}; joints are {', '.join(all_joints) or '(none: the file has no skin)'}")
-        ni = hit[0]
-        skins = [s for s, js in joints_of.items() if ni in js]
-        targets, moved = set(), 0
-        for k, n in enumerate(nodes):
-            if n.get("skin") in skins and isinstance(n.get("mesh"), int):
-                mi = n["mesh"]
-                targets.update(f.morph_names(mi))
-                w = _vertex_weights(f, mi, list(range(len(f.prims(mi)))), joints_of[n["skin"]], [ni])
-                moved += int(np.count_nonzero(w[:, 0] > 0))
-        if target not in targets:
-            raise BlendrigError(f"{src}: target {target!r} is not a morph target of a mesh skinned to {bone!r}; "
-                                f"targets are {', '.join(sorted(targets)) or '(none)'}")
-    doc, buffers = read_container(src)
-    node = doc["nodes"][ni]
-    extras = node.setdefault("extras", {})
-    if not isinstance(extras, dict):
-        raise BlendrigError(f"{src}: nodes[{ni}].extras is not an object; blendrig cannot add its driver there")
-    extras.setdefault("blendrig", {})["driver"] = {"target": target, "axis": [float(x) for x in ax],
-                                                    "knots": [float(x) for x in knots],
-                                                    "degrees": [float(x) for x in angles]}
-    if not doc.get("buffers"):
-        doc["buffers"] = [{"byteLength": 0}]
-    blob = bytearray(buffers[0] if buffers else b"")
-    with _guard(src):
-        embed_external(doc, _Builder(doc, blob), src)
-    doc["buffers"][0]["byteLength"] = len(blob)
-    if dst.suffix.lower() == ".glb":
-        doc["buffers"][0].pop("uri", None)
-        write_glb(dst, doc, bytes(blob))
-    else:
-        write_gltf_json(dst, doc, bytes(blob))
-    return {"output": str(dst), "bone": bone, "target": target, "axis": [float(x) for x in ax],
-            "knots": [float(x) for x in knots], "degrees": [float(x) for x in angles], "vertices": moved}
 
 
 def write_joint_channels(doc: dict, b, anim: dict, rig, animation, times: np.ndarray, t_acc: int) -> list[str]:

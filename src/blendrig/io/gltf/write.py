@@ -45,96 +45,13 @@ from ...validate import json_values
 from .container import write_glb, write_gltf_json
 from .checks import FLOAT32_MAX, check_float32
 from .keys import KEY_TOL, linear_keys
+from .builder import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, FLOAT, UINT, USHORT, _COMPONENT, _TYPE, _bounds, _Builder  # noqa: F401
+from .seams import split_at_seams, weld, welded_normal_deltas  # noqa: F401
 
 __all__ = ["write_gltf", "animation_samples", "check_float32", "FORMAT_VERSION", "KEY_TOL", "FLOAT32_MAX"]
 
 FORMAT_VERSION = 1
-FLOAT, UINT, USHORT = 5126, 5125, 5123
-ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
-_COMPONENT = {np.dtype(np.float32): FLOAT, np.dtype(np.uint32): UINT, np.dtype(np.uint16): USHORT}
-_TYPE = {1: "SCALAR", 2: "VEC2", 3: "VEC3", 4: "VEC4"}
 SPARSE_CHOICES = ("auto", True, False)
-class _Builder:
-    """Appends arrays to one binary buffer and records their bufferViews and accessors in ``doc``.
-
-    Existing entries are never touched: new views and accessors are appended, so the indices of
-    everything already in the document stay valid (what in-place editing needs).
-    """
-
-    def __init__(self, doc: dict, blob: bytearray, buffer: int = 0):
-        self.doc, self.blob, self.buffer = doc, blob, buffer
-        self._zeros: dict[tuple, int] = {}
-        doc.setdefault("bufferViews", [])
-        doc.setdefault("accessors", [])
-
-    def view(self, data: np.ndarray, target: int | None = None) -> int:
-        raw = np.ascontiguousarray(data).tobytes()
-        self.blob.extend(b"\0" * (-len(self.blob) % 4))  # 4-byte alignment covers every component type
-        bv: dict[str, Any] = {"buffer": self.buffer, "byteOffset": len(self.blob), "byteLength": len(raw)}
-        if target is not None:
-            bv["target"] = target
-        self.blob.extend(raw)
-        self.doc["bufferViews"].append(bv)
-        return len(self.doc["bufferViews"]) - 1
-
-    def _add(self, acc: dict) -> int:
-        self.doc["accessors"].append(acc)
-        return len(self.doc["accessors"]) - 1
-
-    def accessor(self, arr: np.ndarray, *, target: int | None = None, bounds: bool = False) -> int:
-        """A dense accessor of ``arr`` (float32, uint32 or uint16; shape (n,) or (n, c))."""
-        arr = np.ascontiguousarray(arr)
-        acc: dict[str, Any] = {
-            "bufferView": self.view(arr, target), "componentType": _COMPONENT[arr.dtype],
-            "count": int(arr.shape[0]), "type": _TYPE[1 if arr.ndim == 1 else arr.shape[1]],
-        }
-        if bounds:
-            acc["min"], acc["max"] = _bounds(arr)
-        return self._add(acc)
-
-    def morph(self, d: np.ndarray, *, sparse, bounds: bool) -> int:
-        """A morph-target accessor (V, c) float32, sparse when that is smaller (or forced).
-
-        A sparse accessor without a bufferView starts as zeros and stores only the rows that
-        move (glTF 2.0 §3.6.2.3); its indices are ascending UNSIGNED_SHORT or UNSIGNED_INT.
-        """
-        d = np.ascontiguousarray(d, dtype=np.float32)
-        V, c = d.shape
-        rows = np.flatnonzero(np.any(d != 0, axis=1))
-        itype = np.uint16 if V <= 65536 else np.uint32
-        sparse_bytes = rows.size * (np.dtype(itype).itemsize + 4 * c) + 8
-        use_sparse = sparse is True or (sparse == "auto" and sparse_bytes < d.nbytes)
-        if not use_sparse:
-            return self.accessor(d, target=ARRAY_BUFFER, bounds=bounds)
-        acc: dict[str, Any] = {"componentType": FLOAT, "count": V, "type": _TYPE[c]}
-        if rows.size:
-            acc["sparse"] = {
-                "count": int(rows.size),
-                "indices": {"bufferView": self.view(rows.astype(itype)), "componentType": _COMPONENT[np.dtype(itype)]},
-                "values": {"bufferView": self.view(d[rows])},
-            }
-        if bounds:
-            acc["min"], acc["max"] = _bounds(d)  # over all V rows, the implicit zeros included
-        return self._add(acc)
-
-    def zeros(self, count: int, type_: str, *, bounds: bool = False) -> int:
-        """An all-zero FLOAT accessor with no data (allowed: no bufferView means zeros); shared."""
-        key = (int(count), type_, bounds)
-        if key in self._zeros:
-            return self._zeros[key]
-        acc: dict[str, Any] = {"componentType": FLOAT, "count": int(count), "type": type_}
-        if bounds:  # POSITION accessors need min/max, zeros or not
-            acc["min"] = acc["max"] = [0.0] * {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[type_]
-        self._zeros[key] = self._add(acc)
-        return self._zeros[key]
-
-
-def _bounds(arr: np.ndarray) -> tuple[list, list]:
-    a = arr.reshape(arr.shape[0], -1)
-    cast = float if a.dtype.kind == "f" else int
-    return [cast(v) for v in a.min(axis=0)], [cast(v) for v in a.max(axis=0)]
-
-
 def json_safe(value: Any, what: str) -> Any:
     """``value`` as plain JSON for the file (:func:`blendrig.validate.json_values`; NaN/inf
     refused: glTF JSON cannot hold them)."""
@@ -142,57 +59,6 @@ def json_safe(value: Any, what: str) -> Any:
 
 
 # --------------------------------------------------------------------------- geometry helpers
-def split_at_seams(faces: np.ndarray, uvs: np.ndarray | None, V: int):
-    """One output vertex per distinct (vertex, uv) pair of the face corners.
-
-    Returns ``vertex_map (V_out,)`` (original vertex of each output vertex, ascending),
-    ``out_faces (M, 3)`` and ``out_uvs (V_out, 2) | None``. Vertices on no face are kept (with uv
-    (0, 0)) so that the map covers every original vertex. Without uvs nothing is split.
-    """
-    if uvs is None:
-        return np.arange(V, dtype=np.int64), faces, None
-    vid = faces.reshape(-1)
-    uv = uvs.reshape(-1, 2) + 0.0  # + 0.0 turns -0.0 into 0.0, so the bit patterns compare equal
-    lonely = np.setdiff1d(np.arange(V), vid)
-    vid = np.concatenate([vid, lonely])
-    uv = np.concatenate([uv, np.zeros((lonely.size, 2))])
-    key = np.column_stack([vid, uv.view(np.int64)])
-    uniq, inverse = np.unique(key, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    vertex_map = uniq[:, 0]
-    out_uvs = np.ascontiguousarray(uniq[:, 1:]).view(np.float64)
-    return vertex_map, inverse[: faces.size].reshape(-1, 3), out_uvs
-
-
-def weld(positions: np.ndarray, deltas: np.ndarray, normals: np.ndarray | None = None):
-    """The copies of each vertex: ``(first, inverse)`` of the vertices that coincide in
-    ``positions`` (V, 3) *and* in every one of ``deltas`` (n, V, 3) — and, when given, whose
-    ``normals`` (V, 3) agree to 4 decimals (a hard edge keeps its sides). ``first`` (V',)
-    picks one vertex of each group, ``inverse`` (V,) is each vertex's group; the one weld key
-    of both glTF normal writers (:func:`target_normals`, ``gltf_keep.authored_normal_deltas``).
-    """
-    V = positions.shape[0]
-    parts = [positions] + ([np.round(normals, 4)] if normals is not None else [])
-    key = np.concatenate(parts + [deltas.transpose(1, 0, 2).reshape(V, -1)], axis=1) + 0.0  # -0.0 == 0.0
-    key = np.ascontiguousarray(key).view(np.dtype((np.void, key.dtype.itemsize * key.shape[1]))).ravel()
-    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
-    return first, inverse.reshape(-1)
-
-
-def welded_normal_deltas(p0: np.ndarray, deltas: np.ndarray, first: np.ndarray, faces: np.ndarray,
-                         n0: np.ndarray, *, chunk: int = 32) -> np.ndarray:
-    """(n, V', 3) change of the area-weighted vertex normals of the welded mesh ``p0`` (V', 3),
-    ``faces`` into it, under each of ``deltas`` (n, V, 3) taken at the welded vertices ``first``
-    (:func:`weld`), against its normals ``n0`` (a vertex whose shape has no normal keeps ``n0``:
-    a zero delta). ``chunk`` shapes at a time."""
-    out = np.empty((deltas.shape[0], p0.shape[0], 3))
-    for s in range(0, deltas.shape[0], chunk):
-        nk = vertex_normals(p0[None] + deltas[s:s + chunk][:, first], faces)
-        nk = np.where(np.any(nk != 0, axis=2, keepdims=True), nk, n0[None])
-        out[s:s + chunk] = nk - n0[None]
-    return out
-
-
 def target_normals(neutral: np.ndarray, deltas: np.ndarray, faces: np.ndarray, *, chunk: int = 32):
     """Unit vertex normals of the neutral (V,3) and NORMAL deltas (n,V,3) of the shapes b0 + d.
 
