@@ -14,10 +14,16 @@ import numpy as np
 from ._common import UserError, emit
 
 
-def _open(args):
-    from .capture import _open as open_
+def open_source_of(args):
+    """The one source --camera, --video or --images names (exactly one)."""
+    from ..capture.sources import open_source
 
-    return open_(args)
+    given = [f"--{k}" for k in ("camera", "video", "images") if getattr(args, k) is not None]
+    if not given:
+        raise UserError("give a source: --camera N, --video FILE or --images DIR")
+    if len(given) > 1:
+        raise UserError(f"give one source, not {' and '.join(given)}")
+    return open_source(camera=args.camera, video=args.video, images=args.images, fps=args.fps)
 
 
 def _read_labels(path: Path) -> dict[str, str]:
@@ -112,10 +118,10 @@ def _fit_shapes(args, model) -> dict:
         rig, rig_file, where = load_rig(args.rig), args.rig, str(args.rig)
     landmarks = None
     if rig.metadata.get("landmarks_multipie68") is None:
-        from .capture import _map_for
+        from ..capture.session import surface_map_for
+        from ._common import note
 
-        args.map = None
-        landmarks = _map_for(args, rig, rig_file)
+        landmarks = surface_map_for(rig, path=None, rig_file=rig_file, note=lambda line: note(args, line))
     try:
         model.recipes = fit_expression_recipes(model, rig, landmarks=landmarks)
     except Exception as exc:  # noqa: BLE001 - a rig the fit cannot use: say which and why
@@ -139,7 +145,7 @@ def run_train(args: argparse.Namespace) -> dict:
     if args.labels is None:
         raise UserError("training from --video or --images needs --labels CSV (frame,label rows)")
     labels = _read_labels(args.labels)
-    source = _open(args)
+    source = open_source_of(args)
     names = getattr(source, "files", None)
 
     def key(fr):
@@ -207,7 +213,7 @@ def run_train_landmarks(args: argparse.Namespace) -> dict:
     from ..capture.ert import LandmarkTracker
     from ..capture.sources import cv2_module
 
-    source = _open(args)
+    source = open_source_of(args)
     with source:
         frames, shapes, boxes = _teacher_points(source)
     if len(frames) < 10:

@@ -252,17 +252,6 @@ def _live_options(p) -> None:
 
 
 # ---------------------------------------------------------------------------- helpers
-def _open(args):
-    from ..capture.sources import open_source
-
-    given = [f"--{k}" for k in ("camera", "video", "images") if getattr(args, k) is not None]
-    if not given:
-        raise UserError("give a source: --camera N, --video FILE or --images DIR")
-    if len(given) > 1:
-        raise UserError(f"give one source, not {' and '.join(given)}")
-    return open_source(camera=args.camera, video=args.video, images=args.images, fps=args.fps)
-
-
 def _rig(args):
     from ._common import load_rig
 
@@ -317,7 +306,7 @@ def run_capture(args: argparse.Namespace) -> dict:
                                    ("--stream", args.stream)) if v is not None]
     if not args.output and not live_outputs:
         raise UserError("give at least one output: -o OUT.csv | OUT.npz | OUT.glb, or --vmc / --livelink-udp / --stream")
-    from ._capture_train import paper_options
+    from ._capture_train import open_source_of, paper_options
 
     paper_options(args)  # --paper: checks its inputs, sets driver, detection and smoothing
     outs = [Path(o) for o in args.output or ()] + ([args.livelink] if args.livelink else [])
@@ -337,7 +326,7 @@ def run_capture(args: argparse.Namespace) -> dict:
     if args.calibrate_extremes and args.calibrate is None:
         raise UserError("--calibrate-extremes SECONDS follows the neutral seconds of --calibrate SECONDS")
     rig, rig_file = _rig(args)
-    source = _open(args)
+    source = open_source_of(args)
     with source:
         kw = {}
         if args.driver == "fit":
