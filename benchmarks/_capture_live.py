@@ -19,7 +19,7 @@ import numpy as np
 from blendrig.capture import Capture
 from blendrig.capture.detect import FaceTracker
 from blendrig.capture.landmarks import MediaPipeLandmarker
-from blendrig.capture.planted import planted_take
+from blendrig.testing.planted_capture import planted_take
 from blendrig.capture.sources import ArraySource
 from blendrig.capture.surface_map import shipped_map
 from blendrig.capture.vmc import VmcReceiver
@@ -123,7 +123,7 @@ def filters(fps: float = 30.0, noise: float = 5.0) -> dict:
     truth's and the curve's crossings of half its own step."""
     from blendrig import Animation
     from blendrig.capture.oneeuro import one_euro
-    from blendrig.capture.planted import planted_take
+    from blendrig.testing.planted_capture import planted_take
     from blendrig.data import sample_rig
     from blendrig.solve.filters import kalman_filter, rts_smoother
 
@@ -170,7 +170,7 @@ def calibration(fps: float = 10.0, seconds: float = 12.0, neutral: float = 2.0) 
     after, before and after calibration."""
     from blendrig import Animation
     from blendrig.capture.calibrate import calibrate
-    from blendrig.capture.planted import CHANNELS, planted_take
+    from blendrig.testing.planted_capture import CHANNELS, planted_take
     from blendrig.data import sample_rig, sample_session
     from blendrig.names import map_names
 

@@ -45,6 +45,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 import _common as C  # noqa: E402
 
 import blendrig  # noqa: E402
+import blendrig.cli  # noqa: E402,F401  (registers the command line's grammar the batch reads takes with)
 
 #: take sets: name -> (takes, frames per take)
 SETS = {"short": (16, 120), "long": (6, 480)}

@@ -180,7 +180,7 @@ def main(argv=None) -> int:
     import tempfile
 
     from blendrig.capture.landmarks import MediaPipeLandmarker
-    from blendrig.capture.planted import CHANNELS, correlations, planted_take
+    from blendrig.testing.planted_capture import CHANNELS, correlations, planted_take
     from blendrig.data import sample_rig, sample_session
 
     video = _pyfeat_data() / VIDEO

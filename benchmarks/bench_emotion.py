@@ -42,7 +42,7 @@ import _common as C  # noqa: E402
 
 from blendrig.capture.emotion import (EXPRESSIONS, expression_rig, fit_expression_recipes,  # noqa: E402
                                       train_emotion)
-from blendrig.capture.planted_emotion import (SUBJECT, labelled_weights, planted_blend, planted_expressions,  # noqa: E402
+from blendrig.testing.planted_emotion import (SUBJECT, labelled_weights, planted_blend, planted_expressions,  # noqa: E402
                                               planted_transition, switch_rate)
 from blendrig.data import sample_rig  # noqa: E402
 

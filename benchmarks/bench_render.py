@@ -1,7 +1,7 @@
 """Benchmark of the headless renderer: milliseconds per 512² frame, as ``blendrig render`` draws it.
 
 Files: (a) the embedded sample rig (an .npz: one untextured mesh, drawn by ``render_image``);
-(b) an avatar-sized glb built by :func:`blendrig.io.gltf_avatar.build_avatar` (``detail=6``,
+(b) an avatar-sized glb built by :func:`blendrig.testing.avatar.build_avatar` (``detail=6``,
 62 extra targets: 6 meshes, 67 morph targets, about 27,000 vertices and 51,000 triangles, two
 embedded textures, a skeleton), drawn whole by the scene renderer (morph targets, skinning,
 textures, alpha test).
@@ -69,7 +69,7 @@ def main(argv=None) -> int:
     import blendrig
     from blendrig.data import sample_path
     from blendrig.evaluate import evaluate, expand_weights, expanded_names
-    from blendrig.io.gltf_avatar import build_avatar
+    from blendrig.testing.avatar import build_avatar
     from blendrig.io.gltf.scene import load_scene, pose_scene
     from blendrig.render import Camera, render_image
     from blendrig.render.scene import assemble, render_assembled, scene_focus

@@ -110,7 +110,7 @@ def patch_pose_comparison(bases: int = 6) -> dict:
         for k in range(1, bases + 1):
             free = np.setdiff1d(np.arange(len(Y)), s.order[:k])
             d, rms, _, _ = reconstruction_errors(LocalModel(X, s.aligned[s.order[:k]], patches),
-                                                 s.aligned[free], align=False)
+                                                 s.aligned[free], rigid=False)
             as_rig.append((float(d.max()), float(rms.max())))
         out[pose] = {"seconds": dt, "selected": list(s.names), "own_disparity": s.errors.tolist(),
                      "own_rms_cm": s.errors_units.tolist(), "rig_disparity": [a for a, _ in as_rig],
@@ -164,7 +164,7 @@ def headline(patch_pose: bool = False) -> dict:
             ref = select_bases(X, Y, names=names, model=model, patches=patches, rate=0.0, max_bases=6)
             mov = select_bases(X, Ym, names=names, model=model, patches=patches, rate=0.0, max_bases=6)
             raw = select_bases(X, Ym, names=names, model=model, patches=patches, rate=0.0, max_bases=6,
-                               align="none")
+                               rigid="none")
             bar[model] = {"aligned": float(ref.errors_units[5]), "moved": float(mov.errors_units[5]),
                           "moved_unaligned": float(raw.errors_units[5]),
                           "ratio": float(mov.errors_units[5] / ref.errors_units[5]),

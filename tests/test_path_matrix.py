@@ -207,7 +207,7 @@ def inputs(tmp_path_factory, livelink_csv, facecap_glb):
     frames = np.einsum("tij,tvj->tvi", R, blendrig.evaluate(grid, W)) + shift[:, None]
     np.savez(d / "frames.npz", frames=frames, times=tt)
     (objset / "rigid.txt").write_text("\n".join(map(str, range(12))) + "\n")
-    from blendrig.io.gltf_avatar import build_avatar
+    from blendrig.testing.avatar import build_avatar
     from blendrig.io.ply import write_ply
 
     avatar = build_avatar(d / "avatar.glb", eye_look=23.0)
@@ -241,7 +241,7 @@ def video(inputs, request):
     request.getfixturevalue("capture_extra")
     from PIL import Image
 
-    from blendrig.capture.planted import planted_take
+    from blendrig.testing.planted_capture import planted_take
     from blendrig.data import sample_rig, sample_session
 
     take = planted_take(sample_rig(), sample_session(), fps=4.0, seconds=3.0, start=5.0, size=224,

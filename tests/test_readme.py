@@ -22,6 +22,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
+#: the command list the README links to (its shell blocks are checked as the README's are)
+CLI_DOC = ROOT / "docs" / "cli.md"
 
 
 # ---------------------------------------------------------------------- what a recipe may read
@@ -84,7 +86,7 @@ def _session(path: Path) -> None:
 
 def _avatar(path: Path) -> None:
     """The synthetic web avatar (skinned, textured, several meshes): what `avatar.glb` stands for."""
-    from blendrig.io.gltf_avatar import build_avatar
+    from blendrig.testing.avatar import build_avatar
 
     build_avatar(path)
 
@@ -107,9 +109,9 @@ SUFFIXES = {".glb", ".gltf", ".npz", ".npy", ".csv", ".obj", ".ply", ".png", ".j
 
 
 # ---------------------------------------------------------------------- reading the README
-def _blocks(languages: tuple[str, ...]) -> list[tuple[int, str]]:
+def _blocks(languages: tuple[str, ...], doc: Path = README) -> list[tuple[int, str]]:
     """(line number of the opening fence, code) of each fenced block in one of ``languages``."""
-    blocks, lines, start, lang = [], README.read_text(encoding="utf-8").splitlines(), None, None
+    blocks, lines, start, lang = [], doc.read_text(encoding="utf-8").splitlines(), None, None
     for i, line in enumerate(lines, 1):
         fence = re.match(r"^\s*```\s*([\w+-]*)", line)
         if fence is None:
@@ -120,12 +122,12 @@ def _blocks(languages: tuple[str, ...]) -> list[tuple[int, str]]:
             if lang in languages:
                 blocks.append((start, "\n".join(lines[start:i - 1]) + "\n"))
             start = None
-    assert start is None, f"README.md: the code block opened at line {start} is never closed"
+    assert start is None, f"{doc.name}: the code block opened at line {start} is never closed"
     return blocks
 
 
 PYTHON_BLOCKS = _blocks(("python", "py"))
-SHELL_BLOCKS = _blocks(("sh", "bash", "shell", "console"))
+SHELL_BLOCKS = _blocks(("sh", "bash", "shell", "console")) + _blocks(("sh", "bash", "shell", "console"), CLI_DOC)
 
 
 def file_names(code: str) -> list[str]:
@@ -177,6 +179,21 @@ def _subcommands(command: str) -> set[str]:
 def test_the_readme_has_recipes_and_commands():
     assert PYTHON_BLOCKS, "README.md has no ```python block"
     assert readme_commands(), "README.md's shell blocks name no `blendrig COMMAND`"
+
+
+def test_the_readme_is_a_front_door():
+    """What it is, the two commands, the Python tour before the command line, which links to the
+    full list; the prerequisites say what `make test` installs and how."""
+    text = README.read_text(encoding="utf-8")
+    heads = [line for line in text.splitlines() if line.startswith("## ")]
+    assert heads[:3] == ["## Two commands on a fresh machine", "## A tour of the Python API",
+                         "## The command line"], heads[:4]
+    assert "(docs/cli.md)" in text and CLI_DOC.is_file()
+    tour = text.split("## A tour of the Python API", 1)[1].split("## ", 1)[0]
+    code = tour.split("```python", 1)[1].split("```", 1)[0].strip().splitlines()
+    assert 5 <= len(code) <= 12, f"the tour is {len(code)} lines"
+    for word in ("apt-get", "root", "npm install"):
+        assert word in text.split("## A tour", 1)[0], f"the prerequisites do not say {word!r}"
 
 
 @pytest.fixture(scope="session")

@@ -13,7 +13,7 @@ import blendrig
 from blendrig import Animation
 from blendrig.errors import BlendrigError
 from blendrig.io.gltf.container import read_container, write_glb
-from blendrig.io.gltf_avatar import build_avatar
+from blendrig.testing.avatar import build_avatar
 from blendrig.io.gltf.scene import load_scene, pose_scene
 from blendrig.render.camera import Camera
 from blendrig.render.scene import assemble, render_scene, up_rotation

@@ -13,7 +13,20 @@ __all__ = [
     "UnsupportedError",
     "MissingDependencyError",
     "WriteError",
+    "UsageError",
+    "ENVIRONMENT_ERRNOS",
 ]
+
+import errno
+
+# errno values of OSErrors that are the environment's (a path, a permission, a full disk), not
+# a bug of blendrig: the CLI and a batch's take report them with the file named (exit 2).
+ENVIRONMENT_ERRNOS = frozenset({
+    errno.ENOENT, errno.EISDIR, errno.ENOTDIR, errno.EACCES, errno.EPERM, errno.EROFS,
+    errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EEXIST, errno.ENAMETOOLONG, errno.ELOOP,
+    errno.EIO, errno.ENXIO, errno.ETXTBSY, errno.EMFILE, errno.ENFILE, errno.ENOTEMPTY,
+    errno.EXDEV, errno.EBUSY,
+})
 
 
 class BlendrigError(ValueError):
@@ -60,3 +73,9 @@ class WriteError(BlendrigError):
         self.path = str(path)
         self.errno = errno
         super().__init__(f"cannot write {path}: {reason}")
+
+
+class UsageError(Exception):
+    """A problem with how a command was asked (its options together) that its parser cannot see:
+    the CLI's exit status 2, a batch take's one-line reason. Not a BlendrigError: it is about
+    the command line, not about data."""

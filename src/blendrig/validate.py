@@ -119,19 +119,6 @@ def progress_callback(progress, name: str = "progress"):
     return progress
 
 
-def renamed_keyword(new_value, old_value, new: str, old: str, *, stacklevel: int = 3):
-    """The value of a keyword that was renamed: ``new_value``, or the deprecated ``old_value``
-    with a DeprecationWarning naming the new keyword. Giving both is an error."""
-    if old_value is None:
-        return new_value
-    import warnings
-
-    warnings.warn(f"{old}= is deprecated; use {new}=", DeprecationWarning, stacklevel=stacklevel)
-    if new_value is not None:
-        raise BlendrigError(f"give {new}= or the deprecated {old}=, not both")
-    return old_value
-
-
 def json_values(value, what: str = "value", *, nonfinite: str = "error"):
     """``value`` in plain JSON types: mappings (keys as str), lists and tuples, numpy arrays and
     scalars, paths (as str), None, bool, int, float and str. The one converter of blendrig's

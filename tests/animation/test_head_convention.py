@@ -141,7 +141,7 @@ def test_capture_reads_a_rendered_head_turn_in_the_same_convention(tmp_path, cap
     from blendrig.capture.drivers import FitDriver
     from blendrig.capture.landmarks import MediaPipeLandmarker
     from blendrig.capture.pipeline import Recorder, run_capture
-    from blendrig.capture.planted import planted_take
+    from blendrig.testing.planted_capture import planted_take
     from blendrig.capture.sources import ArraySource
     from blendrig.capture.surface_map import shipped_map
     from blendrig.data import sample_rig, sample_session

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+import blendrig.cli  # noqa: F401  (registers the command line's grammar the batch reads its takes with)
+
 
 def _root():
     """The suite's tests/conftest.py module (pytest has imported it already)."""

@@ -18,7 +18,7 @@ from blendrig.capture import layout68
 from blendrig.capture.emotion import (EXPRESSIONS, RECIPES, EmotionModel, em_diagonal, expression_rig,
                                       features, label_of, train_emotion)
 from blendrig.capture.ert import rig_frames
-from blendrig.capture.planted_emotion import labelled_weights
+from blendrig.testing.planted_emotion import labelled_weights
 from blendrig.data import sample_rig
 from blendrig.errors import BlendrigError, FormatError, ShapeError
 from blendrig.evaluate import evaluate

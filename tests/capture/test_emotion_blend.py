@@ -15,7 +15,7 @@ from blendrig.capture.emotion import (EXPRESSIONS, RECIPES, EmotionModel, expres
                                       fit_expression_recipes, simplex_fit, train_emotion)
 from blendrig.capture.layout68 import N_POINTS
 from blendrig.capture.landmarks import FaceObservation
-from blendrig.capture.planted_emotion import (SUBJECT, planted_blend, planted_expressions,
+from blendrig.testing.planted_emotion import (SUBJECT, planted_blend, planted_expressions,
                                               planted_transition, switch_rate)
 from blendrig.data import sample_rig
 from blendrig.errors import BlendrigError, ShapeError

@@ -10,7 +10,7 @@ import pytest
 import blendrig
 from blendrig.capture.emotion import EXPRESSIONS, EmotionModel, expression_rig
 from blendrig.capture.ert import rig_frames
-from blendrig.capture.planted_emotion import SUBJECT, labelled_weights
+from blendrig.testing.planted_emotion import SUBJECT, labelled_weights
 from blendrig.data import sample_rig
 
 pytestmark = pytest.mark.slow

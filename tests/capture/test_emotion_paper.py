@@ -13,7 +13,7 @@ from blendrig.capture.drivers import EmotionDriver, make_driver
 from blendrig.capture.emotion import PAPER_FLOOR, features, train_emotion
 from blendrig.capture.landmarks import FaceObservation
 from blendrig.capture.paper import PAPER_DETECT_EVERY, PAPER_SMOOTH, paper_capture
-from blendrig.capture.planted_emotion import planted_expressions, planted_transition
+from blendrig.testing.planted_emotion import planted_expressions, planted_transition
 from blendrig.capture.sources import ArraySource
 from blendrig.data import sample_rig
 from blendrig.errors import BlendrigError

@@ -209,7 +209,7 @@ def test_calibration_on_a_planted_render_with_the_fit_driver(capture_extra):
     calibrate=2.0) on MediaPipe's landmarks takes the smiles' bias down, their correlation kept."""
     from blendrig import Animation
     from blendrig.capture.landmarks import MediaPipeLandmarker
-    from blendrig.capture.planted import planted_take
+    from blendrig.testing.planted_capture import planted_take
     from blendrig.capture.surface_map import shipped_map
     from blendrig.data import sample_rig, sample_session
 

@@ -523,7 +523,7 @@ def test_closed_stderr_ends_quietly(tmp_path):
 
 # ------------------------------------------------------------------ issue 11 / 12: info, render, eval
 def test_info_lists_every_mesh_material_texture_skin_and_animation(cli, tmp_path):
-    from blendrig.io.gltf_avatar import AVATAR_JOINTS, AVATAR_MESHES, build_avatar
+    from blendrig.testing.avatar import AVATAR_JOINTS, AVATAR_MESHES, build_avatar
 
     avatar = build_avatar(tmp_path / "a.glb")
     code, out, err = cli("info", avatar, "--json")

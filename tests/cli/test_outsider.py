@@ -13,7 +13,7 @@ import json
 import numpy as np
 import pytest
 
-from blendrig.io.gltf_avatar import build_avatar
+from blendrig.testing.avatar import build_avatar
 
 
 @pytest.fixture

@@ -180,7 +180,7 @@ def test_personalize_onto_a_glb_template_keeps_its_file(cli, tmp_path):
     import json as _json
 
     from blendrig.io.gltf.container import read_container
-    from blendrig.io.gltf_avatar import build_avatar
+    from blendrig.testing.avatar import build_avatar
 
     src = build_avatar(tmp_path / "avatar.glb")
     tpl = blendrig.load(src)

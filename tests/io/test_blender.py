@@ -19,7 +19,7 @@ import pytest
 
 import blendrig
 from blendrig import Animation
-from blendrig.io.gltf_avatar import AVATAR_JOINTS, AVATAR_MESHES, AVATAR_TARGETS, build_avatar
+from blendrig.testing.avatar import AVATAR_JOINTS, AVATAR_MESHES, AVATAR_TARGETS, build_avatar
 
 pytestmark = pytest.mark.slow
 

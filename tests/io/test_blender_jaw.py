@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import blendrig
-from blendrig.io.gltf_avatar import build_avatar
+from blendrig.testing.avatar import build_avatar
 from blendrig.io.gltf.nodes import world_matrices
 
 pytestmark = pytest.mark.slow

@@ -15,7 +15,7 @@ from blendrig import Animation
 from blendrig.animation.rotations import rotation_matrices
 from blendrig.io.csv import write_weights_csv
 from blendrig.io.gltf.read import read_animation
-from blendrig.io.gltf_avatar import build_avatar
+from blendrig.testing.avatar import build_avatar
 from blendrig.io.gltf.motion import _rigid_turn, bind_parts, eye_shape_turns, file_tracks, posed_nodes
 from blendrig.io.gltf.scene import load_scene, pose_scene
 

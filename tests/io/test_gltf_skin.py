@@ -16,7 +16,7 @@ import pytest
 import blendrig
 from blendrig import Animation
 from blendrig.io.gltf.container import read_accessor, read_container
-from blendrig.io.gltf_avatar import AVATAR_JOINTS, JAW_JOINT, JAW_PIVOT, build_avatar, jaw_share
+from blendrig.testing.avatar import AVATAR_JOINTS, JAW_JOINT, JAW_PIVOT, build_avatar, jaw_share
 from blendrig.io.gltf.jaw import set_joint_driver
 from blendrig.skinning import Joint, Skin
 

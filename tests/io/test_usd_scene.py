@@ -18,7 +18,7 @@ import pytest
 
 from blendrig import Animation
 from blendrig.io.gltf.read import read_animation, read_gltf
-from blendrig.io.gltf_avatar import AVATAR_MESHES, build_avatar
+from blendrig.testing.avatar import AVATAR_MESHES, build_avatar
 from blendrig.io.gltf.motion import posed_nodes, take_tracks
 from blendrig.io.gltf.scene import load_scene, pose_scene
 

@@ -13,7 +13,7 @@ import pytest
 import blendrig
 from blendrig.errors import BlendrigError, FormatError
 from blendrig.io.gltf.container import read_container, write_glb
-from blendrig.io.gltf_avatar import build_avatar
+from blendrig.testing.avatar import build_avatar
 from blendrig.io.gltf.vrm import write_vrm
 from blendrig.io.gltf.vrm_humanoid import bone_of
 from blendrig.io.gltf.vrm_presets import DEFAULT_RECIPES, FROM_EMOTION, PRESETS, read_presets_csv

@@ -208,3 +208,26 @@ def test_a_steps_passes_over_the_capture_equal_the_plain_sums():
     basis = rng.normal(size=(4, 3 * V))
     np.testing.assert_allclose(A._project_all(F, off, basis), X @ basis.T, rtol=1e-10)
     np.testing.assert_allclose(A._project_weights(F, off, extra), extra.T @ X, rtol=1e-10)
+
+
+def test_augment_and_the_session_report_progress_without_changing_the_result(make_rig):
+    """progress(done, total, message) once per added target (augment) and per stage
+    (personalize_session); the results are the same as without it."""
+    from blendrig.personalize import personalize_session
+
+    rig, W, F, _ = _planted(make_rig, T=300)
+    calls = []
+    loud = augment(rig, F, W, max_targets=2, progress=lambda d, t, message=None: calls.append((d, t, message)))
+    quiet = augment(rig, F, W, max_targets=2)
+    assert [c[:2] for c in calls] == [(i, 2) for i in range(1, len(loud.steps) + 1)] and loud.steps
+    assert all(c[2].startswith(f"added {s.name}") for c, s in zip(calls, loud.steps))
+    np.testing.assert_array_equal(loud.rig.deltas, quiet.rig.deltas)
+
+    stages = []
+    a = personalize_session(rig, F, W, max_targets=2, progress=lambda d, t, message=None: stages.append((d, t)))
+    b = personalize_session(rig, F, W, max_targets=2)
+    assert stages[-1] == (4, 4) and [d for d, _ in stages] == sorted(d for d, _ in stages)
+    assert {t for _, t in stages} == {4}  # LR, two targets at most, the end
+    np.testing.assert_array_equal(a.rig.deltas, b.rig.deltas)
+    with pytest.raises(BlendrigError, match="progress must be a callable"):
+        augment(rig, F, W, progress=3)

@@ -29,11 +29,11 @@ def _planted(seed=0, n=14, K=3, E=10):
 @pytest.mark.parametrize("model", ["local", "global"])
 def test_planted_span_is_found_and_stops_by_rate(model):
     X, Y = _planted()
-    s = select_bases(X, Y, model=model, n_patches=4, rate=0.0, max_bases=3, align=False)
+    s = select_bases(X, Y, model=model, n_patches=4, rate=0.0, max_bases=3, rigid=False)
     assert s.errors[2] < 1e-6 * s.initial_error     # three bases span everything
     assert len(set(s.order)) == 3
     assert s.final_errors.max() < 1e-6 * s.initial_error
-    r = select_bases(X, Y, model=model, n_patches=4, align=False)  # default rate 0.1
+    r = select_bases(X, Y, model=model, n_patches=4, rigid=False)  # default rate 0.1
     assert r.stopped_by == "rate" and len(r.order) < len(Y)
     np.testing.assert_allclose(r.rates, (np.r_[r.initial_error, r.errors[:-1]] - r.errors)
                                / np.r_[r.initial_error, r.errors[:-1]])
@@ -105,9 +105,9 @@ def test_ict_local_needs_fewer_bases_than_global(ict_rig, ict_dir):
 def test_progress_once_per_base_and_result_unchanged(opts):
     X, Y = _planted(E=6)
     calls = []
-    loud = select_bases(X, Y, model="global", align=False, **opts,
+    loud = select_bases(X, Y, model="global", rigid=False, **opts,
                         progress=lambda k, total, message=None: calls.append((k, total, message)))
-    quiet = select_bases(X, Y, model="global", align=False, **opts)
+    quiet = select_bases(X, Y, model="global", rigid=False, **opts)
     # k = 1, 2, ..., len(order), each naming the base just added and its error, also when all
     # are chosen; total is the most bases the run may choose
     assert [k for k, _, _ in calls] == list(range(1, len(loud.order) + 1))
@@ -119,13 +119,6 @@ def test_progress_once_per_base_and_result_unchanged(opts):
     np.testing.assert_array_equal(loud.final_errors, quiet.final_errors)
     if opts == dict(rate=0.0):
         assert len(loud.order) == len(Y)
-    # the deprecated callback(k, name, error) still gets the same calls, with a warning
-    old = []
-    with pytest.warns(DeprecationWarning, match="callback"):
-        select_bases(X, Y, model="global", align=False, **opts,
-                     callback=lambda k, name, e: old.append((k, name, e)))
-    assert [n for _, n, _ in old] == list(loud.names)
-    np.testing.assert_array_equal([e for _, _, e in old], loud.errors)
 
 
 def test_bases_table_reads_the_curves():

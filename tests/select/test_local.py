@@ -83,10 +83,10 @@ def test_planted_local_weights_recovered():
     m = LocalModel(X, B, p)
     A = rng.uniform(0, 1, size=(p.P, 4))
     target = m.evaluate(A)
-    fit = m.fit_mesh(target, align=False)
+    fit = m.fit_mesh(target, rigid=False)
     np.testing.assert_allclose(fit.alpha[0], A, atol=1e-4)
     np.testing.assert_allclose(fit.mesh[0], target, atol=1e-5)
-    g = GlobalModel(X, B).fit_mesh(target, align=False)
+    g = GlobalModel(X, B).fit_mesh(target, rigid=False)
     assert np.abs(g.mesh[0] - target).max() > 100 * np.abs(fit.mesh[0] - target).max()
 
 
@@ -121,7 +121,7 @@ def test_ict_uv_patches_and_3d_fit(ict_face):
     ids = [face["names"].index(n) for n in ("jawOpen", "mouthSmile_L", "browInnerUp_L", "eyeBlink_L")]
     m = LocalModel(X, X + D[ids], p)
     target = X + 0.6 * D[ids[0]] + 0.8 * D[ids[1]]
-    fit = m.fit_mesh(target, align=False)
+    fit = m.fit_mesh(target, rigid=False)
     assert np.abs(fit.mesh[0] - target).max() < 1e-3  # cm
 
 
@@ -203,24 +203,15 @@ def test_fit_points_camera_forms_and_head_pose():
         m.fit_points(pts, v, K, lambda_o=-1)
 
 
-def test_old_regularization_names_warn_and_still_work():
+def test_l2_regularizes_the_fits():
     m, pts, v, K, _ = _points_scene()
     new = m.fit_points(pts, v, K, l2=3.0)
-    with pytest.warns(DeprecationWarning, match=r"lambda_r=\.\.\.\) is deprecated; use l2="):
-        old = m.fit_points(pts, v, K, lambda_r=3.0)
-    np.testing.assert_array_equal(new.alpha, old.alpha)
     assert np.abs(new.alpha - m.fit_points(pts, v, K).alpha).max() > 1e-4  # l2 does act
 
     X, B, P = m.neutral, m.neutral + m.deltas, m.patches
-    with pytest.warns(DeprecationWarning, match=r"LocalModel\(ridge=\.\.\.\) is deprecated; use l2="):
-        lm_old = LocalModel(X, B, P, ridge=1e-2)
-    lm_new = LocalModel(X, B, P, l2=1e-2)
     target = X + 0.4 * m.deltas[0]
-    np.testing.assert_array_equal(lm_old.fit_mesh(target).alpha, lm_new.fit_mesh(target).alpha)
-    with pytest.warns(DeprecationWarning, match="LocalModel.ridge is deprecated; use LocalModel.l2"):
-        assert lm_old.ridge == 1e-2
-    with pytest.warns(DeprecationWarning, match=r"GlobalModel\(ridge=\.\.\.\) is deprecated; use l2="):
-        g_old = GlobalModel(X, B, ridge=0.5)
-    np.testing.assert_array_equal(g_old.fit_mesh(target).alpha, GlobalModel(X, B, l2=0.5).fit_mesh(target).alpha)
+    assert LocalModel(X, B, P, l2=1e-2).l2 == 1e-2
+    strong, weak = GlobalModel(X, B, l2=0.5).fit_mesh(target), GlobalModel(X, B).fit_mesh(target)
+    assert np.abs(strong.alpha - weak.alpha).max() > 1e-6
     with pytest.raises(BlendrigError, match=r"l2 must be a finite number >= 0; got -1"):
         LocalModel(X, B, P, l2=-1)

@@ -78,7 +78,7 @@ def _alignment_bar(X, Y, model, **kw):
     Ym = _moved(X, Y)
     still = select_bases(X, Y, model=model, rate=0.0, max_bases=6, **kw)
     moved = select_bases(X, Ym, model=model, rate=0.0, max_bases=6, **kw)
-    raw = select_bases(X, Ym, model=model, rate=0.0, max_bases=6, align="none", **kw)
+    raw = select_bases(X, Ym, model=model, rate=0.0, max_bases=6, rigid="none", **kw)
     return still, moved, raw
 
 
@@ -188,12 +188,12 @@ def test_patch_pose_fit_minimizes_the_papers_energy():
     B = X + rng.normal(scale=0.03, size=(3, len(X), 3))
     m = LocalModel(X, B, make_patches(X, n_patches=9))
     Y = _jaw_target(X, B)
-    f = m.fit_mesh(Y, align=False, pose="patch", tol=1e-13, max_iter=100)
+    f = m.fit_mesh(Y, rigid=False, pose="patch", tol=1e-13, max_iter=100)
     A, R, T = f.alpha[0], f.rotations[0], f.translations[0]
     E = _paper_energy(m, Y, A, R, T)
     np.testing.assert_allclose(E, f.energy[0], rtol=1e-9)
     # below the energy of the fit without poses (every R_i = I, T_i = 0)
-    g = m.fit_mesh(Y, align=False)
+    g = m.fit_mesh(Y, rigid=False)
     I3 = np.broadcast_to(np.eye(3), R.shape)
     assert E < 0.5 * _paper_energy(m, Y, g.alpha[0], I3, np.zeros_like(T))
     # a minimum: no small move of any patch's weights, rotation or translation lowers it
@@ -221,7 +221,7 @@ def test_patch_pose_fit_is_exact_for_a_moved_blend():
     m = LocalModel(X, B, make_patches(X, n_patches=9))
     a = np.array([0.3, 0.5, -0.2])
     Y = (X + np.einsum("n,nvc->vc", a, B - X)) @ rotation_from_vector([0.05, -0.03, 0.02]).T + [0.1, 0, 0.05]
-    f = m.fit_mesh(Y, align=False, pose="patch")
+    f = m.fit_mesh(Y, rigid=False, pose="patch")
     assert f.energy[0] < 1e-20
     np.testing.assert_allclose(f.mesh[0], Y, atol=1e-9)
     np.testing.assert_allclose(f.alpha[0], np.tile(a, (9, 1)), atol=1e-8)
@@ -250,7 +250,7 @@ def test_paper_preset_reproduces_the_equations():
     for k in range(1, 4):
         m = LocalModel(X, aligned[s.order[:k]], patches)
         free = [e for e in range(len(Y)) if e not in s.order[:k]]
-        rec = m.fit_mesh(aligned[free], align=False, pose="patch").mesh
+        rec = m.fit_mesh(aligned[free], rigid=False, pose="patch").mesh
         d = [_disparity(aligned[e], r) for e, r in zip(free, rec)]
         np.testing.assert_allclose(s.errors[k - 1], max(d), rtol=1e-5, atol=1e-12)
         assert s.order[k] == free[int(np.argmax(d))]
@@ -261,7 +261,7 @@ def test_paper_preset_stops_by_the_rule_and_can_be_overridden():
     assert len(select_bases(X, Y, n_patches=9, tol=np.inf).order) == 2   # the rate alone quits
     s = select_bases(X, Y, paper=True, n_patches=9)
     assert len(s.order) >= 3 and s.errors[-1] <= 0.01 * s.errors[0] and s.stopped_by == "rate"
-    o = select_bases(X, Y, paper=True, n_patches=9, align="stable", pose="face", max_bases=3)
+    o = select_bases(X, Y, paper=True, n_patches=9, rigid="stable", pose="face", max_bases=3)
     assert o.settings["align"] == "stable" and o.settings["pose"] == "face" and o.settings["paper"]
     d = select_bases(X, Y, n_patches=9, max_bases=3)
     assert d.settings["align"] == "stable" and d.settings["pose"] == "face" and not d.settings["paper"]

@@ -237,15 +237,3 @@ def test_head_pose_is_a_similarity_and_reprojects(make_rig):
     np.testing.assert_allclose(weak.head_pose.scale, s, rtol=1e-6)
     X = evaluate(rig, weak.weights)[:, ids]
     np.testing.assert_allclose(weak.head_pose.apply(X)[..., :2], weak_pts, atol=1e-5)
-
-
-def test_old_pose_fields_warn_and_alias_head_pose(make_rig):
-    rig, W, R, t, ids = _grid_scene(make_rig)
-    res = solve_landmarks(rig, project_landmarks(rig, W, ids, R, t, camera=CAMERA), ids,
-                          camera=CAMERA, l2=1e-6)
-    with pytest.warns(DeprecationWarning, match=r"LandmarkResult.rotations is deprecated; use LandmarkResult.head_pose.rotation"):
-        np.testing.assert_array_equal(res.rotations, res.head_pose.rotation)
-    with pytest.warns(DeprecationWarning, match=r"use LandmarkResult.head_pose.translation"):
-        np.testing.assert_array_equal(res.translations, res.head_pose.translation)
-    with pytest.warns(DeprecationWarning, match=r"use LandmarkResult.head_pose.scale"):
-        assert res.scales is None  # perspective: as before

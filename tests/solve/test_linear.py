@@ -24,7 +24,7 @@ def test_planted_weights_recovered_exactly(make_rig):
     assert isinstance(res, SolveResult) and res.method == "linear"
     np.testing.assert_allclose(res.weights, w, atol=1e-12)
     assert res.weights.shape == (30, 6) and res.rmse.shape == (30,) and res.iterations is None
-    assert res.transforms is None and res.skipped.size == 0
+    assert res.head_pose is None and res.skipped.size == 0
     assert np.all(res.rmse < 1e-12) and np.all(res.max_error >= res.rmse)
     assert res.names == rig.names
 
@@ -284,14 +284,14 @@ def test_rigid_removes_planted_head_motion(make_rig):
     frames = H.apply(evaluate(rig, w))
     frames[3, 0, 0] = np.nan
     res = solve_weights(rig, frames, rigid=True)
-    assert list(res.skipped) == [3] and res.transforms.shape == (6, 4, 4)
+    assert list(res.skipped) == [3] and res.head_pose.matrix().shape == (6, 4, 4)
     np.testing.assert_allclose(res.weights[ok], w[ok], atol=1e-9)
     assert isinstance(res.head_pose, Similarity) and len(res.head_pose) == 6
     np.testing.assert_allclose(res.head_pose.rotation[ok], H.rotation[ok], atol=1e-9)
     np.testing.assert_allclose(res.head_pose.translation[ok], H.translation[ok], atol=1e-9)
     np.testing.assert_array_equal(res.head_pose.scale[ok], 1.0)  # no scale unless asked
-    np.testing.assert_allclose(res.transforms[ok], np.asarray(H)[ok], atol=1e-9)
-    assert np.isnan(res.transforms[3]).all() and np.isnan(res.head_pose.rotation[3]).all()
+    np.testing.assert_allclose(res.head_pose.matrix()[ok], np.asarray(H)[ok], atol=1e-9)
+    assert np.isnan(res.head_pose.matrix()[3][:3]).all() and np.isnan(res.head_pose.rotation[3]).all()
     # a size change too: only with scale asked for
     Hs = Similarity(H.rotation, H.translation, np.full(6, 1.1))
     scaled = Hs.apply(evaluate(rig, w))
@@ -303,9 +303,6 @@ def test_rigid_removes_planted_head_motion(make_rig):
     ids = np.arange(0, rig.V, 2)
     res = solve_weights(rig, frames[:, ids], vertex_ids=ids, rigid={"vertex_ids": rigid_ids[::2]})
     np.testing.assert_allclose(res.weights[ok], w[ok], atol=1e-9)
-    with pytest.warns(DeprecationWarning, match='"vertices" is deprecated; use "vertex_ids"'):
-        old = solve_weights(rig, frames[:, ids], vertex_ids=ids, rigid={"vertices": rigid_ids[::2]})
-    np.testing.assert_array_equal(old.weights, res.weights)
     with pytest.raises(BlendrigError, match="rigid vertex_ids must be among the markers; not so for 5"):
         solve_weights(rig, frames[:, ids], vertex_ids=ids, rigid={"vertex_ids": [0, 5, 10, 20]})
     with pytest.raises(BlendrigError, match="rigid options must be among vertex_ids.*got 'scales'"):
@@ -332,18 +329,6 @@ def test_rigid_without_a_list_uses_the_vertices_the_rig_moves_least(make_rig):
     np.testing.assert_allclose(res.head_pose.translation, R.translation, atol=1e-3)
     with pytest.raises(BlendrigError, match="still must be a fraction"):
         rigid_vertices(rig, still=2)
-
-
-def test_vertices_keyword_is_deprecated(make_rig):
-    rig = make_rig(K=3)
-    frames = evaluate(rig, np.full((2, 3), 0.5))
-    ids = np.arange(0, rig.V, 2)
-    with pytest.warns(DeprecationWarning, match="vertices= is deprecated; use vertex_ids="):
-        old = solve_weights(rig, frames[:, ids], vertices=ids)
-    np.testing.assert_array_equal(old.weights, solve_weights(rig, frames[:, ids], vertex_ids=ids).weights)
-    with pytest.raises(BlendrigError, match="give vertex_ids= or the deprecated vertices=, not both"):
-        with pytest.warns(DeprecationWarning):
-            solve_weights(rig, frames[:, ids], vertices=ids, vertex_ids=ids)
 
 
 def test_frame_errors_match_the_solver_and_measure_other_weights(make_rig):

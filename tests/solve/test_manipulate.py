@@ -8,7 +8,7 @@ from scipy.optimize import lsq_linear
 
 from blendrig import evaluate
 from blendrig.errors import BlendrigError, ShapeError
-from blendrig.solve.manipulate import Manipulator, default_alpha, default_l2, manipulate
+from blendrig.solve.manipulate import Manipulator, default_l2, manipulate
 
 
 def objective(rig, ids, y, w, w0, l2):
@@ -134,22 +134,3 @@ def test_errors(make_rig):
         Manipulator(rig, bounds=[[0, 1], [1, 0], [0, 1], [0, 1]])
     with pytest.raises(ShapeError, match=r"weights must have shape \(4,\)"):
         Manipulator(rig, weights=np.zeros(3))
-
-
-def test_alpha_is_a_deprecated_name_of_l2(make_rig):
-    rig = make_rig(K=4, seed=6)
-    ids = [2, 11]
-    y = rig.neutral[ids] + 0.05
-    new = manipulate(rig, ids, y, l2=0.02)
-    with pytest.warns(DeprecationWarning, match="alpha= is deprecated; use l2="):
-        old = manipulate(rig, ids, y, alpha=0.02)
-    np.testing.assert_array_equal(old, new)
-    with pytest.warns(DeprecationWarning, match="alpha= is deprecated; use l2="):
-        m = Manipulator(rig, alpha=0.02)
-    with pytest.warns(DeprecationWarning, match="Manipulator.alpha is deprecated; use Manipulator.l2"):
-        assert m.alpha == m.l2 == 0.02
-    with pytest.warns(DeprecationWarning, match="default_alpha is deprecated; use default_l2"):
-        assert default_alpha(rig) == default_l2(rig)
-    with pytest.raises(BlendrigError, match="give l2= or the deprecated alpha=, not both"):
-        with pytest.warns(DeprecationWarning):
-            Manipulator(rig, l2=0.1, alpha=0.1)

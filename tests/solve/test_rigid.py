@@ -156,8 +156,6 @@ def test_align_frames_errors():
         align_frames(np.zeros((2, 10, 3)), ref, robust="ransac")
     with pytest.raises(BlendrigError, match="vertex_ids: .*outside 0..9"):
         align_frames(np.zeros((2, 10, 3)), ref, vertex_ids=[0, 1, 12])
-    with pytest.warns(DeprecationWarning, match="vertices= is deprecated; use vertex_ids="):
-        align_frames(np.ones((2, 10, 3)) + np.arange(10)[:, None] ** 2 * [1, 0.5, 0.1], ref + np.arange(10)[:, None] ** 2 * [1, 0.5, 0.1], vertices=[0, 1, 2, 5])
     frames = np.ones((2, 10, 3))
     frames[1, 3, 0] = np.nan
     with pytest.raises(BlendrigError, match="NaN or inf in 1 frame"):
@@ -208,7 +206,7 @@ def test_ict_head_motion_is_recovered_and_removed(ict_rig, ict_take):
     # the same through solve_weights' rigid option (it calls align_frames)
     res2 = solve_weights(ict_rig, captured, bounds=True, rigid={"vertex_ids": rigid, "scale": True})
     np.testing.assert_allclose(res2.weights, res.weights, atol=1e-6)
-    np.testing.assert_allclose(np.asarray(res2.transforms), He.matrix(), atol=1e-9)
+    np.testing.assert_allclose(res2.head_pose.matrix(), He.matrix(), atol=1e-9)
     np.testing.assert_allclose(res2.head_pose.rotation, He.rotation, atol=1e-12)
 
 

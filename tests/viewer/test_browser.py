@@ -391,7 +391,7 @@ def test_a_skinned_avatar_off_its_bind_pose_is_drawn_whole_and_turns(browser, tm
     eye angles move them with the matrices the server computed (test_motion checks those)."""
     from blendrig import Animation
     from blendrig.io.gltf.container import read_container, write_glb
-    from blendrig.io.gltf_avatar import build_avatar
+    from blendrig.testing.avatar import build_avatar
     from blendrig.viewer import Session
 
     src = build_avatar(tmp_path / "a.glb")

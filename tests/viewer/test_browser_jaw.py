@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import blendrig
-from blendrig.io.gltf_avatar import build_avatar
+from blendrig.testing.avatar import build_avatar
 from blendrig.io.gltf.jaw import set_joint_driver
 from blendrig.skinning import Joint, Skin
 from blendrig.viewer.session import Session

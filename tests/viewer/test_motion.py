@@ -133,7 +133,7 @@ def test_what_cannot_move_as_one_piece_is_said(tmp_path):
     """The avatar's head is skinned to its neck and head joints: a head turn bends it, which the
     page cannot draw: it turns as one piece with its head joint and the note says so. Its eyes
     follow one joint each: an eye turn moves them, as the scene poses them."""
-    from blendrig.io.gltf_avatar import build_avatar
+    from blendrig.testing.avatar import build_avatar
 
     path = build_avatar(tmp_path / "avatar.glb")
     rig = blendrig.load(path)
@@ -185,7 +185,7 @@ def test_session_sends_the_motion_and_a_bad_bind_is_an_error(facecap, livelink_c
     assert [o["name"] for o in s.main.motion.objects] == ["eyeLeft"]
     assert s.errors == ["facecap: LeftEye motion not shown: left unbound by --bind"]
     # the binding is the main rig's file's: a compare rig's file without that node is said
-    from blendrig.io.gltf_avatar import build_avatar
+    from blendrig.testing.avatar import build_avatar
 
     avatar = build_avatar(tmp_path / "avatar.glb")
     s = _quiet(Session, rig, "facecap", path=path, animation=live, bind={"LeftEye": "grp_eyeRight"},
@@ -205,7 +205,7 @@ def test_live_head_turns_about_the_head_nodes_origin(facecap, tmp_path):
     """A live stream's head angles: the page turns every mesh that follows facecap's head
     (grp_transform: the face, eyes and teeth) by R(angles) about the pivot live_head gives; for any
     angles that is the motion a recorded take with those angles gets from scene_motion."""
-    from blendrig.io.gltf_avatar import build_avatar
+    from blendrig.testing.avatar import build_avatar
     from blendrig.io.gltf.nodes import world_matrices
     from blendrig.viewer.motion import live_head
 
@@ -281,7 +281,7 @@ def test_a_skinned_avatar_off_its_bind_pose_draws_every_mesh_and_plays_head_and_
     drawn, at the skin's bind pose, where the rig's own mesh is; a Live Link take's head and eye
     angles turn the head (with its head joint), the teeth and hair with it, and the eyes."""
     from blendrig.io.gltf.container import read_container, write_glb
-    from blendrig.io.gltf_avatar import build_avatar
+    from blendrig.testing.avatar import build_avatar
 
     src = build_avatar(tmp_path / "a.glb")
     doc, bufs = read_container(src)
@@ -340,7 +340,7 @@ def test_eyes_turned_once_in_the_page(tmp_path):
     """Eye meshes with eye-look shapes that turn them (23°): the page morphs the rig's meshes
     only, so where the eyes are other meshes of the file, their joints turn them (once) and the
     banner says so; the take's weights then leave them still."""
-    from blendrig.io.gltf_avatar import build_avatar
+    from blendrig.testing.avatar import build_avatar
 
     path = build_avatar(tmp_path / "rpm.glb", eye_look=23.0)
     rig = blendrig.load(path)
@@ -365,7 +365,7 @@ def test_eyes_as_rig_parts_turn_by_their_shapes_in_the_page(tmp_path):
     """Ready Player Me's layout (the eye meshes carry the face's targets: the rig's parts): the
     page morphs them, so their eye-look shapes turn them and the eye joints stay; a head turn
     moves the head and both eyes as one (the rig) with the head joint."""
-    from blendrig.io.gltf_avatar import build_avatar
+    from blendrig.testing.avatar import build_avatar
 
     path = build_avatar(tmp_path / "rpm.glb", eye_look=23.0, shared_eye_targets=True)
     rig = blendrig.load(path)

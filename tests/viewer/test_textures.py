@@ -13,7 +13,7 @@ import pytest
 from PIL import Image
 
 import blendrig
-from blendrig.io.gltf_avatar import build_avatar
+from blendrig.testing.avatar import build_avatar
 from blendrig.io.gltf.scene import load_scene
 from blendrig.viewer import Session
 from blendrig.viewer.textures import part_textures, vertex_uvs

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import blendrig
-from blendrig.io.gltf_avatar import build_avatar
+from blendrig.testing.avatar import build_avatar
 from blendrig.io.gltf.motion import _rigid_turn
 from blendrig.io.gltf.vrm import LOOK_DEGREES, write_vrm
 

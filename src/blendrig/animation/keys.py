@@ -20,7 +20,7 @@ from ..errors import BlendrigError
 from ..validate import as_array, check_choice
 from .curves import Animation
 
-__all__ = ["keyframes", "tangents", "simplify", "Simplified", "TANGENTS", "face_error", "channel_kind",
+__all__ = ["keyframes", "tangents", "simplify", "SimplifyResult", "TANGENTS", "face_error", "channel_kind",
            "channel_tolerances", "ANGLE_TOLERANCE", "POSITION_TOLERANCE"]
 
 #: Default tolerance of a rotation channel (Live Link's HeadYaw.., a glTF node's quaternion
@@ -84,7 +84,7 @@ def keyframes(times, weights, names, *, tangents_method: str = "monotone") -> An
 
 
 @dataclass(frozen=True, eq=False)
-class Simplified:
+class SimplifyResult:
     """The result of :func:`simplify`.
 
     Attributes
@@ -273,7 +273,7 @@ def face_error(rig, weights, approx) -> float:
 
 def simplify(animation: Animation, tolerance: float | None = 0.01, *, interpolation: str = "cubicspline",
              shared: bool = False, rig=None, face_tolerance: float | None = None,
-             max_gap: int = 60, patience: int = 2, channel_tolerance=None) -> Simplified:
+             max_gap: int = 60, patience: int = 2, channel_tolerance=None) -> SimplifyResult:
     """Keep the fewest keys per curve so every curve stays within tolerance at every sample.
 
     Parameters
@@ -356,7 +356,7 @@ def simplify(animation: Animation, tolerance: float | None = 0.01, *, interpolat
     spline = interpolation == "cubicspline"
     for _ in range(8):
         res = _run(t, W, base, spline, shared, max_gap, patience, animation, chans)
-        res = Simplified(**{**res.__dict__, "channel_keys": {k: idx for k, (_, idx) in chans.items()},
+        res = SimplifyResult(**{**res.__dict__, "channel_keys": {k: idx for k, (_, idx) in chans.items()},
                             "channel_tolerance": {k: ctol[k] for k in chans}, "channel_errors": cerr})
         if rig is None:
             return res
@@ -365,14 +365,14 @@ def simplify(animation: Animation, tolerance: float | None = 0.01, *, interpolat
         full[:, col] = W
         approx[:, col] = res.animation.sample(t)
         fe = face_error(rig, full, approx)
-        res = Simplified(**{**res.__dict__, "face_error": fe})
+        res = SimplifyResult(**{**res.__dict__, "face_error": fe})
         if face_tolerance is None or fe <= ftol:
             return res
         base = base / 2
     return res
 
 
-def _run(t, W, tol, spline, shared, max_gap, patience, animation, chans) -> Simplified:
+def _run(t, W, tol, spline, shared, max_gap, patience, animation, chans) -> SimplifyResult:
     from ._keys_kernel import dp_keys
 
     T, K = W.shape
@@ -395,5 +395,5 @@ def _run(t, W, tol, spline, shared, max_gap, patience, animation, chans) -> Simp
     anim = _union(t, W, paths, tbs, tas, spline, animation.names, chans,
                   [idx for _, idx in chans.values()], animation.units)
     errors = np.abs(anim.sample(t) - W).max(axis=0) if K else np.zeros(0)
-    return Simplified(anim, tuple(paths), T * K, int(sum(len(p) for p in paths)), bool(shared),
+    return SimplifyResult(anim, tuple(paths), T * K, int(sum(len(p) for p in paths)), bool(shared),
                       np.asarray(tol, np.float64), errors, float(errors.max()) if K else 0.0, None)

@@ -11,7 +11,11 @@
   (:mod:`.lr`, :mod:`.frames`);
 * :mod:`.torch_backend`: batched evaluation and bounded solve in PyTorch (CPU or GPU).
 
-Dask is imported only when a batch runs; the chunked LR runs without it.
+Dask is imported only when a batch runs; the chunked LR runs without it. A take's options are
+``blendrig COMMAND``'s: they are read with the command line's grammar, which the CLI hands to
+the batch when it loads (:class:`blendrig.batch.take.CommandLine`; ``run_batch(command_line=)``
+takes another). The batch imports no CLI module; :mod:`.take` and :mod:`.files` are its bottom
+layer.
 """
 
 from __future__ import annotations

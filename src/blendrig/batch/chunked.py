@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from ..errors import BlendrigError
-from .jobs import Take, _where, failure, parse
+from .take import Take, _where, failure, parse
 
 __all__ = ["chunk_bounds", "solve_take", "solve_part", "finish_solve", "DEFAULT_CHUNK_FRAMES"]
 
@@ -49,17 +49,26 @@ def _rig(args):
 
 def _rig_and_markers(args):
     """`blendrig solve`'s checks of --rigid's companions, the rig and the marker ids."""
-    from ..cli.solve import MARKER_KEYS, UserError, read_ids
+    from ..io.take import MARKER_KEYS, read_vertex_ids
 
     if args.rigid_vertices is not None and not args.rigid:
-        raise UserError("--rigid-vertices needs --rigid")
+        raise BlendrigError("--rigid-vertices needs --rigid")
     if args.scale and not args.rigid:
-        raise UserError("--scale needs --rigid")
-    return _rig(args), (read_ids(args.markers, "marker", MARKER_KEYS) if args.markers else None)
+        raise BlendrigError("--scale needs --rigid")
+    return _rig(args), (read_vertex_ids(args.markers, "marker", MARKER_KEYS) if args.markers else None)
+
+
+def _rigid(args, rig, markers):
+    """``solve_weights``'s rigid= and what the JSON says of the set (False, None without --rigid)."""
+    from ..solve.take import rigid_set_of
+
+    if not args.rigid:
+        return False, None
+    ids, source = rigid_set_of(rig, args.rig, rigid_vertices=args.rigid_vertices, markers=markers)
+    return {"vertex_ids": ids, "scale": bool(args.scale)}, {"count": int(len(ids)), "source": source}
 
 
 def _setup(args):
-    from ..cli.solve import _rigid_ids
     from .frames import open_frames
 
     rig, markers = _rig_and_markers(args)
@@ -68,11 +77,7 @@ def _setup(args):
         from ..errors import ShapeError
 
         raise ShapeError(f"frames in {args.frames} have {src.V} vertices; the rig has {rig.V}")
-    rigid, info = False, None
-    if args.rigid:
-        ids, source = _rigid_ids(args, rig, markers)
-        rigid = {"vertex_ids": ids, "scale": bool(args.scale)}
-        info = {"count": int(len(ids)), "source": source}
+    rigid, info = _rigid(args, rig, markers)
     return rig, markers, src, rigid, info
 
 
@@ -122,17 +127,12 @@ def solve_take(take: Take) -> dict:
 
 def _whole(take: Take, args) -> dict:
     """cli/solve.py run_solve's reading and solving (the rest is :func:`_write`)."""
-    from ..cli.solve import _rigid_ids
     from ..io.sequence import load_sequence
 
     rig, markers = _rig_and_markers(args)
     evaluated = args.frames.suffix.lower() in (".glb", ".gltf")
     seq = load_sequence(args.frames, rig=rig if markers is None or evaluated else None)
-    rigid, info = False, None
-    if args.rigid:
-        ids, source = _rigid_ids(args, rig, markers)
-        rigid = {"vertex_ids": ids, "scale": bool(args.scale)}
-        info = {"count": int(len(ids)), "source": source}
+    rigid, info = _rigid(args, rig, markers)
     part = _solve(take, args, rig, seq.frames, markers, rigid)
     return _write(args, [part], rig, markers, info, seq.times, lambda: seq.frames)
 
@@ -145,7 +145,7 @@ def solve_part(take: Take, start: int, stop: int) -> dict:
 
     t0 = time.perf_counter()
     try:
-        args = parse("solve", take.argv)
+        args = parse("solve", take.argv, take.grammar)
         own = getattr(args, "max_memory", None)
         limit = next((v for v in (own, take.extra.get("max_memory")) if v is not None), MAX_MEMORY)
         with memory_limit(limit):  # as the whole take would run (jobs.execute)
@@ -167,11 +167,11 @@ def finish_solve(take: Take, *parts: dict) -> dict:
         return {"status": "failed", "reason": errors[0], "seconds": time.perf_counter() - t0,
                 "warnings": [], "worker": _where()}
     caught: list = []
-    from .jobs import execute
+    from .take import execute
 
     try:
         result = execute("solve", take.argv, caught, func=lambda args: _finish(args, parts),
-                         max_memory=take.extra.get("max_memory"))
+                         max_memory=take.extra.get("max_memory"), grammar=take.grammar)
     except Exception as exc:
         return {"status": "failed", "reason": failure(exc), "seconds": time.perf_counter() - t0,
                 "warnings": caught, "worker": _where()}
@@ -189,47 +189,38 @@ def _finish(args, parts) -> dict:
 
 
 def _write(args, parts, rig, markers, rigid_info, times_arr, read_frames) -> dict:
-    """The rest of ``blendrig solve`` (cli/solve.py run_solve) on the solved parts;
-    ``read_frames()`` gives the take's frames (only ``--smooth`` reads them again)."""
-    from ..cli.solve import _smooth, _summary, _times, write_per_frame, write_weights
-    from ..solve import frame_errors, head_channels
-    from ..solve.head import remove_head_motion
-    from ..transform import Similarity, rotation_angle
+    """The rest of ``blendrig solve`` on the solved parts (:func:`blendrig.solve.take.finish_take`,
+    as the command does it); ``read_frames()`` gives the take's frames (only ``--smooth`` reads
+    them again)."""
+    from ..io.take import take_times
+    from ..solve.take import finish_take
+    from ..transform import Similarity
 
     start = time.perf_counter()
     parts = sorted(parts, key=lambda p: p["start"])
     W = np.concatenate([p["weights"] for p in parts])
-    rmse = np.concatenate([p["rmse"] for p in parts])
-    worst = np.concatenate([p["max_error"] for p in parts])
     skipped = [int(i) for p in parts for i in p["skipped"]]
     T = len(W)
-    times = _times(T, times_arr, args.fps)
+    times = take_times(T, times_arr, args.fps)
     head = None
-    channels = {}
     if parts[0]["head"] is not None:
         head = Similarity(*(np.concatenate([p["head"][i] for p in parts]) for i in range(3)))
-        channels = head_channels(head)
-    if args.smooth:
-        bounded = not args.no_bounds
-        W = _smooth(args, W, times, rig, bounded)
-        W[np.asarray(skipped, np.int64)] = np.nan
-        frames = read_frames()
-        seen = frames if head is None else remove_head_motion(frames, head)
-        rmse, worst = frame_errors(rig, seen, W, vertex_ids=markers)
-    kind = write_weights(rig, args.output, times, W, channels, source=None if args.rebuild else args.rig)
-    if args.per_frame:
-        cols = {"frame": np.arange(T), "time": times, "rmse": rmse, "max_error": worst,
-                "skipped": np.isin(np.arange(T), skipped).astype(int)}
-        if head is not None:
-            cols["head_rotation_deg"] = rotation_angle(head.rotation)
-            cols.update(channels)
-        write_per_frame(args.per_frame, cols)
-    total, worst_frame = _summary(rmse)
-    _, worst_vertex_frame = _summary(worst)
-    max_error = float(np.nanmax(worst)) if np.isfinite(worst).any() else None
-    return {"output": str(args.output), "frames": T, "rmse": total, "max_error": max_error,
-            "worst_frame": worst_frame, "worst_vertex_frame": worst_vertex_frame,
+    smooth = None if not args.smooth else {"method": args.smoother, "process_noise": args.process_noise,
+                                           "measurement_noise": args.measurement_noise}
+    done = finish_take(rig, W, np.concatenate([p["rmse"] for p in parts]),
+                       np.concatenate([p["max_error"] for p in parts]), times, args.output,
+                       skipped=skipped, head=head, markers=markers, smooth=smooth,
+                       bounded=not args.no_bounds, frames=read_frames,
+                       source=None if args.rebuild else args.rig, per_frame=args.per_frame,
+                       frames_name=args.frames)
+    from ..notes import say
+
+    for line in done.notes:
+        say(line)
+    channels, e = done.channels, done.errors
+    return {"output": str(args.output), "frames": T, "rmse": e.rmse, "max_error": e.max_error,
+            "worst_frame": e.worst_frame, "worst_vertex_frame": e.worst_vertex_frame,
             "seconds": time.perf_counter() - start, "skipped": skipped, "method": parts[0]["method"],
             "rigid": bool(args.rigid), "rigid_vertices": rigid_info, "scale": bool(args.scale),
             "head_pose_channels": sorted(channels) if channels else None,
-            "smooth": args.smoother if args.smooth else None, "units": rig.units, "kind": kind}
+            "smooth": args.smoother if args.smooth else None, "units": rig.units, "kind": done.kind}

@@ -58,7 +58,7 @@ def _add(a: list, b: list) -> list:
 
 
 def normal_sums(frames, design, offset, groups, n_groups: int, *, chunk_frames: int | None = None,
-                client=None) -> list:
+                client=None, progress=None) -> list:
     """The normal sums per group of frames (``lsq.Normal`` each), chunk by chunk.
 
     Parameters
@@ -69,10 +69,15 @@ def normal_sums(frames, design, offset, groups, n_groups: int, *, chunk_frames: 
     groups : (T,) int, the group of each frame (-1: not used); n_groups its count
     chunk_frames : frames per chunk (default: :data:`DEFAULT_CHUNK_BYTES` of float64)
     client : distributed.Client, optional: sum the chunks on its workers
+    progress : callable, optional: ``progress(done, total, message=None)`` after each chunk
+        summed here (with a ``client``, once when the sum is in)
 
     Returns the same sums as ``lsq.accumulate(frames, ...)`` on the whole capture (to rounding:
     the chunks are added in a fixed order, whatever the workers' timing).
     """
+    from ..validate import progress_callback
+
+    progress_callback(progress)
     src = _source(frames)
     T, V = src.shape[0], src.shape[1]
     A = np.asarray(design, np.float64)
@@ -90,10 +95,12 @@ def normal_sums(frames, design, offset, groups, n_groups: int, *, chunk_frames: 
         raise BlendrigError("no frame is in any group (nothing to sum)")
     if client is None:
         total = None
-        for s, e in bounds:
+        for i, (s, e) in enumerate(bounds, start=1):
             part = _chunk_sums(src, s, e, A[s:e], off, g[s:e], n_groups)
             total = part if total is None else _add(total, part)
             del part
+            if progress is not None:
+                progress(i, len(bounds))
         return total
     if isinstance(src, np.ndarray):
         raise BlendrigError("normal_sums with a client needs frames the workers can read: a FrameSource or a path")
@@ -103,11 +110,14 @@ def normal_sums(frames, design, offset, groups, n_groups: int, *, chunk_frames: 
     while len(parts) > 1:  # pairwise, in order: the sum does not depend on which chunk ends first
         parts = [client.submit(_add, parts[i], parts[i + 1], pure=False) if i + 1 < len(parts) else parts[i]
                  for i in range(0, len(parts), 2)]
-    return parts[0].result()
+    out = parts[0].result()
+    if progress is not None:
+        progress(len(bounds), len(bounds))
+    return out
 
 
 def fit_lr_chunked(template: Rig, frames, weights, *, names=None, ridge="auto", tie="auto", train=None,
-                   folds: int = 5, chunk_frames: int | None = None, client=None):
+                   folds: int = 5, chunk_frames: int | None = None, client=None, progress=None):
     """:func:`blendrig.personalize.fit_lr` over a capture read chunk by chunk.
 
     Parameters
@@ -116,11 +126,11 @@ def fit_lr_chunked(template: Rig, frames, weights, *, names=None, ridge="auto", 
     frames : path, FrameSource or (T, V, 3) array (a memory map)
     weights : (T, K_c) the device's coefficients (``names`` their channels, any convention)
     ridge, tie, train, folds : as for ``fit_lr``
-    chunk_frames, client : see :func:`normal_sums`
+    chunk_frames, client, progress : see :func:`normal_sums` (``progress`` counts the chunks)
 
     Returns
     -------
-    LRFit
+    LRFitResult
         The same fit as ``fit_lr(template, frames_in_memory, weights, ...)`` (to rounding):
         its ``rig(template)`` is the person's LR rig.
     """
@@ -144,6 +154,6 @@ def fit_lr_chunked(template: Rig, frames, weights, *, names=None, ridge="auto", 
     A = lsq.design(W)
     offset = np.asarray(template.neutral, np.float64)
     groups, n = fold_layout(rows, T, folds)
-    parts = normal_sums(src, A, offset, groups, n, chunk_frames=chunk_frames, client=client)
+    parts = normal_sums(src, A, offset, groups, n, chunk_frames=chunk_frames, client=client, progress=progress)
     # given the per-block sums, fit_lr needs no frames at all
     return fit_lr(template, None, W, ridge=ridge, train=rows, normals=parts, tie=tie, folds=folds)

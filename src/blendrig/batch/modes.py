@@ -2,8 +2,8 @@
 
 * ``blendrig batch eval --backend torch``: the frames evaluated by
   :func:`blendrig.batch.torch_backend.evaluate_torch` on the chosen device (CPU or CUDA) and
-  written as ``blendrig eval`` writes them (a ``.npz`` sequence or an OBJ folder; a glb/gltf OUT
-  holds the curves, not frames, so it is written by ``blendrig eval`` itself);
+  written by ``blendrig eval``'s own writer, :func:`blendrig.io.take.write_curves` (a ``.npz``
+  sequence or an OBJ folder; a glb/gltf or USD OUT holds the curves, so nothing is evaluated);
 * ``blendrig batch personalize --lr-only``: personalization's LR rig (paper 000 §3.1.1, eq. 4)
   from a capture read chunk by chunk (:func:`blendrig.batch.fit_lr_chunked`): a memory-mapped
   ``.npy`` (T, V, 3), a sequence ``.npz`` or a folder of ``.npy``/OBJ/PLY frames, so a session
@@ -18,7 +18,7 @@ import re
 
 import numpy as np
 
-from ..errors import BlendrigError
+from ..errors import BlendrigError, UsageError
 
 __all__ = ["eval_torch", "lr_only", "apply_modes", "BACKENDS", "LR_ONLY_REFUSED", "EVAL_CHUNK"]
 
@@ -35,50 +35,51 @@ def eval_torch(device: str):
     """The function ``blendrig eval`` runs, evaluating on ``device`` with PyTorch."""
 
     def run(args) -> dict:
-        from ..cli import eval as cli_eval
-        from ..cli._common import UserError, curves_from_file
-        from ..io.sequence import Sequence, save_sequence
+        from ..io.face_size import face_size_warning
+        from ..io.gltf.motion import parse_bind
+        from ..io.take import curves_for_rig, write_curves
+        from ..notes import say
         from .torch_backend import evaluate_torch
         from .worker import cached_rig
 
-        out = args.output
-        suffix = out.suffix.lower()
-        if suffix in cli_eval.GLTF:
-            return cli_eval.run(args)  # curves only: nothing is evaluated
-        if suffix not in (".npz", "") and not out.is_dir():
-            raise BlendrigError(f"{out}: cannot write frames as {out.suffix!r}; use .glb, .gltf, .npz or a folder")
-        if args.bind:
-            raise UserError("--bind drives glTF nodes; it needs a .glb/.gltf OUT")
-        rig = cached_rig(args.rig, args.neutral)
-        curves = curves_from_file(args.weights, rig, fps=args.fps, clip=args.clip)
-        if curves.channels:
-            from ..cli._common import note
+        def evaluate(W: np.ndarray) -> np.ndarray:
+            frames = np.empty((len(W), rig.V, 3))
+            for s in range(0, len(W), EVAL_CHUNK):
+                frames[s:s + EVAL_CHUNK] = evaluate_torch(rig, W[s:s + EVAL_CHUNK], device=device)
+            return frames
 
-            note(args, f"note: {', '.join(list(curves.channels)[:9])}{' ...' if len(curves.channels) > 9 else ''} "
-                       "not applied: frames hold the rig's vertices (write a .glb/.gltf to keep them)")
-        W = np.asarray(curves.weights, np.float64)
-        frames = np.empty((len(W), rig.V, 3))
-        for s in range(0, len(W), EVAL_CHUNK):
-            frames[s:s + EVAL_CHUNK] = evaluate_torch(rig, W[s:s + EVAL_CHUNK], device=device)
-        save_sequence(Sequence(frames, times=curves.times, weights=W, names=rig.names, copy=False), out, rig=rig)
+        out = args.output
+        rig = cached_rig(args.rig, args.neutral)
+        curves = curves_for_rig(args.weights, rig, fps=args.fps, clip=args.clip)
+        # blendrig eval's own writer: a glb/gltf or USD OUT holds the curves (nothing is evaluated)
+        written = write_curves(rig, out, curves, source=args.rig, rebuild=args.rebuild,
+                               bind=parse_bind(args.bind), evaluate=evaluate)
+        notes = ([curves.report()] if curves.report() else []) + list(written.notes)
+        if notes:
+            say("note: " + "; ".join(notes))
+        size = face_size_warning(rig, out.name, "the rig's units (blendrig convert RIG FIXED --from-units mm|cm|m)")
+        if size:
+            say(size)
         times = curves.times
         duration = float(times[-1] - times[0]) if len(times) else 0.0
+        extra = {} if written.motion is None else {"motion": written.motion}
+        if written.source_kept is not None:
+            extra["source_kept"] = written.source_kept
         return {"output": str(out), "frames": int(len(times)), "duration": duration, "targets": rig.K,
-                "format": "frame sequence" if suffix == ".npz" else "OBJ folder", "backend": f"torch ({device})"}
+                "format": written.kind, **extra, "backend": f"torch ({device})"}
 
     return run
 
 
 def _train(args, T: int) -> np.ndarray:
     """Frames the LR learns from: the first ``1 - heldout`` of them, less ``--exclude``."""
-    from ..cli.personalize import _exclude
     from ..personalize.broken import paper_rule
 
     if not 0 <= float(args.heldout) < 1:
         raise BlendrigError(f"--heldout must be a fraction in [0, 1); got {args.heldout}")
     n = T - int(round(float(args.heldout) * T))
     rows = np.arange(n)
-    exclude = _exclude(args.exclude)
+    exclude = args.exclude  # parsed by the command's parser
     if isinstance(exclude, str):
         # "auto" finds broken frames from the whole capture's fit: with --lr-only, no exclusion
         drop = paper_rule(T) if exclude == "paper" else np.zeros(0, np.int64)
@@ -88,7 +89,6 @@ def _train(args, T: int) -> np.ndarray:
 
 
 def _capture_weights(args, src):
-    from ..cli._common import UserError
     from ..io import load_weights
     from .frames import read_npz_member
 
@@ -99,14 +99,12 @@ def _capture_weights(args, src):
         W, names = read_npz_member(args.capture, "weights"), read_npz_member(args.capture, "names")
         if W is not None and names is not None:
             return np.asarray(W), [str(n) for n in np.asarray(names).ravel()]
-    raise UserError(f"{args.capture} has no weights and names; give the coefficients in the "
+    raise UsageError(f"{args.capture} has no weights and names; give the coefficients in the "
                     "capture_weights column")
 
 
 def lr_only(args) -> dict:
     """The function ``blendrig personalize`` runs with ``--lr-only`` (see the module docstring)."""
-    from ..cli._common import UserError
-    from ..cli.personalize import _ridge
     from ..io import save
     from .frames import open_frames
     from .lr import fit_lr_chunked
@@ -114,11 +112,11 @@ def lr_only(args) -> dict:
 
     for opt, (dest, unset) in LR_ONLY_REFUSED.items():
         if getattr(args, dest, unset) != unset:
-            raise UserError(f"{opt} needs the full pipeline (the capture in memory); --lr-only fits the LR only")
+            raise UsageError(f"{opt} needs the full pipeline (the capture in memory); --lr-only fits the LR only")
     template = cached_rig(args.template, args.neutral)
     src = open_frames(args.capture)
     weights, names = _capture_weights(args, src)
-    fit = fit_lr_chunked(template, src, weights, names=names, ridge=_ridge(args.ridge), train=_train(args, src.T))
+    fit = fit_lr_chunked(template, src, weights, names=names, ridge=args.ridge, train=_train(args, src.T))
     rig = fit.rig(template)
     onto = args.template.suffix.lower() in (".glb", ".gltf") and not args.rebuild
     save(rig, args.output, source=args.template if onto else None)
@@ -136,7 +134,7 @@ def apply_modes(takes: list, command: str, *, backend: str = "numpy", device: st
     run on this machine, so the device is checked here."""
     from dataclasses import replace
 
-    from .jobs import parse
+    from .take import parse
 
     if backend not in BACKENDS:
         raise BlendrigError(f"backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
@@ -149,7 +147,7 @@ def apply_modes(takes: list, command: str, *, backend: str = "numpy", device: st
     out = []
     for t in takes:
         if t.error is None:
-            _check_take(t, parse(t.command, t.argv), backend, lr_only)
+            _check_take(t, parse(t.command, t.argv, t.grammar), backend, lr_only)
         extra = {"backend": backend, "device": device} if backend == "torch" else {}
         if lr_only:
             extra["lr_only"] = True

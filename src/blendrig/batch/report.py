@@ -15,15 +15,15 @@ def write_report(state: Path, summary: dict, rows: list[dict]) -> tuple[Path, Pa
     ``summary`` holds the batch's facts (manifest, command, counts, seconds, workers); ``rows``
     one dict per take: take, where, output, status ("done", "skipped", "failed"), reason,
     seconds, worker, warnings."""
-    from ..cli._run import to_jsonable
     from ..atomic import atomic_path
     from ..report.page import facts, write_page
+    from ..validate import json_values
 
     state = Path(state)
     state.mkdir(parents=True, exist_ok=True)
     js, page = state / "report.json", state / "report.html"
     with atomic_path(js) as tmp:
-        Path(tmp).write_text(json.dumps(to_jsonable({**summary, "takes": rows}), indent=1) + "\n")
+        Path(tmp).write_text(json.dumps(json_values({**summary, "takes": rows}, "the batch's report", nonfinite="null"), indent=1) + "\n")
     order = {"failed": 0, "done": 1, "skipped": 2}
     body = []
     for r in sorted(rows, key=lambda r: (order.get(r["status"], 3), r.get("index", 0))):

@@ -206,7 +206,7 @@ def run_batch(manifest, command: str | None = None, *, state=None, workers: int 
               scheduler: str | None = None, client=None, chunk_frames: int = DEFAULT_CHUNK_FRAMES,
               progress=None, connect_timeout: float = CONNECT_TIMEOUT, memory_limit="auto",
               backend: str = "numpy", device: str = "cpu", lr_only: bool = False,
-              max_memory: int | None = None) -> BatchResult:
+              max_memory: int | None = None, command_line=None) -> BatchResult:
     """Run every take of ``manifest`` that is not finished (see the module docstring).
 
     Parameters
@@ -235,6 +235,9 @@ def run_batch(manifest, command: str | None = None, *, state=None, workers: int 
         Bytes a take may ask for at most (``--max-memory`` of the batch), for the takes that do
         not give their own ``--max-memory``; default each worker's (``$BLENDRIG_MAX_MEMORY``, else
         half the machine's memory).
+    command_line : CommandLine, optional
+        The grammar the takes' options are read with (:class:`blendrig.batch.take.CommandLine`);
+        default the registered one: ``blendrig COMMAND``'s, once the command line has loaded.
 
     Returns
     -------
@@ -255,7 +258,7 @@ def run_batch(manifest, command: str | None = None, *, state=None, workers: int 
 
     if max_memory is not None and (isinstance(max_memory, bool) or not isinstance(max_memory, int) or max_memory < 1):
         raise BlendrigError(f"max_memory must be a number of bytes >= 1; got {max_memory!r}")
-    takes = apply_modes(prepare(manifest), manifest.command, backend=backend, device=device,
+    takes = apply_modes(prepare(manifest, command_line), manifest.command, backend=backend, device=device,
                         lr_only=lr_only, local=client is None and scheduler is None)
     if max_memory is not None:
         from dataclasses import replace

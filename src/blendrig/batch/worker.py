@@ -40,7 +40,7 @@ def _signature(p: Path) -> tuple:
     """What says a rig's files are unchanged: size and mtime of the file or of every file of
     its folder, and for an OBJ/PLY neutral of its target files too (a target rewritten in place
     changes no folder's mtime)."""
-    from .records import _stat, rig_files
+    from .files import _stat, rig_files
 
     return tuple(_stat(str(p))), repr(rig_files(str(p)))
 
@@ -76,8 +76,8 @@ def kept_rigs():
 
 
 def cached_rig(path, neutral: str | None = None):
-    """``blendrig.cli._common.load_rig(path, neutral)``, loaded once per worker process."""
-    from ..cli._common import load_rig
+    """:func:`blendrig.io.take.load_rig` ``(path, neutral)``, loaded once per worker process."""
+    from ..io.take import load_rig
 
     with kept_rigs():
         return load_rig(Path(path), neutral)

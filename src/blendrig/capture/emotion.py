@@ -499,7 +499,7 @@ class EmotionModel:
 
 def train_emotion(lm68, labels: Sequence[str], *, em_iter: int = 20, tol: float = 1e-6,
                   floor: float | None = None, paper: bool = False, frontal: bool = False,
-                  template=None) -> EmotionModel:
+                  template=None, progress=None) -> EmotionModel:
     """Train the paper's per-user GMM from labelled frames.
 
     Parameters
@@ -526,11 +526,17 @@ def train_emotion(lm68, labels: Sequence[str], *, em_iter: int = 20, tol: float 
         face) from deciding a new frame alone; what else differs from the paper is the same
         both ways: EM starts from the labelled frames (the paper does not say how it starts;
         this start makes component i expression i) and runs ``em_iter`` iterations at most.
+    progress : callable, optional
+        ``progress(done, 2, message=None)`` after the features (frontalized when asked) and
+        after EM (see :func:`blendrig.validate.progress_callback`).
 
     Returns
     -------
     EmotionModel
     """
+    from ..validate import progress_callback
+
+    progress_callback(progress)
     if not isinstance(paper, bool):
         raise BlendrigError(f"paper must be True or False; got {paper!r}")
     if floor is None:
@@ -559,6 +565,8 @@ def train_emotion(lm68, labels: Sequence[str], *, em_iter: int = 20, tol: float 
         template = None
     reference = _procrustes_mean(lm)
     X = features(lm, reference)
+    if progress is not None:
+        progress(1, 2, message=f"features of {len(X)} frames")
     lab = np.array([present.index(s) for s in labs])
     abs_floor = float(floor * X.var(axis=0).mean())
     # the labelled start: eqs. 3-5 with Pr(i | x_t) = 1 for the frames labelled i
@@ -572,6 +580,8 @@ def train_emotion(lm68, labels: Sequence[str], *, em_iter: int = 20, tol: float 
     model.info = {"frames": counts, "em_iterations": fit["n_iter"], "train_accuracy": accuracy,
                   "variance_floor": abs_floor, "log_likelihood": fit["log_likelihood"][-1],
                   "paper": paper, "frontal": frontal}
+    if progress is not None:
+        progress(2, 2, message=f"EM: {fit['n_iter']} iterations")
     return model
 
 

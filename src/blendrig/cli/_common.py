@@ -255,17 +255,10 @@ def parse_frames(text: str) -> list[int]:
 
 
 def curves_from_file(path, rig, *, animation=None, **options):
-    """:func:`blendrig.map_to_rig` of the weights file ``path`` (or its already loaded
-    ``animation``) onto ``rig``; an error names the file (a user has several in one command)."""
-    from ..animation import map_to_rig
-    from ..errors import BlendrigError
-    from ..io import load_weights
+    """:func:`blendrig.io.take.curves_for_rig` (an error names the file)."""
+    from ..io.take import curves_for_rig
 
-    anim = load_weights(path) if animation is None else animation
-    try:
-        return map_to_rig(anim, rig, **options)
-    except BlendrigError as exc:
-        raise type(exc)(f"{getattr(path, 'name', path)}: {exc}") from None
+    return curves_for_rig(path, rig, animation=animation, **options)
 
 
 def weights_for_rig(args: argparse.Namespace, rig, animation, *, fps: float | None = None,
@@ -288,12 +281,9 @@ def add_neutral_option(p) -> None:
 
 
 def load_rig(path, neutral: str | None = None):
-    """``blendrig.load(path)``, with ``neutral=`` for an OBJ/PLY folder when ``--neutral`` is given."""
-    from ..io import load
+    """:func:`blendrig.io.take.load_rig`: ``blendrig.load(path)``, with ``neutral=`` for an
+    OBJ/PLY folder when ``--neutral`` is given."""
+    from ..io.take import load_rig as load
 
-    if neutral is None:
-        return load(path)
-    if path.suffix.lower() in (".glb", ".gltf", ".npz", ".usd", ".usda", ".usdc", ".usdz"):
-        raise UserError(f"--neutral names the neutral mesh of an OBJ or PLY folder; {path} is a "
-                        f"{path.suffix} file, which holds its own neutral")
-    return load(path, neutral=neutral)
+    return load(path, neutral)
+

@@ -9,16 +9,14 @@ promises").
 from __future__ import annotations
 
 import argparse
-import contextvars
-import errno
 import json
 import os
 import sys
 from typing import Any
 
 
-class UserError(Exception):
-    """A problem with the command line that argparse cannot see (exit status 2)."""
+from ..errors import ENVIRONMENT_ERRNOS, UsageError as UserError  # noqa: F401  (UserError: the commands' name)
+from ..notes import NOTES  # noqa: F401  (a batch take's notes: blendrig.notes)
 
 
 class Terminated(BaseException):
@@ -31,16 +29,6 @@ class Terminated(BaseException):
 EXIT_CLOSED_PIPE = 0
 #: Exit status after SIGTERM (128 + 15, as a shell reports a process killed by it).
 EXIT_TERMINATED = 143
-
-# errno values of OSErrors that are the environment's (a path, a permission, a full disk), not
-# a bug of blendrig: exit 2 with the file named.
-ENVIRONMENT_ERRNOS = {
-    errno.ENOENT, errno.EISDIR, errno.ENOTDIR, errno.EACCES, errno.EPERM, errno.EROFS,
-    errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EEXIST, errno.ENAMETOOLONG, errno.ELOOP,
-    errno.EIO, errno.ENXIO, errno.ETXTBSY, errno.EMFILE, errno.ENFILE, errno.ENOTEMPTY,
-    errno.EXDEV, errno.EBUSY,
-}
-
 
 class _Held:
     """The notes and warnings of the running command: printed when it succeeds, dropped (and
@@ -286,11 +274,6 @@ def _fail(prog: str, message: str) -> None:
 def say_now(line: str) -> None:
     """A line printed at once, also while a command runs (an address the user needs now)."""
     _to_stderr(line)
-
-
-#: While set (in this thread's context), note lines go into this list instead of stderr: a batch
-#: take's notes (what a format could not hold) go into its record in the batch's report.
-NOTES: contextvars.ContextVar = contextvars.ContextVar("blendrig_notes", default=None)
 
 
 def say(line: str) -> None:

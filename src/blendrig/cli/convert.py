@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> dict:
     from ..io import save
     from ..names import convert_names
 
-    from .info import is_take
+    from ..io.take import is_take_file as is_take
 
     from . import _vrm
     from ._common import UserError

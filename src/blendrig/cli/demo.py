@@ -57,19 +57,21 @@ def step_load(demo: Demo) -> tuple[dict, str]:
 
 
 def step_animated_glb(demo: Demo) -> tuple[dict, str]:
-    from .eval import write_animated_glb
+    from ..animation import Animation
+    from ..io.gltf.write import write_gltf
 
-    path = write_animated_glb(demo.rig, demo.path("sample_performance.glb"), demo.times, demo.weights)
+    path = demo.path("sample_performance.glb")
+    write_gltf(demo.rig, path, animation=Animation(demo.times, demo.weights, demo.rig.names))
     return {"glb": str(path)}, f"animated glb: {path} (open it in any glTF viewer)"
 
 
 def step_contact_sheet(demo: Demo) -> tuple[dict, str]:
-    from .render import render_frames
+    from ..render.scene import render_weights
 
     T = len(demo.times)
     idx = sorted(set(np.linspace(0, T - 1, min(SHEET_FRAMES, T)).round().astype(int).tolist()))
     titles = [f"frame {i}  ({demo.times[i]:.2f} s)" for i in idx]
-    path = render_frames(demo.rig, demo.weights[idx], titles, demo.path("contact_sheet.png"),
+    path = render_weights(demo.rig, demo.weights[idx], titles, demo.path("contact_sheet.png"),
                          view="three-quarter", size=demo.args.size)
     return {"contact_sheet": str(path), "sheet_frames": idx}, f"contact sheet: {path} (frames {', '.join(map(str, idx))})"
 
@@ -78,10 +80,54 @@ def step_contact_sheet(demo: Demo) -> tuple[dict, str]:
 STEPS: list[Callable[[Demo], tuple[dict, str]]] = [step_load, step_animated_glb, step_contact_sheet]
 
 
-def step_personalize(demo: Demo) -> tuple[dict, str]:
-    from .personalize import demo_step
+# The demo's autoencoder: at most this many epochs (it stops once converged).
+DEMO_AE_EPOCHS = 300
 
-    return demo_step(demo)
+
+def step_personalize(demo: Demo) -> tuple[dict, str]:
+    """The demo's step: the issue-4 experiment on the embedded sample, with its report."""
+    from ..report.personalize import personalization_report
+    from ..data import sample_identity, sample_rig, sample_session
+    from ..experiments.personalization import face_region, retargeting_examples, run_experiment, summary
+
+    rig = sample_rig()
+    # ICT's face skin only (the sockets are hidden and dilute the per-frame means)
+    face = face_region(rig.part("face"))
+    ident = np.asarray(sample_identity())[rig.parts[0].vertices][:face.V]
+    anim = sample_session()  # 60 s with much jawOpen·mouthFunnel (the planted shape's driver)
+    try:
+        import torch  # noqa: F401
+
+        # a cap: the autoencoder trains until its validation error stops falling (Table 2
+        # shows the converged one, with its epochs and time)
+        epochs = DEMO_AE_EPOCHS
+    except ImportError:
+        epochs = 0
+    res = run_experiment(face, ident, anim.weights, anim.names, broken_every=300, ae_epochs=epochs,
+                         keep_frames=True)
+    facts = summary(res)
+    out = demo.output_dir / "personalization"
+    report = personalization_report(
+        out, template=face, frames=res.frames, weights=res.weights,
+        personalization=res.personalization, augmentation=res.augmentation, table2=res.table2,
+        retargeting=retargeting_examples(res), autoencoder=res.autoencoder,
+        extra={k: facts[k] for k in ("rmse_template", "rmse_template_own_neutral", "rmse_lr", "rmse_ae",
+                                     "rmse_final", "table3_reduction", "table3_noise_bound",
+                                     "correlation_first_added_vs_planted", "broken_true",
+                                     "retarget_rmse")})
+    demo.files.append(str(report))
+    row = next((r for r in res.table2 if r["method"] == "autoencoder"), None)
+    ae = "" if row is None else (
+        f", AE {facts['rmse_ae']:.4f} ({row['epochs']} epochs, "
+        f"{'converged' if row['converged'] else 'at the cap'}, {row['seconds']:.0f} s)")
+    return ({"personalization": {k: facts[k] for k in ("rmse_template", "rmse_lr", "rmse_ae", "rmse_final",
+                                                       "table3_reduction", "added_targets",
+                                                       "excluded_frames")},
+             "personalization_table2": res.table2, "personalization_report": str(report)},
+            f"personalization (planted truth): RMSE template {facts['rmse_template']:.4f}, "
+            f"LR {facts['rmse_lr']:.4f}{ae}, final {facts['rmse_final']:.4f} cm; Table 3 error "
+            f"-{100 * facts['table3_reduction']:.0f}% (the capture noise allows at most "
+            f"-{100 * (facts['table3_noise_bound'] or 0):.0f}%); report: {report}")
 
 
 STEPS.append(step_personalize)

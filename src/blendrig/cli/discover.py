@@ -64,7 +64,7 @@ def _topology(args, seq_path: Path):
             src = objs[0] if objs else None
     if src is None:
         raise UserError(f"{seq_path.name} holds no triangles: give --mesh MESH (an OBJ/PLY or a rig with its topology)")
-    from .transfer import read_mesh
+    from ..io.mesh import read_mesh
 
     pos, faces, _, rig = read_mesh(src)
     if faces is None or len(faces) == 0:

@@ -8,11 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import (UserError, add_command, add_neutral_option, curves_from_file, emit, existing_path,
-                      load_rig, note, output_path, progress)
+from ._common import (add_command, add_neutral_option, curves_from_file, emit, existing_path, load_rig, note,
+                      output_path, progress_bar)
 
-# Frames evaluated per step of the progress bar (large enough to keep the matrix product fast).
-CHUNK = 128
 GLTF = (".glb", ".gltf")
 USD = (".usd", ".usda", ".usdc", ".usdz")
 
@@ -88,133 +86,30 @@ def _positive(text: str) -> float:
 
 
 def parse_bind(items: list[str]) -> dict[str, str | None]:
-    """``--bind PART=NODE`` items as {part: node name or None}."""
-    out: dict[str, str | None] = {}
-    for item in items:
-        part, sep, node = item.partition("=")
-        if not sep or not part.strip():
-            raise UserError(f"--bind takes PART=NODE (e.g. LeftEye=eyeLeft, or Head= to leave it out); got {item!r}")
-        out[part.strip()] = node.strip() or None
-    return out
+    """``--bind PART=NODE`` items (:func:`blendrig.io.gltf.motion.parse_bind`)."""
+    from ..io.gltf.motion import parse_bind as parse
 
-
-def evaluate_frames(args, rig, weights: np.ndarray, dtype=np.float64) -> np.ndarray:
-    """Frames (T,V,3) for weights (T,K), in chunks with a progress bar on long jobs."""
-    from ..evaluate import evaluate
-
-    from ..validate import check_memory
-
-    T = weights.shape[0]
-    check_memory(T * rig.V * 3 * np.dtype(dtype).itemsize, f"evaluating {T} frames of {rig.V} vertices")
-    frames = np.empty((T, rig.V, 3), dtype)
-    starts = range(0, T, CHUNK)
-    for i in progress(args, starts, total=len(starts), desc="evaluating"):
-        evaluate(rig, weights[i:i + CHUNK], out=frames[i:i + CHUNK])
-    return frames
-
-
-def write_animated_glb(rig, path: Path, times: np.ndarray, weights: np.ndarray) -> Path:
-    """A new glb/gltf of the rig's meshes with the weights animation (``--rebuild``)."""
-    from ..animation import Animation
-    from ..io.gltf.write import write_gltf
-
-    write_gltf(rig, path, animation=Animation(times, weights, rig.names))
-    return path
-
-
-def report_motion(notes: list, motion) -> dict:
-    """Notes on what the head and eye channels drive (appended to ``notes``); the same as a JSON
-    dict."""
-    for g, (node, how) in motion.bound.items():
-        notes.append(f"{g} motion drives node {node!r} ({how})")
-    shaped = [g for g, why in motion.unbound.items() if why.startswith("its eye-look shapes")]
-    if len(shaped) == 2:  # both eyes turn by their shapes: one note
-        meshes = ", ".join(motion.unbound[g].split("the eye mesh ", 1)[-1].split(" (", 1)[0] for g in shaped)
-        notes.append(f"LeftEye, RightEye motion not written: the eye-look shapes already turn the eye meshes {meshes}: "
-                     "the eyes turn by the shapes, the eye joints are not turned as well (--bind eyes=joints turns "
-                     "the joints instead)")
-    for g, why in motion.unbound.items():
-        if g in shaped and len(shaped) == 2:
-            continue
-        notes.append(f"{g} motion not written: {why}" + ("" if "--bind" in why else f" (name the node with --bind {g}=NODE)"))
-    if getattr(motion, "dropped", None):
-        more = f" and {len(motion.dropped) - 6} more" if len(motion.dropped) > 6 else ""
-        notes.append(f"channels not written: {', '.join(motion.dropped[:6])}{more}")
-    if motion.followers:
-        notes.append(f"also animated by target name: {', '.join(motion.followers)}")
-    for anim, node, path in motion.also_animated:
-        notes.append(f"the file's animation {anim!r} also moves {node} ({path}); kept (a player "
-                     "that plays both mixes them)")
-    return {"bound": {g: node for g, (node, _) in motion.bound.items()}, "unbound": dict(motion.unbound),
-            "followers": list(motion.followers), "dropped": list(getattr(motion, "dropped", []))}
+    return parse(items)
 
 
 def run(args: argparse.Namespace) -> dict:
-    from ..animation import Animation
-    from ..animation.rotations import motion_groups
-    from ..errors import BlendrigError
+    from ..io.take import write_curves
 
     rig = load_rig(args.rig, args.neutral)
     bind = parse_bind(args.bind)
     curves = curves_from_file(args.weights, rig, fps=args.fps, clip=args.clip)
     notes = [curves.report()] if curves.report() else []  # one note line for the whole run
-    times, weights = curves.times, curves.weights
+    times = curves.times
     out: Path = args.output
-    suffix = out.suffix.lower()
+    with progress_bar(args, len(times), "evaluating") as bar:
+        written = write_curves(rig, out, curves, source=args.rig, rebuild=args.rebuild, bind=bind, progress=bar)
+    notes.extend(written.notes)
+    kind = written.kind
     result: dict = {}
-    from ..animation.rotations import group_of
-
-    moving = sorted(motion_groups(curves.channels))
-    # channels of no head or eye part (a glb take's node channels, anything else it carries)
-    moving += [n for n in curves.channels if group_of(n) is None]
-    if suffix in GLTF:
-        in_place = args.rig.suffix.lower() in GLTF and not args.rebuild
-        if in_place:
-            from ..io.gltf.edit import edit_gltf
-
-            anim = Animation(times, weights, rig.names, channels=curves.channels, units=curves.units)
-            edit = edit_gltf(args.rig, out, animation=anim, bind=bind)
-            result["motion"] = report_motion(notes, edit.motion)
-            if edit.embedded:
-                notes.append(f"embedded {len(edit.embedded)} external file(s) of {args.rig.name}: {', '.join(edit.embedded)}")
-            kind = f"{args.rig.name} with the take"
-        else:
-            if bind:
-                raise UserError("--bind needs a glb/gltf RIG edited in place (a rebuilt file has no head or eye nodes)")
-            if moving:
-                how = ("edit a glb/gltf RIG without --rebuild to keep it" if args.rig.suffix.lower() in GLTF
-                       else f"{args.rig.name} is no glb/gltf: give one with head and eye nodes to keep it")
-                notes.append(f"{', '.join(moving)} motion not written: a rebuilt file holds only the rig's "
-                             f"meshes (no head or eye nodes); {how}")
-            if rig.units in ("cm", "mm"):
-                notes.append(f"glTF is in metres: the rig's {rig.units} are scaled on write")
-            write_animated_glb(rig, out, times, weights)
-            kind = "animated glb"
-        result["source_kept"] = in_place
-    elif suffix in USD:
-        from ..animation import Animation as _Anim
-        from ..io.usd.scene import write_take_usd
-
-        anim = _Anim(times, weights, rig.names, channels=curves.channels, units=curves.units)
-        notes.extend(line.removeprefix("note: ") for line in
-                     write_take_usd(out, rig, anim, source=args.rig, bind=bind))
-        kind = "USD scene with the take" if args.rig.suffix.lower() in GLTF else "USD rig with the take"
-    elif suffix == ".npz" or suffix == "" or out.is_dir():
-        if bind:
-            raise UserError("--bind drives glTF nodes; it needs a .glb/.gltf OUT")
-        from ..io.sequence import Sequence, save_sequence
-
-        if moving:
-            notes.append(f"{', '.join(moving)} motion not applied: frames hold the rig's vertices "
-                         "(write a .glb/.gltf to keep it)")
-        frames = evaluate_frames(args, rig, weights)
-        seq = Sequence(frames, times=times, weights=weights, names=rig.names, copy=False)
-        del frames  # the sequence holds the only reference (no second copy of the frames)
-        save_sequence(seq, out, rig=rig)
-        kind = "frame sequence" if suffix == ".npz" else "OBJ folder"
-    else:
-        raise BlendrigError(f"{out}: cannot write frames as {out.suffix!r}; use .glb, .gltf, .usd/.usda/.usdc/.usdz, "
-                            ".npz or a folder")
+    if written.motion is not None:
+        result["motion"] = written.motion
+    if written.source_kept is not None:
+        result["source_kept"] = written.source_kept
     if notes:
         note(args, "note: " + "; ".join(notes))
     from ..io.face_size import face_size_warning

@@ -140,18 +140,10 @@ TAKE_SUFFIXES = (".csv",)
 
 
 def is_take(path) -> bool:
-    """Whether ``path`` holds a take rather than a rig (a CSV, an animation .npz)."""
-    suffix = path.suffix.lower()
-    if suffix in TAKE_SUFFIXES:
-        return True
-    if suffix == ".npz" and path.is_file():
-        from ..io.npz import load_npz, npz_kind
+    """:func:`blendrig.io.take.is_take_file`."""
+    from ..io.take import is_take_file
 
-        try:
-            return npz_kind(load_npz(path)) == "animation"
-        except Exception:  # noqa: BLE001 - the rig reader names what is wrong with the file
-            return False
-    return False
+    return is_take_file(path)
 
 
 def describe_take(anim, rig=None) -> dict:

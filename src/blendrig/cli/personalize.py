@@ -61,10 +61,10 @@ def register(subparsers) -> None:
     p.add_argument("-o", "--output", required=True, type=output_path, metavar="PERSONAL",
                    help="the personalized rig to write (.glb, .gltf, .npz or an OBJ folder)")
     p.add_argument("--report", type=output_dir, metavar="DIR", help="write an HTML report into DIR")
-    p.add_argument("--ridge", default="auto",
+    p.add_argument("--ridge", default="auto", type=_ridge,
                    help="ridge strength toward the template's deltas in virtual frames, or 'auto' "
                         "(cross-validated; default); 0 = the paper's plain LR")
-    p.add_argument("--exclude", default="auto",
+    p.add_argument("--exclude", default="auto", type=_exclude,
                    help="broken frames: 'auto' (detected; default), 'paper' (multiples of 300 ± 5), "
                         "'none', or frame indices like 10,300:306")
     p.add_argument("--max-targets", type=int, default=5, help="most targets to add (default 5; 0: none)")
@@ -91,20 +91,20 @@ def register(subparsers) -> None:
 
 
 def _ridge(text: str):
-    from ..errors import BlendrigError
-
+    """argparse type of --ridge: 'auto' or a number >= 0."""
     if text == "auto":
         return "auto"
     try:
         v = float(text)
     except ValueError:
-        raise BlendrigError(f"--ridge must be 'auto' or a number >= 0; got {text!r}") from None
+        v = float("nan")
     if not np.isfinite(v) or v < 0:
-        raise BlendrigError(f"--ridge must be 'auto' or a number >= 0; got {text!r}")
+        raise argparse.ArgumentTypeError(f"--ridge must be 'auto' or a number >= 0; got {text!r}")
     return v
 
 
 def _exclude(text: str):
+    """argparse type of --exclude: 'auto', 'paper', 'none' or frame indices."""
     if text in ("auto", "paper", "none"):
         return text
     from ._common import parse_frames
@@ -112,59 +112,7 @@ def _exclude(text: str):
     try:
         return np.array(parse_frames(text), np.int64)
     except argparse.ArgumentTypeError as exc:
-        from ..errors import BlendrigError
-
-        raise BlendrigError(f"--exclude: {exc}") from None
-
-
-def load_capture(template, capture: Path, weights_path: Path | None):
-    """(frames (T,V,3), weights (T,Kc), names, faces or None, times or None) from the command's
-    inputs."""
-    from ..errors import BlendrigError
-    from ..io import load_weights
-    from ..io.sequence import load_sequence
-
-    from ..batch.frames import open_frames, read_npz_member
-    from ..errors import ShapeError
-
-    # the capture's shape from its headers first: a capture of another mesh is refused before
-    # a long read (and before its channel names are judged)
-    try:
-        shape = open_frames(capture).shape
-    except BlendrigError:
-        shape = None  # load_sequence below says what is wrong with it
-    if shape is not None and shape[1] != template.V:
-        raise ShapeError(f"{capture}: the capture's frames have {shape[1]} vertices but the "
-                         f"template has {template.V}: personalization needs a capture of the "
-                         "template's mesh (same vertices, same order)")
-    faces = None
-    seq = load_sequence(capture)
-    if capture.is_dir():
-        from ..io.sequence import natural_key
-
-        first = sorted((p for p in capture.iterdir() if p.suffix.lower() in (".obj", ".ply")),
-                       key=lambda p: natural_key(p.name))
-        if first and first[0].suffix.lower() == ".obj":
-            from ..io.obj import read_obj
-
-            faces = read_obj(first[0])[1]
-    elif capture.suffix.lower() == ".npz":
-        from ..io.npz import _get
-
-        # the faces member alone (the frames were read above)
-        f = read_npz_member(capture, "faces")
-        faces = None if f is None else _get(capture, {"faces": f}, "faces", (None, 3), np.int64, optional=True)
-    if weights_path is not None:
-        anim = load_weights(weights_path)
-        weights, names = np.asarray(anim.weights), anim.names
-    elif seq.weights is not None:
-        weights, names = np.asarray(seq.weights), seq.names
-    else:
-        raise BlendrigError(f"{capture} has no weights; give the coefficients with --capture-weights")
-    if len(weights) != seq.T:
-        raise BlendrigError(f"the capture has {seq.T} frames but the weights have {len(weights)} rows")
-    times = seq.times if seq.times is not None else (anim.times if weights_path is not None else None)
-    return seq.frames, weights, names, faces, times
+        raise argparse.ArgumentTypeError(f"--exclude: {exc}") from None
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -176,7 +124,7 @@ def run(args: argparse.Namespace) -> dict:
         raise BlendrigError("--retarget needs --report DIR (the side-by-side pictures go into the report)")
     if args.retarget_frames < 1:
         raise BlendrigError(f"--retarget-frames must be >= 1; got {args.retarget_frames}")
-    ridge, exclude = _ridge(args.ridge), _exclude(args.exclude)
+    ridge, exclude = args.ridge, args.exclude
     if args.autoencoder < 0:
         raise BlendrigError(f"--autoencoder must be a number of epochs >= 0; got {args.autoencoder}")
     if args.paper:
@@ -186,7 +134,11 @@ def run(args: argparse.Namespace) -> dict:
             raise BlendrigError(f"--paper sets --exclude paper (multiples of 300 ± 5); got --exclude {args.exclude}")
         ridge, exclude = "auto", "auto"  # personalize_session(paper=True) sets the paper's
     template = load_rig(args.template, args.neutral)
-    frames, weights, names, faces, times = load_capture(template, args.capture, args.capture_weights)
+    from ..io.session import load_session
+
+    capture = load_session(args.capture, vertices=template.V, weights=args.capture_weights)
+    frames, weights, names, faces, times = (capture.frames, capture.weights, capture.names, capture.faces,
+                                            capture.times)
     retargeting = None
     if args.retarget is not None:  # read before the long work: a bad file fails at once
         retargeting = _retargeting(template, args.retarget, args.retarget_frames)
@@ -242,53 +194,3 @@ def _retargeting(template, path: Path, n: int):
     Wb = capture_weights(template, np.asarray(other.weights), other.names)
     pick = np.linspace(0, len(Wb) - 1, min(n, len(Wb))).round().astype(int)
     return Retargeting(Wb[pick], tuple(f"{path.name} frame {int(j)}" for j in pick))
-
-
-# The demo's autoencoder: at most this many epochs (it stops once converged).
-DEMO_AE_EPOCHS = 300
-
-
-def demo_step(demo) -> tuple[dict, str]:
-    """``blendrig demo`` step: the issue-4 experiment on the embedded sample, with its report."""
-    from ..report.personalize import personalization_report
-    from ..data import sample_identity, sample_rig, sample_session
-    from ..experiments.personalization import face_region, retargeting_examples, run_experiment, summary
-
-    rig = sample_rig()
-    # ICT's face skin only (the sockets are hidden and dilute the per-frame means)
-    face = face_region(rig.part("face"))
-    ident = np.asarray(sample_identity())[rig.parts[0].vertices][:face.V]
-    anim = sample_session()  # 60 s with much jawOpen·mouthFunnel (the planted shape's driver)
-    try:
-        import torch  # noqa: F401
-
-        # a cap: the autoencoder trains until its validation error stops falling (Table 2
-        # shows the converged one, with its epochs and time)
-        epochs = DEMO_AE_EPOCHS
-    except ImportError:
-        epochs = 0
-    res = run_experiment(face, ident, anim.weights, anim.names, broken_every=300, ae_epochs=epochs,
-                         keep_frames=True)
-    facts = summary(res)
-    out = demo.output_dir / "personalization"
-    report = personalization_report(
-        out, template=face, frames=res.frames, weights=res.weights,
-        personalization=res.personalization, augmentation=res.augmentation, table2=res.table2,
-        retargeting=retargeting_examples(res), autoencoder=res.autoencoder,
-        extra={k: facts[k] for k in ("rmse_template", "rmse_template_own_neutral", "rmse_lr", "rmse_ae",
-                                     "rmse_final", "table3_reduction", "table3_noise_bound",
-                                     "correlation_first_added_vs_planted", "broken_true",
-                                     "retarget_rmse")})
-    demo.files.append(str(report))
-    row = next((r for r in res.table2 if r["method"] == "autoencoder"), None)
-    ae = "" if row is None else (
-        f", AE {facts['rmse_ae']:.4f} ({row['epochs']} epochs, "
-        f"{'converged' if row['converged'] else 'at the cap'}, {row['seconds']:.0f} s)")
-    return ({"personalization": {k: facts[k] for k in ("rmse_template", "rmse_lr", "rmse_ae", "rmse_final",
-                                                       "table3_reduction", "added_targets",
-                                                       "excluded_frames")},
-             "personalization_table2": res.table2, "personalization_report": str(report)},
-            f"personalization (planted truth): RMSE template {facts['rmse_template']:.4f}, "
-            f"LR {facts['rmse_lr']:.4f}{ae}, final {facts['rmse_final']:.4f} cm; Table 3 error "
-            f"-{100 * facts['table3_reduction']:.0f}% (the capture noise allows at most "
-            f"-{100 * (facts['table3_noise_bound'] or 0):.0f}%); report: {report}")

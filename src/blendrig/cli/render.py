@@ -147,26 +147,6 @@ def _targets_named(rig, name: str) -> list[str]:
                         f"(ARKit, Live Link, _L/_R){hint}")
 
 
-def render_frames(rig, weights: np.ndarray, titles: list[str] | None, path: Path, *, view: str = "front",
-                  size: int = 512, shading: str = "smooth", columns: int | None = None, up: str = "+y") -> Path:
-    """Render weights (K,) as a still or (N,K) as a contact sheet with ``titles``; write the image
-    (.png, .jpg, .jpeg)."""
-    from .. import render
-    from ..evaluate import evaluate
-    from ..render.image import save_image
-    from ..render.scene import up_rotation
-
-    frames = evaluate(rig, np.atleast_2d(weights)) @ up_rotation(up).T
-    # one camera fitted to every frame shown, so motion reads as motion across the sheet
-    camera = render.Camera.fit(frames, view)
-    if frames.shape[0] == 1 and not titles:
-        image = render.render_image(frames[0], rig.faces, camera=camera, size=(size, size), shading=shading)
-    else:
-        image = render.render_grid(frames, rig.faces, titles=titles, camera=camera, ncols=columns,
-                                   tile_size=(size, size), shading=shading)
-    return save_image(image, path)
-
-
 def render_gltf(args, rig, weights: np.ndarray, titles, channels: dict | None, frames: list[int], up: str) -> Path:
     """Render the whole glTF scene of ``args.rig`` under rig weights (N, K) or (K,)."""
     import warnings
@@ -186,7 +166,7 @@ def render_gltf(args, rig, weights: np.ndarray, titles, channels: dict | None, f
     if channels:
         from ..animation.rotations import motion_groups
         from ..io.gltf.motion import posed_nodes, take_tracks
-        from .eval import parse_bind
+        from ..io.gltf.motion import parse_bind
 
         picked = {k: np.asarray(v)[frames] for k, v in channels.items()}
         if args.bind and not motion_groups(picked):
@@ -259,7 +239,9 @@ def run(args: argparse.Namespace) -> dict:
         if channels:
             note(args, f"note: {', '.join(list(channels)[:9])}{' ...' if len(channels) > 9 else ''} not shown: "
                        f"{args.rig.name} has no head or eye nodes to turn (render a glb/gltf RIG to see them)")
-        out = render_frames(rig, weights, titles, args.output, view=args.view, size=args.size,
+        from ..render.scene import render_weights
+
+        out = render_weights(rig, weights, titles, args.output, view=args.view, size=args.size,
                             shading=args.shading, columns=args.columns, up=up)
     kind = "contact sheet" if titles else "still"
     emit(args, f"wrote {out} ({kind}" + (f" of frames {', '.join(map(str, indices))}" if titles else "") + ")")

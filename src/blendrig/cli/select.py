@@ -183,7 +183,7 @@ def run(args: argparse.Namespace) -> dict:
     tol = DEFAULT_TOL if args.tol is None else args.tol
     common = dict(names=sub.names, faces=faces, uvs=sub.uvs if faces is not None else None,
                   n_patches=args.patches, overlap=args.overlap, rate=rate, tol=tol,
-                  max_bases=args.max_bases, align=args.align, paper=args.paper)
+                  max_bases=args.max_bases, rigid=args.align, paper=args.paper)
     cap = sub.K if args.max_bases is None else max(1, min(args.max_bases, sub.K))
     with progress_bar(args, cap, f"selecting ({model})", unit="base") as bar:
         result = select_bases(X, Y, model=model, pose=args.pose, **common,

@@ -77,12 +77,12 @@ def _writer(args, rig, suffix: str):
     if suffix in GLTF:
         if args.rig.suffix.lower() in GLTF:
             from ..io.gltf.edit import edit_gltf
-            from .eval import report_motion
+            from ..io.gltf.motion import motion_notes
 
             def write(anim, path):
                 notes: list = []
                 edit = edit_gltf(args.rig, path, animation=anim)
-                report_motion(notes, edit.motion)
+                motion_notes(notes, edit.motion)
                 return path, [n for n in notes if "not written" in n or "not bound" in n]
             return write
 

@@ -4,19 +4,16 @@ weights from captured meshes or from 2D landmarks, written as weight curves or a
 from __future__ import annotations
 
 import argparse
-import json
 import time
-from pathlib import Path
 
 import numpy as np
 
+from ..io.take import MARKER_KEYS, RIG_OUTPUTS, read_vertex_ids, take_times, write_take
+from ..solve.take import error_summary, smooth_solved
 from ._common import (UserError, add_command, add_neutral_option, emit, existing_path, load_rig, note,
                       output_path, progress_bar)
+from ._run import say
 
-# Rigid-vertex lists that may sit beside a rig (ICT-FaceKit ships vertex_indices.json).
-RIGID_KEYS = ("rigid_vertices", "idx_to_rigid_verts")
-MARKER_KEYS = ("markers", "vertex_ids", "vertices", "idx_to_landmark_verts")
-WRITE_SUFFIXES = (".csv", ".npz", ".glb", ".gltf", ".usd", ".usda", ".usdc", ".usdz")
 
 
 def register(subparsers) -> None:
@@ -171,177 +168,26 @@ def _camera(text: str) -> tuple[float, float, float, float]:
 
 
 # ---------------------------------------------------------------------------- helpers
-def read_ids(path: Path, what: str, keys: tuple[str, ...] = ()) -> np.ndarray:
-    """Vertex ids from a text file (one per line or separated by commas/spaces, # comments), a
-    .npy array, or a .json list (or an object holding one list, e.g. ICT's vertex_indices.json)."""
-    suffix = path.suffix.lower()
-    try:
-        if suffix == ".npy":
-            ids = np.load(path, allow_pickle=False)
-            if not isinstance(ids, np.ndarray):
-                ids.close()
-                raise UserError(f"{path}: an .npz archive, not one .npy array of {what} vertex ids")
-        elif suffix == ".json":
-            data = json.loads(path.read_text())
-            if isinstance(data, dict):
-                found = [k for k in keys if k in data]
-                lists = [k for k, v in data.items() if isinstance(v, list)]
-                if found:
-                    data = data[found[0]]
-                elif len(lists) == 1:
-                    data = data[lists[0]]
-                else:
-                    raise UserError(f"{path}: a JSON object must hold one of {', '.join(keys)} or a "
-                                    f"single list of {what} vertex ids")
-            ids = np.asarray(data)
-        else:
-            words = []
-            for line in path.read_text().splitlines():
-                words += line.split("#", 1)[0].replace(",", " ").split()
-            ids = np.asarray([int(w) for w in words])
-    except (ValueError, OSError, EOFError, RecursionError, TypeError) as exc:
-        raise UserError(f"{path}: cannot read {what} vertex ids ({type(exc).__name__}: {exc})") from None
-    try:
-        ids = np.asarray(ids).reshape(-1)
-    except ValueError as exc:  # a ragged JSON list
-        raise UserError(f"{path}: {what} vertex ids must be a flat list of integers ({exc})") from None
-    if ids.size == 0 or (ids.dtype.kind not in "iu" and not (
-            ids.dtype.kind == "f" and np.isfinite(ids).all() and np.all(ids == np.round(ids)))):
-        raise UserError(f"{path}: {what} vertex ids must be a non-empty list of integers")
-    if ids.dtype.kind == "f" and np.abs(ids).max() >= 2**53:
-        # no mesh has such an id; converting would wrap it into some other number
-        big = ids[np.abs(ids) >= 2**53][0]
-        raise UserError(f"{path}: {what} vertex id {big:g} is not a vertex id (too large)")
-    if ids.dtype.kind == "u" and ids.max() >= 2**63:
-        raise UserError(f"{path}: {what} vertex id {ids.max()} is not a vertex id (too large)")
-    return ids.astype(np.int64)
-
-
-def _rigid_ids(args, rig, markers) -> tuple[np.ndarray, str]:
+def rigid_ids(args, rig, markers) -> tuple[np.ndarray, str]:
     """The rigid vertex ids for --rigid and where they came from."""
-    from ..solve.rigid import rigid_vertices
+    from ..solve.take import rigid_set_of
 
-    if args.rigid_vertices is not None:
-        return read_ids(args.rigid_vertices, "rigid", RIGID_KEYS), str(args.rigid_vertices)
-    usable = (lambda ids: markers is None or np.isin(ids, markers).sum() >= 3)  # noqa: E731
-    if "rigid_vertices" in rig.metadata:
-        from ..validate import vertex_ids
-
-        ids = vertex_ids(rig.metadata["rigid_vertices"], f"{args.rig}: metadata rigid_vertices",
-                         rig.V, min_count=3)
-        if usable(ids):
-            return ids, "the rig's metadata"
-    base = args.rig if args.rig.is_dir() else args.rig.parent
-    beside = base / "vertex_indices.json"
-    if beside.is_file():
-        ids = read_ids(beside, "rigid", RIGID_KEYS)
-        if ids.max() < rig.V and usable(ids):
-            return ids, str(beside)
-    ids = rigid_vertices(rig, among=markers)
-    return ids, "the vertices the rig's targets move least" + (" (among the markers)" if markers is not None else "")
+    return rigid_set_of(rig, args.rig, rigid_vertices=args.rigid_vertices, markers=markers)
 
 
-def _times(T: int, times, fps) -> np.ndarray:
-    if times is not None and len(times) == T and (T < 2 or np.all(np.diff(times) > 0)):
-        return np.asarray(times, dtype=np.float64)
-    return np.arange(T) / (fps or 30.0)
-
-
-def _smooth(args, W: np.ndarray, times: np.ndarray, rig, bounded: bool) -> np.ndarray:
-    from ..solve.filters import smooth_weights
-
-    return smooth_weights(W, method=args.smoother, times=times if len(times) > 1 else None,
-                          process_noise=args.process_noise,
-                          measurement_noise=args.measurement_noise,
-                          limits=rig.limits if bounded else None)
-
-
-#: The outputs that hold the rig itself (the take baked onto it), not only its weights.
-_RIG_OUTPUTS = (".glb", ".gltf", ".usd", ".usda", ".usdc", ".usdz")
-
-
-def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=None, source=None,
-                  frames=None) -> str:
-    """Write the solved curves (finite rows only) by OUT's suffix, with extra ``channels``
-    ((T,) arrays, e.g. the head pose) where the format holds them; returns what was written.
-
-    A .glb/.gltf ``source`` (the rig's own file) is edited in place for a glTF output: its
-    materials, skins and other meshes stay, and the head pose drives its head node."""
-    from ..animation import Animation
-    from ..errors import BlendrigError
-
-    suffix = out.suffix.lower()
-    if suffix not in WRITE_SUFFIXES:
-        raise BlendrigError(f"{out}: cannot write weights as {out.suffix or 'no suffix'!r}; use "
-                            ".csv, .npz, .glb/.gltf or .usd/.usda/.usdc/.usdz")
-    ok = np.isfinite(W).all(axis=1)
-    if not ok.any():
-        where = f"{frames}: " if frames is not None else ""  # the input whose frames all failed
-        raise BlendrigError(f"{where}no frame could be solved; nothing to write")
-    anim = Animation(times[ok], W[ok], rig.names,
-                     channels={k: np.asarray(v)[ok] for k, v in (channels or {}).items()},
-                     units=rig.units if channels else None)
-    if suffix in (".glb", ".gltf"):
-        if source is not None and Path(source).suffix.lower() in (".glb", ".gltf"):
-            from ..io.gltf.edit import edit_gltf
-
-            edit_gltf(source, out, animation=anim)
-            return "animated glb (the rig's file, edited)"
-        from ..io.gltf.write import write_gltf
-
-        if anim.channels:
-            from ._run import say
-
-            say(f"note: {out.name}: the head pose ({', '.join(anim.channels)}) is not written: a glb rebuilt "
-                 "from the rig has no head node (give a glb/gltf RIG, or write .csv/.npz)")
-        write_gltf(rig, out, animation=Animation(anim.times, anim.weights, anim.names))
-        return "animated glb"
-    if suffix.startswith(".usd"):
-        # the whole scene of a glb RIG with the take (its head node turned), else the rig with its
-        # SkelAnimation (the head pose as blendrig:channel:* attributes, said in one line)
-        from ..io.usd.scene import write_take_usd
-        from ._run import say
-
-        for line in write_take_usd(out, rig, anim, source=source):
-            say(line)
-        return "animated USD stage"
-    from ..io import save_weights
-
-    save_weights(anim, out)
-    return "weights CSV" if suffix == ".csv" else "animation .npz"
-
-
-def write_per_frame(path: Path, columns: dict[str, np.ndarray]) -> None:
-    from ..atomic import atomic_path
-
-    names = list(columns)
-    T = len(columns[names[0]])
-    lines = [",".join(names)]
-    for t in range(T):
-        cells = []
-        for n in names:
-            v = columns[n][t]
-            cells.append("" if isinstance(v, float) and not np.isfinite(v) else
-                         (str(int(v)) if float(v).is_integer() and n in ("frame", "skipped")
-                          else f"{float(v):.9g}"))
-        lines.append(",".join(cells))
-    with atomic_path(path) as tmp:
-        Path(tmp).write_text("\n".join(lines) + "\n")
-
-
-def _summary(rmse: np.ndarray) -> tuple[float | None, int | None]:
-    """(RMSE over the solved frames, the frame of the largest per-frame value)."""
-    ok = np.isfinite(rmse)
-    if not ok.any():
-        return None, None
-    return float(np.sqrt(np.mean(rmse[ok] ** 2))), int(np.nanargmax(rmse))
+def smooth_options(args) -> dict | None:
+    """--smooth's options for :func:`blendrig.solve.take.smooth_solved` (None without --smooth)."""
+    if not args.smooth:
+        return None
+    return {"method": args.smoother, "process_noise": args.process_noise,
+            "measurement_noise": args.measurement_noise}
 
 
 # ---------------------------------------------------------------------------- commands
 def run_solve(args: argparse.Namespace) -> dict:
     from ..io.sequence import load_sequence
-    from ..solve import frame_errors, solve_weights
-    from ..solve.head import remove_head_motion
+    from ..solve import solve_weights
+    from ..solve.take import finish_take
 
     start = time.perf_counter()
     if args.rigid_vertices is not None and not args.rigid:
@@ -352,17 +198,17 @@ def run_solve(args: argparse.Namespace) -> dict:
         raise UserError("--sum-to-one cannot be combined with --smooth (the smoothed curves would "
                         "no longer sum to 1)")
     rig = load_rig(args.rig, args.neutral)
-    markers = read_ids(args.markers, "marker", MARKER_KEYS) if args.markers else None
+    markers = read_vertex_ids(args.markers, "marker", MARKER_KEYS) if args.markers else None
     # NaN (not captured) stays NaN: the solve skips those frames. Marker frames hold L
     # vertices, not the rig's V: solve_weights checks their shape
     evaluated = args.frames.suffix.lower() in (".glb", ".gltf")
     seq = load_sequence(args.frames, rig=rig if markers is None or evaluated else None)
     frames = seq.frames
     T = len(frames)
-    times = _times(T, seq.times, args.fps)
+    times = take_times(T, seq.times, args.fps)
     rigid, rigid_info = False, None
     if args.rigid:
-        ids, source = _rigid_ids(args, rig, markers)
+        ids, source = rigid_ids(args, rig, markers)
         rigid = {"vertex_ids": ids, "scale": bool(args.scale)}
         rigid_info = {"count": int(len(ids)), "source": source}
     bounded = not args.no_bounds
@@ -373,22 +219,15 @@ def run_solve(args: argparse.Namespace) -> dict:
     if rigid_info is not None:
         note(args, f"note: --rigid aligned on {rigid_info['count']} rigid vertices from "
                    f"{rigid_info['source']} ({'with' if args.scale else 'no'} scale)")
-    W = np.array(res.weights, dtype=np.float64)
-    rmse, worst = np.asarray(res.rmse, dtype=float), np.asarray(res.max_error, dtype=float)
-    channels = {}
-    if res.head_pose is not None:
-        from ..solve import head_channels
-        from ..solve.rigid import rotation_angle
-
-        channels = head_channels(res.head_pose)
-    if args.smooth:
-        W = _smooth(args, W, times, rig, bounded)
-        W[np.asarray(res.skipped, dtype=np.int64)] = np.nan  # keep skipped frames out
-        seen = frames if res.head_pose is None else remove_head_motion(frames, res.head_pose)
-        rmse, worst = frame_errors(rig, seen, W, vertex_ids=markers)
-    kind = write_weights(rig, args.output, times, W, channels, source=None if args.rebuild else args.rig,
-                         frames=args.frames)
-    if args.output.suffix.lower() in _RIG_OUTPUTS:  # the rig is written with the take: its size said
+    done = finish_take(rig, res.weights, res.rmse, res.max_error, times, args.output,
+                       skipped=res.skipped, head=res.head_pose, markers=markers,
+                       smooth=smooth_options(args), bounded=bounded, frames=frames,
+                       source=None if args.rebuild else args.rig, per_frame=args.per_frame,
+                       frames_name=args.frames)
+    for line in done.notes:
+        say(line)
+    kind, rmse, channels = done.kind, done.rmse, done.channels
+    if args.output.suffix.lower() in RIG_OUTPUTS:  # the rig is written with the take: its size said
         from ._common import face_size_note
 
         face_size_note(args, rig, args.output)
@@ -396,16 +235,8 @@ def run_solve(args: argparse.Namespace) -> dict:
     if skipped:
         note(args, f"note: skipped {len(skipped)} frame(s) with NaN (first: "
                    f"{', '.join(map(str, skipped[:8]))})")
-    if args.per_frame:
-        cols = {"frame": np.arange(T), "time": times, "rmse": rmse, "max_error": worst,
-                "skipped": np.isin(np.arange(T), skipped).astype(int)}
-        if res.head_pose is not None:
-            cols["head_rotation_deg"] = rotation_angle(res.head_pose.rotation)
-            cols.update(channels)
-        write_per_frame(args.per_frame, cols)
-    total, worst_frame = _summary(rmse)
-    _, worst_vertex_frame = _summary(worst)
-    max_error = float(np.nanmax(worst)) if np.isfinite(worst).any() else None
+    total, worst_frame = done.errors.rmse, done.errors.worst_frame
+    max_error, worst_vertex_frame = done.errors.max_error, done.errors.worst_vertex_frame
     seconds = time.perf_counter() - start
     units = rig.units or "units"
     fmt = lambda v: f"{v:.4g}" if v is not None else "nan"  # noqa: E731
@@ -447,21 +278,24 @@ def run_landmarks(args: argparse.Namespace) -> dict:
                               weak_perspective=args.weak_perspective, bounds=bounded, l2=args.l2,
                               progress=bar)
     T = len(points)
-    times = _times(T, times, args.fps)
+    times = take_times(T, times, args.fps)
     W = np.array(res.weights)
     if args.smooth:
-        W = _smooth(args, W, times, rig, bounded)
-        W[res.skipped] = np.nan
-    kind = write_weights(rig, args.output, times, W, source=None if args.rebuild else args.rig,
+        W = smooth_solved(W, times, limits=rig.limits if bounded else None, skipped=res.skipped,
+                          **smooth_options(args))
+    written = write_take(rig, args.output, times, W, source=None if args.rebuild else args.rig,
                          frames=args.points)
-    if args.output.suffix.lower() in _RIG_OUTPUTS:
+    for line in written.notes:
+        say(line)
+    kind = written.kind
+    if args.output.suffix.lower() in RIG_OUTPUTS:
         from ._common import face_size_note
 
         face_size_note(args, rig, args.output)
     skipped = [int(i) for i in res.skipped]
     if skipped:
         note(args, f"note: skipped {len(skipped)} frame(s) with fewer than 4 visible landmarks")
-    rmse, _ = _summary(np.asarray(res.rmse_px))
+    rmse = error_summary(np.asarray(res.rmse_px)).rmse
     seconds = time.perf_counter() - start
     emit(args, f"wrote {args.output} ({kind}): {T} frames, reprojection RMSE "
                f"{rmse if rmse is not None else float('nan'):.3g} px, {seconds:.2f} s")

@@ -81,22 +81,10 @@ def _range(text: str, V: int, what: str) -> np.ndarray:
 
 
 def read_mesh(path: Path):
-    """(positions, faces, uvs, rig or None) of a mesh file or a rig file's neutral."""
-    suffix = path.suffix.lower()
-    if suffix == ".obj":
-        from ..io.obj import read_obj
+    """(positions, faces, uvs, rig or None): :func:`blendrig.io.mesh.read_mesh`."""
+    from ..io.mesh import read_mesh as read
 
-        pos, faces, uvs, _ = read_obj(path)
-        return pos, faces, uvs, None
-    if suffix == ".ply":
-        from ..io.ply import read_ply
-
-        pos, faces, _, _ = read_ply(path)
-        return pos, faces, None, None
-    from ..io import load
-
-    rig = load(path)
-    return rig.neutral, rig.faces, rig.uvs, rig
+    return read(path)
 
 
 def _groups(args, V: int, parts) -> list[np.ndarray]:

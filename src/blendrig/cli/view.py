@@ -86,7 +86,7 @@ def _session(args):
     from ..io import load
     from ..viewer.session import Session, warm_solver
     from ._common import curves_from_file
-    from .eval import parse_bind
+    from ..io.gltf.motion import parse_bind
 
     warm_solver()  # the drags' solver loads while the rig does
     rig = load_rig(args.rig, args.neutral)

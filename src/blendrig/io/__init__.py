@@ -9,6 +9,19 @@
 | ``.npz`` | rig .npz | animation .npz | sequence .npz |
 | ``.csv`` | — | plain or Live Link Face CSV | — |
 | ``.usd`` / ``.usda`` / ``.usdc`` / ``.usdz`` | UsdSkel blend shapes (the ``[usd]`` extra) | SkelAnimation blendShapeWeights | — |
+
+VRM (a glTF avatar with its own expression table) will come as a glTF flavour: it reads as a
+``.glb`` today, without its VRM extension's expressions.
+
+>>> import blendrig
+>>> rig = blendrig.load("face.glb")                          # doctest: +SKIP
+>>> blendrig.save(rig, "face.usdc")                          # doctest: +SKIP
+>>> take = blendrig.load_weights("take.csv")                 # doctest: +SKIP
+>>> blendrig.save_weights(take, "take.npz")                  # doctest: +SKIP
+
+A take written with its rig (the curves baked into the rig's own glb, or a USD scene) is
+:func:`blendrig.io.take.write_take` / :func:`~blendrig.io.take.write_curves`; a capture
+session (frames and coefficients) is :func:`blendrig.io.session.load_session`.
 """
 
 from __future__ import annotations
@@ -109,7 +122,41 @@ RIG_READER: contextvars.ContextVar = contextvars.ContextVar("blendrig_rig_reader
 
 
 def load(path, **options):
-    """Read a rig from a glb/gltf file, an OBJ or PLY folder (or its neutral file), or a rig .npz."""
+    """Read a rig, by the path's suffix.
+
+    Parameters
+    ----------
+    path : str or Path
+        * ``.glb`` / ``.gltf``: the meshes carrying morph targets (glTF node transforms applied:
+          positions in model space, metres). Options: ``mesh`` (a mesh name or list of names;
+          default every mesh with the most-targeted mesh's targets), ``apply_transforms``
+          (default True).
+        * ``.npz``: a rig .npz (ARCHITECTURE's schema). Option: ``units`` ("m", "cm", "mm"; when
+          the file does not say).
+        * an OBJ or PLY folder, or its neutral ``.obj`` / ``.ply``: the neutral (the file whose
+          name holds "neutral") and the target meshes beside it, or in an ``expressions/``,
+          ``targets/``, ``shapes/`` or ``blendshapes/`` subfolder. Options: ``neutral`` (the
+          neutral's file name when no name says it), ``targets`` (the folder of targets),
+          ``units``.
+        * ``.usd`` / ``.usda`` / ``.usdc`` / ``.usdz``: UsdSkel blend shapes (the ``[usd]``
+          extra). Option: ``mesh`` (prim names).
+    **options
+        As listed per format; an unknown one is a BlendrigError naming the allowed ones.
+
+    Returns
+    -------
+    Rig
+
+    Raises
+    ------
+    FormatError
+        A truncated, corrupted or mislabelled file (the message names the file and the field).
+
+    Examples
+    --------
+    >>> rig = load("avatar.glb", mesh="Wolf3D_Head")            # doctest: +SKIP
+    >>> rig = load("ict/generic_neutral_mesh.obj", units="cm")  # doctest: +SKIP
+    """
     reader = RIG_READER.get()
     if reader is not None:
         return reader(path, options)
@@ -149,8 +196,21 @@ def read_rig(path, **options):
 
 
 def save(rig, path, *, source=None, **options) -> Path:
-    """Write ``rig`` to a glb/gltf file, a rig .npz, or an OBJ/PLY folder (a path without suffix
-    or ending in ``/`` is an OBJ folder). Atomic: a failed write leaves an existing file intact.
+    """Write ``rig`` by the path's suffix; returns the path written.
+
+    Atomic: a failed write leaves an existing file intact and no debris.
+
+    * ``.glb`` / ``.gltf``: a new file of the rig's meshes. Options: ``animation`` (an
+      Animation baked as a "weights" animation), ``sparse`` ("auto", True, False: sparse morph
+      accessors), ``normals`` (default True), ``name``, ``key_tol`` (keys dropped within this
+      weight error). With ``source``, see below (options ``mesh``, ``sparse``).
+    * ``.npz``: a rig .npz. Options: ``compressed`` (default True), ``dtype`` (e.g. float32).
+    * a folder (no suffix, a trailing ``/``, or an existing folder): ``neutral.obj`` and one OBJ
+      per target; ``.ply``: PLY meshes the same way. Options: ``overwrite`` (default False),
+      ``dtype`` (PLY).
+    * ``.usd`` / ``.usda`` / ``.usdc`` / ``.usdz``: a UsdSkel stage (the ``[usd]`` extra).
+      Options: ``animation``, ``sparse``, ``normals`` (default False), ``up_axis`` ("Y" or
+      "Z"), ``fps``, ``key_tol``.
 
     A ``.vrm`` path is the rig as glTF (or, with ``source``, that file edited) made a VRM
     avatar by :func:`blendrig.io.gltf.vrm.write_vrm`.
@@ -163,6 +223,12 @@ def save(rig, path, *, source=None, **options) -> Path:
     is written there; a rig with targets is a BlendrigError that asks for a folder path (such
     as ``face/``, which gets ``neutral.obj`` and one OBJ per target). A path that is already a
     folder is written as a folder whatever its name.
+
+    Examples
+    --------
+    >>> save(rig, "face.glb")                                    # doctest: +SKIP
+    >>> save(personal, "me.glb", source="template.glb")          # doctest: +SKIP
+    >>> save(rig, "face.usda", up_axis="Z")                      # doctest: +SKIP
     """
     p = _as_path(path, "path")
     kind = "obj" if (p.suffix == "" or p.is_dir()) else _kind(p)
@@ -230,7 +296,19 @@ def _say_dropped(rig, p: Path) -> None:
 
 
 def load_weights(path, **options):
-    """Read weight curves (an :class:`~blendrig.animation.Animation`) from CSV, .npz or glb."""
+    """Read weight curves (an :class:`~blendrig.animation.Animation`: times, weights, names and
+    the head and eye channels) by the path's suffix.
+
+    * ``.csv``: a plain CSV (``time,<name>,...``) or a Live Link Face CSV (its timecodes and
+      head/eye channels). Options: ``names_style`` (how to read the names), ``timecode_fps``.
+    * ``.npz``: an animation .npz.
+    * ``.glb`` / ``.gltf``: a "weights" animation (and node channels). Option: ``index`` (which
+      animation; default the first with weights).
+    * ``.usd*``: a SkelAnimation's blendShapeWeights. Options: ``prim``, ``fps``.
+
+    >>> take = load_weights("alex_rom_3.csv")                    # doctest: +SKIP
+    >>> take.weights.shape, list(take.channels)[:3]              # doctest: +SKIP
+    """
     p = _as_path(path, "path")
     check_readable(p)
     kind = _kind(p)
@@ -254,7 +332,16 @@ def load_weights(path, **options):
 
 
 def save_weights(animation, path, **options) -> Path:
-    """Write weight curves as a plain CSV (``time,<names>``) or an animation .npz."""
+    """Write weight curves by the path's suffix; returns the path. Atomic.
+
+    * ``.csv``: options ``style`` ("plain": ``time,<names>``, or "livelink": Live Link Face's
+      columns and timecodes) and ``timecode_fps`` (default 60). A CSV holds no units: channels
+      in units are said in one warning line.
+    * ``.npz``: an animation .npz (every channel, units kept). Option: ``compressed``.
+    * ``.usd*``: a SkelAnimation. Option: ``fps``.
+
+    >>> save_weights(take, "take.csv", style="livelink")         # doctest: +SKIP
+    """
     p = _as_path(path, "path")
     kind = _kind(p) if p.suffix else "none"
     if kind == "csv":

@@ -147,10 +147,11 @@ def _read_npz(p: Path) -> dict:
     return load_npz(p, direct=True)
 
 
-def _load_npz(p: Path) -> Sequence:
+def _load_npz(p: Path, d: dict | None = None) -> Sequence:
+    """The sequence of ``p`` (``d``: its members, when already read)."""
     from .npz import _get, _strings, expect_kind
 
-    d = _read_npz(p)
+    d = _read_npz(p) if d is None else d
     expect_kind(p, d, "sequence")
     frames = _frames_array(p, d)
     T = frames.shape[0]

@@ -14,16 +14,16 @@ The planted-truth experiment that exercises all of it lives in
 """
 
 from . import lsq  # noqa: F401 - the submodule, importable as personalize.lsq
-from .augment import Augmentation, AugmentStep, augment
-from .broken import BrokenReport, detect_broken, paper_rule
-from .regression import (ColumnReport, LRFit, Personalization, capture_weights, column_report,
+from .augment import AugmentationResult, AugmentStep, augment
+from .broken import BrokenFramesResult, detect_broken, paper_rule
+from .regression import (ColumnsResult, LRFitResult, PersonalizationResult, capture_weights, column_report,
                          fit_lr, map_capture, personalize)
 from .retarget import fit_drivers, retarget, retarget_weights
 from .session import SessionResult, personalize_session
 
 __all__ = ["personalize_session", "SessionResult", "personalize", "fit_lr", "capture_weights", "map_capture", "column_report",
-           "ColumnReport", "LRFit", "Personalization", "detect_broken", "paper_rule",
-           "BrokenReport", "augment", "Augmentation", "AugmentStep", "retarget",
+           "ColumnsResult", "LRFitResult", "PersonalizationResult", "detect_broken", "paper_rule",
+           "BrokenFramesResult", "augment", "AugmentationResult", "AugmentStep", "retarget",
            "retarget_weights", "fit_drivers", "Autoencoder"]
 
 

@@ -16,7 +16,7 @@ USED_TOL = 1e-6
 
 
 @dataclass(frozen=True)
-class ColumnReport:
+class ColumnsResult:
     """Degenerate columns of the weights: identical pairs, near-collinear pairs, unused ones."""
 
     duplicates: tuple[tuple[str, str], ...]
@@ -29,7 +29,7 @@ class ColumnReport:
                 "unused": list(self.unused)}
 
 
-def column_report(weights, names, *, threshold: float = 0.99) -> ColumnReport:
+def column_report(weights, names, *, threshold: float = 0.99) -> ColumnsResult:
     """Report identical, near-collinear (|corr| > ``threshold``) and never-used weight columns.
 
     Parameters
@@ -58,7 +58,7 @@ def column_report(weights, names, *, threshold: float = 0.99) -> ColumnReport:
                 dup.append((na, nb))
             elif abs(C[a, b]) > threshold and sd[a] > 0 and sd[b] > 0:
                 col.append((na, nb, round(float(C[a, b]), 6)))
-    return ColumnReport(tuple(dup), tuple(col), unused)
+    return ColumnsResult(tuple(dup), tuple(col), unused)
 
 
 def capture_weights(template: Rig, weights, names=None) -> np.ndarray:

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import BlendrigError
 
-__all__ = ["Driver", "fit_driver", "MAX_PAIRS", "MIN_GAIN"]
+__all__ = ["DriverPolynomial", "fit_driver", "MAX_PAIRS", "MIN_GAIN"]
 
 # Products a driver may take, and the least share of the remaining variance one must explain.
 MAX_PAIRS = 6
@@ -31,8 +31,10 @@ RIDGE = 1.0
 
 
 @dataclass(frozen=True)
-class Driver:
-    """``y ≈ bias + W @ linear + Σ c · W[:, a] · W[:, b]`` over ``pairs = ((a, b, c), ...)``."""
+class DriverPolynomial:
+    """A fitted driver over channel indices (it becomes a :class:`blendrig.rig.Driver`, over
+    target names, on the rig): ``y ≈ bias + W @ linear + Σ c · W[:, a] · W[:, b]`` over
+    ``pairs = ((a, b, c), ...)``."""
 
     bias: float
     linear: np.ndarray
@@ -61,7 +63,7 @@ def _span(X: np.ndarray) -> np.ndarray:
 
 
 def fit_driver(W, y, *, max_pairs: int = MAX_PAIRS, min_gain: float = MIN_GAIN,
-               ridge: float = RIDGE, pairs=None) -> Driver:
+               ridge: float = RIDGE, pairs=None) -> DriverPolynomial:
     """Fit ``y`` (n,) on the device coefficients ``W`` (n, K) and chosen channel products.
 
     Parameters
@@ -135,7 +137,7 @@ def fit_driver(W, y, *, max_pairs: int = MAX_PAIRS, min_gain: float = MIN_GAIN,
     return _solve(W, y, chosen, ridge)
 
 
-def _solve(W: np.ndarray, y: np.ndarray, chosen: list, ridge: float) -> Driver:
+def _solve(W: np.ndarray, y: np.ndarray, chosen: list, ridge: float) -> DriverPolynomial:
     """The driver's coefficients for the products ``chosen`` (ridge on the linear terms)."""
     K = W.shape[1]
     X = np.hstack([W] + [(W[:, a] * W[:, b])[:, None] for a, b in chosen])
@@ -147,4 +149,4 @@ def _solve(W: np.ndarray, y: np.ndarray, chosen: list, ridge: float) -> Driver:
     G[np.diag_indices_from(G)] += np.maximum(reg, 1e-12 * max(float(np.trace(G)) / len(G), 1e-300))
     c = np.linalg.solve(G, Xc.T @ (y - y.mean()))
     c = np.concatenate([[y.mean() - mean @ c], c])
-    return Driver(float(c[0]), c[1:K + 1].copy(), tuple((a, b, float(v)) for (a, b), v in zip(chosen, c[K + 1:])))
+    return DriverPolynomial(float(c[0]), c[1:K + 1].copy(), tuple((a, b, float(v)) for (a, b), v in zip(chosen, c[K + 1:])))

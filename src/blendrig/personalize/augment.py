@@ -40,7 +40,7 @@ from ..threads import one_blas_thread
 from . import lsq
 from ._driver import fit_driver
 
-__all__ = ["AugmentStep", "Augmentation", "augment", "top_frames", "RESOLVE_MODES"]
+__all__ = ["AugmentStep", "AugmentationResult", "augment", "top_frames", "RESOLVE_MODES"]
 
 RESOLVE_MODES = ("bounded", "pinv")
 
@@ -64,7 +64,7 @@ class AugmentStep:
 
 
 @dataclass(frozen=True, eq=False)
-class Augmentation:
+class AugmentationResult:
     """The result of :func:`augment`.
 
     Attributes
@@ -78,7 +78,7 @@ class Augmentation:
     stopped_by : "fraction", "count", "gain" (the last candidate cut the Table-3 error by less
                  than ``min_gain`` of its starting value, and was not kept) or "none" (nothing
                  left to add)
-    drivers : :class:`blendrig.personalize.retarget.DriverFit` or None
+    drivers : :class:`blendrig.personalize.retarget.DriverFitResult` or None
                  each added target's driver score (held-out R²) and whether it was kept
     """
 
@@ -244,7 +244,7 @@ def _bounded_weights(P: np.ndarray, theta: np.ndarray, lo: np.ndarray, hi: np.nd
     return W
 
 
-def augment(*args, **kwargs) -> "Augmentation":
+def augment(*args, **kwargs) -> "AugmentationResult":
     with one_blas_thread():  # small products throughout; the passes share out their own threads
         return _augment(*args, **kwargs)
 
@@ -267,7 +267,8 @@ def _augment(
     tie=None,
     reparameterize: bool = True,
     min_r2: float | None = None,
-) -> Augmentation:
+    progress=None,
+) -> AugmentationResult:
     """Add targets one at a time until the worst frames are reproduced (paper 000 §3.2).
 
     Parameters
@@ -308,7 +309,13 @@ def _augment(
         on frames it was not fitted on (default
         :data:`blendrig.personalize.retarget.MIN_R2`); see
         :func:`blendrig.personalize.retarget.learn_drivers`.
+    progress : callable, optional
+        ``progress(done, max_targets, message=None)`` after each added target (see
+        :func:`blendrig.validate.progress_callback`).
     """
+    from ..validate import progress_callback
+
+    progress_callback(progress)
     if not isinstance(rig, Rig):
         raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
     if rig.inbetweens or rig.combinations:
@@ -427,6 +434,8 @@ def _augment(
             chosen[name] = products
         steps.append(AugmentStep(name, int(k), before, after, sum(t["mse"] for t in before),
                                  sum(t["mse"] for t in after), time.perf_counter() - t0))
+        if progress is not None:
+            progress(len(steps), int(max_targets), message=f"added {name} (worst frame {int(k)})")
     else:
         if base > 0 and 1 - sum(t["mse"] for t in top_frames(mse, usable, top)) / base >= target_fraction:
             stopped = "fraction"
@@ -446,7 +455,7 @@ def _augment(
         drivers = learn_drivers(rig, np.hstack([W_dev, W[:, W_dev.shape[1]:]]), np.flatnonzero(usable),
                                 pairs=chosen or None, score=np.flatnonzero(held), min_r2=min_r2)
         rig = drivers.rig
-    return Augmentation(rig, W, steps, mse0, mse, float(reduction), stopped, drivers)
+    return AugmentationResult(rig, W, steps, mse0, mse, float(reduction), stopped, drivers)
 
 
 augment.__doc__ = _augment.__doc__

@@ -50,7 +50,6 @@ import time
 import numpy as np
 
 from ..errors import BlendrigError, MissingDependencyError
-from ..validate import renamed_keyword
 from ..rig import Rig
 from . import lsq
 
@@ -143,9 +142,9 @@ class Autoencoder:
         self.validation = float(validation)
         self.threads = None if threads is None else int(threads)
 
-    def fit(self, frames, weights, *, template: Rig, train=None, rows=None) -> "Autoencoder":
-        """Train on the ``train`` frames (default all; ``rows`` is the deprecated name)."""
-        rows = renamed_keyword(train, rows, "train", "rows")
+    def fit(self, frames, weights, *, template: Rig, train=None) -> "Autoencoder":
+        """Train on the ``train`` frames (default all)."""
+        rows = train
         if not isinstance(template, Rig):
             raise BlendrigError(f"template must be a Rig; got {type(template).__name__}")
         frames = lsq.check_frames(frames, template.V)

@@ -61,7 +61,7 @@ import numpy as np
 
 from ..errors import BlendrigError
 
-__all__ = ["BrokenReport", "detect_broken", "paper_rule", "candidates"]
+__all__ = ["BrokenFramesResult", "detect_broken", "paper_rule", "candidates"]
 
 # Surprise (see the module text) above which a frame does not continue its neighbours.
 JUMP = 0.92
@@ -78,7 +78,7 @@ CALM = 2
 
 
 @dataclass(frozen=True)
-class BrokenReport:
+class BrokenFramesResult:
     """What the detection saw.
 
     Attributes
@@ -136,7 +136,7 @@ def detect_broken(
     min_support: int = 3,
     gap: int = 10,
     pool: int = 400,
-) -> BrokenReport:
+) -> BrokenFramesResult:
     """Split the high-error frames into broken ones and ones that show a real expression.
 
     Parameters
@@ -170,13 +170,13 @@ def detect_broken(
     usable = usable & np.isfinite(mse)
     cand, thr = candidates(mse, usable, z, ratio)
     if cand.size == 0:
-        return BrokenReport(np.zeros(0, np.int64), np.zeros(0, np.int64), {}, thr)
+        return BrokenFramesResult(np.zeros(0, np.int64), np.zeros(0, np.int64), {}, thr)
     if temporal:
         return _by_jumps(cand, thr, residual_of, T, float(jump), int(max_run))
     return _by_recurrence(mse, cand, thr, residual_of, usable, z, ratio, cos_min, min_support, gap, pool)
 
 
-def _by_jumps(cand: np.ndarray, thr: float, residual_of, T: int, jump: float, max_run: int) -> BrokenReport:
+def _by_jumps(cand: np.ndarray, thr: float, residual_of, T: int, jump: float, max_run: int) -> BrokenFramesResult:
     """The segment test of the module text."""
     is_cand = np.zeros(T, bool)
     is_cand[cand] = True
@@ -230,7 +230,7 @@ def _by_jumps(cand: np.ndarray, thr: float, residual_of, T: int, jump: float, ma
                 seg = []
             seg.append(f)
         _judge(seg, surprise, jumps, max_run, broken, kept, support)
-    return BrokenReport(np.array(sorted(broken), np.int64), np.array(sorted(kept), np.int64),
+    return BrokenFramesResult(np.array(sorted(broken), np.int64), np.array(sorted(kept), np.int64),
                         support, thr)
 
 
@@ -244,7 +244,7 @@ def _judge(seg: list, surprise, jumps, max_run: int, broken: list, kept: list, s
     (broken if glitch else kept).extend(seg)
 
 
-def _by_recurrence(mse, cand, thr, residual_of, usable, z, ratio, cos_min, min_support, gap, pool) -> BrokenReport:
+def _by_recurrence(mse, cand, thr, residual_of, usable, z, ratio, cos_min, min_support, gap, pool) -> BrokenFramesResult:
     """The recurrence test for frames that are not a take (see the module text)."""
     # the frames that may vouch for a candidate: high-error ones themselves (a recurring shape
     # leaves a clear residual wherever it is active)
@@ -266,4 +266,4 @@ def _by_recurrence(mse, cand, thr, residual_of, usable, z, ratio, cos_min, min_s
         s = int(agree[pos[int(f)]].sum())
         support[int(f)] = s
         (kept if s >= min_support else broken).append(int(f))
-    return BrokenReport(np.array(sorted(broken), np.int64), np.array(sorted(kept), np.int64), support, thr)
+    return BrokenFramesResult(np.array(sorted(broken), np.int64), np.array(sorted(kept), np.int64), support, thr)

@@ -23,16 +23,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..validate import as_array, renamed_keyword
+from ..validate import as_array
 from ..errors import BlendrigError, ShapeError
 from ..rig import Rig
 from ..threads import one_blas_thread
 from . import _ridge, lsq
 
-from ._capture import USED_TOL, ColumnReport, capture_weights, column_report, map_capture
-from .broken import BrokenReport, candidates, detect_broken, paper_rule
+from ._capture import USED_TOL, ColumnsResult, capture_weights, column_report, map_capture
+from .broken import BrokenFramesResult, candidates, detect_broken, paper_rule
 
-__all__ = ["RIDGE_GRID", "ColumnReport", "LRFit", "Personalization", "column_report",
+__all__ = ["RIDGE_GRID", "ColumnsResult", "LRFitResult", "PersonalizationResult", "column_report",
            "capture_weights", "map_capture", "fit_lr", "personalize", "EXCLUDE_MODES"]
 
 # Candidate ridge strengths (virtual frames per target) tried by ridge="auto".
@@ -58,7 +58,7 @@ LOCALIZE = None
 
 
 @dataclass(frozen=True, eq=False)
-class LRFit:
+class LRFitResult:
     """A fitted linear model ``F = offset + [1 | W] Θ``.
 
     Attributes
@@ -174,8 +174,7 @@ def fit_lr(
     normals: list | None = None,
     localize: float | None = None,
     tie="auto",
-    rows=None,
-) -> LRFit:
+) -> LRFitResult:
     """Fit the person's neutral and deltas to captured frames (paper 000 eq. 4), exactly.
 
     Parameters
@@ -189,7 +188,7 @@ def fit_lr(
     ridge : "auto" or float >= 0
         "auto": cross-validate over ``grid``; 0: the paper's plain LR.
     train : (n,) int, optional
-        Frames used for the fit (default all; ``rows`` is the deprecated name).
+        Frames used for the fit (default all).
     prior : (K, V, 3), optional
         What the ridge pulls toward (default the template's deltas).
     folds : int
@@ -214,7 +213,7 @@ def fit_lr(
         0: off.
     """
     t0 = time.perf_counter()
-    rows = renamed_keyword(train, rows, "train", "rows")
+    rows = train
     if frames is None:
         if normals is None:
             raise BlendrigError("frames may be None only when normals (the per-block normal sums) are given")
@@ -295,32 +294,32 @@ def fit_lr(
         extra[1:] = support_penalty(template.deltas if prior is None else prior, localize)
         theta = lsq.solve_local(total, ridge, pri, extra, fixed)
     names = tuple(template.names[k] for k in np.flatnonzero(~used))
-    return LRFit(theta, offset, float(ridge), table, rank, names, time.perf_counter() - t0,
+    return LRFitResult(theta, offset, float(ridge), table, rank, names, time.perf_counter() - t0,
                  0.0 if tie_obj is None else tie_obj.strength, tie_table, tie_obj)
 
 
 @dataclass(frozen=True, eq=False)
-class Personalization:
+class PersonalizationResult:
     """The result of :func:`personalize`.
 
     Attributes
     ----------
     rig : Rig                 the person's rig (the template's names, faces, limits)
-    fit : LRFit
+    fit : LRFitResult
     weights : (T, K)          the capture's coefficients on the template's targets
     excluded : (n,) int       frames kept out of the fit (broken, by the rule chosen, or given)
-    broken : BrokenReport | None
-    columns : ColumnReport
+    broken : BrokenFramesResult | None
+    columns : ColumnsResult
     train : (m,) int          frames the fit used
     mse_template, mse_lr : (T,) per-frame MSE of the template as it is and of the LR face
     """
 
     rig: Rig
-    fit: LRFit
+    fit: LRFitResult
     weights: np.ndarray
     excluded: np.ndarray
-    broken: BrokenReport | None
-    columns: ColumnReport
+    broken: BrokenFramesResult | None
+    columns: ColumnsResult
     train: np.ndarray
     mse_template: np.ndarray
     mse_lr: np.ndarray
@@ -369,7 +368,7 @@ def personalize(
     detect_options: dict | None = None,
     localize: float | None = LOCALIZE,
     tie="auto",
-) -> Personalization:
+) -> PersonalizationResult:
     """Build the person's rig from a capture session (paper 000 §3.1.1, with broken frames
     removed and a cross-validated ridge toward the template).
 
@@ -434,7 +433,7 @@ def personalize(
         "ridge": fit.ridge, "tie": fit.tie, "excluded_frames": [int(i) for i in excluded],
         "unused_targets": list(fit.fixed)})
     mse_lr, mse_t = lsq.frame_mses(frames, A, [fit.theta, _theta_of(template, offset)], offset)
-    return Personalization(rig, fit, W, excluded, report, cols, rows, mse_t, mse_lr)
+    return PersonalizationResult(rig, fit, W, excluded, report, cols, rows, mse_t, mse_lr)
 
 
 # A session is a take (frames in time order at video rate) when the device's coefficients
@@ -458,7 +457,7 @@ def is_take(weights) -> bool:
     return bool(np.median(c) > TAKE_CORRELATION)
 
 
-def _detect(template, frames, W, A, offset, train, options, sums) -> tuple[np.ndarray, BrokenReport]:
+def _detect(template, frames, W, A, offset, train, options, sums) -> tuple[np.ndarray, BrokenFramesResult]:
     """Broken frames judged by a fit that has seen none of the candidates (see
     :mod:`blendrig.personalize.broken`): fit, take the outlier frames as candidates, refit
     without every candidate, take the candidates of that fit, and repeat until they settle

@@ -18,12 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import BlendrigError
-from ..validate import renamed_keyword
 from ..evaluate import evaluate
 from ..rig import Driver, Rig
 from ._driver import MAX_PAIRS, fit_driver
 
-__all__ = ["retarget", "retarget_weights", "fit_drivers", "learn_drivers", "DriverFit", "driver_weights",
+__all__ = ["retarget", "retarget_weights", "fit_drivers", "learn_drivers", "DriverFitResult", "driver_weights",
            "MIN_R2"]
 
 
@@ -77,7 +76,7 @@ SCORE_FOLDS = 5
 
 
 @dataclass(frozen=True, eq=False)
-class DriverFit:
+class DriverFitResult:
     """What :func:`learn_drivers` returns: the rig (with the drivers that predict), and per
     augmented target its driver's held-out R² and whether it was kept."""
 
@@ -89,9 +88,8 @@ class DriverFit:
 
 
 def fit_drivers(rig: Rig, device_weights, train=None, *, max_pairs: int = MAX_PAIRS, pairs=None,
-                rows=None, score=None, min_r2: float | None = None) -> Rig:
-    """:func:`learn_drivers`, returning only the rig (``rows`` is the deprecated ``train``)."""
-    train = renamed_keyword(train, rows, "train", "rows")
+                score=None, min_r2: float | None = None) -> Rig:
+    """:func:`learn_drivers`, returning only the rig."""
     return learn_drivers(rig, device_weights, train, max_pairs=max_pairs, pairs=pairs, score=score,
                          min_r2=min_r2).rig
 
@@ -102,7 +100,7 @@ def _r2(pred: np.ndarray, truth: np.ndarray) -> float:
 
 
 def learn_drivers(rig: Rig, device_weights, train=None, *, max_pairs: int = MAX_PAIRS, pairs=None,
-                  score=None, min_r2: float | None = MIN_R2) -> DriverFit:
+                  score=None, min_r2: float | None = MIN_R2) -> DriverFitResult:
     """Learn a driver for every augmented target of ``rig`` and keep those that predict.
 
     ``device_weights`` (T, rig.K) holds the device's coefficients in the base columns and the
@@ -151,7 +149,7 @@ def learn_drivers(rig: Rig, device_weights, train=None, *, max_pairs: int = MAX_
         rig = rig.with_driver(name, Driver(
             d.bias, tuple((rig.names[base[j]], float(v)) for j, v in enumerate(d.linear) if v != 0),
             tuple((rig.names[base[a]], rig.names[base[b]], v) for a, b, v in d.pairs), r2))
-    return DriverFit(rig, scores, tuple(kept), tuple(dropped), on)
+    return DriverFitResult(rig, scores, tuple(kept), tuple(dropped), on)
 
 
 def driver_weights(rig: Rig, weights) -> np.ndarray:

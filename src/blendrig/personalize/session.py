@@ -27,8 +27,8 @@ import numpy as np
 from ..analysis.metrics import table3_noise_bound, top_frames
 from ..errors import BlendrigError
 from ..rig import Rig
-from .augment import Augmentation, augment
-from .regression import Personalization, personalize
+from .augment import AugmentationResult, augment
+from .regression import PersonalizationResult, personalize
 
 __all__ = ["SessionResult", "personalize_session", "GENERATIONS", "PAPER"]
 
@@ -72,8 +72,8 @@ class SessionResult:
     ----------
     rig : Rig                     the final rig: the generation's neutral and deltas plus the
                                   added targets (with their drivers)
-    personalization : Personalization   the LR generation and the broken-frame detection
-    augmentation : Augmentation
+    personalization : PersonalizationResult   the LR generation and the broken-frame detection
+    augmentation : AugmentationResult
     method : str                  the generation kept: "linear regression" or "autoencoder"
     table2 : list of dict         {method, seconds (compute time), rmse (usable training frames),
                                   rmse_heldout (or None), epochs (trained; None for the template
@@ -89,8 +89,8 @@ class SessionResult:
     """
 
     rig: Rig
-    personalization: Personalization
-    augmentation: Augmentation
+    personalization: PersonalizationResult
+    augmentation: AugmentationResult
     method: str
     table2: list
     mse_generation: np.ndarray
@@ -159,6 +159,7 @@ def personalize_session(
     seed: int = 0,
     tie="auto",
     paper: bool = False,
+    progress=None,
 ) -> SessionResult:
     """The person's rig from a capture session (see the module docstring).
 
@@ -197,6 +198,10 @@ def personalize_session(
         until the 80% is reached; its experiment needed one). What it still does beyond the
         paper: targets the session never uses keep the template's delta (plain LR leaves them
         undetermined), and each added target gets a driver for retargeting (no face changes).
+    progress : callable, optional
+        ``progress(done, total, message=None)`` after each stage (the LR generation, the
+        autoencoder when asked, each added target, the augmentation's end): ``total`` is the
+        most stages the run may take (see :func:`blendrig.validate.progress_callback`).
 
     Returns
     -------
@@ -216,6 +221,17 @@ def personalize_session(
         raise BlendrigError(f"template must be a Rig; got {type(template).__name__}")
     if not isinstance(paper, (bool, np.bool_)):
         raise BlendrigError(f"paper must be True or False; got {paper!r}")
+    from ..validate import progress_callback
+
+    progress_callback(progress)
+    stages = 2 + int(bool(autoencoder_epochs)) + int(max_targets)
+    done = [0]
+
+    def stage(message: str) -> None:
+        done[0] += 1
+        if progress is not None:
+            progress(done[0], stages, message=message)
+
     aug_opts: dict = {"ridge": None}
     ae_opts: dict = {}
     if paper:
@@ -238,6 +254,7 @@ def personalize_session(
     pers = personalize(template, frames, W, faces=faces, ridge=ridge, exclude=exclude, train=train,
                        tie=tie)
     secs["personalize"] = time.perf_counter() - t0
+    stage(f"LR generation: {len(pers.excluded)} frame(s) excluded")
     usable = np.zeros(T, bool)
     usable[np.setdiff1d(train, pers.excluded)] = True
     held = np.zeros(T, bool)
@@ -263,6 +280,7 @@ def personalize_session(
         mse_ae = ae.frame_mse(frames, W)
         secs["autoencoder"] = time.perf_counter() - t0
         table2.append(row(GENERATIONS[1], secs["autoencoder"], mse_ae, ae))
+        stage(f"autoencoder: {int(ae.epochs_)} epochs")
         # the generation kept is the one with the lower error on frames neither was fitted on
         # (the held-out frames) when there are any, else on the training frames
         key = "rmse_heldout" if held.any() else "rmse"
@@ -273,7 +291,10 @@ def personalize_session(
         aug_opts["ridge"] = max(pers.fit.ridge, 1e-6)
     aug = augment(rig, frames, W, exclude=pers.excluded, train=train, max_targets=int(max_targets),
                   target_fraction=float(target_fraction), mse=mse_gen, tie=pers.fit.tie_map,
+                  progress=None if progress is None else (lambda k, total, message=None: stage(message)),
                   **aug_opts)
+    done[0] = stages - 1  # the targets not added are stages not taken
+    stage(f"augmentation: {len(aug.steps)} target(s) added")
     secs["augment"] = time.perf_counter() - t0
     return SessionResult(aug.rig, pers, aug, method, table2, mse_gen, usable,
                          np.arange(n_train, T), ae, tuple(dropped), secs, bool(paper))

@@ -31,7 +31,7 @@ from .camera import Camera
 from .image import BASE_COLOR, LIGHT_CAMERA, SUPERSAMPLE, _check_size, _rgb
 from .textured import downsample_u8, pack_textures, rasterize_alpha, shade_textured
 
-__all__ = ["UP_AXES", "up_rotation", "assemble", "render_assembled", "render_scene", "scene_focus"]
+__all__ = ["UP_AXES", "up_rotation", "assemble", "render_assembled", "render_scene", "scene_focus", "render_weights"]
 
 UP_AXES = ("+y", "-y", "+z", "-z", "+x", "-x")
 _ROT = {
@@ -156,3 +156,22 @@ def render_scene(scene, weights: Sequence[dict] | None = None, nodes: Sequence |
         return tiles[0]
     ncols = columns or int(np.ceil(np.sqrt(len(tiles))))
     return compose(tiles, min(ncols, len(tiles)), titles=titles, background=np.asarray(_rgb(background, "background")))
+
+
+def render_weights(rig, weights, titles=None, path=None, *, view: str = "front", size: int = 512,
+                   shading: str = "smooth", columns: int | None = None, up: str = "+y"):
+    """The rig under weights (K,) as a still, or (N, K) as a contact sheet with ``titles``, all
+    framed by one camera (so motion reads as motion across the sheet); written to ``path``
+    (.png, .jpg, .jpeg) when given (the path is returned), else the image array."""
+    from ..evaluate import evaluate
+    from .compose import render_grid
+    from .image import render_image, save_image
+
+    frames = evaluate(rig, np.atleast_2d(weights)) @ up_rotation(up).T
+    camera = Camera.fit(frames, view)
+    if frames.shape[0] == 1 and not titles:
+        image = render_image(frames[0], rig.faces, camera=camera, size=(size, size), shading=shading)
+    else:
+        image = render_grid(frames, rig.faces, titles=titles, camera=camera, ncols=columns,
+                            tile_size=(size, size), shading=shading)
+    return image if path is None else save_image(image, path)

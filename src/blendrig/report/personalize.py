@@ -58,8 +58,8 @@ def personalization_report(out_dir, *, template, frames, weights, personalizatio
     template : Rig
     frames : (T, V, 3) the capture
     weights : (T, K) the device's coefficients on the template's targets
-    personalization : :class:`blendrig.personalize.Personalization`
-    augmentation : :class:`blendrig.personalize.Augmentation`
+    personalization : :class:`blendrig.personalize.PersonalizationResult`
+    augmentation : :class:`blendrig.personalize.AugmentationResult`
     table2 : list of {method, seconds, rmse[, rmse_heldout]}
     extra : more facts to list (name -> value)
     retargeting : another performer's coefficients to show on the personalized rig

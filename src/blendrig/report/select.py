@@ -28,7 +28,7 @@ def _curve_png(path: Path, results, attr: str, initial: str, ylabel: str) -> Non
 
 
 def write_report(folder, result, other, Y, faces, units, n_maps: int, names) -> Path:
-    """Write ``folder/index.html`` (+ PNGs) for a :class:`blendrig.select.Selection` ``result``
+    """Write ``folder/index.html`` (+ PNGs) for a :class:`blendrig.select.SelectionResult` ``result``
     (its ``final_model`` rebuilds the heat maps) next to ``other`` (the other model's run over
     as many bases, for the comparison curve); returns the HTML path.
 
@@ -55,7 +55,7 @@ def write_report(folder, result, other, Y, faces, units, n_maps: int, names) -> 
         if free.size:
             worst = free[np.argsort(result.final_errors[free])[::-1][:n_maps]]
             pose = (result.settings or {}).get("pose", "face")
-            disp, rms, per_v, mesh = reconstruction_errors(result.final_model, Y[worst], align=False,
+            disp, rms, per_v, mesh = reconstruction_errors(result.final_model, Y[worst], rigid=False,
                                                            pose=pose if result.model == "local" else "face")
             vmax = float(per_v.max())
             for w in range(len(worst)):

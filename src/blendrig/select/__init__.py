@@ -9,9 +9,9 @@
 """
 
 from .align import align_scans, face_size
-from .greedy import MODELS, PAPER_SETTINGS, Selection, reconstruction_errors, select_bases
-from .local import GlobalModel, LocalModel, MeshFit, Patches, make_patches, vertex_uvs
+from .greedy import MODELS, PAPER_SETTINGS, SelectionResult, reconstruction_errors, select_bases
+from .local import GlobalModel, LocalModel, MeshFitResult, Patches, make_patches, vertex_uvs
 
-__all__ = ["select_bases", "Selection", "reconstruction_errors", "MODELS", "PAPER_SETTINGS",
-           "LocalModel", "GlobalModel", "MeshFit", "Patches", "make_patches", "vertex_uvs",
+__all__ = ["select_bases", "SelectionResult", "reconstruction_errors", "MODELS", "PAPER_SETTINGS",
+           "LocalModel", "GlobalModel", "MeshFitResult", "Patches", "make_patches", "vertex_uvs",
            "align_scans", "face_size"]

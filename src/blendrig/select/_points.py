@@ -17,7 +17,7 @@ package's one camera convention: x right, y down, z forward, pixel centres at in
 minimized by Levenberg–Marquardt over all patches at once (a sparse Jacobian, rotations updated
 multiplicatively ``R ← exp([δω]×) R`` through :func:`blendrig.transform.rotation_from_vector`),
 starting from the neutral under one rigid pose found first from all points
-(:attr:`PointsFit.head_pose`).
+(:attr:`PointsFitResult.head_pose`).
 
 Well-posed and ill-posed inputs. With a few hundred tracked vertices spread over the face
 every patch sees points and the fit recovers the mesh closely. With only the 68 landmarks most
@@ -29,7 +29,6 @@ how far an unseen patch may move.
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,11 +40,11 @@ from ..validate import as_array
 from ..errors import BlendrigError, ShapeError
 from ..transform import Similarity, rotation_from_vector, skew
 
-__all__ = ["PointsFit", "fit_points", "project"]
+__all__ = ["PointsFitResult", "fit_points", "project"]
 
 
 @dataclass(frozen=True, eq=False)
-class PointsFit:
+class PointsFitResult:
     """Result of :func:`fit_points`.
 
     mesh : (V, 3)       fused face in camera space
@@ -81,7 +80,7 @@ def project(points3d, camera) -> np.ndarray:
 
 def fit_points(model, points, vertex_ids, camera, *, lambda_m: float = 1.0,
                lambda_o: float | None = None, l2: float = 1.0, initial_pose=None,
-               max_iter: int = 50, tol: float = 1e-9, lambda_r: float | None = None) -> PointsFit:
+               max_iter: int = 50, tol: float = 1e-9) -> PointsFitResult:
     """Fit the local model's α_i and [R_i | T_i] to 2D feature points (see the module docstring).
 
     Parameters
@@ -94,8 +93,7 @@ def fit_points(model, points, vertex_ids, camera, *, lambda_m: float = 1.0,
     lambda_m : float               weight of E_M (paper: 1)
     lambda_o : float, optional     weight of E_O; default the model's own ``lambda_o`` (paper: 7)
     l2 : float                     weight λ_R of E_R (absolute, in pixels² per weight²; not the
-                                   model's relative ``l2`` of the 3D fit). ``lambda_r`` is its
-                                   deprecated old name
+                                   model's relative ``l2`` of the 3D fit)
     initial_pose : Similarity or (R (3, 3), t (3,)), optional   model -> camera start (default:
                                    found from the points with the face looking at the camera)
     max_iter : int                 Levenberg–Marquardt iterations at most
@@ -103,7 +101,7 @@ def fit_points(model, points, vertex_ids, camera, *, lambda_m: float = 1.0,
 
     Returns
     -------
-    PointsFit
+    PointsFitResult
     """
     p = model.patches
     V, N, P = p.V, model.N, p.P
@@ -118,10 +116,6 @@ def fit_points(model, points, vertex_ids, camera, *, lambda_m: float = 1.0,
     if ids.min() < 0 or ids.max() >= V:
         raise BlendrigError(f"vertex_ids must lie in 0..{V - 1}")
     cam = Intrinsics.of(camera, "camera")
-    if lambda_r is not None:
-        warnings.warn("fit_points(lambda_r=...) is deprecated; use l2=...", DeprecationWarning,
-                      stacklevel=2)
-        l2 = lambda_r
     if lambda_o is None:
         lambda_o = model.lambda_o
     for name, value in (("lambda_m", lambda_m), ("lambda_o", lambda_o), ("l2", l2)):
@@ -227,7 +221,7 @@ def fit_points(model, points, vertex_ids, camera, *, lambda_m: float = 1.0,
     stacked = np.einsum("sab,sb->sa", Rs[pid], U[p.index] + np.einsum("scn,sn->sc", G[p.index], alpha[pid])) + Ts[pid]
     mesh = p.fuse @ stacked
     rmse = float(np.sqrt(np.mean(np.sum((cam._project(mesh[ids]) - pts) ** 2, axis=1))))
-    return PointsFit(mesh, alpha, Rs, Ts, rmse, cost, it, Similarity(R0, t0, 1.0))
+    return PointsFitResult(mesh, alpha, Rs, Ts, rmse, cost, it, Similarity(R0, t0, 1.0))
 
 
 def _initial_pose(X: np.ndarray, pts: np.ndarray, cam: Intrinsics):

@@ -5,7 +5,7 @@ the others:
 
 0. carry every expression — the ones that will become bases included — onto the neutral once
    (:func:`blendrig.select.align.align_scans`; default a rigid fit on the least-moving
-   vertices, ``align="procrustes"`` the paper's whole-face similarity): real scans each carry a
+   vertices, ``rigid="procrustes"`` the paper's whole-face similarity): real scans each carry a
    few degrees of head motion, and a base left in its own pose adds that motion to everything
    it helps rebuild;
 1. start from the neutral alone (a model with no base);
@@ -47,7 +47,7 @@ from ..solve.rigid import procrustes, procrustes_disparity
 from .align import ALIGN, align_scans, face_size
 from .local import POSES, GlobalModel, LocalModel, Patches, make_patches
 
-__all__ = ["Selection", "select_bases", "reconstruction_errors", "MODELS", "POSES", "ALIGN",
+__all__ = ["SelectionResult", "select_bases", "reconstruction_errors", "MODELS", "POSES", "ALIGN",
            "DEFAULT_RATE", "DEFAULT_TOL", "PAPER_SETTINGS"]
 
 MODELS = ("local", "global")
@@ -58,7 +58,7 @@ _VANISHED = 1e-6
 
 
 @dataclass(frozen=True, eq=False)
-class Selection:
+class SelectionResult:
     """The outcome of :func:`select_bases`.
 
     Attributes
@@ -125,10 +125,10 @@ class Selection:
         return int(hit[0]) if hit.size else None
 
 
-def reconstruction_errors(model, targets, *, align: bool = True, pose: str = "face"):
+def reconstruction_errors(model, targets, *, rigid: bool = True, pose: str = "face"):
     """Reconstruct ``targets`` (T, V, 3) with ``model`` and measure each reconstruction.
 
-    ``align``: one whole-face similarity per target before the fit (False for targets already
+    ``rigid``: one whole-face similarity per target before the fit (False for targets already
     in the neutral's frame, as :func:`select_bases` passes them); ``pose``: "patch" fits a rigid
     pose per patch too (a :class:`LocalModel` only; see :meth:`LocalModel.fit_mesh`).
 
@@ -140,7 +140,7 @@ def reconstruction_errors(model, targets, *, align: bool = True, pose: str = "fa
     mesh : (T, V, 3)   the reconstructions (in the targets' frames)
     """
     Y = np.asarray(targets, dtype=np.float64)
-    fit = model.fit_mesh(Y, align=align, **({} if pose == "face" else {"pose": pose}))
+    fit = model.fit_mesh(Y, rigid=rigid, **({} if pose == "face" else {"pose": pose}))
     disp = np.atleast_1d(procrustes_disparity(Y, fit.mesh))
     # per-vertex map: the reconstruction carried onto the target by its best similarity
     H = procrustes(fit.mesh, Y)
@@ -171,7 +171,7 @@ def _settings(paper: bool, model, align, pose) -> dict:
     elif base["align"] is False:
         base["align"] = "none"
     check_choice(base["model"], "model", MODELS)
-    check_choice(base["align"], "align", ALIGN)
+    check_choice(base["align"], "rigid", ALIGN)
     check_choice(base["pose"], "pose", POSES)
     if base["pose"] == "patch" and base["model"] != "local":
         raise BlendrigError("pose='patch' (a rigid pose per patch, paper 003 §6.1) needs "
@@ -183,8 +183,8 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
                  patches: Patches | None = None, faces=None, uvs=None, n_patches: int = 100,
                  overlap: float = 0.2, rate: float = DEFAULT_RATE, tol: float = DEFAULT_TOL,
                  max_bases: int | None = None, min_bases: int = 1, lambda_o: float = 7.0,
-                 align=None, pose: str | None = None, paper: bool = False,
-                 progress=None, callback=None) -> Selection:
+                 rigid=None, pose: str | None = None, paper: bool = False,
+                 progress=None) -> SelectionResult:
     """Greedy base-expression selection (paper 003 §6.2; see the module docstring).
 
     Parameters
@@ -206,11 +206,12 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
     max_bases : int, optional          at most this many bases (neutral not counted)
     min_bases : int                    never stop by the rule before this many
     lambda_o : float                   overlap weight λ_O of the local fit (paper: 7)
-    align : "stable", "procrustes" or "none"
+    rigid : "stable", "procrustes" or "none"
                                         how every scan — bases included — is carried onto the
                                         neutral once before selection (:mod:`.align`; default
                                         "stable": rigid, on the least-moving vertices). True /
-                                        False mean "stable" / "none"
+                                        False mean "stable" / "none"; the result's
+                                        ``settings["align"]`` records it
     pose : "face" or "patch"           local fit: the scans' one alignment only and the sparse
                                         linear least squares (default "face"), or a rigid pose
                                         [R_i | T_i] per patch fitted with the weights (§6.1's
@@ -219,7 +220,7 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
                                         ``paper``)
     paper : bool                       paper 003 as written; each difference from the default:
 
-                                        * ``align="procrustes"`` — the paper's Procrustes
+                                        * ``rigid="procrustes"`` — the paper's Procrustes
                                           analysis (one whole-face similarity per scan) instead
                                           of a rigid fit on the stable vertices, which keeps an
                                           expression's own motion whole;
@@ -247,21 +248,14 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
                                        after each addition (k = 1, 2, ..., len(order); ``cap``
                                        the most bases the run may select; see
                                        :func:`blendrig.validate.progress_callback`)
-    callback : deprecated              ``callback(k, name, error)``; use ``progress``
 
     Returns
     -------
-    Selection
+    SelectionResult
     """
-    cfg = _settings(bool(paper), model, align, pose)
+    cfg = _settings(bool(paper), model, rigid, pose)
     model = cfg["model"]
     progress_callback(progress)
-    if callback is not None:
-        import warnings
-
-        warnings.warn("select_bases(callback=) is deprecated; use progress=(done, total, message)",
-                      DeprecationWarning, stacklevel=2)
-        progress_callback(callback, "callback")
     X = as_array(neutral, "neutral", (None, 3))
     V = X.shape[0]
     E_arr = np.asarray(expressions, dtype=np.float64)
@@ -308,7 +302,7 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
         m = _build(model, X, Ya[chosen], patches, lambda_o)
         idx = np.flatnonzero(free)
         # no base yet: the neutral itself is compared with every scan (§6.2), no pose fitted
-        d, rms, per_v, _ = reconstruction_errors(m, Ya[idx], align=False, **(fit if chosen else {}))
+        d, rms, per_v, _ = reconstruction_errors(m, Ya[idx], rigid=False, **(fit if chosen else {}))
         e, e_u, e_p = float(d.max()), float(rms.max()), float(per_v.max())
         if e_prev is None:
             e0, e0_u, e0_p = e, e_u, e_p
@@ -319,7 +313,7 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
             r = (e_prev - e) / e_prev if e_prev > 0 else 0.0
             rates.append(r)
             secs.append(time.perf_counter() - t0)
-            _report(progress, callback, len(chosen), cap, names[chosen[-1]], e)
+            _report(progress, len(chosen), cap, names[chosen[-1]], e)
             vanished = e_u <= _VANISHED * size
             if rate > 0 and len(chosen) >= min_bases and ((r < rate and e_u <= tol * size) or vanished):
                 stopped = "rate"
@@ -336,13 +330,13 @@ def select_bases(neutral, expressions, *, names=None, model: str | None = None,
             errs_p.append(0.0)
             rates.append(1.0)
             secs.append(0.0)
-            _report(progress, callback, len(chosen), cap, names[chosen[-1]], 0.0)
+            _report(progress, len(chosen), cap, names[chosen[-1]], 0.0)
             break
     final = _build(model, X, Ya[chosen], patches, lambda_o)
-    fd, fr, _, _ = reconstruction_errors(final, Ya, align=False, **fit)
+    fd, fr, _, _ = reconstruction_errors(final, Ya, rigid=False, **fit)
     settings = dict(cfg, rate=float(rate), tol=float(tol), lambda_o=float(lambda_o),
                     paper=bool(paper), patches=None if patches is None else patches.P)
-    return Selection(np.array(chosen, dtype=np.int64), tuple(names[i] for i in chosen),
+    return SelectionResult(np.array(chosen, dtype=np.int64), tuple(names[i] for i in chosen),
                      np.array(errs), np.array(errs_u), float(e0), float(e0_u), np.array(rates),
                      stopped, fd, fr, model, np.array(secs), final, Ya, H, size, settings,
                      np.array(errs_p), float(e0_p))
@@ -355,8 +349,6 @@ def _number(value) -> float:
         return float("nan")
 
 
-def _report(progress, callback, k: int, cap: int, name: str, error: float) -> None:
+def _report(progress, k: int, cap: int, name: str, error: float) -> None:
     if progress is not None:
         progress(k, cap, message=f"base {k}: {name} (max error {error:.4g})")
-    if callback is not None:
-        callback(k, name, error)

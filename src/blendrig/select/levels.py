@@ -14,7 +14,7 @@ LEVELS = (0.01, 0.005, 0.003)
 
 
 def bases_table(results, levels=LEVELS) -> list[dict]:
-    """Per :class:`blendrig.select.Selection` in ``results``: the fewest bases (neutral not
+    """Per :class:`blendrig.select.SelectionResult` in ``results``: the fewest bases (neutral not
     counted) whose max aligned RMS error over the unselected is at most each level (a fraction
     of the face size; None: not within the run), where paper 003's rule stopped (the first k
     with change rate < ``rate`` and error <= ``tol``; None: never within the run), and the

@@ -48,7 +48,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import warnings
 
 import numpy as np
 import scipy.sparse as sp
@@ -58,7 +57,7 @@ from ..validate import as_array
 from ..errors import BlendrigError, ShapeError
 from ..solve.rigid import Similarity, procrustes
 
-__all__ = ["Patches", "make_patches", "LocalModel", "GlobalModel", "MeshFit", "vertex_uvs", "POSES"]
+__all__ = ["Patches", "make_patches", "LocalModel", "GlobalModel", "MeshFitResult", "vertex_uvs", "POSES"]
 
 POSES = ("face", "patch")
 
@@ -281,14 +280,14 @@ def _neighbours(index: np.ndarray, ptr: np.ndarray, V: int):
 
 # ---------------------------------------------------------------------------- models
 @dataclass(frozen=True, eq=False)
-class MeshFit:
+class MeshFitResult:
     """A reconstruction of targets.
 
     Attributes
     ----------
     mesh : (T, V, 3)       the fused reconstruction, in the target's own frame
     alpha : (T, P, N) or (T, N)  patch weights (local) or whole-face weights (global)
-    transform : Similarity  batch of T: neutral frame -> target frame (identity without align)
+    transform : Similarity  batch of T: neutral frame -> target frame (identity without rigid)
     rotations : (T, P, 3, 3), translations : (T, P, 3)   with ``pose="patch"``: each patch's
                             rigid pose in the neutral's frame (turning about the patch's
                             centroid on the neutral); None otherwise
@@ -335,31 +334,23 @@ class LocalModel:
     lambda_o : float                overlap weight λ_O of the 3D fit (paper: 7), and the default
                                     of :meth:`fit_points`
     l2 : float                      λ_R, relative to the mean Gram diagonal; keeps patches whose
-                                    bases do not move solvable (their α stays 0). ``ridge`` is
-                                    its deprecated old name (the glossary keeps ``ridge`` for
-                                    learning a rig's deltas)
+                                    bases do not move solvable (their α stays 0)
     """
 
     def __init__(self, neutral, bases, patches: Patches, *, lambda_o: float = 7.0,
-                 l2: float = 1e-6, ridge: float | None = None):
+                 l2: float = 1e-6):
         self.neutral, self.deltas = _check_bases(neutral, bases)
         if not isinstance(patches, Patches):
             raise BlendrigError(f"patches must be a Patches (see make_patches); got {type(patches).__name__}")
         if patches.V != self.neutral.shape[0]:
             raise ShapeError(f"patches cover {patches.V} vertices; the neutral has {self.neutral.shape[0]}")
-        l2 = _renamed_l2("LocalModel", l2, ridge)
+        l2 = _l2(l2)
         if not (np.isfinite(lambda_o) and lambda_o >= 0):
             raise BlendrigError(f"lambda_o must be a finite number >= 0; got {lambda_o!r}")
         self.patches = patches
         self.lambda_o = float(lambda_o)
         self.l2 = l2
         self._solver = None
-
-    @property
-    def ridge(self) -> float:
-        """Deprecated: :attr:`l2`."""
-        warnings.warn("LocalModel.ridge is deprecated; use LocalModel.l2", DeprecationWarning, stacklevel=2)
-        return self.l2
 
     @property
     def N(self) -> int:
@@ -442,11 +433,11 @@ class LocalModel:
         sol = lu.solve(np.asfortranarray(b.reshape(T, -1).T))
         return sol.T.reshape(Y.shape[0], p.P, N)
 
-    def fit_mesh(self, targets, *, align: bool = True, pose: str = "face",
-                 max_iter: int = 30, tol: float = 1e-7) -> MeshFit:
+    def fit_mesh(self, targets, *, rigid: bool = True, pose: str = "face",
+                 max_iter: int = 30, tol: float = 1e-7) -> MeshFitResult:
         """Reconstruct target meshes (V, 3) or (T, V, 3) (paper 003 §6.1, 3D input).
 
-        ``align``: one similarity aligns each whole target onto the neutral first (False for
+        ``rigid``: one similarity aligns each whole target onto the neutral first (False for
         targets already in the neutral's frame). ``pose="face"``: the α of all patches then come
         from the one sparse system of the module docstring; ``pose="patch"``: every patch also
         gets its own rigid pose, minimizing the paper's E_M + E_O (module docstring) by
@@ -457,10 +448,10 @@ class LocalModel:
 
         check_choice(pose, "pose", POSES)
         Y, _ = _targets(targets, self.neutral.shape[0])
-        Ya, H = _align(Y, self.neutral, align)
+        Ya, H = _align(Y, self.neutral, rigid)
         A = self.solve_alpha(Ya)
         if pose == "face":
-            return MeshFit(H.apply(self._fuse_alpha(A)), A, H)
+            return MeshFitResult(H.apply(self._fuse_alpha(A)), A, H)
         if int(max_iter) != max_iter or max_iter < 0:
             raise BlendrigError(f"max_iter must be an integer >= 0; got {max_iter!r}")
         if not (np.isfinite(tol) and tol >= 0):
@@ -472,7 +463,7 @@ class LocalModel:
         cost = np.empty(T)
         for t in range(T):
             A[t], Rs[t], Ts[t], mesh[t], cost[t] = self._fit_posed(Ya[t], A[t], int(max_iter), tol)
-        return MeshFit(H.apply(mesh), A, H, Rs, Ts, cost)
+        return MeshFitResult(H.apply(mesh), A, H, Rs, Ts, cost)
 
     # ---- the per-patch pose fit (pose="patch")
     def _posed_layout(self):
@@ -595,29 +586,21 @@ class LocalModel:
 
     def fit_points(self, points, vertex_ids, camera, *, lambda_m: float = 1.0,
                    lambda_o: float | None = None, l2: float = 1.0, initial_pose=None,
-                   max_iter: int = 50, tol: float = 1e-9, lambda_r: float | None = None):
+                   max_iter: int = 50, tol: float = 1e-9):
         """Reconstruct from 2D feature points (paper 003 §6.1); see
         :func:`blendrig.select._points.fit_points`.
 
         ``camera`` is a 3x3 K, ``(fx, fy, cx, cy)`` or a :class:`blendrig.camera.Intrinsics`;
-        ``lambda_o`` defaults to this model's :attr:`lambda_o`; ``l2`` weighs ‖α‖²
-        (``lambda_r`` is its deprecated old name).
+        ``lambda_o`` defaults to this model's :attr:`lambda_o`; ``l2`` weighs ‖α‖².
         """
         from ._points import fit_points
 
-        if lambda_r is not None:
-            warnings.warn("fit_points(lambda_r=...) is deprecated; use l2=...", DeprecationWarning,
-                          stacklevel=2)
-            l2 = lambda_r
         return fit_points(self, points, vertex_ids, camera, lambda_m=lambda_m, lambda_o=lambda_o,
                           l2=l2, initial_pose=initial_pose, max_iter=max_iter, tol=tol)
 
 
-def _renamed_l2(model: str, l2, ridge) -> float:
-    """``l2``, or the deprecated ``ridge`` when it is given (with a DeprecationWarning)."""
-    if ridge is not None:
-        warnings.warn(f"{model}(ridge=...) is deprecated; use l2=...", DeprecationWarning, stacklevel=3)
-        l2 = ridge
+def _l2(l2) -> float:
+    """``l2`` checked: a finite number >= 0."""
     try:
         value = float(l2)
     except (TypeError, ValueError):
@@ -647,20 +630,13 @@ class GlobalModel:
     neutral : (V, 3) array
     bases : (N, V, 3) array
     l2 : float
-        Regularization of α relative to the mean Gram diagonal (``ridge`` is its deprecated
-        old name).
+        Regularization of α relative to the mean Gram diagonal.
     """
 
-    def __init__(self, neutral, bases, *, l2: float = 1e-9, ridge: float | None = None):
+    def __init__(self, neutral, bases, *, l2: float = 1e-9):
         self.neutral, self.deltas = _check_bases(neutral, bases)
-        self.l2 = _renamed_l2("GlobalModel", l2, ridge)
+        self.l2 = _l2(l2)
         self._pinv = None
-
-    @property
-    def ridge(self) -> float:
-        """Deprecated: :attr:`l2`."""
-        warnings.warn("GlobalModel.ridge is deprecated; use GlobalModel.l2", DeprecationWarning, stacklevel=2)
-        return self.l2
 
     @property
     def N(self) -> int:
@@ -685,14 +661,14 @@ class GlobalModel:
             self._pinv = np.linalg.solve(Gm + lam * np.eye(N), D)   # (N, 3V)
         return (Y - self.neutral).reshape(Y.shape[0], -1) @ self._pinv.T
 
-    def fit_mesh(self, targets, *, align: bool = True, pose: str = "face") -> MeshFit:
-        """Reconstruct targets (V, 3) or (T, V, 3): the whole-face similarity (``align``), then
+    def fit_mesh(self, targets, *, rigid: bool = True, pose: str = "face") -> MeshFitResult:
+        """Reconstruct targets (V, 3) or (T, V, 3): the whole-face similarity (``rigid``), then
         the weights by linear least squares. ``pose`` must be "face" (a whole-face model has no
         patches to pose)."""
         if pose != "face":
             raise BlendrigError(f"GlobalModel has no patches: pose must be 'face'; got {pose!r}")
         Y, _ = _targets(targets, self.neutral.shape[0])
-        Ya, H = _align(Y, self.neutral, align)
+        Ya, H = _align(Y, self.neutral, rigid)
         A = self.solve_alpha(Ya)
         mesh = H.apply(self.neutral + np.einsum("tn,nvc->tvc", A, self.deltas))
-        return MeshFit(mesh, A, H)
+        return MeshFitResult(mesh, A, H)

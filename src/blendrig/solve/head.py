@@ -12,7 +12,6 @@ shrink), which biases both the pose and the weights.
 
 from __future__ import annotations
 
-import warnings
 
 import numpy as np
 
@@ -37,12 +36,6 @@ def align_observed(rig, frames: np.ndarray, markers, rigid):
     """
     options = dict(DEFAULTS)
     given = dict(rigid) if isinstance(rigid, dict) else {}
-    if "vertices" in given:
-        warnings.warn('the rigid option "vertices" is deprecated; use "vertex_ids"',
-                      DeprecationWarning, stacklevel=4)
-        if "vertex_ids" in given:
-            raise BlendrigError('give the rigid option "vertex_ids" or the deprecated "vertices", not both')
-        given["vertex_ids"] = given.pop("vertices")
     explicit = given.pop("vertex_ids", None)
     unknown = sorted(set(given) - OPTIONS)
     if unknown:

@@ -28,7 +28,6 @@ weight — that is recovered.
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,10 +70,6 @@ class LandmarkResult:
         Frames with fewer than 4 valid landmarks.
     names : tuple of str
     model : "perspective" or "weak_perspective"
-
-    Deprecated (DeprecationWarning, removed in a later release): ``rotations``
-    (``head_pose.rotation``), ``translations`` (``head_pose.translation``) and ``scales``
-    (``head_pose.scale`` for weak perspective, None for perspective).
     """
 
     weights: np.ndarray
@@ -85,28 +80,6 @@ class LandmarkResult:
     skipped: np.ndarray
     names: tuple[str, ...]
     model: str
-
-    def _old(self, name: str, new: str):
-        warnings.warn(f"LandmarkResult.{name} is deprecated; use LandmarkResult.{new}",
-                      DeprecationWarning, stacklevel=3)
-
-    @property
-    def rotations(self) -> np.ndarray:
-        """Deprecated: ``head_pose.rotation``."""
-        self._old("rotations", "head_pose.rotation")
-        return self.head_pose.rotation
-
-    @property
-    def translations(self) -> np.ndarray:
-        """Deprecated: ``head_pose.translation``."""
-        self._old("translations", "head_pose.translation")
-        return self.head_pose.translation
-
-    @property
-    def scales(self) -> np.ndarray | None:
-        """Deprecated: ``head_pose.scale`` (weak perspective), None for perspective."""
-        self._old("scales", "head_pose.scale")
-        return self.head_pose.scale if self.model == "weak_perspective" else None
 
 
 def _camera(camera, weak: bool) -> Intrinsics | None:

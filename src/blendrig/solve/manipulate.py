@@ -21,18 +21,18 @@ solution — well under a millisecond on the 57-target ICT rig (benchmarks/bench
 
 from __future__ import annotations
 
-import numpy as np
-
 import warnings
 
-from ..validate import as_array, renamed_keyword, vertex_ids as vertex_ids_check
+import numpy as np
+
+from ..validate import as_array, vertex_ids as vertex_ids_check
 from ..errors import BlendrigError
 from ..evaluate import basis
 from ..rig import Rig
 from .bounds import resolve_bounds
 from .bounded import solve_box_qp
 
-__all__ = ["Manipulator", "manipulate", "default_l2", "default_alpha"]
+__all__ = ["Manipulator", "manipulate", "default_l2"]
 
 # Default l2 as a fraction of the mean over targets of the largest squared vertex displacement:
 # then a pin error of 10% of a typical target's reach costs as much as a unit weight change.
@@ -46,12 +46,6 @@ def default_l2(rig: Rig) -> float:
         reach = np.sqrt(np.max(np.sum(rig.deltas.astype(np.float64) ** 2, axis=2), axis=1))
         rig.cache[key] = float(L2_FRACTION * np.mean(reach ** 2)) if rig.K else 1.0
     return rig.cache[key]
-
-
-def default_alpha(rig: Rig) -> float:
-    """Deprecated: :func:`default_l2`."""
-    warnings.warn("default_alpha is deprecated; use default_l2", DeprecationWarning, stacklevel=2)
-    return default_l2(rig)
 
 
 class DragSession:
@@ -82,8 +76,6 @@ class Manipulator(DragSession):
         True: the rig's slider limits; False: none; an array: (min, max) per target.
     weights : (K,) array, optional
         The current pose w0 (default ``rig.default_weights``, else zeros).
-    alpha : deprecated
-        The old name of ``l2``.
     prior : WeightPrior, optional
         A prior learned from a take (:class:`blendrig.solve.prior.WeightPrior`): the
         regularizer becomes ``l2 s (w − μ)ᵀ Σ⁻¹ (w − μ)`` (the MAP under the take's Gaussian)
@@ -97,9 +89,7 @@ class Manipulator(DragSession):
     >>> m.commit()                      # the dragged pose becomes the new w0
     """
 
-    def __init__(self, rig: Rig, *, l2: float | None = None, bounds=True, weights=None,
-                 alpha: float | None = None, prior=None):
-        l2 = renamed_keyword(l2, alpha, "l2", "alpha")
+    def __init__(self, rig: Rig, *, l2: float | None = None, bounds=True, weights=None, prior=None):
         if not isinstance(rig, Rig):
             raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
         if rig.inbetweens or rig.combinations or rig.correctives:
@@ -133,13 +123,6 @@ class Manipulator(DragSession):
         w0 = rig.default_weights if weights is None else weights
         self.set_weights(np.zeros(rig.K) if w0 is None else w0)
         self.pin([])
-
-    @property
-    def alpha(self) -> float:
-        """Deprecated: :attr:`l2`."""
-        warnings.warn("Manipulator.alpha is deprecated; use Manipulator.l2", DeprecationWarning,
-                      stacklevel=2)
-        return self.l2
 
     # ------------------------------------------------------------------ state
     def set_weights(self, weights) -> "Manipulator":
@@ -205,12 +188,11 @@ class Manipulator(DragSession):
 
 
 def manipulate(rig: Rig, vertex_ids, positions, weights=None, *, l2: float | None = None,
-               bounds=True, alpha: float | None = None, prior=None) -> np.ndarray:
+               bounds=True, prior=None) -> np.ndarray:
     """One-shot direct manipulation: the weights (K,) whose face best meets pins
     ``vertex_ids`` (P,) at ``positions`` (P, 3), starting from ``weights`` (K,) (least
     surprise, or the MAP under ``prior``, a :class:`blendrig.solve.prior.WeightPrior`; see
-    :class:`Manipulator` for the parameters; ``alpha`` is the deprecated name of ``l2``)."""
-    l2 = renamed_keyword(l2, alpha, "l2", "alpha")
+    :class:`Manipulator` for the parameters)."""
     if isinstance(rig, Rig) and (rig.inbetweens or rig.combinations or rig.correctives):
         if prior is not None:
             raise BlendrigError("prior= needs a rig that is linear in its sliders; this rig has "

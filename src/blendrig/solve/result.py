@@ -32,9 +32,6 @@ class SolveResult:
     iterations : (T,) int array or None
         Active-set iterations (bounded or L1 solves) or Gauss-Newton iterations (nonlinear
         rigs); None for the closed-form unconstrained solve.
-    transforms : (T, 4, 4) array or None
-        The head poses as homogeneous matrices ``[[sR, t], [0, 1]]`` (rig space → frame space;
-        ``head_pose.matrix()``); NaN for frames the alignment skipped; None without ``rigid``.
     skipped : (S,) int array
         Indices of frames skipped because they contain NaN (their rows are NaN).
     objective : (T,) array
@@ -49,15 +46,14 @@ class SolveResult:
         line search that found no descent).
     head_pose : blendrig.transform.Similarity or None
         The head motion rigid alignment removed, batched over frames (rig space → frame
-        space: ``frame ≈ head_pose.apply(face)``); NaN for frames it skipped; None without
-        ``rigid``.
+        space: ``frame ≈ head_pose.apply(face)``; ``head_pose.matrix()`` gives the (T, 4, 4)
+        homogeneous matrices); NaN for frames it skipped; None without ``rigid``.
     """
 
     weights: np.ndarray
     rmse: np.ndarray
     max_error: np.ndarray
     iterations: np.ndarray | None
-    transforms: np.ndarray | None
     skipped: np.ndarray
     objective: np.ndarray
     names: tuple[str, ...]
@@ -66,7 +62,7 @@ class SolveResult:
     head_pose: object | None = None
 
     def __post_init__(self) -> None:
-        for key in ("weights", "rmse", "max_error", "iterations", "transforms", "skipped",
+        for key in ("weights", "rmse", "max_error", "iterations", "skipped",
                     "objective", "converged"):
             value = getattr(self, key)
             if isinstance(value, np.ndarray) and value.flags.writeable:

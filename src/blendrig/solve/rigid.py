@@ -18,12 +18,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..validate import as_array, check_choice, renamed_keyword, vertex_ids as check_ids
+from ..validate import as_array, check_choice, vertex_ids as check_ids
 from ..errors import BlendrigError, ShapeError
 from ..transform import Similarity, rotation_angle
 
 __all__ = ["Similarity", "procrustes", "align_frames", "procrustes_disparity", "aligned_rms",
-           "rotation_angle", "rigid_vertices", "ROBUST"]
+           "rotation_angle", "rigid_vertices", "rigid_set", "ROBUST"]
 
 ROBUST = ("trimmed", "irls", None)
 LOSSES = ("huber", "tukey")
@@ -232,6 +232,49 @@ def rigid_vertices(rig, *, still: float = STILL_FRACTION, max_count: int = MAX_R
     return ids
 
 
+def rigid_set(rig, *, given=None, beside=None, markers=None, rig_name: str = "rig") -> tuple[np.ndarray, str]:
+    """The vertex ids head motion is fitted on, and where they came from.
+
+    In order: ``given`` (an ``(ids, label)`` pair the user named), the rig's
+    ``metadata["rigid_vertices"]``, ``beside`` (an ``(ids, label)`` pair found beside the rig's
+    file, e.g. ICT's vertex_indices.json, or a function giving one or None, called only when
+    needed), else :func:`rigid_vertices`. With ``markers`` (a
+    marker solve), a set with fewer than 3 of its vertices among the markers is passed over.
+    ``rig_name`` names the rig in messages (its file).
+
+    Returns
+    -------
+    ids : (N,) int64 array
+    source : str    a label for the user ("the rig's metadata", the file, ...)
+    """
+    from ..rig import Rig
+
+    if not isinstance(rig, Rig):
+        raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+    if given is not None:
+        ids, label = given  # checked against the rig by the solve that uses them
+        return np.asarray(ids, np.int64), str(label)
+    pool = None if markers is None else np.asarray(markers, np.int64)
+
+    def usable(ids):
+        return pool is None or np.isin(ids, pool).sum() >= 3
+
+    if "rigid_vertices" in rig.metadata:
+        ids = check_ids(rig.metadata["rigid_vertices"], f"{rig_name}: metadata rigid_vertices", rig.V,
+                        min_count=3)
+        if usable(ids):
+            return ids, "the rig's metadata"
+    if callable(beside):
+        beside = beside()  # read only when needed
+    if beside is not None:
+        ids, label = beside
+        ids = np.asarray(ids, np.int64)
+        if ids.size and ids.max() < rig.V and usable(ids):
+            return ids, str(label)
+    ids = rigid_vertices(rig, among=pool)
+    return ids, "the vertices the rig's targets move least" + (" (among the markers)" if pool is not None else "")
+
+
 def _spread(points: np.ndarray, ids: np.ndarray, n: int) -> np.ndarray:
     """``n`` of ``ids`` in farthest-point order (each next one farthest from those taken)."""
     P = points[ids]
@@ -261,8 +304,7 @@ def _robust_weights(r: np.ndarray, loss: str, c: float) -> np.ndarray:
 
 def align_frames(frames, reference, *, vertex_ids=None, robust: str | None = "trimmed",
                  scale: bool = True, trim: float = 0.25, loss: str = "tukey",
-                 tuning: float | None = None, max_iter: int = 20, tol: float = 1e-10,
-                 vertices=None):
+                 tuning: float | None = None, max_iter: int = 20, tol: float = 1e-10):
     """Remove per-frame head motion: align every frame to ``reference`` on rigid vertices.
 
     Each frame t is modelled as ``frames[t] ≈ H_t(reference + expression_t)`` with H_t a
@@ -303,8 +345,6 @@ def align_frames(frames, reference, *, vertex_ids=None, robust: str | None = "tr
         Robust iterations at most.
     tol : float
         ``"irls"`` stops when no transform parameter moves by more than this (relative).
-    vertices : deprecated
-        The old name of ``vertex_ids``.
 
     Returns
     -------
@@ -321,7 +361,7 @@ def align_frames(frames, reference, *, vertex_ids=None, robust: str | None = "tr
     """
     from ..rig import Rig
 
-    vertices = renamed_keyword(vertex_ids, vertices, "vertex_ids", "vertices")
+    vertices = vertex_ids
     if isinstance(frames, Rig) and not isinstance(reference, Rig):
         frames, reference = reference, frames  # accept (rig, frames) too
     check_choice(robust, "robust", ROBUST)

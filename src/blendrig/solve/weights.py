@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..validate import (as_array, check_choice, nonnegative, progress_callback, renamed_keyword,
+from ..validate import (as_array, check_choice, nonnegative, progress_callback, 
                         vertex_ids as check_ids)
 from ..errors import BlendrigError, ShapeError
 from ..rig import Rig
@@ -37,7 +37,7 @@ def _rigid_options(rigid: dict, rig: Rig) -> dict:
     out = {}
     for key, value in rigid.items():
         label = f"rigid[{key!r}]"
-        if key in ("vertex_ids", "vertices"):
+        if key == "vertex_ids":
             out[key] = check_ids(value, label, rig.V, min_count=3)
         elif key == "scale":
             if not isinstance(value, (bool, np.bool_)):
@@ -113,7 +113,6 @@ def solve_weights(
     dtype=None,
     max_iter: int | None = None,
     progress=None,
-    vertices=None,
     sum_to_one: bool = False,
 ) -> SolveResult:
     """Weights that reproduce captured frames, one independent fit per frame.
@@ -174,21 +173,19 @@ def solve_weights(
         The chunks are those the solver streams anyway, so the result is the same as without
         it (rigs with in-betweens or combinations: the same optimum, to rounding). Default:
         silent.
-    vertices : deprecated
-        The old name of ``vertex_ids``.
     sum_to_one : bool
         Convex weights (paper 001 §7.5, eq. 7): also hold Σ_k w_k = 1, the whole-face form's
         affine constraint (with weights summing to one, b0 + Σ w_k d_k is the combination
         Σ w_k B_k of the whole-face targets B_k = b0 + d_k). Exact, with or without ``bounds``
         (with the rig's [0, 1] limits the weights are convex); muted targets stay at 0. Bounds
-        whose minimums sum above 1 (or maximums below 1) are refused. Rigs with in-betweens or
-        combination shapes are not supported.
+        whose minimums sum above 1 (or maximums below 1) are refused. Rigs with in-betweens,
+        combination shapes, pose correctives or a skin are not supported.
 
     Returns
     -------
     SolveResult
         ``weights (T, K)``, per-frame ``rmse``, ``max_error``, ``objective``, ``iterations``,
-        ``skipped``, ``head_pose`` / ``transforms``; single-frame input drops the leading T.
+        ``skipped``, ``head_pose``; single-frame input drops the leading T.
 
     Examples
     --------
@@ -196,7 +193,6 @@ def solve_weights(
     >>> np.allclose(res.weights, w)                     # doctest: +SKIP
     True
     """
-    vertex_ids = renamed_keyword(vertex_ids, vertices, "vertex_ids", "vertices")
     if not isinstance(rig, Rig):
         raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
     check_choice(nan, "nan", NAN_MODES)
@@ -285,12 +281,7 @@ def solve_weights(
         pick = lambda a: None if a is None else a[0]  # noqa: E731
         weights, rmse, worst, objective = weights[0], rmse[0], worst[0], objective[0]
         iterations, converged = pick(iterations), pick(converged)
-    transforms = None
-    if head_pose is not None:
-        transforms = head_pose.matrix()
-        transforms[~np.isfinite(head_pose.rotation).all(axis=(-2, -1))] = np.nan
     return SolveResult(weights=weights, rmse=rmse, max_error=worst, iterations=iterations,
-                       transforms=transforms,
                        skipped=skipped, objective=objective, names=rig.names, method=method,
                        converged=converged, head_pose=head_pose)
 

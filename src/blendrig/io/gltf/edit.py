@@ -51,7 +51,7 @@ from .edit_parts import display_names, match_parts, pieces
 from .keep import authored_normal_deltas
 from .write import FORMAT_VERSION, _Builder, check_float32, json_safe
 
-__all__ = ["update_gltf", "edit_gltf", "copy_gltf", "write_rig_onto", "GltfEdit"]
+__all__ = ["update_gltf", "edit_gltf", "copy_gltf", "write_rig_onto", "GltfEditResult"]
 
 
 # --------------------------------------------------------------------------- targets
@@ -174,7 +174,7 @@ def _extras(prig: Rig, b: _Builder, names, base, vmap, old_ex: dict, count: int,
 
 # --------------------------------------------------------------------------- entry point
 @dataclass
-class GltfEdit:
+class GltfEditResult:
     """What :func:`edit_gltf` wrote: ``path``, and ``motion`` (a
     :class:`~blendrig.io.gltf.edit_anim.MotionReport`: the head/eye parts bound to nodes, those
     that could not bind and why, the other meshes animated by target name), ``embedded`` (the
@@ -236,8 +236,8 @@ def update_gltf(src, dst, *, rig: Rig | None = None, animation: Animation | None
 
 
 def edit_gltf(src, dst, *, rig: Rig | None = None, animation: Animation | None = None,
-              mesh=None, sparse="auto", bind=None, motion: bool = True, renames=None) -> GltfEdit:
-    """:func:`update_gltf`, returning a :class:`GltfEdit` (what was bound, embedded, scaled)."""
+              mesh=None, sparse="auto", bind=None, motion: bool = True, renames=None) -> GltfEditResult:
+    """:func:`update_gltf`, returning a :class:`GltfEditResult` (what was bound, embedded, scaled)."""
     src, dst = Path(src), Path(dst)
     if dst.suffix.lower() not in (".glb", ".gltf", ".vrm"):  # .vrm: a VRM avatar (a glb) edited
         raise BlendrigError(f"{dst}: update_gltf writes .glb, .gltf or .vrm; got suffix {dst.suffix or '(none)'!r}")
@@ -283,10 +283,10 @@ def edit_gltf(src, dst, *, rig: Rig | None = None, animation: Animation | None =
         write_glb(dst, doc, bytes(blob))
     else:
         write_gltf_json(dst, doc, bytes(blob))
-    return GltfEdit(dst, report, embedded, scaled)
+    return GltfEditResult(dst, report, embedded, scaled)
 
 
-def copy_gltf(src, dst) -> GltfEdit:
+def copy_gltf(src, dst) -> GltfEditResult:
     """``src`` written as ``dst`` (.glb <-> .gltf) with nothing changed but the container: the JSON
     as it was, buffer 0 as the BIN chunk or a data URI, external images and buffers embedded."""
     from .keep import embed_external
@@ -306,7 +306,7 @@ def copy_gltf(src, dst) -> GltfEdit:
         write_glb(dst, doc, bytes(blob))
     else:
         write_gltf_json(dst, doc, bytes(blob))
-    return GltfEdit(dst, MotionReport(), embedded, 1.0)
+    return GltfEditResult(dst, MotionReport(), embedded, 1.0)
 
 
 def write_rig_onto(source, rig: Rig, out, *, mesh=None, sparse="auto") -> Path:

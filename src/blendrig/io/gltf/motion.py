@@ -47,7 +47,7 @@ def point(anim: dict, ci: int, sampler: dict) -> None:
 
 
 __all__ = ["Binding", "bind_parts", "node_tracks", "file_tracks", "take_tracks", "write_tracks", "posed_nodes",
-           "face_nodes", "eye_shape_turns", "eye_shape_targets", "eye_mode", "hold_eye_shapes", "EYE_MODES", "EYE_TURN_MIN"]
+           "face_nodes", "eye_shape_turns", "eye_shape_targets", "eye_mode", "hold_eye_shapes", "EYE_MODES", "EYE_TURN_MIN", "parse_bind", "motion_notes"]
 
 #: How a take's eye motion turns the eyes (``--bind eyes=MODE``): "auto" (the eye-look shapes
 #: when they turn the eye meshes, else the eye joints), "shapes", "joints" (the eye joints turn,
@@ -571,3 +571,45 @@ def write_tracks(doc: dict, b, anim: dict, times: np.ndarray, tracks: dict[int, 
                 anim["channels"].append({"sampler": len(anim["samplers"]) - 1, "target": {"node": ni, "path": path}})
             written.append((ni, path))
     return written
+
+
+def parse_bind(items) -> dict[str, str | None]:
+    """``PART=NODE`` items (``blendrig eval --bind``) as {part: node name, or None to leave the
+    part out}: PART is Head, LeftEye, RightEye, one of their channels, or ``eyes`` (auto, shapes,
+    joints, both)."""
+    out: dict[str, str | None] = {}
+    for item in items or ():
+        part, sep, node = str(item).partition("=")
+        if not sep or not part.strip():
+            raise BlendrigError(f"--bind takes PART=NODE (e.g. LeftEye=eyeLeft, or Head= to leave it out); "
+                                f"got {item!r}")
+        out[part.strip()] = node.strip() or None
+    return out
+
+
+def motion_notes(notes: list, motion) -> dict:
+    """What the head and eye channels of a take drive in a glTF (``motion``: an edit's
+    ``.motion``), as note lines appended to ``notes``; the same as a JSON dict (bound, unbound,
+    followers, dropped)."""
+    for g, (node, how) in motion.bound.items():
+        notes.append(f"{g} motion drives node {node!r} ({how})")
+    shaped = [g for g, why in motion.unbound.items() if why.startswith("its eye-look shapes")]
+    if len(shaped) == 2:  # both eyes turn by their shapes: one note
+        meshes = ", ".join(motion.unbound[g].split("the eye mesh ", 1)[-1].split(" (", 1)[0] for g in shaped)
+        notes.append(f"LeftEye, RightEye motion not written: the eye-look shapes already turn the eye meshes {meshes}: "
+                     "the eyes turn by the shapes, the eye joints are not turned as well (--bind eyes=joints turns "
+                     "the joints instead)")
+    for g, why in motion.unbound.items():
+        if g in shaped and len(shaped) == 2:
+            continue
+        notes.append(f"{g} motion not written: {why}" + ("" if "--bind" in why else f" (name the node with --bind {g}=NODE)"))
+    if getattr(motion, "dropped", None):
+        more = f" and {len(motion.dropped) - 6} more" if len(motion.dropped) > 6 else ""
+        notes.append(f"channels not written: {', '.join(motion.dropped[:6])}{more}")
+    if motion.followers:
+        notes.append(f"also animated by target name: {', '.join(motion.followers)}")
+    for anim, node, path in motion.also_animated:
+        notes.append(f"the file's animation {anim!r} also moves {node} ({path}); kept (a player "
+                     "that plays both mixes them)")
+    return {"bound": {g: node for g, (node, _) in motion.bound.items()}, "unbound": dict(motion.unbound),
+            "followers": list(motion.followers), "dropped": list(getattr(motion, "dropped", []))}

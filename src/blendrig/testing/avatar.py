@@ -31,8 +31,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import BlendrigError
-from .gltf.container import write_glb, write_gltf_json
-from .gltf.write import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, _Builder
+from ..io.gltf.container import write_glb, write_gltf_json
+from ..io.gltf.builder import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, _Builder
 
 __all__ = ["build_avatar", "AVATAR_TARGETS", "AVATAR_MESHES", "AVATAR_JOINTS"]
 

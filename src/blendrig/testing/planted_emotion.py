@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import BlendrigError
 from ..rig import Rig
-from .emotion import EXPRESSIONS, expression_rig
+from ..capture.emotion import EXPRESSIONS, expression_rig
 
 __all__ = ["SUBJECT", "labelled_weights", "planted_expressions", "planted_blend", "planted_transition",
            "switch_rate"]
@@ -69,7 +69,7 @@ def _subject_rig(rig: Rig, recipes) -> Rig:
 
 
 def _points(rig: Rig, W, rng, pose_sd, noise):
-    from .ert import rig_frames
+    from ..capture.ert import rig_frames
 
     n = len(W)
     poses = np.column_stack([rng.normal(0, pose_sd[0], n), rng.normal(0, pose_sd[1], n),

@@ -15,7 +15,7 @@ from blendrig import Animation
 from blendrig.errors import BlendrigError
 from blendrig.io.gltf.container import read_accessor, read_container
 from blendrig.io.gltf.read import read_gltf
-from blendrig.io.gltf_avatar import AVATAR_JOINTS, AVATAR_MESHES, AVATAR_TARGETS, build_avatar
+from blendrig.testing.avatar import AVATAR_JOINTS, AVATAR_MESHES, AVATAR_TARGETS, build_avatar
 from blendrig.io.gltf.edit import edit_gltf, write_rig_onto
 from blendrig.io.gltf.keep import authored_normal_deltas
 from blendrig.io.gltf.nodes import quaternion_matrix
@@ -97,7 +97,7 @@ def test_avatar_is_what_a_web_avatar_holds(avatar, gltf_validator):
 def test_authored_normal_deltas_keep_hard_edges():
     """A box split at its creases, stretched along x: its faces keep their normals (authored
     deltas 0); welding the copies (what a smooth recompute does) would bend the corners."""
-    from blendrig.io.gltf_avatar import _box
+    from blendrig.testing.avatar import _box
 
     pos, nrm, _, _, faces = _box([0, 0, 0], [1, 1, 1])
     d = np.zeros((1,) + pos.shape)

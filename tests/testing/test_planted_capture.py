@@ -14,7 +14,7 @@ import json
 import numpy as np
 import pytest
 
-from blendrig.capture.planted import CHANNELS, correlations, planted_take
+from blendrig.testing.planted_capture import CHANNELS, correlations, planted_take
 from blendrig.capture.surface_map import SurfaceMap, compare_maps, fingerprint, shipped_map
 from blendrig.data import sample_rig, sample_session
 from blendrig.errors import BlendrigError, FormatError
