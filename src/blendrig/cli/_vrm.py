@@ -75,3 +75,25 @@ def convert(args: argparse.Namespace, rig, changed: dict) -> dict:
             "vrm": {"version": "1.0" if res.version == 1 else "0.x", "presets": res.presets,
                     "skipped": res.skipped, "humanoid": res.humanoid, "added_bones": res.added_bones,
                     "look_at": res.look_at}}
+
+
+def fold_expressions(rig, weights):
+    """A take on a rig read from a .vrm, as curves of the file's own morph targets: each
+    expression target's weight goes to the morph targets it binds (times each bind's weight), so
+    a copy of the file can carry the take. Returns (names, weights (T, K'))."""
+    import numpy as np
+
+    w = np.asarray(weights, dtype=np.float64)
+    exprs = [n for n in rig.names if "vrm_expression" in rig.target_flags(n)]
+    if not exprs:
+        return list(rig.names), w
+    table = (rig.metadata.get("vrm") or {}).get("expressions") or {}
+    keep = [n for n in rig.names if n not in exprs]
+    out = w[:, [rig.index(n) for n in keep]].copy()
+    col = {n: i for i, n in enumerate(keep)}
+    for name in exprs:
+        binds = table.get(name, table.get(name.removesuffix("_vrm"), []))
+        for b in binds:
+            if b["target"] in col:
+                out[:, col[b["target"]]] += w[:, rig.index(name)] * b["weight"]
+    return keep, out

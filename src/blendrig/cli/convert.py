@@ -10,6 +10,7 @@ from ..rig import UNITS
 from ._common import add_command, add_neutral_option, emit, existing_path, load_rig, note, output_path
 
 GLTF = (".glb", ".gltf")
+IN_GLTF = GLTF + (".vrm",)  # a .vrm IN is a glb: copied and described as one
 
 
 def register(subparsers) -> None:
@@ -105,7 +106,7 @@ def run(args: argparse.Namespace) -> dict:
     args.output = args.output if args.output is not None else args.output_opt
     to_vrm = _vrm.check(args)
     if is_take(args.input) or (Path(args.output).suffix.lower() == ".csv"
-                               and args.input.suffix.lower() in GLTF + (".usd", ".usda", ".usdc", ".usdz")):
+                               and args.input.suffix.lower() in IN_GLTF + (".usd", ".usda", ".usdc", ".usdz")):
         from ._take import convert_take  # a take (or a file's animation) to another take format
 
         return convert_take(args)
@@ -116,7 +117,7 @@ def run(args: argparse.Namespace) -> dict:
     rig = load_rig(args.input, args.neutral)
     out_path = Path(args.output)
     to_gltf = out_path.suffix.lower() in GLTF
-    in_place = to_gltf and args.input.suffix.lower() in GLTF and not args.rebuild
+    in_place = to_gltf and args.input.suffix.lower() in IN_GLTF and not args.rebuild
     if args.from_units:
         if in_place:
             raise BlendrigError(f"{args.input}: a glTF file is in metres by definition; --from-units "
@@ -160,6 +161,10 @@ def run(args: argparse.Namespace) -> dict:
         from ..io.gltf.edit import copy_gltf, edit_gltf
 
         if changed or args.units:
+            exprs = [n for n in rig.names if "vrm_expression" in rig.target_flags(n)]
+            if exprs:  # a .vrm's expressions stay the file's expressions, not new morph targets
+                rig = rig.without_targets(exprs)
+                changed = {a: b for a, b in changed.items() if b in rig.names}
             edit = edit_gltf(args.input, out_path, rig=rig, renames=changed)
         else:
             edit = copy_gltf(args.input, out_path)
@@ -168,7 +173,7 @@ def run(args: argparse.Namespace) -> dict:
         out = edit.path
     else:
         out = save(rig, out_path)
-        if args.input.suffix.lower() in GLTF and not out_path.suffix.lower().startswith(".usd"):
+        if args.input.suffix.lower() in IN_GLTF and not (to_usd and args.input.suffix.lower() in GLTF):
             from ._take import scene_drops  # (USD keeps the scene: its writer says what it drops)
 
             dropped = scene_drops(args.input, rig, out_path)

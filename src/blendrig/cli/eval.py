@@ -13,7 +13,7 @@ from ._common import (UserError, add_command, add_neutral_option, curves_from_fi
 
 # Frames evaluated per step of the progress bar (large enough to keep the matrix product fast).
 CHUNK = 128
-GLTF = (".glb", ".gltf")
+GLTF = (".glb", ".gltf", ".vrm")
 USD = (".usd", ".usda", ".usdc", ".usdz")
 
 
@@ -169,10 +169,15 @@ def run(args: argparse.Namespace) -> dict:
     moving += [n for n in curves.channels if group_of(n) is None]
     if suffix in GLTF:
         in_place = args.rig.suffix.lower() in GLTF and not args.rebuild
+        if suffix == ".vrm" and not (in_place and args.rig.suffix.lower() == ".vrm"):
+            raise UserError(f"{out.name}: a .vrm OUT is a copy of a .vrm RIG with the take (without --rebuild); "
+                            "make a VRM avatar with 'blendrig convert RIG OUT.vrm'")
         if in_place:
             from ..io.gltf.edit import edit_gltf
+            from ._vrm import fold_expressions
 
-            anim = Animation(times, weights, rig.names, channels=curves.channels, units=curves.units)
+            names, file_weights = fold_expressions(rig, weights)  # a .vrm's expressions onto its morph targets
+            anim = Animation(times, file_weights, names, channels=curves.channels, units=curves.units)
             edit = edit_gltf(args.rig, out, animation=anim, bind=bind)
             result["motion"] = report_motion(notes, edit.motion)
             if edit.embedded:

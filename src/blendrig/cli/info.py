@@ -100,7 +100,7 @@ def file_take(path):
     suffix = path.suffix.lower()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # load_rig already warned about the file's extensions
-        if suffix in (".glb", ".gltf"):
+        if suffix in (".glb", ".gltf", ".vrm"):  # a .vrm is a glb
             from ..io.gltf.read import read_animation_or_none
 
             return read_animation_or_none(path)
@@ -251,7 +251,7 @@ def _one_mesh(args):
 
 
 def run(args: argparse.Namespace) -> dict:
-    if args.match_rig is not None and not is_take(args.rig) and args.rig.suffix.lower() not in (".glb", ".gltf"):
+    if args.match_rig is not None and not is_take(args.rig) and args.rig.suffix.lower() not in (".glb", ".gltf", ".vrm"):
         raise UserError(f"--rig matches a take's curves to a rig; {args.rig.name} is not a take "
                         "(a .csv, an animation .npz or a glb/gltf with an animation)")
     if is_take(args.rig):
@@ -271,10 +271,14 @@ def run(args: argparse.Namespace) -> dict:
         anim = file_take(args.rig)
         match = load_rig(args.match_rig) if args.match_rig is not None else None
         result["take"] = describe_take(anim, match)
-    if args.rig.suffix.lower() in (".glb", ".gltf"):
+    if args.rig.suffix.lower() in (".glb", ".gltf", ".vrm"):
         from ..io.gltf.info import describe_gltf
 
         result["scene"] = describe_gltf(args.rig, [p.name for p in rig.parts])
+    vrm = rig.metadata.get("vrm") if args.rig.suffix.lower() == ".vrm" else None
+    if vrm:
+        result["vrm"] = {"version": vrm.get("version"), "expressions": sorted(vrm.get("expressions") or {}),
+                         "humanoid": dict(vrm.get("humanoid") or {}), "look_at": vrm.get("look_at")}
     emit(args, format_table(result))
     return result
 
@@ -302,6 +306,10 @@ def format_table(r: dict) -> str:
         lines.append("driven joints " + ", ".join(
             f"{j['joint']} by {j['target']} ({', '.join(f'{d:g}° at {k:g}' for k, d in zip(j['knots'], j['degrees']))}; "
             f"{j['vertices']} vertices)" for j in r["skin"]))
+    if r.get("vrm"):
+        v = r["vrm"]
+        lines.append(f"vrm           {v['version']}: {len(v['expressions'])} expressions "
+                     f"({', '.join(v['expressions'])}), {len(v['humanoid'])} humanoid bones, look-at {v['look_at']}")
     if r.get("scene"):
         from ..io.gltf.info import format_scene
 

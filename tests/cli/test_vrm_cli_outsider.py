@@ -1,0 +1,86 @@
+"""A .vrm through the commands an outsider tries first (info, convert, eval): a .vrm is a glb,
+so it is described, copied and edited as one, never rebuilt from its rig with its other meshes
+and its take lost."""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+
+import blendrig
+from blendrig.io.gltf.container import read_container
+from blendrig.io.gltf.read import read_animation_or_none
+from blendrig.io.gltf.vrm import write_vrm
+from blendrig.io.gltf_avatar import build_avatar
+
+
+@pytest.fixture(scope="module")
+def vrm(tmp_path_factory):
+    d = tmp_path_factory.mktemp("vrmcli")
+    return write_vrm(build_avatar(d / "avatar.glb"), d / "avatar.vrm").path
+
+
+def _json(out):
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def test_info_of_a_vrm_describes_the_file_and_its_vrm(cli, vrm):
+    code, out, err = cli("info", vrm, "--json")
+    assert code == 0, err
+    res = _json(out)
+    assert res["vrm"]["version"] == "1.0" and "happy" in res["vrm"]["expressions"]
+    assert res["vrm"]["humanoid"]["head"] == "Head"
+    assert len(res["scene"]["meshes"]) == 6  # the eyes, teeth, outfit ... are the file's too
+    assert res["animation"] is not None and res["animation"]["curves"] == 5  # the avatar's Talk take
+
+
+def test_convert_vrm_to_glb_copies_the_file(cli, vrm, tmp_path):
+    code, out, err = cli("convert", vrm, "-o", tmp_path / "a.glb", "--json")
+    assert code == 0, err
+    assert _json(out)["source_kept"] is True
+    src, dst = read_container(vrm)[0], read_container(tmp_path / "a.glb")[0]
+    assert len(dst["meshes"]) == len(src["meshes"]) and len(dst["animations"]) == len(src["animations"])
+    assert "VRMC_vrm" in dst["extensions"]
+
+
+def test_convert_vrm_renamed_keeps_expressions_out_of_the_morph_targets(cli, vrm, tmp_path):
+    code, out, err = cli("convert", vrm, "-o", tmp_path / "a.glb", "--names", "livelink")
+    assert code == 0, err
+    src, dst = read_container(vrm)[0], read_container(tmp_path / "a.glb")[0]
+    count = [[len(p.get("targets", [])) for p in m["primitives"]] for m in src["meshes"]]
+    assert [[len(p.get("targets", [])) for p in m["primitives"]] for m in dst["meshes"]] == count
+
+
+def test_convert_vrm_to_npz_names_what_it_drops(cli, vrm, tmp_path):
+    code, out, err = cli("convert", vrm, "-o", tmp_path / "a.npz")
+    assert code == 0, err
+    drops = [ln for ln in err.splitlines() if "not written from avatar.vrm" in ln]
+    assert len(drops) == 1 and "animation" in drops[0], err
+
+
+def test_eval_onto_a_vrm_edits_a_copy_and_folds_expressions(cli, vrm, tmp_path):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rig = blendrig.load(vrm)
+    binds = {b["target"]: b["weight"] for b in rig.metadata["vrm"]["expressions"]["happy"]}
+    take = tmp_path / "take.csv"
+    take.write_text("time,happy\n0,0\n0.5,0.5\n1,1\n")
+    code, out, err = cli("eval", vrm, take, "-o", tmp_path / "out.vrm", "--json")
+    assert code == 0, err
+    assert _json(out)["source_kept"] is True
+    doc = read_container(tmp_path / "out.vrm")[0]
+    assert "VRMC_vrm" in doc["extensions"] and len(doc["meshes"]) == 6
+    anim = read_animation_or_none(tmp_path / "out.vrm")
+    assert "happy" not in anim.names  # an expression is no morph target of the file
+    for target, weight in binds.items():  # "happy" at s sets each bound morph target to s * weight
+        np.testing.assert_allclose(anim.weights[:, anim.names.index(target)], [0, 0.5 * weight, weight], atol=1e-6)
+
+
+def test_eval_a_glb_into_a_vrm_is_refused(cli, vrm, tmp_path):
+    take = tmp_path / "take.csv"
+    take.write_text("time,jawOpen\n0,0\n1,1\n")
+    code, out, err = cli("eval", build_avatar(tmp_path / "plain.glb"), take, "-o", tmp_path / "out.vrm")
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "blendrig convert" in err, err
