@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import BlendrigError
 from ..rig import Rig
-from .props import GLTF_SUFFIXES, own_meshes, read_scene, scene_scale
+from .props import GLTF_SUFFIXES, own_meshes, read_scene, scene_scale, vrm0_turn
 
 __all__ = ["Motion", "scene_motion", "motion_or_note", "live_head"]
 
@@ -202,11 +202,12 @@ def scene_motion(path, rig: Rig, props, channels, bind=None) -> tuple[Motion | N
                               "moves each mesh as one piece; blendrig render poses it)"]
     objects, mats = [], []
     identity = np.eye(4)
+    turn = vrm0_turn(rig)
 
     def keep(obj: dict, d: np.ndarray) -> None:
         if not _same(d, np.broadcast_to(identity, d.shape), tol):
             objects.append(obj)
-            m = d.copy()
+            m = d.copy() if turn is None else turn @ d @ turn  # (a VRM 0.x file: into the rig's frame)
             m[:, :3, 3] *= f
             mats.append(m)
 
@@ -272,6 +273,8 @@ def live_head(path, rig: Rig, props, bind=None) -> tuple[dict | None, list[str]]
     bound, _ = bind_parts(scene.doc, ["Head"], bind, path)
     rest, _ = _worlds(scene.doc, {}, 1)
     pivot = rest[bound["Head"].node][:3, 3] * scene_scale(rig)
+    if vrm0_turn(rig) is not None:  # a VRM 0.x file: into the rig's frame, as scene_motion's matrices
+        pivot = pivot * vrm0_turn(rig)[:3, :3].diagonal()
     R = rotation_matrices(*(np.array([a]) for a in _PROBE))[0]
     turn = np.eye(4)
     turn[:3, :3], turn[:3, 3] = R, pivot - R @ pivot

@@ -29,7 +29,7 @@ from ..rig import UNITS, Rig
 
 __all__ = ["Props", "scene_props", "GLTF_SUFFIXES"]
 
-GLTF_SUFFIXES = (".glb", ".gltf")
+GLTF_SUFFIXES = (".glb", ".gltf", ".vrm")  # a .vrm is a glb
 #: The rig's own meshes placed by the scene must land on its neutral within this share of its
 #: bounding box's diagonal (float32 files, a rig written in cm and read back).
 PLACE_TOLERANCE = 1e-4
@@ -159,6 +159,13 @@ def scene_scale(rig: Rig) -> float:
     return UNITS["m"] / UNITS[rig.units] if rig.units in UNITS else 1.0
 
 
+def vrm0_turn(rig: Rig) -> np.ndarray | None:
+    """The half turn about y that the VRM 0.x reader gives a rig (a 0.x avatar faces -z; the rig
+    faces +z as every glTF rig), to carry the file's scene into the rig's frame; None otherwise."""
+    vrm = rig.metadata.get("vrm") if hasattr(rig.metadata, "get") else None
+    return np.diag([-1.0, 1.0, -1.0, 1.0]) if isinstance(vrm, dict) and vrm.get("version") == "0.x" else None
+
+
 def scene_props(path, rig: Rig) -> Props | None:
     """The meshes of glTF file ``path`` that ``rig`` (read from it) does not hold, placed in the
     rig's frame and units; None when the file has none, or is no glTF.
@@ -179,7 +186,16 @@ def scene_props(path, rig: Rig) -> Props | None:
     f = scene_scale(rig)
     # the rig's neutral is its meshes without morph weights: so are its own primitives here
     zero = {n: 0.0 for pr in scene.primitives if pr.mesh in own for n in pr.target_names}
-    posed = pose_scene(scene, zero)
+    turn = vrm0_turn(rig)
+
+    def pose(*nodes):
+        out = pose_scene(scene, zero, *nodes)
+        if turn is None:
+            return out
+        s = turn[:3, :3].diagonal()
+        return [(pos * s, None if nrm is None else nrm * s) for pos, nrm in out]
+
+    posed = pose()
     notes = []
     try:
         _check_placement(scene, rig, own, posed, f)
@@ -189,7 +205,7 @@ def scene_props(path, rig: Rig) -> Props | None:
         bind = bind_pose_nodes(scene)
         if bind is None:
             raise
-        posed = pose_scene(scene, zero, bind)
+        posed = pose(bind)
         try:
             _check_placement(scene, rig, own, posed, f)
         except BlendrigError:

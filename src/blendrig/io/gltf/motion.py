@@ -415,6 +415,9 @@ def node_tracks(doc: dict, bound: dict[str, Binding], channels: Mapping[str, np.
     nodes = doc.get("nodes", []) or []
     world, _ = world_matrices(nodes, doc)
     parents = node_parents(nodes)
+    ext = doc.get("extensions") or {}
+    # a VRM 0.x avatar faces -z (the model's axes turned half about y in the file's world)
+    turn = np.diag([-1.0, 1.0, -1.0]) if isinstance(ext, dict) and "VRM" in ext and "VRMC_vrm" not in ext else None
     out: dict[int, dict] = {}
     for g, data in motion_groups(channels).items():
         if g not in bound:
@@ -424,6 +427,10 @@ def node_tracks(doc: dict, bound: dict[str, Binding], channels: Mapping[str, np.
         P = world[parents[ni]] if ni in parents else np.eye(4)
         Rp = _rotation_part(P[:3, :3])
         Rw = data["rotation"]  # (T,3,3) in model axes
+        if turn is not None:
+            Rw = turn @ Rw @ turn
+            if data["translation"] is not None:
+                data = {**data, "translation": data["translation"] @ turn}
         local = Rp.T @ Rw @ (Rp @ R0)  # (T, 3, 3): Rp^T R(t) Rp R_rest
         track = {"rotation": _quats(local), "translation": None}
         if data["translation"] is not None:
