@@ -84,3 +84,22 @@ def test_eval_a_glb_into_a_vrm_is_refused(cli, vrm, tmp_path):
     take.write_text("time,jawOpen\n0,0\n1,1\n")
     code, out, err = cli("eval", build_avatar(tmp_path / "plain.glb"), take, "-o", tmp_path / "out.vrm")
     assert code == 2 and len(err.strip().splitlines()) == 1 and "blendrig convert" in err, err
+
+
+def test_solve_with_a_vrm_rig_solves_its_morph_targets(cli, vrm, tmp_path):
+    from blendrig.io.csv import read_weights_csv
+
+    rig = blendrig.load(build_avatar(tmp_path / "plain.glb"))  # the morph targets alone
+    rng = np.random.default_rng(3)
+    truth = rng.uniform(0, 1, size=(6, rig.K))
+    take = tmp_path / "take.csv"
+    take.write_text("time," + ",".join(rig.names) + "\n"
+                    + "\n".join(",".join(map(str, [i / 30, *w])) for i, w in enumerate(truth)) + "\n")
+    code, out, err = cli("eval", vrm, take, "-o", tmp_path / "frames.npz")
+    assert code == 0, err
+    code, out, err = cli("solve", vrm, tmp_path / "frames.npz", "-o", tmp_path / "w.csv")
+    assert code == 0, err
+    assert "VRM expressions are sums of them" in err
+    got = read_weights_csv(tmp_path / "w.csv")
+    assert list(got.names) == list(rig.names)  # no "blink" beside eyeBlink_L sharing its weight
+    np.testing.assert_allclose(got.weights, truth, atol=1e-5)

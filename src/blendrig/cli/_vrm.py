@@ -97,3 +97,15 @@ def fold_expressions(rig, weights):
             if b["target"] in col:
                 out[:, col[b["target"]]] += w[:, rig.index(name)] * b["weight"]
     return keep, out
+
+
+def morph_targets_only(args: argparse.Namespace, rig):
+    """A rig read from a .vrm without its expression targets (each the sum of its binds, so
+    a solve would split a blink between eyeBlink_L and blinkLeft): solved on its own morph
+    targets, with one note saying so; any other rig as it is."""
+    exprs = [n for n in rig.names if "vrm_expression" in rig.target_flags(n)]
+    if not exprs:
+        return rig
+    note(args, f"note: solving for the file's {rig.K - len(exprs)} morph targets; its {len(exprs)} VRM "
+               "expressions are sums of them (a VRM client sets them from the morph targets' curves too)")
+    return rig.without_targets(exprs)

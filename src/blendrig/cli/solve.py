@@ -282,7 +282,7 @@ def write_weights(rig, out: Path, times: np.ndarray, W: np.ndarray, channels=Non
                      channels={k: np.asarray(v)[ok] for k, v in (channels or {}).items()},
                      units=rig.units if channels else None)
     if suffix in (".glb", ".gltf"):
-        if source is not None and Path(source).suffix.lower() in (".glb", ".gltf"):
+        if source is not None and Path(source).suffix.lower() in (".glb", ".gltf", ".vrm"):  # a .vrm is a glb
             from ..io.gltf.edit import edit_gltf
 
             edit_gltf(source, out, animation=anim)
@@ -351,7 +351,9 @@ def run_solve(args: argparse.Namespace) -> dict:
     if args.sum_to_one and args.smooth:
         raise UserError("--sum-to-one cannot be combined with --smooth (the smoothed curves would "
                         "no longer sum to 1)")
-    rig = load_rig(args.rig, args.neutral)
+    from ._vrm import morph_targets_only
+
+    rig = morph_targets_only(args, load_rig(args.rig, args.neutral))
     markers = read_ids(args.markers, "marker", MARKER_KEYS) if args.markers else None
     # NaN (not captured) stays NaN: the solve skips those frames. Marker frames hold L
     # vertices, not the rig's V: solve_weights checks their shape
@@ -425,7 +427,9 @@ def run_landmarks(args: argparse.Namespace) -> dict:
     from ..solve.landmarks import solve_landmarks
 
     start = time.perf_counter()
-    rig = load_rig(args.rig, args.neutral)
+    from ._vrm import morph_targets_only
+
+    rig = morph_targets_only(args, load_rig(args.rig, args.neutral))
     from ..io.npz import load_npz
 
     data = load_npz(args.points)  # a FormatError naming the file when it is no readable .npz
