@@ -73,7 +73,21 @@ def add_corrective(rig: Rig, pose: Mapping[str, float], sculpt, *, name: str | N
     name = "+".join(pose) if name is None else str(name)
     w = np.zeros(rig.K)
     for n, v in pose.items():
-        w[rig.index(n)] = float(v)
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            raise BlendrigError(f"pose[{n!r}] must be a number; got {v!r}") from None
+        i = rig.index(n)
+        lo, hi = (float(b) for b in rig.limits[i])
+        if not np.isfinite(x):
+            raise BlendrigError(f"pose[{n!r}] must be a finite weight; got {x}")
+        if not lo - 1e-9 <= x <= hi + 1e-9:
+            raise BlendrigError(f"pose[{n!r}] = {x:g} is outside the target's limits [{lo:g}, {hi:g}]: "
+                                "a corrective keyed where its slider cannot go is never reached")
+        w[i] = x
+    if not w.any():
+        raise BlendrigError(f"pose {dict(pose)!r} is the neutral (every weight 0): a corrective there would "
+                            "change the rest face; edit the rig's neutral instead")
     others = rig.replace(correctives=tuple(c for c in rig.correctives if c.name != name))
     delta = sculpt - evaluate(others, w)
     return rig.with_corrective(name, pose, delta, kernel=kernel, width=width, polynomial=polynomial,

@@ -23,7 +23,7 @@ import os
 import stat
 from pathlib import Path
 
-__all__ = ["existing_path", "output_path", "output_dir", "check_paths", "check_devices", "OUTPUT_DESTS"]
+__all__ = ["existing_path", "existing_file", "output_path", "output_dir", "check_paths", "check_devices", "OUTPUT_DESTS"]
 
 #: Options that are outputs whatever their argparse type (``-o/--output``, ``--report``,
 #: ``--per-frame``): a command written before the types marked paths is still checked.
@@ -55,6 +55,13 @@ def existing_path(text: str) -> Path:
         raise argparse.ArgumentTypeError(
             f"{text}: is a {_kind_of(p)}, not a regular file or folder; blendrig reads files and folders")
     return p
+
+
+def existing_file(text: str) -> Path:
+    """argparse type: a file read alone (a sculpt, a single mesh), checked as
+    :func:`existing_path`; an output beside it is no conflict, as it is beside an OBJ rig that
+    reads its folder."""
+    return existing_path(text)
 
 
 def _writable_place(text: str) -> Path:
@@ -93,7 +100,7 @@ def _roles(parser) -> tuple[list, list]:
         if action.type in (output_path, output_dir) or (
                 action.dest in OUTPUT_DESTS and action.type is not existing_path):
             outs.append(action)
-        elif action.type is existing_path:
+        elif action.type in (existing_path, existing_file):
             ins.append(action)
     return ins, outs
 
@@ -128,8 +135,8 @@ def _same(a: Path, b: Path) -> bool:
         return False
 
 
-def _conflict(out: Path, inp: Path) -> str | None:
-    """Why writing ``out`` would destroy ``inp``, or None."""
+def _conflict(out: Path, inp: Path, alone: bool = False) -> str | None:
+    """Why writing ``out`` would destroy ``inp`` (read ``alone``: no files beside it), or None."""
     ro, ri = _resolved(out), _resolved(inp)
     if ro == ri or (out.exists() and _same(out, inp)):
         return "is the same file as"
@@ -137,7 +144,7 @@ def _conflict(out: Path, inp: Path) -> str | None:
         return "is a folder that contains"
     # an OBJ/PLY rig (its neutral file or its folder) or a frame folder reads beside itself
     scope = ri if inp.is_dir() else (ri.parent if ri.suffix.lower() in (".obj", ".ply") else None)
-    if scope is not None and _inside(ro, scope) and out.exists() and (
+    if scope is not None and not alone and _inside(ro, scope) and out.exists() and (
             out.is_dir() or ro.suffix.lower() in _FOLDER_READS):
         return "would replace a file read by"
     return None
@@ -161,7 +168,7 @@ def check_paths(parser, args) -> str | None:
     outputs = [(a, p) for a in outs for p in _values(args, a)]
     for oa, out in outputs:
         for ia, inp in inputs:
-            why = _conflict(out, inp)
+            why = _conflict(out, inp, alone=ia.type is existing_file)
             if why:
                 return (f"{_label(oa)} {out} {why} the input {_label(ia)} {inp}; writing it would "
                         f"destroy the input: give another output path, or --force to write anyway")

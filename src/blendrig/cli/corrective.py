@@ -7,6 +7,7 @@ import argparse
 
 from ._common import add_command, add_neutral_option, emit, existing_path, load_rig, note, output_path
 from ._run import UserError
+from ._paths import existing_file
 
 #: Output suffixes whose files keep pose correctives as they are (others need --bake).
 KEEPS_CORRECTIVES = (".glb", ".gltf", ".npz")
@@ -51,7 +52,7 @@ def register(subparsers) -> None:
     add_neutral_option(a)
     a.add_argument("--pose", required=True, metavar="NAME=W,...",
                    help="the pose the sculpt was made at: target=weight pairs (others 0)")
-    a.add_argument("--sculpt", required=True, type=existing_path, metavar="MESH",
+    a.add_argument("--sculpt", required=True, type=existing_file, metavar="MESH",
                    help="the sculpted face at the pose (.obj or .ply with the rig's vertices)")
     a.add_argument("--name", help="the corrective (default: the pose's targets joined by +)")
     a.add_argument("--kernel", choices=("gaussian", "inverse_multiquadric", "multiquadric", "thin_plate", "cubic"),
