@@ -73,6 +73,19 @@ class SceneReport:
         return f"not written to {self.path.name} (USD has no place for it): " + "; ".join(self.dropped)
 
 
+def _unkept_rig(rig: Rig, report: "SceneReport") -> None:
+    """What of the rig itself USD cannot drive: combination in-betweens, pose correctives and the
+    weights that turn driven joints (their shapes, skeleton and skin are written, the rules not)."""
+    lost = [c.inbetween_name(w) for c in rig.combinations for w, _ in c.inbetweens]
+    lost += [f"pose corrective {c.name}" for c in rig.correctives]
+    if rig.skin is not None:
+        lost += [f"joint {j.name}'s driver {j.target}" for j in rig.skin.joints]
+    if lost:
+        report.dropped.append(f"{', '.join(lost[:5])}" + (f" and {len(lost) - 5} more" if len(lost) > 5 else "")
+                              + " (blend shapes and joints are written, not what drives them; .glb, .gltf "
+                              "and .npz keep it)")
+
+
 def _gf(u, M: np.ndarray):
     """A Gf.Matrix4d of a column-vector 4x4 matrix (USD's matrices act on row vectors)."""
     return u.Gf.Matrix4d(*[float(x) for x in np.asarray(M, dtype=np.float64).T.ravel()])
@@ -550,6 +563,7 @@ def _build(src: Path, rig: Rig, animation, bind, fps, key_tol, tex_dir: Path, te
         report.dropped.append(f"texture {name} ({why}; its material keeps its colour)")
     _cameras(u, stage, doc, world, f, taken, report)
     _unkept_attributes(doc, report)
+    _unkept_rig(rig, report)
     ext = doc.get("extensionsUsed") or []
     lights = [e for e in ext if "lights" in e]
     if lights:
