@@ -29,7 +29,7 @@ from .errors import BlendrigError, ShapeError
 from .validate import as_array
 
 __all__ = ["Joint", "Skin", "joint_angles", "joint_motions", "apply_skin", "skin_jacobian",
-           "rotation_matrices"]
+           "rotation_matrices", "unskin"]
 
 
 def _vector(value, what: str) -> np.ndarray:
@@ -260,6 +260,35 @@ def apply_skin(skin: Skin, q: np.ndarray, R: np.ndarray, t: np.ndarray, vertex_i
     posed = np.einsum("tjab,tmb->tjma", R, qm) + t[:, :, None, :]   # (T, J, m, 3)
     q[:, moved] = qm + np.einsum("mj,tjma->tma", sm, posed - qm[:, None])
     return q
+
+
+def unskin(skin: Skin, names, muted, weights, frames) -> np.ndarray:
+    """The bind-pose faces (T, V, 3) of posed faces ``frames`` (T, V, 3) at slider ``weights``
+    (T, K) over target ``names``: skinning moves each vertex by an affine map of its bind-pose
+    position, ``f = M_v q + c_v`` with ``M_v = I + Σ_j s_vj (R_j − I)`` and ``c_v = Σ_j s_vj t_j``,
+    undone here (what a fit of the blendshapes to captured faces of a hybrid rig sees). NaN frames
+    stay NaN; a map that cannot be inverted (a vertex's blended rotations cancel) is an error."""
+    if not isinstance(skin, Skin):
+        raise BlendrigError(f"skin must be a Skin; got {type(skin).__name__}")
+    names = tuple(names)
+    W = as_array(weights, "weights", (None, len(names)), finite=False)
+    F = as_array(frames, "frames", (W.shape[0], skin.weights.shape[0], 3), finite=False, copy=True)
+    R, t = joint_motions(skin, joint_angles(skin, names, muted, W))
+    moved = np.flatnonzero(skin.weights.any(axis=1))
+    if moved.size == 0:
+        return F
+    s = skin.weights[moved]                                             # (m, J)
+    eye = np.eye(3)
+    for k in range(F.shape[0]):
+        M = eye + np.einsum("mj,jab->mab", s, R[k] - eye)               # (m, 3, 3)
+        c = s @ t[k]                                                    # (m, 3)
+        det = np.linalg.det(M)
+        if np.any(np.abs(det) < 1e-12):
+            v = int(moved[np.argmin(np.abs(det))])
+            raise BlendrigError(f"frame {k}: the skinning of vertex {v} cannot be undone (its joints' "
+                                "blended rotations cancel)")
+        F[k, moved] = np.linalg.solve(M, (F[k, moved] - c)[..., None])[..., 0]
+    return F
 
 
 def skin_jacobian(skin: Skin, names, muted, weights: np.ndarray, q: np.ndarray, dq: np.ndarray,

@@ -228,6 +228,12 @@ def personalize_session(
                     "reparameterize": PAPER["reparameterize"], "min_gain": PAPER["min_gain"]}
         ae_opts = {"batch": PAPER["autoencoder_batch"]}
     W, dropped = map_capture(template, weights, names)
+    if template.skin is not None:
+        # a hybrid template (paper 001 §3.4): its blendshapes are fitted to the frames in the bind
+        # pose, the skinning at each frame's weights undone; the rig keeps the skin and poses them
+        from ..skinning import unskin
+
+        frames = unskin(template.skin, template.names, template.muted, W, frames)
     T = len(W)
     n_train = T - int(round(float(heldout) * T))
     if n_train < 1:
