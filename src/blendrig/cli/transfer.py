@@ -186,6 +186,12 @@ def run(args: argparse.Namespace) -> dict:
                    + (f"; {args.output.suffix} holds metres: scaled on write, {units} recorded"
                       if args.output.suffix.lower() in (".glb", ".gltf") and units in ("cm", "mm") else ""))
     out = save(rig, args.output)
+    # a hybrid source's driven joints (paper 001 §3.4) hinge on the source's face: not carried
+    skin = None if getattr(source, "skin", None) is None or getattr(rig, "skin", None) is not None else (
+        "its driven joints are not transferred (their pivots are the source's): "
+        + ", ".join(f"{j.name} (by {j.target})" for j in source.skin.joints)
+        + " (give the new character its own with `blendrig jaw` or blendrig.skinning.Skin)")
+    lost = None
     if args.source.suffix.lower() in (".glb", ".gltf") and args.source.is_file():
         from ._take import scene_drops
 
@@ -193,8 +199,8 @@ def run(args: argparse.Namespace) -> dict:
         # meshes, materials, textures, skin and animations belong to the source's character
         lost = scene_drops(args.source, source, out, f"{out.name} is the new character's face and its shapes "
                                                      f"only (on {args.target_neutral.name})")
-        if lost:
-            note(args, lost)
+    if lost or skin:
+        note(args, lost + "; " + skin if lost and skin else lost or f"note: {out.name}: {skin}")
     from ..io.face_size import face_size_warning
 
     size = face_size_warning(rig, out.name, "--target-units (the target's) or --units (the source's)")
