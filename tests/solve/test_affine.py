@@ -152,7 +152,7 @@ def test_infeasible_bounds_and_unsupported_rigs_are_refused(make_rig):
     from blendrig.rig import Combination
 
     combo = rig.replace(combinations=(Combination(("t0", "t1"), np.full((rig.V, 3), 0.01)),))
-    with pytest.raises(BlendrigError, match="sum_to_one=True is not supported on rigs with in-betweens"):
+    with pytest.raises(BlendrigError, match=r"sum_to_one=True needs a rig linear in its weights; this one has combination shapes t0\*t1"):
         solve_weights(combo, frames, sum_to_one=True)
     tight = np.tile([0.25, 1.0], (4, 1))  # minimums sum to exactly 1: the only point is lo
     np.testing.assert_allclose(solve_weights(rig, frames + 0.1, bounds=tight, sum_to_one=True).weights, 0.25)

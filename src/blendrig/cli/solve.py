@@ -354,6 +354,12 @@ def run_solve(args: argparse.Namespace) -> dict:
     from ._vrm import morph_targets_only
 
     rig = morph_targets_only(args, load_rig(args.rig, args.neutral))
+    if args.sum_to_one:
+        from ..solve.weights import nonlinear_parts
+
+        if nonlinear_parts(rig):
+            raise UserError(f"--sum-to-one needs a rig linear in its weights; {args.rig.name} has "
+                            f"{nonlinear_parts(rig)} (solve without --sum-to-one, or with a rig without them)")
     markers = read_ids(args.markers, "marker", MARKER_KEYS) if args.markers else None
     # NaN (not captured) stays NaN: the solve skips those frames. Marker frames hold L
     # vertices, not the rig's V: solve_weights checks their shape

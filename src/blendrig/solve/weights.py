@@ -233,10 +233,10 @@ def solve_weights(
         raise BlendrigError(f"sum_to_one must be True or False; got {sum_to_one!r:.40}")
     sum_to_one = bool(sum_to_one)
     if sum_to_one:
-        if rig.inbetweens or rig.combinations or rig.correctives or rig.skin is not None:
-            raise BlendrigError("sum_to_one=True is not supported on rigs with in-betweens, "
-                                "combination shapes, pose correctives or a skin (their faces are not "
-                                "linear in the weights)")
+        parts = nonlinear_parts(rig)
+        if parts:
+            raise BlendrigError(f"sum_to_one=True needs a rig linear in its weights; this one has {parts} "
+                                "(in-betweens, combination shapes, pose correctives and skins are not)")
         from ._affine import check_affine_bounds
 
         keep = ~np.asarray(rig.muted, bool)
@@ -455,3 +455,22 @@ def _solve_linear_rig(rig, frames, active, lo, hi, l2, target, l1, verts, conf, 
         return weights, rmse, worst, objective, None, None, skipped, "linear"
     iters[bad] = 0
     return weights, rmse, worst, objective, iters, conv, skipped, "bounded"
+
+
+def nonlinear_parts(rig) -> str:
+    """What makes ``rig``'s face nonlinear in its weights, as a phrase ('' for a linear rig):
+    its in-betweens, combination shapes, pose correctives and driven joints, by name."""
+    def few(names):
+        names = list(names)
+        return ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+
+    out = []
+    if rig.inbetweens:
+        out.append(f"in-betweens {few(b.name for b in rig.inbetweens)}")
+    if rig.combinations:
+        out.append(f"combination shapes {few(c.name for c in rig.combinations)}")
+    if rig.correctives:
+        out.append(f"pose correctives {few(c.name for c in rig.correctives)}")
+    if rig.skin is not None:
+        out.append(f"driven joints {few(j.name for j in rig.skin.joints)}")
+    return "; ".join(out)
