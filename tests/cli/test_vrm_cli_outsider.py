@@ -103,3 +103,17 @@ def test_solve_with_a_vrm_rig_solves_its_morph_targets(cli, vrm, tmp_path):
     got = read_weights_csv(tmp_path / "w.csv")
     assert list(got.names) == list(rig.names)  # no "blink" beside eyeBlink_L sharing its weight
     np.testing.assert_allclose(got.weights, truth, atol=1e-5)
+
+
+def test_jaw_on_a_vrm_stays_a_vrm(cli, tmp_path):
+    jaw = write_vrm(build_avatar(tmp_path / "jaw.glb", jaw_bone=True), tmp_path / "jaw.vrm").path
+    code, out, err = cli("jaw", jaw, "--bone", "Jaw", "--driver", "jawOpen", "--degrees", "20", "-o", tmp_path / "h.vrm")
+    assert code == 0, err
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rig = blendrig.load(tmp_path / "h.vrm")
+    assert rig.metadata["vrm"]["version"] == "1.0" and "happy" in rig.names
+    assert rig.skin.joints[0].name == "Jaw" and rig.skin.joints[0].degrees == (0.0, 20.0)
+    code, out, err = cli("jaw", tmp_path / "jaw.glb", "--bone", "Jaw", "--driver", "jawOpen", "--degrees", "20",
+                         "-o", tmp_path / "g.vrm")
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "needs a .vrm input" in err, err

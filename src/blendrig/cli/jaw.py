@@ -30,16 +30,17 @@ def register(subparsers) -> None:
         examples=[
             "blendrig jaw avatar.glb --bone Jaw --driver jawOpen --axis x --degrees 25 -o hybrid.glb",
             "blendrig jaw avatar.glb --bone Jaw --driver jawOpen --curve 0:0,0.5:8,1:25 -o hybrid.glb --json",
+            "blendrig jaw avatar.vrm --bone Jaw --driver jawOpen --degrees 20 -o hybrid.vrm",
         ],
     )
-    p.add_argument("rig", metavar="RIG", type=existing_path, help="a .glb or .gltf with a skin")
+    p.add_argument("rig", metavar="RIG", type=existing_path, help="a .glb, .gltf or .vrm with a skin")
     p.add_argument("--bone", required=True, help="the joint's node name (e.g. Jaw)")
     p.add_argument("--driver", required=True, metavar="TARGET", help="the target whose weight turns it (e.g. jawOpen)")
     p.add_argument("--axis", default="x", help="x, y, z (optionally -x ...) or three numbers 1,0,0, in the joint's "
                                                "frame; default x (a jaw opens about its left-right axis)")
     p.add_argument("--degrees", type=float, help="degrees per unit weight")
     p.add_argument("--curve", metavar="W:DEG,...", help="a curve instead: weight:degrees knots, e.g. 0:0,0.5:8,1:25")
-    p.add_argument("-o", "--output", metavar="OUT", required=True, type=output_path, help="the edited .glb or .gltf")
+    p.add_argument("-o", "--output", metavar="OUT", required=True, type=output_path, help="the edited .glb or .gltf (or .vrm, from a .vrm RIG)")
 
 
 def _curve(text: str):

@@ -296,10 +296,14 @@ def set_joint_driver(src, dst, *, bone: str, target: str, axis="x", degrees: flo
     from .write import _Builder
 
     src, dst = Path(src), Path(dst)
-    if dst.suffix.lower() not in (".glb", ".gltf"):
-        raise BlendrigError(f"{dst}: the output must be .glb or .gltf; got suffix {dst.suffix or '(none)'!r}")
-    if src.suffix.lower() not in (".glb", ".gltf"):
-        raise BlendrigError(f"{src}: a joint driver needs a .glb or .gltf rig; got suffix {src.suffix or '(none)'!r}")
+    if dst.suffix.lower() not in (".glb", ".gltf", ".vrm"):
+        raise BlendrigError(f"{dst}: the output must be .glb or .gltf (or .vrm from a .vrm); got suffix "
+                            f"{dst.suffix or '(none)'!r}")
+    if src.suffix.lower() not in (".glb", ".gltf", ".vrm"):  # a .vrm is a glb
+        raise BlendrigError(f"{src}: a joint driver needs a .glb, .gltf or .vrm rig; got suffix {src.suffix or '(none)'!r}")
+    if dst.suffix.lower() == ".vrm" and src.suffix.lower() != ".vrm":
+        raise BlendrigError(f"{dst}: a .vrm output needs a .vrm input (make the VRM avatar with "
+                            "'blendrig convert IN OUT.vrm' first)")
     if dst.resolve() == src.resolve():
         raise BlendrigError(f"{dst}: the output must not be the input; write to a new file")
     ax = parse_axis(axis)
@@ -344,7 +348,7 @@ def set_joint_driver(src, dst, *, bone: str, target: str, axis="x", degrees: flo
     with _guard(src):
         embed_external(doc, _Builder(doc, blob), src)
     doc["buffers"][0]["byteLength"] = len(blob)
-    if dst.suffix.lower() == ".glb":
+    if dst.suffix.lower() in (".glb", ".vrm"):
         doc["buffers"][0].pop("uri", None)
         write_glb(dst, doc, bytes(blob))
     else:
