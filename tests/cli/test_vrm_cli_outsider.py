@@ -117,3 +117,15 @@ def test_jaw_on_a_vrm_stays_a_vrm(cli, tmp_path):
     code, out, err = cli("jaw", tmp_path / "jaw.glb", "--bone", "Jaw", "--driver", "jawOpen", "--degrees", "20",
                          "-o", tmp_path / "g.vrm")
     assert code == 2 and len(err.strip().splitlines()) == 1 and "needs a .vrm input" in err, err
+
+
+def test_a_cm_rig_to_vrm_says_it_is_scaled(cli, tmp_path):
+    from blendrig.data import sample_rig
+
+    rig = sample_rig()
+    blendrig.save(rig.in_units("cm") if rig.units == "m" else rig.replace(units="cm"), tmp_path / "face.npz")
+    code, out, err = cli("convert", tmp_path / "face.npz", tmp_path / "face.vrm")
+    assert code == 0, err
+    assert sum("positions scaled from cm to m" in ln for ln in err.splitlines()) == 1, err
+    back = blendrig.load(tmp_path / "face.vrm")
+    assert back.units == "cm"

@@ -137,15 +137,15 @@ def run(args: argparse.Namespace) -> dict:
                 f"--from-units {{{','.join(UNITS)}}} to convert to {args.units}"
             )
         rig = rig.in_units(args.units)
-    if to_vrm:
-        return _vrm.convert(args, rig, changed)
-    if to_gltf:
+    if to_vrm or to_gltf:
         if rig.units in ("cm", "mm"):
             note(args, f"note: glTF is in metres: positions scaled from {rig.units} to m "
                        f"(the file records {rig.units}, so blendrig reads it back in {rig.units})")
         elif rig.units not in UNITS:
             note(args, "note: the rig's units are unknown; glTF is in metres, so its values are written "
                        "as metres (give --from-units cm if they are centimetres)")
+    if to_vrm:
+        return _vrm.convert(args, rig, changed)
     to_usd = out_path.suffix.lower() in (".usd", ".usda", ".usdc", ".usdz")
     scene = None
     if to_usd and args.input.suffix.lower() in GLTF and not args.rebuild:
