@@ -61,3 +61,19 @@ def test_library_names_the_pose():
         add_corrective(rig, {"jawOpen": 2.0}, rig.neutral)
     with pytest.raises(BlendrigError, match=r"pose\['jawOpen'\] must be a number"):
         add_corrective(rig, {"jawOpen": "wide"}, rig.neutral)
+
+
+def test_an_avatar_glb_names_what_the_rebuilt_output_leaves_out(cli, tmp_path):
+    from blendrig.io.gltf_avatar import build_avatar
+
+    avatar = build_avatar(tmp_path / "avatar.glb")
+    rig = load(avatar)
+    w = np.zeros(rig.K)
+    w[rig.index("jawOpen")] = 1.0
+    write_obj(tmp_path / "s.obj", evaluate(rig, w) + [0, 0.001, 0], rig.faces)
+    code, out, err = cli("corrective", "add", avatar, "--pose", "jawOpen=1", "--sculpt", tmp_path / "s.obj",
+                         "-o", tmp_path / "fixed.glb")
+    assert code == 0, err
+    lines = [ln for ln in err.splitlines() if "not written from avatar.glb" in ln]
+    assert len(lines) == 1 and "EyeLeft" in lines[0] and "animation" in lines[0], err
+    assert [c.name for c in load(tmp_path / "fixed.glb").correctives] == ["jawOpen"]

@@ -4,6 +4,7 @@ from a sculpted mesh at a pose, or bake a rig's correctives into combination sha
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from ._common import add_command, add_neutral_option, emit, existing_path, load_rig, note, output_path
 from ._run import UserError
@@ -171,6 +172,17 @@ def _write(args, rig) -> dict:
                    + (f" and {len(lost) - 5} more" if len(lost) > 5 else "") + " (write .glb, .gltf or .npz to keep them)")
         rig = rig.replace(combinations=tuple(Combination(c.members, c.delta, c.method) for c in rig.combinations))
     path = save(rig, out)
+    src = args.rig
+    if src.is_file() and src.suffix.lower() in (".glb", ".gltf", ".vrm"):
+        from ._take import scene_drops
+
+        # the output is written from the rig: the source file's other parts are named, not lost silently
+        lost = scene_drops(src, rig, Path(path), f"{Path(path).name} is written from the rig (its meshes, targets "
+                                                 "and correctives)")
+        vrm = " its VRM extension (the expressions are plain morph targets there)" if src.suffix.lower() == ".vrm" else ""
+        if lost or vrm:
+            note(args, (lost + (";" + vrm if vrm else "")) if lost
+                 else f"note: {Path(path).name} is written from the rig: not written from {src.name}:{vrm}")
     return path, report, rig
 
 
