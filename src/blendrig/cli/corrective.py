@@ -4,9 +4,11 @@ from a sculpted mesh at a pose, or bake a rig's correctives into combination sha
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from ._common import add_command, add_neutral_option, emit, existing_path, load_rig, note, output_path
 from ._run import UserError
+from ._paths import existing_file
 
 #: Output suffixes whose files keep pose correctives as they are (others need --bake).
 KEEPS_CORRECTIVES = (".glb", ".gltf", ".npz")
@@ -51,7 +53,7 @@ def register(subparsers) -> None:
     add_neutral_option(a)
     a.add_argument("--pose", required=True, metavar="NAME=W,...",
                    help="the pose the sculpt was made at: target=weight pairs (others 0)")
-    a.add_argument("--sculpt", required=True, type=existing_path, metavar="MESH",
+    a.add_argument("--sculpt", required=True, type=existing_file, metavar="MESH",
                    help="the sculpted face at the pose (.obj or .ply with the rig's vertices)")
     a.add_argument("--name", help="the corrective (default: the pose's targets joined by +)")
     a.add_argument("--kernel", choices=("gaussian", "inverse_multiquadric", "multiquadric", "thin_plate", "cubic"),
@@ -170,6 +172,17 @@ def _write(args, rig) -> dict:
                    + (f" and {len(lost) - 5} more" if len(lost) > 5 else "") + " (write .glb, .gltf or .npz to keep them)")
         rig = rig.replace(combinations=tuple(Combination(c.members, c.delta, c.method) for c in rig.combinations))
     path = save(rig, out)
+    src = args.rig
+    if src.is_file() and src.suffix.lower() in (".glb", ".gltf", ".vrm"):
+        from ._take import scene_drops
+
+        # the output is written from the rig: the source file's other parts are named, not lost silently
+        lost = scene_drops(src, rig, Path(path), f"{Path(path).name} is written from the rig (its meshes, targets "
+                                                 "and correctives)")
+        vrm = " its VRM extension (the expressions are plain morph targets there)" if src.suffix.lower() == ".vrm" else ""
+        if lost or vrm:
+            note(args, (lost + (";" + vrm if vrm else "")) if lost
+                 else f"note: {Path(path).name} is written from the rig: not written from {src.name}:{vrm}")
     return path, report, rig
 
 

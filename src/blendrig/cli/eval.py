@@ -11,7 +11,7 @@ import numpy as np
 from ._common import (add_command, add_neutral_option, curves_from_file, emit, existing_path, load_rig, note,
                       output_path, progress_bar)
 
-GLTF = (".glb", ".gltf")
+GLTF = (".glb", ".gltf", ".vrm")
 USD = (".usd", ".usda", ".usdc", ".usdz")
 
 

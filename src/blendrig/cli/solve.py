@@ -197,7 +197,15 @@ def run_solve(args: argparse.Namespace) -> dict:
     if args.sum_to_one and args.smooth:
         raise UserError("--sum-to-one cannot be combined with --smooth (the smoothed curves would "
                         "no longer sum to 1)")
-    rig = load_rig(args.rig, args.neutral)
+    from ._vrm import morph_targets_only
+
+    rig = morph_targets_only(args, load_rig(args.rig, args.neutral))
+    if args.sum_to_one:
+        from ..solve.weights import nonlinear_parts
+
+        if nonlinear_parts(rig):
+            raise UserError(f"--sum-to-one needs a rig linear in its weights; {args.rig.name} has "
+                            f"{nonlinear_parts(rig)} (solve without --sum-to-one, or with a rig without them)")
     markers = read_vertex_ids(args.markers, "marker", MARKER_KEYS) if args.markers else None
     # NaN (not captured) stays NaN: the solve skips those frames. Marker frames hold L
     # vertices, not the rig's V: solve_weights checks their shape
@@ -256,7 +264,9 @@ def run_landmarks(args: argparse.Namespace) -> dict:
     from ..solve.landmarks import solve_landmarks
 
     start = time.perf_counter()
-    rig = load_rig(args.rig, args.neutral)
+    from ._vrm import morph_targets_only
+
+    rig = morph_targets_only(args, load_rig(args.rig, args.neutral))
     from ..io.npz import load_npz
 
     data = load_npz(args.points)  # a FormatError naming the file when it is no readable .npz

@@ -105,7 +105,7 @@ def write_take(rig, out, times, weights, channels=None, *, source=None, frames=N
                      channels={k: np.asarray(v)[ok] for k, v in (channels or {}).items()},
                      units=rig.units if channels else None)
     if suffix in (".glb", ".gltf"):
-        if source is not None and Path(source).suffix.lower() in (".glb", ".gltf"):
+        if source is not None and Path(source).suffix.lower() in (".glb", ".gltf", ".vrm"):  # a .vrm is a glb
             from .gltf.edit import edit_gltf
 
             edit_gltf(source, out, animation=anim)
@@ -247,7 +247,7 @@ def curves_for_rig(path, rig, *, animation=None, **options):
         raise type(exc)(f"{getattr(path, 'name', path)}: {exc}") from None
 
 
-GLTF = (".glb", ".gltf")
+GLTF = (".glb", ".gltf", ".vrm")  # a .vrm is a glb
 USD = (".usd", ".usda", ".usdc", ".usdz")
 #: Frames evaluated per step (large enough to keep the matrix product fast).
 EVAL_CHUNK = 128
@@ -305,12 +305,17 @@ def write_curves(rig, out, curves, *, source=None, rebuild: bool = False, bind=N
     moving += [n for n in curves.channels if group_of(n) is None]
     if suffix in GLTF:
         in_place = src is not None and src.suffix.lower() in GLTF and not rebuild
+        if suffix == ".vrm" and not (in_place and src.suffix.lower() == ".vrm"):
+            raise BlendrigError(f"{out.name}: a .vrm OUT is a copy of a .vrm RIG with the take (without --rebuild); "
+                                "make a VRM avatar with 'blendrig convert RIG OUT.vrm'")
         motion = None
         if in_place:
             from .gltf.edit import edit_gltf
             from .gltf.motion import motion_notes
+            from .gltf.vrm_read import fold_expressions
 
-            anim = Animation(times, weights, rig.names, channels=curves.channels, units=curves.units)
+            names, file_weights = fold_expressions(rig, weights)  # a .vrm's expressions onto its morph targets
+            anim = Animation(times, file_weights, names, channels=curves.channels, units=curves.units)
             edit = edit_gltf(src, out, animation=anim, bind=bind)
             motion = motion_notes(notes, edit.motion)
             if edit.embedded:

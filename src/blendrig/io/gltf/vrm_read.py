@@ -297,3 +297,23 @@ def _transform(rig: Rig, mats: dict) -> Rig:
     return rig.replace(neutral=neutral, deltas=deltas,
                        inbetweens=tuple(type(x)(x.target, x.weight, d) for x, d in zip(rig.inbetweens, ib)),
                        combinations=tuple(type(x)(x.members, d, x.method) for x, d in zip(rig.combinations, cb)))
+
+
+def fold_expressions(rig, weights):
+    """A take on a rig read from a .vrm, as curves of the file's own morph targets: each
+    expression target's weight goes to the morph targets it binds (times each bind's weight), so
+    a copy of the file can carry the take. Returns (names, weights (T, K')); any other rig's
+    names and weights as they are."""
+    w = np.asarray(weights, dtype=np.float64)
+    exprs = [n for n in rig.names if "vrm_expression" in rig.target_flags(n)]
+    if not exprs:
+        return list(rig.names), w
+    table = (rig.metadata.get("vrm") or {}).get("expressions") or {}
+    keep = [n for n in rig.names if n not in exprs]
+    out = w[:, [rig.index(n) for n in keep]].copy()
+    col = {n: i for i, n in enumerate(keep)}
+    for name in exprs:
+        for b in table.get(name, table.get(name.removesuffix("_vrm"), [])):
+            if b["target"] in col:
+                out[:, col[b["target"]]] += w[:, rig.index(name)] * b["weight"]
+    return keep, out
