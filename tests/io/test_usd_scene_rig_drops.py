@@ -8,7 +8,7 @@ import pytest
 
 import blendrig
 from blendrig.correctives import add_corrective
-from blendrig.io.gltf.skin import set_joint_driver
+from blendrig.io.gltf.jaw import set_joint_driver
 from blendrig.testing.avatar import build_avatar
 
 try:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 import blendrig
-from blendrig.io.gltf.skin import set_joint_driver
+from blendrig.io.gltf.jaw import set_joint_driver
 from blendrig.testing.avatar import build_avatar
 from blendrig.io.obj import write_obj
 
