@@ -22,7 +22,14 @@ from blendrig.cli._paths import _roles
 # placeholders name the files of the `files` fixture; {dest} in the template is the value.
 PATHS = {
     "info": ({"rig": "face.npz", "match_rig": "face.npz"}, {}, "info {rig}"),
-    "convert": ({"input": "face.npz"}, {"output": "out.glb"}, "convert {input} {output}"),
+    "convert": ({"input": "face.npz", "presets": "take.csv"}, {"output": "out.vrm"},
+                "convert {input} {output} --presets {presets}"),
+    # the same command with OUT given as -o (a second form of one parser: see _forms)
+    "convert -o": ({"input": "face.npz", "presets": "take.csv"}, {"output_opt": "out.vrm"},
+                   "convert {input} -o {output_opt} --presets {presets}"),
+    "corrective add": ({"rig": "face.npz", "sculpt": "rigid.txt"}, {"output": "out.npz"},
+                       "corrective add {rig} --pose t0=1 --sculpt {sculpt} -o {output}"),
+    "corrective bake": ({"rig": "face.npz"}, {"output": "out.npz"}, "corrective bake {rig} -o {output}"),
     "eval": ({"rig": "face.npz", "weights": "take.csv"}, {"output": "out.npz"},
              "eval {rig} {weights} -o {output}"),
     "render": ({"rig": "face.npz", "weights": "take.csv"}, {"output": "out.png"},
@@ -116,15 +123,28 @@ def _argv(command: str, files, values: dict) -> list[str]:
     return [w.format(**{k: files / v for k, v in names.items()}) for w in template.split()]
 
 
+def _parsers(command: str) -> dict:
+    """``command``'s parser, or one per sub-command when the command is only a group of them
+    ("corrective add", "corrective bake")."""
+    sub = build_parser(command)._subparsers._group_actions[0].choices[command]
+    if sub._subparsers is None or any(_roles(sub)):
+        return {command: sub}
+    return {f"{command} {name}": p for name, p in sub._subparsers._group_actions[0].choices.items()}
+
+
+def _forms(name: str) -> list:
+    """The table's entries for one parser: ``name`` and its other forms ("convert -o")."""
+    return [v for k, v in PATHS.items() if k == name or k.startswith(name + " -")]
+
+
 def test_every_command_is_in_the_table():
     for command in COMMANDS:
-        assert command in PATHS, f"`{command}` has no entry in PATHS: list its input and output options"
-        parser = build_parser(command)
-        sub = parser._subparsers._group_actions[0].choices[command]
-        ins, outs = _roles(sub)
-        inputs, outputs, _ = PATHS[command]
-        assert {a.dest for a in ins} == set(inputs), command
-        assert {a.dest for a in outs} == set(outputs), command
+        for name, parser in _parsers(command).items():
+            forms = _forms(name)
+            assert forms, f"`{name}` has no entry in PATHS: list its input and output options"
+            ins, outs = _roles(parser)
+            assert {a.dest for a in ins} == set().union(*(set(f[0]) for f in forms)), name
+            assert {a.dest for a in outs} == set().union(*(set(f[1]) for f in forms)), name
 
 
 PAIRS = [(c, o, i) for c, (ins, outs, _) in PATHS.items() for o in outs for i in ins]

@@ -61,7 +61,7 @@ def register(subparsers) -> None:
 
 def _read_examples(folder: Path, V: int) -> tuple[list[str], np.ndarray]:
     from ..errors import BlendrigError
-    from .transfer import read_mesh
+    from ..io.mesh import read_mesh
 
     if not folder.is_dir():
         raise UserError(f"--examples must be a folder of .obj/.ply scans; {folder} is a file")
@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> dict:
     from ..errors import BlendrigError
     from ..io import load, save
     from ..transfer import rig_from_examples
-    from .transfer import read_mesh
+    from ..io.mesh import read_mesh
 
     generic = load(args.generic, **({"units": args.units} if args.units else {}))
     pos = read_mesh(args.neutral)[0]
