@@ -20,6 +20,16 @@ and :meth:`Calibration.apply` maps ``w -> clip((w - offset) * gain, limits)`` an
 Stored where blendrig keeps per-rig state: ``$XDG_CACHE_HOME/blendrig/calibrations/<rig content
 key>/<person>.json`` (:func:`calibration_path`; never beside the user's files unless a path is
 given), where later takes of that rig and person find it (:func:`stored_calibration`).
+
+**From a personalization** (:func:`calibration_from_personalization`): a personalized rig
+(``blendrig personalize``, paper 000) knows the person's own neutral and the template it was
+learned on. A driver that drives the *template* reads, on this person's neutral face, the
+template's weights of that neutral, so those are the offsets, without a neutral take: ``offset
+= solve_weights(template, person_neutral, bounds=True, rigid=True)`` (the rig's limits, head
+motion taken off on its rigid vertices, as the capture drivers read a face), gain 1, no rest
+pose (a mesh carries no head angle to read). ``blendrig personalize --person NAME`` stores it
+under the template's content key, where ``blendrig capture --rig TEMPLATE --person NAME``
+finds and applies it.
 """
 
 from __future__ import annotations
@@ -33,7 +43,8 @@ import numpy as np
 
 from ..errors import BlendrigError
 
-__all__ = ["Calibration", "calibrate", "calibration_path", "stored_calibration", "FORMAT"]
+__all__ = ["Calibration", "calibrate", "calibration_from_personalization", "calibration_path",
+           "stored_calibration", "FORMAT"]
 
 FORMAT = "blendrig-calibration-1"
 _GAIN = (0.5, 4.0)  # the gains an extremes reading may give (a channel barely moved: not past 4)
@@ -49,6 +60,8 @@ class Calibration:
     rest : {channel: radians}   the neutral head (and eye) angles, subtracted
     neutral_frames, extreme_frames : frames each reading used
     person : str;  rig_key : content key of the rig (None when not known)
+    origin : "take" (read from a take's first seconds) or "personalization" (the template's
+        weights of a personalized rig's neutral, :func:`calibration_from_personalization`)
     """
 
     names: tuple
@@ -60,6 +73,7 @@ class Calibration:
     extreme_frames: int = 0
     person: str = "default"
     rig_key: str | None = None
+    origin: str = "take"
 
     def __post_init__(self) -> None:
         K = len(self.names)
@@ -93,13 +107,14 @@ class Calibration:
         return {"person": self.person, "neutral_frames": self.neutral_frames, "extreme_frames": self.extreme_frames,
                 "largest_offsets": {self.names[i]: float(self.offset[i]) for i in big if self.offset[i] != 0},
                 "gain_min": float(self.gain.min()), "gain_max": float(self.gain.max()),
-                "rest": dict(self.rest)}
+                "rest": dict(self.rest), "origin": self.origin}
 
     # -- files
     def to_json(self) -> dict:
         return {"format": FORMAT, "person": self.person, "rig_key": self.rig_key, "names": list(self.names),
                 "offset": self.offset.tolist(), "gain": self.gain.tolist(), "limits": self.limits.tolist(),
-                "rest": self.rest, "neutral_frames": self.neutral_frames, "extreme_frames": self.extreme_frames}
+                "rest": self.rest, "neutral_frames": self.neutral_frames, "extreme_frames": self.extreme_frames,
+                "origin": self.origin}
 
     def save(self, path) -> Path:
         """Write the calibration as JSON, atomically."""
@@ -123,7 +138,7 @@ class Calibration:
             return cls(tuple(d["names"]), np.asarray(d["offset"], float), np.asarray(d["gain"], float),
                        np.asarray(d["limits"], float), {str(k): float(v) for k, v in d.get("rest", {}).items()},
                        int(d.get("neutral_frames", 0)), int(d.get("extreme_frames", 0)), str(d.get("person", "default")),
-                       d.get("rig_key"))
+                       d.get("rig_key"), str(d.get("origin", "take")))
         except (KeyError, TypeError, ValueError) as exc:
             raise BlendrigError(f"{p}: a damaged calibration file ({exc})") from None
 
@@ -210,3 +225,50 @@ def stored_calibration(rig, person: str = "default") -> Calibration | None:
     cal = Calibration.load(p)
     cal.check(rig.names)
     return cal
+
+
+def calibration_from_personalization(template, personalized, *, person: str = "default", rigid=True,
+                                     vertex_ids=None) -> Calibration:
+    """The calibration of a person on ``template`` from their personalization (no take needed).
+
+    ``personalized`` is what ``blendrig personalize`` learned for the person on ``template``:
+    the personalized :class:`~blendrig.rig.Rig`, or the
+    :class:`~blendrig.personalize.PersonalizationResult` /
+    :class:`~blendrig.personalize.session.SessionResult` holding it (``.rig``). Its neutral is
+    the person's face at rest; a driver of the template reads on it the template's weights of
+    that face, so each curve's offset is ``solve_weights(template, neutral, bounds=True,
+    rigid=rigid, vertex_ids=vertex_ids)`` (``rigid``: head motion taken off first, as
+    :func:`~blendrig.solve.weights.solve_weights` does it; ``vertex_ids``: read only these
+    vertices, e.g. a surface map's landmark vertices, as the ``fit`` driver sees a face), held
+    below the top of each limit like :func:`calibrate`'s. Gains are 1 and there is no rest
+    pose. What the template cannot express of the person's neutral (the shape of their face
+    rather than an expression) reads as whatever weights come closest, as it does for a
+    driver: that is what the offsets take off.
+
+    Returns a :class:`Calibration` for the template's names, ``rig_key`` its content key and
+    ``origin`` "personalization" (store it with ``cal.save(calibration_path(template, person))``).
+    """
+    from ..rig import Rig
+    from ..solve.weights import solve_weights
+    from .surface_map import content_key
+
+    if not isinstance(template, Rig):
+        raise BlendrigError(f"template must be a Rig; got {type(template).__name__}")
+    rig = personalized if isinstance(personalized, Rig) else getattr(personalized, "rig", None)
+    if not isinstance(rig, Rig):
+        raise BlendrigError("personalized must be a personalized Rig or a personalization result (with .rig); "
+                            f"got {type(personalized).__name__}")
+    if rig.V != template.V or rig.M != template.M:
+        raise BlendrigError(f"personalized must share the template's topology ({template.V} vertices, {template.M} "
+                            f"triangles); got {rig.V} vertices, {rig.M} triangles")
+    name = _person(person)
+    neutral = np.asarray(rig.neutral, np.float64)
+    if not np.isfinite(neutral).all():
+        raise BlendrigError("personalized rig's neutral must be finite; it holds NaN or inf")
+    w = np.asarray(solve_weights(template, neutral, bounds=True, rigid=rigid, vertex_ids=vertex_ids).weights,
+                   np.float64)
+    L = np.asarray(template.limits, np.float64)
+    top = L[:, 1]
+    offset = np.clip(np.nan_to_num(w), L[:, 0], top - 0.05 * (top - L[:, 0]))
+    return Calibration(tuple(template.names), offset, np.ones(template.K), L.copy(), {}, 0, 0, name,
+                       content_key(template), "personalization")

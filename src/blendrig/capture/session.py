@@ -160,7 +160,8 @@ class Capture:
     filter : "auto" (One Euro on a live source, none on a file), "oneeuro", "kalman" (causal,
         the take when it ends), "rts" (offline), "none"; ``one_euro``: its parameters
     calibration : a :class:`~blendrig.capture.calibrate.Calibration` to apply, "stored" (the one
-        stored for the rig and ``person``, when there is one), or None
+        stored for the rig and ``person``, when there is one: made by an earlier ``calibrate``
+        take or by ``blendrig personalize --person``), or None
     calibrate : seconds of neutral face to calibrate on at the start (``extremes``: seconds
         after them); the result is stored where :func:`~blendrig.capture.calibrate.calibration_path`
         says for ``person`` (``store_calibration=False``: not stored; ``calibration_file``:
@@ -316,9 +317,16 @@ class Capture:
             if self.calibration == "stored":
                 from .calibrate import calibration_path, stored_calibration
 
-                self.calibration = stored_calibration(rig, self.person)
-                if self.calibration is not None:
-                    self.notes.append(f"applied the calibration stored in {calibration_path(rig, self.person)}")
+                self.calibration = cal = stored_calibration(rig, self.person)
+                if cal is not None:
+                    how = ("from the personalization (the template's weights of the personalized neutral)"
+                           if cal.origin == "personalization" else f"from a take ({cal.neutral_frames} neutral frames)")
+                    self.notes.append(f"applied {self.person}'s calibration {how}, stored in "
+                                      f"{calibration_path(rig, self.person)}")
+                elif self.person != "default":
+                    self.notes.append(f"no calibration stored for {self.person} on this rig, none applied "
+                                      f"(`blendrig personalize --person {self.person}` or `capture --calibrate "
+                                      f"SECONDS` makes one)")
             if self.stream is not None:
                 from .pipeline import HEAD_ANGLES
                 from .stream import LiveStream

@@ -245,7 +245,10 @@ def _live_options(p) -> None:
     p.add_argument("--calibrate-extremes", type=_positive_seconds, metavar="SECONDS",
                    help="after the neutral seconds, SECONDS of each expression made as far as it goes: "
                         "the gains (with --calibrate)")
-    p.add_argument("--person", default="default", help="whose calibration to make or apply (default: default)")
+    p.add_argument("--person", default="default",
+                   help="whose calibration to make or apply (default: default); the one stored for this rig and "
+                        "person (by --calibrate or by `blendrig personalize --person`) is applied unless "
+                        "--calibration or --no-calibration")
     p.add_argument("--calibration", type=existing_path, metavar="FILE",
                    help="apply this calibration file instead of the stored one")
     p.add_argument("--no-calibration", action="store_true", help="do not apply the stored calibration")
@@ -408,6 +411,8 @@ def run_capture(args: argparse.Namespace) -> dict:
                         "nothing was written")
     for text in cap.notes:
         note(args, "note: " + text)
+    if args.calibration is not None:
+        note(args, f"note: applied the calibration in {args.calibration}")
     if res.calibration is not None:
         if cap.calibration_path is not None:
             note(args, f"note: calibrated on the first {args.calibrate:g} s ({res.calibration.neutral_frames} neutral "

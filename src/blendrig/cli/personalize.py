@@ -42,6 +42,12 @@ def register(subparsers) -> None:
             added target; the autoencoder's batches of 52 (the default: 128). --max-targets
             stays a cap. Unused targets still keep the template's delta, and added targets
             still get a driver for retargeting.
+
+            --person NAME also stores NAME's capture calibration on the template: the
+            template's weights of the personalized neutral (what a driver of the template
+            reads on NAME's face at rest) become the offsets that `blendrig capture --rig
+            TEMPLATE --person NAME` takes off every frame (in
+            $XDG_CACHE_HOME/blendrig/calibrations; --no-calibration: not stored).
         """,
         examples=[
             "blendrig personalize --template ict.glb --capture session.npz -o me.glb --report report",
@@ -49,6 +55,7 @@ def register(subparsers) -> None:
             "blendrig personalize --template ict.glb --capture session.npz -o me.glb --paper",
             "blendrig personalize --template ict.glb --capture session.npz -o me.glb --heldout 0.2 --autoencoder 300 --report report",
             "blendrig personalize --template ict.glb --capture session.npz -o me.glb --report report --retarget other.csv",
+            "blendrig personalize --template ict.glb --capture session.npz -o me.glb --person ana",
         ],
     )
     p.add_argument("--template", required=True, type=existing_path, metavar="RIG",
@@ -88,6 +95,11 @@ def register(subparsers) -> None:
                    help="the method exactly as paper 000 writes it (see above): sets --ridge 0, "
                         "--exclude paper, no tie, pinv weights, no reparameterization, the "
                         "--target-fraction stop alone, the AE's batches of 52")
+    p.add_argument("--person", metavar="NAME",
+                   help="store NAME's capture calibration on the template from this personalization (the "
+                        "template's weights of the personalized neutral), for `capture --rig TEMPLATE --person NAME`")
+    p.add_argument("--no-calibration", action="store_true",
+                   help="with --person: do not store the calibration")
 
 
 def _ridge(text: str):
@@ -133,6 +145,10 @@ def run(args: argparse.Namespace) -> dict:
         if not (isinstance(exclude, str) and exclude in ("auto", "paper")):
             raise BlendrigError(f"--paper sets --exclude paper (multiples of 300 ± 5); got --exclude {args.exclude}")
         ridge, exclude = "auto", "auto"  # personalize_session(paper=True) sets the paper's
+    if args.person is not None:
+        from ..capture.calibrate import _person
+
+        _person(args.person)  # a bad name fails before the long work
     template = load_rig(args.template, args.neutral)
     from ..io.session import load_session
 
@@ -163,6 +179,17 @@ def run(args: argparse.Namespace) -> dict:
 
     face_size_note(args, session.rig, args.output, "the template's units (blendrig convert TEMPLATE FIXED "
                                                    "--from-units mm|cm|m)")
+    calibration_file = None
+    if args.person is not None and not args.no_calibration:
+        from ..capture.calibrate import calibration_from_personalization, calibration_path
+
+        cal = calibration_from_personalization(template, session, person=args.person)
+        p = calibration_path(template, args.person)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        calibration_file = str(cal.save(p))
+        big = ", ".join(f"{k} {v:.2f}" for k, v in list(cal.summary()["largest_offsets"].items())[:3]) or "none"
+        note(args, f"note: {args.person}'s calibration on the template stored in {p} (largest offsets: {big}); "
+                   f"`blendrig capture --rig {args.template} --person {args.person}` applies it")
     report = None
     if args.report is not None:
         from ..report.personalize import session_report
@@ -170,7 +197,7 @@ def run(args: argparse.Namespace) -> dict:
         report = session_report(args.report, session, template=template, frames=frames,
                                 retargeting=retargeting, times=times)
     result = {"output": str(args.output), **session.summary(),
-              "report": None if report is None else str(report)}
+              "report": None if report is None else str(report), "calibration_file": calibration_file}
     emit(args, f"personalized rig: {args.output} ({session.rig.K} targets, {len(aug.added)} added)")
     ae = next((r for r in session.table2 if r["method"] == "autoencoder"), None)
     if ae is not None:
