@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -247,3 +248,47 @@ def test_personalize_autoencoder_table2_is_the_converged_one(cli, tmp_path, make
     code, out, err = cli("personalize", "--template", tmp_path / "tpl.npz", "--capture",
                          tmp_path / "cap.npz", "-o", tmp_path / "me.npz", "--autoencoder", "-1")
     assert code == 2 and "--autoencoder must be a number of epochs >= 0; got -1" in err
+
+
+def test_personalize_person_stores_the_calibration_on_the_template(cli, tmp_path, make_rig, monkeypatch):
+    # issue 30 item 4: a person whose neutral rests at 0.25 t0 + 0.3 t1 of the template;
+    # --person stores the template's weights of the personalized neutral in the cache (keyed by
+    # the template), where `capture --rig TEMPLATE --person NAME` finds it; nothing else written
+    from blendrig.capture.calibrate import calibration_path, stored_calibration
+
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(cache))
+    rng = np.random.default_rng(3)
+    tpl = make_rig(nx=10, ny=8, K=4, seed=0)
+    d = tpl.deltas.copy()
+    d[:, :20] = 0.0  # two still rows (a skull) the rigid alignment reads the head pose on
+    tpl = dataclasses.replace(tpl, deltas=d)
+    off = np.array([0.25, 0.3, 0.0, 0.0])
+    W = rng.random((200, tpl.K)) ** 2
+    F = tpl.neutral + np.einsum("tk,kvc->tvc", W + off, tpl.deltas) + rng.normal(scale=0.001, size=(200, tpl.V, 3))
+    work = tmp_path / "work"
+    work.mkdir()
+    blendrig.save(tpl, work / "tpl.npz")
+    np.savez(work / "cap.npz", frames=F.astype(np.float32), weights=W, names=np.array(tpl.names))
+    args = ("personalize", "--template", work / "tpl.npz", "--capture", work / "cap.npz", "-o", work / "me.npz",
+            "--max-targets", "0")
+    code, out, err = cli(*args, "--person", "ana", "--json")
+    assert code == 0, err
+    res = json.loads(out.strip().splitlines()[-1])
+    p = calibration_path(blendrig.load(work / "tpl.npz"), "ana")
+    assert res["calibration_file"] == str(p) and p.is_file() and cache in p.parents
+    lines = [ln for ln in err.splitlines() if "calibration" in ln]
+    assert len(lines) == 1 and str(p) in lines[0] and "--person ana" in lines[0], err
+    cal = stored_calibration(tpl, "ana")
+    assert cal.origin == "personalization" and cal.person == "ana"
+    np.testing.assert_allclose(cal.offset, off, atol=0.01)
+    assert sorted(x.name for x in work.iterdir()) == ["cap.npz", "me.npz", "tpl.npz"]
+    # --no-calibration: not stored; no --person: not stored either
+    p.unlink()
+    code, out, err = cli(*args, "--person", "ana", "--no-calibration", "--json")
+    assert code == 0 and json.loads(out.strip().splitlines()[-1])["calibration_file"] is None and not p.exists()
+    code, out, err = cli(*args, "--json")
+    assert code == 0 and not p.exists() and "calibration" not in err
+    # a name that is no file name fails at once, one line
+    code, out, err = cli(*args, "--person", "../ana")
+    assert code == 2 and "person must be" in err and len(err.strip().splitlines()) == 1, err
