@@ -187,7 +187,8 @@ def run(args: argparse.Namespace) -> dict:
         p = calibration_path(template, args.person)
         p.parent.mkdir(parents=True, exist_ok=True)
         calibration_file = str(cal.save(p))
-        big = ", ".join(f"{k} {v:.2f}" for k, v in list(cal.summary()["largest_offsets"].items())[:3]) or "none"
+        big = ", ".join(f"{k} {v:.2f}" for k, v in list(cal.summary()["largest_offsets"].items())[:3]
+                        if abs(v) >= 0.005) or "none"
         note(args, f"note: {args.person}'s calibration on the template stored in {p} (largest offsets: {big}); "
                    f"`blendrig capture --rig {args.template} --person {args.person}` applies it")
     report = None
