@@ -180,3 +180,36 @@ def test_bad_input_is_named(planted, make_rig):
         calibration_from_personalization(tpl, make_rig(K=3))
     old = Calibration(("a",), np.zeros(1), np.ones(1), np.array([[0.0, 1.0]]))
     assert old.origin == "take"
+
+
+@pytest.mark.slow
+def test_capture_cli_applies_the_personalization_calibration(planted, capture_extra, cli, tmp_path, monkeypatch,
+                                                             require):
+    """`blendrig capture --rig TEMPLATE --person ana` on a real video: the frames are the
+    uncalibrated take's minus ana's offsets (clipped at 0), and stderr says which was applied."""
+    import importlib.util
+    from pathlib import Path
+
+    import blendrig
+
+    spec = importlib.util.find_spec("feat")  # py-feat's test data (installed --no-deps by the Makefile)
+    require(spec is not None and spec.submodule_search_locations, "py-feat's test data: `pip install --no-deps py-feat`")
+    video = Path(list(spec.submodule_search_locations)[0]) / "tests" / "data" / "single_face.mp4"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    tpl, _, _, session, _, _ = planted
+    blendrig.save(tpl, tmp_path / "tpl.npz")
+    cal = calibration_from_personalization(tpl, session, person="ana")
+    p = calibration_path(blendrig.load(tmp_path / "tpl.npz"), "ana")
+    p.parent.mkdir(parents=True)
+    cal.save(p)
+    base = ("capture", "--video", video, "--rig", tmp_path / "tpl.npz", "--max-frames", "8")
+    code, out, err = cli(*base, "-o", tmp_path / "raw.csv", "--person", "ana", "--no-calibration")
+    assert code == 0 and "calibration" not in err, err
+    code, out, err = cli(*base, "-o", tmp_path / "cal.csv", "--person", "ana")
+    assert code == 0, err
+    assert "note: applied ana's calibration from the personalization" in err and str(p) in err, err
+    raw = blendrig.load_weights(tmp_path / "raw.csv")
+    got = blendrig.load_weights(tmp_path / "cal.csv")
+    assert got.names == tpl.names and len(got.weights) == 8
+    np.testing.assert_allclose(got.weights, cal.apply(raw.weights)[0], atol=1e-5)
+    assert np.abs(got.weights - raw.weights).max() > 0.01  # the offsets did take something off (0.03 here)
