@@ -166,6 +166,16 @@ def test_capture_applies_the_stored_one_for_the_person(planted, tmp_path, monkey
     res, notes = run("bo")  # nobody stored for bo: the take as it reads, and a line saying so
     np.testing.assert_allclose(res.weights, raw, atol=1e-6)
     assert any("no calibration stored for bo" in n for n in notes), notes
+    # a driver of other curves on the same mesh (the emotion driver's expression rig) finds
+    # ana's file but not her curves: the take goes on uncalibrated and says why
+    import dataclasses
+
+    other = dataclasses.replace(tpl, names=tuple(f"x{k}" for k in range(tpl.K)))
+    c = Capture(other, ArraySource(imgs, fps=30), driver=_Reads(other, raw), landmarker=_Landmarks(),
+                tracker=_Box(), filter="none", calibration="stored", person="ana")
+    res = c.run()
+    np.testing.assert_allclose(res.weights, raw, atol=1e-6)
+    assert any("stored for ana was not applied" in n and "calibrate on this rig" in n for n in c.notes), c.notes
 
 
 def test_bad_input_is_named(planted, make_rig):

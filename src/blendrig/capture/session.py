@@ -317,13 +317,18 @@ class Capture:
             if self.calibration == "stored":
                 from .calibrate import calibration_path, stored_calibration
 
-                self.calibration = cal = stored_calibration(rig, self.person)
+                try:
+                    cal = stored_calibration(rig, self.person)
+                except BlendrigError as exc:  # another driver's curves on this mesh, or a damaged file
+                    cal = None
+                    self.notes.append(f"the calibration stored for {self.person} was not applied: {exc}")
+                self.calibration = cal
                 if cal is not None:
                     how = ("from the personalization (the template's weights of the personalized neutral)"
                            if cal.origin == "personalization" else f"from a take ({cal.neutral_frames} neutral frames)")
                     self.notes.append(f"applied {self.person}'s calibration {how}, stored in "
                                       f"{calibration_path(rig, self.person)}")
-                elif self.person != "default":
+                elif self.person != "default" and not calibration_path(rig, self.person).is_file():
                     self.notes.append(f"no calibration stored for {self.person} on this rig, none applied "
                                       f"(`blendrig personalize --person {self.person}` or `capture --calibrate "
                                       f"SECONDS` makes one)")
