@@ -169,7 +169,7 @@ def calibration(fps: float = 10.0, seconds: float = 12.0, neutral: float = 2.0) 
     does): per-curve correlation with the truth and bias (mean of estimate − truth) on the frames
     after, before and after calibration."""
     from blendrig import Animation
-    from blendrig.capture.calibrate import calibrate
+    from blendrig.capture.calibrate import calibrate, calibration_from_personalization
     from blendrig.testing.planted_capture import CHANNELS, planted_take
     from blendrig.data import sample_rig, sample_session
     from blendrig.names import map_names
@@ -192,6 +192,10 @@ def calibration(fps: float = 10.0, seconds: float = 12.0, neutral: float = 2.0) 
     ctrl = _fit(rig, ctrl_take, _observe(ctrl_take.images))
     cal = calibrate(est, names=rig.names, times=take.times, neutral=neutral, limits=rig.limits)
     after = cal.apply(est)[0]
+    # no neutral seconds needed: the calibration from the person's personalization (personalize
+    # --person), learned from a planted session of 120 meshes (the person's expressions + noise)
+    pers = calibration_from_personalization(rig, _personalized(rig, person))
+    after_pers = pers.apply(est)[0]
     M = map_names(CHANNELS, rig.names).matrix()
     live = take.times >= neutral
     rows = []
@@ -201,7 +205,7 @@ def calibration(fps: float = 10.0, seconds: float = 12.0, neutral: float = 2.0) 
             continue
         tr = take.weights[live][:, cols].mean(axis=1)
         row = {"channel": ch}
-        for label, E in (("before", est), ("after", after), ("control", ctrl)):
+        for label, E in (("before", est), ("after", after), ("control", ctrl), ("personalization", after_pers)):
             e = E[live][:, cols].mean(axis=1)
             row[f"r_{label}"] = float(np.corrcoef(tr, e)[0, 1]) if e.std() > 0 and tr.std() > 0 else 0.0
             row[f"bias_{label}"] = float((e - tr).mean())
@@ -210,8 +214,23 @@ def calibration(fps: float = 10.0, seconds: float = 12.0, neutral: float = 2.0) 
             "mean_abs_bias_before": float(np.mean([abs(r["bias_before"]) for r in rows])),
             "mean_abs_bias_after": float(np.mean([abs(r["bias_after"]) for r in rows])),
             "mean_abs_bias_control": float(np.mean([abs(r["bias_control"]) for r in rows])),
+            "mean_abs_bias_personalization": float(np.mean([abs(r["bias_personalization"]) for r in rows])),
+            "offsets_personalization": {c: float(pers.offset[rig.names.index(c)])
+                                        for c in ("jawOpen", "mouthSmile_L", "mouthSmile_R") if c in rig.names},
             "offsets": {c: float(cal.offset[rig.names.index(c)]) for c in ("jawOpen", "mouthSmile_L", "mouthSmile_R")
                         if c in rig.names}}
+
+
+def _personalized(rig, person, frames: int = 120, seed: int = 0):
+    """``personalize_session`` of a planted session of ``person``: sparse random expressions
+    (the device's coefficients) on the person's rig, 0.01 units of noise per coordinate."""
+    from blendrig.personalize import personalize_session
+
+    rng = np.random.default_rng(seed)
+    W = rng.random((frames, rig.K)) ** 3 * (rng.random((frames, rig.K)) < 0.3)
+    F = person.neutral + np.einsum("tk,kvc->tvc", W, np.asarray(person.deltas, np.float64))
+    F = (F + rng.normal(scale=0.01, size=F.shape)).astype(np.float32)
+    return personalize_session(rig, F, W, names=rig.names, max_targets=0)
 
 
 def run(C, quick: bool) -> dict:
@@ -239,12 +258,16 @@ def run(C, quick: bool) -> dict:
     cal = calibration()
     C.print_table(cal["rows"], [("channel", "curve", "s"), ("r_before", "r before", ".3f"), ("r_after", "r after", ".3f"),
                                 ("bias_before", "bias before", "+.3f"), ("bias_after", "bias after", "+.3f"),
-                                ("r_control", "r control", ".3f"), ("bias_control", "bias control", "+.3f")],
+                                ("r_control", "r control", ".3f"), ("bias_control", "bias control", "+.3f"),
+                                ("r_personalization", "r from personalization", ".3f"),
+                                ("bias_personalization", "bias from personalization", "+.3f")],
                   title=f"\ncalibration on {cal['neutral_seconds']:g} s of neutral: a person whose neutral is the "
                         "rig's + 0.25 jawOpen + 0.3 smiles (fit driver); control: the same take on the rig's own "
                         "neutral, not calibrated (the driver's own errors)")
     print(f"  mean |bias| {cal['mean_abs_bias_before']:.3f} -> {cal['mean_abs_bias_after']:.3f} "
           f"(control {cal['mean_abs_bias_control']:.3f}); offsets found {cal['offsets']}")
+    print(f"  from the personalization (no neutral seconds): mean |bias| {cal['mean_abs_bias_before']:.3f} -> "
+          f"{cal['mean_abs_bias_personalization']:.3f}; offsets {cal['offsets_personalization']}")
     print(f"  (live measurements took {time.perf_counter() - t0:.0f} s)")
     return {"latency": lat, "filters": flt, "calibration": cal, "latency_median_ms_fit": steady.get("fit"),
             "latency_median_ms_fit_landmarks_given": steady.get("fit (landmarks given)")}
