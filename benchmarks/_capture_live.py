@@ -167,7 +167,9 @@ def calibration(fps: float = 10.0, seconds: float = 12.0, neutral: float = 2.0) 
     rest; the fit driver on the rig itself reads that rest as weights. Calibrated on the first
     ``neutral`` seconds (:func:`blendrig.capture.calibrate.calibrate`, as ``capture --calibrate``
     does): per-curve correlation with the truth and bias (mean of estimate − truth) on the frames
-    after, before and after calibration."""
+    after, before and after calibration; and after the calibration from the person's
+    personalization instead (:func:`blendrig.capture.calibrate.calibration_from_personalization`
+    of ``personalize_session`` on a planted session of the person: no neutral seconds)."""
     from blendrig import Animation
     from blendrig.capture.calibrate import calibrate, calibration_from_personalization
     from blendrig.testing.planted_capture import CHANNELS, planted_take
