@@ -125,6 +125,22 @@ class UdpSender:
         self.close()
 
 
+class Output:
+    """What a live output (VMC, Live Link) shares: its socket (``_udp``, a :class:`UdpSender`), the
+    frames it sent and when its last datagram left (perf_counter seconds)."""
+
+    _udp: UdpSender
+    frames: int = 0
+    last_sent_at: float | None = None
+
+    @property
+    def address(self) -> str:
+        return f"{self._udp.host}:{self._udp.port}"
+
+    def counts(self) -> dict:
+        return {"frames": self.frames, **self._udp.counts()}
+
+
 @dataclass
 class Received:
     """One frame that came in: its arrival time (``time.perf_counter`` seconds), its

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import BlendrigError
-from ._udp import Received, UdpListener, UdpSender
+from ._udp import Output, Received, UdpListener, UdpSender
 
 __all__ = ["DEFAULT_PORT", "VALUE_NAMES", "LiveLinkPacket", "encode_packet", "decode_packet",
            "LiveLinkSender", "LiveLinkReceiver", "values_of_frame"]
@@ -158,7 +158,7 @@ def values_of_frame(expressions, names, w, channels: dict) -> np.ndarray:
     return out
 
 
-class LiveLinkSender:
+class LiveLinkSender(Output):
     """Send a take's frames as Live Link Face packets to ``host:port`` (default
     127.0.0.1:11111, the app's port), never blocking. ``publish(index, time, weights, head,
     found)`` is the capture's per-frame call; a frame without a face sends the header alone, as
@@ -182,13 +182,6 @@ class LiveLinkSender:
         self._udp = UdpSender(host, port, what="Live Link", warn=warn)
         self.frames = 0
         self.last_sent_at: float | None = None
-
-    @property
-    def address(self) -> str:
-        return f"{self._udp.host}:{self._udp.port}"
-
-    def counts(self) -> dict:
-        return {"frames": self.frames, **self._udp.counts()}
 
     def packet(self, weights, channels: dict | None = None, time: float = 0.0, found: bool = True) -> bytes:
         w = np.asarray(weights, np.float64).reshape(-1)

@@ -31,7 +31,7 @@ import math
 import numpy as np
 
 from ..errors import BlendrigError, MissingDependencyError
-from ._udp import Received, UdpListener, UdpSender
+from ._udp import Output, Received, UdpListener, UdpSender
 
 __all__ = ["DEFAULT_PORT", "NAME_STYLES", "VRM_FROM_ARKIT", "VRM0_NAMES", "BONES", "ExpressionMap",
            "unity_quaternions", "angles_from_unity", "eye_angles_from_weights", "VmcSender",
@@ -190,7 +190,7 @@ def eye_angles_from_weights(names, w) -> dict[str, float]:
     return out
 
 
-class VmcSender:
+class VmcSender(Output):
     """Send a take's frames as VMC (see the module docstring) to ``host:port`` (default
     127.0.0.1:39539), never blocking (:class:`~blendrig.capture._udp.UdpSender`).
 
@@ -220,13 +220,6 @@ class VmcSender:
         self.frames = 0
         #: perf_counter seconds of the last frame's last datagram handed to the socket
         self.last_sent_at: float | None = None
-
-    @property
-    def address(self) -> str:
-        return f"{self._udp.host}:{self._udp.port}"
-
-    def counts(self) -> dict:
-        return {"frames": self.frames, **self._udp.counts()}
 
     def _msg(self, address: str, args) -> bytes:
         m = self._mb.OscMessageBuilder(address=address)
