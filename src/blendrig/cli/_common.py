@@ -78,15 +78,28 @@ def _size(text: str) -> int:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def count(text: str) -> int:
-    """An argparse type: an integer >= 1 (argparse names the option in its one line)."""
-    try:
-        v = int(text)
-    except ValueError:
-        v = 0
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1; got {text!r}")
-    return v
+def number(kind=float, *, lo=None, hi=None, above: bool = False, what: str = "a number"):
+    """An argparse type: a finite ``kind`` (int or float) in [lo, hi] (``above``: lo itself
+    excluded); the one line names ``what`` was expected (argparse adds the option)."""
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            v = None
+        ok = v is not None and v == v and abs(v) != float("inf")
+        if ok and lo is not None:
+            ok = v > lo if above else v >= lo
+        if ok and hi is not None:
+            ok = v <= hi
+        if not ok:
+            raise argparse.ArgumentTypeError(f"must be {what}; got {text!r}")
+        return v
+
+    return parse
+
+
+#: An argparse type: an integer >= 1.
+count = number(int, lo=1, what="an integer >= 1")
 
 
 def port(text: str) -> int:

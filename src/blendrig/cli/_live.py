@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ._common import number
+
 
 def address(default_port: int):
     """An argparse type: ``[HOST:]PORT`` (host default 127.0.0.1) -> "host:port"."""
@@ -22,23 +24,9 @@ def address(default_port: int):
     return parse
 
 
-def listen_port(text: str) -> int:
-    """An argparse type: a UDP port to listen on, 0..65535 (0: any free port)."""
-    try:
-        v = int(text)
-    except ValueError:
-        v = -1
-    if not 0 <= v <= 65535:
-        raise argparse.ArgumentTypeError(f"must be a UDP port 0..65535 (0: any free port); got {text!r}")
-    return v
+#: An argparse type: a UDP port to listen on, 0..65535 (0: any free port).
+listen_port = number(int, lo=0, hi=65535, what="a UDP port 0..65535 (0: any free port)")
 
 
-def positive(text: str) -> float:
-    """An argparse type: a finite number > 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        v = float("nan")
-    if not (0 < v < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a number > 0; got {text!r}")
-    return v
+#: An argparse type: a finite number > 0.
+positive = number(float, lo=0, above=True, what="a number > 0")

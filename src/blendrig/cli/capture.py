@@ -13,39 +13,18 @@ import numpy as np
 
 from . import _run
 from ._live import address
-from ._common import UserError, add_command, count, emit, existing_path, note, output_dir, output_path, port
+from ._common import UserError, add_command, count, emit, existing_path, note, number, output_dir, output_path, port
 
 DRIVERS = ("arkit", "fit", "emotion")
 
 
-def _device(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        v = -1
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be a camera number >= 0; got {text!r}")
-    return v
+_device = number(int, lo=0, what="a camera number >= 0")
 
 
-def _seconds(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        v = float("nan")
-    if not (np.isfinite(v) and v >= 0):
-        raise argparse.ArgumentTypeError(f"must be a number of seconds >= 0; got {text!r}")
-    return v
+_seconds = number(float, lo=0, what="a number of seconds >= 0")
 
 
-def _fov(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        v = float("nan")
-    if not (np.isfinite(v) and 1 <= v <= 170):
-        raise argparse.ArgumentTypeError(f"must be a field of view in degrees in 1..170; got {text!r}")
-    return v
+_fov = number(float, lo=1, hi=170, what="a field of view in degrees in 1..170")
 
 
 def _sources(p) -> None:
@@ -211,11 +190,7 @@ def register(subparsers) -> None:
     r.set_defaults(command="capture train-landmarks")
 
 
-def _positive_seconds(text: str) -> float:
-    v = _seconds(text)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"must be a number of seconds > 0; got {text!r}")
-    return v
+_positive_seconds = number(float, lo=0, above=True, what="a number of seconds > 0")
 
 
 def _live_options(p) -> None:
