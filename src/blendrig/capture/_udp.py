@@ -140,6 +140,26 @@ class Output:
     def counts(self) -> dict:
         return {"frames": self.frames, **self._udp.counts()}
 
+    def send_frame(self, weights, channels: dict | None = None, time: float = 0.0, found: bool = True) -> None:
+        """One frame out (each output writes its own packets)."""
+        raise NotImplementedError(f"{type(self).__name__} must define send_frame")
+
+    def publish(self, index: int, time: float, weights, head=(), found: bool = True) -> None:
+        """A capture's frame: its weights and head angles (radians, HeadYaw/Pitch/Roll) sent."""
+        from ..animation.rotations import ROTATION_CHANNELS
+
+        ch = {n: float(v) for n, v in zip(ROTATION_CHANNELS["Head"], head)}
+        self.send_frame(weights, ch, time, found)
+
+    def close(self) -> None:
+        self._udp.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
 
 @dataclass
 class Received:

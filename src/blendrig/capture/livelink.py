@@ -202,19 +202,6 @@ class LiveLinkSender(Output):
         self.last_sent_at = _time.perf_counter()
         self.frames += 1
 
-    def publish(self, index: int, time: float, weights, head=(), found: bool = True) -> None:
-        ch = {n: float(v) for n, v in zip(("HeadYaw", "HeadPitch", "HeadRoll"), head)}
-        self.send_frame(weights, ch, time, found)
-
-    def close(self) -> None:
-        self._udp.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
 
 def _decode(data: bytes, arrival: float) -> list[Received]:
     p = decode_packet(data)

@@ -281,21 +281,6 @@ class VmcSender(Output):
         self.last_sent_at = _time.perf_counter()
         self.frames += 1
 
-    def publish(self, index: int, time: float, weights, head=(), found: bool = True) -> None:
-        from ..animation.rotations import ROTATION_CHANNELS
-
-        ch = {n: float(v) for n, v in zip(ROTATION_CHANNELS["Head"], head)}
-        self.send_frame(weights, ch, time, found)
-
-    def close(self) -> None:
-        self._udp.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
 
 def _number(v, what: str) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
