@@ -10,9 +10,6 @@ through ``make test``). Debian's Blender 3.4 importer still uses ``numpy.bool``,
 
 from __future__ import annotations
 
-import json
-import shutil
-import subprocess
 
 import numpy as np
 import pytest
@@ -24,14 +21,6 @@ from blendrig.testing.avatar import AVATAR_JOINTS, AVATAR_MESHES, AVATAR_TARGETS
 pytestmark = pytest.mark.slow
 
 SCRIPT = r'''
-import json, sys
-try:
-    import numpy
-except ImportError as exc:
-    print("BLENDRIG_NO_NUMPY " + str(exc)); sys.exit(3)
-if not hasattr(numpy, "bool"):
-    numpy.bool = numpy.bool_   # Blender 3.4's importer uses the alias numpy 1.24 removed
-import bpy
 src, dst = sys.argv[sys.argv.index("--") + 1:]
 bpy.ops.wm.read_factory_settings(use_empty=True)
 bpy.ops.import_scene.gltf(filepath=src)
@@ -63,14 +52,7 @@ bpy.ops.export_scene.gltf(filepath=dst, export_format="GLB")
 
 
 @pytest.fixture(scope="module")
-def blender(require):
-    exe = shutil.which("blender")
-    require(exe is not None, "Blender is not installed: `make blender` apt-installs Debian's blender and python3-numpy")
-    return exe
-
-
-@pytest.fixture(scope="module")
-def through_blender(blender, require, tmp_path_factory):
+def through_blender(run_blender, tmp_path_factory):
     """(the edited glb, the take, Blender's report, Blender's export)."""
     tmp = tmp_path_factory.mktemp("blender")
     avatar = build_avatar(tmp / "avatar.glb")
@@ -80,15 +62,9 @@ def through_blender(blender, require, tmp_path_factory):
     from blendrig.io.gltf.edit import update_gltf
 
     edited = update_gltf(avatar, tmp / "edited.glb", animation=take)
-    (tmp / "script.py").write_text(SCRIPT)
-    res = subprocess.run([blender, "-b", "--factory-startup", "--python", str(tmp / "script.py"), "--",
-                          str(edited), str(tmp / "exported.glb")], capture_output=True, text=True, timeout=600)
-    require("BLENDRIG_NO_NUMPY" not in res.stdout,
-            "Blender's Python has no numpy (its glTF importer needs it): `make blender` installs python3-numpy")
-    line = next((ln for ln in res.stdout.splitlines() if ln.startswith("BLENDRIG_REPORT ")), None)
-    assert line is not None, (res.returncode, res.stdout[-2000:], res.stderr[-2000:])
+    report, res = run_blender(SCRIPT, (edited, tmp / "exported.glb"), tmp, "BLENDRIG_REPORT")
     assert res.returncode == 0, res.stderr[-2000:]
-    return edited, take, json.loads(line.split(" ", 1)[1]), tmp / "exported.glb"
+    return edited, take, report, tmp / "exported.glb"
 
 
 def test_blender_sees_every_mesh_material_texture_and_the_armature(through_blender):

@@ -9,8 +9,6 @@ Needs Debian's ``blender`` and ``python3-numpy`` (``make blender``); see test_bl
 from __future__ import annotations
 
 import json
-import shutil
-import subprocess
 
 import numpy as np
 import pytest
@@ -22,14 +20,6 @@ from blendrig.io.gltf.nodes import world_matrices
 pytestmark = pytest.mark.slow
 
 SCRIPT = r'''
-import json, sys
-try:
-    import numpy
-except ImportError as exc:
-    print("BLENDRIG_NO_NUMPY " + str(exc)); sys.exit(3)
-if not hasattr(numpy, "bool"):
-    numpy.bool = numpy.bool_   # Blender 3.4's importer uses the alias numpy 1.24 removed
-import bpy
 from mathutils import Matrix, Vector
 src, spec = sys.argv[sys.argv.index("--") + 1:]
 spec = json.loads(open(spec).read())
@@ -84,14 +74,7 @@ POSES = [{"jawOpen": 0.8, "mouthSmile_L": 0.5, "eyeBlink_R": 0.3}, {"jawOpen": 0
 
 
 @pytest.fixture(scope="module")
-def blender(require):
-    exe = shutil.which("blender")
-    require(exe is not None, "Blender is not installed: `make blender` apt-installs Debian's blender and python3-numpy")
-    return exe
-
-
-@pytest.fixture(scope="module")
-def posed_by_blender(blender, require, tmp_path_factory, cli_module):
+def posed_by_blender(run_blender, tmp_path_factory, cli_module):
     tmp = tmp_path_factory.mktemp("blender_jaw")
     src = build_avatar(tmp / "avatar.glb", jaw_bone=True)
     hybrid = tmp / "hybrid.glb"
@@ -106,14 +89,8 @@ def posed_by_blender(blender, require, tmp_path_factory, cli_module):
     spec = {"bone": "Jaw", "poses": POSES, "meshes": ["Head", "Teeth"],
             "node_rotation": world[jaw][:3, :3].tolist()}
     (tmp / "spec.json").write_text(json.dumps(spec))
-    (tmp / "script.py").write_text(SCRIPT)
-    res = subprocess.run([blender, "-b", "--factory-startup", "--python", str(tmp / "script.py"), "--",
-                          str(hybrid), str(tmp / "spec.json")], capture_output=True, text=True, timeout=600)
-    require("BLENDRIG_NO_NUMPY" not in res.stdout,
-            "Blender's Python has no numpy (its glTF importer needs it): `make blender` installs python3-numpy")
-    line = next((ln for ln in res.stdout.splitlines() if ln.startswith("BLENDRIG_POSE ")), None)
-    assert line is not None, (res.returncode, res.stdout[-2000:], res.stderr[-2000:])
-    return hybrid, json.loads(line.split(" ", 1)[1])
+    report, _ = run_blender(SCRIPT, (hybrid, tmp / "spec.json"), tmp, "BLENDRIG_POSE")
+    return hybrid, report
 
 
 @pytest.fixture(scope="module")
