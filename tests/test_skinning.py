@@ -179,6 +179,9 @@ def test_skin_validation_names_the_problem():
         Joint("Jaw", "t0", (0, 0, 0), (1, 0, 0), knots=(0, 0), degrees=(0, 1))
     with pytest.raises(BlendrigError, match="pivot must be 3 finite numbers"):
         Joint("Jaw", "t0", (0, 0), (1, 0, 0))
+    with pytest.raises(BlendrigError, match=r"degrees must be within ±360 \(a turn\); got 1e\+09"):
+        Joint("Jaw", "t0", (0, 0, 0), (1, 0, 0), knots=(0, 1), degrees=(0, 1e9))
+    Joint("Jaw", "t0", (0, 0, 0), (1, 0, 0), knots=(0, 1), degrees=(0, -360))  # a whole turn is a turn
     with pytest.raises(BlendrigError, match="skin must be a blendrig.skinning.Skin"):
         rig.replace(skin={"joints": []})
 

@@ -97,6 +97,9 @@ class Joint:
         if not (np.isfinite(knots).all() and np.isfinite(degrees).all()) or np.any(np.diff(knots) <= 0):
             raise BlendrigError(f"joint {self.name!r}: knots must be finite and increasing and degrees finite; "
                                 f"got knots {list(knots)}, degrees {list(degrees)}")
+        if np.max(np.abs(degrees)) > 360.0:  # degrees in radians' place, or a slip of the keyboard
+            raise BlendrigError(f"joint {self.name!r}: degrees must be within ±360 (a turn); got "
+                                f"{max(degrees, key=abs):g}")
         if abs(n - 1.0) > 1e-12:  # a unit axis stays bit for bit (files round-trip exactly)
             axis = axis / n
         for key, value in (("pivot", pivot), ("axis", axis)):
