@@ -24,6 +24,7 @@ from blendrig.data import sample_rig
 from blendrig.errors import BlendrigError
 from blendrig.personalize import personalize_session
 from blendrig.solve.weights import solve_weights
+from blendrig.testing.planted_capture import StillTracker
 
 PLANTED = {"jawOpen": 0.25, "mouthSmile_L": 0.3, "mouthSmile_R": 0.3}
 # The offsets are exact (1e-14) on the planted neutral itself; what is left is the personalized
@@ -107,16 +108,6 @@ def test_a_take_read_on_the_template_is_unbiased_after_it(planted):
         assert np.corrcoef(after[:, ix[n]], truth[:, ix[n]])[0, 1] > 0.99
 
 
-class _Box:
-    several = 0
-
-    def box(self, image):
-        return np.array([0.0, 0.0, 8.0, 8.0])
-
-    def follow(self, points):
-        pass
-
-
 class _Landmarks:
     def detect(self, image, box=None):
         pts = np.zeros((68, 2))
@@ -156,7 +147,7 @@ def test_capture_applies_the_stored_one_for_the_person(planted, tmp_path, monkey
 
     def run(person):
         c = Capture(tpl, ArraySource(imgs, fps=30), driver=_Reads(tpl, raw), landmarker=_Landmarks(),
-                    tracker=_Box(), filter="none", calibration="stored", person=person)
+                    tracker=StillTracker(), filter="none", calibration="stored", person=person)
         return c.run(), c.notes
 
     res, notes = run("ana")
@@ -172,7 +163,7 @@ def test_capture_applies_the_stored_one_for_the_person(planted, tmp_path, monkey
 
     other = dataclasses.replace(tpl, names=tuple(f"x{k}" for k in range(tpl.K)))
     c = Capture(other, ArraySource(imgs, fps=30), driver=_Reads(other, raw), landmarker=_Landmarks(),
-                tracker=_Box(), filter="none", calibration="stored", person="ana")
+                tracker=StillTracker(), filter="none", calibration="stored", person="ana")
     res = c.run()
     np.testing.assert_allclose(res.weights, raw, atol=1e-6)
     assert any("stored for ana was not applied" in n and "calibrate on this rig" in n for n in c.notes), c.notes

@@ -164,11 +164,7 @@ def test_capture_of_a_real_video_goes_out_as_vmc(capture_extra, cli, tmp_path, r
         code, out, err = cli("capture", "--video", video, "--sample", "--max-frames", "8", "--vmc",
                              f"127.0.0.1:{r.port}", "--vmc-names", "vrm", "--json")
         assert code == 0, err
-        frames = []
-        end = time.monotonic() + 10
-        while len(frames) < 8 and time.monotonic() < end:
-            r.wait(0.1)
-            frames += r.poll()
+        frames = r.collect(8, timeout=10)
     res = json.loads(out.strip().splitlines()[-1])
     assert res["live_outputs"]["vmc"]["frames"] == 8 and res["output"] == []
     assert len(frames) == 8 and "aa" in frames[0].values and "HeadYaw" in frames[0].channels

@@ -21,6 +21,7 @@ except ImportError:  # under CI=true a missing extra fails (conftest's rule), lo
 
 from blendrig.capture.livelink import (COUNT, VALUE_NAMES, LiveLinkReceiver, LiveLinkSender,  # noqa: E402
                                        decode_packet, encode_packet)
+from blendrig.errors import BlendrigError  # noqa: E402
 from blendrig.names import ARKIT_NAMES  # noqa: E402
 
 
@@ -56,11 +57,7 @@ def test_sender_to_receiver_on_a_socket():
         W = rng.uniform(0, 1, (6, len(names)))
         for i, w in enumerate(W):
             s.publish(i, i / 30, w, (0.1 * i, -0.05, 0.02), found=i != 3)  # frame 3: no face
-        got = []
-        end = time.monotonic() + 5
-        while len(got) < 5 and time.monotonic() < end:
-            r.wait(0.1)
-            got += r.poll()
+        got = r.collect(5, timeout=5)
         s.close()
     finally:
         r.close()
@@ -105,11 +102,7 @@ def test_malformed_packets_are_counted_by_the_receiver():
         for d in bad + [good]:
             s.sendto(d, ("127.0.0.1", r.port))
         s.close()
-        frames = []
-        end = time.monotonic() + 5
-        while not frames and time.monotonic() < end:
-            r.wait(0.1)
-            frames += r.poll()
+        frames = r.collect(1, timeout=5)
     finally:
         r.close()
     assert r.malformed == len(bad) and len(frames) == 1
@@ -120,3 +113,20 @@ def test_bad_values_to_encode_are_refused():
         encode_packet(np.zeros(52))
     with pytest.raises(ValueError, match="finite"):
         encode_packet(np.full(COUNT, np.inf))
+
+
+def test_collect_returns_what_came_within_the_timeout():
+    r = LiveLinkReceiver(port=0)
+    try:
+        t0 = time.monotonic()
+        assert r.collect(3, timeout=0.3) == []  # nothing sent: empty, after about the timeout
+        assert 0.25 <= time.monotonic() - t0 < 3
+        s = LiveLinkSender(ARKIT_NAMES[:4], port=r.port)
+        s.publish(0, 0.0, np.full(4, 0.25))
+        s.close()
+        got = r.collect(3, timeout=2)  # fewer than asked: the one that came
+        assert len(got) == 1 and got[0].values[ARKIT_NAMES[0]] == 0.25
+        with pytest.raises(BlendrigError, match="n must be a whole number >= 1; got 0"):
+            r.collect(0)
+    finally:
+        r.close()

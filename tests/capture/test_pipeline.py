@@ -12,18 +12,7 @@ from blendrig.capture.landmarks import FaceObservation
 from blendrig.capture.pipeline import Recorder, run_capture
 from blendrig.capture.sources import ArraySource, Source, Frame
 from blendrig.errors import BlendrigError
-
-
-class Box:
-    """A tracker that always answers with one box (no cascade)."""
-
-    several = 0
-
-    def box(self, image):
-        return np.array([0.0, 0.0, 8.0, 8.0])
-
-    def follow(self, points):
-        pass
+from blendrig.testing.planted_capture import StillTracker
 
 
 class Seen:
@@ -71,7 +60,7 @@ def _frames(values):
 def test_lost_faces_hold_then_ease_to_neutral(rig):
     # 10 fps: faces in frames 0..4; hold 0.2 s, ease 0.4 s
     src = ArraySource(_frames([100] * 12), fps=10)
-    res = run_capture(src, Driver(rig), Seen(range(5)), tracker=Box(), hold=0.2, ease=0.4)
+    res = run_capture(src, Driver(rig), Seen(range(5)), tracker=StillTracker(), hold=0.2, ease=0.4)
     v = 100 / 255
     W = res.weights[:, 0]
     assert res.frames == 12 and res.faces_found == 5 and res.no_face == 7
@@ -86,7 +75,7 @@ def test_lost_faces_hold_then_ease_to_neutral(rig):
 def test_outputs_read_back_and_partial_files_go(rig, tmp_path):
     src = ArraySource(_frames(np.arange(0, 200, 20)), fps=10)
     rec = Recorder(rig, [tmp_path / "w.csv", tmp_path / "w.glb"], livelink=tmp_path / "ll.csv")
-    res = run_capture(src, Driver(rig), Seen(range(10)), tracker=Box(), recorder=rec)
+    res = run_capture(src, Driver(rig), Seen(range(10)), tracker=StillTracker(), recorder=rec)
     back = blendrig.load_weights(tmp_path / "w.csv")
     np.testing.assert_allclose(back.weights, res.weights)
     np.testing.assert_allclose(back.weights[:, 0], np.arange(0, 200, 20) / 255)
@@ -124,14 +113,14 @@ class Stopping(Interrupting):
 def test_ctrl_c_keeps_every_frame(rig, tmp_path):
     rec = Recorder(rig, [tmp_path / "w.csv"])
     with pytest.raises(KeyboardInterrupt) as info:
-        run_capture(Interrupting(), Driver(rig), Seen(range(5)), tracker=Box(), recorder=rec)
+        run_capture(Interrupting(), Driver(rig), Seen(range(5)), tracker=StillTracker(), recorder=rec)
     assert info.value.capture.interrupted and info.value.capture.frames == 5
     assert blendrig.load_weights(tmp_path / "w.csv").T == 5
 
 
 def test_a_camera_that_stops_is_reported_and_kept(rig, tmp_path):
     rec = Recorder(rig, [tmp_path / "w.csv"])
-    res = run_capture(Stopping(), Driver(rig), Seen(range(5)), tracker=Box(), recorder=rec, smooth="kalman")
+    res = run_capture(Stopping(), Driver(rig), Seen(range(5)), tracker=StillTracker(), recorder=rec, smooth="kalman")
     assert res.stopped and res.frames == 5
     assert blendrig.load_weights(tmp_path / "w.csv").T == 5
 
@@ -145,7 +134,7 @@ def test_a_failure_mid_take_leaves_the_partial_record(rig, tmp_path):
 
     rec = Recorder(rig, [tmp_path / "w.csv"])
     with pytest.raises(RuntimeError, match="planted failure"):
-        run_capture(ArraySource(_frames([10, 20, 30, 200])), Broken(rig), Seen(range(4)), tracker=Box(),
+        run_capture(ArraySource(_frames([10, 20, 30, 200])), Broken(rig), Seen(range(4)), tracker=StillTracker(),
                     recorder=rec)
     part = tmp_path / "w.csv.partial.csv"
     rows = part.read_text().splitlines()
@@ -154,7 +143,7 @@ def test_a_failure_mid_take_leaves_the_partial_record(rig, tmp_path):
 
 def test_smoothing_follows_a_ramp_and_keeps_limits(rig):
     vals = np.linspace(0, 250, 30)
-    res = run_capture(ArraySource(_frames(vals)), Driver(rig), Seen(range(30)), tracker=Box(), smooth="rts")
+    res = run_capture(ArraySource(_frames(vals)), Driver(rig), Seen(range(30)), tracker=StillTracker(), smooth="rts")
     # the second weight (2 v) is clipped to the rig's [0, 1] limits
     assert res.weights[:, 1].max() <= 1.0 and res.weights[:, 1].max() > 0.99
     np.testing.assert_allclose(res.weights[:, 0], np.rint(vals) / 255, atol=0.01)
@@ -163,9 +152,9 @@ def test_smoothing_follows_a_ramp_and_keeps_limits(rig):
 def test_bad_arguments_are_named(rig, tmp_path):
     src = ArraySource(_frames([1]))
     with pytest.raises(BlendrigError, match="smooth must be"):
-        run_capture(src, Driver(rig), Seen([0]), tracker=Box(), smooth="yes")
+        run_capture(src, Driver(rig), Seen([0]), tracker=StillTracker(), smooth="yes")
     with pytest.raises(BlendrigError, match="hold and ease"):
-        run_capture(src, Driver(rig), Seen([0]), tracker=Box(), hold=-1)
+        run_capture(src, Driver(rig), Seen([0]), tracker=StillTracker(), hold=-1)
     with pytest.raises(BlendrigError, match="cannot write a capture as '.png'"):
         Recorder(rig, [tmp_path / "w.png"])
     with pytest.raises(BlendrigError, match=r"images\[0\] must be an \(H, W, 3\) uint8"):
@@ -240,7 +229,7 @@ def test_the_shipped_map_gives_the_68_point_map():
 
 def test_a_take_without_frames_leaves_nothing(rig, tmp_path):
     rec = Recorder(rig, [tmp_path / "w.csv"])
-    res = run_capture(ArraySource([]), Driver(rig), Seen([]), tracker=Box(), recorder=rec)
+    res = run_capture(ArraySource([]), Driver(rig), Seen([]), tracker=StillTracker(), recorder=rec)
     assert res.frames == 0 and res.outputs == [] and not list(tmp_path.iterdir())
 
 
@@ -271,10 +260,10 @@ class ByPixel:
 def test_several_landmarkers_give_the_serial_result_in_frame_order(rig, tmp_path):
     values = list(range(0, 250, 5))
     serial = run_capture(ArraySource(_frames(values), fps=10), Driver(rig), ByPixel(none={40, 45, 200}),
-                         tracker=Box())
+                         tracker=StillTracker())
     lms = [ByPixel(none={40, 45, 200}), ByPixel(none={40, 45, 200})]
     rec = Recorder(rig, [tmp_path / "w.csv"])
-    par = run_capture(ArraySource(_frames(values), fps=10), Driver(rig), lms, tracker=Box(), recorder=rec)
+    par = run_capture(ArraySource(_frames(values), fps=10), Driver(rig), lms, tracker=StillTracker(), recorder=rec)
     np.testing.assert_array_equal(par.weights, serial.weights)
     np.testing.assert_array_equal(par.times, serial.times)
     assert (par.faces_found, par.no_face, par.held) == (serial.faces_found, serial.no_face, serial.held)
@@ -282,7 +271,7 @@ def test_several_landmarkers_give_the_serial_result_in_frame_order(rig, tmp_path
     assert all(name.startswith("blendrig-landmarks") for lm in lms for name in lm.threads)
     np.testing.assert_allclose(blendrig.load_weights(tmp_path / "w.csv").weights, par.weights)
     # max_frames stops the take there, whatever was read ahead
-    short = run_capture(ArraySource(_frames(values), fps=10), Driver(rig), lms, tracker=Box(), max_frames=7)
+    short = run_capture(ArraySource(_frames(values), fps=10), Driver(rig), lms, tracker=StillTracker(), max_frames=7)
     assert short.frames == 7
     np.testing.assert_array_equal(short.weights, serial.weights[:7])
 
@@ -291,5 +280,5 @@ def test_a_live_source_keeps_one_landmarker(rig):
     lms = [ByPixel(), ByPixel()]
     src = ArraySource(_frames(range(0, 50, 5)), fps=10)
     src.live = True
-    run_capture(src, Driver(rig), lms, tracker=Box())
+    run_capture(src, Driver(rig), lms, tracker=StillTracker())
     assert lms[0].calls == 10 and lms[1].calls == 0

@@ -6,7 +6,6 @@ default filter of a live source only."""
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -16,18 +15,9 @@ from blendrig.capture.calibrate import Calibration, calibrate, calibration_path
 from blendrig.capture.landmarks import FaceObservation
 from blendrig.capture.sources import ArraySource
 from blendrig.errors import BlendrigError
+from blendrig.testing.planted_capture import StillTracker
 
 NAMES = ("jawOpen", "eyeBlinkLeft", "mouthSmileRight")
-
-
-class Box:
-    several = 0
-
-    def box(self, image):
-        return np.array([0.0, 0.0, 8.0, 8.0])
-
-    def follow(self, points):
-        pass
 
 
 class Pixels:
@@ -73,15 +63,6 @@ def _frames(truth):
     return imgs, np.round(np.asarray(truth) * 255) / 255
 
 
-def _collect(r, n, timeout=10.0):
-    got = []
-    end = time.monotonic() + timeout
-    while len(got) < n and time.monotonic() < end:
-        r.wait(0.1)
-        got += r.poll()
-    return got
-
-
 def test_capture_sends_what_it_records(make_rig, tmp_path):
     from blendrig.capture.livelink import LiveLinkReceiver
     from blendrig.capture.vmc import VmcReceiver
@@ -91,12 +72,12 @@ def test_capture_sends_what_it_records(make_rig, tmp_path):
     truth = np.random.default_rng(0).uniform(0, 1, (12, 3))
     imgs, q = _frames(truth)
     with VmcReceiver(port=0) as vr, LiveLinkReceiver(port=0) as lr:
-        cap = Capture(rig, ArraySource(imgs, fps=30), driver=Planted(rig), landmarker=Pixels(), tracker=Box(),
+        cap = Capture(rig, ArraySource(imgs, fps=30), driver=Planted(rig), landmarker=Pixels(), tracker=StillTracker(),
                       outputs=[tmp_path / "take.csv"], vmc=f"127.0.0.1:{vr.port}", livelink=f"127.0.0.1:{lr.port}",
                       filter="none")
         res = cap.run()
-        vm = _collect(vr, 12)
-        ll = _collect(lr, 12)
+        vm = vr.collect(12)
+        ll = lr.collect(12)
     assert res.frames == 12 and res.filter is None
     assert res.live["vmc"]["frames"] == 12 and res.live["livelink"]["frames"] == 12
     take = load_weights(tmp_path / "take.csv")
@@ -116,7 +97,7 @@ def test_calibration_removes_a_planted_neutral_and_is_stored(make_rig, tmp_path)
     imgs, q = _frames(truth)
     offset = np.array([0.2, 0.1, 0.3])
     drv = Planted(rig, offset=offset)  # a neutral that reads as weights
-    res = Capture(rig, ArraySource(imgs, fps=30), driver=drv, landmarker=Pixels(), tracker=Box(), filter="none",
+    res = Capture(rig, ArraySource(imgs, fps=30), driver=drv, landmarker=Pixels(), tracker=StillTracker(), filter="none",
                   calibrate=1.0).run()
     raw = offset + q
     bias_before = np.abs((raw - q)[30:].mean(axis=0))
@@ -128,7 +109,7 @@ def test_calibration_removes_a_planted_neutral_and_is_stored(make_rig, tmp_path)
     assert stored.is_file()
     # a later take of the same rig finds it and applies it
     res2 = Capture(rig, ArraySource(imgs, fps=30), driver=Planted(rig, offset=offset),
-                   landmarker=Pixels(), tracker=Box(), filter="none", calibration="stored").run()
+                   landmarker=Pixels(), tracker=StillTracker(), filter="none", calibration="stored").run()
     np.testing.assert_allclose(res2.weights, q, atol=1e-9)
     assert Calibration.load(stored).person == "default"
 
@@ -153,9 +134,9 @@ def test_one_euro_is_the_default_for_a_live_source_only(make_rig):
     rig = _rig(make_rig)
     imgs, _ = _frames(np.full((6, 3), 0.5))
     live = Capture(rig, ArraySource(imgs, fps=60, realtime=True), driver=Planted(rig), landmarker=Pixels(),
-                   tracker=Box()).run()
+                   tracker=StillTracker()).run()
     assert live.filter == "oneeuro"
-    offline = Capture(rig, ArraySource(imgs, fps=60), driver=Planted(rig), landmarker=Pixels(), tracker=Box()).run()
+    offline = Capture(rig, ArraySource(imgs, fps=60), driver=Planted(rig), landmarker=Pixels(), tracker=StillTracker()).run()
     assert offline.filter is None
     with pytest.raises(ValueError, match="filter must be one of"):
         Capture(rig, ArraySource(imgs), filter="median")

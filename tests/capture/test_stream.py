@@ -17,7 +17,9 @@ from blendrig.capture.sources import ArraySource
 from blendrig.capture.stream import QUEUE_FRAMES, LiveStream
 from blendrig.errors import BlendrigError
 
-from .test_pipeline import Box, Driver, Seen, _frames
+from blendrig.testing.planted_capture import StillTracker
+
+from .test_pipeline import Driver, Seen, _frames
 from .test_real_faces import data  # noqa: F401  (py-feat's videos, a fixture)
 
 
@@ -59,7 +61,7 @@ def test_a_subscriber_gets_the_header_then_every_frame_then_the_end(make_rig):
         _wait_subscribers(stream, 1)
         src = ArraySource(_frames(np.arange(0, 200, 20)), fps=10)
         rec = Recorder(rig, [], stream=stream)
-        res = run_capture(src, Driver(rig), Seen(range(10)), tracker=Box(), recorder=rec)
+        res = run_capture(src, Driver(rig), Seen(range(10)), tracker=StillTracker(), recorder=rec)
         stream.close()
         reader.join(10)
     headers, events = got["r"]

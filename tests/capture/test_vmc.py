@@ -135,11 +135,7 @@ def test_python_osc_to_ours_exact_to_float32():
             c.send_message("/VMC/Ext/Bone/Pos", ["Head", 0.0, 0.0, 0.0, *map(float, q)])
             c.send_message("/VMC/Ext/Bone/Pos", ["Hips", 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0])
             c.send_message("/VMC/Ext/Blend/Apply", [])
-        got = []
-        end = time.monotonic() + 5
-        while len(got) < 5 and time.monotonic() < end:
-            r.wait(0.1)
-            got += r.poll()
+        got = r.collect(5, timeout=5)
     finally:
         r.close()
     assert len(got) == 5
@@ -177,11 +173,7 @@ def test_malformed_packets_are_counted_and_skipped():
         s.sendto(good, ("127.0.0.1", r.port))
         s.sendto(msg("/VMC/Ext/Blend/Apply"), ("127.0.0.1", r.port))
         s.close()
-        frames = []
-        end = time.monotonic() + 5
-        while not frames and time.monotonic() < end:
-            r.wait(0.1)
-            frames += r.poll()
+        frames = r.collect(1, timeout=5)
     finally:
         r.close()
     assert r.malformed == len(bad)

@@ -19,7 +19,9 @@ from blendrig.capture.sources import ArraySource
 from blendrig.capture.window import PreviewWindow, compose
 from blendrig.errors import BlendrigError
 
-from .test_pipeline import Box, Driver, Seen, _frames
+from blendrig.testing.planted_capture import StillTracker
+
+from .test_pipeline import Driver, Seen, _frames
 from .test_real_faces import cli, data  # noqa: F401  (py-feat's videos, a fixture)
 
 
@@ -93,7 +95,7 @@ def test_the_window_shows_each_frame_and_closing_it_ends_the_take(display, make_
 
     with win:
         rec = Recorder(rig, [tmp_path / "w.csv"])
-        res = run_capture(src, Driver(rig), Seen(range(10)), tracker=Box(), recorder=rec, window=Closing())
+        res = run_capture(src, Driver(rig), Seen(range(10)), tracker=StillTracker(), recorder=rec, window=Closing())
         # what Tk shows is the composed picture of the last frame shown
         photo = win._label.image
         assert (photo.width(), photo.height()) == (48 + 48, 48)

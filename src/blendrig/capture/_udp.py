@@ -275,6 +275,19 @@ class UdpListener:
         """Wait up to ``timeout`` seconds for a frame; True when one is there."""
         return self._more.wait(timeout)
 
+    def collect(self, n: int, timeout: float = 10.0) -> list[Received]:
+        """The next ``n`` frames, or those that came within ``timeout`` seconds (fewer then)."""
+        if int(n) != n or n < 1:
+            raise BlendrigError(f"n must be a whole number >= 1; got {n!r}")
+        if not (timeout >= 0):
+            raise BlendrigError(f"timeout must be seconds >= 0; got {timeout!r}")
+        got: list[Received] = []
+        end = time.monotonic() + timeout
+        while len(got) < n and time.monotonic() < end:
+            self.wait(min(0.1, max(0.0, end - time.monotonic())))
+            got += self.poll()
+        return got
+
     def counts(self) -> dict:
         return {"packets": self.packets, "frames": self.frames, "malformed": self.malformed,
                 "overflow": self.overflow}

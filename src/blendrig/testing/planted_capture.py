@@ -15,7 +15,7 @@ import numpy as np
 from ..errors import BlendrigError
 from ..rig import Rig
 
-__all__ = ["PlantedTake", "planted_take", "correlations", "CHANNELS"]
+__all__ = ["PlantedTake", "planted_take", "correlations", "CHANNELS", "StillTracker"]
 
 #: The channels scored, in ARKit names (matched to any rig by :func:`blendrig.names.map_names`).
 CHANNELS = ("jawOpen", "eyeBlinkLeft", "eyeBlinkRight", "mouthSmileLeft", "mouthSmileRight",
@@ -107,3 +107,22 @@ def correlations(rig: Rig, truth, estimate, channels=CHANNELS) -> dict:
         out[name] = float(np.corrcoef(a[ok], b[ok])[0, 1])
     out["mean"] = float(np.mean(list(out.values()))) if out else float("nan")
     return out
+
+
+class StillTracker:
+    """A face tracker for pipeline tests without a cascade: every frame's face is the one box
+    ``(x, y, w, h)`` (default the 8 x 8 pixels at the corner); following points changes nothing."""
+
+    several = 0
+
+    def __init__(self, box=(0.0, 0.0, 8.0, 8.0)):
+        b = np.asarray(box, dtype=np.float64)
+        if b.shape != (4,) or not np.isfinite(b).all() or b[2] <= 0 or b[3] <= 0:
+            raise BlendrigError(f"box must be (x, y, w, h) with w, h > 0; got {box!r:.60}")
+        self._box = b
+
+    def box(self, image) -> np.ndarray:
+        return self._box.copy()
+
+    def follow(self, points) -> None:
+        pass
