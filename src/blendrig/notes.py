@@ -10,7 +10,7 @@ from __future__ import annotations
 import contextvars
 import sys
 
-__all__ = ["NOTES", "say"]
+__all__ = ["NOTES", "say", "to_stderr"]
 
 #: While set (in this thread's context), note lines go into this list instead of stderr.
 NOTES: contextvars.ContextVar = contextvars.ContextVar("blendrig_notes", default=None)
@@ -22,9 +22,15 @@ def say(line: str) -> None:
     if collect is not None:
         collect.append(str(line))
         return
+    to_stderr(line)
+
+
+def to_stderr(line: str) -> None:
+    """``line`` on stderr; a broken pipe is raised (the command's status is the reader's), any
+    other failure (a full or closed stderr) is dropped: there is nowhere left to say it."""
     try:
         print(line, file=sys.stderr, flush=True)
     except BrokenPipeError:
         raise
     except OSError:
-        pass  # a full or broken stderr: nowhere left to say it
+        pass

@@ -54,12 +54,9 @@ _held: _Held | None = None
 
 
 def _to_stderr(line: str) -> None:
-    try:
-        print(line, file=sys.stderr, flush=True)
-    except BrokenPipeError:
-        raise
-    except OSError:
-        pass  # a full or broken stderr: nowhere left to say it
+    from ..notes import to_stderr
+
+    to_stderr(line)
 
 
 class _StreamError(Exception):

@@ -98,13 +98,7 @@ class Manipulator(DragSession):
                                 "drag) or blendrig.viewer.pins.NonlinearPins (a drag session)")
         self.rig = rig
         self.K = rig.K
-        a = default_l2(rig) if l2 is None else l2
-        try:
-            a = float(a)
-        except (TypeError, ValueError):
-            raise BlendrigError(f"l2 must be a number > 0; got {l2!r}") from None
-        if not np.isfinite(a) or a <= 0:
-            raise BlendrigError(f"l2 must be a finite number > 0; got {l2!r}")
+        a = _l2_value(default_l2(rig) if l2 is None else l2, l2)
         self.l2 = a
         self.prior = prior
         if prior is not None:
@@ -187,6 +181,17 @@ class Manipulator(DragSession):
         return self.weights_.copy()
 
 
+def _l2_value(a, given) -> float:
+    """``a`` as the drag's l2: a finite number > 0 (``given``: what the caller passed, for the message)."""
+    try:
+        a = float(a)
+    except (TypeError, ValueError):
+        raise BlendrigError(f"l2 must be a number > 0; got {given!r}") from None
+    if not np.isfinite(a) or a <= 0:
+        raise BlendrigError(f"l2 must be a finite number > 0; got {given!r}")
+    return a
+
+
 def manipulate(rig: Rig, vertex_ids, positions, weights=None, *, l2: float | None = None,
                bounds=True, prior=None) -> np.ndarray:
     """One-shot direct manipulation: the weights (K,) whose face best meets pins
@@ -213,13 +218,7 @@ def _manipulate_nonlinear(rig: Rig, vertex_ids, positions, weights, l2, bounds) 
 
     ids = vertex_ids_check(vertex_ids, "vertex_ids", rig.V)
     y = as_array(positions, "positions", (len(ids), 3))
-    a = default_l2(rig.replace(inbetweens=(), combinations=(), correctives=())) if l2 is None else l2
-    try:
-        a = float(a)
-    except (TypeError, ValueError):
-        raise BlendrigError(f"l2 must be a number > 0; got {l2!r}") from None
-    if not np.isfinite(a) or a <= 0:
-        raise BlendrigError(f"l2 must be a finite number > 0; got {l2!r}")
+    a = _l2_value(default_l2(rig.replace(inbetweens=(), combinations=(), correctives=())) if l2 is None else l2, l2)
     lo, hi = resolve_bounds(rig, bounds)
     w0 = np.zeros(rig.K) if weights is None else as_array(weights, "weights", (rig.K,))
     w0 = np.clip(w0, lo, hi)
