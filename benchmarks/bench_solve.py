@@ -36,7 +36,9 @@ library picks its own BLAS threads):
   the steady-state process on the very arrays it solves, round by round beside each solve.
   The product is timed twice, with numpy's own BLAS threads (the default environment) and on
   one BLAS thread (threadpoolctl, in-process); the limit is the faster of the two medians, so
-  the ratio is never flattered by a badly threaded product. Printed: our time over it, steady
+  the ratio is never flattered by a badly threaded product. Within a round the solve runs
+  first and the threaded product last, followed by a 0.3 s pause: OpenBLAS's workers spin for
+  about 0.1 s after a threaded call and would take a core from whatever is timed next. Printed: our time over it, steady
   and first call (with and without numpy's own import).
 
 Goals: first call >= 100x bvls, steady state >= 250x, and import + first call at most 0.25 s
@@ -147,6 +149,7 @@ loaded = sorted(m for m in ("numba", "scipy", "scipy.linalg", "threadpoolctl") i
 print(json.dumps({"numpy_import_s": t_numpy, "import_s": t_import, "import_cpu_s": c_import,
                   "first_solve_s": t_first, "first_solve_cpu_s": c_first, "loaded": loaded}), flush=True)
 if sys.argv[2] == "serve":
+    SPIN = 0.3  # seconds: OpenBLAS's spinning workers are asleep again after this
     np.save(sys.argv[3], res.weights)
     from threadpoolctl import threadpool_limits
     # the limit: (F - n0) B^T in the frames' dtype by numpy, and one read of the frames
@@ -158,16 +161,21 @@ if sys.argv[2] == "serve":
     def product():
         return (F - n0) @ Bt
     product(); F.sum()
+    time.sleep(SPIN)
     for line in sys.stdin:
-        out = {"product_s": timed(product)}
+        # the solve first, on a quiet process; then the read and the products, one-thread
+        # first: after a threaded product OpenBLAS's workers spin (~0.1 s) and take a core
+        # from whatever runs next, so the threaded one is last and its spin is waited out
+        t = time.perf_counter(); c = time.process_time()
+        solve_weights(rig, frames)
+        out = {"s": time.perf_counter() - t, "cpu_s": time.process_time() - c}
+        out["read_s"] = timed(F.sum)
         with threadpool_limits(1, "blas"):
             c = time.process_time()
             out["product_one_thread_s"] = timed(product)
             out["product_one_thread_cpu_s"] = time.process_time() - c
-        t = time.perf_counter(); c = time.process_time()
-        solve_weights(rig, frames)
-        out.update(s=time.perf_counter() - t, cpu_s=time.process_time() - c)
-        out["read_s"] = timed(F.sum)
+        out["product_s"] = timed(product)
+        time.sleep(SPIN)
         print(json.dumps(out), flush=True)
 '''
 

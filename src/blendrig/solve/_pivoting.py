@@ -149,10 +149,13 @@ def solve_pivoting(G, g, lo, hi, state0, max_steps: int, H=None):
                 max_steps, careful)
     # the held multipliers came through H = G⁻¹: one step of iterative refinement on the free
     # variables where the gradient shows that round-off grew with cond(G)
-    fin = np.flatnonzero(done)
-    if fin.size and not careful:
-        w[fin], _ = _refine(G if shared else G[fin], H if shared else H[fin], shared, g[fin],
-                            w[fin], state[fin], lo_t[fin], hi_t[fin], tol_g[fin])
+    if done.any() and not careful:
+        if done.all():  # the usual case: every frame settled, no copies
+            w, _ = _refine(G, H, shared, g, w, state, lo_t, hi_t, tol_g, False)
+        else:
+            fin = np.flatnonzero(done)
+            w[fin], _ = _refine(G if shared else G[fin], H if shared else H[fin], shared, g[fin],
+                                w[fin], state[fin], lo_t[fin], hi_t[fin], tol_g[fin], False)
     np.clip(w, lo_t, hi_t, out=w)
     return w, steps, done
 
@@ -215,10 +218,11 @@ def _primal(G, H, shared, u, g, w, state, lo_t, hi_t, tol_g, tol_w, rest, steps,
         act = act[~finished]
 
 
-def _refine(G, H, shared, g, w, st, lo_t, hi_t, tol=None):
+def _refine(G, H, shared, g, w, st, lo_t, hi_t, tol=None, multipliers=True):
     """One step of iterative refinement of split solutions: ``w − G_FF⁻¹ ∇_F q(w)`` on the free
-    variables (through the same Schur solve), and the multipliers ``∇_B q`` from the refined w.
-    With ``tol`` (n,) only frames whose free gradient exceeds it are refined."""
+    variables (through the same Schur solve), and the multipliers ``∇_B q`` from the refined w
+    (None without ``multipliers``). With ``tol`` (n,) only frames whose free gradient exceeds it
+    are refined. ``w`` is refined in place."""
     K = w.shape[1]
     grad = w @ G[0] - g if shared else np.einsum("tij,tj->ti", G, w) - g
     held = st != 0
@@ -228,9 +232,10 @@ def _refine(G, H, shared, g, w, st, lo_t, hi_t, tol=None):
         return w, None
     Hs = H if shared else H[sel]
     step = grad[sel] @ H[:K, :K] if shared else np.einsum("tk,tkj->tj", grad[sel], Hs)
-    w = np.array(w)
     w[sel], _ = _split_solution(Hs, shared, w[sel] - step, np.arange(sel.size), st[sel],
                                 lo_t[sel], hi_t[sel], index=False)
+    if not multipliers:
+        return w, None
     z = w @ G[0] - g if shared else np.einsum("tij,tj->ti", G, w) - g
     z[~held] = 0.0
     return w, z
@@ -244,8 +249,11 @@ def _bound_size(lo, hi) -> np.ndarray:
 
 
 # Systems up to this size are solved by elimination vectorized over frames (frames on the last
-# axis, so every operation is one contiguous pass); larger ones by LAPACK, frame by frame.
+# axis, so every operation is one contiguous pass) when there are at least ELIMINATE_FRAMES
+# frames per unknown (the elimination's cost is its m steps of numpy calls, LAPACK's about a
+# microsecond per frame); others by LAPACK, frame by frame.
 ELIMINATE_MAX = 14
+ELIMINATE_FRAMES = 40
 
 
 def _solve_small(M: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -268,16 +276,31 @@ def _solve_small(M: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _split_solution(H, shared, u, act, st, lo_t, hi_t, index: bool = True):
     """Optimum of the frames ``act`` for their splits ``st``: (w, multipliers), (n, K) each.
 
-    ``u`` holds the unconstrained minimizers of all frames (``index``) or of ``act`` alone."""
+    ``u`` holds the unconstrained minimizers of all frames (``index``) or of ``act`` alone.
+
+    The held variables of all frames are listed once (row-major, so a frame's own are
+    consecutive); each group of frames with similar |B| gathers its padded systems from that
+    list, and the multipliers of every group go back in one scatter, so the update
+    ``w = u + H[:, B] μ`` is one product over all frames (μ is zero off B)."""
     n, K = st.shape
     held = st != 0
     size = held.sum(axis=1)
     w = u[act] if index else np.array(u)
     z = np.zeros((n, K))
+    r, c = np.nonzero(held)
+    if r.size == 0:
+        return w, z
+    frames = act[r]
+    target = np.where(st[r, c] == 1, lo_t[frames, c], hi_t[frames, c])
+    gap = target - w[r, c]
+    first = np.cumsum(size) - size  # where each frame's held variables start in (r, c)
+    mu_e = np.empty(r.size)
     order = np.argsort(size, kind="stable")
     sizes = size[order]
     start = int(np.searchsorted(sizes, 0, side="right"))  # frames holding nothing: w = u
     cuts = sorted(set(np.searchsorted(sizes, _EDGES[1:], side="right").tolist()) | {n})
+    slot = np.arange(int(sizes[-1]))[:, None]
+    width = H.shape[-1]
     for stop in cuts:
         if stop <= start:
             continue
@@ -285,38 +308,31 @@ def _split_solution(H, shared, u, act, st, lo_t, hi_t, index: bool = True):
         m = int(sizes[stop - 1])
         start = stop
         k = len(rows)
-        r, c = np.nonzero(held[rows])
-        counts = size[rows]
-        first = np.cumsum(counts) - counts
-        pos = np.arange(len(r)) - first[r]
-        frames = act[rows]
-        target = np.where(st[rows[r], c] == 1, lo_t[frames[r], c], hi_t[frames[r], c])
-        gap = target - w[rows[r], c]
+        p = slot[:m]
+        valid = p < size[rows][None, :]
+        entry = np.minimum(first[rows][None, :] + p, r.size - 1)  # (m, k) into (r, c)
         # padding slots point at distinct dummy variables K, K+1, ... with an identity block
-        idx = np.empty((m, k), np.int64)
-        idx[:] = (K + np.arange(m))[:, None]
-        idx[pos, r] = c
-        rhs = np.zeros((m, k))
-        rhs[pos, r] = gap
+        idx = np.where(valid, c[entry], K + p)
+        rhs = np.where(valid, gap[entry], 0.0)
         if shared:
-            M = H[idx[:, None, :], idx[None, :, :]]
+            M = H.take(idx[:, None, :] * width + idx[None, :, :])
         else:
             real = np.minimum(idx, K - 1)
-            M = H[frames[None, None, :], real[:, None, :], real[None, :, :]]
-            dummy = idx >= K
+            fr = act[rows]
+            M = H[fr[None, None, :], real[:, None, :], real[None, :, :]]
+            dummy = ~valid
             M[dummy[:, None, :] | dummy[None, :, :]] = 0.0
             dr, dc = np.nonzero(dummy)
             M[dr, dr, dc] = 1.0
-        if m <= ELIMINATE_MAX:
+        if m <= ELIMINATE_MAX and k >= ELIMINATE_FRAMES * m:
             mu = _solve_small(M, rhs)
         else:
             mu = np.linalg.solve(M.transpose(2, 0, 1), rhs.T[:, :, None])[:, :, 0].T
-        zg = np.zeros((k, K))
-        zg[r, c] = mu[pos, r]
-        if shared:
-            w[rows] += zg @ H[:K, :K]
-        else:
-            w[rows] += np.einsum("tk,tkj->tj", zg, H[frames])
-        w[rows[r], c] = target  # held variables sit exactly on their bounds
-        z[rows] = zg
+        mu_e[entry[valid]] = mu[valid]
+    z[r, c] = mu_e
+    if shared:
+        w += z @ H[:K, :K]
+    else:
+        w += np.einsum("tk,tkj->tj", z, H[act] if index else H)
+    w[r, c] = target  # held variables sit exactly on their bounds
     return w, z
