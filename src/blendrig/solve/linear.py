@@ -314,10 +314,7 @@ class LinearSystem:
             for a, b in zip(edges[:-1], edges[1:]):
                 part(a, b)
         else:
-            jobs = [_pool().submit(part, a, b) for a, b in zip(edges[1:-1], edges[2:])]
-            part(edges[0], edges[1])  # the first part on the calling thread
-            for job in jobs:
-                job.result()
+            _in_threads(part, list(zip(edges[1:-1], edges[2:])), (edges[0], edges[1]))
         if bad.any():
             on_bad()
         return W, bad, stats[0], stats[1], stats[2]
@@ -375,18 +372,32 @@ def penalty(w, l2, target, l1) -> np.ndarray:
     return out
 
 
-_POOL: list = []
+def _in_threads(fn, others, mine) -> None:
+    """``fn(*args)`` for each of ``others`` on a thread of its own and for ``mine`` on the
+    calling thread; the first error raised by any of them is raised here after all have ended.
+    (Plain threads, started per call: a thread costs ~0.1 ms, and a pool's module import
+    (concurrent.futures) would cost a first call ~10 ms.)"""
+    import threading
 
+    errors: list[BaseException] = []
 
-def _pool():
-    """The worker threads of :meth:`LinearSystem.stream` (made once, on first use)."""
-    if not _POOL:
-        from concurrent.futures import ThreadPoolExecutor
+    def run(args):
+        try:
+            fn(*args)
+        except BaseException as exc:  # noqa: BLE001 - handed to the calling thread
+            errors.append(exc)
 
-        from ..threads import cores
-
-        _POOL.append(ThreadPoolExecutor(max(1, cores() - 1), thread_name_prefix="blendrig-solve"))
-    return _POOL[0]
+    threads = [threading.Thread(target=run, args=(args,), name="blendrig-solve", daemon=True)
+               for args in others]
+    for th in threads:
+        th.start()
+    try:
+        fn(*mine)
+    finally:
+        for th in threads:
+            th.join()
+    if errors:
+        raise errors[0]
 
 
 def _parts(T: int) -> list[int]:
