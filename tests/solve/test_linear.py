@@ -472,3 +472,33 @@ def test_progress_with_markers_and_a_nonlinear_rig(make_rig, monkeypatch):
                                                               vertex_ids=ids).weights)
     with pytest.raises(BlendrigError, match=r"progress must be a callable .* or None; got int"):
         solve_weights(base, frames, progress=3)
+
+
+def test_an_error_in_a_parts_thread_reaches_the_caller(make_rig, monkeypatch):
+    """A long take runs in parts on threads of their own: an error raised on one of them is
+    raised by solve_weights, after every part has ended."""
+    import threading
+
+    import blendrig.solve.linear as linear
+
+    rig = make_rig(K=5, seed=31)
+    rng = np.random.default_rng(31)
+    w = rng.uniform(0, 1, size=(600, 5))
+    frames = evaluate(rig, w)
+    monkeypatch.setattr(linear, "PARALLEL_MIN_FRAMES", 256)
+    monkeypatch.setattr(linear, "_parts", lambda T: [0, T // 2, T])  # two parts, whatever the cores
+    real = linear.LinearSystem.project
+    seen = []
+
+    def project(self, sub):
+        seen.append(threading.current_thread() is threading.main_thread())
+        if not seen[-1]:
+            raise MemoryError("planted on the part's own thread")
+        return real(self, sub)
+
+    monkeypatch.setattr(linear.LinearSystem, "project", project)
+    with pytest.raises(MemoryError, match="planted"):
+        solve_weights(rig, frames)
+    assert sorted(seen) == [False, True]  # one part here, one on its own thread
+    monkeypatch.setattr(linear.LinearSystem, "project", real)  # and the next solve is whole
+    np.testing.assert_allclose(solve_weights(rig, frames).weights, w, atol=1e-9)
