@@ -39,7 +39,9 @@ library picks its own BLAS threads):
   the ratio is never flattered by a badly threaded product. Within a round the solve runs
   first and the threaded product last, followed by a 0.3 s pause: OpenBLAS's workers spin for
   about 0.1 s after a threaded call and would take a core from whatever is timed next. Printed: our time over it, steady
-  and first call (with and without numpy's own import).
+  and first call (with and without numpy's own import). Where the time goes: the solve's three
+  stages (projection, box QP, measuring), each timed alone on one thread against the
+  one-thread product in the same process.
 
 Goals: first call >= 100x bvls, steady state >= 250x, and import + first call at most 0.25 s
 beyond the steady state; steady state within 2x of the limit, first call (import blendrig +
@@ -162,7 +164,32 @@ if sys.argv[2] == "serve":
         return (F - n0) @ Bt
     product(); F.sum()
     time.sleep(SPIN)
+    def stages():
+        # where the time goes: the solve's three stages one after the other on one thread
+        # (one BLAS thread), each against the one-thread product, medians of 5
+        from blendrig.solve.bounded import PIVOT_MIN_FRAMES, solve_prepared
+        from blendrig.solve.linear import linear_system
+        import numpy as np
+        S = linear_system(rig, np.arange(rig.K), None, None, frames.dtype)
+        lo = np.ascontiguousarray(rig.limits[:, 0][None], float)
+        hi = np.ascontiguousarray(rig.limits[:, 1][None], float)
+        H = S.inverse(0.0)
+        h, bad = S.project(frames)
+        method = "pivoting+" if len(frames) >= PIVOT_MIN_FRAMES else "active-set"
+        qp = lambda: solve_prepared(S.G[None], np.ascontiguousarray(h), lo, hi, np.zeros(1), None, False, None, method, H=H)
+        W = qp()[0]
+        steps = {"project_s": lambda: S.project(frames), "box_qp_s": qp,
+                 "measure_s": lambda: S.residuals(frames, W, bad), "product_one_thread_s": product}
+        out = {k: [] for k in steps}
+        with threadpool_limits(1, "blas"):
+            for _ in range(5):
+                for k, fn in steps.items():
+                    out[k].append(timed(fn))
+        return {k: float(np.median(v)) for k, v in out.items()}
     for line in sys.stdin:
+        if line.strip() == "stages":
+            print(json.dumps(stages()), flush=True)
+            continue
         # the solve first, on a quiet process; then the read and the products, one-thread
         # first: after a threaded product OpenBLAS's workers spin (~0.1 s) and take a core
         # from whatever runs next, so the threaded one is last and its spin is waited out
@@ -269,6 +296,7 @@ def bench_case(label: str, rig, T: int, scipy_frames: int, noise: float, frames_
                 per[mode][1].append(reply["per_frame_cpu_s"])
         for _ in range(rounds, first_runs - 1):
             firsts.append(_first_call(case, env))
+        stages = _ask(server, "stages")
     finally:
         for proc in (server, *bvls.values()):
             proc.stdin.close()
@@ -331,6 +359,7 @@ def bench_case(label: str, rig, T: int, scipy_frames: int, noise: float, frames_
         # the work, robust to a busy machine: our CPU seconds over the one-thread product's
         "limit_product_one_thread_cpu_s": float(np.median(lim["product_one_thread_cpu_s"])),
         "cpu_ratio_to_one_thread_product": float(np.median(steady_cpu)) / float(np.median(lim["product_one_thread_cpu_s"])),
+        "stages_one_thread_s": stages,
         "objective_rel_diff_max": float(np.max(np.abs(rel))),
         "objective_rel_diff_ours_minus_scipy_max": float(rel.max()),
     }
@@ -400,6 +429,13 @@ def main(argv=None) -> int:
               f"({say(met['limit_steady'])} {GOAL_LIMIT_STEADY:g}x); first call "
               f"{r['limit_ratio_first_call']:.2f}x ({say(met['limit_first_call'])} {GOAL_LIMIT_FIRST:g}x), "
               f"{r['limit_ratio_first_call_without_numpy_import']:.2f}x without importing numpy")
+        st = r["stages_one_thread_s"]
+        p1 = st["product_one_thread_s"]
+        print(f"{r['rig']}: where the time goes, each stage alone on one thread against the one-thread "
+              f"product's {p1 * 1e3:.1f} ms: projection {st['project_s'] * 1e3:.1f} ms "
+              f"({st['project_s'] / p1:.2f}x), box QP {st['box_qp_s'] * 1e3:.1f} ms ({st['box_qp_s'] / p1:.2f}x), "
+              f"measuring (rmse, max error, objective) {st['measure_s'] * 1e3:.1f} ms "
+              f"({st['measure_s'] / p1:.2f}x); the steady solve runs them in one part per core")
         print(f"{r['rig']}: CPU time (robust to other work on the machine): steady "
               f"{r['ours_steady_cpu_s'] * 1e3:.1f} ms = {r['cpu_ratio_to_one_thread_product']:.2f}x the "
               f"one-thread product's {r['limit_product_one_thread_cpu_s'] * 1e3:.1f} ms; load average "
