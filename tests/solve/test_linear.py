@@ -490,11 +490,11 @@ def test_an_error_in_a_parts_thread_reaches_the_caller(make_rig, monkeypatch):
     real = linear.LinearSystem.project
     seen = []
 
-    def project(self, sub):
+    def project(self, sub, **options):
         seen.append(threading.current_thread() is threading.main_thread())
         if not seen[-1]:
             raise MemoryError("planted on the part's own thread")
-        return real(self, sub)
+        return real(self, sub, **options)
 
     monkeypatch.setattr(linear.LinearSystem, "project", project)
     with pytest.raises(MemoryError, match="planted"):

@@ -17,6 +17,14 @@ within ~1e-10 relative on a real take). Finiteness comes from the projections th
 or inf in a frame reaches its row of h), so no pass checks the frames. A long take runs in one
 part per core, each projected, solved and measured on its own thread.
 
+A face rig's targets are local (an eyelid target moves the eyelid): most of D is exact zeros.
+When it pays, the coordinates are cut into segments of whole blocks, each with the targets that
+move in it (:func:`_segments`), and both products run segment by segment over those targets
+only; coordinates no target moves take no part in them. Skipping exact zeros adds nothing to
+any sum (only BLAS's float32 round-off falls differently), at a third of the work on a real
+ARKit-channel rig. NaN or inf in a coordinate no target moves cannot reach h: ``project`` checks those
+coordinates, ``stream`` finds them in its measuring pass, which reads every coordinate.
+
 Only numpy runs here (no scipy, no compiled kernels): importing the solver and the first solve
 cost what numpy's own calls cost, nothing is loaded or compiled on the way.
 """
@@ -50,6 +58,18 @@ LARGE_FRAME = 1 << 14
 # Takes of at least this many frames run in parts, one per core, each part projected, solved and
 # measured on its own thread (numpy and BLAS release the GIL; BLAS stays on one thread each).
 PARALLEL_MIN_FRAMES = 512
+# Sparse products (see _segments): used when they cost at most this share of the dense ones, in
+# units of one block of coordinates times one target, with SEGMENT_COST such units charged per
+# segment for its numpy calls.
+SPARSE_MAX = 0.8
+SEGMENT_COST = 100
+# Above this share of nonzero (block, target) pairs no cut pays: the search is not run.
+SPARSE_DENSITY = 0.6
+# A sparse system's chunks are larger: its products read a part of each frame, and each chunk
+# pays every segment's numpy calls.
+SPARSE_CHUNK_BYTES = 4 << 20
+# A segment spans at most this many blocks (bounds the search's work on a 26k-vertex face).
+SEGMENT_BLOCKS = 96
 # G counts as rank-deficient when its smallest eigenvalue is below this fraction of the largest.
 RANK_RTOL = 1e-12
 # The ridge then added, as a fraction of the largest eigenvalue.
@@ -128,12 +148,49 @@ class LinearSystem:
             Db[:N] = self.DCt.T
             self._Db = Db.reshape(nb, F32_BLOCK, n)
             self.offset32 = self.offset64.astype(np.float32)
+        self._segs, self._covered, self._gaps = self._sparse(n)
         self.ridge, self.rank_note = self._check_rank(G)
         if self.ridge:
             G = G + self.ridge * np.eye(n)
         self.G = G
         self.G.flags.writeable = False
         self._inv: dict[float, np.ndarray] = {}
+
+    def _sparse(self, n: int):
+        """(segments, covered, gaps): the segments of the sparse products (None: dense), the
+        coordinate ranges they cover and the ranges no target moves."""
+        N = 3 * self.L
+        found = _segments(self.Dt) if n and N else None
+        if found is None:
+            return None, [(0, N)], []
+        segs = []
+        for b0, b1, A in found:
+            c0, c1 = b0 * F32_BLOCK, min(N, b1 * F32_BLOCK)
+            full = len(A) == n
+            cols = slice(None) if full else (slice(int(A[0]), int(A[-1]) + 1)
+                                             if A[-1] - A[0] + 1 == len(A) else A)
+            seg = {"c0": c0, "c1": c1, "nb": b1 - b0, "cols": cols,
+                   "mcols": slice(None) if full else (slice(int(A[0]), n + 1) if A[-1] == n - 1
+                                                      and isinstance(cols, slice) else np.append(A, n)),
+                   "Dt": np.ascontiguousarray(self.Dt[A, c0:c1]),
+                   "Dto": np.ascontiguousarray(self._Dt_offset[np.append(A, n), c0:c1])}
+            if self.dtype == np.float32:
+                seg["Db"] = np.ascontiguousarray(self._Db[b0:b1][:, :, A])
+            else:
+                seg["DCt"] = np.ascontiguousarray(self.DCt[A, c0:c1].T)
+            segs.append(seg)
+        covered, gaps, at = [], [], 0
+        for seg in segs:
+            if seg["c0"] > at:
+                gaps.append((at, seg["c0"]))
+            if covered and covered[-1][1] == seg["c0"]:
+                covered[-1] = (covered[-1][0], seg["c1"])
+            else:
+                covered.append((seg["c0"], seg["c1"]))
+            at = seg["c1"]
+        if at < N:
+            gaps.append((at, N))
+        return segs, covered, gaps
 
     def warn_rank(self, l2: float = 0.0) -> None:
         """Say that the system was repaired, unless the caller's own ``l2`` already
@@ -172,19 +229,21 @@ class LinearSystem:
 
     # ------------------------------------------------------------------ per-frame products
     def _per_chunk(self) -> int:
-        per = max(1, CHUNK_BYTES // max(1, 3 * self.L * self.dtype.itemsize))
+        size = CHUNK_BYTES if self._segs is None else SPARSE_CHUNK_BYTES
+        per = max(1, size // max(1, 3 * self.L * self.dtype.itemsize))
         return max(per, MIN_FRAMES) if 3 * self.L >= LARGE_FRAME else per
 
     def _chunks(self, frames, measure: bool = False):
-        """Yield (start, stop, X (t, 3L) in self.dtype, raw), chunk after chunk.
+        """Yield (start, stop, X (t, 3L) in self.dtype, raw, src), chunk after chunk.
 
         ``raw`` (frames of the system's dtype): X is the frames themselves (a view when it can
         be) and the neutral is folded into the products — ``Dᵀ(f − b0) = Dᵀf − Dᵀb0`` when
         projecting (float64 only: the float32 projection needs the small differences), the
         faces plus the neutral in one product when measuring (``measure``) — so nothing is
         copied. Otherwise X = f − b0 written into one scratch buffer reused by every chunk (X
-        is only valid until the next chunk): float32 frames in a float64 system are widened
-        exactly, a float32 system rounds the difference once to float32.
+        is only valid until the next chunk; a sparse system writes only the coordinates its
+        targets move): float32 frames in a float64 system are widened exactly, a float32
+        system rounds the difference once to float32. ``src`` is the chunk's frames (t, 3L).
         """
         T = frames.shape[0]
         per = self._per_chunk()
@@ -197,6 +256,7 @@ class LinearSystem:
             width = self._Db.shape[0] * F32_BLOCK if blocked else N
             buf = np.zeros((min(per, T), width), self.dtype)  # the padding stays zero
             offset = self.offset32 if self.dtype == np.float32 else self.offset64
+            ranges = self._covered if not measure else [(0, N)]
         for start in range(0, T, per):
             stop = min(T, start + per)
             block = frames[start:stop]
@@ -204,34 +264,58 @@ class LinearSystem:
                 block = block[:, self.vertices]
             X = block.reshape(stop - start, N)
             if raw:
-                yield start, stop, X, True
+                yield start, stop, X, True, X
             else:
                 out = buf[:stop - start, :N]
-                np.subtract(X, offset, out=out, casting="unsafe")
-                yield start, stop, out, False
+                for c0, c1 in ranges:
+                    np.subtract(X[:, c0:c1], offset[c0:c1], out=out[:, c0:c1], casting="unsafe")
+                yield start, stop, out, False, X
 
-    def _project(self, X, raw):
-        if self.dtype == np.float32:
-            t = X.shape[0]
-            nb = self._Db.shape[0]
-            # X is a view of a buffer padded to nb * F32_BLOCK columns (zeros past 3L)
-            Xb = np.lib.stride_tricks.as_strided(
-                X, (nb, t, F32_BLOCK), (F32_BLOCK * X.itemsize, X.strides[0], X.itemsize))
-            h = np.add.reduce(np.matmul(Xb, self._Db), axis=0, dtype=np.float64)
+    def _project(self, X, raw, src=None):
+        """(h (t, n), finite (t,)) of one chunk; ``src`` (the chunk's frames): also check the
+        coordinates no target moves (a sparse system's products never read them)."""
+        f32 = self.dtype == np.float32
+        if self._segs is None:
+            if f32:
+                h = np.add.reduce(np.matmul(self._blocks(X, 0, self._Db.shape[0]), self._Db),
+                                  axis=0, dtype=np.float64)
+            else:
+                h = X @ self.DCt.T
         else:
-            h = X @ self.DCt.T
-            if raw:
-                h -= self.h0
+            h = np.zeros((X.shape[0], len(self.terms)))
+            for seg in self._segs:
+                if f32:
+                    part = np.add.reduce(np.matmul(self._blocks(X, seg["c0"], seg["nb"]), seg["Db"]),
+                                         axis=0, dtype=np.float64)
+                else:
+                    part = X[:, seg["c0"]:seg["c1"]] @ seg["DCt"]
+                h[:, seg["cols"]] += part
+        if raw and not f32:
+            h -= self.h0
         # NaN/inf anywhere in a frame's observed coordinates reaches its row of h
-        return h, np.isfinite(h).all(axis=1)
+        finite = np.isfinite(h).all(axis=1)
+        if src is not None:
+            for c0, c1 in self._gaps:  # a float64 sum: NaN/inf stays, float32 values never overflow
+                finite &= np.isfinite(np.add.reduce(src[:, c0:c1], axis=1, dtype=np.float64))
+        return h, finite
 
-    def project(self, frames) -> tuple[np.ndarray, np.ndarray]:
-        """``h = DᵀC(f − b0)`` per frame (T, n) and the mask of frames with NaN/inf (T,)."""
+    @staticmethod
+    def _blocks(X, c0: int, nb: int):
+        """(nb, t, F32_BLOCK) view of X's blocks from coordinate c0 (X's buffer is padded with
+        zeros to whole blocks)."""
+        return np.lib.stride_tricks.as_strided(
+            X[:, c0:], (nb, X.shape[0], F32_BLOCK), (F32_BLOCK * X.itemsize, X.strides[0], X.itemsize))
+
+    def project(self, frames, check_all: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """``h = DᵀC(f − b0)`` per frame (T, n) and the mask of frames with NaN/inf (T,).
+
+        ``check_all=False``: a sparse system does not check the coordinates no target moves
+        (the caller measures every coordinate itself and finds them there)."""
         T = frames.shape[0]
         h = np.zeros((T, len(self.terms)))
         bad = np.zeros(T, bool)
-        for start, stop, X, raw in self._chunks(frames):
-            hc, fin = self._project(X, raw)
+        for start, stop, X, raw, src in self._chunks(frames):
+            hc, fin = self._project(X, raw, src if check_all and self._gaps else None)
             hc[~fin] = 0.0
             h[start:stop] = hc
             bad[start:stop] = ~fin
@@ -255,10 +339,26 @@ class LinearSystem:
         n = len(self.terms)
         if raw:  # the neutral rides along in the product: one pass less over the chunk
             wx[:t, :n] = Wc
-            np.matmul(wx[:t], self._Dt_offset, out=P)
+            if self._segs is None:
+                np.matmul(wx[:t], self._Dt_offset, out=P)
+            for seg in self._segs or ():
+                np.matmul(wx[:t, seg["mcols"]], seg["Dto"], out=P[:, seg["c0"]:seg["c1"]])
         else:
-            np.matmul(np.asarray(Wc, dtype=self.dtype), self.Dt, out=P)
-        np.subtract(Xr, P, out=P)
+            Wd = np.asarray(Wc, dtype=self.dtype)
+            if self._segs is None:
+                np.matmul(Wd, self.Dt, out=P)
+            for seg in self._segs or ():
+                np.matmul(Wd[:, seg["cols"]], seg["Dt"], out=P[:, seg["c0"]:seg["c1"]])
+        if self._segs is None:
+            np.subtract(Xr, P, out=P)
+        else:  # the products wrote the covered coordinates only
+            for c0, c1 in self._covered:
+                np.subtract(Xr[:, c0:c1], P[:, c0:c1], out=P[:, c0:c1])
+            for c0, c1 in self._gaps:
+                if raw:
+                    np.subtract(Xr[:, c0:c1], self.offset[c0:c1], out=P[:, c0:c1])
+                else:
+                    P[:, c0:c1] = Xr[:, c0:c1]
         np.square(P, out=P)
         d2 = sq[:t]  # squared vertex distances (t, L)
         np.add(P[:, 0::3], P[:, 1::3], out=d2)
@@ -277,7 +377,7 @@ class LinearSystem:
         total = T if total is None else total
         out = np.full((3, T), np.nan)
         scratch = self._scratch(T)
-        for start, stop, X, raw in self._chunks(frames, measure=True):
+        for start, stop, X, raw, _ in self._chunks(frames, measure=True):
             rows = np.flatnonzero(~skip[start:stop])
             if rows.size:
                 out[:, start + rows] = self._stats(X, raw, W[start + rows], rows, scratch)
@@ -303,11 +403,17 @@ class LinearSystem:
 
         def part(a, b):
             sub = frames[a:b]
-            h, bad[a:b] = self.project(sub)
+            h, bad[a:b] = self.project(sub, check_all=False)
             rows = np.flatnonzero(~bad[a:b])
             if rows.size:
                 W[a + rows] = solve(h[rows] if rows.size < b - a else h, a + rows)
             stats[:, a:b] = self.residuals(sub, W[a:b], bad[a:b], progress, a, T)
+            if self._gaps:  # NaN/inf where no target moves shows in the measure of every coordinate
+                late = np.flatnonzero(~bad[a:b] & ~np.isfinite(stats[2, a:b]))
+                if late.size:
+                    bad[a + late] = True
+                    W[a + late] = np.nan
+                    stats[:, a + late] = np.nan
 
         edges = _parts(T)
         if progress is not None or len(edges) == 2:
@@ -398,6 +504,52 @@ def _in_threads(fn, others, mine) -> None:
             th.join()
     if errors:
         raise errors[0]
+
+
+def _segments(Dt: np.ndarray):
+    """The segments of a sparse system's products: [(first block, end block, targets (int64
+    array, ascending))] over blocks of ``F32_BLOCK`` coordinates of Dt (n, 3L), or None when
+    the dense products cost less.
+
+    A block's targets are those with a nonzero delta in it; a segment (a run of blocks) works
+    with the union of its blocks' targets, and costs its length times that union plus
+    ``SEGMENT_COST``. Blocks no target moves need no segment. The cheapest cut into segments
+    comes from a shortest-path recursion over the block edges (segments of at most
+    ``SEGMENT_BLOCKS`` blocks).
+    """
+    n, N = Dt.shape
+    nb = -(-N // F32_BLOCK)
+    moves = np.zeros((n, nb * F32_BLOCK), bool)
+    moves[:, :N] = Dt != 0
+    act = moves.reshape(n, nb, F32_BLOCK).any(axis=2).T  # (nb, n)
+    dense = nb * n + SEGMENT_COST
+    if act.sum() > SPARSE_DENSITY * nb * n:
+        return None
+    best = np.full(nb + 1, np.inf)
+    best[0] = 0.0
+    start = np.zeros(nb + 1, np.int64)
+    empty = ~act.any(axis=1)
+    for j in range(1, nb + 1):
+        lo = max(0, j - SEGMENT_BLOCKS)
+        # union of blocks i..j-1 for every i in [lo, j), from the nearest one back
+        sizes = np.logical_or.accumulate(act[lo:j][::-1], axis=0).sum(axis=1)[::-1]
+        lengths = np.arange(j - lo, 0, -1)
+        cost = best[lo:j] + lengths * sizes + SEGMENT_COST
+        i = int(np.argmin(cost))
+        best[j], start[j] = cost[i], lo + i
+        if empty[j - 1] and best[j - 1] <= best[j]:
+            best[j], start[j] = best[j - 1], -1  # block j-1 left out
+    if best[nb] > SPARSE_MAX * dense:
+        return None
+    segs, j = [], nb
+    while j > 0:
+        if start[j] < 0:
+            j -= 1
+            continue
+        i = int(start[j])
+        segs.append((i, j, np.flatnonzero(act[i:j].any(axis=0))))
+        j = i
+    return segs[::-1]
 
 
 def _parts(T: int) -> list[int]:
