@@ -5,8 +5,10 @@ mapped onto the rig, values slightly above 1 left as captured so the limits bind
 an ARKit-face-mesh-sized synthetic rig (1,220 vertices; 51 targets named after the ARKit
 channels, tongueOut left out; smooth localized deltas on a curved face patch, left/right pairs
 mirrored and overlapping neighbours, so the columns are correlated as in a real face rig), plus
-Gaussian capture noise. Random sparse weights when the take is absent. ``--ict`` adds the
-ICT-FaceKit rig (26,719 vertices, 57 targets; float32 frames).
+Gaussian capture noise. Random sparse weights when the take is absent. The same take drives
+the three.js facecap head's real ARKit-channel rig (2,694 vertices, 51 targets with deltas; its
+targets are local, so the solve takes its sparse products; ``--no-facecap`` leaves it out).
+``--ict`` adds the ICT-FaceKit rig (26,719 vertices, 57 targets; float32 frames).
 
 Same objective on both sides: min |D w − (f − b0)|² subject to the rig's limits.
 
@@ -39,7 +41,9 @@ library picks its own BLAS threads):
   the ratio is never flattered by a badly threaded product. Within a round the solve runs
   first and the threaded product last, followed by a 0.3 s pause: OpenBLAS's workers spin for
   about 0.1 s after a threaded call and would take a core from whatever is timed next. Printed: our time over it, steady
-  and first call (with and without numpy's own import). Where the time goes: the solve's three
+  and first call (with and without numpy's own import), and the first call against the limit's
+  own first call: a fresh process that imports numpy and forms the product once (loading the
+  case untimed on both sides). Where the time goes: the solve's three
   stages (projection, box QP, measuring), each timed alone on one thread against the
   one-thread product in the same process.
 
@@ -50,7 +54,7 @@ first solve) within 3x.
 The ARKit-size case poses the take as float32 frames (``--arkit-dtype float64`` for float64).
 
 Usage: ``python benchmarks/bench_solve.py [--frames 3809] [--scipy-frames 120] [--rounds 5]
-[--first-runs 5] [--arkit-dtype float32] [--ict]``; prints the figures and writes
+[--first-runs 5] [--arkit-dtype float32] [--no-facecap] [--ict]``; prints the figures and writes
 bench-results/solve.json.
 """
 
@@ -78,6 +82,7 @@ THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NU
                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
 LIVELINK = C.SHARED / "livelinkface" / "alex_rom_3.csv"
 ICT = C.SHARED / "ict-facekit" / "generic_neutral_mesh.obj"
+FACECAP = C.SHARED / "facecap" / "facecap.glb"
 
 
 def arkit_sized_rig(V: int = 1220, seed: int = 0, drop=("tongueOut",)):
@@ -85,6 +90,22 @@ def arkit_sized_rig(V: int = 1220, seed: int = 0, drop=("tongueOut",)):
     from blendrig.experiments.synthetic import arkit_face
 
     return arkit_face(V, seed, drop)
+
+
+def facecap_rig():
+    """The three.js facecap head's real ARKit-channel targets (2,694 vertices; tongueOut, which
+    has no deltas on this mesh, left out as in the synthetic case): local targets, so the solve
+    takes its sparse products (blendrig.solve.linear._segments)."""
+    import warnings
+
+    from blendrig import Rig, load
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # its KHR_texture_basisu textures: not needed here
+        r = load(FACECAP)
+    keep = [k for k, n in enumerate(r.names) if np.abs(r.deltas[k]).max() > 0]
+    return Rig(r.neutral, r.deltas[keep], tuple(r.names[k] for k in keep), r.faces,
+               limits=r.limits[keep], units=r.units)
 
 
 def take_weights(rig, T: int, seed: int = 1) -> tuple[np.ndarray, str]:
@@ -206,6 +227,21 @@ if sys.argv[2] == "serve":
         print(json.dumps(out), flush=True)
 '''
 
+LIMIT_FIRST = r'''
+import json, sys, time
+t0 = time.perf_counter()
+import numpy as np
+t_numpy = time.perf_counter() - t0
+d = np.load(sys.argv[1])
+frames = d["frames"]
+F = frames.reshape(len(frames), -1)
+n0 = d["neutral"].reshape(-1).astype(frames.dtype)
+Bt = np.ascontiguousarray(d["deltas"].reshape(len(d["names"]), -1).T.astype(frames.dtype))
+t1 = time.perf_counter()
+(F - n0) @ Bt
+print(json.dumps({"numpy_import_s": t_numpy, "first_product_s": time.perf_counter() - t1}), flush=True)
+'''
+
 BVLS = r'''
 import sys, time, json
 import numpy as np
@@ -254,6 +290,12 @@ def _first_call(case: Path, env: dict) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def _limit_first_call(case: Path, env: dict) -> dict:
+    out = subprocess.run([sys.executable, "-c", LIMIT_FIRST, str(case)], env=env,
+                         capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def bench_case(label: str, rig, T: int, scipy_frames: int, noise: float, frames_dtype,
                rounds: int, first_runs: int, env: dict, tmp: Path) -> dict:
     from blendrig import evaluate
@@ -261,6 +303,8 @@ def bench_case(label: str, rig, T: int, scipy_frames: int, noise: float, frames_
     w, source = take_weights(rig, T)
     rng = np.random.default_rng(2)
     frames = evaluate(rig, w, dtype=frames_dtype)
+    if noise is None:  # as much capture noise as the synthetic case has for its face's size
+        noise = 1.2e-3 * float(np.ptp(rig.neutral, axis=0).max())
     frames += rng.normal(scale=noise, size=frames.shape).astype(frames_dtype)
     print(f"[{label}] V={rig.V} K={rig.K} T={T} frames {frames.dtype} "
           f"({frames.nbytes / 1e9:.2f} GB); {source}", flush=True)
@@ -273,6 +317,7 @@ def bench_case(label: str, rig, T: int, scipy_frames: int, noise: float, frames_
     ours_w_path = tmp / "ours.npy"
     server = _spawn(OURS, [str(case), "serve", str(ours_w_path)], env)
     firsts = [_ask(server)]  # before the bvls processes start, which would compete with it
+    limit_firsts = []  # the limit's own first call: import numpy + the first product, fresh
     # bvls as a user runs it (default environment) and at its best (BLAS on one thread)
     bvls = {mode: _spawn(BVLS, [str(case), str(tmp / f"theirs-{mode}.npy"), mode], env)
             for mode in ("default", "1")}
@@ -285,6 +330,8 @@ def bench_case(label: str, rig, T: int, scipy_frames: int, noise: float, frames_
         for r in range(rounds):
             if r < first_runs - 1:  # more fresh-process first calls, interleaved with the rest
                 firsts.append(_first_call(case, env))
+            if r < first_runs:
+                limit_firsts.append(_limit_first_call(case, env))
             reply = _ask(server, "solve")
             steady.append(reply["s"])
             steady_cpu.append(reply["cpu_s"])
@@ -296,6 +343,8 @@ def bench_case(label: str, rig, T: int, scipy_frames: int, noise: float, frames_
                 per[mode][1].append(reply["per_frame_cpu_s"])
         for _ in range(rounds, first_runs - 1):
             firsts.append(_first_call(case, env))
+        for _ in range(rounds, first_runs):
+            limit_firsts.append(_limit_first_call(case, env))
         stages = _ask(server, "stages")
     finally:
         for proc in (server, *bvls.values()):
@@ -324,6 +373,7 @@ def bench_case(label: str, rig, T: int, scipy_frames: int, noise: float, frames_
     product_s = min(float(np.median(lim["product_s"])), float(np.median(lim["product_one_thread_s"])))
     limit_s = max(product_s, float(np.median(lim["read_s"])))
     first_no_numpy = first - numpy_import
+    limit_first = np.array([f["numpy_import_s"] + f["first_product_s"] for f in limit_firsts])
     return {
         "rig": label, "V": rig.V, "K": rig.K, "T": T, "frames_dtype": str(frames.dtype),
         "weights_source": source, "noise": noise, "rounds": rounds,
@@ -356,6 +406,10 @@ def bench_case(label: str, rig, T: int, scipy_frames: int, noise: float, frames_
         "limit_ratio_steady_by_round": steady / np.minimum(lim["product_s"], lim["product_one_thread_s"]),
         "limit_ratio_first_call": float(np.median(first)) / limit_s,
         "limit_ratio_first_call_without_numpy_import": float(np.median(first_no_numpy)) / limit_s,
+        # first call against first call: a fresh process that imports numpy and forms the product
+        "limit_first_call_s": float(np.median(limit_first)), "limit_first_call_runs_s": limit_first,
+        "limit_first_product_s": float(np.median([f["first_product_s"] for f in limit_firsts])),
+        "limit_ratio_first_call_to_first_product": float(np.median(first)) / float(np.median(limit_first)),
         # the work, robust to a busy machine: our CPU seconds over the one-thread product's
         "limit_product_one_thread_cpu_s": float(np.median(lim["product_one_thread_cpu_s"])),
         "cpu_ratio_to_one_thread_product": float(np.median(steady_cpu)) / float(np.median(lim["product_one_thread_cpu_s"])),
@@ -374,6 +428,7 @@ def main(argv=None) -> int:
     ap.add_argument("--first-runs", type=int, default=5, help="fresh processes timing the first call")
     ap.add_argument("--arkit-dtype", choices=("float32", "float64"), default="float32",
                     help="dtype of the ARKit-size case's frames")
+    ap.add_argument("--no-facecap", action="store_true", help="leave out the real facecap rig's case")
     ap.add_argument("--ict", action="store_true", help="also the ICT-FaceKit rig (1.2 GB of frames)")
     args = ap.parse_args(argv)
 
@@ -383,6 +438,13 @@ def main(argv=None) -> int:
         rows.append(bench_case("arkit-size synthetic", arkit_sized_rig(), args.frames,
                                args.scipy_frames, 2e-4, np.dtype(args.arkit_dtype), args.rounds, args.first_runs,
                                env, Path(tmp)))
+        if not args.no_facecap:
+            if FACECAP.exists():
+                rows.append(bench_case("facecap (real ARKit-channel rig)", facecap_rig(), args.frames,
+                                       args.scipy_frames, None, np.dtype(args.arkit_dtype), args.rounds,
+                                       args.first_runs, env, Path(tmp)))
+            else:
+                print(f"facecap rig not found at {FACECAP}; skipped")
         if args.ict:
             if ICT.exists():
                 from blendrig import load
@@ -403,6 +465,7 @@ def main(argv=None) -> int:
         ("ratio_steady_cpu_time", "ratio steady (CPU)", ".0f"), ("objective_rel_diff_max", "max rel obj diff", ".1e"),
         ("limit_s", "limit s", ".3f"), ("limit_ratio_steady", "steady/limit", ".2f"),
         ("limit_ratio_first_call", "first/limit", ".2f"),
+        ("limit_ratio_first_call_to_first_product", "first/limit's first", ".2f"),
     ], title="\nbounded solve (fresh processes, default environment) vs scipy lsq_linear(method='bvls') per frame")
     goals = {}
     for r in rows:
@@ -410,7 +473,8 @@ def main(argv=None) -> int:
                "steady": r["ratio_steady"] >= GOAL_STEADY,
                "overhead": r["first_call_overhead_s"] <= GOAL_OVERHEAD_S,
                "limit_steady": r["limit_ratio_steady"] <= GOAL_LIMIT_STEADY,
-               "limit_first_call": r["limit_ratio_first_call"] <= GOAL_LIMIT_FIRST}
+               "limit_first_call": r["limit_ratio_first_call"] <= GOAL_LIMIT_FIRST,
+               "limit_first_call_to_first_product": r["limit_ratio_first_call_to_first_product"] <= GOAL_LIMIT_FIRST}
         goals[r["rig"]] = met
         say = lambda ok: "meets" if ok else "misses"  # noqa: E731
         print(f"{r['rig']}: first call (import + first solve) {r['ours_first_call_s']:.3f} s = "
@@ -428,7 +492,11 @@ def main(argv=None) -> int:
               f"{r['ours_steady_s'] * 1e3:.1f} ms = {r['limit_ratio_steady']:.2f}x the limit "
               f"({say(met['limit_steady'])} {GOAL_LIMIT_STEADY:g}x); first call "
               f"{r['limit_ratio_first_call']:.2f}x ({say(met['limit_first_call'])} {GOAL_LIMIT_FIRST:g}x), "
-              f"{r['limit_ratio_first_call_without_numpy_import']:.2f}x without importing numpy")
+              f"{r['limit_ratio_first_call_without_numpy_import']:.2f}x without importing numpy; "
+              f"against the limit's own first call (a fresh process importing numpy, "
+              f"{r['limit_first_call_s'] * 1e3:.1f} ms with its first product "
+              f"{r['limit_first_product_s'] * 1e3:.1f} ms) "
+              f"{r['limit_ratio_first_call_to_first_product']:.2f}x")
         st = r["stages_one_thread_s"]
         p1 = st["product_one_thread_s"]
         print(f"{r['rig']}: where the time goes, each stage alone on one thread against the one-thread "
