@@ -86,7 +86,8 @@ def test_the_sparse_solve_is_the_dense_one(monkeypatch, dtype, T):
     w = rng.uniform(-0.05, 1.05, size=(T, rig.K)) * (rng.uniform(size=(T, rig.K)) < 0.4)
     frames = (evaluate(rig, w) + rng.normal(scale=1e-3, size=(T, rig.V, 3))).astype(dtype)
     conf = rng.uniform(0.5, 2.0, size=rig.V)
-    cases = [{}, {"bounds": False}, {"confidences": conf},
+    other = np.float32 if dtype == np.float64 else np.float64  # products in the other width
+    cases = [{}, {"bounds": False}, {"confidences": conf}, {"dtype": other},
              {"vertex_ids": np.sort(rng.choice(rig.V, 600, replace=False))}]
     sparse = [solve_weights(rig, frames, **kw) for kw in cases]
     assert all(S._segs is not None for k, S in rig.cache.items() if k[0] == "solve.system")
@@ -95,8 +96,8 @@ def test_the_sparse_solve_is_the_dense_one(monkeypatch, dtype, T):
     dense = [solve_weights(rig, frames, **kw) for kw in cases]
     # float64: the same sums; float32: the same to BLAS's float32 round-off (the blocks are
     # the same, only the kernels' summation order differs)
-    tol = 1e-10 if dtype == np.float64 else 1e-5
-    for a, b in zip(sparse, dense):
+    for kw, a, b in zip(cases, sparse, dense):
+        tol = 1e-10 if kw.get("dtype", dtype) == np.float64 else 1e-5
         np.testing.assert_allclose(a.weights, b.weights, atol=tol)
         np.testing.assert_allclose(a.rmse, b.rmse, rtol=tol * 10)
         np.testing.assert_allclose(a.max_error, b.max_error, rtol=tol * 10)
