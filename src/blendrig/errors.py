@@ -79,3 +79,12 @@ class UsageError(Exception):
     """A problem with how a command was asked (its options together) that its parser cannot see:
     the CLI's exit status 2, a batch take's one-line reason. Not a BlendrigError: it is about
     the command line, not about data."""
+
+
+def unparsable() -> tuple[type[BaseException], ...]:
+    """What numpy's .npy header parser raises beyond ValueError on a broken header (it falls
+    back on tokenize, and ast may recurse too deep): for ``except (ValueError, *unparsable())``
+    around any ``np.load`` of a user's file (evaluated only when something was raised)."""
+    import tokenize
+
+    return (tokenize.TokenError, SyntaxError, RecursionError)

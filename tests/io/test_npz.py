@@ -141,3 +141,22 @@ def test_a_member_header_claiming_more_than_it_holds(tmp_path):
     with pytest.raises(FormatError, match=r"array 'frames': its header says shape \(2000, 500, 3\) of float64 "
                                           r"\(24000000 bytes\), but the member holds \d+ bytes"):
         load_npz(tmp_path / "b.npz")
+
+
+@pytest.mark.parametrize("header", [b"'shape': (2, 500, 3,   ", b"'shape': [[[[[[[[[[[[["])
+def test_a_member_header_numpy_cannot_parse(tmp_path, header):
+    """An unbalanced header makes numpy's parser fall back on tokenize, which raises its own
+    error: the reader and the frame opener name the file, as for any broken member."""
+    from blendrig.batch.frames import open_frames
+    from blendrig.io.npz import load_npz
+
+    np.savez(tmp_path / "a.npz", frames=np.zeros((2, 500, 3)))
+    raw = (tmp_path / "a.npz").read_bytes()
+    good = b"'shape': (2, 500, 3), }   "
+    bad = raw.replace(good, header.ljust(len(good)))
+    assert bad != raw and len(bad) == len(raw)
+    (tmp_path / "b.npz").write_bytes(bad)
+    with pytest.raises(FormatError, match=r"b\.npz.*(cannot be parsed|header)"):
+        load_npz(tmp_path / "b.npz")
+    with pytest.raises(FormatError, match=r"b\.npz"):
+        open_frames(tmp_path / "b.npz")

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import BlendrigError, FormatError
+from ..errors import BlendrigError, FormatError, unparsable
 
 __all__ = ["FrameSource", "open_frames", "read_npz_member"]
 
@@ -98,7 +98,10 @@ def _whole(src: FrameSource) -> np.ndarray:
 def _read_frame(f: Path, V: int | None) -> np.ndarray:
     suffix = f.suffix.lower()
     if suffix == ".npy":
-        a = np.load(f, allow_pickle=False)
+        try:
+            a = np.load(f, allow_pickle=False)
+        except (ValueError, OSError, EOFError, *unparsable()) as exc:
+            raise FormatError(f, f"cannot read the frame ({type(exc).__name__}: {exc})") from None
     elif suffix == ".obj":
         from ..io.obj import read_obj
 
@@ -113,9 +116,9 @@ def _read_frame(f: Path, V: int | None) -> np.ndarray:
 
 
 def _npy_header(fh):
-    version = np.lib.format.read_magic(fh)
-    read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-    return read(fh)
+    from ..io.npz import read_npy_header
+
+    return read_npy_header(fh)
 
 
 def read_npz_member(path, name: str):

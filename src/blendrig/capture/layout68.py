@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ShapeError
+from ..errors import ShapeError, unparsable
 
 __all__ = ["read_model", "MEDIAPIPE_68", "MIRROR_68", "GROUPS", "LAYOUT", "N_POINTS", "from_mediapipe",
            "interocular", "mirror_points"]
@@ -142,7 +142,7 @@ def read_model(path, kind: str, what: str, command: str, version: int) -> dict:
             data = {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise FormatError(path, "no such file") from None
-    except (OSError, ValueError, EOFError, AttributeError, TypeError) as exc:
+    except (OSError, ValueError, EOFError, AttributeError, TypeError, *unparsable()) as exc:
         raise FormatError(path, f"not a blendrig {what} (.npz): {exc}") from None
     layout = str(data.get("layout", LAYOUT))
     if layout != LAYOUT:

@@ -13,7 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..errors import BlendrigError, FormatError
+from ..errors import BlendrigError, FormatError, unparsable
 from . import _as_path
 from ..rig import Combination, Inbetween, Part, Rig
 
@@ -269,7 +269,7 @@ def read_masks(path: Path, K: int) -> tuple:
     try:
         with np.load(path, allow_pickle=False) as z:
             table, present = np.asarray(z["masks"], dtype=np.float64), np.asarray(z["present"], dtype=bool)
-    except (OSError, KeyError, ValueError) as exc:
+    except (OSError, KeyError, ValueError, *unparsable()) as exc:
         raise FormatError(path, f"cannot read the masks table ({exc})") from None
     if table.ndim != 2 or table.shape[0] != K or present.shape != (K,):
         raise FormatError(path, f"masks must be (K, V) with K={K} and present (K,); got {table.shape} and {present.shape}")

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ..animation.curves import Animation
-from ..errors import BlendrigError, FormatError
+from ..errors import BlendrigError, FormatError, unparsable
 from . import _as_path
 from ..rig import UNITS, Combination, Inbetween, Part, PoseCorrective, Rig
 from ..atomic import atomic_path
@@ -113,12 +113,21 @@ def load_npz(path, *, direct: bool = False) -> dict[str, np.ndarray]:
     return out
 
 
+def read_npy_header(fh):
+    """(shape, fortran order, dtype) from an .npy stream's magic and header; a ValueError for
+    any header numpy cannot parse."""
+    version = np.lib.format.read_magic(fh)
+    read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+    try:
+        return read(fh)
+    except unparsable() as exc:
+        raise ValueError(f"the .npy header cannot be parsed ({type(exc).__name__}: {exc})") from None
+
+
 def _read_member(p: Path, fh, size: int, name: str) -> np.ndarray:
     """One .npy member from the file object ``fh`` of ``size`` bytes, sized from its header
     before anything is allocated."""
-    version = np.lib.format.read_magic(fh)
-    read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-    shape, fortran, dtype = read_header(fh)
+    shape, fortran, dtype = read_npy_header(fh)
     if dtype.hasobject:
         raise FormatError(p, f"array {name[:-4]!r} holds Python objects (pickled); blendrig never unpickles files")
     count = int(np.prod(shape, dtype=object)) if shape else 1

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import BlendrigError
+from ..errors import BlendrigError, unparsable
 
 __all__ = ["write_take", "TakeWriteResult", "write_per_frame", "read_vertex_ids", "rigid_ids_beside", "take_times", "load_rig", "curves_for_rig", "write_curves", "evaluate_frames", "is_take_file",
            "WRITE_SUFFIXES", "RIG_OUTPUTS", "RIGID_KEYS", "MARKER_KEYS", "DEFAULT_FPS"]
@@ -186,7 +186,7 @@ def read_vertex_ids(path, what: str = "vertex", keys: tuple = ()) -> np.ndarray:
             for line in path.read_text().splitlines():
                 words += line.split("#", 1)[0].replace(",", " ").split()
             ids = np.asarray([int(w) for w in words])
-    except (ValueError, OSError, EOFError, RecursionError, TypeError) as exc:
+    except (ValueError, OSError, EOFError, TypeError, *unparsable()) as exc:
         if isinstance(exc, BlendrigError):
             raise
         raise BlendrigError(f"{path}: cannot read {what} vertex ids ({type(exc).__name__}: {exc})") from None

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import BlendrigError, FormatError, ShapeError
+from ..errors import BlendrigError, FormatError, ShapeError, unparsable
 
 __all__ = ["Correspondence", "read_markers", "MIN_MARKERS"]
 
@@ -127,7 +127,7 @@ class Correspondence:
                 out = cls(np.asarray(z["triangles"], np.int64), np.asarray(z["vertex_triangles"], np.int64),
                           np.asarray(z["barycentric"], np.float64), np.asarray(z["rotation"], np.float64),
                           int(z["source"][0]), int(z["source"][1]))
-        except (OSError, KeyError, ValueError, IndexError, EOFError, zipfile.BadZipFile) as exc:
+        except (OSError, KeyError, ValueError, IndexError, EOFError, zipfile.BadZipFile, *unparsable()) as exc:
             raise FormatError(p, f"cannot read a correspondence ({type(exc).__name__}: {exc})") from None
         if out.barycentric.shape != (out.n_target_vertices, 3) or out.rotation.shape != (3, 3):
             raise FormatError(p, "the correspondence's arrays do not fit together")
