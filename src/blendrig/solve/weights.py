@@ -165,6 +165,9 @@ def solve_weights(
         float32 blocks of 64 coordinates added in float64 (the optimum's objective agrees with
         the float64 solve's to about 1e-10 relative on a real take; ``rmse``, ``max_error``
         and ``objective`` are measured in float32, to about 1e-7), other frames float64.
+        Where a rig's targets are local (a real face rig's are: facecap's move 18% of its
+        vertex-target pairs), both products skip the exact zeros of the deltas, segment by
+        segment (see :mod:`blendrig.solve.linear`): the same sums at a fraction of the work.
     max_iter : int, optional
         Iteration cap of the iterative solvers.
     progress : callable, optional
