@@ -79,7 +79,7 @@ def test_segments_of_a_planted_pattern(monkeypatch):
 
 
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
-@pytest.mark.parametrize("T", [40, 700])  # one part, and parts on threads
+@pytest.mark.parametrize("T", [5, 40, 700])  # dense products (a short chunk), one part, parts
 def test_the_sparse_solve_is_the_dense_one(monkeypatch, dtype, T):
     rig = local_rig()
     rng = np.random.default_rng(1)
@@ -110,7 +110,7 @@ def test_nan_where_no_target_moves_is_found(monkeypatch):
     still = S._gaps[-1][0] // 3 + 1  # a vertex in the last gap: no target moves it
     assert not np.any(rig.deltas[:, still])
     rng = np.random.default_rng(2)
-    for T in (40, 700):
+    for T in (20, 40, 700):  # a short chunk (dense products), one part, parts on threads
         w = rng.uniform(0, 1, size=(T, rig.K))
         frames = evaluate(rig, w)
         frames[3, still, 0], frames[17, still, 2] = np.nan, np.inf
@@ -126,7 +126,8 @@ def test_nan_where_no_target_moves_is_found(monkeypatch):
         h, bad = S.project(frames)
         assert list(np.flatnonzero(bad)) == [3, 17] and np.all(h[bad] == 0)
         _, bad_fast = S.project(frames, check_all=False)
-        assert not bad_fast.any()  # what stream's measuring pass is there to catch
+        # what stream's measuring pass is there to catch (a short chunk's dense products see it)
+        assert bad_fast.any() == (T < linear.SPARSE_MIN_FRAMES)
     rmse, worst = frame_errors(rig, frames, w)
     assert np.isnan(rmse[[3, 17]]).all() and np.isfinite(rmse[keep]).all()
 

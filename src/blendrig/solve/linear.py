@@ -68,6 +68,9 @@ SPARSE_DENSITY = 0.6
 # A sparse system's chunks are larger: its products read a part of each frame, and each chunk
 # pays every segment's numpy calls.
 SPARSE_CHUNK_BYTES = 4 << 20
+# Chunks of fewer frames take the dense products: a segment's numpy calls cost more than the
+# zeros they skip (one frame of facecap: 0.69 ms sparse, 0.54 ms dense).
+SPARSE_MIN_FRAMES = 32
 # A segment spans at most this many blocks (bounds the search's work on a 26k-vertex face).
 SEGMENT_BLOCKS = 96
 # G counts as rank-deficient when its smallest eigenvalue is below this fraction of the largest.
@@ -256,7 +259,6 @@ class LinearSystem:
             width = self._Db.shape[0] * F32_BLOCK if blocked else N
             buf = np.zeros((min(per, T), width), self.dtype)  # the padding stays zero
             offset = self.offset32 if self.dtype == np.float32 else self.offset64
-            ranges = self._covered if not measure else [(0, N)]
         for start in range(0, T, per):
             stop = min(T, start + per)
             block = frames[start:stop]
@@ -267,6 +269,7 @@ class LinearSystem:
                 yield start, stop, X, True, X
             else:
                 out = buf[:stop - start, :N]
+                ranges = self._covered if not measure and self._sparse_for(stop - start) else ((0, N),)
                 for c0, c1 in ranges:
                     np.subtract(X[:, c0:c1], offset[c0:c1], out=out[:, c0:c1], casting="unsafe")
                 yield start, stop, out, False, X
@@ -275,7 +278,8 @@ class LinearSystem:
         """(h (t, n), finite (t,)) of one chunk; ``src`` (the chunk's frames): also check the
         coordinates no target moves (a sparse system's products never read them)."""
         f32 = self.dtype == np.float32
-        if self._segs is None:
+        segs = self._segs if self._sparse_for(X.shape[0]) else None
+        if segs is None:
             if f32:
                 h = np.add.reduce(np.matmul(self._blocks(X, 0, self._Db.shape[0]), self._Db),
                                   axis=0, dtype=np.float64)
@@ -283,7 +287,7 @@ class LinearSystem:
                 h = X @ self.DCt.T
         else:
             h = np.zeros((X.shape[0], len(self.terms)))
-            for seg in self._segs:
+            for seg in segs:
                 if f32:
                     part = np.add.reduce(np.matmul(self._blocks(X, seg["c0"], seg["nb"]), seg["Db"]),
                                          axis=0, dtype=np.float64)
@@ -294,10 +298,14 @@ class LinearSystem:
             h -= self.h0
         # NaN/inf anywhere in a frame's observed coordinates reaches its row of h
         finite = np.isfinite(h).all(axis=1)
-        if src is not None:
+        if src is not None and segs is not None:
             for c0, c1 in self._gaps:  # a float64 sum: NaN/inf stays, float32 values never overflow
                 finite &= np.isfinite(np.add.reduce(src[:, c0:c1], axis=1, dtype=np.float64))
         return h, finite
+
+    def _sparse_for(self, t: int) -> bool:
+        """Whether a chunk of t frames takes the sparse products."""
+        return self._segs is not None and t >= SPARSE_MIN_FRAMES
 
     @staticmethod
     def _blocks(X, c0: int, nb: int):
@@ -337,19 +345,20 @@ class LinearSystem:
         Xr = X[rows[0]:rows[-1] + 1] if contiguous else X[rows]  # a view unless frames skip
         P = P[:t]
         n = len(self.terms)
+        segs = self._segs if self._sparse_for(t) else None
         if raw:  # the neutral rides along in the product: one pass less over the chunk
             wx[:t, :n] = Wc
-            if self._segs is None:
+            if segs is None:
                 np.matmul(wx[:t], self._Dt_offset, out=P)
-            for seg in self._segs or ():
+            for seg in segs or ():
                 np.matmul(wx[:t, seg["mcols"]], seg["Dto"], out=P[:, seg["c0"]:seg["c1"]])
         else:
             Wd = np.asarray(Wc, dtype=self.dtype)
-            if self._segs is None:
+            if segs is None:
                 np.matmul(Wd, self.Dt, out=P)
-            for seg in self._segs or ():
+            for seg in segs or ():
                 np.matmul(Wd[:, seg["cols"]], seg["Dt"], out=P[:, seg["c0"]:seg["c1"]])
-        if self._segs is None:
+        if segs is None:
             np.subtract(Xr, P, out=P)
         else:  # the products wrote the covered coordinates only
             for c0, c1 in self._covered:
