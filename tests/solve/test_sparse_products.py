@@ -154,3 +154,27 @@ def test_the_real_facecap_rig_takes_the_sparse_products(facecap_glb, monkeypatch
     # the optimum itself, measured in float64: the same objective to far below the noise
     exact = [frame_errors(rig, frames.astype(np.float64), res.weights)[0] for res in (sparse, dense)]
     np.testing.assert_allclose(exact[0], exact[1], rtol=1e-6)
+
+
+def test_a_local_rig_with_inbetweens_solves_as_with_dense_products(monkeypatch):
+    """The nonlinear solver (in-betweens) projects and measures through the same system."""
+    from blendrig.rig import Inbetween
+
+    base = local_rig(V=1200, K=12, seed=4)
+    half = 0.5 * base.deltas[3] + 0.02 * np.roll(base.deltas[3], 1, axis=0)  # its own shape at 0.5
+    rig = Rig(base.neutral, base.deltas, base.names, base.faces,
+              inbetweens=(Inbetween(base.names[3], 0.5, half),))
+    rng = np.random.default_rng(5)
+    w = rng.uniform(0, 1, size=(60, rig.K)) * (rng.uniform(size=(60, rig.K)) < 0.5)
+    frames = evaluate(rig, w) + rng.normal(scale=1e-4, size=(60, rig.V, 3))
+    frames[7, -1, 1] = np.nan  # the last vertex: no target moves it
+    sparse = solve_weights(rig, frames)
+    assert any(S._segs is not None for k, S in rig.cache.items() if k[0] == "solve.system")
+    _dense(monkeypatch)
+    rig.cache.clear()
+    dense = solve_weights(rig, frames)
+    assert sparse.method == "nonlinear" and list(sparse.skipped) == list(dense.skipped) == [7]
+    np.testing.assert_allclose(sparse.weights, dense.weights, atol=1e-8)
+    np.testing.assert_allclose(sparse.rmse, dense.rmse, rtol=1e-8)
+    keep = np.setdiff1d(np.arange(60), [7])
+    np.testing.assert_allclose(sparse.weights[keep], w[keep], atol=2e-3)
