@@ -29,6 +29,23 @@ def nonlinear(rig, seed: int = 5):
             .with_combination([b, c], d(), method="min").with_muted(rig.names[-1]))
 
 
+def drag_lower_lip(page, rig, steps=(5, 10, 15, 20)) -> dict:
+    """In pin mode, pull the front-most of the 200 vertices jawOpen moves most (the lower lip)
+    down the screen by ``steps`` pixels, wait for the page's drag solve to settle, release, and
+    return the page's record of the drag (``blendrig.state.lastDrag``)."""
+    moving = np.argsort(-np.linalg.norm(rig.deltas[rig.index("jawOpen")], axis=1))[:200]
+    v = int(moving[np.argmax(rig.neutral[moving, 2])])
+    page.locator("#pin-mode").check()
+    at = page.evaluate(f"blendrig.project({v})")
+    page.mouse.move(at["x"], at["y"])
+    page.mouse.down()
+    for dy in steps:
+        page.mouse.move(at["x"], at["y"] + dy)
+    page.wait_for_function("() => blendrig.state.lastDrag && !blendrig.state.drag.busy && !blendrig.state.drag.next")
+    page.mouse.up()
+    return page.evaluate("blendrig.state.lastDrag")
+
+
 @pytest.fixture
 def planted(make_rig):
     return nonlinear(make_rig(nx=6, ny=5, K=5, seed=3, units="cm"))

@@ -23,6 +23,8 @@ from blendrig.data import sample_performance, sample_rig
 from blendrig.solve import SolveWarning
 from blendrig.solve.manipulate import default_l2
 
+from .conftest import drag_lower_lip
+
 pytestmark = pytest.mark.slow
 
 VIEWPORT = {"width": 720, "height": 440}  # small: the test machine draws in software
@@ -115,18 +117,7 @@ def test_pin_and_drag_solves_through_inbetweens(viewer):
     nonlinear fit (solve_weights on the pinned vertices, l2 toward the pose it started from)."""
     page, rig, session = viewer["page"], viewer["rig"], viewer["session"]
     page.locator("#reset").click()
-    # the front-most vertex among those jawOpen moves most: the lower lip
-    moving = np.argsort(-np.linalg.norm(rig.deltas[rig.index("jawOpen")], axis=1))[:200]
-    v = int(moving[np.argmax(rig.neutral[moving, 2])])
-    page.locator("#pin-mode").check()
-    at = page.evaluate(f"blendrig.project({v})")
-    page.mouse.move(at["x"], at["y"])
-    page.mouse.down()
-    for dy in (5, 10, 15, 20, 25):
-        page.mouse.move(at["x"], at["y"] + dy)
-    page.wait_for_function("() => blendrig.state.lastDrag && !blendrig.state.drag.busy && !blendrig.state.drag.next")
-    page.mouse.up()
-    drag = page.evaluate("blendrig.state.lastDrag")
+    drag = drag_lower_lip(page, rig, (5, 10, 15, 20, 25))
     l2 = drag["l2_scale"] * default_l2(session.linear_rig())
     with warnings.catch_warnings():  # a few pins: l2 regularizes (a rank note, if any, is no news)
         warnings.simplefilter("ignore", SolveWarning)

@@ -11,6 +11,8 @@ from blendrig.data import sample_performance, sample_rig
 from blendrig.solve import Manipulator, WeightPrior
 from blendrig.solve.manipulate import default_l2
 
+from .conftest import drag_lower_lip
+
 pytestmark = pytest.mark.slow
 
 VIEWPORT = {"width": 720, "height": 440}
@@ -33,17 +35,7 @@ def test_learned_prior_drag_in_the_page(browser):
         assert page.locator("#prior").is_visible()
         assert page.locator("#prior option").nth(1).text_content() == "learned from take.csv"
         page.locator("#prior").select_option("learned")
-        moving = np.argsort(-np.linalg.norm(rig.deltas[rig.index("jawOpen")], axis=1))[:200]
-        v = int(moving[np.argmax(rig.neutral[moving, 2])])
-        page.locator("#pin-mode").check()
-        at = page.evaluate(f"blendrig.project({v})")
-        page.mouse.move(at["x"], at["y"])
-        page.mouse.down()
-        for dy in (5, 10, 15, 20):
-            page.mouse.move(at["x"], at["y"] + dy)
-        page.wait_for_function("() => blendrig.state.lastDrag && !blendrig.state.drag.busy && !blendrig.state.drag.next")
-        page.mouse.up()
-        drag = page.evaluate("blendrig.state.lastDrag")
+        drag = drag_lower_lip(page, rig)
         m = Manipulator(rig, l2=drag["l2_scale"] * default_l2(rig), prior=session.prior, weights=drag["w0"])
         m.pin(drag["vertex_ids"])
         want = m.drag(np.array(drag["positions"]))
