@@ -115,7 +115,7 @@ def _fit_shapes(args, model) -> dict:
     else:
         from ._common import load_rig
 
-        rig, rig_file, where = load_rig(args.rig), args.rig, str(args.rig)
+        rig, rig_file, where = load_rig(args.rig, args.neutral), args.rig, str(args.rig)
     landmarks = None
     if rig.metadata.get("landmarks_multipie68") is None:
         from ..capture.session import surface_map_for
@@ -138,6 +138,8 @@ def run_train(args: argparse.Namespace) -> dict:
 
     if args.paper and args.frontal:
         raise UserError("--paper reads the points as they are (the paper's user faces the webcam); drop --frontal")
+    if args.neutral is not None and args.rig is None:
+        raise UserError("--neutral names the neutral mesh of the --rig OBJ/PLY folder; give --rig with it")
     if args.camera is not None:
         if args.labels is not None:
             raise UserError("--labels is for --video or --images; a camera session is guided")

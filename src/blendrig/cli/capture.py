@@ -13,7 +13,8 @@ import numpy as np
 
 from . import _run
 from ._live import address
-from ._common import UserError, add_command, count, emit, existing_path, note, number, output_dir, output_path, port
+from ._common import (UserError, add_command, add_neutral_option, count, emit, existing_path, note, number, output_dir,
+                      output_path, port)
 
 DRIVERS = ("arkit", "fit", "emotion")
 
@@ -38,6 +39,7 @@ def _sources(p) -> None:
 def _rig_options(p) -> None:
     p.add_argument("--rig", type=existing_path, metavar="RIG", help="the rig file or folder")
     p.add_argument("--sample", action="store_true", help="use the embedded sample rig instead of --rig")
+    add_neutral_option(p)  # the same rig as `personalize --neutral` (its calibration's key)
 
 
 def register(subparsers) -> None:
@@ -145,6 +147,7 @@ def register(subparsers) -> None:
         """,
         examples=["blendrig capture map face.glb", "blendrig capture map face.glb -o face_map.npz --json"])
     m.add_argument("rig", metavar="RIG", type=existing_path, nargs="?", help="the rig file or folder")
+    add_neutral_option(m)
     m.add_argument("--sample", action="store_true", help="map the embedded sample rig")
     m.add_argument("-o", "--output", type=output_path, metavar="MAP.npz", help="default: the cache ($XDG_CACHE_HOME/blendrig)")
     m.add_argument("--size", type=count, default=384, help="render size in pixels (default 384)")
@@ -230,6 +233,12 @@ def _live_options(p) -> None:
 
 
 # ---------------------------------------------------------------------------- helpers
+def _neutral_needs_rig(args) -> None:
+    if args.neutral is not None:
+        raise UserError("--neutral names the neutral mesh of the --rig OBJ/PLY folder; give --rig with it "
+                        "(the sample rig has its own)")
+
+
 def _rig(args):
     from ._common import load_rig
 
@@ -238,10 +247,11 @@ def _rig(args):
     if args.sample:
         from ..data import sample_rig
 
+        _neutral_needs_rig(args)
         return sample_rig(), None
     if args.rig is None:
         raise UserError("give the rig: --rig RIG (or --sample for the embedded sample rig)")
-    return load_rig(args.rig), args.rig
+    return load_rig(args.rig, args.neutral), args.rig
 
 
 def _map_for(args, rig, rig_file):
@@ -604,13 +614,14 @@ def run_map(args: argparse.Namespace) -> dict:
     if args.sample:
         from ..data import sample_rig
 
+        _neutral_needs_rig(args)
         rig, rig_file = sample_rig(), None
     elif args.rig is None:
         raise UserError("give the rig: blendrig capture map RIG (or --sample)")
     else:
         from ._common import load_rig
 
-        rig, rig_file = load_rig(args.rig), args.rig
+        rig, rig_file = load_rig(args.rig, args.neutral), args.rig
     from ..capture.surface_map import map_cache_path
 
     if args.output is None and rig_file is None:

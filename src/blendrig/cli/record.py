@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ._common import UserError, add_command, count, emit, existing_path, note, output_path
+from ._common import UserError, add_command, add_neutral_option, count, emit, existing_path, note, output_path
 from ._live import listen_port as _listen_port, positive as _seconds
 
 
@@ -44,6 +44,7 @@ def register(subparsers) -> None:
     p.add_argument("--max-frames", type=count, metavar="N", help="stop after N frames")
     p.add_argument("--rig", type=existing_path, metavar="RIG", help="the rig a .glb take is baked on")
     p.add_argument("--sample", action="store_true", help="bake a .glb take on the embedded sample rig")
+    add_neutral_option(p)
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -68,10 +69,12 @@ def run(args: argparse.Namespace) -> dict:
             raise UserError("a .glb take is baked on its rig: give --rig RIG (or --sample)")
     if args.rig is not None and args.sample:
         raise UserError("give --rig RIG or --sample, not both")
+    if args.neutral is not None and args.rig is None:
+        raise UserError("--neutral names the neutral mesh of the --rig OBJ/PLY folder; give --rig with it")
     if args.rig is not None:
         from ._common import load_rig
 
-        rig, rig_file = load_rig(args.rig), args.rig
+        rig, rig_file = load_rig(args.rig, args.neutral), args.rig
     elif args.sample:
         from ..data import sample_rig
 
