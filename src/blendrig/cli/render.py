@@ -14,7 +14,8 @@ from ._common import (UserError, add_command, add_neutral_option, curves_from_fi
 
 VIEWS = ("front", "three-quarter", "side")
 UP_CHOICES = ("+y", "-y", "+z", "-z", "+x", "-x", "x", "y", "z")
-GLTF = (".glb", ".gltf")
+# files drawn as their whole scene (every mesh, material and texture): glTF and VRM avatars
+SCENES = (".glb", ".gltf", ".vrm")
 # Frames on a contact sheet when --weights is given without --frames.
 DEFAULT_SHEET = 6
 
@@ -31,7 +32,10 @@ def register(subparsers) -> None:
             decoded here and its material colour is drawn, with one warning) and material
             colours, and the take's node motion: a glb take's own node channels (facecap's
             head and eye turns) and a capture's head and eye rotations on the nodes they bind
-            to (see `blendrig eval --help`). The camera frames the face (the meshes with morph targets)
+            to (see `blendrig eval --help`). A .vrm avatar is drawn the same way, its
+            expressions (--set aa=1, happy=0.5) moving every morph target they bind, on every
+            mesh, as a VRM client does (a 0.x avatar, which faces -z, is turned to face the
+            camera). The camera frames the face (the meshes with morph targets)
             from the front; the up axis is the file's (+y for glTF and by default; a rig's
             metadata "up" where it has one) or --up: +z for a Z-up export, -y for a scan in a
             camera's y-down frame (its front is then -z). Without
@@ -52,6 +56,7 @@ def register(subparsers) -> None:
             "blendrig render face.glb --set JawOpen=0.8 --set EyeBlinkLeft=1 --set browInnerUp=0.5 -o pose.png",
             "blendrig render face.glb --weights take.csv --frames 0,100,200 --view three-quarter -o sheet.png",
             "blendrig render scan.obj --up -y -o scan.jpg",
+            "blendrig render avatar.vrm --set aa=1 --set happy=0.5 -o vrm.png",
         ],
     )
     p.add_argument("rig", metavar="RIG", type=existing_path, help="the rig file or folder")
@@ -162,6 +167,12 @@ def render_gltf(args, rig, weights: np.ndarray, titles, channels: dict | None, f
     names = expanded_names(rig)
     derived = expand_weights(rig, W)
     per_frame = [dict(zip(names, row)) for row in derived]
+    front = "+z"
+    if args.rig.suffix.lower() == ".vrm":  # the expressions move every mesh they bind (eyes, teeth)
+        from ..io.gltf.vrm_read import scene_morph_weights
+
+        per_frame = [scene_morph_weights(rig, scene, d) for d in per_frame]
+        front = "-z" if (rig.metadata.get("vrm") or {}).get("version") == "0.x" else "+z"
     nodes = None
     if channels:
         from ..animation.rotations import motion_groups
@@ -188,7 +199,7 @@ def render_gltf(args, rig, weights: np.ndarray, titles, channels: dict | None, f
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         image = render_scene(scene, per_frame, nodes, view=args.view, up=up, size=(args.size, args.size),
-                             titles=titles, columns=args.columns)
+                             titles=titles, columns=args.columns, front=front)
     return save_image(image, args.output)
 
 
@@ -231,7 +242,7 @@ def run(args: argparse.Namespace) -> dict:
         titles = [f"frame {i}  ({times[i] - times[0]:.2f} s)" for i in indices]
         if len(indices) == 1:
             weights, titles = weights[0], None
-    if args.rig.suffix.lower() in GLTF:
+    if args.rig.suffix.lower() in SCENES:
         out = render_gltf(args, rig, weights, titles, channels, indices or [0], up)
     else:
         if args.bind:

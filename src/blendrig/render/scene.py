@@ -52,14 +52,17 @@ def up_rotation(up: str) -> np.ndarray:
     return _ROT[key]
 
 
-def assemble(scene, posed, *, up: str = "+y") -> dict:
+def assemble(scene, posed, *, up: str = "+y", front: str = "+z") -> dict:
     """One triangle soup of every posed primitive: positions, normals (authored, else computed),
     uvs, faces, a material per face, which faces are single-sided (``face_cull``: glTF culls
     their back, and a mirroring node flips their winding) and ``focus`` (vertices of meshes with
-    morph targets)."""
+    morph targets). ``front``: the way the model faces, "+z" (glTF) or "-z" (a VRM 0.x avatar,
+    turned 180° about y so that the views name the same sides)."""
     from ..io.gltf.nodes import world_matrices
 
-    R = up_rotation(up)
+    if front not in ("+z", "-z"):
+        raise BlendrigError(f"front must be '+z' or '-z'; got {front!r}")
+    R = up_rotation(up) @ (np.diag([-1.0, 1.0, -1.0]) if front == "-z" else np.eye(3))
     world, _ = world_matrices(scene.doc.get("nodes", []) or [], scene.doc, scene.path)
     P, N, U, F, FM, CULL, focus = [], [], [], [], [], [], []
     base = 0
@@ -121,7 +124,7 @@ def render_assembled(a: dict, camera: Camera, *, size=(512, 512), background=(1.
 
 def render_scene(scene, weights: Sequence[dict] | None = None, nodes: Sequence | None = None, *,
                  view: str = "front", up: str = "+y", size=(512, 512), titles=None, columns=None,
-                 camera: Camera | None = None, background=(1.0, 1.0, 1.0)) -> np.ndarray:
+                 camera: Camera | None = None, background=(1.0, 1.0, 1.0), front: str = "+z") -> np.ndarray:
     """A still (one frame) or a contact sheet of a :class:`~blendrig.io.gltf.scene.Scene`.
 
     Parameters
@@ -137,6 +140,7 @@ def render_scene(scene, weights: Sequence[dict] | None = None, nodes: Sequence |
     titles, columns : the contact sheet's tile titles and columns (several frames).
     camera : Camera, optional
         Default: fitted to the face of every frame (:func:`scene_focus`).
+    front : "+z" (glTF, default) or "-z" (a VRM 0.x avatar faces -z)
     """
     from ..io.gltf.scene import pose_scene
     from .compose import compose
@@ -146,7 +150,7 @@ def render_scene(scene, weights: Sequence[dict] | None = None, nodes: Sequence |
     if len(nodes) != len(weights):
         raise BlendrigError(f"nodes must have one entry per frame ({len(weights)}); got {len(nodes)}")
     width, height = _check_size(size)
-    frames = [assemble(scene, pose_scene(scene, w, n), up=up) for w, n in zip(weights, nodes)]
+    frames = [assemble(scene, pose_scene(scene, w, n), up=up, front=front) for w, n in zip(weights, nodes)]
     if not frames[0]["faces"].size:
         raise BlendrigError(f"{scene.path}: nothing to render (no triangle meshes)")
     if camera is None:

@@ -240,8 +240,9 @@ def pose_scene(scene: Scene, weights: dict | None = None, nodes: list | None = N
     """Every primitive in scene space: ``[(positions (V,3), normals (V,3) or None), ...]``.
 
     ``weights`` maps target names to morph weights (a primitive's own default weights for the
-    names it lacks); ``nodes`` replaces the document's node list (a posed copy, see
-    :func:`blendrig.io.gltf.motion.posed_nodes`).
+    names it lacks); a key ``(mesh index, morph index)`` sets that one morph target of that mesh
+    and wins over its name (a VRM expression's binds name their meshes); ``nodes`` replaces the
+    document's node list (a posed copy, see :func:`blendrig.io.gltf.motion.posed_nodes`).
     """
     world, _ = world_matrices(nodes if nodes is not None else scene.doc.get("nodes", []) or [], scene.doc, scene.path)
     joint_mats = [np.stack([world[j] for j in joints]) @ ibm if joints else np.zeros((0, 4, 4))
@@ -250,7 +251,8 @@ def pose_scene(scene: Scene, weights: dict | None = None, nodes: list | None = N
     for pr in scene.primitives:
         w = pr.weights
         if weights and pr.target_names:
-            w = np.array([weights.get(n, w[i]) for i, n in enumerate(pr.target_names)], dtype=np.float64)
+            w = np.array([weights.get((pr.mesh, i), weights.get(n, w[i])) for i, n in enumerate(pr.target_names)],
+                         dtype=np.float64)
         pos = pr.positions + np.tensordot(w, pr.targets, axes=1) if pr.targets.size else pr.positions
         nrm = pr.normals
         if nrm is not None and pr.normal_targets is not None and w.size:

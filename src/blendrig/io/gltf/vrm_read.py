@@ -30,7 +30,7 @@ from ...evaluate import basis, expanded_names
 from ...rig import Rig
 from .vrm_presets import PRESETS, V1_FROM_V0, VRM0_PRESETS
 
-__all__ = ["read_vrm", "vrm_extension", "humanoid_nodes", "expression_binds"]
+__all__ = ["read_vrm", "vrm_extension", "humanoid_nodes", "expression_binds", "scene_morph_weights"]
 
 
 
@@ -317,3 +317,33 @@ def fold_expressions(rig, weights):
             if b["target"] in col:
                 out[:, col[b["target"]]] += w[:, rig.index(name)] * b["weight"]
     return keep, out
+
+
+def scene_morph_weights(rig: Rig, scene, weights: dict) -> dict:
+    """The morph weights a VRM client sets on the whole avatar (every mesh: face, eyes, teeth),
+    from weights of ``rig`` (:func:`read_vrm` of the same file) by target name.
+
+    A morph target an expression binds gets, on its own mesh, the rig's weight of its name (0 when
+    the rig has none) plus the sum of each expression's weight times its bind weight, under the
+    key ``(mesh index, morph index)`` (see :func:`blendrig.io.gltf.scene.pose_scene`); the
+    expression names leave the dict and every other name passes through. ``scene`` is
+    :func:`blendrig.io.gltf.scene.load_scene` of the .vrm."""
+    if not isinstance(rig, Rig):
+        raise BlendrigError(f"rig must be a Rig; got {type(rig).__name__}")
+    if not isinstance(weights, dict):
+        raise BlendrigError(f"weights must be a dict of target name -> weight; got {type(weights).__name__}")
+    _, table = expression_binds(scene.doc, scene.path)
+    flagged = {n for n in rig.names if "vrm_expression" in (rig.flags.get(n) or ())}
+    morphs = {pr.mesh: pr.target_names for pr in scene.primitives}
+    out = {n: v for n, v in weights.items() if n not in flagged}
+    bound: dict[tuple[int, int], float] = {}
+    for name, binds in table.items():
+        target = name if name in flagged else f"{name}_vrm" if f"{name}_vrm" in flagged else None
+        we = float(weights.get(target, 0.0)) if target is not None else 0.0
+        for mi, k, bw in binds:
+            if (mi, k) not in bound:
+                names = morphs.get(mi) or []
+                bound[mi, k] = float(out.get(names[k], 0.0)) if k < len(names) else 0.0
+            bound[mi, k] += we * bw
+    out.update(bound)
+    return out
