@@ -47,9 +47,15 @@ def _read(src, start: int, stop: int) -> np.ndarray:
     return src.read(start, stop) if isinstance(src, FrameSource) else src[start:stop]
 
 
-def _chunk_sums(src, start: int, stop: int, A, offset, groups, n) -> list:
-    """The per-block sums of frames ``start:stop`` (a task: reads only those frames)."""
+def _chunk_sums(src, start: int, stop: int, A, offset, groups, n, skin=None) -> list:
+    """The per-block sums of frames ``start:stop`` (a task: reads only those frames); ``skin``
+    (skin, names, muted): the frames are posed faces of a hybrid rig whose skinning at the
+    weights (``A``'s columns past the first) is undone first."""
     X = _read(src, start, stop)
+    if skin is not None:
+        from ..skinning import unskin
+
+        X = unskin(skin[0], skin[1], skin[2], A[:, 1:], X)
     return lsq.accumulate(X, A, offset, groups, n)
 
 
@@ -58,7 +64,7 @@ def _add(a: list, b: list) -> list:
 
 
 def normal_sums(frames, design, offset, groups, n_groups: int, *, chunk_frames: int | None = None,
-                client=None, progress=None) -> list:
+                client=None, progress=None, skin=None) -> list:
     """The normal sums per group of frames (``lsq.Normal`` each), chunk by chunk.
 
     Parameters
@@ -71,6 +77,9 @@ def normal_sums(frames, design, offset, groups, n_groups: int, *, chunk_frames: 
     client : distributed.Client, optional: sum the chunks on its workers
     progress : callable, optional: ``progress(done, total, message=None)`` after each chunk
         summed here (with a ``client``, once when the sum is in)
+    skin : (Skin, target names, muted), optional: the frames are posed faces of a hybrid rig;
+        each chunk's skinning at its weights (``design``'s columns past the first) is undone
+        before it is summed (:func:`blendrig.skinning.unskin`)
 
     Returns the same sums as ``lsq.accumulate(frames, ...)`` on the whole capture (to rounding:
     the chunks are added in a fixed order, whatever the workers' timing).
@@ -96,7 +105,7 @@ def normal_sums(frames, design, offset, groups, n_groups: int, *, chunk_frames: 
     if client is None:
         total = None
         for i, (s, e) in enumerate(bounds, start=1):
-            part = _chunk_sums(src, s, e, A[s:e], off, g[s:e], n_groups)
+            part = _chunk_sums(src, s, e, A[s:e], off, g[s:e], n_groups, skin)
             total = part if total is None else _add(total, part)
             del part
             if progress is not None:
@@ -105,7 +114,7 @@ def normal_sums(frames, design, offset, groups, n_groups: int, *, chunk_frames: 
     if isinstance(src, np.ndarray):
         raise BlendrigError("normal_sums with a client needs frames the workers can read: a FrameSource or a path")
     off_f = client.scatter(off, broadcast=True)
-    parts = [client.submit(_chunk_sums, src, s, e, A[s:e], off_f, g[s:e], n_groups, pure=False)
+    parts = [client.submit(_chunk_sums, src, s, e, A[s:e], off_f, g[s:e], n_groups, skin, pure=False)
              for s, e in bounds]
     while len(parts) > 1:  # pairwise, in order: the sum does not depend on which chunk ends first
         parts = [client.submit(_add, parts[i], parts[i + 1], pure=False) if i + 1 < len(parts) else parts[i]
@@ -154,6 +163,9 @@ def fit_lr_chunked(template: Rig, frames, weights, *, names=None, ridge="auto", 
     A = lsq.design(W)
     offset = np.asarray(template.neutral, np.float64)
     groups, n = fold_layout(rows, T, folds)
-    parts = normal_sums(src, A, offset, groups, n, chunk_frames=chunk_frames, client=client, progress=progress)
+    # a hybrid template's blendshapes are fitted in the bind pose (as personalize_session fits them)
+    skin = None if template.skin is None else (template.skin, template.names, template.muted)
+    parts = normal_sums(src, A, offset, groups, n, chunk_frames=chunk_frames, client=client, progress=progress,
+                        skin=skin)
     # given the per-block sums, fit_lr needs no frames at all
     return fit_lr(template, None, W, ridge=ridge, train=rows, normals=parts, tie=tie, folds=folds)

@@ -368,6 +368,7 @@ def personalize(
     detect_options: dict | None = None,
     localize: float | None = LOCALIZE,
     tie="auto",
+    bind_pose: bool = False,
 ) -> PersonalizationResult:
     """Build the person's rig from a capture session (paper 000 §3.1.1, with broken frames
     removed and a cross-validated ridge toward the template).
@@ -396,13 +397,24 @@ def personalize(
         See :func:`fit_lr` (default ``LOCALIZE``; None: a plain ridge; no effect with ridge 0).
     tie : "auto", float or None
         The left/right tie of :func:`fit_lr` (default "auto": chosen on held-out blocks).
+    bind_pose : bool
+        For a hybrid template (a ``skin`` of driven joints, paper 001 §3.4): True when ``frames``
+        are already in its bind pose. Default False: they are posed faces, and the skinning at
+        each frame's weights is undone first (:func:`blendrig.skinning.unskin`), so the
+        blendshapes are fitted where the rig adds them; the rig keeps the skin.
     """
     _check_template(template)
+    if not isinstance(bind_pose, (bool, np.bool_)):
+        raise BlendrigError(f"bind_pose must be True or False; got {bind_pose!r:.40}")
     frames = check_capture(template, frames, faces)
     W = capture_weights(template, weights, names)
     T = frames.shape[0]
     if W.shape[0] != T:
         raise ShapeError(f"weights must have one row per frame ({T}); got {W.shape[0]} rows")
+    if template.skin is not None and not bind_pose:
+        from ..skinning import unskin
+
+        frames = unskin(template.skin, template.names, template.muted, W, frames)
     train = np.arange(T) if train is None else np.unique(np.asarray(train, np.int64))
     if train.size and (train.min() < 0 or train.max() >= T):
         raise BlendrigError(f"train must hold frame indices in 0..{T - 1}")

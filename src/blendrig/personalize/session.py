@@ -258,7 +258,7 @@ def personalize_session(
     secs: dict = {}
     t0 = time.perf_counter()
     pers = personalize(template, frames, W, faces=faces, ridge=ridge, exclude=exclude, train=train,
-                       tie=tie)
+                       tie=tie, bind_pose=True)
     secs["personalize"] = time.perf_counter() - t0
     stage(f"LR generation: {len(pers.excluded)} frame(s) excluded")
     usable = np.zeros(T, bool)
