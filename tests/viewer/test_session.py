@@ -476,3 +476,40 @@ def test_driven_pins_solve_only_the_sliders_that_move_a_pin(make_rig):
     full._act = np.arange(full.free.size)  # every free slider a variable
     np.testing.assert_allclose(w, full.drag(y), atol=1e-9)
     assert w[4] == w0[4] and w[5] != w0[5]
+
+
+def test_driven_pins_on_a_hybrid_rig_pose_the_pins_by_their_joints(tmp_path):
+    """A rig with a jaw joint turned by jawOpen and a driver (mouthSmile_L follows jawOpen):
+    pins on the chin, placed where a known pose has them, are met by the drag's driven and
+    skinned face (what the page draws); the jaw's turn is in the solve, not left out."""
+    from blendrig.io.gltf.jaw import set_joint_driver
+    from blendrig.testing.avatar import build_avatar
+    from blendrig.viewer.pins import DrivenPins
+
+    build_avatar(tmp_path / "jaw.glb", jaw_bone=True)
+    set_joint_driver(tmp_path / "jaw.glb", tmp_path / "hybrid.glb", bone="Jaw", target="jawOpen", axis="x",
+                     degrees=25)
+    rig = blendrig.load(tmp_path / "hybrid.glb").with_driver("mouthSmile_L", {"linear": [["jawOpen", 0.5]]})
+    assert rig.skin is not None
+    turned = np.flatnonzero(rig.skin.weights[:, 0] > 0.5)
+    rest = np.flatnonzero(rig.skin.weights[:, 0] == 0)
+    ids = np.concatenate([turned[:: max(1, len(turned) // 6)], rest[:: max(1, len(rest) // 6)]])
+    truth = rig.drive(np.array([0.7, 0.0, 0.0, 0.0, 0.2]))  # the pins are on the mouth and chin
+    y = blendrig.evaluate(rig, truth)[ids]
+    w0 = rig.drive(np.zeros(rig.K))
+    m = DrivenPins(rig, l2=1e-10).set_weights(w0).pin(ids)
+    np.testing.assert_allclose(m.current_positions(), blendrig.evaluate(rig, w0)[ids], atol=1e-12)
+    w = m.drag(y)
+    assert m.converged_
+    np.testing.assert_array_equal(w, rig.drive(w))
+    size = float(np.ptp(rig.neutral, axis=0).max())
+    assert np.abs(blendrig.evaluate(rig, w)[ids] - y).max() < 1e-6 * size
+    np.testing.assert_allclose(w, truth, atol=1e-5)
+    # the Jacobian through the skin against central differences of the drawn pins
+    x = w[m.free] * 0.8
+    rows, _ = m._driver_rows(m._given(x))
+    J = m._jacobian(m._pose(x), rows)
+    h = 1e-6
+    fd = np.stack([(m._pins_at(m._pose(x + h * e)) - m._pins_at(m._pose(x - h * e))) / (2 * h)
+                   for e in np.eye(len(x))], axis=1)
+    np.testing.assert_allclose(J, fd, atol=1e-6 * size)

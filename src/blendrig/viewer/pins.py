@@ -16,7 +16,10 @@ the free sliders x, the face the pins see is ``evaluate(rig, rig.drive(w(x)))`` 
 draws), and the same least-surprise objective ``|f_pins(drive(x)) − y|² + l2 |x − x0|²`` within
 the free sliders' limits is minimized by projected Gauss–Newton: each step the box QP of the
 model linearized through the drivers, the in-betweens and the combinations (the chain rule of
-``∂f/∂W · ∂W/∂w · ∂w/∂x``), then a backtracking line search on the true objective.
+``∂f/∂W · ∂W/∂w · ∂w/∂x``), then a backtracking line search on the true objective. A hybrid
+rig's skin is in that chain too: the pins are posed by their joints, and the linearization
+carries the skinning's derivative (:func:`blendrig.skinning.skin_jacobian`), so a driver that
+reads the jaw's slider, or the jaw's slider driven by another, is solved as the page draws it.
 """
 
 from __future__ import annotations
@@ -160,7 +163,8 @@ class DrivenPins(DragSession):
         self._linear = not (rig.inbetweens or rig.combinations or rig.correctives)
         self._live = (~np.asarray(rig.muted, bool)).astype(np.float64)
         # the face linear in x, piece by piece (a driver clipped or not): one step is exact
-        self._exact = self._linear and not any(d.products for d in rig.drivers.values())
+        self._exact = self._linear and rig.skin is None and not any(d.products for d in rig.drivers.values())
+        self._skin = None  # (the pinned subset's skin, the pins' rows in it) when the pins have joints
         self.converged_ = True
         self.set_weights(np.zeros(rig.K))
         self.pin([])
@@ -200,11 +204,20 @@ class DrivenPins(DragSession):
 
     def _jacobian(self, w, rows) -> np.ndarray:
         """∂f_pins/∂x (3P, F) at slider weights ``w``: the chain B_Pᵀ · ∂W/∂w · ∂w/∂x, with
-        ∂w/∂x the identity on the free sliders and ``rows`` on the driven ones."""
+        ∂w/∂x the identity on the free sliders and ``rows`` on the driven ones (a hybrid rig's
+        pins: through their skinning too)."""
         from ..solve.nonlinear import weights_jacobian
 
         # ∂f/∂w (3P, K): a linear rig's deltas (muted: 0), else through expand_weights
         M = self._BT * self._live if self._linear else self._BT @ weights_jacobian(self._pins, w)
+        if self._skin is not None:
+            from ..skinning import skin_jacobian
+
+            skin, rows_in_skin = self._skin
+            q = self._bind_pins(w).reshape(1, -1, 3)
+            _, Js = skin_jacobian(skin, self.rig.names, self.rig.muted, w[None], q,
+                                  M.reshape(1, q.shape[1], 3, -1), vertex_ids=rows_in_skin)
+            M = Js[0].reshape(M.shape)
         J = M[:, self.free]  # a copy (fancy indexing)
         for j, row in rows:
             for col, c in row.items():
@@ -215,11 +228,24 @@ class DrivenPins(DragSession):
         r = self._pins_at(self._pose(x)) - y
         return float(r @ r + self.l2 * np.sum((x - self.weights0_[self.free]) ** 2))
 
-    def _pins_at(self, w) -> np.ndarray:
-        """The pinned vertices (3P,) at slider weights ``w`` (every term evaluated)."""
+    def _bind_pins(self, w) -> np.ndarray:
+        """The pinned vertices (3P,) at slider weights ``w``, every term evaluated, before any
+        skinning."""
         from ..evaluate import expand_weights
 
         return self._B[0] + expand_weights(self._pins, w) @ self._B[1:]
+
+    def _pins_at(self, w) -> np.ndarray:
+        """The pinned vertices (3P,) at slider weights ``w`` as the page draws them (every term
+        evaluated; a hybrid rig's pins posed by their joints)."""
+        q = self._bind_pins(w)
+        if self._skin is None:
+            return q
+        from ..skinning import apply_skin, joint_angles, joint_motions
+
+        skin, rows_in_skin = self._skin
+        R, t = joint_motions(skin, joint_angles(skin, self.rig.names, self.rig.muted, w[None]))
+        return apply_skin(skin, q.reshape(1, -1, 3), R, t, vertex_ids=rows_in_skin).reshape(-1)
 
     # ------------------------------------------------------------------ the session
     def set_weights(self, weights) -> "DrivenPins":
@@ -241,6 +267,8 @@ class DrivenPins(DragSession):
             B = basis(self._pins, np.float64)
             self._B = B.reshape(B.shape[0], -1, 3)[:, order].reshape(B.shape[0], -1)
             self._BT = np.ascontiguousarray(self._B[1:].T)  # (3P, n_all)
+            skin = self._pins.skin
+            self._skin = (skin, order) if skin is not None and skin.weights[order].any() else None
             self._act = self._moving(np.any(self._BT != 0, axis=0))
         self.targets_ = self.current_positions()
         return self
@@ -254,6 +282,9 @@ class DrivenPins(DragSession):
 
         rig, K = self.rig, self.K
         moves = term_moves[:K] & (self._live > 0)
+        if self._skin is not None:  # the joints' sliders turn the pins (a joint moves its chain)
+            moves[[rig.index(j.target) for j in self._skin[0].joints]] |= self._live[
+                [rig.index(j.target) for j in self._skin[0].joints]] > 0
         for k, _, terms in inbetween_knots(rig):
             moves[k] |= bool(self._live[k]) and bool(term_moves[terms[terms >= 0]].any())
         base = K + len(rig.inbetweens)
