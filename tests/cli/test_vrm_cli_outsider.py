@@ -105,6 +105,29 @@ def test_solve_with_a_vrm_rig_solves_its_morph_targets(cli, vrm, tmp_path):
     np.testing.assert_allclose(got.weights, truth, atol=1e-5)
 
 
+def test_retarget_onto_a_vrm_names_its_expressions_apart(cli, vrm, tmp_path):
+    """A take of morph-target curves retargeted onto a .vrm: its expressions stay at 0 (they
+    add morph targets the curves set directly), said as such, apart from plain undriven targets."""
+    from blendrig.io.csv import read_weights_csv
+
+    rig = blendrig.load(vrm)
+    plain = blendrig.load(build_avatar(tmp_path / "plain.glb"))
+    expressions = [n for n in rig.names if "vrm_expression" in rig.flags.get(n, ())]
+    assert expressions
+    rng = np.random.default_rng(4)
+    curves = plain.names[1:]  # the first morph target undriven too
+    take = tmp_path / "take.csv"
+    take.write_text("time," + ",".join(curves) + "\n"
+                    + "\n".join(",".join(map(str, [i / 30, *rng.uniform(0, 1, len(curves))])) for i in range(5)) + "\n")
+    code, out, err = cli("retarget", take, "--to", vrm, "-o", tmp_path / "rt.csv")
+    assert code == 0, err
+    line = next(x for x in err.splitlines() if "VRM expression" in x)
+    assert f"{len(expressions)} VRM expression(s) not driven (kept at 0; each adds morph targets" in line
+    assert f"1 target(s) not driven (kept at 0): {plain.names[0]}" in line
+    got = read_weights_csv(tmp_path / "rt.csv")
+    assert np.all(got.weights[:, [got.names.index(n) for n in expressions]] == 0)
+
+
 def test_jaw_on_a_vrm_stays_a_vrm(cli, tmp_path):
     jaw = write_vrm(build_avatar(tmp_path / "jaw.glb", jaw_bone=True), tmp_path / "jaw.vrm").path
     code, out, err = cli("jaw", jaw, "--bone", "Jaw", "--driver", "jawOpen", "--degrees", "20", "-o", tmp_path / "h.vrm")

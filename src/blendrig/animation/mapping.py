@@ -42,6 +42,9 @@ class RigCurves:
     channels : mapping            the animation's extra channels (head and eye rotations), at
                                   ``times``
     units : str or None           the length unit of the translation channels (the take's)
+    expressions : tuple of str    the undriven targets that are a VRM avatar's expressions
+                                  (flagged "vrm_expression": each the sum of morph targets that
+                                  curves may drive themselves)
     """
 
     times: np.ndarray
@@ -54,6 +57,7 @@ class RigCurves:
     channels: dict
     unpredicted: tuple[str, ...] = ()
     units: str | None = None
+    expressions: tuple[str, ...] = ()
 
     def report(self) -> str:
         """One line for a person: what was set by drivers, what matched nothing ('' if all
@@ -64,7 +68,11 @@ class RigCurves:
         if self.unmatched_curves:
             parts.append(f"{len(self.unmatched_curves)} curve(s) match no target: "
                          + ", ".join(self.unmatched_curves))
-        plain = [n for n in self.undriven if n not in self.unpredicted]
+        plain = [n for n in self.undriven if n not in self.unpredicted and n not in self.expressions]
+        if self.expressions:
+            # the take drives the morph targets themselves: the expressions on top would add them twice
+            parts.append(f"{len(self.expressions)} VRM expression(s) not driven (kept at 0; each adds morph "
+                         f"targets the curves can set directly): " + ", ".join(self.expressions))
         if self.unpredicted:
             parts.append(f"{len(self.unpredicted)} added target(s) have no driver that predicts them "
                          f"(kept at 0; set them by a solve or by hand): " + ", ".join(self.unpredicted))
@@ -129,4 +137,5 @@ def map_to_rig(animation: Animation, rig: Rig, *, fps: float | None = None,
         times=np.asarray(animation.times, dtype=np.float64), weights=weights, names=rig.names,
         mapping=mapping, driven=driven, undriven=undriven,
         unmatched_curves=tuple(mapping.unmatched_source), channels=dict(animation.channels),
-        unpredicted=tuple(n for n in undriven if "undriven" in rig.flags.get(n, ())), units=animation.units)
+        unpredicted=tuple(n for n in undriven if "undriven" in rig.flags.get(n, ())), units=animation.units,
+        expressions=tuple(n for n in undriven if "vrm_expression" in rig.flags.get(n, ())))
