@@ -444,3 +444,49 @@ def test_a_full_skeleton_maps_every_required_bone(avatar, tmp_path, style):
     assert out.humanoid["leftUpperArm"] == _LIMBS[style][0].format(s="Left", c="L")
     assert out.humanoid["rightLowerLeg"] == _LIMBS[style][4].format(s="Right", c="R")
     assert out.humanoid["head"] == _TRUNK[style]["Head"] and out.humanoid["leftEye"] == _TRUNK[style]["LeftEye"]
+
+
+def _humanoid(doc):
+    ext = doc["extensions"]
+    if "VRMC_vrm" in ext:
+        return {b: v["node"] for b, v in ext["VRMC_vrm"]["humanoid"]["humanBones"].items()}
+    return {x["bone"]: x["node"] for x in ext["VRM"]["humanoid"]["humanBones"]}
+
+
+@pytest.mark.parametrize("version", [1, 0])
+def test_a_face_only_head_sits_below_its_new_spine(facecap_glb, tmp_path, version):
+    """facecap has a head and eyes but no body: the new hips/spine/... are empty nodes, and the
+    head's scene root moves below the new spine (through a node undoing the spine's
+    translation), so every bone is below its humanoid parent as VRM asks (UniVRM and Unity's
+    humanoid need that), while every node of the avatar keeps its world transform exactly."""
+    from blendrig.io.gltf.nodes import node_parents, world_matrices
+    from blendrig.io.gltf.vrm_humanoid import bone_parent
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out = write_vrm(facecap_glb, tmp_path / "f.vrm", version=version)
+    assert {"hips", "spine"} <= set(out.added_bones) and "head" not in out.added_bones
+    doc, _ = _doc(out.path)
+    bones = _humanoid(doc)
+    parents = node_parents(doc["nodes"])
+
+    def ancestors(i):
+        while i in parents:
+            i = parents[i]
+            yield i
+
+    for bone, node in bones.items():
+        parent = bone_parent(bone, bones)
+        if parent is not None:
+            assert bones[parent] in set(ancestors(node)), (bone, parent)
+    roots = doc["scenes"][doc.get("scene", 0)]["nodes"]
+    assert len(roots) == 1 and roots[0] in {bones["hips"], *ancestors(bones["hips"])}
+    src, _ = _doc(facecap_glb)
+    before, _ = world_matrices(src["nodes"], src, None)
+    after, _ = world_matrices(doc["nodes"], doc, None)
+    turn = np.diag([-1.0, 1.0, -1.0, 1.0]) if version == 0 else np.eye(4)  # a 0.x avatar faces -z
+    for i in range(len(src["nodes"])):
+        np.testing.assert_allclose(after[i], turn @ before[i], atol=1e-12)
+    assert doc["nodes"][:len(src["nodes"])][0].get("translation") == src["nodes"][0].get("translation")
+    if version == 1:
+        np.testing.assert_array_equal(_load(out.path).neutral, _load(facecap_glb).neutral)

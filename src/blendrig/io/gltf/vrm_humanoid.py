@@ -158,7 +158,13 @@ def add_placeholders(doc: dict, bones: dict[str, int], required) -> list[str]:
     """Add an empty node for each bone of ``required`` missing from ``bones`` (updated in place),
     under its humanoid parent (or a new scene root), at a place scaled to the head's height.
     Returns the bones added. The nodes carry no mesh, skin or animation: nothing is drawn
-    differently."""
+    differently.
+
+    VRM asks every humanoid bone to sit below its parent bone (a head below the spine): an
+    avatar's own bone whose parent bone is a new one (a face-only head below the new hips and
+    spine) has its scene root moved below that parent, through one more empty node whose
+    translation undoes the parent's (so every node keeps its world transform exactly, and the
+    root's own transform and animation stay as they were)."""
     if not isinstance(doc, dict) or not isinstance(bones, dict):
         raise BlendrigError("add_placeholders needs a glTF JSON document (dict) and a {bone: node index} dict")
     nodes = doc.setdefault("nodes", [])
@@ -192,4 +198,50 @@ def add_placeholders(doc: dict, bones: dict[str, int], required) -> list[str]:
         world[i][:3, 3] = pos
         bones[bone] = i
         added.append(bone)
+    if added:
+        _below_new_parents(doc, bones, set(added))
     return added
+
+
+def _below_new_parents(doc: dict, bones: dict[str, int], added: set) -> None:
+    """Move the scene root of each of the avatar's own bones whose humanoid parent is a new
+    (placeholder) bone below that parent (see :func:`add_placeholders`)."""
+    nodes = doc["nodes"]
+    for bone, i in list(bones.items()):
+        parent = bone_parent(bone, bones)
+        if bone in added or parent not in added:
+            continue
+        parents = node_parents(nodes)
+        p = bones[parent]
+        up, root = i, i
+        while up in parents:
+            up = parents[up]
+            if up == p:
+                break
+            root = up
+        if up == p:
+            continue  # already below it
+        chain, q = set(), p
+        while q in parents:
+            q = parents[q]
+            chain.add(q)
+        if root in chain or root == p:
+            continue  # its root holds the parent too: moving it would make a loop
+        world, _ = world_matrices(nodes, doc, None)
+        W = world[p]
+        if not np.array_equal(W[:3, :3], np.eye(3)):
+            continue  # a placeholder below a turned node of the avatar: left as it is
+        k = len(nodes)
+        nodes.append({"name": f"vrm_offset_{bone}", "translation": [float(-v) for v in W[:3, 3]],
+                      "children": [root],
+                      "extras": {"blendrig": f"undoes {nodes[p].get('name')}'s translation: the avatar's "
+                                             "nodes below keep their world transforms"}})
+        nodes[p].setdefault("children", []).append(k)
+        top = p
+        while top in parents:
+            top = parents[top]
+        for scene in doc.get("scenes") or []:
+            roots = scene.get("nodes") or []
+            if root in roots:
+                roots = [top if r == root else r for r in roots]
+                scene["nodes"] = list(dict.fromkeys(roots))
