@@ -310,6 +310,20 @@ def test_pins_on_a_nonlinear_rig_solve_through_it(planted):
     np.testing.assert_allclose(rel["weights"], want, atol=1e-8)
 
 
+def _drag_to(rig, truth, ids):
+    """A DrivenPins drag from the rig's driven zero pose to the pins where ``truth`` has them:
+    (session, weights, pin targets, start pose), the start checked and the drag converged."""
+    from blendrig.viewer.pins import DrivenPins
+
+    y = blendrig.evaluate(rig, truth)[ids]
+    w0 = rig.drive(np.zeros(rig.K))
+    m = DrivenPins(rig, l2=1e-10).set_weights(w0).pin(ids)
+    np.testing.assert_allclose(m.current_positions(), blendrig.evaluate(rig, w0)[ids], atol=1e-12)
+    w = m.drag(y)
+    assert m.converged_
+    return m, w, y, w0
+
+
 DRIVER = {"bias": 0.1, "linear": [["t1", 0.5]], "pairs": [["t0", "t2", 0.25]]}
 
 
@@ -318,7 +332,6 @@ def test_pins_with_a_driver_solve_the_driven_face(kind, make_rig, planted):
     """Pins placed on a known pose of a rig with a driver (t3 follows t0, t1, t2): the drag
     recovers a pose whose driven face (evaluate after rig.drive, as the page draws it) meets
     the pins; the driven slider solved as a free one (the old way) misses them once driven."""
-    from blendrig.viewer.pins import DrivenPins
 
     base = make_rig(nx=6, ny=5, K=5, seed=3, units="cm") if kind == "linear" else planted
     rig = base.with_driver("t3", DRIVER)
@@ -326,12 +339,7 @@ def test_pins_with_a_driver_solve_the_driven_face(kind, make_rig, planted):
     truth = rig.drive(np.array([0.3, 0.4, 0.6, 0.0, 0.0]))
     assert truth[3] == pytest.approx(0.1 + 0.2 + 0.25 * 0.18)
     ids = [1, 4, 9, 13, 17, 22, 26, 29]
-    y = blendrig.evaluate(rig, truth)[ids]
-    w0 = rig.drive(np.zeros(rig.K))
-    m = DrivenPins(rig, l2=1e-10).set_weights(w0).pin(ids)
-    np.testing.assert_allclose(m.current_positions(), blendrig.evaluate(rig, w0)[ids], atol=1e-12)
-    w = m.drag(y)
-    assert m.converged_
+    m, w, y, w0 = _drag_to(rig, truth, ids)
     np.testing.assert_allclose(w, truth, atol=1e-6)
     np.testing.assert_allclose(blendrig.evaluate(rig, w)[ids], y, atol=1e-7)
     np.testing.assert_array_equal(w, rig.drive(w))  # the driven slider is its driver's value
@@ -484,7 +492,6 @@ def test_driven_pins_on_a_hybrid_rig_pose_the_pins_by_their_joints(tmp_path):
     skinned face (what the page draws); the jaw's turn is in the solve, not left out."""
     from blendrig.io.gltf.jaw import set_joint_driver
     from blendrig.testing.avatar import build_avatar
-    from blendrig.viewer.pins import DrivenPins
 
     build_avatar(tmp_path / "jaw.glb", jaw_bone=True)
     set_joint_driver(tmp_path / "jaw.glb", tmp_path / "hybrid.glb", bone="Jaw", target="jawOpen", axis="x",
@@ -495,12 +502,7 @@ def test_driven_pins_on_a_hybrid_rig_pose_the_pins_by_their_joints(tmp_path):
     rest = np.flatnonzero(rig.skin.weights[:, 0] == 0)
     ids = np.concatenate([turned[:: max(1, len(turned) // 6)], rest[:: max(1, len(rest) // 6)]])
     truth = rig.drive(np.array([0.7, 0.0, 0.0, 0.0, 0.2]))  # the pins are on the mouth and chin
-    y = blendrig.evaluate(rig, truth)[ids]
-    w0 = rig.drive(np.zeros(rig.K))
-    m = DrivenPins(rig, l2=1e-10).set_weights(w0).pin(ids)
-    np.testing.assert_allclose(m.current_positions(), blendrig.evaluate(rig, w0)[ids], atol=1e-12)
-    w = m.drag(y)
-    assert m.converged_
+    m, w, y, _ = _drag_to(rig, truth, ids)
     np.testing.assert_array_equal(w, rig.drive(w))
     size = float(np.ptp(rig.neutral, axis=0).max())
     assert np.abs(blendrig.evaluate(rig, w)[ids] - y).max() < 1e-6 * size
