@@ -397,3 +397,48 @@ def test_what_usd_does_not_hold_is_named_in_one_line(tmp_path, cli):
                  "texture skin (a WebP image; its material keeps its colour)"):
         assert part in lines[0], lines[0]
     assert not (tmp_path / "odd_textures" / "skin.jpg").exists() and (tmp_path / "odd_textures" / "iris.png").exists()
+
+
+def test_a_hybrid_jaw_turns_in_the_usd_take(tmp_path, cli):
+    """A take on a hybrid glb (a Jaw joint turned by jawOpen, 25° per unit) to USD: the jaw's
+    turn at each frame is baked into the SkelAnimation (USD has no drivers), and UsdSkel poses
+    every mesh where blendrig's glTF posing with the driven jaw puts it; blendrig's own rig
+    evaluation agrees on the face."""
+    import blendrig
+    from blendrig.io.csv import write_weights_csv
+    from blendrig.io.gltf.jaw import set_joint_driver
+    from blendrig.io.gltf.skin import joint_drivers, joint_rotations
+    from blendrig.io.usd import read_usd_animation
+
+    build_avatar(tmp_path / "jaw.glb", jaw_bone=True)
+    glb = tmp_path / "hybrid.glb"
+    set_joint_driver(tmp_path / "jaw.glb", glb, bone="Jaw", target="jawOpen", axis="x", degrees=25)
+    T = 5
+    s = np.linspace(0, 1, T)
+    take = Animation(np.arange(T) / 30, np.stack([s, 0.4 * s], 1), ("jawOpen", "mouthSmile_L"))
+    out = tmp_path / "take.usda"
+    code, _, err = cli("eval", glb, write_weights_csv(take, tmp_path / "take.csv"), "-o", out)
+    assert code == 0, err
+    assert "the take turns Jaw by its driver, baked into the animation" in err, err
+    stage = Usd.Stage.Open(str(out))
+    anim = UsdSkel.Animation(stage.GetPrimAtPath("/Rig/Skel/Anim"))
+    assert [str(j).rsplit("/", 1)[-1] for j in anim.GetJointsAttr().Get()] == ["Jaw"]
+    scene = load_scene(glb, images=False)
+    rig = blendrig.load(glb)
+    [(jaw, driver)] = joint_drivers(scene.doc["nodes"]).items()
+    rate = stage.GetTimeCodesPerSecond()
+    times = read_usd_animation(out).times
+    moved = 0.0
+    for i, t in enumerate(times):
+        nodes = [dict(n) for n in scene.doc["nodes"]]
+        nodes[jaw]["rotation"] = joint_rotations(scene.doc["nodes"][jaw], driver, [s[i]])[0].tolist()
+        w = {"jawOpen": s[i], "mouthSmile_L": 0.4 * s[i]}
+        want = {pr.name: p for pr, (p, _) in zip(scene.primitives, pose_scene(scene, w, nodes))}
+        got = usd_pose(out, float(t) * rate)
+        for name, p in want.items():
+            assert np.abs(got[name] - p).max() < 2e-5, (i, name)
+        face = blendrig.evaluate(rig, np.array([w.get(n, 0.0) for n in rig.names]))
+        head = next(pr for pr in scene.primitives if pr.target_names and pr.skin is not None)
+        moved = max(moved, np.abs(want[head.name] - head.positions).max())
+        assert rig.V == len(head.positions) and np.abs(face - want[head.name]).max() < 2e-5
+    assert moved > 1e-3  # the jaw did turn: the check is not vacuous

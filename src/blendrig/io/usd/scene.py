@@ -688,7 +688,11 @@ def _animate(u, stage, skel, rig, animation, all_names, defaults, doc, src, bind
     report.frames = len(t)
     tracks, notes = take_tracks(doc, extra, bind, src) if extra else ({}, [])
     report.notes.extend(notes)
-    tracked = [ni for ni in order if ni in tracks]
+    driven = _driven_rotations(doc, rig, values, order)
+    tracked = [ni for ni in order if ni in tracks or ni in driven]
+    if driven:
+        report.notes.append(f"the take turns {', '.join(jpaths[order.index(ni)].rsplit('/', 1)[-1] for ni in driven)} "
+                            "by its driver, baked into the animation (USD keeps the turn, not the rule)")
     if not tracked:
         return
     rate = stage.GetTimeCodesPerSecond()
@@ -696,18 +700,33 @@ def _animate(u, stage, skel, rig, animation, all_names, defaults, doc, src, bind
     sa.CreateJointsAttr([jpaths[order.index(ni)] for ni in tracked])
     ta, ra, sc = sa.CreateTranslationsAttr(), sa.CreateRotationsAttr(), sa.CreateScalesAttr()
     for i, tc in enumerate((np.asarray(t) * rate).tolist()):
-        posed = posed_nodes(doc, tracks, i)
+        posed = posed_nodes(doc, tracks, i) if tracks else doc.get("nodes") or []
         tr, ro, sca = [], [], []
         for ni in tracked:
             n = posed[ni]
             tr.append(np.asarray(n.get("translation", [0, 0, 0]), float) * f)
-            q = np.asarray(n.get("rotation", [0, 0, 0, 1]), float)
+            q = driven[ni][i] if ni in driven else np.asarray(n.get("rotation", [0, 0, 0, 1]), float)
             ro.append(q / (np.linalg.norm(q) or 1.0))
             sca.append(np.asarray(n.get("scale", [1, 1, 1]), float))
         ta.Set(u.Vt.Vec3fArray.FromNumpy(np.asarray(tr, np.float32)), tc)
         ra.Set(u.Vt.QuatfArray([u.Gf.Quatf(float(q[3]), float(q[0]), float(q[1]), float(q[2])) for q in ro]), tc)
         sc.Set(u.Vt.Vec3hArray([u.Gf.Vec3h(*[float(x) for x in s]) for s in sca]), tc)
     report.animated_joints = [jpaths[order.index(ni)].rsplit("/", 1)[-1] for ni in tracked]
+
+
+def _driven_rotations(doc: dict, rig: Rig, values: np.ndarray, order: list[int]) -> dict[int, np.ndarray]:
+    """{node: (T', 4) glTF rotations} of the joints a take's weights turn through the file's
+    joint drivers (a hybrid jaw: its rest rotation times its driver's turn, as
+    :func:`blendrig.io.gltf.skin.write_joint_channels` bakes them into a glb take); ``values``
+    holds the rig's slider weights first (see :func:`blendrig.io.usd.anim.rig_curves`)."""
+    from ..gltf.skin import joint_drivers, joint_rotations
+
+    nodes = doc.get("nodes") or []
+    out = {}
+    for ni, d in joint_drivers(nodes).items():
+        if ni in order and d["target"] in rig.names and not rig.muted[rig.index(d["target"])]:
+            out[ni] = joint_rotations(nodes[ni], d, values[:, rig.index(d["target"])])
+    return out
 
 
 def write_take_usd(path, rig: Rig, animation, *, source=None, bind=None, fps: float | None = None) -> list[str]:
