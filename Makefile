@@ -2,13 +2,15 @@
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
-STAMP := $(VENV)/.installed-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
+# the install (editable) builds the C extension too: a change to its source installs again
+EXT_SRC := src/blendrig/solve/_boxqp.c
+STAMP := $(VENV)/.installed-$(shell cat pyproject.toml $(EXT_SRC) | cksum | cut -d' ' -f1)
 NODE_STAMP := tools/node/node_modules/.installed
 VIEWER_STAMP := src/blendrig/viewer/static/vendor/.installed-three
 
 .PHONY: demo test test-fast bench venv clean blender xvfb viewer chromium
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(EXT_SRC)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	@# [learn] is torch==2.13.0 (a CPU build): the autoencoder and its tests need it, so a

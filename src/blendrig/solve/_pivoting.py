@@ -16,17 +16,31 @@ back to moving only the last one when the number of violations stops falling, wh
 finite for a positive definite G in theory; in floating point an ill-conditioned frame can still
 cycle, so a frame not settled after a dozen steps goes on with primal active-set steps (one
 change per step, the objective never rising). Started from the clipped unconstrained
-minimizer, a real take needs two or three steps, all frames at once: the work is a handful of
-vectorized passes over (T, K) arrays and one batched small solve per step, no compiled code.
+minimizer, a real take needs two or three steps.
 
-Frames are grouped by |B| so a frame pays for its own system size, not the largest.
+With a shared G (a take), the steps run frame by frame in C (``_boxqp.c``, built at install
+with the package: no JIT, nothing compiled at run time) without the GIL, so the parts of a take
+that :meth:`LinearSystem.stream <blendrig.solve.linear.LinearSystem.stream>` solves on two
+threads solve side by side. The numpy steps stay for per-frame Hessians, for an
+ill-conditioned G (every step refined) and where the extension was not built: all frames at
+once, a handful of vectorized passes over (T, K) arrays and one batched small solve per step,
+frames grouped by |B| so a frame pays for its own system size, not the largest. Both take the
+same splits; their optima agree to round-off.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["solve_pivoting"]
+try:  # the compiled steps (blendrig/solve/_boxqp.c, built at install); numpy's where missing
+    from . import _boxqp
+except ImportError:  # pragma: no cover - a source tree nobody built
+    _boxqp = None
+
+__all__ = ["solve_pivoting", "COMPILED"]
+
+# Whether the compiled steps are there (tests under CI require them).
+COMPILED = _boxqp is not None
 
 # Relative tolerance of the optimality tests (as the active-set kernel's).
 TOL = 1e-12
@@ -70,7 +84,10 @@ def solve_pivoting(G, g, lo, hi, state0, max_steps: int, H=None):
         H = 0.5 * (H + np.swapaxes(H, -1, -2))
     elif H.ndim == 2:
         H = H[None]
-    if shared:
+    if shared and COMPILED:
+        H = np.ascontiguousarray(H[0], dtype=np.float64)
+        u = g @ H
+    elif shared:
         u = g @ H[0]
         # padded with an identity block: the dummy variables that fill short systems
         Hx = np.eye(2 * K)
@@ -107,6 +124,13 @@ def solve_pivoting(G, g, lo, hi, state0, max_steps: int, H=None):
     best = np.full(T, K + 1)
     tries = np.full(T, BACKUP)
     act = np.arange(T)
+    if shared and COMPILED and not careful:
+        # the whole pivoting loop frame by frame in C, without the GIL
+        done8 = np.zeros(T, np.uint8)
+        _boxqp.pivot(T, K, H, _c(u), _c(lo), _c(hi), lo.shape[0], _c(tol_g), _c(tol_w),
+                     tol_w.shape[0], state, w, steps, done8, min(max_steps, PIVOT_STEPS))
+        done = done8.view(bool)
+        act = act[:0]
     for _ in range(min(max_steps, PIVOT_STEPS)):
         if act.size == 0:
             break
@@ -275,6 +299,15 @@ def _solve_small(M: np.ndarray, b: np.ndarray) -> np.ndarray:
     return x
 
 
+def _c(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _rows(a, act) -> np.ndarray:
+    """Rows ``act`` of a (T, K) array, or its one row where it is broadcast, C-contiguous."""
+    return _c(a[:1]) if a.strides[0] == 0 else _c(a[act])
+
+
 def _split_solution(H, shared, u, act, st, lo_t, hi_t, index: bool = True):
     """Optimum of the frames ``act`` for their splits ``st``: (w, multipliers), (n, K) each.
 
@@ -285,6 +318,14 @@ def _split_solution(H, shared, u, act, st, lo_t, hi_t, index: bool = True):
     list, and the multipliers of every group go back in one scatter, so the update
     ``w = u + H[:, B] μ`` is one product over all frames (μ is zero off B)."""
     n, K = st.shape
+    if shared and H.shape[0] == K:  # compiled (H not padded)
+        ua = _c(u[act] if index else u)
+        lo_a, hi_a = _rows(lo_t, act), _rows(hi_t, act)
+        w, z = np.empty((n, K)), np.empty((n, K))
+        st8 = np.ascontiguousarray(st, dtype=np.int8)
+        if _boxqp.split(n, K, H, ua, st8, lo_a, hi_a, lo_a.shape[0], w, z):
+            raise np.linalg.LinAlgError("a held block of G's inverse is not positive definite")
+        return w, z
     held = st != 0
     size = held.sum(axis=1)
     w = u[act] if index else np.array(u)

@@ -9,10 +9,10 @@ on the K×K normal equations: G = DᵀCD (+ l2 I) is formed once, each frame bri
 g = DᵀC(f − b0) (+ l2 w0). Two exact methods, both ending at a point that satisfies the KKT
 conditions (the optimum up to round-off, not a clip of the unconstrained solution):
 
-* ``"pivoting"`` — block principal pivoting on all frames at once in numpy
-  (:mod:`blendrig.solve._pivoting`): no compiled code, so nothing to load, and as fast as a
-  compiled loop on a long take. It takes an L1 term where it is linear (a variable whose range
-  has one sign).
+* ``"pivoting"`` — block principal pivoting (:mod:`blendrig.solve._pivoting`): frame by frame
+  in C built at install (no JIT, so nothing to load or compile at run time) for a shared G,
+  all frames at once in numpy otherwise. It takes an L1 term where it is linear (a variable
+  whose range has one sign).
 * ``"active-set"`` — a primal active-set method per frame compiled with numba
   (:mod:`blendrig.solve._active_set`, loaded on first use): any L1 term, warm starts from the
   previous frame, and microseconds per call on a few frames.

@@ -25,8 +25,10 @@ any sum (only BLAS's float32 round-off falls differently), at a third of the wor
 ARKit-channel rig. NaN or inf in a coordinate no target moves cannot reach h: ``project`` checks those
 coordinates, ``stream`` finds them in its measuring pass, which reads every coordinate.
 
-Only numpy runs here (no scipy, no compiled kernels): importing the solver and the first solve
-cost what numpy's own calls cost, nothing is loaded or compiled on the way.
+Only numpy runs here, and the measuring pass's one compiled loop (``_boxqp.measure``: the
+differences, squares, sums and largest distance of a chunk in one pass without the GIL; numpy's
+passes where the extension was not built): importing the solver and the first solve load no
+JIT and compile nothing.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ import numpy as np
 from ..errors import BlendrigError
 from ..evaluate import basis, expanded_names
 from ..rig import Rig
+from ._pivoting import _boxqp
 from .result import SolveWarning
 
 __all__ = ["LinearSystem", "linear_system", "solve_unconstrained", "check_nan", "penalty"]
@@ -358,6 +361,15 @@ class LinearSystem:
                 np.matmul(Wd, self.Dt, out=P)
             for seg in segs or ():
                 np.matmul(Wd[:, seg["cols"]], seg["Dt"], out=P[:, seg["c0"]:seg["c1"]])
+        if _boxqp is not None and Xr.flags.c_contiguous and Xr.dtype == P.dtype:
+            # one compiled pass, without the GIL: differences, squares, sums and the largest
+            for c0, c1 in self._gaps if segs is not None else ():
+                P[:, c0:c1] = self.offset[c0:c1] if raw else 0.0
+            out = np.empty((3, t))
+            _boxqp.measure(t, self.L, Xr, P, None if self.cw is None else self._cv, out)
+            np.sqrt(out[0] / self.L, out=out[0])
+            np.sqrt(out[1], out=out[1])
+            return out
         if segs is None:
             np.subtract(Xr, P, out=P)
         else:  # the products wrote the covered coordinates only

@@ -1,0 +1,445 @@
+/* Block principal pivoting for the batched box QP, compiled (private; see _pivoting.py).
+ *
+ * The same method as blendrig.solve._pivoting, frame by frame in C, for a shared G with its
+ * inverse H: each frame minimizes ½ wᵀGw − gᵀw subject to lo ≤ w ≤ hi. For a split of the
+ * variables into free ones and ones held at a bound (B, at values c_B), the optimum is
+ *
+ *     μ = (H_BB)⁻¹ (c_B − u_B),   w = u + H[:, B] μ,   ∇q(w) = μ on B, 0 elsewhere,
+ *
+ * with u = H g the unconstrained minimizer: one |B|×|B| Cholesky solve per step. Every
+ * violating variable crosses at once while the count of violations falls (or for BACKUP steps
+ * more), then only the last one (Júdice & Pires 1994; Kim & Park 2011's backup rule). A frame
+ * that settles gets one step of iterative refinement on its free variables (the multipliers
+ * came through H = G⁻¹); a frame that does not settle within its steps is left to the caller,
+ * marked not done, at its last split solution.
+ *
+ * No Python object is touched while frames are solved: the GIL is released, so the parts of a
+ * take solved on two threads run side by side. Arrays arrive through the buffer protocol
+ * (C-contiguous; the Python side checks shapes and dtypes, this side checks byte counts).
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define BACKUP 3
+
+/* The hot loops are built twice on x86-64 with GCC, for AVX2 and for the baseline; the loader
+ * picks the one the CPU runs (results can differ between the two at round-off). */
+#if defined(__GNUC__) && defined(__x86_64__) && !defined(__clang__)
+#define CLONES
+#else
+#define CLONES
+#endif
+
+/* Cholesky factor (lower, row-major m×m) of A in place; 0 when A is positive definite. */
+static int chol(double *A, int m)
+{
+    for (int j = 0; j < m; j++) {
+        double *rj = A + (size_t)j * m;
+        double d = rj[j];
+        for (int k = 0; k < j; k++)
+            d -= rj[k] * rj[k];
+        if (!(d > 0.0) || !isfinite(d))
+            return -1;
+        d = sqrt(d);
+        rj[j] = d;
+        for (int i = j + 1; i < m; i++) {
+            double *ri = A + (size_t)i * m;
+            double s = ri[j];
+            for (int k = 0; k < j; k++)
+                s -= ri[k] * rj[k];
+            ri[j] = s / d;
+        }
+    }
+    return 0;
+}
+
+/* Solve L Lᵀ x = x in place. */
+static void chol_solve(const double *L, int m, double *x)
+{
+    for (int i = 0; i < m; i++) {
+        const double *ri = L + (size_t)i * m;
+        double s = x[i];
+        for (int k = 0; k < i; k++)
+            s -= ri[k] * x[k];
+        x[i] = s / ri[i];
+    }
+    for (int i = m - 1; i >= 0; i--) {
+        double s = x[i];
+        for (int k = i + 1; k < m; k++)
+            s -= L[(size_t)k * m + i] * x[k];
+        x[i] = s / L[(size_t)i * m + i];
+    }
+}
+
+typedef struct {
+    int K;
+    int *B;      /* held variables (K) */
+    double *M;   /* factor of H_BB (K×K) */
+    double *mu;  /* multipliers (K) */
+} Work;
+
+/* The split solution of one frame from the start u: w (K), z (K, multipliers on B, 0 off B).
+ * With refactor = 0 the factor of H_BB in the work space is reused (same split). Returns the
+ * number of held variables, or -1 when H_BB is not numerically positive definite. */
+CLONES static int split(const double *H, const double *u, const signed char *st, const double *lo,
+                 const double *hi, double *w, double *z, Work *wk, int refactor)
+{
+    const int K = wk->K;
+    int m = 0;
+    for (int k = 0; k < K; k++) {
+        w[k] = u[k];
+        z[k] = 0.0;
+        if (st[k])
+            wk->B[m++] = k;
+    }
+    if (m == 0)
+        return 0;
+    if (refactor) {
+        for (int i = 0; i < m; i++) {
+            const double *hr = H + (size_t)wk->B[i] * K;
+            double *mr = wk->M + (size_t)i * m;
+            for (int j = 0; j <= i; j++)
+                mr[j] = hr[wk->B[j]];
+        }
+        if (chol(wk->M, m))
+            return -1;
+    }
+    for (int i = 0; i < m; i++) {
+        int k = wk->B[i];
+        wk->mu[i] = (st[k] == 1 ? lo[k] : hi[k]) - u[k];
+    }
+    chol_solve(wk->M, m, wk->mu);
+    for (int i = 0; i < m; i++) {
+        const double *hr = H + (size_t)wk->B[i] * K; /* H is symmetric: row B_i = column B_i */
+        const double a = wk->mu[i];
+        for (int k = 0; k < K; k++)
+            w[k] += a * hr[k];
+    }
+    for (int i = 0; i < m; i++) {
+        int k = wk->B[i];
+        w[k] = st[k] == 1 ? lo[k] : hi[k];
+        z[k] = wk->mu[i];
+    }
+    return m;
+}
+
+/* One frame: pivot from the split in st (in place) for at most nsteps steps. Returns 1 when
+ * it settled (and was refined), 0 when not, and leaves its last split solution in w. */
+CLONES static int frame(const double *H, const double *u, const double *lo, const double *hi,
+                 double tol_g, double tol_w, signed char *st, double *w, int *steps, int nsteps,
+                 Work *wk, double *z)
+{
+    const int K = wk->K;
+    int best = K + 1, tries = BACKUP;
+    for (int s = 0; s < nsteps; s++) {
+        if (split(H, u, st, lo, hi, w, z, wk, 1) < 0)
+            return 0;
+        (*steps)++;
+        int nbad = 0, last = -1, full;
+        for (int k = 0; k < K; k++) {
+            int bad = st[k] == 0 ? (w[k] < lo[k] - tol_w || w[k] > hi[k] + tol_w)
+                                 : (st[k] == 1 ? z[k] < -tol_g : z[k] > tol_g);
+            if (bad) {
+                nbad++;
+                last = k;
+            }
+        }
+        if (nbad == 0)
+            return 1;
+        int fewer = nbad < best;
+        full = fewer || tries > 0;
+        if (fewer)
+            best = nbad;
+        tries = fewer ? BACKUP : (full ? tries - 1 : tries);
+        for (int k = 0; k < K; k++) {
+            if (full ? 0 : k != last)
+                continue;
+            if (st[k]) {
+                if (!(st[k] == 1 ? z[k] < -tol_g : z[k] > tol_g))
+                    continue;
+                st[k] = 0;
+            } else if (w[k] < lo[k] - tol_w) {
+                st[k] = 1;
+            } else if (w[k] > hi[k] + tol_w) {
+                st[k] = 2;
+            }
+        }
+    }
+    return 0;
+}
+
+/* The arrays of one call, checked against their byte counts. */
+typedef struct {
+    Py_ssize_t T, K, lo_rows, tw_rows;
+    Py_buffer b[12];
+    int n;
+} Args;
+
+static void release(Args *a)
+{
+    for (int i = 0; i < a->n; i++)
+        PyBuffer_Release(&a->b[i]);
+    a->n = 0;
+}
+
+static int take(Args *a, PyObject *obj, int writable, Py_ssize_t bytes, const char *name)
+{
+    Py_buffer *b = &a->b[a->n];
+    if (PyObject_GetBuffer(obj, b, writable ? PyBUF_WRITABLE : PyBUF_SIMPLE) < 0)
+        return -1;
+    a->n++;
+    if (b->len != bytes) {
+        PyErr_Format(PyExc_ValueError, "_boxqp: %s holds %zd bytes, expected %zd", name, b->len,
+                     bytes);
+        return -1;
+    }
+    return 0;
+}
+
+static int alloc_work(Work *wk, Py_ssize_t K)
+{
+    wk->K = (int)K;
+    wk->B = malloc(K * sizeof(int));
+    wk->M = malloc(K * K * sizeof(double));
+    wk->mu = malloc(K * sizeof(double));
+    if (!wk->B || !wk->M || !wk->mu) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    return 0;
+}
+
+static void free_work(Work *wk)
+{
+    free(wk->B);
+    free(wk->M);
+    free(wk->mu);
+}
+
+static int sizes(Args *a, Py_ssize_t T, Py_ssize_t K, Py_ssize_t lo_rows, Py_ssize_t tw_rows)
+{
+    a->T = T;
+    a->K = K;
+    a->lo_rows = lo_rows;
+    a->tw_rows = tw_rows;
+    a->n = 0;
+    if (T < 0 || K < 1 || K > 65536 || (lo_rows != 1 && lo_rows != T) ||
+        (tw_rows != 1 && tw_rows != T)) {
+        PyErr_SetString(PyExc_ValueError, "_boxqp: inconsistent sizes");
+        return -1;
+    }
+    return 0;
+}
+
+PyDoc_STRVAR(pivot_doc,
+"pivot(T, K, H, u, lo, hi, lo_rows, tol_g, tol_w, tol_w_rows, state, w, steps, done, nsteps)\n"
+"\n"
+"Block principal pivoting of T frames of K variables from the split ``state`` (0 free, 1 held\n"
+"at lo, 2 at hi; int8 (T, K), updated). H (K, K), u (T, K), lo, hi (lo_rows, K), tol_g (T,),\n"
+"tol_w (tol_w_rows,): float64, read; w (T, K) float64 (the last split solution), steps (T,)\n"
+"int32 (added to), done (T,) uint8 (1 where the frame settled): written. C-contiguous.");
+
+static PyObject *pivot(PyObject *self, PyObject *args)
+{
+    (void)self;
+    Py_ssize_t T, K, lo_rows, tw_rows;
+    PyObject *H, *u, *lo, *hi, *tg, *tw, *st, *w, *steps, *done;
+    int nsteps;
+    if (!PyArg_ParseTuple(args, "nnOOOOnOOnOOOOi", &T, &K, &H, &u, &lo, &hi, &lo_rows, &tg, &tw,
+                          &tw_rows, &st, &w, &steps, &done, &nsteps))
+        return NULL;
+    Args a;
+    Work wk = {0, NULL, NULL, NULL};
+    double *z = NULL;
+    PyObject *out = NULL;
+    const Py_ssize_t d = sizeof(double);
+    if (sizes(&a, T, K, lo_rows, tw_rows) || take(&a, H, 0, K * K * d, "H") ||
+        take(&a, u, 0, T * K * d, "u") || take(&a, lo, 0, lo_rows * K * d, "lo") ||
+        take(&a, hi, 0, lo_rows * K * d, "hi") || take(&a, tg, 0, T * d, "tol_g") ||
+        take(&a, tw, 0, tw_rows * d, "tol_w") || take(&a, st, 1, T * K, "state") ||
+        take(&a, w, 1, T * K * d, "w") || take(&a, steps, 1, T * (Py_ssize_t)sizeof(int), "steps") ||
+        take(&a, done, 1, T, "done") || alloc_work(&wk, K))
+        goto end;
+    if (!(z = malloc(K * d))) {
+        PyErr_NoMemory();
+        goto end;
+    }
+    {
+        const double *Hp = a.b[0].buf, *up = a.b[1].buf, *lop = a.b[2].buf, *hip = a.b[3].buf,
+                     *tgp = a.b[4].buf, *twp = a.b[5].buf;
+        signed char *stp = a.b[6].buf;
+        double *wp = a.b[7].buf;
+        int *sp = a.b[8].buf;
+        unsigned char *dp = a.b[9].buf;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t t = 0; t < T; t++) {
+            const Py_ssize_t r = lo_rows > 1 ? t * K : 0;
+            dp[t] = (unsigned char)frame(Hp, up + t * K, lop + r, hip + r, tgp[t],
+                                         twp[tw_rows > 1 ? t : 0], stp + t * K, wp + t * K,
+                                         sp + t, nsteps, &wk, z);
+        }
+        Py_END_ALLOW_THREADS
+    }
+    out = Py_None;
+    Py_INCREF(out);
+end:
+    free(z);
+    free_work(&wk);
+    release(&a);
+    return out;
+}
+
+PyDoc_STRVAR(split_doc,
+"split(T, K, H, u, state, lo, hi, lo_rows, w, z) -> int\n"
+"\n"
+"The optimum of each of T frames for its split: w = u + H[:, B] mu with mu = H_BB^-1 (c_B -\n"
+"u_B), w_B = c_B, z = mu on B and 0 elsewhere. H (K, K), u (T, K), lo, hi (lo_rows, K):\n"
+"float64; state (T, K) int8; w, z (T, K) float64, written. Returns the number of frames whose\n"
+"H_BB was not numerically positive definite (their w is u, their z 0).");
+
+static PyObject *split_all(PyObject *self, PyObject *args)
+{
+    (void)self;
+    Py_ssize_t T, K, lo_rows;
+    PyObject *H, *u, *st, *lo, *hi, *w, *z;
+    if (!PyArg_ParseTuple(args, "nnOOOOOnOO", &T, &K, &H, &u, &st, &lo, &hi, &lo_rows, &w, &z))
+        return NULL;
+    Args a;
+    Work wk = {0, NULL, NULL, NULL};
+    PyObject *out = NULL;
+    const Py_ssize_t d = sizeof(double);
+    Py_ssize_t failed = 0;
+    if (sizes(&a, T, K, lo_rows, 1) || take(&a, H, 0, K * K * d, "H") ||
+        take(&a, u, 0, T * K * d, "u") || take(&a, st, 0, T * K, "state") ||
+        take(&a, lo, 0, lo_rows * K * d, "lo") || take(&a, hi, 0, lo_rows * K * d, "hi") ||
+        take(&a, w, 1, T * K * d, "w") || take(&a, z, 1, T * K * d, "z") || alloc_work(&wk, K))
+        goto end;
+    {
+        const double *Hp = a.b[0].buf, *up = a.b[1].buf, *lop = a.b[3].buf, *hip = a.b[4].buf;
+        const signed char *stp = a.b[2].buf;
+        double *wp = a.b[5].buf, *zp = a.b[6].buf;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t t = 0; t < T; t++) {
+            const Py_ssize_t r = lo_rows > 1 ? t * K : 0;
+            if (split(Hp, up + t * K, stp + t * K, lop + r, hip + r, wp + t * K, zp + t * K, &wk,
+                      1) < 0) {
+                failed++;
+                memcpy(wp + t * K, up + t * K, K * d);
+                memset(zp + t * K, 0, K * d);
+            }
+        }
+        Py_END_ALLOW_THREADS
+    }
+    out = PyLong_FromSsize_t(failed);
+end:
+    free_work(&wk);
+    release(&a);
+    return out;
+}
+
+/* Per frame of X, P (t, 3L): Σ_v |x_v − p_v|², the largest |x_v − p_v|² and Σ_v c_v |x_v − p_v|²
+ * (differences and squares in the arrays' own precision, as numpy takes them, sums in double). */
+#define MEASURE(NAME, TYPE)                                                                    \
+    CLONES static void NAME(Py_ssize_t t, Py_ssize_t L, const TYPE *X, const TYPE *P,          \
+                            const double *cv, TYPE *d2, double *out)                            \
+    {                                                                                          \
+        for (Py_ssize_t f = 0; f < t; f++) {                                                   \
+            const TYPE *x = X + f * 3 * L, *p = P + f * 3 * L;                                 \
+            for (Py_ssize_t v = 0; v < L; v++) {                                               \
+                TYPE a = x[3 * v] - p[3 * v], b = x[3 * v + 1] - p[3 * v + 1],                 \
+                     c = x[3 * v + 2] - p[3 * v + 2];                                          \
+                d2[v] = a * a + b * b + c * c;                                                 \
+            }                                                                                  \
+            double sum = 0.0, wsum = 0.0;                                                      \
+            TYPE top = 0;                                                                      \
+            int nan = 0;                                                                       \
+            for (Py_ssize_t v = 0; v < L; v++) {                                               \
+                sum += d2[v];                                                                  \
+                top = d2[v] > top ? d2[v] : top;                                               \
+                nan |= d2[v] != d2[v];                                                         \
+            }                                                                                  \
+            if (cv)                                                                            \
+                for (Py_ssize_t v = 0; v < L; v++)                                             \
+                    wsum += cv[v] * d2[v];                                                     \
+            out[f] = sum;                                                                      \
+            out[t + f] = nan ? NAN : (double)top;                                              \
+            out[2 * t + f] = cv ? wsum : sum;                                                  \
+        }                                                                                      \
+    }
+MEASURE(measure32, float)
+MEASURE(measure64, double)
+
+PyDoc_STRVAR(measure_doc,
+"measure(t, L, X, P, cv, out)\n"
+"\n"
+"Per frame of X and P (t, 3L) of one float dtype: out[0] the squared vertex distances summed,\n"
+"out[1] the largest, out[2] their sum with weights cv (L,) float64 (None: out[0]); out (3, t)\n"
+"float64. C-contiguous buffers.");
+
+static PyObject *measure(PyObject *self, PyObject *args)
+{
+    (void)self;
+    Py_ssize_t t, L;
+    PyObject *X, *P, *cv, *out;
+    if (!PyArg_ParseTuple(args, "nnOOOO", &t, &L, &X, &P, &cv, &out))
+        return NULL;
+    Args a;
+    PyObject *res = NULL;
+    if (sizes(&a, t, 1, 1, 1))
+        return NULL;
+    if (PyObject_GetBuffer(X, &a.b[a.n], PyBUF_SIMPLE) < 0)
+        goto end;
+    a.n++;
+    Py_ssize_t item = t * L > 0 ? a.b[0].len / (3 * t * L) : 4;
+    if ((item != 4 && item != 8) || a.b[0].len != 3 * t * L * item) {
+        PyErr_SetString(PyExc_ValueError, "_boxqp.measure: X must hold t * 3L float32 or float64");
+        goto end;
+    }
+    if (take(&a, P, 0, 3 * t * L * item, "P") ||
+        (cv != Py_None && take(&a, cv, 0, L * (Py_ssize_t)sizeof(double), "cv")) ||
+        take(&a, out, 1, 3 * t * (Py_ssize_t)sizeof(double), "out"))
+        goto end;
+    {
+        const void *xp = a.b[0].buf, *pp = a.b[1].buf;
+        const double *cp = cv != Py_None ? a.b[2].buf : NULL;
+        double *op = a.b[a.n - 1].buf;
+        void *d2 = malloc(L * item + 1);
+        if (!d2) {
+            PyErr_NoMemory();
+            goto end;
+        }
+        Py_BEGIN_ALLOW_THREADS
+        if (item == 4)
+            measure32(t, L, xp, pp, cp, d2, op);
+        else
+            measure64(t, L, xp, pp, cp, d2, op);
+        Py_END_ALLOW_THREADS
+        free(d2);
+    }
+    res = Py_None;
+    Py_INCREF(res);
+end:
+    release(&a);
+    return res;
+}
+
+static PyMethodDef methods[] = {
+    {"pivot", pivot, METH_VARARGS, pivot_doc},
+    {"split", split_all, METH_VARARGS, split_doc},
+    {"measure", measure, METH_VARARGS, measure_doc},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "_boxqp",
+    "Block principal pivoting of the batched box QP in C (private; see _pivoting.py).", -1,
+    methods, NULL, NULL, NULL, NULL,
+};
+
+PyMODINIT_FUNC PyInit__boxqp(void)
+{
+    return PyModule_Create(&module);
+}
