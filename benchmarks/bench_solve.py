@@ -211,9 +211,11 @@ if sys.argv[2] == "serve":
         if line.strip() == "stages":
             print(json.dumps(stages()), flush=True)
             continue
-        # the solve first, on a quiet process; then the read and the products, one-thread
-        # first: after a threaded product OpenBLAS's workers spin (~0.1 s) and take a core
-        # from whatever runs next, so the threaded one is last and its spin is waited out
+        # the solve first, on a quiet machine: bvls (default threads) has just answered in
+        # its own process, whose OpenBLAS workers spin for ~0.1 s after, so that is waited out;
+        # then the read and the products, one-thread first: the threaded one is last and its
+        # own spin is waited out too
+        time.sleep(SPIN)
         t = time.perf_counter(); c = time.process_time()
         solve_weights(rig, frames)
         out = {"s": time.perf_counter() - t, "cpu_s": time.process_time() - c}

@@ -94,8 +94,8 @@ def test_compiled_steps_check_their_buffers(compiled):
     with pytest.raises(ValueError, match="z holds 64 bytes, expected 96"):
         compiled.split(T, K, H, u, st, lo, hi, 1, w, z)
     with pytest.raises(ValueError, match="state"):
-        compiled.pivot(T, K, H, u, lo, hi, 1, np.zeros(T), np.zeros(1), 1, st[:2].copy(), w,
-                       np.zeros(T, np.int32), np.zeros(T, np.uint8), 4)
+        compiled.pivot(T, K, H, u, u, lo, hi, 1, np.ones(1), 1.0, 1e-12, st[:2].copy(), 1, w,
+                       np.empty(T), np.zeros(T, np.int32), np.zeros(T, np.uint8), 4)
     with pytest.raises(ValueError, match="read-only"):
         w.flags.writeable = False
         compiled.split(T, K, H, u, st, lo, hi, 1, w, np.empty((T, K)))
@@ -106,13 +106,9 @@ def test_compiled_pivoting_runs_beside_another_thread(compiled):
     (with the GIL held throughout, it could not count while the frames are solved)."""
     G, g, lo, hi = _case(5, T=20000)
     H = np.linalg.inv(G)
-    u = g @ H
-    st = np.zeros(g.shape, np.int8)
-    st[u <= lo] = 1
-    st[u >= hi] = 2
-    st[:, 3] = 1
     T, K = g.shape
-    args = (T, K, H, u, lo[None], hi[None], 1, np.full(T, 1e-9), np.full(1, 1e-12), 1)
+    args = (T, K, H, g, g @ H, lo[None], hi[None], 1, np.full(1, 2.0), float(G.max()), 1e-12,
+            np.empty((T, K), np.int8), 1, np.empty((T, K)), np.empty(T))
     count = [0]
     stop = threading.Event()
 
@@ -125,7 +121,7 @@ def test_compiled_pivoting_runs_beside_another_thread(compiled):
     try:
         time.sleep(0.01)
         before = count[0]
-        compiled.pivot(*args, st, np.empty((T, K)), np.zeros(T, np.int32), np.zeros(T, np.uint8), 12)
+        compiled.pivot(*args, np.zeros(T, np.int32), np.zeros(T, np.uint8), 12)
         during = count[0] - before
     finally:
         stop.set()

@@ -9,9 +9,10 @@
  * with u = H g the unconstrained minimizer: one |B|×|B| Cholesky solve per step. Every
  * violating variable crosses at once while the count of violations falls (or for BACKUP steps
  * more), then only the last one (Júdice & Pires 1994; Kim & Park 2011's backup rule). A frame
- * that settles gets one step of iterative refinement on its free variables (the multipliers
- * came through H = G⁻¹); a frame that does not settle within its steps is left to the caller,
- * marked not done, at its last split solution.
+ * that does not settle within its steps is left to the caller, marked not done, at its last
+ * split solution; the caller refines the settled ones (one product over all frames) and splits
+ * again, here, where round-off shows. The measuring pass of a solve (squared vertex distances,
+ * their sums and largest) is here too.
  *
  * No Python object is touched while frames are solved: the GIL is released, so the parts of a
  * take solved on two threads run side by side. Arrays arrive through the buffer protocol
@@ -22,6 +23,9 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 #define BACKUP 3
 
@@ -127,7 +131,8 @@ CLONES static int split(const double *H, const double *u, const signed char *st,
 }
 
 /* One frame: pivot from the split in st (in place) for at most nsteps steps. Returns 1 when
- * it settled (and was refined), 0 when not, and leaves its last split solution in w. */
+ * it settled (the factor of its final split is then in wk), 0 when not; w holds the last split
+ * solution. */
 CLONES static int frame(const double *H, const double *u, const double *lo, const double *hi,
                  double tol_g, double tol_w, signed char *st, double *w, int *steps, int nsteps,
                  Work *wk, double *z)
@@ -235,50 +240,72 @@ static int sizes(Args *a, Py_ssize_t T, Py_ssize_t K, Py_ssize_t lo_rows, Py_ssi
 }
 
 PyDoc_STRVAR(pivot_doc,
-"pivot(T, K, H, u, lo, hi, lo_rows, tol_g, tol_w, tol_w_rows, state, w, steps, done, nsteps)\n"
+"pivot(T, K, H, g, u, lo, hi, lo_rows, size, dmax, tol, state, fresh, w, tol_g, steps, done,\n"
+"      nsteps)\n"
 "\n"
-"Block principal pivoting of T frames of K variables from the split ``state`` (0 free, 1 held\n"
-"at lo, 2 at hi; int8 (T, K), updated). H (K, K), u (T, K), lo, hi (lo_rows, K), tol_g (T,),\n"
-"tol_w (tol_w_rows,): float64, read; w (T, K) float64 (the last split solution), steps (T,)\n"
-"int32 (added to), done (T,) uint8 (1 where the frame settled): written. C-contiguous.");
+"Block principal pivoting of T frames of K variables, each from its split in ``state`` (int8\n"
+"(T, K): 0 free, 1 held at lo, 2 at hi; with ``fresh`` set it is first made from u clipped into\n"
+"the box), for at most ``nsteps`` steps.\n"
+"H = G^-1 (K, K), g, u = g H (T, K), lo, hi (lo_rows, K), size (lo_rows,): the largest finite\n"
+"bound magnitude per row; dmax: the largest diagonal entry of G; tol: the relative tolerance\n"
+"of the optimality tests. Written: w (T, K) float64 (each frame's last split solution),\n"
+"tol_g (T,) float64 (each frame's gradient tolerance), steps (T,) int32\n"
+"(added to), done (T,) uint8. C-contiguous buffers.");
 
 static PyObject *pivot(PyObject *self, PyObject *args)
 {
     (void)self;
-    Py_ssize_t T, K, lo_rows, tw_rows;
-    PyObject *H, *u, *lo, *hi, *tg, *tw, *st, *w, *steps, *done;
-    int nsteps;
-    if (!PyArg_ParseTuple(args, "nnOOOOnOOnOOOOi", &T, &K, &H, &u, &lo, &hi, &lo_rows, &tg, &tw,
-                          &tw_rows, &st, &w, &steps, &done, &nsteps))
+    Py_ssize_t T, K, lo_rows;
+    PyObject *H, *g, *u, *lo, *hi, *size, *st, *w, *tg, *steps, *done;
+    double dmax, tol;
+    int fresh, nsteps;
+    if (!PyArg_ParseTuple(args, "nnOOOOOnOddOiOOOOi", &T, &K, &H, &g, &u, &lo, &hi,
+                          &lo_rows, &size, &dmax, &tol, &st, &fresh, &w, &tg, &steps, &done,
+                          &nsteps))
         return NULL;
     Args a;
     Work wk = {0, NULL, NULL, NULL};
     double *z = NULL;
     PyObject *out = NULL;
     const Py_ssize_t d = sizeof(double);
-    if (sizes(&a, T, K, lo_rows, tw_rows) || take(&a, H, 0, K * K * d, "H") ||
+    if (sizes(&a, T, K, lo_rows, 1) || take(&a, H, 0, K * K * d, "H") ||
+        take(&a, g, 0, T * K * d, "g") ||
         take(&a, u, 0, T * K * d, "u") || take(&a, lo, 0, lo_rows * K * d, "lo") ||
-        take(&a, hi, 0, lo_rows * K * d, "hi") || take(&a, tg, 0, T * d, "tol_g") ||
-        take(&a, tw, 0, tw_rows * d, "tol_w") || take(&a, st, 1, T * K, "state") ||
-        take(&a, w, 1, T * K * d, "w") || take(&a, steps, 1, T * (Py_ssize_t)sizeof(int), "steps") ||
+        take(&a, hi, 0, lo_rows * K * d, "hi") || take(&a, size, 0, lo_rows * d, "size") ||
+        take(&a, st, 1, T * K, "state") || take(&a, w, 1, T * K * d, "w") ||
+        take(&a, tg, 1, T * d, "tol_g") ||
+        take(&a, steps, 1, T * (Py_ssize_t)sizeof(int), "steps") ||
         take(&a, done, 1, T, "done") || alloc_work(&wk, K))
         goto end;
-    if (!(z = malloc(K * d))) {
+    z = malloc(K * d);
+    if (!z) {
         PyErr_NoMemory();
         goto end;
     }
     {
-        const double *Hp = a.b[0].buf, *up = a.b[1].buf, *lop = a.b[2].buf, *hip = a.b[3].buf,
-                     *tgp = a.b[4].buf, *twp = a.b[5].buf;
+        const double *Hp = a.b[0].buf, *gp = a.b[1].buf, *up = a.b[2].buf, *lop = a.b[3].buf,
+                     *hip = a.b[4].buf, *szp = a.b[5].buf;
         signed char *stp = a.b[6].buf;
-        double *wp = a.b[7].buf;
-        int *sp = a.b[8].buf;
-        unsigned char *dp = a.b[9].buf;
+        double *wp = a.b[7].buf, *tgp = a.b[8].buf;
+        int *sp = a.b[9].buf;
+        unsigned char *dp = a.b[10].buf;
         Py_BEGIN_ALLOW_THREADS
         for (Py_ssize_t t = 0; t < T; t++) {
-            const Py_ssize_t r = lo_rows > 1 ? t * K : 0;
-            dp[t] = (unsigned char)frame(Hp, up + t * K, lop + r, hip + r, tgp[t],
-                                         twp[tw_rows > 1 ? t : 0], stp + t * K, wp + t * K,
+            const Py_ssize_t row = lo_rows > 1 ? t : 0;
+            const double *lt = lop + row * K, *ht = hip + row * K, *gt = gp + t * K,
+                         *ut = up + t * K;
+            signed char *s = stp + t * K;
+            double *wt = wp + t * K;
+            double gmax = 0.0, umax = szp[row];
+            for (Py_ssize_t k = 0; k < K; k++) {
+                gmax = fmax(gmax, fabs(gt[k]));
+                umax = fmax(umax, fabs(ut[k]));
+                if (fresh)
+                    s[k] = (ut[k] <= lt[k] || lt[k] == ht[k]) ? 1 : (ut[k] >= ht[k] ? 2 : 0);
+            }
+            const double tol_g = tol * (gmax + dmax * umax) + 1e-300;
+            tgp[t] = tol_g;
+            dp[t] = (unsigned char)frame(Hp, ut, lt, ht, tol_g, tol * (1.0 + szp[row]), s, wt,
                                          sp + t, nsteps, &wk, z);
         }
         Py_END_ALLOW_THREADS
@@ -353,24 +380,121 @@ end:
                      c = x[3 * v + 2] - p[3 * v + 2];                                          \
                 d2[v] = a * a + b * b + c * c;                                                 \
             }                                                                                  \
-            double sum = 0.0, wsum = 0.0;                                                      \
-            TYPE top = 0;                                                                      \
+            /* four independent sums and maxima: no chain of dependent adds per frame */       \
+            double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0, wsum = 0.0;                         \
+            TYPE m0 = 0, m1 = 0, m2 = 0, m3 = 0;                                               \
             int nan = 0;                                                                       \
-            for (Py_ssize_t v = 0; v < L; v++) {                                               \
-                sum += d2[v];                                                                  \
-                top = d2[v] > top ? d2[v] : top;                                               \
-                nan |= d2[v] != d2[v];                                                         \
+            Py_ssize_t v = 0;                                                                  \
+            for (; v + 4 <= L; v += 4) {                                                       \
+                s0 += d2[v];                                                                   \
+                s1 += d2[v + 1];                                                               \
+                s2 += d2[v + 2];                                                               \
+                s3 += d2[v + 3];                                                               \
+                m0 = d2[v] > m0 ? d2[v] : m0;                                                  \
+                m1 = d2[v + 1] > m1 ? d2[v + 1] : m1;                                          \
+                m2 = d2[v + 2] > m2 ? d2[v + 2] : m2;                                          \
+                m3 = d2[v + 3] > m3 ? d2[v + 3] : m3;                                          \
             }                                                                                  \
-            if (cv)                                                                            \
-                for (Py_ssize_t v = 0; v < L; v++)                                             \
-                    wsum += cv[v] * d2[v];                                                     \
+            for (; v < L; v++) {                                                               \
+                s0 += d2[v];                                                                   \
+                m0 = d2[v] > m0 ? d2[v] : m0;                                                  \
+            }                                                                                  \
+            double sum = (s0 + s1) + (s2 + s3);                                                \
+            TYPE top = m0 > m1 ? m0 : m1;                                                      \
+            top = m2 > top ? m2 : top;                                                         \
+            top = m3 > top ? m3 : top;                                                         \
+            nan = sum != sum;                                                                  \
+            if (cv) {                                                                          \
+                double w0 = 0.0, w1 = 0.0;                                                     \
+                for (v = 0; v + 2 <= L; v += 2) {                                              \
+                    w0 += cv[v] * d2[v];                                                       \
+                    w1 += cv[v + 1] * d2[v + 1];                                               \
+                }                                                                              \
+                if (v < L)                                                                     \
+                    w0 += cv[v] * d2[v];                                                       \
+                wsum = w0 + w1;                                                                \
+            }                                                                                  \
             out[f] = sum;                                                                      \
             out[t + f] = nan ? NAN : (double)top;                                              \
             out[2 * t + f] = cv ? wsum : sum;                                                  \
         }                                                                                      \
     }
+#if !defined(__SSE2__)
 MEASURE(measure32, float)
+#endif
 MEASURE(measure64, double)
+
+#if defined(__SSE2__)
+/* float32 frames four vertices (twelve coordinates, three vector loads) at a time: the squared
+ * differences are regrouped by shuffles into the four vertices' x, y and z parts, so the
+ * distances, their sum (in double) and their largest are vector operations. */
+static void measure32(Py_ssize_t t, Py_ssize_t L, const float *X, const float *P,
+                      const double *cv, float *d2, double *out)
+{
+    const Py_ssize_t L4 = L & ~(Py_ssize_t)3;
+    for (Py_ssize_t f = 0; f < t; f++) {
+        const float *x = X + f * 3 * L, *p = P + f * 3 * L;
+        __m128d s01 = _mm_setzero_pd(), s23 = _mm_setzero_pd();
+        __m128 top = _mm_setzero_ps();
+        for (Py_ssize_t v = 0; v < L4; v += 4) {
+            const float *xv = x + 3 * v, *pv = p + 3 * v;
+            __m128 A = _mm_sub_ps(_mm_loadu_ps(xv), _mm_loadu_ps(pv));
+            __m128 B = _mm_sub_ps(_mm_loadu_ps(xv + 4), _mm_loadu_ps(pv + 4));
+            __m128 C = _mm_sub_ps(_mm_loadu_ps(xv + 8), _mm_loadu_ps(pv + 8));
+            A = _mm_mul_ps(A, A);
+            B = _mm_mul_ps(B, B);
+            C = _mm_mul_ps(C, C);
+            /* A = a0..a3, B = b0..b3, C = c0..c3; vertices (a0 a1 a2) (a3 b0 b1) (b2 b3 c0)
+             * (c1 c2 c3) */
+            __m128 X0 = _mm_shuffle_ps(_mm_shuffle_ps(A, B, _MM_SHUFFLE(2, 0, 3, 0)),
+                                       _mm_shuffle_ps(B, C, _MM_SHUFFLE(1, 1, 2, 2)),
+                                       _MM_SHUFFLE(2, 0, 1, 0));
+            __m128 Y0 = _mm_shuffle_ps(_mm_shuffle_ps(A, B, _MM_SHUFFLE(0, 0, 1, 1)),
+                                       _mm_shuffle_ps(B, C, _MM_SHUFFLE(2, 2, 3, 3)),
+                                       _MM_SHUFFLE(2, 0, 2, 0));
+            __m128 Z0 = _mm_shuffle_ps(_mm_shuffle_ps(A, B, _MM_SHUFFLE(1, 1, 2, 2)),
+                                       _mm_shuffle_ps(C, C, _MM_SHUFFLE(3, 3, 0, 0)),
+                                       _MM_SHUFFLE(2, 0, 2, 0));
+            __m128 D = _mm_add_ps(_mm_add_ps(X0, Y0), Z0);
+            _mm_storeu_ps(d2 + v, D);
+            top = _mm_max_ps(top, D);
+            s01 = _mm_add_pd(s01, _mm_cvtps_pd(D));
+            s23 = _mm_add_pd(s23, _mm_cvtps_pd(_mm_movehl_ps(D, D)));
+        }
+        double lanes[4], m[4];
+        float tops[4];
+        _mm_storeu_pd(lanes, s01);
+        _mm_storeu_pd(lanes + 2, s23);
+        _mm_storeu_ps(tops, top);
+        double sum = (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]);
+        for (int i = 0; i < 4; i++)
+            m[i] = tops[i];
+        double big = fmax(fmax(m[0], m[1]), fmax(m[2], m[3]));
+        for (Py_ssize_t v = L4; v < L; v++) {
+            float a = x[3 * v] - p[3 * v], b = x[3 * v + 1] - p[3 * v + 1],
+                  c = x[3 * v + 2] - p[3 * v + 2];
+            d2[v] = a * a + b * b + c * c;
+            sum += d2[v];
+            big = d2[v] > big ? d2[v] : big;
+        }
+        double wsum = 0.0;
+        if (cv) {
+            double w0 = 0.0, w1 = 0.0;
+            Py_ssize_t v = 0;
+            for (; v + 2 <= L; v += 2) {
+                w0 += cv[v] * d2[v];
+                w1 += cv[v + 1] * d2[v + 1];
+            }
+            if (v < L)
+                w0 += cv[v] * d2[v];
+            wsum = w0 + w1;
+        }
+        out[f] = sum;
+        out[t + f] = sum != sum ? NAN : big; /* a NaN distance makes the sum NaN */
+        out[2 * t + f] = cv ? wsum : sum;
+    }
+}
+#endif
 
 PyDoc_STRVAR(measure_doc,
 "measure(t, L, X, P, cv, out)\n"

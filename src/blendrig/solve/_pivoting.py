@@ -102,6 +102,8 @@ def solve_pivoting(G, g, lo, hi, state0, max_steps: int, H=None):
         careful = bool(eig[0] <= 0 or eig[-1] > CAREFUL_COND * eig[0])
     else:
         careful = False
+    if shared and COMPILED and not careful:
+        return _compiled(G[0], g, lo, hi, state0, max_steps, H, u)
     fixed = lo == hi
     size = _bound_size(lo, hi)
     dmax = np.max(np.diagonal(G, axis1=1, axis2=2), axis=1)
@@ -124,13 +126,6 @@ def solve_pivoting(G, g, lo, hi, state0, max_steps: int, H=None):
     best = np.full(T, K + 1)
     tries = np.full(T, BACKUP)
     act = np.arange(T)
-    if shared and COMPILED and not careful:
-        # the whole pivoting loop frame by frame in C, without the GIL
-        done8 = np.zeros(T, np.uint8)
-        _boxqp.pivot(T, K, H, _c(u), _c(lo), _c(hi), lo.shape[0], _c(tol_g), _c(tol_w),
-                     tol_w.shape[0], state, w, steps, done8, min(max_steps, PIVOT_STEPS))
-        done = done8.view(bool)
-        act = act[:0]
     for _ in range(min(max_steps, PIVOT_STEPS)):
         if act.size == 0:
             break
@@ -182,6 +177,41 @@ def solve_pivoting(G, g, lo, hi, state0, max_steps: int, H=None):
             fin = np.flatnonzero(done)
             w[fin], _ = _refine(G if shared else G[fin], H if shared else H[fin], shared, g[fin],
                                 w[fin], state[fin], lo_t[fin], hi_t[fin], tol_g[fin], False)
+    np.clip(w, lo_t, hi_t, out=w)
+    return w, steps, done
+
+
+def _compiled(G, g, lo, hi, state0, max_steps, H, u):
+    """:func:`solve_pivoting` for a shared, well-conditioned G (K, K): the start and the
+    pivoting steps frame by frame in C without the GIL; frames that do not settle go on with
+    the numpy primal steps, as in numpy's own path."""
+    T, K = g.shape
+    size = _bound_size(lo, hi)
+    fresh = state0 is None
+    state = np.empty((T, K), np.int8) if fresh else np.array(state0, dtype=np.int8)
+    if not fresh:
+        state[np.broadcast_to(lo == hi, (T, K))] = 1
+    w = np.empty((T, K))
+    tol_g = np.empty(T)
+    steps = np.zeros(T, np.int32)
+    done8 = np.zeros(T, np.uint8)
+    _boxqp.pivot(T, K, H, _c(g), _c(u), _c(lo), _c(hi), lo.shape[0], _c(size),
+                 float(np.max(np.diagonal(G))), TOL, state, int(fresh), w, tol_g, steps, done8,
+                 min(max_steps, PIVOT_STEPS))
+    done = done8.view(bool)
+    lo_t, hi_t = np.broadcast_to(lo, (T, K)), np.broadcast_to(hi, (T, K))
+    rest = np.flatnonzero(~done)
+    if rest.size and max_steps > steps[rest].max():
+        _primal(G[None], H, True, u, g, w, state, lo_t, hi_t, tol_g, TOL * (1.0 + size), rest,
+                steps, done, max_steps, False)
+    # the refinement of every settled frame: one product over all frames (BLAS), a split
+    # again (in C) only where round-off shows in the free gradient
+    if done.all():
+        w, _ = _refine(G[None], H, True, g, w, state, lo_t, hi_t, tol_g, False)
+    elif done.any():
+        fin = np.flatnonzero(done)
+        w[fin], _ = _refine(G[None], H, True, g[fin], w[fin], state[fin], lo_t[fin], hi_t[fin],
+                            tol_g[fin], False)
     np.clip(w, lo_t, hi_t, out=w)
     return w, steps, done
 
