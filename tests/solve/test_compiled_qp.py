@@ -165,3 +165,41 @@ def test_compiled_measuring_equals_numpy(compiled, monkeypatch, dtype, weighted)
                                ref.weights[~np.isnan(ref.weights[:, 0])], atol=1e-9)
     # the planted noise, 0.01 per coordinate: rmse (per vertex) near sqrt(3) * 0.01
     assert 0.012 < np.nanmedian(ours.rmse) < 0.02
+
+
+@pytest.mark.parametrize("K", [5, 51, 70])  # one partial tile, one tile of 56 columns less 5, two
+def test_compiled_projection_equals_the_numpy_blocks(compiled, monkeypatch, K):
+    """The compiled float32 projection (neutral subtracted inside the block products) gives
+    numpy's blocked products to float32 round-off, on a dense rig and on one whose targets are
+    local (the sparse segments), with the frames' NaN and inf found alike, also where no target
+    moves."""
+    from blendrig.solve.linear import linear_system
+
+    rng = np.random.default_rng(K)
+    V, T = 700, 301  # 2,100 coordinates: the last block is partial; an odd frame count
+    neutral = rng.normal(size=(V, 3))
+    dense = rng.normal(scale=0.05, size=(K, V, 3))
+    local = np.zeros_like(dense)
+    for k in range(K):  # each target moves a window of 64 vertices; the last 40 never move
+        start = (k * 37) % (V - 104)
+        local[k, start:start + 64] = dense[k, start:start + 64]
+    for deltas in (dense, local):
+        rig = Rig(neutral, deltas, tuple(f"t{k}" for k in range(K)), np.zeros((0, 3), int))
+        w = rng.uniform(0, 1, size=(T, K))
+        frames = (rig.neutral + np.einsum("tk,kvc->tvc", w, deltas)).astype(np.float32)
+        frames[5, 3, 0] = np.nan
+        frames[9, V - 1, 2] = np.inf  # a vertex no local target moves
+        system = linear_system(rig, np.arange(K), None, None, np.float32)
+        ours, bad = system.project(frames)
+        monkeypatch.setattr(linear, "_boxqp", None)
+        ref, ref_bad = system.project(frames)
+        monkeypatch.undo()
+        np.testing.assert_array_equal(bad, ref_bad)
+        assert sorted(np.flatnonzero(bad)) == [5, 9]
+        scale = np.abs(ref).max()
+        assert np.abs(ours - ref).max() < 1e-6 * scale
+        # and both against the float64 product of the same float32 differences
+        x = frames.reshape(T, -1).astype(np.float64) - rig.neutral.reshape(-1)
+        exact = x @ rig.deltas.reshape(K, -1).T.astype(np.float32).astype(np.float64)
+        ok = ~bad
+        assert np.abs(ours[ok] - exact[ok]).max() < 1e-6 * scale

@@ -550,10 +550,191 @@ end:
     return res;
 }
 
+/* ------------------------------------------------------------------ the float32 projection
+ *
+ * h[f, j] += Σ_b double( Σ_{i in block b} float(x[f, i] − o[i]) · D[b, i, j] ): the products of
+ * each block of BLOCK coordinates summed in float32 (short sums), the blocks added in double
+ * (blendrig.solve.linear's F32_BLOCK scheme), with the frames' differences from the neutral
+ * taken on the way (no pass that writes them). D is packed (nb, BLOCK, np) with np a multiple of
+ * 8 and zeros past the n columns of h. Two frames at a time share each row of D that is read.
+ */
+#define BLOCK 64
+#define GROUP 32
+
+#if defined(__GNUC__) && defined(__x86_64__)
+#include <immintrin.h>
+#define HAVE_AVX2_PATH 1
+
+/* Two frames against W vectors (8 columns each) of one block of D: 2W float32 sums in
+ * registers, added to the frames' double sums ra, rb at the end of the block. */
+__attribute__((target("avx2,fma"), always_inline)) static inline void tile_avx2(
+    const int W, Py_ssize_t m, const float *xa, const float *xb, const float *Dr, Py_ssize_t np_,
+    double *ra, double *rb)
+{
+    __m256 a[7], c[7];
+    for (int v = 0; v < W; v++)
+        a[v] = c[v] = _mm256_setzero_ps();
+    for (Py_ssize_t i = 0; i < m; i++, Dr += np_) {
+        const __m256 p = _mm256_broadcast_ss(xa + i), q = _mm256_broadcast_ss(xb + i);
+        for (int v = 0; v < W; v++) {
+            const __m256 d = _mm256_loadu_ps(Dr + 8 * v);
+            a[v] = _mm256_fmadd_ps(p, d, a[v]);
+            c[v] = _mm256_fmadd_ps(q, d, c[v]);
+        }
+    }
+    for (int v = 0; v < W; v++) {
+        double *x = ra + 8 * v, *y = rb + 8 * v;
+        _mm256_storeu_pd(x, _mm256_add_pd(_mm256_loadu_pd(x), _mm256_cvtps_pd(_mm256_castps256_ps128(a[v]))));
+        _mm256_storeu_pd(x + 4, _mm256_add_pd(_mm256_loadu_pd(x + 4), _mm256_cvtps_pd(_mm256_extractf128_ps(a[v], 1))));
+        _mm256_storeu_pd(y, _mm256_add_pd(_mm256_loadu_pd(y), _mm256_cvtps_pd(_mm256_castps256_ps128(c[v]))));
+        _mm256_storeu_pd(y + 4, _mm256_add_pd(_mm256_loadu_pd(y + 4), _mm256_cvtps_pd(_mm256_extractf128_ps(c[v], 1))));
+    }
+}
+
+__attribute__((target("avx2,fma"))) static void project_avx2(
+    Py_ssize_t t, Py_ssize_t N, Py_ssize_t stride, const float *X, const float *o, const float *D,
+    Py_ssize_t nb, Py_ssize_t np_, Py_ssize_t n, double *h, double *acc)
+{
+    float xa[BLOCK], xb[BLOCK];
+    /* GROUP frames at a time: each block of D (BLOCK × np floats) is read from L1 by all of
+     * them, and their double sums (GROUP + 1 rows of np) stay in cache; the odd frame's partner
+     * is a row of zeros whose sums go to a spare row */
+    double *spare = acc + GROUP * np_;
+    for (Py_ssize_t g0 = 0; g0 < t; g0 += GROUP) {
+        const Py_ssize_t gn = t - g0 < GROUP ? t - g0 : GROUP;
+        for (Py_ssize_t j = 0; j < (GROUP + 1) * np_; j++)
+            acc[j] = 0.0;
+        for (Py_ssize_t b = 0; b < nb; b++) {
+            const Py_ssize_t i0 = b * BLOCK, m = N - i0 < BLOCK ? N - i0 : BLOCK;
+            const float *Db = D + b * BLOCK * np_;
+            for (Py_ssize_t f = 0; f < gn; f += 2) {
+                const int two = f + 1 < gn;
+                const float *x0 = X + (g0 + f) * stride + i0, *x1 = x0 + stride;
+                for (Py_ssize_t i = 0; i < m; i++) {
+                    xa[i] = x0[i] - o[i0 + i];
+                    xb[i] = two ? x1[i] - o[i0 + i] : 0.0f;
+                }
+                if (b + 1 < nb) /* the next block of these frames, while this one is summed */
+                    for (int k = 0; k < BLOCK; k += 16) {
+                        _mm_prefetch((const char *)(x0 + BLOCK + k), _MM_HINT_T0);
+                        _mm_prefetch((const char *)(x1 + BLOCK + k), _MM_HINT_T0);
+                    }
+                double *ra = acc + f * np_, *rb = two ? ra + np_ : spare;
+                for (Py_ssize_t j0 = 0; j0 < np_; j0 += 56) {
+                    const Py_ssize_t w = np_ - j0 < 56 ? (np_ - j0) / 8 : 7;
+                    const float *Dr = Db + j0;
+                    switch (w) {
+                    case 7: tile_avx2(7, m, xa, xb, Dr, np_, ra + j0, rb + j0); break;
+                    case 6: tile_avx2(6, m, xa, xb, Dr, np_, ra + j0, rb + j0); break;
+                    case 5: tile_avx2(5, m, xa, xb, Dr, np_, ra + j0, rb + j0); break;
+                    case 4: tile_avx2(4, m, xa, xb, Dr, np_, ra + j0, rb + j0); break;
+                    case 3: tile_avx2(3, m, xa, xb, Dr, np_, ra + j0, rb + j0); break;
+                    case 2: tile_avx2(2, m, xa, xb, Dr, np_, ra + j0, rb + j0); break;
+                    default: tile_avx2(1, m, xa, xb, Dr, np_, ra + j0, rb + j0); break;
+                    }
+                }
+            }
+        }
+        for (Py_ssize_t f = 0; f < gn; f++)
+            for (Py_ssize_t j = 0; j < n; j++)
+                h[(g0 + f) * n + j] += acc[f * np_ + j];
+    }
+}
+#endif
+
+/* The same sums in plain C (any CPU): one frame, all columns, float32 block sums. */
+static void project_plain(Py_ssize_t t, Py_ssize_t N, Py_ssize_t stride, const float *X,
+                          const float *o, const float *D, Py_ssize_t nb, Py_ssize_t np_,
+                          Py_ssize_t n, double *h, double *acc)
+{
+    float *part = (float *)(acc + np_);
+    for (Py_ssize_t f = 0; f < t; f++) {
+        const float *x = X + f * stride;
+        for (Py_ssize_t j = 0; j < np_; j++)
+            acc[j] = 0.0;
+        for (Py_ssize_t b = 0; b < nb; b++) {
+            const Py_ssize_t i0 = b * BLOCK, m = N - i0 < BLOCK ? N - i0 : BLOCK;
+            const float *Dr = D + b * BLOCK * np_;
+            for (Py_ssize_t j = 0; j < np_; j++)
+                part[j] = 0.0f;
+            for (Py_ssize_t i = 0; i < m; i++, Dr += np_) {
+                const float a = x[i0 + i] - o[i0 + i];
+                for (Py_ssize_t j = 0; j < np_; j++)
+                    part[j] += a * Dr[j];
+            }
+            for (Py_ssize_t j = 0; j < np_; j++)
+                acc[j] += part[j];
+        }
+        for (Py_ssize_t j = 0; j < n; j++)
+            h[f * n + j] += acc[j];
+    }
+}
+
+PyDoc_STRVAR(project_doc,
+"project(t, c0, N, stride, X, o, D, nb, np, n, h)\n"
+"\n"
+"h (t, n) float64 += the float32 block products of the frames' differences from o over the\n"
+"coordinates c0 .. c0 + N: X float32 (t rows of ``stride`` floats), o (stride,) float32, D\n"
+"(nb, 64, np) float32 (np a multiple of 8 >= n, zeros past n; nb * 64 >= N). C-contiguous.");
+
+static PyObject *project(PyObject *self, PyObject *args)
+{
+    (void)self;
+    Py_ssize_t t, c0, N, stride, nb, np_, n;
+    PyObject *X, *o, *D, *h;
+    if (!PyArg_ParseTuple(args, "nnnnOOOnnnO", &t, &c0, &N, &stride, &X, &o, &D, &nb, &np_, &n,
+                          &h))
+        return NULL;
+    Args a;
+    PyObject *out = NULL;
+    double *acc = NULL;
+    const Py_ssize_t f4 = sizeof(float);
+    if (sizes(&a, t, 1, 1, 1))
+        return NULL;
+    if (N < 0 || c0 < 0 || stride < c0 + N || nb * BLOCK < N || np_ < n || np_ % 8 || n < 0) {
+        PyErr_SetString(PyExc_ValueError, "_boxqp.project: inconsistent sizes");
+        return NULL;
+    }
+    if (PyObject_GetBuffer(X, &a.b[a.n], PyBUF_SIMPLE) < 0)
+        goto end;
+    a.n++;
+    if (a.b[0].len != t * stride * f4) {
+        PyErr_SetString(PyExc_ValueError, "_boxqp.project: X must hold t rows of stride floats");
+        goto end;
+    }
+    if (take(&a, o, 0, stride * f4, "o") || take(&a, D, 0, nb * BLOCK * np_ * f4, "D") ||
+        take(&a, h, 1, t * n * (Py_ssize_t)sizeof(double), "h"))
+        goto end;
+    if (!(acc = malloc(((GROUP + 1) * np_ + 8) * sizeof(double)))) {
+        PyErr_NoMemory();
+        goto end;
+    }
+    {
+        const float *xp = (const float *)a.b[0].buf + c0, *op = (const float *)a.b[1].buf + c0,
+                    *dp = a.b[2].buf;
+        double *hp = a.b[3].buf;
+        Py_BEGIN_ALLOW_THREADS
+#ifdef HAVE_AVX2_PATH
+        if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma"))
+            project_avx2(t, N, stride, xp, op, dp, nb, np_, n, hp, acc);
+        else
+#endif
+            project_plain(t, N, stride, xp, op, dp, nb, np_, n, hp, acc);
+        Py_END_ALLOW_THREADS
+    }
+    out = Py_None;
+    Py_INCREF(out);
+end:
+    free(acc);
+    release(&a);
+    return out;
+}
+
 static PyMethodDef methods[] = {
     {"pivot", pivot, METH_VARARGS, pivot_doc},
     {"split", split_all, METH_VARARGS, split_doc},
     {"measure", measure, METH_VARARGS, measure_doc},
+    {"project", project, METH_VARARGS, project_doc},
     {NULL, NULL, 0, NULL},
 };
 
@@ -565,5 +746,10 @@ static struct PyModuleDef module = {
 
 PyMODINIT_FUNC PyInit__boxqp(void)
 {
-    return PyModule_Create(&module);
+    PyObject *m = PyModule_Create(&module);
+    if (m && PyModule_AddIntConstant(m, "BLOCK", BLOCK) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
 }

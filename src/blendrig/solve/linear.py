@@ -154,6 +154,7 @@ class LinearSystem:
             Db[:N] = self.DCt.T
             self._Db = Db.reshape(nb, F32_BLOCK, n)
             self.offset32 = self.offset64.astype(np.float32)
+            self._Dc = _packed(self._Db)
         self._segs, self._covered, self._gaps = self._sparse(n)
         self.ridge, self.rank_note = self._check_rank(G)
         if self.ridge:
@@ -182,6 +183,7 @@ class LinearSystem:
                    "Dto": np.ascontiguousarray(self._Dt_offset[np.append(A, n), c0:c1])}
             if self.dtype == np.float32:
                 seg["Db"] = np.ascontiguousarray(self._Db[b0:b1][:, :, A])
+                seg["Dc"] = _packed(seg["Db"])
             else:
                 seg["DCt"] = np.ascontiguousarray(self.DCt[A, c0:c1].T)
             segs.append(seg)
@@ -239,7 +241,7 @@ class LinearSystem:
         per = max(1, size // max(1, 3 * self.L * self.dtype.itemsize))
         return max(per, MIN_FRAMES) if 3 * self.L >= LARGE_FRAME else per
 
-    def _chunks(self, frames, measure: bool = False):
+    def _chunks(self, frames, measure: bool = False, fused: bool = False):
         """Yield (start, stop, X (t, 3L) in self.dtype, raw, src), chunk after chunk.
 
         ``raw`` (frames of the system's dtype): X is the frames themselves (a view when it can
@@ -250,12 +252,14 @@ class LinearSystem:
         is only valid until the next chunk; a sparse system writes only the coordinates its
         targets move): float32 frames in a float64 system are widened exactly, a float32
         system rounds the difference once to float32. ``src`` is the chunk's frames (t, 3L).
+        ``fused``: nothing is written, X is ``src`` (the compiled projection subtracts the
+        neutral inside its products).
         """
         T = frames.shape[0]
         per = self._per_chunk()
         full = self.vertices is not None and frames.shape[1] != self.L
         N = 3 * self.L
-        raw = frames.dtype == self.dtype and (measure or self.dtype == np.float64)
+        raw = fused or (frames.dtype == self.dtype and (measure or self.dtype == np.float64))
         buf = None
         if not raw:
             blocked = self.dtype == np.float32 and not measure
@@ -306,6 +310,29 @@ class LinearSystem:
                 finite &= np.isfinite(np.add.reduce(src[:, c0:c1], axis=1, dtype=np.float64))
         return h, finite
 
+    def _project_fused(self, src, check_all: bool):
+        """:meth:`_project` of one chunk of float32 frames ``src`` (t, 3L) by the compiled
+        float32 block products, which subtract the neutral on the way."""
+        t, N = src.shape
+        src = np.ascontiguousarray(src)
+        n = len(self.terms)
+        segs = self._segs if self._sparse_for(t) else None
+        h = np.zeros((t, n))
+        if segs is None:
+            Dc = self._Dc
+            _boxqp.project(t, 0, N, N, src, self.offset32, Dc, Dc.shape[0], Dc.shape[2], n, h)
+        for seg in segs or ():
+            Dc, k = seg["Dc"], seg["Db"].shape[2]
+            part = np.zeros((t, k))
+            _boxqp.project(t, seg["c0"], seg["c1"] - seg["c0"], N, src, self.offset32, Dc,
+                           Dc.shape[0], Dc.shape[2], k, part)
+            h[:, seg["cols"]] += part
+        finite = np.isfinite(h).all(axis=1)
+        if check_all and segs is not None:
+            for c0, c1 in self._gaps:
+                finite &= np.isfinite(np.add.reduce(src[:, c0:c1], axis=1, dtype=np.float64))
+        return h, finite
+
     def _sparse_for(self, t: int) -> bool:
         """Whether a chunk of t frames takes the sparse products."""
         return self._segs is not None and t >= SPARSE_MIN_FRAMES
@@ -325,6 +352,15 @@ class LinearSystem:
         T = frames.shape[0]
         h = np.zeros((T, len(self.terms)))
         bad = np.zeros(T, bool)
+        if (_boxqp is not None and _boxqp.BLOCK == F32_BLOCK and self.dtype == np.float32
+                and frames.dtype == np.float32):
+            # compiled: the differences from the neutral are taken inside the products
+            for start, stop, _, _, src in self._chunks(frames, fused=True):
+                hc, fin = self._project_fused(src, check_all)
+                hc[~fin] = 0.0
+                h[start:stop] = hc
+                bad[start:stop] = ~fin
+            return h, bad
         for start, stop, X, raw, src in self._chunks(frames):
             hc, fin = self._project(X, raw, src if check_all and self._gaps else None)
             hc[~fin] = 0.0
@@ -496,6 +532,15 @@ def penalty(w, l2, target, l1) -> np.ndarray:
         out += l2 * np.sum((w if target is None else w - target) ** 2, axis=1)
     if l1:
         out += l1 * np.sum(np.abs(w), axis=1)
+    return out
+
+
+def _packed(Db: np.ndarray) -> np.ndarray:
+    """(nb, F32_BLOCK, np) copy of the float32 blocks Db (nb, F32_BLOCK, n), zero columns up
+    to np, the next multiple of 8: the layout of the compiled projection."""
+    nb, b, n = Db.shape
+    out = np.zeros((nb, b, -(-n // 8) * 8), np.float32)
+    out[:, :, :n] = Db
     return out
 
 
