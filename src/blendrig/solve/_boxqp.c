@@ -49,12 +49,13 @@ static int chol(double *A, int m)
             return -1;
         d = sqrt(d);
         rj[j] = d;
+        const double inv = 1.0 / d;
         for (int i = j + 1; i < m; i++) {
             double *ri = A + (size_t)i * m;
             double s = ri[j];
             for (int k = 0; k < j; k++)
                 s -= ri[k] * rj[k];
-            ri[j] = s / d;
+            ri[j] = s * inv;
         }
     }
     return 0;
@@ -93,14 +94,14 @@ CLONES static int split(const double *H, const double *u, const signed char *st,
 {
     const int K = wk->K;
     int m = 0;
-    for (int k = 0; k < K; k++) {
-        w[k] = u[k];
-        z[k] = 0.0;
-        if (st[k])
-            wk->B[m++] = k;
+    for (int k = 0; k < K; k++) { /* the held variables, listed without a branch */
+        wk->B[m] = k;
+        m += st[k] != 0;
     }
-    if (m == 0)
+    if (m == 0) {
+        memcpy(w, u, K * sizeof(double));
         return 0;
+    }
     if (refactor) {
         for (int i = 0; i < m; i++) {
             const double *hr = H + (size_t)wk->B[i] * K;
@@ -116,13 +117,20 @@ CLONES static int split(const double *H, const double *u, const signed char *st,
         wk->mu[i] = (st[k] == 1 ? lo[k] : hi[k]) - u[k];
     }
     chol_solve(wk->M, m, wk->mu);
-    for (int i = 0; i < m; i++) {
-        const double *hr = H + (size_t)wk->B[i] * K; /* H is symmetric: row B_i = column B_i */
+    /* w = u + H[:, B] mu; H is symmetric: column B_i = row B_i */
+    {
+        const double *hr = H + (size_t)wk->B[0] * K;
+        const double a = wk->mu[0];
+        for (int k = 0; k < K; k++)
+            w[k] = u[k] + a * hr[k];
+    }
+    for (int i = 1; i < m; i++) {
+        const double *hr = H + (size_t)wk->B[i] * K;
         const double a = wk->mu[i];
         for (int k = 0; k < K; k++)
             w[k] += a * hr[k];
     }
-    for (int i = 0; i < m; i++) {
+    for (int i = 0; i < m; i++) { /* z is set on B only (the caller reads it there) */
         int k = wk->B[i];
         w[k] = st[k] == 1 ? lo[k] : hi[k];
         z[k] = wk->mu[i];
@@ -144,13 +152,11 @@ CLONES static int frame(const double *H, const double *u, const double *lo, cons
             return 0;
         (*steps)++;
         int nbad = 0, last = -1, full;
-        for (int k = 0; k < K; k++) {
-            int bad = st[k] == 0 ? (w[k] < lo[k] - tol_w || w[k] > hi[k] + tol_w)
-                                 : (st[k] == 1 ? z[k] < -tol_g : z[k] > tol_g);
-            if (bad) {
-                nbad++;
-                last = k;
-            }
+        for (int k = 0; k < K; k++) { /* without branches: most variables are fine */
+            const int bad = ((st[k] == 0) & ((w[k] < lo[k] - tol_w) | (w[k] > hi[k] + tol_w))) |
+                            ((st[k] == 1) & (z[k] < -tol_g)) | ((st[k] == 2) & (z[k] > tol_g));
+            nbad += bad;
+            last = bad ? k : last;
         }
         if (nbad == 0)
             return 1;
@@ -277,7 +283,7 @@ static PyObject *pivot(PyObject *self, PyObject *args)
         take(&a, steps, 1, T * (Py_ssize_t)sizeof(int), "steps") ||
         take(&a, done, 1, T, "done") || alloc_work(&wk, K))
         goto end;
-    z = malloc(K * d);
+    z = calloc(K, d); /* written on the held variables of each split, read only there */
     if (!z) {
         PyErr_NoMemory();
         goto end;
@@ -351,6 +357,7 @@ static PyObject *split_all(PyObject *self, PyObject *args)
         Py_BEGIN_ALLOW_THREADS
         for (Py_ssize_t t = 0; t < T; t++) {
             const Py_ssize_t r = lo_rows > 1 ? t * K : 0;
+            memset(zp + t * K, 0, K * d);
             if (split(Hp, up + t * K, stp + t * K, lop + r, hip + r, wp + t * K, zp + t * K, &wk,
                       1) < 0) {
                 failed++;

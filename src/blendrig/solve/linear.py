@@ -462,8 +462,10 @@ class LinearSystem:
             sub = frames[a:b]
             h, bad[a:b] = self.project(sub, check_all=False)
             rows = np.flatnonzero(~bad[a:b])
-            if rows.size:
-                W[a + rows] = solve(h[rows] if rows.size < b - a else h, a + rows)
+            if rows.size == b - a:
+                W[a:b] = solve(h, a + rows)
+            elif rows.size:
+                W[a + rows] = solve(h[rows], a + rows)
             stats[:, a:b] = self.residuals(sub, W[a:b], bad[a:b], progress, a, T)
             if self._gaps:  # NaN/inf where no target moves shows in the measure of every coordinate
                 late = np.flatnonzero(~bad[a:b] & ~np.isfinite(stats[2, a:b]))

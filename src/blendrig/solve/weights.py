@@ -440,11 +440,17 @@ def _solve_linear_rig(rig, frames, active, lo, hi, l2, target, l1, verts, conf, 
     Wa, bad, rmse, worst, wsse = system.stream(frames, solve_chunk, on_bad, progress)
     skipped = np.flatnonzero(bad)
     ok = ~bad
-    weights = np.zeros((T, K))
-    weights[:, active] = Wa
-    weights[bad] = np.nan
-    objective = np.full(T, np.nan)
-    objective[ok] = wsse[ok] + penalty(Wa[ok], l2, None if t_act is None else t_act[ok], l1)
+    if n == K:  # every target solved (active is 0..K-1): Wa is the weights, NaN rows and all
+        weights = Wa
+    else:
+        weights = np.zeros((T, K))
+        weights[:, active] = Wa
+        weights[bad] = np.nan
+    if skipped.size:
+        objective = np.full(T, np.nan)
+        objective[ok] = wsse[ok] + penalty(Wa[ok], l2, None if t_act is None else t_act[ok], l1)
+    else:
+        objective = wsse + penalty(Wa, l2, t_act, l1)
     if not constrained:
         return weights, rmse, worst, objective, None, None, skipped, "linear"
     iters[bad] = 0
