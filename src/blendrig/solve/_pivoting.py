@@ -280,9 +280,10 @@ def _refine(G, H, shared, g, w, st, lo_t, hi_t, tol=None, multipliers=True):
     (None without ``multipliers``). With ``tol`` (n,) only frames whose free gradient exceeds it
     are refined. ``w`` is refined in place."""
     K = w.shape[1]
-    grad = w @ G[0] - g if shared else np.einsum("tij,tj->ti", G, w) - g
+    grad = w @ G[0] if shared else np.einsum("tij,tj->ti", G, w)
+    grad -= g
     held = st != 0
-    grad[held] = 0.0
+    grad *= ~held  # a product, not a masked store: one pass
     sel = np.arange(len(w)) if tol is None else np.flatnonzero(np.abs(grad).max(axis=1) > tol)
     if sel.size == 0:
         return w, None
