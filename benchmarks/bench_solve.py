@@ -40,7 +40,9 @@ library picks its own BLAS threads):
   one BLAS thread (threadpoolctl, in-process); the limit is the faster of the two medians, so
   the ratio is never flattered by a badly threaded product. Within a round the solve runs
   first and the threaded product last, followed by a 0.3 s pause: OpenBLAS's workers spin for
-  about 0.1 s after a threaded call and would take a core from whatever is timed next. Printed: our time over it, steady
+  about 0.1 s after a threaded call and would take a core from whatever is timed next (the
+  solve waits 0.3 s too before it is timed: bvls, default threads, has just run in its own
+  process). Printed: our time over it, steady
   and first call (with and without numpy's own import), and the first call against the limit's
   own first call: a fresh process that imports numpy and forms the product once (loading the
   case untimed on both sides). Where the time goes: the solve's three
@@ -49,7 +51,9 @@ library picks its own BLAS threads):
 
 Goals: first call >= 100x bvls, steady state >= 250x, and import + first call at most 0.25 s
 beyond the steady state; steady state within 2x of the limit, first call (import blendrig +
-first solve) within 3x.
+first solve) within 3x of the limit's own first call (import numpy + first product: each side
+with its import; against the steady limit numpy's import alone is several times it, so that
+figure is printed beside it without a verdict).
 
 The ARKit-size case poses the take as float32 frames (``--arkit-dtype float64`` for float64).
 
@@ -475,7 +479,6 @@ def main(argv=None) -> int:
                "steady": r["ratio_steady"] >= GOAL_STEADY,
                "overhead": r["first_call_overhead_s"] <= GOAL_OVERHEAD_S,
                "limit_steady": r["limit_ratio_steady"] <= GOAL_LIMIT_STEADY,
-               "limit_first_call": r["limit_ratio_first_call"] <= GOAL_LIMIT_FIRST,
                "limit_first_call_to_first_product": r["limit_ratio_first_call_to_first_product"] <= GOAL_LIMIT_FIRST}
         goals[r["rig"]] = met
         say = lambda ok: "meets" if ok else "misses"  # noqa: E731
@@ -492,13 +495,15 @@ def main(argv=None) -> int:
               f"{r['limit_product_one_thread_s'] * 1e3:.1f} ms on one; one read of the frames "
               f"{r['limit_read_s'] * 1e3:.1f} ms; limit {r['limit_s'] * 1e3:.1f} ms. Steady "
               f"{r['ours_steady_s'] * 1e3:.1f} ms = {r['limit_ratio_steady']:.2f}x the limit "
-              f"({say(met['limit_steady'])} {GOAL_LIMIT_STEADY:g}x); first call "
-              f"{r['limit_ratio_first_call']:.2f}x ({say(met['limit_first_call'])} {GOAL_LIMIT_FIRST:g}x), "
-              f"{r['limit_ratio_first_call_without_numpy_import']:.2f}x without importing numpy; "
-              f"against the limit's own first call (a fresh process importing numpy, "
+              f"({say(met['limit_steady'])} {GOAL_LIMIT_STEADY:g}x); first call (import + first "
+              f"solve) against the limit's own first call (a fresh process importing numpy, "
               f"{r['limit_first_call_s'] * 1e3:.1f} ms with its first product "
               f"{r['limit_first_product_s'] * 1e3:.1f} ms) "
-              f"{r['limit_ratio_first_call_to_first_product']:.2f}x")
+              f"{r['limit_ratio_first_call_to_first_product']:.2f}x "
+              f"({say(met['limit_first_call_to_first_product'])} {GOAL_LIMIT_FIRST:g}x); against the "
+              f"steady limit {r['limit_ratio_first_call']:.2f}x, "
+              f"{r['limit_ratio_first_call_without_numpy_import']:.2f}x without importing numpy "
+              f"(numpy's import alone is {r['numpy_import_s'] / r['limit_s']:.1f}x the steady limit)")
         st = r["stages_one_thread_s"]
         p1 = st["product_one_thread_s"]
         print(f"{r['rig']}: where the time goes, each stage alone on one thread against the one-thread "
@@ -515,7 +520,7 @@ def main(argv=None) -> int:
         "benchmark": "solve", "goals": {"ratio_first_call": GOAL_FIRST, "ratio_steady": GOAL_STEADY,
                                         "first_call_overhead_s": GOAL_OVERHEAD_S,
                                         "limit_ratio_steady": GOAL_LIMIT_STEADY,
-                                        "limit_ratio_first_call": GOAL_LIMIT_FIRST},
+                                        "limit_ratio_first_call_to_first_product": GOAL_LIMIT_FIRST},
         "limit": "(F - n0) B^T by numpy in the frames' dtype (the faster of its own BLAS threads "
                  "and one), or one read of the frames if slower; same process, same arrays",
         "goals_met": goals, "machine": machine,
