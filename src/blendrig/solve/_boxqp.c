@@ -604,8 +604,7 @@ __attribute__((target("avx2,fma"))) static void project_avx2(
 {
     float xa[BLOCK], xb[BLOCK];
     /* GROUP frames at a time: each block of D (BLOCK × np floats) is read from L1 by all of
-     * them, and their double sums (GROUP + 1 rows of np) stay in cache; the odd frame's partner
-     * is a row of zeros whose sums go to a spare row */
+     * them, and their double sums (GROUP + 1 rows of np, one spare) stay in cache */
     double *spare = acc + GROUP * np_;
     for (Py_ssize_t g0 = 0; g0 < t; g0 += GROUP) {
         const Py_ssize_t gn = t - g0 < GROUP ? t - g0 : GROUP;
@@ -616,10 +615,12 @@ __attribute__((target("avx2,fma"))) static void project_avx2(
             const float *Db = D + b * BLOCK * np_;
             for (Py_ssize_t f = 0; f < gn; f += 2) {
                 const int two = f + 1 < gn;
-                const float *x0 = X + (g0 + f) * stride + i0, *x1 = x0 + stride;
+                /* an odd last frame is paired with itself; its second sums go to the spare row
+                 * (no read past the frames) */
+                const float *x0 = X + (g0 + f) * stride + i0, *x1 = two ? x0 + stride : x0;
                 for (Py_ssize_t i = 0; i < m; i++) {
                     xa[i] = x0[i] - o[i0 + i];
-                    xb[i] = two ? x1[i] - o[i0 + i] : 0.0f;
+                    xb[i] = x1[i] - o[i0 + i];
                 }
                 if (b + 1 < nb) /* the next block of these frames, while this one is summed */
                     for (int k = 0; k < BLOCK; k += 16) {
